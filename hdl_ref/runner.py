@@ -20,6 +20,7 @@ SIMULATORS = ("icarus", "verilator")
 VECTORS_ENV = "AFSMC_HDL_VECTORS"
 RESULTS_ENV = "AFSMC_HDL_RESULTS"
 VERILATOR_CXX_OPT = "-O1"
+VERILATOR_SPLIT_CFUNCS = 300  # statements per generated C++ function
 
 
 class SimulationError(RuntimeError):
@@ -101,8 +102,11 @@ def build(sim: str, name: str, sources, toplevel: str, *, parameters=None, inclu
     bdir = build_root() / sim / name
     build_args = []
     if sim == "verilator":
-        # DECLFILENAME: the wrappers hold several modules' instances; lint stays otherwise on
-        build_args = ["-Wno-DECLFILENAME"]
+        # DECLFILENAME: the wrappers hold several modules' instances; lint stays otherwise on.
+        # --output-split-cfuncs: without it afsmc_top's clocked logic is one C++ function of
+        # ~11k lines, on which g++ spent > 12 min (measured, unloaded); split, the whole build
+        # takes ~35 s.
+        build_args = ["-Wno-DECLFILENAME", "--output-split-cfuncs", str(VERILATOR_SPLIT_CFUNCS)]
     with simulator_env(sim):
         r = get_runner(sim)
         r.build(sources=[str(s) for s in sources], hdl_toplevel=toplevel, build_dir=str(bdir),

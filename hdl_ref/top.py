@@ -34,8 +34,14 @@ from hdl_ref import RTL_DIR
 
 MUL_A, MUL_B = 25, 18          # signed operand widths of the shared multiplier
 MUL_P = MUL_A + MUL_B          # exact product
-LAT = {"mul": 3, "gauss": 3, "recip": 13, "alu": 1, "glstart": 1}
-RECIP_WB = 12                  # recip: y valid 12 cycles after the start cycle (3 + 4 ITER + 1)
+# The gauss and recip inputs are registered once between the schedule state and the unit (the
+# first P&R of the top, with them decoded combinationally from the state counter, made
+# state -> operand mux -> |x - c| * inv_w -> table address the critical path: 42.3 MHz).
+UNIT_IN_REG = 1
+# gauss_mu with PIPE = 1 (its block-RAM -> product -> add path was then the critical one, 52 MHz)
+GAUSS_PIPE = 1
+LAT = {"mul": 3, "gauss": 3 + UNIT_IN_REG + GAUSS_PIPE, "recip": 13 + UNIT_IN_REG, "alu": 1, "glstart": 1}
+RECIP_WB = 12                  # recip: y valid 12 cycles after its start cycle (3 + 4 ITER + 1)
 FORMATS_INCLUDE = "afsmc_formats.vh"
 SIN_COLS = ("z_in", "zd_in", "w_in", "wd_in", "f_in")
 ROM_TABLES = ("gauss_table", "recip_seed", "w_int", "w_der")  # loaded by the block modules
@@ -346,12 +352,13 @@ class _Emitter:
         gl = ft.gauss_lut
         n_log2 = (len(ft.gauss) - 1).bit_length() - 1
         w("    // ---- Gaussian membership pipeline and reciprocal")
-        w("    reg g_valid;\n    reg [FMT_X_BITS-1:0] g_x, g_c;\n    wire g_ovalid;\n    wire [FMT_MU_BITS-1:0] g_mu;")
+        w("    reg g_valid, g_valid_n;\n    reg [FMT_X_BITS-1:0] g_x, g_c, g_x_n, g_c_n;\n    wire g_ovalid;\n"
+          "    wire [FMT_MU_BITS-1:0] g_mu;")
         w(f"    gauss_mu #({_fp('X', 'x')}, .W_INT(FMT_INV_W_INT), .W_FRAC(FMT_INV_W_FRAC), {_fp('OUT', 'gauss_table')}, "
-          f".SHIFT({gl.shift}), .N_LOG2({n_log2}), .TABLE_FILE(GAUSS_TABLE_FILE)) u_gauss (.clk(clk), .rst(rst), "
+          f".SHIFT({gl.shift}), .N_LOG2({n_log2}), .PIPE({GAUSS_PIPE}), .TABLE_FILE(GAUSS_TABLE_FILE)) u_gauss (.clk(clk), .rst(rst), "
           ".in_valid(g_valid), .x(g_x), .c(g_c), .inv_w(m_inv_w[0]), .out_valid(g_ovalid), .mu(g_mu));")
         rl = ft.recip_lut
-        w("    reg rc_start;\n    reg [FMT_MU_SUM_BITS-1:0] rc_x;\n    wire rc_done, rc_busy, rc_ovf, rc_dz;\n    wire [FMT_RECIP_BITS-1:0] rc_y;")
+        w("    reg rc_start, rc_start_n;\n    reg [FMT_MU_SUM_BITS-1:0] rc_x, rc_x_n;\n    wire rc_done, rc_busy, rc_ovf, rc_dz;\n    wire [FMT_RECIP_BITS-1:0] rc_y;")
         w(f"    recip #({_fp('X', 'mu_sum')}, {_fp('OUT', 'recip')}, .SEED_BITS({rl.seed_bits}), .ITER({rl.iterations}), "
           f".RND(0), .OVF(1), .SEED_FILE(RECIP_SEED_FILE)) u_recip (.clk(clk), .rst(rst), .start(rc_start), .x(rc_x), "
           ".done(rc_done), .busy(rc_busy), .y(rc_y), .ovf(rc_ovf), .div_zero(rc_dz));")
@@ -436,13 +443,13 @@ class _Emitter:
                 self.sat_terms[o.extra["point"]].append((ph, o.t, f"({v}_hi | {v}_lo)"))
             elif o.kind == "gauss":
                 (ex, _), (ec, _) = srcs
-                comb.setdefault(o.t, []).append(f"g_valid = 1'b1; g_x = {ex}; g_c = {ec};")
-                writes.setdefault(o.t + 2, []).append((o.dst, "g_mu"))
+                comb.setdefault(o.t, []).append(f"g_valid_n = 1'b1; g_x_n = {ex}; g_c_n = {ec};")
+                writes.setdefault(o.t + UNIT_IN_REG + GAUSS_PIPE + 2, []).append((o.dst, "g_mu"))
             elif o.kind == "recip":
                 (ex, _), = srcs
-                comb.setdefault(o.t, []).append(f"rc_start = 1'b1; rc_x = {ex};")
-                writes.setdefault(o.t + RECIP_WB, []).append((o.dst, "rc_y"))
-                self.err_terms.append((ph, o.t + RECIP_WB, "(rc_ovf | rc_dz)"))
+                comb.setdefault(o.t, []).append(f"rc_start_n = 1'b1; rc_x_n = {ex};")
+                writes.setdefault(o.t + UNIT_IN_REG + RECIP_WB, []).append((o.dst, "rc_y"))
+                self.err_terms.append((ph, o.t + UNIT_IN_REG + RECIP_WB, "(rc_ovf | rc_dz)"))
             elif o.kind == "glstart":
                 comb.setdefault(o.t, []).append("gl_go[corner] = 1'b1;")
         setattr(self, f"{ph}_comb", comb)
@@ -474,10 +481,10 @@ class _Emitter:
 
     def control(self):
         w = self.w
-        w("    // ---- issue of the gauss / recip / GL units (combinational from the schedule)")
+        w("    // ---- issue of the gauss / recip / GL units (decoded from the schedule state)")
         w("    always @* begin")
-        w("        g_valid = 1'b0; g_x = {FMT_X_BITS{1'b0}}; g_c = {FMT_X_BITS{1'b0}};")
-        w("        rc_start = 1'b0; rc_x = {FMT_MU_SUM_BITS{1'b0}}; gl_go = 4'd0; gl_adv = phase == PH_ADV;")
+        w("        g_valid_n = 1'b0; g_x_n = {FMT_X_BITS{1'b0}}; g_c_n = {FMT_X_BITS{1'b0}};")
+        w("        rc_start_n = 1'b0; rc_x_n = {FMT_MU_SUM_BITS{1'b0}}; gl_go = 4'd0; gl_adv = phase == PH_ADV;")
         for ph in ("front", "back"):
             comb = getattr(self, f"{ph}_comb")
             if not comb:
@@ -486,6 +493,11 @@ class _Emitter:
             for s in sorted(comb):
                 w(f"            9'd{s}: begin {' '.join(comb[s])} end")
             w("            default: ;\n        endcase")
+        w("    end")
+        w("    // the gauss / recip operands enter their units one cycle later (UNIT_IN_REG), from registers")
+        w("    always @(posedge clk) begin")
+        w("        g_valid <= g_valid_n & ~rst; g_x <= g_x_n; g_c <= g_c_n;")
+        w("        rc_start <= rc_start_n & ~rst; rc_x <= rc_x_n;")
         w("    end")
         w("    // ---- sequencing, saturation counters (status[1..6]) and the checked-overflow flag")
         w("    always @(posedge clk) begin")

@@ -69,3 +69,19 @@ def test_blocks_synthesise_clean(tmp_path):
     assert by["gauss_mu"]["ecp5"].get("DP16KD", 0) >= 1
     assert by["fx_mul"]["ecp5"].get("MULT18X18D", 0) >= 2  # 24 x 16 bits: more than one 18 x 18
     assert (tmp_path / "hdl_report.md").read_text().count("|") > 20
+
+
+@pytest.mark.slow
+def test_top_meets_the_fpga_targets(tmp_path):
+    """afsmc_top on the LFE5U-25F after nextpnr (seed 1): under half the LUTs, >= 50 MHz, one
+    4-corner update in < 20 us at the achieved clock; clean synthesis on ECP5 and 7-series.
+    (~10 min: yosys twice, then place and route.)"""
+    r = synth.synth_top(tmp_path)
+    assert r["problems"] == [], r["problems"]
+    luts = r["pnr"]["utilization"]["TRELLIS_COMB"]
+    assert luts < synth.ECP5_25F["LUT4"] / 2, luts
+    assert r["pnr"]["utilization"]["MULT18X18D"] <= synth.ECP5_25F["MULT18X18D"]
+    fmax = r["pnr"]["fmax_mhz"]
+    assert fmax >= synth.TARGET_MHZ, (fmax, r["pnr"]["critical_path"])
+    assert r["cycles_n"] / fmax < 20.0, (r["cycles_n"], fmax)
+    assert r["xilinx"].get("DSP48E1", 0) > 0 and not any(k.startswith("LD") for k in r["xilinx"])

@@ -18,18 +18,19 @@ from hdl_ref.tb import top_vectors as tv
 pytestmark = pytest.mark.hdl
 
 SHORT_S, LONG_S, LOOP_S = 0.4, 3.0, 2.0  # the bump reaches the car at 0.25 s
-# Icarus runs afsmc_top at ~1.5k cycles/s (~2 samples/s, 718 cycles each): one short trace in the
-# default run, the rest under -m slow; Verilator runs everything by default.
+# Measured (2-core box, unloaded): the Verilator build of afsmc_top takes ~35 s, a 3 s replay
+# (3000 samples) ~45 s, the 2 s RTL-in-the-loop run ~40 s; Icarus runs the top at ~1.8k cycles/s
+# (~2.5 samples/s). So the default run has the three 3 s replays and the loop on Verilator and one
+# 60-sample replay on Icarus; the 0.4 s Verilator replays, the longer Icarus replays and the Icarus
+# loop (~13 min) are in the slow set.
 ICARUS_S = 0.06
 SLOW = pytest.mark.slow
-# Open: the Verilator build of afsmc_top (and so its replays and the RTL-in-the-loop run) has not
-# been seen to pass yet; its g++ build took over 20 min under load. Until it has, those cases are
-# in the slow set, so the default (CI) run is not held hostage by an unmeasured build.
 REPLAY = ([pytest.param("verilator", r, t, SHORT_S, id=f"verilator-{r}", marks=SLOW) for r, t in tv.ROADS]
           + [pytest.param("icarus", *tv.ROADS[0], ICARUS_S, id=f"icarus-{tv.ROADS[0][0]}-short")]
           + [pytest.param("icarus", r, t, SHORT_S, id=f"icarus-{r}", marks=SLOW) for r, t in tv.ROADS])
-LONG = [pytest.param(sim, r, t, LONG_S, id=f"{sim}-{r}", marks=SLOW) for sim in runner.SIMULATORS for r, t in tv.ROADS]
-LOOP = [pytest.param("verilator", marks=SLOW), pytest.param("icarus", marks=SLOW)]
+LONG = ([pytest.param("verilator", r, t, LONG_S, id=f"verilator-{r}") for r, t in tv.ROADS]
+        + [pytest.param("icarus", r, t, LONG_S, id=f"icarus-{r}", marks=SLOW) for r, t in tv.ROADS])
+LOOP = [pytest.param("verilator"), pytest.param("icarus", marks=SLOW)]
 
 
 def test_committed_rtl_is_current():

@@ -4,7 +4,9 @@
 //   mu = i >= N ? 0 : T[i] + floor(((T[i+1] - T[i]) t + 2^(SHIFT-1)) / 2^SHIFT)
 // The table is the one lut.build_gauss_lut builds, loaded with $readmemh from TABLE_FILE
 // (hdl_ref.gen writes it). Two read ports of one ROM (block RAM): T[i] and T[i+1] arrive
-// together. Pipelined: a new input every cycle, out_valid LATENCY = 2 cycles after in_valid.
+// together. Pipelined: a new input every cycle, out_valid 2 + PIPE cycles after in_valid (PIPE = 1
+// puts a register after the interpolation product: the block-RAM -> multiply -> add path was the
+// critical path of afsmc_top, 52 MHz).
 // Inputs outside their formats cannot occur (the port widths are the formats), so the model's
 // operand clamping has no hardware counterpart.
 `default_nettype none
@@ -19,6 +21,7 @@ module gauss_mu #(
     parameter integer OUT_FRAC = 16,
     parameter integer SHIFT = 6,       // GaussLut.shift = x.frac + w.frac + log2_step
     parameter integer N_LOG2 = 10,     // N = 2^N_LOG2 = d_max / h; the table has N + 1 entries
+    parameter integer PIPE = 0,        // 1: register the interpolation product (latency 3)
     parameter TABLE_FILE = "gauss.hex"
 ) (
     input  wire                                         clk,
@@ -77,14 +80,28 @@ module gauss_mu #(
 
     // stage 2: interpolation (T1 - T0 <= 0 for exp(-d^2), kept signed for any table)
     wire signed [OW:0] dt = $signed({1'b0, t1}) - $signed({1'b0, t0});
-    wire signed [OW+SW+1:0] prod = dt * $signed({1'b0, frac1});
+    wire signed [OW+SW+1:0] prod1 = dt * $signed({1'b0, frac1});
+    // optional stage 2b (PIPE = 1): the product, T0 and the flags one cycle later
+    reg signed [OW+SW+1:0] prod_p;
+    reg [OW-1:0] t0_p;
+    reg beyond_p, valid_p;
+    always @(posedge clk) begin
+        prod_p <= prod1;
+        t0_p <= t0;
+        beyond_p <= beyond1;
+        valid_p <= valid1 & ~rst;
+    end
+    wire signed [OW+SW+1:0] prod = (PIPE != 0) ? prod_p : prod1;
+    wire [OW-1:0] t0_s = (PIPE != 0) ? t0_p : t0;
+    wire beyond_s = (PIPE != 0) ? beyond_p : beyond1;
+    wire valid_s = (PIPE != 0) ? valid_p : valid1;
     wire signed [OW+SW+1:0] rnd = prod + ((SHIFT > 0) ? (1 << (SW - 1)) : 0);
     wire signed [OW+SW+1:0] step = rnd >>> SHIFT;
-    wire [OW-1:0] interp = t0 + step[OW-1:0];   // in [T1, T0]: the high bits are sign copies
+    wire [OW-1:0] interp = t0_s + step[OW-1:0];   // in [T1, T0]: the high bits are sign copies
     /* verilator lint_on UNUSEDSIGNAL */
     always @(posedge clk) begin
-        out_valid <= valid1 & ~rst;
-        mu <= beyond1 ? {OW{1'b0}} : ((SHIFT > 0) ? interp : t0);
+        out_valid <= valid_s & ~rst;
+        mu <= beyond_s ? {OW{1'b0}} : ((SHIFT > 0) ? interp : t0_s);
     end
 endmodule
 `default_nettype wire

@@ -229,18 +229,19 @@ def _ecp5_luts(c: dict) -> int:
 def to_markdown(rep: dict) -> str:
     lines = [f"Device {rep['device']}, P&R target {rep['target_mhz']:.0f} MHz ({rep['note']}).", "",
              "| block | ECP5 LUT4 (+2/CCU2C) | ECP5 FF | MULT18X18D | DP16KD | P&R TRELLIS_COMB | fmax MHz | "
-             "7-series LUT | FF | DSP48E1 | RAMB18/36 | cycles per op |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "7-series LUT | FF | DSP48E1 | RAMB18/36 | cycles per op | us per update at fmax |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rep["blocks"]:
-        e, x = r["ecp5"], r["xilinx"]
+        e, x = r["ecp5"], r.get("xilinx", {})
         p = r.get("pnr", {})
         u = p.get("utilization", {})
         xl = sum(v for k, v in x.items() if re.fullmatch(r"LUT\d", k))
         xf = sum(v for k, v in x.items() if re.fullmatch(r"FD[A-Z]+", k))
         fm = p.get("fmax_mhz")
+        us = f"{r['cycles_n'] / fm:.1f}" if fm and r.get("cycles_n") else "-"
         lines.append(f"| {r['block']} | {_ecp5_luts(e)} | {e.get('TRELLIS_FF', 0)} | {e.get('MULT18X18D', 0)} | "
                      f"{e.get('DP16KD', 0)} | {u.get('TRELLIS_COMB', '-')} | {'-' if fm is None else f'{fm:.1f}'} | "
-                     f"{xl} | {xf} | {x.get('DSP48E1', 0)} | {x.get('RAMB18E1', 0)}/{x.get('RAMB36E1', 0)} | {r['cycles']} |")
+                     f"{xl} | {xf} | {x.get('DSP48E1', 0)} | {x.get('RAMB18E1', 0)}/{x.get('RAMB36E1', 0)} | {r['cycles']} | {us} |")
     probs = [p for r in rep["blocks"] for p in r["problems"]]
     lines += ["", "Critical paths: " + "; ".join(f"{r['block']}: {r.get('pnr', {}).get('critical_path', '-')}"
                                                  for r in rep["blocks"]),
@@ -248,7 +249,7 @@ def to_markdown(rep: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def synth_top(work: Path, pnr: bool = True, seed: int = 1) -> dict:
+def synth_top(work: Path, pnr: bool = True, seed: int = 1, families=("ecp5", "xilinx")) -> dict:
     """afsmc_top for ECP5 and 7-series, P&R on the LFE5U-25F. The 432 sensor-input bits enter
     through a shift register (the package has 197 I/O) and the debug buses stay unconnected, so
     the figures are those of the controller with its command outputs."""
@@ -283,6 +284,8 @@ def synth_top(work: Path, pnr: bool = True, seed: int = 1) -> dict:
            "cycles": f"{d.cycles} per 4-corner update (start -> done)", "cycles_n": d.cycles}
     for fam, cmd in (("ecp5", f"synth_ecp5 -top {top_name} -json {top_name}_ecp5.json"),
                      ("xilinx", f"synth_xilinx -family xc7 -top {top_name}")):
+        if fam not in families:
+            continue
         script = (f"read_verilog -defer {read}; hierarchy -top {top_name}; proc; check; {cmd}; "
                   f"check; tee -q -o {top_name}_{fam}_stat.json stat -json")
         log = _run([YOSYS, "-q", "-l", f"{top_name}_{fam}.log", "-p", script], work, work / f"{top_name}_{fam}.run.log")

@@ -83,8 +83,8 @@ async def pipe(dut):
     latency is checked too."""
     vec = _load()
     await _clock(dut)
-    n, lat = vec["steps"], vec["latency"]
-    insts = vec["instances"]
+    n, insts = vec["steps"], vec["instances"]
+    lat = max(i["latency"] for i in insts)
     res = {i["name"]: {p: [] for p in i["outputs"]} for i in insts}
     lat_seen = {i["name"]: None for i in insts}
     for k in range(n + lat + 2):
@@ -103,7 +103,8 @@ async def pipe(dut):
         await Timer(1, unit="ns")  # leave the read-only phase before driving
     _save(res)
     bad = _compare(vec, res)
-    bad += [f"{nm}: latency {v}, expected {lat}" for nm, v in lat_seen.items() if v != lat]
+    want = {i["name"]: i["latency"] for i in insts}
+    bad += [f"{nm}: latency {v}, expected {want[nm]}" for nm, v in lat_seen.items() if v != want[nm]]
     assert not bad, "\n".join(bad[:20])
 
 

@@ -45,8 +45,11 @@ async def _reset(dut):
     await RisingEdge(dut.clk)
 
 
-async def _sample(dut, vec, sin):
-    """One controller sample: start -> done; returns (outputs, cycles)."""
+OUTPUTS = ("u", "phi", "pos", "sat_cnt", "err", "dbg")
+
+
+async def _sample(dut, vec, sin, keys=OUTPUTS):
+    """One controller sample: start -> done; returns (the outputs named in keys, cycles)."""
     dut.sin.value = _pack(vec, sin)
     dut.start.value = 1
     await RisingEdge(dut.clk)
@@ -54,7 +57,7 @@ async def _sample(dut, vec, sin):
     dut.start.value = 0
     await with_timeout(RisingEdge(dut.done), MAX_CYCLES * PERIOD_NS, timeout_unit="ns")
     await ReadOnly()
-    out = {k: int(getattr(dut, k).value) for k in ("u", "phi", "pos", "sat_cnt", "err", "dbg")}
+    out = {k: int(getattr(dut, k).value) for k in keys}
     cyc = round((get_sim_time(unit="ns") - t0) / PERIOD_NS) + 1
     await Timer(1, unit="ns")
     return out, cyc
@@ -64,7 +67,7 @@ async def _sample(dut, vec, sin):
 async def replay(dut):
     vec = _load()
     await _reset(dut)
-    res = {k: [] for k in ("u", "phi", "pos", "sat_cnt", "err", "dbg")}
+    res = {k: [] for k in OUTPUTS}
     cycles = set()
     for sin in vec["sin"]:
         out, cyc = await _sample(dut, vec, sin)
@@ -99,7 +102,7 @@ async def loop(dut):
     while not plant.done:
         s = quantize_sensors(plant.sensors())
         quantise_inputs(s, _IN_LSB, _IN_MAX, sin)
-        out, _ = await _sample(dut, vec, sin.tolist())
+        out, _ = await _sample(dut, vec, sin.tolist(), keys=("u", "err"))  # the 8k-bit dbg bus costs ms
         raw = [(out["u"] >> (c * ubits)) & ((1 << ubits) - 1) for c in range(4)]
         raw = [r - (1 << ubits) if r >> (ubits - 1) else r for r in raw]
         u_raws.append(raw)
