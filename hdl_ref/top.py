@@ -275,6 +275,8 @@ class _Emitter:
         w("// phi (phi_hat after the update, format phi), pos (ring position of the next sample), sat_cnt")
         w("// (the model's status[1..6], 32 bits each), err (a checked narrowing overflowed) and dbg")
         w("// (every internals column, layout in hdl_ref.top) are valid; they hold until the next done.")
+        w(f"// rst: sequencer, counters, err and phi_hat to zero, then busy stays high {self.ft.config.memory_len} cycles")
+        w("// while the GL history is zeroed: the model's reset() (power-on state).")
         w(f"// Cycles from start to done: 4 x {self.tf} (front) + wait for the GL MACs + 4 x {self.tb} (back) + 2.")
         w("`default_nettype none")
         files = self.files or {}
@@ -293,10 +295,12 @@ class _Emitter:
         w(f"    output wire [4*{self.dbg_w}-1:0] dbg;")
         w(f"    localparam integer DBG_W = {self.dbg_w};")
         w(f"    localparam [8:0] TF_LAST = 9'd{self.tf - 1}, TB_LAST = 9'd{self.tb - 1};")
-        w("    localparam [2:0] PH_IDLE = 3'd0, PH_FRONT = 3'd1, PH_WAIT = 3'd2, PH_BACK = 3'd3, PH_ADV = 3'd4;")
+        w("    localparam [2:0] PH_IDLE = 3'd0, PH_FRONT = 3'd1, PH_WAIT = 3'd2, PH_BACK = 3'd3, PH_ADV = 3'd4,"
+          " PH_CLEAR = 3'd5;")
         w("    reg [2:0] phase;\n    reg [1:0] corner;\n    reg [8:0] st;")
         w("    assign busy = phase != PH_IDLE;")
         w("    wire front = phase == PH_FRONT;\n    wire back = phase == PH_BACK;")
+        w("    wire clr = phase == PH_CLEAR;  // after rst: the GL history is zeroed, one entry per cycle")
         # constant tables
         w("    // ---- constants: the $readmemh files of `afsmc gains export`")
         for n, (fm, a) in items.items():
@@ -339,6 +343,10 @@ class _Emitter:
         w("    // ---- the schedule: multiplier operands and register writes per state")
         w("    always @(posedge clk) begin")
         self.L += self.seq
+        w("        if (rst | clr) begin  // phi_hat back to its power-on zero, as the model's reset()")
+        for c in range(4):
+            w(f"            phi_m[{c}] <= {{FMT_PHI_BITS{{1'b0}}}};")
+        w("        end")
         w("    end")
         self.control()
         w("endmodule\n`default_nettype wire")
@@ -376,8 +384,9 @@ class _Emitter:
                                        ("u_gld", "w_der", "d_der", "gld_y", "gld_busy", "W_DER_FILE")):
             w(f"        gl_mac #(.E_INT(FMT_E_INT), .E_FRAC(FMT_E_FRAC), .W_INT(FMT_{wf.upper()}_INT), "
               f".W_FRAC(FMT_{wf.upper()}_FRAC), {_fp('OUT', of)}, .ACC_BITS(48), .L({L}), .H({L}), .BANK_BITS(1), "
-              f".WSEL_BITS(2), .RND(0), .OVF(1), .W_FILE({fl})) {nm} (.clk(clk), .rst(rst), .push(gl_go[gc]), "
-              f".start(gl_go[gc]), .advance(gl_adv), .bank(1'b0), .wsel(WSEL), .e_in(r_e), "
+              f".WSEL_BITS(2), .RND(0), .OVF(1), .W_FILE({fl})) {nm} (.clk(clk), .rst(rst), .push(gl_go[gc] | clr), "
+              f".start(gl_go[gc]), .advance(gl_adv | clr), .bank(1'b0), .wsel(WSEL), "
+              f".e_in(clr ? {{FMT_E_BITS{{1'b0}}}} : r_e), "
               f".done({'di_done' if nm == 'u_gli' else 'dd_done'}), .busy({bz}[gc]), .y({yv}[gc]));")
         w("    end endgenerate")
 
@@ -503,7 +512,7 @@ class _Emitter:
         w("    always @(posedge clk) begin")
         w("        done <= 1'b0;")
         w("        if (rst) begin")
-        w("            phase <= PH_IDLE; st <= 9'd0; corner <= 2'd0; pos <= 0; sat_cnt <= 0; err <= 1'b0;")
+        w("            phase <= PH_CLEAR; st <= 9'd0; corner <= 2'd0; pos <= 0; sat_cnt <= 0; err <= 1'b0;")
         w("        end else begin")
         w("            case (phase)")
         w("            PH_IDLE: if (start) begin sin_r <= sin; phase <= PH_FRONT; st <= 9'd0; corner <= 2'd0; end")
@@ -513,6 +522,9 @@ class _Emitter:
         w("            PH_BACK: if (st == TB_LAST) begin st <= 9'd0; corner <= corner + 2'd1;"
           " if (corner == 2'd3) phase <= PH_ADV; end else st <= st + 9'd1;")
         w(f"            PH_ADV: begin phase <= PH_IDLE; done <= 1'b1; pos <= (pos == {self.ft.config.memory_len - 1}) ? 0 : pos + 1'b1; end")
+        hl = self.ft.config.memory_len - 1
+        assert hl < 512, "the clear phase counts in the 9-bit state counter"
+        w(f"            PH_CLEAR: if (st == 9'd{hl}) begin phase <= PH_IDLE; st <= 9'd0; end else st <= st + 9'd1;")
         w("            default: phase <= PH_IDLE;\n            endcase")
         for k, pt in enumerate(SAT_POINTS):
             terms = self.sat_terms[pt]

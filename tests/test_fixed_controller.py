@@ -9,7 +9,7 @@ from numba import njit
 
 from firmware_model.errors import ConfigError
 from firmware_model.fixed import ops
-from firmware_model.fixed.controller import FixedController, _fixed_step
+from firmware_model.fixed.controller import FixedController
 from firmware_model.fixed.formats import Fmt, Product, check_float64_exact, check_table, load_table
 from firmware_model.fixed.tables import FMT_NAMES, build_tables
 from firmware_model.gains import GainSet, default_gains
@@ -80,11 +80,34 @@ def _ir_has_float(fn) -> list[str]:
     return hits
 
 
-def test_compiled_step_has_no_floating_point():
-    ctrl = FixedController(MODERATE)
-    ctrl.step(np.full((4, 5), 0.01))
-    assert _fixed_step.signatures, "the step was not compiled"
-    assert _ir_has_float(_fixed_step) == []
+_IR_SCRIPT = """
+import json, warnings
+warnings.filterwarnings("error", message="Inspection disabled")  # cached code has no valid IR
+import numpy as np
+from firmware_model.fixed.controller import FixedController, _fixed_step
+from firmware_model.gains import default_gains
+FixedController(default_gains("afsmc")).step_raw(np.full((4, 5), 100, dtype=np.int64))
+print(json.dumps({str(n): ir for n, ir in _fixed_step.inspect_llvm().items()}))
+"""
+
+
+def test_compiled_step_has_no_floating_point(tmp_path):
+    """The integer step's LLVM IR holds no floating-point type or instruction. numba returns no
+    valid IR for code loaded from its cache, so the step is compiled in a fresh process with an
+    empty cache (NUMBA_CACHE_DIR, which _afsmc_cache respects)."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    p = subprocess.run([sys.executable, "-c", _IR_SCRIPT], env=env, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    irs = json.loads(p.stdout.strip().splitlines()[-1])
+    assert len(irs) == 1, "the step was not compiled (or compiled twice)"
+    ir = next(iter(irs.values()))
+    assert "define" in ir and len(ir) > 20000  # the whole step, not a placeholder
+    assert _FP.findall(ir) == []
 
     @njit
     def tiny(a):

@@ -50,11 +50,11 @@ def _built(sim):
     return (sim, *_build(sim))
 
 
-def _replay(sim, road, torque, duration):
+def _replay(sim, road, torque, duration, reset_at=()):
     sim, bdir, d = _built(sim)
-    tr = tv.trace(road, torque, duration)
+    tr = tv.trace(road, torque, duration, reset_at=reset_at)
     res = runner.run(sim, bdir, "afsmc_top", "hdl_ref.tb.tb_top", tv.vectors(d, tr), testcase="replay",
-                     tag=f"replay_{road.replace(':', '_')}")
+                     tag=f"replay_{road.replace(':', '_')}{'_reset' if reset_at else ''}")
     got = tv.decode(d, res)
     n = tr["sin"].shape[0]
     assert got["u"].shape == (n, 4)
@@ -90,6 +90,28 @@ def test_top_replays_long_trace(sim, road, torque, duration):
     got, tr = _replay(sim, road, torque, duration)
     assert tr["sin"].shape[0] > tr["hist"].shape[1]  # beyond one ring length: the buffer wraps
     assert tr["status"][-1, 1:7].sum() > 0  # a saturating point fired and was counted identically
+
+
+# phi_hat first moves at sample 38 on the ISO C road and 61 on the random road (measured)
+@pytest.mark.parametrize("sim,road,duration,k", [pytest.param("verilator", 2, 0.6, 300, id="verilator"),
+                                                  pytest.param("icarus", 0, ICARUS_S, 45, id="icarus")])
+def test_rst_restores_the_power_on_state(sim, road, duration, k):
+    """rst between samples k-1 and k is the model's reset(): phi_hat, the GL history (cleared by
+    the RTL in H cycles), the ring position and the counters back to zero, so from sample k on the
+    RTL equals a freshly configured controller fed the same samples."""
+    from firmware_model.fixed.controller import FixedController
+
+    road, torque = tv.ROADS[road]
+    got, tr = _replay(sim, road, torque, duration, reset_at=(k,))
+    plain = tv.trace(road, torque, duration)
+    # the reset matters: the state at k-1 is not the power-on state, and continuing would differ
+    assert (plain["phi"][k - 1] != 0).any() and (plain["internals"][k - 1] != 0).any()
+    assert not np.array_equal(plain["internals"][k:], tr["internals"][k:])
+    fresh = FixedController(tv.gains())
+    for j in range(k, tr["sin"].shape[0]):
+        fresh.step_raw(tr["sin"][j])
+        assert np.array_equal(fresh.internals, tr["internals"][j]), j
+    assert got["pos"][k] == 1 and got["pos"][k - 1] == k % 256  # the ring restarted at 0
 
 
 @pytest.mark.parametrize("sim", LOOP)

@@ -6,6 +6,8 @@
 // phi (phi_hat after the update, format phi), pos (ring position of the next sample), sat_cnt
 // (the model's status[1..6], 32 bits each), err (a checked narrowing overflowed) and dbg
 // (every internals column, layout in hdl_ref.top) are valid; they hold until the next done.
+// rst: sequencer, counters, err and phi_hat to zero, then busy stays high 256 cycles
+// while the GL history is zeroed: the model's reset() (power-on state).
 // Cycles from start to done: 4 x 107 (front) + wait for the GL MACs + 4 x 10 (back) + 2.
 `default_nettype none
 module afsmc_top #(
@@ -50,13 +52,14 @@ module afsmc_top #(
     output wire [4*1750-1:0] dbg;
     localparam integer DBG_W = 1750;
     localparam [8:0] TF_LAST = 9'd106, TB_LAST = 9'd9;
-    localparam [2:0] PH_IDLE = 3'd0, PH_FRONT = 3'd1, PH_WAIT = 3'd2, PH_BACK = 3'd3, PH_ADV = 3'd4;
+    localparam [2:0] PH_IDLE = 3'd0, PH_FRONT = 3'd1, PH_WAIT = 3'd2, PH_BACK = 3'd3, PH_ADV = 3'd4, PH_CLEAR = 3'd5;
     reg [2:0] phase;
     reg [1:0] corner;
     reg [8:0] st;
     assign busy = phase != PH_IDLE;
     wire front = phase == PH_FRONT;
     wire back = phase == PH_BACK;
+    wire clr = phase == PH_CLEAR;  // after rst: the GL history is zeroed, one entry per cycle
     // ---- constants: the $readmemh files of `afsmc gains export`
     reg [FMT_KX_BITS-1:0] m_kx [0:3];
     initial $readmemh(KX_FILE, m_kx);
@@ -575,8 +578,8 @@ module afsmc_top #(
         /* verilator lint_off UNUSEDSIGNAL */
         wire di_done, dd_done;
         /* verilator lint_on UNUSEDSIGNAL */
-        gl_mac #(.E_INT(FMT_E_INT), .E_FRAC(FMT_E_FRAC), .W_INT(FMT_W_INT_INT), .W_FRAC(FMT_W_INT_FRAC), .OUT_SIGNED(FMT_D_INT_SIGNED), .OUT_INT(FMT_D_INT_INT), .OUT_FRAC(FMT_D_INT_FRAC), .ACC_BITS(48), .L(256), .H(256), .BANK_BITS(1), .WSEL_BITS(2), .RND(0), .OVF(1), .W_FILE(W_INT_FILE)) u_gli (.clk(clk), .rst(rst), .push(gl_go[gc]), .start(gl_go[gc]), .advance(gl_adv), .bank(1'b0), .wsel(WSEL), .e_in(r_e), .done(di_done), .busy(gli_busy[gc]), .y(gli_y[gc]));
-        gl_mac #(.E_INT(FMT_E_INT), .E_FRAC(FMT_E_FRAC), .W_INT(FMT_W_DER_INT), .W_FRAC(FMT_W_DER_FRAC), .OUT_SIGNED(FMT_D_DER_SIGNED), .OUT_INT(FMT_D_DER_INT), .OUT_FRAC(FMT_D_DER_FRAC), .ACC_BITS(48), .L(256), .H(256), .BANK_BITS(1), .WSEL_BITS(2), .RND(0), .OVF(1), .W_FILE(W_DER_FILE)) u_gld (.clk(clk), .rst(rst), .push(gl_go[gc]), .start(gl_go[gc]), .advance(gl_adv), .bank(1'b0), .wsel(WSEL), .e_in(r_e), .done(dd_done), .busy(gld_busy[gc]), .y(gld_y[gc]));
+        gl_mac #(.E_INT(FMT_E_INT), .E_FRAC(FMT_E_FRAC), .W_INT(FMT_W_INT_INT), .W_FRAC(FMT_W_INT_FRAC), .OUT_SIGNED(FMT_D_INT_SIGNED), .OUT_INT(FMT_D_INT_INT), .OUT_FRAC(FMT_D_INT_FRAC), .ACC_BITS(48), .L(256), .H(256), .BANK_BITS(1), .WSEL_BITS(2), .RND(0), .OVF(1), .W_FILE(W_INT_FILE)) u_gli (.clk(clk), .rst(rst), .push(gl_go[gc] | clr), .start(gl_go[gc]), .advance(gl_adv | clr), .bank(1'b0), .wsel(WSEL), .e_in(clr ? {FMT_E_BITS{1'b0}} : r_e), .done(di_done), .busy(gli_busy[gc]), .y(gli_y[gc]));
+        gl_mac #(.E_INT(FMT_E_INT), .E_FRAC(FMT_E_FRAC), .W_INT(FMT_W_DER_INT), .W_FRAC(FMT_W_DER_FRAC), .OUT_SIGNED(FMT_D_DER_SIGNED), .OUT_INT(FMT_D_DER_INT), .OUT_FRAC(FMT_D_DER_FRAC), .ACC_BITS(48), .L(256), .H(256), .BANK_BITS(1), .WSEL_BITS(2), .RND(0), .OVF(1), .W_FILE(W_DER_FILE)) u_gld (.clk(clk), .rst(rst), .push(gl_go[gc] | clr), .start(gl_go[gc]), .advance(gl_adv | clr), .bank(1'b0), .wsel(WSEL), .e_in(clr ? {FMT_E_BITS{1'b0}} : r_e), .done(dd_done), .busy(gld_busy[gc]), .y(gld_y[gc]));
     end endgenerate
     // ---- front program: registers and their operators
     reg [FMT_X_WIDE_BITS-1:0] r_xw0;
@@ -1661,6 +1664,12 @@ module afsmc_top #(
         default: ;
         endcase
         end
+        if (rst | clr) begin  // phi_hat back to its power-on zero, as the model's reset()
+            phi_m[0] <= {FMT_PHI_BITS{1'b0}};
+            phi_m[1] <= {FMT_PHI_BITS{1'b0}};
+            phi_m[2] <= {FMT_PHI_BITS{1'b0}};
+            phi_m[3] <= {FMT_PHI_BITS{1'b0}};
+        end
     end
     // ---- issue of the gauss / recip / GL units (decoded from the schedule state)
     always @* begin
@@ -1703,7 +1712,7 @@ module afsmc_top #(
     always @(posedge clk) begin
         done <= 1'b0;
         if (rst) begin
-            phase <= PH_IDLE; st <= 9'd0; corner <= 2'd0; pos <= 0; sat_cnt <= 0; err <= 1'b0;
+            phase <= PH_CLEAR; st <= 9'd0; corner <= 2'd0; pos <= 0; sat_cnt <= 0; err <= 1'b0;
         end else begin
             case (phase)
             PH_IDLE: if (start) begin sin_r <= sin; phase <= PH_FRONT; st <= 9'd0; corner <= 2'd0; end
@@ -1711,6 +1720,7 @@ module afsmc_top #(
             PH_WAIT: if (gli_busy == 4'd0 && gld_busy == 4'd0) begin phase <= PH_BACK; st <= 9'd0; corner <= 2'd0; end
             PH_BACK: if (st == TB_LAST) begin st <= 9'd0; corner <= corner + 2'd1; if (corner == 2'd3) phase <= PH_ADV; end else st <= st + 9'd1;
             PH_ADV: begin phase <= PH_IDLE; done <= 1'b1; pos <= (pos == 255) ? 0 : pos + 1'b1; end
+            PH_CLEAR: if (st == 9'd255) begin phase <= PH_IDLE; st <= 9'd0; end else st <= st + 9'd1;
             default: phase <= PH_IDLE;
             endcase
             sat_cnt[0 +: 32] <= sat_cnt[0 +: 32] + {31'd0, (front && st == 9'd3 && (v_xs0_hi | v_xs0_lo))} + {31'd0, (front && st == 9'd4 && (v_xs1_hi | v_xs1_lo))} + {31'd0, (front && st == 9'd5 && (v_xs2_hi | v_xs2_lo))} + {31'd0, (front && st == 9'd6 && (v_xs3_hi | v_xs3_lo))};

@@ -8,7 +8,7 @@ import os
 
 import cocotb
 from cocotb.clock import Clock
-from cocotb.triggers import ReadOnly, RisingEdge, Timer, with_timeout
+from cocotb.triggers import FallingEdge, ReadOnly, RisingEdge, Timer, with_timeout
 from cocotb.utils import get_sim_time
 
 PERIOD_NS = 10
@@ -34,14 +34,20 @@ def _pack(vec, sin):
     return v
 
 
-async def _reset(dut):
-    cocotb.start_soon(Clock(dut.clk, PERIOD_NS, unit="ns").start())
+async def _reset(dut, clock=True):
+    """rst for 3 cycles, then wait while afsmc_top clears its GL history (busy high)."""
+    if clock:
+        cocotb.start_soon(Clock(dut.clk, PERIOD_NS, unit="ns").start())
     dut.start.value = 0
     dut.sin.value = 0
     dut.rst.value = 1
     for _ in range(3):
         await RisingEdge(dut.clk)
     dut.rst.value = 0
+    await RisingEdge(dut.clk)
+    await ReadOnly()
+    if int(dut.busy.value):
+        await with_timeout(FallingEdge(dut.busy), MAX_CYCLES * PERIOD_NS, timeout_unit="ns")
     await RisingEdge(dut.clk)
 
 
@@ -69,7 +75,10 @@ async def replay(dut):
     await _reset(dut)
     res = {k: [] for k in OUTPUTS}
     cycles = set()
-    for sin in vec["sin"]:
+    resets = set(vec.get("reset_at", ()))
+    for k, sin in enumerate(vec["sin"]):
+        if k in resets:  # rst between samples: the model's reset() before sample k
+            await _reset(dut, clock=False)
         out, cyc = await _sample(dut, vec, sin)
         for k, v in out.items():
             res[k].append(str(v) if k == "dbg" else v)

@@ -28,7 +28,9 @@ def gains():
     return default_gains("afsmc")
 
 
-def trace(road: str, torque: str, duration_s: float, seed: int = 2) -> dict:
+def trace(road: str, torque: str, duration_s: float, seed: int = 2, reset_at: tuple = ()) -> dict:
+    """``reset_at``: samples before which the controller is reset (``FixedController.reset()``;
+    the RTL gets ``rst``); the replayed commands equal the loop's only up to the first reset."""
     from hil.loop import run_closed_loop
     from plant.params import VehicleParams
     from plant.sim import make_excitation
@@ -45,17 +47,20 @@ def trace(road: str, torque: str, duration_s: float, seed: int = 2) -> dict:
     status = np.zeros((n, 8), dtype=np.int64)
     from hil.frames.codec import quantize_command
 
+    first_reset = min(reset_at, default=n)
     for k in range(n):
+        if k in reset_at:
+            fx.reset()
         u = fx.step(run.sensors[k])
         # the replay is the loop's controller: the same command frames
-        assert np.array_equal(quantize_command(u), run.u[k]), k
+        assert k >= first_reset or np.array_equal(quantize_command(u), run.u[k]), k
         internals[k] = fx.internals
         sin[k] = internals[k][:, I_IN:I_IN + 5]
         phi[k] = fx._state[:, ST_PHI]
         pos[k] = fx._pos[0]
         status[k] = fx.status
     return {"road": road, "torque": torque, "sin": sin, "internals": internals, "phi": phi, "pos": pos,
-            "status": status, "hist": fx._hist.copy(), "run": run}
+            "status": status, "hist": fx._hist.copy(), "run": run, "reset_at": tuple(reset_at)}
 
 
 def build_top(sim: str):
@@ -82,6 +87,7 @@ def vectors(d: top.TopDesign, tr: dict | None = None, loop: dict | None = None) 
          "u_bits": t["u"].total_bits, "u_frac": t["u"].frac_bits}
     if tr is not None:
         v["sin"] = tr["sin"].tolist()
+        v["reset_at"] = list(tr.get("reset_at", ()))
     if loop is not None:
         v["loop"] = loop
     return v
