@@ -19,10 +19,10 @@ pytestmark = pytest.mark.hdl
 
 SHORT_S, LONG_S, LOOP_S = 0.4, 3.0, 2.0  # the bump reaches the car at 0.25 s
 # Measured (2-core box, unloaded): the Verilator build of afsmc_top takes ~35 s, a 3 s replay
-# (3000 samples) ~45 s, the 2 s RTL-in-the-loop run ~40 s; Icarus runs the top at ~1.8k cycles/s
-# (~2.5 samples/s). So the default run has the three 3 s replays and the loop on Verilator and one
+# (3000 samples) ~45 s, the 2 s RTL-in-the-loop run ~40 s; Icarus runs the top at ~4.5k cycles/s
+# (~6 samples/s). So the default run has the three 3 s replays and the loop on Verilator and one
 # 60-sample replay on Icarus; the 0.4 s Verilator replays, the longer Icarus replays and the Icarus
-# loop (~13 min) are in the slow set.
+# loop are in the slow set.
 ICARUS_S = 0.06
 SLOW = pytest.mark.slow
 REPLAY = ([pytest.param("verilator", r, t, SHORT_S, id=f"verilator-{r}", marks=SLOW) for r, t in tv.ROADS]
