@@ -85,3 +85,28 @@ def test_top_meets_the_fpga_targets(tmp_path):
     assert fmax >= synth.TARGET_MHZ, (fmax, r["pnr"]["critical_path"])
     assert r["cycles_n"] / fmax < 20.0, (r["cycles_n"], fmax)
     assert r["xilinx"].get("DSP48E1", 0) > 0 and not any(k.startswith("LD") for k in r["xilinx"])
+
+
+def test_report_cli_rejects_an_unknown_block(capsys):
+    from hil.cli import main
+
+    assert main(["hdl", "report", "--block", "gauss", "--out", "unused"]) == 2
+    out = capsys.readouterr().out
+    assert "'gauss' is not a block" in out and "gauss_mu" in out and "afsmc_top" in out
+
+
+def test_report_cli_one_block(tmp_path):
+    """`afsmc hdl report --block fx_resize`: synthesis for both families and P&R, written as
+    markdown and JSON (the other blocks are not touched)."""
+    import json
+
+    from hil.cli import main
+
+    assert main(["hdl", "report", "--block", "fx_resize", "--out", str(tmp_path)]) == 0
+    rep = json.loads((tmp_path / "hdl_report.json").read_text())
+    assert [r["block"] for r in rep["blocks"]] == ["fx_resize"]
+    r = rep["blocks"][0]
+    assert r["problems"] == [] and r["pnr"]["fmax_mhz"] > synth.TARGET_MHZ
+    assert r["ecp5"].get("LUT4", 0) > 0 and any(k.startswith("LUT") for k in r["xilinx"])
+    md = (tmp_path / "hdl_report.md").read_text()
+    assert "| fx_resize |" in md and "afsmc_top" not in md.split("Critical paths")[0]

@@ -151,7 +151,7 @@ def _cells(stat_path: Path, top: str) -> dict:
     return {k.lstrip("\\"): v for k, v in d.get("num_cells_by_type", {}).items()}
 
 
-def synth_block(blk: Block, work: Path, pnr: bool = True, seed: int = 1) -> dict:
+def synth_block(blk: Block, work: Path, pnr: bool = True, seed: int = 1, progress=None) -> dict:
     work = Path(work)
     work.mkdir(parents=True, exist_ok=True)
     # yowasp tools run sandboxed with the working directory mounted: every file they read is
@@ -178,6 +178,7 @@ def synth_block(blk: Block, work: Path, pnr: bool = True, seed: int = 1) -> dict
         log += (work / f"{top}_{fam}.log").read_text()
         res["problems"] += [f"{fam}: {p}" for p in _problems(log)]
         res[fam] = _cells(work / f"{top}_{fam}_stat.json", top)
+        _tick(progress, f"{blk.name}: yosys {fam}")
     if pnr:
         _run([NEXTPNR, *DEVICE, "--json", f"{top}_ecp5.json", "--freq", str(TARGET_MHZ), "--seed", str(seed),
               "--report", f"{top}_pnr.json", "--timing-allow-fail", "-q", "-l", f"{top}_pnr.log"],
@@ -187,7 +188,22 @@ def synth_block(blk: Block, work: Path, pnr: bool = True, seed: int = 1) -> dict
         fmax = rep.get("fmax", {})
         res["pnr"] = {"utilization": util, "fmax_mhz": min((v["achieved"] for v in fmax.values()), default=None),
                       "critical_path": _critical(rep)}
+        _tick(progress, f"{blk.name}: nextpnr")
     return res
+
+
+def _tick(progress, desc: str) -> None:
+    if progress is not None:
+        progress(desc)
+
+
+BLOCK_NAMES = ("fx_mul", "fx_resize", "gauss_mu", "recip", "gl_mac", "afsmc_top")
+FAMILIES = ("ecp5", "xilinx")
+
+
+def count_steps(names=None, pnr: bool = True) -> int:
+    """Progress steps of report(): one per yosys run and per nextpnr run."""
+    return len(names or BLOCK_NAMES) * (len(FAMILIES) + int(pnr))
 
 
 def _critical(rep: dict) -> str:
@@ -203,7 +219,7 @@ def _critical(rep: dict) -> str:
     return f"{first.get('cell', '?')} -> {last.get('cell', '?')} ({delay:.2f} ns, {len(path)} segments)"
 
 
-def report(out_dir: Path, pnr: bool = True, names=None) -> dict:
+def report(out_dir: Path, pnr: bool = True, names=None, progress=None) -> dict:
     out_dir = Path(out_dir)
     gen_dir = out_dir / "gen"
     gen_dir.mkdir(parents=True, exist_ok=True)
@@ -211,9 +227,9 @@ def report(out_dir: Path, pnr: bool = True, names=None) -> dict:
     for blk in blocks(gen_dir):
         if names and blk.name not in names:
             continue
-        rows.append(synth_block(blk, out_dir / blk.name, pnr=pnr))
+        rows.append(synth_block(blk, out_dir / blk.name, pnr=pnr, progress=progress))
     if not names or "afsmc_top" in names:
-        rows.append(synth_top(out_dir / "afsmc_top", pnr=pnr))
+        rows.append(synth_top(out_dir / "afsmc_top", pnr=pnr, progress=progress))
     rep = {"device": "LFE5U-25F-CABGA381", "target_mhz": TARGET_MHZ, "blocks": rows,
            "note": "registered-I/O wrappers; the wrapper adds its I/O flip-flops to the FF counts"}
     (out_dir / "hdl_report.json").write_text(json.dumps(rep, indent=1))
@@ -249,7 +265,7 @@ def to_markdown(rep: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def synth_top(work: Path, pnr: bool = True, seed: int = 1, families=("ecp5", "xilinx")) -> dict:
+def synth_top(work: Path, pnr: bool = True, seed: int = 1, families=FAMILIES, progress=None) -> dict:
     """afsmc_top for ECP5 and 7-series, P&R on the LFE5U-25F. The 432 sensor-input bits enter
     through a shift register (the package has 197 I/O) and the debug buses stay unconnected, so
     the figures are those of the controller with its command outputs."""
@@ -292,6 +308,7 @@ def synth_top(work: Path, pnr: bool = True, seed: int = 1, families=("ecp5", "xi
         log += (work / f"{top_name}_{fam}.log").read_text()
         res["problems"] += [f"{fam}: {p}" for p in _problems(log)]
         res[fam] = _cells(work / f"{top_name}_{fam}_stat.json", top_name)
+        _tick(progress, f"afsmc_top: yosys {fam}")
     if pnr:
         _run([NEXTPNR, *DEVICE, "--json", f"{top_name}_ecp5.json", "--freq", str(TARGET_MHZ), "--seed", str(seed),
               "--report", f"{top_name}_pnr.json", "--timing-allow-fail", "-q", "-l", f"{top_name}_pnr.log"],
@@ -300,4 +317,5 @@ def synth_top(work: Path, pnr: bool = True, seed: int = 1, families=("ecp5", "xi
         res["pnr"] = {"utilization": {k: v["used"] for k, v in rep.get("utilization", {}).items()},
                       "fmax_mhz": min((v["achieved"] for v in rep.get("fmax", {}).values()), default=None),
                       "critical_path": _critical(rep)}
+        _tick(progress, "afsmc_top: nextpnr")
     return res
