@@ -56,6 +56,7 @@ class Op:
     extra: dict = field(default_factory=dict)
     t: int = -1            # scheduled issue cycle
     id: int = 0
+    stage: str | None = None  # the firmware stage function (controller.xi_sq, ...) it belongs to
 
 
 class Program:
@@ -67,13 +68,14 @@ class Program:
         self.ops: list[Op] = []
         self.consts = consts
         self.dbg = {}      # internals column -> register name
+        self.stage = None  # ops added now belong to this stage (hdl_ref.stages makes its module)
 
     def reg(self, name, fmt_name):
         self.src[name] = (f"r_{name}", self.t[fmt_name])
         return name
 
     def op(self, kind, dst, srcs, out, **extra):
-        o = Op(kind, dst, tuple(srcs), out, extra, id=len(self.ops))
+        o = Op(kind, dst, tuple(srcs), out, extra, id=len(self.ops), stage=self.stage)
         self.ops.append(o)
         if dst is not None:
             self.reg(dst, out)
@@ -129,16 +131,19 @@ def _program(table: FormatTable, consts: dict) -> tuple[Program, Program]:
             sq = f.mul(f"sq{i}{k}", nu, nu, "nu_sq")
             qa = f.resize(f"qa{i}{k}", sq, "q_acc") if qa is None else f.add(f"qa{i}{k}", qa, sq, "q_acc")
         f.dbg[f"q{i}"] = f.resize(f"q{i}", qa, "q")
+    f.stage = "xi_sq"
     p1 = f.mul("p1", "q0", "q1", "xi2p")
     p2 = f.mul("p2", p1, "q2", "xi2p")
     xi2 = f.mul("xi2", p2, "q3", "xi2")
     f.dbg.update(xi2p0=p1, xi2p1=p2, xi2=xi2)
+    f.stage = "sliding_surface"
     a1 = f.mul("a1", "in1", "kv", "s_acc")
     a2 = f.mul("a2", "in0", "cz", "s_acc")
     sa = f.add("sa", a1, a2, "s_acc")
     sw = f.sat("sws", f.resize("sw", sa, "s_wide"), "s_limit", "s")
     s = f.resize("s", sw, "s")
     sb = f.resize("sb", s, "s_b")
+    f.stage = "desired_force"
     phi0 = f.resize("phi0", "phi", "phi")       # the phi_hat of this sample, for the record
     phib = f.resize("phib", "phi", "phi_b")
     t1 = f.mul("t1", sb, phib, "t1")
@@ -151,6 +156,7 @@ def _program(table: FormatTable, consts: dict) -> tuple[Program, Program]:
     acc = f.sub("acc3", acc, fm, "fd_acc")
     fdw = f.sat("fdws", f.resize("fdw", acc, "fd_wide"), "fd_limit", "fd")
     fd = f.resize("fd", fdw, "fd")
+    f.stage = "phi_update"
     s2 = f.mul("s2", s, sb, "s2")
     sx = f.mul("sx", s2, xi2, "sx")
     inc = f.mul("inc", "g2h", sx, "phi_inc")
@@ -159,11 +165,13 @@ def _program(table: FormatTable, consts: dict) -> tuple[Program, Program]:
     phn = f.sub("phn", phn, leak, "phi")
     f.dbg.update(s=s, s_b=sb, phi=phi0, phi_b=phib, s2=s2, sx=sx, phi_inc=inc, phi_leak=leak, phi_next=phn,
                  t1=t1, t2=t2, fd=fd)
+    f.stage = "force_error"
     e1 = f.mul("e1", "kinvf", fd, "e_acc")
     e2 = f.mul("e2", "kf", "in4", "e_acc")
     ew = f.sat("ews", f.resize("ew", f.sub("ea", e1, e2, "e_acc"), "e_wide"), "e_limit", "e")
     e = f.resize("e", ew, "e")
     f.dbg["e"] = e
+    f.stage = None
     f.op("glstart", None, (e,), None)
 
     b = Program(table, consts)
@@ -174,6 +182,7 @@ def _program(table: FormatTable, consts: dict) -> tuple[Program, Program]:
     b.src["gld"] = ("gld_cur", table["d_der"])
     di = b.resize("di", "gli", "d_int")
     dd = b.resize("dd", "gld", "d_der")
+    b.stage = "fopid"
     up = b.mul("up", "kp", "e_saved", "u_p")
     uiw = b.mul("uiw", "ki", di, "u_i_wide")
     ui = b.resize("ui", b.sat("uis", uiw, "integral_clamp", "u_i"), "u_i")
@@ -235,6 +244,41 @@ def _ext(expr, fmt: Fmt, width: int, shift: int = 0) -> str:
 def _fp(prefix, fmt_name):
     n = "FMT_" + fmt_name.upper()
     return f".{prefix}_SIGNED({n}_SIGNED), .{prefix}_INT({n}_INT), .{prefix}_FRAC({n}_FRAC)"
+
+
+ALU_KINDS = ("add", "sub", "neg", "resize", "sat")
+
+
+def _bits(fmt_name):
+    return f"FMT_{fmt_name.upper()}_BITS"
+
+
+def alu_op(o: Op, srcs, v: str) -> tuple[list[str], str | None, str | None]:
+    """Verilog of one add / sub / neg / resize / sat op (combinational): its lines (the result is
+    the wire v), its checked-overflow wire and its saturation-event expression (or None).
+    srcs: (verilog expr, Fmt) per source. Shared by afsmc_top and the stage modules."""
+    if o.kind == "resize":
+        (ea, fa), = srcs
+        return ([f"    wire [{_bits(o.out)}-1:0] {v};\n    wire {v}_ovf;",
+                 f"    fx_resize #({_fp('IN', fa.name)}, {_fp('OUT', o.out)}, .RND(0), .OVF(1)) "
+                 f"u_{o.dst} (.x({ea}), .y({v}), .ovf({v}_ovf));"], f"{v}_ovf", None)
+    if o.kind == "sat":
+        (ea, fa), (el, fl) = srcs
+        width = max(fa.total_bits, fl.total_bits) + 2
+        xa, xl = _ext(ea, fa, width), _ext(el, fl, width)
+        return ([f"    wire signed [{width - 1}:0] {v}_a = {xa};\n    wire signed [{width - 1}:0] {v}_l = {xl};",
+                 f"    wire signed [{width - 1}:0] {v}_nl = -{v}_l;",
+                 f"    wire {v}_hi = {v}_a > {v}_l;\n    wire {v}_lo = {v}_a < {v}_nl;",
+                 f"    wire [{_bits(o.out)}-1:0] {v} = {v}_hi ? {v}_l[{fa.total_bits - 1}:0] : "
+                 f"({v}_lo ? {v}_nl[{fa.total_bits - 1}:0] : {ea});"], None, f"({v}_hi | {v}_lo)")
+    fm = max(s[1].frac_bits for s in srcs)
+    width = max(s[1].total_bits + (0 if s[1].signed else 1) + fm - s[1].frac_bits for s in srcs) + 1
+    terms = [_ext(e, fx, width, fm - fx.frac_bits) for e, fx in srcs]
+    expr = {"add": f"{terms[0]} + {terms[-1]}", "sub": f"{terms[0]} - {terms[-1]}", "neg": f"-{terms[0]}"}[o.kind]
+    return ([f"    wire signed [{width - 1}:0] {v}_x = {expr};",
+             f"    wire [{_bits(o.out)}-1:0] {v};\n    wire {v}_ovf;",
+             f"    fx_resize #(.IN_SIGNED(1), .IN_INT({width - 1 - fm}), .IN_FRAC({fm}), {_fp('OUT', o.out)}, "
+             f".RND(0), .OVF(1)) u_{o.dst} (.x({v}_x), .y({v}), .ovf({v}_ovf));"], f"{v}_ovf", None)
 
 
 class _Emitter:
@@ -421,35 +465,15 @@ class _Emitter:
                 issue.setdefault(o.t, []).append(f"ma <= {_ext(ea, fa, MUL_A)}; mb <= {_ext(eb, fb, MUL_B)};")
                 writes.setdefault(o.t + 2, []).append((o.dst, f"{k}_y"))
                 self.err_terms.append((ph, o.t + 2, f"{k}_ovf"))
-            elif o.kind in ("add", "sub", "neg", "resize"):
-                if o.kind == "resize":
-                    (ea, fa), = srcs
-                    w(f"    wire [{self.bits(o.out)}-1:0] {v};\n    wire {v}_ovf;")
-                    w(f"    fx_resize #({_fp('IN', fa.name)}, {_fp('OUT', o.out)}, .RND(0), .OVF(1)) "
-                      f"u_{o.dst} (.x({ea}), .y({v}), .ovf({v}_ovf));")
-                else:
-                    fm = max(s[1].frac_bits for s in srcs)
-                    width = max(s[1].total_bits + (0 if s[1].signed else 1) + fm - s[1].frac_bits for s in srcs) + 1
-                    terms = [_ext(e, fx, width, fm - fx.frac_bits) for e, fx in srcs]
-                    expr = {"add": f"{terms[0]} + {terms[-1]}", "sub": f"{terms[0]} - {terms[-1]}",
-                            "neg": f"-{terms[0]}"}[o.kind]
-                    w(f"    wire signed [{width - 1}:0] {v}_x = {expr};")
-                    w(f"    wire [{self.bits(o.out)}-1:0] {v};\n    wire {v}_ovf;")
-                    w(f"    fx_resize #(.IN_SIGNED(1), .IN_INT({width - 1 - fm}), .IN_FRAC({fm}), {_fp('OUT', o.out)}, "
-                      f".RND(0), .OVF(1)) u_{o.dst} (.x({v}_x), .y({v}), .ovf({v}_ovf));")
+            elif o.kind in ALU_KINDS:
+                lines, ovf, sat = alu_op(o, srcs, v)
+                for line in lines:
+                    w(line)
                 writes.setdefault(o.t, []).append((o.dst, v))
-                self.err_terms.append((ph, o.t, f"{v}_ovf"))
-            elif o.kind == "sat":
-                (ea, fa), (el, fl) = srcs
-                width = max(fa.total_bits, fl.total_bits) + 2
-                xa, xl = _ext(ea, fa, width), _ext(el, fl, width)
-                w(f"    wire signed [{width - 1}:0] {v}_a = {xa};\n    wire signed [{width - 1}:0] {v}_l = {xl};")
-                w(f"    wire signed [{width - 1}:0] {v}_nl = -{v}_l;")
-                w(f"    wire {v}_hi = {v}_a > {v}_l;\n    wire {v}_lo = {v}_a < {v}_nl;")
-                w(f"    wire [{self.bits(o.out)}-1:0] {v} = {v}_hi ? {v}_l[{fa.total_bits - 1}:0] : "
-                  f"({v}_lo ? {v}_nl[{fa.total_bits - 1}:0] : {ea});")
-                writes.setdefault(o.t, []).append((o.dst, v))
-                self.sat_terms[o.extra["point"]].append((ph, o.t, f"({v}_hi | {v}_lo)"))
+                if ovf:
+                    self.err_terms.append((ph, o.t, ovf))
+                if sat:
+                    self.sat_terms[o.extra["point"]].append((ph, o.t, sat))
             elif o.kind == "gauss":
                 (ex, _), (ec, _) = srcs
                 comb.setdefault(o.t, []).append(f"g_valid_n = 1'b1; g_x_n = {ex}; g_c_n = {ec};")
@@ -555,11 +579,8 @@ class TopDesign:
         return 3 * self.tf + self.gl_t + self.memory_len + 3 + 4 * self.tb + 4
 
 
-def design(tables=None, table: FormatTable | None = None, files: dict | None = None) -> TopDesign:
-    """The generated top; ``files`` (table name -> path) replaces the default $readmemh file
-    names (``afsmc_<name>.memh`` in the simulator's / synthesiser's working directory)."""
-    table = load_table() if table is None else table
-    ft = build_tables(table=table) if tables is None else tables
+def constants(ft) -> dict:
+    """Program sources of the firmware constants: name -> (verilog expr in afsmc_top, Fmt)."""
     consts = {}
     for n, fm, a in ft.items():
         if n in ROM_TABLES:
@@ -574,6 +595,22 @@ def design(tables=None, table: FormatTable | None = None, files: dict | None = N
             consts[n] = (f"k_{n}", fm)
         else:
             consts[n] = (f"m_{n}[0]", fm)
+    return consts
+
+
+def programs(table: FormatTable | None = None, tables=None) -> tuple[Program, Program]:
+    """The front and back programs (unscheduled) of the controller's formats."""
+    table = load_table() if table is None else table
+    ft = build_tables(table=table) if tables is None else tables
+    return _program(table, constants(ft))
+
+
+def design(tables=None, table: FormatTable | None = None, files: dict | None = None) -> TopDesign:
+    """The generated top; ``files`` (table name -> path) replaces the default $readmemh file
+    names (``afsmc_<name>.memh`` in the simulator's / synthesiser's working directory)."""
+    table = load_table() if table is None else table
+    ft = build_tables(table=table) if tables is None else tables
+    consts = constants(ft)
     front, back = _program(table, consts)
     tf = _schedule(front)
     tb = _schedule(back)

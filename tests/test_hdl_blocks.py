@@ -95,3 +95,31 @@ def test_gl_mac(blocks):
     ya = [v for row in vec["instances"][0]["expected"] for b in row for v in b]
     hi = (1 << (vec["instances"][0]["y_bits"] - 1)) - 1
     assert hi in ya and -hi - 1 in ya  # the full-scale stretch saturates the narrow output
+
+
+def test_committed_stage_rtl_is_current():
+    """hdl_ref/rtl/<stage>.v are what hdl_ref.stages makes from today's format table and program."""
+    from hdl_ref import stages
+
+    for name, m in stages.modules().items():
+        assert stages.path_of(name).read_text() == m.verilog, f"{name}: run python -m hdl_ref.stages"
+
+
+def test_stage_modules(blocks):
+    """xi_sq, sliding_surface, desired_force, phi_update, force_error, fopid against the numba stage
+    functions of the same names: every closed-loop row of three roads (default gains) and random
+    full-format rows for three gain sets; outputs, the checked-overflow flag and every saturating
+    point's flag compared bit for bit."""
+    _, _, banks = blocks
+    vec = banks["stages"][1]
+    res = _run(blocks, "stages")
+    assert _check_ports(vec, res) >= 6 * vec["steps"]
+    n_loop = 3 * 300 * 4  # the closed-loop rows come first: the firmware never overflows there
+    for inst in vec["instances"]:
+        out = inst["outputs"]
+        assert not any(out["ovf"][2][:n_loop]), inst["desc"]
+        if "sat" in out:  # each saturating point both clamps and passes
+            for b in range(out["sat"][0]):
+                flags = [(v >> b) & 1 for v in out["sat"][2]]
+                assert 0 < sum(flags) < len(flags), (inst["desc"], b)
+    assert any(any(i["outputs"]["ovf"][2]) for i in vec["instances"])  # the random rows reach a checked overflow

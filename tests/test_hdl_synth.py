@@ -38,18 +38,22 @@ def test_blocks_lint_clean(tmp_path):
     """Quick (default run): yosys proc + check on every block, no technology mapping; the same
     problem parser as the full synthesis. (afsmc_top's yosys check takes minutes: it is in the
     slow synthesis; its Verilator build, lint warnings fatal, runs by default.)"""
-    from hdl_ref import RTL_DIR, top
+    from firmware_model.fixed.formats import load_table
+    from hdl_ref import RTL_DIR, STAGE_MODULES, gen, top
 
     srcs = [RTL_DIR / f for f in top.TOP_SOURCES[:-1]]
     for s in srcs:
         shutil.copy(s, tmp_path / s.name)
+    gen.formats_header(load_table(), tmp_path / top.FORMATS_INCLUDE)
     for f in ("gauss.hex", "recip_seed.hex", "gl_w.hex"):  # the blocks' default table names
         (tmp_path / f).write_text("0\n")
     names = " ".join(s.name for s in srcs)
-    for mod in ("fx_resize", "fx_mul", "gauss_mu", "recip", "gl_mac"):
+    shutil.copy(RTL_DIR / "fx_mul.v", tmp_path / "fx_mul.v")
+    for mod in ("fx_resize", "fx_mul", "gauss_mu", "recip", "gl_mac", *STAGE_MODULES):
         extra = " fx_mul.v" if mod == "fx_mul" else ""
-        if mod == "fx_mul":
-            shutil.copy(RTL_DIR / "fx_mul.v", tmp_path / "fx_mul.v")
+        if mod in STAGE_MODULES:
+            shutil.copy(RTL_DIR / f"{mod}.v", tmp_path / f"{mod}.v")
+            extra = f" fx_mul.v {mod}.v"
         script = f"read_verilog -defer {names}{extra}; hierarchy -top {mod}; proc; check; opt_clean; check"
         log = synth._run([synth.YOSYS, "-p", script], tmp_path, tmp_path / f"{mod}.log")
         assert synth._problems(log) == [], (mod, synth._problems(log))

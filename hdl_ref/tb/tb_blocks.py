@@ -59,6 +59,16 @@ async def _clock(dut):
 @cocotb.test()
 async def comb(dut):
     """fx_resize / fx_mul: all instances driven in parallel, one vector per ns."""
+    await _comb(dut)
+
+
+@cocotb.test()
+async def stages(dut):
+    """The stage modules (xi_sq ... fopid), combinational like comb."""
+    await _comb(dut)
+
+
+async def _comb(dut):
     vec = _load()
     dut.clk.value = 0
     dut.rst.value = 0

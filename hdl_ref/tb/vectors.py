@@ -307,7 +307,8 @@ def all_banks(gen_dir: Path) -> dict:
     """Every block bank: name -> (instances, vectors). One wrapper holds them all."""
     gen_dir = Path(gen_dir)
     gen_dir.mkdir(parents=True, exist_ok=True)
-    return {"comb": comb_bank(), "pipe": gauss_bank(gen_dir), "seq": recip_bank(gen_dir), "gl": gl_bank(gen_dir)}
+    return {"comb": comb_bank(), "pipe": gauss_bank(gen_dir), "seq": recip_bank(gen_dir), "gl": gl_bank(gen_dir),
+            "stages": stage_bank()}
 
 
 def build_blocks(sim: str):
@@ -320,5 +321,112 @@ def build_blocks(sim: str):
     top = "tb_blocks"
     wrapper = gen.write_wrapper(gen_dir / f"{top}.v", top, insts)
     sources = gen.rtl_sources(sorted({i.module for i in insts})) + [wrapper]
-    bdir = runner.build(sim, "blocks", sources, top)
+    from firmware_model.fixed.formats import load_table
+
+    from hdl_ref import top as top_gen
+    gen.formats_header(load_table(), gen_dir / top_gen.FORMATS_INCLUDE)  # the stage modules include it
+    bdir = runner.build(sim, "blocks", sources, top, includes=[gen_dir])
     return bdir, banks
+
+
+# ---- stage modules (hdl_ref.stages): vectors from the numba stage functions -----------------
+N_STAGE_RANDOM = 100   # random rows per gain set and corner
+STAGE_ROADS_S = 0.3    # closed-loop rows: every sample of this long a run on each of top_vectors.ROADS
+
+
+def _stage_gain_sets():
+    from firmware_model.gains import GainSet, default_gains, paper_table_iv
+
+    moderate = GainSet.uniform("afsmc", {"Kp": 10, "Ki": 1, "Kd": 1, "lambda": 0.5, "eta": 0.5, "c": 3,
+                                         "gamma": 0.5, "mu": 2})
+    return [("default", default_gains("afsmc")), ("table_iv", paper_table_iv()), ("moderate", moderate)]
+
+
+def _const_values(ft) -> dict:
+    """Constant name -> per-corner raws (4,) as the stage modules' const ports take them."""
+    return {n: (a.copy() if a.size == 4 else np.full(4, a[0])) for n, _, a in ft.items() if a.ndim == 1}
+
+
+def _stage_call(stage: str, row, ft, c: int, status):
+    from firmware_model.fixed import controller as ctl
+    from firmware_model.fixed.tables import INTERNAL_NAMES
+
+    fn, kcc = getattr(ctl, stage), ft.kc[c]
+    if stage == "xi_sq":
+        return fn(row, ft.fc, status)
+    if stage == "desired_force":
+        return fn(row, row[INTERNAL_NAMES.index("phi")], ft.fc, kcc, ft.pc, status)
+    if stage == "phi_update":
+        return fn(row, ft.fc, kcc, status)
+    if stage == "force_error":
+        return fn(row, ft.fc, ft.pc, status)
+    return fn(row, ft.fc, kcc, ft.pc, status)
+
+
+def stage_rows(seed: int = 5):
+    """(internals row, tables, corner) triples: every sample of closed-loop runs with the default
+    gains (three roads with torques), then rows whose columns are random over their full formats
+    (a tenth at the format extremes) for three gain sets and every corner."""
+    from firmware_model.fixed.tables import INTERNAL_NAMES, build_tables
+
+    from hdl_ref import stages
+    from hdl_ref.tb import top_vectors as tv
+
+    out = []
+    ft0 = build_tables(tv.gains())
+    for road, torque in tv.ROADS:
+        tr = tv.trace(road, torque, STAGE_ROADS_S)
+        for k in range(tr["internals"].shape[0]):
+            for c in range(4):
+                out.append((tr["internals"][k, c].copy(), ft0, c))
+    cols = {}
+    for m in stages.modules().values():
+        for name, f, kind in m.inputs:
+            if kind == "column":
+                cols[name] = f
+    rng = np.random.default_rng(seed)
+    n_in = len(INTERNAL_NAMES)
+    for _, g in _stage_gain_sets():
+        ft = build_tables(g)
+        for c in range(4):
+            rows = np.zeros((N_STAGE_RANDOM, n_in), dtype=np.int64)
+            for name, f in cols.items():
+                rows[:, INTERNAL_NAMES.index(name)] = _sample(f, N_STAGE_RANDOM, rng)
+            out += [(r, ft, c) for r in rows]
+    return out
+
+
+def stage_bank(rows=None):
+    """One instance per stage module; every row drives all of them (the same step count)."""
+    from firmware_model.fixed.tables import INTERNAL_NAMES, N_STATUS, SAT_POINTS
+
+    from hdl_ref import stages
+
+    rows = stage_rows() if rows is None else rows
+    insts, vec = [], []
+    for name, m in stages.modules().items():
+        ins = {n: [] for n, _, _ in m.inputs}
+        exp = {c: [] for c, _ in m.outputs}
+        ovf, sat = [], []
+        for row, ft, c in rows:
+            consts = _const_values(ft)
+            for n, _, kind in m.inputs:
+                ins[n].append(int(row[INTERNAL_NAMES.index(n)]) if kind == "column" else int(consts[n][c]))
+            r = row.copy()
+            st = np.zeros(N_STATUS, dtype=np.int64)  # flags in [0], saturation counts in [1..6]
+            _stage_call(name, r, ft, c, st)
+            for col, _ in m.outputs:
+                exp[col].append(int(r[INTERNAL_NAMES.index(col)]))
+            ovf.append(int(st[0] != 0))
+            sat.append(sum(int(st[1 + SAT_POINTS.index(pt)] > 0) << i for i, pt in enumerate(m.sat_points)))
+        ports = ([Port(n, f.total_bits, "in") for n, f, _ in m.inputs]
+                 + [Port(col, f.total_bits, "out") for col, f in m.outputs] + [Port("ovf", 1, "out")])
+        outputs = {col: [f.total_bits, int(f.signed), exp[col]] for col, f in m.outputs}
+        outputs["ovf"] = [1, 0, ovf]
+        if m.sat_points:
+            ports.append(Port("sat", len(m.sat_points), "out"))
+            outputs["sat"] = [len(m.sat_points), 0, sat]
+        insts.append(Instance(name, f"st_{name}", {}, ports))
+        vec.append({"name": f"st_{name}", "desc": f"stage {name}",
+                    "inputs": {n: [f.total_bits, ins[n]] for n, f, _ in m.inputs}, "outputs": outputs})
+    return insts, {"kind": "comb", "steps": len(rows), "instances": vec}
