@@ -165,7 +165,9 @@ def test_comparison_names_diverged_cells_and_losses():
 def test_compare_with_adds_a_second_afsmc_column(tmp_path):
     gains = Path(paper.__file__).resolve().parents[2] / "gains" / "paper_table_iv.json"
     out = tmp_path / "cmp"
-    rc = main(QUICK + ["--duration", "0.5", "--out", str(out), "--compare-with", str(gains)])
+    # the default AFSMC gains are the tuned file, so name the primary gains explicitly
+    rc = main(QUICK + ["--duration", "0.5", "--out", str(out), "--gains-afsmc", str(gains),
+                       "--compare-with", str(gains)])
     assert rc == 0
     rows = md_table((out / "report.md").read_text(), "A (m)")
     a, b = "AFSMC[paper_table_iv#1]", "AFSMC[paper_table_iv#2]"
