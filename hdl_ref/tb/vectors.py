@@ -348,19 +348,24 @@ def _const_values(ft) -> dict:
 
 
 def _stage_call(stage: str, row, ft, c: int, status):
+    """Run the numba stage function on row as corner c's internals row; returns the new row."""
     from firmware_model.fixed import controller as ctl
     from firmware_model.fixed.tables import INTERNAL_NAMES
 
-    fn, kcc = getattr(ctl, stage), ft.kc[c]
+    fn = getattr(ctl, stage)
+    internals = np.zeros((4, row.shape[0]), dtype=np.int64)
+    internals[c] = row
     if stage == "xi_sq":
-        return fn(row, ft.fc, status)
-    if stage == "desired_force":
-        return fn(row, row[INTERNAL_NAMES.index("phi")], ft.fc, kcc, ft.pc, status)
-    if stage == "phi_update":
-        return fn(row, ft.fc, kcc, status)
-    if stage == "force_error":
-        return fn(row, ft.fc, ft.pc, status)
-    return fn(row, ft.fc, kcc, ft.pc, status)
+        fn(internals, c, ft.fc, status)
+    elif stage == "desired_force":
+        fn(internals, c, row[INTERNAL_NAMES.index("phi")], ft.fc, ft.kc, ft.pc, status)
+    elif stage == "phi_update":
+        fn(internals, c, ft.fc, ft.kc, status)
+    elif stage == "force_error":
+        fn(internals, c, ft.fc, ft.pc, status)
+    else:
+        fn(internals, c, ft.fc, ft.kc, ft.pc, status)
+    return internals[c].copy()
 
 
 def stage_rows(seed: int = 5):
@@ -412,9 +417,8 @@ def stage_bank(rows=None):
             consts = _const_values(ft)
             for n, _, kind in m.inputs:
                 ins[n].append(int(row[INTERNAL_NAMES.index(n)]) if kind == "column" else int(consts[n][c]))
-            r = row.copy()
             st = np.zeros(N_STATUS, dtype=np.int64)  # flags in [0], saturation counts in [1..6]
-            _stage_call(name, r, ft, c, st)
+            r = _stage_call(name, row, ft, c, st)
             for col, _ in m.outputs:
                 exp[col].append(int(r[INTERNAL_NAMES.index(col)]))
             ovf.append(int(st[0] != 0))
