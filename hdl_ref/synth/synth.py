@@ -127,6 +127,11 @@ def write_synth_top(path: Path, blk: Block) -> str:
     lines.append(",\n".join(decl))
     lines.append(");")
     lines += regs
+    return _finish_top(path, top, blk, lines, conns)
+
+
+def _finish_top(path: Path, top: str, blk: Block, lines: list, conns: list) -> str:
+    """The block instance and the end of a synthesis wrapper; writes it, returns its name."""
     params = ", ".join(f".{k}({gen.verilog_value(v)})" for k, v in blk.params.items())
     clk = [".clk(clk)", ".rst(rst)"] if blk.has_rst else []
     ptext = f" #({params})" if params else ""
@@ -156,14 +161,7 @@ def _write_serial_top(path: Path, blk: Block) -> str:
     for p in outs:
         conns.append(f".{p.name}(y[{off + p.width - 1}:{off}])")
         off += p.width
-    params = ", ".join(f".{k}({gen.verilog_value(v)})" for k, v in blk.params.items())
-    clk = [".clk(clk)", ".rst(rst)"] if blk.has_rst else []
-    lines.append(f"    {blk.module}{f' #({params})' if params else ''} u_blk ({', '.join(clk + conns)});")
-    if not blk.has_rst:
-        lines.append("    wire unused_rst = rst;")
-    lines += ["endmodule", "`default_nettype wire", ""]
-    Path(path).write_text("\n".join(lines))
-    return top
+    return _finish_top(path, top, blk, lines, conns)
 
 
 def _run(cmd, cwd, log):
