@@ -191,6 +191,33 @@ def _cells(stat_path: Path, top: str) -> dict:
     return {k.lstrip("\\"): v for k, v in d.get("num_cells_by_type", {}).items()}
 
 
+def _synthesise(work: Path, read: str, top: str, label: str, res: dict, pnr: bool, seed: int, families,
+                progress) -> dict:
+    """yosys for each family (cell counts, check / latch problems into res), then nextpnr-ecp5 on
+    the ECP5 netlist (utilisation, fmax, critical path). The sources in `read` are in `work`."""
+    for fam, cmd in (("ecp5", f"synth_ecp5 -top {top} -json {top}_ecp5.json"),
+                     ("xilinx", f"synth_xilinx -family xc7 -top {top}")):
+        if fam not in families:
+            continue
+        script = (f"read_verilog -defer {read}; hierarchy -top {top}; proc; check; {cmd}; "
+                  f"check; tee -q -o {top}_{fam}_stat.json stat -json")
+        log = _run([YOSYS, "-q", "-l", f"{top}_{fam}.log", "-p", script], work, work / f"{top}_{fam}.run.log")
+        log += (work / f"{top}_{fam}.log").read_text()
+        res["problems"] += [f"{fam}: {p}" for p in _problems(log)]
+        res[fam] = _cells(work / f"{top}_{fam}_stat.json", top)
+        _tick(progress, f"{label}: yosys {fam}")
+    if pnr:
+        _run([NEXTPNR, *DEVICE, "--json", f"{top}_ecp5.json", "--freq", str(TARGET_MHZ), "--seed", str(seed),
+              "--report", f"{top}_pnr.json", "--timing-allow-fail", "-q", "-l", f"{top}_pnr.log"],
+             work, work / f"{top}_pnr.run.log")
+        rep = json.loads((work / f"{top}_pnr.json").read_text())
+        res["pnr"] = {"utilization": {k: v["used"] for k, v in rep.get("utilization", {}).items()},
+                      "fmax_mhz": min((v["achieved"] for v in rep.get("fmax", {}).values()), default=None),
+                      "critical_path": _critical(rep)}
+        _tick(progress, f"{label}: nextpnr")
+    return res
+
+
 def synth_block(blk: Block, work: Path, pnr: bool = True, seed: int = 1, progress=None) -> dict:
     work = Path(work)
     work.mkdir(parents=True, exist_ok=True)
@@ -212,26 +239,7 @@ def synth_block(blk: Block, work: Path, pnr: bool = True, seed: int = 1, progres
         srcs.append(src.name)
     read = " ".join(srcs + [f"synth_{blk.name}.v"])
     res = {"block": blk.name, "cycles": blk.cycles, "problems": []}
-    for fam, cmd in (("ecp5", f"synth_ecp5 -top {top} -json {top}_ecp5.json"),
-                     ("xilinx", f"synth_xilinx -family xc7 -top {top}")):
-        script = (f"read_verilog -defer {read}; hierarchy -top {top}; proc; check; {cmd}; "
-                  f"check; tee -q -o {top}_{fam}_stat.json stat -json")
-        log = _run([YOSYS, "-q", "-l", f"{top}_{fam}.log", "-p", script], work, work / f"{top}_{fam}.run.log")
-        log += (work / f"{top}_{fam}.log").read_text()
-        res["problems"] += [f"{fam}: {p}" for p in _problems(log)]
-        res[fam] = _cells(work / f"{top}_{fam}_stat.json", top)
-        _tick(progress, f"{blk.name}: yosys {fam}")
-    if pnr:
-        _run([NEXTPNR, *DEVICE, "--json", f"{top}_ecp5.json", "--freq", str(TARGET_MHZ), "--seed", str(seed),
-              "--report", f"{top}_pnr.json", "--timing-allow-fail", "-q", "-l", f"{top}_pnr.log"],
-             work, work / f"{top}_pnr.run.log")
-        rep = json.loads((work / f"{top}_pnr.json").read_text())
-        util = {k: v["used"] for k, v in rep.get("utilization", {}).items()}
-        fmax = rep.get("fmax", {})
-        res["pnr"] = {"utilization": util, "fmax_mhz": min((v["achieved"] for v in fmax.values()), default=None),
-                      "critical_path": _critical(rep)}
-        _tick(progress, f"{blk.name}: nextpnr")
-    return res
+    return _synthesise(work, read, top, blk.name, res, pnr, seed, FAMILIES, progress)
 
 
 def _tick(progress, desc: str) -> None:
@@ -340,24 +348,4 @@ def synth_top(work: Path, pnr: bool = True, seed: int = 1, families=FAMILIES, pr
     read = " ".join(top.TOP_SOURCES + [f"{top_name}.v"])
     res = {"block": "afsmc_top", "problems": [], "tf": d.tf, "tb": d.tb,
            "cycles": f"{d.cycles} per 4-corner update (start -> done)", "cycles_n": d.cycles}
-    for fam, cmd in (("ecp5", f"synth_ecp5 -top {top_name} -json {top_name}_ecp5.json"),
-                     ("xilinx", f"synth_xilinx -family xc7 -top {top_name}")):
-        if fam not in families:
-            continue
-        script = (f"read_verilog -defer {read}; hierarchy -top {top_name}; proc; check; {cmd}; "
-                  f"check; tee -q -o {top_name}_{fam}_stat.json stat -json")
-        log = _run([YOSYS, "-q", "-l", f"{top_name}_{fam}.log", "-p", script], work, work / f"{top_name}_{fam}.run.log")
-        log += (work / f"{top_name}_{fam}.log").read_text()
-        res["problems"] += [f"{fam}: {p}" for p in _problems(log)]
-        res[fam] = _cells(work / f"{top_name}_{fam}_stat.json", top_name)
-        _tick(progress, f"afsmc_top: yosys {fam}")
-    if pnr:
-        _run([NEXTPNR, *DEVICE, "--json", f"{top_name}_ecp5.json", "--freq", str(TARGET_MHZ), "--seed", str(seed),
-              "--report", f"{top_name}_pnr.json", "--timing-allow-fail", "-q", "-l", f"{top_name}_pnr.log"],
-             work, work / f"{top_name}_pnr.run.log")
-        rep = json.loads((work / f"{top_name}_pnr.json").read_text())
-        res["pnr"] = {"utilization": {k: v["used"] for k, v in rep.get("utilization", {}).items()},
-                      "fmax_mhz": min((v["achieved"] for v in rep.get("fmax", {}).values()), default=None),
-                      "critical_path": _critical(rep)}
-        _tick(progress, "afsmc_top: nextpnr")
-    return res
+    return _synthesise(work, read, top_name, "afsmc_top", res, pnr, seed, families, progress)

@@ -2,25 +2,14 @@
 wrapper, records every RTL output to $AFSMC_HDL_RESULTS and asserts bit equality with the
 model's outputs carried in the same file. No model code runs here."""
 
-import json
-import os
-
 import cocotb
 from cocotb.clock import Clock
 from cocotb.triggers import ReadOnly, RisingEdge, Timer, with_timeout
 from cocotb.utils import get_sim_time
 
+from hdl_ref.tb.exchange import load_vectors, save_results
+
 PERIOD_NS = 10
-
-
-def _load():
-    with open(os.environ["AFSMC_HDL_VECTORS"]) as fh:
-        return json.load(fh)
-
-
-def _save(res):
-    with open(os.environ["AFSMC_HDL_RESULTS"], "w") as fh:
-        json.dump(res, fh)
 
 
 def _bits(v, w):
@@ -69,7 +58,7 @@ async def stages(dut):
 
 
 async def _comb(dut):
-    vec = _load()
+    vec = load_vectors()
     dut.clk.value = 0
     dut.rst.value = 0
     res = {i["name"]: {p: [] for p in i["outputs"]} for i in vec["instances"]}
@@ -82,7 +71,7 @@ async def _comb(dut):
         await Timer(1, unit="ns")
         for lst, h, w, s in outs:
             lst.append(_read(h, w, s))
-    _save(res)
+    save_results(res)
     bad = _compare(vec, res)
     assert not bad, "\n".join(bad[:20])
 
@@ -91,7 +80,7 @@ async def _comb(dut):
 async def pipe(dut):
     """gauss_mu: one input per cycle on every instance, outputs collected on out_valid; the
     latency is checked too."""
-    vec = _load()
+    vec = load_vectors()
     await _clock(dut)
     n, insts = vec["steps"], vec["instances"]
     lat = max(i["latency"] for i in insts)
@@ -111,7 +100,7 @@ async def pipe(dut):
                 for p, (w, s, _) in i["outputs"].items():
                     res[i["name"]][p].append(_read(getattr(dut, f"{i['name']}_{p}"), w, s))
         await Timer(1, unit="ns")  # leave the read-only phase before driving
-    _save(res)
+    save_results(res)
     bad = _compare(vec, res)
     want = {i["name"]: i["latency"] for i in insts}
     bad += [f"{nm}: latency {v}, expected {want[nm]}" for nm, v in lat_seen.items() if v != want[nm]]
@@ -138,7 +127,7 @@ async def _recip_seq(dut, inst, res, cyc):
 async def seq(dut):
     """recip: each instance runs its own start/done sequence concurrently; the start -> done
     latency must be the documented constant."""
-    vec = _load()
+    vec = load_vectors()
     for i in vec["instances"]:
         getattr(dut, f"{i['name']}_start").value = 0
     await _clock(dut)
@@ -148,7 +137,7 @@ async def seq(dut):
     for t in tasks:
         await t
     res["_cycles"] = cycles
-    _save(res)
+    save_results(res)
     bad = _compare(vec, res)
     bad += [f"{i['desc']}: latency {sorted(set(cycles[i['name']]))}, expected {i['cycles']}"
             for i in vec["instances"] if set(cycles[i["name"]]) != {i["cycles"]}]
@@ -198,7 +187,7 @@ async def _gl_seq(dut, inst, res, cyc):
 async def gl(dut):
     """gl_mac: per sample, push each bank's error, run every weight set, then advance the ring;
     compared with the model's gl_mac over the same ring for every sample, bank and set."""
-    vec = _load()
+    vec = load_vectors()
     for i in vec["instances"]:
         for p in ("push", "start", "advance", "bank", "wsel", "e_in"):
             getattr(dut, f"{i['name']}_{p}").value = 0
@@ -208,7 +197,7 @@ async def gl(dut):
     for t in tasks:
         await t
     res["_cycles"] = {k: sorted(v) for k, v in cyc.items()}
-    _save(res)
+    save_results(res)
     bad = []
     for i in vec["instances"]:
         got, exp = res[i["name"]], i["expected"]

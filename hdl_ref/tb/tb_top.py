@@ -3,26 +3,15 @@ RTL controller in the loop with the numba plant (``loop``). Python sleeps betwee
 (one wake-up per sample); the clock stays in the simulator. What the RTL produced goes to
 $AFSMC_HDL_RESULTS; the pytest side compares it with the firmware model."""
 
-import json
-import os
-
 import cocotb
 from cocotb.clock import Clock
 from cocotb.triggers import FallingEdge, ReadOnly, RisingEdge, Timer, with_timeout
 from cocotb.utils import get_sim_time
 
+from hdl_ref.tb.exchange import load_vectors, save_results
+
 PERIOD_NS = 10
 MAX_CYCLES = 5000
-
-
-def _load():
-    with open(os.environ["AFSMC_HDL_VECTORS"]) as fh:
-        return json.load(fh)
-
-
-def _save(res):
-    with open(os.environ["AFSMC_HDL_RESULTS"], "w") as fh:
-        json.dump(res, fh)
 
 
 def _pack(vec, sin):
@@ -71,7 +60,7 @@ async def _sample(dut, vec, sin, keys=OUTPUTS):
 
 @cocotb.test()
 async def replay(dut):
-    vec = _load()
+    vec = load_vectors()
     await _reset(dut)
     res = {k: [] for k in OUTPUTS}
     cycles = set()
@@ -84,7 +73,7 @@ async def replay(dut):
             res[k].append(str(v) if k == "dbg" else v)
         cycles.add(cyc)
     res["cycles"] = sorted(cycles)
-    _save(res)
+    save_results(res)
 
 
 @cocotb.test()
@@ -99,7 +88,7 @@ async def loop(dut):
     from plant.params import VehicleParams
     from plant.sim import make_excitation
 
-    vec = _load()
+    vec = load_vectors()
     lp = vec["loop"]
     v = VehicleParams()
     ex = make_excitation(lp["road"], lp["torque"], duration_s=lp["duration_s"], seed=lp["seed"], vehicle=v)
@@ -116,4 +105,4 @@ async def loop(dut):
         raw = [r - (1 << ubits) if r >> (ubits - 1) else r for r in raw]
         u_raws.append(raw)
         plant.step(quantize_command(np.ldexp(np.array(raw, dtype=np.float64), -ufrac)))
-    _save({"u_raw": u_raws, "x": plant.x_out.tolist(), "u": plant.u_out.tolist(), "err": out["err"]})
+    save_results({"u_raw": u_raws, "x": plant.x_out.tolist(), "u": plant.u_out.tolist(), "err": out["err"]})
