@@ -100,7 +100,7 @@ def stage_module(p: top.Program, stage: str) -> StageModule:
     if sats:
         lines.append(f"    output wire [{len(sats) - 1}:0] sat;")
     lines += body
-    lines += [f"    assign {c} = v_{next(r for cc, r in p.dbg.items() if cc == c)};" for c, _ in m.outputs]
+    lines += [f"    assign {c} = v_{p.dbg[c]};" for c, _ in m.outputs]
     no_ovf = "1'b0"
     lines.append(f"    assign ovf = {' | '.join(ovfs) if ovfs else no_ovf};")
     if sats:

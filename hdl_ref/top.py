@@ -292,8 +292,6 @@ class _Emitter:
     def w(self, line=""):
         self.L.append(line)
 
-    def bits(self, fmt_name):
-        return f"FMT_{fmt_name.upper()}_BITS"
 
     def run(self) -> str:
         t, ft = self.t, self.ft
@@ -331,8 +329,8 @@ class _Emitter:
         w("    input  wire clk;\n    input  wire rst;\n    input  wire start;")
         w(f"    input  wire [4*{sin_w}-1:0] sin;")
         w("    output reg  done;\n    output wire busy;")
-        w(f"    output wire [4*{self.bits('u')}-1:0] u;")
-        w(f"    output wire [4*{self.bits('phi')}-1:0] phi;")
+        w(f"    output wire [4*{_bits('u')}-1:0] u;")
+        w(f"    output wire [4*{_bits('phi')}-1:0] phi;")
         w(f"    output reg  [{hb - 1}:0] pos;")
         w(f"    output reg  [6*32-1:0] sat_cnt;")
         w("    output reg  err;")
@@ -350,29 +348,29 @@ class _Emitter:
         for n, (fm, a) in items.items():
             if n in ROM_TABLES:
                 continue
-            w(f"    reg [{self.bits(fm.name)}-1:0] m_{n} [0:{a.size - 1}];")
+            w(f"    reg [{_bits(fm.name)}-1:0] m_{n} [0:{a.size - 1}];")
             w(f"    initial $readmemh({n.upper()}_FILE, m_{n});")
         # inputs
         w(f"    reg [4*{sin_w}-1:0] sin_r;")
         w(f"    wire [{sin_w - 1}:0] sin_c = sin_r[corner*{sin_w} +: {sin_w}];")
         off = 0
         for c in SIN_COLS:
-            w(f"    wire [{self.bits(c)}-1:0] in_{c} = sin_c[{off} +: {t[c].total_bits}];")
+            w(f"    wire [{_bits(c)}-1:0] in_{c} = sin_c[{off} +: {t[c].total_bits}];")
             off += t[c].total_bits
         for n, (fm, a) in items.items():
             if n in ROM_TABLES:
                 continue
             if a.ndim == 1 and a.size == 4 and n not in ("kx",):
-                w(f"    wire [{self.bits(fm.name)}-1:0] k_{n} = m_{n}[corner];")
+                w(f"    wire [{_bits(fm.name)}-1:0] k_{n} = m_{n}[corner];")
         # phi_hat state
-        w(f"    reg [{self.bits('phi')}-1:0] phi_m [0:3];")
+        w(f"    reg [{_bits('phi')}-1:0] phi_m [0:3];")
         w("    wire [FMT_PHI_BITS-1:0] phi_cur = phi_m[corner];")
         w("    assign phi = {phi_m[3], phi_m[2], phi_m[1], phi_m[0]};")
         w("    integer ci;\n    initial for (ci = 0; ci < 4; ci = ci + 1) phi_m[ci] = {FMT_PHI_BITS{1'b0}};")
-        w(f"    reg [{self.bits('e')}-1:0] e_m [0:3];")
+        w(f"    reg [{_bits('e')}-1:0] e_m [0:3];")
         # outputs per corner in small arrays written at constant word indices (a variable part
         # select into the 8k-bit debug bus made yosys and Icarus crawl)
-        w(f"    reg [{self.bits('u')}-1:0] u_m [0:3];")
+        w(f"    reg [{_bits('u')}-1:0] u_m [0:3];")
         w("    assign u = {u_m[3], u_m[2], u_m[1], u_m[0]};")
         for n, o_, wd, _ in self.layout:
             w(f"    reg [{wd - 1}:0] dbg_{n} [0:3];")
@@ -444,7 +442,7 @@ class _Emitter:
         comb = {}       # state -> list of blocking statements (gauss / recip inputs)
         for o in p.ops:
             if o.dst:
-                w(f"    reg [{self.bits(o.out)}-1:0] r_{o.dst};")
+                w(f"    reg [{_bits(o.out)}-1:0] r_{o.dst};")
         for o in p.ops:
             srcs = [p.src[s] for s in o.srcs]
             v = f"v_{o.dst}" if o.dst else None
@@ -458,7 +456,7 @@ class _Emitter:
                 if key not in kinds:
                     k = f"mk{len(kinds)}"
                     kinds[key] = k
-                    w(f"    wire [{self.bits(o.out)}-1:0] {k}_y;\n    wire {k}_ovf;")
+                    w(f"    wire [{_bits(o.out)}-1:0] {k}_y;\n    wire {k}_ovf;")
                     w(f"    fx_resize #(.IN_SIGNED(1), .IN_INT({MUL_P - 1 - key[0]}), .IN_FRAC({key[0]}), {_fp('OUT', o.out)}, "
                       f".RND(0), .OVF(1)) u_{k} (.x(mp), .y({k}_y), .ovf({k}_ovf));")
                 k = kinds[key]

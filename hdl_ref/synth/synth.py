@@ -191,14 +191,12 @@ def _cells(stat_path: Path, top: str) -> dict:
     return {k.lstrip("\\"): v for k, v in d.get("num_cells_by_type", {}).items()}
 
 
-def _synthesise(work: Path, read: str, top: str, label: str, res: dict, pnr: bool, seed: int, families,
+def _synthesise(work: Path, read: str, top: str, label: str, res: dict, pnr: bool, seed: int,
                 progress) -> dict:
     """yosys for each family (cell counts, check / latch problems into res), then nextpnr-ecp5 on
     the ECP5 netlist (utilisation, fmax, critical path). The sources in `read` are in `work`."""
     for fam, cmd in (("ecp5", f"synth_ecp5 -top {top} -json {top}_ecp5.json"),
                      ("xilinx", f"synth_xilinx -family xc7 -top {top}")):
-        if fam not in families:
-            continue
         script = (f"read_verilog -defer {read}; hierarchy -top {top}; proc; check; {cmd}; "
                   f"check; tee -q -o {top}_{fam}_stat.json stat -json")
         log = _run([YOSYS, "-q", "-l", f"{top}_{fam}.log", "-p", script], work, work / f"{top}_{fam}.run.log")
@@ -239,7 +237,7 @@ def synth_block(blk: Block, work: Path, pnr: bool = True, seed: int = 1, progres
         srcs.append(src.name)
     read = " ".join(srcs + [f"synth_{blk.name}.v"])
     res = {"block": blk.name, "cycles": blk.cycles, "problems": []}
-    return _synthesise(work, read, top, blk.name, res, pnr, seed, FAMILIES, progress)
+    return _synthesise(work, read, top, blk.name, res, pnr, seed, progress)
 
 
 def _tick(progress, desc: str) -> None:
@@ -315,7 +313,7 @@ def to_markdown(rep: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def synth_top(work: Path, pnr: bool = True, seed: int = 1, families=FAMILIES, progress=None) -> dict:
+def synth_top(work: Path, pnr: bool = True, seed: int = 1, progress=None) -> dict:
     """afsmc_top for ECP5 and 7-series, P&R on the LFE5U-25F. The 432 sensor-input bits enter
     through a shift register (the package has 197 I/O) and the debug buses stay unconnected, so
     the figures are those of the controller with its command outputs."""
@@ -348,4 +346,4 @@ def synth_top(work: Path, pnr: bool = True, seed: int = 1, families=FAMILIES, pr
     read = " ".join(top.TOP_SOURCES + [f"{top_name}.v"])
     res = {"block": "afsmc_top", "problems": [], "tf": d.tf, "tb": d.tb,
            "cycles": f"{d.cycles} per 4-corner update (start -> done)", "cycles_n": d.cycles}
-    return _synthesise(work, read, top_name, "afsmc_top", res, pnr, seed, families, progress)
+    return _synthesise(work, read, top_name, "afsmc_top", res, pnr, seed, progress)

@@ -408,13 +408,17 @@ def stage_bank(rows=None):
     from hdl_ref import stages
 
     rows = stage_rows() if rows is None else rows
+    consts_of = {}
+    for _, ft, _ in rows:
+        if id(ft) not in consts_of:
+            consts_of[id(ft)] = _const_values(ft)
     insts, vec = [], []
     for name, m in stages.modules().items():
         ins = {n: [] for n, _, _ in m.inputs}
         exp = {c: [] for c, _ in m.outputs}
         ovf, sat = [], []
         for row, ft, c in rows:
-            consts = _const_values(ft)
+            consts = consts_of[id(ft)]
             for n, _, kind in m.inputs:
                 ins[n].append(int(row[INTERNAL_NAMES.index(n)]) if kind == "column" else int(consts[n][c]))
             st = np.zeros(N_STATUS, dtype=np.int64)  # flags in [0], saturation counts in [1..6]
