@@ -1,6 +1,6 @@
 """Point numba's on-disk cache at a folder keyed by the source of all afsmc packages.
 
-numba's `cache=True` keys a cached kernel on its own file only: a kernel in hil/loop.py that
+numba's `cache=True` keys a cached kernel on its own file only: a kernel in closedloop/loop.py that
 inlines plant/model.py keeps running the old plant after model.py changes. Keying the cache
 folder on a hash of every package source makes any edit start a fresh cache.
 Imported first by each package's __init__, before any @njit function is defined.
@@ -12,12 +12,14 @@ import hashlib
 import os
 from pathlib import Path
 
-_PACKAGES = ("plant", "firmware_model", "hil", "hdl_ref")
+#: Every afsmc package (the numba cache key, and what code_version() digests).
+PACKAGES = ("afsmc_common", "plant", "firmware_model", "canframes", "closedloop", "hil", "studies", "hdl_ref",
+            "afsmc_cli")
 
 
 def source_digest(root: Path) -> str:
     h = hashlib.sha1()
-    for pkg in _PACKAGES:
+    for pkg in PACKAGES:
         for path in sorted((root / pkg).rglob("*.py")):
             h.update(str(path.relative_to(root)).encode())
             h.update(path.read_bytes())

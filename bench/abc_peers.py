@@ -10,7 +10,7 @@ remembers the best cost among the first `budget` of them; when the budget is spe
 them however they batch or stop, and no optimiser gets its overshoot of a final generation.
 
 Peers:
-- ours: `hil.tuning.abc_minimize`, SN = 50, limit = SN x D, paper onlooker rule, batch phases.
+- ours: `studies.tuning.abc_minimize`, SN = 50, limit = SN x D, paper onlooker rule, batch phases.
 - ours-b10: the same with batch_size=10 (5 calls per phase, each generated after the previous
   call's updates).
 - ours-seq: the same with batch_size=1 (each candidate sees all earlier updates, as in the
@@ -40,8 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.tuning import abc_minimize, plot_history
-from hil.tuning.testfuncs import TEST_FUNCTIONS
+from studies.tuning import abc_minimize, plot_history
+from studies.tuning.testfuncs import TEST_FUNCTIONS
 
 SN = 50
 BUDGETS = {10: 20_000, 30: 50_000}

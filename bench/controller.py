@@ -1,6 +1,6 @@
 """Cost of one 4-corner controller sample (`python -m bench.controller`), printed as JSON.
 
-Times `reference._step` inside an njit driver loop (what the fused closed loop pays, no Python
+Times `reference.step_kernel` inside an njit driver loop (what the fused closed loop pays, no Python
 overhead) for afsmc, smc and the 625-rule brute-force afsmc; then the memory length L sweep used
 to choose the default: ns per step and the measured GL truncation error (relative error of the
 bounded-memory frequency response against the infinite-memory GL one, docs/controller.md).
@@ -22,15 +22,15 @@ from firmware_model.gains import default_gains
 
 
 @njit(cache=True)
-def _drive(kind, sensors_seq, gains, cfg, gl_w, state, hist, pos, u, diag):
+def drive(kind, sensors_seq, gains, cfg, gl_w, state, hist, pos, u, diag):
     acc = 0.0
     for k in range(sensors_seq.shape[0]):
-        ref._step(kind, sensors_seq[k], gains, cfg, gl_w, state, hist, pos, u, diag)
+        ref.step_kernel(kind, sensors_seq[k], gains, cfg, gl_w, state, hist, pos, u, diag)
         acc += u[0]
     return acc
 
 
-def _sensor_sequence(n: int, seed: int = 0) -> np.ndarray:
+def sensor_sequence(n: int, seed: int = 0) -> np.ndarray:
     """Plausible corner signals: body 1.2 Hz, wheel 11 Hz, noise; force about 500 N."""
     rng = np.random.default_rng(seed)
     t = np.arange(n) * 1e-3
@@ -50,15 +50,15 @@ def time_kind(kind: str, memory_len: int, n_steps: int, repeats: int) -> float:
     """Best-of-`repeats` ns per 4-corner step."""
     gains = default_gains("smc" if kind == "smc" else "afsmc")
     ctrl = ref.ReferenceController(gains, kind=kind, config=ControllerConfig(memory_len=memory_len))
-    seq = _sensor_sequence(n_steps)
+    seq = sensor_sequence(n_steps)
     u = np.zeros(4)
     diag = np.zeros((4, ref.N_DIAG))
-    _drive(ctrl.kind_code, seq[:10], *ctrl.kernel_args(), u, diag)  # compile / warm
+    drive(ctrl.kind_code, seq[:10], *ctrl.kernel_args(), u, diag)  # compile / warm
     best = np.inf
     for _ in range(repeats):
         ctrl.reset()
         t0 = time.perf_counter()
-        _drive(ctrl.kind_code, seq, *ctrl.kernel_args(), u, diag)
+        drive(ctrl.kind_code, seq, *ctrl.kernel_args(), u, diag)
         best = min(best, time.perf_counter() - t0)
     return best / n_steps * 1e9
 

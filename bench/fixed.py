@@ -1,7 +1,7 @@
 """Cost of the fixed-point firmware model (`python -m bench.fixed`), printed as JSON.
 
-ns per 4-corner step of the integer step (`controller._fixed_step` on raws, and `fixed_sample`
-with the float boundary) and of the float reference (`reference._step`) inside njit driver loops,
+ns per 4-corner step of the integer step (`controller.fixed_step` on raws, and `fixed_sample`
+with the float boundary) and of the float reference (`reference.step_kernel`) inside njit driver loops,
 in the same run (ratio); then the closed-loop real-time factor (simulated s per wall s) of the
 fused fixed loop (hil/fixed_loop.py) against the fused float loop (hil/loop.py).
 """
@@ -15,17 +15,17 @@ import time
 import numpy as np
 from numba import njit
 
-from bench.controller import _drive, _sensor_sequence
+from bench.controller import drive, sensor_sequence
 from firmware_model import reference as ref
-from firmware_model.fixed.controller import FixedController, _fixed_step, fixed_sample, quantise_inputs
-from hil.accuracy import MODERATE
+from firmware_model.fixed.controller import FixedController, fixed_step, fixed_sample, quantise_inputs
+from studies.accuracy import MODERATE
 
 
 @njit(cache=True)
 def _drive_fixed_raw(raw_seq, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_raw, internals, status):
     acc = 0
     for k in range(raw_seq.shape[0]):
-        _fixed_step(raw_seq[k], fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_raw, internals, status)
+        fixed_step(raw_seq[k], fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_raw, internals, status)
         acc += u_raw[0]
     return acc
 
@@ -51,7 +51,7 @@ def _best(fn, repeats):
 
 
 def step_costs(n_steps: int, repeats: int) -> dict:
-    seq = _sensor_sequence(n_steps)
+    seq = sensor_sequence(n_steps)
     fr = ref.ReferenceController(MODERATE, kind="afsmc")
     fx = FixedController(MODERATE)
     u, diag = np.zeros(4), np.zeros((4, ref.N_DIAG))
@@ -61,20 +61,21 @@ def step_costs(n_steps: int, repeats: int) -> dict:
     for k in range(n_steps):
         quantise_inputs(seq[k], a[0], a[1], raw[k])
     consts = a[3:10]
-    st = (fx._state, fx._hist, fx._pos)
-    _drive(fr.kind_code, seq[:10], *fr.kernel_args(), u, diag)
+    st = a[10:13]  # state, hist, pos
+    internals, status = a[13], a[14]
+    drive(fr.kind_code, seq[:10], *fr.kernel_args(), u, diag)
     _drive_fixed(seq[:10], *a, u_raw, uf, dfx)
-    _drive_fixed_raw(raw[:10], *consts, *st, u_raw, fx._internals, fx._status)
-    t_ref = _best(lambda: (fr.reset(), _drive(fr.kind_code, seq, *fr.kernel_args(), u, diag)), repeats)
+    _drive_fixed_raw(raw[:10], *consts, *st, u_raw, internals, status)
+    t_ref = _best(lambda: (fr.reset(), drive(fr.kind_code, seq, *fr.kernel_args(), u, diag)), repeats)
     t_fix = _best(lambda: (fx.reset(), _drive_fixed(seq, *a, u_raw, uf, dfx)), repeats)
-    t_raw = _best(lambda: (fx.reset(), _drive_fixed_raw(raw, *consts, *st, u_raw, fx._internals, fx._status)), repeats)
+    t_raw = _best(lambda: (fx.reset(), _drive_fixed_raw(raw, *consts, *st, u_raw, internals, status)), repeats)
     ns = lambda t: t / n_steps * 1e9  # noqa: E731
     return {"float_reference_ns": ns(t_ref), "fixed_sample_ns": ns(t_fix), "fixed_step_raw_ns": ns(t_raw),
             "ratio_fixed_over_float": t_fix / t_ref, "ratio_raw_over_float": t_raw / t_ref}
 
 
 def loop_rtf(duration_s: float, repeats: int) -> dict:
-    from hil.loop import run_closed_loop
+    from closedloop.loop import run_closed_loop
     from plant.params import VehicleParams
     from plant.sim import make_excitation
 

@@ -1,6 +1,6 @@
 """Cost of the CAN frame codec (`python -m bench.frames`), printed as JSON.
 
-Per frame, encode + decode with the fast codec (`hil.frames.codec`, E2E CRC included) against the
+Per frame, encode + decode with the fast codec (`canframes.codec`, E2E CRC included) against the
 baseline a node would otherwise run: cantools `encode` + autosar-e2e `e2e_p05_protect` + cantools
 `decode`, measured in the same run on the same values; the bytes are checked identical first.
 Also the CRC-16 over a 64-byte frame (ours, crccheck, autosar-e2e's C extension) and
@@ -19,8 +19,8 @@ from crccheck.crc import Crc16CcittFalse
 from e2e.crc import calculate_crc16
 from e2e.p05 import e2e_p05_protect
 
-from hil.frames.codec import DATABASE, CommandFrame, SensorFrame, quantize_sensors
-from hil.frames.e2e import crc16_ccitt_false
+from canframes.codec import DATABASE, CommandFrame, SensorFrame, quantize_sensors
+from canframes.e2e import crc16_ccitt_false
 
 
 def _best_us(fn, number: int, repeats: int) -> float:

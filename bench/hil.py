@@ -29,7 +29,7 @@ UDP_BUS = "udp:239.74.163.2"
 
 
 def _offline_rate(controller: str, duration_s: float) -> float:
-    from hil.loop import run_closed_loop
+    from closedloop.loop import run_closed_loop
     from plant.params import VehicleParams
     from plant.sim import make_excitation
 

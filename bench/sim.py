@@ -10,7 +10,7 @@ cache pollution). Ratios compare numbers taken in this same run.
 - `passive`, `actuated`: `plant.sim.simulate` of a 10 s full-car run at 1 ms samples and 0.1 ms
   RK4 sub-steps on one core (sine roads, a 1 kHz piecewise-constant valve command when actuated),
   outputs recorded every sample. Real-time factor = simulated s / wall s.
-- `kernel`: the same sub-steps through `model._advance` alone (no per-sample outputs).
+- `kernel`: the same sub-steps through `model.advance` alone (no per-sample outputs).
 - `batch`: `simulate_batch` of `--batch` such runs on all cores (numba prange), in simulated s
   per wall s, and against the same runs one after another.
 - `python_rk4`: the same model written the plain way (a numpy right-hand side, a Python RK4 loop
@@ -82,7 +82,7 @@ def run_entry(wall: float, cpu: float, simulated_s: float, n_sub: int) -> dict:
 @njit(cache=True)
 def _advance_only(x, u, road, rate, torque, p, actuated, n_sub, work):
     for k in range(u.shape[0]):
-        st = model._advance(x, u[k], road, rate, torque, 2 * n_sub * k, n_sub, p, actuated, DT_SUB, work)
+        st = model.advance(x, u[k], road, rate, torque, 2 * n_sub * k, n_sub, p, actuated, DT_SUB, work)
         if st != 0:
             return st
     return 0

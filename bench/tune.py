@@ -56,7 +56,7 @@ class XBudget:
 
 
 def run_abc(f, dim, budget, seed):
-    from hil.tuning import abc_minimize
+    from studies.tuning import abc_minimize
 
     b = XBudget(f, budget)
     try:
@@ -106,7 +106,7 @@ RUNNERS = {"ABC": run_abc, "CMA-ES": run_cma, "DE": run_de}
 
 def _problem(controller: str, mode: str):
     from firmware_model.config import ControllerConfig
-    from hil.tuning.problem import RoadSet, SuspensionProblem, get_protocol
+    from studies.tuning.problem import RoadSet, SuspensionProblem, get_protocol
     from plant.params import VehicleParams
 
     proto = get_protocol("paper")
@@ -116,7 +116,7 @@ def _problem(controller: str, mode: str):
 
 
 def compare(controller: str, mode: str, budget: int, seeds) -> dict:
-    from hil.tuning.problem import score_arm
+    from studies.tuning.problem import score_arm
 
     proto, prob, valid = _problem(controller, mode)
     span = prob.upper - prob.lower
@@ -143,11 +143,11 @@ def compare(controller: str, mode: str, budget: int, seeds) -> dict:
 
 
 def protocol(controller: str, mode: str, seed: int) -> dict:
-    import hil.evaluate as ev
-    from hil.tuning.cli import run_tuning
+    import closedloop.evaluate as ev
+    from studies.tuning.run import run_tuning
 
     kernel = {"s": 0.0, "calls": 0}
-    inner = ev._evaluate
+    inner = ev.evaluate_kernel
 
     def timed(*a):
         t0 = time.perf_counter()
@@ -155,11 +155,11 @@ def protocol(controller: str, mode: str, seed: int) -> dict:
         kernel["s"] += time.perf_counter() - t0
         kernel["calls"] += 1
 
-    ev._evaluate = timed
+    ev.evaluate_kernel = timed
     try:
         out = run_tuning(controller, "paper", seed=seed, mode=mode)
     finally:
-        ev._evaluate = inner
+        ev.evaluate_kernel = inner
     t = dict(out.timing)
     t["kernel_s_total"] = kernel["s"]
     t["outside_kernel_share_of_wall"] = 1.0 - kernel["s"] / t["wall_s"]

@@ -14,7 +14,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .errors import ConfigError
+from afsmc_common import SAMPLE_PERIOD_S, ConfigError
 
 # Indices into the packed cfg vector.
 C_H = 0  # controller sample period h, s
@@ -52,7 +52,7 @@ _RANGES = {
 class ControllerConfig:
     """Build-time constants of the controller. Defaults: docs/controller.md, "Configuration"."""
 
-    h_s: float = 1e-3
+    h_s: float = SAMPLE_PERIOD_S  # the DBC cycle time; the loops refuse any other
     msj_kg: float = 290.0
     fref_n: float = FREF_N
     u_max_v: float = 10.0

@@ -19,7 +19,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .errors import ConfigError
+from afsmc_common import ConfigError
 
 OP_INTEGRAL = 0  # gl_w[c, OP_INTEGRAL]: weights of D^-lambda
 OP_DERIVATIVE = 1  # gl_w[c, OP_DERIVATIVE]: weights of D^eta

@@ -22,7 +22,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .errors import ConfigError
+from afsmc_common import ConfigError
 
 SCHEMA = "afsmc-gains/1"
 CORNER_NAMES = ("FL", "FR", "RR", "RL")

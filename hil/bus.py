@@ -27,7 +27,7 @@ from pathlib import Path
 
 import can
 
-from plant.params import ConfigError
+from afsmc_common import ConfigError
 
 DEFAULT_UDP_GROUP = "239.74.163.2"
 DEFAULT_UDP_PORT = 43113

@@ -30,9 +30,9 @@ from collections.abc import Callable, Iterable, Sequence
 
 import can
 
-from hil.frames import CommandFrame, SensorFrame, layout_for_id, make_can_message
-from hil.frames.e2e import p05_protect
-from plant.params import ConfigError
+from canframes import CommandFrame, SensorFrame, layout_for_id, make_can_message
+from canframes.e2e import p05_protect
+from afsmc_common import ConfigError
 
 FAULT_KINDS = ("drop", "delay", "duplicate", "reorder", "corrupt", "counter-jump", "kill-ecu")
 FRAME_FAULTS = ("drop", "delay", "duplicate", "reorder", "corrupt", "counter-jump")

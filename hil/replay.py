@@ -16,9 +16,9 @@ import can
 import cantools
 import numpy as np
 
-from hil.frames import DBC_PATH, CommandFrame, DiagFrame, E2EStatus, SensorFrame, SessionFrame
-from hil.frames.codec import RX_COUNTER_FIELDS, SENSOR_QUANTITIES
-from plant.params import CORNERS, ConfigError
+from canframes import DBC_PATH, CommandFrame, DiagFrame, E2EStatus, SensorFrame, SessionFrame
+from canframes.codec import RX_COUNTER_FIELDS, SENSOR_QUANTITIES
+from afsmc_common import CORNERS, SAMPLE_PERIOD_S, ConfigError
 
 _CODECS = {c.MESSAGE: c for c in (SessionFrame, SensorFrame, CommandFrame, DiagFrame)}
 _RX_SIGNALS = ("RxBadCrc", "RxRepeated", "RxJumped", "RxLost", "RxBadLength", "RxWrongId")
@@ -160,15 +160,15 @@ def plot_log(dec: DecodedLog, path: str | Path, title: str | None = None) -> Pat
     path = Path(path)
     fig = Figure(figsize=(11.0, 10.0), layout="constrained")
     ax = fig.subplots(5, 1, sharex=True)
-    t_s = dec.sensor_sample * 1e-3
+    t_s = dec.sensor_sample * SAMPLE_PERIOD_S
     for j, c in enumerate(CORNERS):
         ax[0].plot(t_s, 1e3 * dec.sensors[:, j, 0], lw=0.8, label=c)
         ax[1].plot(t_s, dec.sensors[:, j, 4], lw=0.8, label=c)
-        ax[2].plot(dec.command_sample * 1e-3, dec.volts[:, j], lw=0.8, label=c)
-        ax[3].plot(dec.diag_sample * 1e-3, dec.diag_fd_n[:, j], lw=0.8, marker=".", ms=2, label=c)
-        ax[4].plot(dec.diag_sample * 1e-3, dec.diag_phi_hat[:, j], lw=0.8, marker=".", ms=2, label=c)
+        ax[2].plot(dec.command_sample * SAMPLE_PERIOD_S, dec.volts[:, j], lw=0.8, label=c)
+        ax[3].plot(dec.diag_sample * SAMPLE_PERIOD_S, dec.diag_fd_n[:, j], lw=0.8, marker=".", ms=2, label=c)
+        ax[4].plot(dec.diag_sample * SAMPLE_PERIOD_S, dec.diag_phi_hat[:, j], lw=0.8, marker=".", ms=2, label=c)
     if dec.command_status.size:
-        cs = dec.command_sample * 1e-3
+        cs = dec.command_sample * SAMPLE_PERIOD_S
         for i, (name, color) in enumerate((("sensor stale", "tab:orange"), ("failsafe", "tab:red"))):
             mask = dec.command_status[:, 1 + i]
             if mask.any():

@@ -33,7 +33,8 @@ import numpy as np
 
 from hil.bus import LOG_FORMATS, BusSpec, Link, NodeLog, open_bus, parse_bus_spec
 from hil.faults import kill_time_s, parse_faults
-from hil.loop import LoopResult, PlantStepper
+from closedloop.loop import LoopResult
+from closedloop.stepper import PlantStepper
 from plant.params import ConfigError, VehicleParams
 
 from .nodes import (
@@ -124,15 +125,9 @@ def default_out_dir(controller: str, mode: str) -> Path:
 
 
 def _gains(cfg: SessionConfig):
-    if cfg.controller == "passive":
-        return None
-    if cfg.gains is not None:
-        return cfg.gains
-    from firmware_model import gains as g
+    from closedloop.registry import resolve_gains
 
-    if cfg.gains_path:
-        return g.load_gains(cfg.gains_path)
-    return g.default_gains("smc" if cfg.controller == "smc" else "afsmc")
+    return resolve_gains(cfg.controller, cfg.gains if cfg.gains is not None else cfg.gains_path)
 
 
 class _ProcessEcu:
@@ -323,7 +318,7 @@ def run_session(cfg: SessionConfig) -> SessionResult:
     np.savez_compressed(out_dir / "plant.npz", **{**res.arrays(), **hil})
     summary = build_summary(cfg, spec, placement, plant, res, ecu_report, faults)
     summary["files"] = {**{f"plant.{k}": str(v) for k, v in plant_log.paths.items()}, "npz": str(out_dir / "plant.npz")}
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=json_default) + "\n")
     return SessionResult(cfg, spec, placement, res, hil, summary, out_dir, dict(plant_log.paths), ecu_report)
 
 
@@ -338,7 +333,7 @@ def _abort(plant, ecu) -> None:
             pass
 
 
-def _json_default(o):
+def json_default(o):
     if isinstance(o, (np.integer,)):
         return int(o)
     if isinstance(o, (np.floating,)):

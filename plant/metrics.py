@@ -5,7 +5,7 @@ over samples with no dt (section IV-B, eq. 30), so they scale with the sample ra
 compare them only between runs of the same length and rate. Definitions and their reasons are in
 docs/inputs_and_metrics.md.
 
-The costs are accumulated by one numba kernel, `_accumulate_costs`, which a fused closed loop
+The costs are accumulated by one numba kernel, `accumulate_costs`, which a fused closed loop
 calls sample by sample; `costs()` and `ride_metrics()` run the same kernel over stored arrays.
 """
 
@@ -38,23 +38,25 @@ WK_Q5 = 0.91
 WK_F6_HZ = 3.35
 WK_Q6 = 0.91
 
-METRIC_KEYS = (
-    "cost1",
-    "cost2",
-    "cost_tableV",
-    "heave_acc_rms",
-    "heave_acc_wk_rms",
-    "pitch_acc_rms",
-    "roll_acc_rms",
-    "susp_travel_max",
-    "susp_travel_rms",
-    "tyre_load_rms_ratio",
-    "actuator_energy_j",
-)
+#: The one table of metric names: key -> (label, short label for reports, unit), in print order.
+METRIC_LABELS = {
+    "cost1": ("paper cost1  sum(Z^2 + Z''^2)", "cost1 sum(Z^2 + Z''^2)", ""),
+    "cost2": ("paper cost2  sum((Z - W)^2)", "cost2 sum((Z - W)^2)", "m^2"),
+    "cost_tableV": ("Table V cost  sum(Z^2)", "Table V cost sum(Z^2)", "m^2"),
+    "heave_acc_rms": ("heave acceleration RMS", "heave acc. RMS", "m/s^2"),
+    "heave_acc_wk_rms": ("heave acceleration Wk RMS (ISO 2631)", "heave acc. Wk RMS", "m/s^2"),
+    "pitch_acc_rms": ("pitch acceleration RMS", "pitch acc. RMS", "rad/s^2"),
+    "roll_acc_rms": ("roll acceleration RMS", "roll acc. RMS", "rad/s^2"),
+    "susp_travel_max": ("suspension travel peak", "travel peak", "m"),
+    "susp_travel_rms": ("suspension travel RMS", "travel RMS", "m"),
+    "tyre_load_rms_ratio": ("dynamic tyre load RMS / static", "dyn. tyre load RMS / static", ""),
+    "actuator_energy_j": ("actuator energy", "actuator energy", "J"),
+}
+METRIC_KEYS = tuple(METRIC_LABELS)
 
 
 @njit(cache=True)
-def _accumulate_costs(Z, Z_dd, W, acc):
+def accumulate_costs(Z, Z_dd, W, acc):
     """Add one sample's four corners to acc[ACC_COST1, ACC_COST2, ACC_TABLEV] (no allocation)."""
     for j in range(4):
         z = Z[j]
@@ -68,7 +70,7 @@ def _accumulate_costs(Z, Z_dd, W, acc):
 @njit(cache=True)
 def _costs_over(Z, Z_dd, W, acc):
     for i in range(Z.shape[0]):
-        _accumulate_costs(Z[i], Z_dd[i], W[i], acc)
+        accumulate_costs(Z[i], Z_dd[i], W[i], acc)
 
 
 def _corner_array(name: str, a: np.ndarray, n: int | None = None) -> np.ndarray:

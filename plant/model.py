@@ -14,7 +14,7 @@ without interpolation: row k holds time k * dt_sub / 2 (road height and rate per
 torques Tx (roll) and Ty (pitch)). The valve command `u` (volts, per corner) is held over a
 controller sample, as a DAC would hold it.
 
-Private kernels (`_rhs`, `_rk4_step`, `_advance`, `_sample_outputs`) are what the fused closed
+Private kernels (`_rhs`, `_rk4_step`, `advance`, `sample_outputs`) are what the fused closed
 loops call; the validated Python wrappers are in `plant.sim`. docs/model.md has the equations as
 implemented and why the kernels are written the way they are ("Speed").
 """
@@ -71,9 +71,9 @@ STATE_NAMES = (
 STATUS_OK = 0
 STATUS_NONFINITE = 1
 
-#: Rows of the scratch array `_advance` needs: 4 RK4 slopes + 1 stage state.
+#: Rows of the scratch array `advance` needs: 4 RK4 slopes + 1 stage state.
 N_WORK = 5
-#: Values `_sample_outputs` records per sample: [Zc'', roll'', pitch'', Z1..Z4, Z1''..Z4'', F1..F4].
+#: Values `sample_outputs` records per sample: [Zc'', roll'', pitch'', Z1..Z4, Z1''..Z4'', F1..F4].
 N_SAMPLE_OUT = 15
 
 # Compiler options of every kernel (docs/model.md, "Speed"):
@@ -88,7 +88,7 @@ N_SAMPLE_OUT = 15
 # Inlining: small scalar helpers are left to LLVM, which inlines them; `_deriv`, `_rk4` and
 # `_steps` take arrays, so they are inlined at numba level (a call would bring reference counts
 # back). numba copies the callee's IR at every such site, so keep those sites few: inlining
-# further up (into `_advance`'s callers) made compiling take minutes.
+# further up (into `advance`'s callers) made compiling take minutes.
 _OPTS = dict(cache=True, error_model="numpy")
 
 # sin(pi s / 2) on |s| < 1 as s + s Q(s^2), Q of degree 7: a relative-weight least-squares fit
@@ -160,10 +160,10 @@ def actuator_force(x, p, j, dv):
 
 
 @njit(**_OPTS)
-def _constants(p):
+def constants(p):
     """Everything the rhs reads from p, as nested tuples of scalars, reciprocals precomputed.
 
-    Built once per `_advance` call. Read inside the step loop instead, p would be reloaded after
+    Built once per `advance` call. Read inside the step loop instead, p would be reloaded after
     every store to x or work (numba cannot prove the arrays do not alias) and the divisions by
     the masses, inertias and tau could not leave the loop.
     """
@@ -190,7 +190,7 @@ def _constants(p):
 def _corner(z, zd, w, wd, pl, xv, uj, r, rd, cc, theta, hyd, actuated):
     """One corner: (force on the body, wheel acceleration, PL', xv').
 
-    cc = (Ks, Cs, Kt, Ct, 1/mu) of the corner, hyd = _constants(p)[1]. Scalars only: no array
+    cc = (Ks, Cs, Kt, Ct, 1/mu) of the corner, hyd = constants(p)[1]. Scalars only: no array
     is involved, so LLVM inlines it into `_deriv` with no reference counting.
     """
     ks, cs, kt, ct, inv_mu = cc
@@ -283,7 +283,7 @@ def _deriv(x, uv, r, rd, tq, c, actuated, dx):
 
 
 @njit(**_OPTS)
-def _row(road_tab, rate_tab, torque_tab, k):
+def exo_row(road_tab, rate_tab, torque_tab, k):
     """Exogenous row k as tuples (road, road rate, torque): no array views, no refcounts."""
     return (
         (road_tab[k, 0], road_tab[k, 1], road_tab[k, 2], road_tab[k, 3]),
@@ -301,7 +301,7 @@ def _rhs(x, u, road, road_rate, torque, p, actuated, dx):
         (road[0], road[1], road[2], road[3]),
         (road_rate[0], road_rate[1], road_rate[2], road_rate[3]),
         (torque[0], torque[1]),
-        _constants(p),
+        constants(p),
         actuated,
         dx,
     )
@@ -316,18 +316,18 @@ def _rk4(x, uv, road_tab, rate_tab, torque_tab, k, c, actuated, h, work):
     k4 = work[3]
     xs = work[4]
     hh = 0.5 * h
-    r, rd, tq = _row(road_tab, rate_tab, torque_tab, k)
+    r, rd, tq = exo_row(road_tab, rate_tab, torque_tab, k)
     _deriv(x, uv, r, rd, tq, c, actuated, k1)
     for i in range(N_X):
         xs[i] = x[i] + hh * k1[i]
-    r, rd, tq = _row(road_tab, rate_tab, torque_tab, k + 1)
+    r, rd, tq = exo_row(road_tab, rate_tab, torque_tab, k + 1)
     _deriv(xs, uv, r, rd, tq, c, actuated, k2)
     for i in range(N_X):
         xs[i] = x[i] + hh * k2[i]
     _deriv(xs, uv, r, rd, tq, c, actuated, k3)
     for i in range(N_X):
         xs[i] = x[i] + h * k3[i]
-    r, rd, tq = _row(road_tab, rate_tab, torque_tab, k + 2)
+    r, rd, tq = exo_row(road_tab, rate_tab, torque_tab, k + 2)
     _deriv(xs, uv, r, rd, tq, c, actuated, k4)
     h6 = h / 6.0
     finite = True
@@ -341,7 +341,7 @@ def _rk4(x, uv, road_tab, rate_tab, torque_tab, k, c, actuated, h, work):
 def _rk4_step(x, u, road_tab, rate_tab, torque_tab, k, p, actuated, h, work):
     """One RK4 step of length h from exo row k (time of x) to row k + 2 (time + h), in place."""
     uv = (u[0], u[1], u[2], u[3])
-    return _rk4(x, uv, road_tab, rate_tab, torque_tab, k, _constants(p), actuated, h, work)
+    return _rk4(x, uv, road_tab, rate_tab, torque_tab, k, constants(p), actuated, h, work)
 
 
 @njit(inline="always", **_OPTS)
@@ -355,8 +355,8 @@ def _steps(x, uv, road_tab, rate_tab, torque_tab, k0, n_sub, c, actuated, h_sub,
 
 
 @njit(**_OPTS)
-def _advance_c(x, uv, road_tab, rate_tab, torque_tab, k0, n_sub, c, actuated, h_sub, work):
-    """`_advance` with the command and constants as tuples (what plant.sim's loop calls).
+def advance_c(x, uv, road_tab, rate_tab, torque_tab, k0, n_sub, c, actuated, h_sub, work):
+    """`advance` with the command and constants as tuples (what plant.sim's loop calls).
 
     `actuated` stays a runtime flag: LLVM hoists the test out of the loop, and compiling a copy
     per value (literal True/False) doubled the compile time for no measurable gain.
@@ -365,20 +365,20 @@ def _advance_c(x, uv, road_tab, rate_tab, torque_tab, k0, n_sub, c, actuated, h_
 
 
 @njit(**_OPTS)
-def _advance(x, u, road_tab, rate_tab, torque_tab, k0, n_sub, p, actuated, h_sub, work):
+def advance(x, u, road_tab, rate_tab, torque_tab, k0, n_sub, p, actuated, h_sub, work):
     """n_sub RK4 sub-steps with u held, starting at exo row k0. Returns a status code.
 
     A non-finite state stops the loop at the sub-step that produced it (x keeps that value).
     """
     uv = (u[0], u[1], u[2], u[3])
-    return _advance_c(x, uv, road_tab, rate_tab, torque_tab, k0, n_sub, _constants(p), actuated, h_sub, work)
+    return advance_c(x, uv, road_tab, rate_tab, torque_tab, k0, n_sub, constants(p), actuated, h_sub, work)
 
 
 @njit(**_OPTS)
-def _outputs(x, uv, r, rd, tq, c, actuated, p, dx):
+def outputs_c(x, uv, r, rd, tq, c, actuated, p, dx):
     """The N_SAMPLE_OUT recorded values as a tuple; dx receives f(x).
 
-    Z and F come from corner_kinematics / actuator_force, as the sensors do (hil.loop).
+    Z and F come from corner_kinematics / actuator_force, as the sensors do (closedloop.loop).
     """
     _deriv(x, uv, r, rd, tq, c, actuated, dx)
     zcdd = dx[X_QD]
@@ -404,18 +404,18 @@ def _outputs(x, uv, r, rd, tq, c, actuated, p, dx):
 
 
 @njit(**_OPTS)
-def _sample_outputs(x, u, road, road_rate, torque, p, actuated, dx, out_row):
+def sample_outputs(x, u, road, road_rate, torque, p, actuated, dx, out_row):
     """What a sample records besides x, into out_row (N_SAMPLE_OUT values).
 
     Layout: [Zc'', roll'', pitch'', Z1..Z4, Z1''..Z4'', F1..F4]; dx receives f(x).
     """
-    y = _outputs(
+    y = outputs_c(
         x,
         (u[0], u[1], u[2], u[3]),
         (road[0], road[1], road[2], road[3]),
         (road_rate[0], road_rate[1], road_rate[2], road_rate[3]),
         (torque[0], torque[1]),
-        _constants(p),
+        constants(p),
         actuated,
         p,
         dx,

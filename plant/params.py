@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from afsmc_common import CORNERS, ConfigError  # noqa: F401  (re-exported: plant.params.CORNERS)
+
 # Indices into the packed parameter vector.
 P_MS = 0  # sprung mass, kg
 P_JX = 1  # roll inertia, kg m^2
@@ -39,14 +41,8 @@ P_KT = 28  # 4 corners: tyre stiffness, N/m
 P_CT = 32  # 4 corners: tyre damping, N s/m
 N_P = 36
 
-#: Corner order used everywhere: 1 front-left, 2 front-right, 3 rear-right, 4 rear-left.
-CORNERS = ("FL", "FR", "RR", "RL")
 FRONT = (0, 1)
 REAR = (2, 3)
-
-
-class ConfigError(ValueError):
-    """A user-supplied configuration value is invalid; the message names it and its range."""
 
 
 @dataclass(frozen=True)

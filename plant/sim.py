@@ -15,6 +15,8 @@ from numba.typed import List
 
 from . import model
 from .model import N_SAMPLE_OUT, N_WORK, N_X, STATE_NAMES, STATUS_OK
+from afsmc_common import SAMPLE_PERIOD_S
+
 from .params import ConfigError, VehicleParams
 
 
@@ -95,21 +97,21 @@ def substeps_per_sample(dt_s: float, dt_sub_s: float) -> int:
 def _simulate(x, u, road, rate, torque, p, actuated, n_sub, h_sub, x_out, y_out, work, dx):
     """Run len(u) samples from x (in place). Returns (status, failing sample).
 
-    Per sample the same work as `model._sample_outputs` then `model._advance`, through their
+    Per sample the same work as `model.sample_outputs` then `model.advance`, through their
     tuple-taking forms: no array view (so no reference count) is made per sample.
     """
-    c = model._constants(p)
+    c = model.constants(p)
     n = u.shape[0]
     for k in range(n):
         ke = 2 * n_sub * k
         for i in range(N_X):
             x_out[k, i] = x[i]
         uv = (u[k, 0], u[k, 1], u[k, 2], u[k, 3])
-        r, rd, tq = model._row(road, rate, torque, ke)
-        y = model._outputs(x, uv, r, rd, tq, c, actuated, p, dx)
+        r, rd, tq = model.exo_row(road, rate, torque, ke)
+        y = model.outputs_c(x, uv, r, rd, tq, c, actuated, p, dx)
         for i in range(N_SAMPLE_OUT):
             y_out[k, i] = y[i]
-        status = model._advance_c(x, uv, road, rate, torque, ke, n_sub, c, actuated, h_sub, work)
+        status = model.advance_c(x, uv, road, rate, torque, ke, n_sub, c, actuated, h_sub, work)
         if status != STATUS_OK:
             return status, k
     return STATUS_OK, n
@@ -217,7 +219,7 @@ def simulate(
     u_v: np.ndarray | None = None,
     actuated: bool | None = None,
     x0: np.ndarray | None = None,
-    dt_s: float = 1e-3,
+    dt_s: float = SAMPLE_PERIOD_S,
 ) -> SimResult:
     """Open-loop run. Without `u_v` the car is passive (actuator removed) unless actuated=True."""
     if actuated is None:
@@ -252,7 +254,7 @@ def simulate_batch(
     *,
     u_v: np.ndarray | None = None,
     actuated: bool = False,
-    dt_s: float = 1e-3,
+    dt_s: float = SAMPLE_PERIOD_S,
 ) -> list[SimResult]:
     """Many open-loop runs in one call, spread over all cores (numba prange).
 

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import scipy.optimize
 
-from hil.tuning import AbcHistory, abc_minimize, fitness, load_result, onlooker_probabilities, plot_history
-from hil.tuning.abc import _Colony, select_onlookers
-from hil.tuning.testfuncs import TEST_FUNCTIONS, ackley, griewank, rastrigin, rosenbrock, sphere
-from plant.params import ConfigError
+from studies.tuning import AbcHistory, abc_minimize, fitness, load_result, onlooker_probabilities, plot_history
+from studies.tuning.abc import _Colony, select_onlookers
+from studies.tuning.testfuncs import TEST_FUNCTIONS, ackley, griewank, rastrigin, rosenbrock, sphere
+from afsmc_common import ConfigError
 
 
 class Recorder:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from firmware_model.fixed.ops import FLAGS_ERROR
-from hil import accuracy as A
+from studies import accuracy as A
 
 DUR = 0.5
 
@@ -71,7 +71,7 @@ def test_reduced_table_rejects_bad_k():
 
 @pytest.mark.slow
 def test_cli_quick(tmp_path):
-    from hil.cli import main
+    from afsmc_cli.main import main
 
     assert main(["accuracy", "--quick", "--out", str(tmp_path)]) == 0
     text = (tmp_path / "accuracy.md").read_text()

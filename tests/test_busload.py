@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.frames.busload import (
+from canframes.busload import (
     DATA_BPS,
     NOMINAL_BPS,
     classic_frame_bits,
@@ -19,7 +19,7 @@ from hil.frames.busload import (
     peak_load,
     total_load,
 )
-from plant.params import ConfigError
+from afsmc_common import ConfigError
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "can.md"
 

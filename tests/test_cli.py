@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from hil.cli import main
+from afsmc_cli.main import main
 
 REQUIRED_JSON_KEYS = {
     "cost1", "cost2", "cost_tableV", "heave_acc_rms", "heave_acc_wk_rms",

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 # cost must not count against hypothesis' per-example deadline.
 relaxed = settings(deadline=None)
 
-from hil.frames.e2e import (
+from canframes.e2e import (
     E2EReceiver,
     E2EStatus,
     crc8_sae_j1850,
@@ -25,7 +25,7 @@ from hil.frames.e2e import (
     p05_crc,
     p05_protect,
 )
-from plant.params import ConfigError
+from afsmc_common import ConfigError
 
 payloads = st.binary(min_size=0, max_size=64)
 data_ids = st.integers(0, 0xFFFF)

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from hil.cli import main
-from hil.experiments import paper
+from afsmc_cli.main import main
+from studies.experiments import paper
 
 # Short runs, so the module stays fast; seed 3 so the numbers are not the default seed's.
 DURATION_S = 1.5
@@ -76,7 +76,7 @@ def test_quick_run_writes_report_json_and_pngs(quick_run):
 
 def test_report_table_v_equals_independent_runs(quick_run):
     from firmware_model.gains import default_gains
-    from hil.loop import run_closed_loop
+    from closedloop.loop import run_closed_loop
     from plant.metrics import ride_metrics
     from plant.params import VehicleParams
     from plant.sim import make_excitation
@@ -155,7 +155,7 @@ def test_comparison_names_diverged_cells_and_losses():
         "AFSMC": {0.01: cell(3.0), 0.02: cell(math.inf, diverged=True)},
     }
     assert list(table) == labels
-    text = "\n".join(paper._comparison(paper.PaperResults(cfg, "today", {}, table, [])))
+    text = "\n".join(paper.comparison(paper.PaperResults(cfg, "today", {}, table, [])))
     assert "**Diverged runs.** AFSMC at 0.02 m" in text
     assert "log-log slope 2 (2 for a linear system)" in text
     assert "better than passive at 0 of 2 amplitudes" in text  # AFSMC: 3x, then diverged

@@ -20,12 +20,12 @@ import numpy as np
 import pytest
 
 from firmware_model.config import ControllerConfig
-from firmware_model.errors import ConfigError
+from afsmc_common import ConfigError
 from firmware_model.export import TableCheckError, export_gain_file, load_firmware_tables
 from firmware_model.fixed.formats import DEFAULT_TABLE, load_table
 from firmware_model.fixed.tables import build_tables
 from firmware_model.gains import load_gains
-from hil.cli import main
+from afsmc_cli.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
 GAINS = ROOT / "gains" / "paper_table_iv.json"
@@ -370,7 +370,7 @@ def _gain_file(tmp_path, **changes):
 def test_export_rejects_out_of_range_gain_in_one_line(tmp_path):
     path = _gain_file(tmp_path, RR=("Kp", 600.0))
     out = tmp_path / "out"
-    r = subprocess.run([sys.executable, "-m", "hil.cli", "gains", "export", "--gains", str(path), "--out", str(out)],
+    r = subprocess.run([sys.executable, "-m", "afsmc_cli.main", "gains", "export", "--gains", str(path), "--out", str(out)],
                        capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 2
     assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr

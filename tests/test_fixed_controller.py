@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from numba import njit
 
-from firmware_model.errors import ConfigError
+from afsmc_common import ConfigError
 from firmware_model.fixed import ops
 from firmware_model.fixed.controller import FixedController
 from firmware_model.fixed.formats import Fmt, Product, check_float64_exact, check_table, load_table
@@ -84,10 +84,10 @@ _IR_SCRIPT = """
 import json, warnings
 warnings.filterwarnings("error", message="Inspection disabled")  # cached code has no valid IR
 import numpy as np
-from firmware_model.fixed.controller import FixedController, _fixed_step
+from firmware_model.fixed.controller import FixedController, fixed_step
 from firmware_model.gains import default_gains
 FixedController(default_gains("afsmc")).step_raw(np.full((4, 5), 100, dtype=np.int64))
-print(json.dumps({str(n): ir for n, ir in _fixed_step.inspect_llvm().items()}))
+print(json.dumps({str(n): ir for n, ir in fixed_step.inspect_llvm().items()}))
 """
 
 
@@ -154,7 +154,9 @@ def test_interface_and_open_loop_agreement():
 
 
 def test_fused_loop_equals_stepwise_and_is_flag_free():
-    from hil.loop import make_controller, run_closed_loop, run_stepwise
+    from closedloop.loop import run_closed_loop
+    from closedloop.registry import make_controller
+    from closedloop.stepper import run_stepwise
     from plant.params import VehicleParams
     from plant.sim import make_excitation
 

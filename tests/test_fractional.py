@@ -8,7 +8,7 @@ from scipy.special import factorial, gammaln, poch
 from scipy.special import gamma as G
 
 from firmware_model import fractional as fr
-from firmware_model.errors import ConfigError
+from afsmc_common import ConfigError
 
 ORDERS = (-0.9, -0.5, 0.3, 0.8)
 

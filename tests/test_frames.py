@@ -13,8 +13,8 @@ from e2e.p05 import e2e_p05_check, e2e_p05_protect
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil.frames import codec
-from hil.frames.codec import (
+from canframes import codec
+from canframes.codec import (
     COMMAND_QUANT,
     DBC_PATH,
     FRAME_CODECS,
@@ -33,8 +33,8 @@ from hil.frames.codec import (
     quantize_sensors,
     saturation_mask,
 )
-from hil.frames.e2e import E2EStatus
-from plant.params import CORNERS, ConfigError
+from canframes.e2e import E2EStatus
+from afsmc_common import CORNERS, ConfigError
 
 # A database of our own, so the reference does not share objects with the code under test.
 DB = cantools.database.load_file(str(DBC_PATH))
@@ -407,9 +407,9 @@ def test_dbc_survives_a_cantools_write_and_reload():
 
 
 def test_docs_show_the_dbc_tables():
-    from hil.frames import doc
+    from canframes import doc
 
-    text = (DBC_PATH.parents[2] / "docs" / "can.md").read_text()
+    text = (DBC_PATH.parents[1] / "docs" / "can.md").read_text()
     assert doc.frame_table() in text
     for m in DB.messages:
         assert doc.signal_table(m.name) in text

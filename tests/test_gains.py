@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from firmware_model import gains as g
-from firmware_model.errors import ConfigError
+from afsmc_common import ConfigError
 
 # Table IV of the paper, typed from the paper (C1..C4), columns Kp Ki Kd lambda eta c gamma mu.
 TABLE_IV = np.array([

@@ -92,7 +92,7 @@ def test_top_meets_the_fpga_targets(tmp_path):
 
 
 def test_report_cli_rejects_an_unknown_block(capsys):
-    from hil.cli import main
+    from afsmc_cli.main import main
 
     assert main(["hdl", "report", "--block", "gauss", "--out", "unused"]) == 2
     out = capsys.readouterr().out
@@ -104,7 +104,7 @@ def test_report_cli_one_block(tmp_path):
     markdown and JSON (the other blocks are not touched)."""
     import json
 
-    from hil.cli import main
+    from afsmc_cli.main import main
 
     assert main(["hdl", "report", "--block", "fx_resize", "--out", str(tmp_path)]) == 0
     rep = json.loads((tmp_path / "hdl_report.json").read_text())

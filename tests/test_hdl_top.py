@@ -5,7 +5,7 @@
   sample; every command, every internals column, phi_hat, the ring position and buffer, the
   saturation counters and the overflow flag compared;
 - RTL in the loop: the numba plant driven by the simulated RTL controller must give the same
-  trajectory as the firmware-model loop (hil.loop.run_closed_loop "afsmc-fixed")."""
+  trajectory as the firmware-model loop (closedloop.loop.run_closed_loop "afsmc-fixed")."""
 
 import functools
 
@@ -118,7 +118,7 @@ def test_rst_restores_the_power_on_state(sim, road, duration, k):
 def test_rtl_in_the_loop(sim):
     """>= 2 s of vehicle time with the RTL controller in the loop: the trajectory, every state and
     command, equals the firmware-model loop's bit for bit."""
-    from hil.loop import run_closed_loop
+    from closedloop.loop import run_closed_loop
     from plant.params import VehicleParams
     from plant.sim import make_excitation
 

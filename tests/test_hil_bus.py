@@ -4,8 +4,8 @@ import can
 import pytest
 
 from hil import bus as hb
-from hil.frames import SensorFrame
-from plant.params import ConfigError
+from canframes import SensorFrame
+from afsmc_common import ConfigError
 
 
 @pytest.mark.parametrize("text, want", [

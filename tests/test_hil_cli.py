@@ -1,4 +1,4 @@
-"""`afsmc hil ...` and `afsmc demo` through hil.cli.main; the vcan0 session where vcan0 exists."""
+"""`afsmc hil ...` and `afsmc demo` through afsmc_cli.main.main; the vcan0 session where vcan0 exists."""
 
 import json
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from hil.bus import vcan_exists
-from hil.cli import main
-from hil.loop import run_closed_loop
+from afsmc_cli.main import main
+from closedloop.loop import run_closed_loop
 from plant.params import VehicleParams
 from plant.sim import make_excitation
 

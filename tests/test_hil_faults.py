@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from hil.faults import FaultInjector, kill_time_s, parse_fault, parse_faults
-from hil.frames import CommandFrame, E2EStatus, SensorFrame
+from canframes import CommandFrame, E2EStatus, SensorFrame
 from hil.nodes import FailsafeMonitor
-from plant.params import ConfigError
+from afsmc_common import ConfigError
 
 
 def _sensor_stream(n):
@@ -121,7 +121,7 @@ def test_faults_spare_the_session_and_diag_frames():
     inj = FaultInjector(parse_faults(["drop:1.0"]), "ecu", 0, sent.append)
     cmd = CommandFrame()
     inj.send(cmd.message(cmd.encode(0, np.zeros(4), 0)), 0.0)
-    from hil.frames import DiagFrame
+    from canframes import DiagFrame
 
     d = DiagFrame()
     inj.send(d.message(d.encode(0, 0, kind="afsmc", fd_n=np.zeros(4), s=np.zeros(4), phi_hat=np.zeros(4))), 0.0)

@@ -12,7 +12,7 @@ import pytest
 
 from firmware_model.gains import load_gains
 from hil.bus import netns_available, netns_command
-from hil.loop import run_closed_loop
+from closedloop.loop import run_closed_loop
 from hil.nodes import fixed_model_error
 from hil.replay import read_log
 from plant.params import VehicleParams
@@ -39,9 +39,9 @@ for name, kw in runs.items():
 
 # The two nodes as separate commands, as against a real board: `afsmc hil ecu` + `afsmc hil plant`.
 import subprocess
-from hil.cli import main
+from afsmc_cli.main import main
 d = out / "standalone"
-ecu = subprocess.Popen([sys.executable, "-m", "hil.cli", "hil", "ecu", "--bus", sys.argv[3], "--controller", "smc",
+ecu = subprocess.Popen([sys.executable, "-m", "afsmc_cli.main", "hil", "ecu", "--bus", sys.argv[3], "--controller", "smc",
                         "--sessions", "1", "--out", str(d / "ecu")])
 rc = main(["hil", "plant", "--bus", sys.argv[3], "--controller", "smc", "--duration", "0.2", "--out", str(d / "plant")])
 assert rc == 0 and ecu.wait(60) == 0
@@ -117,7 +117,7 @@ def test_session_command_with_netns_runs_udp_in_a_namespace_of_its_own(tmp_path)
     ok, why = netns_available()
     if not ok:
         pytest.skip(f"needs a private network namespace: {why}")
-    from hil.cli import main
+    from afsmc_cli.main import main
 
     out = tmp_path / "s"
     assert main(["hil", "session", "--bus", BUS, "--netns", "--controller", "smc", "--duration", "0.1",

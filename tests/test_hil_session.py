@@ -10,7 +10,9 @@ import pytest
 
 from firmware_model import reference as ref
 from firmware_model.gains import load_gains
-from hil.loop import make_controller, run_closed_loop, run_stepwise
+from closedloop.loop import run_closed_loop
+from closedloop.registry import make_controller
+from closedloop.stepper import run_stepwise
 from hil.nodes import fixed_model_error
 from hil.replay import read_log
 from hil.session import SessionConfig, run_session

@@ -5,8 +5,10 @@ import pytest
 
 from firmware_model.gains import default_gains, paper_table_iv
 from firmware_model.reference import ReferenceController
-from hil.evaluate import EV_COST1, EV_DIVERGED, EV_TABLEV, evaluate_batch
-from hil.loop import make_controller, run_closed_loop, run_stepwise
+from closedloop.evaluate import EV_COST1, EV_DIVERGED, EV_TABLEV, evaluate_batch
+from closedloop.loop import run_closed_loop
+from closedloop.registry import make_controller
+from closedloop.stepper import run_stepwise
 from plant import metrics
 from plant.params import ConfigError, VehicleParams
 from plant.sim import make_excitation, simulate
@@ -59,10 +61,10 @@ def test_controller_output_is_its_own_step_on_recorded_sensors(exc):
 
 @pytest.mark.parametrize("controller", ["smc", "afsmc"])
 def test_can_quantised_loops_agree_and_match_the_frame_codec(exc, controller):
-    # The fused kernel's quantisation is hil.frames' (checked there against cantools); here the
+    # The fused kernel's quantisation is canframes' (checked there against cantools); here the
     # fused and stepwise paths must agree bit for bit, and the recorded sensors must be exactly
     # what the sensor frame would carry.
-    from hil.frames.codec import quantize_command, quantize_sensors
+    from canframes.codec import quantize_command, quantize_sensors
 
     fused = run_closed_loop(VEHICLE, exc, controller, can_quantization=True)
     stepwise = run_stepwise(VEHICLE, exc, make_controller(controller), name=controller, can_quantization=True)

@@ -15,7 +15,7 @@ from plant.metrics import (
     ACC_TABLEV,
     METRIC_KEYS,
     N_ACC,
-    _accumulate_costs,
+    accumulate_costs,
     costs,
     ride_metrics,
     wk_analog_response,
@@ -79,7 +79,7 @@ def test_accumulator_kernel_sample_by_sample():
     acc = np.zeros(N_ACC)
     acc[:] = [1.0, 2.0, 3.0]  # it adds to what is there
     for i in range(Z.shape[0]):
-        _accumulate_costs(Z[i], Z_DD[i], W[i], acc)
+        accumulate_costs(Z[i], Z_DD[i], W[i], acc)
     assert acc[ACC_COST1] == pytest.approx(1.0 + SUM_Z2 + SUM_ZDD2, rel=1e-12)
     assert acc[ACC_COST2] == pytest.approx(2.0 + SUM_DL2, rel=1e-12)
     assert acc[ACC_TABLEV] == pytest.approx(3.0 + SUM_Z2, rel=1e-12)

@@ -129,7 +129,7 @@ def test_sample_outputs_equal_reference(actuated):
     for x in random_states(rng, 400):
         u, r, rd, tq = rng.normal(size=4), rng.normal(size=4) * 0.05, rng.normal(size=4), rng.normal(size=2) * 300
         out, dx = np.full(model.N_SAMPLE_OUT, np.nan), np.zeros(N_X)
-        model._sample_outputs(x, u, r, rd, tq, p, actuated, dx, out)
+        model.sample_outputs(x, u, r, rd, tq, p, actuated, dx, out)
         got.append(out)
         want.append(ref.outputs(x, u, r, rd, tq, actuated))
     got, want = np.array(got), np.array(want)
@@ -492,7 +492,7 @@ def test_advance_stops_at_the_first_non_finite_sub_step():
     u = np.zeros(4)
     for i in range(4000):
         before = x.copy()
-        status = model._advance(x, u, road, zeros4, zeros2, 2 * i, 1, p, False, 1e-4, work)
+        status = model.advance(x, u, road, zeros4, zeros2, 2 * i, 1, p, False, 1e-4, work)
         if status != model.STATUS_OK:
             assert status == model.STATUS_NONFINITE
             assert np.all(np.isfinite(before)) and not np.all(np.isfinite(x))

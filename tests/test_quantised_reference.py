@@ -9,7 +9,7 @@ from firmware_model.fixed.controller import FixedController
 from firmware_model.fixed.formats import check_float64_exact, load_table
 from firmware_model.fixed.tables import INTERNAL_NAMES
 from firmware_model.gains import GainSet, paper_table_iv
-from firmware_model.reference import QuantisedReference
+from firmware_model.fixed.twin import QuantisedReference
 
 MODERATE = GainSet.uniform("afsmc", {"Kp": 10, "Ki": 1, "Kd": 1, "lambda": 0.5, "eta": 0.5, "c": 3,
                                      "gamma": 0.5, "mu": 2})
@@ -68,7 +68,7 @@ def test_bit_exact_at_extremes():
 @pytest.mark.parametrize("road,torque", [("iso8608:C", "braking"), ("bump:0.05", "cornering"),
                                          ("random:0.03", "braking")])
 def test_bit_exact_over_closed_loop_runs(road, torque):
-    from hil.loop import run_closed_loop
+    from closedloop.loop import run_closed_loop
     from plant.params import VehicleParams
     from plant.sim import make_excitation
 

@@ -11,7 +11,7 @@ from numba.core.runtime import _nrt_python, rtsys
 from firmware_model import config as cfgmod
 from firmware_model import reference as ref
 from firmware_model.config import ControllerConfig
-from firmware_model.errors import ConfigError
+from afsmc_common import ConfigError
 from firmware_model.gains import CORNER_NAMES, GainSet, default_gains, paper_table_iv
 
 H = 1e-3
@@ -263,17 +263,17 @@ def test_kernel_args_are_the_controllers_own_arrays():
     diag = np.zeros((4, ref.N_DIAG))
     for s in seq:
         ua = a.step(s)
-        ref._step(b.kind_code, s, *b.kernel_args(), u, diag)
+        ref.step_kernel(b.kind_code, s, *b.kernel_args(), u, diag)
         np.testing.assert_array_equal(ua, u)
     np.testing.assert_array_equal(a.phi_hat, b.phi_hat)
     np.testing.assert_array_equal(a.diag, diag)
 
 
 @njit(cache=True)
-def _drive(kind, seq, n, gains, cfg, gl_w, state, hist, pos, u, diag):
+def drive(kind, seq, n, gains, cfg, gl_w, state, hist, pos, u, diag):
     acc = 0.0
     for k in range(n):
-        ref._step(kind, seq[k % seq.shape[0]], gains, cfg, gl_w, state, hist, pos, u, diag)
+        ref.step_kernel(kind, seq[k % seq.shape[0]], gains, cfg, gl_w, state, hist, pos, u, diag)
         acc += u[0]
     return acc
 
@@ -305,7 +305,7 @@ def test_kernel_does_not_allocate():
             deltas = []
             for n in (10, 100_000):
                 before = rtsys.get_allocation_stats()
-                _drive(ctrl.kind_code, seq, n, *ctrl.kernel_args(), u, diag)
+                drive(ctrl.kind_code, seq, n, *ctrl.kernel_args(), u, diag)
                 after = rtsys.get_allocation_stats()
                 deltas.append((after.alloc - before.alloc, after.mi_alloc - before.mi_alloc))
                 assert after.alloc - after.free == before.alloc - before.free  # nothing leaked

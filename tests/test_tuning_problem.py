@@ -10,11 +10,11 @@ import pytest
 from firmware_model import reference as ref
 from firmware_model.config import ControllerConfig
 from firmware_model.gains import default_gains, gain_bounds, load_gains, paper_table_iv
-from hil.cli import main
-from hil.evaluate import EV_COST1, EV_COST2, EV_DIVERGED, EV_PRESSURE_MAX, EV_SAT_FRAC, EV_TRAVEL_MAX, N_EV
-from hil.loop import run_closed_loop
-from hil.tuning.cli import run_tuning
-from hil.tuning.problem import PROTOCOLS, Objective, RoadSet, SuspensionProblem, road_scores
+from afsmc_cli.main import main
+from closedloop.evaluate import EV_COST1, EV_COST2, EV_DIVERGED, EV_PRESSURE_MAX, EV_SAT_FRAC, EV_TRAVEL_MAX, N_EV
+from closedloop.loop import run_closed_loop
+from studies.tuning.run import run_tuning
+from studies.tuning.problem import PROTOCOLS, Objective, RoadSet, SuspensionProblem, road_scores
 from plant import metrics
 from plant.model import X_PL
 from plant.params import ConfigError, VehicleParams

@@ -36,7 +36,7 @@ from pathlib import Path
 
 from firmware_model.fixed import ops
 
-from firmware_model.errors import ConfigError  # noqa: F401  (re-exported for the fixed package)
+from afsmc_common import ConfigError  # noqa: F401  (re-exported for the fixed package)
 
 SCHEMA = "afsmc-formats/1"
 DEFAULT_TABLE = Path(__file__).with_name("formats.toml")

@@ -22,7 +22,7 @@ from numba import njit
 
 from firmware_model.fixed import ops
 from firmware_model.fixed.formats import ConfigError, Fmt, dsp_fits, DSP_A_BITS, DSP_B_BITS, ACC_BITS
-from firmware_model.fixed.ops import (_clamp_in, _requant, _ffrac, _fmag, _fvalid, FLAG_BAD_FORMAT,
+from firmware_model.fixed.ops import (clamp_in, requant, ffrac, fmag, fvalid, FLAG_BAD_FORMAT,
                                       FLAG_OVERFLOW, FLAG_DIV_ZERO, MAX_MAG_BITS)
 
 
@@ -78,7 +78,7 @@ class GaussLut:
         ca = np.array(ca, dtype=np.int64).ravel()
         out = np.empty_like(xa)
         _gauss_vec(xa, ca, int(inv_w), self.x_fmt.code, self.w_fmt.code, self.shift, self.table, st, out)
-        out = ops._finish(st, own, out)
+        out = ops.finish(st, own, out)
         return int(out[0]) if shape == () else out.reshape(shape)
 
 
@@ -117,9 +117,9 @@ def build_gauss_lut(x_fmt: Fmt, w_fmt: Fmt, out_fmt: Fmt, log2_step: int = -8, l
 @njit(cache=True)
 def gauss_mu(x, c, inv_w, x_fmt, w_fmt, shift, table, status):
     """mu raw in the table's format. x, c raw in x_fmt; inv_w = 1/w raw in w_fmt (unsigned)."""
-    x = _clamp_in(x, x_fmt, status)
-    c = _clamp_in(c, x_fmt, status)
-    inv_w = _clamp_in(inv_w, w_fmt, status)
+    x = clamp_in(x, x_fmt, status)
+    c = clamp_in(c, x_fmt, status)
+    inv_w = clamp_in(inv_w, w_fmt, status)
     dx = x - c
     if dx < 0:
         dx = -dx
@@ -166,7 +166,7 @@ class RecipLut:
         flat = np.array(xa, dtype=np.int64).ravel()
         out = np.empty_like(flat)
         _recip_vec(flat, x_fmt.code, out_fmt.code, self.seed, self.iterations, rnd, ovf, st, out)
-        out = ops._finish(st, own, out)
+        out = ops.finish(st, own, out)
         return int(out[0]) if xa.shape == () else out.reshape(xa.shape)
 
 
@@ -195,13 +195,13 @@ def build_recip(seed_bits: int = 7, iterations: int = 2) -> RecipLut:
 @njit(cache=True)
 def recip(x, x_fmt, out_fmt, seed, iterations, rnd, ovf, status):
     """1 / x, x raw in x_fmt, result raw in out_fmt (rounded with rnd, overflow with ovf)."""
-    if not (_fvalid(x_fmt) and _fvalid(out_fmt)) or rnd < 0 or rnd >= ops.N_RND or ovf < 0 or ovf >= ops.N_OVF:
+    if not (fvalid(x_fmt) and fvalid(out_fmt)) or rnd < 0 or rnd >= ops.N_RND or ovf < 0 or ovf >= ops.N_OVF:
         status[0] |= FLAG_BAD_FORMAT
         return np.int64(0)
-    x = _clamp_in(x, x_fmt, status)
+    x = clamp_in(x, x_fmt, status)
     if x == 0:
         status[0] |= FLAG_DIV_ZERO
-        return ops._fhi(out_fmt)
+        return ops.fhi(out_fmt)
     a = -x if x < 0 else x
     L = bit_length(a)  # |x| = m 2^L, m in [1/2, 1)
     if L <= RECIP_P:
@@ -218,7 +218,7 @@ def recip(x, x_fmt, out_fmt, seed, iterations, rnd, ovf, status):
     if x < 0:
         y = -y
     # 1/x = y 2^-Q 2^-(L - x.frac): exact value y at frac Q + L - x.frac
-    return _requant(y, RECIP_Q + L - _ffrac(x_fmt) - _ffrac(out_fmt), out_fmt, rnd, ovf, status)
+    return requant(y, RECIP_Q + L - ffrac(x_fmt) - ffrac(out_fmt), out_fmt, rnd, ovf, status)
 
 
 @njit(cache=True)
@@ -292,8 +292,8 @@ def gl_mac(hist, pos, w, e_fmt, w_fmt, out_fmt, acc_bits, rnd, ovf, status):
     """
     H = hist.size
     L = w.size
-    if (not (_fvalid(e_fmt) and _fvalid(w_fmt) and _fvalid(out_fmt)) or L > H or pos < 0 or pos >= H
-            or _fmag(e_fmt) + _fmag(w_fmt) + bit_length(L) > MAX_MAG_BITS or acc_bits < 2 or acc_bits > 63
+    if (not (fvalid(e_fmt) and fvalid(w_fmt) and fvalid(out_fmt)) or L > H or pos < 0 or pos >= H
+            or fmag(e_fmt) + fmag(w_fmt) + bit_length(L) > MAX_MAG_BITS or acc_bits < 2 or acc_bits > 63
             or rnd < 0 or rnd >= ops.N_RND or ovf < 0 or ovf >= ops.N_OVF):
         status[0] |= FLAG_BAD_FORMAT
         return np.int64(0)
@@ -302,13 +302,13 @@ def gl_mac(hist, pos, w, e_fmt, w_fmt, out_fmt, acc_bits, rnd, ovf, status):
     acc = np.int64(0)
     idx = pos
     for j in range(L):
-        acc += _clamp_in(w[j], w_fmt, status) * _clamp_in(hist[idx], e_fmt, status)
+        acc += clamp_in(w[j], w_fmt, status) * clamp_in(hist[idx], e_fmt, status)
         if acc > acc_hi or acc < acc_lo:
             status[0] |= FLAG_OVERFLOW
         idx -= 1
         if idx < 0:
             idx = H - 1
-    return _requant(acc, _ffrac(e_fmt) + _ffrac(w_fmt) - _ffrac(out_fmt), out_fmt, rnd, ovf, status)
+    return requant(acc, ffrac(e_fmt) + ffrac(w_fmt) - ffrac(out_fmt), out_fmt, rnd, ovf, status)
 
 
 @njit(cache=True)

@@ -26,7 +26,7 @@ import math
 import numpy as np
 from numba import njit
 
-from firmware_model.errors import ConfigError
+from afsmc_common import ConfigError
 
 # --- modes -------------------------------------------------------------------------------------
 # Rounding (quantisation) modes. APyTypes equivalents in brackets (apytypes.QuantizationMode).
@@ -131,39 +131,39 @@ def _fint(code):
 
 
 @njit(cache=True)
-def _ffrac(code):
+def ffrac(code):
     return ((code >> 9) & 0xFF) - _OFF
 
 
 @njit(cache=True)
-def _fmag(code):
-    return _fint(code) + _ffrac(code)
+def fmag(code):
+    return _fint(code) + ffrac(code)
 
 
 @njit(cache=True)
-def _fvalid(code):
+def fvalid(code):
     if code < 0 or (code >> 17) != 0:
         return False
-    m = _fmag(code)
+    m = fmag(code)
     return 0 <= m <= MAX_MAG_BITS and _fsigned(code) + m >= 1
 
 
 @njit(cache=True)
-def _fhi(code):
-    return (np.int64(1) << _fmag(code)) - 1
+def fhi(code):
+    return (np.int64(1) << fmag(code)) - 1
 
 
 @njit(cache=True)
 def _flo(code):
     if _fsigned(code) == 1:
-        return -(np.int64(1) << _fmag(code))
+        return -(np.int64(1) << fmag(code))
     return np.int64(0)
 
 
 @njit(cache=True)
-def _clamp_in(r, code, status):
+def clamp_in(r, code, status):
     """Operand must lie in its declared format; otherwise clamp (never wrap) and flag."""
-    hi = _fhi(code)
+    hi = fhi(code)
     lo = _flo(code)
     if r > hi:
         status[0] |= FLAG_BAD_INPUT
@@ -177,7 +177,7 @@ def _clamp_in(r, code, status):
 @njit(cache=True)
 def _wrap(x, code):
     """x modulo 2^total_bits into the format's range; x may be any int64."""
-    hi = _fhi(code)
+    hi = fhi(code)
     if _fsigned(code) == 1:
         mask = (hi << 1) | 1  # 2^(m+1) - 1 <= 2^63 - 1: no 1 << 63 needed
     else:
@@ -191,7 +191,7 @@ def _wrap(x, code):
 @njit(cache=True)
 def _overflow(x, code, ovf, status):
     """Apply the overflow mode to an in-grid value x (|x| <= 2^62 + 1)."""
-    hi = _fhi(code)
+    hi = fhi(code)
     lo = _flo(code)
     if lo <= x <= hi:
         return x
@@ -239,7 +239,7 @@ def _round_shift(r, d, rnd):
 
 
 @njit(cache=True)
-def _requant(r, d, ocode, rnd, ovf, status):
+def requant(r, d, ocode, rnd, ovf, status):
     """Quantise the exact value r * 2^-d onto the output grid, then apply ovf.
 
     d is (input frac bits) - (output frac bits), any size. Requires |r| <= 2^62 (every op's
@@ -250,7 +250,7 @@ def _requant(r, d, ocode, rnd, ovf, status):
     if r == 0:
         return np.int64(0)
     k = -d
-    hi = _fhi(ocode)
+    hi = fhi(ocode)
     nlo = -_flo(ocode)
     # r * 2^k in range <=> -floor(-lo / 2^k) <= r <= floor(hi / 2^k); hi, -lo <= 2^62 so any
     # k >= 63 leaves only r == 0 in range (handled above), and shifts stay below 64.
@@ -262,7 +262,7 @@ def _requant(r, d, ocode, rnd, ovf, status):
         return r << k
     if ovf == OVF_WRAP:
         status[0] |= FLAG_WRAP
-        n = _fsigned(ocode) + _fmag(ocode)
+        n = _fsigned(ocode) + fmag(ocode)
         if k >= n:
             return np.int64(0)  # all surviving bits shifted past the word
         if _fsigned(ocode) == 1:
@@ -290,29 +290,29 @@ def _modes_ok(rnd, ovf, status):
 @njit(cache=True)
 def fx_resize(r, a_fmt, out_fmt, rnd, ovf, status):
     """Re-express raw r of format a_fmt in out_fmt."""
-    if not (_fvalid(a_fmt) and _fvalid(out_fmt) and _modes_ok(rnd, ovf, status)):
+    if not (fvalid(a_fmt) and fvalid(out_fmt) and _modes_ok(rnd, ovf, status)):
         status[0] |= FLAG_BAD_FORMAT
         return np.int64(0)
-    r = _clamp_in(r, a_fmt, status)
-    return _requant(r, _ffrac(a_fmt) - _ffrac(out_fmt), out_fmt, rnd, ovf, status)
+    r = clamp_in(r, a_fmt, status)
+    return requant(r, ffrac(a_fmt) - ffrac(out_fmt), out_fmt, rnd, ovf, status)
 
 
 @njit(cache=True)
 def _addsub(a, a_fmt, b, b_fmt, out_fmt, rnd, ovf, status, neg_b):
-    if not (_fvalid(a_fmt) and _fvalid(b_fmt) and _fvalid(out_fmt) and _modes_ok(rnd, ovf, status)):
+    if not (fvalid(a_fmt) and fvalid(b_fmt) and fvalid(out_fmt) and _modes_ok(rnd, ovf, status)):
         status[0] |= FLAG_BAD_FORMAT
         return np.int64(0)
-    fa = _ffrac(a_fmt)
-    fb = _ffrac(b_fmt)
+    fa = ffrac(a_fmt)
+    fb = ffrac(b_fmt)
     fm = max(fa, fb)
     # aligned operands must each have <= 61 magnitude bits so their sum has <= 62
-    if _fmag(a_fmt) + (fm - fa) > MAX_MAG_BITS - 1 or _fmag(b_fmt) + (fm - fb) > MAX_MAG_BITS - 1:
+    if fmag(a_fmt) + (fm - fa) > MAX_MAG_BITS - 1 or fmag(b_fmt) + (fm - fb) > MAX_MAG_BITS - 1:
         status[0] |= FLAG_BAD_FORMAT
         return np.int64(0)
-    a = _clamp_in(a, a_fmt, status) << (fm - fa)
-    b = _clamp_in(b, b_fmt, status) << (fm - fb)
+    a = clamp_in(a, a_fmt, status) << (fm - fa)
+    b = clamp_in(b, b_fmt, status) << (fm - fb)
     s = a - b if neg_b else a + b
-    return _requant(s, fm - _ffrac(out_fmt), out_fmt, rnd, ovf, status)
+    return requant(s, fm - ffrac(out_fmt), out_fmt, rnd, ovf, status)
 
 
 @njit(cache=True)
@@ -330,42 +330,42 @@ def fx_sub(a, a_fmt, b, b_fmt, out_fmt, rnd, ovf, status):
 @njit(cache=True)
 def fx_mul(a, a_fmt, b, b_fmt, out_fmt, rnd, ovf, status):
     """a * b, exact (needs mag(a) + mag(b) <= 62), then rounded/overflowed into out_fmt."""
-    if not (_fvalid(a_fmt) and _fvalid(b_fmt) and _fvalid(out_fmt) and _modes_ok(rnd, ovf, status)):
+    if not (fvalid(a_fmt) and fvalid(b_fmt) and fvalid(out_fmt) and _modes_ok(rnd, ovf, status)):
         status[0] |= FLAG_BAD_FORMAT
         return np.int64(0)
-    if _fmag(a_fmt) + _fmag(b_fmt) > MAX_MAG_BITS:
+    if fmag(a_fmt) + fmag(b_fmt) > MAX_MAG_BITS:
         status[0] |= FLAG_BAD_FORMAT
         return np.int64(0)
-    p = _clamp_in(a, a_fmt, status) * _clamp_in(b, b_fmt, status)
-    return _requant(p, _ffrac(a_fmt) + _ffrac(b_fmt) - _ffrac(out_fmt), out_fmt, rnd, ovf, status)
+    p = clamp_in(a, a_fmt, status) * clamp_in(b, b_fmt, status)
+    return requant(p, ffrac(a_fmt) + ffrac(b_fmt) - ffrac(out_fmt), out_fmt, rnd, ovf, status)
 
 
 @njit(cache=True)
 def fx_neg(a, a_fmt, out_fmt, rnd, ovf, status):
     """-a into out_fmt (the negation itself is exact: |a| <= 2^62)."""
-    if not (_fvalid(a_fmt) and _fvalid(out_fmt) and _modes_ok(rnd, ovf, status)):
+    if not (fvalid(a_fmt) and fvalid(out_fmt) and _modes_ok(rnd, ovf, status)):
         status[0] |= FLAG_BAD_FORMAT
         return np.int64(0)
-    a = _clamp_in(a, a_fmt, status)
-    return _requant(-a, _ffrac(a_fmt) - _ffrac(out_fmt), out_fmt, rnd, ovf, status)
+    a = clamp_in(a, a_fmt, status)
+    return requant(-a, ffrac(a_fmt) - ffrac(out_fmt), out_fmt, rnd, ovf, status)
 
 
 @njit(cache=True)
 def fx_abs(a, a_fmt, out_fmt, rnd, ovf, status):
     """|a| into out_fmt."""
-    if not (_fvalid(a_fmt) and _fvalid(out_fmt) and _modes_ok(rnd, ovf, status)):
+    if not (fvalid(a_fmt) and fvalid(out_fmt) and _modes_ok(rnd, ovf, status)):
         status[0] |= FLAG_BAD_FORMAT
         return np.int64(0)
-    a = _clamp_in(a, a_fmt, status)
+    a = clamp_in(a, a_fmt, status)
     if a < 0:
         a = -a
-    return _requant(a, _ffrac(a_fmt) - _ffrac(out_fmt), out_fmt, rnd, ovf, status)
+    return requant(a, ffrac(a_fmt) - ffrac(out_fmt), out_fmt, rnd, ovf, status)
 
 
 @njit(cache=True)
 def fx_shift(a, a_fmt, n, out_fmt, rnd, ovf, status):
     """a * 2^n (n > 0 left, n < 0 right, any size) into out_fmt."""
-    if not (_fvalid(a_fmt) and _fvalid(out_fmt) and _modes_ok(rnd, ovf, status)):
+    if not (fvalid(a_fmt) and fvalid(out_fmt) and _modes_ok(rnd, ovf, status)):
         status[0] |= FLAG_BAD_FORMAT
         return np.int64(0)
     # beyond +-512 every result is already fixed (0, -1 or an overflow), so clamping n is exact
@@ -374,24 +374,16 @@ def fx_shift(a, a_fmt, n, out_fmt, rnd, ovf, status):
         n = _SHIFT_CLAMP
     elif n < -_SHIFT_CLAMP:
         n = -_SHIFT_CLAMP
-    a = _clamp_in(a, a_fmt, status)
-    return _requant(a, _ffrac(a_fmt) - n - _ffrac(out_fmt), out_fmt, rnd, ovf, status)
+    a = clamp_in(a, a_fmt, status)
+    return requant(a, ffrac(a_fmt) - n - ffrac(out_fmt), out_fmt, rnd, ovf, status)
 
 
 @njit(cache=True)
 def fx_to_float(r, a_fmt):
     """Value of raw r as float64 (for reports and the float side of comparisons)."""
-    return float(r) * 2.0 ** (-_ffrac(a_fmt))
+    return float(r) * 2.0 ** (-ffrac(a_fmt))
 
 
-@njit(cache=True)
-def fx_min_raw(a_fmt):
-    return _flo(a_fmt)
-
-
-@njit(cache=True)
-def fx_max_raw(a_fmt):
-    return _fhi(a_fmt)
 
 
 # --- vector loops (for table building, tests and reports; not for the control step) --------------
@@ -455,7 +447,7 @@ def mul_fits(a_fmt, b_fmt) -> bool:
     return (ia + fa) + (ib + fb) <= MAX_MAG_BITS
 
 
-def _finish(status, own, result):
+def finish(status, own, result):
     if own and int(status[0]) & FLAGS_ERROR:
         raise FixedOverflowError(f"fixed-point op flagged {flag_names(int(status[0]))}")
     return result
@@ -473,11 +465,11 @@ def resize(r, a_fmt, out_fmt, rnd=RND_HALF_UP, ovf=OVF_SAT, status=None):
     own = status is None
     st = new_status() if own else status
     if np.ndim(r) == 0:
-        return _finish(st, own, int(fx_resize(int(r), a, o, rnd, ovf, st)))
+        return finish(st, own, int(fx_resize(int(r), a, o, rnd, ovf, st)))
     x = _arr(r)
     out = np.empty_like(x)
     _resize_vec(x, a, o, rnd, ovf, st, out)
-    return _finish(st, own, out.reshape(np.shape(r)))
+    return finish(st, own, out.reshape(np.shape(r)))
 
 
 def _binary(op, a, a_fmt, b, b_fmt, out_fmt, rnd, ovf, status):
@@ -492,13 +484,13 @@ def _binary(op, a, a_fmt, b, b_fmt, out_fmt, rnd, ovf, status):
     st = new_status() if own else status
     if np.ndim(a) == 0 and np.ndim(b) == 0:
         f = (fx_add, fx_sub, fx_mul)[op]
-        return _finish(st, own, int(f(int(a), ca, int(b), cb, co, rnd, ovf, st)))
+        return finish(st, own, int(f(int(a), ca, int(b), cb, co, rnd, ovf, st)))
     xa, xb = np.broadcast_arrays(np.asarray(a, dtype=np.int64), np.asarray(b, dtype=np.int64))
     shape = xa.shape
     xa, xb = _arr(xa), _arr(xb)
     out = np.empty_like(xa)
     _binary_vec(op, xa, ca, xb, cb, co, rnd, ovf, st, out)
-    return _finish(st, own, out.reshape(shape))
+    return finish(st, own, out.reshape(shape))
 
 
 def add(a, a_fmt, b, b_fmt, out_fmt, rnd=RND_HALF_UP, ovf=OVF_SAT, status=None):
@@ -525,13 +517,13 @@ def _unary(op, a, a_fmt, n, out_fmt, rnd, ovf, status):
             v = fx_abs(int(a), ca, co, rnd, ovf, st)
         else:
             v = fx_shift(int(a), ca, int(n), co, rnd, ovf, st)
-        return _finish(st, own, int(v))
+        return finish(st, own, int(v))
     xa, xn = np.broadcast_arrays(np.asarray(a, dtype=np.int64), np.asarray(n, dtype=np.int64))
     shape = xa.shape
     xa, xn = _arr(xa), _arr(xn)
     out = np.empty_like(xa)
     _unary_vec(op, xa, ca, xn, co, rnd, ovf, st, out)
-    return _finish(st, own, out.reshape(shape))
+    return finish(st, own, out.reshape(shape))
 
 
 def neg(a, a_fmt, out_fmt, rnd=RND_HALF_UP, ovf=OVF_SAT, status=None):

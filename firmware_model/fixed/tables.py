@@ -8,7 +8,7 @@ Grunwald-Letnikov weights of D^-lambda and D^eta per corner with h^-a folded in
 All formats come from the one table, `formats.toml` (or a `FormatTable` passed in, e.g. by the
 word-length sweep).
 
-The kernel layout (index constants below) is shared by `controller._fixed_step` and the quantised
+The kernel layout (index constants below) is shared by `controller.fixed_step` and the quantised
 float reference (`firmware_model.reference`, quantised mode):
 
 - `fc (N_F,)` the format codes of the signals in `FMT_NAMES` order (F_* indices);
@@ -26,7 +26,7 @@ import math
 import numpy as np
 
 from firmware_model.config import ControllerConfig
-from firmware_model.errors import ConfigError
+from afsmc_common import ConfigError
 from firmware_model.fractional import gl_weights
 from firmware_model.fuzzy import MF_CENTRES, MF_WIDTH
 from firmware_model.gains import (G_C, G_ETA, G_GAMMA, G_KD, G_KI, G_KP, G_LAMBDA, G_MU, GainSet,

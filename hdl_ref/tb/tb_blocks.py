@@ -12,7 +12,7 @@ from hdl_ref.tb.exchange import load_vectors, save_results
 PERIOD_NS = 10
 
 
-def _bits(v, w):
+def bits(v, w):
     return int(v) & ((1 << w) - 1)
 
 
@@ -67,7 +67,7 @@ async def _comb(dut):
             for i in vec["instances"] for p, (w, s, _) in i["outputs"].items()]
     for k in range(vec["steps"]):
         for h, w, vals in ins:
-            h.value = _bits(vals[k], w)
+            h.value = bits(vals[k], w)
         await Timer(1, unit="ns")
         for lst, h, w, s in outs:
             lst.append(_read(h, w, s))
@@ -90,7 +90,7 @@ async def pipe(dut):
         for i in insts:
             getattr(dut, f"{i['name']}_in_valid").value = 1 if k < n else 0
             for p, (w, vals) in i["inputs"].items():
-                getattr(dut, f"{i['name']}_{p}").value = _bits(vals[min(k, n - 1)], w)
+                getattr(dut, f"{i['name']}_{p}").value = bits(vals[min(k, n - 1)], w)
         await RisingEdge(dut.clk)
         await ReadOnly()
         for i in insts:
@@ -112,7 +112,7 @@ async def _recip_seq(dut, inst, res, cyc):
     start, x, done = (getattr(dut, f"{nm}_{p}") for p in ("start", "x", "done"))
     w, vals = inst["inputs"]["x"]
     for v in vals:
-        x.value = _bits(v, w)
+        x.value = bits(v, w)
         start.value = 1
         await RisingEdge(dut.clk)
         start.value = 0
@@ -167,7 +167,7 @@ async def _gl_seq(dut, inst, res, cyc):
         out_row = []
         for b, e in enumerate(row):
             h["bank"].value = b
-            h["e_in"].value = _bits(e, inst["e_bits"])
+            h["e_in"].value = bits(e, inst["e_bits"])
             await _pulse(dut, h["push"])
             outs = []
             for s in range(inst["n_sets"]):

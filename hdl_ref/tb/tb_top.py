@@ -78,13 +78,13 @@ async def replay(dut):
 
 @cocotb.test()
 async def loop(dut):
-    """The numba plant (hil.loop.PlantStepper) closed through the simulated RTL controller,
+    """The numba plant (closedloop.loop.PlantStepper) closed through the simulated RTL controller,
     with the CAN frames' quantisation and the firmware boundary (quantise_inputs) around it."""
     import numpy as np
 
-    from firmware_model.fixed.controller import _IN_LSB, _IN_MAX, quantise_inputs
-    from hil.frames.codec import quantize_command, quantize_sensors
-    from hil.loop import PlantStepper
+    from firmware_model.fixed.controller import INPUT_LSB, INPUT_RAW_MAX, quantise_inputs
+    from canframes.codec import quantize_command, quantize_sensors
+    from closedloop.stepper import PlantStepper
     from plant.params import VehicleParams
     from plant.sim import make_excitation
 
@@ -99,10 +99,11 @@ async def loop(dut):
     u_raws = []
     while not plant.done:
         s = quantize_sensors(plant.sensors())
-        quantise_inputs(s, _IN_LSB, _IN_MAX, sin)
+        quantise_inputs(s, INPUT_LSB, INPUT_RAW_MAX, sin)
         out, _ = await _sample(dut, vec, sin.tolist(), keys=("u", "err"))  # the 8k-bit dbg bus costs ms
         raw = [(out["u"] >> (c * ubits)) & ((1 << ubits) - 1) for c in range(4)]
         raw = [r - (1 << ubits) if r >> (ubits - 1) else r for r in raw]
         u_raws.append(raw)
         plant.step(quantize_command(np.ldexp(np.array(raw, dtype=np.float64), -ufrac)))
-    save_results({"u_raw": u_raws, "x": plant.x_out.tolist(), "u": plant.u_out.tolist(), "err": out["err"]})
+    res = plant.result("afsmc-fixed")
+    save_results({"u_raw": u_raws, "x": res.x.tolist(), "u": res.u.tolist(), "err": out["err"]})

@@ -1,6 +1,6 @@
 """afsmc_top's build and its vectors: closed-loop traces of the firmware model.
 
-``trace(road, torque, duration_s)``: ``hil.loop.run_closed_loop(..., "afsmc-fixed",
+``trace(road, torque, duration_s)``: ``closedloop.loop.run_closed_loop(..., "afsmc-fixed",
 can_quantization=True)`` records the sensors the controller saw; replaying them into a fresh
 ``FixedController`` gives every sample's raw inputs, internals, phi_hat, ring position and status,
 which the RTL must reproduce bit for bit (the replay's commands are checked against the loop's).
@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from firmware_model import export
-from firmware_model.fixed.controller import ST_PHI, FixedController
+from firmware_model.fixed.controller import FixedController
 from firmware_model.fixed.formats import load_table
 from firmware_model.fixed.tables import I_IN, N_INT
 from firmware_model.gains import default_gains
@@ -31,7 +31,7 @@ def gains():
 def trace(road: str, torque: str, duration_s: float, seed: int = 2, reset_at: tuple = ()) -> dict:
     """``reset_at``: samples before which the controller is reset (``FixedController.reset()``;
     the RTL gets ``rst``); the replayed commands equal the loop's only up to the first reset."""
-    from hil.loop import run_closed_loop
+    from closedloop.loop import run_closed_loop
     from plant.params import VehicleParams
     from plant.sim import make_excitation
 
@@ -45,7 +45,7 @@ def trace(road: str, torque: str, duration_s: float, seed: int = 2, reset_at: tu
     phi = np.zeros((n, 4), dtype=np.int64)
     pos = np.zeros(n, dtype=np.int64)
     status = np.zeros((n, 8), dtype=np.int64)
-    from hil.frames.codec import quantize_command
+    from canframes.codec import quantize_command
 
     first_reset = min(reset_at, default=n)
     for k in range(n):
@@ -56,11 +56,11 @@ def trace(road: str, torque: str, duration_s: float, seed: int = 2, reset_at: tu
         assert k >= first_reset or np.array_equal(quantize_command(u), run.u[k]), k
         internals[k] = fx.internals
         sin[k] = internals[k][:, I_IN:I_IN + 5]
-        phi[k] = fx._state[:, ST_PHI]
-        pos[k] = fx._pos[0]
+        phi[k] = fx.phi_raw
+        pos[k] = fx.ring_position
         status[k] = fx.status
     return {"road": road, "torque": torque, "sin": sin, "internals": internals, "phi": phi, "pos": pos,
-            "status": status, "hist": fx._hist.copy(), "run": run, "reset_at": tuple(reset_at)}
+            "status": status, "hist": fx.history_raw, "run": run, "reset_at": tuple(reset_at)}
 
 
 def build_top(sim: str):

@@ -8,15 +8,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from hil.frames import CommandFrame, ControllerKind, DiagFrame, SensorFrame, SessionFrame
-from plant.params import ConfigError
+from afsmc_common import DBC_PATH, SAMPLE_PERIOD_S, ConfigError
+from afsmc_common.timing import cycle_times_ms
+from canframes import CommandFrame, ControllerKind, DiagFrame, SensorFrame, SessionFrame
+from closedloop import registry
+from firmware_model import reference as ref
 
 SESSION_ID = SessionFrame().frame_id
 SENSOR_ID = SensorFrame().frame_id
 COMMAND_ID = CommandFrame().frame_id
 DIAG_ID = DiagFrame().frame_id
 
-DT_S = 1e-3
+#: The sample period (the DBC's cycle time of the sensor and command frames).
+DT_S = SAMPLE_PERIOD_S
 #: Consecutive cycles without a valid frame (the plant: command; the ECU: sensor) before the node
 #: goes to failsafe (valves 0 V: the passive car).
 FAILSAFE_AFTER_MISSES = 3
@@ -25,20 +29,19 @@ RECOVER_AFTER_VALID = 5
 #: Lockstep: after this many consecutive misses the ECU is taken for gone and the plant waits at
 #: most 1 ms per sample (instead of the full timeout) until a valid command arrives again.
 DEAD_AFTER_MISSES = 10
-#: The diagnostic frame goes out every 10 samples (the DBC's 10 ms cycle) ...
-DIAG_EVERY_SAMPLES = 10
+#: The diagnostic frame goes out every DIAG_EVERY_SAMPLES samples (the DBC's cycle time of
+#: AFSMC_Diag over the sample period: 10 ms / 1 ms) ...
+DIAG_EVERY_SAMPLES = round(cycle_times_ms(DBC_PATH)["AFSMC_Diag"] * 1e-3 / SAMPLE_PERIOD_S)
 #: ... in real-time mode only while at least this long remains before the next sensor frame
 #: (docs/can.md: a 64-byte FD frame occupies the bus 405.5 us; sent later it would delay the
 #: next sensor frame). Otherwise it waits for the next millisecond.
 DIAG_MIN_SLACK_S = 405.5e-6
 
-#: What each controller name puts in the frames' 2-bit Kind field (the fixed-point model is AFSMC).
-CONTROLLER_KINDS = {
-    "passive": ControllerKind.PASSIVE,
-    "smc": ControllerKind.SMC,
-    "afsmc": ControllerKind.AFSMC,
-    "afsmc-fixed": ControllerKind.AFSMC,
-}
+#: What each registered controller puts in the frames' 2-bit Kind field: its law (the
+#: fixed-point model is the AFSMC).
+_FRAME_KIND = {ref.KIND_PASSIVE: ControllerKind.PASSIVE, ref.KIND_SMC: ControllerKind.SMC,
+               ref.KIND_AFSMC: ControllerKind.AFSMC}
+CONTROLLER_KINDS = {name: _FRAME_KIND[spec.kind] for name, spec in registry.CONTROLLERS.items()}
 MODES = ("lockstep", "realtime")
 
 
@@ -66,8 +69,8 @@ def fixed_model_error() -> str | None:
 
 
 def make_node_controller(name: str, gains=None):
-    """`hil.loop.make_controller` with the fixed model's absence turned into a ConfigError."""
-    from hil.loop import make_controller
+    """`closedloop.registry.make_controller` with the fixed model's absence turned into a ConfigError."""
+    from closedloop.registry import make_controller
 
     check_controller_name(name)
     if name == "afsmc-fixed":

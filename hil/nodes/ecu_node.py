@@ -37,7 +37,7 @@ import numpy as np
 from firmware_model import reference as ref
 from hil.bus import LOG_FORMATS, Link, NodeLog, open_bus, parse_bus_spec
 from hil.faults import FaultInjector, parse_faults
-from hil.frames import (
+from canframes import (
     CommandFrame,
     DiagFrame,
     E2EStatus,
@@ -46,7 +46,7 @@ from hil.frames import (
     SessionFrame,
     SessionMode,
 )
-from plant.params import ConfigError
+from afsmc_common import ConfigError
 
 from . import (
     COMMAND_ID,
@@ -314,7 +314,7 @@ class EcuNode:
 
 
 def add_ecu_args(p: argparse.ArgumentParser) -> None:
-    from hil.loop import CONTROLLERS
+    from closedloop.registry import CONTROLLER_NAMES as CONTROLLERS
 
     p.add_argument("--bus", default="auto", help="socketcan:IFACE, udp:GROUP[:PORT] (virtual is in-process only)")
     p.add_argument("--controller", default="afsmc", choices=CONTROLLERS, help="firmware to run (default afsmc)")
@@ -333,11 +333,9 @@ def add_ecu_args(p: argparse.ArgumentParser) -> None:
 
 
 def _load_gains(path, controller):
-    if controller == "passive":
-        return None
-    from firmware_model import gains as g
+    from closedloop.registry import resolve_gains
 
-    return g.load_gains(path) if path else None
+    return resolve_gains(controller, path)
 
 
 def run_ecu(args) -> int:

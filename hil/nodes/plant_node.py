@@ -31,7 +31,7 @@ import numpy as np
 
 from hil.bus import Link
 from hil.faults import FaultInjector
-from hil.frames import (
+from canframes import (
     CommandFrame,
     DiagData,
     DiagFrame,
@@ -39,7 +39,8 @@ from hil.frames import (
     SessionCommand,
     SessionFrame,
 )
-from hil.loop import LoopResult, PlantStepper
+from closedloop.loop import LoopResult
+from closedloop.stepper import PlantStepper
 from plant.params import ConfigError
 from plant.sim import Excitation
 

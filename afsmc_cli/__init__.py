@@ -1,0 +1,1 @@
+"""The `afsmc` command: argument parsing and printing only; the work lives in the packages."""

@@ -1,0 +1,259 @@
+"""`afsmc hil session|plant|ecu|replay` and `afsmc demo`: the HIL from the command line.
+
+`register(subparsers)` is called by hil/cli.py. Each handler takes the argparse namespace and
+returns an exit code; user mistakes raise ConfigError (printed as one line, exit 2, by afsmc_cli.main).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from afsmc_cli.main import UsageError, add_scenario_args, check_scenario, load_vehicle_arg, print_metrics_table
+from closedloop.registry import CONTROLLER_NAMES as CONTROLLERS
+
+_NETNS_ENV = "AFSMC_IN_NETNS"  # set inside the namespace so that the child does not unshare again
+
+
+def _add_session_args(p, *, controller_default: str = "afsmc", with_ecu: bool = True) -> None:
+    p.add_argument("--controller", default=controller_default, choices=CONTROLLERS,
+                   help=f"firmware the ECU runs (default {controller_default})")
+    p.add_argument("--gains", default=None, help="gain file (JSON); default: the controller's default gains")
+    add_scenario_args(p)
+    p.add_argument("--mode", default="lockstep", choices=("lockstep", "realtime"), help="default lockstep")
+    p.add_argument("--bus", default="auto",
+                   help="auto (vcan0 if present, else virtual), socketcan:IFACE, virtual[:CH], udp:GROUP[:PORT]")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="drop:P, delay:BURST_MS:EVERY_MS, duplicate:P, reorder:P, corrupt:P, counter-jump:P[:JUMP], "
+                        "kill-ecu:T_S; optional @plant|@ecu (default both); repeatable")
+    p.add_argument("--out", default=None, help="session folder (default out/hil/<time>-<controller>-<mode>)")
+    p.add_argument("--timeout-ms", type=float, default=1000.0, help="lockstep: wait for a command, ms (default 1000)")
+    p.add_argument("--deadline-us", type=float, default=800.0,
+                   help="real-time: command k due this long after tick k, us (default 800)")
+    p.add_argument("--max-delta-counter", type=int, default=None,
+                   help="E2E: alive-counter gap still accepted (default: the DBC's, 1)")
+    p.add_argument("--netns", action="store_true",
+                   help="run inside a private network namespace (loopback multicast; needed for udp here)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON instead of a table")
+    p.add_argument("--rt-priority", type=int, default=None,
+                   help="SCHED_FIFO priority 1..99 for the nodes (root; for real-time runs on a busy machine)")
+    if with_ecu:
+        p.add_argument("--ecu-log", action="store_true", help="also write the ECU's log when it runs in a thread")
+
+
+def register(subparsers) -> None:
+    from hil.nodes.ecu_node import add_ecu_args
+
+    hil = subparsers.add_parser("hil", help="hardware-in-the-loop over CAN FD: sessions, nodes, log replay")
+    sub = hil.add_subparsers(dest="hil_command", required=True)
+
+    p = sub.add_parser("session", help="plant and ECU nodes on one bus: a run, its CAN logs and summary")
+    _add_session_args(p)
+    p.set_defaults(func=cmd_session)
+
+    p = sub.add_parser("plant", help="the plant node and session host alone, against an ECU on the bus")
+    _add_session_args(p, with_ecu=False)
+    p.set_defaults(func=cmd_plant)
+
+    p = sub.add_parser("ecu", help="the controller ECU node alone, serving sessions on the bus")
+    add_ecu_args(p)
+    p.set_defaults(func=cmd_ecu)
+
+    p = sub.add_parser("replay", help="decode a session's CAN log (.blf/.asc/.log) and plot it")
+    p.add_argument("log", help="plant.blf, plant.asc, plant.log (or the ECU's)")
+    p.add_argument("--plot", default=None, help="write a PNG of sensors, commands and diagnostics")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=cmd_replay)
+
+    p = subparsers.add_parser("demo", help="the main job: fixed-point firmware vs float reference vs passive in HIL")
+    add_scenario_args(p)
+    p.add_argument("--bus", default="auto", help="default auto (vcan0 if present, else the in-process virtual bus)")
+    p.add_argument("--mode", default="lockstep", choices=("lockstep", "realtime"), help="default lockstep")
+    p.add_argument("--out", default="out/demo", help="folder for plots, CAN logs and summaries (default out/demo)")
+    p.add_argument("--netns", action="store_true", help="run inside a private network namespace (udp)")
+    p.set_defaults(func=cmd_demo)
+
+
+# ------------------------------------------------------------------------------------ helpers
+
+
+def _reexec_in_netns(argv: list[str]) -> int:
+    from hil.bus import netns_available, netns_command
+
+    ok, why = netns_available()
+    if not ok:
+        raise UsageError(f"--netns: {why}")
+    env = dict(os.environ, **{_NETNS_ENV: "1"})
+    root = Path(__file__).resolve().parents[1]
+    env["PYTHONPATH"] = os.pathsep.join([str(root), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    return subprocess.run(netns_command([sys.executable, "-m", "afsmc_cli.main", *argv]), env=env).returncode
+
+
+def _scenario_argv(a) -> list[str]:
+    out = ["--road", a.road, "--speed", repr(a.speed), "--duration", repr(a.duration), "--seed", str(a.seed)]
+    if a.torque:
+        out += ["--torque", a.torque]
+    if a.vehicle:
+        out += ["--vehicle", a.vehicle]
+    return out
+
+
+def _session_argv(a, command: str) -> list[str]:
+    argv = ["hil", command, "--controller", a.controller, *_scenario_argv(a), "--mode", a.mode, "--bus", a.bus,
+            "--timeout-ms", repr(a.timeout_ms), "--deadline-us", repr(a.deadline_us)]
+    for f in a.fault:
+        argv += ["--fault", f]
+    for opt, val in (("--gains", a.gains), ("--out", a.out), ("--max-delta-counter", a.max_delta_counter)):
+        if val is not None:
+            argv += [opt, str(val)]
+    if a.json:
+        argv.append("--json")
+    if a.rt_priority is not None:
+        argv += ["--rt-priority", str(a.rt_priority)]
+    if getattr(a, "ecu_log", False):
+        argv.append("--ecu-log")
+    return argv
+
+
+def _session_config(a, *, ecu: str = "auto"):
+    from hil.session import SessionConfig
+
+    check_scenario(a)
+    if not 1.0 <= a.timeout_ms <= 60000.0:
+        raise UsageError(f"--timeout-ms {a.timeout_ms:g} is out of range [1, 60000]")
+    if not 50.0 <= a.deadline_us <= 1000.0:
+        raise UsageError(f"--deadline-us {a.deadline_us:g} is out of range [50, 1000]")
+    return SessionConfig(
+        controller=a.controller, mode=a.mode, bus=a.bus, road=a.road, speed_mps=a.speed, duration_s=a.duration,
+        seed=a.seed, torque=a.torque, vehicle=load_vehicle_arg(a.vehicle), gains_path=a.gains, faults=tuple(a.fault),
+        out_dir=a.out, timeout_s=a.timeout_ms * 1e-3, deadline_s=a.deadline_us * 1e-6,
+        max_delta_counter=a.max_delta_counter, ecu=ecu, ecu_log=True if getattr(a, "ecu_log", False) else None,
+        rt_priority=a.rt_priority,
+    )
+
+
+def _run_and_report(a, ecu: str) -> int:
+    from hil.session import json_default, print_summary, run_session
+
+    res = run_session(_session_config(a, ecu=ecu))
+    if a.json:
+        print(json.dumps(res.summary, default=json_default))
+    else:
+        print_summary(res.summary)
+        print(f"session folder: {res.out_dir}  (CAN logs plant.asc/.blf/.log, plant.npz, summary.json)")
+    return 0
+
+
+# ----------------------------------------------------------------------------------- handlers
+
+
+def cmd_session(a) -> int:
+    if a.netns and not os.environ.get(_NETNS_ENV):
+        return _reexec_in_netns(_session_argv(a, "session"))
+    return _run_and_report(a, "auto")
+
+
+def cmd_plant(a) -> int:
+    if a.netns and not os.environ.get(_NETNS_ENV):
+        raise UsageError("--netns isolates this process: an ECU elsewhere could not reach it; use `hil session --netns`")
+    return _run_and_report(a, "external")
+
+
+def cmd_ecu(a) -> int:
+    from hil.nodes.ecu_node import run_ecu
+
+    return run_ecu(a)
+
+
+def cmd_replay(a) -> int:
+    from hil.replay import plot_log, print_log_summary, read_log
+
+    dec = read_log(a.log)
+    if a.json:
+        print(json.dumps(dec.summary(), default=float))
+    else:
+        print_log_summary(dec)
+    if a.plot:
+        Path(a.plot).parent.mkdir(parents=True, exist_ok=True)
+        plot_log(dec, a.plot)
+        if not a.json:
+            print(f"wrote {a.plot}")
+    return 0
+
+
+def cmd_demo(a) -> int:
+    if a.netns and not os.environ.get(_NETNS_ENV):
+        argv = ["demo", *_scenario_argv(a), "--bus", a.bus, "--mode", a.mode, "--out", a.out]
+        return _reexec_in_netns(argv)
+    return run_demo(a)
+
+
+def run_demo(a) -> int:
+    """Passive, the float reference and the fixed-point firmware, each a HIL session on one road."""
+    import numpy as np
+
+    from closedloop.loop import run_closed_loop
+    from hil.nodes import fixed_model_error
+    from hil.session import SessionConfig, run_session
+    from plant.plots import plot_run
+    from plant.sim import make_excitation
+
+    check_scenario(a)
+    vehicle = load_vehicle_arg(a.vehicle)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    firmware = "afsmc-fixed"
+    why = fixed_model_error()
+    if why:
+        print(f"note: {why}; running the float reference 'afsmc' in its place", flush=True)
+        firmware = None
+    runs = ["passive", "afsmc"] + ([firmware] if firmware else [])
+    results = {}
+    for name in runs:
+        cfg = SessionConfig(controller=name, mode=a.mode, bus=a.bus, road=a.road, speed_mps=a.speed,
+                            duration_s=a.duration, seed=a.seed, torque=a.torque, vehicle=vehicle, out_dir=out / name)
+        print(f"HIL session {name} ({a.mode}, {a.road}, {a.duration:g} s) ...", flush=True)
+        results[name] = run_session(cfg)
+    s0 = results["passive"].summary
+    print(f"transport {s0['transport']} (ECU: {s0['ecu']}), {s0['samples']} samples per run")
+    print_metrics_table({n: r.summary["metrics"] for n, r in results.items()},
+                        f"HIL demo: {a.road}, {a.speed:g} m/s, {a.duration:g} s, {a.mode} (ratios vs passive)")
+    lines = []
+    if a.mode == "lockstep":
+        exc = make_excitation(a.road, a.torque, duration_s=a.duration, speed_mps=a.speed, seed=a.seed, vehicle=vehicle)
+        from firmware_model.gains import load_gains
+
+        for name, r in results.items():
+            gains = None if name == "passive" else load_gains(r.out_dir / "gains.json")  # what the ECU ran
+            off = run_closed_loop(vehicle, exc, name, gains=gains, can_quantization=True)
+            same = np.array_equal(off.x, r.result.x) and np.array_equal(off.u, r.result.u)
+            lines.append(f"HIL {name} vs offline loop with CAN quantisation: "
+                         + ("bit-identical" if same else f"DIFFERENT (max |du| {np.abs(off.u - r.result.u).max():.3g} V)"))
+    fw = results.get(firmware) if firmware else None
+    if fw is not None:
+        fl = results["afsmc"]
+        diff = fw.result.u - fl.result.u
+        du = float(np.abs(diff).max())
+        du_rms = float(np.sqrt(np.mean(diff * diff)))
+        n_same = int(np.sum(np.all(fw.result.u == fl.result.u, axis=1)))
+        mf, mr = fw.summary["metrics"], fl.summary["metrics"]
+        lines.append(f"fixed vs float: max |u_fixed - u_float| = {du:.4g} V (RMS {du_rms:.3g} V), samples with "
+                     f"identical commands {n_same}/{fw.result.u.shape[0]}, cost1 ratio "
+                     f"{mf['cost1'] / mr['cost1']:.4f}, Table V ratio {mf['cost_tableV'] / mr['cost_tableV']:.4f}")
+    else:
+        lines.append("fixed vs float: not compared (the fixed-point model is not available)")
+    for line in lines:
+        print(line)
+    plot = out / "demo_overlay.png"
+    overlays = {n: r.result for n, r in results.items() if n != "passive"}
+    plot_run(results["passive"].result, plot, title=f"HIL demo: {a.road} at {a.speed:g} m/s", overlays=overlays,
+             label="passive")
+    summary = {"runs": {n: r.summary for n, r in results.items()}, "checks": lines, "plot": str(plot)}
+    from hil.session import json_default
+
+    (out / "demo.json").write_text(json.dumps(summary, indent=2, default=json_default) + "\n")
+    print(f"wrote {plot}; CAN logs and NPZ in {', '.join(str(out / n) for n in results)}")
+    return 0

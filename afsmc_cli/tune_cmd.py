@@ -1,0 +1,89 @@
+"""`afsmc tune`: ABC tuning of the AFSMC or SMC gains on the suspension problem (docs/tuning.md).
+
+`afsmc_cli.main` calls `register(subparsers)`. Heavy imports happen inside the handler.
+
+Outputs (studies.tuning.run): the gain file, its ABC history JSON and a convergence plot.
+Checkpoint: `--checkpoint FILE` (kept), else `<out stem>.checkpoint.json` (removed after success).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from studies.tuning.run import TuneOutcome, output_paths, run_tuning, write_outputs
+
+PROTOCOL_NAMES = ("paper", "quick")
+MODE_NAMES = ("per-corner", "shared")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "tune",
+        help="tune AFSMC or SMC gains with the artificial bee colony (docs/tuning.md)",
+        description="ABC on the suspension problem; writes a gain file, its convergence history and a plot.",
+    )
+    p.add_argument("--controller", choices=("afsmc", "smc"), default="afsmc", help="default afsmc")
+    p.add_argument("--protocol", choices=PROTOCOL_NAMES, default="paper",
+                   help="paper: SN 50, 50 cycles, the documented roads; quick: a tiny budget (tests)")
+    p.add_argument("--out", required=True, help="gain file to write (.json)")
+    p.add_argument("--seed", type=int, default=0, help="ABC seed (default 0)")
+    p.add_argument("--mode", choices=MODE_NAMES, default="per-corner",
+                   help="per-corner: 32 parameters; shared: one set of 8 for all corners")
+    p.add_argument("--checkpoint", default=None, metavar="FILE",
+                   help="ABC checkpoint (default <out stem>.checkpoint.json, removed after success)")
+    p.add_argument("--resume", action="store_true", help="continue the run in the checkpoint")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_tune)
+
+
+def summary_table(outcome: TuneOutcome):
+    from rich.table import Table
+
+    t = Table(title=f"afsmc tune {outcome.controller}: protocol {outcome.protocol.name}, seed {outcome.seed}, "
+                    f"{outcome.result.n_evals} evaluations. Costs / passive's on each road (passive = 1)")
+    for col in ("arm", "train J", "c1", "c2", "valid J", "c1", "c2", "pen", "div"):
+        t.add_column(col, justify="left" if col == "arm" else "right")
+    for label, a in outcome.arms.items():
+        tr, va = a["training"], a["validation"]
+        t.add_row(label, f"{tr['cost']:.4g}", f"{tr['cost1_n']:.3f}", f"{tr['cost2_n']:.3f}", f"{va['cost']:.4g}",
+                  f"{va['cost1_n']:.3f}", f"{va['cost2_n']:.3f}", f"{va['penalty']:.3g}", str(va["diverged_roads"]))
+    t.caption = ("J = objective (docs/tuning.md), c1/c2 = mean normalised cost1/cost2, "
+                 "pen = mean validation penalty, div = diverged validation roads")
+    return t
+
+
+def cmd_tune(args) -> int:
+    from rich.console import Console
+
+    from afsmc_common import ConfigError
+
+    out = Path(args.out)
+    if out.suffix != ".json":
+        raise ConfigError(f"--out {args.out!r} must be a .json file")
+    if args.seed < 0:
+        raise ConfigError(f"--seed {args.seed} must be >= 0")
+    paths = output_paths(out)
+    explicit = args.checkpoint is not None
+    ckpt = Path(args.checkpoint) if explicit else paths["checkpoint"]
+    if args.resume and not ckpt.exists():
+        raise ConfigError(f"--resume: checkpoint {ckpt} does not exist")
+    if not args.resume and ckpt.exists():
+        raise ConfigError(f"checkpoint {ckpt} exists; pass --resume to continue it or remove it")
+    ckpt.parent.mkdir(parents=True, exist_ok=True)
+    cmd = (f"afsmc tune --controller {args.controller} --protocol {args.protocol} --seed {args.seed} "
+           f"--mode {args.mode} --out {args.out}")
+    outcome = run_tuning(
+        args.controller, args.protocol, seed=args.seed, mode=args.mode, checkpoint=ckpt, resume=args.resume,
+        progress=not args.no_progress, command=cmd,
+    )
+    written = write_outputs(outcome, out)
+    if not explicit:
+        ckpt.unlink(missing_ok=True)
+    console = Console()
+    console.print(summary_table(outcome))
+    tm = outcome.timing
+    console.print(f"wall {tm['wall_s']:.1f} s, {tm['evaluations_per_s']:.1f} evaluations/s, "
+                  f"{100 * tm['outside_sim_share_of_optimise']:.1f} % of the optimisation outside the simulations")
+    for key in ("gains", "history", "plot"):
+        console.print(f"wrote {written[key]}")
+    return 0

@@ -1,0 +1,95 @@
+"""The offline closed loop: one fused compiled run per controller, plant RK4 sub-steps inside each
+controller sample (the step itself is closedloop.step.sample_step, shared by every loop).
+
+`run_closed_loop` runs a controller by name (the registry resolves its gains); `run_controller`
+runs a controller object already built (a FixedController with another format table, say). With
+`can_quantization`, the controller sees the sensors and the plant the command exactly as the CAN
+frames carry them (round half to even, saturate), as in a lockstep HIL session.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from afsmc_common import SAMPLE_PERIOD_S, check_sample_period
+from firmware_model import reference as ref
+from plant.params import VehicleParams
+from plant.sensors import N_SENSORS
+from plant.sim import Excitation, SimResult, raise_diverged, substeps_per_sample
+
+from . import registry, step
+from .registry import CONTROLLER_NAMES  # noqa: F401  (re-exported for callers of the loop)
+
+
+@dataclass
+class LoopResult(SimResult):
+    """A closed-loop run: the plant's SimResult plus what the controller saw and said."""
+
+    controller: str = "passive"
+    diag: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, ref.N_DIAG)))  # (N, 4, N_DIAG)
+    sensors: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, N_SENSORS)))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = super().arrays()
+        out["controller"] = np.array(self.controller)
+        out["sensors"] = self.sensors
+        for name, col in ref.DIAG_COLUMNS.items():
+            out[name] = self.diag[:, :, col]
+        return out
+
+
+def result_from_record(rec: step.Record, n: int, excitation: Excitation, n_sub: int, dt_s: float,
+                       controller: str, sensors: np.ndarray | None = None) -> LoopResult:
+    """The first n rows of a Record as a LoopResult (road columns at the sample instants)."""
+    stride = 2 * n_sub
+    return LoopResult(
+        dt_s, rec.x[:n], rec.y[:n], rec.u[:n],
+        excitation.road_m[::stride][:n].copy(), excitation.road_rate_mps[::stride][:n].copy(),
+        controller=controller, diag=rec.diag[:n], sensors=rec.sensors[:n] if sensors is None else sensors,
+    )
+
+
+def controller_struct(ctrl, spec: registry.ControllerSpec) -> step.Controller:
+    """The kernel structure of a controller object (its own arrays: the loop mutates them)."""
+    if spec.family == registry.FAMILY_FIXED:
+        return step.fixed_controller(ctrl.kernel_args(), np.zeros(4, dtype=np.int64))
+    return step.float_controller(spec.kind, *ctrl.kernel_args())
+
+
+def run_controller(vehicle: VehicleParams, excitation: Excitation, ctrl, name: str, *,
+                   can_quantization: bool = False, dt_s: float = SAMPLE_PERIOD_S) -> LoopResult:
+    """The fused loop with a controller object built by the caller (`name` is its registry name)."""
+    check_sample_period(dt_s)
+    spec = registry.get(name)
+    config = getattr(ctrl, "config", None)
+    if config is not None:
+        check_sample_period(config.h_s, "controller config h_s")
+    n_sub = substeps_per_sample(dt_s, excitation.dt_sub_s)
+    n = excitation.n_sub_steps // n_sub
+    plant = step.new_plant(vehicle.to_array(), spec.actuated)
+    rec = step.new_record(n)
+    status, k = step.run_samples(n, controller_struct(ctrl, spec), plant, step.exo_of(excitation, n_sub),
+                                 step.can_quant(can_quantization), step.new_io(), rec)
+    if status != 0:
+        raise_diverged(status, k, plant.x, dt_s)
+    return result_from_record(rec, n, excitation, n_sub, dt_s, name)
+
+
+def run_closed_loop(
+    vehicle: VehicleParams,
+    excitation: Excitation,
+    controller: str = "afsmc",
+    *,
+    gains=None,
+    config=None,
+    can_quantization: bool = False,
+    dt_s: float = SAMPLE_PERIOD_S,
+) -> LoopResult:
+    """The fused closed loop for one run of controller `controller` (a registry name); `gains`
+    a GainSet, a gain-file path or None (the controller's defaults)."""
+    check_sample_period(dt_s)
+    substeps_per_sample(dt_s, excitation.dt_sub_s)  # validate before building a controller
+    ctrl = registry.make_controller(controller, gains, config)
+    return run_controller(vehicle, excitation, ctrl, controller, can_quantization=can_quantization, dt_s=dt_s)

@@ -1,0 +1,324 @@
+"""The suspension tuning problem: gains -> one normalised, penalised cost (docs/tuning.md).
+
+`SuspensionProblem(controller, roads)` is the batch objective `f_batch(X (n, D)) -> (n,)` the ABC
+(and its peers) minimise. Every call is ONE `closedloop.evaluate.evaluate_batch` over the n candidates x
+the M roads, so a whole phase runs in parallel on all cores.
+
+Per road r of candidate i (`road_scores`):
+
+    diverged (or any non-finite cost):  s = DIVERGED_COST (a large finite number)
+    otherwise:  s = (cost1 / cost1_passive + w2 * cost2 / cost2_passive) / (1 + w2)
+                    + K_pen * [ max(0, travel_max / travel_limit_r - 1)
+                              + max(0, saturation_fraction - sat_limit) / sat_limit
+                              + max(0, pressure_ratio_max - pressure_limit) ]
+
+with travel_limit_r = max(travel_limit_m, passive's travel_max on road r) (a rough road on which
+passive itself exceeds 0.08 m allows the active suspension as much travel as passive uses), and
+the objective is the mean of s over the roads, so passive scores exactly 1 on every road
+(when it breaks no constraint) and each road weighs equally whatever its roughness.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from firmware_model.config import ControllerConfig
+from firmware_model.gains import CORNER_NAMES, N_GAINS, GainSet, gain_bounds
+from closedloop import registry
+from closedloop.evaluate import (
+    EV_COST1,
+    EV_COST2,
+    EV_DIVERGED,
+    EV_PRESSURE_MAX,
+    EV_SAT_FRAC,
+    EV_TRAVEL_MAX,
+    evaluate_batch,
+)
+from afsmc_common import ConfigError
+from plant.params import VehicleParams
+from plant.sim import make_excitation
+
+MODES = ("per-corner", "shared")
+#: Gain columns searched in log10 (their bounds span 2.7-3 decades): FOPID Kp, Ki, Kd; SMC Phi.
+LOG_COLUMNS = {"afsmc": (0, 1, 2), "smc": (0, 1, 2, 7)}
+# The tunable controllers: float, batch-evaluable, with gain files (closedloop.registry).
+CONTROLLERS = tuple(n for n, s in registry.CONTROLLERS.items() if s.batchable and s.gain_kind)
+
+
+@dataclass(frozen=True)
+class RoadCase:
+    """One excitation of a road set: road spec, torque spec, duration, seed, speed."""
+
+    road: str
+    torque: str | None = None
+    duration_s: float = 1.0
+    seed: int = 0
+    speed_mps: float = 20.0
+
+    def label(self) -> str:
+        t = f" + {self.torque}" if self.torque else ""
+        return f"{self.road}{t} (seed {self.seed}, {self.duration_s:g} s, {self.speed_mps:g} m/s)"
+
+    def excitation(self, vehicle: VehicleParams):
+        return make_excitation(
+            self.road, self.torque, duration_s=self.duration_s, speed_mps=self.speed_mps, seed=self.seed, vehicle=vehicle
+        )
+
+
+@dataclass(frozen=True)
+class Objective:
+    """Weights and limits of the objective (module docstring, docs/tuning.md)."""
+
+    cost2_weight: float = 0.5  # w2: weight of normalised cost2 (suspension travel) vs cost1
+    travel_limit_m: float = 0.08  # max |Z - W| allowed, m (or passive's on that road if larger)
+    saturation_limit: float = 0.05  # allowed share of corner-samples with |u_unsat| > u_max
+    pressure_limit: float = 1.0  # max |PL| / Psup
+    penalty_weight: float = 10.0  # K_pen per unit of relative violation
+    diverged_cost: float = 1.0e3  # score of a road whose run went non-finite
+
+    def __post_init__(self) -> None:
+        checks = (
+            ("cost2_weight", self.cost2_weight, 0.0, 1e6),
+            ("travel_limit_m", self.travel_limit_m, 1e-6, 1.0),
+            ("saturation_limit", self.saturation_limit, 1e-6, 1.0),
+            ("pressure_limit", self.pressure_limit, 1e-6, 10.0),
+            ("penalty_weight", self.penalty_weight, 0.0, 1e9),
+            ("diverged_cost", self.diverged_cost, 1.0, 1e12),
+        )
+        for name, v, lo, hi in checks:
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
+                raise ConfigError(f"objective {name} = {v!r} is out of range [{lo:g}, {hi:g}]")
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """A tuning protocol: ABC settings, training roads (seen) and validation roads (never seen)."""
+
+    name: str
+    n_food: int
+    cycles: int
+    training: tuple[RoadCase, ...]
+    validation: tuple[RoadCase, ...]
+    objective: Objective = field(default_factory=Objective)
+
+    def describe(self) -> dict:
+        return {
+            "name": self.name,
+            "n_food": self.n_food,
+            "cycles": self.cycles,
+            "training": [r.label() for r in self.training],
+            "validation": [r.label() for r in self.validation],
+            "objective": asdict(self.objective),
+        }
+
+
+# Training: three 2 s runs (seeds 101-103), random and ISO roads, one without torque, one with a
+# short braking event, one with a short cornering event (both inside the 2 s), roughness up to
+# random:0.06. A first protocol used 1 s runs up to random:0.05: with the roads' 5 m fade-in that
+# left ~0.75 s of excitation, and its tuned gains (training J 0.77) saturated the valves on the
+# rougher validation roads (validation J 12.6), so the runs were lengthened and roughened.
+# Validation: other seeds (201-205), other classes/amplitudes, 3 s runs with the default 1 s-late
+# torque events.
+PAPER_TRAINING = (
+    RoadCase("random:0.03", None, 2.0, 101),
+    RoadCase("iso8608:C", "braking:0.5:0.5:0.1:0.4", 2.0, 102),
+    RoadCase("random:0.06", "cornering:0.4:0.5:0.1:0.4", 2.0, 103),
+)
+PAPER_VALIDATION = (
+    RoadCase("random:0.02", None, 3.0, 201),
+    RoadCase("random:0.04", None, 3.0, 202),
+    RoadCase("random:0.07", "braking", 3.0, 203),
+    RoadCase("iso8608:B", None, 3.0, 204),
+    RoadCase("iso8608:D", "cornering", 3.0, 205),
+)
+PROTOCOLS = {
+    "paper": Protocol("paper", n_food=50, cycles=50, training=PAPER_TRAINING, validation=PAPER_VALIDATION),
+    "quick": Protocol(
+        "quick",
+        n_food=3,
+        cycles=2,
+        training=(RoadCase("random:0.03", None, 0.15, 101), RoadCase("iso8608:C", "braking:0.5:0.05:0.02:0.03", 0.15, 102)),
+        validation=(RoadCase("random:0.05", None, 0.25, 201), RoadCase("iso8608:D", "cornering:0.4:0.05:0.02:0.05", 0.25, 202)),
+    ),
+}
+
+
+def get_protocol(name: str) -> Protocol:
+    if name not in PROTOCOLS:
+        raise ConfigError(f"protocol '{name}' must be one of {', '.join(PROTOCOLS)}")
+    return PROTOCOLS[name]
+
+
+@dataclass
+class RoadBreakdown:
+    """Per-road parts of the score of n candidates (arrays (n, M))."""
+
+    score: np.ndarray
+    cost1_n: np.ndarray  # cost1 / passive cost1
+    cost2_n: np.ndarray  # cost2 / passive cost2
+    penalty: np.ndarray
+    diverged: np.ndarray  # bool
+
+
+def road_scores(table: np.ndarray, passive: np.ndarray, objective: Objective) -> RoadBreakdown:
+    """Scores of an evaluate_batch table (n, M, N_EV) against passive's rows (M, N_EV)."""
+    t = np.asarray(table, dtype=np.float64)
+    p = np.asarray(passive, dtype=np.float64)
+    ob = objective
+    c1 = t[:, :, EV_COST1] / p[None, :, EV_COST1]
+    c2 = t[:, :, EV_COST2] / p[None, :, EV_COST2]
+    with np.errstate(invalid="ignore"):
+        travel_lim = np.maximum(ob.travel_limit_m, p[None, :, EV_TRAVEL_MAX])
+        pen = (
+            np.maximum(0.0, t[:, :, EV_TRAVEL_MAX] / travel_lim - 1.0)
+            + np.maximum(0.0, t[:, :, EV_SAT_FRAC] - ob.saturation_limit) / ob.saturation_limit
+            + np.maximum(0.0, t[:, :, EV_PRESSURE_MAX] - ob.pressure_limit)
+        )
+        score = (c1 + ob.cost2_weight * c2) / (1.0 + ob.cost2_weight) + ob.penalty_weight * pen
+    bad = (t[:, :, EV_DIVERGED] > 0.5) | ~np.isfinite(score)
+    score = np.where(bad, ob.diverged_cost, score)
+    return RoadBreakdown(score, c1, c2, pen, bad)
+
+
+class RoadSet:
+    """Excitations of a road set and passive's results on them (the normalisation)."""
+
+    def __init__(self, cases, vehicle: VehicleParams, config: ControllerConfig):
+        cases = tuple(cases)
+        if not cases:
+            raise ConfigError("a road set needs at least one road")
+        if len({c.duration_s for c in cases}) != 1:
+            raise ConfigError("all roads of a set must have the same duration_s (one batch call)")
+        self.cases = cases
+        self.vehicle = vehicle
+        self.config = config
+        self.excitations = [c.excitation(vehicle) for c in cases]
+        self.passive = evaluate_batch(vehicle, self.excitations, "passive", np.zeros((1, 4, N_GAINS)), config=config).table[0]
+        if not np.all(np.isfinite(self.passive)) or np.any(self.passive[:, [EV_COST1, EV_COST2]] <= 0.0):
+            raise ConfigError("passive run on a road of the set is not finite/positive; cannot normalise")
+
+    def evaluate(self, controller: str, gains: np.ndarray, objective: Objective, *, validate: bool = False):
+        table = evaluate_batch(self.vehicle, self.excitations, controller, gains, config=self.config, validate=validate).table
+        return table, road_scores(table, self.passive, objective)
+
+
+class SuspensionProblem:
+    """Batch objective over the gains of `controller` on the training roads of a protocol."""
+
+    def __init__(
+        self,
+        controller: str,
+        roads,
+        *,
+        mode: str = "per-corner",
+        objective: Objective | None = None,
+        vehicle: VehicleParams | None = None,
+        config: ControllerConfig | None = None,
+    ):
+        if controller not in CONTROLLERS:
+            raise ConfigError(f"controller '{controller}' must be one of {', '.join(CONTROLLERS)}")
+        if mode not in MODES:
+            raise ConfigError(f"mode '{mode}' must be one of {', '.join(MODES)}")
+        self.controller = controller
+        self.mode = mode
+        self.objective = objective or Objective()
+        self.vehicle = vehicle or VehicleParams()
+        self.config = config or ControllerConfig()
+        self.roads = roads if isinstance(roads, RoadSet) else RoadSet(roads, self.vehicle, self.config)
+        b = gain_bounds(controller)
+        reps = 4 if mode == "per-corner" else 1
+        # Search coordinates: log10 for the gains whose bounds span decades (LOG_COLUMNS), linear
+        # otherwise; the box is gain_bounds in those coordinates.
+        self.log_columns = np.zeros(N_GAINS, dtype=bool)
+        self.log_columns[list(LOG_COLUMNS[controller])] = True
+        lo, hi = b[:, 0].copy(), b[:, 1].copy()
+        lo[self.log_columns] = np.log10(lo[self.log_columns])
+        hi[self.log_columns] = np.log10(hi[self.log_columns])
+        self._log = np.tile(self.log_columns, reps)
+        self.lower = np.tile(lo, reps)
+        self.upper = np.tile(hi, reps)
+        self.dim = self.lower.size
+        self.n_evals = 0
+        self.n_calls = 0
+        self.sim_s = 0.0  # wall time inside evaluate_batch
+
+    def to_gains(self, X) -> np.ndarray:
+        """(n, D) points -> (n, 4, 8) gain arrays (clipped to the bounds)."""
+        X = np.atleast_2d(np.asarray(X, dtype=np.float64))
+        if X.shape[1] != self.dim:
+            raise ConfigError(f"points must have {self.dim} columns ({self.mode}), got {X.shape[1]}")
+        X = np.clip(X, self.lower, self.upper)
+        glo, ghi = self._gain_box()
+        # 10 ** log10(b) can miss b by an ulp: a point on the box's face is exactly the bound.
+        X = np.where(X >= self.upper, ghi, np.where(X <= self.lower, glo, np.where(self._log, 10.0 ** X, X)))
+        if self.mode == "shared":
+            return np.ascontiguousarray(np.repeat(X[:, None, :], 4, axis=1))
+        return np.ascontiguousarray(X.reshape(X.shape[0], 4, N_GAINS))
+
+    def _gain_box(self):
+        b = gain_bounds(self.controller)
+        reps = self.dim // N_GAINS
+        return np.tile(b[:, 0], reps), np.tile(b[:, 1], reps)
+
+    def from_gains(self, gains) -> np.ndarray:
+        """A GainSet or (4, 8) array -> a point in search coordinates (corner 0 in shared mode)."""
+        a = gains.to_array() if isinstance(gains, GainSet) else np.asarray(gains, dtype=np.float64).reshape(4, N_GAINS)
+        x = a[0].copy() if self.mode == "shared" else a.reshape(-1).copy()
+        x[self._log] = np.log10(x[self._log])
+        return x
+
+    def gain_set(self, x, provenance: dict | None = None) -> GainSet:
+        return GainSet.from_array(self.controller, self.to_gains(x)[0], provenance)
+
+    def evaluate(self, X) -> RoadBreakdown:
+        g = self.to_gains(X)
+        t0 = time.perf_counter()
+        _, br = self.roads.evaluate(self.controller, g, self.objective)
+        self.sim_s += time.perf_counter() - t0
+        self.n_evals += g.shape[0]
+        self.n_calls += 1
+        return br
+
+    def __call__(self, X) -> np.ndarray:
+        return self.evaluate(X).score.mean(axis=1)
+
+
+def score_arm(roads: RoadSet, controller: str, gains, objective: Objective) -> dict:
+    """Objective and its parts for one gain set (or passive) on a road set."""
+    if controller == "passive":
+        g = np.zeros((1, 4, N_GAINS))
+    else:
+        g = (gains.to_array() if isinstance(gains, GainSet) else np.asarray(gains, dtype=np.float64).reshape(4, N_GAINS))[None]
+    table, br = roads.evaluate(controller, g, objective, validate=controller != "passive")
+    return {
+        "cost": float(br.score[0].mean()),
+        "cost1_n": float(np.mean(br.cost1_n[0])),
+        "cost2_n": float(np.mean(br.cost2_n[0])),
+        "penalty": float(np.mean(br.penalty[0])),
+        "diverged_roads": int(np.sum(br.diverged[0])),
+        "travel_max_m": float(np.max(table[0, :, EV_TRAVEL_MAX])),
+        "saturation_max": float(np.max(table[0, :, EV_SAT_FRAC])),
+        "pressure_ratio_max": float(np.max(table[0, :, EV_PRESSURE_MAX])),
+        "per_road": [float(s) for s in br.score[0]],
+    }
+
+
+__all__ = [
+    "CONTROLLERS",
+    "MODES",
+    "PROTOCOLS",
+    "Objective",
+    "Protocol",
+    "RoadBreakdown",
+    "RoadCase",
+    "RoadSet",
+    "SuspensionProblem",
+    "CORNER_NAMES",
+    "get_protocol",
+    "road_scores",
+    "score_arm",
+]
