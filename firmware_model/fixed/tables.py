@@ -5,6 +5,7 @@
 the Gaussian LUT (`lut.build_gauss_lut`), the reciprocal seed table (`lut.build_recip`), the
 Grunwald-Letnikov weights of D^-lambda and D^eta per corner with h^-a folded in
 (`lut.build_gl_mac`, which also proves the 48-bit accumulation), the input scales and the limits.
+The sensor LSBs and raw limits (`IN_LSB`, `IN_RAW_MAX`) are read from the DBC.
 All formats come from the one table, `formats.toml` (or a `FormatTable` passed in, e.g. by the
 word-length sweep).
 
@@ -21,12 +22,15 @@ float reference (`firmware_model.reference`, quantised mode):
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from fractions import Fraction
 import math
+from pathlib import Path
+import re
 
 import numpy as np
 
 from firmware_model.config import ControllerConfig
-from afsmc_common import ConfigError
+from afsmc_common import CORNERS, DBC_PATH, ConfigError
 from firmware_model.fractional import gl_weights
 from firmware_model.fuzzy import MF_CENTRES, MF_WIDTH
 from firmware_model.gains import (G_C, G_ETA, G_GAMMA, G_KD, G_KI, G_KP, G_LAMBDA, G_MU, GainSet,
@@ -35,8 +39,59 @@ from firmware_model.fixed import lut, ops
 from firmware_model.fixed.formats import FormatTable, Fmt, load_table
 
 # ---- sensor boundary (docs/can.md): DBC resolution and symmetric raw range per sensor column ----
-IN_LSB = (1e-6, 1e-5, 1e-6, 1e-5, 0.02)          # Z m, Z' m/s, W m, W' m/s, F N
-IN_RAW_MAX = (2097151, 2097151, 2097151, 2097151, 524287)  # int22 x 4, int20
+#: DBC signals of the sensor columns: `<prefix>_<corner>` in frame IN_FRAME, column order Z, Z', W, W', F.
+IN_FRAME = "AFSMC_Sensor"
+IN_SIGNALS = ("Z", "ZD", "W", "WD", "F")
+# SG_ name : start|length@order sign (scale,offset) [min|max], read as the DBC's own text, so the
+# LSB is the float the DBC writes and the raw limit is exact
+_SG = re.compile(r"^\s*SG_\s+(\w+)\s*:\s*(\d+)\|(\d+)@([01])([+-])\s*\(([^,()]+),([^,()]+)\)\s*"
+                 r"\[([^|\]]+)\|([^|\]]+)\]", re.M)
+_BO = re.compile(r"^BO_\s+\d+\s+(\w+)\s*:", re.M)
+
+
+def sensor_boundary_from_dbc(dbc_path=DBC_PATH) -> tuple[tuple[float, ...], tuple[int, ...]]:
+    """(LSB, raw limit) per sensor column, read from the DBC (the one place they are defined).
+
+    Each column's four corner signals must agree, be signed with offset 0 and have a symmetric
+    physical range; the raw limit is the largest raw inside it, exactly (Fraction of the DBC text).
+    Read with a regular expression (no CAN library below canframes/). RuntimeError if the DBC
+    breaks one of these assumptions, since then the firmware's input formats need redesigning."""
+    text = Path(dbc_path).read_text(encoding="ascii")
+    frames = list(_BO.finditer(text))
+    body = None
+    for i, m in enumerate(frames):
+        if m.group(1) == IN_FRAME:
+            body = text[m.end():frames[i + 1].start() if i + 1 < len(frames) else len(text)]
+    if body is None:
+        raise RuntimeError(f"{dbc_path}: no frame {IN_FRAME}")
+    sigs = {m.group(1): m.groups()[1:] for m in _SG.finditer(body)}
+    lsb, raw_max = [], []
+    for prefix in IN_SIGNALS:
+        seen = set()
+        for corner in CORNERS:
+            name = f"{prefix}_{corner}"
+            if name not in sigs:
+                raise RuntimeError(f"{dbc_path}: {IN_FRAME} lacks signal {name}")
+            _, length, _, sign, scale, offset, lo, hi = sigs[name]
+            seen.add((int(length), sign, scale.strip(), offset.strip(), lo.strip(), hi.strip()))
+        if len(seen) != 1:
+            raise RuntimeError(f"{dbc_path}: signals {prefix}_* differ between corners: {sorted(seen)}")
+        length, sign, scale, offset, lo, hi = seen.pop()
+        q, lo_v, hi_v = Fraction(scale), Fraction(lo), Fraction(hi)
+        if sign != "-" or Fraction(offset) != 0 or q <= 0 or lo_v != -hi_v:
+            raise RuntimeError(f"{dbc_path}: {prefix}_* must be signed, offset 0, scale > 0 and "
+                               f"symmetric, got ({scale},{offset}) [{lo}|{hi}] @{sign}")
+        r = math.floor(hi_v / q)
+        if r > (1 << (length - 1)) - 1:
+            raise RuntimeError(f"{dbc_path}: range of {prefix}_* does not fit its {length} bits")
+        lsb.append(float(scale))
+        raw_max.append(int(r))
+    return tuple(lsb), tuple(raw_max)
+
+
+#: Z m, Z' m/s, W m, W' m/s, F N per raw, and the symmetric raw limits (int22 x 4, int20 today),
+#: derived from the DBC at import (tests/test_dbc_contract.py checks them with cantools).
+IN_LSB, IN_RAW_MAX = sensor_boundary_from_dbc()
 
 # ---- signal formats, in kernel order -------------------------------------------------------------
 FMT_NAMES = (
@@ -259,6 +314,10 @@ def build_tables(gains: GainSet | None = None, config: ControllerConfig | None =
     if missing:
         raise ConfigError(f"format table lacks signals {missing}")
     t = table
+    for n, rmax in zip(FMT_NAMES[F_Z_IN:F_F_IN + 1], IN_RAW_MAX):
+        if t[n].frac_bits != 0 or t[n].min_raw > -rmax or t[n].max_raw < rmax:
+            raise ConfigError(f"input format {n} = {t[n].short} must hold the DBC raw range +-{rmax} "
+                              f"as integers (frac 0)")
     g = gains.to_array()
     h = config.h_s
     msj = config.msj_kg

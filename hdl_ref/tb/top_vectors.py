@@ -1,9 +1,12 @@
-"""afsmc_top's build and its vectors: closed-loop traces of the firmware model.
+"""afsmc_top's build and its vectors: closed-loop and raw-stimulus traces of the firmware model.
 
 ``trace(road, torque, duration_s)``: ``closedloop.loop.run_closed_loop(..., "afsmc-fixed",
 can_quantization=True)`` records the sensors the controller saw; replaying them into a fresh
 ``FixedController`` gives every sample's raw inputs, internals, phi_hat, ring position and status,
 which the RTL must reproduce bit for bit (the replay's commands are checked against the loop's).
+``raw_trace(sin)``: the same record for raw sensor frames fed straight to the integer step
+(``extreme_frames``: every saturating point with both signs; ``random_frames``: long random
+sequences), so paths the closed loop never reaches are compared too.
 """
 
 from __future__ import annotations
@@ -61,6 +64,60 @@ def trace(road: str, torque: str, duration_s: float, seed: int = 2, reset_at: tu
         status[k] = fx.status
     return {"road": road, "torque": torque, "sin": sin, "internals": internals, "phi": phi, "pos": pos,
             "status": status, "hist": fx.history_raw, "run": run, "reset_at": tuple(reset_at)}
+
+
+def _record(n):
+    return {"sin": np.zeros((n, 4, 5), dtype=np.int64), "internals": np.zeros((n, 4, N_INT), dtype=np.int64),
+            "phi": np.zeros((n, 4), dtype=np.int64), "pos": np.zeros(n, dtype=np.int64),
+            "status": np.zeros((n, 8), dtype=np.int64)}
+
+
+def raw_trace(sin, name: str = "raw") -> dict:
+    """Raw frames (n, 4, 5) int64 (inside the DBC range: what quantise_inputs can give) through a
+    fresh FixedController's integer step; every sample's internals, phi_hat, ring position, status."""
+    sin = np.ascontiguousarray(sin, dtype=np.int64)
+    fx = FixedController(gains())
+    n = sin.shape[0]
+    rec = _record(n)
+    for k in range(n):
+        fx.step_raw(sin[k])
+        rec["internals"][k] = fx.internals
+        rec["phi"][k] = fx.phi_raw
+        rec["pos"][k] = fx.ring_position
+        rec["status"][k] = fx.status
+    rec["sin"][...] = sin
+    rec.update({"road": name, "torque": None, "hist": fx.history_raw, "run": None, "reset_at": ()})
+    return rec
+
+
+def extreme_frames(n: int, seed: int = 7) -> np.ndarray:
+    """Raw frames at the extremes: per corner and column a sign and a magnitude in {full range,
+    half, 1e-3, 0} held for 1-60 samples, so the integral builds up and every saturating point
+    (x clip, s, Fd, e, u_i, u) clamps with both signs (tests/test_hdl_top.py checks the coverage)."""
+    from firmware_model.fixed.tables import IN_RAW_MAX
+
+    rng = np.random.default_rng(seed)
+    rmax = np.array(IN_RAW_MAX, dtype=np.int64)
+    out = np.zeros((n, 4, 5), dtype=np.int64)
+    k = 0
+    while k < n:
+        hold = int(rng.integers(1, 61))
+        sign = rng.choice([-1, 1], (4, 5))
+        mag = rng.choice([1.0, 0.5, 1e-3, 0.0], (4, 5))
+        out[k:k + hold] = np.round(sign * mag * rmax).astype(np.int64)
+        k += hold
+    return out
+
+
+def random_frames(n: int, seed: int = 11) -> np.ndarray:
+    """Random raw frames over the whole DBC range, mixing small, moderate and full-scale values
+    (each column's magnitude class drawn per sample), so the state is driven everywhere."""
+    from firmware_model.fixed.tables import IN_RAW_MAX
+
+    rng = np.random.default_rng(seed)
+    rmax = np.array(IN_RAW_MAX, dtype=np.int64)
+    scale = rng.choice([3e-4, 2e-2, 1.0], (n, 4, 5))
+    return np.round(rng.uniform(-1.0, 1.0, (n, 4, 5)) * scale * rmax).astype(np.int64)
 
 
 def build_top(sim: str):
