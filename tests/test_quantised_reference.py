@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from hypothesis.extra.numpy import arrays
 
-from firmware_model.fixed.controller import FixedController
+from firmware_model.fixed.controller import INPUT_LSB, INPUT_RAW_MAX, FixedController
 from firmware_model.fixed.formats import check_float64_exact, load_table
 from firmware_model.fixed.tables import INTERNAL_NAMES
 from firmware_model.gains import GainSet, paper_table_iv
@@ -13,8 +13,8 @@ from firmware_model.fixed.twin import QuantisedReference
 
 MODERATE = GainSet.uniform("afsmc", {"Kp": 10, "Ki": 1, "Kd": 1, "lambda": 0.5, "eta": 0.5, "c": 3,
                                      "gamma": 0.5, "mu": 2})
-LSB = np.array([1e-6, 1e-5, 1e-6, 1e-5, 0.02])
-RAW_MAX = np.array([2097151, 2097151, 2097151, 2097151, 524287])
+LSB = INPUT_LSB  # the DBC's (tests/test_dbc_contract.py)
+RAW_MAX = INPUT_RAW_MAX
 
 
 def test_float64_model_is_exact_by_the_table():

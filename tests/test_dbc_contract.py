@@ -1,0 +1,147 @@
+"""The firmware's sensor and command boundary against the DBC (afsmc_common/afsmc.dbc, read here
+with cantools; the firmware reads it with its own regular expression, tables.sensor_boundary_from_dbc).
+
+- every sensor signal of every corner: scale = the firmware's LSB (tables.IN_LSB and the arrays the
+  kernels get, controller.INPUT_LSB), offset 0, signed, the raw limit = the largest raw inside the
+  DBC range (IN_RAW_MAX, INPUT_RAW_MAX), and the format table's input formats hold exactly that;
+- the command signals: the firmware's u limit equals the DBC range, its grid is finer than the
+  DBC scale, and +-u_max encodes without clipping;
+- a frame encoded by cantools and decoded back gives the firmware the DBC raw, bit for bit;
+- the design point: the format table (formats.toml) was sized for these resolutions (kx, kv, kf,
+  cz, kcz are folded from them), so a change of a DBC scale or width fails here and must come with
+  a reviewed format table.
+"""
+
+from __future__ import annotations
+
+from fractions import Fraction
+import math
+
+import cantools
+import numpy as np
+import pytest
+
+from afsmc_common import CORNERS, DBC_PATH
+from firmware_model.fixed import controller as C
+from firmware_model.fixed import tables as T
+from firmware_model.fixed.formats import load_table
+
+DB = cantools.database.load_file(str(DBC_PATH))
+SENSOR = DB.get_message_by_name("AFSMC_Sensor")
+COMMAND = DB.get_message_by_name("AFSMC_Command")
+COLUMNS = ("Z", "ZD", "W", "WD", "F")
+INPUT_FORMATS = ("z_in", "zd_in", "w_in", "wd_in", "f_in")
+# The resolutions and widths the format table was designed for (docs/can.md, formats.toml):
+# (scale, bits) per sensor column and for the command, with the command range.
+DESIGN_SENSOR = ((Fraction("1e-6"), 22), (Fraction("1e-5"), 22), (Fraction("1e-6"), 22),
+                 (Fraction("1e-5"), 22), (Fraction("0.02"), 20))
+DESIGN_COMMAND = (Fraction("0.0005"), 16, Fraction(10))
+
+
+def dec(x: float) -> Fraction:
+    """The decimal the DBC writes (cantools parses it to the nearest float; repr gives it back)."""
+    return Fraction(repr(float(x)))
+
+
+def raw_limit(sig) -> int:
+    """Largest raw whose physical value lies inside the DBC's symmetric [min, max]."""
+    assert dec(sig.minimum) == -dec(sig.maximum), sig.name
+    return math.floor(dec(sig.maximum) / dec(sig.scale))
+
+
+@pytest.mark.parametrize("col", range(5))
+def test_sensor_lsb_and_raw_limit_equal_the_dbc(col):
+    for corner in CORNERS:
+        sig = SENSOR.get_signal_by_name(f"{COLUMNS[col]}_{corner}")
+        assert sig.is_signed and sig.offset == 0 and not sig.is_float
+        assert sig.scale == T.IN_LSB[col] == C.INPUT_LSB[col], sig.name
+        r = raw_limit(sig)
+        assert r == T.IN_RAW_MAX[col] == C.INPUT_RAW_MAX[col], sig.name
+        assert r <= 2 ** (sig.length - 1) - 1  # the limit is a raw the frame can carry
+
+
+def test_input_formats_hold_exactly_the_dbc_range():
+    t = load_table()
+    for col, name in enumerate(INPUT_FORMATS):
+        f = t[name]
+        sig = SENSOR.get_signal_by_name(f"{COLUMNS[col]}_FL")
+        assert f.signed and f.frac_bits == 0
+        assert f.total_bits == sig.length  # the firmware's input register is the frame's width
+        assert f.range == (-T.IN_RAW_MAX[col], T.IN_RAW_MAX[col])  # the must-hold range
+        assert f.min_raw <= -T.IN_RAW_MAX[col] and T.IN_RAW_MAX[col] <= f.max_raw
+
+
+def test_command_scale_and_range_against_the_dbc():
+    t = load_table()
+    tab = T.build_tables()
+    u = t["u"]
+    umax = Fraction(int(tab.pc[T.P_UMAX]), 2 ** u.frac_bits)
+    for corner in CORNERS:
+        sig = COMMAND.get_signal_by_name(f"U_{corner}")
+        assert sig.is_signed and sig.offset == 0
+        assert dec(sig.minimum) == -dec(sig.maximum)
+        assert umax == dec(sig.maximum)  # the firmware saturates where the frame does
+        assert Fraction(1, 2 ** u.frac_bits) < dec(sig.scale)  # the frame's LSB is the coarse step
+        assert raw_limit(sig) <= 2 ** (sig.length - 1) - 1
+        assert umax / dec(sig.scale) == raw_limit(sig)  # +-u_max is a frame raw, unclipped
+    # and cantools agrees: +-u_max encodes to +-raw_limit and decodes back to +-u_max
+    values = {f"U_{c}": float(umax) * (1 if i % 2 else -1) for i, c in enumerate(CORNERS)}
+    msg = {s.name: 0 for s in COMMAND.signals}
+    msg.update(values)
+    back = COMMAND.decode(COMMAND.encode(msg, strict=False, padding=True), decode_choices=False)
+    for k, v in values.items():
+        assert back[k] == v
+
+
+def test_frame_raws_reach_the_firmware_unchanged():
+    """cantools encodes raws (limits, +-1, 0, random) into a sensor frame; its decoded values pass the
+    firmware boundary (quantise_inputs with INPUT_LSB, INPUT_RAW_MAX) and come out as the raws."""
+    rng = np.random.default_rng(3)
+    rmax = np.array(T.IN_RAW_MAX)
+    cases = [rmax, -rmax, np.ones(5, int), -np.ones(5, int), np.zeros(5, int), rmax - 1]
+    cases += [rng.integers(-rmax, rmax + 1) for _ in range(40)]
+    for raw in cases:
+        raws4 = np.stack([np.roll(raw, c) if c % 2 else raw for c in range(4)])  # corners differ
+        raws4 = np.clip(raws4, -rmax, rmax)
+        msg = {s.name: 0 for s in SENSOR.signals}
+        for c, corner in enumerate(CORNERS):
+            for j, col in enumerate(COLUMNS):
+                msg[f"{col}_{corner}"] = int(raws4[c, j])
+        data = SENSOR.encode(msg, scaling=False, strict=False, padding=True)
+        phys = SENSOR.decode(data, decode_choices=False)
+        sensors = np.array([[phys[f"{col}_{corner}"] for col in COLUMNS] for corner in CORNERS], dtype=np.float64)
+        out = np.zeros((4, 5), dtype=np.int64)
+        C.quantise_inputs(sensors, C.INPUT_LSB, C.INPUT_RAW_MAX, out)
+        assert np.array_equal(out, raws4)
+    # beyond the frame range the boundary saturates at the DBC limit
+    out = np.zeros((4, 5), dtype=np.int64)
+    C.quantise_inputs(np.tile(3.0 * rmax * C.INPUT_LSB, (4, 1)), C.INPUT_LSB, C.INPUT_RAW_MAX, out)
+    assert np.array_equal(out, np.tile(rmax, (4, 1)))
+
+
+def test_dbc_is_the_one_the_format_table_was_sized_for():
+    """A change of a DBC scale or width fails here: the coefficient formats (kx, kv, kf, cz, kcz) and
+    the input formats were chosen for these resolutions."""
+    for col, (scale, bits) in enumerate(DESIGN_SENSOR):
+        for corner in CORNERS:
+            sig = SENSOR.get_signal_by_name(f"{COLUMNS[col]}_{corner}")
+            assert (dec(sig.scale), sig.length) == (scale, bits), sig.name
+            assert raw_limit(sig) == 2 ** (bits - 1) - 1, sig.name  # symmetric full-width range
+    scale, bits, vmax = DESIGN_COMMAND
+    for corner in CORNERS:
+        sig = COMMAND.get_signal_by_name(f"U_{corner}")
+        assert (dec(sig.scale), sig.length, dec(sig.maximum)) == (scale, bits, vmax), sig.name
+
+
+def test_folded_constants_lie_in_their_declared_ranges():
+    """The constants folded from the DBC LSBs stay inside the must-hold ranges of formats.toml
+    (the format designer's statement of what they are) with the default configuration."""
+    t = load_table()
+    v = T.build_tables().values()
+    pc = v["pc"]
+    checks = {"kv": [pc[T.P_KV]], "kf": [pc[T.P_KF]], "kinvf": [pc[T.P_KINVF]], "kx": pc[T.P_KX:T.P_KX + 4],
+              "cz": v["kc"][:, T.K_CZ], "kcz": v["kc"][:, T.K_KCZ]}
+    for name, values in checks.items():
+        lo, hi = t[name].range
+        for x in values:
+            assert lo * (1 - 1e-3) <= x <= hi * (1 + 1e-3), (name, x, (lo, hi))
