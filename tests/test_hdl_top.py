@@ -51,11 +51,24 @@ def _built(sim):
 
 
 def _replay(sim, road, torque, duration, reset_at=()):
-    sim, bdir, d = _built(sim)
     tr = tv.trace(road, torque, duration, reset_at=reset_at)
-    res = runner.run(sim, bdir, "afsmc_top", "hdl_ref.tb.tb_top", tv.vectors(d, tr), testcase="replay",
-                     tag=f"replay_{road.replace(':', '_')}{'_reset' if reset_at else ''}")
+    got = _compare(sim, tr, f"replay_{road.replace(':', '_')}{'_reset' if reset_at else ''}")
+    n = tr["sin"].shape[0]
+    # the run moves: phi_hat adapts, the force error and the GL outputs vary
+    from firmware_model.fixed.tables import I_D_DER, I_E
+    if duration < 0.3:  # before the bump arrives only the other roads move
+        return got, tr
+    assert (got["phi"][-1] != 0).any() and len(np.unique(got["internals"][:, :, I_E])) > n // 10
+    assert len(np.unique(got["internals"][:, :, I_D_DER])) > n // 10
+    return got, tr
+
+
+def _compare(sim, tr, tag):
+    """Feed tr["sin"] sample by sample into the RTL; every output must equal the model's trace."""
+    sim, bdir, d = _built(sim)
+    res = runner.run(sim, bdir, "afsmc_top", "hdl_ref.tb.tb_top", tv.vectors(d, tr), testcase="replay", tag=tag)
     got = tv.decode(d, res)
+    road = tr["road"]
     n = tr["sin"].shape[0]
     assert got["u"].shape == (n, 4)
     for k in range(n):  # first mismatch named by sample, corner and column
@@ -70,13 +83,7 @@ def _replay(sim, road, torque, duration, reset_at=()):
     assert np.array_equal(got["sat"], tr["status"][:, 1:7])
     assert not got["err"].any() and not tr["status"][:, 0].any()
     assert got["cycles"] == [d.cycles]  # a static schedule: every sample takes the documented cycles
-    # the run moves: phi_hat adapts, the force error and the GL outputs vary
-    from firmware_model.fixed.tables import I_D_DER, I_E
-    if duration < 0.3:  # before the bump arrives only the other roads move
-        return got, tr
-    assert (got["phi"][-1] != 0).any() and len(np.unique(got["internals"][:, :, I_E])) > n // 10
-    assert len(np.unique(got["internals"][:, :, I_D_DER])) > n // 10
-    return got, tr
+    return got
 
 
 @pytest.mark.parametrize("sim,road,torque,duration", REPLAY)
@@ -134,3 +141,45 @@ def test_rtl_in_the_loop(sim):
     assert np.array_equal(x, ref.x)  # bit-identical float64 trajectory
     assert res["err"] == 0
     assert len(np.unique(ref.u)) > 100 and np.abs(ref.x).max() > 0
+
+
+# Raw stimulus straight into the integer step: the saturation paths the closed loop does not reach
+# (on the closed-loop traces only u saturates). Measured on the loaded 2-core box: ~N s per 100
+# samples on Verilator after the shared build; Icarus ~6 samples/s.
+STIMULUS = [pytest.param("verilator", "extremes", 400, id="verilator-extremes-400"),
+            pytest.param("verilator", "random", 600, id="verilator-random-600"),
+            pytest.param("verilator", "random", 5000, id="verilator-random-5000", marks=SLOW),
+            pytest.param("verilator", "extremes", 3000, id="verilator-extremes-3000", marks=SLOW),
+            pytest.param("icarus", "extremes", 60, id="icarus-extremes-60", marks=SLOW)]
+
+
+def _sat_signs(tr):
+    """{point: (samples at +limit, samples at -limit)} over the trace's internals."""
+    from firmware_model.fixed import tables as T
+
+    tab = T.build_tables(tv.gains())
+    pts = {"x_clip": (T.I_X, 4, T.P_CLIP), "s": (T.I_S, 1, T.P_S_LIM), "fd": (T.I_FD, 1, T.P_FD_LIM),
+           "e": (T.I_E, 1, T.P_E_LIM), "u_i": (T.I_U_I, 1, T.P_ICLAMP), "u": (T.I_U, 1, T.P_UMAX)}
+    out = {}
+    for name, (col, n, p) in pts.items():
+        v = tr["internals"][:, :, col:col + n]
+        out[name] = (int((v == tab.pc[p]).sum()), int((v == -tab.pc[p]).sum()))
+    return out
+
+
+@pytest.mark.parametrize("sim,kind,n", STIMULUS)
+def test_top_saturation_paths_and_random_sequences(sim, kind, n):
+    """Extremes (every saturating point clamps, both signs) and random frames over the whole DBC
+    range, longer than the ring: internals, phi_hat, ring position and the six saturation counters
+    equal the model's bit for bit."""
+    from firmware_model.fixed.tables import SAT_POINTS
+
+    frames = tv.extreme_frames(n) if kind == "extremes" else tv.random_frames(n)
+    tr = tv.raw_trace(frames, name=f"{kind}-{n}")
+    signs = _sat_signs(tr)
+    if n >= 256:  # the short Icarus case only checks the datapath, not the coverage
+        assert all(p > 0 and m > 0 for p, m in signs.values()), signs
+        assert all(tr["status"][-1, 1:7] > 0), dict(zip(SAT_POINTS, tr["status"][-1, 1:7]))
+    got = _compare(sim, tr, f"stim_{kind}_{n}")
+    assert np.array_equal(got["sat"][-1], tr["status"][-1, 1:7])  # the counters, at the end too
+    assert n < 256 or (got["pos"] == 0).sum() >= n // 256  # the ring wrapped

@@ -77,6 +77,29 @@ def test_lockstep_fixed_point_firmware_is_bit_identical_to_its_offline_loop(tmp_
     assert np.array_equal(s.result.y, step.y)
 
 
+def test_lockstep_fixed_point_over_a_ring_wrap_with_the_command_saturating(tmp_path_factory):
+    """>= 1000 samples (the 256-sample GL ring wraps four times) on a bump road, where the fixed-point
+    command saturates at the DBC limit both ways and the frames carry it: bit-identical to the
+    offline fixed loop with the CAN quantisation (trajectory, commands, sensors)."""
+    why = fixed_model_error()
+    if why:
+        pytest.skip(why)
+    d_s, road = 1.2, "bump:0.05"
+    s = run_session(SessionConfig(controller="afsmc-fixed", bus="virtual:test-fixed-bump", road=road,
+                                  duration_s=d_s, out_dir=tmp_path_factory.mktemp("fixed-bump")))
+    exc = make_excitation(road, None, duration_s=d_s, speed_mps=20.0, seed=0, vehicle=VEHICLE)
+    off = run_closed_loop(VEHICLE, exc, "afsmc-fixed", gains=load_gains(s.out_dir / "gains.json"),
+                          can_quantization=True)
+    for key in ("x", "u", "sensors"):
+        assert np.array_equal(getattr(s.result, key), getattr(off, key)), key
+    u = s.result.u
+    assert u.shape[0] >= 1000 and s.hil["hil_cmd_valid"].all()
+    assert s.summary["plant"]["command_rx"]["ok"] == u.shape[0]
+    # the commands the plant received over the bus hit the DBC range both ways (measured: ~430
+    # corner-samples at +10 V and ~430 at -10 V)
+    assert (u == 10.0).sum() > 100 and (u == -10.0).sum() > 100
+
+
 @pytest.mark.parametrize("fmt", ["blf", "asc", "log"])
 def test_decoded_log_reproduces_the_recorded_signals(afsmc_session, fmt):
     dec = read_log(afsmc_session.plant_log[fmt])
