@@ -144,8 +144,9 @@ def test_rtl_in_the_loop(sim):
 
 
 # Raw stimulus straight into the integer step: the saturation paths the closed loop does not reach
-# (on the closed-loop traces only u saturates). Measured on the loaded 2-core box: ~N s per 100
-# samples on Verilator after the shared build; Icarus ~6 samples/s.
+# (on the closed-loop traces only u saturates). Measured on the loaded 2-core box after the shared
+# build: Verilator 18-40 samples/s (extremes 400 ~35 s, random 600 ~52 s, extremes 3000 78 s,
+# random 5000 ~270 s), Icarus extremes 60 with its build 26 s.
 STIMULUS = [pytest.param("verilator", "extremes", 400, id="verilator-extremes-400"),
             pytest.param("verilator", "random", 600, id="verilator-random-600"),
             pytest.param("verilator", "random", 5000, id="verilator-random-5000", marks=SLOW),
