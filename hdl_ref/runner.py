@@ -28,7 +28,12 @@ class SimulationError(RuntimeError):
 
 
 def build_root() -> Path:
-    root = Path(os.environ.get("AFSMC_HDL_BUILD") or Path(tempfile.gettempdir()) / "afsmc_hdl_build")
+    """$AFSMC_HDL_BUILD, else a folder in the system temp dir keyed by this checkout (two clones or
+    worktrees never share, and so never clobber, each other's simulator builds)."""
+    import hashlib
+
+    key = hashlib.sha1(str(Path(__file__).resolve().parents[1]).encode()).hexdigest()[:10]
+    root = Path(os.environ.get("AFSMC_HDL_BUILD") or Path(tempfile.gettempdir()) / f"afsmc_hdl_build-{key}")
     root.mkdir(parents=True, exist_ok=True)
     return root
 
