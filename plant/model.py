@@ -45,6 +45,8 @@ from .params import (
     P_MU,
     P_PSI,
     P_PSUP,
+    P_RELIEF,
+    P_RELIEF_BAND,
     P_SIGMA,
     P_TAU,
     P_THETA,
@@ -66,6 +68,11 @@ STATE_NAMES = (
     + [f"PL{j + 1}" for j in range(4)]
     + [f"xv{j + 1}" for j in range(4)]
 )
+
+# Actuator modes (the kernels' `actuated` argument; False/True still mean none/hydraulic).
+ACT_NONE = 0  # passive car: actuator removed, F = 0
+ACT_HYDRAULIC = 1  # the valve-controlled cylinder of eq. 6-9 (u in V)
+ACT_FORCE = 2  # ideal force actuator: F = u (N) exactly, PL and xv frozen (the outer-law bound)
 
 # Status codes returned by the kernels (0 = fine).
 STATUS_OK = 0
@@ -160,6 +167,22 @@ def actuator_force(x, p, j, dv):
 
 
 @njit(**_OPTS)
+def relief_flow(pl, psup, g, band, inv_2band):
+    """Pressure-limiting term of PL' (Pa/s, to subtract): 0 while |PL| <= Psup, then
+    g sgn(PL) H(|PL| - Psup) with H a C1 hinge (s^2 / (2 band) on [0, band], s - band/2 above).
+
+    Models the cross-port relief valves at supply pressure; with the ideal four-way valve's
+    chambers at (Psup +- PL) / 2 the same bound is the low chamber reaching tank pressure
+    (cavitation), so one term covers both (docs/model.md, "Bounded actuator").
+    """
+    s = abs(pl) - psup
+    if s <= 0.0:
+        return 0.0
+    hinge = s * s * inv_2band if s < band else s - 0.5 * band
+    return math.copysign(g * hinge, pl)
+
+
+@njit(**_OPTS)
 def _constants(p):
     """Everything the rhs reads from p, as nested tuples of scalars, reciprocals precomputed.
 
@@ -178,6 +201,9 @@ def _constants(p):
         p[P_HGAMMA],
         p[P_KC],
         1.0 / p[P_TAU],
+        p[P_RELIEF],
+        p[P_RELIEF_BAND],
+        0.5 / p[P_RELIEF_BAND],
     )
     c1 = (p[P_KS], p[P_CS], p[P_KT], p[P_CT], 1.0 / p[P_MU])
     c2 = (p[P_KS + 1], p[P_CS + 1], p[P_KT + 1], p[P_CT + 1], 1.0 / p[P_MU + 1])
@@ -192,20 +218,27 @@ def _corner(z, zd, w, wd, pl, xv, uj, r, rd, cc, theta, hyd, actuated):
 
     cc = (Ks, Cs, Kt, Ct, 1/mu) of the corner, hyd = _constants(p)[1]. Scalars only: no array
     is involved, so LLVM inlines it into `_deriv` with no reference counting.
+    `actuated`: an ACT_* mode (False/True = ACT_NONE/ACT_HYDRAULIC); ACT_FORCE applies uj in N.
     """
     ks, cs, kt, ct, inv_mu = cc
     dl = z - w
     dv = zd - wd
     # dv |dv| == dv^2 sgn(dv) exactly, without a branch
     f_pass = ks * dl + theta * ks * dl * dl * dl + cs * dv + theta * cs * dv * abs(dv)
-    if actuated:
-        psi, inv_vf, ap, psup, sigma_ap, beta, gamma, kc, inv_tau = hyd
+    if actuated == ACT_FORCE:
+        f_act = uj
+        pl_dot = 0.0
+        xv_dot = 0.0
+    elif actuated:
+        psi, inv_vf, ap, psup, sigma_ap, beta, gamma, kc, inv_tau, g_rel, band, inv_2band = hyd
         f_act = ap * pl - _friction(dv, psi, inv_vf)
         # sgn(xv) PL; at xv = 0 the flow term is 0 whatever the sign, so copysign's +1 is harmless
         radicand = psup - math.copysign(1.0, xv) * pl
         if radicand < 0.0:
             radicand = 0.0  # past supply pressure no flow enters (MODEL.md)
         pl_dot = -sigma_ap * dv - beta * pl + gamma * xv * math.sqrt(radicand)
+        # exactly 0.0 inside the bound: x - 0.0 == x, so runs that never reach Psup are unchanged
+        pl_dot = pl_dot - relief_flow(pl, psup, g_rel, band, inv_2band)
         xv_dot = (kc * uj - xv) * inv_tau
     else:
         f_act = 0.0
@@ -388,7 +421,9 @@ def _outputs(x, uv, r, rd, tq, c, actuated, p, dx):
     z2, _, _, dv2, cr2, cp2 = corner_kinematics(x, p, 1)
     z3, _, _, dv3, cr3, cp3 = corner_kinematics(x, p, 2)
     z4, _, _, dv4, cr4, cp4 = corner_kinematics(x, p, 3)
-    if actuated:
+    if actuated == ACT_FORCE:
+        fa = uv
+    elif actuated:
         fa = (actuator_force(x, p, 0, dv1), actuator_force(x, p, 1, dv2),
               actuator_force(x, p, 2, dv3), actuator_force(x, p, 3, dv4))  # fmt: skip
     else:

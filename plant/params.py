@@ -37,7 +37,9 @@ P_CS = 20  # 4 corners: damper coefficient, N s/m
 P_MU = 24  # 4 corners: unsprung mass, kg
 P_KT = 28  # 4 corners: tyre stiffness, N/m
 P_CT = 32  # 4 corners: tyre damping, N s/m
-N_P = 36
+P_RELIEF = 36  # pressure-limiting (relief/cavitation) rate g, 1/s; 0 = unbounded (the paper's model)
+P_RELIEF_BAND = 37  # width of the relief's smooth onset above Psup, Pa
+N_P = 38
 
 #: Corner order used everywhere: 1 front-left, 2 front-right, 3 rear-right, 4 rear-left.
 CORNERS = ("FL", "FR", "RR", "RL")
@@ -78,6 +80,11 @@ class VehicleParams:
     piston_area_m2: float = 3.35e-4
     valve_gain_m_per_v: float = 0.001
     valve_tau_s: float = 1.0 / 30.0
+    # Pressure limiting (docs/model.md, "Bounded actuator"): past |PL| = Psup the cross-port
+    # relief valves (equivalently the low chamber reaching tank pressure) bleed the load pressure
+    # back at g (|PL| - Psup); g h = 1 at the 0.1 ms sub-step keeps RK4 accurate. 0 switches it off.
+    relief_rate_per_s: float = 1.0e4
+    relief_band_pa: float = 1.0e5
 
     # Fields that may be zero (a test switches damping, friction or nonlinearity off).
     _NON_NEGATIVE = frozenset(
@@ -88,6 +95,7 @@ class VehicleParams:
             "friction_n",
             "nonlinearity",
             "leak_beta_per_s",
+            "relief_rate_per_s",
         }
     )
 
@@ -145,6 +153,8 @@ class VehicleParams:
         p[P_KC] = self.valve_gain_m_per_v
         p[P_TAU] = self.valve_tau_s
         p[P_FRIC_V] = self.friction_smoothing_mps
+        p[P_RELIEF] = self.relief_rate_per_s
+        p[P_RELIEF_BAND] = self.relief_band_pa
         p[P_KS : P_KS + 4] = self.corner_values(self.spring_front_n_per_m, self.spring_rear_n_per_m)
         p[P_CS : P_CS + 4] = self.corner_values(self.damper_front_ns_per_m, self.damper_rear_ns_per_m)
         p[P_MU : P_MU + 4] = self.corner_values(self.unsprung_front_kg, self.unsprung_rear_kg)

@@ -199,6 +199,16 @@ def raise_diverged(status: int, sample: int, x: np.ndarray, dt_s: float, *, run:
     )
 
 
+def actuator_mode(actuated) -> int:
+    """The kernels' actuator mode: False/True -> model.ACT_NONE/ACT_HYDRAULIC, or an ACT_* code
+    (model.ACT_FORCE: the command is a force in N applied directly, the ideal actuator)."""
+    if isinstance(actuated, (bool, np.bool_)):
+        return model.ACT_HYDRAULIC if actuated else model.ACT_NONE
+    if isinstance(actuated, (int, np.integer)) and int(actuated) in (model.ACT_NONE, model.ACT_HYDRAULIC, model.ACT_FORCE):
+        return int(actuated)
+    raise ConfigError(f"actuated {actuated!r} must be a bool or one of model.ACT_NONE/ACT_HYDRAULIC/ACT_FORCE (0, 1, 2)")
+
+
 def check_u(u: np.ndarray | None, n: int) -> np.ndarray:
     if u is None:
         return np.zeros((n, 4))
@@ -234,7 +244,7 @@ def simulate(
     y_out = np.zeros((n, N_SAMPLE_OUT))
     status, k = _simulate(
         x, u, excitation.road_m, excitation.road_rate_mps, excitation.torque_nm,
-        vehicle.to_array(), bool(actuated), n_sub, excitation.dt_sub_s,
+        vehicle.to_array(), actuator_mode(actuated), n_sub, excitation.dt_sub_s,
         x_out, y_out, model.new_work(), np.zeros(N_X),
     )
     if status != STATUS_OK:
@@ -287,7 +297,7 @@ def simulate_batch(
     y_out = np.zeros((r, n, N_SAMPLE_OUT))
     status = np.zeros((r, 2), dtype=np.int64)
     x_end = np.zeros((r, N_X))
-    _simulate_batch(x_end, u, road, rate, torque, p, bool(actuated), n_sub, excitations[0].dt_sub_s, x_out, y_out, status)
+    _simulate_batch(x_end, u, road, rate, torque, p, actuator_mode(actuated), n_sub, excitations[0].dt_sub_s, x_out, y_out, status)
     results = []
     for i in range(r):
         if status[i, 0] != STATUS_OK:

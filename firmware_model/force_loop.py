@@ -1,0 +1,332 @@
+"""Inner force loop the hydraulic actuator can follow (docs/controller.md, "Inner force loop").
+
+Per corner, from a desired force fd_n (any outer law) and the sensor row
+[Z, Z', W, W', F, PL, xv] it computes the valve command u_v in five parts:
+
+ 1. prediction     one sample ahead: dv_p = dv + P (dv - dv_prev), fd_p = fd + P (fd - fd_prev)
+ 2. pressure rate  r = (fd_p - fd_prev_p) / (Ap h)  +  kF (fd_p - F) / Ap  +  Psup u_trim
+                   u_trim = Kp e + clamp(Ki D^-lambda e) + Kd D^eta e,   e = (fd - F) / Fref
+                   (the FOPID trim, bounded GL memory as in the legacy loop, in units of Psup/s)
+ 3. load-flow inversion   q = r + kff sigma Ap dv_p + beta PL        (Pa/s, what the valve must supply)
+                   xv_ref = q / (gamma sqrt(max(Psup - sgn(q) PL, rad_min Psup)))
+ 4. spool loop     u = (xv_ref + lead tau (xv_ref - xv_ref_prev) / h + ks (xv_ref_prev - xv)) / Kc
+                   (the measured spool position closes a loop around the 33 ms valve: its time
+                   constant becomes tau / (1 + ks) and its gain errors are divided by 1 + ks)
+ 5. adaptation     kff += h ga e dv / (1 m/s),  clamped to [kff_min, kff_max]
+                   (the piston-flow cancellation is the term whose error the oil column turns into
+                   a stiffness eps sigma Ap^2 ~ eps 5 MN/m; no feedback the valve allows can reject
+                   that, so its one unknown scale is learnt from the force error's correlation
+                   with dv: a structured disturbance observer)
+
+The model constants (Ap, sigma, gamma, Psup, Kc, tau, beta) are the controller's own copy,
+`InnerLoopConfig`, not the plant's: the robustness corners perturb the plant only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+from numba import njit
+
+from .errors import ConfigError
+
+# Extended sensor row the inner loop reads (the legacy 5 columns first, then the actuator's own).
+S_Z, S_ZD, S_W, S_WD, S_F, S_PL, S_XV = 0, 1, 2, 3, 4, 5, 6
+N_INNER_SENSORS = 7
+
+# Global inner-loop constants (icfg), packed by InnerLoopConfig.to_array().
+IC_H = 0  # sample period, s
+IC_AP = 1  # piston area, m^2
+IC_SIGMA_AP = 2  # sigma Ap, Pa/m
+IC_GAMMA = 3  # valve flow coefficient, Pa/(m s sqrt(Pa))
+IC_PSUP = 4  # supply pressure, Pa
+IC_KC = 5  # valve gain, m/V
+IC_TAU = 6  # valve time constant, s
+IC_BETA = 7  # leakage, 1/s
+IC_UMAX = 8  # valve command limit, V
+IC_FD_MAX = 9  # demand limit, N
+IC_RAD_MIN = 10  # radicand floor, Pa
+IC_PRED = 11  # prediction horizon, samples
+IC_INV_FREF = 12  # 1 / Fref, 1/N
+IC_ICLAMP = 13  # clamp of the trim's integral term, -
+IC_KFF_MIN = 14
+IC_KFF_MAX = 15
+N_ICFG = 16
+
+# Per-corner inner-loop gains (columns of the (4, N_INNER_GAINS) inner gain array).
+IG_KF = 0  # force/pressure loop bandwidth kF, 1/s
+IG_KS = 1  # spool position loop gain ks, -
+IG_LEAD = 2  # valve-lag compensation share (1 = full tau xv_ref'), -
+IG_KFF = 3  # initial piston-flow feedforward scale kff, -
+IG_GA = 4  # adaptation rate of kff, 1/s (0: fixed feedforward)
+IG_KP = 5  # FOPID trim: Kp, 1/s
+IG_KI = 6  # Ki, 1/s^(1 + lambda)
+IG_KD = 7  # Kd, s^(eta - 1)
+IG_LAMBDA = 8
+IG_ETA = 9
+N_INNER_GAINS = 10
+
+# Per-corner inner-loop state.
+IS_FD_PREV = 0  # last sample's predicted demand, N
+IS_DV_PREV = 1  # last sample's measured dv, m/s
+IS_FDR_PREV = 2  # last sample's raw demand, N
+IS_XVREF_PREV = 3  # last sample's spool reference, m
+IS_KFF = 4  # adapted feedforward scale
+IS_STARTED = 5  # 0 before the first sample (no differences yet)
+N_ISTATE = 6
+
+
+@njit(cache=True, inline="always")
+def _clamp(v, limit):
+    if v > limit:
+        return limit
+    if v < -limit:
+        return -limit
+    return v
+
+
+@njit(cache=True)
+def inner_loop(c, fd_n, sensors, ig, icfg, gl_w, istate, hist, pos, out):
+    """Corner c: valve command (V) for demand fd_n from the sensor row sensors[c] (N_INNER_SENSORS).
+
+    ig: (4, N_INNER_GAINS) gains; icfg: (N_ICFG,); gl_w: (4, 2, L) trim GL weights (h^-a folded
+    in); istate: (4, N_ISTATE); hist: (4, L) trim error ring buffer, newest at pos. out receives
+    (e, xv_ref, u_trim, kff) for the diagnostics. Returns u in V (saturated).
+    """
+    h = icfg[IC_H]
+    ap = icfg[IC_AP]
+    psup = icfg[IC_PSUP]
+    fd = _clamp(fd_n, icfg[IC_FD_MAX])
+    f = sensors[c, S_F]
+    pl = sensors[c, S_PL]
+    dv = sensors[c, S_ZD] - sensors[c, S_WD]
+    pred = icfg[IC_PRED]
+    if istate[c, IS_STARTED] == 0.0:
+        istate[c, IS_FDR_PREV] = fd
+        istate[c, IS_DV_PREV] = dv
+        istate[c, IS_FD_PREV] = fd
+        istate[c, IS_XVREF_PREV] = 0.0
+        istate[c, IS_KFF] = ig[c, IG_KFF]
+        istate[c, IS_STARTED] = 1.0
+    fd_p = fd + pred * (fd - istate[c, IS_FDR_PREV])
+    dv_p = dv + pred * (dv - istate[c, IS_DV_PREV])
+    # FOPID trim on the normalised force error (bounded GL memory, as the legacy loop)
+    e = (fd - f) * icfg[IC_INV_FREF]
+    p = pos[0]
+    hist[c, p] = e
+    n_mem = hist.shape[1]
+    acc_i = 0.0
+    acc_d = 0.0
+    idx = p
+    for j in range(gl_w.shape[2]):
+        acc_i += gl_w[c, 0, j] * hist[c, idx]
+        acc_d += gl_w[c, 1, j] * hist[c, idx]
+        idx -= 1
+        if idx < 0:
+            idx = n_mem - 1
+    u_trim = ig[c, IG_KP] * e + _clamp(ig[c, IG_KI] * acc_i, icfg[IC_ICLAMP]) + ig[c, IG_KD] * acc_d
+    inv_ap = 1.0 / ap
+    r = (fd_p - istate[c, IS_FD_PREV]) * inv_ap / h + ig[c, IG_KF] * (fd_p - f) * inv_ap + psup * u_trim
+    kff = istate[c, IS_KFF]
+    q = r + kff * icfg[IC_SIGMA_AP] * dv_p + icfg[IC_BETA] * pl
+    rad = psup - math.copysign(1.0, q) * pl
+    if rad < icfg[IC_RAD_MIN]:
+        rad = icfg[IC_RAD_MIN]
+    xv_max = icfg[IC_KC] * icfg[IC_UMAX]
+    xv_ref = _clamp(q / (icfg[IC_GAMMA] * math.sqrt(rad)), xv_max)
+    # the spool should be at last sample's reference now: its error is corrected at gain ks,
+    # the lag inversion moves it on to this sample's reference over the coming interval
+    xv_prev = istate[c, IS_XVREF_PREV]
+    lead = ig[c, IG_LEAD] * icfg[IC_TAU] * (xv_ref - xv_prev) / h
+    spool = ig[c, IG_KS] * (xv_prev - sensors[c, S_XV])
+    u = _clamp((xv_ref + lead + spool) / icfg[IC_KC], icfg[IC_UMAX])
+    # adaptation: too much feedforward makes F follow +dv, so e dv < 0 pulls kff down
+    kff = kff + h * ig[c, IG_GA] * e * dv
+    if kff < icfg[IC_KFF_MIN]:
+        kff = icfg[IC_KFF_MIN]
+    elif kff > icfg[IC_KFF_MAX]:
+        kff = icfg[IC_KFF_MAX]
+    istate[c, IS_KFF] = kff
+    istate[c, IS_FD_PREV] = fd_p
+    istate[c, IS_FDR_PREV] = fd
+    istate[c, IS_DV_PREV] = dv
+    istate[c, IS_XVREF_PREV] = xv_ref
+    out[0] = e
+    out[1] = xv_ref
+    out[2] = u_trim
+    out[3] = kff
+    return u
+
+
+@dataclass(frozen=True)
+class InnerLoopConfig:
+    """The inner loop's model of the actuator and its limits (defaults: the nominal plant)."""
+
+    h_s: float = 1e-3
+    piston_area_m2: float = 3.35e-4
+    oil_sigma: float = 4.515e13
+    flow_gamma: float = 1.545e9
+    supply_pressure_pa: float = 10342500.0
+    valve_gain_m_per_v: float = 0.001
+    valve_tau_s: float = 1.0 / 30.0
+    leak_beta_per_s: float = 1.0
+    u_max_v: float = 10.0
+    fd_max_frac: float = 0.9  # demand limit as a share of Ap Psup
+    radicand_min_frac: float = 0.05  # floor of Psup - sgn PL on the valve inversion
+    predict_samples: float = 1.0
+    fref_n: float = 3.35e-4 * 10342500.0
+    integral_clamp: float = 0.5  # |Ki D^-lambda e| <= this (units of Psup/s)
+    kff_min: float = 0.5
+    kff_max: float = 1.5
+
+    def __post_init__(self) -> None:
+        ranges = _ICFG_RANGES
+        for fl in fields(self):
+            v = getattr(self, fl.name)
+            lo, hi = ranges[fl.name]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (lo <= float(v) <= hi):
+                raise ConfigError(f"inner-loop setting '{fl.name}' = {v!r} must be a number in [{lo:g}, {hi:g}]")
+            object.__setattr__(self, fl.name, float(v))
+        if self.kff_min > self.kff_max:
+            raise ConfigError(f"inner-loop setting 'kff_min' = {self.kff_min} must be <= 'kff_max' = {self.kff_max}")
+
+    @classmethod
+    def from_vehicle(cls, vehicle, **changes) -> "InnerLoopConfig":
+        """The controller's model taken from a VehicleParams (its actuator fields)."""
+        return cls(
+            piston_area_m2=vehicle.piston_area_m2, oil_sigma=vehicle.oil_sigma, flow_gamma=vehicle.flow_gamma,
+            supply_pressure_pa=vehicle.supply_pressure_pa, valve_gain_m_per_v=vehicle.valve_gain_m_per_v,
+            valve_tau_s=vehicle.valve_tau_s, leak_beta_per_s=vehicle.leak_beta_per_s,
+            fref_n=vehicle.piston_area_m2 * vehicle.supply_pressure_pa, **changes,
+        )
+
+    def to_array(self) -> np.ndarray:
+        c = np.zeros(N_ICFG)
+        c[IC_H] = self.h_s
+        c[IC_AP] = self.piston_area_m2
+        c[IC_SIGMA_AP] = self.oil_sigma * self.piston_area_m2
+        c[IC_GAMMA] = self.flow_gamma
+        c[IC_PSUP] = self.supply_pressure_pa
+        c[IC_KC] = self.valve_gain_m_per_v
+        c[IC_TAU] = self.valve_tau_s
+        c[IC_BETA] = self.leak_beta_per_s
+        c[IC_UMAX] = self.u_max_v
+        c[IC_FD_MAX] = self.fd_max_frac * self.piston_area_m2 * self.supply_pressure_pa
+        c[IC_RAD_MIN] = self.radicand_min_frac * self.supply_pressure_pa
+        c[IC_PRED] = self.predict_samples
+        c[IC_INV_FREF] = 1.0 / self.fref_n
+        c[IC_ICLAMP] = self.integral_clamp
+        c[IC_KFF_MIN] = self.kff_min
+        c[IC_KFF_MAX] = self.kff_max
+        return c
+
+
+_ICFG_RANGES = {
+    "h_s": (1e-5, 1e-2),
+    "piston_area_m2": (1e-6, 1.0),
+    "oil_sigma": (1e6, 1e18),
+    "flow_gamma": (1e3, 1e15),
+    "supply_pressure_pa": (1e4, 1e9),
+    "valve_gain_m_per_v": (1e-7, 1.0),
+    "valve_tau_s": (1e-5, 10.0),
+    "leak_beta_per_s": (0.0, 1e4),
+    "u_max_v": (1e-3, 100.0),
+    "fd_max_frac": (0.0, 1.0),
+    "radicand_min_frac": (1e-3, 1.0),
+    "predict_samples": (0.0, 3.0),
+    "fref_n": (1.0, 1e6),
+    "integral_clamp": (0.0, 1e3),
+    "kff_min": (0.0, 1.0),
+    "kff_max": (1.0, 3.0),
+}
+
+
+# ==== The four-corner step: an outer law's fd per corner, then the inner loop =====================
+from . import fuzzy  # noqa: E402
+from . import reference as _ref  # noqa: E402
+from .config import C_CLIP, C_H, C_INV_SCALE, C_MSJ  # noqa: E402
+from .gains import G_C, G_GAMMA, G_K, G_MU, G_PHI  # noqa: E402
+
+#: Outer laws of the inner-loop step: the legacy kinds' codes, plus two measurement laws.
+KIND_ZERO_FD = 100  # Fd = 0 (the transparency gate)
+KIND_SKY_SIMPLE = 101  # Fd = -c_sky Zj' per corner (c_sky in outer_extra[0], N s/m)
+OUTER_KINDS = {"smc": _ref.KIND_SMC, "afsmc": _ref.KIND_AFSMC, "zero": KIND_ZERO_FD, "sky-simple": KIND_SKY_SIMPLE}
+
+# Diagnostics columns written by step_inner (same width as reference.N_DIAG, so LoopResult holds them).
+FD_FD = _ref.D_FD
+FD_S = _ref.D_S
+FD_PHI = _ref.D_PHI
+FD_XI2 = _ref.D_XI2
+FD_E = _ref.D_E
+FD_U = _ref.D_U
+FD_XVREF = 6  # spool reference, m
+FD_TRIM = 7  # FOPID trim, Psup/s units
+FD_KFF = 8  # adapted feedforward scale
+FD_SPARE = 9
+
+
+@njit(cache=True)
+def outer_fd(kind, c, sensors, gains, cfg, state, extra):
+    """The outer law's desired force at corner c (updates the AFSMC's phi_hat). Returns (fd, s, phi, xi2)."""
+    z = sensors[c, S_Z]
+    zd = sensors[c, S_ZD]
+    if kind == KIND_ZERO_FD:
+        return 0.0, 0.0, 0.0, 0.0
+    if kind == KIND_SKY_SIMPLE:
+        return -extra[0] * zd, 0.0, 0.0, 0.0
+    slope = gains[c, G_C]
+    s = _ref.surface(z, zd, slope)
+    msj = cfg[C_MSJ]
+    if kind == _ref.KIND_SMC:
+        return _ref.fd_smc(s, zd, slope, gains[c, G_K], gains[c, G_PHI], msj), s, 0.0, 0.0
+    clip = cfg[C_CLIP]
+    x0 = fuzzy.scale_clip(z, cfg[C_INV_SCALE + 0], clip)
+    x1 = fuzzy.scale_clip(zd, cfg[C_INV_SCALE + 1], clip)
+    x2 = fuzzy.scale_clip(sensors[c, S_W], cfg[C_INV_SCALE + 2], clip)
+    x3 = fuzzy.scale_clip(sensors[c, S_WD], cfg[C_INV_SCALE + 3], clip)
+    xi2 = fuzzy.xi2_factorised(x0, x1, x2, x3)
+    mu = gains[c, G_MU]
+    phi = state[c, _ref.ST_PHI]
+    fd = _ref.fd_afsmc(s, zd, phi, xi2, slope, mu, msj)
+    state[c, _ref.ST_PHI] = _ref.adapt_phi(phi, s, xi2, gains[c, G_GAMMA], mu, cfg[C_H])
+    return fd, s, phi, xi2
+
+
+@njit(cache=True)
+def step_inner(kind, ideal, sensors, gains, cfg, state, extra, ig, icfg, gl_w, istate, hist, pos, scratch, u_out, diag):
+    """All four corners: outer law -> fd; `ideal`: u = fd (N, clamped to the demand limit),
+    else u = inner_loop(...) (V). sensors: (4, N_INNER_SENSORS)."""
+    for c in range(4):
+        fd, s, phi, xi2 = outer_fd(kind, c, sensors, gains, cfg, state, extra)
+        if ideal:
+            u = _clamp(fd, icfg[IC_FD_MAX])
+            for i in range(4):
+                scratch[i] = 0.0
+        else:
+            u = inner_loop(c, fd, sensors, ig, icfg, gl_w, istate, hist, pos, scratch)
+        u_out[c] = u
+        diag[c, FD_FD] = fd
+        diag[c, FD_S] = s
+        diag[c, FD_PHI] = phi
+        diag[c, FD_XI2] = xi2
+        diag[c, FD_E] = scratch[0]
+        diag[c, FD_U] = u
+        diag[c, FD_XVREF] = scratch[1]
+        diag[c, FD_TRIM] = scratch[2]
+        diag[c, FD_KFF] = scratch[3]
+        diag[c, FD_SPARE] = 0.0
+    p = pos[0]
+    pos[0] = p + 1 if p + 1 < hist.shape[1] else 0
+
+
+def trim_weights(ig: np.ndarray, memory_len: int, h_s: float) -> np.ndarray:
+    """(4, 2, L) GL weights of the trim's D^-lambda and D^eta per corner (h^-a folded in)."""
+    from .fractional import gl_weights
+
+    w = np.zeros((4, 2, int(memory_len)))
+    for c in range(4):
+        w[c, 0] = gl_weights(-ig[c, IG_LAMBDA], memory_len, h_s)
+        w[c, 1] = gl_weights(ig[c, IG_ETA], memory_len, h_s)
+    return w
