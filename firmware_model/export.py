@@ -193,10 +193,16 @@ def build_document(gains: GainSet, config: ControllerConfig | None = None, table
                      gauss_shift=int(ft.gauss_lut.shift))
     if getattr(ft, "recip_lut", None) is not None:
         build.update(recip_seed_bits=int(ft.recip_lut.seed_bits), recip_iterations=int(ft.recip_lut.iterations))
+    source = {"gain_file": gain_file, "sha256": gain_sha256, "controller": gains.controller,
+              "corners": {n: g.to_dict() for n, g in zip(CORNER_NAMES, gains.corners)}}
+    if getattr(gains, "inner", None) is not None:
+        # carried for the record: the fixed-point tables implement the legacy FOPID loop only
+        # until issue 13 ports the inner force loop (docs/controller.md, "Inner force loop")
+        source["inner"] = {n: g.to_dict() for n, g in zip(CORNER_NAMES, gains.inner)}
+        source["inner_loop_in_tables"] = False
     payload = {
         "code_version": code_version(),
-        "source": {"gain_file": gain_file, "sha256": gain_sha256, "controller": gains.controller,
-                   "corners": {n: g.to_dict() for n, g in zip(CORNER_NAMES, gains.corners)}},
+        "source": source,
         "format_table": {"file": table_file, "sha256": table_sha256},
         "config": config_to_json(config),
         "build": build,

@@ -251,8 +251,16 @@ from .gains import G_C, G_GAMMA, G_K, G_MU, G_PHI  # noqa: E402
 
 #: Outer laws of the inner-loop step: the legacy kinds' codes, plus two measurement laws.
 KIND_ZERO_FD = 100  # Fd = 0 (the transparency gate)
-KIND_SKY_SIMPLE = 101  # Fd = -c_sky Zj' per corner (c_sky in outer_extra[0], N s/m)
-OUTER_KINDS = {"smc": _ref.KIND_SMC, "afsmc": _ref.KIND_AFSMC, "zero": KIND_ZERO_FD, "sky-simple": KIND_SKY_SIMPLE}
+KIND_SKY_SIMPLE = 101  # Fd = -c_sky Zj' per corner (c_sky in extra[X_CSKY], N s/m)
+KIND_SINE_FD = 102  # Fd = A sin(phase), the same on all corners (stepped-sine tracking test)
+OUTER_KINDS = {"smc": _ref.KIND_SMC, "afsmc": _ref.KIND_AFSMC, "zero": KIND_ZERO_FD, "sky-simple": KIND_SKY_SIMPLE,
+               "sine": KIND_SINE_FD}
+# The measurement laws' parameters and state (the `extra` vector of step_inner).
+X_CSKY = 0  # skyhook coefficient, N s/m
+X_AMP = 1  # sine amplitude, N
+X_FREQ = 2  # sine frequency, Hz
+X_PHASE = 3  # sine phase now, rad (advanced by step_inner)
+N_EXTRA = 4
 
 # Diagnostics columns written by step_inner (same width as reference.N_DIAG, so LoopResult holds them).
 FD_FD = _ref.D_FD
@@ -275,7 +283,9 @@ def outer_fd(kind, c, sensors, gains, cfg, state, extra):
     if kind == KIND_ZERO_FD:
         return 0.0, 0.0, 0.0, 0.0
     if kind == KIND_SKY_SIMPLE:
-        return -extra[0] * zd, 0.0, 0.0, 0.0
+        return -extra[X_CSKY] * zd, 0.0, 0.0, 0.0
+    if kind == KIND_SINE_FD:
+        return extra[X_AMP] * math.sin(extra[X_PHASE]), 0.0, 0.0, 0.0
     slope = gains[c, G_C]
     s = _ref.surface(z, zd, slope)
     msj = cfg[C_MSJ]
@@ -319,6 +329,8 @@ def step_inner(kind, ideal, sensors, gains, cfg, state, extra, ig, icfg, gl_w, i
         diag[c, FD_SPARE] = 0.0
     p = pos[0]
     pos[0] = p + 1 if p + 1 < hist.shape[1] else 0
+    if kind == KIND_SINE_FD:
+        extra[X_PHASE] += 2.0 * math.pi * extra[X_FREQ] * icfg[IC_H]
 
 
 def trim_weights(ig: np.ndarray, memory_len: int, h_s: float) -> np.ndarray:

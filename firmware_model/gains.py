@@ -25,6 +25,10 @@ import numpy as np
 from .errors import ConfigError
 
 SCHEMA = "afsmc-gains/1"
+#: Schema 2 adds an optional "inner" block: the inner force loop's gains per corner (InnerGains).
+#: A set without one is still written as schema 1, so old readers and old files keep working.
+SCHEMA_INNER = "afsmc-gains/2"
+SCHEMAS = (SCHEMA, SCHEMA_INNER)
 CORNER_NAMES = ("FL", "FR", "RR", "RL")
 CONTROLLER_KINDS = ("afsmc", "smc")
 N_GAINS = 8
@@ -143,6 +147,54 @@ class SmcGains(_CornerGains):
 
 CORNER_CLASS = {"afsmc": AfsmcGains, "smc": SmcGains}
 
+#: Largest total proportional gain kF + Kp of the inner loop, 1/s: phase margin >= 40 deg and
+#: gain margin >= 6.9 dB at the 1 kHz sample (scripts/inner_loop_analysis.py, docs/controller.md).
+INNER_KP_TOTAL_MAX = 900.0
+
+
+@dataclass(frozen=True)
+class InnerGains(_CornerGains):
+    """One corner of the inner force loop (firmware_model.force_loop, IG_* column order).
+
+    Bounds from the loop analysis in docs/controller.md ("Inner force loop"), not the paper's:
+    the trim's Kp adds to kF (both 1/s on the pressure error), Ki and Kd are relative to them.
+    """
+
+    kf: float  # pressure/force loop bandwidth, 1/s
+    ks: float  # spool position loop gain, -
+    lead: float  # share of the valve-lag inversion tau xv_ref', -
+    kff: float  # initial piston-flow feedforward scale, -
+    ga: float  # adaptation rate of kff, 1/s
+    kp: float  # FOPID trim, 1/s
+    ki: float  # 1/s^(1 + lambda)
+    kd: float  # s^(eta - 1)
+    lam: float
+    eta: float
+
+    SPEC: ClassVar = (
+        ("kF", 0.0, INNER_KP_TOTAL_MAX), ("ks", 0.0, 20.0), ("lead", 0.0, 1.0), ("kff", 0.5, 1.5),
+        ("ga", 0.0, 1000.0), ("Kp", 0.0, 400.0), ("Ki", 0.0, 2000.0), ("Kd", 0.0, 3.0),
+        ("lambda", 0.0, 1.0), ("eta", 0.0, 1.0),
+    )
+    CONTROLLER: ClassVar = "inner"
+
+    def _validate(self, corner: str | None) -> None:
+        super()._validate(corner)
+        if self.kf + self.kp > INNER_KP_TOTAL_MAX:
+            where = f"corner {corner}: " if corner else ""
+            raise ConfigError(
+                f"{where}inner gains kF + Kp = {self.kf + self.kp:g} must be <= {INNER_KP_TOTAL_MAX:g} 1/s (loop stability)"
+            )
+
+
+#: The inner loop's default gains (docs/controller.md, "Inner force loop"), all corners.
+DEFAULT_INNER = {"kF": 600.0, "ks": 15.0, "lead": 1.0, "kff": 1.0, "ga": 100.0,
+                 "Kp": 0.0, "Ki": 0.0, "Kd": 0.0, "lambda": 0.5, "eta": 0.5}
+
+
+def default_inner_gains() -> tuple:
+    return tuple(InnerGains.from_dict(DEFAULT_INNER, n) for n in CORNER_NAMES)
+
 
 def gain_bounds(controller: str) -> np.ndarray:
     """(8, 2) bounds of the gain columns of `controller` (for the tuner)."""
@@ -162,6 +214,8 @@ class GainSet:
     controller: str
     corners: tuple
     provenance: dict = field(default_factory=dict, compare=False, hash=False)
+    #: None: the legacy FOPID force loop; else 4 InnerGains (the inner force loop, schema 2).
+    inner: tuple | None = None
 
     def __post_init__(self) -> None:
         cls = _corner_class(self.controller)
@@ -178,6 +232,29 @@ class GainSet:
             raise ConfigError(f"provenance must be an object, got {type(self.provenance).__name__}")
         object.__setattr__(self, "corners", corners)
         object.__setattr__(self, "provenance", dict(self.provenance))
+        if self.inner is not None:
+            inner = tuple(self.inner)
+            if len(inner) != 4:
+                raise ConfigError(f"inner gains need 4 corners ({', '.join(CORNER_NAMES)}), got {len(inner)}")
+            for name, g in zip(CORNER_NAMES, inner):
+                if not isinstance(g, InnerGains):
+                    raise ConfigError(f"corner {name}: expected InnerGains in 'inner', got {type(g).__name__}")
+                g._validate(name)
+            object.__setattr__(self, "inner", inner)
+
+    def inner_array(self) -> np.ndarray | None:
+        """(4, N_INNER_GAINS) inner-loop gains in IG_* column order, or None (legacy loop)."""
+        if self.inner is None:
+            return None
+        return np.array([g.to_tuple() for g in self.inner], dtype=np.float64)
+
+    def with_inner(self, inner=None) -> "GainSet":
+        """This set with inner-loop gains (None: the defaults; a dict: the same on all corners)."""
+        if inner is None:
+            inner = default_inner_gains()
+        elif isinstance(inner, dict):
+            inner = tuple(InnerGains.from_dict(inner, n) for n in CORNER_NAMES)
+        return GainSet(self.controller, self.corners, dict(self.provenance), tuple(inner))
 
     def to_array(self) -> np.ndarray:
         """(4, 8) float64 in kernel column order (G_* indices)."""
@@ -204,24 +281,27 @@ class GainSet:
         return cls(controller, corners, dict(provenance or {}))
 
     def to_dict(self) -> dict:
-        return {
-            "schema": SCHEMA,
+        d = {
+            "schema": SCHEMA if self.inner is None else SCHEMA_INNER,
             "controller": self.controller,
             "corners": {name: g.to_dict() for name, g in zip(CORNER_NAMES, self.corners)},
-            "provenance": dict(self.provenance),
         }
+        if self.inner is not None:
+            d["inner"] = {name: g.to_dict() for name, g in zip(CORNER_NAMES, self.inner)}
+        d["provenance"] = dict(self.provenance)
+        return d
 
     @classmethod
     def from_dict(cls, data: Any) -> "GainSet":
         if not isinstance(data, dict):
             raise ConfigError(f"a gain file must hold a JSON object, got {type(data).__name__}")
-        allowed = ("schema", "controller", "corners", "provenance")
+        schema = data.get("schema")
+        allowed = ("schema", "controller", "corners", "provenance") + (("inner",) if schema == SCHEMA_INNER else ())
         for k in data:
             if k not in allowed:
                 raise ConfigError(f"unknown top-level key '{k}' (allowed: {', '.join(allowed)})")
-        schema = data.get("schema")
-        if schema != SCHEMA:
-            raise ConfigError(f"schema is {schema!r}, expected '{SCHEMA}'")
+        if schema not in SCHEMAS:
+            raise ConfigError(f"schema is {schema!r}, expected '{SCHEMA}' or '{SCHEMA_INNER}'")
         controller = data.get("controller")
         kind = _corner_class(controller)
         corners = data.get("corners")
@@ -236,7 +316,12 @@ class GainSet:
         provenance = data.get("provenance", {})
         if not isinstance(provenance, dict):
             raise ConfigError(f"'provenance' must be an object, got {type(provenance).__name__}")
-        return cls(controller, tuple(kind.from_dict(corners[n], n) for n in CORNER_NAMES), provenance)
+        inner = data.get("inner")
+        if inner is not None:
+            if not isinstance(inner, dict) or set(inner) != set(CORNER_NAMES):
+                raise ConfigError(f"'inner' must be an object keyed {', '.join(CORNER_NAMES)}")
+            inner = tuple(InnerGains.from_dict(inner[n], n) for n in CORNER_NAMES)
+        return cls(controller, tuple(kind.from_dict(corners[n], n) for n in CORNER_NAMES), provenance, inner)
 
 
 def load_gains(path: str | Path) -> GainSet:

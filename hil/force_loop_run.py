@@ -15,7 +15,7 @@ from numba import njit
 from firmware_model import force_loop as fl
 from firmware_model import reference as ref
 from firmware_model.config import ControllerConfig
-from firmware_model.gains import GainSet, default_gains, N_GAINS
+from firmware_model.gains import CORNER_NAMES, N_GAINS, GainSet, InnerGains, default_gains, default_inner_gains
 from hil.loop import LoopResult, _read_sensors, _record_and_advance
 from plant import model
 from plant.model import N_SAMPLE_OUT, N_X, STATUS_OK
@@ -73,6 +73,8 @@ def run_force_loop(
     config: ControllerConfig | None = None,
     actuator: str = "hydraulic",
     c_sky_ns_per_m: float = 0.0,
+    sine_amp_n: float = 0.0,
+    sine_freq_hz: float = 0.0,
     sensor_noise: dict | None = None,
     sensor_delay: bool = False,
     noise_seed: int = 0,
@@ -80,10 +82,11 @@ def run_force_loop(
     dt_s: float = 1e-3,
 ) -> LoopResult:
     """One closed-loop run: outer law `outer` (fl.OUTER_KINDS) through the inner force loop, or
-    with `actuator="ideal"` straight onto an ideal force actuator.
+    with `actuator="ideal"` straight onto an ideal force actuator. Measurement laws: "zero"
+    (Fd = 0), "sky-simple" (Fd = -c_sky_ns_per_m Zj'), "sine" (Fd = sine_amp_n sin(2 pi f t)).
 
-    inner_gains: (4, fl.N_INNER_GAINS) or (N_INNER_GAINS,) for all corners (None: the defaults
-    of docs/controller.md, `DEFAULT_INNER_GAINS`). sensor_noise: standard deviations by channel
+    inner_gains: (4, fl.N_INNER_GAINS) or (N_INNER_GAINS,) for all corners (None: `gains.inner`
+    if the gain set has an inner block, else `DEFAULT_INNER_GAINS`). sensor_noise: standard deviations by channel
     name ("Z", "Zd", "W", "Wd", "F", "PL", "xv"), white, drawn from `noise_seed`.
     """
     if outer not in fl.OUTER_KINDS:
@@ -101,11 +104,15 @@ def run_force_loop(
         g = gains.to_array()
     else:
         g = np.zeros((4, N_GAINS))
-    ig = np.array(DEFAULT_INNER_GAINS if inner_gains is None else inner_gains, dtype=np.float64)
+    if inner_gains is None:
+        inner_gains = gains.inner_array() if gains is not None and gains.inner is not None else DEFAULT_INNER_GAINS
+    ig = np.array(inner_gains, dtype=np.float64)
     if ig.shape == (fl.N_INNER_GAINS,):
         ig = np.tile(ig, (4, 1))
     if ig.shape != (4, fl.N_INNER_GAINS):
         raise ConfigError(f"inner gains must have shape (4, {fl.N_INNER_GAINS}), got {ig.shape}")
+    for name, row in zip(CORNER_NAMES, ig):
+        InnerGains.from_dict(dict(zip(InnerGains.keys(), (float(v) for v in row))), name)  # bounds
     icfg = (inner_config or fl.InnerLoopConfig(h_s=dt_s)).to_array()
     noise = np.zeros((n, 4, fl.N_INNER_SENSORS))
     if sensor_noise:
@@ -124,7 +131,7 @@ def run_force_loop(
     status, k = _run_inner(
         x, vehicle.to_array(), excitation.road_m, excitation.road_rate_mps, excitation.torque_nm,
         n_sub, excitation.dt_sub_s, n, kind, actuator == "ideal", bool(sensor_delay), noise,
-        g, config.to_array(), np.zeros((4, ref.N_STATE)), np.array([float(c_sky_ns_per_m)]),
+        g, config.to_array(), np.zeros((4, ref.N_STATE)), np.array([float(c_sky_ns_per_m), float(sine_amp_n), float(sine_freq_hz), 0.0]),
         ig, icfg, fl.trim_weights(ig, memory_len, dt_s), np.zeros((4, fl.N_ISTATE)),
         np.zeros((4, memory_len)), np.zeros(1, dtype=np.int64),
         x_out, y_out, u_out, diag_out, sensors_out, model.new_work(), np.zeros(N_X),
@@ -141,5 +148,36 @@ def run_force_loop(
     )
 
 
-#: kF, ks, lead, kff, ga, Kp, Ki, Kd, lambda, eta (docs/controller.md, "Inner force loop").
-DEFAULT_INNER_GAINS = (100.0, 9.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.5, 0.5)
+#: (N_INNER_GAINS,) the default inner gains (firmware_model.gains.DEFAULT_INNER), IG_* order.
+DEFAULT_INNER_GAINS = default_inner_gains()[0].to_tuple()
+
+
+def robustness_corners(vehicle: VehicleParams | None = None) -> list[tuple[str, VehicleParams]]:
+    """The plants the inner loop must survive with its nominal model (issue 12): each actuator
+    parameter the loop's model uses +-10 % on its own, body mass and inertias +-15 %, and four
+    combined corners (the errors that all raise, or all lower, the piston-flow feedforward the
+    plant needs, each with the heavier and the lighter body)."""
+    v = vehicle or VehicleParams()
+    act = ("oil_sigma", "piston_area_m2", "flow_gamma", "valve_gain_m_per_v", "valve_tau_s", "supply_pressure_pa")
+    out = []
+    for name in act:
+        for s in (0.1, -0.1):
+            out.append((f"{name}{s:+.0%}", v.replace(**{name: getattr(v, name) * (1 + s)})))
+
+    def body(s):
+        return {"sprung_mass_kg": v.sprung_mass_kg * (1 + s), "roll_inertia_kgm2": v.roll_inertia_kgm2 * (1 + s),
+                "pitch_inertia_kgm2": v.pitch_inertia_kgm2 * (1 + s)}
+
+    for s in (0.15, -0.15):
+        out.append((f"body{s:+.0%}", v.replace(**body(s))))
+    # the plant needs more feedforward flow per dv: more sigma Ap, less gamma sqrt(Psup) (and a
+    # slower, weaker valve); then the opposite
+    more = {"oil_sigma": 1.1, "piston_area_m2": 1.1, "flow_gamma": 0.9, "supply_pressure_pa": 0.9,
+            "valve_gain_m_per_v": 0.9, "valve_tau_s": 1.1}
+    less = {k: 2.0 - f for k, f in more.items()}
+    for tag, fac in (("flow-need+", more), ("flow-need-", less)):
+        for s in (0.15, -0.15):
+            ch = {k: getattr(v, k) * f for k, f in fac.items()}
+            ch.update(body(s))
+            out.append((f"{tag} body{s:+.0%}", v.replace(**ch)))
+    return out

@@ -144,8 +144,24 @@ def run_closed_loop(
     config=None,
     can_quantization: bool = False,
     dt_s: float = 1e-3,
+    actuator: str = "hydraulic",
+    inner_loop: bool | dict | None = None,
 ) -> LoopResult:
-    """The fused closed loop for one run (with `can_quantization`, through the DBC's scaling)."""
+    """The fused closed loop for one run (with `can_quantization`, through the DBC's scaling).
+
+    The inner force loop (hil.force_loop_run, issue 12) runs instead of the legacy FOPID when
+    `inner_loop` is True or a dict of run_force_loop options, when the gain set carries an inner
+    block (schema 2), or with `actuator="ideal"` (the command is the force, in N).
+    """
+    if controller != "passive" and (
+        inner_loop or actuator != "hydraulic" or getattr(gains, "inner", None) is not None
+    ):
+        from hil.force_loop_run import run_force_loop
+
+        if can_quantization or controller == "afsmc-fixed":
+            raise ConfigError("the inner force loop runs in float only (no CAN quantisation, no afsmc-fixed yet)")
+        opts = dict(inner_loop) if isinstance(inner_loop, dict) else {}
+        return run_force_loop(vehicle, excitation, controller, gains=gains, config=config, actuator=actuator, dt_s=dt_s, **opts)
     substeps_per_sample(dt_s, excitation.dt_sub_s)  # validate before building a controller
     ctrl = make_controller(controller, gains, config)
     if controller == "afsmc-fixed":

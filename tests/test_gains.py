@@ -144,8 +144,8 @@ def _mut_unknown_corner(d):
 
 
 def _mut_schema(d):
-    d["schema"] = "afsmc-gains/2"
-    return "schema is 'afsmc-gains/2', expected 'afsmc-gains/1'"
+    d["schema"] = "afsmc-gains/3"
+    return "schema is 'afsmc-gains/3', expected 'afsmc-gains/1' or 'afsmc-gains/2'"
 
 
 def _mut_no_schema(d):

@@ -22,6 +22,7 @@ from plant.sim import Excitation, simulate
 
 N_X = 22
 DEFAULT = VehicleParams()
+UNBOUNDED = DEFAULT.replace(relief_rate_per_s=0.0)  # the paper's actuator: no pressure limit
 
 
 # ---------------------------------------------------------------- independent reference model
@@ -50,7 +51,9 @@ class Ref:
         fk = self.ks * dl + v.nonlinearity * self.ks * dl**3
         fc = self.cs * dv + v.nonlinearity * self.cs * dv**2 * np.sign(dv)
         dx = np.zeros(N_X)
-        if actuated:
+        if actuated == 2:  # ideal force actuator: F = u, PL and xv frozen
+            F = np.asarray(u, dtype=float)
+        elif actuated:
             ffr = np.array(
                 [
                     v.friction_n * math.copysign(1.0, d) if abs(d) >= 0.01 else v.friction_n * math.sin(math.pi * d / 0.02)
@@ -62,6 +65,12 @@ class Ref:
             dx[14:18] = (
                 -v.oil_sigma * v.piston_area_m2 * dv - v.leak_beta_per_s * pl + v.flow_gamma * xv * np.sqrt(rad)
             )
+            # relief past |PL| = Psup (docs/model.md "Bounded actuator"): g sgn(PL) H(|PL| - Psup),
+            # H(s) = s^2 / (2 band) on [0, band], s - band / 2 above
+            over = np.abs(pl) - v.supply_pressure_pa
+            band = v.relief_band_pa
+            hinge = np.where(over <= 0.0, 0.0, np.where(over < band, over**2 / (2.0 * band), over - band / 2.0))
+            dx[14:18] -= v.relief_rate_per_s * np.sign(pl) * hinge
             dx[18:22] = (v.valve_gain_m_per_v * np.asarray(u) - xv) / v.valve_tau_s
         else:
             F = np.zeros(4)
@@ -77,7 +86,9 @@ class Ref:
         dx = self.rhs(x, u, r, rd, tq, actuated)
         v = self.v
         dv = self.T @ x[7:10] - x[10:14]
-        if actuated:
+        if actuated == 2:
+            F = np.asarray(u, dtype=float)
+        elif actuated:
             ffr = [v.friction_n * math.sin(math.pi * min(max(d, -0.01), 0.01) / 0.02) for d in dv]
             F = v.piston_area_m2 * x[14:18] - np.array(ffr)
         else:
@@ -94,7 +105,7 @@ def random_states(rng, n):
 
 
 # ---------------------------------------------------------------- the rhs itself
-@pytest.mark.parametrize("actuated", [True, False])
+@pytest.mark.parametrize("actuated", [True, False, model.ACT_FORCE])
 def test_rhs_equals_reference_to_round_off(actuated):
     rng = np.random.default_rng(11)
     ref = Ref(DEFAULT)
@@ -112,15 +123,15 @@ def test_rhs_equals_reference_to_round_off(actuated):
     scale[scale == 0.0] = 1.0
     err = np.abs(got - want) / scale
     assert err.max() < 1e-14, f"worst component {STATE(err.max(axis=0).argmax())}: {err.max():.2e}"
-    if not actuated:
-        assert np.all(got[:, 14:] == 0.0)  # passive: PL and xv frozen
+    if actuated is not True:
+        assert np.all(got[:, 14:] == 0.0)  # passive and ideal force: PL and xv frozen
 
 
 def STATE(i):
     return model.STATE_NAMES[i]
 
 
-@pytest.mark.parametrize("actuated", [True, False])
+@pytest.mark.parametrize("actuated", [True, False, model.ACT_FORCE])
 def test_sample_outputs_equal_reference(actuated):
     rng = np.random.default_rng(5)
     ref = Ref(DEFAULT)
@@ -190,7 +201,8 @@ def test_corner_kinematics_and_actuator_force():
 @pytest.mark.parametrize("xv_sign", [1.0, -1.0])
 def test_radicand_clamp_past_supply_pressure(xv_sign):
     # PL beyond supply on the side the spool opens: no flow (sqrt of a clamped radicand), no NaN.
-    v = DEFAULT
+    # (The paper's unbounded model: with the relief on PL would also be bled back, tested below.)
+    v = UNBOUNDED
     p = v.to_array()
     x = np.zeros(N_X)
     x[14:18] = xv_sign * 2.5 * v.supply_pressure_pa
@@ -303,16 +315,54 @@ def test_trajectory_through_the_radicand_clamp_converges():
     r, rd = road_fns(0.005)
     n = int(round(duration / 1e-3))
     u = valve_command(n, 1.0)
-    want = scipy_reference(Ref(DEFAULT), duration, r, rd, u, True)
-    assert radicand_over_supply(DEFAULT, want).min() < -0.2  # PL past supply: the clamp acts
+    want = scipy_reference(Ref(UNBOUNDED), duration, r, rd, u, True)
+    assert radicand_over_supply(UNBOUNDED, want).min() < -0.2  # PL past supply: the clamp acts
     errs = []
     for dt_sub in (1e-4, 1.25e-5):
-        res = simulate(DEFAULT, make_exc(duration + 1e-3, dt_sub, r, rd), u_v=u, actuated=True)
+        res = simulate(UNBOUNDED, make_exc(duration + 1e-3, dt_sub, r, rd), u_v=u, actuated=True)
         assert np.all(np.isfinite(res.x))
         errs.append(relative_error_per_state(res.x, want)[0].max())
     assert errs[0] < 1e-4
     # crossing the singularity costs the order: measured about first order (x7 for an 8x step)
     assert errs[1] < errs[0] / 5
+
+
+def test_bounded_actuator_matches_dop853_and_stays_near_supply():
+    # 2 cm road, 1 V valve: the paper's actuator pumps PL to ~2.5 Psup; with the relief PL stays
+    # within the override set by g (|PL| - Psup ~ sigma Ap |dv| / g), and RK4 at 0.1 ms still
+    # follows DOP853 on the independent reference (which includes the relief term).
+    duration = 0.5
+    r, rd = road_fns(0.02)
+    n = int(round(duration / 1e-3))
+    u = valve_command(n, 1.0)
+    psup = DEFAULT.supply_pressure_pa
+    free = simulate(UNBOUNDED, make_exc(duration + 1e-3, 1e-4, r, rd), u_v=u, actuated=True)
+    assert np.abs(free.x[:, 14:18]).max() > 2.0 * psup
+    want = scipy_reference(Ref(DEFAULT), duration, r, rd, u, True)
+    over = np.abs(want[:, 14:18]).max() / psup
+    assert 1.0 < over < 1.3  # the relief acts, and holds the pressure near supply
+    errs = []
+    for dt_sub in (1e-4, 1.25e-5):
+        res = simulate(DEFAULT, make_exc(duration + 1e-3, dt_sub, r, rd), u_v=u, actuated=True)
+        errs.append(relative_error_per_state(res.x, want)[0].max())
+    # measured 5.5e-5 at 0.1 ms (the paper's unbounded model on this input: 6.8e-5, docs/model.md);
+    # the error is the step's (it shrinks with the step), not a model difference
+    assert errs[0] < 1e-4
+    assert errs[1] < errs[0] / 5
+
+
+def test_ideal_force_actuator_matches_dop853():
+    # model.ACT_FORCE: u is the force in N, applied as is; PL and xv stay 0.
+    duration = 0.4
+    r, rd = road_fns(0.01)
+    n = int(round(duration / 1e-3))
+    u = 300.0 * valve_command(n, 1.0)
+    want = scipy_reference(Ref(DEFAULT), duration, r, rd, u, model.ACT_FORCE)
+    res = simulate(DEFAULT, make_exc(duration + 1e-3, 1e-4, r, rd), u_v=u, actuated=model.ACT_FORCE)
+    assert np.all(res.x[:, 14:] == 0.0)
+    err, _ = relative_error_per_state(res.x[:, :14], want[:, :14])
+    assert err.max() < 1e-6
+    np.testing.assert_array_equal(res.F, u[:n + 1])  # the recorded force is the command
 
 
 # ---------------------------------------------------------------- convergence order

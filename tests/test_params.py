@@ -40,9 +40,16 @@ TABLES = {
 }
 
 
+# Not in the paper: the pressure limit of the bounded actuator (issue 12, docs/model.md).
+# g h = 1 at the 0.1 ms sub-step; the onset band is 1 % of Psup.
+BOUNDED = {"relief_rate_per_s": 1.0e4, "relief_band_pa": 1.0e5}
+
+
 def test_defaults_are_tables_i_and_ii():
     v = VehicleParams()
-    assert {f.name for f in dataclasses.fields(v)} == set(TABLES)
+    assert {f.name for f in dataclasses.fields(v)} == set(TABLES) | set(BOUNDED)
+    for name, want in BOUNDED.items():
+        assert getattr(v, name) == want, name
     for name, want in TABLES.items():
         assert getattr(v, name) == want, name
     assert v.wheelbase_m == pytest.approx(2.814)
@@ -59,6 +66,7 @@ def test_packed_vector_layout():
         P.P_THETA: "nonlinearity", P.P_SIGMA: "oil_sigma", P.P_BETA: "leak_beta_per_s",
         P.P_HGAMMA: "flow_gamma", P.P_PSUP: "supply_pressure_pa", P.P_AP: "piston_area_m2",
         P.P_KC: "valve_gain_m_per_v", P.P_TAU: "valve_tau_s", P.P_FRIC_V: "friction_smoothing_mps",
+        P.P_RELIEF: "relief_rate_per_s", P.P_RELIEF_BAND: "relief_band_pa",
     }  # fmt: skip
     for i, name in scalars.items():
         assert p[i] == getattr(v, name), name
