@@ -112,12 +112,12 @@ def main() -> None:
         wc, pm, gm = margins(w, legacy_loop(w, 0.2, 0.0, kd, 0.5, 1.0))
         print(f"  legacy Kp 0.2 + Kd {kd} (eta 1): wc {wc:7.1f}  PM {pm:6.1f}  GM {gm:6.1f} dB")
     print("new loop (inversion + spool loop + kF):")
-    for kf, ks, lead in ((100, 9, 1), (300, 9, 1), (500, 9, 1), (700, 9, 1), (900, 9, 1), (500, 0, 1), (500, 9, 0), (500, 20, 1)):
+    for kf, ks, lead in ((100, 15, 1), (300, 15, 1), (600, 15, 1), (850, 15, 1), (900, 15, 1), (1200, 15, 1), (600, 0, 1), (600, 15, 0)):
         wc, pm, gm = margins(w, new_loop(w, kf, ks, lead))
         print(f"  kF {kf:4d} ks {ks:3d} lead {lead}: wc {wc:7.1f} rad/s ({wc / 2 / math.pi:5.1f} Hz)  PM {pm:6.1f}  GM {gm:6.1f} dB"
               f"  residual damping of a 10 % flow error {0.1 * K_OIL / kf:7.0f} N s/m")
     print("new loop, tracking F / Fd (nominal, gain and lag in deg):")
-    for kf, ks, lead in ((500, 9, 1), (500, 9, 0), (900, 9, 0)):
+    for kf, ks, lead in ((600, 15, 1), (600, 15, 0)):
         fs = np.array([1.0, 5.0, 10.0, 20.0, 40.0, 80.0])
         t = tracking(2 * np.pi * fs, kf, ks, lead)
         cells = "  ".join(f"{f:g} Hz {abs(x):.3f}/{-math.degrees(np.angle(x)):.1f}" for f, x in zip(fs, t))
