@@ -18,6 +18,8 @@ import time
 
 import numpy as np
 
+from firmware_model.force_loop import InnerLoopConfig
+from firmware_model.gains import default_inner_gains
 from hil.force_loop_run import robustness_corners, run_force_loop
 from hil.loop import run_closed_loop
 from plant.metrics import ride_metrics
@@ -89,10 +91,11 @@ def main(argv=None):
     corners = [("nominal", v0)] + ([] if args.no_corners else robustness_corners(v0))
     table = {}
     t0 = time.time()
-    extra = {
-        "noise+delay": dict(sensor_noise={"Z": 1e-4, "Zd": 2e-3, "W": 1e-4, "Wd": 5e-3, "F": 10.0, "PL": 3e4, "xv": 2e-6},
-                            sensor_delay=True),
-    }
+    noise = {"Z": 1e-4, "Zd": 2e-3, "W": 1e-4, "Wd": 5e-3, "F": 10.0, "PL": 3e4, "xv": 2e-6}
+    # a one-sample sensor delay needs the loop told: predict 1.5 samples, spool gain 5 (measured)
+    delayed = dict(sensor_delay=True, inner_config=InnerLoopConfig(predict_samples=1.5),
+                   inner_gains=default_inner_gains()[0].to_tuple()[:1] + (5.0,) + default_inner_gains()[0].to_tuple()[2:])
+    extra = {"noise": dict(sensor_noise=noise), "delay": delayed, "noise+delay": dict(delayed, sensor_noise=noise)}
     for road, speed, tq, seed in scenarios(args.quick):
         for cname, v in corners:
             ex = make_excitation(road, tq, duration_s=args.duration, speed_mps=speed, seed=seed, vehicle=v)
