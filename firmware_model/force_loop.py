@@ -12,7 +12,7 @@ Per corner, from a desired force fd_n (any outer law) and the sensor row
  4. spool loop     u = (xv_ref + lead tau (xv_ref - xv_ref_prev) / h + ks (xv_ref_prev - xv)) / Kc
                    (the measured spool position closes a loop around the 33 ms valve: its time
                    constant becomes tau / (1 + ks) and its gain errors are divided by 1 + ks)
- 5. adaptation     kff += h ga e dv / (1 m/s),  clamped to [kff_min, kff_max]
+ 5. adaptation     kff += h ga e dv / max(<dv^2>, floor),  clamped to [kff_min, kff_max]
                    (the piston-flow cancellation is the term whose error the oil column turns into
                    a stiffness eps sigma Ap^2 ~ eps 5 MN/m; no feedback the valve allows can reject
                    that, so its one unknown scale is learnt from the force error's correlation
@@ -53,14 +53,16 @@ IC_INV_FREF = 12  # 1 / Fref, 1/N
 IC_ICLAMP = 13  # clamp of the trim's integral term, -
 IC_KFF_MIN = 14
 IC_KFF_MAX = 15
-N_ICFG = 16
+IC_NORM_RATE = 16  # 1 / time constant of the dv^2 running mean, 1/s
+IC_NORM_FLOOR = 17  # floor of the normaliser, m^2/s^2
+N_ICFG = 18
 
 # Per-corner inner-loop gains (columns of the (4, N_INNER_GAINS) inner gain array).
 IG_KF = 0  # force/pressure loop bandwidth kF, 1/s
 IG_KS = 1  # spool position loop gain ks, -
 IG_LEAD = 2  # valve-lag compensation share (1 = full tau xv_ref'), -
 IG_KFF = 3  # initial piston-flow feedforward scale kff, -
-IG_GA = 4  # adaptation rate of kff, 1/s (0: fixed feedforward)
+IG_GA = 4  # normalised adaptation rate of kff, 1/s (0: fixed feedforward)
 IG_KP = 5  # FOPID trim: Kp, 1/s
 IG_KI = 6  # Ki, 1/s^(1 + lambda)
 IG_KD = 7  # Kd, s^(eta - 1)
@@ -75,7 +77,8 @@ IS_FDR_PREV = 2  # last sample's raw demand, N
 IS_XVREF_PREV = 3  # last sample's spool reference, m
 IS_KFF = 4  # adapted feedforward scale
 IS_STARTED = 5  # 0 before the first sample (no differences yet)
-N_ISTATE = 6
+IS_DVMS = 6  # running mean of dv^2 (the adaptation's normaliser), m^2/s^2
+N_ISTATE = 7
 
 
 @njit(cache=True, inline="always")
@@ -135,15 +138,24 @@ def inner_loop(c, fd_n, sensors, ig, icfg, gl_w, istate, hist, pos, out):
     if rad < icfg[IC_RAD_MIN]:
         rad = icfg[IC_RAD_MIN]
     xv_max = icfg[IC_KC] * icfg[IC_UMAX]
-    xv_ref = _clamp(q / (icfg[IC_GAMMA] * math.sqrt(rad)), xv_max)
+    xv_want = q / (icfg[IC_GAMMA] * math.sqrt(rad))
+    xv_ref = _clamp(xv_want, xv_max)
     # the spool should be at last sample's reference now: its error is corrected at gain ks,
     # the lag inversion moves it on to this sample's reference over the coming interval
     xv_prev = istate[c, IS_XVREF_PREV]
     lead = ig[c, IG_LEAD] * icfg[IC_TAU] * (xv_ref - xv_prev) / h
     spool = ig[c, IG_KS] * (xv_prev - sensors[c, S_XV])
-    u = _clamp((xv_ref + lead + spool) / icfg[IC_KC], icfg[IC_UMAX])
-    # adaptation: too much feedforward makes F follow +dv, so e dv < 0 pulls kff down
-    kff = kff + h * ig[c, IG_GA] * e * dv
+    u_raw = (xv_ref + lead + spool) / icfg[IC_KC]
+    u = _clamp(u_raw, icfg[IC_UMAX])
+    # adaptation: too much feedforward makes F follow +dv, so e dv < 0 pulls kff down; divided
+    # by the running mean of dv^2 (floored) so it converges as fast on a smooth road as a rough one
+    dvms = istate[c, IS_DVMS] + h * icfg[IC_NORM_RATE] * (dv * dv - istate[c, IS_DVMS])
+    istate[c, IS_DVMS] = dvms
+    if dvms < icfg[IC_NORM_FLOOR]:
+        dvms = icfg[IC_NORM_FLOOR]
+    # frozen while the valve saturates: the force error then says nothing about the feedforward
+    if abs(u_raw) < icfg[IC_UMAX] and abs(xv_want) < xv_max:
+        kff = kff + h * ig[c, IG_GA] * e * dv / dvms
     if kff < icfg[IC_KFF_MIN]:
         kff = icfg[IC_KFF_MIN]
     elif kff > icfg[IC_KFF_MAX]:
@@ -180,6 +192,8 @@ class InnerLoopConfig:
     integral_clamp: float = 0.5  # |Ki D^-lambda e| <= this (units of Psup/s)
     kff_min: float = 0.5
     kff_max: float = 1.5
+    adapt_norm_tau_s: float = 0.1  # time constant of the running mean of dv^2
+    adapt_norm_floor_mps: float = 0.02  # below this RMS dv the adaptation slows (no excitation)
 
     def __post_init__(self) -> None:
         ranges = _ICFG_RANGES
@@ -220,6 +234,8 @@ class InnerLoopConfig:
         c[IC_ICLAMP] = self.integral_clamp
         c[IC_KFF_MIN] = self.kff_min
         c[IC_KFF_MAX] = self.kff_max
+        c[IC_NORM_RATE] = 1.0 / self.adapt_norm_tau_s
+        c[IC_NORM_FLOOR] = self.adapt_norm_floor_mps**2
         return c
 
 
@@ -240,6 +256,8 @@ _ICFG_RANGES = {
     "integral_clamp": (0.0, 1e3),
     "kff_min": (0.0, 1.0),
     "kff_max": (1.0, 3.0),
+    "adapt_norm_tau_s": (1e-3, 100.0),
+    "adapt_norm_floor_mps": (1e-4, 1.0),
 }
 
 

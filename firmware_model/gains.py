@@ -164,7 +164,7 @@ class InnerGains(_CornerGains):
     ks: float  # spool position loop gain, -
     lead: float  # share of the valve-lag inversion tau xv_ref', -
     kff: float  # initial piston-flow feedforward scale, -
-    ga: float  # adaptation rate of kff, 1/s
+    ga: float  # normalised adaptation rate of kff, 1/s
     kp: float  # FOPID trim, 1/s
     ki: float  # 1/s^(1 + lambda)
     kd: float  # s^(eta - 1)
@@ -173,7 +173,7 @@ class InnerGains(_CornerGains):
 
     SPEC: ClassVar = (
         ("kF", 0.0, INNER_KP_TOTAL_MAX), ("ks", 0.0, 20.0), ("lead", 0.0, 1.0), ("kff", 0.5, 1.5),
-        ("ga", 0.0, 1000.0), ("Kp", 0.0, 400.0), ("Ki", 0.0, 2000.0), ("Kd", 0.0, 3.0),
+        ("ga", 0.0, 50.0), ("Kp", 0.0, 400.0), ("Ki", 0.0, 2000.0), ("Kd", 0.0, 3.0),
         ("lambda", 0.0, 1.0), ("eta", 0.0, 1.0),
     )
     CONTROLLER: ClassVar = "inner"
@@ -188,7 +188,7 @@ class InnerGains(_CornerGains):
 
 
 #: The inner loop's default gains (docs/controller.md, "Inner force loop"), all corners.
-DEFAULT_INNER = {"kF": 600.0, "ks": 15.0, "lead": 1.0, "kff": 1.0, "ga": 100.0,
+DEFAULT_INNER = {"kF": 600.0, "ks": 15.0, "lead": 1.0, "kff": 1.0, "ga": 3.0,
                  "Kp": 0.0, "Ki": 0.0, "Kd": 0.0, "lambda": 0.5, "eta": 0.5}
 
 
