@@ -97,6 +97,8 @@ def inner_loop(c, fd_n, sensors, ig, icfg, gl_w, istate, hist, pos, out):
     ig: (4, N_INNER_GAINS) gains; icfg: (N_ICFG,); gl_w: (4, 2, L) trim GL weights (h^-a folded
     in); istate: (4, N_ISTATE); hist: (4, L) trim error ring buffer, newest at pos. out receives
     (e, xv_ref, u_trim, kff) for the diagnostics. Returns u in V (saturated).
+    Any outer law can call it per corner; the caller advances pos[0] once per sample after all
+    four corners (as step_inner does). Allocation-free.
     """
     h = icfg[IC_H]
     ap = icfg[IC_AP]

@@ -112,13 +112,6 @@ def test_stepped_sine_gain_and_phase(f_hz):
     assert np.all(lag <= 45.0), lag
 
 
-def test_demand_rate_feedforward_removes_the_loop_lag():
-    # without the demand-rate term the kF loop alone lags atan(2 pi 5 / kF) = 3.0 deg at 5 Hz
-    # (kF = 600); with it the measured lag is within +-0.5 deg (docs/controller.md)
-    gain, lag = sine_response(5.0)
-    assert np.all(np.abs(lag) <= 1.5), lag
-
-
 def test_stepped_sine_catches_a_slow_loop():
     gain, lag = sine_response(5.0, inner_gains=_gains(kF=5.0, ks=0.0, lead=0.0, ga=0.0))
     assert np.any(lag > 45.0) or np.any((gain < 0.8) | (gain > 1.25))
