@@ -293,6 +293,9 @@ FD_XVREF = 6  # spool reference, m
 FD_TRIM = 7  # FOPID trim, Psup/s units
 FD_KFF = 8  # adapted feedforward scale
 FD_SPARE = 9
+#: Names of step_inner's diagnostics columns (the NPZ keys of an inner-loop run).
+DIAG_COLUMNS = {"fd_n": FD_FD, "s_mps": FD_S, "phi_hat": FD_PHI, "xi2": FD_XI2, "force_error": FD_E,
+                "u_v": FD_U, "xv_ref_m": FD_XVREF, "u_trim": FD_TRIM, "kff": FD_KFF}
 
 
 @njit(cache=True)

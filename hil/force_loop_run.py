@@ -24,6 +24,18 @@ from plant.sim import Excitation, raise_diverged, substeps_per_sample
 from plant.transducers import N_ACT_SENSORS, read_actuator_sensors
 
 ACTUATORS = ("hydraulic", "ideal")
+
+
+class InnerLoopResult(LoopResult):
+    """LoopResult of an inner-loop run: its diagnostics columns are force_loop.DIAG_COLUMNS."""
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = super().arrays()
+        for name in ref.DIAG_COLUMNS:
+            out.pop(name, None)
+        for name, col in fl.DIAG_COLUMNS.items():
+            out[name] = self.diag[:, :, col]
+        return out
 N_LEGACY = 5
 
 
@@ -141,7 +153,7 @@ def run_force_loop(
     if status != STATUS_OK:
         raise_diverged(status, k, x, dt_s)
     step = 2 * n_sub
-    return LoopResult(
+    return InnerLoopResult(
         dt_s, x_out, y_out, u_out,
         excitation.road_m[::step][:n].copy(), excitation.road_rate_mps[::step][:n].copy(),
         controller=f"{outer}+{'ideal' if actuator == 'ideal' else 'force-loop'}", diag=diag_out, sensors=sensors_out,

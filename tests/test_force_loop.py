@@ -190,3 +190,14 @@ def test_inner_gain_bounds_are_the_loop_analysis():
         GainSet.uniform("afsmc", default_gains("afsmc").corners[0].to_dict()).with_inner({**d, "kF": 600.0, "Kp": 400.0})
     with pytest.raises(ConfigError, match="corner FL: gain 'ks'"):
         run_force_loop(V, make_excitation("zero", duration_s=0.01, vehicle=V), "zero", inner_gains=_gains(ks=50.0))
+
+
+def test_shipped_inner_loop_gain_file_is_the_defaults():
+    from firmware_model.gains import GAINS_DIR, default_inner_gains
+
+    gs = load_gains(GAINS_DIR / "afsmc_inner_loop.json")
+    assert gs.inner == default_inner_gains()
+    assert gs.corners == default_gains("afsmc").corners  # outer gains: the legacy tuned set
+    ex = make_excitation("iso8608:C", duration_s=0.2, speed_mps=20.0, seed=3, vehicle=V)
+    arrays = run_closed_loop(V, ex, "afsmc", gains=gs).arrays()
+    assert {"kff", "xv_ref_m", "u_trim"} <= set(arrays) and "u_p_v" not in arrays
