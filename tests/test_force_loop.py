@@ -201,3 +201,17 @@ def test_shipped_inner_loop_gain_file_is_the_defaults():
     ex = make_excitation("iso8608:C", duration_s=0.2, speed_mps=20.0, seed=3, vehicle=V)
     arrays = run_closed_loop(V, ex, "afsmc", gains=gs).arrays()
     assert {"kff", "xv_ref_m", "u_trim"} <= set(arrays) and "u_p_v" not in arrays
+
+
+def test_export_records_the_inner_block_and_says_the_tables_lack_it():
+    from firmware_model import export
+
+    plain, _ = export.build_document(default_gains("afsmc"))
+    doc, _ = export.build_document(default_gains("afsmc").with_inner())
+    src = doc["payload"]["source"]
+    assert src["inner_loop_in_tables"] is False
+    assert src["inner"]["FL"]["kF"] == DEFAULT_INNER_GAINS[fl.IG_KF]
+    assert "inner" not in plain["payload"]["source"]
+    # the integer tables are the legacy loop's either way (issue 13 ports the inner loop)
+    assert doc["payload"]["tables"] == plain["payload"]["tables"]
+    assert export.check_document(doc, rebuild=True) == []
