@@ -13,66 +13,98 @@ import numpy as np
 from numba import njit, prange
 
 from afsmc_common import SAMPLE_PERIOD_S, ConfigError, check_sample_period
+from firmware_model import force_loop as fl
 from firmware_model import reference as ref
 from firmware_model.config import ControllerConfig
 from firmware_model.gains import GainSet
-from plant import metrics
-from plant.model import N_SAMPLE_OUT, N_WORK, N_X, STATUS_OK, X_PL, X_W
-from plant.params import P_PSUP, VehicleParams
-from plant.sensors import N_SENSORS
+from firmware_model.outer_laws import N_LAW_STATE, N_LQR_X
+from plant import comfort, metrics
+from plant.model import ACT_FORCE, ACT_HYDRAULIC, ACT_NONE, N_SAMPLE_OUT, N_WORK, N_X, STATUS_OK, X_PL, X_W, X_WD
+from plant.params import P_CT, P_KT, P_PSUP, VehicleParams
+from plant.sensors import N_ACT_SENSORS, N_SENSORS
 from plant.sim import Excitation, substeps_per_sample
 
 from . import registry
-from .registry import FAMILY_FLOAT
-from .step import (Controller, Exo, FloatCtrl, Io, Plant, Record, can_quant, held_controller, sample_step,
-                   sense)
+from .registry import FAMILY_FORCE
+from .step import (N_FULL, Controller, Exo, FloatCtrl, ForceCtrl, Io, Plant, Record, SensorModel, can_quant,
+                   empties, sample_step, sense)
 
 # Columns of the per-run result row.
 EV_COST1 = 0
 EV_COST2 = 1
 EV_TABLEV = 2
 EV_TRAVEL_MAX = 3  # max |Zj - Wj| over corners and samples, m
-EV_SAT_FRAC = 4  # share of corner-samples with |u_unsat| > u_max
+EV_SAT_FRAC = 4  # share of corner-samples at the command limit (legacy: |u_unsat| > u_max; force loop: |u| at it)
 EV_PRESSURE_MAX = 5  # max |PL| / Psup
 EV_DIVERGED = 6  # 1.0 when the run went non-finite (costs are then inf)
-N_EV = 7
+EV_TYRE_LOAD_MAX = 7  # max over corners and samples of |Kt (W - r) + Ct (W' - r')| / static load
+EV_HEAVE_RMS = 8  # RMS of the heave acceleration Zc'', m/s^2
+EV_COMFORT = 9  # plant.comfort.COMFORT_KEYS, in that order (N_COMFORT columns)
+N_EV = EV_COMFORT + comfort.N_COMFORT
+#: Column of each named value.
+EV_INDEX = {"cost1": EV_COST1, "cost2": EV_COST2, "cost_tableV": EV_TABLEV, "travel_max_m": EV_TRAVEL_MAX,
+            "saturation_fraction": EV_SAT_FRAC, "pressure_ratio_max": EV_PRESSURE_MAX, "diverged": EV_DIVERGED,
+            "tyre_load_ratio_max": EV_TYRE_LOAD_MAX, "heave_acc_rms": EV_HEAVE_RMS}
+EV_INDEX.update({k: EV_COMFORT + i for i, k in enumerate(comfort.COMFORT_KEYS)})
 
 
 @njit(cache=True)
-def run_costs(p, road, rate, torque, n_sub, h_sub, n, kind, gains, cfg, gl_w, quant, fix_empty, out):
+def run_costs(p, static_load_n, road, rate, torque, n_sub, h_sub, n, family, kind, mode, gains, cfg, gl_w,
+              law, ig, icfg, gl_trim, quant, empty_fix, coef, out):
     """One closed-loop run that keeps only the costs: the one sample step recording into a
-    single row, accumulated after each sample (allocates its own state once)."""
-    actuated = kind != ref.KIND_PASSIVE
-    n_mem = gl_w.shape[2]
-    plant = Plant(np.zeros(N_X), p, actuated, np.zeros((N_WORK, N_X)), np.zeros(N_X))
+    single row, accumulated after each sample (allocates its own state once). family: the
+    legacy float step (FAMILY_FLOAT) or an outer law through the inner force loop (FAMILY_FORCE,
+    onto the ideal actuator when mode is ACT_FORCE)."""
+    plant = Plant(np.zeros(N_X), p, mode, np.zeros((N_WORK, N_X)), np.zeros(N_X))
     sensors_flat = np.zeros(4 * N_SENSORS)
-    io = Io(sensors_flat, sensors_flat.reshape((4, N_SENSORS)), np.zeros(4))
+    io = Io(sensors_flat, sensors_flat.reshape((4, N_SENSORS)), np.zeros((4, N_FULL)), np.zeros((4, N_ACT_SENSORS)),
+            np.zeros((4, N_FULL)), np.zeros(4))
+    n_mem = gl_w.shape[2]
     flt = FloatCtrl(np.int64(kind), gains, cfg, gl_w, np.zeros((4, ref.N_STATE)), np.zeros((4, n_mem)),
                     np.zeros(1, dtype=np.int64))
-    ctrl = Controller(np.int64(FAMILY_FLOAT), flt, fix_empty)
+    frc = ForceCtrl(np.int64(kind), mode == ACT_FORCE, gains, cfg, np.zeros((4, ref.N_STATE)), np.zeros(4), law,
+                    np.zeros(N_LAW_STATE), np.zeros(N_LQR_X), np.zeros(4), ig, icfg, gl_trim,
+                    np.zeros((4, fl.N_ISTATE)), np.zeros((4, gl_trim.shape[2])), np.zeros(1, dtype=np.int64),
+                    np.zeros(4))
+    ctrl = Controller(np.int64(family), flt, empty_fix, frc)
     rec = Record(np.zeros((1, N_X)), np.zeros((1, N_SAMPLE_OUT)), np.zeros((1, 4)), np.zeros((1, 4, ref.N_DIAG)),
                  np.zeros((1, 4, N_SENSORS)))
     exo = Exo(road, rate, torque, n_sub, h_sub)
+    smodel = SensorModel(np.zeros((0, 4, N_FULL)), False)  # the tuner's runs: exact sensors
     acc = np.zeros(metrics.N_ACC)
-    u_max = cfg[ref.C_UMAX]
+    cacc = np.zeros(comfort.N_ACC_COMFORT)
+    force = family == FAMILY_FORCE
+    u_max = icfg[fl.IC_UMAX] if force else cfg[ref.C_UMAX]
     travel = 0.0
     sat = 0
     pressure = 0.0
+    tyre = 0.0
+    heave_sq = 0.0
     x0, y, diag = rec.x[0], rec.y[0], rec.diag[0]
-    sense(plant, quant, io)
+    sense(0, plant, quant, smodel, io)
     for k in range(n):
-        status = sample_step(k, 0, ctrl, plant, exo, quant, io, rec)
+        ke = 2 * n_sub * k
+        status = sample_step(k, 0, ctrl, plant, exo, quant, smodel, io, rec)
         # Row 0 now holds sample k as it was before the sub-steps (state, outputs, diagnostics).
         metrics.accumulate_costs(y[3:7], y[7:11], x0[X_W : X_W + 4], acc)
+        comfort.accumulate_sample(coef, cacc, x0, y, road[ke], rate[ke], p, io.u)
         for j in range(4):
             d = abs(y[3 + j] - x0[X_W + j])
             if d > travel:
                 travel = d
-            if abs(diag[j, ref.D_U_UNSAT]) > u_max:
+            if force:
+                if mode == ACT_HYDRAULIC and abs(io.u[j]) >= u_max:
+                    sat += 1
+            elif abs(diag[j, ref.D_U_UNSAT]) > u_max:
                 sat += 1
             pr = abs(x0[X_PL + j]) / p[P_PSUP]
             if pr > pressure:
                 pressure = pr
+            dyn = p[P_KT + j] * (x0[X_W + j] - road[ke, j]) + p[P_CT + j] * (x0[X_WD + j] - rate[ke, j])
+            tl = abs(dyn) / static_load_n[j]
+            if tl > tyre:
+                tyre = tl
+        heave_sq += y[0] * y[0]
         if status != STATUS_OK:
             for i in range(N_EV):
                 out[i] = np.inf
@@ -85,19 +117,23 @@ def run_costs(p, road, rate, torque, n_sub, h_sub, n, kind, gains, cfg, gl_w, qu
     out[EV_SAT_FRAC] = sat / (4.0 * n)
     out[EV_PRESSURE_MAX] = pressure
     out[EV_DIVERGED] = 0.0
+    out[EV_TYRE_LOAD_MAX] = tyre
+    out[EV_HEAVE_RMS] = np.sqrt(heave_sq / n)
+    comfort.acc_values_into(cacc, out[EV_COMFORT:])
 
 
 @njit(cache=True, parallel=True)
-def evaluate_kernel(p, road, rate, torque, n_sub, h_sub, n, kind, gains, cfg, gl_w, quant, fix_empty, out):
-    """All (gain set i, excitation r) runs, spread over the cores; p (M, N_P) is the vehicle of
-    excitation r. Each run writes only out[i, r]."""
+def evaluate_kernel(p, static_load_n, road, rate, torque, n_sub, h_sub, n, family, kind, mode, gains, cfg, gl_w,
+                    laws, ig, icfg, gl_trim, quant, empty_fix, coef, out):
+    """All (gain set i, excitation r) runs, spread over the cores; p (M, N_P) and static_load_n
+    (M, 4) are the vehicle of excitation r. Each run writes only out[i, r]."""
     n_gain = gains.shape[0]
     n_road = road.shape[0]
     for idx in prange(n_gain * n_road):
         i = idx // n_road
         r = idx - i * n_road
-        run_costs(p[r], road[r], rate[r], torque[r], n_sub, h_sub, n, kind, gains[i], cfg, gl_w[i], quant,
-                  fix_empty, out[i, r])
+        run_costs(p[r], static_load_n[r], road[r], rate[r], torque[r], n_sub, h_sub, n, family, kind, mode, gains[i],
+                  cfg, gl_w[i], laws[i], ig, icfg, gl_trim, quant, empty_fix, coef, out[i, r])
 
 
 @dataclass(frozen=True)
@@ -136,6 +172,26 @@ class BatchCosts:
     @property
     def diverged(self) -> np.ndarray:
         return self.column(EV_DIVERGED) > 0.5
+
+    @property
+    def tyre_load_ratio_max(self) -> np.ndarray:
+        return self.column(EV_TYRE_LOAD_MAX)
+
+    @property
+    def heave_acc_rms(self) -> np.ndarray:
+        return self.column(EV_HEAVE_RMS)
+
+    def value(self, key: str) -> np.ndarray:
+        """(N, M) values of one named column (EV_INDEX: the costs, constraints, comfort values)."""
+        if key not in EV_INDEX:
+            raise ConfigError(f"batch value '{key}' must be one of {', '.join(EV_INDEX)}")
+        return self.column(EV_INDEX[key])
+
+    def comfort(self, key: str) -> np.ndarray:
+        """(N, M) values of one plant.comfort.COMFORT_KEYS entry."""
+        if key not in comfort.COMFORT_KEYS:
+            raise ConfigError(f"comfort value '{key}' must be one of {', '.join(comfort.COMFORT_KEYS)}")
+        return self.column(EV_COMFORT + comfort.COMFORT_KEYS.index(key))
 
 
 def stack_excitations(excitations: list[Excitation]) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
@@ -187,30 +243,63 @@ def evaluate_batch(
     can_quantization: bool = False,
     dt_s: float = SAMPLE_PERIOD_S,
     validate: bool = True,
+    actuator: str = "hydraulic",
+    inner_gains=None,
 ) -> BatchCosts:
     """Run every gain set on every excitation (closed loop, float controller) in parallel.
 
     `vehicle`: a VehicleParams, or a list with one per excitation (campaigns vary the car).
-    `gains`: GainSets or an (N, 4, 8) array (rows as GainSet.to_array()). With validate=False an
-    array is not checked against the paper's bounds (the tuner clips to them itself).
+    `gains`: for the AFSMC / SMC laws GainSets or an (N, 4, 8) array (rows as GainSet.to_array());
+    for skyhook / LQR an (N, P) array of law parameter vectors (or a list of them). With
+    validate=False an array is not checked against the bounds (the tuner clips to them itself).
+    Force family: `actuator` "hydraulic" (through the inner force loop) or "ideal", and
+    `inner_gains` (4, N_INNER_GAINS) shared by all gain sets (None: the first GainSet's inner
+    block, else the defaults).
     """
+    from firmware_model.gains import default_inner_gains
+
     spec = registry.get(controller)
     if not spec.batchable:
         names = [n for n, s in registry.CONTROLLERS.items() if s.batchable]
         raise ConfigError(f"the batch evaluator runs {', '.join(names)}; got '{controller}'")
+    if actuator not in registry.ACTUATORS:
+        raise ConfigError(f"actuator '{actuator}' must be one of {', '.join(registry.ACTUATORS)}")
+    force = spec.family == FAMILY_FORCE
+    if actuator != "hydraulic" and not force:
+        raise ConfigError(f"controller '{controller}' drives the valve itself; only the force family takes an ideal actuator")
     check_sample_period(dt_s)
     config = config or ControllerConfig()
     check_sample_period(config.h_s, "controller config h_s")
-    g = gains_batch(controller, gains)
-    if validate and controller != "passive" and not isinstance(gains, (list, tuple, GainSet)):
-        for row in g:
-            GainSet.from_array(controller, row)
+    modal = spec.gain_kind in ("skyhook", "lqr")
+    if modal:
+        laws = np.ascontiguousarray(np.atleast_2d(np.asarray(gains, dtype=np.float64)))
+        g = np.zeros((laws.shape[0], 4, 8))
+    else:
+        gain_kind = spec.gain_kind or "passive"
+        g = gains_batch(gain_kind, gains)
+        if validate and gain_kind != "passive" and not isinstance(gains, (list, tuple, GainSet)):
+            for row in g:
+                GainSet.from_array(gain_kind, row)
+        laws = np.zeros((g.shape[0], 0))
+    if inner_gains is None:
+        first = gains if isinstance(gains, GainSet) else (gains[0] if isinstance(gains, (list, tuple)) and gains else None)
+        if isinstance(first, GainSet) and first.inner is not None:
+            inner_gains = first.inner_array()
+        else:
+            inner_gains = np.array([gi.to_tuple() for gi in default_inner_gains()])
+    ctrl0 = fl.ForceLoopController(fl.KIND_ZERO_FD, config=config, inner_gains=inner_gains)
+    k0 = ctrl0.kernel_args()  # the inner gains validated, icfg and the trim's GL weights
+    ig, icfg, gl_trim = k0[10], k0[11], k0[12]
     road, rate, torque, dt_sub = stack_excitations(excitations)
     p = vehicle_table(vehicle, road.shape[0])
+    vehicles = [vehicle] * road.shape[0] if isinstance(vehicle, VehicleParams) else list(vehicle)
+    static = np.ascontiguousarray(np.stack([metrics.static_tyre_loads_n(v) for v in vehicles]))
     n_sub = substeps_per_sample(dt_s, dt_sub)
     n = excitations[0].n_sub_steps // n_sub
     gl_w = np.ascontiguousarray(np.stack([ref.gl_weight_table(row, config.memory_len, config.h_s) for row in g]))
+    mode = ACT_NONE if not spec.actuated else (ACT_FORCE if actuator == "ideal" else ACT_HYDRAULIC)
     out = np.zeros((g.shape[0], road.shape[0], N_EV))
-    evaluate_kernel(p, road, rate, torque, n_sub, dt_sub, n, spec.kind, g, config.to_array(), gl_w,
-                    can_quant(can_quantization), held_controller().fix, out)
+    evaluate_kernel(p, static, road, rate, torque, n_sub, dt_sub, n, spec.family, spec.kind, mode, g,
+                    config.to_array(), gl_w, laws, ig, icfg, gl_trim, can_quant(can_quantization), empties()[1],
+                    comfort.accumulator_coefficients(1.0 / dt_s), out)
     return BatchCosts(out)

@@ -15,6 +15,7 @@ import numpy as np
 
 from afsmc_common import SAMPLE_PERIOD_S, check_sample_period
 from firmware_model import reference as ref
+from plant import model
 from plant.params import VehicleParams
 from plant.sensors import N_SENSORS
 from plant.sim import Excitation, SimResult, raise_diverged, substeps_per_sample
@@ -30,12 +31,14 @@ class LoopResult(SimResult):
     controller: str = "passive"
     diag: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, ref.N_DIAG)))  # (N, 4, N_DIAG)
     sensors: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, N_SENSORS)))
+    #: names of the diag columns (the reference's, or the inner force loop's for the force family)
+    diag_columns: dict = field(default_factory=lambda: dict(ref.DIAG_COLUMNS))
 
     def arrays(self) -> dict[str, np.ndarray]:
         out = super().arrays()
         out["controller"] = np.array(self.controller)
         out["sensors"] = self.sensors
-        for name, col in ref.DIAG_COLUMNS.items():
+        for name, col in self.diag_columns.items():
             out[name] = self.diag[:, :, col]
         return out
 
@@ -55,12 +58,25 @@ def controller_struct(ctrl, spec: registry.ControllerSpec) -> step.Controller:
     """The kernel structure of a controller object (its own arrays: the loop mutates them)."""
     if spec.family == registry.FAMILY_FIXED:
         return step.fixed_controller(ctrl.kernel_args(), np.zeros(4, dtype=np.int64))
+    if spec.family == registry.FAMILY_FORCE:
+        return step.force_controller(ctrl.kernel_args())
     return step.float_controller(spec.kind, *ctrl.kernel_args())
 
 
+def plant_mode(spec: registry.ControllerSpec, ctrl) -> int:
+    """The plant's actuator for this controller: none (passive), the ideal force actuator (a
+    force-family controller built with ideal=True) or the hydraulic cylinder."""
+    if not spec.actuated:
+        return model.ACT_NONE
+    return model.ACT_FORCE if getattr(ctrl, "ideal", False) else model.ACT_HYDRAULIC
+
+
 def run_controller(vehicle: VehicleParams, excitation: Excitation, ctrl, name: str, *,
-                   can_quantization: bool = False, dt_s: float = SAMPLE_PERIOD_S) -> LoopResult:
-    """The fused loop with a controller object built by the caller (`name` is its registry name)."""
+                   can_quantization: bool = False, dt_s: float = SAMPLE_PERIOD_S,
+                   sensor_noise: dict | None = None, sensor_delay: bool = False, noise_seed: int = 0) -> LoopResult:
+    """The fused loop with a controller object built by the caller (`name` is its registry name).
+    sensor_noise: white noise standard deviations by channel ("Z", "Zd", "W", "Wd", "F", "PL",
+    "xv"), drawn from noise_seed; sensor_delay: every sensor one sample late."""
     check_sample_period(dt_s)
     spec = registry.get(name)
     config = getattr(ctrl, "config", None)
@@ -68,13 +84,21 @@ def run_controller(vehicle: VehicleParams, excitation: Excitation, ctrl, name: s
         check_sample_period(config.h_s, "controller config h_s")
     n_sub = substeps_per_sample(dt_s, excitation.dt_sub_s)
     n = excitation.n_sub_steps // n_sub
-    plant = step.new_plant(vehicle.to_array(), spec.actuated)
+    plant = step.new_plant(vehicle.to_array(), plant_mode(spec, ctrl))
     rec = step.new_record(n)
+    smodel = step.sensor_model(n + 1, sensor_noise, sensor_delay, noise_seed)
     status, k = step.run_samples(n, controller_struct(ctrl, spec), plant, step.exo_of(excitation, n_sub),
-                                 step.can_quant(can_quantization), step.new_io(), rec)
+                                 step.can_quant(can_quantization), smodel, step.new_io(), rec)
     if status != 0:
         raise_diverged(status, k, plant.x, dt_s)
-    return result_from_record(rec, n, excitation, n_sub, dt_s, name)
+    res = result_from_record(rec, n, excitation, n_sub, dt_s, name)
+    if spec.family == registry.FAMILY_FORCE:
+        from firmware_model.force_loop import DIAG_COLUMNS
+
+        res.diag_columns = dict(DIAG_COLUMNS)
+        if getattr(ctrl, "ideal", False):
+            res.controller = f"{name} (ideal actuator)"
+    return res
 
 
 def run_closed_loop(
@@ -86,10 +110,18 @@ def run_closed_loop(
     config=None,
     can_quantization: bool = False,
     dt_s: float = SAMPLE_PERIOD_S,
+    actuator: str = "hydraulic",
+    inner_gains=None,
+    sensor_noise: dict | None = None,
+    sensor_delay: bool = False,
+    noise_seed: int = 0,
 ) -> LoopResult:
     """The fused closed loop for one run of controller `controller` (a registry name); `gains`
-    a GainSet, a gain-file path or None (the controller's defaults)."""
+    a GainSet, a gain-file path or None (the controller's defaults). `actuator` ("hydraulic" or
+    "ideal") and `inner_gains` apply to the force family (the redesign: outer law through the
+    inner force loop); sensor noise and delay to every controller."""
     check_sample_period(dt_s)
     substeps_per_sample(dt_s, excitation.dt_sub_s)  # validate before building a controller
-    ctrl = registry.make_controller(controller, gains, config)
-    return run_controller(vehicle, excitation, ctrl, controller, can_quantization=can_quantization, dt_s=dt_s)
+    ctrl = registry.make_controller(controller, gains, config, actuator=actuator, inner_gains=inner_gains)
+    return run_controller(vehicle, excitation, ctrl, controller, can_quantization=can_quantization, dt_s=dt_s,
+                          sensor_noise=sensor_noise, sensor_delay=sensor_delay, noise_seed=noise_seed)

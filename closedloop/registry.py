@@ -11,12 +11,18 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from afsmc_common import ConfigError
+from firmware_model import force_loop as fl
 from firmware_model import reference as ref
 
 #: Controller families the one sample step (closedloop.step) dispatches on.
 FAMILY_HELD = 0  # the caller holds the command (the HIL: it came over the bus)
 FAMILY_FLOAT = 1  # firmware_model.reference.step_kernel
 FAMILY_FIXED = 2  # firmware_model.fixed.controller.fixed_sample
+FAMILY_FORCE = 3  # firmware_model.force_loop.step_inner: an outer law through the inner force loop
+
+#: Actuators a force-family controller can drive: the hydraulic cylinder (through the inner force
+#: loop) or an ideal force actuator (the outer law's force applied exactly: the bound).
+ACTUATORS = ("hydraulic", "ideal")
 
 
 @dataclass(frozen=True)
@@ -24,10 +30,11 @@ class ControllerSpec:
     """One controller the project can run."""
 
     name: str
-    family: int  # FAMILY_FLOAT or FAMILY_FIXED
-    kind: int  # firmware_model.reference KIND_* (the law the fixed model implements, for fixed)
-    gain_kind: str | None  # which gain files it takes ("afsmc", "smc"); None: takes none
+    family: int  # FAMILY_FLOAT, FAMILY_FIXED or FAMILY_FORCE
+    kind: int  # reference KIND_* (the law the fixed model implements, for fixed); force_loop KIND_* / outer code
+    gain_kind: str | None  # which gain files it takes ("afsmc", "smc", "skyhook", "lqr"); None: takes none
     description: str
+    default_gains: str | None = None  # gain file (in gains/) when it is not the gain kind's default
 
     @property
     def actuated(self) -> bool:
@@ -37,7 +44,13 @@ class ControllerSpec:
     @property
     def batchable(self) -> bool:
         """Whether the batch evaluator runs it (float controllers, gain sets as arrays)."""
-        return self.family == FAMILY_FLOAT
+        return self.family in (FAMILY_FLOAT, FAMILY_FORCE)
+
+    @property
+    def frames_capable(self) -> bool:
+        """Whether it can run over the CAN frames (the HIL): the force loop needs the actuator's
+        PL and xv transducers, which the frames do not carry yet."""
+        return self.family != FAMILY_FORCE
 
 
 _SPECS = (
@@ -45,6 +58,14 @@ _SPECS = (
     ControllerSpec("smc", FAMILY_FLOAT, ref.KIND_SMC, "smc", "sliding-mode law + FOPID force loop, float"),
     ControllerSpec("afsmc", FAMILY_FLOAT, ref.KIND_AFSMC, "afsmc", "adaptive fuzzy SMC + FOPID force loop, float"),
     ControllerSpec("afsmc-fixed", FAMILY_FIXED, ref.KIND_AFSMC, "afsmc", "the AFSMC as integer-only firmware"),
+    # The redesign (issue 12): outer laws through the inner force loop (feedforward + feedback).
+    ControllerSpec("afsmc-force", FAMILY_FORCE, fl.KIND_AFSMC_OUTER, "afsmc",
+                   "AFSMC law through the inner force loop, float", "afsmc_inner_loop.json"),
+    ControllerSpec("smc-force", FAMILY_FORCE, fl.KIND_SMC_OUTER, "smc", "SMC law through the inner force loop, float"),
+    ControllerSpec("skyhook", FAMILY_FORCE, fl.KIND_SKYHOOK, "skyhook",
+                   "modal skyhook + groundhook through the inner force loop, float", "skyhook_ideal.json"),
+    ControllerSpec("lqr", FAMILY_FORCE, fl.KIND_LQR, "lqr",
+                   "LQR of the linearised full car through the inner force loop, float", "lqr_ideal.json"),
 )
 
 #: name -> spec, in the order the CLI lists them.
@@ -61,33 +82,65 @@ def get(name: str) -> ControllerSpec:
 
 
 def resolve_gains(name: str, gains=None):
-    """The GainSet controller `name` runs: `gains` as a GainSet or a gain-file path, or None for
+    """What controller `name` runs: a GainSet (AFSMC/SMC laws) or a law parameter vector
+    (skyhook, LQR), from `gains` (a GainSet, a parameter array, or a gain-file path) or None for
     the controller's default file. Passive takes none: returns None, and refuses given gains
     rather than ignoring them."""
-    from firmware_model.gains import GainSet, default_gains, load_gains
+    from firmware_model.gains import GAINS_DIR, GainSet, default_gains, load_gains
 
     spec = get(name)
     if spec.gain_kind is None:
         if gains is not None:
             raise ConfigError(f"controller '{name}' takes no gains (got {gains if isinstance(gains, (str, Path)) else 'a gain set'})")
         return None
+    if spec.gain_kind in ("skyhook", "lqr"):
+        return _law_params(spec, GAINS_DIR / spec.default_gains if gains is None else gains)
     if gains is None:
-        return default_gains(spec.gain_kind)
+        return load_gains(GAINS_DIR / spec.default_gains) if spec.default_gains else default_gains(spec.gain_kind)
     g = load_gains(gains) if isinstance(gains, (str, Path)) else gains
     if not isinstance(g, GainSet):
         raise ConfigError(f"gains must be a GainSet or a gain file, got {type(gains).__name__}")
     if g.controller != spec.gain_kind:
         raise ConfigError(f"gain set is for '{g.controller}', but controller '{name}' takes '{spec.gain_kind}' gains")
+    if getattr(g, "inner", None) is not None and spec.family != FAMILY_FORCE:
+        force = next(n for n, s in CONTROLLERS.items() if s.family == FAMILY_FORCE and s.gain_kind == spec.gain_kind)
+        raise ConfigError(f"the gain set has an inner force-loop block, which controller '{name}' (the paper's FOPID "
+                          f"loop) would ignore; run it with '{force}'")
     return g
 
 
-def make_controller(name: str, gains=None, config=None):
-    """The controller object for `name` (ReferenceController or FixedController), with
-    `resolve_gains(name, gains)`; it has `step(sensors) -> u`, `diag`, `reset()`, `kernel_args()`."""
+def _law_params(spec: ControllerSpec, gains):
+    import numpy as np
+
+    from firmware_model import outer_laws as ol
+
+    if isinstance(gains, np.ndarray):
+        return np.ascontiguousarray(gains, dtype=np.float64)
+    if not isinstance(gains, (str, Path)):
+        raise ConfigError(f"controller '{spec.name}' takes a {spec.gain_kind} gain file, got {type(gains).__name__}")
+    if spec.gain_kind == "lqr":
+        return ol.lqr_params_from_gain_file(gains)
+    return ol.skyhook_params_from_file(gains)
+
+
+def make_controller(name: str, gains=None, config=None, *, actuator: str = "hydraulic", inner_gains=None):
+    """The controller object for `name` (ReferenceController, FixedController or
+    ForceLoopController), with `resolve_gains(name, gains)`; it has `step(sensors) -> u`, `diag`,
+    `reset()`, `kernel_args()`. `actuator` (force family only): "hydraulic" or "ideal"."""
     spec = get(name)
+    if actuator not in ACTUATORS:
+        raise ConfigError(f"actuator '{actuator}' must be one of {', '.join(ACTUATORS)}")
+    if actuator != "hydraulic" and spec.family != FAMILY_FORCE:
+        force = [n for n, s in CONTROLLERS.items() if s.family == FAMILY_FORCE]
+        raise ConfigError(f"controller '{name}' drives the valve itself; an ideal actuator takes one of {', '.join(force)}")
     g = resolve_gains(name, gains)
     if spec.family == FAMILY_FIXED:
         from firmware_model.fixed.controller import FixedController
 
         return FixedController(g, config=config)
+    if spec.family == FAMILY_FORCE:
+        law = g if spec.gain_kind in ("skyhook", "lqr") else None
+        gs = None if law is not None else g
+        return fl.ForceLoopController(spec.kind, gains=gs, law=law, config=config, ideal=actuator == "ideal",
+                                      inner_gains=inner_gains, name=name)
     return ref.ReferenceController(g, kind=spec.kind, config=config)

@@ -3,17 +3,21 @@
 Each closed loop (the fused float and fixed loops, the batch evaluator, the stepwise plant the
 HIL plant node drives) advances a run one controller sample at a time through `sample_step`:
 
-    controller (float reference, fixed-point firmware, or a command the caller holds)
+    controller (float reference, fixed-point firmware, an outer law through the inner force loop
+    or onto an ideal force actuator, or a command the caller holds)
     -> command quantisation as the CAN command frame carries it (optional)
     -> record row `row` (state, command, sensors, sample outputs, diagnostics)
     -> plant RK4 sub-steps over the sample with the command held
-    -> sensors of the next sample (quantised as the CAN sensor frame carries them, optional)
+    -> sensors of the next sample: the corner sensors and the actuator's transducers (PL, xv),
+       optional white noise from a table and a one-sample delay, then the CAN sensor frame's
+       quantisation of the corner sensors (optional)
 
 `sense` reads the sensors of the first sample. The tables and buffers travel as a few named
 tuples (numba compiles them as typed structures): `Plant` (state and scratch), `Exo` (road and
-torque tables), `CanQuant` (the DBC's scaling), `Controller` (which controller and its arrays),
-`Io` (this sample's sensors and command) and `Record` (output rows). A float run carries an empty
-fixed-point controller and the other way round, so every loop compiles one specialisation.
+torque tables), `CanQuant` (the DBC's scaling), `SensorModel` (noise table, delay), `Controller`
+(which controller and its arrays), `Io` (this sample's sensors and command) and `Record` (output
+rows). A run carries empty arrays for the families it does not use, so every loop compiles one
+specialisation.
 
 Sample k records the state at t = k dt (what a sensor sampled at the start of interval k sees);
 its command is computed from those sensors and held over [k dt, (k+1) dt).
@@ -27,37 +31,76 @@ import numpy as np
 from numba import njit
 
 from canframes.kernels import quantize_into
+from firmware_model import force_loop as fl
 from firmware_model import reference as ref
 from firmware_model.fixed.controller import fixed_sample
 from plant import model
-from plant.model import N_X, STATUS_OK
-from plant.sensors import N_SENSORS, read_sensors
+from plant.model import ACT_FORCE, N_X, STATUS_OK
+from plant.sensors import N_ACT_SENSORS, N_SENSORS, S_F, read_actuator_sensors, read_sensors
 
-from .registry import FAMILY_FIXED, FAMILY_FLOAT, FAMILY_HELD
+from .registry import FAMILY_FIXED, FAMILY_FLOAT, FAMILY_FORCE, FAMILY_HELD
+
+#: Columns of the full sensor row the inner force loop reads: the corner sensors, then PL, xv.
+N_FULL = N_SENSORS + N_ACT_SENSORS
 
 
-Plant = namedtuple("Plant", ["x", "p", "actuated", "work", "dx"])
+Plant = namedtuple("Plant", ["x", "p", "mode", "work", "dx"])  # mode: plant.model.ACT_*
 Exo = namedtuple("Exo", ["road", "rate", "torque", "n_sub", "h_sub"])
 CanQuant = namedtuple("CanQuant", ["enabled", "s_scale", "s_offset", "s_min", "s_max",
                                    "c_scale", "c_offset", "c_min", "c_max"])
 FloatCtrl = namedtuple("FloatCtrl", ["kind", "gains", "cfg", "gl_w", "state", "hist", "pos"])
 FixedCtrl = namedtuple("FixedCtrl", ["in_lsb", "in_max", "sin", "fc", "kc", "pc", "gauss", "seed", "w_int",
                                      "w_der", "state", "hist", "pos", "internals", "status", "u_raw"])
-Controller = namedtuple("Controller", ["family", "flt", "fix"])
-Io = namedtuple("Io", ["sensors_flat", "sensors", "u"])
+ForceCtrl = namedtuple("ForceCtrl", ["kind", "ideal", "gains", "cfg", "state", "extra", "law", "law_state",
+                                     "law_scratch", "fd_buf", "ig", "icfg", "gl_w", "istate", "hist", "pos",
+                                     "scratch"])
+Controller = namedtuple("Controller", ["family", "flt", "fix", "frc"])
+SensorModel = namedtuple("SensorModel", ["noise", "delay"])  # noise (n or 0, 4, N_FULL); delay bool
+Io = namedtuple("Io", ["sensors_flat", "sensors", "full", "act", "prev", "u"])
 Record = namedtuple("Record", ["x", "y", "u", "diag", "sensors"])
 
 
 @njit(cache=True)
-def sense(plant, quant, io):
-    """The sensors of plant.x into io.sensors, quantised as the sensor frame carries them."""
-    read_sensors(plant.x, plant.p, plant.actuated, io.sensors)
+def sense(k, plant, quant, smodel, io):
+    """Sample k's sensors of plant.x: io.full (4, N_FULL) and io.sensors (4, 5), the corner
+    sensors quantised as the sensor frame carries them. With the ideal force actuator the force
+    sensor reads the force applied over the last interval (io.u)."""
+    read_sensors(plant.x, plant.p, plant.mode, io.sensors)
+    if plant.mode == ACT_FORCE:
+        for j in range(4):
+            io.sensors[j, S_F] = io.u[j]
+    read_actuator_sensors(plant.x, plant.mode, io.act)
+    full = io.full
+    for j in range(4):
+        for c in range(N_SENSORS):
+            full[j, c] = io.sensors[j, c]
+        for c in range(N_ACT_SENSORS):
+            full[j, N_SENSORS + c] = io.act[j, c]
+    noisy = smodel.noise.shape[0] > k
+    if noisy:
+        for j in range(4):
+            for c in range(N_FULL):
+                full[j, c] += smodel.noise[k, j, c]
+    if smodel.delay:
+        for j in range(4):
+            for c in range(N_FULL):
+                t = full[j, c]
+                if k > 0:
+                    full[j, c] = io.prev[j, c]
+                io.prev[j, c] = t
+    if noisy or smodel.delay:
+        for j in range(4):
+            for c in range(N_SENSORS):
+                io.sensors[j, c] = full[j, c]
     if quant.enabled:
         quantize_into(io.sensors_flat, quant.s_scale, quant.s_offset, quant.s_min, quant.s_max, io.sensors_flat)
+        for j in range(4):
+            for c in range(N_SENSORS):
+                full[j, c] = io.sensors[j, c]
 
 
 @njit(cache=True)
-def sample_step(k, row, ctrl, plant, exo, quant, io, rec):
+def sample_step(k, row, ctrl, plant, exo, quant, smodel, io, rec):
     """Sample k of a run (see the module docstring); records into row `row` of rec. Returns the
     plant's status (STATUS_OK, or the code of a non-finite state after the sub-steps)."""
     diag = rec.diag[row]
@@ -68,6 +111,10 @@ def sample_step(k, row, ctrl, plant, exo, quant, io, rec):
         q = ctrl.fix
         fixed_sample(io.sensors, q.in_lsb, q.in_max, q.sin, q.fc, q.kc, q.pc, q.gauss, q.seed, q.w_int, q.w_der,
                      q.state, q.hist, q.pos, q.internals, q.status, q.u_raw, io.u, diag)
+    elif ctrl.family == FAMILY_FORCE:
+        g = ctrl.frc
+        fl.step_inner(g.kind, g.ideal, io.full, g.gains, g.cfg, g.state, g.extra, g.law, g.law_state, g.law_scratch,
+                      g.fd_buf, g.ig, g.icfg, g.gl_w, g.istate, g.hist, g.pos, g.scratch, io.u, diag)
     if quant.enabled:
         quantize_into(io.u, quant.c_scale, quant.c_offset, quant.c_min, quant.c_max, io.u)
     x = plant.x
@@ -78,21 +125,21 @@ def sample_step(k, row, ctrl, plant, exo, quant, io, rec):
         rec.u[row, j] = io.u[j]
         for c in range(N_SENSORS):
             rec.sensors[row, j, c] = io.sensors[j, c]
-    model.sample_outputs(x, io.u, exo.road[ke], exo.rate[ke], exo.torque[ke], plant.p, plant.actuated, plant.dx,
+    model.sample_outputs(x, io.u, exo.road[ke], exo.rate[ke], exo.torque[ke], plant.p, plant.mode, plant.dx,
                          rec.y[row])
-    status = model.advance(x, io.u, exo.road, exo.rate, exo.torque, ke, exo.n_sub, plant.p, plant.actuated,
+    status = model.advance(x, io.u, exo.road, exo.rate, exo.torque, ke, exo.n_sub, plant.p, plant.mode,
                            exo.h_sub, plant.work)
     if status == STATUS_OK:
-        sense(plant, quant, io)
+        sense(k + 1, plant, quant, smodel, io)
     return status
 
 
 @njit(cache=True)
-def run_samples(n, ctrl, plant, exo, quant, io, rec):
+def run_samples(n, ctrl, plant, exo, quant, smodel, io, rec):
     """Samples 0..n-1 recorded in rows 0..n-1. Returns (status, sample reached)."""
-    sense(plant, quant, io)
+    sense(0, plant, quant, smodel, io)
     for k in range(n):
-        status = sample_step(k, k, ctrl, plant, exo, quant, io, rec)
+        status = sample_step(k, k, ctrl, plant, exo, quant, smodel, io, rec)
         if status != STATUS_OK:
             return status, k
     return STATUS_OK, n
@@ -100,14 +147,40 @@ def run_samples(n, ctrl, plant, exo, quant, io, rec):
 
 # ---- building the structures (Python side) ------------------------------------------------------
 
-def new_plant(p: np.ndarray, actuated: bool) -> Plant:
-    return Plant(np.zeros(N_X), np.ascontiguousarray(p, dtype=np.float64), bool(actuated), model.new_work(),
+def new_plant(p: np.ndarray, mode: int) -> Plant:
+    """A plant at rest; mode: plant.model.ACT_NONE / ACT_HYDRAULIC / ACT_FORCE (a bool: none or
+    hydraulic)."""
+    return Plant(np.zeros(N_X), np.ascontiguousarray(p, dtype=np.float64), np.int64(int(mode)), model.new_work(),
                  np.zeros(N_X))
 
 
 def new_io() -> Io:
     flat = np.zeros(4 * N_SENSORS)
-    return Io(flat, flat.reshape((4, N_SENSORS)), np.zeros(4))
+    return Io(flat, flat.reshape((4, N_SENSORS)), np.zeros((4, N_FULL)), np.zeros((4, N_ACT_SENSORS)),
+              np.zeros((4, N_FULL)), np.zeros(4))
+
+
+#: Exact sensors (no noise, no delay).
+EXACT_SENSORS = SensorModel(np.zeros((0, 4, N_FULL)), False)
+
+
+def sensor_model(n: int, noise_sd: dict | None = None, delay: bool = False, seed: int = 0) -> SensorModel:
+    """White sensor noise (standard deviation per channel name, plant.sensors.SENSOR_NAMES + PL,
+    xv; drawn up front from `seed`, so a run is reproducible) and a one-sample delay."""
+    from afsmc_common import ConfigError
+
+    names = ("Z", "Zd", "W", "Wd", "F", "PL", "xv")
+    if not noise_sd:
+        return SensorModel(EXACT_SENSORS.noise, bool(delay))
+    table = np.zeros((n, 4, N_FULL))
+    rng = np.random.default_rng(seed)
+    for key, sd in noise_sd.items():
+        if key not in names:
+            raise ConfigError(f"sensor noise channel '{key}' must be one of {', '.join(names)}")
+        if not (float(sd) >= 0.0):
+            raise ConfigError(f"sensor noise of '{key}' = {sd!r} must be >= 0")
+        table[:, :, names.index(key)] = rng.normal(0.0, float(sd), size=(n, 4))
+    return SensorModel(table, bool(delay))
 
 
 def new_record(n_rows: int) -> Record:
@@ -142,31 +215,39 @@ def _empty_like(a: np.ndarray) -> np.ndarray:
     return np.zeros((0,) * a.ndim, dtype=a.dtype)
 
 
-_FLOAT_EMPTY: FloatCtrl | None = None
-_FIXED_EMPTY: FixedCtrl | None = None
+_EMPTY: tuple | None = None
 
 
-def _empties() -> tuple[FloatCtrl, FixedCtrl]:
-    """Typed placeholders for the family a run does not use (same dtypes and ranks)."""
-    global _FLOAT_EMPTY, _FIXED_EMPTY
-    if _FLOAT_EMPTY is None:
-        _FLOAT_EMPTY = FloatCtrl(np.int64(0), np.zeros((0, 0)), np.zeros(0), np.zeros((0, 0, 0)), np.zeros((0, 0)),
-                                 np.zeros((0, 0)), np.zeros(0, dtype=np.int64))
+def empties() -> tuple[FloatCtrl, FixedCtrl, ForceCtrl]:
+    """Typed placeholders for the families a run does not use (same dtypes and ranks)."""
+    global _EMPTY
+    if _EMPTY is None:
+        f1, f2, f3 = np.zeros(0), np.zeros((0, 0)), np.zeros((0, 0, 0))
         i1, i2 = np.zeros(0, dtype=np.int64), np.zeros((0, 0), dtype=np.int64)
-        _FIXED_EMPTY = FixedCtrl(np.zeros(0), i1, i2, i1, i2, i1, i1, i1, i2, i2, i2, i2, i1, i2, i1, i1)
-    return _FLOAT_EMPTY, _FIXED_EMPTY
+        _EMPTY = (
+            FloatCtrl(np.int64(0), f2, f1, f3, f2, f2, i1),
+            FixedCtrl(f1, i1, i2, i1, i2, i1, i1, i1, i2, i2, i2, i2, i1, i2, i1, i1),
+            ForceCtrl(np.int64(0), False, f2, f1, f2, f1, f1, f1, f1, f1, f2, f1, f3, f2, f2, i1, f1),
+        )
+    return _EMPTY
 
 
 def held_controller() -> Controller:
-    flt, fix = _empties()
-    return Controller(FAMILY_HELD, flt, fix)
+    flt, fix, frc = empties()
+    return Controller(FAMILY_HELD, flt, fix, frc)
 
 
 def float_controller(kind: int, gains, cfg, gl_w, state, hist, pos) -> Controller:
-    _, fix = _empties()
-    return Controller(FAMILY_FLOAT, FloatCtrl(np.int64(kind), gains, cfg, gl_w, state, hist, pos), fix)
+    _, fix, frc = empties()
+    return Controller(FAMILY_FLOAT, FloatCtrl(np.int64(kind), gains, cfg, gl_w, state, hist, pos), fix, frc)
 
 
 def fixed_controller(kernel_args: tuple, u_raw: np.ndarray) -> Controller:
-    flt, _ = _empties()
-    return Controller(FAMILY_FIXED, flt, FixedCtrl(*kernel_args, u_raw))
+    flt, _, frc = empties()
+    return Controller(FAMILY_FIXED, flt, FixedCtrl(*kernel_args, u_raw), frc)
+
+
+def force_controller(kernel_args: tuple) -> Controller:
+    """kernel_args: ForceCtrl's fields in order (firmware_model.force_loop.ForceLoopController)."""
+    flt, fix, _ = empties()
+    return Controller(FAMILY_FORCE, flt, fix, ForceCtrl(*kernel_args))

@@ -29,14 +29,15 @@ class PlantStepper:
         self.dt_s = check_sample_period(dt_s)
         self.n_sub = substeps_per_sample(dt_s, excitation.dt_sub_s)
         self.n_samples = excitation.n_sub_steps // self.n_sub
-        self._plant = step.new_plant(vehicle.to_array(), self.actuated)
+        self._plant = step.new_plant(vehicle.to_array(), self.actuated)  # bool: none or hydraulic
         self._exo = step.exo_of(excitation, self.n_sub)
         self._quant = step.can_quant(False)  # the HIL's frames quantise; the stepper does not
         self._io = step.new_io()
         self._ctrl = step.held_controller()
         self._rec = step.new_record(self.n_samples)
         self.k = 0
-        step.sense(self._plant, self._quant, self._io)
+        self._smodel = step.EXACT_SENSORS
+        step.sense(0, self._plant, self._quant, self._smodel, self._io)
 
     @property
     def x(self) -> np.ndarray:
@@ -60,7 +61,8 @@ class PlantStepper:
         else:
             self._io.u[:] = 0.0
         k = self.k
-        status = step.sample_step(k, k, self._ctrl, self._plant, self._exo, self._quant, self._io, self._rec)
+        status = step.sample_step(k, k, self._ctrl, self._plant, self._exo, self._quant, self._smodel, self._io,
+                                  self._rec)
         if status != 0:
             raise_diverged(status, k, self._plant.x, self.dt_s)
         self.k += 1

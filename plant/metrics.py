@@ -11,12 +11,10 @@ calls sample by sample; `costs()` and `ride_metrics()` run the same kernel over 
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
-import scipy.signal
 from numba import njit
 
+from . import comfort
 from .params import ConfigError, VehicleParams
 from .torques import GRAVITY_MPS2
 
@@ -25,18 +23,6 @@ ACC_COST1 = 0  # sum_j sum_i Zji^2 + Zji''^2   (paper section IV-B)
 ACC_COST2 = 1  # sum_j sum_i (Zji - Wji)^2
 ACC_TABLEV = 2  # sum_i sum_j Zji^2             (paper eq. 30, Table V)
 N_ACC = 3
-
-# ISO 2631-1 Wk (vertical, seated) frequencies, Hz, and quality factors (REFERENCES.md).
-WK_F1_HZ = 0.4
-WK_F2_HZ = 100.0
-WK_Q1 = WK_Q2 = 1.0 / math.sqrt(2.0)
-WK_F3_HZ = 12.5
-WK_F4_HZ = 12.5
-WK_Q4 = 0.63
-WK_F5_HZ = 2.37
-WK_Q5 = 0.91
-WK_F6_HZ = 3.35
-WK_Q6 = 0.91
 
 #: The one table of metric names: key -> (label, short label for reports, unit), in print order.
 METRIC_LABELS = {
@@ -91,61 +77,26 @@ def costs(Z: np.ndarray, Z_dd: np.ndarray, W: np.ndarray) -> dict[str, float]:
 
 
 # ---------------------------------------------------------------------------------------------
-# ISO 2631-1 frequency weighting Wk
-
-
-def _wk_sections() -> list[tuple[np.ndarray, np.ndarray, float]]:
-    """Analog Wk as four (b, a, prewarp_hz) sections, polynomials in s (highest power first)."""
-    w1, w2 = 2 * math.pi * WK_F1_HZ, 2 * math.pi * WK_F2_HZ
-    w3, w4 = 2 * math.pi * WK_F3_HZ, 2 * math.pi * WK_F4_HZ
-    w5, w6 = 2 * math.pi * WK_F5_HZ, 2 * math.pi * WK_F6_HZ
-    high_pass = (np.array([1.0, 0.0, 0.0]), np.array([1.0, w1 / WK_Q1, w1 * w1]), WK_F1_HZ)
-    low_pass = (np.array([0.0, 0.0, w2 * w2]), np.array([1.0, w2 / WK_Q2, w2 * w2]), WK_F2_HZ)
-    # a-v transition (1 + s/w3) / (1 + s/(Q4 w4) + s^2/w4^2), scaled by w4^2.
-    transition = (np.array([0.0, w4 * w4 / w3, w4 * w4]), np.array([1.0, w4 / WK_Q4, w4 * w4]), WK_F4_HZ)
-    # Upward step (w5/w6)^2 (1 + s/(Q5 w5) + s^2/w5^2) / (1 + s/(Q6 w6) + s^2/w6^2).
-    step = (
-        np.array([1.0, w5 / WK_Q5, w5 * w5]),
-        np.array([1.0, w6 / WK_Q6, w6 * w6]),
-        math.sqrt(WK_F5_HZ * WK_F6_HZ),
-    )
-    return [high_pass, low_pass, transition, step]
+# ISO 2631-1 frequency weighting Wk: defined once, in plant.comfort (with We and the
+# multiplying factors); these names stay for the callers of ride_metrics.
 
 
 def wk_analog_response(f_hz: np.ndarray) -> np.ndarray:
     """Complex Wk(j 2 pi f) of the standard's analog definition."""
-    s = 2j * np.pi * np.asarray(f_hz, dtype=np.float64)
-    h = np.ones_like(s)
-    for b, a, _ in _wk_sections():
-        h = h * np.polyval(b, s) / np.polyval(a, s)
-    return h
+    return comfort.analog_response("Wk", f_hz)
 
 
 def wk_sos(fs_hz: float) -> np.ndarray:
-    """Digital Wk at sample rate fs_hz: second-order sections, each section bilinear-transformed
-    with prewarping at its own characteristic frequency (its corner stays exact; the 100 Hz
-    band limit is the only one near Nyquist at 1 kHz)."""
-    if isinstance(fs_hz, bool) or not isinstance(fs_hz, (int, float)) or not (fs_hz > 2.0 * WK_F2_HZ):
-        raise ConfigError(f"Wk weighting sample rate {fs_hz!r} Hz must be > {2 * WK_F2_HZ:g} Hz")
-    rows = []
-    for b, a, f_warp in _wk_sections():
-        wp = 2.0 * math.pi * f_warp
-        # scipy's bilinear maps s = 2 fs (z - 1)/(z + 1); choosing fs' = wp / (2 tan(wp / 2 fs))
-        # makes analog and digital responses coincide at wp.
-        fs_warp = wp / (2.0 * math.tan(wp / (2.0 * fs_hz)))
-        bz, az = scipy.signal.bilinear(b, a, fs=fs_warp)
-        rows.append(np.concatenate([bz / az[0], az / az[0]]))
-    return np.array(rows)
+    """Digital Wk at sample rate fs_hz (plant.comfort.weighting_sos)."""
+    return comfort.weighting_sos("Wk", fs_hz)
 
 
 def wk_filter(acc_mps2: np.ndarray, fs_hz: float) -> np.ndarray:
     """Wk-weighted acceleration (filter from rest, as a measurement starting at t = 0 would)."""
-    return scipy.signal.sosfilt(wk_sos(fs_hz), np.asarray(acc_mps2, dtype=np.float64))
+    return comfort.weighted(acc_mps2, "Wk", fs_hz)
 
 
-def rms(a: np.ndarray) -> float:
-    a = np.asarray(a, dtype=np.float64)
-    return float(np.sqrt(np.mean(a * a))) if a.size else 0.0
+rms = comfort.rms
 
 
 # ---------------------------------------------------------------------------------------------
@@ -161,9 +112,7 @@ def static_tyre_loads_n(vehicle: VehicleParams) -> np.ndarray:
     return vehicle.corner_values(front, rear)
 
 
-def dynamic_tyre_loads_n(W, W_dot, road_m, road_rate_mps, vehicle: VehicleParams) -> np.ndarray:
-    """Dynamic tyre load Kt (W - r) + Ct (W' - r') per corner, (N, 4), N."""
-    return vehicle.tyre_stiffness_n_per_m * (W - road_m) + vehicle.tyre_damping_ns_per_m * (W_dot - road_rate_mps)
+dynamic_tyre_loads_n = comfort.dynamic_tyre_loads_n  # defined with the comfort values it feeds
 
 
 def actuator_energy_j(force_n: np.ndarray, dv_mps: np.ndarray, dt_s: float) -> float:

@@ -88,14 +88,20 @@ def test_registry_is_the_one_list():
     from hil.nodes import CONTROLLER_KINDS
     from studies.tuning.problem import CONTROLLERS as TUNABLE
 
-    assert registry.CONTROLLER_NAMES == ("passive", "smc", "afsmc", "afsmc-fixed")
-    assert tuple(CONTROLLER_KINDS) == registry.CONTROLLER_NAMES
+    assert registry.CONTROLLER_NAMES[:4] == ("passive", "smc", "afsmc", "afsmc-fixed")
+    assert set(registry.CONTROLLER_NAMES[4:]) == {"afsmc-force", "smc-force", "skyhook", "lqr"}
+    assert tuple(CONTROLLER_KINDS) == tuple(n for n, s in registry.CONTROLLERS.items() if s.frames_capable)
+    assert tuple(CONTROLLER_KINDS) == registry.CONTROLLER_NAMES[:4]
     assert TUNABLE == ("smc", "afsmc")
     sim = build_parser()._subparsers._group_actions[0].choices["simulate"]
     choices = next(a.choices for a in sim._actions if a.dest == "controller")
     assert tuple(choices) == registry.CONTROLLER_NAMES
-    with pytest.raises(ConfigError, match="not one of passive, smc, afsmc, afsmc-fixed"):
+    with pytest.raises(ConfigError, match="not one of passive, smc, afsmc, afsmc-fixed, afsmc-force"):
         registry.get("lqr-typo")
+    from hil.nodes import check_controller_name
+
+    with pytest.raises(ConfigError, match="do not carry them yet"):
+        check_controller_name("skyhook")
 
 
 def test_gain_resolver(tmp_path):

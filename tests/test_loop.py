@@ -104,4 +104,4 @@ def test_batch_evaluator_rejects_bad_input(exc):
 
 def test_unknown_controller_is_a_config_error():
     with pytest.raises(ConfigError, match="not one of"):
-        make_controller("lqr")
+        make_controller("h-infinity")

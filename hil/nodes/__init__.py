@@ -41,11 +41,16 @@ DIAG_MIN_SLACK_S = 405.5e-6
 #: fixed-point model is the AFSMC).
 _FRAME_KIND = {ref.KIND_PASSIVE: ControllerKind.PASSIVE, ref.KIND_SMC: ControllerKind.SMC,
                ref.KIND_AFSMC: ControllerKind.AFSMC}
-CONTROLLER_KINDS = {name: _FRAME_KIND[spec.kind] for name, spec in registry.CONTROLLERS.items()}
+CONTROLLER_KINDS = {name: _FRAME_KIND[spec.kind] for name, spec in registry.CONTROLLERS.items() if spec.frames_capable}
 MODES = ("lockstep", "realtime")
 
 
 def check_controller_name(name: str) -> str:
+    spec = registry.CONTROLLERS.get(name)
+    if spec is not None and not spec.frames_capable:
+        raise ConfigError(f"controller '{name}' runs the inner force loop, which reads the actuator's PL and xv "
+                          f"transducers; the CAN frames do not carry them yet, so the HIL runs "
+                          f"{', '.join(CONTROLLER_KINDS)}")
     if name not in CONTROLLER_KINDS:
         raise ConfigError(f"controller '{name}' must be one of {', '.join(CONTROLLER_KINDS)}")
     return name

@@ -45,8 +45,10 @@ from plant.sim import make_excitation
 MODES = ("per-corner", "shared")
 #: Gain columns searched in log10 (their bounds span 2.7-3 decades): FOPID Kp, Ki, Kd; SMC Phi.
 LOG_COLUMNS = {"afsmc": (0, 1, 2), "smc": (0, 1, 2, 7)}
-# The tunable controllers: float, batch-evaluable, with gain files (closedloop.registry).
-CONTROLLERS = tuple(n for n, s in registry.CONTROLLERS.items() if s.batchable and s.gain_kind)
+# The tunable controllers: the float paper-structure laws with gain files (closedloop.registry);
+# the force family is evaluated by the same batch evaluator but tuned with its own protocol.
+CONTROLLERS = tuple(n for n, s in registry.CONTROLLERS.items()
+                    if s.family == registry.FAMILY_FLOAT and s.gain_kind in ("afsmc", "smc"))
 
 
 @dataclass(frozen=True)

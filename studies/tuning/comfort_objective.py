@@ -1,0 +1,131 @@
+"""The comfort objective (issue 12): ISO 2631-1 comfort normalised by passive on the same road.
+
+Pure functions on named per-run values (plant.comfort.COMFORT_KEYS plus the paper's costs and the
+saturation share); no plant, no controller. The batch evaluator (hil/evaluate.py, EV_* columns)
+and the ideal-force loop (hil/force_loop.py, FL_* columns) both produce them; `columns` turns
+either table into the dict these functions take.
+
+Per road r of candidate i:
+
+    ratios      heave = Wk heave RMS / passive's, roll / pitch = weighted (We x 0.63 / 0.40 m/rad)
+                RMS / passive's (passive's floored at COMFORT_FLOOR_MPS2, so a road that hardly
+                excites a mode cannot make its ratio explode)
+    comfort     c = (w_h heave + w_r roll + w_p pitch) / (w_h + w_r + w_p)
+    constraints peak travel <= max(travel_limit_m, passive's on r)   (a road on which passive
+                    itself needs more travel allows as much as passive uses)
+                tyre load RMS (worst corner) <= tyre_ratio_limit x passive's
+                saturation share <= saturation_limit
+                command power above 50 Hz <= hf_limit (no limit cycle; issue 12 gate c)
+    score       s = c + K_pen * sum of relative violations; DIVERGED -> diverged_cost
+
+The objective is the mean of s over the roads: passive scores exactly 1. No term rewards travel
+or body displacement. The paper's cost1 / cost2 ratios are carried along for reporting only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from plant.params import ConfigError
+
+#: Passive comfort values below this are floored before dividing (m/s^2). ISO 2631-1 Annex C
+#: calls < 0.315 m/s^2 "not uncomfortable"; 1e-3 is far below any road of interest.
+COMFORT_FLOOR_MPS2 = 1e-3
+
+KEYS = (
+    "heave_wk_rms", "roll_w_rms", "pitch_w_rms", "heave_rms", "roll_rms", "pitch_rms",
+    "tyre_load_rms_n", "travel_max_m", "command_hf_fraction", "saturation_fraction",
+    "cost1", "cost2", "diverged",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class ComfortObjective:
+    """Weights and limits of the comfort objective (module docstring)."""
+
+    heave_weight: float = 0.5
+    roll_weight: float = 0.25
+    pitch_weight: float = 0.25
+    travel_limit_m: float = 0.08
+    tyre_ratio_limit: float = 1.2
+    saturation_limit: float = 0.05
+    hf_limit: float = 0.05
+    penalty_weight: float = 10.0
+    diverged_cost: float = 1.0e3
+
+    def __post_init__(self) -> None:
+        checks = (
+            ("heave_weight", 0.0, 1e6), ("roll_weight", 0.0, 1e6), ("pitch_weight", 0.0, 1e6),
+            ("travel_limit_m", 1e-6, 1.0), ("tyre_ratio_limit", 1e-3, 100.0),
+            ("saturation_limit", 1e-6, 1.0), ("hf_limit", 1e-6, 1.0),
+            ("penalty_weight", 0.0, 1e9), ("diverged_cost", 1.0, 1e12),
+        )  # fmt: skip
+        for name, lo, hi in checks:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
+                raise ConfigError(f"comfort objective {name} = {v!r} is out of range [{lo:g}, {hi:g}]")
+        if self.heave_weight + self.roll_weight + self.pitch_weight <= 0.0:
+            raise ConfigError("comfort objective weights must not all be zero")
+
+
+@dataclass
+class ComfortBreakdown:
+    """Per-road parts of the score of n candidates (arrays (n, M))."""
+
+    score: np.ndarray
+    comfort: np.ndarray  # weighted mean of the three ratios
+    heave_n: np.ndarray  # Wk heave / passive
+    roll_n: np.ndarray
+    pitch_n: np.ndarray
+    tyre_n: np.ndarray  # tyre load RMS / passive
+    penalty: np.ndarray
+    feasible: np.ndarray  # bool: every constraint met
+    diverged: np.ndarray  # bool
+    cost1_n: np.ndarray  # paper's cost1 / passive (reported, not scored)
+    cost2_n: np.ndarray
+
+
+def columns(table: np.ndarray, index: dict[str, int]) -> dict[str, np.ndarray]:
+    """Named views of a result table (..., n_columns) given {key: column} (missing keys skipped)."""
+    t = np.asarray(table, dtype=np.float64)
+    return {k: t[..., c] for k, c in index.items() if k in KEYS}
+
+
+def _ratio(a, p, floor=0.0):
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return a / np.maximum(p, floor)[None, :]
+
+
+def comfort_scores(active: dict, passive: dict, objective: ComfortObjective) -> ComfortBreakdown:
+    """Scores of n candidates on M roads: active values (n, M), passive's (M,), by key."""
+    for k in ("heave_wk_rms", "roll_w_rms", "pitch_w_rms", "tyre_load_rms_n", "travel_max_m"):
+        if k not in active or k not in passive:
+            raise ConfigError(f"comfort objective needs '{k}' for the candidates and for passive")
+    a = {k: np.atleast_2d(np.asarray(v, dtype=np.float64)) for k, v in active.items()}
+    p = {k: np.atleast_1d(np.asarray(v, dtype=np.float64)) for k, v in passive.items()}
+    ob = objective
+    shape = a["heave_wk_rms"].shape
+    zeros = np.zeros(shape)
+    heave = _ratio(a["heave_wk_rms"], p["heave_wk_rms"], COMFORT_FLOOR_MPS2)
+    roll = _ratio(a["roll_w_rms"], p["roll_w_rms"], COMFORT_FLOOR_MPS2)
+    pitch = _ratio(a["pitch_w_rms"], p["pitch_w_rms"], COMFORT_FLOOR_MPS2)
+    wsum = ob.heave_weight + ob.roll_weight + ob.pitch_weight
+    comfort = (ob.heave_weight * heave + ob.roll_weight * roll + ob.pitch_weight * pitch) / wsum
+    tyre = _ratio(a["tyre_load_rms_n"], p["tyre_load_rms_n"], 1e-9)
+    travel_lim = np.maximum(ob.travel_limit_m, p["travel_max_m"])[None, :]
+    with np.errstate(invalid="ignore"):
+        v_travel = np.maximum(0.0, a["travel_max_m"] / travel_lim - 1.0)
+        v_tyre = np.maximum(0.0, tyre / ob.tyre_ratio_limit - 1.0)
+        v_sat = np.maximum(0.0, a.get("saturation_fraction", zeros) - ob.saturation_limit) / ob.saturation_limit
+        v_hf = np.maximum(0.0, a.get("command_hf_fraction", zeros) - ob.hf_limit) / ob.hf_limit
+        pen = v_travel + v_tyre + v_sat + v_hf
+        score = comfort + ob.penalty_weight * pen
+    bad = (a.get("diverged", zeros) > 0.5) | ~np.isfinite(score)
+    score = np.where(bad, ob.diverged_cost, score)
+    nan = np.full(shape, np.nan)
+    c1 = _ratio(a["cost1"], p["cost1"]) if "cost1" in a and "cost1" in p else nan
+    c2 = _ratio(a["cost2"], p["cost2"]) if "cost2" in a and "cost2" in p else nan
+    return ComfortBreakdown(score, comfort, heave, roll, pitch, tyre, pen, (pen == 0.0) & ~bad, bad, c1, c2)
