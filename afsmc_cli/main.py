@@ -144,7 +144,7 @@ def _register_optional(sub) -> None:
     """Subcommands whose modules register themselves (`register(subparsers)`)."""
     import importlib
 
-    for module in ("afsmc_cli.experiment_cmd", "afsmc_cli.tune_cmd", "afsmc_cli.accuracy_cmd", "afsmc_cli.gains_cmd", "afsmc_cli.hil_cmds", "afsmc_cli.hdl_cmd"):
+    for module in ("afsmc_cli.experiment_cmd", "afsmc_cli.tune_cmd", "afsmc_cli.accuracy_cmd", "afsmc_cli.gains_cmd", "afsmc_cli.hil_cmds", "afsmc_cli.hdl_cmd", "afsmc_cli.campaign_cmd"):
         try:
             mod = importlib.import_module(module)
         except ModuleNotFoundError as exc:
