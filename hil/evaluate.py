@@ -16,8 +16,8 @@ from firmware_model import reference as ref
 from firmware_model.config import ControllerConfig
 from firmware_model.gains import GainSet
 from plant import metrics, model
-from plant.model import N_SAMPLE_OUT, N_WORK, N_X, STATUS_OK, X_PL, X_W
-from plant.params import P_PSUP, ConfigError, VehicleParams
+from plant.model import N_SAMPLE_OUT, N_WORK, N_X, STATUS_OK, X_PL, X_W, X_WD
+from plant.params import P_CT, P_KT, P_PSUP, ConfigError, VehicleParams
 from plant.sim import Excitation, substeps_per_sample
 
 from hil.frames._kernels import quantize_into
@@ -32,12 +32,14 @@ EV_TRAVEL_MAX = 3  # max |Zj - Wj| over corners and samples, m
 EV_SAT_FRAC = 4  # share of corner-samples with |u_unsat| > u_max
 EV_PRESSURE_MAX = 5  # max |PL| / Psup
 EV_DIVERGED = 6  # 1.0 when the run went non-finite (costs are then inf)
-N_EV = 7
+EV_TYRE_LOAD_MAX = 7  # max over corners and samples of |Kt (W - r) + Ct (W' - r')| / static load
+EV_HEAVE_RMS = 8  # RMS of the heave acceleration Zc'', m/s^2
+N_EV = 9
 
 
 @njit(cache=True)
 def _run_costs(
-    p, road, rate, torque, n_sub, h_sub, n, kind, gains, cfg, gl_w,
+    p, static_load_n, road, rate, torque, n_sub, h_sub, n, kind, gains, cfg, gl_w,
     quantize, qs_scale, qs_offset, qs_min, qs_max, qc_scale, qc_offset, qc_min, qc_max, out,
 ):
     """One closed-loop run that keeps only the costs (allocates its own state once)."""
@@ -59,6 +61,8 @@ def _run_costs(
     travel = 0.0
     sat = 0
     pressure = 0.0
+    tyre = 0.0
+    heave_sq = 0.0
     for k in range(n):
         ke = 2 * n_sub * k
         _read_sensors(x, p, actuated, sensors)
@@ -78,6 +82,11 @@ def _run_costs(
             pr = abs(x[X_PL + j]) / p[P_PSUP]
             if pr > pressure:
                 pressure = pr
+            dyn = p[P_KT + j] * (x[X_W + j] - road[ke, j]) + p[P_CT + j] * (x[X_WD + j] - rate[ke, j])
+            tl = abs(dyn) / static_load_n[j]
+            if tl > tyre:
+                tyre = tl
+        heave_sq += y[0] * y[0]
         status = model._advance(x, u, road, rate, torque, ke, n_sub, p, actuated, h_sub, work)
         if status != STATUS_OK:
             for i in range(N_EV):
@@ -91,11 +100,13 @@ def _run_costs(
     out[EV_SAT_FRAC] = sat / (4.0 * n)
     out[EV_PRESSURE_MAX] = pressure
     out[EV_DIVERGED] = 0.0
+    out[EV_TYRE_LOAD_MAX] = tyre
+    out[EV_HEAVE_RMS] = np.sqrt(heave_sq / n)
 
 
 @njit(cache=True, parallel=True)
 def _evaluate(
-    p, road, rate, torque, n_sub, h_sub, n, kind, gains, cfg, gl_w,
+    p, static_load_n, road, rate, torque, n_sub, h_sub, n, kind, gains, cfg, gl_w,
     quantize, qs_scale, qs_offset, qs_min, qs_max, qc_scale, qc_offset, qc_min, qc_max, out,
 ):
     n_gain = gains.shape[0]
@@ -104,7 +115,7 @@ def _evaluate(
         i = idx // n_road
         r = idx - i * n_road
         _run_costs(
-            p, road[r], rate[r], torque[r], n_sub, h_sub, n, kind, gains[i], cfg, gl_w[i],
+            p, static_load_n, road[r], rate[r], torque[r], n_sub, h_sub, n, kind, gains[i], cfg, gl_w[i],
             quantize, qs_scale, qs_offset, qs_min, qs_max, qc_scale, qc_offset, qc_min, qc_max, out[i, r],
         )
 
@@ -141,6 +152,14 @@ class BatchCosts:
     @property
     def pressure_ratio_max(self) -> np.ndarray:
         return self.column(EV_PRESSURE_MAX)
+
+    @property
+    def tyre_load_ratio_max(self) -> np.ndarray:
+        return self.column(EV_TYRE_LOAD_MAX)
+
+    @property
+    def heave_acc_rms(self) -> np.ndarray:
+        return self.column(EV_HEAVE_RMS)
 
     @property
     def diverged(self) -> np.ndarray:
@@ -204,7 +223,7 @@ def evaluate_batch(
     gl_w = np.ascontiguousarray(np.stack([ref.gl_weight_table(row, config.memory_len, config.h_s) for row in g]))
     out = np.zeros((g.shape[0], road.shape[0], N_EV))
     _evaluate(
-        vehicle.to_array(), road, rate, torque, n_sub, dt_sub, n, _FLOAT_KIND[controller], g,
+        vehicle.to_array(), metrics.static_tyre_loads_n(vehicle), road, rate, torque, n_sub, dt_sub, n, _FLOAT_KIND[controller], g,
         config.to_array(), gl_w, *CanQuantization.tables(can_quantization), out,
     )
     return BatchCosts(out)
