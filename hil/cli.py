@@ -161,7 +161,7 @@ def _register_optional(sub) -> None:
     """Subcommands whose modules register themselves (`register(subparsers)`)."""
     import importlib
 
-    for module in ("hil.experiments.cli", "hil.tuning.cli", "hil.accuracy_cli", "hil.gains_cli", "hil.session_cli", "hdl_ref.cli"):
+    for module in ("hil.experiments.cli", "hil.tuning.cli", "hil.accuracy_cli", "hil.gains_cli", "hil.session_cli", "hdl_ref.cli", "studies.campaign.cli"):
         try:
             mod = importlib.import_module(module)
         except ModuleNotFoundError as exc:

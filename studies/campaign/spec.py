@@ -234,8 +234,9 @@ def _table(data: dict, section: str, allowed: tuple) -> dict:
     return t
 
 
-def parse_spec(text: str, *, base_dir: Path | None = None) -> CampaignSpec:
-    """Parse and validate a campaign spec; every mistake is a one-line ConfigError."""
+def parse_spec(text: str, *, base_dir: Path | None = None, load_gains: bool = True) -> CampaignSpec:
+    """Parse and validate a campaign spec; every mistake is a one-line ConfigError.
+    With load_gains=False the gain files are not read (a report needs no gains)."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -263,7 +264,8 @@ def parse_spec(text: str, *, base_dir: Path | None = None) -> CampaignSpec:
     if isinstance(chunk, bool) or not isinstance(chunk, int) or not 1 <= chunk <= MAX_CHUNK:
         raise _err("campaign.chunk_samples", f"{chunk!r} must be an integer in [1, {MAX_CHUNK}]")
     controllers = _parse_controllers(c.get("controllers", ["passive", "afsmc"]))
-    gains = _parse_gains(_table(data, "gains", controller_kinds()), controllers, base_dir)
+    gain_table = _table(data, "gains", controller_kinds())
+    gains = _parse_gains(gain_table, controllers, base_dir) if load_gains else {}
 
     inputs: list[Dist] = []
     veh = data.get("vehicle", {})
