@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -122,12 +123,25 @@ def load_results(out: str | Path) -> pa.Table:
 # Worker side
 
 
-def run_chunk_task(spec: CampaignSpec, first: int, stop: int) -> tuple[pa.Table, dict]:
-    """The Dask task: rows of one chunk plus how long it took and where (for the bench)."""
+def run_chunk_task(spec: CampaignSpec, first: int, stop: int, kill_marker: str | None = None) -> tuple[pa.Table, dict]:
+    """The Dask task: rows of one chunk plus how long it took and where (for the bench).
+
+    `kill_marker` is fault injection for the tests and the bench: the first task to find that
+    file absent creates it and SIGKILLs its own worker process after computing its rows (the
+    worst moment: the work is done, the result not yet delivered)."""
     from .chunk import evaluate_chunk
 
     t0 = time.perf_counter()
     table = evaluate_chunk(spec, first, stop)
+    if kill_marker is not None:
+        try:
+            fd = os.open(kill_marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            pass
+        else:
+            os.write(fd, f"{os.getpid()} {first} {stop}\n".encode())
+            os.close(fd)
+            os.kill(os.getpid(), signal.SIGKILL)
     return table, {"elapsed_s": time.perf_counter() - t0, "pid": os.getpid()}
 
 
@@ -181,12 +195,13 @@ def run_campaign(
     progress: bool = True,
     on_chunk: Callable[[Chunk, dict], None] | None = None,
     log: Callable[[str], None] = print,
+    kill_marker: str | None = None,
 ) -> dict:
     """Run (or resume) the campaign into `out`. Returns a summary dict.
 
     `client`: an existing distributed.Client (tests); else `scheduler` (an address of a running
     `dask scheduler`) or a LocalCluster of `workers` processes (default 2). `on_chunk(chunk,
-    info)` is called after each chunk file is written."""
+    info)` is called after each chunk file is written. `kill_marker`: see run_chunk_task."""
     from distributed import Client, as_completed
 
     out = Path(out)
@@ -219,7 +234,7 @@ def run_campaign(
         client.register_plugin(WarmUpPlugin(spec))
         # keys name the campaign and chunk: a rerun of the same chunk is the same task
         futures = [
-            client.submit(run_chunk_task, spec, c.first, c.stop, key=f"afsmc-chunk-{spec.digest()}-{c.index}-{c.stop}", pure=False)
+            client.submit(run_chunk_task, spec, c.first, c.stop, kill_marker, key=f"afsmc-chunk-{spec.digest()}-{c.index}-{c.stop}", pure=False)
             for c in todo
         ]
         by_key = {f.key: c for f, c in zip(futures, todo)}
