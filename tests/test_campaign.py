@@ -240,6 +240,7 @@ def test_chunk_files_are_checked_before_being_skipped(tmp_path, afsmc_chunk):
     assert not list((tmp_path / "chunks").glob(".*tmp*"))  # the temporary name is gone
     assert not engine.chunk_done(tmp_path, engine.Chunk(1, 2, 6), 2)  # a --limit run's short chunk
     assert not engine.chunk_done(tmp_path, c1, 3)  # wrong row count
+    assert not engine.chunk_done(tmp_path, engine.Chunk(1, 3, 6), 2)  # same row count, other samples
     path.write_bytes(path.read_bytes()[:100])  # a torn file (no atomic rename) is recomputed
     assert not engine.chunk_done(tmp_path, c1, 2)
 
