@@ -189,3 +189,28 @@ def test_cli_errors_are_one_line(tmp_path):
     assert r.returncode == 2
     assert r.stderr.strip().count("\n") == 0 and "'nope' is not one of" in r.stderr
     assert main(["campaign", "report", str(tmp_path / "missing")]) == 2
+
+
+MALLOC_PROBE = """
+import sys, time, numpy as np
+if sys.argv[1] == "fix":
+    from studies.campaign.engine import restore_malloc_thresholds
+    assert restore_malloc_thresholds()
+c0 = time.process_time()
+for _ in range(300):
+    a = np.empty(100_001 * 4)  # one road table of a 5 s run (3.2 MB)
+    a[::512] = 1.0  # touch every page
+print(time.process_time() - c0)
+"""
+
+
+def test_worker_plugin_restores_malloc_thresholds_under_the_nannys_environment():
+    """The nanny's MALLOC_TRIM_THRESHOLD_ makes every large array a fresh mmap: allocating and
+    touching a road table 300 times costs > 10x the CPU until the thresholds are restored."""
+    env = dict(os.environ, MALLOC_TRIM_THRESHOLD_="65536", PYTHONPATH=str(ROOT))
+    cpu = {}
+    for mode in ("nofix", "fix"):
+        r = subprocess.run([sys.executable, "-c", MALLOC_PROBE, mode], env=env, capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+        cpu[mode] = float(r.stdout)
+    assert cpu["nofix"] > 10 * cpu["fix"], cpu

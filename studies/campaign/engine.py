@@ -129,10 +129,16 @@ def run_chunk_task(spec: CampaignSpec, first: int, stop: int, kill_marker: str |
     `kill_marker` is fault injection for the tests and the bench: the first task to find that
     file absent creates it and SIGKILLs its own worker process after computing its rows (the
     worst moment: the work is done, the result not yet delivered)."""
+    import numba
+
     from .chunk import evaluate_chunk
 
-    t0 = time.perf_counter()
+    # Dask spreads the chunks over the workers; numba's prange over the one run of each
+    # evaluate_batch call has nothing to split, so it gets one thread (per calling thread).
+    numba.set_num_threads(1)
+    t0, c0 = time.perf_counter(), time.thread_time()
     table = evaluate_chunk(spec, first, stop)
+    cpu_s = time.thread_time() - c0  # what the machine's other load does not inflate
     if kill_marker is not None:
         try:
             fd = os.open(kill_marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
@@ -142,7 +148,28 @@ def run_chunk_task(spec: CampaignSpec, first: int, stop: int, kill_marker: str |
             os.write(fd, f"{os.getpid()} {first} {stop}\n".encode())
             os.close(fd)
             os.kill(os.getpid(), signal.SIGKILL)
-    return table, {"elapsed_s": time.perf_counter() - t0, "pid": os.getpid()}
+    return table, {"elapsed_s": time.perf_counter() - t0, "cpu_s": cpu_s, "pid": os.getpid()}
+
+
+def restore_malloc_thresholds() -> bool:
+    """Undo what the Dask nanny's MALLOC_TRIM_THRESHOLD_=65536 does to this workload.
+
+    Setting that variable switches off glibc's dynamic mmap threshold, so every array above
+    128 KiB (the road tables of each run are MBs) is a fresh mmap whose pages fault in zeroed:
+    measured, a chunk took 1.5-1.7x the CPU time in a nanny-spawned worker that it takes in a
+    plain process. Fixing the mmap threshold at glibc's maximum (32 MiB) lets those arrays be
+    reused from the heap again. Returns True when applied (Linux/glibc, variable set)."""
+    import ctypes
+    import sys
+
+    if "MALLOC_TRIM_THRESHOLD_" not in os.environ or not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:
+        return False
+    m_trim_threshold, m_mmap_threshold = -1, -3  # glibc's mallopt parameter numbers
+    return bool(libc.mallopt(m_mmap_threshold, 32 << 20)) and bool(libc.mallopt(m_trim_threshold, 64 << 20))
 
 
 class WarmUpPlugin(WorkerPlugin):
@@ -157,6 +184,7 @@ class WarmUpPlugin(WorkerPlugin):
     def setup(self, worker=None):
         from .chunk import warm_up
 
+        restore_malloc_thresholds()
         warm_up(self.spec)
 
     def teardown(self, worker=None):
@@ -232,25 +260,29 @@ def run_campaign(
                 client = Client(cluster)
         log(f"dask dashboard: {client.dashboard_link}" + ("" if _has_bokeh() else " (install bokeh to serve it)"))
         client.register_plugin(WarmUpPlugin(spec))
+        t_tasks = time.perf_counter()
         # keys name the campaign and chunk: a rerun of the same chunk is the same task
         futures = [
             client.submit(run_chunk_task, spec, c.first, c.stop, kill_marker, key=f"afsmc-chunk-{spec.digest()}-{c.index}-{c.stop}", pure=False)
             for c in todo
         ]
         by_key = {f.key: c for f, c in zip(futures, todo)}
-        elapsed_tasks = []
+        elapsed_tasks, cpu_tasks = [], []
         with _progress(progress, total_runs, skipped_runs) as bar:
             for fut in as_completed(futures):
                 chunk = by_key[fut.key]
                 table, info = fut.result()
                 write_chunk(out, chunk, table, info)
                 elapsed_tasks.append(info["elapsed_s"])
+                cpu_tasks.append(info["cpu_s"])
                 bar((chunk.stop - chunk.first) * n_ctrl)
                 fut.release()
                 if on_chunk is not None:
                     on_chunk(chunk, info)
-        summary["elapsed_s"] = time.perf_counter() - t0
+        summary["elapsed_s"] = time.perf_counter() - t0  # cluster start and warm-up included
+        summary["compute_s"] = time.perf_counter() - t_tasks  # first submit to last chunk written
         summary["task_elapsed_s"] = elapsed_tasks
+        summary["task_cpu_s"] = cpu_tasks
         return summary
     finally:
         if own_client and client is not None:

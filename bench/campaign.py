@@ -1,0 +1,178 @@
+"""Campaign engine throughput and identity checks, all ratios from one run.
+
+    python -m bench.campaign [--samples 96] [--chunk 16] [--duration 5] [--out bench/campaign.json]
+
+Prints (and writes) one JSON object:
+
+- `direct`: every chunk evaluated in this process by `studies.campaign.chunk.evaluate_chunk`
+  (road synthesis + one `hil.evaluate.evaluate_batch` call per run + rows), no Dask, no files;
+  `batch_only`: just the `evaluate_batch` calls on prebuilt excitations (the kernels' time).
+- `engine_1`, `engine_2`: `run_campaign` on a LocalCluster of 1 / 2 single-threaded worker
+  processes; `compute_s` runs from the first submit to the last chunk written (cluster start
+  and the warm-up plugin excluded; `elapsed_s` includes them).
+- ratios: engine_2 / engine_1 throughput, engine_1 / direct (the engine's cost on one core).
+- identity: results of 1 worker, 2 workers, a run interrupted after 2 chunks and resumed, and a
+  run with a worker SIGKILLed mid-campaign, each compared bit for bit with the direct rows.
+- `scheduler_task_overhead_s`: per-task cost of no-op tasks on this scheduler (sets the task
+  size a large cluster needs), and the projection of a 10,000-sample campaign.
+
+The machine is shared with other jobs: wall times are inflated by their load (`loadavg` is
+recorded at the start and the end).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SPEC = """
+[campaign]
+name = "bench"
+seed = 2026
+samples = {samples}
+chunk_samples = {chunk}
+duration_s = {duration}
+controllers = ["passive", "afsmc"]
+[vehicle]
+sprung_mass_kg = {{ uniform = [1300.0, 1750.0] }}
+spring_front_n_per_m = {{ scale = [0.85, 1.15] }}
+spring_rear_n_per_m = {{ scale = [0.85, 1.15] }}
+unsprung_front_kg = {{ scale = [0.85, 1.15] }}
+tyre_stiffness_n_per_m = {{ scale = [0.85, 1.15] }}
+[road]
+kind = "random"
+amplitude_m = {{ uniform = [0.01, 0.07] }}
+speed_mps = {{ uniform = [10.0, 30.0] }}
+"""
+
+
+def canonical(t):
+    return t.replace_schema_metadata(None).sort_by([("sample", "ascending"), ("controller", "ascending")])
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=96)
+    ap.add_argument("--chunk", type=int, default=16)
+    ap.add_argument("--duration", type=float, default=5.0)
+    ap.add_argument("--out", default=str(ROOT / "bench" / "campaign.json"))
+    args = ap.parse_args(argv)
+
+    import numpy as np
+    import pyarrow as pa
+    from distributed import Client
+
+    from studies.campaign import engine
+    from studies.campaign.chunk import evaluate_chunk, excitation_of, warm_up
+    from studies.campaign.spec import parse_spec, sample_inputs, vehicle_of
+
+    spec = parse_spec(SPEC.format(samples=args.samples, chunk=args.chunk, duration=args.duration))
+    n_runs = spec.samples * len(spec.controllers)
+    res: dict = {"samples": spec.samples, "runs": n_runs, "chunk_samples": spec.chunk_samples,
+                 "duration_s": spec.duration_s, "controllers": list(spec.controllers),
+                 "loadavg_start": os.getloadavg(), "cpus": os.cpu_count(),
+                 "note": "2-core machine shared with 4 other jobs while this ran: absolute times are inflated by their load"}
+
+    warm_up(spec)
+    t0 = time.perf_counter()
+    direct = pa.concat_tables([evaluate_chunk(spec, c.first, c.stop) for c in engine.plan(spec)])
+    res["direct"] = {"wall_s": time.perf_counter() - t0}
+
+    from hil.evaluate import evaluate_batch
+
+    inputs = sample_inputs(spec, 0, spec.samples)
+    vehicles = [vehicle_of(i) for i in inputs]
+    excs = [excitation_of(spec, i, v) for i, v in zip(inputs, vehicles)]
+    g = spec.gains["afsmc"][None]
+    t0 = time.perf_counter()
+    for v, e in zip(vehicles, excs):
+        for c in spec.controllers:
+            evaluate_batch(v, [e], c, g, validate=False)
+    res["batch_only"] = {"wall_s": time.perf_counter() - t0}
+
+    identity = {}
+    tmp = Path(tempfile.mkdtemp(prefix="afsmc-bench-campaign-"))
+    for n in (1, 2):
+        cluster = engine.start_local_cluster(n)
+        with Client(cluster) as client:
+            s = engine.run_campaign(spec, tmp / f"w{n}", client=client, progress=False, log=lambda m: None)
+            res[f"engine_{n}"] = {"compute_s": s["compute_s"], "task_s_sum": float(np.sum(s["task_elapsed_s"])),
+                                  "tasks": len(s["task_elapsed_s"])}
+            identity[f"workers_{n}_equals_direct"] = canonical(engine.load_results(tmp / f"w{n}")).equals(canonical(direct))
+            if n == 2:
+                class Stop(Exception):
+                    pass
+
+                count = []
+
+                def stop(chunk, info):
+                    count.append(1)
+                    if len(count) == 2:
+                        raise Stop
+
+                try:
+                    engine.run_campaign(spec, tmp / "resumed", client=client, progress=False, log=lambda m: None, on_chunk=stop)
+                except Stop:
+                    pass
+                s2 = engine.run_campaign(spec, tmp / "resumed", client=client, progress=False, log=lambda m: None)
+                identity["resumed_skipped_chunks"] = s2["chunks_skipped"]
+                identity["interrupted_resumed_equals_straight"] = canonical(engine.load_results(tmp / "resumed")).equals(
+                    canonical(engine.load_results(tmp / "w2")))
+                marker = tmp / "killed"
+                engine.run_campaign(spec, tmp / "killed_run", client=client, progress=False, log=lambda m: None, kill_marker=str(marker))
+                identity["worker_killed"] = marker.exists()
+                identity["killed_run_equals_straight"] = canonical(engine.load_results(tmp / "killed_run")).equals(
+                    canonical(engine.load_results(tmp / "w2")))
+                # scheduler cost per task: no-op tasks
+                m = 2000
+                t0 = time.perf_counter()
+                futs = client.map(lambda i: i, range(m), pure=False)
+                client.gather(futs)
+                res["scheduler_task_overhead_s"] = (time.perf_counter() - t0) / m
+        cluster.close()
+    res["identity"] = identity
+
+    for k in ("direct", "batch_only"):
+        res[k]["runs_per_s"] = n_runs / res[k]["wall_s"]
+    for n in (1, 2):
+        e = res[f"engine_{n}"]
+        e["runs_per_s"] = n_runs / e["compute_s"]
+        e["task_s_mean"] = e["task_s_sum"] / e["tasks"]
+        # what the engine adds per task beyond the chunk's own compute (scheduling, transfer, write)
+        e["overhead_per_task_s"] = (e["compute_s"] * n - e["task_s_sum"]) / e["tasks"]
+    res["ratio_2_workers_vs_1"] = res["engine_2"]["runs_per_s"] / res["engine_1"]["runs_per_s"]
+    res["ratio_engine_1_vs_direct"] = res["engine_1"]["runs_per_s"] / res["direct"]["runs_per_s"]
+    res["ratio_engine_2_vs_direct"] = res["engine_2"]["runs_per_s"] / res["direct"]["runs_per_s"]
+    res["ratio_direct_vs_batch_only"] = res["direct"]["runs_per_s"] / res["batch_only"]["runs_per_s"]
+    # projection: a 10,000-sample campaign (passive + afsmc = 20,000 runs of duration_s)
+    per_sample_s = res["engine_1"]["task_s_mean"] / spec.chunk_samples
+    ovh = max(res["engine_2"]["overhead_per_task_s"], res["scheduler_task_overhead_s"])
+    import math
+
+    proj = {}
+    n_tasks = math.ceil(10_000 / spec.chunk_samples)
+    task_s = per_sample_s * spec.chunk_samples
+    for workers in (1, 2, 16, 128, 1000):
+        waves = math.ceil(n_tasks / workers)
+        # the tasks run in waves on the workers; the scheduler hands them out one at a time
+        proj[str(workers)] = max(waves * (task_s + ovh), n_tasks * res["scheduler_task_overhead_s"])
+    res["per_sample_s"] = per_sample_s
+    res["projection_10000_samples_s"] = proj
+    # smallest task (s) that keeps 1000 workers busy: the scheduler must hand out 1000 tasks per
+    # task duration, at scheduler_task_overhead_s each; ask for 10x headroom
+    res["task_s_for_1000_workers"] = 10 * 1000 * res["scheduler_task_overhead_s"]
+    res["loadavg_end"] = os.getloadavg()
+    text = json.dumps(res, indent=2, default=float)
+    print(text)
+    Path(args.out).write_text(text + "\n")
+    return res
+
+
+if __name__ == "__main__":
+    main()
