@@ -10,7 +10,9 @@ Prints (and writes) one JSON object:
 - `engine_1`, `engine_2`: `run_campaign` on a LocalCluster of 1 / 2 single-threaded worker
   processes; `compute_s` runs from the first submit to the last chunk written (cluster start
   and the warm-up plugin excluded; `elapsed_s` includes them).
-- ratios: engine_2 / engine_1 throughput, engine_1 / direct (the engine's cost on one core).
+- ratios: engine_2 / engine_1 throughput, engine_1 / direct (the engine's cost on one core);
+  wall times are the best of `--repeat`; the CPU-time ratios (thread CPU of the tasks vs of the
+  direct loop) are what the other jobs' load inflates least.
 - identity: results of 1 worker, 2 workers, a run interrupted after 2 chunks and resumed, and a
   run with a worker SIGKILLed mid-campaign, each compared bit for bit with the direct rows.
 - `scheduler_task_overhead_s`: per-task cost of no-op tasks on this scheduler (sets the task
@@ -59,7 +61,8 @@ def canonical(t):
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=96)
-    ap.add_argument("--chunk", type=int, default=16)
+    ap.add_argument("--chunk", type=int, default=8)
+    ap.add_argument("--repeat", type=int, default=3, help="timings are the best of this many")
     ap.add_argument("--duration", type=float, default=5.0)
     ap.add_argument("--out", default=str(ROOT / "bench" / "campaign.json"))
     args = ap.parse_args(argv)
@@ -80,9 +83,13 @@ def main(argv=None) -> dict:
                  "note": "2-core machine shared with 4 other jobs while this ran: absolute times are inflated by their load"}
 
     warm_up(spec)
-    t0 = time.perf_counter()
-    direct = pa.concat_tables([evaluate_chunk(spec, c.first, c.stop) for c in engine.plan(spec)])
-    res["direct"] = {"wall_s": time.perf_counter() - t0}
+    walls, cpus = [], []
+    for _ in range(args.repeat):
+        t0, c0 = time.perf_counter(), time.thread_time()
+        direct = pa.concat_tables([evaluate_chunk(spec, c.first, c.stop) for c in engine.plan(spec)])
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.thread_time() - c0)
+    res["direct"] = {"wall_s": min(walls), "cpu_s": min(cpus)}
 
     from hil.evaluate import evaluate_batch
 
@@ -90,20 +97,32 @@ def main(argv=None) -> dict:
     vehicles = [vehicle_of(i) for i in inputs]
     excs = [excitation_of(spec, i, v) for i, v in zip(inputs, vehicles)]
     g = spec.gains["afsmc"][None]
-    t0 = time.perf_counter()
-    for v, e in zip(vehicles, excs):
-        for c in spec.controllers:
-            evaluate_batch(v, [e], c, g, validate=False)
-    res["batch_only"] = {"wall_s": time.perf_counter() - t0}
+    walls, cpus = [], []
+    for _ in range(args.repeat):
+        t0, c0 = time.perf_counter(), time.thread_time()
+        for v, e in zip(vehicles, excs):
+            for c in spec.controllers:
+                evaluate_batch(v, [e], c, g, validate=False)
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.thread_time() - c0)
+    res["batch_only"] = {"wall_s": min(walls), "cpu_s": min(cpus)}
 
     identity = {}
     tmp = Path(tempfile.mkdtemp(prefix="afsmc-bench-campaign-"))
     for n in (1, 2):
         cluster = engine.start_local_cluster(n)
         with Client(cluster) as client:
-            s = engine.run_campaign(spec, tmp / f"w{n}", client=client, progress=False, log=lambda m: None)
+            best = None
+            for r in range(args.repeat):
+                s = engine.run_campaign(spec, tmp / f"w{n}-{r}", client=client, progress=False, log=lambda m: None)
+                if best is None or s["compute_s"] < best["compute_s"]:
+                    best = s
+            s = best
             res[f"engine_{n}"] = {"compute_s": s["compute_s"], "task_s_sum": float(np.sum(s["task_elapsed_s"])),
-                                  "tasks": len(s["task_elapsed_s"])}
+                                  "task_cpu_s_sum": float(np.sum(s["task_cpu_s"])), "tasks": len(s["task_elapsed_s"])}
+            import shutil
+
+            shutil.copytree(tmp / f"w{n}-0", tmp / f"w{n}")
             identity[f"workers_{n}_equals_direct"] = canonical(engine.load_results(tmp / f"w{n}")).equals(canonical(direct))
             if n == 2:
                 class Stop(Exception):
@@ -150,6 +169,10 @@ def main(argv=None) -> dict:
     res["ratio_engine_1_vs_direct"] = res["engine_1"]["runs_per_s"] / res["direct"]["runs_per_s"]
     res["ratio_engine_2_vs_direct"] = res["engine_2"]["runs_per_s"] / res["direct"]["runs_per_s"]
     res["ratio_direct_vs_batch_only"] = res["direct"]["runs_per_s"] / res["batch_only"]["runs_per_s"]
+    # CPU time is what the other jobs' load inflates least: the same rows' CPU in the workers vs
+    # in this process (1.0 = the engine adds no compute to a chunk)
+    res["ratio_task_cpu_engine_1_vs_direct"] = res["engine_1"]["task_cpu_s_sum"] / res["direct"]["cpu_s"]
+    res["ratio_task_cpu_engine_2_vs_direct"] = res["engine_2"]["task_cpu_s_sum"] / res["direct"]["cpu_s"]
     # projection: a 10,000-sample campaign (passive + afsmc = 20,000 runs of duration_s)
     per_sample_s = res["engine_1"]["task_s_mean"] / spec.chunk_samples
     ovh = max(res["engine_2"]["overhead_per_task_s"], res["scheduler_task_overhead_s"])

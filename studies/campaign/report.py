@@ -136,6 +136,7 @@ def plot_cdfs(out: str | Path, path: str | Path) -> Path:
             if r.size:
                 ax.step(r, np.arange(1, r.size + 1) / r.size, where="post", label=c)
         ax.axvline(1.0, color="k", lw=0.8, ls="--")
+        ax.set_xscale("log")  # ratios: 0.2 and 5 are the same distance from 1
         ax.set_xlabel(f"{k} / passive")
         ax.set_ylabel("share of runs <= x")
         ax.grid(alpha=0.3)
