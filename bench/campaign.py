@@ -165,6 +165,10 @@ def main(argv=None) -> dict:
         e["task_s_mean"] = e["task_s_sum"] / e["tasks"]
         # what the engine adds per task beyond the chunk's own compute (scheduling, transfer, write)
         e["overhead_per_task_s"] = (e["compute_s"] * n - e["task_s_sum"]) / e["tasks"]
+        e["overhead_share"] = e["overhead_per_task_s"] / e["task_s_mean"]
+        # CPU the workers actually got, in cores: < n means the machine's other load, not the
+        # engine, limited the throughput (the tasks' own CPU time does not grow with load)
+        e["cores_obtained"] = e["task_cpu_s_sum"] / e["compute_s"]
     res["ratio_2_workers_vs_1"] = res["engine_2"]["runs_per_s"] / res["engine_1"]["runs_per_s"]
     res["ratio_engine_1_vs_direct"] = res["engine_1"]["runs_per_s"] / res["direct"]["runs_per_s"]
     res["ratio_engine_2_vs_direct"] = res["engine_2"]["runs_per_s"] / res["direct"]["runs_per_s"]

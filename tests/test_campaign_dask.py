@@ -88,6 +88,9 @@ def test_interrupted_then_resumed_equals_straight(tmp_path, reference):
 
         with pytest.raises(Stop):
             engine.run_campaign(spec, tmp_path, client=client, progress=False, on_chunk=stop_after_two, log=lambda s: None)
+        # each worker loaded the kernels once, through the plugin, before its first task
+        plugins = client.run(lambda dask_worker: sorted(dask_worker.plugins))
+        assert all(engine.WarmUpPlugin.name in names for names in plugins.values()), plugins
         files = sorted(p.name for p in (tmp_path / "chunks").glob("chunk-*.parquet"))
         assert len(files) == 2
         mtimes = {p: p.stat().st_mtime_ns for p in (tmp_path / "chunks").glob("chunk-*.parquet")}
