@@ -292,5 +292,6 @@ def test_report_numbers_on_constructed_ratios(tmp_path, afsmc_chunk):
     assert a["cost_tableV"]["drivers"][0] == ("vehicle.sprung_mass_kg", pytest.approx(1.0))
     assert a["cost_tableV"]["worse_than_passive"] == pytest.approx(np.mean(constructed[is_a] > 1.0))
     assert a["worst"][0]["sample"] == int(np.array(c["sample"])[is_a][np.argmax(constructed[is_a])])
+    assert sum(res["by_amplitude"]["controllers"]["afsmc"]["n"]) == int(is_a.sum())  # every run in one bin
     md, png = report.write_report(tmp_path)
     assert "| afsmc | 3 | 0 | cost_tableV |" in md.read_text() and png.stat().st_size > 1000

@@ -237,6 +237,8 @@ def run_campaign(
         raise ConfigError(f"--limit {limit} must be >= 1")
     if workers is not None and not 1 <= workers <= 1024:
         raise ConfigError(f"--workers {workers} must be in [1, 1024]")
+    if workers is not None and (scheduler or client is not None):
+        raise ConfigError("--workers sizes the local cluster; with --scheduler the cluster's own workers run (drop --workers)")
     prepare_dir(spec, out)
     chunks = plan(spec, limit)
     n_ctrl = len(spec.controllers)

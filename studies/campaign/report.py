@@ -90,7 +90,34 @@ def summarise(out: str | Path) -> dict:
         res["controllers"][c] = r
     if "afsmc" in spec.controllers and "afsmc-fixed" in spec.controllers:
         res["fixed_vs_float"] = _fixed_vs_float(cols)
+    amp = spec.input("road.amplitude_m")
+    if amp.kind in ("uniform", "scale", "normal"):
+        res["by_amplitude"] = _by_amplitude(cols, spec, amp.bounds())
     return res
+
+
+AMPLITUDE_BINS = 6
+
+
+def _by_amplitude(cols, spec: CampaignSpec, bounds) -> dict:
+    """Median Table V ratio per controller in equal-width bins of the road amplitude (the
+    paper's Table V is this table at 7 single amplitudes, one car, one road)."""
+    edges = np.linspace(bounds[0], bounds[1], AMPLITUDE_BINS + 1)
+    a = cols["road.amplitude_m"]
+    out = {"edges": edges.tolist(), "controllers": {}}
+    for c in spec.controllers:
+        if c == "passive":
+            continue
+        m = (cols["controller"] == c) & ~cols["diverged"]
+        med, n = [], []
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            sel = m & (a >= lo) & (a <= hi)
+            r = cols["ratio_cost_tableV"][sel]
+            r = r[np.isfinite(r)]
+            med.append(float(np.median(r)) if r.size else float("nan"))
+            n.append(int(r.size))
+        out["controllers"][c] = {"median_ratio_cost_tableV": med, "n": n}
+    return out
 
 
 def _fixed_vs_float(cols) -> dict:
@@ -188,6 +215,14 @@ def render_markdown(res: dict, png_name: str | None = None) -> str:
     lines.append("|---|" + "---:|" * len(names))
     for c, r in res["controllers"].items():
         lines.append(f"| {c} | " + " | ".join(f"{100 * r['violations'][n]:.1f} %" for n in names) + " |")
+    if "by_amplitude" in res:
+        b = res["by_amplitude"]
+        e = b["edges"]
+        lines += ["", "## Table V ratio (cost_tableV / passive) by road amplitude: median (runs)", "",
+                  "| controller | " + " | ".join(f"{lo:.3g}-{hi:.3g} m" for lo, hi in zip(e[:-1], e[1:])) + " |",
+                  "|---|" + "---:|" * (len(e) - 1)]
+        for c, v in b["controllers"].items():
+            lines.append(f"| {c} | " + " | ".join(f"{_fmt(x)} ({k})" for x, k in zip(v["median_ratio_cost_tableV"], v["n"])) + " |")
     if "fixed_vs_float" in res:
         f = res["fixed_vs_float"]
         lines += ["", f"## Fixed-point vs float AFSMC ({f['samples']} samples; afsmc-fixed minus afsmc)", "",
