@@ -295,3 +295,45 @@ def test_report_numbers_on_constructed_ratios(tmp_path, afsmc_chunk):
     assert sum(res["by_amplitude"]["controllers"]["afsmc"]["n"]) == int(is_a.sum())  # every run in one bin
     md, png = report.write_report(tmp_path)
     assert "| afsmc | 3 | 0 | cost_tableV |" in md.read_text() and png.stat().st_size > 1000
+
+
+@pytest.mark.parametrize("kind", ["random", "iso8608", "bump", "pothole", "sine", "zero"])
+def test_every_road_kind_and_torque_builds_a_plant_excitation(kind):
+    """The spec's road and torque strings are what plant.roads / plant.torques parse, with the
+    sampled numbers in them."""
+    from plant.roads import parse_road
+    from plant.torques import parse_torque
+
+    text = BASE.format(controllers='["passive"]').replace('kind = { choice = ["random", "iso8608"] }', f'kind = "{kind}"')
+    text += '[torque]\nkind = { choice = ["braking", "cornering"] }\nlevel_g = { uniform = [0.2, 0.6] }\n'
+    spec = parse_spec(text)
+    for row in sample_inputs(spec, 0, 4):
+        road = parse_road(road_string(row))
+        assert road.kind == kind
+        if kind in ("random", "sine", "bump", "pothole"):
+            assert road.height_m == row["road.amplitude_m"]
+        from studies.campaign.spec import torque_string
+
+        tq = parse_torque(torque_string(row))
+        assert tq.events[0].kind == row["torque.kind"] and tq.events[0].level_g == row["torque.level_g"]
+    c = ch.evaluate_chunk(spec, 0, 1).to_pydict()
+    assert c["road"][0] == road_string(sample_inputs(spec, 0, 1)[0]) and not c["diverged"][0]
+
+
+def test_can_quantization_is_wired():
+    base = BASE.format(controllers='["passive", "afsmc"]')
+    plain = ch.evaluate_chunk(parse_spec(base), 0, 1).to_pydict()
+    quant = ch.evaluate_chunk(parse_spec(base + "[can]\nquantization = true\n"), 0, 1).to_pydict()
+    assert plain["cost1"][0] == quant["cost1"][0]  # passive: no controller, nothing quantised
+    assert plain["cost1"][1] != quant["cost1"][1]
+    # and it is the DBC scaling of the fused loop: the same run through run_closed_loop
+    from firmware_model.gains import GainSet
+    from hil.loop import run_closed_loop
+    from studies.campaign.spec import vehicle_of
+
+    spec = parse_spec(base)
+    row = sample_inputs(spec, 0, 1)[0]
+    v = vehicle_of(row)
+    res = run_closed_loop(v, ch.excitation_of(spec, row, v), "afsmc", gains=GainSet.from_array("afsmc", spec.gains["afsmc"]),
+                          can_quantization=True)
+    assert ch.loop_metrics(res, v)["cost1"] == pytest.approx(quant["cost1"][1], rel=1e-9)
