@@ -1,28 +1,16 @@
 """The one place the campaign engine learns which controllers exist and how each one runs.
 
-All names come from the closed loop's registry (`closedloop.registry` after the restructure,
-`hil.loop.CONTROLLERS` before it), so a baseline added there (skyhook, lqr, ...) is accepted by
-a spec at once: the ones the batch evaluator runs go there, every other one through the fused
-loop `run_closed_loop` (one run per call).
+All names come from the closed loop's registry (`hil.loop.CONTROLLERS`; closedloop/ after the
+restructure), so a baseline added there (skyhook, lqr, ...) is accepted by a spec at once: the
+ones the batch evaluator knows run there, every other one through the fused loop
+`run_closed_loop` (one run per call).
 """
 
 from __future__ import annotations
 
 
-def _registry():
-    try:
-        from closedloop import registry  # the restructured layout
-
-        return registry
-    except ModuleNotFoundError:
-        return None
-
-
 def controller_kinds() -> tuple[str, ...]:
     """Every controller a spec may name."""
-    reg = _registry()
-    if reg is not None:
-        return tuple(reg.CONTROLLER_NAMES)
     from hil.loop import CONTROLLERS
 
     return tuple(CONTROLLERS)
@@ -30,9 +18,6 @@ def controller_kinds() -> tuple[str, ...]:
 
 def batch_kinds() -> tuple[str, ...]:
     """Controllers the numba batch evaluator runs (the rest go through the fused loop)."""
-    reg = _registry()
-    if reg is not None:
-        return tuple(c for c in controller_kinds() if reg.get(c).batchable)
     from hil.loop import _FLOAT_KIND
 
     return tuple(c for c in controller_kinds() if c in _FLOAT_KIND)
@@ -40,9 +25,6 @@ def batch_kinds() -> tuple[str, ...]:
 
 def gain_family(controller: str) -> str | None:
     """The GainSet family a controller reads (None: it takes no gains)."""
-    reg = _registry()
-    if reg is not None:
-        return reg.get(controller).gain_kind
     from firmware_model.gains import CONTROLLER_KINDS
 
     if controller == "passive":
