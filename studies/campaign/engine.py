@@ -105,10 +105,6 @@ def chunk_done(out: Path, chunk: Chunk, n_controllers: int) -> bool:
     return info.get("first") == chunk.first and info.get("stop") == chunk.stop and md.num_rows == (chunk.stop - chunk.first) * n_controllers
 
 
-def chunk_info(path: Path) -> dict:
-    return json.loads(pq.read_metadata(path).metadata[b"afsmc.chunk"])
-
-
 def load_results(out: str | Path) -> pa.Table:
     """Every finished chunk's rows, sorted by (sample, controller order)."""
     out = Path(out)
