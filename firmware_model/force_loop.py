@@ -32,6 +32,8 @@ from numba import njit
 
 from afsmc_common import ConfigError
 
+from .reference import clamp as _clamp  # one saturating clamp for the reference and the inner loop
+
 # Extended sensor row the inner loop reads (the legacy 5 columns first, then the actuator's own).
 S_Z, S_ZD, S_W, S_WD, S_F, S_PL, S_XV = 0, 1, 2, 3, 4, 5, 6
 N_INNER_SENSORS = 7
@@ -79,15 +81,6 @@ IS_KFF = 4  # adapted feedforward scale
 IS_STARTED = 5  # 0 before the first sample (no differences yet)
 IS_DVMS = 6  # running mean of dv^2 (the adaptation's normaliser), m^2/s^2
 N_ISTATE = 7
-
-
-@njit(cache=True, inline="always")
-def _clamp(v, limit):
-    if v > limit:
-        return limit
-    if v < -limit:
-        return -limit
-    return v
 
 
 @njit(cache=True)

@@ -103,7 +103,7 @@ DIAG_COLUMNS = {
 
 
 @njit(cache=True, inline="always")
-def _clamp(v, limit):
+def clamp(v, limit):
     if v > limit:
         return limit
     if v < -limit:
@@ -134,7 +134,7 @@ def adapt_phi(phi, s, xi2, gamma, mu, h):
 @njit(cache=True)
 def fd_smc(s, zd, c, k, phi_bl, msj):
     """Stage 7, SMC baseline: Msj (-c Zj' - K sat(s / Phi))."""
-    return msj * ((-(c * zd)) - k * _clamp(s / phi_bl, 1.0))
+    return msj * ((-(c * zd)) - k * clamp(s / phi_bl, 1.0))
 
 
 @njit(cache=True)
@@ -180,10 +180,10 @@ def step_kernel(kind, sensors, gains, cfg, gl_w, state, hist, pos, u_out, diag):
         hist[c, p] = e
         d_int, d_der = gl_pair(gl_w, c, hist, p)
         up = gains[c, G_KP] * e
-        ui = _clamp(gains[c, G_KI] * d_int, i_clamp)
+        ui = clamp(gains[c, G_KI] * d_int, i_clamp)
         ud = gains[c, G_KD] * d_der
         u_unsat = (up + ui) + ud
-        u = _clamp(u_unsat, u_max)
+        u = clamp(u_unsat, u_max)
         u_out[c] = u
         diag[c, D_FD] = fd
         diag[c, D_S] = s
