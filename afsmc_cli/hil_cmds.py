@@ -191,14 +191,32 @@ def cmd_demo(a) -> int:
     return run_demo(a)
 
 
+#: The redesign (issue 12) in the demo: (column label, registry name, actuator). They run offline:
+#: the inner force loop reads the actuator's PL and xv transducers, which the CAN frames do not
+#: carry yet, so the HIL refuses them. The ideal actuator (the outer law's force applied exactly)
+#: is the bound of what the inner loop could reach.
+DEMO_OFFLINE = (
+    ("afsmc-force (offline)", "afsmc-force", "hydraulic"),
+    ("skyhook (offline)", "skyhook", "hydraulic"),
+    ("lqr (offline)", "lqr", "hydraulic"),
+    ("afsmc-force ideal act. (offline bound)", "afsmc-force", "ideal"),
+)
+DEMO_RIDE_PNG = "demo_ride.png"
+DEMO_OVERLAY_PNG = "demo_overlay.png"
+
+
 def run_demo(a) -> int:
-    """Passive, the float reference and the fixed-point firmware, each a HIL session on one road."""
+    """Passive, the float reference and the fixed-point firmware, each a HIL session on one road;
+    then the redesigned controllers offline on the same road; the comfort table and figures."""
     import numpy as np
 
+    from afsmc_cli.main import print_ratio_table
     from closedloop.loop import run_closed_loop
     from hil.nodes import fixed_model_error
     from hil.session import SessionConfig, run_session
-    from plant.plots import plot_run
+    from plant import metrics
+    from plant.comfort import comfort_metrics
+    from plant.plots import plot_ride, plot_run
     from plant.sim import make_excitation
 
     check_scenario(a)
@@ -217,13 +235,23 @@ def run_demo(a) -> int:
                             duration_s=a.duration, seed=a.seed, torque=a.torque, vehicle=vehicle, out_dir=out / name)
         print(f"HIL session {name} ({a.mode}, {a.road}, {a.duration:g} s) ...", flush=True)
         results[name] = run_session(cfg)
+    exc = make_excitation(a.road, a.torque, duration_s=a.duration, speed_mps=a.speed, seed=a.seed, vehicle=vehicle)
+    offline = {}
+    print(f"offline (not over the bus yet: the frames lack the PL/xv transducers): "
+          f"{', '.join(label for label, _, _ in DEMO_OFFLINE)} ...", flush=True)
+    for label, name, actuator in DEMO_OFFLINE:
+        offline[label] = run_closed_loop(vehicle, exc, name, actuator=actuator)
     s0 = results["passive"].summary
     print(f"transport {s0['transport']} (ECU: {s0['ecu']}), {s0['samples']} samples per run")
-    print_metrics_table({n: r.summary["metrics"] for n, r in results.items()},
-                        f"HIL demo: {a.road}, {a.speed:g} m/s, {a.duration:g} s, {a.mode} (ratios vs passive)")
+    table = {("passive" if n == "passive" else f"{n} (HIL)"): {**r.summary["metrics"], **comfort_metrics(r.result, vehicle)}
+             for n, r in results.items()}
+    for label, res in offline.items():
+        table[label] = {**metrics.ride_metrics(res, vehicle), **comfort_metrics(res, vehicle)}
+    print_ratio_table(table, f"HIL demo: {a.road}, {a.speed:g} m/s, {a.duration:g} s, {a.mode}: passive's values, "
+                             f"the others as ratios vs passive (< 1: better than passive)",
+                      note="'= v': the value itself where passive is 0. Command of the ideal actuator: its force (N).")
     lines = []
     if a.mode == "lockstep":
-        exc = make_excitation(a.road, a.torque, duration_s=a.duration, speed_mps=a.speed, seed=a.seed, vehicle=vehicle)
         from firmware_model.gains import load_gains
 
         for name, r in results.items():
@@ -247,13 +275,24 @@ def run_demo(a) -> int:
         lines.append("fixed vs float: not compared (the fixed-point model is not available)")
     for line in lines:
         print(line)
-    plot = out / "demo_overlay.png"
-    overlays = {n: r.result for n, r in results.items() if n != "passive"}
-    plot_run(results["passive"].result, plot, title=f"HIL demo: {a.road} at {a.speed:g} m/s", overlays=overlays,
-             label="passive")
-    summary = {"runs": {n: r.summary for n, r in results.items()}, "checks": lines, "plot": str(plot)}
+    hil_active = firmware or "afsmc"
+    ride_runs = [("passive", results["passive"].result), (f"{hil_active} (HIL)", results[hil_active].result)]
+    ride_runs += list(offline.items())
+    bound = tuple(label for label, _, act in DEMO_OFFLINE if act == "ideal")
+    ride_png = plot_ride(ride_runs, vehicle, out / DEMO_RIDE_PNG, bound_labels=bound,
+                         title=f"Demo: {a.road} at {a.speed:g} m/s, {a.duration:g} s: what the occupants feel "
+                               f"(ISO 2631-1 weighted spectra) and what it costs")
+    plot = out / DEMO_OVERLAY_PNG
+    overlays = {f"{n} (HIL)": r.result for n, r in results.items() if n != "passive"}
+    plot_run(results["passive"].result, plot, title=f"HIL demo: {a.road} at {a.speed:g} m/s: displacements "
+             f"(accelerations, which the occupants feel: {DEMO_RIDE_PNG})", overlays=overlays, label="passive")
+    summary = {"runs": {n: r.summary for n, r in results.items()}, "checks": lines, "plot": str(plot),
+               "ride_plot": str(ride_png), "table": table,
+               "offline": {label: {"controller": name, "actuator": act, "metrics": table[label]}
+                           for label, name, act in DEMO_OFFLINE}}
     from hil.session import json_default
 
     (out / "demo.json").write_text(json.dumps(summary, indent=2, default=json_default) + "\n")
-    print(f"wrote {plot}; CAN logs and NPZ in {', '.join(str(out / n) for n in results)}")
+    print(f"wrote {ride_png} (spectra, command, travel, tyre load) and {plot} (displacements); "
+          f"CAN logs and NPZ in {', '.join(str(out / n) for n in results)}")
     return 0

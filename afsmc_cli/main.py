@@ -57,12 +57,60 @@ def _excitation(args, vehicle):
     )
 
 
-def print_metrics_table(rows: dict[str, dict[str, float]], title: str) -> None:
-    """rows: column name -> metrics dict. Prints a rich table; ratios vs the first column."""
+#: ride_metrics keys that are the same quantity as a comfort key (shown once when both are there)
+_SAME_AS_COMFORT = {"heave_acc_wk_rms": "heave_wk_rms", "heave_acc_rms": "heave_rms", "roll_acc_rms": "roll_rms",
+                    "pitch_acc_rms": "pitch_rms", "susp_travel_max": "travel_max_m"}
+
+
+def metric_rows(metrics: dict[str, float]) -> list[tuple[str, str, str]]:
+    """(key, label, unit) of the metrics a table shows for `metrics`, in order: the ISO 2631-1
+    comfort metrics (plant.comfort) first, then the paper's costs and the other ride metrics."""
+    from plant.metrics import METRIC_LABELS
+    from plant.plots import COMFORT_LABELS
+
+    out = [(k, label, unit) for k, (label, unit) in COMFORT_LABELS.items() if k in metrics]
+    out += [(k, label, unit) for k, (label, _, unit) in METRIC_LABELS.items()
+            if k in metrics and _SAME_AS_COMFORT.get(k) not in metrics]
+    return out
+
+
+def _console():
+    import shutil
+
     from rich.console import Console
+
+    # Piped output (CI logs, `| tee`) gets a width that fits the table instead of rich's 80.
+    width = None if sys.stdout.isatty() else max(140, shutil.get_terminal_size((140, 24)).columns)
+    return Console(width=width)
+
+
+def print_ratio_table(rows: dict[str, dict[str, float]], title: str, note: str | None = None) -> None:
+    """rows: column name -> metrics dict, the first the reference (passive): its values, then
+    every other column as a ratio to it; where the reference is 0 (a passive car's command) the
+    value itself is shown, marked '='."""
     from rich.table import Table
 
-    from plant.metrics import METRIC_LABELS
+    names = list(rows)
+    base = rows[names[0]]
+    table = Table(title=title, caption=note)
+    table.add_column("metric", no_wrap=True)
+    table.add_column("unit", no_wrap=True)
+    table.add_column(names[0], justify="right")
+    for n in names[1:]:
+        table.add_column(n, justify="right")
+    for key, label, unit in metric_rows(base):
+        b = base[key]
+        cells = [f"{b:.4g}"]
+        for n in names[1:]:
+            v = rows[n].get(key, float("nan"))
+            cells.append(f"{v / b:.3f}" if b else f"= {v:.3g}")
+        table.add_row(label, unit, *cells)
+    _console().print(table)
+
+
+def print_metrics_table(rows: dict[str, dict[str, float]], title: str) -> None:
+    """rows: column name -> metrics dict. Prints a rich table; ratios vs the first column."""
+    from rich.table import Table
 
     names = list(rows)
     table = Table(title=title)
@@ -73,20 +121,63 @@ def print_metrics_table(rows: dict[str, dict[str, float]], title: str) -> None:
     if len(names) > 1:
         for n in names[1:]:
             table.add_column(f"{n}/{names[0]}", justify="right")
-    keys = [k for k in METRIC_LABELS if k in rows[names[0]]]
-    for key in keys:
-        label, _, unit = METRIC_LABELS[key]
+    for key, label, unit in metric_rows(rows[names[0]]):
         vals = [rows[n].get(key, float("nan")) for n in names]
         cells = [f"{v:.4g}" for v in vals]
         if len(names) > 1:
             base = vals[0]
             cells += [f"{v / base:.3f}" if base else "-" for v in vals[1:]]
         table.add_row(label, unit, *cells)
-    import shutil
+    _console().print(table)
 
-    # Piped output (CI logs, `| tee`) gets a width that fits the table instead of rich's 80.
-    width = None if sys.stdout.isatty() else max(140, shutil.get_terminal_size((140, 24)).columns)
-    Console(width=width).print(table)
+
+#: Units of the channels --sensor-noise takes (closedloop.step.sensor_model's names: the corner
+#: sensors of the CAN frame, plant.sensors.SENSOR_NAMES, then the actuator's own transducers,
+#: which only the force-loop controllers read).
+NOISE_UNITS = {"Z": "m", "Zd": "m/s", "W": "m", "Wd": "m/s", "F": "N", "PL": "Pa", "xv": "m"}
+
+
+def parse_sensor_noise(text: str | None) -> dict[str, float] | None:
+    """`CH=SD[,CH=SD...]` -> {channel: standard deviation}; a one-line UsageError otherwise."""
+    import math
+
+    if text is None:
+        return None
+    from plant.sensors import SENSOR_NAMES
+
+    channels = (*SENSOR_NAMES, "PL", "xv")
+    allowed = ", ".join(f"{c} ({NOISE_UNITS[c]})" for c in channels)
+    out: dict[str, float] = {}
+    for item in text.split(","):
+        ch, sep, sd = item.strip().partition("=")
+        ch = ch.strip()
+        if not sep:
+            raise UsageError(f"--sensor-noise item '{item.strip()}' must be CH=SD, CH one of {allowed}")
+        if ch not in channels:
+            raise UsageError(f"--sensor-noise channel '{ch}' must be one of {allowed}")
+        if ch in out:
+            raise UsageError(f"--sensor-noise channel '{ch}' is given twice")
+        try:
+            v = float(sd)
+        except ValueError:
+            v = math.nan
+        if not (math.isfinite(v) and v >= 0.0):
+            raise UsageError(f"--sensor-noise {ch}={sd.strip()}: the standard deviation must be a finite number >= 0 "
+                             f"({NOISE_UNITS[ch]})")
+        out[ch] = v
+    return out
+
+
+def check_actuator(controller: str, actuator: str) -> None:
+    """--actuator ideal is the force family's bound; the paper's loop drives the valve itself."""
+    from closedloop.registry import ACTUATORS, CONTROLLERS, FAMILY_FORCE
+
+    if actuator not in ACTUATORS:
+        raise UsageError(f"--actuator '{actuator}' must be one of {', '.join(ACTUATORS)}")
+    if actuator != "hydraulic" and CONTROLLERS[controller].family != FAMILY_FORCE:
+        force = ", ".join(n for n, s in CONTROLLERS.items() if s.family == FAMILY_FORCE)
+        raise UsageError(f"--actuator {actuator} applies to the force-loop controllers ({force}); "
+                         f"'{controller}' drives the valve itself (use --actuator hydraulic)")
 
 
 def cmd_simulate(args) -> int:
@@ -94,15 +185,21 @@ def cmd_simulate(args) -> int:
 
     from closedloop.loop import run_closed_loop
     from plant import metrics
+    from plant.comfort import comfort_metrics
 
     check_scenario(args)
+    check_actuator(args.controller, args.actuator)
+    noise = parse_sensor_noise(args.sensor_noise)
+    if args.noise_seed < 0:
+        raise UsageError(f"--noise-seed {args.noise_seed} must be >= 0")
     vehicle = load_vehicle_arg(args.vehicle)
     exc = _excitation(args, vehicle)
     from closedloop.registry import resolve_gains
 
     gains = resolve_gains(args.controller, args.gains)
-    res = run_closed_loop(vehicle, exc, args.controller, gains=gains)
-    m = metrics.ride_metrics(res, vehicle)
+    res = run_closed_loop(vehicle, exc, args.controller, gains=gains, actuator=args.actuator, sensor_noise=noise,
+                          sensor_delay=args.sensor_delay, noise_seed=args.noise_seed)
+    m = {**metrics.ride_metrics(res, vehicle), **comfort_metrics(res, vehicle)}
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(args.out, **res.arrays())
@@ -110,11 +207,17 @@ def cmd_simulate(args) -> int:
         from plant.plots import plot_run
 
         Path(args.plot).parent.mkdir(parents=True, exist_ok=True)
-        plot_run(res, args.plot, title=f"{args.controller} on {args.road} at {args.speed:g} m/s")
+        plot_run(res, args.plot, title=f"{res.controller} on {args.road} at {args.speed:g} m/s")
     if args.json:
         print(json.dumps({k: float(v) for k, v in m.items()}))
     else:
-        print_metrics_table({args.controller: m}, f"{args.controller}, road {args.road}, {args.duration:g} s")
+        extras = [f"{args.actuator} actuator"] if args.actuator != "hydraulic" else []
+        if noise:
+            extras.append("sensor noise " + ", ".join(f"{k}={v:g} {NOISE_UNITS[k]}" for k, v in noise.items()))
+        if args.sensor_delay:
+            extras.append("sensors one sample late")
+        title = f"{args.controller}, road {args.road}, {args.speed:g} m/s, {args.duration:g} s"
+        print_metrics_table({args.controller: m}, ", ".join([title, *extras]))
         if args.out:
             print(f"wrote {args.out}")
         if args.plot:
@@ -134,6 +237,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="write the run as NPZ")
     p.add_argument("--plot", default=None, help="write a PNG of the run")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    p.add_argument("--actuator", default="hydraulic",
+                   help="hydraulic (default) or ideal: the outer law's force applied exactly, the bound "
+                        "(force-loop controllers only: afsmc-force, smc-force, skyhook, lqr)")
+    p.add_argument("--sensor-noise", default=None, metavar="CH=SD[,CH=SD...]",
+                   help="white sensor noise, standard deviation per channel: Z, W (m), Zd, Wd (m/s), F (N), "
+                        "PL (Pa), xv (m); e.g. Z=1e-4,F=20")
+    p.add_argument("--sensor-delay", action="store_true", help="every sensor reaches the controller one sample late")
+    p.add_argument("--noise-seed", type=int, default=0, help="seed of the sensor noise (default 0)")
     p.set_defaults(func=cmd_simulate)
 
     _register_optional(sub)
