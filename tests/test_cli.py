@@ -66,3 +66,68 @@ def test_bad_vehicle_key_names_the_key(tmp_path, capsys):
     car.write_text("sprung_mass_kg = -5\n")
     assert main(["simulate", "--duration", "0.1", "--vehicle", str(car)]) == 2
     assert "sprung_mass_kg" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "argv, fragment",
+    [
+        (["--controller", "afsmc", "--actuator", "ideal"], "--actuator ideal applies to the force-loop controllers"),
+        (["--controller", "passive", "--actuator", "ideal"], "--actuator ideal applies to the force-loop controllers"),
+        (["--controller", "lqr", "--actuator", "magic"], "--actuator 'magic' must be one of hydraulic, ideal"),
+        (["--sensor-noise", "Q=1"], "--sensor-noise channel 'Q' must be one of Z (m)"),
+        (["--sensor-noise", "Z"], "--sensor-noise item 'Z' must be CH=SD"),
+        (["--sensor-noise", "Z=-1e-3"], "finite number >= 0 (m)"),
+        (["--sensor-noise", "F=nan"], "finite number >= 0 (N)"),
+        (["--sensor-noise", "F=abc"], "finite number >= 0 (N)"),
+        (["--sensor-noise", "Wd=inf"], "finite number >= 0 (m/s)"),
+        (["--sensor-noise", "Z=1e-4,Z=2e-4"], "given twice"),
+        (["--noise-seed", "-2"], "--noise-seed -2 must be >= 0"),
+    ],
+)
+def test_simulate_bad_actuator_and_sensor_options_are_one_line_exit_2(argv, fragment, capsys):
+    rc = main(["simulate", "--duration", "0.1", *argv])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert fragment in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def _simulate_json(capsys, *argv) -> dict:
+    assert main(["simulate", "--road", "iso8608:C", "--speed", "15", "--duration", "0.4", "--seed", "5", "--json",
+                 *argv]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_simulate_runs_the_force_family_with_ideal_actuator_noise_and_delay(capsys):
+    """Each option reaches the loop: the CLI's numbers equal a direct run_closed_loop with the same
+    settings (computed here through plant.comfort and plant.metrics), and differ from the run
+    without the option."""
+    from closedloop.loop import run_closed_loop
+    from plant.comfort import comfort_metrics
+    from plant.params import VehicleParams
+    from plant.sim import make_excitation
+
+    v = VehicleParams()
+    exc = make_excitation("iso8608:C", None, duration_s=0.4, speed_mps=15.0, seed=5, vehicle=v)
+    noise = {"Z": 2e-3, "Wd": 0.05, "F": 50.0}
+    cases = [
+        (["--controller", "skyhook", "--actuator", "ideal"], dict(actuator="ideal")),
+        (["--controller", "afsmc-force", "--sensor-noise", "Z=2e-3,Wd=0.05,F=50", "--noise-seed", "7"],
+         dict(sensor_noise=noise, noise_seed=7)),
+        (["--controller", "afsmc-force", "--sensor-delay"], dict(sensor_delay=True)),
+    ]
+    plain = {c: comfort_metrics(run_closed_loop(v, exc, c), v)["heave_wk_rms"] for c in ("skyhook", "afsmc-force")}
+    for argv, kw in cases:
+        out = _simulate_json(capsys, *argv)
+        direct = comfort_metrics(run_closed_loop(v, exc, argv[1], **kw), v)
+        assert out["heave_wk_rms"] == pytest.approx(direct["heave_wk_rms"], rel=1e-12), argv
+        assert out["tyre_load_rms_n"] == pytest.approx(direct["tyre_load_rms_n"], rel=1e-12), argv
+        assert abs(out["heave_wk_rms"] / plain[argv[1]] - 1.0) > 1e-4, argv  # the option changed the run
+
+
+def test_simulate_table_names_the_actuator_and_sensor_model(capsys):
+    assert main(["simulate", "--controller", "lqr", "--actuator", "ideal", "--sensor-noise", "PL=1e4",
+                 "--sensor-delay", "--road", "zero", "--duration", "0.1"]) == 0
+    out = capsys.readouterr().out
+    assert "ideal actuator" in out and "sensor noise PL=10000 Pa" in out and "one sample late" in out
+    assert "heave acc Wk RMS (ISO 2631-1)" in out and "Table V cost" in out
