@@ -62,8 +62,31 @@ def test_demo_compares_firmware_float_and_passive(tmp_path, capsys):
         (out / "demo.json").read_text())["runs"])
     assert "fixed vs float:" in text
     assert (out / "demo_overlay.png").stat().st_size > 10_000
+    assert (out / "demo_ride.png").stat().st_size > 30_000
     for name in ("passive", "afsmc"):
         assert (out / name / "plant.blf").exists()
+    # The redesign runs offline beside the HIL sessions, labelled as such, with the comfort rows.
+    assert "offline (not over the bus yet" in text
+    assert "heave acc Wk RMS (ISO 2631-1)" in text and "command power above 50 Hz" in text
+    demo = json.loads((out / "demo.json").read_text())
+    assert set(demo["runs"]) == {"passive", "afsmc", "afsmc-fixed"}
+    assert [(o["controller"], o["actuator"]) for o in demo["offline"].values()] == [
+        ("afsmc-force", "hydraulic"), ("skyhook", "hydraulic"), ("lqr", "hydraulic"), ("afsmc-force", "ideal")]
+    # Its numbers are those of independent offline runs on the same road (the demo's defaults:
+    # iso8608:C, 20 m/s, seed 0), and the HIL passive column is plant.comfort of the session's NPZ.
+    from closedloop.loop import run_closed_loop
+    from plant.comfort import comfort_metrics
+    from plant.params import VehicleParams
+    from plant.sim import make_excitation
+
+    v = VehicleParams()
+    exc = make_excitation("iso8608:C", None, duration_s=0.3, speed_mps=20.0, seed=0, vehicle=v)
+    for o in demo["offline"].values():
+        ref = comfort_metrics(run_closed_loop(v, exc, o["controller"], actuator=o["actuator"]), v)
+        for key in ("heave_wk_rms", "pitch_w_rms", "tyre_load_rms_n", "command_hf_fraction"):
+            assert o["metrics"][key] == pytest.approx(ref[key], rel=1e-12, abs=1e-15), (o["controller"], key)
+    npz = np.load(out / "passive" / "plant.npz")
+    assert demo["table"]["passive"]["travel_max_m"] == pytest.approx(float(np.abs(npz["Z"] - npz["W"]).max()), rel=1e-12)
 
 
 def test_demo_without_the_fixed_model_falls_back_with_a_note(tmp_path, capsys, monkeypatch):
