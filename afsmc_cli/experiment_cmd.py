@@ -98,5 +98,17 @@ def cmd_paper(args) -> int:
             cells.append(paper.PAPER_TABLE_V[arm.controller][i] if primary and i is not None else "")
         table.add_row(f"{a:g}", *cells)
     Console().print(table)
+    a = paper.comfort_amplitude(cfg)
+    ratios = paper.comfort_ratios(res, a)
+    comfort = Table(title=f"ISO 2631-1 comfort on random:{a:g}, ratios to passive (< 1: better); report.md has all")
+    cols = (("heave_wk_rms", "heave Wk"), ("roll_w_rms", "roll We"), ("pitch_w_rms", "pitch We"),
+            ("tyre_load_rms_n", "tyre load"), ("travel_max_m", "travel peak"), ("cost_tableV", "Table V cost"),
+            ("cost1", "cost1"))
+    comfort.add_column("controller", no_wrap=True)
+    for _, name in cols:
+        comfort.add_column(name, justify="right")
+    for label, r in list(ratios.items())[1:]:
+        comfort.add_row(label, *(paper.fmt(r[k], 3) for k, _ in cols))
+    Console().print(comfort)
     print(f"wrote {res.report} and {len(res.files) - 1} other files in {cfg.out_dir}", file=sys.stdout)
     return 0

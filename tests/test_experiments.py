@@ -213,3 +213,43 @@ def test_argparse_errors_exit_2(argv, capsys):
         main(argv)
     assert e.value.code == 2
     assert "usage:" in capsys.readouterr().err
+
+
+def test_comfort_table_next_to_table_v_equals_independent_runs(quick_run):
+    """The comfort section: every paper arm, the redesign and its ideal-actuator bound, as ratios
+    to passive; each number equals plant.comfort / plant.metrics of an independent run of the
+    same controller, actuator and road."""
+    from closedloop.loop import run_closed_loop
+    from plant.comfort import comfort_metrics
+    from plant.metrics import ride_metrics
+    from plant.params import VehicleParams
+    from plant.sim import make_excitation
+
+    rc, out, report = quick_run
+    assert rc == 0
+    assert "### ISO 2631-1 comfort next to Table V" in report
+    rows = {r["controller"]: r for r in md_table(report, "controller")}
+    assert list(rows) == ["passive (absolute)", "SMC", "AFSMC", "AFSMC-force", "SMC-force", "skyhook", "LQR",
+                          "AFSMC-force ideal", "skyhook ideal", "LQR ideal"]
+    assert rows["AFSMC-force ideal"]["loop"] == "ideal force actuator"
+    assert rows["AFSMC"]["loop"] == "FOPID to valve" and rows["LQR"]["loop"] == "inner force loop"
+    v = VehicleParams()
+    exc = make_excitation("random:0.01", None, duration_s=DURATION_S, speed_mps=20.0, seed=SEED, vehicle=v)  # nearest 0.04
+
+    def measured(name, actuator="hydraulic"):
+        res = run_closed_loop(v, exc, name, actuator=actuator)
+        return {**ride_metrics(res, v), **comfort_metrics(res, v)}
+
+    base = measured("passive")
+    wk, cost = "heave acc Wk RMS (ISO 2631-1)", "Table V cost sum(Z^2)"
+    assert rows["passive (absolute)"][wk] == f"{base['heave_wk_rms']:.4g}"
+    for label, name, actuator in (("AFSMC-force ideal", "afsmc-force", "ideal"), ("skyhook", "skyhook", "hydraulic"),
+                                  ("LQR ideal", "lqr", "ideal")):
+        m = measured(name, actuator)
+        assert rows[label][wk] == f"{m['heave_wk_rms'] / base['heave_wk_rms']:.3g}", label
+        assert rows[label][cost] == f"{m['cost_tableV'] / base['cost_tableV']:.3g}", label
+    data = json.loads((out / "results.json").read_text())["comfort"]
+    assert data["amplitude_m"] == 0.01 and data["arms"]["skyhook ideal"] == {
+        "controller": "skyhook", "actuator": "ideal", "gains": "gains/skyhook_ideal.json (default)"}
+    m = measured("afsmc-force", "ideal")
+    assert data["metrics"]["AFSMC-force ideal"]["0.01"]["pitch_w_rms"] == m["pitch_w_rms"]

@@ -13,7 +13,7 @@ This module is their public face.
 """
 
 from .figures import figure_accelerations, write_figures  # noqa: F401
-from .report import comparison, fmt, loglog_slope, primary_arms, render_report, write_json, write_report  # noqa: F401
+from .report import comfort_amplitude, comfort_ratios, comparison, fmt, loglog_slope, primary_arms, render_report, write_json, write_report  # noqa: F401
 from .runs import Cell, PaperResults, Run, count_steps, simulate_paper  # noqa: F401
 from .scenarios import *  # noqa: F401,F403
 from .scenarios import Arm, PaperConfig, ProgressFn, Scenario, make_arms  # noqa: F401

@@ -11,7 +11,8 @@ import numpy as np
 
 from plant import metrics
 from plant.params import ConfigError
-from .scenarios import AMPLITUDES_M, Arm, COMFORT_PNG, COST_PNG, PAPER_LABELS, PAPER_TABLE_V, SCENARIOS
+from .scenarios import (AMPLITUDES_M, COMFORT_COLUMNS, COMFORT_COST_COLUMNS, COMFORT_PNG, COST_PNG, PAPER_LABELS,
+                        PAPER_TABLE_V, SCENARIOS, Arm)
 from .runs import PaperResults
 
 
@@ -320,6 +321,7 @@ def render_report(res: PaperResults) -> str:
     L += _md_table(header, rows)
     L.append("")
     L += _seed_section(res)
+    L += comfort_section(res)
     dev = _cross_check(res)
     L.append(f"Cross-check: the batch evaluator's cost and travel equal `ride_metrics` of `run_closed_loop` on "
              f"the same excitation to a largest relative difference of {dev:.1e}.")
@@ -333,6 +335,76 @@ def render_report(res: PaperResults) -> str:
     return "\n".join(L) + "\n"
 
 
+
+
+def comfort_amplitude(cfg) -> float:
+    """The Table V amplitude the comfort table shows: the one nearest the figures' 0.04 m."""
+    return min(cfg.amplitudes_m, key=lambda a: abs(a - 0.04))
+
+
+def comfort_ratios(res: PaperResults, amplitude: float) -> dict[str, dict[str, float]]:
+    """label -> {metric: ratio to passive on the same road} at `amplitude` (NaN: diverged)."""
+    base = res.comfort[res.config.arms[0].label][amplitude]
+    out = {}
+    for label, row in res.comfort.items():
+        m = row[amplitude]
+        out[label] = {k: (_ratio(m[k], base[k]) if m and base else math.nan)
+                      for k in COMFORT_COLUMNS + COMFORT_COST_COLUMNS}
+    return out
+
+
+def comfort_section(res: PaperResults) -> list[str]:
+    """ISO 2631-1 comfort next to Table V: every arm (the paper's and the redesign's, with the
+    ideal-actuator bound) as ratios to passive on the same road, and the paper's costs beside."""
+    from plant.plots import COMFORT_LABELS
+
+    cfg = res.config
+    if not res.comfort:
+        return []
+    a = comfort_amplitude(cfg)
+    base = res.comfort[cfg.arms[0].label][a]
+    L = ["### ISO 2631-1 comfort next to Table V", "",
+         f"The same Table V road (`random:{a:g}`, seed {cfg.seed}, {cfg.duration_s:g} s at {cfg.speed_mps:g} m/s), "
+         "every controller as a ratio to passive (< 1: better than passive): heave acceleration Wk-weighted, roll and "
+         "pitch acceleration We-weighted with the seated-comfort factors (0.63, 0.40 m/rad), unweighted heave, the "
+         "worst corner's dynamic tyre load RMS, peak suspension travel, and the paper's costs on the same runs. "
+         "The redesign (issue 12) runs its outer laws through the inner force loop on the hydraulic actuator; "
+         "'ideal' is the same law on an ideal force actuator, the bound. The paper-structure rows (SMC, AFSMC) "
+         "drive the valve with the FOPID directly.", ""]
+    cols = COMFORT_COLUMNS + COMFORT_COST_COLUMNS
+    names = {**{k: COMFORT_LABELS[k][0] for k in COMFORT_COLUMNS},
+             **{k: metrics.METRIC_LABELS[k][1] for k in COMFORT_COST_COLUMNS}}
+    header = ["controller", "loop", "command > 50 Hz"] + [names[k] for k in cols]
+    rows = [["passive (absolute)", "-", "-"] + [fmt(base[k], 4) if base else "n/a" for k in cols]]
+    ratios = comfort_ratios(res, a)
+    for label, r in ratios.items():
+        if label == cfg.arms[0].label:
+            continue
+        name, actuator, _ = res.comfort_arms[label]
+        m = res.comfort[label][a]
+        loop = ("ideal force actuator" if actuator == "ideal"
+                else "inner force loop" if name in ("afsmc-force", "smc-force", "skyhook", "lqr") else "FOPID to valve")
+        hf = f"{100 * m['command_hf_fraction']:.3g} %" if m else "diverged"
+        rows.append([label, loop, hf] + [fmt(r[k], 3) for k in cols])
+    L += _md_table(header, rows)
+    L.append("")
+    L.append("Heave Wk RMS ratio to passive on every Table V road:")
+    L.append("")
+    header = ["road A (m)"] + list(ratios)[1:]
+    rows = []
+    for amp in cfg.amplitudes_m:
+        b = res.comfort[cfg.arms[0].label][amp]
+        cells = []
+        for label in list(ratios)[1:]:
+            m = res.comfort[label][amp]
+            cells.append(fmt(_ratio(m["heave_wk_rms"], b["heave_wk_rms"]), 3) if m and b else "diverged")
+        rows.append([f"{amp:g}"] + cells)
+    L += _md_table(header, rows)
+    L.append("")
+    L.append("Gains: " + "; ".join(f"{lab} `{src}`" for lab, (_, _, src) in res.comfort_arms.items()
+                                  if lab != cfg.arms[0].label) + ".")
+    L.append("")
+    return L
 
 
 def _seed_ratios(res: PaperResults, label: str) -> np.ndarray:
@@ -413,6 +485,12 @@ def write_json(res: PaperResults) -> Path:
         },
         "seed_costs": {"seeds": list(range(cfg.seed, cfg.seed + 1 + cfg.extra_seeds)),
                        **{lab: [[_num(float(v)) for v in row] for row in arr] for lab, arr in res.seed_costs.items()}},
+        "comfort": {
+            "amplitude_m": comfort_amplitude(cfg),
+            "arms": {lab: {"controller": n, "actuator": act, "gains": src} for lab, (n, act, src) in res.comfort_arms.items()},
+            "metrics": {lab: {f"{a:g}": (None if m is None else {k: _num(v) for k, v in m.items()})
+                              for a, m in row.items()} for lab, row in res.comfort.items()},
+        },
         "scenarios": {
             sc: {r.label: {"metrics": {k: _num(v) for k, v in (r.metrics or {}).items()},
                            "saturation_fraction": _num(r.saturation_fraction), "diverged": r.diverged}

@@ -17,7 +17,7 @@ from plant.params import ConfigError, VehicleParams
 from plant.sim import SimulationDiverged, make_excitation
 from afsmc_common.version import code_version, describe
 
-from .scenarios import Arm, PaperConfig, ProgressFn, SCENARIOS, TABLE_V_ROAD
+from .scenarios import COMFORT_REDESIGN, Arm, PaperConfig, ProgressFn, SCENARIOS, TABLE_V_ROAD
 
 
 
@@ -57,13 +57,17 @@ class PaperResults:
     code: str = ""
     # label -> (seeds, amplitudes) Table V costs; row 0 is cfg.seed (the main table).
     seed_costs: dict[str, np.ndarray] = field(default_factory=dict)
+    # Comfort next to Table V: label -> {amplitude: ride + ISO 2631-1 metrics, or None if diverged}
+    comfort: dict[str, dict[float, dict | None]] = field(default_factory=dict)
+    # label -> (registry name, actuator, gains source) of the comfort table's rows
+    comfort_arms: dict[str, tuple[str, str, str]] = field(default_factory=dict)
 
 
 def count_steps(cfg: PaperConfig) -> int:
     """Progress steps `run_paper` reports: runs, batch calls, figures, report."""
     n_arm = len(cfg.arms)
     return (len(SCENARIOS) * n_arm + n_arm * (1 + len(cfg.amplitudes_m)) + cfg.extra_seeds
-            + 2 * len(SCENARIOS) + 2 + 1)
+            + n_arm + len(COMFORT_REDESIGN) + 2 * len(SCENARIOS) + 2 + 1)
 
 
 def _saturation(res, u_max: float) -> float:
@@ -128,6 +132,41 @@ def _seed_sweep(cfg, vehicle, table_v, step) -> dict[str, np.ndarray]:
     return {k: np.array(v) for k, v in out.items()}
 
 
+def comfort_arms(cfg: PaperConfig) -> dict[str, tuple[str, str, object, str]]:
+    """label -> (registry name, actuator, gains, source) of the comfort table: the paper's arms
+    with their gains, then the redesign with its default gain files."""
+    from closedloop.registry import CONTROLLERS
+    from firmware_model.gains import DEFAULT_FILES
+
+    out = {a.label: (a.controller, "hydraulic", a.gains, a.source) for a in cfg.arms}
+    for label, name, actuator in COMFORT_REDESIGN:
+        spec = CONTROLLERS[name]
+        out[label] = (name, actuator, None, f"gains/{spec.default_gains or DEFAULT_FILES[spec.gain_kind]} (default)")
+    return out
+
+
+def _comfort_sweep(cfg, vehicle, step) -> tuple[dict, dict]:
+    """Every comfort arm on every Table V road (seed cfg.seed): ride metrics (the paper's costs)
+    and the ISO 2631-1 comfort metrics of one fused run each."""
+    from closedloop.loop import run_closed_loop
+    from plant.comfort import comfort_metrics
+
+    arms = comfort_arms(cfg)
+    out: dict[str, dict[float, dict | None]] = {label: {} for label in arms}
+    for i, a in enumerate(cfg.amplitudes_m):
+        exc = make_excitation(TABLE_V_ROAD.format(a=a), None, duration_s=cfg.duration_s, speed_mps=cfg.speed_mps,
+                              seed=cfg.seed, vehicle=vehicle)
+        for label, (name, actuator, gains, _) in arms.items():
+            try:
+                res = run_closed_loop(vehicle, exc, name, gains=gains, actuator=actuator)
+                out[label][a] = {**metrics.ride_metrics(res, vehicle), **comfort_metrics(res, vehicle)}
+            except SimulationDiverged:
+                out[label][a] = None
+    for label in arms:
+        step(f"comfort: {label}")
+    return out, {label: (n, act, src) for label, (n, act, _, src) in arms.items()}
+
+
 def simulate_paper(cfg: PaperConfig, step: ProgressFn) -> PaperResults:
     """Every run of the experiments (no files but the output folder); `step(description)` is
     called after each run."""
@@ -149,4 +188,6 @@ def simulate_paper(cfg: PaperConfig, step: ProgressFn) -> PaperResults:
         scenarios[sc.name] = runs
     table_v = _table_v(cfg, vehicle, u_max, step)
     seed_costs = _seed_sweep(cfg, vehicle, table_v, step)
-    return PaperResults(cfg, date, scenarios, table_v, [], code=describe(code_version()), seed_costs=seed_costs)
+    comfort, arms = _comfort_sweep(cfg, vehicle, step)
+    return PaperResults(cfg, date, scenarios, table_v, [], code=describe(code_version()), seed_costs=seed_costs,
+                        comfort=comfort, comfort_arms=arms)

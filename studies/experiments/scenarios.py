@@ -59,6 +59,22 @@ SCENARIOS = (
              "fig10_braking_accelerations.png", "braking torque"),
 )
 COST_PNG = "tableV_cost.png"
+
+#: The redesign (issue 12) in the comfort table next to Table V: (label, registry name, actuator).
+#: Each runs its default gain file; "ideal" is the same outer law on an ideal force actuator
+#: (the bound the inner force loop can at best reach).
+COMFORT_REDESIGN = (
+    ("AFSMC-force", "afsmc-force", "hydraulic"),
+    ("SMC-force", "smc-force", "hydraulic"),
+    ("skyhook", "skyhook", "hydraulic"),
+    ("LQR", "lqr", "hydraulic"),
+    ("AFSMC-force ideal", "afsmc-force", "ideal"),
+    ("skyhook ideal", "skyhook", "ideal"),
+    ("LQR ideal", "lqr", "ideal"),
+)
+#: The comfort table's columns (plant.comfort keys) and the paper's costs kept beside them.
+COMFORT_COLUMNS = ("heave_wk_rms", "roll_w_rms", "pitch_w_rms", "heave_rms", "tyre_load_rms_n", "travel_max_m")
+COMFORT_COST_COLUMNS = ("cost_tableV", "cost1")
 COMFORT_PNG = "tableV_comfort_travel.png"
 
 
