@@ -12,7 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from afsmc_cli.main import UsageError, add_scenario_args, check_scenario, load_vehicle_arg, print_metrics_table
+from afsmc_cli.main import UsageError, add_scenario_args, check_scenario, load_vehicle_arg
 from closedloop.registry import CONTROLLER_NAMES as CONTROLLERS
 
 _NETNS_ENV = "AFSMC_IN_NETNS"  # set inside the namespace so that the child does not unshare again
