@@ -97,7 +97,7 @@ def print_ratio_table(rows: dict[str, dict[str, float]], title: str, note: str |
     table.add_column("unit", no_wrap=True)
     table.add_column(names[0], justify="right")
     for n in names[1:]:
-        table.add_column(n, justify="right")
+        table.add_column(n, justify="right", min_width=11)  # a registry name (afsmc-force) unbroken
     for key, label, unit in metric_rows(base):
         b = base[key]
         cells = [f"{b:.4g}"]
