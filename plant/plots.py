@@ -168,7 +168,7 @@ def figure_ride(runs, vehicle, title: str | None = None, *, bound_labels=(), win
         if max(top) > 0.0:
             # Five decades below the highest peak: the tail beyond holds no visible share of the RMS.
             ax.set_ylim(max(top) * 1e-5, max(top) * 3.0)
-        ax.set_title(name, fontsize="medium")
+        ax.set_title(f"{name} (log axes: compare the RMS)", fontsize="medium")
         ax.set_xlabel("frequency [Hz]")
         ax.set_ylabel("PSD [(m/s^2)^2/Hz]")
         ax.grid(True, which="major", alpha=0.3)
