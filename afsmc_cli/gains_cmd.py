@@ -27,6 +27,7 @@ def register(subparsers) -> None:
                    help="format table (default firmware_model/fixed/formats.toml)")
     e.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="controller setting (ControllerConfig field, e.g. memory_len=128); repeatable")
+    e.add_argument("--force", action="store_true", help="replace an existing non-empty --out folder")
     e.set_defaults(func=cmd_export)
 
     c = sub.add_parser("check", help="verify an exported afsmc_tables.json",
@@ -69,7 +70,7 @@ def cmd_export(args) -> int:
     from firmware_model.export import export_gain_file
 
     config = ControllerConfig(**parse_settings(args.set))
-    res = export_gain_file(args.gains, args.out, config, args.formats)
+    res = export_gain_file(args.gains, args.out, config, args.formats, force=args.force)
     p = res.document["payload"]
     print(f"exported {len(p['table_order'])} tables from {args.gains} (crc32 {res.crc32}, "
           f"memory_len {p['config']['memory_len']})")

@@ -6,7 +6,6 @@ returns an exit code; user mistakes raise ConfigError (printed as one line, exit
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
@@ -40,6 +39,9 @@ def _add_session_args(p, *, controller_default: str = "afsmc", with_ecu: bool = 
     p.add_argument("--json", action="store_true", help="print the summary as JSON instead of a table")
     p.add_argument("--rt-priority", type=int, default=None,
                    help="SCHED_FIFO priority 1..99 for the nodes (root; for real-time runs on a busy machine)")
+    p.add_argument("--cpus", default=None, metavar="PLANT,ECU",
+                   help="pin the plant node and the ECU node to these CPUs, e.g. 0,1 (default: anywhere)")
+    p.add_argument("--force", action="store_true", help="replace an existing non-empty --out folder")
     if with_ecu:
         p.add_argument("--ecu-log", action="store_true", help="also write the ECU's log when it runs in a thread")
 
@@ -74,6 +76,7 @@ def register(subparsers) -> None:
     p.add_argument("--mode", default="lockstep", choices=("lockstep", "realtime"), help="default lockstep")
     p.add_argument("--out", default="out/demo", help="folder for plots, CAN logs and summaries (default out/demo)")
     p.add_argument("--netns", action="store_true", help="run inside a private network namespace (udp)")
+    p.add_argument("--force", action="store_true", help="replace existing session folders under --out")
     p.set_defaults(func=cmd_demo)
 
 
@@ -113,6 +116,10 @@ def _session_argv(a, command: str) -> list[str]:
         argv.append("--json")
     if a.rt_priority is not None:
         argv += ["--rt-priority", str(a.rt_priority)]
+    if a.cpus is not None:
+        argv += ["--cpus", a.cpus]
+    if a.force:
+        argv.append("--force")
     if getattr(a, "ecu_log", False):
         argv.append("--ecu-log")
     return argv
@@ -131,16 +138,26 @@ def _session_config(a, *, ecu: str = "auto"):
         seed=a.seed, torque=a.torque, vehicle=load_vehicle_arg(a.vehicle), gains_path=a.gains, faults=tuple(a.fault),
         out_dir=a.out, timeout_s=a.timeout_ms * 1e-3, deadline_s=a.deadline_us * 1e-6,
         max_delta_counter=a.max_delta_counter, ecu=ecu, ecu_log=True if getattr(a, "ecu_log", False) else None,
-        rt_priority=a.rt_priority,
+        rt_priority=a.rt_priority, cpus=_parse_cpus(a.cpus), force=a.force,
     )
 
 
+def _parse_cpus(text):
+    if text is None:
+        return None
+    parts = text.split(",")
+    if len(parts) != 2 or not all(x.strip().isdigit() for x in parts):
+        raise UsageError(f"--cpus '{text}' must be two CPU numbers PLANT,ECU, e.g. 0,1")
+    return (int(parts[0]), int(parts[1]))
+
+
 def _run_and_report(a, ecu: str) -> int:
-    from hil.session import json_default, print_summary, run_session
+    from afsmc_common.outputs import dumps_strict
+    from hil.session import print_summary, run_session
 
     res = run_session(_session_config(a, ecu=ecu))
     if a.json:
-        print(json.dumps(res.summary, default=json_default))
+        print(dumps_strict(res.summary))
     else:
         print_summary(res.summary)
         print(f"session folder: {res.out_dir}  (CAN logs plant.asc/.blf/.log, plant.npz, summary.json)")
@@ -168,25 +185,37 @@ def cmd_ecu(a) -> int:
     return run_ecu(a)
 
 
+#: `afsmc hil replay` of a log that is not one whole session (no STOP after its START, or a
+#: sample count short of the START's): the summary is printed, then one line, exit 1.
+EXIT_INCOMPLETE = 1
+
+
 def cmd_replay(a) -> int:
+    from afsmc_common.outputs import atomic_write, dumps_strict
+    from afsmc_cli.main import check_plot_path
     from hil.replay import plot_log, print_log_summary, read_log
 
+    plot = check_plot_path(a.plot) if a.plot else None
     dec = read_log(a.log)
+    summary = dec.summary()
     if a.json:
-        print(json.dumps(dec.summary(), default=float))
+        print(dumps_strict(summary))
     else:
         print_log_summary(dec)
-    if a.plot:
-        Path(a.plot).parent.mkdir(parents=True, exist_ok=True)
-        plot_log(dec, a.plot)
+    if plot:
+        atomic_write(plot, lambda tmp: plot_log(dec, tmp), "--plot")
         if not a.json:
-            print(f"wrote {a.plot}")
+            print(f"wrote {plot}")
+    problem = summary["completeness"]["problem"]
+    if problem:
+        print(f"afsmc hil replay: incomplete: {problem}", file=sys.stderr)
+        return EXIT_INCOMPLETE
     return 0
 
 
 def cmd_demo(a) -> int:
     if a.netns and not os.environ.get(_NETNS_ENV):
-        argv = ["demo", *_scenario_argv(a), "--bus", a.bus, "--mode", a.mode, "--out", a.out]
+        argv = ["demo", *_scenario_argv(a), "--bus", a.bus, "--mode", a.mode, "--out", a.out] + (["--force"] if a.force else [])
         return _reexec_in_netns(argv)
     return run_demo(a)
 
@@ -214,7 +243,8 @@ def run_demo(a) -> int:
     results = {}
     for name in runs:
         cfg = SessionConfig(controller=name, mode=a.mode, bus=a.bus, road=a.road, speed_mps=a.speed,
-                            duration_s=a.duration, seed=a.seed, torque=a.torque, vehicle=vehicle, out_dir=out / name)
+                            duration_s=a.duration, seed=a.seed, torque=a.torque, vehicle=vehicle, out_dir=out / name,
+                            force=a.force)
         print(f"HIL session {name} ({a.mode}, {a.road}, {a.duration:g} s) ...", flush=True)
         results[name] = run_session(cfg)
     s0 = results["passive"].summary
@@ -252,8 +282,8 @@ def run_demo(a) -> int:
     plot_run(results["passive"].result, plot, title=f"HIL demo: {a.road} at {a.speed:g} m/s", overlays=overlays,
              label="passive")
     summary = {"runs": {n: r.summary for n, r in results.items()}, "checks": lines, "plot": str(plot)}
-    from hil.session import json_default
+    from afsmc_common.outputs import atomic_write_text, dumps_strict
 
-    (out / "demo.json").write_text(json.dumps(summary, indent=2, default=json_default) + "\n")
+    atomic_write_text(out / "demo.json", dumps_strict(summary, indent=2) + "\n")
     print(f"wrote {plot}; CAN logs and NPZ in {', '.join(str(out / n) for n in results)}")
     return 0

@@ -89,13 +89,45 @@ def print_metrics_table(rows: dict[str, dict[str, float]], title: str) -> None:
     Console(width=width).print(table)
 
 
+PLOT_SUFFIXES = (".png", ".pdf", ".svg")
+
+
+def check_plot_path(path, what: str = "--plot") -> Path:
+    """A plot file output: a suffix matplotlib writes, not a folder, a creatable parent."""
+    from afsmc_common import ConfigError
+    from afsmc_common.outputs import writable_file
+
+    path = Path(path)
+    if path.suffix.lower() not in PLOT_SUFFIXES:
+        raise ConfigError(f"{what} '{path}' must end in {', '.join(PLOT_SUFFIXES)}")
+    return writable_file(path, what)
+
+
+def check_npz_path(path, what: str = "--out") -> Path:
+    """An NPZ file output. numpy appends '.npz' to any other name, so the file written would not
+    be the one named: other suffixes are refused."""
+    from afsmc_common import ConfigError
+    from afsmc_common.outputs import writable_file
+
+    path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"{what} '{path}' is a folder; give a file name ending in .npz")
+    if path.suffix.lower() != ".npz":
+        raise ConfigError(f"{what} '{path}' must end in .npz (numpy would write '{path}.npz')")
+    return writable_file(path, what)
+
+
 def cmd_simulate(args) -> int:
     import numpy as np
 
+    from afsmc_common.outputs import atomic_write
     from closedloop.loop import run_closed_loop
     from plant import metrics
 
     check_scenario(args)
+    # Output paths are checked before the run: a bad one costs nothing and writes nothing.
+    out = check_npz_path(args.out) if args.out else None
+    plot = check_plot_path(args.plot) if args.plot else None
     vehicle = load_vehicle_arg(args.vehicle)
     exc = _excitation(args, vehicle)
     from closedloop.registry import resolve_gains
@@ -103,22 +135,27 @@ def cmd_simulate(args) -> int:
     gains = resolve_gains(args.controller, args.gains)
     res = run_closed_loop(vehicle, exc, args.controller, gains=gains)
     m = metrics.ride_metrics(res, vehicle)
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(args.out, **res.arrays())
-    if args.plot:
+    if out:
+        def write_npz(tmp):
+            with open(tmp, "wb") as f:  # a file object: numpy adds no suffix
+                np.savez_compressed(f, **res.arrays())
+
+        atomic_write(out, write_npz)
+    if plot:
         from plant.plots import plot_run
 
-        Path(args.plot).parent.mkdir(parents=True, exist_ok=True)
-        plot_run(res, args.plot, title=f"{args.controller} on {args.road} at {args.speed:g} m/s")
+        atomic_write(plot, lambda tmp: plot_run(res, tmp, title=f"{args.controller} on {args.road} at {args.speed:g} m/s"),
+                     "--plot")
     if args.json:
-        print(json.dumps({k: float(v) for k, v in m.items()}))
+        from afsmc_common.outputs import dumps_strict
+
+        print(dumps_strict({k: float(v) for k, v in m.items()}))
     else:
         print_metrics_table({args.controller: m}, f"{args.controller}, road {args.road}, {args.duration:g} s")
-        if args.out:
-            print(f"wrote {args.out}")
-        if args.plot:
-            print(f"wrote {args.plot}")
+        if out:
+            print(f"wrote {out}")
+        if plot:
+            print(f"wrote {plot}")
     return 0
 
 
@@ -154,26 +191,118 @@ def _register_optional(sub) -> None:
         mod.register(sub)
 
 
-def main(argv: list[str] | None = None) -> int:
+def _input_files(args) -> list[tuple[str, Path]]:
+    """(option, path) of every command-line value naming an existing file (the inputs)."""
+    out = []
+    for key, val in sorted(vars(args).items()):
+        vals = val if isinstance(val, list) else [val]
+        for v in vals:
+            if isinstance(v, str) and v and len(v) < 4096:
+                try:
+                    if Path(v).is_file():
+                        out.append((key, Path(v)))
+                except OSError:
+                    pass
+    return out
+
+
+def _blame(args, exc: BaseException) -> str:
+    """Which input file a decode error came from (the exception does not say): the first input
+    that fails the same decoding when read again here."""
+    for key, path in _input_files(args):
+        opt = "--" + key.replace("_", "-") if key not in ("file", "log") else key.upper()
+        try:
+            data = path.read_bytes()
+            if isinstance(exc, UnicodeDecodeError):
+                data.decode("utf-8")
+            elif isinstance(exc, (json.JSONDecodeError, RecursionError)) and path.suffix.lower() == ".json":
+                json.loads(data)
+            else:
+                continue
+        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+            return f"{opt} '{path}'"
+        except OSError:
+            continue
+    return "an input file"
+
+
+def user_error_message(args, exc: BaseException) -> str | None:
+    """One line for a user-caused exception, or None when `exc` is a bug (a traceback then)."""
+    import zlib
+
     from afsmc_common import ConfigError
 
-    user_errors: tuple[type[BaseException], ...] = (ConfigError, UsageError, FileNotFoundError)
+    if isinstance(exc, (ConfigError, UsageError)):
+        return str(exc)
+    if isinstance(exc, OSError) and not isinstance(exc, (BlockingIOError, ConnectionError)):
+        what = f"'{exc.filename}'" if exc.filename is not None else ""
+        if getattr(exc, "filename2", None):
+            what += f" -> '{exc.filename2}'"
+        reason = exc.strerror or str(exc)
+        return f"{what}: {reason}" if what else reason
+    if isinstance(exc, UnicodeDecodeError):
+        return f"{_blame(args, exc)} is not UTF-8 text (byte {exc.start}: {exc.reason}); a binary file?"
+    if isinstance(exc, RecursionError):
+        return f"{_blame(args, exc)} is nested too deeply to read"
+    if isinstance(exc, json.JSONDecodeError):
+        return f"{_blame(args, exc)} is not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}"
+    if isinstance(exc, zlib.error):
+        return f"damaged compressed data ({exc}) in {_blame_log(args)}"
     try:
-        from afsmc_common import ConfigError as FirmwareConfigError
+        from can.io.blf import BLFParseError
 
-        user_errors += (FirmwareConfigError,)
-    except ModuleNotFoundError:
+        if isinstance(exc, BLFParseError):
+            return f"damaged BLF file {_blame_log(args)}: {exc}"
+    except ImportError:
         pass
+    try:
+        from plant.sim import SimulationDiverged
+
+        if isinstance(exc, SimulationDiverged):
+            return f"the simulation diverged: {exc}"
+    except ImportError:
+        pass
+    return None
+
+
+def _blame_log(args) -> str:
+    files = [f"'{p}'" for _, p in _input_files(args)]
+    return ", ".join(files) or "an input file"
+
+
+def _sigterm(signum, frame):
+    # SIGTERM ends a command through the same path as Ctrl-C: logs closed, folders committed or
+    # marked interrupted (the handlers' finally blocks), exit 130.
+    raise KeyboardInterrupt()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The CLI's one boundary for user errors: any of them prints `afsmc <cmd>: error: ...` on one
+    line and exits 2 (EXIT_USAGE); an interrupt exits 130."""
+    import signal
+    import threading
+
     parser = build_parser()
     args = parser.parse_args(argv)
+    if threading.current_thread() is threading.main_thread():
+        old = signal.signal(signal.SIGTERM, _sigterm)
+    else:
+        old = None
     try:
         return int(args.func(args) or 0)
-    except user_errors as exc:
-        print(f"afsmc {args.command}: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
     except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
+        print(f"afsmc {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:
+        msg = user_error_message(args, exc)
+        if msg is None:
+            raise
+        msg = " ".join(str(msg).split())  # one line, whatever the message held
+        print(f"afsmc {args.command}: error: {msg}", file=sys.stderr)
+        return EXIT_USAGE
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
 
 
 if __name__ == "__main__":

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from studies.tuning.run import TuneOutcome, output_paths, run_tuning, write_outputs
+from studies.tuning.run import TuneOutcome, check_outputs, run_tuning, write_outputs
 
 PROTOCOL_NAMES = ("paper", "quick")
 MODE_NAMES = ("per-corner", "shared")
@@ -33,6 +33,7 @@ def register(subparsers) -> None:
                    help="ABC checkpoint (default <out stem>.checkpoint.json, removed after success)")
     p.add_argument("--resume", action="store_true", help="continue the run in the checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--force", action="store_true", help="replace an existing result at --out")
     p.set_defaults(func=cmd_tune)
 
 
@@ -62,13 +63,20 @@ def cmd_tune(args) -> int:
         raise ConfigError(f"--out {args.out!r} must be a .json file")
     if args.seed < 0:
         raise ConfigError(f"--seed {args.seed} must be >= 0")
-    paths = output_paths(out)
+    paths = check_outputs(out, args.force)  # before the run: refusing afterwards would waste it
     explicit = args.checkpoint is not None
     ckpt = Path(args.checkpoint) if explicit else paths["checkpoint"]
     if args.resume and not ckpt.exists():
         raise ConfigError(f"--resume: checkpoint {ckpt} does not exist")
     if not args.resume and ckpt.exists():
         raise ConfigError(f"checkpoint {ckpt} exists; pass --resume to continue it or remove it")
+    if args.resume:
+        import json
+
+        try:
+            json.loads(ckpt.read_text())
+        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+            raise ConfigError(f"--resume: checkpoint {ckpt} is damaged (not JSON: {exc}); remove it to start afresh") from None
     ckpt.parent.mkdir(parents=True, exist_ok=True)
     cmd = (f"afsmc tune --controller {args.controller} --protocol {args.protocol} --seed {args.seed} "
            f"--mode {args.mode} --out {args.out}")
@@ -76,7 +84,7 @@ def cmd_tune(args) -> int:
         args.controller, args.protocol, seed=args.seed, mode=args.mode, checkpoint=ckpt, resume=args.resume,
         progress=not args.no_progress, command=cmd,
     )
-    written = write_outputs(outcome, out)
+    written = write_outputs(outcome, out, force=args.force)
     if not explicit:
         ckpt.unlink(missing_ok=True)
     console = Console()

@@ -44,40 +44,75 @@ def _offline_rate(controller: str, duration_s: float) -> float:
     return exc.n_sub_steps // 10 / best
 
 
-def _session(bus: str, mode: str, duration_s: float, controller: str, rt_priority=None) -> dict:
+def _session(bus: str, mode: str, duration_s: float, controller: str, rt_priority=None, cpus=None) -> dict:
     from hil.session import SessionConfig, run_session
 
+    rt = mode == "realtime"
+    load = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
-        res = run_session(SessionConfig(controller=controller, mode=mode, bus=bus, duration_s=duration_s, out_dir=tmp,
-                                        rt_priority=rt_priority if mode == "realtime" else None))
+        res = run_session(SessionConfig(controller=controller, mode=mode, bus=bus, duration_s=duration_s,
+                                        out_dir=Path(tmp) / "s", rt_priority=rt_priority if rt else None,
+                                        cpus=cpus if rt else None))
     p = res.summary["plant"]
     e = res.ecu_report or {}
     return {
+        "load_average_1min": [load, os.getloadavg()[0]],
         "samples": p["samples"], "wall_s": p["wall_s"], "samples_per_s": p["samples_per_s"], "ecu": res.ecu_placement,
-        "misses": p["misses"], "rtt_us": p["rtt_us"], "lateness_us": p["lateness_us"], "overruns": p["overruns"],
+        "misses": p["misses"], "miss_percent": 100.0 * p["misses"] / max(1, p["samples"]),
+        "rtt_us": p["rtt_us"], "lateness_us": p["lateness_us"], "overruns": p["overruns"],
         "plant_failsafe_entries": p["failsafe"]["entries"],
         "ecu_failsafe_entries": e.get("failsafe", {}).get("entries"), "ecu_stale_cycles": e.get("stale_cycles"),
         "ecu_exec_time_us": e.get("exec_time_us"),
     }
 
 
-def _transport(bus: str, lockstep_s: float, realtime_s: float, controller: str, rt_priority=None) -> dict:
-    _session(bus, "lockstep", 0.05, controller)  # first session: kernels, imports, ECU start-up
-    return {"lockstep": _session(bus, "lockstep", lockstep_s, controller),
-            "realtime": _session(bus, "realtime", realtime_s, controller, rt_priority) if realtime_s > 0 else None}
+class _Busy:
+    """One busy background process (`python -c 'while 1: pass'`) pinned to one CPU."""
+
+    def __init__(self, cpu: int | None):
+        self.proc = None
+        if cpu is not None:
+            self.proc = subprocess.Popen([sys.executable, "-c", "while 1: pass"])
+            os.sched_setaffinity(self.proc.pid, {cpu})
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if self.proc is not None:
+            self.proc.kill()  # the one process this bench started
+            self.proc.wait()
 
 
-def _udp_in_netns(args) -> dict:
+def _cases(args) -> list[tuple[str, int | None, int | None]]:
+    """(label, rt priority, busy cpu) of the real-time runs."""
+    if not args.matrix:
+        return [("realtime", args.rt_priority, args.busy_cpu)]
+    prio = args.rt_priority or 20
+    return [("normal, idle", None, None), ("normal, 1 busy", None, args.busy_cpu_m),
+            (f"fifo {prio}, idle", prio, None), (f"fifo {prio}, 1 busy", prio, args.busy_cpu_m)]
+
+
+def _transport(bus: str, args) -> dict:
+    _session(bus, "lockstep", 0.05, args.controller)  # first session: kernels, imports, ECU start-up
+    out = {"lockstep": _session(bus, "lockstep", args.lockstep_s, args.controller)}
+    if args.seconds > 0:
+        for label, prio, busy in _cases(args):
+            with _Busy(busy):
+                r = _session(bus, "realtime", args.seconds, args.controller, prio, args.cpus)
+            r["rt_priority"], r["busy_cpu"], r["cpus"] = prio, busy, args.cpus
+            out["realtime" if not args.matrix else f"realtime: {label}"] = r
+    return out
+
+
+def _udp_in_netns(args, argv_extra) -> dict:
     from hil.bus import netns_available, netns_command
 
     ok, why = netns_available()
     if not ok:
         return {"skipped": why}
     root = Path(__file__).resolve().parents[1]
-    argv = [sys.executable, "-m", "bench.hil", "--inner-udp", "--lockstep-s", repr(args.lockstep_s),
-            "--seconds", repr(args.seconds), "--controller", args.controller]
-    if args.rt_priority is not None:
-        argv += ["--rt-priority", str(args.rt_priority)]
+    argv = [sys.executable, "-m", "bench.hil", "--inner-udp", *argv_extra]
     env = dict(os.environ, PYTHONPATH=str(root))
     r = subprocess.run(netns_command(argv), capture_output=True, text=True, cwd=root, env=env)
     if r.returncode != 0:
@@ -85,29 +120,47 @@ def _udp_in_netns(args) -> dict:
     return json.loads(r.stdout)
 
 
+def _cpus(text):
+    if text in (None, "", "none"):
+        return None
+    a, b = text.split(",")
+    return (int(a), int(b))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.hil", description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=10.0, help="real-time run per transport, s (default 10)")
+    ap.add_argument("--seconds", type=float, default=10.0, help="real-time run per case, s (default 10; 60 to measure)")
     ap.add_argument("--lockstep-s", type=float, default=5.0, help="simulated length of the lockstep runs, s")
     ap.add_argument("--controller", default="afsmc")
     ap.add_argument("--transports", default="virtual,udp")
     ap.add_argument("--rt-priority", type=int, default=None,
                     help="SCHED_FIFO priority for the real-time runs (root); default: normal scheduling")
+    ap.add_argument("--cpus", default="0,1" if (os.cpu_count() or 1) >= 2 else "none",
+                    help="PLANT,ECU CPUs the real-time nodes are pinned to (default 0,1; 'none': not pinned)")
+    ap.add_argument("--busy-cpu", type=int, default=None,
+                    help="run one busy background process pinned to this CPU during the real-time run")
+    ap.add_argument("--matrix", action="store_true",
+                    help="four real-time runs per transport: normal / SCHED_FIFO x idle / one busy process")
+    ap.add_argument("--busy-cpu-m", type=int, default=1, help=argparse.SUPPRESS)
     ap.add_argument("--inner-udp", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    args.cpus = _cpus(args.cpus)
     if args.inner_udp:
-        print(json.dumps(_transport(UDP_BUS, args.lockstep_s, args.seconds, args.controller, args.rt_priority)))
+        print(json.dumps(_transport(UDP_BUS, args), default=float))
         return 0
     load0 = os.getloadavg()
     base = _offline_rate(args.controller, args.lockstep_s)
     out = {"bench": "hil", "python": platform.python_version(), "cpus": os.cpu_count(),
-           "controller": args.controller, "rt_priority": args.rt_priority, "lockstep_s": args.lockstep_s, "realtime_s": args.seconds,
+           "controller": args.controller, "rt_priority": args.rt_priority, "pinned_cpus": args.cpus,
+           "lockstep_s": args.lockstep_s, "realtime_s": args.seconds,
+           "note": "wall-clock numbers on a shared machine: the load average is part of each; pessimistic",
            "baseline_offline_fused_samples_per_s": base, "transports": {}}
+    extra = [a for a in (argv if argv is not None else sys.argv[1:]) if a != "--inner-udp"]
     for t in args.transports.split(","):
         if t == "virtual":
-            res = _transport("virtual:bench", args.lockstep_s, args.seconds, args.controller, args.rt_priority)
+            res = _transport("virtual:bench", args)
         elif t == "udp":
-            res = _udp_in_netns(args)
+            res = _udp_in_netns(args, extra)
         else:
             raise SystemExit(f"unknown transport {t!r} (virtual, udp)")
         if "lockstep" in res:

@@ -26,6 +26,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import can
+import numpy as np
 
 from afsmc_common import ConfigError
 
@@ -173,6 +174,48 @@ def netns_command(argv: Sequence[str]) -> list[str]:
 # ---------------------------------------------------------------------------------- logging
 
 
+class FrameStore:
+    """Frames kept in preallocated arrays (time, ID, flags, length, 64 data bytes): recording one
+    costs a few array writes and allocates nothing (the arrays double when full, which a session
+    sized with `capacity` never needs)."""
+
+    def __init__(self, capacity: int = 4096):
+        capacity = max(16, int(capacity))
+        self.n = 0
+        self.t_s = np.zeros(capacity)
+        self.frame_id = np.zeros(capacity, dtype=np.int64)
+        self.flags = np.zeros(capacity, dtype=np.uint8)  # bit 0 rx, 1 fd, 2 brs, 3 extended id
+        self.dlc = np.zeros(capacity, dtype=np.uint8)
+        self.data = np.zeros((capacity, 64), dtype=np.uint8)
+
+    def _grow(self) -> None:
+        for name in ("t_s", "frame_id", "flags", "dlc", "data"):
+            a = getattr(self, name)
+            b = np.zeros((2 * a.shape[0], *a.shape[1:]), dtype=a.dtype)
+            b[: a.shape[0]] = a
+            setattr(self, name, b)
+
+    def append(self, msg: can.Message) -> None:
+        i = self.n
+        if i == self.t_s.shape[0]:
+            self._grow()
+        self.t_s[i] = msg.timestamp
+        self.frame_id[i] = msg.arbitration_id
+        self.flags[i] = msg.is_rx | (msg.is_fd << 1) | (msg.bitrate_switch << 2) | (msg.is_extended_id << 3)
+        n = len(msg.data)
+        self.dlc[i] = n
+        self.data[i, :n] = msg.data
+        self.n = i + 1
+
+    def messages(self):
+        for i in range(self.n):
+            f = int(self.flags[i])
+            n = int(self.dlc[i])
+            yield can.Message(timestamp=float(self.t_s[i]), arbitration_id=int(self.frame_id[i]),
+                              is_extended_id=bool(f & 8), is_rx=bool(f & 1), is_fd=bool(f & 2),
+                              bitrate_switch=bool(f & 4), dlc=n, data=self.data[i, :n].tobytes())
+
+
 class NodeLog:
     """The CAN traffic one node sees, written through python-can's `Logger` to several formats
     (`.asc` and `.blf` open in Vector tools, `.log` is candump's).
@@ -180,11 +223,18 @@ class NodeLog:
     Only the `live` formats are written while the node runs (BLF costs ~2.5 us a frame, ASC ~14 us
     and candump ~5 us, and a real-time node has 1 ms per sample); the others are written from the
     finished BLF file at `close()`, through the same Logger, frame for frame. `close()` is
-    idempotent and runs on every exit path of the nodes, so the files are complete up to the last
-    frame even when the peer dies."""
+    idempotent and runs on every exit path of the nodes (errors, SIGINT, SIGTERM), so the files are
+    complete up to the last frame even when the peer dies.
+
+    `buffered=True` (real-time runs): nothing is written while the node runs; frames go to a
+    `FrameStore` and every format is written at `close()`. python-can's BLFWriter compresses each
+    128 kB container with zlib as it fills (every ~0.5 s of a 1 kHz session): 3-7 ms with the
+    interpreter held, i.e. a burst of 5-10 deadline misses each time, on both nodes. The price: a
+    node killed with SIGKILL loses its own log (its peer's log still holds the wire view)."""
 
     def __init__(self, folder: Path | str, stem: str, formats: Iterable[str] = LOG_FORMATS, *,
-                 channel_name: str = "can0", live: Iterable[str] = ("blf",)):
+                 channel_name: str = "can0", live: Iterable[str] = ("blf",), buffered: bool = False,
+                 capacity: int = 4096):
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         formats = tuple(formats)
@@ -201,6 +251,10 @@ class NodeLog:
         self._lock = threading.Lock()
         self._closed = False
         self.n_frames = 0
+        self.store = FrameStore(capacity) if buffered else None
+        if self.store is not None:
+            self._derived = formats
+            return
         try:
             for fmt in live:
                 self._writers.append(self._open(fmt))
@@ -214,6 +268,11 @@ class NodeLog:
 
     def write(self, msg: can.Message) -> None:
         with self._lock:
+            if self.store is not None:
+                if not self._closed:
+                    self.store.append(msg)
+                    self.n_frames += 1
+                return
             if not self._writers:
                 return
             for w in self._writers:
@@ -233,9 +292,12 @@ class NodeLog:
             except Exception as exc:  # one broken writer must not leave the others unflushed
                 first_error = first_error or exc
         if self._derived and first_error is None:
-            out = [self._open(fmt) for fmt in self._derived]
+            out = []
             try:
-                for msg in can.LogReader(self.paths["blf"]):
+                for fmt in self._derived:
+                    out.append(self._open(fmt))
+                source = self.store.messages() if self.store is not None else can.LogReader(self.paths["blf"])
+                for msg in source:
                     for w in out:
                         w.on_message_received(msg)
             finally:

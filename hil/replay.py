@@ -10,13 +10,15 @@ from __future__ import annotations
 
 import dataclasses
 import struct
+import zlib
 from pathlib import Path
 
 import can
 import cantools
+from can.io.blf import BLFParseError
 import numpy as np
 
-from canframes import DBC_PATH, CommandFrame, DiagFrame, E2EStatus, SensorFrame, SessionFrame
+from canframes import DBC_PATH, CommandFrame, DiagFrame, E2EStatus, SessionCommand, SensorFrame, SessionFrame
 from canframes.codec import RX_COUNTER_FIELDS, SENSOR_QUANTITIES
 from afsmc_common import CORNERS, SAMPLE_PERIOD_S, ConfigError
 
@@ -73,7 +75,28 @@ class DecodedLog:
             "diag_frames": int(self.diag_sample.size),
             "ecu_rx_counters_last": dict(zip(RX_COUNTER_FIELDS, map(int, self.diag_rx[-1]))) if self.diag_rx.size else None,
             "sessions": self.sessions,
+            "completeness": self.completeness(),
         }
+
+    def completeness(self) -> dict:
+        """Is this log one whole session: a START (which announces the sample count) and a STOP
+        after it? A log cut short (a crash, a full disk, a partial copy) has no STOP. The sensor
+        samples found are reported against the announced count, not required to match it: frames
+        dropped by a fault never reached the wire, so a whole log may hold fewer."""
+        starts = [s for s in self.sessions if s["command"] == int(SessionCommand.START)]
+        stops = [s for s in self.sessions if s["command"] == int(SessionCommand.STOP)]
+        announced = starts[-1]["samples"] if starts else None
+        found = int(np.unique(self.sensor_sample).size)
+        problem = None
+        if len(starts) > 1:
+            problem = f"{len(starts)} START frames: more than one session in one log"
+        elif not starts:
+            problem = f"no START frame (found {found} sensor samples)"
+        elif not [s for s in stops if s["t_s"] >= starts[-1]["t_s"]]:
+            problem = (f"no STOP frame after the START: the log is truncated; found {found} of the "
+                       f"{announced} sensor samples the START announced")
+        return {"starts": len(starts), "stops": len(stops), "announced_samples": announced,
+                "sensor_samples_found": found, "complete": problem is None, "problem": problem}
 
 
 def _database():
@@ -132,8 +155,11 @@ def read_log(path: str | Path) -> DecodedLog:
         stop = getattr(reader, "stop", None)
         if stop:
             stop()
-    except (OSError, ValueError, EOFError, struct.error) as exc:
-        raise ConfigError(f"log '{path}' cannot be read: {exc}") from None
+    except (OSError, ValueError, EOFError, struct.error, zlib.error, BLFParseError) as exc:
+        # A damaged file: zlib.error (a BLF container's compressed data), BLFParseError (its
+        # object headers), ValueError / struct.error (ASC and candump lines).
+        raise ConfigError(f"log '{path}' is damaged and cannot be read past frame {n}: "
+                          f"{type(exc).__name__}: {exc}") from None
 
     def col(rows, i, dtype=np.float64, shape=()):
         return np.array([r[i] for r in rows], dtype=dtype).reshape((len(rows), *shape))

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from hil.bus import LOG_FORMATS, BusSpec, Link, NodeLog, open_bus, parse_bus_spec
+from afsmc_common.outputs import OutputFolder, dumps_strict
 from hil.faults import kill_time_s, parse_faults
 from closedloop.loop import LoopResult
 from closedloop.stepper import PlantStepper
@@ -48,8 +49,8 @@ from .nodes import (
     check_controller_name,
     check_mode,
     fixed_model_error,
-    restore_scheduling,
-    set_rt_priority,
+    RealtimeThread,
+    check_cpu,
 )
 from .nodes.ecu_node import EcuNode
 from .nodes.plant_node import PlantNode
@@ -82,6 +83,8 @@ class SessionConfig:
     # frames the plant logs, and writing them twice costs ~0.1 ms of the shared interpreter a sample.
     ecu_log: bool | None = None
     rt_priority: int | None = None  # SCHED_FIFO priority of both nodes (None: normal scheduling)
+    cpus: tuple | None = None  # (plant CPU, ECU CPU): each node pinned to one (None: anywhere)
+    force: bool = False  # replace an existing non-empty out_dir (else refused before the run)
 
     def validate(self) -> None:
         check_controller_name(self.controller)
@@ -101,6 +104,11 @@ class SessionConfig:
         if self.max_delta_counter is not None and not (isinstance(self.max_delta_counter, int)
                                                        and 1 <= self.max_delta_counter <= 254):
             raise ConfigError(f"max delta counter {self.max_delta_counter!r} must be an integer in 1..254")
+        if self.cpus is not None:
+            if len(self.cpus) != 2:
+                raise ConfigError(f"cpus {self.cpus!r} must be two CPUs: (plant, ECU)")
+            check_cpu(self.cpus[0], "plant cpu")
+            check_cpu(self.cpus[1], "ECU cpu")
         if self.controller == "afsmc-fixed" and self.ecu != "external":
             why = fixed_model_error()
             if why:
@@ -135,11 +143,15 @@ class _ProcessEcu:
 
     def __init__(self, cfg: SessionConfig, spec: BusSpec, out_dir: Path, faults, gains):
         argv = [sys.executable, "-m", "hil.nodes.ecu_node", "--bus", str(spec), "--controller", cfg.controller,
-                "--sessions", "1", "--out", str(out_dir)]
+                "--sessions", "1", "--out", str(out_dir), "--in-place"]
         if cfg.ecu_log is False:
             argv += ["--no-log"]
+        if cfg.mode == "realtime":
+            argv += ["--buffer-log"]
         if cfg.rt_priority is not None:
             argv += ["--rt-priority", str(cfg.rt_priority)]
+        if cfg.cpus is not None:
+            argv += ["--cpu", str(cfg.cpus[1])]
         if gains is not None:
             argv += ["--gains", str(out_dir / "gains.json")]
         for f in faults:
@@ -187,7 +199,8 @@ class _ThreadEcu:
     """The ECU in a thread of this process (python-can's virtual bus is in-process)."""
 
     def __init__(self, cfg: SessionConfig, spec: BusSpec, out_dir: Path, faults, gains):
-        log = NodeLog(out_dir, "ecu", cfg.log_formats, channel_name=spec.channel) if cfg.ecu_log else None
+        log = NodeLog(out_dir, "ecu", cfg.log_formats, channel_name=spec.channel,
+                      buffered=cfg.mode == "realtime") if cfg.ecu_log else None
         try:
             link = Link(open_bus(spec), log, own_ids=(COMMAND_ID, DIAG_ID))
         except BaseException:
@@ -207,13 +220,14 @@ class _ThreadEcu:
         self.error: BaseException | None = None
         self.killed = False
         self.rt_priority = cfg.rt_priority
+        self.cpu = cfg.cpus[1] if cfg.cpus else None
         self.thread = threading.Thread(target=self._main, name="afsmc-ecu", daemon=True)
         self.thread.start()
 
     def _main(self) -> None:
         try:
-            set_rt_priority(self.rt_priority)
-            self.node.serve(1)
+            with RealtimeThread(self.rt_priority, self.cpu):  # this thread only (Linux: per thread)
+                self.node.serve(1)
         except BaseException as exc:  # reported by alive() / close()
             self.error = exc
         finally:
@@ -239,7 +253,13 @@ class _ThreadEcu:
 
 
 def run_session(cfg: SessionConfig) -> SessionResult:
-    """Run one session; every log is closed on every path (errors, interrupts, a dead ECU)."""
+    """Run one session; every log is closed on every path (errors, interrupts, a dead ECU).
+
+    The session folder is transactional (afsmc_common.outputs.OutputFolder): the run writes into
+    a temporary sibling folder that is renamed into place when complete. An existing non-empty
+    folder is refused before anything runs (unless `cfg.force`), so a mistake in any option
+    leaves a finished session as it was. A run interrupted after START (SIGINT, SIGTERM, an
+    error) keeps what it recorded, marked `"interrupted": true` in its summary.json."""
     cfg.validate()
     faults = parse_faults(cfg.faults)
     spec = parse_bus_spec(cfg.bus)
@@ -260,25 +280,79 @@ def run_session(cfg: SessionConfig) -> SessionResult:
                           seed=cfg.seed, vehicle=cfg.vehicle)
     stepper = PlantStepper(cfg.vehicle, exc, actuated=cfg.controller != "passive", dt_s=DT_S)
     gains = _gains(cfg)
-    out_dir = Path(cfg.out_dir) if cfg.out_dir is not None else default_out_dir(cfg.controller, cfg.mode)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    for stale in ("ecu.json", "summary.json", "gains.json", *(f"ecu.{f}" for f in LOG_FORMATS)):
-        (out_dir / stale).unlink(missing_ok=True)
-    if gains is not None:  # what the ECU runs, for the record (and for an ECU process to load)
-        from firmware_model.gains import save_gains
-
-        save_gains(gains, out_dir / "gains.json")
-
-    plant_log = ecu = link = plant = sched = None
-    finished = False
-    switch_s = sys.getswitchinterval()
+    final_dir = Path(cfg.out_dir) if cfg.out_dir is not None else default_out_dir(cfg.controller, cfg.mode)
+    folder = OutputFolder(final_dir, force=cfg.force)
+    out_dir = folder.tmp
+    started = False
     try:
-        sched = set_rt_priority(cfg.rt_priority)
-        if placement == "thread" and cfg.mode == "realtime":
+        if gains is not None:  # what the ECU runs, for the record (and for an ECU process to load)
+            from firmware_model.gains import save_gains
+
+            save_gains(gains, out_dir / "gains.json")
+        plant, plant_log, ecu, started = _run_nodes(cfg, spec, placement, faults, gains, stepper, out_dir, t_kill)
+    except BaseException as exc:
+        # Nothing ran (a bad bus, no ECU): the temporary folder goes and final_dir is untouched.
+        # Something ran: keep it, marked interrupted.
+        state = getattr(exc, "_afsmc_session", None)
+        if not started and state is None:
+            folder.abort()
+            raise
+        with _signals_deferred():
+            where = _save_interrupted(cfg, spec, placement, faults, folder, state, exc)
+        print(f"afsmc hil: session interrupted ({_reason(exc)}); what it recorded is in {where}", file=sys.stderr)
+        raise
+
+    with _signals_deferred():  # a second Ctrl-C must not leave the folder half-written
+        try:
+            res, hil, ecu_report, summary = _write_records(cfg, spec, placement, faults, plant, plant_log, ecu, out_dir)
+        except BaseException:
+            folder.abort()
+            raise
+        final = folder.commit()
+    summary["files"] = {k: str(final / Path(v).name) for k, v in summary["files"].items()}
+    return SessionResult(cfg, spec, placement, res, hil, summary, final,
+                         {k: final / Path(v).name for k, v in plant_log.paths.items()}, ecu_report)
+
+
+def _reason(exc: BaseException) -> str:
+    if isinstance(exc, KeyboardInterrupt):
+        return "interrupted (SIGINT / SIGTERM)"
+    return f"{type(exc).__name__}: {exc}"
+
+
+class _signals_deferred:
+    """SIGINT / SIGTERM held back (delivered on exit) while the records are written and the folder
+    is moved into place: an interrupt there would leave neither the old folder nor the new one."""
+
+    _SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __enter__(self):
+        self._old = None
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.pthread_sigmask(signal.SIG_BLOCK, self._SIGNALS)
+        return self
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, self._old)
+
+
+def _run_nodes(cfg, spec, placement, faults, gains, stepper, out_dir, t_kill):
+    plant_log = ecu = link = plant = None
+    finished = started = False
+    switch_s = sys.getswitchinterval()
+    realtime = cfg.mode == "realtime"
+    rt = RealtimeThread(cfg.rt_priority, cfg.cpus[0] if cfg.cpus else None)
+    rt_entered = False
+    try:
+        rt.__enter__()
+        rt_entered = True
+        if placement == "thread" and realtime:
             # Two nodes in one interpreter: a plant catching up on late ticks never blocks, and
             # the ECU thread would get the GIL only every 5 ms (the default switch interval).
             sys.setswitchinterval(1e-4)
-        plant_log = NodeLog(out_dir, "plant", cfg.log_formats, channel_name=spec.channel)
+        plant_log = NodeLog(out_dir, "plant", cfg.log_formats, channel_name=spec.channel, buffered=realtime,
+                            capacity=3 * stepper.n_samples + 1024)
         link = Link(open_bus(spec), plant_log, own_ids=(SENSOR_ID, SESSION_ID))
         if placement == "thread":
             ecu = _ThreadEcu(cfg, spec, out_dir, faults, gains)
@@ -290,13 +364,19 @@ def run_session(cfg: SessionConfig) -> SessionResult:
                           max_delta_counter=cfg.max_delta_counter,
                           kill=ecu.kill if ecu is not None else None, kill_sample=kill_sample)
         plant.connect(cfg.ready_timeout_s, alive=ecu.alive if ecu is not None else None)
+        started = True
         plant.start()
         plant.run()
         plant.finish(ecu_alive=not (ecu is not None and ecu.killed))
         finished = True
+    except BaseException as exc:
+        if started:
+            exc._afsmc_session = (plant, plant_log, ecu)
+        raise
     finally:
         sys.setswitchinterval(switch_s)
-        restore_scheduling(sched)
+        if rt_entered:
+            rt.__exit__(None, None, None)
         try:
             if ecu is not None:
                 if not finished:
@@ -307,19 +387,61 @@ def run_session(cfg: SessionConfig) -> SessionResult:
                 link.close()
             elif plant_log is not None:
                 plant_log.close()
+    return plant, plant_log, ecu, started
 
+
+def _ecu_report(placement, ecu, out_dir):
+    if placement == "thread" and ecu is not None and ecu.node.reports:
+        return ecu.node.reports[-1]
+    path = out_dir / "ecu.json"
+    if path.exists():
+        try:
+            return json.loads(path.read_text())
+        except (OSError, ValueError):
+            return None
+    return None
+
+
+def _write_records(cfg, spec, placement, faults, plant, plant_log, ecu, out_dir):
     res = plant.result()
     hil = plant.hil_arrays()
-    ecu_report = None
-    if placement == "thread" and ecu.node.reports:
-        ecu_report = ecu.node.reports[-1]
-    elif (out_dir / "ecu.json").exists():
-        ecu_report = json.loads((out_dir / "ecu.json").read_text())
+    ecu_report = _ecu_report(placement, ecu, out_dir)
     np.savez_compressed(out_dir / "plant.npz", **{**res.arrays(), **hil})
     summary = build_summary(cfg, spec, placement, plant, res, ecu_report, faults)
     summary["files"] = {**{f"plant.{k}": str(v) for k, v in plant_log.paths.items()}, "npz": str(out_dir / "plant.npz")}
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=json_default) + "\n")
-    return SessionResult(cfg, spec, placement, res, hil, summary, out_dir, dict(plant_log.paths), ecu_report)
+    summary["interrupted"] = False
+    (out_dir / "summary.json").write_text(dumps_strict(summary, indent=2) + "\n")
+    return res, hil, ecu_report, summary
+
+
+def _save_interrupted(cfg, spec, placement, faults, folder, state, exc) -> Path:
+    """What an interrupted session recorded, with a summary.json saying so; returns the folder."""
+    out_dir = folder.tmp
+    summary = {"interrupted": True, "reason": _reason(exc), "controller": cfg.controller, "mode": cfg.mode,
+               "transport": str(spec), "ecu": placement, "road": cfg.road, "duration_s": cfg.duration_s,
+               "seed": cfg.seed, "faults": [f.text for f in faults]}
+    if state is not None:
+        plant, plant_log, ecu = state
+        if plant_log is not None:
+            plant_log.close()  # idempotent; the nodes closed it already on their exit path
+        if plant is not None and plant.stepper.k > 0:
+            try:
+                res = plant.result()
+                np.savez_compressed(out_dir / "plant.npz", **{**res.arrays(), **plant.hil_arrays()})
+                summary["samples"] = int(plant.stepper.k)
+                summary["samples_planned"] = int(plant.n)
+                summary["plant"] = plant.report()
+            except Exception as e:  # the records may be what broke; keep the logs regardless
+                summary["records_error"] = f"{type(e).__name__}: {e}"
+        else:
+            summary["samples"] = 0
+        er = _ecu_report(placement, ecu, out_dir)
+        if er is not None:
+            summary["ecu_report"] = er
+    summary["holds"] = sorted(p.name for p in out_dir.iterdir())
+    summary["holds"].append("summary.json")
+    (out_dir / "summary.json").write_text(dumps_strict(summary, indent=2) + "\n")
+    return folder.commit_interrupted()
 
 
 def _abort(plant, ecu) -> None:

@@ -31,10 +31,14 @@ def read_document(path) -> dict:
         raise ConfigError(f"table file '{path}' does not exist") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"table file '{path}' cannot be read: {exc}") from None
+    # Not JSON at all (empty, truncated, binary) is not a table file: a usage error (exit 2) like a
+    # missing file; TableCheckError (exit 1) is for a JSON document that fails the checks.
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise TableCheckError(f"table file '{path}' is not valid JSON: {exc.msg} at line {exc.lineno}") from None
+        raise ConfigError(f"table file '{path}' is not valid JSON: {exc.msg} at line {exc.lineno}") from None
+    except RecursionError:
+        raise ConfigError(f"table file '{path}' is nested too deeply to be a table file") from None
     return doc
 
 
@@ -82,7 +86,7 @@ def check_document(doc, table: FormatTable | None = None, rebuild: bool = False)
         return ["the table file must hold a JSON object"]
     if doc.get("schema") != SCHEMA_NAME:
         return [f"schema is {doc.get('schema')!r}, expected {SCHEMA_NAME!r}"]
-    if doc.get("schema_version") != SCHEMA_VERSION:
+    if not _is_int(doc.get("schema_version")) or doc.get("schema_version") != SCHEMA_VERSION:  # not True, not 1.0
         return [f"schema_version is {doc.get('schema_version')!r}, this code reads version {SCHEMA_VERSION}"]
     unknown = sorted(set(doc) - set(TOP_KEYS))
     missing = [k for k in TOP_KEYS if k not in doc]

@@ -6,6 +6,9 @@ the controller kinds the frames carry, and the failsafe state machine (docs/hil.
 
 from __future__ import annotations
 
+import enum
+import os
+
 import numpy as np
 
 from afsmc_common import DBC_PATH, SAMPLE_PERIOD_S, ConfigError
@@ -22,7 +25,7 @@ DIAG_ID = DiagFrame().frame_id
 #: The sample period (the DBC's cycle time of the sensor and command frames).
 DT_S = SAMPLE_PERIOD_S
 #: Consecutive cycles without a valid frame (the plant: command; the ECU: sensor) before the node
-#: goes to failsafe (valves 0 V: the passive car).
+#: goes to failsafe (what it then commands: `FAILSAFE_ACTION`, `failsafe_command`).
 FAILSAFE_AFTER_MISSES = 3
 #: Consecutive valid frames in failsafe before the node trusts the stream again.
 RECOVER_AFTER_VALID = 5
@@ -80,6 +83,33 @@ def make_node_controller(name: str, gains=None):
     return make_controller(name, gains)
 
 
+class FailsafeAction(enum.Enum):
+    """What a node commands while in failsafe. The one place both nodes take it from.
+
+    ZERO_VOLTS (today): valves 0 V. This is NOT the passive car: with the servo valve centred the
+    actuator's chambers are shut and the strut is stiff (issue 14). A real hydraulic active
+    suspension opens a bypass valve across the chambers on a fault, so that the passive spring and
+    damper carry the car. When the plant models that valve, add BYPASS here: `failsafe_command`
+    then returns 0 V together with `bypass=True`, and the plant node passes the flag to its
+    stepper (the bypass is a plant-side valve; the command frame has no bit for it, the DBC's 24
+    spare bits of AFSMC_Command are where a real ECU would put one)."""
+
+    ZERO_VOLTS = "zero-volts"
+
+
+#: The failsafe behaviour of both nodes (see FailsafeAction).
+FAILSAFE_ACTION = FailsafeAction.ZERO_VOLTS
+
+
+def failsafe_command(out: np.ndarray, action: FailsafeAction = FAILSAFE_ACTION) -> bool:
+    """Write the failsafe valve command into `out` (4,) in place; returns the bypass request
+    (False for every action there is today). No allocation: the real-time loops call it."""
+    if action is FailsafeAction.ZERO_VOLTS:
+        out[:] = 0.0
+        return False
+    raise ConfigError(f"failsafe action {action!r} is not implemented")
+
+
 class FailsafeMonitor:
     """Per-cycle validity of the incoming stream -> failsafe state.
 
@@ -129,6 +159,80 @@ class FailsafeMonitor:
                 "failsafe_cycles": self.failsafe_cycles, "entered_at_cycle": list(self.entered_at)}
 
 
+#: Real-time waits: a blocking wait (select / futex) ends this long before the target time and the
+#: rest is spent polling on perf_counter. A wake-up from a blocking wait overshoots by 50-100 us
+#: for a normally scheduled thread (the kernel's default 50 us timer slack plus the scheduler);
+#: 200 us of spinning absorbs that (and, at <= 20 % of a core, stays clear of the kernel's
+#: real-time throttling, sched_rt_runtime_us = 95 %).
+SPIN_S = 200e-6
+
+_PR_SET_TIMERSLACK = 29
+
+
+def set_timer_slack_ns(ns: int = 1) -> bool:
+    """The calling thread's timer slack (Linux prctl PR_SET_TIMERSLACK): how late the kernel may
+    end a sleep to merge wake-ups; default 50 us for normal threads. False where unsupported."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(ns), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def check_cpu(cpu, what: str = "cpu") -> int | None:
+    if cpu is None:
+        return None
+    n = os.cpu_count() or 1
+    if isinstance(cpu, bool) or not isinstance(cpu, int) or not 0 <= cpu < n:
+        raise ConfigError(f"{what} {cpu!r} must be an integer in 0..{n - 1} (this machine's CPUs)")
+    return cpu  # (not checked against this thread's affinity: a pinned plant starts the ECU)
+
+
+def pin_to_cpu(cpu: int | None):
+    """Pin the calling thread (Linux: pid 0 is the calling thread) to one CPU; returns the old
+    CPU set for `unpin`, or None when `cpu` is None."""
+    if cpu is None:
+        return None
+    old = os.sched_getaffinity(0)
+    try:
+        os.sched_setaffinity(0, {cpu})
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"cannot pin to cpu {cpu!r}: {exc}") from None
+    return old
+
+
+def unpin(old) -> None:
+    if old is not None:
+        os.sched_setaffinity(0, old)
+
+
+class RealtimeThread:
+    """Context for the calling thread of a paced node: SCHED_FIFO at `priority` (None: normal
+    scheduling), pinned to `cpu` (None: anywhere), timer slack 1 ns. Undone on exit."""
+
+    def __init__(self, priority: int | None = None, cpu: int | None = None):
+        self.priority = priority
+        self.cpu = cpu
+
+    def __enter__(self):
+        self._affinity = pin_to_cpu(self.cpu)
+        try:
+            self._sched = set_rt_priority(self.priority)
+        except BaseException:
+            unpin(self._affinity)
+            raise
+        set_timer_slack_ns(1)
+        return self
+
+    def __exit__(self, *exc):
+        try:
+            restore_scheduling(self._sched)
+        finally:
+            unpin(self._affinity)
+
+
 def set_rt_priority(priority: int | None):
     """Run the calling thread under SCHED_FIFO at `priority` (1..99); returns what to pass to
     `restore_scheduling`. None: leave the scheduling alone. A paced 1 kHz node on a busy machine
@@ -152,16 +256,17 @@ class NoGC:
     collection over the ~10^6 objects numba and cantools leave behind takes tens of ms, i.e. tens
     of missed samples; the loops themselves make no reference cycles worth collecting."""
 
-    def __init__(self, enabled: bool = True):
+    def __init__(self, enabled: bool = True, collect: bool = True):
         self.enabled = enabled
+        self.collect = collect
 
     def __enter__(self):
         import gc
 
         self._was = gc.isenabled()
         if self.enabled:
-            gc.collect()
-            gc.freeze()
+            if self.collect:
+                collect_and_freeze()
             gc.disable()
         return self
 
@@ -172,6 +277,16 @@ class NoGC:
             gc.unfreeze()
             if self._was:
                 gc.enable()
+
+
+def collect_and_freeze() -> None:
+    """A full collection now, and everything alive moved out of the collector's sight: the next
+    collections are cheap. Nodes call it before a session starts (the ECU when it answers RESET),
+    never between START and the first ticks: a collection over ~10^6 objects takes 0.1-0.5 s."""
+    import gc
+
+    gc.collect()
+    gc.freeze()
 
 
 def restore_scheduling(old) -> None:

@@ -15,7 +15,8 @@ Per cycle (a sensor frame arriving, or in real-time mode a 1 ms period passing w
 - corrupt / wrong length / jumped counter, or no frame within 1.5 ms in real-time mode: a stale
   cycle, the previous command repeated with `SensorStale`, addressed to the last valid sample
   plus the stale cycles since;
-- FAILSAFE_AFTER_MISSES consecutive stale cycles: failsafe, 0 V with `Failsafe`, the controller
+- FAILSAFE_AFTER_MISSES consecutive stale cycles: failsafe, the failsafe command
+  (`hil.nodes.failsafe_command`, today 0 V) with `Failsafe`, the controller
   reset (its integrals describe a loop that no longer exists); RECOVER_AFTER_VALID consecutive
   valid frames leave it (the controller runs on those, its output withheld until the last).
 
@@ -47,6 +48,7 @@ from canframes import (
     SessionMode,
 )
 from afsmc_common import ConfigError
+from afsmc_common.outputs import OutputFolder, dumps_strict
 
 from . import (
     COMMAND_ID,
@@ -59,10 +61,13 @@ from . import (
     SESSION_ID,
     FailsafeMonitor,
     NoGC,
+    RealtimeThread,
+    check_cpu,
+    collect_and_freeze,
     e2e_counts,
+    failsafe_command,
     make_node_controller,
     percentiles_us,
-    set_rt_priority,
 )
 
 #: Real-time mode: a sensor frame later than this after the previous one makes a stale cycle,
@@ -90,6 +95,7 @@ class EcuNode:
         self.idle_timeout_s = idle_timeout_s
         self.report_dir = Path(report_dir) if report_dir else None
         self.reports: list[dict] = []
+        self.in_session = False  # between START and the session's end
         self._sensor = SensorFrame()
         self._command = CommandFrame()
         self._diag = DiagFrame()
@@ -157,6 +163,9 @@ class EcuNode:
                 continue
             if ctl.command == SessionCommand.RESET:
                 self.ctrl.reset()
+                # Collect now, while the host waits for our answer; after START a collection of
+                # this interpreter's ~10^6 objects would cost the first 100+ samples.
+                collect_and_freeze()
                 self._send_diag(0, ok=True, stale=False, failsafe=False)
             elif ctl.command == SessionCommand.START:
                 if ctl.kind != self.kind:
@@ -167,8 +176,11 @@ class EcuNode:
         return None
 
     def _run(self, ctl) -> dict:
-        with NoGC():
-            return self._run_session(ctl)
+        self.in_session = True
+        with NoGC(collect=False):  # collected when RESET was answered
+            report = self._run_session(ctl)
+        self.in_session = False
+        return report
 
     def _run_session(self, ctl) -> dict:
         realtime = ctl.mode == SessionMode.REALTIME
@@ -181,6 +193,7 @@ class EcuNode:
         n_cap = ctl.n_samples if 0 < ctl.n_samples <= 10_000_000 else 100_000
         exec_s = np.full(n_cap, np.nan)
         last_out = np.zeros(4)
+        fs_out = np.zeros(4)  # the failsafe command, preallocated
         last_valid_k = -1
         since_valid = 0
         counter = 0
@@ -250,7 +263,11 @@ class EcuNode:
                 last_valid_k = k
                 since_valid = 0
                 active = monitor.update(True)
-                out = np.zeros(4) if active else u
+                if active:
+                    out = fs_out
+                    failsafe_command(out)
+                else:
+                    out = u
                 ok_bit, stale_bit, failsafe_bit = not active, False, active
                 exec_us = int(round(dt_exec * 1e6))
             else:
@@ -261,7 +278,11 @@ class EcuNode:
                 active = monitor.update(False)
                 if active and not was:
                     ctrl.reset()
-                out = np.zeros(4) if active else last_out
+                if active:
+                    out = fs_out
+                    failsafe_command(out)
+                else:
+                    out = last_out
                 ok_bit, stale_bit, failsafe_bit = False, True, active
                 exec_us = 0
             last_out = out
@@ -306,7 +327,7 @@ class EcuNode:
             return
         path = self.report_dir / "ecu.json"
         tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(report, indent=2, default=float) + "\n")
+        tmp.write_text(dumps_strict(report, indent=2) + "\n")
         tmp.replace(path)  # a reader never sees half a report
 
 
@@ -323,11 +344,17 @@ def add_ecu_args(p: argparse.ArgumentParser) -> None:
                    help="fault on this node's command frames (seeded by the session frame's seed), e.g. drop:0.05")
     p.add_argument("--out", default=None, help="folder for ecu.asc/.blf/.log and ecu.json")
     p.add_argument("--no-log", action="store_true", help="with --out: write ecu.json only, no CAN log")
+    p.add_argument("--force", action="store_true", help="replace an existing non-empty --out folder")
     p.add_argument("--sessions", type=int, default=0, help="runs to serve before exiting (0: until interrupted)")
     p.add_argument("--max-delta-counter", type=int, default=None,
                    help="E2E: counter gap still accepted on sensor frames (default: the DBC's, 1)")
     p.add_argument("--rt-priority", type=int, default=None,
                    help="run under SCHED_FIFO at this priority, 1..99 (needs root); default: normal scheduling")
+    p.add_argument("--cpu", type=int, default=None,
+                   help="pin the node to this CPU (os.sched_setaffinity); default: anywhere")
+    p.add_argument("--buffer-log", action="store_true",
+                   help="keep the CAN log in memory and write it at exit (real-time: no zlib stalls mid-run; "
+                        "a SIGKILL loses it)")
     p.add_argument("--idle-timeout", type=float, default=30.0,
                    help="end a run when no frame arrives for this long, s (default 30)")
 
@@ -339,6 +366,9 @@ def _load_gains(path, controller):
 
 
 def run_ecu(args) -> int:
+    """The ECU node on its own (`afsmc hil ecu`). Its `--out` folder is transactional: written in a
+    temporary sibling and moved into place at exit, which Ctrl-C (SIGINT) and SIGTERM reach through
+    the normal path (logs closed and complete, `summary.json` saying whether a session was cut)."""
     spec = parse_bus_spec(args.bus)
     if spec.in_process:
         raise ConfigError("--bus virtual is in-process: an ECU on its own needs socketcan:IFACE or udp:GROUP "
@@ -347,29 +377,53 @@ def run_ecu(args) -> int:
         raise ConfigError(f"--sessions {args.sessions} must be >= 0")
     if args.idle_timeout <= 0:
         raise ConfigError(f"--idle-timeout {args.idle_timeout:g} s must be > 0")
+    check_cpu(args.cpu, "--cpu")
     faults = parse_faults(args.fault)
     if any(f.kind == "kill-ecu" for f in faults):
         raise ConfigError("--fault kill-ecu is the session's to apply; an ECU does not kill itself")
     gains = _load_gains(args.gains, args.controller)
-    set_rt_priority(args.rt_priority)
-    out = Path(args.out) if args.out else None
-    log = NodeLog(out, "ecu", LOG_FORMATS, channel_name=spec.channel) if out and not args.no_log else None
+    folder = out = None
+    if args.out and getattr(args, "in_place", False):
+        out = Path(args.out)  # a session's own temporary folder: the session commits it
+    elif args.out:
+        folder = OutputFolder(args.out, force=getattr(args, "force", False))
+        out = folder.tmp
     node = None
+    interrupted: BaseException | None = None
     try:
-        link = Link(open_bus(spec), log, own_ids=(COMMAND_ID, DIAG_ID))
+        with RealtimeThread(args.rt_priority, args.cpu):
+            log = (NodeLog(out, "ecu", LOG_FORMATS, channel_name=spec.channel, buffered=args.buffer_log)
+                   if out and not args.no_log else None)
+            try:
+                link = Link(open_bus(spec), log, own_ids=(COMMAND_ID, DIAG_ID))
+            except BaseException:
+                if log:
+                    log.close()
+                raise
+            try:
+                node = EcuNode(link, args.controller, gains, faults=faults, max_delta_counter=args.max_delta_counter,
+                               idle_timeout_s=args.idle_timeout, report_dir=out)
+                print(f"afsmc ecu: {args.controller} on {spec}, ready", flush=True)
+                node.serve(args.sessions)
+            except KeyboardInterrupt as exc:  # SIGINT, or SIGTERM (see _terminate)
+                interrupted = exc
+            finally:
+                link.close()
     except BaseException:
-        if log:
-            log.close()
+        if folder is not None:
+            if node is None:
+                folder.abort()  # nothing served: leave no folder behind
+            else:
+                folder.commit_interrupted()
         raise
-    try:
-        node = EcuNode(link, args.controller, gains, faults=faults, max_delta_counter=args.max_delta_counter,
-                       idle_timeout_s=args.idle_timeout, report_dir=out)
-        print(f"afsmc ecu: {args.controller} on {spec}, ready", flush=True)
-        node.serve(args.sessions)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        link.close()
+    if folder is not None:
+        cut = node is not None and node.in_session
+        (out / "summary.json").write_text(dumps_strict({
+            "interrupted": bool(cut), "stopped_by": "signal" if interrupted else "sessions done",
+            "sessions_completed": len(node.reports) if node else 0,
+            "holds": sorted([p.name for p in out.iterdir()] + ["summary.json"])}, indent=2) + "\n")
+        where = folder.commit_interrupted() if cut else folder.commit()
+        print(f"afsmc ecu: records in {where}", file=sys.stderr)
     return 0
 
 
@@ -382,6 +436,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _terminate)
     parser = argparse.ArgumentParser(prog="afsmc-ecu", description="the HIL's controller ECU node")
     add_ecu_args(parser)
+    parser.add_argument("--in-place", action="store_true", help=argparse.SUPPRESS)  # a session's child
     args = parser.parse_args(argv)
     try:
         return run_ecu(args)

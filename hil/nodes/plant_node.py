@@ -12,7 +12,7 @@ hold) over the interval and steps the physics:
   lateness against its tick is recorded apart (jitter, overruns).
 
 Failsafe (docs/hil.md): FAILSAFE_AFTER_MISSES consecutive samples without a valid command for
-that sample -> valves 0 V (the passive car) from that sample on; RECOVER_AFTER_VALID consecutive
+that sample -> the failsafe command (`hil.nodes.failsafe_command`: today 0 V) from that sample on; RECOVER_AFTER_VALID consecutive
 valid commands -> the commands apply again. After DEAD_AFTER_MISSES consecutive misses a lockstep
 plant waits at most 1 ms per sample (the ECU is gone; the full timeout each sample would stall
 the run) until a valid command comes back.
@@ -33,6 +33,7 @@ from hil.bus import Link
 from hil.faults import FaultInjector
 from canframes import (
     CommandFrame,
+    E2EStatus,
     DiagData,
     DiagFrame,
     SensorFrame,
@@ -50,20 +51,20 @@ from . import (
     DEAD_AFTER_MISSES,
     DIAG_ID,
     DT_S,
+    SPIN_S,
     FailsafeMonitor,
     NoGC,
     check_mode,
+    collect_and_freeze,
+    failsafe_command,
     e2e_counts,
     percentiles_us,
 )
 
-#: Real-time mode: the last stretch before a tick is spent polling instead of sleeping, because
-#: a blocking wait on Linux overshoots by 50-100 us (kept short: on a shared machine spinning
-#: takes the CPU from the ECU).
-SPIN_S = 60e-6
 #: Real-time mode: the first tick comes this long after START (the ECU handles START first).
-START_LEAD_S = 5e-3
+START_LEAD_S = 20e-3
 _RESET_EVERY_S = 0.05
+REJECTED = -2  # _handle: a command frame that failed E2E (not a sample index)
 
 
 class PlantNode:
@@ -104,6 +105,7 @@ class PlantNode:
         self.diags: list[DiagData] = []
         self.final_diag: DiagData | None = None
         self._latest_volts = np.zeros(4)
+        self._failsafe_u = np.zeros(4)  # preallocated: the loop allocates nothing per sample
         self._latest_bits = (False, False, False)
         self._latest_sample = -1
         self._latest_alive = -1
@@ -113,6 +115,7 @@ class PlantNode:
         self.late_commands = 0  # usable commands for the current or an earlier sample after the wait
         self.other_sample_commands = 0  # usable commands not answering the sample waited for
         self.usable_commands = 0
+        self.rejected_commands = 0  # command frames that failed E2E during a wait (each a miss)
         self.other_frames = 0
         self.wall_s = 0.0
         self._warm_up()
@@ -163,6 +166,8 @@ class PlantNode:
             return d
 
     def start(self) -> None:
+        # Collect before START, not after: the ECU starts counting cycles from here.
+        collect_and_freeze()
         self._send_session(SessionCommand.START, n_samples=self.n)
         self._running = True
 
@@ -194,8 +199,12 @@ class PlantNode:
         """One received frame; the sample index of a usable command frame, else None."""
         fid = msg.arbitration_id
         if fid == COMMAND_ID:
-            if not self.cmd_rx.check(fid, msg.data).usable:
-                return None
+            status = self.cmd_rx.check(fid, msg.data)
+            if not status.usable:
+                # A command that arrived damaged (CRC, length) or out of sequence (jumped) answers
+                # nothing, and nothing else will: the wait ends now as a miss. A REPEATED frame
+                # (a duplicate of one already used) is no answer either, but not a loss.
+                return None if status == E2EStatus.REPEATED else REJECTED
             sample, volts, bits = self._cmd.decode(msg.data)
             self.usable_commands += 1
             self._latest_volts = volts
@@ -213,6 +222,9 @@ class PlantNode:
         return None
 
     def _wait_for(self, k: int, deadline: float) -> bool:
+        """True when a usable command answering k is read by `deadline`. A command frame that
+        fails E2E ends the wait at once (a miss): in lockstep the ECU sends exactly one command
+        per sensor frame, so waiting out the timeout would only stall the run (issue 14)."""
         while True:
             # Past the deadline, frames already queued are still read (recv(0)): a plant that runs
             # late must not leave the ECU's answers piling up unread.
@@ -221,6 +233,9 @@ class PlantNode:
                 return False
             now = time.perf_counter()
             got = self._handle(msg, now)
+            if got == REJECTED:
+                self.rejected_commands += 1
+                return False
             if got == k:
                 if now <= deadline:
                     return True
@@ -234,16 +249,18 @@ class PlantNode:
             rem = t - time.perf_counter()
             if rem <= 0.0:
                 return
+            # Blocking wait to SPIN_S before the tick, then polling on perf_counter (recv(0)).
             msg = self.link.recv(rem - SPIN_S if rem > SPIN_S else 0.0)
             if msg is not None:
-                if self._handle(msg, time.perf_counter()) is not None:
+                got = self._handle(msg, time.perf_counter())
+                if got is not None and got != REJECTED:
                     self.late_commands += 1
 
     # ------------------------------------------------------------------------------ running
 
     def run(self) -> None:
         """All samples of the run (call `connect` and `start` first)."""
-        with NoGC():
+        with NoGC(collect=False):  # collected in start()
             self._run()
 
     def _run(self) -> None:
@@ -252,20 +269,21 @@ class PlantNode:
         sensor = self._sensor
         t_wall = time.perf_counter()
         t0 = t_wall + START_LEAD_S
+        # Sample k's sensor frame is encoded right after sample k - 1's step, before the wait for
+        # tick k: at the tick the plant only sends.
+        data = sensor.encode(0, stepper.sensors(), 0) if n else b""
         for k in range(n):
             if self.kill_sample is not None and k == self.kill_sample and self.kill is not None:
                 self.kill()
                 self.killed_at = k
+            msg = sensor.message(data)
             if realtime:
                 tick = t0 + k * DT_S
                 self._idle_until(tick)
-            values = stepper.sensors()
-            data = sensor.encode(k, values, k)
-            self.injector.send(sensor.message(data), k * DT_S)
+            self.injector.send(msg, k * DT_S)
             t_send = time.perf_counter()
             self.t_send_s[k] = t_send
             self._k_sent = k
-            self.sensors[k] = sensor.decode(data)[1]
             if realtime:
                 self.lateness_s[k] = t_send - tick
                 # The plant's clock rules: command k is due deadline_s after tick k, so a plant that
@@ -281,13 +299,17 @@ class PlantNode:
             self.cmd_valid[k] = got
             self.failsafe[k] = active
             if active:
-                u = np.zeros(4)
+                u = self._failsafe_u
+                failsafe_command(u)
             else:
                 u = self._latest_volts
                 self.cmd_sample[k] = self._latest_sample
                 self.cmd_alive[k] = self._latest_alive
                 self.cmd_bits[k] = self._latest_bits
             stepper.step(u)
+            self.sensors[k] = sensor.decode(data)[1]  # what frame k carried
+            if k + 1 < n:
+                data = sensor.encode(k + 1, stepper.sensors(), k + 1)
         self.wall_s = time.perf_counter() - t_wall
         self.injector.close()
 
@@ -333,6 +355,7 @@ class PlantNode:
             "usable_commands": self.usable_commands,
             "misses": int((~self.cmd_valid[:k]).sum()),
             "late_commands": self.late_commands,
+            "rejected_commands": self.rejected_commands,
             "other_sample_commands": self.other_sample_commands,
             "failsafe": self.monitor.report(),
             "rtt_us": percentiles_us(self.rtt_s[:k]),

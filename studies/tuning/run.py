@@ -128,16 +128,43 @@ def run_tuning(
     return TuneOutcome(controller, proto, mode, seed, res, tuned, arms, timing)
 
 
-def write_outputs(outcome: TuneOutcome, out) -> dict[str, Path]:
+def check_outputs(out, force: bool = False) -> dict[str, Path]:
+    """The output paths of a run to `out`, checked before the run: an existing result (gain file,
+    history or plot) is refused unless `force`, and no path may be a folder."""
+    from afsmc_common import ConfigError
+    from afsmc_common.outputs import writable_file
+
+    paths = output_paths(out)
+    for key in ("gains", "history", "plot"):
+        writable_file(paths[key], "--out" if key == "gains" else f"--out ({key})")
+    existing = [str(paths[k]) for k in ("gains", "history", "plot") if paths[k].exists()]
+    if existing and not force:
+        raise ConfigError(f"--out: {', '.join(existing)} already exist; pass --force to replace "
+                          "the earlier result (or choose another --out)")
+    return paths
+
+
+def write_outputs(outcome: TuneOutcome, out, force: bool = False) -> dict[str, Path]:
+    """The gain file, history and plot, written as one step: each into a temporary sibling first,
+    then all moved into place (os.replace), so an error or interrupt leaves the earlier result."""
+    import os
+
     from firmware_model.gains import save_gains
 
     from .history import plot_history
 
-    paths = output_paths(out)
-    save_gains(outcome.gains, paths["gains"])
-    outcome.result.save(paths["history"])
-    plot_history(
-        {f"ABC {outcome.controller} ({outcome.mode})": outcome.result.history}, paths["plot"],
-        title=f"afsmc tune: {outcome.controller}, protocol {outcome.protocol.name}, seed {outcome.seed}",
-    )
+    paths = check_outputs(out, force)
+    tmps = {k: paths[k].with_name(f".{paths[k].stem}.tmp-{os.getpid()}{paths[k].suffix}") for k in ("gains", "history", "plot")}
+    try:
+        save_gains(outcome.gains, tmps["gains"])
+        outcome.result.save(tmps["history"])
+        plot_history(
+            {f"ABC {outcome.controller} ({outcome.mode})": outcome.result.history}, tmps["plot"],
+            title=f"afsmc tune: {outcome.controller}, protocol {outcome.protocol.name}, seed {outcome.seed}",
+        )
+        for k, tmp in tmps.items():
+            os.replace(tmp, paths[k])
+    finally:
+        for tmp in tmps.values():
+            tmp.unlink(missing_ok=True)
     return paths
