@@ -147,7 +147,7 @@ class _ProcessEcu:
         if cfg.ecu_log is False:
             argv += ["--no-log"]
         if cfg.mode == "realtime":
-            argv += ["--buffer-log"]
+            argv += ["--buffer-log", "--log-capacity", str(_log_capacity(cfg.duration_s))]
         if cfg.rt_priority is not None:
             argv += ["--rt-priority", str(cfg.rt_priority)]
         if cfg.cpus is not None:
@@ -199,8 +199,8 @@ class _ThreadEcu:
     """The ECU in a thread of this process (python-can's virtual bus is in-process)."""
 
     def __init__(self, cfg: SessionConfig, spec: BusSpec, out_dir: Path, faults, gains):
-        log = NodeLog(out_dir, "ecu", cfg.log_formats, channel_name=spec.channel,
-                      buffered=cfg.mode == "realtime") if cfg.ecu_log else None
+        log = NodeLog(out_dir, "ecu", cfg.log_formats, channel_name=spec.channel, buffered=cfg.mode == "realtime",
+                      capacity=_log_capacity(cfg.duration_s)) if cfg.ecu_log else None
         try:
             link = Link(open_bus(spec), log, own_ids=(COMMAND_ID, DIAG_ID))
         except BaseException:
@@ -304,14 +304,20 @@ def run_session(cfg: SessionConfig) -> SessionResult:
 
     with _signals_deferred():  # a second Ctrl-C must not leave the folder half-written
         try:
-            res, hil, ecu_report, summary = _write_records(cfg, spec, placement, faults, plant, plant_log, ecu, out_dir)
+            res, hil, ecu_report, summary = _write_records(cfg, spec, placement, faults, plant, plant_log, ecu, out_dir,
+                                                           folder.final)
         except BaseException:
             folder.abort()
             raise
         final = folder.commit()
-    summary["files"] = {k: str(final / Path(v).name) for k, v in summary["files"].items()}
     return SessionResult(cfg, spec, placement, res, hil, summary, final,
                          {k: final / Path(v).name for k, v in plant_log.paths.items()}, ecu_report)
+
+
+def _log_capacity(duration_s: float) -> int:
+    """Frames a node's buffered log preallocates: per sample a sensor and a command frame, a Diag
+    frame every 10, with room for duplicates and session frames (3 per sample)."""
+    return 3 * int(round(duration_s / DT_S)) + 1024
 
 
 def _reason(exc: BaseException) -> str:
@@ -352,7 +358,7 @@ def _run_nodes(cfg, spec, placement, faults, gains, stepper, out_dir, t_kill):
             # the ECU thread would get the GIL only every 5 ms (the default switch interval).
             sys.setswitchinterval(1e-4)
         plant_log = NodeLog(out_dir, "plant", cfg.log_formats, channel_name=spec.channel, buffered=realtime,
-                            capacity=3 * stepper.n_samples + 1024)
+                            capacity=_log_capacity(cfg.duration_s))
         link = Link(open_bus(spec), plant_log, own_ids=(SENSOR_ID, SESSION_ID))
         if placement == "thread":
             ecu = _ThreadEcu(cfg, spec, out_dir, faults, gains)
@@ -402,13 +408,15 @@ def _ecu_report(placement, ecu, out_dir):
     return None
 
 
-def _write_records(cfg, spec, placement, faults, plant, plant_log, ecu, out_dir):
+def _write_records(cfg, spec, placement, faults, plant, plant_log, ecu, out_dir, final_dir):
     res = plant.result()
     hil = plant.hil_arrays()
     ecu_report = _ecu_report(placement, ecu, out_dir)
     np.savez_compressed(out_dir / "plant.npz", **{**res.arrays(), **hil})
     summary = build_summary(cfg, spec, placement, plant, res, ecu_report, faults)
-    summary["files"] = {**{f"plant.{k}": str(v) for k, v in plant_log.paths.items()}, "npz": str(out_dir / "plant.npz")}
+    # Paths as they will be once the folder is moved into place.
+    summary["files"] = {**{f"plant.{k}": str(final_dir / v.name) for k, v in plant_log.paths.items()},
+                        "npz": str(final_dir / "plant.npz")}
     summary["interrupted"] = False
     (out_dir / "summary.json").write_text(dumps_strict(summary, indent=2) + "\n")
     return res, hil, ecu_report, summary

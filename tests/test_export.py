@@ -405,5 +405,8 @@ def test_export_settings_and_smc_refused(tmp_path, capsys):
     assert "unknown controller setting 'bogus'" in capsys.readouterr().err
     assert main(["gains", "export", "--gains", str(GAINS), "--out", str(out), "--set", "memory_len=0"]) == 2
     assert "memory_len" in capsys.readouterr().err
-    assert main(["gains", "export", "--gains", str(ROOT / "gains" / "smc_default.json"), "--out", str(out)]) == 2
+    # --force: past the folder check (out holds the export above), to the refusal of SMC gains
+    assert main(["gains", "export", "--gains", str(ROOT / "gains" / "smc_default.json"), "--out", str(out),
+                 "--force"]) == 2
     assert "AFSMC" in capsys.readouterr().err
+    assert load_firmware_tables(out / "afsmc_tables.json", rebuild=True).arrays["w_int"].shape == (4, 32)  # kept

@@ -181,6 +181,22 @@ def set_timer_slack_ns(ns: int = 1) -> bool:
         return False
 
 
+_MCL_CURRENT = 1
+
+
+def lock_memory() -> bool:
+    """mlockall(MCL_CURRENT): the pages mapped now stay resident, so a paced node never waits for
+    a page to come back from disk (the interpreter's and numba's code pages are file-backed and
+    reclaimable). Later allocations are not locked (the loops allocate nothing per sample).
+    False where not permitted (needs CAP_IPC_LOCK or a large enough RLIMIT_MEMLOCK)."""
+    try:
+        import ctypes
+
+        return ctypes.CDLL(None, use_errno=True).mlockall(_MCL_CURRENT) == 0
+    except (OSError, AttributeError):
+        return False
+
+
 def check_cpu(cpu, what: str = "cpu") -> int | None:
     if cpu is None:
         return None
@@ -224,6 +240,8 @@ class RealtimeThread:
             unpin(self._affinity)
             raise
         set_timer_slack_ns(1)
+        if self.priority is not None:
+            lock_memory()
         return self
 
     def __exit__(self, *exc):

@@ -392,7 +392,8 @@ def run_ecu(args) -> int:
     interrupted: BaseException | None = None
     try:
         with RealtimeThread(args.rt_priority, args.cpu):
-            log = (NodeLog(out, "ecu", LOG_FORMATS, channel_name=spec.channel, buffered=args.buffer_log)
+            log = (NodeLog(out, "ecu", LOG_FORMATS, channel_name=spec.channel, buffered=args.buffer_log,
+                           capacity=getattr(args, "log_capacity", 4096))
                    if out and not args.no_log else None)
             try:
                 link = Link(open_bus(spec), log, own_ids=(COMMAND_ID, DIAG_ID))
@@ -437,6 +438,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="afsmc-ecu", description="the HIL's controller ECU node")
     add_ecu_args(parser)
     parser.add_argument("--in-place", action="store_true", help=argparse.SUPPRESS)  # a session's child
+    # A session's child: frames to preallocate for --buffer-log (growing the store mid-run copies
+    # it, milliseconds at 10^5 frames).
+    parser.add_argument("--log-capacity", type=int, default=4096, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     try:
         return run_ecu(args)
