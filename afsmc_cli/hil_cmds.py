@@ -7,6 +7,7 @@ returns an exit code; user mistakes raise ConfigError (printed as one line, exit
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -40,7 +41,8 @@ def _add_session_args(p, *, controller_default: str = "afsmc", with_ecu: bool = 
     p.add_argument("--rt-priority", type=int, default=None,
                    help="SCHED_FIFO priority 1..99 for the nodes (root; for real-time runs on a busy machine)")
     p.add_argument("--cpus", default=None, metavar="PLANT,ECU",
-                   help="pin the plant node and the ECU node to these CPUs, e.g. 0,1 (default: anywhere)")
+                   help="pin the plant node and the ECU node to these CPUs, e.g. 0,1 (default: anywhere); "
+                        "with --rt-priority only: pinned under normal scheduling a node gets one core's share")
     p.add_argument("--force", action="store_true", help="replace an existing non-empty --out folder")
     if with_ecu:
         p.add_argument("--ecu-log", action="store_true", help="also write the ECU's log when it runs in a thread")
@@ -92,7 +94,20 @@ def _reexec_in_netns(argv: list[str]) -> int:
     env = dict(os.environ, **{_NETNS_ENV: "1"})
     root = Path(__file__).resolve().parents[1]
     env["PYTHONPATH"] = os.pathsep.join([str(root), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
-    return subprocess.run(netns_command([sys.executable, "-m", "afsmc_cli.main", *argv]), env=env).returncode
+    child = subprocess.Popen(netns_command([sys.executable, "-m", "afsmc_cli.main", *argv]), env=env)
+    try:
+        return child.wait()
+    except KeyboardInterrupt:
+        # SIGTERM (or Ctrl-C) reached us: pass it on so that the child closes its logs and marks
+        # its folder interrupted (a terminal's Ctrl-C reaches the child by itself as well).
+        if child.poll() is None:
+            child.send_signal(signal.SIGTERM)
+        try:
+            child.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
+        raise
 
 
 def _scenario_argv(a) -> list[str]:

@@ -49,14 +49,19 @@ def _session(bus: str, mode: str, duration_s: float, controller: str, rt_priorit
 
     rt = mode == "realtime"
     load = os.getloadavg()[0]
+    steal0 = _steal_ms()
+    # Pinned only under SCHED_FIFO: a normally scheduled node pinned to one core of a loaded
+    # machine gets that core's share only (measured: > 99 % misses, the plant falls behind).
     with tempfile.TemporaryDirectory() as tmp:
         res = run_session(SessionConfig(controller=controller, mode=mode, bus=bus, duration_s=duration_s,
                                         out_dir=Path(tmp) / "s", rt_priority=rt_priority if rt else None,
-                                        cpus=cpus if rt else None))
+                                        cpus=cpus if rt and rt_priority is not None else None))
+    steal1 = _steal_ms()
     p = res.summary["plant"]
     e = res.ecu_report or {}
     return {
         "load_average_1min": [load, os.getloadavg()[0]],
+        "steal_ms_per_cpu": [round(b - a, 1) for a, b in zip(steal0, steal1)],
         "samples": p["samples"], "wall_s": p["wall_s"], "samples_per_s": p["samples_per_s"], "ecu": res.ecu_placement,
         "misses": p["misses"], "miss_percent": 100.0 * p["misses"] / max(1, p["samples"]),
         "rtt_us": p["rtt_us"], "lateness_us": p["lateness_us"], "overruns": p["overruns"],
@@ -64,6 +69,21 @@ def _session(bus: str, mode: str, duration_s: float, controller: str, rt_priorit
         "ecu_failsafe_entries": e.get("failsafe", {}).get("entries"), "ecu_stale_cycles": e.get("stale_cycles"),
         "ecu_exec_time_us": e.get("exec_time_us"),
     }
+
+
+def _steal_ms() -> list[float]:
+    """Time the hypervisor took each CPU away from this VM so far (/proc/stat 'steal'), ms: a
+    descheduled vCPU stalls even a SCHED_FIFO thread."""
+    out = []
+    try:
+        tick_ms = 1000.0 / os.sysconf("SC_CLK_TCK")
+        for line in Path("/proc/stat").read_text().splitlines():
+            f = line.split()
+            if f[0].startswith("cpu") and f[0] != "cpu":
+                out.append(int(f[8]) * tick_ms)
+    except (OSError, ValueError, IndexError):
+        pass
+    return out
 
 
 class _Busy:
@@ -89,8 +109,12 @@ def _cases(args) -> list[tuple[str, int | None, int | None]]:
     if not args.matrix:
         return [("realtime", args.rt_priority, args.busy_cpu)]
     prio = args.rt_priority or 20
-    return [("normal, idle", None, None), ("normal, 1 busy", None, args.busy_cpu_m),
-            (f"fifo {prio}, idle", prio, None), (f"fifo {prio}, 1 busy", prio, args.busy_cpu_m)]
+    cases = [("normal, idle", None, None), ("normal, 1 busy", None, args.busy_cpu_m),
+             (f"fifo {prio}, idle", prio, None), (f"fifo {prio}, 1 busy", prio, args.busy_cpu_m)]
+    if args.cases:
+        keep = args.cases.split(";")
+        cases = [c for c in cases if c[0] in keep]
+    return cases
 
 
 def _transport(bus: str, args) -> dict:
@@ -141,6 +165,7 @@ def main(argv=None) -> int:
                     help="run one busy background process pinned to this CPU during the real-time run")
     ap.add_argument("--matrix", action="store_true",
                     help="four real-time runs per transport: normal / SCHED_FIFO x idle / one busy process")
+    ap.add_argument("--cases", default=None, help=argparse.SUPPRESS)  # with --matrix: labels to run, ';'-separated
     ap.add_argument("--busy-cpu-m", type=int, default=1, help=argparse.SUPPRESS)
     ap.add_argument("--inner-udp", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
