@@ -261,9 +261,12 @@ def test_gains_check_refuses_a_schema_version_that_only_equals_1(export_dir, tmp
 # ------------------------------------------------------------------------ transactional folders
 
 
-def test_bus_typo_leaves_a_finished_session_as_it_was(session_dir, capsys):
+@pytest.mark.parametrize("bus", ["virtul", "socketcan:nosuch0"], ids=["unparsable", "does-not-open"])
+def test_bus_typo_leaves_a_finished_session_as_it_was(session_dir, capsys, bus):
+    # Even with --force: the old folder goes only when a new one is complete ("does-not-open"
+    # fails when the bus is opened, after the temporary folder exists).
     before = snapshot(session_dir)
-    code, _, err = run(["hil", "session", "--bus", "virtul", "--duration", "0.05", "--out", session_dir, "--force"],
+    code, _, err = run(["hil", "session", "--bus", bus, "--duration", "0.05", "--out", session_dir, "--force"],
                        capsys)
     assert code == 2
     one_line_error(err, "--bus")
