@@ -35,7 +35,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.signal
 from numba import njit
 
 from .model import X_W, X_WD
@@ -117,6 +116,7 @@ def _check_fs(fs_hz) -> float:
 
 def _bilinear_prewarped(b, a, f_warp_hz: float, fs_hz: float) -> np.ndarray:
     """One analog section -> digital [b0, b1, b2, 1, a1, a2], exact at f_warp_hz."""
+    import scipy.signal  # deferred to use: its import costs ~1 s (1.3 s CPU at load 5) that the kernels' users never need
     wp = 2.0 * math.pi * f_warp_hz
     # scipy's bilinear maps s = 2 fs (z - 1)/(z + 1); fs' = wp / (2 tan(wp / 2 fs)) makes the
     # analog and digital responses coincide at wp (each corner of the weighting stays exact).
@@ -134,6 +134,7 @@ def weighting_sos(name: str, fs_hz: float) -> np.ndarray:
 def command_hf_sos(fs_hz: float, f_hz: float = COMMAND_HF_HZ) -> np.ndarray:
     """4th-order Butterworth high pass at f_hz (prewarped): the per-sample proxy of 'power above
     f_hz'. Its skirt lets (f/f_hz)^8 of the power through below f_hz (2.6e-3 at 25 Hz)."""
+    import scipy.signal  # deferred to use: its import costs ~1 s (1.3 s CPU at load 5) that the kernels' users never need
     fs_hz = _check_fs(fs_hz)
     if not (0.0 < f_hz < 0.5 * fs_hz):
         raise ConfigError(f"command high-frequency band {f_hz!r} Hz must be in (0, {0.5 * fs_hz:g}) Hz")
@@ -144,6 +145,7 @@ def command_hf_sos(fs_hz: float, f_hz: float = COMMAND_HF_HZ) -> np.ndarray:
 
 def weighted(signal, name: str, fs_hz: float) -> np.ndarray:
     """Signal weighted by `name` (filtered from rest)."""
+    import scipy.signal  # deferred to use: its import costs ~1 s (1.3 s CPU at load 5) that the kernels' users never need
     return scipy.signal.sosfilt(weighting_sos(name, fs_hz), np.asarray(signal, dtype=np.float64))
 
 
@@ -183,6 +185,7 @@ def comfort_from_signals(heave_dd, roll_dd, pitch_dd, travel_m, tyre_n, fs_hz: f
     """The COMFORT_KEYS of stored signals: accelerations (N,), travel and tyre load (N, 4),
     optional command (N, 4) (its high-frequency share uses the same filter as the accumulator;
     `hf_power_fraction` is the FFT definition)."""
+    import scipy.signal  # deferred to use: its import costs ~1 s (1.3 s CPU at load 5) that the kernels' users never need
     fs_hz = _check_fs(fs_hz)
     heave_dd = np.asarray(heave_dd, dtype=np.float64)
     n = heave_dd.shape[0]

@@ -22,7 +22,6 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-import scipy.fft
 from numba import njit
 
 from .params import ConfigError
@@ -229,6 +228,8 @@ def _profile_nodes(kind_tag: int, seed: int, lo_cpm: float, hi_cpm: float, perio
 
     Line amplitudes follow Gd(n) = (n / n0)^-waviness with Gd(n0) = 1 m^3 (scale applied later).
     """
+    import scipy.fft  # deferred to use (once per road, cached): importing it costs ~0.1-0.3 s
+
     dn = 1.0 / period_m
     n_nodes = scipy.fft.next_fast_len(math.ceil(period_m * NODES_PER_WAVELENGTH * hi_cpm), real=True)
     k = np.arange(math.ceil(lo_cpm / dn - 1e-9), math.floor(hi_cpm / dn + 1e-9) + 1)
@@ -286,6 +287,72 @@ def _eval_stochastic(dx, y, dy, scale, fade_m, x, h_out, slope_out):
             dw = 0.0
         h_out[k] = scale * w * val
         slope_out[k] = scale * (dw * val + w * der)
+
+
+@njit(cache=True)
+def fill_stochastic(dx, y, dy, scale, fade_m, speed, wheelbase, t, road_m, rate):
+    """Both tracks under all four wheels straight into the (K, 4) tables: the same arithmetic,
+    operation for operation, as `_track` + `_eval_stochastic` + the column copies of
+    `road_tables` (so the same bits; tests/test_roads.py checks), in one pass.
+
+    Why: the four-pass form spent half its time in numpy temporaries and strided copies, and
+    evaluated the Hermite cell (floor, index, basis) separately for the left and right track at
+    the same x. Here x, the cell and the fade are computed once per axle and shared by both tracks.
+    """
+    n = y.shape[1]
+    for k in range(t.size):
+        x_front = speed * t[k]
+        for axle in range(2):
+            if axle == 0:
+                xk = x_front
+                c_left = 0
+                c_right = 1
+            else:
+                xk = x_front - wheelbase
+                c_left = 3
+                c_right = 2
+            if xk <= 0.0:
+                road_m[k, c_left] = 0.0
+                road_m[k, c_right] = 0.0
+                # speed * 0.0, as road_tables' `speed * slope` of a zero slope
+                rate[k, c_left] = speed * 0.0
+                rate[k, c_right] = speed * 0.0
+                continue
+            u = xk / dx
+            fl = math.floor(u)
+            s = u - fl
+            i = int(fl)
+            if i >= n:  # x > 0, so i >= 0: this equals Python's i % n
+                i = i % n
+            j = i + 1
+            if j == n:
+                j = 0
+            s2 = s * s
+            one_s = 1.0 - s
+            # The basis products, grouped as _hermite_at's left-to-right evaluation groups them.
+            b_y0 = (1.0 + 2.0 * s) * one_s * one_s
+            b_m0 = s * one_s * one_s
+            b_y1 = s2 * (3.0 - 2.0 * s)
+            b_m1 = s2 * (s - 1.0)
+            d_y = 6.0 * s2 - 6.0 * s
+            d_m0 = 3.0 * s2 - 4.0 * s + 1.0
+            d_m1 = 3.0 * s2 - 2.0 * s
+            if xk < fade_m:
+                w = 0.5 * (1.0 - math.cos(math.pi * xk / fade_m))
+                dw = 0.5 * math.pi / fade_m * math.sin(math.pi * xk / fade_m)
+            else:
+                w = 1.0
+                dw = 0.0
+            for track in range(2):
+                m0 = dy[track, i] * dx
+                m1 = dy[track, j] * dx
+                yi = y[track, i]
+                yj = y[track, j]
+                val = b_y0 * yi + b_m0 * m0 + b_y1 * yj + b_m1 * m1
+                der = (d_y * (yi - yj) + d_m0 * m0 + d_m1 * m1) / dx
+                col = c_left if track == 0 else c_right
+                road_m[k, col] = scale * w * val
+                rate[k, col] = speed * (scale * (dw * val + w * der))
 
 
 def _peak_abs(dx: float, y: np.ndarray, dy: np.ndarray) -> float:
@@ -367,7 +434,11 @@ def road_tables(
         road_m[:] = (road.height_m * np.sin(w * t))[:, None]
         rate[:] = (road.height_m * w * np.cos(w * t))[:, None]
         return road_m, rate
-    parts = _stochastic(road, int(seed)) if road.kind in ("iso8608", "random") else None
+    if road.kind in ("iso8608", "random"):
+        dx, scale, y, dy = _stochastic(road, int(seed))
+        fill_stochastic(dx, y, dy, scale, FADE_M, speed, float(wheelbase_m), t, road_m, rate)
+        return road_m, rate
+    parts = None
     x_front = speed * t
     # Columns per axle: (left wheel, right wheel); left track is row 0.
     for x, (left, right) in ((x_front, (0, 1)), (x_front - float(wheelbase_m), (3, 2))):

@@ -262,3 +262,37 @@ def test_bad_time_grid_and_spec_type():
         parse_road(0.05)
     with pytest.raises(ConfigError, match="class 'K' must be one of A-H"):
         RoadSpec("iso8608", iso_class="K")
+
+
+def _four_pass_reference(spec, t, speed, wheelbase, seed):
+    """The road tables the way road_tables built them before the fused kernel: per axle and track
+    `_eval_stochastic` into temporaries, then column copies and `speed * slope` in numpy."""
+    road = parse_road(spec)
+    parts = roads._stochastic(road, seed)
+    road_m = np.zeros((t.size, 4))
+    rate = np.zeros((t.size, 4))
+    x_front = speed * t
+    for x, (left, right) in ((x_front, (0, 1)), (x_front - float(wheelbase), (3, 2))):
+        h, slope = roads._track(road, x, parts)
+        road_m[:, left], road_m[:, right] = h[0], h[1]
+        rate[:, left], rate[:, right] = speed * slope[0], speed * slope[1]
+    return road_m, rate
+
+
+@pytest.mark.parametrize(
+    "spec, speed, wheelbase, seed, t_end",
+    [
+        ("iso8608:C", 20.0, WHEELBASE_M, 0, 3.0),  # x <= 0 at the rear, fade-in, plain
+        ("iso8608:H", 97.0, 3.3, 5, 200.0),  # 19 km: past the 8192 m period (the index wraps)
+        ("random:0.02", 13.7, 2.1, 2, 120.0),  # random band, 1024 m period wraps
+        ("random:0.01:0.3:4.0", 0.7, 1.2, 9, 30.0),  # slow: long x <= 0 and fade spans at the rear
+    ],
+)
+def test_fused_tables_are_bit_identical_to_the_four_pass_form(spec, speed, wheelbase, seed, t_end):
+    # Irregular times (not the half-sub-step grid) so every position in a Hermite cell occurs.
+    t = np.sort(np.random.default_rng(seed).uniform(0.0, t_end, 40_000))
+    t[:3] = (0.0, 1e-9, t_end)
+    r, rd = road_tables(spec, t, speed_mps=speed, wheelbase_m=wheelbase, seed=seed)
+    r_ref, rd_ref = _four_pass_reference(spec, t, speed, wheelbase, seed)
+    assert np.array_equal(r, r_ref) and np.array_equal(rd, rd_ref)
+    assert np.array_equal(np.signbit(rd), np.signbit(rd_ref))
