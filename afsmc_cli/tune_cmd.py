@@ -10,9 +10,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from studies.tuning.run import TuneOutcome, output_paths, run_tuning, write_outputs
+from studies.tuning.run import OPTIMISERS, TuneOutcome, output_paths, run_tuning, write_outputs
 
-PROTOCOL_NAMES = ("paper", "quick")
+# Literal copies of studies.tuning.problem.PROTOCOLS / TUNABLE (importing the problem would load
+# the numba evaluator on every `afsmc` start); tests/test_tuning_problem.py holds them equal.
+PROTOCOL_NAMES = ("paper", "comfort", "comfort-quick", "quick")
+TUNABLE = ("afsmc", "smc", "afsmc-force", "skyhook", "lqr")
 MODE_NAMES = ("per-corner", "shared")
 
 
@@ -22,9 +25,21 @@ def register(subparsers) -> None:
         help="tune AFSMC or SMC gains with the artificial bee colony (docs/tuning.md)",
         description="ABC on the suspension problem; writes a gain file, its convergence history and a plot.",
     )
-    p.add_argument("--controller", choices=("afsmc", "smc"), default="afsmc", help="default afsmc")
+    p.add_argument("--controller", choices=TUNABLE, default="afsmc",
+                   help="default afsmc; the force family (afsmc-force, skyhook, lqr) with --protocol comfort")
     p.add_argument("--protocol", choices=PROTOCOL_NAMES, default="paper",
-                   help="paper: SN 50, 50 cycles, the documented roads; quick: a tiny budget (tests)")
+                   help="paper: SN 50, 50 cycles, the documented roads; comfort: ISO 2631-1 comfort (issue 12); "
+                        "quick: a tiny budget (tests)")
+    p.add_argument("--optimiser", choices=OPTIMISERS, default="abc", help="abc (default) or cma (CMA-ES)")
+    p.add_argument("--max-evals", type=int, default=None, help="evaluation budget (cma: default the ABC budget)")
+    p.add_argument("--n-food", type=int, default=None, help="ABC SN (default: the protocol's)")
+    p.add_argument("--cycles", type=int, default=None, help="ABC cycles (default: the protocol's)")
+    p.add_argument("--abc-mr", type=float, default=None, metavar="MR",
+                   help="ABC option: modification rate (Akay & Karaboga 2012), each coordinate moves with prob. MR")
+    p.add_argument("--abc-gbest", type=float, default=None, metavar="C",
+                   help="ABC option: gbest-guided move (Zhu & Kwong 2010), psi ~ U[0, C] (C = 1.5 there)")
+    p.add_argument("--actuator", choices=("hydraulic", "ideal"), default="hydraulic",
+                   help="force family: through the hydraulic inner loop (default) or an ideal actuator")
     p.add_argument("--out", required=True, help="gain file to write (.json)")
     p.add_argument("--seed", type=int, default=0, help="ABC seed (default 0)")
     p.add_argument("--mode", choices=MODE_NAMES, default="per-corner",
@@ -71,10 +86,15 @@ def cmd_tune(args) -> int:
         raise ConfigError(f"checkpoint {ckpt} exists; pass --resume to continue it or remove it")
     ckpt.parent.mkdir(parents=True, exist_ok=True)
     cmd = (f"afsmc tune --controller {args.controller} --protocol {args.protocol} --seed {args.seed} "
-           f"--mode {args.mode} --out {args.out}")
+           f"--mode {args.mode} --optimiser {args.optimiser} --actuator {args.actuator} --out {args.out}"
+           + (f" --max-evals {args.max_evals}" if args.max_evals else "")
+           + (f" --n-food {args.n_food}" if args.n_food else "") + (f" --cycles {args.cycles}" if args.cycles else "")
+           + (f" --abc-mr {args.abc_mr}" if args.abc_mr else "") + (f" --abc-gbest {args.abc_gbest}" if args.abc_gbest else ""))
     outcome = run_tuning(
         args.controller, args.protocol, seed=args.seed, mode=args.mode, checkpoint=ckpt, resume=args.resume,
-        progress=not args.no_progress, command=cmd,
+        progress=not args.no_progress, command=cmd, optimiser=args.optimiser, max_evals=args.max_evals,
+        n_food=args.n_food, cycles=args.cycles, actuator=args.actuator, modification_rate=args.abc_mr,
+        gbest_c=args.abc_gbest,
     )
     written = write_outputs(outcome, out)
     if not explicit:

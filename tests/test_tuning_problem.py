@@ -232,3 +232,111 @@ def test_bounds_are_the_gain_bounds():
         # Out-of-box points are clipped to the box before simulation.
         g = prob.to_gains((prob.upper + 1.0)[None])[0]
         assert np.array_equal(g, np.tile(b[:, 1], (4, 1)))
+
+
+# ------------------------------------------------------------------------- comfort protocol (issue 12)
+from afsmc_cli import tune_cmd  # noqa: E402
+from closedloop import registry  # noqa: E402
+from firmware_model import outer_laws as ol  # noqa: E402
+from plant import comfort  # noqa: E402
+from studies.design import lqr_design  # noqa: E402
+from studies.tuning.comfort_objective import ComfortObjective  # noqa: E402
+from studies.tuning.force_params import ForceParams  # noqa: E402
+from studies.tuning.problem import TUNABLE  # noqa: E402
+
+CQUICK = PROTOCOLS["comfort-quick"]
+
+
+def test_cli_choices_are_the_problems():
+    assert tune_cmd.PROTOCOL_NAMES == tuple(PROTOCOLS)
+    assert tune_cmd.TUNABLE == TUNABLE
+
+
+def test_force_parameterisation_maps_faces_to_bounds_and_axles():
+    fp = ForceParams("afsmc-force", VEHICLE)
+    g, inner = fp.candidates(np.stack([fp.upper, fp.lower, fp.from_physical([2.0, 5.0, 3.0, 7.0, 0.25, 450.0])]))
+    # columns G_C 5, G_GAMMA 6, G_MU 7; corners FL, FR front, RR, RL rear; kF is inner column 0
+    np.testing.assert_array_equal(g[0, :, 5:8], [[10.0, 1.0, 10.0]] * 4)
+    np.testing.assert_array_equal(inner[:2, :, 0], [[900.0] * 4, [300.0] * 4])
+    np.testing.assert_array_equal(g[1, :, 5:8], [[1.0, 0.0, 1.0]] * 4)
+    np.testing.assert_allclose(g[2, :, 5], [2.0, 2.0, 5.0, 5.0], rtol=1e-14)
+    np.testing.assert_allclose(g[2, :, 7], [3.0, 3.0, 7.0, 7.0], rtol=1e-14)
+    np.testing.assert_allclose(inner[2, :, 0], 450.0, rtol=1e-14)
+    base = registry.resolve_gains("afsmc-force")
+    np.testing.assert_array_equal(inner[2, :, 1:], base.inner_array()[:, 1:])  # other inner gains kept
+    np.testing.assert_array_equal(g[2, :, :5], base.to_array()[:, :5])
+    sky = ForceParams("skyhook", VEHICLE)
+    x = sky.from_physical([3000.0, 800.0, 9000.0, -200.0, 1500.0])
+    want = ol.skyhook_params(c_heave_ns_per_m=3000.0, c_roll_nms_per_rad=800.0, c_pitch_nms_per_rad=9000.0,
+                             c_rel_ns_per_m=-200.0, c_ground_ns_per_m=1500.0, f_max_n=VEHICLE.peak_actuator_force_n)
+    np.testing.assert_allclose(sky.candidates(x[None])[0][0], want, rtol=1e-12)
+    lq = ForceParams("lqr", VEHICLE)
+    x = lq.from_physical([2.0, 0.5, 0.05, 1.0, 3.0, 20.0])
+    doc = lqr_design.design(VEHICLE, lqr_design.LqrWeights(rho_travel=2.0, rho_tyre=0.5, rho_force=0.05, roll=1.0,
+                                                           pitch=3.0), 20.0)
+    np.testing.assert_allclose(lq.candidates(x[None])[0][0], ol.lqr_params_from_dict(doc), rtol=1e-9)
+
+
+def _independent_comfort_score(controller, gains, actuator, cases, ob: ComfortObjective) -> float:
+    """The documented comfort score, from full fused-loop runs and plant.comfort, written out."""
+    keep = 1.0 - ob.margin
+    scores = []
+    for case in cases:
+        exc = case.excitation(VEHICLE)
+        p = comfort.comfort_metrics(run_closed_loop(VEHICLE, exc, "passive"), VEHICLE)
+        res = run_closed_loop(VEHICLE, exc, controller, gains=gains, actuator=actuator)
+        a = comfort.comfort_metrics(res, VEHICLE)
+        sat = float(np.mean(np.abs(res.u) >= 10.0)) if actuator == "hydraulic" else 0.0
+        c = (0.5 * a["heave_wk_rms"] / p["heave_wk_rms"] + 0.25 * a["roll_w_rms"] / p["roll_w_rms"]
+             + 0.25 * a["pitch_w_rms"] / p["pitch_w_rms"])
+        pen = (max(0.0, a["travel_max_m"] / (keep * max(0.08, p["travel_max_m"])) - 1.0)
+               + max(0.0, a["tyre_load_rms_n"] / p["tyre_load_rms_n"] / (1.2 * keep) - 1.0)
+               + max(0.0, sat - 0.05 * keep) / (0.05 * keep)
+               + max(0.0, a["command_hf_fraction"] - 0.05 * keep) / (0.05 * keep))
+        scores.append(c + 10.0 * pen)
+    return float(np.mean(scores))
+
+
+@pytest.fixture(scope="module")
+def comfort_roads():
+    return RoadSet(CQUICK.training, VEHICLE, CONFIG)
+
+
+@pytest.mark.parametrize("controller, actuator, phys", [
+    ("afsmc-force", "hydraulic", [[2.0, 5.0, 3.0, 7.0, 0.5, 450.0], [8.0, 1.5, 9.0, 1.0, 0.0, 800.0]]),
+    ("skyhook", "ideal", [[16000.0, 2800.0, 70000.0, 1100.0, 600.0], [3000.0, 500.0, 9000.0, -800.0, 3000.0]]),
+])
+def test_comfort_objective_equals_independent_recomputation(comfort_roads, controller, actuator, phys):
+    prob = SuspensionProblem(controller, comfort_roads, objective=CQUICK.objective, actuator=actuator)
+    X = np.stack([prob.params.from_physical(v) for v in phys])
+    got = prob(X)
+    for i in range(2):
+        doc = prob.gain_set(X[i])
+        gains = doc if controller == "afsmc-force" else ol.skyhook_params_from_dict(doc)
+        want = _independent_comfort_score(controller, gains, actuator, CQUICK.training, CQUICK.objective)
+        assert got[i] == pytest.approx(want, rel=1e-9), i
+    assert got[0] != got[1] and prob.n_evals == 2
+
+
+def test_comfort_quick_tune_writes_force_gain_files(tmp_path, comfort_roads):
+    out = tmp_path / "af.json"
+    assert main(["tune", "--controller", "afsmc-force", "--protocol", "comfort-quick", "--optimiser", "cma",
+                 "--max-evals", "5", "--no-progress", "--out", str(out)]) == 0
+    g = registry.resolve_gains("afsmc-force", out)
+    prov = g.provenance
+    assert g.inner is not None and 300.0 <= g.inner_array()[0, 0] <= 900.0
+    assert prov["tuner"] == "cma" and prov["evaluations"] == 5 and prov["actuator"] == "hydraulic"
+    assert "source_digest" in prov["code_version"] and prov["validation_roads"] == [r.label() for r in CQUICK.validation]
+    # training cost is the objective with its margin; validation is scored without it (passive = 1)
+    assert prov["scores"]["passive"]["validation"]["cost"] == 1.0
+    assert prov["validation_objective"]["margin"] == 0.0 and prov["objective"]["margin"] == CQUICK.objective.margin
+    prob = SuspensionProblem("afsmc-force", comfort_roads, objective=CQUICK.objective)
+    x = prob.params.from_physical([prov["parameters"][c.name] for c in prob.params.coords])
+    assert prob(x[None])[0] == pytest.approx(prov["cost"], rel=1e-12)
+    sky = tmp_path / "sky.json"
+    assert main(["tune", "--controller", "skyhook", "--protocol", "comfort-quick", "--n-food", "2", "--cycles", "1",
+                 "--actuator", "ideal", "--no-progress", "--out", str(sky)]) == 0
+    doc = json.loads(sky.read_text())
+    assert doc["schema"] == ol.SKYHOOK_SCHEMA and doc["provenance"]["tuner"] == "abc"
+    assert doc["provenance"]["evaluations"] == 2 + 1 * (2 + 2)
+    registry.resolve_gains("skyhook", sky)

@@ -225,7 +225,9 @@ def _evaluate(f_batch: BatchObjective, X: np.ndarray) -> np.ndarray:
 
 
 class _Colony:
-    def __init__(self, lower, upper, n_food, limit, seed, onlooker, batch_size):
+    def __init__(self, lower, upper, n_food, limit, seed, onlooker, batch_size, modification_rate=None, gbest_c=None):
+        self.mr = modification_rate
+        self.gbest_c = gbest_c
         self.lower = lower
         self.upper = upper
         self.span = upper - lower
@@ -303,6 +305,8 @@ class _Colony:
 
     def candidates(self, src: np.ndarray) -> np.ndarray:
         """One neighbour candidate per entry of `src`, from the current food positions."""
+        if self.mr is not None or self.gbest_c is not None:
+            return self._candidates_refined(src)
         m = src.size
         # One draw for all three choices keeps the per-call cost flat for small chunks;
         # floor(u n) is uniform on 0..n-1 up to 2^-53 resolution.
@@ -318,6 +322,29 @@ class _Colony:
         v = x_ij + phi * (x_ij - self.foods[k, j])
         V[rows, j] = np.minimum(np.maximum(v, self.lower[j]), self.upper[j])
         return V
+
+    def _candidates_refined(self, src: np.ndarray) -> np.ndarray:
+        """The refinements (options, off by default): modification rate MR (Akay & Karaboga 2012:
+        each coordinate moves with probability MR, at least one), and the gbest-guided move (Zhu &
+        Kwong 2010: v_ij = x_ij + phi (x_ij - x_kj) + psi (best_j - x_ij), psi ~ U[0, C])."""
+        m = src.size
+        u = self.rng.random((2, m))
+        j = (u[0] * self.dim).astype(np.int64)
+        k = (u[1] * (self.sn - 1)).astype(np.int64)
+        k += k >= src
+        rows = np.arange(m)
+        if self.mr is None:
+            move = np.zeros((m, self.dim), dtype=bool)
+        else:
+            move = self.rng.random((m, self.dim)) < self.mr
+        move[rows, j] = True
+        phi = 2.0 * self.rng.random((m, self.dim)) - 1.0
+        X = self.foods[src]
+        step = phi * (X - self.foods[k])
+        if self.gbest_c is not None:
+            step += self.gbest_c * self.rng.random((m, self.dim)) * (self.best_x[None, :] - X)
+        V = np.where(move, X + step, X)
+        return np.minimum(np.maximum(V, self.lower), self.upper)
 
     def greedy(self, src: np.ndarray, V: np.ndarray, y: np.ndarray) -> None:
         """Greedy selection in candidate order (a source may appear several times)."""
@@ -426,7 +453,7 @@ def _validate_bounds(lower, upper) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def _config(lo, hi, n_food, limit, seed, onlooker, batch_size) -> dict:
+def _config(lo, hi, n_food, limit, seed, onlooker, batch_size, modification_rate=None, gbest_c=None) -> dict:
     # Exactly the settings that shape the trajectory; stop criteria are deliberately absent so a
     # finished run can be resumed with a larger `cycles` or `max_evals`.
     return {
@@ -438,6 +465,8 @@ def _config(lo, hi, n_food, limit, seed, onlooker, batch_size) -> dict:
         "seed": seed,
         "onlooker": onlooker,
         "batch_size": batch_size,
+        "modification_rate": modification_rate,
+        "gbest_c": gbest_c,
     }
 
 
@@ -457,6 +486,8 @@ def abc_minimize(
     resume: bool = False,
     progress: bool = True,
     callback: Callable[[CycleInfo], Any] | None = None,
+    modification_rate: float | None = None,
+    gbest_c: float | None = None,
 ) -> AbcResult:
     """Minimise `f_batch` over the box [lower, upper] with the artificial bee colony.
 
@@ -474,6 +505,9 @@ def abc_minimize(
     checkpoint: JSON file rewritten atomically after every cycle. It must not exist unless
         resume=True, which then continues the run it holds (same settings required).
     callback: called with a `CycleInfo` after every cycle; a truthy return stops the run.
+    modification_rate: None (Karaboga: one coordinate per move) or MR in (0, 1] (Akay & Karaboga
+        2012: each coordinate moves with probability MR, at least one).
+    gbest_c: None or C > 0: the gbest-guided move of Zhu & Kwong 2010 (psi ~ U[0, C], C = 1.5 there).
     """
     t0 = time.perf_counter()
     lo, hi = _validate_bounds(lower, upper)
@@ -493,10 +527,14 @@ def abc_minimize(
         raise ConfigError("f_batch: must be callable as f(X (n, D)) -> (n,)")
     if batch_size is not None:
         batch_size = _validate_int("batch_size", batch_size, 1, " or None (whole phase)")
-    config = _config(lo, hi, n_food, limit, seed, onlooker, batch_size)
+    if modification_rate is not None and not (isinstance(modification_rate, (int, float)) and 0.0 < modification_rate <= 1.0):
+        raise ConfigError(f"modification_rate: must be in (0, 1] or None, got {modification_rate!r}")
+    if gbest_c is not None and not (isinstance(gbest_c, (int, float)) and 0.0 < gbest_c <= 10.0):
+        raise ConfigError(f"gbest_c: must be in (0, 10] or None, got {gbest_c!r}")
+    config = _config(lo, hi, n_food, limit, seed, onlooker, batch_size, modification_rate, gbest_c)
 
     ckpt = None if checkpoint is None else Path(checkpoint)
-    colony = _Colony(lo, hi, n_food, limit, seed, onlooker, batch_size)
+    colony = _Colony(lo, hi, n_food, limit, seed, onlooker, batch_size, modification_rate, gbest_c)
     resumed = False
     if resume:
         if ckpt is None:

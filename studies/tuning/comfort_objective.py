@@ -1,9 +1,9 @@
 """The comfort objective (issue 12): ISO 2631-1 comfort normalised by passive on the same road.
 
 Pure functions on named per-run values (plant.comfort.COMFORT_KEYS plus the paper's costs and the
-saturation share); no plant, no controller. The batch evaluator (hil/evaluate.py, EV_* columns)
-and the ideal-force loop (hil/force_loop.py, FL_* columns) both produce them; `columns` turns
-either table into the dict these functions take.
+saturation share); no plant, no controller. The batch evaluator (closedloop/evaluate.py, EV_INDEX columns,
+hydraulic or ideal actuator) produces them; `columns` turns its table into the dict these
+functions take.
 
 Per road r of candidate i:
 
@@ -16,6 +16,7 @@ Per road r of candidate i:
                 tyre load RMS (worst corner) <= tyre_ratio_limit x passive's
                 saturation share <= saturation_limit
                 command power above 50 Hz <= hf_limit (no limit cycle; issue 12 gate c)
+                each limit x (1 - margin) when training with a margin
     score       s = c + K_pen * sum of relative violations; DIVERGED -> diverged_cost
 
 The objective is the mean of s over the roads: passive scores exactly 1. No term rewards travel
@@ -55,13 +56,16 @@ class ComfortObjective:
     hf_limit: float = 0.05
     penalty_weight: float = 10.0
     diverged_cost: float = 1.0e3
+    #: Tightens every constraint limit by this share (training with margin, so that held-out
+    #: runs, whose peaks are larger and rarer, stay feasible): limit x (1 - margin).
+    margin: float = 0.0
 
     def __post_init__(self) -> None:
         checks = (
             ("heave_weight", 0.0, 1e6), ("roll_weight", 0.0, 1e6), ("pitch_weight", 0.0, 1e6),
             ("travel_limit_m", 1e-6, 1.0), ("tyre_ratio_limit", 1e-3, 100.0),
             ("saturation_limit", 1e-6, 1.0), ("hf_limit", 1e-6, 1.0),
-            ("penalty_weight", 0.0, 1e9), ("diverged_cost", 1.0, 1e12),
+            ("penalty_weight", 0.0, 1e9), ("diverged_cost", 1.0, 1e12), ("margin", 0.0, 0.5),
         )  # fmt: skip
         for name, lo, hi in checks:
             v = getattr(self, name)
@@ -115,12 +119,14 @@ def comfort_scores(active: dict, passive: dict, objective: ComfortObjective) -> 
     wsum = ob.heave_weight + ob.roll_weight + ob.pitch_weight
     comfort = (ob.heave_weight * heave + ob.roll_weight * roll + ob.pitch_weight * pitch) / wsum
     tyre = _ratio(a["tyre_load_rms_n"], p["tyre_load_rms_n"], 1e-9)
-    travel_lim = np.maximum(ob.travel_limit_m, p["travel_max_m"])[None, :]
+    keep = 1.0 - ob.margin
+    travel_lim = keep * np.maximum(ob.travel_limit_m, p["travel_max_m"])[None, :]
+    sat_lim, hf_lim = keep * ob.saturation_limit, keep * ob.hf_limit
     with np.errstate(invalid="ignore"):
         v_travel = np.maximum(0.0, a["travel_max_m"] / travel_lim - 1.0)
-        v_tyre = np.maximum(0.0, tyre / ob.tyre_ratio_limit - 1.0)
-        v_sat = np.maximum(0.0, a.get("saturation_fraction", zeros) - ob.saturation_limit) / ob.saturation_limit
-        v_hf = np.maximum(0.0, a.get("command_hf_fraction", zeros) - ob.hf_limit) / ob.hf_limit
+        v_tyre = np.maximum(0.0, tyre / (keep * ob.tyre_ratio_limit) - 1.0)
+        v_sat = np.maximum(0.0, a.get("saturation_fraction", zeros) - sat_lim) / sat_lim
+        v_hf = np.maximum(0.0, a.get("command_hf_fraction", zeros) - hf_lim) / hf_lim
         pen = v_travel + v_tyre + v_sat + v_hf
         score = comfort + ob.penalty_weight * pen
     bad = (a.get("diverged", zeros) > 0.5) | ~np.isfinite(score)

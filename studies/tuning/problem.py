@@ -16,13 +16,19 @@ with travel_limit_r = max(travel_limit_m, passive's travel_max on road r) (a rou
 passive itself exceeds 0.08 m allows the active suspension as much travel as passive uses), and
 the objective is the mean of s over the roads, so passive scores exactly 1 on every road
 (when it breaks no constraint) and each road weighs equally whatever its roughness.
+
+With a `ComfortObjective` (studies/tuning/comfort_objective.py; protocol "comfort", issue 12) the
+per-road score is the ISO 2631-1 comfort ratio to passive under hard constraints instead; the
+paper's cost ratios are still reported next to it. The comfort protocol tunes the force family
+(afsmc-force, skyhook, lqr: studies/tuning/force_params.py) through the hydraulic inner loop or
+the ideal actuator.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -33,6 +39,7 @@ from closedloop.evaluate import (
     EV_COST1,
     EV_COST2,
     EV_DIVERGED,
+    EV_INDEX,
     EV_PRESSURE_MAX,
     EV_SAT_FRAC,
     EV_TRAVEL_MAX,
@@ -42,6 +49,9 @@ from afsmc_common import ConfigError
 from plant.params import VehicleParams
 from plant.sim import make_excitation
 
+from .comfort_objective import ComfortObjective, columns, comfort_scores
+from .force_params import PARAMETERISATIONS, ForceParams
+
 MODES = ("per-corner", "shared")
 #: Gain columns searched in log10 (their bounds span 2.7-3 decades): FOPID Kp, Ki, Kd; SMC Phi.
 LOG_COLUMNS = {"afsmc": (0, 1, 2), "smc": (0, 1, 2, 7)}
@@ -49,6 +59,9 @@ LOG_COLUMNS = {"afsmc": (0, 1, 2), "smc": (0, 1, 2, 7)}
 # the force family is evaluated by the same batch evaluator but tuned with its own protocol.
 CONTROLLERS = tuple(n for n, s in registry.CONTROLLERS.items()
                     if s.family == registry.FAMILY_FLOAT and s.gain_kind in ("afsmc", "smc"))
+#: The force family the comfort protocol tunes (parameterisations: studies/tuning/force_params.py).
+FORCE_CONTROLLERS = tuple(n for n in PARAMETERISATIONS if registry.get(n).family == registry.FAMILY_FORCE)
+TUNABLE = CONTROLLERS + FORCE_CONTROLLERS
 
 
 @dataclass(frozen=True)
@@ -105,7 +118,12 @@ class Protocol:
     cycles: int
     training: tuple[RoadCase, ...]
     validation: tuple[RoadCase, ...]
-    objective: Objective = field(default_factory=Objective)
+    objective: Objective | ComfortObjective = field(default_factory=Objective)
+
+    @property
+    def report_objective(self) -> Objective | ComfortObjective:
+        """The objective validation and reports use: the training one without its margin."""
+        return replace(self.objective, margin=0.0) if isinstance(self.objective, ComfortObjective) else self.objective
 
     def describe(self) -> dict:
         return {
@@ -137,8 +155,36 @@ PAPER_VALIDATION = (
     RoadCase("iso8608:B", None, 3.0, 204),
     RoadCase("iso8608:D", "cornering", 3.0, 205),
 )
+# Comfort protocol (issue 12). Training (seen): ISO 8608 B/C/D at 12/18/26 m/s, COMFORT_TRAIN_S
+# runs, seeds 101-109, each class once without torque, once with a braking (0.5 g) and once with a
+# cornering (0.4 g) event of 2 s inside the run. Validation (held out): the same classes at
+# 10/20/30 m/s (unseen speeds), unseen seeds 201-218, 10 s, each without and with a braking +
+# cornering sequence. The training objective tightens every constraint by COMFORT_MARGIN: peaks
+# (travel, saturation) grow with the run length and are rarer on short runs, and optima on the
+# constraint edges of the training set broke them on held-out roads.
+COMFORT_TRAIN_S = 5.0
+COMFORT_MARGIN = 0.15
+_TRAIN_TORQUES = (None, "braking:0.5:1.5:0.2:2.0", "cornering:0.4:1.5:0.2:2.0")
+COMFORT_HELD_OUT_TORQUE = "braking:0.5:2.0:0.2:2.0+cornering:0.4:6.0:0.2:2.0"
+COMFORT_TRAINING = tuple(
+    RoadCase(f"iso8608:{c}", _TRAIN_TORQUES[(i + j) % 3], COMFORT_TRAIN_S, 101 + 3 * i + j, s)
+    for i, c in enumerate("BCD") for j, s in enumerate((12.0, 18.0, 26.0))
+)  # fmt: skip
+COMFORT_VALIDATION = tuple(
+    RoadCase(f"iso8608:{c}", tq, 10.0, 201 + 2 * (3 * i + j) + t, s)
+    for i, c in enumerate("BCD") for j, s in enumerate((10.0, 20.0, 30.0))
+    for t, tq in enumerate((None, COMFORT_HELD_OUT_TORQUE))
+)  # fmt: skip
 PROTOCOLS = {
     "paper": Protocol("paper", n_food=50, cycles=50, training=PAPER_TRAINING, validation=PAPER_VALIDATION),
+    "comfort": Protocol("comfort", n_food=10, cycles=15, training=COMFORT_TRAINING, validation=COMFORT_VALIDATION,
+                        objective=ComfortObjective(margin=COMFORT_MARGIN)),
+    "comfort-quick": Protocol(  # tests only: the comfort objective on a tiny budget
+        "comfort-quick", n_food=3, cycles=1,
+        training=(RoadCase("iso8608:C", None, 0.6, 101, 18.0), RoadCase("iso8608:D", "braking:0.5:0.1:0.05:0.2", 0.6, 102, 26.0)),
+        validation=(RoadCase("iso8608:B", None, 0.8, 201, 10.0), RoadCase("iso8608:D", COMFORT_HELD_OUT_TORQUE, 0.8, 202, 30.0)),
+        objective=ComfortObjective(margin=COMFORT_MARGIN),
+    ),
     "quick": Protocol(
         "quick",
         n_food=3,
@@ -166,8 +212,11 @@ class RoadBreakdown:
     diverged: np.ndarray  # bool
 
 
-def road_scores(table: np.ndarray, passive: np.ndarray, objective: Objective) -> RoadBreakdown:
-    """Scores of an evaluate_batch table (n, M, N_EV) against passive's rows (M, N_EV)."""
+def road_scores(table: np.ndarray, passive: np.ndarray, objective: Objective | ComfortObjective):
+    """Scores of an evaluate_batch table (n, M, N_EV) against passive's rows (M, N_EV): a
+    RoadBreakdown, or a comfort_objective.ComfortBreakdown for a ComfortObjective."""
+    if isinstance(objective, ComfortObjective):
+        return comfort_scores(columns(table, EV_INDEX), columns(passive, EV_INDEX), objective)
     t = np.asarray(table, dtype=np.float64)
     p = np.asarray(passive, dtype=np.float64)
     ob = objective
@@ -203,8 +252,24 @@ class RoadSet:
         if not np.all(np.isfinite(self.passive)) or np.any(self.passive[:, [EV_COST1, EV_COST2]] <= 0.0):
             raise ConfigError("passive run on a road of the set is not finite/positive; cannot normalise")
 
-    def evaluate(self, controller: str, gains: np.ndarray, objective: Objective, *, validate: bool = False):
-        table = evaluate_batch(self.vehicle, self.excitations, controller, gains, config=self.config, validate=validate).table
+    def evaluate(self, controller: str, gains, objective, *, validate: bool = False, actuator: str = "hydraulic",
+                 inner_gains=None):
+        """(table (n, M, N_EV), breakdown). Force family: `inner_gains` (n, 4, N_INNER) gives each
+        candidate its own inner loop (one batch call per distinct inner set), or None."""
+        kw = {"actuator": actuator} if registry.get(controller).family == registry.FAMILY_FORCE else {}
+        if inner_gains is None:
+            table = evaluate_batch(self.vehicle, self.excitations, controller, gains, config=self.config,
+                                   validate=validate, **kw).table
+        else:
+            inner = np.asarray(inner_gains, dtype=np.float64)
+            g = np.asarray(gains)
+            table = np.empty((inner.shape[0], len(self.excitations), self.passive.shape[-1]))
+            uniq, inv = np.unique(inner.reshape(inner.shape[0], -1), axis=0, return_inverse=True)
+            for u in range(uniq.shape[0]):
+                rows = np.flatnonzero(inv.reshape(-1) == u)
+                table[rows] = evaluate_batch(self.vehicle, self.excitations, controller, np.ascontiguousarray(g[rows]),
+                                             config=self.config, validate=validate, inner_gains=inner[rows[0]],
+                                             **kw).table  # fmt: skip
         return table, road_scores(table, self.passive, objective)
 
 
@@ -217,20 +282,37 @@ class SuspensionProblem:
         roads,
         *,
         mode: str = "per-corner",
-        objective: Objective | None = None,
+        objective: Objective | ComfortObjective | None = None,
         vehicle: VehicleParams | None = None,
         config: ControllerConfig | None = None,
+        actuator: str = "hydraulic",
     ):
-        if controller not in CONTROLLERS:
-            raise ConfigError(f"controller '{controller}' must be one of {', '.join(CONTROLLERS)}")
+        if controller not in TUNABLE:
+            raise ConfigError(f"controller '{controller}' must be one of {', '.join(TUNABLE)}")
         if mode not in MODES:
             raise ConfigError(f"mode '{mode}' must be one of {', '.join(MODES)}")
+        if actuator not in registry.ACTUATORS:
+            raise ConfigError(f"actuator '{actuator}' must be one of {', '.join(registry.ACTUATORS)}")
+        if actuator != "hydraulic" and controller not in FORCE_CONTROLLERS:
+            raise ConfigError(f"controller '{controller}' drives the valve itself; an ideal actuator takes one of "
+                              f"{', '.join(FORCE_CONTROLLERS)}")
         self.controller = controller
         self.mode = mode
+        self.actuator = actuator
         self.objective = objective or Objective()
         self.vehicle = vehicle or VehicleParams()
         self.config = config or ControllerConfig()
         self.roads = roads if isinstance(roads, RoadSet) else RoadSet(roads, self.vehicle, self.config)
+        self.n_evals = 0
+        self.n_calls = 0
+        self.sim_s = 0.0  # wall time inside evaluate_batch
+        self.force = controller in FORCE_CONTROLLERS
+        if self.force:
+            # The force family's own parameterisation (physical ranges, log10 where they span
+            # decades); `mode` does not apply (its per-axle / modal structure is in the coords).
+            self.params = ForceParams(controller, self.vehicle)
+            self.lower, self.upper, self.dim = self.params.lower.copy(), self.params.upper.copy(), self.params.dim
+            return
         b = gain_bounds(controller)
         reps = 4 if mode == "per-corner" else 1
         # Search coordinates: log10 for the gains whose bounds span decades (LOG_COLUMNS), linear
@@ -244,9 +326,6 @@ class SuspensionProblem:
         self.lower = np.tile(lo, reps)
         self.upper = np.tile(hi, reps)
         self.dim = self.lower.size
-        self.n_evals = 0
-        self.n_calls = 0
-        self.sim_s = 0.0  # wall time inside evaluate_batch
 
     def to_gains(self, X) -> np.ndarray:
         """(n, D) points -> (n, 4, 8) gain arrays (clipped to the bounds)."""
@@ -273,13 +352,21 @@ class SuspensionProblem:
         x[self._log] = np.log10(x[self._log])
         return x
 
-    def gain_set(self, x, provenance: dict | None = None) -> GainSet:
+    def gain_set(self, x, provenance: dict | None = None):
+        """The gain document of point x: a GainSet (afsmc, smc, afsmc-force with its inner block)
+        or a skyhook / LQR gain dict (force_params.ForceParams.document)."""
+        if self.force:
+            return self.params.document(x, dict(provenance or {}))
         return GainSet.from_array(self.controller, self.to_gains(x)[0], provenance)
 
     def evaluate(self, X) -> RoadBreakdown:
-        g = self.to_gains(X)
         t0 = time.perf_counter()
-        _, br = self.roads.evaluate(self.controller, g, self.objective)
+        if self.force:
+            g, inner = self.params.candidates(X)
+            _, br = self.roads.evaluate(self.controller, g, self.objective, actuator=self.actuator, inner_gains=inner)
+        else:
+            g = self.to_gains(X)
+            _, br = self.roads.evaluate(self.controller, g, self.objective)
         self.sim_s += time.perf_counter() - t0
         self.n_evals += g.shape[0]
         self.n_calls += 1
@@ -289,14 +376,40 @@ class SuspensionProblem:
         return self.evaluate(X).score.mean(axis=1)
 
 
-def score_arm(roads: RoadSet, controller: str, gains, objective: Objective) -> dict:
-    """Objective and its parts for one gain set (or passive) on a road set."""
+def arm_inputs(controller: str, gains):
+    """(gains (1, ...) for evaluate_batch, inner gains (1, 4, N_INNER) or None) of one arm: a
+    GainSet, a (4, 8) array, a law parameter vector, a skyhook / LQR gain dict or a gain file."""
     if controller == "passive":
-        g = np.zeros((1, 4, N_GAINS))
-    else:
-        g = (gains.to_array() if isinstance(gains, GainSet) else np.asarray(gains, dtype=np.float64).reshape(4, N_GAINS))[None]
-    table, br = roads.evaluate(controller, g, objective, validate=controller != "passive")
-    return {
+        return np.zeros((1, 4, N_GAINS)), None
+    spec = registry.get(controller)
+    if spec.gain_kind in ("skyhook", "lqr"):
+        if isinstance(gains, dict):
+            from firmware_model import outer_laws as ol
+
+            law = ol.lqr_params_from_dict(gains) if spec.gain_kind == "lqr" else ol.skyhook_params_from_dict(gains)
+        else:
+            law = registry.resolve_gains(controller, gains)
+        return np.asarray(law, dtype=np.float64)[None], None
+    if spec.family == registry.FAMILY_FORCE:
+        gs = registry.resolve_gains(controller, gains)
+        return gs.to_array()[None], (None if gs.inner is None else gs.inner_array()[None])
+    g = gains.to_array() if isinstance(gains, GainSet) else np.asarray(gains, dtype=np.float64).reshape(4, N_GAINS)
+    return g[None], None
+
+
+def score_arm(roads: RoadSet, controller: str, gains, objective, *, actuator: str = "hydraulic") -> dict:
+    """Objective and its parts for one gain set (or passive) on a road set; with a
+    ComfortObjective also the mean comfort ratios, the worst tyre ratio and the feasible roads."""
+    g, inner = arm_inputs(controller, gains)
+    table, br = roads.evaluate(controller, g, objective, validate=controller != "passive",
+                               actuator=actuator, inner_gains=inner)  # fmt: skip
+    extra = {}
+    if isinstance(objective, ComfortObjective):
+        extra = {k: float(np.mean(getattr(br, k)[0])) for k in ("comfort", "heave_n", "roll_n", "pitch_n")}
+        extra["tyre_n_max"] = float(np.max(br.tyre_n[0]))
+        extra["feasible_roads"] = int(np.sum(br.feasible[0]))
+        extra["roads"] = int(br.feasible.shape[1])
+    return extra | {
         "cost": float(br.score[0].mean()),
         "cost1_n": float(np.mean(br.cost1_n[0])),
         "cost2_n": float(np.mean(br.cost2_n[0])),
@@ -310,7 +423,13 @@ def score_arm(roads: RoadSet, controller: str, gains, objective: Objective) -> d
 
 
 __all__ = [
+    "COMFORT_TRAINING",
+    "COMFORT_VALIDATION",
     "CONTROLLERS",
+    "FORCE_CONTROLLERS",
+    "TUNABLE",
+    "ComfortObjective",
+    "arm_inputs",
     "MODES",
     "PROTOCOLS",
     "Objective",

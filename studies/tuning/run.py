@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import datetime as _dt
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
+
+import numpy as np
 
 from afsmc_common import code_version
 
@@ -39,11 +41,63 @@ class TuneOutcome:
     arms: dict  # label -> {"training": score_arm dict, "validation": ...}
     timing: dict
 
+    @property
+    def gains_tuner(self) -> str:
+        return "CMA-ES" if self.result.config.get("optimiser") == "cma" else "ABC"
+
+
+OPTIMISERS = ("abc", "cma")
+
+
+def cma_minimize(f_batch, lower, upper, *, max_evals: int, seed: int = 0, sigma0: float = 0.3, popsize=None):
+    """CMA-ES (the `cma` package) in the unit cube of [lower, upper], cut at exactly `max_evals`
+    evaluations (rows beyond it in the last generation are not evaluated), IPOP restarts (double
+    the population) when its own stop criteria fire. Returns an AbcResult-shaped record (history
+    rows per generation) so the outputs and plots are the same as ABC's."""
+    import cma
+
+    from .abc import AbcHistory, AbcResult
+
+    lower, upper = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+    dim, span = lower.size, upper - lower
+    rng = np.random.default_rng(seed)
+    hist, n, best_f, best_x, gen, restart = AbcHistory(), 0, np.inf, None, 0, 0
+    t0 = time.perf_counter()
+    while n < max_evals:
+        opts = {"bounds": [[0.0] * dim, [1.0] * dim], "seed": 1 + seed + 100_003 * restart, "verbose": -9}
+        if popsize is not None:
+            opts["popsize"] = int(popsize)
+        es = cma.CMAEvolutionStrategy(rng.random(dim) if restart else np.full(dim, 0.5), sigma0, opts)
+        while not es.stop() and n < max_evals:
+            U = np.array(es.ask())
+            m = min(U.shape[0], max_evals - n)
+            y = np.full(U.shape[0], np.inf)
+            y[:m] = f_batch(lower + U[:m] * span)
+            y = np.where(np.isfinite(y), y, 1e12)
+            n += m
+            i = int(np.argmin(y[:m]))
+            if y[i] < best_f:
+                best_f, best_x = float(y[i]), lower + U[i] * span
+            hist.append(gen, best_f, float(np.mean(y[:m])), n)
+            gen += 1
+            if m < U.shape[0]:
+                break
+            es.tell(list(U), y.tolist())
+        popsize, restart = 2 * es.popsize, restart + 1
+    config = {"optimiser": "cma", "dim": dim, "lower": lower.tolist(), "upper": upper.tolist(), "seed": seed,
+              "sigma0_unit": sigma0, "max_evals": max_evals, "restarts": restart - 1}  # fmt: skip
+    return AbcResult(best_x, best_f, hist, n, gen, restart - 1, "max_evals", best_x[None], np.array([best_f]),
+                     np.zeros(1, dtype=np.int64), config, time.perf_counter() - t0)  # fmt: skip
+
 
 def baseline_arms(controller: str) -> list[tuple[str, str, object]]:
     """(label, controller, gains) of the comparison rows besides the tuned one."""
     from firmware_model.gains import default_gains, paper_table_iv
 
+    from .problem import FORCE_CONTROLLERS
+
+    if controller in FORCE_CONTROLLERS:  # the force family: passive and the shipped default file
+        return [("passive", "passive", None), (f"default file ({controller})", controller, None)]
     arms = [("passive", "passive", None), ("Table IV (afsmc)", "afsmc", paper_table_iv())]
     if controller == "smc":
         arms.append(("smc_default (smc)", "smc", default_gains("smc")))
@@ -61,34 +115,60 @@ def run_tuning(
     progress: bool = False,
     callback=None,
     command: str | None = None,
+    optimiser: str = "abc",
+    max_evals: int | None = None,
+    n_food: int | None = None,
+    cycles: int | None = None,
+    actuator: str = "hydraulic",
+    modification_rate: float | None = None,
+    gbest_c: float | None = None,
 ) -> TuneOutcome:
+    """One tuning run. `optimiser` "abc" (the protocol's SN and cycles, or `n_food` / `cycles` /
+    `max_evals` when given) or "cma" (CMA-ES cut at `max_evals`, default the ABC protocol's
+    budget 2 SN cycles + SN). `actuator` (force family): "hydraulic" (the inner loop) or "ideal".
+    Validation and the reports use the protocol's objective without its training margin."""
     from firmware_model.config import ControllerConfig
     from afsmc_common import ConfigError
     from plant.params import VehicleParams
 
     from .abc import abc_minimize
-    from .problem import RoadSet, SuspensionProblem, get_protocol, score_arm
+    from .problem import FORCE_CONTROLLERS, RoadSet, SuspensionProblem, get_protocol, score_arm
 
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ConfigError(f"seed must be an integer >= 0, got {seed!r}")
+    if optimiser not in OPTIMISERS:
+        raise ConfigError(f"optimiser '{optimiser}' must be one of {', '.join(OPTIMISERS)}")
     proto = get_protocol(protocol)
+    sn = proto.n_food if n_food is None else n_food
+    n_cycles = proto.cycles if cycles is None else cycles
     t_start = time.perf_counter()
     vehicle, config = VehicleParams(), ControllerConfig()
     train = RoadSet(proto.training, vehicle, config)
-    problem = SuspensionProblem(controller, train, mode=mode, objective=proto.objective, vehicle=vehicle, config=config)
+    problem = SuspensionProblem(controller, train, mode=mode, objective=proto.objective, vehicle=vehicle, config=config,
+                                actuator=actuator)  # fmt: skip
     t_setup = time.perf_counter() - t_start
-    res = abc_minimize(
-        problem, problem.lower, problem.upper, n_food=proto.n_food, cycles=proto.cycles, seed=seed,
-        checkpoint=checkpoint, resume=resume, progress=progress, callback=callback,
-    )
+    if optimiser == "abc":
+        res = abc_minimize(
+            problem, problem.lower, problem.upper, n_food=sn, cycles=n_cycles, seed=seed, max_evals=max_evals,
+            checkpoint=checkpoint, resume=resume, progress=progress, callback=callback,
+            modification_rate=modification_rate, gbest_c=gbest_c,
+        )
+        opt_desc = (f"studies.tuning.abc.abc_minimize(n_food={sn}, cycles={n_cycles}, limit=SN x D, max_evals={max_evals}, "
+                    f"modification_rate={modification_rate}, gbest_c={gbest_c})")
+    else:
+        budget = max_evals if max_evals is not None else sn * (2 * n_cycles + 1)
+        res = cma_minimize(problem, problem.lower, problem.upper, max_evals=budget, seed=seed)
+        opt_desc = f"studies.tuning.run.cma_minimize(max_evals={budget}, sigma0=0.3 of the box, IPOP)"
     t_opt = time.perf_counter() - t_start - t_setup
     valid = RoadSet(proto.validation, vehicle, config)
     tuned = problem.gain_set(res.x_best)
     arms = {}
+    akw = {"actuator": actuator} if controller in FORCE_CONTROLLERS else {}
     for label, ctrl, g in baseline_arms(controller) + [(f"tuned ({controller})", controller, tuned)]:
+        kw = akw if ctrl != "passive" else {}
         arms[label] = {
-            "training": score_arm(train, ctrl, g, proto.objective),
-            "validation": score_arm(valid, ctrl, g, proto.objective),
+            "training": score_arm(train, ctrl, g, proto.objective, **kw),
+            "validation": score_arm(valid, ctrl, g, proto.report_objective, **kw),
         }
     t_total = time.perf_counter() - t_start
     timing = {
@@ -108,7 +188,11 @@ def run_tuning(
         "protocol": protocol,
         "seed": seed,
         "mode": mode,
-        "optimiser": f"studies.tuning.abc.abc_minimize(n_food={proto.n_food}, cycles={proto.cycles}, limit=SN x D)",
+        "optimiser": opt_desc,
+        "tuner": optimiser,
+        "actuator": actuator if controller in FORCE_CONTROLLERS else "hydraulic (paper FOPID loop)",
+        "parameters": (problem.params.decode(res.x_best) if controller in FORCE_CONTROLLERS else None),
+        "scores": {k: {"training": v["training"], "validation": v["validation"]} for k, v in arms.items()},
         "cost": float(res.f_best),
         "cost_validation": t_arm["validation"]["cost"],
         "evaluations": int(res.n_evals),
@@ -116,6 +200,7 @@ def run_tuning(
         "roads": [r.label() for r in proto.training],
         "validation_roads": [r.label() for r in proto.validation],
         "objective": proto.describe()["objective"],
+        "validation_objective": asdict(proto.report_objective),
         "code_version": code_version(),
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "elapsed_s": round(t_total, 3),
@@ -129,15 +214,14 @@ def run_tuning(
 
 
 def write_outputs(outcome: TuneOutcome, out) -> dict[str, Path]:
-    from firmware_model.gains import save_gains
-
+    from .force_params import save_document
     from .history import plot_history
 
     paths = output_paths(out)
-    save_gains(outcome.gains, paths["gains"])
+    save_document(outcome.gains, paths["gains"])
     outcome.result.save(paths["history"])
     plot_history(
-        {f"ABC {outcome.controller} ({outcome.mode})": outcome.result.history}, paths["plot"],
+        {f"{outcome.gains_tuner} {outcome.controller} ({outcome.mode})": outcome.result.history}, paths["plot"],
         title=f"afsmc tune: {outcome.controller}, protocol {outcome.protocol.name}, seed {outcome.seed}",
     )
     return paths
