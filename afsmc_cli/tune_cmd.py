@@ -15,7 +15,7 @@ from studies.tuning.run import OPTIMISERS, TuneOutcome, output_paths, run_tuning
 # Literal copies of studies.tuning.problem.PROTOCOLS / TUNABLE (importing the problem would load
 # the numba evaluator on every `afsmc` start); tests/test_tuning_problem.py holds them equal.
 PROTOCOL_NAMES = ("paper", "comfort", "comfort-quick", "quick")
-TUNABLE = ("afsmc", "smc", "afsmc-force", "skyhook", "lqr")
+TUNABLE = ("smc", "afsmc", "afsmc-force", "skyhook", "lqr")
 MODE_NAMES = ("per-corner", "shared")
 
 

@@ -5,6 +5,9 @@
   python -m bench.tune compare [--budget 550 --seeds 0 1 2] ABC vs CMA-ES vs SciPy DE at equal
                                                             evaluation budgets, validation costs
   python -m bench.tune protocol --from-gains gains/tuned_afsmc.json   timing recorded by `afsmc tune`
+  python -m bench.tune comfort [--controller afsmc-force --n 10]   evaluations/s of the comfort
+                                                            protocol (issue 12): n candidates on
+                                                            its training roads, both actuators
 
 All optimisers work in the unit cube (x = lower + u (upper - lower)), so CMA-ES's single sigma0
 = 0.3 means the same on every gain; each one is cut at exactly `budget` evaluations (the rows
@@ -168,6 +171,33 @@ def protocol(controller: str, mode: str, seed: int) -> dict:
     return {"controller": controller, "mode": mode, "seed": seed, "timing": t}
 
 
+def comfort(controller: str, n: int, seed: int) -> dict:
+    """Evaluations/s of the comfort protocol's objective (one SuspensionProblem call of n random
+    candidates on the training roads), through the hydraulic inner loop and the ideal actuator."""
+    from firmware_model.config import ControllerConfig
+    from plant.params import VehicleParams
+    from studies.tuning.problem import RoadSet, SuspensionProblem, get_protocol
+
+    proto = get_protocol("comfort")
+    v, c = VehicleParams(), ControllerConfig()
+    t0 = time.perf_counter()
+    roads = RoadSet(proto.training, v, c)
+    setup = time.perf_counter() - t0
+    run_s = sum(r.duration_s for r in proto.training)
+    out = {"controller": controller, "n": n, "roads": len(proto.training), "run_s_per_evaluation": run_s,
+           "setup_s": setup}
+    rng = np.random.default_rng(seed)
+    for act in ("hydraulic", "ideal"):
+        prob = SuspensionProblem(controller, roads, objective=proto.objective, vehicle=v, config=c, actuator=act)
+        X = prob.lower + rng.random((n, prob.dim)) * (prob.upper - prob.lower)
+        prob(X[:1])  # compile / warm
+        t0 = time.perf_counter()
+        prob(X)
+        dt = time.perf_counter() - t0
+        out[act] = {"wall_s": dt, "evaluations_per_s": n / dt, "run_s_per_s": n * run_s / dt}
+    return out
+
+
 def from_gains(path: str) -> dict:
     from firmware_model.gains import load_gains
 
@@ -178,8 +208,10 @@ def from_gains(path: str) -> dict:
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(prog="python -m bench.tune", description=__doc__.splitlines()[0])
-    ap.add_argument("section", choices=("protocol", "compare"))
-    ap.add_argument("--controller", choices=("afsmc", "smc"), default="afsmc")
+    ap.add_argument("section", choices=("protocol", "compare", "comfort"))
+    ap.add_argument("--controller", choices=("afsmc", "smc", "afsmc-force", "skyhook", "lqr"), default=None,
+                    help="default afsmc (comfort: afsmc-force)")
+    ap.add_argument("--n", type=int, default=10, help="comfort: candidates per timed call")
     ap.add_argument("--mode", choices=("per-corner", "shared"), default="per-corner")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--budget", type=int, default=550, help="evaluations per optimiser run (compare)")
@@ -187,7 +219,12 @@ def main(argv=None) -> None:
     ap.add_argument("--from-gains", nargs="+", default=None, help="protocol: read the timing `afsmc tune` recorded")
     ap.add_argument("--json", default=None, help=f"also write the JSON here (e.g. {OUT_JSON.name})")
     a = ap.parse_args(argv)
-    if a.section == "protocol":
+    if a.section == "comfort":
+        a.controller = a.controller or "afsmc-force"
+    a.controller = a.controller or "afsmc"
+    if a.section == "comfort":
+        res = {"comfort": comfort(a.controller, a.n, a.seed)}
+    elif a.section == "protocol":
         res = {"protocol": [from_gains(p) for p in a.from_gains]} if a.from_gains else {"protocol": protocol(a.controller, a.mode, a.seed)}
     else:
         res = {"compare": compare(a.controller, a.mode, a.budget, a.seeds)}

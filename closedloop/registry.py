@@ -60,12 +60,12 @@ _SPECS = (
     ControllerSpec("afsmc-fixed", FAMILY_FIXED, ref.KIND_AFSMC, "afsmc", "the AFSMC as integer-only firmware"),
     # The redesign (issue 12): outer laws through the inner force loop (feedforward + feedback).
     ControllerSpec("afsmc-force", FAMILY_FORCE, fl.KIND_AFSMC_OUTER, "afsmc",
-                   "AFSMC law through the inner force loop, float", "afsmc_inner_loop.json"),
+                   "AFSMC law through the inner force loop, float", "afsmc_force.json"),
     ControllerSpec("smc-force", FAMILY_FORCE, fl.KIND_SMC_OUTER, "smc", "SMC law through the inner force loop, float"),
     ControllerSpec("skyhook", FAMILY_FORCE, fl.KIND_SKYHOOK, "skyhook",
-                   "modal skyhook + groundhook through the inner force loop, float", "skyhook_ideal.json"),
+                   "modal skyhook + groundhook through the inner force loop, float", "skyhook.json"),
     ControllerSpec("lqr", FAMILY_FORCE, fl.KIND_LQR, "lqr",
-                   "LQR of the linearised full car through the inner force loop, float", "lqr_ideal.json"),
+                   "LQR of the linearised full car through the inner force loop, float", "lqr.json"),
 )
 
 #: name -> spec, in the order the CLI lists them.

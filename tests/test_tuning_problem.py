@@ -272,9 +272,11 @@ def test_force_parameterisation_maps_faces_to_bounds_and_axles():
     np.testing.assert_allclose(sky.candidates(x[None])[0][0], want, rtol=1e-12)
     lq = ForceParams("lqr", VEHICLE)
     x = lq.from_physical([2.0, 0.5, 0.05, 1.0, 3.0, 20.0])
-    doc = lqr_design.design(VEHICLE, lqr_design.LqrWeights(rho_travel=2.0, rho_tyre=0.5, rho_force=0.05, roll=1.0,
-                                                           pitch=3.0), 20.0)
-    np.testing.assert_allclose(lq.candidates(x[None])[0][0], ol.lqr_params_from_dict(doc), rtol=1e-9)
+    phys = lq.physical(x)[0]  # 10 ** log10(v) may miss v by an ulp, which the Riccati solve amplifies
+    np.testing.assert_allclose(phys, [2.0, 0.5, 0.05, 1.0, 3.0, 20.0], rtol=1e-14)
+    w = lqr_design.LqrWeights(rho_travel=phys[0], rho_tyre=phys[1], rho_force=phys[2], roll=phys[3], pitch=phys[4])
+    doc = lqr_design.design(VEHICLE, w, phys[5])
+    np.testing.assert_allclose(lq.candidates(x[None])[0][0], ol.lqr_params_from_dict(doc), rtol=1e-12)
 
 
 def _independent_comfort_score(controller, gains, actuator, cases, ob: ComfortObjective) -> float:

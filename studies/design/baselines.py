@@ -81,7 +81,7 @@ def summary(per_road: dict[str, np.ndarray]) -> dict[str, tuple[float, float]]:
     return {k: (float(np.mean(v)), float(np.max(v))) for k, v in per_road.items()}
 
 
-def measure(arms=None, *, corners: bool = False, vehicle: VehicleParams | None = None) -> dict:
+def measure(arms=None, *, corners: bool = False, vehicle: VehicleParams | None = None, corner_stride: int = 1) -> dict:
     """{arm label: {"nominal": summary, "corners": summary over all corner runs (if asked),
     "worst_corner": {key: (corner, mean)}}} on the held-out roads."""
     v = vehicle or VehicleParams()
@@ -91,6 +91,9 @@ def measure(arms=None, *, corners: bool = False, vehicle: VehicleParams | None =
     out = {a.label: {"nominal": summary(ratios(tabs[i], passive)), "per_road": {k: list(map(float, x)) for k, x in
                      ratios(tabs[i], passive).items()}} for i, a in enumerate(arms)}  # fmt: skip
     if corners:
+        # the corners on a subset of the held-out roads (budget): with stride 2 one of the two torque
+        # variants of each class and speed, alternating (COMFORT_VALIDATION's order)
+        ex = [e for i, e in enumerate(ex) if corner_stride == 1 or (i // 2 + i % 2) % corner_stride == 0]
         pooled = {a.label: {k: [] for _, k, _ in METRICS} for a in arms}
         worst = {a.label: {} for a in arms}
         # The 14 one-at-a-time corners: each actuator parameter +-10 %, body mass and inertias +-15 %.
@@ -132,6 +135,7 @@ def main(argv=None) -> int:
     m = sub.add_parser("measure", help="held-out roads: ratios to passive (mean / max)")
     m.add_argument("--corners", action="store_true", help="also the 14 one-at-a-time robustness corners")
     m.add_argument("--json", default=None, help="write the full result here")
+    m.add_argument("--corner-stride", type=int, default=1, help="corners on every n-th held-out road (2: 9 of 18)")
     m.add_argument("--gains", nargs="*", default=[], metavar="CONTROLLER=FILE",
                    help="measure these gain files instead of the defaults (both actuators)")
     t = sub.add_parser("tune-ideal", help="CMA-ES on the comfort protocol with the ideal actuator")
@@ -152,7 +156,7 @@ def main(argv=None) -> int:
         for spec in args.gains:
             c, f = spec.split("=", 1)
             arms += [Arm(f"{c} {a} ({f})", c, f, a) for a in ("hydraulic", "ideal")]
-    res = measure(arms, corners=args.corners)
+    res = measure(arms, corners=args.corners, corner_stride=args.corner_stride)
     print(markdown(res))
     if args.corners:
         print("\nrobustness corners (pooled over the 14 corners x roads):")
