@@ -38,6 +38,8 @@ def register(subparsers) -> None:
                    help="ABC option: modification rate (Akay & Karaboga 2012), each coordinate moves with prob. MR")
     p.add_argument("--abc-gbest", type=float, default=None, metavar="C",
                    help="ABC option: gbest-guided move (Zhu & Kwong 2010), psi ~ U[0, C] (C = 1.5 there)")
+    p.add_argument("--margin", type=float, default=None,
+                   help="comfort protocols: training margin on every constraint (default the protocol's 0.15)")
     p.add_argument("--actuator", choices=("hydraulic", "ideal"), default="hydraulic",
                    help="force family: through the hydraulic inner loop (default) or an ideal actuator")
     p.add_argument("--out", required=True, help="gain file to write (.json)")
@@ -89,12 +91,13 @@ def cmd_tune(args) -> int:
            f"--mode {args.mode} --optimiser {args.optimiser} --actuator {args.actuator} --out {args.out}"
            + (f" --max-evals {args.max_evals}" if args.max_evals else "")
            + (f" --n-food {args.n_food}" if args.n_food else "") + (f" --cycles {args.cycles}" if args.cycles else "")
+           + (f" --margin {args.margin}" if args.margin is not None else "")
            + (f" --abc-mr {args.abc_mr}" if args.abc_mr else "") + (f" --abc-gbest {args.abc_gbest}" if args.abc_gbest else ""))
     outcome = run_tuning(
         args.controller, args.protocol, seed=args.seed, mode=args.mode, checkpoint=ckpt, resume=args.resume,
         progress=not args.no_progress, command=cmd, optimiser=args.optimiser, max_evals=args.max_evals,
         n_food=args.n_food, cycles=args.cycles, actuator=args.actuator, modification_rate=args.abc_mr,
-        gbest_c=args.abc_gbest,
+        gbest_c=args.abc_gbest, margin=args.margin,
     )
     written = write_outputs(outcome, out)
     if not explicit:

@@ -122,6 +122,7 @@ def run_tuning(
     actuator: str = "hydraulic",
     modification_rate: float | None = None,
     gbest_c: float | None = None,
+    margin: float | None = None,
 ) -> TuneOutcome:
     """One tuning run. `optimiser` "abc" (the protocol's SN and cycles, or `n_food` / `cycles` /
     `max_evals` when given) or "cma" (CMA-ES cut at `max_evals`, default the ABC protocol's
@@ -139,6 +140,14 @@ def run_tuning(
     if optimiser not in OPTIMISERS:
         raise ConfigError(f"optimiser '{optimiser}' must be one of {', '.join(OPTIMISERS)}")
     proto = get_protocol(protocol)
+    if margin is not None:  # the comfort objective's training margin, overridden
+        from dataclasses import replace
+
+        from .comfort_objective import ComfortObjective
+
+        if not isinstance(proto.objective, ComfortObjective):
+            raise ConfigError(f"margin applies to the comfort protocols only, not '{protocol}'")
+        proto = replace(proto, objective=replace(proto.objective, margin=margin))
     sn = proto.n_food if n_food is None else n_food
     n_cycles = proto.cycles if cycles is None else cycles
     t_start = time.perf_counter()
