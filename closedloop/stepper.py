@@ -10,6 +10,7 @@ import numpy as np
 
 from afsmc_common import SAMPLE_PERIOD_S, ConfigError, check_sample_period
 from firmware_model import reference as ref
+from plant import model
 from plant.params import VehicleParams
 from plant.sensors import N_SENSORS
 from plant.sim import Excitation, raise_diverged, substeps_per_sample
@@ -30,6 +31,8 @@ class PlantStepper:
         self.n_sub = substeps_per_sample(dt_s, excitation.dt_sub_s)
         self.n_samples = excitation.n_sub_steps // self.n_sub
         self._plant = step.new_plant(vehicle.to_array(), self.actuated)  # bool: none or hydraulic
+        # The same plant (shared arrays) with the failsafe bypass valve open (plant.model.ACT_BYPASS).
+        self._plant_bypass = self._plant._replace(mode=np.int64(model.ACT_BYPASS)) if self.actuated else self._plant
         self._exo = step.exo_of(excitation, self.n_sub)
         self._quant = step.can_quant(False)  # the HIL's frames quantise; the stepper does not
         self._io = step.new_io()
@@ -52,8 +55,9 @@ class PlantStepper:
         """The sensor values at the current sample (a fresh array)."""
         return self._io.sensors.copy()
 
-    def step(self, u_v: np.ndarray) -> None:
-        """Record sample k with command u held over it, then advance to sample k + 1."""
+    def step(self, u_v: np.ndarray, bypass: bool = False) -> None:
+        """Record sample k with command u held over it, then advance to sample k + 1. `bypass`:
+        the failsafe valve connects the actuator's chambers over this sample (the HIL's failsafe)."""
         if self.done:
             raise ConfigError(f"the run has {self.n_samples} samples; it is over")
         if self.actuated:
@@ -61,7 +65,8 @@ class PlantStepper:
         else:
             self._io.u[:] = 0.0
         k = self.k
-        status = step.sample_step(k, k, self._ctrl, self._plant, self._exo, self._quant, self._smodel, self._io,
+        plant = self._plant_bypass if bypass else self._plant
+        status = step.sample_step(k, k, self._ctrl, plant, self._exo, self._quant, self._smodel, self._io,
                                   self._rec)
         if status != 0:
             raise_diverged(status, k, self._plant.x, self.dt_s)

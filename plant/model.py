@@ -73,6 +73,11 @@ STATE_NAMES = (
 ACT_NONE = 0  # passive car: actuator removed, F = 0
 ACT_HYDRAULIC = 1  # the valve-controlled cylinder of eq. 6-9 (u in V)
 ACT_FORCE = 2  # ideal force actuator: F = u (N) exactly, PL and xv frozen (the outer-law bound)
+ACT_BYPASS = 3  # failsafe: the bypass valve connects the chambers (u ignored, the valve closes)
+#: How fast the load pressure bleeds through the open bypass valve, 1/s. 1e4 1/s at the 0.1 ms
+#: sub-step (g h = 1) stays well inside RK4's stability bound; the bypass is laminar and wide, so
+#: the strut carries only its seal friction while the passive spring and damper carry the car.
+BYPASS_RATE_PER_S = 1.0e4
 
 # Status codes returned by the kernels (0 = fine).
 STATUS_OK = 0
@@ -229,6 +234,14 @@ def _corner(z, zd, w, wd, pl, xv, uj, r, rd, cc, theta, hyd, actuated):
         f_act = uj
         pl_dot = 0.0
         xv_dot = 0.0
+    elif actuated == ACT_BYPASS:
+        # The failsafe (issue 14): with the chambers connected the piston flow passes through the
+        # bypass, PL decays, and the actuator adds only Ap PL (-> 0) and its seal friction. The
+        # spool returns to centre with its own lag (the valve is switched off).
+        psi, inv_vf, ap, psup, sigma_ap, beta, gamma, kc, inv_tau, g_rel, band, inv_2band = hyd
+        f_act = ap * pl - _friction(dv, psi, inv_vf)
+        pl_dot = -BYPASS_RATE_PER_S * pl
+        xv_dot = -xv * inv_tau
     elif actuated:
         psi, inv_vf, ap, psup, sigma_ap, beta, gamma, kc, inv_tau, g_rel, band, inv_2band = hyd
         f_act = ap * pl - _friction(dv, psi, inv_vf)

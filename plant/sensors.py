@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from numba import njit
 
-from .model import ACT_HYDRAULIC, X_PL, X_W, X_WD, X_XV, actuator_force, corner_kinematics
+from .model import ACT_BYPASS, ACT_HYDRAULIC, X_PL, X_W, X_WD, X_XV, actuator_force, corner_kinematics
 
 S_Z = 0
 S_ZD = 1
@@ -36,13 +36,13 @@ def read_sensors(x, p, mode, out):
         out[j, S_ZD] = zd
         out[j, S_W] = x[X_W + j]
         out[j, S_WD] = x[X_WD + j]
-        out[j, S_F] = actuator_force(x, p, j, dv) if mode == ACT_HYDRAULIC else 0.0
+        out[j, S_F] = actuator_force(x, p, j, dv) if (mode == ACT_HYDRAULIC or mode == ACT_BYPASS) else 0.0
 
 
 @njit(cache=True)
 def read_actuator_sensors(x, mode, out):
     """out (4, N_ACT_SENSORS) <- [PL_j, xv_j] from the state (0 unless the actuator is hydraulic)."""
-    hyd = mode == ACT_HYDRAULIC
+    hyd = mode == ACT_HYDRAULIC or mode == ACT_BYPASS
     for j in range(4):
         out[j, AS_PL] = x[X_PL + j] if hyd else 0.0
         out[j, AS_XV] = x[X_XV + j] if hyd else 0.0

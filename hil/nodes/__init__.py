@@ -91,19 +91,21 @@ def make_node_controller(name: str, gains=None):
 class FailsafeAction(enum.Enum):
     """What a node commands while in failsafe. The one place both nodes take it from.
 
-    ZERO_VOLTS (today): valves 0 V. This is NOT the passive car: with the servo valve centred the
-    actuator's chambers are shut and the strut is stiff (issue 14). A real hydraulic active
-    suspension opens a bypass valve across the chambers on a fault, so that the passive spring and
-    damper carry the car. When the plant models that valve, add BYPASS here: `failsafe_command`
-    then returns 0 V together with `bypass=True`, and the plant node passes the flag to its
-    stepper (the bypass is a plant-side valve; the command frame has no bit for it, the DBC's 24
-    spare bits of AFSMC_Command are where a real ECU would put one)."""
+    BYPASS (the default): valves 0 V and the failsafe bypass valve across the actuator's chambers
+    open (plant.model.ACT_BYPASS), as a real hydraulic active suspension does on a fault, so that
+    the passive spring and damper carry the car. The bypass is a plant-side valve driven by the
+    node that declared the failsafe; the command frame carries the ECU's failsafe bit, which the
+    plant node honours the same way.
+    ZERO_VOLTS: valves 0 V only. This is NOT the passive car: with the servo valve centred the
+    chambers are shut and the strut is stiff (9.8 kN at u = 0 measured before the bypass existed:
+    heave Wk 2.56 vs 0.43 m/s^2 for passive). Kept to show why the bypass is needed."""
 
+    BYPASS = "bypass"
     ZERO_VOLTS = "zero-volts"
 
 
 #: The failsafe behaviour of both nodes (see FailsafeAction).
-FAILSAFE_ACTION = FailsafeAction.ZERO_VOLTS
+FAILSAFE_ACTION = FailsafeAction.BYPASS
 
 
 def failsafe_command(out: np.ndarray, action: FailsafeAction = FAILSAFE_ACTION) -> bool:
@@ -112,6 +114,9 @@ def failsafe_command(out: np.ndarray, action: FailsafeAction = FAILSAFE_ACTION) 
     if action is FailsafeAction.ZERO_VOLTS:
         out[:] = 0.0
         return False
+    if action is FailsafeAction.BYPASS:
+        out[:] = 0.0
+        return True
     raise ConfigError(f"failsafe action {action!r} is not implemented")
 
 

@@ -51,7 +51,9 @@ from . import (
     DEAD_AFTER_MISSES,
     DIAG_ID,
     DT_S,
+    FAILSAFE_ACTION,
     SPIN_S,
+    FailsafeAction,
     FailsafeMonitor,
     NoGC,
     check_mode,
@@ -71,8 +73,9 @@ class PlantNode:
     def __init__(self, stepper: PlantStepper, link: Link, *, controller: str, mode: str = "lockstep",
                  faults=(), seed: int = 0, timeout_s: float = 1.0, deadline_s: float = 0.8e-3,
                  max_delta_counter: int | None = None, kill: Callable[[], None] | None = None,
-                 kill_sample: int | None = None):
+                 kill_sample: int | None = None, failsafe_action: FailsafeAction = FAILSAFE_ACTION):
         self.stepper = stepper
+        self.failsafe_action = failsafe_action
         self.link = link
         self.controller = controller
         self.kind = CONTROLLER_KINDS[controller]
@@ -300,13 +303,15 @@ class PlantNode:
             self.failsafe[k] = active
             if active:
                 u = self._failsafe_u
-                failsafe_command(u)
+                bypass = failsafe_command(u, self.failsafe_action)
             else:
                 u = self._latest_volts
                 self.cmd_sample[k] = self._latest_sample
                 self.cmd_alive[k] = self._latest_alive
                 self.cmd_bits[k] = self._latest_bits
-            stepper.step(u)
+                # the ECU declared failsafe (its sensor stream went bad): the plant side opens the bypass too
+                bypass = self._latest_bits[2] and self.failsafe_action is FailsafeAction.BYPASS
+            stepper.step(u, bypass=bool(bypass))
             self.sensors[k] = sensor.decode(data)[1]  # what frame k carried
             if k + 1 < n:
                 data = sensor.encode(k + 1, stepper.sensors(), k + 1)
