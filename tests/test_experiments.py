@@ -249,7 +249,9 @@ def test_comfort_table_next_to_table_v_equals_independent_runs(quick_run):
         assert rows[label][wk] == f"{m['heave_wk_rms'] / base['heave_wk_rms']:.3g}", label
         assert rows[label][cost] == f"{m['cost_tableV'] / base['cost_tableV']:.3g}", label
     data = json.loads((out / "results.json").read_text())["comfort"]
+    from closedloop.registry import get
+
     assert data["amplitude_m"] == 0.01 and data["arms"]["skyhook ideal"] == {
-        "controller": "skyhook", "actuator": "ideal", "gains": "gains/skyhook_ideal.json (default)"}
+        "controller": "skyhook", "actuator": "ideal", "gains": f"gains/{get('skyhook').default_gains} (default)"}
     m = measured("afsmc-force", "ideal")
     assert data["metrics"]["AFSMC-force ideal"]["0.01"]["pitch_w_rms"] == m["pitch_w_rms"]
