@@ -31,7 +31,7 @@ import numpy as np
 from numba import njit
 
 from afsmc_common import ConfigError
-from .reference import S_F, S_W, S_WD, S_Z, S_ZD
+from .reference import S_F, S_W, S_WD, S_Z, S_ZD, clamp  # the one saturating clamp
 
 LAW_SKYHOOK = 1
 LAW_LQR = 2
@@ -126,15 +126,6 @@ def skyhook_params(
     return p
 
 
-@njit(cache=True, inline="always")
-def _clip(v, lim):
-    if v > lim:
-        return lim
-    if v < -lim:
-        return -lim
-    return v
-
-
 @njit(cache=True)
 def skyhook_groundhook(sensors, params, state, fd_out):
     """fd = -M HP(Z') + c_rel (Z' - W') + c_ground W', clipped (module docstring)."""
@@ -158,7 +149,7 @@ def skyhook_groundhook(sensors, params, state, fd_out):
             sky += params[SK_M + 4 * j + k] * state[SKS_HP + k]
         wd = sensors[j, S_WD]
         fd = -sky + c_rel * (sensors[j, S_ZD] - wd) + c_g * wd
-        fd_out[j] = _clip(fd, f_max)
+        fd_out[j] = clamp(fd, f_max)
 
 
 @njit(cache=True)
@@ -211,7 +202,7 @@ def lqr_force(sensors, params, state, x_hat, fd_out):
         acc = 0.0
         for i in range(N_LQR_X):
             acc += params[LQ_K + N_LQR_X * j + i] * x_hat[i]
-        fd_out[j] = _clip(-acc, f_max)
+        fd_out[j] = clamp(-acc, f_max)
 
 
 @njit(cache=True)
