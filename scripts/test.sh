@@ -19,7 +19,7 @@ if [ "$#" -eq 0 ]; then
     set -- -m "not slow"
 fi
 set +e
-python3 -m pytest -q -p no:cacheprovider "$@"
+python3 -m pytest -q -p no:cacheprovider --durations=25 "$@"
 rc=$?
 set -e
 if [ "$rc" = "5" ]; then
