@@ -176,11 +176,19 @@ def road_figures(repeat: int) -> dict:
             "speedup_cpu": r4["cpu_s"] / rf["cpu_s"], "fused_ns_per_row_cpu": rf["cpu_s"] / t.size * 1e9}
 
 
+def cli_module(root: Path) -> str:
+    """The module of the `afsmc` entry point in that checkout's pyproject (the base commit's is hil.cli)."""
+    import tomllib
+
+    with open(root / "pyproject.toml", "rb") as f:
+        return tomllib.load(f)["project"]["scripts"]["afsmc"].split(":")[0]
+
+
 def run_cli(root: Path, args: list[str]) -> dict:
     env = dict(os.environ, PYTHONPATH=str(root))
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     w0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-c", "import sys; from afsmc_cli.main import main; sys.exit(main())", *args],
+    proc = subprocess.run([sys.executable, "-c", f"import sys; from {cli_module(root)} import main; sys.exit(main())", *args],
                           cwd=root, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - w0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
