@@ -226,10 +226,13 @@ def test_killed_ecu_thread_means_failsafe_within_three_cycles(tmp_path_factory):
 
 
 def test_realtime_session_is_paced_by_the_plant_clock(tmp_path_factory):
-    s = _run(tmp_path_factory, duration_s=0.3, mode="realtime")
+    # 1 s, not 0.3 s: on a loaded 2-core VM (load 4-5, 8-11 % hypervisor steal) every one of 300
+    # real-time samples was once late or in failsafe, leaving no applied command to check below;
+    # the failsafe needs 5 valid commands in a row to clear, which 1000 samples give even there.
+    s = _run(tmp_path_factory, duration_s=1.0, mode="realtime")
     h, p = s.hil, s.summary["plant"]
     assert np.all(h["hil_lateness_s"] >= 0.0)  # no sample leaves before its tick
-    assert p["wall_s"] >= 0.299
+    assert p["wall_s"] >= 0.999
     valid = h["hil_cmd_valid"]
     assert np.all(h["hil_lateness_s"][valid] + h["hil_rtt_s"][valid] <= 0.8e-3)  # by tick + deadline
     assert p["misses"] == int((~valid).sum())
