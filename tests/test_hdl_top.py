@@ -20,7 +20,7 @@ pytestmark = pytest.mark.hdl
 SHORT_S, LONG_S, LOOP_S = 0.4, 3.0, 2.0  # the bump reaches the car at 0.25 s
 # Measured (2-core box, unloaded): the Verilator build of afsmc_top takes ~35 s, a 3 s replay
 # (3000 samples) ~45 s, the 2 s RTL-in-the-loop run ~40 s; Icarus runs the top at ~4.5k cycles/s
-# (~6 samples/s). So the default run has the three 3 s replays and the loop on Verilator and one
+# (~6 samples/s). So the default run has the bump road's 3 s replay and the loop on Verilator and one
 # 60-sample replay on Icarus; the 0.4 s Verilator replays, the longer Icarus replays and the Icarus
 # loop are in the slow set.
 ICARUS_S = 0.06
@@ -28,7 +28,11 @@ SLOW = pytest.mark.slow
 REPLAY = ([pytest.param("verilator", r, t, SHORT_S, id=f"verilator-{r}", marks=SLOW) for r, t in tv.ROADS]
           + [pytest.param("icarus", *tv.ROADS[0], ICARUS_S, id=f"icarus-{tv.ROADS[0][0]}-short")]
           + [pytest.param("icarus", r, t, SHORT_S, id=f"icarus-{r}", marks=SLOW) for r, t in tv.ROADS])
-LONG = ([pytest.param("verilator", r, t, LONG_S, id=f"verilator-{r}") for r, t in tv.ROADS]
+# Default: the bump road's long replay (the ring wraps and u saturates both ways); the other two
+# roads' long replays are slow (iso8608:C braking runs 2 s through test_rtl_in_the_loop anyway).
+# The suite was at 13-14 of its 15 minutes with these three replays taking ~2.5 min of it.
+LONG = ([pytest.param("verilator", r, t, LONG_S, id=f"verilator-{r}",
+                      marks=() if r.startswith("bump") else SLOW) for r, t in tv.ROADS]
         + [pytest.param("icarus", r, t, LONG_S, id=f"icarus-{r}", marks=SLOW) for r, t in tv.ROADS])
 LOOP = [pytest.param("verilator"), pytest.param("icarus", marks=SLOW)]
 
