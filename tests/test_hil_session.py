@@ -225,11 +225,25 @@ def test_killed_ecu_thread_means_failsafe_within_three_cycles(tmp_path_factory):
     assert dec.sessions[-1]["command"] == 2  # and closes with the STOP frame
 
 
+def _fifo_priority():
+    """20 where this process may use SCHED_FIFO (root or CAP_SYS_NICE), else None."""
+    import os
+
+    try:
+        old = (os.sched_getscheduler(0), os.sched_getparam(0))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(20))
+        os.sched_setscheduler(0, old[0], old[1])
+        return 20
+    except (AttributeError, PermissionError, OSError):
+        return None
+
+
 def test_realtime_session_is_paced_by_the_plant_clock(tmp_path_factory):
-    # 1 s, not 0.3 s: on a loaded 2-core VM (load 4-5, 8-11 % hypervisor steal) every one of 300
-    # real-time samples was once late or in failsafe, leaving no applied command to check below;
-    # the failsafe needs 5 valid commands in a row to clear, which 1000 samples give even there.
-    s = _run(tmp_path_factory, duration_s=1.0, mode="realtime")
+    # 1 s under SCHED_FIFO where the test may use it: on a loaded 2-core VM (load 4-9, 8-11 %
+    # hypervisor steal) every one of 300, then of 1000, normally scheduled real-time samples was
+    # late or in failsafe, leaving no applied command to check below (the failsafe clears after
+    # 5 valid commands in a row). The properties checked are the same under either scheduling.
+    s = _run(tmp_path_factory, duration_s=1.0, mode="realtime", rt_priority=_fifo_priority())
     h, p = s.hil, s.summary["plant"]
     assert np.all(h["hil_lateness_s"] >= 0.0)  # no sample leaves before its tick
     assert p["wall_s"] >= 0.999
