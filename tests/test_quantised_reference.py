@@ -37,11 +37,26 @@ _raw = st.one_of(st.integers(-300, 300), st.integers(-40000, 40000), st.integers
 _frames = arrays(np.int64, (6, 4, 5), elements=_raw)
 
 
+# One pair per gain set, reset per example: building the tables costs ~0.6 s per controller, which
+# made this test take 80-190 s for 60 examples; reset() restores the power-on state (phi, history,
+# ring position, status), so each example still starts from it.
+_PAIRS: dict = {}
+
+
+def _pair(table_iv: bool):
+    if table_iv not in _PAIRS:
+        g = paper_table_iv() if table_iv else MODERATE
+        _PAIRS[table_iv] = (FixedController(g), QuantisedReference(g))
+    fx, q = _PAIRS[table_iv]
+    fx.reset()
+    q.reset()
+    return fx, q
+
+
 @settings(max_examples=60, deadline=None)
 @given(_frames, st.booleans())
 def test_bit_exact_on_random_sequences(frames, table_iv):
-    g = paper_table_iv() if table_iv else MODERATE
-    fx, q = FixedController(g), QuantisedReference(g)
+    fx, q = _pair(table_iv)
     for k, raw in enumerate(frames):
         s = raw * LSB  # what the CAN frame decodes (values past the range saturate at the boundary)
         uf, uq = fx.step(s), q.step(s)
