@@ -72,7 +72,7 @@ def register(subparsers) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_replay)
 
-    p = subparsers.add_parser("demo", help="the main job: fixed-point firmware vs float reference vs passive in HIL")
+    p = subparsers.add_parser("demo", help="the main job: fixed-point firmware, float reference, afsmc-force and passive in HIL")
     add_scenario_args(p)
     p.add_argument("--bus", default="auto", help="default auto (vcan0 if present, else the in-process virtual bus)")
     p.add_argument("--mode", default="lockstep", choices=("lockstep", "realtime"), help="default lockstep")
@@ -235,12 +235,15 @@ def cmd_demo(a) -> int:
     return run_demo(a)
 
 
-#: The redesign (issue 12) in the demo: (column label, registry name, actuator). They run offline:
-#: the inner force loop reads the actuator's PL and xv transducers, which the CAN frames do not
-#: carry yet, so the HIL refuses them. The ideal actuator (the outer law's force applied exactly)
-#: is the bound of what the inner loop could reach.
+#: The demo's HIL sessions, in order: passive, the paper's loop (float reference, fixed-point
+#: firmware) and the redesign that rides better than passive, the AFSMC law through the inner force
+#: loop (its ECU reads the actuator-sensor frame too).
+DEMO_HIL_FORCE = "afsmc-force"
+#: The rest of the redesign (issue 12), offline on the same road: (column label, registry name,
+#: actuator). skyhook and lqr run over the bus as well (`afsmc hil session --controller skyhook`);
+#: the demo keeps them offline for its run time. The ideal actuator (the outer law's force applied
+#: exactly) is the bound of what the inner loop could reach, and exists only offline.
 DEMO_OFFLINE = (
-    ("afsmc-force (offline)", "afsmc-force", "hydraulic"),
     ("skyhook (offline)", "skyhook", "hydraulic"),
     ("lqr (offline)", "lqr", "hydraulic"),
     ("afsmc-force ideal act. (offline bound)", "afsmc-force", "ideal"),
@@ -250,8 +253,9 @@ DEMO_OVERLAY_PNG = "demo_overlay.png"
 
 
 def run_demo(a) -> int:
-    """Passive, the float reference and the fixed-point firmware, each a HIL session on one road;
-    then the redesigned controllers offline on the same road; the comfort table and figures."""
+    """Passive, the float reference, the fixed-point firmware and afsmc-force, each a HIL session on
+    one road; then skyhook, lqr and the ideal-actuator bound offline on the same road; the comfort
+    table and figures."""
     import numpy as np
 
     from afsmc_cli.main import print_ratio_table
@@ -272,7 +276,7 @@ def run_demo(a) -> int:
     if why:
         print(f"note: {why}; running the float reference 'afsmc' in its place", flush=True)
         firmware = None
-    runs = ["passive", "afsmc"] + ([firmware] if firmware else [])
+    runs = ["passive", "afsmc"] + ([firmware] if firmware else []) + [DEMO_HIL_FORCE]
     results = {}
     for name in runs:
         cfg = SessionConfig(controller=name, mode=a.mode, bus=a.bus, road=a.road, speed_mps=a.speed,
@@ -282,8 +286,7 @@ def run_demo(a) -> int:
         results[name] = run_session(cfg)
     exc = make_excitation(a.road, a.torque, duration_s=a.duration, speed_mps=a.speed, seed=a.seed, vehicle=vehicle)
     offline = {}
-    print(f"offline (not over the bus yet: the frames lack the PL/xv transducers): "
-          f"{', '.join(label for label, _, _ in DEMO_OFFLINE)} ...", flush=True)
+    print(f"offline (the fused loop, no frames): {', '.join(label for label, _, _ in DEMO_OFFLINE)} ...", flush=True)
     for label, name, actuator in DEMO_OFFLINE:
         offline[label] = run_closed_loop(vehicle, exc, name, actuator=actuator)
     s0 = results["passive"].summary
@@ -297,10 +300,10 @@ def run_demo(a) -> int:
                       note="'= v': the value itself where passive is 0. Command of the ideal actuator: its force (N).")
     lines = []
     if a.mode == "lockstep":
-        from firmware_model.gains import load_gains
+        from closedloop.registry import resolve_gains
 
         for name, r in results.items():
-            gains = None if name == "passive" else load_gains(r.out_dir / "gains.json")  # what the ECU ran
+            gains = None if name == "passive" else resolve_gains(name, r.out_dir / "gains.json")  # what the ECU ran
             off = run_closed_loop(vehicle, exc, name, gains=gains, can_quantization=True)
             same = np.array_equal(off.x, r.result.x) and np.array_equal(off.u, r.result.u)
             lines.append(f"HIL {name} vs offline loop with CAN quantisation: "
@@ -321,7 +324,8 @@ def run_demo(a) -> int:
     for line in lines:
         print(line)
     hil_active = firmware or "afsmc"
-    ride_runs = [("passive", results["passive"].result), (f"{hil_active} (HIL)", results[hil_active].result)]
+    ride_runs = [("passive", results["passive"].result), (f"{hil_active} (HIL)", results[hil_active].result),
+                 (f"{DEMO_HIL_FORCE} (HIL)", results[DEMO_HIL_FORCE].result)]
     ride_runs += list(offline.items())
     bound = tuple(label for label, _, act in DEMO_OFFLINE if act == "ideal")
     ride_png = plot_ride(ride_runs, vehicle, out / DEMO_RIDE_PNG, bound_labels=bound,

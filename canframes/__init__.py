@@ -3,12 +3,14 @@ frame; `codec` packs and unpacks it (bit-identical to cantools), `e2e` protects 
 Profile 5), `busload` checks that the schedule fits the bus. See docs/can.md."""
 
 from .codec import (
+    ACT_SENSOR_QUANT,
     COMMAND_QUANT,
     DATABASE,
     DBC_PATH,
     FRAME_CODECS,
     LAYOUTS,
     SENSOR_QUANT,
+    ActSensorFrame,
     CommandFrame,
     CommandStatus,
     ControllerKind,
@@ -22,6 +24,7 @@ from .codec import (
     SessionMode,
     layout_for_id,
     make_can_message,
+    quantize_act_sensors,
     quantize_command,
     quantize_into,
     quantize_sensors,
@@ -31,12 +34,14 @@ from .codec import (
 from .e2e import E2EReceiver, E2EStatus
 
 __all__ = [
+    "ACT_SENSOR_QUANT",
     "COMMAND_QUANT",
     "DATABASE",
     "DBC_PATH",
     "FRAME_CODECS",
     "LAYOUTS",
     "SENSOR_QUANT",
+    "ActSensorFrame",
     "CommandFrame",
     "CommandStatus",
     "ControllerKind",
@@ -52,6 +57,7 @@ __all__ = [
     "SessionMode",
     "layout_for_id",
     "make_can_message",
+    "quantize_act_sensors",
     "quantize_command",
     "quantize_into",
     "quantize_sensors",

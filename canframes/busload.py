@@ -97,10 +97,13 @@ class FrameLoad:
         return 0.0 if self.cycle_s is None else self.time_s / self.cycle_s
 
 
-def fd_schedule(nominal_bps: float = NOMINAL_BPS, data_bps: float = DATA_BPS) -> list[FrameLoad]:
-    """Every DBC message as one CAN FD frame at its GenMsgCycleTime."""
+def fd_schedule(nominal_bps: float = NOMINAL_BPS, data_bps: float = DATA_BPS,
+                without: tuple[str, ...] = ()) -> list[FrameLoad]:
+    """Every DBC message (but those named in `without`) as one CAN FD frame at its GenMsgCycleTime."""
     rows = []
     for lay in sorted(LAYOUTS.values(), key=lambda m: m.frame_id):
+        if lay.name in without:
+            continue
         nominal, data = fd_frame_bits(lay.length)
         rows.append(FrameLoad(lay.name, lay.frame_id, lay.length, 1, lay.cycle_time_s, nominal, data,
                               fd_frame_time_s(lay.length, nominal_bps=nominal_bps, data_bps=data_bps)))
@@ -122,6 +125,18 @@ def classic_schedule(bps: float = NOMINAL_BPS) -> list[FrameLoad]:
 def total_load(rows: list[FrameLoad]) -> float:
     """Fraction of bus time the cyclic frames occupy (1.0 = 100 %)."""
     return sum(r.load for r in rows)
+
+
+#: The frames of one control sample, in the order they follow each other on the bus: the plant's
+#: sensor frames, then the ECU's answer (frames are not pre-empted: the command waits for them).
+SAMPLE_PATH = ("AFSMC_Sensor", "AFSMC_ActSensor", "AFSMC_Command")
+
+
+def path_time_s(names: tuple[str, ...] = SAMPLE_PATH, nominal_bps: float = NOMINAL_BPS,
+                data_bps: float = DATA_BPS) -> float:
+    """Bus time of the named frames back to back: the least round trip a sample can have on the
+    wire (the ECU's computation comes on top)."""
+    return sum(fd_frame_time_s(LAYOUTS[n].length, nominal_bps=nominal_bps, data_bps=data_bps) for n in names)
 
 
 def peak_load(rows: list[FrameLoad], window_s: float = 1e-3) -> float:
@@ -150,5 +165,12 @@ def markdown_table(rows: list[FrameLoad]) -> str:
 if __name__ == "__main__":
     print(f"CAN FD {NOMINAL_BPS / 1e3:g} kbit/s / {DATA_BPS / 1e6:g} Mbit/s\n")
     print(markdown_table(fd_schedule()))
+    print("\nwithout AFSMC_ActSensor (the paper's controllers' sessions)\n")
+    print(markdown_table(fd_schedule(without=("AFSMC_ActSensor",))))
+    print(f"\nCAN FD {NOMINAL_BPS / 1e3:g} kbit/s / 5 Mbit/s\n")
+    print(markdown_table(fd_schedule(data_bps=5_000_000)))
+    for d in (DATA_BPS, 5_000_000):
+        print(f"sample path at {d / 1e6:g} Mbit/s: {path_time_s(data_bps=d) * 1e6:.1f} us "
+              f"(without AFSMC_ActSensor {path_time_s(('AFSMC_Sensor', 'AFSMC_Command'), data_bps=d) * 1e6:.1f} us)")
     print(f"\nClassical CAN {NOMINAL_BPS / 1e3:g} kbit/s\n")
     print(markdown_table(classic_schedule()))

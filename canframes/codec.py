@@ -20,7 +20,8 @@ Rounding and saturation (the contract, matching cantools 45 exactly):
   `ConfigError` when out of range instead of saturating; the alive counter is taken mod 256.
 
 `quantize_sensors(values)` returns decode(encode(values)) for the sensor block without building a
-frame (same float operations, so bit-identical); `quantize_into` is its numba twin for fused loops.
+frame (same float operations, so bit-identical), `quantize_act_sensors` the same for the actuator
+transducers (PL, xv); `quantize_into` is their numba twin for fused loops.
 """
 
 from __future__ import annotations
@@ -47,6 +48,9 @@ DATABASE = cantools.database.load_file(str(DBC_PATH))
 
 #: Column order of the sensor block, as in `firmware_model.reference` (S_Z, S_ZD, S_W, S_WD, S_F).
 SENSOR_QUANTITIES = ("Z", "ZD", "W", "WD", "F")
+#: Column order of the actuator-sensor block, as in `plant.sensors` (AS_PL, AS_XV): load pressure
+#: in Pa, spool position in m.
+ACT_SENSOR_QUANTITIES = ("PL", "XV")
 
 _U32_MAX = 0xFFFFFFFF
 _F32 = struct.Struct("<f")
@@ -229,11 +233,19 @@ class SessionMode(enum.IntEnum):
 
 
 class ControllerKind(enum.IntEnum):
-    """Same numbers as firmware_model's KIND_PASSIVE, KIND_SMC, KIND_AFSMC."""
+    """What the ECU runs, as the Session and Diag frames name it (`closedloop.registry`'s
+    `frame_kind`). 0-2: the paper's laws with the FOPID straight to the valve, the same numbers
+    as firmware_model's KIND_PASSIVE, KIND_SMC, KIND_AFSMC; 3-6: outer laws through the inner
+    force loop, which reads the actuator-sensor frame as well. A fixed-point model carries the
+    kind of the law it implements (afsmc-fixed: AFSMC)."""
 
     PASSIVE = 0
     SMC = 1
     AFSMC = 2
+    SMC_FORCE = 3
+    AFSMC_FORCE = 4
+    SKYHOOK = 5
+    LQR = 6
 
 
 def _check_enum_against_dbc(cls: type[enum.IntEnum], message: str, signal: str) -> None:
@@ -371,6 +383,28 @@ class SensorFrame(_ScaledFrame):
         """(sample index, sensor values (4, 5) float64) exactly as cantools decodes them."""
         raws, vals = self._open(data)
         return raws[2], vals.reshape(4, 5)
+
+
+class ActSensorFrame(_ScaledFrame):
+    """PLANT -> ECU every 1 ms, right after the sensor frame of the same sample: the actuator's
+    own transducers per corner, load pressure PL (Pa) and spool position xv (m), the (4, 2) block
+    in `ACT_SENSOR_QUANTITIES` order. The inner force loop needs both frames of a sample."""
+
+    MESSAGE = "AFSMC_ActSensor"
+    HEADER = ("ActSensor_CRC", "ActSensor_Alive", "ActSensor_Sample")
+    NAMES = tuple(f"{q}_{c}" for c in CORNERS for q in ACT_SENSOR_QUANTITIES)
+
+    def encode(self, sample: int, values, counter: int) -> bytes:
+        _check_uint("actuator sensor sample index", sample, _U32_MAX)
+        v = np.ascontiguousarray(values, dtype=np.float64)
+        if v.shape != (4, 2):
+            raise ConfigError(f"actuator sensor values must have shape (4, 2), got {v.shape}")
+        return self._seal([0, counter & 0xFF, sample], v.reshape(8))
+
+    def decode(self, data) -> tuple[int, np.ndarray]:
+        """(sample index, [PL, xv] per corner (4, 2) float64) exactly as cantools decodes them."""
+        raws, vals = self._open(data)
+        return raws[2], vals.reshape(4, 2)
 
 
 class CommandStatus(NamedTuple):
@@ -514,7 +548,7 @@ class SessionFrame(FrameCodec):
 
 
 FRAME_CODECS: dict[int, type[FrameCodec]] = {
-    LAYOUTS[cls.MESSAGE].frame_id: cls for cls in (SessionFrame, SensorFrame, CommandFrame, DiagFrame)
+    LAYOUTS[cls.MESSAGE].frame_id: cls for cls in (SessionFrame, SensorFrame, ActSensorFrame, CommandFrame, DiagFrame)
 }
 
 # ------------------------------------------------------------------------------- quantisation
@@ -540,6 +574,7 @@ def _tables(cls: type[_ScaledFrame], shape: tuple[int, ...]) -> QuantTables:
 
 
 SENSOR_QUANT = _tables(SensorFrame, (4, 5))
+ACT_SENSOR_QUANT = _tables(ActSensorFrame, (4, 2))
 COMMAND_QUANT = _tables(CommandFrame, (4,))
 
 
@@ -560,6 +595,12 @@ def quantize_sensors(values) -> np.ndarray:
     half-to-even to the DBC resolution and saturated to its range. Bit-identical to
     `SensorFrame().decode(SensorFrame().encode(k, values, c))[1]`, without building a frame."""
     return _quantize(values, SENSOR_QUANT, "sensor values", SensorFrame)
+
+
+def quantize_act_sensors(values) -> np.ndarray:
+    """(4, 2) [PL Pa, xv m] per corner as the ECU decodes them after the actuator-sensor frame
+    (see quantize_sensors): bit-identical to ActSensorFrame's decode(encode(...))."""
+    return _quantize(values, ACT_SENSOR_QUANT, "actuator sensor values", ActSensorFrame)
 
 
 def quantize_command(volts) -> np.ndarray:

@@ -35,6 +35,9 @@ class ControllerSpec:
     gain_kind: str | None  # which gain files it takes ("afsmc", "smc", "skyhook", "lqr"); None: takes none
     description: str
     default_gains: str | None = None  # gain file (in gains/) when it is not the gain kind's default
+    #: What the Session and Diag frames call it (a DBC value-table name of Session_Kind: a
+    #: canframes.ControllerKind member, lower case); None: not runnable over the CAN frames.
+    frame_kind: str | None = None
 
     @property
     def actuated(self) -> bool:
@@ -48,24 +51,37 @@ class ControllerSpec:
 
     @property
     def frames_capable(self) -> bool:
-        """Whether it can run over the CAN frames (the HIL): the force loop needs the actuator's
-        PL and xv transducers, which the frames do not carry yet."""
-        return self.family != FAMILY_FORCE
+        """Whether it can run over the CAN frames (the HIL): it has a frame kind."""
+        return self.frame_kind is not None
+
+    @property
+    def reads_actuator_sensors(self) -> bool:
+        """Whether it reads the actuator's PL and xv (the force family's inner loop): over CAN it
+        needs the actuator-sensor frame of each sample besides the sensor frame."""
+        return self.family == FAMILY_FORCE
 
 
 _SPECS = (
-    ControllerSpec("passive", FAMILY_FLOAT, ref.KIND_PASSIVE, None, "springs and dampers, valve closed"),
-    ControllerSpec("smc", FAMILY_FLOAT, ref.KIND_SMC, "smc", "sliding-mode law + FOPID force loop, float"),
-    ControllerSpec("afsmc", FAMILY_FLOAT, ref.KIND_AFSMC, "afsmc", "adaptive fuzzy SMC + FOPID force loop, float"),
-    ControllerSpec("afsmc-fixed", FAMILY_FIXED, ref.KIND_AFSMC, "afsmc", "the AFSMC as integer-only firmware"),
+    ControllerSpec("passive", FAMILY_FLOAT, ref.KIND_PASSIVE, None, "springs and dampers, valve closed",
+                   frame_kind="passive"),
+    ControllerSpec("smc", FAMILY_FLOAT, ref.KIND_SMC, "smc", "sliding-mode law + FOPID force loop, float",
+                   frame_kind="smc"),
+    ControllerSpec("afsmc", FAMILY_FLOAT, ref.KIND_AFSMC, "afsmc", "adaptive fuzzy SMC + FOPID force loop, float",
+                   frame_kind="afsmc"),
+    # The fixed-point model carries the kind of the law it implements.
+    ControllerSpec("afsmc-fixed", FAMILY_FIXED, ref.KIND_AFSMC, "afsmc", "the AFSMC as integer-only firmware",
+                   frame_kind="afsmc"),
     # The redesign (issue 12): outer laws through the inner force loop (feedforward + feedback).
     ControllerSpec("afsmc-force", FAMILY_FORCE, fl.KIND_AFSMC_OUTER, "afsmc",
-                   "AFSMC law through the inner force loop, float", "afsmc_force.json"),
-    ControllerSpec("smc-force", FAMILY_FORCE, fl.KIND_SMC_OUTER, "smc", "SMC law through the inner force loop, float"),
+                   "AFSMC law through the inner force loop, float", "afsmc_force.json", frame_kind="afsmc_force"),
+    ControllerSpec("smc-force", FAMILY_FORCE, fl.KIND_SMC_OUTER, "smc", "SMC law through the inner force loop, float",
+                   frame_kind="smc_force"),
     ControllerSpec("skyhook", FAMILY_FORCE, fl.KIND_SKYHOOK, "skyhook",
-                   "modal skyhook + groundhook through the inner force loop, float", "skyhook.json"),
+                   "modal skyhook + groundhook through the inner force loop, float", "skyhook.json",
+                   frame_kind="skyhook"),
     ControllerSpec("lqr", FAMILY_FORCE, fl.KIND_LQR, "lqr",
-                   "LQR of the linearised full car through the inner force loop, float", "lqr.json"),
+                   "LQR of the linearised full car through the inner force loop, float", "lqr.json",
+                   frame_kind="lqr"),
 )
 
 #: name -> spec, in the order the CLI lists them.

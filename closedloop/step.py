@@ -9,8 +9,9 @@ HIL plant node drives) advances a run one controller sample at a time through `s
     -> record row `row` (state, command, sensors, sample outputs, diagnostics)
     -> plant RK4 sub-steps over the sample with the command held
     -> sensors of the next sample: the corner sensors and the actuator's transducers (PL, xv),
-       optional white noise from a table and a one-sample delay, then the CAN sensor frame's
-       quantisation of the corner sensors (optional)
+       optional white noise from a table and a one-sample delay, then the CAN quantisation
+       (optional): the corner sensors as the sensor frame carries them, PL and xv as the
+       actuator-sensor frame does
 
 `sense` reads the sensors of the first sample. The tables and buffers travel as a few named
 tuples (numba compiles them as typed structures): `Plant` (state and scratch), `Exo` (road and
@@ -46,8 +47,11 @@ N_FULL = N_SENSORS + N_ACT_SENSORS
 
 Plant = namedtuple("Plant", ["x", "p", "mode", "work", "dx"])  # mode: plant.model.ACT_*
 Exo = namedtuple("Exo", ["road", "rate", "torque", "n_sub", "h_sub"])
+# s_*: the sensor frame's corner sensors (20,); c_*: the command frame's valves (4,); a_*: the
+# actuator-sensor frame's PL and xv (4, N_ACT_SENSORS), one row per corner.
 CanQuant = namedtuple("CanQuant", ["enabled", "s_scale", "s_offset", "s_min", "s_max",
-                                   "c_scale", "c_offset", "c_min", "c_max"])
+                                   "c_scale", "c_offset", "c_min", "c_max",
+                                   "a_scale", "a_offset", "a_min", "a_max"])
 FloatCtrl = namedtuple("FloatCtrl", ["kind", "gains", "cfg", "gl_w", "state", "hist", "pos"])
 FixedCtrl = namedtuple("FixedCtrl", ["in_lsb", "in_max", "sin", "fc", "kc", "pc", "gauss", "seed", "w_int",
                                      "w_der", "state", "hist", "pos", "internals", "status", "u_raw"])
@@ -62,8 +66,9 @@ Record = namedtuple("Record", ["x", "y", "u", "diag", "sensors"])
 
 @njit(cache=True)
 def sense(k, plant, quant, smodel, io):
-    """Sample k's sensors of plant.x: io.full (4, N_FULL) and io.sensors (4, 5), the corner
-    sensors quantised as the sensor frame carries them. With the ideal force actuator the force
+    """Sample k's sensors of plant.x: io.full (4, N_FULL) and io.sensors (4, 5); with quant
+    enabled the corner sensors quantised as the sensor frame carries them and io.full's PL, xv
+    as the actuator-sensor frame does. With the ideal force actuator the force
     sensor reads the force applied over the last interval (io.u)."""
     read_sensors(plant.x, plant.p, plant.mode, io.sensors)
     if plant.mode == ACT_FORCE:
@@ -97,6 +102,9 @@ def sense(k, plant, quant, smodel, io):
         for j in range(4):
             for c in range(N_SENSORS):
                 full[j, c] = io.sensors[j, c]
+            # PL and xv as the actuator-sensor frame carries them (what the HIL's ECU decodes)
+            act = full[j, N_SENSORS:]
+            quantize_into(act, quant.a_scale[j], quant.a_offset[j], quant.a_min[j], quant.a_max[j], act)
 
 
 @njit(cache=True)
@@ -198,15 +206,17 @@ _QUANT: CanQuant | None = None
 
 
 def can_quant(enabled: bool) -> CanQuant:
-    """The DBC's quantisation (canframes owns it) as flat tables: sensors (20,) in (corner,
-    column) order, valve commands (4,). Disabled: the same tables, not applied."""
+    """The DBC's quantisation (canframes owns it) as tables: sensors (20,) in (corner, column)
+    order, valve commands (4,), actuator sensors (4, N_ACT_SENSORS). Disabled: the same tables,
+    not applied."""
     global _NO_QUANT, _QUANT
     if _QUANT is None:
-        from canframes.codec import COMMAND_QUANT, SENSOR_QUANT
+        from canframes.codec import ACT_SENSOR_QUANT, COMMAND_QUANT, SENSOR_QUANT
 
         sens = tuple(np.ascontiguousarray(t.reshape(-1)) for t in SENSOR_QUANT)
         cmd = tuple(np.ascontiguousarray(t) for t in COMMAND_QUANT)
-        _QUANT = CanQuant(True, *sens, *cmd)
+        act = tuple(np.ascontiguousarray(t.reshape(4, N_ACT_SENSORS)) for t in ACT_SENSOR_QUANT)
+        _QUANT = CanQuant(True, *sens, *cmd, *act)
         _NO_QUANT = _QUANT._replace(enabled=False)
     return _QUANT if enabled else _NO_QUANT
 

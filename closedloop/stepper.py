@@ -55,6 +55,11 @@ class PlantStepper:
         """The sensor values at the current sample (a fresh array)."""
         return self._io.sensors.copy()
 
+    def actuator_sensors(self) -> np.ndarray:
+        """The actuator's transducers at the current sample, [PL Pa, xv m] per corner (4, 2), a
+        fresh array (what the HIL's actuator-sensor frame carries; zeros without an actuator)."""
+        return self._io.full[:, N_SENSORS:].copy()
+
     def step(self, u_v: np.ndarray, bypass: bool = False) -> None:
         """Record sample k with command u held over it, then advance to sample k + 1. `bypass`:
         the failsafe valve connects the actuator's chambers over this sample (the HIL's failsafe)."""

@@ -12,9 +12,10 @@ A fault spec is `KIND:ARGS[@SIDE]`; several may be given per session (`--fault` 
 | `counter-jump:P[:JUMP]` | the sender's alive counter advances by JUMP (default 16) instead of 1, from this frame on (CRC resealed: the frame is authentic, its freshness is not) |
 | `kill-ecu:T_S` | the ECU dies at session time T_S (process: SIGKILL; thread: stops dead) |
 
-SIDE is `plant` (the plant's sensor frames), `ecu` (the ECU's command frames) or `both` (the
-default). Faults hit the 1 ms control pair only: session control and diagnostics pass unharmed, so
-the host can still steer a session and read the ECU's counters while the loop is being broken.
+SIDE is `plant` (the plant's sensor frames, and its actuator-sensor frames through a second
+injector with its own draws), `ecu` (the ECU's command frames) or `both` (the default). Faults hit
+the 1 ms frames only: session control and diagnostics pass unharmed, so the host can still steer
+a session and read the ECU's counters while the loop is being broken.
 
 Time is the sender's session time (`t_s` of the frame it sends: the sample index times 1 ms), so a
 lockstep session, whose wall-clock pace depends on the machine, sees the same faults as a
@@ -30,7 +31,7 @@ from collections.abc import Callable, Iterable, Sequence
 
 import can
 
-from canframes import CommandFrame, SensorFrame, layout_for_id, make_can_message
+from canframes import ActSensorFrame, CommandFrame, SensorFrame, layout_for_id, make_can_message
 from canframes.e2e import p05_protect
 from afsmc_common import ConfigError
 
@@ -40,8 +41,10 @@ SIDES = ("plant", "ecu", "both")
 FAULT_SYNTAX = ("drop:P, delay:BURST_MS:EVERY_MS, duplicate:P, reorder:P, corrupt:P, counter-jump:P[:JUMP], "
                 "kill-ecu:T_S, each optionally @plant|@ecu|@both")
 DEFAULT_JUMP = 16
-#: The frames faults apply to: the 1 ms control pair.
+#: The frames faults apply to: the 1 ms control pair (the plant's actuator-sensor frames, 1 ms too,
+#: go through an injector of their own: ACT_FAULTED_IDS, stream "act").
 FAULTED_IDS = frozenset((SensorFrame().frame_id, CommandFrame().frame_id))
+ACT_FAULTED_IDS = frozenset((ActSensorFrame().frame_id,))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -145,15 +148,19 @@ class FaultInjector:
     (kind, n) with n the frame's index in this sender's faulted stream (0-based)."""
 
     def __init__(self, faults: Sequence[FaultSpec], side: str, seed: int, emit: Callable[[can.Message], None],
-                 faulted_ids: Iterable[int] = FAULTED_IDS):
+                 faulted_ids: Iterable[int] = FAULTED_IDS, stream: str = ""):
+        """`stream`: a name for a second faulted stream of the same side (the plant's actuator-sensor
+        frames, "act"): its own injector with its own random draws, alive-counter offset and held
+        frames, so that adding it leaves the draws on the first stream as they were."""
         if side not in ("plant", "ecu"):
             raise ConfigError(f"fault injector side '{side}' must be plant or ecu")
         self.side = side
+        self.stream = stream
         self.faults = tuple(f for f in faults if f.applies_to(side))
         self._emit = emit
         self._ids = frozenset(faulted_ids)
         # A string seed is hashed by `random` with SHA-512: stable across runs and processes.
-        self._rng = random.Random(f"afsmc-faults:{seed}:{side}")
+        self._rng = random.Random(f"afsmc-faults:{seed}:{side}" + (f":{stream}" if stream else ""))
         self.counts: dict[str, int] = {k: 0 for k in FRAME_FAULTS}
         self.events: list[tuple[str, int]] = []
         self.n_frames = 0  # faulted-stream frames offered to send()
@@ -241,6 +248,7 @@ class FaultInjector:
         self._reordered.clear()
 
     def report(self) -> dict:
-        return {"side": self.side, "faults": [str(f) for f in self.faults], "counts": dict(self.counts),
+        return {"side": self.side, "stream": self.stream or "main", "faults": [str(f) for f in self.faults],
+                "counts": dict(self.counts),
                 "frames": self.n_frames, "emitted": self.n_emitted, "discarded": self.n_discarded,
                 "events": [list(e) for e in self.events]}

@@ -1,7 +1,7 @@
 """Read a session's CAN log back (`.blf`, `.asc` or candump `.log`) and decode it with cantools.
 
 The decoding path is independent of the nodes' fast codec: python-can's `LogReader` parses the
-file and cantools decodes every frame from `hil/frames/afsmc.dbc`. Frames are first checked with
+file and cantools decodes every frame from `afsmc_common/afsmc.dbc`. Frames are first checked with
 the E2E receiver (Profile 5), per frame type, so the log's rejection counts can be compared with
 what the nodes reported; only usable frames enter the decoded arrays.
 """
@@ -18,11 +18,14 @@ import cantools
 from can.io.blf import BLFParseError
 import numpy as np
 
-from canframes import DBC_PATH, CommandFrame, DiagFrame, E2EStatus, SessionCommand, SensorFrame, SessionFrame
-from canframes.codec import RX_COUNTER_FIELDS, SENSOR_QUANTITIES
+from canframes import (DBC_PATH, ActSensorFrame, CommandFrame, DiagFrame, E2EStatus, SensorFrame, SessionCommand,
+                       SessionFrame)
+from canframes.codec import ACT_SENSOR_QUANTITIES, RX_COUNTER_FIELDS, SENSOR_QUANTITIES
 from afsmc_common import CORNERS, SAMPLE_PERIOD_S, ConfigError
 
-_CODECS = {c.MESSAGE: c for c in (SessionFrame, SensorFrame, CommandFrame, DiagFrame)}
+_CODECS = {c.MESSAGE: c for c in (SessionFrame, SensorFrame, ActSensorFrame, CommandFrame, DiagFrame)}
+#: The 1 ms frames, checked with the DBC's counter gap; the host-facing ones allow gaps by design.
+_CYCLIC = ("AFSMC_Sensor", "AFSMC_ActSensor", "AFSMC_Command")
 _RX_SIGNALS = ("RxBadCrc", "RxRepeated", "RxJumped", "RxLost", "RxBadLength", "RxWrongId")
 LOG_SUFFIXES = (".blf", ".asc", ".log")
 
@@ -37,6 +40,9 @@ class DecodedLog:
     sensor_sample: np.ndarray  # (n,) int64
     sensor_t_s: np.ndarray
     sensors: np.ndarray  # (n, 4, 5) [Z, Z', W, W', F] per corner
+    act_sample: np.ndarray  # (a,) int64: the actuator-sensor frames' sample indices
+    act_t_s: np.ndarray
+    act_sensors: np.ndarray  # (a, 4, 2) [PL Pa, xv m] per corner
     command_sample: np.ndarray
     command_alive: np.ndarray  # E2E alive counter of each command frame
     command_t_s: np.ndarray
@@ -68,6 +74,7 @@ class DecodedLog:
             "unknown_ids": {f"{k:#x}": v for k, v in self.unknown_ids.items()},
             "sensor_samples": rng(self.sensor_sample),
             "sensor_sample_gaps": gaps(self.sensor_sample),
+            "act_sensor_samples": rng(self.act_sample),
             "command_samples": rng(self.command_sample),
             "commands_ok": int(st[:, 0].sum()) if st.size else 0,
             "commands_sensor_stale": int(st[:, 1].sum()) if st.size else 0,
@@ -116,10 +123,10 @@ def read_log(path: str | Path) -> DecodedLog:
     for m in db.messages:
         codec = _CODECS[m.name]()
         # Session and Diag are host-facing with gaps by design (RESET repeats, deferred Diag).
-        rx[m.frame_id] = codec.receiver(None if m.name in ("AFSMC_Sensor", "AFSMC_Command") else 254)
+        rx[m.frame_id] = codec.receiver(None if m.name in _CYCLIC else 254)
     frames = {m.name: {"tx": 0, "rx": 0} for m in db.messages}
     unknown: dict[int, int] = {}
-    sens, cmds, diags, sessions = [], [], [], []
+    sens, acts, cmds, diags, sessions = [], [], [], [], []
     t_first = None
     n = 0
     try:
@@ -141,6 +148,9 @@ def read_log(path: str | Path) -> DecodedLog:
             d = db.decode_message(m.frame_id, data, decode_choices=False)
             if m.name == "AFSMC_Sensor":
                 sens.append((d["Sensor_Sample"], t, [[d[f"{q}_{c}"] for q in SENSOR_QUANTITIES] for c in CORNERS]))
+            elif m.name == "AFSMC_ActSensor":
+                acts.append((d["ActSensor_Sample"], t,
+                             [[d[f"{q}_{c}"] for q in ACT_SENSOR_QUANTITIES] for c in CORNERS]))
             elif m.name == "AFSMC_Command":
                 cmds.append((d["Command_Sample"], t, [d[f"U_{c}"] for c in CORNERS],
                              (d["Command_Ok"], d["Command_SensorStale"], d["Command_Failsafe"]), d["Command_Alive"]))
@@ -170,6 +180,7 @@ def read_log(path: str | Path) -> DecodedLog:
     return DecodedLog(
         path=path, n_frames=n, frames=frames, e2e=e2e, unknown_ids=unknown,
         sensor_sample=col(sens, 0, np.int64), sensor_t_s=col(sens, 1), sensors=col(sens, 2, shape=(4, 5)),
+        act_sample=col(acts, 0, np.int64), act_t_s=col(acts, 1), act_sensors=col(acts, 2, shape=(4, 2)),
         command_sample=col(cmds, 0, np.int64), command_t_s=col(cmds, 1), volts=col(cmds, 2, shape=(4,)),
         command_status=col(cmds, 3, bool, (3,)), command_alive=col(cmds, 4, np.int64),
         diag_sample=col(diags, 0, np.int64), diag_t_s=col(diags, 1), diag_fd_n=col(diags, 2, shape=(4,)),
@@ -184,12 +195,15 @@ def plot_log(dec: DecodedLog, path: str | Path, title: str | None = None) -> Pat
     from matplotlib.figure import Figure
 
     path = Path(path)
-    fig = Figure(figsize=(11.0, 10.0), layout="constrained")
-    ax = fig.subplots(5, 1, sharex=True)
+    act = dec.act_sample.size > 0  # a force-family session: the actuator frames' PL too
+    fig = Figure(figsize=(11.0, 12.0 if act else 10.0), layout="constrained")
+    ax = fig.subplots(6 if act else 5, 1, sharex=True)
     t_s = dec.sensor_sample * SAMPLE_PERIOD_S
     for j, c in enumerate(CORNERS):
         ax[0].plot(t_s, 1e3 * dec.sensors[:, j, 0], lw=0.8, label=c)
         ax[1].plot(t_s, dec.sensors[:, j, 4], lw=0.8, label=c)
+        if act:
+            ax[5].plot(dec.act_sample * SAMPLE_PERIOD_S, 1e-6 * dec.act_sensors[:, j, 0], lw=0.8, label=c)
         ax[2].plot(dec.command_sample * SAMPLE_PERIOD_S, dec.volts[:, j], lw=0.8, label=c)
         ax[3].plot(dec.diag_sample * SAMPLE_PERIOD_S, dec.diag_fd_n[:, j], lw=0.8, marker=".", ms=2, label=c)
         ax[4].plot(dec.diag_sample * SAMPLE_PERIOD_S, dec.diag_phi_hat[:, j], lw=0.8, marker=".", ms=2, label=c)
@@ -200,7 +214,8 @@ def plot_log(dec: DecodedLog, path: str | Path, title: str | None = None) -> Pat
             if mask.any():
                 ax[2].scatter(cs[mask], np.zeros(mask.sum()) + (i + 1) * 0.1 * max(1e-3, np.abs(dec.volts).max()),
                               s=4, color=color, label=name)
-    for a, label in zip(ax, ("sensor Z [mm]", "sensor F [N]", "command U [V]", "diag Fd [N]", "diag phi_hat")):
+    for a, label in zip(ax, ("sensor Z [mm]", "sensor F [N]", "command U [V]", "diag Fd [N]", "diag phi_hat",
+                             "actuator PL [MPa]")):
         a.set_ylabel(label)
         a.grid(True, alpha=0.3)
     ax[0].legend(loc="upper right", fontsize="small", ncol=4)

@@ -39,6 +39,7 @@ from closedloop.stepper import PlantStepper
 from plant.params import ConfigError, VehicleParams
 
 from .nodes import (
+    ACT_SENSOR_ID,
     COMMAND_ID,
     DIAG_ID,
     DT_S,
@@ -136,6 +137,28 @@ def _gains(cfg: SessionConfig):
     from closedloop.registry import resolve_gains
 
     return resolve_gains(cfg.controller, cfg.gains if cfg.gains is not None else cfg.gains_path)
+
+
+def _record_gains(cfg: SessionConfig, gains, out_dir: Path) -> bool:
+    """Write what the ECU runs to out_dir/gains.json, for the record and for an ECU process to load
+    (`resolve_gains(controller, path)` reads it back): a GainSet as saved by save_gains; the
+    skyhook and LQR laws' parameter vectors as a copy of the gain file they came from. False when
+    there is no file to write (passive, or a law parameter array given in code)."""
+    import shutil
+
+    from closedloop.registry import get
+    from firmware_model.gains import GAINS_DIR, GainSet, save_gains
+
+    if gains is None:
+        return False
+    if isinstance(gains, GainSet):
+        save_gains(gains, out_dir / "gains.json")
+        return True
+    if cfg.gains is not None:
+        return False
+    spec = get(cfg.controller)
+    shutil.copyfile(cfg.gains_path or GAINS_DIR / spec.default_gains, out_dir / "gains.json")
+    return True
 
 
 class _ProcessEcu:
@@ -285,10 +308,10 @@ def run_session(cfg: SessionConfig) -> SessionResult:
     out_dir = folder.tmp
     started = False
     try:
-        if gains is not None:  # what the ECU runs, for the record (and for an ECU process to load)
-            from firmware_model.gains import save_gains
-
-            save_gains(gains, out_dir / "gains.json")
+        has_file = _record_gains(cfg, gains, out_dir)
+        if gains is not None and not has_file and placement == "process":
+            raise ConfigError(f"controller '{cfg.controller}': an ECU process loads its gains from a file; pass a "
+                              f"gain file (gains_path) rather than a parameter array")
         plant, plant_log, ecu, started = _run_nodes(cfg, spec, placement, faults, gains, stepper, out_dir, t_kill)
     except BaseException as exc:
         # Nothing ran (a bad bus, no ECU): the temporary folder goes and final_dir is untouched.
@@ -315,9 +338,9 @@ def run_session(cfg: SessionConfig) -> SessionResult:
 
 
 def _log_capacity(duration_s: float) -> int:
-    """Frames a node's buffered log preallocates: per sample a sensor and a command frame, a Diag
-    frame every 10, with room for duplicates and session frames (3 per sample)."""
-    return 3 * int(round(duration_s / DT_S)) + 1024
+    """Frames a node's buffered log preallocates: per sample the two sensor frames and a command
+    frame, a Diag frame every 10, with room for duplicates and session frames (4 per sample)."""
+    return 4 * int(round(duration_s / DT_S)) + 1024
 
 
 def _reason(exc: BaseException) -> str:
@@ -359,7 +382,7 @@ def _run_nodes(cfg, spec, placement, faults, gains, stepper, out_dir, t_kill):
             sys.setswitchinterval(1e-4)
         plant_log = NodeLog(out_dir, "plant", cfg.log_formats, channel_name=spec.channel, buffered=realtime,
                             capacity=_log_capacity(cfg.duration_s))
-        link = Link(open_bus(spec), plant_log, own_ids=(SENSOR_ID, SESSION_ID))
+        link = Link(open_bus(spec), plant_log, own_ids=(SENSOR_ID, ACT_SENSOR_ID, SESSION_ID))
         if placement == "thread":
             ecu = _ThreadEcu(cfg, spec, out_dir, faults, gains)
         elif placement == "process":

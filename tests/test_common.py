@@ -91,7 +91,7 @@ def test_registry_is_the_one_list():
     assert registry.CONTROLLER_NAMES[:4] == ("passive", "smc", "afsmc", "afsmc-fixed")
     assert set(registry.CONTROLLER_NAMES[4:]) == {"afsmc-force", "smc-force", "skyhook", "lqr"}
     assert tuple(CONTROLLER_KINDS) == tuple(n for n, s in registry.CONTROLLERS.items() if s.frames_capable)
-    assert tuple(CONTROLLER_KINDS) == registry.CONTROLLER_NAMES[:4]
+    assert tuple(CONTROLLER_KINDS) == registry.CONTROLLER_NAMES  # every controller runs over CAN (issue 12)
     assert TUNABLE == ("smc", "afsmc")
     sim = build_parser()._subparsers._group_actions[0].choices["simulate"]
     choices = next(a.choices for a in sim._actions if a.dest == "controller")
@@ -100,8 +100,21 @@ def test_registry_is_the_one_list():
         registry.get("lqr-typo")
     from hil.nodes import check_controller_name
 
-    with pytest.raises(ConfigError, match="do not carry them yet"):
-        check_controller_name("skyhook")
+    assert all(check_controller_name(n) == n for n in ("skyhook", "lqr", "afsmc-force", "smc-force"))
+    with pytest.raises(ConfigError, match="must be one of passive, smc"):
+        check_controller_name("lqr-typo")
+
+
+def test_a_controller_without_a_frame_kind_is_refused_by_the_hil(monkeypatch):
+    import dataclasses
+
+    from hil.nodes import check_controller_name
+
+    spec = dataclasses.replace(registry.CONTROLLERS["afsmc-force"], name="afsmc-force-fixed", frame_kind=None)
+    monkeypatch.setitem(registry.CONTROLLERS, spec.name, spec)
+    assert not spec.frames_capable and spec.reads_actuator_sensors
+    with pytest.raises(ConfigError, match="'afsmc-force-fixed' has no frame kind"):
+        check_controller_name(spec.name)
 
 
 def test_gain_resolver(tmp_path):

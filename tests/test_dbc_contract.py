@@ -145,3 +145,90 @@ def test_folded_constants_lie_in_their_declared_ranges():
         lo, hi = t[name].range
         for x in values:
             assert lo * (1 - 1e-3) <= x <= hi * (1 + 1e-3), (name, x, (lo, hi))
+
+
+# ------------------------------------------------------------ the actuator-sensor frame (PL, xv)
+
+ACT = DB.get_message_by_name("AFSMC_ActSensor")
+
+
+def _act_signals(quantity):
+    sigs = [ACT.get_signal_by_name(f"{quantity}_{c}") for c in CORNERS]
+    assert len({(s.length, s.scale, s.minimum, s.maximum, s.unit) for s in sigs}) == 1  # corners agree
+    return sigs[0]
+
+
+def test_actuator_frame_is_a_sample_frame_like_the_sensor_frame():
+    """Same node pair, cycle time and E2E header as the sensor frame (so SAMPLE_PERIOD_S, taken from
+    the sensor and command frames, is its period too), its own Data ID, a payload inside its DLC."""
+    from afsmc_common import SAMPLE_PERIOD_S
+
+    assert ACT.cycle_time == SENSOR.cycle_time == round(SAMPLE_PERIOD_S * 1e3)
+    assert (ACT.senders, ACT.receivers, ACT.is_fd) == (SENSOR.senders, SENSOR.receivers, True)
+    head = [(s.name, s.start, s.length, s.is_signed) for s in ACT.signals[:3]]
+    assert head == [("ActSensor_CRC", 0, 16, False), ("ActSensor_Alive", 16, 8, False),
+                    ("ActSensor_Sample", 24, 32, False)]
+    ids = {m.name: m.dbc.attributes["E2EDataID"].value for m in DB.messages}
+    assert len(set(ids.values())) == len(ids)
+    assert max(s.start + s.length for s in ACT.signals) <= 8 * ACT.length
+    assert ACT.frame_id > SENSOR.frame_id  # the sensor frame of a sample wins arbitration, goes first
+
+
+def test_pressure_scale_and_range_against_the_actuator_physics():
+    """PL: the range holds the relief valves' steady overshoot (plant/params.py: past Psup the load
+    pressure bleeds at g (|PL| - Psup) after a band) against the oil column's inflow sigma Ap dv at
+    the 5 m/s the sensor frame's body-rate requirement names; the LSB moves the valve less than one
+    LSB of the force feedback does. The inner loop reads PL in the valve's flow law
+    xv = q / (gamma sqrt(Psup - sgn(q) PL)): a PL error d changes xv by d / (2 (Psup -+ PL)) of
+    itself, i.e. the flow demand q by q d / (2 rad); at the full opening (q = gamma xv_max sqrt(rad),
+    rad = Psup) that must stay below the force term's step kF dF / Ap for every kF the tuner
+    searches (from 300 1/s): d <= 2 sqrt(Psup) kF dF / (Ap gamma xv_max)."""
+    from plant.params import VehicleParams
+
+    v = VehicleParams()
+    s = _act_signals("PL")
+    f = SENSOR.get_signal_by_name("F_FL")
+    assert s.unit == "Pa" and s.is_signed and s.offset == 0 and dec(s.minimum) == -dec(s.maximum)
+    dv_mps = 5.0
+    overshoot_pa = v.oil_sigma * v.piston_area_m2 * dv_mps / v.relief_rate_per_s
+    assert dec(s.maximum) >= v.supply_pressure_pa + v.relief_band_pa + overshoot_pa  # 18.0 MPa of 20.97
+    assert raw_limit(s) == 2 ** (s.length - 1) - 1
+    from studies.tuning.force_params import AFSMC_FORCE
+
+    kf_min = next(c.lo for c in AFSMC_FORCE if c.name == "kF")
+    xv_max = v.valve_gain_m_per_v * 10.0
+    need = 2.0 * math.sqrt(v.supply_pressure_pa) * kf_min * f.scale / (v.piston_area_m2 * v.flow_gamma * xv_max)
+    assert s.scale <= need  # 2.5 Pa against 7.45 Pa
+    assert s.scale * v.piston_area_m2 < f.scale  # as a force, finer than the force sensor
+
+
+def test_spool_scale_and_range_against_the_valve():
+    """xv (m, as plant/params.py's valve gain m/V): the range holds the stroke Kc Umax (the valve
+    settles at Kc u, |u| <= the command frame's 10 V) with the +10 % valve-gain robustness corner
+    and margin; the LSB, through the spool loop's ks / Kc (ks up to its bound 20), moves the command
+    less than the command frame's LSB."""
+    from firmware_model.gains import InnerGains
+    from plant.params import VehicleParams
+
+    v = VehicleParams()
+    s = _act_signals("XV")
+    u = COMMAND.get_signal_by_name("U_FL")
+    assert s.unit == "m" and s.is_signed and s.offset == 0 and dec(s.minimum) == -dec(s.maximum)
+    stroke_m = v.valve_gain_m_per_v * u.maximum
+    assert dec(s.maximum) >= 1.1 * stroke_m * 1.5
+    ks_max = dict((n, hi) for n, _, hi in InnerGains.SPEC)["ks"]
+    assert s.scale * ks_max / v.valve_gain_m_per_v < u.scale  # 0.2 mV against 0.5 mV
+    assert raw_limit(s) == 2 ** (s.length - 1) - 1
+
+
+def test_frame_kind_fields_hold_every_hil_controller():
+    """Session_Kind and Diag_Kind: one width and value table, naming every registry frame kind."""
+    from closedloop.registry import CONTROLLERS
+
+    session = DB.get_message_by_name("AFSMC_Session").get_signal_by_name("Session_Kind")
+    diag = DB.get_message_by_name("AFSMC_Diag").get_signal_by_name("Diag_Kind")
+    assert (session.length, session.maximum, dict(session.choices)) == (diag.length, diag.maximum, dict(diag.choices))
+    names = {str(v) for v in session.choices.values()}
+    kinds = {s.frame_kind for s in CONTROLLERS.values() if s.frame_kind is not None}
+    assert kinds <= names and max(session.choices) == session.maximum < 2 ** session.length
+    assert {"afsmc_force", "smc_force", "skyhook", "lqr"} <= kinds  # the force family runs over CAN

@@ -15,10 +15,12 @@ from hypothesis import strategies as st
 
 from canframes import codec
 from canframes.codec import (
+    ACT_SENSOR_QUANT,
     COMMAND_QUANT,
     DBC_PATH,
     FRAME_CODECS,
     SENSOR_QUANT,
+    ActSensorFrame,
     CommandFrame,
     ControllerKind,
     DiagFrame,
@@ -28,6 +30,7 @@ from canframes.codec import (
     SessionMode,
     layout_for_id,
     make_can_message,
+    quantize_act_sensors,
     quantize_command,
     quantize_into,
     quantize_sensors,
@@ -42,7 +45,9 @@ SENSOR = DB.get_message_by_name("AFSMC_Sensor")
 COMMAND = DB.get_message_by_name("AFSMC_Command")
 DIAG = DB.get_message_by_name("AFSMC_Diag")
 SESSION = DB.get_message_by_name("AFSMC_Session")
+ACT = DB.get_message_by_name("AFSMC_ActSensor")
 SENSOR_NAMES = [f"{q}_{c}" for c in CORNERS for q in ("Z", "ZD", "W", "WD", "F")]
+ACT_NAMES = [f"{q}_{c}" for c in CORNERS for q in ("PL", "XV")]
 U_NAMES = [f"U_{c}" for c in CORNERS]
 relaxed = settings(deadline=None, max_examples=150)
 
@@ -108,6 +113,7 @@ def test_dbc_nodes_frames_and_attributes():
         "AFSMC_Session": (0x050, 12, None, ("HOST",), {"PLANT", "ECU"}),
         "AFSMC_Sensor": (0x100, 64, 1, ("PLANT",), {"ECU"}),
         "AFSMC_Command": (0x101, 16, 1, ("ECU",), {"PLANT"}),
+        "AFSMC_ActSensor": (0x102, 32, 1, ("PLANT",), {"ECU"}),
         "AFSMC_Diag": (0x300, 64, 10, ("ECU",), {"HOST"}),
     }
     text = DBC_PATH.read_text()
@@ -133,6 +139,9 @@ def test_dbc_nodes_frames_and_attributes():
         (SENSOR, "WD", "m/s", 1e-4, 10.0),
         (SENSOR, "F", "N", 0.1, 8000.0),
         (COMMAND, "U", "V", 1e-3, 10.0),
+        # the inner force loop's transducers (the physics behind these: tests/test_dbc_contract.py)
+        (ACT, "PL", "Pa", 7.0, 1.8e7),
+        (ACT, "XV", "m", 2.5e-8, 0.0165),
     ],
 )
 def test_signal_resolution_and_range_meet_the_requirements(msg, quantity, unit, max_step, min_range):
@@ -261,6 +270,92 @@ def test_alive_counter_is_taken_mod_256():
     assert SensorFrame().encode(0, np.zeros((4, 5)), 258)[2] == 2
 
 
+# ------------------------------------------------------------------- actuator-sensor frame
+
+act_blocks = st.tuples(*(signal_values(ACT, n) for n in ACT_NAMES)).map(
+    lambda t: np.array(t, dtype=np.float64).reshape(4, 2)
+)
+
+
+def act_dict(values: np.ndarray) -> dict:
+    return {n: float(v) for n, v in zip(ACT_NAMES, values.reshape(8))}
+
+
+@relaxed
+@given(samples, act_blocks, counters)
+def test_act_sensor_encode_is_byte_identical_to_cantools(sample, values, counter):
+    ref = reference_frame(ACT, {**act_dict(values), "ActSensor_Sample": sample}, counter)
+    tx = ActSensorFrame()
+    assert tx.encode(sample, values, counter) == ref
+    assert tx.saturated == 0
+    assert len(ref) == 32 and e2e_p05_check(bytearray(ref), data_id(ACT))
+
+
+@relaxed
+@given(st.binary(min_size=32, max_size=32))
+def test_act_sensor_decode_is_bit_identical_to_cantools_for_any_payload(data):
+    ref = ACT.decode(data)
+    sample, values = ActSensorFrame().decode(data)
+    assert sample == ref["ActSensor_Sample"]
+    assert values.tobytes() == np.array([ref[n] for n in ACT_NAMES], dtype=np.float64).tobytes()
+
+
+@relaxed
+@given(act_blocks, st.lists(st.floats(-4, 4), min_size=8, max_size=8))
+def test_quantize_act_sensors_is_bit_identical_to_the_received_values(values, stretch):
+    v = values * np.array(stretch).reshape(4, 2)  # some beyond the range: saturation too
+    rx = ACT.decode(reference_frame(ACT, {**act_dict(clamp_to_dbc(ACT, ACT_NAMES, v)), "ActSensor_Sample": 0}, 0))
+    received = np.array([rx[n] for n in ACT_NAMES], dtype=np.float64).reshape(4, 2)
+    tx = ActSensorFrame()
+    assert tx.decode(tx.encode(3, v, 1))[1].tobytes() == received.tobytes()
+    assert quantize_act_sensors(v).tobytes() == received.tobytes()
+    out = np.empty(8)
+    n_sat = quantize_into(v.reshape(-1), *(t.reshape(-1) for t in ACT_SENSOR_QUANT), out)
+    assert out.tobytes() == received.reshape(-1).tobytes()
+    assert n_sat == tx.saturated == int(saturation_mask(v, ACT_SENSOR_QUANT).sum())
+
+
+def test_act_sensor_half_steps_saturation_and_nan():
+    # within an ulp of half-way points: cantools' own conversion decides, as for the sensor frame
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        v = np.empty(8)
+        for i, n in enumerate(ACT_NAMES):
+            s = sig(ACT, n)
+            half = (int(rng.integers(round(s.minimum / s.scale), round(s.maximum / s.scale))) + 0.5) * s.scale
+            v[i] = (half, np.nextafter(half, -np.inf), np.nextafter(half, np.inf))[rng.integers(3)]
+        want = [sig(ACT, n).conversion.raw_to_scaled(sig(ACT, n).conversion.numeric_scaled_to_raw(x))
+                for n, x in zip(ACT_NAMES, v)]
+        assert quantize_act_sensors(v.reshape(4, 2)).reshape(8).tolist() == want
+        assert ActSensorFrame().decode(ActSensorFrame().encode(0, v.reshape(4, 2), 0))[1].reshape(8).tolist() == want
+    tx = ActSensorFrame()
+    big = np.array([[3e7, 0.05], [-math.inf, -1.0], [0.0, 0.0], [20971517.5, 0.02097151]])
+    _, got = tx.decode(tx.encode(1, big, 0))
+    pl, xv = 8388607 * 2.5, 2097151 * 1e-08  # the largest raws, decoded as cantools does
+    assert got.tolist() == [[pl, xv], [-pl, -xv], [0.0, 0.0], [pl, xv]]
+    assert tx.saturated == 4  # the exact maxima are not clamped
+    nan = np.zeros((4, 2))
+    nan[1, 1] = math.nan
+    with pytest.raises(ConfigError, match="XV_FR"):
+        ActSensorFrame().encode(0, nan, 0)
+    with pytest.raises(ConfigError, match="XV_FR"):
+        quantize_act_sensors(nan)
+    with pytest.raises(ConfigError, match=r"shape \(4, 2\)"):
+        ActSensorFrame().encode(0, np.zeros((4, 5)), 0)
+    with pytest.raises(ConfigError, match="sample index"):
+        ActSensorFrame().encode(2**32, np.zeros((4, 2)), 0)
+
+
+def test_act_sensor_receiver_rejects_the_sensor_frame_and_foreign_data_ids():
+    rx = ActSensorFrame().receiver()
+    good = ActSensorFrame().encode(5, np.full((4, 2), 1e-3), 5)
+    assert rx.check(ACT.frame_id, good) is E2EStatus.OK
+    assert rx.check(SENSOR.frame_id, SensorFrame().encode(6, np.zeros((4, 5)), 6)) is E2EStatus.WRONG_ID
+    # 32 bytes of the command frame's Data ID on the actuator frame's ID: the CRC tells them apart
+    assert rx.check(ACT.frame_id, CommandFrame().encode(0, np.zeros(4), 6) + bytes(16)) is E2EStatus.BAD_CRC
+    assert rx.check(ACT.frame_id, good[:16]) is E2EStatus.WRONG_LENGTH
+
+
 # --------------------------------------------------------------------------- command frame
 
 
@@ -351,14 +446,15 @@ def test_session_fields_are_validated():
     with pytest.raises(ConfigError, match="session command"):
         SessionFrame().encode(0, 7)
     with pytest.raises(ConfigError, match="controller kind"):
-        SessionFrame().encode(0, SessionCommand.START, kind=3)
+        SessionFrame().encode(0, SessionCommand.START, kind=7)
     with pytest.raises(ConfigError, match="seed"):
         SessionFrame().encode(0, SessionCommand.START, seed=-1)
 
 
 def test_enums_follow_the_dbc_value_tables():
     choices = {int(k): str(v) for k, v in sig(SESSION, "Session_Kind").choices.items()}
-    assert choices == {0: "passive", 1: "smc", 2: "afsmc"}
+    assert choices == {0: "passive", 1: "smc", 2: "afsmc", 3: "smc_force", 4: "afsmc_force", 5: "skyhook", 6: "lqr"}
+    assert {int(k): str(v) for k, v in sig(DIAG, "Diag_Kind").choices.items()} == choices
     assert {int(k): str(v) for k, v in sig(SESSION, "Session_Cmd").choices.items()} == {
         m.value: m.name.lower() for m in SessionCommand
     }
@@ -391,6 +487,7 @@ def test_receivers_accept_their_stream_and_reject_foreign_frames():
 
 def test_frame_lookup_by_id():
     assert FRAME_CODECS[0x101] is CommandFrame and FRAME_CODECS[0x050] is SessionFrame
+    assert FRAME_CODECS[0x102] is ActSensorFrame
     assert layout_for_id(0x300).name == "AFSMC_Diag"
     with pytest.raises(ConfigError, match="0x7ff"):
         layout_for_id(0x7FF)
@@ -422,6 +519,12 @@ def test_codes_agree_with_the_controller_package():
         ref.KIND_PASSIVE, ref.KIND_SMC, ref.KIND_AFSMC]
     assert [ref.S_Z, ref.S_ZD, ref.S_W, ref.S_WD, ref.S_F] == [codec.SENSOR_QUANTITIES.index(q)
                                                               for q in ("Z", "ZD", "W", "WD", "F")]
+    from firmware_model import force_loop as fl
+    from plant import sensors as ps
+
+    # the actuator frame's columns are plant.sensors' AS_PL, AS_XV and the inner loop's S_PL, S_XV
+    assert [ps.AS_PL, ps.AS_XV] == [codec.ACT_SENSOR_QUANTITIES.index(q) for q in ("PL", "XV")]
+    assert [fl.S_PL, fl.S_XV] == [ps.N_SENSORS + ps.AS_PL, ps.N_SENSORS + ps.AS_XV]
 
 
 def test_frames_cross_a_python_can_bus_intact():

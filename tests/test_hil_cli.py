@@ -29,6 +29,23 @@ def test_session_command_writes_logs_npz_and_a_json_summary(tmp_path, capsys):
     assert (tmp_path / "r.png").stat().st_size > 10_000
 
 
+def test_session_command_runs_the_force_family_over_both_frames(tmp_path, capsys):
+    """`afsmc hil session --controller lqr`: the ECU reads both sensor frames; its gain file is the
+    session's record and what an ECU process would load."""
+    out = tmp_path / "lqr"
+    assert main(["hil", "session", "--controller", "lqr", "--duration", "0.1", "--bus", "virtual:cli-lqr",
+                 "--out", str(out), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["ecu_report"]["kind"] == "lqr" and summary["ecu_report"]["act_sensor_rx"]["ok"] == 100
+    from closedloop.registry import resolve_gains
+
+    assert np.array_equal(resolve_gains("lqr", out / "gains.json"), resolve_gains("lqr"))
+    v = VehicleParams()
+    exc = make_excitation("iso8608:C", None, duration_s=0.1, speed_mps=20.0, seed=0, vehicle=v)
+    npz = np.load(out / "plant.npz")
+    assert np.array_equal(npz["u"], run_closed_loop(v, exc, "lqr", can_quantization=True).u)
+
+
 def test_realtime_summary_table_prints_latency_percentiles(tmp_path, capsys):
     rc = main(["hil", "session", "--duration", "0.1", "--mode", "realtime", "--bus", "virtual:cli-rt",
                "--out", str(tmp_path), "--fault", "duplicate:0.1"])
@@ -63,15 +80,19 @@ def test_demo_compares_firmware_float_and_passive(tmp_path, capsys):
     assert "fixed vs float:" in text
     assert (out / "demo_overlay.png").stat().st_size > 10_000
     assert (out / "demo_ride.png").stat().st_size > 30_000
-    for name in ("passive", "afsmc"):
+    for name in ("passive", "afsmc", "afsmc-force"):
         assert (out / name / "plant.blf").exists()
-    # The redesign runs offline beside the HIL sessions, labelled as such, with the comfort rows.
-    assert "offline (not over the bus yet" in text
+    # afsmc-force is a HIL session (both sensor frames); the rest of the redesign runs offline
+    # beside them, labelled as such, with the comfort rows.
+    assert "HIL afsmc-force vs offline loop with CAN quantisation: bit-identical" in text
+    assert "offline (the fused loop, no frames)" in text
     assert "heave acc Wk RMS (ISO 2631-1)" in text and "command power above 50 Hz" in text
     demo = json.loads((out / "demo.json").read_text())
-    assert set(demo["runs"]) == {"passive", "afsmc", "afsmc-fixed"}
+    assert set(demo["runs"]) == {"passive", "afsmc", "afsmc-fixed", "afsmc-force"}
+    assert demo["runs"]["afsmc-force"]["ecu_report"]["act_sensor_rx"]["ok"] == 300
+    assert "afsmc-force (HIL)" in demo["table"] and "afsmc-force (offline)" not in demo["table"]
     assert [(o["controller"], o["actuator"]) for o in demo["offline"].values()] == [
-        ("afsmc-force", "hydraulic"), ("skyhook", "hydraulic"), ("lqr", "hydraulic"), ("afsmc-force", "ideal")]
+        ("skyhook", "hydraulic"), ("lqr", "hydraulic"), ("afsmc-force", "ideal")]
     # Its numbers are those of independent offline runs on the same road (the demo's defaults:
     # iso8608:C, 20 m/s, seed 0), and the HIL passive column is plant.comfort of the session's NPZ.
     from closedloop.loop import run_closed_loop
@@ -97,7 +118,7 @@ def test_demo_without_the_fixed_model_falls_back_with_a_note(tmp_path, capsys, m
     text = capsys.readouterr().out
     assert "note: pretend it is missing; running the float reference 'afsmc' in its place" in text
     assert "fixed vs float: not compared" in text
-    assert sorted(p.name for p in tmp_path.iterdir() if p.is_dir()) == ["afsmc", "passive"]
+    assert sorted(p.name for p in tmp_path.iterdir() if p.is_dir()) == ["afsmc", "afsmc-force", "passive"]
 
 
 @pytest.mark.vcan

@@ -242,3 +242,220 @@ def test_realtime_session_is_paced_by_the_plant_clock(tmp_path_factory):
         assert np.array_equal(s.result.u[k], frames[(k, int(h["hil_cmd_alive"][k]))])
     rtt = h["hil_rtt_s"][np.isfinite(h["hil_rtt_s"])]
     assert p["rtt_us"]["p50"] == pytest.approx(np.percentile(rtt, 50) * 1e6)
+
+
+# ------------------------------------------------- the force family: two sensor frames per sample
+
+FORCE_ROAD = "iso8608:D"  # rough: the inner loop works (valve swings of volts, PL of MPa)
+
+
+def _force_session(tmp_path_factory, controller, duration_s, road=FORCE_ROAD, speed_mps=25.0, **kw):
+    out = tmp_path_factory.mktemp(controller)
+    return run_session(SessionConfig(controller=controller, bus=f"virtual:test-{controller}", road=road,
+                                     speed_mps=speed_mps, duration_s=duration_s, out_dir=out, **kw))
+
+
+def _force_offline(session, road=FORCE_ROAD, speed_mps=25.0):
+    """The fused offline loop with the CAN quantisation, with the gains the session's ECU ran."""
+    from closedloop.registry import resolve_gains
+
+    c = session.config
+    exc = make_excitation(road, None, duration_s=c.duration_s, speed_mps=speed_mps, seed=c.seed, vehicle=VEHICLE)
+    gains = resolve_gains(c.controller, session.out_dir / "gains.json")
+    return run_closed_loop(VEHICLE, exc, c.controller, gains=gains, can_quantization=True)
+
+
+def _cantools_quantised(x):
+    """PL and xv of the recorded states as cantools encodes and decodes them (not our codec)."""
+    import cantools
+
+    from afsmc_common import CORNERS, DBC_PATH
+    from plant.model import X_PL, X_XV
+
+    msg = cantools.database.load_file(str(DBC_PATH)).get_message_by_name("AFSMC_ActSensor")
+    out = np.empty((x.shape[0], 4, 2))
+    for j, c in enumerate(CORNERS):
+        for col, (name, i0) in enumerate((("PL", X_PL), ("XV", X_XV))):
+            conv = msg.get_signal_by_name(f"{name}_{c}").conversion
+            out[:, j, col] = [conv.raw_to_scaled(conv.numeric_scaled_to_raw(v)) for v in x[:, i0 + j]]
+    return out
+
+
+def _assert_force_lockstep(s, n):
+    off = _force_offline(s)
+    _assert_same_run(s.result, off)
+    assert s.result.u.shape[0] == n and s.hil["hil_cmd_valid"].all()
+    assert s.summary["plant"]["misses"] == 0 and s.ecu_report["stale_cycles"] == 0
+    assert s.ecu_report["valid_cycles"] == n and s.ecu_report["act_sensor_rx"]["ok"] == n
+    # what the actuator frames carried: the state's PL and xv through cantools' conversion
+    act = s.hil["hil_act_sensors"]
+    assert np.array_equal(act, _cantools_quantised(s.result.x))
+    # the inner loop is exercised: the load pressure swings by MPa and the valve by volts
+    assert np.ptp(act[:, :, 0]) > 1e6 and np.abs(s.result.u).max() > 1.0
+    return off
+
+
+@pytest.fixture(scope="module")
+def force_session(tmp_path_factory):
+    return _force_session(tmp_path_factory, "afsmc-force", 1.0)
+
+
+def test_lockstep_afsmc_force_over_both_frames_is_bit_identical_to_the_offline_loop(force_session):
+    """1000 samples of the AFSMC law through the inner force loop, its ECU reading the sensor and the
+    actuator-sensor frame of every sample: trajectory, outputs, commands and sensors equal the
+    offline loop with the CAN quantisation bit for bit. (Mutation: ActSensorFrame's PL_FL scale
+    changed in the codec only -> the ECU decodes another PL -> this fails at the first sample.)"""
+    s = force_session
+    _assert_force_lockstep(s, 1000)
+    assert s.ecu_report["kind"] == "afsmc_force" and s.summary["plant"]["faults_act"]["frames"] == 0
+
+
+def test_without_the_actuator_frame_quantisation_the_offline_loop_differs(force_session, monkeypatch):
+    """The identity above rests on step.py quantising PL and xv as the actuator frame does: the
+    offline loop fed them exact (a scale of 2^-1000 and no limits round-trips every value it meets
+    exactly) leaves the HIL run."""
+    from closedloop import step
+
+    def table(like, value):  # read-only as the real tables: the same compiled loop runs
+        a = np.full_like(like, value)
+        a.setflags(write=False)
+        return a
+
+    q = step.can_quant(True)
+    exact = q._replace(a_scale=table(q.a_scale, 2.0 ** -1000), a_min=table(q.a_min, -np.inf),
+                       a_max=table(q.a_max, np.inf))
+    monkeypatch.setattr(step, "can_quant", lambda enabled: exact if enabled else q._replace(enabled=False))
+    off = _force_offline(force_session)
+    assert not np.array_equal(off.u, force_session.result.u)
+    assert np.array_equal(off.u[0], force_session.result.u[0])  # sample 0: at rest, PL = xv = 0 either way
+
+
+def test_decoded_force_log_carries_the_actuator_frames(force_session):
+    dec = read_log(force_session.plant_log["blf"])
+    npz = np.load(force_session.out_dir / "plant.npz")
+    n = npz["u"].shape[0]
+    assert np.array_equal(dec.act_sample, np.arange(n)) and np.array_equal(dec.sensor_sample, np.arange(n))
+    assert np.array_equal(dec.act_sensors, npz["hil_act_sensors"])
+    assert dec.frames["AFSMC_ActSensor"]["tx"] == n and dec.e2e["AFSMC_ActSensor"]["ok"] == n
+    assert {s["kind"] for s in dec.sessions} == {4}  # afsmc_force in the Session frames
+    assert dec.summary()["act_sensor_samples"] == [0, n - 1]
+
+
+def test_paper_sessions_send_no_actuator_frame(afsmc_session):
+    dec = read_log(afsmc_session.plant_log["blf"])
+    assert dec.frames["AFSMC_ActSensor"] == {"tx": 0, "rx": 0} and dec.act_sensors.shape == (0, 4, 2)
+    assert "hil_act_sensors" not in afsmc_session.hil
+
+
+def test_force_session_with_every_frame_corrupted_enters_failsafe_on_both_sides(tmp_path_factory):
+    s = _force_session(tmp_path_factory, "afsmc-force", 0.1, faults=("corrupt:1.0",), timeout_s=0.05)
+    p, e = s.summary["plant"], s.ecu_report
+    assert p["faults"]["counts"]["corrupt"] == 100 == e["sensor_rx"]["bad_crc"]
+    assert p["faults_act"]["counts"]["corrupt"] == 100 == e["act_sensor_rx"]["bad_crc"]
+    # one stale cycle per sample (the bad sensor frame's), not two: its bad partner adds none
+    assert e["stale_cycles"] == 100 and e["incomplete_cycles"] == 0
+    assert p["failsafe"]["entered_at_cycle"] == [2] and e["failsafe"]["entered_at_cycle"] == [2]
+
+
+def test_force_ecu_needs_both_frames_of_a_sample(tmp_path):
+    """An ECU running afsmc-force against a scripted plant: a corrupt or missing actuator frame
+    makes its sample's cycle stale as a bad sensor frame does (and, with max delta counter 1, the
+    next actuator frame's counter gap makes one more), three in a row enter failsafe, five valid
+    samples leave it; valid samples are answered with the controller's command for the (4, 7) row
+    of both frames."""
+    import threading
+
+    import can
+
+    from canframes import ActSensorFrame, CommandFrame, DiagFrame, SensorFrame, SessionFrame, quantize_act_sensors
+    from canframes import quantize_sensors
+    from closedloop.registry import make_controller
+    from hil.bus import Link
+    from hil.nodes import COMMAND_ID, DIAG_ID
+    from hil.nodes.ecu_node import EcuNode
+
+    chan = "test-force-ecu"
+    ecu_link = Link(can.Bus(interface="virtual", channel=chan, fd=True), None, own_ids=(COMMAND_ID, DIAG_ID))
+    host = can.Bus(interface="virtual", channel=chan, fd=True)
+    node = EcuNode(ecu_link, "afsmc-force", report_dir=tmp_path)
+    th = threading.Thread(target=node.serve, args=(1,), daemon=True)
+    th.start()
+    sess, sens, act, cmd = SessionFrame(), SensorFrame(), ActSensorFrame(), CommandFrame()
+
+    def recv(fid, timeout=30.0):
+        while True:
+            m = host.recv(timeout)
+            assert m is not None, f"no frame {fid:#x}"
+            if m.arbitration_id == fid:
+                return m
+
+    n = 24
+    host.send(sess.message(sess.encode(0, "reset", kind="afsmc_force")))
+    recv(DiagFrame().frame_id)
+    host.send(sess.message(sess.encode(1, "start", kind="afsmc_force", n_samples=n)))
+    rng = np.random.default_rng(1)
+    rows = []
+    bad_act, no_act = {3}, {6, 10, 11, 12}
+    got = {}
+    for k in range(n):
+        s = rng.normal(0.0, [0.01, 0.1, 0.01, 0.3, 300.0], size=(4, 5))
+        a = np.column_stack([rng.normal(0.0, 1e6, 4), rng.normal(0.0, 1e-3, 4)])
+        rows.append(np.hstack([quantize_sensors(s), quantize_act_sensors(a)]))
+        host.send(sens.message(sens.encode(k, s, k)))
+        if k in bad_act:
+            data = bytearray(act.encode(k, a, k))
+            data[9] ^= 0x10
+            host.send(act.message(bytes(data)))
+        elif k not in no_act:
+            host.send(act.message(act.encode(k, a, k)))
+        # lockstep: a sample whose actuator frame is missing is answered only once the next
+        # sensor frame shows it will not come
+        while len(got) < k + (0 if k in no_act else 1):
+            sample, volts, bits = cmd.decode(recv(COMMAND_ID).data)
+            got[sample] = (volts, bits)
+    host.send(sess.message(sess.encode(2, "stop")))
+    th.join(30)
+    host.shutdown()
+    # E2E on the actuator stream: 3 BAD_CRC, 4 JUMPED (gap 2), 6 missing, 7 JUMPED, 10-12
+    # missing, 13 JUMPED: stale 3, 4, 6, 7, 10, 11, 12, 13; failsafe at 12 (third in a row),
+    # left at 18 (the fifth valid sample 14..18).
+    stale = {3, 4, 6, 7, 10, 11, 12, 13}
+    failsafe = set(range(12, 18))
+    assert sorted(got) == list(range(n))
+    for k, (volts, bits) in got.items():
+        assert bits.sensor_stale == (k in stale), k
+        assert bits.failsafe == (k in failsafe), k
+        assert bits.ok == (k not in stale and k not in failsafe), k
+    rep = node.reports[-1]
+    assert rep["incomplete_cycles"] == 8 == rep["stale_cycles"]
+    assert rep["act_sensor_rx"]["bad_crc"] == 1 and rep["act_sensor_rx"]["jumped"] == 3
+    assert rep["failsafe"]["entered_at_cycle"] == [12]
+    # the commands of valid samples are the controller's on the (4, 7) rows, stale ones repeat
+    ref_ctrl = make_controller("afsmc-force")
+    for k in (0, 1, 2):
+        assert np.array_equal(got[k][0], CommandFrame().decode(CommandFrame().encode(k, ref_ctrl.step(rows[k]), 0))[1])
+    assert np.array_equal(got[3][0], got[2][0]) and np.array_equal(got[4][0], got[2][0])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", ["skyhook", "lqr", "smc-force"])
+def test_lockstep_force_family_over_both_frames_is_bit_identical(tmp_path_factory, controller):
+    """Every force-family controller over the bus, 2000 samples on the rough road."""
+    s = _force_session(tmp_path_factory, controller, 2.0)
+    _assert_force_lockstep(s, 2000)
+    assert s.ecu_report["kind"] == controller.replace("-", "_")
+
+
+@pytest.mark.slow
+def test_force_realtime_session_and_dropped_actuator_frames(tmp_path_factory):
+    """Real-time pacing with two sensor frames a sample; and dropped frames on both plant streams in
+    lockstep: each run of dropped sensor or actuator frames costs its samples plus one (the counter
+    gap), as the sensor frames alone did."""
+    s = _force_session(tmp_path_factory, "afsmc-force", 0.3, mode="realtime")
+    assert s.summary["samples"] == 300 and s.ecu_report["valid_cycles"] > 0
+    d = _force_session(tmp_path_factory, "afsmc-force", 0.4, faults=("drop:0.01@plant",), timeout_s=0.1, seed=3)
+    p, e = d.summary["plant"], d.ecu_report
+    lost = {n for kind, n in p["faults"]["events"] + p["faults_act"]["events"] if kind == "drop"}
+    assert p["faults"]["counts"]["drop"] > 0 and p["faults_act"]["counts"]["drop"] > 0
+    assert not d.hil["hil_cmd_valid"][sorted(lost)].any()
+    assert e["sensor_rx"]["jumped"] + e["act_sensor_rx"]["jumped"] > 0

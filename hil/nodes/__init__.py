@@ -1,6 +1,6 @@
 """The HIL's two CAN nodes: the plant (`plant_node`) and the controller ECU (`ecu_node`).
 
-They share nothing but CAN frames (hil/frames); this module holds the rules both obey: frame IDs,
+They share nothing but CAN frames (canframes); this module holds the rules both obey: frame IDs,
 the controller kinds the frames carry, and the failsafe state machine (docs/hil.md).
 """
 
@@ -13,12 +13,12 @@ import numpy as np
 
 from afsmc_common import DBC_PATH, SAMPLE_PERIOD_S, ConfigError
 from afsmc_common.timing import cycle_times_ms
-from canframes import CommandFrame, ControllerKind, DiagFrame, SensorFrame, SessionFrame
+from canframes import ActSensorFrame, CommandFrame, ControllerKind, DiagFrame, SensorFrame, SessionFrame
 from closedloop import registry
-from firmware_model import reference as ref
 
 SESSION_ID = SessionFrame().frame_id
 SENSOR_ID = SensorFrame().frame_id
+ACT_SENSOR_ID = ActSensorFrame().frame_id
 COMMAND_ID = CommandFrame().frame_id
 DIAG_ID = DiagFrame().frame_id
 
@@ -40,20 +40,20 @@ DIAG_EVERY_SAMPLES = round(cycle_times_ms(DBC_PATH)["AFSMC_Diag"] * 1e-3 / SAMPL
 #: next sensor frame). Otherwise it waits for the next millisecond.
 DIAG_MIN_SLACK_S = 405.5e-6
 
-#: What each registered controller puts in the frames' 2-bit Kind field: its law (the
-#: fixed-point model is the AFSMC).
-_FRAME_KIND = {ref.KIND_PASSIVE: ControllerKind.PASSIVE, ref.KIND_SMC: ControllerKind.SMC,
-               ref.KIND_AFSMC: ControllerKind.AFSMC}
-CONTROLLER_KINDS = {name: _FRAME_KIND[spec.kind] for name, spec in registry.CONTROLLERS.items() if spec.frames_capable}
+#: What each registered controller puts in the frames' Kind field (the registry's frame_kind:
+#: the fixed-point model carries its law's, AFSMC); only controllers that have one run over CAN.
+CONTROLLER_KINDS = {name: ControllerKind[spec.frame_kind.upper()] for name, spec in registry.CONTROLLERS.items()
+                    if spec.frames_capable}
+#: The controllers whose ECU needs the actuator-sensor frame (PL, xv) of every sample as well.
+READS_ACT_SENSORS = frozenset(name for name in CONTROLLER_KINDS if registry.CONTROLLERS[name].reads_actuator_sensors)
 MODES = ("lockstep", "realtime")
 
 
 def check_controller_name(name: str) -> str:
     spec = registry.CONTROLLERS.get(name)
     if spec is not None and not spec.frames_capable:
-        raise ConfigError(f"controller '{name}' runs the inner force loop, which reads the actuator's PL and xv "
-                          f"transducers; the CAN frames do not carry them yet, so the HIL runs "
-                          f"{', '.join(CONTROLLER_KINDS)}")
+        raise ConfigError(f"controller '{name}' has no frame kind (closedloop.registry), so it cannot run over the "
+                          f"CAN frames; the HIL runs {', '.join(CONTROLLER_KINDS)}")
     if name not in CONTROLLER_KINDS:
         raise ConfigError(f"controller '{name}' must be one of {', '.join(CONTROLLER_KINDS)}")
     return name

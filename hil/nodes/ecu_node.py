@@ -15,6 +15,10 @@ Per cycle (a sensor frame arriving, or in real-time mode a 1 ms period passing w
 - corrupt / wrong length / jumped counter, or no frame within 1.5 ms in real-time mode: a stale
   cycle, the previous command repeated with `SensorStale`, addressed to the last valid sample
   plus the stale cycles since;
+- a controller that reads the actuator's PL and xv (the force family) needs the sample's
+  actuator-sensor frame too: the cycle is valid when both frames of one sample index are usable;
+  an actuator-sensor frame that fails E2E, or a sensor frame whose partner has not come when the
+  next sensor frame (or the real-time stale time) arrives, makes the cycle stale as above;
 - FAILSAFE_AFTER_MISSES consecutive stale cycles: failsafe, the failsafe command
   (`hil.nodes.failsafe_command`, today 0 V) with `Failsafe`, the controller
   reset (its integrals describe a loop that no longer exists); RECOVER_AFTER_VALID consecutive
@@ -39,6 +43,7 @@ from firmware_model import reference as ref
 from hil.bus import LOG_FORMATS, Link, NodeLog, open_bus, parse_bus_spec
 from hil.faults import FaultInjector, parse_faults
 from canframes import (
+    ActSensorFrame,
     CommandFrame,
     DiagFrame,
     E2EStatus,
@@ -47,16 +52,19 @@ from canframes import (
     SessionFrame,
     SessionMode,
 )
+from canframes.codec import RX_COUNTER_FIELDS, rx_counters
 from afsmc_common import ConfigError
 from afsmc_common.outputs import OutputFolder, dumps_strict
 
 from . import (
+    ACT_SENSOR_ID,
     COMMAND_ID,
     CONTROLLER_KINDS,
     DIAG_EVERY_SAMPLES,
     DIAG_ID,
     DIAG_MIN_SLACK_S,
     DT_S,
+    READS_ACT_SENSORS,
     SENSOR_ID,
     SESSION_ID,
     FailsafeMonitor,
@@ -76,6 +84,23 @@ STALE_AFTER_S = 1.5 * DT_S
 _POLL_S = 0.05  # how often a waiting ECU looks at its stop / kill events
 
 
+class _SumOfReceivers:
+    """The Diag frame's receive counters over both sensor-side streams (sensor and actuator-sensor
+    frames) of a force-family ECU: a mapping with canframes.RX_COUNTER_FIELDS keys."""
+
+    def __init__(self, *receivers):
+        self.receivers = receivers
+
+    def keys(self):
+        return RX_COUNTER_FIELDS
+
+    def get(self, field, default=0):
+        return sum(rx_counters(r)[field] for r in self.receivers)
+
+    def __getitem__(self, field):
+        return self.get(field)
+
+
 class EcuKilled(Exception):
     """The kill-ecu fault in thread mode: the node stops dead, mid-session."""
 
@@ -88,6 +113,7 @@ class EcuNode:
         self.controller_name = controller
         self.ctrl = make_node_controller(controller, gains)
         self.kind = CONTROLLER_KINDS[controller]
+        self.reads_act = controller in READS_ACT_SENSORS  # needs the actuator-sensor frame too
         self.faults = parse_faults(faults)
         self.max_delta_counter = max_delta_counter
         self.stop_event = stop_event or threading.Event()
@@ -97,6 +123,7 @@ class EcuNode:
         self.reports: list[dict] = []
         self.in_session = False  # between START and the session's end
         self._sensor = SensorFrame()
+        self._act = ActSensorFrame()
         self._command = CommandFrame()
         self._diag = DiagFrame()
         self._session_rx = SessionFrame().receiver(max_delta_counter=254)
@@ -106,10 +133,11 @@ class EcuNode:
 
     def _warm_up(self) -> None:
         # First calls compile / load numba kernels; do it before telling the host we are ready.
-        self.ctrl.step(np.zeros((4, 5)))
+        self.ctrl.step(np.zeros((4, 7 if self.reads_act else 5)))
         self.ctrl.reset()
         self._command.encode(0, np.zeros(4), 0)
         self._sensor.decode(self._sensor.encode(0, np.zeros((4, 5)), 0))
+        self._act.decode(self._act.encode(0, np.zeros((4, 2)), 0))
 
     # ------------------------------------------------------------------------------ sending
 
@@ -187,6 +215,9 @@ class EcuNode:
         ctrl = self.ctrl
         ctrl.reset()
         sensor_rx = self._sensor.receiver(self.max_delta_counter)
+        reads_act = self.reads_act
+        act_rx = self._act.receiver(self.max_delta_counter) if reads_act else None
+        rx_for_diag = _SumOfReceivers(sensor_rx, act_rx) if reads_act else sensor_rx
         monitor = FailsafeMonitor()
         injector = FaultInjector(self.faults, "ecu", ctl.seed, self.link.send)
         cmd = self._command
@@ -194,6 +225,13 @@ class EcuNode:
         exec_s = np.full(n_cap, np.nan)
         last_out = np.zeros(4)
         fs_out = np.zeros(4)  # the failsafe command, preallocated
+        # The force family's sample: the sensor frame's (4, 5) and the actuator frame's (4, 2)
+        # side by side, the inner loop's (4, 7) row; each half waits here for its partner.
+        full = np.zeros((4, 7))
+        pend_s = np.zeros((4, 5))
+        pend_a = np.zeros((4, 2))
+        pend_s_k = pend_a_k = -1  # sample index of the frame waiting for its partner (-1: none)
+        incomplete_cycles = 0  # stale cycles for want of a usable actuator-sensor frame
         last_valid_k = -1
         since_valid = 0
         counter = 0
@@ -219,7 +257,9 @@ class EcuNode:
             msg = self.link.recv(timeout)
             self._check_kill()
             now = time.perf_counter()
-            cycle = None  # True: a valid frame; False: a stale cycle
+            # This frame's cycles, in order: True (a valid sample in `values`) or False (stale). A
+            # sensor frame can close its predecessor's cycle (stale: no partner came) and open its own.
+            cycles = []
             values = None
             if msg is None:
                 if now - t_last_frame > self.idle_timeout_s:
@@ -228,10 +268,14 @@ class EcuNode:
                 over = n_run and last_valid_k + since_valid + 1 >= n_run  # nothing more is due
                 if stale_at is None or now < stale_at or over:
                     continue
-                cycle = False
                 t_cycle = stale_at - (STALE_AFTER_S - DT_S)  # when the frame would have come
-                missing_cycles += 1
                 missing_since_arrival += 1
+                if pend_s_k >= 0:  # its sensor frame came, the actuator frame did not
+                    pend_s_k = -1
+                    incomplete_cycles += 1
+                else:
+                    missing_cycles += 1
+                cycles.append(False)
             else:
                 t_last_frame = now
                 fid = msg.arbitration_id
@@ -241,69 +285,109 @@ class EcuNode:
                         stopped_by = c.command.name.lower()
                         break
                     continue
-                if fid != SENSOR_ID:
+                if fid == ACT_SENSOR_ID and reads_act:
+                    status = act_rx.check(fid, msg.data)
+                    if status == E2EStatus.REPEATED:
+                        continue
+                    if status.usable:
+                        ka, pend_a[:] = self._act.decode(msg.data)
+                        if ka == pend_s_k:  # completes the waiting sensor frame's sample
+                            k = ka
+                            full[:, :5] = pend_s
+                            full[:, 5:] = pend_a
+                            values = full
+                            pend_s_k = -1
+                            cycles.append(True)
+                        else:  # arrived first (or its sensor frame was lost): wait for the partner
+                            pend_a_k = ka
+                            continue
+                    elif pend_s_k >= 0:  # the waiting sample's second frame is bad
+                        pend_s_k = -1
+                        incomplete_cycles += 1
+                        cycles.append(False)
+                    else:
+                        continue  # its sensor frame already made the cycle stale
+                elif fid != SENSOR_ID:
                     continue
-                status = sensor_rx.check(fid, msg.data)
-                if status == E2EStatus.REPEATED:
-                    continue
-                t_last_arrival = t_cycle = now
-                missing_since_arrival = 0
-                if status.usable:
-                    k, values = self._sensor.decode(msg.data)
-                    cycle = True
                 else:
-                    cycle = False
-            if cycle:
-                t0 = time.perf_counter()
-                u = ctrl.step(values)
-                dt_exec = time.perf_counter() - t0
-                if valid_cycles < n_cap:
-                    exec_s[valid_cycles] = dt_exec
-                valid_cycles += 1
-                last_valid_k = k
-                since_valid = 0
-                active = monitor.update(True)
-                if active:
-                    out = fs_out
-                    failsafe_command(out)
+                    status = sensor_rx.check(fid, msg.data)
+                    if status == E2EStatus.REPEATED:
+                        continue
+                    t_last_arrival = t_cycle = now
+                    missing_since_arrival = 0
+                    if pend_s_k >= 0:  # the previous sample's actuator frame never came
+                        pend_s_k = -1
+                        incomplete_cycles += 1
+                        cycles.append(False)
+                    if status.usable:
+                        ks, vs = self._sensor.decode(msg.data)
+                        if not reads_act:
+                            k, values = ks, vs
+                            cycles.append(True)
+                        elif ks == pend_a_k:  # its actuator frame came first
+                            k = ks
+                            full[:, :5] = vs
+                            full[:, 5:] = pend_a
+                            values = full
+                            pend_a_k = -1
+                            cycles.append(True)
+                        else:
+                            pend_s[:] = vs
+                            pend_s_k = ks
+                    else:
+                        cycles.append(False)
+            for cycle in cycles:
+                if cycle:
+                    t0 = time.perf_counter()
+                    u = ctrl.step(values)
+                    dt_exec = time.perf_counter() - t0
+                    if valid_cycles < n_cap:
+                        exec_s[valid_cycles] = dt_exec
+                    valid_cycles += 1
+                    last_valid_k = k
+                    since_valid = 0
+                    active = monitor.update(True)
+                    if active:
+                        out = fs_out
+                        failsafe_command(out)
+                    else:
+                        out = u
+                    ok_bit, stale_bit, failsafe_bit = not active, False, active
+                    exec_us = int(round(dt_exec * 1e6))
                 else:
-                    out = u
-                ok_bit, stale_bit, failsafe_bit = not active, False, active
-                exec_us = int(round(dt_exec * 1e6))
-            else:
-                stale_cycles += 1
-                since_valid += 1
-                k = max(0, last_valid_k + since_valid)
-                was = monitor.active
-                active = monitor.update(False)
-                if active and not was:
-                    ctrl.reset()
-                if active:
-                    out = fs_out
-                    failsafe_command(out)
-                else:
-                    out = last_out
-                ok_bit, stale_bit, failsafe_bit = False, True, active
-                exec_us = 0
-            last_out = out
-            data = cmd.encode(k, out, counter, ok=ok_bit, sensor_stale=stale_bit, failsafe=failsafe_bit)
-            counter += 1
-            injector.send(cmd.message(data), k * DT_S)
-            if k % DIAG_EVERY_SAMPLES == 0:
-                diag_pending = True
-            if diag_pending:
-                slack = (t_cycle + DT_S - time.perf_counter()) if realtime else 1.0
-                if slack >= DIAG_MIN_SLACK_S:
-                    self._send_diag(k, ok=ok_bit, stale=stale_bit, failsafe=failsafe_bit, rx=sensor_rx,
-                                    exec_us=exec_us)
-                    diag_sent += 1
-                    diag_pending = False
-                else:
-                    diag_deferred += 1
+                    stale_cycles += 1
+                    since_valid += 1
+                    k = max(0, last_valid_k + since_valid)
+                    was = monitor.active
+                    active = monitor.update(False)
+                    if active and not was:
+                        ctrl.reset()
+                    if active:
+                        out = fs_out
+                        failsafe_command(out)
+                    else:
+                        out = last_out
+                    ok_bit, stale_bit, failsafe_bit = False, True, active
+                    exec_us = 0
+                last_out = out
+                data = cmd.encode(k, out, counter, ok=ok_bit, sensor_stale=stale_bit, failsafe=failsafe_bit)
+                counter += 1
+                injector.send(cmd.message(data), k * DT_S)
+                if k % DIAG_EVERY_SAMPLES == 0:
+                    diag_pending = True
+                if diag_pending:
+                    slack = (t_cycle + DT_S - time.perf_counter()) if realtime else 1.0
+                    if slack >= DIAG_MIN_SLACK_S:
+                        self._send_diag(k, ok=ok_bit, stale=stale_bit, failsafe=failsafe_bit, rx=rx_for_diag,
+                                        exec_us=exec_us)
+                        diag_sent += 1
+                        diag_pending = False
+                    else:
+                        diag_deferred += 1
         injector.close()
         if stopped_by in ("stop", "reset"):
-            self._send_diag(max(0, last_valid_k), ok=ok_bit, stale=stale_bit, failsafe=failsafe_bit, rx=sensor_rx)
-        return {
+            self._send_diag(max(0, last_valid_k), ok=ok_bit, stale=stale_bit, failsafe=failsafe_bit, rx=rx_for_diag)
+        report = {
             "controller": self.controller_name,
             "kind": self.kind.name.lower(),
             "mode": "realtime" if realtime else "lockstep",
@@ -321,6 +405,10 @@ class EcuNode:
             "faults": injector.report(),
             "exec_time_us": percentiles_us(exec_s[: min(valid_cycles, n_cap)]),
         }
+        if reads_act:
+            report["act_sensor_rx"] = e2e_counts(act_rx)
+            report["incomplete_cycles"] = incomplete_cycles
+        return report
 
     def _write_report(self, report: dict) -> None:
         if self.report_dir is None:

@@ -1,7 +1,10 @@
 """The plant node: the simulated car behind the frame interface, and the session's clock.
 
 Per sample k it publishes a sensor frame (the values of `PlantStepper.sensors()`, which the
-frame quantises), waits for the command answering k, applies the latest valid command (zero-order
+frame quantises) and, when the session's controller reads the actuator's PL and xv (the force
+family), right after it the actuator-sensor frame of the same k (`PlantStepper.actuator_sensors()`;
+the other sessions leave the bus as it was: on a real 2 Mbit/s bus its 245.5 us would delay their
+command, docs/can.md), waits for the command answering k, applies the latest valid command (zero-order
 hold) over the interval and steps the physics:
 
 - lockstep: the wait for command k ends when it arrives or after `timeout_s` (a miss); the plant
@@ -30,8 +33,9 @@ from collections.abc import Callable
 import numpy as np
 
 from hil.bus import Link
-from hil.faults import FaultInjector
+from hil.faults import ACT_FAULTED_IDS, FaultInjector
 from canframes import (
+    ActSensorFrame,
     CommandFrame,
     E2EStatus,
     DiagData,
@@ -52,6 +56,7 @@ from . import (
     DIAG_ID,
     DT_S,
     FAILSAFE_ACTION,
+    READS_ACT_SENSORS,
     SPIN_S,
     FailsafeAction,
     FailsafeMonitor,
@@ -79,6 +84,7 @@ class PlantNode:
         self.link = link
         self.controller = controller
         self.kind = CONTROLLER_KINDS[controller]
+        self.sends_act = controller in READS_ACT_SENSORS  # the actuator-sensor frame every sample
         self.mode = check_mode(mode)
         self.seed = int(seed)
         self.timeout_s = float(timeout_s)
@@ -87,7 +93,11 @@ class PlantNode:
         self.kill_sample = kill_sample
         self.killed_at: int | None = None
         self.injector = FaultInjector(faults, "plant", seed, link.send)
+        # The actuator-sensor frames: the same faults, drawn apart (the sensor stream's draws stay
+        # what they were before this frame existed).
+        self.act_injector = FaultInjector(faults, "plant", seed, link.send, faulted_ids=ACT_FAULTED_IDS, stream="act")
         self._sensor = SensorFrame()
+        self._act = ActSensorFrame()
         self._cmd = CommandFrame()
         self._diag = DiagFrame()
         self._session = SessionFrame()
@@ -97,6 +107,7 @@ class PlantNode:
         n = stepper.n_samples
         self.n = n
         self.sensors = np.zeros((n, 4, 5))
+        self.act_sensors = np.zeros((n, 4, 2))  # [PL, xv] per corner as the actuator frame carried them
         self.cmd_valid = np.zeros(n, dtype=bool)
         self.cmd_sample = np.full(n, -1, dtype=np.int64)
         self.cmd_alive = np.full(n, -1, dtype=np.int64)  # alive counter of the applied frame
@@ -133,6 +144,7 @@ class PlantNode:
         probe.step(np.zeros(4))
         probe.sensors()
         self._sensor.decode(self._sensor.encode(0, probe.sensors(), 0))
+        self._act.decode(self._act.encode(0, probe.actuator_sensors(), 0))
         self._cmd.decode(self._cmd.encode(0, np.zeros(4), 0))
 
     # ------------------------------------------------------------------------------ session
@@ -269,21 +281,26 @@ class PlantNode:
     def _run(self) -> None:
         stepper, n = self.stepper, self.n
         realtime = self.mode == "realtime"
-        sensor = self._sensor
+        sensor, act = self._sensor, self._act
         t_wall = time.perf_counter()
         t0 = t_wall + START_LEAD_S
-        # Sample k's sensor frame is encoded right after sample k - 1's step, before the wait for
+        # Sample k's sensor frames are encoded right after sample k - 1's step, before the wait for
         # tick k: at the tick the plant only sends.
         data = sensor.encode(0, stepper.sensors(), 0) if n else b""
+        sends_act = self.sends_act
+        data_act = act.encode(0, stepper.actuator_sensors(), 0) if n and sends_act else b""
         for k in range(n):
             if self.kill_sample is not None and k == self.kill_sample and self.kill is not None:
                 self.kill()
                 self.killed_at = k
             msg = sensor.message(data)
+            msg_act = act.message(data_act) if sends_act else None
             if realtime:
                 tick = t0 + k * DT_S
                 self._idle_until(tick)
             self.injector.send(msg, k * DT_S)
+            if sends_act:
+                self.act_injector.send(msg_act, k * DT_S)
             t_send = time.perf_counter()
             self.t_send_s[k] = t_send
             self._k_sent = k
@@ -315,8 +332,13 @@ class PlantNode:
             self.sensors[k] = sensor.decode(data)[1]  # what frame k carried
             if k + 1 < n:
                 data = sensor.encode(k + 1, stepper.sensors(), k + 1)
+            if sends_act:
+                self.act_sensors[k] = act.decode(data_act)[1]
+                if k + 1 < n:
+                    data_act = act.encode(k + 1, stepper.actuator_sensors(), k + 1)
         self.wall_s = time.perf_counter() - t_wall
         self.injector.close()
+        self.act_injector.close()
 
     # ------------------------------------------------------------------------------ results
 
@@ -340,6 +362,8 @@ class PlantNode:
             "hil_rtt_s": self.rtt_s[:k],
             "hil_lateness_s": self.lateness_s[:k],
         }
+        if self.sends_act:
+            out["hil_act_sensors"] = self.act_sensors[:k]  # [PL, xv] per corner as frame k carried them
         d = self.diags
         out["diag_sample"] = np.array([x.sample for x in d], dtype=np.int64)
         out["diag_fd_n"] = np.array([x.fd_n for x in d]).reshape(-1, 4)
@@ -367,6 +391,7 @@ class PlantNode:
             "lateness_us": percentiles_us(late),
             "overruns": int(np.sum(late > DT_S)) if self.mode == "realtime" else 0,
             "faults": self.injector.report(),
+            "faults_act": self.act_injector.report() if self.sends_act else None,
             "killed_at_sample": self.killed_at,
             "diag_frames": len(self.diags),
             "other_frames": self.other_frames,
