@@ -125,3 +125,41 @@ def test_session_command_with_netns_runs_udp_in_a_namespace_of_its_own(tmp_path)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["transport"] == "udp:239.74.163.2:43113" and summary["ecu"] == "process"
     assert summary["plant"]["misses"] == 0 and summary["samples"] == 100
+
+
+FORCE_SCRIPT = r"""
+import sys
+from pathlib import Path
+from hil.session import SessionConfig, run_session
+out = Path(sys.argv[1])
+for name in ("afsmc-force", "skyhook"):
+    run_session(SessionConfig(controller=name, bus=sys.argv[2], duration_s=0.4, out_dir=out / name))
+"""
+
+
+@pytest.mark.slow
+def test_force_family_ecu_process_over_udp_is_bit_identical(tmp_path):
+    """The force family with the ECU a separate process: it loads the session's gains.json (a GainSet
+    with an inner block; skyhook's gain file copied) and reads both sensor frames off the wire."""
+    ok, why = netns_available()
+    if not ok:
+        pytest.skip(f"needs a private network namespace: {why}")
+    from closedloop.registry import resolve_gains
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    r = subprocess.run(netns_command([sys.executable, "-c", FORCE_SCRIPT, str(tmp_path), BUS]), cwd=ROOT, env=env,
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    exc = make_excitation("iso8608:C", None, duration_s=0.4, speed_mps=20.0, seed=0, vehicle=VEHICLE)
+    for name in ("afsmc-force", "skyhook"):
+        d = tmp_path / name
+        npz = np.load(d / "plant.npz")
+        off = run_closed_loop(VEHICLE, exc, name, gains=resolve_gains(name, d / "gains.json"),
+                              can_quantization=True).arrays()
+        for key in ("x", "u", "sensors"):
+            assert np.array_equal(npz[key], off[key]), (name, key)
+        ecu = json.loads((d / "ecu.json").read_text())  # the ECU process's own report
+        assert ecu["act_sensor_rx"]["ok"] == 400 and ecu["stale_cycles"] == 0, name
+        dec = read_log(d / "ecu.blf")  # the ECU's view: both sensor frames in
+        assert dec.frames["AFSMC_ActSensor"] == {"tx": 0, "rx": 400}
+        assert np.array_equal(dec.act_sensors, npz["hil_act_sensors"])
