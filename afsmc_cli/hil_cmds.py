@@ -176,6 +176,11 @@ def _run_and_report(a, ecu: str) -> int:
     else:
         print_summary(res.summary)
         print(f"session folder: {res.out_dir}  (CAN logs plant.asc/.blf/.log, plant.npz, summary.json)")
+    from plant.limits import run_warning
+
+    warning = run_warning(res.result, res.config.vehicle)  # bump stops, tyre lift-off
+    if warning:
+        print(warning, file=sys.stderr)
     return 0
 
 
@@ -320,6 +325,13 @@ def run_demo(a) -> int:
         lines.append("fixed vs float: not compared (the fixed-point model is not available)")
     for line in lines:
         print(line)
+    from plant.limits import run_warning
+
+    runs_by_label = {**{f"{n} (HIL)": r.result for n, r in results.items()}, **offline}
+    for label, res in runs_by_label.items():  # bump stops, tyre lift-off: one line per run that hit them
+        warning = run_warning(res, vehicle, label)
+        if warning:
+            print(warning, file=sys.stderr)
     hil_active = firmware or "afsmc"
     ride_runs = [("passive", results["passive"].result), (f"{hil_active} (HIL)", results[hil_active].result)]
     ride_runs += list(offline.items())

@@ -259,6 +259,11 @@ def cmd_simulate(args) -> int:
             print(f"wrote {out}")
         if plot:
             print(f"wrote {plot}")
+    from plant.limits import run_warning
+
+    warning = run_warning(res, vehicle)  # bump stops, tyre lift-off (stderr: --json stays JSON)
+    if warning:
+        print(warning, file=sys.stderr)
     return 0
 
 

@@ -20,7 +20,7 @@ from firmware_model.gains import GainSet
 from firmware_model.outer_laws import N_LAW_STATE, N_LQR_X
 from plant import comfort, metrics
 from plant.model import ACT_FORCE, ACT_HYDRAULIC, ACT_NONE, N_SAMPLE_OUT, N_WORK, N_X, STATUS_OK, X_PL, X_W, X_WD
-from plant.params import P_CT, P_KT, P_PSUP, VehicleParams
+from plant.params import P_CT, P_KT, P_LOAD, P_PSUP, P_STOP_JOUNCE, P_STOP_REBOUND, VehicleParams
 from plant.sensors import N_ACT_SENSORS, N_SENSORS
 from plant.sim import Excitation, substeps_per_sample
 
@@ -37,15 +37,20 @@ EV_TRAVEL_MAX = 3  # max |Zj - Wj| over corners and samples, m
 EV_SAT_FRAC = 4  # share of corner-samples at the command limit (legacy: |u_unsat| > u_max; force loop: |u| at it)
 EV_PRESSURE_MAX = 5  # max |PL| / Psup
 EV_DIVERGED = 6  # 1.0 when the run went non-finite (costs are then inf)
-EV_TYRE_LOAD_MAX = 7  # max over corners and samples of |Kt (W - r) + Ct (W' - r')| / static load
+EV_TYRE_LOAD_MAX = 7  # max over corners and samples of |Kt (W - r) + Ct (W' - r')| / static load, the
+#                       dynamic load capped at the static load as the plant applies it (lift-off: 1)
 EV_HEAVE_RMS = 8  # RMS of the heave acceleration Zc'', m/s^2
 EV_COMFORT = 9  # plant.comfort.COMFORT_KEYS, in that order (N_COMFORT columns)
-N_EV = EV_COMFORT + comfort.N_COMFORT
+# Travel and contact limits (plant.limits defines them on a recorded run; same expressions here):
+EV_BUMPSTOP = EV_COMFORT + comfort.N_COMFORT  # samples with a bump-stop contact at any corner
+EV_LIFTOFF = EV_BUMPSTOP + 1  # samples with a tyre off the ground at any corner
+N_EV = EV_LIFTOFF + 1
 #: Column of each named value.
 EV_INDEX = {"cost1": EV_COST1, "cost2": EV_COST2, "cost_tableV": EV_TABLEV, "travel_max_m": EV_TRAVEL_MAX,
             "saturation_fraction": EV_SAT_FRAC, "pressure_ratio_max": EV_PRESSURE_MAX, "diverged": EV_DIVERGED,
             "tyre_load_ratio_max": EV_TYRE_LOAD_MAX, "heave_acc_rms": EV_HEAVE_RMS}
 EV_INDEX.update({k: EV_COMFORT + i for i, k in enumerate(comfort.COMFORT_KEYS)})
+EV_INDEX.update({"bumpstop_samples": EV_BUMPSTOP, "liftoff_samples": EV_LIFTOFF})
 
 
 @njit(cache=True)
@@ -80,6 +85,8 @@ def run_costs(p, static_load_n, road, rate, torque, n_sub, h_sub, n, family, kin
     pressure = 0.0
     tyre = 0.0
     heave_sq = 0.0
+    n_stop = 0
+    n_lift = 0
     x0, y, diag = rec.x[0], rec.y[0], rec.diag[0]
     sense(0, plant, quant, smodel, io)
     for k in range(n):
@@ -88,10 +95,15 @@ def run_costs(p, static_load_n, road, rate, torque, n_sub, h_sub, n, family, kin
         # Row 0 now holds sample k as it was before the sub-steps (state, outputs, diagnostics).
         metrics.accumulate_costs(y[3:7], y[7:11], x0[X_W : X_W + 4], acc)
         comfort.accumulate_sample(coef, cacc, x0, y, road[ke], rate[ke], p, io.u)
+        stop_hit = False
+        lift_hit = False
         for j in range(4):
-            d = abs(y[3 + j] - x0[X_W + j])
+            dl = y[3 + j] - x0[X_W + j]
+            d = abs(dl)
             if d > travel:
                 travel = d
+            if dl > p[P_STOP_REBOUND] or dl < -p[P_STOP_JOUNCE]:  # the kernel's contact test
+                stop_hit = True
             if force:
                 if mode == ACT_HYDRAULIC and abs(io.u[j]) >= u_max:
                     sat += 1
@@ -101,9 +113,16 @@ def run_costs(p, static_load_n, road, rate, torque, n_sub, h_sub, n, family, kin
             if pr > pressure:
                 pressure = pr
             dyn = p[P_KT + j] * (x0[X_W + j] - road[ke, j]) + p[P_CT + j] * (x0[X_WD + j] - rate[ke, j])
+            if dyn > p[P_LOAD + j]:  # the tyre would pull: off the ground, the plant applies -load
+                lift_hit = True
+                dyn = p[P_LOAD + j]
             tl = abs(dyn) / static_load_n[j]
             if tl > tyre:
                 tyre = tl
+        if stop_hit:
+            n_stop += 1
+        if lift_hit:
+            n_lift += 1
         heave_sq += y[0] * y[0]
         if status != STATUS_OK:
             for i in range(N_EV):
@@ -119,7 +138,9 @@ def run_costs(p, static_load_n, road, rate, torque, n_sub, h_sub, n, family, kin
     out[EV_DIVERGED] = 0.0
     out[EV_TYRE_LOAD_MAX] = tyre
     out[EV_HEAVE_RMS] = np.sqrt(heave_sq / n)
-    comfort.acc_values_into(cacc, out[EV_COMFORT:])
+    comfort.acc_values_into(cacc, out[EV_COMFORT:EV_BUMPSTOP])
+    out[EV_BUMPSTOP] = n_stop
+    out[EV_LIFTOFF] = n_lift
 
 
 @njit(cache=True, parallel=True)
@@ -180,6 +201,14 @@ class BatchCosts:
     @property
     def heave_acc_rms(self) -> np.ndarray:
         return self.column(EV_HEAVE_RMS)
+
+    @property
+    def bumpstop_samples(self) -> np.ndarray:
+        return self.column(EV_BUMPSTOP)
+
+    @property
+    def liftoff_samples(self) -> np.ndarray:
+        return self.column(EV_LIFTOFF)
 
     def value(self, key: str) -> np.ndarray:
         """(N, M) values of one named column (EV_INDEX: the costs, constraints, comfort values)."""

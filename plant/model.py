@@ -14,6 +14,10 @@ without interpolation: row k holds time k * dt_sub / 2 (road height and rate per
 torques Tx (roll) and Ty (pitch)). The valve command `u` (volts, per corner) is held over a
 controller sample, as a DAC would hold it.
 
+Travel limits (issue 14): bump stops past `bump_stop_jounce_m` / `bump_stop_rebound_m` and a tyre
+that cannot pull (its total force, static load + dynamic term, is held at >= 0), both exactly
+inactive inside the limits (docs/model.md, "Bump stops and tyre lift-off").
+
 Private kernels (`_rhs`, `_rk4_step`, `advance`, `sample_outputs`) are what the fused closed
 loops call; the validated Python wrappers are in `plant.sim`. docs/model.md has the equations as
 implemented and why the kernels are written the way they are ("Speed").
@@ -41,6 +45,7 @@ from .params import (
     P_KC,
     P_KS,
     P_KT,
+    P_LOAD,
     P_MS,
     P_MU,
     P_PSI,
@@ -48,6 +53,11 @@ from .params import (
     P_RELIEF,
     P_RELIEF_BAND,
     P_SIGMA,
+    P_STOP_C,
+    P_STOP_JOUNCE,
+    P_STOP_K,
+    P_STOP_K3,
+    P_STOP_REBOUND,
     P_TAU,
     P_THETA,
 )
@@ -188,6 +198,27 @@ def relief_flow(pl, psup, g, band, inv_2band):
 
 
 @njit(**_OPTS)
+def stop_force(dl, dv, stop):
+    """Bump/rebound stop force of one corner, N, the sign of the spring's Fk (adds to Fk + Fc).
+
+    stop = (jounce, rebound, k, k3, c) = constants(p)[6]. Penetration e past the contact travel
+    (dl > rebound or dl < -jounce): k e + k3 e^3 + c e e', never negative (an elastomer pushes,
+    it does not pull when it is left faster than it springs back). The damping share grows with
+    e (Hunt-Crossley form), so the force starts from 0 at contact: no jump. The caller branches on
+    contact, so below the limits nothing is added and the sums are bit-identical to a car without
+    stops (docs/model.md, "Bump stops and tyre lift-off").
+    """
+    jounce, rebound, k, k3, c = stop
+    if dl > rebound:
+        e = dl - rebound
+        f = e * (k + k3 * e * e + c * dv)
+        return f if f > 0.0 else 0.0
+    e = -jounce - dl
+    f = e * (k + k3 * e * e - c * dv)
+    return -f if f > 0.0 else 0.0
+
+
+@njit(**_OPTS)
 def constants(p):
     """Everything the rhs reads from p, as nested tuples of scalars, reciprocals precomputed.
 
@@ -210,26 +241,32 @@ def constants(p):
         p[P_RELIEF_BAND],
         0.5 / p[P_RELIEF_BAND],
     )
-    c1 = (p[P_KS], p[P_CS], p[P_KT], p[P_CT], 1.0 / p[P_MU])
-    c2 = (p[P_KS + 1], p[P_CS + 1], p[P_KT + 1], p[P_CT + 1], 1.0 / p[P_MU + 1])
-    c3 = (p[P_KS + 2], p[P_CS + 2], p[P_KT + 2], p[P_CT + 2], 1.0 / p[P_MU + 2])
-    c4 = (p[P_KS + 3], p[P_CS + 3], p[P_KT + 3], p[P_CT + 3], 1.0 / p[P_MU + 3])
-    return body, hyd, c1, c2, c3, c4
+    # the tyre's limit is -load: its total force (static load + dynamic term) cannot pull
+    c1 = (p[P_KS], p[P_CS], p[P_KT], p[P_CT], 1.0 / p[P_MU], -p[P_LOAD])
+    c2 = (p[P_KS + 1], p[P_CS + 1], p[P_KT + 1], p[P_CT + 1], 1.0 / p[P_MU + 1], -p[P_LOAD + 1])
+    c3 = (p[P_KS + 2], p[P_CS + 2], p[P_KT + 2], p[P_CT + 2], 1.0 / p[P_MU + 2], -p[P_LOAD + 2])
+    c4 = (p[P_KS + 3], p[P_CS + 3], p[P_KT + 3], p[P_CT + 3], 1.0 / p[P_MU + 3], -p[P_LOAD + 3])
+    stop = (p[P_STOP_JOUNCE], p[P_STOP_REBOUND], p[P_STOP_K], p[P_STOP_K3], p[P_STOP_C])
+    return body, hyd, c1, c2, c3, c4, stop
 
 
 @njit(**_OPTS)
-def _corner(z, zd, w, wd, pl, xv, uj, r, rd, cc, theta, hyd, actuated):
+def _corner(z, zd, w, wd, pl, xv, uj, r, rd, cc, theta, hyd, stop, actuated):
     """One corner: (force on the body, wheel acceleration, PL', xv').
 
-    cc = (Ks, Cs, Kt, Ct, 1/mu) of the corner, hyd = constants(p)[1]. Scalars only: no array
-    is involved, so LLVM inlines it into `_deriv` with no reference counting.
+    cc = (Ks, Cs, Kt, Ct, 1/mu, -static tyre load) of the corner, hyd = constants(p)[1], stop =
+    constants(p)[6]. Scalars only: no array is involved, so LLVM inlines it into `_deriv` with no
+    reference counting.
     `actuated`: an ACT_* mode (False/True = ACT_NONE/ACT_HYDRAULIC); ACT_FORCE applies uj in N.
     """
-    ks, cs, kt, ct, inv_mu = cc
+    ks, cs, kt, ct, inv_mu, neg_load = cc
     dl = z - w
     dv = zd - wd
     # dv |dv| == dv^2 sgn(dv) exactly, without a branch
     f_pass = ks * dl + theta * ks * dl * dl * dl + cs * dv + theta * cs * dv * abs(dv)
+    if dl > stop[1] or dl < -stop[0]:
+        # only in contact: f_pass is left untouched (bit for bit) inside the travel
+        f_pass = f_pass + stop_force(dl, dv, stop)
     if actuated == ACT_FORCE:
         f_act = uj
         pl_dot = 0.0
@@ -259,6 +296,12 @@ def _corner(z, zd, w, wd, pl, xv, uj, r, rd, cc, theta, hyd, actuated):
         xv_dot = 0.0
     f_body = f_act - f_pass
     tyre = -kt * (w - r) - ct * (wd - rd)
+    # Lift-off: the total tyre force, static load + tyre, cannot be tensile. Clamping the sum at 0
+    # (tyre at -load) is continuous in the state, damping share included: at separation the force
+    # reaches 0 and stays there, nothing pulls the wheel down; in the air the wheel falls at
+    # load / mu (gravity plus the spring's static preload). In contact tyre is untouched.
+    if tyre < neg_load:
+        tyre = neg_load
     return f_body, (tyre - f_body) * inv_mu, pl_dot, xv_dot
 
 
@@ -268,7 +311,7 @@ def _deriv(x, uv, r, rd, tq, c, actuated, dx):
 
     x is read into scalars first and dx written once at the end, so no store forces a reload.
     """
-    body, hyd, c1, c2, c3, c4 = c
+    body, hyd, c1, c2, c3, c4, stop = c
     h, a, b, theta, inv_ms, inv_jx, inv_jy = body
     zc = x[X_Q]
     roll = x[X_Q + 1]
@@ -284,19 +327,19 @@ def _deriv(x, uv, r, rd, tq, c, actuated, dx):
     z4 = zc - h * roll - b * pitch
     f1, wdd1, pld1, xvd1 = _corner(
         z1, zcd - h * rolld + a * pitchd, x[X_W], wd1,
-        x[X_PL], x[X_XV], uv[0], r[0], rd[0], c1, theta, hyd, actuated,
+        x[X_PL], x[X_XV], uv[0], r[0], rd[0], c1, theta, hyd, stop, actuated,
     )  # fmt: skip
     f2, wdd2, pld2, xvd2 = _corner(
         z2, zcd + h * rolld + a * pitchd, x[X_W + 1], wd2,
-        x[X_PL + 1], x[X_XV + 1], uv[1], r[1], rd[1], c2, theta, hyd, actuated,
+        x[X_PL + 1], x[X_XV + 1], uv[1], r[1], rd[1], c2, theta, hyd, stop, actuated,
     )  # fmt: skip
     f3, wdd3, pld3, xvd3 = _corner(
         z3, zcd + h * rolld - b * pitchd, x[X_W + 2], wd3,
-        x[X_PL + 2], x[X_XV + 2], uv[2], r[2], rd[2], c3, theta, hyd, actuated,
+        x[X_PL + 2], x[X_XV + 2], uv[2], r[2], rd[2], c3, theta, hyd, stop, actuated,
     )  # fmt: skip
     f4, wdd4, pld4, xvd4 = _corner(
         z4, zcd - h * rolld - b * pitchd, x[X_W + 3], wd4,
-        x[X_PL + 3], x[X_XV + 3], uv[3], r[3], rd[3], c4, theta, hyd, actuated,
+        x[X_PL + 3], x[X_XV + 3], uv[3], r[3], rd[3], c4, theta, hyd, stop, actuated,
     )  # fmt: skip
     # q'' = diag(Ms, Jx, Jy)^-1 (T^T f + [0, Tx, Ty])
     zcdd = (f1 + f2 + f3 + f4) * inv_ms

@@ -41,7 +41,16 @@ P_KT = 28  # 4 corners: tyre stiffness, N/m
 P_CT = 32  # 4 corners: tyre damping, N s/m
 P_RELIEF = 36  # pressure-limiting (relief/cavitation) rate g, 1/s; 0 = unbounded (the paper's model)
 P_RELIEF_BAND = 37  # width of the relief's smooth onset above Psup, Pa
-N_P = 38
+P_STOP_JOUNCE = 38  # bump stop: compression travel from static to contact (Z - W = -this), m
+P_STOP_REBOUND = 39  # rebound stop: extension travel from static to contact (Z - W = +this), m
+P_STOP_K = 40  # stop stiffness at contact, N/m
+P_STOP_K3 = 41  # stop's cubic (progressive) stiffness, N/m^3
+P_STOP_C = 42  # stop damping per metre of penetration (force c e e'), N s/m^2
+P_LOAD = 43  # 4 corners: static tyre load (derived from the masses and a, b; not a field), N
+N_P = 47
+
+#: Standard gravity, m/s^2 (the static loads here, the braking/cornering torques in plant.torques).
+GRAVITY_MPS2 = 9.80665
 
 FRONT = (0, 1)
 REAR = (2, 3)
@@ -81,6 +90,17 @@ class VehicleParams:
     # back at g (|PL| - Psup); g h = 1 at the 0.1 ms sub-step keeps RK4 accurate. 0 switches it off.
     relief_rate_per_s: float = 1.0e4
     relief_band_pa: float = 1.0e5
+    # Travel limits (docs/model.md, "Bump stops and tyre lift-off"; not in the paper, whose model
+    # has neither). Contact 0.10 m either side of static, beyond the tuning's 0.08 m design limit
+    # (a constraint on the controller, not a stop). The stop is an elastomer (PU jounce bumper
+    # class): F = k e + k3 e^3 + c e e' for penetration e > 0, never pulling: 1.5 kN at 10 mm,
+    # 6 kN at 20 mm, 16.5 kN at 30 mm, 36 kN at 40 mm (near block). Its tangent stiffness stays
+    # below 1.6e7 N/m up to 0.1 m of penetration: omega h < 0.07 on a wheel at the 0.1 ms sub-step.
+    bump_stop_jounce_m: float = 0.10
+    bump_stop_rebound_m: float = 0.10
+    bump_stop_stiffness_n_per_m: float = 1.0e5
+    bump_stop_cubic_n_per_m3: float = 5.0e8
+    bump_stop_damping_ns_per_m2: float = 5.0e4
 
     # Fields that may be zero (a test switches damping, friction or nonlinearity off).
     _NON_NEGATIVE = frozenset(
@@ -92,6 +112,9 @@ class VehicleParams:
             "nonlinearity",
             "leak_beta_per_s",
             "relief_rate_per_s",
+            "bump_stop_stiffness_n_per_m",
+            "bump_stop_cubic_n_per_m3",
+            "bump_stop_damping_ns_per_m2",
         }
     )
 
@@ -122,6 +145,19 @@ class VehicleParams:
         """Ap * Psup, the force at full supply pressure (about 3465 N)."""
         return self.piston_area_m2 * self.supply_pressure_pa
 
+    def static_tyre_loads_n(self) -> np.ndarray:
+        """Static vertical load on each tyre (FL, FR, RR, RL), N: the sprung weight split by the
+        axle distances (front axle carries b / (a + b)), half per side, plus the wheel's own weight.
+
+        The states are displacements from this equilibrium, so the tyre's total force on the wheel
+        is this load plus the dynamic term, and it cannot become tensile (plant.model._corner).
+        """
+        a, b = self.cg_to_front_m, self.cg_to_rear_m
+        ms_g = self.sprung_mass_kg * GRAVITY_MPS2
+        front = ms_g * b / (2.0 * (a + b)) + self.unsprung_front_kg * GRAVITY_MPS2
+        rear = ms_g * a / (2.0 * (a + b)) + self.unsprung_rear_kg * GRAVITY_MPS2
+        return self.corner_values(front, rear)
+
     def corner_values(self, front: float, rear: float) -> np.ndarray:
         return np.array([front, front, rear, rear], dtype=np.float64)
 
@@ -151,6 +187,12 @@ class VehicleParams:
         p[P_FRIC_V] = self.friction_smoothing_mps
         p[P_RELIEF] = self.relief_rate_per_s
         p[P_RELIEF_BAND] = self.relief_band_pa
+        p[P_STOP_JOUNCE] = self.bump_stop_jounce_m
+        p[P_STOP_REBOUND] = self.bump_stop_rebound_m
+        p[P_STOP_K] = self.bump_stop_stiffness_n_per_m
+        p[P_STOP_K3] = self.bump_stop_cubic_n_per_m3
+        p[P_STOP_C] = self.bump_stop_damping_ns_per_m2
+        p[P_LOAD : P_LOAD + 4] = self.static_tyre_loads_n()
         p[P_KS : P_KS + 4] = self.corner_values(self.spring_front_n_per_m, self.spring_rear_n_per_m)
         p[P_CS : P_CS + 4] = self.corner_values(self.damper_front_ns_per_m, self.damper_rear_ns_per_m)
         p[P_MU : P_MU + 4] = self.corner_values(self.unsprung_front_kg, self.unsprung_rear_kg)

@@ -20,9 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .params import ConfigError, VehicleParams
-
-GRAVITY_MPS2 = 9.80665
+from .params import GRAVITY_MPS2, ConfigError, VehicleParams  # noqa: F401  (GRAVITY_MPS2 re-exported)
 #: CG height above the ground the torques act through, m (VehicleParams has no such field).
 CG_HEIGHT_M = 0.55
 #: Default event timing, s: the event starts at START, ramps linearly over RAMP, holds for HOLD,
@@ -88,6 +86,12 @@ class TorqueEvent:
             value = getattr(self, name)
             if not (0.0 <= value <= MAX_TIME_S):
                 raise ConfigError(f"torque {k}: {name} = {value!r} s is out of range (allowed 0 <= value <= {MAX_TIME_S:g} s)")
+
+    def bound_nm(self, vehicle: VehicleParams, cg_height_m: float) -> float:
+        """The largest |Tx| or |Ty| an event of this kind may have, N m (what __post_init__ allows)."""
+        if self.kind in ("braking", "cornering"):
+            return vehicle.sprung_mass_kg * MAX_G * GRAVITY_MPS2 * cg_height_m
+        return MAX_TORQUE_NM
 
     def torques_nm(self, vehicle: VehicleParams, cg_height_m: float) -> tuple[float, float]:
         """Peak (Tx, Ty) of this event, N m."""
@@ -215,4 +219,32 @@ def torque_table(
         s = event.shape(t)
         out[:, 0] += tx * s
         out[:, 1] += ty * s
+    check_summed_bound(parsed, out, t, vehicle, float(cg_height_m))
     return out
+
+
+def check_summed_bound(spec: TorqueSpec, table: np.ndarray, t_s: np.ndarray, vehicle: VehicleParams,
+                       cg_height_m: float) -> None:
+    """Refuse a sum of events whose torque exceeds what one of its events may be.
+
+    Each event is bounded (|g| <= MAX_G: the tyre-grip limit MAX_G Ms g h_cg for braking and
+    cornering; |T| <= MAX_TORQUE_NM for trapezoid and step); a sum of events is bounded the same
+    way, by the largest bound among its events, at every instant of the table (events that do not
+    overlap in time may each reach it). Refused, not clipped: a clipped sum would not be the input
+    the user wrote (issue 14: 200 stacked braking events gave 6.7 m of suspension travel).
+    """
+    if len(spec.events) < 2:
+        return
+    bound = max(e.bound_nm(vehicle, cg_height_m) for e in spec.events)
+    for col, axis in ((0, "roll torque Tx"), (1, "pitch torque Ty")):
+        peak_i = int(np.argmax(np.abs(table[:, col])))
+        peak = float(abs(table[peak_i, col]))
+        if peak > bound * (1.0 + 1e-12):  # three 0.5 g events make 1.5 g up to rounding
+            text = str(spec)
+            if len(text) > 80:
+                text = f"{text[:60]}... ({len(spec.events)} events)"
+            raise ConfigError(
+                f"torque spec '{text}': the events sum to a {axis} of {peak / 1e3:.4g} kN m at t = "
+                f"{float(t_s[peak_i]):.4g} s, above the largest one event may have (allowed |sum| <= "
+                f"{bound / 1e3:.4g} kN m at every instant)"
+            )

@@ -16,9 +16,9 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.linalg import eig, eigh
 
-from plant import model
-from plant.params import VehicleParams
-from plant.sim import Excitation, simulate
+from plant import limits, model, sim
+from plant.params import P_LOAD, P_STOP_JOUNCE, P_STOP_REBOUND, VehicleParams
+from plant.sim import Excitation, make_excitation, simulate
 
 N_X = 22
 DEFAULT = VehicleParams()
@@ -40,7 +40,28 @@ class Ref:
         self.mu = np.array([getattr(v, f"unsprung_{s}_kg") for s in (f, f, r, r)])
         self.kt = np.full(4, v.tyre_stiffness_n_per_m)
         self.ct = np.full(4, v.tyre_damping_ns_per_m)
+        # Static tyre loads from the mass distribution (typed here, not VehicleParams'): each front
+        # tyre carries half of Ms g b / (a + b), each rear half of Ms g a / (a + b), plus its wheel.
+        g = 9.80665
+        axle = v.sprung_mass_kg * g * np.array([b, b, a, a]) / (a + b)
+        self.load = 0.5 * axle + self.mu * g
         self.v = v
+
+    def stop(self, dl, dv):
+        """Bump/rebound stop force per corner (Fk's sign): past the contact travel, penetration e,
+        k e + k3 e^3 + c e e' and never pulling (docs/model.md, "Bump stops and tyre lift-off")."""
+        v = self.v
+        out = np.zeros(4)
+        for j in range(4):
+            if dl[j] > v.bump_stop_rebound_m:
+                e, e_dot, sign = dl[j] - v.bump_stop_rebound_m, dv[j], 1.0
+            elif dl[j] < -v.bump_stop_jounce_m:
+                e, e_dot, sign = -v.bump_stop_jounce_m - dl[j], -dv[j], -1.0
+            else:
+                continue
+            f = v.bump_stop_stiffness_n_per_m * e + v.bump_stop_cubic_n_per_m3 * e**3 + v.bump_stop_damping_ns_per_m2 * e * e_dot
+            out[j] = sign * max(f, 0.0)
+        return out
 
     def rhs(self, x, u, r, rd, tq, actuated):
         v = self.v
@@ -48,7 +69,7 @@ class Ref:
         pl, xv = x[14:18], x[18:22]
         dl = self.T @ q - w
         dv = self.T @ qd - wd
-        fk = self.ks * dl + v.nonlinearity * self.ks * dl**3
+        fk = self.ks * dl + v.nonlinearity * self.ks * dl**3 + self.stop(dl, dv)
         fc = self.cs * dv + v.nonlinearity * self.cs * dv**2 * np.sign(dv)
         dx = np.zeros(N_X)
         if actuated == 2:  # ideal force actuator: F = u, PL and xv frozen
@@ -78,7 +99,9 @@ class Ref:
         dx[0:3] = qd
         dx[3:7] = wd
         dx[7:10] = self.Minv * (self.T.T @ fs + np.array([0.0, tq[0], tq[1]]))
-        dx[10:14] = (-self.kt * (w - r) - self.ct * (wd - rd) + fk + fc - F) / self.mu
+        # the ground pushes with static load + dynamic term, and cannot pull (lift-off)
+        ground = np.maximum(self.load - self.kt * (w - r) - self.ct * (wd - rd), 0.0)
+        dx[10:14] = (ground - self.load + fk + fc - F) / self.mu
         return dx
 
     def outputs(self, x, u, r, rd, tq, actuated):
@@ -110,7 +133,7 @@ def test_rhs_equals_reference_to_round_off(actuated):
     rng = np.random.default_rng(11)
     ref = Ref(DEFAULT)
     p = DEFAULT.to_array()
-    got, want = [], []
+    got, want, lifted, in_stop = [], [], [], []
     for x in random_states(rng, 1500):
         u = rng.normal(size=4) * 5.0
         r, rd, tq = rng.normal(size=4) * 0.05, rng.normal(size=4), rng.normal(size=2) * 300.0
@@ -118,6 +141,9 @@ def test_rhs_equals_reference_to_round_off(actuated):
         model._rhs(x, u, r, rd, tq, p, actuated, dx)
         got.append(dx)
         want.append(ref.rhs(x, u, r, rd, tq, actuated))
+        lifted.append(ref.load - ref.kt * (x[3:7] - r) - ref.ct * (x[10:14] - rd) < 0.0)
+        dl = ref.T @ x[0:3] - x[3:7]
+        in_stop.append(np.sign(dl) * (np.abs(dl) > 0.1))  # +1 rebound, -1 jounce (both 0.10 m)
     got, want = np.array(got), np.array(want)
     scale = np.abs(want).max(axis=0)  # each component's size over the batch
     scale[scale == 0.0] = 1.0
@@ -125,6 +151,10 @@ def test_rhs_equals_reference_to_round_off(actuated):
     assert err.max() < 1e-14, f"worst component {STATE(err.max(axis=0).argmax())}: {err.max():.2e}"
     if actuated is not True:
         assert np.all(got[:, 14:] == 0.0)  # passive and ideal force: PL and xv frozen
+    # the batch covers the travel limits: stops either way and lifted tyres, and states with neither
+    lifted, in_stop = np.array(lifted), np.array(in_stop)
+    assert 0.05 < lifted.mean() < 0.5
+    assert 0.02 < (in_stop > 0).mean() < 0.3 and 0.02 < (in_stop < 0).mean() < 0.3
 
 
 def STATE(i):
@@ -365,6 +395,178 @@ def test_ideal_force_actuator_matches_dop853():
     np.testing.assert_array_equal(res.F, u[:n + 1])  # the recorded force is the command
 
 
+# ---------------------------------------------------------------- travel limits (issue 14)
+def limits_off(v):
+    """v's packed vector with both limits out of reach: the kernel as it was before them."""
+    p = v.to_array()
+    p[P_STOP_JOUNCE] = p[P_STOP_REBOUND] = np.inf
+    p[P_LOAD : P_LOAD + 4] = np.inf
+    return p
+
+
+def kernel_run(p, exc, u, mode, x0=None):
+    """plant.sim's own loop on a packed vector p (simulate takes a VehicleParams), 1 ms samples."""
+    n_sub = int(round(1e-3 / exc.dt_sub_s))
+    n = exc.n_sub_steps // n_sub
+    u = np.zeros((n, 4)) if u is None else np.ascontiguousarray(u, dtype=float)
+    x = np.zeros(N_X) if x0 is None else np.array(x0, dtype=float)
+    x_out, y_out = np.zeros((n, N_X)), np.zeros((n, model.N_SAMPLE_OUT))
+    status, _ = sim._simulate(x, u, exc.road_m, exc.road_rate_mps, exc.torque_nm,
+                              p, mode, n_sub, exc.dt_sub_s, x_out, y_out, model.new_work(), np.zeros(N_X))
+    assert status == model.STATUS_OK
+    return x_out, y_out
+
+
+@pytest.mark.parametrize("side", [1.0, -1.0], ids=["rebound", "jounce"])
+def test_stop_force_closed_form(side):
+    # Heave only, wheels on a flat road: every corner's dl = Zc, the tyre force is its damping
+    # share alone, so mu W'' - tyre - (spring + damper) is the stop's force. Hand numbers for
+    # k e + k3 e^3 (k = 1e5 N/m, k3 = 5e8 N/m^3), then the damping share c e e' (c = 5e4 N s/m^2).
+    v = DEFAULT
+    p, p_off, ref = v.to_array(), limits_off(v), Ref(v)
+    dx = np.zeros(N_X)
+
+    def stop_force(zc, wd=0.0):
+        x = np.zeros(N_X)
+        x[0] = zc
+        x[10:14] = wd
+        model._rhs(x, np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(2), p, False, dx)
+        dl, dv = zc, -wd
+        passive = ref.ks * (dl + v.nonlinearity * dl**3) + ref.cs * (dv + v.nonlinearity * dv * abs(dv))
+        return ref.mu * dx[10:14] + ref.ct * wd - passive
+
+    for e, want in ((1e-3, 100.5), (0.01, 1500.0), (0.02, 6000.0), (0.03, 16500.0), (0.04, 36000.0)):
+        np.testing.assert_allclose(stop_force(side * (0.10 + e)), side * want, rtol=1e-9)
+    # penetrating at 0.5 m/s: + c e e' = 5e4 * 0.02 * 0.5 = 500 N
+    np.testing.assert_allclose(stop_force(side * 0.12, wd=-side * 0.5), side * 6500.0, rtol=1e-9)
+    # leaving at 10 m/s: k e + k3 e^3 + c e e' = 0.02 (1e5 + 2e5 - 5e5) < 0: the stop never pulls
+    np.testing.assert_allclose(stop_force(side * 0.12, wd=side * 10.0), 0.0, atol=1e-11 * 3e4)  # damper 2.6e4 N
+    # just inside the travel: no force at all, the right-hand side bit for bit the stop-less one
+    for zc in (side * (0.10 - 1e-12), side * 0.10):
+        x = np.zeros(N_X)
+        x[0] = zc
+        x[10:14] = 0.3
+        a, b = np.zeros(N_X), np.zeros(N_X)
+        model._rhs(x, np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(2), p, False, a)
+        model._rhs(x, np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(2), p_off, False, b)
+        np.testing.assert_array_equal(a, b)
+
+
+def free_wheel_car():
+    """Suspension spring next to nothing and no damping: each wheel alone on its tyre, an
+    oscillator of omega^2 = (Kt + Ks) / mu while in contact, a ballistic flight at -load / mu off
+    the ground (gravity and the spring's static preload; the states are about equilibrium)."""
+    return DEFAULT.replace(spring_front_n_per_m=1e-6, spring_rear_n_per_m=1e-6, damper_front_ns_per_m=0.0,
+                           damper_rear_ns_per_m=0.0, tyre_damping_ns_per_m=0.0, nonlinearity=0.0)
+
+
+@pytest.mark.parametrize("corner, how", [(0, "lifted"), (2, "dropped")])
+def test_wheel_leaves_and_meets_the_ground_when_the_closed_form_says(corner, how):
+    v = free_wheel_car()
+    ref = Ref(v)
+    mu, load = ref.mu[corner], ref.load[corner]
+    kt = v.tyre_stiffness_n_per_m
+    omega = math.sqrt((kt + ref.ks[corner]) / mu)
+    y0 = load / kt  # the tyre's static deflection: above it the total tyre force would be tensile
+    g_eff = load / mu  # about 124 m/s^2 front, 82 m/s^2 rear
+    x0 = np.zeros(N_X)
+    if how == "lifted":  # kicked up from equilibrium at 2.5 m/s: leaves the ground at W = y0
+        v0 = 2.5
+        t1 = math.asin(y0 * omega / v0) / omega
+        v1 = v0 * math.cos(omega * t1)
+        x0[10 + corner] = v0
+    else:  # held 2 cm above its contact height and let go: in the air from t = 0
+        height = 0.02
+        t1, v1 = 0.0, 0.0
+        x0[3 + corner] = y0 + height
+    # back at W = y0: after 2 v1 / g_eff of flight (lifted), after falling the height (dropped)
+    t2 = t1 + 2 * v1 / g_eff if how == "lifted" else math.sqrt(2 * height / g_eff)
+    v_land = v1 if how == "lifted" else g_eff * t2  # meets the ground moving down at this speed
+
+    def closed_form(t):
+        if how == "lifted" and t <= t1:
+            return (v0 / omega) * math.sin(omega * t)
+        if t <= t2:
+            tau = t - t1
+            w_start = y0 if how == "lifted" else y0 + height
+            return w_start + v1 * tau - 0.5 * g_eff * tau * tau
+        s = t - t2
+        return y0 * math.cos(omega * s) - (v_land / omega) * math.sin(omega * s)
+
+    duration = t2 + 0.01
+    zeros = lambda t: np.zeros((np.size(t), 4))  # noqa: E731
+    exc = make_exc(round(duration, 3), 1e-4, zeros, zeros, tq=lambda t: np.zeros((np.size(t), 2)))
+    res = simulate(v, exc, x0=x0)
+    want = np.array([closed_form(t) for t in res.t])
+    err = np.abs(res.W[:, corner] - want).max()
+    # measured 4.0e-8 m (lifted) and 2.7e-8 m (dropped): lift-off and touchdown are kinks in the
+    # tyre force (its slope jumps by Kt), where an RK4 step makes an O(h^2) local error
+    assert err < 2e-7, f"{err:.2e} m"
+    others = [j for j in range(4) if j != corner]
+    assert np.abs(res.W[:, others]).max() < 1e-12
+    # counted: the samples strictly inside the flight, one event, at that corner only
+    ev = limits.limit_events(res, v)
+    k = np.arange(res.x.shape[0]) * res.dt_s
+    in_air = ((k > t1) | (how == "dropped")) & (k < t2)
+    assert np.abs(k - t2).min() > 1e-5 and (how == "dropped" or np.abs(k - t1).min() > 1e-5)  # none on a transition
+    assert ev.liftoff_samples[corner] == int(in_air.sum()) > 10
+    assert ev.liftoff_events[corner] == 1 and sum(ev.liftoff_samples) == ev.liftoff_samples[corner]
+    assert sum(ev.stop_samples) == 0
+
+
+def test_runs_inside_the_limits_are_bit_identical_to_the_kernel_without_them():
+    # (The open-loop hydraulic car, valve nearly closed, is a stiff strut: on iso8608:C its rear
+    # tyres lift off even at 0.02 V, so its case runs on a smoother road.)
+    n = 1500
+    exc_c = make_excitation("iso8608:C", "braking", duration_s=1.5, speed_mps=20.0, seed=3)
+    exc_a = make_excitation("iso8608:A", "braking", duration_s=1.5, speed_mps=20.0, seed=3)
+    cases = ((model.ACT_NONE, np.zeros((n, 4)), exc_c), (model.ACT_HYDRAULIC, valve_command(n, 0.5)[:n], exc_a),
+             (model.ACT_FORCE, 300.0 * valve_command(n, 1.0)[:n], exc_c))
+    for mode, u, exc in cases:
+        res = simulate(DEFAULT, exc, u_v=u, actuated=mode)
+        x_off, y_off = kernel_run(limits_off(DEFAULT), exc, u, mode)
+        np.testing.assert_array_equal(res.x, x_off)
+        np.testing.assert_array_equal(res.y, y_off)
+        assert not limits.limit_events(res, DEFAULT).any
+        assert 0.015 < np.abs(res.Z - res.W).max() < 0.1  # a run that moves, inside the stops
+    # the same comparison sees a run that reaches the limits
+    exc = make_excitation("iso8608:H", None, duration_s=0.5, speed_mps=100.0, seed=3)
+    res = simulate(DEFAULT, exc)
+    x_off, _ = kernel_run(limits_off(DEFAULT), exc, np.zeros((500, 4)), model.ACT_NONE)
+    assert limits.limit_events(res, DEFAULT).any and not np.array_equal(res.x, x_off)
+
+
+@pytest.mark.parametrize(
+    "actuated", [False, pytest.param(model.ACT_FORCE, marks=pytest.mark.slow)], ids=["passive", "force"])
+def test_trajectory_through_stops_and_liftoff_matches_dop853(actuated):
+    # 8 cm roads (and the torques): the rear corners reach their stops, every tyre leaves the
+    # ground. DOP853 on the independent reference (its own stop and contact terms) steps through
+    # the kinks adaptively; RK4 at a fixed step makes an O(h^2) local error at each one (the force
+    # is C0, its slope jumps by k = 1e5 N/m at a stop, by Kt at a tyre: a step across one
+    # integrates an acceleration whose slope jumps, exact only to O(h^2)), so the error is the
+    # step's and halves twice per halving of h. Measured: 4.8e-7 of each state's peak at 0.1 ms,
+    # 1.2e-7 at 50 us (x3.99), against 5.7e-9 for the smooth model on 2 cm roads (above).
+    duration = 0.5
+    r, rd = road_fns(0.08)
+    n = int(round(duration / 1e-3))
+    u = np.zeros((n + 1, 4)) if actuated is False else 300.0 * valve_command(n, 1.0)
+    ref = Ref(DEFAULT)
+    want = scipy_reference(ref, duration, r, rd, u, actuated)
+    dl = want[:, 0:3] @ ref.T.T - want[:, 3:7]
+    assert (dl > 0.1).any() or (dl < -0.1).any()
+    t = np.arange(n + 1) * 1e-3
+    ground = ref.load - ref.kt * (want[:, 3:7] - r(t)) - ref.ct * (want[:, 10:14] - rd(t))
+    assert (ground < 0.0).any(axis=0).sum() >= (4 if actuated is False else 3)  # tyres off the ground
+    errs = []
+    for dt_sub in (1e-4, 5e-5):
+        res = simulate(DEFAULT, make_exc(duration + 1e-3, dt_sub, r, rd), u_v=u[:n + 1] if actuated else None,
+                       actuated=actuated)
+        errs.append(relative_error_per_state(res.x[:, :14], want[:, :14])[0].max())
+    # measured 4.8e-7 / 1.2e-7 passive, 1.4e-6 / 1.8e-7 with the force commands (more contacts)
+    bound = 1e-6 if actuated is False else 3e-6
+    assert errs[0] < bound and errs[0] / errs[1] > 3.0, errs  # order 2: x4 (order 1 would be x2)
+
+
 # ---------------------------------------------------------------- convergence order
 def final_state(v, duration, dt_sub, r, rd, u, actuated):
     res = simulate(v, make_exc(duration, dt_sub, r, rd), u_v=u, actuated=actuated)
@@ -470,7 +672,7 @@ def test_linear_damped_spectrum_matches_hand_built_matrices():
 
 
 # ---------------------------------------------------------------- energy, symmetry
-def energy(v, x):
+def energy(v, x, with_limits=True):
     M, _, _ = hand_matrices(v)
     h = 0.5 * v.track_width_m
     a, b = v.cg_to_front_m, v.cg_to_rear_m
@@ -480,25 +682,62 @@ def energy(v, x):
     kinetic = 0.5 * np.einsum("ni,ij,nj->n", vel, M, vel)
     dl = x[:, 0:3] @ T.T - x[:, 3:7]
     spring = (0.5 * ks * dl**2 + v.nonlinearity * ks * dl**4 / 4).sum(axis=1)
-    tyre = (0.5 * v.tyre_stiffness_n_per_m * x[:, 3:7] ** 2).sum(axis=1)
-    return kinetic + spring + tyre
+    # the stops' elastic part: k e^2 / 2 + k3 e^4 / 4 of the penetration past either limit
+    e = np.maximum(dl - v.bump_stop_rebound_m, 0.0) + np.maximum(-v.bump_stop_jounce_m - dl, 0.0)
+    stop = (0.5 * v.bump_stop_stiffness_n_per_m * e**2 + 0.25 * v.bump_stop_cubic_n_per_m3 * e**4).sum(axis=1)
+    # the tyre on a flat road, W above equilibrium: Kt W^2 / 2 in contact; off the ground (W above
+    # its static deflection y0 = load / Kt) the force is the constant -load: potential load (W - y0)
+    kt, load, w = v.tyre_stiffness_n_per_m, Ref(v).load, x[:, 3:7]
+    y0 = load / kt
+    tyre = np.where(w <= y0, 0.5 * kt * w**2, 0.5 * kt * y0**2 + load * (w - y0)).sum(axis=1)
+    if not with_limits:
+        return kinetic + spring + (0.5 * kt * w**2).sum(axis=1)
+    return kinetic + spring + stop + tyre
+
+
+ENERGY_X0 = np.zeros(N_X)
+ENERGY_X0[0], ENERGY_X0[1], ENERGY_X0[2] = 0.05, 0.02, -0.015
+ENERGY_X0[3], ENERGY_X0[5] = 0.01, -0.02
+ENERGY_X0[7], ENERGY_X0[12] = 0.1, -0.3
+
+
+def energy_exc(duration, dt_sub):
+    zeros = lambda t: np.zeros((np.size(t), 4))  # noqa: E731
+    return make_exc(duration, dt_sub, zeros, zeros, tq=lambda t: np.zeros((np.size(t), 2)))
 
 
 def test_energy_is_conserved_without_damping():
-    v = no_damping(nonlinearity=0.1)  # the cubic spring stays: its energy is theta Ks dl^4 / 4
-    duration = 10.0
-    exc = make_exc(duration, 1e-4, lambda t: np.zeros((np.size(t), 4)), lambda t: np.zeros((np.size(t), 4)),
-                   tq=lambda t: np.zeros((np.size(t), 2)))  # fmt: skip
-    x0 = np.zeros(N_X)
-    x0[0], x0[1], x0[2] = 0.05, 0.02, -0.015
-    x0[3], x0[5] = 0.01, -0.02
-    x0[7], x0[12] = 0.1, -0.3
-    res = simulate(v, exc, x0=x0)
-    e = energy(v, res.x)
+    # The paper's model (the travel limits out of reach: this state starts 12 mm into RR's rebound
+    # stop and lifts the rear tyres, covered by the next test). The cubic spring stays: its energy
+    # is theta Ks dl^4 / 4.
+    v = no_damping(nonlinearity=0.1)
+    x, _ = kernel_run(limits_off(v), energy_exc(10.0, 1e-4), None, model.ACT_NONE, x0=ENERGY_X0)
+    e = energy(v, x, with_limits=False)
     drift = np.abs(e - e[0]).max() / e[0]
     assert drift < 1e-6
     # it is a real test: the energy does move between the forms
-    assert np.ptp(0.5 * v.sprung_mass_kg * res.x[:, 7] ** 2) > 0.1 * e[0]
+    assert np.ptp(0.5 * v.sprung_mass_kg * x[:, 7] ** 2) > 0.1 * e[0]
+
+
+def test_energy_is_conserved_through_stops_and_flights():
+    # The stops' elastic part and the lift-off are conservative (off the ground the tyre is the
+    # constant force -load): with the stop's damping off the energy, their potentials included, is
+    # conserved. Each contact or flight is a kink in the force (C0, its slope jumps by k or Kt), and
+    # RK4 stepping across a kink makes an O(h^2) local error instead of O(h^5): 113 contacts and
+    # flights in 10 s leave 5.8e-6 at 0.1 ms (the smooth model: 9e-11), falling about as h^2 with
+    # the step (3.4e-6, 5.7e-7, 1.2e-7 at 1/2, 1/4, 1/8 of it), the mark of the integrator, not of
+    # a missing energy term (a wrong potential would not shrink with h).
+    v = no_damping(nonlinearity=0.1, bump_stop_damping_ns_per_m2=0.0)
+    drifts = []
+    for dt_sub in (1e-4, 1.25e-5):
+        res = simulate(v, energy_exc(10.0, dt_sub), x0=ENERGY_X0)
+        e = energy(v, res.x)
+        drifts.append(np.abs(e - e[0]).max() / e[0])
+    ev = limits.limit_events(res, v)
+    assert ev.stop_events[2] > 10 and ev.liftoff_events[2] > 50  # RR: on its stop and in the air, often
+    assert drifts[0] < 1e-5 and drifts[1] < drifts[0] / 20, drifts
+    e_paper = energy(v, res.x, with_limits=False)  # without the limits' potentials it is not conserved
+    assert np.abs(e_paper - e_paper[0]).max() / e_paper[0] > 1e-2
 
 
 @pytest.mark.parametrize("actuated", [False, True], ids=["passive", "actuated"])
@@ -531,8 +770,10 @@ def test_symmetric_input_gives_no_roll(actuated):
 def test_advance_stops_at_the_first_non_finite_sub_step():
     # A tyre so stiff that RK4 at 0.1 ms is unstable (omega h > 3): the state grows at least
     # 1.5x per sub-step, and the cubic spring makes it overflow after a few dozen.
+    # Without the travel limits: with them the instability saturates (a lifted tyre cannot pull,
+    # so the unstable tyre's tensile half-swing is cut off) and the guard is not reached.
     v = DEFAULT.replace(tyre_stiffness_n_per_m=DEFAULT.unsprung_front_kg * (3.0 / 1e-4) ** 2)
-    p = v.to_array()
+    p = limits_off(v)
     K = 2 * 4000 + 1
     road = np.zeros((K, 4))
     road[:, 0] = 1e-3

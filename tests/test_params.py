@@ -43,12 +43,15 @@ TABLES = {
 # Not in the paper: the pressure limit of the bounded actuator (issue 12, docs/model.md).
 # g h = 1 at the 0.1 ms sub-step; the onset band is 1 % of Psup.
 BOUNDED = {"relief_rate_per_s": 1.0e4, "relief_band_pa": 1.0e5}
+# Not in the paper either: bump stops 0.10 m either side of static (issue 14, docs/model.md).
+LIMITS = {"bump_stop_jounce_m": 0.10, "bump_stop_rebound_m": 0.10, "bump_stop_stiffness_n_per_m": 1.0e5,
+          "bump_stop_cubic_n_per_m3": 5.0e8, "bump_stop_damping_ns_per_m2": 5.0e4}
 
 
 def test_defaults_are_tables_i_and_ii():
     v = VehicleParams()
-    assert {f.name for f in dataclasses.fields(v)} == set(TABLES) | set(BOUNDED)
-    for name, want in BOUNDED.items():
+    assert {f.name for f in dataclasses.fields(v)} == set(TABLES) | set(BOUNDED) | set(LIMITS)
+    for name, want in {**BOUNDED, **LIMITS}.items():
         assert getattr(v, name) == want, name
     for name, want in TABLES.items():
         assert getattr(v, name) == want, name
@@ -67,6 +70,9 @@ def test_packed_vector_layout():
         P.P_HGAMMA: "flow_gamma", P.P_PSUP: "supply_pressure_pa", P.P_AP: "piston_area_m2",
         P.P_KC: "valve_gain_m_per_v", P.P_TAU: "valve_tau_s", P.P_FRIC_V: "friction_smoothing_mps",
         P.P_RELIEF: "relief_rate_per_s", P.P_RELIEF_BAND: "relief_band_pa",
+        P.P_STOP_JOUNCE: "bump_stop_jounce_m", P.P_STOP_REBOUND: "bump_stop_rebound_m",
+        P.P_STOP_K: "bump_stop_stiffness_n_per_m", P.P_STOP_K3: "bump_stop_cubic_n_per_m3",
+        P.P_STOP_C: "bump_stop_damping_ns_per_m2",
     }  # fmt: skip
     for i, name in scalars.items():
         assert p[i] == getattr(v, name), name
@@ -76,9 +82,11 @@ def test_packed_vector_layout():
     np.testing.assert_array_equal(p[P.P_CS : P.P_CS + 4], [1290.0, 1290.0, 1620.0, 1620.0])
     np.testing.assert_array_equal(p[P.P_KT : P.P_KT + 4], [175500.0] * 4)
     np.testing.assert_array_equal(p[P.P_CT : P.P_CT + 4], [14.6] * 4)
+    np.testing.assert_array_equal(p[P.P_LOAD : P.P_LOAD + 4], v.static_tyre_loads_n())
     # every slot is written exactly once
     covered = sorted(list(scalars) + [P.P_KS + j for j in range(4)] + [P.P_CS + j for j in range(4)]
-                     + [P.P_MU + j for j in range(4)] + [P.P_KT + j for j in range(4)] + [P.P_CT + j for j in range(4)])  # fmt: skip
+                     + [P.P_MU + j for j in range(4)] + [P.P_KT + j for j in range(4)] + [P.P_CT + j for j in range(4)]
+                     + [P.P_LOAD + j for j in range(4)])  # fmt: skip
     assert covered == list(range(P.N_P))
 
 
@@ -183,3 +191,20 @@ def test_replace_validates(changes, words):
 def test_frozen():
     with pytest.raises(dataclasses.FrozenInstanceError):
         VehicleParams().sprung_mass_kg = 1.0  # type: ignore[misc]
+
+
+def test_static_tyre_loads_balance_the_weight_and_the_pitch_moment():
+    # Closed forms, not the formula again: the four loads carry the whole weight, and the sprung
+    # share balances about the CG (front share x a = rear share x b); metrics' copy agrees bit for bit.
+    from plant import metrics
+
+    v = VehicleParams()
+    g = 9.80665
+    load = v.static_tyre_loads_n()
+    assert load.sum() == pytest.approx((1460.0 + 2 * 40.0 + 2 * 35.5) * g, rel=1e-14)
+    front_sprung = 2 * load[0] - 2 * 40.0 * g
+    rear_sprung = 2 * load[2] - 2 * 35.5 * g
+    assert front_sprung * 1.011 == pytest.approx(rear_sprung * 1.803, rel=1e-13)
+    assert load[0] == load[1] and load[2] == load[3]
+    np.testing.assert_array_equal(load, metrics.static_tyre_loads_n(v))
+    assert 4979.0 < load[0] < 4980.0 and 2920.0 < load[2] < 2921.0

@@ -147,3 +147,32 @@ def test_bad_torque_arguments():
     with pytest.raises(ConfigError, match="unknown"):
         TorqueEvent("roll")
     assert torques.CG_HEIGHT_M == 0.55
+
+
+def test_a_sum_of_events_is_bounded_as_each_event_is():
+    # Issue 14: 200 stacked 0.5 g braking events made a 787 kN m pitch torque and 6.7 m of travel.
+    # Each braking/cornering event is at most 1.5 g (Ms 1.5 g h_cg = 11.82 kN m for this car);
+    # the sum is held to the same bound at every instant, and refused past it (not clipped).
+    t = np.linspace(0.0, 4.0, 4001)
+    bound = 1460.0 * 1.5 * G * 0.55
+    with pytest.raises(ConfigError) as info:
+        torque_table("+".join(["braking"] * 200), t, vehicle=V)
+    message = str(info.value)
+    assert "\n" not in message and "(200 events)" in message and len(message) < 300
+    assert "pitch torque Ty of 787" in message and f"|sum| <= {bound / 1e3:.4g} kN m" in message
+    with pytest.raises(ConfigError, match="roll torque Tx"):
+        torque_table("cornering:1+cornering:0.6", t, vehicle=V)
+    # up to the bound is fine: three 0.5 g events make 1.5 g (to rounding)
+    three = torque_table("braking+braking+braking", t, vehicle=V)
+    assert np.abs(three[:, 1]).max() == pytest.approx(bound, rel=1e-12)
+    # events that do not overlap in time may each reach the bound; braking and cornering are two axes
+    torque_table("braking:1.5:0.5:0.1:0.5+braking:1.5:2:0.1:0.5", t, vehicle=V)
+    torque_table("braking:1.5+cornering:1.5", t, vehicle=V)
+    # with a trapezoid term the bound is its own (|T| <= 5e4 N m)
+    torque_table("braking:1.5+trapezoid:0:-30000", t, vehicle=V)
+    with pytest.raises(ConfigError, match="50 kN m"):
+        torque_table("trapezoid:0:-30000+trapezoid:0:-30000", t, vehicle=V)
+    # and through the CLI: one line, exit 2
+    from afsmc_cli.main import main
+
+    assert main(["simulate", "--duration", "1.5", "--torque", "+".join(["braking"] * 200)]) == 2  # refused before any run

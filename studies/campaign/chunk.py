@@ -71,14 +71,15 @@ def loop_metrics(result, vehicle: VehicleParams, config=None) -> dict:
     """The batch evaluator's metrics computed from a LoopResult trajectory (same definitions)."""
     from firmware_model import reference as ref
     from firmware_model.config import ControllerConfig
-    from plant import metrics
+    from plant import limits, metrics
     from plant.model import X_PL, X_W, X_WD
 
     config = config or ControllerConfig()
     c = metrics.costs(result.Z, result.Z_dd, result.W)
     W = result.x[:, X_W : X_W + 4]
     W_dot = result.x[:, X_WD : X_WD + 4]
-    dyn = metrics.dynamic_tyre_loads_n(W, W_dot, result.road_m, result.road_rate_mps, vehicle)
+    # as the evaluator: the load the plant applies (a lifted tyre has lost its static load, no more)
+    dyn = limits.applied_dynamic_tyre_loads_n(W, W_dot, result.road_m, result.road_rate_mps, vehicle)
     u_max = config.to_array()[ref.C_UMAX]
     return {
         "cost1": float(c["cost1"]),
