@@ -208,18 +208,20 @@ chunk_samples = 4
 duration_s = 0.3
 controllers = {controllers}
 [vehicle]
-tyre_stiffness_n_per_m = {{ choice = [175500.0, 1.0e11] }}
+spring_front_n_per_m = {{ choice = [19960.0, 1.0e11] }}
 """
 
 
 @pytest.mark.parametrize("controllers", ['["passive", "afsmc"]', '["passive", "afsmc-fixed"]'])
 def test_diverged_runs_are_recorded_with_their_inputs(controllers):
-    """An RK4 step of 0.1 ms is unstable for a 1e11 N/m tyre (omega dt ~ 5): those runs diverge,
-    on both the batch and the fused-loop path, and keep their rows."""
+    """An RK4 step of 0.1 ms is unstable for a 1e11 N/m suspension spring (omega dt ~ 5): those runs
+    diverge, on both the batch and the fused-loop path, and keep their rows. (A 1e11 N/m tyre no
+    longer does: since the tyre cannot pull (issue 14) its unstable swing is cut off on the lift
+    side and the wheel chatters, bounded; the lift-off counts and warning show it instead.)"""
     spec = parse_spec(DIVERGE.format(controllers=controllers))
     c = ch.evaluate_chunk(spec, 0, 4).to_pydict()
     assert len(c["sample"]) == 8
-    stiff = np.array(c["vehicle.tyre_stiffness_n_per_m"]) > 1e10
+    stiff = np.array(c["vehicle.spring_front_n_per_m"]) > 1e10
     assert stiff.any() and (~stiff).any()
     np.testing.assert_array_equal(np.array(c["diverged"]), stiff)
     assert all(np.isinf(c["cost1"][i]) and np.isnan(c["ratio_cost1"][i]) for i in np.flatnonzero(stiff))

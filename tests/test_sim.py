@@ -164,8 +164,10 @@ def _t_in_message(msg):
 
 
 def test_unstable_car_raises_naming_time_and_state():
-    # omega h = 3 for the tyre mode: RK4 at 0.1 ms is unstable there
-    v = V.replace(tyre_stiffness_n_per_m=V.unsprung_front_kg * (3.0 / 1e-4) ** 2)
+    # omega h = 3 for the front wheels on their springs: RK4 at 0.1 ms is unstable there. (Not the
+    # tyre: since a tyre cannot pull (issue 14), an unstable tyre's swing is cut off on the lift
+    # side and the wheel chatters, bounded, instead of overflowing.)
+    v = V.replace(spring_front_n_per_m=V.unsprung_front_kg * (3.0 / 1e-4) ** 2)
     exc = sine_exc(1.0, amp=1e-4)
     with pytest.raises(SimulationDiverged) as err:
         simulate(v, exc)
@@ -203,7 +205,7 @@ def test_supply_pressure_overshoot_stays_finite():
 
 def test_batch_divergence_names_the_run():
     exc = sine_exc(0.3, amp=1e-4)
-    bad = V.replace(tyre_stiffness_n_per_m=V.unsprung_front_kg * (3.0 / 1e-4) ** 2)
+    bad = V.replace(spring_front_n_per_m=V.unsprung_front_kg * (3.0 / 1e-4) ** 2)  # omega h = 3
     with pytest.raises(SimulationDiverged, match=r"batch run 1: .*non-finite state"):
         simulate_batch([V, bad, V], [exc, exc, exc])
 
