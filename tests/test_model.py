@@ -397,10 +397,12 @@ def test_ideal_force_actuator_matches_dop853():
 
 # ---------------------------------------------------------------- travel limits (issue 14)
 def limits_off(v):
-    """v's packed vector with both limits out of reach: the kernel as it was before them."""
+    """v's packed vector with both limits out of reach: the kernel as it was before them. (1e300,
+    not inf: an implementation that computed the contact force as (load + tyre) - load would
+    then show as different bits, not as inf - inf = NaN.)"""
     p = v.to_array()
-    p[P_STOP_JOUNCE] = p[P_STOP_REBOUND] = np.inf
-    p[P_LOAD : P_LOAD + 4] = np.inf
+    p[P_STOP_JOUNCE] = p[P_STOP_REBOUND] = 1e300
+    p[P_LOAD : P_LOAD + 4] = 1e300
     return p
 
 
