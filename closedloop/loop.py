@@ -60,6 +60,8 @@ def controller_struct(ctrl, spec: registry.ControllerSpec) -> step.Controller:
         return step.fixed_controller(ctrl.kernel_args(), np.zeros(4, dtype=np.int64))
     if spec.family == registry.FAMILY_FORCE:
         return step.force_controller(ctrl.kernel_args())
+    if spec.family == registry.FAMILY_FORCE_FIXED:
+        return step.fixed_force_controller(ctrl.kernel_args(), np.zeros(4, dtype=np.int64))
     return step.float_controller(spec.kind, *ctrl.kernel_args())
 
 
@@ -92,7 +94,7 @@ def run_controller(vehicle: VehicleParams, excitation: Excitation, ctrl, name: s
     if status != 0:
         raise_diverged(status, k, plant.x, dt_s)
     res = result_from_record(rec, n, excitation, n_sub, dt_s, name)
-    if spec.family == registry.FAMILY_FORCE:
+    if spec.inner_loop:
         from firmware_model.force_loop import DIAG_COLUMNS
 
         res.diag_columns = dict(DIAG_COLUMNS)

@@ -19,6 +19,7 @@ FAMILY_HELD = 0  # the caller holds the command (the HIL: it came over the bus)
 FAMILY_FLOAT = 1  # firmware_model.reference.step_kernel
 FAMILY_FIXED = 2  # firmware_model.fixed.controller.fixed_sample
 FAMILY_FORCE = 3  # firmware_model.force_loop.step_inner: an outer law through the inner force loop
+FAMILY_FORCE_FIXED = 4  # firmware_model.fixed.force_loop.fixed_force_sample: the AFSMC through it, integer
 
 #: Actuators a force-family controller can drive: the hydraulic cylinder (through the inner force
 #: loop) or an ideal force actuator (the outer law's force applied exactly: the bound).
@@ -30,7 +31,7 @@ class ControllerSpec:
     """One controller the project can run."""
 
     name: str
-    family: int  # FAMILY_FLOAT, FAMILY_FIXED or FAMILY_FORCE
+    family: int  # FAMILY_FLOAT, FAMILY_FIXED, FAMILY_FORCE or FAMILY_FORCE_FIXED
     kind: int  # reference KIND_* (the law the fixed model implements, for fixed); force_loop KIND_* / outer code
     gain_kind: str | None  # which gain files it takes ("afsmc", "smc", "skyhook", "lqr"); None: takes none
     description: str
@@ -50,7 +51,13 @@ class ControllerSpec:
     def frames_capable(self) -> bool:
         """Whether it can run over the CAN frames (the HIL): the force loop needs the actuator's
         PL and xv transducers, which the frames do not carry yet."""
-        return self.family != FAMILY_FORCE
+        return self.family not in (FAMILY_FORCE, FAMILY_FORCE_FIXED)
+
+    @property
+    def inner_loop(self) -> bool:
+        """Whether it runs the inner force loop (float or fixed): it reads PL and xv, and takes
+        gain sets with an inner block."""
+        return self.family in (FAMILY_FORCE, FAMILY_FORCE_FIXED)
 
 
 _SPECS = (
@@ -61,6 +68,8 @@ _SPECS = (
     # The redesign (issue 12): outer laws through the inner force loop (feedforward + feedback).
     ControllerSpec("afsmc-force", FAMILY_FORCE, fl.KIND_AFSMC_OUTER, "afsmc",
                    "AFSMC law through the inner force loop, float", "afsmc_force.json"),
+    ControllerSpec("afsmc-force-fixed", FAMILY_FORCE_FIXED, fl.KIND_AFSMC_OUTER, "afsmc",
+                   "AFSMC law through the inner force loop, integer-only firmware model", "afsmc_force.json"),
     ControllerSpec("smc-force", FAMILY_FORCE, fl.KIND_SMC_OUTER, "smc", "SMC law through the inner force loop, float"),
     ControllerSpec("skyhook", FAMILY_FORCE, fl.KIND_SKYHOOK, "skyhook",
                    "modal skyhook + groundhook through the inner force loop, float", "skyhook.json"),
@@ -102,7 +111,7 @@ def resolve_gains(name: str, gains=None):
         raise ConfigError(f"gains must be a GainSet or a gain file, got {type(gains).__name__}")
     if g.controller != spec.gain_kind:
         raise ConfigError(f"gain set is for '{g.controller}', but controller '{name}' takes '{spec.gain_kind}' gains")
-    if getattr(g, "inner", None) is not None and spec.family != FAMILY_FORCE:
+    if getattr(g, "inner", None) is not None and not spec.inner_loop:
         force = next(n for n, s in CONTROLLERS.items() if s.family == FAMILY_FORCE and s.gain_kind == spec.gain_kind)
         raise ConfigError(f"the gain set has an inner force-loop block, which controller '{name}' (the paper's FOPID "
                           f"loop) would ignore; run it with '{force}'")
@@ -124,8 +133,8 @@ def _law_params(spec: ControllerSpec, gains):
 
 
 def make_controller(name: str, gains=None, config=None, *, actuator: str = "hydraulic", inner_gains=None):
-    """The controller object for `name` (ReferenceController, FixedController or
-    ForceLoopController), with `resolve_gains(name, gains)`; it has `step(sensors) -> u`, `diag`,
+    """The controller object for `name` (ReferenceController, FixedController, ForceLoopController
+    or FixedForceController), with `resolve_gains(name, gains)`; it has `step(sensors) -> u`, `diag`,
     `reset()`, `kernel_args()`. `actuator` (force family only): "hydraulic" or "ideal"."""
     spec = get(name)
     if actuator not in ACTUATORS:
@@ -138,6 +147,10 @@ def make_controller(name: str, gains=None, config=None, *, actuator: str = "hydr
         from firmware_model.fixed.controller import FixedController
 
         return FixedController(g, config=config)
+    if spec.family == FAMILY_FORCE_FIXED:
+        from firmware_model.fixed.force_loop import FixedForceController
+
+        return FixedForceController(g, config=config, inner_gains=inner_gains)
     if spec.family == FAMILY_FORCE:
         law = g if spec.gain_kind in ("skyhook", "lqr") else None
         gs = None if law is not None else g

@@ -34,11 +34,12 @@ from canframes.kernels import quantize_into
 from firmware_model import force_loop as fl
 from firmware_model import reference as ref
 from firmware_model.fixed.controller import fixed_sample
+from firmware_model.fixed.force_loop import fixed_force_sample
 from plant import model
 from plant.model import ACT_FORCE, N_X, STATUS_OK
 from plant.sensors import N_ACT_SENSORS, N_SENSORS, S_F, read_actuator_sensors, read_sensors
 
-from .registry import FAMILY_FIXED, FAMILY_FLOAT, FAMILY_FORCE, FAMILY_HELD
+from .registry import FAMILY_FIXED, FAMILY_FLOAT, FAMILY_FORCE, FAMILY_FORCE_FIXED, FAMILY_HELD
 
 #: Columns of the full sensor row the inner force loop reads: the corner sensors, then PL, xv.
 N_FULL = N_SENSORS + N_ACT_SENSORS
@@ -50,7 +51,11 @@ CanQuant = namedtuple("CanQuant", ["enabled", "s_scale", "s_offset", "s_min", "s
                                    "c_scale", "c_offset", "c_min", "c_max"])
 FloatCtrl = namedtuple("FloatCtrl", ["kind", "gains", "cfg", "gl_w", "state", "hist", "pos"])
 FixedCtrl = namedtuple("FixedCtrl", ["in_lsb", "in_max", "sin", "fc", "kc", "pc", "gauss", "seed", "w_int",
-                                     "w_der", "state", "hist", "pos", "internals", "status", "u_raw"])
+                                     "w_der", "state", "hist", "pos", "internals", "status", "u_raw", "inner"])
+#: The fixed inner force loop's own arrays (FAMILY_FORCE_FIXED; empty for the legacy fixed family),
+#: carried inside FixedCtrl: its outer law uses FixedCtrl's fc .. seed, state, internals, status.
+FixedInner = namedtuple("FixedInner", ["in_lsb", "in_max", "sfull", "ffc", "fkc", "fpc", "tw_int", "tw_der",
+                                       "fstate", "thist", "tpos", "fint"])
 ForceCtrl = namedtuple("ForceCtrl", ["kind", "ideal", "gains", "cfg", "state", "extra", "law", "law_state",
                                      "law_scratch", "fd_buf", "ig", "icfg", "gl_w", "istate", "hist", "pos",
                                      "scratch"])
@@ -111,6 +116,12 @@ def sample_step(k, row, ctrl, plant, exo, quant, smodel, io, rec):
         q = ctrl.fix
         fixed_sample(io.sensors, q.in_lsb, q.in_max, q.sin, q.fc, q.kc, q.pc, q.gauss, q.seed, q.w_int, q.w_der,
                      q.state, q.hist, q.pos, q.internals, q.status, q.u_raw, io.u, diag)
+    elif ctrl.family == FAMILY_FORCE_FIXED:
+        q = ctrl.fix
+        r = q.inner
+        fixed_force_sample(io.full, r.in_lsb, r.in_max, r.sfull, q.fc, q.kc, q.pc, q.gauss, q.seed, q.state,
+                           q.internals, r.ffc, r.fkc, r.fpc, r.tw_int, r.tw_der, r.fstate, r.thist, r.tpos, r.fint,
+                           q.status, q.u_raw, io.u, diag)
     elif ctrl.family == FAMILY_FORCE:
         g = ctrl.frc
         fl.step_inner(g.kind, g.ideal, io.full, g.gains, g.cfg, g.state, g.extra, g.law, g.law_state, g.law_scratch,
@@ -226,10 +237,17 @@ def empties() -> tuple[FloatCtrl, FixedCtrl, ForceCtrl]:
         i1, i2 = np.zeros(0, dtype=np.int64), np.zeros((0, 0), dtype=np.int64)
         _EMPTY = (
             FloatCtrl(np.int64(0), f2, f1, f3, f2, f2, i1),
-            FixedCtrl(f1, i1, i2, i1, i2, i1, i1, i1, i2, i2, i2, i2, i1, i2, i1, i1),
+            FixedCtrl(f1, i1, i2, i1, i2, i1, i1, i1, i2, i2, i2, i2, i1, i2, i1, i1, empty_fixed_inner()),
             ForceCtrl(np.int64(0), False, f2, f1, f2, f1, f1, f1, f1, f1, f2, f1, f3, f2, f2, i1, f1),
         )
     return _EMPTY
+
+
+def empty_fixed_inner() -> FixedInner:
+    """The typed placeholder of FixedCtrl.inner (the legacy fixed family has no inner loop)."""
+    f1 = np.zeros(0)
+    i1, i2 = np.zeros(0, dtype=np.int64), np.zeros((0, 0), dtype=np.int64)
+    return FixedInner(f1, i1, i2, i1, i2, i1, i2, i2, i2, i2, i1, i2)
 
 
 def held_controller() -> Controller:
@@ -244,7 +262,20 @@ def float_controller(kind: int, gains, cfg, gl_w, state, hist, pos) -> Controlle
 
 def fixed_controller(kernel_args: tuple, u_raw: np.ndarray) -> Controller:
     flt, _, frc = empties()
-    return Controller(FAMILY_FIXED, flt, FixedCtrl(*kernel_args, u_raw), frc)
+    return Controller(FAMILY_FIXED, flt, FixedCtrl(*kernel_args, u_raw, empty_fixed_inner()), frc)
+
+
+def fixed_force_controller(kernel_args: tuple, u_raw: np.ndarray) -> Controller:
+    """kernel_args: firmware_model.fixed.force_loop.FixedForceController.kernel_args() (the arrays of
+    fixed_force_sample in order); the outer law's arrays go into FixedCtrl, the inner loop's into
+    FixedCtrl.inner; the legacy FOPID's (w_int, w_der, hist, pos, sin) stay empty."""
+    (in_lsb, in_max, sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc, fpc, tw_int, tw_der, fstate, thist,
+     tpos, fint, status) = kernel_args
+    flt, fix0, frc = empties()
+    fix = FixedCtrl(fix0.in_lsb, fix0.in_max, fix0.sin, fc, kc, pc, gauss, seed, fix0.w_int, fix0.w_der, state,
+                    fix0.hist, fix0.pos, internals, status, u_raw,
+                    FixedInner(in_lsb, in_max, sfull, ffc, fkc, fpc, tw_int, tw_der, fstate, thist, tpos, fint))
+    return Controller(FAMILY_FORCE_FIXED, flt, fix, frc)
 
 
 def force_controller(kernel_args: tuple) -> Controller:

@@ -86,13 +86,17 @@ warnings.filterwarnings("error", message="Inspection disabled")  # cached code h
 import numpy as np
 from firmware_model.fixed.controller import FixedController, fixed_step
 from firmware_model.gains import default_gains
+from firmware_model.fixed.force_loop import FixedForceController, fixed_force_step
 FixedController(default_gains("afsmc")).step_raw(np.full((4, 5), 100, dtype=np.int64))
-print(json.dumps({str(n): ir for n, ir in fixed_step.inspect_llvm().items()}))
+FixedForceController().step_raw(np.full((4, 7), 100, dtype=np.int64))
+print(json.dumps({name: {str(n): ir for n, ir in fn.inspect_llvm().items()}
+                  for name, fn in (("fixed_step", fixed_step), ("fixed_force_step", fixed_force_step))}))
 """
 
 
 def test_compiled_step_has_no_floating_point(tmp_path):
-    """The integer step's LLVM IR holds no floating-point type or instruction. numba returns no
+    """The integer steps' LLVM IR (the legacy FOPID step and the inner force loop's) holds no
+    floating-point type or instruction. numba returns no
     valid IR for code loaded from its cache, so the step is compiled in a fresh process with an
     empty cache (NUMBA_CACHE_DIR, which _afsmc_cache respects)."""
     import json
@@ -103,11 +107,14 @@ def test_compiled_step_has_no_floating_point(tmp_path):
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
     p = subprocess.run([sys.executable, "-c", _IR_SCRIPT], env=env, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]
-    irs = json.loads(p.stdout.strip().splitlines()[-1])
-    assert len(irs) == 1, "the step was not compiled (or compiled twice)"
-    ir = next(iter(irs.values()))
-    assert "define" in ir and len(ir) > 20000  # the whole step, not a placeholder
-    assert _FP.findall(ir) == []
+    kernels = json.loads(p.stdout.strip().splitlines()[-1])
+    # the legacy step and the AFSMC through the inner force loop (fixed/force_loop.py)
+    for name, irs in kernels.items():
+        assert len(irs) == 1, f"{name} was not compiled (or compiled twice)"
+        ir = next(iter(irs.values()))
+        assert "define" in ir and len(ir) > 20000, name  # the whole step, not a placeholder
+        assert _FP.findall(ir) == [], (name, sorted(set(_FP.findall(ir))))
+    assert "isqrt_rem" in next(iter(kernels["fixed_force_step"].values()))  # the callees are linked in
 
     @njit
     def tiny(a):

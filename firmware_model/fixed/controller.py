@@ -20,7 +20,8 @@ Stages per corner (raws; see docs/fixed_point.md section 7 for the formats):
 10. u_p = round(Kp e), u_i = clamp(round(Ki I), Iclamp) [SAT u_i], u_d = Kd D (exact)
 11. u     = clamp((u_p + u_i) + u_d, u_max)                         [SAT u]
 
-Stages 4b-8 and 10-11 are the functions xi_sq, sliding_surface, desired_force, phi_update,
+Stages 1-4a are `fuzzy_basis`, stages 1-7 with the phi_hat update `afsmc_outer` (shared with the
+inner force loop, fixed/force_loop.py); stages 4b-8 and 10-11 are the functions xi_sq, sliding_surface, desired_force, phi_update,
 force_error and fopid (corner c's internals row in, results written back), each the twin of the
 RTL module of its name.
 
@@ -204,39 +205,56 @@ def fopid(internals, c, fc, kc, pc, status):
 
 
 @njit(cache=True)
+def fuzzy_basis(internals, c, fc, pc, gauss, seed, status):
+    """Stages 1-4a of corner c from its raw inputs (internals[c, I_IN..]): x_i = clip(round(in_i
+    kx_i)) [SAT x_clip], mu_ik (LUT), r_i = recip(sum_k mu_ik), nu_ik = round(mu_ik r_i),
+    q_i = round(sum_k nu_ik^2)."""
+    for i in range(4):
+        xw = fx_mul(internals[c, I_IN + i], fc[F_Z_IN + i], pc[P_KX + i], fc[F_KX], fc[F_X_WIDE], RND, CHK, status)
+        xw = _sat(xw, pc[P_CLIP], status, SC_X)
+        xi = fx_resize(xw, fc[F_X_WIDE], fc[F_X], RND, CHK, status)
+        internals[c, I_X + i] = xi
+        msum = np.int64(0)
+        for k in range(5):
+            m = gauss_mu(xi, pc[P_C0 + k], pc[P_INV_W], fc[F_X], fc[F_INV_W], pc[P_SHIFT], gauss, status)
+            internals[c, I_MU + 5 * i + k] = m
+            msum = fx_add(msum, fc[F_MU_SUM], m, fc[F_MU], fc[F_MU_SUM], RND, CHK, status)
+        internals[c, I_MSUM + i] = msum
+        r = recip(msum, fc[F_MU_SUM], fc[F_RECIP], seed, pc[P_ITER], RND, CHK, status)
+        internals[c, I_RECIP + i] = r
+        qa = np.int64(0)
+        for k in range(5):
+            nu = fx_mul(internals[c, I_MU + 5 * i + k], fc[F_MU], r, fc[F_RECIP], fc[F_NU], RND, CHK, status)
+            internals[c, I_NU + 5 * i + k] = nu
+            sq = fx_mul(nu, fc[F_NU], nu, fc[F_NU], fc[F_NU_SQ], RND, CHK, status)
+            qa = fx_add(qa, fc[F_Q_ACC], sq, fc[F_NU_SQ], fc[F_Q_ACC], RND, CHK, status)
+        internals[c, I_Q + i] = fx_resize(qa, fc[F_Q_ACC], fc[F_Q], RND, CHK, status)
+
+
+@njit(cache=True)
+def afsmc_outer(sin, c, fc, kc, pc, gauss, seed, state, internals, status):
+    """Stages 1-7 and the phi_hat update of corner c (the integer AFSMC outer law): copies the raw
+    inputs sin[c, 0..4] into internals row c, then fuzzy basis, xi^T xi, surface, Fd (with
+    phi_hat[k] = state[c, ST_PHI]) and phi_hat[k+1] into state. Returns Fd raw (format fd).
+    Shared by fixed_step (legacy FOPID) and the inner force loop (fixed/force_loop.py)."""
+    for j in range(5):
+        internals[c, I_IN + j] = sin[c, j]
+    fuzzy_basis(internals, c, fc, pc, gauss, seed, status)
+    xi_sq(internals, c, fc, status)
+    sliding_surface(internals, c, fc, kc, pc, status)
+    fd = desired_force(internals, c, state[c, ST_PHI], fc, kc, pc, status)
+    state[c, ST_PHI] = phi_update(internals, c, fc, kc, status)
+    return fd
+
+
+@njit(cache=True)
 def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_out, internals, status):
     """One sample of the four corners, int64 only. sin (4, 5) raw sensor inputs; writes u_out (4,)
     raw in `u`, internals (4, N_INT) and the status (flags in status[0], saturation counts)."""
     p = pos[0]
     n_mem = hist.shape[1]
     for c in range(4):
-        for j in range(5):
-            internals[c, I_IN + j] = sin[c, j]
-        # stages 1-4: fuzzy basis
-        for i in range(4):
-            xw = fx_mul(sin[c, i], fc[F_Z_IN + i], pc[P_KX + i], fc[F_KX], fc[F_X_WIDE], RND, CHK, status)
-            xw = _sat(xw, pc[P_CLIP], status, SC_X)
-            xi = fx_resize(xw, fc[F_X_WIDE], fc[F_X], RND, CHK, status)
-            internals[c, I_X + i] = xi
-            msum = np.int64(0)
-            for k in range(5):
-                m = gauss_mu(xi, pc[P_C0 + k], pc[P_INV_W], fc[F_X], fc[F_INV_W], pc[P_SHIFT], gauss, status)
-                internals[c, I_MU + 5 * i + k] = m
-                msum = fx_add(msum, fc[F_MU_SUM], m, fc[F_MU], fc[F_MU_SUM], RND, CHK, status)
-            internals[c, I_MSUM + i] = msum
-            r = recip(msum, fc[F_MU_SUM], fc[F_RECIP], seed, pc[P_ITER], RND, CHK, status)
-            internals[c, I_RECIP + i] = r
-            qa = np.int64(0)
-            for k in range(5):
-                nu = fx_mul(internals[c, I_MU + 5 * i + k], fc[F_MU], r, fc[F_RECIP], fc[F_NU], RND, CHK, status)
-                internals[c, I_NU + 5 * i + k] = nu
-                sq = fx_mul(nu, fc[F_NU], nu, fc[F_NU], fc[F_NU_SQ], RND, CHK, status)
-                qa = fx_add(qa, fc[F_Q_ACC], sq, fc[F_NU_SQ], fc[F_Q_ACC], RND, CHK, status)
-            internals[c, I_Q + i] = fx_resize(qa, fc[F_Q_ACC], fc[F_Q], RND, CHK, status)
-        xi_sq(internals, c, fc, status)
-        sliding_surface(internals, c, fc, kc, pc, status)
-        desired_force(internals, c, state[c, ST_PHI], fc, kc, pc, status)
-        state[c, ST_PHI] = phi_update(internals, c, fc, kc, status)
+        afsmc_outer(sin, c, fc, kc, pc, gauss, seed, state, internals, status)
         e = force_error(internals, c, fc, pc, status)
         hist[c, p] = e
         # stage 9: GL operators, newest first

@@ -7,6 +7,7 @@ pure integer, allocate nothing and OR the ops' FLAG_* bits into ``status[0]``.
 1. ``gauss_mu``: mu = exp(-((x - c) / w)^2) from a table of g(d) = exp(-d^2), linear interpolation.
 2. ``recip``: 1 / x by normalisation (count leading zeros), a seed table and Newton-Raphson.
 3. ``gl_mac``: Grunwald-Letnikov multiply-accumulate over a ring buffer, 48-bit accumulator.
+4. ``sqrt_fx``: square root, digit by digit (one result bit per step, no multiply), nearest or floor.
 
 Bit-exact definitions and measured vs. bound errors: docs/fixed_point.md.
 """
@@ -322,3 +323,71 @@ def ring_push(hist, pos, value):
     hist[p] = value
     pos[0] = p + 1 if p + 1 < hist.size else 0
     return p
+
+
+# --- 4. square root ---------------------------------------------------------------------------------
+@njit(cache=True)
+def isqrt_rem(n):
+    """(floor(sqrt(n)), n - floor(sqrt(n))^2) for 0 <= n < 2^62: the binary digit-by-digit
+    method (a subtract and two shifts per result bit, the restoring square-root datapath)."""
+    r = np.int64(0)
+    bit = np.int64(1) << 60  # the highest power of 4 below 2^62
+    while bit > n:
+        bit >>= 2
+    while bit != 0:
+        t = r + bit
+        if n >= t:
+            n -= t
+            r = (r >> 1) + bit
+        else:
+            r >>= 1
+        bit >>= 2
+    return r, n
+
+
+@njit(cache=True)
+def sqrt_fx(x, x_fmt, out_fmt, rnd, ovf, status):
+    """sqrt(x), x raw in an unsigned-valued x_fmt (a negative operand flags FLAG_BAD_INPUT and
+    counts as 0), result raw in out_fmt. Needs d = 2 out.frac - x.frac >= 0 and x 2^d < 2^62.
+
+    sqrt(x 2^-fx) 2^fo = sqrt(N), N = x 2^d, exactly; floor: isqrt(N); every nearest mode:
+    isqrt(N) + (rem > isqrt(N)), because sqrt(N) = r + 1/2 would need N = r^2 + r + 1/4 (no ties).
+    Error <= 1/2 LSB of out_fmt (nearest), < 1 LSB (RND_FLOOR, RND_ZERO)."""
+    if not (fvalid(x_fmt) and fvalid(out_fmt)) or rnd < 0 or rnd >= ops.N_RND or ovf < 0 or ovf >= ops.N_OVF:
+        status[0] |= FLAG_BAD_FORMAT
+        return np.int64(0)
+    x = clamp_in(x, x_fmt, status)
+    if x < 0:
+        status[0] |= ops.FLAG_BAD_INPUT
+        x = np.int64(0)
+    d = 2 * ffrac(out_fmt) - ffrac(x_fmt)
+    if d < 0 or bit_length(x) + d > MAX_MAG_BITS:
+        status[0] |= FLAG_BAD_FORMAT
+        return np.int64(0)
+    r, rem = isqrt_rem(x << d)
+    if rnd != ops.RND_FLOOR and rnd != ops.RND_ZERO and rem > r:
+        r += 1
+    return requant(r, 0, out_fmt, rnd, ovf, status)
+
+
+@njit(cache=True)
+def _sqrt_vec(x, x_fmt, out_fmt, rnd, ovf, status, out):
+    for k in range(x.size):
+        out[k] = sqrt_fx(x[k], x_fmt, out_fmt, rnd, ovf, status)
+
+
+def sqrt_raw(x, x_fmt: Fmt, out_fmt: Fmt, rnd=ops.RND_HALF_UP, ovf=ops.OVF_SAT, status=None):
+    """Python wrapper of sqrt_fx (scalars or arrays of raws); ConfigError if the formats do not
+    allow the exact shift (2 out.frac >= x.frac, x 2^d < 2^62 for the format's largest x)."""
+    d = 2 * out_fmt.frac_bits - x_fmt.frac_bits
+    if d < 0 or x_fmt.mag_bits + d > MAX_MAG_BITS:
+        raise ConfigError(f"sqrt: {x_fmt.short} -> {out_fmt.short} needs 2 out.frac >= x.frac and "
+                          f"x.mag + 2 out.frac - x.frac <= {MAX_MAG_BITS}")
+    own = status is None
+    st = ops.new_status() if own else status
+    xa = np.asarray(x, dtype=np.int64)
+    flat = np.array(xa, dtype=np.int64).ravel()
+    out = np.empty_like(flat)
+    _sqrt_vec(flat, x_fmt.code, out_fmt.code, rnd, ovf, st, out)
+    out = ops.finish(st, own, out)
+    return int(out[0]) if xa.shape == () else out.reshape(xa.shape)
