@@ -89,7 +89,7 @@ def test_registry_is_the_one_list():
     from studies.tuning.problem import CONTROLLERS as TUNABLE
 
     assert registry.CONTROLLER_NAMES[:4] == ("passive", "smc", "afsmc", "afsmc-fixed")
-    assert set(registry.CONTROLLER_NAMES[4:]) == {"afsmc-force", "smc-force", "skyhook", "lqr"}
+    assert set(registry.CONTROLLER_NAMES[4:]) == {"afsmc-force", "afsmc-force-fixed", "smc-force", "skyhook", "lqr"}
     assert tuple(CONTROLLER_KINDS) == tuple(n for n, s in registry.CONTROLLERS.items() if s.frames_capable)
     assert tuple(CONTROLLER_KINDS) == registry.CONTROLLER_NAMES[:4]
     assert TUNABLE == ("smc", "afsmc")

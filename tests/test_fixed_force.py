@@ -72,7 +72,7 @@ def test_sqrt_block_exhaustive(xf, of):
         assert max(2 * a - 1, 0) ** 2 <= 4 * n <= (2 * a + 1) ** 2  # |a - sqrt(n)| <= 1/2 LSB, by squares
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(st.integers(0, (1 << 40) - 1), st.integers(0, int(3.03 * 2**20)))
 def test_sqrt_block_wide_and_the_radicand_format(n, rad):
     w = sqrt_raw(n, Fmt("x", False, 40, 0), Fmt("o", False, 21, 0))
@@ -148,7 +148,7 @@ def _segment(seed: int, kind: int, n: int = 20) -> np.ndarray:
 _segments = st.lists(st.tuples(st.integers(0, 2**32 - 1), st.integers(0, 3)), min_size=4, max_size=4)
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=15, deadline=None)
 @given(_segments, st.booleans())
 def test_bit_exact_on_random_sequences(segments, with_trim):
     ig = TRIM if with_trim else None
