@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import sys
 from pathlib import Path
 
 #: Every afsmc package (the numba cache key, and what code_version() digests).
@@ -26,14 +27,26 @@ def source_digest(root: Path) -> str:
     return h.hexdigest()[:16]
 
 
-def configure() -> None:
-    if "NUMBA_CACHE_DIR" in os.environ:  # the user chose one: respect it
-        return
-    import numba
+#: Set to the folder configure() chose, next to NUMBA_CACHE_DIR: a child process (a HIL node, a
+#: dask worker, a bench run of another checkout) sees it and computes its own, rather than taking
+#: an inherited NUMBA_CACHE_DIR for the user's choice.
+AUTO_ENV = "AFSMC_NUMBA_CACHE_AUTO"
 
+
+def configure() -> None:
+    inherited = os.environ.get("NUMBA_CACHE_DIR")
+    if inherited is not None and inherited != os.environ.get(AUTO_ENV):  # the user chose one: respect it
+        return
     root = Path(__file__).resolve().parent
     base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "afsmc" / "numba"
-    numba.config.CACHE_DIR = str(base / source_digest(root))
+    folder = str(base / source_digest(root))
+    # Through the environment, which numba reads when it is imported (and on every config
+    # reload): importing a package does not import numba (~0.5 s), so `afsmc --help` and the CLI's
+    # argument tables stay light. If numba is already loaded, its config is set directly as well.
+    os.environ["NUMBA_CACHE_DIR"] = os.environ[AUTO_ENV] = folder
+    numba = sys.modules.get("numba")
+    if numba is not None:
+        numba.config.CACHE_DIR = folder
     _prune(base, keep=8, min_age_s=3600.0)
 
 

@@ -9,8 +9,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from studies.accuracy_report import run_report
-
 DEFAULT_OUT = "out/accuracy"
 EXIT_FAIL = 1
 
@@ -24,6 +22,8 @@ def register(subparsers) -> None:
 
 
 def cmd_accuracy(args) -> int:
+    from studies.accuracy_report import run_report
+
     res = run_report(args.out, quick=args.quick)
     print(f"wrote {Path(args.out) / 'accuracy.md'}" + ("" if not res["fails"] else f"; {len(res['fails'])} checks failed"))
     return EXIT_FAIL if res["fails"] else 0

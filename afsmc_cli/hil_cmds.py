@@ -49,7 +49,7 @@ def _add_session_args(p, *, controller_default: str = "afsmc", with_ecu: bool = 
 
 
 def register(subparsers) -> None:
-    from hil.nodes.ecu_node import add_ecu_args
+    from hil.ecu_args import add_ecu_args  # not hil.nodes.ecu_node: that loads the CAN stack and the kernels
 
     hil = subparsers.add_parser("hil", help="hardware-in-the-loop over CAN FD: sessions, nodes, log replay")
     sub = hil.add_subparsers(dest="hil_command", required=True)

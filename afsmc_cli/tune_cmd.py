@@ -10,13 +10,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from studies.tuning.run import OPTIMISERS, TuneOutcome, check_outputs, run_tuning, write_outputs
+from typing import TYPE_CHECKING
 
-# Literal copies of studies.tuning.problem.PROTOCOLS / TUNABLE (importing the problem would load
-# the numba evaluator on every `afsmc` start); tests/test_tuning_problem.py holds them equal.
+if TYPE_CHECKING:
+    from studies.tuning.run import TuneOutcome
+
+# Literal copies of studies.tuning.problem.PROTOCOLS / TUNABLE and studies.tuning.run.OPTIMISERS
+# (importing those modules would load numpy and the numba evaluator on every `afsmc` start, --help
+# included); tests/test_tuning_problem.py and tests/test_cli.py hold them equal.
 PROTOCOL_NAMES = ("paper", "comfort", "comfort-quick", "quick")
 TUNABLE = ("smc", "afsmc", "afsmc-force", "skyhook", "lqr")
 MODE_NAMES = ("per-corner", "shared")
+OPTIMISER_NAMES = ("abc", "cma")
 
 
 def register(subparsers) -> None:
@@ -30,7 +35,7 @@ def register(subparsers) -> None:
     p.add_argument("--protocol", choices=PROTOCOL_NAMES, default="paper",
                    help="paper: SN 50, 50 cycles, the documented roads; comfort: ISO 2631-1 comfort (issue 12); "
                         "quick: a tiny budget (tests)")
-    p.add_argument("--optimiser", choices=OPTIMISERS, default="abc", help="abc (default) or cma (CMA-ES)")
+    p.add_argument("--optimiser", choices=OPTIMISER_NAMES, default="abc", help="abc (default) or cma (CMA-ES)")
     p.add_argument("--max-evals", type=int, default=None, help="evaluation budget (cma: default the ABC budget)")
     p.add_argument("--n-food", type=int, default=None, help="ABC SN (default: the protocol's)")
     p.add_argument("--cycles", type=int, default=None, help="ABC cycles (default: the protocol's)")
@@ -74,6 +79,7 @@ def cmd_tune(args) -> int:
     from rich.console import Console
 
     from afsmc_common import ConfigError
+    from studies.tuning.run import check_outputs, run_tuning, write_outputs
 
     out = Path(args.out)
     if out.suffix != ".json":

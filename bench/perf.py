@@ -21,7 +21,12 @@ Ratios compare numbers taken in this same run.
   `simulate --duration 300` minus `--duration 10` for passive and afsmc (what a user waits per
   simulated second: 290 s / the difference), `simulate --duration 0.1` and `--help` wall time.
   With `--baseline-root` (an unmodified checkout of the base commit) the same commands run there
-  too, interleaved with ours, so before and after share the machine's load.
+  too, interleaved with ours, so before and after share the machine's load. Each command runs
+  `--repeat` times: best and median of wall and of child CPU, the load average of every run.
+- `startup` (subprocess, warm cache, each root): where `simulate --duration 0.1 --json` spends
+  its time: `python -X importtime` of the imports it makes (cumulative, the heavy packages) and
+  the phases timed in the process (parser, imports, excitation, the loop's first call, which
+  loads its cached kernels, the metrics), wall and process CPU, median of `--repeat`.
 """
 
 from __future__ import annotations
@@ -176,11 +181,28 @@ def road_figures(repeat: int) -> dict:
             "speedup_cpu": r4["cpu_s"] / rf["cpu_s"], "fused_ns_per_row_cpu": rf["cpu_s"] / t.size * 1e9}
 
 
-def run_cli(root: Path, args: list[str]) -> dict:
+def child_env(root: Path) -> dict:
+    """The environment of a subprocess run in `root`: its own sources on the path and no numba
+    cache folder inherited from this process (_afsmc_cache sets NUMBA_CACHE_DIR, marked, when
+    this process imports a package; a baseline checkout predates the mark and would take it for
+    the user's choice)."""
     env = dict(os.environ, PYTHONPATH=str(root))
+    auto = env.pop("AFSMC_NUMBA_CACHE_AUTO", None)
+    if auto is not None and env.get("NUMBA_CACHE_DIR") == auto:
+        del env["NUMBA_CACHE_DIR"]
+    return env
+
+
+def cli_module(root: Path) -> str:
+    """The module of the `afsmc` entry point in a checkout (hil.cli before the issue-11 layout)."""
+    return "afsmc_cli.main" if (root / "afsmc_cli" / "main.py").is_file() else "hil.cli"
+
+
+def run_cli(root: Path, args: list[str]) -> dict:
+    env = child_env(root)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     w0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-c", "import sys; from afsmc_cli.main import main; sys.exit(main())", *args],
+    proc = subprocess.run([sys.executable, "-c", f"import sys; from {cli_module(root)} import main; sys.exit(main())", *args],
                           cwd=root, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - w0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -190,34 +212,115 @@ def run_cli(root: Path, args: list[str]) -> dict:
     return {"wall_s": wall, "cpu_s": cpu, "load_1min": load()}
 
 
-def cli_figures(roots: dict[str, Path], repeat: int) -> dict:
+def summarise(runs: list[dict]) -> dict:
+    """Best and median wall and CPU of repeated runs, with the load average next to each run."""
+    walls = sorted(r["wall_s"] for r in runs)
+    cpus = sorted(r["cpu_s"] for r in runs)
+    best = min(runs, key=lambda r: r["wall_s"])
+    return {"wall_s": walls[0], "wall_median_s": float(np.median(walls)), "cpu_s": cpus[0],
+            "cpu_median_s": float(np.median(cpus)), "load_1min": best["load_1min"],
+            "runs": [{k: round(v, 4) for k, v in r.items()} for r in runs]}
+
+
+def cli_figures(roots: dict[str, Path], repeat: int, throughput: bool = True) -> dict:
     cases = {
         "help": ["--help"],
         "simulate_0.1": ["simulate", "--duration", "0.1", "--json"],
+        "simulate_0.1_afsmc": ["simulate", "--controller", "afsmc", "--duration", "0.1", "--json"],
+        "simulate_0.1_table": ["simulate", "--duration", "0.1"],
     }
-    for ctrl in ("passive", "afsmc"):
-        for d in ("10", "300"):
-            cases[f"{ctrl}_{d}"] = ["simulate", "--controller", ctrl, "--duration", d, "--json"]
+    if throughput:
+        for ctrl in ("passive", "afsmc"):
+            for d in ("10", "300"):
+                cases[f"{ctrl}_{d}"] = ["simulate", "--controller", ctrl, "--duration", d, "--json"]
     for root in roots.values():  # warm the numba cache and the OS page cache
         run_cli(root, cases["simulate_0.1"])
-        run_cli(root, ["simulate", "--controller", "afsmc", "--duration", "0.1", "--json"])
-    best: dict[str, dict[str, dict]] = {label: {} for label in roots}
+        run_cli(root, cases["simulate_0.1_afsmc"])
+    runs: dict[str, dict[str, list]] = {label: {case: [] for case in cases} for label in roots}
     for _ in range(repeat):
         for case, args in cases.items():
             for label, root in roots.items():  # interleaved: before and after see the same load
-                r = run_cli(root, args)
-                cur = best[label].get(case)
-                if cur is None or r["wall_s"] < cur["wall_s"]:
-                    best[label][case] = {**r, "cpu_s": min(r["cpu_s"], cur["cpu_s"]) if cur else r["cpu_s"]}
+                runs[label][case].append(run_cli(root, args))
     out = {}
-    for label, b in best.items():
-        o = dict(b)
-        for ctrl in ("passive", "afsmc"):
-            dw = b[f"{ctrl}_300"]["wall_s"] - b[f"{ctrl}_10"]["wall_s"]
-            dc = b[f"{ctrl}_300"]["cpu_s"] - b[f"{ctrl}_10"]["cpu_s"]
+    for label, r in runs.items():
+        o = {case: summarise(v) for case, v in r.items()}
+        for ctrl in ("passive", "afsmc") if throughput else ():
+            dw = o[f"{ctrl}_300"]["wall_s"] - o[f"{ctrl}_10"]["wall_s"]
+            dc = o[f"{ctrl}_300"]["cpu_s"] - o[f"{ctrl}_10"]["cpu_s"]
             o[f"{ctrl}_300_minus_10"] = {"wall_s": dw, "cpu_s": dc, "real_time_factor": 290.0 / dw,
                                          "real_time_factor_cpu": 290.0 / dc}
         out[label] = o
+    for label in roots:
+        if label != "this":
+            out[f"ratio_{label}_over_this"] = {
+                case: {"wall": out[label][case]["wall_s"] / out["this"][case]["wall_s"],
+                       "cpu": out[label][case]["cpu_s"] / out["this"][case]["cpu_s"]}
+                for case in cases}
+    return out
+
+
+#: Modules whose cumulative import time the startup section reports.
+HEAVY_IMPORTS = ("numpy", "numba", "scipy", "scipy.signal", "scipy.fft", "cantools", "can", "rich", "matplotlib",
+                 "closedloop.loop", "closedloop.registry", "plant.metrics", "plant.comfort", "plant.roads",
+                 "canframes", "afsmc_cli.main")
+
+#: Runs `simulate --duration 0.1 --json` in phases (as afsmc_cli.main does it) and prints their
+#: wall and process CPU times as JSON.
+_PHASES = r"""
+import json, sys, time
+t = [(time.perf_counter(), time.process_time())]
+def mark(): t.append((time.perf_counter(), time.process_time()))
+from afsmc_cli import main as cli
+args = cli.build_parser().parse_args(["simulate", "--duration", "0.1", "--json"]); mark()
+from closedloop.loop import run_closed_loop
+from closedloop.registry import resolve_gains
+from plant import metrics
+from plant.comfort import comfort_metrics
+mark()
+vehicle = cli.load_vehicle_arg(args.vehicle); exc = cli._excitation(args, vehicle); mark()
+res = run_closed_loop(vehicle, exc, args.controller, gains=resolve_gains(args.controller, args.gains)); mark()
+m = {**metrics.ride_metrics(res, vehicle), **comfort_metrics(res, vehicle)}; mark()
+names = ["parser", "imports", "excitation", "closed_loop", "metrics"]
+print(json.dumps({n: {"wall_s": t[i + 1][0] - t[i][0], "cpu_s": t[i + 1][1] - t[i][1]} for i, n in enumerate(names)}))
+"""
+
+
+def import_times(root: Path, code: str) -> dict:
+    """Cumulative import time (s) of HEAVY_IMPORTS in one `python -X importtime -c code`."""
+    proc = subprocess.run([sys.executable, "-X", "importtime", "-c", code], cwd=root, env=child_env(root),
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{root}: {proc.stderr[-400:]}")
+    out = {}
+    for line in proc.stderr.splitlines():
+        if not line.startswith("import time:") or "|" not in line:
+            continue
+        _, cum, name = (x.strip() for x in line[len("import time:"):].split("|"))
+        if name in HEAVY_IMPORTS and cum.isdigit():
+            out[name] = int(cum) * 1e-6
+    return out
+
+
+def startup_figures(roots: dict[str, Path], repeat: int) -> dict:
+    out = {}
+    for label, root in roots.items():
+        run_cli(root, ["simulate", "--duration", "0.1", "--json"])  # warm
+        phases, imports = [], []
+        for _ in range(repeat):
+            if cli_module(root) == "afsmc_cli.main":  # the phases script uses this layout's names
+                proc = subprocess.run([sys.executable, "-c", _PHASES], cwd=root, env=child_env(root),
+                                      capture_output=True, text=True)
+                if proc.returncode != 0:
+                    raise RuntimeError(f"{root}: {proc.stderr[-400:]}")
+                phases.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+            imports.append(import_times(root, f"import sys; from {cli_module(root)} import main; "
+                                              "sys.exit(main(['simulate', '--duration', '0.1', '--json']))"))
+        names = sorted(set().union(*imports))
+        out[label] = {"load_1min": load(),
+                      "import_cumulative_s_median": {n: float(np.median([i.get(n, 0.0) for i in imports])) for n in names}}
+        if phases:
+            out[label]["phases_median"] = {n: {k: float(np.median([p[n][k] for p in phases])) for k in ("wall_s", "cpu_s")}
+                                           for n in phases[0]}
     return out
 
 
@@ -225,8 +328,13 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--baseline-root", type=Path, default=None, help="checkout of the base commit, for the CLI figures")
+    ap.add_argument("--compare", action="append", default=[], metavar="LABEL=DIR",
+                    help="another checkout for the CLI and startup figures, reported under LABEL; repeatable")
+    ap.add_argument("--latency-only", action="store_true",
+                    help="cli: only --help and the 0.1 s runs (not the 10 s / 300 s throughput pairs)")
     ap.add_argument("--skip-cli", action="store_true")
-    ap.add_argument("--only", default=None, help="comma-separated sections")
+    ap.add_argument("--only", default=None,
+                    help="comma-separated sections: plant, controller, closed_loop, batch, roads, cli, startup")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
     sections = {"plant": plant_figures, "controller": controller_figures, "closed_loop": closed_loop_figures,
@@ -236,11 +344,16 @@ def main(argv=None) -> None:
     for name, fn in sections.items():
         if only is None or name in only:
             out[name] = fn(args.repeat)
+    roots = {"this": ROOT}
+    if args.baseline_root:
+        roots["baseline"] = args.baseline_root.resolve()
+    for item in args.compare:
+        label, _, folder = item.partition("=")
+        roots[label] = Path(folder).resolve()
     if not args.skip_cli and (only is None or "cli" in only):
-        roots = {"this": ROOT}
-        if args.baseline_root:
-            roots["baseline"] = args.baseline_root.resolve()
-        out["cli"] = cli_figures(roots, args.repeat)
+        out["cli"] = cli_figures(roots, args.repeat, throughput=not args.latency_only)
+    if not args.skip_cli and (only is None or "startup" in only):
+        out["startup"] = startup_figures(roots, args.repeat)
     out["load_end"] = list(os.getloadavg())
     text = json.dumps(out, indent=1)
     print(text)

@@ -1,8 +1,15 @@
 """The one controller registry and the one gain resolver.
 
 Every place that takes a controller by name (the CLI, the fused loops, the batch evaluator, the
-HIL's ECU node, the studies) looks it up here. This module imports the firmware model only, not
-the plant, so the ECU process stays free of plant code.
+HIL's ECU node, the studies) looks it up here.
+
+One table, two weights: the table itself (`CONTROLLERS`: each controller's name, family, law
+name, gain kind, description and the flags derived from them) imports nothing but afsmc_common,
+so the CLI builds its argument choices from it without loading numba or a kernel. What runs a
+controller hangs off the same rows and imports the firmware model on first use: `spec.kind` (the
+law's code in the firmware kernels, looked up by its law name), `resolve_gains`,
+`make_controller`. This module imports the firmware model only, not the plant, so the ECU process
+stays free of plant code.
 """
 
 from __future__ import annotations
@@ -11,8 +18,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from afsmc_common import ConfigError
-from firmware_model import force_loop as fl
-from firmware_model import reference as ref
 
 #: Controller families the one sample step (closedloop.step) dispatches on.
 FAMILY_HELD = 0  # the caller holds the command (the HIL: it came over the bus)
@@ -31,15 +36,27 @@ class ControllerSpec:
 
     name: str
     family: int  # FAMILY_FLOAT, FAMILY_FIXED or FAMILY_FORCE
-    kind: int  # reference KIND_* (the law the fixed model implements, for fixed); force_loop KIND_* / outer code
+    law: str  # the law by its firmware name: reference.KIND_NAMES (float, fixed), force_loop.OUTER_KINDS (force)
     gain_kind: str | None  # which gain files it takes ("afsmc", "smc", "skyhook", "lqr"); None: takes none
     description: str
     default_gains: str | None = None  # gain file (in gains/) when it is not the gain kind's default
 
     @property
+    def kind(self) -> int:
+        """The law's code in the firmware kernels (for the fixed family: the law the fixed model
+        implements). Imports the family's firmware module (numba) on first use."""
+        if self.family == FAMILY_FORCE:
+            from firmware_model.force_loop import OUTER_KINDS
+
+            return OUTER_KINDS[self.law]
+        from firmware_model.reference import KIND_NAMES
+
+        return KIND_NAMES[self.law]
+
+    @property
     def actuated(self) -> bool:
         """Whether the car has an actuator to command (passive: springs and dampers only)."""
-        return self.kind != ref.KIND_PASSIVE
+        return self.law != "passive"
 
     @property
     def batchable(self) -> bool:
@@ -54,17 +71,17 @@ class ControllerSpec:
 
 
 _SPECS = (
-    ControllerSpec("passive", FAMILY_FLOAT, ref.KIND_PASSIVE, None, "springs and dampers, valve closed"),
-    ControllerSpec("smc", FAMILY_FLOAT, ref.KIND_SMC, "smc", "sliding-mode law + FOPID force loop, float"),
-    ControllerSpec("afsmc", FAMILY_FLOAT, ref.KIND_AFSMC, "afsmc", "adaptive fuzzy SMC + FOPID force loop, float"),
-    ControllerSpec("afsmc-fixed", FAMILY_FIXED, ref.KIND_AFSMC, "afsmc", "the AFSMC as integer-only firmware"),
+    ControllerSpec("passive", FAMILY_FLOAT, "passive", None, "springs and dampers, valve closed"),
+    ControllerSpec("smc", FAMILY_FLOAT, "smc", "smc", "sliding-mode law + FOPID force loop, float"),
+    ControllerSpec("afsmc", FAMILY_FLOAT, "afsmc", "afsmc", "adaptive fuzzy SMC + FOPID force loop, float"),
+    ControllerSpec("afsmc-fixed", FAMILY_FIXED, "afsmc", "afsmc", "the AFSMC as integer-only firmware"),
     # The redesign (issue 12): outer laws through the inner force loop (feedforward + feedback).
-    ControllerSpec("afsmc-force", FAMILY_FORCE, fl.KIND_AFSMC_OUTER, "afsmc",
+    ControllerSpec("afsmc-force", FAMILY_FORCE, "afsmc", "afsmc",
                    "AFSMC law through the inner force loop, float", "afsmc_force.json"),
-    ControllerSpec("smc-force", FAMILY_FORCE, fl.KIND_SMC_OUTER, "smc", "SMC law through the inner force loop, float"),
-    ControllerSpec("skyhook", FAMILY_FORCE, fl.KIND_SKYHOOK, "skyhook",
+    ControllerSpec("smc-force", FAMILY_FORCE, "smc", "smc", "SMC law through the inner force loop, float"),
+    ControllerSpec("skyhook", FAMILY_FORCE, "skyhook", "skyhook",
                    "modal skyhook + groundhook through the inner force loop, float", "skyhook.json"),
-    ControllerSpec("lqr", FAMILY_FORCE, fl.KIND_LQR, "lqr",
+    ControllerSpec("lqr", FAMILY_FORCE, "lqr", "lqr",
                    "LQR of the linearised full car through the inner force loop, float", "lqr.json"),
 )
 
@@ -139,8 +156,12 @@ def make_controller(name: str, gains=None, config=None, *, actuator: str = "hydr
 
         return FixedController(g, config=config)
     if spec.family == FAMILY_FORCE:
+        from firmware_model.force_loop import ForceLoopController
+
         law = g if spec.gain_kind in ("skyhook", "lqr") else None
         gs = None if law is not None else g
-        return fl.ForceLoopController(spec.kind, gains=gs, law=law, config=config, ideal=actuator == "ideal",
-                                      inner_gains=inner_gains, name=name)
-    return ref.ReferenceController(g, kind=spec.kind, config=config)
+        return ForceLoopController(spec.kind, gains=gs, law=law, config=config, ideal=actuator == "ideal",
+                                   inner_gains=inner_gains, name=name)
+    from firmware_model.reference import ReferenceController
+
+    return ReferenceController(g, kind=spec.kind, config=config)

@@ -18,21 +18,25 @@ upward step), exactly as ISO 2631-1 Annex A defines them. Constants: REFERENCES.
 is f3 = f4 = 1 Hz, Q4 = 0.63, no upward step, gain 1 (ISO 2631-1 Table A.2; ISO 8041-1:2017
 Annex B Table B.4 tabulates its factors, which tests/test_comfort.py checks against).
 
-Two implementations of the same definitions:
+Digital sections: each analog section through the bilinear transform, prewarped at the section's
+characteristic frequency, in closed form (`bilinear_section`; no scipy.signal, whose import
+costs more than a short run). Two implementations of the same filters:
 
-- offline (`comfort_metrics`, `weighted`): scipy second-order sections over stored arrays;
-- per sample (`accumulate_sample`): the same sections, bilinear with prewarping at each
-  section's characteristic frequency, as a numba kernel that keeps its filter states and sums
-  in one preallocated float64 array `acc` (layout `A_*`), for the batch evaluator and fused
-  loops. `acc_summary` / `acc_values_into` turn the sums into the metrics.
+- offline (`comfort_metrics`, `weighted`): the sections over stored arrays (`sos_filter`, a
+  numba kernel in scipy.signal.sosfilt's operation order: the same bits);
+- per sample (`accumulate_sample`): the same sections as a numba kernel that keeps its filter
+  states and sums in one preallocated float64 array `acc` (layout `A_*`), for the batch evaluator
+  and fused loops. `acc_summary` / `acc_values_into` turn the sums into the metrics.
 
 Both filter from rest (as a measurement that starts at t = 0), so on the same samples they
-agree to rounding (tests/test_comfort.py).
+agree to rounding (tests/test_comfort.py, which also holds the sections and the filtering to
+scipy.signal's bilinear, butter and sosfilt).
 """
 
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 
 import numpy as np
 from numba import njit
@@ -114,15 +118,33 @@ def _check_fs(fs_hz) -> float:
     return float(fs_hz)
 
 
+def bilinear_section(b, a, k: float) -> np.ndarray:
+    """One analog section b(s) / a(s) (coefficients of s^2, s, 1) -> digital [b0, b1, b2, 1, a1, a2]
+    (coefficients of z^0, z^-1, z^-2; a0 scaled to 1) by s = k (z - 1) / (z + 1), both
+    polynomials multiplied through by (z + 1)^2. k = 2 fs is the plain bilinear transform.
+
+    Evaluated in exact rational arithmetic from the float inputs and rounded once: each
+    coefficient is the double nearest the exact transform (scipy.signal.bilinear's floating-point
+    sums land within an ulp or two of it). Why it matters: the 0.4 Hz band limit's poles sit
+    1.8e-3 from z = 1 at 1 kHz, and an ulp in a1 or a2 moves the weighted signal by ~1e-12."""
+    kq = Fraction(k)
+    kk = kq * kq
+
+    def mapped(c):
+        c2, c1, c0 = (Fraction(float(v)) for v in c)
+        return c2 * kk + c1 * kq + c0, 2 * (c0 - c2 * kk), c2 * kk - c1 * kq + c0
+
+    n0, n1, n2 = mapped(b)
+    d0, d1, d2 = mapped(a)
+    return np.array([float(n0 / d0), float(n1 / d0), float(n2 / d0), 1.0, float(d1 / d0), float(d2 / d0)])
+
+
 def _bilinear_prewarped(b, a, f_warp_hz: float, fs_hz: float) -> np.ndarray:
     """One analog section -> digital [b0, b1, b2, 1, a1, a2], exact at f_warp_hz."""
-    import scipy.signal  # deferred to use: its import costs ~1 s (1.3 s CPU at load 5) that the kernels' users never need
     wp = 2.0 * math.pi * f_warp_hz
-    # scipy's bilinear maps s = 2 fs (z - 1)/(z + 1); fs' = wp / (2 tan(wp / 2 fs)) makes the
-    # analog and digital responses coincide at wp (each corner of the weighting stays exact).
-    fs_warp = wp / (2.0 * math.tan(wp / (2.0 * fs_hz)))
-    bz, az = scipy.signal.bilinear(b, a, fs=fs_warp)
-    return np.concatenate([bz / az[0], az / az[0]])
+    # k = wp / tan(wp / 2 fs) instead of 2 fs makes the analog and digital responses coincide at
+    # wp (each corner of the weighting stays exact).
+    return bilinear_section(b, a, wp / math.tan(wp / (2.0 * fs_hz)))
 
 
 def weighting_sos(name: str, fs_hz: float) -> np.ndarray:
@@ -131,22 +153,63 @@ def weighting_sos(name: str, fs_hz: float) -> np.ndarray:
     return np.array([_bilinear_prewarped(b, a, f, fs_hz) for b, a, f in analog_sections(name)])
 
 
+#: Order of the command's high pass (Butterworth).
+COMMAND_HF_ORDER = 4
+
+
 def command_hf_sos(fs_hz: float, f_hz: float = COMMAND_HF_HZ) -> np.ndarray:
     """4th-order Butterworth high pass at f_hz (prewarped): the per-sample proxy of 'power above
-    f_hz'. Its skirt lets (f/f_hz)^8 of the power through below f_hz (2.6e-3 at 25 Hz)."""
-    import scipy.signal  # deferred to use: its import costs ~1 s (1.3 s CPU at load 5) that the kernels' users never need
+    f_hz'. Its skirt lets (f/f_hz)^8 of the power through below f_hz (2.6e-3 at 25 Hz).
+
+    Analog: s^2 / (s^2 + 2 sin(theta_m) wc s + wc^2) per pole pair, theta_m = (2m - 1) pi / 2N
+    (the Butterworth poles on the circle of radius wc), corner prewarped to wc = 2 fs tan(pi f / fs),
+    then the plain bilinear transform; each section has gain 1 at Nyquist. Sections in
+    scipy.signal.zpk2sos's order: the pair nearest the unit circle (highest Q) last."""
     fs_hz = _check_fs(fs_hz)
     if not (0.0 < f_hz < 0.5 * fs_hz):
         raise ConfigError(f"command high-frequency band {f_hz!r} Hz must be in (0, {0.5 * fs_hz:g}) Hz")
     wc = 2.0 * math.tan(math.pi * f_hz / fs_hz) * fs_hz  # prewarped corner for fs
-    z, p, k = scipy.signal.butter(4, wc, btype="highpass", analog=True, output="zpk")
-    return scipy.signal.zpk2sos(*scipy.signal.bilinear_zpk(z, p, k, fs_hz))
+    n = COMMAND_HF_ORDER
+    return np.array([bilinear_section((1.0, 0.0, 0.0), (1.0, 2.0 * math.sin((2 * m - 1) * math.pi / (2 * n)) * wc, wc * wc),
+                                      2.0 * fs_hz)
+                     for m in range(n // 2, 0, -1)])
+
+
+@njit(cache=True, error_model="numpy")
+def sos_filter_into(sos, x, z, y):
+    """Each column of x (N, C) through the sections sos (S, 6) from rest into y (N, C); z (S, 2) is
+    the state scratch. Transposed direct form II in the operation order of scipy.signal.sosfilt
+    (and of the accumulator's `_chain`), so all three give the same bits."""
+    n_sec = sos.shape[0]
+    for c in range(x.shape[1]):
+        for i in range(n_sec):
+            z[i, 0] = 0.0
+            z[i, 1] = 0.0
+        for n in range(x.shape[0]):
+            v = x[n, c]
+            for i in range(n_sec):
+                y0 = sos[i, 0] * v + z[i, 0]
+                z[i, 0] = sos[i, 1] * v - sos[i, 4] * y0 + z[i, 1]
+                z[i, 1] = sos[i, 2] * v - sos[i, 5] * y0
+                v = y0
+            y[n, c] = v
+
+
+def sos_filter(sos, x) -> np.ndarray:
+    """x (N,) or (N, C) filtered along its first axis by the sections sos (S, 6), from rest."""
+    sos = np.ascontiguousarray(sos, dtype=np.float64)
+    x = np.asarray(x, dtype=np.float64)
+    if sos.ndim != 2 or sos.shape[1] != 6 or x.ndim not in (1, 2):
+        raise ConfigError(f"sos_filter takes sections (S, 6) and a signal (N,) or (N, C), got {sos.shape} and {x.shape}")
+    x2 = np.ascontiguousarray(x.reshape(-1, 1) if x.ndim == 1 else x)
+    y = np.empty_like(x2)
+    sos_filter_into(sos, x2, np.zeros((sos.shape[0], 2)), y)
+    return y.reshape(x.shape)
 
 
 def weighted(signal, name: str, fs_hz: float) -> np.ndarray:
     """Signal weighted by `name` (filtered from rest)."""
-    import scipy.signal  # deferred to use: its import costs ~1 s (1.3 s CPU at load 5) that the kernels' users never need
-    return scipy.signal.sosfilt(weighting_sos(name, fs_hz), np.asarray(signal, dtype=np.float64))
+    return sos_filter(weighting_sos(name, fs_hz), signal)
 
 
 def rms(a) -> float:
@@ -185,7 +248,6 @@ def comfort_from_signals(heave_dd, roll_dd, pitch_dd, travel_m, tyre_n, fs_hz: f
     """The COMFORT_KEYS of stored signals: accelerations (N,), travel and tyre load (N, 4),
     optional command (N, 4) (its high-frequency share uses the same filter as the accumulator;
     `hf_power_fraction` is the FFT definition)."""
-    import scipy.signal  # deferred to use: its import costs ~1 s (1.3 s CPU at load 5) that the kernels' users never need
     fs_hz = _check_fs(fs_hz)
     heave_dd = np.asarray(heave_dd, dtype=np.float64)
     n = heave_dd.shape[0]
@@ -208,7 +270,7 @@ def comfort_from_signals(heave_dd, roll_dd, pitch_dd, travel_m, tyre_n, fs_hz: f
     else:
         c = np.asarray(command, dtype=np.float64).reshape(n, -1)
         total = float(np.sum(c * c))
-        hf = scipy.signal.sosfilt(command_hf_sos(fs_hz), c, axis=0)
+        hf = sos_filter(command_hf_sos(fs_hz), c)
         out["command_hf_fraction"] = float(np.sum(hf * hf) / total) if total > 0.0 else 0.0
     return out
 

@@ -222,16 +222,34 @@ def _form(kind: str) -> str:
 # Stochastic profiles
 
 
+def next_fast_len_real(n: int) -> int:
+    """The smallest 2^a 3^b 5^c >= n (n >= 1): the sizes the real FFT (pocketfft, in numpy and
+    scipy) transforms fastest; what scipy.fft.next_fast_len(n, real=True) returns, without the
+    ~0.2 s import (tests/test_roads.py holds them equal)."""
+    if n < 1:
+        raise ConfigError(f"FFT length {n} must be >= 1")
+    best = 1 << (n - 1).bit_length()  # the next power of two
+    p5 = 1
+    while p5 < best:
+        p35 = p5
+        while p35 < best:
+            q = p35
+            while q < n:
+                q *= 2
+            best = min(best, q)
+            p35 *= 3
+        p5 *= 5
+    return best
+
+
 @lru_cache(maxsize=8)
 def _profile_nodes(kind_tag: int, seed: int, lo_cpm: float, hi_cpm: float, period_m: float, waviness: float):
     """Node grid (dx, heights (2, N), slopes (2, N)) of two independent unit-scale tracks.
 
     Line amplitudes follow Gd(n) = (n / n0)^-waviness with Gd(n0) = 1 m^3 (scale applied later).
     """
-    import scipy.fft  # deferred to use (once per road, cached): importing it costs ~0.1-0.3 s
-
     dn = 1.0 / period_m
-    n_nodes = scipy.fft.next_fast_len(math.ceil(period_m * NODES_PER_WAVELENGTH * hi_cpm), real=True)
+    n_nodes = next_fast_len_real(math.ceil(period_m * NODES_PER_WAVELENGTH * hi_cpm))
     k = np.arange(math.ceil(lo_cpm / dn - 1e-9), math.floor(hi_cpm / dn + 1e-9) + 1)
     n_cpm = k * dn
     amp = np.sqrt(2.0 * (n_cpm / ISO_N0_CPM) ** (-waviness) * dn)

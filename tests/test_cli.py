@@ -131,3 +131,25 @@ def test_simulate_table_names_the_actuator_and_sensor_model(capsys):
     out = capsys.readouterr().out
     assert "ideal actuator" in out and "sensor noise PL=10000 Pa" in out and "one sample late" in out
     assert "heave acc Wk RMS (ISO 2631-1)" in out and "Table V cost" in out
+
+
+def test_building_the_parser_loads_no_heavy_module():
+    """`afsmc --help` (and every command's start) builds the whole parser: the registry's table,
+    the ECU's arguments and every command module, without numba, scipy, the CAN stack or numpy."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    code = ("import sys; from afsmc_cli.main import build_parser; build_parser(); "
+            "print(' '.join(sorted(m for m in ('numba', 'scipy', 'cantools', 'can', 'numpy', 'rich') if m in sys.modules)))")
+    r = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == ""
+
+
+def test_tune_choices_are_the_tuners():
+    from afsmc_cli import tune_cmd
+    from studies.tuning.run import OPTIMISERS
+
+    assert tune_cmd.OPTIMISER_NAMES == OPTIMISERS

@@ -164,3 +164,66 @@ def test_bad_inputs_are_named():
         weighting_sos("Wx", FS)
     with pytest.raises(ConfigError, match="sample rate 100.0 Hz must be > 200 Hz"):
         accumulator_coefficients(100.0)
+
+
+# The closed-form sections and the numba filter against scipy.signal (imported here only: the
+# package never imports it for the metrics).
+
+def _scipy_weighting_sos(name, fs_hz):
+    """The former construction: scipy.signal.bilinear of each analog section at the prewarped rate."""
+    out = []
+    for b, a, f in comfort.analog_sections(name):
+        wp = 2.0 * math.pi * f
+        bz, az = scipy.signal.bilinear(b, a, fs=wp / (2.0 * math.tan(wp / (2.0 * fs_hz))))
+        out.append(np.concatenate([bz / az[0], az / az[0]]))
+    return np.array(out)
+
+
+def _scipy_command_hf_sos(fs_hz, f_hz=comfort.COMMAND_HF_HZ):
+    wc = 2.0 * math.tan(math.pi * f_hz / fs_hz) * fs_hz
+    z, p, k = scipy.signal.butter(4, wc, btype="highpass", analog=True, output="zpk")
+    return scipy.signal.zpk2sos(*scipy.signal.bilinear_zpk(z, p, k, fs_hz))
+
+
+def _ulps(got, want):
+    return np.max(np.abs(got - want) / np.spacing(np.abs(want)))
+
+
+@pytest.mark.parametrize("fs_hz", [FS, 2000.0, 512.0])
+@pytest.mark.parametrize("name", ["Wk", "We"])
+def test_closed_form_sections_equal_scipy_bilinear(name, fs_hz):
+    # Ours are the exact transform rounded once; scipy evaluates it through numpy polynomial
+    # products (several roundings per coefficient), within a few ulp of it (<= 2 seen here).
+    assert _ulps(weighting_sos(name, fs_hz), _scipy_weighting_sos(name, fs_hz)) <= 4
+
+
+@pytest.mark.parametrize("fs_hz", [FS, 2000.0, 512.0])
+def test_command_high_pass_equals_scipy_butterworth(fs_hz):
+    ours, ref = comfort.command_hf_sos(fs_hz), _scipy_command_hf_sos(fs_hz)
+    # scipy puts the whole gain in the first section; the poles (denominators, through scipy's
+    # complex zpk arithmetic: <= 3 ulp seen), their order and the overall response are the same
+    assert _ulps(ours[:, 3:], ref[:, 3:]) <= 8
+    f = np.linspace(0.0, 0.5 * fs_hz, 201)
+    _, h_ours = scipy.signal.sosfreqz(ours, worN=f, fs=fs_hz)
+    _, h_ref = scipy.signal.sosfreqz(ref, worN=f, fs=fs_hz)
+    np.testing.assert_allclose(h_ours, h_ref, rtol=0.0, atol=1e-13)
+
+
+def test_offline_filter_is_scipy_sosfilt_bit_for_bit():
+    rng = np.random.default_rng(11)
+    x = rng.normal(size=(5000, 4))
+    for sos in (weighting_sos("Wk", FS), weighting_sos("We", FS), comfort.command_hf_sos(FS)):
+        assert np.array_equal(comfort.sos_filter(sos, x[:, 0]), scipy.signal.sosfilt(sos, x[:, 0]))
+        assert np.array_equal(comfort.sos_filter(sos, x), scipy.signal.sosfilt(sos, x, axis=0))
+    assert comfort.sos_filter(weighting_sos("Wk", FS), np.zeros(0)).shape == (0,)
+
+
+@pytest.mark.parametrize("name", ["Wk", "We"])
+def test_weighted_rms_equals_the_scipy_pipeline(name):
+    """The offline weighting against scipy's (bilinear + sosfilt) on 20 s of noise, as the RMS the
+    metrics report. The sections differ by the few ulp above, which the poles near z = 1 (the
+    0.4 Hz band limit, We's 1 Hz a-v transition) amplify: 8e-13 of the RMS seen at 1 kHz."""
+    for seed in range(3):
+        x = np.random.default_rng(seed).normal(size=20000)
+        want = metrics.rms(scipy.signal.sosfilt(_scipy_weighting_sos(name, FS), x))
+        assert metrics.rms(comfort.weighted(x, name, FS)) == pytest.approx(want, rel=1e-11, abs=0.0)

@@ -123,3 +123,49 @@ def test_code_version_and_corners():
     v = code_version()
     assert v["firmware"].startswith(v["package"] + "+fm.") and len(v["source_digest"]) == 16
     assert CORNERS == ("FL", "FR", "RR", "RL")
+
+
+def test_registry_rows_name_the_firmware_law_codes():
+    """The table carries law names; `kind` is the firmware's code for them, looked up on use."""
+    from firmware_model import force_loop as fl
+    from firmware_model import reference as ref
+
+    want = {"passive": ref.KIND_PASSIVE, "smc": ref.KIND_SMC, "afsmc": ref.KIND_AFSMC, "afsmc-fixed": ref.KIND_AFSMC,
+            "afsmc-force": fl.KIND_AFSMC_OUTER, "smc-force": fl.KIND_SMC_OUTER, "skyhook": fl.KIND_SKYHOOK,
+            "lqr": fl.KIND_LQR}
+    assert {n: s.kind for n, s in registry.CONTROLLERS.items()} == want
+    assert [n for n, s in registry.CONTROLLERS.items() if not s.actuated] == ["passive"]
+    assert registry.make_controller("skyhook").kind == fl.KIND_SKYHOOK
+
+
+def _child(code: str, env: dict) -> str:
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    full = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "AFSMC_NUMBA_CACHE_AUTO")}
+    full.update(env, PYTHONPATH=str(root))
+    r = subprocess.run([sys.executable, "-c", code], cwd=root, env=full, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    return r.stdout.strip()
+
+
+def test_the_numba_cache_folder_is_set_without_importing_numba(tmp_path):
+    """Importing a package chooses the source-keyed cache folder through NUMBA_CACHE_DIR without
+    loading numba; numba takes it when it loads. A folder the user set is kept; one an afsmc parent
+    process set (marked) is recomputed, so a child of another checkout keys on its own sources."""
+    from pathlib import Path
+
+    import _afsmc_cache
+
+    code = ("import sys, os, plant; assert 'numba' not in sys.modules; import numba; "
+            "print(numba.config.CACHE_DIR == os.environ['NUMBA_CACHE_DIR'], os.environ['NUMBA_CACHE_DIR'])")
+    ok, folder = _child(code, {"XDG_CACHE_HOME": str(tmp_path)}).split()
+    assert ok == "True" and folder.endswith(_afsmc_cache.source_digest(Path(_afsmc_cache.__file__).parent))
+    assert folder.startswith(str(tmp_path))
+    mine = str(tmp_path / "mine")
+    assert _child(code, {"NUMBA_CACHE_DIR": mine}).split() == ["True", mine]
+    assert _child(code, {"NUMBA_CACHE_DIR": mine, _afsmc_cache.AUTO_ENV: mine,
+                         "XDG_CACHE_HOME": str(tmp_path)}).split() == ["True", folder]

@@ -296,3 +296,13 @@ def test_fused_tables_are_bit_identical_to_the_four_pass_form(spec, speed, wheel
     r_ref, rd_ref = _four_pass_reference(spec, t, speed, wheelbase, seed)
     assert np.array_equal(r, r_ref) and np.array_equal(rd, rd_ref)
     assert np.array_equal(np.signbit(rd), np.signbit(rd_ref))
+
+
+def test_node_count_is_scipys_fast_real_length():
+    """The synthesis grid's size (hence every stochastic road) is what scipy.fft chose before."""
+    import scipy.fft
+
+    from plant.roads import next_fast_len_real
+
+    ns = list(range(1, 3000)) + [741_868, 746_496, 746_497, 32_768 * 3 + 1, 65_537, 10**6 + 1]
+    assert [next_fast_len_real(n) for n in ns] == [scipy.fft.next_fast_len(n, real=True) for n in ns]

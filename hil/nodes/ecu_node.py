@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from firmware_model import reference as ref
+from hil.ecu_args import add_ecu_args
 from hil.bus import LOG_FORMATS, Link, NodeLog, open_bus, parse_bus_spec
 from hil.faults import FaultInjector, parse_faults
 from canframes import (
@@ -332,31 +333,6 @@ class EcuNode:
 
 
 # ---------------------------------------------------------------------------------------- CLI
-
-
-def add_ecu_args(p: argparse.ArgumentParser) -> None:
-    from closedloop.registry import CONTROLLER_NAMES as CONTROLLERS
-
-    p.add_argument("--bus", default="auto", help="socketcan:IFACE, udp:GROUP[:PORT] (virtual is in-process only)")
-    p.add_argument("--controller", default="afsmc", choices=CONTROLLERS, help="firmware to run (default afsmc)")
-    p.add_argument("--gains", default=None, help="gain file (JSON); default: the controller's default gains")
-    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
-                   help="fault on this node's command frames (seeded by the session frame's seed), e.g. drop:0.05")
-    p.add_argument("--out", default=None, help="folder for ecu.asc/.blf/.log and ecu.json")
-    p.add_argument("--no-log", action="store_true", help="with --out: write ecu.json only, no CAN log")
-    p.add_argument("--force", action="store_true", help="replace an existing non-empty --out folder")
-    p.add_argument("--sessions", type=int, default=0, help="runs to serve before exiting (0: until interrupted)")
-    p.add_argument("--max-delta-counter", type=int, default=None,
-                   help="E2E: counter gap still accepted on sensor frames (default: the DBC's, 1)")
-    p.add_argument("--rt-priority", type=int, default=None,
-                   help="run under SCHED_FIFO at this priority, 1..99 (needs root); default: normal scheduling")
-    p.add_argument("--cpu", type=int, default=None,
-                   help="pin the node to this CPU (os.sched_setaffinity); default: anywhere")
-    p.add_argument("--buffer-log", action="store_true",
-                   help="keep the CAN log in memory and write it at exit (real-time: no zlib stalls mid-run; "
-                        "a SIGKILL loses it)")
-    p.add_argument("--idle-timeout", type=float, default=30.0,
-                   help="end a run when no frame arrives for this long, s (default 30)")
 
 
 def _load_gains(path, controller):
