@@ -65,8 +65,8 @@ _SAME_AS_COMFORT = {"heave_acc_wk_rms": "heave_wk_rms", "heave_acc_rms": "heave_
 def metric_rows(metrics: dict[str, float]) -> list[tuple[str, str, str]]:
     """(key, label, unit) of the metrics a table shows for `metrics`, in order: the ISO 2631-1
     comfort metrics (plant.comfort) first, then the paper's costs and the other ride metrics."""
+    from plant.comfort import COMFORT_LABELS
     from plant.metrics import METRIC_LABELS
-    from plant.plots import COMFORT_LABELS
 
     out = [(k, label, unit) for k, (label, unit) in COMFORT_LABELS.items() if k in metrics]
     out += [(k, label, unit) for k, (label, _, unit) in METRIC_LABELS.items()

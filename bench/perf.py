@@ -1,6 +1,7 @@
 """The speed figures of issue 15 in one run (`python -m bench.perf`), printed as one JSON object.
 
-    python -m bench.perf [--repeat 3] [--baseline-root DIR] [--skip-cli] [--out FILE]
+    python -m bench.perf [--repeat 3] [--baseline-root DIR] [--compare LABEL=DIR ...] [--only SECTIONS]
+                         [--latency-only] [--skip-cli] [--out FILE]
 
 The machine is shared (2 cores, other jobs), so every figure carries the 1-min load average read
 next to it, and both wall and CPU time: CPU time (thread time for one-core figures, process or
@@ -25,8 +26,10 @@ Ratios compare numbers taken in this same run.
   `--repeat` times: best and median of wall and of child CPU, the load average of every run.
 - `startup` (subprocess, warm cache, each root): where `simulate --duration 0.1 --json` spends
   its time: `python -X importtime` of the imports it makes (cumulative, the heavy packages) and
-  the phases timed in the process (parser, imports, excitation, the loop's first call, which
-  loads its cached kernels, the metrics), wall and process CPU, median of `--repeat`.
+  the phases timed in the process (parser, imports, numba's first call of a cached kernel, the
+  smallest one: numba's own set-up, which imports scipy.linalg for its BLAS check; excitation;
+  the loop's first call, which loads its cached kernels; the metrics), wall and process CPU,
+  median of `--repeat`.
 """
 
 from __future__ import annotations
@@ -198,12 +201,13 @@ def cli_module(root: Path) -> str:
     return "afsmc_cli.main" if (root / "afsmc_cli" / "main.py").is_file() else "hil.cli"
 
 
-def run_cli(root: Path, args: list[str]) -> dict:
+def run_cli(root: Path, args: list[str], code: str | None = None) -> dict:
+    """`afsmc ARGS` in `root` (or `python -c code`): wall, child CPU, load average."""
     env = child_env(root)
+    code = code or f"import sys; from {cli_module(root)} import main; sys.exit(main())"
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     w0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-c", f"import sys; from {cli_module(root)} import main; sys.exit(main())", *args],
-                          cwd=root, env=env, capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, "-c", code, *args], cwd=root, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - w0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
@@ -237,11 +241,13 @@ def cli_figures(roots: dict[str, Path], repeat: int, throughput: bool = True) ->
         run_cli(root, cases["simulate_0.1"])
         run_cli(root, cases["simulate_0.1_afsmc"])
     runs: dict[str, dict[str, list]] = {label: {case: [] for case in cases} for label in roots}
+    bare = []  # the interpreter alone (site, .pth files): the floor under every figure
     for _ in range(repeat):
+        bare.append(run_cli(ROOT, [], code="pass"))
         for case, args in cases.items():
             for label, root in roots.items():  # interleaved: before and after see the same load
                 runs[label][case].append(run_cli(root, args))
-    out = {}
+    out = {"python_c_pass": summarise(bare)}
     for label, r in runs.items():
         o = {case: summarise(v) for case, v in r.items()}
         for ctrl in ("passive", "afsmc") if throughput else ():
@@ -251,7 +257,7 @@ def cli_figures(roots: dict[str, Path], repeat: int, throughput: bool = True) ->
                                          "real_time_factor_cpu": 290.0 / dc}
         out[label] = o
     for label in roots:
-        if label != "this":
+        if label != "this" and label in out:
             out[f"ratio_{label}_over_this"] = {
                 case: {"wall": out[label][case]["wall_s"] / out["this"][case]["wall_s"],
                        "cpu": out[label][case]["cpu_s"] / out["this"][case]["cpu_s"]}
@@ -276,11 +282,13 @@ from closedloop.loop import run_closed_loop
 from closedloop.registry import resolve_gains
 from plant import metrics
 from plant.comfort import comfort_metrics
+import numpy as np
 mark()
+metrics.accumulate_costs(np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(metrics.N_ACC)); mark()
 vehicle = cli.load_vehicle_arg(args.vehicle); exc = cli._excitation(args, vehicle); mark()
 res = run_closed_loop(vehicle, exc, args.controller, gains=resolve_gains(args.controller, args.gains)); mark()
 m = {**metrics.ride_metrics(res, vehicle), **comfort_metrics(res, vehicle)}; mark()
-names = ["parser", "imports", "excitation", "closed_loop", "metrics"]
+names = ["parser", "imports", "numba_first_call", "excitation", "closed_loop", "metrics"]
 print(json.dumps({n: {"wall_s": t[i + 1][0] - t[i][0], "cpu_s": t[i + 1][1] - t[i][1]} for i, n in enumerate(names)}))
 """
 

@@ -243,6 +243,20 @@ COMFORT_KEYS = (
     "command_hf_fraction",  # share of the command power above 50 Hz (per-sample proxy filter)
 )
 
+#: Table labels and units of COMFORT_KEYS (the CLI's and the reports' tables; here, not in
+#: plant.plots, so that printing a table does not import matplotlib).
+COMFORT_LABELS = {
+    "heave_wk_rms": ("heave acc Wk RMS (ISO 2631-1)", "m/s^2"),
+    "roll_w_rms": ("roll acc We RMS x 0.63", "m/s^2"),
+    "pitch_w_rms": ("pitch acc We RMS x 0.40", "m/s^2"),
+    "heave_rms": ("heave acc RMS (unweighted)", "m/s^2"),
+    "roll_rms": ("roll acc RMS (unweighted)", "rad/s^2"),
+    "pitch_rms": ("pitch acc RMS (unweighted)", "rad/s^2"),
+    "tyre_load_rms_n": ("tyre load RMS, worst corner", "N"),
+    "travel_max_m": ("suspension travel peak", "m"),
+    "command_hf_fraction": ("command power above 50 Hz", "share"),
+}
+
 
 def comfort_from_signals(heave_dd, roll_dd, pitch_dd, travel_m, tyre_n, fs_hz: float, command=None) -> dict:
     """The COMFORT_KEYS of stored signals: accelerations (N,), travel and tyre load (N, 4),

@@ -18,18 +18,8 @@ from . import comfort
 from .model import X_WD
 from .params import CORNERS, ConfigError
 
-#: Table labels and units of plant.comfort.COMFORT_KEYS (the CLI's and the reports' tables).
-COMFORT_LABELS = {
-    "heave_wk_rms": ("heave acc Wk RMS (ISO 2631-1)", "m/s^2"),
-    "roll_w_rms": ("roll acc We RMS x 0.63", "m/s^2"),
-    "pitch_w_rms": ("pitch acc We RMS x 0.40", "m/s^2"),
-    "heave_rms": ("heave acc RMS (unweighted)", "m/s^2"),
-    "roll_rms": ("roll acc RMS (unweighted)", "rad/s^2"),
-    "pitch_rms": ("pitch acc RMS (unweighted)", "rad/s^2"),
-    "tyre_load_rms_n": ("tyre load RMS, worst corner", "N"),
-    "travel_max_m": ("suspension travel peak", "m"),
-    "command_hf_fraction": ("command power above 50 Hz", "share"),
-}
+#: Table labels and units of the comfort metrics (defined with their keys in plant.comfort).
+COMFORT_LABELS = comfort.COMFORT_LABELS
 
 # Panel layout as seen from above, front at the top: (row, column) of each corner.
 _CORNER_PANEL = {0: (0, 0), 1: (0, 1), 3: (1, 0), 2: (1, 1)}

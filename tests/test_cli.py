@@ -153,3 +153,17 @@ def test_tune_choices_are_the_tuners():
     from studies.tuning.run import OPTIMISERS
 
     assert tune_cmd.OPTIMISER_NAMES == OPTIMISERS
+
+
+def test_printing_the_simulate_table_loads_no_plotting_library():
+    """The metric table's labels live with the metrics: a run without --plot imports no matplotlib."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    code = ("import sys; from afsmc_cli.main import main; rc = main(['simulate', '--road', 'zero', '--duration', '0.05']); "
+            "print('matplotlib' in sys.modules, rc)")
+    r = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "False 0"
