@@ -18,6 +18,14 @@ Prints (and writes) one JSON object:
 - `scheduler_task_overhead_s`: per-task cost of no-op tasks on this scheduler (sets the task
   size a large cluster needs), and the projection of a 10,000-sample campaign.
 
+    python -m bench.campaign --ten-thousand [--workers 2] [--chunk 32] [--out bench/campaign_10k.json]
+
+runs the issue's figure instead: 10,000 runs of 5 s (5000 samples x passive + afsmc) through the
+engine on a LocalCluster of `--workers`, and reports the wall time with the load average at the
+start and the end, the measured per-task cost (wall and CPU) and the engine's overhead per task,
+the scheduler's cost per no-op task on the same cluster, the same campaign's time on N workers
+from those measurements, and the task length that keeps a 1000-worker cluster busy.
+
 The machine is shared with other jobs: wall times are inflated by their load (`loadavg` is
 recorded at the start and the end).
 """
@@ -64,8 +72,13 @@ def main(argv=None) -> dict:
     ap.add_argument("--chunk", type=int, default=8)
     ap.add_argument("--repeat", type=int, default=3, help="timings are the best of this many")
     ap.add_argument("--duration", type=float, default=5.0)
-    ap.add_argument("--out", default=str(ROOT / "bench" / "campaign.json"))
+    ap.add_argument("--out", default=None, help="JSON output (default bench/campaign.json, bench/campaign_10k.json)")
+    ap.add_argument("--ten-thousand", action="store_true", help="the 10,000-run campaign only (see the docstring)")
+    ap.add_argument("--workers", type=int, default=2, help="--ten-thousand: local workers")
     args = ap.parse_args(argv)
+    if args.ten_thousand:
+        return ten_thousand(args)
+    args.out = args.out or str(ROOT / "bench" / "campaign.json")
 
     import numpy as np
     import pyarrow as pa
@@ -96,7 +109,7 @@ def main(argv=None) -> dict:
     inputs = sample_inputs(spec, 0, spec.samples)
     vehicles = [vehicle_of(i) for i in inputs]
     excs = [excitation_of(spec, i, v) for i, v in zip(inputs, vehicles)]
-    g = spec.gains["afsmc"][None]
+    g = [spec.gains["afsmc"]]  # a GainSet
     walls, cpus = [], []
     for _ in range(args.repeat):
         t0, c0 = time.perf_counter(), time.thread_time()
@@ -198,6 +211,75 @@ def main(argv=None) -> dict:
     text = json.dumps(res, indent=2, default=float)
     print(text)
     Path(args.out).write_text(text + "\n")
+    return res
+
+
+def projection(n_tasks: int, task_s: float, overhead_s: float, sched_s: float, workers: int) -> float:
+    """Campaign wall time on `workers` workers: the tasks run in waves, each task costing its own
+    compute plus the engine's overhead per task; the scheduler hands tasks out one at a time at
+    sched_s each, which bounds the rate for a large cluster."""
+    import math
+
+    return max(math.ceil(n_tasks / workers) * (task_s + overhead_s), n_tasks * sched_s)
+
+
+def ten_thousand(args) -> dict:
+    """10,000 runs of `--duration` s (passive + afsmc) through the engine, measured once."""
+    import math
+
+    import numpy as np
+    from distributed import Client
+
+    from studies.campaign import engine
+    from studies.campaign.spec import parse_spec
+
+    chunk = args.chunk if args.chunk != 8 else 32  # 8 is the small bench's default
+    spec = parse_spec(SPEC.format(samples=5000, chunk=chunk, duration=args.duration))
+    out_json = args.out or str(ROOT / "bench" / "campaign_10k.json")
+    res: dict = {"samples": spec.samples, "runs": spec.samples * len(spec.controllers), "duration_s": spec.duration_s,
+                 "chunk_samples": spec.chunk_samples, "workers": args.workers, "cpus": os.cpu_count(),
+                 "loadavg_start": os.getloadavg()}
+    tmp = Path(tempfile.mkdtemp(prefix="afsmc-bench-10k-"))
+    cluster = engine.start_local_cluster(args.workers)
+    with Client(cluster) as client:
+        t0 = time.perf_counter()
+        s = engine.run_campaign(spec, tmp / "run", client=client, progress=False, log=lambda m: None)
+        res["wall_s"] = time.perf_counter() - t0  # warm-up plugin included
+        res["compute_s"] = s["compute_s"]  # first submit to last chunk written
+        res["loadavg_end"] = os.getloadavg()
+        m = 2000
+        t1 = time.perf_counter()
+        client.gather(client.map(lambda i: i, range(m), pure=False))
+        res["scheduler_task_overhead_s"] = (time.perf_counter() - t1) / m
+    cluster.close()
+    rows = engine.load_results(tmp / "run")
+    res["rows"] = rows.num_rows
+    res["diverged"] = int(np.sum(rows.column("diverged").to_numpy(zero_copy_only=False)))
+    el, cpu = np.array(s["task_elapsed_s"]), np.array(s["task_cpu_s"])
+    n_tasks = len(el)
+    res["tasks"] = n_tasks
+    res["task_s_mean"] = float(el.mean())
+    res["task_cpu_s_mean"] = float(cpu.mean())
+    res["cpu_s_total"] = float(cpu.sum())
+    res["cpu_s_per_run"] = float(cpu.sum() / res["runs"])
+    res["runs_per_s"] = res["runs"] / res["compute_s"]
+    res["cores_obtained"] = float(cpu.sum() / res["compute_s"])
+    # what a task costs the engine beyond its own compute (scheduling, transfer, the Parquet write)
+    res["overhead_per_task_s"] = (res["compute_s"] * args.workers - float(el.sum())) / n_tasks
+    # projections use the task's CPU time: on an idle worker a task's wall time is its CPU time
+    # (the measured wall time here is inflated by the machine's other load)
+    ovh = max(res["overhead_per_task_s"], res["scheduler_task_overhead_s"])
+    res["projection_s"] = {str(w): projection(n_tasks, res["task_cpu_s_mean"], ovh, res["scheduler_task_overhead_s"], w)
+                           for w in (1, 2, 4, 16, 128, 1000)}
+    # a 1000-worker cluster stays busy while the scheduler hands out 1000 tasks in less than one
+    # task's duration; 10x headroom. In samples per task at this spec's cost per sample:
+    t_min = 1000 * res["scheduler_task_overhead_s"]
+    per_sample_cpu = res["cpu_s_total"] / spec.samples
+    res["task_s_for_1000_workers"] = 10 * t_min
+    res["chunk_samples_for_1000_workers"] = math.ceil(10 * t_min / per_sample_cpu)
+    text = json.dumps(res, indent=2, default=float)
+    print(text)
+    Path(out_json).write_text(text + "\n")
     return res
 
 

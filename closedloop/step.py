@@ -103,7 +103,15 @@ def sense(k, plant, quant, smodel, io):
 def sample_step(k, row, ctrl, plant, exo, quant, smodel, io, rec):
     """Sample k of a run (see the module docstring); records into row `row` of rec. Returns the
     plant's status (STATUS_OK, or the code of a non-finite state after the sub-steps)."""
-    diag = rec.diag[row]
+    controller_step(ctrl, io, rec.diag[row])
+    return plant_step(k, row, plant, exo, quant, smodel, io, rec)
+
+
+@njit(cache=True)
+def controller_step(ctrl, io, diag):
+    """The controller's command for io's sensors into io.u, its diagnostics into diag (4, N_DIAG);
+    FAMILY_HELD leaves io.u as the caller set it. The first half of sample_step, public for
+    loops that decide per sample whether the plant gets this command (closedloop.frame_faults)."""
     if ctrl.family == FAMILY_FLOAT:
         f = ctrl.flt
         ref.step_kernel(f.kind, io.sensors, f.gains, f.cfg, f.gl_w, f.state, f.hist, f.pos, io.u, diag)
@@ -115,6 +123,12 @@ def sample_step(k, row, ctrl, plant, exo, quant, smodel, io, rec):
         g = ctrl.frc
         fl.step_inner(g.kind, g.ideal, io.full, g.gains, g.cfg, g.state, g.extra, g.law, g.law_state, g.law_scratch,
                       g.fd_buf, g.ig, g.icfg, g.gl_w, g.istate, g.hist, g.pos, g.scratch, io.u, diag)
+
+
+@njit(cache=True)
+def plant_step(k, row, plant, exo, quant, smodel, io, rec):
+    """The second half of sample_step: io.u (quantised as the command frame carries it) recorded
+    and held over sample k, then the sensors of sample k + 1. Returns the plant's status."""
     if quant.enabled:
         quantize_into(io.u, quant.c_scale, quant.c_offset, quant.c_min, quant.c_max, io.u)
     x = plant.x

@@ -47,9 +47,17 @@ def make_spec(controllers='["passive", "afsmc"]', extra="", **fmt):
 @pytest.mark.parametrize(
     "extra, needle",
     [
-        ("[sensors]\nnoise_std = 0.01\n", "sensors.noise_std"),
-        ("[sensors]\ndelay_samples = 2\n", "not wired"),
-        ("[can]\nfaults = ['drop:0.1']\n", "can.faults"),
+        ("[sensors]\nnoise_std = 0.01\n", "sensors.noise_std: must be 0 or a table of channels"),
+        ("[sensors]\nnoise_std = { Q = 0.01 }\n", "unknown channel 'Q'"),
+        ("[sensors]\nnoise_std = { Z = 5.0 }\n", "sensors.noise_Z: 5.0 is out of range (allowed 0 <= value <= 0.1)"),
+        ("[sensors]\ndelay_samples = 2\n", "sensors.delay_samples: 2.0 is out of range"),
+        ("[sensors]\ndelay_samples = { uniform = [0.0, 1.0] }\n", "use 0, 1 or {choice = [0, 1]}"),
+        ("[can]\nfaults = ['drop:0.1']\n", "can.faults: faults hit CAN frames, and the frames quantise"),
+        ("[can]\nquantization = true\nfaults = ['drop:1.5']\n", "can.faults[0]: fault 'drop:1.5': probability 1.5 must be in 0..1"),
+        ("[can]\nquantization = true\nfaults = ['kill-ecu:1']\n", "kill-ecu needs a HIL session"),
+        ("[can]\nquantization = true\nfaults = [{ fault = 'delay@plant', p = 0.1 }]\n", "takes no probability"),
+        ("[can]\nquantization = true\nfaults = [{ fault = 'drop@moon', p = 0.1 }]\n", "side '@moon'"),
+        ("[can]\nquantization = true\nfaults = [{ fault = 'drop', p = { uniform = [0.0, 2.0] } }]\n", "can.fault0.p: uniform reaches 2"),
         ("[torque]\nlevel_g = 3.0\n", "allowed 0 < value <= 1.5"),
         ("[bogus]\nx = 1\n", "unknown section [bogus]"),
         ("[constraints]\ntravel_limit_m = -1.0\n", "constraints.travel_limit_m"),
@@ -169,13 +177,12 @@ def test_chunk_rows_and_ratios(afsmc_chunk):
             assert c[f"ratio_{k}"][i + 1] == c[k][i + 1] / c[k][i]
     # the inputs in the row rebuild the sample: same metrics from the fused loop, independently
     from closedloop.loop import run_closed_loop
-    from firmware_model.gains import GainSet
     from studies.campaign.spec import vehicle_of
 
     row = {k: c[k][3] for k in c}
     v = vehicle_of(row)
     exc = ch.excitation_of(spec, row, v)
-    res = run_closed_loop(v, exc, "afsmc", gains=GainSet.from_array("afsmc", spec.gains["afsmc"]))
+    res = run_closed_loop(v, exc, "afsmc", gains=spec.gains["afsmc"])
     lm = ch.loop_metrics(res, v)
     for k in ch.METRICS:
         assert lm[k] == pytest.approx(c[k][3], rel=1e-9, abs=1e-12), k
@@ -330,13 +337,12 @@ def test_can_quantization_is_wired():
     assert plain["cost1"][0] == quant["cost1"][0]  # passive: no controller, nothing quantised
     assert plain["cost1"][1] != quant["cost1"][1]
     # and it is the DBC scaling of the fused loop: the same run through run_closed_loop
-    from firmware_model.gains import GainSet
     from closedloop.loop import run_closed_loop
     from studies.campaign.spec import vehicle_of
 
     spec = parse_spec(base)
     row = sample_inputs(spec, 0, 1)[0]
     v = vehicle_of(row)
-    res = run_closed_loop(v, ch.excitation_of(spec, row, v), "afsmc", gains=GainSet.from_array("afsmc", spec.gains["afsmc"]),
+    res = run_closed_loop(v, ch.excitation_of(spec, row, v), "afsmc", gains=spec.gains["afsmc"],
                           can_quantization=True)
     assert ch.loop_metrics(res, v)["cost1"] == pytest.approx(quant["cost1"][1], rel=1e-9)

@@ -6,8 +6,19 @@ controllers it does not know (afsmc-fixed, later baselines) run through the fuse
 `closedloop.loop.run_closed_loop` and their rows are computed from the trajectory with the same
 definitions (tests/test_campaign.py checks both paths agree on the float AFSMC).
 
+Which path a run takes (one rule per spec, so a row never depends on the chunking):
+- CAN frame faults in the spec: every actuated controller through
+  `closedloop.frame_faults.run_with_frame_faults` (a lockstep HIL session's semantics; the
+  protocol is played out once per sample and shared by its controllers);
+- else sensor noise or delay possible in the spec: `run_closed_loop` with the sample's noise
+  (the batch evaluator has exact sensors only);
+- else the batch evaluator where it runs the controller, the fused loop otherwise.
+Passive has no actuator: it reads no sensor and commands nothing, so it always takes the batch
+path (its run is the same with or without noise and faults).
+
 Rows: one per (sample, controller): the sample index, every input, every metric, `diverged`,
-and `ratio_<metric>` = metric / passive's metric on the same road and vehicle.
+the CAN protocol's counts (`can_*`, the sample's, zero without faults) and `ratio_<metric>` =
+metric / passive's metric on the same road and vehicle.
 """
 
 from __future__ import annotations
@@ -18,7 +29,8 @@ import pyarrow as pa
 from afsmc_common import ConfigError
 from plant.params import VehicleParams
 
-from .spec import CampaignSpec, controller_lists, road_string, sample_inputs, torque_string, vehicle_of
+from .spec import (CampaignSpec, controller_lists, fault_texts, road_string, sample_inputs, sensor_options,
+                   torque_string, vehicle_of)
 
 #: Metric columns, in order (all float64; inf when the run diverged).
 METRICS = (
@@ -29,6 +41,9 @@ METRICS = (
 RATIO_METRICS = ("cost1", "cost2", "cost_tableV", "heave_acc_rms", "travel_max_m", "tyre_load_ratio_max")
 #: The comfort ratios the report ranks controllers by.
 COMFORT_METRICS = ("cost1", "cost_tableV", "heave_acc_rms")
+#: Counts of a sample's CAN protocol (closedloop.frame_faults), as the HIL nodes report them.
+CAN_COUNTS = ("can_plant_misses", "can_ecu_stale_cycles", "can_plant_failsafe_samples", "can_plant_failsafe_entries",
+              "can_ecu_failsafe_entries")
 
 
 def _batch_columns():
@@ -51,13 +66,17 @@ def excitation_of(spec: CampaignSpec, inputs: dict, vehicle: VehicleParams):
     )
 
 
-def _batch_metrics(vehicle, exc, controller, gains, can_quantization) -> dict:
+def batch_metrics(vehicle, exc, controller, gains, can_quantization) -> dict:
     from closedloop.evaluate import evaluate_batch
 
-    g = gains if gains is not None else np.zeros((1, 4, 8))  # passive ignores its gain row
+    if gains is None:
+        g = np.zeros((1, 4, 8))  # passive ignores its gain row
+    elif hasattr(gains, "to_array"):
+        g = [gains]  # a GainSet (its inner force-loop block, if any, goes with it)
+    else:
+        g = np.asarray(gains)[None]  # a law parameter vector (skyhook, LQR)
     row = evaluate_batch(
-        vehicle, [exc], controller, g[None] if g.ndim == 2 else g,
-        can_quantization=can_quantization, validate=False,
+        vehicle, [exc], controller, g, can_quantization=can_quantization, validate=False,
     ).table[0, 0]
     cols = _batch_columns()
     from closedloop.evaluate import EV_DIVERGED
@@ -70,7 +89,9 @@ def _batch_metrics(vehicle, exc, controller, gains, can_quantization) -> dict:
 def loop_metrics(result, vehicle: VehicleParams, config=None) -> dict:
     """The batch evaluator's metrics computed from a LoopResult trajectory (same definitions)."""
     from firmware_model import reference as ref
+    from closedloop import registry
     from firmware_model.config import ControllerConfig
+    from firmware_model.force_loop import InnerLoopConfig
     from plant import metrics
     from plant.model import X_PL, X_W, X_WD
 
@@ -80,30 +101,39 @@ def loop_metrics(result, vehicle: VehicleParams, config=None) -> dict:
     W_dot = result.x[:, X_WD : X_WD + 4]
     dyn = metrics.dynamic_tyre_loads_n(W, W_dot, result.road_m, result.road_rate_mps, vehicle)
     u_max = config.to_array()[ref.C_UMAX]
+    name = result.controller.split(" (")[0]
+    if name in registry.CONTROLLERS and registry.get(name).family == registry.FAMILY_FORCE:
+        # the force loop's saturation, as the batch evaluator counts it: the command at its limit
+        sat = float(np.count_nonzero(np.abs(result.u) >= InnerLoopConfig().u_max_v) / result.u.size)
+    else:
+        sat = float(np.count_nonzero(np.abs(result.diag[:, :, ref.D_U_UNSAT]) > u_max) / result.diag[:, :, 0].size)
     return {
         "cost1": float(c["cost1"]),
         "cost2": float(c["cost2"]),
         "cost_tableV": float(c["cost_tableV"]),
         "heave_acc_rms": float(np.sqrt(np.sum(result.Zc_dd * result.Zc_dd) / result.Zc_dd.shape[0])),
         "travel_max_m": float(np.max(np.abs(result.Z - result.W))),
-        "saturation_fraction": float(np.count_nonzero(np.abs(result.diag[:, :, ref.D_U_UNSAT]) > u_max) / result.diag[:, :, 0].size),
+        "saturation_fraction": sat,
         "pressure_ratio_max": float(np.max(np.abs(result.x[:, X_PL : X_PL + 4])) / vehicle.supply_pressure_pa),
         "tyre_load_ratio_max": float(np.max(np.abs(dyn) / metrics.static_tyre_loads_n(vehicle))),
         "diverged": False,
     }
 
 
-def _loop_row(vehicle, exc, controller, gains, can_quantization) -> dict:
-    from firmware_model.gains import GainSet
+def _loop_row(vehicle, exc, controller, gains, can_quantization, noise=None, delay=False, noise_seed=0,
+              protocol=None) -> dict:
     from closedloop.loop import run_closed_loop
     from plant.sim import SimulationDiverged
 
-    from .controllers import gain_family
-
-    family = gain_family(controller)
-    gs = GainSet.from_array(family, gains) if family is not None else None
     try:
-        res = run_closed_loop(vehicle, exc, controller, gains=gs, can_quantization=can_quantization)
+        if protocol is not None:
+            from closedloop.frame_faults import run_with_frame_faults
+
+            res = run_with_frame_faults(vehicle, exc, controller, protocol, gains=gains, sensor_noise=noise,
+                                        sensor_delay=delay, noise_seed=noise_seed)
+        else:
+            res = run_closed_loop(vehicle, exc, controller, gains=gains, can_quantization=can_quantization,
+                                  sensor_noise=noise, sensor_delay=delay, noise_seed=noise_seed)
     except SimulationDiverged:
         out = {m: float("inf") for m in METRICS}
         out["diverged"] = True
@@ -111,26 +141,58 @@ def _loop_row(vehicle, exc, controller, gains, can_quantization) -> dict:
     return loop_metrics(res, vehicle)
 
 
+def protocol_of(spec: CampaignSpec, inputs: dict, n_samples: int):
+    """The sample's CAN protocol (closedloop.frame_faults.lockstep_protocol), None without faults."""
+    if not spec.frame_faults:
+        return None
+    from closedloop.frame_faults import lockstep_protocol
+
+    return lockstep_protocol(n_samples, fault_texts(spec, inputs), inputs["fault_seed"])
+
+
+def can_counts(protocol) -> dict:
+    if protocol is None:
+        return {k: 0 for k in CAN_COUNTS}
+    r = protocol.report
+    return {"can_plant_misses": r["plant"]["misses"], "can_ecu_stale_cycles": r["ecu"]["stale_cycles"],
+            "can_plant_failsafe_samples": r["plant"]["failsafe"]["failsafe_cycles"],
+            "can_plant_failsafe_entries": r["plant"]["failsafe"]["entries"],
+            "can_ecu_failsafe_entries": r["ecu"]["failsafe"]["entries"]}
+
+
 def evaluate_chunk(spec: CampaignSpec, first: int, stop: int) -> pa.Table:
     """Rows of samples first..stop-1 (every controller of the spec; passive first)."""
     if not (0 <= first < stop):
         raise ConfigError(f"chunk [{first}, {stop}) is empty or negative")
-    batch, looped = controller_lists(spec)
+    from afsmc_common import SAMPLE_PERIOD_S
+    from plant.sim import substeps_per_sample
+
+    batch, _ = controller_lists(spec)
+    plain = not (spec.frame_faults or spec.noisy_sensors)
     rows = []
     for inputs in sample_inputs(spec, first, stop):
         vehicle = vehicle_of(inputs)
         exc = excitation_of(spec, inputs, vehicle)
+        protocol = protocol_of(spec, inputs, exc.n_sub_steps // substeps_per_sample(SAMPLE_PERIOD_S, exc.dt_sub_s))
+        noise, delay = sensor_options(inputs)
         per = {}
         for ctrl in spec.controllers:
-            fn = _batch_metrics if ctrl in batch else _loop_row
-            per[ctrl] = fn(vehicle, exc, ctrl, spec.gains.get(ctrl), spec.can_quantization)
+            g = spec.gains.get(ctrl)
+            if ctrl == "passive" or (plain and ctrl in batch):
+                per[ctrl] = batch_metrics(vehicle, exc, ctrl, g, spec.can_quantization)
+            else:
+                per[ctrl] = _loop_row(vehicle, exc, ctrl, g, spec.can_quantization, noise, delay,
+                                      inputs["noise_seed"], protocol)
         base = per["passive"]
+        counts = can_counts(protocol)
         for ctrl in spec.controllers:
             m = per[ctrl]
             row = dict(inputs)
             row["road"] = road_string(inputs)
+            row["can.faults"] = " ".join(fault_texts(spec, inputs))
             row["controller"] = ctrl
             row.update(m)
+            row.update(counts)
             for k in RATIO_METRICS:
                 ok = not (m["diverged"] or base["diverged"]) and base[k] > 0.0
                 row[f"ratio_{k}"] = m[k] / base[k] if ok else float("nan")
@@ -139,13 +201,16 @@ def evaluate_chunk(spec: CampaignSpec, first: int, stop: int) -> pa.Table:
 
 
 def schema(spec: CampaignSpec) -> pa.Schema:
-    cols = [pa.field("sample", pa.int64()), pa.field("controller", pa.string()), pa.field("road_seed", pa.int64())]
+    cols = [pa.field("sample", pa.int64()), pa.field("controller", pa.string()), pa.field("road_seed", pa.int64()),
+            pa.field("noise_seed", pa.int64()), pa.field("fault_seed", pa.int64())]
     for d in spec.inputs:
         text = d.name in ("road.kind", "road.iso_class", "torque.kind")
         cols.append(pa.field(d.name, pa.string() if text else pa.float64()))
     cols.append(pa.field("road", pa.string()))
+    cols.append(pa.field("can.faults", pa.string()))
     cols += [pa.field(m, pa.float64()) for m in METRICS]
     cols.append(pa.field("diverged", pa.bool_()))
+    cols += [pa.field(k, pa.int64()) for k in CAN_COUNTS]
     cols += [pa.field(f"ratio_{m}", pa.float64()) for m in RATIO_METRICS]
     return pa.schema(cols)
 

@@ -84,6 +84,9 @@ def summarise(out: str | Path) -> dict:
                 {"sample": int(sample[i]), "diverged": bool(cols["diverged"][i]),
                  **{f"ratio_{k}": float(cols[f"ratio_{k}"][i]) for k in COMFORT_METRICS},
                  "road": str(cols["road"][i]),
+                 # the seed a HIL session replays this run's faults with (`afsmc hil session --seed`)
+                 **({"fault_seed": int(cols["fault_seed"][i]), "can.faults": str(cols["can.faults"][i])}
+                    if spec.frame_faults else {}),
                  **{name: cols[name][i] for name in [d.name for d in spec.sampled]}}
                 for i in idx
             ]
@@ -93,7 +96,37 @@ def summarise(out: str | Path) -> dict:
     amp = spec.input("road.amplitude_m")
     if amp.kind in ("uniform", "scale", "normal"):
         res["by_amplitude"] = _by_amplitude(cols, spec, amp.bounds())
+    if spec.frame_faults:
+        res["can"] = _can_summary(cols, spec)
     return res
+
+
+def _can_summary(cols, spec: CampaignSpec) -> dict:
+    """The bus side of a faulted campaign (counts per sample, from passive's rows: every
+    controller's row of a sample carries the same counts), and each controller's median comfort
+    ratios on samples where the plant went to failsafe vs where it did not."""
+    base = cols["controller"] == "passive"
+    fs = cols["can_plant_failsafe_entries"] > 0
+    out = {"samples": int(base.sum()),
+           "plant_misses_median": float(np.median(cols["can_plant_misses"][base])),
+           "plant_misses_max": int(cols["can_plant_misses"][base].max()),
+           "ecu_stale_median": float(np.median(cols["can_ecu_stale_cycles"][base])),
+           "plant_failsafe_share": float(np.mean(fs[base])),
+           "ecu_failsafe_share": float(np.mean(cols["can_ecu_failsafe_entries"][base] > 0)),
+           "controllers": {}}
+    for c in spec.controllers:
+        if c == "passive":
+            continue
+        m = (cols["controller"] == c) & ~cols["diverged"]
+        r = {}
+        for k in ("heave_acc_rms", "cost_tableV"):
+            v = cols[f"ratio_{k}"]
+            for tag, sel in (("failsafe", m & fs), ("no_failsafe", m & ~fs)):
+                x = v[sel]
+                x = x[np.isfinite(x)]
+                r[f"{k}_{tag}"] = (float(np.median(x)) if x.size else float("nan"), int(x.size))
+        out["controllers"][c] = r
+    return out
 
 
 AMPLITUDE_BINS = 6
@@ -223,6 +256,18 @@ def render_markdown(res: dict, png_name: str | None = None) -> str:
                   "|---|" + "---:|" * (len(e) - 1)]
         for c, v in b["controllers"].items():
             lines.append(f"| {c} | " + " | ".join(f"{_fmt(x)} ({k})" for x, k in zip(v["median_ratio_cost_tableV"], v["n"])) + " |")
+    if "can" in res:
+        b = res["can"]
+        lines += ["", f"## CAN faults ({b['samples']} samples, lockstep semantics)", "",
+                  f"Plant misses per run: median {_fmt(b['plant_misses_median'])}, max {b['plant_misses_max']}; "
+                  f"ECU stale cycles per run: median {_fmt(b['ecu_stale_median'])}; runs with a plant failsafe "
+                  f"{100 * b['plant_failsafe_share']:.1f} %, with an ECU failsafe {100 * b['ecu_failsafe_share']:.1f} %.", "",
+                  "| controller | heave ratio, failsafe runs: median (n) | no failsafe | Table V ratio, failsafe | no failsafe |",
+                  "|---|---:|---:|---:|---:|"]
+        for c, r in b["controllers"].items():
+            cells = [f"{_fmt(r[k][0])} ({r[k][1]})" for k in ("heave_acc_rms_failsafe", "heave_acc_rms_no_failsafe",
+                                                            "cost_tableV_failsafe", "cost_tableV_no_failsafe")]
+            lines.append(f"| {c} | " + " | ".join(cells) + " |")
     if "fixed_vs_float" in res:
         f = res["fixed_vs_float"]
         lines += ["", f"## Fixed-point vs float AFSMC ({f['samples']} samples; afsmc-fixed minus afsmc)", "",

@@ -34,9 +34,18 @@ Format (docs/campaigns.md has the full reference; `campaigns/robustness.toml` is
     kind = { choice = ["none", "braking", "cornering"] }
     level_g = { uniform = [0.2, 0.6] }
 
+    [sensors]                 # white noise per channel (SI units), a one-sample delay
+    noise_std = { Z = 5e-4, Zd = { uniform = [0.0, 0.02] }, F = 20.0 }   # Z Zd W Wd F PL xv
+    delay_samples = { choice = [0, 1] }
+
+    [can]
+    quantization = true       # needed by faults (the frames quantise)
+    faults = ["drop:0.01@plant", { fault = "corrupt@ecu", p = { uniform = [0.0, 0.02] } }]
+
 Distributions map one uniform coordinate u in [0, 1) of the sampler by their inverse CDF, so
-Sobol / LHS / MC all drive every kind. The road's random phases come from a seed derived from
-(campaign seed, sample index) and are not a sampler dimension.
+Sobol / LHS / MC all drive every kind. The road's random phases, the sensor noise and the CAN
+fault draws come from seeds derived from (campaign seed, sample index) and are not sampler
+dimensions; every controller of a sample sees the same road, noise and faults.
 """
 
 from __future__ import annotations
@@ -76,6 +85,13 @@ _CAMPAIGN_KEYS = ("name", "seed", "samples", "sampler", "duration_s", "chunk_sam
 _ROAD_KEYS = ("kind", "amplitude_m", "iso_class", "length_m", "frequency_hz", "speed_mps")
 _TORQUE_KEYS = ("kind", "level_g")
 _SENSOR_KEYS = ("noise_std", "delay_samples")
+#: Sensor noise channels (closedloop.step.sensor_model): the corner sensors, then PL and xv.
+NOISE_CHANNELS = ("Z", "Zd", "W", "Wd", "F", "PL", "xv")
+#: Largest noise standard deviation accepted per channel (SI units: m, m/s, m, m/s, N, Pa, m):
+#: far beyond any real sensor, small enough to catch a unit slip (mm for m).
+MAX_NOISE = {"Z": 0.1, "Zd": 10.0, "W": 0.1, "Wd": 10.0, "F": 1e5, "PL": 1e7, "xv": 1e-2}
+#: Fault kinds whose probability may be a distribution ({ fault = "KIND@SIDE", p = ... }).
+P_FAULTS = ("drop", "duplicate", "reorder", "corrupt", "counter-jump")
 _CAN_KEYS = ("quantization", "faults")
 _CONSTRAINT_KEYS = ("travel_limit_m", "tyre_load_limit", "saturation_limit", "pressure_limit")
 
@@ -135,10 +151,22 @@ class CampaignSpec:
     can_quantization: bool = False
     constraints: dict = field(default_factory=dict)
     source: str = ""  # the TOML text the spec was read from
+    #: CAN frame faults: per entry a template "KIND:{p}@SIDE" (or a fixed fault text) whose
+    #: probability is input `can.fault<i>.p`; empty: no faults (runs skip the frame path)
+    fault_templates: tuple[str, ...] = ()
 
     @property
     def sampled(self) -> tuple[Dist, ...]:
         return tuple(d for d in self.inputs if d.sampled)
+
+    @property
+    def noisy_sensors(self) -> bool:
+        """Whether any run can see sensor noise or delay (else the exact-sensor batch path)."""
+        return any(d.name.startswith("sensors.") and d.bounds()[1] > 0.0 for d in self.inputs)
+
+    @property
+    def frame_faults(self) -> bool:
+        return bool(self.fault_templates)
 
     def input(self, name: str) -> Dist:
         for d in self.inputs:
@@ -155,11 +183,23 @@ class CampaignSpec:
             "samples": self.samples if self.sampler == "lhs" else None,  # an LHS design depends on n
             "duration_s": self.duration_s,
             "controllers": self.controllers,
-            "gains": {k: np.asarray(v).tolist() for k, v in sorted(self.gains.items())},
+            "gains": {k: gains_payload(v) for k, v in sorted(self.gains.items())},
             "inputs": [(d.name, d.kind, list(d.args), d.nominal) for d in self.inputs],
             "can_quantization": self.can_quantization,
+            "faults": list(self.fault_templates),
         }
         return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def gains_payload(g) -> list:
+    """A controller's gains as plain lists (digest, JSON): a GainSet's (4, 8) rows plus its inner
+    force-loop block when it has one, or a law parameter vector (skyhook, LQR)."""
+    if hasattr(g, "to_array"):
+        out = [np.asarray(g.to_array()).tolist()]
+        if getattr(g, "inner", None) is not None:
+            out.append(np.asarray(g.inner_array()).tolist())
+        return out
+    return np.asarray(g).tolist()
 
 
 def _err(where: str, msg: str) -> ConfigError:
@@ -295,17 +335,36 @@ def parse_spec(text: str, *, base_dir: Path | None = None, load_gains: bool = Tr
     inputs.append(_parse_dist("torque.level_g", t.get("level_g", 0.5), 0.0, MAX_G, low_open=True))
 
     s = _table(data, "sensors", _SENSOR_KEYS)
-    for key in _SENSOR_KEYS:  # carried in the spec format, not yet in the loop: refuse, never ignore
-        v = s.get(key, 0)
-        if v != 0:
-            raise _err(f"sensors.{key}", f"{v!r}: sensor noise and delay are not wired into the closed loop yet (allowed: 0)")
+    noise = s.get("noise_std", 0)
+    if isinstance(noise, (int, float)) and not isinstance(noise, bool) and noise == 0:
+        noise = {}
+    if not isinstance(noise, dict):
+        raise _err("sensors.noise_std", f"must be 0 or a table of channels ({', '.join(NOISE_CHANNELS)}) "
+                                        f"to a standard deviation in SI units, got {noise!r}")
+    for key in noise:
+        if key not in NOISE_CHANNELS:
+            raise _err("sensors.noise_std", f"unknown channel '{key}' (allowed: {', '.join(NOISE_CHANNELS)})")
+    for key in NOISE_CHANNELS:  # every channel is an input column (0: exact)
+        inputs.append(_parse_dist(f"sensors.noise_{key}", noise.get(key, 0.0), 0.0, MAX_NOISE[key], low_open=False))
+    inputs.append(_parse_dist("sensors.delay_samples", s.get("delay_samples", 0), 0.0, 1.0, low_open=False))
+    d = inputs[-1]
+    if any(v not in (0.0, 1.0) for v in (d.args if d.kind == "choice" else d.bounds())) or d.kind not in ("const", "choice"):
+        raise _err("sensors.delay_samples", "the loop delays every sensor by 0 or 1 sample: use 0, 1 or {choice = [0, 1]}")
     can = _table(data, "can", _CAN_KEYS)
     quant = can.get("quantization", False)
     if not isinstance(quant, bool):
         raise _err("can.quantization", f"must be true or false, got {quant!r}")
-    faults = can.get("faults", [])
-    if faults != []:
-        raise _err("can.faults", f"{faults!r}: CAN faults need the frame path (hil sessions), which campaigns do not run yet (allowed: [])")
+    templates = _parse_faults(can.get("faults", []), inputs)
+    if templates and not quant:
+        raise _err("can.faults", "faults hit CAN frames, and the frames quantise: set can.quantization = true")
+    if templates:
+        from closedloop.frame_faults import check_frames_capable
+
+        for ctrl in controllers:
+            try:
+                check_frames_capable(ctrl)
+            except ConfigError as exc:
+                raise _err("can.faults", str(exc)) from None
     k = _table(data, "constraints", _CONSTRAINT_KEYS)
     constraints = {
         "travel_limit_m": 0.08, "tyre_load_limit": 1.0, "saturation_limit": 0.05, "pressure_limit": 1.0,
@@ -317,8 +376,57 @@ def parse_spec(text: str, *, base_dir: Path | None = None, load_gains: bool = Tr
             constraints[key] = v
     return CampaignSpec(
         name, seed, samples, sampler, duration, chunk, controllers, gains, tuple(inputs),
-        can_quantization=quant, constraints=constraints, source=text,
+        can_quantization=quant, constraints=constraints, source=text, fault_templates=templates,
     )
+
+
+def _parse_faults(raw, inputs: list) -> tuple[str, ...]:
+    """can.faults: fault texts in the HIL's --fault syntax, or { fault = "KIND@SIDE", p = DIST }
+    for a probability that varies over the campaign (input `can.fault<i>.p`)."""
+    from closedloop.frame_faults import parse_frame_fault
+
+    if not isinstance(raw, list):
+        raise _err("can.faults", f"must be a list of fault texts (e.g. 'drop:0.01@plant') or {{fault, p}} tables, got {raw!r}")
+    out = []
+    for i, f in enumerate(raw):
+        where = f"can.faults[{i}]"
+        if isinstance(f, str):
+            try:
+                ff = parse_frame_fault(f)
+            except ConfigError as exc:
+                raise _err(where, str(exc)) from None
+            p = ff.p if ff.kind in P_FAULTS else 0.0
+            inputs.append(_parse_dist(f"can.fault{i}.p", p, 0.0, 1.0, low_open=False))
+            out.append(f.strip())
+            continue
+        if not isinstance(f, dict) or set(f) != {"fault", "p"} or not isinstance(f["fault"], str):
+            raise _err(where, f"must be a fault text or {{ fault = \"KIND@SIDE\", p = ... }}, got {f!r}")
+        body, _, side = f["fault"].strip().partition("@")
+        kind, *rest = body.split(":")
+        if kind not in P_FAULTS:
+            raise _err(where, f"fault '{kind}' takes no probability distribution (allowed: {', '.join(P_FAULTS)})")
+        template = kind + ":{p}" + (":" + ":".join(rest) if rest else "") + (f"@{side}" if side else "")
+        try:
+            parse_frame_fault(template.format(p=0.5))
+        except ConfigError as exc:
+            raise _err(where, str(exc)) from None
+        inputs.append(_parse_dist(f"can.fault{i}.p", f["p"], 0.0, 1.0, low_open=False))
+        out.append(template)
+    return tuple(out)
+
+
+def fault_texts(spec: CampaignSpec, inputs: dict) -> tuple[str, ...]:
+    """Sample `inputs`' CAN faults in the HIL's --fault syntax."""
+    out = []
+    for i, t in enumerate(spec.fault_templates):
+        out.append(t.format(p=repr(inputs[f"can.fault{i}.p"])) if "{p}" in t else t)
+    return tuple(out)
+
+
+def sensor_options(inputs: dict) -> tuple[dict | None, bool]:
+    """(noise standard deviations by channel or None, one-sample delay) of a sample."""
+    sd = {k: inputs[f"sensors.noise_{k}"] for k in NOISE_CHANNELS}
+    return (sd if any(v > 0.0 for v in sd.values()) else None), inputs["sensors.delay_samples"] == 1.0
 
 
 def _parse_controllers(raw) -> tuple[str, ...]:
@@ -335,23 +443,29 @@ def _parse_controllers(raw) -> tuple[str, ...]:
 
 
 def _parse_gains(table: dict, controllers: tuple, base_dir: Path) -> dict:
-    from firmware_model.gains import default_gains, load_gains
+    """controller -> what it runs, resolved by the closed loop's registry (its default gain file
+    when the spec names none): a GainSet (AFSMC / SMC laws, with the inner force-loop block the
+    file may hold) or a law parameter vector (skyhook, LQR)."""
+    from closedloop.registry import resolve_gains
 
     out = {}
     for ctrl in controllers:
-        family = gain_family(ctrl)
-        if family is None:
+        if gain_family(ctrl) is None:
+            if ctrl in table:
+                raise _err(f"gains.{ctrl}", f"controller '{ctrl}' takes no gains")
             continue
+        path = None
         if ctrl in table:
             path = Path(table[ctrl]) if isinstance(table[ctrl], str) else None
             if path is None:
                 raise _err(f"gains.{ctrl}", f"must be a file path string, got {table[ctrl]!r}")
-            gs = load_gains(path if path.is_absolute() else base_dir / path)
-            if gs.controller != family:
-                raise _err(f"gains.{ctrl}", f"file holds '{gs.controller}' gains, '{ctrl}' needs '{family}'")
-        else:
-            gs = default_gains(family)
-        out[ctrl] = gs.to_array()
+            path = path if path.is_absolute() else base_dir / path
+            if not path.exists():
+                raise _err(f"gains.{ctrl}", f"file '{path}' does not exist")
+        try:
+            out[ctrl] = resolve_gains(ctrl, path)
+        except ConfigError as exc:
+            raise _err(f"gains.{ctrl}", str(exc)) from None
     return out
 
 
@@ -411,12 +525,24 @@ def road_seed(spec: CampaignSpec, index: int) -> int:
     return int(np.random.SeedSequence([spec.seed, 2, index]).generate_state(1, dtype=np.uint32)[0])
 
 
+def noise_seed(spec: CampaignSpec, index: int) -> int:
+    """The seed of sample `index`'s sensor noise."""
+    return int(np.random.SeedSequence([spec.seed, 3, index]).generate_state(1, dtype=np.uint32)[0])
+
+
+def fault_seed(spec: CampaignSpec, index: int) -> int:
+    """The session seed of sample `index`'s CAN faults (0..2^32-1: a HIL session's range, so
+    `afsmc hil session --seed` with it replays the same faults)."""
+    return int(np.random.SeedSequence([spec.seed, 4, index]).generate_state(1, dtype=np.uint32)[0])
+
+
 def sample_inputs(spec: CampaignSpec, first: int, stop: int) -> list[dict]:
     """The inputs of samples first..stop-1 as dicts {input name: value, 'sample', 'road_seed'}."""
     u = unit_coordinates(spec, first, stop)
     out = []
     for row, i in enumerate(range(first, stop)):
-        values = {"sample": i, "road_seed": road_seed(spec, i)}
+        values = {"sample": i, "road_seed": road_seed(spec, i), "noise_seed": noise_seed(spec, i),
+                  "fault_seed": fault_seed(spec, i)}
         col = 0
         for d in spec.inputs:
             if d.sampled:
