@@ -42,7 +42,7 @@ import numpy as np
 from numba import njit
 
 from .model import X_W, X_WD
-from .params import P_CT, P_KT, ConfigError
+from .params import P_CT, P_KT, P_LOAD, ConfigError
 
 # ---------------------------------------------------------------------------------------------
 # Weighting constants (ISO 2631-1 Annex A; frequencies Hz)
@@ -290,8 +290,12 @@ def comfort_from_signals(heave_dd, roll_dd, pitch_dd, travel_m, tyre_n, fs_hz: f
 
 
 def dynamic_tyre_loads_n(W, W_dot, road_m, road_rate_mps, vehicle) -> np.ndarray:
-    """Dynamic tyre load Kt (W - r) + Ct (W' - r') per corner, (N, 4), N."""
-    return vehicle.tyre_stiffness_n_per_m * (W - road_m) + vehicle.tyre_damping_ns_per_m * (W_dot - road_rate_mps)
+    """Dynamic tyre load the plant applies per corner, (N, 4), N: Kt (W - r) + Ct (W' - r')
+    capped at the static load (a wheel off the ground has lost its static load and no more; the
+    uncapped term would be its height above the road times Kt: 936x static RMS on iso8608:H at
+    100 m/s). The plant's lift-off (plant.model) and the evaluator hold the same cap."""
+    dyn = vehicle.tyre_stiffness_n_per_m * (W - road_m) + vehicle.tyre_damping_ns_per_m * (W_dot - road_rate_mps)
+    return np.minimum(dyn, vehicle.static_tyre_loads_n())
 
 
 def comfort_metrics(result, vehicle, command=None) -> dict:
@@ -405,8 +409,10 @@ def accumulate_sample(coef, acc, x, y, road, road_rate, p, cmd):
     pitch'', Z1..4, ...), the road row under the wheels, the parameter vector, command (4,)."""
     _add_body(coef, acc, y[0], y[1], y[2])
     for j in range(4):
-        # same expression as plant.metrics.dynamic_tyre_loads_n
+        # same expression as plant.metrics.dynamic_tyre_loads_n (capped at the static load)
         tyre = p[P_KT + j] * (x[X_W + j] - road[j]) + p[P_CT + j] * (x[X_WD + j] - road_rate[j])
+        if tyre > p[P_LOAD + j]:
+            tyre = p[P_LOAD + j]
         _add_corner(coef, acc, j, y[3 + j] - x[X_W + j], tyre, cmd[j])
 
 

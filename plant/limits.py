@@ -18,6 +18,7 @@ import numpy as np
 
 from afsmc_common import CORNERS
 
+from . import comfort
 from .model import X_W, X_WD
 from .params import ConfigError, VehicleParams
 
@@ -72,8 +73,7 @@ def lifted(W, W_dot, road_m, road_rate_mps, vehicle: VehicleParams) -> np.ndarra
 def applied_dynamic_tyre_loads_n(W, W_dot, road_m, road_rate_mps, vehicle: VehicleParams) -> np.ndarray:
     """The dynamic tyre load the plant applies, Kt (W - r) + Ct (W' - r') capped at the static
     load (a wheel in the air has lost its static load and no more), (N, 4), N."""
-    dyn = -tyre_force_dynamic_n(W, W_dot, road_m, road_rate_mps, vehicle)
-    return np.minimum(dyn, vehicle.static_tyre_loads_n())
+    return comfort.dynamic_tyre_loads_n(W, W_dot, road_m, road_rate_mps, vehicle)
 
 
 def _events(flags: np.ndarray) -> np.ndarray:

@@ -103,7 +103,7 @@ def loop_metrics(result, vehicle: VehicleParams, config=None) -> dict:
     dyn = limits.applied_dynamic_tyre_loads_n(W, W_dot, result.road_m, result.road_rate_mps, vehicle)
     u_max = config.to_array()[ref.C_UMAX]
     name = result.controller.split(" (")[0]
-    if name in registry.CONTROLLERS and registry.get(name).family == registry.FAMILY_FORCE:
+    if name in registry.CONTROLLERS and registry.get(name).inner_loop:
         # the force loop's saturation, as the batch evaluator counts it: the command at its limit
         sat = float(np.count_nonzero(np.abs(result.u) >= InnerLoopConfig().u_max_v) / result.u.size)
     else:
