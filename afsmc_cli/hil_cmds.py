@@ -242,8 +242,10 @@ def cmd_demo(a) -> int:
 
 #: The demo's HIL sessions, in order: passive, the paper's loop (float reference, fixed-point
 #: firmware) and the redesign that rides better than passive, the AFSMC law through the inner force
-#: loop (its ECU reads the actuator-sensor frame too).
+#: loop (its ECU reads the actuator-sensor frame too), float and as the integer-only firmware of the
+#: redesign (the shipping firmware; its session adds ~8 s to the demo's ~96 s).
 DEMO_HIL_FORCE = "afsmc-force"
+DEMO_HIL_FORCE_FIXED = "afsmc-force-fixed"
 #: The rest of the redesign (issue 12), offline on the same road: (column label, registry name,
 #: actuator). skyhook and lqr run over the bus as well (`afsmc hil session --controller skyhook`);
 #: the demo keeps them offline for its run time. The ideal actuator (the outer law's force applied
@@ -258,8 +260,8 @@ DEMO_OVERLAY_PNG = "demo_overlay.png"
 
 
 def run_demo(a) -> int:
-    """Passive, the float reference, the fixed-point firmware and afsmc-force, each a HIL session on
-    one road; then skyhook, lqr and the ideal-actuator bound offline on the same road; the comfort
+    """Passive, the float reference, the fixed-point firmware, afsmc-force and its fixed-point
+    firmware afsmc-force-fixed, each a HIL session on one road; then skyhook, lqr and the ideal-actuator bound offline on the same road; the comfort
     table and figures."""
     import numpy as np
 
@@ -281,7 +283,13 @@ def run_demo(a) -> int:
     if why:
         print(f"note: {why}; running the float reference 'afsmc' in its place", flush=True)
         firmware = None
-    runs = ["passive", "afsmc"] + ([firmware] if firmware else []) + [DEMO_HIL_FORCE]
+    force_firmware = DEMO_HIL_FORCE_FIXED
+    why = fixed_model_error(force_firmware)
+    if why:
+        print(f"note: {why}; running the float '{DEMO_HIL_FORCE}' only", flush=True)
+        force_firmware = None
+    runs = (["passive", "afsmc"] + ([firmware] if firmware else []) + [DEMO_HIL_FORCE]
+            + ([force_firmware] if force_firmware else []))
     results = {}
     for name in runs:
         cfg = SessionConfig(controller=name, mode=a.mode, bus=a.bus, road=a.road, speed_mps=a.speed,
@@ -313,19 +321,21 @@ def run_demo(a) -> int:
             same = np.array_equal(off.x, r.result.x) and np.array_equal(off.u, r.result.u)
             lines.append(f"HIL {name} vs offline loop with CAN quantisation: "
                          + ("bit-identical" if same else f"DIFFERENT (max |du| {np.abs(off.u - r.result.u).max():.3g} V)"))
-    fw = results.get(firmware) if firmware else None
-    if fw is not None:
-        fl = results["afsmc"]
+    for fixed, flt, what in ((firmware, "afsmc", "fixed vs float"),
+                             (force_firmware, DEMO_HIL_FORCE, "fixed vs float, inner force loop")):
+        fw = results.get(fixed) if fixed else None
+        if fw is None:
+            lines.append(f"{what}: not compared (the fixed-point model is not available)")
+            continue
+        fl = results[flt]
         diff = fw.result.u - fl.result.u
         du = float(np.abs(diff).max())
         du_rms = float(np.sqrt(np.mean(diff * diff)))
         n_same = int(np.sum(np.all(fw.result.u == fl.result.u, axis=1)))
         mf, mr = fw.summary["metrics"], fl.summary["metrics"]
-        lines.append(f"fixed vs float: max |u_fixed - u_float| = {du:.4g} V (RMS {du_rms:.3g} V), samples with "
-                     f"identical commands {n_same}/{fw.result.u.shape[0]}, cost1 ratio "
+        lines.append(f"{what} ({fixed} vs {flt}): max |u_fixed - u_float| = {du:.4g} V (RMS {du_rms:.3g} V), "
+                     f"samples with identical commands {n_same}/{fw.result.u.shape[0]}, cost1 ratio "
                      f"{mf['cost1'] / mr['cost1']:.4f}, Table V ratio {mf['cost_tableV'] / mr['cost_tableV']:.4f}")
-    else:
-        lines.append("fixed vs float: not compared (the fixed-point model is not available)")
     for line in lines:
         print(line)
     from plant.limits import run_warning

@@ -98,9 +98,10 @@ _SPECS = (
     # The redesign (issue 12): outer laws through the inner force loop (feedforward + feedback).
     ControllerSpec("afsmc-force", FAMILY_FORCE, "afsmc", "afsmc",
                    "AFSMC law through the inner force loop, float", "afsmc_force.json", frame_kind="afsmc_force"),
-    # No frame kind yet: the ECU node does not run the fixed inner loop (docs/hil.md).
+    # The fixed-point model of afsmc-force carries its kind (as afsmc-fixed carries afsmc's).
     ControllerSpec("afsmc-force-fixed", FAMILY_FORCE_FIXED, "afsmc", "afsmc",
-                   "AFSMC law through the inner force loop, integer-only firmware model", "afsmc_force.json"),
+                   "AFSMC law through the inner force loop, integer-only firmware model", "afsmc_force.json",
+                   frame_kind="afsmc_force"),
     ControllerSpec("smc-force", FAMILY_FORCE, "smc", "smc", "SMC law through the inner force loop, float",
                    frame_kind="smc_force"),
     ControllerSpec("skyhook", FAMILY_FORCE, "skyhook", "skyhook",

@@ -49,6 +49,7 @@ from .nodes import (
     SESSION_ID,
     check_controller_name,
     check_mode,
+    FIXED_MODELS,
     fixed_model_error,
     RealtimeThread,
     check_cpu,
@@ -110,10 +111,10 @@ class SessionConfig:
                 raise ConfigError(f"cpus {self.cpus!r} must be two CPUs: (plant, ECU)")
             check_cpu(self.cpus[0], "plant cpu")
             check_cpu(self.cpus[1], "ECU cpu")
-        if self.controller == "afsmc-fixed" and self.ecu != "external":
-            why = fixed_model_error()
+        if self.controller in FIXED_MODELS and self.ecu != "external":
+            why = fixed_model_error(self.controller)
             if why:
-                raise ConfigError(f"controller 'afsmc-fixed': {why}")
+                raise ConfigError(f"controller '{self.controller}': {why}")
 
 
 @dataclasses.dataclass

@@ -100,7 +100,7 @@ def test_registry_is_the_one_list():
         registry.get("lqr-typo")
     from hil.nodes import check_controller_name
 
-    assert all(check_controller_name(n) == n for n in ("skyhook", "lqr", "afsmc-force", "smc-force"))
+    assert all(check_controller_name(n) == n for n in ("skyhook", "lqr", "afsmc-force", "smc-force", "afsmc-force-fixed"))
     with pytest.raises(ConfigError, match="must be one of passive, smc"):
         check_controller_name("lqr-typo")
 
@@ -144,7 +144,7 @@ def test_registry_rows_name_the_firmware_law_codes():
     from firmware_model import reference as ref
 
     want = {"passive": ref.KIND_PASSIVE, "smc": ref.KIND_SMC, "afsmc": ref.KIND_AFSMC, "afsmc-fixed": ref.KIND_AFSMC,
-            "afsmc-force": fl.KIND_AFSMC_OUTER, "smc-force": fl.KIND_SMC_OUTER, "skyhook": fl.KIND_SKYHOOK,
+            "afsmc-force": fl.KIND_AFSMC_OUTER, "afsmc-force-fixed": fl.KIND_AFSMC_OUTER, "smc-force": fl.KIND_SMC_OUTER, "skyhook": fl.KIND_SKYHOOK,
             "lqr": fl.KIND_LQR}
     assert {n: s.kind for n, s in registry.CONTROLLERS.items()} == want
     assert [n for n, s in registry.CONTROLLERS.items() if not s.actuated] == ["passive"]

@@ -232,3 +232,106 @@ def test_frame_kind_fields_hold_every_hil_controller():
     kinds = {s.frame_kind for s in CONTROLLERS.values() if s.frame_kind is not None}
     assert kinds <= names and max(session.choices) == session.maximum < 2 ** session.length
     assert {"afsmc_force", "smc_force", "skyhook", "lqr"} <= kinds  # the force family runs over CAN
+
+
+# ------------------------------- the fixed inner force loop's PL and xv boundary (from the DBC)
+
+ACT_COLUMNS = ("PL", "XV")
+ACT_INPUT_FORMATS = ("pl_in", "xv_in")
+#: What the inner loop's formats (pl_in, xv_in, kpl, c_leak, c_ksx) were sized for: (scale, bits).
+DESIGN_ACT = ((Fraction("2.5"), 24), (Fraction("1e-8"), 22))
+
+
+def test_fixed_force_loop_reads_pl_and_xv_at_the_dbc_lsb():
+    """force_tables' PL and xv LSBs and raw limits are the actuator frame's (cantools), the arrays the
+    kernel gets carry them, and the input formats hold exactly that range at the frame's width.
+    (Mutation: force_tables.PL_LSB_PA set to 2.5 (1 + 2^-20) in that one place fails here.)"""
+    from firmware_model.fixed import force_loop as FL
+    from firmware_model.fixed import force_tables as FT
+
+    t = load_table()
+    lsb = (FT.PL_LSB_PA, FT.XV_LSB_M)
+    rmax = (FT.PL_RAW_MAX, FT.XV_RAW_MAX)
+    for col, q in enumerate(ACT_COLUMNS):
+        for corner in CORNERS:
+            sig = ACT.get_signal_by_name(f"{q}_{corner}")
+            assert sig.is_signed and sig.offset == 0 and not sig.is_float
+            assert sig.scale == lsb[col] == FT.FULL_LSB[5 + col] == FL.FULL_INPUT_LSB[5 + col], sig.name
+            assert raw_limit(sig) == rmax[col] == FL.FULL_INPUT_RAW_MAX[5 + col], sig.name
+        f = t[ACT_INPUT_FORMATS[col]]
+        assert f.signed and f.frac_bits == 0 and f.total_bits == sig.length
+        assert f.range == (-rmax[col], rmax[col]) and f.min_raw <= -rmax[col] and rmax[col] <= f.max_raw
+    assert FT.FULL_LSB[:5] == T.IN_LSB and FT.FULL_RAW_MAX[:5] == T.IN_RAW_MAX
+
+
+def _edited_dbc(tmp_path, old, new, count):
+    text = DBC_PATH.read_text(encoding="ascii")
+    assert text.count(old) == count, old
+    p = tmp_path / f"edited{len(list(tmp_path.iterdir()))}.dbc"
+    p.write_text(text.replace(old, new), encoding="ascii")
+    return p
+
+
+def test_a_dbc_pl_scale_change_reaches_the_firmware_or_fails(tmp_path):
+    """The firmware takes PL's LSB from the DBC text, not a constant of its own: a DBC with PL at 5 Pa
+    (same width) gives the firmware 5 Pa (as cantools reads it), which the design check below then
+    refuses; a DBC whose corners disagree, or with an asymmetric range, is refused outright (the
+    input formats would need redesigning)."""
+    pl = "(2.5,0) [-20971517.5|20971517.5]"
+    p = _edited_dbc(tmp_path, pl, "(5,0) [-41943035|41943035]", 4)
+    got = T.act_sensor_boundary_from_dbc(p)
+    assert got == ((5.0, 1e-8), (8388607, 2097151)) != T.act_sensor_boundary_from_dbc()
+    msg = cantools.database.load_file(str(p)).get_message_by_name("AFSMC_ActSensor")
+    assert {msg.get_signal_by_name(f"PL_{c}").scale for c in CORNERS} == {got[0][0]}
+    assert Fraction(repr(got[0][0])) != DESIGN_ACT[0][0]  # what the design check compares
+    fl = f"SG_ PL_FL : 56|24@1- {pl}"
+    bad = _edited_dbc(tmp_path, fl, "SG_ PL_FL : 56|24@1- (5,0) [-41943035|41943035]", 1)
+    with pytest.raises(RuntimeError, match="differ between corners"):
+        T.act_sensor_boundary_from_dbc(bad)
+    asym = _edited_dbc(tmp_path, pl, "(2.5,0) [-20971517.5|20971515]", 4)
+    with pytest.raises(RuntimeError, match="symmetric"):
+        T.act_sensor_boundary_from_dbc(asym)
+
+
+def test_actuator_frame_is_the_one_the_inner_formats_were_sized_for():
+    """A change of PL's or xv's DBC scale or width fails here (pl_in, xv_in hold the frame's raws;
+    kpl, c_leak, c_ksx are folded from the LSBs); and the folded constants lie in their declared
+    ranges with the default configuration."""
+    from firmware_model.fixed import force_tables as FT
+
+    for col, (scale, bits) in enumerate(DESIGN_ACT):
+        for corner in CORNERS:
+            sig = ACT.get_signal_by_name(f"{ACT_COLUMNS[col]}_{corner}")
+            assert (dec(sig.scale), sig.length) == (scale, bits), sig.name
+            assert raw_limit(sig) == 2 ** (bits - 1) - 1, sig.name
+    t = load_table()
+    ft = FT.build_force_tables()
+    v = ft.values()
+    checks = {"kpl": [v["fpc"][FT.FP_KPL]], "c_leak": [v["fpc"][FT.FP_C_LEAK]], "c_ksx": v["fkc"][:, FT.FK_C_KSX]}
+    for name, values in checks.items():
+        lo, hi = t[name].range
+        for x in values:
+            assert lo * (1 - 1e-3) <= x <= hi * (1 + 1e-3), (name, x, (lo, hi))
+
+
+def test_actuator_frame_raws_reach_the_fixed_force_loop_unchanged():
+    """cantools encodes PL, xv raws (limits, +-1, 0, random) into an actuator frame; the decoded
+    values pass the fixed inner loop's boundary (force_loop.quantise_full) and come out as the raws."""
+    from firmware_model.fixed import force_loop as FL
+
+    rng = np.random.default_rng(5)
+    rmax = np.array(FL.FULL_INPUT_RAW_MAX[5:])
+    cases = [rmax, -rmax, np.ones(2, int), -np.ones(2, int), np.zeros(2, int), rmax - 1]
+    cases += [rng.integers(-rmax, rmax + 1) for _ in range(40)]
+    out = np.zeros((4, 7), dtype=np.int64)
+    for raw in cases:
+        raws4 = np.stack([raw if c % 2 else -raw for c in range(4)])  # corners differ
+        msg = {s.name: 0 for s in ACT.signals}
+        for c, corner in enumerate(CORNERS):
+            for j, q in enumerate(ACT_COLUMNS):
+                msg[f"{q}_{corner}"] = int(raws4[c, j])
+        phys = ACT.decode(ACT.encode(msg, scaling=False, strict=False, padding=True), decode_choices=False)
+        sensors = np.zeros((4, 7))
+        sensors[:, 5:] = [[phys[f"{q}_{corner}"] for q in ACT_COLUMNS] for corner in CORNERS]
+        FL.quantise_full(sensors, FL.FULL_INPUT_LSB, FL.FULL_INPUT_RAW_MAX, out)
+        assert np.array_equal(out[:, 5:], raws4) and not out[:, :5].any()

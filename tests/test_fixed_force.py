@@ -265,7 +265,7 @@ def test_registry_kind():
 
     spec = registry.get("afsmc-force-fixed")
     assert spec.family == registry.FAMILY_FORCE_FIXED and spec.inner_loop
-    assert not spec.frames_capable and not spec.batchable
+    assert spec.frames_capable and spec.frame_kind == "afsmc_force" and not spec.batchable  # carries its law's kind
     with pytest.raises(ConfigError, match="ideal actuator"):
         registry.make_controller("afsmc-force-fixed", actuator="ideal")
     g = registry.resolve_gains("afsmc-force-fixed")

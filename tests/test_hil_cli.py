@@ -77,7 +77,7 @@ def test_demo_compares_firmware_float_and_passive(tmp_path, capsys):
     assert "ratios vs passive" in text
     assert text.count("vs offline loop with CAN quantisation: bit-identical") == len(json.loads(
         (out / "demo.json").read_text())["runs"])
-    assert "fixed vs float:" in text
+    assert "fixed vs float (afsmc-fixed vs afsmc): max |u_fixed - u_float|" in text
     assert (out / "demo_overlay.png").stat().st_size > 10_000
     assert (out / "demo_ride.png").stat().st_size > 30_000
     for name in ("passive", "afsmc", "afsmc-force"):
@@ -88,7 +88,11 @@ def test_demo_compares_firmware_float_and_passive(tmp_path, capsys):
     assert "offline (the fused loop, no frames)" in text
     assert "heave acc Wk RMS (ISO 2631-1)" in text and "command power above 50 Hz" in text
     demo = json.loads((out / "demo.json").read_text())
-    assert set(demo["runs"]) == {"passive", "afsmc", "afsmc-fixed", "afsmc-force"}
+    assert set(demo["runs"]) == {"passive", "afsmc", "afsmc-fixed", "afsmc-force", "afsmc-force-fixed"}
+    # the redesign's fixed-point firmware over the bus too, against its float design
+    assert "HIL afsmc-force-fixed vs offline loop with CAN quantisation: bit-identical" in text
+    assert "fixed vs float, inner force loop (afsmc-force-fixed vs afsmc-force): max |u_fixed - u_float|" in text
+    assert demo["runs"]["afsmc-force-fixed"]["ecu_report"]["act_sensor_rx"]["ok"] == 300
     assert demo["runs"]["afsmc-force"]["ecu_report"]["act_sensor_rx"]["ok"] == 300
     assert "afsmc-force (HIL)" in demo["table"] and "afsmc-force (offline)" not in demo["table"]
     assert [(o["controller"], o["actuator"]) for o in demo["offline"].values()] == [
@@ -113,11 +117,12 @@ def test_demo_compares_firmware_float_and_passive(tmp_path, capsys):
 def test_demo_without_the_fixed_model_falls_back_with_a_note(tmp_path, capsys, monkeypatch):
     import hil.nodes
 
-    monkeypatch.setattr(hil.nodes, "fixed_model_error", lambda: "pretend it is missing")
+    monkeypatch.setattr(hil.nodes, "fixed_model_error", lambda controller="afsmc-fixed": "pretend it is missing")
     assert main(["demo", "--duration", "0.1", "--out", str(tmp_path)]) == 0
     text = capsys.readouterr().out
     assert "note: pretend it is missing; running the float reference 'afsmc' in its place" in text
     assert "fixed vs float: not compared" in text
+    assert "fixed vs float, inner force loop: not compared" in text
     assert sorted(p.name for p in tmp_path.iterdir() if p.is_dir()) == ["afsmc", "afsmc-force", "passive"]
 
 

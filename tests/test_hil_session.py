@@ -358,6 +358,58 @@ def test_decoded_force_log_carries_the_actuator_frames(force_session):
     assert dec.summary()["act_sensor_samples"] == [0, n - 1]
 
 
+# ----------------------------------------- the shipping firmware: the fixed-point inner force loop
+
+
+@pytest.fixture(scope="module")
+def fixed_force_session(tmp_path_factory):
+    why = fixed_model_error("afsmc-force-fixed")
+    if why:
+        pytest.skip(why)
+    return _force_session(tmp_path_factory, "afsmc-force-fixed", 1.0)
+
+
+def test_lockstep_fixed_force_firmware_is_bit_identical_to_the_offline_loop(fixed_force_session, force_session):
+    """1000 samples of afsmc-force-fixed (the integer AFSMC + inner force loop) on the rough road, its
+    ECU reading both frames of every sample: trajectory, outputs, commands and sensors equal the
+    offline loop with the CAN quantisation bit for bit; it is the fixed model that ran (its commands
+    are not the float afsmc-force's on the same road), flag-free."""
+    s = fixed_force_session
+    off = _assert_force_lockstep(s, 1000)
+    assert s.ecu_report["kind"] == "afsmc_force" and s.ecu_report["controller"] == "afsmc-force-fixed"
+    assert {d["kind"] for d in read_log(s.plant_log["blf"]).sessions} == {4}
+    assert not np.array_equal(s.result.u, force_session.result.u)
+    du = np.abs(s.result.u - force_session.result.u).max()
+    assert 0 < du < 0.5, du  # the fixed firmware stays near the float design (docs/fixed_point.md 8.4)
+    assert off.controller == "afsmc-force-fixed"
+
+
+def test_fixed_force_input_boundary_is_the_actuator_frame(fixed_force_session, monkeypatch):
+    """The fixed loop's PL and xv LSBs are the DBC's (force_tables, from the DBC): so its own input
+    boundary (round to the LSB) reproduces the frame's quantisation, and the offline loop fed PL and
+    xv exact (no actuator-frame quantisation) still equals the HIL run bit for bit. (For afsmc-force,
+    float, the same change makes the runs differ: test above.) Mutation: force_tables.PL_LSB_PA
+    changed in that one place (2.5 Pa -> 2.5 (1 + 2^-20)): this fails, and test_dbc_contract does."""
+    from closedloop import step
+
+    def table(like, value):
+        a = np.full_like(like, value)
+        a.setflags(write=False)
+        return a
+
+    q = step.can_quant(True)
+    exact = q._replace(a_scale=table(q.a_scale, 2.0 ** -1000), a_min=table(q.a_min, -np.inf),
+                       a_max=table(q.a_max, np.inf))
+    monkeypatch.setattr(step, "can_quant", lambda enabled: exact if enabled else q._replace(enabled=False))
+    off = _force_offline(fixed_force_session)
+    _assert_same_run(fixed_force_session.result, off)
+    # and the recorded PL really was off the frame's grid offline (the exact state), on it over CAN
+    act = fixed_force_session.hil["hil_act_sensors"]
+    from plant.model import X_PL
+
+    assert not np.array_equal(act[:, :, 0], fixed_force_session.result.x[:, X_PL:X_PL + 4])
+
+
 def test_paper_sessions_send_no_actuator_frame(afsmc_session):
     dec = read_log(afsmc_session.plant_log["blf"])
     assert dec.frames["AFSMC_ActSensor"] == {"tx": 0, "rx": 0} and dec.act_sensors.shape == (0, 4, 2)

@@ -14,9 +14,9 @@ Layout shared by the integer kernel and the quantised float twin (fixed/twin.py)
 - `fkc (4, N_FK)` per-corner constants (FK_*), `fpc (N_FP,)` global constants and limits (FP_*);
 - `tw_int, tw_der (4, L)` trim weights; `fstate (4, N_FS)` state; `fint (4, N_FI)` internals.
 
-The actuator transducers PL and xv enter as raws of `PL_LSB_PA` and `XV_LSB_M`. The CAN frames do
-not carry them yet, so these LSBs are this module's (provisional): once the sensor frame carries
-PL and xv they must be read from the DBC like `tables.IN_LSB`.
+The actuator transducers PL and xv enter as raws of `PL_LSB_PA` and `XV_LSB_M`, the actuator-sensor
+frame's scales read from the DBC (`tables.act_sensor_boundary_from_dbc`, as `tables.IN_LSB` for the
+sensor frame); the input formats pl_in, xv_in must hold its raw limits (checked by the builder).
 """
 
 from __future__ import annotations
@@ -30,17 +30,16 @@ from afsmc_common import ConfigError
 from firmware_model.config import ControllerConfig
 from firmware_model.fixed import lut, ops
 from firmware_model.fixed.formats import FormatTable, Fmt, load_table
-from firmware_model.fixed.tables import IN_LSB, IN_RAW_MAX, FirmwareTables, build_tables
+from firmware_model.fixed.tables import (IN_LSB, IN_RAW_MAX, FirmwareTables, act_sensor_boundary_from_dbc,
+                                         build_tables)
 from firmware_model.force_loop import (IG_GA, IG_KD, IG_KF, IG_KFF, IG_KI, IG_KP, IG_KS, IG_LAMBDA, IG_ETA,
                                        IG_LEAD, N_INNER_GAINS, InnerLoopConfig)
 from firmware_model.fractional import gl_weights
 from firmware_model.gains import CORNER_NAMES, GainSet, InnerGains, default_gains, default_inner_gains
 
-#: Provisional transducer LSBs and raw limits (int21 for PL, int22 for xv).
-PL_LSB_PA = 20.0
-XV_LSB_M = 1e-8
-PL_RAW_MAX = (1 << 20) - 1
-XV_RAW_MAX = (1 << 21) - 1
+#: Transducer LSBs (Pa, m) and symmetric raw limits of the actuator-sensor frame, from the DBC at
+#: import (int24 at 2.5 Pa, int22 at 1e-8 m today; tests/test_dbc_contract.py checks them with cantools).
+(PL_LSB_PA, XV_LSB_M), (PL_RAW_MAX, XV_RAW_MAX) = act_sensor_boundary_from_dbc()
 #: Sensor row of the inner loop: the DBC's five corner columns, then PL and xv.
 FULL_LSB = tuple(IN_LSB) + (PL_LSB_PA, XV_LSB_M)
 FULL_RAW_MAX = tuple(IN_RAW_MAX) + (PL_RAW_MAX, XV_RAW_MAX)

@@ -5,7 +5,8 @@
 the Gaussian LUT (`lut.build_gauss_lut`), the reciprocal seed table (`lut.build_recip`), the
 Grunwald-Letnikov weights of D^-lambda and D^eta per corner with h^-a folded in
 (`lut.build_gl_mac`, which also proves the 48-bit accumulation), the input scales and the limits.
-The sensor LSBs and raw limits (`IN_LSB`, `IN_RAW_MAX`) are read from the DBC.
+The sensor LSBs and raw limits (`IN_LSB`, `IN_RAW_MAX`) are read from the DBC (and the actuator-sensor
+frame's, `act_sensor_boundary_from_dbc`, for the inner force loop).
 All formats come from the one table, `formats.toml` (or a `FormatTable` passed in, e.g. by the
 word-length sweep).
 
@@ -42,6 +43,9 @@ from firmware_model.fixed.formats import FormatTable, Fmt, load_table
 #: DBC signals of the sensor columns: `<prefix>_<corner>` in frame IN_FRAME, column order Z, Z', W, W', F.
 IN_FRAME = "AFSMC_Sensor"
 IN_SIGNALS = ("Z", "ZD", "W", "WD", "F")
+#: The actuator-sensor frame's columns (the inner force loop's PL and xv), column order PL, XV.
+ACT_FRAME = "AFSMC_ActSensor"
+ACT_SIGNALS = ("PL", "XV")
 # SG_ name : start|length@order sign (scale,offset) [min|max], read as the DBC's own text, so the
 # LSB is the float the DBC writes and the raw limit is exact
 _SG = re.compile(r"^\s*SG_\s+(\w+)\s*:\s*(\d+)\|(\d+)@([01])([+-])\s*\(([^,()]+),([^,()]+)\)\s*"
@@ -49,8 +53,9 @@ _SG = re.compile(r"^\s*SG_\s+(\w+)\s*:\s*(\d+)\|(\d+)@([01])([+-])\s*\(([^,()]+)
 _BO = re.compile(r"^BO_\s+\d+\s+(\w+)\s*:", re.M)
 
 
-def sensor_boundary_from_dbc(dbc_path=DBC_PATH) -> tuple[tuple[float, ...], tuple[int, ...]]:
-    """(LSB, raw limit) per sensor column, read from the DBC (the one place they are defined).
+def frame_boundary_from_dbc(frame: str, prefixes, dbc_path=DBC_PATH) -> tuple[tuple[float, ...], tuple[int, ...]]:
+    """(LSB, raw limit) per column of a per-corner frame, read from the DBC (the one place they are
+    defined): column `prefix` is the signals `<prefix>_<corner>` of frame `frame`.
 
     Each column's four corner signals must agree, be signed with offset 0 and have a symmetric
     physical range; the raw limit is the largest raw inside it, exactly (Fraction of the DBC text).
@@ -60,18 +65,18 @@ def sensor_boundary_from_dbc(dbc_path=DBC_PATH) -> tuple[tuple[float, ...], tupl
     frames = list(_BO.finditer(text))
     body = None
     for i, m in enumerate(frames):
-        if m.group(1) == IN_FRAME:
+        if m.group(1) == frame:
             body = text[m.end():frames[i + 1].start() if i + 1 < len(frames) else len(text)]
     if body is None:
-        raise RuntimeError(f"{dbc_path}: no frame {IN_FRAME}")
+        raise RuntimeError(f"{dbc_path}: no frame {frame}")
     sigs = {m.group(1): m.groups()[1:] for m in _SG.finditer(body)}
     lsb, raw_max = [], []
-    for prefix in IN_SIGNALS:
+    for prefix in prefixes:
         seen = set()
         for corner in CORNERS:
             name = f"{prefix}_{corner}"
             if name not in sigs:
-                raise RuntimeError(f"{dbc_path}: {IN_FRAME} lacks signal {name}")
+                raise RuntimeError(f"{dbc_path}: {frame} lacks signal {name}")
             _, length, _, sign, scale, offset, lo, hi = sigs[name]
             seen.add((int(length), sign, scale.strip(), offset.strip(), lo.strip(), hi.strip()))
         if len(seen) != 1:
@@ -87,6 +92,17 @@ def sensor_boundary_from_dbc(dbc_path=DBC_PATH) -> tuple[tuple[float, ...], tupl
         lsb.append(float(scale))
         raw_max.append(int(r))
     return tuple(lsb), tuple(raw_max)
+
+
+def sensor_boundary_from_dbc(dbc_path=DBC_PATH) -> tuple[tuple[float, ...], tuple[int, ...]]:
+    """(LSB, raw limit) of the sensor frame's columns Z, Z', W, W', F (`frame_boundary_from_dbc`)."""
+    return frame_boundary_from_dbc(IN_FRAME, IN_SIGNALS, dbc_path)
+
+
+def act_sensor_boundary_from_dbc(dbc_path=DBC_PATH) -> tuple[tuple[float, ...], tuple[int, ...]]:
+    """(LSB, raw limit) of the actuator-sensor frame's columns PL (Pa) and xv (m), which the inner
+    force loop reads (fixed/force_tables.py; `frame_boundary_from_dbc`)."""
+    return frame_boundary_from_dbc(ACT_FRAME, ACT_SIGNALS, dbc_path)
 
 
 #: Z m, Z' m/s, W m, W' m/s, F N per raw, and the symmetric raw limits (int22 x 4, int20 today),

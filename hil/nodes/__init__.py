@@ -40,8 +40,9 @@ DIAG_EVERY_SAMPLES = round(cycle_times_ms(DBC_PATH)["AFSMC_Diag"] * 1e-3 / SAMPL
 #: next sensor frame). Otherwise it waits for the next millisecond.
 DIAG_MIN_SLACK_S = 405.5e-6
 
-#: What each registered controller puts in the frames' Kind field (the registry's frame_kind:
-#: the fixed-point model carries its law's, AFSMC); only controllers that have one run over CAN.
+#: What each registered controller puts in the frames' Kind field (the registry's frame_kind: a
+#: fixed-point model carries its law's: afsmc-fixed AFSMC, afsmc-force-fixed AFSMC_FORCE); only
+#: controllers that have one run over CAN.
 CONTROLLER_KINDS = {name: ControllerKind[spec.frame_kind.upper()] for name, spec in registry.CONTROLLERS.items()
                     if spec.frames_capable}
 #: The controllers whose ECU needs the actuator-sensor frame (PL, xv) of every sample as well.
@@ -65,26 +66,35 @@ def check_mode(mode: str) -> str:
     return mode
 
 
-def fixed_model_error() -> str | None:
-    """Why the fixed-point firmware model cannot be used, or None when it can."""
+#: The fixed-point firmware models the ECU can run: controller -> (module, class).
+FIXED_MODELS = {"afsmc-fixed": ("firmware_model.fixed.controller", "FixedController"),
+                "afsmc-force-fixed": ("firmware_model.fixed.force_loop", "FixedForceController")}
+
+
+def fixed_model_error(controller: str = "afsmc-fixed") -> str | None:
+    """Why the fixed-point firmware model of `controller` (FIXED_MODELS) cannot be used, or None when it can."""
+    import importlib
+
+    module, cls = FIXED_MODELS[controller]
+    path = module.replace(".", "/") + ".py"
     try:
-        from firmware_model.fixed import controller as fixed  # noqa: F401
+        mod = importlib.import_module(module)
     except ImportError as exc:
-        return f"the fixed-point model (firmware_model/fixed/controller.py, FixedController) is not importable: {exc}"
-    if not hasattr(fixed, "FixedController"):
-        return "firmware_model/fixed/controller.py has no FixedController"
+        return f"the fixed-point model ({path}, {cls}) is not importable: {exc}"
+    if not hasattr(mod, cls):
+        return f"{path} has no {cls}"
     return None
 
 
 def make_node_controller(name: str, gains=None):
-    """`closedloop.registry.make_controller` with the fixed model's absence turned into a ConfigError."""
+    """`closedloop.registry.make_controller` with a fixed model's absence turned into a ConfigError."""
     from closedloop.registry import make_controller
 
     check_controller_name(name)
-    if name == "afsmc-fixed":
-        why = fixed_model_error()
+    if name in FIXED_MODELS:
+        why = fixed_model_error(name)
         if why:
-            raise ConfigError(f"controller 'afsmc-fixed': {why}")
+            raise ConfigError(f"controller '{name}': {why}")
     return make_controller(name, gains)
 
 
