@@ -100,7 +100,7 @@ def test_registry_is_the_one_list():
         registry.get("lqr-typo")
     from hil.nodes import check_controller_name
 
-    assert all(check_controller_name(n) == n for n in ("skyhook", "lqr", "afsmc-force", "smc-force"))
+    assert all(check_controller_name(n) == n for n in ("skyhook", "lqr", "afsmc-force", "smc-force", "afsmc-force-fixed"))
     with pytest.raises(ConfigError, match="must be one of passive, smc"):
         check_controller_name("lqr-typo")
 
