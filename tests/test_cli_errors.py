@@ -213,8 +213,12 @@ def test_damaged_blf(session_dir, tmp_path, capsys, damage):
 
 
 def test_diverged_simulation_is_one_line(tmp_path, capsys):
+    # omega h = 3 for the front wheels on their springs: RK4 at 0.1 ms diverges. (A 1e12 N/m tyre
+    # no longer does: a tyre cannot pull (issue 14), so its unstable swing is cut on the lift side.)
+    from plant.params import VehicleParams
+
     v = tmp_path / "stiff.toml"
-    v.write_text("tyre_stiffness_n_per_m = 1e12\n")
+    v.write_text(f"spring_front_n_per_m = {VehicleParams().unsprung_front_kg * (3.0 / 1e-4) ** 2!r}\n")
     code, _, err = run(["simulate", "--duration", "0.5", "--vehicle", v, "--out", tmp_path / "r.npz"], capsys)
     assert code == 2
     one_line_error(err, "diverged")

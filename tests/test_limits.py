@@ -125,4 +125,5 @@ def test_demo_warns_per_run_that_hits_the_limits(tmp_path, capsys):
     assert main(["demo", "--road", "iso8608:H", "--speed", "100", "--duration", "0.3", "--out", str(tmp_path)]) == 0
     warnings = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("warning")]
     assert any(ln.startswith("warning (passive (HIL)): bump stop hit on") for ln in warnings)
-    assert len(warnings) == len(set(warnings)) <= 7  # at most one line per run
+    runs = [ln.split("):")[0] for ln in warnings]
+    assert len(runs) == len(set(runs))  # at most one line per run
