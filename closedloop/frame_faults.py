@@ -489,9 +489,10 @@ def run_faulted(n, ctrl, plant, plant_bypass, exo, quant, smodel, io, rec, ev_pt
 def check_frames_capable(controller: str) -> None:
     spec = registry.get(controller)
     if not spec.frames_capable or spec.family not in (FAMILY_FLOAT, FAMILY_FIXED):
-        names = [n for n, s in registry.CONTROLLERS.items() if s.frames_capable]
-        raise ConfigError(f"controller '{controller}' does not run over the CAN frames (its inner force loop reads "
-                          f"the actuator's PL and xv, which the frames do not carry); frame faults take "
+        names = [n for n, s in registry.CONTROLLERS.items() if s.frames_capable and s.family in (FAMILY_FLOAT, FAMILY_FIXED)]
+        raise ConfigError(f"controller '{controller}': the offline frame-fault model plays out the sensor and "
+                          f"command streams only, not the actuator-sensor frame the inner force loop needs "
+                          f"(the HIL runs it with faults: afsmc hil session --fault); frame faults here take "
                           f"{', '.join(names)}")
 
 

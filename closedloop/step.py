@@ -31,6 +31,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
+from afsmc_common import ConfigError
 from canframes.kernels import quantize_into
 from firmware_model import force_loop as fl
 from firmware_model import reference as ref
@@ -182,7 +183,9 @@ def run_samples(n, ctrl, plant, exo, quant, smodel, io, rec):
 
 def new_plant(p: np.ndarray, mode: int) -> Plant:
     """A plant at rest; mode: plant.model.ACT_NONE / ACT_HYDRAULIC / ACT_FORCE (a bool: none or
-    hydraulic)."""
+    hydraulic) or ACT_BYPASS."""
+    if int(mode) not in (model.ACT_NONE, model.ACT_HYDRAULIC, model.ACT_FORCE, model.ACT_BYPASS):
+        raise ConfigError(f"actuator mode {mode!r} must be one of plant.model.ACT_NONE/HYDRAULIC/FORCE/BYPASS (0-3)")
     return Plant(np.zeros(N_X), np.ascontiguousarray(p, dtype=np.float64), np.int64(int(mode)), model.new_work(),
                  np.zeros(N_X))
 

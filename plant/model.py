@@ -92,6 +92,7 @@ BYPASS_RATE_PER_S = 1.0e4
 # Status codes returned by the kernels (0 = fine).
 STATUS_OK = 0
 STATUS_NONFINITE = 1
+STATUS_BAD_MODE = 2  # advance_c got an actuator mode that is no ACT_* code
 
 #: Rows of the scratch array `advance` needs: 4 RK4 slopes + 1 stage state.
 N_WORK = 5
@@ -458,7 +459,9 @@ def advance_c(x, uv, road_tab, rate_tab, torque_tab, k0, n_sub, c, actuated, h_s
         return _steps(x, uv, road_tab, rate_tab, torque_tab, k0, n_sub, c, ACT_NONE, h_sub, work)
     if actuated == ACT_FORCE:
         return _steps(x, uv, road_tab, rate_tab, torque_tab, k0, n_sub, c, ACT_FORCE, h_sub, work)
-    return _steps(x, uv, road_tab, rate_tab, torque_tab, k0, n_sub, c, ACT_BYPASS, h_sub, work)
+    if actuated == ACT_BYPASS:
+        return _steps(x, uv, road_tab, rate_tab, torque_tab, k0, n_sub, c, ACT_BYPASS, h_sub, work)
+    return STATUS_BAD_MODE  # not an ACT_* code: nothing is integrated (callers validate the mode first)
 
 
 @njit(**_OPTS)

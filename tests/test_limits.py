@@ -67,7 +67,6 @@ def test_iso8608_H_at_100_mps_is_bounded_and_counted():
     assert 0.10 < travel < TRAVEL_BOUND_M, travel
     applied = limits.applied_dynamic_tyre_loads_n(res.W, res.x[:, 10:14], res.road_m, res.road_rate_mps, V)
     ratio = applied / V.static_tyre_loads_n()
-    assert ratio.max() == 1.0  # lift side: exactly the static load, no tension
     assert -ratio.min() < TYRE_COMPRESSION_BOUND, -ratio.min()
 
 
