@@ -16,7 +16,6 @@ from numba import njit
 
 from . import comfort
 from .params import ConfigError, VehicleParams
-from .torques import GRAVITY_MPS2
 
 # Slots of the cost accumulator `acc` (float64, N_ACC).
 ACC_COST1 = 0  # sum_j sum_i Zji^2 + Zji''^2   (paper section IV-B)
@@ -104,12 +103,9 @@ rms = comfort.rms
 
 
 def static_tyre_loads_n(vehicle: VehicleParams) -> np.ndarray:
-    """Static vertical load on each tyre (corner order FL, FR, RR, RL), N."""
-    a, b = vehicle.cg_to_front_m, vehicle.cg_to_rear_m
-    ms_g = vehicle.sprung_mass_kg * GRAVITY_MPS2
-    front = ms_g * b / (2.0 * (a + b)) + vehicle.unsprung_front_kg * GRAVITY_MPS2
-    rear = ms_g * a / (2.0 * (a + b)) + vehicle.unsprung_rear_kg * GRAVITY_MPS2
-    return vehicle.corner_values(front, rear)
+    """Static vertical load on each tyre (corner order FL, FR, RR, RL), N: the one definition,
+    `VehicleParams.static_tyre_loads_n`, which the plant's lift-off also uses (p[P_LOAD])."""
+    return vehicle.static_tyre_loads_n()
 
 
 dynamic_tyre_loads_n = comfort.dynamic_tyre_loads_n  # defined with the comfort values it feeds
