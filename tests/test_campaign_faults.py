@@ -176,10 +176,10 @@ def test_faulted_loop_equals_hil_for_the_fixed_firmware_and_held_frames(tmp_path
 
 
 def test_frame_faults_refuse_the_force_family():
-    with pytest.raises(ConfigError, match="does not run over the CAN frames"):
+    with pytest.raises(ConfigError, match="plays out the sensor and command streams only"):
         ff.check_frames_capable("skyhook")
     text = SPEC.format(controllers='["passive", "afsmc-force"]') + "[can]\nquantization = true\nfaults = ['drop:0.01']\n"
-    with pytest.raises(ConfigError, match="can.faults: controller 'afsmc-force' does not run over the CAN frames"):
+    with pytest.raises(ConfigError, match="can.faults: controller 'afsmc-force': the offline frame-fault model plays out"):
         parse_spec(text)
 
 
