@@ -31,9 +31,11 @@ from .codec import (
     rx_counters,
     saturation_mask,
 )
-from .e2e import E2EReceiver, E2EStatus
+from .e2e import FAILSAFE_AFTER_MISSES, RECOVER_AFTER_VALID, E2EReceiver, E2EStatus
 
 __all__ = [
+    "FAILSAFE_AFTER_MISSES",
+    "RECOVER_AFTER_VALID",
     "ACT_SENSOR_QUANT",
     "COMMAND_QUANT",
     "DATABASE",

@@ -23,6 +23,13 @@ from afsmc_common import ConfigError
 
 from . import kernels as _k
 
+#: The receive-side failsafe rule of both nodes (hil.nodes) and of the offline frame-fault model
+#: (closedloop.frame_faults): consecutive cycles without a valid frame (the plant: command; the
+#: ECU: sensor) before the node goes to failsafe, and consecutive valid frames in failsafe before
+#: it trusts the stream again (the roles of AUTOSAR E2E's MaxErrorStateValid / MinOkStateInit).
+FAILSAFE_AFTER_MISSES = 3
+RECOVER_AFTER_VALID = 5
+
 # ----------------------------------------------------------------------------------------- CRCs
 
 CRC8_SAE_J1850_POLY = _k.CRC8_SAE_J1850_POLY

@@ -54,6 +54,7 @@ import numpy as np
 from numba import njit
 
 from afsmc_common import SAMPLE_PERIOD_S, ConfigError, check_sample_period
+from canframes import FAILSAFE_AFTER_MISSES, RECOVER_AFTER_VALID
 
 from . import registry, step
 from .registry import FAMILY_FIXED, FAMILY_FLOAT
@@ -63,9 +64,6 @@ SIDES = ("plant", "ecu", "both")
 FAULT_SYNTAX = ("drop:P, delay:BURST_MS:EVERY_MS, duplicate:P, reorder:P, corrupt:P, counter-jump:P[:JUMP], "
                 "each optionally @plant|@ecu|@both")
 DEFAULT_JUMP = 16
-#: hil.nodes.FAILSAFE_AFTER_MISSES / RECOVER_AFTER_VALID (restated: layer 3 may not import hil).
-FAILSAFE_AFTER_MISSES = 3
-RECOVER_AFTER_VALID = 5
 
 #: Event codes in a protocol's event table (ev_frame): >= 0 a controller step on that sample's
 #: sensor frame; EV_RESET the controller back to power-on.

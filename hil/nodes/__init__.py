@@ -13,7 +13,8 @@ import numpy as np
 
 from afsmc_common import DBC_PATH, SAMPLE_PERIOD_S, ConfigError
 from afsmc_common.timing import cycle_times_ms
-from canframes import ActSensorFrame, CommandFrame, ControllerKind, DiagFrame, SensorFrame, SessionFrame
+from canframes import (FAILSAFE_AFTER_MISSES, RECOVER_AFTER_VALID, ActSensorFrame, CommandFrame, ControllerKind,
+                       DiagFrame, SensorFrame, SessionFrame)
 from closedloop import registry
 
 SESSION_ID = SessionFrame().frame_id
@@ -24,11 +25,8 @@ DIAG_ID = DiagFrame().frame_id
 
 #: The sample period (the DBC's cycle time of the sensor and command frames).
 DT_S = SAMPLE_PERIOD_S
-#: Consecutive cycles without a valid frame (the plant: command; the ECU: sensor) before the node
-#: goes to failsafe (what it then commands: `FAILSAFE_ACTION`, `failsafe_command`).
-FAILSAFE_AFTER_MISSES = 3
-#: Consecutive valid frames in failsafe before the node trusts the stream again.
-RECOVER_AFTER_VALID = 5
+#: FAILSAFE_AFTER_MISSES / RECOVER_AFTER_VALID (imported above): the failsafe rule, defined once in
+#: canframes.e2e (what a node then commands: `FAILSAFE_ACTION`, `failsafe_command`).
 #: Lockstep: after this many consecutive misses the ECU is taken for gone and the plant waits at
 #: most 1 ms per sample (instead of the full timeout) until a valid command arrives again.
 DEAD_AFTER_MISSES = 10
