@@ -22,7 +22,7 @@ from plant import comfort, metrics
 from plant.model import ACT_FORCE, ACT_HYDRAULIC, ACT_NONE, N_SAMPLE_OUT, N_WORK, N_X, STATUS_OK, X_PL, X_W, X_WD
 from plant.params import P_CT, P_KT, P_LOAD, P_PSUP, P_STOP_JOUNCE, P_STOP_REBOUND, VehicleParams
 from plant.sensors import N_ACT_SENSORS, N_SENSORS
-from plant.sim import Excitation, substeps_per_sample
+from plant.sim import Excitation, StepUnstable, check_sub_step, substeps_per_sample
 
 from . import registry
 from .registry import FAMILY_FORCE
@@ -338,4 +338,12 @@ def evaluate_batch(
                     config.to_array(), gl_w, laws, ig, icfg, gl_trim, can_quant(can_quantization), tuple(empty_fix[:-1]),
                     empty_fix.inner,
                     comfort.accumulator_coefficients(1.0 / dt_s), out)
+    # A run whose sub-step RK4 cannot integrate (plant.stability) chattered instead of diverging:
+    # recorded as diverged, as the kernel records a run that went non-finite.
+    for r in range(road.shape[0]):
+        try:
+            check_sub_step(p[r], dt_sub, mode)
+        except StepUnstable:
+            out[:, r, :] = np.inf
+            out[:, r, EV_DIVERGED] = 1.0
     return BatchCosts(out)

@@ -18,7 +18,7 @@ from firmware_model import reference as ref
 from plant import model
 from plant.params import VehicleParams
 from plant.sensors import N_SENSORS
-from plant.sim import Excitation, SimResult, raise_diverged, substeps_per_sample
+from plant.sim import Excitation, SimResult, check_sub_step, raise_diverged, substeps_per_sample
 
 from . import registry, step
 from .registry import CONTROLLER_NAMES  # noqa: F401  (re-exported for callers of the loop)
@@ -86,7 +86,9 @@ def run_controller(vehicle: VehicleParams, excitation: Excitation, ctrl, name: s
         check_sample_period(config.h_s, "controller config h_s")
     n_sub = substeps_per_sample(dt_s, excitation.dt_sub_s)
     n = excitation.n_sub_steps // n_sub
-    plant = step.new_plant(vehicle.to_array(), plant_mode(spec, ctrl))
+    mode = plant_mode(spec, ctrl)
+    check_sub_step(vehicle.to_array(), excitation.dt_sub_s, mode)
+    plant = step.new_plant(vehicle.to_array(), mode)
     rec = step.new_record(n)
     smodel = step.sensor_model(n + 1, sensor_noise, sensor_delay, noise_seed)
     status, k = step.run_samples(n, controller_struct(ctrl, spec), plant, step.exo_of(excitation, n_sub),

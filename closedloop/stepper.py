@@ -13,7 +13,7 @@ from firmware_model import reference as ref
 from plant import model
 from plant.params import VehicleParams
 from plant.sensors import N_SENSORS
-from plant.sim import Excitation, raise_diverged, substeps_per_sample
+from plant.sim import Excitation, check_sub_step, raise_diverged, substeps_per_sample
 
 from . import step
 from .loop import LoopResult, result_from_record
@@ -30,6 +30,7 @@ class PlantStepper:
         self.dt_s = check_sample_period(dt_s)
         self.n_sub = substeps_per_sample(dt_s, excitation.dt_sub_s)
         self.n_samples = excitation.n_sub_steps // self.n_sub
+        check_sub_step(vehicle.to_array(), excitation.dt_sub_s, model.ACT_HYDRAULIC if self.actuated else model.ACT_NONE)
         self._plant = step.new_plant(vehicle.to_array(), self.actuated)  # bool: none or hydraulic
         # The same plant (shared arrays) with the failsafe bypass valve open (plant.model.ACT_BYPASS).
         self._plant_bypass = self._plant._replace(mode=np.int64(model.ACT_BYPASS)) if self.actuated else self._plant

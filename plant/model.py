@@ -18,7 +18,7 @@ Travel limits (issue 14): bump stops past `bump_stop_jounce_m` / `bump_stop_rebo
 that cannot pull (its total force, static load + dynamic term, is held at >= 0), both exactly
 inactive inside the limits (docs/model.md, "Bump stops and tyre lift-off").
 
-Private kernels (`_rhs`, `_rk4_step`, `advance`, `sample_outputs`) are what the fused closed
+Kernels (`rhs`, `_rk4_step`, `advance`, `sample_outputs`) are what the fused closed
 loops call; the validated Python wrappers are in `plant.sim`. docs/model.md has the equations as
 implemented and why the kernels are written the way they are ("Speed").
 """
@@ -383,7 +383,7 @@ def exo_row(road_tab, rate_tab, torque_tab, k):
 
 
 @njit(**_OPTS)
-def _rhs(x, u, road, road_rate, torque, p, actuated, dx):
+def rhs(x, u, road, road_rate, torque, p, actuated, dx):
     """dx = f(x, u, road, torque) for one exogenous row. `actuated` False: actuator removed (F = 0)."""
     _deriv(
         x,

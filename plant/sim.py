@@ -24,6 +24,41 @@ class SimulationDiverged(RuntimeError):
     """A state became NaN or infinite; the message says when and which state."""
 
 
+class StepUnstable(SimulationDiverged):
+    """Refused before the run: the RK4 sub-step is outside the stability region of one of the
+    vehicle's modes (plant.stability), so the run would diverge or chatter. A SimulationDiverged,
+    so every caller that records a diverged run (the campaign, the tuner) records this one too."""
+
+
+#: The parameters that set the speed of a mode, by the state it lives in (for the message).
+_MODE_FIELDS = {
+    "W": "tyre_stiffness_n_per_m, tyre_damping_ns_per_m, unsprung_*_kg, spring_*/damper_*",
+    "Zc": "sprung_mass_kg, spring_*/damper_*", "roll": "roll_inertia_kgm2, spring_*/damper_*, track_width_m",
+    "pitch": "pitch_inertia_kgm2, spring_*/damper_*, cg_to_*_m",
+    "PL": "oil_sigma, piston_area_m2, leak_beta_per_s, relief_rate_per_s", "xv": "valve_tau_s",
+}
+
+
+def check_sub_step(p: np.ndarray, dt_sub_s: float, mode: int, *, run: int | None = None) -> None:
+    """Raise StepUnstable if RK4 at dt_sub_s would amplify a (non-growing) mode of the plant with
+    parameter array p in actuator mode `mode`; a hydraulic run is also checked with the failsafe's
+    bypass (a HIL session or a faulted run may switch to it). Cached per (p, dt_sub_s, mode)."""
+    from . import stability
+
+    modes = (mode, model.ACT_BYPASS) if mode == model.ACT_HYDRAULIC else (mode,)
+    for m in modes:
+        bad = stability.unstable_mode(p, m, dt_sub_s)
+        if bad is None:
+            continue
+        mag, h_max, state = bad
+        kind = next(k for k in _MODE_FIELDS if state.startswith(k))
+        where = "" if run is None else f"batch run {run}: "
+        raise StepUnstable(
+            f"{where}vehicle: a mode of the plant in {state} ({mag:.3g} 1/s) is outside explicit RK4's stability "
+            f"region at the sub-step dt_sub_s = {dt_sub_s:g} s (stable up to {h_max:.3g} s): the run would diverge "
+            f"or chatter; check {_MODE_FIELDS[kind]}")
+
+
 @dataclass(frozen=True)
 class Excitation:
     """Road and torque tables sampled every half sub-step (row k: t = k * dt_sub_s / 2)."""
@@ -242,6 +277,7 @@ def simulate(
     x = np.zeros(N_X) if x0 is None else np.array(x0, dtype=np.float64)
     if x.shape != (N_X,):
         raise ConfigError(f"initial state must have {N_X} entries, got {x.shape}")
+    check_sub_step(vehicle.to_array(), excitation.dt_sub_s, actuator_mode(actuated))
     x_out = np.zeros((n, N_X))
     y_out = np.zeros((n, N_SAMPLE_OUT))
     status, k = _simulate(
@@ -295,6 +331,8 @@ def simulate_batch(
         rate.append(np.ascontiguousarray(e.road_rate_mps, dtype=np.float64))
         torque.append(np.ascontiguousarray(e.torque_nm, dtype=np.float64))
     p = np.stack([v.to_array() for v in vehicles])
+    for i in range(r):
+        check_sub_step(p[i], excitations[0].dt_sub_s, actuator_mode(actuated), run=i)
     x_out = np.zeros((r, n, N_X))
     y_out = np.zeros((r, n, N_SAMPLE_OUT))
     status = np.zeros((r, 2), dtype=np.int64)

@@ -212,16 +212,17 @@ def test_damaged_blf(session_dir, tmp_path, capsys, damage):
     one_line_error(err, str(p))
 
 
-def test_diverged_simulation_is_one_line(tmp_path, capsys):
-    # omega h = 3 for the front wheels on their springs: RK4 at 0.1 ms diverges. (A 1e12 N/m tyre
-    # no longer does: a tyre cannot pull (issue 14), so its unstable swing is cut on the lift side.)
+def test_unstable_step_is_one_line(tmp_path, capsys):
+    # omega h = 3 for the front wheels on their springs: RK4 at 0.1 ms would amplify that mode, so
+    # the run is refused before it starts (plant.stability; a run-time divergence prints the same
+    # way: both are SimulationDiverged).
     from plant.params import VehicleParams
 
     v = tmp_path / "stiff.toml"
     v.write_text(f"spring_front_n_per_m = {VehicleParams().unsprung_front_kg * (3.0 / 1e-4) ** 2!r}\n")
     code, _, err = run(["simulate", "--duration", "0.5", "--vehicle", v, "--out", tmp_path / "r.npz"], capsys)
     assert code == 2
-    one_line_error(err, "diverged")
+    one_line_error(err, "RK4")
     assert not (tmp_path / "r.npz").exists()
 
 

@@ -138,7 +138,7 @@ def test_rhs_equals_reference_to_round_off(actuated):
         u = rng.normal(size=4) * 5.0
         r, rd, tq = rng.normal(size=4) * 0.05, rng.normal(size=4), rng.normal(size=2) * 300.0
         dx = np.full(N_X, np.nan)
-        model._rhs(x, u, r, rd, tq, p, actuated, dx)
+        model.rhs(x, u, r, rd, tq, p, actuated, dx)
         got.append(dx)
         want.append(ref.rhs(x, u, r, rd, tq, actuated))
         lifted.append(ref.load - ref.kt * (x[3:7] - r) - ref.ct * (x[10:14] - rd) < 0.0)
@@ -239,14 +239,14 @@ def test_radicand_clamp_past_supply_pressure(xv_sign):
     x[18:22] = xv_sign * 1e-3
     x[10] = 0.02  # wheel 1 moving: dv = -0.02
     dx = np.zeros(N_X)
-    model._rhs(x, np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(2), p, True, dx)
+    model.rhs(x, np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(2), p, True, dx)
     assert np.all(np.isfinite(dx))
     dv = np.array([-0.02, 0.0, 0.0, 0.0])
     want = -v.oil_sigma * v.piston_area_m2 * dv - v.leak_beta_per_s * x[14:18]  # flow term is 0
     np.testing.assert_allclose(dx[14:18], want, rtol=1e-15)
     # the other side of the spool still flows: radicand Psup + |PL| > 0
     x[18:22] = -xv_sign * 1e-3
-    model._rhs(x, np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(2), p, True, dx)
+    model.rhs(x, np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(2), p, True, dx)
     flow = -xv_sign * 1e-3 * v.flow_gamma * math.sqrt(3.5 * v.supply_pressure_pa)
     np.testing.assert_allclose(dx[15], -v.leak_beta_per_s * x[15] + flow, rtol=1e-14)
 
@@ -432,7 +432,7 @@ def test_stop_force_closed_form(side):
         x = np.zeros(N_X)
         x[0] = zc
         x[10:14] = wd
-        model._rhs(x, np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(2), p, False, dx)
+        model.rhs(x, np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(2), p, False, dx)
         dl, dv = zc, -wd
         passive = ref.ks * (dl + v.nonlinearity * dl**3) + ref.cs * (dv + v.nonlinearity * dv * abs(dv))
         return ref.mu * dx[10:14] + ref.ct * wd - passive
@@ -449,8 +449,8 @@ def test_stop_force_closed_form(side):
         x[0] = zc
         x[10:14] = 0.3
         a, b = np.zeros(N_X), np.zeros(N_X)
-        model._rhs(x, np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(2), p, False, a)
-        model._rhs(x, np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(2), p_off, False, b)
+        model.rhs(x, np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(2), p, False, a)
+        model.rhs(x, np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(2), p_off, False, b)
         np.testing.assert_array_equal(a, b)
 
 
@@ -636,8 +636,8 @@ def numerical_jacobian(v, actuated=False):
     for i in range(N_X):
         e = np.zeros(N_X)
         e[i] = 1e-6
-        model._rhs(e, z4, z4, z4, z2, p, actuated, fp)
-        model._rhs(-e, z4, z4, z4, z2, p, actuated, fm)
+        model.rhs(e, z4, z4, z4, z2, p, actuated, fp)
+        model.rhs(-e, z4, z4, z4, z2, p, actuated, fm)
         J[:, i] = (fp - fm) / 2e-6
     return J
 

@@ -159,7 +159,7 @@ def test_ideal_force_dynamics_match_dop853():
 
     def rhs(tt, y):
         f = fs[min(int(tt / 1e-3), 499)]
-        model._rhs(y, z4, z4, z4, np.zeros(2), p, False, dx)
+        model.rhs(y, z4, z4, z4, np.zeros(2), p, False, dx)
         out = dx.copy()
         out[7:10] += minv * (t.T @ f)
         out[10:14] -= f / mu

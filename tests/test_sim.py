@@ -13,7 +13,8 @@ import pytest
 
 from plant import model
 from plant.params import ConfigError, VehicleParams
-from plant.sim import Excitation, SimResult, SimulationDiverged, simulate, simulate_batch, substeps_per_sample
+from plant.sim import (Excitation, SimResult, SimulationDiverged, StepUnstable, simulate, simulate_batch,
+                       substeps_per_sample)
 
 N_X = model.N_X
 V = VehicleParams()
@@ -163,17 +164,23 @@ def _t_in_message(msg):
     return float(m.group(1))
 
 
-def test_unstable_car_raises_naming_time_and_state():
-    # omega h = 3 for the front wheels on their springs: RK4 at 0.1 ms is unstable there. (Not the
-    # tyre: since a tyre cannot pull (issue 14), an unstable tyre's swing is cut off on the lift
-    # side and the wheel chatters, bounded, instead of overflowing.)
+def test_unstable_step_is_refused_before_the_run():
+    # omega h = 3 for the front wheels on their springs: RK4 at 0.1 ms would amplify that mode.
+    # Since the tyre cannot pull (issue 14) such runs can chatter, bounded, instead of overflowing,
+    # so plant.stability refuses them up front (tests/test_stability.py checks the analysis).
     v = V.replace(spring_front_n_per_m=V.unsprung_front_kg * (3.0 / 1e-4) ** 2)
-    exc = sine_exc(1.0, amp=1e-4)
+    with pytest.raises(StepUnstable, match=r"in W[12] .*spring_\*"):
+        simulate(v, sine_exc(1.0, amp=1e-4))
+
+
+def test_divergence_at_run_time_names_time_and_state():
+    n = 200
+    u = np.zeros((n, 4))
+    u[50:] = 1e200  # finite until sample 50, then the flow term overflows
     with pytest.raises(SimulationDiverged) as err:
-        simulate(v, exc)
+        simulate(V, sine_exc(0.2), u_v=u)
     msg = str(err.value)
-    t = _t_in_message(msg)
-    assert 0.0 <= t < 1.0
+    assert _t_in_message(msg) == pytest.approx(0.05)
     names = re.search(r"non-finite state ([\w, ]+) \(status", msg).group(1).split(", ")
     assert names and set(names) <= set(model.STATE_NAMES)
 
@@ -205,9 +212,14 @@ def test_supply_pressure_overshoot_stays_finite():
 
 def test_batch_divergence_names_the_run():
     exc = sine_exc(0.3, amp=1e-4)
-    bad = V.replace(spring_front_n_per_m=V.unsprung_front_kg * (3.0 / 1e-4) ** 2)  # omega h = 3
+    n = exc.n_sub_steps // substeps_per_sample(1e-3, exc.dt_sub_s)
+    u = np.zeros((3, n, 4))
+    u[1, 20:] = 1e200
     with pytest.raises(SimulationDiverged, match=r"batch run 1: .*non-finite state"):
-        simulate_batch([V, bad, V], [exc, exc, exc])
+        simulate_batch([V, V, V], [exc, exc, exc], u_v=u, actuated=True)
+    bad = V.replace(spring_front_n_per_m=V.unsprung_front_kg * (3.0 / 1e-4) ** 2)  # omega h = 3
+    with pytest.raises(StepUnstable, match=r"batch run 2: .*RK4"):
+        simulate_batch([V, V, bad], [exc, exc, exc])
 
 
 # ---------------------------------------------------------------- batches

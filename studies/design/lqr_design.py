@@ -156,8 +156,8 @@ def plant_jacobian(v: VehicleParams, eps: float = 1e-6) -> np.ndarray:
     for col, i in enumerate(idx):
         xp, xm = np.zeros(model.N_X), np.zeros(model.N_X)
         xp[i], xm[i] = eps, -eps
-        model._rhs(xp, zero4, zero4, zero4, np.zeros(2), p, False, dxp)
-        model._rhs(xm, zero4, zero4, zero4, np.zeros(2), p, False, dxm)
+        model.rhs(xp, zero4, zero4, zero4, np.zeros(2), p, False, dxp)
+        model.rhs(xm, zero4, zero4, zero4, np.zeros(2), p, False, dxm)
         jac[:, col] = (dxp[idx] - dxm[idx]) / (2 * eps)
     return jac
 
