@@ -39,6 +39,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from afsmc_common.outputs import dumps_strict
+
 ROOT = Path(__file__).resolve().parents[1]
 
 SPEC = """
@@ -93,7 +95,8 @@ def main(argv=None) -> dict:
     res: dict = {"samples": spec.samples, "runs": n_runs, "chunk_samples": spec.chunk_samples,
                  "duration_s": spec.duration_s, "controllers": list(spec.controllers),
                  "loadavg_start": os.getloadavg(), "cpus": os.cpu_count(),
-                 "note": "2-core machine shared with 4 other jobs while this ran: absolute times are inflated by their load"}
+                 "note": "wall-clock figures on a shared 2-core machine: the load averages at start and end are part of "
+                         "each; CPU-time ratios are the least load-sensitive"}
 
     warm_up(spec)
     walls, cpus = [], []
@@ -208,7 +211,7 @@ def main(argv=None) -> dict:
     # task duration, at scheduler_task_overhead_s each; ask for 10x headroom
     res["task_s_for_1000_workers"] = 10 * 1000 * res["scheduler_task_overhead_s"]
     res["loadavg_end"] = os.getloadavg()
-    text = json.dumps(res, indent=2, default=float)
+    text = dumps_strict(res, indent=2)
     print(text)
     Path(args.out).write_text(text + "\n")
     return res
@@ -277,7 +280,7 @@ def ten_thousand(args) -> dict:
     per_sample_cpu = res["cpu_s_total"] / spec.samples
     res["task_s_for_1000_workers"] = 10 * t_min
     res["chunk_samples_for_1000_workers"] = math.ceil(10 * t_min / per_sample_cpu)
-    text = json.dumps(res, indent=2, default=float)
+    text = dumps_strict(res, indent=2)
     print(text)
     Path(out_json).write_text(text + "\n")
     return res

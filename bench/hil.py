@@ -25,6 +25,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from afsmc_common.outputs import dumps_strict
+
 UDP_BUS = "udp:239.74.163.2"
 
 
@@ -171,7 +173,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     args.cpus = _cpus(args.cpus)
     if args.inner_udp:
-        print(json.dumps(_transport(UDP_BUS, args), default=float))
+        print(dumps_strict(_transport(UDP_BUS, args)))
         return 0
     load0 = os.getloadavg()
     base = _offline_rate(args.controller, args.lockstep_s)
@@ -192,7 +194,7 @@ def main(argv=None) -> int:
             res["lockstep"]["ratio_vs_offline"] = res["lockstep"]["samples_per_s"] / base
         out["transports"][t] = res
     out["load_average_1min"] = [load0[0], os.getloadavg()[0]]
-    print(json.dumps(out, indent=2, default=float))
+    print(dumps_strict(out, indent=2))
     return 0
 
 
