@@ -91,10 +91,17 @@ class PlantStepper:
 
 def run_stepwise(vehicle, excitation, ctrl, *, can_quantization=False, dt_s=SAMPLE_PERIOD_S, name=None) -> LoopResult:
     """Python-level loop: controller object `ctrl.step(sensors) -> u` per sample, with the frames'
-    quantisation done by the CAN codec (the HIL's semantics)."""
+    quantisation done by the CAN codec (the HIL's semantics). A force-family controller (registry
+    `inner_loop`) reads the corner sensors and then the actuator's PL and xv, (4, 7), as its ECU
+    does from the sensor and actuator-sensor frames."""
+    from . import registry
+
     if can_quantization:
-        from canframes.codec import quantize_command, quantize_sensors
+        from canframes.codec import quantize_act_sensors, quantize_command, quantize_sensors
     name = name or getattr(ctrl, "name", "controller")
+    inner = name in registry.CONTROLLERS and registry.get(name).inner_loop
+    if inner and getattr(ctrl, "ideal", False):
+        raise ConfigError(f"run_stepwise drives the hydraulic actuator; '{name}' was built for the ideal one")
     plant = PlantStepper(vehicle, excitation, actuated=name != "passive", dt_s=dt_s)
     n = plant.n_samples
     diag = np.zeros((n, 4, ref.N_DIAG))
@@ -103,11 +110,14 @@ def run_stepwise(vehicle, excitation, ctrl, *, can_quantization=False, dt_s=SAMP
         s = plant.sensors()
         if can_quantization:
             s = quantize_sensors(s)
+        k = plant.k
+        sensors_rec[k] = s
+        if inner:
+            a = plant.actuator_sensors()
+            s = np.concatenate([s, quantize_act_sensors(a) if can_quantization else a], axis=1)
         u = ctrl.step(s)
         if can_quantization:
             u = quantize_command(u)
-        k = plant.k
-        sensors_rec[k] = s
         d = getattr(ctrl, "diag", None)
         if d is not None:
             diag[k, :, : d.shape[1]] = d[:, : ref.N_DIAG]

@@ -31,6 +31,21 @@ def test_fused_and_stepwise_loops_are_bit_identical(exc, controller):
     assert np.array_equal(fused.diag, stepwise.diag)
 
 
+@pytest.mark.parametrize("controller", ["afsmc-force", "afsmc-force-fixed"])
+@pytest.mark.parametrize("quant", [False, True], ids=["exact", "can"])
+def test_force_family_stepwise_equals_fused(controller, quant):
+    """The force family in the Python loop: the controller object fed (4, 7) sensors (corner
+    sensors, then PL and xv, each through its frame's codec with quant) equals the one sample step."""
+    short = make_excitation("iso8608:D", duration_s=0.4, speed_mps=25.0, seed=5, vehicle=VEHICLE)
+    fused = run_closed_loop(VEHICLE, short, controller, can_quantization=quant)
+    stepwise = run_stepwise(VEHICLE, short, make_controller(controller), name=controller, can_quantization=quant)
+    assert np.abs(fused.u).max() > 0.1  # the inner loop really works the valve
+    assert np.array_equal(fused.x, stepwise.x)
+    assert np.array_equal(fused.u, stepwise.u)
+    assert np.array_equal(fused.sensors, stepwise.sensors)
+    assert np.array_equal(fused.diag, stepwise.diag)
+
+
 def test_passive_loop_equals_open_loop_plant(exc):
     # An independent path: the open-loop simulator with no actuator.
     loop = run_closed_loop(VEHICLE, exc, "passive")
