@@ -130,8 +130,16 @@ static void crc_i64(int64_t v) {
 
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not installed")
 def test_c_header_compiles_and_holds_the_json_values(exported, tmp_path):
-    out, doc = exported
+    check_c_header(*exported, tmp_path)
+
+
+def check_c_header(out, doc, tmp_path):
+    """gcc compiles the export's header strictly; a C program prints every element, its formats and
+    its own bitwise CRC-32: all equal the JSON (also used by test_export_force.py)."""
     p = doc["payload"]
+    version2 = "controller" in p  # version 2 has the trim's L instead of the legacy memory_len
+    mem_name, mem = (("AFSMC_TRIM_MEMORY_LEN", p["build"]["trim_memory_len"]) if version2
+                     else ("AFSMC_MEMORY_LEN", p["config"]["memory_len"]))
     body = []
     for name in p["table_order"]:
         n, t = ident(name), p["tables"][name]
@@ -145,7 +153,7 @@ def test_c_header_compiles_and_holds_the_json_values(exported, tmp_path):
             + "int main(void) {\n" + "\n".join(body)
             + '\n    printf("crc %08lx %08lx %08lx %d %d\\n", (unsigned long)(crc ^ 0xFFFFFFFFu),'
               ' (unsigned long)AFSMC_TABLES_DATA_CRC32, (unsigned long)AFSMC_TABLES_CRC32,'
-              ' AFSMC_TABLES_SCHEMA_VERSION, AFSMC_MEMORY_LEN);\n    return 0;\n}\n')
+              f' AFSMC_TABLES_SCHEMA_VERSION, {mem_name});\n    return 0;\n}}\n')
     src = tmp_path / "dump.c"
     src.write_text(prog)
     exe = tmp_path / "dump"
@@ -179,10 +187,10 @@ def test_c_header_compiles_and_holds_the_json_values(exported, tmp_path):
                                            int(np.prod(t["shape"]))]
         assert tb + (1 - signed) <= ctype_bits  # the C type holds every raw of the format
         assert ctype_bits == 16 or tb + (1 - signed) > ctype_bits // 2  # and is the narrowest one
-    crc_c, data_crc, json_crc, version, mem = lines[-1].split()[1:]
+    crc_c, data_crc, json_crc, version, mem_c = lines[-1].split()[1:]
     assert int(crc_c, 16) == int(data_crc, 16) == p["data_crc32"]
     assert f"0x{json_crc}" == doc["crc32"]
-    assert int(version) == 1 and int(mem) == p["config"]["memory_len"]
+    assert int(version) == doc["schema_version"] == (2 if version2 else 1) and int(mem_c) == mem
     assert any((flat_raw(doc, n) < 0).any() for n in p["table_order"])  # negative values exercised
 
 
@@ -207,7 +215,10 @@ def parse_memh(path: Path, width: int, signed: bool) -> np.ndarray:
 
 
 def test_memh_files_hold_the_json_integers(exported):
-    out, doc = exported
+    check_memh(*exported)
+
+
+def check_memh(out, doc):
     p = doc["payload"]
     vh = (out / "afsmc_tables.vh").read_text()
     params = {m[0]: int(m[1]) for m in re.findall(r"localparam integer (\w+) = (-?\d+);", vh)}
@@ -229,7 +240,10 @@ def test_memh_files_hold_the_json_integers(exported):
 
 @pytest.mark.skipif(shutil.which("iverilog") is None, reason="iverilog not installed")
 def test_readmemh_in_icarus(exported, tmp_path):
-    out, doc = exported
+    check_readmemh_in_icarus(*exported, tmp_path)
+
+
+def check_readmemh_in_icarus(out, doc, tmp_path):
     p = doc["payload"]
     decl = []
     for name in p["table_order"]:
@@ -311,7 +325,8 @@ CASES = {
     "one integer changed, CRC left": (_tamper_integer, False, "CRC mismatch"),
     "float view changed, CRC left": (_set(["payload", "tables", "kp", "value", 0], 1.0), False, "CRC mismatch"),
     "crc field malformed": (_set(["crc32"], "d5f72337"), False, "crc32"),
-    "schema version": (_set(["schema_version"], 2), True, "schema_version is 2"),
+    "schema version": (_set(["schema_version"], 3), True, "schema_version is 3, this code reads versions 1 (afsmc-fixed), 2"),
+    "version 1 relabelled 2": (_set(["schema_version"], 2), True, "payload: missing ['controller', 'inner_config'] (schema version 2)"),
     "schema name": (_set(["schema"], "afsmc-gains/1"), True, "schema is 'afsmc-gains/1'"),
     "frac bits changed": (_set(["payload", "tables", "kp", "frac_bits"], 14), True, "'kp': format 'kp' frac_bits"),
     "format name changed": (_set(["payload", "tables", "clip", "format"], "e"), True, "'clip': format 'e'"),

@@ -1,6 +1,9 @@
 """Tamper tests of the firmware gain-table file, table by table (`afsmc gains check`).
 
-For every one of the 25 tables, on its largest-magnitude element (where a one-LSB change is the
+Two documents: the afsmc-fixed export of Table IV (schema 1, 25 tables) and the afsmc-force-fixed
+export (schema 2, 49 tables: the 15 outer-law tables it reads and the 34 inner-loop ones) of the
+other gain set of test_table_spec.py (Table IV outside, per-corner inner gains with the trim on, so
+no inner table is all zeros). For every table of each, on its largest-magnitude element (where a one-LSB change is the
 smallest relative change, < 1 % wherever the raw exceeds 100, so a checker that compares with a
 tolerance lets it through):
 
@@ -26,39 +29,72 @@ import zlib
 import numpy as np
 import pytest
 
-from firmware_model.export import TableCheckError, build_document, load_firmware_tables
+from firmware_model.export import INNER_PREFIX, FORCE_OUTER_TABLES, TableCheckError, build_document, load_firmware_tables
 from firmware_model.export.checker import check_document
+from firmware_model.fixed.force_tables import FK_NAMES, FP_FMT, FP_NAMES
 from firmware_model.fixed.tables import build_tables
 from firmware_model.gains import paper_table_iv
 from afsmc_cli.main import main
 
 NAMES = [n for n, _, _ in build_tables(paper_table_iv()).items()]
+#: the force export's load order (layout.items_for; the `docs` fixture checks it against the file)
+FORCE_NAMES = (list(FORCE_OUTER_TABLES) + [INNER_PREFIX + n for n in FK_NAMES]
+               + [INNER_PREFIX + n for k, n in enumerate(FP_NAMES) if FP_FMT[k] is not None]
+               + [INNER_PREFIX + "trim_w_int", INNER_PREFIX + "trim_w_der"])
+#: every table of the schema-1 file; of the schema-2 file every inner-loop table and two of the outer
+#: law's (the other 13 are the schema-1 tables' names, formats and code path)
+CASES = ([("afsmc-fixed", n) for n in NAMES] + [("afsmc-force-fixed", n) for n in ("kx", "gauss_table")]
+         + [("afsmc-force-fixed", n) for n in FORCE_NAMES if n.startswith(INNER_PREFIX)])
+CLI_CASES = {("afsmc-fixed", "kx"), ("afsmc-fixed", "gauss_table"), ("afsmc-fixed", "w_der"),
+             ("afsmc-force-fixed", "il_c_kf"), ("afsmc-force-fixed", "il_fd_max"),
+             ("afsmc-force-fixed", "il_trim_w_der")}
 
 
 @pytest.fixture(scope="module", autouse=True)
 def memo_build_tables():
-    """The checker rebuilds the tables for every file it checks (0.3 s each, ~200 checks here):
-    memoise build_tables on its arguments. It is only read; its own tests are elsewhere."""
+    """The checker rebuilds the tables for every file it checks (0.3 s each, ~1000 checks here):
+    memoise build_tables and build_force_tables on their arguments. They are only read; their own
+    tests are elsewhere."""
+    import firmware_model.fixed.force_tables as FT
     import firmware_model.fixed.tables as T
 
-    real, memo = T.build_tables, {}
+    real, real_force, memo = T.build_tables, FT.build_force_tables, {}
+
+    def tkey(table):
+        return None if table is None else repr(sorted(table.signals.items()))
 
     def cached(gains=None, config=None, table=None):
-        key = (gains, config, None if table is None else repr(sorted(table.signals.items())))
+        key = ("outer", gains, config, tkey(table))
         if key not in memo:
             memo[key] = real(gains, config, table)
         return memo[key]
 
+    def cached_force(gains=None, config=None, inner_config=None, inner_gains=None, memory_len=64, table=None):
+        assert inner_gains is None
+        key = ("force", gains, config, inner_config, memory_len, tkey(table))
+        if key not in memo:
+            memo[key] = real_force(gains, config, inner_config, inner_gains, memory_len, table)
+        return memo[key]
+
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(T, "build_tables", cached)
+        mp.setattr(FT, "build_force_tables", cached_force)
         yield
 
 
 @pytest.fixture(scope="module")
-def doc():
-    d, _ = build_document(paper_table_iv())
-    assert check_document(d, rebuild=True) == []
-    return json.loads(json.dumps(d))  # as read from a file
+def docs():
+    from test_table_spec import _inner_case
+
+    g, ic, _, n = _inner_case("other")
+    out = {}
+    for controller, d in (("afsmc-fixed", build_document(paper_table_iv())[0]),
+                          ("afsmc-force-fixed", build_document(g, controller="afsmc-force-fixed", inner_config=ic,
+                                                               trim_memory_len=n)[0])):
+        assert check_document(d, rebuild=True) == []
+        out[controller] = json.loads(json.dumps(d))  # as read from a file
+    assert out["afsmc-force-fixed"]["payload"]["table_order"] == FORCE_NAMES
+    return out
 
 
 def canonical_crc(d) -> str:
@@ -130,9 +166,10 @@ def refused(d, tmp_path, words, rebuild=False, capsys=None):
             load_firmware_tables(path, rebuild=rebuild)
 
 
-@pytest.mark.parametrize("name", NAMES)
-def test_one_lsb_and_bit_flips_are_refused(doc, name, tmp_path, capsys):
-    cli = capsys if name in ("kx", "gauss_table", "w_der") else None  # the CLI path on a few
+@pytest.mark.parametrize("controller, name", CASES)
+def test_one_lsb_and_bit_flips_are_refused(docs, controller, name, tmp_path, capsys):
+    doc = docs[controller]
+    cli = capsys if (controller, name) in CLI_CASES else None  # the CLI path on a few
     t = doc["payload"]["tables"][name]
     idx, r = target(doc, name)
     assert r != 0, name
@@ -155,10 +192,11 @@ def test_one_lsb_and_bit_flips_are_refused(doc, name, tmp_path, capsys):
     refused(stale, tmp_path, "value (the float view)", capsys=cli)
 
 
-@pytest.mark.parametrize("name", NAMES)
-def test_a_bit_flip_in_the_file_bytes_is_refused(doc, name, tmp_path):
+@pytest.mark.parametrize("controller, name", CASES)
+def test_a_bit_flip_in_the_file_bytes_is_refused(docs, controller, name, tmp_path):
     """Bit 0 of the last digit of the table's largest integer, in the file as written (a digit
     stays a digit: the JSON parses, so the CRC has to catch it)."""
+    doc = docs[controller]
     idx, r = target(doc, name)
     marker = "\"@@TARGET@@\""
     probe = set_raw(copy.deepcopy(doc), name, idx, "@@TARGET@@", view=False)
@@ -177,7 +215,9 @@ def test_a_bit_flip_in_the_file_bytes_is_refused(doc, name, tmp_path):
     assert main(["gains", "check", str(path)]) == 1
 
 
-def test_relative_change_is_below_one_percent_on_most_tables(doc):
+def test_relative_change_is_below_one_percent_on_most_tables(docs):
     """So a checker comparing with a 1 % tolerance would let the one-LSB forgeries through."""
-    small = [n for n in NAMES if abs(target(doc, n)[1]) > 100]
+    small = [n for n in NAMES if abs(target(docs["afsmc-fixed"], n)[1]) > 100]
     assert len(small) >= 20, small  # measured: all but inv_w (raw 4)
+    big = [n for n in FORCE_NAMES if abs(target(docs["afsmc-force-fixed"], n)[1]) > 100]
+    assert sorted(set(FORCE_NAMES) - set(big)) == ["inv_w"]  # measured: every inner-loop table

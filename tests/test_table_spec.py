@@ -12,7 +12,9 @@ holds as a float (h = 1 ms, the DBC LSBs, Fref = Ap Psup, the scales), both the 
 float are put in the interval: a decision that depended on which one is used would fail here too.
 
 Checked: build_tables(...).items() (what the export, the C header, the memh ROMs, the RTL and both
-models load) and the exported JSON document, for the default AFSMC gains and Table IV.
+models load) and the exported JSON document, for the default AFSMC gains and Table IV; and (second
+half) every inner-loop constant of build_force_tables (afsmc-force-fixed) and its export, for the
+default gains/afsmc_force.json and another set (per-corner inner gains, a non-nominal InnerLoopConfig).
 """
 
 from __future__ import annotations
@@ -272,3 +274,244 @@ def test_rounding_decisions_are_proven_with_margin():
         x = e * 2 ** t["gauss_table"].frac_bits + Fraction(1, 2)
         margin.append(abs(x - round(x)))
     assert min(margin) > 1e-12  # vs. the interval half-width 1e-55 * 2^16
+
+
+# =================================================================================================
+# The inner force loop (afsmc-force-fixed): every constant build_force_tables gives fixed_force_step
+# =================================================================================================
+# Written from docs/fixed_point.md section 8 ("Units": c_rate = inv_kq/(Ap h), c_kf = kF inv_kq/Ap,
+# c_kf_f = c_kf LSB_F, c_trim = Psup inv_kq, c_ff = sigma Ap inv_kq LSB_dv, c_leak = beta inv_kq
+# LSB_PL, kpl = LSB_PL/Psup, inv_kc = 1/Kc, c_lead = lead tau/(h Kc), c_ks = ks/Kc, c_ksx = ks
+# LSB_xv/Kc, g_ad = h ga/LSB_dv, a_ms = h/tau_norm; inv_kq = 1/(gamma sqrt(Psup))) and the float
+# design's parameters (MODEL.md section 2 for the actuator, docs/controller.md "Inner force loop"
+# for the limits), rounded as force_tables states: coefficients and set points half up; the clamps
+# of the float design (0.9 Ap Psup, Kc u_max, u_max, the trim's integral clamp, the inc guard)
+# floored, so a limit never exceeds the float design's; the dv and qv guards at the largest value of
+# their narrower copy (dv_b, qv) on the wide grid. sqrt(Psup) is bracketed by integer square roots
+# (math.isqrt at 10^-30), so every value is an exact interval and both ends must round alike.
+
+PL_LSB = Fraction("2.5")    # AFSMC_ActSensor PL, Pa (docs/can.md)
+XV_LSB = Fraction("1e-8")   # AFSMC_ActSensor xv, m
+#: MODEL.md section 2 (the nominal actuator) and the float design's limits (docs/controller.md)
+INNER_SPEC = {"piston_area_m2": "3.35e-4", "oil_sigma": "4.515e13", "flow_gamma": "1.545e9",
+              "supply_pressure_pa": "10342500", "valve_gain_m_per_v": "0.001", "valve_tau_s": "1/30",
+              "leak_beta_per_s": "1", "u_max_v": "10", "fd_max_frac": "0.9", "radicand_min_frac": "0.05",
+              "predict_samples": "1", "integral_clamp": "0.5", "kff_min": "0.5", "kff_max": "1.5",
+              "adapt_norm_tau_s": "0.1", "adapt_norm_floor_mps": "0.02"}
+
+
+class Iv:
+    """A closed interval [lo, hi] of Fractions with the arithmetic the constants need."""
+
+    def __init__(self, lo, hi=None):
+        self.lo, self.hi = Fraction(lo), Fraction(lo if hi is None else hi)
+        assert self.lo <= self.hi
+
+    @classmethod
+    def of(cls, *candidates):
+        c = [Fraction(x) for x in candidates]
+        return cls(min(c), max(c))
+
+    def _combine(self, other, op):
+        o = other if isinstance(other, Iv) else Iv(other)
+        v = [op(a, b) for a in (self.lo, self.hi) for b in (o.lo, o.hi)]
+        return Iv(min(v), max(v))
+
+    def __mul__(self, o):
+        return self._combine(o, lambda a, b: a * b)
+
+    __rmul__ = __mul__
+
+    def __truediv__(self, o):
+        o = o if isinstance(o, Iv) else Iv(o)
+        assert o.lo > 0 or o.hi < 0
+        return self._combine(o, lambda a, b: a / b)
+
+    def __rtruediv__(self, o):
+        return Iv(o) / self
+
+    def ends(self):
+        return [self.lo, self.hi]
+
+
+def sqrt_iv(x: Iv) -> Iv:
+    """[floor(sqrt(lo) 10^30), ceil(sqrt(hi) 10^30)] / 10^30, exact (math.isqrt)."""
+    s = 10 ** 30
+
+    def lo_hi(v):
+        n = v.numerator * v.denominator * s * s  # sqrt(v) = sqrt(n) / (den s)
+        r = math.isqrt(n)
+        return Fraction(r, v.denominator * s), Fraction(r + 1, v.denominator * s)
+    return Iv(lo_hi(x.lo)[0], lo_hi(x.hi)[1])
+
+
+def floor_raw(x: Iv, fmt, what):
+    raws = {math.floor(v * Fraction(2) ** fmt.frac_bits) for v in x.ends()}
+    assert len(raws) == 1, f"{what}: floor decision not proven ({sorted(raws)})"
+    r = raws.pop()
+    assert fmt.min_raw <= r <= fmt.max_raw, f"{what}: {r} does not fit {fmt.short}"
+    return r
+
+
+def inner_spec(ic, spec: dict) -> dict:
+    """{field: Iv} of the inner loop's parameters: the decimal the spec states and the float the
+    code holds (ic), both in the interval."""
+    return {k: Iv.of(Fraction(spec[k]), getattr(ic, k)) for k in spec}
+
+
+def expected_inner(inner: list, ic, spec: dict, trim_len: int, config=None) -> dict:
+    """{force_tables name: int64 array} for per-corner inner gain dicts `inner`, the InnerLoopConfig
+    `ic` (floats) and its decimal spec values `spec`."""
+    from firmware_model.fixed.tables import IN_LSB
+    from firmware_model.fixed.force_tables import PL_LSB_PA, XV_LSB_M
+
+    cfg = ControllerConfig() if config is None else config
+    t = load_table()
+    s = inner_spec(ic, spec)
+    h = Iv.of(*H_S, cfg.h_s, ic.h_s)
+    lsb_f = Iv.of(DBC_LSB[4], IN_LSB[4])
+    lsb_dv = Iv.of(DBC_LSB[1], IN_LSB[1], IN_LSB[3])
+    lsb_pl, lsb_xv = Iv.of(PL_LSB, PL_LSB_PA), Iv.of(XV_LSB, XV_LSB_M)
+    ap, psup, kc = s["piston_area_m2"], s["supply_pressure_pa"], s["valve_gain_m_per_v"]
+    fref = Iv.of(*(ap * psup).ends(), ic.fref_n)
+    inv_kq = 1 / (s["flow_gamma"] * sqrt_iv(psup))
+
+    def hu(x: Iv, name, what=""):
+        return q_half_up(x.ends(), t[name], what or name)
+
+    F = Fraction
+    ex = {}
+    per = {  # (format, value of corner gains g)
+        "c_kf": ("c_kf", lambda g: F(g["kF"]) * inv_kq / ap),
+        "c_kf_f": ("c_kf_f", lambda g: F(g["kF"]) * inv_kq / ap * lsb_f),
+        "kp_t": ("kp_t", lambda g: Iv(g["Kp"])), "ki_t": ("ki_t", lambda g: Iv(g["Ki"])),
+        "kd_t": ("kd_t", lambda g: Iv(g["Kd"])),
+        "c_lead": ("c_lead", lambda g: F(g["lead"]) * s["valve_tau_s"] / (h * kc)),
+        "c_ks": ("c_ks", lambda g: F(g["ks"]) / kc),
+        "c_ksx": ("c_ksx", lambda g: F(g["ks"]) * lsb_xv / kc),
+        "g_ad": ("g_ad", lambda g: h * F(g["ga"]) / lsb_dv),
+        "kff0": ("kff", lambda g: Iv(g["kff"])),
+    }
+    for name, (fname, f) in per.items():
+        ex[name] = [hu(f(g), fname, f"{name} corner {c}") for c, g in enumerate(inner)]
+    ex["pred"] = [hu(s["predict_samples"], "il_pred")]
+    ex["c_rate"] = [hu(inv_kq / (ap * h), "c_rate")]
+    ex["c_trim"] = [hu(psup * inv_kq, "c_trim")]
+    ex["c_ff"] = [hu(s["oil_sigma"] * ap * inv_kq * lsb_dv, "c_ff")]
+    ex["c_leak"] = [hu(s["leak_beta_per_s"] * inv_kq * lsb_pl, "c_leak")]
+    ex["kpl"] = [hu(lsb_pl / psup, "kpl")]
+    ex["inv_kc"] = [hu(1 / kc, "inv_kc")]
+    ex["a_ms"] = [hu(h / s["adapt_norm_tau_s"], "a_ms")]
+    ex["kinvf"] = [hu(1 / fref, "kinvf")]
+    ex["kf"] = [hu(lsb_f / fref, "kf")]
+    ex["fd_max"] = [floor_raw(s["fd_max_frac"] * ap * psup, t["fd_c"], "fd_max")]
+    ex["dv_lim"] = [t["dv_b"].max_raw * 2 ** (t["dv"].frac_bits - t["dv_b"].frac_bits)]
+    ex["qv_lim"] = [t["qv"].max_raw * 2 ** (t["qv_acc"].frac_bits - t["qv"].frac_bits)]
+    ex["one"] = [2 ** t["rad_w"].frac_bits]
+    ex["rad_min"] = [hu(s["radicand_min_frac"], "rad")]
+    ex["xv_max"] = [floor_raw(kc * s["u_max_v"], t["xv_w"], "xv_max")]
+    ex["umax_acc"] = [floor_raw(s["u_max_v"], t["u_acc"], "umax_acc")]
+    ui_max = F(t["ui_t"].max_raw, 2 ** t["ui_t"].frac_bits)
+    ex["ui_lim"] = [floor_raw(Iv(min(s["integral_clamp"].lo, ui_max), min(s["integral_clamp"].hi, ui_max)),
+                              t["ui_t_wide"], "ui_lim")]
+    ex["inc_lim"] = [floor_raw(Iv(F(t["inc"].max_raw, 2 ** t["inc"].frac_bits)), t["inc_w"], "inc_lim")]
+    ex["kff_lo"] = [hu(s["kff_min"], "kff")]
+    ex["kff_hi"] = [hu(s["kff_max"], "kff")]
+    fl = s["adapt_norm_floor_mps"] / lsb_dv
+    ex["dvms_floor"] = [hu(fl * fl, "dvms")]
+    hs = sorted({*H_S, Fraction(cfg.h_s), Fraction(ic.h_s)})
+    ex["trim_w_int"] = np.stack([gl_expected(-F(g["lambda"]), trim_len, hs, t["w_int"], f"trim_w_int c{c}")
+                                 for c, g in enumerate(inner)])
+    ex["trim_w_der"] = np.stack([gl_expected(F(g["eta"]), trim_len, hs, t["w_der"], f"trim_w_der c{c}")
+                                 for c, g in enumerate(inner)])
+    return {k: np.asarray(v, dtype=np.int64) for k, v in ex.items()}
+
+
+#: the other gain set: Table IV outside, inner gains different on every corner (trim on, the bounds'
+#: ends: lambda 1 and 0.05, eta 0 and 0.97, Kd 3, ks 0 and 20, ga 0 and 50), a non-nominal config
+OTHER_INNER = [
+    {"kF": 733.1130546025753, "ks": 15.0, "lead": 1.0, "kff": 1.0, "ga": 3.0, "Kp": 150.0, "Ki": 800.0,
+     "Kd": 0.5, "lambda": 0.6, "eta": 0.4},
+    {"kF": 500.0, "ks": 9.0, "lead": 0.8, "kff": 1.2, "ga": 10.0, "Kp": 50.0, "Ki": 2000.0, "Kd": 3.0,
+     "lambda": 0.3, "eta": 0.9},
+    {"kF": 300.0, "ks": 20.0, "lead": 0.5, "kff": 0.7, "ga": 50.0, "Kp": 400.0, "Ki": 0.0, "Kd": 0.0,
+     "lambda": 1.0, "eta": 0.0},
+    {"kF": 900.0, "ks": 0.0, "lead": 0.0, "kff": 1.5, "ga": 0.0, "Kp": 0.0, "Ki": 1.0, "Kd": 0.1,
+     "lambda": 0.05, "eta": 0.97},
+]
+OTHER_SPEC = dict(INNER_SPEC, valve_tau_s="0.025", leak_beta_per_s="0.5", predict_samples="2",
+                  integral_clamp="0.4", kff_min="0.6", kff_max="1.4", adapt_norm_tau_s="0.2",
+                  adapt_norm_floor_mps="0.03", radicand_min_frac="0.08", fd_max_frac="0.8")
+
+
+def _inner_case(name):
+    from firmware_model.force_loop import InnerLoopConfig
+    from firmware_model.gains import GAINS_DIR, InnerGains, load_gains
+
+    if name == "default":
+        g = load_gains(GAINS_DIR / "afsmc_force.json")  # the registry's default for afsmc-force(-fixed)
+        return g, InnerLoopConfig(), INNER_SPEC, 64
+    changed = {k: float(Fraction(v)) for k, v in OTHER_SPEC.items() if v != INNER_SPEC[k]}
+    ic = InnerLoopConfig(**changed)
+    inner = tuple(InnerGains.from_dict(d, c) for d, c in zip(OTHER_INNER, ("FL", "FR", "RR", "RL")))
+    return paper_table_iv().with_inner(inner), ic, OTHER_SPEC, 48
+
+
+@pytest.fixture(scope="module", params=["default", "other"])
+def inner_case(request):
+    from firmware_model.fixed.force_tables import build_force_tables
+
+    g, ic, spec, n = _inner_case(request.param)
+    ft = build_force_tables(g, inner_config=ic, memory_len=n)
+    inner = [gi.to_dict() for gi in g.inner]
+    return request.param, g, ic, n, ft, expected_inner(inner, ic, spec, n)
+
+
+def test_every_inner_loop_constant_equals_the_spec(inner_case):
+    """ForceTables.items() (what the export writes) and the kernel's own arrays fkc, fpc, tw_int,
+    tw_der (what fixed_force_step reads) entry by entry."""
+    from firmware_model.fixed import force_tables as FT
+
+    name, g, ic, n, ft, expected = inner_case
+    built = {k: a for k, _, a in ft.items()}
+    assert mismatches(built, expected) == []
+    for k, kname in enumerate(FT.FK_NAMES):
+        assert np.array_equal(ft.fkc[:, k], expected[kname]), kname
+    for k, kname in enumerate(FT.FP_NAMES):
+        if FT.FP_FMT[k] is not None:
+            assert ft.fpc[k] == expected[kname][0], kname
+    assert ft.fpc[FT.FP_ITER] == 2
+    assert np.array_equal(ft.tw_int, expected["trim_w_int"]) and np.array_equal(ft.tw_der, expected["trim_w_der"])
+    # not degenerate: the other set differs on every corner, its trim weights have long tails
+    if name == "other":
+        assert len({tuple(r) for r in expected["trim_w_der"]}) == 4 and len(set(expected["c_kf"])) == 4
+        t = load_table()
+        assert expected["trim_w_der"][2, 0] == 1 << t["w_der"].frac_bits  # eta = 0: D^0 is the identity
+        assert np.count_nonzero(expected["trim_w_der"][2]) == 1
+        assert np.count_nonzero(expected["trim_w_int"]) == 4 * n
+
+
+def test_exported_force_document_equals_the_spec(inner_case):
+    """The afsmc-force-fixed JSON: its il_* tables from the spec above, its outer-law tables from
+    expected_tables (the outer law's own check)."""
+    from firmware_model import export
+
+    name, g, ic, n, ft, expected = inner_case
+    doc, _ = export.build_document(g, controller="afsmc-force-fixed", inner_config=ic, trim_memory_len=n)
+    got = {k: np.asarray(t["raw"], dtype=np.int64) for k, t in doc["payload"]["tables"].items()}
+    outer = expected_tables(g)
+    want = {export.INNER_PREFIX + k: v for k, v in expected.items()}
+    want.update({k: outer[k] for k in export.FORCE_OUTER_TABLES})
+    assert mismatches(got, want) == []
+
+
+def test_one_lsb_in_any_inner_constant_is_caught(inner_case):
+    name, g, ic, n, ft, expected = inner_case
+    built = {k: np.array(a) for k, _, a in ft.items()}
+    for tname, a in built.items():
+        for i in range(a.size):
+            for d in (-1, 1):
+                a.ravel()[i] += d
+                assert mismatches(built, expected), (tname, i, d)
+                a.ravel()[i] -= d
+    assert mismatches(built, expected) == []

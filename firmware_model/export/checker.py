@@ -15,8 +15,12 @@ from firmware_model.fixed.formats import FormatTable, load_table
 from firmware_model.gains import GainSet
 
 from .crc import crc_hex, data_crc, document_crc
-from .document import config_from_json, format_fields
-from .schema import PAYLOAD_KEYS, SCHEMA_NAME, SCHEMA_VERSION, TABLE_KEYS, TOP_KEYS, TableCheckError
+from .document import config_from_json, format_fields, inner_config_from_json
+from .emitters import memh_text, to_c_header, to_verilog_include
+from .layout import (CONTROLLER_FORCE, CONTROLLER_SCHEMA, SCHEMA_CONTROLLER, build_for, build_params, items_for,
+                     kernel_arrays)
+from .schema import (C_HEADER_NAME, MEMH_PATTERN, PAYLOAD_KEYS, PAYLOAD_KEYS_V2, SCHEMA_NAME, SCHEMA_VERSIONS,
+                     TABLE_KEYS, TOP_KEYS, VERILOG_INCLUDE_NAME, TableCheckError)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -80,14 +84,19 @@ def check_document(doc, table: FormatTable | None = None, rebuild: bool = False)
     (`table`, default formats.toml) and against themselves (total = signed + int + frac); the
     shape against the raw array and against what build_tables gives for the recorded gains and
     config (names and lengths: per-corner 4, LUT sizes, L); every raw inside its format; the
-    float view equal to raw * 2^-frac; the data CRC. `rebuild`: also require every integer to equal
-    build_tables' (catches a stale file after a code change)."""
+    float view equal to raw * 2^-frac; the data CRC; payload.build equal to the code's. Version 1
+    is the afsmc-fixed export (build_tables), version 2 names its controller (afsmc-force-fixed:
+    layout.items_for, rebuilt with the recorded inner gains, inner_config and trim_memory_len).
+    `rebuild`: also require every integer to equal the builder's (catches a stale file after a
+    code change)."""
     if not isinstance(doc, dict):
         return ["the table file must hold a JSON object"]
     if doc.get("schema") != SCHEMA_NAME:
         return [f"schema is {doc.get('schema')!r}, expected {SCHEMA_NAME!r}"]
-    if not _is_int(doc.get("schema_version")) or doc.get("schema_version") != SCHEMA_VERSION:  # not True, not 1.0
-        return [f"schema_version is {doc.get('schema_version')!r}, this code reads version {SCHEMA_VERSION}"]
+    version = doc.get("schema_version")
+    if not _is_int(version) or version not in SCHEMA_VERSIONS:  # not True, not 1.0
+        known = ", ".join(f"{v} ({SCHEMA_CONTROLLER[v]})" for v in SCHEMA_VERSIONS)
+        return [f"schema_version is {version!r}, this code reads versions {known}"]
     unknown = sorted(set(doc) - set(TOP_KEYS))
     missing = [k for k in TOP_KEYS if k not in doc]
     if unknown or missing:
@@ -106,9 +115,16 @@ def check_document(doc, table: FormatTable | None = None, rebuild: bool = False)
     p = doc["payload"]
     if not isinstance(p, dict):
         return ["payload must be an object"]
-    missing = [k for k in PAYLOAD_KEYS if k not in p]
+    keys = PAYLOAD_KEYS + (PAYLOAD_KEYS_V2 if version >= 2 else ())
+    missing = [k for k in keys if k not in p]
     if missing:
-        return [f"payload: missing {missing}"]
+        return [f"payload: missing {missing} (schema version {version})"]
+    if version < 2 and any(k in p for k in PAYLOAD_KEYS_V2):
+        return [f"payload has {[k for k in PAYLOAD_KEYS_V2 if k in p]}, which schema version {version} does not know"]
+    controller = p["controller"] if version >= 2 else SCHEMA_CONTROLLER[1]
+    if CONTROLLER_SCHEMA.get(controller) != version:
+        return [f"payload.controller is {controller!r}; schema version {version} is the export of "
+                f"{SCHEMA_CONTROLLER[version]!r}"]
     problems: list[str] = []
     table = load_table() if table is None else table
     order, tables = p["table_order"], p["tables"]
@@ -166,10 +182,20 @@ def check_document(doc, table: FormatTable | None = None, rebuild: bool = False)
         config = config_from_json(p["config"])
         check_sample_period(config.h_s, "payload.config.h_s")
         src = p["source"]
-        gains = GainSet.from_dict({"schema": "afsmc-gains/1", "controller": src.get("controller"),
-                                   "corners": src.get("corners")})
-        from firmware_model.fixed.tables import build_tables
-        ref = [(n, f, np.asarray(a, dtype=np.int64)) for n, f, a in build_tables(gains, config, table).items()]
+        gd = {"schema": "afsmc-gains/1", "controller": src.get("controller"), "corners": src.get("corners")}
+        inner_config, trim_len = None, None
+        if controller == CONTROLLER_FORCE:
+            if not isinstance(src.get("inner"), dict):
+                raise ConfigError("payload.source.inner (the inner gains the tables are built from) is missing")
+            gd.update(schema="afsmc-gains/2", inner=src.get("inner"))
+            inner_config = inner_config_from_json(p["inner_config"])
+            trim_len = p["build"].get("trim_memory_len") if isinstance(p["build"], dict) else None
+            if not _is_int(trim_len):
+                raise ConfigError(f"payload.build.trim_memory_len {trim_len!r} must be an integer")
+        gains = GainSet.from_dict(gd)
+        built = build_for(controller, gains, config, table, inner_config, trim_len)
+        ref = items_for(controller, built)
+        ref_build = build_params(controller, built)
     except (ConfigError, AttributeError, TypeError) as exc:
         problems.append(f"recorded gains/config cannot be rebuilt: {exc}")
         return problems
@@ -177,15 +203,20 @@ def check_document(doc, table: FormatTable | None = None, rebuild: bool = False)
     if ref_names != order:
         extra = sorted(set(order) - set(ref_names))
         lack = sorted(set(ref_names) - set(order))
-        problems.append(f"tables differ from what the firmware loads: missing {lack}, unexpected {extra}"
+        problems.append(f"tables differ from what the {controller} firmware loads: missing {lack}, unexpected {extra}"
                         if extra or lack else "tables are not in the firmware's load order")
         return problems
+    if p["build"] != ref_build:  # the kernel's parameters besides the tables (LUT shift, Newton steps, L)
+        bad = sorted(k for k in set(ref_build) | set(p["build"]) if p["build"].get(k) != ref_build.get(k))
+        problems.append(f"payload.build {bad[0]!r} is {p['build'].get(bad[0])!r}, the firmware is built with "
+                        f"{ref_build.get(bad[0])!r}")
+        return problems
+    memory = (f"trim_memory_len {trim_len}" if controller == CONTROLLER_FORCE else f"memory_len {config.memory_len}")
     for n, f, a in ref:
         if tables[n]["format"] != f.name:
             problems.append(f"table {n!r}: format {tables[n]['format']!r}, the firmware loads it as {f.name!r}")
         elif arrays[n].shape != a.shape:
-            problems.append(f"table {n!r}: length {list(arrays[n].shape)}, expected {list(a.shape)} "
-                            f"(memory_len {config.memory_len})")
+            problems.append(f"table {n!r}: length {list(arrays[n].shape)}, expected {list(a.shape)} ({memory})")
         elif rebuild and not np.array_equal(arrays[n], a):
             i = int(np.flatnonzero(arrays[n].ravel() != a.ravel())[0])
             problems.append(f"table {n!r}: raw[{i}] = {int(arrays[n].ravel()[i])}, this code builds "
@@ -193,15 +224,65 @@ def check_document(doc, table: FormatTable | None = None, rebuild: bool = False)
     return problems
 
 
+def check_files(doc: dict, folder, require: bool = False) -> tuple[list[str], int]:
+    """(problems, files compared): the C header, the Verilog include and every $readmemh file next to
+    a checked document must be byte for byte what the document gives (the RTL loads the memh files,
+    a C build the header: neither reads the JSON). A file that is absent is a problem only if
+    `require`."""
+    folder = Path(folder)
+    p = doc["payload"]
+    want = {C_HEADER_NAME: lambda: to_c_header(doc), VERILOG_INCLUDE_NAME: lambda: to_verilog_include(doc)}
+    for name in p["table_order"]:
+        want[MEMH_PATTERN.format(name=name)] = lambda name=name: memh_text(doc, name)
+    problems, seen = [], 0
+    for fname, text in want.items():
+        path = folder / fname
+        if not path.exists():
+            if require:
+                problems.append(f"file '{path}' is missing")
+            continue
+        seen += 1
+        try:
+            got = path.read_bytes()
+        except OSError as exc:
+            problems.append(f"file '{path}' cannot be read: {exc.strerror}")
+            continue
+        exp = text().encode("ascii")
+        if got != exp:
+            lines_got, lines_exp = got.split(b"\n"), exp.split(b"\n")
+            k = next((i for i, (a, b) in enumerate(zip(lines_got, lines_exp)) if a != b),
+                     min(len(lines_got), len(lines_exp)))
+            problems.append(f"file '{path}' differs from the JSON at line {k + 1} (edited, corrupted or from "
+                            f"another export)")
+    return problems, seen
+
+
 @dataclass
 class LoadedTables:
     document: dict
     arrays: dict     # name -> int64 array (shape as exported)
     formats: dict    # name -> Fmt (from the format table)
+    table: FormatTable | None = None  # the format table the file was checked against
 
     @property
     def config(self) -> ControllerConfig:
         return config_from_json(self.document["payload"]["config"])
+
+    @property
+    def controller(self) -> str:
+        return self.document["payload"].get("controller", SCHEMA_CONTROLLER[1])
+
+    @property
+    def inner_config(self):
+        """The InnerLoopConfig an afsmc-force-fixed export was built with (None for afsmc-fixed)."""
+        ic = self.document["payload"].get("inner_config")
+        return None if ic is None else inner_config_from_json(ic)
+
+    def kernel_arrays(self) -> dict:
+        """The integer kernel's constant arrays assembled from the file's integers alone
+        (layout.kernel_arrays: fixed_step's or fixed_force_step's)."""
+        table = load_table() if self.table is None else self.table
+        return kernel_arrays(self.controller, self.arrays, self.document["payload"]["build"], table)
 
 
 def load_firmware_tables(path, table: FormatTable | None = None, rebuild: bool = False) -> LoadedTables:
@@ -215,4 +296,4 @@ def load_firmware_tables(path, table: FormatTable | None = None, rebuild: bool =
     p = doc["payload"]
     arrays = {n: np.asarray(p["tables"][n]["raw"], dtype=np.int64) for n in p["table_order"]}
     formats = {n: table[p["tables"][n]["format"]] for n in p["table_order"]}
-    return LoadedTables(doc, arrays, formats)
+    return LoadedTables(doc, arrays, formats, table)

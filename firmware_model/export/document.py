@@ -1,4 +1,5 @@
-"""The JSON document of one gain set: every integer build_tables makes, with formats, source and CRCs."""
+"""The JSON document of one gain set: every integer a controller's firmware loads (layout.items_for),
+with formats, source and CRCs."""
 
 from __future__ import annotations
 
@@ -14,7 +15,9 @@ from firmware_model.fixed.formats import FormatTable, Fmt, load_table
 from firmware_model.gains import CORNER_NAMES, GainSet
 
 from .crc import crc_hex, data_crc, document_crc
-from .schema import CONST_GAIN, SCHEMA_NAME, SCHEMA_VERSION
+from .layout import (CONTROLLER_FIXED, CONTROLLER_FORCE, CONTROLLER_SCHEMA, DEFAULT_TRIM_MEMORY_LEN, build_for,
+                     build_params, check_controller, items_for)
+from .schema import CONST_GAIN, CONST_INNER_GAIN, SCHEMA_NAME
 
 
 # ---------------------------------------------------------------------------------------------
@@ -51,21 +54,43 @@ def format_fields(fmt: Fmt) -> dict:
             "frac_bits": fmt.frac_bits, "total_bits": fmt.total_bits, "short": fmt.short}
 
 
-def _gain_error(gains: GainSet, config, table, exc: ConfigError) -> ConfigError:
-    """Name the gain and corner behind a build_tables failure, where one is to blame."""
-    from firmware_model.fixed.tables import build_tables
+def inner_config_to_json(ic) -> dict:
+    return {f.name: getattr(ic, f.name) for f in fields(ic)}
 
+
+def inner_config_from_json(data):
+    """payload.inner_config -> InnerLoopConfig (every field present, no other; ranges as the class)."""
+    from firmware_model.force_loop import InnerLoopConfig
+
+    if not isinstance(data, dict):
+        raise ConfigError("payload.inner_config must be an object")
+    names = [f.name for f in fields(InnerLoopConfig)]
+    unknown, missing = sorted(set(data) - set(names)), [n for n in names if n not in data]
+    if unknown or missing:
+        raise ConfigError(f"payload.inner_config: missing {missing}, unknown {unknown}")
+    return InnerLoopConfig(**data)
+
+
+def _gain_error(gains: GainSet, config, table, exc: ConfigError, controller=CONTROLLER_FIXED,
+                inner_config=None, trim_memory_len=DEFAULT_TRIM_MEMORY_LEN) -> ConfigError:
+    """Name the gain and corner behind a build failure, where one is to blame."""
     msg = str(exc)
-    m = re.search(r"constant (\w+) \(corner (\w+)\)", msg)
+    m = re.search(r"inner-loop constant (\w+) \(corner (\w+)\)", msg)
+    if m and m.group(1) in CONST_INNER_GAIN:
+        return ConfigError(f"corner {m.group(2)}: inner gain '{CONST_INNER_GAIN[m.group(1)]}' gives a firmware "
+                           f"constant that does not fit: {msg}")
+    m = re.search(r"(?<!inner-loop )constant (\w+) \(corner (\w+)\)", msg)
     if m and m.group(1) in CONST_GAIN:
         return ConfigError(f"corner {m.group(2)}: gain '{CONST_GAIN[m.group(1)]}' gives a firmware "
                            f"constant that does not fit: {msg}")
+    if controller != CONTROLLER_FIXED:
+        return exc  # the inner loop's GL weights and limits: the message names the constant
     keys = type(gains.corners[0]).keys()
     dicts = [g.to_dict() for g in gains.corners]
 
     def builds(d) -> bool:
         try:
-            build_tables(GainSet.uniform(gains.controller, d), config, table)
+            build_for(controller, GainSet.uniform(gains.controller, d), config, table, inner_config, trim_memory_len)
             return True
         except ConfigError:
             return False
@@ -84,52 +109,64 @@ def _gain_error(gains: GainSet, config, table, exc: ConfigError) -> ConfigError:
 
 
 def build_document(gains: GainSet, config: ControllerConfig | None = None, table: FormatTable | None = None,
-                   *, gain_file: str = "", gain_sha256: str = "", table_file: str = "",
-                   table_sha256: str = "") -> tuple[dict, list]:
-    """(document, items) for `gains`: the JSON object (CRC filled in) and build_tables' items."""
-    from firmware_model.fixed.tables import build_tables
-
+                   *, controller: str = CONTROLLER_FIXED, inner_config=None,
+                   trim_memory_len: int = DEFAULT_TRIM_MEMORY_LEN, gain_file: str = "", gain_sha256: str = "",
+                   table_file: str = "", table_sha256: str = "") -> tuple[dict, list]:
+    """(document, items) for `gains`: the JSON object (CRC filled in) and the exported items
+    (layout.items_for). controller "afsmc-fixed" (version 1, the default) or "afsmc-force-fixed"
+    (version 2; inner_config None: the nominal InnerLoopConfig at config.h_s; the inner gains from
+    the gain set's inner block, else the defaults, recorded either way; trim_memory_len the trim's L)."""
+    check_controller(controller)
     config = ControllerConfig() if config is None else config
     # The firmware runs at the DBC's sample period; a table built for another h_s would be wrong.
     check_sample_period(config.h_s, "config h_s")
     table = load_table() if table is None else table
+    inner_from = None
+    if controller == CONTROLLER_FORCE:
+        from firmware_model.force_loop import InnerLoopConfig
+
+        inner_config = InnerLoopConfig(h_s=config.h_s) if inner_config is None else inner_config
+        inner_from = "gain file" if getattr(gains, "inner", None) is not None else "defaults (no inner block)"
+        if gains.inner is None:
+            gains = gains.with_inner()
     try:
-        ft = build_tables(gains, config, table)
+        built = build_for(controller, gains, config, table, inner_config, trim_memory_len)
     except ConfigError as exc:
-        raise _gain_error(gains, config, table, exc) from None
-    items = [(n, f, np.asarray(a, dtype=np.int64)) for n, f, a in ft.items()]
+        raise _gain_error(gains, config, table, exc, controller, inner_config, trim_memory_len) from None
+    items = items_for(controller, built)
     tables = {}
     for name, fmt, a in items:
         if name in tables:
-            raise ConfigError(f"build_tables yields table {name!r} twice")
+            raise ConfigError(f"the {controller} export yields table {name!r} twice")
         entry = format_fields(fmt)
         entry["shape"] = list(a.shape)
         entry["raw"] = _nested(a, int)
         entry["value"] = _nested(a, lambda r, fb=fmt.frac_bits: math.ldexp(float(r), -fb))
         tables[name] = entry
-    build = {"corners": list(CORNER_NAMES)}
-    if getattr(ft, "gauss_lut", None) is not None:
-        build.update(gauss_log2_step=int(ft.gauss_lut.log2_step), gauss_d_max=float(ft.gauss_lut.d_max),
-                     gauss_shift=int(ft.gauss_lut.shift))
-    if getattr(ft, "recip_lut", None) is not None:
-        build.update(recip_seed_bits=int(ft.recip_lut.seed_bits), recip_iterations=int(ft.recip_lut.iterations))
     source = {"gain_file": gain_file, "sha256": gain_sha256, "controller": gains.controller,
               "corners": {n: g.to_dict() for n, g in zip(CORNER_NAMES, gains.corners)}}
     if getattr(gains, "inner", None) is not None:
-        # carried for the record: the fixed-point tables implement the legacy FOPID loop only
-        # until issue 13 ports the inner force loop (docs/controller.md, "Inner force loop")
         source["inner"] = {n: g.to_dict() for n, g in zip(CORNER_NAMES, gains.inner)}
-        source["inner_loop_in_tables"] = False
-    payload = {
-        "code_version": code_version()["firmware"],
+        # afsmc-fixed runs the legacy FOPID loop: the inner block is carried for the record only
+        source["inner_loop_in_tables"] = controller == CONTROLLER_FORCE
+    if inner_from is not None:
+        source["inner_from"] = inner_from
+    payload = {"code_version": code_version()["firmware"]}
+    if controller == CONTROLLER_FORCE:
+        payload["controller"] = controller
+    payload.update({
         "source": source,
         "format_table": {"file": table_file, "sha256": table_sha256},
         "config": config_to_json(config),
-        "build": build,
+    })
+    if controller == CONTROLLER_FORCE:
+        payload["inner_config"] = inner_config_to_json(built.inner_config)
+    payload.update({
+        "build": build_params(controller, built),
         "table_order": [n for n, _, _ in items],
         "tables": tables,
         "data_crc32": data_crc(a for _, _, a in items),
-    }
-    doc = {"schema": SCHEMA_NAME, "schema_version": SCHEMA_VERSION, "payload": payload}
+    })
+    doc = {"schema": SCHEMA_NAME, "schema_version": CONTROLLER_SCHEMA[controller], "payload": payload}
     doc["crc32"] = crc_hex(document_crc(doc))
     return doc, items

@@ -63,9 +63,13 @@ def to_c_header(doc: dict) -> str:
         f"#define AFSMC_TABLES_DATA_CRC32 UINT32_C({crc_hex(p['data_crc32'])})",
         f"#define AFSMC_TABLES_COUNT {len(p['table_order'])}",
         f"#define AFSMC_N_CORNERS {len(p['build']['corners'])}",
-        f"#define AFSMC_MEMORY_LEN {int(p['config']['memory_len'])}",
-        f"#define AFSMC_H_S {float(p['config']['h_s'])!r}",
     ]
+    if "controller" in p:  # version 2: the controller, and the trim's L (the legacy GL weights are not in it)
+        lines += [f"#define AFSMC_TABLES_CONTROLLER \"{p['controller']}\"",
+                  f"#define AFSMC_TRIM_MEMORY_LEN {int(p['build']['trim_memory_len'])}"]
+    else:
+        lines.append(f"#define AFSMC_MEMORY_LEN {int(p['config']['memory_len'])}")
+    lines.append(f"#define AFSMC_H_S {float(p['config']['h_s'])!r}")
     for k in ("gauss_log2_step", "gauss_shift", "recip_seed_bits", "recip_iterations"):
         if k in p["build"]:
             lines.append(f"#define {c_ident(k)} {_c_int(int(p['build'][k]))}")
@@ -126,8 +130,11 @@ def to_verilog_include(doc: dict) -> str:
              f"$readmemh(\"{MEMH_PATTERN.format(name='<name>')}\", mem), mem[0:DEPTH-1] of WIDTH bits.",
              f"localparam integer AFSMC_TABLES_SCHEMA_VERSION = {doc['schema_version']};",
              f"localparam [31:0] AFSMC_TABLES_CRC32 = 32'h{doc['crc32'][2:]};",
-             f"localparam [31:0] AFSMC_TABLES_DATA_CRC32 = 32'h{p['data_crc32']:08x};",
-             f"localparam integer AFSMC_MEMORY_LEN = {int(p['config']['memory_len'])};"]
+             f"localparam [31:0] AFSMC_TABLES_DATA_CRC32 = 32'h{p['data_crc32']:08x};"]
+    if "controller" in p:
+        lines.append(f"localparam integer AFSMC_TRIM_MEMORY_LEN = {int(p['build']['trim_memory_len'])};")
+    else:
+        lines.append(f"localparam integer AFSMC_MEMORY_LEN = {int(p['config']['memory_len'])};")
     for name in p["table_order"]:
         t = p["tables"][name]
         n = c_ident(name)

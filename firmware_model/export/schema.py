@@ -6,7 +6,11 @@ from afsmc_common import ConfigError
 
 
 SCHEMA_NAME = "afsmc-firmware-tables"
-SCHEMA_VERSION = 1
+#: the newest version; each controller's export is written at its own (layout.CONTROLLER_SCHEMA):
+#: 1 the AFSMC with the legacy FOPID loop (afsmc-fixed), 2 the AFSMC through the inner force loop
+#: (afsmc-force-fixed: payload.controller, payload.inner_config and the inner loop's tables added)
+SCHEMA_VERSION = 2
+SCHEMA_VERSIONS = (1, 2)
 JSON_NAME = "afsmc_tables.json"
 C_HEADER_NAME = "afsmc_tables.h"
 VERILOG_INCLUDE_NAME = "afsmc_tables.vh"
@@ -15,11 +19,16 @@ C_PREFIX = "AFSMC_"
 TOP_KEYS = ("schema", "schema_version", "payload", "crc32")
 PAYLOAD_KEYS = ("code_version", "source", "format_table", "config", "build", "table_order", "tables",
                 "data_crc32")
+#: added in version 2
+PAYLOAD_KEYS_V2 = ("controller", "inner_config")
 TABLE_KEYS = ("format", "signed", "int_bits", "frac_bits", "total_bits", "short", "shape", "raw", "value")
 
 # Which gain a per-corner constant is computed from (tables.build_tables), for error messages.
 CONST_GAIN = {"cz": "c", "kcz": "c", "kmu": "mu", "g2h": "gamma", "m2h": "mu",
                "kp": "Kp", "ki": "Ki", "kd": "Kd"}
+#: Which inner gain a per-corner inner-loop constant is computed from (force_tables.FK_NAMES).
+CONST_INNER_GAIN = {"c_kf": "kF", "c_kf_f": "kF", "kp_t": "Kp", "ki_t": "Ki", "kd_t": "Kd", "c_lead": "lead",
+                    "c_ks": "ks", "c_ksx": "ks", "g_ad": "ga", "kff0": "kff"}
 
 
 class TableCheckError(ConfigError):

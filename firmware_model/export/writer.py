@@ -15,6 +15,7 @@ from firmware_model.gains import load_gains
 
 from .document import build_document
 from .emitters import memh_text, to_c_header, to_verilog_include
+from .layout import CONTROLLER_FIXED, DEFAULT_TRIM_MEMORY_LEN
 from .schema import C_HEADER_NAME, JSON_NAME, MEMH_PATTERN, VERILOG_INCLUDE_NAME
 
 
@@ -40,10 +41,12 @@ def _sha256(path: Path) -> str:
 
 
 def export_gain_file(gains_path, out_dir, config: ControllerConfig | None = None,
-                     table_path=None, *, force: bool = False) -> ExportResult:
-    """Read a float gain file and write every firmware table file into the folder `out_dir`,
-    transactionally (see `_write`); an existing non-empty `out_dir` is refused before any work
-    unless `force` (then replaced when the new export is complete)."""
+                     table_path=None, *, force: bool = False, controller: str = CONTROLLER_FIXED,
+                     inner_config=None, trim_memory_len: int = DEFAULT_TRIM_MEMORY_LEN) -> ExportResult:
+    """Read a float gain file and write every firmware table file of `controller` (afsmc-fixed,
+    afsmc-force-fixed: build_document) into the folder `out_dir`, transactionally (see `_write`);
+    an existing non-empty `out_dir` is refused before any work unless `force` (then replaced when
+    the new export is complete)."""
     gains_path = Path(gains_path)
     folder = _open_folder(out_dir, force)  # refused before any work if it holds an earlier export
     try:
@@ -51,7 +54,8 @@ def export_gain_file(gains_path, out_dir, config: ControllerConfig | None = None
         table_path = Path(DEFAULT_TABLE if table_path is None else table_path)
         table = load_table(table_path)
         try:
-            doc, _ = build_document(gains, config, table, gain_file=gains_path.name,
+            doc, _ = build_document(gains, config, table, controller=controller, inner_config=inner_config,
+                                    trim_memory_len=trim_memory_len, gain_file=gains_path.name,
                                     gain_sha256=_sha256(gains_path), table_file=table_path.name,
                                     table_sha256=_sha256(table_path))
         except ConfigError as exc:
