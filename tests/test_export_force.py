@@ -245,6 +245,8 @@ V2_CASES = {
     "inner gains missing": (_drop(["payload", "source", "inner"]), "payload.source.inner"),
     "trim length": (tx._set(["payload", "build", "trim_memory_len"], 32), "'il_trim_w_int': length [4, 64], expected [4, 32]"),
     "newton steps": (tx._set(["payload", "build", "recip_iterations"], 3), "payload.build 'recip_iterations' is 3"),
+    "build not an object": (tx._set(["payload", "build"], 7), "payload.build must be an object"),
+    "build key added": (tx._set(["payload", "build", "seed_bits"], 8), "payload.build 'seed_bits' is 8, the firmware is built with None"),
     "inner gain changed": (tx._set(["payload", "source", "inner", "FL", "kF"], 700.0), "'il_c_kf': raw[0]"),
     "inner config changed": (tx._set(["payload", "inner_config", "kff_max"], 1.4), "'il_kff_hi': raw[0]"),
     "outer table dropped": (lambda d: (d["payload"]["table_order"].remove("kx"), d["payload"]["tables"].pop("kx"), d)[-1],

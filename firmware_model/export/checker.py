@@ -121,6 +121,8 @@ def check_document(doc, table: FormatTable | None = None, rebuild: bool = False)
         return [f"payload: missing {missing} (schema version {version})"]
     if version < 2 and any(k in p for k in PAYLOAD_KEYS_V2):
         return [f"payload has {[k for k in PAYLOAD_KEYS_V2 if k in p]}, which schema version {version} does not know"]
+    if not isinstance(p["build"], dict):
+        return ["payload.build must be an object"]
     controller = p["controller"] if version >= 2 else SCHEMA_CONTROLLER[1]
     if CONTROLLER_SCHEMA.get(controller) != version:
         return [f"payload.controller is {controller!r}; schema version {version} is the export of "
@@ -189,7 +191,7 @@ def check_document(doc, table: FormatTable | None = None, rebuild: bool = False)
                 raise ConfigError("payload.source.inner (the inner gains the tables are built from) is missing")
             gd.update(schema="afsmc-gains/2", inner=src.get("inner"))
             inner_config = inner_config_from_json(p["inner_config"])
-            trim_len = p["build"].get("trim_memory_len") if isinstance(p["build"], dict) else None
+            trim_len = p["build"].get("trim_memory_len")
             if not _is_int(trim_len):
                 raise ConfigError(f"payload.build.trim_memory_len {trim_len!r} must be an integer")
         gains = GainSet.from_dict(gd)
