@@ -188,9 +188,10 @@ def test_loaded_arrays_are_the_built_ones_where_the_kernel_reads_them(loaded):
 _segments = st.lists(st.tuples(st.integers(0, 2**32 - 1), st.integers(0, 3)), min_size=8, max_size=8)
 
 
-@settings(max_examples=6, deadline=None)
-@given(_segments, st.sampled_from(["default", "other"]))
-def test_loaded_tables_reproduce_fixed_force_step_bit_for_bit(loaded, segments, case):
+@pytest.mark.parametrize("case", ["default", "other"])
+@settings(max_examples=4, deadline=None)
+@given(segments=_segments)
+def test_loaded_tables_reproduce_fixed_force_step_bit_for_bit(loaded, case, segments):
     got, ref = loaded[case]
     frames = np.concatenate([_segment(sd, kind) for sd, kind in segments])
     names = ("u", "outer internals", "inner internals", "state", "status")
