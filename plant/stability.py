@@ -24,6 +24,7 @@ from __future__ import annotations
 import functools
 
 import numpy as np
+from numba import njit
 
 from . import model
 
@@ -42,20 +43,36 @@ def rk4_amplification(z: np.ndarray | complex) -> np.ndarray:
     return np.abs(1.0 + z * (1.0 + z * (0.5 + z * (1.0 / 6.0 + z / 24.0))))
 
 
+@njit(cache=True)
+def jacobian_kernel(p, mode, x0, eps, jac):
+    """jac = d(dx)/dx at x0 (u, road, torque 0) by central differences; p, x0, eps float64
+    arrays, jac (N_X, N_X) written in place. One compiled loop: from Python the 44 RHS calls
+    cost ~1 ms per Jacobian, about as much as a short campaign run's own set-up."""
+    n = x0.shape[0]
+    zero4 = np.zeros(4)
+    zero2 = np.zeros(2)
+    xp = np.empty(n)
+    xm = np.empty(n)
+    dxp = np.empty(n)
+    dxm = np.empty(n)
+    for i in range(n):
+        for k in range(n):
+            xp[k] = x0[k]
+            xm[k] = x0[k]
+        xp[i] += eps[i]
+        xm[i] -= eps[i]
+        model.rhs(xp, zero4, zero4, zero4, zero2, p, mode, dxp)
+        model.rhs(xm, zero4, zero4, zero4, zero2, p, mode, dxm)
+        for k in range(n):
+            jac[k, i] = (dxp[k] - dxm[k]) / (2.0 * eps[i])
+
+
 def jacobian(p: np.ndarray, mode: int, x0: np.ndarray | None = None) -> np.ndarray:
     """d(dx)/dx (N_X, N_X) at x0 (default: rest), u = 0, road and torque 0, by central differences."""
     p = np.ascontiguousarray(p, dtype=np.float64)
-    x0 = np.zeros(model.N_X) if x0 is None else np.asarray(x0, dtype=np.float64)
-    zero4, zero2 = np.zeros(4), np.zeros(2)
-    dxp, dxm = np.zeros(model.N_X), np.zeros(model.N_X)
+    x0 = np.zeros(model.N_X) if x0 is None else np.ascontiguousarray(x0, dtype=np.float64)
     jac = np.zeros((model.N_X, model.N_X))
-    for i in range(model.N_X):
-        xp, xm = x0.copy(), x0.copy()
-        xp[i] += _EPS[i]
-        xm[i] -= _EPS[i]
-        model.rhs(xp, zero4, zero4, zero4, zero2, p, np.int64(mode), dxp)
-        model.rhs(xm, zero4, zero4, zero4, zero2, p, np.int64(mode), dxm)
-        jac[:, i] = (dxp - dxm) / (2.0 * _EPS[i])
+    jacobian_kernel(p, np.int64(mode), x0, _EPS, jac)
     return jac
 
 
@@ -82,22 +99,29 @@ def _analyse(p_bytes: bytes, mode: int, h_s: float) -> tuple[float, float, str] 
         relief = np.zeros(model.N_X)
         relief[model.X_PL:model.X_PL + 4] = p[model.P_PSUP] + 2.0 * p[model.P_RELIEF_BAND]
         points.append(relief)
-    pairs = [np.linalg.eig(jacobian(p, mode, x0)) for x0 in points]
-    lam = np.concatenate([a for a, _ in pairs])
-    vec = np.concatenate([b for _, b in pairs], axis=1)
     worst = None
-    for k, lk in enumerate(lam):
-        if lk.real > 1e-9 * abs(lk) + 1e-9:
-            continue  # the vehicle's own instability: not the integrator's business
-        amp = float(rk4_amplification(lk * h_s))
-        if amp > 1.0 + AMPLIFICATION_TOL and (worst is None or amp > worst[0]):
+    for x0 in points:
+        jac = jacobian(p, mode, x0)
+        lam = np.linalg.eigvals(jac)
+        amp = rk4_amplification(lam * h_s)
+        # modes with Re lambda > 0 are the vehicle's own instability: not the integrator's business
+        bad = (amp > 1.0 + AMPLIFICATION_TOL) & ~(lam.real > 1e-9 * np.abs(lam) + 1e-9)
+        if not bad.any():
+            continue  # the common case: eigenvalues only (the vectors cost 3x more)
+        lam, vec = np.linalg.eig(jac)
+        amp = rk4_amplification(lam * h_s)
+        bad = (amp > 1.0 + AMPLIFICATION_TOL) & ~(lam.real > 1e-9 * np.abs(lam) + 1e-9)
+        if not bad.any():
+            continue  # eig's eigenvalues may differ from eigvals' in the last bits
+        k = int(np.argmax(np.where(bad, amp, -1.0)))
+        if worst is None or amp[k] > worst[0]:
             # the state the mode lives in: its largest eigenvector component, each state scaled
             # by its difference step (a proxy of its scale) so metres and pascals compare
             state = model.STATE_NAMES[int(np.argmax(np.abs(vec[:, k]) / _EPS))].removesuffix("_dot")
-            worst = (amp, abs(lk), _step_limit(lk, h_s), state)
+            worst = (float(amp[k]), float(abs(lam[k])), _step_limit(lam[k], h_s), state)
     if worst is None:
         return None
-    amp, mag, h_max, state = worst
+    _, mag, h_max, state = worst
     return mag, h_max, state
 
 
