@@ -8,8 +8,9 @@ index). So a session's whole protocol can be played out up front, without any ph
 (`lockstep_protocol`), as a table per sample:
 
 - the ECU's controller events in that sample: a step on the sensor frame of sample j (j = k
-  normally; j < k when a delay or reorder fault held frame j), or a reset (the ECU entering its
-  failsafe on a stale cycle resets the controller);
+  normally; j < k when a delay or reorder fault held frame j) and, for the force family, the
+  PL, xv the ECU holds, of the actuator-sensor frame of sample ja (ja = j: the ECU pairs the
+  frames by sample, and the E2E counters reject an older frame after a newer one), or a reset (the ECU entering its failsafe on a stale cycle resets the controller);
 - what the plant applies over the sample: the ECU output of which step event (or zero volts),
   and whether the failsafe bypass valve (plant.model.ACT_BYPASS) is open.
 
@@ -19,27 +20,36 @@ as the HIL session with the same faults (tests/test_campaign_faults.py checks it
 
 The rules played out are the HIL nodes' (hil/nodes/plant_node.py, ecu_node.py, hil/faults.py):
 
+- Fault syntax: canframes.faultspec, the HIL's one parser (kill-ecu refused: no ECU to kill).
 - Fault draws: the injectors' (`random.Random("afsmc-faults:{seed}:{side}")`, one draw per fault
-  per frame offered, then a `randrange` per corrupt fault that hits), so a campaign run with fault
-  seed S has exactly the faults of `afsmc hil session --fault ... --seed S`.
+  per frame offered, then a `randrange` per corrupt fault that hits; the plant's actuator-sensor
+  frames through an injector of their own, `"afsmc-faults:{seed}:plant:act"`), so a campaign run
+  with fault seed S has exactly the faults of `afsmc hil session --fault ... --seed S`.
 - E2E (canframes.e2e, Profile 5): a corrupt frame is BAD_CRC (reference counter kept), a counter
   gap beyond the DBC's max delta is JUMPED (rejected, the reference resynchronises), the same
-  counter again REPEATED (ignored).
+  counter again REPEATED (ignored); each stream has its own receiver.
 - ECU, per received sensor frame that is not REPEATED: usable -> a controller step, command `Ok`
   (or the failsafe command while in failsafe); rejected -> a stale cycle, the previous command
   repeated, addressed to the last valid sample plus the stale cycles since; FAILSAFE_AFTER_MISSES
   consecutive stale cycles -> failsafe (controller reset, 0 V, failsafe bit), RECOVER_AFTER_VALID
   consecutive valid frames leave it. A lost sensor frame makes no cycle at all.
+- ECU of the force family (act_stream: it reads PL and xv from the actuator-sensor frame, sent by
+  the plant right after each sensor frame): a cycle is valid when both frames of one sample index
+  are usable, whichever came first; a usable sensor frame whose partner has not come waits; the
+  next sensor frame, or a bad (BAD_CRC / JUMPED) actuator-sensor frame, makes the waiting cycle
+  stale. The step reads the sensor frame's values and the PL, xv of the last usable
+  actuator-sensor frame, which is what the ECU's buffer holds (the same sample by the pairing
+  rule; the model follows the buffer, not the rule).
 - Plant, per sample k: reads the command frames in arrival order until one answers k (a
   command) or one is rejected (a miss); none left is a miss (the lockstep timeout). Every usable
   command read updates the command it holds (zero-order hold). FAILSAFE_AFTER_MISSES consecutive
   misses -> failsafe: 0 V with the bypass open; RECOVER_AFTER_VALID valid samples leave it. Out
   of failsafe the bypass follows the held command's failsafe bit (the ECU's failsafe).
 
-What is not modelled: the timing of a real-time session (deadline misses), the lockstep
-timeout firing on a slow ECU (the model's ECU always answers in time), `kill-ecu`. The
-constants below restate hil/nodes' (this layer may not import hil); the equality test with a
-HIL session breaks if either side changes.
+What is not modelled: the timing of a real-time session (deadline misses, the ECU's real-time
+stale timer), the lockstep timeout firing on a slow ECU (the model's ECU always answers in time),
+`kill-ecu`. The failsafe rule comes from canframes.e2e, as the HIL nodes take it; the equality
+test with a HIL session breaks if either side changes its rules.
 """
 
 from __future__ import annotations
@@ -55,15 +65,16 @@ from numba import njit
 
 from afsmc_common import SAMPLE_PERIOD_S, ConfigError, check_sample_period
 from canframes import FAILSAFE_AFTER_MISSES, RECOVER_AFTER_VALID
+from canframes.faultspec import FRAME_FAULTS, FaultSpec, parse_fault, parse_faults
+from firmware_model.force_loop import X_PHASE
 
 from . import registry, step
-from .registry import FAMILY_FIXED, FAMILY_FLOAT
+from .registry import FAMILY_FIXED, FAMILY_FLOAT, FAMILY_FORCE, FAMILY_FORCE_FIXED
 
-FRAME_FAULT_KINDS = ("drop", "delay", "duplicate", "reorder", "corrupt", "counter-jump")
-SIDES = ("plant", "ecu", "both")
-FAULT_SYNTAX = ("drop:P, delay:BURST_MS:EVERY_MS, duplicate:P, reorder:P, corrupt:P, counter-jump:P[:JUMP], "
-                "each optionally @plant|@ecu|@both")
-DEFAULT_JUMP = 16
+FRAME_FAULT_KINDS = FRAME_FAULTS
+#: Why an offline run refuses kill-ecu (the rest of the syntax is the HIL's: canframes.faultspec).
+KILL_ECU_REFUSED = ("kill-ecu needs a HIL session (an offline run has no ECU to kill); "
+                    f"frame faults: {', '.join(FRAME_FAULTS)}")
 
 #: Event codes in a protocol's event table (ev_frame): >= 0 a controller step on that sample's
 #: sensor frame; EV_RESET the controller back to power-on.
@@ -72,83 +83,13 @@ EV_RESET = -1
 SRC_ZERO = -1
 
 
-@dataclasses.dataclass(frozen=True)
-class FrameFault:
-    kind: str
-    side: str = "both"
-    p: float = 0.0
-    burst_ms: float = 0.0
-    every_ms: float = 0.0
-    jump: int = DEFAULT_JUMP
-    text: str = ""
-
-    def applies_to(self, side: str) -> bool:
-        return self.side in (side, "both")
-
-    def __str__(self) -> str:
-        return self.text or self.kind
+def parse_frame_fault(text: str) -> FaultSpec:
+    """One fault in the HIL's `--fault` syntax, frame faults only (kill-ecu refused)."""
+    return parse_fault(text, option="fault", kill_ecu_refused=KILL_ECU_REFUSED)
 
 
-def _number(text: str, what: str, spec: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise ConfigError(f"fault '{spec}': {what} '{text}' is not a number") from None
-    if not math.isfinite(v):
-        raise ConfigError(f"fault '{spec}': {what} must be finite")
-    return v
-
-
-def _probability(text: str, spec: str) -> float:
-    p = _number(text, "probability", spec)
-    if not 0.0 <= p <= 1.0:
-        raise ConfigError(f"fault '{spec}': probability {p:g} must be in 0..1")
-    return p
-
-
-def parse_frame_fault(text: str) -> FrameFault:
-    """One fault in the HIL's `--fault` syntax (hil.faults), frame faults only."""
-    if not isinstance(text, str) or not text.strip():
-        raise ConfigError(f"fault must be one of {FAULT_SYNTAX}; got {text!r}")
-    spec = text.strip()
-    body, _, side = spec.partition("@")
-    side = side or "both"
-    if side not in SIDES:
-        raise ConfigError(f"fault '{spec}': side '@{side}' must be one of @plant, @ecu, @both")
-    kind, *args = body.split(":")
-    kind = kind.lower()
-    if kind == "kill-ecu":
-        raise ConfigError(f"fault '{spec}': kill-ecu needs a HIL session (an offline run has no ECU to kill); "
-                          f"frame faults: {', '.join(FRAME_FAULT_KINDS)}")
-    if kind not in FRAME_FAULT_KINDS:
-        raise ConfigError(f"fault '{spec}': kind '{kind}' must be one of {', '.join(FRAME_FAULT_KINDS)}")
-    if kind in ("drop", "duplicate", "reorder", "corrupt"):
-        if len(args) != 1:
-            raise ConfigError(f"fault '{spec}': use {kind}:P with P in 0..1")
-        return FrameFault(kind, side, p=_probability(args[0], spec), text=spec)
-    if kind == "counter-jump":
-        if len(args) not in (1, 2):
-            raise ConfigError(f"fault '{spec}': use counter-jump:P[:JUMP], P in 0..1, JUMP in 2..255")
-        jump = DEFAULT_JUMP
-        if len(args) == 2:
-            j = _number(args[1], "jump", spec)
-            if j != int(j) or not 2 <= j <= 255:
-                raise ConfigError(f"fault '{spec}': jump {args[1]} must be an integer in 2..255")
-            jump = int(j)
-        return FrameFault(kind, side, p=_probability(args[0], spec), jump=jump, text=spec)
-    if len(args) != 2:
-        raise ConfigError(f"fault '{spec}': use delay:BURST_MS:EVERY_MS")
-    burst = _number(args[0], "burst_ms", spec)
-    every = _number(args[1], "every_ms", spec)
-    if not every > 0:
-        raise ConfigError(f"fault '{spec}': every_ms {every:g} must be > 0")
-    if not 0 < burst < every:
-        raise ConfigError(f"fault '{spec}': burst_ms {burst:g} must be in (0, every_ms={every:g})")
-    return FrameFault(kind, side, burst_ms=burst, every_ms=every, text=spec)
-
-
-def parse_frame_faults(texts) -> tuple[FrameFault, ...]:
-    return tuple(t if isinstance(t, FrameFault) else parse_frame_fault(t) for t in (texts or ()))
+def parse_frame_faults(texts) -> tuple[FaultSpec, ...]:
+    return parse_faults(texts, option="fault", kill_ecu_refused=KILL_ECU_REFUSED)
 
 
 # ---- the protocol, played out without payloads ---------------------------------------------------
@@ -175,9 +116,10 @@ class Frame:
 class FrameInjector:
     """hil.faults.FaultInjector's decisions on abstract frames (same draws, same order)."""
 
-    def __init__(self, faults, side: str, seed, frame_bytes: int):
+    def __init__(self, faults, side: str, seed, frame_bytes: int, stream: str = ""):
         self.faults = tuple(f for f in faults if f.applies_to(side))
-        self._rng = random.Random(f"afsmc-faults:{seed}:{side}")
+        # hil.faults.FaultInjector's seed string (stream "act": the plant's actuator-sensor frames)
+        self._rng = random.Random(f"afsmc-faults:{seed}:{side}" + (f":{stream}" if stream else ""))
         self._bits = 8 * frame_bytes
         self.counts = {k: 0 for k in FRAME_FAULT_KINDS}
         self.events: list[tuple[str, int]] = []
@@ -306,11 +248,13 @@ class FrameProtocol:
     n: int
     ev_ptr: np.ndarray  # (n + 1,) int64: sample k's events are ev_ptr[k]:ev_ptr[k + 1]
     ev_frame: np.ndarray  # (n_events,) int64: the sensor sample a step reads, or EV_RESET
+    ev_act: np.ndarray  # (n_events,) int64: the sample of the PL, xv a step reads (act stream; else ev_frame)
     src: np.ndarray  # (n,) int64: the step event whose output the plant applies, or SRC_ZERO
     bypass: np.ndarray  # (n,) bool: the failsafe bypass valve open over the sample
     cmd_valid: np.ndarray  # (n,) bool: a command answering the sample arrived (the HIL's hil_cmd_valid)
     plant_failsafe: np.ndarray  # (n,) bool: the plant node in failsafe (hil_failsafe)
     report: dict  # counts as the HIL nodes report them
+    act_stream: bool = False  # the actuator-sensor frames played out (a force-family session)
 
     @property
     def faulted(self) -> bool:
@@ -320,35 +264,85 @@ class FrameProtocol:
 
 
 @functools.lru_cache(maxsize=1)
-def _max_deltas() -> tuple[int, int]:
-    from canframes import CommandFrame, SensorFrame
+def _frames():
+    from canframes import ActSensorFrame, CommandFrame, SensorFrame
 
-    return SensorFrame().layout.max_delta_counter, CommandFrame().layout.max_delta_counter
-
-
-@functools.lru_cache(maxsize=1)
-def _frame_bytes() -> tuple[int, int]:
-    from canframes import CommandFrame, SensorFrame
-
-    return SensorFrame().length, CommandFrame().length
+    return SensorFrame(), CommandFrame(), ActSensorFrame()
 
 
-def lockstep_protocol(n: int, faults, seed: int, *, dt_s: float = SAMPLE_PERIOD_S,
+class _Ecu:
+    """The ECU node's reaction to the sensor-side frames (hil/nodes/ecu_node.py, EcuNode._run_session,
+    lockstep): per frame, the cycles it makes, as (sensor sample, act sample) for a valid one or
+    None for a stale one. With the act stream (a force-family ECU) a cycle is valid when both
+    frames of one sample index are usable: a sensor frame waits for its actuator-sensor partner
+    (or the partner for it); a sensor frame arriving while one waits, or an actuator-sensor frame
+    that fails E2E while one waits, makes the waiting cycle stale (`incomplete_cycles`)."""
+
+    def __init__(self, md_sensor: int, md_act: int | None):
+        self.sensor_rx = CounterReceiver(md_sensor)
+        self.act_rx = CounterReceiver(md_act) if md_act is not None else None
+        self.pend_s = self.pend_a = -1  # the sample of a frame waiting for its partner (-1: none)
+        self.act_values = -1  # the sample whose PL, xv the ECU holds (its last usable act frame)
+        self.incomplete = 0
+
+    def sensor(self, f: Frame) -> list:
+        st = self.sensor_rx.check(f)
+        if st == _REPEATED:
+            return []
+        if self.act_rx is None:
+            return [(f.addr, f.addr) if st <= _SOME_LOST else None]
+        cycles = []
+        if self.pend_s >= 0:  # the previous sample's actuator frame never came
+            self.pend_s = -1
+            self.incomplete += 1
+            cycles.append(None)
+        if st > _SOME_LOST:
+            cycles.append(None)
+        elif f.addr == self.pend_a:  # its actuator frame came first
+            cycles.append((f.addr, self.act_values))
+            self.pend_a = -1
+        else:
+            self.pend_s = f.addr
+        return cycles
+
+    def act(self, f: Frame) -> list:
+        st = self.act_rx.check(f)
+        if st == _REPEATED:
+            return []
+        if st <= _SOME_LOST:
+            self.act_values = f.addr
+            if f.addr == self.pend_s:  # completes the waiting sensor frame's sample
+                self.pend_s = -1
+                return [(f.addr, f.addr)]
+            self.pend_a = f.addr  # (the HIL keeps pend_a as it was on a match: so does the model)
+            return []
+        if self.pend_s >= 0:  # the waiting sample's second frame is bad
+            self.pend_s = -1
+            self.incomplete += 1
+            return [None]
+        return []  # its sensor frame already made the cycle stale
+
+
+def lockstep_protocol(n: int, faults, seed: int, *, act_stream: bool = False, dt_s: float = SAMPLE_PERIOD_S,
                       n_fail: int = FAILSAFE_AFTER_MISSES, n_recover: int = RECOVER_AFTER_VALID) -> FrameProtocol:
-    """Play out a lockstep session of n samples with `faults` (texts or FrameFaults) seeded by
-    `seed` (the session seed): see the module docstring for the rules."""
+    """Play out a lockstep session of n samples with `faults` (texts or FaultSpecs) seeded by
+    `seed` (the session seed): see the module docstring for the rules. act_stream: the session's
+    controller reads the actuator-sensor frame too (the force family, `registry.ControllerSpec
+    .reads_actuator_sensors`): the plant sends it after each sensor frame through its own injector."""
     faults = parse_frame_faults(faults)
     if not (isinstance(seed, int) and 0 <= seed <= 0xFFFFFFFF):
         raise ConfigError(f"fault seed {seed!r} must be an integer in 0..4294967295 (the HIL session's range)")
-    md_sensor, md_cmd = _max_deltas()
-    b_sensor, b_cmd = _frame_bytes()
-    inj_p = FrameInjector(faults, "plant", seed, b_sensor)
-    inj_e = FrameInjector(faults, "ecu", seed, b_cmd)
-    sensor_rx, cmd_rx = CounterReceiver(md_sensor), CounterReceiver(md_cmd)
+    f_sensor, f_cmd, f_act = _frames()
+    inj_p = FrameInjector(faults, "plant", seed, f_sensor.length)
+    inj_a = FrameInjector(faults, "plant", seed, f_act.length, stream="act") if act_stream else None
+    inj_e = FrameInjector(faults, "ecu", seed, f_cmd.length)
+    ecu = _Ecu(f_sensor.layout.max_delta_counter, f_act.layout.max_delta_counter if act_stream else None)
+    cmd_rx = CounterReceiver(f_cmd.layout.max_delta_counter)
     mon_e, mon_p = FailsafeMonitor(n_fail, n_recover), FailsafeMonitor(n_fail, n_recover)
     fifo: deque = deque()  # command frames on their way to the plant
     ev_ptr = np.zeros(n + 1, dtype=np.int64)
     ev_frame: list[int] = []
+    ev_act: list[int] = []
     src = np.full(n, SRC_ZERO, dtype=np.int64)
     bypass = np.zeros(n, dtype=bool)
     cmd_valid = np.zeros(n, dtype=bool)
@@ -359,21 +353,26 @@ def lockstep_protocol(n: int, faults, seed: int, *, dt_s: float = SAMPLE_PERIOD_
     # plant state (PlantNode): the command it holds (step event, failsafe bit)
     held_src, held_fs = SRC_ZERO, False
     misses = rejected = 0
-    delivered: list = []
+    sent_s: list = []
+    sent_a: list = []
     emitted: list = []
     for k in range(n):
-        delivered.clear()
-        inj_p.send(Frame(k, k), k * dt_s, delivered)
-        for f in delivered:  # the ECU handles every frame that reached it, in order
-            st = sensor_rx.check(f)
-            if st == _REPEATED:
-                continue
-            if st <= _SOME_LOST:
-                ev_frame.append(f.addr)
+        sent_s.clear()
+        sent_a.clear()
+        # the plant sends sample k's sensor frame, then (force family) its actuator-sensor frame;
+        # the ECU handles every frame that reached it, in that order
+        inj_p.send(Frame(k, k), k * dt_s, sent_s)
+        if inj_a is not None:
+            inj_a.send(Frame(k, k), k * dt_s, sent_a)
+        cycles = [c for f in sent_s for c in ecu.sensor(f)] + [c for f in sent_a for c in ecu.act(f)]
+        for cyc in cycles:
+            if cyc is not None:
+                ev_frame.append(cyc[0])
+                ev_act.append(cyc[1])
                 event = len(ev_frame) - 1
-                late_steps += f.addr != k
+                late_steps += cyc[0] != k or cyc[1] != k
                 valid_cycles += 1
-                k_e = f.addr
+                k_e = cyc[0]
                 last_valid_k, since_valid = k_e, 0
                 active = mon_e.update(True)
                 out_src = SRC_ZERO if active else event
@@ -385,6 +384,7 @@ def lockstep_protocol(n: int, faults, seed: int, *, dt_s: float = SAMPLE_PERIOD_
                 active = mon_e.update(False)
                 if active and not was:
                     ev_frame.append(EV_RESET)
+                    ev_act.append(EV_RESET)
                 out_src = SRC_ZERO if active else last_src
             last_src = out_src
             emitted.clear()
@@ -419,13 +419,17 @@ def lockstep_protocol(n: int, faults, seed: int, *, dt_s: float = SAMPLE_PERIOD_
         "plant": {"misses": misses, "rejected_commands": rejected, "command_rx": dict(cmd_rx.counts),
                   "failsafe": {"entries": mon_p.entries, "entered_at_cycle": list(mon_p.entered_at),
                                "failsafe_cycles": int(plant_fs.sum())},
-                  "faults": inj_p.report()},
+                  "faults": inj_p.report(), "faults_act": inj_a.report() if inj_a is not None else None},
         "ecu": {"valid_cycles": valid_cycles, "stale_cycles": stale_cycles, "late_steps": late_steps,
-                "commands_sent": counter, "sensor_rx": dict(sensor_rx.counts),
+                "commands_sent": counter, "sensor_rx": dict(ecu.sensor_rx.counts),
                 "failsafe": {"entries": mon_e.entries, "entered_at_cycle": list(mon_e.entered_at)},
                 "faults": inj_e.report()},
     }
-    return FrameProtocol(n, ev_ptr, np.array(ev_frame, dtype=np.int64), src, bypass, cmd_valid, plant_fs, report)
+    if act_stream:
+        report["ecu"]["act_sensor_rx"] = dict(ecu.act_rx.counts)
+        report["ecu"]["incomplete_cycles"] = ecu.incomplete
+    return FrameProtocol(n, ev_ptr, np.array(ev_frame, dtype=np.int64), np.array(ev_act, dtype=np.int64), src,
+                         bypass, cmd_valid, plant_fs, report, bool(act_stream))
 
 
 # ---- the faulted loop ----------------------------------------------------------------------------
@@ -433,14 +437,16 @@ def lockstep_protocol(n: int, faults, seed: int, *, dt_s: float = SAMPLE_PERIOD_
 
 @njit(cache=True)
 def reset_controller(ctrl):
-    """The controller's power-on state, as ReferenceController.reset / FixedController.reset
-    leave it (all state, history and ring positions zero). Frames-capable families only."""
+    """The controller's power-on state, as its object's reset() leaves it: ReferenceController,
+    FixedController (all state, history and ring positions zero), ForceLoopController (its arrays
+    back to their initial values: the registry's controllers start from zeros, the sine phase
+    too), FixedForceController (zeros). tests/test_campaign_faults.py checks each against reset()."""
     if ctrl.family == FAMILY_FLOAT:
         f = ctrl.flt
         f.state[:] = 0.0
         f.hist[:] = 0.0
         f.pos[:] = 0
-    elif ctrl.family == FAMILY_FIXED:
+    elif ctrl.family == FAMILY_FIXED or ctrl.family == FAMILY_FORCE_FIXED:
         q = ctrl.fix
         q.state[:] = 0
         q.hist[:] = 0
@@ -448,32 +454,63 @@ def reset_controller(ctrl):
         q.internals[:] = 0
         q.status[:] = 0
         q.u_raw[:] = 0
+        r = q.inner  # (empty arrays for the legacy fixed family)
+        r.fstate[:] = 0
+        r.thist[:] = 0
+        r.tpos[:] = 0
+        r.fint[:] = 0
+    elif ctrl.family == FAMILY_FORCE:
+        g = ctrl.frc
+        g.state[:] = 0.0
+        g.extra[X_PHASE] = 0.0
+        g.law_state[:] = 0.0
+        g.law_scratch[:] = 0.0
+        g.fd_buf[:] = 0.0
+        g.istate[:] = 0.0
+        g.hist[:] = 0.0
+        g.pos[:] = 0
+        g.scratch[:] = 0.0
 
 
 @njit(cache=True)
-def run_faulted(n, ctrl, plant, plant_bypass, exo, quant, smodel, io, rec, ev_ptr, ev_frame, src, bypass, out, cur):
+def run_faulted(n, ctrl, plant, plant_bypass, exo, quant, smodel, io, rec, ev_ptr, ev_frame, ev_act, src, bypass,
+                out, act_hist, cur):
     """Samples 0..n-1 with the protocol's events (closedloop.step's two halves; rec has n rows):
     per sample the ECU's controller events, then the plant holds the command src[k] names over
-    the sample, the bypass valve open where bypass[k]. out (n_events, 4): each step's command.
-    Returns (status, sample reached)."""
+    the sample, the bypass valve open where bypass[k]. out (n_events, 4): each step's command;
+    act_hist (n, 4, N_ACT_SENSORS): each sample's PL, xv as the actuator frame carried them
+    (for a step on a held frame); cur (4, N_FULL): scratch. Returns (status, sample reached)."""
+    n_s = io.sensors.shape[1]
+    n_full = io.full.shape[1]
     step.sense(0, plant, quant, smodel, io)
     for k in range(n):
+        for c in range(4):
+            for s in range(n_full - n_s):
+                act_hist[k, c, s] = io.full[c, n_s + s]
         for e in range(ev_ptr[k], ev_ptr[k + 1]):
             j = ev_frame[e]
             if j < 0:
                 reset_controller(ctrl)
                 continue
-            if j != k:  # a frame held by a delay/reorder fault: the controller reads what it carried
+            ja = ev_act[e]
+            held = j != k or ja != k
+            if held:  # frames held by a delay/reorder fault: the controller reads what they carried
                 for c in range(4):
-                    for s in range(io.sensors.shape[1]):
-                        cur[c, s] = io.sensors[c, s]
+                    for s in range(n_full):
+                        cur[c, s] = io.full[c, s]
+                    for s in range(n_s):
                         io.sensors[c, s] = rec.sensors[j, c, s]
+                        io.full[c, s] = rec.sensors[j, c, s]
+                    for s in range(n_full - n_s):
+                        io.full[c, n_s + s] = act_hist[ja, c, s]
             step.controller_step(ctrl, io, rec.diag[k])
             for c in range(4):
                 out[e, c] = io.u[c]
-            if j != k:
+            if held:  # (io.sensors is io.full's first columns, as sense leaves them)
                 for c in range(4):
-                    for s in range(io.sensors.shape[1]):
+                    for s in range(n_full):
+                        io.full[c, s] = cur[c, s]
+                    for s in range(n_s):
                         io.sensors[c, s] = cur[c, s]
         s_k = src[k]
         for c in range(4):
@@ -485,22 +522,21 @@ def run_faulted(n, ctrl, plant, plant_bypass, exo, quant, smodel, io, rec, ev_pt
 
 
 def check_frames_capable(controller: str) -> None:
-    spec = registry.get(controller)
-    if not spec.frames_capable or spec.family not in (FAMILY_FLOAT, FAMILY_FIXED):
-        names = [n for n, s in registry.CONTROLLERS.items() if s.frames_capable and s.family in (FAMILY_FLOAT, FAMILY_FIXED)]
-        raise ConfigError(f"controller '{controller}': the offline frame-fault model plays out the sensor and "
-                          f"command streams only, not the actuator-sensor frame the inner force loop needs "
-                          f"(the HIL runs it with faults: afsmc hil session --fault); frame faults here take "
-                          f"{', '.join(names)}")
+    """Frame faults take the controllers that run over the CAN frames (a frame kind: the HIL's)."""
+    if not registry.get(controller).frames_capable:
+        names = [n for n, s in registry.CONTROLLERS.items() if s.frames_capable]
+        raise ConfigError(f"controller '{controller}' has no frame kind (closedloop.registry), so it runs over no "
+                          f"CAN frames; frame faults take {', '.join(names)}")
 
 
 def run_with_frame_faults(vehicle, excitation, controller: str, protocol: FrameProtocol, *, gains=None, config=None,
                           dt_s: float = SAMPLE_PERIOD_S, sensor_noise: dict | None = None, sensor_delay: bool = False,
                           noise_seed: int = 0):
     """The fused loop of `controller` (a frames-capable registry name) through CAN frames with the
-    faults of `protocol` (`lockstep_protocol`): the sensors and commands quantised as the frames
-    carry them, the ECU's and the plant's reactions to every lost or rejected frame as in a
-    lockstep HIL session. Raises plant.sim.SimulationDiverged like run_closed_loop."""
+    faults of `protocol` (`lockstep_protocol`, with act_stream for a controller that reads the
+    actuator-sensor frame): the sensors and commands quantised as the frames carry them, the
+    ECU's and the plant's reactions to every lost or rejected frame as in a lockstep HIL session.
+    Raises plant.sim.SimulationDiverged like run_closed_loop."""
     from plant import model
     from plant.sim import raise_diverged, substeps_per_sample
 
@@ -509,6 +545,11 @@ def run_with_frame_faults(vehicle, excitation, controller: str, protocol: FrameP
     check_sample_period(dt_s)
     check_frames_capable(controller)
     spec = registry.get(controller)
+    if protocol.act_stream != spec.reads_actuator_sensors:
+        raise ConfigError(f"controller '{controller}' {'reads' if spec.reads_actuator_sensors else 'reads no'} "
+                          f"actuator-sensor frame, the fault protocol was played out "
+                          f"{'with' if protocol.act_stream else 'without'} it: use "
+                          f"lockstep_protocol(..., act_stream={spec.reads_actuator_sensors})")
     n_sub = substeps_per_sample(dt_s, excitation.dt_sub_s)
     n = excitation.n_sub_steps // n_sub
     if protocol.n != n:
@@ -523,8 +564,10 @@ def run_with_frame_faults(vehicle, excitation, controller: str, protocol: FrameP
     out = np.zeros((max(1, protocol.ev_frame.shape[0]), 4))
     io = step.new_io()
     status, k = run_faulted(n, controller_struct(ctrl, spec), plant, plant_bypass, step.exo_of(excitation, n_sub),
-                            step.can_quant(True), smodel, io, rec, protocol.ev_ptr, protocol.ev_frame, protocol.src,
-                            protocol.bypass, out, np.zeros_like(io.sensors))
+                            step.can_quant(True), smodel, io, rec, protocol.ev_ptr, protocol.ev_frame,
+                            protocol.ev_act, protocol.src, protocol.bypass, out,
+                            np.zeros((max(1, n), 4, io.full.shape[1] - io.sensors.shape[1])),
+                            np.zeros_like(io.full))
     if status != 0:
         raise_diverged(status, k, plant.x, dt_s)
     return result_from_record(rec, n, excitation, n_sub, dt_s, controller)

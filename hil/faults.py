@@ -1,6 +1,8 @@
 """Fault injection on frames in flight between the HIL nodes.
 
-A fault spec is `KIND:ARGS[@SIDE]`; several may be given per session (`--fault` repeated):
+A fault spec is `KIND:ARGS[@SIDE]`; several may be given per session (`--fault` repeated). The
+syntax is parsed in one place, canframes.faultspec (the offline model of a lockstep session,
+closedloop.frame_faults, parses it there too); this module injects the faults:
 
 | spec | effect on each frame (seeded, one random draw per spec per frame) |
 |---|---|
@@ -24,7 +26,6 @@ real-time one; the random draws depend only on the seed, the side and the frame 
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import random
 from collections.abc import Callable, Iterable, Sequence
@@ -33,106 +34,14 @@ import can
 
 from canframes import ActSensorFrame, CommandFrame, SensorFrame, layout_for_id, make_can_message
 from canframes.e2e import p05_protect
+# The one parser of the fault syntax (the offline model, closedloop.frame_faults, parses with it too).
+from canframes.faultspec import FRAME_FAULTS, FaultSpec, parse_fault, parse_faults  # noqa: F401 (re-exported)
 from afsmc_common import ConfigError
 
-FAULT_KINDS = ("drop", "delay", "duplicate", "reorder", "corrupt", "counter-jump", "kill-ecu")
-FRAME_FAULTS = ("drop", "delay", "duplicate", "reorder", "corrupt", "counter-jump")
-SIDES = ("plant", "ecu", "both")
-FAULT_SYNTAX = ("drop:P, delay:BURST_MS:EVERY_MS, duplicate:P, reorder:P, corrupt:P, counter-jump:P[:JUMP], "
-                "kill-ecu:T_S, each optionally @plant|@ecu|@both")
-DEFAULT_JUMP = 16
 #: The frames faults apply to: the 1 ms control pair (the plant's actuator-sensor frames, 1 ms too,
 #: go through an injector of their own: ACT_FAULTED_IDS, stream "act").
 FAULTED_IDS = frozenset((SensorFrame().frame_id, CommandFrame().frame_id))
 ACT_FAULTED_IDS = frozenset((ActSensorFrame().frame_id,))
-
-
-@dataclasses.dataclass(frozen=True)
-class FaultSpec:
-    kind: str
-    side: str = "both"
-    p: float = 0.0
-    burst_ms: float = 0.0
-    every_ms: float = 0.0
-    jump: int = DEFAULT_JUMP
-    t_s: float = 0.0
-    text: str = ""
-
-    def applies_to(self, side: str) -> bool:
-        return self.kind != "kill-ecu" and self.side in (side, "both")
-
-    def __str__(self) -> str:
-        return self.text or self.kind
-
-
-def _number(text: str, what: str, spec: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise ConfigError(f"--fault '{spec}': {what} '{text}' is not a number") from None
-    if not math.isfinite(v):
-        raise ConfigError(f"--fault '{spec}': {what} must be finite")
-    return v
-
-
-def _probability(text: str, spec: str) -> float:
-    p = _number(text, "probability", spec)
-    if not 0.0 <= p <= 1.0:
-        raise ConfigError(f"--fault '{spec}': probability {p:g} must be in 0..1")
-    return p
-
-
-def parse_fault(text: str) -> FaultSpec:
-    """One `--fault` value; ConfigError naming the field and its allowed range."""
-    if not isinstance(text, str) or not text.strip():
-        raise ConfigError(f"--fault must be one of {FAULT_SYNTAX}; got {text!r}")
-    spec = text.strip()
-    body, _, side = spec.partition("@")
-    side = side or "both"
-    if side not in SIDES:
-        raise ConfigError(f"--fault '{spec}': side '@{side}' must be one of @plant, @ecu, @both")
-    kind, *args = body.split(":")
-    kind = kind.lower()
-    if kind not in FAULT_KINDS:
-        raise ConfigError(f"--fault '{spec}': kind '{kind}' must be one of {', '.join(FAULT_KINDS)}")
-    if kind in ("drop", "duplicate", "reorder", "corrupt"):
-        if len(args) != 1:
-            raise ConfigError(f"--fault '{spec}': use {kind}:P with P in 0..1")
-        return FaultSpec(kind, side, p=_probability(args[0], spec), text=spec)
-    if kind == "counter-jump":
-        if len(args) not in (1, 2):
-            raise ConfigError(f"--fault '{spec}': use counter-jump:P[:JUMP], P in 0..1, JUMP in 2..255")
-        jump = DEFAULT_JUMP
-        if len(args) == 2:
-            j = _number(args[1], "jump", spec)
-            if j != int(j) or not 2 <= j <= 255:
-                raise ConfigError(f"--fault '{spec}': jump {args[1]} must be an integer in 2..255")
-            jump = int(j)
-        return FaultSpec(kind, side, p=_probability(args[0], spec), jump=jump, text=spec)
-    if kind == "delay":
-        if len(args) != 2:
-            raise ConfigError(f"--fault '{spec}': use delay:BURST_MS:EVERY_MS")
-        burst = _number(args[0], "burst_ms", spec)
-        every = _number(args[1], "every_ms", spec)
-        if not every > 0:
-            raise ConfigError(f"--fault '{spec}': every_ms {every:g} must be > 0")
-        if not 0 < burst < every:
-            raise ConfigError(f"--fault '{spec}': burst_ms {burst:g} must be in (0, every_ms={every:g})")
-        return FaultSpec(kind, side, burst_ms=burst, every_ms=every, text=spec)
-    # kill-ecu
-    if len(args) != 1 or side != "both":
-        raise ConfigError(f"--fault '{spec}': use kill-ecu:T_S (no side)")
-    t = _number(args[0], "t_s", spec)
-    if not t >= 0:
-        raise ConfigError(f"--fault '{spec}': t_s {t:g} must be >= 0")
-    return FaultSpec(kind, side, t_s=t, text=spec)
-
-
-def parse_faults(texts: Iterable[str | FaultSpec] | None) -> tuple[FaultSpec, ...]:
-    faults = tuple(t if isinstance(t, FaultSpec) else parse_fault(t) for t in (texts or ()))
-    if sum(f.kind == "kill-ecu" for f in faults) > 1:
-        raise ConfigError("--fault kill-ecu may be given once per session")
-    return faults
 
 
 def kill_time_s(faults: Sequence[FaultSpec]) -> float | None:

@@ -45,20 +45,25 @@ FAULT_SETS = [
 
 
 @pytest.mark.parametrize("faults", FAULT_SETS)
-@pytest.mark.parametrize("side", ["plant", "ecu"])
-def test_injector_model_makes_the_hil_injectors_decisions(faults, side):
+@pytest.mark.parametrize("side, stream", [("plant", ""), ("ecu", ""), ("plant", "act")])
+def test_injector_model_makes_the_hil_injectors_decisions(faults, side, stream):
     """hil.faults.FaultInjector on real frames vs the model's injector on abstract ones: the same
-    events, the same frames on the wire in the same order, and the same E2E verdicts."""
-    from canframes import CommandFrame, SensorFrame
-    from hil.faults import FaultInjector, parse_faults
+    events, the same frames on the wire in the same order, and the same E2E verdicts; for the
+    plant's sensor frames, its actuator-sensor frames (stream "act": its own seed string, frame
+    length and counter offset) and the ECU's command frames. (Mutation: the model's injector
+    without the ":act" suffix in its seed -> the act cases fail.)"""
+    from canframes import ActSensorFrame, CommandFrame, SensorFrame
+    from hil.faults import ACT_FAULTED_IDS, FAULTED_IDS, FaultInjector, parse_faults
 
-    frame = SensorFrame() if side == "plant" else CommandFrame()
+    frame = ActSensorFrame() if stream else SensorFrame() if side == "plant" else CommandFrame()
+    values = np.zeros((4, 2)) if stream else np.zeros((4, 5)) if side == "plant" else np.zeros(4)
     sent = []
-    real = FaultInjector(parse_faults(faults), side, 77, sent.append)
-    model = ff.FrameInjector(ff.parse_frame_faults(faults), side, 77, frame.length)
+    real = FaultInjector(parse_faults(faults), side, 77, sent.append,
+                         faulted_ids=ACT_FAULTED_IDS if stream else FAULTED_IDS, stream=stream)
+    model = ff.FrameInjector(ff.parse_frame_faults(faults), side, 77, frame.length, stream=stream)
     wire = []
     for k in range(300):
-        data = frame.encode(k, np.zeros((4, 5)) if side == "plant" else np.zeros(4), k)
+        data = frame.encode(k, values, k)
         real.send(frame.message(data), k * 1e-3)
         model.send(ff.Frame(k, k), k * 1e-3, wire)
     assert real.events == model.events and real.counts == model.counts
@@ -72,15 +77,30 @@ def test_injector_model_makes_the_hil_injectors_decisions(faults, side):
             assert frame.decode(m.data)[0] == f.addr
 
 
-def test_fault_syntax_is_the_hils():
-    from hil.faults import parse_fault
+def _error(parse, text) -> str:
+    with pytest.raises(ConfigError) as exc:
+        parse(text)
+    return str(exc.value)
 
-    for text in ("drop:0.1@plant", "delay:5:100@ecu", "counter-jump:0.2:40", "corrupt:1.0", "reorder:0.5@both"):
-        a, b = ff.parse_frame_fault(text), parse_fault(text)
-        assert (a.kind, a.side, a.p, a.burst_ms, a.every_ms, a.jump) == (b.kind, b.side, b.p, b.burst_ms, b.every_ms, b.jump)
-    for bad, needle in (("drop:2", "probability"), ("kill-ecu:1", "HIL session"), ("smash:0.1", "kind")):
-        with pytest.raises(ConfigError, match=needle):
-            ff.parse_frame_fault(bad)
+
+def test_one_fault_parser_two_wordings():
+    """The HIL and the offline model parse with canframes.faultspec: the HIL's errors say
+    `--fault`, the offline model's `fault`; kill-ecu is a HIL session's only."""
+    from hil.faults import parse_fault, parse_faults
+
+    f = ff.parse_frame_fault("counter-jump:0.2:40@plant")
+    assert (f.kind, f.side, f.p, f.jump) == ("counter-jump", "plant", 0.2, 40) and f == parse_fault(f.text)
+    assert _error(parse_fault, "drop:2") == "--fault 'drop:2': probability 2 must be in 0..1"
+    assert _error(ff.parse_frame_fault, "drop:2") == "fault 'drop:2': probability 2 must be in 0..1"
+    assert _error(ff.parse_frame_fault, "delay:5:5@ecu") == "fault 'delay:5:5@ecu': burst_ms 5 must be in (0, every_ms=5)"
+    kinds = "drop, delay, duplicate, reorder, corrupt, counter-jump"
+    assert _error(parse_fault, "smash:0.1") == f"--fault 'smash:0.1': kind 'smash' must be one of {kinds}, kill-ecu"
+    assert _error(ff.parse_frame_fault, "smash:0.1") == f"fault 'smash:0.1': kind 'smash' must be one of {kinds}"
+    assert parse_fault("kill-ecu:1").t_s == 1.0
+    assert _error(ff.parse_frame_fault, "kill-ecu:1") == f"fault 'kill-ecu:1': {ff.KILL_ECU_REFUSED}"
+    assert ff.KILL_ECU_REFUSED.startswith("kill-ecu needs a HIL session")
+    with pytest.raises(ConfigError, match="kill-ecu needs a HIL session"):
+        ff.parse_frame_faults([parse_faults(["kill-ecu:2"])[0]])  # a parsed HIL spec is refused too
 
 
 # ---------------------------------------------------------------------------------------------
@@ -106,8 +126,10 @@ def _hil_session(tmp_path, controller, faults, seed, n):
 
 
 def _offline(controller, faults, seed, n, gains, **kw):
+    from closedloop.registry import get
+
     exc = make_excitation("iso8608:C", None, duration_s=n * 1e-3, speed_mps=20.0, seed=seed, vehicle=V)
-    proto = ff.lockstep_protocol(n, faults, seed, **kw)
+    proto = ff.lockstep_protocol(n, faults, seed, act_stream=get(controller).reads_actuator_sensors, **kw)
     return proto, ff.run_with_frame_faults(V, exc, controller, proto, gains=gains)
 
 
@@ -133,6 +155,14 @@ def _compare(s, proto, res):
         assert e["sensor_rx"][key] == proto.report["ecu"]["sensor_rx"][key], key
     assert [tuple(x) for x in p["faults"]["events"]] == proto.report["plant"]["faults"]["events"]
     assert [tuple(x) for x in e["faults"]["events"]] == proto.report["ecu"]["faults"]["events"]
+    if proto.act_stream:  # the actuator-sensor stream: its injector, the ECU's receiver, its pairing
+        assert [tuple(x) for x in p["faults_act"]["events"]] == proto.report["plant"]["faults_act"]["events"]
+        model = proto.report["ecu"]["act_sensor_rx"]
+        assert {k: e["act_sensor_rx"].get(k, 0) for k in model} == model
+        assert not any(v for k, v in e["act_sensor_rx"].items() if k not in model)  # (wrong length, id, lost)
+        assert e["incomplete_cycles"] == proto.report["ecu"]["incomplete_cycles"]
+    else:
+        assert "act_sensor_rx" not in e and p["faults_act"] is None
     np.testing.assert_array_equal(s.hil["hil_cmd_valid"], proto.cmd_valid)
     np.testing.assert_array_equal(s.hil["hil_failsafe"], proto.plant_failsafe)
     for key in ("x", "y", "u", "sensors"):
@@ -157,6 +187,106 @@ def test_faulted_loop_is_bit_identical_to_a_hil_lockstep_session(tmp_path):
     assert not np.array_equal(res4.x, s.result.x)
 
 
+#: The force family: faults on both sides, corrupt / drop / reorder / delay on the plant's side
+#: (its sensor and actuator-sensor frames, each stream with its own draws), corrupt commands and
+#: duplicates everywhere; seed 120 hits the actuator-sensor stream with each of the four plant
+#: faults, both failsafes (the ECU's with a reset), lost partners (incomplete cycles) and a step
+#: on held frames, with no run of 10 misses.
+FORCE_FAULTS = ("drop:0.01@plant", "corrupt:0.015@plant", "reorder:0.008@plant", "delay:2:200@plant",
+                "corrupt:0.02@ecu", "duplicate:0.02")
+FORCE_SEED = 120
+
+
+def _force_case(tmp_path, controller):
+    from firmware_model.gains import load_gains
+
+    s = _hil_session(tmp_path, controller, FORCE_FAULTS, FORCE_SEED, HIL_N)
+    gains = load_gains(s.out_dir / "gains.json")
+    proto, res = _offline(controller, FORCE_FAULTS, FORCE_SEED, HIL_N, gains)
+    r = proto.report
+    assert proto.act_stream
+    assert all(r["plant"]["faults_act"]["counts"][k] > 0 for k in ("drop", "corrupt", "reorder", "delay"))
+    assert r["plant"]["failsafe"]["entries"] >= 1 and r["ecu"]["failsafe"]["entries"] >= 1
+    assert (proto.ev_frame == ff.EV_RESET).any() and r["ecu"]["late_steps"] > 0
+    assert r["ecu"]["incomplete_cycles"] > 0 and r["ecu"]["act_sensor_rx"]["bad_crc"] > 0
+    assert r["ecu"]["act_sensor_rx"]["jumped"] > 0
+    _compare(s, proto, res)
+    return s, gains
+
+
+def test_faulted_force_loop_is_bit_identical_to_a_hil_lockstep_session(tmp_path):
+    """afsmc-force (the AFSMC law through the inner force loop: its ECU reads the sensor and the
+    actuator-sensor frame of each sample) with faults on both sides and on both plant streams:
+    the same trajectory, commands and sensors as the HIL session, and the same counts of both
+    nodes, of both plant injectors and of the ECU's actuator-sensor receiver. The model without
+    the act stream's faults (the sensor stream's pairing alone) is not that run. (Mutations: the
+    act injector's seed without ":act"; a bad actuator frame leaving the waiting sensor frame
+    pending; the force family's reset without its inner-loop state: each fails this test.)"""
+    s, gains = _force_case(tmp_path, "afsmc-force")
+    clean = ff.lockstep_protocol(HIL_N, tuple(f for f in FORCE_FAULTS if not f.endswith("@plant")), FORCE_SEED,
+                                 act_stream=True)
+    exc = make_excitation("iso8608:C", None, duration_s=HIL_N * 1e-3, speed_mps=20.0, seed=FORCE_SEED, vehicle=V)
+    assert not np.array_equal(ff.run_with_frame_faults(V, exc, "afsmc-force", clean, gains=gains).x, s.result.x)
+
+
+@pytest.mark.slow
+def test_faulted_fixed_force_firmware_is_bit_identical_to_a_hil_lockstep_session(tmp_path):
+    """afsmc-force-fixed (the integer AFSMC + inner force loop, its own reset) under the same faults."""
+    from hil.nodes import fixed_model_error
+
+    if fixed_model_error("afsmc-force-fixed"):
+        pytest.skip(fixed_model_error("afsmc-force-fixed"))
+    _force_case(tmp_path, "afsmc-force-fixed")
+
+
+@pytest.mark.parametrize("controller", ["afsmc", "afsmc-fixed", "afsmc-force", "afsmc-force-fixed", "skyhook"])
+def test_reset_controller_is_the_controllers_reset(controller):
+    """The faulted loop's reset (the ECU's failsafe entry) leaves every kernel array as the
+    controller object's own reset() does (which the HIL's ECU calls), after steps that moved them.
+    (Mutation: the force family's reset without `istate` -> afsmc-force and skyhook fail.)"""
+    from closedloop.loop import controller_struct
+    from closedloop.registry import get, make_controller
+
+    spec = get(controller)
+    a, b = make_controller(controller), make_controller(controller)
+    rng = np.random.default_rng(4)
+    scale = np.array([0.01, 0.1, 0.01, 0.1, 300.0, 2e5, 2e-4])[: 7 if spec.reads_actuator_sensors else 5]
+    for _ in range(20):
+        s = rng.normal(0.0, 1.0, (4, scale.size)) * scale
+        a.step(s)
+        b.step(s)
+    before = [np.array(x, copy=True) for x in b.kernel_args() if isinstance(x, np.ndarray)]
+    a.reset()
+    ff.reset_controller(controller_struct(b, spec))
+    after_a = [x for x in a.kernel_args() if isinstance(x, np.ndarray)]
+    after_b = [x for x in b.kernel_args() if isinstance(x, np.ndarray)]
+    assert any(not np.array_equal(x, y) for x, y in zip(before, after_b))  # the reset did something
+    for i, (x, y) in enumerate(zip(after_a, after_b)):
+        assert np.array_equal(x, y), i
+
+
+def test_frame_faults_take_every_controller_with_a_frame_kind(monkeypatch):
+    """The force family runs with faults offline now (its protocol with the act stream); a
+    controller with no frame kind is refused, and so is a protocol of the wrong streams."""
+    import dataclasses
+
+    from closedloop import registry
+
+    for name in ("afsmc-force", "afsmc-force-fixed", "smc-force", "skyhook", "lqr", "afsmc"):
+        ff.check_frames_capable(name)
+    spec = parse_spec(SPEC.format(controllers='["passive", "afsmc-force", "afsmc"]')
+                      + "[can]\nquantization = true\nfaults = ['drop:0.01']\n")
+    assert spec.frame_faults
+    monkeypatch.setitem(registry.CONTROLLERS, "offline-only",
+                        dataclasses.replace(registry.CONTROLLERS["afsmc"], name="offline-only", frame_kind=None))
+    with pytest.raises(ConfigError, match="controller 'offline-only' has no frame kind"):
+        ff.check_frames_capable("offline-only")
+    exc = make_excitation("iso8608:C", None, duration_s=0.01, speed_mps=20.0, seed=1, vehicle=V)
+    for name, act in (("afsmc-force", False), ("afsmc", True)):
+        with pytest.raises(ConfigError, match=f"act_stream={not act}"):
+            ff.run_with_frame_faults(V, exc, name, ff.lockstep_protocol(10, ["drop:0.1"], 1, act_stream=act))
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("controller, faults, seed", [
     ("afsmc-fixed", HIL_FAULTS, HIL_SEED),
@@ -173,14 +303,6 @@ def test_faulted_loop_equals_hil_for_the_fixed_firmware_and_held_frames(tmp_path
     if "delay:4:100" in faults:
         assert proto.report["ecu"]["late_steps"] > 0
     _compare(s, proto, res)
-
-
-def test_frame_faults_refuse_the_force_family():
-    with pytest.raises(ConfigError, match="plays out the sensor and command streams only"):
-        ff.check_frames_capable("skyhook")
-    text = SPEC.format(controllers='["passive", "afsmc-force"]') + "[can]\nquantization = true\nfaults = ['drop:0.01']\n"
-    with pytest.raises(ConfigError, match="can.faults: controller 'afsmc-force': the offline frame-fault model plays out"):
-        parse_spec(text)
 
 
 # ---------------------------------------------------------------------------------------------

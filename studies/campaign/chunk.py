@@ -9,7 +9,8 @@ definitions (tests/test_campaign.py checks both paths agree on the float AFSMC).
 Which path a run takes (one rule per spec, so a row never depends on the chunking):
 - CAN frame faults in the spec: every actuated controller through
   `closedloop.frame_faults.run_with_frame_faults` (a lockstep HIL session's semantics; the
-  protocol is played out once per sample and shared by its controllers);
+  protocol is played out once per sample and set of frame streams, shared by its controllers:
+  one for the sensor and command frames, one with the force family's actuator-sensor frames);
 - else sensor noise or delay possible in the spec: `run_closed_loop` with the sample's noise
   (the batch evaluator has exact sensors only);
 - else the batch evaluator where it runs the controller, the fused loop otherwise.
@@ -17,8 +18,8 @@ Passive has no actuator: it reads no sensor and commands nothing, so it always t
 path (its run is the same with or without noise and faults).
 
 Rows: one per (sample, controller): the sample index, every input, every metric, `diverged`,
-the CAN protocol's counts (`can_*`, the sample's, zero without faults) and `ratio_<metric>` =
-metric / passive's metric on the same road and vehicle.
+the CAN protocol's counts (`can_*`: of the sample's protocol the row's controller ran, zero
+without faults) and `ratio_<metric>` = metric / passive's metric on the same road and vehicle.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import numpy as np
 import pyarrow as pa
 
 from afsmc_common import ConfigError
+from closedloop import registry
 from plant.params import VehicleParams
 
 from .spec import (CampaignSpec, controller_lists, fault_texts, road_string, sample_inputs, sensor_options,
@@ -89,7 +91,6 @@ def batch_metrics(vehicle, exc, controller, gains, can_quantization) -> dict:
 def loop_metrics(result, vehicle: VehicleParams, config=None) -> dict:
     """The batch evaluator's metrics computed from a LoopResult trajectory (same definitions)."""
     from firmware_model import reference as ref
-    from closedloop import registry
     from firmware_model.config import ControllerConfig
     from firmware_model.force_loop import InnerLoopConfig
     from plant import limits, metrics
@@ -142,13 +143,14 @@ def _loop_row(vehicle, exc, controller, gains, can_quantization, noise=None, del
     return loop_metrics(res, vehicle)
 
 
-def protocol_of(spec: CampaignSpec, inputs: dict, n_samples: int):
-    """The sample's CAN protocol (closedloop.frame_faults.lockstep_protocol), None without faults."""
+def protocol_of(spec: CampaignSpec, inputs: dict, n_samples: int, act_stream: bool = False):
+    """The sample's CAN protocol (closedloop.frame_faults.lockstep_protocol), None without faults.
+    act_stream: for a controller that reads the actuator-sensor frame too (the force family)."""
     if not spec.frame_faults:
         return None
     from closedloop.frame_faults import lockstep_protocol
 
-    return lockstep_protocol(n_samples, fault_texts(spec, inputs), inputs["fault_seed"])
+    return lockstep_protocol(n_samples, fault_texts(spec, inputs), inputs["fault_seed"], act_stream=act_stream)
 
 
 def can_counts(protocol) -> dict:
@@ -174,18 +176,25 @@ def evaluate_chunk(spec: CampaignSpec, first: int, stop: int) -> pa.Table:
     for inputs in sample_inputs(spec, first, stop):
         vehicle = vehicle_of(inputs)
         exc = excitation_of(spec, inputs, vehicle)
-        protocol = protocol_of(spec, inputs, exc.n_sub_steps // substeps_per_sample(SAMPLE_PERIOD_S, exc.dt_sub_s))
+        n_samples = exc.n_sub_steps // substeps_per_sample(SAMPLE_PERIOD_S, exc.dt_sub_s)
+        # one protocol per set of streams (the force family's ECU reads the actuator-sensor frames
+        # too: more frames to lose), played out once per sample and shared by its controllers
+        protocols = {}
         noise, delay = sensor_options(inputs)
         per = {}
+        counts = {}
         for ctrl in spec.controllers:
+            act = registry.get(ctrl).reads_actuator_sensors
+            if act not in protocols:
+                protocols[act] = protocol_of(spec, inputs, n_samples, act)
+            counts[ctrl] = can_counts(protocols[act])
             g = spec.gains.get(ctrl)
             if ctrl == "passive" or (plain and ctrl in batch):
                 per[ctrl] = batch_metrics(vehicle, exc, ctrl, g, spec.can_quantization)
             else:
                 per[ctrl] = _loop_row(vehicle, exc, ctrl, g, spec.can_quantization, noise, delay,
-                                      inputs["noise_seed"], protocol)
+                                      inputs["noise_seed"], protocols[act])
         base = per["passive"]
-        counts = can_counts(protocol)
         for ctrl in spec.controllers:
             m = per[ctrl]
             row = dict(inputs)
@@ -193,7 +202,7 @@ def evaluate_chunk(spec: CampaignSpec, first: int, stop: int) -> pa.Table:
             row["can.faults"] = " ".join(fault_texts(spec, inputs))
             row["controller"] = ctrl
             row.update(m)
-            row.update(counts)
+            row.update(counts[ctrl])
             for k in RATIO_METRICS:
                 ok = not (m["diverged"] or base["diverged"]) and base[k] > 0.0
                 row[f"ratio_{k}"] = m[k] / base[k] if ok else float("nan")
