@@ -1,6 +1,7 @@
 """CAN FD frame layer (depends on neither the plant nor the firmware): the DBC (`afsmc.dbc`) is the single source of truth for every
 frame; `codec` packs and unpacks it (bit-identical to cantools), `e2e` protects it (AUTOSAR E2E
-Profile 5), `busload` checks that the schedule fits the bus. See docs/can.md."""
+Profile 5), `busload` checks that the schedule fits the bus, `faultspec` parses the fault syntax
+(the HIL's --fault, a campaign's can.faults). See docs/can.md."""
 
 from .codec import (
     ACT_SENSOR_QUANT,

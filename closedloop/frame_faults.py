@@ -10,7 +10,8 @@ index). So a session's whole protocol can be played out up front, without any ph
 - the ECU's controller events in that sample: a step on the sensor frame of sample j (j = k
   normally; j < k when a delay or reorder fault held frame j) and, for the force family, the
   PL, xv the ECU holds, of the actuator-sensor frame of sample ja (ja = j: the ECU pairs the
-  frames by sample, and the E2E counters reject an older frame after a newer one), or a reset (the ECU entering its failsafe on a stale cycle resets the controller);
+  frames by sample, and the E2E counters reject an older frame after a newer one); or a reset
+  (the ECU entering its failsafe on a stale cycle resets the controller);
 - what the plant applies over the sample: the ECU output of which step event (or zero volts),
   and whether the failsafe bypass valve (plant.model.ACT_BYPASS) is open.
 
@@ -71,7 +72,6 @@ from firmware_model.force_loop import X_PHASE
 from . import registry, step
 from .registry import FAMILY_FIXED, FAMILY_FLOAT, FAMILY_FORCE, FAMILY_FORCE_FIXED
 
-FRAME_FAULT_KINDS = FRAME_FAULTS
 #: Why an offline run refuses kill-ecu (the rest of the syntax is the HIL's: canframes.faultspec).
 KILL_ECU_REFUSED = ("kill-ecu needs a HIL session (an offline run has no ECU to kill); "
                     f"frame faults: {', '.join(FRAME_FAULTS)}")
@@ -121,7 +121,7 @@ class FrameInjector:
         # hil.faults.FaultInjector's seed string (stream "act": the plant's actuator-sensor frames)
         self._rng = random.Random(f"afsmc-faults:{seed}:{side}" + (f":{stream}" if stream else ""))
         self._bits = 8 * frame_bytes
-        self.counts = {k: 0 for k in FRAME_FAULT_KINDS}
+        self.counts = {k: 0 for k in FRAME_FAULTS}
         self.events: list[tuple[str, int]] = []
         self.n_frames = 0
         self._offset = 0

@@ -203,6 +203,9 @@ def _force_case(tmp_path, controller):
     s = _hil_session(tmp_path, controller, FORCE_FAULTS, FORCE_SEED, HIL_N)
     gains = load_gains(s.out_dir / "gains.json")
     proto, res = _offline(controller, FORCE_FAULTS, FORCE_SEED, HIL_N, gains)
+    _compare(s, proto, res)
+    # the pattern exercises what it claims to (checked after the comparison, which names a
+    # mutation's first difference)
     r = proto.report
     assert proto.act_stream
     assert all(r["plant"]["faults_act"]["counts"][k] > 0 for k in ("drop", "corrupt", "reorder", "delay"))
@@ -210,7 +213,6 @@ def _force_case(tmp_path, controller):
     assert (proto.ev_frame == ff.EV_RESET).any() and r["ecu"]["late_steps"] > 0
     assert r["ecu"]["incomplete_cycles"] > 0 and r["ecu"]["act_sensor_rx"]["bad_crc"] > 0
     assert r["ecu"]["act_sensor_rx"]["jumped"] > 0
-    _compare(s, proto, res)
     return s, gains
 
 
@@ -219,9 +221,9 @@ def test_faulted_force_loop_is_bit_identical_to_a_hil_lockstep_session(tmp_path)
     actuator-sensor frame of each sample) with faults on both sides and on both plant streams:
     the same trajectory, commands and sensors as the HIL session, and the same counts of both
     nodes, of both plant injectors and of the ECU's actuator-sensor receiver. The model without
-    the act stream's faults (the sensor stream's pairing alone) is not that run. (Mutations: the
-    act injector's seed without ":act"; a bad actuator frame leaving the waiting sensor frame
-    pending; the force family's reset without its inner-loop state: each fails this test.)"""
+    the plant-side faults is not that run. (Mutations, each fails this test at the comparison:
+    the act injector's seed without ":act"; a bad actuator frame leaving the waiting sensor frame
+    pending; a sensor frame not closing the cycle still waiting for its actuator frame.)"""
     s, gains = _force_case(tmp_path, "afsmc-force")
     clean = ff.lockstep_protocol(HIL_N, tuple(f for f in FORCE_FAULTS if not f.endswith("@plant")), FORCE_SEED,
                                  act_stream=True)
@@ -349,6 +351,32 @@ def test_campaign_rows_are_the_faulted_loops(faulted):
         assert c["can_plant_misses"][2 * i + 1] == proto.report["plant"]["misses"] == c["can_plant_misses"][2 * i]
         assert c["can_ecu_stale_cycles"][2 * i] == proto.report["ecu"]["stale_cycles"]
     assert sum(c["can_plant_misses"]) > 0
+
+
+def test_force_family_rows_run_the_protocol_with_the_actuator_frames():
+    """A faulted campaign takes the force family: its rows are run_with_frame_faults on the
+    sample's protocol played out with the actuator-sensor stream, and carry that protocol's
+    counts (more stale cycles: its frames are faulted too); the AFSMC's rows of the same sample
+    carry the protocol of the sensor and command frames. (Mutation: every row given the counts
+    of the first protocol played out -> this fails.)"""
+    text = (SPEC.format(controllers='["passive", "afsmc", "afsmc-force"]').replace("duration_s = 0.3", "duration_s = 0.2")
+            + "[can]\nquantization = true\nfaults = ['corrupt:0.05@plant', 'drop:0.03']\n")
+    spec = parse_spec(text)
+    c = ch.evaluate_chunk(spec, 2, 3).to_pydict()
+    inp = sample_inputs(spec, 2, 3)[0]
+    v = vehicle_of(inp)
+    exc = ch.excitation_of(spec, inp, v)
+    texts = fault_texts(spec, inp)
+    plain = ff.lockstep_protocol(200, texts, inp["fault_seed"])
+    act = ff.lockstep_protocol(200, texts, inp["fault_seed"], act_stream=True)
+    assert act.report["ecu"]["stale_cycles"] > plain.report["ecu"]["stale_cycles"]
+    assert c["controller"] == ["passive", "afsmc", "afsmc-force"]
+    for i, proto in ((0, plain), (1, plain), (2, act)):
+        assert c["can_ecu_stale_cycles"][i] == proto.report["ecu"]["stale_cycles"]
+        assert c["can_plant_misses"][i] == proto.report["plant"]["misses"]
+    lm = ch.loop_metrics(ff.run_with_frame_faults(v, exc, "afsmc-force", act, gains=spec.gains["afsmc-force"]), v)
+    for k in ch.METRICS:
+        assert c[k][2] == lm[k], k
 
 
 def test_noise_delay_and_faults_change_the_rows_and_not_the_chunking(faulted):
