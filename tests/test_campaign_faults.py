@@ -189,12 +189,13 @@ def test_faulted_loop_is_bit_identical_to_a_hil_lockstep_session(tmp_path):
 
 #: The force family: faults on both sides, corrupt / drop / reorder / delay on the plant's side
 #: (its sensor and actuator-sensor frames, each stream with its own draws), corrupt commands and
-#: duplicates everywhere; seed 120 hits the actuator-sensor stream with each of the four plant
-#: faults, both failsafes (the ECU's with a reset), lost partners (incomplete cycles) and a step
-#: on held frames, with no run of 10 misses.
-FORCE_FAULTS = ("drop:0.01@plant", "corrupt:0.015@plant", "reorder:0.008@plant", "delay:2:200@plant",
+#: duplicates everywhere; seed 149 hits the actuator-sensor stream with each of the four plant
+#: faults, both failsafes (the ECU's with a reset), lost partners (incomplete cycles) and, out of
+#: failsafe, a step on held frames (sample 275's pair, released by the delay at 276 while sensor
+#: frame 276 was dropped) whose command the plant applies, with no run of 10 misses.
+FORCE_FAULTS = ("drop:0.02@plant", "corrupt:0.015@plant", "reorder:0.008@plant", "delay:1:25@plant",
                 "corrupt:0.02@ecu", "duplicate:0.02")
-FORCE_SEED = 120
+FORCE_SEED = 149
 
 
 def _force_case(tmp_path, controller):
@@ -211,6 +212,9 @@ def _force_case(tmp_path, controller):
     assert all(r["plant"]["faults_act"]["counts"][k] > 0 for k in ("drop", "corrupt", "reorder", "delay"))
     assert r["plant"]["failsafe"]["entries"] >= 1 and r["ecu"]["failsafe"]["entries"] >= 1
     assert (proto.ev_frame == ff.EV_RESET).any() and r["ecu"]["late_steps"] > 0
+    late = [k for k in range(HIL_N) for e in range(proto.ev_ptr[k], proto.ev_ptr[k + 1])
+            if 0 <= proto.ev_frame[e] < k and proto.src[k] == e and not proto.bypass[k - 8:k + 1].any()]
+    assert late  # a step on held frames that the plant applies, the actuator working (no bypass)
     assert r["ecu"]["incomplete_cycles"] > 0 and r["ecu"]["act_sensor_rx"]["bad_crc"] > 0
     assert r["ecu"]["act_sensor_rx"]["jumped"] > 0
     return s, gains
@@ -223,7 +227,8 @@ def test_faulted_force_loop_is_bit_identical_to_a_hil_lockstep_session(tmp_path)
     nodes, of both plant injectors and of the ECU's actuator-sensor receiver. The model without
     the plant-side faults is not that run. (Mutations, each fails this test at the comparison:
     the act injector's seed without ":act"; a bad actuator frame leaving the waiting sensor frame
-    pending; a sensor frame not closing the cycle still waiting for its actuator frame.)"""
+    pending; a sensor frame not closing the cycle still waiting for its actuator frame; a step on
+    held frames reading the current sample's PL, xv instead of the held actuator frame's.)"""
     s, gains = _force_case(tmp_path, "afsmc-force")
     clean = ff.lockstep_protocol(HIL_N, tuple(f for f in FORCE_FAULTS if not f.endswith("@plant")), FORCE_SEED,
                                  act_stream=True)
