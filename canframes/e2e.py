@@ -196,3 +196,52 @@ class E2EReceiver:
             self.lost += delta - 1
             return E2EStatus.OK_SOME_LOST
         return E2EStatus.JUMPED
+
+
+class FailsafeMonitor:
+    """Per-cycle validity of the incoming stream -> failsafe state.
+
+    `update(valid)` once per cycle: FAILSAFE_AFTER_MISSES consecutive invalid cycles enter failsafe
+    (in that very cycle); in failsafe RECOVER_AFTER_VALID consecutive valid cycles leave it (in the
+    cycle of the last one). Returns the state for this cycle.
+    """
+
+    def __init__(self, n_fail: int = FAILSAFE_AFTER_MISSES, n_recover: int = RECOVER_AFTER_VALID):
+        self.n_fail = n_fail
+        self.n_recover = n_recover
+        self.reset()
+
+    def reset(self) -> None:
+        self.active = False
+        self.misses = 0  # consecutive invalid cycles
+        self.valid_run = 0  # consecutive valid cycles while in failsafe
+        self.entries = 0
+        self.exits = 0
+        self.invalid_cycles = 0
+        self.failsafe_cycles = 0
+        self.entered_at: list[int] = []  # cycle numbers (0-based calls to update)
+        self._cycle = 0
+
+    def update(self, valid: bool) -> bool:
+        if valid:
+            self.misses = 0
+            if self.active:
+                self.valid_run += 1
+                if self.valid_run >= self.n_recover:
+                    self.active = False
+                    self.exits += 1
+        else:
+            self.invalid_cycles += 1
+            self.valid_run = 0
+            self.misses += 1
+            if not self.active and self.misses >= self.n_fail:
+                self.active = True
+                self.entries += 1
+                self.entered_at.append(self._cycle)
+        self.failsafe_cycles += self.active
+        self._cycle += 1
+        return self.active
+
+    def report(self) -> dict:
+        return {"entries": self.entries, "exits": self.exits, "invalid_cycles": self.invalid_cycles,
+                "failsafe_cycles": self.failsafe_cycles, "entered_at_cycle": list(self.entered_at)}

@@ -66,6 +66,7 @@ from numba import njit
 
 from afsmc_common import SAMPLE_PERIOD_S, ConfigError, check_sample_period
 from canframes import FAILSAFE_AFTER_MISSES, RECOVER_AFTER_VALID
+from canframes.e2e import FailsafeMonitor
 from canframes.faultspec import FRAME_FAULTS, FaultSpec, parse_fault, parse_faults
 from firmware_model.force_loop import X_PHASE
 
@@ -215,32 +216,6 @@ class CounterReceiver:
         return _SOME_LOST if delta <= self.max_delta else _JUMPED
 
 
-class FailsafeMonitor:
-    """hil.nodes.FailsafeMonitor."""
-
-    def __init__(self, n_fail, n_recover):
-        self.n_fail, self.n_recover = n_fail, n_recover
-        self.active, self.misses, self.valid_run, self.entries, self.cycle = False, 0, 0, 0, 0
-        self.entered_at: list[int] = []
-
-    def update(self, valid: bool) -> bool:
-        if valid:
-            self.misses = 0
-            if self.active:
-                self.valid_run += 1
-                if self.valid_run >= self.n_recover:
-                    self.active = False
-        else:
-            self.valid_run = 0
-            self.misses += 1
-            if not self.active and self.misses >= self.n_fail:
-                self.active = True
-                self.entries += 1
-                self.entered_at.append(self.cycle)
-        self.cycle += 1
-        return self.active
-
-
 @dataclasses.dataclass
 class FrameProtocol:
     """A lockstep session's protocol for n samples, as the faulted loop consumes it."""
@@ -282,7 +257,6 @@ class _Ecu:
         self.sensor_rx = CounterReceiver(md_sensor)
         self.act_rx = CounterReceiver(md_act) if md_act is not None else None
         self.pend_s = self.pend_a = -1  # the sample of a frame waiting for its partner (-1: none)
-        self.act_values = -1  # the sample whose PL, xv the ECU holds (its last usable act frame)
         self.incomplete = 0
 
     def sensor(self, f: Frame) -> list:
@@ -298,8 +272,8 @@ class _Ecu:
             cycles.append(None)
         if st > _SOME_LOST:
             cycles.append(None)
-        elif f.addr == self.pend_a:  # its actuator frame came first
-            cycles.append((f.addr, self.act_values))
+        elif f.addr == self.pend_a:  # its actuator frame came first (its PL, xv wait in the ECU's pend_a)
+            cycles.append((f.addr, f.addr))
             self.pend_a = -1
         else:
             self.pend_s = f.addr
@@ -310,11 +284,10 @@ class _Ecu:
         if st == _REPEATED:
             return []
         if st <= _SOME_LOST:
-            self.act_values = f.addr
             if f.addr == self.pend_s:  # completes the waiting sensor frame's sample
                 self.pend_s = -1
-                return [(f.addr, f.addr)]
-            self.pend_a = f.addr  # (the HIL keeps pend_a as it was on a match: so does the model)
+                return [(f.addr, f.addr)]  # (the frame still waiting in pend_a, if any, keeps waiting)
+            self.pend_a = f.addr
             return []
         if self.pend_s >= 0:  # the waiting sample's second frame is bad
             self.pend_s = -1
@@ -538,7 +511,7 @@ def run_with_frame_faults(vehicle, excitation, controller: str, protocol: FrameP
     ECU's and the plant's reactions to every lost or rejected frame as in a lockstep HIL session.
     Raises plant.sim.SimulationDiverged like run_closed_loop."""
     from plant import model
-    from plant.sim import raise_diverged, substeps_per_sample
+    from plant.sim import check_sub_step, raise_diverged, substeps_per_sample
 
     from .loop import controller_struct, result_from_record
 
@@ -556,6 +529,7 @@ def run_with_frame_faults(vehicle, excitation, controller: str, protocol: FrameP
         raise ConfigError(f"the fault protocol covers {protocol.n} samples, the run has {n}")
     ctrl = registry.make_controller(controller, gains, config)
     mode = model.ACT_HYDRAULIC if spec.actuated else model.ACT_NONE
+    check_sub_step(vehicle.to_array(), excitation.dt_sub_s, mode)  # the hydraulic check covers the bypass
     plant = step.new_plant(vehicle.to_array(), mode)
     # the same plant (shared arrays) with the failsafe bypass open, as closedloop.stepper does it
     plant_bypass = plant._replace(mode=np.int64(model.ACT_BYPASS)) if spec.actuated else plant

@@ -15,6 +15,7 @@ from afsmc_common import DBC_PATH, SAMPLE_PERIOD_S, ConfigError
 from afsmc_common.timing import cycle_times_ms
 from canframes import (FAILSAFE_AFTER_MISSES, RECOVER_AFTER_VALID, ActSensorFrame, CommandFrame, ControllerKind,
                        DiagFrame, SensorFrame, SessionFrame)
+from canframes.e2e import FailsafeMonitor  # noqa: F401 (re-exported: the nodes and tests import it from here)
 from closedloop import registry
 
 SESSION_ID = SessionFrame().frame_id
@@ -25,7 +26,7 @@ DIAG_ID = DiagFrame().frame_id
 
 #: The sample period (the DBC's cycle time of the sensor and command frames).
 DT_S = SAMPLE_PERIOD_S
-#: FAILSAFE_AFTER_MISSES / RECOVER_AFTER_VALID (imported above): the failsafe rule, defined once in
+#: FAILSAFE_AFTER_MISSES / RECOVER_AFTER_VALID and FailsafeMonitor (imported above): the failsafe rule, defined once in
 #: canframes.e2e (what a node then commands: `FAILSAFE_ACTION`, `failsafe_command`).
 #: Lockstep: after this many consecutive misses the ECU is taken for gone and the plant waits at
 #: most 1 ms per sample (instead of the full timeout) until a valid command arrives again.
@@ -126,55 +127,6 @@ def failsafe_command(out: np.ndarray, action: FailsafeAction = FAILSAFE_ACTION) 
         out[:] = 0.0
         return True
     raise ConfigError(f"failsafe action {action!r} is not implemented")
-
-
-class FailsafeMonitor:
-    """Per-cycle validity of the incoming stream -> failsafe state.
-
-    `update(valid)` once per cycle: FAILSAFE_AFTER_MISSES consecutive invalid cycles enter failsafe
-    (in that very cycle); in failsafe RECOVER_AFTER_VALID consecutive valid cycles leave it (in the
-    cycle of the last one). Returns the state for this cycle.
-    """
-
-    def __init__(self, n_fail: int = FAILSAFE_AFTER_MISSES, n_recover: int = RECOVER_AFTER_VALID):
-        self.n_fail = n_fail
-        self.n_recover = n_recover
-        self.reset()
-
-    def reset(self) -> None:
-        self.active = False
-        self.misses = 0  # consecutive invalid cycles
-        self.valid_run = 0  # consecutive valid cycles while in failsafe
-        self.entries = 0
-        self.exits = 0
-        self.invalid_cycles = 0
-        self.failsafe_cycles = 0
-        self.entered_at: list[int] = []  # cycle numbers (0-based calls to update)
-        self._cycle = 0
-
-    def update(self, valid: bool) -> bool:
-        if valid:
-            self.misses = 0
-            if self.active:
-                self.valid_run += 1
-                if self.valid_run >= self.n_recover:
-                    self.active = False
-                    self.exits += 1
-        else:
-            self.invalid_cycles += 1
-            self.valid_run = 0
-            self.misses += 1
-            if not self.active and self.misses >= self.n_fail:
-                self.active = True
-                self.entries += 1
-                self.entered_at.append(self._cycle)
-        self.failsafe_cycles += self.active
-        self._cycle += 1
-        return self.active
-
-    def report(self) -> dict:
-        return {"entries": self.entries, "exits": self.exits, "invalid_cycles": self.invalid_cycles,
-                "failsafe_cycles": self.failsafe_cycles, "entered_at_cycle": list(self.entered_at)}
 
 
 #: Real-time waits: a blocking wait (select / futex) ends this long before the target time and the

@@ -291,15 +291,17 @@ class EcuNode:
                     if status == E2EStatus.REPEATED:
                         continue
                     if status.usable:
-                        ka, pend_a[:] = self._act.decode(msg.data)
+                        ka, av = self._act.decode(msg.data)
                         if ka == pend_s_k:  # completes the waiting sensor frame's sample
+                            # (straight into the row: pend_a keeps the frame still waiting, if any)
                             k = ka
                             full[:, :5] = pend_s
-                            full[:, 5:] = pend_a
+                            full[:, 5:] = av
                             values = full
                             pend_s_k = -1
                             cycles.append(True)
                         else:  # arrived first (or its sensor frame was lost): wait for the partner
+                            pend_a[:] = av
                             pend_a_k = ka
                             continue
                     elif pend_s_k >= 0:  # the waiting sample's second frame is bad
