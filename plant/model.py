@@ -252,35 +252,42 @@ def constants(p):
 
 
 @njit(**_OPTS)
-def _corner(z, zd, w, wd, pl, xv, uj, r, rd, cc, theta, hyd, stop, actuated):
-    """One corner: (force on the body, wheel acceleration, PL', xv').
+def _strut(dl, dv, w, wd, r, rd, cc, theta, stop):
+    """The passive part of one corner: (spring + damper + stop force, tyre force), N.
 
-    cc = (Ks, Cs, Kt, Ct, 1/mu, -static tyre load) of the corner, hyd = constants(p)[1], stop =
-    constants(p)[6]. Scalars only: no array is involved, so LLVM inlines it into `_deriv` with no
-    reference counting.
-    `actuated`: an ACT_* mode (False/True = ACT_NONE/ACT_HYDRAULIC); ACT_FORCE applies uj in N.
+    cc = (Ks, Cs, Kt, Ct, 1/mu, -static tyre load) of the corner, stop = constants(p)[6].
     """
     ks, cs, kt, ct, inv_mu, neg_load = cc
-    dl = z - w
-    dv = zd - wd
     # dv |dv| == dv^2 sgn(dv) exactly, without a branch
     f_pass = ks * dl + theta * ks * dl * dl * dl + cs * dv + theta * cs * dv * abs(dv)
     if dl > stop[1] or dl < -stop[0]:
         # only in contact: f_pass is left untouched (bit for bit) inside the travel
         f_pass = f_pass + stop_force(dl, dv, stop)
+    tyre = -kt * (w - r) - ct * (wd - rd)
+    # Lift-off: the total tyre force, static load + tyre, cannot be tensile. Clamping the sum at 0
+    # (tyre at -load) is continuous in the state, damping share included: at separation the force
+    # reaches 0 and stays there, nothing pulls the wheel down; in the air the wheel falls at
+    # load / mu (gravity plus the spring's static preload). In contact tyre is untouched.
+    if tyre < neg_load:
+        tyre = neg_load
+    return f_pass, tyre
+
+
+@njit(**_OPTS)
+def _actuator(dv, pl, xv, uj, hyd, actuated):
+    """The actuator of one corner: (force on the body, PL', xv'); hyd = constants(p)[1].
+
+    `actuated`: an ACT_* mode (False/True = ACT_NONE/ACT_HYDRAULIC); ACT_FORCE applies uj in N.
+    """
     if actuated == ACT_FORCE:
-        f_act = uj
-        pl_dot = 0.0
-        xv_dot = 0.0
-    elif actuated == ACT_BYPASS:
+        return uj, 0.0, 0.0
+    if actuated == ACT_BYPASS:
         # The failsafe (issue 14): with the chambers connected the piston flow passes through the
         # bypass, PL decays, and the actuator adds only Ap PL (-> 0) and its seal friction. The
         # spool returns to centre with its own lag (the valve is switched off).
         psi, inv_vf, ap, psup, sigma_ap, beta, gamma, kc, inv_tau, g_rel, band, inv_2band = hyd
-        f_act = ap * pl - _friction(dv, psi, inv_vf)
-        pl_dot = -BYPASS_RATE_PER_S * pl
-        xv_dot = -xv * inv_tau
-    elif actuated:
+        return ap * pl - _friction(dv, psi, inv_vf), -BYPASS_RATE_PER_S * pl, -xv * inv_tau
+    if actuated:
         psi, inv_vf, ap, psup, sigma_ap, beta, gamma, kc, inv_tau, g_rel, band, inv_2band = hyd
         f_act = ap * pl - _friction(dv, psi, inv_vf)
         # sgn(xv) PL; at xv = 0 the flow term is 0 whatever the sign, so copysign's +1 is harmless
@@ -290,20 +297,8 @@ def _corner(z, zd, w, wd, pl, xv, uj, r, rd, cc, theta, hyd, stop, actuated):
         pl_dot = -sigma_ap * dv - beta * pl + gamma * xv * math.sqrt(radicand)
         # exactly 0.0 inside the bound: x - 0.0 == x, so runs that never reach Psup are unchanged
         pl_dot = pl_dot - relief_flow(pl, psup, g_rel, band, inv_2band)
-        xv_dot = (kc * uj - xv) * inv_tau
-    else:
-        f_act = 0.0
-        pl_dot = 0.0
-        xv_dot = 0.0
-    f_body = f_act - f_pass
-    tyre = -kt * (w - r) - ct * (wd - rd)
-    # Lift-off: the total tyre force, static load + tyre, cannot be tensile. Clamping the sum at 0
-    # (tyre at -load) is continuous in the state, damping share included: at separation the force
-    # reaches 0 and stays there, nothing pulls the wheel down; in the air the wheel falls at
-    # load / mu (gravity plus the spring's static preload). In contact tyre is untouched.
-    if tyre < neg_load:
-        tyre = neg_load
-    return f_body, (tyre - f_body) * inv_mu, pl_dot, xv_dot
+        return f_act, pl_dot, (kc * uj - xv) * inv_tau
+    return 0.0, 0.0, 0.0
 
 
 @njit(inline="always", **_OPTS)
@@ -326,22 +321,31 @@ def _deriv(x, uv, r, rd, tq, c, actuated, dx):
     z2 = zc + h * roll + a * pitch
     z3 = zc + h * roll - b * pitch
     z4 = zc - h * roll - b * pitch
-    f1, wdd1, pld1, xvd1 = _corner(
-        z1, zcd - h * rolld + a * pitchd, x[X_W], wd1,
-        x[X_PL], x[X_XV], uv[0], r[0], rd[0], c1, theta, hyd, stop, actuated,
-    )  # fmt: skip
-    f2, wdd2, pld2, xvd2 = _corner(
-        z2, zcd + h * rolld + a * pitchd, x[X_W + 1], wd2,
-        x[X_PL + 1], x[X_XV + 1], uv[1], r[1], rd[1], c2, theta, hyd, stop, actuated,
-    )  # fmt: skip
-    f3, wdd3, pld3, xvd3 = _corner(
-        z3, zcd + h * rolld - b * pitchd, x[X_W + 2], wd3,
-        x[X_PL + 2], x[X_XV + 2], uv[2], r[2], rd[2], c3, theta, hyd, stop, actuated,
-    )  # fmt: skip
-    f4, wdd4, pld4, xvd4 = _corner(
-        z4, zcd - h * rolld - b * pitchd, x[X_W + 3], wd4,
-        x[X_PL + 3], x[X_XV + 3], uv[3], r[3], rd[3], c4, theta, hyd, stop, actuated,
-    )  # fmt: skip
+    # Each corner is two calls, the passive strut and the actuator, each small enough for LLVM to
+    # inline at all 16 sites per sub-step. One corner function holding both (stops and lift-off
+    # included) was not, and every actuated corner became a call: 812-900 ns per sub-step instead
+    # of ~320 (docs/performance.md). Inlining it at numba level instead cost 518 s of compiling.
+    dv1 = zcd - h * rolld + a * pitchd - wd1
+    dv2 = zcd + h * rolld + a * pitchd - wd2
+    dv3 = zcd + h * rolld - b * pitchd - wd3
+    dv4 = zcd - h * rolld - b * pitchd - wd4
+    fp1, ty1 = _strut(z1 - x[X_W], dv1, x[X_W], wd1, r[0], rd[0], c1, theta, stop)
+    fp2, ty2 = _strut(z2 - x[X_W + 1], dv2, x[X_W + 1], wd2, r[1], rd[1], c2, theta, stop)
+    fp3, ty3 = _strut(z3 - x[X_W + 2], dv3, x[X_W + 2], wd3, r[2], rd[2], c3, theta, stop)
+    fp4, ty4 = _strut(z4 - x[X_W + 3], dv4, x[X_W + 3], wd4, r[3], rd[3], c4, theta, stop)
+    fa1, pld1, xvd1 = _actuator(dv1, x[X_PL], x[X_XV], uv[0], hyd, actuated)
+    fa2, pld2, xvd2 = _actuator(dv2, x[X_PL + 1], x[X_XV + 1], uv[1], hyd, actuated)
+    fa3, pld3, xvd3 = _actuator(dv3, x[X_PL + 2], x[X_XV + 2], uv[2], hyd, actuated)
+    fa4, pld4, xvd4 = _actuator(dv4, x[X_PL + 3], x[X_XV + 3], uv[3], hyd, actuated)
+    # force on the body and wheel accelerations
+    f1 = fa1 - fp1
+    f2 = fa2 - fp2
+    f3 = fa3 - fp3
+    f4 = fa4 - fp4
+    wdd1 = (ty1 - f1) * c1[4]
+    wdd2 = (ty2 - f2) * c2[4]
+    wdd3 = (ty3 - f3) * c3[4]
+    wdd4 = (ty4 - f4) * c4[4]
     # q'' = diag(Ms, Jx, Jy)^-1 (T^T f + [0, Tx, Ty])
     zcdd = (f1 + f2 + f3 + f4) * inv_ms
     # left-right differences first: a symmetric car on a symmetric road gets exactly zero roll
@@ -434,7 +438,7 @@ def _rk4_step(x, u, road_tab, rate_tab, torque_tab, k, p, actuated, h, work):
     return _rk4(x, uv, road_tab, rate_tab, torque_tab, k, constants(p), actuated, h, work)
 
 
-@njit(inline="always", **_OPTS)
+@njit(**_OPTS)
 def _steps(x, uv, road_tab, rate_tab, torque_tab, k0, n_sub, c, actuated, h_sub, work):
     """n_sub RK4 steps; stops at the first one that leaves a non-finite state."""
     for i in range(n_sub):
