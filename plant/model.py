@@ -108,10 +108,15 @@ N_SAMPLE_OUT = 15
 #   where LLVM forms them depends on what it inlines and merges where, and the recorded Z and F
 #   must equal what corner_kinematics / actuator_force give elsewhere (hil's sensors) bit for bit.
 #   Plain IEEE rounding makes the same formula give the same bits wherever it is compiled.
-# Inlining: small scalar helpers are left to LLVM, which inlines them; `_deriv`, `_rk4` and
-# `_steps` take arrays, so they are inlined at numba level (a call would bring reference counts
-# back). numba copies the callee's IR at every such site, so keep those sites few: inlining
-# further up (into `advance`'s callers) made compiling take minutes.
+# Inlining: small scalar helpers are left to LLVM, which inlines them if each is small: a corner
+# is two of them (`_strut`, `_actuator`) because one function holding both was too big for LLVM's
+# inliner once the stops and lift-off were in it, and every actuated corner became a call (2.5x
+# per sub-step, docs/performance.md). `_deriv` and `_rk4` take arrays, so they are inlined at
+# numba level (a call would bring reference counts back). numba copies the callee's IR at every
+# such site, and its compile time grows with the copies: keep those sites few (one `_deriv` per
+# `_rk4`, whose stages are a loop; `_steps` is called per mode, not inlined). Inlining further up
+# (into `advance`'s callers), or the old one-function corner with `inline="always"` (64 sites),
+# made compiling take minutes.
 _OPTS = dict(cache=True, error_model="numpy")
 
 # sin(pi s / 2) on |s| < 1 as s + s Q(s^2), Q of degree 7: a relative-weight least-squares fit
@@ -321,10 +326,8 @@ def _deriv(x, uv, r, rd, tq, c, actuated, dx):
     z2 = zc + h * roll + a * pitch
     z3 = zc + h * roll - b * pitch
     z4 = zc - h * roll - b * pitch
-    # Each corner is two calls, the passive strut and the actuator, each small enough for LLVM to
-    # inline at all 16 sites per sub-step. One corner function holding both (stops and lift-off
-    # included) was not, and every actuated corner became a call: 812-900 ns per sub-step instead
-    # of ~320 (docs/performance.md). Inlining it at numba level instead cost 518 s of compiling.
+    # Each corner is two calls, the passive strut and the actuator, both inlined by LLVM (see
+    # _OPTS); the force on the body and the wheel's acceleration are combined here.
     dv1 = zcd - h * rolld + a * pitchd - wd1
     dv2 = zcd + h * rolld + a * pitchd - wd2
     dv3 = zcd + h * rolld - b * pitchd - wd3
@@ -337,7 +340,6 @@ def _deriv(x, uv, r, rd, tq, c, actuated, dx):
     fa2, pld2, xvd2 = _actuator(dv2, x[X_PL + 1], x[X_XV + 1], uv[1], hyd, actuated)
     fa3, pld3, xvd3 = _actuator(dv3, x[X_PL + 2], x[X_XV + 2], uv[2], hyd, actuated)
     fa4, pld4, xvd4 = _actuator(dv4, x[X_PL + 3], x[X_XV + 3], uv[3], hyd, actuated)
-    # force on the body and wheel accelerations
     f1 = fa1 - fp1
     f2 = fa2 - fp2
     f3 = fa3 - fp3
@@ -404,25 +406,24 @@ def _rhs(x, u, road, road_rate, torque, p, actuated, dx):
 @njit(inline="always", **_OPTS)
 def _rk4(x, uv, road_tab, rate_tab, torque_tab, k, c, actuated, h, work):
     """One RK4 step of length h from exo row k (time of x) to row k + 2 (time + h), in place."""
+    hh = 0.5 * h
+    xs = work[4]
+    # The four stages as one loop over one copy of the rhs (numba copies an inlined body at every
+    # call site; four unrolled stages made four copies per actuator mode). Stage s reads exo row
+    # k + (s + 1) // 2 (k, k + 1, k + 1, k + 2) and state x, xs, xs, xs; it leaves
+    # xs = x + (h/2, h/2, h)[s] k_s for the next stage.
+    for s in range(4):
+        r, rd, tq = exo_row(road_tab, rate_tab, torque_tab, k + (s + 1) // 2)
+        ks = work[s]
+        _deriv(x if s == 0 else xs, uv, r, rd, tq, c, actuated, ks)
+        if s < 3:
+            hs = h if s == 2 else hh
+            for i in range(N_X):
+                xs[i] = x[i] + hs * ks[i]
     k1 = work[0]
     k2 = work[1]
     k3 = work[2]
     k4 = work[3]
-    xs = work[4]
-    hh = 0.5 * h
-    r, rd, tq = exo_row(road_tab, rate_tab, torque_tab, k)
-    _deriv(x, uv, r, rd, tq, c, actuated, k1)
-    for i in range(N_X):
-        xs[i] = x[i] + hh * k1[i]
-    r, rd, tq = exo_row(road_tab, rate_tab, torque_tab, k + 1)
-    _deriv(xs, uv, r, rd, tq, c, actuated, k2)
-    for i in range(N_X):
-        xs[i] = x[i] + hh * k2[i]
-    _deriv(xs, uv, r, rd, tq, c, actuated, k3)
-    for i in range(N_X):
-        xs[i] = x[i] + h * k3[i]
-    r, rd, tq = exo_row(road_tab, rate_tab, torque_tab, k + 2)
-    _deriv(xs, uv, r, rd, tq, c, actuated, k4)
     h6 = h / 6.0
     finite = True
     for i in range(N_X):
@@ -452,10 +453,13 @@ def _steps(x, uv, road_tab, rate_tab, torque_tab, k0, n_sub, c, actuated, h_sub,
 def advance_c(x, uv, road_tab, rate_tab, torque_tab, k0, n_sub, c, actuated, h_sub, work):
     """`advance` with the command and constants as tuples (what plant.sim's loop calls).
 
-    One inlined copy of the sub-step loop per actuator mode, each with the mode a constant: LLVM
-    can hoist a bool test out of the loop (the old True/False flag cost nothing), but not the
-    three-way ACT_* comparisons inside each corner, which made every sub-step 2.1-2.8x slower
-    (337 -> 713 ns actuated, 231 -> 649 ns passive, measured). A bool stays accepted.
+    One compiled copy of the sub-step loop per actuator mode, each with the mode a constant: the
+    global ACT_* reaches `_steps` as a literal type, so numba compiles a `_steps` (and an
+    `_actuator`) per mode with the other modes' branches gone. LLVM can hoist a bool test out of
+    the loop (the old True/False flag cost nothing), but not the three-way ACT_* comparisons inside
+    each corner, which made every sub-step 2.1-2.8x slower (337 -> 713 ns actuated, 231 -> 649 ns
+    passive, measured). A bool stays accepted. `_steps` is called, not inlined: one call per
+    sample, and four inlined copies made this function's compile ~1.5x longer (measured).
     """
     if actuated == ACT_HYDRAULIC:
         return _steps(x, uv, road_tab, rate_tab, torque_tab, k0, n_sub, c, ACT_HYDRAULIC, h_sub, work)
