@@ -108,10 +108,15 @@ N_SAMPLE_OUT = 15
 #   where LLVM forms them depends on what it inlines and merges where, and the recorded Z and F
 #   must equal what corner_kinematics / actuator_force give elsewhere (hil's sensors) bit for bit.
 #   Plain IEEE rounding makes the same formula give the same bits wherever it is compiled.
-# Inlining: small scalar helpers are left to LLVM, which inlines them; `_deriv`, `_rk4` and
-# `_steps` take arrays, so they are inlined at numba level (a call would bring reference counts
-# back). numba copies the callee's IR at every such site, so keep those sites few: inlining
-# further up (into `advance`'s callers) made compiling take minutes.
+# Inlining: small scalar helpers are left to LLVM, which inlines them if each is small: a corner
+# is two of them (`_strut`, `_actuator`) because one function holding both was too big for LLVM's
+# inliner once the stops and lift-off were in it, and every actuated corner became a call (2.5x
+# per sub-step, docs/performance.md). `_deriv` and `_rk4` take arrays, so they are inlined at
+# numba level (a call would bring reference counts back). numba copies the callee's IR at every
+# such site, and its compile time grows with the copies: keep those sites few (one `_deriv` per
+# `_rk4`, whose stages are a loop; `_steps` is called per mode, not inlined). Inlining further up
+# (into `advance`'s callers), or the old one-function corner with `inline="always"` (64 sites),
+# made compiling take minutes.
 _OPTS = dict(cache=True, error_model="numpy")
 
 # sin(pi s / 2) on |s| < 1 as s + s Q(s^2), Q of degree 7: a relative-weight least-squares fit
@@ -252,35 +257,42 @@ def constants(p):
 
 
 @njit(**_OPTS)
-def _corner(z, zd, w, wd, pl, xv, uj, r, rd, cc, theta, hyd, stop, actuated):
-    """One corner: (force on the body, wheel acceleration, PL', xv').
+def _strut(dl, dv, w, wd, r, rd, cc, theta, stop):
+    """The passive part of one corner: (spring + damper + stop force, tyre force), N.
 
-    cc = (Ks, Cs, Kt, Ct, 1/mu, -static tyre load) of the corner, hyd = constants(p)[1], stop =
-    constants(p)[6]. Scalars only: no array is involved, so LLVM inlines it into `_deriv` with no
-    reference counting.
-    `actuated`: an ACT_* mode (False/True = ACT_NONE/ACT_HYDRAULIC); ACT_FORCE applies uj in N.
+    cc = (Ks, Cs, Kt, Ct, 1/mu, -static tyre load) of the corner, stop = constants(p)[6].
     """
     ks, cs, kt, ct, inv_mu, neg_load = cc
-    dl = z - w
-    dv = zd - wd
     # dv |dv| == dv^2 sgn(dv) exactly, without a branch
     f_pass = ks * dl + theta * ks * dl * dl * dl + cs * dv + theta * cs * dv * abs(dv)
     if dl > stop[1] or dl < -stop[0]:
         # only in contact: f_pass is left untouched (bit for bit) inside the travel
         f_pass = f_pass + stop_force(dl, dv, stop)
+    tyre = -kt * (w - r) - ct * (wd - rd)
+    # Lift-off: the total tyre force, static load + tyre, cannot be tensile. Clamping the sum at 0
+    # (tyre at -load) is continuous in the state, damping share included: at separation the force
+    # reaches 0 and stays there, nothing pulls the wheel down; in the air the wheel falls at
+    # load / mu (gravity plus the spring's static preload). In contact tyre is untouched.
+    if tyre < neg_load:
+        tyre = neg_load
+    return f_pass, tyre
+
+
+@njit(**_OPTS)
+def _actuator(dv, pl, xv, uj, hyd, actuated):
+    """The actuator of one corner: (force on the body, PL', xv'); hyd = constants(p)[1].
+
+    `actuated`: an ACT_* mode (False/True = ACT_NONE/ACT_HYDRAULIC); ACT_FORCE applies uj in N.
+    """
     if actuated == ACT_FORCE:
-        f_act = uj
-        pl_dot = 0.0
-        xv_dot = 0.0
-    elif actuated == ACT_BYPASS:
+        return uj, 0.0, 0.0
+    if actuated == ACT_BYPASS:
         # The failsafe (issue 14): with the chambers connected the piston flow passes through the
         # bypass, PL decays, and the actuator adds only Ap PL (-> 0) and its seal friction. The
         # spool returns to centre with its own lag (the valve is switched off).
         psi, inv_vf, ap, psup, sigma_ap, beta, gamma, kc, inv_tau, g_rel, band, inv_2band = hyd
-        f_act = ap * pl - _friction(dv, psi, inv_vf)
-        pl_dot = -BYPASS_RATE_PER_S * pl
-        xv_dot = -xv * inv_tau
-    elif actuated:
+        return ap * pl - _friction(dv, psi, inv_vf), -BYPASS_RATE_PER_S * pl, -xv * inv_tau
+    if actuated:
         psi, inv_vf, ap, psup, sigma_ap, beta, gamma, kc, inv_tau, g_rel, band, inv_2band = hyd
         f_act = ap * pl - _friction(dv, psi, inv_vf)
         # sgn(xv) PL; at xv = 0 the flow term is 0 whatever the sign, so copysign's +1 is harmless
@@ -290,20 +302,8 @@ def _corner(z, zd, w, wd, pl, xv, uj, r, rd, cc, theta, hyd, stop, actuated):
         pl_dot = -sigma_ap * dv - beta * pl + gamma * xv * math.sqrt(radicand)
         # exactly 0.0 inside the bound: x - 0.0 == x, so runs that never reach Psup are unchanged
         pl_dot = pl_dot - relief_flow(pl, psup, g_rel, band, inv_2band)
-        xv_dot = (kc * uj - xv) * inv_tau
-    else:
-        f_act = 0.0
-        pl_dot = 0.0
-        xv_dot = 0.0
-    f_body = f_act - f_pass
-    tyre = -kt * (w - r) - ct * (wd - rd)
-    # Lift-off: the total tyre force, static load + tyre, cannot be tensile. Clamping the sum at 0
-    # (tyre at -load) is continuous in the state, damping share included: at separation the force
-    # reaches 0 and stays there, nothing pulls the wheel down; in the air the wheel falls at
-    # load / mu (gravity plus the spring's static preload). In contact tyre is untouched.
-    if tyre < neg_load:
-        tyre = neg_load
-    return f_body, (tyre - f_body) * inv_mu, pl_dot, xv_dot
+        return f_act, pl_dot, (kc * uj - xv) * inv_tau
+    return 0.0, 0.0, 0.0
 
 
 @njit(inline="always", **_OPTS)
@@ -326,22 +326,28 @@ def _deriv(x, uv, r, rd, tq, c, actuated, dx):
     z2 = zc + h * roll + a * pitch
     z3 = zc + h * roll - b * pitch
     z4 = zc - h * roll - b * pitch
-    f1, wdd1, pld1, xvd1 = _corner(
-        z1, zcd - h * rolld + a * pitchd, x[X_W], wd1,
-        x[X_PL], x[X_XV], uv[0], r[0], rd[0], c1, theta, hyd, stop, actuated,
-    )  # fmt: skip
-    f2, wdd2, pld2, xvd2 = _corner(
-        z2, zcd + h * rolld + a * pitchd, x[X_W + 1], wd2,
-        x[X_PL + 1], x[X_XV + 1], uv[1], r[1], rd[1], c2, theta, hyd, stop, actuated,
-    )  # fmt: skip
-    f3, wdd3, pld3, xvd3 = _corner(
-        z3, zcd + h * rolld - b * pitchd, x[X_W + 2], wd3,
-        x[X_PL + 2], x[X_XV + 2], uv[2], r[2], rd[2], c3, theta, hyd, stop, actuated,
-    )  # fmt: skip
-    f4, wdd4, pld4, xvd4 = _corner(
-        z4, zcd - h * rolld - b * pitchd, x[X_W + 3], wd4,
-        x[X_PL + 3], x[X_XV + 3], uv[3], r[3], rd[3], c4, theta, hyd, stop, actuated,
-    )  # fmt: skip
+    # Each corner is two calls, the passive strut and the actuator, both inlined by LLVM (see
+    # _OPTS); the force on the body and the wheel's acceleration are combined here.
+    dv1 = zcd - h * rolld + a * pitchd - wd1
+    dv2 = zcd + h * rolld + a * pitchd - wd2
+    dv3 = zcd + h * rolld - b * pitchd - wd3
+    dv4 = zcd - h * rolld - b * pitchd - wd4
+    fp1, ty1 = _strut(z1 - x[X_W], dv1, x[X_W], wd1, r[0], rd[0], c1, theta, stop)
+    fp2, ty2 = _strut(z2 - x[X_W + 1], dv2, x[X_W + 1], wd2, r[1], rd[1], c2, theta, stop)
+    fp3, ty3 = _strut(z3 - x[X_W + 2], dv3, x[X_W + 2], wd3, r[2], rd[2], c3, theta, stop)
+    fp4, ty4 = _strut(z4 - x[X_W + 3], dv4, x[X_W + 3], wd4, r[3], rd[3], c4, theta, stop)
+    fa1, pld1, xvd1 = _actuator(dv1, x[X_PL], x[X_XV], uv[0], hyd, actuated)
+    fa2, pld2, xvd2 = _actuator(dv2, x[X_PL + 1], x[X_XV + 1], uv[1], hyd, actuated)
+    fa3, pld3, xvd3 = _actuator(dv3, x[X_PL + 2], x[X_XV + 2], uv[2], hyd, actuated)
+    fa4, pld4, xvd4 = _actuator(dv4, x[X_PL + 3], x[X_XV + 3], uv[3], hyd, actuated)
+    f1 = fa1 - fp1
+    f2 = fa2 - fp2
+    f3 = fa3 - fp3
+    f4 = fa4 - fp4
+    wdd1 = (ty1 - f1) * c1[4]
+    wdd2 = (ty2 - f2) * c2[4]
+    wdd3 = (ty3 - f3) * c3[4]
+    wdd4 = (ty4 - f4) * c4[4]
     # q'' = diag(Ms, Jx, Jy)^-1 (T^T f + [0, Tx, Ty])
     zcdd = (f1 + f2 + f3 + f4) * inv_ms
     # left-right differences first: a symmetric car on a symmetric road gets exactly zero roll
@@ -400,25 +406,24 @@ def rhs(x, u, road, road_rate, torque, p, actuated, dx):
 @njit(inline="always", **_OPTS)
 def _rk4(x, uv, road_tab, rate_tab, torque_tab, k, c, actuated, h, work):
     """One RK4 step of length h from exo row k (time of x) to row k + 2 (time + h), in place."""
+    hh = 0.5 * h
+    xs = work[4]
+    # The four stages as one loop over one copy of the rhs (numba copies an inlined body at every
+    # call site; four unrolled stages made four copies per actuator mode). Stage s reads exo row
+    # k + (s + 1) // 2 (k, k + 1, k + 1, k + 2) and state x, xs, xs, xs; it leaves
+    # xs = x + (h/2, h/2, h)[s] k_s for the next stage.
+    for s in range(4):
+        r, rd, tq = exo_row(road_tab, rate_tab, torque_tab, k + (s + 1) // 2)
+        ks = work[s]
+        _deriv(x if s == 0 else xs, uv, r, rd, tq, c, actuated, ks)
+        if s < 3:
+            hs = h if s == 2 else hh
+            for i in range(N_X):
+                xs[i] = x[i] + hs * ks[i]
     k1 = work[0]
     k2 = work[1]
     k3 = work[2]
     k4 = work[3]
-    xs = work[4]
-    hh = 0.5 * h
-    r, rd, tq = exo_row(road_tab, rate_tab, torque_tab, k)
-    _deriv(x, uv, r, rd, tq, c, actuated, k1)
-    for i in range(N_X):
-        xs[i] = x[i] + hh * k1[i]
-    r, rd, tq = exo_row(road_tab, rate_tab, torque_tab, k + 1)
-    _deriv(xs, uv, r, rd, tq, c, actuated, k2)
-    for i in range(N_X):
-        xs[i] = x[i] + hh * k2[i]
-    _deriv(xs, uv, r, rd, tq, c, actuated, k3)
-    for i in range(N_X):
-        xs[i] = x[i] + h * k3[i]
-    r, rd, tq = exo_row(road_tab, rate_tab, torque_tab, k + 2)
-    _deriv(xs, uv, r, rd, tq, c, actuated, k4)
     h6 = h / 6.0
     finite = True
     for i in range(N_X):
@@ -434,7 +439,7 @@ def _rk4_step(x, u, road_tab, rate_tab, torque_tab, k, p, actuated, h, work):
     return _rk4(x, uv, road_tab, rate_tab, torque_tab, k, constants(p), actuated, h, work)
 
 
-@njit(inline="always", **_OPTS)
+@njit(**_OPTS)
 def _steps(x, uv, road_tab, rate_tab, torque_tab, k0, n_sub, c, actuated, h_sub, work):
     """n_sub RK4 steps; stops at the first one that leaves a non-finite state."""
     for i in range(n_sub):
@@ -448,10 +453,13 @@ def _steps(x, uv, road_tab, rate_tab, torque_tab, k0, n_sub, c, actuated, h_sub,
 def advance_c(x, uv, road_tab, rate_tab, torque_tab, k0, n_sub, c, actuated, h_sub, work):
     """`advance` with the command and constants as tuples (what plant.sim's loop calls).
 
-    One inlined copy of the sub-step loop per actuator mode, each with the mode a constant: LLVM
-    can hoist a bool test out of the loop (the old True/False flag cost nothing), but not the
-    three-way ACT_* comparisons inside each corner, which made every sub-step 2.1-2.8x slower
-    (337 -> 713 ns actuated, 231 -> 649 ns passive, measured). A bool stays accepted.
+    One compiled copy of the sub-step loop per actuator mode, each with the mode a constant: the
+    global ACT_* reaches `_steps` as a literal type, so numba compiles a `_steps` (and an
+    `_actuator`) per mode with the other modes' branches gone. LLVM can hoist a bool test out of
+    the loop (the old True/False flag cost nothing), but not the three-way ACT_* comparisons inside
+    each corner, which made every sub-step 2.1-2.8x slower (337 -> 713 ns actuated, 231 -> 649 ns
+    passive, measured). A bool stays accepted. `_steps` is called, not inlined: one call per
+    sample, and four inlined copies made this function's compile ~1.5x longer (measured).
     """
     if actuated == ACT_HYDRAULIC:
         return _steps(x, uv, road_tab, rate_tab, torque_tab, k0, n_sub, c, ACT_HYDRAULIC, h_sub, work)
