@@ -529,7 +529,7 @@ def run_with_frame_faults(vehicle, excitation, controller: str, protocol: FrameP
         raise ConfigError(f"the fault protocol covers {protocol.n} samples, the run has {n}")
     ctrl = registry.make_controller(controller, gains, config)
     mode = model.ACT_HYDRAULIC if spec.actuated else model.ACT_NONE
-    check_sub_step(vehicle.to_array(), excitation.dt_sub_s, mode)  # the hydraulic check covers the bypass
+    check_sub_step(vehicle.to_array(), excitation.dt_sub_s, mode, bypass=spec.actuated)  # failsafe: the bypass
     plant = step.new_plant(vehicle.to_array(), mode)
     # the same plant (shared arrays) with the failsafe bypass open, as closedloop.stepper does it
     plant_bypass = plant._replace(mode=np.int64(model.ACT_BYPASS)) if spec.actuated else plant

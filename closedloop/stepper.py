@@ -30,7 +30,8 @@ class PlantStepper:
         self.dt_s = check_sample_period(dt_s)
         self.n_sub = substeps_per_sample(dt_s, excitation.dt_sub_s)
         self.n_samples = excitation.n_sub_steps // self.n_sub
-        check_sub_step(vehicle.to_array(), excitation.dt_sub_s, model.ACT_HYDRAULIC if self.actuated else model.ACT_NONE)
+        check_sub_step(vehicle.to_array(), excitation.dt_sub_s, model.ACT_HYDRAULIC if self.actuated else model.ACT_NONE,
+                       bypass=self.actuated)  # the HIL's failsafe opens the bypass
         self._plant = step.new_plant(vehicle.to_array(), self.actuated)  # bool: none or hydraulic
         # The same plant (shared arrays) with the failsafe bypass valve open (plant.model.ACT_BYPASS).
         self._plant_bypass = self._plant._replace(mode=np.int64(model.ACT_BYPASS)) if self.actuated else self._plant

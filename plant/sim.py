@@ -39,13 +39,14 @@ _MODE_FIELDS = {
 }
 
 
-def check_sub_step(p: np.ndarray, dt_sub_s: float, mode: int, *, run: int | None = None) -> None:
+def check_sub_step(p: np.ndarray, dt_sub_s: float, mode: int, *, bypass: bool = False,
+                   run: int | None = None) -> None:
     """Raise StepUnstable if RK4 at dt_sub_s would amplify a (non-growing) mode of the plant with
-    parameter array p in actuator mode `mode`; a hydraulic run is also checked with the failsafe's
-    bypass (a HIL session or a faulted run may switch to it). Cached per (p, dt_sub_s, mode)."""
+    parameter array p in actuator mode `mode`; `bypass`: the run may also switch to the failsafe's
+    bypass valve (a HIL session, a faulted run), checked too. Cached per (p, dt_sub_s, mode)."""
     from . import stability
 
-    modes = (mode, model.ACT_BYPASS) if mode == model.ACT_HYDRAULIC else (mode,)
+    modes = (mode, model.ACT_BYPASS) if bypass and mode != model.ACT_BYPASS else (mode,)
     for m in modes:
         bad = stability.unstable_mode(p, m, dt_sub_s)
         if bad is None:

@@ -587,7 +587,10 @@ def test_rk4_is_fourth_order(actuated):
     r, rd = road_fns(0.002 if actuated else 0.03)
     n = int(round(duration / 1e-3))
     u = np.full((n, 4), 0.3) if actuated else None
-    v = DEFAULT if actuated else DEFAULT.replace(nonlinearity=0.0)
+    # (actuated: a slower relief valve, 1e3 instead of 1e4 1/s, so that its linear part passes the
+    # RK4 step check at 0.5 ms (plant.stability); PL stays below supply, the relief term is
+    # exactly 0 and the trajectory is the default car's bit for bit)
+    v = DEFAULT.replace(relief_rate_per_s=1e3) if actuated else DEFAULT.replace(nonlinearity=0.0)
     # the fine reference: the same integrator at 1/128 of the sample
     fine = final_state(v, duration, 1e-3 / 128, r, rd, u, actuated)
     if actuated:
@@ -774,6 +777,8 @@ def test_advance_stops_at_the_first_non_finite_sub_step():
     # 1.5x per sub-step, and the cubic spring makes it overflow after a few dozen.
     # Without the travel limits: with them the instability saturates (a lifted tyre cannot pull,
     # so the unstable tyre's tensile half-swing is cut off) and the guard is not reached.
+    # (The mode as an int, ACT_NONE, not False: the int specialisation of `advance` is the one
+    # the other tests compile too; a bool one cost this test a minute of compiling.)
     v = DEFAULT.replace(tyre_stiffness_n_per_m=DEFAULT.unsprung_front_kg * (3.0 / 1e-4) ** 2)
     p = limits_off(v)
     K = 2 * 4000 + 1
@@ -785,7 +790,7 @@ def test_advance_stops_at_the_first_non_finite_sub_step():
     u = np.zeros(4)
     for i in range(4000):
         before = x.copy()
-        status = model.advance(x, u, road, zeros4, zeros2, 2 * i, 1, p, False, 1e-4, work)
+        status = model.advance(x, u, road, zeros4, zeros2, 2 * i, 1, p, model.ACT_NONE, 1e-4, work)
         if status != model.STATUS_OK:
             assert status == model.STATUS_NONFINITE
             assert np.all(np.isfinite(before)) and not np.all(np.isfinite(x))

@@ -53,9 +53,16 @@ def test_bypass_limit_is_the_closed_form():
     assert mag == pytest.approx(model.BYPASS_RATE_PER_S, rel=1e-9)
     assert h_max == pytest.approx(REAL_LIMIT / -model.BYPASS_RATE_PER_S, rel=1e-9)
     assert state.startswith("PL")
-    # the hydraulic mode is checked with the failsafe's bypass too (a HIL session may switch)
+    # a run that may open the failsafe's bypass (a HIL session, a faulted run) is checked with it;
+    # with a slower relief valve (its linear part has the same limit, 2.785 / g) the hydraulic
+    # actuator alone is fine at 0.3 ms
+    slow_relief = dataclasses.replace(VehicleParams(), relief_rate_per_s=1e3).to_array()
+    check_sub_step(slow_relief, 3e-4, model.ACT_HYDRAULIC)
     with pytest.raises(StepUnstable, match="PL"):
-        check_sub_step(p, 3e-4, model.ACT_HYDRAULIC)
+        check_sub_step(slow_relief, 3e-4, model.ACT_HYDRAULIC, bypass=True)
+    # and the relief's own limit: lambda ~ -(g + beta) once |PL| is past Psup + band
+    bad = stability.unstable_mode(p, model.ACT_HYDRAULIC, 3e-4)
+    assert bad is not None and bad[1] == pytest.approx(REAL_LIMIT / -(1e4 + VehicleParams().leak_beta_per_s), rel=2e-3)
 
 
 def test_stiff_tyre_limit_matches_the_wheel_hop_closed_form():
