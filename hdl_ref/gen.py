@@ -127,6 +127,7 @@ BLOCK_SOURCES = {
     "gauss_mu": ["gauss_mu.v"],
     "recip": ["fx_resize.v", "recip.v"],
     "gl_mac": ["fx_resize.v", "gl_mac.v"],
+    "gl_mac_pair": ["fx_resize.v", "gl_mac.v"],
     # the stage modules (hdl_ref.stages, generated): fx_mul products and fx_resize narrowings
     **{s: ["fx_resize.v", "fx_mul.v", f"{s}.v"] for s in STAGE_MODULES},
 }

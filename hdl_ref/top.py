@@ -12,8 +12,11 @@ writes). A list scheduler places them on one time-multiplexed datapath:
 - one ``gauss_mu`` pipeline and one ``recip`` FSM;
 - adds, subtractions, resizes and the six saturating points as their own small ``fx_resize``
   instances (latency 1, any number per cycle);
-- eight ``gl_mac`` units (D^-lambda and D^eta of each corner), started as soon as the corner's
-  ``e`` exists, so the 259-cycle MACs of the four corners overlap the next corners' front ends.
+- four ``gl_mac_pair`` units, one per corner: one history ring of L samples and two lanes
+  (D^-lambda, D^eta) each holding only its corner's weight set, read in the same pass. The MAC
+  over the L - 1 older samples starts with the update (``pre``); the corner's ``e`` is written
+  and its j = 0 term added when it exists (``fin``), so a corner's GL result is ready
+  ``GL_FIN_CYCLES`` after its e instead of L + 3 (the sum is exact in any order: see gl_mac.v).
 
 One corner at a time runs the *front* program (stages 1-8, schedule length ``TF``); then, when all
 MACs are done, each corner runs the *back* program (stages 10-11, ``TB``). The same schedule serves
@@ -40,7 +43,18 @@ MUL_P = MUL_A + MUL_B          # exact product
 UNIT_IN_REG = 1
 # gauss_mu with PIPE = 1 (its block-RAM -> product -> add path was then the critical one, 52 MHz)
 GAUSS_PIPE = 1
-LAT = {"mul": 3, "gauss": 3 + UNIT_IN_REG + GAUSS_PIPE, "recip": 13 + UNIT_IN_REG, "alu": 1, "glstart": 1}
+# and PIPE_IN = 1: the |x - c| inv_w product registered before the table index (with the GL reads
+# registered, register -> subtract -> multiply -> index compare -> table address was the critical
+# path, 17.3 ns = 57.9 MHz)
+GAUSS_PIPE_IN = 1
+# gl_mac_pair's register between the block-RAM reads and the e x w product (the RAM -> product
+# path was the top's critical one: 59.2 MHz); one cycle more from fin to done
+GL_RD_REG = 1
+# fin (the corner's e written into its ring) -> done of the GL MACs, when the MAC over the older
+# samples (started with the update) is already done: the j = 0 read, [register,] product,
+# accumulate, requantise (gl_ring)
+GL_FIN_CYCLES = 4 + GL_RD_REG
+LAT = {"mul": 3, "gauss": 3 + UNIT_IN_REG + GAUSS_PIPE + GAUSS_PIPE_IN, "recip": 13 + UNIT_IN_REG, "alu": 1, "glstart": 1}
 RECIP_WB = 12                  # recip: y valid 12 cycles after its start cycle (3 + 4 ITER + 1)
 FORMATS_INCLUDE = "afsmc_formats.vh"
 SIN_COLS = ("z_in", "zd_in", "w_in", "wd_in", "f_in")
@@ -405,7 +419,7 @@ class _Emitter:
         w("    reg g_valid, g_valid_n;\n    reg [FMT_X_BITS-1:0] g_x, g_c, g_x_n, g_c_n;\n    wire g_ovalid;\n"
           "    wire [FMT_MU_BITS-1:0] g_mu;")
         w(f"    gauss_mu #({fp('X', 'x')}, .W_INT(FMT_INV_W_INT), .W_FRAC(FMT_INV_W_FRAC), {fp('OUT', 'gauss_table')}, "
-          f".SHIFT({gl.shift}), .N_LOG2({n_log2}), .PIPE({GAUSS_PIPE}), .TABLE_FILE(GAUSS_TABLE_FILE)) u_gauss (.clk(clk), .rst(rst), "
+          f".SHIFT({gl.shift}), .N_LOG2({n_log2}), .PIPE({GAUSS_PIPE}), .PIPE_IN({GAUSS_PIPE_IN}), .TABLE_FILE(GAUSS_TABLE_FILE)) u_gauss (.clk(clk), .rst(rst), "
           ".in_valid(g_valid), .x(g_x), .c(g_c), .inv_w(m_inv_w[0]), .out_valid(g_ovalid), .mu(g_mu));")
         rl = ft.recip_lut
         w("    reg rc_start, rc_start_n;\n    reg [FMT_MU_SUM_BITS-1:0] rc_x, rc_x_n;\n    wire rc_done, rc_busy, rc_ovf, rc_dz;\n    wire [FMT_RECIP_BITS-1:0] rc_y;")
@@ -415,21 +429,20 @@ class _Emitter:
         L = ft.config.memory_len
         hb = max(1, (L - 1).bit_length())
         assert L == 1 << hb, "gl_mac's weight word {wsel, j} needs a power-of-two memory length"
-        w("    // ---- GL operators: one MAC unit per corner and operator; history bank 0, weight set = corner")
-        w("    reg [3:0] gl_go;\n    reg gl_adv;\n    wire [3:0] gli_busy, gld_busy;")
+        w("    // ---- GL operators: per corner one history ring and two lanes (D^-lambda, D^eta), each lane")
+        w("    // holding only its corner's weight set; the MAC over the older samples starts with the update")
+        w("    // (pre), the newest sample e and its j = 0 term come when the corner's e exists (fin)")
+        w("    reg [3:0] gl_go, gl_pre;\n    reg gl_adv;\n    wire [3:0] gl_busy;")
         w("    wire [FMT_D_INT_BITS-1:0] gli_y [0:3];\n    wire [FMT_D_DER_BITS-1:0] gld_y [0:3];")
         w("    wire [FMT_D_INT_BITS-1:0] gli_cur = gli_y[corner];\n    wire [FMT_D_DER_BITS-1:0] gld_cur = gld_y[corner];")
         w("    genvar gc;\n    generate for (gc = 0; gc < 4; gc = gc + 1) begin : g_gl")
-        w("        localparam [1:0] WSEL = gc;")
-        w("        /* verilator lint_off UNUSEDSIGNAL */\n        wire di_done, dd_done;\n        /* verilator lint_on UNUSEDSIGNAL */")
-        for nm, wf, of, yv, bz, fl in (("u_gli", "w_int", "d_int", "gli_y", "gli_busy", "W_INT_FILE"),
-                                       ("u_gld", "w_der", "d_der", "gld_y", "gld_busy", "W_DER_FILE")):
-            w(f"        gl_mac #(.E_INT(FMT_E_INT), .E_FRAC(FMT_E_FRAC), .W_INT(FMT_{wf.upper()}_INT), "
-              f".W_FRAC(FMT_{wf.upper()}_FRAC), {fp('OUT', of)}, .ACC_BITS(48), .L({L}), .H({L}), .BANK_BITS(1), "
-              f".WSEL_BITS(2), .RND(0), .OVF(1), .W_FILE({fl})) {nm} (.clk(clk), .rst(rst), .push(gl_go[gc] | clr), "
-              f".start(gl_go[gc]), .advance(gl_adv | clr), .bank(1'b0), .wsel(WSEL), "
-              f".e_in(clr ? {{FMT_E_BITS{{1'b0}}}} : r_e), "
-              f".done({'di_done' if nm == 'u_gli' else 'dd_done'}), .busy({bz}[gc]), .y({yv}[gc]));")
+        w("        /* verilator lint_off UNUSEDSIGNAL */\n        wire gl_done;\n        /* verilator lint_on UNUSEDSIGNAL */")
+        w(f"        gl_mac_pair #(.E_INT(FMT_E_INT), .E_FRAC(FMT_E_FRAC), .A_W_INT(FMT_W_INT_INT), .A_W_FRAC(FMT_W_INT_FRAC), "
+          f"{fp('A_OUT', 'd_int')}, .B_W_INT(FMT_W_DER_INT), .B_W_FRAC(FMT_W_DER_FRAC), {fp('B_OUT', 'd_der')}, "
+          f".ACC_BITS(48), .L({L}), .H({L}), .W_ROW(gc), .W_ROWS(4), .RD_REG({GL_RD_REG}), .RND(0), .OVF(1), "
+          ".A_W_FILE(W_INT_FILE), .B_W_FILE(W_DER_FILE)) u_gl (.clk(clk), .rst(rst), .push(clr), .start(1'b0), "
+          ".pre(gl_pre[gc]), .fin(gl_go[gc]), .advance(gl_adv | clr), .e_in(clr ? {FMT_E_BITS{1'b0}} : r_e), "
+          ".done(gl_done), .busy(gl_busy[gc]), .ya(gli_y[gc]), .yb(gld_y[gc]));")
         w("    end endgenerate")
 
     def datapath(self, p: Program, name):
@@ -475,7 +488,7 @@ class _Emitter:
             elif o.kind == "gauss":
                 (ex, _), (ec, _) = srcs
                 comb.setdefault(o.t, []).append(f"g_valid_n = 1'b1; g_x_n = {ex}; g_c_n = {ec};")
-                writes.setdefault(o.t + UNIT_IN_REG + GAUSS_PIPE + 2, []).append((o.dst, "g_mu"))
+                writes.setdefault(o.t + UNIT_IN_REG + GAUSS_PIPE + GAUSS_PIPE_IN + 2, []).append((o.dst, "g_mu"))
             elif o.kind == "recip":
                 (ex, _), = srcs
                 comb.setdefault(o.t, []).append(f"rc_start_n = 1'b1; rc_x_n = {ex};")
@@ -516,6 +529,7 @@ class _Emitter:
         w("    always @* begin")
         w("        g_valid_n = 1'b0; g_x_n = {FMT_X_BITS{1'b0}}; g_c_n = {FMT_X_BITS{1'b0}};")
         w("        rc_start_n = 1'b0; rc_x_n = {FMT_MU_SUM_BITS{1'b0}}; gl_go = 4'd0; gl_adv = phase == PH_ADV;")
+        w("        gl_pre = {4{phase == PH_IDLE && start}};  // the older samples' MACs start with the update")
         for ph in ("front", "back"):
             comb = getattr(self, f"{ph}_comb")
             if not comb:
@@ -540,7 +554,7 @@ class _Emitter:
         w("            PH_IDLE: if (start) begin sin_r <= sin; phase <= PH_FRONT; st <= 9'd0; corner <= 2'd0; end")
         w("            PH_FRONT: if (st == TF_LAST) begin st <= 9'd0; corner <= corner + 2'd1;"
           " if (corner == 2'd3) phase <= PH_WAIT; end else st <= st + 9'd1;")
-        w("            PH_WAIT: if (gli_busy == 4'd0 && gld_busy == 4'd0) begin phase <= PH_BACK; st <= 9'd0; corner <= 2'd0; end")
+        w("            PH_WAIT: if (gl_busy == 4'd0) begin phase <= PH_BACK; st <= 9'd0; corner <= 2'd0; end")
         w("            PH_BACK: if (st == TB_LAST) begin st <= 9'd0; corner <= corner + 2'd1;"
           " if (corner == 2'd3) phase <= PH_ADV; end else st <= st + 9'd1;")
         w(f"            PH_ADV: begin phase <= PH_IDLE; done <= 1'b1; pos <= (pos == {self.ft.config.memory_len - 1}) ? 0 : pos + 1'b1; end")
@@ -573,8 +587,10 @@ class TopDesign:
     @property
     def cycles(self) -> int:
         """start -> done cycles of one 4-corner update: corners 0-2's front programs, corner 3's up
-        to its GL start, the MAC (L + 3), the WAIT exit, the four back programs, ADV/done."""
-        return 3 * self.tf + self.gl_t + self.memory_len + 3 + 4 * self.tb + 4
+        to its e (fin), the last term of its GL MACs (GL_FIN_CYCLES; the older samples' terms were
+        summed meanwhile, ``design`` checks they are done by then), the WAIT exit, the four back
+        programs, ADV/done."""
+        return 3 * self.tf + self.gl_t + GL_FIN_CYCLES + 4 * self.tb + 4
 
 
 def constants(ft) -> dict:
@@ -620,6 +636,9 @@ def design(tables=None, table: FormatTable | None = None, files: dict | None = N
         sl.append((c, off, table[c].total_bits))
         off += table[c].total_bits
     gl_t = next(o.t for o in front.ops if o.kind == "glstart")
+    # the static cycle count needs corner 3's e to come after its ring has summed the L - 1 older
+    # samples (they start with the update): else fin would wait for them
+    assert 3 * tf + gl_t > ft.config.memory_len + 4, (tf, gl_t, ft.config.memory_len)
     return TopDesign(text, tf, tb, em.layout, em.dbg_w, sl, sum(o.kind == "mul" for o in front.ops + back.ops),
                      gl_t, ft.config.memory_len)
 

@@ -66,7 +66,7 @@ def test_gauss_mu(blocks):
     vec = banks["pipe"][1]
     res = _run(blocks, "pipe")
     assert _check_ports(vec, res) == len(vec["instances"]) * vec["steps"]
-    assert {i["latency"] for i in vec["instances"]} == {2, 3}  # PIPE = 0 and the top's PIPE = 1
+    assert {i["latency"] for i in vec["instances"]} == {2, 3, 4}  # PIPE = 0, 1 and the top's PIPE = PIPE_IN = 1
     for inst in vec["instances"]:  # both branches exercised: interpolated and beyond d_max
         mu = inst["outputs"]["mu"][2]
         assert 0 in mu and len(set(mu)) > 100
@@ -95,6 +95,23 @@ def test_gl_mac(blocks):
     ya = [v for row in vec["instances"][0]["expected"] for b in row for v in b]
     hi = (1 << (vec["instances"][0]["y_bits"] - 1)) - 1
     assert hi in ya and -hi - 1 in ya  # the full-scale stretch saturates the narrow output
+
+
+def test_gl_mac_pair(blocks):
+    """afsmc_top's GL unit: one ring, two lanes with their own weight row; the split MAC with fin
+    at every alignment against the end of the older samples' reads, and full MACs."""
+    _, _, banks = blocks
+    vec = banks["glp"][1]
+    res = _run(blocks, "glp")
+    for inst in vec["instances"]:
+        assert res[inst["name"]]["y"] == inst["expected"], inst["desc"]
+        assert res[inst["name"]]["cycles"] == inst["cycles"], inst["desc"]
+        for lane in range(2):
+            ys = [y[lane] for y in inst["expected"]]
+            assert len(set(ys)) > len(ys) // 2, (inst["desc"], lane)  # not a constant output
+        L = int(inst["desc"].split("L=")[1].split()[0])
+        assert {d for m, d in inst["modes"] if m == "pre"} >= set(range(L + 4))
+        assert ["full", 0] in inst["modes"]
 
 
 def test_committed_stage_rtl_is_current():

@@ -4,9 +4,10 @@
 //   mu = i >= N ? 0 : T[i] + floor(((T[i+1] - T[i]) t + 2^(SHIFT-1)) / 2^SHIFT)
 // The table is the one lut.build_gauss_lut builds, loaded with $readmemh from TABLE_FILE
 // (hdl_ref.gen writes it). Two read ports of one ROM (block RAM): T[i] and T[i+1] arrive
-// together. Pipelined: a new input every cycle, out_valid 2 + PIPE cycles after in_valid (PIPE = 1
-// puts a register after the interpolation product: the block-RAM -> multiply -> add path was the
-// critical path of afsmc_top, 52 MHz).
+// together. Pipelined: a new input every cycle, out_valid 2 + PIPE + PIPE_IN cycles after in_valid
+// (PIPE = 1 puts a register after the interpolation product: the block-RAM -> multiply -> add path
+// was the critical path of afsmc_top, 52 MHz; PIPE_IN = 1 one after |x - c| * inv_w: the
+// subtract -> multiply -> index -> table address path was the next one, 57.9 MHz).
 // Inputs outside their formats cannot occur (the port widths are the formats), so the model's
 // operand clamping has no hardware counterpart.
 `default_nettype none
@@ -21,7 +22,8 @@ module gauss_mu #(
     parameter integer OUT_FRAC = 16,
     parameter integer SHIFT = 6,       // GaussLut.shift = x.frac + w.frac + log2_step
     parameter integer N_LOG2 = 10,     // N = 2^N_LOG2 = d_max / h; the table has N + 1 entries
-    parameter integer PIPE = 0,        // 1: register the interpolation product (latency 3)
+    parameter integer PIPE = 0,        // 1: register the interpolation product (latency + 1)
+    parameter integer PIPE_IN = 0,     // 1: register dr = |x - c| inv_w (latency + 1)
     parameter TABLE_FILE = "gauss.hex"
 ) (
     input  wire                                         clk,
@@ -49,7 +51,16 @@ module gauss_mu #(
     /* verilator lint_off UNUSEDSIGNAL */
     wire signed [XW+1:0] ndx = -dx;             // only its low DW bits: |dx| < 2^DW
     wire [DW-1:0] adx = dx[XW+1] ? ndx[DW-1:0] : dx[DW-1:0];
-    wire [RW-1:0] dr = adx * inv_w;
+    wire [RW-1:0] dr0 = adx * inv_w;
+    // optional stage 0b (PIPE_IN = 1): the product one cycle later
+    reg [RW-1:0] dr_p;
+    reg valid_in_p;
+    always @(posedge clk) begin
+        dr_p <= dr0;
+        valid_in_p <= in_valid & ~rst;
+    end
+    wire [RW-1:0] dr = (PIPE_IN != 0) ? dr_p : dr0;
+    wire valid0 = (PIPE_IN != 0) ? valid_in_p : in_valid;
     wire [IW-1:0] idx = {{(IW - (RW - SHIFT)){1'b0}}, dr[RW-1:SHIFT]};
     wire beyond = idx >= N[IW-1:0];
     wire [N_LOG2:0] a0 = beyond ? {(N_LOG2 + 1){1'b0}} : idx[N_LOG2:0];
@@ -75,7 +86,7 @@ module gauss_mu #(
         t1 <= rom[a1];
         frac1 <= frac;
         beyond1 <= beyond;
-        valid1 <= in_valid & ~rst;
+        valid1 <= valid0 & ~rst;
     end
 
     // stage 2: interpolation (T1 - T0 <= 0 for exp(-d^2), kept signed for any table)

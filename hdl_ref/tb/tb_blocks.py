@@ -210,3 +210,52 @@ async def gl(dut):
         if cyc[i["name"]] != {i["cycles"]}:
             bad.append(f"{i['desc']}: latency {sorted(cyc[i['name']])}, expected {i['cycles']}")
     assert not bad, "\n".join(bad[:20])
+
+
+async def _glp_seq(dut, inst, res):
+    nm = inst["name"]
+    h = {p: getattr(dut, f"{nm}_{p}") for p in ("push", "start", "pre", "fin", "advance", "e_in", "done", "ya", "yb")}
+    got, cyc = [], []
+    for e, (mode, d) in zip(inst["e"], inst["modes"]):
+        h["e_in"].value = bits(e, inst["e_bits"])
+        if mode == "pre":
+            await _pulse(dut, h["pre"])
+            for _ in range(d):
+                await RisingEdge(dut.clk)
+            await _pulse(dut, h["fin"])
+        else:
+            await _pulse(dut, h["push"])
+            await _pulse(dut, h["start"])
+        cyc.append(await _wait_done(dut, h["done"], 4 * len(inst["e"]), inst["desc"]))
+        got.append([_read(h[y], w, s) for y, w, s in zip(("ya", "yb"), inst["y_bits"], inst["y_signed"])])
+        await Timer(1, unit="ns")
+        await _pulse(dut, h["advance"])
+    res[nm] = {"y": got, "cycles": cyc}
+
+
+@cocotb.test()
+async def glp(dut):
+    """gl_mac_pair: the split MAC (pre, fin after every delay) and the full one, both lanes, over a
+    wrapping ring; outputs and fin / start -> done latencies compared with the model."""
+    vec = load_vectors()
+    for i in vec["instances"]:
+        for p in ("push", "start", "pre", "fin", "advance", "e_in"):
+            getattr(dut, f"{i['name']}_{p}").value = 0
+    await _clock(dut)
+    res = {}
+    tasks = [cocotb.start_soon(_glp_seq(dut, i, res)) for i in vec["instances"]]
+    for t in tasks:
+        await t
+    save_results(res)
+    bad = []
+    for i in vec["instances"]:
+        got = res[i["name"]]
+        for t, (g, e) in enumerate(zip(got["y"], i["expected"])):
+            if g != e:
+                bad.append(f"{i['desc']}: sample {t} ({i['modes'][t]}) rtl {g} model {e}")
+                break
+        for t, (g, e) in enumerate(zip(got["cycles"], i["cycles"])):
+            if g != e:
+                bad.append(f"{i['desc']}: sample {t} ({i['modes'][t]}) latency {g}, expected {e}")
+                break
+    assert not bad, "\n".join(bad[:20])

@@ -156,15 +156,16 @@ def gauss_bank(gen_dir: Path, seed: int = 2):
         n_log2 = l2d - l2h
         params = {**gen.fmt_params("X", xf), **gen.fmt_params("W", wf, signed=False),
                   **gen.fmt_params("OUT", of), "SHIFT": g.shift, "N_LOG2": n_log2, "TABLE_FILE": str(tfile)}
-        # the first (the controller's) format also with PIPE = 1, as afsmc_top instantiates it
-        for pipe in (0, 1) if k == 0 else (0,):
-            nm = name + ("p" if pipe else "")
-            insts.append(Instance("gauss_mu", nm, {**params, "PIPE": pipe}, [
+        # the first (the controller's) format also with PIPE = 1 and with PIPE = PIPE_IN = 1, as
+        # afsmc_top instantiates it
+        for pipe, pin in ((0, 0), (1, 0), (1, 1)) if k == 0 else ((0, 0),):
+            nm = name + ("p" if pipe else "") + ("i" if pin else "")
+            insts.append(Instance("gauss_mu", nm, {**params, "PIPE": pipe, "PIPE_IN": pin}, [
                 Port("in_valid", 1, "in"), Port("x", xf.total_bits, "in"), Port("c", xf.total_bits, "in"),
                 Port("inv_w", wf.total_bits, "in"), Port("out_valid", 1, "out"), Port("mu", of.total_bits, "out")],
                 clocked=True))
-            vec.append({"name": nm, "desc": f"gauss {xf.short} 1/w {wf.short} -> {of.short} h=2^{l2h} PIPE={pipe}",
-                        "latency": 2 + pipe,
+            vec.append({"name": nm, "desc": f"gauss {xf.short} 1/w {wf.short} -> {of.short} h=2^{l2h} PIPE={pipe} "
+                                            f"PIPE_IN={pin}", "latency": 2 + pipe + pin,
                         "inputs": {"x": [xf.total_bits, x.tolist()], "c": [xf.total_bits, c.tolist()],
                                    "inv_w": [wf.total_bits, iw.tolist()]},
                         "outputs": {"mu": [of.total_bits, int(of.signed), exp]}})
@@ -303,12 +304,83 @@ def gl_bank(gen_dir: Path, seed: int = 4, n_samples: int | None = None):
     return insts, {"kind": "gl", "instances": vec}
 
 
+def gl_fin_cycles(L: int, d: int, rd_reg: int) -> int:
+    """fin -> done of a pre-MAC (gl_ring) when fin comes d cycles after the pre edge: the j = 0
+    term is read once the older samples are (L - 1 cycles after pre) and fin has written it."""
+    return max(L - d - 1, 1) + 3 + rd_reg
+
+
+def gl_pair_bank(gen_dir: Path, seed: int = 6):
+    """gl_mac_pair as afsmc_top uses it: one ring, two lanes with their own formats, each taking
+    only row W_ROW of a 4-set weight file. Each sample is either the split MAC (pre, then fin
+    d cycles later: d sweeps every alignment of fin with the end of the older samples' reads,
+    then random) or a full push + start MAC; every output, the fin -> done latency and the
+    pair's ring over > H samples are compared with the model's gl_mac."""
+    rng = np.random.default_rng(seed)
+    e_fmt = F("e", "s2.15")
+    cases = [dict(L=24, H=29, rd_reg=1, row=2, wa=F("wa", "s7.17"), ya=F("ya", "s9.14"), wb=F("wb", "s3.20"),
+                  yb=F("yb", "s12.14")),
+             dict(L=16, H=16, rd_reg=0, row=3, wa=F("wa", "s3.20"), ya=F("ya", "s12.14"), wb=F("wb", "s7.17"),
+                  yb=F("yb", "s9.14"))]
+    insts, vec = [], []
+    for k, cs in enumerate(cases):
+        L, H, rd = cs["L"], cs["H"], cs["rd_reg"]
+        params = {**gen.fmt_params("E", e_fmt, signed=False), "ACC_BITS": 48, "L": L, "H": H,
+                  "W_ROW": cs["row"], "W_ROWS": 4, "RD_REG": rd, "RND": ops.RND_HALF_UP, "OVF": ops.OVF_SAT}
+        lanes = []
+        for lane in ("a", "b"):
+            wf, of = cs[f"w{lane}"], cs[f"y{lane}"]
+            w = rng.integers(wf.min_raw, wf.max_raw, (4, L), endpoint=True)
+            w[cs["row"], :2] = [wf.max_raw, wf.min_raw]
+            m = lut.build_gl_mac(w[cs["row"]].astype(np.float64) * wf.resolution, e_fmt, wf, of)
+            assert np.array_equal(m.weights, w[cs["row"]])
+            # the other rows are in the file but must not be read: a wrong row changes the output
+            params.update({f"{lane.upper()}_W_INT": wf.int_bits, f"{lane.upper()}_W_FRAC": wf.frac_bits,
+                           **gen.fmt_params(f"{lane.upper()}_OUT", of),
+                           f"{lane.upper()}_W_FILE": str(gen.gl_weight_file(w, wf, gen_dir / f"glp{k}{lane}.hex"))})
+            lanes.append((m, wf, of))
+        n = 3 * H + 2 * L
+        e = rng.integers(e_fmt.min_raw, e_fmt.max_raw, n, endpoint=True)
+        e[:3] = [e_fmt.max_raw, e_fmt.min_raw, 0]
+        # modes: every fin delay 0 .. L + 3 once (the end of the older samples' reads is at L - 2),
+        # then random delays, with full push + start MACs mixed in
+        modes = [["pre", d] for d in range(L + 4)]
+        while len(modes) < n:
+            modes.append(["full", 0] if rng.random() < 0.2 else ["pre", int(rng.integers(0, 2 * L))])
+        hist = np.zeros(H, dtype=np.int64)
+        exp, cyc = [], []
+        pos = 0
+        for t in range(n):
+            hist[pos] = e[t]
+            outs = []
+            for m, wf, of in lanes:
+                st = ops.new_status()
+                outs.append(int(lut.gl_mac(hist, pos, m.weights, e_fmt.code, wf.code, of.code, 48,
+                                           ops.RND_HALF_UP, ops.OVF_SAT, st)))
+                assert not int(st[0]) & ops.FLAGS_ERROR
+            exp.append(outs)
+            mode, d = modes[t]
+            cyc.append(gl_fin_cycles(L, d, rd) if mode == "pre" else gl_mac_cycles(L) + rd)
+            pos = pos + 1 if pos + 1 < H else 0
+        name = f"glp{k}"
+        insts.append(Instance("gl_mac_pair", name, params, [
+            Port("push", 1, "in"), Port("start", 1, "in"), Port("pre", 1, "in"), Port("fin", 1, "in"),
+            Port("advance", 1, "in"), Port("e_in", e_fmt.total_bits, "in"), Port("done", 1, "out"),
+            Port("busy", 1, "out"), Port("ya", cs["ya"].total_bits, "out"), Port("yb", cs["yb"].total_bits, "out")],
+            clocked=True))
+        vec.append({"name": name, "desc": f"gl_mac_pair L={L} H={H} RD_REG={rd} row {cs['row']} of 4",
+                    "e_bits": e_fmt.total_bits, "y_bits": [cs["ya"].total_bits, cs["yb"].total_bits],
+                    "y_signed": [int(cs["ya"].signed), int(cs["yb"].signed)], "e": e.tolist(), "modes": modes,
+                    "expected": exp, "cycles": cyc})
+    return insts, {"kind": "glp", "instances": vec}
+
+
 def all_banks(gen_dir: Path) -> dict:
     """Every block bank: name -> (instances, vectors). One wrapper holds them all."""
     gen_dir = Path(gen_dir)
     gen_dir.mkdir(parents=True, exist_ok=True)
     return {"comb": comb_bank(), "pipe": gauss_bank(gen_dir), "seq": recip_bank(gen_dir), "gl": gl_bank(gen_dir),
-            "stages": stage_bank()}
+            "glp": gl_pair_bank(gen_dir), "stages": stage_bank()}
 
 
 def build_blocks(sim: str):
