@@ -126,6 +126,7 @@ BLOCK_SOURCES = {
     "fx_mul": ["fx_resize.v", "fx_mul.v"],
     "gauss_mu": ["gauss_mu.v"],
     "recip": ["fx_resize.v", "recip.v"],
+    "sqrt_fx": ["fx_resize.v", "sqrt_fx.v"],
     "gl_mac": ["fx_resize.v", "gl_mac.v"],
     "gl_mac_pair": ["fx_resize.v", "gl_mac.v"],
     # the stage modules (hdl_ref.stages, generated): fx_mul products and fx_resize narrowings

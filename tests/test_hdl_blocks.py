@@ -83,6 +83,25 @@ def test_recip(blocks):
     assert any(1 in i["outputs"]["ovf"][2] for i in vec["instances"])
 
 
+def test_sqrt_fx(blocks):
+    """sqrt_fx against lut.sqrt_fx: exhaustive small formats in every rounding mode, a signed
+    input (negatives flag bad input and count as 0), overflowing outputs (sat, checked, wrap) and
+    the force loop's rad -> sq at full width; y, ovf, bad and the latency compared."""
+    _, _, banks = blocks
+    vec = banks["sqrt"][1]
+    res = _run(blocks, "sqrt")
+    assert _check_ports(vec, res) == 3 * len(vec["instances"]) * vec["steps"]
+    by = {i["desc"]: i for i in vec["instances"]}
+    for inst in vec["instances"]:
+        assert set(res["_cycles"][inst["name"]]) == {inst["cycles"]}, inst["desc"]
+    # the vectors tell the modes apart: floor and nearest differ, each overflow mode fires
+    near, flo = (by[f"sqrt u4.4->u2.4 {m} sat"]["outputs"]["y"][2] for m in ("half_up", "floor"))
+    assert near != flo
+    assert all(1 in by[d]["outputs"]["ovf"][2] for d in by if d.startswith("sqrt u6.0"))
+    assert 1 in by["sqrt s3.4->u2.3 half_up checked"]["outputs"]["bad"][2]
+    assert 1 in by["sqrt u2.20->u1.20 half_up checked"]["outputs"]["ovf"][2]  # sqrt(4 - 2^-20) rounds to 2
+
+
 def test_gl_mac(blocks):
     _, _, banks = blocks
     vec = banks["gl"][1]

@@ -45,12 +45,13 @@ def test_blocks_lint_clean(tmp_path):
     for s in srcs:
         shutil.copy(s, tmp_path / s.name)
     gen.formats_header(load_table(), tmp_path / top.FORMATS_INCLUDE)
-    for f in ("gauss.hex", "recip_seed.hex", "gl_w.hex"):  # the blocks' default table names
+    for f in ("gauss.hex", "recip_seed.hex", "gl_w.hex", "gl_wa.hex", "gl_wb.hex"):  # the blocks' default table names
         (tmp_path / f).write_text("0\n")
     names = " ".join(s.name for s in srcs)
     shutil.copy(RTL_DIR / "fx_mul.v", tmp_path / "fx_mul.v")
-    for mod in ("fx_resize", "fx_mul", "gauss_mu", "recip", "gl_mac", *STAGE_MODULES):
-        extra = " fx_mul.v" if mod == "fx_mul" else ""
+    shutil.copy(RTL_DIR / "sqrt_fx.v", tmp_path / "sqrt_fx.v")
+    for mod in ("fx_resize", "fx_mul", "gauss_mu", "recip", "gl_mac", "gl_mac_pair", "sqrt_fx", *STAGE_MODULES):
+        extra = {"fx_mul": " fx_mul.v", "sqrt_fx": " sqrt_fx.v"}.get(mod, "")
         if mod in STAGE_MODULES:
             shutil.copy(RTL_DIR / f"{mod}.v", tmp_path / f"{mod}.v")
             extra = f" fx_mul.v {mod}.v"
@@ -78,7 +79,8 @@ def test_blocks_synthesise_clean(tmp_path):
 @pytest.mark.slow
 def test_top_meets_the_fpga_targets(tmp_path):
     """afsmc_top on the LFE5U-25F after nextpnr (seed 1): under half the LUTs, >= 50 MHz, one
-    4-corner update in < 20 us at the achieved clock; clean synthesis on ECP5 and 7-series.
+    4-corner update in < 10 us at the achieved clock, at most 15 block RAMs; clean synthesis on
+    ECP5 and 7-series.
     (~10 min: yosys twice, then place and route.)"""
     r = synth.synth_top(tmp_path)
     assert r["problems"] == [], r["problems"]
@@ -87,7 +89,10 @@ def test_top_meets_the_fpga_targets(tmp_path):
     assert r["pnr"]["utilization"]["MULT18X18D"] <= synth.ECP5_25F["MULT18X18D"]
     fmax = r["pnr"]["fmax_mhz"]
     assert fmax >= synth.TARGET_MHZ, (fmax, r["pnr"]["critical_path"])
-    assert r["cycles_n"] / fmax < 20.0, (r["cycles_n"], fmax)
+    assert r["cycles_n"] / fmax < 10.0, (r["cycles_n"], fmax)  # issue 13: <= 10 us per 4-corner update
+    # issue 13: no duplicated memory: per corner one history ring and two 256-word weight ROMs (12),
+    # gauss_mu's table (2) and recip's seed (1); the 8 x (512 + 1024)-word GL units took 27
+    assert r["pnr"]["utilization"]["DP16KD"] <= 15, r["pnr"]["utilization"]["DP16KD"]
     assert r["xilinx"].get("DSP48E1", 0) > 0 and not any(k.startswith("LD") for k in r["xilinx"])
 
 

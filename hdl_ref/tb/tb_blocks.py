@@ -127,6 +127,16 @@ async def _recip_seq(dut, inst, res, cyc):
 async def seq(dut):
     """recip: each instance runs its own start/done sequence concurrently; the start -> done
     latency must be the documented constant."""
+    await _seq(dut)
+
+
+@cocotb.test()
+async def sqrt(dut):
+    """sqrt_fx: as seq (start / done per input, every instance concurrently, latency checked)."""
+    await _seq(dut)
+
+
+async def _seq(dut):
     vec = load_vectors()
     for i in vec["instances"]:
         getattr(dut, f"{i['name']}_start").value = 0

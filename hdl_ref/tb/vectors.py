@@ -224,6 +224,69 @@ def recip_cycles(iterations: int) -> int:
     return 3 + 4 * iterations
 
 
+# (x, out, rnd, ovf): every rounding mode exhaustively on a small pair; a signed x (negatives are
+# the model's bad input); outputs that overflow under each mode (unsigned and signed wrap); then
+# the force loop's own radicand -> root pair (formats.toml rad -> sq) and a 40-bit integer root
+N_SQRT = 1500
+SQRT_CASES = (
+    [(F("x", "u4.4"), F("y", "u2.4"), r, ops.OVF_SAT) for r in range(ops.N_RND)]
+    + [(F("x", "s3.4"), F("y", "u2.3"), ops.RND_HALF_UP, ops.OVF_CHECKED),
+       (F("x", "u6.0"), F("y", "u2.1"), ops.RND_HALF_UP, ops.OVF_SAT),
+       (F("x", "u6.0"), F("y", "u2.1"), ops.RND_FLOOR, ops.OVF_CHECKED),
+       (F("x", "u6.0"), F("y", "s2.1"), ops.RND_HALF_UP, ops.OVF_WRAP),
+       (F("x", "u2.20"), F("y", "u1.20"), ops.RND_HALF_UP, ops.OVF_CHECKED),
+       (F("x", "u40.0"), F("y", "u21.0"), ops.RND_HALF_EVEN, ops.OVF_SAT)]
+)
+
+
+def sqrt_cycles(x_fmt: Fmt, out_fmt: Fmt) -> int:
+    """start -> done latency of sqrt_fx.v: one cycle per result bit (N = x 2^d has x.mag + d bits,
+    rounded up to even), then the rounding / output cycle."""
+    nb = x_fmt.mag_bits + 2 * out_fmt.frac_bits - x_fmt.frac_bits
+    return (nb + nb % 2) // 2 + 1
+
+
+def sqrt_bank(seed: int = 8):
+    """sqrt_fx instances: exhaustive for the small formats; at full width the extremes, every
+    power of two, perfect squares and their neighbours (the root's digit boundaries) and the
+    nearest-mode decision points rem = r, r + 1 (N = r^2 + r, r^2 + r + 1), then random raws."""
+    import math
+
+    rng = np.random.default_rng(seed)
+    insts, vec = [], []
+    for k, (xf, of, rnd, ovf) in enumerate(SQRT_CASES):
+        x = _sample(xf, N_SQRT, rng)
+        if xf.max_raw - xf.min_raw + 1 > N_SQRT:
+            d = 2 * of.frac_bits - xf.frac_bits
+            extra = [1 << b for b in range(xf.mag_bits)]
+            for r0 in rng.integers(1, math.isqrt(xf.max_raw << d), 60):   # N = x 2^d near r^2, r^2 + r
+                for n in (r0 * r0 - 1, r0 * r0, r0 * r0 + 1, r0 * r0 + r0, r0 * r0 + r0 + 1):
+                    if n >= 0 and n % (1 << d) == 0 and n >> d <= xf.max_raw:
+                        extra.append(n >> d)
+                    extra += [v for v in ((n >> d), (n >> d) + 1) if 0 <= v <= xf.max_raw]
+            # the largest inputs: sqrt rounds up to the output's 2^int (an overflow of u1.20)
+            extra += [xf.max_raw - j for j in range(8)]
+            x[16: 16 + len(extra)] = extra[: N_SQRT - 16]
+        exp_y, exp_o, exp_b = [], [], []
+        for v in x:
+            st = ops.new_status()
+            exp_y.append(int(lut.sqrt_raw(int(v), xf, of, rnd, ovf, st)))
+            exp_o.append(_flag(st))
+            exp_b.append(1 if int(st[0]) & ops.FLAG_BAD_INPUT else 0)
+            assert not int(st[0]) & ops.FLAG_BAD_FORMAT
+        name = f"q{k}"
+        params = {**gen.fmt_params("X", xf), **gen.fmt_params("OUT", of), "RND": rnd, "OVF": ovf}
+        insts.append(Instance("sqrt_fx", name, params, [
+            Port("start", 1, "in"), Port("x", xf.total_bits, "in"), Port("done", 1, "out"),
+            Port("busy", 1, "out"), Port("y", of.total_bits, "out"), Port("ovf", 1, "out"),
+            Port("bad", 1, "out")], clocked=True))
+        vec.append({"name": name, "desc": f"sqrt {xf.short}->{of.short} {ops.RND_NAMES[rnd]} {ops.OVF_NAMES[ovf]}",
+                    "cycles": sqrt_cycles(xf, of), "inputs": {"x": [xf.total_bits, x.tolist()]},
+                    "outputs": {"y": [of.total_bits, int(of.signed), exp_y], "ovf": [1, 0, exp_o],
+                                "bad": [1, 0, exp_b]}})
+    return insts, {"kind": "seq", "steps": N_SQRT, "instances": vec}
+
+
 def gl_mac_cycles(L: int) -> int:
     return L + 3
 
@@ -380,7 +443,7 @@ def all_banks(gen_dir: Path) -> dict:
     gen_dir = Path(gen_dir)
     gen_dir.mkdir(parents=True, exist_ok=True)
     return {"comb": comb_bank(), "pipe": gauss_bank(gen_dir), "seq": recip_bank(gen_dir), "gl": gl_bank(gen_dir),
-            "glp": gl_pair_bank(gen_dir), "stages": stage_bank()}
+            "glp": gl_pair_bank(gen_dir), "sqrt": sqrt_bank(), "stages": stage_bank()}
 
 
 def build_blocks(sim: str):
