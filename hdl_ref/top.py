@@ -47,6 +47,9 @@ GAUSS_PIPE = 1
 # registered, register -> subtract -> multiply -> index compare -> table address was the critical
 # path, 17.3 ns = 57.9 MHz)
 GAUSS_PIPE_IN = 1
+# and PIPE_RD = 1: the table words registered (then block RAM clock-to-out 5.8 ns -> T1 - T0 ->
+# interpolation product was the critical path, 17.1 ns = 58.4 MHz)
+GAUSS_PIPE_RD = 1
 # gl_mac_pair's register between the block-RAM reads and the e x w product (the RAM -> product
 # path was the top's critical one: 59.2 MHz); one cycle more from fin to done
 GL_RD_REG = 1
@@ -54,7 +57,7 @@ GL_RD_REG = 1
 # samples (started with the update) is already done: the j = 0 read, [register,] product,
 # accumulate, requantise (gl_ring)
 GL_FIN_CYCLES = 4 + GL_RD_REG
-LAT = {"mul": 3, "gauss": 3 + UNIT_IN_REG + GAUSS_PIPE + GAUSS_PIPE_IN, "recip": 13 + UNIT_IN_REG, "alu": 1, "glstart": 1}
+LAT = {"mul": 3, "gauss": 3 + UNIT_IN_REG + GAUSS_PIPE + GAUSS_PIPE_IN + GAUSS_PIPE_RD, "recip": 13 + UNIT_IN_REG, "alu": 1, "glstart": 1}
 RECIP_WB = 12                  # recip: y valid 12 cycles after its start cycle (3 + 4 ITER + 1)
 FORMATS_INCLUDE = "afsmc_formats.vh"
 SIN_COLS = ("z_in", "zd_in", "w_in", "wd_in", "f_in")
@@ -419,7 +422,7 @@ class _Emitter:
         w("    reg g_valid, g_valid_n;\n    reg [FMT_X_BITS-1:0] g_x, g_c, g_x_n, g_c_n;\n    wire g_ovalid;\n"
           "    wire [FMT_MU_BITS-1:0] g_mu;")
         w(f"    gauss_mu #({fp('X', 'x')}, .W_INT(FMT_INV_W_INT), .W_FRAC(FMT_INV_W_FRAC), {fp('OUT', 'gauss_table')}, "
-          f".SHIFT({gl.shift}), .N_LOG2({n_log2}), .PIPE({GAUSS_PIPE}), .PIPE_IN({GAUSS_PIPE_IN}), .TABLE_FILE(GAUSS_TABLE_FILE)) u_gauss (.clk(clk), .rst(rst), "
+          f".SHIFT({gl.shift}), .N_LOG2({n_log2}), .PIPE({GAUSS_PIPE}), .PIPE_IN({GAUSS_PIPE_IN}), .PIPE_RD({GAUSS_PIPE_RD}), .TABLE_FILE(GAUSS_TABLE_FILE)) u_gauss (.clk(clk), .rst(rst), "
           ".in_valid(g_valid), .x(g_x), .c(g_c), .inv_w(m_inv_w[0]), .out_valid(g_ovalid), .mu(g_mu));")
         rl = ft.recip_lut
         w("    reg rc_start, rc_start_n;\n    reg [FMT_MU_SUM_BITS-1:0] rc_x, rc_x_n;\n    wire rc_done, rc_busy, rc_ovf, rc_dz;\n    wire [FMT_RECIP_BITS-1:0] rc_y;")
@@ -488,7 +491,7 @@ class _Emitter:
             elif o.kind == "gauss":
                 (ex, _), (ec, _) = srcs
                 comb.setdefault(o.t, []).append(f"g_valid_n = 1'b1; g_x_n = {ex}; g_c_n = {ec};")
-                writes.setdefault(o.t + UNIT_IN_REG + GAUSS_PIPE + GAUSS_PIPE_IN + 2, []).append((o.dst, "g_mu"))
+                writes.setdefault(o.t + UNIT_IN_REG + GAUSS_PIPE + GAUSS_PIPE_IN + GAUSS_PIPE_RD + 2, []).append((o.dst, "g_mu"))
             elif o.kind == "recip":
                 (ex, _), = srcs
                 comb.setdefault(o.t, []).append(f"rc_start_n = 1'b1; rc_x_n = {ex};")

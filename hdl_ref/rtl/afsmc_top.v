@@ -8,7 +8,7 @@
 // (every internals column, layout in hdl_ref.top) are valid; they hold until the next done.
 // rst: sequencer, counters, err and phi_hat to zero, then busy stays high 256 cycles
 // while the GL history is zeroed: the model's reset() (power-on state).
-// Cycles from start to done: 4 x 108 (front) + wait for the GL MACs + 4 x 10 (back) + 2.
+// Cycles from start to done: 4 x 109 (front) + wait for the GL MACs + 4 x 10 (back) + 2.
 `default_nettype none
 module afsmc_top #(
     parameter KX_FILE = "afsmc_kx.memh",
@@ -51,7 +51,7 @@ module afsmc_top #(
     output reg  err;
     output wire [4*1750-1:0] dbg;
     localparam integer DBG_W = 1750;
-    localparam [8:0] TF_LAST = 9'd107, TB_LAST = 9'd9;
+    localparam [8:0] TF_LAST = 9'd108, TB_LAST = 9'd9;
     localparam [2:0] PH_IDLE = 3'd0, PH_FRONT = 3'd1, PH_WAIT = 3'd2, PH_BACK = 3'd3, PH_ADV = 3'd4, PH_CLEAR = 3'd5;
     reg [2:0] phase;
     reg [1:0] corner;
@@ -558,7 +558,7 @@ module afsmc_top #(
     reg [FMT_X_BITS-1:0] g_x, g_c, g_x_n, g_c_n;
     wire g_ovalid;
     wire [FMT_MU_BITS-1:0] g_mu;
-    gauss_mu #(.X_SIGNED(FMT_X_SIGNED), .X_INT(FMT_X_INT), .X_FRAC(FMT_X_FRAC), .W_INT(FMT_INV_W_INT), .W_FRAC(FMT_INV_W_FRAC), .OUT_SIGNED(FMT_GAUSS_TABLE_SIGNED), .OUT_INT(FMT_GAUSS_TABLE_INT), .OUT_FRAC(FMT_GAUSS_TABLE_FRAC), .SHIFT(6), .N_LOG2(10), .PIPE(1), .PIPE_IN(1), .TABLE_FILE(GAUSS_TABLE_FILE)) u_gauss (.clk(clk), .rst(rst), .in_valid(g_valid), .x(g_x), .c(g_c), .inv_w(m_inv_w[0]), .out_valid(g_ovalid), .mu(g_mu));
+    gauss_mu #(.X_SIGNED(FMT_X_SIGNED), .X_INT(FMT_X_INT), .X_FRAC(FMT_X_FRAC), .W_INT(FMT_INV_W_INT), .W_FRAC(FMT_INV_W_FRAC), .OUT_SIGNED(FMT_GAUSS_TABLE_SIGNED), .OUT_INT(FMT_GAUSS_TABLE_INT), .OUT_FRAC(FMT_GAUSS_TABLE_FRAC), .SHIFT(6), .N_LOG2(10), .PIPE(1), .PIPE_IN(1), .PIPE_RD(1), .TABLE_FILE(GAUSS_TABLE_FILE)) u_gauss (.clk(clk), .rst(rst), .in_valid(g_valid), .x(g_x), .c(g_c), .inv_w(m_inv_w[0]), .out_valid(g_ovalid), .mu(g_mu));
     reg rc_start, rc_start_n;
     reg [FMT_MU_SUM_BITS-1:0] rc_x, rc_x_n;
     wire rc_done, rc_busy, rc_ovf, rc_dz;
@@ -1174,439 +1174,441 @@ module afsmc_top #(
             r_e2 <= mk16_y;
         end
         9'd10: begin
-            r_mu00 <= g_mu;
-            dbg_mu00[corner] <= g_mu;
             r_sws <= v_sws;
             r_leak <= mk14_y;
             dbg_phi_leak[corner] <= mk14_y;
         end
         9'd11: begin
-            r_ms00 <= v_ms00;
-            r_mu10 <= g_mu;
-            dbg_mu10[corner] <= g_mu;
+            r_mu00 <= g_mu;
+            dbg_mu00[corner] <= g_mu;
             r_s <= v_s;
             dbg_s[corner] <= v_s;
         end
         9'd12: begin
             ma <= $signed({r_s}); mb <= $signed({{1{1'b0}}, k_kmu});
-            r_mu01 <= g_mu;
-            dbg_mu01[corner] <= g_mu;
-            r_ms10 <= v_ms10;
+            r_ms00 <= v_ms00;
+            r_mu10 <= g_mu;
+            dbg_mu10[corner] <= g_mu;
             r_sb <= v_sb;
             dbg_s_b[corner] <= v_sb;
         end
         9'd13: begin
             ma <= $signed({r_phib}); mb <= $signed({r_sb});
-            r_ms01 <= v_ms01;
-            r_mu11 <= g_mu;
-            dbg_mu11[corner] <= g_mu;
+            r_mu01 <= g_mu;
+            dbg_mu01[corner] <= g_mu;
+            r_ms10 <= v_ms10;
         end
         9'd14: begin
             ma <= $signed({r_s}); mb <= $signed({r_sb});
-            r_mu02 <= g_mu;
-            dbg_mu02[corner] <= g_mu;
-            r_ms11 <= v_ms11;
+            r_ms01 <= v_ms01;
+            r_mu11 <= g_mu;
+            dbg_mu11[corner] <= g_mu;
             r_fm <= mk10_y;
         end
         9'd15: begin
-            r_ms02 <= v_ms02;
-            r_mu12 <= g_mu;
-            dbg_mu12[corner] <= g_mu;
+            r_mu02 <= g_mu;
+            dbg_mu02[corner] <= g_mu;
+            r_ms11 <= v_ms11;
             r_t1 <= mk6_y;
             dbg_t1[corner] <= mk6_y;
         end
         9'd16: begin
-            r_mu03 <= g_mu;
-            dbg_mu03[corner] <= g_mu;
-            r_ms12 <= v_ms12;
+            r_ms02 <= v_ms02;
+            r_mu12 <= g_mu;
+            dbg_mu12[corner] <= g_mu;
             r_s2 <= mk11_y;
             dbg_s2[corner] <= mk11_y;
         end
         9'd17: begin
+            r_mu03 <= g_mu;
+            dbg_mu03[corner] <= g_mu;
+            r_ms12 <= v_ms12;
+        end
+        9'd18: begin
             r_ms03 <= v_ms03;
             r_mu13 <= g_mu;
             dbg_mu13[corner] <= g_mu;
         end
-        9'd18: begin
+        9'd19: begin
             r_ms13 <= v_ms13;
             r_mu20 <= g_mu;
             dbg_mu20[corner] <= g_mu;
         end
-        9'd19: begin
+        9'd20: begin
             r_mu04 <= g_mu;
             dbg_mu04[corner] <= g_mu;
             r_ms20 <= v_ms20;
         end
-        9'd20: begin
+        9'd21: begin
             r_ms04 <= v_ms04;
             dbg_mu_sum0[corner] <= v_ms04;
             r_mu14 <= g_mu;
             dbg_mu14[corner] <= g_mu;
         end
-        9'd21: begin
+        9'd22: begin
             r_ms14 <= v_ms14;
             dbg_mu_sum1[corner] <= v_ms14;
             r_mu21 <= g_mu;
             dbg_mu21[corner] <= g_mu;
         end
-        9'd22: begin
+        9'd23: begin
             r_ms21 <= v_ms21;
             r_mu22 <= g_mu;
             dbg_mu22[corner] <= g_mu;
         end
-        9'd23: begin
+        9'd24: begin
             r_ms22 <= v_ms22;
             r_mu23 <= g_mu;
             dbg_mu23[corner] <= g_mu;
         end
-        9'd24: begin
+        9'd25: begin
             r_ms23 <= v_ms23;
             r_mu30 <= g_mu;
             dbg_mu30[corner] <= g_mu;
         end
-        9'd25: begin
+        9'd26: begin
             r_mu24 <= g_mu;
             dbg_mu24[corner] <= g_mu;
             r_ms30 <= v_ms30;
         end
-        9'd26: begin
+        9'd27: begin
             r_ms24 <= v_ms24;
             dbg_mu_sum2[corner] <= v_ms24;
             r_mu31 <= g_mu;
             dbg_mu31[corner] <= g_mu;
         end
-        9'd27: begin
+        9'd28: begin
             r_ms31 <= v_ms31;
             r_mu32 <= g_mu;
             dbg_mu32[corner] <= g_mu;
         end
-        9'd28: begin
+        9'd29: begin
             r_ms32 <= v_ms32;
             r_mu33 <= g_mu;
             dbg_mu33[corner] <= g_mu;
         end
-        9'd29: begin
+        9'd30: begin
             r_ms33 <= v_ms33;
             r_mu34 <= g_mu;
             dbg_mu34[corner] <= g_mu;
         end
-        9'd30: begin
+        9'd31: begin
             r_ms34 <= v_ms34;
             dbg_mu_sum3[corner] <= v_ms34;
         end
-        9'd34: begin
+        9'd35: begin
             r_r0 <= rc_y;
             dbg_recip0[corner] <= rc_y;
         end
-        9'd35: begin
+        9'd36: begin
             ma <= $signed({{1{1'b0}}, r_r0}); mb <= $signed({{1{1'b0}}, r_mu00});
         end
-        9'd36: begin
+        9'd37: begin
             ma <= $signed({{1{1'b0}}, r_r0}); mb <= $signed({{1{1'b0}}, r_mu01});
         end
-        9'd37: begin
+        9'd38: begin
             ma <= $signed({{1{1'b0}}, r_r0}); mb <= $signed({{1{1'b0}}, r_mu02});
             r_nu00 <= mk1_y;
             dbg_nu00[corner] <= mk1_y;
         end
-        9'd38: begin
+        9'd39: begin
             ma <= $signed({{8{1'b0}}, r_nu00}); mb <= $signed({{1{1'b0}}, r_nu00});
             r_nu01 <= mk1_y;
             dbg_nu01[corner] <= mk1_y;
         end
-        9'd39: begin
+        9'd40: begin
             ma <= $signed({{1{1'b0}}, r_r0}); mb <= $signed({{1{1'b0}}, r_mu03});
             r_nu02 <= mk1_y;
             dbg_nu02[corner] <= mk1_y;
         end
-        9'd40: begin
+        9'd41: begin
             ma <= $signed({{8{1'b0}}, r_nu01}); mb <= $signed({{1{1'b0}}, r_nu01});
             r_sq00 <= mk2_y;
         end
-        9'd41: begin
+        9'd42: begin
             ma <= $signed({{1{1'b0}}, r_r0}); mb <= $signed({{1{1'b0}}, r_mu04});
             r_qa00 <= v_qa00;
             r_nu03 <= mk1_y;
             dbg_nu03[corner] <= mk1_y;
         end
-        9'd42: begin
+        9'd43: begin
             ma <= $signed({{8{1'b0}}, r_nu02}); mb <= $signed({{1{1'b0}}, r_nu02});
             r_sq01 <= mk2_y;
         end
-        9'd43: begin
+        9'd44: begin
             ma <= $signed({{8{1'b0}}, r_nu03}); mb <= $signed({{1{1'b0}}, r_nu03});
             r_qa01 <= v_qa01;
             r_nu04 <= mk1_y;
             dbg_nu04[corner] <= mk1_y;
         end
-        9'd44: begin
+        9'd45: begin
             ma <= $signed({{8{1'b0}}, r_nu04}); mb <= $signed({{1{1'b0}}, r_nu04});
             r_sq02 <= mk2_y;
         end
-        9'd45: begin
+        9'd46: begin
             r_qa02 <= v_qa02;
             r_sq03 <= mk2_y;
         end
-        9'd46: begin
+        9'd47: begin
             r_qa03 <= v_qa03;
             r_sq04 <= mk2_y;
             r_r1 <= rc_y;
             dbg_recip1[corner] <= rc_y;
         end
-        9'd47: begin
+        9'd48: begin
             ma <= $signed({{1{1'b0}}, r_r1}); mb <= $signed({{1{1'b0}}, r_mu10});
             r_qa04 <= v_qa04;
         end
-        9'd48: begin
+        9'd49: begin
             ma <= $signed({{1{1'b0}}, r_r1}); mb <= $signed({{1{1'b0}}, r_mu11});
             r_q0 <= v_q0;
             dbg_q0[corner] <= v_q0;
         end
-        9'd49: begin
+        9'd50: begin
             ma <= $signed({{1{1'b0}}, r_r1}); mb <= $signed({{1{1'b0}}, r_mu12});
             r_nu10 <= mk1_y;
             dbg_nu10[corner] <= mk1_y;
         end
-        9'd50: begin
+        9'd51: begin
             ma <= $signed({{8{1'b0}}, r_nu10}); mb <= $signed({{1{1'b0}}, r_nu10});
             r_nu11 <= mk1_y;
             dbg_nu11[corner] <= mk1_y;
         end
-        9'd51: begin
+        9'd52: begin
             ma <= $signed({{1{1'b0}}, r_r1}); mb <= $signed({{1{1'b0}}, r_mu13});
             r_nu12 <= mk1_y;
             dbg_nu12[corner] <= mk1_y;
         end
-        9'd52: begin
+        9'd53: begin
             ma <= $signed({{8{1'b0}}, r_nu11}); mb <= $signed({{1{1'b0}}, r_nu11});
             r_sq10 <= mk2_y;
         end
-        9'd53: begin
+        9'd54: begin
             ma <= $signed({{1{1'b0}}, r_r1}); mb <= $signed({{1{1'b0}}, r_mu14});
             r_qa10 <= v_qa10;
             r_nu13 <= mk1_y;
             dbg_nu13[corner] <= mk1_y;
         end
-        9'd54: begin
+        9'd55: begin
             ma <= $signed({{8{1'b0}}, r_nu12}); mb <= $signed({{1{1'b0}}, r_nu12});
             r_sq11 <= mk2_y;
         end
-        9'd55: begin
+        9'd56: begin
             ma <= $signed({{8{1'b0}}, r_nu13}); mb <= $signed({{1{1'b0}}, r_nu13});
             r_qa11 <= v_qa11;
             r_nu14 <= mk1_y;
             dbg_nu14[corner] <= mk1_y;
         end
-        9'd56: begin
+        9'd57: begin
             ma <= $signed({{8{1'b0}}, r_nu14}); mb <= $signed({{1{1'b0}}, r_nu14});
             r_sq12 <= mk2_y;
         end
-        9'd57: begin
+        9'd58: begin
             r_qa12 <= v_qa12;
             r_sq13 <= mk2_y;
         end
-        9'd58: begin
+        9'd59: begin
             r_qa13 <= v_qa13;
             r_sq14 <= mk2_y;
             r_r2 <= rc_y;
             dbg_recip2[corner] <= rc_y;
         end
-        9'd59: begin
+        9'd60: begin
             ma <= $signed({{1{1'b0}}, r_r2}); mb <= $signed({{1{1'b0}}, r_mu20});
             r_qa14 <= v_qa14;
         end
-        9'd60: begin
+        9'd61: begin
             ma <= $signed({{1{1'b0}}, r_r2}); mb <= $signed({{1{1'b0}}, r_mu21});
             r_q1 <= v_q1;
             dbg_q1[corner] <= v_q1;
         end
-        9'd61: begin
+        9'd62: begin
             ma <= $signed({{1{1'b0}}, r_r2}); mb <= $signed({{1{1'b0}}, r_mu22});
             r_nu20 <= mk1_y;
             dbg_nu20[corner] <= mk1_y;
         end
-        9'd62: begin
+        9'd63: begin
             ma <= $signed({{8{1'b0}}, r_nu20}); mb <= $signed({{1{1'b0}}, r_nu20});
             r_nu21 <= mk1_y;
             dbg_nu21[corner] <= mk1_y;
         end
-        9'd63: begin
+        9'd64: begin
             ma <= $signed({{1{1'b0}}, r_r2}); mb <= $signed({{1{1'b0}}, r_mu23});
             r_nu22 <= mk1_y;
             dbg_nu22[corner] <= mk1_y;
         end
-        9'd64: begin
+        9'd65: begin
             ma <= $signed({{8{1'b0}}, r_nu21}); mb <= $signed({{1{1'b0}}, r_nu21});
             r_sq20 <= mk2_y;
         end
-        9'd65: begin
+        9'd66: begin
             ma <= $signed({{1{1'b0}}, r_r2}); mb <= $signed({{1{1'b0}}, r_mu24});
             r_qa20 <= v_qa20;
             r_nu23 <= mk1_y;
             dbg_nu23[corner] <= mk1_y;
         end
-        9'd66: begin
+        9'd67: begin
             ma <= $signed({{8{1'b0}}, r_nu22}); mb <= $signed({{1{1'b0}}, r_nu22});
             r_sq21 <= mk2_y;
         end
-        9'd67: begin
+        9'd68: begin
             ma <= $signed({{8{1'b0}}, r_nu23}); mb <= $signed({{1{1'b0}}, r_nu23});
             r_qa21 <= v_qa21;
             r_nu24 <= mk1_y;
             dbg_nu24[corner] <= mk1_y;
         end
-        9'd68: begin
+        9'd69: begin
             ma <= $signed({{8{1'b0}}, r_nu24}); mb <= $signed({{1{1'b0}}, r_nu24});
             r_sq22 <= mk2_y;
         end
-        9'd69: begin
+        9'd70: begin
             ma <= $signed({{8{1'b0}}, r_q0}); mb <= $signed({{1{1'b0}}, r_q1});
             r_qa22 <= v_qa22;
             r_sq23 <= mk2_y;
         end
-        9'd70: begin
+        9'd71: begin
             r_qa23 <= v_qa23;
             r_sq24 <= mk2_y;
             r_r3 <= rc_y;
             dbg_recip3[corner] <= rc_y;
         end
-        9'd71: begin
+        9'd72: begin
             ma <= $signed({{1{1'b0}}, r_r3}); mb <= $signed({{1{1'b0}}, r_mu30});
             r_qa24 <= v_qa24;
             r_p1 <= mk3_y;
             dbg_xi2p0[corner] <= mk3_y;
         end
-        9'd72: begin
+        9'd73: begin
             ma <= $signed({{1{1'b0}}, r_r3}); mb <= $signed({{1{1'b0}}, r_mu31});
             r_q2 <= v_q2;
             dbg_q2[corner] <= v_q2;
         end
-        9'd73: begin
+        9'd74: begin
             ma <= $signed({{1{1'b0}}, r_r3}); mb <= $signed({{1{1'b0}}, r_mu32});
             r_nu30 <= mk1_y;
             dbg_nu30[corner] <= mk1_y;
         end
-        9'd74: begin
+        9'd75: begin
             ma <= $signed({{8{1'b0}}, r_nu30}); mb <= $signed({{1{1'b0}}, r_nu30});
             r_nu31 <= mk1_y;
             dbg_nu31[corner] <= mk1_y;
         end
-        9'd75: begin
+        9'd76: begin
             ma <= $signed({{1{1'b0}}, r_r3}); mb <= $signed({{1{1'b0}}, r_mu33});
             r_nu32 <= mk1_y;
             dbg_nu32[corner] <= mk1_y;
         end
-        9'd76: begin
+        9'd77: begin
             ma <= $signed({{8{1'b0}}, r_nu31}); mb <= $signed({{1{1'b0}}, r_nu31});
             r_sq30 <= mk2_y;
         end
-        9'd77: begin
+        9'd78: begin
             ma <= $signed({{1{1'b0}}, r_r3}); mb <= $signed({{1{1'b0}}, r_mu34});
             r_qa30 <= v_qa30;
             r_nu33 <= mk1_y;
             dbg_nu33[corner] <= mk1_y;
         end
-        9'd78: begin
+        9'd79: begin
             ma <= $signed({{8{1'b0}}, r_nu32}); mb <= $signed({{1{1'b0}}, r_nu32});
             r_sq31 <= mk2_y;
         end
-        9'd79: begin
+        9'd80: begin
             ma <= $signed({{8{1'b0}}, r_nu33}); mb <= $signed({{1{1'b0}}, r_nu33});
             r_qa31 <= v_qa31;
             r_nu34 <= mk1_y;
             dbg_nu34[corner] <= mk1_y;
         end
-        9'd80: begin
+        9'd81: begin
             ma <= $signed({{8{1'b0}}, r_nu34}); mb <= $signed({{1{1'b0}}, r_nu34});
             r_sq32 <= mk2_y;
         end
-        9'd81: begin
+        9'd82: begin
             ma <= $signed({{8{1'b0}}, r_p1}); mb <= $signed({{1{1'b0}}, r_q2});
             r_qa32 <= v_qa32;
             r_sq33 <= mk2_y;
         end
-        9'd82: begin
+        9'd83: begin
             r_qa33 <= v_qa33;
             r_sq34 <= mk2_y;
         end
-        9'd83: begin
+        9'd84: begin
             r_qa34 <= v_qa34;
             r_p2 <= mk3_y;
             dbg_xi2p1[corner] <= mk3_y;
         end
-        9'd84: begin
+        9'd85: begin
             r_q3 <= v_q3;
             dbg_q3[corner] <= v_q3;
         end
-        9'd85: begin
+        9'd86: begin
             ma <= $signed({{8{1'b0}}, r_p2}); mb <= $signed({{1{1'b0}}, r_q3});
         end
-        9'd87: begin
+        9'd88: begin
             r_xi2 <= mk4_y;
             dbg_xi2[corner] <= mk4_y;
         end
-        9'd88: begin
+        9'd89: begin
             ma <= $signed({r_t1}); mb <= $signed({{1{1'b0}}, r_xi2});
         end
-        9'd89: begin
+        9'd90: begin
             ma <= $signed({{1{1'b0}}, r_s2}); mb <= $signed({{1{1'b0}}, r_xi2});
         end
-        9'd90: begin
+        9'd91: begin
             r_t2 <= mk7_y;
             dbg_t2[corner] <= mk7_y;
         end
-        9'd91: begin
+        9'd92: begin
             ma <= $signed({r_t2}); mb <= $signed({{1{1'b0}}, k_khm});
             r_sx <= mk12_y;
             dbg_sx[corner] <= mk12_y;
         end
-        9'd92: begin
+        9'd93: begin
             ma <= $signed({{1{1'b0}}, r_sx}); mb <= $signed({{1{1'b0}}, k_g2h});
         end
-        9'd93: begin
+        9'd94: begin
             r_fa <= mk8_y;
         end
-        9'd94: begin
+        9'd95: begin
             r_acc1 <= v_acc1;
             r_inc <= mk13_y;
             dbg_phi_inc[corner] <= mk13_y;
         end
-        9'd95: begin
+        9'd96: begin
             r_acc2 <= v_acc2;
             r_phn1 <= v_phn1;
         end
-        9'd96: begin
+        9'd97: begin
             r_acc3 <= v_acc3;
             r_phn <= v_phn;
             dbg_phi_next[corner] <= v_phn;
             phi_m[corner] <= v_phn;
         end
-        9'd97: begin
+        9'd98: begin
             r_fdw <= v_fdw;
         end
-        9'd98: begin
+        9'd99: begin
             r_fdws <= v_fdws;
         end
-        9'd99: begin
+        9'd100: begin
             r_fd <= v_fd;
             dbg_fd[corner] <= v_fd;
         end
-        9'd100: begin
+        9'd101: begin
             ma <= $signed({{1{r_fd[23]}}, r_fd}); mb <= $signed({{1{1'b0}}, m_kinvf[0]});
         end
-        9'd102: begin
+        9'd103: begin
             r_e1 <= mk15_y;
         end
-        9'd103: begin
+        9'd104: begin
             r_ea <= v_ea;
         end
-        9'd104: begin
+        9'd105: begin
             r_ew <= v_ew;
         end
-        9'd105: begin
+        9'd106: begin
             r_ews <= v_ews;
         end
-        9'd106: begin
+        9'd107: begin
             r_e <= v_e;
             dbg_e[corner] <= v_e;
             e_m[corner] <= v_e;
@@ -1695,14 +1697,14 @@ module afsmc_top #(
             9'd18: begin g_valid_n = 1'b1; g_x_n = r_x2; g_c_n = m_centres[3]; end
             9'd19: begin g_valid_n = 1'b1; g_x_n = r_x3; g_c_n = m_centres[0]; end
             9'd20: begin g_valid_n = 1'b1; g_x_n = r_x2; g_c_n = m_centres[4]; end
-            9'd21: begin rc_start_n = 1'b1; rc_x_n = r_ms04; g_valid_n = 1'b1; g_x_n = r_x3; g_c_n = m_centres[1]; end
-            9'd22: begin g_valid_n = 1'b1; g_x_n = r_x3; g_c_n = m_centres[2]; end
+            9'd21: begin g_valid_n = 1'b1; g_x_n = r_x3; g_c_n = m_centres[1]; end
+            9'd22: begin rc_start_n = 1'b1; rc_x_n = r_ms04; g_valid_n = 1'b1; g_x_n = r_x3; g_c_n = m_centres[2]; end
             9'd23: begin g_valid_n = 1'b1; g_x_n = r_x3; g_c_n = m_centres[3]; end
             9'd24: begin g_valid_n = 1'b1; g_x_n = r_x3; g_c_n = m_centres[4]; end
-            9'd33: begin rc_start_n = 1'b1; rc_x_n = r_ms14; end
-            9'd45: begin rc_start_n = 1'b1; rc_x_n = r_ms24; end
-            9'd57: begin rc_start_n = 1'b1; rc_x_n = r_ms34; end
-            9'd107: begin gl_go[corner] = 1'b1; end
+            9'd34: begin rc_start_n = 1'b1; rc_x_n = r_ms14; end
+            9'd46: begin rc_start_n = 1'b1; rc_x_n = r_ms24; end
+            9'd58: begin rc_start_n = 1'b1; rc_x_n = r_ms34; end
+            9'd108: begin gl_go[corner] = 1'b1; end
             default: ;
         endcase
     end
@@ -1728,11 +1730,11 @@ module afsmc_top #(
             endcase
             sat_cnt[0 +: 32] <= sat_cnt[0 +: 32] + {31'd0, (front && st == 9'd3 && (v_xs0_hi | v_xs0_lo))} + {31'd0, (front && st == 9'd4 && (v_xs1_hi | v_xs1_lo))} + {31'd0, (front && st == 9'd5 && (v_xs2_hi | v_xs2_lo))} + {31'd0, (front && st == 9'd6 && (v_xs3_hi | v_xs3_lo))};
             sat_cnt[32 +: 32] <= sat_cnt[32 +: 32] + {31'd0, (front && st == 9'd10 && (v_sws_hi | v_sws_lo))};
-            sat_cnt[64 +: 32] <= sat_cnt[64 +: 32] + {31'd0, (front && st == 9'd98 && (v_fdws_hi | v_fdws_lo))};
-            sat_cnt[96 +: 32] <= sat_cnt[96 +: 32] + {31'd0, (front && st == 9'd105 && (v_ews_hi | v_ews_lo))};
+            sat_cnt[64 +: 32] <= sat_cnt[64 +: 32] + {31'd0, (front && st == 9'd99 && (v_fdws_hi | v_fdws_lo))};
+            sat_cnt[96 +: 32] <= sat_cnt[96 +: 32] + {31'd0, (front && st == 9'd106 && (v_ews_hi | v_ews_lo))};
             sat_cnt[128 +: 32] <= sat_cnt[128 +: 32] + {31'd0, (back && st == 9'd4 && (v_uis_hi | v_uis_lo))};
             sat_cnt[160 +: 32] <= sat_cnt[160 +: 32] + {31'd0, (back && st == 9'd8 && (v_us_hi | v_us_lo))};
-            if ((front && st == 9'd2 && mk0_ovf) | (front && st == 9'd4 && v_x0_ovf) | (front && st == 9'd11 && v_ms00_ovf) | (front && st == 9'd13 && v_ms01_ovf) | (front && st == 9'd15 && v_ms02_ovf) | (front && st == 9'd17 && v_ms03_ovf) | (front && st == 9'd20 && v_ms04_ovf) | (front && st == 9'd34 && (rc_ovf | rc_dz)) | (front && st == 9'd37 && mk1_ovf) | (front && st == 9'd40 && mk2_ovf) | (front && st == 9'd41 && v_qa00_ovf) | (front && st == 9'd38 && mk1_ovf) | (front && st == 9'd42 && mk2_ovf) | (front && st == 9'd43 && v_qa01_ovf) | (front && st == 9'd39 && mk1_ovf) | (front && st == 9'd44 && mk2_ovf) | (front && st == 9'd45 && v_qa02_ovf) | (front && st == 9'd41 && mk1_ovf) | (front && st == 9'd45 && mk2_ovf) | (front && st == 9'd46 && v_qa03_ovf) | (front && st == 9'd43 && mk1_ovf) | (front && st == 9'd46 && mk2_ovf) | (front && st == 9'd47 && v_qa04_ovf) | (front && st == 9'd48 && v_q0_ovf) | (front && st == 9'd3 && mk0_ovf) | (front && st == 9'd5 && v_x1_ovf) | (front && st == 9'd12 && v_ms10_ovf) | (front && st == 9'd14 && v_ms11_ovf) | (front && st == 9'd16 && v_ms12_ovf) | (front && st == 9'd18 && v_ms13_ovf) | (front && st == 9'd21 && v_ms14_ovf) | (front && st == 9'd46 && (rc_ovf | rc_dz)) | (front && st == 9'd49 && mk1_ovf) | (front && st == 9'd52 && mk2_ovf) | (front && st == 9'd53 && v_qa10_ovf) | (front && st == 9'd50 && mk1_ovf) | (front && st == 9'd54 && mk2_ovf) | (front && st == 9'd55 && v_qa11_ovf) | (front && st == 9'd51 && mk1_ovf) | (front && st == 9'd56 && mk2_ovf) | (front && st == 9'd57 && v_qa12_ovf) | (front && st == 9'd53 && mk1_ovf) | (front && st == 9'd57 && mk2_ovf) | (front && st == 9'd58 && v_qa13_ovf) | (front && st == 9'd55 && mk1_ovf) | (front && st == 9'd58 && mk2_ovf) | (front && st == 9'd59 && v_qa14_ovf) | (front && st == 9'd60 && v_q1_ovf) | (front && st == 9'd4 && mk0_ovf) | (front && st == 9'd6 && v_x2_ovf) | (front && st == 9'd19 && v_ms20_ovf) | (front && st == 9'd22 && v_ms21_ovf) | (front && st == 9'd23 && v_ms22_ovf) | (front && st == 9'd24 && v_ms23_ovf) | (front && st == 9'd26 && v_ms24_ovf) | (front && st == 9'd58 && (rc_ovf | rc_dz)) | (front && st == 9'd61 && mk1_ovf) | (front && st == 9'd64 && mk2_ovf) | (front && st == 9'd65 && v_qa20_ovf) | (front && st == 9'd62 && mk1_ovf) | (front && st == 9'd66 && mk2_ovf) | (front && st == 9'd67 && v_qa21_ovf) | (front && st == 9'd63 && mk1_ovf) | (front && st == 9'd68 && mk2_ovf) | (front && st == 9'd69 && v_qa22_ovf) | (front && st == 9'd65 && mk1_ovf) | (front && st == 9'd69 && mk2_ovf) | (front && st == 9'd70 && v_qa23_ovf) | (front && st == 9'd67 && mk1_ovf) | (front && st == 9'd70 && mk2_ovf) | (front && st == 9'd71 && v_qa24_ovf) | (front && st == 9'd72 && v_q2_ovf) | (front && st == 9'd5 && mk0_ovf) | (front && st == 9'd7 && v_x3_ovf) | (front && st == 9'd25 && v_ms30_ovf) | (front && st == 9'd27 && v_ms31_ovf) | (front && st == 9'd28 && v_ms32_ovf) | (front && st == 9'd29 && v_ms33_ovf) | (front && st == 9'd30 && v_ms34_ovf) | (front && st == 9'd70 && (rc_ovf | rc_dz)) | (front && st == 9'd73 && mk1_ovf) | (front && st == 9'd76 && mk2_ovf) | (front && st == 9'd77 && v_qa30_ovf) | (front && st == 9'd74 && mk1_ovf) | (front && st == 9'd78 && mk2_ovf) | (front && st == 9'd79 && v_qa31_ovf) | (front && st == 9'd75 && mk1_ovf) | (front && st == 9'd80 && mk2_ovf) | (front && st == 9'd81 && v_qa32_ovf) | (front && st == 9'd77 && mk1_ovf) | (front && st == 9'd81 && mk2_ovf) | (front && st == 9'd82 && v_qa33_ovf) | (front && st == 9'd79 && mk1_ovf) | (front && st == 9'd82 && mk2_ovf) | (front && st == 9'd83 && v_qa34_ovf) | (front && st == 9'd84 && v_q3_ovf) | (front && st == 9'd71 && mk3_ovf) | (front && st == 9'd83 && mk3_ovf) | (front && st == 9'd87 && mk4_ovf) | (front && st == 9'd6 && mk5_ovf) | (front && st == 9'd7 && mk5_ovf) | (front && st == 9'd8 && v_sa_ovf) | (front && st == 9'd9 && v_sw_ovf) | (front && st == 9'd11 && v_s_ovf) | (front && st == 9'd12 && v_sb_ovf) | (front && st == 9'd0 && v_phi0_ovf) | (front && st == 9'd0 && v_phib_ovf) | (front && st == 9'd15 && mk6_ovf) | (front && st == 9'd90 && mk7_ovf) | (front && st == 9'd93 && mk8_ovf) | (front && st == 9'd8 && mk9_ovf) | (front && st == 9'd14 && mk10_ovf) | (front && st == 9'd94 && v_acc1_ovf) | (front && st == 9'd95 && v_acc2_ovf) | (front && st == 9'd96 && v_acc3_ovf) | (front && st == 9'd97 && v_fdw_ovf) | (front && st == 9'd99 && v_fd_ovf) | (front && st == 9'd16 && mk11_ovf) | (front && st == 9'd91 && mk12_ovf) | (front && st == 9'd94 && mk13_ovf) | (front && st == 9'd10 && mk14_ovf) | (front && st == 9'd95 && v_phn1_ovf) | (front && st == 9'd96 && v_phn_ovf) | (front && st == 9'd102 && mk15_ovf) | (front && st == 9'd9 && mk16_ovf) | (front && st == 9'd103 && v_ea_ovf) | (front && st == 9'd104 && v_ew_ovf) | (front && st == 9'd106 && v_e_ovf) | (back && st == 9'd0 && v_di_ovf) | (back && st == 9'd0 && v_dd_ovf) | (back && st == 9'd2 && mk17_ovf) | (back && st == 9'd3 && mk18_ovf) | (back && st == 9'd5 && v_ui_ovf) | (back && st == 9'd4 && mk19_ovf) | (back && st == 9'd6 && v_uu1_ovf) | (back && st == 9'd7 && v_uu_ovf) | (back && st == 9'd9 && v_u_ovf)) err <= 1'b1;
+            if ((front && st == 9'd2 && mk0_ovf) | (front && st == 9'd4 && v_x0_ovf) | (front && st == 9'd12 && v_ms00_ovf) | (front && st == 9'd14 && v_ms01_ovf) | (front && st == 9'd16 && v_ms02_ovf) | (front && st == 9'd18 && v_ms03_ovf) | (front && st == 9'd21 && v_ms04_ovf) | (front && st == 9'd35 && (rc_ovf | rc_dz)) | (front && st == 9'd38 && mk1_ovf) | (front && st == 9'd41 && mk2_ovf) | (front && st == 9'd42 && v_qa00_ovf) | (front && st == 9'd39 && mk1_ovf) | (front && st == 9'd43 && mk2_ovf) | (front && st == 9'd44 && v_qa01_ovf) | (front && st == 9'd40 && mk1_ovf) | (front && st == 9'd45 && mk2_ovf) | (front && st == 9'd46 && v_qa02_ovf) | (front && st == 9'd42 && mk1_ovf) | (front && st == 9'd46 && mk2_ovf) | (front && st == 9'd47 && v_qa03_ovf) | (front && st == 9'd44 && mk1_ovf) | (front && st == 9'd47 && mk2_ovf) | (front && st == 9'd48 && v_qa04_ovf) | (front && st == 9'd49 && v_q0_ovf) | (front && st == 9'd3 && mk0_ovf) | (front && st == 9'd5 && v_x1_ovf) | (front && st == 9'd13 && v_ms10_ovf) | (front && st == 9'd15 && v_ms11_ovf) | (front && st == 9'd17 && v_ms12_ovf) | (front && st == 9'd19 && v_ms13_ovf) | (front && st == 9'd22 && v_ms14_ovf) | (front && st == 9'd47 && (rc_ovf | rc_dz)) | (front && st == 9'd50 && mk1_ovf) | (front && st == 9'd53 && mk2_ovf) | (front && st == 9'd54 && v_qa10_ovf) | (front && st == 9'd51 && mk1_ovf) | (front && st == 9'd55 && mk2_ovf) | (front && st == 9'd56 && v_qa11_ovf) | (front && st == 9'd52 && mk1_ovf) | (front && st == 9'd57 && mk2_ovf) | (front && st == 9'd58 && v_qa12_ovf) | (front && st == 9'd54 && mk1_ovf) | (front && st == 9'd58 && mk2_ovf) | (front && st == 9'd59 && v_qa13_ovf) | (front && st == 9'd56 && mk1_ovf) | (front && st == 9'd59 && mk2_ovf) | (front && st == 9'd60 && v_qa14_ovf) | (front && st == 9'd61 && v_q1_ovf) | (front && st == 9'd4 && mk0_ovf) | (front && st == 9'd6 && v_x2_ovf) | (front && st == 9'd20 && v_ms20_ovf) | (front && st == 9'd23 && v_ms21_ovf) | (front && st == 9'd24 && v_ms22_ovf) | (front && st == 9'd25 && v_ms23_ovf) | (front && st == 9'd27 && v_ms24_ovf) | (front && st == 9'd59 && (rc_ovf | rc_dz)) | (front && st == 9'd62 && mk1_ovf) | (front && st == 9'd65 && mk2_ovf) | (front && st == 9'd66 && v_qa20_ovf) | (front && st == 9'd63 && mk1_ovf) | (front && st == 9'd67 && mk2_ovf) | (front && st == 9'd68 && v_qa21_ovf) | (front && st == 9'd64 && mk1_ovf) | (front && st == 9'd69 && mk2_ovf) | (front && st == 9'd70 && v_qa22_ovf) | (front && st == 9'd66 && mk1_ovf) | (front && st == 9'd70 && mk2_ovf) | (front && st == 9'd71 && v_qa23_ovf) | (front && st == 9'd68 && mk1_ovf) | (front && st == 9'd71 && mk2_ovf) | (front && st == 9'd72 && v_qa24_ovf) | (front && st == 9'd73 && v_q2_ovf) | (front && st == 9'd5 && mk0_ovf) | (front && st == 9'd7 && v_x3_ovf) | (front && st == 9'd26 && v_ms30_ovf) | (front && st == 9'd28 && v_ms31_ovf) | (front && st == 9'd29 && v_ms32_ovf) | (front && st == 9'd30 && v_ms33_ovf) | (front && st == 9'd31 && v_ms34_ovf) | (front && st == 9'd71 && (rc_ovf | rc_dz)) | (front && st == 9'd74 && mk1_ovf) | (front && st == 9'd77 && mk2_ovf) | (front && st == 9'd78 && v_qa30_ovf) | (front && st == 9'd75 && mk1_ovf) | (front && st == 9'd79 && mk2_ovf) | (front && st == 9'd80 && v_qa31_ovf) | (front && st == 9'd76 && mk1_ovf) | (front && st == 9'd81 && mk2_ovf) | (front && st == 9'd82 && v_qa32_ovf) | (front && st == 9'd78 && mk1_ovf) | (front && st == 9'd82 && mk2_ovf) | (front && st == 9'd83 && v_qa33_ovf) | (front && st == 9'd80 && mk1_ovf) | (front && st == 9'd83 && mk2_ovf) | (front && st == 9'd84 && v_qa34_ovf) | (front && st == 9'd85 && v_q3_ovf) | (front && st == 9'd72 && mk3_ovf) | (front && st == 9'd84 && mk3_ovf) | (front && st == 9'd88 && mk4_ovf) | (front && st == 9'd6 && mk5_ovf) | (front && st == 9'd7 && mk5_ovf) | (front && st == 9'd8 && v_sa_ovf) | (front && st == 9'd9 && v_sw_ovf) | (front && st == 9'd11 && v_s_ovf) | (front && st == 9'd12 && v_sb_ovf) | (front && st == 9'd0 && v_phi0_ovf) | (front && st == 9'd0 && v_phib_ovf) | (front && st == 9'd15 && mk6_ovf) | (front && st == 9'd91 && mk7_ovf) | (front && st == 9'd94 && mk8_ovf) | (front && st == 9'd8 && mk9_ovf) | (front && st == 9'd14 && mk10_ovf) | (front && st == 9'd95 && v_acc1_ovf) | (front && st == 9'd96 && v_acc2_ovf) | (front && st == 9'd97 && v_acc3_ovf) | (front && st == 9'd98 && v_fdw_ovf) | (front && st == 9'd100 && v_fd_ovf) | (front && st == 9'd16 && mk11_ovf) | (front && st == 9'd92 && mk12_ovf) | (front && st == 9'd95 && mk13_ovf) | (front && st == 9'd10 && mk14_ovf) | (front && st == 9'd96 && v_phn1_ovf) | (front && st == 9'd97 && v_phn_ovf) | (front && st == 9'd103 && mk15_ovf) | (front && st == 9'd9 && mk16_ovf) | (front && st == 9'd104 && v_ea_ovf) | (front && st == 9'd105 && v_ew_ovf) | (front && st == 9'd107 && v_e_ovf) | (back && st == 9'd0 && v_di_ovf) | (back && st == 9'd0 && v_dd_ovf) | (back && st == 9'd2 && mk17_ovf) | (back && st == 9'd3 && mk18_ovf) | (back && st == 9'd5 && v_ui_ovf) | (back && st == 9'd4 && mk19_ovf) | (back && st == 9'd6 && v_uu1_ovf) | (back && st == 9'd7 && v_uu_ovf) | (back && st == 9'd9 && v_u_ovf)) err <= 1'b1;
         end
     end
 endmodule

@@ -4,10 +4,11 @@
 //   mu = i >= N ? 0 : T[i] + floor(((T[i+1] - T[i]) t + 2^(SHIFT-1)) / 2^SHIFT)
 // The table is the one lut.build_gauss_lut builds, loaded with $readmemh from TABLE_FILE
 // (hdl_ref.gen writes it). Two read ports of one ROM (block RAM): T[i] and T[i+1] arrive
-// together. Pipelined: a new input every cycle, out_valid 2 + PIPE + PIPE_IN cycles after in_valid
+// together. Pipelined: a new input every cycle, out_valid 2 + PIPE + PIPE_IN + PIPE_RD cycles after in_valid
 // (PIPE = 1 puts a register after the interpolation product: the block-RAM -> multiply -> add path
 // was the critical path of afsmc_top, 52 MHz; PIPE_IN = 1 one after |x - c| * inv_w: the
-// subtract -> multiply -> index -> table address path was the next one, 57.9 MHz).
+// subtract -> multiply -> index -> table address path was the next one, 57.9 MHz; PIPE_RD = 1 one
+// on the table outputs: the block RAM's 5.8 ns clock-to-out -> T1 - T0 -> product was next, 58.4).
 // Inputs outside their formats cannot occur (the port widths are the formats), so the model's
 // operand clamping has no hardware counterpart.
 `default_nettype none
@@ -24,6 +25,7 @@ module gauss_mu #(
     parameter integer N_LOG2 = 10,     // N = 2^N_LOG2 = d_max / h; the table has N + 1 entries
     parameter integer PIPE = 0,        // 1: register the interpolation product (latency + 1)
     parameter integer PIPE_IN = 0,     // 1: register dr = |x - c| inv_w (latency + 1)
+    parameter integer PIPE_RD = 0,     // 1: register the table outputs T0, T1 (latency + 1)
     parameter TABLE_FILE = "gauss.hex"
 ) (
     input  wire                                         clk,
@@ -89,23 +91,40 @@ module gauss_mu #(
         valid1 <= valid0 & ~rst;
     end
 
+    // optional stage 1b (PIPE_RD = 1): the table words and the flags one cycle later
+    reg [OW-1:0] t0_q, t1_q;
+    reg [SW-1:0] frac_q;
+    reg beyond_q, valid_q;
+    always @(posedge clk) begin
+        t0_q <= t0;
+        t1_q <= t1;
+        frac_q <= frac1;
+        beyond_q <= beyond1;
+        valid_q <= valid1 & ~rst;
+    end
+    wire [OW-1:0] t0_r = (PIPE_RD != 0) ? t0_q : t0;
+    wire [OW-1:0] t1_r = (PIPE_RD != 0) ? t1_q : t1;
+    wire [SW-1:0] frac_r = (PIPE_RD != 0) ? frac_q : frac1;
+    wire beyond_r = (PIPE_RD != 0) ? beyond_q : beyond1;
+    wire valid_r = (PIPE_RD != 0) ? valid_q : valid1;
+
     // stage 2: interpolation (T1 - T0 <= 0 for exp(-d^2), kept signed for any table)
-    wire signed [OW:0] dt = $signed({1'b0, t1}) - $signed({1'b0, t0});
-    wire signed [OW+SW+1:0] prod1 = dt * $signed({1'b0, frac1});
+    wire signed [OW:0] dt = $signed({1'b0, t1_r}) - $signed({1'b0, t0_r});
+    wire signed [OW+SW+1:0] prod1 = dt * $signed({1'b0, frac_r});
     // optional stage 2b (PIPE = 1): the product, T0 and the flags one cycle later
     reg signed [OW+SW+1:0] prod_p;
     reg [OW-1:0] t0_p;
     reg beyond_p, valid_p;
     always @(posedge clk) begin
         prod_p <= prod1;
-        t0_p <= t0;
-        beyond_p <= beyond1;
-        valid_p <= valid1 & ~rst;
+        t0_p <= t0_r;
+        beyond_p <= beyond_r;
+        valid_p <= valid_r & ~rst;
     end
     wire signed [OW+SW+1:0] prod = (PIPE != 0) ? prod_p : prod1;
-    wire [OW-1:0] t0_s = (PIPE != 0) ? t0_p : t0;
-    wire beyond_s = (PIPE != 0) ? beyond_p : beyond1;
-    wire valid_s = (PIPE != 0) ? valid_p : valid1;
+    wire [OW-1:0] t0_s = (PIPE != 0) ? t0_p : t0_r;
+    wire beyond_s = (PIPE != 0) ? beyond_p : beyond_r;
+    wire valid_s = (PIPE != 0) ? valid_p : valid_r;
     wire signed [OW+SW+1:0] rnd = prod + ((SHIFT > 0) ? (1 << (SW - 1)) : 0);
     wire signed [OW+SW+1:0] step = rnd >>> SHIFT;
     wire [OW-1:0] interp = t0_s + step[OW-1:0];   // in [T1, T0]: the high bits are sign copies

@@ -156,16 +156,16 @@ def gauss_bank(gen_dir: Path, seed: int = 2):
         n_log2 = l2d - l2h
         params = {**gen.fmt_params("X", xf), **gen.fmt_params("W", wf, signed=False),
                   **gen.fmt_params("OUT", of), "SHIFT": g.shift, "N_LOG2": n_log2, "TABLE_FILE": str(tfile)}
-        # the first (the controller's) format also with PIPE = 1 and with PIPE = PIPE_IN = 1, as
-        # afsmc_top instantiates it
-        for pipe, pin in ((0, 0), (1, 0), (1, 1)) if k == 0 else ((0, 0),):
-            nm = name + ("p" if pipe else "") + ("i" if pin else "")
-            insts.append(Instance("gauss_mu", nm, {**params, "PIPE": pipe, "PIPE_IN": pin}, [
+        # the first (the controller's) format also with PIPE = 1 and with PIPE = PIPE_IN = PIPE_RD
+        # = 1, as afsmc_top instantiates it
+        for pipe, pin, prd in ((0, 0, 0), (1, 0, 0), (1, 1, 1)) if k == 0 else ((0, 0, 0),):
+            nm = name + ("p" if pipe else "") + ("i" if pin else "") + ("r" if prd else "")
+            insts.append(Instance("gauss_mu", nm, {**params, "PIPE": pipe, "PIPE_IN": pin, "PIPE_RD": prd}, [
                 Port("in_valid", 1, "in"), Port("x", xf.total_bits, "in"), Port("c", xf.total_bits, "in"),
                 Port("inv_w", wf.total_bits, "in"), Port("out_valid", 1, "out"), Port("mu", of.total_bits, "out")],
                 clocked=True))
             vec.append({"name": nm, "desc": f"gauss {xf.short} 1/w {wf.short} -> {of.short} h=2^{l2h} PIPE={pipe} "
-                                            f"PIPE_IN={pin}", "latency": 2 + pipe + pin,
+                                            f"PIPE_IN={pin} PIPE_RD={prd}", "latency": 2 + pipe + pin + prd,
                         "inputs": {"x": [xf.total_bits, x.tolist()], "c": [xf.total_bits, c.tolist()],
                                    "inv_w": [wf.total_bits, iw.tolist()]},
                         "outputs": {"mu": [of.total_bits, int(of.signed), exp]}})
