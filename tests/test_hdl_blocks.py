@@ -66,7 +66,7 @@ def test_gauss_mu(blocks):
     vec = banks["pipe"][1]
     res = _run(blocks, "pipe")
     assert _check_ports(vec, res) == len(vec["instances"]) * vec["steps"]
-    assert {i["latency"] for i in vec["instances"]} == {2, 3}  # PIPE = 0 and the top's PIPE = 1
+    assert {i["latency"] for i in vec["instances"]} == {2, 3, 5}  # PIPE = 0, 1 and the top's PIPE = PIPE_IN = PIPE_RD = 1
     for inst in vec["instances"]:  # both branches exercised: interpolated and beyond d_max
         mu = inst["outputs"]["mu"][2]
         assert 0 in mu and len(set(mu)) > 100
@@ -83,6 +83,25 @@ def test_recip(blocks):
     assert any(1 in i["outputs"]["ovf"][2] for i in vec["instances"])
 
 
+def test_sqrt_fx(blocks):
+    """sqrt_fx against lut.sqrt_fx: exhaustive small formats in every rounding mode, a signed
+    input (negatives flag bad input and count as 0), overflowing outputs (sat, checked, wrap) and
+    the force loop's rad -> sq at full width; y, ovf, bad and the latency compared."""
+    _, _, banks = blocks
+    vec = banks["sqrt"][1]
+    res = _run(blocks, "sqrt")
+    assert _check_ports(vec, res) == 3 * len(vec["instances"]) * vec["steps"]
+    by = {i["desc"]: i for i in vec["instances"]}
+    for inst in vec["instances"]:
+        assert set(res["_cycles"][inst["name"]]) == {inst["cycles"]}, inst["desc"]
+    # the vectors tell the modes apart: floor and nearest differ, each overflow mode fires
+    near, flo = (by[f"sqrt u4.4->u2.4 {m} sat"]["outputs"]["y"][2] for m in ("half_up", "floor"))
+    assert near != flo
+    assert all(1 in by[d]["outputs"]["ovf"][2] for d in by if d.startswith("sqrt u6.0"))
+    assert 1 in by["sqrt s3.4->u2.3 half_up checked"]["outputs"]["bad"][2]
+    assert 1 in by["sqrt u2.20->u1.20 half_up checked"]["outputs"]["ovf"][2]  # sqrt(4 - 2^-20) rounds to 2
+
+
 def test_gl_mac(blocks):
     _, _, banks = blocks
     vec = banks["gl"][1]
@@ -95,6 +114,23 @@ def test_gl_mac(blocks):
     ya = [v for row in vec["instances"][0]["expected"] for b in row for v in b]
     hi = (1 << (vec["instances"][0]["y_bits"] - 1)) - 1
     assert hi in ya and -hi - 1 in ya  # the full-scale stretch saturates the narrow output
+
+
+def test_gl_mac_pair(blocks):
+    """afsmc_top's GL unit: one ring, two lanes with their own weight row; the split MAC with fin
+    at every alignment against the end of the older samples' reads, and full MACs."""
+    _, _, banks = blocks
+    vec = banks["glp"][1]
+    res = _run(blocks, "glp")
+    for inst in vec["instances"]:
+        assert res[inst["name"]]["y"] == inst["expected"], inst["desc"]
+        assert res[inst["name"]]["cycles"] == inst["cycles"], inst["desc"]
+        for lane in range(2):
+            ys = [y[lane] for y in inst["expected"]]
+            assert len(set(ys)) > len(ys) // 2, (inst["desc"], lane)  # not a constant output
+        L = int(inst["desc"].split("L=")[1].split()[0])
+        assert {d for m, d in inst["modes"] if m == "pre"} >= set(range(L + 4))
+        assert ["full", 0] in inst["modes"]
 
 
 def test_committed_stage_rtl_is_current():

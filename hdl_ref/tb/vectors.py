@@ -156,15 +156,16 @@ def gauss_bank(gen_dir: Path, seed: int = 2):
         n_log2 = l2d - l2h
         params = {**gen.fmt_params("X", xf), **gen.fmt_params("W", wf, signed=False),
                   **gen.fmt_params("OUT", of), "SHIFT": g.shift, "N_LOG2": n_log2, "TABLE_FILE": str(tfile)}
-        # the first (the controller's) format also with PIPE = 1, as afsmc_top instantiates it
-        for pipe in (0, 1) if k == 0 else (0,):
-            nm = name + ("p" if pipe else "")
-            insts.append(Instance("gauss_mu", nm, {**params, "PIPE": pipe}, [
+        # the first (the controller's) format also with PIPE = 1 and with PIPE = PIPE_IN = PIPE_RD
+        # = 1, as afsmc_top instantiates it
+        for pipe, pin, prd in ((0, 0, 0), (1, 0, 0), (1, 1, 1)) if k == 0 else ((0, 0, 0),):
+            nm = name + ("p" if pipe else "") + ("i" if pin else "") + ("r" if prd else "")
+            insts.append(Instance("gauss_mu", nm, {**params, "PIPE": pipe, "PIPE_IN": pin, "PIPE_RD": prd}, [
                 Port("in_valid", 1, "in"), Port("x", xf.total_bits, "in"), Port("c", xf.total_bits, "in"),
                 Port("inv_w", wf.total_bits, "in"), Port("out_valid", 1, "out"), Port("mu", of.total_bits, "out")],
                 clocked=True))
-            vec.append({"name": nm, "desc": f"gauss {xf.short} 1/w {wf.short} -> {of.short} h=2^{l2h} PIPE={pipe}",
-                        "latency": 2 + pipe,
+            vec.append({"name": nm, "desc": f"gauss {xf.short} 1/w {wf.short} -> {of.short} h=2^{l2h} PIPE={pipe} "
+                                            f"PIPE_IN={pin} PIPE_RD={prd}", "latency": 2 + pipe + pin + prd,
                         "inputs": {"x": [xf.total_bits, x.tolist()], "c": [xf.total_bits, c.tolist()],
                                    "inv_w": [wf.total_bits, iw.tolist()]},
                         "outputs": {"mu": [of.total_bits, int(of.signed), exp]}})
@@ -221,6 +222,69 @@ def recip_bank(gen_dir: Path, seed: int = 3):
 def recip_cycles(iterations: int) -> int:
     """start -> done latency of recip.v (its FSM: latch, normalise, seed, 4 per step, output)."""
     return 3 + 4 * iterations
+
+
+# (x, out, rnd, ovf): every rounding mode exhaustively on a small pair; a signed x (negatives are
+# the model's bad input); outputs that overflow under each mode (unsigned and signed wrap); then
+# the force loop's own radicand -> root pair (formats.toml rad -> sq) and a 40-bit integer root
+N_SQRT = 1500
+SQRT_CASES = (
+    [(F("x", "u4.4"), F("y", "u2.4"), r, ops.OVF_SAT) for r in range(ops.N_RND)]
+    + [(F("x", "s3.4"), F("y", "u2.3"), ops.RND_HALF_UP, ops.OVF_CHECKED),
+       (F("x", "u6.0"), F("y", "u2.1"), ops.RND_HALF_UP, ops.OVF_SAT),
+       (F("x", "u6.0"), F("y", "u2.1"), ops.RND_FLOOR, ops.OVF_CHECKED),
+       (F("x", "u6.0"), F("y", "s2.1"), ops.RND_HALF_UP, ops.OVF_WRAP),
+       (F("x", "u2.20"), F("y", "u1.20"), ops.RND_HALF_UP, ops.OVF_CHECKED),
+       (F("x", "u40.0"), F("y", "u21.0"), ops.RND_HALF_EVEN, ops.OVF_SAT)]
+)
+
+
+def sqrt_cycles(x_fmt: Fmt, out_fmt: Fmt) -> int:
+    """start -> done latency of sqrt_fx.v: one cycle per result bit (N = x 2^d has x.mag + d bits,
+    rounded up to even), then the rounding / output cycle."""
+    nb = x_fmt.mag_bits + 2 * out_fmt.frac_bits - x_fmt.frac_bits
+    return (nb + nb % 2) // 2 + 1
+
+
+def sqrt_bank(seed: int = 8):
+    """sqrt_fx instances: exhaustive for the small formats; at full width the extremes, every
+    power of two, perfect squares and their neighbours (the root's digit boundaries) and the
+    nearest-mode decision points rem = r, r + 1 (N = r^2 + r, r^2 + r + 1), then random raws."""
+    import math
+
+    rng = np.random.default_rng(seed)
+    insts, vec = [], []
+    for k, (xf, of, rnd, ovf) in enumerate(SQRT_CASES):
+        x = _sample(xf, N_SQRT, rng)
+        if xf.max_raw - xf.min_raw + 1 > N_SQRT:
+            d = 2 * of.frac_bits - xf.frac_bits
+            extra = [1 << b for b in range(xf.mag_bits)]
+            for r0 in rng.integers(1, math.isqrt(xf.max_raw << d), 60):   # N = x 2^d near r^2, r^2 + r
+                for n in (r0 * r0 - 1, r0 * r0, r0 * r0 + 1, r0 * r0 + r0, r0 * r0 + r0 + 1):
+                    if n >= 0 and n % (1 << d) == 0 and n >> d <= xf.max_raw:
+                        extra.append(n >> d)
+                    extra += [v for v in ((n >> d), (n >> d) + 1) if 0 <= v <= xf.max_raw]
+            # the largest inputs: sqrt rounds up to the output's 2^int (an overflow of u1.20)
+            extra += [xf.max_raw - j for j in range(8)]
+            x[16: 16 + len(extra)] = extra[: N_SQRT - 16]
+        exp_y, exp_o, exp_b = [], [], []
+        for v in x:
+            st = ops.new_status()
+            exp_y.append(int(lut.sqrt_raw(int(v), xf, of, rnd, ovf, st)))
+            exp_o.append(_flag(st))
+            exp_b.append(1 if int(st[0]) & ops.FLAG_BAD_INPUT else 0)
+            assert not int(st[0]) & ops.FLAG_BAD_FORMAT
+        name = f"q{k}"
+        params = {**gen.fmt_params("X", xf), **gen.fmt_params("OUT", of), "RND": rnd, "OVF": ovf}
+        insts.append(Instance("sqrt_fx", name, params, [
+            Port("start", 1, "in"), Port("x", xf.total_bits, "in"), Port("done", 1, "out"),
+            Port("busy", 1, "out"), Port("y", of.total_bits, "out"), Port("ovf", 1, "out"),
+            Port("bad", 1, "out")], clocked=True))
+        vec.append({"name": name, "desc": f"sqrt {xf.short}->{of.short} {ops.RND_NAMES[rnd]} {ops.OVF_NAMES[ovf]}",
+                    "cycles": sqrt_cycles(xf, of), "inputs": {"x": [xf.total_bits, x.tolist()]},
+                    "outputs": {"y": [of.total_bits, int(of.signed), exp_y], "ovf": [1, 0, exp_o],
+                                "bad": [1, 0, exp_b]}})
+    return insts, {"kind": "seq", "steps": N_SQRT, "instances": vec}
 
 
 def gl_mac_cycles(L: int) -> int:
@@ -303,12 +367,83 @@ def gl_bank(gen_dir: Path, seed: int = 4, n_samples: int | None = None):
     return insts, {"kind": "gl", "instances": vec}
 
 
+def gl_fin_cycles(L: int, d: int, rd_reg: int) -> int:
+    """fin -> done of a pre-MAC (gl_ring) when fin comes d cycles after the pre edge: the j = 0
+    term is read once the older samples are (L - 1 cycles after pre) and fin has written it."""
+    return max(L - d - 1, 1) + 3 + rd_reg
+
+
+def gl_pair_bank(gen_dir: Path, seed: int = 6):
+    """gl_mac_pair as afsmc_top uses it: one ring, two lanes with their own formats, each taking
+    only row W_ROW of a 4-set weight file. Each sample is either the split MAC (pre, then fin
+    d cycles later: d sweeps every alignment of fin with the end of the older samples' reads,
+    then random) or a full push + start MAC; every output, the fin -> done latency and the
+    pair's ring over > H samples are compared with the model's gl_mac."""
+    rng = np.random.default_rng(seed)
+    e_fmt = F("e", "s2.15")
+    cases = [dict(L=24, H=29, rd_reg=1, row=2, wa=F("wa", "s7.17"), ya=F("ya", "s9.14"), wb=F("wb", "s3.20"),
+                  yb=F("yb", "s12.14")),
+             dict(L=16, H=16, rd_reg=0, row=3, wa=F("wa", "s3.20"), ya=F("ya", "s12.14"), wb=F("wb", "s7.17"),
+                  yb=F("yb", "s9.14"))]
+    insts, vec = [], []
+    for k, cs in enumerate(cases):
+        L, H, rd = cs["L"], cs["H"], cs["rd_reg"]
+        params = {**gen.fmt_params("E", e_fmt, signed=False), "ACC_BITS": 48, "L": L, "H": H,
+                  "W_ROW": cs["row"], "W_ROWS": 4, "RD_REG": rd, "RND": ops.RND_HALF_UP, "OVF": ops.OVF_SAT}
+        lanes = []
+        for lane in ("a", "b"):
+            wf, of = cs[f"w{lane}"], cs[f"y{lane}"]
+            w = rng.integers(wf.min_raw, wf.max_raw, (4, L), endpoint=True)
+            w[cs["row"], :2] = [wf.max_raw, wf.min_raw]
+            m = lut.build_gl_mac(w[cs["row"]].astype(np.float64) * wf.resolution, e_fmt, wf, of)
+            assert np.array_equal(m.weights, w[cs["row"]])
+            # the other rows are in the file but must not be read: a wrong row changes the output
+            params.update({f"{lane.upper()}_W_INT": wf.int_bits, f"{lane.upper()}_W_FRAC": wf.frac_bits,
+                           **gen.fmt_params(f"{lane.upper()}_OUT", of),
+                           f"{lane.upper()}_W_FILE": str(gen.gl_weight_file(w, wf, gen_dir / f"glp{k}{lane}.hex"))})
+            lanes.append((m, wf, of))
+        n = 3 * H + 2 * L
+        e = rng.integers(e_fmt.min_raw, e_fmt.max_raw, n, endpoint=True)
+        e[:3] = [e_fmt.max_raw, e_fmt.min_raw, 0]
+        # modes: every fin delay 0 .. L + 3 once (the end of the older samples' reads is at L - 2),
+        # then random delays, with full push + start MACs mixed in
+        modes = [["pre", d] for d in range(L + 4)]
+        while len(modes) < n:
+            modes.append(["full", 0] if rng.random() < 0.2 else ["pre", int(rng.integers(0, 2 * L))])
+        hist = np.zeros(H, dtype=np.int64)
+        exp, cyc = [], []
+        pos = 0
+        for t in range(n):
+            hist[pos] = e[t]
+            outs = []
+            for m, wf, of in lanes:
+                st = ops.new_status()
+                outs.append(int(lut.gl_mac(hist, pos, m.weights, e_fmt.code, wf.code, of.code, 48,
+                                           ops.RND_HALF_UP, ops.OVF_SAT, st)))
+                assert not int(st[0]) & ops.FLAGS_ERROR
+            exp.append(outs)
+            mode, d = modes[t]
+            cyc.append(gl_fin_cycles(L, d, rd) if mode == "pre" else gl_mac_cycles(L) + rd)
+            pos = pos + 1 if pos + 1 < H else 0
+        name = f"glp{k}"
+        insts.append(Instance("gl_mac_pair", name, params, [
+            Port("push", 1, "in"), Port("start", 1, "in"), Port("pre", 1, "in"), Port("fin", 1, "in"),
+            Port("advance", 1, "in"), Port("e_in", e_fmt.total_bits, "in"), Port("done", 1, "out"),
+            Port("busy", 1, "out"), Port("ya", cs["ya"].total_bits, "out"), Port("yb", cs["yb"].total_bits, "out")],
+            clocked=True))
+        vec.append({"name": name, "desc": f"gl_mac_pair L={L} H={H} RD_REG={rd} row {cs['row']} of 4",
+                    "e_bits": e_fmt.total_bits, "y_bits": [cs["ya"].total_bits, cs["yb"].total_bits],
+                    "y_signed": [int(cs["ya"].signed), int(cs["yb"].signed)], "e": e.tolist(), "modes": modes,
+                    "expected": exp, "cycles": cyc})
+    return insts, {"kind": "glp", "instances": vec}
+
+
 def all_banks(gen_dir: Path) -> dict:
     """Every block bank: name -> (instances, vectors). One wrapper holds them all."""
     gen_dir = Path(gen_dir)
     gen_dir.mkdir(parents=True, exist_ok=True)
     return {"comb": comb_bank(), "pipe": gauss_bank(gen_dir), "seq": recip_bank(gen_dir), "gl": gl_bank(gen_dir),
-            "stages": stage_bank()}
+            "glp": gl_pair_bank(gen_dir), "sqrt": sqrt_bank(), "stages": stage_bank()}
 
 
 def build_blocks(sim: str):
