@@ -148,7 +148,9 @@ def run_costs(p, static_load_n, road, rate, torque, n_sub, h_sub, n, family, kin
     out[EV_LIFTOFF] = n_lift
 
 
-@njit(cache=True, parallel=True)
+# nogil: a campaign task spends ~1 s in here; holding the GIL that long stalls the Dask worker's
+# event loop (heartbeats, transfers) for the whole task.
+@njit(cache=True, parallel=True, nogil=True)
 def evaluate_kernel(p, static_load_n, road, rate, torque, n_sub, h_sub, n, family, kind, mode, gains, cfg, gl_w,
                     laws, ig, icfg, gl_trim, quant, fix_outer, fix_inner, coef, out):
     """All (gain set i, excitation r) runs, spread over the cores; p (M, N_P) and static_load_n
