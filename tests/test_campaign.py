@@ -348,3 +348,23 @@ def test_can_quantization_is_wired():
     res = run_closed_loop(v, ch.excitation_of(spec, row, v), "afsmc", gains=spec.gains["afsmc"],
                           can_quantization=True)
     assert ch.loop_metrics(res, v)["cost1"] == pytest.approx(quant["cost1"][1], rel=1e-9)
+
+
+def test_report_compares_each_fixed_point_firmware_with_its_own_float_design():
+    """Synthetic rows: every (firmware, float design) pair is differenced sample by sample on its
+    own rows (afsmc-force-fixed against afsmc-force, not against the paper's afsmc)."""
+    from studies.campaign.chunk import COMFORT_METRICS
+    from studies.campaign.report import _fixed_vs_float
+
+    ctrl = np.array(["afsmc", "afsmc-fixed", "afsmc-force", "afsmc-force-fixed"] * 3)
+    sample = np.repeat(np.arange(3), 4)
+    base = {"afsmc": 1.0, "afsmc-fixed": 1.5, "afsmc-force": 0.8, "afsmc-force-fixed": 0.8 + 1e-4}
+    cols = {"controller": ctrl, "sample": sample, "diverged": np.zeros(12, dtype=bool),
+            "saturation_fraction": np.zeros(12)}
+    for k in COMFORT_METRICS:
+        cols[f"ratio_{k}"] = np.array([base[c] for c in ctrl]) * (1.0 + 0.1 * sample)
+    f = _fixed_vs_float(cols, "afsmc-force-fixed", "afsmc-force")
+    assert f["samples"] == 3 and f["float"] == "afsmc-force"
+    assert f["ratio_cost1"]["max_abs"] == pytest.approx(1e-4 * 1.2)
+    assert f["ratio_cost1"]["median"] == pytest.approx(1e-4 * 1.1)
+    assert _fixed_vs_float(cols, "afsmc-fixed", "afsmc")["ratio_cost1"]["max_abs"] == pytest.approx(0.5 * 1.2)

@@ -91,8 +91,9 @@ def summarise(out: str | Path) -> dict:
                 for i in idx
             ]
         res["controllers"][c] = r
-    if "afsmc" in spec.controllers and "afsmc-fixed" in spec.controllers:
-        res["fixed_vs_float"] = _fixed_vs_float(cols)
+    pairs = [(fx, fl) for fx, fl in FIXED_PAIRS if fx in spec.controllers and fl in spec.controllers]
+    if pairs:
+        res["fixed_vs_float"] = {fx: _fixed_vs_float(cols, fx, fl) for fx, fl in pairs}
     amp = spec.input("road.amplitude_m")
     if amp.kind in ("uniform", "scale", "normal"):
         res["by_amplitude"] = _by_amplitude(cols, spec, amp.bounds())
@@ -153,11 +154,15 @@ def _by_amplitude(cols, spec: CampaignSpec, bounds) -> dict:
     return out
 
 
-def _fixed_vs_float(cols) -> dict:
+#: (fixed-point firmware, its float design): the pairs the report compares sample by sample.
+FIXED_PAIRS = (("afsmc-fixed", "afsmc"), ("afsmc-force-fixed", "afsmc-force"))
+
+
+def _fixed_vs_float(cols, fixed: str, float_: str) -> dict:
     """Per sample: fixed-point ratio minus float ratio, for every comfort metric."""
-    out = {}
-    fl = cols["controller"] == "afsmc"
-    fx = cols["controller"] == "afsmc-fixed"
+    out = {"float": float_}
+    fl = cols["controller"] == float_
+    fx = cols["controller"] == fixed
     s_fl, s_fx = cols["sample"][fl], cols["sample"][fx]
     common, i_fl, i_fx = np.intersect1d(s_fl, s_fx, return_indices=True)
     for k in COMFORT_METRICS + ("saturation_fraction",):
@@ -268,9 +273,8 @@ def render_markdown(res: dict, png_name: str | None = None) -> str:
             cells = [f"{_fmt(r[k][0])} ({r[k][1]})" for k in ("heave_acc_rms_failsafe", "heave_acc_rms_no_failsafe",
                                                             "cost_tableV_failsafe", "cost_tableV_no_failsafe")]
             lines.append(f"| {c} | " + " | ".join(cells) + " |")
-    if "fixed_vs_float" in res:
-        f = res["fixed_vs_float"]
-        lines += ["", f"## Fixed-point vs float AFSMC ({f['samples']} samples; afsmc-fixed minus afsmc)", "",
+    for fixed, f in res.get("fixed_vs_float", {}).items():
+        lines += ["", f"## Fixed-point vs float: {fixed} ({f['samples']} samples; {fixed} minus {f['float']})", "",
                   "| quantity | median | p95 of abs | max abs |", "|---|---:|---:|---:|"]
         for k, v in f.items():
             if isinstance(v, dict):
