@@ -35,14 +35,18 @@ from .spec import (CampaignSpec, controller_lists, fault_texts, road_string, sam
                    torque_string, vehicle_of)
 
 #: Metric columns, in order (all float64; inf when the run diverged).
+#: ISO 2631-1 ride comfort (plant.comfort.COMFORT_KEYS): Wk-weighted heave, We-weighted roll and
+#: pitch with the standard's multiplying factors, m/s^2 (the tuning objective's terms).
+ISO_METRICS = ("heave_wk_rms", "roll_w_rms", "pitch_w_rms")
 METRICS = (
     "cost1", "cost2", "cost_tableV", "heave_acc_rms", "travel_max_m", "saturation_fraction",
-    "pressure_ratio_max", "tyre_load_ratio_max",
+    "pressure_ratio_max", "tyre_load_ratio_max", *ISO_METRICS,
 )
 #: Metrics divided by passive's (saturation is 0 for passive: no ratio).
-RATIO_METRICS = ("cost1", "cost2", "cost_tableV", "heave_acc_rms", "travel_max_m", "tyre_load_ratio_max")
-#: The comfort ratios the report ranks controllers by.
-COMFORT_METRICS = ("cost1", "cost_tableV", "heave_acc_rms")
+RATIO_METRICS = ("cost1", "cost2", "cost_tableV", "heave_acc_rms", "travel_max_m", "tyre_load_ratio_max",
+                 *ISO_METRICS)
+#: The comfort ratios the report ranks controllers by: ISO 2631 first, then the paper's costs.
+COMFORT_METRICS = (*ISO_METRICS, "cost1", "cost_tableV", "heave_acc_rms")
 #: Counts of a sample's CAN protocol (closedloop.frame_faults), as the HIL nodes report them.
 CAN_COUNTS = ("can_plant_misses", "can_ecu_stale_cycles", "can_plant_failsafe_samples", "can_plant_failsafe_entries",
               "can_ecu_failsafe_entries")
@@ -56,6 +60,7 @@ def _batch_columns():
         "heave_acc_rms": ev.EV_HEAVE_RMS, "travel_max_m": ev.EV_TRAVEL_MAX,
         "saturation_fraction": ev.EV_SAT_FRAC, "pressure_ratio_max": ev.EV_PRESSURE_MAX,
         "tyre_load_ratio_max": ev.EV_TYRE_LOAD_MAX,
+        **{k: ev.EV_INDEX[k] for k in ISO_METRICS},
     }
 
 
@@ -96,8 +101,11 @@ def loop_metrics(result, vehicle: VehicleParams, config=None) -> dict:
     from plant import limits, metrics
     from plant.model import X_PL, X_W, X_WD
 
+    from plant.comfort import comfort_metrics
+
     config = config or ControllerConfig()
     c = metrics.costs(result.Z, result.Z_dd, result.W)
+    iso = comfort_metrics(result, vehicle)
     W = result.x[:, X_W : X_W + 4]
     W_dot = result.x[:, X_WD : X_WD + 4]
     # as the evaluator: the load the plant applies (a lifted tyre has lost its static load, no more)
@@ -118,6 +126,7 @@ def loop_metrics(result, vehicle: VehicleParams, config=None) -> dict:
         "saturation_fraction": sat,
         "pressure_ratio_max": float(np.max(np.abs(result.x[:, X_PL : X_PL + 4])) / vehicle.supply_pressure_pa),
         "tyre_load_ratio_max": float(np.max(np.abs(dyn) / metrics.static_tyre_loads_n(vehicle))),
+        **{k: float(iso[k]) for k in ISO_METRICS},
         "diverged": False,
     }
 

@@ -191,8 +191,12 @@ def plot_cdfs(out: str | Path, path: str | Path) -> Path:
     out = Path(out)
     spec = parse_spec((out / "spec.toml").read_text(), load_gains=False)
     cols = _columns(load_results(out))
-    fig, axes = plt.subplots(1, len(COMFORT_METRICS), figsize=(5 * len(COMFORT_METRICS), 4), squeeze=False)
-    for ax, k in zip(axes[0], COMFORT_METRICS):
+    n_col = min(3, len(COMFORT_METRICS))
+    n_row = -(-len(COMFORT_METRICS) // n_col)
+    fig, axes = plt.subplots(n_row, n_col, figsize=(5 * n_col, 4 * n_row), squeeze=False)
+    for ax in axes.ravel()[len(COMFORT_METRICS):]:
+        ax.set_visible(False)
+    for ax, k in zip(axes.ravel(), COMFORT_METRICS):
         for c in spec.controllers:
             if c == "passive":
                 continue
