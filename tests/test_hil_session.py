@@ -528,3 +528,62 @@ def test_force_realtime_session_and_dropped_actuator_frames(tmp_path_factory):
     assert p["faults"]["counts"]["drop"] > 0 and p["faults_act"]["counts"]["drop"] > 0
     assert not d.hil["hil_cmd_valid"][sorted(lost)].any()
     assert e["sensor_rx"]["jumped"] + e["act_sensor_rx"]["jumped"] > 0
+
+
+def test_force_ecu_pairs_each_sample_with_its_own_actuator_frame(tmp_path):
+    """An actuator frame arriving ahead of its sensor frame waits; another sample completed in the
+    meantime (its sensor frame, then its actuator frame) must not overwrite the waiting values:
+    sample 1's act frame, then sample 0's sensor and act frames, then sample 1's sensor frame.
+    The counters are valid for E2E in that order (the scripted plant sets them), so only the
+    pairing decides which PL / xv each sample's controller step reads."""
+    import threading
+
+    import can
+
+    from canframes import ActSensorFrame, CommandFrame, DiagFrame, SensorFrame, SessionFrame, quantize_act_sensors
+    from canframes import quantize_sensors
+    from closedloop.registry import make_controller
+    from hil.bus import Link
+    from hil.nodes import COMMAND_ID, DIAG_ID
+    from hil.nodes.ecu_node import EcuNode
+
+    chan = "test-force-ecu-pairing"
+    ecu_link = Link(can.Bus(interface="virtual", channel=chan, fd=True), None, own_ids=(COMMAND_ID, DIAG_ID))
+    host = can.Bus(interface="virtual", channel=chan, fd=True)
+    node = EcuNode(ecu_link, "afsmc-force", report_dir=tmp_path)
+    th = threading.Thread(target=node.serve, args=(1,), daemon=True)
+    th.start()
+    sess, sens, act, cmd = SessionFrame(), SensorFrame(), ActSensorFrame(), CommandFrame()
+
+    def recv(fid, timeout=30.0):
+        while True:
+            m = host.recv(timeout)
+            assert m is not None, f"no frame {fid:#x}"
+            if m.arbitration_id == fid:
+                return m
+
+    host.send(sess.message(sess.encode(0, "reset", kind="afsmc_force")))
+    recv(DiagFrame().frame_id)
+    host.send(sess.message(sess.encode(1, "start", kind="afsmc_force", n_samples=2)))
+    rng = np.random.default_rng(7)
+    s = [rng.normal(0.0, [0.01, 0.1, 0.01, 0.3, 300.0], size=(4, 5)) for _ in range(2)]
+    a = [np.column_stack([rng.normal(0.0, 1e6, 4), rng.normal(0.0, 1e-3, 4)]) for _ in range(2)]
+    host.send(act.message(act.encode(1, a[1], 0)))   # sample 1's actuator frame first: it waits
+    host.send(sens.message(sens.encode(0, s[0], 0)))  # sample 0 ...
+    host.send(act.message(act.encode(0, a[0], 1)))    # ... completed by its own actuator frame
+    got = {}
+    sample, volts, _ = cmd.decode(recv(COMMAND_ID).data)
+    got[sample] = volts
+    host.send(sens.message(sens.encode(1, s[1], 1)))  # sample 1 meets its waiting actuator frame
+    sample, volts, _ = cmd.decode(recv(COMMAND_ID).data)
+    got[sample] = volts
+    host.send(sess.message(sess.encode(2, "stop")))
+    th.join(30)
+    host.shutdown()
+    assert sorted(got) == [0, 1]
+    ref_ctrl = make_controller("afsmc-force")
+    for k in (0, 1):
+        row = np.hstack([quantize_sensors(s[k]), quantize_act_sensors(a[k])])
+        want = CommandFrame().decode(CommandFrame().encode(k, ref_ctrl.step(row), 0))[1]
+        assert np.array_equal(got[k], want), k
+    assert node.reports[-1]["stale_cycles"] == 0
