@@ -426,30 +426,28 @@ def test_force_session_with_every_frame_corrupted_enters_failsafe_on_both_sides(
     assert p["failsafe"]["entered_at_cycle"] == [2] and e["failsafe"]["entered_at_cycle"] == [2]
 
 
-def test_force_ecu_needs_both_frames_of_a_sample(tmp_path):
-    """An ECU running afsmc-force against a scripted plant: a corrupt or missing actuator frame
-    makes its sample's cycle stale as a bad sensor frame does (and, with max delta counter 1, the
-    next actuator frame's counter gap makes one more), three in a row enter failsafe, five valid
-    samples leave it; valid samples are answered with the controller's command for the (4, 7) row
-    of both frames."""
+def _frames():
+    from canframes import ActSensorFrame, CommandFrame, SensorFrame, SessionFrame
+
+    return SessionFrame(), SensorFrame(), ActSensorFrame(), CommandFrame()
+
+
+def _scripted_force_ecu(tmp_path, chan: str):
+    """An afsmc-force ECU node serving one session on its own thread, and the host's side of the
+    virtual bus: (host bus, node, thread, recv(frame_id) -> the next frame of that id)."""
     import threading
 
     import can
 
-    from canframes import ActSensorFrame, CommandFrame, DiagFrame, SensorFrame, SessionFrame, quantize_act_sensors
-    from canframes import quantize_sensors
-    from closedloop.registry import make_controller
     from hil.bus import Link
     from hil.nodes import COMMAND_ID, DIAG_ID
     from hil.nodes.ecu_node import EcuNode
 
-    chan = "test-force-ecu"
     ecu_link = Link(can.Bus(interface="virtual", channel=chan, fd=True), None, own_ids=(COMMAND_ID, DIAG_ID))
     host = can.Bus(interface="virtual", channel=chan, fd=True)
     node = EcuNode(ecu_link, "afsmc-force", report_dir=tmp_path)
     th = threading.Thread(target=node.serve, args=(1,), daemon=True)
     th.start()
-    sess, sens, act, cmd = SessionFrame(), SensorFrame(), ActSensorFrame(), CommandFrame()
 
     def recv(fid, timeout=30.0):
         while True:
@@ -457,6 +455,22 @@ def test_force_ecu_needs_both_frames_of_a_sample(tmp_path):
             assert m is not None, f"no frame {fid:#x}"
             if m.arbitration_id == fid:
                 return m
+
+    return host, node, th, recv
+
+
+def test_force_ecu_needs_both_frames_of_a_sample(tmp_path):
+    """An ECU running afsmc-force against a scripted plant: a corrupt or missing actuator frame
+    makes its sample's cycle stale as a bad sensor frame does (and, with max delta counter 1, the
+    next actuator frame's counter gap makes one more), three in a row enter failsafe, five valid
+    samples leave it; valid samples are answered with the controller's command for the (4, 7) row
+    of both frames."""
+    from canframes import CommandFrame, DiagFrame, quantize_act_sensors, quantize_sensors
+    from closedloop.registry import make_controller
+    from hil.nodes import COMMAND_ID
+
+    host, node, th, recv = _scripted_force_ecu(tmp_path, "test-force-ecu")
+    sess, sens, act, cmd = _frames()
 
     n = 24
     host.send(sess.message(sess.encode(0, "reset", kind="afsmc_force")))
@@ -536,31 +550,12 @@ def test_force_ecu_pairs_each_sample_with_its_own_actuator_frame(tmp_path):
     sample 1's act frame, then sample 0's sensor and act frames, then sample 1's sensor frame.
     The counters are valid for E2E in that order (the scripted plant sets them), so only the
     pairing decides which PL / xv each sample's controller step reads."""
-    import threading
-
-    import can
-
-    from canframes import ActSensorFrame, CommandFrame, DiagFrame, SensorFrame, SessionFrame, quantize_act_sensors
-    from canframes import quantize_sensors
+    from canframes import CommandFrame, DiagFrame, quantize_act_sensors, quantize_sensors
     from closedloop.registry import make_controller
-    from hil.bus import Link
-    from hil.nodes import COMMAND_ID, DIAG_ID
-    from hil.nodes.ecu_node import EcuNode
+    from hil.nodes import COMMAND_ID
 
-    chan = "test-force-ecu-pairing"
-    ecu_link = Link(can.Bus(interface="virtual", channel=chan, fd=True), None, own_ids=(COMMAND_ID, DIAG_ID))
-    host = can.Bus(interface="virtual", channel=chan, fd=True)
-    node = EcuNode(ecu_link, "afsmc-force", report_dir=tmp_path)
-    th = threading.Thread(target=node.serve, args=(1,), daemon=True)
-    th.start()
-    sess, sens, act, cmd = SessionFrame(), SensorFrame(), ActSensorFrame(), CommandFrame()
-
-    def recv(fid, timeout=30.0):
-        while True:
-            m = host.recv(timeout)
-            assert m is not None, f"no frame {fid:#x}"
-            if m.arbitration_id == fid:
-                return m
+    host, node, th, recv = _scripted_force_ecu(tmp_path, "test-force-ecu-pairing")
+    sess, sens, act, cmd = _frames()
 
     host.send(sess.message(sess.encode(0, "reset", kind="afsmc_force")))
     recv(DiagFrame().frame_id)
