@@ -247,10 +247,13 @@ def cmd_demo(a) -> int:
 DEMO_HIL_FORCE = "afsmc-force"
 DEMO_HIL_FORCE_FIXED = "afsmc-force-fixed"
 #: The rest of the redesign (issue 12), offline on the same road: (column label, registry name,
-#: actuator). skyhook and lqr run over the bus as well (`afsmc hil session --controller skyhook`);
-#: the demo keeps them offline for its run time. The ideal actuator (the outer law's force applied
-#: exactly) is the bound of what the inner loop could reach, and exists only offline.
+#: actuator). afsmc-eq (the AFSMC with its nominal-model equivalent control: the best ride, float
+#: only so far), skyhook and lqr run over the bus as well (`afsmc hil session --controller
+#: afsmc-eq`); the demo keeps them offline for its run time. The ideal actuator (the outer law's
+#: force applied exactly) is the bound of what the inner loop could reach, and exists only offline.
 DEMO_OFFLINE = (
+    ("afsmc-eq (offline)", "afsmc-eq", "hydraulic"),
+    ("afsmc-eq ideal act. (offline bound)", "afsmc-eq", "ideal"),
     ("skyhook (offline)", "skyhook", "hydraulic"),
     ("lqr (offline)", "lqr", "hydraulic"),
     ("afsmc-force ideal act. (offline bound)", "afsmc-force", "ideal"),

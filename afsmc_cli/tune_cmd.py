@@ -19,7 +19,7 @@ if TYPE_CHECKING:
 # (importing those modules would load numpy and the numba evaluator on every `afsmc` start, --help
 # included); tests/test_tuning_problem.py and tests/test_cli.py hold them equal.
 PROTOCOL_NAMES = ("paper", "comfort", "comfort-quick", "quick")
-TUNABLE = ("smc", "afsmc", "afsmc-force", "skyhook", "lqr")
+TUNABLE = ("smc", "afsmc", "afsmc-force", "afsmc-eq", "skyhook", "lqr")
 MODE_NAMES = ("per-corner", "shared")
 OPTIMISER_NAMES = ("abc", "cma")
 

@@ -235,8 +235,9 @@ class SessionMode(enum.IntEnum):
 class ControllerKind(enum.IntEnum):
     """What the ECU runs, as the Session and Diag frames name it (`closedloop.registry`'s
     `frame_kind`). 0-2: the paper's laws with the FOPID straight to the valve, the same numbers
-    as firmware_model's KIND_PASSIVE, KIND_SMC, KIND_AFSMC; 3-6: outer laws through the inner
-    force loop, which reads the actuator-sensor frame as well. A fixed-point model carries the
+    as firmware_model's KIND_PASSIVE, KIND_SMC, KIND_AFSMC; 3-7: outer laws through the inner
+    force loop, which reads the actuator-sensor frame as well (7: the last value of the 3-bit
+    field). A fixed-point model carries the
     kind of the law it implements (afsmc-fixed: AFSMC)."""
 
     PASSIVE = 0
@@ -246,6 +247,7 @@ class ControllerKind(enum.IntEnum):
     AFSMC_FORCE = 4
     SKYHOOK = 5
     LQR = 6
+    AFSMC_EQ = 7
 
 
 def _check_enum_against_dbc(cls: type[enum.IntEnum], message: str, signal: str) -> None:

@@ -281,6 +281,7 @@ def evaluate_batch(
     validate: bool = True,
     actuator: str = "hydraulic",
     inner_gains=None,
+    law=None,
 ) -> BatchCosts:
     """Run every gain set on every excitation (closed loop, float controller) in parallel.
 
@@ -290,7 +291,8 @@ def evaluate_batch(
     validate=False an array is not checked against the bounds (the tuner clips to them itself).
     Force family: `actuator` "hydraulic" (through the inner force loop) or "ideal", and
     `inner_gains` (4, N_INNER_GAINS) shared by all gain sets (None: the first GainSet's inner
-    block, else the defaults).
+    block, else the defaults). `law`: afsmc-eq's equivalent-control vectors (N, N_EQ) or one
+    (N_EQ,) for every gain set (outer_laws.EQ_*); None: the GainSets' `equivalent` blocks.
     """
     from firmware_model.gains import default_inner_gains
 
@@ -317,6 +319,20 @@ def evaluate_batch(
             for row in g:
                 GainSet.from_array(gain_kind, row)
         laws = np.zeros((g.shape[0], 0))
+        if spec.law == "afsmc-eq":
+            from firmware_model.outer_laws import N_EQ
+
+            if law is None:  # from the gain sets' equivalent blocks
+                sets = [gains] if isinstance(gains, GainSet) else list(gains) if isinstance(gains, (list, tuple)) else []
+                if not sets or any(not isinstance(x, GainSet) or x.equivalent is None for x in sets):
+                    raise ConfigError(f"controller '{controller}' needs gain sets with an 'equivalent' block, or `law`")
+                law = np.stack([x.equivalent_array() for x in sets])
+            lw = np.atleast_2d(np.asarray(law, dtype=np.float64))
+            if lw.shape[1] != N_EQ or lw.shape[0] not in (1, g.shape[0]):
+                raise ConfigError(f"law must have shape ({g.shape[0]}, {N_EQ}) or ({N_EQ},), got {np.shape(law)}")
+            laws = np.ascontiguousarray(np.broadcast_to(lw, (g.shape[0], N_EQ)))
+    if law is not None and spec.law != "afsmc-eq":
+        raise ConfigError(f"controller '{controller}' takes no equivalent-control vector (law)")
     if inner_gains is None:
         first = gains if isinstance(gains, GainSet) else (gains[0] if isinstance(gains, (list, tuple)) and gains else None)
         if isinstance(first, GainSet) and first.inner is not None:

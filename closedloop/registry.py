@@ -102,6 +102,9 @@ _SPECS = (
     ControllerSpec("afsmc-force-fixed", FAMILY_FORCE_FIXED, "afsmc", "afsmc",
                    "AFSMC law through the inner force loop, integer-only firmware model", "afsmc_force.json",
                    frame_kind="afsmc_force"),
+    ControllerSpec("afsmc-eq", FAMILY_FORCE, "afsmc-eq", "afsmc",
+                   "AFSMC law + nominal-model equivalent control through the inner force loop, float",
+                   "afsmc_eq.json", frame_kind="afsmc_eq"),
     ControllerSpec("smc-force", FAMILY_FORCE, "smc", "smc", "SMC law through the inner force loop, float",
                    frame_kind="smc_force"),
     ControllerSpec("skyhook", FAMILY_FORCE, "skyhook", "skyhook",
@@ -146,6 +149,11 @@ def resolve_gains(name: str, gains=None):
         raise ConfigError(f"gains must be a GainSet or a gain file, got {type(gains).__name__}")
     if g.controller != spec.gain_kind:
         raise ConfigError(f"gain set is for '{g.controller}', but controller '{name}' takes '{spec.gain_kind}' gains")
+    if spec.law == "afsmc-eq" and g.equivalent is None:
+        raise ConfigError(f"controller '{name}' needs a gain set with an 'equivalent' block (gains/{spec.default_gains})")
+    if g.equivalent is not None and spec.law != "afsmc-eq":
+        eq = next(n for n, s in CONTROLLERS.items() if s.law == "afsmc-eq")
+        raise ConfigError(f"the gain set has an 'equivalent' block, which controller '{name}' would ignore; run it with '{eq}'")
     if getattr(g, "inner", None) is not None and not spec.inner_loop:
         force = next(n for n, s in CONTROLLERS.items() if s.family == FAMILY_FORCE and s.gain_kind == spec.gain_kind)
         raise ConfigError(f"the gain set has an inner force-loop block, which controller '{name}' (the paper's FOPID "
@@ -191,6 +199,8 @@ def make_controller(name: str, gains=None, config=None, *, actuator: str = "hydr
 
         law = g if spec.gain_kind in ("skyhook", "lqr") else None
         gs = None if law is not None else g
+        if gs is not None and gs.equivalent is not None:
+            law = gs.equivalent_array()
         return ForceLoopController(spec.kind, gains=gs, law=law, config=config, ideal=actuator == "ideal",
                                    inner_gains=inner_gains, name=name)
     from firmware_model.reference import ReferenceController

@@ -269,8 +269,9 @@ KIND_SKY_SIMPLE = 101  # Fd = -c_sky Zj' per corner (c_sky in extra[X_CSKY], N s
 KIND_SINE_FD = 102  # Fd = A sin(phase), the same on all corners (stepped-sine tracking test)
 KIND_SKYHOOK = 110  # modal skyhook + groundhook (firmware_model.outer_laws, its parameter vector in `law`)
 KIND_LQR = 111  # LQR of the linearised full car (firmware_model.outer_laws, K and its model in `law`)
+KIND_AFSMC_EQ = 112  # the AFSMC + its nominal-model equivalent control (outer_laws.equivalent_force, `law`)
 OUTER_KINDS = {"smc": _ref.KIND_SMC, "afsmc": _ref.KIND_AFSMC, "zero": KIND_ZERO_FD, "sky-simple": KIND_SKY_SIMPLE,
-               "sine": KIND_SINE_FD, "skyhook": KIND_SKYHOOK, "lqr": KIND_LQR}
+               "sine": KIND_SINE_FD, "skyhook": KIND_SKYHOOK, "lqr": KIND_LQR, "afsmc-eq": KIND_AFSMC_EQ}
 # The measurement laws' parameters and state (the `extra` vector of step_inner).
 X_CSKY = 0  # skyhook coefficient, N s/m
 X_AMP = 1  # sine amplitude, N
@@ -295,7 +296,7 @@ DIAG_COLUMNS = {"fd_n": FD_FD, "s_mps": FD_S, "phi_hat": FD_PHI, "xi2": FD_XI2, 
 
 
 @njit(cache=True)
-def outer_fd(kind, c, sensors, gains, cfg, state, extra):
+def outer_fd(kind, c, sensors, gains, cfg, state, extra, law):
     """The outer law's desired force at corner c (updates the AFSMC's phi_hat). Returns (fd, s, phi, xi2)."""
     z = sensors[c, S_Z]
     zd = sensors[c, S_ZD]
@@ -320,6 +321,8 @@ def outer_fd(kind, c, sensors, gains, cfg, state, extra):
     phi = state[c, _ref.ST_PHI]
     fd = _ref.fd_afsmc(s, zd, phi, xi2, slope, mu, msj)
     state[c, _ref.ST_PHI] = _ref.adapt_phi(phi, s, xi2, gains[c, G_GAMMA], mu, cfg[C_H])
+    if kind == KIND_AFSMC_EQ:
+        fd += _ol.equivalent_force(c, sensors, law)
     return fd, s, phi, xi2
 
 
@@ -338,7 +341,7 @@ def step_inner(kind, ideal, sensors, gains, cfg, state, extra, law, law_state, l
         if modal:
             fd, s, phi, xi2 = fd_buf[c], 0.0, 0.0, 0.0
         else:
-            fd, s, phi, xi2 = outer_fd(kind, c, sensors, gains, cfg, state, extra)
+            fd, s, phi, xi2 = outer_fd(kind, c, sensors, gains, cfg, state, extra, law)
         if ideal:
             u = _clamp(fd, icfg[IC_FD_MAX])
             for i in range(4):
@@ -401,10 +404,11 @@ class ForceLoopController:
         self.config = ControllerConfig() if config is None else config
         self.gains = gains
         g = gains.to_array() if gains is not None else np.zeros((4, N_GAINS))
-        if kind in (KIND_AFSMC_OUTER, KIND_SMC_OUTER) and gains is None:
+        if kind in (KIND_AFSMC_OUTER, KIND_SMC_OUTER, KIND_AFSMC_EQ) and gains is None:
             raise ConfigError(f"outer law '{self.name}' needs a gain set")
         modal = kind in (KIND_SKYHOOK, KIND_LQR)
-        if modal and law is None:
+        takes_law = modal or kind == KIND_AFSMC_EQ
+        if takes_law and law is None:
             raise ConfigError(f"outer law '{self.name}' needs its parameter vector")
         if inner_gains is None:
             inner_gains = (gains.inner_array() if gains is not None and getattr(gains, "inner", None) is not None
@@ -424,7 +428,7 @@ class ForceLoopController:
         self._args = (
             np.int64(kind), bool(ideal), np.ascontiguousarray(g), self.config.to_array(), np.zeros((4, _ref.N_STATE)),
             np.array([float(c_sky_ns_per_m), float(sine_amp_n), float(sine_freq_hz), 0.0]),
-            np.ascontiguousarray(law if modal else np.zeros(0), dtype=np.float64), law_state, law_scratch, np.zeros(4),
+            np.ascontiguousarray(law if takes_law else np.zeros(0), dtype=np.float64), law_state, law_scratch, np.zeros(4),
             ig, icfg, trim_weights(ig, memory_len, self.config.h_s), np.zeros((4, N_ISTATE)),
             np.zeros((4, int(memory_len))), np.zeros(1, dtype=np.int64), np.zeros(4),
         )

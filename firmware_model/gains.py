@@ -105,7 +105,12 @@ class _CornerGains:
             if k not in data:
                 raise ConfigError(f"{where}gain '{k}' is missing (needs {', '.join(keys)})")
         values = [_check_value(k, data[k], lo, hi, corner) for k, lo, hi in cls.SPEC]
-        return cls(*values)
+        try:
+            return cls(*values)
+        except ConfigError as exc:  # a check across fields (_validate): name the corner too
+            if not where or str(exc).startswith(where):
+                raise
+            raise ConfigError(f"{where}{exc}") from None
 
 
 _FOPID_SPEC = (("Kp", 1.0, 500.0), ("Ki", 1.0, 500.0), ("Kd", 1.0, 500.0), ("lambda", 0.0, 1.0), ("eta", 0.0, 1.0))
@@ -192,6 +197,38 @@ DEFAULT_INNER = {"kF": 600.0, "ks": 15.0, "lead": 1.0, "kff": 1.0, "ga": 3.0,
                  "Kp": 0.0, "Ki": 0.0, "Kd": 0.0, "lambda": 0.5, "eta": 0.5}
 
 
+@dataclass(frozen=True)
+class EquivalentGains(_CornerGains):
+    """One corner of the AFSMC's nominal-model equivalent control (afsmc-eq; outer_laws.EQ_*
+    column order, outer_laws.equivalent_force). Bounds from the car (docs/controller.md,
+    "Equivalent control"): the cancellation of at most the passive spring (17.5-20 kN/m) and
+    damper (1.3-1.6 kN s/m) of the corner or as much again added, a groundhook up to the wheel's
+    critical damping (~5.3 kN s/m), fades inside the travel to the stops (0.10 m) and the
+    relative speeds a road gives (< 3 m/s); a fade may end beyond them (then it never acts)."""
+
+    k_rel: float  # N/m on Zj - Wj (> 0 cancels part of the passive spring)
+    c_rel: float  # N s/m on Zj' - Wj' (> 0 cancels part of the passive damper)
+    c_gnd: float  # N s/m on Wj' (groundhook)
+    d_on: float  # m: full cancellation up to this travel
+    d_off: float  # m: none from this travel
+    v_on: float  # m/s: full cancellation up to this relative speed
+    v_off: float  # m/s: none from this relative speed
+
+    SPEC: ClassVar = (
+        ("k_rel_n_per_m", -20000.0, 20000.0), ("c_rel_ns_per_m", -2000.0, 2000.0), ("c_gnd_ns_per_m", 0.0, 6000.0),
+        ("d_on_m", 0.0, 0.2), ("d_off_m", 0.0, 0.2), ("v_on_mps", 0.0, 5.0), ("v_off_mps", 0.0, 5.0),
+    )
+    CONTROLLER: ClassVar = "equivalent"
+
+    def _validate(self, corner: str | None) -> None:
+        super()._validate(corner)
+        where = f"corner {corner}: " if corner else ""
+        if not self.d_off > self.d_on:
+            raise ConfigError(f"{where}equivalent control d_off_m = {self.d_off:g} must be > d_on_m = {self.d_on:g}")
+        if not self.v_off > self.v_on:
+            raise ConfigError(f"{where}equivalent control v_off_mps = {self.v_off:g} must be > v_on_mps = {self.v_on:g}")
+
+
 def default_inner_gains() -> tuple:
     return tuple(InnerGains.from_dict(DEFAULT_INNER, n) for n in CORNER_NAMES)
 
@@ -216,6 +253,9 @@ class GainSet:
     provenance: dict = field(default_factory=dict, compare=False, hash=False)
     #: None: the legacy FOPID force loop; else 4 InnerGains (the inner force loop, schema 2).
     inner: tuple | None = None
+    #: None: the paper's law; else 4 EquivalentGains (afsmc-eq's equivalent control, schema 2,
+    #: AFSMC sets with an inner block only).
+    equivalent: tuple | None = None
 
     def __post_init__(self) -> None:
         cls = _corner_class(self.controller)
@@ -241,6 +281,30 @@ class GainSet:
                     raise ConfigError(f"corner {name}: expected InnerGains in 'inner', got {type(g).__name__}")
                 g._validate(name)
             object.__setattr__(self, "inner", inner)
+        if self.equivalent is not None:
+            if self.inner is None or self.controller != "afsmc":
+                raise ConfigError("an 'equivalent' block needs an AFSMC gain set with an 'inner' block "
+                                  "(the equivalent control runs through the inner force loop)")
+            eq = tuple(self.equivalent)
+            if len(eq) != 4:
+                raise ConfigError(f"equivalent control needs 4 corners ({', '.join(CORNER_NAMES)}), got {len(eq)}")
+            for name, g in zip(CORNER_NAMES, eq):
+                if not isinstance(g, EquivalentGains):
+                    raise ConfigError(f"corner {name}: expected EquivalentGains in 'equivalent', got {type(g).__name__}")
+                g._validate(name)
+            object.__setattr__(self, "equivalent", eq)
+
+    def equivalent_array(self) -> np.ndarray | None:
+        """(4 * N_EQ_CORNER,) equivalent-control vector in outer_laws.EQ_* order, or None."""
+        if self.equivalent is None:
+            return None
+        return np.array([v for g in self.equivalent for v in g.to_tuple()], dtype=np.float64)
+
+    def with_equivalent(self, equivalent) -> "GainSet":
+        """This set with an equivalent-control block (4 EquivalentGains, or a dict for all corners)."""
+        if isinstance(equivalent, dict):
+            equivalent = tuple(EquivalentGains.from_dict(equivalent, n) for n in CORNER_NAMES)
+        return GainSet(self.controller, self.corners, dict(self.provenance), self.inner, tuple(equivalent))
 
     def inner_array(self) -> np.ndarray | None:
         """(4, N_INNER_GAINS) inner-loop gains in IG_* column order, or None (legacy loop)."""
@@ -254,7 +318,7 @@ class GainSet:
             inner = default_inner_gains()
         elif isinstance(inner, dict):
             inner = tuple(InnerGains.from_dict(inner, n) for n in CORNER_NAMES)
-        return GainSet(self.controller, self.corners, dict(self.provenance), tuple(inner))
+        return GainSet(self.controller, self.corners, dict(self.provenance), tuple(inner), self.equivalent)
 
     def to_array(self) -> np.ndarray:
         """(4, 8) float64 in kernel column order (G_* indices)."""
@@ -288,6 +352,8 @@ class GainSet:
         }
         if self.inner is not None:
             d["inner"] = {name: g.to_dict() for name, g in zip(CORNER_NAMES, self.inner)}
+        if self.equivalent is not None:
+            d["equivalent"] = {name: g.to_dict() for name, g in zip(CORNER_NAMES, self.equivalent)}
         d["provenance"] = dict(self.provenance)
         return d
 
@@ -296,7 +362,7 @@ class GainSet:
         if not isinstance(data, dict):
             raise ConfigError(f"a gain file must hold a JSON object, got {type(data).__name__}")
         schema = data.get("schema")
-        allowed = ("schema", "controller", "corners", "provenance") + (("inner",) if schema == SCHEMA_INNER else ())
+        allowed = ("schema", "controller", "corners", "provenance") + (("inner", "equivalent") if schema == SCHEMA_INNER else ())
         for k in data:
             if k not in allowed:
                 raise ConfigError(f"unknown top-level key '{k}' (allowed: {', '.join(allowed)})")
@@ -321,7 +387,12 @@ class GainSet:
             if not isinstance(inner, dict) or set(inner) != set(CORNER_NAMES):
                 raise ConfigError(f"'inner' must be an object keyed {', '.join(CORNER_NAMES)}")
             inner = tuple(InnerGains.from_dict(inner[n], n) for n in CORNER_NAMES)
-        return cls(controller, tuple(kind.from_dict(corners[n], n) for n in CORNER_NAMES), provenance, inner)
+        eq = data.get("equivalent")
+        if eq is not None:
+            if not isinstance(eq, dict) or set(eq) != set(CORNER_NAMES):
+                raise ConfigError(f"'equivalent' must be an object keyed {', '.join(CORNER_NAMES)}")
+            eq = tuple(EquivalentGains.from_dict(eq[n], n) for n in CORNER_NAMES)
+        return cls(controller, tuple(kind.from_dict(corners[n], n) for n in CORNER_NAMES), provenance, inner, eq)
 
 
 def load_gains(path: str | Path) -> GainSet:

@@ -35,6 +35,18 @@ from .reference import S_F, S_W, S_WD, S_Z, S_ZD, clamp  # the one saturating cl
 
 LAW_SKYHOOK = 1
 LAW_LQR = 2
+
+# Equivalent-control vector of the AFSMC with a nominal suspension model (afsmc-eq): corner c's
+# fields at c * N_EQ_CORNER + EQ_* (gains.EquivalentGains, the gain file's "equivalent" block).
+EQ_K_REL = 0  # N/m on Zj - Wj (> 0 cancels part of the passive spring)
+EQ_C_REL = 1  # N s/m on Zj' - Wj' (> 0 cancels part of the passive damper)
+EQ_C_GND = 2  # N s/m on Wj' (groundhook: the force on the wheel is -fd)
+EQ_D_ON = 3  # travel |Zj - Wj| up to which the cancellation acts in full, m
+EQ_D_OFF = 4  # travel from which it is off (linear fade between), m
+EQ_V_ON = 5  # relative speed |Zj' - Wj'| up to which the cancellation acts in full, m/s
+EQ_V_OFF = 6  # relative speed from which it is off (linear fade between), m/s
+N_EQ_CORNER = 7
+N_EQ = 4 * N_EQ_CORNER
 LAW_NAMES = {"skyhook": LAW_SKYHOOK, "lqr": LAW_LQR}
 
 # Skyhook parameter vector.
@@ -124,6 +136,44 @@ def skyhook_params(
     p[SK_F_MAX] = _positive("f_max_n", f_max_n, False)
     p[SK_HP_ALPHA] = 1.0 / (1.0 + 2.0 * np.pi * _positive("f_hp_hz", f_hp_hz) * _positive("h_s", h_s, False))
     return p
+
+
+@njit(cache=True)
+def equivalent_force(c, sensors, params):
+    """The AFSMC's nominal-model equivalent control at corner c (N): fade (k_rel d + c_rel d') +
+    c_gnd Wj', d = Zj - Wj, fade = fade_d(|d|) fade_v(|d'|). The paper leaves the suspension forces the body feels to the fuzzy
+    estimator (which stays inert at a comfort optimum); a sliding-mode equivalent control that
+    knows them in part cancels the passive damper, the path that carries the road to the body
+    between the body modes and wheel hop (where Wk weighs most). The cancellation fades out
+    towards the end of travel (d_on -> d_off), where the passive damper is what keeps the wheel
+    off the stops, and at high relative speed (v_on -> v_off): cancelling the damper pushes oil
+    into the motion (active power), so the load pressure rises with the piston flow and the
+    valve, whose flow falls as sqrt(Psup - |PL|), runs out of opening first there. The
+    groundhook damps the wheel hop the cancellation would otherwise excite."""
+    z = sensors[c, S_Z]
+    w = sensors[c, S_W]
+    wd = sensors[c, S_WD]
+    d = z - w
+    ad = abs(d)
+    b = c * N_EQ_CORNER
+    d_on = params[b + EQ_D_ON]
+    d_off = params[b + EQ_D_OFF]
+    if ad <= d_on:
+        fade = 1.0
+    elif ad >= d_off:
+        fade = 0.0
+    else:
+        fade = (d_off - ad) / (d_off - d_on)
+    dd = sensors[c, S_ZD] - wd
+    av = abs(dd)
+    v_on = params[b + EQ_V_ON]
+    v_off = params[b + EQ_V_OFF]
+    if av >= v_off:
+        fade = 0.0
+    elif av > v_on:
+        fade *= (v_off - av) / (v_off - v_on)
+    cancel = params[b + EQ_K_REL] * d + params[b + EQ_C_REL] * dd
+    return fade * cancel + params[b + EQ_C_GND] * wd
 
 
 @njit(cache=True)

@@ -229,8 +229,8 @@ def test_comfort_table_next_to_table_v_equals_independent_runs(quick_run):
     assert rc == 0
     assert "### ISO 2631-1 comfort next to Table V" in report
     rows = {r["controller"]: r for r in md_table(report, "controller")}
-    assert list(rows) == ["passive (absolute)", "SMC", "AFSMC", "AFSMC-force", "SMC-force", "skyhook", "LQR",
-                          "AFSMC-force ideal", "skyhook ideal", "LQR ideal"]
+    assert list(rows) == ["passive (absolute)", "SMC", "AFSMC", "AFSMC-force", "AFSMC-eq", "SMC-force", "skyhook", "LQR",
+                          "AFSMC-force ideal", "AFSMC-eq ideal", "skyhook ideal", "LQR ideal"]
     assert rows["AFSMC-force ideal"]["loop"] == "ideal force actuator"
     assert rows["AFSMC"]["loop"] == "FOPID to valve" and rows["LQR"]["loop"] == "inner force loop"
     v = VehicleParams()
@@ -244,7 +244,7 @@ def test_comfort_table_next_to_table_v_equals_independent_runs(quick_run):
     wk, cost = "heave acc Wk RMS (ISO 2631-1)", "Table V cost sum(Z^2)"
     assert rows["passive (absolute)"][wk] == f"{base['heave_wk_rms']:.4g}"
     for label, name, actuator in (("AFSMC-force ideal", "afsmc-force", "ideal"), ("skyhook", "skyhook", "hydraulic"),
-                                  ("LQR ideal", "lqr", "ideal")):
+                                  ("LQR ideal", "lqr", "ideal"), ("AFSMC-eq", "afsmc-eq", "hydraulic")):
         m = measured(name, actuator)
         assert rows[label][wk] == f"{m['heave_wk_rms'] / base['heave_wk_rms']:.3g}", label
         assert rows[label][cost] == f"{m['cost_tableV'] / base['cost_tableV']:.3g}", label

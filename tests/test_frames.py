@@ -446,14 +446,15 @@ def test_session_fields_are_validated():
     with pytest.raises(ConfigError, match="session command"):
         SessionFrame().encode(0, 7)
     with pytest.raises(ConfigError, match="controller kind"):
-        SessionFrame().encode(0, SessionCommand.START, kind=7)
+        SessionFrame().encode(0, SessionCommand.START, kind=8)  # 3 bits: 0-7 are all kinds
     with pytest.raises(ConfigError, match="seed"):
         SessionFrame().encode(0, SessionCommand.START, seed=-1)
 
 
 def test_enums_follow_the_dbc_value_tables():
     choices = {int(k): str(v) for k, v in sig(SESSION, "Session_Kind").choices.items()}
-    assert choices == {0: "passive", 1: "smc", 2: "afsmc", 3: "smc_force", 4: "afsmc_force", 5: "skyhook", 6: "lqr"}
+    assert choices == {0: "passive", 1: "smc", 2: "afsmc", 3: "smc_force", 4: "afsmc_force", 5: "skyhook", 6: "lqr",
+                       7: "afsmc_eq"}
     assert {int(k): str(v) for k, v in sig(DIAG, "Diag_Kind").choices.items()} == choices
     assert {int(k): str(v) for k, v in sig(SESSION, "Session_Cmd").choices.items()} == {
         m.value: m.name.lower() for m in SessionCommand

@@ -96,7 +96,8 @@ def test_demo_compares_firmware_float_and_passive(tmp_path, capsys):
     assert demo["runs"]["afsmc-force"]["ecu_report"]["act_sensor_rx"]["ok"] == 300
     assert "afsmc-force (HIL)" in demo["table"] and "afsmc-force (offline)" not in demo["table"]
     assert [(o["controller"], o["actuator"]) for o in demo["offline"].values()] == [
-        ("skyhook", "hydraulic"), ("lqr", "hydraulic"), ("afsmc-force", "ideal")]
+        ("afsmc-eq", "hydraulic"), ("afsmc-eq", "ideal"), ("skyhook", "hydraulic"), ("lqr", "hydraulic"),
+        ("afsmc-force", "ideal")]
     # Its numbers are those of independent offline runs on the same road (the demo's defaults:
     # iso8608:C, 20 m/s, seed 0), and the HIL passive column is plant.comfort of the session's NPZ.
     from closedloop.loop import run_closed_loop

@@ -521,7 +521,7 @@ def test_force_ecu_needs_both_frames_of_a_sample(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("controller", ["skyhook", "lqr", "smc-force"])
+@pytest.mark.parametrize("controller", ["skyhook", "lqr", "smc-force", "afsmc-eq"])
 def test_lockstep_force_family_over_both_frames_is_bit_identical(tmp_path_factory, controller):
     """Every force-family controller over the bus, 2000 samples on the rough road."""
     s = _force_session(tmp_path_factory, controller, 2.0)

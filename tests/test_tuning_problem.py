@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -254,7 +256,7 @@ def test_cli_choices_are_the_problems():
 
 def test_force_parameterisation_maps_faces_to_bounds_and_axles():
     fp = ForceParams("afsmc-force", VEHICLE)
-    g, inner = fp.candidates(np.stack([fp.upper, fp.lower, fp.from_physical([2.0, 5.0, 3.0, 7.0, 0.25, 450.0])]))
+    g, inner, _ = fp.candidates(np.stack([fp.upper, fp.lower, fp.from_physical([2.0, 5.0, 3.0, 7.0, 0.25, 450.0])]))
     # columns G_C 5, G_GAMMA 6, G_MU 7; corners FL, FR front, RR, RL rear; kF is inner column 0
     np.testing.assert_array_equal(g[0, :, 5:8], [[10.0, 1.0, 10.0]] * 4)
     np.testing.assert_array_equal(inner[:2, :, 0], [[900.0] * 4, [300.0] * 4])
@@ -282,6 +284,7 @@ def test_force_parameterisation_maps_faces_to_bounds_and_axles():
 def _independent_comfort_score(controller, gains, actuator, cases, ob: ComfortObjective) -> float:
     """The documented comfort score, from full fused-loop runs and plant.comfort, written out."""
     keep = 1.0 - ob.margin
+    keep_rms = 1.0 - (ob.margin if ob.rms_margin is None else ob.rms_margin)
     scores = []
     for case in cases:
         exc = case.excitation(VEHICLE)
@@ -292,7 +295,7 @@ def _independent_comfort_score(controller, gains, actuator, cases, ob: ComfortOb
         c = (0.5 * a["heave_wk_rms"] / p["heave_wk_rms"] + 0.25 * a["roll_w_rms"] / p["roll_w_rms"]
              + 0.25 * a["pitch_w_rms"] / p["pitch_w_rms"])
         pen = (max(0.0, a["travel_max_m"] / (keep * max(0.08, p["travel_max_m"])) - 1.0)
-               + max(0.0, a["tyre_load_rms_n"] / p["tyre_load_rms_n"] / (1.2 * keep) - 1.0)
+               + max(0.0, a["tyre_load_rms_n"] / p["tyre_load_rms_n"] / (1.2 * keep_rms) - 1.0)
                + max(0.0, sat - 0.05 * keep) / (0.05 * keep)
                + max(0.0, a["command_hf_fraction"] - 0.05 * keep) / (0.05 * keep))
         scores.append(c + 10.0 * pen)
@@ -304,18 +307,27 @@ def comfort_roads():
     return RoadSet(CQUICK.training, VEHICLE, CONFIG)
 
 
-@pytest.mark.parametrize("controller, actuator, phys", [
-    ("afsmc-force", "hydraulic", [[2.0, 5.0, 3.0, 7.0, 0.5, 450.0], [8.0, 1.5, 9.0, 1.0, 0.0, 800.0]]),
-    ("skyhook", "ideal", [[16000.0, 2800.0, 70000.0, 1100.0, 600.0], [3000.0, 500.0, 9000.0, -800.0, 3000.0]]),
+#: An RMS margin that makes the tyre limit bind (1.2 x 0.6 = 0.72 of passive) where the peaks'
+#: 15 % would not, so the score depends on which margin the tyre constraint takes.
+_RMS_OB = replace(CQUICK.objective, rms_margin=0.4)
+
+
+@pytest.mark.parametrize("controller, actuator, phys, ob", [
+    ("afsmc-force", "hydraulic", [[2.0, 5.0, 3.0, 7.0, 0.5, 450.0], [8.0, 1.5, 9.0, 1.0, 0.0, 800.0]], CQUICK.objective),
+    ("skyhook", "ideal", [[16000.0, 2800.0, 70000.0, 1100.0, 600.0], [3000.0, 500.0, 9000.0, -800.0, 3000.0]],
+     CQUICK.objective),
+    ("afsmc-eq", "hydraulic", [[2.0, 5.0, 3.0, 7.0, 0.5, 450.0, 0.2, -0.1, 0.5, 0.3, 800.0, 200.0, 0.01, 0.01, 0.1, 0.2],
+                               [8.0, 1.5, 9.0, 1.0, 0.0, 800.0, -0.2, 0.4, -0.3, 0.8, 0.0, 3000.0, 0.05, 0.02, 1.0, 0.5]],
+     _RMS_OB),
 ])
-def test_comfort_objective_equals_independent_recomputation(comfort_roads, controller, actuator, phys):
-    prob = SuspensionProblem(controller, comfort_roads, objective=CQUICK.objective, actuator=actuator)
+def test_comfort_objective_equals_independent_recomputation(comfort_roads, controller, actuator, phys, ob):
+    prob = SuspensionProblem(controller, comfort_roads, objective=ob, actuator=actuator)
     X = np.stack([prob.params.from_physical(v) for v in phys])
     got = prob(X)
     for i in range(2):
         doc = prob.gain_set(X[i])
-        gains = doc if controller == "afsmc-force" else ol.skyhook_params_from_dict(doc)
-        want = _independent_comfort_score(controller, gains, actuator, CQUICK.training, CQUICK.objective)
+        gains = doc if controller in ("afsmc-force", "afsmc-eq") else ol.skyhook_params_from_dict(doc)
+        want = _independent_comfort_score(controller, gains, actuator, CQUICK.training, ob)
         assert got[i] == pytest.approx(want, rel=1e-9), i
     assert got[0] != got[1] and prob.n_evals == 2
 

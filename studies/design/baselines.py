@@ -50,7 +50,8 @@ class Arm:
 
 def default_arms() -> list[Arm]:
     """The tuned controllers (their default gain files), through the loop and on the ideal actuator."""
-    return [Arm(f"{c} {a}", c, None, a) for c in ("afsmc-force", "skyhook", "lqr") for a in ("hydraulic", "ideal")]
+    return [Arm(f"{c} {a}", c, None, a) for c in ("afsmc-force", "afsmc-eq", "skyhook", "lqr")
+            for a in ("hydraulic", "ideal")]
 
 
 def held_out_excitations(vehicle: VehicleParams, cases=COMFORT_VALIDATION):
@@ -62,9 +63,10 @@ def run_arms(arms, excitations, vehicle: VehicleParams) -> tuple[np.ndarray, np.
     passive = evaluate_batch(vehicle, excitations, "passive", np.zeros((1, 4, 8))).table[0]
     tabs = []
     for a in arms:
-        g, inner = arm_inputs(a.controller, a.gains)
+        g, inner, law = arm_inputs(a.controller, a.gains)
         ig = None if inner is None else inner[0]
-        tabs.append(evaluate_batch(vehicle, excitations, a.controller, g, actuator=a.actuator, inner_gains=ig).table[0])
+        tabs.append(evaluate_batch(vehicle, excitations, a.controller, g, actuator=a.actuator, inner_gains=ig,
+                                   law=law).table[0])
     return passive, np.stack(tabs)
 
 

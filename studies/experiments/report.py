@@ -383,7 +383,7 @@ def comfort_section(res: PaperResults) -> list[str]:
         name, actuator, _ = res.comfort_arms[label]
         m = res.comfort[label][a]
         loop = ("ideal force actuator" if actuator == "ideal"
-                else "inner force loop" if name in ("afsmc-force", "smc-force", "skyhook", "lqr") else "FOPID to valve")
+                else "inner force loop" if name in ("afsmc-force", "afsmc-eq", "smc-force", "skyhook", "lqr") else "FOPID to valve")
         hf = f"{100 * m['command_hf_fraction']:.3g} %" if m else "diverged"
         rows.append([label, loop, hf] + [fmt(r[k], 3) for k in cols])
     L += _md_table(header, rows)

@@ -65,10 +65,12 @@ COST_PNG = "tableV_cost.png"
 #: (the bound the inner force loop can at best reach).
 COMFORT_REDESIGN = (
     ("AFSMC-force", "afsmc-force", "hydraulic"),
+    ("AFSMC-eq", "afsmc-eq", "hydraulic"),
     ("SMC-force", "smc-force", "hydraulic"),
     ("skyhook", "skyhook", "hydraulic"),
     ("LQR", "lqr", "hydraulic"),
     ("AFSMC-force ideal", "afsmc-force", "ideal"),
+    ("AFSMC-eq ideal", "afsmc-eq", "ideal"),
     ("skyhook ideal", "skyhook", "ideal"),
     ("LQR ideal", "lqr", "ideal"),
 )

@@ -56,9 +56,15 @@ class ComfortObjective:
     hf_limit: float = 0.05
     penalty_weight: float = 10.0
     diverged_cost: float = 1.0e3
-    #: Tightens every constraint limit by this share (training with margin, so that held-out
-    #: runs, whose peaks are larger and rarer, stay feasible): limit x (1 - margin).
+    #: Tightens the peak constraints (travel, saturation, command HF) by this share (training
+    #: with margin, so that held-out runs, whose peaks are larger and rarer, stay feasible):
+    #: limit x (1 - margin).
     margin: float = 0.0
+    #: The same for the tyre load limit, an RMS ratio: it moves little between a 5 s training run
+    #: and a 10 s held-out one (afsmc-force: max 1.024 training, 1.028 held out), so the peaks'
+    #: margin would spend comfort on a constraint that is not at risk (15 % turns 1.2 into 1.02).
+    #: None: `margin`.
+    rms_margin: float | None = None
 
     def __post_init__(self) -> None:
         checks = (
@@ -66,7 +72,7 @@ class ComfortObjective:
             ("travel_limit_m", 1e-6, 1.0), ("tyre_ratio_limit", 1e-3, 100.0),
             ("saturation_limit", 1e-6, 1.0), ("hf_limit", 1e-6, 1.0),
             ("penalty_weight", 0.0, 1e9), ("diverged_cost", 1.0, 1e12), ("margin", 0.0, 0.5),
-        )  # fmt: skip
+        ) + ((("rms_margin", 0.0, 0.5),) if self.rms_margin is not None else ())  # fmt: skip
         for name, lo, hi in checks:
             v = getattr(self, name)
             if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
@@ -124,7 +130,8 @@ def comfort_scores(active: dict, passive: dict, objective: ComfortObjective) -> 
     sat_lim, hf_lim = keep * ob.saturation_limit, keep * ob.hf_limit
     with np.errstate(invalid="ignore"):
         v_travel = np.maximum(0.0, a["travel_max_m"] / travel_lim - 1.0)
-        v_tyre = np.maximum(0.0, tyre / (keep * ob.tyre_ratio_limit) - 1.0)
+        keep_rms = 1.0 - (ob.margin if ob.rms_margin is None else ob.rms_margin)
+        v_tyre = np.maximum(0.0, tyre / (keep_rms * ob.tyre_ratio_limit) - 1.0)
         v_sat = np.maximum(0.0, a.get("saturation_fraction", zeros) - sat_lim) / sat_lim
         v_hf = np.maximum(0.0, a.get("command_hf_fraction", zeros) - hf_lim) / hf_lim
         pen = v_travel + v_tyre + v_sat + v_hf

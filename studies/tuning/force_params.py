@@ -37,7 +37,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from afsmc_common import ConfigError
-from firmware_model.gains import CORNER_NAMES, G_C, G_GAMMA, G_MU, N_GAINS, GainSet, InnerGains, default_inner_gains
+from firmware_model.gains import (CORNER_NAMES, G_C, G_GAMMA, G_MU, N_GAINS, EquivalentGains, GainSet, InnerGains,
+                                  default_inner_gains)
 from plant.params import VehicleParams
 
 #: Index of kF in an InnerGains row (firmware_model.force_loop IG_* order).
@@ -67,7 +68,21 @@ LQR = (
     Coord("roll", 1e-1, 10**1.5, True), Coord("pitch", 1e-1, 10**1.5, True),
     Coord("tyre_lowpass_hz", 10**0.7, 10**2.3, True),
 )  # fmt: skip
-PARAMETERISATIONS = {"afsmc-force": AFSMC_FORCE, "skyhook": SKYHOOK, "lqr": LQR}
+#: afsmc-eq: the afsmc-force coordinates and its equivalent control per axle (gains.EquivalentGains):
+#: k_rel from adding 30 % to the passive spring to cancelling 60 % of it, c_rel from adding 50 % to
+#: the passive damper to cancelling 90 % of it, a groundhook up to 0.75 of the wheel's critical
+#: damping, the travel fade starting 5-80 mm from static over 2-50 mm, the speed fade starting at
+#: 0.05-1.5 m/s over 0.02-1.5 m/s (the same fades front and rear: one physics, the stops and the
+#: valve, shared by the axles).
+EQ_AXLE = ("k_rel_share", "c_rel_share", "c_gnd_ns_per_m")
+AFSMC_EQ = AFSMC_FORCE + (
+    Coord("k_rel_share_front", -0.3, 0.6, False), Coord("k_rel_share_rear", -0.3, 0.6, False),
+    Coord("c_rel_share_front", -0.5, 0.9, False), Coord("c_rel_share_rear", -0.5, 0.9, False),
+    Coord("c_gnd_front_ns_per_m", 0.0, 4000.0, False), Coord("c_gnd_rear_ns_per_m", 0.0, 4000.0, False),
+    Coord("d_on_m", 0.005, 0.08, False), Coord("d_gap_m", 0.002, 0.05, False),
+    Coord("v_on_mps", 0.05, 1.5, False), Coord("v_gap_mps", 0.02, 1.5, False),
+)  # fmt: skip
+PARAMETERISATIONS = {"afsmc-force": AFSMC_FORCE, "afsmc-eq": AFSMC_EQ, "skyhook": SKYHOOK, "lqr": LQR}
 FRONT = (0, 1)  # corner indices FL, FR (afsmc_common.CORNERS); RR, RL are the rear
 
 
@@ -87,7 +102,7 @@ class ForceParams:
         self.lower = np.where(self.log, np.log10(np.where(self.log, lo, 1.0)), lo)
         self.upper = np.where(self.log, np.log10(np.where(self.log, hi, 1.0)), hi)
         self.dim = len(self.coords)
-        if controller == "afsmc-force":
+        if controller in ("afsmc-force", "afsmc-eq"):
             from closedloop import registry
 
             self.base = base_gains or registry.resolve_gains("afsmc-force")
@@ -111,8 +126,13 @@ class ForceParams:
         return {c.name: float(v) for c, v in zip(self.coords, self.physical(x)[0])}
 
     def candidates(self, X):
-        """(gains for evaluate_batch, inner gains (n, 4, N_INNER) or None) of n points."""
+        """(gains for evaluate_batch, inner gains (n, 4, N_INNER) or None, equivalent-control
+        vectors (n, N_EQ) or None) of n points."""
         P = self.physical(X)
+        if self.controller == "afsmc-eq":
+            g, inner, _ = ForceParams("afsmc-force", self.vehicle, self.base).candidates(
+                ForceParams("afsmc-force").from_physical(P[:, :len(AFSMC_FORCE)]))
+            return g, inner, np.stack([self._eq(row) for row in P])
         if self.controller == "afsmc-force":
             g = np.repeat(self.base.to_array()[None], P.shape[0], axis=0)
             inner = np.repeat(self.base_inner[None], P.shape[0], axis=0)
@@ -123,10 +143,30 @@ class ForceParams:
                 g[i, :, G_MU] = np.where(front, mf, mr)
                 g[i, :, G_GAMMA] = gam
                 inner[i, :, IG_KF] = kf
-            return np.ascontiguousarray(g), np.ascontiguousarray(inner)
+            return np.ascontiguousarray(g), np.ascontiguousarray(inner), None
         if self.controller == "skyhook":
-            return np.stack([self._sky(dict(zip([c.name for c in self.coords], row))) for row in P]), None
-        return np.stack([self._lqr(dict(zip([c.name for c in self.coords], row)))[0] for row in P]), None
+            return np.stack([self._sky(dict(zip([c.name for c in self.coords], row))) for row in P]), None, None
+        return np.stack([self._lqr(dict(zip([c.name for c in self.coords], row)))[0] for row in P]), None, None
+
+    def equivalent_dicts(self, row) -> list[dict]:
+        """Per corner, the gain file's equivalent-control fields of a physical afsmc-eq row."""
+        prm = dict(zip([c.name for c in self.coords], row))
+        v = self.vehicle
+        out = []
+        for corner in range(4):
+            axle = "front" if corner in FRONT else "rear"
+            ks = v.spring_front_n_per_m if axle == "front" else v.spring_rear_n_per_m
+            cs = v.damper_front_ns_per_m if axle == "front" else v.damper_rear_ns_per_m
+            out.append({"k_rel_n_per_m": prm[f"k_rel_share_{axle}"] * ks, "c_rel_ns_per_m": prm[f"c_rel_share_{axle}"] * cs,
+                        "c_gnd_ns_per_m": prm[f"c_gnd_{axle}_ns_per_m"], "d_on_m": prm["d_on_m"],
+                        "d_off_m": prm["d_on_m"] + prm["d_gap_m"], "v_on_mps": prm["v_on_mps"],
+                        "v_off_mps": prm["v_on_mps"] + prm["v_gap_mps"]})  # fmt: skip
+        return out
+
+    def _eq(self, row) -> np.ndarray:
+        from firmware_model.gains import EquivalentGains
+
+        return np.array([x for d in self.equivalent_dicts(row) for x in EquivalentGains.from_dict(d).to_tuple()])
 
     def sky_dict(self, prm) -> dict:
         """The full skyhook parameter dict (law gains + this car's geometry and force limit)."""
@@ -152,12 +192,16 @@ class ForceParams:
         """The gain document of point x: a GainSet (afsmc-force, with its inner block) or a JSON
         dict (skyhook, lqr) carrying `provenance`."""
         prm = self.decode(x)
-        if self.controller == "afsmc-force":
-            g, inner = self.candidates(x)
+        if self.controller in ("afsmc-force", "afsmc-eq"):
+            g, inner, _ = self.candidates(x)
             gs = GainSet.from_array("afsmc", g[0], provenance)
             keys = InnerGains.keys()
-            return gs.with_inner(tuple(InnerGains.from_dict(dict(zip(keys, map(float, row))), n)
-                                       for n, row in zip(CORNER_NAMES, inner[0])))
+            gs = gs.with_inner(tuple(InnerGains.from_dict(dict(zip(keys, map(float, row))), n)
+                                     for n, row in zip(CORNER_NAMES, inner[0])))
+            if self.controller == "afsmc-eq":
+                gs = gs.with_equivalent(tuple(EquivalentGains.from_dict(d, n) for n, d in
+                                              zip(CORNER_NAMES, self.equivalent_dicts(self.physical(x)[0]))))
+            return gs
         if self.controller == "skyhook":
             from firmware_model import outer_laws as ol
 
@@ -178,4 +222,4 @@ def save_document(doc, path) -> None:
         Path(path).write_text(json.dumps(doc, indent=1) + "\n")
 
 
-__all__ = ["AFSMC_FORCE", "LQR", "PARAMETERISATIONS", "SKYHOOK", "Coord", "ForceParams", "N_GAINS", "save_document"]
+__all__ = ["AFSMC_EQ", "AFSMC_FORCE", "LQR", "PARAMETERISATIONS", "SKYHOOK", "Coord", "ForceParams", "N_GAINS", "save_document"]

@@ -123,7 +123,9 @@ class Protocol:
     @property
     def report_objective(self) -> Objective | ComfortObjective:
         """The objective validation and reports use: the training one without its margin."""
-        return replace(self.objective, margin=0.0) if isinstance(self.objective, ComfortObjective) else self.objective
+        if isinstance(self.objective, ComfortObjective):
+            return replace(self.objective, margin=0.0, rms_margin=None)
+        return self.objective
 
     def describe(self) -> dict:
         return {
@@ -164,12 +166,17 @@ PAPER_VALIDATION = (
 # constraint edges of the training set broke them on held-out roads.
 COMFORT_TRAIN_S = 5.0
 COMFORT_MARGIN = 0.15
+COMFORT_RMS_MARGIN = 0.05  # the tyre-load limit's (an RMS ratio's) margin: comfort_objective.rms_margin
 _TRAIN_TORQUES = (None, "braking:0.5:1.5:0.2:2.0", "cornering:0.4:1.5:0.2:2.0")
 COMFORT_HELD_OUT_TORQUE = "braking:0.5:2.0:0.2:2.0+cornering:0.4:6.0:0.2:2.0"
+# The envelope's edge: class D at 33 m/s (seed 110), the roughest road and speed of the
+# envelope, where the valve runs out of opening first. Without it the training set ends at 26 m/s
+# and a law that spends the valve's authority on comfort passes training and saturates on the
+# held-out 30 m/s runs (afsmc-eq: 7 % of samples at 10 V; 4 % with the edge in training).
 COMFORT_TRAINING = tuple(
     RoadCase(f"iso8608:{c}", _TRAIN_TORQUES[(i + j) % 3], COMFORT_TRAIN_S, 101 + 3 * i + j, s)
     for i, c in enumerate("BCD") for j, s in enumerate((12.0, 18.0, 26.0))
-)  # fmt: skip
+) + (RoadCase("iso8608:D", None, COMFORT_TRAIN_S, 110, 33.0),)  # fmt: skip
 COMFORT_VALIDATION = tuple(
     RoadCase(f"iso8608:{c}", tq, 10.0, 201 + 2 * (3 * i + j) + t, s)
     for i, c in enumerate("BCD") for j, s in enumerate((10.0, 20.0, 30.0))
@@ -178,7 +185,7 @@ COMFORT_VALIDATION = tuple(
 PROTOCOLS = {
     "paper": Protocol("paper", n_food=50, cycles=50, training=PAPER_TRAINING, validation=PAPER_VALIDATION),
     "comfort": Protocol("comfort", n_food=10, cycles=15, training=COMFORT_TRAINING, validation=COMFORT_VALIDATION,
-                        objective=ComfortObjective(margin=COMFORT_MARGIN)),
+                        objective=ComfortObjective(margin=COMFORT_MARGIN, rms_margin=COMFORT_RMS_MARGIN)),
     "comfort-quick": Protocol(  # tests only: the comfort objective on a tiny budget
         "comfort-quick", n_food=3, cycles=1,
         training=(RoadCase("iso8608:C", None, 0.6, 101, 18.0), RoadCase("iso8608:D", "braking:0.5:0.1:0.05:0.2", 0.6, 102, 26.0)),
@@ -253,13 +260,14 @@ class RoadSet:
             raise ConfigError("passive run on a road of the set is not finite/positive; cannot normalise")
 
     def evaluate(self, controller: str, gains, objective, *, validate: bool = False, actuator: str = "hydraulic",
-                 inner_gains=None):
+                 inner_gains=None, law=None):
         """(table (n, M, N_EV), breakdown). Force family: `inner_gains` (n, 4, N_INNER) gives each
         candidate its own inner loop (one batch call per distinct inner set), or None."""
         kw = {"actuator": actuator} if registry.get(controller).family == registry.FAMILY_FORCE else {}
+        lw = None if law is None else np.atleast_2d(np.asarray(law, dtype=np.float64))
         if inner_gains is None:
             table = evaluate_batch(self.vehicle, self.excitations, controller, gains, config=self.config,
-                                   validate=validate, **kw).table
+                                   validate=validate, law=lw, **kw).table
         else:
             inner = np.asarray(inner_gains, dtype=np.float64)
             g = np.asarray(gains)
@@ -269,6 +277,7 @@ class RoadSet:
                 rows = np.flatnonzero(inv.reshape(-1) == u)
                 table[rows] = evaluate_batch(self.vehicle, self.excitations, controller, np.ascontiguousarray(g[rows]),
                                              config=self.config, validate=validate, inner_gains=inner[rows[0]],
+                                             law=None if lw is None else lw[rows if lw.shape[0] > 1 else [0]],
                                              **kw).table  # fmt: skip
         return table, road_scores(table, self.passive, objective)
 
@@ -362,8 +371,9 @@ class SuspensionProblem:
     def evaluate(self, X) -> RoadBreakdown:
         t0 = time.perf_counter()
         if self.force:
-            g, inner = self.params.candidates(X)
-            _, br = self.roads.evaluate(self.controller, g, self.objective, actuator=self.actuator, inner_gains=inner)
+            g, inner, law = self.params.candidates(X)
+            _, br = self.roads.evaluate(self.controller, g, self.objective, actuator=self.actuator, inner_gains=inner,
+                                        law=law)
         else:
             g = self.to_gains(X)
             _, br = self.roads.evaluate(self.controller, g, self.objective)
@@ -377,10 +387,11 @@ class SuspensionProblem:
 
 
 def arm_inputs(controller: str, gains):
-    """(gains (1, ...) for evaluate_batch, inner gains (1, 4, N_INNER) or None) of one arm: a
-    GainSet, a (4, 8) array, a law parameter vector, a skyhook / LQR gain dict or a gain file."""
+    """(gains (1, ...) for evaluate_batch, inner gains (1, 4, N_INNER) or None, equivalent
+    control (1, N_EQ) or None) of one arm: a GainSet, a (4, 8) array, a law parameter vector, a
+    skyhook / LQR gain dict or a gain file."""
     if controller == "passive":
-        return np.zeros((1, 4, N_GAINS)), None
+        return np.zeros((1, 4, N_GAINS)), None, None
     spec = registry.get(controller)
     if spec.gain_kind in ("skyhook", "lqr"):
         if isinstance(gains, dict):
@@ -389,20 +400,21 @@ def arm_inputs(controller: str, gains):
             law = ol.lqr_params_from_dict(gains) if spec.gain_kind == "lqr" else ol.skyhook_params_from_dict(gains)
         else:
             law = registry.resolve_gains(controller, gains)
-        return np.asarray(law, dtype=np.float64)[None], None
+        return np.asarray(law, dtype=np.float64)[None], None, None
     if spec.family == registry.FAMILY_FORCE:
         gs = registry.resolve_gains(controller, gains)
-        return gs.to_array()[None], (None if gs.inner is None else gs.inner_array()[None])
+        return (gs.to_array()[None], (None if gs.inner is None else gs.inner_array()[None]),
+                None if gs.equivalent is None else gs.equivalent_array()[None])
     g = gains.to_array() if isinstance(gains, GainSet) else np.asarray(gains, dtype=np.float64).reshape(4, N_GAINS)
-    return g[None], None
+    return g[None], None, None
 
 
 def score_arm(roads: RoadSet, controller: str, gains, objective, *, actuator: str = "hydraulic") -> dict:
     """Objective and its parts for one gain set (or passive) on a road set; with a
     ComfortObjective also the mean comfort ratios, the worst tyre ratio and the feasible roads."""
-    g, inner = arm_inputs(controller, gains)
+    g, inner, law = arm_inputs(controller, gains)
     table, br = roads.evaluate(controller, g, objective, validate=controller != "passive",
-                               actuator=actuator, inner_gains=inner)  # fmt: skip
+                               actuator=actuator, inner_gains=inner, law=law)  # fmt: skip
     extra = {}
     if isinstance(objective, ComfortObjective):
         extra = {k: float(np.mean(getattr(br, k)[0])) for k in ("comfort", "heave_n", "roll_n", "pitch_n")}

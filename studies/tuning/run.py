@@ -97,7 +97,10 @@ def baseline_arms(controller: str) -> list[tuple[str, str, object]]:
     from .problem import FORCE_CONTROLLERS
 
     if controller in FORCE_CONTROLLERS:  # the force family: passive and the shipped default file
-        return [("passive", "passive", None), (f"default file ({controller})", controller, None)]
+        arms = [("passive", "passive", None), (f"default file ({controller})", controller, None)]
+        if controller == "afsmc-eq":  # and the law without its equivalent control
+            arms.append(("default file (afsmc-force)", "afsmc-force", None))
+        return arms
     arms = [("passive", "passive", None), ("Table IV (afsmc)", "afsmc", paper_table_iv())]
     if controller == "smc":
         arms.append(("smc_default (smc)", "smc", default_gains("smc")))
