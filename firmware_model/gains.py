@@ -244,6 +244,28 @@ def _corner_class(controller: Any) -> type[_CornerGains]:
     return CORNER_CLASS[controller]
 
 
+def _parse_block(data: dict, key: str, cls) -> tuple | None:
+    """A gain file's optional per-corner block `key` (an object keyed by corner), or None."""
+    block = data.get(key)
+    if block is None:
+        return None
+    if not isinstance(block, dict) or set(block) != set(CORNER_NAMES):
+        raise ConfigError(f"'{key}' must be an object keyed {', '.join(CORNER_NAMES)}")
+    return tuple(cls.from_dict(block[n], n) for n in CORNER_NAMES)
+
+
+def _corner_block(block, cls, what: str, key: str) -> tuple:
+    """An optional per-corner block of a gain set (4 records of `cls`), validated."""
+    out = tuple(block)
+    if len(out) != 4:
+        raise ConfigError(f"{what} need 4 corners ({', '.join(CORNER_NAMES)}), got {len(out)}")
+    for name, g in zip(CORNER_NAMES, out):
+        if not isinstance(g, cls):
+            raise ConfigError(f"corner {name}: expected {cls.__name__} in '{key}', got {type(g).__name__}")
+        g._validate(name)
+    return out
+
+
 @dataclass(frozen=True)
 class GainSet:
     """Gains of the four corners (order FL, FR, RR, RL) of one controller kind."""
@@ -273,26 +295,13 @@ class GainSet:
         object.__setattr__(self, "corners", corners)
         object.__setattr__(self, "provenance", dict(self.provenance))
         if self.inner is not None:
-            inner = tuple(self.inner)
-            if len(inner) != 4:
-                raise ConfigError(f"inner gains need 4 corners ({', '.join(CORNER_NAMES)}), got {len(inner)}")
-            for name, g in zip(CORNER_NAMES, inner):
-                if not isinstance(g, InnerGains):
-                    raise ConfigError(f"corner {name}: expected InnerGains in 'inner', got {type(g).__name__}")
-                g._validate(name)
-            object.__setattr__(self, "inner", inner)
+            object.__setattr__(self, "inner", _corner_block(self.inner, InnerGains, "inner gains", "inner"))
         if self.equivalent is not None:
             if self.inner is None or self.controller != "afsmc":
                 raise ConfigError("an 'equivalent' block needs an AFSMC gain set with an 'inner' block "
                                   "(the equivalent control runs through the inner force loop)")
-            eq = tuple(self.equivalent)
-            if len(eq) != 4:
-                raise ConfigError(f"equivalent control needs 4 corners ({', '.join(CORNER_NAMES)}), got {len(eq)}")
-            for name, g in zip(CORNER_NAMES, eq):
-                if not isinstance(g, EquivalentGains):
-                    raise ConfigError(f"corner {name}: expected EquivalentGains in 'equivalent', got {type(g).__name__}")
-                g._validate(name)
-            object.__setattr__(self, "equivalent", eq)
+            object.__setattr__(self, "equivalent", _corner_block(self.equivalent, EquivalentGains, "equivalent control",
+                                                                 "equivalent"))
 
     def equivalent_array(self) -> np.ndarray | None:
         """(4 * N_EQ_CORNER,) equivalent-control vector in outer_laws.EQ_* order, or None."""
@@ -382,16 +391,7 @@ class GainSet:
         provenance = data.get("provenance", {})
         if not isinstance(provenance, dict):
             raise ConfigError(f"'provenance' must be an object, got {type(provenance).__name__}")
-        inner = data.get("inner")
-        if inner is not None:
-            if not isinstance(inner, dict) or set(inner) != set(CORNER_NAMES):
-                raise ConfigError(f"'inner' must be an object keyed {', '.join(CORNER_NAMES)}")
-            inner = tuple(InnerGains.from_dict(inner[n], n) for n in CORNER_NAMES)
-        eq = data.get("equivalent")
-        if eq is not None:
-            if not isinstance(eq, dict) or set(eq) != set(CORNER_NAMES):
-                raise ConfigError(f"'equivalent' must be an object keyed {', '.join(CORNER_NAMES)}")
-            eq = tuple(EquivalentGains.from_dict(eq[n], n) for n in CORNER_NAMES)
+        inner, eq = _parse_block(data, "inner", InnerGains), _parse_block(data, "equivalent", EquivalentGains)
         return cls(controller, tuple(kind.from_dict(corners[n], n) for n in CORNER_NAMES), provenance, inner, eq)
 
 
