@@ -110,3 +110,24 @@ def test_margin_tightens_every_limit():
         assert inside.feasible.all(), key
     with pytest.raises(ConfigError, match="margin = 0.6 is out of range"):
         ComfortObjective(margin=0.6)
+
+
+def test_the_tyre_limit_takes_its_own_margin_and_reports_drop_both():
+    """Training: peaks x (1 - margin), the tyre RMS ratio x (1 - rms_margin); the reports and
+    validation use neither. A tyre ratio of 1.10: inside 1.2 x 0.95 = 1.14 but outside the peaks'
+    1.2 x 0.85 = 1.02, by hand."""
+    # 1.10 x passive on both roads; travel inside the peaks' margin on both (passive's own 0.09 m
+    # on road 2 is over 0.85 x 0.09)
+    a = _active(tyre_load_rms_n=[550.0, 990.0], travel_max_m=[0.03, 0.07])
+    both = ComfortObjective(margin=0.15, rms_margin=0.05)
+    assert comfort_scores(a, PASSIVE, both).feasible.all()
+    old = ComfortObjective(margin=0.15)  # rms_margin None: the peaks' margin, as before
+    np.testing.assert_allclose(comfort_scores(a, PASSIVE, old).penalty[0], 1.10 / 1.02 - 1.0, rtol=1e-12)
+    tight = ComfortObjective(margin=0.0, rms_margin=0.1)  # 1.08: the rms margin alone bites
+    np.testing.assert_allclose(comfort_scores(a, PASSIVE, tight).penalty[0], 1.10 / 1.08 - 1.0, rtol=1e-12)
+    proto = PROTOCOLS["comfort"]
+    assert (proto.objective.margin, proto.objective.rms_margin) == (0.15, 0.05)
+    rep = proto.report_objective
+    assert comfort_scores(_active(tyre_load_rms_n=[599.0, 1079.0]), PASSIVE, rep).feasible.all()  # 1.198 < 1.2
+    with pytest.raises(ConfigError, match="rms_margin = 0.7 is out of range"):
+        ComfortObjective(rms_margin=0.7)
