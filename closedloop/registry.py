@@ -105,6 +105,10 @@ _SPECS = (
     ControllerSpec("afsmc-eq", FAMILY_FORCE, "afsmc-eq", "afsmc",
                    "AFSMC law + nominal-model equivalent control through the inner force loop, float",
                    "afsmc_eq.json", frame_kind="afsmc_eq"),
+    # The fixed-point model of afsmc-eq: afsmc-force-fixed with stage E (its tables switch it on).
+    ControllerSpec("afsmc-eq-fixed", FAMILY_FORCE_FIXED, "afsmc-eq", "afsmc",
+                   "AFSMC law + equivalent control through the inner force loop, integer-only firmware model",
+                   "afsmc_eq.json", frame_kind="afsmc_eq"),
     ControllerSpec("smc-force", FAMILY_FORCE, "smc", "smc", "SMC law through the inner force loop, float",
                    frame_kind="smc_force"),
     ControllerSpec("skyhook", FAMILY_FORCE, "skyhook", "skyhook",

@@ -28,7 +28,10 @@ CONST_GAIN = {"cz": "c", "kcz": "c", "kmu": "mu", "g2h": "gamma", "m2h": "mu",
                "kp": "Kp", "ki": "Ki", "kd": "Kd"}
 #: Which inner gain a per-corner inner-loop constant is computed from (force_tables.FK_NAMES).
 CONST_INNER_GAIN = {"c_kf": "kF", "c_kf_f": "kF", "kp_t": "Kp", "ki_t": "Ki", "kd_t": "Kd", "c_lead": "lead",
-                    "c_ks": "ks", "c_ksx": "ks", "g_ad": "ga", "kff0": "kff"}
+                    "c_ks": "ks", "c_ksx": "ks", "g_ad": "ga", "kff0": "kff",
+                    "eq_k_rel": "k_rel_n_per_m", "eq_c_rel": "c_rel_ns_per_m", "eq_c_gnd": "c_gnd_ns_per_m",
+                    "eq_d_on": "d_on_m", "eq_d_off": "d_off_m", "eq_kfd": "d_off_m - d_on_m",
+                    "eq_v_on": "v_on_mps", "eq_v_off": "v_off_mps", "eq_kfv": "v_off_mps - v_on_mps"}
 
 
 class TableCheckError(ConfigError):

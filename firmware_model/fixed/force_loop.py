@@ -18,6 +18,8 @@ section 8):
      rad   = max(1 - sgn(qv) round(kpl pl_in), rad_min)                      [SAT rad_floor]
      sq    = sqrt(rad) (lut.sqrt_fx),  rsq = recip(sq) (lut.recip),  xv_ref = sat(round(qv rsq), Kc u_max) [SAT xv]
  F4  u     = sat(inv_kc xv_ref + c_lead (xv_ref - xv_ref[k-1]) + c_ks xv_ref[k-1] - c_ksx xv_in, u_max) [SAT u]
+ E   (afsmc-eq-fixed, before F0) fd += fade_d(|z-w|) fade_v(|zd-wd|) (k_rel d + c_rel dd) + c_gnd wd
+                                                                             [SAT eq_fade, GUARD eq_fd]
  F5  dvms  = dvms + a_ms round(dv dv_b - dvms);  w_ad = round(g_ad recip(max(dvms, floor))) [SAT dvms_floor]
      kff   = sat(kff + guard(round(ef dv_b) w_ad), [kff_min, kff_max])  unless the valve saturates [SAT kff]
 
@@ -57,9 +59,16 @@ from firmware_model.fixed.force_tables import (
     FS_DV, FS_DVMS, FS_FDP, FS_FDR, FS_KFF, FS_STARTED, FS_XVR,
     FSAT_POINTS, FSC_DV, FSC_DVMS, FSC_FDMAX, FSC_INC, FSC_KFF, FSC_QV, FSC_RAD, FSC_U, FSC_UI, FSC_XV,
     FULL_LSB, FULL_RAW_MAX, N_FI, N_FS, N_FSTATUS, N_FULL_IN, ForceTables, build_force_tables,
+    FF_EQ_ACC, FF_EQ_AD, FF_EQ_AV, FF_EQ_C_GND, FF_EQ_C_REL, FF_EQ_CANCEL, FF_EQ_CANCEL_ACC, FF_EQ_D, FF_EQ_D_REM,
+    FF_EQ_D_REM_B, FF_EQ_DD, FF_EQ_DLIM, FF_EQ_FADE, FF_EQ_FADE_D, FF_EQ_FADE_V, FF_EQ_FADE_W, FF_EQ_FD_ACC,
+    FF_EQ_K_REL, FF_EQ_KFD, FF_EQ_KFV, FF_EQ_V_REM, FF_EQ_V_REM_B, FF_EQ_VLIM, FF_W_IN, FF_Z_IN,
+    FI_EQ_ACC, FI_EQ_CANCEL, FI_EQ_D, FI_EQ_DD, FI_EQ_FADE, FI_EQ_FADE_D, FI_EQ_FADE_V, FI_EQ_FD,
+    FK_EQ_C_GND, FK_EQ_C_REL, FK_EQ_D_OFF, FK_EQ_D_ON, FK_EQ_K_REL, FK_EQ_KFD, FK_EQ_KFV, FK_EQ_V_OFF, FK_EQ_V_ON,
+    FP_EQ_FD_LIM, FP_EQ_ON, FP_EQ_ONE, FSC_EQ_FADE, FSC_EQ_FD,
 )
 from firmware_model.fixed.lut import gl_mac, recip, sqrt_fx
-from firmware_model.fixed.ops import OVF_CHECKED, RND_HALF_UP, fx_add, fx_mul, fx_resize, fx_sub, fx_to_float
+from firmware_model.fixed.ops import (OVF_CHECKED, RND_HALF_UP, fx_abs, fx_add, fx_mul, fx_resize, fx_sub,
+                                      fx_to_float)
 from firmware_model.fixed.tables import (F_FD, F_PHI_B, F_S, F_XI2, I_FD, I_PHI_B, I_S, I_XI2, N_INT)
 from firmware_model.force_loop import (FD_E, FD_FD, FD_KFF, FD_PHI, FD_S, FD_SPARE, FD_TRIM, FD_U, FD_XI2,
                                        FD_XVREF, N_INNER_SENSORS, InnerLoopConfig)
@@ -84,6 +93,58 @@ def _sat(v, lim, status, k):
         status[k] += 1
         return -lim
     return v
+
+
+@njit(cache=True)
+def fade(ax, x_on, x_off, slope, lim_fmt, ax_fmt, rem_fmt, remb_fmt, slope_fmt, ffc, one, status):
+    """One linear fade of stage E on raws: 1 if |x| <= x_on, 0 if |x| >= x_off, else
+    sat(round(slope round(x_off - |x|)), 1) [SAT eq_fade] (slope = 1/(x_off - x_on), precomputed)."""
+    if ax <= x_on:  # same grid (frac 0)
+        return one
+    if ax >= x_off:
+        return 0
+    rem = fx_sub(x_off, ffc[lim_fmt], ax, ffc[ax_fmt], ffc[rem_fmt], RND, CHK, status)
+    remb = fx_resize(rem, ffc[rem_fmt], ffc[remb_fmt], RND, CHK, status)
+    fw = fx_mul(slope, ffc[slope_fmt], remb, ffc[remb_fmt], ffc[FF_EQ_FADE_W], RND, CHK, status)
+    if fw > one:  # eq_fade_w and the fades share u1.16
+        status[FSC_EQ_FADE] += 1
+        fw = one
+    return fw
+
+
+@njit(cache=True)
+def equivalent(c, fd, sfull, ffc, fkc, fpc, fint, status):
+    """Stage E (afsmc-eq-fixed): fd' = round(guard(fd + round(fade_d fade_v) round(k_rel d + c_rel dd)
+    + c_gnd wd_in)) [GUARD eq_fd], d = z_in - w_in, dd = zd_in - wd_in (outer_laws.equivalent_force on
+    the sensor grids). Returns fd' raw (format fd)."""
+    one = fpc[FP_EQ_ONE]
+    d = fx_sub(sfull[c, 0], ffc[FF_Z_IN], sfull[c, 2], ffc[FF_W_IN], ffc[FF_EQ_D], RND, CHK, status)
+    ad = fx_abs(d, ffc[FF_EQ_D], ffc[FF_EQ_AD], RND, CHK, status)
+    fdd = fade(ad, fkc[c, FK_EQ_D_ON], fkc[c, FK_EQ_D_OFF], fkc[c, FK_EQ_KFD], FF_EQ_DLIM, FF_EQ_AD, FF_EQ_D_REM,
+               FF_EQ_D_REM_B, FF_EQ_KFD, ffc, one, status)
+    dd = fx_sub(sfull[c, 1], ffc[FF_ZD_IN], sfull[c, 3], ffc[FF_WD_IN], ffc[FF_EQ_DD], RND, CHK, status)
+    av = fx_abs(dd, ffc[FF_EQ_DD], ffc[FF_EQ_AV], RND, CHK, status)
+    fvv = fade(av, fkc[c, FK_EQ_V_ON], fkc[c, FK_EQ_V_OFF], fkc[c, FK_EQ_KFV], FF_EQ_VLIM, FF_EQ_AV, FF_EQ_V_REM,
+               FF_EQ_V_REM_B, FF_EQ_KFV, ffc, one, status)
+    fa = fx_mul(fdd, ffc[FF_EQ_FADE_D], fvv, ffc[FF_EQ_FADE_V], ffc[FF_EQ_FADE], RND, CHK, status)
+    ck = fx_mul(fkc[c, FK_EQ_K_REL], ffc[FF_EQ_K_REL], d, ffc[FF_EQ_D], ffc[FF_EQ_CANCEL_ACC], RND, CHK, status)
+    cc = fx_mul(fkc[c, FK_EQ_C_REL], ffc[FF_EQ_C_REL], dd, ffc[FF_EQ_DD], ffc[FF_EQ_CANCEL_ACC], RND, CHK, status)
+    ca = fx_add(ck, ffc[FF_EQ_CANCEL_ACC], cc, ffc[FF_EQ_CANCEL_ACC], ffc[FF_EQ_CANCEL_ACC], RND, CHK, status)
+    cn = fx_resize(ca, ffc[FF_EQ_CANCEL_ACC], ffc[FF_EQ_CANCEL], RND, CHK, status)
+    t1 = fx_mul(fa, ffc[FF_EQ_FADE], cn, ffc[FF_EQ_CANCEL], ffc[FF_EQ_ACC], RND, CHK, status)
+    t2 = fx_mul(fkc[c, FK_EQ_C_GND], ffc[FF_EQ_C_GND], sfull[c, 3], ffc[FF_WD_IN], ffc[FF_EQ_ACC], RND, CHK, status)
+    eq = fx_add(t1, ffc[FF_EQ_ACC], t2, ffc[FF_EQ_ACC], ffc[FF_EQ_ACC], RND, CHK, status)
+    fs = fx_add(fd, ffc[FF_FD], eq, ffc[FF_EQ_ACC], ffc[FF_EQ_FD_ACC], RND, CHK, status)
+    fdn = fx_resize(_sat(fs, fpc[FP_EQ_FD_LIM], status, FSC_EQ_FD), ffc[FF_EQ_FD_ACC], ffc[FF_FD], RND, CHK, status)
+    fint[c, FI_EQ_D] = d
+    fint[c, FI_EQ_DD] = dd
+    fint[c, FI_EQ_FADE_D] = fdd
+    fint[c, FI_EQ_FADE_V] = fvv
+    fint[c, FI_EQ_FADE] = fa
+    fint[c, FI_EQ_CANCEL] = cn
+    fint[c, FI_EQ_ACC] = eq
+    fint[c, FI_EQ_FD] = fdn
+    return fdn
 
 
 @njit(cache=True)
@@ -294,12 +355,14 @@ def fixed_inner(c, fd, sfull, ffc, fkc, fpc, seed, tw_int, tw_der, fstate, thist
 @njit(cache=True)
 def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc, fpc, tw_int, tw_der, fstate,
                      thist, tpos, fint, u_out, status):
-    """One sample of the four corners, int64 only: the integer AFSMC outer law (controller.afsmc_outer)
-    then the inner loop. sfull (4, 7) raw sensors; writes u_out (4,) raw in `u`, the outer law's
+    """One sample of the four corners, int64 only: the integer AFSMC outer law (controller.afsmc_outer),
+    stage E when the tables switch it on (fpc[FP_EQ_ON], afsmc-eq-fixed), then the inner loop. sfull (4, 7) raw sensors; writes u_out (4,) raw in `u`, the outer law's
     internals (4, tables.N_INT), the inner loop's fint (4, N_FI) and status (N_FSTATUS)."""
     p = tpos[0]
     for c in range(4):
         fd = afsmc_outer(sfull, c, fc, kc, pc, gauss, seed, state, internals, status)
+        if fpc[FP_EQ_ON] != 0:  # afsmc-eq-fixed: the equivalent control added to Fd
+            fd = equivalent(c, fd, sfull, ffc, fkc, fpc, fint, status)
         u_out[c] = fixed_inner(c, fd, sfull, ffc, fkc, fpc, seed, tw_int, tw_der, fstate, thist, p, fint, status)
     tpos[0] = p + 1 if p + 1 < thist.shape[1] else 0
 
@@ -320,11 +383,15 @@ def quantise_full(sensors, in_lsb, in_max, out):
 
 
 @njit(cache=True)
-def force_diag(fc, ffc, internals, fint, u_v, diag):
-    """Raws -> volts and SI for the recorded diagnostics (force_loop.DIAG_COLUMNS; outside the step)."""
+def force_diag(fc, ffc, fpc, internals, fint, u_v, diag):
+    """Raws -> volts and SI for the recorded diagnostics (force_loop.DIAG_COLUMNS; outside the step).
+    fd_n is the demand the inner loop gets (with stage E: the outer law's + the equivalent control)."""
     for c in range(4):
         u_v[c] = fx_to_float(fint[c, FI_U], ffc[FF_U])
-        diag[c, FD_FD] = fx_to_float(internals[c, I_FD], fc[F_FD])
+        if fpc[FP_EQ_ON] != 0:
+            diag[c, FD_FD] = fx_to_float(fint[c, FI_EQ_FD], ffc[FF_FD])
+        else:
+            diag[c, FD_FD] = fx_to_float(internals[c, I_FD], fc[F_FD])
         diag[c, FD_S] = fx_to_float(internals[c, I_S], fc[F_S])
         diag[c, FD_PHI] = fx_to_float(internals[c, I_PHI_B], fc[F_PHI_B])
         diag[c, FD_XI2] = fx_to_float(internals[c, I_XI2], fc[F_XI2])
@@ -343,7 +410,7 @@ def fixed_force_sample(sensors, in_lsb, in_max, sfull, fc, kc, pc, gauss, seed, 
     quantise_full(sensors, in_lsb, in_max, sfull)
     fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc, fpc, tw_int, tw_der, fstate,
                      thist, tpos, fint, u_raw, status)
-    force_diag(fc, ffc, internals, fint, u_v, diag)
+    force_diag(fc, ffc, fpc, internals, fint, u_v, diag)
 
 
 class FixedForceController:
@@ -355,13 +422,14 @@ class FixedForceController:
     memory_len: the trim's GL memory (64, as the float loop). ConfigError if a constant does not fit.
     """
 
-    name = "afsmc-force-fixed"
     ideal = False
 
     def __init__(self, gains: GainSet | None = None, config: ControllerConfig | None = None,
                  inner_config: InnerLoopConfig | None = None, inner_gains=None, memory_len: int = 64,
                  table: FormatTable | None = None):
         self.tables: ForceTables = build_force_tables(gains, config, inner_config, inner_gains, memory_len, table)
+        #: a gain set with an equivalent block switches stage E on: the model of afsmc-eq
+        self.name = "afsmc-eq-fixed" if self.tables.fpc[FP_EQ_ON] else "afsmc-force-fixed"
         o = self.tables.outer
         self.gains = o.gains
         self.config = o.config
@@ -412,7 +480,7 @@ class FixedForceController:
         self._sfull[...] = a
         fixed_force_step(self._sfull, *self._outer, self._state, self._internals, *self._inner, self._fstate,
                          self._thist, self._tpos, self._fint, self._u_raw, self._status)
-        force_diag(self.tables.outer.fc, self.tables.ffc, self._internals, self._fint, self._u, self._diag)
+        force_diag(self.tables.outer.fc, self.tables.ffc, self.tables.fpc, self._internals, self._fint, self._u, self._diag)
         return self._u_raw.copy()
 
     def sample_args(self) -> tuple:

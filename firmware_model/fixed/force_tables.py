@@ -35,6 +35,7 @@ from firmware_model.fixed.tables import (IN_LSB, IN_RAW_MAX, FirmwareTables, act
 from firmware_model.force_loop import (IG_GA, IG_KD, IG_KF, IG_KFF, IG_KI, IG_KP, IG_KS, IG_LAMBDA, IG_ETA,
                                        IG_LEAD, N_INNER_GAINS, InnerLoopConfig)
 from firmware_model.fractional import gl_weights
+from firmware_model.outer_laws import EQ_C_GND, EQ_C_REL, EQ_D_OFF, EQ_D_ON, EQ_K_REL, EQ_V_OFF, EQ_V_ON, N_EQ_CORNER
 from firmware_model.gains import CORNER_NAMES, GainSet, InnerGains, default_gains, default_inner_gains
 
 #: Transducer LSBs (Pa, m) and symmetric raw limits of the actuator-sensor frame, from the DBC at
@@ -47,6 +48,9 @@ N_FULL_IN = 7
 DV_LSB = IN_LSB[1]  # Z' and W' share it (checked at import)
 if IN_LSB[1] != IN_LSB[3]:
     raise RuntimeError("the inner loop forms dv = Z' - W' on raws: their DBC LSBs must be equal")
+Z_LSB = IN_LSB[0]  # Z and W share it (stage E forms d = Z - W on raws)
+if IN_LSB[0] != IN_LSB[2]:
+    raise RuntimeError("stage E forms d = Z - W on raws: their DBC LSBs must be equal")
 
 # ---- formats the kernel uses, in kernel order (legacy names first) ------------------------------
 FFMT_NAMES = (
@@ -59,6 +63,10 @@ FFMT_NAMES = (
     "r_term", "qv_acc", "qv", "pl_n", "rad_w", "rad", "sq", "rsq", "xv_w", "xv_ref", "dxv", "u_acc",
     "dv2", "dvms", "ddm", "ddm_b", "dms_inc", "dvms_f", "inv_ms", "w_ad", "ed", "ed_b", "inc_w", "inc",
     "kff_sum", "kff", "kff_b",
+    # stage E (equivalent control, afsmc-eq-fixed)
+    "z_in", "w_in", "eq_d", "eq_ad", "eq_dd", "eq_av", "eq_dlim", "eq_vlim", "eq_d_rem", "eq_d_rem_b", "eq_v_rem",
+    "eq_v_rem_b", "eq_kfd", "eq_kfv", "eq_fade_w", "eq_fade_d", "eq_fade_v", "eq_fade", "eq_one", "eq_on",
+    "eq_k_rel", "eq_c_rel", "eq_c_gnd", "eq_cancel_acc", "eq_cancel", "eq_acc", "eq_fd_acc",
 )
 (FF_ZD_IN, FF_WD_IN, FF_F_IN, FF_PL_IN, FF_XV_IN, FF_FD, FF_KINVF, FF_KF, FF_E_ACC, FF_W_INT, FF_W_DER,
  FF_GL_INT_ACC, FF_GL_DER_ACC, FF_U,
@@ -68,27 +76,35 @@ FFMT_NAMES = (
  FF_EF, FF_D_INT_T, FF_D_DER_T, FF_UP_T, FF_UI_T_WIDE, FF_UI_T, FF_UD_T, FF_UTR_ACC, FF_U_TRIM,
  FF_R_TERM, FF_QV_ACC, FF_QV, FF_PL_N, FF_RAD_W, FF_RAD, FF_SQ, FF_RSQ, FF_XV_W, FF_XV_REF, FF_DXV, FF_U_ACC,
  FF_DV2, FF_DVMS, FF_DDM, FF_DDM_B, FF_DMS_INC, FF_DVMS_F, FF_INV_MS, FF_W_AD, FF_ED, FF_ED_B, FF_INC_W, FF_INC,
- FF_KFF_SUM, FF_KFF, FF_KFF_B) = range(len(FFMT_NAMES))
+ FF_KFF_SUM, FF_KFF, FF_KFF_B,
+ FF_Z_IN, FF_W_IN, FF_EQ_D, FF_EQ_AD, FF_EQ_DD, FF_EQ_AV, FF_EQ_DLIM, FF_EQ_VLIM, FF_EQ_D_REM, FF_EQ_D_REM_B,
+ FF_EQ_V_REM, FF_EQ_V_REM_B, FF_EQ_KFD, FF_EQ_KFV, FF_EQ_FADE_W, FF_EQ_FADE_D, FF_EQ_FADE_V, FF_EQ_FADE, FF_EQ_ONE,
+ FF_EQ_ON, FF_EQ_K_REL, FF_EQ_C_REL, FF_EQ_C_GND, FF_EQ_CANCEL_ACC, FF_EQ_CANCEL, FF_EQ_ACC,
+ FF_EQ_FD_ACC) = range(len(FFMT_NAMES))
 N_FF = len(FFMT_NAMES)
 
 # ---- per-corner constants fkc[c, FK_*] ------------------------------------------------------------
-FK_NAMES = ("c_kf", "c_kf_f", "kp_t", "ki_t", "kd_t", "c_lead", "c_ks", "c_ksx", "g_ad", "kff0")
-FK_C_KF, FK_C_KF_F, FK_KP, FK_KI, FK_KD, FK_C_LEAD, FK_C_KS, FK_C_KSX, FK_G_AD, FK_KFF0 = range(len(FK_NAMES))
+FK_NAMES = ("c_kf", "c_kf_f", "kp_t", "ki_t", "kd_t", "c_lead", "c_ks", "c_ksx", "g_ad", "kff0",
+            "eq_k_rel", "eq_c_rel", "eq_c_gnd", "eq_d_on", "eq_d_off", "eq_kfd", "eq_v_on", "eq_v_off", "eq_kfv")
+(FK_C_KF, FK_C_KF_F, FK_KP, FK_KI, FK_KD, FK_C_LEAD, FK_C_KS, FK_C_KSX, FK_G_AD, FK_KFF0,
+ FK_EQ_K_REL, FK_EQ_C_REL, FK_EQ_C_GND, FK_EQ_D_ON, FK_EQ_D_OFF, FK_EQ_KFD, FK_EQ_V_ON, FK_EQ_V_OFF,
+ FK_EQ_KFV) = range(len(FK_NAMES))
 N_FK = len(FK_NAMES)
-FK_FMT = (FF_C_KF, FF_C_KF_F, FF_KP_T, FF_KI_T, FF_KD_T, FF_C_LEAD, FF_C_KS, FF_C_KSX, FF_G_AD, FF_KFF)
+FK_FMT = (FF_C_KF, FF_C_KF_F, FF_KP_T, FF_KI_T, FF_KD_T, FF_C_LEAD, FF_C_KS, FF_C_KSX, FF_G_AD, FF_KFF,
+          FF_EQ_K_REL, FF_EQ_C_REL, FF_EQ_C_GND, FF_EQ_DLIM, FF_EQ_DLIM, FF_EQ_KFD, FF_EQ_VLIM, FF_EQ_VLIM, FF_EQ_KFV)
 
 # ---- global constants and limits fpc[FP_*] (raw in the format named) -----------------------------
 FP_NAMES = ("pred", "c_rate", "c_trim", "c_ff", "c_leak", "kpl", "inv_kc", "a_ms", "kinvf", "kf",
             "fd_max", "dv_lim", "qv_lim", "one", "rad_min", "xv_max", "umax_acc", "ui_lim", "inc_lim",
-            "kff_lo", "kff_hi", "dvms_floor", "iterations")
+            "kff_lo", "kff_hi", "dvms_floor", "iterations", "eq_on", "eq_one", "eq_fd_lim")
 (FP_PRED, FP_C_RATE, FP_C_TRIM, FP_C_FF, FP_C_LEAK, FP_KPL, FP_INV_KC, FP_A_MS, FP_KINVF, FP_KF,
  FP_FD_MAX, FP_DV_LIM, FP_QV_LIM, FP_ONE, FP_RAD_MIN, FP_XV_MAX, FP_UMAX_ACC, FP_UI_LIM, FP_INC_LIM,
- FP_KFF_LO, FP_KFF_HI, FP_DVMS_FLOOR, FP_ITER) = range(len(FP_NAMES))
+ FP_KFF_LO, FP_KFF_HI, FP_DVMS_FLOOR, FP_ITER, FP_EQ_ON, FP_EQ_ONE, FP_EQ_FD_LIM) = range(len(FP_NAMES))
 N_FP = len(FP_NAMES)
 #: Format of each global (None: a plain integer).
 FP_FMT = (FF_PRED, FF_C_RATE, FF_C_TRIM, FF_C_FF, FF_C_LEAK, FF_KPL, FF_INV_KC, FF_A_MS, FF_KINVF, FF_KF,
           FF_FD_C, FF_DV_W, FF_QV_ACC, FF_RAD_W, FF_RAD, FF_XV_W, FF_U_ACC, FF_UI_T_WIDE, FF_INC_W,
-          FF_KFF, FF_KFF, FF_DVMS, None)
+          FF_KFF, FF_KFF, FF_DVMS, None, FF_EQ_ON, FF_EQ_ONE, FF_EQ_FD_ACC)
 
 # ---- state fstate[c, FS_*] (raws) ---------------------------------------------------------------
 FS_FDR, FS_FDP, FS_DV, FS_XVR, FS_KFF, FS_DVMS, FS_STARTED = range(7)
@@ -98,23 +114,28 @@ N_FS = 7
 FI_NAMES = ("pl_in", "xv_in", "fd_c", "dv", "dv_b", "dv_p", "ff", "fd_p", "dfd", "ef", "d_int_t", "d_der_t",
             "up_t", "ui_t", "ud_t", "u_trim", "r_rate", "r_kf", "r_kf_f", "r_trim", "r_ff", "r_leak", "qv_acc",
             "qv", "pl_n", "rad", "sq", "rsq", "xv_w", "xv_ref", "dxv", "u_acc", "u", "dv2", "dvms", "dvms_f",
-            "inv_ms", "w_ad", "ed_b", "inc", "kff_b", "kff_next", "adapt")
+            "inv_ms", "w_ad", "ed_b", "inc", "kff_b", "kff_next", "adapt",
+            "eq_d", "eq_dd", "eq_fade_d", "eq_fade_v", "eq_fade", "eq_cancel", "eq_acc", "eq_fd")
 (FI_PL, FI_XV, FI_FD_C, FI_DV, FI_DV_B, FI_DV_P, FI_FF, FI_FD_P, FI_DFD, FI_EF, FI_D_INT, FI_D_DER,
  FI_UP, FI_UI, FI_UD, FI_U_TRIM, FI_R_RATE, FI_R_KF, FI_R_KF_F, FI_R_TRIM, FI_R_FF, FI_R_LEAK, FI_QV_ACC,
  FI_QV, FI_PL_N, FI_RAD, FI_SQ, FI_RSQ, FI_XV_W, FI_XV_REF, FI_DXV, FI_U_ACC, FI_U, FI_DV2, FI_DVMS, FI_DVMS_F,
- FI_INV_MS, FI_W_AD, FI_ED_B, FI_INC, FI_KFF_B, FI_KFF_NEXT, FI_ADAPT) = range(len(FI_NAMES))
+ FI_INV_MS, FI_W_AD, FI_ED_B, FI_INC, FI_KFF_B, FI_KFF_NEXT, FI_ADAPT,
+ FI_EQ_D, FI_EQ_DD, FI_EQ_FADE_D, FI_EQ_FADE_V, FI_EQ_FADE, FI_EQ_CANCEL, FI_EQ_ACC, FI_EQ_FD) = range(len(FI_NAMES))
 N_FI = len(FI_NAMES)
 #: FF_* format of each internals column (FI_ADAPT is a 0/1 flag: None).
 FI_FMT = (FF_PL_IN, FF_XV_IN, FF_FD_C, FF_DV, FF_DV_B, FF_DV_P, FF_FF, FF_FD_P, FF_DFD, FF_EF, FF_D_INT_T,
           FF_D_DER_T, FF_UP_T, FF_UI_T, FF_UD_T, FF_U_TRIM, FF_R_TERM, FF_R_TERM, FF_R_TERM, FF_R_TERM, FF_R_TERM,
           FF_R_TERM, FF_QV_ACC, FF_QV, FF_PL_N, FF_RAD, FF_SQ, FF_RSQ, FF_XV_W, FF_XV_REF, FF_DXV, FF_U_ACC, FF_U,
-          FF_DV2, FF_DVMS, FF_DVMS_F, FF_INV_MS, FF_W_AD, FF_ED_B, FF_INC, FF_KFF_B, FF_KFF, None)
+          FF_DV2, FF_DVMS, FF_DVMS_F, FF_INV_MS, FF_W_AD, FF_ED_B, FF_INC, FF_KFF_B, FF_KFF, None,
+          FF_EQ_D, FF_EQ_DD, FF_EQ_FADE_D, FF_EQ_FADE_V, FF_EQ_FADE, FF_EQ_CANCEL, FF_EQ_ACC, FF_FD)
 
 # ---- status: the legacy layout (status[0] flags, [1..6] the outer law's saturating points), then
 # the inner loop's points. "guard" points provably cannot change the result (see formats.toml).
-FSAT_POINTS = ("fd_max", "dv", "qv_guard", "rad_floor", "xv", "u", "ui_t", "dvms_floor", "inc_guard", "kff")
-FSC_FDMAX, FSC_DV, FSC_QV, FSC_RAD, FSC_XV, FSC_U, FSC_UI, FSC_DVMS, FSC_INC, FSC_KFF = range(8, 18)
-N_FSTATUS = 18
+FSAT_POINTS = ("fd_max", "dv", "qv_guard", "rad_floor", "xv", "u", "ui_t", "dvms_floor", "inc_guard", "kff",
+               "eq_fade", "eq_fd_guard")
+(FSC_FDMAX, FSC_DV, FSC_QV, FSC_RAD, FSC_XV, FSC_U, FSC_UI, FSC_DVMS, FSC_INC, FSC_KFF, FSC_EQ_FADE,
+ FSC_EQ_FD) = range(8, 20)
+N_FSTATUS = 20
 
 #: Narrowing points of the inner loop (stage, from, to, rounding, overflow): what the kernel does.
 FORCE_STAGES = (
@@ -138,6 +159,15 @@ FORCE_STAGES = (
     ("F5 inv", "dvms_f", "inv_ms", "half_up (recip)", "checked"), ("F5 w_ad", "g_ad x inv_ms", "w_ad", "half_up", "checked"),
     ("F5 ed_b", "ef x dv_b", "ed_b", "half_up", "checked"), ("F5 inc", "ed_b x w_ad", "inc", "exact", "GUARD inc"),
     ("F5 kff", "kff + inc", "kff", "exact", "SAT kff"), ("F5 kff_b", "kff", "kff_b", "half_up", "checked"),
+    # stage E, before F0 (afsmc-eq-fixed only)
+    ("E d", "z_in - w_in, |d|", "eq_d, eq_ad", "exact", "checked"),
+    ("E dd", "zd_in - wd_in, |dd|", "eq_dd, eq_av", "exact", "checked"),
+    ("E rem", "x_off - |x|", "eq_d_rem/eq_v_rem -> *_rem_b", "half_up", "checked"),
+    ("E fade", "kfd d_rem_b, kfv v_rem_b", "eq_fade_w -> eq_fade_d/v", "half_up", "SAT eq_fade"),
+    ("E fade2", "fade_d x fade_v", "eq_fade", "half_up", "checked"),
+    ("E cancel", "k_rel d + c_rel dd", "eq_cancel_acc -> eq_cancel", "half_up", "checked"),
+    ("E eq", "fade x cancel + c_gnd wd_in", "eq_acc", "exact", "checked"),
+    ("E fd", "fd + eq_acc", "eq_fd_acc -> fd", "half_up", "GUARD eq_fd"),
 )
 
 
@@ -263,7 +293,7 @@ def build_force_tables(gains: GainSet | None = None, config: ControllerConfig | 
         c_kf = g[IG_KF] * inv_kq / ap
         vals = (c_kf, c_kf * IN_LSB[4], g[IG_KP], g[IG_KI], g[IG_KD], g[IG_LEAD] * ic.valve_tau_s / (h * kc_v),
                 g[IG_KS] / kc_v, g[IG_KS] * XV_LSB_M / kc_v, h * g[IG_GA] / DV_LSB, g[IG_KFF])
-        for k in range(N_FK):
+        for k in range(len(vals)):  # the inner gains; stage E: _equivalent_constants
             fkc[c, k] = _const(FK_NAMES[k], vals[k], t[FFMT_NAMES[FK_FMT[k]]], f"corner {CORNER_NAMES[c]}")
 
     fp = np.zeros(N_FP, dtype=np.int64)
@@ -298,6 +328,7 @@ def build_force_tables(gains: GainSet | None = None, config: ControllerConfig | 
     fp[FP_DVMS_FLOOR] = _const("adapt_norm_floor", (ic.adapt_norm_floor_mps / DV_LSB) ** 2, fmt(FP_DVMS_FLOOR),
                                "(adapt_norm_floor_mps / dv LSB)^2")
     fp[FP_ITER] = outer.recip_lut.iterations
+    _equivalent_constants(gains, t, fkc, fp)
 
     # radicand floor: 1/sqrt must fit rsq; the guard of qv must keep xv_ref clamped
     rad_min_v = float(t["rad"].exact(fp[FP_RAD_MIN]))
@@ -330,6 +361,38 @@ def build_force_tables(gains: GainSet | None = None, config: ControllerConfig | 
     if problems:
         raise ConfigError("inner-loop formats: " + "; ".join(problems))
     return ft
+
+
+def _equivalent_constants(gains: GainSet, t, fkc: np.ndarray, fp: np.ndarray) -> None:
+    """Stage E's constants (fkc[:, FK_EQ_*], fp[FP_EQ_*]) from the gain set's equivalent block
+    (outer_laws.EQ_* order); no block: eq_on = 0 and zeros (the stage is skipped). The limits are
+    quantised onto the sensor grids first, the fade slopes are 1/(x_off - x_on) of the quantised
+    limits (so a fade is 1 at x_on and 0 at x_off on the grid, up to the slope's rounding)."""
+    fp[FP_EQ_ONE] = _const("eq_one", 1.0, t["eq_one"])
+    fp[FP_EQ_FD_LIM] = t["fd"].max_raw << (t["eq_fd_acc"].frac_bits - t["fd"].frac_bits)
+    eq = gains.equivalent_array() if getattr(gains, "equivalent", None) is not None else None
+    fp[FP_EQ_ON] = 0 if eq is None else 1
+    if eq is None:
+        return
+    for c in range(4):
+        row = eq[c * N_EQ_CORNER:(c + 1) * N_EQ_CORNER]
+        where = f"corner {CORNER_NAMES[c]}"
+        fkc[c, FK_EQ_K_REL] = _const("eq_k_rel", row[EQ_K_REL] * Z_LSB, t["eq_k_rel"], where + ", k_rel_n_per_m")
+        fkc[c, FK_EQ_C_REL] = _const("eq_c_rel", row[EQ_C_REL] * DV_LSB, t["eq_c_rel"], where + ", c_rel_ns_per_m")
+        fkc[c, FK_EQ_C_GND] = _const("eq_c_gnd", row[EQ_C_GND] * DV_LSB, t["eq_c_gnd"], where + ", c_gnd_ns_per_m")
+        for kon, koff, kslope, ion, ioff, lsb, lim, unit in (
+                (FK_EQ_D_ON, FK_EQ_D_OFF, FK_EQ_KFD, EQ_D_ON, EQ_D_OFF, Z_LSB, "eq_dlim", "d"),
+                (FK_EQ_V_ON, FK_EQ_V_OFF, FK_EQ_KFV, EQ_V_ON, EQ_V_OFF, DV_LSB, "eq_vlim", "v")):
+            on = _const(f"eq_{unit}_on", row[ion] / lsb, t[lim], where)
+            off = _const(f"eq_{unit}_off", row[ioff] / lsb, t[lim], where)
+            slope = f"eq_kf{unit}"
+            if off - on < 1 or 1.0 / (off - on) > t[slope].max_value:
+                names = ("d_on_m", "d_off_m") if unit == "d" else ("v_on_mps", "v_off_mps")
+                span = math.ceil(1.0 / t[slope].max_value)
+                raise ConfigError(f"{where}: equivalent control {names[1]} - {names[0]} = {(off - on) * lsb:.4g} "
+                                  f"must be >= {span * lsb:.4g} for the fixed-point model ({slope} {t[slope].short})")
+            fkc[c, kon], fkc[c, koff] = on, off
+            fkc[c, kslope] = _const(slope, 1.0 / (off - on), t[slope], where)
 
 
 def range_proof(ft: ForceTables) -> list[str]:
@@ -369,4 +432,21 @@ def range_proof(ft: ForceTables) -> list[str]:
          + fk[:, FK_C_KSX].max() * XV_RAW_MAX)
     if u > t["u_acc"].max_value:
         problems.append(f"command accumulator can reach {u:.6g} > u_acc {t['u_acc'].max_value:.6g}")
+    # stage E over the full input ranges (|d|, |dd| <= 2 x the int22 raw limit)
+    d_max = IN_RAW_MAX[0] + IN_RAW_MAX[2]
+    dd_max = IN_RAW_MAX[1] + IN_RAW_MAX[3]
+    canc = np.abs(fk[:, FK_EQ_K_REL]).max() * d_max + np.abs(fk[:, FK_EQ_C_REL]).max() * dd_max
+    eqv = canc + fk[:, FK_EQ_C_GND].max() * IN_RAW_MAX[3]
+    for name, worst in (("eq_cancel_acc", canc), ("eq_cancel", canc), ("eq_acc", eqv),
+                        ("eq_fd_acc", eqv + t["fd"].max_value)):
+        if worst > t[name].max_value:
+            problems.append(f"{name} can reach {worst:.6g} > {t[name].max_value:.6g}")
+    # a fade before its clamp: |x| > x_on (>= x_on + 1 raw) so x_off - |x| <= span - 1, rounded up by at
+    # most half the port grid
+    for kon, koff, ks, grid in ((FK_EQ_D_ON, FK_EQ_D_OFF, FK_EQ_KFD, "eq_d_rem_b"),
+                                (FK_EQ_V_ON, FK_EQ_V_OFF, FK_EQ_KFV, "eq_v_rem_b")):
+        half = 0.5 * t[grid].resolution
+        worst = (fk[:, ks] * (fk[:, koff] - fk[:, kon] - 1 + half)).max()
+        if worst > t["eq_fade_w"].max_value:
+            problems.append(f"the {grid[3]} fade can reach {worst:.6g} > eq_fade_w {t['eq_fade_w'].max_value:.6g}")
     return problems

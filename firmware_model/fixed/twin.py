@@ -508,6 +508,48 @@ def q_inner(c, fd, raw, fq, fkq, fpq, seed, tw_int, tw_der, fstate, thist, p, fi
 
 
 @njit(cache=True)
+def _q_fade(ax, x_on, x_off, slope, remb_fmt, fq, one, qstat):
+    """outer_laws.equivalent_force's linear fade on the sensor grid: 1 up to x_on, 0 from x_off,
+    between the rounded remainder to x_off times the precomputed slope, rounded, at most 1."""
+    if ax <= x_on:
+        return one
+    if ax >= x_off:
+        return 0.0
+    w = _qround(slope * _qround(x_off - ax, fq, remb_fmt, qstat), fq, _ff.FF_EQ_FADE_W, qstat)
+    if w > one:
+        qstat[_ff.FSC_EQ_FADE] += 1.0
+        return one
+    return w
+
+
+@njit(cache=True)
+def q_equivalent(c, fd, raw, fq, fkq, fpq, fint, qstat):
+    """afsmc-eq's equivalent control (outer_laws.equivalent_force) in float64 with the firmware's
+    grids: d and dd in sensor LSBs, both fades, the cancellation rounded onto its port, the exact sum
+    with the groundhook and Fd, guarded to Fd's range and rounded onto it. Returns Fd' (N)."""
+    one = fpq[_ff.FP_EQ_ONE]
+    d = raw[0] - raw[2]
+    dd = raw[1] - raw[3]
+    fdd = _q_fade(abs(d), fkq[c, _ff.FK_EQ_D_ON], fkq[c, _ff.FK_EQ_D_OFF], fkq[c, _ff.FK_EQ_KFD], _ff.FF_EQ_D_REM_B,
+                  fq, one, qstat)
+    fvv = _q_fade(abs(dd), fkq[c, _ff.FK_EQ_V_ON], fkq[c, _ff.FK_EQ_V_OFF], fkq[c, _ff.FK_EQ_KFV],
+                  _ff.FF_EQ_V_REM_B, fq, one, qstat)
+    fade = _qround(fdd * fvv, fq, _ff.FF_EQ_FADE, qstat)
+    cancel = _qround(fkq[c, _ff.FK_EQ_K_REL] * d + fkq[c, _ff.FK_EQ_C_REL] * dd, fq, _ff.FF_EQ_CANCEL, qstat)
+    eq = fade * cancel + fkq[c, _ff.FK_EQ_C_GND] * raw[3]
+    out = _qround(_qsat(fd + eq, fpq[_ff.FP_EQ_FD_LIM], qstat, _ff.FSC_EQ_FD), fq, _ff.FF_FD, qstat)
+    fint[c, _ff.FI_EQ_D] = d
+    fint[c, _ff.FI_EQ_DD] = dd
+    fint[c, _ff.FI_EQ_FADE_D] = _fv(fq, _ff.FF_EQ_FADE_D, fdd)
+    fint[c, _ff.FI_EQ_FADE_V] = _fv(fq, _ff.FF_EQ_FADE_V, fvv)
+    fint[c, _ff.FI_EQ_FADE] = _fv(fq, _ff.FF_EQ_FADE, fade)
+    fint[c, _ff.FI_EQ_CANCEL] = _fv(fq, _ff.FF_EQ_CANCEL, cancel)
+    fint[c, _ff.FI_EQ_ACC] = _fv(fq, _ff.FF_EQ_ACC, eq)
+    fint[c, _ff.FI_EQ_FD] = _fv(fq, _ff.FF_FD, out)
+    return out
+
+
+@njit(cache=True)
 def _step_force_quantised(sensors, in_lsb, in_max, qf, kq, pq, gauss, seed, state, internals, fq, fkq, fpq,
                           tw_int, tw_der, fstate, thist, tpos, raw, u_out, diag, fint, qstat):
     """The quantised float twin of fixed_force_step (values in SI; sensors (4, 7))."""
@@ -523,6 +565,8 @@ def _step_force_quantised(sensors, in_lsb, in_max, qf, kq, pq, gauss, seed, stat
         for j in range(5):
             internals[c, _ft.I_IN + j] = raw[j]
         fd = q_afsmc_outer(c, internals, qf, kq, pq, gauss, seed, state, qstat)
+        if fpq[_ff.FP_EQ_ON] != 0.0:  # afsmc-eq: the equivalent control added to Fd
+            fd = q_equivalent(c, fd, raw, fq, fkq, fpq, fint, qstat)
         u, e, xv_ref, u_trim, kff = q_inner(c, fd, raw, fq, fkq, fpq, seed, tw_int, tw_der, fstate, thist, p,
                                             fint, qstat)
         u_out[c] = u

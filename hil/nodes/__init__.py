@@ -67,7 +67,8 @@ def check_mode(mode: str) -> str:
 
 #: The fixed-point firmware models the ECU can run: controller -> (module, class).
 FIXED_MODELS = {"afsmc-fixed": ("firmware_model.fixed.controller", "FixedController"),
-                "afsmc-force-fixed": ("firmware_model.fixed.force_loop", "FixedForceController")}
+                "afsmc-force-fixed": ("firmware_model.fixed.force_loop", "FixedForceController"),
+                "afsmc-eq-fixed": ("firmware_model.fixed.force_loop", "FixedForceController")}
 
 
 def fixed_model_error(controller: str = "afsmc-fixed") -> str | None:
