@@ -89,8 +89,8 @@ def test_registry_is_the_one_list():
     from studies.tuning.problem import CONTROLLERS as TUNABLE
 
     assert registry.CONTROLLER_NAMES[:4] == ("passive", "smc", "afsmc", "afsmc-fixed")
-    assert set(registry.CONTROLLER_NAMES[4:]) == {"afsmc-force", "afsmc-force-fixed", "afsmc-eq", "smc-force", "skyhook",
-                                                  "lqr"}
+    assert set(registry.CONTROLLER_NAMES[4:]) == {"afsmc-force", "afsmc-force-fixed", "afsmc-eq", "afsmc-eq-fixed",
+                                                  "smc-force", "skyhook", "lqr"}
     assert tuple(CONTROLLER_KINDS) == tuple(n for n, s in registry.CONTROLLERS.items() if s.frames_capable)
     assert tuple(CONTROLLER_KINDS) == registry.CONTROLLER_NAMES  # every controller runs over CAN (issue 12)
     assert TUNABLE == ("smc", "afsmc")
@@ -101,7 +101,8 @@ def test_registry_is_the_one_list():
         registry.get("lqr-typo")
     from hil.nodes import check_controller_name
 
-    assert all(check_controller_name(n) == n for n in ("skyhook", "lqr", "afsmc-force", "smc-force", "afsmc-force-fixed"))
+    assert all(check_controller_name(n) == n for n in ("skyhook", "lqr", "afsmc-force", "smc-force", "afsmc-force-fixed",
+                                                         "afsmc-eq-fixed"))
     with pytest.raises(ConfigError, match="must be one of passive, smc"):
         check_controller_name("lqr-typo")
 
@@ -146,7 +147,7 @@ def test_registry_rows_name_the_firmware_law_codes():
 
     want = {"passive": ref.KIND_PASSIVE, "smc": ref.KIND_SMC, "afsmc": ref.KIND_AFSMC, "afsmc-fixed": ref.KIND_AFSMC,
             "afsmc-force": fl.KIND_AFSMC_OUTER, "afsmc-force-fixed": fl.KIND_AFSMC_OUTER, "smc-force": fl.KIND_SMC_OUTER, "skyhook": fl.KIND_SKYHOOK,
-            "lqr": fl.KIND_LQR, "afsmc-eq": fl.KIND_AFSMC_EQ}
+            "lqr": fl.KIND_LQR, "afsmc-eq": fl.KIND_AFSMC_EQ, "afsmc-eq-fixed": fl.KIND_AFSMC_EQ}
     assert {n: s.kind for n, s in registry.CONTROLLERS.items()} == want
     assert [n for n, s in registry.CONTROLLERS.items() if not s.actuated] == ["passive"]
     assert registry.make_controller("skyhook").kind == fl.KIND_SKYHOOK

@@ -359,9 +359,10 @@ def inner_spec(ic, spec: dict) -> dict:
     return {k: Iv.of(Fraction(spec[k]), getattr(ic, k)) for k in spec}
 
 
-def expected_inner(inner: list, ic, spec: dict, trim_len: int, config=None) -> dict:
+def expected_inner(inner: list, ic, spec: dict, trim_len: int, config=None, equivalent=None) -> dict:
     """{force_tables name: int64 array} for per-corner inner gain dicts `inner`, the InnerLoopConfig
-    `ic` (floats) and its decimal spec values `spec`."""
+    `ic` (floats) and its decimal spec values `spec`; `equivalent`: per-corner equivalent-control
+    dicts (afsmc-eq-fixed's stage E) or None (the stage off: eq_on 0, its constants 0)."""
     from firmware_model.fixed.tables import IN_LSB
     from firmware_model.fixed.force_tables import PL_LSB_PA, XV_LSB_M
 
@@ -424,7 +425,39 @@ def expected_inner(inner: list, ic, spec: dict, trim_len: int, config=None) -> d
                                  for c, g in enumerate(inner)])
     ex["trim_w_der"] = np.stack([gl_expected(F(g["eta"]), trim_len, hs, t["w_der"], f"trim_w_der c{c}")
                                  for c, g in enumerate(inner)])
+    ex.update(expected_equivalent(equivalent, t))
     return {k: np.asarray(v, dtype=np.int64) for k, v in ex.items()}
+
+
+def expected_equivalent(equivalent, t) -> dict:
+    """Stage E's constants (docs/fixed_point.md 8.7): the gains times the sensor LSBs (N per raw),
+    the fade limits in raws, the slopes 1 / (x_off - x_on) of the raw limits, 1 on the fade grid and
+    the guard at Fd's largest raw on the sum's grid."""
+    from firmware_model.fixed.tables import IN_LSB
+
+    F = Fraction
+    ex = {"eq_on": [0 if equivalent is None else 1], "eq_one": [2 ** t["eq_one"].frac_bits],
+          "eq_fd_lim": [t["fd"].max_raw * 2 ** (t["eq_fd_acc"].frac_bits - t["fd"].frac_bits)]}
+    names = ("eq_k_rel", "eq_c_rel", "eq_c_gnd", "eq_d_on", "eq_d_off", "eq_kfd", "eq_v_on", "eq_v_off", "eq_kfv")
+    if equivalent is None:
+        ex.update({n: [0, 0, 0, 0] for n in names})
+        return ex
+    lsb_z = Iv.of(DBC_LSB[0], IN_LSB[0], IN_LSB[2])
+    lsb_dv = Iv.of(DBC_LSB[1], IN_LSB[1], IN_LSB[3])
+    hu = lambda x, name, what: q_half_up(x.ends(), t[name], what)  # noqa: E731
+    ex.update({n: [] for n in names})
+    for c, e in enumerate(equivalent):
+        ex["eq_k_rel"].append(hu(F(e["k_rel_n_per_m"]) * lsb_z, "eq_k_rel", f"k_rel c{c}"))
+        ex["eq_c_rel"].append(hu(F(e["c_rel_ns_per_m"]) * lsb_dv, "eq_c_rel", f"c_rel c{c}"))
+        ex["eq_c_gnd"].append(hu(F(e["c_gnd_ns_per_m"]) * lsb_dv, "eq_c_gnd", f"c_gnd c{c}"))
+        for x, lsb, lim in (("d", lsb_z, "eq_dlim"), ("v", lsb_dv, "eq_vlim")):
+            on_key, off_key = ("d_on_m", "d_off_m") if x == "d" else ("v_on_mps", "v_off_mps")
+            on = hu(F(e[on_key]) / lsb, lim, f"{on_key} c{c}")
+            off = hu(F(e[off_key]) / lsb, lim, f"{off_key} c{c}")
+            ex[f"eq_{x}_on"].append(on)
+            ex[f"eq_{x}_off"].append(off)
+            ex[f"eq_kf{x}"].append(hu(Iv(F(1, off - on)), f"eq_kf{x}", f"kf{x} c{c}"))
+    return ex
 
 
 #: the other gain set: Table IV outside, inner gains different on every corner (trim on, the bounds'
@@ -451,20 +484,23 @@ def _inner_case(name):
     if name == "default":
         g = load_gains(GAINS_DIR / "afsmc_force.json")  # the registry's default for afsmc-force(-fixed)
         return g, InnerLoopConfig(), INNER_SPEC, 64
+    if name == "eq":
+        return load_gains(GAINS_DIR / "afsmc_eq.json"), InnerLoopConfig(), INNER_SPEC, 64  # afsmc-eq(-fixed)
     changed = {k: float(Fraction(v)) for k, v in OTHER_SPEC.items() if v != INNER_SPEC[k]}
     ic = InnerLoopConfig(**changed)
     inner = tuple(InnerGains.from_dict(d, c) for d, c in zip(OTHER_INNER, ("FL", "FR", "RR", "RL")))
     return paper_table_iv().with_inner(inner), ic, OTHER_SPEC, 48
 
 
-@pytest.fixture(scope="module", params=["default", "other"])
+@pytest.fixture(scope="module", params=["default", "other", "eq"])
 def inner_case(request):
     from firmware_model.fixed.force_tables import build_force_tables
 
     g, ic, spec, n = _inner_case(request.param)
     ft = build_force_tables(g, inner_config=ic, memory_len=n)
     inner = [gi.to_dict() for gi in g.inner]
-    return request.param, g, ic, n, ft, expected_inner(inner, ic, spec, n)
+    eq = None if g.equivalent is None else [e.to_dict() for e in g.equivalent]
+    return request.param, g, ic, n, ft, expected_inner(inner, ic, spec, n, equivalent=eq)
 
 
 def test_every_inner_loop_constant_equals_the_spec(inner_case):
