@@ -31,15 +31,16 @@ import pytest
 
 from firmware_model.export import INNER_PREFIX, FORCE_OUTER_TABLES, TableCheckError, build_document, load_firmware_tables
 from firmware_model.export.checker import check_document
-from firmware_model.fixed.force_tables import FK_NAMES, FP_FMT, FP_NAMES
+from firmware_model.fixed.force_tables import EQ_NAMES, FK_NAMES, FP_FMT, FP_NAMES
 from firmware_model.fixed.tables import build_tables
 from firmware_model.gains import paper_table_iv
 from afsmc_cli.main import main
 
 NAMES = [n for n, _, _ in build_tables(paper_table_iv()).items()]
 #: the force export's load order (layout.items_for; the `docs` fixture checks it against the file)
-FORCE_NAMES = (list(FORCE_OUTER_TABLES) + [INNER_PREFIX + n for n in FK_NAMES]
-               + [INNER_PREFIX + n for k, n in enumerate(FP_NAMES) if FP_FMT[k] is not None]
+#: (stage E's constants are not in an afsmc-force-fixed export: force_tables.EQ_NAMES)
+FORCE_NAMES = (list(FORCE_OUTER_TABLES) + [INNER_PREFIX + n for n in FK_NAMES if n not in EQ_NAMES]
+               + [INNER_PREFIX + n for k, n in enumerate(FP_NAMES) if FP_FMT[k] is not None and n not in EQ_NAMES]
                + [INNER_PREFIX + "trim_w_int", INNER_PREFIX + "trim_w_der"])
 #: every table of the schema-1 file; of the schema-2 file every inner-loop table and two of the outer
 #: law's (the other 13 are the schema-1 tables' names, formats and code path)

@@ -122,6 +122,9 @@ def build_document(gains: GainSet, config: ControllerConfig | None = None, table
     check_sample_period(config.h_s, "config h_s")
     table = load_table() if table is None else table
     inner_from = None
+    if getattr(gains, "equivalent", None) is not None:
+        raise ConfigError(f"the gain set has an 'equivalent' block (afsmc-eq-fixed), which the {controller} export "
+                          f"does not carry; the afsmc-eq-fixed export is not written yet")
     if controller == CONTROLLER_FORCE:
         from firmware_model.force_loop import InnerLoopConfig
 

@@ -108,10 +108,12 @@ def kernel_arrays(controller: str, arrays: dict, build: dict, table) -> dict:
     ffc = np.array([table[n].code for n in FT.FFMT_NAMES], dtype=np.int64)
     fkc = np.zeros((4, FT.N_FK), dtype=np.int64)
     for k, name in enumerate(FT.FK_NAMES):
+        if name in FT.EQ_NAMES and p + name not in a:
+            continue  # stage E off (afsmc-force-fixed): its constants are 0
         fkc[:, k] = a[p + name]
     fpc = np.zeros(FT.N_FP, dtype=np.int64)
     for k, name in enumerate(FT.FP_NAMES):
-        if FT.FP_FMT[k] is not None:
+        if FT.FP_FMT[k] is not None and not (name in FT.EQ_NAMES and p + name not in a):
             fpc[k] = a[p + name][0]
     fpc[FT.FP_ITER] = int(build["recip_iterations"])
     out.update(ffc=ffc, fkc=fkc, fpc=fpc, tw_int=a[p + "trim_w_int"].copy(), tw_der=a[p + "trim_w_der"].copy())

@@ -101,6 +101,8 @@ FP_NAMES = ("pred", "c_rate", "c_trim", "c_ff", "c_leak", "kpl", "inv_kc", "a_ms
  FP_FD_MAX, FP_DV_LIM, FP_QV_LIM, FP_ONE, FP_RAD_MIN, FP_XV_MAX, FP_UMAX_ACC, FP_UI_LIM, FP_INC_LIM,
  FP_KFF_LO, FP_KFF_HI, FP_DVMS_FLOOR, FP_ITER, FP_EQ_ON, FP_EQ_ONE, FP_EQ_FD_LIM) = range(len(FP_NAMES))
 N_FP = len(FP_NAMES)
+#: Stage E's constants (all 0 when the stage is off: afsmc-force-fixed).
+EQ_NAMES = tuple(n for n in FK_NAMES + FP_NAMES if n.startswith("eq_"))
 #: Format of each global (None: a plain integer).
 FP_FMT = (FF_PRED, FF_C_RATE, FF_C_TRIM, FF_C_FF, FF_C_LEAK, FF_KPL, FF_INV_KC, FF_A_MS, FF_KINVF, FF_KF,
           FF_FD_C, FF_DV_W, FF_QV_ACC, FF_RAD_W, FF_RAD, FF_XV_W, FF_U_ACC, FF_UI_T_WIDE, FF_INC_W,
@@ -215,11 +217,14 @@ class ForceTables:
                 "tw_der": self.value(self.tw_der, FF_W_DER)}
 
     def items(self):
-        """(name, Fmt, int64 array) of every inner-loop constant, for exporters."""
+        """(name, Fmt, int64 array) of every inner-loop constant, for exporters (stage E's only when
+        it is on: an afsmc-force-fixed export is unchanged; the loader takes them as 0 if absent)."""
+        skip = () if self.fpc[FP_EQ_ON] else EQ_NAMES
         for k, name in enumerate(FK_NAMES):
-            yield name, self.fmt(FK_FMT[k]), self.fkc[:, k].copy()
+            if name not in skip:
+                yield name, self.fmt(FK_FMT[k]), self.fkc[:, k].copy()
         for k, name in enumerate(FP_NAMES):
-            if FP_FMT[k] is not None:
+            if FP_FMT[k] is not None and name not in skip:
                 yield name, self.fmt(FP_FMT[k]), self.fpc[k:k + 1].copy()
         yield "trim_w_int", self.fmt(FF_W_INT), self.tw_int.copy()
         yield "trim_w_der", self.fmt(FF_W_DER), self.tw_der.copy()
@@ -368,12 +373,12 @@ def _equivalent_constants(gains: GainSet, t, fkc: np.ndarray, fp: np.ndarray) ->
     (outer_laws.EQ_* order); no block: eq_on = 0 and zeros (the stage is skipped). The limits are
     quantised onto the sensor grids first, the fade slopes are 1/(x_off - x_on) of the quantised
     limits (so a fade is 1 at x_on and 0 at x_off on the grid, up to the slope's rounding)."""
-    fp[FP_EQ_ONE] = _const("eq_one", 1.0, t["eq_one"])
-    fp[FP_EQ_FD_LIM] = t["fd"].max_raw << (t["eq_fd_acc"].frac_bits - t["fd"].frac_bits)
     eq = gains.equivalent_array() if getattr(gains, "equivalent", None) is not None else None
-    fp[FP_EQ_ON] = 0 if eq is None else 1
     if eq is None:
         return
+    fp[FP_EQ_ON] = 1
+    fp[FP_EQ_ONE] = _const("eq_one", 1.0, t["eq_one"])
+    fp[FP_EQ_FD_LIM] = t["fd"].max_raw << (t["eq_fd_acc"].frac_bits - t["fd"].frac_bits)
     for c in range(4):
         row = eq[c * N_EQ_CORNER:(c + 1) * N_EQ_CORNER]
         where = f"corner {CORNER_NAMES[c]}"
