@@ -384,6 +384,19 @@ def test_lockstep_fixed_force_firmware_is_bit_identical_to_the_offline_loop(fixe
     assert off.controller == "afsmc-force-fixed"
 
 
+def test_lockstep_fixed_eq_firmware_is_bit_identical_to_the_offline_loop(tmp_path_factory, fixed_force_session):
+    """1000 samples of afsmc-eq-fixed (the integer AFSMC + stage E, the equivalent control, + the
+    inner force loop) over both frames: bit for bit with the offline loop with the CAN quantisation,
+    its Session kind afsmc_eq; stage E ran (the commands are not afsmc-force-fixed's on this road)."""
+    why = fixed_model_error("afsmc-eq-fixed")
+    if why:
+        pytest.skip(why)
+    s = _force_session(tmp_path_factory, "afsmc-eq-fixed", 1.0)
+    off = _assert_force_lockstep(s, 1000)
+    assert s.ecu_report["kind"] == "afsmc_eq" and s.ecu_report["controller"] == "afsmc-eq-fixed"
+    assert off.controller == "afsmc-eq-fixed" and not np.array_equal(s.result.u, fixed_force_session.result.u)
+
+
 def test_fixed_force_input_boundary_is_the_actuator_frame(fixed_force_session, monkeypatch):
     """The fixed loop's PL and xv LSBs are the DBC's (force_tables, from the DBC): so its own input
     boundary (round to the LSB) reproduces the frame's quantisation, and the offline loop fed PL and
