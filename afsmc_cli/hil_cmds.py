@@ -72,7 +72,7 @@ def register(subparsers) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_replay)
 
-    p = subparsers.add_parser("demo", help="the main job: fixed-point firmware, float reference, afsmc-force and passive in HIL")
+    p = subparsers.add_parser("demo", help="the main job: fixed-point firmware, float reference, afsmc-eq (float and firmware) and passive in HIL")
     add_scenario_args(p)
     p.add_argument("--bus", default="auto", help="default auto (vcan0 if present, else the in-process virtual bus)")
     p.add_argument("--mode", default="lockstep", choices=("lockstep", "realtime"), help="default lockstep")
@@ -241,31 +241,30 @@ def cmd_demo(a) -> int:
 
 
 #: The demo's HIL sessions, in order: passive, the paper's loop (float reference, fixed-point
-#: firmware) and the redesign that rides better than passive, the AFSMC law through the inner force
-#: loop (its ECU reads the actuator-sensor frame too), float and as the integer-only firmware of the
-#: redesign (the shipping firmware; its session adds ~8 s to the demo's ~96 s).
-DEMO_HIL_FORCE = "afsmc-force"
-DEMO_HIL_FORCE_FIXED = "afsmc-force-fixed"
+#: firmware) and the redesign that rides best, afsmc-eq (the AFSMC law with its nominal-model
+#: equivalent control through the inner force loop; its ECU reads the actuator-sensor frame too),
+#: float and as its integer-only firmware afsmc-eq-fixed (the shipping firmware).
+DEMO_HIL_FORCE = "afsmc-eq"
+DEMO_HIL_FORCE_FIXED = "afsmc-eq-fixed"
 #: The rest of the redesign (issue 12), offline on the same road: (column label, registry name,
-#: actuator). afsmc-eq (the AFSMC with its nominal-model equivalent control: the best ride, float
-#: only so far), skyhook and lqr run over the bus as well (`afsmc hil session --controller
-#: afsmc-eq`); the demo keeps them offline for its run time. The ideal actuator (the outer law's
-#: force applied exactly) is the bound of what the inner loop could reach, and exists only offline.
+#: actuator). afsmc-force (the AFSMC law alone through the inner loop), skyhook and lqr run over
+#: the bus as well (`afsmc hil session --controller afsmc-force`); the demo keeps them offline for
+#: its run time. The ideal actuator (the outer law's force applied exactly) is the bound of what
+#: the inner loop could reach, and exists only offline.
 DEMO_OFFLINE = (
-    ("afsmc-eq (offline)", "afsmc-eq", "hydraulic"),
     ("afsmc-eq ideal act. (offline bound)", "afsmc-eq", "ideal"),
+    ("afsmc-force (offline)", "afsmc-force", "hydraulic"),
     ("skyhook (offline)", "skyhook", "hydraulic"),
     ("lqr (offline)", "lqr", "hydraulic"),
-    ("afsmc-force ideal act. (offline bound)", "afsmc-force", "ideal"),
 )
 DEMO_RIDE_PNG = "demo_ride.png"
 DEMO_OVERLAY_PNG = "demo_overlay.png"
 
 
 def run_demo(a) -> int:
-    """Passive, the float reference, the fixed-point firmware, afsmc-force and its fixed-point
-    firmware afsmc-force-fixed, each a HIL session on one road; then skyhook, lqr and the ideal-actuator bound offline on the same road; the comfort
-    table and figures."""
+    """Passive, the float reference, the fixed-point firmware, afsmc-eq and its fixed-point
+    firmware afsmc-eq-fixed, each a HIL session on one road; then afsmc-eq's ideal-actuator bound,
+    afsmc-force, skyhook and lqr offline on the same road; the comfort table and figures."""
     import numpy as np
 
     from afsmc_cli.main import print_ratio_table

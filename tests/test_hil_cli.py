@@ -80,24 +80,23 @@ def test_demo_compares_firmware_float_and_passive(tmp_path, capsys):
     assert "fixed vs float (afsmc-fixed vs afsmc): max |u_fixed - u_float|" in text
     assert (out / "demo_overlay.png").stat().st_size > 10_000
     assert (out / "demo_ride.png").stat().st_size > 30_000
-    for name in ("passive", "afsmc", "afsmc-force"):
+    for name in ("passive", "afsmc", "afsmc-eq"):
         assert (out / name / "plant.blf").exists()
-    # afsmc-force is a HIL session (both sensor frames); the rest of the redesign runs offline
+    # afsmc-eq is a HIL session (both sensor frames); the rest of the redesign runs offline
     # beside them, labelled as such, with the comfort rows.
-    assert "HIL afsmc-force vs offline loop with CAN quantisation: bit-identical" in text
+    assert "HIL afsmc-eq vs offline loop with CAN quantisation: bit-identical" in text
     assert "offline (the fused loop, no frames)" in text
     assert "heave acc Wk RMS (ISO 2631-1)" in text and "command power above 50 Hz" in text
     demo = json.loads((out / "demo.json").read_text())
-    assert set(demo["runs"]) == {"passive", "afsmc", "afsmc-fixed", "afsmc-force", "afsmc-force-fixed"}
+    assert set(demo["runs"]) == {"passive", "afsmc", "afsmc-fixed", "afsmc-eq", "afsmc-eq-fixed"}
     # the redesign's fixed-point firmware over the bus too, against its float design
-    assert "HIL afsmc-force-fixed vs offline loop with CAN quantisation: bit-identical" in text
-    assert "fixed vs float, inner force loop (afsmc-force-fixed vs afsmc-force): max |u_fixed - u_float|" in text
-    assert demo["runs"]["afsmc-force-fixed"]["ecu_report"]["act_sensor_rx"]["ok"] == 300
-    assert demo["runs"]["afsmc-force"]["ecu_report"]["act_sensor_rx"]["ok"] == 300
-    assert "afsmc-force (HIL)" in demo["table"] and "afsmc-force (offline)" not in demo["table"]
+    assert "HIL afsmc-eq-fixed vs offline loop with CAN quantisation: bit-identical" in text
+    assert "fixed vs float, inner force loop (afsmc-eq-fixed vs afsmc-eq): max |u_fixed - u_float|" in text
+    assert demo["runs"]["afsmc-eq-fixed"]["ecu_report"]["act_sensor_rx"]["ok"] == 300
+    assert demo["runs"]["afsmc-eq"]["ecu_report"]["act_sensor_rx"]["ok"] == 300
+    assert "afsmc-eq (HIL)" in demo["table"] and "afsmc-eq (offline)" not in demo["table"]
     assert [(o["controller"], o["actuator"]) for o in demo["offline"].values()] == [
-        ("afsmc-eq", "hydraulic"), ("afsmc-eq", "ideal"), ("skyhook", "hydraulic"), ("lqr", "hydraulic"),
-        ("afsmc-force", "ideal")]
+        ("afsmc-eq", "ideal"), ("afsmc-force", "hydraulic"), ("skyhook", "hydraulic"), ("lqr", "hydraulic")]
     # Its numbers are those of independent offline runs on the same road (the demo's defaults:
     # iso8608:C, 20 m/s, seed 0), and the HIL passive column is plant.comfort of the session's NPZ.
     from closedloop.loop import run_closed_loop
@@ -124,7 +123,7 @@ def test_demo_without_the_fixed_model_falls_back_with_a_note(tmp_path, capsys, m
     assert "note: pretend it is missing; running the float reference 'afsmc' in its place" in text
     assert "fixed vs float: not compared" in text
     assert "fixed vs float, inner force loop: not compared" in text
-    assert sorted(p.name for p in tmp_path.iterdir() if p.is_dir()) == ["afsmc", "afsmc-force", "passive"]
+    assert sorted(p.name for p in tmp_path.iterdir() if p.is_dir()) == ["afsmc", "afsmc-eq", "passive"]
 
 
 @pytest.mark.vcan

@@ -155,7 +155,7 @@ def _by_amplitude(cols, spec: CampaignSpec, bounds) -> dict:
 
 
 #: (fixed-point firmware, its float design): the pairs the report compares sample by sample.
-FIXED_PAIRS = (("afsmc-fixed", "afsmc"), ("afsmc-force-fixed", "afsmc-force"))
+FIXED_PAIRS = (("afsmc-fixed", "afsmc"), ("afsmc-force-fixed", "afsmc-force"), ("afsmc-eq-fixed", "afsmc-eq"))
 
 
 def _fixed_vs_float(cols, fixed: str, float_: str) -> dict:
