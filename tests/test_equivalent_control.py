@@ -19,7 +19,7 @@ from closedloop import registry
 from closedloop.evaluate import EV_INDEX, evaluate_batch
 from closedloop.loop import run_closed_loop
 from firmware_model import outer_laws as ol
-from firmware_model.gains import CORNER_NAMES, GAINS_DIR, EquivalentGains, GainSet, load_gains
+from firmware_model.gains import GAINS_DIR, EquivalentGains, GainSet, load_gains
 from plant.params import VehicleParams
 from plant.sim import make_excitation
 
@@ -138,4 +138,3 @@ def test_shipped_gains_ride_better_than_afsmc_force_on_an_unseen_road():
         assert e[EV_INDEX[k]] / p[EV_INDEX[k]] < 0.85
     assert e[EV_INDEX["tyre_load_rms_n"]] / p[EV_INDEX["tyre_load_rms_n"]] <= 1.2
     assert e[EV_INDEX["saturation_fraction"]] < 0.05 and e[EV_INDEX["command_hf_fraction"]] < 0.05
-    assert set(CORNER_NAMES) == {"FL", "FR", "RR", "RL"}

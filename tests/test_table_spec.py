@@ -26,6 +26,7 @@ import math
 import numpy as np
 import pytest
 
+from afsmc_common import ConfigError
 from firmware_model.config import FREF_N, ControllerConfig
 from firmware_model.fixed.formats import load_table
 from firmware_model.gains import default_gains, paper_table_iv
@@ -533,8 +534,10 @@ def test_exported_force_document_equals_the_spec(inner_case):
     from firmware_model import export
 
     name, g, ic, n, ft, expected = inner_case
-    if name == "eq":
-        pytest.skip("the afsmc-eq-fixed export is not written yet (build_document refuses the block)")
+    if name == "eq":  # no afsmc-eq-fixed export yet: the force export refuses the block, not drops it
+        with pytest.raises(ConfigError, match="has an 'equivalent' block \\(afsmc-eq-fixed\\)"):
+            export.build_document(g, controller="afsmc-force-fixed", inner_config=ic, trim_memory_len=n)
+        return
     doc, _ = export.build_document(g, controller="afsmc-force-fixed", inner_config=ic, trim_memory_len=n)
     got = {k: np.asarray(t["raw"], dtype=np.int64) for k, t in doc["payload"]["tables"].items()}
     outer = expected_tables(g)

@@ -74,7 +74,6 @@ LQR = (
 #: damping, the travel fade starting 5-80 mm from static over 2-50 mm, the speed fade starting at
 #: 0.05-1.5 m/s over 0.02-1.5 m/s (the same fades front and rear: one physics, the stops and the
 #: valve, shared by the axles).
-EQ_AXLE = ("k_rel_share", "c_rel_share", "c_gnd_ns_per_m")
 AFSMC_EQ = AFSMC_FORCE + (
     Coord("k_rel_share_front", -0.3, 0.6, False), Coord("k_rel_share_rear", -0.3, 0.6, False),
     Coord("c_rel_share_front", -0.5, 0.9, False), Coord("c_rel_share_rear", -0.5, 0.9, False),
@@ -108,6 +107,8 @@ class ForceParams:
             self.base = base_gains or registry.resolve_gains("afsmc-force")
             self.base_inner = (self.base.inner_array() if self.base.inner is not None
                                else np.array([g.to_tuple() for g in default_inner_gains()]))  # fmt: skip
+        if controller == "afsmc-eq":  # its first six coordinates are afsmc-force's
+            self.force_part = ForceParams("afsmc-force", self.vehicle, self.base)
 
     def physical(self, x) -> np.ndarray:
         """(n, D) search points -> (n, D) physical values (clipped; a face of the box is the bound)."""
@@ -130,8 +131,8 @@ class ForceParams:
         vectors (n, N_EQ) or None) of n points."""
         P = self.physical(X)
         if self.controller == "afsmc-eq":
-            g, inner, _ = ForceParams("afsmc-force", self.vehicle, self.base).candidates(
-                ForceParams("afsmc-force").from_physical(P[:, :len(AFSMC_FORCE)]))
+            fp = self.force_part
+            g, inner, _ = fp.candidates(fp.from_physical(P[:, :len(AFSMC_FORCE)]))
             return g, inner, np.stack([self._eq(row) for row in P])
         if self.controller == "afsmc-force":
             g = np.repeat(self.base.to_array()[None], P.shape[0], axis=0)
