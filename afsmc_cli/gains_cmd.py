@@ -11,6 +11,10 @@ import sys
 
 DEFAULT_OUT = "build/firmware"
 EXIT_INVALID = 1
+#: firmware_model.export.CONTROLLER_SCHEMA's keys, written out so the parser imports no firmware code
+#: (tests/test_export_eq.py checks they agree)
+EXPORT_CONTROLLERS = ("afsmc-fixed", "afsmc-force-fixed", "afsmc-eq-fixed")
+INNER_LOOP_EXPORTS = ("afsmc-force-fixed", "afsmc-eq-fixed")
 
 
 def register(subparsers) -> None:
@@ -21,17 +25,20 @@ def register(subparsers) -> None:
                        description="Quantise a float AFSMC gain file into the integer tables the firmware "
                                    "loads: afsmc_tables.json (CRC-32), afsmc_tables.h, afsmc_tables.vh, "
                                    "afsmc_<table>.memh.")
-    e.add_argument("--gains", required=True, metavar="FILE", help="AFSMC gain file (gains/*.json)")
-    e.add_argument("--controller", default="afsmc-fixed", choices=("afsmc-fixed", "afsmc-force-fixed"),
+    e.add_argument("--gains", default=None, metavar="FILE",
+                   help="AFSMC gain file (gains/*.json; default: the controller's registry default, e.g. "
+                        "gains/afsmc_eq.json for afsmc-eq-fixed)")
+    e.add_argument("--controller", default="afsmc-fixed", choices=EXPORT_CONTROLLERS,
                    help="firmware the tables are for: afsmc-fixed (legacy FOPID loop, schema version 1, the "
-                        "default) or afsmc-force-fixed (the inner force loop, version 2; its inner gains from "
-                        "the gain file's inner block, else the defaults)")
+                        "default), afsmc-force-fixed (the inner force loop, version 2; its inner gains from "
+                        "the gain file's inner block, else the defaults) or afsmc-eq-fixed (the inner force "
+                        "loop with the equivalent control, version 3; the gain file needs an equivalent block)")
     e.add_argument("--out", default=DEFAULT_OUT, metavar="DIR", help=f"output folder (default {DEFAULT_OUT})")
     e.add_argument("--formats", default=None, metavar="TOML",
                    help="format table (default firmware_model/fixed/formats.toml)")
     e.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="controller setting (ControllerConfig field, e.g. memory_len=128; for afsmc-force-fixed "
-                        "also inner.FIELD=VALUE, an InnerLoopConfig field, and trim_memory_len=N); repeatable")
+                        "and afsmc-eq-fixed also inner.FIELD=VALUE, an InnerLoopConfig field, and trim_memory_len=N); repeatable")
     e.add_argument("--force", action="store_true", help="replace an existing non-empty --out folder")
     e.set_defaults(func=cmd_export)
 
@@ -58,7 +65,7 @@ def parse_settings(items, controller: str = "afsmc-fixed") -> tuple[dict, dict, 
     from firmware_model.config import ControllerConfig
     from firmware_model.force_loop import InnerLoopConfig
 
-    force = controller == "afsmc-force-fixed"
+    force = controller in INNER_LOOP_EXPORTS
     names = [f.name for f in fields(ControllerConfig)]
     inner_names = [f.name for f in fields(InnerLoopConfig) if f.name != "h_s"]  # h_s is the controller's
     config, inner, extra = {}, {}, {}
@@ -68,12 +75,12 @@ def parse_settings(items, controller: str = "afsmc-fixed") -> tuple[dict, dict, 
         if not sep:
             raise ConfigError(f"--set {item!r} must be NAME=VALUE")
         if force and name == "memory_len":
-            raise ConfigError("--set memory_len: the afsmc-force-fixed tables hold no legacy GL weights; "
+            raise ConfigError(f"--set memory_len: the {controller} tables hold no legacy GL weights; "
                               "the inner loop's trim memory is trim_memory_len")
         if name.startswith("inner.") or name == "trim_memory_len":
             if not force:
-                raise ConfigError(f"--set {name}: only the afsmc-force-fixed export has inner-loop settings "
-                                  f"(--controller afsmc-force-fixed)")
+                raise ConfigError(f"--set {name}: only the afsmc-force-fixed and afsmc-eq-fixed exports have "
+                                  f"inner-loop settings (--controller afsmc-force-fixed)")
             if name != "trim_memory_len" and name[6:] not in inner_names:
                 raise ConfigError(f"--set: unknown inner-loop setting '{name}' (allowed: "
                                   f"{', '.join('inner.' + n for n in inner_names)})")
@@ -98,11 +105,15 @@ def cmd_export(args) -> int:
     from firmware_model.export import export_gain_file
     from firmware_model.force_loop import InnerLoopConfig
 
+    from closedloop.registry import default_gain_file
+
     settings, inner, extra = parse_settings(args.set, args.controller)
     config = ControllerConfig(**settings)
     kw = {}
-    if args.controller == "afsmc-force-fixed":
+    if args.controller in INNER_LOOP_EXPORTS:
         kw = dict(inner_config=InnerLoopConfig(h_s=config.h_s, **inner), **extra)
+    if args.gains is None:  # the file the registry runs this controller with
+        args.gains = str(default_gain_file(args.controller))
     res = export_gain_file(args.gains, args.out, config, args.formats, force=args.force, controller=args.controller,
                            **kw)
     p = res.document["payload"]
@@ -115,6 +126,8 @@ def cmd_export(args) -> int:
     elif p["source"].get("inner_loop_in_tables") is False:
         print("note: the gain file's inner block is recorded, not in the tables: afsmc-fixed runs the legacy "
               "FOPID loop (--controller afsmc-force-fixed exports the inner force loop)")
+    if "equivalent" in p["source"]:
+        print("note: stage E (the equivalent control) is on: its constants are the il_eq_* tables")
     for path in (res.json_path, res.header_path, res.verilog_include_path):
         print(f"wrote {path}")
     print(f"wrote {len(res.memh_paths)} $readmemh files {res.json_path.parent}/afsmc_*.memh")

@@ -132,6 +132,17 @@ def get(name: str) -> ControllerSpec:
         raise ConfigError(f"controller '{name}' is not one of {', '.join(CONTROLLER_NAMES)}") from None
 
 
+def default_gain_file(name: str) -> Path | None:
+    """The gain file controller `name` runs when given none, as resolve_gains loads it (its
+    registry row's, else the gain kind's default, gains.DEFAULT_FILES); None for passive."""
+    from firmware_model.gains import DEFAULT_FILES, GAINS_DIR
+
+    spec = get(name)
+    if spec.gain_kind is None:
+        return None
+    return GAINS_DIR / (spec.default_gains or DEFAULT_FILES[spec.gain_kind])
+
+
 def resolve_gains(name: str, gains=None):
     """What controller `name` runs: a GainSet (AFSMC/SMC laws) or a law parameter vector
     (skyhook, LQR), from `gains` (a GainSet, a parameter array, or a gain-file path) or None for

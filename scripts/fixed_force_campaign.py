@@ -3,11 +3,17 @@ gains (gains/afsmc_force.json), and the range analysis of the new signals.
 
     python scripts/fixed_force_campaign.py compare [--duration 5]   # ISO 8608 B-D x 10/20/30 m/s x torques
     python scripts/fixed_force_campaign.py ranges  [--duration 5]   # peaks per signal, nominal + robustness corners
+    python scripts/fixed_force_campaign.py eq-corners [--duration 4]  # afsmc-eq-fixed vs afsmc-eq at the corners
 
 `compare` prints, per run, the relative difference of every comfort metric and cost1, the max
 |u_fixed - u_float| over every sample and corner, and the saturation counts; `ranges` steps the
 integer controller through the closed loop and records max |raw| of each inner-loop signal, with
-its margin to the format's limit in bits.
+its margin to the format's limit in bits. `eq-corners` runs afsmc-eq-fixed against afsmc-eq (default
+gains gains/afsmc_eq.json, the controllers' nominal model) on the nominal car and the 18 robustness
+corners (iso8608:D 30 m/s with braking + cornering): per plant the fixed/float ratio of every
+comfort metric and cost1, max |u_fixed - u_float|, every saturation / guard counter of the integer
+model against the float design's own clamps on the same run (u at u_max, Fd at fd_max, kff at its
+bounds), and the peaks of stage E's signals with their margins (a second, stepwise run).
 """
 
 from __future__ import annotations
@@ -126,14 +132,97 @@ def ranges(duration_s: float) -> dict:
     return {"signals": out, "saturations": sat_total}
 
 
+def eq_corner_case(v, duration_s: float, seed: int = 77, road: str = "iso8608:D", speed: float = 30.0,
+                   torque=TORQUES[1], peaks: bool = True) -> dict:
+    """afsmc-eq-fixed vs afsmc-eq on plant `v` (one road): ratios, command difference, the fixed
+    model's counters, the float design's clamp counts, stage E's peaks (stepwise, if `peaks`)."""
+    from closedloop.loop import run_closed_loop, run_controller
+    from closedloop.registry import make_controller
+    from closedloop.stepper import PlantStepper
+    from firmware_model.force_loop import FD_FD, FD_KFF, FD_XVREF, InnerLoopConfig
+    from firmware_model.fixed.force_tables import FI_FMT, FI_NAMES, FFMT_NAMES
+    from plant.comfort import comfort_metrics
+    from plant.metrics import costs
+    from plant.model import X_PL, X_XV
+    from plant.sim import make_excitation
+
+    ex = make_excitation(road, torque, duration_s=duration_s, speed_mps=speed, seed=seed, vehicle=v)
+    a = run_closed_loop(v, ex, "afsmc-eq")
+    ctrl = make_controller("afsmc-eq-fixed")
+    b = run_controller(v, ex, ctrl, "afsmc-eq-fixed")
+    ma, mb = comfort_metrics(a, v), comfort_metrics(b, v)
+    ratio = {k: mb[k] / ma[k] for k in COMFORT}
+    ratio["cost1"] = costs(b.Z, b.Z_dd, b.W)["cost1"] / costs(a.Z, a.Z_dd, a.W)["cost1"]
+    ic = InnerLoopConfig()  # the controllers' nominal model: its clamps are the float design's
+    fd_max, xv_max = ic.fd_max_frac * ic.piston_area_m2 * ic.supply_pressure_pa, ic.valve_gain_m_per_v * ic.u_max_v
+    eps = 1e-9
+    float_clamps = {  # corner-samples where the float design sits on its clamp
+        "u": int(np.sum(np.abs(a.u) >= ic.u_max_v * (1 - eps))),
+        "fd_max": int(np.sum(np.abs(a.diag[:, :, FD_FD]) >= fd_max * (1 - eps))),
+        "xv": int(np.sum(np.abs(a.diag[:, :, FD_XVREF]) >= xv_max * (1 - eps))),
+        "kff": int(np.sum((a.diag[:, :, FD_KFF] <= ic.kff_min + eps) | (a.diag[:, :, FD_KFF] >= ic.kff_max - eps))),
+    }
+    fixed_u_sat = int(np.sum(np.abs(b.u) >= ic.u_max_v * (1 - eps)))
+    out = {"ratio": ratio, "du_max_v": float(np.max(np.abs(a.u - b.u))),
+           "du_rms_v": float(np.sqrt(np.mean((a.u - b.u) ** 2))), "fixed_counters": dict(ctrl.saturations),
+           "flags": ctrl.flags, "status_18_19": [int(ctrl.status[18]), int(ctrl.status[19])],
+           "float_clamps": float_clamps, "fixed_u_at_max": fixed_u_sat, "samples": int(a.u.shape[0] * 4)}
+    if peaks:  # the same controller stepped through the plant: stage E's signals each sample
+        cols = [j for j, n in enumerate(FI_NAMES) if n.startswith("eq_") or n in ("fd_c", "u")]
+        peak = np.zeros(len(FI_NAMES))
+        ctrl.reset()
+        plant = PlantStepper(v, ex, actuated=True)
+        full = np.zeros((4, 7))
+        while not plant.done:
+            full[:, :5] = plant.sensors()
+            full[:, 5] = plant.x[X_PL:X_PL + 4]
+            full[:, 6] = plant.x[X_XV:X_XV + 4]
+            u = ctrl.step(full)
+            np.maximum(peak, np.abs(ctrl.inner_internals).max(axis=0), out=peak)
+            plant.step(u)
+        t = ctrl.tables.table
+        out["peaks"] = {}
+        for j in cols:
+            f = t[FFMT_NAMES[FI_FMT[j]]]
+            lim = max(-f.min_raw, f.max_raw)
+            out["peaks"][FI_NAMES[j]] = {"format": f.short, "peak": float(peak[j]) * 2.0 ** -f.frac_bits,
+                                         "margin_bits": math.log2(lim / peak[j]) if peak[j] > 0 else math.inf}
+        out["stepwise_counters"] = dict(ctrl.saturations)
+    return out
+
+
+def eq_corners(duration_s: float, peaks: bool = True) -> list[dict]:
+    from closedloop.force import robustness_corners
+    from plant.params import VehicleParams
+
+    rows = []
+    for name, v in [("nominal", VehicleParams())] + robustness_corners(VehicleParams()):
+        t0 = time.time()
+        r = eq_corner_case(v, duration_s, peaks=peaks)
+        r["plant"] = name
+        rows.append(r)
+        sat = {k: n for k, n in r["fixed_counters"].items() if n}
+        worst = max(abs(x - 1.0) for x in r["ratio"].values())
+        print(f"{name:24s} max|ratio-1| {worst:.2e} du_max {r['du_max_v']:.4f} V flags {r['flags']} "
+              f"eq(18,19) {r['status_18_19']} fixed {sat} float {r['float_clamps']} fixed_u@max {r['fixed_u_at_max']} "
+              f"({time.time() - t0:.1f} s)", flush=True)
+        if peaks:
+            print("   peaks: " + ", ".join(f"{k} {p['peak']:.4g} ({p['margin_bits']:.2f} b)" for k, p in r["peaks"].items()),
+                  flush=True)
+    worst = {k: max(abs(r["ratio"][k] - 1.0) for r in rows) for k in rows[0]["ratio"]}
+    print("max |ratio - 1|:", json.dumps({k: f"{x:.3e}" for k, x in worst.items()}))
+    print(f"max |du| = {max(r['du_max_v'] for r in rows):.4f} V")
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("what", choices=("compare", "ranges"))
+    ap.add_argument("what", choices=("compare", "ranges", "eq-corners"))
     ap.add_argument("--duration", type=float, default=5.0)
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     t0 = time.time()
-    res = compare(a.duration) if a.what == "compare" else ranges(a.duration)
+    res = {"compare": compare, "ranges": ranges, "eq-corners": eq_corners}[a.what](a.duration)
     print(f"wall {time.time() - t0:.1f} s")
     if a.json:
         with open(a.json, "w") as fh:

@@ -137,7 +137,7 @@ def check_c_header(out, doc, tmp_path):
     """gcc compiles the export's header strictly; a C program prints every element, its formats and
     its own bitwise CRC-32: all equal the JSON (also used by test_export_force.py)."""
     p = doc["payload"]
-    version2 = "controller" in p  # version 2 has the trim's L instead of the legacy memory_len
+    version2 = "controller" in p  # versions 2 and 3 have the trim's L instead of the legacy memory_len
     mem_name, mem = (("AFSMC_TRIM_MEMORY_LEN", p["build"]["trim_memory_len"]) if version2
                      else ("AFSMC_MEMORY_LEN", p["config"]["memory_len"]))
     body = []
@@ -190,7 +190,8 @@ def check_c_header(out, doc, tmp_path):
     crc_c, data_crc, json_crc, version, mem_c = lines[-1].split()[1:]
     assert int(crc_c, 16) == int(data_crc, 16) == p["data_crc32"]
     assert f"0x{json_crc}" == doc["crc32"]
-    assert int(version) == doc["schema_version"] == (2 if version2 else 1) and int(mem_c) == mem
+    version_of = {None: 1, "afsmc-force-fixed": 2, "afsmc-eq-fixed": 3}  # docs/firmware_tables.md
+    assert int(version) == doc["schema_version"] == version_of[p.get("controller")] and int(mem_c) == mem
     assert any((flat_raw(doc, n) < 0).any() for n in p["table_order"])  # negative values exercised
 
 
@@ -325,7 +326,7 @@ CASES = {
     "one integer changed, CRC left": (_tamper_integer, False, "CRC mismatch"),
     "float view changed, CRC left": (_set(["payload", "tables", "kp", "value", 0], 1.0), False, "CRC mismatch"),
     "crc field malformed": (_set(["crc32"], "d5f72337"), False, "crc32"),
-    "schema version": (_set(["schema_version"], 3), True, "schema_version is 3, this code reads versions 1 (afsmc-fixed), 2"),
+    "schema version": (_set(["schema_version"], 4), True, "schema_version is 4, this code reads versions 1 (afsmc-fixed), 2"),
     "version 1 relabelled 2": (_set(["schema_version"], 2), True, "payload: missing ['controller', 'inner_config'] (schema version 2)"),
     "schema name": (_set(["schema"], "afsmc-gains/1"), True, "schema is 'afsmc-gains/1'"),
     "frac bits changed": (_set(["payload", "tables", "kp", "frac_bits"], 14), True, "'kp': format 'kp' frac_bits"),

@@ -293,8 +293,8 @@ def test_export_settings_of_the_inner_loop(tmp_path, capsys):
     base = ["gains", "export", "--gains", str(FORCE), "--out", str(tmp_path / "o")]
     force = base + ["--controller", "afsmc-force-fixed"]
     for argv, words in ((force + ["--set", "memory_len=32"], "trim_memory_len"),
-                        (base + ["--set", "inner.kff_max=1.4"], "only the afsmc-force-fixed export"),
-                        (base + ["--set", "trim_memory_len=32"], "only the afsmc-force-fixed export"),
+                        (base + ["--set", "inner.kff_max=1.4"], "only the afsmc-force-fixed and afsmc-eq-fixed exports"),
+                        (base + ["--set", "trim_memory_len=32"], "only the afsmc-force-fixed and afsmc-eq-fixed exports"),
                         (force + ["--set", "inner.h_s=0.002"], "unknown inner-loop setting 'inner.h_s'"),
                         (force + ["--set", "inner.kff_max=9"], "'kff_max' = 9.0 must be a number in"),
                         (force + ["--set", "trim_memory_len=1000"], "memory_len = 1000"),

@@ -1,9 +1,10 @@
 """Tamper tests of the firmware gain-table file, table by table (`afsmc gains check`).
 
-Two documents: the afsmc-fixed export of Table IV (schema 1, 25 tables) and the afsmc-force-fixed
+Three documents: the afsmc-fixed export of Table IV (schema 1, 25 tables), the afsmc-force-fixed
 export (schema 2, 49 tables: the 15 outer-law tables it reads and the 34 inner-loop ones) of the
 other gain set of test_table_spec.py (Table IV outside, per-corner inner gains with the trim on, so
-no inner table is all zeros). For every table of each, on its largest-magnitude element (where a one-LSB change is the
+no inner table is all zeros) and the afsmc-eq-fixed export of gains/afsmc_eq.json (schema 3, 61
+tables: those 49 and stage E's 12, none of them zero; its 12 are tested here). For every table of each, on its largest-magnitude element (where a one-LSB change is the
 smallest relative change, < 1 % wherever the raw exceeds 100, so a checker that compares with a
 tolerance lets it through):
 
@@ -42,13 +43,17 @@ NAMES = [n for n, _, _ in build_tables(paper_table_iv()).items()]
 FORCE_NAMES = (list(FORCE_OUTER_TABLES) + [INNER_PREFIX + n for n in FK_NAMES if n not in EQ_NAMES]
                + [INNER_PREFIX + n for k, n in enumerate(FP_NAMES) if FP_FMT[k] is not None and n not in EQ_NAMES]
                + [INNER_PREFIX + "trim_w_int", INNER_PREFIX + "trim_w_der"])
+#: stage E's tables, in the afsmc-eq-fixed export only (schema 3)
+EQ_TABLES = [INNER_PREFIX + n for n in EQ_NAMES]
 #: every table of the schema-1 file; of the schema-2 file every inner-loop table and two of the outer
-#: law's (the other 13 are the schema-1 tables' names, formats and code path)
+#: law's (the other 13 are the schema-1 tables' names, formats and code path); of the schema-3 file
+#: stage E's 12 tables (the others are the schema-2 tables' names, formats and code path)
 CASES = ([("afsmc-fixed", n) for n in NAMES] + [("afsmc-force-fixed", n) for n in ("kx", "gauss_table")]
-         + [("afsmc-force-fixed", n) for n in FORCE_NAMES if n.startswith(INNER_PREFIX)])
+         + [("afsmc-force-fixed", n) for n in FORCE_NAMES if n.startswith(INNER_PREFIX)]
+         + [("afsmc-eq-fixed", n) for n in EQ_TABLES])
 CLI_CASES = {("afsmc-fixed", "kx"), ("afsmc-fixed", "gauss_table"), ("afsmc-fixed", "w_der"),
              ("afsmc-force-fixed", "il_c_kf"), ("afsmc-force-fixed", "il_fd_max"),
-             ("afsmc-force-fixed", "il_trim_w_der")}
+             ("afsmc-force-fixed", "il_trim_w_der"), ("afsmc-eq-fixed", "il_eq_k_rel"), ("afsmc-eq-fixed", "il_eq_on")}
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -88,13 +93,17 @@ def docs():
     from test_table_spec import _inner_case
 
     g, ic, _, n = _inner_case("other")
+    ge, ice, _, ne = _inner_case("eq")  # gains/afsmc_eq.json: no stage-E table is zero
     out = {}
     for controller, d in (("afsmc-fixed", build_document(paper_table_iv())[0]),
                           ("afsmc-force-fixed", build_document(g, controller="afsmc-force-fixed", inner_config=ic,
-                                                               trim_memory_len=n)[0])):
+                                                               trim_memory_len=n)[0]),
+                          ("afsmc-eq-fixed", build_document(ge, controller="afsmc-eq-fixed", inner_config=ice,
+                                                            trim_memory_len=ne)[0])):
         assert check_document(d, rebuild=True) == []
         out[controller] = json.loads(json.dumps(d))  # as read from a file
     assert out["afsmc-force-fixed"]["payload"]["table_order"] == FORCE_NAMES
+    assert set(EQ_TABLES) <= set(out["afsmc-eq-fixed"]["payload"]["table_order"])
     return out
 
 
@@ -222,3 +231,5 @@ def test_relative_change_is_below_one_percent_on_most_tables(docs):
     assert len(small) >= 20, small  # measured: all but inv_w (raw 4)
     big = [n for n in FORCE_NAMES if abs(target(docs["afsmc-force-fixed"], n)[1]) > 100]
     assert sorted(set(FORCE_NAMES) - set(big)) == ["inv_w"]  # measured: every inner-loop table
+    eq = [n for n in EQ_TABLES if abs(target(docs["afsmc-eq-fixed"], n)[1]) > 100]
+    assert sorted(set(EQ_TABLES) - set(eq)) == ["il_eq_on"]  # measured: all but the flag (raw 1)

@@ -14,7 +14,8 @@ float are put in the interval: a decision that depended on which one is used wou
 Checked: build_tables(...).items() (what the export, the C header, the memh ROMs, the RTL and both
 models load) and the exported JSON document, for the default AFSMC gains and Table IV; and (second
 half) every inner-loop constant of build_force_tables (afsmc-force-fixed) and its export, for the
-default gains/afsmc_force.json and another set (per-corner inner gains, a non-nominal InnerLoopConfig).
+default gains/afsmc_force.json and another set (per-corner inner gains, a non-nominal InnerLoopConfig),
+and stage E's constants (afsmc-eq-fixed, gains/afsmc_eq.json) in the kernel and in its export.
 """
 
 from __future__ import annotations
@@ -529,16 +530,22 @@ def test_every_inner_loop_constant_equals_the_spec(inner_case):
 
 
 def test_exported_force_document_equals_the_spec(inner_case):
-    """The afsmc-force-fixed JSON: its il_* tables from the spec above, its outer-law tables from
-    expected_tables (the outer law's own check)."""
+    """The afsmc-force-fixed JSON (afsmc-eq-fixed's for the "eq" case: also stage E's il_eq_*
+    tables, each from expected_equivalent's Fractions): its il_* tables from the spec above, its
+    outer-law tables from expected_tables (the outer law's own check). The table names must be
+    exactly the expected ones, so a stage-E constant missing from the export or one it should not
+    hold fails too."""
     from firmware_model import export
 
     name, g, ic, n, ft, expected = inner_case
-    if name == "eq":  # no afsmc-eq-fixed export yet: the force export refuses the block, not drops it
+    controller = "afsmc-force-fixed"
+    if name == "eq":  # the force export refuses the block rather than drop it; afsmc-eq-fixed carries it
         with pytest.raises(ConfigError, match="has an 'equivalent' block \\(afsmc-eq-fixed\\)"):
-            export.build_document(g, controller="afsmc-force-fixed", inner_config=ic, trim_memory_len=n)
-        return
-    doc, _ = export.build_document(g, controller="afsmc-force-fixed", inner_config=ic, trim_memory_len=n)
+            export.build_document(g, controller=controller, inner_config=ic, trim_memory_len=n)
+        controller = "afsmc-eq-fixed"
+        assert sum(k.startswith("eq_") for k in expected) == 12  # 9 per corner, eq_on, eq_one, eq_fd_lim
+    doc, _ = export.build_document(g, controller=controller, inner_config=ic, trim_memory_len=n)
+    assert doc["payload"]["controller"] == controller
     got = {k: np.asarray(t["raw"], dtype=np.int64) for k, t in doc["payload"]["tables"].items()}
     outer = expected_tables(g)
     want = {export.INNER_PREFIX + k: v for k, v in expected.items()}

@@ -17,8 +17,8 @@ from firmware_model.gains import GainSet
 from .crc import crc_hex, data_crc, document_crc
 from .document import config_from_json, format_fields, inner_config_from_json
 from .emitters import memh_text, to_c_header, to_verilog_include
-from .layout import (CONTROLLER_FORCE, CONTROLLER_SCHEMA, SCHEMA_CONTROLLER, build_for, build_params, items_for,
-                     kernel_arrays)
+from .layout import (CONTROLLER_EQ, CONTROLLER_SCHEMA, INNER_LOOP_CONTROLLERS, SCHEMA_CONTROLLER, build_for,
+                     build_params, items_for, kernel_arrays)
 from .schema import (C_HEADER_NAME, MEMH_PATTERN, PAYLOAD_KEYS, PAYLOAD_KEYS_V2, SCHEMA_NAME, SCHEMA_VERSIONS,
                      TABLE_KEYS, TOP_KEYS, VERILOG_INCLUDE_NAME, TableCheckError)
 
@@ -86,7 +86,8 @@ def check_document(doc, table: FormatTable | None = None, rebuild: bool = False)
     config (names and lengths: per-corner 4, LUT sizes, L); every raw inside its format; the
     float view equal to raw * 2^-frac; the data CRC; payload.build equal to the code's. Version 1
     is the afsmc-fixed export (build_tables), version 2 names its controller (afsmc-force-fixed:
-    layout.items_for, rebuilt with the recorded inner gains, inner_config and trim_memory_len).
+    layout.items_for, rebuilt with the recorded inner gains, inner_config and trim_memory_len),
+    version 3 too (afsmc-eq-fixed: also rebuilt with the recorded equivalent gains).
     `rebuild`: also require every integer to equal the builder's (catches a stale file after a
     code change)."""
     if not isinstance(doc, dict):
@@ -186,10 +187,18 @@ def check_document(doc, table: FormatTable | None = None, rebuild: bool = False)
         src = p["source"]
         gd = {"schema": "afsmc-gains/1", "controller": src.get("controller"), "corners": src.get("corners")}
         inner_config, trim_len = None, None
-        if controller == CONTROLLER_FORCE:
+        if controller in INNER_LOOP_CONTROLLERS:
             if not isinstance(src.get("inner"), dict):
                 raise ConfigError("payload.source.inner (the inner gains the tables are built from) is missing")
             gd.update(schema="afsmc-gains/2", inner=src.get("inner"))
+            if controller == CONTROLLER_EQ:
+                if not isinstance(src.get("equivalent"), dict):
+                    raise ConfigError("payload.source.equivalent (the equivalent-control gains stage E's tables "
+                                      "are built from) is missing")
+                gd["equivalent"] = src["equivalent"]
+            elif "equivalent" in src:
+                raise ConfigError(f"payload.source has an 'equivalent' block, which the {controller} tables do "
+                                  f"not carry (schema version {CONTROLLER_SCHEMA[CONTROLLER_EQ]} is {CONTROLLER_EQ})")
             inner_config = inner_config_from_json(p["inner_config"])
             trim_len = p["build"].get("trim_memory_len")
             if not _is_int(trim_len):
@@ -213,7 +222,8 @@ def check_document(doc, table: FormatTable | None = None, rebuild: bool = False)
         problems.append(f"payload.build {bad[0]!r} is {p['build'].get(bad[0])!r}, the firmware is built with "
                         f"{ref_build.get(bad[0])!r}")
         return problems
-    memory = (f"trim_memory_len {trim_len}" if controller == CONTROLLER_FORCE else f"memory_len {config.memory_len}")
+    memory = (f"trim_memory_len {trim_len}" if controller in INNER_LOOP_CONTROLLERS
+              else f"memory_len {config.memory_len}")
     for n, f, a in ref:
         if tables[n]["format"] != f.name:
             problems.append(f"table {n!r}: format {tables[n]['format']!r}, the firmware loads it as {f.name!r}")
@@ -276,13 +286,13 @@ class LoadedTables:
 
     @property
     def inner_config(self):
-        """The InnerLoopConfig an afsmc-force-fixed export was built with (None for afsmc-fixed)."""
+        """The InnerLoopConfig an afsmc-force-fixed or afsmc-eq-fixed export was built with (None for afsmc-fixed)."""
         ic = self.document["payload"].get("inner_config")
         return None if ic is None else inner_config_from_json(ic)
 
     def kernel_arrays(self) -> dict:
         """The integer kernel's constant arrays assembled from the file's integers alone
-        (layout.kernel_arrays: fixed_step's or fixed_force_step's)."""
+        (layout.kernel_arrays: fixed_step's or fixed_force_step's, stage E's constants for afsmc-eq-fixed)."""
         table = load_table() if self.table is None else self.table
         return kernel_arrays(self.controller, self.arrays, self.document["payload"]["build"], table)
 

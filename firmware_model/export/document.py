@@ -15,8 +15,8 @@ from firmware_model.fixed.formats import FormatTable, Fmt, load_table
 from firmware_model.gains import CORNER_NAMES, GainSet
 
 from .crc import crc_hex, data_crc, document_crc
-from .layout import (CONTROLLER_FIXED, CONTROLLER_FORCE, CONTROLLER_SCHEMA, DEFAULT_TRIM_MEMORY_LEN, build_for,
-                     build_params, check_controller, items_for)
+from .layout import (CONTROLLER_EQ, CONTROLLER_FIXED, CONTROLLER_SCHEMA, DEFAULT_TRIM_MEMORY_LEN,
+                     INNER_LOOP_CONTROLLERS, build_for, build_params, check_controller, check_equivalent, items_for)
 from .schema import CONST_GAIN, CONST_INNER_GAIN, SCHEMA_NAME
 
 
@@ -75,9 +75,11 @@ def _gain_error(gains: GainSet, config, table, exc: ConfigError, controller=CONT
                 inner_config=None, trim_memory_len=DEFAULT_TRIM_MEMORY_LEN) -> ConfigError:
     """Name the gain and corner behind a build failure, where one is to blame."""
     msg = str(exc)
-    m = re.search(r"inner-loop constant (\w+) \(corner (\w+)\)", msg)
+    m = re.search(r"inner-loop constant (\w+) \(corner (\w+)[,)]", msg)
     if m and m.group(1) in CONST_INNER_GAIN:
-        return ConfigError(f"corner {m.group(2)}: inner gain '{CONST_INNER_GAIN[m.group(1)]}' gives a firmware "
+        # stage E's constants come from the equivalent block, the others from the inner block
+        what = "equivalent-control gain" if m.group(1).startswith("eq_") else "inner gain"
+        return ConfigError(f"corner {m.group(2)}: {what} '{CONST_INNER_GAIN[m.group(1)]}' gives a firmware "
                            f"constant that does not fit: {msg}")
     m = re.search(r"(?<!inner-loop )constant (\w+) \(corner (\w+)\)", msg)
     if m and m.group(1) in CONST_GAIN:
@@ -113,19 +115,21 @@ def build_document(gains: GainSet, config: ControllerConfig | None = None, table
                    trim_memory_len: int = DEFAULT_TRIM_MEMORY_LEN, gain_file: str = "", gain_sha256: str = "",
                    table_file: str = "", table_sha256: str = "") -> tuple[dict, list]:
     """(document, items) for `gains`: the JSON object (CRC filled in) and the exported items
-    (layout.items_for). controller "afsmc-fixed" (version 1, the default) or "afsmc-force-fixed"
+    (layout.items_for). controller "afsmc-fixed" (version 1, the default), "afsmc-force-fixed"
     (version 2; inner_config None: the nominal InnerLoopConfig at config.h_s; the inner gains from
-    the gain set's inner block, else the defaults, recorded either way; trim_memory_len the trim's L)."""
+    the gain set's inner block, else the defaults, recorded either way; trim_memory_len the trim's L)
+    or "afsmc-eq-fixed" (version 3: afsmc-force-fixed's tables and stage E's, from the gain set's
+    equivalent block, recorded as source.equivalent). A gain set with an equivalent block is refused
+    by the other two, one without it by afsmc-eq-fixed (layout.check_equivalent)."""
     check_controller(controller)
     config = ControllerConfig() if config is None else config
     # The firmware runs at the DBC's sample period; a table built for another h_s would be wrong.
     check_sample_period(config.h_s, "config h_s")
     table = load_table() if table is None else table
     inner_from = None
-    if getattr(gains, "equivalent", None) is not None:
-        raise ConfigError(f"the gain set has an 'equivalent' block (afsmc-eq-fixed), which the {controller} export "
-                          f"does not carry; the afsmc-eq-fixed export is not written yet")
-    if controller == CONTROLLER_FORCE:
+    check_equivalent(controller, gains)
+    inner_loop = controller in INNER_LOOP_CONTROLLERS
+    if inner_loop:
         from firmware_model.force_loop import InnerLoopConfig
 
         inner_config = InnerLoopConfig(h_s=config.h_s) if inner_config is None else inner_config
@@ -151,18 +155,20 @@ def build_document(gains: GainSet, config: ControllerConfig | None = None, table
     if getattr(gains, "inner", None) is not None:
         source["inner"] = {n: g.to_dict() for n, g in zip(CORNER_NAMES, gains.inner)}
         # afsmc-fixed runs the legacy FOPID loop: the inner block is carried for the record only
-        source["inner_loop_in_tables"] = controller == CONTROLLER_FORCE
+        source["inner_loop_in_tables"] = inner_loop
     if inner_from is not None:
         source["inner_from"] = inner_from
+    if controller == CONTROLLER_EQ:  # what stage E's tables are built from
+        source["equivalent"] = {n: g.to_dict() for n, g in zip(CORNER_NAMES, gains.equivalent)}
     payload = {"code_version": code_version()["firmware"]}
-    if controller == CONTROLLER_FORCE:
+    if inner_loop:
         payload["controller"] = controller
     payload.update({
         "source": source,
         "format_table": {"file": table_file, "sha256": table_sha256},
         "config": config_to_json(config),
     })
-    if controller == CONTROLLER_FORCE:
+    if inner_loop:
         payload["inner_config"] = inner_config_to_json(built.inner_config)
     payload.update({
         "build": build_params(controller, built),

@@ -64,7 +64,7 @@ def to_c_header(doc: dict) -> str:
         f"#define AFSMC_TABLES_COUNT {len(p['table_order'])}",
         f"#define AFSMC_N_CORNERS {len(p['build']['corners'])}",
     ]
-    if "controller" in p:  # version 2: the controller, and the trim's L (the legacy GL weights are not in it)
+    if "controller" in p:  # versions 2, 3: the controller, and the trim's L (the legacy GL weights are not in it)
         lines += [f"#define AFSMC_TABLES_CONTROLLER \"{p['controller']}\"",
                   f"#define AFSMC_TRIM_MEMORY_LEN {int(p['build']['trim_memory_len'])}"]
     else:

@@ -8,9 +8,11 @@ from afsmc_common import ConfigError
 SCHEMA_NAME = "afsmc-firmware-tables"
 #: the newest version; each controller's export is written at its own (layout.CONTROLLER_SCHEMA):
 #: 1 the AFSMC with the legacy FOPID loop (afsmc-fixed), 2 the AFSMC through the inner force loop
-#: (afsmc-force-fixed: payload.controller, payload.inner_config and the inner loop's tables added)
-SCHEMA_VERSION = 2
-SCHEMA_VERSIONS = (1, 2)
+#: (afsmc-force-fixed: payload.controller, payload.inner_config and the inner loop's tables added),
+#: 3 the AFSMC with its equivalent control through the inner force loop (afsmc-eq-fixed: version 2's
+#: members, payload.source.equivalent and stage E's tables added)
+SCHEMA_VERSION = 3
+SCHEMA_VERSIONS = (1, 2, 3)
 JSON_NAME = "afsmc_tables.json"
 C_HEADER_NAME = "afsmc_tables.h"
 VERILOG_INCLUDE_NAME = "afsmc_tables.vh"
@@ -19,7 +21,7 @@ C_PREFIX = "AFSMC_"
 TOP_KEYS = ("schema", "schema_version", "payload", "crc32")
 PAYLOAD_KEYS = ("code_version", "source", "format_table", "config", "build", "table_order", "tables",
                 "data_crc32")
-#: added in version 2
+#: added in version 2 (and in version 3)
 PAYLOAD_KEYS_V2 = ("controller", "inner_config")
 TABLE_KEYS = ("format", "signed", "int_bits", "frac_bits", "total_bits", "short", "shape", "raw", "value")
 
