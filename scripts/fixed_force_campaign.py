@@ -167,19 +167,43 @@ def eq_corner_case(v, duration_s: float, seed: int = 77, road: str = "iso8608:D"
            "du_rms_v": float(np.sqrt(np.mean((a.u - b.u) ** 2))), "fixed_counters": dict(ctrl.saturations),
            "flags": ctrl.flags, "status_18_19": [int(ctrl.status[18]), int(ctrl.status[19])],
            "float_clamps": float_clamps, "fixed_u_at_max": fixed_u_sat, "samples": int(a.u.shape[0] * 4)}
+    k_w, c_w = np.unravel_index(int(np.argmax(np.abs(a.u - b.u))), a.u.shape)
+    out["worst"] = {"t_s": float(k_w * 1e-3), "corner": int(c_w), "u_float": float(a.u[k_w, c_w]),
+                    "u_fixed": float(b.u[k_w, c_w]), "pl_float_over_psup": float(a.x[k_w, X_PL + c_w] / ic.supply_pressure_pa)}
     if peaks:  # the same controller stepped through the plant: stage E's signals each sample
+        from firmware_model.fixed.force_tables import FI_QV, FI_RAD, FP_RAD_MIN
+
         cols = [j for j, n in enumerate(FI_NAMES) if n.startswith("eq_") or n in ("fd_c", "u")]
         peak = np.zeros(len(FI_NAMES))
         ctrl.reset()
         plant = PlantStepper(v, ex, actuated=True)
         full = np.zeros((4, 7))
+        rad_min_raw = int(ctrl.tables.fpc[FP_RAD_MIN])
+        both = only_fixed = only_float = 0  # radicand floor: fixed model vs float design (same sample)
+        u_step, rad_fixed = [], []
+        k = 0
         while not plant.done:
             full[:, :5] = plant.sensors()
             full[:, 5] = plant.x[X_PL:X_PL + 4]
             full[:, 6] = plant.x[X_XV:X_XV + 4]
             u = ctrl.step(full)
-            np.maximum(peak, np.abs(ctrl.inner_internals).max(axis=0), out=peak)
+            fint = ctrl.inner_internals
+            np.maximum(peak, np.abs(fint).max(axis=0), out=peak)
+            # the float design's radicand at this sample: its own PL (the float run), the flow's sign
+            # from the fixed model (the float loop does not record q; the two agree to ~1e-4)
+            fixed_floor = fint[:, FI_RAD] == rad_min_raw
+            rad_float = 1.0 - np.sign(fint[:, FI_QV]) * a.x[k, X_PL:X_PL + 4] / ic.supply_pressure_pa
+            float_floor = (rad_float < ic.radicand_min_frac) & (fint[:, FI_QV] != 0)
+            both += int(np.sum(fixed_floor & float_floor))
+            only_fixed += int(np.sum(fixed_floor & ~float_floor))
+            only_float += int(np.sum(float_floor & ~fixed_floor))
+            u_step.append(u)
+            rad_fixed.append(fint[:, FI_RAD] * 2.0 ** -ctrl.tables.table["rad"].frac_bits)
             plant.step(u)
+            k += 1
+        out["rad_floor"] = {"both": both, "fixed_only": only_fixed, "float_only": only_float}
+        out["stepwise_equals_fused"] = bool(np.array_equal(np.array(u_step), b.u))
+        out["worst"]["rad_fixed"] = float(rad_fixed[k_w][c_w])
         t = ctrl.tables.table
         out["peaks"] = {}
         for j in cols:
@@ -206,6 +230,8 @@ def eq_corners(duration_s: float, peaks: bool = True) -> list[dict]:
         print(f"{name:24s} max|ratio-1| {worst:.2e} du_max {r['du_max_v']:.4f} V flags {r['flags']} "
               f"eq(18,19) {r['status_18_19']} fixed {sat} float {r['float_clamps']} fixed_u@max {r['fixed_u_at_max']} "
               f"({time.time() - t0:.1f} s)", flush=True)
+        print(f"   worst du: {r['worst']}" + (f" rad floor {r['rad_floor']} stepwise==fused {r['stepwise_equals_fused']}"
+                                              if peaks else ""), flush=True)
         if peaks:
             print("   peaks: " + ", ".join(f"{k} {p['peak']:.4g} ({p['margin_bits']:.2f} b)" for k, p in r["peaks"].items()),
                   flush=True)

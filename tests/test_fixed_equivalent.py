@@ -197,9 +197,10 @@ def test_bit_exact_on_a_closed_loop_trace_and_a_zero_block_is_afsmc_force_fixed(
 COMFORT = ("heave_wk_rms", "pitch_w_rms", "roll_w_rms", "tyre_load_rms_n", "travel_max_m")
 
 
-def compare_eq_fixed_float(road, torque, speed, duration_s, seed):
-    """(max relative metric difference incl. cost1, max |u_fixed - u_float| V, the fixed controller)
-    of afsmc-eq-fixed against afsmc-eq, same road, default gains."""
+def compare_eq_fixed_float(road, torque, speed, duration_s, seed, vehicle=None, runs=False):
+    """(max relative metric difference incl. cost1, max |u_fixed - u_float| V, the fixed controller
+    [, the float run, the fixed run if `runs`]) of afsmc-eq-fixed against afsmc-eq, same road,
+    default gains, on `vehicle` (None: the nominal car; the controllers keep their nominal model)."""
     from closedloop.loop import run_closed_loop, run_controller
     from closedloop.registry import make_controller
     from plant.comfort import comfort_metrics
@@ -207,7 +208,7 @@ def compare_eq_fixed_float(road, torque, speed, duration_s, seed):
     from plant.params import VehicleParams
     from plant.sim import make_excitation
 
-    v = VehicleParams()
+    v = VehicleParams() if vehicle is None else vehicle
     ex = make_excitation(road, torque, duration_s=duration_s, speed_mps=speed, seed=seed, vehicle=v)
     a = run_closed_loop(v, ex, "afsmc-eq")
     ctrl = make_controller("afsmc-eq-fixed")
@@ -215,7 +216,8 @@ def compare_eq_fixed_float(road, torque, speed, duration_s, seed):
     ma, mb = comfort_metrics(a, v), comfort_metrics(b, v)
     rel = {k: abs(mb[k] / ma[k] - 1.0) for k in COMFORT}
     rel["cost1"] = abs(costs(b.Z, b.Z_dd, b.W)["cost1"] / costs(a.Z, a.Z_dd, a.W)["cost1"] - 1.0)
-    return rel, float(np.max(np.abs(a.u - b.u))), ctrl
+    du = float(np.max(np.abs(a.u - b.u)))
+    return (rel, du, ctrl, a, b) if runs else (rel, du, ctrl)
 
 
 def test_eq_fixed_matches_float_on_a_short_run():
@@ -236,6 +238,66 @@ def test_eq_fixed_matches_float_iso8608_grid(road, speed, torque):
     assert max(rel.values()) <= 0.01, rel
     assert du <= 0.5, du
     assert ctrl.status[0] & ops.FLAGS_ERROR == 0, ctrl.flags
+
+
+def float_clamp_counts(a) -> dict:
+    """Corner-samples on which the float afsmc-eq run `a` sits on its own clamps (its nominal
+    InnerLoopConfig: u_max, fd_max = 0.9 Ap Psup, Kc u_max, [kff_min, kff_max])."""
+    from firmware_model.force_loop import FD_FD, FD_KFF, FD_XVREF, InnerLoopConfig
+
+    ic, eps = InnerLoopConfig(), 1e-9
+    fd_max, xv_max = ic.fd_max_frac * ic.piston_area_m2 * ic.supply_pressure_pa, ic.valve_gain_m_per_v * ic.u_max_v
+    kff = a.diag[:, :, FD_KFF]
+    return {"u": int(np.sum(np.abs(a.u) >= ic.u_max_v * (1 - eps))),
+            "fd_max": int(np.sum(np.abs(a.diag[:, :, FD_FD]) >= fd_max * (1 - eps))),
+            "xv": int(np.sum(np.abs(a.diag[:, :, FD_XVREF]) >= xv_max * (1 - eps))),
+            "kff": int(np.sum((kff <= ic.kff_min + eps) | (kff >= ic.kff_max - eps)))}
+
+
+#: the integer model's counters that are guards or clamps of its own (no float counterpart): 0 always
+FIXED_ONLY = ("dv", "qv_guard", "inc_guard", "eq_fade", "eq_fd_guard")
+
+
+def check_corner(vehicle, duration_s=4.0):
+    """afsmc-eq-fixed vs afsmc-eq on a robustness-corner plant (iso8608:D 30 m/s, braking +
+    cornering, the range analysis' road, scripts/fixed_force_campaign.py eq-corners): metrics and
+    cost1 within 1 %, no flag, the integer model's own guards and clamps silent, and each clamp the
+    float design has fires in the fixed model only where the float one does: none if the float
+    design has none, else the same count up to the samples at the saturation edges (the two runs
+    differ by ~1e-4, which can move an edge by a sample: 2 % + 4). Returns the counters and du."""
+    rel, du, ctrl, a, b = compare_eq_fixed_float("iso8608:D", "braking:0.5:2.0:0.2:2.0+cornering:0.4:6.0:0.2:2.0",
+                                                 30.0, duration_s, 77, vehicle=vehicle, runs=True)
+    assert max(rel.values()) <= 0.01, rel
+    assert ctrl.status[0] & ops.FLAGS_ERROR == 0, ctrl.flags
+    sat, flo = ctrl.saturations, float_clamp_counts(a)
+    assert all(sat[k] == 0 for k in FIXED_ONLY), sat
+    assert [int(ctrl.status[18]), int(ctrl.status[19])] == [sat["eq_fade"], sat["eq_fd_guard"]] == [0, 0]
+    for k, n in flo.items():
+        assert (sat[k] == 0) if n == 0 else abs(sat[k] - n) <= 0.02 * n + 4, (k, sat[k], n)
+    return sat, flo, du
+
+
+def test_eq_fixed_at_a_robustness_corner_saturates_only_where_the_float_design_does():
+    """The corner where the float design's clamps fire most (the plant needs more feedforward flow,
+    body +15 %: u, Fd at fd_max and kff at its bound); measured 2026-12-17: u 3506 / 3504, fd_max
+    53 / 53, kff 13 / 13 corner-samples (fixed / float), metrics within 3.6e-4, du 0.43 V."""
+    from closedloop.force import robustness_corners
+    from plant.params import VehicleParams
+
+    v = dict(robustness_corners(VehicleParams()))["flow-need+ body+15%"]
+    sat, flo, du = check_corner(v)
+    assert flo["fd_max"] > 0 and flo["kff"] > 0 and flo["u"] > 0  # the case exercises the clamps
+    assert sat["rad_floor"] == 0  # the float design's floor; where it fires the script compares it per sample
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("corner", range(19))
+def test_eq_fixed_at_every_robustness_corner(corner):
+    from closedloop.force import robustness_corners
+    from plant.params import VehicleParams
+
+    plants = [("nominal", VehicleParams())] + robustness_corners(VehicleParams())
+    check_corner(plants[corner][1])
 
 
 @pytest.mark.slow
