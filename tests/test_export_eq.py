@@ -281,3 +281,20 @@ def test_a_force_export_with_stage_e_smuggled_in_is_refused():
     del bad["payload"]["source"]["equivalent"]
     problems = check_document(tx.resign(bad))
     assert problems and "unexpected ['il_eq_c_gnd'" in problems[0], problems
+
+
+def test_equivalent_gain_whose_constant_does_not_fit_is_named(tmp_path, capsys):
+    """k_rel of the default gains (4576 and -5250 N/m, x 1 um: 4.6e-3 and -5.2e-3 N per raw) in a
+    format table whose eq_k_rel holds only +-2^-8 = 3.9e-3: the corner and the equivalent gain named."""
+    from firmware_model.fixed.formats import DEFAULT_TABLE
+    from pathlib import Path
+
+    old = '[signals.eq_k_rel]\nq = "s-5.22"\nrange = [-0.02, 0.02]'
+    text = Path(DEFAULT_TABLE).read_text()
+    assert text.count(old) == 1
+    toml = tmp_path / "f.toml"
+    toml.write_text(text.replace(old, '[signals.eq_k_rel]\nq = "s-8.25"\nrange = [-0.0039, 0.0039]'))
+    assert main(["gains", "export", "--controller", "afsmc-eq-fixed", "--formats", str(toml), "--out",
+                 str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "corner FL: equivalent-control gain 'k_rel_n_per_m' gives a firmware constant" in err, err
