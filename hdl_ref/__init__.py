@@ -12,3 +12,7 @@ from pathlib import Path
 RTL_DIR = Path(__file__).with_name("rtl")
 #: firmware_model.fixed.controller's stage functions; hdl_ref.stages makes a module of each
 STAGE_MODULES = ("xi_sq", "sliding_surface", "desired_force", "phi_update", "force_error", "fopid")
+#: the force loop's stage modules (stage E and the inner loop; hdl_ref.force_stages makes them from
+#: the op list hdl_ref.force_program)
+FORCE_STAGE_MODULES = ("equivalent", "predict", "trim_error", "trim", "flow_demand", "valve_radicand", "valve_spool",
+                       "spool_command", "adapt_norm", "adapt_kff")

@@ -15,7 +15,7 @@ import numpy as np
 
 from firmware_model.fixed.formats import Fmt, FormatTable
 
-from hdl_ref import RTL_DIR, STAGE_MODULES
+from hdl_ref import FORCE_STAGE_MODULES, RTL_DIR, STAGE_MODULES
 
 
 def fmt_params(prefix: str, fmt: Fmt, signed: bool = True) -> dict:
@@ -131,6 +131,8 @@ BLOCK_SOURCES = {
     "gl_mac_pair": ["fx_resize.v", "gl_mac.v"],
     # the stage modules (hdl_ref.stages, generated): fx_mul products and fx_resize narrowings
     **{s: ["fx_resize.v", "fx_mul.v", f"{s}.v"] for s in STAGE_MODULES},
+    # the force loop's stage modules (hdl_ref.force_stages, generated)
+    **{s: ["fx_resize.v", "fx_mul.v", f"{s}.v"] for s in FORCE_STAGE_MODULES},
 }
 
 

@@ -248,7 +248,7 @@ def _schedule(p: Program) -> int:
     return max(o.t + lat[o.id] for o in p.ops)
 
 
-def _ext(expr, fmt: Fmt, width: int, shift: int = 0) -> str:
+def ext(expr, fmt: Fmt, width: int, shift: int = 0) -> str:
     """expr (raw of fmt) as a width-bit signed vector times 2^shift."""
     w = fmt.total_bits
     pad = width - w - shift
@@ -282,7 +282,7 @@ def alu_op(o: Op, srcs, v: str) -> tuple[list[str], str | None, str | None]:
     if o.kind == "sat":
         (ea, fa), (el, fl) = srcs
         width = max(fa.total_bits, fl.total_bits) + 2
-        xa, xl = _ext(ea, fa, width), _ext(el, fl, width)
+        xa, xl = ext(ea, fa, width), ext(el, fl, width)
         return ([f"    wire signed [{width - 1}:0] {v}_a = {xa};\n    wire signed [{width - 1}:0] {v}_l = {xl};",
                  f"    wire signed [{width - 1}:0] {v}_nl = -{v}_l;",
                  f"    wire {v}_hi = {v}_a > {v}_l;\n    wire {v}_lo = {v}_a < {v}_nl;",
@@ -290,7 +290,7 @@ def alu_op(o: Op, srcs, v: str) -> tuple[list[str], str | None, str | None]:
                  f"({v}_lo ? {v}_nl[{fa.total_bits - 1}:0] : {ea});"], None, f"({v}_hi | {v}_lo)")
     fm = max(s[1].frac_bits for s in srcs)
     width = max(s[1].total_bits + (0 if s[1].signed else 1) + fm - s[1].frac_bits for s in srcs) + 1
-    terms = [_ext(e, fx, width, fm - fx.frac_bits) for e, fx in srcs]
+    terms = [ext(e, fx, width, fm - fx.frac_bits) for e, fx in srcs]
     expr = {"add": f"{terms[0]} + {terms[-1]}", "sub": f"{terms[0]} - {terms[-1]}", "neg": f"-{terms[0]}"}[o.kind]
     return ([f"    wire signed [{width - 1}:0] {v}_x = {expr};",
              f"    wire [{bits(o.out)}-1:0] {v};\n    wire {v}_ovf;",
@@ -476,7 +476,7 @@ class _Emitter:
                     w(f"    fx_resize #(.IN_SIGNED(1), .IN_INT({MUL_P - 1 - key[0]}), .IN_FRAC({key[0]}), {fp('OUT', o.out)}, "
                       f".RND(0), .OVF(1)) u_{k} (.x(mp), .y({k}_y), .ovf({k}_ovf));")
                 k = kinds[key]
-                issue.setdefault(o.t, []).append(f"ma <= {_ext(ea, fa, MUL_A)}; mb <= {_ext(eb, fb, MUL_B)};")
+                issue.setdefault(o.t, []).append(f"ma <= {ext(ea, fa, MUL_A)}; mb <= {ext(eb, fb, MUL_B)};")
                 writes.setdefault(o.t + 2, []).append((o.dst, f"{k}_y"))
                 self.err_terms.append((ph, o.t + 2, f"{k}_ovf"))
             elif o.kind in ALU_KINDS:

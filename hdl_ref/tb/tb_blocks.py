@@ -16,14 +16,14 @@ def bits(v, w):
     return int(v) & ((1 << w) - 1)
 
 
-def _read(handle, w, signed):
+def read_port(handle, w, signed):
     u = int(handle.value)  # raises on X/Z: an unresolved output fails the test
     if signed and u >> (w - 1):
         u -= 1 << w
     return u
 
 
-def _compare(vec, res):
+def compare(vec, res):
     """First mismatch per instance/port, as readable lines."""
     bad = []
     for inst in vec["instances"]:
@@ -70,9 +70,9 @@ async def _comb(dut):
             h.value = bits(vals[k], w)
         await Timer(1, unit="ns")
         for lst, h, w, s in outs:
-            lst.append(_read(h, w, s))
+            lst.append(read_port(h, w, s))
     save_results(res)
-    bad = _compare(vec, res)
+    bad = compare(vec, res)
     assert not bad, "\n".join(bad[:20])
 
 
@@ -98,10 +98,10 @@ async def pipe(dut):
                 if lat_seen[i["name"]] is None:
                     lat_seen[i["name"]] = k + 1
                 for p, (w, s, _) in i["outputs"].items():
-                    res[i["name"]][p].append(_read(getattr(dut, f"{i['name']}_{p}"), w, s))
+                    res[i["name"]][p].append(read_port(getattr(dut, f"{i['name']}_{p}"), w, s))
         await Timer(1, unit="ns")  # leave the read-only phase before driving
     save_results(res)
-    bad = _compare(vec, res)
+    bad = compare(vec, res)
     want = {i["name"]: i["latency"] for i in insts}
     bad += [f"{nm}: latency {v}, expected {want[nm]}" for nm, v in lat_seen.items() if v != want[nm]]
     assert not bad, "\n".join(bad[:20])
@@ -119,7 +119,7 @@ async def _recip_seq(dut, inst, res, cyc):
         n = await _wait_done(dut, done, 100, inst["desc"])
         cyc.append(n)
         for p, (ow, s, _) in inst["outputs"].items():
-            res[nm][p].append(_read(getattr(dut, f"{nm}_{p}"), ow, s))
+            res[nm][p].append(read_port(getattr(dut, f"{nm}_{p}"), ow, s))
         await Timer(1, unit="ns")
 
 
@@ -148,7 +148,7 @@ async def _seq(dut):
         await t
     res["_cycles"] = cycles
     save_results(res)
-    bad = _compare(vec, res)
+    bad = compare(vec, res)
     bad += [f"{i['desc']}: latency {sorted(set(cycles[i['name']]))}, expected {i['cycles']}"
             for i in vec["instances"] if set(cycles[i["name"]]) != {i["cycles"]}]
     assert not bad, "\n".join(bad[:20])
@@ -185,7 +185,7 @@ async def _gl_seq(dut, inst, res, cyc):
                 await _pulse(dut, h["start"])
                 n = await _wait_done(dut, h["done"], inst["cycles"] + 50, inst["desc"])
                 cyc.add(n)
-                outs.append(_read(h["y"], inst["y_bits"], inst["y_signed"]))
+                outs.append(read_port(h["y"], inst["y_bits"], inst["y_signed"]))
                 await Timer(1, unit="ns")
             out_row.append(outs)
         await _pulse(dut, h["advance"])
@@ -237,7 +237,7 @@ async def _glp_seq(dut, inst, res):
             await _pulse(dut, h["push"])
             await _pulse(dut, h["start"])
         cyc.append(await _wait_done(dut, h["done"], 4 * len(inst["e"]), inst["desc"]))
-        got.append([_read(h[y], w, s) for y, w, s in zip(("ya", "yb"), inst["y_bits"], inst["y_signed"])])
+        got.append([read_port(h[y], w, s) for y, w, s in zip(("ya", "yb"), inst["y_bits"], inst["y_signed"])])
         await Timer(1, unit="ns")
         await _pulse(dut, h["advance"])
     res[nm] = {"y": got, "cycles": cyc}

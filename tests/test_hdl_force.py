@@ -1,0 +1,91 @@
+"""The force loop's stage modules (stage E and the inner loop of afsmc-eq-fixed / afsmc-force-fixed;
+hdl_ref.force_program -> hdl_ref.force_stages) against the numba integer model, bit for bit,
+through cocotb: every output column, the checked-overflow flag and each saturating point's count.
+Vectors (hdl_ref/tb/force_vectors.py): a closed-loop afsmc-eq-fixed road trace, frames swept
+through both fades of stage E, random full-format cases for two gain sets. Icarus in the default
+run; Verilator under `slow`."""
+
+import pytest
+
+from hdl_ref import runner
+
+pytestmark = pytest.mark.hdl
+
+
+def test_committed_force_rtl_is_current():
+    """hdl_ref/rtl/<force stage>.v are what hdl_ref.force_stages makes from today's table and op list."""
+    from hdl_ref import force_stages
+
+    for name, m in force_stages.modules().items():
+        assert force_stages.path_of(name).read_text() == m.verilog, f"{name}: run python -m hdl_ref.force_stages"
+
+
+@pytest.fixture(scope="module")
+def cases():
+    from hdl_ref.tb import force_vectors
+
+    return force_vectors.all_cases()
+
+
+@pytest.fixture(scope="module", params=["icarus", pytest.param("verilator", marks=pytest.mark.slow)])
+def built(request, cases):
+    sim = request.param
+    reason = runner.missing_reason(sim)
+    if reason:
+        pytest.skip(reason)
+    from hdl_ref.tb import force_vectors
+
+    bdir, vec, _ = force_vectors.build(sim, cases)
+    return sim, bdir, vec
+
+
+def test_vectors_reach_every_branch(cases):
+    """The cases run every branch of the loop: both fades' three regions, every saturating point
+    clamping and passing, checked overflows (random cases only), the first sample, the frozen and
+    the adapting kff update, both signs of qv."""
+    from firmware_model.fixed.force_tables import FSAT_POINTS
+
+    from hdl_ref.tb.force_vectors import GROUP
+
+    sig = [c["sig"] for c in cases]
+    for u in ("d", "v"):
+        vals = {s[f"eq_fade_{u}"] for s in sig}
+        one = sig[0]["eq_one"]
+        assert 0 in vals and one in vals and len(vals - {0, one}) > 50, u
+    for g in set(GROUP.values()):
+        for k, pt in enumerate(FSAT_POINTS):
+            counts = [int(c["status"][g][8 + k]) for c in cases]
+            if any(counts):
+                assert not all(counts), (g, pt)
+    hit = {pt for c in cases for g in c["status"] for k, pt in enumerate(FSAT_POINTS) if c["status"][g][8 + k]}
+    assert hit == set(FSAT_POINTS), set(FSAT_POINTS) - hit
+    assert max(int(c["status"]["E"][8 + FSAT_POINTS.index("eq_fade")]) for c in cases) == 2  # both fades clamp at once
+    ovf = [any(int(s[0]) for s in c["status"].values()) for c in cases]
+    n_model = sum(not c["src"].startswith("afsmc_eq") for c in cases)
+    assert not any(ovf[:n_model]) and sum(ovf) > 20
+    assert {s["fs_started"] for s in sig} == {0, 1} and {s["adapt"] for s in sig} == {0, 1}
+    assert min(s["qv"] for s in sig) < 0 < max(s["qv"] for s in sig)
+
+
+def test_force_stage_modules(built):
+    """equivalent, predict, trim_error, trim, flow_demand, valve_radicand, valve_spool, spool_command,
+    adapt_norm, adapt_kff against the model: every output; the unsplit stages' ovf against their
+    model call's FLAG_OVERFLOW, a split stage's two ovf (with the GL / sqrt / recip block's own flag)
+    against its call's; each saturating point's count."""
+    from hdl_ref.tb.force_vectors import SPLIT
+
+    sim, bdir, vec = built
+    res = runner.run(sim, bdir, "tb_force", "hdl_ref.tb.tb_force", vec, testcase="force_stages", tag="force")
+    n = vec["steps"]
+    for inst in vec["instances"]:
+        for port, (_, _, exp) in inst["outputs"].items():
+            got = res[inst["name"]][port]
+            bad = [k for k in range(n) if got[k] != exp[k]]
+            assert not bad, (f"{inst['desc']} {port}: {len(bad)} mismatches, first {vec['src'][bad[0]]}: "
+                             f"rtl {got[bad[0]]} model {exp[bad[0]]}")
+    for g, (a, b) in SPLIT.items():
+        ra, rb = res[f"fs_{a}"]["ovf"], res[f"fs_{b}"]["ovf"]
+        model, block = vec["groups"][g]["model"], vec["groups"][g]["block"]
+        bad = [k for k in range(n) if (ra[k] | rb[k] | block[k]) != model[k]]
+        assert not bad, f"{a}+{b} ovf: {len(bad)} mismatches, first {vec['src'][bad[0]]}"
+    assert sum(res["fs_predict"]["ovf"]) > 0  # the flag is not stuck at 0
