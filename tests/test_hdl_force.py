@@ -35,8 +35,8 @@ def built(request, cases):
         pytest.skip(reason)
     from hdl_ref.tb import force_vectors
 
-    bdir, vec, _ = force_vectors.build(sim, cases)
-    return sim, bdir, vec
+    bdir, vec, uvec, _ = force_vectors.build(sim, cases)
+    return sim, bdir, vec, uvec
 
 
 def test_vectors_reach_every_branch(cases):
@@ -74,7 +74,7 @@ def test_force_stage_modules(built):
     against its call's; each saturating point's count."""
     from hdl_ref.tb.force_vectors import SPLIT
 
-    sim, bdir, vec = built
+    sim, bdir, vec, _ = built
     res = runner.run(sim, bdir, "tb_force", "hdl_ref.tb.tb_force", vec, testcase="force_stages", tag="force")
     n = vec["steps"]
     for inst in vec["instances"]:
@@ -89,3 +89,15 @@ def test_force_stage_modules(built):
         bad = [k for k in range(n) if (ra[k] | rb[k] | block[k]) != model[k]]
         assert not bad, f"{a}+{b} ovf: {len(bad)} mismatches, first {vec['src'][bad[0]]}"
     assert sum(res["fs_predict"]["ovf"]) > 0  # the flag is not stuck at 0
+
+
+def test_force_sequential_units(built):
+    """sqrt_fx (rad -> sq), recip (sq -> rsq) and recip (dvms_f -> inv_ms) on the loop's formats and
+    seed table, fed the cases' values and their input ranges: y, ovf, div_zero / bad and the latency."""
+    sim, bdir, _, uvec = built
+    res = runner.run(sim, bdir, "tb_force", "hdl_ref.tb.tb_blocks", uvec, testcase="seq", tag="units")
+    for inst in uvec["instances"]:
+        for port, (_, _, exp) in inst["outputs"].items():
+            assert res[inst["name"]][port] == exp, (inst["desc"], port)
+        assert set(res["_cycles"][inst["name"]]) == {inst["cycles"]}, inst["desc"]
+        assert len(set(inst["outputs"]["y"][2])) > 100, inst["desc"]  # not a constant output

@@ -310,7 +310,8 @@ def bank(cases) -> tuple[list, dict]:
 
 
 def build(sim: str, cases=None):
-    """Vectors, the generated wrapper and its simulator build; returns (build dir, vectors, cases)."""
+    """Vectors, the generated wrapper (stage modules and the sequential units) and its simulator
+    build; returns (build dir, stage vectors, unit vectors, cases)."""
     from firmware_model.fixed.formats import load_table
 
     from hdl_ref import gen, runner, top
@@ -319,8 +320,75 @@ def build(sim: str, cases=None):
     insts, vec = bank(cases)
     gen_dir = runner.build_root() / sim / "force_gen"
     gen_dir.mkdir(parents=True, exist_ok=True)
+    uinsts, uvec = unit_bank(cases, build_force_tables(gain_sets()[0][1]), gen_dir)
+    insts = insts + uinsts
     wrapper = gen.write_wrapper(gen_dir / "tb_force.v", "tb_force", insts)
     gen.formats_header(load_table(), gen_dir / top.FORMATS_INCLUDE)
-    sources = gen.rtl_sources([i.module for i in insts]) + [wrapper]
+    sources = gen.rtl_sources(list(dict.fromkeys(i.module for i in insts))) + [wrapper]
     bdir = runner.build(sim, "force", sources, "tb_force", includes=[gen_dir])
-    return bdir, vec, cases
+    return bdir, vec, uvec, cases
+
+
+N_UNIT = 600  # inputs per sequential unit (+ N_FLOOR_RUN for inv_ms)
+N_FLOOR_RUN = 1500
+
+
+def unit_bank(cases, ft: ForceTables, gen_dir, seed: int = 13) -> tuple[list, dict]:
+    """The loop's sequential units on their own formats: sqrt_fx (rad -> sq), recip (sq -> rsq) and
+    recip (dvms_f -> inv_ms) with the controller's seed table, each fed the values the cases
+    produced, then random values over the unit's input range in the loop (rad_min .. rad max,
+    sqrt(rad_min) .. 2, the dvms floor .. the format maximum) with the range ends; y, ovf (and
+    div_zero) and the latency against lut.sqrt_fx / lut.recip."""
+    from pathlib import Path
+
+    from hdl_ref import gen
+    from hdl_ref.tb.vectors import recip_cycles, sqrt_cycles
+
+    rng = np.random.default_rng(seed)
+    t = ft.table
+    rl = ft.outer.recip_lut
+    sfile = gen.recip_seed_file(rl, Path(gen_dir) / "force_recip_seed.hex")
+    rad_min = int(ft.fpc[FP_NAMES.index("rad_min")])
+    floor = int(ft.fpc[FP_NAMES.index("dvms_floor")])
+    units = (("sq", "sqrt_fx", "rad", "sq", "rad", rad_min, t["rad"].max_raw),
+             ("rsq", "recip", "sq", "rsq", "sq", 1 << (t["sq"].frac_bits - 2), t["sq"].max_raw),
+             ("inv_ms", "recip", "dvms_f", "inv_ms", "dvms_f", floor, t["dvms_f"].max_raw))
+    insts, vec = [], []
+    for name, module, xn, yn, col, lo, hi in units:
+        xf, of = t[xn], t[yn]
+        seen = list(dict.fromkeys(cs["sig"][col] for cs in cases))[: N_UNIT // 2]
+        x = seen + [lo, lo + 1, hi - 1, hi] + rng.integers(lo, hi, N_UNIT // 2, endpoint=True).tolist()
+        if name == "inv_ms":
+            # a run of consecutive inputs from the floor, where dvms sits whenever the relative speed
+            # is small: the Newton step's rounding shows in about 1 of 500 of them (a 2^-2 instead of
+            # 2^-1 round-up in y changes 3985 of the first 2M results, none of 600 random ones)
+            x += list(range(lo, lo + N_FLOOR_RUN))
+        x = [int(v) for v in x]
+        ys, os_, zs = [], [], []
+        for v in x:
+            st = ops.new_status()
+            if module == "sqrt_fx":
+                ys.append(int(lut.sqrt_fx(v, xf.code, of.code, ops.RND_HALF_UP, ops.OVF_CHECKED, st)))
+            else:
+                ys.append(int(lut.recip(v, xf.code, of.code, ft.outer.seed, rl.iterations, ops.RND_HALF_UP,
+                                        ops.OVF_CHECKED, st)))
+            os_.append(int(bool(int(st[0]) & (ops.FLAG_SAT | ops.FLAG_OVERFLOW | ops.FLAG_WRAP))))
+            zs.append(int(bool(int(st[0]) & ops.FLAG_DIV_ZERO)))
+        params = {**gen.fmt_params("X", xf), **gen.fmt_params("OUT", of), "RND": ops.RND_HALF_UP,
+                  "OVF": ops.OVF_CHECKED}
+        ports = [Port("start", 1, "in"), Port("x", xf.total_bits, "in"), Port("done", 1, "out"),
+                 Port("busy", 1, "out"), Port("y", of.total_bits, "out"), Port("ovf", 1, "out")]
+        outputs = {"y": [of.total_bits, int(of.signed), ys], "ovf": [1, 0, os_]}
+        if module == "recip":
+            params.update({"SEED_BITS": rl.seed_bits, "ITER": rl.iterations, "SEED_FILE": str(sfile)})
+            ports.append(Port("div_zero", 1, "out"))
+            outputs["div_zero"] = [1, 0, zs]
+            cyc = recip_cycles(rl.iterations)
+        else:
+            ports.append(Port("bad", 1, "out"))
+            outputs["bad"] = [1, 0, [0] * len(x)]
+            cyc = sqrt_cycles(xf, of)
+        insts.append(Instance(module, f"fu_{name}", params, ports, clocked=True))
+        vec.append({"name": f"fu_{name}", "desc": f"force loop {module} {xn} {xf.short} -> {yn} {of.short}",
+                    "cycles": cyc, "inputs": {"x": [xf.total_bits, x]}, "outputs": outputs})
+    return insts, {"kind": "seq", "steps": N_UNIT, "instances": vec}
