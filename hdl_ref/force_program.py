@@ -276,3 +276,92 @@ def program(table: FormatTable | None = None, eq: bool = True) -> ForceProgram:
     p.col("kff_next", p.resize("kff_next", ksc, "kff"))
     p.stage = None
     return p
+
+
+# ---- a schedule estimate of a force-family top (not built: docs/hdl.md) -------------------------
+#: issue occupancy and result latency (cycles) per unit: the multiplier and gauss_mu are pipelined
+#: (one issue per cycle), sqrt_fx / recip are FSMs (one input at a time per instance), the GL fin
+#: of a corner is its own gl_mac_pair; latencies as afsmc_top's (+1: the unit's input register)
+UNITS = {"mul": (1, top.LAT["mul"]), "gauss": (1, top.LAT["gauss"]), "recip": (top.RECIP_WB, top.LAT["recip"]),
+         "sqrt": (23, 24), "recip_rsq": (top.RECIP_WB, top.LAT["recip"]),
+         "recip_inv": (top.RECIP_WB, top.LAT["recip"]), "gl": (1, top.GL_FIN_CYCLES)}
+
+
+def _unit(o) -> str | None:
+    if o.kind == "recip":
+        return {"rsq": "recip_rsq", "inv_ms": "recip_inv"}.get(o.dst, "recip")
+    if o.kind in ("mul", "gauss", "sqrt"):
+        return o.kind
+    if o.kind == "gl":
+        return None  # one unit per corner: no sharing
+    return None
+
+
+def four_corner_ops(eq: bool = True) -> list:
+    """(corner, op, srcs renamed, dst renamed) of the outer law (afsmc_top's front program up to
+    phi_update: controller.afsmc_outer) and the force program, for the four corners."""
+    front, _ = top.programs()
+    outer = [o for o in front.ops if o.stage not in ("force_error",) and o.kind != "glstart"]
+    inner = program(eq=eq).ops
+    out = []
+    for c in range(4):
+        for pre, part in (("o.", outer), ("f.", inner)):
+            made = {o.dst for o in part if o.dst}
+            for o in part:
+                srcs = []
+                for s in list(o.srcs) + ([o.extra["when"]] if "when" in o.extra else []):
+                    if s is None:
+                        continue
+                    if s == "fd_outer":
+                        srcs.append(f"o.fd@{c}")
+                    else:
+                        srcs.append(f"{pre}{s}@{c}" if s in made else s)
+                out.append((c, o, srcs, f"{pre}{o.dst}@{c}" if o.dst else None))
+    return out
+
+
+def schedule_estimate(eq: bool = True, memory_len: int = 64) -> dict:
+    """List schedule (longest remaining path first) of the four corners' ops on one shared
+    datapath with UNITS; every corner's GL MAC over the L - 1 older samples starts with the update
+    (afsmc_top's split MAC), so its fin waits for cycle L - 1 + 4 at the earliest. Returns the
+    cycles from start to the last result and the multiplier's issue count (its lower bound)."""
+    ops = four_corner_ops(eq)
+    prod = {d: k for k, (_, _, _, d) in enumerate(ops) if d}
+    lat = []
+    for c, o, srcs, d in ops:
+        u = _unit(o)
+        lat.append(UNITS[u][1] if u else (UNITS["gl"][1] if o.kind == "gl" else 1))
+    succ = {k: [] for k in range(len(ops))}
+    for k, (_, _, srcs, _) in enumerate(ops):
+        for s in srcs:
+            if s in prod:
+                succ[prod[s]].append(k)
+    prio = {}
+    for k in reversed(range(len(ops))):
+        prio[k] = lat[k] + max((prio[j] for j in succ[k]), default=0)
+    ready, done_t = {}, {}
+    busy = {u: set() for u in UNITS}
+    free = {u: 0 for u in UNITS}
+    pending = set(range(len(ops)))
+    while pending:
+        cand = [k for k in pending if all(s not in prod or prod[s] in done_t for s in ops[k][2])]
+        k = max(cand, key=lambda j: (prio[j], -j))
+        c, o, srcs, d = ops[k]
+        t = max([ready[s] for s in srcs if s in prod] + [0])
+        u = _unit(o)
+        if o.kind == "gl":
+            t = max(t, memory_len - 1 + 4)
+        elif u in ("mul", "gauss"):
+            while t in busy[u]:
+                t += 1
+            busy[u].add(t)
+        elif u:
+            t = max(t, free[u])
+            free[u] = t + UNITS[u][0]
+        done_t[k] = t
+        if d:
+            ready[d] = t + lat[k]
+        pending.remove(k)
+    end = max(done_t[k] + lat[k] for k in done_t)
+    return {"cycles": end + 2, "mul_issues": len(busy["mul"]), "gauss_issues": len(busy["gauss"]),
+            "ops": len(ops)}
