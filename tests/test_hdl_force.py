@@ -35,8 +35,8 @@ def built(request, cases):
         pytest.skip(reason)
     from hdl_ref.tb import force_vectors
 
-    bdir, vec, uvec, _ = force_vectors.build(sim, cases)
-    return sim, bdir, vec, uvec
+    bdir, vec, uvec, gvec, _ = force_vectors.build(sim, cases)
+    return sim, bdir, vec, uvec, gvec
 
 
 def test_vectors_reach_every_branch(cases):
@@ -74,7 +74,7 @@ def test_force_stage_modules(built):
     against its call's; each saturating point's count."""
     from hdl_ref.tb.force_vectors import SPLIT
 
-    sim, bdir, vec, _ = built
+    sim, bdir, vec, _, _ = built
     res = runner.run(sim, bdir, "tb_force", "hdl_ref.tb.tb_force", vec, testcase="force_stages", tag="force")
     n = vec["steps"]
     for inst in vec["instances"]:
@@ -94,10 +94,24 @@ def test_force_stage_modules(built):
 def test_force_sequential_units(built):
     """sqrt_fx (rad -> sq), recip (sq -> rsq) and recip (dvms_f -> inv_ms) on the loop's formats and
     seed table, fed the cases' values and their input ranges: y, ovf, div_zero / bad and the latency."""
-    sim, bdir, _, uvec = built
+    sim, bdir, _, uvec, _ = built
     res = runner.run(sim, bdir, "tb_force", "hdl_ref.tb.tb_blocks", uvec, testcase="seq", tag="units")
     for inst in uvec["instances"]:
         for port, (_, _, exp) in inst["outputs"].items():
             assert res[inst["name"]][port] == exp, (inst["desc"], port)
         assert set(res["_cycles"][inst["name"]]) == {inst["cycles"]}, inst["desc"]
         assert len(set(inst["outputs"]["y"][2])) > 100, inst["desc"]  # not a constant output
+
+
+def test_trim_gl_pair(built):
+    """The trim's GL MACs (L = 64, the controller's D^-lambda / D^eta weight rows of corners 0 and 3)
+    on gl_mac_pair: the road's ef then random full-format ef over a wrapping ring, the split MAC with
+    fin at every alignment and full MACs; both outputs and every latency against lut.gl_mac."""
+    sim, bdir, _, _, gvec = built
+    res = runner.run(sim, bdir, "tb_force", "hdl_ref.tb.tb_blocks", gvec, testcase="glp", tag="trim_gl")
+    for inst in gvec["instances"]:
+        assert res[inst["name"]]["y"] == inst["expected"], inst["desc"]
+        assert res[inst["name"]]["cycles"] == inst["cycles"], inst["desc"]
+        for lane in range(2):
+            ys = [y[lane] for y in inst["expected"]]
+            assert len(set(ys)) > len(ys) // 2, (inst["desc"], lane)  # not a constant output

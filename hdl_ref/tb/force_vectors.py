@@ -311,7 +311,7 @@ def bank(cases) -> tuple[list, dict]:
 
 def build(sim: str, cases=None):
     """Vectors, the generated wrapper (stage modules and the sequential units) and its simulator
-    build; returns (build dir, stage vectors, unit vectors, cases)."""
+    build; returns (build dir, stage vectors, unit vectors, trim-GL vectors, cases)."""
     from firmware_model.fixed.formats import load_table
 
     from hdl_ref import gen, runner, top
@@ -320,13 +320,15 @@ def build(sim: str, cases=None):
     insts, vec = bank(cases)
     gen_dir = runner.build_root() / sim / "force_gen"
     gen_dir.mkdir(parents=True, exist_ok=True)
-    uinsts, uvec = unit_bank(cases, build_force_tables(gain_sets()[0][1]), gen_dir)
-    insts = insts + uinsts
+    ft0 = build_force_tables(gain_sets()[0][1])
+    uinsts, uvec = unit_bank(cases, ft0, gen_dir)
+    ginsts, gvec = trim_gl_bank(cases, ft0, gen_dir)
+    insts = insts + uinsts + ginsts
     wrapper = gen.write_wrapper(gen_dir / "tb_force.v", "tb_force", insts)
     gen.formats_header(load_table(), gen_dir / top.FORMATS_INCLUDE)
     sources = gen.rtl_sources(list(dict.fromkeys(i.module for i in insts))) + [wrapper]
     bdir = runner.build(sim, "force", sources, "tb_force", includes=[gen_dir])
-    return bdir, vec, uvec, cases
+    return bdir, vec, uvec, gvec, cases
 
 
 N_UNIT = 600  # inputs per sequential unit (+ N_FLOOR_RUN for inv_ms)
@@ -392,3 +394,62 @@ def unit_bank(cases, ft: ForceTables, gen_dir, seed: int = 13) -> tuple[list, di
         vec.append({"name": f"fu_{name}", "desc": f"force loop {module} {xn} {xf.short} -> {yn} {of.short}",
                     "cycles": cyc, "inputs": {"x": [xf.total_bits, x]}, "outputs": outputs})
     return insts, {"kind": "seq", "steps": N_UNIT, "instances": vec}
+
+
+def trim_gl_bank(cases, ft: ForceTables, gen_dir, seed: int = 17) -> tuple[list, dict]:
+    """The trim's two GL MACs as a force top would run them: gl_mac_pair with L = H = memory_len
+    (64), RD_REG = 1, lane A D^-lambda (w_int -> d_int_t), lane B D^eta (w_der -> d_der_t), each
+    lane taking row W_ROW (corners 0 and 3) of the controller's 4-row weight tables, half up and
+    checked. e: the road cases' ef of that corner, then random over ef's format with its extremes;
+    each sample the split MAC (fin after every delay 0 .. L + 3, then random) or a full MAC; both
+    outputs and every latency against the model's lut.gl_mac."""
+    from pathlib import Path
+
+    from hdl_ref import gen
+    from hdl_ref.tb.vectors import gl_fin_cycles, gl_mac_cycles
+
+    rng = np.random.default_rng(seed)
+    t = ft.table
+    ef, wi, wd, di, dd = t["ef"], t["w_int"], t["w_der"], t["d_int_t"], t["d_der_t"]
+    L = ft.tw_int.shape[1]
+    fa = gen.gl_weight_file(ft.tw_int, wi, Path(gen_dir) / "trim_w_int.hex")
+    fb = gen.gl_weight_file(ft.tw_der, wd, Path(gen_dir) / "trim_w_der.hex")
+    insts, vec = [], []
+    road = [cs for cs in cases if not cs["src"].startswith(("afsmc_eq", "sweep"))]
+    for c in (0, 3):
+        params = {**gen.fmt_params("E", ef, signed=False), "A_W_INT": wi.int_bits, "A_W_FRAC": wi.frac_bits,
+                  **gen.fmt_params("A_OUT", di), "B_W_INT": wd.int_bits, "B_W_FRAC": wd.frac_bits,
+                  **gen.fmt_params("B_OUT", dd), "ACC_BITS": ACC_BITS, "L": L, "H": L, "W_ROW": c, "W_ROWS": 4,
+                  "RD_REG": 1, "RND": ops.RND_HALF_UP, "OVF": ops.OVF_CHECKED, "A_W_FILE": str(fa), "B_W_FILE": str(fb)}
+        n = 3 * L + 2 * L
+        e_road = [cs["sig"]["ef"] for k, cs in enumerate(road) if k % 4 == c][: n // 2]
+        e = np.array(e_road + _sample(ef, n - len(e_road), rng).tolist(), dtype=np.int64)
+        e[len(e_road):len(e_road) + 3] = [ef.max_raw, ef.min_raw, 0]
+        modes = [["pre", d] for d in range(L + 4)]
+        while len(modes) < n:
+            modes.append(["full", 0] if rng.random() < 0.2 else ["pre", int(rng.integers(0, 2 * L))])
+        hist = np.zeros(L, dtype=np.int64)
+        exp, cyc = [], []
+        pos = 0
+        for k in range(n):
+            hist[pos] = e[k]
+            outs = []
+            for w, wf, of in ((ft.tw_int[c], wi, di), (ft.tw_der[c], wd, dd)):
+                st = ops.new_status()
+                outs.append(int(lut.gl_mac(hist, pos, w, ef.code, wf.code, of.code, ACC_BITS, ops.RND_HALF_UP,
+                                           ops.OVF_CHECKED, st)))
+                assert not int(st[0]) & ops.FLAGS_ERROR  # the builder's proof: the trim never overflows
+            exp.append(outs)
+            mode, d = modes[k]
+            cyc.append(gl_fin_cycles(L, d, 1) if mode == "pre" else gl_mac_cycles(L) + 1)
+            pos = pos + 1 if pos + 1 < L else 0
+        name = f"fg_c{c}"
+        insts.append(Instance("gl_mac_pair", name, params, [
+            Port("push", 1, "in"), Port("start", 1, "in"), Port("pre", 1, "in"), Port("fin", 1, "in"),
+            Port("advance", 1, "in"), Port("e_in", ef.total_bits, "in"), Port("done", 1, "out"),
+            Port("busy", 1, "out"), Port("ya", di.total_bits, "out"), Port("yb", dd.total_bits, "out")],
+            clocked=True))
+        vec.append({"name": name, "desc": f"trim GL pair L={L} row {c} (D^-lambda, D^eta)",
+                    "e_bits": ef.total_bits, "y_bits": [di.total_bits, dd.total_bits],
+                    "y_signed": [1, 1], "e": e.tolist(), "modes": modes, "expected": exp, "cycles": cyc})
+    return insts, {"kind": "glp", "instances": vec}
