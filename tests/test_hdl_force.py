@@ -115,3 +115,23 @@ def test_trim_gl_pair(built):
         for lane in range(2):
             ys = [y[lane] for y in inst["expected"]]
             assert len(set(ys)) > len(ys) // 2, (inst["desc"], lane)  # not a constant output
+
+
+@pytest.mark.slow
+def test_force_stages_lint_clean(tmp_path):
+    """yosys proc + check on every force stage module: no latch, undriven or multiply driven net
+    (the synthesis report's problem parser)."""
+    import shutil
+
+    from firmware_model.fixed.formats import load_table
+    from hdl_ref import FORCE_STAGE_MODULES, RTL_DIR, gen, top
+    from hdl_ref.synth import synth
+
+    gen.formats_header(load_table(), tmp_path / top.FORMATS_INCLUDE)
+    for f in ("fx_resize.v", "fx_mul.v", *(f"{m}.v" for m in FORCE_STAGE_MODULES)):
+        shutil.copy(RTL_DIR / f, tmp_path / f)
+    for mod in FORCE_STAGE_MODULES:
+        script = f"read_verilog -defer fx_resize.v fx_mul.v {mod}.v; hierarchy -top {mod}; proc; check; opt_clean; check"
+        log = synth._run([synth.YOSYS, "-p", script], tmp_path, tmp_path / f"{mod}.log")
+        assert synth._problems(log) == [], (mod, synth._problems(log))
+        assert "Found and reported 0 problems" in log, mod
