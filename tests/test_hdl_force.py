@@ -135,3 +135,33 @@ def test_force_stages_lint_clean(tmp_path):
         log = synth._run([synth.YOSYS, "-p", script], tmp_path, tmp_path / f"{mod}.log")
         assert synth._problems(log) == [], (mod, synth._problems(log))
         assert "Found and reported 0 problems" in log, mod
+
+
+def test_committed_force_inner_is_current():
+    from hdl_ref import force_inner
+
+    assert force_inner.FILE.read_text() == force_inner.design()["verilog"], "run python -m hdl_ref.force_inner"
+
+
+@pytest.mark.parametrize("sim,road_s,n_sweep", [("icarus", 0.07, 20),
+                                                 pytest.param("verilator", 0.5, 200, marks=pytest.mark.slow)])
+def test_force_inner_over_time(sim, road_s, n_sweep):
+    """force_inner (stage E + the inner loop, four corners in turn, with the state, the trim rings,
+    sqrt and both recips) against one FixedForceController over time: a closed-loop afsmc-eq-fixed
+    road run replayed (past the 64-sample ring), then frames swept through both fades, the outer
+    law's Fd given. Every sample: the four commands, the six state words of every corner, the
+    twelve saturation counters; err never set; the cycle count constant."""
+    reason = runner.missing_reason(sim)
+    if reason:
+        pytest.skip(reason)
+    from hdl_ref.tb import force_vectors
+
+    seq = force_vectors.inner_sequence(road_s, n_sweep)
+    assert seq["n_road"] > 64  # the ring wraps
+    assert seq["sat"][-1].sum() > 0 and seq["state"][:, :, 4].min() != seq["state"][:, :, 4].max()  # counts, kff moves
+    bdir, vec = force_vectors.build_inner(sim, seq)
+    res = runner.run(sim, bdir, "force_inner", "hdl_ref.tb.tb_force_inner", vec, testcase="inner", tag="inner")
+    exp = vec["expected"]
+    for k in range(len(exp["u"])):
+        assert res["u"][k] == exp["u"][k] and res["state"][k] == exp["state"][k] and res["sat"][k] == exp["sat"][k], k
+    assert not any(res["err"]) and len(set(res["cycles"])) == 1

@@ -453,3 +453,98 @@ def trim_gl_bank(cases, ft: ForceTables, gen_dir, seed: int = 17) -> tuple[list,
                     "e_bits": ef.total_bits, "y_bits": [di.total_bits, dd.total_bits],
                     "y_signed": [1, 1], "e": e.tolist(), "modes": modes, "expected": exp, "cycles": cyc})
     return insts, {"kind": "glp", "instances": vec}
+
+
+# ---- force_inner (stage E + the inner loop, four corners, over time) ------------------------------
+def _pack(vals, widths) -> int:
+    out, off = 0, 0
+    for v, wd in zip(vals, widths):
+        out |= (int(v) & ((1 << wd) - 1)) << off
+        off += wd
+    return out
+
+
+def inner_sequence(duration_s: float = 0.3, n_sweep: int = 100, seed: int = 5) -> dict:
+    """One afsmc-eq-fixed controller through a closed-loop road run (ISO 8608 D, 25 m/s, braking:
+    its sensors replayed, past one ring length) and then frames swept through both fades: per
+    sample the raw sensor rows, the outer law's Fd, and what force_inner must give: u raws, the
+    state after the update (force_inner.STATE_OUT) and the saturation counts status[8..19]."""
+    from closedloop.loop import run_closed_loop
+    from plant.model import X_PL, X_XV
+    from plant.params import VehicleParams
+    from plant.sim import make_excitation
+
+    from hdl_ref import force_inner
+
+    g = gain_sets()[0][1]
+    v = VehicleParams()
+    ex = make_excitation("iso8608:D", "braking", duration_s=duration_s, speed_mps=25.0, seed=seed, vehicle=v)
+    run = run_closed_loop(v, ex, "afsmc-eq-fixed", gains=g)
+    full = np.concatenate([run.sensors, run.x[:, None, X_PL:X_PL + 4].transpose(0, 2, 1),
+                           run.x[:, None, X_XV:X_XV + 4].transpose(0, 2, 1)], axis=2)
+    fx = fl.FixedForceController(g)
+    frames = sweep_frames(g, n_sweep, seed=9)
+    rec = {"sfull": [], "fd": [], "u": [], "state": [], "sat": []}
+    cols = [STATE_COL[s] for s, _ in force_inner.STATE_OUT]
+    n_road = full.shape[0]
+    for k in range(n_road + n_sweep):
+        if k < n_road:
+            u = fx.step(full[k])
+            assert np.array_equal(u, run.u[k]), k  # the replay is the loop's controller
+        else:
+            fx.step_raw(frames[k - n_road])
+        assert not int(fx.status[0]) & ops.FLAGS_ERROR, k
+        rec["sfull"].append(fx._sfull.copy())
+        rec["fd"].append(fx.internals[:, I_FD].copy())
+        rec["u"].append(fx.inner_internals[:, fl.FI_U].copy())
+        rec["state"].append(fx._fstate[:, cols].copy())
+        rec["sat"].append(fx.status[8:8 + len(FSAT_POINTS)].copy())
+    rec = {k: np.array(v) for k, v in rec.items()}
+    rec["tables"] = fx.tables
+    rec["n_road"] = n_road
+    return rec
+
+
+def inner_vectors(seq: dict, gen_dir) -> tuple[dict, dict]:
+    """(vectors for tb_force_inner, build parameters) of an inner_sequence."""
+    from pathlib import Path
+
+    from hdl_ref import force_inner, gen
+
+    ft = seq["tables"]
+    t = ft.table
+    d = force_inner.design()
+    gen_dir = Path(gen_dir)
+    params = {"SEED_FILE": str(gen.recip_seed_file(ft.outer.recip_lut, gen_dir / "fi_seed.hex")),
+              "W_INT_FILE": str(gen.gl_weight_file(ft.tw_int, t["w_int"], gen_dir / "fi_w_int.hex")),
+              "W_DER_FILE": str(gen.gl_weight_file(ft.tw_der, t["w_der"], gen_dir / "fi_w_der.hex"))}
+    sw = [t[c].total_bits for c in fp.SFULL_COLS]
+    sin = [_pack([seq["sfull"][k, c, j] for c in range(4) for j in range(7)], sw * 4) for k in range(len(seq["fd"]))]
+    fdw = t["fd"].total_bits
+    fd = [_pack(seq["fd"][k], [fdw] * 4) for k in range(len(seq["fd"]))]
+    consts = {}
+    for n, (wd, per_corner) in d["consts"].items():
+        if n in FK_NAMES:
+            consts[f"k_{n}"] = _pack(ft.fkc[:, FK_NAMES.index(n)], [wd] * 4)
+        else:
+            consts[f"k_{n}"] = _pack([ft.fpc[FP_NAMES.index(n)]], [wd])
+    vec = {"sin": sin, "fd_in": fd, "consts": consts, "u_bits": t["u"].total_bits, "st_layout": d["st_layout"],
+           "st_w": d["st_w"], "n_sat": len(FSAT_POINTS), "expected": {
+               "u": seq["u"].tolist(), "state": seq["state"].tolist(), "sat": seq["sat"].tolist()}}
+    return vec, params
+
+
+def build_inner(sim: str, seq: dict) -> tuple:
+    """force_inner with the sequence's $readmemh files (a variant of the committed RTL whose file
+    parameters name them) built for sim; returns (build dir, vectors)."""
+    from firmware_model.fixed.formats import load_table
+
+    from hdl_ref import force_inner, gen, runner, top
+
+    gdir = runner.build_root() / sim / "force_inner_gen"
+    gdir.mkdir(parents=True, exist_ok=True)
+    vec, files = inner_vectors(seq, gdir)
+    gen.formats_header(load_table(), gdir / top.FORMATS_INCLUDE)
+    (gdir / "force_inner.v").write_text(force_inner.design(files=files)["verilog"])
+    srcs = [force_inner.RTL_DIR / f for f in force_inner.SOURCES[:-1]] + [gdir / "force_inner.v"]
+    return runner.build(sim, "force_inner", srcs, "force_inner", includes=[gdir]), vec
