@@ -91,6 +91,7 @@ def test_force_stage_modules(built):
     assert sum(res["fs_predict"]["ovf"]) > 0  # the flag is not stuck at 0
 
 
+@pytest.mark.slow  # existing blocks on new formats; their own block tests run by default
 def test_force_sequential_units(built):
     """sqrt_fx (rad -> sq), recip (sq -> rsq) and recip (dvms_f -> inv_ms) on the loop's formats and
     seed table, fed the cases' values and their input ranges: y, ovf, div_zero / bad and the latency."""
@@ -103,6 +104,7 @@ def test_force_sequential_units(built):
         assert len(set(inst["outputs"]["y"][2])) > 100, inst["desc"]  # not a constant output
 
 
+@pytest.mark.slow
 def test_trim_gl_pair(built):
     """The trim's GL MACs (L = 64, the controller's D^-lambda / D^eta weight rows of corners 0 and 3)
     on gl_mac_pair: the road's ef then random full-format ef over a wrapping ring, the split MAC with
