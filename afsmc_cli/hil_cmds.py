@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from afsmc_cli.main import UsageError, add_scenario_args, check_scenario, load_vehicle_arg
+from afsmc_common.outputs import LOG_FLUSH_MS_DEFAULT
 from closedloop.registry import CONTROLLER_NAMES as CONTROLLERS
 
 _NETNS_ENV = "AFSMC_IN_NETNS"  # set inside the namespace so that the child does not unshare again
@@ -44,6 +45,9 @@ def _add_session_args(p, *, controller_default: str = "afsmc", with_ecu: bool = 
                    help="pin the plant node and the ECU node to these CPUs, e.g. 0,1 (default: anywhere); "
                         "with --rt-priority only: pinned under normal scheduling a node gets one core's share")
     p.add_argument("--force", action="store_true", help="replace an existing non-empty --out folder")
+    p.add_argument("--log-flush-ms", type=float, default=LOG_FLUSH_MS_DEFAULT, metavar="MS",
+                   help=f"every node writes its CAN logs out every MS ms, 10..10000 (default {LOG_FLUSH_MS_DEFAULT:g}): "
+                        f"a node killed with SIGKILL loses at most its last MS ms; 0: at exit only")
     if with_ecu:
         p.add_argument("--ecu-log", action="store_true", help="also write the ECU's log when it runs in a thread")
 
@@ -135,6 +139,7 @@ def _session_argv(a, command: str) -> list[str]:
         argv += ["--cpus", a.cpus]
     if a.force:
         argv.append("--force")
+    argv += ["--log-flush-ms", repr(a.log_flush_ms)]
     if getattr(a, "ecu_log", False):
         argv.append("--ecu-log")
     return argv
@@ -153,7 +158,7 @@ def _session_config(a, *, ecu: str = "auto"):
         seed=a.seed, torque=a.torque, vehicle=load_vehicle_arg(a.vehicle), gains_path=a.gains, faults=tuple(a.fault),
         out_dir=a.out, timeout_s=a.timeout_ms * 1e-3, deadline_s=a.deadline_us * 1e-6,
         max_delta_counter=a.max_delta_counter, ecu=ecu, ecu_log=True if getattr(a, "ecu_log", False) else None,
-        rt_priority=a.rt_priority, cpus=_parse_cpus(a.cpus), force=a.force,
+        rt_priority=a.rt_priority, cpus=_parse_cpus(a.cpus), force=a.force, log_flush_ms=a.log_flush_ms,
     )
 
 

@@ -14,6 +14,9 @@ never replaced by an interrupted one).
 
 `writable_file(path)`: the checks a file output needs before a long run (not a folder, its parent
 a folder or creatable).
+
+`LOG_FLUSH_MS_DEFAULT`, `log_flush_period_s(ms)`: how often a HIL node hands its CAN logs to the
+kernel (`--log-flush-ms`), which bounds what a SIGKILL of the node can lose (hil/bus.py NodeLog).
 """
 
 from __future__ import annotations
@@ -28,6 +31,25 @@ from pathlib import Path
 from .errors import ConfigError
 
 _SEQ = itertools.count()
+
+#: A HIL node's CAN logs are written out every this many ms (hil.bus.NodeLog): a node killed with
+#: SIGKILL loses at most the frames of the last period (plus the write in flight).
+LOG_FLUSH_MS_DEFAULT = 100.0
+LOG_FLUSH_MS_RANGE = (10.0, 10_000.0)
+
+
+def log_flush_period_s(ms, what: str = "--log-flush-ms") -> float:
+    """The log flush period in s from `ms` (0: the logs are written at exit only); one-line
+    ConfigError for anything else than 0 or a number in LOG_FLUSH_MS_RANGE."""
+    import math
+
+    lo, hi = LOG_FLUSH_MS_RANGE
+    ok = (isinstance(ms, (int, float)) and not isinstance(ms, bool) and math.isfinite(ms)
+          and (ms == 0 or lo <= ms <= hi))
+    if not ok:
+        raise ConfigError(f"{what} {ms!r} must be 0 (logs written at exit only: a SIGKILL loses them) "
+                          f"or {lo:g}..{hi:g} ms")
+    return float(ms) * 1e-3
 
 
 def _reason(exc: OSError) -> str:

@@ -46,7 +46,8 @@ def _offline_rate(controller: str, duration_s: float) -> float:
     return exc.n_sub_steps // 10 / best
 
 
-def _session(bus: str, mode: str, duration_s: float, controller: str, rt_priority=None, cpus=None) -> dict:
+def _session(bus: str, mode: str, duration_s: float, controller: str, rt_priority=None, cpus=None,
+             log_flush_ms=None) -> dict:
     from hil.session import SessionConfig, run_session
 
     rt = mode == "realtime"
@@ -57,7 +58,8 @@ def _session(bus: str, mode: str, duration_s: float, controller: str, rt_priorit
     with tempfile.TemporaryDirectory() as tmp:
         res = run_session(SessionConfig(controller=controller, mode=mode, bus=bus, duration_s=duration_s,
                                         out_dir=Path(tmp) / "s", rt_priority=rt_priority if rt else None,
-                                        cpus=cpus if rt and rt_priority is not None else None))
+                                        cpus=cpus if rt and rt_priority is not None else None,
+                                        **({} if log_flush_ms is None else {"log_flush_ms": log_flush_ms})))
     steal1 = _steal_ms()
     p = res.summary["plant"]
     e = res.ecu_report or {}
@@ -122,12 +124,20 @@ def _cases(args) -> list[tuple[str, int | None, int | None]]:
 def _transport(bus: str, args) -> dict:
     _session(bus, "lockstep", 0.05, args.controller)  # first session: kernels, imports, ECU start-up
     out = {"lockstep": _session(bus, "lockstep", args.lockstep_s, args.controller)}
+    flushes = args.log_flush_ms or [None]
     if args.seconds > 0:
-        for label, prio, busy in _cases(args):
-            with _Busy(busy):
-                r = _session(bus, "realtime", args.seconds, args.controller, prio, args.cpus)
-            r["rt_priority"], r["busy_cpu"], r["cpus"] = prio, busy, args.cpus
-            out["realtime" if not args.matrix else f"realtime: {label}"] = r
+        for rep in range(args.repeat):
+            for label, prio, busy in _cases(args):
+                for flush_ms in flushes:  # interleaved: each value sees the same machine
+                    with _Busy(busy):
+                        r = _session(bus, "realtime", args.seconds, args.controller, prio, args.cpus, flush_ms)
+                    r["rt_priority"], r["busy_cpu"], r["cpus"], r["log_flush_ms"] = prio, busy, args.cpus, flush_ms
+                    key = "realtime" if not args.matrix else f"realtime: {label}"
+                    if args.log_flush_ms:
+                        key += f", log flush {flush_ms:g} ms"
+                    if args.repeat > 1:
+                        key += f", run {rep + 1}"
+                    out[key] = r
     return out
 
 
@@ -144,6 +154,10 @@ def _udp_in_netns(args, argv_extra) -> dict:
     if r.returncode != 0:
         return {"error": (r.stderr or r.stdout).strip().splitlines()[-1:]}
     return json.loads(r.stdout)
+
+
+def _floats(text):
+    return [float(v) for v in text.split(",")]
 
 
 def _cpus(text):
@@ -167,6 +181,10 @@ def main(argv=None) -> int:
                     help="run one busy background process pinned to this CPU during the real-time run")
     ap.add_argument("--matrix", action="store_true",
                     help="four real-time runs per transport: normal / SCHED_FIFO x idle / one busy process")
+    ap.add_argument("--log-flush-ms", type=_floats, default=None, metavar="MS[,MS...]",
+                    help="real-time runs with each of these log flush periods, interleaved (0: logs written at "
+                         "exit only); default: the session's default")
+    ap.add_argument("--repeat", type=int, default=1, help="real-time runs of every case, interleaved")
     ap.add_argument("--cases", default=None, help=argparse.SUPPRESS)  # with --matrix: labels to run, ';'-separated
     ap.add_argument("--busy-cpu-m", type=int, default=1, help=argparse.SUPPRESS)
     ap.add_argument("--inner-udp", action="store_true", help=argparse.SUPPRESS)

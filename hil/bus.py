@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import ipaddress
+import os
 import re
 import shutil
 import subprocess
@@ -29,6 +30,7 @@ import can
 import numpy as np
 
 from afsmc_common import ConfigError
+from afsmc_common.outputs import LOG_FLUSH_MS_DEFAULT, log_flush_period_s
 
 DEFAULT_UDP_GROUP = "239.74.163.2"
 DEFAULT_UDP_PORT = 43113
@@ -174,6 +176,9 @@ def netns_command(argv: Sequence[str]) -> list[str]:
 # ---------------------------------------------------------------------------------- logging
 
 
+_STORE_FIELDS = ("t_s", "frame_id", "flags", "dlc", "data")
+
+
 class FrameStore:
     """Frames kept in preallocated arrays (time, ID, flags, length, 64 data bytes): recording one
     costs a few array writes and allocates nothing (the arrays double when full, which a session
@@ -189,7 +194,7 @@ class FrameStore:
         self.data = np.zeros((capacity, 64), dtype=np.uint8)
 
     def _grow(self) -> None:
-        for name in ("t_s", "frame_id", "flags", "dlc", "data"):
+        for name in _STORE_FIELDS:
             a = getattr(self, name)
             b = np.zeros((2 * a.shape[0], *a.shape[1:]), dtype=a.dtype)
             b[: a.shape[0]] = a
@@ -207,6 +212,19 @@ class FrameStore:
         self.data[i, :n] = msg.data
         self.n = i + 1
 
+    def take(self) -> FrameStore | None:
+        """The frames recorded so far as a new store (copies), this one emptied for reuse; None
+        when there are none. The caller holds the writer's lock: a copy of a period's rows, ~10 us."""
+        n = self.n
+        if n == 0:
+            return None
+        out = FrameStore.__new__(FrameStore)
+        out.n = n
+        for name in _STORE_FIELDS:
+            setattr(out, name, getattr(self, name)[:n].copy())
+        self.n = 0
+        return out
+
     def messages(self):
         for i in range(self.n):
             f = int(self.flags[i])
@@ -216,31 +234,68 @@ class FrameStore:
                               bitrate_switch=bool(f & 4), dlc=n, data=self.data[i, :n].tobytes())
 
 
+def flush_writer(w) -> None:
+    """Hand everything a python-can writer holds to the kernel (what a SIGKILL of this process can
+    no longer lose). BLFWriter keeps the objects of its current container in memory until 128 kB
+    are collected and has no public flush in python-can 4.6: its `_flush()` writes one container
+    of at most `max_container_size`, so it is called until the buffer is empty; then the file
+    header is rewritten (file size, object count, last timestamp: what `stop()` would write) so a
+    file cut here is a consistent BLF up to this point. Text writers: the file object's flush."""
+    if isinstance(w, can.BLFWriter):
+        while w._buffer_size > 0:
+            w._flush()
+        f = w.file
+        f.flush()
+        end = f.tell()
+        f.seek(0)
+        w._write_header(end)
+        f.seek(end)
+    w.file.flush()
+
+
+def _background_priority() -> None:
+    """The calling thread back to normal scheduling when it inherited SCHED_FIFO from a real-time
+    node: a log thread runs in the node's idle time and never preempts its deadline path."""
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
+
+
 class NodeLog:
-    """The CAN traffic one node sees, written through python-can's `Logger` to several formats
+    """The CAN traffic one node sees, written through python-can's writers to several formats
     (`.asc` and `.blf` open in Vector tools, `.log` is candump's).
 
-    Only the `live` formats are written while the node runs (BLF costs ~2.5 us a frame, ASC ~14 us
-    and candump ~5 us, and a real-time node has 1 ms per sample); the others are written from the
-    finished BLF file at `close()`, through the same Logger, frame for frame. `close()` is
-    idempotent and runs on every exit path of the nodes (errors, SIGINT, SIGTERM), so the files are
-    complete up to the last frame even when the peer dies.
+    Periodic (`flush_period_s` > 0, default `--log-flush-ms` 100): a frame is only recorded in a
+    preallocated `FrameStore` on the node's path (a few array writes, no allocation, no I/O);
+    a log thread (`afsmc-log-<stem>`, normal scheduling, in the node's idle time) takes the
+    frames recorded so far every period, writes them to every format's writer and hands each
+    file to the kernel (`flush_writer`: a BLF container, the header updated). A node killed with
+    SIGKILL therefore loses at most the frames of the last period plus the write in flight: every
+    file is a valid log up to its last flush (python-can's readers read a BLF whose `stop()`
+    never ran; `hil.replay` drops a torn last object or line). Formatting is ~30 us a frame
+    (ASC 19, BLF 5, candump 5; 9 ms for a period of 300 frames), so it has no place on the
+    per-frame path nor in one burst on the node's thread (9 deadline misses a period).
 
-    `buffered=True` (real-time runs): nothing is written while the node runs; frames go to a
-    `FrameStore` and every format is written at `close()`. python-can's BLFWriter compresses each
-    128 kB container with zlib as it fills (every ~0.5 s of a 1 kHz session): 3-7 ms with the
-    interpreter held, i.e. a burst of 5-10 deadline misses each time, on both nodes. The price: a
-    node killed with SIGKILL loses its own log (its peer's log still holds the wire view)."""
+    At exit only (`flush_period_s` = 0, the behaviour before): `buffered=True` keeps every frame in
+    the store and writes all formats at `close()` (a SIGKILL loses the whole log);
+    `buffered=False` writes the BLF frame by frame (its containers are compressed in the node's
+    thread as they fill, 3-7 ms every ~0.5 s at 1 kHz) and the other formats from it at `close()`.
+
+    `close()` is idempotent and runs on every exit path of the nodes (errors, SIGINT, SIGTERM):
+    the rest is written, the BLF header finalised."""
 
     def __init__(self, folder: Path | str, stem: str, formats: Iterable[str] = LOG_FORMATS, *,
                  channel_name: str = "can0", live: Iterable[str] = ("blf",), buffered: bool = False,
-                 capacity: int = 4096):
+                 capacity: int = 4096, flush_period_s: float = LOG_FLUSH_MS_DEFAULT * 1e-3):
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         formats = tuple(formats)
         for fmt in formats:
             if fmt not in LOG_FORMATS:
                 raise ConfigError(f"log format '{fmt}' must be one of {', '.join(LOG_FORMATS)}")
+        self.flush_period_s = log_flush_period_s(float(flush_period_s) * 1e3, "log flush period")
         live = tuple(f for f in formats if f in tuple(live))
         if len(live) != 1 or live[0] != "blf":
             live = formats  # derived files are made from the BLF; without it, write them all live
@@ -251,16 +306,25 @@ class NodeLog:
         self._lock = threading.Lock()
         self._closed = False
         self.n_frames = 0
-        self.store = FrameStore(capacity) if buffered else None
-        if self.store is not None:
+        self.n_flushes = 0
+        self._flusher: threading.Thread | None = None
+        self._flush_error: BaseException | None = None
+        self._stop_flusher = threading.Event()
+        periodic = self.flush_period_s > 0
+        self.store = FrameStore(capacity) if buffered or periodic else None
+        if self.store is not None and not periodic:
             self._derived = formats
             return
         try:
-            for fmt in live:
+            for fmt in formats if periodic else live:
                 self._writers.append(self._open(fmt))
         except BaseException:
             self.close()
             raise
+        if periodic:
+            self._derived = ()
+            self._flusher = threading.Thread(target=self._flush_loop, name=f"afsmc-log-{stem}", daemon=True)
+            self._flusher.start()
 
     def _open(self, fmt: str):
         kwargs = {"channel": self._channel_name} if fmt == "log" else {}
@@ -279,13 +343,49 @@ class NodeLog:
                 w.on_message_received(msg)
             self.n_frames += 1
 
+    # ------------------------------------------------------------------ periodic writing
+
+    def _flush_loop(self) -> None:
+        _background_priority()
+        period = self.flush_period_s
+        due = time.monotonic() + period
+        while not self._stop_flusher.wait(max(0.0, due - time.monotonic())):
+            due = max(due + period, time.monotonic())  # a late flush does not bunch the next ones
+            try:
+                self._write_recorded()
+            except BaseException as exc:  # reported by close(); the frames stay in the store
+                self._flush_error = exc
+                return
+
+    def _write_recorded(self) -> None:
+        """Frames recorded since the last call to every writer, then to the kernel."""
+        with self._lock:
+            batch = self.store.take()
+        if batch is not None:
+            writers = self._writers
+            for msg in batch.messages():
+                for w in writers:
+                    w.on_message_received(msg)
+        for w in self._writers:
+            flush_writer(w)
+        self.n_flushes += 1
+
     def close(self) -> None:
         with self._lock:
             if self._closed:
                 return
             self._closed = True
-            writers, self._writers = self._writers, []
         first_error = None
+        if self._flusher is not None:
+            self._stop_flusher.set()
+            self._flusher.join()
+            first_error = self._flush_error
+            if first_error is None:
+                try:
+                    self._write_recorded()
+                except Exception as exc:
+                    first_error = exc
+        writers, self._writers = self._writers, []
         for w in writers:
             try:
                 w.stop()

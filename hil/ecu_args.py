@@ -2,12 +2,14 @@
 
 Apart from the node (hil.nodes.ecu_node, which loads the CAN stack and the firmware kernels) so
 that building the `afsmc` parser, which every command and `--help` does, stays light: this
-module needs argparse and the registry's table only.
+module needs argparse, the registry's table and afsmc_common's log flush default only.
 """
 
 from __future__ import annotations
 
 import argparse
+
+from afsmc_common.outputs import LOG_FLUSH_MS_DEFAULT
 
 
 def add_ecu_args(p: argparse.ArgumentParser) -> None:
@@ -28,8 +30,12 @@ def add_ecu_args(p: argparse.ArgumentParser) -> None:
                    help="run under SCHED_FIFO at this priority, 1..99 (needs root); default: normal scheduling")
     p.add_argument("--cpu", type=int, default=None,
                    help="pin the node to this CPU (os.sched_setaffinity); default: anywhere")
+    p.add_argument("--log-flush-ms", type=float, default=LOG_FLUSH_MS_DEFAULT, metavar="MS",
+                   help=f"write the CAN logs out every MS ms, 10..10000, from a log thread in the node's idle "
+                        f"time (default {LOG_FLUSH_MS_DEFAULT:g}): a SIGKILL loses at most the last MS ms of "
+                        f"frames; 0: write them at exit only (a SIGKILL loses them all)")
     p.add_argument("--buffer-log", action="store_true",
-                   help="keep the CAN log in memory and write it at exit (real-time: no zlib stalls mid-run; "
-                        "a SIGKILL loses it)")
+                   help="with --log-flush-ms 0: keep the CAN log in memory and write it at exit (real-time: no "
+                        "zlib stalls mid-run; a SIGKILL loses it)")
     p.add_argument("--idle-timeout", type=float, default=30.0,
                    help="end a run when no frame arrives for this long, s (default 30)")

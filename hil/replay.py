@@ -9,6 +9,7 @@ what the nodes reported; only usable frames enter the decoded arrays.
 from __future__ import annotations
 
 import dataclasses
+import io
 import struct
 import zlib
 from pathlib import Path
@@ -57,6 +58,8 @@ class DecodedLog:
     diag_rx: np.ndarray  # (d, 6) RX_COUNTER_FIELDS
     diag_exec_time_us: np.ndarray
     sessions: list[dict]
+    #: bytes at the end left out: a frame half-written when the writer died (`_intact_reader`)
+    torn_tail_bytes: int = 0
 
     def summary(self) -> dict:
         def rng(a):
@@ -102,8 +105,46 @@ class DecodedLog:
         elif not [s for s in stops if s["t_s"] >= starts[-1]["t_s"]]:
             problem = (f"no STOP frame after the START: the log is truncated; found {found} of the "
                        f"{announced} sensor samples the START announced")
+        if problem and self.torn_tail_bytes:
+            problem += f" (its last {self.torn_tail_bytes} bytes, a frame half-written when the writer died, left out)"
         return {"starts": len(starts), "stops": len(stops), "announced_samples": announced,
-                "sensor_samples_found": found, "complete": problem is None, "problem": problem}
+                "sensor_samples_found": found, "complete": problem is None, "problem": problem,
+                "torn_tail_bytes": self.torn_tail_bytes}
+
+
+def _intact_reader(path: Path):
+    """(python-can reader, torn bytes): a log whose writer was killed (SIGKILL, power) can end in
+    the middle of a frame. Its readable part is read and the torn end left out: a BLF up to its
+    last whole object (its header's counts, written only by `stop()` or a flush, are not needed:
+    python-can's BLFReader reads objects to the end of the file), a text log up to its last whole
+    line (a cut ASC / candump line would otherwise parse as a shorter frame). A file damaged
+    elsewhere is left to the reader, which refuses it."""
+    data = path.read_bytes()
+    suffix = path.suffix.lower()
+    if suffix == ".blf":
+        from can.io.blf import FILE_HEADER_STRUCT, OBJ_HEADER_BASE_STRUCT
+
+        if len(data) < FILE_HEADER_STRUCT.size:
+            return can.LogReader(str(path)), 0
+        pos = FILE_HEADER_STRUCT.unpack_from(data)[1]
+        while pos + OBJ_HEADER_BASE_STRUCT.size <= len(data):
+            signature, _, _, obj_size, _ = OBJ_HEADER_BASE_STRUCT.unpack_from(data, pos)
+            if signature != b"LOBJ" or obj_size < OBJ_HEADER_BASE_STRUCT.size:
+                return can.LogReader(str(path)), 0  # damaged, not torn: the reader says so
+            end = pos + obj_size + obj_size % 4  # python-can's padding rule (BLFReader, BLFWriter)
+            if end > len(data):
+                break
+            pos = end
+        torn = len(data) - pos
+        if torn <= 0:
+            return can.LogReader(str(path)), 0
+        return can.BLFReader(io.BytesIO(data[:pos])), torn
+    if not data or data.endswith(b"\n"):
+        return can.LogReader(str(path)), 0
+    cut = data.rfind(b"\n") + 1
+    text = io.StringIO(data[:cut].decode("utf-8"))  # a binary file: UnicodeDecodeError, "damaged"
+    reader = can.ASCReader(text) if suffix == ".asc" else can.CanutilsLogReader(text)
+    return reader, len(data) - cut
 
 
 def _database():
@@ -129,8 +170,9 @@ def read_log(path: str | Path) -> DecodedLog:
     sens, acts, cmds, diags, sessions = [], [], [], [], []
     t_first = None
     n = 0
+    torn = 0
     try:
-        reader = can.LogReader(str(path))
+        reader, torn = _intact_reader(path)
         for msg in reader:
             if msg.is_error_frame or msg.is_remote_frame:
                 continue
@@ -186,7 +228,7 @@ def read_log(path: str | Path) -> DecodedLog:
         diag_sample=col(diags, 0, np.int64), diag_t_s=col(diags, 1), diag_fd_n=col(diags, 2, shape=(4,)),
         diag_s=col(diags, 3, shape=(4,)), diag_phi_hat=col(diags, 4, shape=(4,)),
         diag_status=col(diags, 5, bool, (3,)), diag_rx=col(diags, 6, np.int64, (6,)),
-        diag_exec_time_us=col(diags, 7, np.int64), sessions=sessions,
+        diag_exec_time_us=col(diags, 7, np.int64), sessions=sessions, torn_tail_bytes=torn,
     )
 
 

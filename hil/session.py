@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from hil.bus import LOG_FORMATS, BusSpec, Link, NodeLog, open_bus, parse_bus_spec
-from afsmc_common.outputs import OutputFolder, dumps_strict
+from afsmc_common.outputs import LOG_FLUSH_MS_DEFAULT, OutputFolder, dumps_strict, log_flush_period_s
 from hil.faults import kill_time_s, parse_faults
 from closedloop.loop import LoopResult
 from closedloop.stepper import PlantStepper
@@ -87,6 +87,8 @@ class SessionConfig:
     rt_priority: int | None = None  # SCHED_FIFO priority of both nodes (None: normal scheduling)
     cpus: tuple | None = None  # (plant CPU, ECU CPU): each node pinned to one (None: anywhere)
     force: bool = False  # replace an existing non-empty out_dir (else refused before the run)
+    # Every node's CAN logs go to the kernel this often (0: at exit only): what a SIGKILL can lose.
+    log_flush_ms: float = LOG_FLUSH_MS_DEFAULT
 
     def validate(self) -> None:
         check_controller_name(self.controller)
@@ -106,6 +108,7 @@ class SessionConfig:
         if self.max_delta_counter is not None and not (isinstance(self.max_delta_counter, int)
                                                        and 1 <= self.max_delta_counter <= 254):
             raise ConfigError(f"max delta counter {self.max_delta_counter!r} must be an integer in 1..254")
+        log_flush_period_s(self.log_flush_ms, "log flush period")
         if self.cpus is not None:
             if len(self.cpus) != 2:
                 raise ConfigError(f"cpus {self.cpus!r} must be two CPUs: (plant, ECU)")
@@ -172,6 +175,7 @@ class _ProcessEcu:
             argv += ["--no-log"]
         if cfg.mode == "realtime":
             argv += ["--buffer-log", "--log-capacity", str(_log_capacity(cfg.duration_s))]
+        argv += ["--log-flush-ms", repr(float(cfg.log_flush_ms))]
         if cfg.rt_priority is not None:
             argv += ["--rt-priority", str(cfg.rt_priority)]
         if cfg.cpus is not None:
@@ -224,7 +228,8 @@ class _ThreadEcu:
 
     def __init__(self, cfg: SessionConfig, spec: BusSpec, out_dir: Path, faults, gains):
         log = NodeLog(out_dir, "ecu", cfg.log_formats, channel_name=spec.channel, buffered=cfg.mode == "realtime",
-                      capacity=_log_capacity(cfg.duration_s)) if cfg.ecu_log else None
+                      capacity=_log_capacity(cfg.duration_s),
+                      flush_period_s=log_flush_period_s(cfg.log_flush_ms)) if cfg.ecu_log else None
         try:
             link = Link(open_bus(spec), log, own_ids=(COMMAND_ID, DIAG_ID))
         except BaseException:
@@ -377,12 +382,13 @@ def _run_nodes(cfg, spec, placement, faults, gains, stepper, out_dir, t_kill):
     try:
         rt.__enter__()
         rt_entered = True
-        if placement == "thread" and realtime:
+        if realtime and (placement == "thread" or cfg.log_flush_ms):
             # Two nodes in one interpreter: a plant catching up on late ticks never blocks, and
-            # the ECU thread would get the GIL only every 5 ms (the default switch interval).
+            # the ECU thread would get the GIL only every 5 ms (the default switch interval). The
+            # log thread likewise: holding the GIL for up to 5 ms, it would make the node miss.
             sys.setswitchinterval(1e-4)
         plant_log = NodeLog(out_dir, "plant", cfg.log_formats, channel_name=spec.channel, buffered=realtime,
-                            capacity=_log_capacity(cfg.duration_s))
+                            capacity=_log_capacity(cfg.duration_s), flush_period_s=log_flush_period_s(cfg.log_flush_ms))
         link = Link(open_bus(spec), plant_log, own_ids=(SENSOR_ID, ACT_SENSOR_ID, SESSION_ID))
         if placement == "thread":
             ecu = _ThreadEcu(cfg, spec, out_dir, faults, gains)

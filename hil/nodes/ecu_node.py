@@ -55,7 +55,7 @@ from canframes import (
 )
 from canframes.codec import RX_COUNTER_FIELDS, rx_counters
 from afsmc_common import ConfigError
-from afsmc_common.outputs import OutputFolder, dumps_strict
+from afsmc_common.outputs import OutputFolder, dumps_strict, log_flush_period_s
 
 from . import (
     ACT_SENSOR_ID,
@@ -444,6 +444,7 @@ def run_ecu(args) -> int:
     if args.idle_timeout <= 0:
         raise ConfigError(f"--idle-timeout {args.idle_timeout:g} s must be > 0")
     check_cpu(args.cpu, "--cpu")
+    flush_s = log_flush_period_s(args.log_flush_ms)
     faults = parse_faults(args.fault)
     if any(f.kind == "kill-ecu" for f in faults):
         raise ConfigError("--fault kill-ecu is the session's to apply; an ECU does not kill itself")
@@ -456,10 +457,14 @@ def run_ecu(args) -> int:
         out = folder.tmp
     node = None
     interrupted: BaseException | None = None
+    if flush_s and out and not args.no_log:
+        # The log thread shares the GIL with the node: at the default 5 ms switch interval it
+        # could hold it through a whole sample.
+        sys.setswitchinterval(1e-4)
     try:
         with RealtimeThread(args.rt_priority, args.cpu):
             log = (NodeLog(out, "ecu", LOG_FORMATS, channel_name=spec.channel, buffered=args.buffer_log,
-                           capacity=getattr(args, "log_capacity", 4096))
+                           capacity=getattr(args, "log_capacity", 4096), flush_period_s=flush_s)
                    if out and not args.no_log else None)
             try:
                 link = Link(open_bus(spec), log, own_ids=(COMMAND_ID, DIAG_ID))

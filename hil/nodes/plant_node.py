@@ -92,6 +92,7 @@ class PlantNode:
         self.kill = kill
         self.kill_sample = kill_sample
         self.killed_at: int | None = None
+        self.killed_at_t_s: float | None = None  # wall clock (time.time, the logs' clock) of the kill
         self.injector = FaultInjector(faults, "plant", seed, link.send)
         # The actuator-sensor frames: the same faults, drawn apart (the sensor stream's draws stay
         # what they were before this frame existed).
@@ -291,6 +292,7 @@ class PlantNode:
         data_act = act.encode(0, stepper.actuator_sensors(), 0) if n and sends_act else b""
         for k in range(n):
             if self.kill_sample is not None and k == self.kill_sample and self.kill is not None:
+                self.killed_at_t_s = time.time()
                 self.kill()
                 self.killed_at = k
             msg = sensor.message(data)
@@ -393,6 +395,7 @@ class PlantNode:
             "faults": self.injector.report(),
             "faults_act": self.act_injector.report() if self.sends_act else None,
             "killed_at_sample": self.killed_at,
+            "killed_at_t_s": self.killed_at_t_s,
             "diag_frames": len(self.diags),
             "other_frames": self.other_frames,
         }
