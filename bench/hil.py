@@ -123,8 +123,11 @@ def _cases(args) -> list[tuple[str, int | None, int | None]]:
 
 def _transport(bus: str, args) -> dict:
     _session(bus, "lockstep", 0.05, args.controller)  # first session: kernels, imports, ECU start-up
-    out = {"lockstep": _session(bus, "lockstep", args.lockstep_s, args.controller)}
     flushes = args.log_flush_ms or [None]
+    out = {}
+    for flush_ms in flushes:
+        key = "lockstep" if not args.log_flush_ms else f"lockstep, log flush {flush_ms:g} ms"
+        out[key] = _session(bus, "lockstep", args.lockstep_s, args.controller, log_flush_ms=flush_ms)
     if args.seconds > 0:
         for rep in range(args.repeat):
             for label, prio, busy in _cases(args):
@@ -208,8 +211,9 @@ def main(argv=None) -> int:
             res = _udp_in_netns(args, extra)
         else:
             raise SystemExit(f"unknown transport {t!r} (virtual, udp)")
-        if "lockstep" in res:
-            res["lockstep"]["ratio_vs_offline"] = res["lockstep"]["samples_per_s"] / base
+        for key in res:
+            if key.startswith("lockstep"):
+                res[key]["ratio_vs_offline"] = res[key]["samples_per_s"] / base
         out["transports"][t] = res
     out["load_average_1min"] = [load0[0], os.getloadavg()[0]]
     print(dumps_strict(out, indent=2))

@@ -225,13 +225,16 @@ class FrameStore:
         self.n = 0
         return out
 
+    def message(self, i: int) -> can.Message:
+        f = int(self.flags[i])
+        n = int(self.dlc[i])
+        return can.Message(timestamp=float(self.t_s[i]), arbitration_id=int(self.frame_id[i]),
+                           is_extended_id=bool(f & 8), is_rx=bool(f & 1), is_fd=bool(f & 2),
+                           bitrate_switch=bool(f & 4), dlc=n, data=self.data[i, :n].tobytes())
+
     def messages(self):
         for i in range(self.n):
-            f = int(self.flags[i])
-            n = int(self.dlc[i])
-            yield can.Message(timestamp=float(self.t_s[i]), arbitration_id=int(self.frame_id[i]),
-                              is_extended_id=bool(f & 8), is_rx=bool(f & 1), is_fd=bool(f & 2),
-                              bitrate_switch=bool(f & 4), dlc=n, data=self.data[i, :n].tobytes())
+            yield self.message(i)
 
 
 def flush_writer(w) -> None:
@@ -253,12 +256,18 @@ def flush_writer(w) -> None:
     w.file.flush()
 
 
-def _background_priority() -> None:
-    """The calling thread back to normal scheduling when it inherited SCHED_FIFO from a real-time
-    node: a log thread runs in the node's idle time and never preempts its deadline path."""
+def _log_thread_priority() -> None:
+    """The calling (log) thread one real-time priority below the node it inherited SCHED_FIFO from:
+    the node preempts it at once, and ordinary processes cannot preempt it while it holds the GIL
+    (which the node then waits for). Measured (bench.hil, virtual bus, FIFO 20, load 4): a log
+    thread dropped to normal scheduling was descheduled holding the interpreter, 56-64 % misses
+    against 2 % with the logs written at exit. At priority 1 it stays at 1 (nothing lower)."""
     try:
-        if os.sched_getscheduler(0) != os.SCHED_OTHER:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        policy = os.sched_getscheduler(0)
+        if policy in (os.SCHED_FIFO, os.SCHED_RR):
+            prio = os.sched_getparam(0).sched_priority
+            if prio > 1:
+                os.sched_setscheduler(0, policy, os.sched_param(prio - 1))
     except (AttributeError, OSError):
         pass
 
@@ -269,14 +278,18 @@ class NodeLog:
 
     Periodic (`flush_period_s` > 0, default `--log-flush-ms` 100): a frame is only recorded in a
     preallocated `FrameStore` on the node's path (a few array writes, no allocation, no I/O);
-    a log thread (`afsmc-log-<stem>`, normal scheduling, in the node's idle time) takes the
-    frames recorded so far every period, writes them to every format's writer and hands each
-    file to the kernel (`flush_writer`: a BLF container, the header updated). A node killed with
+    a log thread (`afsmc-log-<stem>`; under SCHED_FIFO one priority below the node) writes the
+    frames recorded so far to every format's writer in the node's idle time (`idle(until)`, which a
+    real-time node calls after each sample; without it, once a period) and once a period hands
+    each file to the kernel (`flush_writer`: a BLF container, the header updated). A node killed with
     SIGKILL therefore loses at most the frames of the last period plus the write in flight: every
     file is a valid log up to its last flush (python-can's readers read a BLF whose `stop()`
     never ran; `hil.replay` drops a torn last object or line). Formatting is ~30 us a frame
     (ASC 19, BLF 5, candump 5; 9 ms for a period of 300 frames), so it has no place on the
-    per-frame path nor in one burst on the node's thread (9 deadline misses a period).
+    per-frame path nor in one burst on the node's thread (9 deadline misses a period), and a log
+    thread on a timer competes with the node for the GIL (27-67 % misses measured, docs/hil.md);
+    in the node's slack it costs nothing measurable. A node with no slack lags its log (the
+    bound grows by the lag) instead of missing deadlines for it.
 
     At exit only (`flush_period_s` = 0, the behaviour before): `buffered=True` keeps every frame in
     the store and writes all formats at `close()` (a SIGKILL loses the whole log);
@@ -310,6 +323,10 @@ class NodeLog:
         self._flusher: threading.Thread | None = None
         self._flush_error: BaseException | None = None
         self._stop_flusher = threading.Event()
+        self._wake = threading.Event()
+        self._idle_until = 0.0
+        self._batch: FrameStore | None = None  # the log thread's frames being written, and the next one
+        self._batch_i = 0
         periodic = self.flush_period_s > 0
         self.store = FrameStore(capacity) if buffered or periodic else None
         if self.store is not None and not periodic:
@@ -322,6 +339,8 @@ class NodeLog:
             self.close()
             raise
         if periodic:
+            for w in self._writers:
+                flush_writer(w)  # the BLF file header on disk: an empty but valid log from the start
             self._derived = ()
             self._flusher = threading.Thread(target=self._flush_loop, name=f"afsmc-log-{stem}", daemon=True)
             self._flusher.start()
@@ -345,27 +364,70 @@ class NodeLog:
 
     # ------------------------------------------------------------------ periodic writing
 
+    def idle(self, until_perf_s: float) -> None:
+        """The node has nothing to do until `until_perf_s` (time.perf_counter): the log thread may
+        hold the interpreter until then. A real-time node calls it after each sample's work; the
+        log thread then formats the frames recorded so far in that slack (a few a sample, ~30 us
+        each), so it never competes with the node for the GIL on the deadline path."""
+        if self._flusher is not None:
+            self._idle_until = until_perf_s
+            self._wake.set()
+
     def _flush_loop(self) -> None:
-        _background_priority()
+        _log_thread_priority()
         period = self.flush_period_s
         due = time.monotonic() + period
-        while not self._stop_flusher.wait(max(0.0, due - time.monotonic())):
-            due = max(due + period, time.monotonic())  # a late flush does not bunch the next ones
-            try:
-                self._write_recorded()
-            except BaseException as exc:  # reported by close(); the frames stay in the store
-                self._flush_error = exc
-                return
+        slack_mode = False  # a node has been signalling its idle time: write only in it
+        try:
+            while not self._stop_flusher.is_set():
+                woke = self._wake.wait(period if slack_mode else max(0.0, due - time.monotonic()))
+                if self._stop_flusher.is_set():
+                    break
+                if woke:  # the node's slack: write what fits, hand the files over once a period
+                    self._wake.clear()
+                    slack_mode = True
+                    self._write_some(self._idle_until)
+                    if time.monotonic() < due:
+                        continue
+                    # Due: what is written goes to the kernel now (mostly zlib and write(), which
+                    # release the GIL); frames the slack had no room for follow in the next ones.
+                    # Never a burst on the node's time: a node without slack lags its log instead.
+                else:  # no slack signal for a period (lockstep, between sessions): write it all
+                    slack_mode = False
+                    self._write_some(None)
+                for w in self._writers:
+                    flush_writer(w)
+                self.n_flushes += 1
+                due = max(due + period, time.monotonic())  # a late flush does not bunch the next ones
+        except BaseException as exc:  # reported by close(); what is not written stays in memory
+            self._flush_error = exc
 
-    def _write_recorded(self) -> None:
-        """Frames recorded since the last call to every writer, then to the kernel."""
-        with self._lock:
-            batch = self.store.take()
-        if batch is not None:
-            writers = self._writers
-            for msg in batch.messages():
+    def _write_some(self, until_perf_s: float | None) -> bool:
+        """Frames recorded so far to every writer, until `until_perf_s` (None: all of them);
+        True when none is left."""
+        writers = self._writers
+        while True:
+            batch, i = self._batch, self._batch_i
+            if batch is None or i >= batch.n:
+                with self._lock:
+                    batch = self.store.take()
+                self._batch, self._batch_i = batch, 0
+                if batch is None:
+                    return True
+                i = 0
+            while i < batch.n:
+                if until_perf_s is not None and time.perf_counter() >= until_perf_s:
+                    self._batch_i = i
+                    return False
+                msg = batch.message(i)
                 for w in writers:
                     w.on_message_received(msg)
+                i += 1
+            self._batch_i = i
+
+    def _write_recorded(self) -> None:
+        """Every frame recorded so far to every writer, then to the kernel."""
+        self._write_some(None)
         for w in self._writers:
             flush_writer(w)
         self.n_flushes += 1
@@ -445,6 +507,11 @@ class Link:
             pending, self._pending = self._pending, []
             for m in pending:
                 self.log.write(m)
+
+    def idle(self, until_perf_s: float) -> None:
+        """Nothing for this node to do until `until_perf_s` (perf_counter): its log may write."""
+        if self.log is not None:
+            self.log.idle(until_perf_s)
 
     def recv(self, timeout: float | None) -> can.Message | None:
         deadline = None if timeout is None else time.perf_counter() + timeout

@@ -337,11 +337,12 @@ def test_interrupted_session_keeps_its_records_marked_interrupted(tmp_path, sig)
                           "--duration", "600", "--out", str(d)], cwd=ROOT, env=env(),
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        # The plant's BLF appears in the temporary folder when the bus is open; wait for frames.
+        # The plant's BLF appears in the temporary folder when the bus is open; wait for frames
+        # (more than its 144-byte file header, which its log thread writes at once).
         t_end = time.monotonic() + 240
         while True:
             tmp = [q for q in tmp_path.iterdir() if q.name.startswith(".s.tmp-")]
-            if tmp and (tmp[0] / "plant.blf").exists() and (tmp[0] / "plant.blf").stat().st_size > 0:
+            if tmp and (tmp[0] / "plant.blf").exists() and (tmp[0] / "plant.blf").stat().st_size > 144:
                 break
             assert p.poll() is None, p.communicate()
             assert time.monotonic() < t_end, "session did not start"
@@ -456,7 +457,7 @@ def test_replay_of_a_whole_log_is_complete(session_dir, capsys):
     assert code == 0, err
     c = strict_json(out)["completeness"]
     assert c == {"starts": 1, "stops": 1, "announced_samples": 300, "sensor_samples_found": 300,
-                 "complete": True, "problem": None}
+                 "complete": True, "problem": None, "torn_tail_bytes": 0}
 
 
 def test_summary_and_json_outputs_are_strict_json_with_null_for_nan(session_dir, capsys):

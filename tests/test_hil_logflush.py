@@ -100,7 +100,6 @@ def test_sigkilled_node_log_loses_at_most_one_flush_period(tmp_path):
         # An unbroken prefix: every frame, in order, nothing from the middle missing.
         assert ks == [i // 3 for i in range(len(ks))], fmt
         assert [m.arbitration_id for m in msgs] == [0x100 + i % 3 for i in range(len(msgs))], fmt
-        assert len(msgs) % 3 == 0, fmt  # a flush takes whole samples here (3 writes per sample)
         lost_s = t_kill - msgs[-1].timestamp
         assert 0.0 <= lost_s <= BOUND_S, (fmt, lost_s)
         last[fmt] = ks[-1]

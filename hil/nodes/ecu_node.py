@@ -82,6 +82,9 @@ from . import (
 #: Real-time mode: a sensor frame later than this after the previous one makes a stale cycle,
 #: then one more per further millisecond.
 STALE_AFTER_S = 1.5 * DT_S
+#: Real-time: after answering a sensor frame that came at t, the ECU lets its log thread write until
+#: t + this (the next frame is due at t + 1 ms; 0.3 ms kept for its jitter).
+LOG_IDLE_UNTIL_S = 0.7 * DT_S
 _POLL_S = 0.05  # how often a waiting ECU looks at its stop / kill events
 
 
@@ -387,6 +390,9 @@ class EcuNode:
                         diag_pending = False
                     else:
                         diag_deferred += 1
+            if realtime and cycles:
+                # Until shortly before the next sensor frame is due, the log thread may write.
+                self.link.idle(t_cycle + LOG_IDLE_UNTIL_S)
         injector.close()
         if stopped_by in ("stop", "reset"):
             self._send_diag(max(0, last_valid_k), ok=ok_bit, stale=stale_bit, failsafe=failsafe_bit, rx=rx_for_diag)

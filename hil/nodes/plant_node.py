@@ -70,6 +70,8 @@ from . import (
 
 #: Real-time mode: the first tick comes this long after START (the ECU handles START first).
 START_LEAD_S = 20e-3
+#: Real-time: the log thread stops writing this long before the plant's spin to the tick begins.
+LOG_MARGIN_S = 100e-6
 _RESET_EVERY_S = 0.05
 REJECTED = -2  # _handle: a command frame that failed E2E (not a sample index)
 
@@ -299,6 +301,8 @@ class PlantNode:
             msg_act = act.message(data_act) if sends_act else None
             if realtime:
                 tick = t0 + k * DT_S
+                # The slack before the tick is the log thread's (it stops 0.1 ms before the spin).
+                self.link.idle(tick - SPIN_S - LOG_MARGIN_S)
                 self._idle_until(tick)
             self.injector.send(msg, k * DT_S)
             if sends_act:
