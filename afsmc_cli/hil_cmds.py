@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from afsmc_cli.main import UsageError, add_scenario_args, check_scenario, load_vehicle_arg
-from afsmc_common.outputs import LOG_FLUSH_MS_DEFAULT
+from afsmc_common.outputs import LOG_FLUSH_MS_DEFAULT, log_flush_period_s
 from closedloop.registry import CONTROLLER_NAMES as CONTROLLERS
 
 _NETNS_ENV = "AFSMC_IN_NETNS"  # set inside the namespace so that the child does not unshare again
@@ -153,6 +153,7 @@ def _session_config(a, *, ecu: str = "auto"):
         raise UsageError(f"--timeout-ms {a.timeout_ms:g} is out of range [1, 60000]")
     if not 50.0 <= a.deadline_us <= 1000.0:
         raise UsageError(f"--deadline-us {a.deadline_us:g} is out of range [50, 1000]")
+    log_flush_period_s(a.log_flush_ms)  # the option's own name in the message
     return SessionConfig(
         controller=a.controller, mode=a.mode, bus=a.bus, road=a.road, speed_mps=a.speed, duration_s=a.duration,
         seed=a.seed, torque=a.torque, vehicle=load_vehicle_arg(a.vehicle), gains_path=a.gains, faults=tuple(a.fault),

@@ -58,7 +58,7 @@ class DecodedLog:
     diag_rx: np.ndarray  # (d, 6) RX_COUNTER_FIELDS
     diag_exec_time_us: np.ndarray
     sessions: list[dict]
-    #: bytes at the end left out: a frame half-written when the writer died (`_intact_reader`)
+    #: bytes at the end that were being written when the writer died (`_intact_reader`)
     torn_tail_bytes: int = 0
 
     def summary(self) -> dict:
@@ -106,7 +106,8 @@ class DecodedLog:
             problem = (f"no STOP frame after the START: the log is truncated; found {found} of the "
                        f"{announced} sensor samples the START announced")
         if problem and self.torn_tail_bytes:
-            problem += f" (its last {self.torn_tail_bytes} bytes, a frame half-written when the writer died, left out)"
+            problem += (f" (its last {self.torn_tail_bytes} bytes were being written when the writer died: "
+                        f"read as far as they go)")
         return {"starts": len(starts), "stops": len(stops), "announced_samples": announced,
                 "sensor_samples_found": found, "complete": problem is None, "problem": problem,
                 "torn_tail_bytes": self.torn_tail_bytes}
@@ -114,15 +115,18 @@ class DecodedLog:
 
 def _intact_reader(path: Path):
     """(python-can reader, torn bytes): a log whose writer was killed (SIGKILL, power) can end in
-    the middle of a frame. Its readable part is read and the torn end left out: a BLF up to its
-    last whole object (its header's counts, written only by `stop()` or a flush, are not needed:
-    python-can's BLFReader reads objects to the end of the file), a text log up to its last whole
-    line (a cut ASC / candump line would otherwise parse as a shorter frame). A file damaged
-    elsewhere is left to the reader, which refuses it."""
+    the middle of a frame. Its readable part is read and the torn end left out. A BLF (whose
+    header's counts, written only by `stop()` or a flush, python-can's BLFReader does not need: it
+    reads objects to the end of the file): a last container cut inside its compressed data is read
+    as far as it goes (zlib decodes a stream's prefix; the reader skips an object the container
+    does not hold whole), one cut inside its 32 bytes of headers, on which BLFReader would raise
+    `struct.error`, is left out. A text log up to its last whole line (a cut ASC / candump line
+    would otherwise parse as a shorter frame). A file damaged elsewhere is left to the reader,
+    which refuses it."""
     data = path.read_bytes()
     suffix = path.suffix.lower()
     if suffix == ".blf":
-        from can.io.blf import FILE_HEADER_STRUCT, OBJ_HEADER_BASE_STRUCT
+        from can.io.blf import FILE_HEADER_STRUCT, LOG_CONTAINER_STRUCT, OBJ_HEADER_BASE_STRUCT
 
         if len(data) < FILE_HEADER_STRUCT.size:
             return can.LogReader(str(path)), 0
@@ -138,6 +142,8 @@ def _intact_reader(path: Path):
         torn = len(data) - pos
         if torn <= 0:
             return can.LogReader(str(path)), 0
+        if torn >= OBJ_HEADER_BASE_STRUCT.size + LOG_CONTAINER_STRUCT.size:
+            return can.LogReader(str(path)), torn  # its headers whole: read as far as it goes
         return can.BLFReader(io.BytesIO(data[:pos])), torn
     if not data or data.endswith(b"\n"):
         return can.LogReader(str(path)), 0

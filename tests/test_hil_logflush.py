@@ -10,7 +10,8 @@ processes and reading their files back with python-can's own readers (not our wr
 - a real-time session (udp multicast in a private network namespace) whose ECU process is
   SIGKILLed mid-session: the ECU's three logs hold every frame it exchanged with the plant up to
   that bound, and `afsmc hil replay` reports them as truncated (no STOP, the samples found);
-- a torn last BLF object / text line (a kill inside a write) is left out by `hil.replay`;
+- a kill inside a write: `hil.replay` leaves out a BLF container cut inside its headers and a
+  cut text line, and reads a container cut inside its compressed data as far as it goes;
 - `--log-flush-ms` out of range is a one-line error.
 
 Mutations checked: the log thread not writing (`_write_recorded` skipped) fails the first two;
@@ -132,7 +133,7 @@ def test_replay_leaves_out_a_torn_last_object_or_line(tmp_path):
         dec = read_log(torn)
         assert dec.torn_tail_bytes > 0, fmt
         assert dec.n_frames == whole[fmt].n_frames, fmt
-    # A torn container's compressed data: the whole last container is left out, no error.
+    # A container cut inside its compressed data: read as far as it goes, no error.
     data = (tmp_path / "n.blf").read_bytes()
     (tmp_path / "c.blf").write_bytes(data[:-20])
     dec = read_log(tmp_path / "c.blf")
@@ -154,7 +155,7 @@ def test_log_flush_option_errors_through_the_cli(tmp_path, capsys):
     code = main(["hil", "session", "--bus", "virtual", "--log-flush-ms", "20001", "--duration", "0.01",
                  "--out", str(tmp_path / "s")])
     err = capsys.readouterr().err
-    assert code == 2 and err.count("\n") == 1 and "log flush period 20001.0 must be 0" in err, err
+    assert code == 2 and err.count("\n") == 1 and "--log-flush-ms 20001.0 must be 0" in err, err
     assert not (tmp_path / "s").exists()
 
 
