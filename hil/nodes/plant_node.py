@@ -70,6 +70,8 @@ from . import (
 
 #: Real-time mode: the first tick comes this long after START (the ECU handles START first).
 START_LEAD_S = 20e-3
+#: Real-time: the log thread stops writing this long before the plant's spin to the tick begins.
+LOG_MARGIN_S = 100e-6
 _RESET_EVERY_S = 0.05
 REJECTED = -2  # _handle: a command frame that failed E2E (not a sample index)
 
@@ -92,6 +94,7 @@ class PlantNode:
         self.kill = kill
         self.kill_sample = kill_sample
         self.killed_at: int | None = None
+        self.killed_at_t_s: float | None = None  # wall clock (time.time, the logs' clock) of the kill
         self.injector = FaultInjector(faults, "plant", seed, link.send)
         # The actuator-sensor frames: the same faults, drawn apart (the sensor stream's draws stay
         # what they were before this frame existed).
@@ -291,12 +294,15 @@ class PlantNode:
         data_act = act.encode(0, stepper.actuator_sensors(), 0) if n and sends_act else b""
         for k in range(n):
             if self.kill_sample is not None and k == self.kill_sample and self.kill is not None:
+                self.killed_at_t_s = time.time()
                 self.kill()
                 self.killed_at = k
             msg = sensor.message(data)
             msg_act = act.message(data_act) if sends_act else None
             if realtime:
                 tick = t0 + k * DT_S
+                # The slack before the tick is the log thread's (it stops 0.1 ms before the spin).
+                self.link.idle(tick - SPIN_S - LOG_MARGIN_S)
                 self._idle_until(tick)
             self.injector.send(msg, k * DT_S)
             if sends_act:
@@ -393,6 +399,7 @@ class PlantNode:
             "faults": self.injector.report(),
             "faults_act": self.act_injector.report() if self.sends_act else None,
             "killed_at_sample": self.killed_at,
+            "killed_at_t_s": self.killed_at_t_s,
             "diag_frames": len(self.diags),
             "other_frames": self.other_frames,
         }
