@@ -41,8 +41,23 @@ def test_passive_scores_one():
     assert br.feasible.all() and not br.diverged.any()
 
 
-def test_weighted_ratios_by_hand():
+def test_vibration_total_value_ratio_by_hand():
+    """The default combination: ISO 2631-1's vibration total value, sqrt of the sum of squares
+    of the three weighted axes (the roll / pitch metrics carry their 0.63 / 0.40 m/rad), active
+    over passive. Road 1: sqrt(0.2^2 + 0.1^2 + 0.1^2) / sqrt(0.4^2 + 0.2^2 + 0.1^2) = sqrt(0.06 /
+    0.21); road 2: sqrt(0.64 + 0.0025 + 0.01) / sqrt(0.64 + 0.01 + 0.0025) = 1 (roll and pitch
+    swap their values: the total value does not care which axis carries the vibration)."""
+    assert OB.combine == "total"
     br = comfort_scores(_active(heave_wk_rms=[0.2, 0.8], roll_w_rms=[0.1, 0.05], pitch_w_rms=[0.1, 0.1]), PASSIVE, OB)
+    np.testing.assert_allclose(br.score[0], [(0.06 / 0.21) ** 0.5, 1.0], rtol=1e-14)
+    assert PROTOCOLS["comfort"].objective.combine == "total"
+    with pytest.raises(ConfigError, match="combine = 'mean' must be one of total, weighted"):
+        ComfortObjective(combine="mean")
+
+
+def test_weighted_ratios_by_hand():
+    ob = ComfortObjective(combine="weighted")
+    br = comfort_scores(_active(heave_wk_rms=[0.2, 0.8], roll_w_rms=[0.1, 0.05], pitch_w_rms=[0.1, 0.1]), PASSIVE, ob)
     np.testing.assert_allclose(br.score[0], [0.5 * 0.5 + 0.25 * 0.5 + 0.25 * 1.0, 0.5 * 1.0 + 0.25 * 0.5 + 0.25 * 2.0])
     np.testing.assert_allclose(br.cost1_n, 1.0)
 

@@ -284,17 +284,26 @@ def test_a_force_export_with_stage_e_smuggled_in_is_refused():
 
 
 def test_equivalent_gain_whose_constant_does_not_fit_is_named(tmp_path, capsys):
-    """k_rel of the default gains (4576 and -5250 N/m, x 1 um: 4.6e-3 and -5.2e-3 N per raw) in a
-    format table whose eq_k_rel holds only +-2^-8 = 3.9e-3: the corner and the equivalent gain named."""
+    """k_rel of FL set to 5000 N/m (x 1 um: 5.0e-3 N per raw; the other corners' and every other
+    value the default file's) in a format table whose eq_k_rel holds only +-2^-8 = 3.9e-3: the
+    corner and the equivalent gain named."""
+    import json
     from firmware_model.fixed.formats import DEFAULT_TABLE
+    from firmware_model.gains import GAINS_DIR
     from pathlib import Path
+
+    doc = json.loads((GAINS_DIR / "afsmc_eq.json").read_text())
+    doc["equivalent"]["FL"]["k_rel_n_per_m"] = 5000.0
+    assert all(abs(doc["equivalent"][c]["k_rel_n_per_m"]) < 3.9e-3 * 1e6 for c in ("FR", "RR", "RL"))
+    gains = tmp_path / "g.json"
+    gains.write_text(json.dumps(doc))
 
     old = '[signals.eq_k_rel]\nq = "s-5.22"\nrange = [-0.02, 0.02]'
     text = Path(DEFAULT_TABLE).read_text()
     assert text.count(old) == 1
     toml = tmp_path / "f.toml"
     toml.write_text(text.replace(old, '[signals.eq_k_rel]\nq = "s-8.25"\nrange = [-0.0039, 0.0039]'))
-    assert main(["gains", "export", "--controller", "afsmc-eq-fixed", "--formats", str(toml), "--out",
-                 str(tmp_path / "o")]) == 2
+    assert main(["gains", "export", "--controller", "afsmc-eq-fixed", "--gains", str(gains), "--formats", str(toml),
+                 "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "corner FL: equivalent-control gain 'k_rel_n_per_m' gives a firmware constant" in err, err

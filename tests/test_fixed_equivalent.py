@@ -255,7 +255,14 @@ def float_clamp_counts(a) -> dict:
 
 
 #: the integer model's counters that are guards or clamps of its own (no float counterpart): 0 always
-FIXED_ONLY = ("dv", "qv_guard", "inc_guard", "eq_fade", "eq_fd_guard")
+FIXED_ONLY = ("dv", "qv_guard", "inc_guard", "eq_fd_guard")
+#: The travel and speed fades' clamp at 1 (`eq_fade`) is a rounding guard: a few um above d_on
+#: (or 1e-5 m/s above v_on) the float fade is 1 - 3e-5 per um while the quantised slope times the
+#: remainder rounded onto its port can land one LSB above 1; the clamp returns 1, within the
+#: stage's stated error (docs/fixed_point.md 8.7). It fires when a trajectory sits on that edge
+#: (measured with the fifth session's gains: 1-2 times in 16000 corner-samples at 5 of the 19 plants,
+#: 0 at the others), so it is bounded, not forbidden.
+ROUNDING_GUARD_MAX = {"eq_fade": 4}
 
 
 def check_corner(vehicle, duration_s=4.0):
@@ -271,7 +278,8 @@ def check_corner(vehicle, duration_s=4.0):
     assert ctrl.status[0] & ops.FLAGS_ERROR == 0, ctrl.flags
     sat, flo = ctrl.saturations, float_clamp_counts(a)
     assert all(sat[k] == 0 for k in FIXED_ONLY), sat
-    assert [int(ctrl.status[18]), int(ctrl.status[19])] == [sat["eq_fade"], sat["eq_fd_guard"]] == [0, 0]
+    assert all(sat[k] <= n for k, n in ROUNDING_GUARD_MAX.items()), sat
+    assert [int(ctrl.status[18]), int(ctrl.status[19])] == [sat["eq_fade"], sat["eq_fd_guard"]]
     for k, n in flo.items():
         assert (sat[k] == 0) if n == 0 else abs(sat[k] - n) <= 0.02 * n + 4, (k, sat[k], n)
     return sat, flo, du
@@ -279,14 +287,17 @@ def check_corner(vehicle, duration_s=4.0):
 
 def test_eq_fixed_at_a_robustness_corner_saturates_only_where_the_float_design_does():
     """The corner where the float design's clamps fire most (the plant needs more feedforward flow,
-    body +15 %: u, Fd at fd_max and kff at its bound); measured 2026-12-17: u 3506 / 3504, fd_max
-    53 / 53, kff 13 / 13 corner-samples (fixed / float), metrics within 3.6e-4, du 0.43 V."""
+    body +15 %: u and kff at its bound); measured with the fifth session's gains: u 3290 / 3295,
+    kff 18 / 18 corner-samples (fixed / float), metrics within 5.1e-4, du 0.67 V. The outer Fd
+    clamp (fd_max) fires in neither with these gains (c rear 2.1, mu front 6.0; the fourth
+    session's c, mu ~10 reached it 53 times here): check_corner asserts it stays silent in the
+    fixed model too; the clamp itself is exercised by tests/test_fixed_force.py (afsmc-force gains)."""
     from closedloop.force import robustness_corners
     from plant.params import VehicleParams
 
     v = dict(robustness_corners(VehicleParams()))["flow-need+ body+15%"]
     sat, flo, du = check_corner(v)
-    assert flo["fd_max"] > 0 and flo["kff"] > 0 and flo["u"] > 0  # the case exercises the clamps
+    assert flo["kff"] > 0 and flo["u"] > 0  # the case exercises the clamps
     assert sat["rad_floor"] == 0  # the float design's floor; where it fires the script compares it per sample
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 from dataclasses import replace
 
@@ -292,8 +293,12 @@ def _independent_comfort_score(controller, gains, actuator, cases, ob: ComfortOb
         res = run_closed_loop(VEHICLE, exc, controller, gains=gains, actuator=actuator)
         a = comfort.comfort_metrics(res, VEHICLE)
         sat = float(np.mean(np.abs(res.u) >= 10.0)) if actuator == "hydraulic" else 0.0
-        c = (0.5 * a["heave_wk_rms"] / p["heave_wk_rms"] + 0.25 * a["roll_w_rms"] / p["roll_w_rms"]
-             + 0.25 * a["pitch_w_rms"] / p["pitch_w_rms"])
+        if ob.combine == "total":  # ISO 2631-1 vibration total value, active / passive
+            c = math.hypot(a["heave_wk_rms"], a["roll_w_rms"], a["pitch_w_rms"]) / math.hypot(
+                p["heave_wk_rms"], p["roll_w_rms"], p["pitch_w_rms"])
+        else:
+            c = (0.5 * a["heave_wk_rms"] / p["heave_wk_rms"] + 0.25 * a["roll_w_rms"] / p["roll_w_rms"]
+                 + 0.25 * a["pitch_w_rms"] / p["pitch_w_rms"])
         pen = (max(0.0, a["travel_max_m"] / (keep * max(0.08, p["travel_max_m"])) - 1.0)
                + max(0.0, a["tyre_load_rms_n"] / p["tyre_load_rms_n"] / (1.2 * keep_rms) - 1.0)
                + max(0.0, sat - 0.05 * keep) / (0.05 * keep)
@@ -315,7 +320,7 @@ _RMS_OB = replace(CQUICK.objective, rms_margin=0.4)
 @pytest.mark.parametrize("controller, actuator, phys, ob", [
     ("afsmc-force", "hydraulic", [[2.0, 5.0, 3.0, 7.0, 0.5, 450.0], [8.0, 1.5, 9.0, 1.0, 0.0, 800.0]], CQUICK.objective),
     ("skyhook", "ideal", [[16000.0, 2800.0, 70000.0, 1100.0, 600.0], [3000.0, 500.0, 9000.0, -800.0, 3000.0]],
-     CQUICK.objective),
+     replace(CQUICK.objective, combine="weighted")),
     ("afsmc-eq", "hydraulic", [[2.0, 5.0, 3.0, 7.0, 0.5, 450.0, 0.2, -0.1, 0.5, 0.3, 800.0, 200.0, 0.01, 0.01, 0.1, 0.2],
                                [8.0, 1.5, 9.0, 1.0, 0.0, 800.0, -0.2, 0.4, -0.3, 0.8, 0.0, 3000.0, 0.05, 0.02, 1.0, 0.5]],
      _RMS_OB),

@@ -10,7 +10,16 @@ Per road r of candidate i:
     ratios      heave = Wk heave RMS / passive's, roll / pitch = weighted (We x 0.63 / 0.40 m/rad)
                 RMS / passive's (passive's floored at COMFORT_FLOOR_MPS2, so a road that hardly
                 excites a mode cannot make its ratio explode)
-    comfort     c = (w_h heave + w_r roll + w_p pitch) / (w_h + w_r + w_p)
+    comfort     combine = "total" (the default): the ratio of ISO 2631-1's vibration total value
+                (clause 8.2.3, the rotational axes with their multiplying factors, 8.2.2.2)
+                    c = a_v / a_v,passive,  a_v = sqrt(heave_wk^2 + roll_w^2 + pitch_w^2)
+                (roll_w, pitch_w already carry 0.63 / 0.40 m/rad), so each axis weighs by its share
+                of the ride the occupant feels (measured on the training roads: heave 0.4-0.84,
+                roll 0.12-0.59, pitch 0.00-0.09 of passive's a_v^2);
+                combine = "weighted": c = (w_h heave + w_r roll + w_p pitch) / (w_h + w_r + w_p), a
+                mean of the three ratios, in which the multiplying factors cancel (the files tuned
+                before the fifth session used it with 0.5 / 0.25 / 0.25: pitch, ~1 % of a_v^2,
+                weighed as much as roll)
     constraints peak travel <= max(travel_limit_m, passive's on r)   (a road on which passive
                     itself needs more travel allows as much as passive uses)
                 tyre load RMS (worst corner) <= tyre_ratio_limit x passive's
@@ -36,6 +45,9 @@ from plant.params import ConfigError
 #: calls < 0.315 m/s^2 "not uncomfortable"; 1e-3 is far below any road of interest.
 COMFORT_FLOOR_MPS2 = 1e-3
 
+#: How the three axes combine into one comfort figure (ComfortObjective.combine).
+COMBINE_MODES = ("total", "weighted")
+
 KEYS = (
     "heave_wk_rms", "roll_w_rms", "pitch_w_rms", "heave_rms", "roll_rms", "pitch_rms",
     "tyre_load_rms_n", "travel_max_m", "command_hf_fraction", "saturation_fraction",
@@ -47,6 +59,8 @@ KEYS = (
 class ComfortObjective:
     """Weights and limits of the comfort objective (module docstring)."""
 
+    #: "total": ISO 2631-1's vibration total value ratio; "weighted": the weights below.
+    combine: str = "total"
     heave_weight: float = 0.5
     roll_weight: float = 0.25
     pitch_weight: float = 0.25
@@ -77,6 +91,8 @@ class ComfortObjective:
             v = getattr(self, name)
             if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
                 raise ConfigError(f"comfort objective {name} = {v!r} is out of range [{lo:g}, {hi:g}]")
+        if self.combine not in COMBINE_MODES:
+            raise ConfigError(f"comfort objective combine = {self.combine!r} must be one of {', '.join(COMBINE_MODES)}")
         if self.heave_weight + self.roll_weight + self.pitch_weight <= 0.0:
             raise ConfigError("comfort objective weights must not all be zero")
 
@@ -86,7 +102,7 @@ class ComfortBreakdown:
     """Per-road parts of the score of n candidates (arrays (n, M))."""
 
     score: np.ndarray
-    comfort: np.ndarray  # weighted mean of the three ratios
+    comfort: np.ndarray  # the comfort ratio (vibration total value or weighted mean of the three)
     heave_n: np.ndarray  # Wk heave / passive
     roll_n: np.ndarray
     pitch_n: np.ndarray
@@ -122,8 +138,13 @@ def comfort_scores(active: dict, passive: dict, objective: ComfortObjective) -> 
     heave = _ratio(a["heave_wk_rms"], p["heave_wk_rms"], COMFORT_FLOOR_MPS2)
     roll = _ratio(a["roll_w_rms"], p["roll_w_rms"], COMFORT_FLOOR_MPS2)
     pitch = _ratio(a["pitch_w_rms"], p["pitch_w_rms"], COMFORT_FLOOR_MPS2)
-    wsum = ob.heave_weight + ob.roll_weight + ob.pitch_weight
-    comfort = (ob.heave_weight * heave + ob.roll_weight * roll + ob.pitch_weight * pitch) / wsum
+    if ob.combine == "total":
+        a_v = np.sqrt(a["heave_wk_rms"] ** 2 + a["roll_w_rms"] ** 2 + a["pitch_w_rms"] ** 2)
+        p_v = np.sqrt(p["heave_wk_rms"] ** 2 + p["roll_w_rms"] ** 2 + p["pitch_w_rms"] ** 2)
+        comfort = _ratio(a_v, p_v, COMFORT_FLOOR_MPS2)
+    else:
+        wsum = ob.heave_weight + ob.roll_weight + ob.pitch_weight
+        comfort = (ob.heave_weight * heave + ob.roll_weight * roll + ob.pitch_weight * pitch) / wsum
     tyre = _ratio(a["tyre_load_rms_n"], p["tyre_load_rms_n"], 1e-9)
     keep = 1.0 - ob.margin
     travel_lim = keep * np.maximum(ob.travel_limit_m, p["travel_max_m"])[None, :]

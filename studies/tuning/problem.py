@@ -163,7 +163,9 @@ PAPER_VALIDATION = (
 # 10/20/30 m/s (unseen speeds), unseen seeds 201-218, 10 s, each without and with a braking +
 # cornering sequence. The training objective tightens every constraint by COMFORT_MARGIN: peaks
 # (travel, saturation) grow with the run length and are rarer on short runs, and optima on the
-# constraint edges of the training set broke them on held-out roads.
+# constraint edges of the training set broke them on held-out roads. The comfort figure is ISO
+# 2631-1's vibration total value (ComfortObjective.combine = "total", since the fifth session;
+# the files tuned before used the weighted mean of the three ratios, docs/tuning.md).
 COMFORT_TRAIN_S = 5.0
 COMFORT_MARGIN = 0.15
 COMFORT_RMS_MARGIN = 0.05  # the tyre-load limit's (an RMS ratio's) margin: comfort_objective.rms_margin
