@@ -386,24 +386,17 @@ def _blame_log(args) -> str:
     return ", ".join(files) or "an input file"
 
 
-def _sigterm(signum, frame):
-    # SIGTERM ends a command through the same path as Ctrl-C: logs closed, folders committed or
-    # marked interrupted (the handlers' finally blocks), exit 130.
-    raise KeyboardInterrupt()
-
-
 def main(argv: list[str] | None = None) -> int:
     """The CLI's one boundary for user errors: any of them prints `afsmc <cmd>: error: ...` on one
     line and exits 2 (EXIT_USAGE); an interrupt exits 130."""
-    import signal
-    import threading
+    from afsmc_common import interrupts
 
     parser = build_parser()
     args = parser.parse_args(argv)
-    if threading.current_thread() is threading.main_thread():
-        old = signal.signal(signal.SIGTERM, _sigterm)
-    else:
-        old = None
+    # SIGTERM ends a command through the same path as Ctrl-C (logs closed, folders committed or
+    # marked interrupted by the handlers' finally blocks, exit 130); inside a HIL node's sample
+    # loop both are honoured at the next sample, not wherever the signal lands (interrupts.py).
+    old = interrupts.install()
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
@@ -417,8 +410,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"afsmc {args.command}: error: {msg}", file=sys.stderr)
         return EXIT_USAGE
     finally:
-        if old is not None:
-            signal.signal(signal.SIGTERM, old)
+        interrupts.restore(old)
 
 
 if __name__ == "__main__":

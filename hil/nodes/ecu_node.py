@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 import threading
 import time
@@ -54,7 +53,7 @@ from canframes import (
     SessionMode,
 )
 from canframes.codec import RX_COUNTER_FIELDS, rx_counters
-from afsmc_common import ConfigError
+from afsmc_common import ConfigError, interrupts
 from afsmc_common.outputs import OutputFolder, dumps_strict, log_flush_period_s
 
 from . import (
@@ -161,18 +160,22 @@ class EcuNode:
     def serve(self, sessions: int = 1) -> list[dict]:
         """Answer RESETs and run sessions until `sessions` runs are done (0: until stopped)."""
         try:
-            done = 0
-            while not self.stop_event.is_set() and (sessions == 0 or done < sessions):
-                ctl = self._wait_session()
-                if ctl is None:
-                    break
-                report = self._run(ctl)
-                self.reports.append(report)
-                self._write_report(report)
-                done += 1
+            with interrupts.honoured():
+                self._serve(sessions)
         except EcuKilled:
             pass
         return self.reports
+
+    def _serve(self, sessions: int) -> None:
+        done = 0
+        while not self.stop_event.is_set() and (sessions == 0 or done < sessions):
+            ctl = self._wait_session()
+            if ctl is None:
+                break
+            report = self._run(ctl)
+            self.reports.append(report)
+            self._write_report(report)
+            done += 1
 
     def _check_kill(self) -> None:
         if self.kill_event.is_set():
@@ -187,6 +190,7 @@ class EcuNode:
         """Idle: answer RESET with a Diag frame; return the START control (None when stopped)."""
         while not self.stop_event.is_set():
             self._check_kill()
+            interrupts.check()
             msg = self.link.recv(_POLL_S)
             if msg is None or msg.arbitration_id != SESSION_ID:
                 continue
@@ -253,6 +257,7 @@ class EcuNode:
             if self.stop_event.is_set():
                 stopped_by = "stop-event"
                 break
+            interrupts.check()  # SIGTERM / SIGINT (an ECU process): end here, between frames
             stale_at = None
             timeout = _POLL_S
             if realtime and t_last_arrival is not None:
@@ -483,7 +488,7 @@ def run_ecu(args) -> int:
                                idle_timeout_s=args.idle_timeout, report_dir=out)
                 print(f"afsmc ecu: {args.controller} on {spec}, ready", flush=True)
                 node.serve(args.sessions)
-            except KeyboardInterrupt as exc:  # SIGINT, or SIGTERM (see _terminate)
+            except KeyboardInterrupt as exc:  # SIGINT or SIGTERM, honoured between polls (afsmc_common.interrupts)
                 interrupted = exc
             finally:
                 link.close()
@@ -505,13 +510,10 @@ def run_ecu(args) -> int:
     return 0
 
 
-def _terminate(signum, frame):
-    # SIGTERM from a session ends the node through the normal path: logs closed, files complete.
-    raise KeyboardInterrupt()
-
-
 def main(argv: list[str] | None = None) -> int:
-    signal.signal(signal.SIGTERM, _terminate)
+    # SIGTERM from a session (or Ctrl-C) ends the node through the normal path, logs closed and
+    # files complete; inside the serving loop at the next poll, not wherever it lands.
+    interrupts.install()
     parser = argparse.ArgumentParser(prog="afsmc-ecu", description="the HIL's controller ECU node")
     add_ecu_args(parser)
     parser.add_argument("--in-place", action="store_true", help=argparse.SUPPRESS)  # a session's child

@@ -32,6 +32,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from afsmc_common import interrupts
 from hil.bus import Link
 from hil.faults import ACT_FAULTED_IDS, FaultInjector
 from canframes import (
@@ -278,7 +279,7 @@ class PlantNode:
 
     def run(self) -> None:
         """All samples of the run (call `connect` and `start` first)."""
-        with NoGC(collect=False):  # collected in start()
+        with NoGC(collect=False), interrupts.honoured():  # collected in start(); Ctrl-C at a sample
             self._run()
 
     def _run(self) -> None:
@@ -293,6 +294,7 @@ class PlantNode:
         sends_act = self.sends_act
         data_act = act.encode(0, stepper.actuator_sensors(), 0) if n and sends_act else b""
         for k in range(n):
+            interrupts.check()  # a SIGINT / SIGTERM ends the run here, between two samples
             if self.kill_sample is not None and k == self.kill_sample and self.kill is not None:
                 self.killed_at_t_s = time.time()
                 self.kill()
