@@ -38,27 +38,13 @@ def _same(fx, q, k):
 
 
 def _sweep_frames(gains, n=400, seed=7):
-    """Raw (n, 4, 7) frames: d and dd of each corner swept across [0, 1.3 x_off] with both signs
-    (so every branch of both fades runs, the slope's clamp at 1 included), other columns random."""
-    rng = np.random.default_rng(seed)
-    eq = gains.equivalent_array()
-    raw = np.zeros((n, 4, 7), dtype=np.int64)
-    for c in range(4):
-        b = c * N_EQ_CORNER
-        d = np.concatenate([np.linspace(0.0, 1.3 * eq[b + EQ_D_OFF], n // 2),
-                            rng.uniform(eq[b + EQ_D_ON] * 0.98, eq[b + EQ_D_OFF] * 1.02, n - n // 2)])
-        v = rng.permutation(np.concatenate([np.linspace(0.0, 1.3 * eq[b + EQ_V_OFF], n // 2),
-                                            rng.uniform(eq[b + EQ_V_ON] * 0.98, eq[b + EQ_V_OFF] * 1.02, n - n // 2)]))
-        sgn_d, sgn_v = rng.choice([-1, 1], n), rng.choice([-1, 1], n)
-        w = rng.uniform(-0.05, 0.05, n)
-        wd = rng.uniform(-1.5, 1.5, n)
-        raw[:, c, 2] = np.rint(w / LSB[2])
-        raw[:, c, 0] = raw[:, c, 2] + np.rint(sgn_d * d / LSB[0])
-        raw[:, c, 3] = np.rint(wd / LSB[3])
-        raw[:, c, 1] = raw[:, c, 3] + np.rint(sgn_v * v / LSB[1])
-        raw[:, c, 4] = rng.integers(-100000, 100000, n)
-        raw[:, c, 5] = rng.integers(-2000000, 2000000, n)
-        raw[:, c, 6] = rng.integers(-200000, 200000, n)
+    """Raw (n + 6, 4, 7) frames: the HDL vectors' sweep (d and dd of each corner across
+    [0, 1.3 x_off] with both signs, so every branch of both fades runs, the slope's clamp at 1
+    included; other columns random: hdl_ref.tb.force_vectors.sweep_frames, one builder for both
+    suites), then the exact ends of the fades on the grid."""
+    from hdl_ref.tb.force_vectors import sweep_frames
+
+    raw = sweep_frames(gains, n, seed)
     # the exact ends of the fades on the grid (x = x_on, x_off and one raw either side)
     ft = build_force_tables(gains)
     from firmware_model.fixed.force_tables import FK_EQ_D_OFF, FK_EQ_D_ON, FK_EQ_V_OFF, FK_EQ_V_ON
@@ -133,7 +119,7 @@ def test_stage_e_bit_exact_and_within_its_bound_on_swept_frames():
         _same(fx, q, k)
         assert np.array_equal(uf, uq)
         # the stage against the float law on the same sensor values
-        fi, it = fx.inner_internals, fx.internals
+        fi = fx.inner_internals
         sens[...] = s[:, :5]
         bound = eq_error_bound(fx.tables, raw)
         for c in range(4):
