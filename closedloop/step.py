@@ -20,6 +20,13 @@ torque tables), `CanQuant` (the DBC's scaling), `SensorModel` (noise table, dela
 rows). A run carries empty arrays for the families it does not use, so every loop compiles one
 specialisation.
 
+`sense`, `sample_step`, `controller_step` and `plant_step` are inlined (numba `inline="always"`)
+into every compiled loop that calls them. Passed to a compiled call, a named tuple costs one
+reference-count increment and decrement per array it holds (the Controller alone holds ~60):
+measured ~0.45 us per `controller_step` call, ~1 us per sample in all, against a 1.7 us float
+controller step. Inlined, numba prunes those pairs. Called from Python (the HIL's stepwise plant)
+they compile as ordinary functions.
+
 Sample k records the state at t = k dt (what a sensor sampled at the start of interval k sees);
 its command is computed from those sensors and held over [k dt, (k+1) dt).
 """
@@ -70,7 +77,7 @@ Io = namedtuple("Io", ["sensors_flat", "sensors", "full", "act", "prev", "u"])
 Record = namedtuple("Record", ["x", "y", "u", "diag", "sensors"])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def sense(k, plant, quant, smodel, io):
     """Sample k's sensors of plant.x: io.full (4, N_FULL) and io.sensors (4, 5); with quant
     enabled the corner sensors quantised as the sensor frame carries them and io.full's PL, xv
@@ -113,7 +120,7 @@ def sense(k, plant, quant, smodel, io):
             quantize_into(act, quant.a_scale[j], quant.a_offset[j], quant.a_min[j], quant.a_max[j], act)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def sample_step(k, row, ctrl, plant, exo, quant, smodel, io, rec):
     """Sample k of a run (see the module docstring); records into row `row` of rec. Returns the
     plant's status (STATUS_OK, or the code of a non-finite state after the sub-steps)."""
@@ -121,7 +128,7 @@ def sample_step(k, row, ctrl, plant, exo, quant, smodel, io, rec):
     return plant_step(k, row, plant, exo, quant, smodel, io, rec)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def controller_step(ctrl, io, diag):
     """The controller's command for io's sensors into io.u, its diagnostics into diag (4, N_DIAG);
     FAMILY_HELD leaves io.u as the caller set it. The first half of sample_step, public for
@@ -145,7 +152,7 @@ def controller_step(ctrl, io, diag):
                       g.fd_buf, g.ig, g.icfg, g.gl_w, g.istate, g.hist, g.pos, g.scratch, io.u, diag)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def plant_step(k, row, plant, exo, quant, smodel, io, rec):
     """The second half of sample_step: io.u (quantised as the command frame carries it) recorded
     and held over sample k, then the sensors of sample k + 1. Returns the plant's status."""
