@@ -273,8 +273,9 @@ def check_corner(vehicle, duration_s=4.0):
 
 def test_eq_fixed_at_a_robustness_corner_saturates_only_where_the_float_design_does():
     """The corner where the float design's clamps fire most (the plant needs more feedforward flow,
-    body +15 %: u and kff at its bound); measured with the fifth session's gains: u 3290 / 3295,
-    kff 18 / 18 corner-samples (fixed / float), metrics within 5.1e-4, du 0.67 V. The outer Fd
+    body +15 %: u and kff at its bound); measured with the installed gains (ks 20): u 3422 / 3425,
+    kff 15 / 15 corner-samples (fixed / float), metrics within 5.1e-4, du 0.30 V (fifth session's
+    file, ks 15: u 3290 / 3295, kff 18 / 18, du 0.67 V). The outer Fd
     clamp (fd_max) fires in neither with these gains (c rear 2.1, mu front 6.0; the fourth
     session's c, mu ~10 reached it 53 times here): check_corner asserts it stays silent in the
     fixed model too; the clamp itself is exercised by tests/test_fixed_force.py (afsmc-force gains)."""
