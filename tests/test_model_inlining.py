@@ -44,11 +44,13 @@ print(json.dumps({"called_in_steps": sorted(called), "steps_literal_modes": n_st
 """
 
 
-def probe(root: Path, cache_dir: Path) -> dict:
+def probe(root: Path, cache_dir: Path, source: str = PROBE, timeout_s: float = 900.0) -> dict:
+    """Run `source` in a child process with `root` on its path and an empty numba cache folder;
+    its last printed line is JSON (numba keeps no IR for a cached kernel: it must compile)."""
     env = dict(os.environ, PYTHONPATH=str(root), NUMBA_CACHE_DIR=str(cache_dir))
     env.pop("AFSMC_NUMBA_CACHE_AUTO", None)
-    out = subprocess.run([sys.executable, "-c", PROBE], env=env, cwd=root, capture_output=True, text=True,
-                         timeout=900, check=True)
+    out = subprocess.run([sys.executable, "-c", source], env=env, cwd=root, capture_output=True, text=True,
+                         timeout=timeout_s, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 

@@ -11,13 +11,10 @@ the closedloop.step functions its optimised IR still calls. (Mutation: `controll
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from test_model_inlining import probe
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -47,17 +44,9 @@ print(json.dumps({"called": sorted(called), "ir_chars": len(ir)}))
 """
 
 
-def probe(root: Path, cache_dir: Path) -> dict:
-    env = dict(os.environ, PYTHONPATH=str(root), NUMBA_CACHE_DIR=str(cache_dir))
-    env.pop("AFSMC_NUMBA_CACHE_AUTO", None)
-    out = subprocess.run([sys.executable, "-c", PROBE], env=env, cwd=root, capture_output=True, text=True,
-                         timeout=1500, check=True)
-    return json.loads(out.stdout.strip().splitlines()[-1])
-
-
 @pytest.mark.slow
 def test_run_samples_calls_no_step_layer(tmp_path):
-    got = probe(ROOT, tmp_path)
+    got = probe(ROOT, tmp_path, PROBE, timeout_s=1500.0)
     assert got["ir_chars"] > 10_000, got  # the probe saw the loop's IR
     # (run_samples itself is called: by its CPython wrapper)
     assert not set(got["called"]) & {"sense", "sample_step", "controller_step", "plant_step"}, got
