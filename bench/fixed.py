@@ -1,24 +1,41 @@
-"""Cost of the fixed-point firmware model (`python -m bench.fixed`), printed as JSON.
+"""Cost of the fixed-point firmware models (`python -m bench.fixed`), printed as JSON (issue 13, "Speed").
 
-ns per 4-corner step of the integer step (`controller.fixed_step` on raws, and `fixed_sample`
-with the float boundary) and of the float reference (`reference.step_kernel`) inside njit driver loops,
-in the same run (ratio); then the closed-loop real-time factor (simulated s per wall s) of the
-fused fixed loop (hil/fixed_loop.py) against the fused float loop (hil/loop.py).
+    python -m bench.fixed [--steps 20000] [--repeats 3] [--duration 10] [--out FILE]
+
+Every figure is the best of `--repeats` after a warm-up (compile), wall and thread CPU time, with
+the 1-min load average read next to it (bench.perf.best_of); ratios compare figures of this run.
+
+- `step_paper`: the paper controller, ns per 4-corner step: the float reference
+  (`reference.step_kernel`, afsmc) against afsmc-fixed, raw (`controller.fixed_step` on int64
+  raws) and with the float boundary (`fixed_sample`: quantise in, scale out), in njit driver loops
+  on bench.controller's synthetic sensor sequence.
+- `step_eq`: the shipped controller, the same for afsmc-eq (float, `force_loop.step_inner`)
+  against afsmc-eq-fixed (`fixed_force_step` raw, `fixed_force_sample` with the boundary), on
+  the sensor rows (corner sensors, PL, xv) of a recorded afsmc-eq closed loop (iso8608:C, 20 m/s).
+- `closed_loop`: `run_closed_loop` of `--duration` s on iso8608:C at 20 m/s (excitation built
+  outside the timing), default gains, one core: passive, afsmc, afsmc-fixed, afsmc-eq,
+  afsmc-eq-fixed, in simulated s per wall s (and per CPU s).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 
 import numpy as np
 from numba import njit
 
 from bench.controller import drive, sensor_sequence
+from bench.perf import best_of, load
 from firmware_model import reference as ref
-from firmware_model.fixed.controller import FixedController, fixed_step, fixed_sample, quantise_inputs
-from studies.accuracy import MODERATE
+from firmware_model.fixed.controller import FixedController, fixed_sample, fixed_step, quantise_inputs
+from firmware_model.fixed.force_loop import fixed_force_sample, fixed_force_step, quantise_full
+from firmware_model.force_loop import step_inner
+
+#: The closed loop of the speed target: iso8608:C at 20 m/s (bench.perf's closed-loop road).
+ROAD, SPEED_MPS = "iso8608:C", 20.0
 
 
 @njit(cache=True)
@@ -41,19 +58,50 @@ def _drive_fixed(seq, in_lsb, in_max, sin, fc, kc, pc, gauss, seed, w_int, w_der
     return acc
 
 
-def _best(fn, repeats):
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+@njit(cache=True)
+def _drive_float_force(seq, kind, ideal, gains, cfg, state, extra, law, law_state, law_scratch, fd_buf, ig, icfg,
+                       gl_w, istate, hist, pos, scratch, u, diag):
+    acc = 0.0
+    for k in range(seq.shape[0]):
+        step_inner(kind, ideal, seq[k], gains, cfg, state, extra, law, law_state, law_scratch, fd_buf, ig, icfg,
+                   gl_w, istate, hist, pos, scratch, u, diag)
+        acc += u[0]
+    return acc
 
 
-def step_costs(n_steps: int, repeats: int) -> dict:
+@njit(cache=True)
+def _drive_force_fixed(seq, in_lsb, in_max, sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc, fpc,
+                       tw_int, tw_der, fstate, thist, tpos, fint, status, u_raw, u, diag):
+    acc = 0.0
+    for k in range(seq.shape[0]):
+        fixed_force_sample(seq[k], in_lsb, in_max, sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc, fpc,
+                           tw_int, tw_der, fstate, thist, tpos, fint, status, u_raw, u, diag)
+        acc += u[0]
+    return acc
+
+
+@njit(cache=True)
+def _drive_force_fixed_raw(raw_seq, fc, kc, pc, gauss, seed, state, internals, ffc, fkc, fpc, tw_int, tw_der,
+                           fstate, thist, tpos, fint, u_raw, status):
+    acc = 0
+    for k in range(raw_seq.shape[0]):
+        fixed_force_step(raw_seq[k], fc, kc, pc, gauss, seed, state, internals, ffc, fkc, fpc, tw_int, tw_der,
+                         fstate, thist, tpos, fint, u_raw, status)
+        acc += u_raw[0]
+    return acc
+
+
+def _per_step(r: dict, n: int) -> dict:
+    return {**r, "ns_per_step": r["wall_s"] / n * 1e9, "ns_per_step_cpu": r["cpu_s"] / n * 1e9}
+
+
+def step_paper(n_steps: int, repeats: int) -> dict:
+    """afsmc (float reference) against afsmc-fixed, raw and with the boundary."""
+    from closedloop.registry import resolve_gains
+
     seq = sensor_sequence(n_steps)
-    fr = ref.ReferenceController(MODERATE, kind="afsmc")
-    fx = FixedController(MODERATE)
+    fr = ref.ReferenceController(resolve_gains("afsmc"), kind="afsmc")
+    fx = FixedController(resolve_gains("afsmc-fixed"))
     u, diag = np.zeros(4), np.zeros((4, ref.N_DIAG))
     u_raw, uf, dfx = np.zeros(4, dtype=np.int64), np.zeros(4), np.zeros((4, ref.N_DIAG))
     raw = np.zeros((n_steps, 4, 5), dtype=np.int64)
@@ -66,39 +114,132 @@ def step_costs(n_steps: int, repeats: int) -> dict:
     drive(fr.kind_code, seq[:10], *fr.kernel_args(), u, diag)
     _drive_fixed(seq[:10], *a, u_raw, uf, dfx)
     _drive_fixed_raw(raw[:10], *consts, *st, u_raw, internals, status)
-    t_ref = _best(lambda: (fr.reset(), drive(fr.kind_code, seq, *fr.kernel_args(), u, diag)), repeats)
-    t_fix = _best(lambda: (fx.reset(), _drive_fixed(seq, *a, u_raw, uf, dfx)), repeats)
-    t_raw = _best(lambda: (fx.reset(), _drive_fixed_raw(raw, *consts, *st, u_raw, internals, status)), repeats)
-    ns = lambda t: t / n_steps * 1e9  # noqa: E731
-    return {"float_reference_ns": ns(t_ref), "fixed_sample_ns": ns(t_fix), "fixed_step_raw_ns": ns(t_raw),
-            "ratio_fixed_over_float": t_fix / t_ref, "ratio_raw_over_float": t_raw / t_ref}
+
+    def run_float():
+        fr.reset()
+        drive(fr.kind_code, seq, *fr.kernel_args(), u, diag)
+
+    def run_fixed():
+        fx.reset()
+        _drive_fixed(seq, *a, u_raw, uf, dfx)
+
+    def run_raw():
+        fx.reset()
+        _drive_fixed_raw(raw, *consts, *st, u_raw, internals, status)
+
+    out = {"float_afsmc": _per_step(best_of(run_float, repeats), n_steps),
+           "fixed_sample": _per_step(best_of(run_fixed, repeats), n_steps),
+           "fixed_step_raw": _per_step(best_of(run_raw, repeats), n_steps)}
+    return _ratios(out, "float_afsmc")
 
 
-def loop_rtf(duration_s: float, repeats: int) -> dict:
+def _ratios(out: dict, float_key: str) -> dict:
+    f = out[float_key]
+    for key in ("fixed_sample", "fixed_step_raw"):
+        out[f"ratio_{key}_over_float"] = out[key]["wall_s"] / f["wall_s"]
+        out[f"ratio_{key}_over_float_cpu"] = out[key]["cpu_s"] / f["cpu_s"]
+    return out
+
+
+def eq_sensor_trace(duration_s: float) -> np.ndarray:
+    """(n, 4, 7) sensor rows [Z, Z', W, W', F, PL, xv] of a recorded afsmc-eq closed loop (what
+    the controllers read in the timed loop; built outside any timing)."""
     from closedloop.loop import run_closed_loop
+    from plant.model import X_PL, X_XV
     from plant.params import VehicleParams
     from plant.sim import make_excitation
 
     v = VehicleParams()
-    ex = make_excitation("iso8608:C", "braking", duration_s=duration_s, seed=1, vehicle=v)
+    ex = make_excitation(ROAD, None, duration_s=duration_s, speed_mps=SPEED_MPS, seed=0, vehicle=v)
+    r = run_closed_loop(v, ex, "afsmc-eq")
+    n = r.sensors.shape[0]
+    seq = np.zeros((n, 4, 7))
+    seq[:, :, :5] = r.sensors
+    seq[:, :, 5] = r.x[:, X_PL:X_PL + 4]
+    seq[:, :, 6] = r.x[:, X_XV:X_XV + 4]
+    return np.ascontiguousarray(seq)
+
+
+def step_eq(duration_s: float, repeats: int) -> dict:
+    """afsmc-eq (float) against afsmc-eq-fixed, raw and with the boundary, on one recorded trace."""
+    from closedloop.registry import make_controller
+
+    seq = eq_sensor_trace(duration_s)
+    n = seq.shape[0]
+    fl = make_controller("afsmc-eq")
+    fx = make_controller("afsmc-eq-fixed")
+    fa = fl.kernel_args()
+    a = fx.kernel_args()
+    u, diag = np.zeros(4), np.zeros((4, ref.N_DIAG))
+    u_raw, uf, dfx = np.zeros(4, dtype=np.int64), np.zeros(4), np.zeros((4, ref.N_DIAG))
+    raw = np.zeros((n, 4, 7), dtype=np.int64)
+    for k in range(n):
+        quantise_full(seq[k], a[0], a[1], raw[k])
+    step_args = a[3:]  # fc .. status, the order of fixed_force_step after sfull (less u_out)
+    (fc, kc, pc, gauss, seed, state, internals, ffc, fkc, fpc, tw_int, tw_der, fstate, thist, tpos, fint,
+     status) = step_args
+    raw_args = (fc, kc, pc, gauss, seed, state, internals, ffc, fkc, fpc, tw_int, tw_der, fstate, thist, tpos, fint)
+    _drive_float_force(seq[:10], *fa, u, diag)
+    _drive_force_fixed(seq[:10], *a, u_raw, uf, dfx)
+    _drive_force_fixed_raw(raw[:10], *raw_args, u_raw, status)
+
+    def run_float():
+        fl.reset()
+        _drive_float_force(seq, *fa, u, diag)
+
+    def run_fixed():
+        fx.reset()
+        _drive_force_fixed(seq, *a, u_raw, uf, dfx)
+
+    def run_raw():
+        fx.reset()
+        _drive_force_fixed_raw(raw, *raw_args, u_raw, status)
+
+    out = {"steps": n, "float_afsmc_eq": _per_step(best_of(run_float, repeats), n),
+           "fixed_sample": _per_step(best_of(run_fixed, repeats), n),
+           "fixed_step_raw": _per_step(best_of(run_raw, repeats), n)}
+    return _ratios(out, "float_afsmc_eq")
+
+
+def loop_rtf(duration_s: float, repeats: int) -> dict:
+    from closedloop.loop import run_closed_loop
+    from closedloop.registry import resolve_gains
+    from plant.params import VehicleParams
+    from plant.sim import make_excitation
+
+    v = VehicleParams()
+    ex = make_excitation(ROAD, None, duration_s=duration_s, speed_mps=SPEED_MPS, seed=0, vehicle=v)
+    short = make_excitation(ROAD, None, duration_s=0.05, speed_mps=SPEED_MPS, seed=0, vehicle=v)
     out = {}
-    for name in ("afsmc", "afsmc-fixed"):
-        run_closed_loop(v, make_excitation("iso8608:C", "braking", duration_s=0.05, vehicle=v), name, gains=MODERATE)
-        t = _best(lambda: run_closed_loop(v, ex, name, gains=MODERATE, can_quantization=True), repeats)
-        out[name] = {"wall_s": t, "real_time_factor": duration_s / t}
-    out["rtf_ratio_fixed_over_float"] = out["afsmc-fixed"]["real_time_factor"] / out["afsmc"]["real_time_factor"]
+    for name in ("passive", "afsmc", "afsmc-fixed", "afsmc-eq", "afsmc-eq-fixed"):
+        g = resolve_gains(name, None)
+        run_closed_loop(v, short, name, gains=g)
+        r = best_of(lambda: run_closed_loop(v, ex, name, gains=g), repeats)
+        out[name] = {**r, "real_time_factor": duration_s / r["wall_s"], "real_time_factor_cpu": duration_s / r["cpu_s"]}
+    for fixed, flt in (("afsmc-fixed", "afsmc"), ("afsmc-eq-fixed", "afsmc-eq")):
+        out[f"rtf_ratio_{fixed}_over_{flt}"] = out[fixed]["real_time_factor"] / out[flt]["real_time_factor"]
+        out[f"rtf_ratio_{fixed}_over_{flt}_cpu"] = out[fixed]["real_time_factor_cpu"] / out[flt]["real_time_factor_cpu"]
     return out
 
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=20000)
+    ap.add_argument("--steps", type=int, default=20000, help="steps of the paper controllers' synthetic sequence")
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--duration", type=float, default=5.0, help="closed-loop run, s")
+    ap.add_argument("--duration", type=float, default=10.0, help="closed-loop run (and the eq trace), s")
+    ap.add_argument("--out", help="also write the JSON here")
     args = ap.parse_args(argv)
-    res = {"bench": "fixed", "memory_len": 256, "steps": args.steps, "step": step_costs(args.steps, args.repeats),
-           "closed_loop": {"duration_s": args.duration, **loop_rtf(args.duration, args.repeats)}}
-    print(json.dumps(res, indent=1))
+    res = {"bench": "fixed", "date": time.strftime("%Y-%m-%d %H:%M:%S"), "cpu_count": os.cpu_count(),
+           "load_start": [round(x, 2) for x in os.getloadavg()], "road": ROAD, "speed_mps": SPEED_MPS,
+           "step_paper": {"steps": args.steps, **step_paper(args.steps, args.repeats)},
+           "step_eq": step_eq(args.duration, args.repeats),
+           "closed_loop": {"duration_s": args.duration, **loop_rtf(args.duration, args.repeats)},
+           "load_end": load()}
+    text = json.dumps(res, indent=1)
+    print(text)
+    if args.out:
+        with open(args.out, "w") as f:
+            f.write(text + "\n")
 
 
 if __name__ == "__main__":
