@@ -283,6 +283,82 @@ def test_gl_mac_accumulator_overflow_is_refused_and_flagged():
     assert st[0] == ops.FLAG_BAD_FORMAT  # more weights than history
 
 
+def py_mac_definition(hist, pos, w, e_fmt, w_fmt, out_fmt, acc_bits, rnd):
+    """gl_mac's definition sample by sample: (result, flags). Operands outside their formats are
+    clamped (FLAG_BAD_INPUT), every partial sum, newest first, is tested against the signed
+    acc_bits accumulator (FLAG_OVERFLOW), the sum is rounded into out_fmt (checked)."""
+    flags, acc = 0, 0
+    lo_hi = lambda f: (f.min_raw, f.max_raw)  # noqa: E731
+    for j in range(len(w)):
+        ops_ = []
+        for v, f in ((int(w[j]), w_fmt), (int(hist[(pos - j) % len(hist)]), e_fmt)):
+            lo, hi = lo_hi(f)
+            if not lo <= v <= hi:
+                flags |= ops.FLAG_BAD_INPUT
+            ops_.append(min(max(v, lo), hi))
+        acc += ops_[0] * ops_[1]
+        if not -(2 ** (acc_bits - 1)) <= acc < 2 ** (acc_bits - 1):
+            flags |= ops.FLAG_OVERFLOW
+    t = Fraction(acc, 2 ** (e_fmt.frac_bits + w_fmt.frac_bits))
+    x = ref_quant(t, out_fmt, rnd, ops.OVF_SAT)
+    if x != ref_quant(t, Fmt("wide", True, 62 - out_fmt.frac_bits, out_fmt.frac_bits), rnd):
+        flags |= ops.FLAG_OVERFLOW
+    return x, flags
+
+
+def test_gl_mac_and_pair_flags_follow_the_per_sample_definition():
+    """gl_mac's single pass (bounded partial sums, branch-free clamps) and gl_mac_pair's fused
+    lanes against the sample-by-sample definition: partial sums that leave a narrow accumulator
+    and come back (flagged though the total fits), operands outside their formats, every ring
+    wrap position; the pair equals its two gl_mac calls in values and flags, also when one lane's
+    precondition fails."""
+    e_fmt, w_fmt, out_fmt = Fmt("e", True, 3, 12), Fmt("w", True, 5, 12), Fmt("u", True, 12, 12)
+    w2_fmt = Fmt("w2", True, 3, 16)
+    rng = np.random.default_rng(5)
+    H, acc_bits = 37, 34
+    cases = []
+    for L in (1, 5, 36, 37):
+        for pos in (0, 1, 17, H - 1):
+            hist = rng.integers(e_fmt.min_raw, e_fmt.max_raw + 1, H)
+            w = rng.integers(w_fmt.min_raw, w_fmt.max_raw + 1, L)
+            cases.append((hist, pos, w))
+            # leave and come back: full-scale products of one sign, then of the other
+            ud = np.where(np.arange(L) < L // 2, w_fmt.max_raw, w_fmt.min_raw)
+            cases.append((np.full(H, e_fmt.max_raw), pos, ud))
+            bad = hist.copy()
+            bad[(pos - L // 2) % H] = e_fmt.max_raw + 5  # outside e's format
+            wb = w.copy()
+            wb[L - 1] = w_fmt.min_raw - 3
+            cases.append((bad, pos, wb))
+    seen = 0
+    for hist, pos, w in cases:
+        hist = np.ascontiguousarray(hist, dtype=np.int64)
+        w = np.ascontiguousarray(w, dtype=np.int64)
+        for rnd in (ops.RND_HALF_UP, ops.RND_FLOOR):
+            st = ops.new_status()
+            got = lut.gl_mac(hist, pos, w, e_fmt.code, w_fmt.code, out_fmt.code, acc_bits, rnd, ops.OVF_CHECKED, st)
+            assert (int(got), int(st[0])) == py_mac_definition(hist, pos, w, e_fmt, w_fmt, out_fmt, acc_bits, rnd)
+            seen |= int(st[0])
+            # the second lane in another weight format, one weight outside it
+            w2 = np.ascontiguousarray(np.clip(w[::-1] * 3, w2_fmt.min_raw, w2_fmt.max_raw), dtype=np.int64)
+            w2[len(w2) // 3] = w2_fmt.max_raw + 2
+            st2 = ops.new_status()
+            pair = lut.gl_mac_pair(hist, pos, w, w2, e_fmt.code, w_fmt.code, w2_fmt.code, out_fmt.code, e_fmt.code,
+                                   acc_bits, rnd, ops.OVF_CHECKED, st2)
+            a = py_mac_definition(hist, pos, w, e_fmt, w_fmt, out_fmt, acc_bits, rnd)
+            b = py_mac_definition(hist, pos, w2, e_fmt, w2_fmt, e_fmt, acc_bits, rnd)
+            assert (int(pair[0]), int(pair[1]), int(st2[0])) == (a[0], b[0], a[1] | b[1])
+    assert seen & ops.FLAG_OVERFLOW and seen & ops.FLAG_BAD_INPUT
+    # one lane's precondition fails (a 62-bit product): that lane is 0 and flags BAD_FORMAT, the other runs
+    hist, w = np.ascontiguousarray(cases[0][0], dtype=np.int64), np.ascontiguousarray(cases[0][2], dtype=np.int64)
+    wide = Fmt("wide", True, 40, 10)
+    st = ops.new_status()
+    pair = lut.gl_mac_pair(hist, 0, w, w, e_fmt.code, wide.code, w_fmt.code, out_fmt.code, out_fmt.code, acc_bits,
+                           ops.RND_HALF_UP, ops.OVF_CHECKED, st)
+    ref = py_mac_definition(hist, 0, w, e_fmt, w_fmt, out_fmt, acc_bits, ops.RND_HALF_UP)
+    assert (int(pair[0]), int(pair[1])) == (0, ref[0]) and int(st[0]) == ops.FLAG_BAD_FORMAT | ref[1]
+
+
 def test_ring_push():
     hist = np.zeros(4, dtype=np.int64)
     pos = np.array([0], dtype=np.int64)

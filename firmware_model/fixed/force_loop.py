@@ -66,7 +66,7 @@ from firmware_model.fixed.force_tables import (
     FK_EQ_C_GND, FK_EQ_C_REL, FK_EQ_D_OFF, FK_EQ_D_ON, FK_EQ_K_REL, FK_EQ_KFD, FK_EQ_KFV, FK_EQ_V_OFF, FK_EQ_V_ON,
     FP_EQ_FD_LIM, FP_EQ_ON, FP_EQ_ONE, FSC_EQ_FADE, FSC_EQ_FD,
 )
-from firmware_model.fixed.lut import gl_mac, recip, sqrt_fx
+from firmware_model.fixed.lut import gl_mac_pair, recip, sqrt_fx
 from firmware_model.fixed.ops import (OVF_CHECKED, RND_HALF_UP, fx_abs, fx_add, fx_mul, fx_resize, fx_sub,
                                       fx_to_float)
 from firmware_model.fixed.tables import (F_FD, F_PHI_B, F_S, F_XI2, I_FD, I_PHI_B, I_S, I_XI2, N_INT)
@@ -95,7 +95,12 @@ def _sat(v, lim, status, k):
     return v
 
 
-@njit(cache=True)
+# The stages below (fade .. adapt_kff, fixed_inner) are inlined into fixed_force_step (numba's
+# inline="always"): as calls, each one paid numba's reference counting of its array arguments (an
+# atomic incref/decref pair per array) and the calling convention, about 1.5 us of the 4-corner
+# step. The fixed-point ops inside them stay calls: inlining those too made the step's compile
+# about 5x longer for some 20 % (docs/performance.md, "The fixed-point step").
+@njit(cache=True, inline="always")
 def fade(ax, x_on, x_off, slope, lim_fmt, ax_fmt, rem_fmt, remb_fmt, slope_fmt, ffc, one, status):
     """One linear fade of stage E on raws: 1 if |x| <= x_on, 0 if |x| >= x_off, else
     sat(round(slope round(x_off - |x|)), 1) [SAT eq_fade] (slope = 1/(x_off - x_on), precomputed)."""
@@ -112,7 +117,7 @@ def fade(ax, x_on, x_off, slope, lim_fmt, ax_fmt, rem_fmt, remb_fmt, slope_fmt, 
     return fw
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def equivalent(c, fd, sfull, ffc, fkc, fpc, fint, status):
     """Stage E (afsmc-eq-fixed): fd' = round(guard(fd + round(fade_d fade_v) round(k_rel d + c_rel dd)
     + c_gnd wd_in)) [GUARD eq_fd], d = z_in - w_in, dd = zd_in - wd_in (outer_laws.equivalent_force on
@@ -147,7 +152,7 @@ def equivalent(c, fd, sfull, ffc, fkc, fpc, fint, status):
     return fdn
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def predict(c, fd, sfull, ffc, fpc, fstate, fint, status):
     """F0-F1: the demand clamp, dv and the one-sample prediction of fd and dv (first sample: no
     differences). Returns (fd_c, dv, dv_b, fd_p, dfd, ff)."""
@@ -179,7 +184,7 @@ def predict(c, fd, sfull, ffc, fpc, fstate, fint, status):
     return fdc, dv, dvb, fdp, dfd, ff
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def trim(c, fdc, sfull, ffc, fkc, fpc, tw_int, tw_der, thist, p, fint, status):
     """F2: force error ef = round(kinvf fd_c - kf f_in) into the ring at p, the two GL MACs and
     u_trim = round(Kp ef + sat(Ki D^-lambda ef, Iclamp) [SAT ui_t] + Kd D^eta ef). Returns (ef, u_trim)."""
@@ -189,8 +194,8 @@ def trim(c, fdc, sfull, ffc, fkc, fpc, tw_int, tw_der, thist, p, fint, status):
                    ffc[FF_E_ACC], ffc[FF_EF], RND, CHK, status)
     thist[c, p] = ef
     hc = thist[c]
-    di = gl_mac(hc, p, tw_int[c], ffc[FF_EF], ffc[FF_W_INT], ffc[FF_D_INT_T], ACC_BITS, RND, CHK, status)
-    dd = gl_mac(hc, p, tw_der[c], ffc[FF_EF], ffc[FF_W_DER], ffc[FF_D_DER_T], ACC_BITS, RND, CHK, status)
+    di, dd = gl_mac_pair(hc, p, tw_int[c], tw_der[c], ffc[FF_EF], ffc[FF_W_INT], ffc[FF_W_DER], ffc[FF_D_INT_T],
+                         ffc[FF_D_DER_T], ACC_BITS, RND, CHK, status)
     up = fx_mul(fkc[c, FK_KP], ffc[FF_KP_T], ef, ffc[FF_EF], ffc[FF_UP_T], RND, CHK, status)
     uiw = fx_mul(fkc[c, FK_KI], ffc[FF_KI_T], di, ffc[FF_D_INT_T], ffc[FF_UI_T_WIDE], RND, CHK, status)
     ui = fx_resize(_sat(uiw, fpc[FP_UI_LIM], status, FSC_UI), ffc[FF_UI_T_WIDE], ffc[FF_UI_T], RND, CHK, status)
@@ -208,7 +213,7 @@ def trim(c, fdc, sfull, ffc, fkc, fpc, tw_int, tw_der, thist, p, fint, status):
     return ef, ut
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def flow_demand(c, fdp, dfd, ut, ff, sfull, ffc, fkc, fpc, fstate, fint, status):
     """F3a: qv = guard(round(((((r_rate + r_kf) - r_kf_f) + r_trim) + r_ff) + r_leak)), each term a
     product rounded onto the accumulator's grid (frac 40), the sum exact [GUARD qv]."""
@@ -237,7 +242,7 @@ def flow_demand(c, fdp, dfd, ut, ff, sfull, ffc, fkc, fpc, fstate, fint, status)
     return qv
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def valve_inversion(c, qv, sfull, ffc, fpc, seed, fint, status):
     """F3b: rad = max(1 - sgn(qv) round(kpl pl_in), rad_min) [SAT rad_floor], sq = sqrt(rad),
     rsq = recip(sq), xv_w = round(qv rsq), xv_ref = sat(xv_w, Kc u_max) [SAT xv]. Returns (xv_w, xv_ref)."""
@@ -263,7 +268,7 @@ def valve_inversion(c, qv, sfull, ffc, fpc, seed, fint, status):
     return xvw, xvr
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def spool_command(c, xvr, sfull, ffc, fkc, fpc, fstate, fint, status):
     """F4: u_acc = ((inv_kc xv_ref + c_lead (xv_ref - xv_ref[k-1])) + c_ks xv_ref[k-1]) - c_ksx xv_in
     (exact), u = sat(u_acc, u_max) [SAT u]. Returns (u_acc, u)."""
@@ -283,7 +288,7 @@ def spool_command(c, xvr, sfull, ffc, fkc, fpc, fstate, fint, status):
     return ua, u
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def adapt_kff(c, ef, dv, dvb, adapt, ffc, fkc, fpc, seed, fstate, fint, status):
     """F5: dvms' = dvms + a_ms round(dv dv_b - dvms); w_ad = round(g_ad recip(max(dvms', floor)))
     [SAT dvms_floor]; kff' = sat(kff + guard(round(ef dv_b) w_ad), [kff_min, kff_max]) [GUARD inc,
@@ -329,7 +334,7 @@ def adapt_kff(c, ef, dv, dvb, adapt, ffc, fkc, fpc, seed, fstate, fint, status):
     return kffn
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def fixed_inner(c, fd, sfull, ffc, fkc, fpc, seed, tw_int, tw_der, fstate, thist, p, fint, status):
     """The inner loop of corner c (stages F0-F5) for demand fd (raw, format fd) and the raw sensor
     row sfull[c] = [z, zd, w, wd, f, pl, xv]; updates fstate[c] and the ring at p. Returns u raw."""

@@ -6,7 +6,8 @@ pure integer, allocate nothing and OR the ops' FLAG_* bits into ``status[0]``.
 
 1. ``gauss_mu``: mu = exp(-((x - c) / w)^2) from a table of g(d) = exp(-d^2), linear interpolation.
 2. ``recip``: 1 / x by normalisation (count leading zeros), a seed table and Newton-Raphson.
-3. ``gl_mac``: Grunwald-Letnikov multiply-accumulate over a ring buffer, 48-bit accumulator.
+3. ``gl_mac``: Grunwald-Letnikov multiply-accumulate over a ring buffer, 48-bit accumulator
+   (``gl_mac_pair``: two weight lanes over one ring in one pass, the same bits).
 4. ``sqrt_fx``: square root, digit by digit (one result bit per step, no multiply), nearest or floor.
 
 Bit-exact definitions and measured vs. bound errors: docs/fixed_point.md.
@@ -23,8 +24,8 @@ from numba import njit
 
 from firmware_model.fixed import ops
 from firmware_model.fixed.formats import ConfigError, Fmt, dsp_fits, DSP_A_BITS, DSP_B_BITS, ACC_BITS
-from firmware_model.fixed.ops import (clamp_in, requant, ffrac, fmag, fvalid, FLAG_BAD_FORMAT,
-                                      FLAG_OVERFLOW, FLAG_DIV_ZERO, MAX_MAG_BITS)
+from firmware_model.fixed.ops import (clamp_in, requant, ffrac, fhi, flo, fmag, fvalid, FLAG_BAD_FORMAT,
+                                      FLAG_BAD_INPUT, FLAG_OVERFLOW, FLAG_DIV_ZERO, MAX_MAG_BITS)
 
 
 @njit(cache=True)
@@ -285,31 +286,111 @@ def build_gl_mac(weights, e_fmt: Fmt, w_fmt: Fmt, out_fmt: Fmt, acc_bits: int = 
 
 
 @njit(cache=True)
+def gl_mac_ok(H, L, pos, e_fmt, w_fmt, out_fmt, acc_bits, rnd, ovf):
+    """gl_mac's precondition: valid formats and modes, L <= H, 0 <= pos < H, the exact sum fits
+    int64 (mag e + mag w + bits of L <= 62) and a 2..63-bit accumulator."""
+    return ((fvalid(e_fmt) and fvalid(w_fmt) and fvalid(out_fmt)) and L <= H and 0 <= pos < H
+            and fmag(e_fmt) + fmag(w_fmt) + bit_length(L) <= MAX_MAG_BITS and 2 <= acc_bits <= 63
+            and 0 <= rnd < ops.N_RND and 0 <= ovf < ops.N_OVF)
+
+
+@njit(cache=True)
+def gl_partial_sum_leaves(hist, pos, w, w_fmt, e_fmt, acc_bits):
+    """Whether a partial sum of gl_mac (operands clamped to their formats, newest first) leaves
+    the signed acc_bits accumulator: the per-sample test, run only when the bound of gl_mac's
+    single pass does not exclude it."""
+    H = hist.size
+    acc_hi = (np.int64(1) << (acc_bits - 1)) - 1
+    acc_lo = -acc_hi - 1
+    w_hi, w_lo, e_hi, e_lo = fhi(w_fmt), flo(w_fmt), fhi(e_fmt), flo(e_fmt)
+    s = np.int64(0)
+    for j in range(w.size):
+        i = pos - j if j <= pos else H + pos - j
+        s += min(max(w[j], w_lo), w_hi) * min(max(hist[i], e_lo), e_hi)
+        if s > acc_hi or s < acc_lo:
+            return True
+    return False
+
+
+@njit(cache=True)
 def gl_mac(hist, pos, w, e_fmt, w_fmt, out_fmt, acc_bits, rnd, ovf, status):
     """sum_j w[j] hist[(pos - j) mod H] in a signed acc_bits accumulator, then resized to out_fmt.
 
     hist[pos] is the newest sample. Every partial sum is checked against the accumulator range
-    (FLAG_OVERFLOW), so an unflagged result equals a wrapping hardware accumulator of acc_bits.
+    (FLAG_OVERFLOW), so an unflagged result equals a wrapping hardware accumulator of acc_bits;
+    operands outside their formats are clamped to them and flag FLAG_BAD_INPUT (ops.clamp_in).
+
+    One pass without a wrap test (hist[pos - j] while j <= pos, then hist[H + pos - j]); the
+    operand checks are branch-free (clamps, their flag collected in a local); the partial sums are
+    all bounded by sum_j |w_j e_j|, summed alongside: only when that bound leaves the accumulator
+    is each partial sum tested (gl_partial_sum_leaves, a second pass in the same order).
     """
     H = hist.size
     L = w.size
-    if (not (fvalid(e_fmt) and fvalid(w_fmt) and fvalid(out_fmt)) or L > H or pos < 0 or pos >= H
-            or fmag(e_fmt) + fmag(w_fmt) + bit_length(L) > MAX_MAG_BITS or acc_bits < 2 or acc_bits > 63
-            or rnd < 0 or rnd >= ops.N_RND or ovf < 0 or ovf >= ops.N_OVF):
+    if not gl_mac_ok(H, L, pos, e_fmt, w_fmt, out_fmt, acc_bits, rnd, ovf):
         status[0] |= FLAG_BAD_FORMAT
         return np.int64(0)
     acc_hi = (np.int64(1) << (acc_bits - 1)) - 1
-    acc_lo = -acc_hi - 1
+    w_hi, w_lo, e_hi, e_lo = fhi(w_fmt), flo(w_fmt), fhi(e_fmt), flo(e_fmt)
+    # |w_j e_j| <= 2^(mag e + mag w), L terms: acc and mag stay below 2^62 (gl_mac_ok)
     acc = np.int64(0)
-    idx = pos
+    mag = np.int64(0)
+    bad = False
     for j in range(L):
-        acc += clamp_in(w[j], w_fmt, status) * clamp_in(hist[idx], e_fmt, status)
-        if acc > acc_hi or acc < acc_lo:
-            status[0] |= FLAG_OVERFLOW
-        idx -= 1
-        if idx < 0:
-            idx = H - 1
+        i = pos - j if j <= pos else H + pos - j
+        wj = w[j]
+        ej = hist[i]
+        bad |= (wj > w_hi) | (wj < w_lo) | (ej > e_hi) | (ej < e_lo)
+        p = min(max(wj, w_lo), w_hi) * min(max(ej, e_lo), e_hi)
+        acc += p
+        mag += p if p >= 0 else -p
+    if bad:
+        status[0] |= FLAG_BAD_INPUT
+    if mag > acc_hi and gl_partial_sum_leaves(hist, pos, w, w_fmt, e_fmt, acc_bits):
+        status[0] |= FLAG_OVERFLOW
     return requant(acc, ffrac(e_fmt) + ffrac(w_fmt) - ffrac(out_fmt), out_fmt, rnd, ovf, status)
+
+
+@njit(cache=True)
+def gl_mac_pair(hist, pos, w_a, w_b, e_fmt, wa_fmt, wb_fmt, oa_fmt, ob_fmt, acc_bits, rnd, ovf, status):
+    """(gl_mac(hist, pos, w_a, e_fmt, wa_fmt, oa_fmt, ...), gl_mac(hist, pos, w_b, e_fmt, wb_fmt,
+    ob_fmt, ...)) in one pass over the ring (the RTL's gl_mac_pair: one history, two weight lanes):
+    the same results and flags as the two calls (which it makes when a precondition fails or the
+    lanes differ in length)."""
+    H = hist.size
+    L = w_a.size
+    if (w_b.size != L or not gl_mac_ok(H, L, pos, e_fmt, wa_fmt, oa_fmt, acc_bits, rnd, ovf)
+            or not gl_mac_ok(H, L, pos, e_fmt, wb_fmt, ob_fmt, acc_bits, rnd, ovf)):
+        return (gl_mac(hist, pos, w_a, e_fmt, wa_fmt, oa_fmt, acc_bits, rnd, ovf, status),
+                gl_mac(hist, pos, w_b, e_fmt, wb_fmt, ob_fmt, acc_bits, rnd, ovf, status))
+    acc_hi = (np.int64(1) << (acc_bits - 1)) - 1
+    a_hi, a_lo, b_hi, b_lo, e_hi, e_lo = fhi(wa_fmt), flo(wa_fmt), fhi(wb_fmt), flo(wb_fmt), fhi(e_fmt), flo(e_fmt)
+    acc_a = np.int64(0)
+    acc_b = np.int64(0)
+    mag_a = np.int64(0)
+    mag_b = np.int64(0)
+    bad = False
+    for j in range(L):
+        i = pos - j if j <= pos else H + pos - j
+        ej = hist[i]
+        wa = w_a[j]
+        wb = w_b[j]
+        bad |= (ej > e_hi) | (ej < e_lo) | (wa > a_hi) | (wa < a_lo) | (wb > b_hi) | (wb < b_lo)
+        ec = min(max(ej, e_lo), e_hi)
+        pa = min(max(wa, a_lo), a_hi) * ec
+        pb = min(max(wb, b_lo), b_hi) * ec
+        acc_a += pa
+        acc_b += pb
+        mag_a += pa if pa >= 0 else -pa
+        mag_b += pb if pb >= 0 else -pb
+    if bad:
+        status[0] |= FLAG_BAD_INPUT
+    if ((mag_a > acc_hi and gl_partial_sum_leaves(hist, pos, w_a, wa_fmt, e_fmt, acc_bits))
+            or (mag_b > acc_hi and gl_partial_sum_leaves(hist, pos, w_b, wb_fmt, e_fmt, acc_bits))):
+        status[0] |= FLAG_OVERFLOW
+    ra = requant(acc_a, ffrac(e_fmt) + ffrac(wa_fmt) - ffrac(oa_fmt), oa_fmt, rnd, ovf, status)
+    rb = requant(acc_b, ffrac(e_fmt) + ffrac(wb_fmt) - ffrac(ob_fmt), ob_fmt, rnd, ovf, status)
+    return ra, rb
 
 
 @njit(cache=True)

@@ -154,7 +154,7 @@ def fhi(code):
 
 
 @njit(cache=True)
-def _flo(code):
+def flo(code):
     if _fsigned(code) == 1:
         return -(np.int64(1) << fmag(code))
     return np.int64(0)
@@ -164,7 +164,7 @@ def _flo(code):
 def clamp_in(r, code, status):
     """Operand must lie in its declared format; otherwise clamp (never wrap) and flag."""
     hi = fhi(code)
-    lo = _flo(code)
+    lo = flo(code)
     if r > hi:
         status[0] |= FLAG_BAD_INPUT
         return hi
@@ -192,7 +192,7 @@ def _wrap(x, code):
 def _overflow(x, code, ovf, status):
     """Apply the overflow mode to an in-grid value x (|x| <= 2^62 + 1)."""
     hi = fhi(code)
-    lo = _flo(code)
+    lo = flo(code)
     if lo <= x <= hi:
         return x
     if ovf == OVF_WRAP:
@@ -251,7 +251,7 @@ def requant(r, d, ocode, rnd, ovf, status):
         return np.int64(0)
     k = -d
     hi = fhi(ocode)
-    nlo = -_flo(ocode)
+    nlo = -flo(ocode)
     # r * 2^k in range <=> -floor(-lo / 2^k) <= r <= floor(hi / 2^k); hi, -lo <= 2^62 so any
     # k >= 63 leaves only r == 0 in range (handled above), and shifts stay below 64.
     if k >= 63:
