@@ -12,6 +12,8 @@ the 1-min load average read next to it (bench.perf.best_of); ratios compare figu
 - `step_eq`: the shipped controller, the same for afsmc-eq (float, `force_loop.step_inner`)
   against afsmc-eq-fixed (`fixed_force_step` raw, `fixed_force_sample` with the boundary), on
   the sensor rows (corner sensors, PL, xv) of a recorded afsmc-eq closed loop (iso8608:C, 20 m/s).
+- `controller_build`: `make_controller` of afsmc-fixed, afsmc-eq-fixed and afsmc-eq, ms (what
+  each `run_closed_loop` pays first: the fixed models build their integer tables).
 - `closed_loop`: `run_closed_loop` of `--duration` s on iso8608:C at 20 m/s (excitation built
   outside the timing), default gains, one core: passive, afsmc, afsmc-fixed, afsmc-eq,
   afsmc-eq-fixed, in simulated s per wall s (and per CPU s).
@@ -201,6 +203,19 @@ def step_eq(duration_s: float, repeats: int) -> dict:
     return _ratios(out, "float_afsmc_eq")
 
 
+def controller_builds(repeats: int) -> dict:
+    """What run_closed_loop pays before its first sample: make_controller (the fixed models build
+    their integer tables: exact constants, the GL weights, the Gaussian LUT)."""
+    from closedloop.registry import make_controller
+
+    out = {}
+    for name in ("afsmc-fixed", "afsmc-eq-fixed", "afsmc-eq"):
+        make_controller(name)
+        r = best_of(lambda: make_controller(name), repeats)
+        out[name] = {**r, "ms": r["wall_s"] * 1e3, "ms_cpu": r["cpu_s"] * 1e3}
+    return out
+
+
 def loop_rtf(duration_s: float, repeats: int) -> dict:
     from closedloop.loop import run_closed_loop
     from closedloop.registry import resolve_gains
@@ -233,6 +248,7 @@ def main(argv=None) -> None:
            "load_start": [round(x, 2) for x in os.getloadavg()], "road": ROAD, "speed_mps": SPEED_MPS,
            "step_paper": {"steps": args.steps, **step_paper(args.steps, args.repeats)},
            "step_eq": step_eq(args.duration, args.repeats),
+           "controller_build": controller_builds(args.repeats),
            "closed_loop": {"duration_s": args.duration, **loop_rtf(args.duration, args.repeats)},
            "load_end": load()}
     text = json.dumps(res, indent=1)

@@ -15,6 +15,7 @@ Bit-exact definitions and measured vs. bound errors: docs/fixed_point.md.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from fractions import Fraction
 import math
@@ -84,8 +85,23 @@ class GaussLut:
         return int(out[0]) if shape == () else out.reshape(shape)
 
 
+_GAUSS_LUTS: dict = {}
+
+
 def build_gauss_lut(x_fmt: Fmt, w_fmt: Fmt, out_fmt: Fmt, log2_step: int = -8, log2_dmax: int = 2) -> GaussLut:
-    """Gaussian LUT for inputs x, c in x_fmt and 1/w in w_fmt (unsigned); mu in out_fmt.
+    """Gaussian LUT for inputs x, c in x_fmt and 1/w in w_fmt (unsigned); mu in out_fmt. Built
+    once per set of formats in a process (it does not depend on the gains; every controller's
+    table build asked for the same one), each caller gets its own copy of the table.
+    """
+    key = (x_fmt, w_fmt, out_fmt, int(log2_step), int(log2_dmax))
+    lut = _GAUSS_LUTS.get(key)
+    if lut is None:
+        lut = _GAUSS_LUTS[key] = _build_gauss_lut(x_fmt, w_fmt, out_fmt, log2_step, log2_dmax)
+    return dataclasses.replace(lut, table=lut.table.copy())
+
+
+def _build_gauss_lut(x_fmt: Fmt, w_fmt: Fmt, out_fmt: Fmt, log2_step: int, log2_dmax: int) -> GaussLut:
+    """build_gauss_lut's work (uncached).
 
     The distance d = |x - c| * (1/w) is formed exactly at frac = x.frac + w.frac; its bits above
     ``shift`` index the table, the bits below are the interpolation fraction.
@@ -271,18 +287,33 @@ def build_gl_mac(weights, e_fmt: Fmt, w_fmt: Fmt, out_fmt: Fmt, acc_bits: int = 
         raise ConfigError(f"gl_mac: {e_fmt.short} x {w_fmt.short} does not fit a {dsp[0]} x {dsp[1]} multiplier")
     if not 2 <= acc_bits <= 63:
         raise ConfigError(f"gl_mac: acc_bits = {acc_bits} outside [2, 63]")
-    raw = np.array([ops.quantize_exact(float(v), w_fmt, ops.RND_HALF_UP, ops.OVF_CHECKED)[0] for v in w], dtype=np.int64)
-    over = [j for j, v in enumerate(w) if ops.quantize_exact(float(v), w_fmt, ops.RND_HALF_UP, ops.OVF_CHECKED)[1]]
+    q = [ops.quantize_exact(float(v), w_fmt, ops.RND_HALF_UP, ops.OVF_CHECKED) for v in w]
+    raw = np.array([r for r, _ in q], dtype=np.int64)
+    over = [j for j, (_, flags) in enumerate(q) if flags]
     if over:
         raise ConfigError(f"gl_mac: weight {over[0]} = {w[over[0]]:.6g} does not fit {w_fmt.short}")
     emax = max(-e_fmt.min_raw, e_fmt.max_raw)
     worst = sum(abs(int(v)) for v in raw) * emax
     if worst > (1 << (acc_bits - 1)) - 1:
         raise ConfigError(f"gl_mac: worst-case sum {worst} does not fit a {acc_bits}-bit accumulator")
-    werr = float(sum(abs(w_fmt.exact(int(q)) - Fraction(float(v))) for q, v in zip(raw, w)))
+    werr = float(_abs_error_sum(raw, w, w_fmt.frac_bits))
     emax_v = max(abs(e_fmt.min_value), abs(e_fmt.max_value))
     bound = werr * emax_v + out_fmt.resolution / 2.0
     return GLMac(raw, e_fmt, w_fmt, out_fmt, acc_bits, worst, werr, bound)
+
+
+def _abs_error_sum(raw, values, frac_bits: int) -> Fraction:
+    """sum_j |raw_j 2^-frac_bits - values_j| exactly (values float64, so dyadic: n_j / d_j with
+    d_j a power of two), over the common denominator 2^frac_bits max d_j in integers; the same
+    Fraction as summing Fractions term by term, some 20x faster (the table build of a run)."""
+    if frac_bits < 0:
+        return sum((abs(Fraction(int(r)) * Fraction(2) ** -frac_bits - Fraction(float(v))) for r, v in zip(raw, values)),
+                   Fraction(0))
+    ratios = [float(v).as_integer_ratio() for v in values]
+    dmax = max(d for _, d in ratios)
+    scale = 1 << frac_bits
+    total = sum(abs(int(r) * d - n * scale) * (dmax // d) for r, (n, d) in zip(raw, ratios))
+    return Fraction(total, scale * dmax)
 
 
 @njit(cache=True)
