@@ -6,7 +6,8 @@ pure integer, allocate nothing and OR the ops' FLAG_* bits into ``status[0]``.
 
 1. ``gauss_mu``: mu = exp(-((x - c) / w)^2) from a table of g(d) = exp(-d^2), linear interpolation.
 2. ``recip``: 1 / x by normalisation (count leading zeros), a seed table and Newton-Raphson.
-3. ``gl_mac``: Grunwald-Letnikov multiply-accumulate over a ring buffer, 48-bit accumulator.
+3. ``gl_mac``: Grunwald-Letnikov multiply-accumulate over a ring buffer, 48-bit accumulator
+   (``gl_mac_pair``: two weight lanes over one ring in one pass, the same bits).
 4. ``sqrt_fx``: square root, digit by digit (one result bit per step, no multiply), nearest or floor.
 
 Bit-exact definitions and measured vs. bound errors: docs/fixed_point.md.
@@ -14,6 +15,7 @@ Bit-exact definitions and measured vs. bound errors: docs/fixed_point.md.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from fractions import Fraction
 import math
@@ -23,8 +25,8 @@ from numba import njit
 
 from firmware_model.fixed import ops
 from firmware_model.fixed.formats import ConfigError, Fmt, dsp_fits, DSP_A_BITS, DSP_B_BITS, ACC_BITS
-from firmware_model.fixed.ops import (clamp_in, requant, ffrac, fmag, fvalid, FLAG_BAD_FORMAT,
-                                      FLAG_OVERFLOW, FLAG_DIV_ZERO, MAX_MAG_BITS)
+from firmware_model.fixed.ops import (clamp_in, requant, ffrac, fhi, flo, fmag, fvalid, FLAG_BAD_FORMAT,
+                                      FLAG_BAD_INPUT, FLAG_OVERFLOW, FLAG_DIV_ZERO, MAX_MAG_BITS)
 
 
 @njit(cache=True)
@@ -83,8 +85,23 @@ class GaussLut:
         return int(out[0]) if shape == () else out.reshape(shape)
 
 
+_GAUSS_LUTS: dict = {}
+
+
 def build_gauss_lut(x_fmt: Fmt, w_fmt: Fmt, out_fmt: Fmt, log2_step: int = -8, log2_dmax: int = 2) -> GaussLut:
-    """Gaussian LUT for inputs x, c in x_fmt and 1/w in w_fmt (unsigned); mu in out_fmt.
+    """Gaussian LUT for inputs x, c in x_fmt and 1/w in w_fmt (unsigned); mu in out_fmt. Built
+    once per set of formats in a process (it does not depend on the gains; every controller's
+    table build asked for the same one), each caller gets its own copy of the table.
+    """
+    key = (x_fmt, w_fmt, out_fmt, int(log2_step), int(log2_dmax))
+    lut = _GAUSS_LUTS.get(key)
+    if lut is None:
+        lut = _GAUSS_LUTS[key] = _build_gauss_lut(x_fmt, w_fmt, out_fmt, log2_step, log2_dmax)
+    return dataclasses.replace(lut, table=lut.table.copy())
+
+
+def _build_gauss_lut(x_fmt: Fmt, w_fmt: Fmt, out_fmt: Fmt, log2_step: int, log2_dmax: int) -> GaussLut:
+    """build_gauss_lut's work (uncached).
 
     The distance d = |x - c| * (1/w) is formed exactly at frac = x.frac + w.frac; its bits above
     ``shift`` index the table, the bits below are the interpolation fraction.
@@ -270,18 +287,60 @@ def build_gl_mac(weights, e_fmt: Fmt, w_fmt: Fmt, out_fmt: Fmt, acc_bits: int = 
         raise ConfigError(f"gl_mac: {e_fmt.short} x {w_fmt.short} does not fit a {dsp[0]} x {dsp[1]} multiplier")
     if not 2 <= acc_bits <= 63:
         raise ConfigError(f"gl_mac: acc_bits = {acc_bits} outside [2, 63]")
-    raw = np.array([ops.quantize_exact(float(v), w_fmt, ops.RND_HALF_UP, ops.OVF_CHECKED)[0] for v in w], dtype=np.int64)
-    over = [j for j, v in enumerate(w) if ops.quantize_exact(float(v), w_fmt, ops.RND_HALF_UP, ops.OVF_CHECKED)[1]]
+    q = [ops.quantize_exact(float(v), w_fmt, ops.RND_HALF_UP, ops.OVF_CHECKED) for v in w]
+    raw = np.array([r for r, _ in q], dtype=np.int64)
+    over = [j for j, (_, flags) in enumerate(q) if flags]
     if over:
         raise ConfigError(f"gl_mac: weight {over[0]} = {w[over[0]]:.6g} does not fit {w_fmt.short}")
     emax = max(-e_fmt.min_raw, e_fmt.max_raw)
     worst = sum(abs(int(v)) for v in raw) * emax
     if worst > (1 << (acc_bits - 1)) - 1:
         raise ConfigError(f"gl_mac: worst-case sum {worst} does not fit a {acc_bits}-bit accumulator")
-    werr = float(sum(abs(w_fmt.exact(int(q)) - Fraction(float(v))) for q, v in zip(raw, w)))
+    werr = float(_abs_error_sum(raw, w, w_fmt.frac_bits))
     emax_v = max(abs(e_fmt.min_value), abs(e_fmt.max_value))
     bound = werr * emax_v + out_fmt.resolution / 2.0
     return GLMac(raw, e_fmt, w_fmt, out_fmt, acc_bits, worst, werr, bound)
+
+
+def _abs_error_sum(raw, values, frac_bits: int) -> Fraction:
+    """sum_j |raw_j 2^-frac_bits - values_j| exactly (values float64, so dyadic: n_j / d_j with
+    d_j a power of two), over the common denominator 2^frac_bits max d_j in integers; the same
+    Fraction as summing Fractions term by term, some 20x faster (the table build of a run)."""
+    if frac_bits < 0:
+        return sum((abs(Fraction(int(r)) * Fraction(2) ** -frac_bits - Fraction(float(v))) for r, v in zip(raw, values)),
+                   Fraction(0))
+    ratios = [float(v).as_integer_ratio() for v in values]
+    dmax = max(d for _, d in ratios)
+    scale = 1 << frac_bits
+    total = sum(abs(int(r) * d - n * scale) * (dmax // d) for r, (n, d) in zip(raw, ratios))
+    return Fraction(total, scale * dmax)
+
+
+@njit(cache=True)
+def gl_mac_ok(H, L, pos, e_fmt, w_fmt, out_fmt, acc_bits, rnd, ovf):
+    """gl_mac's precondition: valid formats and modes, L <= H, 0 <= pos < H, the exact sum fits
+    int64 (mag e + mag w + bits of L <= 62) and a 2..63-bit accumulator."""
+    return ((fvalid(e_fmt) and fvalid(w_fmt) and fvalid(out_fmt)) and L <= H and 0 <= pos < H
+            and fmag(e_fmt) + fmag(w_fmt) + bit_length(L) <= MAX_MAG_BITS and 2 <= acc_bits <= 63
+            and 0 <= rnd < ops.N_RND and 0 <= ovf < ops.N_OVF)
+
+
+@njit(cache=True)
+def gl_partial_sum_leaves(hist, pos, w, w_fmt, e_fmt, acc_bits):
+    """Whether a partial sum of gl_mac (operands clamped to their formats, newest first) leaves
+    the signed acc_bits accumulator: the per-sample test, run only when the bound of gl_mac's
+    single pass does not exclude it."""
+    H = hist.size
+    acc_hi = (np.int64(1) << (acc_bits - 1)) - 1
+    acc_lo = -acc_hi - 1
+    w_hi, w_lo, e_hi, e_lo = fhi(w_fmt), flo(w_fmt), fhi(e_fmt), flo(e_fmt)
+    s = np.int64(0)
+    for j in range(w.size):
+        i = pos - j if j <= pos else H + pos - j
+        s += min(max(w[j], w_lo), w_hi) * min(max(hist[i], e_lo), e_hi)
+        if s > acc_hi or s < acc_lo:
+            return True
+    return False
 
 
 @njit(cache=True)
@@ -289,27 +348,80 @@ def gl_mac(hist, pos, w, e_fmt, w_fmt, out_fmt, acc_bits, rnd, ovf, status):
     """sum_j w[j] hist[(pos - j) mod H] in a signed acc_bits accumulator, then resized to out_fmt.
 
     hist[pos] is the newest sample. Every partial sum is checked against the accumulator range
-    (FLAG_OVERFLOW), so an unflagged result equals a wrapping hardware accumulator of acc_bits.
+    (FLAG_OVERFLOW), so an unflagged result equals a wrapping hardware accumulator of acc_bits;
+    operands outside their formats are clamped to them and flag FLAG_BAD_INPUT (ops.clamp_in).
+
+    One pass without a wrap test (hist[pos - j] while j <= pos, then hist[H + pos - j]); the
+    operand checks are branch-free (clamps, their flag collected in a local); the partial sums are
+    all bounded by sum_j |w_j e_j|, summed alongside: only when that bound leaves the accumulator
+    is each partial sum tested (gl_partial_sum_leaves, a second pass in the same order).
     """
     H = hist.size
     L = w.size
-    if (not (fvalid(e_fmt) and fvalid(w_fmt) and fvalid(out_fmt)) or L > H or pos < 0 or pos >= H
-            or fmag(e_fmt) + fmag(w_fmt) + bit_length(L) > MAX_MAG_BITS or acc_bits < 2 or acc_bits > 63
-            or rnd < 0 or rnd >= ops.N_RND or ovf < 0 or ovf >= ops.N_OVF):
+    if not gl_mac_ok(H, L, pos, e_fmt, w_fmt, out_fmt, acc_bits, rnd, ovf):
         status[0] |= FLAG_BAD_FORMAT
         return np.int64(0)
     acc_hi = (np.int64(1) << (acc_bits - 1)) - 1
-    acc_lo = -acc_hi - 1
+    w_hi, w_lo, e_hi, e_lo = fhi(w_fmt), flo(w_fmt), fhi(e_fmt), flo(e_fmt)
+    # |w_j e_j| <= 2^(mag e + mag w), L terms: acc and mag stay below 2^62 (gl_mac_ok)
     acc = np.int64(0)
-    idx = pos
+    mag = np.int64(0)
+    bad = False
     for j in range(L):
-        acc += clamp_in(w[j], w_fmt, status) * clamp_in(hist[idx], e_fmt, status)
-        if acc > acc_hi or acc < acc_lo:
-            status[0] |= FLAG_OVERFLOW
-        idx -= 1
-        if idx < 0:
-            idx = H - 1
+        i = pos - j if j <= pos else H + pos - j
+        wj = w[j]
+        ej = hist[i]
+        bad |= (wj > w_hi) | (wj < w_lo) | (ej > e_hi) | (ej < e_lo)
+        p = min(max(wj, w_lo), w_hi) * min(max(ej, e_lo), e_hi)
+        acc += p
+        mag += p if p >= 0 else -p
+    if bad:
+        status[0] |= FLAG_BAD_INPUT
+    if mag > acc_hi and gl_partial_sum_leaves(hist, pos, w, w_fmt, e_fmt, acc_bits):
+        status[0] |= FLAG_OVERFLOW
     return requant(acc, ffrac(e_fmt) + ffrac(w_fmt) - ffrac(out_fmt), out_fmt, rnd, ovf, status)
+
+
+@njit(cache=True)
+def gl_mac_pair(hist, pos, w_a, w_b, e_fmt, wa_fmt, wb_fmt, oa_fmt, ob_fmt, acc_bits, rnd, ovf, status):
+    """(gl_mac(hist, pos, w_a, e_fmt, wa_fmt, oa_fmt, ...), gl_mac(hist, pos, w_b, e_fmt, wb_fmt,
+    ob_fmt, ...)) in one pass over the ring (the RTL's gl_mac_pair: one history, two weight lanes):
+    the same results and flags as the two calls (which it makes when a precondition fails or the
+    lanes differ in length)."""
+    H = hist.size
+    L = w_a.size
+    if (w_b.size != L or not gl_mac_ok(H, L, pos, e_fmt, wa_fmt, oa_fmt, acc_bits, rnd, ovf)
+            or not gl_mac_ok(H, L, pos, e_fmt, wb_fmt, ob_fmt, acc_bits, rnd, ovf)):
+        return (gl_mac(hist, pos, w_a, e_fmt, wa_fmt, oa_fmt, acc_bits, rnd, ovf, status),
+                gl_mac(hist, pos, w_b, e_fmt, wb_fmt, ob_fmt, acc_bits, rnd, ovf, status))
+    acc_hi = (np.int64(1) << (acc_bits - 1)) - 1
+    a_hi, a_lo, b_hi, b_lo, e_hi, e_lo = fhi(wa_fmt), flo(wa_fmt), fhi(wb_fmt), flo(wb_fmt), fhi(e_fmt), flo(e_fmt)
+    acc_a = np.int64(0)
+    acc_b = np.int64(0)
+    mag_a = np.int64(0)
+    mag_b = np.int64(0)
+    bad = False
+    for j in range(L):
+        i = pos - j if j <= pos else H + pos - j
+        ej = hist[i]
+        wa = w_a[j]
+        wb = w_b[j]
+        bad |= (ej > e_hi) | (ej < e_lo) | (wa > a_hi) | (wa < a_lo) | (wb > b_hi) | (wb < b_lo)
+        ec = min(max(ej, e_lo), e_hi)
+        pa = min(max(wa, a_lo), a_hi) * ec
+        pb = min(max(wb, b_lo), b_hi) * ec
+        acc_a += pa
+        acc_b += pb
+        mag_a += pa if pa >= 0 else -pa
+        mag_b += pb if pb >= 0 else -pb
+    if bad:
+        status[0] |= FLAG_BAD_INPUT
+    if ((mag_a > acc_hi and gl_partial_sum_leaves(hist, pos, w_a, wa_fmt, e_fmt, acc_bits))
+            or (mag_b > acc_hi and gl_partial_sum_leaves(hist, pos, w_b, wb_fmt, e_fmt, acc_bits))):
+        status[0] |= FLAG_OVERFLOW
+    ra = requant(acc_a, ffrac(e_fmt) + ffrac(wa_fmt) - ffrac(oa_fmt), oa_fmt, rnd, ovf, status)
+    rb = requant(acc_b, ffrac(e_fmt) + ffrac(wb_fmt) - ffrac(ob_fmt), ob_fmt, rnd, ovf, status)
+    return ra, rb
 
 
 @njit(cache=True)
