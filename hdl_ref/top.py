@@ -210,42 +210,63 @@ def program(table: FormatTable, consts: dict) -> tuple[Program, Program]:
     return f, b
 
 
-def _schedule(p: Program) -> int:
-    """ASAP list scheduling, longest remaining path first, 1 multiplier and 1 gauss issue per
-    cycle, recip not pipelined. Returns the program length (every result written)."""
-    prod = {o.dst: o for o in p.ops if o.dst}
-    lat = {o.id: LAT["alu" if o.kind in ("add", "sub", "neg", "resize", "sat") else o.kind] for o in p.ops}
-    succ = {o.id: [] for o in p.ops}
-    for o in p.ops:
-        for s in o.srcs:
+def op_outputs(o: Op) -> tuple:
+    """Registers an op writes: its dst and any further ones (``extra["also"]``: a unit with two results)."""
+    return ((o.dst,) if o.dst else ()) + tuple(o.extra.get("also", ()))
+
+
+def op_deps(o: Op) -> tuple:
+    """Sources an op waits for: its operands and the flag of its ``when`` (force_program's branches)."""
+    return tuple(s for s in (*o.srcs, o.extra.get("when")) if s is not None)
+
+
+def list_schedule(ops, lat, unit, occupancy: dict, earliest=None) -> int:
+    """ASAP list scheduling, longest remaining path first. ``lat(o)``: cycles from issue to the
+    result in its register; ``unit(o)``: the shared unit it issues on (None: its own ALU);
+    ``occupancy[unit]``: 1 = pipelined (one issue per cycle, any free cycle), n > 1 = an FSM busy n
+    cycles from its issue (issues in scheduling order); ``earliest(o)``: a lower bound of its issue.
+    Sets every ``o.t``; returns the program length (every result written)."""
+    prod = {d: o for o in ops for d in op_outputs(o)}
+    lat_of = {o.id: lat(o) for o in ops}
+    succ = {o.id: [] for o in ops}
+    for o in ops:
+        for s in op_deps(o):
             if s in prod:
                 succ[prod[s].id].append(o.id)
     prio = {}
-    for o in reversed(p.ops):
-        prio[o.id] = lat[o.id] + max((prio[s] for s in succ[o.id]), default=0)
+    for o in reversed(ops):
+        prio[o.id] = lat_of[o.id] + max((prio[s] for s in succ[o.id]), default=0)
     ready = {}
-    busy = {"mul": set(), "gauss": set()}
-    recip_free = 0
+    busy = {u: set() for u, n in occupancy.items() if n == 1}
+    free = {u: 0 for u, n in occupancy.items() if n > 1}
     done = set()
-    pending = list(p.ops)
+    pending = list(ops)
     while pending:
-        cand = [o for o in pending if all(s not in prod or prod[s].id in done for s in o.srcs)]
+        cand = [o for o in pending if all(s not in prod or prod[s].id in done for s in op_deps(o))]
         cand.sort(key=lambda o: -prio[o.id])
         o = cand[0]
-        t = max([ready[s] for s in o.srcs if s in prod] + [0])
-        if o.kind in busy:
-            while t in busy[o.kind]:
+        t = max([ready[s] for s in op_deps(o) if s in prod] + [earliest(o) if earliest else 0])
+        u = unit(o)
+        if u in busy:
+            while t in busy[u]:
                 t += 1
-            busy[o.kind].add(t)
-        elif o.kind == "recip":
-            t = max(t, recip_free)
-            recip_free = t + RECIP_WB
+            busy[u].add(t)
+        elif u is not None:
+            t = max(t, free[u])
+            free[u] = t + occupancy[u]
         o.t = t
-        if o.dst:
-            ready[o.dst] = t + lat[o.id]
+        for d in op_outputs(o):
+            ready[d] = t + lat_of[o.id]
         done.add(o.id)
         pending.remove(o)
-    return max(o.t + lat[o.id] for o in p.ops)
+    return max(o.t + lat_of[o.id] for o in ops)
+
+
+def _schedule(p: Program) -> int:
+    """afsmc_top's schedule: 1 multiplier and 1 gauss issue per cycle, recip not pipelined."""
+    return list_schedule(p.ops, lambda o: LAT["alu" if o.kind in ALU_KINDS else o.kind],
+                         lambda o: o.kind if o.kind in ("mul", "gauss", "recip") else None,
+                         {"mul": 1, "gauss": 1, "recip": RECIP_WB})
 
 
 def ext(expr, fmt: Fmt, width: int, shift: int = 0) -> str:
@@ -305,6 +326,7 @@ class _Emitter:
         self.err_terms = []      # (program, state, ovf wire)
         self.sat_terms = {p: [] for p in SAT_POINTS}
         self.layout = []         # (column name, offset, width, signed) of the dbg bus per corner
+        self.alu_kinds = ALU_KINDS
 
     def w(self, line=""):
         self.L.append(line)
@@ -448,6 +470,53 @@ class _Emitter:
           ".done(gl_done), .busy(gl_busy[gc]), .ya(gli_y[gc]), .yb(gld_y[gc]));")
         w("    end endgenerate")
 
+    # ---- hooks (hdl_ref.force_top's emitter overrides them) ----
+    def alu(self, o: Op, srcs, v, p: Program):
+        """(lines, checked-overflow wire, saturation expression) of one combinational op."""
+        return alu_op(o, srcs, v)
+
+    def gate(self, o: Op, cond: str) -> str:
+        """An op's overflow / saturation event as counted (the model counts only ops it runs)."""
+        return cond
+
+    def term_phase(self, o: Op, ph: str) -> str:
+        """The condition under which an op's events count (its program's phase)."""
+        return ph
+
+    def on_write(self, dst: str, val: str, dbg_of: dict) -> list[str]:
+        """Statements beside ``r_<dst> <= val`` (debug copy, state and output registers)."""
+        out = []
+        if dst in dbg_of:
+            out.append(f"dbg_{dbg_of[dst]}[corner] <= {val};")
+        if dst == "phn":
+            out.append(f"phi_m[corner] <= {val};")
+        if dst == "e":
+            out.append(f"e_m[corner] <= {val};")
+        if dst == "u":
+            out.append(f"u_m[corner] <= {val};")
+        return out
+
+    def unit_op(self, o: Op, srcs, writes: dict, comb: dict, ph: str) -> None:
+        """A gauss / recip / GL issue: its decoded inputs (comb) and result writes."""
+        if o.kind == "gauss":
+            (ex, _), (ec, _) = srcs
+            comb.setdefault(o.t, []).append(f"g_valid_n = 1'b1; g_x_n = {ex}; g_c_n = {ec};")
+            writes.setdefault(o.t + UNIT_IN_REG + GAUSS_PIPE + GAUSS_PIPE_IN + GAUSS_PIPE_RD + 2, []).append((o.dst, "g_mu"))
+        elif o.kind == "recip":
+            (ex, _), = srcs
+            comb.setdefault(o.t, []).append(f"rc_start_n = 1'b1; rc_x_n = {ex};")
+            writes.setdefault(o.t + UNIT_IN_REG + RECIP_WB, []).append((o.dst, "rc_y"))
+            self.err_terms.append((self.term_phase(o, ph), o.t + UNIT_IN_REG + RECIP_WB, self.gate(o, "(rc_ovf | rc_dz)")))
+        elif o.kind == "glstart":
+            comb.setdefault(o.t, []).append("gl_go[corner] = 1'b1;")
+        else:
+            raise ValueError(f"op kind {o.kind} has no datapath form")
+
+    def after_case(self, ph: str) -> None:
+        if ph == "front":  # the sensor inputs are internals columns too
+            for j in range(5):
+                self.seq.append(f"        if (st == 9'd0) dbg_{INTERNAL_NAMES[j]}[corner] <= in_{SIN_COLS[j]};")
+
     def datapath(self, p: Program, name):
         w, t = self.w, self.t
         ph = name
@@ -457,10 +526,11 @@ class _Emitter:
         issue = {}      # state -> list of verilog statements (sequential, multiplier operands)
         comb = {}       # state -> list of blocking statements (gauss / recip inputs)
         for o in p.ops:
-            if o.dst:
-                w(f"    reg [{bits(o.out)}-1:0] r_{o.dst};")
+            for d in op_outputs(o):
+                fm = p.src[d][1]
+                w(f"    reg [{bits(fm.name)}-1:0] r_{d};" if fm is not None else f"    reg r_{d};")
         for o in p.ops:
-            srcs = [p.src[s] for s in o.srcs]
+            srcs = [(None, None) if s is None else p.src[s] for s in o.srcs]
             v = f"v_{o.dst}" if o.dst else None
             if o.kind == "mul":
                 (ea, fa), (eb, fb) = srcs
@@ -478,30 +548,20 @@ class _Emitter:
                 k = kinds[key]
                 issue.setdefault(o.t, []).append(f"ma <= {ext(ea, fa, MUL_A)}; mb <= {ext(eb, fb, MUL_B)};")
                 writes.setdefault(o.t + 2, []).append((o.dst, f"{k}_y"))
-                self.err_terms.append((ph, o.t + 2, f"{k}_ovf"))
-            elif o.kind in ALU_KINDS:
-                lines, ovf, sat = alu_op(o, srcs, v)
+                self.err_terms.append((self.term_phase(o, ph), o.t + 2, self.gate(o, f"{k}_ovf")))
+            elif o.kind in self.alu_kinds:
+                lines, ovf, sat = self.alu(o, srcs, v, p)
                 for line in lines:
                     w(line)
                 writes.setdefault(o.t, []).append((o.dst, v))
                 if ovf:
-                    self.err_terms.append((ph, o.t, ovf))
+                    self.err_terms.append((self.term_phase(o, ph), o.t, self.gate(o, ovf)))
                 if sat:
-                    self.sat_terms[o.extra["point"]].append((ph, o.t, sat))
-            elif o.kind == "gauss":
-                (ex, _), (ec, _) = srcs
-                comb.setdefault(o.t, []).append(f"g_valid_n = 1'b1; g_x_n = {ex}; g_c_n = {ec};")
-                writes.setdefault(o.t + UNIT_IN_REG + GAUSS_PIPE + GAUSS_PIPE_IN + GAUSS_PIPE_RD + 2, []).append((o.dst, "g_mu"))
-            elif o.kind == "recip":
-                (ex, _), = srcs
-                comb.setdefault(o.t, []).append(f"rc_start_n = 1'b1; rc_x_n = {ex};")
-                writes.setdefault(o.t + UNIT_IN_REG + RECIP_WB, []).append((o.dst, "rc_y"))
-                self.err_terms.append((ph, o.t + UNIT_IN_REG + RECIP_WB, "(rc_ovf | rc_dz)"))
-            elif o.kind == "glstart":
-                comb.setdefault(o.t, []).append("gl_go[corner] = 1'b1;")
+                    self.sat_terms[o.extra["point"]].append((self.term_phase(o, ph), o.t, self.gate(o, sat)))
+            else:
+                self.unit_op(o, srcs, writes, comb, ph)
         setattr(self, f"{ph}_comb", comb)
         dbg_of = {r: n for n, r in p.dbg.items()}
-        lay = {n: (o_, wd) for n, o_, wd, _ in self.layout}
         w = self.seq.append
         w(f"        if ({ph}) begin")
         w("        case (st)")
@@ -511,19 +571,11 @@ class _Emitter:
                 w(f"            {stmt}")
             for dst, val in writes.get(s, []):
                 w(f"            r_{dst} <= {val};")
-                if dst in dbg_of:
-                    w(f"            dbg_{dbg_of[dst]}[corner] <= {val};")
-                if dst == "phn":
-                    w(f"            phi_m[corner] <= {val};")
-                if dst == "e":
-                    w(f"            e_m[corner] <= {val};")
-                if dst == "u":
-                    w(f"            u_m[corner] <= {val};")
+                for stmt in self.on_write(dst, val, dbg_of):
+                    w(f"            {stmt}")
             w("        end")
         w("        default: ;\n        endcase")
-        if ph == "front":  # the sensor inputs are internals columns too
-            for j in range(5):
-                w(f"        if (st == 9'd0) dbg_{INTERNAL_NAMES[j]}[corner] <= in_{SIN_COLS[j]};")
+        self.after_case(ph)
         w("        end")
 
     def control(self):

@@ -62,13 +62,14 @@ async def _sample(dut, vec, sin, keys=OUTPUTS):
 async def replay(dut):
     vec = load_vectors()
     await _reset(dut)
-    res = {k: [] for k in OUTPUTS}
     cycles = set()
     resets = set(vec.get("reset_at", ()))
+    keys = tuple(vec.get("outputs", OUTPUTS))  # force_top has a state output too
+    res = {k: [] for k in keys}
     for k, sin in enumerate(vec["sin"]):
         if k in resets:  # rst between samples: the model's reset() before sample k
             await _reset(dut, clock=False)
-        out, cyc = await _sample(dut, vec, sin)
+        out, cyc = await _sample(dut, vec, sin, keys)
         for k, v in out.items():
             res[k].append(str(v) if k == "dbg" else v)
         cycles.add(cyc)

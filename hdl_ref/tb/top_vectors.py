@@ -90,34 +90,36 @@ def raw_trace(sin, name: str = "raw") -> dict:
     return rec
 
 
-def extreme_frames(n: int, seed: int = 7) -> np.ndarray:
+def extreme_frames(n: int, seed: int = 7, rmax=None) -> np.ndarray:
     """Raw frames at the extremes: per corner and column a sign and a magnitude in {full range,
     half, 1e-3, 0} held for 1-60 samples, so the integral builds up and every saturating point
-    (x clip, s, Fd, e, u_i, u) clamps with both signs (tests/test_hdl_top.py checks the coverage)."""
+    (x clip, s, Fd, e, u_i, u) clamps with both signs (tests/test_hdl_top.py checks the coverage).
+    rmax: the columns' raw limits (None: the DBC frame's five, tables.IN_RAW_MAX)."""
     from firmware_model.fixed.tables import IN_RAW_MAX
 
     rng = np.random.default_rng(seed)
-    rmax = np.array(IN_RAW_MAX, dtype=np.int64)
-    out = np.zeros((n, 4, 5), dtype=np.int64)
+    rmax = np.array(IN_RAW_MAX if rmax is None else rmax, dtype=np.int64)
+    out = np.zeros((n, 4, rmax.size), dtype=np.int64)
     k = 0
     while k < n:
         hold = int(rng.integers(1, 61))
-        sign = rng.choice([-1, 1], (4, 5))
-        mag = rng.choice([1.0, 0.5, 1e-3, 0.0], (4, 5))
+        sign = rng.choice([-1, 1], (4, rmax.size))
+        mag = rng.choice([1.0, 0.5, 1e-3, 0.0], (4, rmax.size))
         out[k:k + hold] = np.round(sign * mag * rmax).astype(np.int64)
         k += hold
     return out
 
 
-def random_frames(n: int, seed: int = 11) -> np.ndarray:
+def random_frames(n: int, seed: int = 11, rmax=None) -> np.ndarray:
     """Random raw frames over the whole DBC range, mixing small, moderate and full-scale values
-    (each column's magnitude class drawn per sample), so the state is driven everywhere."""
+    (each column's magnitude class drawn per sample), so the state is driven everywhere.
+    rmax: as extreme_frames."""
     from firmware_model.fixed.tables import IN_RAW_MAX
 
     rng = np.random.default_rng(seed)
-    rmax = np.array(IN_RAW_MAX, dtype=np.int64)
-    scale = rng.choice([3e-4, 2e-2, 1.0], (n, 4, 5))
-    return np.round(rng.uniform(-1.0, 1.0, (n, 4, 5)) * scale * rmax).astype(np.int64)
+    rmax = np.array(IN_RAW_MAX if rmax is None else rmax, dtype=np.int64)
+    scale = rng.choice([3e-4, 2e-2, 1.0], (n, 4, rmax.size))
+    return np.round(rng.uniform(-1.0, 1.0, (n, 4, rmax.size)) * scale * rmax).astype(np.int64)
 
 
 def build_top(sim: str):

@@ -1,0 +1,483 @@
+"""Generator of ``force_top``: the whole ``afsmc-eq-fixed`` controller (firmware_model.fixed.force_loop
+``fixed_force_step``: the integer AFSMC outer law, stage E, the inner force loop) for four corners
+on one time-multiplexed datapath, in the manner of ``afsmc_top`` (hdl_ref.top).
+
+One op list per corner (``program``): afsmc_top's front program up to the phi_hat update (the
+model's ``controller.afsmc_outer``; its registers prefixed ``o_``) and the force loop's op list
+(``hdl_ref.force_program``: stage E, predict ... adapt_kff), scheduled together by ``top.list_schedule``
+on the shared units:
+
+- one 25 x 18 multiplier (every product of both parts fits it), each product kind rounding the shared
+  product with its own ``fx_resize`` (afsmc_top's datapath code, ``top._Emitter.datapath``);
+- one ``gauss_mu`` pipeline and one ``recip`` (mu_sum -> recip) for the outer law; one ``sqrt_fx``
+  (rad -> sq) and two ``recip`` (sq -> rsq, dvms_f -> inv_ms) for the inner loop;
+- per corner one ``gl_mac_pair`` (L = the trim memory, 64): the corner's ef ring and its D^-lambda /
+  D^eta lanes, each lane only its corner's weight row; the MACs over the L - 1 older samples start
+  with the update (``pre``), ``fin`` writes ef and adds its term when ef exists;
+- adds, resizes, comparisons, muxes and the saturating points as their own small operators.
+
+The two parts of one corner share nothing but Fd, so the schedule is *software pipelined*: body k
+(T + 1 cycles, the same static schedule every time) runs the outer law of corner k and the inner
+loop of corner k - 1, whose Fd the previous body handed over; five bodies cover the four corners
+(the outer half idles in the last, the inner half in the first: their events and writes are gated).
+The body's last cycle hands over: the inner corner's state (fd_c, fd_p, dv, xv_ref, kff, dvms,
+started) and command, the outer corner's phi_hat and Fd. Then the rings advance and ``done`` pulses.
+
+Constants are ``$readmemh``-loaded from the files of ``afsmc gains export --controller afsmc-eq-fixed``
+(parameters ``<NAME>_FILE``, default the exporter's names: outer tables as afsmc_top, the inner
+loop's ``il_*``); only the tables the datapath reads are declared. ``python -m hdl_ref.force_top``
+writes hdl_ref/rtl/force_top.v (checked in; tests/test_hdl_force_top.py checks it is current).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+from firmware_model.export import MEMH_PATTERN
+from firmware_model.export.layout import CONTROLLER_EQ, INNER_PREFIX, items_for
+from firmware_model.fixed.force_tables import FI_NAMES, FK_NAMES, FP_NAMES, FSAT_POINTS, build_force_tables
+from firmware_model.fixed.formats import FormatTable, load_table
+from firmware_model.fixed.tables import INTERNAL_NAMES
+
+from hdl_ref import RTL_DIR, force_program as fpg, force_stages, top
+from hdl_ref.top import GL_FIN_CYCLES, GL_RD_REG, LAT, MUL_A, MUL_B, MUL_P, RECIP_WB, UNIT_IN_REG, bits, fp
+
+#: the outer law's saturating points that afsmc_outer runs (status[1..3]), then the inner loop's (status[8..19])
+OUTER_SAT = ("x_clip", "s", "fd")
+SAT_ORDER = OUTER_SAT + FSAT_POINTS
+#: inner-loop state written back at the hand-over: (state source, the register it takes)
+STATE_OUT = (("fs_fdr", "fd_c"), ("fs_fdp", "fd_p"), ("fs_dv", "dv"), ("fs_xvr", "xv_ref"), ("fs_kff", "kff_next"),
+             ("fs_dvms", "dvms"))
+FORCE_KINDS = ("abs", "cmp", "inside", "not", "and", "mux", "clamp_hi", "clamp_lo", "clamp")
+ALU_KINDS = top.ALU_KINDS + FORCE_KINDS
+#: fin (cycle t) -> the GL lanes' y, latched with done at the end of cycle t + GL_FIN_CYCLES: read in
+#: the next cycle
+GL_READ = GL_FIN_CYCLES + 1
+#: sqrt_fx: done NB/2 + 1 cycles after its start (22 for rad u2.20 -> sq u1.20), the result
+#: written one cycle later (as recip's RECIP_WB)
+SQRT_DONE = 22
+SQRT_WB = SQRT_DONE + 1
+ROM_TABLES = ("gauss_table", "recip_seed", INNER_PREFIX + "trim_w_int", INNER_PREFIX + "trim_w_der")
+FILE = RTL_DIR / "force_top.v"
+SOURCES = ["fx_resize.v", "gauss_mu.v", "recip.v", "sqrt_fx.v", "gl_mac.v", "force_top.v"]
+#: recip instances by result register: (name, input format, output format)
+RECIPS = {"o_r": ("rc", "mu_sum", "recip"), "rsq": ("rs", "sq", "rsq"), "inv_ms": ("ri", "dvms_f", "inv_ms")}
+
+
+def _recip_of(dst: str):
+    return RECIPS["o_r"] if dst.startswith("o_r") else RECIPS[dst]
+
+
+def lat(o) -> int:
+    """Issue -> result in its register (cycles) of an op of the merged program."""
+    if o.kind in ALU_KINDS:
+        return LAT["alu"]
+    if o.kind == "sqrt":
+        return UNIT_IN_REG + SQRT_WB + 1
+    if o.kind == "gl":
+        return GL_READ + 1
+    return LAT[o.kind]
+
+
+def unit(o):
+    if o.kind in ("mul", "gauss", "sqrt"):
+        return o.kind
+    if o.kind == "recip":
+        return _recip_of(o.dst)[0]
+    return None
+
+
+OCCUPANCY = {"mul": 1, "gauss": 1, "sqrt": SQRT_WB, **{r[0]: RECIP_WB for r in RECIPS.values()}}
+
+
+def outer_constants(ft) -> dict:
+    """afsmc_top's constant sources (top.constants) of the outer law's tables."""
+    return top.constants(ft.outer)
+
+
+def program(ft, table: FormatTable | None = None) -> fpg.ForceProgram:
+    """One corner's ops: the outer law (afsmc_top's front program up to phi_update, registers
+    ``o_*``, each op ``extra["part"] = "o"``) and the force loop with stage E (``part = "i"``),
+    Fd handed over in ``r_fd_hand``; sources named as the force_top module's wires."""
+    table = ft.table if table is None else table
+    oc = outer_constants(ft)
+    front, _ = top.program(table, oc)
+    outer = [o for o in front.ops if o.stage != "force_error" and o.kind != "glstart"]
+    inner = fpg.program(table, eq=True)
+    m = fpg.ForceProgram(table, {})
+    made = {o.dst for o in outer if o.dst}
+    ren = lambda s: f"o_{s}" if s in made else s  # noqa: E731
+    # sources: the corner's sensors (outer corner co, inner corner ci), constants, state
+    for j, col in enumerate(top.SIN_COLS):
+        m.src[f"in{j}"] = (f"o_{col}", table[col])
+    for col in fpg.SFULL_COLS:
+        m.src[col] = (f"i_{col}", table[col])
+    used = {s for o in outer for s in o.srcs}
+    for n, (expr, fm) in oc.items():
+        if n in used:
+            m.src[n] = (expr, fm)
+    for n, (_, fm) in fpg.constants(table).items():
+        assert n not in m.src, f"constant {n} named in both parts"
+        expr = f"ki_{n}" if n in FK_NAMES else f"m_{INNER_PREFIX}{n}[0]"
+        m.src[n] = (expr, fm)
+    for s, fmt in fpg.STATE_INPUTS.items():
+        m.src[s] = (f"{s}_cur", table[fmt])
+    m.src["fs_started"] = ("started[ci]", None)
+    m.src["phi"] = ("phi_cur", table["phi"])
+    m.src["fd_hand"] = ("r_fd_hand", table["fd"])
+    for o in outer:
+        no = dataclasses.replace(o, dst=ren(o.dst) if o.dst else None, srcs=tuple(ren(s) for s in o.srcs),
+                                 extra={**o.extra, "part": "o"}, id=len(m.ops))
+        m.ops.append(no)
+        if no.dst:
+            m.reg(no.dst, no.out)
+    for o in inner.ops:
+        extra = {**o.extra, "part": "i"}
+        if o.kind == "gl":
+            extra["also"] = ("d_der_t",)
+        no = dataclasses.replace(o, srcs=tuple("fd_hand" if s == "fd_outer" else s for s in o.srcs), extra=extra,
+                                 id=len(m.ops))
+        m.ops.append(no)
+        for d in top.op_outputs(no):
+            m.reg(d, inner.src[d][1].name if inner.src[d][1] is not None else None)
+    m.cols = dict(inner.cols)
+    m.dbg = {n: ren(r) for n, r in front.dbg.items() if ren(r) in {o.dst for o in m.ops}}
+    return m
+
+
+class _ForceEmitter(top._Emitter):
+    """afsmc_top's emitter (its datapath code and hooks) for the pipelined force-family body."""
+
+    def __init__(self, table, ft, prog, T, items):
+        super().__init__(table, ft.outer, prog, None, T, 0)
+        self.fft, self.p, self.T, self.items = ft, prog, T, items
+        self.alu_kinds = ALU_KINDS
+        self.sat_terms = {p: [] for p in SAT_ORDER}
+        self.outer_dbg = {r: n for n, r in prog.dbg.items()}
+        self.inner_dbg = {r: n for n, r in prog.cols.items() if n in FI_NAMES}
+
+    # hooks
+    def alu(self, o, srcs, v, p):
+        return force_stages.alu_op(o, srcs, v, p.src[o.dst][1])
+
+    def gate(self, o, cond):
+        w = o.extra.get("when")
+        return f"({cond} & r_{w})" if w else cond
+
+    def term_phase(self, o, ph):
+        return "b_ov" if o.extra["part"] == "o" else "b_iv"
+
+    def on_write(self, dst, val, dbg_of):
+        if dst in self.outer_dbg:
+            return [f"if (ov) dbg_o_{self.outer_dbg[dst]}[co] <= {val};"]
+        if dst in self.inner_dbg:
+            return [f"if (iv) dbg_i_{self.inner_dbg[dst]}[ci] <= {val};"]
+        return []
+
+    def unit_op(self, o, srcs, writes, comb, ph):
+        if o.kind == "gauss":
+            return super().unit_op(o, srcs, writes, comb, ph)
+        if o.kind in ("recip", "sqrt"):
+            (ex, _), = srcs
+            name, wb, flags = ((_recip_of(o.dst)[0], RECIP_WB, "dz") if o.kind == "recip" else ("sq", SQRT_WB, "bad"))
+            comb.setdefault(o.t, []).append(f"{name}_start_n = 1'b1; {name}_x_n = {ex};")
+            at = o.t + UNIT_IN_REG + wb
+            writes.setdefault(at, []).append((o.dst, f"{name}_y"))
+            self.err_terms.append((self.term_phase(o, ph), at, self.gate(o, f"({name}_ovf | {name}_{flags})")))
+            return None
+        if o.kind == "gl":
+            comb.setdefault(o.t, []).append("gl_go[ci] = iv;")
+            at = o.t + GL_READ
+            writes.setdefault(at, []).extend([(o.dst, "gli_y[ci]"), ("d_der_t", "gld_y[ci]")])
+            return None
+        raise ValueError(f"op kind {o.kind} has no datapath form")
+
+    def after_case(self, ph):
+        w = self.seq.append
+        w(f"        if (st == 9'd{self.T}) begin  // hand-over: the inner corner's state and command, the outer's phi_hat and Fd")
+        w("            if (iv) begin")
+        for s, col in STATE_OUT:
+            w(f"                {s}_m[ci] <= r_{col};")
+        w("                started[ci] <= 1'b1; u_m[ci] <= r_u;")
+        w("            end")
+        w("            if (ov) phi_m[co] <= r_o_phn;")
+        w("            r_fd_hand <= r_o_fd;")
+        w("        end")
+
+    # the module
+    def run(self) -> str:
+        t, T, w = self.t, self.T, self.w
+        L = self.fft.tw_int.shape[1]
+        self.memory_len = L
+        hb = max(1, (L - 1).bit_length())
+        sin_w = sum(t[c].total_bits for c in fpg.SFULL_COLS)
+        self.sin_w = sin_w
+        # debug bus: the outer law's internals columns, then the inner loop's (FI_NAMES order)
+        self.layout, off = [], 0
+        for part, names in (("o", [n for n in INTERNAL_NAMES if n in self.p.dbg]),
+                            ("i", [n for n in FI_NAMES if n in self.p.cols and self.p.cols[n] in self.inner_dbg])):
+            for n in names:
+                reg = self.p.dbg[n] if part == "o" else self.p.cols[n]
+                fm = self.p.src[reg][1]
+                wd, sg = (1, 0) if fm is None else (fm.total_bits, int(fm.signed))
+                self.layout.append((f"{part}_{n}", off, wd, sg))
+                off += wd
+        self.dbg_w = off
+        st_w = sum(t[fpg.STATE_INPUTS[s]].total_bits for s, _ in STATE_OUT) + 1
+        self.st_w = st_w
+        w("// generated by hdl_ref.force_top (python -m hdl_ref.force_top): do not edit.")
+        w("// force_top: the fixed-point afsmc-eq-fixed controller of firmware_model/fixed/force_loop.py")
+        w("// (fixed_force_step: AFSMC outer law, stage E, inner force loop), four corners on one")
+        w("// time-multiplexed datapath, bit for bit. Body k (of 5) runs corner k's outer law and corner")
+        w(f"// k-1's inner loop on one static schedule of {T} cycles + 1 hand-over cycle.")
+        w("// Handshake: start (1 cycle, busy low) samples sin = {corner 3, .., corner 0}, each")
+        w("// {xv_in, pl_in, f_in, wd_in, w_in, zd_in, z_in} raw; done pulses when u (4 x u), phi (phi_hat),")
+        w("// state (4 x {started, dvms, kff, xv_ref, dv, fd_p, fd_c}), pos (ring position of the next sample),")
+        w("// sat_cnt (status[1..3] x_clip, s, fd, then status[8..19]), err (a checked narrowing or a unit")
+        w("// flagged: must stay 0) and dbg (internals, layout in hdl_ref.force_top) are valid until the next done.")
+        w(f"// rst: the model's reset(): state, counters, err to zero, then busy {L} cycles while the rings clear.")
+        w("`default_nettype none")
+        files = self.files or {}
+        params = [f"    parameter {n.upper()}_FILE = \"{files.get(n, MEMH_PATTERN.format(name=n))}\"" for n in self.items]
+        w("module force_top #(\n" + ",\n".join(params) + "\n) (clk, rst, start, sin, done, busy, u, phi, state, pos, "
+          "sat_cnt, err, dbg);")
+        w(f"`include \"{top.FORMATS_INCLUDE}\"")
+        w("    input  wire clk;\n    input  wire rst;\n    input  wire start;")
+        w(f"    input  wire [4*{sin_w}-1:0] sin;")
+        w("    output reg  done;\n    output wire busy;")
+        w(f"    output wire [4*{bits('u')}-1:0] u;\n    output wire [4*{bits('phi')}-1:0] phi;")
+        w(f"    output wire [4*{st_w}-1:0] state;")
+        w(f"    output reg  [{hb - 1}:0] pos;")
+        w(f"    output reg  [{len(SAT_ORDER)}*32-1:0] sat_cnt;")
+        w("    output reg  err;")
+        w(f"    output wire [4*{self.dbg_w}-1:0] dbg;")
+        w(f"    localparam [8:0] T_LAST = 9'd{T};")
+        w("    localparam [1:0] PH_IDLE = 2'd0, PH_BODY = 2'd1, PH_ADV = 2'd2, PH_CLEAR = 2'd3;")
+        w("    reg [1:0] phase;\n    reg [2:0] it;\n    reg [8:0] st;")
+        w("    assign busy = phase != PH_IDLE;")
+        w("    wire body = phase == PH_BODY;\n    wire clr = phase == PH_CLEAR;  // after rst: the rings are zeroed, one entry per cycle")
+        w("    wire ov = it != 3'd4;  // the body's outer half runs a corner (co)")
+        w("    wire iv = it != 3'd0;  // the body's inner half runs a corner (ci)")
+        w("    wire b_ov = body & ov;\n    wire b_iv = body & iv;")
+        w("    wire [1:0] co = it[1:0];\n    wire [1:0] ci = it[1:0] - 2'd1;")
+        w("    // ---- constants: the $readmemh files of `afsmc gains export --controller afsmc-eq-fixed`")
+        per_corner = []
+        for n, (fm, a) in self.items.items():
+            if n in ROM_TABLES:
+                continue
+            w(f"    reg [{bits(fm.name)}-1:0] m_{n} [0:{a.size - 1}];")
+            w(f"    initial $readmemh({n.upper()}_FILE, m_{n});")
+            if a.size == 4 and n not in ("kx",):
+                per_corner.append((n, fm))
+        for n, fm in per_corner:
+            if n.startswith(INNER_PREFIX):
+                w(f"    wire [{bits(fm.name)}-1:0] ki_{n[len(INNER_PREFIX):]} = m_{n}[ci];")
+            else:
+                w(f"    wire [{bits(fm.name)}-1:0] k_{n} = m_{n}[co];")
+        w(f"    reg [4*{sin_w}-1:0] sin_r;")
+        w(f"    wire [{sin_w - 1}:0] sin_o = sin_r[co*{sin_w} +: {sin_w}];")
+        w(f"    wire [{sin_w - 1}:0] sin_i = sin_r[ci*{sin_w} +: {sin_w}];")
+        off = 0
+        for c in fpg.SFULL_COLS:
+            wd = t[c].total_bits
+            if c in top.SIN_COLS:
+                w(f"    wire [{bits(c)}-1:0] o_{c} = sin_o[{off} +: {wd}];")
+            w(f"    wire [{bits(c)}-1:0] i_{c} = sin_i[{off} +: {wd}];")
+            off += wd
+        self.sin_layout = []
+        off = 0
+        for c in fpg.SFULL_COLS:
+            self.sin_layout.append((c, off, t[c].total_bits))
+            off += t[c].total_bits
+        # state
+        w(f"    reg [{bits('phi')}-1:0] phi_m [0:3];\n    wire [FMT_PHI_BITS-1:0] phi_cur = phi_m[co];")
+        w("    assign phi = {phi_m[3], phi_m[2], phi_m[1], phi_m[0]};")
+        for s, _ in STATE_OUT:
+            fm = fpg.STATE_INPUTS[s]
+            w(f"    reg [{bits(fm)}-1:0] {s}_m [0:3];\n    wire [{bits(fm)}-1:0] {s}_cur = {s}_m[ci];")
+        w("    reg [3:0] started;")
+        w(f"    reg [{bits('u')}-1:0] u_m [0:3];\n    assign u = {{u_m[3], u_m[2], u_m[1], u_m[0]}};")
+        w(f"    reg [{bits('fd')}-1:0] r_fd_hand;  // the outer law's Fd of the corner whose inner loop runs next")
+        srow = lambda c: "{" + ", ".join([f"started[{c}]"] + [f"{s}_m[{c}]" for s, _ in reversed(STATE_OUT)]) + "}"  # noqa: E731
+        w(f"    assign state = {{{', '.join(srow(c) for c in (3, 2, 1, 0))}}};")
+        w("    integer ci0;\n    initial begin\n        for (ci0 = 0; ci0 < 4; ci0 = ci0 + 1) begin")
+        w("            phi_m[ci0] = {FMT_PHI_BITS{1'b0}}; u_m[ci0] = {FMT_U_BITS{1'b0}};")
+        for s, _ in STATE_OUT:
+            w(f"            {s}_m[ci0] = 0;")
+        w("        end\n        started = 4'd0; r_fd_hand = {FMT_FD_BITS{1'b0}};\n    end")
+        for n, o_, wd, _ in self.layout:
+            w(f"    reg [{wd - 1}:0] dbg_{n} [0:3];")
+            for c in range(4):
+                w(f"    assign dbg[{c}*{self.dbg_w} + {o_} +: {wd}] = dbg_{n}[{c}];")
+        self.units()
+        self.seq = []
+        self.kinds = {}
+        self.datapath(self.p, "body")
+        w("    // ---- the schedule: multiplier operands, register writes per state, the hand-over")
+        w("    always @(posedge clk) begin")
+        self.L += self.seq
+        w("        if (rst | clr) begin  // the model's reset(): phi_hat and the inner state to zero")
+        w("            started <= 4'd0;")
+        for c in range(4):
+            w(f"            phi_m[{c}] <= {{FMT_PHI_BITS{{1'b0}}}};")
+            for s, _ in STATE_OUT:
+                w(f"            {s}_m[{c}] <= 0;")
+        w("        end")
+        w("    end")
+        self.control()
+        w("endmodule\n`default_nettype wire")
+        return "\n".join(self.L) + "\n"
+
+    def units(self):
+        ft, w = self.ft, self.w
+        w("    // ---- shared 25 x 18 multiplier: operands at issue, product one cycle later")
+        w(f"    reg signed [{MUL_A - 1}:0] ma;\n    reg signed [{MUL_B - 1}:0] mb;\n    reg signed [{MUL_P - 1}:0] mp;")
+        w("    always @(posedge clk) mp <= ma * mb;")
+        gl = ft.gauss_lut
+        n_log2 = (len(ft.gauss) - 1).bit_length() - 1
+        w("    // ---- the outer law's Gaussian membership pipeline")
+        w("    reg g_valid, g_valid_n;\n    reg [FMT_X_BITS-1:0] g_x, g_c, g_x_n, g_c_n;\n    /* verilator lint_off UNUSEDSIGNAL */\n"
+          "    wire g_ovalid;\n    /* verilator lint_on UNUSEDSIGNAL */\n    wire [FMT_MU_BITS-1:0] g_mu;")
+        w(f"    gauss_mu #({fp('X', 'x')}, .W_INT(FMT_INV_W_INT), .W_FRAC(FMT_INV_W_FRAC), {fp('OUT', 'gauss_table')}, "
+          f".SHIFT({gl.shift}), .N_LOG2({n_log2}), .PIPE({top.GAUSS_PIPE}), .PIPE_IN({top.GAUSS_PIPE_IN}), "
+          f".PIPE_RD({top.GAUSS_PIPE_RD}), .TABLE_FILE(GAUSS_TABLE_FILE)) u_gauss (.clk(clk), .rst(rst), "
+          ".in_valid(g_valid), .x(g_x), .c(g_c), .inv_w(m_inv_w[0]), .out_valid(g_ovalid), .mu(g_mu));")
+        rl = ft.recip_lut
+        w("    // ---- reciprocals (outer mu_sum, inner sq and dvms_f) and the square root")
+        self.unit_names = []
+        for name, xf, yf in RECIPS.values():
+            self.unit_names.append((name, xf))
+            w(f"    reg {name}_start, {name}_start_n;\n    reg [{bits(xf)}-1:0] {name}_x, {name}_x_n;")
+            w(f"    /* verilator lint_off UNUSEDSIGNAL */\n    wire {name}_done, {name}_busy;\n"
+              f"    /* verilator lint_on UNUSEDSIGNAL */\n    wire {name}_ovf, {name}_dz;\n    wire [{bits(yf)}-1:0] {name}_y;")
+            w(f"    recip #({fp('X', xf)}, {fp('OUT', yf)}, .SEED_BITS({rl.seed_bits}), .ITER({rl.iterations}), "
+              f".RND(0), .OVF(1), .SEED_FILE(RECIP_SEED_FILE)) u_{name} (.clk(clk), .rst(rst), .start({name}_start), "
+              f".x({name}_x), .done({name}_done), .busy({name}_busy), .y({name}_y), .ovf({name}_ovf), .div_zero({name}_dz));")
+        self.unit_names.append(("sq", "rad"))
+        w("    reg sq_start, sq_start_n;\n    reg [FMT_RAD_BITS-1:0] sq_x, sq_x_n;")
+        w("    /* verilator lint_off UNUSEDSIGNAL */\n    wire sq_done, sq_busy;\n    /* verilator lint_on UNUSEDSIGNAL */\n"
+          "    wire sq_ovf, sq_bad;\n    wire [FMT_SQ_BITS-1:0] sq_y;")
+        w(f"    sqrt_fx #({fp('X', 'rad')}, {fp('OUT', 'sq')}, .RND(0), .OVF(1)) u_sq (.clk(clk), .rst(rst), "
+          ".start(sq_start), .x(sq_x), .done(sq_done), .busy(sq_busy), .y(sq_y), .ovf(sq_ovf), .bad(sq_bad));")
+        L = self.memory_len
+        w("    // ---- the trim's GL operators: per corner one ef ring and two lanes (D^-lambda, D^eta), each")
+        w("    // lane only its corner's weight row; the older samples' MACs start with the update (pre), ef and")
+        w("    // its j = 0 term come when the corner's ef exists (fin)")
+        w("    reg [3:0] gl_go;\n    wire gl_pre = phase == PH_IDLE && start;\n    wire gl_adv = phase == PH_ADV;")
+        w("    /* verilator lint_off UNUSEDSIGNAL */\n    wire [3:0] gl_busy, gl_done;\n    /* verilator lint_on UNUSEDSIGNAL */")
+        w("    wire [FMT_D_INT_T_BITS-1:0] gli_y [0:3];\n    wire [FMT_D_DER_T_BITS-1:0] gld_y [0:3];")
+        w("    genvar gc;\n    generate for (gc = 0; gc < 4; gc = gc + 1) begin : g_gl")
+        w(f"        gl_mac_pair #(.E_INT(FMT_EF_INT), .E_FRAC(FMT_EF_FRAC), .A_W_INT(FMT_W_INT_INT), .A_W_FRAC(FMT_W_INT_FRAC), "
+          f"{fp('A_OUT', 'd_int_t')}, .B_W_INT(FMT_W_DER_INT), .B_W_FRAC(FMT_W_DER_FRAC), {fp('B_OUT', 'd_der_t')}, "
+          f".ACC_BITS(48), .L({L}), .H({L}), .W_ROW(gc), .W_ROWS(4), .RD_REG({GL_RD_REG}), .RND(0), .OVF(1), "
+          f".A_W_FILE({(INNER_PREFIX + 'trim_w_int').upper()}_FILE), .B_W_FILE({(INNER_PREFIX + 'trim_w_der').upper()}_FILE)) "
+          "u_gl (.clk(clk), .rst(rst), .push(clr), .start(1'b0), .pre(gl_pre), .fin(gl_go[gc]), .advance(gl_adv | clr), "
+          ".e_in(clr ? {FMT_EF_BITS{1'b0}} : r_ef), .done(gl_done[gc]), .busy(gl_busy[gc]), .ya(gli_y[gc]), .yb(gld_y[gc]));")
+        w("    end endgenerate")
+
+    def control(self):
+        w = self.w
+        w("    // ---- unit issues (decoded from the schedule state), registered once before the units")
+        w("    always @* begin")
+        w("        g_valid_n = 1'b0; g_x_n = {FMT_X_BITS{1'b0}}; g_c_n = {FMT_X_BITS{1'b0}}; gl_go = 4'd0;")
+        for name, xf in self.unit_names:
+            w(f"        {name}_start_n = 1'b0; {name}_x_n = {{{bits(xf)}{{1'b0}}}};")
+        comb = self.body_comb
+        w("        if (body) case (st)")
+        for s in sorted(comb):
+            w(f"            9'd{s}: begin {' '.join(comb[s])} end")
+        w("            default: ;\n        endcase")
+        w("    end")
+        w("    always @(posedge clk) begin")
+        w("        g_valid <= g_valid_n & ~rst; g_x <= g_x_n; g_c <= g_c_n;")
+        for name, _ in self.unit_names:
+            w(f"        {name}_start <= {name}_start_n & ~rst; {name}_x <= {name}_x_n;")
+        w("    end")
+        w("    // ---- sequencing, saturation counters and the checked-overflow flag")
+        w("    always @(posedge clk) begin")
+        w("        done <= 1'b0;")
+        w("        if (rst) begin")
+        w("            phase <= PH_CLEAR; st <= 9'd0; it <= 3'd0; pos <= 0; sat_cnt <= 0; err <= 1'b0;")
+        w("        end else begin")
+        w("            case (phase)")
+        w("            PH_IDLE: if (start) begin sin_r <= sin; phase <= PH_BODY; st <= 9'd0; it <= 3'd0; end")
+        w("            PH_BODY: if (st == T_LAST) begin st <= 9'd0; it <= it + 3'd1; if (it == 3'd4) phase <= PH_ADV; end"
+          " else st <= st + 9'd1;")
+        L = self.memory_len
+        w(f"            PH_ADV: begin phase <= PH_IDLE; done <= 1'b1; pos <= (pos == {L - 1}) ? 0 : pos + 1'b1; end")
+        w(f"            PH_CLEAR: if (st == 9'd{L - 1}) begin phase <= PH_IDLE; st <= 9'd0; end else st <= st + 9'd1;")
+        w("            default: phase <= PH_IDLE;\n            endcase")
+        for k, pt in enumerate(SAT_ORDER):
+            terms = self.sat_terms[pt]
+            assert terms, f"saturating point {pt} has no op"
+            inc = " + ".join(f"{{31'd0, ({ph} && st == 9'd{s} && {c})}}" for ph, s, c in terms)
+            w(f"            sat_cnt[{32 * k} +: 32] <= sat_cnt[{32 * k} +: 32] + {inc};")
+        terms = " | ".join(f"({ph} && st == 9'd{s} && {c})" for ph, s, c in self.err_terms)
+        w(f"            if ({terms}) err <= 1'b1;")
+        w("        end\n    end")
+
+
+@dataclass
+class ForceTopDesign:
+    verilog: str
+    t_body: int           # schedule length of one body (the hand-over cycle comes after)
+    layout: list          # (dbg column "o_<internals>" / "i_<FI name>", offset, width, signed) per corner
+    dbg_w: int
+    sin_layout: list      # (column, offset, width) of one corner's sin slice
+    st_w: int
+    mul_issues: int
+    gl_t: int
+    memory_len: int
+    tables: list          # the $readmemh tables it loads (export names)
+
+    @property
+    def cycles(self) -> int:
+        """start -> done of one 4-corner update: the start cycle, five bodies of T + 1 cycles and the
+        advance (done high in the cycle after it)."""
+        return 5 * (self.t_body + 1) + 2
+
+
+def design(ft=None, files: dict | None = None) -> ForceTopDesign:
+    """The generated top for ForceTables ``ft`` (None: the afsmc-eq default gains); ``files``
+    (export table name -> path) replaces the default $readmemh file names."""
+    ft = default_tables() if ft is None else ft
+    table = ft.table
+    p = program(ft)
+    T = top.list_schedule(p.ops, lat, unit, OCCUPANCY)
+    items = {n: (f, a) for n, f, a in items_for(CONTROLLER_EQ, ft)}
+    exprs = {p.src[s][0] for o in p.ops for s in top.op_deps(o) if s in p.src}
+
+    def reads(n):  # the datapath reads table n (a memory word, a per-corner wire or a unit's file)
+        inner = n[len(INNER_PREFIX):] if n.startswith(INNER_PREFIX) else None
+        return (n in ROM_TABLES or n == "inv_w" or f"k_{n}" in exprs or any(e.startswith(f"m_{n}[") for e in exprs)
+                or (inner is not None and f"ki_{inner}" in exprs))
+
+    keep = {n: v for n, v in items.items() if reads(n)}
+    em = _ForceEmitter(table, ft, p, T, keep)
+    em.files = files
+    text = em.run()
+    gl_t = next(o.t for o in p.ops if o.kind == "gl")
+    L = ft.tw_int.shape[1]
+    # corner 0's fin (body 1) must come after its ring summed the L - 1 older samples (static schedule)
+    assert (T + 1) + gl_t > L - 1 + 3 + GL_RD_REG + 1, (T, gl_t, L)
+    return ForceTopDesign(text, T, em.layout, em.dbg_w, em.sin_layout, em.st_w, sum(o.kind == "mul" for o in p.ops),
+                          gl_t, L, list(keep))
+
+
+def default_tables():
+    from firmware_model.gains import GAINS_DIR, load_gains
+
+    return build_force_tables(load_gains(GAINS_DIR / "afsmc_eq.json"))
+
+
+def write(path: Path = FILE) -> ForceTopDesign:
+    d = design()
+    Path(path).write_text(d.verilog)
+    return d
+
+
+if __name__ == "__main__":
+    d = write()
+    print(f"{FILE}: body {d.t_body} + 1 cycles, {d.cycles} cycles per update, {d.mul_issues} products per body")
