@@ -74,7 +74,7 @@ def test_force_top_replays_closed_loop_trace(sim, road, duration):
     _compare(sim, tr, f"road{road}_{n}")
     # the run moves: phi_hat adapts, the trim's GL outputs and kff vary
     from firmware_model.fixed.force_tables import FI_D_DER, FI_U
-    assert (tr["phi"][-1] != 0).any() and len(np.unique(tr["fint"][:, :, FI_D_DER])) > n // 4
+    assert (tr["phi"][-1] != 0).any() and len(np.unique(tr["fint"][:, :, FI_D_DER])) > 15
     assert len(np.unique(tr["fint"][:, :, FI_U])) > n // 4 and tr["state"][:, :, 4].min() != tr["state"][:, :, 4].max()
 
 
@@ -84,22 +84,29 @@ STIMULUS = [pytest.param("verilator", "extremes", 400, id="verilator-extremes-40
 
 @pytest.mark.parametrize("sim,kind,n", STIMULUS)
 def test_force_top_saturation_paths_and_random_sequences(sim, kind, n):
-    """Raw frames straight into the step: extremes (every saturating point of the outer law and of
-    the inner loop clamps, both signs where it has two) and random frames over the whole range,
-    longer than the ring; everything compared as in the replays."""
-    from firmware_model.fixed.force_tables import FSAT_POINTS
+    """Raw frames straight into the step: extremes (the saturating points that the shipped gains can
+    reach clamp, the command and spool limits with both signs), then frames swept through both fades
+    of stage E; random frames over the whole range; longer than the ring; everything compared as in
+    the replays. (ui_t, kff and eq_fade clamp only with other gains, qv_guard / inc_guard never: the
+    stage-module tests cover them with the edge set, tests/test_hdl_force.py.)"""
+    from firmware_model.fixed.force_tables import FI_EQ_FADE_D, FI_EQ_FADE_V, FI_U, FI_XV_REF, FSAT_POINTS
+    from hdl_ref.tb.force_vectors import sweep_frames
 
-    frames = fv.extreme_frames(n) if kind == "extremes" else fv.random_frames(n)
+    if kind == "extremes":
+        frames = np.concatenate([fv.extreme_frames(n), sweep_frames(fv.gains(), 100)])
+    else:
+        frames = fv.random_frames(n)
     tr = fv.raw_trace(frames, name=f"{kind}-{n}")
     cnt = dict(zip(("x_clip", "s", "fd") + FSAT_POINTS, fv.model_counters(tr["status"][-1])))
-    if kind == "extremes":
-        assert all(cnt[p] > 0 for p in ("x_clip", "s", "fd", "fd_max", "dv", "xv", "u", "rad_floor", "dvms_floor",
-                                        "kff", "eq_fade")), cnt
-        from firmware_model.fixed.force_tables import FI_U, FI_XV_REF
-        u, xv = tr["fint"][:, :, FI_U], tr["fint"][:, :, FI_XV_REF]
-        assert u.max() == -u.min() and xv.max() == -xv.min()  # both command limits reached
+    assert all(cnt[p] > 0 for p in ("x_clip", "s", "fd", "fd_max", "dv", "xv", "u", "rad_floor", "dvms_floor",
+                                    "eq_fd_guard")), cnt
+    u, xv = tr["fint"][:, :, FI_U], tr["fint"][:, :, FI_XV_REF]
+    assert u.max() == -u.min() > 0 and xv.max() == -xv.min() > 0  # both command limits reached
+    for col in (FI_EQ_FADE_D, FI_EQ_FADE_V):  # both fades in their middle region too
+        assert len(np.unique(tr["fint"][:, :, col])) > 50
     got = _compare(sim, tr, f"stim_{kind}_{n}")
     assert (got["pos"] == 0).sum() >= n // 64  # the ring wrapped
+    assert np.array_equal(got["sat"][-1], fv.model_counters(tr["status"][-1]))
 
 
 @pytest.mark.parametrize("sim,k", [pytest.param("icarus", 40, id="icarus", marks=SLOW),

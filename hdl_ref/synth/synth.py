@@ -199,11 +199,12 @@ def _cells(stat_path: Path, top: str) -> dict:
 
 
 def _synthesise(work: Path, read: str, top: str, label: str, res: dict, pnr: bool, seed: int,
-                progress) -> dict:
+                progress, families=("ecp5", "xilinx"), freq_mhz: float = TARGET_MHZ) -> dict:
     """yosys for each family (cell counts, check / latch problems into res), then nextpnr-ecp5 on
-    the ECP5 netlist (utilisation, fmax, critical path). The sources in `read` are in `work`."""
-    for fam, cmd in (("ecp5", f"synth_ecp5 -top {top} -json {top}_ecp5.json"),
-                     ("xilinx", f"synth_xilinx -family xc7 -top {top}")):
+    the ECP5 netlist (utilisation, fmax, critical path; timing-driven for freq_mhz). The sources in
+    `read` are in `work`."""
+    cmds = {"ecp5": f"synth_ecp5 -top {top} -json {top}_ecp5.json", "xilinx": f"synth_xilinx -family xc7 -top {top}"}
+    for fam, cmd in ((f, cmds[f]) for f in families):
         script = (f"read_verilog -defer {read}; hierarchy -top {top}; proc; check; {cmd}; "
                   f"check; tee -q -o {top}_{fam}_stat.json stat -json")
         log = _run([YOSYS, "-q", "-l", f"{top}_{fam}.log", "-p", script], work, work / f"{top}_{fam}.run.log")
@@ -212,7 +213,7 @@ def _synthesise(work: Path, read: str, top: str, label: str, res: dict, pnr: boo
         res[fam] = _cells(work / f"{top}_{fam}_stat.json", top)
         _tick(progress, f"{label}: yosys {fam}")
     if pnr:
-        _run([NEXTPNR, *DEVICE, "--json", f"{top}_ecp5.json", "--freq", str(TARGET_MHZ), "--seed", str(seed),
+        _run([NEXTPNR, *DEVICE, "--json", f"{top}_ecp5.json", "--freq", str(freq_mhz), "--seed", str(seed),
               "--report", f"{top}_pnr.json", "--timing-allow-fail", "-q", "-l", f"{top}_pnr.log"],
              work, work / f"{top}_pnr.run.log")
         rep = json.loads((work / f"{top}_pnr.json").read_text())
@@ -354,3 +355,44 @@ def synth_top(work: Path, pnr: bool = True, seed: int = 1, progress=None) -> dic
     res = {"block": "afsmc_top", "problems": [], "tf": d.tf, "tb": d.tb,
            "cycles": f"{d.cycles} per 4-corner update (start -> done)", "cycles_n": d.cycles}
     return _synthesise(work, read, top_name, "afsmc_top", res, pnr, seed, progress)
+
+
+#: issue 13's targets for a force-family top on the LFE5U-25F
+FORCE_TOP_TARGETS = {"fmax_mhz": 75.0, "lut_frac": 0.40, "update_us": 10.0}
+
+
+def synth_force_top(work: Path, pnr: bool = True, seed: int = 1, progress=None) -> dict:
+    """force_top (hdl_ref.force_top: afsmc-eq-fixed, afsmc-eq default gains) for ECP5 only, P&R on the
+    LFE5U-25F timing-driven for 75 MHz (issue 13's target). As synth_top: the sensor inputs enter
+    through a shift register, the debug and state buses stay unconnected, the commands are registered."""
+    from firmware_model import export
+    from firmware_model.export.layout import CONTROLLER_EQ
+    from hdl_ref import RTL_DIR, force_top, top
+
+    work = Path(work)
+    work.mkdir(parents=True, exist_ok=True)
+    d = force_top.design()
+    from hdl_ref.tb.force_top_vectors import gains
+    doc, _ = export.build_document(gains(), controller=CONTROLLER_EQ)
+    export.write_document(doc, work)
+    (work / "force_top.v").write_text(d.verilog)
+    gen.formats_header(load_table(), work / top.FORMATS_INCLUDE)
+    for f in force_top.SOURCES[:-1]:
+        shutil.copy(RTL_DIR / f, work / f)
+    t = load_table()
+    sin_w = 4 * sum(w for _, _, w in d.sin_layout)
+    ub = 4 * t["u"].total_bits
+    (work / "synth_force_top.v").write_text(
+        "`default_nettype none\nmodule synth_force_top (input wire clk, input wire rst, input wire start_io, "
+        f"input wire din, output reg [{ub - 1}:0] u_io, output reg done_io, output reg busy_io, output reg err_io);\n"
+        f"    reg [{sin_w - 1}:0] sin_sr;\n    reg start_r;\n    wire done, busy, err;\n    wire [{ub - 1}:0] u;\n"
+        f"    always @(posedge clk) begin sin_sr <= {{sin_sr[{sin_w - 2}:0], din}}; start_r <= start_io; "
+        "u_io <= u; done_io <= done; busy_io <= busy; err_io <= err; end\n"
+        "    force_top u_top (.clk(clk), .rst(rst), .start(start_r), .sin(sin_sr), .done(done), .busy(busy), .u(u), "
+        ".phi(), .state(), .pos(), .sat_cnt(), .err(err), .dbg());\nendmodule\n`default_nettype wire\n")
+    top_name = "synth_force_top"
+    read = " ".join(force_top.SOURCES + [f"{top_name}.v"])
+    res = {"block": "force_top", "problems": [], "t_body": d.t_body,
+           "cycles": f"{d.cycles} per 4-corner update (start -> done)", "cycles_n": d.cycles}
+    return _synthesise(work, read, top_name, "force_top", res, pnr, seed, progress, families=("ecp5",),
+                       freq_mhz=FORCE_TOP_TARGETS["fmax_mhz"])
