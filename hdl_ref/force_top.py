@@ -11,9 +11,11 @@ on the shared units:
   product with its own ``fx_resize`` (afsmc_top's datapath code, ``top._Emitter.datapath``);
 - one ``gauss_mu`` pipeline and one ``recip`` (mu_sum -> recip) for the outer law; one ``sqrt_fx``
   (rad -> sq) and two ``recip`` (sq -> rsq, dvms_f -> inv_ms) for the inner loop;
-- per corner one ``gl_mac_pair`` (L = the trim memory, 64): the corner's ef ring and its D^-lambda /
-  D^eta lanes, each lane only its corner's weight row; the MACs over the L - 1 older samples start
-  with the update (``pre``), ``fin`` writes ef and adds its term when ef exists;
+- one ``gl_mac_pair_banked`` (L = the trim memory, 64): the four corners' ef rings in one memory
+  (bank = corner) and the D^-lambda / D^eta lanes with the four corners' weight rows (each set
+  once), one MAC at a time: corner c's MAC over its L - 1 older samples (``pre``) runs while the
+  datapath works on other things (corner 0's from the update's start, corner c's from one cycle
+  after corner c-1's result); ``fin`` writes ef and adds its j = 0 term when ef exists;
 - adds, resizes, comparisons, muxes and the saturating points as their own small operators.
 
 The two parts of one corner share nothing but Fd, so the schedule is *software pipelined*: body k
@@ -188,9 +190,12 @@ class _ForceEmitter(top._Emitter):
             self.err_terms.append((self.term_phase(o, ph), at, self.gate(o, f"({name}_ovf | {name}_{flags})")))
             return None
         if o.kind == "gl":
-            comb.setdefault(o.t, []).append("gl_go[ci] = iv;")
+            comb.setdefault(o.t, []).append("gl_fin = iv;")
             at = o.t + GL_READ
-            writes.setdefault(at, []).extend([(o.dst, "gli_y[ci]"), ("d_der_t", "gld_y[ci]")])
+            writes.setdefault(at, []).extend([(o.dst, "gli_y"), ("d_der_t", "gld_y")])
+            # the unit is idle again: the next corner's MAC over its older samples
+            comb.setdefault(at + 1, []).append("gl_pre = iv && ov; gl_bank = co;")
+            self.gl_pre_t = at + 1
             return None
         raise ValueError(f"op kind {o.kind} has no datapath form")
 
@@ -237,7 +242,7 @@ class _ForceEmitter(top._Emitter):
         w("// state (4 x {started, dvms, kff, xv_ref, dv, fd_p, fd_c}), pos (ring position of the next sample),")
         w("// sat_cnt (status[1..3] x_clip, s, fd, then status[8..19]), err (a checked narrowing or a unit")
         w("// flagged: must stay 0) and dbg (internals, layout in hdl_ref.force_top) are valid until the next done.")
-        w(f"// rst: the model's reset(): state, counters, err to zero, then busy {L} cycles while the rings clear.")
+        w(f"// rst: the model's reset(): state, counters, err to zero, then busy {4 * L} cycles while the rings clear.")
         w("`default_nettype none")
         files = self.files or {}
         params = [f"    parameter {n.upper()}_FILE = \"{files.get(n, MEMH_PATTERN.format(name=n))}\"" for n in self.items]
@@ -362,29 +367,34 @@ class _ForceEmitter(top._Emitter):
         w(f"    sqrt_fx #({fp('X', 'rad')}, {fp('OUT', 'sq')}, .RND(0), .OVF(1)) u_sq (.clk(clk), .rst(rst), "
           ".start(sq_start), .x(sq_x), .done(sq_done), .busy(sq_busy), .y(sq_y), .ovf(sq_ovf), .bad(sq_bad));")
         L = self.memory_len
-        w("    // ---- the trim's GL operators: per corner one ef ring and two lanes (D^-lambda, D^eta), each")
-        w("    // lane only its corner's weight row; the older samples' MACs start with the update (pre), ef and")
-        w("    // its j = 0 term come when the corner's ef exists (fin)")
-        w("    reg [3:0] gl_go;\n    wire gl_pre = phase == PH_IDLE && start;\n    wire gl_adv = phase == PH_ADV;")
-        w("    /* verilator lint_off UNUSEDSIGNAL */\n    wire [3:0] gl_busy, gl_done;\n    /* verilator lint_on UNUSEDSIGNAL */")
-        w("    wire [FMT_D_INT_T_BITS-1:0] gli_y [0:3];\n    wire [FMT_D_DER_T_BITS-1:0] gld_y [0:3];")
-        w("    genvar gc;\n    generate for (gc = 0; gc < 4; gc = gc + 1) begin : g_gl")
-        w(f"        gl_mac_pair #(.E_INT(FMT_EF_INT), .E_FRAC(FMT_EF_FRAC), .A_W_INT(FMT_W_INT_INT), .A_W_FRAC(FMT_W_INT_FRAC), "
+        w("    // ---- the trim's GL operators: one history memory holding the four corners' ef rings (bank =")
+        w("    // corner) and two lanes (D^-lambda, D^eta) holding the four corners' weight rows (wsel = corner), one")
+        w("    // MAC at a time: corner c's MAC over its L - 1 older samples (pre) runs while the outer law works (corner")
+        w("    // 0's from the update's start, corner c's after corner c-1's result), its ef and j = 0 term come when")
+        w("    // the corner's ef exists (fin)")
+        w("    reg gl_fin, gl_pre;\n    reg [1:0] gl_bank;\n    wire gl_adv = phase == PH_ADV;")
+        w("    /* verilator lint_off UNUSEDSIGNAL */\n    wire gl_busy, gl_done;\n    /* verilator lint_on UNUSEDSIGNAL */")
+        w("    wire [FMT_D_INT_T_BITS-1:0] gli_y;\n    wire [FMT_D_DER_T_BITS-1:0] gld_y;")
+        w(f"    gl_mac_pair_banked #(.E_INT(FMT_EF_INT), .E_FRAC(FMT_EF_FRAC), .A_W_INT(FMT_W_INT_INT), .A_W_FRAC(FMT_W_INT_FRAC), "
           f"{fp('A_OUT', 'd_int_t')}, .B_W_INT(FMT_W_DER_INT), .B_W_FRAC(FMT_W_DER_FRAC), {fp('B_OUT', 'd_der_t')}, "
-          f".ACC_BITS(48), .L({L}), .H({L}), .W_ROW(gc), .W_ROWS(4), .RD_REG({GL_RD_REG}), .RND(0), .OVF(1), "
-          f".A_W_FILE({(INNER_PREFIX + 'trim_w_int').upper()}_FILE), .B_W_FILE({(INNER_PREFIX + 'trim_w_der').upper()}_FILE)) "
-          "u_gl (.clk(clk), .rst(rst), .push(clr), .start(1'b0), .pre(gl_pre), .fin(gl_go[gc]), .advance(gl_adv | clr), "
-          ".e_in(clr ? {FMT_EF_BITS{1'b0}} : r_ef), .done(gl_done[gc]), .busy(gl_busy[gc]), .ya(gli_y[gc]), .yb(gld_y[gc]));")
-        w("    end endgenerate")
+          f".ACC_BITS(48), .L({L}), .H({L}), .BANK_BITS(2), .WSEL_BITS(2), .W_ROW(0), .W_ROWS(4), .RD_REG({GL_RD_REG}), "
+          f".RND(0), .OVF(1), .A_W_FILE({(INNER_PREFIX + 'trim_w_int').upper()}_FILE), "
+          f".B_W_FILE({(INNER_PREFIX + 'trim_w_der').upper()}_FILE)) "
+          "u_gl (.clk(clk), .rst(rst), .push(clr), .start(1'b0), .pre(gl_pre), .fin(gl_fin), .advance(gl_adv | clr), "
+          ".bank(gl_bank), .wsel(gl_bank), .e_in(clr ? {FMT_EF_BITS{1'b0}} : r_ef), .done(gl_done), .busy(gl_busy), "
+          ".ya(gli_y), .yb(gld_y));")
 
     def control(self):
         w = self.w
         w("    // ---- unit issues (decoded from the schedule state), registered once before the units")
         w("    always @* begin")
-        w("        g_valid_n = 1'b0; g_x_n = {FMT_X_BITS{1'b0}}; g_c_n = {FMT_X_BITS{1'b0}}; gl_go = 4'd0;")
+        w("        g_valid_n = 1'b0; g_x_n = {FMT_X_BITS{1'b0}}; g_c_n = {FMT_X_BITS{1'b0}}; gl_fin = 1'b0;")
+        w("        gl_pre = phase == PH_IDLE && start;  // corner 0's older samples: with the update")
+        w("        gl_bank = clr ? st[7:6] : 2'd0;  // the clear writes bank st[7:6] at position st[5:0]")
         for name, xf in self.unit_names:
             w(f"        {name}_start_n = 1'b0; {name}_x_n = {{{bits(xf)}{{1'b0}}}};")
         comb = self.body_comb
+        assert self.memory_len == 64, "the clear's bank / position split of st assumes L = 64"
         w("        if (body) case (st)")
         for s in sorted(comb):
             w(f"            9'd{s}: begin {' '.join(comb[s])} end")
@@ -407,7 +417,7 @@ class _ForceEmitter(top._Emitter):
           " else st <= st + 9'd1;")
         L = self.memory_len
         w(f"            PH_ADV: begin phase <= PH_IDLE; done <= 1'b1; pos <= (pos == {L - 1}) ? 0 : pos + 1'b1; end")
-        w(f"            PH_CLEAR: if (st == 9'd{L - 1}) begin phase <= PH_IDLE; st <= 9'd0; end else st <= st + 9'd1;")
+        w(f"            PH_CLEAR: if (st == 9'd{4 * L - 1}) begin phase <= PH_IDLE; st <= 9'd0; end else st <= st + 9'd1;")
         w("            default: phase <= PH_IDLE;\n            endcase")
         for k, pt in enumerate(SAT_ORDER):
             terms = self.sat_terms[pt]
@@ -460,8 +470,11 @@ def design(ft=None, files: dict | None = None) -> ForceTopDesign:
     text = em.run()
     gl_t = next(o.t for o in p.ops if o.kind == "gl")
     L = ft.tw_int.shape[1]
-    # corner 0's fin (body 1) must come after its ring summed the L - 1 older samples (static schedule)
-    assert (T + 1) + gl_t > L - 1 + 3 + GL_RD_REG + 1, (T, gl_t, L)
+    # the static schedule: corner 0's fin (body 1) after its MAC over the L - 1 older samples (from the
+    # update's start), corner c's fin (body c + 1) after its MAC that began one cycle after corner
+    # c-1's result (body c); the MAC reads L - 1 samples, then product, accumulate: L + 3 + RD_REG
+    mac = L + 3 + GL_RD_REG
+    assert (T + 1) + gl_t > mac and (T + 1) + gl_t - em.gl_pre_t > mac, (T, gl_t, em.gl_pre_t, L)
     return ForceTopDesign(text, T, em.layout, em.dbg_w, em.sin_layout, em.st_w, sum(o.kind == "mul" for o in p.ops),
                           gl_t, L, list(keep))
 

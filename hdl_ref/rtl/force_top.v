@@ -8,7 +8,7 @@
 // state (4 x {started, dvms, kff, xv_ref, dv, fd_p, fd_c}), pos (ring position of the next sample),
 // sat_cnt (status[1..3] x_clip, s, fd, then status[8..19]), err (a checked narrowing or a unit
 // flagged: must stay 0) and dbg (internals, layout in hdl_ref.force_top) are valid until the next done.
-// rst: the model's reset(): state, counters, err to zero, then busy 64 cycles while the rings clear.
+// rst: the model's reset(): state, counters, err to zero, then busy 256 cycles while the rings clear.
 `default_nettype none
 module force_top #(
     parameter KX_FILE = "afsmc_kx.memh",
@@ -932,21 +932,20 @@ module force_top #(
     wire sq_ovf, sq_bad;
     wire [FMT_SQ_BITS-1:0] sq_y;
     sqrt_fx #(.X_SIGNED(FMT_RAD_SIGNED), .X_INT(FMT_RAD_INT), .X_FRAC(FMT_RAD_FRAC), .OUT_SIGNED(FMT_SQ_SIGNED), .OUT_INT(FMT_SQ_INT), .OUT_FRAC(FMT_SQ_FRAC), .RND(0), .OVF(1)) u_sq (.clk(clk), .rst(rst), .start(sq_start), .x(sq_x), .done(sq_done), .busy(sq_busy), .y(sq_y), .ovf(sq_ovf), .bad(sq_bad));
-    // ---- the trim's GL operators: per corner one ef ring and two lanes (D^-lambda, D^eta), each
-    // lane only its corner's weight row; the older samples' MACs start with the update (pre), ef and
-    // its j = 0 term come when the corner's ef exists (fin)
-    reg [3:0] gl_go;
-    wire gl_pre = phase == PH_IDLE && start;
+    // ---- the trim's GL operators: one history memory holding the four corners' ef rings (bank =
+    // corner) and two lanes (D^-lambda, D^eta) holding the four corners' weight rows (wsel = corner), one
+    // MAC at a time: corner c's MAC over its L - 1 older samples (pre) runs while the outer law works (corner
+    // 0's from the update's start, corner c's after corner c-1's result), its ef and j = 0 term come when
+    // the corner's ef exists (fin)
+    reg gl_fin, gl_pre;
+    reg [1:0] gl_bank;
     wire gl_adv = phase == PH_ADV;
     /* verilator lint_off UNUSEDSIGNAL */
-    wire [3:0] gl_busy, gl_done;
+    wire gl_busy, gl_done;
     /* verilator lint_on UNUSEDSIGNAL */
-    wire [FMT_D_INT_T_BITS-1:0] gli_y [0:3];
-    wire [FMT_D_DER_T_BITS-1:0] gld_y [0:3];
-    genvar gc;
-    generate for (gc = 0; gc < 4; gc = gc + 1) begin : g_gl
-        gl_mac_pair #(.E_INT(FMT_EF_INT), .E_FRAC(FMT_EF_FRAC), .A_W_INT(FMT_W_INT_INT), .A_W_FRAC(FMT_W_INT_FRAC), .A_OUT_SIGNED(FMT_D_INT_T_SIGNED), .A_OUT_INT(FMT_D_INT_T_INT), .A_OUT_FRAC(FMT_D_INT_T_FRAC), .B_W_INT(FMT_W_DER_INT), .B_W_FRAC(FMT_W_DER_FRAC), .B_OUT_SIGNED(FMT_D_DER_T_SIGNED), .B_OUT_INT(FMT_D_DER_T_INT), .B_OUT_FRAC(FMT_D_DER_T_FRAC), .ACC_BITS(48), .L(64), .H(64), .W_ROW(gc), .W_ROWS(4), .RD_REG(1), .RND(0), .OVF(1), .A_W_FILE(IL_TRIM_W_INT_FILE), .B_W_FILE(IL_TRIM_W_DER_FILE)) u_gl (.clk(clk), .rst(rst), .push(clr), .start(1'b0), .pre(gl_pre), .fin(gl_go[gc]), .advance(gl_adv | clr), .e_in(clr ? {FMT_EF_BITS{1'b0}} : r_ef), .done(gl_done[gc]), .busy(gl_busy[gc]), .ya(gli_y[gc]), .yb(gld_y[gc]));
-    end endgenerate
+    wire [FMT_D_INT_T_BITS-1:0] gli_y;
+    wire [FMT_D_DER_T_BITS-1:0] gld_y;
+    gl_mac_pair_banked #(.E_INT(FMT_EF_INT), .E_FRAC(FMT_EF_FRAC), .A_W_INT(FMT_W_INT_INT), .A_W_FRAC(FMT_W_INT_FRAC), .A_OUT_SIGNED(FMT_D_INT_T_SIGNED), .A_OUT_INT(FMT_D_INT_T_INT), .A_OUT_FRAC(FMT_D_INT_T_FRAC), .B_W_INT(FMT_W_DER_INT), .B_W_FRAC(FMT_W_DER_FRAC), .B_OUT_SIGNED(FMT_D_DER_T_SIGNED), .B_OUT_INT(FMT_D_DER_T_INT), .B_OUT_FRAC(FMT_D_DER_T_FRAC), .ACC_BITS(48), .L(64), .H(64), .BANK_BITS(2), .WSEL_BITS(2), .W_ROW(0), .W_ROWS(4), .RD_REG(1), .RND(0), .OVF(1), .A_W_FILE(IL_TRIM_W_INT_FILE), .B_W_FILE(IL_TRIM_W_DER_FILE)) u_gl (.clk(clk), .rst(rst), .push(clr), .start(1'b0), .pre(gl_pre), .fin(gl_fin), .advance(gl_adv | clr), .bank(gl_bank), .wsel(gl_bank), .e_in(clr ? {FMT_EF_BITS{1'b0}} : r_ef), .done(gl_done), .busy(gl_busy), .ya(gli_y), .yb(gld_y));
     // ---- body program: registers and their operators
     reg [FMT_X_WIDE_BITS-1:0] r_o_xw0;
     reg [FMT_X_WIDE_BITS-1:0] r_o_xs0;
@@ -2222,10 +2221,10 @@ module force_top #(
             r_o_mu24 <= g_mu;
             if (ov) dbg_o_mu24[co] <= g_mu;
             r_o_ms30 <= v_o_ms30;
-            r_d_int_t <= gli_y[ci];
-            if (iv) dbg_i_d_int_t[ci] <= gli_y[ci];
-            r_d_der_t <= gld_y[ci];
-            if (iv) dbg_i_d_der_t[ci] <= gld_y[ci];
+            r_d_int_t <= gli_y;
+            if (iv) dbg_i_d_int_t[ci] <= gli_y;
+            r_d_der_t <= gld_y;
+            if (iv) dbg_i_d_der_t[ci] <= gld_y;
             r_qa2 <= v_qa2;
             r_ed_b <= v_ed_b;
             if (iv) dbg_i_ed_b[ci] <= v_ed_b;
@@ -2695,7 +2694,9 @@ module force_top #(
     end
     // ---- unit issues (decoded from the schedule state), registered once before the units
     always @* begin
-        g_valid_n = 1'b0; g_x_n = {FMT_X_BITS{1'b0}}; g_c_n = {FMT_X_BITS{1'b0}}; gl_go = 4'd0;
+        g_valid_n = 1'b0; g_x_n = {FMT_X_BITS{1'b0}}; g_c_n = {FMT_X_BITS{1'b0}}; gl_fin = 1'b0;
+        gl_pre = phase == PH_IDLE && start;  // corner 0's older samples: with the update
+        gl_bank = clr ? st[7:6] : 2'd0;  // the clear writes bank st[7:6] at position st[5:0]
         rc_start_n = 1'b0; rc_x_n = {FMT_MU_SUM_BITS{1'b0}};
         rs_start_n = 1'b0; rs_x_n = {FMT_SQ_BITS{1'b0}};
         ri_start_n = 1'b0; ri_x_n = {FMT_DVMS_F_BITS{1'b0}};
@@ -2716,11 +2717,12 @@ module force_top #(
             9'd28: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[2]; ri_start_n = 1'b1; ri_x_n = r_dvms_f; end
             9'd29: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[3]; end
             9'd30: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[0]; end
-            9'd31: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[4]; gl_go[ci] = iv; end
+            9'd31: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[4]; gl_fin = iv; end
             9'd32: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[1]; end
             9'd33: begin rc_start_n = 1'b1; rc_x_n = r_o_ms04; g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[2]; end
             9'd34: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[3]; end
             9'd35: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[4]; end
+            9'd38: begin gl_pre = iv && ov; gl_bank = co; end
             9'd45: begin rc_start_n = 1'b1; rc_x_n = r_o_ms14; end
             9'd57: begin rc_start_n = 1'b1; rc_x_n = r_o_ms24; end
             9'd60: begin sq_start_n = 1'b1; sq_x_n = r_rad; end
@@ -2746,7 +2748,7 @@ module force_top #(
             PH_IDLE: if (start) begin sin_r <= sin; phase <= PH_BODY; st <= 9'd0; it <= 3'd0; end
             PH_BODY: if (st == T_LAST) begin st <= 9'd0; it <= it + 3'd1; if (it == 3'd4) phase <= PH_ADV; end else st <= st + 9'd1;
             PH_ADV: begin phase <= PH_IDLE; done <= 1'b1; pos <= (pos == 63) ? 0 : pos + 1'b1; end
-            PH_CLEAR: if (st == 9'd63) begin phase <= PH_IDLE; st <= 9'd0; end else st <= st + 9'd1;
+            PH_CLEAR: if (st == 9'd255) begin phase <= PH_IDLE; st <= 9'd0; end else st <= st + 9'd1;
             default: phase <= PH_IDLE;
             endcase
             sat_cnt[0 +: 32] <= sat_cnt[0 +: 32] + {31'd0, (b_ov && st == 9'd14 && (v_o_xs0_hi | v_o_xs0_lo))} + {31'd0, (b_ov && st == 9'd16 && (v_o_xs1_hi | v_o_xs1_lo))} + {31'd0, (b_ov && st == 9'd18 && (v_o_xs2_hi | v_o_xs2_lo))} + {31'd0, (b_ov && st == 9'd19 && (v_o_xs3_hi | v_o_xs3_lo))};

@@ -310,10 +310,76 @@ module gl_mac #(
         .y_load(y_load), .y(y));
 endmodule
 
-// gl_mac_pair: two operators over one history (afsmc_top: D^-lambda and D^eta of a corner, both
-// of its error e): one ring of H samples, lane A and lane B each with only its own weight set
-// (row W_ROW of its file), both read in the same pass. Commands as gl_ring (push, start, pre,
-// fin, advance); done / busy for both lanes, ya and yb held until the next MAC.
+// gl_mac_pair_banked: two operators over one history memory of NBANK = 2^BANK_BITS rings (force_top:
+// the four corners' trim rings in one memory, D^-lambda and D^eta of each), lane A and lane B each
+// with 2^WSEL_BITS weight sets (rows W_ROW .. of its file), both read in the same pass; one MAC at a
+// time. Commands as gl_ring (push, start, pre, fin, advance) with the ring `bank` and weight set
+// `wsel` taken at push / start / pre (fin writes the bank of its pre-MAC); done / busy for both
+// lanes, ya and yb held until the next MAC.
+module gl_mac_pair_banked #(
+    parameter integer E_INT = 2,
+    parameter integer E_FRAC = 15,
+    parameter integer A_W_INT = 7,
+    parameter integer A_W_FRAC = 17,
+    parameter integer A_OUT_SIGNED = 1,
+    parameter integer A_OUT_INT = 9,
+    parameter integer A_OUT_FRAC = 16,
+    parameter integer B_W_INT = 7,
+    parameter integer B_W_FRAC = 17,
+    parameter integer B_OUT_SIGNED = 1,
+    parameter integer B_OUT_INT = 9,
+    parameter integer B_OUT_FRAC = 16,
+    parameter integer ACC_BITS = 48,
+    parameter integer L = 256,
+    parameter integer H = 256,
+    parameter integer BANK_BITS = 0,
+    parameter integer WSEL_BITS = 0,
+    parameter integer W_ROW = 0,        // this pair's first weight set in both files
+    parameter integer W_ROWS = 1,       // weight sets in each file
+    parameter integer RD_REG = 0,
+    parameter integer RND = 0,
+    parameter integer OVF = 0,
+    parameter A_W_FILE = "gl_wa.hex",
+    parameter B_W_FILE = "gl_wb.hex"
+) (
+    input  wire                                               clk,
+    input  wire                                               rst,
+    input  wire                                               push,
+    input  wire                                               start,
+    input  wire                                               pre,
+    input  wire                                               fin,
+    input  wire                                               advance,
+    input  wire [((BANK_BITS > 0) ? BANK_BITS : 1)-1:0]       bank,
+    input  wire [((WSEL_BITS > 0) ? WSEL_BITS : 1)-1:0]       wsel,
+    input  wire [E_INT + E_FRAC:0]                            e_in,
+    output wire                                               done,
+    output wire                                               busy,
+    output wire [A_OUT_SIGNED + A_OUT_INT + A_OUT_FRAC - 1:0] ya,
+    output wire [B_OUT_SIGNED + B_OUT_INT + B_OUT_FRAC - 1:0] yb
+);
+    localparam integer EW = 1 + E_INT + E_FRAC;
+    localparam integer LB = (L > 1) ? $clog2(L) : 1;
+    wire [LB-1:0] rd_j;
+    wire [EW-1:0] e_op;
+    wire acc_clr, acc_en, y_load;
+    gl_ring #(.EW(EW), .L(L), .H(H), .BANK_BITS(BANK_BITS), .RD_REG(RD_REG)) u_ring (
+        .clk(clk), .rst(rst), .push(push), .start(start), .pre(pre), .fin(fin), .advance(advance),
+        .bank(bank), .e_in(e_in), .rd_j(rd_j), .e_op(e_op), .acc_clr(acc_clr), .acc_en(acc_en),
+        .y_load(y_load), .done(done), .busy(busy));
+    gl_lane #(.E_INT(E_INT), .E_FRAC(E_FRAC), .W_INT(A_W_INT), .W_FRAC(A_W_FRAC), .OUT_SIGNED(A_OUT_SIGNED),
+              .OUT_INT(A_OUT_INT), .OUT_FRAC(A_OUT_FRAC), .ACC_BITS(ACC_BITS), .L(L), .WSEL_BITS(WSEL_BITS),
+              .W_ROW(W_ROW), .W_ROWS(W_ROWS), .RD_REG(RD_REG), .RND(RND), .OVF(OVF), .W_FILE(A_W_FILE)) u_a (
+        .clk(clk), .rst(rst), .wsel(wsel), .rd_j(rd_j), .e_op(e_op), .acc_clr(acc_clr), .acc_en(acc_en),
+        .y_load(y_load), .y(ya));
+    gl_lane #(.E_INT(E_INT), .E_FRAC(E_FRAC), .W_INT(B_W_INT), .W_FRAC(B_W_FRAC), .OUT_SIGNED(B_OUT_SIGNED),
+              .OUT_INT(B_OUT_INT), .OUT_FRAC(B_OUT_FRAC), .ACC_BITS(ACC_BITS), .L(L), .WSEL_BITS(WSEL_BITS),
+              .W_ROW(W_ROW), .W_ROWS(W_ROWS), .RD_REG(RD_REG), .RND(RND), .OVF(OVF), .W_FILE(B_W_FILE)) u_b (
+        .clk(clk), .rst(rst), .wsel(wsel), .rd_j(rd_j), .e_op(e_op), .acc_clr(acc_clr), .acc_en(acc_en),
+        .y_load(y_load), .y(yb));
+endmodule
+
+// gl_mac_pair: gl_mac_pair_banked with one ring and one weight set per lane (afsmc_top: D^-lambda
+// and D^eta of a corner, both of its error e, row W_ROW of each file).
 module gl_mac_pair #(
     parameter integer E_INT = 2,
     parameter integer E_FRAC = 15,
@@ -351,24 +417,12 @@ module gl_mac_pair #(
     output wire [A_OUT_SIGNED + A_OUT_INT + A_OUT_FRAC - 1:0] ya,
     output wire [B_OUT_SIGNED + B_OUT_INT + B_OUT_FRAC - 1:0] yb
 );
-    localparam integer EW = 1 + E_INT + E_FRAC;
-    localparam integer LB = (L > 1) ? $clog2(L) : 1;
-    wire [LB-1:0] rd_j;
-    wire [EW-1:0] e_op;
-    wire acc_clr, acc_en, y_load;
-    gl_ring #(.EW(EW), .L(L), .H(H), .BANK_BITS(0), .RD_REG(RD_REG)) u_ring (
+    gl_mac_pair_banked #(.E_INT(E_INT), .E_FRAC(E_FRAC), .A_W_INT(A_W_INT), .A_W_FRAC(A_W_FRAC),
+        .A_OUT_SIGNED(A_OUT_SIGNED), .A_OUT_INT(A_OUT_INT), .A_OUT_FRAC(A_OUT_FRAC), .B_W_INT(B_W_INT),
+        .B_W_FRAC(B_W_FRAC), .B_OUT_SIGNED(B_OUT_SIGNED), .B_OUT_INT(B_OUT_INT), .B_OUT_FRAC(B_OUT_FRAC),
+        .ACC_BITS(ACC_BITS), .L(L), .H(H), .BANK_BITS(0), .WSEL_BITS(0), .W_ROW(W_ROW), .W_ROWS(W_ROWS),
+        .RD_REG(RD_REG), .RND(RND), .OVF(OVF), .A_W_FILE(A_W_FILE), .B_W_FILE(B_W_FILE)) u_pair (
         .clk(clk), .rst(rst), .push(push), .start(start), .pre(pre), .fin(fin), .advance(advance),
-        .bank(1'b0), .e_in(e_in), .rd_j(rd_j), .e_op(e_op), .acc_clr(acc_clr), .acc_en(acc_en),
-        .y_load(y_load), .done(done), .busy(busy));
-    gl_lane #(.E_INT(E_INT), .E_FRAC(E_FRAC), .W_INT(A_W_INT), .W_FRAC(A_W_FRAC), .OUT_SIGNED(A_OUT_SIGNED),
-              .OUT_INT(A_OUT_INT), .OUT_FRAC(A_OUT_FRAC), .ACC_BITS(ACC_BITS), .L(L), .WSEL_BITS(0),
-              .W_ROW(W_ROW), .W_ROWS(W_ROWS), .RD_REG(RD_REG), .RND(RND), .OVF(OVF), .W_FILE(A_W_FILE)) u_a (
-        .clk(clk), .rst(rst), .wsel(1'b0), .rd_j(rd_j), .e_op(e_op), .acc_clr(acc_clr), .acc_en(acc_en),
-        .y_load(y_load), .y(ya));
-    gl_lane #(.E_INT(E_INT), .E_FRAC(E_FRAC), .W_INT(B_W_INT), .W_FRAC(B_W_FRAC), .OUT_SIGNED(B_OUT_SIGNED),
-              .OUT_INT(B_OUT_INT), .OUT_FRAC(B_OUT_FRAC), .ACC_BITS(ACC_BITS), .L(L), .WSEL_BITS(0),
-              .W_ROW(W_ROW), .W_ROWS(W_ROWS), .RD_REG(RD_REG), .RND(RND), .OVF(OVF), .W_FILE(B_W_FILE)) u_b (
-        .clk(clk), .rst(rst), .wsel(1'b0), .rd_j(rd_j), .e_op(e_op), .acc_clr(acc_clr), .acc_en(acc_en),
-        .y_load(y_load), .y(yb));
+        .bank(1'b0), .wsel(1'b0), .e_in(e_in), .done(done), .busy(busy), .ya(ya), .yb(yb));
 endmodule
 `default_nettype wire
