@@ -25,19 +25,19 @@ def test_committed_force_top_is_current():
 
 
 @functools.lru_cache(maxsize=None)
-def _build(sim):
-    return fv.build(sim)
+def _build(sim, gset):
+    return fv.build(sim, gset)
 
 
-def _built(sim):
+def _built(sim, gset="afsmc_eq"):
     reason = runner.missing_reason(sim)
     if reason:
         pytest.skip(reason)
-    return (sim, *_build(sim))
+    return (sim, *_build(sim, gset))
 
 
 def _compare(sim, tr, tag):
-    sim, bdir, d = _built(sim)
+    sim, bdir, d = _built(sim, tr["gset"])
     res = runner.run(sim, bdir, "force_top", "hdl_ref.tb.tb_top", fv.vectors(d, tr), testcase="replay", tag=tag)
     got = fv.decode(d, res)
     n = tr["sin"].shape[0]
@@ -61,29 +61,36 @@ def _compare(sim, tr, tag):
     return got
 
 
-ROAD = [pytest.param("icarus", 0, 0.07, id="icarus-iso-D-70"),
-        pytest.param("verilator", 0, 0.5, id="verilator-iso-D-500", marks=SLOW),
-        pytest.param("verilator", 1, 0.5, id="verilator-bump-500", marks=SLOW)]
+ROAD = [pytest.param("icarus", 0, 0.07, "afsmc_eq", id="icarus-iso-D-70"),
+        pytest.param("verilator", 0, 0.5, "afsmc_eq", id="verilator-iso-D-500", marks=SLOW),
+        pytest.param("verilator", 1, 0.5, "afsmc_eq", id="verilator-bump-500", marks=SLOW),
+        pytest.param("verilator", 0, 0.5, "varied", id="verilator-iso-D-500-varied", marks=SLOW)]
 
 
-@pytest.mark.parametrize("sim,road,duration", ROAD)
-def test_force_top_replays_closed_loop_trace(sim, road, duration):
-    tr = fv.road_trace(*fv.ROADS[road], duration)
+@pytest.mark.parametrize("sim,road,duration,gset", ROAD)
+def test_force_top_replays_closed_loop_trace(sim, road, duration, gset):
+    """A closed-loop road run replayed (past the ring); the shipped afsmc-eq gains, and gains whose
+    FOPID trim is on and differs per corner (its GL weights too)."""
+    tr = fv.road_trace(*fv.ROADS[road], duration, gset=gset)
     n = tr["sin"].shape[0]
     assert n > 64  # past the 64-sample trim ring: it wraps
-    _compare(sim, tr, f"road{road}_{n}")
+    _compare(sim, tr, f"road{road}_{n}_{gset}")
+    if gset == "varied":  # the trim reaches the command: its terms move on every corner
+        from firmware_model.fixed.force_tables import FI_R_TRIM
+        assert all(len(np.unique(tr["fint"][:, c, FI_R_TRIM])) > n // 4 for c in range(4))
     # the run moves: phi_hat adapts, the trim's GL outputs and kff vary
     from firmware_model.fixed.force_tables import FI_D_DER, FI_U
     assert (tr["phi"][-1] != 0).any() and len(np.unique(tr["fint"][:, :, FI_D_DER])) > 15
     assert len(np.unique(tr["fint"][:, :, FI_U])) > n // 4 and tr["state"][:, :, 4].min() != tr["state"][:, :, 4].max()
 
 
-STIMULUS = [pytest.param("verilator", "extremes", 400, id="verilator-extremes-400", marks=SLOW),
-            pytest.param("verilator", "random", 400, id="verilator-random-400", marks=SLOW)]
+STIMULUS = [pytest.param("verilator", "extremes", 400, "afsmc_eq", id="verilator-extremes-400", marks=SLOW),
+            pytest.param("verilator", "random", 400, "afsmc_eq", id="verilator-random-400", marks=SLOW),
+            pytest.param("verilator", "extremes", 400, "varied", id="verilator-extremes-400-varied", marks=SLOW)]
 
 
-@pytest.mark.parametrize("sim,kind,n", STIMULUS)
-def test_force_top_saturation_paths_and_random_sequences(sim, kind, n):
+@pytest.mark.parametrize("sim,kind,n,gset", STIMULUS)
+def test_force_top_saturation_paths_and_random_sequences(sim, kind, n, gset):
     """Raw frames straight into the step: extremes (the saturating points that the shipped gains can
     reach clamp, the command and spool limits with both signs), then frames swept through both fades
     of stage E; random frames over the whole range; longer than the ring; everything compared as in
@@ -96,7 +103,7 @@ def test_force_top_saturation_paths_and_random_sequences(sim, kind, n):
         frames = np.concatenate([fv.extreme_frames(n), sweep_frames(fv.gains(), 100)])
     else:
         frames = fv.random_frames(n)
-    tr = fv.raw_trace(frames, name=f"{kind}-{n}")
+    tr = fv.raw_trace(frames, name=f"{kind}-{n}", gset=gset)
     cnt = dict(zip(("x_clip", "s", "fd") + FSAT_POINTS, fv.model_counters(tr["status"][-1])))
     assert all(cnt[p] > 0 for p in ("x_clip", "s", "fd", "fd_max", "dv", "xv", "u", "rad_floor", "dvms_floor",
                                     "eq_fd_guard")), cnt
@@ -104,7 +111,7 @@ def test_force_top_saturation_paths_and_random_sequences(sim, kind, n):
     assert u.max() == -u.min() > 0 and xv.max() == -xv.min() > 0  # both command limits reached
     for col in (FI_EQ_FADE_D, FI_EQ_FADE_V):  # both fades in their middle region too
         assert len(np.unique(tr["fint"][:, :, col])) > 50
-    got = _compare(sim, tr, f"stim_{kind}_{n}")
+    got = _compare(sim, tr, f"stim_{kind}_{n}_{gset}")
     assert (got["pos"] == 0).sum() >= n // 64  # the ring wrapped
     assert np.array_equal(got["sat"][-1], fv.model_counters(tr["status"][-1]))
 

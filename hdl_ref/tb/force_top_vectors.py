@@ -37,10 +37,26 @@ def gains():
     return load_gains(GAINS_DIR / "afsmc_eq.json")
 
 
-def controller():
+def varied_gains():
+    """The afsmc-eq gains with a FOPID trim that differs per corner (Kp, Ki, Kd, lambda, eta, ga):
+    the shipped gains switch the trim off (Kp = Ki = Kd = 0) and give every corner the same GL
+    weights, so a corner's weight row or ring taken for another's would be invisible with them."""
+    import dataclasses
+
+    g = gains()
+    inner = tuple(dataclasses.replace(gi, kp=40.0 + 30.0 * c, ki=150.0 + 250.0 * c, kd=0.4 + 0.5 * c,
+                                      lam=0.25 + 0.2 * c, eta=0.3 + 0.15 * c, ga=2.0 + 2.0 * c)
+                  for c, gi in enumerate(g.inner))
+    return dataclasses.replace(g, inner=inner)
+
+
+GAIN_SETS = {"afsmc_eq": gains, "varied": varied_gains}
+
+
+def controller(gset: str = "afsmc_eq"):
     from closedloop.registry import make_controller
 
-    fx = make_controller("afsmc-eq-fixed", gains())
+    fx = make_controller("afsmc-eq-fixed", GAIN_SETS[gset]())
     assert isinstance(fx, fl.FixedForceController) and fx.name == "afsmc-eq-fixed"
     return fx
 
@@ -63,7 +79,8 @@ def _take(fx, rec, k):
     rec["u"][k] = fx._u_raw
 
 
-def road_trace(road: str, torque: str, speed_mps: float, duration_s: float, seed: int = 5, reset_at=()) -> dict:
+def road_trace(road: str, torque: str, speed_mps: float, duration_s: float, seed: int = 5, reset_at=(),
+               gset: str = "afsmc_eq") -> dict:
     """A closed-loop afsmc-eq-fixed run replayed into a fresh controller (reset before the samples
     in ``reset_at``; the commands equal the loop's up to the first reset)."""
     from closedloop.loop import run_closed_loop
@@ -73,10 +90,10 @@ def road_trace(road: str, torque: str, speed_mps: float, duration_s: float, seed
 
     v = VehicleParams()
     ex = make_excitation(road, torque, duration_s=duration_s, speed_mps=speed_mps, seed=seed, vehicle=v)
-    run = run_closed_loop(v, ex, "afsmc-eq-fixed", gains=gains())
+    run = run_closed_loop(v, ex, "afsmc-eq-fixed", gains=GAIN_SETS[gset]())
     full = np.concatenate([run.sensors, run.x[:, None, X_PL:X_PL + 4].transpose(0, 2, 1),
                            run.x[:, None, X_XV:X_XV + 4].transpose(0, 2, 1)], axis=2)
-    fx = controller()
+    fx = controller(gset)
     n = full.shape[0]
     rec = _record(n)
     first = min(reset_at, default=n)
@@ -86,19 +103,19 @@ def road_trace(road: str, torque: str, speed_mps: float, duration_s: float, seed
         u = fx.step(full[k])
         assert k >= first or np.array_equal(u, run.u[k]), k  # the replay is the loop's controller
         _take(fx, rec, k)
-    rec.update(name=f"{road} {torque} {speed_mps:g} m/s", reset_at=tuple(reset_at))
+    rec.update(name=f"{road} {torque} {speed_mps:g} m/s {gset}", reset_at=tuple(reset_at), gset=gset)
     return rec
 
 
-def raw_trace(frames, name: str = "raw") -> dict:
+def raw_trace(frames, name: str = "raw", gset: str = "afsmc_eq") -> dict:
     """Raw (n, 4, 7) frames (inside the DBC ranges) through a fresh controller's integer step."""
     frames = np.ascontiguousarray(frames, dtype=np.int64)
-    fx = controller()
+    fx = controller(gset)
     rec = _record(frames.shape[0])
     for k in range(frames.shape[0]):
         fx.step_raw(frames[k])
         _take(fx, rec, k)
-    rec.update(name=name, reset_at=())
+    rec.update(name=f"{name} {gset}", reset_at=(), gset=gset)
     return rec
 
 
@@ -110,20 +127,21 @@ def random_frames(n: int, seed: int = 11) -> np.ndarray:
     return top_vectors.random_frames(n, seed, rmax=FULL_RAW_MAX)
 
 
-def build(sim: str):
-    """force_top with the afsmc-eq gains' $readmemh files (``afsmc gains export --controller
-    afsmc-eq-fixed``'s writer), the formats include, built once for sim; (build dir, design)."""
-    gdir = runner.build_root() / sim / "force_top_gen"
+def build(sim: str, gset: str = "afsmc_eq"):
+    """force_top with a gain set's $readmemh files (``afsmc gains export --controller
+    afsmc-eq-fixed``'s writer), the formats include, built once for sim; (build dir, design). The
+    RTL is the committed one for every gain set (the tables only load)."""
+    gdir = runner.build_root() / sim / f"force_top_gen_{gset}"
     if gdir.exists():
         shutil.rmtree(gdir)
     gdir.mkdir(parents=True)
-    doc, _ = export.build_document(gains(), controller=CONTROLLER_EQ)
+    doc, _ = export.build_document(GAIN_SETS[gset](), controller=CONTROLLER_EQ)
     res = export.write_document(doc, gdir / "tables")
     d = force_top.design(files={n: str(p) for n, p in res.memh_paths.items()})
     (gdir / "force_top.v").write_text(d.verilog)
     gen.formats_header(load_table(), gdir / top.FORMATS_INCLUDE)
     sources = [RTL_DIR / f for f in force_top.SOURCES[:-1]] + [gdir / "force_top.v"]
-    return runner.build(sim, "force_top", sources, "force_top", includes=[gdir]), d
+    return runner.build(sim, f"force_top_{gset}", sources, "force_top", includes=[gdir]), d
 
 
 OUTPUTS = ("u", "phi", "state", "pos", "sat_cnt", "err", "dbg")
