@@ -263,10 +263,10 @@ class _ForceEmitter(top._Emitter):
         w("    reg [1:0] phase;\n    reg [2:0] it;\n    reg [8:0] st;")
         w("    assign busy = phase != PH_IDLE;")
         w("    wire body = phase == PH_BODY;\n    wire clr = phase == PH_CLEAR;  // after rst: the rings are zeroed, one entry per cycle")
-        w("    wire ov = it != 3'd4;  // the body's outer half runs a corner (co)")
-        w("    wire iv = it != 3'd0;  // the body's inner half runs a corner (ci)")
+        w("    // body it: the outer half runs corner co = it (valid: ov), the inner half corner ci = it - 1 (iv);")
+        w("    // registers, not decoded from it (they select every per-corner constant and state word)")
+        w("    reg ov, iv;\n    reg [1:0] co, ci;")
         w("    wire b_ov = body & ov;\n    wire b_iv = body & iv;")
-        w("    wire [1:0] co = it[1:0];\n    wire [1:0] ci = it[1:0] - 2'd1;")
         w("    // ---- constants: the $readmemh files of `afsmc gains export --controller afsmc-eq-fixed`")
         per_corner = []
         for n, (fm, a) in self.items.items():
@@ -406,27 +406,43 @@ class _ForceEmitter(top._Emitter):
             w(f"        {name}_start <= {name}_start_n & ~rst; {name}_x <= {name}_x_n;")
         w("    end")
         w("    // ---- sequencing, saturation counters and the checked-overflow flag")
+        n_ev = len(self.err_terms) + sum(len(v) for v in self.sat_terms.values())
+        w(f"    reg [{n_ev - 1}:0] ev_q;")
         w("    always @(posedge clk) begin")
         w("        done <= 1'b0;")
         w("        if (rst) begin")
-        w("            phase <= PH_CLEAR; st <= 9'd0; it <= 3'd0; pos <= 0; sat_cnt <= 0; err <= 1'b0;")
+        w("            phase <= PH_CLEAR; st <= 9'd0; it <= 3'd0; pos <= 0; sat_cnt <= 0; err <= 1'b0;"
+          " ov <= 1'b0; iv <= 1'b0; co <= 2'd0; ci <= 2'd0;")
         w("        end else begin")
         w("            case (phase)")
-        w("            PH_IDLE: if (start) begin sin_r <= sin; phase <= PH_BODY; st <= 9'd0; it <= 3'd0; end")
-        w("            PH_BODY: if (st == T_LAST) begin st <= 9'd0; it <= it + 3'd1; if (it == 3'd4) phase <= PH_ADV; end"
-          " else st <= st + 9'd1;")
+        w("            PH_IDLE: if (start) begin sin_r <= sin; phase <= PH_BODY; st <= 9'd0; it <= 3'd0;"
+          " ov <= 1'b1; iv <= 1'b0; co <= 2'd0; ci <= 2'd3; end")
+        w("            PH_BODY: if (st == T_LAST) begin st <= 9'd0; it <= it + 3'd1; co <= co + 2'd1; ci <= ci + 2'd1;"
+          " iv <= 1'b1; ov <= it != 3'd3; if (it == 3'd4) phase <= PH_ADV; end else st <= st + 9'd1;")
         L = self.memory_len
         w(f"            PH_ADV: begin phase <= PH_IDLE; done <= 1'b1; pos <= (pos == {L - 1}) ? 0 : pos + 1'b1; end")
         w(f"            PH_CLEAR: if (st == 9'd{4 * L - 1}) begin phase <= PH_IDLE; st <= 9'd0; end else st <= st + 9'd1;")
         w("            default: phase <= PH_IDLE;\n            endcase")
-        for k, pt in enumerate(SAT_ORDER):
+        # every event (a saturating op clamped, a checked narrowing overflowed) is registered in the
+        # cycle after its op and counted from the register: the first P&R had the op -> the 250-term OR
+        # into err as its critical path (18.1 ns, 55 MHz)
+        events = [(ph, s_, c) for ph, s_, c in self.err_terms]
+        sat_at = []
+        for pt in SAT_ORDER:
             terms = self.sat_terms[pt]
             assert terms, f"saturating point {pt} has no op"
-            inc = " + ".join(f"{{31'd0, ({ph} && st == 9'd{s} && {c})}}" for ph, s, c in terms)
+            sat_at.append((len(events), len(terms)))
+            events += terms
+        n_err = len(self.err_terms)
+        for k, (first, n) in enumerate(sat_at):
+            inc = " + ".join(f"{{31'd0, ev_q[{first + j}]}}" for j in range(n))
             w(f"            sat_cnt[{32 * k} +: 32] <= sat_cnt[{32 * k} +: 32] + {inc};")
-        terms = " | ".join(f"({ph} && st == 9'd{s} && {c})" for ph, s, c in self.err_terms)
-        w(f"            if ({terms}) err <= 1'b1;")
+        w(f"            if (|ev_q[{n_err - 1}:0]) err <= 1'b1;")
+        self.events = events
         w("        end\n    end")
+        w(f"    // the events of the cycle: checked overflows [{n_err - 1}:0], then each saturating point's ops")
+        bus = ", ".join(f"({ph} && st == 9'd{s_} && {c})" for ph, s_, c in reversed(events))
+        w(f"    always @(posedge clk) ev_q <= rst ? {len(events)}'d0 : {{{bus}}};")
 
 
 @dataclass
