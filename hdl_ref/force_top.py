@@ -78,6 +78,8 @@ def lat(o) -> int:
         return LAT["alu"]
     if o.kind == "sqrt":
         return UNIT_IN_REG + SQRT_WB + 1
+    if o.kind == "recip":
+        return UNIT_IN_REG + RECIP_WB_F + 1
     if o.kind == "gl":
         return GL_READ + 1
     return LAT[o.kind]
@@ -91,7 +93,12 @@ def unit(o):
     return None
 
 
-OCCUPANCY = {"mul": 1, "gauss": 1, "sqrt": SQRT_WB, **{r[0]: RECIP_WB for r in RECIPS.values()}}
+#: recip's OUT_REG (the shifted y registered before its requantisation: +1 cycle): the first P&R
+#: with registered events had the dvms_f -> inv_ms recip's y_r -> shift -> round -> y as its
+#: critical path (18.1 ns, 55.1 MHz)
+RECIP_OUT_REG = 1
+RECIP_WB_F = RECIP_WB + RECIP_OUT_REG
+OCCUPANCY = {"mul": 1, "gauss": 1, "sqrt": SQRT_WB, **{r[0]: RECIP_WB_F for r in RECIPS.values()}}
 
 
 def outer_constants(ft) -> dict:
@@ -183,7 +190,7 @@ class _ForceEmitter(top._Emitter):
             return super().unit_op(o, srcs, writes, comb, ph)
         if o.kind in ("recip", "sqrt"):
             (ex, _), = srcs
-            name, wb, flags = ((_recip_of(o.dst)[0], RECIP_WB, "dz") if o.kind == "recip" else ("sq", SQRT_WB, "bad"))
+            name, wb, flags = ((_recip_of(o.dst)[0], RECIP_WB_F, "dz") if o.kind == "recip" else ("sq", SQRT_WB, "bad"))
             comb.setdefault(o.t, []).append(f"{name}_start_n = 1'b1; {name}_x_n = {ex};")
             at = o.t + UNIT_IN_REG + wb
             writes.setdefault(at, []).append((o.dst, f"{name}_y"))
@@ -358,7 +365,7 @@ class _ForceEmitter(top._Emitter):
             w(f"    /* verilator lint_off UNUSEDSIGNAL */\n    wire {name}_done, {name}_busy;\n"
               f"    /* verilator lint_on UNUSEDSIGNAL */\n    wire {name}_ovf, {name}_dz;\n    wire [{bits(yf)}-1:0] {name}_y;")
             w(f"    recip #({fp('X', xf)}, {fp('OUT', yf)}, .SEED_BITS({rl.seed_bits}), .ITER({rl.iterations}), "
-              f".RND(0), .OVF(1), .SEED_FILE(RECIP_SEED_FILE)) u_{name} (.clk(clk), .rst(rst), .start({name}_start), "
+              f".RND(0), .OVF(1), .OUT_REG({RECIP_OUT_REG}), .SEED_FILE(RECIP_SEED_FILE)) u_{name} (.clk(clk), .rst(rst), .start({name}_start), "
               f".x({name}_x), .done({name}_done), .busy({name}_busy), .y({name}_y), .ovf({name}_ovf), .div_zero({name}_dz));")
         self.unit_names.append(("sq", "rad"))
         w("    reg sq_start, sq_start_n;\n    reg [FMT_RAD_BITS-1:0] sq_x, sq_x_n;")

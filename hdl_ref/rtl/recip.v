@@ -6,7 +6,7 @@
 // The variable shift d is turned into a constant one: y is shifted left by (A_W - L) >= 0, which
 // is exact, and the constant-shift fx_resize then does the model's single rounding/overflow.
 // One multiplier is shared by the 2 products of each Newton step (sequential FSM):
-// start (1 cycle, idle only) -> done pulses CYCLES = 3 + 4 ITER cycles later with y valid
+// start (1 cycle, idle only) -> done pulses CYCLES = 3 + 4 ITER + OUT_REG cycles later with y valid
 // (held until the next start). x == 0 gives the output maximum and div_zero, as the model does.
 `default_nettype none
 module recip #(
@@ -20,6 +20,7 @@ module recip #(
     parameter integer ITER = 2,
     parameter integer RND = 0,
     parameter integer OVF = 0,
+    parameter integer OUT_REG = 0,    // 1: the shifted y registered before the requantisation (+1 cycle)
     parameter SEED_FILE = "recip_seed.hex"
 ) (
     input  wire                                         clk,
@@ -49,7 +50,9 @@ module recip #(
     localparam integer Z_FRAC = 30 + AW - X_FRAC;
 
     localparam [3:0] S_IDLE = 4'd0, S_NORM = 4'd1, S_SEED = 4'd2, S_MUL1 = 4'd3, S_E = 4'd4,
-                     S_MUL2 = 4'd5, S_Y = 4'd6, S_OUT = 4'd7;
+                     S_MUL2 = 4'd5, S_Y = 4'd6, S_OUT = 4'd7, S_Z = 4'd8;
+    // the state after the last Newton step (or the seed): the output, or first the z register
+    localparam [3:0] S_END = (OUT_REG != 0) ? S_Z : S_OUT;
     reg [3:0] state;
     assign busy = state != S_IDLE;
 
@@ -109,12 +112,16 @@ module recip #(
 
     wire signed [YW-1:0] y_sgn = neg_r ? -y_r : y_r;
     wire signed [ZW-1:0] z = $signed({{AW{y_sgn[YW-1]}}, y_sgn}) <<< (AW_L - len_r);
+    // OUT_REG: force_top's dvms_f -> inv_ms recip had y_r -> negate -> 77-bit shift -> round -> y as
+    // its critical path (18.1 ns)
+    reg signed [ZW-1:0] z_r;
+    wire signed [ZW-1:0] z_op = (OUT_REG != 0) ? z_r : z;
     wire [OW-1:0] rq_y;
     wire rq_ovf;
     fx_resize #(
         .IN_SIGNED(1), .IN_INT(ZW - 1 - Z_FRAC), .IN_FRAC(Z_FRAC),
         .OUT_SIGNED(OUT_SIGNED), .OUT_INT(OUT_INT), .OUT_FRAC(OUT_FRAC), .RND(RND), .OVF(OVF)
-    ) u_rq (.x(z), .y(rq_y), .ovf(rq_ovf));
+    ) u_rq (.x(z_op), .y(rq_y), .ovf(rq_ovf));
     wire [OW-1:0] out_max = {{OUT_SIGNED{1'b0}}, {(OW - OUT_SIGNED){1'b1}}};
 
     always @(posedge clk) begin
@@ -140,7 +147,7 @@ module recip #(
                 S_SEED: begin
                     y_r <= $signed({{(YW - 32){1'b0}}, seed[m_r[29:30-S]]});
                     it <= 4'd0;
-                    state <= (ITER > 0) ? S_MUL1 : S_OUT;
+                    state <= (ITER > 0) ? S_MUL1 : S_END;
                 end
                 S_MUL1: begin
                     p_r <= mul_a * mul_b;
@@ -157,7 +164,11 @@ module recip #(
                 S_Y: begin
                     y_r <= y_full[YW-1:0];
                     it <= it + 1'b1;
-                    state <= (it == ITER_LAST) ? S_OUT : S_MUL1;
+                    state <= (it == ITER_LAST) ? S_END : S_MUL1;
+                end
+                S_Z: begin
+                    z_r <= z;
+                    state <= S_OUT;
                 end
                 S_OUT: begin
                     y <= zero_r ? out_max : rq_y;
