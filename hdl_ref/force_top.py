@@ -8,7 +8,7 @@ model's ``controller.afsmc_outer``; its registers prefixed ``o_``) and the force
 on the shared units:
 
 - one 25 x 18 multiplier (every product of both parts fits it), each product kind rounding the shared
-  product with its own ``fx_resize`` (afsmc_top's datapath code, ``top._Emitter.datapath``);
+  product with its own ``fx_resize`` (afsmc_top's datapath code, ``top.Emitter.datapath``);
 - one ``gauss_mu`` pipeline and one ``recip`` (mu_sum -> recip) for the outer law; one ``sqrt_fx``
   (rad -> sq) and two ``recip`` (sq -> rsq, dvms_f -> inv_ms) for the inner loop;
 - one ``gl_mac_pair_banked`` (L = the trim memory, 64): the four corners' ef rings in one memory
@@ -159,7 +159,7 @@ def program(ft, table: FormatTable | None = None) -> fpg.ForceProgram:
     return m
 
 
-class _ForceEmitter(top._Emitter):
+class _ForceEmitter(top.Emitter):
     """afsmc_top's emitter (its datapath code and hooks) for the pipelined force-family body."""
 
     def __init__(self, table, ft, prog, T, items):

@@ -319,7 +319,11 @@ def alu_op(o: Op, srcs, v: str) -> tuple[list[str], str | None, str | None]:
              f".RND(0), .OVF(1)) u_{o.dst} (.x({v}_x), .y({v}), .ovf({v}_ovf));"], f"{v}_ovf", None)
 
 
-class _Emitter:
+class Emitter:
+    """afsmc_top's Verilog: its module, units and sequencer; ``datapath`` (the scheduled ops as
+    registers, operators and per-state writes) goes through the hooks below, which
+    hdl_ref.force_top's emitter overrides."""
+
     def __init__(self, table, tables, front, back, tf, tb):
         self.t, self.ft, self.f, self.b, self.tf, self.tb = table, tables, front, back, tf, tb
         self.L = []
@@ -683,7 +687,7 @@ def design(tables=None, table: FormatTable | None = None, files: dict | None = N
     front, back = program(table, consts)
     tf = _schedule(front)
     tb = _schedule(back)
-    em = _Emitter(table, ft, front, back, tf, tb)
+    em = Emitter(table, ft, front, back, tf, tb)
     em.files = files
     text = em.run()
     off, sl = 0, []
