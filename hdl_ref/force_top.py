@@ -97,10 +97,7 @@ def unit(o):
 #: with registered events had the dvms_f -> inv_ms recip's y_r -> shift -> round -> y as its
 #: critical path (18.1 ns, 55.1 MHz)
 RECIP_OUT_REG = 1
-#: and NORM_REG (|x| registered before the normalisation: +1 cycle): with OUT_REG the same recip's
-#: x_r -> |x| -> bit length -> shift -> seed address was the critical path (17.0 ns, 58.8 MHz)
-RECIP_NORM_REG = 1
-RECIP_WB_F = RECIP_WB + RECIP_OUT_REG + RECIP_NORM_REG
+RECIP_WB_F = RECIP_WB + RECIP_OUT_REG
 OCCUPANCY = {"mul": 1, "gauss": 1, "sqrt": SQRT_WB, **{r[0]: RECIP_WB_F for r in RECIPS.values()}}
 
 
@@ -368,7 +365,7 @@ class _ForceEmitter(top.Emitter):
             w(f"    /* verilator lint_off UNUSEDSIGNAL */\n    wire {name}_done, {name}_busy;\n"
               f"    /* verilator lint_on UNUSEDSIGNAL */\n    wire {name}_ovf, {name}_dz;\n    wire [{bits(yf)}-1:0] {name}_y;")
             w(f"    recip #({fp('X', xf)}, {fp('OUT', yf)}, .SEED_BITS({rl.seed_bits}), .ITER({rl.iterations}), "
-              f".RND(0), .OVF(1), .OUT_REG({RECIP_OUT_REG}), .NORM_REG({RECIP_NORM_REG}), .SEED_FILE(RECIP_SEED_FILE)) u_{name} (.clk(clk), .rst(rst), .start({name}_start), "
+              f".RND(0), .OVF(1), .OUT_REG({RECIP_OUT_REG}), .SEED_FILE(RECIP_SEED_FILE)) u_{name} (.clk(clk), .rst(rst), .start({name}_start), "
               f".x({name}_x), .done({name}_done), .busy({name}_busy), .y({name}_y), .ovf({name}_ovf), .div_zero({name}_dz));")
         self.unit_names.append(("sq", "rad"))
         w("    reg sq_start, sq_start_n;\n    reg [FMT_RAD_BITS-1:0] sq_x, sq_x_n;")

@@ -2,7 +2,7 @@
 // force_top: the fixed-point afsmc-eq-fixed controller of firmware_model/fixed/force_loop.py
 // (fixed_force_step: AFSMC outer law, stage E, inner force loop), four corners on one
 // time-multiplexed datapath, bit for bit. Body k (of 5) runs corner k's outer law and corner
-// k-1's inner loop on one static schedule of 120 cycles + 1 hand-over cycle.
+// k-1's inner loop on one static schedule of 119 cycles + 1 hand-over cycle.
 // Handshake: start (1 cycle, busy low) samples sin = {corner 3, .., corner 0}, each
 // {xv_in, pl_in, f_in, wd_in, w_in, zd_in, z_in} raw; done pulses when u (4 x u), phi (phi_hat),
 // state (4 x {started, dvms, kff, xv_ref, dv, fd_p, fd_c}), pos (ring position of the next sample),
@@ -86,7 +86,7 @@ module force_top #(
     output reg  [15*32-1:0] sat_cnt;
     output reg  err;
     output wire [4*2765-1:0] dbg;
-    localparam [8:0] T_LAST = 9'd120;
+    localparam [8:0] T_LAST = 9'd119;
     localparam [1:0] PH_IDLE = 2'd0, PH_BODY = 2'd1, PH_ADV = 2'd2, PH_CLEAR = 2'd3;
     reg [1:0] phase;
     reg [2:0] it;
@@ -907,7 +907,7 @@ module force_top #(
     /* verilator lint_on UNUSEDSIGNAL */
     wire rc_ovf, rc_dz;
     wire [FMT_RECIP_BITS-1:0] rc_y;
-    recip #(.X_SIGNED(FMT_MU_SUM_SIGNED), .X_INT(FMT_MU_SUM_INT), .X_FRAC(FMT_MU_SUM_FRAC), .OUT_SIGNED(FMT_RECIP_SIGNED), .OUT_INT(FMT_RECIP_INT), .OUT_FRAC(FMT_RECIP_FRAC), .SEED_BITS(7), .ITER(2), .RND(0), .OVF(1), .OUT_REG(1), .NORM_REG(1), .SEED_FILE(RECIP_SEED_FILE)) u_rc (.clk(clk), .rst(rst), .start(rc_start), .x(rc_x), .done(rc_done), .busy(rc_busy), .y(rc_y), .ovf(rc_ovf), .div_zero(rc_dz));
+    recip #(.X_SIGNED(FMT_MU_SUM_SIGNED), .X_INT(FMT_MU_SUM_INT), .X_FRAC(FMT_MU_SUM_FRAC), .OUT_SIGNED(FMT_RECIP_SIGNED), .OUT_INT(FMT_RECIP_INT), .OUT_FRAC(FMT_RECIP_FRAC), .SEED_BITS(7), .ITER(2), .RND(0), .OVF(1), .OUT_REG(1), .SEED_FILE(RECIP_SEED_FILE)) u_rc (.clk(clk), .rst(rst), .start(rc_start), .x(rc_x), .done(rc_done), .busy(rc_busy), .y(rc_y), .ovf(rc_ovf), .div_zero(rc_dz));
     reg rs_start, rs_start_n;
     reg [FMT_SQ_BITS-1:0] rs_x, rs_x_n;
     /* verilator lint_off UNUSEDSIGNAL */
@@ -915,7 +915,7 @@ module force_top #(
     /* verilator lint_on UNUSEDSIGNAL */
     wire rs_ovf, rs_dz;
     wire [FMT_RSQ_BITS-1:0] rs_y;
-    recip #(.X_SIGNED(FMT_SQ_SIGNED), .X_INT(FMT_SQ_INT), .X_FRAC(FMT_SQ_FRAC), .OUT_SIGNED(FMT_RSQ_SIGNED), .OUT_INT(FMT_RSQ_INT), .OUT_FRAC(FMT_RSQ_FRAC), .SEED_BITS(7), .ITER(2), .RND(0), .OVF(1), .OUT_REG(1), .NORM_REG(1), .SEED_FILE(RECIP_SEED_FILE)) u_rs (.clk(clk), .rst(rst), .start(rs_start), .x(rs_x), .done(rs_done), .busy(rs_busy), .y(rs_y), .ovf(rs_ovf), .div_zero(rs_dz));
+    recip #(.X_SIGNED(FMT_SQ_SIGNED), .X_INT(FMT_SQ_INT), .X_FRAC(FMT_SQ_FRAC), .OUT_SIGNED(FMT_RSQ_SIGNED), .OUT_INT(FMT_RSQ_INT), .OUT_FRAC(FMT_RSQ_FRAC), .SEED_BITS(7), .ITER(2), .RND(0), .OVF(1), .OUT_REG(1), .SEED_FILE(RECIP_SEED_FILE)) u_rs (.clk(clk), .rst(rst), .start(rs_start), .x(rs_x), .done(rs_done), .busy(rs_busy), .y(rs_y), .ovf(rs_ovf), .div_zero(rs_dz));
     reg ri_start, ri_start_n;
     reg [FMT_DVMS_F_BITS-1:0] ri_x, ri_x_n;
     /* verilator lint_off UNUSEDSIGNAL */
@@ -923,7 +923,7 @@ module force_top #(
     /* verilator lint_on UNUSEDSIGNAL */
     wire ri_ovf, ri_dz;
     wire [FMT_INV_MS_BITS-1:0] ri_y;
-    recip #(.X_SIGNED(FMT_DVMS_F_SIGNED), .X_INT(FMT_DVMS_F_INT), .X_FRAC(FMT_DVMS_F_FRAC), .OUT_SIGNED(FMT_INV_MS_SIGNED), .OUT_INT(FMT_INV_MS_INT), .OUT_FRAC(FMT_INV_MS_FRAC), .SEED_BITS(7), .ITER(2), .RND(0), .OVF(1), .OUT_REG(1), .NORM_REG(1), .SEED_FILE(RECIP_SEED_FILE)) u_ri (.clk(clk), .rst(rst), .start(ri_start), .x(ri_x), .done(ri_done), .busy(ri_busy), .y(ri_y), .ovf(ri_ovf), .div_zero(ri_dz));
+    recip #(.X_SIGNED(FMT_DVMS_F_SIGNED), .X_INT(FMT_DVMS_F_INT), .X_FRAC(FMT_DVMS_F_FRAC), .OUT_SIGNED(FMT_INV_MS_SIGNED), .OUT_INT(FMT_INV_MS_INT), .OUT_FRAC(FMT_INV_MS_FRAC), .SEED_BITS(7), .ITER(2), .RND(0), .OVF(1), .OUT_REG(1), .SEED_FILE(RECIP_SEED_FILE)) u_ri (.clk(clk), .rst(rst), .start(ri_start), .x(ri_x), .done(ri_done), .busy(ri_busy), .y(ri_y), .ovf(ri_ovf), .div_zero(ri_dz));
     reg sq_start, sq_start_n;
     reg [FMT_RAD_BITS-1:0] sq_x, sq_x_n;
     /* verilator lint_off UNUSEDSIGNAL */
@@ -2261,360 +2261,361 @@ module force_top #(
             if (ov) dbg_o_mu_sum3[co] <= v_o_ms34;
             r_ui_t <= v_ui_t;
             if (iv) dbg_i_ui_t[ci] <= v_ui_t;
-        end
-        9'd43: begin
-            r_utr1 <= v_utr1;
             r_inv_ms <= ri_y;
             if (iv) dbg_i_inv_ms[ci] <= ri_y;
         end
-        9'd44: begin
+        9'd43: begin
             ma <= $signed({{1{1'b0}}, r_inv_ms}); mb <= $signed({{1{1'b0}}, ki_g_ad});
+            r_utr1 <= v_utr1;
+        end
+        9'd44: begin
             r_utr2 <= v_utr2;
         end
         9'd45: begin
             r_u_trim <= v_u_trim;
             if (iv) dbg_i_u_trim[ci] <= v_u_trim;
-        end
-        9'd46: begin
-            ma <= $signed({r_u_trim}); mb <= $signed({{1{1'b0}}, m_il_c_trim[0]});
             r_w_ad <= mk42_y;
             if (iv) dbg_i_w_ad[ci] <= mk42_y;
         end
+        9'd46: begin
+            ma <= $signed({r_u_trim}); mb <= $signed({{1{1'b0}}, m_il_c_trim[0]});
+        end
         9'd47: begin
             ma <= $signed({r_ed_b}); mb <= $signed({{1{1'b0}}, r_w_ad});
-        end
-        9'd48: begin
             r_o_r0 <= rc_y;
             if (ov) dbg_o_recip0[co] <= rc_y;
+        end
+        9'd48: begin
+            ma <= $signed({{1{1'b0}}, r_o_r0}); mb <= $signed({{1{1'b0}}, r_o_mu00});
             r_r_trim <= mk31_y;
             if (iv) dbg_i_r_trim[ci] <= mk31_y;
         end
         9'd49: begin
-            ma <= $signed({{1{1'b0}}, r_o_r0}); mb <= $signed({{1{1'b0}}, r_o_mu00});
+            ma <= $signed({{1{1'b0}}, r_o_r0}); mb <= $signed({{1{1'b0}}, r_o_mu01});
             r_qa3 <= v_qa3;
             r_inc_w <= mk44_y;
         end
         9'd50: begin
-            ma <= $signed({{1{1'b0}}, r_o_r0}); mb <= $signed({{1{1'b0}}, r_o_mu01});
+            ma <= $signed({{1{1'b0}}, r_o_r0}); mb <= $signed({{1{1'b0}}, r_o_mu02});
+            r_o_nu00 <= mk1_y;
+            if (ov) dbg_o_nu00[co] <= mk1_y;
             r_qa4 <= v_qa4;
             r_inc_s <= v_inc_s;
         end
         9'd51: begin
-            ma <= $signed({{1{1'b0}}, r_o_r0}); mb <= $signed({{1{1'b0}}, r_o_mu02});
-            r_o_nu00 <= mk1_y;
-            if (ov) dbg_o_nu00[co] <= mk1_y;
+            ma <= $signed({{8{1'b0}}, r_o_nu00}); mb <= $signed({{1{1'b0}}, r_o_nu00});
+            r_o_nu01 <= mk1_y;
+            if (ov) dbg_o_nu01[co] <= mk1_y;
             r_qv_acc <= v_qv_acc;
             if (iv) dbg_i_qv_acc[ci] <= v_qv_acc;
             r_inc <= v_inc;
             if (iv) dbg_i_inc[ci] <= v_inc;
         end
         9'd52: begin
-            ma <= $signed({{8{1'b0}}, r_o_nu00}); mb <= $signed({{1{1'b0}}, r_o_nu00});
-            r_o_nu01 <= mk1_y;
-            if (ov) dbg_o_nu01[co] <= mk1_y;
-            r_qv_s <= v_qv_s;
-        end
-        9'd53: begin
             ma <= $signed({{1{1'b0}}, r_o_r0}); mb <= $signed({{1{1'b0}}, r_o_mu03});
             r_o_nu02 <= mk1_y;
             if (ov) dbg_o_nu02[co] <= mk1_y;
+            r_qv_s <= v_qv_s;
+        end
+        9'd53: begin
+            ma <= $signed({{8{1'b0}}, r_o_nu01}); mb <= $signed({{1{1'b0}}, r_o_nu01});
+            r_o_sq00 <= mk2_y;
             r_qv <= v_qv;
             if (iv) dbg_i_qv[ci] <= v_qv;
         end
         9'd54: begin
-            ma <= $signed({{8{1'b0}}, r_o_nu01}); mb <= $signed({{1{1'b0}}, r_o_nu01});
-            r_o_sq00 <= mk2_y;
-            r_qv_pos <= v_qv_pos;
-        end
-        9'd55: begin
             ma <= $signed({{1{1'b0}}, r_o_r0}); mb <= $signed({{1{1'b0}}, r_o_mu04});
             r_o_qa00 <= v_o_qa00;
             r_o_nu03 <= mk1_y;
             if (ov) dbg_o_nu03[co] <= mk1_y;
+            r_qv_pos <= v_qv_pos;
+        end
+        9'd55: begin
+            ma <= $signed({{8{1'b0}}, r_o_nu02}); mb <= $signed({{1{1'b0}}, r_o_nu02});
+            r_o_sq01 <= mk2_y;
             r_rad_sub <= v_rad_sub;
             r_qv_neg <= v_qv_neg;
         end
         9'd56: begin
-            ma <= $signed({{8{1'b0}}, r_o_nu02}); mb <= $signed({{1{1'b0}}, r_o_nu02});
-            r_o_sq01 <= mk2_y;
-            r_rad_add <= v_rad_add;
-        end
-        9'd57: begin
             ma <= $signed({{8{1'b0}}, r_o_nu03}); mb <= $signed({{1{1'b0}}, r_o_nu03});
             r_o_qa01 <= v_o_qa01;
             r_o_nu04 <= mk1_y;
             if (ov) dbg_o_nu04[co] <= mk1_y;
+            r_rad_add <= v_rad_add;
+        end
+        9'd57: begin
+            ma <= $signed({{8{1'b0}}, r_o_nu04}); mb <= $signed({{1{1'b0}}, r_o_nu04});
+            r_o_sq02 <= mk2_y;
             r_rad_w <= v_rad_w;
         end
         9'd58: begin
-            ma <= $signed({{8{1'b0}}, r_o_nu04}); mb <= $signed({{1{1'b0}}, r_o_nu04});
-            r_o_sq02 <= mk2_y;
+            r_o_qa02 <= v_o_qa02;
+            r_o_sq03 <= mk2_y;
             r_rad_f <= v_rad_f;
         end
         9'd59: begin
-            r_o_qa02 <= v_o_qa02;
-            r_o_sq03 <= mk2_y;
+            r_o_qa03 <= v_o_qa03;
+            r_o_sq04 <= mk2_y;
             r_rad <= v_rad;
             if (iv) dbg_i_rad[ci] <= v_rad;
         end
         9'd60: begin
-            r_o_qa03 <= v_o_qa03;
-            r_o_sq04 <= mk2_y;
-        end
-        9'd61: begin
             r_o_qa04 <= v_o_qa04;
-        end
-        9'd62: begin
-            r_o_q0 <= v_o_q0;
-            if (ov) dbg_o_q0[co] <= v_o_q0;
             r_o_r1 <= rc_y;
             if (ov) dbg_o_recip1[co] <= rc_y;
         end
-        9'd63: begin
+        9'd61: begin
             ma <= $signed({{1{1'b0}}, r_o_r1}); mb <= $signed({{1{1'b0}}, r_o_mu10});
+            r_o_q0 <= v_o_q0;
+            if (ov) dbg_o_q0[co] <= v_o_q0;
         end
-        9'd64: begin
+        9'd62: begin
             ma <= $signed({{1{1'b0}}, r_o_r1}); mb <= $signed({{1{1'b0}}, r_o_mu11});
         end
-        9'd65: begin
+        9'd63: begin
             ma <= $signed({{1{1'b0}}, r_o_r1}); mb <= $signed({{1{1'b0}}, r_o_mu12});
             r_o_nu10 <= mk1_y;
             if (ov) dbg_o_nu10[co] <= mk1_y;
         end
-        9'd66: begin
+        9'd64: begin
             ma <= $signed({{8{1'b0}}, r_o_nu10}); mb <= $signed({{1{1'b0}}, r_o_nu10});
             r_o_nu11 <= mk1_y;
             if (ov) dbg_o_nu11[co] <= mk1_y;
         end
-        9'd67: begin
+        9'd65: begin
             ma <= $signed({{1{1'b0}}, r_o_r1}); mb <= $signed({{1{1'b0}}, r_o_mu13});
             r_o_nu12 <= mk1_y;
             if (ov) dbg_o_nu12[co] <= mk1_y;
         end
-        9'd68: begin
+        9'd66: begin
             ma <= $signed({{8{1'b0}}, r_o_nu11}); mb <= $signed({{1{1'b0}}, r_o_nu11});
             r_o_sq10 <= mk2_y;
         end
-        9'd69: begin
+        9'd67: begin
             ma <= $signed({{1{1'b0}}, r_o_r1}); mb <= $signed({{1{1'b0}}, r_o_mu14});
             r_o_qa10 <= v_o_qa10;
             r_o_nu13 <= mk1_y;
             if (ov) dbg_o_nu13[co] <= mk1_y;
         end
-        9'd70: begin
+        9'd68: begin
             ma <= $signed({{8{1'b0}}, r_o_nu12}); mb <= $signed({{1{1'b0}}, r_o_nu12});
             r_o_sq11 <= mk2_y;
         end
-        9'd71: begin
+        9'd69: begin
             ma <= $signed({{8{1'b0}}, r_o_nu13}); mb <= $signed({{1{1'b0}}, r_o_nu13});
             r_o_qa11 <= v_o_qa11;
             r_o_nu14 <= mk1_y;
             if (ov) dbg_o_nu14[co] <= mk1_y;
         end
-        9'd72: begin
+        9'd70: begin
             ma <= $signed({{8{1'b0}}, r_o_nu14}); mb <= $signed({{1{1'b0}}, r_o_nu14});
             r_o_sq12 <= mk2_y;
         end
-        9'd73: begin
+        9'd71: begin
             r_o_qa12 <= v_o_qa12;
             r_o_sq13 <= mk2_y;
         end
-        9'd74: begin
+        9'd72: begin
             r_o_qa13 <= v_o_qa13;
             r_o_sq14 <= mk2_y;
         end
-        9'd75: begin
+        9'd73: begin
             r_o_qa14 <= v_o_qa14;
-        end
-        9'd76: begin
-            r_o_q1 <= v_o_q1;
-            if (ov) dbg_o_q1[co] <= v_o_q1;
             r_o_r2 <= rc_y;
             if (ov) dbg_o_recip2[co] <= rc_y;
         end
-        9'd77: begin
+        9'd74: begin
             ma <= $signed({{1{1'b0}}, r_o_r2}); mb <= $signed({{1{1'b0}}, r_o_mu20});
+            r_o_q1 <= v_o_q1;
+            if (ov) dbg_o_q1[co] <= v_o_q1;
         end
-        9'd78: begin
+        9'd75: begin
             ma <= $signed({{1{1'b0}}, r_o_r2}); mb <= $signed({{1{1'b0}}, r_o_mu21});
         end
-        9'd79: begin
+        9'd76: begin
             ma <= $signed({{1{1'b0}}, r_o_r2}); mb <= $signed({{1{1'b0}}, r_o_mu22});
             r_o_nu20 <= mk1_y;
             if (ov) dbg_o_nu20[co] <= mk1_y;
         end
-        9'd80: begin
+        9'd77: begin
             ma <= $signed({{8{1'b0}}, r_o_nu20}); mb <= $signed({{1{1'b0}}, r_o_nu20});
             r_o_nu21 <= mk1_y;
             if (ov) dbg_o_nu21[co] <= mk1_y;
         end
-        9'd81: begin
+        9'd78: begin
             ma <= $signed({{1{1'b0}}, r_o_r2}); mb <= $signed({{1{1'b0}}, r_o_mu23});
             r_o_nu22 <= mk1_y;
             if (ov) dbg_o_nu22[co] <= mk1_y;
         end
-        9'd82: begin
+        9'd79: begin
             ma <= $signed({{8{1'b0}}, r_o_nu21}); mb <= $signed({{1{1'b0}}, r_o_nu21});
             r_o_sq20 <= mk2_y;
         end
-        9'd83: begin
+        9'd80: begin
             ma <= $signed({{1{1'b0}}, r_o_r2}); mb <= $signed({{1{1'b0}}, r_o_mu24});
             r_o_qa20 <= v_o_qa20;
             r_o_nu23 <= mk1_y;
             if (ov) dbg_o_nu23[co] <= mk1_y;
         end
-        9'd84: begin
+        9'd81: begin
             ma <= $signed({{8{1'b0}}, r_o_nu22}); mb <= $signed({{1{1'b0}}, r_o_nu22});
             r_o_sq21 <= mk2_y;
-            r_sq <= sq_y;
-            if (iv) dbg_i_sq[ci] <= sq_y;
         end
-        9'd85: begin
+        9'd82: begin
             ma <= $signed({{8{1'b0}}, r_o_nu23}); mb <= $signed({{1{1'b0}}, r_o_nu23});
             r_o_qa21 <= v_o_qa21;
             r_o_nu24 <= mk1_y;
             if (ov) dbg_o_nu24[co] <= mk1_y;
         end
-        9'd86: begin
+        9'd83: begin
             ma <= $signed({{8{1'b0}}, r_o_nu24}); mb <= $signed({{1{1'b0}}, r_o_nu24});
             r_o_sq22 <= mk2_y;
         end
-        9'd87: begin
+        9'd84: begin
             ma <= $signed({{8{1'b0}}, r_o_q0}); mb <= $signed({{1{1'b0}}, r_o_q1});
             r_o_qa22 <= v_o_qa22;
             r_o_sq23 <= mk2_y;
+            r_sq <= sq_y;
+            if (iv) dbg_i_sq[ci] <= sq_y;
         end
-        9'd88: begin
+        9'd85: begin
             r_o_qa23 <= v_o_qa23;
             r_o_sq24 <= mk2_y;
         end
-        9'd89: begin
+        9'd86: begin
             r_o_qa24 <= v_o_qa24;
+            r_o_r3 <= rc_y;
+            if (ov) dbg_o_recip3[co] <= rc_y;
             r_o_p1 <= mk3_y;
             if (ov) dbg_o_xi2p0[co] <= mk3_y;
         end
-        9'd90: begin
+        9'd87: begin
+            ma <= $signed({{1{1'b0}}, r_o_r3}); mb <= $signed({{1{1'b0}}, r_o_mu30});
             r_o_q2 <= v_o_q2;
             if (ov) dbg_o_q2[co] <= v_o_q2;
-            r_o_r3 <= rc_y;
-            if (ov) dbg_o_recip3[co] <= rc_y;
         end
-        9'd91: begin
-            ma <= $signed({{1{1'b0}}, r_o_r3}); mb <= $signed({{1{1'b0}}, r_o_mu30});
-        end
-        9'd92: begin
+        9'd88: begin
             ma <= $signed({{1{1'b0}}, r_o_r3}); mb <= $signed({{1{1'b0}}, r_o_mu31});
         end
-        9'd93: begin
+        9'd89: begin
             ma <= $signed({{1{1'b0}}, r_o_r3}); mb <= $signed({{1{1'b0}}, r_o_mu32});
             r_o_nu30 <= mk1_y;
             if (ov) dbg_o_nu30[co] <= mk1_y;
         end
-        9'd94: begin
+        9'd90: begin
             ma <= $signed({{8{1'b0}}, r_o_nu30}); mb <= $signed({{1{1'b0}}, r_o_nu30});
             r_o_nu31 <= mk1_y;
             if (ov) dbg_o_nu31[co] <= mk1_y;
         end
-        9'd95: begin
+        9'd91: begin
             ma <= $signed({{1{1'b0}}, r_o_r3}); mb <= $signed({{1{1'b0}}, r_o_mu33});
             r_o_nu32 <= mk1_y;
             if (ov) dbg_o_nu32[co] <= mk1_y;
         end
-        9'd96: begin
+        9'd92: begin
             ma <= $signed({{8{1'b0}}, r_o_nu31}); mb <= $signed({{1{1'b0}}, r_o_nu31});
             r_o_sq30 <= mk2_y;
         end
-        9'd97: begin
+        9'd93: begin
             ma <= $signed({{1{1'b0}}, r_o_r3}); mb <= $signed({{1{1'b0}}, r_o_mu34});
             r_o_qa30 <= v_o_qa30;
             r_o_nu33 <= mk1_y;
             if (ov) dbg_o_nu33[co] <= mk1_y;
         end
-        9'd98: begin
+        9'd94: begin
             ma <= $signed({{8{1'b0}}, r_o_nu32}); mb <= $signed({{1{1'b0}}, r_o_nu32});
             r_o_sq31 <= mk2_y;
         end
-        9'd99: begin
+        9'd95: begin
             ma <= $signed({{8{1'b0}}, r_o_nu33}); mb <= $signed({{1{1'b0}}, r_o_nu33});
             r_o_qa31 <= v_o_qa31;
             r_o_nu34 <= mk1_y;
             if (ov) dbg_o_nu34[co] <= mk1_y;
         end
-        9'd100: begin
+        9'd96: begin
             ma <= $signed({{8{1'b0}}, r_o_nu34}); mb <= $signed({{1{1'b0}}, r_o_nu34});
             r_o_sq32 <= mk2_y;
-            r_rsq <= rs_y;
-            if (iv) dbg_i_rsq[ci] <= rs_y;
         end
-        9'd101: begin
-            ma <= $signed({r_qv}); mb <= $signed({{1{1'b0}}, r_rsq});
+        9'd97: begin
+            ma <= $signed({{8{1'b0}}, r_o_p1}); mb <= $signed({{1{1'b0}}, r_o_q2});
             r_o_qa32 <= v_o_qa32;
             r_o_sq33 <= mk2_y;
         end
-        9'd102: begin
-            ma <= $signed({{8{1'b0}}, r_o_p1}); mb <= $signed({{1{1'b0}}, r_o_q2});
+        9'd98: begin
             r_o_qa33 <= v_o_qa33;
             r_o_sq34 <= mk2_y;
         end
-        9'd103: begin
+        9'd99: begin
             r_o_qa34 <= v_o_qa34;
+            r_o_p2 <= mk3_y;
+            if (ov) dbg_o_xi2p1[co] <= mk3_y;
+            r_rsq <= rs_y;
+            if (iv) dbg_i_rsq[ci] <= rs_y;
+        end
+        9'd100: begin
+            ma <= $signed({r_qv}); mb <= $signed({{1{1'b0}}, r_rsq});
+            r_o_q3 <= v_o_q3;
+            if (ov) dbg_o_q3[co] <= v_o_q3;
+        end
+        9'd101: begin
+            ma <= $signed({{8{1'b0}}, r_o_p2}); mb <= $signed({{1{1'b0}}, r_o_q3});
+        end
+        9'd102: begin
             r_xv_w <= mk35_y;
             if (iv) dbg_i_xv_w[ci] <= mk35_y;
         end
-        9'd104: begin
-            r_o_q3 <= v_o_q3;
-            if (ov) dbg_o_q3[co] <= v_o_q3;
-            r_o_p2 <= mk3_y;
-            if (ov) dbg_o_xi2p1[co] <= mk3_y;
+        9'd103: begin
+            r_o_xi2 <= mk4_y;
+            if (ov) dbg_o_xi2[co] <= mk4_y;
             r_xv_s <= v_xv_s;
             r_xv_in_lim <= v_xv_in_lim;
         end
-        9'd105: begin
-            ma <= $signed({{8{1'b0}}, r_o_p2}); mb <= $signed({{1{1'b0}}, r_o_q3});
+        9'd104: begin
+            ma <= $signed({r_o_t1}); mb <= $signed({{1{1'b0}}, r_o_xi2});
             r_xv_ref <= v_xv_ref;
             if (iv) dbg_i_xv_ref[ci] <= v_xv_ref;
         end
-        9'd106: begin
+        9'd105: begin
             ma <= $signed({{4{r_xv_ref[20]}}, r_xv_ref}); mb <= $signed({{1{1'b0}}, m_il_inv_kc[0]});
             r_dxv <= v_dxv;
             if (iv) dbg_i_dxv[ci] <= v_dxv;
         end
-        9'd107: begin
+        9'd106: begin
             ma <= $signed({{3{r_dxv[21]}}, r_dxv}); mb <= $signed({{1{1'b0}}, ki_c_lead});
-            r_o_xi2 <= mk4_y;
-            if (ov) dbg_o_xi2[co] <= mk4_y;
+            r_o_t2 <= mk7_y;
+            if (ov) dbg_o_t2[co] <= mk7_y;
         end
-        9'd108: begin
-            ma <= $signed({r_o_t1}); mb <= $signed({{1{1'b0}}, r_o_xi2});
+        9'd107: begin
+            ma <= $signed({r_o_t2}); mb <= $signed({{1{1'b0}}, k_khm});
             r_u1 <= mk36_y;
         end
-        9'd109: begin
+        9'd108: begin
             ma <= $signed({{1{1'b0}}, r_o_s2}); mb <= $signed({{1{1'b0}}, r_o_xi2});
             r_u2 <= mk37_y;
         end
-        9'd110: begin
-            r_o_t2 <= mk7_y;
-            if (ov) dbg_o_t2[co] <= mk7_y;
+        9'd109: begin
+            r_o_fa <= mk8_y;
             r_uacc1 <= v_uacc1;
         end
-        9'd111: begin
-            ma <= $signed({r_o_t2}); mb <= $signed({{1{1'b0}}, k_khm});
+        9'd110: begin
+            r_o_acc1 <= v_o_acc1;
             r_o_sx <= mk12_y;
             if (ov) dbg_o_sx[co] <= mk12_y;
             r_uacc2 <= v_uacc2;
         end
-        9'd112: begin
+        9'd111: begin
             ma <= $signed({{1{1'b0}}, r_o_sx}); mb <= $signed({{1{1'b0}}, k_g2h});
+            r_o_acc2 <= v_o_acc2;
             r_u_acc <= v_u_acc;
             if (iv) dbg_i_u_acc[ci] <= v_u_acc;
         end
-        9'd113: begin
-            r_o_fa <= mk8_y;
+        9'd112: begin
+            r_o_acc3 <= v_o_acc3;
             r_u_s <= v_u_s;
             r_u_in <= v_u_in;
         end
-        9'd114: begin
-            r_o_acc1 <= v_o_acc1;
+        9'd113: begin
+            r_o_fdw <= v_o_fdw;
             r_o_inc <= mk13_y;
             if (ov) dbg_o_phi_inc[co] <= mk13_y;
             r_u <= v_u;
@@ -2622,35 +2623,32 @@ module force_top #(
             r_adapt <= v_adapt;
             if (iv) dbg_i_adapt[ci] <= v_adapt;
         end
-        9'd115: begin
-            r_o_acc2 <= v_o_acc2;
+        9'd114: begin
+            r_o_fdws <= v_o_fdws;
             r_o_phn1 <= v_o_phn1;
             r_ks_adapt <= v_ks_adapt;
             r_frozen <= v_frozen;
         end
-        9'd116: begin
-            r_o_acc3 <= v_o_acc3;
+        9'd115: begin
+            r_o_fd <= v_o_fd;
+            if (ov) dbg_o_fd[co] <= v_o_fd;
             r_o_phn <= v_o_phn;
             if (ov) dbg_o_phi_next[co] <= v_o_phn;
             r_ks_hold <= v_ks_hold;
         end
-        9'd117: begin
-            r_o_fdw <= v_o_fdw;
+        9'd116: begin
             r_kff_sum <= v_kff_sum;
         end
-        9'd118: begin
-            r_o_fdws <= v_o_fdws;
+        9'd117: begin
             r_kff_c <= v_kff_c;
         end
-        9'd119: begin
-            r_o_fd <= v_o_fd;
-            if (ov) dbg_o_fd[co] <= v_o_fd;
+        9'd118: begin
             r_kff_next <= v_kff_next;
             if (iv) dbg_i_kff_next[ci] <= v_kff_next;
         end
         default: ;
         endcase
-        if (st == 9'd120) begin  // hand-over: the inner corner's state and command, the outer's phi_hat and Fd
+        if (st == 9'd119) begin  // hand-over: the inner corner's state and command, the outer's phi_hat and Fd
             if (iv) begin
                 fs_fdr_m[ci] <= r_fd_c;
                 fs_fdp_m[ci] <= r_fd_p;
@@ -2727,10 +2725,10 @@ module force_top #(
             9'd34: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[3]; end
             9'd35: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[4]; end
             9'd38: begin gl_pre = iv && ov; gl_bank = co; end
-            9'd47: begin rc_start_n = 1'b1; rc_x_n = r_o_ms14; end
+            9'd46: begin rc_start_n = 1'b1; rc_x_n = r_o_ms14; end
+            9'd59: begin rc_start_n = 1'b1; rc_x_n = r_o_ms24; end
             9'd60: begin sq_start_n = 1'b1; sq_x_n = r_rad; end
-            9'd61: begin rc_start_n = 1'b1; rc_x_n = r_o_ms24; end
-            9'd75: begin rc_start_n = 1'b1; rc_x_n = r_o_ms34; end
+            9'd72: begin rc_start_n = 1'b1; rc_x_n = r_o_ms34; end
             9'd85: begin rs_start_n = 1'b1; rs_x_n = r_sq; end
             default: ;
         endcase
@@ -2775,6 +2773,6 @@ module force_top #(
         end
     end
     // the events of the cycle: checked overflows [210:0], then each saturating point's ops
-    always @(posedge clk) ev_q <= rst ? 230'd0 : {(b_iv && st == 9'd22 && (v_eq_fss_hi | v_eq_fss_lo)), (b_iv && st == 9'd11 && ((v_eq_v_fwc_hi) & r_eq_v_mid)), (b_iv && st == 9'd10 && ((v_eq_d_fwc_hi) & r_eq_d_mid)), (b_iv && st == 9'd118 && (v_kff_c_lo | v_kff_c_hi)), (b_iv && st == 9'd50 && (v_inc_s_hi | v_inc_s_lo)), (b_iv && st == 9'd27 && (v_dvms_f_lo)), (b_iv && st == 9'd41 && (v_ui_s_hi | v_ui_s_lo)), (b_iv && st == 9'd113 && (v_u_s_hi | v_u_s_lo)), (b_iv && st == 9'd104 && (v_xv_s_hi | v_xv_s_lo)), (b_iv && st == 9'd58 && (v_rad_f_lo)), (b_iv && st == 9'd52 && (v_qv_s_hi | v_qv_s_lo)), (b_iv && st == 9'd1 && (v_dv_s_hi | v_dv_s_lo)), (b_iv && st == 9'd24 && (v_fd_cs_hi | v_fd_cs_lo)), (b_ov && st == 9'd118 && (v_o_fdws_hi | v_o_fdws_lo)), (b_ov && st == 9'd25 && (v_o_sws_hi | v_o_sws_lo)), (b_ov && st == 9'd19 && (v_o_xs3_hi | v_o_xs3_lo)), (b_ov && st == 9'd18 && (v_o_xs2_hi | v_o_xs2_lo)), (b_ov && st == 9'd16 && (v_o_xs1_hi | v_o_xs1_lo)), (b_ov && st == 9'd14 && (v_o_xs0_hi | v_o_xs0_lo)), (b_iv && st == 9'd119 && v_kff_next_ovf), (b_iv && st == 9'd116 && (v_ks_hold_ovf & r_frozen)), (b_iv && st == 9'd115 && (v_ks_adapt_ovf & r_adapt)), (b_iv && st == 9'd51 && v_inc_ovf), (b_iv && st == 9'd49 && mk44_ovf), (b_iv && st == 9'd37 && v_ed_b_ovf), (b_iv && st == 9'd36 && mk43_ovf), (b_iv && st == 9'd46 && mk42_ovf), (b_iv && st == 9'd43 && (ri_ovf | ri_dz)), (b_iv && st == 9'd26 && v_dvms_ovf), (b_iv && st == 9'd25 && mk41_ovf), (b_iv && st == 9'd22 && v_ddm_b_ovf), (b_iv && st == 9'd21 && v_ddm_ovf), (b_iv && st == 9'd20 && mk40_ovf), (b_iv && st == 9'd114 && v_u_ovf), (b_iv && st == 9'd112 && v_u_acc_ovf), (b_iv && st == 9'd111 && v_uacc2_ovf), (b_iv && st == 9'd110 && v_uacc1_ovf), (b_iv && st == 9'd24 && mk39_ovf), (b_iv && st == 9'd23 && mk38_ovf), (b_iv && st == 9'd109 && mk37_ovf), (b_iv && st == 9'd108 && mk36_ovf), (b_iv && st == 9'd106 && v_dxv_ovf), (b_iv && st == 9'd105 && v_xv_ref_ovf), (b_iv && st == 9'd103 && mk35_ovf), (b_iv && st == 9'd100 && (rs_ovf | rs_dz)), (b_iv && st == 9'd84 && (sq_ovf | sq_bad)), (b_iv && st == 9'd59 && v_rad_ovf), (b_iv && st == 9'd56 && (v_rad_add_ovf & r_qv_neg)), (b_iv && st == 9'd55 && (v_rad_sub_ovf & r_qv_pos)), (b_iv && st == 9'd12 && mk34_ovf), (b_iv && st == 9'd53 && v_qv_ovf), (b_iv && st == 9'd51 && v_qv_acc_ovf), (b_iv && st == 9'd50 && v_qa4_ovf), (b_iv && st == 9'd49 && v_qa3_ovf), (b_iv && st == 9'd37 && v_qa2_ovf), (b_iv && st == 9'd36 && v_qa1_ovf), (b_iv && st == 9'd8 && mk33_ovf), (b_iv && st == 9'd14 && mk32_ovf), (b_iv && st == 9'd48 && mk31_ovf), (b_iv && st == 9'd6 && mk30_ovf), (b_iv && st == 9'd34 && mk29_ovf), (b_iv && st == 9'd35 && mk29_ovf), (b_iv && st == 9'd2 && v_kff_b_ovf), (b_iv && st == 9'd45 && v_u_trim_ovf), (b_iv && st == 9'd44 && v_utr2_ovf), (b_iv && st == 9'd43 && v_utr1_ovf), (b_iv && st == 9'd41 && mk28_ovf), (b_iv && st == 9'd42 && v_ui_t_ovf), (b_iv && st == 9'd40 && mk27_ovf), (b_iv && st == 9'd33 && mk26_ovf), (b_iv && st == 9'd30 && v_ef_ovf), (b_iv && st == 9'd29 && v_ea_ovf), (b_iv && st == 9'd5 && mk25_ovf), (b_iv && st == 9'd28 && mk24_ovf), (b_iv && st == 9'd11 && mk23_ovf), (b_iv && st == 9'd8 && v_dv_p_ovf), (b_iv && st == 9'd7 && mk22_ovf), (b_iv && st == 9'd4 && v_ddv_ovf), (b_iv && st == 9'd32 && v_dfd_ovf), (b_iv && st == 9'd31 && v_fd_p_ovf), (b_iv && st == 9'd30 && mk21_ovf), (b_iv && st == 9'd27 && v_dfr_ovf), (b_iv && st == 9'd26 && (v_fdp0_ovf & r_first)), (b_iv && st == 9'd3 && v_dv_b_ovf), (b_iv && st == 9'd2 && v_dv_ovf), (b_iv && st == 9'd0 && v_dv_w_ovf), (b_iv && st == 9'd25 && v_fd_c_ovf), (b_iv && st == 9'd23 && v_eq_fd_ovf), (b_iv && st == 9'd21 && v_eq_fs_ovf), (b_iv && st == 9'd20 && v_eq_acc_ovf), (b_iv && st == 9'd2 && mk20_ovf), (b_iv && st == 9'd19 && mk19_ovf), (b_iv && st == 9'd6 && v_eq_cancel_ovf), (b_iv && st == 9'd5 && v_eq_ca_ovf), (b_iv && st == 9'd4 && mk18_ovf), (b_iv && st == 9'd3 && mk18_ovf), (b_iv && st == 9'd16 && mk17_ovf), (b_iv && st == 9'd10 && (mk16_ovf & r_eq_v_mid)), (b_iv && st == 9'd6 && (v_eq_v_rem_b_ovf & r_eq_v_mid)), (b_iv && st == 9'd5 && (v_eq_v_rem_ovf & r_eq_v_mid)), (b_iv && st == 9'd1 && v_eq_av_ovf), (b_iv && st == 9'd0 && v_eq_dd_ovf), (b_iv && st == 9'd9 && (mk15_ovf & r_eq_d_mid)), (b_iv && st == 9'd6 && (v_eq_d_rem_b_ovf & r_eq_d_mid)), (b_iv && st == 9'd5 && (v_eq_d_rem_ovf & r_eq_d_mid)), (b_iv && st == 9'd1 && v_eq_ad_ovf), (b_iv && st == 9'd0 && v_eq_d_ovf), (b_ov && st == 9'd116 && v_o_phn_ovf), (b_ov && st == 9'd115 && v_o_phn1_ovf), (b_ov && st == 9'd27 && mk14_ovf), (b_ov && st == 9'd114 && mk13_ovf), (b_ov && st == 9'd111 && mk12_ovf), (b_ov && st == 9'd32 && mk11_ovf), (b_ov && st == 9'd119 && v_o_fd_ovf), (b_ov && st == 9'd117 && v_o_fdw_ovf), (b_ov && st == 9'd116 && v_o_acc3_ovf), (b_ov && st == 9'd115 && v_o_acc2_ovf), (b_ov && st == 9'd114 && v_o_acc1_ovf), (b_ov && st == 9'd29 && mk10_ovf), (b_ov && st == 9'd26 && mk9_ovf), (b_ov && st == 9'd113 && mk8_ovf), (b_ov && st == 9'd110 && mk7_ovf), (b_ov && st == 9'd31 && mk6_ovf), (b_ov && st == 9'd0 && v_o_phib_ovf), (b_ov && st == 9'd0 && v_o_phi0_ovf), (b_ov && st == 9'd27 && v_o_sb_ovf), (b_ov && st == 9'd26 && v_o_s_ovf), (b_ov && st == 9'd24 && v_o_sw_ovf), (b_ov && st == 9'd23 && v_o_sa_ovf), (b_ov && st == 9'd22 && mk5_ovf), (b_ov && st == 9'd21 && mk5_ovf), (b_ov && st == 9'd107 && mk4_ovf), (b_ov && st == 9'd104 && mk3_ovf), (b_ov && st == 9'd89 && mk3_ovf), (b_ov && st == 9'd104 && v_o_q3_ovf), (b_ov && st == 9'd103 && v_o_qa34_ovf), (b_ov && st == 9'd102 && mk2_ovf), (b_ov && st == 9'd99 && mk1_ovf), (b_ov && st == 9'd102 && v_o_qa33_ovf), (b_ov && st == 9'd101 && mk2_ovf), (b_ov && st == 9'd97 && mk1_ovf), (b_ov && st == 9'd101 && v_o_qa32_ovf), (b_ov && st == 9'd100 && mk2_ovf), (b_ov && st == 9'd95 && mk1_ovf), (b_ov && st == 9'd99 && v_o_qa31_ovf), (b_ov && st == 9'd98 && mk2_ovf), (b_ov && st == 9'd94 && mk1_ovf), (b_ov && st == 9'd97 && v_o_qa30_ovf), (b_ov && st == 9'd96 && mk2_ovf), (b_ov && st == 9'd93 && mk1_ovf), (b_ov && st == 9'd90 && (rc_ovf | rc_dz)), (b_ov && st == 9'd42 && v_o_ms34_ovf), (b_ov && st == 9'd41 && v_o_ms33_ovf), (b_ov && st == 9'd40 && v_o_ms32_ovf), (b_ov && st == 9'd39 && v_o_ms31_ovf), (b_ov && st == 9'd37 && v_o_ms30_ovf), (b_ov && st == 9'd20 && v_o_x3_ovf), (b_ov && st == 9'd18 && mk0_ovf), (b_ov && st == 9'd90 && v_o_q2_ovf), (b_ov && st == 9'd89 && v_o_qa24_ovf), (b_ov && st == 9'd88 && mk2_ovf), (b_ov && st == 9'd85 && mk1_ovf), (b_ov && st == 9'd88 && v_o_qa23_ovf), (b_ov && st == 9'd87 && mk2_ovf), (b_ov && st == 9'd83 && mk1_ovf), (b_ov && st == 9'd87 && v_o_qa22_ovf), (b_ov && st == 9'd86 && mk2_ovf), (b_ov && st == 9'd81 && mk1_ovf), (b_ov && st == 9'd85 && v_o_qa21_ovf), (b_ov && st == 9'd84 && mk2_ovf), (b_ov && st == 9'd80 && mk1_ovf), (b_ov && st == 9'd83 && v_o_qa20_ovf), (b_ov && st == 9'd82 && mk2_ovf), (b_ov && st == 9'd79 && mk1_ovf), (b_ov && st == 9'd76 && (rc_ovf | rc_dz)), (b_ov && st == 9'd38 && v_o_ms24_ovf), (b_ov && st == 9'd36 && v_o_ms23_ovf), (b_ov && st == 9'd35 && v_o_ms22_ovf), (b_ov && st == 9'd34 && v_o_ms21_ovf), (b_ov && st == 9'd31 && v_o_ms20_ovf), (b_ov && st == 9'd19 && v_o_x2_ovf), (b_ov && st == 9'd17 && mk0_ovf), (b_ov && st == 9'd76 && v_o_q1_ovf), (b_ov && st == 9'd75 && v_o_qa14_ovf), (b_ov && st == 9'd74 && mk2_ovf), (b_ov && st == 9'd71 && mk1_ovf), (b_ov && st == 9'd74 && v_o_qa13_ovf), (b_ov && st == 9'd73 && mk2_ovf), (b_ov && st == 9'd69 && mk1_ovf), (b_ov && st == 9'd73 && v_o_qa12_ovf), (b_ov && st == 9'd72 && mk2_ovf), (b_ov && st == 9'd67 && mk1_ovf), (b_ov && st == 9'd71 && v_o_qa11_ovf), (b_ov && st == 9'd70 && mk2_ovf), (b_ov && st == 9'd66 && mk1_ovf), (b_ov && st == 9'd69 && v_o_qa10_ovf), (b_ov && st == 9'd68 && mk2_ovf), (b_ov && st == 9'd65 && mk1_ovf), (b_ov && st == 9'd62 && (rc_ovf | rc_dz)), (b_ov && st == 9'd33 && v_o_ms14_ovf), (b_ov && st == 9'd30 && v_o_ms13_ovf), (b_ov && st == 9'd28 && v_o_ms12_ovf), (b_ov && st == 9'd26 && v_o_ms11_ovf), (b_ov && st == 9'd25 && v_o_ms10_ovf), (b_ov && st == 9'd17 && v_o_x1_ovf), (b_ov && st == 9'd15 && mk0_ovf), (b_ov && st == 9'd62 && v_o_q0_ovf), (b_ov && st == 9'd61 && v_o_qa04_ovf), (b_ov && st == 9'd60 && mk2_ovf), (b_ov && st == 9'd57 && mk1_ovf), (b_ov && st == 9'd60 && v_o_qa03_ovf), (b_ov && st == 9'd59 && mk2_ovf), (b_ov && st == 9'd55 && mk1_ovf), (b_ov && st == 9'd59 && v_o_qa02_ovf), (b_ov && st == 9'd58 && mk2_ovf), (b_ov && st == 9'd53 && mk1_ovf), (b_ov && st == 9'd57 && v_o_qa01_ovf), (b_ov && st == 9'd56 && mk2_ovf), (b_ov && st == 9'd52 && mk1_ovf), (b_ov && st == 9'd55 && v_o_qa00_ovf), (b_ov && st == 9'd54 && mk2_ovf), (b_ov && st == 9'd51 && mk1_ovf), (b_ov && st == 9'd48 && (rc_ovf | rc_dz)), (b_ov && st == 9'd32 && v_o_ms04_ovf), (b_ov && st == 9'd29 && v_o_ms03_ovf), (b_ov && st == 9'd27 && v_o_ms02_ovf), (b_ov && st == 9'd24 && v_o_ms01_ovf), (b_ov && st == 9'd23 && v_o_ms00_ovf), (b_ov && st == 9'd15 && v_o_x0_ovf), (b_ov && st == 9'd13 && mk0_ovf)};
+    always @(posedge clk) ev_q <= rst ? 230'd0 : {(b_iv && st == 9'd22 && (v_eq_fss_hi | v_eq_fss_lo)), (b_iv && st == 9'd11 && ((v_eq_v_fwc_hi) & r_eq_v_mid)), (b_iv && st == 9'd10 && ((v_eq_d_fwc_hi) & r_eq_d_mid)), (b_iv && st == 9'd117 && (v_kff_c_lo | v_kff_c_hi)), (b_iv && st == 9'd50 && (v_inc_s_hi | v_inc_s_lo)), (b_iv && st == 9'd27 && (v_dvms_f_lo)), (b_iv && st == 9'd41 && (v_ui_s_hi | v_ui_s_lo)), (b_iv && st == 9'd112 && (v_u_s_hi | v_u_s_lo)), (b_iv && st == 9'd103 && (v_xv_s_hi | v_xv_s_lo)), (b_iv && st == 9'd58 && (v_rad_f_lo)), (b_iv && st == 9'd52 && (v_qv_s_hi | v_qv_s_lo)), (b_iv && st == 9'd1 && (v_dv_s_hi | v_dv_s_lo)), (b_iv && st == 9'd24 && (v_fd_cs_hi | v_fd_cs_lo)), (b_ov && st == 9'd114 && (v_o_fdws_hi | v_o_fdws_lo)), (b_ov && st == 9'd25 && (v_o_sws_hi | v_o_sws_lo)), (b_ov && st == 9'd19 && (v_o_xs3_hi | v_o_xs3_lo)), (b_ov && st == 9'd18 && (v_o_xs2_hi | v_o_xs2_lo)), (b_ov && st == 9'd16 && (v_o_xs1_hi | v_o_xs1_lo)), (b_ov && st == 9'd14 && (v_o_xs0_hi | v_o_xs0_lo)), (b_iv && st == 9'd118 && v_kff_next_ovf), (b_iv && st == 9'd115 && (v_ks_hold_ovf & r_frozen)), (b_iv && st == 9'd114 && (v_ks_adapt_ovf & r_adapt)), (b_iv && st == 9'd51 && v_inc_ovf), (b_iv && st == 9'd49 && mk44_ovf), (b_iv && st == 9'd37 && v_ed_b_ovf), (b_iv && st == 9'd36 && mk43_ovf), (b_iv && st == 9'd45 && mk42_ovf), (b_iv && st == 9'd42 && (ri_ovf | ri_dz)), (b_iv && st == 9'd26 && v_dvms_ovf), (b_iv && st == 9'd25 && mk41_ovf), (b_iv && st == 9'd22 && v_ddm_b_ovf), (b_iv && st == 9'd21 && v_ddm_ovf), (b_iv && st == 9'd20 && mk40_ovf), (b_iv && st == 9'd113 && v_u_ovf), (b_iv && st == 9'd111 && v_u_acc_ovf), (b_iv && st == 9'd110 && v_uacc2_ovf), (b_iv && st == 9'd109 && v_uacc1_ovf), (b_iv && st == 9'd24 && mk39_ovf), (b_iv && st == 9'd23 && mk38_ovf), (b_iv && st == 9'd108 && mk37_ovf), (b_iv && st == 9'd107 && mk36_ovf), (b_iv && st == 9'd105 && v_dxv_ovf), (b_iv && st == 9'd104 && v_xv_ref_ovf), (b_iv && st == 9'd102 && mk35_ovf), (b_iv && st == 9'd99 && (rs_ovf | rs_dz)), (b_iv && st == 9'd84 && (sq_ovf | sq_bad)), (b_iv && st == 9'd59 && v_rad_ovf), (b_iv && st == 9'd56 && (v_rad_add_ovf & r_qv_neg)), (b_iv && st == 9'd55 && (v_rad_sub_ovf & r_qv_pos)), (b_iv && st == 9'd12 && mk34_ovf), (b_iv && st == 9'd53 && v_qv_ovf), (b_iv && st == 9'd51 && v_qv_acc_ovf), (b_iv && st == 9'd50 && v_qa4_ovf), (b_iv && st == 9'd49 && v_qa3_ovf), (b_iv && st == 9'd37 && v_qa2_ovf), (b_iv && st == 9'd36 && v_qa1_ovf), (b_iv && st == 9'd8 && mk33_ovf), (b_iv && st == 9'd14 && mk32_ovf), (b_iv && st == 9'd48 && mk31_ovf), (b_iv && st == 9'd6 && mk30_ovf), (b_iv && st == 9'd34 && mk29_ovf), (b_iv && st == 9'd35 && mk29_ovf), (b_iv && st == 9'd2 && v_kff_b_ovf), (b_iv && st == 9'd45 && v_u_trim_ovf), (b_iv && st == 9'd44 && v_utr2_ovf), (b_iv && st == 9'd43 && v_utr1_ovf), (b_iv && st == 9'd41 && mk28_ovf), (b_iv && st == 9'd42 && v_ui_t_ovf), (b_iv && st == 9'd40 && mk27_ovf), (b_iv && st == 9'd33 && mk26_ovf), (b_iv && st == 9'd30 && v_ef_ovf), (b_iv && st == 9'd29 && v_ea_ovf), (b_iv && st == 9'd5 && mk25_ovf), (b_iv && st == 9'd28 && mk24_ovf), (b_iv && st == 9'd11 && mk23_ovf), (b_iv && st == 9'd8 && v_dv_p_ovf), (b_iv && st == 9'd7 && mk22_ovf), (b_iv && st == 9'd4 && v_ddv_ovf), (b_iv && st == 9'd32 && v_dfd_ovf), (b_iv && st == 9'd31 && v_fd_p_ovf), (b_iv && st == 9'd30 && mk21_ovf), (b_iv && st == 9'd27 && v_dfr_ovf), (b_iv && st == 9'd26 && (v_fdp0_ovf & r_first)), (b_iv && st == 9'd3 && v_dv_b_ovf), (b_iv && st == 9'd2 && v_dv_ovf), (b_iv && st == 9'd0 && v_dv_w_ovf), (b_iv && st == 9'd25 && v_fd_c_ovf), (b_iv && st == 9'd23 && v_eq_fd_ovf), (b_iv && st == 9'd21 && v_eq_fs_ovf), (b_iv && st == 9'd20 && v_eq_acc_ovf), (b_iv && st == 9'd2 && mk20_ovf), (b_iv && st == 9'd19 && mk19_ovf), (b_iv && st == 9'd6 && v_eq_cancel_ovf), (b_iv && st == 9'd5 && v_eq_ca_ovf), (b_iv && st == 9'd4 && mk18_ovf), (b_iv && st == 9'd3 && mk18_ovf), (b_iv && st == 9'd16 && mk17_ovf), (b_iv && st == 9'd10 && (mk16_ovf & r_eq_v_mid)), (b_iv && st == 9'd6 && (v_eq_v_rem_b_ovf & r_eq_v_mid)), (b_iv && st == 9'd5 && (v_eq_v_rem_ovf & r_eq_v_mid)), (b_iv && st == 9'd1 && v_eq_av_ovf), (b_iv && st == 9'd0 && v_eq_dd_ovf), (b_iv && st == 9'd9 && (mk15_ovf & r_eq_d_mid)), (b_iv && st == 9'd6 && (v_eq_d_rem_b_ovf & r_eq_d_mid)), (b_iv && st == 9'd5 && (v_eq_d_rem_ovf & r_eq_d_mid)), (b_iv && st == 9'd1 && v_eq_ad_ovf), (b_iv && st == 9'd0 && v_eq_d_ovf), (b_ov && st == 9'd115 && v_o_phn_ovf), (b_ov && st == 9'd114 && v_o_phn1_ovf), (b_ov && st == 9'd27 && mk14_ovf), (b_ov && st == 9'd113 && mk13_ovf), (b_ov && st == 9'd110 && mk12_ovf), (b_ov && st == 9'd32 && mk11_ovf), (b_ov && st == 9'd115 && v_o_fd_ovf), (b_ov && st == 9'd113 && v_o_fdw_ovf), (b_ov && st == 9'd112 && v_o_acc3_ovf), (b_ov && st == 9'd111 && v_o_acc2_ovf), (b_ov && st == 9'd110 && v_o_acc1_ovf), (b_ov && st == 9'd29 && mk10_ovf), (b_ov && st == 9'd26 && mk9_ovf), (b_ov && st == 9'd109 && mk8_ovf), (b_ov && st == 9'd106 && mk7_ovf), (b_ov && st == 9'd31 && mk6_ovf), (b_ov && st == 9'd0 && v_o_phib_ovf), (b_ov && st == 9'd0 && v_o_phi0_ovf), (b_ov && st == 9'd27 && v_o_sb_ovf), (b_ov && st == 9'd26 && v_o_s_ovf), (b_ov && st == 9'd24 && v_o_sw_ovf), (b_ov && st == 9'd23 && v_o_sa_ovf), (b_ov && st == 9'd22 && mk5_ovf), (b_ov && st == 9'd21 && mk5_ovf), (b_ov && st == 9'd103 && mk4_ovf), (b_ov && st == 9'd99 && mk3_ovf), (b_ov && st == 9'd86 && mk3_ovf), (b_ov && st == 9'd100 && v_o_q3_ovf), (b_ov && st == 9'd99 && v_o_qa34_ovf), (b_ov && st == 9'd98 && mk2_ovf), (b_ov && st == 9'd95 && mk1_ovf), (b_ov && st == 9'd98 && v_o_qa33_ovf), (b_ov && st == 9'd97 && mk2_ovf), (b_ov && st == 9'd93 && mk1_ovf), (b_ov && st == 9'd97 && v_o_qa32_ovf), (b_ov && st == 9'd96 && mk2_ovf), (b_ov && st == 9'd91 && mk1_ovf), (b_ov && st == 9'd95 && v_o_qa31_ovf), (b_ov && st == 9'd94 && mk2_ovf), (b_ov && st == 9'd90 && mk1_ovf), (b_ov && st == 9'd93 && v_o_qa30_ovf), (b_ov && st == 9'd92 && mk2_ovf), (b_ov && st == 9'd89 && mk1_ovf), (b_ov && st == 9'd86 && (rc_ovf | rc_dz)), (b_ov && st == 9'd42 && v_o_ms34_ovf), (b_ov && st == 9'd41 && v_o_ms33_ovf), (b_ov && st == 9'd40 && v_o_ms32_ovf), (b_ov && st == 9'd39 && v_o_ms31_ovf), (b_ov && st == 9'd37 && v_o_ms30_ovf), (b_ov && st == 9'd20 && v_o_x3_ovf), (b_ov && st == 9'd18 && mk0_ovf), (b_ov && st == 9'd87 && v_o_q2_ovf), (b_ov && st == 9'd86 && v_o_qa24_ovf), (b_ov && st == 9'd85 && mk2_ovf), (b_ov && st == 9'd82 && mk1_ovf), (b_ov && st == 9'd85 && v_o_qa23_ovf), (b_ov && st == 9'd84 && mk2_ovf), (b_ov && st == 9'd80 && mk1_ovf), (b_ov && st == 9'd84 && v_o_qa22_ovf), (b_ov && st == 9'd83 && mk2_ovf), (b_ov && st == 9'd78 && mk1_ovf), (b_ov && st == 9'd82 && v_o_qa21_ovf), (b_ov && st == 9'd81 && mk2_ovf), (b_ov && st == 9'd77 && mk1_ovf), (b_ov && st == 9'd80 && v_o_qa20_ovf), (b_ov && st == 9'd79 && mk2_ovf), (b_ov && st == 9'd76 && mk1_ovf), (b_ov && st == 9'd73 && (rc_ovf | rc_dz)), (b_ov && st == 9'd38 && v_o_ms24_ovf), (b_ov && st == 9'd36 && v_o_ms23_ovf), (b_ov && st == 9'd35 && v_o_ms22_ovf), (b_ov && st == 9'd34 && v_o_ms21_ovf), (b_ov && st == 9'd31 && v_o_ms20_ovf), (b_ov && st == 9'd19 && v_o_x2_ovf), (b_ov && st == 9'd17 && mk0_ovf), (b_ov && st == 9'd74 && v_o_q1_ovf), (b_ov && st == 9'd73 && v_o_qa14_ovf), (b_ov && st == 9'd72 && mk2_ovf), (b_ov && st == 9'd69 && mk1_ovf), (b_ov && st == 9'd72 && v_o_qa13_ovf), (b_ov && st == 9'd71 && mk2_ovf), (b_ov && st == 9'd67 && mk1_ovf), (b_ov && st == 9'd71 && v_o_qa12_ovf), (b_ov && st == 9'd70 && mk2_ovf), (b_ov && st == 9'd65 && mk1_ovf), (b_ov && st == 9'd69 && v_o_qa11_ovf), (b_ov && st == 9'd68 && mk2_ovf), (b_ov && st == 9'd64 && mk1_ovf), (b_ov && st == 9'd67 && v_o_qa10_ovf), (b_ov && st == 9'd66 && mk2_ovf), (b_ov && st == 9'd63 && mk1_ovf), (b_ov && st == 9'd60 && (rc_ovf | rc_dz)), (b_ov && st == 9'd33 && v_o_ms14_ovf), (b_ov && st == 9'd30 && v_o_ms13_ovf), (b_ov && st == 9'd28 && v_o_ms12_ovf), (b_ov && st == 9'd26 && v_o_ms11_ovf), (b_ov && st == 9'd25 && v_o_ms10_ovf), (b_ov && st == 9'd17 && v_o_x1_ovf), (b_ov && st == 9'd15 && mk0_ovf), (b_ov && st == 9'd61 && v_o_q0_ovf), (b_ov && st == 9'd60 && v_o_qa04_ovf), (b_ov && st == 9'd59 && mk2_ovf), (b_ov && st == 9'd56 && mk1_ovf), (b_ov && st == 9'd59 && v_o_qa03_ovf), (b_ov && st == 9'd58 && mk2_ovf), (b_ov && st == 9'd54 && mk1_ovf), (b_ov && st == 9'd58 && v_o_qa02_ovf), (b_ov && st == 9'd57 && mk2_ovf), (b_ov && st == 9'd52 && mk1_ovf), (b_ov && st == 9'd56 && v_o_qa01_ovf), (b_ov && st == 9'd55 && mk2_ovf), (b_ov && st == 9'd51 && mk1_ovf), (b_ov && st == 9'd54 && v_o_qa00_ovf), (b_ov && st == 9'd53 && mk2_ovf), (b_ov && st == 9'd50 && mk1_ovf), (b_ov && st == 9'd47 && (rc_ovf | rc_dz)), (b_ov && st == 9'd32 && v_o_ms04_ovf), (b_ov && st == 9'd29 && v_o_ms03_ovf), (b_ov && st == 9'd27 && v_o_ms02_ovf), (b_ov && st == 9'd24 && v_o_ms01_ovf), (b_ov && st == 9'd23 && v_o_ms00_ovf), (b_ov && st == 9'd15 && v_o_x0_ovf), (b_ov && st == 9'd13 && mk0_ovf)};
 endmodule
 `default_nettype wire

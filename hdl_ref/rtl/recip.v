@@ -6,7 +6,7 @@
 // The variable shift d is turned into a constant one: y is shifted left by (A_W - L) >= 0, which
 // is exact, and the constant-shift fx_resize then does the model's single rounding/overflow.
 // One multiplier is shared by the 2 products of each Newton step (sequential FSM):
-// start (1 cycle, idle only) -> done pulses CYCLES = 3 + 4 ITER + OUT_REG + NORM_REG cycles later with y valid
+// start (1 cycle, idle only) -> done pulses CYCLES = 3 + 4 ITER + OUT_REG cycles later with y valid
 // (held until the next start). x == 0 gives the output maximum and div_zero, as the model does.
 `default_nettype none
 module recip #(
@@ -21,7 +21,6 @@ module recip #(
     parameter integer RND = 0,
     parameter integer OVF = 0,
     parameter integer OUT_REG = 0,    // 1: the shifted y registered before the requantisation (+1 cycle)
-    parameter integer NORM_REG = 0,   // 1: |x| registered before the normalisation (+1 cycle)
     parameter SEED_FILE = "recip_seed.hex"
 ) (
     input  wire                                         clk,
@@ -51,7 +50,7 @@ module recip #(
     localparam integer Z_FRAC = 30 + AW - X_FRAC;
 
     localparam [3:0] S_IDLE = 4'd0, S_NORM = 4'd1, S_SEED = 4'd2, S_MUL1 = 4'd3, S_E = 4'd4,
-                     S_MUL2 = 4'd5, S_Y = 4'd6, S_OUT = 4'd7, S_Z = 4'd8, S_ABS = 4'd9;
+                     S_MUL2 = 4'd5, S_Y = 4'd6, S_OUT = 4'd7, S_Z = 4'd8;
     // the state after the last Newton step (or the seed): the output, or first the z register
     localparam [3:0] S_END = (OUT_REG != 0) ? S_Z : S_OUT;
     reg [3:0] state;
@@ -69,12 +68,8 @@ module recip #(
     endgenerate
     /* verilator lint_off UNUSEDSIGNAL */
     wire signed [AW:0] nxe = -xe;                      // -(-2^mag) = 2^mag fits AW bits
-    wire [AW-1:0] a_x = neg_x ? nxe[AW-1:0] : xe[AW-1:0];
+    wire [AW-1:0] a = neg_x ? nxe[AW-1:0] : xe[AW-1:0];
     /* verilator lint_on UNUSEDSIGNAL */
-    // NORM_REG: force_top's dvms_f -> inv_ms recip had x_r -> |x| -> bit length -> shift -> seed
-    // address as its critical path (17.0 ns)
-    reg [AW-1:0] a_r;
-    wire [AW-1:0] a = (NORM_REG != 0) ? a_r : a_x;
 
     // bit_length and normalisation (m = a << (31 - L) or a >> (L - 31), as the model)
     reg [LW-1:0] len;
@@ -140,10 +135,6 @@ module recip #(
             case (state)
                 S_IDLE: if (start) begin
                     x_r <= x;
-                    state <= (NORM_REG != 0) ? S_ABS : S_NORM;
-                end
-                S_ABS: begin
-                    a_r <= a_x;
                     state <= S_NORM;
                 end
                 S_NORM: begin
