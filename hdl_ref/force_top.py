@@ -344,18 +344,7 @@ class _ForceEmitter(top.Emitter):
 
     def units(self):
         ft, w = self.ft, self.w
-        w("    // ---- shared 25 x 18 multiplier: operands at issue, product one cycle later")
-        w(f"    reg signed [{MUL_A - 1}:0] ma;\n    reg signed [{MUL_B - 1}:0] mb;\n    reg signed [{MUL_P - 1}:0] mp;")
-        w("    always @(posedge clk) mp <= ma * mb;")
-        gl = ft.gauss_lut
-        n_log2 = (len(ft.gauss) - 1).bit_length() - 1
-        w("    // ---- the outer law's Gaussian membership pipeline")
-        w("    reg g_valid, g_valid_n;\n    reg [FMT_X_BITS-1:0] g_x, g_c, g_x_n, g_c_n;\n    /* verilator lint_off UNUSEDSIGNAL */\n"
-          "    wire g_ovalid;\n    /* verilator lint_on UNUSEDSIGNAL */\n    wire [FMT_MU_BITS-1:0] g_mu;")
-        w(f"    gauss_mu #({fp('X', 'x')}, .W_INT(FMT_INV_W_INT), .W_FRAC(FMT_INV_W_FRAC), {fp('OUT', 'gauss_table')}, "
-          f".SHIFT({gl.shift}), .N_LOG2({n_log2}), .PIPE({top.GAUSS_PIPE}), .PIPE_IN({top.GAUSS_PIPE_IN}), "
-          f".PIPE_RD({top.GAUSS_PIPE_RD}), .TABLE_FILE(GAUSS_TABLE_FILE)) u_gauss (.clk(clk), .rst(rst), "
-          ".in_valid(g_valid), .x(g_x), .c(g_c), .inv_w(m_inv_w[0]), .out_valid(g_ovalid), .mu(g_mu));")
+        self.multiplier_and_gauss("the outer law's Gaussian membership pipeline", lint_unused_ovalid=True)
         rl = ft.recip_lut
         w("    // ---- reciprocals (outer mu_sum, inner sq and dvms_f) and the square root")
         self.unit_names = []

@@ -437,19 +437,27 @@ class Emitter:
         w("endmodule\n`default_nettype wire")
         return "\n".join(self.L) + "\n"
 
-    def units(self):
-        t, ft, w = self.t, self.ft, self.w
+    def multiplier_and_gauss(self, title: str, lint_unused_ovalid: bool) -> None:
+        """The shared 25 x 18 multiplier and the outer law's Gaussian membership pipeline, as every top
+        built on this emitter declares them (`title` heads the pipeline; a top that never reads the
+        pipeline's valid output wraps it in a lint waiver)."""
+        ft, w = self.ft, self.w
         w("    // ---- shared 25 x 18 multiplier: operands at issue, product one cycle later")
         w(f"    reg signed [{MUL_A - 1}:0] ma;\n    reg signed [{MUL_B - 1}:0] mb;\n    reg signed [{MUL_P - 1}:0] mp;")
         w("    always @(posedge clk) mp <= ma * mb;")
         gl = ft.gauss_lut
         n_log2 = (len(ft.gauss) - 1).bit_length() - 1
-        w("    // ---- Gaussian membership pipeline and reciprocal")
-        w("    reg g_valid, g_valid_n;\n    reg [FMT_X_BITS-1:0] g_x, g_c, g_x_n, g_c_n;\n    wire g_ovalid;\n"
-          "    wire [FMT_MU_BITS-1:0] g_mu;")
+        ovalid = ("    /* verilator lint_off UNUSEDSIGNAL */\n    wire g_ovalid;\n    /* verilator lint_on UNUSEDSIGNAL */\n"
+                  if lint_unused_ovalid else "    wire g_ovalid;\n")
+        w(f"    // ---- {title}")
+        w("    reg g_valid, g_valid_n;\n    reg [FMT_X_BITS-1:0] g_x, g_c, g_x_n, g_c_n;\n" + ovalid + "    wire [FMT_MU_BITS-1:0] g_mu;")
         w(f"    gauss_mu #({fp('X', 'x')}, .W_INT(FMT_INV_W_INT), .W_FRAC(FMT_INV_W_FRAC), {fp('OUT', 'gauss_table')}, "
           f".SHIFT({gl.shift}), .N_LOG2({n_log2}), .PIPE({GAUSS_PIPE}), .PIPE_IN({GAUSS_PIPE_IN}), .PIPE_RD({GAUSS_PIPE_RD}), .TABLE_FILE(GAUSS_TABLE_FILE)) u_gauss (.clk(clk), .rst(rst), "
           ".in_valid(g_valid), .x(g_x), .c(g_c), .inv_w(m_inv_w[0]), .out_valid(g_ovalid), .mu(g_mu));")
+
+    def units(self):
+        ft, w = self.ft, self.w
+        self.multiplier_and_gauss("Gaussian membership pipeline and reciprocal", lint_unused_ovalid=False)
         rl = ft.recip_lut
         w("    reg rc_start, rc_start_n;\n    reg [FMT_MU_SUM_BITS-1:0] rc_x, rc_x_n;\n    wire rc_done, rc_busy, rc_ovf, rc_dz;\n    wire [FMT_RECIP_BITS-1:0] rc_y;")
         w(f"    recip #({fp('X', 'mu_sum')}, {fp('OUT', 'recip')}, .SEED_BITS({rl.seed_bits}), .ITER({rl.iterations}), "
