@@ -68,10 +68,39 @@ while True:
 """
 
 
+class _AscAbsolute:
+    """An ASC log's frames with absolute times.
+
+    ASC stores offsets from its triggerblock's date. python-can 4.6.1's ASCWriter writes that
+    date's milliseconds without zero padding ("00:59:23.12" for 23.012 s), and its ASCReader with
+    relative_timestamp=False parses them as a fraction (0.12 s). Absolute times then come out up
+    to 0.1 s late whenever the first frame falls in the first 100 ms of a second: seen once in CI.
+    So this reads the offsets, which are exact, and adds the date with its milliseconds taken as
+    the integer that was written."""
+
+    def __init__(self, path: Path):
+        import datetime
+        import re
+
+        text = path.read_text(errors="replace")
+        m = re.search(r"^Begin Triggerblock \w+ (\w+) (\d+) (\d+):(\d+):(\d+)\.(\d+) (\d+)", text, re.M)
+        month = ["Jan", "Feb", "Mar", "Apr", "May", "Jun", "Jul", "Aug", "Sep", "Oct", "Nov", "Dec"].index(m[1]) + 1
+        start = datetime.datetime(int(m[7]), month, int(m[2]), int(m[3]), int(m[4]), int(m[5]))
+        self.start_s = start.timestamp() + int(m[6]) * 1e-3
+        self.reader = can.ASCReader(str(path), relative_timestamp=True)
+
+    def __iter__(self):
+        for msg in self.reader:
+            msg.timestamp += self.start_s
+            yield msg
+
+    def stop(self):
+        self.reader.stop()
+
+
 def _readers(folder: Path, stem: str):
-    """python-can's readers, with absolute times (ASC stores them relative to its header's date)."""
-    return {"blf": can.BLFReader(str(folder / f"{stem}.blf")),
-            "asc": can.ASCReader(str(folder / f"{stem}.asc"), relative_timestamp=False),
+    """python-can's readers, with absolute times (ASC's through _AscAbsolute)."""
+    return {"blf": can.BLFReader(str(folder / f"{stem}.blf")), "asc": _AscAbsolute(folder / f"{stem}.asc"),
             "log": can.CanutilsLogReader(str(folder / f"{stem}.log"))}
 
 
