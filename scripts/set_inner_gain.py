@@ -7,7 +7,7 @@ The tuner's own record (command, parameters, its scores) stays as it was, under 
 `before`; `cost`, `cost_validation` and the tuned arm's `scores` become the amended file's, scored
 exactly as `afsmc tune` scores its result (studies.tuning.problem.score_arm, training objective
 with its margin, validation without). Used once so far: afsmc-eq's spool-loop gain ks 15 -> 20
-(docs/controller.md, "Robustness of the spool loop").
+(docs/controller.md, "Spool-loop gain raised after tuning").
 """
 
 from __future__ import annotations
