@@ -1,6 +1,6 @@
 """Why afsmc-eq loses the flow-need+ combined corners: the valve cannot slew as fast as the road asks.
 
-`python scripts/valve_capacity.py` (about 2 min): afsmc-eq with its installed gains on the class D
+`python scripts/valve_capacity.py` (about 3 min): afsmc-eq with its installed gains on the class D
 held-out roads (docs/tuning.md), the nominal car and the robustness corners that slow the valve.
 
 The inner loop's feedforward asks the spool for xv_ref = sigma Ap dv / (gamma sqrt(Psup - |PL|))
@@ -13,15 +13,18 @@ dv' the relative (body - wheel) acceleration. The valve's first-order lag moves 
 a property of the hardware, not of the controller. Printed per plant: a_max at rest (median over
 the run), the 99th percentile of |dv'| the run meets, the share of samples with |dv'| above a_max
 at that sample, the share of corner-samples with the command at the 10 V limit, and heave Wk
-against passive (mean / max over the roads).
+against passive (mean / max over the roads); then the same two figures with a zero demand
+(Fd = 0) through the same inner loop and gains: what the actuator costs when the outer law asks
+nothing, the floor under any outer law or demand shaping on that plant.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from closedloop.force import robustness_corners
+from closedloop.force import robustness_corners, run_force_loop
 from closedloop.loop import run_closed_loop
+from closedloop.registry import resolve_gains
 from plant.comfort import comfort_metrics
 from plant.params import VehicleParams
 from plant.sensors import S_WD, S_ZD
@@ -44,10 +47,12 @@ def main() -> None:
     v0 = VehicleParams()
     plants = {"nominal": v0, **dict(robustness_corners(v0))}
     roads = [c for c in COMFORT_VALIDATION if c.road == "iso8608:D"]
-    print("plant | a_max at rest m/s^2 | |dv'| p99 m/s^2 | share |dv'| > a_max | command at 10 V | heave Wk / passive mean / max")
+    gains = resolve_gains("afsmc-eq")
+    print("plant | a_max at rest m/s^2 | |dv'| p99 m/s^2 | share |dv'| > a_max | command at 10 V | heave Wk / passive mean / max"
+          " | Fd = 0: command at 10 V | Fd = 0: heave Wk / passive mean / max")
     for tag in PLANTS:
         v = plants[tag]
-        a_rest, p99, above, sat, wk = [], [], [], [], []
+        a_rest, p99, above, sat, wk, sat0, wk0 = [], [], [], [], [], [], []
         for case in roads:
             exc = case.excitation(v)
             act = run_closed_loop(v, exc, "afsmc-eq")
@@ -59,9 +64,13 @@ def main() -> None:
             p99.append(np.quantile(acc, 0.99))
             above.append(np.mean(acc > amax))
             sat.append(np.mean(np.abs(act.u) >= U_MAX_V * (1 - 1e-9)))
-            wk.append(comfort_metrics(act, v)["heave_wk_rms"] / comfort_metrics(pas, v)["heave_wk_rms"])
+            wk_pas = comfort_metrics(pas, v)["heave_wk_rms"]
+            wk.append(comfort_metrics(act, v)["heave_wk_rms"] / wk_pas)
+            zero = run_force_loop(v, exc, "zero", gains=gains)
+            sat0.append(np.mean(np.abs(zero.u) >= U_MAX_V * (1 - 1e-9)))
+            wk0.append(comfort_metrics(zero, v)["heave_wk_rms"] / wk_pas)
         print(f"{tag} | {np.mean(a_rest):.0f} | {np.mean(p99):.0f} | {np.mean(above):.3f} | {np.mean(sat):.3f} | "
-              f"{np.mean(wk):.3f} / {np.max(wk):.3f}", flush=True)
+              f"{np.mean(wk):.3f} / {np.max(wk):.3f} | {np.mean(sat0):.3f} | {np.mean(wk0):.3f} / {np.max(wk0):.3f}", flush=True)
 
 
 if __name__ == "__main__":
