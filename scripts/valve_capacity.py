@@ -15,7 +15,8 @@ the run), the 99th percentile of |dv'| the run meets, the share of samples with 
 at that sample, the share of corner-samples with the command at the 10 V limit, and heave Wk
 against passive (mean / max over the roads); then the same two figures with a zero demand
 (Fd = 0) through the same inner loop and gains: what the actuator costs when the outer law asks
-nothing, the floor under any outer law or demand shaping on that plant.
+nothing; and LQR's demand through the same loop (its installed gains): its heave stays below
+that zero demand's where the valve slews at its limit, its pitch (We) above passive everywhere.
 """
 
 from __future__ import annotations
@@ -49,10 +50,10 @@ def main() -> None:
     roads = [c for c in COMFORT_VALIDATION if c.road == "iso8608:D"]
     gains = resolve_gains("afsmc-eq")
     print("plant | a_max at rest m/s^2 | |dv'| p99 m/s^2 | share |dv'| > a_max | command at 10 V | heave Wk / passive mean / max"
-          " | Fd = 0: command at 10 V | Fd = 0: heave Wk / passive mean / max")
+          " | Fd = 0: command at 10 V | Fd = 0: heave Wk / passive mean / max | lqr: command at 10 V | lqr: heave Wk / passive mean / max | lqr: pitch We / passive mean / max")
     for tag in PLANTS:
         v = plants[tag]
-        a_rest, p99, above, sat, wk, sat0, wk0 = [], [], [], [], [], [], []
+        a_rest, p99, above, sat, wk, sat0, wk0, satl, wkl, pil = [], [], [], [], [], [], [], [], [], []
         for case in roads:
             exc = case.excitation(v)
             act = run_closed_loop(v, exc, "afsmc-eq")
@@ -64,13 +65,20 @@ def main() -> None:
             p99.append(np.quantile(acc, 0.99))
             above.append(np.mean(acc > amax))
             sat.append(np.mean(np.abs(act.u) >= U_MAX_V * (1 - 1e-9)))
-            wk_pas = comfort_metrics(pas, v)["heave_wk_rms"]
+            c_pas = comfort_metrics(pas, v)
+            wk_pas = c_pas["heave_wk_rms"]
             wk.append(comfort_metrics(act, v)["heave_wk_rms"] / wk_pas)
             zero = run_force_loop(v, exc, "zero", gains=gains)
             sat0.append(np.mean(np.abs(zero.u) >= U_MAX_V * (1 - 1e-9)))
             wk0.append(comfort_metrics(zero, v)["heave_wk_rms"] / wk_pas)
+            lqr = run_closed_loop(v, exc, "lqr")
+            satl.append(np.mean(np.abs(lqr.u) >= U_MAX_V * (1 - 1e-9)))
+            c_lqr = comfort_metrics(lqr, v)
+            wkl.append(c_lqr["heave_wk_rms"] / wk_pas)
+            pil.append(c_lqr["pitch_w_rms"] / c_pas["pitch_w_rms"])
         print(f"{tag} | {np.mean(a_rest):.0f} | {np.mean(p99):.0f} | {np.mean(above):.3f} | {np.mean(sat):.3f} | "
-              f"{np.mean(wk):.3f} / {np.max(wk):.3f} | {np.mean(sat0):.3f} | {np.mean(wk0):.3f} / {np.max(wk0):.3f}", flush=True)
+              f"{np.mean(wk):.3f} / {np.max(wk):.3f} | {np.mean(sat0):.3f} | {np.mean(wk0):.3f} / {np.max(wk0):.3f} | "
+              f"{np.mean(satl):.3f} | {np.mean(wkl):.3f} / {np.max(wkl):.3f} | {np.mean(pil):.3f} / {np.max(pil):.3f}", flush=True)
 
 
 if __name__ == "__main__":
