@@ -1,9 +1,20 @@
-"""Point numba's on-disk cache at a folder keyed by the source of all afsmc packages.
+"""How afsmc sets numba up for a process, before any kernel runs. Imported first by each package's
+__init__, before any @njit function is defined; it does not import numba itself (``afsmc --help``
+stays light).
 
-numba's `cache=True` keys a cached kernel on its own file only: a kernel in closedloop/loop.py that
-inlines plant/model.py keeps running the old plant after model.py changes. Keying the cache
-folder on a hash of every package source makes any edit start a fresh cache.
-Imported first by each package's __init__, before any @njit function is defined.
+1. The on-disk cache (`configure`). numba's `cache=True` keys a cached kernel on its own file only:
+   a kernel in closedloop/loop.py that inlines plant/model.py keeps running the old plant after
+   model.py changes. Keying the cache folder on a hash of every package source makes any edit
+   start a fresh cache.
+2. numba's BLAS probe, deferred (`defer_blas_probe`). When numba sets up its CPU target (the first
+   call of any kernel, cached or not) it imports `numba.np.arraymath`, whose module body asks
+   whether BLAS is there by importing `scipy.linalg.cython_blas`: all of scipy.linalg (and through
+   scipy's array-API layer numpy.f2py and unittest), ~0.3 s CPU and ~0.5 s wall on every CLI
+   start, for a check of a library no afsmc kernel calls (docs/performance.md, "Start-up").
+   While that one module body runs, numba's `ensure_blas` is replaced by a check that scipy.linalg
+   can be found (the same answer whenever scipy installs cleanly); the real one is put back before
+   anything else runs, so a kernel that does use np.dot or np.linalg gets numba's full check
+   (scipy.linalg imported, its LP64/ILP64 width compared) when it is compiled.
 """
 
 from __future__ import annotations
@@ -68,4 +79,56 @@ def _prune(base: Path, *, keep: int, min_age_s: float) -> None:
             pass
 
 
+#: The module whose import runs numba's BLAS probe, and the probe's name in numba.np.linalg.
+BLAS_PROBE_MODULE = "numba.np.arraymath"
+BLAS_PROBE = "ensure_blas"
+
+
+def _blas_findable() -> None:
+    """numba's ensure_blas without the import: raises ImportError as it does if scipy.linalg is
+    missing (numba then records that BLAS is absent)."""
+    import importlib.util
+
+    if importlib.util.find_spec("scipy") is None or importlib.util.find_spec("scipy.linalg") is None:
+        raise ImportError("scipy 0.16+ is required for linear algebra")
+
+
+class _DeferBlasProbe:
+    """Meta-path finder: runs numba.np.arraymath's module body with the cheap probe, once."""
+
+    def find_spec(self, name, path=None, target=None):
+        if name != BLAS_PROBE_MODULE:
+            return None
+        import importlib.util
+
+        sys.meta_path.remove(self)  # one shot; the real finders locate the module
+        spec = importlib.util.find_spec(name)
+        if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
+            return spec
+        real_exec = spec.loader.exec_module
+
+        def exec_module(module):
+            import numba.np.linalg as linalg
+
+            real = getattr(linalg, BLAS_PROBE, None)
+            if real is None:  # a numba without the probe: nothing to defer
+                return real_exec(module)
+            setattr(linalg, BLAS_PROBE, _blas_findable)
+            try:
+                real_exec(module)
+            finally:
+                setattr(linalg, BLAS_PROBE, real)
+
+        spec.loader.exec_module = exec_module
+        return spec
+
+
+def defer_blas_probe() -> None:
+    """Install the finder (no effect if numba's CPU target is already set up, or twice)."""
+    if BLAS_PROBE_MODULE in sys.modules or any(isinstance(f, _DeferBlasProbe) for f in sys.meta_path):
+        return
+    sys.meta_path.insert(0, _DeferBlasProbe())
+
+
 configure()
+defer_blas_probe()

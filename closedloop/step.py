@@ -242,9 +242,15 @@ _QUANT: CanQuant | None = None
 
 def can_quant(enabled: bool) -> CanQuant:
     """The DBC's quantisation (canframes owns it) as tables: sensors (20,) in (corner, column)
-    order, valve commands (4,), actuator sensors (4, N_ACT_SENSORS). Disabled: the same tables,
-    not applied."""
+    order, valve commands (4,), actuator sensors (4, N_ACT_SENSORS). Disabled: tables of the same
+    shapes and dtypes (the same compiled step), zeros, never read (every use is under
+    `quant.enabled`): an offline run without CAN does not build the DBC (cantools, python-can)."""
     global _NO_QUANT, _QUANT
+    if not enabled:
+        if _NO_QUANT is None:
+            shapes = ((N_SENSORS * 4,),) * 4 + ((4,),) * 4 + ((4, N_ACT_SENSORS),) * 4
+            _NO_QUANT = CanQuant(False, *(np.zeros(sh) for sh in shapes))
+        return _NO_QUANT
     if _QUANT is None:
         from canframes.codec import ACT_SENSOR_QUANT, COMMAND_QUANT, SENSOR_QUANT
 
@@ -252,8 +258,7 @@ def can_quant(enabled: bool) -> CanQuant:
         cmd = tuple(np.ascontiguousarray(t) for t in COMMAND_QUANT)
         act = tuple(np.ascontiguousarray(t.reshape(4, N_ACT_SENSORS)) for t in ACT_SENSOR_QUANT)
         _QUANT = CanQuant(True, *sens, *cmd, *act)
-        _NO_QUANT = _QUANT._replace(enabled=False)
-    return _QUANT if enabled else _NO_QUANT
+    return _QUANT
 
 
 def _empty_like(a: np.ndarray) -> np.ndarray:
