@@ -1,0 +1,77 @@
+"""What a new user waits for (issue 15, "a cold start that does not stall"): `afsmc demo` and a
+1 s `afsmc simulate` with an empty numba cache (what a fresh install meets), then the same again
+with the cache those runs filled. Printed as one JSON object.
+
+    python -m bench.cold [--root DIR] [--out FILE] [--skip-demo]
+
+Each command runs in a subprocess of `root` (default: this checkout) with NUMBA_CACHE_DIR set to
+a new empty folder (a user's folder, which _afsmc_cache respects), so nothing compiled by this
+or an earlier process is reused. Wall and child CPU per run, with the 1-min load average next to
+it: on the shared 2-core machine compare CPU, and read the load. `pip install` itself is not
+timed (it copies no compiled code: every kernel compiles on first use).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from bench.perf import child_env, cli_module, load
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run(root: Path, args: list[str], cache_dir: Path) -> dict:
+    env = child_env(root)
+    env["NUMBA_CACHE_DIR"] = str(cache_dir)
+    code = f"import sys; from {cli_module(root)} import main; sys.exit(main())"
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    w0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", code, *args], cwd=root, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - w0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode != 0:
+        raise RuntimeError(f"afsmc {' '.join(args)} failed: {proc.stderr[-400:]}")
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return {"wall_s": round(wall, 3), "cpu_s": round(cpu, 3), "load_1min": load()}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.cold", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--root", type=Path, default=ROOT, help="the checkout to run (default: this one)")
+    ap.add_argument("--out", type=Path, default=None, help="also write the JSON here")
+    ap.add_argument("--skip-demo", action="store_true", help="only the simulate figures")
+    a = ap.parse_args(argv)
+    root = a.root.resolve()
+    cases = {"simulate_1s": ["simulate", "--duration", "1", "--json"]}
+    out: dict = {"root": str(root), "started": time.strftime("%Y-%m-%d %H:%M:%S"), "cpus": os.cpu_count()}
+    with tempfile.TemporaryDirectory(prefix="afsmc_cold_") as tmp:
+        tmp = Path(tmp)
+        if not a.skip_demo:
+            cases["demo"] = ["demo", "--out", str(tmp / "demo_out")]
+        for name, args in cases.items():
+            cache = tmp / f"cache_{name}"
+            cache.mkdir()
+            cold = run(root, args, cache)
+            if name == "demo":  # a later run writes into a fresh folder (the demo refuses a finished one)
+                args = ["demo", "--out", str(tmp / "demo_out2")]
+            warm = run(root, args, cache)
+            out[name] = {"cold": cold, "warm": warm, "cold_minus_warm_cpu_s": round(cold["cpu_s"] - warm["cpu_s"], 3)}
+            print(f"{name}: cold {cold['wall_s']:.1f} s wall / {cold['cpu_s']:.1f} s CPU, warm {warm['wall_s']:.1f} / "
+                  f"{warm['cpu_s']:.1f} (load {cold['load_1min']} / {warm['load_1min']})", file=sys.stderr, flush=True)
+    text = json.dumps(out, indent=2)
+    print(text)
+    if a.out is not None:
+        a.out.write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
