@@ -16,31 +16,19 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-from bench.perf import child_env, cli_module, load
+from bench.perf import run_cli
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def run(root: Path, args: list[str], cache_dir: Path) -> dict:
-    env = child_env(root)
-    env["NUMBA_CACHE_DIR"] = str(cache_dir)
-    code = f"import sys; from {cli_module(root)} import main; sys.exit(main())"
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    w0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-c", code, *args], cwd=root, env=env, capture_output=True, text=True)
-    wall = time.perf_counter() - w0
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    if proc.returncode != 0:
-        raise RuntimeError(f"afsmc {' '.join(args)} failed: {proc.stderr[-400:]}")
-    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return {"wall_s": round(wall, 3), "cpu_s": round(cpu, 3), "load_1min": load()}
+    r = run_cli(root, args, env_extra={"NUMBA_CACHE_DIR": str(cache_dir)})
+    return {k: round(v, 3) for k, v in r.items()}
 
 
 def main(argv: list[str] | None = None) -> int:

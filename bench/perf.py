@@ -201,9 +201,10 @@ def cli_module(root: Path) -> str:
     return "afsmc_cli.main" if (root / "afsmc_cli" / "main.py").is_file() else "hil.cli"
 
 
-def run_cli(root: Path, args: list[str], code: str | None = None) -> dict:
-    """`afsmc ARGS` in `root` (or `python -c code`): wall, child CPU, load average."""
-    env = child_env(root)
+def run_cli(root: Path, args: list[str], code: str | None = None, env_extra: dict | None = None) -> dict:
+    """`afsmc ARGS` in `root` (or `python -c code`), with `env_extra` set in its environment: wall,
+    child CPU, load average."""
+    env = {**child_env(root), **(env_extra or {})}
     code = code or f"import sys; from {cli_module(root)} import main; sys.exit(main())"
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     w0 = time.perf_counter()
