@@ -267,10 +267,33 @@ DEMO_RIDE_PNG = "demo_ride.png"
 DEMO_OVERLAY_PNG = "demo_overlay.png"
 
 
+def start_offline_warm_up(runs) -> subprocess.Popen | None:
+    """A second process that loads or compiles the offline loop's kernel (closedloop.loop.warm_up)
+    for `runs` while this one runs the HIL sessions. On an empty numba cache (a fresh install)
+    the two compiles then share the two cores instead of following each other; on a warm cache
+    it only loads (~2 s of the other core). None if it cannot start: this process compiles it
+    itself when it gets there."""
+    code = f"from closedloop.loop import warm_up; warm_up({tuple(runs)!r})"
+    try:
+        return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    except OSError:
+        return None
+
+
 def run_demo(a) -> int:
     """Passive, the float reference, the fixed-point firmware, afsmc-eq and its fixed-point
     firmware afsmc-eq-fixed, each a HIL session on one road; then afsmc-eq's ideal-actuator bound,
     afsmc-force, skyhook and lqr offline on the same road; the comfort table and figures."""
+    warm = start_offline_warm_up([(name, act, False) for _, name, act in DEMO_OFFLINE] + [("passive", "hydraulic", True)])
+    try:
+        return _run_demo(a, warm)
+    finally:
+        if warm is not None and warm.poll() is None:
+            warm.kill()
+            warm.wait()
+
+
+def _run_demo(a, warm) -> int:
     import numpy as np
 
     from afsmc_cli.main import print_ratio_table
@@ -306,6 +329,8 @@ def run_demo(a) -> int:
         print(f"HIL session {name} ({a.mode}, {a.road}, {a.duration:g} s) ...", flush=True)
         results[name] = run_session(cfg)
     exc = make_excitation(a.road, a.torque, duration_s=a.duration, speed_mps=a.speed, seed=a.seed, vehicle=vehicle)
+    if warm is not None:
+        warm.wait()  # its kernels are in the cache now (or it failed, and the loop compiles here)
     offline = {}
     print(f"offline (the fused loop, no frames): {', '.join(label for label, _, _ in DEMO_OFFLINE)} ...", flush=True)
     for label, name, actuator in DEMO_OFFLINE:

@@ -129,3 +129,18 @@ def run_closed_loop(
     ctrl = registry.make_controller(controller, gains, config, actuator=actuator, inner_gains=inner_gains)
     return run_controller(vehicle, excitation, ctrl, controller, can_quantization=can_quantization, dt_s=dt_s,
                           sensor_noise=sensor_noise, sensor_delay=sensor_delay, noise_seed=noise_seed)
+
+
+def warm_up(runs=(("passive", "hydraulic", False),)) -> None:
+    """Load or compile the fused loop's kernel (`step.run_samples`) for the given (controller,
+    actuator, CAN quantisation) runs: two samples each on a flat road. A caller that will need
+    the offline loop later runs this in a second process while it does other work (`afsmc
+    demo`: during its HIL sessions), so that on an empty numba cache the two compiles share the
+    machine's cores instead of following each other; on a warm cache it only loads."""
+    from plant.params import VehicleParams
+    from plant.sim import make_excitation
+
+    vehicle = VehicleParams()
+    exc = make_excitation("zero", duration_s=2 * SAMPLE_PERIOD_S, vehicle=vehicle)
+    for name, actuator, quantised in runs:
+        run_closed_loop(vehicle, exc, name, actuator=actuator, can_quantization=quantised)

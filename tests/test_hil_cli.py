@@ -135,3 +135,14 @@ def test_lockstep_over_vcan0_between_processes_is_bit_identical(tmp_path):
     exc = make_excitation("iso8608:C", None, duration_s=0.3, speed_mps=20.0, seed=0, vehicle=v)
     off = run_closed_loop(v, exc, "afsmc", can_quantization=True)
     assert np.array_equal(npz["x"], off.x) and np.array_equal(npz["u"], off.u)
+
+
+def test_the_demo_offline_warm_up_process_runs_the_loop():
+    """The second process `afsmc demo` starts to load or compile the offline loop's kernel while
+    its HIL sessions run: it must run the loop for the runs it is given and exit cleanly (a
+    process that dies at once would leave the compile to the demo, unnoticed)."""
+    from afsmc_cli.hil_cmds import DEMO_OFFLINE, start_offline_warm_up
+
+    proc = start_offline_warm_up([(name, act, False) for _, name, act in DEMO_OFFLINE[:1]] + [("passive", "hydraulic", True)])
+    assert proc is not None
+    assert proc.wait(timeout=900) == 0
