@@ -10,13 +10,17 @@ the 1-min load average read next to it (bench.perf.best_of); ratios compare figu
   raws) and with the float boundary (`fixed_sample`: quantise in, scale out), in njit driver loops
   on bench.controller's synthetic sensor sequence.
 - `step_eq`: the shipped controller, the same for afsmc-eq (float, `force_loop.step_inner`)
-  against afsmc-eq-fixed (`fixed_force_step` raw, `fixed_force_sample` with the boundary), on
-  the sensor rows (corner sensors, PL, xv) of a recorded afsmc-eq closed loop (iso8608:C, 20 m/s).
+  against afsmc-eq-fixed, generic (`force_loop.fixed_force_step` raw, `fixed_force_sample` with
+  the boundary) and generated for formats.toml (`step_gen.fixed_force_step` / `fixed_force_sample`,
+  what the controller runs), on the sensor rows (corner sensors, PL, xv) of a recorded afsmc-eq
+  closed loop (iso8608:C, 20 m/s); ratios against the float step and against the generic step.
 - `controller_build`: `make_controller` of afsmc-fixed, afsmc-eq-fixed and afsmc-eq, ms (what
   each `run_closed_loop` pays first: the fixed models build their integer tables).
 - `closed_loop`: `run_closed_loop` of `--duration` s on iso8608:C at 20 m/s (excitation built
   outside the timing), default gains, one core: passive, afsmc, afsmc-fixed, afsmc-eq,
-  afsmc-eq-fixed, in simulated s per wall s (and per CPU s).
+  afsmc-eq-fixed (the generated step) and afsmc-eq-fixed-generic (the same with the generic step),
+  in simulated s per wall s (and per CPU s), and without the controller's table build
+  (`real_time_factor_no_build`: the run's wall time less `controller_build`'s).
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from numba import njit
 from bench.controller import drive, sensor_sequence
 from bench.perf import best_of, load
 from firmware_model import reference as ref
+from firmware_model.fixed import step_gen
 from firmware_model.fixed.controller import FixedController, fixed_sample, fixed_step, quantise_inputs
 from firmware_model.fixed.force_loop import fixed_force_sample, fixed_force_step, quantise_full
 from firmware_model.force_loop import step_inner
@@ -93,6 +98,28 @@ def _drive_force_fixed_raw(raw_seq, fc, kc, pc, gauss, seed, state, internals, f
     return acc
 
 
+@njit(cache=True)
+def _drive_gen_fixed(seq, in_lsb, in_max, sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc, fpc,
+                     tw_int, tw_der, fstate, thist, tpos, fint, status, u_raw, u, diag):
+    acc = 0.0
+    for k in range(seq.shape[0]):
+        step_gen.fixed_force_sample(seq[k], in_lsb, in_max, sfull, fc, kc, pc, gauss, seed, state, internals, ffc,
+                                    fkc, fpc, tw_int, tw_der, fstate, thist, tpos, fint, status, u_raw, u, diag)
+        acc += u[0]
+    return acc
+
+
+@njit(cache=True)
+def _drive_gen_raw(raw_seq, fc, kc, pc, gauss, seed, state, internals, ffc, fkc, fpc, tw_int, tw_der,
+                   fstate, thist, tpos, fint, u_raw, status):
+    acc = 0
+    for k in range(raw_seq.shape[0]):
+        step_gen.fixed_force_step(raw_seq[k], fc, kc, pc, gauss, seed, state, internals, ffc, fkc, fpc, tw_int,
+                                  tw_der, fstate, thist, tpos, fint, u_raw, status)
+        acc += u_raw[0]
+    return acc
+
+
 def _per_step(r: dict, n: int) -> dict:
     return {**r, "ns_per_step": r["wall_s"] / n * 1e9, "ns_per_step_cpu": r["cpu_s"] / n * 1e9}
 
@@ -135,9 +162,9 @@ def step_paper(n_steps: int, repeats: int) -> dict:
     return _ratios(out, "float_afsmc")
 
 
-def _ratios(out: dict, float_key: str) -> dict:
+def _ratios(out: dict, float_key: str, keys=("fixed_sample", "fixed_step_raw")) -> dict:
     f = out[float_key]
-    for key in ("fixed_sample", "fixed_step_raw"):
+    for key in keys:
         out[f"ratio_{key}_over_float"] = out[key]["wall_s"] / f["wall_s"]
         out[f"ratio_{key}_over_float_cpu"] = out[key]["cpu_s"] / f["cpu_s"]
     return out
@@ -184,6 +211,10 @@ def step_eq(duration_s: float, repeats: int) -> dict:
     _drive_float_force(seq[:10], *fa, u, diag)
     _drive_force_fixed(seq[:10], *a, u_raw, uf, dfx)
     _drive_force_fixed_raw(raw[:10], *raw_args, u_raw, status)
+    _drive_gen_fixed(seq[:10], *a, u_raw, uf, dfx)
+    _drive_gen_raw(raw[:10], *raw_args, u_raw, status)
+    if not fx.generated:
+        raise RuntimeError("afsmc-eq-fixed does not select the generated step: step_gen.py is stale")
 
     def run_float():
         fl.reset()
@@ -197,10 +228,29 @@ def step_eq(duration_s: float, repeats: int) -> dict:
         fx.reset()
         _drive_force_fixed_raw(raw, *raw_args, u_raw, status)
 
-    out = {"steps": n, "float_afsmc_eq": _per_step(best_of(run_float, repeats), n),
-           "fixed_sample": _per_step(best_of(run_fixed, repeats), n),
-           "fixed_step_raw": _per_step(best_of(run_raw, repeats), n)}
-    return _ratios(out, "float_afsmc_eq")
+    def run_gen():
+        fx.reset()
+        _drive_gen_fixed(seq, *a, u_raw, uf, dfx)
+
+    def run_gen_raw():
+        fx.reset()
+        _drive_gen_raw(raw, *raw_args, u_raw, status)
+
+    # interleaved: each repeat times all five, so the ratios see the same machine load
+    runs = {"float_afsmc_eq": run_float, "fixed_sample": run_fixed, "fixed_step_raw": run_raw,
+            "gen_sample": run_gen, "gen_step_raw": run_gen_raw}
+    best = {}
+    for _ in range(repeats):
+        for key, fn in runs.items():
+            r = best_of(fn, 1)
+            if key not in best or r["wall_s"] < best[key]["wall_s"]:
+                best[key] = r
+    out = {"steps": n, **{key: _per_step(r, n) for key, r in best.items()}}
+    out = _ratios(out, "float_afsmc_eq", ("fixed_sample", "fixed_step_raw", "gen_sample", "gen_step_raw"))
+    for gen, generic in (("gen_sample", "fixed_sample"), ("gen_step_raw", "fixed_step_raw")):
+        out[f"ratio_{gen}_over_{generic}"] = out[gen]["wall_s"] / out[generic]["wall_s"]
+        out[f"ratio_{gen}_over_{generic}_cpu"] = out[gen]["cpu_s"] / out[generic]["cpu_s"]
+    return out
 
 
 def controller_builds(repeats: int) -> dict:
@@ -225,12 +275,33 @@ def loop_rtf(duration_s: float, repeats: int) -> dict:
     v = VehicleParams()
     ex = make_excitation(ROAD, None, duration_s=duration_s, speed_mps=SPEED_MPS, seed=0, vehicle=v)
     short = make_excitation(ROAD, None, duration_s=0.05, speed_mps=SPEED_MPS, seed=0, vehicle=v)
+    from closedloop.registry import make_controller
+
+    def generic(name):
+        """run_closed_loop of name with step_gen.matches forced False: the generic fixed step."""
+        def run(*a, **kw):
+            orig = step_gen.matches
+            step_gen.matches = lambda *x, **y: False
+            try:
+                return run_closed_loop(*a, **kw)
+            finally:
+                step_gen.matches = orig
+        return run
+
     out = {}
-    for name in ("passive", "afsmc", "afsmc-fixed", "afsmc-eq", "afsmc-eq-fixed"):
+    cases = {"passive": "passive", "afsmc": "afsmc", "afsmc-fixed": "afsmc-fixed", "afsmc-eq": "afsmc-eq",
+             "afsmc-eq-fixed": "afsmc-eq-fixed", "afsmc-eq-fixed-generic": "afsmc-eq-fixed"}
+    for key, name in cases.items():
         g = resolve_gains(name, None)
-        run_closed_loop(v, short, name, gains=g)
-        r = best_of(lambda: run_closed_loop(v, ex, name, gains=g), repeats)
-        out[name] = {**r, "real_time_factor": duration_s / r["wall_s"], "real_time_factor_cpu": duration_s / r["cpu_s"]}
+        run = generic(name) if key.endswith("-generic") else run_closed_loop
+        run(v, short, name, gains=g)
+        make_controller(name, g)
+        build = best_of(lambda: make_controller(name, g), repeats)["wall_s"]
+        r = best_of(lambda: run(v, ex, name, gains=g), repeats)
+        out[key] = {**r, "real_time_factor": duration_s / r["wall_s"], "real_time_factor_cpu": duration_s / r["cpu_s"],
+                    "build_s": build, "real_time_factor_no_build": duration_s / (r["wall_s"] - build)}
+    out["rtf_ratio_afsmc-eq-fixed_over_generic"] = (out["afsmc-eq-fixed"]["real_time_factor"]
+                                                    / out["afsmc-eq-fixed-generic"]["real_time_factor"])
     for fixed, flt in (("afsmc-fixed", "afsmc"), ("afsmc-eq-fixed", "afsmc-eq")):
         out[f"rtf_ratio_{fixed}_over_{flt}"] = out[fixed]["real_time_factor"] / out[flt]["real_time_factor"]
         out[f"rtf_ratio_{fixed}_over_{flt}_cpu"] = out[fixed]["real_time_factor_cpu"] / out[flt]["real_time_factor_cpu"]

@@ -61,7 +61,7 @@ def controller_struct(ctrl, spec: registry.ControllerSpec) -> step.Controller:
     if spec.family == registry.FAMILY_FORCE:
         return step.force_controller(ctrl.kernel_args())
     if spec.family == registry.FAMILY_FORCE_FIXED:
-        return step.fixed_force_controller(ctrl.kernel_args(), np.zeros(4, dtype=np.int64))
+        return step.fixed_force_controller(ctrl.kernel_args(), np.zeros(4, dtype=np.int64), ctrl.generated)
     return step.float_controller(spec.kind, *ctrl.kernel_args())
 
 

@@ -44,6 +44,7 @@ from firmware_model import force_loop as fl
 from firmware_model import reference as ref
 from firmware_model.fixed.controller import fixed_sample
 from firmware_model.fixed.force_loop import fixed_force_sample
+from firmware_model.fixed import step_gen
 from plant import model
 from plant.model import ACT_FORCE, N_X, STATUS_OK
 from plant.sensors import N_ACT_SENSORS, N_SENSORS, S_F, read_actuator_sensors, read_sensors
@@ -67,7 +68,7 @@ FixedCtrl = namedtuple("FixedCtrl", ["in_lsb", "in_max", "sin", "fc", "kc", "pc"
 #: The fixed inner force loop's own arrays (FAMILY_FORCE_FIXED; empty for the legacy fixed family),
 #: carried inside FixedCtrl: its outer law uses FixedCtrl's fc .. seed, state, internals, status.
 FixedInner = namedtuple("FixedInner", ["in_lsb", "in_max", "sfull", "ffc", "fkc", "fpc", "tw_int", "tw_der",
-                                       "fstate", "thist", "tpos", "fint"])
+                                       "fstate", "thist", "tpos", "fint", "generated"])
 ForceCtrl = namedtuple("ForceCtrl", ["kind", "ideal", "gains", "cfg", "state", "extra", "law", "law_state",
                                      "law_scratch", "fd_buf", "ig", "icfg", "gl_w", "istate", "hist", "pos",
                                      "scratch"])
@@ -143,9 +144,14 @@ def controller_step(ctrl, io, diag):
     elif ctrl.family == FAMILY_FORCE_FIXED:
         q = ctrl.fix
         r = q.inner
-        fixed_force_sample(io.full, r.in_lsb, r.in_max, r.sfull, q.fc, q.kc, q.pc, q.gauss, q.seed, q.state,
-                           q.internals, r.ffc, r.fkc, r.fpc, r.tw_int, r.tw_der, r.fstate, r.thist, r.tpos, r.fint,
-                           q.status, q.u_raw, io.u, diag)
+        if r.generated:  # the step generated for these tables (FixedForceController.generated)
+            step_gen.fixed_force_sample(io.full, r.in_lsb, r.in_max, r.sfull, q.fc, q.kc, q.pc, q.gauss, q.seed,
+                                        q.state, q.internals, r.ffc, r.fkc, r.fpc, r.tw_int, r.tw_der, r.fstate,
+                                        r.thist, r.tpos, r.fint, q.status, q.u_raw, io.u, diag)
+        else:
+            fixed_force_sample(io.full, r.in_lsb, r.in_max, r.sfull, q.fc, q.kc, q.pc, q.gauss, q.seed, q.state,
+                               q.internals, r.ffc, r.fkc, r.fpc, r.tw_int, r.tw_der, r.fstate, r.thist, r.tpos,
+                               r.fint, q.status, q.u_raw, io.u, diag)
     elif ctrl.family == FAMILY_FORCE:
         g = ctrl.frc
         fl.step_inner(g.kind, g.ideal, io.full, g.gains, g.cfg, g.state, g.extra, g.law, g.law_state, g.law_scratch,
@@ -281,7 +287,7 @@ def empty_fixed_inner() -> FixedInner:
     """The typed placeholder of FixedCtrl.inner (the legacy fixed family has no inner loop)."""
     f1 = np.zeros(0)
     i1, i2 = np.zeros(0, dtype=np.int64), np.zeros((0, 0), dtype=np.int64)
-    return FixedInner(f1, i1, i2, i1, i2, i1, i2, i2, i2, i2, i1, i2)
+    return FixedInner(f1, i1, i2, i1, i2, i1, i2, i2, i2, i2, i1, i2, False)
 
 
 def held_controller() -> Controller:
@@ -299,16 +305,18 @@ def fixed_controller(kernel_args: tuple, u_raw: np.ndarray) -> Controller:
     return Controller(FAMILY_FIXED, flt, FixedCtrl(*kernel_args, u_raw, empty_fixed_inner()), frc)
 
 
-def fixed_force_controller(kernel_args: tuple, u_raw: np.ndarray) -> Controller:
+def fixed_force_controller(kernel_args: tuple, u_raw: np.ndarray, generated: bool = False) -> Controller:
     """kernel_args: firmware_model.fixed.force_loop.FixedForceController.kernel_args() (the arrays of
     fixed_force_sample in order); the outer law's arrays go into FixedCtrl, the inner loop's into
-    FixedCtrl.inner; the legacy FOPID's (w_int, w_der, hist, pos, sin) stay empty."""
+    FixedCtrl.inner; the legacy FOPID's (w_int, w_der, hist, pos, sin) stay empty. generated: the
+    controller's `generated` (its tables are the ones fixed/step_gen.py was generated for)."""
     (in_lsb, in_max, sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc, fpc, tw_int, tw_der, fstate, thist,
      tpos, fint, status) = kernel_args
     flt, fix0, frc = empties()
     fix = FixedCtrl(fix0.in_lsb, fix0.in_max, fix0.sin, fc, kc, pc, gauss, seed, fix0.w_int, fix0.w_der, state,
                     fix0.hist, fix0.pos, internals, status, u_raw,
-                    FixedInner(in_lsb, in_max, sfull, ffc, fkc, fpc, tw_int, tw_der, fstate, thist, tpos, fint))
+                    FixedInner(in_lsb, in_max, sfull, ffc, fkc, fpc, tw_int, tw_der, fstate, thist, tpos, fint,
+                               bool(generated)))
     return Controller(FAMILY_FORCE_FIXED, flt, fix, frc)
 
 

@@ -37,7 +37,7 @@ from numba import njit
 
 from afsmc_common import ConfigError
 from firmware_model.config import ControllerConfig
-from firmware_model.fixed import ops
+from firmware_model.fixed import ops, step_gen
 from firmware_model.fixed.controller import afsmc_outer
 from firmware_model.fixed.formats import ACC_BITS, FormatTable
 from firmware_model.fixed.force_tables import (
@@ -425,13 +425,16 @@ class FixedForceController:
     gains: an AFSMC GainSet (None: the default; its inner block, if any, gives the inner gains);
     inner_gains overrides them; inner_config: the loop's actuator model (None: nominal);
     memory_len: the trim's GL memory (64, as the float loop). ConfigError if a constant does not fit.
+    use_generated: None (default) runs the step generated for formats.toml (fixed/step_gen.py) when
+    the tables are the ones it was generated for, else the generic step; False always the generic
+    step; True the generated one (ConfigError if the tables are not its own). Same bits either way.
     """
 
     ideal = False
 
     def __init__(self, gains: GainSet | None = None, config: ControllerConfig | None = None,
                  inner_config: InnerLoopConfig | None = None, inner_gains=None, memory_len: int = 64,
-                 table: FormatTable | None = None):
+                 table: FormatTable | None = None, use_generated: bool | None = None):
         self.tables: ForceTables = build_force_tables(gains, config, inner_config, inner_gains, memory_len, table)
         #: a gain set with an equivalent block switches stage E on: the model of afsmc-eq
         self.name = "afsmc-eq-fixed" if self.tables.fpc[FP_EQ_ON] else "afsmc-force-fixed"
@@ -456,6 +459,15 @@ class FixedForceController:
         t = self.tables
         self._outer = (o.fc, o.kc, o.pc, o.gauss, o.seed)
         self._inner = (t.ffc, t.fkc, t.fpc, t.tw_int, t.tw_der)
+        #: the step generated for formats.toml (fixed/step_gen.py) when these tables are the ones it
+        #: was generated for (format codes and the constants it takes as literals), else the generic one
+        own = step_gen.matches(o.fc, t.ffc, o.pc, t.fpc)
+        if use_generated and not own:
+            raise ConfigError("use_generated=True: these format tables are not the ones fixed/step_gen.py was "
+                              "generated for (regenerate it: python -m firmware_model.fixed.codegen)")
+        self.generated = own and use_generated is not False
+        self._sample_fn = step_gen.fixed_force_sample if self.generated else fixed_force_sample
+        self._step_fn = step_gen.fixed_force_step if self.generated else fixed_force_step
 
     def reset(self) -> None:
         """Power-on state: phi_hat = 0, kff = kff0 at the first sample, empty trim history."""
@@ -474,7 +486,7 @@ class FixedForceController:
             names = ("Z", "Zd", "W", "Wd", "F", "PL", "xv")
             raise ConfigError(f"sensor {names[col]} of corner {CORNER_NAMES[c]} is {s[c, col]!r}; sensors must be finite")
         self._sensors[...] = s
-        fixed_force_sample(self._sensors, *self.sample_args(), self._u_raw, self._u, self._diag)
+        self._sample_fn(self._sensors, *self.sample_args(), self._u_raw, self._u, self._diag)
         return self._u.copy()
 
     def step_raw(self, sfull) -> np.ndarray:
@@ -483,8 +495,8 @@ class FixedForceController:
         if a.shape != (4, N_FULL_IN):
             raise ConfigError(f"raw sensors must have shape (4, {N_FULL_IN}), got {a.shape}")
         self._sfull[...] = a
-        fixed_force_step(self._sfull, *self._outer, self._state, self._internals, *self._inner, self._fstate,
-                         self._thist, self._tpos, self._fint, self._u_raw, self._status)
+        self._step_fn(self._sfull, *self._outer, self._state, self._internals, *self._inner, self._fstate,
+                      self._thist, self._tpos, self._fint, self._u_raw, self._status)
         force_diag(self.tables.outer.fc, self.tables.ffc, self.tables.fpc, self._internals, self._fint, self._u, self._diag)
         return self._u_raw.copy()
 
@@ -500,6 +512,13 @@ class FixedForceController:
     @property
     def diag(self) -> np.ndarray:
         return self._diag.copy()
+
+    def snapshot(self) -> dict:
+        """Copies of every array the step reads or writes (state, rings, internals, status, u), by name."""
+        return {n: a.copy() for n, a in (("sfull", self._sfull), ("state", self._state), ("internals", self._internals),
+                                        ("fstate", self._fstate), ("thist", self._thist), ("tpos", self._tpos),
+                                        ("fint", self._fint), ("status", self._status), ("u_raw", self._u_raw),
+                                        ("u", self._u), ("diag", self._diag))}
 
     @property
     def internals(self) -> np.ndarray:
