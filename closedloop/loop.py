@@ -57,11 +57,13 @@ def result_from_record(rec: step.Record, n: int, excitation: Excitation, n_sub: 
 def controller_struct(ctrl, spec: registry.ControllerSpec) -> step.Controller:
     """The kernel structure of a controller object (its own arrays: the loop mutates them)."""
     if spec.family == registry.FAMILY_FIXED:
-        return step.fixed_controller(ctrl.kernel_args(), np.zeros(4, dtype=np.int64))
+        return step.fixed_controller(ctrl.kernel_args(), np.zeros(4, dtype=np.int64),
+                                     getattr(ctrl, "generated", False))
     if spec.family == registry.FAMILY_FORCE:
         return step.force_controller(ctrl.kernel_args())
     if spec.family == registry.FAMILY_FORCE_FIXED:
-        return step.fixed_force_controller(ctrl.kernel_args(), np.zeros(4, dtype=np.int64), ctrl.generated)
+        return step.fixed_force_controller(ctrl.kernel_args(), np.zeros(4, dtype=np.int64),
+                                           getattr(ctrl, "generated", False))
     return step.float_controller(spec.kind, *ctrl.kernel_args())
 
 

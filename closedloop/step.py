@@ -67,6 +67,8 @@ FixedCtrl = namedtuple("FixedCtrl", ["in_lsb", "in_max", "sin", "fc", "kc", "pc"
                                      "w_der", "state", "hist", "pos", "internals", "status", "u_raw", "inner"])
 #: The fixed inner force loop's own arrays (FAMILY_FORCE_FIXED; empty for the legacy fixed family),
 #: carried inside FixedCtrl: its outer law uses FixedCtrl's fc .. seed, state, internals, status.
+#: generated (both fixed families): run firmware_model.fixed.step_gen's step (the controller's
+#: `generated`: its tables are the ones that step was generated for), else the generic one.
 FixedInner = namedtuple("FixedInner", ["in_lsb", "in_max", "sfull", "ffc", "fkc", "fpc", "tw_int", "tw_der",
                                        "fstate", "thist", "tpos", "fint", "generated"])
 ForceCtrl = namedtuple("ForceCtrl", ["kind", "ideal", "gains", "cfg", "state", "extra", "law", "law_state",
@@ -139,8 +141,12 @@ def controller_step(ctrl, io, diag):
         ref.step_kernel(f.kind, io.sensors, f.gains, f.cfg, f.gl_w, f.state, f.hist, f.pos, io.u, diag)
     elif ctrl.family == FAMILY_FIXED:
         q = ctrl.fix
-        fixed_sample(io.sensors, q.in_lsb, q.in_max, q.sin, q.fc, q.kc, q.pc, q.gauss, q.seed, q.w_int, q.w_der,
-                     q.state, q.hist, q.pos, q.internals, q.status, q.u_raw, io.u, diag)
+        if q.inner.generated:  # the step generated for these tables (FixedController.generated)
+            step_gen.fixed_sample(io.sensors, q.in_lsb, q.in_max, q.sin, q.fc, q.kc, q.pc, q.gauss, q.seed, q.w_int,
+                                  q.w_der, q.state, q.hist, q.pos, q.internals, q.status, q.u_raw, io.u, diag)
+        else:
+            fixed_sample(io.sensors, q.in_lsb, q.in_max, q.sin, q.fc, q.kc, q.pc, q.gauss, q.seed, q.w_int,
+                         q.w_der, q.state, q.hist, q.pos, q.internals, q.status, q.u_raw, io.u, diag)
     elif ctrl.family == FAMILY_FORCE_FIXED:
         q = ctrl.fix
         r = q.inner
@@ -300,9 +306,12 @@ def float_controller(kind: int, gains, cfg, gl_w, state, hist, pos) -> Controlle
     return Controller(FAMILY_FLOAT, FloatCtrl(np.int64(kind), gains, cfg, gl_w, state, hist, pos), fix, frc)
 
 
-def fixed_controller(kernel_args: tuple, u_raw: np.ndarray) -> Controller:
+def fixed_controller(kernel_args: tuple, u_raw: np.ndarray, generated: bool = False) -> Controller:
+    """kernel_args: FixedController.kernel_args(); generated: its `generated` (the step generated for
+    its tables runs: FixedCtrl.inner.generated, the inner loop's arrays staying empty)."""
     flt, _, frc = empties()
-    return Controller(FAMILY_FIXED, flt, FixedCtrl(*kernel_args, u_raw, empty_fixed_inner()), frc)
+    inner = empty_fixed_inner()._replace(generated=bool(generated))
+    return Controller(FAMILY_FIXED, flt, FixedCtrl(*kernel_args, u_raw, inner), frc)
 
 
 def fixed_force_controller(kernel_args: tuple, u_raw: np.ndarray, generated: bool = False) -> Controller:

@@ -16,6 +16,7 @@ import pytest
 
 from afsmc_common import ConfigError
 from firmware_model.fixed import codegen, ops, step_gen
+from firmware_model.fixed.controller import INPUT_RAW_MAX, FixedController
 from firmware_model.fixed.force_loop import FULL_INPUT_RAW_MAX, FixedForceController
 from firmware_model.fixed.formats import load_table
 from firmware_model.gains import GAINS_DIR, load_gains, paper_table_iv
@@ -23,12 +24,12 @@ from firmware_model.gains import GAINS_DIR, load_gains, paper_table_iv
 EQ_GAINS = load_gains(GAINS_DIR / "afsmc_eq.json")  # the registry's default for afsmc-eq(-fixed)
 
 
-def _stimulus(n: int, seed: int) -> np.ndarray:
-    """(n, 4, 7) raw sensor rows: heavy-tailed random values, every 7th row at the extremes of every
-    input (both signs), every 11th row zero; saturates x_clip, s, fd, u, the fades and the guards."""
+def _stimulus(n: int, seed: int, lim=FULL_INPUT_RAW_MAX) -> np.ndarray:
+    """(n, 4, 7) raw sensor rows (4, 5 with the legacy lim): heavy-tailed random values, every 7th
+    row at the extremes of every input (both signs), every 11th row zero; saturates x_clip, s, fd,
+    u, the fades and the guards."""
     rng = np.random.default_rng(seed)
-    lim = FULL_INPUT_RAW_MAX
-    s = (rng.uniform(-1.0, 1.0, (n, 4, 7)) ** 3 * lim * 1.3).astype(np.int64)
+    s = (rng.uniform(-1.0, 1.0, (n, 4, lim.size)) ** 3 * lim * 1.3).astype(np.int64)
     s[::7] = rng.choice([-1, 1], size=s[::7].shape) * lim
     s[::11] = 0
     return np.clip(s, -lim, lim)
@@ -43,7 +44,7 @@ def _pair(gains, **kw):
 def _same_trace(gen, ref, stim, float_boundary=False):
     for k, row in enumerate(stim):
         if float_boundary:
-            sensors = row * np.array([1e-6, 1e-5, 1e-6, 1e-5, 0.02, 1e3, 1e-6])[None, :] * 1.7
+            sensors = row * np.array([1e-6, 1e-5, 1e-6, 1e-5, 0.02, 1e3, 1e-6])[None, :row.shape[1]] * 1.7
             gen.step(sensors)
             ref.step(sensors)
         else:
@@ -73,6 +74,15 @@ def test_generated_step_bit_identical_with_saturation():
     _same_trace(gen, ref, _stimulus(40, 2), float_boundary=True)
 
 
+def test_generated_legacy_step_bit_identical():
+    """afsmc-fixed (the paper's AFSMC + FOPID), default gains, 100 samples with saturation."""
+    gen = FixedController(use_generated=True)
+    ref = FixedController(use_generated=False)
+    assert gen.generated and not ref.generated
+    status = _same_trace(gen, ref, _stimulus(100, 4, INPUT_RAW_MAX))
+    assert (status[1:7] > 0).sum() >= 4, status
+
+
 def test_other_tables_select_the_generic_step():
     """A format table differing in one signal's format (still sound) gets the generic step, which
     runs on it (different bits than the shipped table's); use_generated=True is refused for it."""
@@ -90,6 +100,7 @@ def test_other_tables_select_the_generic_step():
     assert differ
     with pytest.raises(ConfigError, match="use_generated"):
         FixedForceController(EQ_GAINS, table=t, use_generated=True)
+    assert not FixedController(table=t).generated and FixedController().generated
 
 
 def test_generator_refuses_shifts_of_64_bits():
@@ -125,7 +136,19 @@ def test_generated_step_bit_identical_long(case):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["afsmc-eq-fixed", "afsmc-force-fixed"])
+@pytest.mark.parametrize("gains", ["default", "table-iv"])
+def test_generated_legacy_step_bit_identical_long(gains):
+    """afsmc-fixed: 2000 samples, default gains and Table IV, raw and through the float boundary."""
+    g = None if gains == "default" else paper_table_iv()
+    gen, ref = FixedController(g, use_generated=True), FixedController(g, use_generated=False)
+    _same_trace(gen, ref, _stimulus(2000, 13, INPUT_RAW_MAX))
+    gen.reset()
+    ref.reset()
+    _same_trace(gen, ref, _stimulus(500, 14, INPUT_RAW_MAX), float_boundary=True)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["afsmc-eq-fixed", "afsmc-force-fixed", "afsmc-fixed"])
 def test_generated_closed_loop_bit_identical(name, monkeypatch):
     """The closed loop with the CAN quantisation on a bump road and a random road: every recorded
     array equal with the generated step and with the generic one (matches() forced False)."""
@@ -142,3 +165,142 @@ def test_generated_closed_loop_bit_identical(name, monkeypatch):
             b = run_closed_loop(v, e, name, can_quantization=True)
         for f in ("x", "y", "u", "diag", "sensors"):
             assert np.array_equal(getattr(a, f), getattr(b, f)), (road, f)
+
+
+# ---- op by op: every specialised op the generator wrote for formats.toml against the generic op ----
+def _fmt_range(code):
+    s, i, f = ops.decode(code)
+    return (-(1 << (i + f)) if s else 0), (1 << (i + f)) - 1
+
+
+def _operands(rng, code, proven, n=60):
+    """Extremes, zero, random values of the format; just outside it too unless the op takes the
+    operand as proven in range (then its clamp was left out)."""
+    lo, hi = _fmt_range(code)
+    v = [lo, hi, 0, lo + 1, hi - 1] + [int(x) for x in rng.integers(lo, hi, size=n, endpoint=True)]
+    if not proven:
+        v += [lo - 1, hi + 1, lo - 12345, hi + 12345]
+    return v
+
+
+def _ties(rng, a_code, b_code, d, kind, n=40):
+    """Operand pairs whose exact result has remainder 2^(d-1) + e (e = -1, 0, 1) below the output
+    grid: the cases every rounding mode decides differently (found by solving modulo 2^d)."""
+    if d <= 0:
+        return []
+    (alo, ahi), (blo, bhi) = _fmt_range(a_code), _fmt_range(b_code)
+    _, _, fa = ops.decode(a_code)
+    _, _, fb = ops.decode(b_code)
+    m = 1 << d
+    out = []
+    for _ in range(n):
+        e = int(rng.integers(-1, 2))
+        target = (m >> 1) + e
+        b = int(rng.integers(blo, bhi, endpoint=True))
+        if kind == "fx_mul":
+            if b % 2 == 0:
+                b = b + 1 if b < bhi else b - 1
+            if b == 0 or not blo <= b <= bhi:
+                continue
+            a0 = target * pow(b % m, -1, m) % m
+        else:  # add/sub: solve for the operand on the finer grid (shift 0 after alignment)
+            fm = max(fa, fb)
+            sa, sb = fm - fa, fm - fb
+            sign = -1 if kind == "fx_sub" else 1
+            if sa == 0:
+                a0 = (target - sign * (b << sb)) % m
+            else:
+                a = int(rng.integers(alo, ahi, endpoint=True))
+                b0 = ((target - (a << sa)) * sign) % m
+                for cand in (b0, b0 - m):
+                    if blo <= cand <= bhi:
+                        out.append((a, cand))
+                continue
+        for cand in (a0, a0 - m, a0 + m * int(rng.integers(-(ahi // m) - 1, ahi // m + 1))):
+            if alo <= cand <= ahi:
+                out.append((cand, b))
+    return out
+
+
+def _generic(kind, codes, rnd, ovf, args, st):
+    if kind == "fx_mul":
+        return ops.fx_mul(args[0], codes[0], args[1], codes[1], codes[2], rnd, ovf, st)
+    if kind in ("fx_add", "fx_sub"):
+        f = ops.fx_add if kind == "fx_add" else ops.fx_sub
+        return f(args[0], codes[0], args[1], codes[1], codes[2], rnd, ovf, st)
+    return getattr(ops, kind)(args[0], codes[0], codes[1], rnd, ovf, st)
+
+
+def test_every_specialised_op_matches_the_generic_op():
+    """Each op written for formats.toml (run as plain Python: its integers never leave int64 by the
+    generator's proofs) against the generic njit op on extremes, out-of-range operands (clamps),
+    random values and rounding ties (remainder half - 1, half, half + 1): result and flags."""
+    from firmware_model.fixed import lut
+
+    gen = codegen.Generator(load_table())
+    gen.run()
+    rng = np.random.default_rng(5)
+    env = {n: getattr(ops, n) for n in dir(ops) if n.startswith("FLAG_")}
+    env.update(bit_length=lut.bit_length, isqrt_rem=lut.isqrt_rem)
+    seed = lut.build_recip(7, 2).seed
+    gauss = codegen.force_tables.build_force_tables().outer.gauss
+    n_ops = n_ties = 0
+    for name, meta in gen.ops.meta.items():
+        src = gen.op_sources[name]
+        ns = dict(env)
+        exec("\n".join(src.splitlines()[1:]), ns)  # without the njit decorator
+        fn = ns[name]
+        kind, codes, rnd, ovf, proven = meta[:5]
+        cases = []
+        if kind in ("fx_mul", "fx_add", "fx_sub"):
+            a_v, b_v = _operands(rng, codes[0], proven[0]), _operands(rng, codes[1], proven[1])
+            cases = [(a, b) for a, b in zip(a_v, b_v[::-1])] + [(a, b) for a in a_v[:5] for b in b_v[:5]]
+            _, _, fa = ops.decode(codes[0])
+            _, _, fb = ops.decode(codes[1])
+            _, _, fo = ops.decode(codes[2])
+            d = (fa + fb - fo) if kind == "fx_mul" else (max(fa, fb) - fo)
+            ties = _ties(rng, codes[0], codes[1], d, kind)
+            n_ties += len(ties)
+            cases += ties
+        elif kind in ("fx_resize", "fx_neg", "fx_abs"):
+            cases = [(a,) for a in _operands(rng, codes[0], proven[0])]
+            _, _, fa = ops.decode(codes[0])
+            _, _, fo = ops.decode(codes[1])
+            d = fa - fo
+            lo, hi = _fmt_range(codes[0])
+            if d > 0:
+                for _ in range(40):
+                    r = (int(rng.integers(lo >> d, hi >> d, endpoint=True)) << d) + (1 << (d - 1)) + int(rng.integers(-1, 2))
+                    if lo <= r <= hi:
+                        cases.append((r,))
+                        n_ties += 1
+        for args in cases:
+            st_a, st_b = ops.new_status(), ops.new_status()
+            if kind in ("gauss_mu", "recip", "sqrt_fx"):
+                continue
+            got = fn(*args, st_a)
+            want = _generic(kind, codes, rnd, ovf, args, st_b)
+            assert (got, int(st_a[0])) == (int(want), int(st_b[0])), (name, args)
+        if kind == "recip":
+            for (x,) in [(a,) for a in _operands(rng, codes[0], proven[0], n=300)]:
+                st_a, st_b = ops.new_status(), ops.new_status()
+                got = fn(x, seed, st_a)
+                want = lut.recip(x, codes[0], codes[1], seed, meta[5], rnd, ovf, st_b)
+                assert (got, int(st_a[0])) == (int(want), int(st_b[0])), (name, x)
+        elif kind == "sqrt_fx":
+            for x in _operands(rng, codes[0], proven[0], n=300):
+                st_a, st_b = ops.new_status(), ops.new_status()
+                got = fn(x, st_a)
+                want = lut.sqrt_fx(x, codes[0], codes[1], rnd, ovf, st_b)
+                assert (got, int(st_a[0])) == (int(want), int(st_b[0])), (name, x)
+        elif kind == "gauss_mu":
+            xs = _operands(rng, codes[0], proven[0], n=100)
+            for x, c in zip(xs, xs[::-1]):
+                for inv_w in (0, 4, 7, -1, 9):
+                    st_a, st_b = ops.new_status(), ops.new_status()
+                    got = fn(x, c, inv_w, gauss, st_a)
+                    shift = meta[2]  # gauss's meta holds its shift where the others hold rnd
+                    want = lut.gauss_mu(x, c, inv_w, codes[0], codes[1], shift, gauss, st_b)
+                    assert (got, int(st_a[0])) == (int(want), int(st_b[0])), (name, x, c, inv_w)
+        n_ops += 1
+    assert n_ops >= 80 and n_ties >= 500, (n_ops, n_ties)

@@ -62,7 +62,8 @@ KERNEL_FUNCTIONS = (
                   "fixed_force_sample")),
 )
 #: the functions the generated module defines (each a flat function: everything it calls inlined)
-ENTRY_FUNCTIONS = ("fixed_force_step", "quantise_full", "force_diag", "fixed_force_sample")
+ENTRY_FUNCTIONS = ("fixed_step", "quantise_inputs", "diag_from_internals", "fixed_sample",
+                   "fixed_force_step", "quantise_full", "force_diag", "fixed_force_sample")
 #: name of the format-code array -> (index names module, format names) of the kernels
 CODE_ARRAYS = {"fc": tables.FMT_NAMES, "ffc": force_tables.FFMT_NAMES}
 #: modules the generated code may import names from (none imports controller or force_loop)
@@ -98,6 +99,9 @@ class OpWriter:
         self.defs: dict[str, str] = {}
         #: op name -> the format its result is proven to lie in (requant clamps every result into it)
         self.out_code: dict[str, int] = {}
+        #: op name -> (generic op, its format codes and modes, which operands are proven in range):
+        #: what tests/test_fixed_gen.py checks each written op against
+        self.meta: dict[str, tuple] = {}
 
     # -- pieces --------------------------------------------------------------------------------
     @staticmethod
@@ -233,6 +237,7 @@ class OpWriter:
         self._modes(rnd, ovf)
         name = f"{kind}_{_fname(a)}_{_fname(o)}{self._suffix(rnd, ovf)}{self._proof(proven)}"
         self.out_code[name] = o
+        self.meta[name] = ("fx_" + kind, (a, o), rnd, ovf, proven)
         _, _, fa, lo, hi = _fmt(a)
         _, _, fo, _, _ = _fmt(o)
         body = self._clamp("r", a, proven[0])
@@ -250,6 +255,7 @@ class OpWriter:
         self._modes(rnd, ovf)
         name = f"{'sub' if sub else 'add'}_{_fname(a)}_{_fname(b)}_{_fname(o)}{self._suffix(rnd, ovf)}{self._proof(proven)}"
         self.out_code[name] = o
+        self.meta[name] = ("fx_sub" if sub else "fx_add", (a, b, o), rnd, ovf, proven)
         _, ia, fa, alo, ahi = _fmt(a)
         _, ib, fb, blo, bhi = _fmt(b)
         fo = _fmt(o)[2]
@@ -270,6 +276,7 @@ class OpWriter:
         self._modes(rnd, ovf)
         name = f"mul_{_fname(a)}_{_fname(b)}_{_fname(o)}{self._suffix(rnd, ovf)}{self._proof(proven)}"
         self.out_code[name] = o
+        self.meta[name] = ("fx_mul", (a, b, o), rnd, ovf, proven)
         _, ia, fa, alo, ahi = _fmt(a)
         _, ib, fb, blo, bhi = _fmt(b)
         fo = _fmt(o)[2]
@@ -295,6 +302,7 @@ class OpWriter:
         if (ix + fx) + 1 + (iw + fw) > ops.MAX_MAG_BITS:
             _refuse("gauss: |x - c| (1/w) does not fit int64")
         name = f"gauss_{_fname(x)}_{_fname(w)}_{shift}{self._proof(proven)}"
+        self.meta[name] = ("gauss_mu", (x, w), shift, None, proven)
         body = self._clamp("x", x, proven[0]) + self._clamp("c", x) + self._clamp("inv_w", w)
         body += ["    dx = x - c", "    if dx < 0:", "        dx = -dx", "    dr = dx * inv_w",
                  f"    i = dr >> {shift}", "    if i >= table.size - 1:", "        return 0", "    t0 = table[i]"]
@@ -318,6 +326,7 @@ class OpWriter:
         P, Q = lut.RECIP_P, lut.RECIP_Q
         name = f"recip_{_fname(x)}_{_fname(o)}_{iterations}{self._suffix(rnd, ovf)}{self._proof(proven)}"
         self.out_code[name] = o
+        self.meta[name] = ("recip", (x, o), rnd, ovf, proven, iterations)
         body = self._clamp("x", x, proven[0])
         body += ["    if x == 0:", "        status[0] |= FLAG_DIV_ZERO", f"        return {ohi}",
                  "    a = -x if x < 0 else x", "    L = bit_length(a)",
@@ -341,6 +350,7 @@ class OpWriter:
             _refuse(f"sqrt: {_fname(x)} -> {_fname(o)} needs 2 out.frac >= x.frac and x 2^d < 2^62")
         name = f"sqrt_{_fname(x)}_{_fname(o)}{self._suffix(rnd, ovf)}{self._proof(proven)}"
         self.out_code[name] = o
+        self.meta[name] = ("sqrt_fx", (x, o), rnd, ovf, proven)
         body = self._clamp("x", x, proven[0])
         body += ["    if x < 0:", "        status[0] |= FLAG_BAD_INPUT", "        x = 0",
                  f"    r, rem = isqrt_rem(x << {d})" if d else "    r, rem = isqrt_rem(x)"]
@@ -820,6 +830,8 @@ class Generator:
             fd = inl.function(spec[n])
             ast.fix_missing_locations(fd)
             self.out[n] = ast.unparse(fd)
+        #: every op written (inlined ones included), for the op-by-op test
+        self.op_sources = dict(self.ops.defs)
         self.ops.defs = {n: src for n, src in self.ops.defs.items() if n not in templates}
         return self.module_text()
 

@@ -38,7 +38,7 @@ from numba import njit
 from firmware_model.config import ControllerConfig
 from afsmc_common import ConfigError
 from firmware_model.gains import CORNER_NAMES, GainSet
-from firmware_model.fixed import ops
+from firmware_model.fixed import ops, step_gen
 from firmware_model.fixed.formats import ACC_BITS, FormatTable
 from firmware_model.fixed.lut import gauss_mu, gl_mac_pair, recip
 from firmware_model.fixed.ops import (OVF_CHECKED, RND_HALF_UP, fx_add, fx_mul, fx_neg, fx_resize, fx_sub,
@@ -315,14 +315,24 @@ class FixedController:
 
     `gains`: an AFSMC GainSet (None: default AFSMC gains); `config`: ControllerConfig (None:
     defaults); `table`: a FormatTable (None: formats.toml). Raises ConfigError if a constant does
-    not fit its format.
+    not fit its format. `use_generated`: None (default) runs the step generated for formats.toml
+    (fixed/step_gen.py) when the tables are the ones it was generated for, else the generic step;
+    False always the generic step; True the generated one (ConfigError if the tables are not its own).
     """
 
     name = "afsmc-fixed"
 
     def __init__(self, gains: GainSet | None = None, config: ControllerConfig | None = None,
-                 table: FormatTable | None = None):
+                 table: FormatTable | None = None, use_generated: bool | None = None):
         self.tables: FirmwareTables = build_tables(gains, config, table)
+        own = step_gen.matches(self.tables.fc, pc=self.tables.pc)
+        if use_generated and not own:
+            raise ConfigError("use_generated=True: these format tables are not the ones fixed/step_gen.py was "
+                              "generated for (regenerate it: python -m firmware_model.fixed.codegen)")
+        #: the generated step runs (the tables are its own and use_generated is not False)
+        self.generated = own and use_generated is not False
+        self._sample_fn = step_gen.fixed_sample if self.generated else fixed_sample
+        self._step_fn = step_gen.fixed_step if self.generated else fixed_step
         self.gains = self.tables.gains
         self.config = self.tables.config
         t = self.tables
@@ -357,7 +367,7 @@ class FixedController:
             names = ("Z", "Zd", "W", "Wd", "F")
             raise ConfigError(f"sensor {names[col]} of corner {CORNER_NAMES[c]} is {s[c, col]!r}; sensors must be finite")
         self._sensors[...] = s
-        fixed_sample(self._sensors, *self.kernel_args(), self._u_raw, self._u, self._diag)
+        self._sample_fn(self._sensors, *self.kernel_args(), self._u_raw, self._u, self._diag)
         return self._u.copy()
 
     def step_raw(self, sin) -> np.ndarray:
@@ -366,14 +376,20 @@ class FixedController:
         if a.shape != (4, 5):
             raise ConfigError(f"raw sensors must have shape (4, 5), got {a.shape}")
         self._sin[...] = a
-        fixed_step(self._sin, *self._consts, self._state, self._hist, self._pos, self._u_raw,
-                    self._internals, self._status)
+        self._step_fn(self._sin, *self._consts, self._state, self._hist, self._pos, self._u_raw,
+                      self._internals, self._status)
         diag_from_internals(self.tables.fc, self._internals, self._u, self._diag)
         return self._u_raw.copy()
 
     @property
     def diag(self) -> np.ndarray:
         return self._diag.copy()
+
+    def snapshot(self) -> dict:
+        """Copies of every array the step reads or writes (state, ring, internals, status, u), by name."""
+        return {n: a.copy() for n, a in (("sin", self._sin), ("state", self._state), ("hist", self._hist),
+                                        ("pos", self._pos), ("internals", self._internals), ("status", self._status),
+                                        ("u_raw", self._u_raw), ("u", self._u), ("diag", self._diag))}
 
     @property
     def internals(self) -> np.ndarray:

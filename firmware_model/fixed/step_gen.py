@@ -27,9 +27,10 @@ from firmware_model.fixed.lut import (
     FLAG_BAD_INPUT, FLAG_DIV_ZERO, FLAG_OVERFLOW, bit_length, gl_mac_pair, gl_partial_sum_leaves, isqrt_rem,
 )
 from firmware_model.fixed.tables import (
-    I_FD, I_IN, I_MSUM, I_MU, I_NU, I_PHI, I_PHI_B, I_PHI_INC, I_PHI_LEAK, I_PHI_NEXT, I_Q, I_RECIP, I_S,
-    I_S2, I_SX, I_S_B, I_T1, I_T2, I_X, I_XI2, I_XI2P, K_CZ, K_G2H, K_KCZ, K_KHM, K_KMU, K_M2H, P_C0, P_CLIP,
-    P_FD_LIM, P_INV_W, P_KV, P_KX, P_S_LIM, SC_FD, SC_S, SC_X,
+    I_D_DER, I_D_INT, I_E, I_FD, I_IN, I_MSUM, I_MU, I_NU, I_PHI, I_PHI_B, I_PHI_INC, I_PHI_LEAK, I_PHI_NEXT,
+    I_Q, I_RECIP, I_S, I_S2, I_SX, I_S_B, I_T1, I_T2, I_U, I_U_D, I_U_I, I_U_P, I_U_UNSAT, I_X, I_XI2, I_XI2P,
+    K_CZ, K_G2H, K_KCZ, K_KD, K_KHM, K_KI, K_KMU, K_KP, K_M2H, P_C0, P_CLIP, P_E_LIM, P_FD_LIM, P_ICLAMP,
+    P_INV_W, P_KF, P_KINVF, P_KV, P_KX, P_S_LIM, P_UMAX, SC_E, SC_FD, SC_S, SC_U, SC_UI, SC_X,
 )
 from firmware_model.force_loop import (
     FD_E, FD_FD, FD_KFF, FD_PHI, FD_S, FD_SPARE, FD_TRIM, FD_U, FD_XI2, FD_XVREF,
@@ -43,6 +44,16 @@ FC_CODES = (65835, 65835, 65835, 65835, 65831, 82146, 82656, 82656, 77046, 68376
 FFC_CODES = (65835, 65835, 65831, 65839, 65835, 70939, 80106, 83166, 85255, 77059, 72469, 84247, 79657, 76041, 72964, 84696, 84696, 87756, 83676, 86736, 94896, 85206, 69396, 68886, 73476, 69396, 66336, 66846, 80616, 67866, 74496, 65837, 65831, 64807, 65833, 73005, 66861, 79611, 70939, 70939, 78111, 69919, 69921, 72965, 76551, 71451, 76569, 80155, 80155, 79135, 80159, 70431, 86271, 86271, 79611, 76037, 76039, 76036, 76034, 72966, 79107, 79093, 79095, 82713, 64844, 67917, 67917, 58701, 67917, 67917, 88790, 79086, 71979, 67371, 81177, 81157, 81159, 81156, 73476, 65835, 65835, 65837, 65836, 65837, 65836, 65828, 65830, 65828, 64804, 65830, 64294, 82670, 82670, 73986, 73986, 73986, 73986, 73986, 65794, 77047, 77047, 76536, 77095, 68901, 77097, 77099,)
 #: table constants taken as literals: (array, index, value)
 ASSUMED = (('fpc', 22, 2), ('pc', 16, 6), ('pc', 17, 2),)
+D_E = 4  # as in the kernel module
+D_FD = 0  # as in the kernel module
+D_PHI = 2  # as in the kernel module
+D_S = 1  # as in the kernel module
+D_U = 5  # as in the kernel module
+D_UD = 9  # as in the kernel module
+D_UI = 8  # as in the kernel module
+D_UP = 7  # as in the kernel module
+D_U_UNSAT = 6  # as in the kernel module
+D_XI2 = 3  # as in the kernel module
 ST_PHI = 0  # as in the kernel module
 
 
@@ -166,14 +177,14 @@ def glpair_s2_14_s1_22_s10_13_s3_21_s13_11(hist, pos, w_a, w_b, status):
 
 
 @njit(cache=True)
-def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc, fpc, tw_int, tw_der, fstate, thist, tpos, fint, u_out, status):
-    """One sample of the four corners, int64 only: the integer AFSMC outer law (controller.afsmc_outer),
-    stage E when the tables switch it on (fpc[FP_EQ_ON], afsmc-eq-fixed), then the inner loop. sfull (4, 7) raw sensors; writes u_out (4,) raw in `u`, the outer law's
-    internals (4, tables.N_INT), the inner loop's fint (4, N_FI) and status (N_FSTATUS)."""
-    p = tpos[0]
+def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_out, internals, status):
+    """One sample of the four corners, int64 only. sin (4, 5) raw sensor inputs; writes u_out (4,)
+    raw in `u`, internals (4, N_INT) and the status (flags in status[0], saturation counts)."""
+    p = pos[0]
+    n_mem = hist.shape[1]
     for c in range(4):
         for afsmc_outer_1_j in range(5):
-            internals[c, I_IN + afsmc_outer_1_j] = sfull[c, afsmc_outer_1_j]
+            internals[c, I_IN + afsmc_outer_1_j] = sin[c, afsmc_outer_1_j]
         for fuzzy_basis_2_i in range(4):
             mul_s21_0_um15_32_s6_14_3_a = internals[c, I_IN + fuzzy_basis_2_i]
             mul_s21_0_um15_32_s6_14_3_b = pc[P_KX + fuzzy_basis_2_i]
@@ -752,1397 +763,2244 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         phi_update_38_ret = phi_update_38_phn
         state[c, ST_PHI] = phi_update_38_ret
         afsmc_outer_1_ret = afsmc_outer_1_fd
-        fd = afsmc_outer_1_ret
+        mul_um11_28_s13_10_s3_38_46_a = pc[P_KINVF]
+        mul_um11_28_s13_10_s3_38_46_b = internals[c, I_FD]
+        if mul_um11_28_s13_10_s3_38_46_a > 131071:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um11_28_s13_10_s3_38_46_a = 131071
+        elif mul_um11_28_s13_10_s3_38_46_a < 0:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um11_28_s13_10_s3_38_46_a = 0
+        if mul_um11_28_s13_10_s3_38_46_b > 8388607:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um11_28_s13_10_s3_38_46_b = 8388607
+        elif mul_um11_28_s13_10_s3_38_46_b < -8388608:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um11_28_s13_10_s3_38_46_b = -8388608
+        mul_um11_28_s13_10_s3_38_46_p = mul_um11_28_s13_10_s3_38_46_a * mul_um11_28_s13_10_s3_38_46_b
+        mul_um11_28_s13_10_s3_38_46_ret = mul_um11_28_s13_10_s3_38_46_p
+        force_error_45_e1 = mul_um11_28_s13_10_s3_38_46_ret
+        mul_um17_34_s19_0_s3_38_47_a = pc[P_KF]
+        mul_um17_34_s19_0_s3_38_47_b = internals[c, I_IN + 4]
+        if mul_um17_34_s19_0_s3_38_47_a > 131071:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um17_34_s19_0_s3_38_47_a = 131071
+        elif mul_um17_34_s19_0_s3_38_47_a < 0:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um17_34_s19_0_s3_38_47_a = 0
+        if mul_um17_34_s19_0_s3_38_47_b > 524287:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um17_34_s19_0_s3_38_47_b = 524287
+        elif mul_um17_34_s19_0_s3_38_47_b < -524288:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um17_34_s19_0_s3_38_47_b = -524288
+        mul_um17_34_s19_0_s3_38_47_p = mul_um17_34_s19_0_s3_38_47_a * mul_um17_34_s19_0_s3_38_47_b
+        mul_um17_34_s19_0_s3_38_47_p = mul_um17_34_s19_0_s3_38_47_p << 4
+        mul_um17_34_s19_0_s3_38_47_ret = mul_um17_34_s19_0_s3_38_47_p
+        force_error_45_e2 = mul_um17_34_s19_0_s3_38_47_ret
+        sub_s3_38_s3_38_s3_38_p11_48_s = force_error_45_e1 - force_error_45_e2
+        if sub_s3_38_s3_38_s3_38_p11_48_s > 2199023255551:
+            status[0] |= FLAG_OVERFLOW
+            sub_s3_38_s3_38_s3_38_p11_48_s = 2199023255551
+        elif sub_s3_38_s3_38_s3_38_p11_48_s < -2199023255552:
+            status[0] |= FLAG_OVERFLOW
+            sub_s3_38_s3_38_s3_38_p11_48_s = -2199023255552
+        sub_s3_38_s3_38_s3_38_p11_48_ret = sub_s3_38_s3_38_s3_38_p11_48_s
+        resize_s3_38_s3_14_p1_49_r = sub_s3_38_s3_38_s3_38_p11_48_ret
+        resize_s3_38_s3_14_p1_49_r = resize_s3_38_s3_14_p1_49_r + 8388608 >> 24
+        if resize_s3_38_s3_14_p1_49_r > 131071:
+            status[0] |= FLAG_OVERFLOW
+            resize_s3_38_s3_14_p1_49_r = 131071
+        resize_s3_38_s3_14_p1_49_ret = resize_s3_38_s3_14_p1_49_r
+        force_error_45_ew = resize_s3_38_s3_14_p1_49_ret
+        _sat_50_lim = pc[P_E_LIM]
+        if force_error_45_ew > _sat_50_lim:
+            status[SC_E] += 1
+            _sat_50_ret = _sat_50_lim
+        elif force_error_45_ew < -_sat_50_lim:
+            status[SC_E] += 1
+            _sat_50_ret = -_sat_50_lim
+        else:
+            _sat_50_ret = force_error_45_ew
+        resize_s3_14_s1_14_51_r = _sat_50_ret
+        if resize_s3_14_s1_14_51_r > 131071:
+            status[0] |= FLAG_BAD_INPUT
+            resize_s3_14_s1_14_51_r = 131071
+        elif resize_s3_14_s1_14_51_r < -131072:
+            status[0] |= FLAG_BAD_INPUT
+            resize_s3_14_s1_14_51_r = -131072
+        if resize_s3_14_s1_14_51_r > 32767:
+            status[0] |= FLAG_OVERFLOW
+            resize_s3_14_s1_14_51_r = 32767
+        elif resize_s3_14_s1_14_51_r < -32768:
+            status[0] |= FLAG_OVERFLOW
+            resize_s3_14_s1_14_51_r = -32768
+        resize_s3_14_s1_14_51_ret = resize_s3_14_s1_14_51_r
+        force_error_45_e = resize_s3_14_s1_14_51_ret
+        internals[c, I_E] = force_error_45_e
+        force_error_45_ret = force_error_45_e
+        e = force_error_45_ret
+        hist[c, p] = e
+        hc = hist[c]
+        di, dd = glpair_s1_14_s1_22_s10_13_s1_23_s12_12(hc, p, w_int[c], w_der[c], status)
+        internals[c, I_D_INT] = di
+        internals[c, I_D_DER] = dd
+        mul_u9_15_s1_14_s10_20_53_a = kc[c, K_KP]
+        mul_u9_15_s1_14_s10_20_53_b = internals[c, I_E]
+        if mul_u9_15_s1_14_s10_20_53_a > 16777215:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u9_15_s1_14_s10_20_53_a = 16777215
+        elif mul_u9_15_s1_14_s10_20_53_a < 0:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u9_15_s1_14_s10_20_53_a = 0
+        if mul_u9_15_s1_14_s10_20_53_b > 32767:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u9_15_s1_14_s10_20_53_b = 32767
+        elif mul_u9_15_s1_14_s10_20_53_b < -32768:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u9_15_s1_14_s10_20_53_b = -32768
+        mul_u9_15_s1_14_s10_20_53_p = mul_u9_15_s1_14_s10_20_53_a * mul_u9_15_s1_14_s10_20_53_b
+        mul_u9_15_s1_14_s10_20_53_p = mul_u9_15_s1_14_s10_20_53_p + 256 >> 9
+        mul_u9_15_s1_14_s10_20_53_ret = mul_u9_15_s1_14_s10_20_53_p
+        fopid_52_up = mul_u9_15_s1_14_s10_20_53_ret
+        mul_u9_8_s1_23_s10_20_54_a = kc[c, K_KI]
+        mul_u9_8_s1_23_s10_20_54_b = internals[c, I_D_INT]
+        if mul_u9_8_s1_23_s10_20_54_a > 131071:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u9_8_s1_23_s10_20_54_a = 131071
+        elif mul_u9_8_s1_23_s10_20_54_a < 0:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u9_8_s1_23_s10_20_54_a = 0
+        if mul_u9_8_s1_23_s10_20_54_b > 16777215:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u9_8_s1_23_s10_20_54_b = 16777215
+        elif mul_u9_8_s1_23_s10_20_54_b < -16777216:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u9_8_s1_23_s10_20_54_b = -16777216
+        mul_u9_8_s1_23_s10_20_54_p = mul_u9_8_s1_23_s10_20_54_a * mul_u9_8_s1_23_s10_20_54_b
+        mul_u9_8_s1_23_s10_20_54_p = mul_u9_8_s1_23_s10_20_54_p + 1024 >> 11
+        mul_u9_8_s1_23_s10_20_54_ret = mul_u9_8_s1_23_s10_20_54_p
+        fopid_52_uiw = mul_u9_8_s1_23_s10_20_54_ret
+        _sat_55_lim = pc[P_ICLAMP]
+        if fopid_52_uiw > _sat_55_lim:
+            status[SC_UI] += 1
+            _sat_55_ret = _sat_55_lim
+        elif fopid_52_uiw < -_sat_55_lim:
+            status[SC_UI] += 1
+            _sat_55_ret = -_sat_55_lim
+        else:
+            _sat_55_ret = fopid_52_uiw
+        resize_s10_20_s10_20_56_r = _sat_55_ret
+        if resize_s10_20_s10_20_56_r > 1073741823:
+            status[0] |= FLAG_BAD_INPUT
+            resize_s10_20_s10_20_56_r = 1073741823
+        elif resize_s10_20_s10_20_56_r < -1073741824:
+            status[0] |= FLAG_BAD_INPUT
+            resize_s10_20_s10_20_56_r = -1073741824
+        resize_s10_20_s10_20_56_ret = resize_s10_20_s10_20_56_r
+        fopid_52_ui = resize_s10_20_s10_20_56_ret
+        mul_u9_8_s12_12_s21_20_57_a = kc[c, K_KD]
+        mul_u9_8_s12_12_s21_20_57_b = internals[c, I_D_DER]
+        if mul_u9_8_s12_12_s21_20_57_a > 131071:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u9_8_s12_12_s21_20_57_a = 131071
+        elif mul_u9_8_s12_12_s21_20_57_a < 0:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u9_8_s12_12_s21_20_57_a = 0
+        if mul_u9_8_s12_12_s21_20_57_b > 16777215:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u9_8_s12_12_s21_20_57_b = 16777215
+        elif mul_u9_8_s12_12_s21_20_57_b < -16777216:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u9_8_s12_12_s21_20_57_b = -16777216
+        mul_u9_8_s12_12_s21_20_57_p = mul_u9_8_s12_12_s21_20_57_a * mul_u9_8_s12_12_s21_20_57_b
+        mul_u9_8_s12_12_s21_20_57_ret = mul_u9_8_s12_12_s21_20_57_p
+        fopid_52_ud = mul_u9_8_s12_12_s21_20_57_ret
+        add_s10_20_s10_20_s22_20_p11_58_s = fopid_52_up + fopid_52_ui
+        add_s10_20_s10_20_s22_20_p11_58_ret = add_s10_20_s10_20_s22_20_p11_58_s
+        fopid_52_uu = add_s10_20_s10_20_s22_20_p11_58_ret
+        add_s22_20_s21_20_s22_20_p11_59_s = fopid_52_uu + fopid_52_ud
+        if add_s22_20_s21_20_s22_20_p11_59_s > 4398046511103:
+            status[0] |= FLAG_OVERFLOW
+            add_s22_20_s21_20_s22_20_p11_59_s = 4398046511103
+        elif add_s22_20_s21_20_s22_20_p11_59_s < -4398046511104:
+            status[0] |= FLAG_OVERFLOW
+            add_s22_20_s21_20_s22_20_p11_59_s = -4398046511104
+        add_s22_20_s21_20_s22_20_p11_59_ret = add_s22_20_s21_20_s22_20_p11_59_s
+        fopid_52_uu = add_s22_20_s21_20_s22_20_p11_59_ret
+        _sat_60_lim = pc[P_UMAX]
+        if fopid_52_uu > _sat_60_lim:
+            status[SC_U] += 1
+            _sat_60_ret = _sat_60_lim
+        elif fopid_52_uu < -_sat_60_lim:
+            status[SC_U] += 1
+            _sat_60_ret = -_sat_60_lim
+        else:
+            _sat_60_ret = fopid_52_uu
+        resize_s22_20_s4_20_61_r = _sat_60_ret
+        if resize_s22_20_s4_20_61_r > 4398046511103:
+            status[0] |= FLAG_BAD_INPUT
+            resize_s22_20_s4_20_61_r = 4398046511103
+        elif resize_s22_20_s4_20_61_r < -4398046511104:
+            status[0] |= FLAG_BAD_INPUT
+            resize_s22_20_s4_20_61_r = -4398046511104
+        if resize_s22_20_s4_20_61_r > 16777215:
+            status[0] |= FLAG_OVERFLOW
+            resize_s22_20_s4_20_61_r = 16777215
+        elif resize_s22_20_s4_20_61_r < -16777216:
+            status[0] |= FLAG_OVERFLOW
+            resize_s22_20_s4_20_61_r = -16777216
+        resize_s22_20_s4_20_61_ret = resize_s22_20_s4_20_61_r
+        fopid_52_u = resize_s22_20_s4_20_61_ret
+        internals[c, I_U_P] = fopid_52_up
+        internals[c, I_U_I] = fopid_52_ui
+        internals[c, I_U_D] = fopid_52_ud
+        internals[c, I_U_UNSAT] = fopid_52_uu
+        internals[c, I_U] = fopid_52_u
+        fopid_52_ret = fopid_52_u
+        u = fopid_52_ret
+        u_out[c] = u
+    pos[0] = p + 1 if p + 1 < n_mem else 0
+
+
+@njit(cache=True)
+def quantise_inputs(sensors, in_lsb, in_max, out):
+    """The ADC / CAN-frame boundary: raw = round_half_even(value / LSB), saturated to +-raw_max."""
+    for c in range(4):
+        for j in range(5):
+            v = np.rint(sensors[c, j] / in_lsb[j])
+            m = in_max[j]
+            if v > m:
+                out[c, j] = m
+            elif v < -m:
+                out[c, j] = -m
+            else:
+                out[c, j] = np.int64(v)
+
+
+@njit(cache=True)
+def diag_from_internals(fc, internals, u_v, diag):
+    """Raw -> float volts/SI for the recorded diagnostics (outside the integer step)."""
+    for c in range(4):
+        tofloat_s4_20_62_r = internals[c, I_U]
+        tofloat_s4_20_62_ret = float(tofloat_s4_20_62_r) * 9.5367431640625e-07
+        u_v[c] = tofloat_s4_20_62_ret
+        tofloat_s13_10_63_r = internals[c, I_FD]
+        tofloat_s13_10_63_ret = float(tofloat_s13_10_63_r) * 0.0009765625
+        diag[c, D_FD] = tofloat_s13_10_63_ret
+        tofloat_s2_22_64_r = internals[c, I_S]
+        tofloat_s2_22_64_ret = float(tofloat_s2_22_64_r) * 2.384185791015625e-07
+        diag[c, D_S] = tofloat_s2_22_64_ret
+        tofloat_s3_21_65_r = internals[c, I_PHI_B]
+        tofloat_s3_21_65_ret = float(tofloat_s3_21_65_r) * 4.76837158203125e-07
+        diag[c, D_PHI] = tofloat_s3_21_65_ret
+        tofloat_u1_16_66_r = internals[c, I_XI2]
+        tofloat_u1_16_66_ret = float(tofloat_u1_16_66_r) * 1.52587890625e-05
+        diag[c, D_XI2] = tofloat_u1_16_66_ret
+        tofloat_s1_14_67_r = internals[c, I_E]
+        tofloat_s1_14_67_ret = float(tofloat_s1_14_67_r) * 6.103515625e-05
+        diag[c, D_E] = tofloat_s1_14_67_ret
+        diag[c, D_U] = u_v[c]
+        tofloat_s22_20_68_r = internals[c, I_U_UNSAT]
+        tofloat_s22_20_68_ret = float(tofloat_s22_20_68_r) * 9.5367431640625e-07
+        diag[c, D_U_UNSAT] = tofloat_s22_20_68_ret
+        tofloat_s10_20_69_r = internals[c, I_U_P]
+        tofloat_s10_20_69_ret = float(tofloat_s10_20_69_r) * 9.5367431640625e-07
+        diag[c, D_UP] = tofloat_s10_20_69_ret
+        tofloat_s10_20_70_r = internals[c, I_U_I]
+        tofloat_s10_20_70_ret = float(tofloat_s10_20_70_r) * 9.5367431640625e-07
+        diag[c, D_UI] = tofloat_s10_20_70_ret
+        tofloat_s21_20_71_r = internals[c, I_U_D]
+        tofloat_s21_20_71_ret = float(tofloat_s21_20_71_r) * 9.5367431640625e-07
+        diag[c, D_UD] = tofloat_s21_20_71_ret
+
+
+@njit(cache=True)
+def fixed_sample(sensors, in_lsb, in_max, sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, internals, status, u_raw, u_v, diag):
+    """Boundary (float sensors -> raws), the integer step, then raws -> volts and diagnostics."""
+    quantise_inputs(sensors, in_lsb, in_max, sin)
+    fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_raw, internals, status)
+    diag_from_internals(fc, internals, u_v, diag)
+
+
+@njit(cache=True)
+def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc, fpc, tw_int, tw_der, fstate, thist, tpos, fint, u_out, status):
+    """One sample of the four corners, int64 only: the integer AFSMC outer law (controller.afsmc_outer),
+    stage E when the tables switch it on (fpc[FP_EQ_ON], afsmc-eq-fixed), then the inner loop. sfull (4, 7) raw sensors; writes u_out (4,) raw in `u`, the outer law's
+    internals (4, tables.N_INT), the inner loop's fint (4, N_FI) and status (N_FSTATUS)."""
+    p = tpos[0]
+    for c in range(4):
+        for afsmc_outer_72_j in range(5):
+            internals[c, I_IN + afsmc_outer_72_j] = sfull[c, afsmc_outer_72_j]
+        for fuzzy_basis_73_i in range(4):
+            mul_s21_0_um15_32_s6_14_74_a = internals[c, I_IN + fuzzy_basis_73_i]
+            mul_s21_0_um15_32_s6_14_74_b = pc[P_KX + fuzzy_basis_73_i]
+            if mul_s21_0_um15_32_s6_14_74_a > 2097151:
+                status[0] |= FLAG_BAD_INPUT
+                mul_s21_0_um15_32_s6_14_74_a = 2097151
+            elif mul_s21_0_um15_32_s6_14_74_a < -2097152:
+                status[0] |= FLAG_BAD_INPUT
+                mul_s21_0_um15_32_s6_14_74_a = -2097152
+            if mul_s21_0_um15_32_s6_14_74_b > 131071:
+                status[0] |= FLAG_BAD_INPUT
+                mul_s21_0_um15_32_s6_14_74_b = 131071
+            elif mul_s21_0_um15_32_s6_14_74_b < 0:
+                status[0] |= FLAG_BAD_INPUT
+                mul_s21_0_um15_32_s6_14_74_b = 0
+            mul_s21_0_um15_32_s6_14_74_p = mul_s21_0_um15_32_s6_14_74_a * mul_s21_0_um15_32_s6_14_74_b
+            mul_s21_0_um15_32_s6_14_74_p = mul_s21_0_um15_32_s6_14_74_p + 131072 >> 18
+            mul_s21_0_um15_32_s6_14_74_ret = mul_s21_0_um15_32_s6_14_74_p
+            fuzzy_basis_73_xw = mul_s21_0_um15_32_s6_14_74_ret
+            _sat_75_lim = pc[P_CLIP]
+            if fuzzy_basis_73_xw > _sat_75_lim:
+                status[SC_X] += 1
+                _sat_75_ret = _sat_75_lim
+            elif fuzzy_basis_73_xw < -_sat_75_lim:
+                status[SC_X] += 1
+                _sat_75_ret = -_sat_75_lim
+            else:
+                _sat_75_ret = fuzzy_basis_73_xw
+            fuzzy_basis_73_xw = _sat_75_ret
+            resize_s6_14_s1_14_76_r = fuzzy_basis_73_xw
+            if resize_s6_14_s1_14_76_r > 1048575:
+                status[0] |= FLAG_BAD_INPUT
+                resize_s6_14_s1_14_76_r = 1048575
+            elif resize_s6_14_s1_14_76_r < -1048576:
+                status[0] |= FLAG_BAD_INPUT
+                resize_s6_14_s1_14_76_r = -1048576
+            if resize_s6_14_s1_14_76_r > 32767:
+                status[0] |= FLAG_OVERFLOW
+                resize_s6_14_s1_14_76_r = 32767
+            elif resize_s6_14_s1_14_76_r < -32768:
+                status[0] |= FLAG_OVERFLOW
+                resize_s6_14_s1_14_76_r = -32768
+            resize_s6_14_s1_14_76_ret = resize_s6_14_s1_14_76_r
+            fuzzy_basis_73_xi = resize_s6_14_s1_14_76_ret
+            internals[c, I_X + fuzzy_basis_73_i] = fuzzy_basis_73_xi
+            fuzzy_basis_73_msum = np.int64(0)
+            for fuzzy_basis_73_k in range(5):
+                gauss_s1_14_u3_0_6_p1_77_c = pc[P_C0 + fuzzy_basis_73_k]
+                gauss_s1_14_u3_0_6_p1_77_inv_w = pc[P_INV_W]
+                if gauss_s1_14_u3_0_6_p1_77_c > 32767:
+                    status[0] |= FLAG_BAD_INPUT
+                    gauss_s1_14_u3_0_6_p1_77_c = 32767
+                elif gauss_s1_14_u3_0_6_p1_77_c < -32768:
+                    status[0] |= FLAG_BAD_INPUT
+                    gauss_s1_14_u3_0_6_p1_77_c = -32768
+                if gauss_s1_14_u3_0_6_p1_77_inv_w > 7:
+                    status[0] |= FLAG_BAD_INPUT
+                    gauss_s1_14_u3_0_6_p1_77_inv_w = 7
+                elif gauss_s1_14_u3_0_6_p1_77_inv_w < 0:
+                    status[0] |= FLAG_BAD_INPUT
+                    gauss_s1_14_u3_0_6_p1_77_inv_w = 0
+                gauss_s1_14_u3_0_6_p1_77_dx = fuzzy_basis_73_xi - gauss_s1_14_u3_0_6_p1_77_c
+                if gauss_s1_14_u3_0_6_p1_77_dx < 0:
+                    gauss_s1_14_u3_0_6_p1_77_dx = -gauss_s1_14_u3_0_6_p1_77_dx
+                gauss_s1_14_u3_0_6_p1_77_dr = gauss_s1_14_u3_0_6_p1_77_dx * gauss_s1_14_u3_0_6_p1_77_inv_w
+                gauss_s1_14_u3_0_6_p1_77_i = gauss_s1_14_u3_0_6_p1_77_dr >> 6
+                if gauss_s1_14_u3_0_6_p1_77_i >= gauss.size - 1:
+                    gauss_s1_14_u3_0_6_p1_77_ret = 0
+                else:
+                    gauss_s1_14_u3_0_6_p1_77_t0 = gauss[gauss_s1_14_u3_0_6_p1_77_i]
+                    gauss_s1_14_u3_0_6_p1_77_t = gauss_s1_14_u3_0_6_p1_77_dr - (gauss_s1_14_u3_0_6_p1_77_i << 6)
+                    gauss_s1_14_u3_0_6_p1_77_ret = gauss_s1_14_u3_0_6_p1_77_t0 + ((gauss[gauss_s1_14_u3_0_6_p1_77_i + 1] - gauss_s1_14_u3_0_6_p1_77_t0) * gauss_s1_14_u3_0_6_p1_77_t + 32 >> 6)
+                fuzzy_basis_73_m = gauss_s1_14_u3_0_6_p1_77_ret
+                internals[c, I_MU + 5 * fuzzy_basis_73_i + fuzzy_basis_73_k] = fuzzy_basis_73_m
+                add_u3_16_u1_16_u3_16_78_a = fuzzy_basis_73_msum
+                add_u3_16_u1_16_u3_16_78_b = fuzzy_basis_73_m
+                if add_u3_16_u1_16_u3_16_78_a > 524287:
+                    status[0] |= FLAG_BAD_INPUT
+                    add_u3_16_u1_16_u3_16_78_a = 524287
+                elif add_u3_16_u1_16_u3_16_78_a < 0:
+                    status[0] |= FLAG_BAD_INPUT
+                    add_u3_16_u1_16_u3_16_78_a = 0
+                if add_u3_16_u1_16_u3_16_78_b > 131071:
+                    status[0] |= FLAG_BAD_INPUT
+                    add_u3_16_u1_16_u3_16_78_b = 131071
+                elif add_u3_16_u1_16_u3_16_78_b < 0:
+                    status[0] |= FLAG_BAD_INPUT
+                    add_u3_16_u1_16_u3_16_78_b = 0
+                add_u3_16_u1_16_u3_16_78_s = add_u3_16_u1_16_u3_16_78_a + add_u3_16_u1_16_u3_16_78_b
+                if add_u3_16_u1_16_u3_16_78_s > 524287:
+                    status[0] |= FLAG_OVERFLOW
+                    add_u3_16_u1_16_u3_16_78_s = 524287
+                add_u3_16_u1_16_u3_16_78_ret = add_u3_16_u1_16_u3_16_78_s
+                fuzzy_basis_73_msum = add_u3_16_u1_16_u3_16_78_ret
+            internals[c, I_MSUM + fuzzy_basis_73_i] = fuzzy_basis_73_msum
+            recip_u3_16_u6_18_2_79_x = fuzzy_basis_73_msum
+            if recip_u3_16_u6_18_2_79_x > 524287:
+                status[0] |= FLAG_BAD_INPUT
+                recip_u3_16_u6_18_2_79_x = 524287
+            elif recip_u3_16_u6_18_2_79_x < 0:
+                status[0] |= FLAG_BAD_INPUT
+                recip_u3_16_u6_18_2_79_x = 0
+            if recip_u3_16_u6_18_2_79_x == 0:
+                status[0] |= FLAG_DIV_ZERO
+                recip_u3_16_u6_18_2_79_ret = 16777215
+            else:
+                recip_u3_16_u6_18_2_79_a = -recip_u3_16_u6_18_2_79_x if recip_u3_16_u6_18_2_79_x < 0 else recip_u3_16_u6_18_2_79_x
+                recip_u3_16_u6_18_2_79_L = bit_length(recip_u3_16_u6_18_2_79_a)
+                if recip_u3_16_u6_18_2_79_L <= 31:
+                    recip_u3_16_u6_18_2_79_m = recip_u3_16_u6_18_2_79_a << 31 - recip_u3_16_u6_18_2_79_L
+                else:
+                    recip_u3_16_u6_18_2_79_m = recip_u3_16_u6_18_2_79_a >> recip_u3_16_u6_18_2_79_L - 31
+                recip_u3_16_u6_18_2_79_s = bit_length(seed.size) - 1
+                recip_u3_16_u6_18_2_79_y = seed[(recip_u3_16_u6_18_2_79_m >> 30 - recip_u3_16_u6_18_2_79_s) - (1 << recip_u3_16_u6_18_2_79_s)]
+                recip_u3_16_u6_18_2_79_e = 4611686018427387904 - recip_u3_16_u6_18_2_79_m * recip_u3_16_u6_18_2_79_y
+                recip_u3_16_u6_18_2_79_e = recip_u3_16_u6_18_2_79_e + 1073741824 >> 31
+                recip_u3_16_u6_18_2_79_y = recip_u3_16_u6_18_2_79_y * recip_u3_16_u6_18_2_79_e + 536870912 >> 30
+                recip_u3_16_u6_18_2_79_e = 4611686018427387904 - recip_u3_16_u6_18_2_79_m * recip_u3_16_u6_18_2_79_y
+                recip_u3_16_u6_18_2_79_e = recip_u3_16_u6_18_2_79_e + 1073741824 >> 31
+                recip_u3_16_u6_18_2_79_y = recip_u3_16_u6_18_2_79_y * recip_u3_16_u6_18_2_79_e + 536870912 >> 30
+                if recip_u3_16_u6_18_2_79_x < 0:
+                    recip_u3_16_u6_18_2_79_y = -recip_u3_16_u6_18_2_79_y
+                recip_u3_16_u6_18_2_79_d = recip_u3_16_u6_18_2_79_L + -4
+                if recip_u3_16_u6_18_2_79_d > 0:
+                    recip_u3_16_u6_18_2_79_q_ = recip_u3_16_u6_18_2_79_y >> recip_u3_16_u6_18_2_79_d
+                    recip_u3_16_u6_18_2_79_rem_ = recip_u3_16_u6_18_2_79_y & (1 << recip_u3_16_u6_18_2_79_d) - 1
+                    recip_u3_16_u6_18_2_79_half_ = 1 << recip_u3_16_u6_18_2_79_d - 1
+                    recip_u3_16_u6_18_2_79_y = recip_u3_16_u6_18_2_79_q_ + 1 if recip_u3_16_u6_18_2_79_rem_ >= recip_u3_16_u6_18_2_79_half_ else recip_u3_16_u6_18_2_79_q_
+                    if recip_u3_16_u6_18_2_79_y > 16777215:
+                        status[0] |= FLAG_OVERFLOW
+                        recip_u3_16_u6_18_2_79_y = 16777215
+                    elif recip_u3_16_u6_18_2_79_y < 0:
+                        status[0] |= FLAG_OVERFLOW
+                        recip_u3_16_u6_18_2_79_y = 0
+                else:
+                    recip_u3_16_u6_18_2_79_k_ = -recip_u3_16_u6_18_2_79_d
+                    if recip_u3_16_u6_18_2_79_y > 16777215 >> recip_u3_16_u6_18_2_79_k_:
+                        status[0] |= FLAG_OVERFLOW
+                        recip_u3_16_u6_18_2_79_y = 16777215
+                    elif recip_u3_16_u6_18_2_79_y < -(0 >> recip_u3_16_u6_18_2_79_k_):
+                        status[0] |= FLAG_OVERFLOW
+                        recip_u3_16_u6_18_2_79_y = 0
+                    else:
+                        recip_u3_16_u6_18_2_79_y = recip_u3_16_u6_18_2_79_y << recip_u3_16_u6_18_2_79_k_
+                recip_u3_16_u6_18_2_79_ret = recip_u3_16_u6_18_2_79_y
+            fuzzy_basis_73_r = recip_u3_16_u6_18_2_79_ret
+            internals[c, I_RECIP + fuzzy_basis_73_i] = fuzzy_basis_73_r
+            fuzzy_basis_73_qa = np.int64(0)
+            for fuzzy_basis_73_k in range(5):
+                mul_u1_16_u6_18_u1_16_p01_80_a = internals[c, I_MU + 5 * fuzzy_basis_73_i + fuzzy_basis_73_k]
+                if mul_u1_16_u6_18_u1_16_p01_80_a > 131071:
+                    status[0] |= FLAG_BAD_INPUT
+                    mul_u1_16_u6_18_u1_16_p01_80_a = 131071
+                elif mul_u1_16_u6_18_u1_16_p01_80_a < 0:
+                    status[0] |= FLAG_BAD_INPUT
+                    mul_u1_16_u6_18_u1_16_p01_80_a = 0
+                mul_u1_16_u6_18_u1_16_p01_80_p = mul_u1_16_u6_18_u1_16_p01_80_a * fuzzy_basis_73_r
+                mul_u1_16_u6_18_u1_16_p01_80_p = mul_u1_16_u6_18_u1_16_p01_80_p + 131072 >> 18
+                if mul_u1_16_u6_18_u1_16_p01_80_p > 131071:
+                    status[0] |= FLAG_OVERFLOW
+                    mul_u1_16_u6_18_u1_16_p01_80_p = 131071
+                mul_u1_16_u6_18_u1_16_p01_80_ret = mul_u1_16_u6_18_u1_16_p01_80_p
+                fuzzy_basis_73_nu = mul_u1_16_u6_18_u1_16_p01_80_ret
+                internals[c, I_NU + 5 * fuzzy_basis_73_i + fuzzy_basis_73_k] = fuzzy_basis_73_nu
+                mul_u1_16_u1_16_u2_32_p11_81_p = fuzzy_basis_73_nu * fuzzy_basis_73_nu
+                mul_u1_16_u1_16_u2_32_p11_81_ret = mul_u1_16_u1_16_u2_32_p11_81_p
+                fuzzy_basis_73_sq = mul_u1_16_u1_16_u2_32_p11_81_ret
+                add_u5_32_u2_32_u5_32_p01_82_a = fuzzy_basis_73_qa
+                if add_u5_32_u2_32_u5_32_p01_82_a > 137438953471:
+                    status[0] |= FLAG_BAD_INPUT
+                    add_u5_32_u2_32_u5_32_p01_82_a = 137438953471
+                elif add_u5_32_u2_32_u5_32_p01_82_a < 0:
+                    status[0] |= FLAG_BAD_INPUT
+                    add_u5_32_u2_32_u5_32_p01_82_a = 0
+                add_u5_32_u2_32_u5_32_p01_82_s = add_u5_32_u2_32_u5_32_p01_82_a + fuzzy_basis_73_sq
+                if add_u5_32_u2_32_u5_32_p01_82_s > 137438953471:
+                    status[0] |= FLAG_OVERFLOW
+                    add_u5_32_u2_32_u5_32_p01_82_s = 137438953471
+                add_u5_32_u2_32_u5_32_p01_82_ret = add_u5_32_u2_32_u5_32_p01_82_s
+                fuzzy_basis_73_qa = add_u5_32_u2_32_u5_32_p01_82_ret
+            resize_u5_32_u1_16_83_r = fuzzy_basis_73_qa
+            if resize_u5_32_u1_16_83_r > 137438953471:
+                status[0] |= FLAG_BAD_INPUT
+                resize_u5_32_u1_16_83_r = 137438953471
+            elif resize_u5_32_u1_16_83_r < 0:
+                status[0] |= FLAG_BAD_INPUT
+                resize_u5_32_u1_16_83_r = 0
+            resize_u5_32_u1_16_83_r = resize_u5_32_u1_16_83_r + 32768 >> 16
+            if resize_u5_32_u1_16_83_r > 131071:
+                status[0] |= FLAG_OVERFLOW
+                resize_u5_32_u1_16_83_r = 131071
+            resize_u5_32_u1_16_83_ret = resize_u5_32_u1_16_83_r
+            internals[c, I_Q + fuzzy_basis_73_i] = resize_u5_32_u1_16_83_ret
+        mul_u1_16_u1_16_u1_16_85_a = internals[c, I_Q]
+        mul_u1_16_u1_16_u1_16_85_b = internals[c, I_Q + 1]
+        if mul_u1_16_u1_16_u1_16_85_a > 131071:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u1_16_u1_16_u1_16_85_a = 131071
+        elif mul_u1_16_u1_16_u1_16_85_a < 0:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u1_16_u1_16_u1_16_85_a = 0
+        if mul_u1_16_u1_16_u1_16_85_b > 131071:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u1_16_u1_16_u1_16_85_b = 131071
+        elif mul_u1_16_u1_16_u1_16_85_b < 0:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u1_16_u1_16_u1_16_85_b = 0
+        mul_u1_16_u1_16_u1_16_85_p = mul_u1_16_u1_16_u1_16_85_a * mul_u1_16_u1_16_u1_16_85_b
+        mul_u1_16_u1_16_u1_16_85_p = mul_u1_16_u1_16_u1_16_85_p + 32768 >> 16
+        if mul_u1_16_u1_16_u1_16_85_p > 131071:
+            status[0] |= FLAG_OVERFLOW
+            mul_u1_16_u1_16_u1_16_85_p = 131071
+        mul_u1_16_u1_16_u1_16_85_ret = mul_u1_16_u1_16_u1_16_85_p
+        xi_sq_84_p1 = mul_u1_16_u1_16_u1_16_85_ret
+        mul_u1_16_u1_16_u1_16_p10_86_b = internals[c, I_Q + 2]
+        if mul_u1_16_u1_16_u1_16_p10_86_b > 131071:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u1_16_u1_16_u1_16_p10_86_b = 131071
+        elif mul_u1_16_u1_16_u1_16_p10_86_b < 0:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u1_16_u1_16_u1_16_p10_86_b = 0
+        mul_u1_16_u1_16_u1_16_p10_86_p = xi_sq_84_p1 * mul_u1_16_u1_16_u1_16_p10_86_b
+        mul_u1_16_u1_16_u1_16_p10_86_p = mul_u1_16_u1_16_u1_16_p10_86_p + 32768 >> 16
+        if mul_u1_16_u1_16_u1_16_p10_86_p > 131071:
+            status[0] |= FLAG_OVERFLOW
+            mul_u1_16_u1_16_u1_16_p10_86_p = 131071
+        mul_u1_16_u1_16_u1_16_p10_86_ret = mul_u1_16_u1_16_u1_16_p10_86_p
+        xi_sq_84_p2 = mul_u1_16_u1_16_u1_16_p10_86_ret
+        mul_u1_16_u1_16_u1_16_p10_87_b = internals[c, I_Q + 3]
+        if mul_u1_16_u1_16_u1_16_p10_87_b > 131071:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u1_16_u1_16_u1_16_p10_87_b = 131071
+        elif mul_u1_16_u1_16_u1_16_p10_87_b < 0:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u1_16_u1_16_u1_16_p10_87_b = 0
+        mul_u1_16_u1_16_u1_16_p10_87_p = xi_sq_84_p2 * mul_u1_16_u1_16_u1_16_p10_87_b
+        mul_u1_16_u1_16_u1_16_p10_87_p = mul_u1_16_u1_16_u1_16_p10_87_p + 32768 >> 16
+        if mul_u1_16_u1_16_u1_16_p10_87_p > 131071:
+            status[0] |= FLAG_OVERFLOW
+            mul_u1_16_u1_16_u1_16_p10_87_p = 131071
+        mul_u1_16_u1_16_u1_16_p10_87_ret = mul_u1_16_u1_16_u1_16_p10_87_p
+        xi_sq_84_xi2 = mul_u1_16_u1_16_u1_16_p10_87_ret
+        internals[c, I_XI2P] = xi_sq_84_p1
+        internals[c, I_XI2P + 1] = xi_sq_84_p2
+        internals[c, I_XI2] = xi_sq_84_xi2
+        xi_sq_84_ret = xi_sq_84_xi2
+        mul_s21_0_um16_33_s6_33_89_a = internals[c, I_IN + 1]
+        mul_s21_0_um16_33_s6_33_89_b = pc[P_KV]
+        if mul_s21_0_um16_33_s6_33_89_a > 2097151:
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um16_33_s6_33_89_a = 2097151
+        elif mul_s21_0_um16_33_s6_33_89_a < -2097152:
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um16_33_s6_33_89_a = -2097152
+        if mul_s21_0_um16_33_s6_33_89_b > 131071:
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um16_33_s6_33_89_b = 131071
+        elif mul_s21_0_um16_33_s6_33_89_b < 0:
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um16_33_s6_33_89_b = 0
+        mul_s21_0_um16_33_s6_33_89_p = mul_s21_0_um16_33_s6_33_89_a * mul_s21_0_um16_33_s6_33_89_b
+        mul_s21_0_um16_33_s6_33_89_ret = mul_s21_0_um16_33_s6_33_89_p
+        sliding_surface_88_a1 = mul_s21_0_um16_33_s6_33_89_ret
+        mul_s21_0_um16_33_s6_33_90_a = internals[c, I_IN]
+        mul_s21_0_um16_33_s6_33_90_b = kc[c, K_CZ]
+        if mul_s21_0_um16_33_s6_33_90_a > 2097151:
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um16_33_s6_33_90_a = 2097151
+        elif mul_s21_0_um16_33_s6_33_90_a < -2097152:
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um16_33_s6_33_90_a = -2097152
+        if mul_s21_0_um16_33_s6_33_90_b > 131071:
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um16_33_s6_33_90_b = 131071
+        elif mul_s21_0_um16_33_s6_33_90_b < 0:
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um16_33_s6_33_90_b = 0
+        mul_s21_0_um16_33_s6_33_90_p = mul_s21_0_um16_33_s6_33_90_a * mul_s21_0_um16_33_s6_33_90_b
+        mul_s21_0_um16_33_s6_33_90_ret = mul_s21_0_um16_33_s6_33_90_p
+        sliding_surface_88_a2 = mul_s21_0_um16_33_s6_33_90_ret
+        add_s6_33_s6_33_s6_33_p11_91_s = sliding_surface_88_a1 + sliding_surface_88_a2
+        if add_s6_33_s6_33_s6_33_p11_91_s > 549755813887:
+            status[0] |= FLAG_OVERFLOW
+            add_s6_33_s6_33_s6_33_p11_91_s = 549755813887
+        elif add_s6_33_s6_33_s6_33_p11_91_s < -549755813888:
+            status[0] |= FLAG_OVERFLOW
+            add_s6_33_s6_33_s6_33_p11_91_s = -549755813888
+        add_s6_33_s6_33_s6_33_p11_91_ret = add_s6_33_s6_33_s6_33_p11_91_s
+        resize_s6_33_s6_22_p1_92_r = add_s6_33_s6_33_s6_33_p11_91_ret
+        resize_s6_33_s6_22_p1_92_r = resize_s6_33_s6_22_p1_92_r + 1024 >> 11
+        if resize_s6_33_s6_22_p1_92_r > 268435455:
+            status[0] |= FLAG_OVERFLOW
+            resize_s6_33_s6_22_p1_92_r = 268435455
+        resize_s6_33_s6_22_p1_92_ret = resize_s6_33_s6_22_p1_92_r
+        sliding_surface_88_sw = resize_s6_33_s6_22_p1_92_ret
+        _sat_93_lim = pc[P_S_LIM]
+        if sliding_surface_88_sw > _sat_93_lim:
+            status[SC_S] += 1
+            _sat_93_ret = _sat_93_lim
+        elif sliding_surface_88_sw < -_sat_93_lim:
+            status[SC_S] += 1
+            _sat_93_ret = -_sat_93_lim
+        else:
+            _sat_93_ret = sliding_surface_88_sw
+        sliding_surface_88_sw = _sat_93_ret
+        resize_s6_22_s2_22_94_r = sliding_surface_88_sw
+        if resize_s6_22_s2_22_94_r > 268435455:
+            status[0] |= FLAG_BAD_INPUT
+            resize_s6_22_s2_22_94_r = 268435455
+        elif resize_s6_22_s2_22_94_r < -268435456:
+            status[0] |= FLAG_BAD_INPUT
+            resize_s6_22_s2_22_94_r = -268435456
+        if resize_s6_22_s2_22_94_r > 16777215:
+            status[0] |= FLAG_OVERFLOW
+            resize_s6_22_s2_22_94_r = 16777215
+        elif resize_s6_22_s2_22_94_r < -16777216:
+            status[0] |= FLAG_OVERFLOW
+            resize_s6_22_s2_22_94_r = -16777216
+        resize_s6_22_s2_22_94_ret = resize_s6_22_s2_22_94_r
+        sliding_surface_88_s = resize_s6_22_s2_22_94_ret
+        internals[c, I_S] = sliding_surface_88_s
+        resize_s2_22_s2_15_p1_95_r = sliding_surface_88_s
+        resize_s2_22_s2_15_p1_95_r = resize_s2_22_s2_15_p1_95_r + 64 >> 7
+        if resize_s2_22_s2_15_p1_95_r > 131071:
+            status[0] |= FLAG_OVERFLOW
+            resize_s2_22_s2_15_p1_95_r = 131071
+        resize_s2_22_s2_15_p1_95_ret = resize_s2_22_s2_15_p1_95_r
+        internals[c, I_S_B] = resize_s2_22_s2_15_p1_95_ret
+        sliding_surface_88_ret = sliding_surface_88_s
+        desired_force_96_phi = state[c, ST_PHI]
+        desired_force_96_sb, desired_force_96_s, desired_force_96_xi2, desired_force_96_zd = (internals[c, I_S_B], internals[c, I_S], internals[c, I_XI2], internals[c, I_IN + 1])
+        resize_s3_44_s3_21_97_r = desired_force_96_phi
+        if resize_s3_44_s3_21_97_r > 140737488355327:
+            status[0] |= FLAG_BAD_INPUT
+            resize_s3_44_s3_21_97_r = 140737488355327
+        elif resize_s3_44_s3_21_97_r < -140737488355328:
+            status[0] |= FLAG_BAD_INPUT
+            resize_s3_44_s3_21_97_r = -140737488355328
+        resize_s3_44_s3_21_97_r = resize_s3_44_s3_21_97_r + 4194304 >> 23
+        if resize_s3_44_s3_21_97_r > 16777215:
+            status[0] |= FLAG_OVERFLOW
+            resize_s3_44_s3_21_97_r = 16777215
+        resize_s3_44_s3_21_97_ret = resize_s3_44_s3_21_97_r
+        desired_force_96_phib = resize_s3_44_s3_21_97_ret
+        mul_s2_15_s3_21_s5_19_p01_98_a = desired_force_96_sb
+        if mul_s2_15_s3_21_s5_19_p01_98_a > 131071:
+            status[0] |= FLAG_BAD_INPUT
+            mul_s2_15_s3_21_s5_19_p01_98_a = 131071
+        elif mul_s2_15_s3_21_s5_19_p01_98_a < -131072:
+            status[0] |= FLAG_BAD_INPUT
+            mul_s2_15_s3_21_s5_19_p01_98_a = -131072
+        mul_s2_15_s3_21_s5_19_p01_98_p = mul_s2_15_s3_21_s5_19_p01_98_a * desired_force_96_phib
+        mul_s2_15_s3_21_s5_19_p01_98_p = mul_s2_15_s3_21_s5_19_p01_98_p + 65536 >> 17
+        if mul_s2_15_s3_21_s5_19_p01_98_p > 16777215:
+            status[0] |= FLAG_OVERFLOW
+            mul_s2_15_s3_21_s5_19_p01_98_p = 16777215
+        mul_s2_15_s3_21_s5_19_p01_98_ret = mul_s2_15_s3_21_s5_19_p01_98_p
+        desired_force_96_t1 = mul_s2_15_s3_21_s5_19_p01_98_ret
+        mul_s5_19_u1_16_s5_19_p10_99_b = desired_force_96_xi2
+        if mul_s5_19_u1_16_s5_19_p10_99_b > 131071:
+            status[0] |= FLAG_BAD_INPUT
+            mul_s5_19_u1_16_s5_19_p10_99_b = 131071
+        elif mul_s5_19_u1_16_s5_19_p10_99_b < 0:
+            status[0] |= FLAG_BAD_INPUT
+            mul_s5_19_u1_16_s5_19_p10_99_b = 0
+        mul_s5_19_u1_16_s5_19_p10_99_p = desired_force_96_t1 * mul_s5_19_u1_16_s5_19_p10_99_b
+        mul_s5_19_u1_16_s5_19_p10_99_p = mul_s5_19_u1_16_s5_19_p10_99_p + 32768 >> 16
+        if mul_s5_19_u1_16_s5_19_p10_99_p > 16777215:
+            status[0] |= FLAG_OVERFLOW
+            mul_s5_19_u1_16_s5_19_p10_99_p = 16777215
+        elif mul_s5_19_u1_16_s5_19_p10_99_p < -16777216:
+            status[0] |= FLAG_OVERFLOW
+            mul_s5_19_u1_16_s5_19_p10_99_p = -16777216
+        mul_s5_19_u1_16_s5_19_p10_99_ret = mul_s5_19_u1_16_s5_19_p10_99_p
+        desired_force_96_t2 = mul_s5_19_u1_16_s5_19_p10_99_ret
+        mul_u8_9_s5_19_s17_28_p01_100_a = kc[c, K_KHM]
+        if mul_u8_9_s5_19_s17_28_p01_100_a > 131071:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u8_9_s5_19_s17_28_p01_100_a = 131071
+        elif mul_u8_9_s5_19_s17_28_p01_100_a < 0:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u8_9_s5_19_s17_28_p01_100_a = 0
+        mul_u8_9_s5_19_s17_28_p01_100_p = mul_u8_9_s5_19_s17_28_p01_100_a * desired_force_96_t2
+        mul_u8_9_s5_19_s17_28_p01_100_ret = mul_u8_9_s5_19_s17_28_p01_100_p
+        desired_force_96_fa = mul_u8_9_s5_19_s17_28_p01_100_ret
+        mul_um5_22_s21_0_s17_28_101_a = kc[c, K_KCZ]
+        mul_um5_22_s21_0_s17_28_101_b = desired_force_96_zd
+        if mul_um5_22_s21_0_s17_28_101_a > 131071:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um5_22_s21_0_s17_28_101_a = 131071
+        elif mul_um5_22_s21_0_s17_28_101_a < 0:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um5_22_s21_0_s17_28_101_a = 0
+        if mul_um5_22_s21_0_s17_28_101_b > 2097151:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um5_22_s21_0_s17_28_101_b = 2097151
+        elif mul_um5_22_s21_0_s17_28_101_b < -2097152:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um5_22_s21_0_s17_28_101_b = -2097152
+        mul_um5_22_s21_0_s17_28_101_p = mul_um5_22_s21_0_s17_28_101_a * mul_um5_22_s21_0_s17_28_101_b
+        mul_um5_22_s21_0_s17_28_101_p = mul_um5_22_s21_0_s17_28_101_p << 6
+        mul_um5_22_s21_0_s17_28_101_ret = mul_um5_22_s21_0_s17_28_101_p
+        desired_force_96_fb = mul_um5_22_s21_0_s17_28_101_ret
+        mul_u12_5_s2_22_s17_28_102_a = kc[c, K_KMU]
+        mul_u12_5_s2_22_s17_28_102_b = desired_force_96_s
+        if mul_u12_5_s2_22_s17_28_102_a > 131071:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u12_5_s2_22_s17_28_102_a = 131071
+        elif mul_u12_5_s2_22_s17_28_102_a < 0:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u12_5_s2_22_s17_28_102_a = 0
+        if mul_u12_5_s2_22_s17_28_102_b > 16777215:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u12_5_s2_22_s17_28_102_b = 16777215
+        elif mul_u12_5_s2_22_s17_28_102_b < -16777216:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u12_5_s2_22_s17_28_102_b = -16777216
+        mul_u12_5_s2_22_s17_28_102_p = mul_u12_5_s2_22_s17_28_102_a * mul_u12_5_s2_22_s17_28_102_b
+        mul_u12_5_s2_22_s17_28_102_p = mul_u12_5_s2_22_s17_28_102_p << 1
+        mul_u12_5_s2_22_s17_28_102_ret = mul_u12_5_s2_22_s17_28_102_p
+        desired_force_96_fm = mul_u12_5_s2_22_s17_28_102_ret
+        neg_s17_28_s17_28_p1_103_r = desired_force_96_fa
+        neg_s17_28_s17_28_p1_103_r = -neg_s17_28_s17_28_p1_103_r
+        if neg_s17_28_s17_28_p1_103_r > 35184372088831:
+            status[0] |= FLAG_OVERFLOW
+            neg_s17_28_s17_28_p1_103_r = 35184372088831
+        neg_s17_28_s17_28_p1_103_ret = neg_s17_28_s17_28_p1_103_r
+        desired_force_96_acc = neg_s17_28_s17_28_p1_103_ret
+        sub_s17_28_s17_28_s17_28_p11_104_s = desired_force_96_acc - desired_force_96_fb
+        if sub_s17_28_s17_28_s17_28_p11_104_s > 35184372088831:
+            status[0] |= FLAG_OVERFLOW
+            sub_s17_28_s17_28_s17_28_p11_104_s = 35184372088831
+        elif sub_s17_28_s17_28_s17_28_p11_104_s < -35184372088832:
+            status[0] |= FLAG_OVERFLOW
+            sub_s17_28_s17_28_s17_28_p11_104_s = -35184372088832
+        sub_s17_28_s17_28_s17_28_p11_104_ret = sub_s17_28_s17_28_s17_28_p11_104_s
+        desired_force_96_acc = sub_s17_28_s17_28_s17_28_p11_104_ret
+        sub_s17_28_s17_28_s17_28_p11_105_s = desired_force_96_acc - desired_force_96_fm
+        if sub_s17_28_s17_28_s17_28_p11_105_s > 35184372088831:
+            status[0] |= FLAG_OVERFLOW
+            sub_s17_28_s17_28_s17_28_p11_105_s = 35184372088831
+        elif sub_s17_28_s17_28_s17_28_p11_105_s < -35184372088832:
+            status[0] |= FLAG_OVERFLOW
+            sub_s17_28_s17_28_s17_28_p11_105_s = -35184372088832
+        sub_s17_28_s17_28_s17_28_p11_105_ret = sub_s17_28_s17_28_s17_28_p11_105_s
+        desired_force_96_acc = sub_s17_28_s17_28_s17_28_p11_105_ret
+        resize_s17_28_s17_10_p1_106_r = desired_force_96_acc
+        resize_s17_28_s17_10_p1_106_r = resize_s17_28_s17_10_p1_106_r + 131072 >> 18
+        if resize_s17_28_s17_10_p1_106_r > 134217727:
+            status[0] |= FLAG_OVERFLOW
+            resize_s17_28_s17_10_p1_106_r = 134217727
+        resize_s17_28_s17_10_p1_106_ret = resize_s17_28_s17_10_p1_106_r
+        _sat_107_lim = pc[P_FD_LIM]
+        if resize_s17_28_s17_10_p1_106_ret > _sat_107_lim:
+            status[SC_FD] += 1
+            _sat_107_ret = _sat_107_lim
+        elif resize_s17_28_s17_10_p1_106_ret < -_sat_107_lim:
+            status[SC_FD] += 1
+            _sat_107_ret = -_sat_107_lim
+        else:
+            _sat_107_ret = resize_s17_28_s17_10_p1_106_ret
+        desired_force_96_fdw = _sat_107_ret
+        resize_s17_10_s13_10_108_r = desired_force_96_fdw
+        if resize_s17_10_s13_10_108_r > 134217727:
+            status[0] |= FLAG_BAD_INPUT
+            resize_s17_10_s13_10_108_r = 134217727
+        elif resize_s17_10_s13_10_108_r < -134217728:
+            status[0] |= FLAG_BAD_INPUT
+            resize_s17_10_s13_10_108_r = -134217728
+        if resize_s17_10_s13_10_108_r > 8388607:
+            status[0] |= FLAG_OVERFLOW
+            resize_s17_10_s13_10_108_r = 8388607
+        elif resize_s17_10_s13_10_108_r < -8388608:
+            status[0] |= FLAG_OVERFLOW
+            resize_s17_10_s13_10_108_r = -8388608
+        resize_s17_10_s13_10_108_ret = resize_s17_10_s13_10_108_r
+        desired_force_96_fd = resize_s17_10_s13_10_108_ret
+        internals[c, I_PHI] = desired_force_96_phi
+        internals[c, I_PHI_B] = desired_force_96_phib
+        internals[c, I_T1] = desired_force_96_t1
+        internals[c, I_T2] = desired_force_96_t2
+        internals[c, I_FD] = desired_force_96_fd
+        desired_force_96_ret = desired_force_96_fd
+        afsmc_outer_72_fd = desired_force_96_ret
+        phi_update_109_s, phi_update_109_sb, phi_update_109_xi2, phi_update_109_phi, phi_update_109_phib = (internals[c, I_S], internals[c, I_S_B], internals[c, I_XI2], internals[c, I_PHI], internals[c, I_PHI_B])
+        mul_s2_22_s2_15_u4_20_110_a = phi_update_109_s
+        mul_s2_22_s2_15_u4_20_110_b = phi_update_109_sb
+        if mul_s2_22_s2_15_u4_20_110_a > 16777215:
+            status[0] |= FLAG_BAD_INPUT
+            mul_s2_22_s2_15_u4_20_110_a = 16777215
+        elif mul_s2_22_s2_15_u4_20_110_a < -16777216:
+            status[0] |= FLAG_BAD_INPUT
+            mul_s2_22_s2_15_u4_20_110_a = -16777216
+        if mul_s2_22_s2_15_u4_20_110_b > 131071:
+            status[0] |= FLAG_BAD_INPUT
+            mul_s2_22_s2_15_u4_20_110_b = 131071
+        elif mul_s2_22_s2_15_u4_20_110_b < -131072:
+            status[0] |= FLAG_BAD_INPUT
+            mul_s2_22_s2_15_u4_20_110_b = -131072
+        mul_s2_22_s2_15_u4_20_110_p = mul_s2_22_s2_15_u4_20_110_a * mul_s2_22_s2_15_u4_20_110_b
+        mul_s2_22_s2_15_u4_20_110_p = mul_s2_22_s2_15_u4_20_110_p + 65536 >> 17
+        if mul_s2_22_s2_15_u4_20_110_p > 16777215:
+            status[0] |= FLAG_OVERFLOW
+            mul_s2_22_s2_15_u4_20_110_p = 16777215
+        elif mul_s2_22_s2_15_u4_20_110_p < 0:
+            status[0] |= FLAG_OVERFLOW
+            mul_s2_22_s2_15_u4_20_110_p = 0
+        mul_s2_22_s2_15_u4_20_110_ret = mul_s2_22_s2_15_u4_20_110_p
+        phi_update_109_s2 = mul_s2_22_s2_15_u4_20_110_ret
+        mul_u4_20_u1_16_u5_19_p10_111_b = phi_update_109_xi2
+        if mul_u4_20_u1_16_u5_19_p10_111_b > 131071:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u4_20_u1_16_u5_19_p10_111_b = 131071
+        elif mul_u4_20_u1_16_u5_19_p10_111_b < 0:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u4_20_u1_16_u5_19_p10_111_b = 0
+        mul_u4_20_u1_16_u5_19_p10_111_p = phi_update_109_s2 * mul_u4_20_u1_16_u5_19_p10_111_b
+        mul_u4_20_u1_16_u5_19_p10_111_p = mul_u4_20_u1_16_u5_19_p10_111_p + 65536 >> 17
+        mul_u4_20_u1_16_u5_19_p10_111_ret = mul_u4_20_u1_16_u5_19_p10_111_p
+        phi_update_109_sx = mul_u4_20_u1_16_u5_19_p10_111_ret
+        mul_um10_27_u5_19_um5_46_p01_112_a = kc[c, K_G2H]
+        if mul_um10_27_u5_19_um5_46_p01_112_a > 131071:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um10_27_u5_19_um5_46_p01_112_a = 131071
+        elif mul_um10_27_u5_19_um5_46_p01_112_a < 0:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um10_27_u5_19_um5_46_p01_112_a = 0
+        mul_um10_27_u5_19_um5_46_p01_112_p = mul_um10_27_u5_19_um5_46_p01_112_a * phi_update_109_sx
+        mul_um10_27_u5_19_um5_46_p01_112_ret = mul_um10_27_u5_19_um5_46_p01_112_p
+        phi_update_109_inc = mul_um10_27_u5_19_um5_46_p01_112_ret
+        mul_um5_22_s3_21_sm2_43_113_a = kc[c, K_M2H]
+        mul_um5_22_s3_21_sm2_43_113_b = phi_update_109_phib
+        if mul_um5_22_s3_21_sm2_43_113_a > 131071:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um5_22_s3_21_sm2_43_113_a = 131071
+        elif mul_um5_22_s3_21_sm2_43_113_a < 0:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um5_22_s3_21_sm2_43_113_a = 0
+        if mul_um5_22_s3_21_sm2_43_113_b > 16777215:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um5_22_s3_21_sm2_43_113_b = 16777215
+        elif mul_um5_22_s3_21_sm2_43_113_b < -16777216:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um5_22_s3_21_sm2_43_113_b = -16777216
+        mul_um5_22_s3_21_sm2_43_113_p = mul_um5_22_s3_21_sm2_43_113_a * mul_um5_22_s3_21_sm2_43_113_b
+        mul_um5_22_s3_21_sm2_43_113_ret = mul_um5_22_s3_21_sm2_43_113_p
+        phi_update_109_leak = mul_um5_22_s3_21_sm2_43_113_ret
+        add_s3_44_um5_46_s3_44_p01_114_a = phi_update_109_phi
+        if add_s3_44_um5_46_s3_44_p01_114_a > 140737488355327:
+            status[0] |= FLAG_BAD_INPUT
+            add_s3_44_um5_46_s3_44_p01_114_a = 140737488355327
+        elif add_s3_44_um5_46_s3_44_p01_114_a < -140737488355328:
+            status[0] |= FLAG_BAD_INPUT
+            add_s3_44_um5_46_s3_44_p01_114_a = -140737488355328
+        add_s3_44_um5_46_s3_44_p01_114_s = (add_s3_44_um5_46_s3_44_p01_114_a << 2) + phi_update_109_inc
+        add_s3_44_um5_46_s3_44_p01_114_s = add_s3_44_um5_46_s3_44_p01_114_s + 2 >> 2
+        if add_s3_44_um5_46_s3_44_p01_114_s > 140737488355327:
+            status[0] |= FLAG_OVERFLOW
+            add_s3_44_um5_46_s3_44_p01_114_s = 140737488355327
+        add_s3_44_um5_46_s3_44_p01_114_ret = add_s3_44_um5_46_s3_44_p01_114_s
+        phi_update_109_phn = add_s3_44_um5_46_s3_44_p01_114_ret
+        sub_s3_44_sm2_43_s3_44_p11_115_s = phi_update_109_phn - (phi_update_109_leak << 1)
+        if sub_s3_44_sm2_43_s3_44_p11_115_s > 140737488355327:
+            status[0] |= FLAG_OVERFLOW
+            sub_s3_44_sm2_43_s3_44_p11_115_s = 140737488355327
+        elif sub_s3_44_sm2_43_s3_44_p11_115_s < -140737488355328:
+            status[0] |= FLAG_OVERFLOW
+            sub_s3_44_sm2_43_s3_44_p11_115_s = -140737488355328
+        sub_s3_44_sm2_43_s3_44_p11_115_ret = sub_s3_44_sm2_43_s3_44_p11_115_s
+        phi_update_109_phn = sub_s3_44_sm2_43_s3_44_p11_115_ret
+        internals[c, I_S2] = phi_update_109_s2
+        internals[c, I_SX] = phi_update_109_sx
+        internals[c, I_PHI_INC] = phi_update_109_inc
+        internals[c, I_PHI_LEAK] = phi_update_109_leak
+        internals[c, I_PHI_NEXT] = phi_update_109_phn
+        phi_update_109_ret = phi_update_109_phn
+        state[c, ST_PHI] = phi_update_109_ret
+        afsmc_outer_72_ret = afsmc_outer_72_fd
+        fd = afsmc_outer_72_ret
         if fpc[FP_EQ_ON] != 0:
-            equivalent_45_one = fpc[FP_EQ_ONE]
-            sub_s21_0_s21_0_s22_0_46_a = sfull[c, 0]
-            sub_s21_0_s21_0_s22_0_46_b = sfull[c, 2]
-            if sub_s21_0_s21_0_s22_0_46_a > 2097151:
+            equivalent_116_one = fpc[FP_EQ_ONE]
+            sub_s21_0_s21_0_s22_0_117_a = sfull[c, 0]
+            sub_s21_0_s21_0_s22_0_117_b = sfull[c, 2]
+            if sub_s21_0_s21_0_s22_0_117_a > 2097151:
                 status[0] |= FLAG_BAD_INPUT
-                sub_s21_0_s21_0_s22_0_46_a = 2097151
-            elif sub_s21_0_s21_0_s22_0_46_a < -2097152:
+                sub_s21_0_s21_0_s22_0_117_a = 2097151
+            elif sub_s21_0_s21_0_s22_0_117_a < -2097152:
                 status[0] |= FLAG_BAD_INPUT
-                sub_s21_0_s21_0_s22_0_46_a = -2097152
-            if sub_s21_0_s21_0_s22_0_46_b > 2097151:
+                sub_s21_0_s21_0_s22_0_117_a = -2097152
+            if sub_s21_0_s21_0_s22_0_117_b > 2097151:
                 status[0] |= FLAG_BAD_INPUT
-                sub_s21_0_s21_0_s22_0_46_b = 2097151
-            elif sub_s21_0_s21_0_s22_0_46_b < -2097152:
+                sub_s21_0_s21_0_s22_0_117_b = 2097151
+            elif sub_s21_0_s21_0_s22_0_117_b < -2097152:
                 status[0] |= FLAG_BAD_INPUT
-                sub_s21_0_s21_0_s22_0_46_b = -2097152
-            sub_s21_0_s21_0_s22_0_46_s = sub_s21_0_s21_0_s22_0_46_a - sub_s21_0_s21_0_s22_0_46_b
-            sub_s21_0_s21_0_s22_0_46_ret = sub_s21_0_s21_0_s22_0_46_s
-            equivalent_45_d = sub_s21_0_s21_0_s22_0_46_ret
-            abs_s22_0_u22_0_p1_47_r = equivalent_45_d
-            if abs_s22_0_u22_0_p1_47_r < 0:
-                abs_s22_0_u22_0_p1_47_r = -abs_s22_0_u22_0_p1_47_r
-            if abs_s22_0_u22_0_p1_47_r > 4194303:
+                sub_s21_0_s21_0_s22_0_117_b = -2097152
+            sub_s21_0_s21_0_s22_0_117_s = sub_s21_0_s21_0_s22_0_117_a - sub_s21_0_s21_0_s22_0_117_b
+            sub_s21_0_s21_0_s22_0_117_ret = sub_s21_0_s21_0_s22_0_117_s
+            equivalent_116_d = sub_s21_0_s21_0_s22_0_117_ret
+            abs_s22_0_u22_0_p1_118_r = equivalent_116_d
+            if abs_s22_0_u22_0_p1_118_r < 0:
+                abs_s22_0_u22_0_p1_118_r = -abs_s22_0_u22_0_p1_118_r
+            if abs_s22_0_u22_0_p1_118_r > 4194303:
                 status[0] |= FLAG_OVERFLOW
-                abs_s22_0_u22_0_p1_47_r = 4194303
-            abs_s22_0_u22_0_p1_47_ret = abs_s22_0_u22_0_p1_47_r
-            equivalent_45_ad = abs_s22_0_u22_0_p1_47_ret
-            fade_0_48_x_on = fkc[c, FK_EQ_D_ON]
-            fade_0_48_x_off = fkc[c, FK_EQ_D_OFF]
-            fade_0_48_slope = fkc[c, FK_EQ_KFD]
-            if equivalent_45_ad <= fade_0_48_x_on:
-                fade_0_48_ret = equivalent_45_one
-            elif equivalent_45_ad >= fade_0_48_x_off:
-                fade_0_48_ret = 0
+                abs_s22_0_u22_0_p1_118_r = 4194303
+            abs_s22_0_u22_0_p1_118_ret = abs_s22_0_u22_0_p1_118_r
+            equivalent_116_ad = abs_s22_0_u22_0_p1_118_ret
+            fade_0_119_x_on = fkc[c, FK_EQ_D_ON]
+            fade_0_119_x_off = fkc[c, FK_EQ_D_OFF]
+            fade_0_119_slope = fkc[c, FK_EQ_KFD]
+            if equivalent_116_ad <= fade_0_119_x_on:
+                fade_0_119_ret = equivalent_116_one
+            elif equivalent_116_ad >= fade_0_119_x_off:
+                fade_0_119_ret = 0
             else:
-                sub_u18_0_u22_0_u18_0_49_a = fade_0_48_x_off
-                sub_u18_0_u22_0_u18_0_49_b = equivalent_45_ad
-                if sub_u18_0_u22_0_u18_0_49_a > 262143:
+                sub_u18_0_u22_0_u18_0_120_a = fade_0_119_x_off
+                sub_u18_0_u22_0_u18_0_120_b = equivalent_116_ad
+                if sub_u18_0_u22_0_u18_0_120_a > 262143:
                     status[0] |= FLAG_BAD_INPUT
-                    sub_u18_0_u22_0_u18_0_49_a = 262143
-                elif sub_u18_0_u22_0_u18_0_49_a < 0:
+                    sub_u18_0_u22_0_u18_0_120_a = 262143
+                elif sub_u18_0_u22_0_u18_0_120_a < 0:
                     status[0] |= FLAG_BAD_INPUT
-                    sub_u18_0_u22_0_u18_0_49_a = 0
-                if sub_u18_0_u22_0_u18_0_49_b > 4194303:
+                    sub_u18_0_u22_0_u18_0_120_a = 0
+                if sub_u18_0_u22_0_u18_0_120_b > 4194303:
                     status[0] |= FLAG_BAD_INPUT
-                    sub_u18_0_u22_0_u18_0_49_b = 4194303
-                elif sub_u18_0_u22_0_u18_0_49_b < 0:
+                    sub_u18_0_u22_0_u18_0_120_b = 4194303
+                elif sub_u18_0_u22_0_u18_0_120_b < 0:
                     status[0] |= FLAG_BAD_INPUT
-                    sub_u18_0_u22_0_u18_0_49_b = 0
-                sub_u18_0_u22_0_u18_0_49_s = sub_u18_0_u22_0_u18_0_49_a - sub_u18_0_u22_0_u18_0_49_b
-                if sub_u18_0_u22_0_u18_0_49_s < 0:
+                    sub_u18_0_u22_0_u18_0_120_b = 0
+                sub_u18_0_u22_0_u18_0_120_s = sub_u18_0_u22_0_u18_0_120_a - sub_u18_0_u22_0_u18_0_120_b
+                if sub_u18_0_u22_0_u18_0_120_s < 0:
                     status[0] |= FLAG_OVERFLOW
-                    sub_u18_0_u22_0_u18_0_49_s = 0
-                sub_u18_0_u22_0_u18_0_49_ret = sub_u18_0_u22_0_u18_0_49_s
-                fade_0_48_rem = sub_u18_0_u22_0_u18_0_49_ret
-                resize_u18_0_u18_m2_p1_50_r = fade_0_48_rem
-                resize_u18_0_u18_m2_p1_50_r = resize_u18_0_u18_m2_p1_50_r + 2 >> 2
-                if resize_u18_0_u18_m2_p1_50_r > 65535:
+                    sub_u18_0_u22_0_u18_0_120_s = 0
+                sub_u18_0_u22_0_u18_0_120_ret = sub_u18_0_u22_0_u18_0_120_s
+                fade_0_119_rem = sub_u18_0_u22_0_u18_0_120_ret
+                resize_u18_0_u18_m2_p1_121_r = fade_0_119_rem
+                resize_u18_0_u18_m2_p1_121_r = resize_u18_0_u18_m2_p1_121_r + 2 >> 2
+                if resize_u18_0_u18_m2_p1_121_r > 65535:
                     status[0] |= FLAG_OVERFLOW
-                    resize_u18_0_u18_m2_p1_50_r = 65535
-                resize_u18_0_u18_m2_p1_50_ret = resize_u18_0_u18_m2_p1_50_r
-                fade_0_48_remb = resize_u18_0_u18_m2_p1_50_ret
-                mul_um9_33_u18_m2_u1_16_p01_51_a = fade_0_48_slope
-                if mul_um9_33_u18_m2_u1_16_p01_51_a > 16777215:
+                    resize_u18_0_u18_m2_p1_121_r = 65535
+                resize_u18_0_u18_m2_p1_121_ret = resize_u18_0_u18_m2_p1_121_r
+                fade_0_119_remb = resize_u18_0_u18_m2_p1_121_ret
+                mul_um9_33_u18_m2_u1_16_p01_122_a = fade_0_119_slope
+                if mul_um9_33_u18_m2_u1_16_p01_122_a > 16777215:
                     status[0] |= FLAG_BAD_INPUT
-                    mul_um9_33_u18_m2_u1_16_p01_51_a = 16777215
-                elif mul_um9_33_u18_m2_u1_16_p01_51_a < 0:
+                    mul_um9_33_u18_m2_u1_16_p01_122_a = 16777215
+                elif mul_um9_33_u18_m2_u1_16_p01_122_a < 0:
                     status[0] |= FLAG_BAD_INPUT
-                    mul_um9_33_u18_m2_u1_16_p01_51_a = 0
-                mul_um9_33_u18_m2_u1_16_p01_51_p = mul_um9_33_u18_m2_u1_16_p01_51_a * fade_0_48_remb
-                mul_um9_33_u18_m2_u1_16_p01_51_p = mul_um9_33_u18_m2_u1_16_p01_51_p + 16384 >> 15
-                if mul_um9_33_u18_m2_u1_16_p01_51_p > 131071:
+                    mul_um9_33_u18_m2_u1_16_p01_122_a = 0
+                mul_um9_33_u18_m2_u1_16_p01_122_p = mul_um9_33_u18_m2_u1_16_p01_122_a * fade_0_119_remb
+                mul_um9_33_u18_m2_u1_16_p01_122_p = mul_um9_33_u18_m2_u1_16_p01_122_p + 16384 >> 15
+                if mul_um9_33_u18_m2_u1_16_p01_122_p > 131071:
                     status[0] |= FLAG_OVERFLOW
-                    mul_um9_33_u18_m2_u1_16_p01_51_p = 131071
-                mul_um9_33_u18_m2_u1_16_p01_51_ret = mul_um9_33_u18_m2_u1_16_p01_51_p
-                fade_0_48_fw = mul_um9_33_u18_m2_u1_16_p01_51_ret
-                if fade_0_48_fw > equivalent_45_one:
+                    mul_um9_33_u18_m2_u1_16_p01_122_p = 131071
+                mul_um9_33_u18_m2_u1_16_p01_122_ret = mul_um9_33_u18_m2_u1_16_p01_122_p
+                fade_0_119_fw = mul_um9_33_u18_m2_u1_16_p01_122_ret
+                if fade_0_119_fw > equivalent_116_one:
                     status[FSC_EQ_FADE] += 1
-                    fade_0_48_fw = equivalent_45_one
-                fade_0_48_ret = fade_0_48_fw
-            equivalent_45_fdd = fade_0_48_ret
-            sub_s21_0_s21_0_s22_0_52_a = sfull[c, 1]
-            sub_s21_0_s21_0_s22_0_52_b = sfull[c, 3]
-            if sub_s21_0_s21_0_s22_0_52_a > 2097151:
+                    fade_0_119_fw = equivalent_116_one
+                fade_0_119_ret = fade_0_119_fw
+            equivalent_116_fdd = fade_0_119_ret
+            sub_s21_0_s21_0_s22_0_123_a = sfull[c, 1]
+            sub_s21_0_s21_0_s22_0_123_b = sfull[c, 3]
+            if sub_s21_0_s21_0_s22_0_123_a > 2097151:
                 status[0] |= FLAG_BAD_INPUT
-                sub_s21_0_s21_0_s22_0_52_a = 2097151
-            elif sub_s21_0_s21_0_s22_0_52_a < -2097152:
+                sub_s21_0_s21_0_s22_0_123_a = 2097151
+            elif sub_s21_0_s21_0_s22_0_123_a < -2097152:
                 status[0] |= FLAG_BAD_INPUT
-                sub_s21_0_s21_0_s22_0_52_a = -2097152
-            if sub_s21_0_s21_0_s22_0_52_b > 2097151:
+                sub_s21_0_s21_0_s22_0_123_a = -2097152
+            if sub_s21_0_s21_0_s22_0_123_b > 2097151:
                 status[0] |= FLAG_BAD_INPUT
-                sub_s21_0_s21_0_s22_0_52_b = 2097151
-            elif sub_s21_0_s21_0_s22_0_52_b < -2097152:
+                sub_s21_0_s21_0_s22_0_123_b = 2097151
+            elif sub_s21_0_s21_0_s22_0_123_b < -2097152:
                 status[0] |= FLAG_BAD_INPUT
-                sub_s21_0_s21_0_s22_0_52_b = -2097152
-            sub_s21_0_s21_0_s22_0_52_s = sub_s21_0_s21_0_s22_0_52_a - sub_s21_0_s21_0_s22_0_52_b
-            sub_s21_0_s21_0_s22_0_52_ret = sub_s21_0_s21_0_s22_0_52_s
-            equivalent_45_dd = sub_s21_0_s21_0_s22_0_52_ret
-            abs_s22_0_u22_0_p1_53_r = equivalent_45_dd
-            if abs_s22_0_u22_0_p1_53_r < 0:
-                abs_s22_0_u22_0_p1_53_r = -abs_s22_0_u22_0_p1_53_r
-            if abs_s22_0_u22_0_p1_53_r > 4194303:
+                sub_s21_0_s21_0_s22_0_123_b = -2097152
+            sub_s21_0_s21_0_s22_0_123_s = sub_s21_0_s21_0_s22_0_123_a - sub_s21_0_s21_0_s22_0_123_b
+            sub_s21_0_s21_0_s22_0_123_ret = sub_s21_0_s21_0_s22_0_123_s
+            equivalent_116_dd = sub_s21_0_s21_0_s22_0_123_ret
+            abs_s22_0_u22_0_p1_124_r = equivalent_116_dd
+            if abs_s22_0_u22_0_p1_124_r < 0:
+                abs_s22_0_u22_0_p1_124_r = -abs_s22_0_u22_0_p1_124_r
+            if abs_s22_0_u22_0_p1_124_r > 4194303:
                 status[0] |= FLAG_OVERFLOW
-                abs_s22_0_u22_0_p1_53_r = 4194303
-            abs_s22_0_u22_0_p1_53_ret = abs_s22_0_u22_0_p1_53_r
-            equivalent_45_av = abs_s22_0_u22_0_p1_53_ret
-            fade_1_54_x_on = fkc[c, FK_EQ_V_ON]
-            fade_1_54_x_off = fkc[c, FK_EQ_V_OFF]
-            fade_1_54_slope = fkc[c, FK_EQ_KFV]
-            if equivalent_45_av <= fade_1_54_x_on:
-                fade_1_54_ret = equivalent_45_one
-            elif equivalent_45_av >= fade_1_54_x_off:
-                fade_1_54_ret = 0
+                abs_s22_0_u22_0_p1_124_r = 4194303
+            abs_s22_0_u22_0_p1_124_ret = abs_s22_0_u22_0_p1_124_r
+            equivalent_116_av = abs_s22_0_u22_0_p1_124_ret
+            fade_1_125_x_on = fkc[c, FK_EQ_V_ON]
+            fade_1_125_x_off = fkc[c, FK_EQ_V_OFF]
+            fade_1_125_slope = fkc[c, FK_EQ_KFV]
+            if equivalent_116_av <= fade_1_125_x_on:
+                fade_1_125_ret = equivalent_116_one
+            elif equivalent_116_av >= fade_1_125_x_off:
+                fade_1_125_ret = 0
             else:
-                sub_u19_0_u22_0_u19_0_55_a = fade_1_54_x_off
-                sub_u19_0_u22_0_u19_0_55_b = equivalent_45_av
-                if sub_u19_0_u22_0_u19_0_55_a > 524287:
+                sub_u19_0_u22_0_u19_0_126_a = fade_1_125_x_off
+                sub_u19_0_u22_0_u19_0_126_b = equivalent_116_av
+                if sub_u19_0_u22_0_u19_0_126_a > 524287:
                     status[0] |= FLAG_BAD_INPUT
-                    sub_u19_0_u22_0_u19_0_55_a = 524287
-                elif sub_u19_0_u22_0_u19_0_55_a < 0:
+                    sub_u19_0_u22_0_u19_0_126_a = 524287
+                elif sub_u19_0_u22_0_u19_0_126_a < 0:
                     status[0] |= FLAG_BAD_INPUT
-                    sub_u19_0_u22_0_u19_0_55_a = 0
-                if sub_u19_0_u22_0_u19_0_55_b > 4194303:
+                    sub_u19_0_u22_0_u19_0_126_a = 0
+                if sub_u19_0_u22_0_u19_0_126_b > 4194303:
                     status[0] |= FLAG_BAD_INPUT
-                    sub_u19_0_u22_0_u19_0_55_b = 4194303
-                elif sub_u19_0_u22_0_u19_0_55_b < 0:
+                    sub_u19_0_u22_0_u19_0_126_b = 4194303
+                elif sub_u19_0_u22_0_u19_0_126_b < 0:
                     status[0] |= FLAG_BAD_INPUT
-                    sub_u19_0_u22_0_u19_0_55_b = 0
-                sub_u19_0_u22_0_u19_0_55_s = sub_u19_0_u22_0_u19_0_55_a - sub_u19_0_u22_0_u19_0_55_b
-                if sub_u19_0_u22_0_u19_0_55_s < 0:
+                    sub_u19_0_u22_0_u19_0_126_b = 0
+                sub_u19_0_u22_0_u19_0_126_s = sub_u19_0_u22_0_u19_0_126_a - sub_u19_0_u22_0_u19_0_126_b
+                if sub_u19_0_u22_0_u19_0_126_s < 0:
                     status[0] |= FLAG_OVERFLOW
-                    sub_u19_0_u22_0_u19_0_55_s = 0
-                sub_u19_0_u22_0_u19_0_55_ret = sub_u19_0_u22_0_u19_0_55_s
-                fade_1_54_rem = sub_u19_0_u22_0_u19_0_55_ret
-                resize_u19_0_u19_m3_p1_56_r = fade_1_54_rem
-                resize_u19_0_u19_m3_p1_56_r = resize_u19_0_u19_m3_p1_56_r + 4 >> 3
-                if resize_u19_0_u19_m3_p1_56_r > 65535:
+                    sub_u19_0_u22_0_u19_0_126_s = 0
+                sub_u19_0_u22_0_u19_0_126_ret = sub_u19_0_u22_0_u19_0_126_s
+                fade_1_125_rem = sub_u19_0_u22_0_u19_0_126_ret
+                resize_u19_0_u19_m3_p1_127_r = fade_1_125_rem
+                resize_u19_0_u19_m3_p1_127_r = resize_u19_0_u19_m3_p1_127_r + 4 >> 3
+                if resize_u19_0_u19_m3_p1_127_r > 65535:
                     status[0] |= FLAG_OVERFLOW
-                    resize_u19_0_u19_m3_p1_56_r = 65535
-                resize_u19_0_u19_m3_p1_56_ret = resize_u19_0_u19_m3_p1_56_r
-                fade_1_54_remb = resize_u19_0_u19_m3_p1_56_ret
-                mul_um9_33_u19_m3_u1_16_p01_57_a = fade_1_54_slope
-                if mul_um9_33_u19_m3_u1_16_p01_57_a > 16777215:
+                    resize_u19_0_u19_m3_p1_127_r = 65535
+                resize_u19_0_u19_m3_p1_127_ret = resize_u19_0_u19_m3_p1_127_r
+                fade_1_125_remb = resize_u19_0_u19_m3_p1_127_ret
+                mul_um9_33_u19_m3_u1_16_p01_128_a = fade_1_125_slope
+                if mul_um9_33_u19_m3_u1_16_p01_128_a > 16777215:
                     status[0] |= FLAG_BAD_INPUT
-                    mul_um9_33_u19_m3_u1_16_p01_57_a = 16777215
-                elif mul_um9_33_u19_m3_u1_16_p01_57_a < 0:
+                    mul_um9_33_u19_m3_u1_16_p01_128_a = 16777215
+                elif mul_um9_33_u19_m3_u1_16_p01_128_a < 0:
                     status[0] |= FLAG_BAD_INPUT
-                    mul_um9_33_u19_m3_u1_16_p01_57_a = 0
-                mul_um9_33_u19_m3_u1_16_p01_57_p = mul_um9_33_u19_m3_u1_16_p01_57_a * fade_1_54_remb
-                mul_um9_33_u19_m3_u1_16_p01_57_p = mul_um9_33_u19_m3_u1_16_p01_57_p + 8192 >> 14
-                if mul_um9_33_u19_m3_u1_16_p01_57_p > 131071:
+                    mul_um9_33_u19_m3_u1_16_p01_128_a = 0
+                mul_um9_33_u19_m3_u1_16_p01_128_p = mul_um9_33_u19_m3_u1_16_p01_128_a * fade_1_125_remb
+                mul_um9_33_u19_m3_u1_16_p01_128_p = mul_um9_33_u19_m3_u1_16_p01_128_p + 8192 >> 14
+                if mul_um9_33_u19_m3_u1_16_p01_128_p > 131071:
                     status[0] |= FLAG_OVERFLOW
-                    mul_um9_33_u19_m3_u1_16_p01_57_p = 131071
-                mul_um9_33_u19_m3_u1_16_p01_57_ret = mul_um9_33_u19_m3_u1_16_p01_57_p
-                fade_1_54_fw = mul_um9_33_u19_m3_u1_16_p01_57_ret
-                if fade_1_54_fw > equivalent_45_one:
+                    mul_um9_33_u19_m3_u1_16_p01_128_p = 131071
+                mul_um9_33_u19_m3_u1_16_p01_128_ret = mul_um9_33_u19_m3_u1_16_p01_128_p
+                fade_1_125_fw = mul_um9_33_u19_m3_u1_16_p01_128_ret
+                if fade_1_125_fw > equivalent_116_one:
                     status[FSC_EQ_FADE] += 1
-                    fade_1_54_fw = equivalent_45_one
-                fade_1_54_ret = fade_1_54_fw
-            equivalent_45_fvv = fade_1_54_ret
-            mul_u1_16_u1_16_u1_16_58_a = equivalent_45_fdd
-            mul_u1_16_u1_16_u1_16_58_b = equivalent_45_fvv
-            if mul_u1_16_u1_16_u1_16_58_a > 131071:
+                    fade_1_125_fw = equivalent_116_one
+                fade_1_125_ret = fade_1_125_fw
+            equivalent_116_fvv = fade_1_125_ret
+            mul_u1_16_u1_16_u1_16_129_a = equivalent_116_fdd
+            mul_u1_16_u1_16_u1_16_129_b = equivalent_116_fvv
+            if mul_u1_16_u1_16_u1_16_129_a > 131071:
                 status[0] |= FLAG_BAD_INPUT
-                mul_u1_16_u1_16_u1_16_58_a = 131071
-            elif mul_u1_16_u1_16_u1_16_58_a < 0:
+                mul_u1_16_u1_16_u1_16_129_a = 131071
+            elif mul_u1_16_u1_16_u1_16_129_a < 0:
                 status[0] |= FLAG_BAD_INPUT
-                mul_u1_16_u1_16_u1_16_58_a = 0
-            if mul_u1_16_u1_16_u1_16_58_b > 131071:
+                mul_u1_16_u1_16_u1_16_129_a = 0
+            if mul_u1_16_u1_16_u1_16_129_b > 131071:
                 status[0] |= FLAG_BAD_INPUT
-                mul_u1_16_u1_16_u1_16_58_b = 131071
-            elif mul_u1_16_u1_16_u1_16_58_b < 0:
+                mul_u1_16_u1_16_u1_16_129_b = 131071
+            elif mul_u1_16_u1_16_u1_16_129_b < 0:
                 status[0] |= FLAG_BAD_INPUT
-                mul_u1_16_u1_16_u1_16_58_b = 0
-            mul_u1_16_u1_16_u1_16_58_p = mul_u1_16_u1_16_u1_16_58_a * mul_u1_16_u1_16_u1_16_58_b
-            mul_u1_16_u1_16_u1_16_58_p = mul_u1_16_u1_16_u1_16_58_p + 32768 >> 16
-            if mul_u1_16_u1_16_u1_16_58_p > 131071:
+                mul_u1_16_u1_16_u1_16_129_b = 0
+            mul_u1_16_u1_16_u1_16_129_p = mul_u1_16_u1_16_u1_16_129_a * mul_u1_16_u1_16_u1_16_129_b
+            mul_u1_16_u1_16_u1_16_129_p = mul_u1_16_u1_16_u1_16_129_p + 32768 >> 16
+            if mul_u1_16_u1_16_u1_16_129_p > 131071:
                 status[0] |= FLAG_OVERFLOW
-                mul_u1_16_u1_16_u1_16_58_p = 131071
-            mul_u1_16_u1_16_u1_16_58_ret = mul_u1_16_u1_16_u1_16_58_p
-            equivalent_45_fa = mul_u1_16_u1_16_u1_16_58_ret
-            mul_sm5_22_s22_0_s19_22_p01_59_a = fkc[c, FK_EQ_K_REL]
-            if mul_sm5_22_s22_0_s19_22_p01_59_a > 131071:
+                mul_u1_16_u1_16_u1_16_129_p = 131071
+            mul_u1_16_u1_16_u1_16_129_ret = mul_u1_16_u1_16_u1_16_129_p
+            equivalent_116_fa = mul_u1_16_u1_16_u1_16_129_ret
+            mul_sm5_22_s22_0_s19_22_p01_130_a = fkc[c, FK_EQ_K_REL]
+            if mul_sm5_22_s22_0_s19_22_p01_130_a > 131071:
                 status[0] |= FLAG_BAD_INPUT
-                mul_sm5_22_s22_0_s19_22_p01_59_a = 131071
-            elif mul_sm5_22_s22_0_s19_22_p01_59_a < -131072:
+                mul_sm5_22_s22_0_s19_22_p01_130_a = 131071
+            elif mul_sm5_22_s22_0_s19_22_p01_130_a < -131072:
                 status[0] |= FLAG_BAD_INPUT
-                mul_sm5_22_s22_0_s19_22_p01_59_a = -131072
-            mul_sm5_22_s22_0_s19_22_p01_59_p = mul_sm5_22_s22_0_s19_22_p01_59_a * equivalent_45_d
-            mul_sm5_22_s22_0_s19_22_p01_59_ret = mul_sm5_22_s22_0_s19_22_p01_59_p
-            equivalent_45_ck = mul_sm5_22_s22_0_s19_22_p01_59_ret
-            mul_sm5_22_s22_0_s19_22_p01_60_a = fkc[c, FK_EQ_C_REL]
-            if mul_sm5_22_s22_0_s19_22_p01_60_a > 131071:
+                mul_sm5_22_s22_0_s19_22_p01_130_a = -131072
+            mul_sm5_22_s22_0_s19_22_p01_130_p = mul_sm5_22_s22_0_s19_22_p01_130_a * equivalent_116_d
+            mul_sm5_22_s22_0_s19_22_p01_130_ret = mul_sm5_22_s22_0_s19_22_p01_130_p
+            equivalent_116_ck = mul_sm5_22_s22_0_s19_22_p01_130_ret
+            mul_sm5_22_s22_0_s19_22_p01_131_a = fkc[c, FK_EQ_C_REL]
+            if mul_sm5_22_s22_0_s19_22_p01_131_a > 131071:
                 status[0] |= FLAG_BAD_INPUT
-                mul_sm5_22_s22_0_s19_22_p01_60_a = 131071
-            elif mul_sm5_22_s22_0_s19_22_p01_60_a < -131072:
+                mul_sm5_22_s22_0_s19_22_p01_131_a = 131071
+            elif mul_sm5_22_s22_0_s19_22_p01_131_a < -131072:
                 status[0] |= FLAG_BAD_INPUT
-                mul_sm5_22_s22_0_s19_22_p01_60_a = -131072
-            mul_sm5_22_s22_0_s19_22_p01_60_p = mul_sm5_22_s22_0_s19_22_p01_60_a * equivalent_45_dd
-            mul_sm5_22_s22_0_s19_22_p01_60_ret = mul_sm5_22_s22_0_s19_22_p01_60_p
-            equivalent_45_cc = mul_sm5_22_s22_0_s19_22_p01_60_ret
-            add_s19_22_s19_22_s19_22_p11_61_s = equivalent_45_ck + equivalent_45_cc
-            if add_s19_22_s19_22_s19_22_p11_61_s > 2199023255551:
+                mul_sm5_22_s22_0_s19_22_p01_131_a = -131072
+            mul_sm5_22_s22_0_s19_22_p01_131_p = mul_sm5_22_s22_0_s19_22_p01_131_a * equivalent_116_dd
+            mul_sm5_22_s22_0_s19_22_p01_131_ret = mul_sm5_22_s22_0_s19_22_p01_131_p
+            equivalent_116_cc = mul_sm5_22_s22_0_s19_22_p01_131_ret
+            add_s19_22_s19_22_s19_22_p11_132_s = equivalent_116_ck + equivalent_116_cc
+            if add_s19_22_s19_22_s19_22_p11_132_s > 2199023255551:
                 status[0] |= FLAG_OVERFLOW
-                add_s19_22_s19_22_s19_22_p11_61_s = 2199023255551
-            elif add_s19_22_s19_22_s19_22_p11_61_s < -2199023255552:
+                add_s19_22_s19_22_s19_22_p11_132_s = 2199023255551
+            elif add_s19_22_s19_22_s19_22_p11_132_s < -2199023255552:
                 status[0] |= FLAG_OVERFLOW
-                add_s19_22_s19_22_s19_22_p11_61_s = -2199023255552
-            add_s19_22_s19_22_s19_22_p11_61_ret = add_s19_22_s19_22_s19_22_p11_61_s
-            equivalent_45_ca = add_s19_22_s19_22_s19_22_p11_61_ret
-            resize_s19_22_s18_6_p1_62_r = equivalent_45_ca
-            resize_s19_22_s18_6_p1_62_r = resize_s19_22_s18_6_p1_62_r + 32768 >> 16
-            if resize_s19_22_s18_6_p1_62_r > 16777215:
+                add_s19_22_s19_22_s19_22_p11_132_s = -2199023255552
+            add_s19_22_s19_22_s19_22_p11_132_ret = add_s19_22_s19_22_s19_22_p11_132_s
+            equivalent_116_ca = add_s19_22_s19_22_s19_22_p11_132_ret
+            resize_s19_22_s18_6_p1_133_r = equivalent_116_ca
+            resize_s19_22_s18_6_p1_133_r = resize_s19_22_s18_6_p1_133_r + 32768 >> 16
+            if resize_s19_22_s18_6_p1_133_r > 16777215:
                 status[0] |= FLAG_OVERFLOW
-                resize_s19_22_s18_6_p1_62_r = 16777215
-            elif resize_s19_22_s18_6_p1_62_r < -16777216:
+                resize_s19_22_s18_6_p1_133_r = 16777215
+            elif resize_s19_22_s18_6_p1_133_r < -16777216:
                 status[0] |= FLAG_OVERFLOW
-                resize_s19_22_s18_6_p1_62_r = -16777216
-            resize_s19_22_s18_6_p1_62_ret = resize_s19_22_s18_6_p1_62_r
-            equivalent_45_cn = resize_s19_22_s18_6_p1_62_ret
-            mul_u1_16_s18_6_s20_22_p11_63_p = equivalent_45_fa * equivalent_45_cn
-            mul_u1_16_s18_6_s20_22_p11_63_ret = mul_u1_16_s18_6_s20_22_p11_63_p
-            equivalent_45_t1 = mul_u1_16_s18_6_s20_22_p11_63_ret
-            mul_um4_21_s21_0_s20_22_64_a = fkc[c, FK_EQ_C_GND]
-            mul_um4_21_s21_0_s20_22_64_b = sfull[c, 3]
-            if mul_um4_21_s21_0_s20_22_64_a > 131071:
+                resize_s19_22_s18_6_p1_133_r = -16777216
+            resize_s19_22_s18_6_p1_133_ret = resize_s19_22_s18_6_p1_133_r
+            equivalent_116_cn = resize_s19_22_s18_6_p1_133_ret
+            mul_u1_16_s18_6_s20_22_p11_134_p = equivalent_116_fa * equivalent_116_cn
+            mul_u1_16_s18_6_s20_22_p11_134_ret = mul_u1_16_s18_6_s20_22_p11_134_p
+            equivalent_116_t1 = mul_u1_16_s18_6_s20_22_p11_134_ret
+            mul_um4_21_s21_0_s20_22_135_a = fkc[c, FK_EQ_C_GND]
+            mul_um4_21_s21_0_s20_22_135_b = sfull[c, 3]
+            if mul_um4_21_s21_0_s20_22_135_a > 131071:
                 status[0] |= FLAG_BAD_INPUT
-                mul_um4_21_s21_0_s20_22_64_a = 131071
-            elif mul_um4_21_s21_0_s20_22_64_a < 0:
+                mul_um4_21_s21_0_s20_22_135_a = 131071
+            elif mul_um4_21_s21_0_s20_22_135_a < 0:
                 status[0] |= FLAG_BAD_INPUT
-                mul_um4_21_s21_0_s20_22_64_a = 0
-            if mul_um4_21_s21_0_s20_22_64_b > 2097151:
+                mul_um4_21_s21_0_s20_22_135_a = 0
+            if mul_um4_21_s21_0_s20_22_135_b > 2097151:
                 status[0] |= FLAG_BAD_INPUT
-                mul_um4_21_s21_0_s20_22_64_b = 2097151
-            elif mul_um4_21_s21_0_s20_22_64_b < -2097152:
+                mul_um4_21_s21_0_s20_22_135_b = 2097151
+            elif mul_um4_21_s21_0_s20_22_135_b < -2097152:
                 status[0] |= FLAG_BAD_INPUT
-                mul_um4_21_s21_0_s20_22_64_b = -2097152
-            mul_um4_21_s21_0_s20_22_64_p = mul_um4_21_s21_0_s20_22_64_a * mul_um4_21_s21_0_s20_22_64_b
-            mul_um4_21_s21_0_s20_22_64_p = mul_um4_21_s21_0_s20_22_64_p << 1
-            mul_um4_21_s21_0_s20_22_64_ret = mul_um4_21_s21_0_s20_22_64_p
-            equivalent_45_t2 = mul_um4_21_s21_0_s20_22_64_ret
-            add_s20_22_s20_22_s20_22_p11_65_s = equivalent_45_t1 + equivalent_45_t2
-            if add_s20_22_s20_22_s20_22_p11_65_s > 4398046511103:
+                mul_um4_21_s21_0_s20_22_135_b = -2097152
+            mul_um4_21_s21_0_s20_22_135_p = mul_um4_21_s21_0_s20_22_135_a * mul_um4_21_s21_0_s20_22_135_b
+            mul_um4_21_s21_0_s20_22_135_p = mul_um4_21_s21_0_s20_22_135_p << 1
+            mul_um4_21_s21_0_s20_22_135_ret = mul_um4_21_s21_0_s20_22_135_p
+            equivalent_116_t2 = mul_um4_21_s21_0_s20_22_135_ret
+            add_s20_22_s20_22_s20_22_p11_136_s = equivalent_116_t1 + equivalent_116_t2
+            if add_s20_22_s20_22_s20_22_p11_136_s > 4398046511103:
                 status[0] |= FLAG_OVERFLOW
-                add_s20_22_s20_22_s20_22_p11_65_s = 4398046511103
-            elif add_s20_22_s20_22_s20_22_p11_65_s < -4398046511104:
+                add_s20_22_s20_22_s20_22_p11_136_s = 4398046511103
+            elif add_s20_22_s20_22_s20_22_p11_136_s < -4398046511104:
                 status[0] |= FLAG_OVERFLOW
-                add_s20_22_s20_22_s20_22_p11_65_s = -4398046511104
-            add_s20_22_s20_22_s20_22_p11_65_ret = add_s20_22_s20_22_s20_22_p11_65_s
-            equivalent_45_eq = add_s20_22_s20_22_s20_22_p11_65_ret
-            add_s13_10_s20_22_s21_22_p01_66_a = fd
-            if add_s13_10_s20_22_s21_22_p01_66_a > 8388607:
+                add_s20_22_s20_22_s20_22_p11_136_s = -4398046511104
+            add_s20_22_s20_22_s20_22_p11_136_ret = add_s20_22_s20_22_s20_22_p11_136_s
+            equivalent_116_eq = add_s20_22_s20_22_s20_22_p11_136_ret
+            add_s13_10_s20_22_s21_22_p01_137_a = fd
+            if add_s13_10_s20_22_s21_22_p01_137_a > 8388607:
                 status[0] |= FLAG_BAD_INPUT
-                add_s13_10_s20_22_s21_22_p01_66_a = 8388607
-            elif add_s13_10_s20_22_s21_22_p01_66_a < -8388608:
+                add_s13_10_s20_22_s21_22_p01_137_a = 8388607
+            elif add_s13_10_s20_22_s21_22_p01_137_a < -8388608:
                 status[0] |= FLAG_BAD_INPUT
-                add_s13_10_s20_22_s21_22_p01_66_a = -8388608
-            add_s13_10_s20_22_s21_22_p01_66_s = (add_s13_10_s20_22_s21_22_p01_66_a << 12) + equivalent_45_eq
-            add_s13_10_s20_22_s21_22_p01_66_ret = add_s13_10_s20_22_s21_22_p01_66_s
-            equivalent_45_fs = add_s13_10_s20_22_s21_22_p01_66_ret
-            _sat_67_lim = fpc[FP_EQ_FD_LIM]
-            if equivalent_45_fs > _sat_67_lim:
+                add_s13_10_s20_22_s21_22_p01_137_a = -8388608
+            add_s13_10_s20_22_s21_22_p01_137_s = (add_s13_10_s20_22_s21_22_p01_137_a << 12) + equivalent_116_eq
+            add_s13_10_s20_22_s21_22_p01_137_ret = add_s13_10_s20_22_s21_22_p01_137_s
+            equivalent_116_fs = add_s13_10_s20_22_s21_22_p01_137_ret
+            _sat_138_lim = fpc[FP_EQ_FD_LIM]
+            if equivalent_116_fs > _sat_138_lim:
                 status[FSC_EQ_FD] += 1
-                _sat_67_ret = _sat_67_lim
-            elif equivalent_45_fs < -_sat_67_lim:
+                _sat_138_ret = _sat_138_lim
+            elif equivalent_116_fs < -_sat_138_lim:
                 status[FSC_EQ_FD] += 1
-                _sat_67_ret = -_sat_67_lim
+                _sat_138_ret = -_sat_138_lim
             else:
-                _sat_67_ret = equivalent_45_fs
-            resize_s21_22_s13_10_68_r = _sat_67_ret
-            if resize_s21_22_s13_10_68_r > 8796093022207:
+                _sat_138_ret = equivalent_116_fs
+            resize_s21_22_s13_10_139_r = _sat_138_ret
+            if resize_s21_22_s13_10_139_r > 8796093022207:
                 status[0] |= FLAG_BAD_INPUT
-                resize_s21_22_s13_10_68_r = 8796093022207
-            elif resize_s21_22_s13_10_68_r < -8796093022208:
+                resize_s21_22_s13_10_139_r = 8796093022207
+            elif resize_s21_22_s13_10_139_r < -8796093022208:
                 status[0] |= FLAG_BAD_INPUT
-                resize_s21_22_s13_10_68_r = -8796093022208
-            resize_s21_22_s13_10_68_r = resize_s21_22_s13_10_68_r + 2048 >> 12
-            if resize_s21_22_s13_10_68_r > 8388607:
+                resize_s21_22_s13_10_139_r = -8796093022208
+            resize_s21_22_s13_10_139_r = resize_s21_22_s13_10_139_r + 2048 >> 12
+            if resize_s21_22_s13_10_139_r > 8388607:
                 status[0] |= FLAG_OVERFLOW
-                resize_s21_22_s13_10_68_r = 8388607
-            elif resize_s21_22_s13_10_68_r < -8388608:
+                resize_s21_22_s13_10_139_r = 8388607
+            elif resize_s21_22_s13_10_139_r < -8388608:
                 status[0] |= FLAG_OVERFLOW
-                resize_s21_22_s13_10_68_r = -8388608
-            resize_s21_22_s13_10_68_ret = resize_s21_22_s13_10_68_r
-            equivalent_45_fdn = resize_s21_22_s13_10_68_ret
-            fint[c, FI_EQ_D] = equivalent_45_d
-            fint[c, FI_EQ_DD] = equivalent_45_dd
-            fint[c, FI_EQ_FADE_D] = equivalent_45_fdd
-            fint[c, FI_EQ_FADE_V] = equivalent_45_fvv
-            fint[c, FI_EQ_FADE] = equivalent_45_fa
-            fint[c, FI_EQ_CANCEL] = equivalent_45_cn
-            fint[c, FI_EQ_ACC] = equivalent_45_eq
-            fint[c, FI_EQ_FD] = equivalent_45_fdn
-            equivalent_45_ret = equivalent_45_fdn
-            fd = equivalent_45_ret
+                resize_s21_22_s13_10_139_r = -8388608
+            resize_s21_22_s13_10_139_ret = resize_s21_22_s13_10_139_r
+            equivalent_116_fdn = resize_s21_22_s13_10_139_ret
+            fint[c, FI_EQ_D] = equivalent_116_d
+            fint[c, FI_EQ_DD] = equivalent_116_dd
+            fint[c, FI_EQ_FADE_D] = equivalent_116_fdd
+            fint[c, FI_EQ_FADE_V] = equivalent_116_fvv
+            fint[c, FI_EQ_FADE] = equivalent_116_fa
+            fint[c, FI_EQ_CANCEL] = equivalent_116_cn
+            fint[c, FI_EQ_ACC] = equivalent_116_eq
+            fint[c, FI_EQ_FD] = equivalent_116_fdn
+            equivalent_116_ret = equivalent_116_fdn
+            fd = equivalent_116_ret
         fint[c, FI_PL] = sfull[c, 5]
         fint[c, FI_XV] = sfull[c, 6]
         if fstate[c, FS_STARTED] == 0:
             fstate[c, FS_KFF] = fkc[c, FK_KFF0]
-        _sat_71_lim = fpc[FP_FD_MAX]
-        if fd > _sat_71_lim:
+        _sat_142_lim = fpc[FP_FD_MAX]
+        if fd > _sat_142_lim:
             status[FSC_FDMAX] += 1
-            _sat_71_ret = _sat_71_lim
-        elif fd < -_sat_71_lim:
+            _sat_142_ret = _sat_142_lim
+        elif fd < -_sat_142_lim:
             status[FSC_FDMAX] += 1
-            _sat_71_ret = -_sat_71_lim
+            _sat_142_ret = -_sat_142_lim
         else:
-            _sat_71_ret = fd
-        resize_s13_10_s13_10_72_r = _sat_71_ret
-        if resize_s13_10_s13_10_72_r > 8388607:
+            _sat_142_ret = fd
+        resize_s13_10_s13_10_143_r = _sat_142_ret
+        if resize_s13_10_s13_10_143_r > 8388607:
             status[0] |= FLAG_BAD_INPUT
-            resize_s13_10_s13_10_72_r = 8388607
-        elif resize_s13_10_s13_10_72_r < -8388608:
+            resize_s13_10_s13_10_143_r = 8388607
+        elif resize_s13_10_s13_10_143_r < -8388608:
             status[0] |= FLAG_BAD_INPUT
-            resize_s13_10_s13_10_72_r = -8388608
-        resize_s13_10_s13_10_72_ret = resize_s13_10_s13_10_72_r
-        predict_70_fdc = resize_s13_10_s13_10_72_ret
-        sub_s21_0_s21_0_s22_0_73_a = sfull[c, 1]
-        sub_s21_0_s21_0_s22_0_73_b = sfull[c, 3]
-        if sub_s21_0_s21_0_s22_0_73_a > 2097151:
+            resize_s13_10_s13_10_143_r = -8388608
+        resize_s13_10_s13_10_143_ret = resize_s13_10_s13_10_143_r
+        predict_141_fdc = resize_s13_10_s13_10_143_ret
+        sub_s21_0_s21_0_s22_0_144_a = sfull[c, 1]
+        sub_s21_0_s21_0_s22_0_144_b = sfull[c, 3]
+        if sub_s21_0_s21_0_s22_0_144_a > 2097151:
             status[0] |= FLAG_BAD_INPUT
-            sub_s21_0_s21_0_s22_0_73_a = 2097151
-        elif sub_s21_0_s21_0_s22_0_73_a < -2097152:
+            sub_s21_0_s21_0_s22_0_144_a = 2097151
+        elif sub_s21_0_s21_0_s22_0_144_a < -2097152:
             status[0] |= FLAG_BAD_INPUT
-            sub_s21_0_s21_0_s22_0_73_a = -2097152
-        if sub_s21_0_s21_0_s22_0_73_b > 2097151:
+            sub_s21_0_s21_0_s22_0_144_a = -2097152
+        if sub_s21_0_s21_0_s22_0_144_b > 2097151:
             status[0] |= FLAG_BAD_INPUT
-            sub_s21_0_s21_0_s22_0_73_b = 2097151
-        elif sub_s21_0_s21_0_s22_0_73_b < -2097152:
+            sub_s21_0_s21_0_s22_0_144_b = 2097151
+        elif sub_s21_0_s21_0_s22_0_144_b < -2097152:
             status[0] |= FLAG_BAD_INPUT
-            sub_s21_0_s21_0_s22_0_73_b = -2097152
-        sub_s21_0_s21_0_s22_0_73_s = sub_s21_0_s21_0_s22_0_73_a - sub_s21_0_s21_0_s22_0_73_b
-        sub_s21_0_s21_0_s22_0_73_ret = sub_s21_0_s21_0_s22_0_73_s
-        predict_70_dvw = sub_s21_0_s21_0_s22_0_73_ret
-        _sat_74_lim = fpc[FP_DV_LIM]
-        if predict_70_dvw > _sat_74_lim:
+            sub_s21_0_s21_0_s22_0_144_b = -2097152
+        sub_s21_0_s21_0_s22_0_144_s = sub_s21_0_s21_0_s22_0_144_a - sub_s21_0_s21_0_s22_0_144_b
+        sub_s21_0_s21_0_s22_0_144_ret = sub_s21_0_s21_0_s22_0_144_s
+        predict_141_dvw = sub_s21_0_s21_0_s22_0_144_ret
+        _sat_145_lim = fpc[FP_DV_LIM]
+        if predict_141_dvw > _sat_145_lim:
             status[FSC_DV] += 1
-            _sat_74_ret = _sat_74_lim
-        elif predict_70_dvw < -_sat_74_lim:
+            _sat_145_ret = _sat_145_lim
+        elif predict_141_dvw < -_sat_145_lim:
             status[FSC_DV] += 1
-            _sat_74_ret = -_sat_74_lim
+            _sat_145_ret = -_sat_145_lim
         else:
-            _sat_74_ret = predict_70_dvw
-        resize_s22_0_s19_0_75_r = _sat_74_ret
-        if resize_s22_0_s19_0_75_r > 4194303:
+            _sat_145_ret = predict_141_dvw
+        resize_s22_0_s19_0_146_r = _sat_145_ret
+        if resize_s22_0_s19_0_146_r > 4194303:
             status[0] |= FLAG_BAD_INPUT
-            resize_s22_0_s19_0_75_r = 4194303
-        elif resize_s22_0_s19_0_75_r < -4194304:
+            resize_s22_0_s19_0_146_r = 4194303
+        elif resize_s22_0_s19_0_146_r < -4194304:
             status[0] |= FLAG_BAD_INPUT
-            resize_s22_0_s19_0_75_r = -4194304
-        if resize_s22_0_s19_0_75_r > 524287:
+            resize_s22_0_s19_0_146_r = -4194304
+        if resize_s22_0_s19_0_146_r > 524287:
             status[0] |= FLAG_OVERFLOW
-            resize_s22_0_s19_0_75_r = 524287
-        elif resize_s22_0_s19_0_75_r < -524288:
+            resize_s22_0_s19_0_146_r = 524287
+        elif resize_s22_0_s19_0_146_r < -524288:
             status[0] |= FLAG_OVERFLOW
-            resize_s22_0_s19_0_75_r = -524288
-        resize_s22_0_s19_0_75_ret = resize_s22_0_s19_0_75_r
-        predict_70_dv = resize_s22_0_s19_0_75_ret
-        resize_s19_0_s19_m2_p1_76_r = predict_70_dv
-        resize_s19_0_s19_m2_p1_76_r = resize_s19_0_s19_m2_p1_76_r + 2 >> 2
-        if resize_s19_0_s19_m2_p1_76_r > 131071:
+            resize_s22_0_s19_0_146_r = -524288
+        resize_s22_0_s19_0_146_ret = resize_s22_0_s19_0_146_r
+        predict_141_dv = resize_s22_0_s19_0_146_ret
+        resize_s19_0_s19_m2_p1_147_r = predict_141_dv
+        resize_s19_0_s19_m2_p1_147_r = resize_s19_0_s19_m2_p1_147_r + 2 >> 2
+        if resize_s19_0_s19_m2_p1_147_r > 131071:
             status[0] |= FLAG_OVERFLOW
-            resize_s19_0_s19_m2_p1_76_r = 131071
-        resize_s19_0_s19_m2_p1_76_ret = resize_s19_0_s19_m2_p1_76_r
-        predict_70_dvb = resize_s19_0_s19_m2_p1_76_ret
+            resize_s19_0_s19_m2_p1_147_r = 131071
+        resize_s19_0_s19_m2_p1_147_ret = resize_s19_0_s19_m2_p1_147_r
+        predict_141_dvb = resize_s19_0_s19_m2_p1_147_ret
         if fstate[c, FS_STARTED] == 0:
-            fstate[c, FS_FDR] = predict_70_fdc
-            fstate[c, FS_DV] = predict_70_dv
-            resize_s13_10_s15_8_p1_77_r = predict_70_fdc
-            resize_s13_10_s15_8_p1_77_r = resize_s13_10_s15_8_p1_77_r + 2 >> 2
-            resize_s13_10_s15_8_p1_77_ret = resize_s13_10_s15_8_p1_77_r
-            fstate[c, FS_FDP] = resize_s13_10_s15_8_p1_77_ret
+            fstate[c, FS_FDR] = predict_141_fdc
+            fstate[c, FS_DV] = predict_141_dv
+            resize_s13_10_s15_8_p1_148_r = predict_141_fdc
+            resize_s13_10_s15_8_p1_148_r = resize_s13_10_s15_8_p1_148_r + 2 >> 2
+            resize_s13_10_s15_8_p1_148_ret = resize_s13_10_s15_8_p1_148_r
+            fstate[c, FS_FDP] = resize_s13_10_s15_8_p1_148_ret
             fstate[c, FS_XVR] = 0
             fstate[c, FS_STARTED] = 1
-        sub_s13_10_s13_10_s13_10_p10_78_b = fstate[c, FS_FDR]
-        if sub_s13_10_s13_10_s13_10_p10_78_b > 8388607:
+        sub_s13_10_s13_10_s13_10_p10_149_b = fstate[c, FS_FDR]
+        if sub_s13_10_s13_10_s13_10_p10_149_b > 8388607:
             status[0] |= FLAG_BAD_INPUT
-            sub_s13_10_s13_10_s13_10_p10_78_b = 8388607
-        elif sub_s13_10_s13_10_s13_10_p10_78_b < -8388608:
+            sub_s13_10_s13_10_s13_10_p10_149_b = 8388607
+        elif sub_s13_10_s13_10_s13_10_p10_149_b < -8388608:
             status[0] |= FLAG_BAD_INPUT
-            sub_s13_10_s13_10_s13_10_p10_78_b = -8388608
-        sub_s13_10_s13_10_s13_10_p10_78_s = predict_70_fdc - sub_s13_10_s13_10_s13_10_p10_78_b
-        if sub_s13_10_s13_10_s13_10_p10_78_s > 8388607:
+            sub_s13_10_s13_10_s13_10_p10_149_b = -8388608
+        sub_s13_10_s13_10_s13_10_p10_149_s = predict_141_fdc - sub_s13_10_s13_10_s13_10_p10_149_b
+        if sub_s13_10_s13_10_s13_10_p10_149_s > 8388607:
             status[0] |= FLAG_OVERFLOW
-            sub_s13_10_s13_10_s13_10_p10_78_s = 8388607
-        elif sub_s13_10_s13_10_s13_10_p10_78_s < -8388608:
+            sub_s13_10_s13_10_s13_10_p10_149_s = 8388607
+        elif sub_s13_10_s13_10_s13_10_p10_149_s < -8388608:
             status[0] |= FLAG_OVERFLOW
-            sub_s13_10_s13_10_s13_10_p10_78_s = -8388608
-        sub_s13_10_s13_10_s13_10_p10_78_ret = sub_s13_10_s13_10_s13_10_p10_78_s
-        predict_70_dfr = sub_s13_10_s13_10_s13_10_p10_78_ret
-        mul_u2_14_s13_10_s15_24_p01_79_a = fpc[FP_PRED]
-        if mul_u2_14_s13_10_s15_24_p01_79_a > 65535:
+            sub_s13_10_s13_10_s13_10_p10_149_s = -8388608
+        sub_s13_10_s13_10_s13_10_p10_149_ret = sub_s13_10_s13_10_s13_10_p10_149_s
+        predict_141_dfr = sub_s13_10_s13_10_s13_10_p10_149_ret
+        mul_u2_14_s13_10_s15_24_p01_150_a = fpc[FP_PRED]
+        if mul_u2_14_s13_10_s15_24_p01_150_a > 65535:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_14_s13_10_s15_24_p01_79_a = 65535
-        elif mul_u2_14_s13_10_s15_24_p01_79_a < 0:
+            mul_u2_14_s13_10_s15_24_p01_150_a = 65535
+        elif mul_u2_14_s13_10_s15_24_p01_150_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_14_s13_10_s15_24_p01_79_a = 0
-        mul_u2_14_s13_10_s15_24_p01_79_p = mul_u2_14_s13_10_s15_24_p01_79_a * predict_70_dfr
-        mul_u2_14_s13_10_s15_24_p01_79_ret = mul_u2_14_s13_10_s15_24_p01_79_p
-        predict_70_pdf = mul_u2_14_s13_10_s15_24_p01_79_ret
-        add_s13_10_s15_24_s15_8_p11_80_s = (predict_70_fdc << 14) + predict_70_pdf
-        add_s13_10_s15_24_s15_8_p11_80_s = add_s13_10_s15_24_s15_8_p11_80_s + 32768 >> 16
-        if add_s13_10_s15_24_s15_8_p11_80_s > 8388607:
+            mul_u2_14_s13_10_s15_24_p01_150_a = 0
+        mul_u2_14_s13_10_s15_24_p01_150_p = mul_u2_14_s13_10_s15_24_p01_150_a * predict_141_dfr
+        mul_u2_14_s13_10_s15_24_p01_150_ret = mul_u2_14_s13_10_s15_24_p01_150_p
+        predict_141_pdf = mul_u2_14_s13_10_s15_24_p01_150_ret
+        add_s13_10_s15_24_s15_8_p11_151_s = (predict_141_fdc << 14) + predict_141_pdf
+        add_s13_10_s15_24_s15_8_p11_151_s = add_s13_10_s15_24_s15_8_p11_151_s + 32768 >> 16
+        if add_s13_10_s15_24_s15_8_p11_151_s > 8388607:
             status[0] |= FLAG_OVERFLOW
-            add_s13_10_s15_24_s15_8_p11_80_s = 8388607
-        elif add_s13_10_s15_24_s15_8_p11_80_s < -8388608:
+            add_s13_10_s15_24_s15_8_p11_151_s = 8388607
+        elif add_s13_10_s15_24_s15_8_p11_151_s < -8388608:
             status[0] |= FLAG_OVERFLOW
-            add_s13_10_s15_24_s15_8_p11_80_s = -8388608
-        add_s13_10_s15_24_s15_8_p11_80_ret = add_s13_10_s15_24_s15_8_p11_80_s
-        predict_70_fdp = add_s13_10_s15_24_s15_8_p11_80_ret
-        sub_s15_8_s15_8_s16_8_p10_81_b = fstate[c, FS_FDP]
-        if sub_s15_8_s15_8_s16_8_p10_81_b > 8388607:
+            add_s13_10_s15_24_s15_8_p11_151_s = -8388608
+        add_s13_10_s15_24_s15_8_p11_151_ret = add_s13_10_s15_24_s15_8_p11_151_s
+        predict_141_fdp = add_s13_10_s15_24_s15_8_p11_151_ret
+        sub_s15_8_s15_8_s16_8_p10_152_b = fstate[c, FS_FDP]
+        if sub_s15_8_s15_8_s16_8_p10_152_b > 8388607:
             status[0] |= FLAG_BAD_INPUT
-            sub_s15_8_s15_8_s16_8_p10_81_b = 8388607
-        elif sub_s15_8_s15_8_s16_8_p10_81_b < -8388608:
+            sub_s15_8_s15_8_s16_8_p10_152_b = 8388607
+        elif sub_s15_8_s15_8_s16_8_p10_152_b < -8388608:
             status[0] |= FLAG_BAD_INPUT
-            sub_s15_8_s15_8_s16_8_p10_81_b = -8388608
-        sub_s15_8_s15_8_s16_8_p10_81_s = predict_70_fdp - sub_s15_8_s15_8_s16_8_p10_81_b
-        sub_s15_8_s15_8_s16_8_p10_81_ret = sub_s15_8_s15_8_s16_8_p10_81_s
-        predict_70_dfd = sub_s15_8_s15_8_s16_8_p10_81_ret
-        sub_s19_0_s19_0_s20_0_p10_82_b = fstate[c, FS_DV]
-        if sub_s19_0_s19_0_s20_0_p10_82_b > 524287:
+            sub_s15_8_s15_8_s16_8_p10_152_b = -8388608
+        sub_s15_8_s15_8_s16_8_p10_152_s = predict_141_fdp - sub_s15_8_s15_8_s16_8_p10_152_b
+        sub_s15_8_s15_8_s16_8_p10_152_ret = sub_s15_8_s15_8_s16_8_p10_152_s
+        predict_141_dfd = sub_s15_8_s15_8_s16_8_p10_152_ret
+        sub_s19_0_s19_0_s20_0_p10_153_b = fstate[c, FS_DV]
+        if sub_s19_0_s19_0_s20_0_p10_153_b > 524287:
             status[0] |= FLAG_BAD_INPUT
-            sub_s19_0_s19_0_s20_0_p10_82_b = 524287
-        elif sub_s19_0_s19_0_s20_0_p10_82_b < -524288:
+            sub_s19_0_s19_0_s20_0_p10_153_b = 524287
+        elif sub_s19_0_s19_0_s20_0_p10_153_b < -524288:
             status[0] |= FLAG_BAD_INPUT
-            sub_s19_0_s19_0_s20_0_p10_82_b = -524288
-        sub_s19_0_s19_0_s20_0_p10_82_s = predict_70_dv - sub_s19_0_s19_0_s20_0_p10_82_b
-        sub_s19_0_s19_0_s20_0_p10_82_ret = sub_s19_0_s19_0_s20_0_p10_82_s
-        predict_70_ddv = sub_s19_0_s19_0_s20_0_p10_82_ret
-        mul_u2_14_s20_0_s22_14_p01_83_a = fpc[FP_PRED]
-        if mul_u2_14_s20_0_s22_14_p01_83_a > 65535:
+            sub_s19_0_s19_0_s20_0_p10_153_b = -524288
+        sub_s19_0_s19_0_s20_0_p10_153_s = predict_141_dv - sub_s19_0_s19_0_s20_0_p10_153_b
+        sub_s19_0_s19_0_s20_0_p10_153_ret = sub_s19_0_s19_0_s20_0_p10_153_s
+        predict_141_ddv = sub_s19_0_s19_0_s20_0_p10_153_ret
+        mul_u2_14_s20_0_s22_14_p01_154_a = fpc[FP_PRED]
+        if mul_u2_14_s20_0_s22_14_p01_154_a > 65535:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_14_s20_0_s22_14_p01_83_a = 65535
-        elif mul_u2_14_s20_0_s22_14_p01_83_a < 0:
+            mul_u2_14_s20_0_s22_14_p01_154_a = 65535
+        elif mul_u2_14_s20_0_s22_14_p01_154_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_14_s20_0_s22_14_p01_83_a = 0
-        mul_u2_14_s20_0_s22_14_p01_83_p = mul_u2_14_s20_0_s22_14_p01_83_a * predict_70_ddv
-        mul_u2_14_s20_0_s22_14_p01_83_ret = mul_u2_14_s20_0_s22_14_p01_83_p
-        predict_70_pdv = mul_u2_14_s20_0_s22_14_p01_83_ret
-        add_s19_0_s22_14_s22_2_p11_84_s = (predict_70_dv << 14) + predict_70_pdv
-        add_s19_0_s22_14_s22_2_p11_84_s = add_s19_0_s22_14_s22_2_p11_84_s + 2048 >> 12
-        if add_s19_0_s22_14_s22_2_p11_84_s > 16777215:
+            mul_u2_14_s20_0_s22_14_p01_154_a = 0
+        mul_u2_14_s20_0_s22_14_p01_154_p = mul_u2_14_s20_0_s22_14_p01_154_a * predict_141_ddv
+        mul_u2_14_s20_0_s22_14_p01_154_ret = mul_u2_14_s20_0_s22_14_p01_154_p
+        predict_141_pdv = mul_u2_14_s20_0_s22_14_p01_154_ret
+        add_s19_0_s22_14_s22_2_p11_155_s = (predict_141_dv << 14) + predict_141_pdv
+        add_s19_0_s22_14_s22_2_p11_155_s = add_s19_0_s22_14_s22_2_p11_155_s + 2048 >> 12
+        if add_s19_0_s22_14_s22_2_p11_155_s > 16777215:
             status[0] |= FLAG_OVERFLOW
-            add_s19_0_s22_14_s22_2_p11_84_s = 16777215
-        elif add_s19_0_s22_14_s22_2_p11_84_s < -16777216:
+            add_s19_0_s22_14_s22_2_p11_155_s = 16777215
+        elif add_s19_0_s22_14_s22_2_p11_155_s < -16777216:
             status[0] |= FLAG_OVERFLOW
-            add_s19_0_s22_14_s22_2_p11_84_s = -16777216
-        add_s19_0_s22_14_s22_2_p11_84_ret = add_s19_0_s22_14_s22_2_p11_84_s
-        predict_70_dvp = add_s19_0_s22_14_s22_2_p11_84_ret
-        mul_um24_41_s22_2_sm3_27_p01_85_a = fpc[FP_C_FF]
-        if mul_um24_41_s22_2_sm3_27_p01_85_a > 131071:
+            add_s19_0_s22_14_s22_2_p11_155_s = -16777216
+        add_s19_0_s22_14_s22_2_p11_155_ret = add_s19_0_s22_14_s22_2_p11_155_s
+        predict_141_dvp = add_s19_0_s22_14_s22_2_p11_155_ret
+        mul_um24_41_s22_2_sm3_27_p01_156_a = fpc[FP_C_FF]
+        if mul_um24_41_s22_2_sm3_27_p01_156_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um24_41_s22_2_sm3_27_p01_85_a = 131071
-        elif mul_um24_41_s22_2_sm3_27_p01_85_a < 0:
+            mul_um24_41_s22_2_sm3_27_p01_156_a = 131071
+        elif mul_um24_41_s22_2_sm3_27_p01_156_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um24_41_s22_2_sm3_27_p01_85_a = 0
-        mul_um24_41_s22_2_sm3_27_p01_85_p = mul_um24_41_s22_2_sm3_27_p01_85_a * predict_70_dvp
-        mul_um24_41_s22_2_sm3_27_p01_85_p = mul_um24_41_s22_2_sm3_27_p01_85_p + 32768 >> 16
-        if mul_um24_41_s22_2_sm3_27_p01_85_p > 16777215:
+            mul_um24_41_s22_2_sm3_27_p01_156_a = 0
+        mul_um24_41_s22_2_sm3_27_p01_156_p = mul_um24_41_s22_2_sm3_27_p01_156_a * predict_141_dvp
+        mul_um24_41_s22_2_sm3_27_p01_156_p = mul_um24_41_s22_2_sm3_27_p01_156_p + 32768 >> 16
+        if mul_um24_41_s22_2_sm3_27_p01_156_p > 16777215:
             status[0] |= FLAG_OVERFLOW
-            mul_um24_41_s22_2_sm3_27_p01_85_p = 16777215
-        elif mul_um24_41_s22_2_sm3_27_p01_85_p < -16777216:
+            mul_um24_41_s22_2_sm3_27_p01_156_p = 16777215
+        elif mul_um24_41_s22_2_sm3_27_p01_156_p < -16777216:
             status[0] |= FLAG_OVERFLOW
-            mul_um24_41_s22_2_sm3_27_p01_85_p = -16777216
-        mul_um24_41_s22_2_sm3_27_p01_85_ret = mul_um24_41_s22_2_sm3_27_p01_85_p
-        predict_70_ff = mul_um24_41_s22_2_sm3_27_p01_85_ret
-        fint[c, FI_FD_C] = predict_70_fdc
-        fint[c, FI_DV] = predict_70_dv
-        fint[c, FI_DV_B] = predict_70_dvb
-        fint[c, FI_DV_P] = predict_70_dvp
-        fint[c, FI_FF] = predict_70_ff
-        fint[c, FI_FD_P] = predict_70_fdp
-        fint[c, FI_DFD] = predict_70_dfd
-        predict_70_ret = (predict_70_fdc, predict_70_dv, predict_70_dvb, predict_70_fdp, predict_70_dfd, predict_70_ff)
-        fixed_inner_69_fdc, fixed_inner_69_dv, fixed_inner_69_dvb, fixed_inner_69_fdp, fixed_inner_69_dfd, fixed_inner_69_ff = predict_70_ret
-        mul_um11_28_s13_10_s3_38_87_a = fpc[FP_KINVF]
-        mul_um11_28_s13_10_s3_38_87_b = fixed_inner_69_fdc
-        if mul_um11_28_s13_10_s3_38_87_a > 131071:
+            mul_um24_41_s22_2_sm3_27_p01_156_p = -16777216
+        mul_um24_41_s22_2_sm3_27_p01_156_ret = mul_um24_41_s22_2_sm3_27_p01_156_p
+        predict_141_ff = mul_um24_41_s22_2_sm3_27_p01_156_ret
+        fint[c, FI_FD_C] = predict_141_fdc
+        fint[c, FI_DV] = predict_141_dv
+        fint[c, FI_DV_B] = predict_141_dvb
+        fint[c, FI_DV_P] = predict_141_dvp
+        fint[c, FI_FF] = predict_141_ff
+        fint[c, FI_FD_P] = predict_141_fdp
+        fint[c, FI_DFD] = predict_141_dfd
+        predict_141_ret = (predict_141_fdc, predict_141_dv, predict_141_dvb, predict_141_fdp, predict_141_dfd, predict_141_ff)
+        fixed_inner_140_fdc, fixed_inner_140_dv, fixed_inner_140_dvb, fixed_inner_140_fdp, fixed_inner_140_dfd, fixed_inner_140_ff = predict_141_ret
+        mul_um11_28_s13_10_s3_38_158_a = fpc[FP_KINVF]
+        mul_um11_28_s13_10_s3_38_158_b = fixed_inner_140_fdc
+        if mul_um11_28_s13_10_s3_38_158_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um11_28_s13_10_s3_38_87_a = 131071
-        elif mul_um11_28_s13_10_s3_38_87_a < 0:
+            mul_um11_28_s13_10_s3_38_158_a = 131071
+        elif mul_um11_28_s13_10_s3_38_158_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um11_28_s13_10_s3_38_87_a = 0
-        if mul_um11_28_s13_10_s3_38_87_b > 8388607:
+            mul_um11_28_s13_10_s3_38_158_a = 0
+        if mul_um11_28_s13_10_s3_38_158_b > 8388607:
             status[0] |= FLAG_BAD_INPUT
-            mul_um11_28_s13_10_s3_38_87_b = 8388607
-        elif mul_um11_28_s13_10_s3_38_87_b < -8388608:
+            mul_um11_28_s13_10_s3_38_158_b = 8388607
+        elif mul_um11_28_s13_10_s3_38_158_b < -8388608:
             status[0] |= FLAG_BAD_INPUT
-            mul_um11_28_s13_10_s3_38_87_b = -8388608
-        mul_um11_28_s13_10_s3_38_87_p = mul_um11_28_s13_10_s3_38_87_a * mul_um11_28_s13_10_s3_38_87_b
-        mul_um11_28_s13_10_s3_38_87_ret = mul_um11_28_s13_10_s3_38_87_p
-        trim_86_e1 = mul_um11_28_s13_10_s3_38_87_ret
-        mul_um17_34_s19_0_s3_38_88_a = fpc[FP_KF]
-        mul_um17_34_s19_0_s3_38_88_b = sfull[c, 4]
-        if mul_um17_34_s19_0_s3_38_88_a > 131071:
+            mul_um11_28_s13_10_s3_38_158_b = -8388608
+        mul_um11_28_s13_10_s3_38_158_p = mul_um11_28_s13_10_s3_38_158_a * mul_um11_28_s13_10_s3_38_158_b
+        mul_um11_28_s13_10_s3_38_158_ret = mul_um11_28_s13_10_s3_38_158_p
+        trim_157_e1 = mul_um11_28_s13_10_s3_38_158_ret
+        mul_um17_34_s19_0_s3_38_159_a = fpc[FP_KF]
+        mul_um17_34_s19_0_s3_38_159_b = sfull[c, 4]
+        if mul_um17_34_s19_0_s3_38_159_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um17_34_s19_0_s3_38_88_a = 131071
-        elif mul_um17_34_s19_0_s3_38_88_a < 0:
+            mul_um17_34_s19_0_s3_38_159_a = 131071
+        elif mul_um17_34_s19_0_s3_38_159_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um17_34_s19_0_s3_38_88_a = 0
-        if mul_um17_34_s19_0_s3_38_88_b > 524287:
+            mul_um17_34_s19_0_s3_38_159_a = 0
+        if mul_um17_34_s19_0_s3_38_159_b > 524287:
             status[0] |= FLAG_BAD_INPUT
-            mul_um17_34_s19_0_s3_38_88_b = 524287
-        elif mul_um17_34_s19_0_s3_38_88_b < -524288:
+            mul_um17_34_s19_0_s3_38_159_b = 524287
+        elif mul_um17_34_s19_0_s3_38_159_b < -524288:
             status[0] |= FLAG_BAD_INPUT
-            mul_um17_34_s19_0_s3_38_88_b = -524288
-        mul_um17_34_s19_0_s3_38_88_p = mul_um17_34_s19_0_s3_38_88_a * mul_um17_34_s19_0_s3_38_88_b
-        mul_um17_34_s19_0_s3_38_88_p = mul_um17_34_s19_0_s3_38_88_p << 4
-        mul_um17_34_s19_0_s3_38_88_ret = mul_um17_34_s19_0_s3_38_88_p
-        trim_86_e2 = mul_um17_34_s19_0_s3_38_88_ret
-        sub_s3_38_s3_38_s3_38_p11_89_s = trim_86_e1 - trim_86_e2
-        if sub_s3_38_s3_38_s3_38_p11_89_s > 2199023255551:
+            mul_um17_34_s19_0_s3_38_159_b = -524288
+        mul_um17_34_s19_0_s3_38_159_p = mul_um17_34_s19_0_s3_38_159_a * mul_um17_34_s19_0_s3_38_159_b
+        mul_um17_34_s19_0_s3_38_159_p = mul_um17_34_s19_0_s3_38_159_p << 4
+        mul_um17_34_s19_0_s3_38_159_ret = mul_um17_34_s19_0_s3_38_159_p
+        trim_157_e2 = mul_um17_34_s19_0_s3_38_159_ret
+        sub_s3_38_s3_38_s3_38_p11_160_s = trim_157_e1 - trim_157_e2
+        if sub_s3_38_s3_38_s3_38_p11_160_s > 2199023255551:
             status[0] |= FLAG_OVERFLOW
-            sub_s3_38_s3_38_s3_38_p11_89_s = 2199023255551
-        elif sub_s3_38_s3_38_s3_38_p11_89_s < -2199023255552:
+            sub_s3_38_s3_38_s3_38_p11_160_s = 2199023255551
+        elif sub_s3_38_s3_38_s3_38_p11_160_s < -2199023255552:
             status[0] |= FLAG_OVERFLOW
-            sub_s3_38_s3_38_s3_38_p11_89_s = -2199023255552
-        sub_s3_38_s3_38_s3_38_p11_89_ret = sub_s3_38_s3_38_s3_38_p11_89_s
-        resize_s3_38_s2_14_p1_90_r = sub_s3_38_s3_38_s3_38_p11_89_ret
-        resize_s3_38_s2_14_p1_90_r = resize_s3_38_s2_14_p1_90_r + 8388608 >> 24
-        if resize_s3_38_s2_14_p1_90_r > 65535:
+            sub_s3_38_s3_38_s3_38_p11_160_s = -2199023255552
+        sub_s3_38_s3_38_s3_38_p11_160_ret = sub_s3_38_s3_38_s3_38_p11_160_s
+        resize_s3_38_s2_14_p1_161_r = sub_s3_38_s3_38_s3_38_p11_160_ret
+        resize_s3_38_s2_14_p1_161_r = resize_s3_38_s2_14_p1_161_r + 8388608 >> 24
+        if resize_s3_38_s2_14_p1_161_r > 65535:
             status[0] |= FLAG_OVERFLOW
-            resize_s3_38_s2_14_p1_90_r = 65535
-        elif resize_s3_38_s2_14_p1_90_r < -65536:
+            resize_s3_38_s2_14_p1_161_r = 65535
+        elif resize_s3_38_s2_14_p1_161_r < -65536:
             status[0] |= FLAG_OVERFLOW
-            resize_s3_38_s2_14_p1_90_r = -65536
-        resize_s3_38_s2_14_p1_90_ret = resize_s3_38_s2_14_p1_90_r
-        trim_86_ef = resize_s3_38_s2_14_p1_90_ret
-        thist[c, p] = trim_86_ef
-        trim_86_hc = thist[c]
-        trim_86_di, trim_86_dd = glpair_s2_14_s1_22_s10_13_s3_21_s13_11(trim_86_hc, p, tw_int[c], tw_der[c], status)
-        mul_u10_7_s2_14_s12_21_p01_91_a = fkc[c, FK_KP]
-        if mul_u10_7_s2_14_s12_21_p01_91_a > 131071:
+            resize_s3_38_s2_14_p1_161_r = -65536
+        resize_s3_38_s2_14_p1_161_ret = resize_s3_38_s2_14_p1_161_r
+        trim_157_ef = resize_s3_38_s2_14_p1_161_ret
+        thist[c, p] = trim_157_ef
+        trim_157_hc = thist[c]
+        trim_157_di, trim_157_dd = glpair_s2_14_s1_22_s10_13_s3_21_s13_11(trim_157_hc, p, tw_int[c], tw_der[c], status)
+        mul_u10_7_s2_14_s12_21_p01_162_a = fkc[c, FK_KP]
+        if mul_u10_7_s2_14_s12_21_p01_162_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u10_7_s2_14_s12_21_p01_91_a = 131071
-        elif mul_u10_7_s2_14_s12_21_p01_91_a < 0:
+            mul_u10_7_s2_14_s12_21_p01_162_a = 131071
+        elif mul_u10_7_s2_14_s12_21_p01_162_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u10_7_s2_14_s12_21_p01_91_a = 0
-        mul_u10_7_s2_14_s12_21_p01_91_p = mul_u10_7_s2_14_s12_21_p01_91_a * trim_86_ef
-        mul_u10_7_s2_14_s12_21_p01_91_ret = mul_u10_7_s2_14_s12_21_p01_91_p
-        trim_86_up = mul_u10_7_s2_14_s12_21_p01_91_ret
-        mul_u11_6_s3_21_s13_28_92_a = fkc[c, FK_KI]
-        mul_u11_6_s3_21_s13_28_92_b = trim_86_di
-        if mul_u11_6_s3_21_s13_28_92_a > 131071:
+            mul_u10_7_s2_14_s12_21_p01_162_a = 0
+        mul_u10_7_s2_14_s12_21_p01_162_p = mul_u10_7_s2_14_s12_21_p01_162_a * trim_157_ef
+        mul_u10_7_s2_14_s12_21_p01_162_ret = mul_u10_7_s2_14_s12_21_p01_162_p
+        trim_157_up = mul_u10_7_s2_14_s12_21_p01_162_ret
+        mul_u11_6_s3_21_s13_28_163_a = fkc[c, FK_KI]
+        mul_u11_6_s3_21_s13_28_163_b = trim_157_di
+        if mul_u11_6_s3_21_s13_28_163_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u11_6_s3_21_s13_28_92_a = 131071
-        elif mul_u11_6_s3_21_s13_28_92_a < 0:
+            mul_u11_6_s3_21_s13_28_163_a = 131071
+        elif mul_u11_6_s3_21_s13_28_163_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u11_6_s3_21_s13_28_92_a = 0
-        if mul_u11_6_s3_21_s13_28_92_b > 16777215:
+            mul_u11_6_s3_21_s13_28_163_a = 0
+        if mul_u11_6_s3_21_s13_28_163_b > 16777215:
             status[0] |= FLAG_BAD_INPUT
-            mul_u11_6_s3_21_s13_28_92_b = 16777215
-        elif mul_u11_6_s3_21_s13_28_92_b < -16777216:
+            mul_u11_6_s3_21_s13_28_163_b = 16777215
+        elif mul_u11_6_s3_21_s13_28_163_b < -16777216:
             status[0] |= FLAG_BAD_INPUT
-            mul_u11_6_s3_21_s13_28_92_b = -16777216
-        mul_u11_6_s3_21_s13_28_92_p = mul_u11_6_s3_21_s13_28_92_a * mul_u11_6_s3_21_s13_28_92_b
-        if mul_u11_6_s3_21_s13_28_92_p > 1099511627775:
+            mul_u11_6_s3_21_s13_28_163_b = -16777216
+        mul_u11_6_s3_21_s13_28_163_p = mul_u11_6_s3_21_s13_28_163_a * mul_u11_6_s3_21_s13_28_163_b
+        if mul_u11_6_s3_21_s13_28_163_p > 1099511627775:
             status[0] |= FLAG_OVERFLOW
-            mul_u11_6_s3_21_s13_28_92_p = 2199023255551
-        elif mul_u11_6_s3_21_s13_28_92_p < -1099511627776:
+            mul_u11_6_s3_21_s13_28_163_p = 2199023255551
+        elif mul_u11_6_s3_21_s13_28_163_p < -1099511627776:
             status[0] |= FLAG_OVERFLOW
-            mul_u11_6_s3_21_s13_28_92_p = -2199023255552
+            mul_u11_6_s3_21_s13_28_163_p = -2199023255552
         else:
-            mul_u11_6_s3_21_s13_28_92_p = mul_u11_6_s3_21_s13_28_92_p << 1
-        mul_u11_6_s3_21_s13_28_92_ret = mul_u11_6_s3_21_s13_28_92_p
-        trim_86_uiw = mul_u11_6_s3_21_s13_28_92_ret
-        _sat_93_lim = fpc[FP_UI_LIM]
-        if trim_86_uiw > _sat_93_lim:
+            mul_u11_6_s3_21_s13_28_163_p = mul_u11_6_s3_21_s13_28_163_p << 1
+        mul_u11_6_s3_21_s13_28_163_ret = mul_u11_6_s3_21_s13_28_163_p
+        trim_157_uiw = mul_u11_6_s3_21_s13_28_163_ret
+        _sat_164_lim = fpc[FP_UI_LIM]
+        if trim_157_uiw > _sat_164_lim:
             status[FSC_UI] += 1
-            _sat_93_ret = _sat_93_lim
-        elif trim_86_uiw < -_sat_93_lim:
+            _sat_164_ret = _sat_164_lim
+        elif trim_157_uiw < -_sat_164_lim:
             status[FSC_UI] += 1
-            _sat_93_ret = -_sat_93_lim
+            _sat_164_ret = -_sat_164_lim
         else:
-            _sat_93_ret = trim_86_uiw
-        resize_s13_28_s13_28_94_r = _sat_93_ret
-        if resize_s13_28_s13_28_94_r > 2199023255551:
+            _sat_164_ret = trim_157_uiw
+        resize_s13_28_s13_28_165_r = _sat_164_ret
+        if resize_s13_28_s13_28_165_r > 2199023255551:
             status[0] |= FLAG_BAD_INPUT
-            resize_s13_28_s13_28_94_r = 2199023255551
-        elif resize_s13_28_s13_28_94_r < -2199023255552:
+            resize_s13_28_s13_28_165_r = 2199023255551
+        elif resize_s13_28_s13_28_165_r < -2199023255552:
             status[0] |= FLAG_BAD_INPUT
-            resize_s13_28_s13_28_94_r = -2199023255552
-        resize_s13_28_s13_28_94_ret = resize_s13_28_s13_28_94_r
-        trim_86_ui = resize_s13_28_s13_28_94_ret
-        mul_u2_15_s13_11_s15_26_95_a = fkc[c, FK_KD]
-        mul_u2_15_s13_11_s15_26_95_b = trim_86_dd
-        if mul_u2_15_s13_11_s15_26_95_a > 131071:
+            resize_s13_28_s13_28_165_r = -2199023255552
+        resize_s13_28_s13_28_165_ret = resize_s13_28_s13_28_165_r
+        trim_157_ui = resize_s13_28_s13_28_165_ret
+        mul_u2_15_s13_11_s15_26_166_a = fkc[c, FK_KD]
+        mul_u2_15_s13_11_s15_26_166_b = trim_157_dd
+        if mul_u2_15_s13_11_s15_26_166_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_15_s13_11_s15_26_95_a = 131071
-        elif mul_u2_15_s13_11_s15_26_95_a < 0:
+            mul_u2_15_s13_11_s15_26_166_a = 131071
+        elif mul_u2_15_s13_11_s15_26_166_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_15_s13_11_s15_26_95_a = 0
-        if mul_u2_15_s13_11_s15_26_95_b > 16777215:
+            mul_u2_15_s13_11_s15_26_166_a = 0
+        if mul_u2_15_s13_11_s15_26_166_b > 16777215:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_15_s13_11_s15_26_95_b = 16777215
-        elif mul_u2_15_s13_11_s15_26_95_b < -16777216:
+            mul_u2_15_s13_11_s15_26_166_b = 16777215
+        elif mul_u2_15_s13_11_s15_26_166_b < -16777216:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_15_s13_11_s15_26_95_b = -16777216
-        mul_u2_15_s13_11_s15_26_95_p = mul_u2_15_s13_11_s15_26_95_a * mul_u2_15_s13_11_s15_26_95_b
-        mul_u2_15_s13_11_s15_26_95_ret = mul_u2_15_s13_11_s15_26_95_p
-        trim_86_ud = mul_u2_15_s13_11_s15_26_95_ret
-        add_s12_21_s13_28_s15_28_p11_96_s = (trim_86_up << 7) + trim_86_ui
-        add_s12_21_s13_28_s15_28_p11_96_ret = add_s12_21_s13_28_s15_28_p11_96_s
-        trim_86_ua = add_s12_21_s13_28_s15_28_p11_96_ret
-        add_s15_28_s15_26_s15_28_p11_97_s = trim_86_ua + (trim_86_ud << 2)
-        if add_s15_28_s15_26_s15_28_p11_97_s > 8796093022207:
+            mul_u2_15_s13_11_s15_26_166_b = -16777216
+        mul_u2_15_s13_11_s15_26_166_p = mul_u2_15_s13_11_s15_26_166_a * mul_u2_15_s13_11_s15_26_166_b
+        mul_u2_15_s13_11_s15_26_166_ret = mul_u2_15_s13_11_s15_26_166_p
+        trim_157_ud = mul_u2_15_s13_11_s15_26_166_ret
+        add_s12_21_s13_28_s15_28_p11_167_s = (trim_157_up << 7) + trim_157_ui
+        add_s12_21_s13_28_s15_28_p11_167_ret = add_s12_21_s13_28_s15_28_p11_167_s
+        trim_157_ua = add_s12_21_s13_28_s15_28_p11_167_ret
+        add_s15_28_s15_26_s15_28_p11_168_s = trim_157_ua + (trim_157_ud << 2)
+        if add_s15_28_s15_26_s15_28_p11_168_s > 8796093022207:
             status[0] |= FLAG_OVERFLOW
-            add_s15_28_s15_26_s15_28_p11_97_s = 8796093022207
-        elif add_s15_28_s15_26_s15_28_p11_97_s < -8796093022208:
+            add_s15_28_s15_26_s15_28_p11_168_s = 8796093022207
+        elif add_s15_28_s15_26_s15_28_p11_168_s < -8796093022208:
             status[0] |= FLAG_OVERFLOW
-            add_s15_28_s15_26_s15_28_p11_97_s = -8796093022208
-        add_s15_28_s15_26_s15_28_p11_97_ret = add_s15_28_s15_26_s15_28_p11_97_s
-        trim_86_ua = add_s15_28_s15_26_s15_28_p11_97_ret
-        resize_s15_28_s15_9_p1_98_r = trim_86_ua
-        resize_s15_28_s15_9_p1_98_r = resize_s15_28_s15_9_p1_98_r + 262144 >> 19
-        if resize_s15_28_s15_9_p1_98_r > 16777215:
+            add_s15_28_s15_26_s15_28_p11_168_s = -8796093022208
+        add_s15_28_s15_26_s15_28_p11_168_ret = add_s15_28_s15_26_s15_28_p11_168_s
+        trim_157_ua = add_s15_28_s15_26_s15_28_p11_168_ret
+        resize_s15_28_s15_9_p1_169_r = trim_157_ua
+        resize_s15_28_s15_9_p1_169_r = resize_s15_28_s15_9_p1_169_r + 262144 >> 19
+        if resize_s15_28_s15_9_p1_169_r > 16777215:
             status[0] |= FLAG_OVERFLOW
-            resize_s15_28_s15_9_p1_98_r = 16777215
-        resize_s15_28_s15_9_p1_98_ret = resize_s15_28_s15_9_p1_98_r
-        trim_86_ut = resize_s15_28_s15_9_p1_98_ret
-        fint[c, FI_EF] = trim_86_ef
-        fint[c, FI_D_INT] = trim_86_di
-        fint[c, FI_D_DER] = trim_86_dd
-        fint[c, FI_UP] = trim_86_up
-        fint[c, FI_UI] = trim_86_ui
-        fint[c, FI_UD] = trim_86_ud
-        fint[c, FI_U_TRIM] = trim_86_ut
-        trim_86_ret = (trim_86_ef, trim_86_ut)
-        fixed_inner_69_ef, fixed_inner_69_ut = trim_86_ret
-        resize_u2_30_u2_15_100_r = fstate[c, FS_KFF]
-        if resize_u2_30_u2_15_100_r > 4294967295:
+            resize_s15_28_s15_9_p1_169_r = 16777215
+        resize_s15_28_s15_9_p1_169_ret = resize_s15_28_s15_9_p1_169_r
+        trim_157_ut = resize_s15_28_s15_9_p1_169_ret
+        fint[c, FI_EF] = trim_157_ef
+        fint[c, FI_D_INT] = trim_157_di
+        fint[c, FI_D_DER] = trim_157_dd
+        fint[c, FI_UP] = trim_157_up
+        fint[c, FI_UI] = trim_157_ui
+        fint[c, FI_UD] = trim_157_ud
+        fint[c, FI_U_TRIM] = trim_157_ut
+        trim_157_ret = (trim_157_ef, trim_157_ut)
+        fixed_inner_140_ef, fixed_inner_140_ut = trim_157_ret
+        resize_u2_30_u2_15_171_r = fstate[c, FS_KFF]
+        if resize_u2_30_u2_15_171_r > 4294967295:
             status[0] |= FLAG_BAD_INPUT
-            resize_u2_30_u2_15_100_r = 4294967295
-        elif resize_u2_30_u2_15_100_r < 0:
+            resize_u2_30_u2_15_171_r = 4294967295
+        elif resize_u2_30_u2_15_171_r < 0:
             status[0] |= FLAG_BAD_INPUT
-            resize_u2_30_u2_15_100_r = 0
-        resize_u2_30_u2_15_100_r = resize_u2_30_u2_15_100_r + 16384 >> 15
-        if resize_u2_30_u2_15_100_r > 131071:
+            resize_u2_30_u2_15_171_r = 0
+        resize_u2_30_u2_15_171_r = resize_u2_30_u2_15_171_r + 16384 >> 15
+        if resize_u2_30_u2_15_171_r > 131071:
             status[0] |= FLAG_OVERFLOW
-            resize_u2_30_u2_15_100_r = 131071
-        resize_u2_30_u2_15_100_ret = resize_u2_30_u2_15_100_r
-        flow_demand_99_kffb = resize_u2_30_u2_15_100_ret
-        mul_um20_37_s16_8_sm1_40_101_a = fpc[FP_C_RATE]
-        mul_um20_37_s16_8_sm1_40_101_b = fixed_inner_69_dfd
-        if mul_um20_37_s16_8_sm1_40_101_a > 131071:
+            resize_u2_30_u2_15_171_r = 131071
+        resize_u2_30_u2_15_171_ret = resize_u2_30_u2_15_171_r
+        flow_demand_170_kffb = resize_u2_30_u2_15_171_ret
+        mul_um20_37_s16_8_sm1_40_172_a = fpc[FP_C_RATE]
+        mul_um20_37_s16_8_sm1_40_172_b = fixed_inner_140_dfd
+        if mul_um20_37_s16_8_sm1_40_172_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um20_37_s16_8_sm1_40_101_a = 131071
-        elif mul_um20_37_s16_8_sm1_40_101_a < 0:
+            mul_um20_37_s16_8_sm1_40_172_a = 131071
+        elif mul_um20_37_s16_8_sm1_40_172_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um20_37_s16_8_sm1_40_101_a = 0
-        if mul_um20_37_s16_8_sm1_40_101_b > 16777215:
+            mul_um20_37_s16_8_sm1_40_172_a = 0
+        if mul_um20_37_s16_8_sm1_40_172_b > 16777215:
             status[0] |= FLAG_BAD_INPUT
-            mul_um20_37_s16_8_sm1_40_101_b = 16777215
-        elif mul_um20_37_s16_8_sm1_40_101_b < -16777216:
+            mul_um20_37_s16_8_sm1_40_172_b = 16777215
+        elif mul_um20_37_s16_8_sm1_40_172_b < -16777216:
             status[0] |= FLAG_BAD_INPUT
-            mul_um20_37_s16_8_sm1_40_101_b = -16777216
-        mul_um20_37_s16_8_sm1_40_101_p = mul_um20_37_s16_8_sm1_40_101_a * mul_um20_37_s16_8_sm1_40_101_b
-        mul_um20_37_s16_8_sm1_40_101_p = mul_um20_37_s16_8_sm1_40_101_p + 16 >> 5
-        mul_um20_37_s16_8_sm1_40_101_ret = mul_um20_37_s16_8_sm1_40_101_p
-        flow_demand_99_r1 = mul_um20_37_s16_8_sm1_40_101_ret
-        mul_um20_37_s15_8_sm1_40_102_a = fkc[c, FK_C_KF]
-        mul_um20_37_s15_8_sm1_40_102_b = fixed_inner_69_fdp
-        if mul_um20_37_s15_8_sm1_40_102_a > 131071:
+            mul_um20_37_s16_8_sm1_40_172_b = -16777216
+        mul_um20_37_s16_8_sm1_40_172_p = mul_um20_37_s16_8_sm1_40_172_a * mul_um20_37_s16_8_sm1_40_172_b
+        mul_um20_37_s16_8_sm1_40_172_p = mul_um20_37_s16_8_sm1_40_172_p + 16 >> 5
+        mul_um20_37_s16_8_sm1_40_172_ret = mul_um20_37_s16_8_sm1_40_172_p
+        flow_demand_170_r1 = mul_um20_37_s16_8_sm1_40_172_ret
+        mul_um20_37_s15_8_sm1_40_173_a = fkc[c, FK_C_KF]
+        mul_um20_37_s15_8_sm1_40_173_b = fixed_inner_140_fdp
+        if mul_um20_37_s15_8_sm1_40_173_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um20_37_s15_8_sm1_40_102_a = 131071
-        elif mul_um20_37_s15_8_sm1_40_102_a < 0:
+            mul_um20_37_s15_8_sm1_40_173_a = 131071
+        elif mul_um20_37_s15_8_sm1_40_173_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um20_37_s15_8_sm1_40_102_a = 0
-        if mul_um20_37_s15_8_sm1_40_102_b > 8388607:
+            mul_um20_37_s15_8_sm1_40_173_a = 0
+        if mul_um20_37_s15_8_sm1_40_173_b > 8388607:
             status[0] |= FLAG_BAD_INPUT
-            mul_um20_37_s15_8_sm1_40_102_b = 8388607
-        elif mul_um20_37_s15_8_sm1_40_102_b < -8388608:
+            mul_um20_37_s15_8_sm1_40_173_b = 8388607
+        elif mul_um20_37_s15_8_sm1_40_173_b < -8388608:
             status[0] |= FLAG_BAD_INPUT
-            mul_um20_37_s15_8_sm1_40_102_b = -8388608
-        mul_um20_37_s15_8_sm1_40_102_p = mul_um20_37_s15_8_sm1_40_102_a * mul_um20_37_s15_8_sm1_40_102_b
-        mul_um20_37_s15_8_sm1_40_102_p = mul_um20_37_s15_8_sm1_40_102_p + 16 >> 5
-        mul_um20_37_s15_8_sm1_40_102_ret = mul_um20_37_s15_8_sm1_40_102_p
-        flow_demand_99_r2 = mul_um20_37_s15_8_sm1_40_102_ret
-        mul_um26_43_s19_0_sm1_40_103_a = fkc[c, FK_C_KF_F]
-        mul_um26_43_s19_0_sm1_40_103_b = sfull[c, 4]
-        if mul_um26_43_s19_0_sm1_40_103_a > 131071:
+            mul_um20_37_s15_8_sm1_40_173_b = -8388608
+        mul_um20_37_s15_8_sm1_40_173_p = mul_um20_37_s15_8_sm1_40_173_a * mul_um20_37_s15_8_sm1_40_173_b
+        mul_um20_37_s15_8_sm1_40_173_p = mul_um20_37_s15_8_sm1_40_173_p + 16 >> 5
+        mul_um20_37_s15_8_sm1_40_173_ret = mul_um20_37_s15_8_sm1_40_173_p
+        flow_demand_170_r2 = mul_um20_37_s15_8_sm1_40_173_ret
+        mul_um26_43_s19_0_sm1_40_174_a = fkc[c, FK_C_KF_F]
+        mul_um26_43_s19_0_sm1_40_174_b = sfull[c, 4]
+        if mul_um26_43_s19_0_sm1_40_174_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um26_43_s19_0_sm1_40_103_a = 131071
-        elif mul_um26_43_s19_0_sm1_40_103_a < 0:
+            mul_um26_43_s19_0_sm1_40_174_a = 131071
+        elif mul_um26_43_s19_0_sm1_40_174_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um26_43_s19_0_sm1_40_103_a = 0
-        if mul_um26_43_s19_0_sm1_40_103_b > 524287:
+            mul_um26_43_s19_0_sm1_40_174_a = 0
+        if mul_um26_43_s19_0_sm1_40_174_b > 524287:
             status[0] |= FLAG_BAD_INPUT
-            mul_um26_43_s19_0_sm1_40_103_b = 524287
-        elif mul_um26_43_s19_0_sm1_40_103_b < -524288:
+            mul_um26_43_s19_0_sm1_40_174_b = 524287
+        elif mul_um26_43_s19_0_sm1_40_174_b < -524288:
             status[0] |= FLAG_BAD_INPUT
-            mul_um26_43_s19_0_sm1_40_103_b = -524288
-        mul_um26_43_s19_0_sm1_40_103_p = mul_um26_43_s19_0_sm1_40_103_a * mul_um26_43_s19_0_sm1_40_103_b
-        mul_um26_43_s19_0_sm1_40_103_p = mul_um26_43_s19_0_sm1_40_103_p + 4 >> 3
-        mul_um26_43_s19_0_sm1_40_103_ret = mul_um26_43_s19_0_sm1_40_103_p
-        flow_demand_99_r3 = mul_um26_43_s19_0_sm1_40_103_ret
-        mul_um18_35_s15_9_sm1_40_104_a = fpc[FP_C_TRIM]
-        mul_um18_35_s15_9_sm1_40_104_b = fixed_inner_69_ut
-        if mul_um18_35_s15_9_sm1_40_104_a > 131071:
+            mul_um26_43_s19_0_sm1_40_174_b = -524288
+        mul_um26_43_s19_0_sm1_40_174_p = mul_um26_43_s19_0_sm1_40_174_a * mul_um26_43_s19_0_sm1_40_174_b
+        mul_um26_43_s19_0_sm1_40_174_p = mul_um26_43_s19_0_sm1_40_174_p + 4 >> 3
+        mul_um26_43_s19_0_sm1_40_174_ret = mul_um26_43_s19_0_sm1_40_174_p
+        flow_demand_170_r3 = mul_um26_43_s19_0_sm1_40_174_ret
+        mul_um18_35_s15_9_sm1_40_175_a = fpc[FP_C_TRIM]
+        mul_um18_35_s15_9_sm1_40_175_b = fixed_inner_140_ut
+        if mul_um18_35_s15_9_sm1_40_175_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um18_35_s15_9_sm1_40_104_a = 131071
-        elif mul_um18_35_s15_9_sm1_40_104_a < 0:
+            mul_um18_35_s15_9_sm1_40_175_a = 131071
+        elif mul_um18_35_s15_9_sm1_40_175_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um18_35_s15_9_sm1_40_104_a = 0
-        if mul_um18_35_s15_9_sm1_40_104_b > 16777215:
+            mul_um18_35_s15_9_sm1_40_175_a = 0
+        if mul_um18_35_s15_9_sm1_40_175_b > 16777215:
             status[0] |= FLAG_BAD_INPUT
-            mul_um18_35_s15_9_sm1_40_104_b = 16777215
-        elif mul_um18_35_s15_9_sm1_40_104_b < -16777216:
+            mul_um18_35_s15_9_sm1_40_175_b = 16777215
+        elif mul_um18_35_s15_9_sm1_40_175_b < -16777216:
             status[0] |= FLAG_BAD_INPUT
-            mul_um18_35_s15_9_sm1_40_104_b = -16777216
-        mul_um18_35_s15_9_sm1_40_104_p = mul_um18_35_s15_9_sm1_40_104_a * mul_um18_35_s15_9_sm1_40_104_b
-        mul_um18_35_s15_9_sm1_40_104_p = mul_um18_35_s15_9_sm1_40_104_p + 8 >> 4
-        mul_um18_35_s15_9_sm1_40_104_ret = mul_um18_35_s15_9_sm1_40_104_p
-        flow_demand_99_r4 = mul_um18_35_s15_9_sm1_40_104_ret
-        mul_u2_15_sm3_27_sm1_40_p10_105_b = fixed_inner_69_ff
-        if mul_u2_15_sm3_27_sm1_40_p10_105_b > 16777215:
+            mul_um18_35_s15_9_sm1_40_175_b = -16777216
+        mul_um18_35_s15_9_sm1_40_175_p = mul_um18_35_s15_9_sm1_40_175_a * mul_um18_35_s15_9_sm1_40_175_b
+        mul_um18_35_s15_9_sm1_40_175_p = mul_um18_35_s15_9_sm1_40_175_p + 8 >> 4
+        mul_um18_35_s15_9_sm1_40_175_ret = mul_um18_35_s15_9_sm1_40_175_p
+        flow_demand_170_r4 = mul_um18_35_s15_9_sm1_40_175_ret
+        mul_u2_15_sm3_27_sm1_40_p10_176_b = fixed_inner_140_ff
+        if mul_u2_15_sm3_27_sm1_40_p10_176_b > 16777215:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_15_sm3_27_sm1_40_p10_105_b = 16777215
-        elif mul_u2_15_sm3_27_sm1_40_p10_105_b < -16777216:
+            mul_u2_15_sm3_27_sm1_40_p10_176_b = 16777215
+        elif mul_u2_15_sm3_27_sm1_40_p10_176_b < -16777216:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_15_sm3_27_sm1_40_p10_105_b = -16777216
-        mul_u2_15_sm3_27_sm1_40_p10_105_p = flow_demand_99_kffb * mul_u2_15_sm3_27_sm1_40_p10_105_b
-        mul_u2_15_sm3_27_sm1_40_p10_105_p = mul_u2_15_sm3_27_sm1_40_p10_105_p + 2 >> 2
-        mul_u2_15_sm3_27_sm1_40_p10_105_ret = mul_u2_15_sm3_27_sm1_40_p10_105_p
-        flow_demand_99_r5 = mul_u2_15_sm3_27_sm1_40_p10_105_ret
-        mul_um40_57_s23_0_sm1_40_106_a = fpc[FP_C_LEAK]
-        mul_um40_57_s23_0_sm1_40_106_b = sfull[c, 5]
-        if mul_um40_57_s23_0_sm1_40_106_a > 131071:
+            mul_u2_15_sm3_27_sm1_40_p10_176_b = -16777216
+        mul_u2_15_sm3_27_sm1_40_p10_176_p = flow_demand_170_kffb * mul_u2_15_sm3_27_sm1_40_p10_176_b
+        mul_u2_15_sm3_27_sm1_40_p10_176_p = mul_u2_15_sm3_27_sm1_40_p10_176_p + 2 >> 2
+        mul_u2_15_sm3_27_sm1_40_p10_176_ret = mul_u2_15_sm3_27_sm1_40_p10_176_p
+        flow_demand_170_r5 = mul_u2_15_sm3_27_sm1_40_p10_176_ret
+        mul_um40_57_s23_0_sm1_40_177_a = fpc[FP_C_LEAK]
+        mul_um40_57_s23_0_sm1_40_177_b = sfull[c, 5]
+        if mul_um40_57_s23_0_sm1_40_177_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um40_57_s23_0_sm1_40_106_a = 131071
-        elif mul_um40_57_s23_0_sm1_40_106_a < 0:
+            mul_um40_57_s23_0_sm1_40_177_a = 131071
+        elif mul_um40_57_s23_0_sm1_40_177_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um40_57_s23_0_sm1_40_106_a = 0
-        if mul_um40_57_s23_0_sm1_40_106_b > 8388607:
+            mul_um40_57_s23_0_sm1_40_177_a = 0
+        if mul_um40_57_s23_0_sm1_40_177_b > 8388607:
             status[0] |= FLAG_BAD_INPUT
-            mul_um40_57_s23_0_sm1_40_106_b = 8388607
-        elif mul_um40_57_s23_0_sm1_40_106_b < -8388608:
+            mul_um40_57_s23_0_sm1_40_177_b = 8388607
+        elif mul_um40_57_s23_0_sm1_40_177_b < -8388608:
             status[0] |= FLAG_BAD_INPUT
-            mul_um40_57_s23_0_sm1_40_106_b = -8388608
-        mul_um40_57_s23_0_sm1_40_106_p = mul_um40_57_s23_0_sm1_40_106_a * mul_um40_57_s23_0_sm1_40_106_b
-        mul_um40_57_s23_0_sm1_40_106_p = mul_um40_57_s23_0_sm1_40_106_p + 65536 >> 17
-        mul_um40_57_s23_0_sm1_40_106_ret = mul_um40_57_s23_0_sm1_40_106_p
-        flow_demand_99_r6 = mul_um40_57_s23_0_sm1_40_106_ret
-        add_sm1_40_sm1_40_sm1_40_p11_107_s = flow_demand_99_r1 + flow_demand_99_r2
-        if add_sm1_40_sm1_40_sm1_40_p11_107_s > 549755813887:
+            mul_um40_57_s23_0_sm1_40_177_b = -8388608
+        mul_um40_57_s23_0_sm1_40_177_p = mul_um40_57_s23_0_sm1_40_177_a * mul_um40_57_s23_0_sm1_40_177_b
+        mul_um40_57_s23_0_sm1_40_177_p = mul_um40_57_s23_0_sm1_40_177_p + 65536 >> 17
+        mul_um40_57_s23_0_sm1_40_177_ret = mul_um40_57_s23_0_sm1_40_177_p
+        flow_demand_170_r6 = mul_um40_57_s23_0_sm1_40_177_ret
+        add_sm1_40_sm1_40_sm1_40_p11_178_s = flow_demand_170_r1 + flow_demand_170_r2
+        if add_sm1_40_sm1_40_sm1_40_p11_178_s > 549755813887:
             status[0] |= FLAG_OVERFLOW
-            add_sm1_40_sm1_40_sm1_40_p11_107_s = 549755813887
-        elif add_sm1_40_sm1_40_sm1_40_p11_107_s < -549755813888:
+            add_sm1_40_sm1_40_sm1_40_p11_178_s = 549755813887
+        elif add_sm1_40_sm1_40_sm1_40_p11_178_s < -549755813888:
             status[0] |= FLAG_OVERFLOW
-            add_sm1_40_sm1_40_sm1_40_p11_107_s = -549755813888
-        add_sm1_40_sm1_40_sm1_40_p11_107_ret = add_sm1_40_sm1_40_sm1_40_p11_107_s
-        flow_demand_99_qa = add_sm1_40_sm1_40_sm1_40_p11_107_ret
-        sub_sm1_40_sm1_40_sm1_40_p11_108_s = flow_demand_99_qa - flow_demand_99_r3
-        if sub_sm1_40_sm1_40_sm1_40_p11_108_s > 549755813887:
+            add_sm1_40_sm1_40_sm1_40_p11_178_s = -549755813888
+        add_sm1_40_sm1_40_sm1_40_p11_178_ret = add_sm1_40_sm1_40_sm1_40_p11_178_s
+        flow_demand_170_qa = add_sm1_40_sm1_40_sm1_40_p11_178_ret
+        sub_sm1_40_sm1_40_sm1_40_p11_179_s = flow_demand_170_qa - flow_demand_170_r3
+        if sub_sm1_40_sm1_40_sm1_40_p11_179_s > 549755813887:
             status[0] |= FLAG_OVERFLOW
-            sub_sm1_40_sm1_40_sm1_40_p11_108_s = 549755813887
-        elif sub_sm1_40_sm1_40_sm1_40_p11_108_s < -549755813888:
+            sub_sm1_40_sm1_40_sm1_40_p11_179_s = 549755813887
+        elif sub_sm1_40_sm1_40_sm1_40_p11_179_s < -549755813888:
             status[0] |= FLAG_OVERFLOW
-            sub_sm1_40_sm1_40_sm1_40_p11_108_s = -549755813888
-        sub_sm1_40_sm1_40_sm1_40_p11_108_ret = sub_sm1_40_sm1_40_sm1_40_p11_108_s
-        flow_demand_99_qa = sub_sm1_40_sm1_40_sm1_40_p11_108_ret
-        add_sm1_40_sm1_40_sm1_40_p11_109_s = flow_demand_99_qa + flow_demand_99_r4
-        if add_sm1_40_sm1_40_sm1_40_p11_109_s > 549755813887:
+            sub_sm1_40_sm1_40_sm1_40_p11_179_s = -549755813888
+        sub_sm1_40_sm1_40_sm1_40_p11_179_ret = sub_sm1_40_sm1_40_sm1_40_p11_179_s
+        flow_demand_170_qa = sub_sm1_40_sm1_40_sm1_40_p11_179_ret
+        add_sm1_40_sm1_40_sm1_40_p11_180_s = flow_demand_170_qa + flow_demand_170_r4
+        if add_sm1_40_sm1_40_sm1_40_p11_180_s > 549755813887:
             status[0] |= FLAG_OVERFLOW
-            add_sm1_40_sm1_40_sm1_40_p11_109_s = 549755813887
-        elif add_sm1_40_sm1_40_sm1_40_p11_109_s < -549755813888:
+            add_sm1_40_sm1_40_sm1_40_p11_180_s = 549755813887
+        elif add_sm1_40_sm1_40_sm1_40_p11_180_s < -549755813888:
             status[0] |= FLAG_OVERFLOW
-            add_sm1_40_sm1_40_sm1_40_p11_109_s = -549755813888
-        add_sm1_40_sm1_40_sm1_40_p11_109_ret = add_sm1_40_sm1_40_sm1_40_p11_109_s
-        flow_demand_99_qa = add_sm1_40_sm1_40_sm1_40_p11_109_ret
-        add_sm1_40_sm1_40_sm1_40_p11_110_s = flow_demand_99_qa + flow_demand_99_r5
-        if add_sm1_40_sm1_40_sm1_40_p11_110_s > 549755813887:
+            add_sm1_40_sm1_40_sm1_40_p11_180_s = -549755813888
+        add_sm1_40_sm1_40_sm1_40_p11_180_ret = add_sm1_40_sm1_40_sm1_40_p11_180_s
+        flow_demand_170_qa = add_sm1_40_sm1_40_sm1_40_p11_180_ret
+        add_sm1_40_sm1_40_sm1_40_p11_181_s = flow_demand_170_qa + flow_demand_170_r5
+        if add_sm1_40_sm1_40_sm1_40_p11_181_s > 549755813887:
             status[0] |= FLAG_OVERFLOW
-            add_sm1_40_sm1_40_sm1_40_p11_110_s = 549755813887
-        elif add_sm1_40_sm1_40_sm1_40_p11_110_s < -549755813888:
+            add_sm1_40_sm1_40_sm1_40_p11_181_s = 549755813887
+        elif add_sm1_40_sm1_40_sm1_40_p11_181_s < -549755813888:
             status[0] |= FLAG_OVERFLOW
-            add_sm1_40_sm1_40_sm1_40_p11_110_s = -549755813888
-        add_sm1_40_sm1_40_sm1_40_p11_110_ret = add_sm1_40_sm1_40_sm1_40_p11_110_s
-        flow_demand_99_qa = add_sm1_40_sm1_40_sm1_40_p11_110_ret
-        add_sm1_40_sm1_40_sm1_40_p11_111_s = flow_demand_99_qa + flow_demand_99_r6
-        if add_sm1_40_sm1_40_sm1_40_p11_111_s > 549755813887:
+            add_sm1_40_sm1_40_sm1_40_p11_181_s = -549755813888
+        add_sm1_40_sm1_40_sm1_40_p11_181_ret = add_sm1_40_sm1_40_sm1_40_p11_181_s
+        flow_demand_170_qa = add_sm1_40_sm1_40_sm1_40_p11_181_ret
+        add_sm1_40_sm1_40_sm1_40_p11_182_s = flow_demand_170_qa + flow_demand_170_r6
+        if add_sm1_40_sm1_40_sm1_40_p11_182_s > 549755813887:
             status[0] |= FLAG_OVERFLOW
-            add_sm1_40_sm1_40_sm1_40_p11_111_s = 549755813887
-        elif add_sm1_40_sm1_40_sm1_40_p11_111_s < -549755813888:
+            add_sm1_40_sm1_40_sm1_40_p11_182_s = 549755813887
+        elif add_sm1_40_sm1_40_sm1_40_p11_182_s < -549755813888:
             status[0] |= FLAG_OVERFLOW
-            add_sm1_40_sm1_40_sm1_40_p11_111_s = -549755813888
-        add_sm1_40_sm1_40_sm1_40_p11_111_ret = add_sm1_40_sm1_40_sm1_40_p11_111_s
-        flow_demand_99_qa = add_sm1_40_sm1_40_sm1_40_p11_111_ret
-        _sat_112_lim = fpc[FP_QV_LIM]
-        if flow_demand_99_qa > _sat_112_lim:
+            add_sm1_40_sm1_40_sm1_40_p11_182_s = -549755813888
+        add_sm1_40_sm1_40_sm1_40_p11_182_ret = add_sm1_40_sm1_40_sm1_40_p11_182_s
+        flow_demand_170_qa = add_sm1_40_sm1_40_sm1_40_p11_182_ret
+        _sat_183_lim = fpc[FP_QV_LIM]
+        if flow_demand_170_qa > _sat_183_lim:
             status[FSC_QV] += 1
-            _sat_112_ret = _sat_112_lim
-        elif flow_demand_99_qa < -_sat_112_lim:
+            _sat_183_ret = _sat_183_lim
+        elif flow_demand_170_qa < -_sat_183_lim:
             status[FSC_QV] += 1
-            _sat_112_ret = -_sat_112_lim
+            _sat_183_ret = -_sat_183_lim
         else:
-            _sat_112_ret = flow_demand_99_qa
-        resize_sm1_40_sm3_27_113_r = _sat_112_ret
-        if resize_sm1_40_sm3_27_113_r > 549755813887:
+            _sat_183_ret = flow_demand_170_qa
+        resize_sm1_40_sm3_27_184_r = _sat_183_ret
+        if resize_sm1_40_sm3_27_184_r > 549755813887:
             status[0] |= FLAG_BAD_INPUT
-            resize_sm1_40_sm3_27_113_r = 549755813887
-        elif resize_sm1_40_sm3_27_113_r < -549755813888:
+            resize_sm1_40_sm3_27_184_r = 549755813887
+        elif resize_sm1_40_sm3_27_184_r < -549755813888:
             status[0] |= FLAG_BAD_INPUT
-            resize_sm1_40_sm3_27_113_r = -549755813888
-        resize_sm1_40_sm3_27_113_r = resize_sm1_40_sm3_27_113_r + 4096 >> 13
-        if resize_sm1_40_sm3_27_113_r > 16777215:
+            resize_sm1_40_sm3_27_184_r = -549755813888
+        resize_sm1_40_sm3_27_184_r = resize_sm1_40_sm3_27_184_r + 4096 >> 13
+        if resize_sm1_40_sm3_27_184_r > 16777215:
             status[0] |= FLAG_OVERFLOW
-            resize_sm1_40_sm3_27_113_r = 16777215
-        elif resize_sm1_40_sm3_27_113_r < -16777216:
+            resize_sm1_40_sm3_27_184_r = 16777215
+        elif resize_sm1_40_sm3_27_184_r < -16777216:
             status[0] |= FLAG_OVERFLOW
-            resize_sm1_40_sm3_27_113_r = -16777216
-        resize_sm1_40_sm3_27_113_ret = resize_sm1_40_sm3_27_113_r
-        flow_demand_99_qv = resize_sm1_40_sm3_27_113_ret
-        fint[c, FI_KFF_B] = flow_demand_99_kffb
-        fint[c, FI_R_RATE] = flow_demand_99_r1
-        fint[c, FI_R_KF] = flow_demand_99_r2
-        fint[c, FI_R_KF_F] = flow_demand_99_r3
-        fint[c, FI_R_TRIM] = flow_demand_99_r4
-        fint[c, FI_R_FF] = flow_demand_99_r5
-        fint[c, FI_R_LEAK] = flow_demand_99_r6
-        fint[c, FI_QV_ACC] = flow_demand_99_qa
-        fint[c, FI_QV] = flow_demand_99_qv
-        flow_demand_99_ret = flow_demand_99_qv
-        fixed_inner_69_qv = flow_demand_99_ret
-        mul_um21_38_s23_0_s2_20_115_a = fpc[FP_KPL]
-        mul_um21_38_s23_0_s2_20_115_b = sfull[c, 5]
-        if mul_um21_38_s23_0_s2_20_115_a > 131071:
+            resize_sm1_40_sm3_27_184_r = -16777216
+        resize_sm1_40_sm3_27_184_ret = resize_sm1_40_sm3_27_184_r
+        flow_demand_170_qv = resize_sm1_40_sm3_27_184_ret
+        fint[c, FI_KFF_B] = flow_demand_170_kffb
+        fint[c, FI_R_RATE] = flow_demand_170_r1
+        fint[c, FI_R_KF] = flow_demand_170_r2
+        fint[c, FI_R_KF_F] = flow_demand_170_r3
+        fint[c, FI_R_TRIM] = flow_demand_170_r4
+        fint[c, FI_R_FF] = flow_demand_170_r5
+        fint[c, FI_R_LEAK] = flow_demand_170_r6
+        fint[c, FI_QV_ACC] = flow_demand_170_qa
+        fint[c, FI_QV] = flow_demand_170_qv
+        flow_demand_170_ret = flow_demand_170_qv
+        fixed_inner_140_qv = flow_demand_170_ret
+        mul_um21_38_s23_0_s2_20_186_a = fpc[FP_KPL]
+        mul_um21_38_s23_0_s2_20_186_b = sfull[c, 5]
+        if mul_um21_38_s23_0_s2_20_186_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um21_38_s23_0_s2_20_115_a = 131071
-        elif mul_um21_38_s23_0_s2_20_115_a < 0:
+            mul_um21_38_s23_0_s2_20_186_a = 131071
+        elif mul_um21_38_s23_0_s2_20_186_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um21_38_s23_0_s2_20_115_a = 0
-        if mul_um21_38_s23_0_s2_20_115_b > 8388607:
+            mul_um21_38_s23_0_s2_20_186_a = 0
+        if mul_um21_38_s23_0_s2_20_186_b > 8388607:
             status[0] |= FLAG_BAD_INPUT
-            mul_um21_38_s23_0_s2_20_115_b = 8388607
-        elif mul_um21_38_s23_0_s2_20_115_b < -8388608:
+            mul_um21_38_s23_0_s2_20_186_b = 8388607
+        elif mul_um21_38_s23_0_s2_20_186_b < -8388608:
             status[0] |= FLAG_BAD_INPUT
-            mul_um21_38_s23_0_s2_20_115_b = -8388608
-        mul_um21_38_s23_0_s2_20_115_p = mul_um21_38_s23_0_s2_20_115_a * mul_um21_38_s23_0_s2_20_115_b
-        mul_um21_38_s23_0_s2_20_115_p = mul_um21_38_s23_0_s2_20_115_p + 131072 >> 18
-        mul_um21_38_s23_0_s2_20_115_ret = mul_um21_38_s23_0_s2_20_115_p
-        valve_inversion_114_pln = mul_um21_38_s23_0_s2_20_115_ret
-        if fixed_inner_69_qv >= 0:
-            sub_s3_20_s2_20_s3_20_p01_116_a = fpc[FP_ONE]
-            if sub_s3_20_s2_20_s3_20_p01_116_a > 8388607:
+            mul_um21_38_s23_0_s2_20_186_b = -8388608
+        mul_um21_38_s23_0_s2_20_186_p = mul_um21_38_s23_0_s2_20_186_a * mul_um21_38_s23_0_s2_20_186_b
+        mul_um21_38_s23_0_s2_20_186_p = mul_um21_38_s23_0_s2_20_186_p + 131072 >> 18
+        mul_um21_38_s23_0_s2_20_186_ret = mul_um21_38_s23_0_s2_20_186_p
+        valve_inversion_185_pln = mul_um21_38_s23_0_s2_20_186_ret
+        if fixed_inner_140_qv >= 0:
+            sub_s3_20_s2_20_s3_20_p01_187_a = fpc[FP_ONE]
+            if sub_s3_20_s2_20_s3_20_p01_187_a > 8388607:
                 status[0] |= FLAG_BAD_INPUT
-                sub_s3_20_s2_20_s3_20_p01_116_a = 8388607
-            elif sub_s3_20_s2_20_s3_20_p01_116_a < -8388608:
+                sub_s3_20_s2_20_s3_20_p01_187_a = 8388607
+            elif sub_s3_20_s2_20_s3_20_p01_187_a < -8388608:
                 status[0] |= FLAG_BAD_INPUT
-                sub_s3_20_s2_20_s3_20_p01_116_a = -8388608
-            sub_s3_20_s2_20_s3_20_p01_116_s = sub_s3_20_s2_20_s3_20_p01_116_a - valve_inversion_114_pln
-            if sub_s3_20_s2_20_s3_20_p01_116_s > 8388607:
+                sub_s3_20_s2_20_s3_20_p01_187_a = -8388608
+            sub_s3_20_s2_20_s3_20_p01_187_s = sub_s3_20_s2_20_s3_20_p01_187_a - valve_inversion_185_pln
+            if sub_s3_20_s2_20_s3_20_p01_187_s > 8388607:
                 status[0] |= FLAG_OVERFLOW
-                sub_s3_20_s2_20_s3_20_p01_116_s = 8388607
-            elif sub_s3_20_s2_20_s3_20_p01_116_s < -8388608:
+                sub_s3_20_s2_20_s3_20_p01_187_s = 8388607
+            elif sub_s3_20_s2_20_s3_20_p01_187_s < -8388608:
                 status[0] |= FLAG_OVERFLOW
-                sub_s3_20_s2_20_s3_20_p01_116_s = -8388608
-            sub_s3_20_s2_20_s3_20_p01_116_ret = sub_s3_20_s2_20_s3_20_p01_116_s
-            valve_inversion_114_radw = sub_s3_20_s2_20_s3_20_p01_116_ret
+                sub_s3_20_s2_20_s3_20_p01_187_s = -8388608
+            sub_s3_20_s2_20_s3_20_p01_187_ret = sub_s3_20_s2_20_s3_20_p01_187_s
+            valve_inversion_185_radw = sub_s3_20_s2_20_s3_20_p01_187_ret
         else:
-            add_s3_20_s2_20_s3_20_p01_117_a = fpc[FP_ONE]
-            if add_s3_20_s2_20_s3_20_p01_117_a > 8388607:
+            add_s3_20_s2_20_s3_20_p01_188_a = fpc[FP_ONE]
+            if add_s3_20_s2_20_s3_20_p01_188_a > 8388607:
                 status[0] |= FLAG_BAD_INPUT
-                add_s3_20_s2_20_s3_20_p01_117_a = 8388607
-            elif add_s3_20_s2_20_s3_20_p01_117_a < -8388608:
+                add_s3_20_s2_20_s3_20_p01_188_a = 8388607
+            elif add_s3_20_s2_20_s3_20_p01_188_a < -8388608:
                 status[0] |= FLAG_BAD_INPUT
-                add_s3_20_s2_20_s3_20_p01_117_a = -8388608
-            add_s3_20_s2_20_s3_20_p01_117_s = add_s3_20_s2_20_s3_20_p01_117_a + valve_inversion_114_pln
-            if add_s3_20_s2_20_s3_20_p01_117_s > 8388607:
+                add_s3_20_s2_20_s3_20_p01_188_a = -8388608
+            add_s3_20_s2_20_s3_20_p01_188_s = add_s3_20_s2_20_s3_20_p01_188_a + valve_inversion_185_pln
+            if add_s3_20_s2_20_s3_20_p01_188_s > 8388607:
                 status[0] |= FLAG_OVERFLOW
-                add_s3_20_s2_20_s3_20_p01_117_s = 8388607
-            elif add_s3_20_s2_20_s3_20_p01_117_s < -8388608:
+                add_s3_20_s2_20_s3_20_p01_188_s = 8388607
+            elif add_s3_20_s2_20_s3_20_p01_188_s < -8388608:
                 status[0] |= FLAG_OVERFLOW
-                add_s3_20_s2_20_s3_20_p01_117_s = -8388608
-            add_s3_20_s2_20_s3_20_p01_117_ret = add_s3_20_s2_20_s3_20_p01_117_s
-            valve_inversion_114_radw = add_s3_20_s2_20_s3_20_p01_117_ret
-        if valve_inversion_114_radw < fpc[FP_RAD_MIN]:
+                add_s3_20_s2_20_s3_20_p01_188_s = -8388608
+            add_s3_20_s2_20_s3_20_p01_188_ret = add_s3_20_s2_20_s3_20_p01_188_s
+            valve_inversion_185_radw = add_s3_20_s2_20_s3_20_p01_188_ret
+        if valve_inversion_185_radw < fpc[FP_RAD_MIN]:
             status[FSC_RAD] += 1
-            valve_inversion_114_radw = fpc[FP_RAD_MIN]
-        resize_s3_20_u2_20_118_r = valve_inversion_114_radw
-        if resize_s3_20_u2_20_118_r > 8388607:
+            valve_inversion_185_radw = fpc[FP_RAD_MIN]
+        resize_s3_20_u2_20_189_r = valve_inversion_185_radw
+        if resize_s3_20_u2_20_189_r > 8388607:
             status[0] |= FLAG_BAD_INPUT
-            resize_s3_20_u2_20_118_r = 8388607
-        elif resize_s3_20_u2_20_118_r < -8388608:
+            resize_s3_20_u2_20_189_r = 8388607
+        elif resize_s3_20_u2_20_189_r < -8388608:
             status[0] |= FLAG_BAD_INPUT
-            resize_s3_20_u2_20_118_r = -8388608
-        if resize_s3_20_u2_20_118_r > 4194303:
+            resize_s3_20_u2_20_189_r = -8388608
+        if resize_s3_20_u2_20_189_r > 4194303:
             status[0] |= FLAG_OVERFLOW
-            resize_s3_20_u2_20_118_r = 4194303
-        elif resize_s3_20_u2_20_118_r < 0:
+            resize_s3_20_u2_20_189_r = 4194303
+        elif resize_s3_20_u2_20_189_r < 0:
             status[0] |= FLAG_OVERFLOW
-            resize_s3_20_u2_20_118_r = 0
-        resize_s3_20_u2_20_118_ret = resize_s3_20_u2_20_118_r
-        valve_inversion_114_rad = resize_s3_20_u2_20_118_ret
-        sqrt_u2_20_u1_20_p1_119_x = valve_inversion_114_rad
-        if sqrt_u2_20_u1_20_p1_119_x < 0:
+            resize_s3_20_u2_20_189_r = 0
+        resize_s3_20_u2_20_189_ret = resize_s3_20_u2_20_189_r
+        valve_inversion_185_rad = resize_s3_20_u2_20_189_ret
+        sqrt_u2_20_u1_20_p1_190_x = valve_inversion_185_rad
+        if sqrt_u2_20_u1_20_p1_190_x < 0:
             status[0] |= FLAG_BAD_INPUT
-            sqrt_u2_20_u1_20_p1_119_x = 0
-        sqrt_u2_20_u1_20_p1_119_r, sqrt_u2_20_u1_20_p1_119_rem = isqrt_rem(sqrt_u2_20_u1_20_p1_119_x << 20)
-        if sqrt_u2_20_u1_20_p1_119_rem > sqrt_u2_20_u1_20_p1_119_r:
-            sqrt_u2_20_u1_20_p1_119_r += 1
-        if sqrt_u2_20_u1_20_p1_119_r > 2097151:
+            sqrt_u2_20_u1_20_p1_190_x = 0
+        sqrt_u2_20_u1_20_p1_190_r, sqrt_u2_20_u1_20_p1_190_rem = isqrt_rem(sqrt_u2_20_u1_20_p1_190_x << 20)
+        if sqrt_u2_20_u1_20_p1_190_rem > sqrt_u2_20_u1_20_p1_190_r:
+            sqrt_u2_20_u1_20_p1_190_r += 1
+        if sqrt_u2_20_u1_20_p1_190_r > 2097151:
             status[0] |= FLAG_OVERFLOW
-            sqrt_u2_20_u1_20_p1_119_r = 2097151
-        sqrt_u2_20_u1_20_p1_119_ret = sqrt_u2_20_u1_20_p1_119_r
-        valve_inversion_114_sq = sqrt_u2_20_u1_20_p1_119_ret
-        if valve_inversion_114_sq == 0:
+            sqrt_u2_20_u1_20_p1_190_r = 2097151
+        sqrt_u2_20_u1_20_p1_190_ret = sqrt_u2_20_u1_20_p1_190_r
+        valve_inversion_185_sq = sqrt_u2_20_u1_20_p1_190_ret
+        if valve_inversion_185_sq == 0:
             status[0] |= FLAG_DIV_ZERO
-            recip_u1_20_u3_14_2_p1_120_ret = 131071
+            recip_u1_20_u3_14_2_p1_191_ret = 131071
         else:
-            recip_u1_20_u3_14_2_p1_120_a = -valve_inversion_114_sq if valve_inversion_114_sq < 0 else valve_inversion_114_sq
-            recip_u1_20_u3_14_2_p1_120_L = bit_length(recip_u1_20_u3_14_2_p1_120_a)
-            if recip_u1_20_u3_14_2_p1_120_L <= 31:
-                recip_u1_20_u3_14_2_p1_120_m = recip_u1_20_u3_14_2_p1_120_a << 31 - recip_u1_20_u3_14_2_p1_120_L
+            recip_u1_20_u3_14_2_p1_191_a = -valve_inversion_185_sq if valve_inversion_185_sq < 0 else valve_inversion_185_sq
+            recip_u1_20_u3_14_2_p1_191_L = bit_length(recip_u1_20_u3_14_2_p1_191_a)
+            if recip_u1_20_u3_14_2_p1_191_L <= 31:
+                recip_u1_20_u3_14_2_p1_191_m = recip_u1_20_u3_14_2_p1_191_a << 31 - recip_u1_20_u3_14_2_p1_191_L
             else:
-                recip_u1_20_u3_14_2_p1_120_m = recip_u1_20_u3_14_2_p1_120_a >> recip_u1_20_u3_14_2_p1_120_L - 31
-            recip_u1_20_u3_14_2_p1_120_s = bit_length(seed.size) - 1
-            recip_u1_20_u3_14_2_p1_120_y = seed[(recip_u1_20_u3_14_2_p1_120_m >> 30 - recip_u1_20_u3_14_2_p1_120_s) - (1 << recip_u1_20_u3_14_2_p1_120_s)]
-            recip_u1_20_u3_14_2_p1_120_e = 4611686018427387904 - recip_u1_20_u3_14_2_p1_120_m * recip_u1_20_u3_14_2_p1_120_y
-            recip_u1_20_u3_14_2_p1_120_e = recip_u1_20_u3_14_2_p1_120_e + 1073741824 >> 31
-            recip_u1_20_u3_14_2_p1_120_y = recip_u1_20_u3_14_2_p1_120_y * recip_u1_20_u3_14_2_p1_120_e + 536870912 >> 30
-            recip_u1_20_u3_14_2_p1_120_e = 4611686018427387904 - recip_u1_20_u3_14_2_p1_120_m * recip_u1_20_u3_14_2_p1_120_y
-            recip_u1_20_u3_14_2_p1_120_e = recip_u1_20_u3_14_2_p1_120_e + 1073741824 >> 31
-            recip_u1_20_u3_14_2_p1_120_y = recip_u1_20_u3_14_2_p1_120_y * recip_u1_20_u3_14_2_p1_120_e + 536870912 >> 30
-            if valve_inversion_114_sq < 0:
-                recip_u1_20_u3_14_2_p1_120_y = -recip_u1_20_u3_14_2_p1_120_y
-            recip_u1_20_u3_14_2_p1_120_d = recip_u1_20_u3_14_2_p1_120_L + -4
-            if recip_u1_20_u3_14_2_p1_120_d > 0:
-                recip_u1_20_u3_14_2_p1_120_q_ = recip_u1_20_u3_14_2_p1_120_y >> recip_u1_20_u3_14_2_p1_120_d
-                recip_u1_20_u3_14_2_p1_120_rem_ = recip_u1_20_u3_14_2_p1_120_y & (1 << recip_u1_20_u3_14_2_p1_120_d) - 1
-                recip_u1_20_u3_14_2_p1_120_half_ = 1 << recip_u1_20_u3_14_2_p1_120_d - 1
-                recip_u1_20_u3_14_2_p1_120_y = recip_u1_20_u3_14_2_p1_120_q_ + 1 if recip_u1_20_u3_14_2_p1_120_rem_ >= recip_u1_20_u3_14_2_p1_120_half_ else recip_u1_20_u3_14_2_p1_120_q_
-                if recip_u1_20_u3_14_2_p1_120_y > 131071:
+                recip_u1_20_u3_14_2_p1_191_m = recip_u1_20_u3_14_2_p1_191_a >> recip_u1_20_u3_14_2_p1_191_L - 31
+            recip_u1_20_u3_14_2_p1_191_s = bit_length(seed.size) - 1
+            recip_u1_20_u3_14_2_p1_191_y = seed[(recip_u1_20_u3_14_2_p1_191_m >> 30 - recip_u1_20_u3_14_2_p1_191_s) - (1 << recip_u1_20_u3_14_2_p1_191_s)]
+            recip_u1_20_u3_14_2_p1_191_e = 4611686018427387904 - recip_u1_20_u3_14_2_p1_191_m * recip_u1_20_u3_14_2_p1_191_y
+            recip_u1_20_u3_14_2_p1_191_e = recip_u1_20_u3_14_2_p1_191_e + 1073741824 >> 31
+            recip_u1_20_u3_14_2_p1_191_y = recip_u1_20_u3_14_2_p1_191_y * recip_u1_20_u3_14_2_p1_191_e + 536870912 >> 30
+            recip_u1_20_u3_14_2_p1_191_e = 4611686018427387904 - recip_u1_20_u3_14_2_p1_191_m * recip_u1_20_u3_14_2_p1_191_y
+            recip_u1_20_u3_14_2_p1_191_e = recip_u1_20_u3_14_2_p1_191_e + 1073741824 >> 31
+            recip_u1_20_u3_14_2_p1_191_y = recip_u1_20_u3_14_2_p1_191_y * recip_u1_20_u3_14_2_p1_191_e + 536870912 >> 30
+            if valve_inversion_185_sq < 0:
+                recip_u1_20_u3_14_2_p1_191_y = -recip_u1_20_u3_14_2_p1_191_y
+            recip_u1_20_u3_14_2_p1_191_d = recip_u1_20_u3_14_2_p1_191_L + -4
+            if recip_u1_20_u3_14_2_p1_191_d > 0:
+                recip_u1_20_u3_14_2_p1_191_q_ = recip_u1_20_u3_14_2_p1_191_y >> recip_u1_20_u3_14_2_p1_191_d
+                recip_u1_20_u3_14_2_p1_191_rem_ = recip_u1_20_u3_14_2_p1_191_y & (1 << recip_u1_20_u3_14_2_p1_191_d) - 1
+                recip_u1_20_u3_14_2_p1_191_half_ = 1 << recip_u1_20_u3_14_2_p1_191_d - 1
+                recip_u1_20_u3_14_2_p1_191_y = recip_u1_20_u3_14_2_p1_191_q_ + 1 if recip_u1_20_u3_14_2_p1_191_rem_ >= recip_u1_20_u3_14_2_p1_191_half_ else recip_u1_20_u3_14_2_p1_191_q_
+                if recip_u1_20_u3_14_2_p1_191_y > 131071:
                     status[0] |= FLAG_OVERFLOW
-                    recip_u1_20_u3_14_2_p1_120_y = 131071
-                elif recip_u1_20_u3_14_2_p1_120_y < 0:
+                    recip_u1_20_u3_14_2_p1_191_y = 131071
+                elif recip_u1_20_u3_14_2_p1_191_y < 0:
                     status[0] |= FLAG_OVERFLOW
-                    recip_u1_20_u3_14_2_p1_120_y = 0
+                    recip_u1_20_u3_14_2_p1_191_y = 0
             else:
-                recip_u1_20_u3_14_2_p1_120_k_ = -recip_u1_20_u3_14_2_p1_120_d
-                if recip_u1_20_u3_14_2_p1_120_y > 131071 >> recip_u1_20_u3_14_2_p1_120_k_:
+                recip_u1_20_u3_14_2_p1_191_k_ = -recip_u1_20_u3_14_2_p1_191_d
+                if recip_u1_20_u3_14_2_p1_191_y > 131071 >> recip_u1_20_u3_14_2_p1_191_k_:
                     status[0] |= FLAG_OVERFLOW
-                    recip_u1_20_u3_14_2_p1_120_y = 131071
-                elif recip_u1_20_u3_14_2_p1_120_y < -(0 >> recip_u1_20_u3_14_2_p1_120_k_):
+                    recip_u1_20_u3_14_2_p1_191_y = 131071
+                elif recip_u1_20_u3_14_2_p1_191_y < -(0 >> recip_u1_20_u3_14_2_p1_191_k_):
                     status[0] |= FLAG_OVERFLOW
-                    recip_u1_20_u3_14_2_p1_120_y = 0
+                    recip_u1_20_u3_14_2_p1_191_y = 0
                 else:
-                    recip_u1_20_u3_14_2_p1_120_y = recip_u1_20_u3_14_2_p1_120_y << recip_u1_20_u3_14_2_p1_120_k_
-            recip_u1_20_u3_14_2_p1_120_ret = recip_u1_20_u3_14_2_p1_120_y
-        valve_inversion_114_rsq = recip_u1_20_u3_14_2_p1_120_ret
-        mul_sm3_27_u3_14_s1_26_p01_121_a = fixed_inner_69_qv
-        if mul_sm3_27_u3_14_s1_26_p01_121_a > 16777215:
+                    recip_u1_20_u3_14_2_p1_191_y = recip_u1_20_u3_14_2_p1_191_y << recip_u1_20_u3_14_2_p1_191_k_
+            recip_u1_20_u3_14_2_p1_191_ret = recip_u1_20_u3_14_2_p1_191_y
+        valve_inversion_185_rsq = recip_u1_20_u3_14_2_p1_191_ret
+        mul_sm3_27_u3_14_s1_26_p01_192_a = fixed_inner_140_qv
+        if mul_sm3_27_u3_14_s1_26_p01_192_a > 16777215:
             status[0] |= FLAG_BAD_INPUT
-            mul_sm3_27_u3_14_s1_26_p01_121_a = 16777215
-        elif mul_sm3_27_u3_14_s1_26_p01_121_a < -16777216:
+            mul_sm3_27_u3_14_s1_26_p01_192_a = 16777215
+        elif mul_sm3_27_u3_14_s1_26_p01_192_a < -16777216:
             status[0] |= FLAG_BAD_INPUT
-            mul_sm3_27_u3_14_s1_26_p01_121_a = -16777216
-        mul_sm3_27_u3_14_s1_26_p01_121_p = mul_sm3_27_u3_14_s1_26_p01_121_a * valve_inversion_114_rsq
-        mul_sm3_27_u3_14_s1_26_p01_121_p = mul_sm3_27_u3_14_s1_26_p01_121_p + 16384 >> 15
-        mul_sm3_27_u3_14_s1_26_p01_121_ret = mul_sm3_27_u3_14_s1_26_p01_121_p
-        valve_inversion_114_xvw = mul_sm3_27_u3_14_s1_26_p01_121_ret
-        _sat_122_lim = fpc[FP_XV_MAX]
-        if valve_inversion_114_xvw > _sat_122_lim:
+            mul_sm3_27_u3_14_s1_26_p01_192_a = -16777216
+        mul_sm3_27_u3_14_s1_26_p01_192_p = mul_sm3_27_u3_14_s1_26_p01_192_a * valve_inversion_185_rsq
+        mul_sm3_27_u3_14_s1_26_p01_192_p = mul_sm3_27_u3_14_s1_26_p01_192_p + 16384 >> 15
+        mul_sm3_27_u3_14_s1_26_p01_192_ret = mul_sm3_27_u3_14_s1_26_p01_192_p
+        valve_inversion_185_xvw = mul_sm3_27_u3_14_s1_26_p01_192_ret
+        _sat_193_lim = fpc[FP_XV_MAX]
+        if valve_inversion_185_xvw > _sat_193_lim:
             status[FSC_XV] += 1
-            _sat_122_ret = _sat_122_lim
-        elif valve_inversion_114_xvw < -_sat_122_lim:
+            _sat_193_ret = _sat_193_lim
+        elif valve_inversion_185_xvw < -_sat_193_lim:
             status[FSC_XV] += 1
-            _sat_122_ret = -_sat_122_lim
+            _sat_193_ret = -_sat_193_lim
         else:
-            _sat_122_ret = valve_inversion_114_xvw
-        resize_s1_26_sm6_26_123_r = _sat_122_ret
-        if resize_s1_26_sm6_26_123_r > 134217727:
+            _sat_193_ret = valve_inversion_185_xvw
+        resize_s1_26_sm6_26_194_r = _sat_193_ret
+        if resize_s1_26_sm6_26_194_r > 134217727:
             status[0] |= FLAG_BAD_INPUT
-            resize_s1_26_sm6_26_123_r = 134217727
-        elif resize_s1_26_sm6_26_123_r < -134217728:
+            resize_s1_26_sm6_26_194_r = 134217727
+        elif resize_s1_26_sm6_26_194_r < -134217728:
             status[0] |= FLAG_BAD_INPUT
-            resize_s1_26_sm6_26_123_r = -134217728
-        if resize_s1_26_sm6_26_123_r > 1048575:
+            resize_s1_26_sm6_26_194_r = -134217728
+        if resize_s1_26_sm6_26_194_r > 1048575:
             status[0] |= FLAG_OVERFLOW
-            resize_s1_26_sm6_26_123_r = 1048575
-        elif resize_s1_26_sm6_26_123_r < -1048576:
+            resize_s1_26_sm6_26_194_r = 1048575
+        elif resize_s1_26_sm6_26_194_r < -1048576:
             status[0] |= FLAG_OVERFLOW
-            resize_s1_26_sm6_26_123_r = -1048576
-        resize_s1_26_sm6_26_123_ret = resize_s1_26_sm6_26_123_r
-        valve_inversion_114_xvr = resize_s1_26_sm6_26_123_ret
-        fint[c, FI_PL_N] = valve_inversion_114_pln
-        fint[c, FI_RAD] = valve_inversion_114_rad
-        fint[c, FI_SQ] = valve_inversion_114_sq
-        fint[c, FI_RSQ] = valve_inversion_114_rsq
-        fint[c, FI_XV_W] = valve_inversion_114_xvw
-        fint[c, FI_XV_REF] = valve_inversion_114_xvr
-        valve_inversion_114_ret = (valve_inversion_114_xvw, valve_inversion_114_xvr)
-        fixed_inner_69_xvw, fixed_inner_69_xvr = valve_inversion_114_ret
-        spool_command_124_xprev = fstate[c, FS_XVR]
-        sub_sm6_26_sm6_26_sm5_26_125_a = fixed_inner_69_xvr
-        sub_sm6_26_sm6_26_sm5_26_125_b = spool_command_124_xprev
-        if sub_sm6_26_sm6_26_sm5_26_125_a > 1048575:
+            resize_s1_26_sm6_26_194_r = -1048576
+        resize_s1_26_sm6_26_194_ret = resize_s1_26_sm6_26_194_r
+        valve_inversion_185_xvr = resize_s1_26_sm6_26_194_ret
+        fint[c, FI_PL_N] = valve_inversion_185_pln
+        fint[c, FI_RAD] = valve_inversion_185_rad
+        fint[c, FI_SQ] = valve_inversion_185_sq
+        fint[c, FI_RSQ] = valve_inversion_185_rsq
+        fint[c, FI_XV_W] = valve_inversion_185_xvw
+        fint[c, FI_XV_REF] = valve_inversion_185_xvr
+        valve_inversion_185_ret = (valve_inversion_185_xvw, valve_inversion_185_xvr)
+        fixed_inner_140_xvw, fixed_inner_140_xvr = valve_inversion_185_ret
+        spool_command_195_xprev = fstate[c, FS_XVR]
+        sub_sm6_26_sm6_26_sm5_26_196_a = fixed_inner_140_xvr
+        sub_sm6_26_sm6_26_sm5_26_196_b = spool_command_195_xprev
+        if sub_sm6_26_sm6_26_sm5_26_196_a > 1048575:
             status[0] |= FLAG_BAD_INPUT
-            sub_sm6_26_sm6_26_sm5_26_125_a = 1048575
-        elif sub_sm6_26_sm6_26_sm5_26_125_a < -1048576:
+            sub_sm6_26_sm6_26_sm5_26_196_a = 1048575
+        elif sub_sm6_26_sm6_26_sm5_26_196_a < -1048576:
             status[0] |= FLAG_BAD_INPUT
-            sub_sm6_26_sm6_26_sm5_26_125_a = -1048576
-        if sub_sm6_26_sm6_26_sm5_26_125_b > 1048575:
+            sub_sm6_26_sm6_26_sm5_26_196_a = -1048576
+        if sub_sm6_26_sm6_26_sm5_26_196_b > 1048575:
             status[0] |= FLAG_BAD_INPUT
-            sub_sm6_26_sm6_26_sm5_26_125_b = 1048575
-        elif sub_sm6_26_sm6_26_sm5_26_125_b < -1048576:
+            sub_sm6_26_sm6_26_sm5_26_196_b = 1048575
+        elif sub_sm6_26_sm6_26_sm5_26_196_b < -1048576:
             status[0] |= FLAG_BAD_INPUT
-            sub_sm6_26_sm6_26_sm5_26_125_b = -1048576
-        sub_sm6_26_sm6_26_sm5_26_125_s = sub_sm6_26_sm6_26_sm5_26_125_a - sub_sm6_26_sm6_26_sm5_26_125_b
-        sub_sm6_26_sm6_26_sm5_26_125_ret = sub_sm6_26_sm6_26_sm5_26_125_s
-        spool_command_124_dxv = sub_sm6_26_sm6_26_sm5_26_125_ret
-        mul_u10_7_sm6_26_s12_33_126_a = fpc[FP_INV_KC]
-        mul_u10_7_sm6_26_s12_33_126_b = fixed_inner_69_xvr
-        if mul_u10_7_sm6_26_s12_33_126_a > 131071:
+            sub_sm6_26_sm6_26_sm5_26_196_b = -1048576
+        sub_sm6_26_sm6_26_sm5_26_196_s = sub_sm6_26_sm6_26_sm5_26_196_a - sub_sm6_26_sm6_26_sm5_26_196_b
+        sub_sm6_26_sm6_26_sm5_26_196_ret = sub_sm6_26_sm6_26_sm5_26_196_s
+        spool_command_195_dxv = sub_sm6_26_sm6_26_sm5_26_196_ret
+        mul_u10_7_sm6_26_s12_33_197_a = fpc[FP_INV_KC]
+        mul_u10_7_sm6_26_s12_33_197_b = fixed_inner_140_xvr
+        if mul_u10_7_sm6_26_s12_33_197_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u10_7_sm6_26_s12_33_126_a = 131071
-        elif mul_u10_7_sm6_26_s12_33_126_a < 0:
+            mul_u10_7_sm6_26_s12_33_197_a = 131071
+        elif mul_u10_7_sm6_26_s12_33_197_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u10_7_sm6_26_s12_33_126_a = 0
-        if mul_u10_7_sm6_26_s12_33_126_b > 1048575:
+            mul_u10_7_sm6_26_s12_33_197_a = 0
+        if mul_u10_7_sm6_26_s12_33_197_b > 1048575:
             status[0] |= FLAG_BAD_INPUT
-            mul_u10_7_sm6_26_s12_33_126_b = 1048575
-        elif mul_u10_7_sm6_26_s12_33_126_b < -1048576:
+            mul_u10_7_sm6_26_s12_33_197_b = 1048575
+        elif mul_u10_7_sm6_26_s12_33_197_b < -1048576:
             status[0] |= FLAG_BAD_INPUT
-            mul_u10_7_sm6_26_s12_33_126_b = -1048576
-        mul_u10_7_sm6_26_s12_33_126_p = mul_u10_7_sm6_26_s12_33_126_a * mul_u10_7_sm6_26_s12_33_126_b
-        mul_u10_7_sm6_26_s12_33_126_ret = mul_u10_7_sm6_26_s12_33_126_p
-        spool_command_124_u1 = mul_u10_7_sm6_26_s12_33_126_ret
-        mul_u16_1_sm5_26_s12_33_p01_127_a = fkc[c, FK_C_LEAD]
-        if mul_u16_1_sm5_26_s12_33_p01_127_a > 131071:
+            mul_u10_7_sm6_26_s12_33_197_b = -1048576
+        mul_u10_7_sm6_26_s12_33_197_p = mul_u10_7_sm6_26_s12_33_197_a * mul_u10_7_sm6_26_s12_33_197_b
+        mul_u10_7_sm6_26_s12_33_197_ret = mul_u10_7_sm6_26_s12_33_197_p
+        spool_command_195_u1 = mul_u10_7_sm6_26_s12_33_197_ret
+        mul_u16_1_sm5_26_s12_33_p01_198_a = fkc[c, FK_C_LEAD]
+        if mul_u16_1_sm5_26_s12_33_p01_198_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u16_1_sm5_26_s12_33_p01_127_a = 131071
-        elif mul_u16_1_sm5_26_s12_33_p01_127_a < 0:
+            mul_u16_1_sm5_26_s12_33_p01_198_a = 131071
+        elif mul_u16_1_sm5_26_s12_33_p01_198_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u16_1_sm5_26_s12_33_p01_127_a = 0
-        mul_u16_1_sm5_26_s12_33_p01_127_p = mul_u16_1_sm5_26_s12_33_p01_127_a * spool_command_124_dxv
-        mul_u16_1_sm5_26_s12_33_p01_127_p = mul_u16_1_sm5_26_s12_33_p01_127_p << 6
-        mul_u16_1_sm5_26_s12_33_p01_127_ret = mul_u16_1_sm5_26_s12_33_p01_127_p
-        spool_command_124_u2 = mul_u16_1_sm5_26_s12_33_p01_127_ret
-        mul_u15_2_sm6_26_s12_33_128_a = fkc[c, FK_C_KS]
-        mul_u15_2_sm6_26_s12_33_128_b = spool_command_124_xprev
-        if mul_u15_2_sm6_26_s12_33_128_a > 131071:
+            mul_u16_1_sm5_26_s12_33_p01_198_a = 0
+        mul_u16_1_sm5_26_s12_33_p01_198_p = mul_u16_1_sm5_26_s12_33_p01_198_a * spool_command_195_dxv
+        mul_u16_1_sm5_26_s12_33_p01_198_p = mul_u16_1_sm5_26_s12_33_p01_198_p << 6
+        mul_u16_1_sm5_26_s12_33_p01_198_ret = mul_u16_1_sm5_26_s12_33_p01_198_p
+        spool_command_195_u2 = mul_u16_1_sm5_26_s12_33_p01_198_ret
+        mul_u15_2_sm6_26_s12_33_199_a = fkc[c, FK_C_KS]
+        mul_u15_2_sm6_26_s12_33_199_b = spool_command_195_xprev
+        if mul_u15_2_sm6_26_s12_33_199_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u15_2_sm6_26_s12_33_128_a = 131071
-        elif mul_u15_2_sm6_26_s12_33_128_a < 0:
+            mul_u15_2_sm6_26_s12_33_199_a = 131071
+        elif mul_u15_2_sm6_26_s12_33_199_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u15_2_sm6_26_s12_33_128_a = 0
-        if mul_u15_2_sm6_26_s12_33_128_b > 1048575:
+            mul_u15_2_sm6_26_s12_33_199_a = 0
+        if mul_u15_2_sm6_26_s12_33_199_b > 1048575:
             status[0] |= FLAG_BAD_INPUT
-            mul_u15_2_sm6_26_s12_33_128_b = 1048575
-        elif mul_u15_2_sm6_26_s12_33_128_b < -1048576:
+            mul_u15_2_sm6_26_s12_33_199_b = 1048575
+        elif mul_u15_2_sm6_26_s12_33_199_b < -1048576:
             status[0] |= FLAG_BAD_INPUT
-            mul_u15_2_sm6_26_s12_33_128_b = -1048576
-        mul_u15_2_sm6_26_s12_33_128_p = mul_u15_2_sm6_26_s12_33_128_a * mul_u15_2_sm6_26_s12_33_128_b
-        mul_u15_2_sm6_26_s12_33_128_p = mul_u15_2_sm6_26_s12_33_128_p << 5
-        mul_u15_2_sm6_26_s12_33_128_ret = mul_u15_2_sm6_26_s12_33_128_p
-        spool_command_124_u3 = mul_u15_2_sm6_26_s12_33_128_ret
-        mul_um12_29_s21_0_s12_33_129_a = fkc[c, FK_C_KSX]
-        mul_um12_29_s21_0_s12_33_129_b = sfull[c, 6]
-        if mul_um12_29_s21_0_s12_33_129_a > 131071:
+            mul_u15_2_sm6_26_s12_33_199_b = -1048576
+        mul_u15_2_sm6_26_s12_33_199_p = mul_u15_2_sm6_26_s12_33_199_a * mul_u15_2_sm6_26_s12_33_199_b
+        mul_u15_2_sm6_26_s12_33_199_p = mul_u15_2_sm6_26_s12_33_199_p << 5
+        mul_u15_2_sm6_26_s12_33_199_ret = mul_u15_2_sm6_26_s12_33_199_p
+        spool_command_195_u3 = mul_u15_2_sm6_26_s12_33_199_ret
+        mul_um12_29_s21_0_s12_33_200_a = fkc[c, FK_C_KSX]
+        mul_um12_29_s21_0_s12_33_200_b = sfull[c, 6]
+        if mul_um12_29_s21_0_s12_33_200_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um12_29_s21_0_s12_33_129_a = 131071
-        elif mul_um12_29_s21_0_s12_33_129_a < 0:
+            mul_um12_29_s21_0_s12_33_200_a = 131071
+        elif mul_um12_29_s21_0_s12_33_200_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um12_29_s21_0_s12_33_129_a = 0
-        if mul_um12_29_s21_0_s12_33_129_b > 2097151:
+            mul_um12_29_s21_0_s12_33_200_a = 0
+        if mul_um12_29_s21_0_s12_33_200_b > 2097151:
             status[0] |= FLAG_BAD_INPUT
-            mul_um12_29_s21_0_s12_33_129_b = 2097151
-        elif mul_um12_29_s21_0_s12_33_129_b < -2097152:
+            mul_um12_29_s21_0_s12_33_200_b = 2097151
+        elif mul_um12_29_s21_0_s12_33_200_b < -2097152:
             status[0] |= FLAG_BAD_INPUT
-            mul_um12_29_s21_0_s12_33_129_b = -2097152
-        mul_um12_29_s21_0_s12_33_129_p = mul_um12_29_s21_0_s12_33_129_a * mul_um12_29_s21_0_s12_33_129_b
-        mul_um12_29_s21_0_s12_33_129_p = mul_um12_29_s21_0_s12_33_129_p << 4
-        mul_um12_29_s21_0_s12_33_129_ret = mul_um12_29_s21_0_s12_33_129_p
-        spool_command_124_u4 = mul_um12_29_s21_0_s12_33_129_ret
-        add_s12_33_s12_33_s12_33_p11_130_s = spool_command_124_u1 + spool_command_124_u2
-        if add_s12_33_s12_33_s12_33_p11_130_s > 35184372088831:
+            mul_um12_29_s21_0_s12_33_200_b = -2097152
+        mul_um12_29_s21_0_s12_33_200_p = mul_um12_29_s21_0_s12_33_200_a * mul_um12_29_s21_0_s12_33_200_b
+        mul_um12_29_s21_0_s12_33_200_p = mul_um12_29_s21_0_s12_33_200_p << 4
+        mul_um12_29_s21_0_s12_33_200_ret = mul_um12_29_s21_0_s12_33_200_p
+        spool_command_195_u4 = mul_um12_29_s21_0_s12_33_200_ret
+        add_s12_33_s12_33_s12_33_p11_201_s = spool_command_195_u1 + spool_command_195_u2
+        if add_s12_33_s12_33_s12_33_p11_201_s > 35184372088831:
             status[0] |= FLAG_OVERFLOW
-            add_s12_33_s12_33_s12_33_p11_130_s = 35184372088831
-        elif add_s12_33_s12_33_s12_33_p11_130_s < -35184372088832:
+            add_s12_33_s12_33_s12_33_p11_201_s = 35184372088831
+        elif add_s12_33_s12_33_s12_33_p11_201_s < -35184372088832:
             status[0] |= FLAG_OVERFLOW
-            add_s12_33_s12_33_s12_33_p11_130_s = -35184372088832
-        add_s12_33_s12_33_s12_33_p11_130_ret = add_s12_33_s12_33_s12_33_p11_130_s
-        spool_command_124_ua = add_s12_33_s12_33_s12_33_p11_130_ret
-        add_s12_33_s12_33_s12_33_p11_131_s = spool_command_124_ua + spool_command_124_u3
-        if add_s12_33_s12_33_s12_33_p11_131_s > 35184372088831:
+            add_s12_33_s12_33_s12_33_p11_201_s = -35184372088832
+        add_s12_33_s12_33_s12_33_p11_201_ret = add_s12_33_s12_33_s12_33_p11_201_s
+        spool_command_195_ua = add_s12_33_s12_33_s12_33_p11_201_ret
+        add_s12_33_s12_33_s12_33_p11_202_s = spool_command_195_ua + spool_command_195_u3
+        if add_s12_33_s12_33_s12_33_p11_202_s > 35184372088831:
             status[0] |= FLAG_OVERFLOW
-            add_s12_33_s12_33_s12_33_p11_131_s = 35184372088831
-        elif add_s12_33_s12_33_s12_33_p11_131_s < -35184372088832:
+            add_s12_33_s12_33_s12_33_p11_202_s = 35184372088831
+        elif add_s12_33_s12_33_s12_33_p11_202_s < -35184372088832:
             status[0] |= FLAG_OVERFLOW
-            add_s12_33_s12_33_s12_33_p11_131_s = -35184372088832
-        add_s12_33_s12_33_s12_33_p11_131_ret = add_s12_33_s12_33_s12_33_p11_131_s
-        spool_command_124_ua = add_s12_33_s12_33_s12_33_p11_131_ret
-        sub_s12_33_s12_33_s12_33_p11_132_s = spool_command_124_ua - spool_command_124_u4
-        if sub_s12_33_s12_33_s12_33_p11_132_s > 35184372088831:
+            add_s12_33_s12_33_s12_33_p11_202_s = -35184372088832
+        add_s12_33_s12_33_s12_33_p11_202_ret = add_s12_33_s12_33_s12_33_p11_202_s
+        spool_command_195_ua = add_s12_33_s12_33_s12_33_p11_202_ret
+        sub_s12_33_s12_33_s12_33_p11_203_s = spool_command_195_ua - spool_command_195_u4
+        if sub_s12_33_s12_33_s12_33_p11_203_s > 35184372088831:
             status[0] |= FLAG_OVERFLOW
-            sub_s12_33_s12_33_s12_33_p11_132_s = 35184372088831
-        elif sub_s12_33_s12_33_s12_33_p11_132_s < -35184372088832:
+            sub_s12_33_s12_33_s12_33_p11_203_s = 35184372088831
+        elif sub_s12_33_s12_33_s12_33_p11_203_s < -35184372088832:
             status[0] |= FLAG_OVERFLOW
-            sub_s12_33_s12_33_s12_33_p11_132_s = -35184372088832
-        sub_s12_33_s12_33_s12_33_p11_132_ret = sub_s12_33_s12_33_s12_33_p11_132_s
-        spool_command_124_ua = sub_s12_33_s12_33_s12_33_p11_132_ret
-        _sat_133_lim = fpc[FP_UMAX_ACC]
-        if spool_command_124_ua > _sat_133_lim:
+            sub_s12_33_s12_33_s12_33_p11_203_s = -35184372088832
+        sub_s12_33_s12_33_s12_33_p11_203_ret = sub_s12_33_s12_33_s12_33_p11_203_s
+        spool_command_195_ua = sub_s12_33_s12_33_s12_33_p11_203_ret
+        _sat_204_lim = fpc[FP_UMAX_ACC]
+        if spool_command_195_ua > _sat_204_lim:
             status[FSC_U] += 1
-            _sat_133_ret = _sat_133_lim
-        elif spool_command_124_ua < -_sat_133_lim:
+            _sat_204_ret = _sat_204_lim
+        elif spool_command_195_ua < -_sat_204_lim:
             status[FSC_U] += 1
-            _sat_133_ret = -_sat_133_lim
+            _sat_204_ret = -_sat_204_lim
         else:
-            _sat_133_ret = spool_command_124_ua
-        resize_s12_33_s4_20_134_r = _sat_133_ret
-        if resize_s12_33_s4_20_134_r > 35184372088831:
+            _sat_204_ret = spool_command_195_ua
+        resize_s12_33_s4_20_205_r = _sat_204_ret
+        if resize_s12_33_s4_20_205_r > 35184372088831:
             status[0] |= FLAG_BAD_INPUT
-            resize_s12_33_s4_20_134_r = 35184372088831
-        elif resize_s12_33_s4_20_134_r < -35184372088832:
+            resize_s12_33_s4_20_205_r = 35184372088831
+        elif resize_s12_33_s4_20_205_r < -35184372088832:
             status[0] |= FLAG_BAD_INPUT
-            resize_s12_33_s4_20_134_r = -35184372088832
-        resize_s12_33_s4_20_134_r = resize_s12_33_s4_20_134_r + 4096 >> 13
-        if resize_s12_33_s4_20_134_r > 16777215:
+            resize_s12_33_s4_20_205_r = -35184372088832
+        resize_s12_33_s4_20_205_r = resize_s12_33_s4_20_205_r + 4096 >> 13
+        if resize_s12_33_s4_20_205_r > 16777215:
             status[0] |= FLAG_OVERFLOW
-            resize_s12_33_s4_20_134_r = 16777215
-        elif resize_s12_33_s4_20_134_r < -16777216:
+            resize_s12_33_s4_20_205_r = 16777215
+        elif resize_s12_33_s4_20_205_r < -16777216:
             status[0] |= FLAG_OVERFLOW
-            resize_s12_33_s4_20_134_r = -16777216
-        resize_s12_33_s4_20_134_ret = resize_s12_33_s4_20_134_r
-        spool_command_124_u = resize_s12_33_s4_20_134_ret
-        fint[c, FI_DXV] = spool_command_124_dxv
-        fint[c, FI_U_ACC] = spool_command_124_ua
-        fint[c, FI_U] = spool_command_124_u
-        spool_command_124_ret = (spool_command_124_ua, spool_command_124_u)
-        fixed_inner_69_ua, fixed_inner_69_u = spool_command_124_ret
-        fixed_inner_69_adapt = -fpc[FP_UMAX_ACC] < fixed_inner_69_ua < fpc[FP_UMAX_ACC] and -fpc[FP_XV_MAX] < fixed_inner_69_xvw < fpc[FP_XV_MAX]
-        mul_s19_0_s19_m2_u38_m2_136_a = fixed_inner_69_dv
-        mul_s19_0_s19_m2_u38_m2_136_b = fixed_inner_69_dvb
-        if mul_s19_0_s19_m2_u38_m2_136_a > 524287:
+            resize_s12_33_s4_20_205_r = -16777216
+        resize_s12_33_s4_20_205_ret = resize_s12_33_s4_20_205_r
+        spool_command_195_u = resize_s12_33_s4_20_205_ret
+        fint[c, FI_DXV] = spool_command_195_dxv
+        fint[c, FI_U_ACC] = spool_command_195_ua
+        fint[c, FI_U] = spool_command_195_u
+        spool_command_195_ret = (spool_command_195_ua, spool_command_195_u)
+        fixed_inner_140_ua, fixed_inner_140_u = spool_command_195_ret
+        fixed_inner_140_adapt = -fpc[FP_UMAX_ACC] < fixed_inner_140_ua < fpc[FP_UMAX_ACC] and -fpc[FP_XV_MAX] < fixed_inner_140_xvw < fpc[FP_XV_MAX]
+        mul_s19_0_s19_m2_u38_m2_207_a = fixed_inner_140_dv
+        mul_s19_0_s19_m2_u38_m2_207_b = fixed_inner_140_dvb
+        if mul_s19_0_s19_m2_u38_m2_207_a > 524287:
             status[0] |= FLAG_BAD_INPUT
-            mul_s19_0_s19_m2_u38_m2_136_a = 524287
-        elif mul_s19_0_s19_m2_u38_m2_136_a < -524288:
+            mul_s19_0_s19_m2_u38_m2_207_a = 524287
+        elif mul_s19_0_s19_m2_u38_m2_207_a < -524288:
             status[0] |= FLAG_BAD_INPUT
-            mul_s19_0_s19_m2_u38_m2_136_a = -524288
-        if mul_s19_0_s19_m2_u38_m2_136_b > 131071:
+            mul_s19_0_s19_m2_u38_m2_207_a = -524288
+        if mul_s19_0_s19_m2_u38_m2_207_b > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_s19_0_s19_m2_u38_m2_136_b = 131071
-        elif mul_s19_0_s19_m2_u38_m2_136_b < -131072:
+            mul_s19_0_s19_m2_u38_m2_207_b = 131071
+        elif mul_s19_0_s19_m2_u38_m2_207_b < -131072:
             status[0] |= FLAG_BAD_INPUT
-            mul_s19_0_s19_m2_u38_m2_136_b = -131072
-        mul_s19_0_s19_m2_u38_m2_136_p = mul_s19_0_s19_m2_u38_m2_136_a * mul_s19_0_s19_m2_u38_m2_136_b
-        if mul_s19_0_s19_m2_u38_m2_136_p > 68719476735:
+            mul_s19_0_s19_m2_u38_m2_207_b = -131072
+        mul_s19_0_s19_m2_u38_m2_207_p = mul_s19_0_s19_m2_u38_m2_207_a * mul_s19_0_s19_m2_u38_m2_207_b
+        if mul_s19_0_s19_m2_u38_m2_207_p > 68719476735:
             status[0] |= FLAG_OVERFLOW
-            mul_s19_0_s19_m2_u38_m2_136_p = 68719476735
-        elif mul_s19_0_s19_m2_u38_m2_136_p < 0:
+            mul_s19_0_s19_m2_u38_m2_207_p = 68719476735
+        elif mul_s19_0_s19_m2_u38_m2_207_p < 0:
             status[0] |= FLAG_OVERFLOW
-            mul_s19_0_s19_m2_u38_m2_136_p = 0
-        mul_s19_0_s19_m2_u38_m2_136_ret = mul_s19_0_s19_m2_u38_m2_136_p
-        adapt_kff_135_dv2 = mul_s19_0_s19_m2_u38_m2_136_ret
-        adapt_kff_135_dvms = fstate[c, FS_DVMS]
-        sub_u38_m2_s38_4_s38_4_p10_137_b = adapt_kff_135_dvms
-        if sub_u38_m2_s38_4_s38_4_p10_137_b > 4398046511103:
+            mul_s19_0_s19_m2_u38_m2_207_p = 0
+        mul_s19_0_s19_m2_u38_m2_207_ret = mul_s19_0_s19_m2_u38_m2_207_p
+        adapt_kff_206_dv2 = mul_s19_0_s19_m2_u38_m2_207_ret
+        adapt_kff_206_dvms = fstate[c, FS_DVMS]
+        sub_u38_m2_s38_4_s38_4_p10_208_b = adapt_kff_206_dvms
+        if sub_u38_m2_s38_4_s38_4_p10_208_b > 4398046511103:
             status[0] |= FLAG_BAD_INPUT
-            sub_u38_m2_s38_4_s38_4_p10_137_b = 4398046511103
-        elif sub_u38_m2_s38_4_s38_4_p10_137_b < -4398046511104:
+            sub_u38_m2_s38_4_s38_4_p10_208_b = 4398046511103
+        elif sub_u38_m2_s38_4_s38_4_p10_208_b < -4398046511104:
             status[0] |= FLAG_BAD_INPUT
-            sub_u38_m2_s38_4_s38_4_p10_137_b = -4398046511104
-        sub_u38_m2_s38_4_s38_4_p10_137_s = (adapt_kff_135_dv2 << 6) - sub_u38_m2_s38_4_s38_4_p10_137_b
-        if sub_u38_m2_s38_4_s38_4_p10_137_s > 4398046511103:
+            sub_u38_m2_s38_4_s38_4_p10_208_b = -4398046511104
+        sub_u38_m2_s38_4_s38_4_p10_208_s = (adapt_kff_206_dv2 << 6) - sub_u38_m2_s38_4_s38_4_p10_208_b
+        if sub_u38_m2_s38_4_s38_4_p10_208_s > 4398046511103:
             status[0] |= FLAG_OVERFLOW
-            sub_u38_m2_s38_4_s38_4_p10_137_s = 4398046511103
-        sub_u38_m2_s38_4_s38_4_p10_137_ret = sub_u38_m2_s38_4_s38_4_p10_137_s
-        adapt_kff_135_ddm = sub_u38_m2_s38_4_s38_4_p10_137_ret
-        resize_s38_4_s38_m14_p1_138_r = adapt_kff_135_ddm
-        resize_s38_4_s38_m14_p1_138_r = resize_s38_4_s38_m14_p1_138_r + 131072 >> 18
-        if resize_s38_4_s38_m14_p1_138_r > 16777215:
+            sub_u38_m2_s38_4_s38_4_p10_208_s = 4398046511103
+        sub_u38_m2_s38_4_s38_4_p10_208_ret = sub_u38_m2_s38_4_s38_4_p10_208_s
+        adapt_kff_206_ddm = sub_u38_m2_s38_4_s38_4_p10_208_ret
+        resize_s38_4_s38_m14_p1_209_r = adapt_kff_206_ddm
+        resize_s38_4_s38_m14_p1_209_r = resize_s38_4_s38_m14_p1_209_r + 131072 >> 18
+        if resize_s38_4_s38_m14_p1_209_r > 16777215:
             status[0] |= FLAG_OVERFLOW
-            resize_s38_4_s38_m14_p1_138_r = 16777215
-        resize_s38_4_s38_m14_p1_138_ret = resize_s38_4_s38_m14_p1_138_r
-        adapt_kff_135_ddmb = resize_s38_4_s38_m14_p1_138_ret
-        mul_u0_17_s38_m14_s38_4_p01_139_a = fpc[FP_A_MS]
-        if mul_u0_17_s38_m14_s38_4_p01_139_a > 131071:
+            resize_s38_4_s38_m14_p1_209_r = 16777215
+        resize_s38_4_s38_m14_p1_209_ret = resize_s38_4_s38_m14_p1_209_r
+        adapt_kff_206_ddmb = resize_s38_4_s38_m14_p1_209_ret
+        mul_u0_17_s38_m14_s38_4_p01_210_a = fpc[FP_A_MS]
+        if mul_u0_17_s38_m14_s38_4_p01_210_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u0_17_s38_m14_s38_4_p01_139_a = 131071
-        elif mul_u0_17_s38_m14_s38_4_p01_139_a < 0:
+            mul_u0_17_s38_m14_s38_4_p01_210_a = 131071
+        elif mul_u0_17_s38_m14_s38_4_p01_210_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u0_17_s38_m14_s38_4_p01_139_a = 0
-        mul_u0_17_s38_m14_s38_4_p01_139_p = mul_u0_17_s38_m14_s38_4_p01_139_a * adapt_kff_135_ddmb
-        mul_u0_17_s38_m14_s38_4_p01_139_p = mul_u0_17_s38_m14_s38_4_p01_139_p << 1
-        mul_u0_17_s38_m14_s38_4_p01_139_ret = mul_u0_17_s38_m14_s38_4_p01_139_p
-        adapt_kff_135_dinc = mul_u0_17_s38_m14_s38_4_p01_139_ret
-        add_s38_4_s38_4_s38_4_p01_140_a = adapt_kff_135_dvms
-        if add_s38_4_s38_4_s38_4_p01_140_a > 4398046511103:
+            mul_u0_17_s38_m14_s38_4_p01_210_a = 0
+        mul_u0_17_s38_m14_s38_4_p01_210_p = mul_u0_17_s38_m14_s38_4_p01_210_a * adapt_kff_206_ddmb
+        mul_u0_17_s38_m14_s38_4_p01_210_p = mul_u0_17_s38_m14_s38_4_p01_210_p << 1
+        mul_u0_17_s38_m14_s38_4_p01_210_ret = mul_u0_17_s38_m14_s38_4_p01_210_p
+        adapt_kff_206_dinc = mul_u0_17_s38_m14_s38_4_p01_210_ret
+        add_s38_4_s38_4_s38_4_p01_211_a = adapt_kff_206_dvms
+        if add_s38_4_s38_4_s38_4_p01_211_a > 4398046511103:
             status[0] |= FLAG_BAD_INPUT
-            add_s38_4_s38_4_s38_4_p01_140_a = 4398046511103
-        elif add_s38_4_s38_4_s38_4_p01_140_a < -4398046511104:
+            add_s38_4_s38_4_s38_4_p01_211_a = 4398046511103
+        elif add_s38_4_s38_4_s38_4_p01_211_a < -4398046511104:
             status[0] |= FLAG_BAD_INPUT
-            add_s38_4_s38_4_s38_4_p01_140_a = -4398046511104
-        add_s38_4_s38_4_s38_4_p01_140_s = add_s38_4_s38_4_s38_4_p01_140_a + adapt_kff_135_dinc
-        if add_s38_4_s38_4_s38_4_p01_140_s > 4398046511103:
+            add_s38_4_s38_4_s38_4_p01_211_a = -4398046511104
+        add_s38_4_s38_4_s38_4_p01_211_s = add_s38_4_s38_4_s38_4_p01_211_a + adapt_kff_206_dinc
+        if add_s38_4_s38_4_s38_4_p01_211_s > 4398046511103:
             status[0] |= FLAG_OVERFLOW
-            add_s38_4_s38_4_s38_4_p01_140_s = 4398046511103
-        elif add_s38_4_s38_4_s38_4_p01_140_s < -4398046511104:
+            add_s38_4_s38_4_s38_4_p01_211_s = 4398046511103
+        elif add_s38_4_s38_4_s38_4_p01_211_s < -4398046511104:
             status[0] |= FLAG_OVERFLOW
-            add_s38_4_s38_4_s38_4_p01_140_s = -4398046511104
-        add_s38_4_s38_4_s38_4_p01_140_ret = add_s38_4_s38_4_s38_4_p01_140_s
-        adapt_kff_135_dvms = add_s38_4_s38_4_s38_4_p01_140_ret
-        fstate[c, FS_DVMS] = adapt_kff_135_dvms
-        adapt_kff_135_dvf = adapt_kff_135_dvms
-        if adapt_kff_135_dvf < fpc[FP_DVMS_FLOOR]:
+            add_s38_4_s38_4_s38_4_p01_211_s = -4398046511104
+        add_s38_4_s38_4_s38_4_p01_211_ret = add_s38_4_s38_4_s38_4_p01_211_s
+        adapt_kff_206_dvms = add_s38_4_s38_4_s38_4_p01_211_ret
+        fstate[c, FS_DVMS] = adapt_kff_206_dvms
+        adapt_kff_206_dvf = adapt_kff_206_dvms
+        if adapt_kff_206_dvf < fpc[FP_DVMS_FLOOR]:
             status[FSC_DVMS] += 1
-            adapt_kff_135_dvf = fpc[FP_DVMS_FLOOR]
-        recip_s38_4_um21_45_2_141_x = adapt_kff_135_dvf
-        if recip_s38_4_um21_45_2_141_x > 4398046511103:
+            adapt_kff_206_dvf = fpc[FP_DVMS_FLOOR]
+        recip_s38_4_um21_45_2_212_x = adapt_kff_206_dvf
+        if recip_s38_4_um21_45_2_212_x > 4398046511103:
             status[0] |= FLAG_BAD_INPUT
-            recip_s38_4_um21_45_2_141_x = 4398046511103
-        elif recip_s38_4_um21_45_2_141_x < -4398046511104:
+            recip_s38_4_um21_45_2_212_x = 4398046511103
+        elif recip_s38_4_um21_45_2_212_x < -4398046511104:
             status[0] |= FLAG_BAD_INPUT
-            recip_s38_4_um21_45_2_141_x = -4398046511104
-        if recip_s38_4_um21_45_2_141_x == 0:
+            recip_s38_4_um21_45_2_212_x = -4398046511104
+        if recip_s38_4_um21_45_2_212_x == 0:
             status[0] |= FLAG_DIV_ZERO
-            recip_s38_4_um21_45_2_141_ret = 16777215
+            recip_s38_4_um21_45_2_212_ret = 16777215
         else:
-            recip_s38_4_um21_45_2_141_a = -recip_s38_4_um21_45_2_141_x if recip_s38_4_um21_45_2_141_x < 0 else recip_s38_4_um21_45_2_141_x
-            recip_s38_4_um21_45_2_141_L = bit_length(recip_s38_4_um21_45_2_141_a)
-            if recip_s38_4_um21_45_2_141_L <= 31:
-                recip_s38_4_um21_45_2_141_m = recip_s38_4_um21_45_2_141_a << 31 - recip_s38_4_um21_45_2_141_L
+            recip_s38_4_um21_45_2_212_a = -recip_s38_4_um21_45_2_212_x if recip_s38_4_um21_45_2_212_x < 0 else recip_s38_4_um21_45_2_212_x
+            recip_s38_4_um21_45_2_212_L = bit_length(recip_s38_4_um21_45_2_212_a)
+            if recip_s38_4_um21_45_2_212_L <= 31:
+                recip_s38_4_um21_45_2_212_m = recip_s38_4_um21_45_2_212_a << 31 - recip_s38_4_um21_45_2_212_L
             else:
-                recip_s38_4_um21_45_2_141_m = recip_s38_4_um21_45_2_141_a >> recip_s38_4_um21_45_2_141_L - 31
-            recip_s38_4_um21_45_2_141_s = bit_length(seed.size) - 1
-            recip_s38_4_um21_45_2_141_y = seed[(recip_s38_4_um21_45_2_141_m >> 30 - recip_s38_4_um21_45_2_141_s) - (1 << recip_s38_4_um21_45_2_141_s)]
-            recip_s38_4_um21_45_2_141_e = 4611686018427387904 - recip_s38_4_um21_45_2_141_m * recip_s38_4_um21_45_2_141_y
-            recip_s38_4_um21_45_2_141_e = recip_s38_4_um21_45_2_141_e + 1073741824 >> 31
-            recip_s38_4_um21_45_2_141_y = recip_s38_4_um21_45_2_141_y * recip_s38_4_um21_45_2_141_e + 536870912 >> 30
-            recip_s38_4_um21_45_2_141_e = 4611686018427387904 - recip_s38_4_um21_45_2_141_m * recip_s38_4_um21_45_2_141_y
-            recip_s38_4_um21_45_2_141_e = recip_s38_4_um21_45_2_141_e + 1073741824 >> 31
-            recip_s38_4_um21_45_2_141_y = recip_s38_4_um21_45_2_141_y * recip_s38_4_um21_45_2_141_e + 536870912 >> 30
-            if recip_s38_4_um21_45_2_141_x < 0:
-                recip_s38_4_um21_45_2_141_y = -recip_s38_4_um21_45_2_141_y
-            recip_s38_4_um21_45_2_141_d = recip_s38_4_um21_45_2_141_L + -19
-            if recip_s38_4_um21_45_2_141_d > 0:
-                recip_s38_4_um21_45_2_141_q_ = recip_s38_4_um21_45_2_141_y >> recip_s38_4_um21_45_2_141_d
-                recip_s38_4_um21_45_2_141_rem_ = recip_s38_4_um21_45_2_141_y & (1 << recip_s38_4_um21_45_2_141_d) - 1
-                recip_s38_4_um21_45_2_141_half_ = 1 << recip_s38_4_um21_45_2_141_d - 1
-                recip_s38_4_um21_45_2_141_y = recip_s38_4_um21_45_2_141_q_ + 1 if recip_s38_4_um21_45_2_141_rem_ >= recip_s38_4_um21_45_2_141_half_ else recip_s38_4_um21_45_2_141_q_
-                if recip_s38_4_um21_45_2_141_y > 16777215:
+                recip_s38_4_um21_45_2_212_m = recip_s38_4_um21_45_2_212_a >> recip_s38_4_um21_45_2_212_L - 31
+            recip_s38_4_um21_45_2_212_s = bit_length(seed.size) - 1
+            recip_s38_4_um21_45_2_212_y = seed[(recip_s38_4_um21_45_2_212_m >> 30 - recip_s38_4_um21_45_2_212_s) - (1 << recip_s38_4_um21_45_2_212_s)]
+            recip_s38_4_um21_45_2_212_e = 4611686018427387904 - recip_s38_4_um21_45_2_212_m * recip_s38_4_um21_45_2_212_y
+            recip_s38_4_um21_45_2_212_e = recip_s38_4_um21_45_2_212_e + 1073741824 >> 31
+            recip_s38_4_um21_45_2_212_y = recip_s38_4_um21_45_2_212_y * recip_s38_4_um21_45_2_212_e + 536870912 >> 30
+            recip_s38_4_um21_45_2_212_e = 4611686018427387904 - recip_s38_4_um21_45_2_212_m * recip_s38_4_um21_45_2_212_y
+            recip_s38_4_um21_45_2_212_e = recip_s38_4_um21_45_2_212_e + 1073741824 >> 31
+            recip_s38_4_um21_45_2_212_y = recip_s38_4_um21_45_2_212_y * recip_s38_4_um21_45_2_212_e + 536870912 >> 30
+            if recip_s38_4_um21_45_2_212_x < 0:
+                recip_s38_4_um21_45_2_212_y = -recip_s38_4_um21_45_2_212_y
+            recip_s38_4_um21_45_2_212_d = recip_s38_4_um21_45_2_212_L + -19
+            if recip_s38_4_um21_45_2_212_d > 0:
+                recip_s38_4_um21_45_2_212_q_ = recip_s38_4_um21_45_2_212_y >> recip_s38_4_um21_45_2_212_d
+                recip_s38_4_um21_45_2_212_rem_ = recip_s38_4_um21_45_2_212_y & (1 << recip_s38_4_um21_45_2_212_d) - 1
+                recip_s38_4_um21_45_2_212_half_ = 1 << recip_s38_4_um21_45_2_212_d - 1
+                recip_s38_4_um21_45_2_212_y = recip_s38_4_um21_45_2_212_q_ + 1 if recip_s38_4_um21_45_2_212_rem_ >= recip_s38_4_um21_45_2_212_half_ else recip_s38_4_um21_45_2_212_q_
+                if recip_s38_4_um21_45_2_212_y > 16777215:
                     status[0] |= FLAG_OVERFLOW
-                    recip_s38_4_um21_45_2_141_y = 16777215
-                elif recip_s38_4_um21_45_2_141_y < 0:
+                    recip_s38_4_um21_45_2_212_y = 16777215
+                elif recip_s38_4_um21_45_2_212_y < 0:
                     status[0] |= FLAG_OVERFLOW
-                    recip_s38_4_um21_45_2_141_y = 0
+                    recip_s38_4_um21_45_2_212_y = 0
             else:
-                recip_s38_4_um21_45_2_141_k_ = -recip_s38_4_um21_45_2_141_d
-                if recip_s38_4_um21_45_2_141_y > 16777215 >> recip_s38_4_um21_45_2_141_k_:
+                recip_s38_4_um21_45_2_212_k_ = -recip_s38_4_um21_45_2_212_d
+                if recip_s38_4_um21_45_2_212_y > 16777215 >> recip_s38_4_um21_45_2_212_k_:
                     status[0] |= FLAG_OVERFLOW
-                    recip_s38_4_um21_45_2_141_y = 16777215
-                elif recip_s38_4_um21_45_2_141_y < -(0 >> recip_s38_4_um21_45_2_141_k_):
+                    recip_s38_4_um21_45_2_212_y = 16777215
+                elif recip_s38_4_um21_45_2_212_y < -(0 >> recip_s38_4_um21_45_2_212_k_):
                     status[0] |= FLAG_OVERFLOW
-                    recip_s38_4_um21_45_2_141_y = 0
+                    recip_s38_4_um21_45_2_212_y = 0
                 else:
-                    recip_s38_4_um21_45_2_141_y = recip_s38_4_um21_45_2_141_y << recip_s38_4_um21_45_2_141_k_
-            recip_s38_4_um21_45_2_141_ret = recip_s38_4_um21_45_2_141_y
-        adapt_kff_135_inv = recip_s38_4_um21_45_2_141_ret
-        mul_u13_4_um21_45_um9_26_p01_142_a = fkc[c, FK_G_AD]
-        if mul_u13_4_um21_45_um9_26_p01_142_a > 131071:
+                    recip_s38_4_um21_45_2_212_y = recip_s38_4_um21_45_2_212_y << recip_s38_4_um21_45_2_212_k_
+            recip_s38_4_um21_45_2_212_ret = recip_s38_4_um21_45_2_212_y
+        adapt_kff_206_inv = recip_s38_4_um21_45_2_212_ret
+        mul_u13_4_um21_45_um9_26_p01_213_a = fkc[c, FK_G_AD]
+        if mul_u13_4_um21_45_um9_26_p01_213_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u13_4_um21_45_um9_26_p01_142_a = 131071
-        elif mul_u13_4_um21_45_um9_26_p01_142_a < 0:
+            mul_u13_4_um21_45_um9_26_p01_213_a = 131071
+        elif mul_u13_4_um21_45_um9_26_p01_213_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u13_4_um21_45_um9_26_p01_142_a = 0
-        mul_u13_4_um21_45_um9_26_p01_142_p = mul_u13_4_um21_45_um9_26_p01_142_a * adapt_kff_135_inv
-        mul_u13_4_um21_45_um9_26_p01_142_p = mul_u13_4_um21_45_um9_26_p01_142_p + 4194304 >> 23
-        if mul_u13_4_um21_45_um9_26_p01_142_p > 131071:
+            mul_u13_4_um21_45_um9_26_p01_213_a = 0
+        mul_u13_4_um21_45_um9_26_p01_213_p = mul_u13_4_um21_45_um9_26_p01_213_a * adapt_kff_206_inv
+        mul_u13_4_um21_45_um9_26_p01_213_p = mul_u13_4_um21_45_um9_26_p01_213_p + 4194304 >> 23
+        if mul_u13_4_um21_45_um9_26_p01_213_p > 131071:
             status[0] |= FLAG_OVERFLOW
-            mul_u13_4_um21_45_um9_26_p01_142_p = 131071
-        mul_u13_4_um21_45_um9_26_p01_142_ret = mul_u13_4_um21_45_um9_26_p01_142_p
-        adapt_kff_135_wad = mul_u13_4_um21_45_um9_26_p01_142_ret
-        mul_s2_14_s19_m2_s21_12_143_a = fixed_inner_69_ef
-        mul_s2_14_s19_m2_s21_12_143_b = fixed_inner_69_dvb
-        if mul_s2_14_s19_m2_s21_12_143_a > 65535:
+            mul_u13_4_um21_45_um9_26_p01_213_p = 131071
+        mul_u13_4_um21_45_um9_26_p01_213_ret = mul_u13_4_um21_45_um9_26_p01_213_p
+        adapt_kff_206_wad = mul_u13_4_um21_45_um9_26_p01_213_ret
+        mul_s2_14_s19_m2_s21_12_214_a = fixed_inner_140_ef
+        mul_s2_14_s19_m2_s21_12_214_b = fixed_inner_140_dvb
+        if mul_s2_14_s19_m2_s21_12_214_a > 65535:
             status[0] |= FLAG_BAD_INPUT
-            mul_s2_14_s19_m2_s21_12_143_a = 65535
-        elif mul_s2_14_s19_m2_s21_12_143_a < -65536:
+            mul_s2_14_s19_m2_s21_12_214_a = 65535
+        elif mul_s2_14_s19_m2_s21_12_214_a < -65536:
             status[0] |= FLAG_BAD_INPUT
-            mul_s2_14_s19_m2_s21_12_143_a = -65536
-        if mul_s2_14_s19_m2_s21_12_143_b > 131071:
+            mul_s2_14_s19_m2_s21_12_214_a = -65536
+        if mul_s2_14_s19_m2_s21_12_214_b > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_s2_14_s19_m2_s21_12_143_b = 131071
-        elif mul_s2_14_s19_m2_s21_12_143_b < -131072:
+            mul_s2_14_s19_m2_s21_12_214_b = 131071
+        elif mul_s2_14_s19_m2_s21_12_214_b < -131072:
             status[0] |= FLAG_BAD_INPUT
-            mul_s2_14_s19_m2_s21_12_143_b = -131072
-        mul_s2_14_s19_m2_s21_12_143_p = mul_s2_14_s19_m2_s21_12_143_a * mul_s2_14_s19_m2_s21_12_143_b
-        if mul_s2_14_s19_m2_s21_12_143_p > 8589934591:
+            mul_s2_14_s19_m2_s21_12_214_b = -131072
+        mul_s2_14_s19_m2_s21_12_214_p = mul_s2_14_s19_m2_s21_12_214_a * mul_s2_14_s19_m2_s21_12_214_b
+        if mul_s2_14_s19_m2_s21_12_214_p > 8589934591:
             status[0] |= FLAG_OVERFLOW
-            mul_s2_14_s19_m2_s21_12_143_p = 8589934591
-        mul_s2_14_s19_m2_s21_12_143_ret = mul_s2_14_s19_m2_s21_12_143_p
-        adapt_kff_135_ed = mul_s2_14_s19_m2_s21_12_143_ret
-        resize_s21_12_s21_3_p1_144_r = adapt_kff_135_ed
-        resize_s21_12_s21_3_p1_144_r = resize_s21_12_s21_3_p1_144_r + 256 >> 9
-        if resize_s21_12_s21_3_p1_144_r > 16777215:
+            mul_s2_14_s19_m2_s21_12_214_p = 8589934591
+        mul_s2_14_s19_m2_s21_12_214_ret = mul_s2_14_s19_m2_s21_12_214_p
+        adapt_kff_206_ed = mul_s2_14_s19_m2_s21_12_214_ret
+        resize_s21_12_s21_3_p1_215_r = adapt_kff_206_ed
+        resize_s21_12_s21_3_p1_215_r = resize_s21_12_s21_3_p1_215_r + 256 >> 9
+        if resize_s21_12_s21_3_p1_215_r > 16777215:
             status[0] |= FLAG_OVERFLOW
-            resize_s21_12_s21_3_p1_144_r = 16777215
-        resize_s21_12_s21_3_p1_144_ret = resize_s21_12_s21_3_p1_144_r
-        adapt_kff_135_edb = resize_s21_12_s21_3_p1_144_ret
-        mul_s21_3_um9_26_s12_30_p11_145_p = adapt_kff_135_edb * adapt_kff_135_wad
-        mul_s21_3_um9_26_s12_30_p11_145_p = mul_s21_3_um9_26_s12_30_p11_145_p << 1
-        mul_s21_3_um9_26_s12_30_p11_145_ret = mul_s21_3_um9_26_s12_30_p11_145_p
-        adapt_kff_135_incw = mul_s21_3_um9_26_s12_30_p11_145_ret
-        _sat_146_lim = fpc[FP_INC_LIM]
-        if adapt_kff_135_incw > _sat_146_lim:
+            resize_s21_12_s21_3_p1_215_r = 16777215
+        resize_s21_12_s21_3_p1_215_ret = resize_s21_12_s21_3_p1_215_r
+        adapt_kff_206_edb = resize_s21_12_s21_3_p1_215_ret
+        mul_s21_3_um9_26_s12_30_p11_216_p = adapt_kff_206_edb * adapt_kff_206_wad
+        mul_s21_3_um9_26_s12_30_p11_216_p = mul_s21_3_um9_26_s12_30_p11_216_p << 1
+        mul_s21_3_um9_26_s12_30_p11_216_ret = mul_s21_3_um9_26_s12_30_p11_216_p
+        adapt_kff_206_incw = mul_s21_3_um9_26_s12_30_p11_216_ret
+        _sat_217_lim = fpc[FP_INC_LIM]
+        if adapt_kff_206_incw > _sat_217_lim:
             status[FSC_INC] += 1
-            _sat_146_ret = _sat_146_lim
-        elif adapt_kff_135_incw < -_sat_146_lim:
+            _sat_217_ret = _sat_217_lim
+        elif adapt_kff_206_incw < -_sat_217_lim:
             status[FSC_INC] += 1
-            _sat_146_ret = -_sat_146_lim
+            _sat_217_ret = -_sat_217_lim
         else:
-            _sat_146_ret = adapt_kff_135_incw
-        resize_s12_30_s2_30_147_r = _sat_146_ret
-        if resize_s12_30_s2_30_147_r > 4398046511103:
+            _sat_217_ret = adapt_kff_206_incw
+        resize_s12_30_s2_30_218_r = _sat_217_ret
+        if resize_s12_30_s2_30_218_r > 4398046511103:
             status[0] |= FLAG_BAD_INPUT
-            resize_s12_30_s2_30_147_r = 4398046511103
-        elif resize_s12_30_s2_30_147_r < -4398046511104:
+            resize_s12_30_s2_30_218_r = 4398046511103
+        elif resize_s12_30_s2_30_218_r < -4398046511104:
             status[0] |= FLAG_BAD_INPUT
-            resize_s12_30_s2_30_147_r = -4398046511104
-        if resize_s12_30_s2_30_147_r > 4294967295:
+            resize_s12_30_s2_30_218_r = -4398046511104
+        if resize_s12_30_s2_30_218_r > 4294967295:
             status[0] |= FLAG_OVERFLOW
-            resize_s12_30_s2_30_147_r = 4294967295
-        elif resize_s12_30_s2_30_147_r < -4294967296:
+            resize_s12_30_s2_30_218_r = 4294967295
+        elif resize_s12_30_s2_30_218_r < -4294967296:
             status[0] |= FLAG_OVERFLOW
-            resize_s12_30_s2_30_147_r = -4294967296
-        resize_s12_30_s2_30_147_ret = resize_s12_30_s2_30_147_r
-        adapt_kff_135_inc = resize_s12_30_s2_30_147_ret
-        adapt_kff_135_kff = fstate[c, FS_KFF]
-        if fixed_inner_69_adapt:
-            add_u2_30_s2_30_s3_30_p01_148_a = adapt_kff_135_kff
-            if add_u2_30_s2_30_s3_30_p01_148_a > 4294967295:
+            resize_s12_30_s2_30_218_r = -4294967296
+        resize_s12_30_s2_30_218_ret = resize_s12_30_s2_30_218_r
+        adapt_kff_206_inc = resize_s12_30_s2_30_218_ret
+        adapt_kff_206_kff = fstate[c, FS_KFF]
+        if fixed_inner_140_adapt:
+            add_u2_30_s2_30_s3_30_p01_219_a = adapt_kff_206_kff
+            if add_u2_30_s2_30_s3_30_p01_219_a > 4294967295:
                 status[0] |= FLAG_BAD_INPUT
-                add_u2_30_s2_30_s3_30_p01_148_a = 4294967295
-            elif add_u2_30_s2_30_s3_30_p01_148_a < 0:
+                add_u2_30_s2_30_s3_30_p01_219_a = 4294967295
+            elif add_u2_30_s2_30_s3_30_p01_219_a < 0:
                 status[0] |= FLAG_BAD_INPUT
-                add_u2_30_s2_30_s3_30_p01_148_a = 0
-            add_u2_30_s2_30_s3_30_p01_148_s = add_u2_30_s2_30_s3_30_p01_148_a + adapt_kff_135_inc
-            add_u2_30_s2_30_s3_30_p01_148_ret = add_u2_30_s2_30_s3_30_p01_148_s
-            adapt_kff_135_ks = add_u2_30_s2_30_s3_30_p01_148_ret
+                add_u2_30_s2_30_s3_30_p01_219_a = 0
+            add_u2_30_s2_30_s3_30_p01_219_s = add_u2_30_s2_30_s3_30_p01_219_a + adapt_kff_206_inc
+            add_u2_30_s2_30_s3_30_p01_219_ret = add_u2_30_s2_30_s3_30_p01_219_s
+            adapt_kff_206_ks = add_u2_30_s2_30_s3_30_p01_219_ret
         else:
-            resize_u2_30_s3_30_149_r = adapt_kff_135_kff
-            if resize_u2_30_s3_30_149_r > 4294967295:
+            resize_u2_30_s3_30_220_r = adapt_kff_206_kff
+            if resize_u2_30_s3_30_220_r > 4294967295:
                 status[0] |= FLAG_BAD_INPUT
-                resize_u2_30_s3_30_149_r = 4294967295
-            elif resize_u2_30_s3_30_149_r < 0:
+                resize_u2_30_s3_30_220_r = 4294967295
+            elif resize_u2_30_s3_30_220_r < 0:
                 status[0] |= FLAG_BAD_INPUT
-                resize_u2_30_s3_30_149_r = 0
-            resize_u2_30_s3_30_149_ret = resize_u2_30_s3_30_149_r
-            adapt_kff_135_ks = resize_u2_30_s3_30_149_ret
-        if adapt_kff_135_ks < fpc[FP_KFF_LO]:
+                resize_u2_30_s3_30_220_r = 0
+            resize_u2_30_s3_30_220_ret = resize_u2_30_s3_30_220_r
+            adapt_kff_206_ks = resize_u2_30_s3_30_220_ret
+        if adapt_kff_206_ks < fpc[FP_KFF_LO]:
             status[FSC_KFF] += 1
-            adapt_kff_135_ks = fpc[FP_KFF_LO]
-        elif adapt_kff_135_ks > fpc[FP_KFF_HI]:
+            adapt_kff_206_ks = fpc[FP_KFF_LO]
+        elif adapt_kff_206_ks > fpc[FP_KFF_HI]:
             status[FSC_KFF] += 1
-            adapt_kff_135_ks = fpc[FP_KFF_HI]
-        resize_s3_30_u2_30_150_r = adapt_kff_135_ks
-        if resize_s3_30_u2_30_150_r > 8589934591:
+            adapt_kff_206_ks = fpc[FP_KFF_HI]
+        resize_s3_30_u2_30_221_r = adapt_kff_206_ks
+        if resize_s3_30_u2_30_221_r > 8589934591:
             status[0] |= FLAG_BAD_INPUT
-            resize_s3_30_u2_30_150_r = 8589934591
-        elif resize_s3_30_u2_30_150_r < -8589934592:
+            resize_s3_30_u2_30_221_r = 8589934591
+        elif resize_s3_30_u2_30_221_r < -8589934592:
             status[0] |= FLAG_BAD_INPUT
-            resize_s3_30_u2_30_150_r = -8589934592
-        if resize_s3_30_u2_30_150_r > 4294967295:
+            resize_s3_30_u2_30_221_r = -8589934592
+        if resize_s3_30_u2_30_221_r > 4294967295:
             status[0] |= FLAG_OVERFLOW
-            resize_s3_30_u2_30_150_r = 4294967295
-        elif resize_s3_30_u2_30_150_r < 0:
+            resize_s3_30_u2_30_221_r = 4294967295
+        elif resize_s3_30_u2_30_221_r < 0:
             status[0] |= FLAG_OVERFLOW
-            resize_s3_30_u2_30_150_r = 0
-        resize_s3_30_u2_30_150_ret = resize_s3_30_u2_30_150_r
-        adapt_kff_135_kffn = resize_s3_30_u2_30_150_ret
-        fint[c, FI_DV2] = adapt_kff_135_dv2
-        fint[c, FI_DVMS] = adapt_kff_135_dvms
-        fint[c, FI_DVMS_F] = adapt_kff_135_dvf
-        fint[c, FI_INV_MS] = adapt_kff_135_inv
-        fint[c, FI_W_AD] = adapt_kff_135_wad
-        fint[c, FI_ED_B] = adapt_kff_135_edb
-        fint[c, FI_INC] = adapt_kff_135_inc
-        fint[c, FI_KFF_NEXT] = adapt_kff_135_kffn
-        fint[c, FI_ADAPT] = 1 if fixed_inner_69_adapt else 0
-        adapt_kff_135_ret = adapt_kff_135_kffn
-        fstate[c, FS_KFF] = adapt_kff_135_ret
-        fstate[c, FS_FDP] = fixed_inner_69_fdp
-        fstate[c, FS_FDR] = fixed_inner_69_fdc
-        fstate[c, FS_DV] = fixed_inner_69_dv
-        fstate[c, FS_XVR] = fixed_inner_69_xvr
-        fixed_inner_69_ret = fixed_inner_69_u
-        u_out[c] = fixed_inner_69_ret
+            resize_s3_30_u2_30_221_r = 0
+        resize_s3_30_u2_30_221_ret = resize_s3_30_u2_30_221_r
+        adapt_kff_206_kffn = resize_s3_30_u2_30_221_ret
+        fint[c, FI_DV2] = adapt_kff_206_dv2
+        fint[c, FI_DVMS] = adapt_kff_206_dvms
+        fint[c, FI_DVMS_F] = adapt_kff_206_dvf
+        fint[c, FI_INV_MS] = adapt_kff_206_inv
+        fint[c, FI_W_AD] = adapt_kff_206_wad
+        fint[c, FI_ED_B] = adapt_kff_206_edb
+        fint[c, FI_INC] = adapt_kff_206_inc
+        fint[c, FI_KFF_NEXT] = adapt_kff_206_kffn
+        fint[c, FI_ADAPT] = 1 if fixed_inner_140_adapt else 0
+        adapt_kff_206_ret = adapt_kff_206_kffn
+        fstate[c, FS_KFF] = adapt_kff_206_ret
+        fstate[c, FS_FDP] = fixed_inner_140_fdp
+        fstate[c, FS_FDR] = fixed_inner_140_fdc
+        fstate[c, FS_DV] = fixed_inner_140_dv
+        fstate[c, FS_XVR] = fixed_inner_140_xvr
+        fixed_inner_140_ret = fixed_inner_140_u
+        u_out[c] = fixed_inner_140_ret
     tpos[0] = p + 1 if p + 1 < thist.shape[1] else 0
 
 
@@ -2166,39 +3024,39 @@ def force_diag(fc, ffc, fpc, internals, fint, u_v, diag):
     """Raws -> volts and SI for the recorded diagnostics (force_loop.DIAG_COLUMNS; outside the step).
     fd_n is the demand the inner loop gets (with stage E: the outer law's + the equivalent control)."""
     for c in range(4):
-        tofloat_s4_20_151_r = fint[c, FI_U]
-        tofloat_s4_20_151_ret = float(tofloat_s4_20_151_r) * 9.5367431640625e-07
-        u_v[c] = tofloat_s4_20_151_ret
+        tofloat_s4_20_222_r = fint[c, FI_U]
+        tofloat_s4_20_222_ret = float(tofloat_s4_20_222_r) * 9.5367431640625e-07
+        u_v[c] = tofloat_s4_20_222_ret
         if fpc[FP_EQ_ON] != 0:
-            tofloat_s13_10_152_r = fint[c, FI_EQ_FD]
-            tofloat_s13_10_152_ret = float(tofloat_s13_10_152_r) * 0.0009765625
-            diag[c, FD_FD] = tofloat_s13_10_152_ret
+            tofloat_s13_10_223_r = fint[c, FI_EQ_FD]
+            tofloat_s13_10_223_ret = float(tofloat_s13_10_223_r) * 0.0009765625
+            diag[c, FD_FD] = tofloat_s13_10_223_ret
         else:
-            tofloat_s13_10_153_r = internals[c, I_FD]
-            tofloat_s13_10_153_ret = float(tofloat_s13_10_153_r) * 0.0009765625
-            diag[c, FD_FD] = tofloat_s13_10_153_ret
-        tofloat_s2_22_154_r = internals[c, I_S]
-        tofloat_s2_22_154_ret = float(tofloat_s2_22_154_r) * 2.384185791015625e-07
-        diag[c, FD_S] = tofloat_s2_22_154_ret
-        tofloat_s3_21_155_r = internals[c, I_PHI_B]
-        tofloat_s3_21_155_ret = float(tofloat_s3_21_155_r) * 4.76837158203125e-07
-        diag[c, FD_PHI] = tofloat_s3_21_155_ret
-        tofloat_u1_16_156_r = internals[c, I_XI2]
-        tofloat_u1_16_156_ret = float(tofloat_u1_16_156_r) * 1.52587890625e-05
-        diag[c, FD_XI2] = tofloat_u1_16_156_ret
-        tofloat_s2_14_157_r = fint[c, FI_EF]
-        tofloat_s2_14_157_ret = float(tofloat_s2_14_157_r) * 6.103515625e-05
-        diag[c, FD_E] = tofloat_s2_14_157_ret
+            tofloat_s13_10_224_r = internals[c, I_FD]
+            tofloat_s13_10_224_ret = float(tofloat_s13_10_224_r) * 0.0009765625
+            diag[c, FD_FD] = tofloat_s13_10_224_ret
+        tofloat_s2_22_225_r = internals[c, I_S]
+        tofloat_s2_22_225_ret = float(tofloat_s2_22_225_r) * 2.384185791015625e-07
+        diag[c, FD_S] = tofloat_s2_22_225_ret
+        tofloat_s3_21_226_r = internals[c, I_PHI_B]
+        tofloat_s3_21_226_ret = float(tofloat_s3_21_226_r) * 4.76837158203125e-07
+        diag[c, FD_PHI] = tofloat_s3_21_226_ret
+        tofloat_u1_16_227_r = internals[c, I_XI2]
+        tofloat_u1_16_227_ret = float(tofloat_u1_16_227_r) * 1.52587890625e-05
+        diag[c, FD_XI2] = tofloat_u1_16_227_ret
+        tofloat_s2_14_228_r = fint[c, FI_EF]
+        tofloat_s2_14_228_ret = float(tofloat_s2_14_228_r) * 6.103515625e-05
+        diag[c, FD_E] = tofloat_s2_14_228_ret
         diag[c, FD_U] = u_v[c]
-        tofloat_sm6_26_158_r = fint[c, FI_XV_REF]
-        tofloat_sm6_26_158_ret = float(tofloat_sm6_26_158_r) * 1.4901161193847656e-08
-        diag[c, FD_XVREF] = tofloat_sm6_26_158_ret
-        tofloat_s15_9_159_r = fint[c, FI_U_TRIM]
-        tofloat_s15_9_159_ret = float(tofloat_s15_9_159_r) * 0.001953125
-        diag[c, FD_TRIM] = tofloat_s15_9_159_ret
-        tofloat_u2_30_160_r = fint[c, FI_KFF_NEXT]
-        tofloat_u2_30_160_ret = float(tofloat_u2_30_160_r) * 9.313225746154785e-10
-        diag[c, FD_KFF] = tofloat_u2_30_160_ret
+        tofloat_sm6_26_229_r = fint[c, FI_XV_REF]
+        tofloat_sm6_26_229_ret = float(tofloat_sm6_26_229_r) * 1.4901161193847656e-08
+        diag[c, FD_XVREF] = tofloat_sm6_26_229_ret
+        tofloat_s15_9_230_r = fint[c, FI_U_TRIM]
+        tofloat_s15_9_230_ret = float(tofloat_s15_9_230_r) * 0.001953125
+        diag[c, FD_TRIM] = tofloat_s15_9_230_ret
+        tofloat_u2_30_231_r = fint[c, FI_KFF_NEXT]
+        tofloat_u2_30_231_ret = float(tofloat_u2_30_231_r) * 9.313225746154785e-10
+        diag[c, FD_KFF] = tofloat_u2_30_231_ret
         diag[c, FD_SPARE] = 0.0
 
 
