@@ -7,8 +7,9 @@ the 1-min load average read next to it (bench.perf.best_of); ratios compare figu
 
 - `step_paper`: the paper controller, ns per 4-corner step: the float reference
   (`reference.step_kernel`, afsmc) against afsmc-fixed, raw (`controller.fixed_step` on int64
-  raws) and with the float boundary (`fixed_sample`: quantise in, scale out), in njit driver loops
-  on bench.controller's synthetic sensor sequence.
+  raws) and with the float boundary (`fixed_sample`: quantise in, scale out), generic and
+  generated (`step_gen.fixed_step` / `fixed_sample`), in njit driver loops on bench.controller's
+  synthetic sensor sequence.
 - `step_eq`: the shipped controller, the same for afsmc-eq (float, `force_loop.step_inner`)
   against afsmc-eq-fixed, generic (`force_loop.fixed_force_step` raw, `fixed_force_sample` with
   the boundary) and generated for formats.toml (`step_gen.fixed_force_step` / `fixed_force_sample`,
@@ -99,6 +100,28 @@ def _drive_force_fixed_raw(raw_seq, fc, kc, pc, gauss, seed, state, internals, f
 
 
 @njit(cache=True)
+def _drive_gen_legacy(seq, in_lsb, in_max, sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, internals,
+                      status, u_raw, u, diag):
+    acc = 0.0
+    for k in range(seq.shape[0]):
+        step_gen.fixed_sample(seq[k], in_lsb, in_max, sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos,
+                              internals, status, u_raw, u, diag)
+        acc += u[0]
+    return acc
+
+
+@njit(cache=True)
+def _drive_gen_legacy_raw(raw_seq, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_raw, internals,
+                          status):
+    acc = 0
+    for k in range(raw_seq.shape[0]):
+        step_gen.fixed_step(raw_seq[k], fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_raw, internals,
+                            status)
+        acc += u_raw[0]
+    return acc
+
+
+@njit(cache=True)
 def _drive_gen_fixed(seq, in_lsb, in_max, sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc, fpc,
                      tw_int, tw_der, fstate, thist, tpos, fint, status, u_raw, u, diag):
     acc = 0.0
@@ -143,6 +166,8 @@ def step_paper(n_steps: int, repeats: int) -> dict:
     drive(fr.kind_code, seq[:10], *fr.kernel_args(), u, diag)
     _drive_fixed(seq[:10], *a, u_raw, uf, dfx)
     _drive_fixed_raw(raw[:10], *consts, *st, u_raw, internals, status)
+    _drive_gen_legacy(seq[:10], *a, u_raw, uf, dfx)
+    _drive_gen_legacy_raw(raw[:10], *consts, *st, u_raw, internals, status)
 
     def run_float():
         fr.reset()
@@ -156,10 +181,33 @@ def step_paper(n_steps: int, repeats: int) -> dict:
         fx.reset()
         _drive_fixed_raw(raw, *consts, *st, u_raw, internals, status)
 
-    out = {"float_afsmc": _per_step(best_of(run_float, repeats), n_steps),
-           "fixed_sample": _per_step(best_of(run_fixed, repeats), n_steps),
-           "fixed_step_raw": _per_step(best_of(run_raw, repeats), n_steps)}
-    return _ratios(out, "float_afsmc")
+    def run_gen():
+        fx.reset()
+        _drive_gen_legacy(seq, *a, u_raw, uf, dfx)
+
+    def run_gen_raw():
+        fx.reset()
+        _drive_gen_legacy_raw(raw, *consts, *st, u_raw, internals, status)
+
+    return _interleaved({"float_afsmc": run_float, "fixed_sample": run_fixed, "fixed_step_raw": run_raw,
+                         "gen_sample": run_gen, "gen_step_raw": run_gen_raw}, repeats, n_steps, "float_afsmc")
+
+
+def _interleaved(runs: dict, repeats: int, n: int, float_key: str) -> dict:
+    """Best of `repeats` of each run, the runs interleaved (each repeat times them all, so the ratios
+    see the same machine load); ratios against the float run and of the generated against the generic."""
+    best = {}
+    for _ in range(repeats):
+        for key, fn in runs.items():
+            r = best_of(fn, 1)
+            if key not in best or r["wall_s"] < best[key]["wall_s"]:
+                best[key] = r
+    out = {key: _per_step(r, n) for key, r in best.items()}
+    out = _ratios(out, float_key, ("fixed_sample", "fixed_step_raw", "gen_sample", "gen_step_raw"))
+    for gen, generic in (("gen_sample", "fixed_sample"), ("gen_step_raw", "fixed_step_raw")):
+        out[f"ratio_{gen}_over_{generic}"] = out[gen]["wall_s"] / out[generic]["wall_s"]
+        out[f"ratio_{gen}_over_{generic}_cpu"] = out[gen]["cpu_s"] / out[generic]["cpu_s"]
+    return out
 
 
 def _ratios(out: dict, float_key: str, keys=("fixed_sample", "fixed_step_raw")) -> dict:
@@ -236,21 +284,9 @@ def step_eq(duration_s: float, repeats: int) -> dict:
         fx.reset()
         _drive_gen_raw(raw, *raw_args, u_raw, status)
 
-    # interleaved: each repeat times all five, so the ratios see the same machine load
-    runs = {"float_afsmc_eq": run_float, "fixed_sample": run_fixed, "fixed_step_raw": run_raw,
-            "gen_sample": run_gen, "gen_step_raw": run_gen_raw}
-    best = {}
-    for _ in range(repeats):
-        for key, fn in runs.items():
-            r = best_of(fn, 1)
-            if key not in best or r["wall_s"] < best[key]["wall_s"]:
-                best[key] = r
-    out = {"steps": n, **{key: _per_step(r, n) for key, r in best.items()}}
-    out = _ratios(out, "float_afsmc_eq", ("fixed_sample", "fixed_step_raw", "gen_sample", "gen_step_raw"))
-    for gen, generic in (("gen_sample", "fixed_sample"), ("gen_step_raw", "fixed_step_raw")):
-        out[f"ratio_{gen}_over_{generic}"] = out[gen]["wall_s"] / out[generic]["wall_s"]
-        out[f"ratio_{gen}_over_{generic}_cpu"] = out[gen]["cpu_s"] / out[generic]["cpu_s"]
-    return out
+    return {"steps": n, **_interleaved({"float_afsmc_eq": run_float, "fixed_sample": run_fixed, "fixed_step_raw": run_raw,
+                                         "gen_sample": run_gen, "gen_step_raw": run_gen_raw}, repeats, n,
+                                        "float_afsmc_eq")}
 
 
 def controller_builds(repeats: int) -> dict:
@@ -302,7 +338,7 @@ def loop_rtf(duration_s: float, repeats: int) -> dict:
                     "build_s": build, "real_time_factor_no_build": duration_s / (r["wall_s"] - build)}
     out["rtf_ratio_afsmc-eq-fixed_over_generic"] = (out["afsmc-eq-fixed"]["real_time_factor"]
                                                     / out["afsmc-eq-fixed-generic"]["real_time_factor"])
-    for fixed, flt in (("afsmc-fixed", "afsmc"), ("afsmc-eq-fixed", "afsmc-eq")):
+    for fixed, flt in (("afsmc-fixed", "afsmc"), ("afsmc-eq-fixed", "afsmc-eq"), ("afsmc-eq-fixed", "passive")):
         out[f"rtf_ratio_{fixed}_over_{flt}"] = out[fixed]["real_time_factor"] / out[flt]["real_time_factor"]
         out[f"rtf_ratio_{fixed}_over_{flt}_cpu"] = out[fixed]["real_time_factor_cpu"] / out[flt]["real_time_factor_cpu"]
     return out

@@ -87,16 +87,20 @@ import numpy as np
 from firmware_model.fixed.controller import FixedController, fixed_step
 from firmware_model.gains import default_gains
 from firmware_model.fixed.force_loop import FixedForceController, fixed_force_step
-FixedController(default_gains("afsmc")).step_raw(np.full((4, 5), 100, dtype=np.int64))
-FixedForceController().step_raw(np.full((4, 7), 100, dtype=np.int64))
+from firmware_model.fixed import step_gen
+for gen in (False, True):  # the generic steps, and the ones generated for formats.toml (step_gen)
+    FixedController(default_gains("afsmc"), use_generated=gen).step_raw(np.full((4, 5), 100, dtype=np.int64))
+    FixedForceController(use_generated=gen).step_raw(np.full((4, 7), 100, dtype=np.int64))
 print(json.dumps({name: {str(n): ir for n, ir in fn.inspect_llvm().items()}
-                  for name, fn in (("fixed_step", fixed_step), ("fixed_force_step", fixed_force_step))}))
+                  for name, fn in (("fixed_step", fixed_step), ("fixed_force_step", fixed_force_step),
+                                   ("gen_fixed_step", step_gen.fixed_step),
+                                   ("gen_fixed_force_step", step_gen.fixed_force_step))}))
 """
 
 
 def test_compiled_step_has_no_floating_point(tmp_path):
-    """The integer steps' LLVM IR (the legacy FOPID step and the inner force loop's) holds no
-    floating-point type or instruction. numba returns no
+    """The integer steps' LLVM IR (the legacy FOPID step and the inner force loop's, generic and
+    generated for formats.toml) holds no floating-point type or instruction. numba returns no
     valid IR for code loaded from its cache, so the step is compiled in a fresh process with an
     empty cache (NUMBA_CACHE_DIR, which _afsmc_cache respects)."""
     import json
@@ -114,7 +118,8 @@ def test_compiled_step_has_no_floating_point(tmp_path):
         ir = next(iter(irs.values()))
         assert "define" in ir and len(ir) > 20000, name  # the whole step, not a placeholder
         assert _FP.findall(ir) == [], (name, sorted(set(_FP.findall(ir))))
-    assert "isqrt_rem" in next(iter(kernels["fixed_force_step"].values()))  # the callees are linked in
+    for name in ("fixed_force_step", "gen_fixed_force_step"):
+        assert "isqrt_rem" in next(iter(kernels[name].values()))  # the callees are linked in
 
     @njit
     def tiny(a):

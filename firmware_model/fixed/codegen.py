@@ -603,7 +603,10 @@ class _Substitute(ast.NodeTransformer):
 # the source instead: each call of a stage or an op becomes its body, its locals renamed per call
 # site, arguments that are plain names substituted, others bound once to a scalar temporary, and
 # its returns lowered to an assignment of the result (the statements after a returning `if`
-# moved into its other branch).
+# moved into its other branch). Tried and dropped: the flags ORed into a local and stored once at
+# the end of the step (one scalar instead of ~500 stores on cold branches) made the step slower,
+# 2.57 against 2.07 us (A/B in one process): the local chains every op's flag test into one
+# serial dependency, while the stores stay off the critical path.
 
 def _assigned(fd):
     out = {a.arg for a in fd.args.args}
