@@ -9,11 +9,14 @@ replaces each call of a generic op (``fx_mul`` .. ``fx_to_float``, ``gauss_mu``,
 ``sqrt_fx``, ``gl_mac_pair``) by a call of an op written for its formats: limits and shift counts
 as literals, the format validity and the int64 preconditions proven here once (a table that breaks
 one, or needs a shift >= 64, is refused with a one-line ConfigError), the overflow test left out on
-a side that the operand ranges prove unreachable. Everything else -- control flow, the order of the
-ops, the saturation counters, the writes of internals and state -- is the generic kernel's own
-text, so the generated step is the generic one with each op replaced by its specialisation; each
-specialised op has the generic op's semantics (exact result, round with rnd, then ovf, flags ORed
-into status[0]), which tests/test_fixed_gen.py checks op by op and on whole traces.
+a side that the operand ranges prove unreachable, the operand clamp left out where the operand is
+an op result of that same format (on every path to the op). Everything else -- control flow, the
+order of the ops, the saturation counters, the writes of internals and state -- is the generic
+kernel's own text, so the generated step is the generic one with each op replaced by its
+specialisation; each specialised op has the generic op's semantics (exact result, round with rnd,
+then ovf, flags ORed into status[0]), which tests/test_fixed_gen.py checks op by op and on whole
+traces. Finally every stage and op is inlined in the source (``Inliner``) into one flat function
+per step (``ENTRY_FUNCTIONS``): numba's own inlining refcounts every array argument per call site.
 
 Why the kernel and not hdl_ref's op list (``hdl_ref.top.program``, ``force_program.program``):
 that IR is a dataflow for the RTL scheduler (the model's branches computed on both sides and
@@ -716,7 +719,7 @@ class Inliner:
         self.n += 1
         pfx = f"{node.func.id}_{self.n}_"
         params = [a.arg for a in fd.args.args]
-        written = _assigned(fd) - set()
+        written = _assigned(fd)
         body_written = {x.id for x in ast.walk(fd) if isinstance(x, ast.Name) and isinstance(x.ctx, ast.Store)}
         names = {}
         for p, a in zip(params, node.args):
@@ -780,7 +783,7 @@ class Generator:
     def _format_param_positions(fd):
         """Parameters used only as the index of fc[...] / ffc[...] (format indices passed in)."""
         params = [a.arg for a in fd.args.args]
-        # a name counted once per use; every use must be an index: count uses as index vs all
+        # every use of the parameter must be as such an index: count those uses against all uses
         uses = {p: 0 for p in params}
         idx_uses = {p: 0 for p in params}
         for sub in ast.walk(fd):
