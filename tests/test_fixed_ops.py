@@ -370,3 +370,28 @@ def test_add_sub_32_bit(data, fa, fb, o_frac, sub, rnd, ovf):
     assert got == ref_quant(exact, fo, rnd, ovf)[0]
     xa, xb = apy_scalar(a, fa), apy_scalar(b, fb)
     assert got == apy_cast(xa - xb if sub else xa + xb, fo, rnd, ovf)
+
+
+def test_quantize_exact_float_path_equals_the_fraction_path():
+    """quantize_exact's integer path for float64 inputs (n / 2^k) gives the raw and flags of its
+    Fraction path on random values, exact ties (half an LSB) and their neighbours one float ulp
+    away, both signs, every rounding and overflow mode, formats with negative and large frac."""
+    import math
+
+    rng = np.random.default_rng(8)
+    fmts = [(1, 2, 5), (0, 9, 15), (1, 10, 13), (0, -15, 32), (1, 19, -2), (1, 1, 22), (0, 1, 16), (1, 40, 20)]
+    n = 0
+    for fmt in fmts:
+        s, i, f = fmt
+        for _ in range(150):
+            m = int(rng.integers(-(1 << (i + f + 1)), 1 << (i + f + 1)))
+            tie = math.ldexp(m + 0.5, -f)
+            cands = [tie, math.nextafter(tie, math.inf), math.nextafter(tie, -math.inf), -tie,
+                     float(rng.normal()) * 2.0 ** i, math.ldexp(float(m), -f)]
+            for x in cands:
+                for rnd in RNDS:
+                    for ovf in (ops.OVF_SAT, ops.OVF_CHECKED, ops.OVF_WRAP):
+                        assert ops.quantize_exact(x, fmt, rnd, ovf) == ops.quantize_exact(Fraction(x), fmt, rnd, ovf), \
+                            (x, fmt, rnd, ovf)
+                        n += 1
+    assert n > 50000

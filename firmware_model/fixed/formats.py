@@ -64,6 +64,8 @@ class Fmt:
         if problem:
             raise ConfigError(f"format {self.name!r}: {problem}")
         object.__setattr__(self, "signed", bool(self.signed))
+        # the packed code, once: the table builds ask for it per constant (format_problem each time)
+        object.__setattr__(self, "_code", ops.fmt_code(self.signed, self.int_bits, self.frac_bits))
         if self.range is not None:
             lo, hi = (float(v) for v in self.range)
             if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
@@ -98,7 +100,7 @@ class Fmt:
     @property
     def code(self) -> int:
         """Packed int64 the njit ops take."""
-        return ops.fmt_code(self.signed, self.int_bits, self.frac_bits)
+        return self._code
 
     @property
     def min_raw(self) -> int:

@@ -557,20 +557,36 @@ def quantize_exact(value, a_fmt, rnd=RND_HALF_UP, ovf=OVF_SAT) -> tuple[int, int
     s, i, f = decode(_as_code(a_fmt))
     if isinstance(value, float) and not math.isfinite(value):
         raise _config_error()(f"cannot quantise non-finite value {value!r}")
-    t = Fraction(value) * (Fraction(2) ** f)
-    fl = math.floor(t)
-    rem = t - fl
-    half = Fraction(1, 2)
+    if isinstance(value, float):
+        # a float64 is n / 2^k exactly: t = n 2^(f - k), its floor and the remainder's comparison
+        # with 1/2 in integers (the same values as the Fraction path, ~20x faster: table builds)
+        n, d = value.as_integer_ratio()
+        sh = (d.bit_length() - 1) - f
+        if sh <= 0:
+            fl, cmp, nonzero = n << -sh, -1, False
+        else:
+            fl = n >> sh
+            r = n - (fl << sh)          # rem = r / 2^sh in [0, 1)
+            h = 1 << (sh - 1)
+            cmp, nonzero = (r > h) - (r < h), r != 0
+        positive, negative = n > 0, n < 0
+    else:
+        t = Fraction(value) * (Fraction(2) ** f)
+        fl = math.floor(t)
+        rem = t - fl
+        half = Fraction(1, 2)
+        cmp, nonzero = (rem > half) - (rem < half), rem != 0
+        positive, negative = t > 0, t < 0
     if rnd == RND_HALF_UP:
-        x = fl + (1 if rem >= half else 0)
+        x = fl + (1 if cmp >= 0 else 0)
     elif rnd == RND_HALF_EVEN:
-        x = fl + (1 if rem > half or (rem == half and fl % 2 == 1) else 0)
+        x = fl + (1 if cmp > 0 or (cmp == 0 and fl % 2 == 1) else 0)
     elif rnd == RND_FLOOR:
         x = fl
     elif rnd == RND_HALF_AWAY:
-        x = fl + (1 if rem > half or (rem == half and t > 0) else 0)
+        x = fl + (1 if cmp > 0 or (cmp == 0 and positive) else 0)
     else:
-        x = fl + (1 if (t < 0 and rem != 0) else 0)
+        x = fl + (1 if (negative and nonzero) else 0)
     m = i + f
     lo = -(1 << m) if s else 0
     hi = (1 << m) - 1
