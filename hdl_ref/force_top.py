@@ -97,7 +97,13 @@ def unit(o):
 #: with registered events had the dvms_f -> inv_ms recip's y_r -> shift -> round -> y as its
 #: critical path (18.1 ns, 55.1 MHz)
 RECIP_OUT_REG = 1
-RECIP_WB_F = RECIP_WB + RECIP_OUT_REG
+#: recip's PIPE (|x| registered with x, the seed word loaded from the block RAM's output register, the
+#: Newton product from operand registers into registered partial products, summed one cycle later:
+#: +1 + 2 ITER cycles): its state -> operand mux -> 34 x 34 product -> p_r path was the critical one
+#: (17.0 ns, 58.8 MHz), and with OUT_REG alone x_r -> |x| -> bit length -> shift -> seed address
+RECIP_PIPE = 1
+RECIP_ITER = 2                 # the Newton steps RECIP_WB counts (top.RECIP_WB = 3 + 4 ITER + 1)
+RECIP_WB_F = RECIP_WB + RECIP_OUT_REG + RECIP_PIPE * (1 + 2 * RECIP_ITER)
 OCCUPANCY = {"mul": 1, "gauss": 1, "sqrt": SQRT_WB, **{r[0]: RECIP_WB_F for r in RECIPS.values()}}
 
 
@@ -184,6 +190,32 @@ class _ForceEmitter(top.Emitter):
         if dst in self.inner_dbg:
             return [f"if (iv) dbg_i_{self.inner_dbg[dst]}[ci] <= {val};"]
         return []
+
+    def mul_issue(self, issue, o, a, b):
+        self.mul_ops.append((o.t, a, b))
+
+    def mul_operands(self):
+        """The multiplier's operand registers loaded from one-hot selects decoded a cycle ahead (one
+        per distinct operand expression): with ma / mb decoded from the state counter, st ->
+        decode -> 90-way operand mux -> mb was the critical path (14.7 ns, 68.0 MHz)."""
+        w = self.w
+        w("    // ---- the multiplier's operands: ma / mb <= the source whose select is set; a select is")
+        w("    // registered in the cycle before its product's issue state (the body's state 0 follows the")
+        w("    // hand-over state T or the idle start)")
+        for reg, wd, k in (("ma", MUL_A, 1), ("mb", MUL_B, 2)):
+            srcs = {}
+            for t, *ab in self.mul_ops:
+                srcs.setdefault(ab[k - 1], []).append(t)
+            w(f"    reg [{len(srcs) - 1}:0] {reg}_sel;")
+            w("    always @(posedge clk) begin")
+            for j, (e, ts) in enumerate(srcs.items()):
+                conds = []
+                for t in sorted(set(ts)):
+                    conds.append(f"(body && st == 9'd{t - 1})" if t > 0 else "(body && st == T_LAST) || (phase == PH_IDLE && start)")
+                w(f"        {reg}_sel[{j}] <= {' || '.join(conds)};")
+            w("    end")
+            terms = " | ".join(f"({{{wd}{{{reg}_sel[{j}]}}}} & {e})" for j, e in enumerate(srcs))
+            w(f"    always @(posedge clk) {reg} <= {terms};")
 
     def unit_op(self, o, srcs, writes, comb, ph):
         if o.kind == "gauss":
@@ -326,7 +358,9 @@ class _ForceEmitter(top.Emitter):
         self.units()
         self.seq = []
         self.kinds = {}
+        self.mul_ops = []
         self.datapath(self.p, "body")
+        self.mul_operands()
         w("    // ---- the schedule: multiplier operands, register writes per state, the hand-over")
         w("    always @(posedge clk) begin")
         self.L += self.seq
@@ -346,6 +380,7 @@ class _ForceEmitter(top.Emitter):
         ft, w = self.ft, self.w
         self.multiplier_and_gauss("the outer law's Gaussian membership pipeline", lint_unused_ovalid=True)
         rl = ft.recip_lut
+        assert rl.iterations == RECIP_ITER, (rl.iterations, RECIP_ITER)
         w("    // ---- reciprocals (outer mu_sum, inner sq and dvms_f) and the square root")
         self.unit_names = []
         for name, xf, yf in RECIPS.values():
@@ -354,7 +389,7 @@ class _ForceEmitter(top.Emitter):
             w(f"    /* verilator lint_off UNUSEDSIGNAL */\n    wire {name}_done, {name}_busy;\n"
               f"    /* verilator lint_on UNUSEDSIGNAL */\n    wire {name}_ovf, {name}_dz;\n    wire [{bits(yf)}-1:0] {name}_y;")
             w(f"    recip #({fp('X', xf)}, {fp('OUT', yf)}, .SEED_BITS({rl.seed_bits}), .ITER({rl.iterations}), "
-              f".RND(0), .OVF(1), .OUT_REG({RECIP_OUT_REG}), .SEED_FILE(RECIP_SEED_FILE)) u_{name} (.clk(clk), .rst(rst), .start({name}_start), "
+              f".RND(0), .OVF(1), .OUT_REG({RECIP_OUT_REG}), .PIPE({RECIP_PIPE}), .SEED_FILE(RECIP_SEED_FILE)) u_{name} (.clk(clk), .rst(rst), .start({name}_start), "
               f".x({name}_x), .done({name}_done), .busy({name}_busy), .y({name}_y), .ovf({name}_ovf), .div_zero({name}_dz));")
         self.unit_names.append(("sq", "rad"))
         w("    reg sq_start, sq_start_n;\n    reg [FMT_RAD_BITS-1:0] sq_x, sq_x_n;")

@@ -508,6 +508,10 @@ class Emitter:
             out.append(f"u_m[corner] <= {val};")
         return out
 
+    def mul_issue(self, issue: dict, o: Op, a: str, b: str) -> None:
+        """The shared multiplier's operands of product o, loaded at the end of its issue state."""
+        issue.setdefault(o.t, []).append(f"ma <= {a}; mb <= {b};")
+
     def unit_op(self, o: Op, srcs, writes: dict, comb: dict, ph: str) -> None:
         """A gauss / recip / GL issue: its decoded inputs (comb) and result writes."""
         if o.kind == "gauss":
@@ -558,7 +562,7 @@ class Emitter:
                     w(f"    fx_resize #(.IN_SIGNED(1), .IN_INT({MUL_P - 1 - key[0]}), .IN_FRAC({key[0]}), {fp('OUT', o.out)}, "
                       f".RND(0), .OVF(1)) u_{k} (.x(mp), .y({k}_y), .ovf({k}_ovf));")
                 k = kinds[key]
-                issue.setdefault(o.t, []).append(f"ma <= {ext(ea, fa, MUL_A)}; mb <= {ext(eb, fb, MUL_B)};")
+                self.mul_issue(issue, o, ext(ea, fa, MUL_A), ext(eb, fb, MUL_B))
                 writes.setdefault(o.t + 2, []).append((o.dst, f"{k}_y"))
                 self.err_terms.append((self.term_phase(o, ph), o.t + 2, self.gate(o, f"{k}_ovf")))
             elif o.kind in self.alu_kinds:

@@ -2,7 +2,7 @@
 // force_top: the fixed-point afsmc-eq-fixed controller of firmware_model/fixed/force_loop.py
 // (fixed_force_step: AFSMC outer law, stage E, inner force loop), four corners on one
 // time-multiplexed datapath, bit for bit. Body k (of 5) runs corner k's outer law and corner
-// k-1's inner loop on one static schedule of 119 cycles + 1 hand-over cycle.
+// k-1's inner loop on one static schedule of 136 cycles + 1 hand-over cycle.
 // Handshake: start (1 cycle, busy low) samples sin = {corner 3, .., corner 0}, each
 // {xv_in, pl_in, f_in, wd_in, w_in, zd_in, z_in} raw; done pulses when u (4 x u), phi (phi_hat),
 // state (4 x {started, dvms, kff, xv_ref, dv, fd_p, fd_c}), pos (ring position of the next sample),
@@ -86,7 +86,7 @@ module force_top #(
     output reg  [15*32-1:0] sat_cnt;
     output reg  err;
     output wire [4*2765-1:0] dbg;
-    localparam [8:0] T_LAST = 9'd119;
+    localparam [8:0] T_LAST = 9'd136;
     localparam [1:0] PH_IDLE = 2'd0, PH_BODY = 2'd1, PH_ADV = 2'd2, PH_CLEAR = 2'd3;
     reg [1:0] phase;
     reg [2:0] it;
@@ -907,7 +907,7 @@ module force_top #(
     /* verilator lint_on UNUSEDSIGNAL */
     wire rc_ovf, rc_dz;
     wire [FMT_RECIP_BITS-1:0] rc_y;
-    recip #(.X_SIGNED(FMT_MU_SUM_SIGNED), .X_INT(FMT_MU_SUM_INT), .X_FRAC(FMT_MU_SUM_FRAC), .OUT_SIGNED(FMT_RECIP_SIGNED), .OUT_INT(FMT_RECIP_INT), .OUT_FRAC(FMT_RECIP_FRAC), .SEED_BITS(7), .ITER(2), .RND(0), .OVF(1), .OUT_REG(1), .SEED_FILE(RECIP_SEED_FILE)) u_rc (.clk(clk), .rst(rst), .start(rc_start), .x(rc_x), .done(rc_done), .busy(rc_busy), .y(rc_y), .ovf(rc_ovf), .div_zero(rc_dz));
+    recip #(.X_SIGNED(FMT_MU_SUM_SIGNED), .X_INT(FMT_MU_SUM_INT), .X_FRAC(FMT_MU_SUM_FRAC), .OUT_SIGNED(FMT_RECIP_SIGNED), .OUT_INT(FMT_RECIP_INT), .OUT_FRAC(FMT_RECIP_FRAC), .SEED_BITS(7), .ITER(2), .RND(0), .OVF(1), .OUT_REG(1), .PIPE(1), .SEED_FILE(RECIP_SEED_FILE)) u_rc (.clk(clk), .rst(rst), .start(rc_start), .x(rc_x), .done(rc_done), .busy(rc_busy), .y(rc_y), .ovf(rc_ovf), .div_zero(rc_dz));
     reg rs_start, rs_start_n;
     reg [FMT_SQ_BITS-1:0] rs_x, rs_x_n;
     /* verilator lint_off UNUSEDSIGNAL */
@@ -915,7 +915,7 @@ module force_top #(
     /* verilator lint_on UNUSEDSIGNAL */
     wire rs_ovf, rs_dz;
     wire [FMT_RSQ_BITS-1:0] rs_y;
-    recip #(.X_SIGNED(FMT_SQ_SIGNED), .X_INT(FMT_SQ_INT), .X_FRAC(FMT_SQ_FRAC), .OUT_SIGNED(FMT_RSQ_SIGNED), .OUT_INT(FMT_RSQ_INT), .OUT_FRAC(FMT_RSQ_FRAC), .SEED_BITS(7), .ITER(2), .RND(0), .OVF(1), .OUT_REG(1), .SEED_FILE(RECIP_SEED_FILE)) u_rs (.clk(clk), .rst(rst), .start(rs_start), .x(rs_x), .done(rs_done), .busy(rs_busy), .y(rs_y), .ovf(rs_ovf), .div_zero(rs_dz));
+    recip #(.X_SIGNED(FMT_SQ_SIGNED), .X_INT(FMT_SQ_INT), .X_FRAC(FMT_SQ_FRAC), .OUT_SIGNED(FMT_RSQ_SIGNED), .OUT_INT(FMT_RSQ_INT), .OUT_FRAC(FMT_RSQ_FRAC), .SEED_BITS(7), .ITER(2), .RND(0), .OVF(1), .OUT_REG(1), .PIPE(1), .SEED_FILE(RECIP_SEED_FILE)) u_rs (.clk(clk), .rst(rst), .start(rs_start), .x(rs_x), .done(rs_done), .busy(rs_busy), .y(rs_y), .ovf(rs_ovf), .div_zero(rs_dz));
     reg ri_start, ri_start_n;
     reg [FMT_DVMS_F_BITS-1:0] ri_x, ri_x_n;
     /* verilator lint_off UNUSEDSIGNAL */
@@ -923,7 +923,7 @@ module force_top #(
     /* verilator lint_on UNUSEDSIGNAL */
     wire ri_ovf, ri_dz;
     wire [FMT_INV_MS_BITS-1:0] ri_y;
-    recip #(.X_SIGNED(FMT_DVMS_F_SIGNED), .X_INT(FMT_DVMS_F_INT), .X_FRAC(FMT_DVMS_F_FRAC), .OUT_SIGNED(FMT_INV_MS_SIGNED), .OUT_INT(FMT_INV_MS_INT), .OUT_FRAC(FMT_INV_MS_FRAC), .SEED_BITS(7), .ITER(2), .RND(0), .OVF(1), .OUT_REG(1), .SEED_FILE(RECIP_SEED_FILE)) u_ri (.clk(clk), .rst(rst), .start(ri_start), .x(ri_x), .done(ri_done), .busy(ri_busy), .y(ri_y), .ovf(ri_ovf), .div_zero(ri_dz));
+    recip #(.X_SIGNED(FMT_DVMS_F_SIGNED), .X_INT(FMT_DVMS_F_INT), .X_FRAC(FMT_DVMS_F_FRAC), .OUT_SIGNED(FMT_INV_MS_SIGNED), .OUT_INT(FMT_INV_MS_INT), .OUT_FRAC(FMT_INV_MS_FRAC), .SEED_BITS(7), .ITER(2), .RND(0), .OVF(1), .OUT_REG(1), .PIPE(1), .SEED_FILE(RECIP_SEED_FILE)) u_ri (.clk(clk), .rst(rst), .start(ri_start), .x(ri_x), .done(ri_done), .busy(ri_busy), .y(ri_y), .ovf(ri_ovf), .div_zero(ri_dz));
     reg sq_start, sq_start_n;
     reg [FMT_RAD_BITS-1:0] sq_x, sq_x_n;
     /* verilator lint_off UNUSEDSIGNAL */
@@ -1914,12 +1914,175 @@ module force_top #(
     wire [FMT_KFF_BITS-1:0] v_kff_next;
     wire v_kff_next_ovf;
     fx_resize #(.IN_SIGNED(FMT_KFF_SUM_SIGNED), .IN_INT(FMT_KFF_SUM_INT), .IN_FRAC(FMT_KFF_SUM_FRAC), .OUT_SIGNED(FMT_KFF_SIGNED), .OUT_INT(FMT_KFF_INT), .OUT_FRAC(FMT_KFF_FRAC), .RND(0), .OVF(1)) u_kff_next (.x(r_kff_c), .y(v_kff_next), .ovf(v_kff_next_ovf));
+    // ---- the multiplier's operands: ma / mb <= the source whose select is set; a select is
+    // registered in the cycle before its product's issue state (the body's state 0 follows the
+    // hand-over state T or the idle start)
+    reg [66:0] ma_sel;
+    always @(posedge clk) begin
+        ma_sel[0] <= (body && st == 9'd10) || (body && st == 9'd19);
+        ma_sel[1] <= (body && st == 9'd52) || (body && st == 9'd53) || (body && st == 9'd54) || (body && st == 9'd56) || (body && st == 9'd58);
+        ma_sel[2] <= (body && st == 9'd55);
+        ma_sel[3] <= (body && st == 9'd57);
+        ma_sel[4] <= (body && st == 9'd59);
+        ma_sel[5] <= (body && st == 9'd60);
+        ma_sel[6] <= (body && st == 9'd61);
+        ma_sel[7] <= (body && st == 9'd12) || (body && st == 9'd18) || (body && st == 9'd23);
+        ma_sel[8] <= (body && st == 9'd70) || (body && st == 9'd71) || (body && st == 9'd72) || (body && st == 9'd74) || (body && st == 9'd76);
+        ma_sel[9] <= (body && st == 9'd73);
+        ma_sel[10] <= (body && st == 9'd75);
+        ma_sel[11] <= (body && st == 9'd77);
+        ma_sel[12] <= (body && st == 9'd78);
+        ma_sel[13] <= (body && st == 9'd79);
+        ma_sel[14] <= (body && st == 9'd14);
+        ma_sel[15] <= (body && st == 9'd88) || (body && st == 9'd89) || (body && st == 9'd90) || (body && st == 9'd92) || (body && st == 9'd94);
+        ma_sel[16] <= (body && st == 9'd91);
+        ma_sel[17] <= (body && st == 9'd93);
+        ma_sel[18] <= (body && st == 9'd95);
+        ma_sel[19] <= (body && st == 9'd96);
+        ma_sel[20] <= (body && st == 9'd97);
+        ma_sel[21] <= (body && st == 9'd15);
+        ma_sel[22] <= (body && st == 9'd106) || (body && st == 9'd107) || (body && st == 9'd108) || (body && st == 9'd110) || (body && st == 9'd112);
+        ma_sel[23] <= (body && st == 9'd109);
+        ma_sel[24] <= (body && st == 9'd111);
+        ma_sel[25] <= (body && st == 9'd113);
+        ma_sel[26] <= (body && st == 9'd114);
+        ma_sel[27] <= (body && st == 9'd115);
+        ma_sel[28] <= (body && st == 9'd84);
+        ma_sel[29] <= (body && st == 9'd102);
+        ma_sel[30] <= (body && st == 9'd120);
+        ma_sel[31] <= (body && st == 9'd24) || (body && st == 9'd28);
+        ma_sel[32] <= (body && st == 9'd123);
+        ma_sel[33] <= (body && st == 9'd126);
+        ma_sel[34] <= (body && st == 9'd26) || (body && st == 9'd29);
+        ma_sel[35] <= (body && st == 9'd124);
+        ma_sel[36] <= (body && st == 9'd127);
+        ma_sel[37] <= (body && st == 9'd6);
+        ma_sel[38] <= (body && st == 9'd7);
+        ma_sel[39] <= (body && st == 9'd13);
+        ma_sel[40] <= (body && st == 9'd0);
+        ma_sel[41] <= (body && st == 9'd1);
+        ma_sel[42] <= (body && st == 9'd16);
+        ma_sel[43] <= (body && st == T_LAST) || (phase == PH_IDLE && start);
+        ma_sel[44] <= (body && st == 9'd27);
+        ma_sel[45] <= (body && st == 9'd4);
+        ma_sel[46] <= (body && st == 9'd8);
+        ma_sel[47] <= (body && st == 9'd25);
+        ma_sel[48] <= (body && st == 9'd2) || (body && st == 9'd3);
+        ma_sel[49] <= (body && st == 9'd30);
+        ma_sel[50] <= (body && st == 9'd37);
+        ma_sel[51] <= (body && st == 9'd38);
+        ma_sel[52] <= (body && st == 9'd32);
+        ma_sel[53] <= (body && st == 9'd31);
+        ma_sel[54] <= (body && st == 9'd45);
+        ma_sel[55] <= (body && st == 9'd11);
+        ma_sel[56] <= (body && st == 9'd5) || (body && st == 9'd9);
+        ma_sel[57] <= (body && st == 9'd104);
+        ma_sel[58] <= (body && st == 9'd116);
+        ma_sel[59] <= (body && st == 9'd117);
+        ma_sel[60] <= (body && st == 9'd20);
+        ma_sel[61] <= (body && st == 9'd21);
+        ma_sel[62] <= (body && st == 9'd17);
+        ma_sel[63] <= (body && st == 9'd22);
+        ma_sel[64] <= (body && st == 9'd47);
+        ma_sel[65] <= (body && st == 9'd33);
+        ma_sel[66] <= (body && st == 9'd50);
+    end
+    always @(posedge clk) ma <= ({25{ma_sel[0]}} & $signed({{3{o_z_in[21]}}, o_z_in})) | ({25{ma_sel[1]}} & $signed({{1{1'b0}}, r_o_r0})) | ({25{ma_sel[2]}} & $signed({{8{1'b0}}, r_o_nu00})) | ({25{ma_sel[3]}} & $signed({{8{1'b0}}, r_o_nu01})) | ({25{ma_sel[4]}} & $signed({{8{1'b0}}, r_o_nu02})) | ({25{ma_sel[5]}} & $signed({{8{1'b0}}, r_o_nu03})) | ({25{ma_sel[6]}} & $signed({{8{1'b0}}, r_o_nu04})) | ({25{ma_sel[7]}} & $signed({{3{o_zd_in[21]}}, o_zd_in})) | ({25{ma_sel[8]}} & $signed({{1{1'b0}}, r_o_r1})) | ({25{ma_sel[9]}} & $signed({{8{1'b0}}, r_o_nu10})) | ({25{ma_sel[10]}} & $signed({{8{1'b0}}, r_o_nu11})) | ({25{ma_sel[11]}} & $signed({{8{1'b0}}, r_o_nu12})) | ({25{ma_sel[12]}} & $signed({{8{1'b0}}, r_o_nu13})) | ({25{ma_sel[13]}} & $signed({{8{1'b0}}, r_o_nu14})) | ({25{ma_sel[14]}} & $signed({{3{o_w_in[21]}}, o_w_in})) | ({25{ma_sel[15]}} & $signed({{1{1'b0}}, r_o_r2})) | ({25{ma_sel[16]}} & $signed({{8{1'b0}}, r_o_nu20})) | ({25{ma_sel[17]}} & $signed({{8{1'b0}}, r_o_nu21})) | ({25{ma_sel[18]}} & $signed({{8{1'b0}}, r_o_nu22})) | ({25{ma_sel[19]}} & $signed({{8{1'b0}}, r_o_nu23})) | ({25{ma_sel[20]}} & $signed({{8{1'b0}}, r_o_nu24})) | ({25{ma_sel[21]}} & $signed({{3{o_wd_in[21]}}, o_wd_in})) | ({25{ma_sel[22]}} & $signed({{1{1'b0}}, r_o_r3})) | ({25{ma_sel[23]}} & $signed({{8{1'b0}}, r_o_nu30})) | ({25{ma_sel[24]}} & $signed({{8{1'b0}}, r_o_nu31})) | ({25{ma_sel[25]}} & $signed({{8{1'b0}}, r_o_nu32})) | ({25{ma_sel[26]}} & $signed({{8{1'b0}}, r_o_nu33})) | ({25{ma_sel[27]}} & $signed({{8{1'b0}}, r_o_nu34})) | ({25{ma_sel[28]}} & $signed({{8{1'b0}}, r_o_q0})) | ({25{ma_sel[29]}} & $signed({{8{1'b0}}, r_o_p1})) | ({25{ma_sel[30]}} & $signed({{8{1'b0}}, r_o_p2})) | ({25{ma_sel[31]}} & $signed({r_o_phib})) | ({25{ma_sel[32]}} & $signed({r_o_t1})) | ({25{ma_sel[33]}} & $signed({r_o_t2})) | ({25{ma_sel[34]}} & $signed({r_o_s})) | ({25{ma_sel[35]}} & $signed({{1{1'b0}}, r_o_s2})) | ({25{ma_sel[36]}} & $signed({{1{1'b0}}, r_o_sx})) | ({25{ma_sel[37]}} & $signed({{1{1'b0}}, ki_eq_kfd})) | ({25{ma_sel[38]}} & $signed({{1{1'b0}}, ki_eq_kfv})) | ({25{ma_sel[39]}} & $signed({{8{1'b0}}, r_eq_fade_d})) | ({25{ma_sel[40]}} & $signed({{2{r_eq_d[22]}}, r_eq_d})) | ({25{ma_sel[41]}} & $signed({{2{r_eq_dd[22]}}, r_eq_dd})) | ({25{ma_sel[42]}} & $signed({r_eq_cancel})) | ({25{ma_sel[43]}} & $signed({{3{i_wd_in[21]}}, i_wd_in})) | ({25{ma_sel[44]}} & $signed({{1{r_dfr[23]}}, r_dfr})) | ({25{ma_sel[45]}} & $signed({{4{r_ddv[20]}}, r_ddv})) | ({25{ma_sel[46]}} & $signed({r_dv_p})) | ({25{ma_sel[47]}} & $signed({{1{r_fd_c[23]}}, r_fd_c})) | ({25{ma_sel[48]}} & $signed({{5{i_f_in[19]}}, i_f_in})) | ({25{ma_sel[49]}} & $signed({{8{1'b0}}, ki_kp_t})) | ({25{ma_sel[50]}} & $signed({r_d_int_t})) | ({25{ma_sel[51]}} & $signed({r_d_der_t})) | ({25{ma_sel[52]}} & $signed({r_dfd})) | ({25{ma_sel[53]}} & $signed({{1{r_fd_p[23]}}, r_fd_p})) | ({25{ma_sel[54]}} & $signed({r_u_trim})) | ({25{ma_sel[55]}} & $signed({r_ff})) | ({25{ma_sel[56]}} & $signed({{1{i_pl_in[23]}}, i_pl_in})) | ({25{ma_sel[57]}} & $signed({r_qv})) | ({25{ma_sel[58]}} & $signed({{4{r_xv_ref[20]}}, r_xv_ref})) | ({25{ma_sel[59]}} & $signed({{3{r_dxv[21]}}, r_dxv})) | ({25{ma_sel[60]}} & $signed({{4{r_xv_prev[20]}}, r_xv_prev})) | ({25{ma_sel[61]}} & $signed({{3{i_xv_in[21]}}, i_xv_in})) | ({25{ma_sel[62]}} & $signed({{5{r_dv[19]}}, r_dv})) | ({25{ma_sel[63]}} & $signed({r_ddm_b})) | ({25{ma_sel[64]}} & $signed({{1{1'b0}}, r_inv_ms})) | ({25{ma_sel[65]}} & $signed({{8{r_ef[16]}}, r_ef})) | ({25{ma_sel[66]}} & $signed({r_ed_b}));
+    reg [85:0] mb_sel;
+    always @(posedge clk) begin
+        mb_sel[0] <= (body && st == 9'd10);
+        mb_sel[1] <= (body && st == 9'd52);
+        mb_sel[2] <= (body && st == 9'd55);
+        mb_sel[3] <= (body && st == 9'd53);
+        mb_sel[4] <= (body && st == 9'd57);
+        mb_sel[5] <= (body && st == 9'd54);
+        mb_sel[6] <= (body && st == 9'd59);
+        mb_sel[7] <= (body && st == 9'd56);
+        mb_sel[8] <= (body && st == 9'd60);
+        mb_sel[9] <= (body && st == 9'd58);
+        mb_sel[10] <= (body && st == 9'd61);
+        mb_sel[11] <= (body && st == 9'd12);
+        mb_sel[12] <= (body && st == 9'd70);
+        mb_sel[13] <= (body && st == 9'd73);
+        mb_sel[14] <= (body && st == 9'd71);
+        mb_sel[15] <= (body && st == 9'd75);
+        mb_sel[16] <= (body && st == 9'd72);
+        mb_sel[17] <= (body && st == 9'd77);
+        mb_sel[18] <= (body && st == 9'd74);
+        mb_sel[19] <= (body && st == 9'd78);
+        mb_sel[20] <= (body && st == 9'd76);
+        mb_sel[21] <= (body && st == 9'd79);
+        mb_sel[22] <= (body && st == 9'd14);
+        mb_sel[23] <= (body && st == 9'd88);
+        mb_sel[24] <= (body && st == 9'd91);
+        mb_sel[25] <= (body && st == 9'd89);
+        mb_sel[26] <= (body && st == 9'd93);
+        mb_sel[27] <= (body && st == 9'd90);
+        mb_sel[28] <= (body && st == 9'd95);
+        mb_sel[29] <= (body && st == 9'd92);
+        mb_sel[30] <= (body && st == 9'd96);
+        mb_sel[31] <= (body && st == 9'd94);
+        mb_sel[32] <= (body && st == 9'd97);
+        mb_sel[33] <= (body && st == 9'd15);
+        mb_sel[34] <= (body && st == 9'd106);
+        mb_sel[35] <= (body && st == 9'd109);
+        mb_sel[36] <= (body && st == 9'd107);
+        mb_sel[37] <= (body && st == 9'd111);
+        mb_sel[38] <= (body && st == 9'd108);
+        mb_sel[39] <= (body && st == 9'd113);
+        mb_sel[40] <= (body && st == 9'd110);
+        mb_sel[41] <= (body && st == 9'd114);
+        mb_sel[42] <= (body && st == 9'd112);
+        mb_sel[43] <= (body && st == 9'd115);
+        mb_sel[44] <= (body && st == 9'd84);
+        mb_sel[45] <= (body && st == 9'd102);
+        mb_sel[46] <= (body && st == 9'd120);
+        mb_sel[47] <= (body && st == 9'd18);
+        mb_sel[48] <= (body && st == 9'd19);
+        mb_sel[49] <= (body && st == 9'd28) || (body && st == 9'd29);
+        mb_sel[50] <= (body && st == 9'd123) || (body && st == 9'd124);
+        mb_sel[51] <= (body && st == 9'd126);
+        mb_sel[52] <= (body && st == 9'd23);
+        mb_sel[53] <= (body && st == 9'd26);
+        mb_sel[54] <= (body && st == 9'd127);
+        mb_sel[55] <= (body && st == 9'd24);
+        mb_sel[56] <= (body && st == 9'd6);
+        mb_sel[57] <= (body && st == 9'd7);
+        mb_sel[58] <= (body && st == 9'd13);
+        mb_sel[59] <= (body && st == 9'd0);
+        mb_sel[60] <= (body && st == 9'd1);
+        mb_sel[61] <= (body && st == 9'd16);
+        mb_sel[62] <= (body && st == T_LAST) || (phase == PH_IDLE && start);
+        mb_sel[63] <= (body && st == 9'd4) || (body && st == 9'd27);
+        mb_sel[64] <= (body && st == 9'd8);
+        mb_sel[65] <= (body && st == 9'd25);
+        mb_sel[66] <= (body && st == 9'd2);
+        mb_sel[67] <= (body && st == 9'd30);
+        mb_sel[68] <= (body && st == 9'd37);
+        mb_sel[69] <= (body && st == 9'd38);
+        mb_sel[70] <= (body && st == 9'd32);
+        mb_sel[71] <= (body && st == 9'd31);
+        mb_sel[72] <= (body && st == 9'd3);
+        mb_sel[73] <= (body && st == 9'd45);
+        mb_sel[74] <= (body && st == 9'd11);
+        mb_sel[75] <= (body && st == 9'd5);
+        mb_sel[76] <= (body && st == 9'd9);
+        mb_sel[77] <= (body && st == 9'd104);
+        mb_sel[78] <= (body && st == 9'd116);
+        mb_sel[79] <= (body && st == 9'd117);
+        mb_sel[80] <= (body && st == 9'd20);
+        mb_sel[81] <= (body && st == 9'd21);
+        mb_sel[82] <= (body && st == 9'd17) || (body && st == 9'd33);
+        mb_sel[83] <= (body && st == 9'd22);
+        mb_sel[84] <= (body && st == 9'd47);
+        mb_sel[85] <= (body && st == 9'd50);
+    end
+    always @(posedge clk) mb <= ({18{mb_sel[0]}} & $signed({{1{1'b0}}, m_kx[0]})) | ({18{mb_sel[1]}} & $signed({{1{1'b0}}, r_o_mu00})) | ({18{mb_sel[2]}} & $signed({{1{1'b0}}, r_o_nu00})) | ({18{mb_sel[3]}} & $signed({{1{1'b0}}, r_o_mu01})) | ({18{mb_sel[4]}} & $signed({{1{1'b0}}, r_o_nu01})) | ({18{mb_sel[5]}} & $signed({{1{1'b0}}, r_o_mu02})) | ({18{mb_sel[6]}} & $signed({{1{1'b0}}, r_o_nu02})) | ({18{mb_sel[7]}} & $signed({{1{1'b0}}, r_o_mu03})) | ({18{mb_sel[8]}} & $signed({{1{1'b0}}, r_o_nu03})) | ({18{mb_sel[9]}} & $signed({{1{1'b0}}, r_o_mu04})) | ({18{mb_sel[10]}} & $signed({{1{1'b0}}, r_o_nu04})) | ({18{mb_sel[11]}} & $signed({{1{1'b0}}, m_kx[1]})) | ({18{mb_sel[12]}} & $signed({{1{1'b0}}, r_o_mu10})) | ({18{mb_sel[13]}} & $signed({{1{1'b0}}, r_o_nu10})) | ({18{mb_sel[14]}} & $signed({{1{1'b0}}, r_o_mu11})) | ({18{mb_sel[15]}} & $signed({{1{1'b0}}, r_o_nu11})) | ({18{mb_sel[16]}} & $signed({{1{1'b0}}, r_o_mu12})) | ({18{mb_sel[17]}} & $signed({{1{1'b0}}, r_o_nu12})) | ({18{mb_sel[18]}} & $signed({{1{1'b0}}, r_o_mu13})) | ({18{mb_sel[19]}} & $signed({{1{1'b0}}, r_o_nu13})) | ({18{mb_sel[20]}} & $signed({{1{1'b0}}, r_o_mu14})) | ({18{mb_sel[21]}} & $signed({{1{1'b0}}, r_o_nu14})) | ({18{mb_sel[22]}} & $signed({{1{1'b0}}, m_kx[2]})) | ({18{mb_sel[23]}} & $signed({{1{1'b0}}, r_o_mu20})) | ({18{mb_sel[24]}} & $signed({{1{1'b0}}, r_o_nu20})) | ({18{mb_sel[25]}} & $signed({{1{1'b0}}, r_o_mu21})) | ({18{mb_sel[26]}} & $signed({{1{1'b0}}, r_o_nu21})) | ({18{mb_sel[27]}} & $signed({{1{1'b0}}, r_o_mu22})) | ({18{mb_sel[28]}} & $signed({{1{1'b0}}, r_o_nu22})) | ({18{mb_sel[29]}} & $signed({{1{1'b0}}, r_o_mu23})) | ({18{mb_sel[30]}} & $signed({{1{1'b0}}, r_o_nu23})) | ({18{mb_sel[31]}} & $signed({{1{1'b0}}, r_o_mu24})) | ({18{mb_sel[32]}} & $signed({{1{1'b0}}, r_o_nu24})) | ({18{mb_sel[33]}} & $signed({{1{1'b0}}, m_kx[3]})) | ({18{mb_sel[34]}} & $signed({{1{1'b0}}, r_o_mu30})) | ({18{mb_sel[35]}} & $signed({{1{1'b0}}, r_o_nu30})) | ({18{mb_sel[36]}} & $signed({{1{1'b0}}, r_o_mu31})) | ({18{mb_sel[37]}} & $signed({{1{1'b0}}, r_o_nu31})) | ({18{mb_sel[38]}} & $signed({{1{1'b0}}, r_o_mu32})) | ({18{mb_sel[39]}} & $signed({{1{1'b0}}, r_o_nu32})) | ({18{mb_sel[40]}} & $signed({{1{1'b0}}, r_o_mu33})) | ({18{mb_sel[41]}} & $signed({{1{1'b0}}, r_o_nu33})) | ({18{mb_sel[42]}} & $signed({{1{1'b0}}, r_o_mu34})) | ({18{mb_sel[43]}} & $signed({{1{1'b0}}, r_o_nu34})) | ({18{mb_sel[44]}} & $signed({{1{1'b0}}, r_o_q1})) | ({18{mb_sel[45]}} & $signed({{1{1'b0}}, r_o_q2})) | ({18{mb_sel[46]}} & $signed({{1{1'b0}}, r_o_q3})) | ({18{mb_sel[47]}} & $signed({{1{1'b0}}, m_kv[0]})) | ({18{mb_sel[48]}} & $signed({{1{1'b0}}, k_cz})) | ({18{mb_sel[49]}} & $signed({r_o_sb})) | ({18{mb_sel[50]}} & $signed({{1{1'b0}}, r_o_xi2})) | ({18{mb_sel[51]}} & $signed({{1{1'b0}}, k_khm})) | ({18{mb_sel[52]}} & $signed({{1{1'b0}}, k_kcz})) | ({18{mb_sel[53]}} & $signed({{1{1'b0}}, k_kmu})) | ({18{mb_sel[54]}} & $signed({{1{1'b0}}, k_g2h})) | ({18{mb_sel[55]}} & $signed({{1{1'b0}}, k_m2h})) | ({18{mb_sel[56]}} & $signed({{2{1'b0}}, r_eq_d_rem_b})) | ({18{mb_sel[57]}} & $signed({{2{1'b0}}, r_eq_v_rem_b})) | ({18{mb_sel[58]}} & $signed({{1{1'b0}}, r_eq_fade_v})) | ({18{mb_sel[59]}} & $signed({ki_eq_k_rel})) | ({18{mb_sel[60]}} & $signed({ki_eq_c_rel})) | ({18{mb_sel[61]}} & $signed({{1{1'b0}}, r_eq_fade})) | ({18{mb_sel[62]}} & $signed({{1{1'b0}}, ki_eq_c_gnd})) | ({18{mb_sel[63]}} & $signed({{2{1'b0}}, m_il_pred[0]})) | ({18{mb_sel[64]}} & $signed({{1{1'b0}}, m_il_c_ff[0]})) | ({18{mb_sel[65]}} & $signed({{1{1'b0}}, m_il_kinvf[0]})) | ({18{mb_sel[66]}} & $signed({{1{1'b0}}, m_il_kf[0]})) | ({18{mb_sel[67]}} & $signed({{1{r_ef[16]}}, r_ef})) | ({18{mb_sel[68]}} & $signed({{1{1'b0}}, ki_ki_t})) | ({18{mb_sel[69]}} & $signed({{1{1'b0}}, ki_kd_t})) | ({18{mb_sel[70]}} & $signed({{1{1'b0}}, m_il_c_rate[0]})) | ({18{mb_sel[71]}} & $signed({{1{1'b0}}, ki_c_kf})) | ({18{mb_sel[72]}} & $signed({{1{1'b0}}, ki_c_kf_f})) | ({18{mb_sel[73]}} & $signed({{1{1'b0}}, m_il_c_trim[0]})) | ({18{mb_sel[74]}} & $signed({{1{1'b0}}, r_kff_b})) | ({18{mb_sel[75]}} & $signed({{1{1'b0}}, m_il_c_leak[0]})) | ({18{mb_sel[76]}} & $signed({{1{1'b0}}, m_il_kpl[0]})) | ({18{mb_sel[77]}} & $signed({{1{1'b0}}, r_rsq})) | ({18{mb_sel[78]}} & $signed({{1{1'b0}}, m_il_inv_kc[0]})) | ({18{mb_sel[79]}} & $signed({{1{1'b0}}, ki_c_lead})) | ({18{mb_sel[80]}} & $signed({{1{1'b0}}, ki_c_ks})) | ({18{mb_sel[81]}} & $signed({{1{1'b0}}, ki_c_ksx})) | ({18{mb_sel[82]}} & $signed({r_dv_b})) | ({18{mb_sel[83]}} & $signed({{1{1'b0}}, m_il_a_ms[0]})) | ({18{mb_sel[84]}} & $signed({{1{1'b0}}, ki_g_ad})) | ({18{mb_sel[85]}} & $signed({{1{1'b0}}, r_w_ad}));
     // ---- the schedule: multiplier operands, register writes per state, the hand-over
     always @(posedge clk) begin
         if (body) begin
         case (st)
         9'd0: begin
-            ma <= $signed({{3{i_wd_in[21]}}, i_wd_in}); mb <= $signed({{1{1'b0}}, ki_eq_c_gnd});
             r_o_phi0 <= v_o_phi0;
             if (ov) dbg_o_phi[co] <= v_o_phi0;
             r_o_phib <= v_o_phib;
@@ -1932,7 +2095,6 @@ module force_top #(
             r_first <= v_first;
         end
         9'd1: begin
-            ma <= $signed({{2{r_eq_d[22]}}, r_eq_d}); mb <= $signed({ki_eq_k_rel});
             r_eq_ad <= v_eq_ad;
             r_eq_av <= v_eq_av;
             r_dv_s <= v_dv_s;
@@ -1940,7 +2102,6 @@ module force_top #(
             r_xv_prev <= v_xv_prev;
         end
         9'd2: begin
-            ma <= $signed({{2{r_eq_dd[22]}}, r_eq_dd}); mb <= $signed({ki_eq_c_rel});
             r_eq_d_is_on <= v_eq_d_is_on;
             r_eq_d_is_off <= v_eq_d_is_off;
             r_eq_v_is_on <= v_eq_v_is_on;
@@ -1952,7 +2113,6 @@ module force_top #(
             if (iv) dbg_i_kff_b[ci] <= v_kff_b;
         end
         9'd3: begin
-            ma <= $signed({{5{i_f_in[19]}}, i_f_in}); mb <= $signed({{1{1'b0}}, m_il_kf[0]});
             r_eq_d_n_on <= v_eq_d_n_on;
             r_eq_d_n_off <= v_eq_d_n_off;
             r_eq_v_n_on <= v_eq_v_n_on;
@@ -1963,21 +2123,18 @@ module force_top #(
             r_dv_prev <= v_dv_prev;
         end
         9'd4: begin
-            ma <= $signed({{5{i_f_in[19]}}, i_f_in}); mb <= $signed({{1{1'b0}}, ki_c_kf_f});
             r_eq_d_mid <= v_eq_d_mid;
             r_eq_v_mid <= v_eq_v_mid;
             r_eq_cc <= mk18_y;
             r_ddv <= v_ddv;
         end
         9'd5: begin
-            ma <= $signed({{4{r_ddv[20]}}, r_ddv}); mb <= $signed({{2{1'b0}}, m_il_pred[0]});
             r_eq_d_rem <= v_eq_d_rem;
             r_eq_v_rem <= v_eq_v_rem;
             r_eq_ca <= v_eq_ca;
             r_e2 <= mk25_y;
         end
         9'd6: begin
-            ma <= $signed({{1{i_pl_in[23]}}, i_pl_in}); mb <= $signed({{1{1'b0}}, m_il_c_leak[0]});
             r_eq_d_rem_b <= v_eq_d_rem_b;
             r_eq_v_rem_b <= v_eq_v_rem_b;
             r_eq_cancel <= v_eq_cancel;
@@ -1986,34 +2143,28 @@ module force_top #(
             if (iv) dbg_i_r_kf_f[ci] <= mk30_y;
         end
         9'd7: begin
-            ma <= $signed({{1{1'b0}}, ki_eq_kfd}); mb <= $signed({{2{1'b0}}, r_eq_d_rem_b});
             r_pdv <= mk22_y;
         end
         9'd8: begin
-            ma <= $signed({{1{1'b0}}, ki_eq_kfv}); mb <= $signed({{2{1'b0}}, r_eq_v_rem_b});
             r_dv_p <= v_dv_p;
             if (iv) dbg_i_dv_p[ci] <= v_dv_p;
             r_r_leak <= mk33_y;
             if (iv) dbg_i_r_leak[ci] <= mk33_y;
         end
         9'd9: begin
-            ma <= $signed({r_dv_p}); mb <= $signed({{1{1'b0}}, m_il_c_ff[0]});
             r_eq_d_fw <= mk15_y;
         end
         9'd10: begin
-            ma <= $signed({{1{i_pl_in[23]}}, i_pl_in}); mb <= $signed({{1{1'b0}}, m_il_kpl[0]});
             r_eq_d_fwc <= v_eq_d_fwc;
             r_eq_v_fw <= mk16_y;
         end
         9'd11: begin
-            ma <= $signed({{3{o_z_in[21]}}, o_z_in}); mb <= $signed({{1{1'b0}}, m_kx[0]});
             r_eq_d_tail <= v_eq_d_tail;
             r_eq_v_fwc <= v_eq_v_fwc;
             r_ff <= mk23_y;
             if (iv) dbg_i_ff[ci] <= mk23_y;
         end
         9'd12: begin
-            ma <= $signed({r_ff}); mb <= $signed({{1{1'b0}}, r_kff_b});
             r_eq_fade_d <= v_eq_fade_d;
             if (iv) dbg_i_eq_fade_d[ci] <= v_eq_fade_d;
             r_eq_v_tail <= v_eq_v_tail;
@@ -2021,49 +2172,41 @@ module force_top #(
             if (iv) dbg_i_pl_n[ci] <= mk34_y;
         end
         9'd13: begin
-            ma <= $signed({{3{o_zd_in[21]}}, o_zd_in}); mb <= $signed({{1{1'b0}}, m_kx[1]});
             r_o_xw0 <= mk0_y;
             r_eq_fade_v <= v_eq_fade_v;
             if (iv) dbg_i_eq_fade_v[ci] <= v_eq_fade_v;
         end
         9'd14: begin
-            ma <= $signed({{8{1'b0}}, r_eq_fade_d}); mb <= $signed({{1{1'b0}}, r_eq_fade_v});
             r_o_xs0 <= v_o_xs0;
             r_r_ff <= mk32_y;
             if (iv) dbg_i_r_ff[ci] <= mk32_y;
         end
         9'd15: begin
-            ma <= $signed({{3{o_w_in[21]}}, o_w_in}); mb <= $signed({{1{1'b0}}, m_kx[2]});
             r_o_x0 <= v_o_x0;
             if (ov) dbg_o_x0[co] <= v_o_x0;
             r_o_xw1 <= mk0_y;
         end
         9'd16: begin
-            ma <= $signed({{3{o_wd_in[21]}}, o_wd_in}); mb <= $signed({{1{1'b0}}, m_kx[3]});
             r_o_xs1 <= v_o_xs1;
             r_eq_fade <= mk17_y;
             if (iv) dbg_i_eq_fade[ci] <= mk17_y;
         end
         9'd17: begin
-            ma <= $signed({r_eq_cancel}); mb <= $signed({{1{1'b0}}, r_eq_fade});
             r_o_x1 <= v_o_x1;
             if (ov) dbg_o_x1[co] <= v_o_x1;
             r_o_xw2 <= mk0_y;
         end
         9'd18: begin
-            ma <= $signed({{5{r_dv[19]}}, r_dv}); mb <= $signed({r_dv_b});
             r_o_xs2 <= v_o_xs2;
             r_o_xw3 <= mk0_y;
         end
         9'd19: begin
-            ma <= $signed({{3{o_zd_in[21]}}, o_zd_in}); mb <= $signed({{1{1'b0}}, m_kv[0]});
             r_o_x2 <= v_o_x2;
             if (ov) dbg_o_x2[co] <= v_o_x2;
             r_o_xs3 <= v_o_xs3;
             r_eq_t1 <= mk19_y;
         end
         9'd20: begin
-            ma <= $signed({{3{o_z_in[21]}}, o_z_in}); mb <= $signed({{1{1'b0}}, k_cz});
             r_o_x3 <= v_o_x3;
             if (ov) dbg_o_x3[co] <= v_o_x3;
             r_eq_acc <= v_eq_acc;
@@ -2072,13 +2215,11 @@ module force_top #(
             if (iv) dbg_i_dv2[ci] <= mk40_y;
         end
         9'd21: begin
-            ma <= $signed({{4{r_xv_prev[20]}}, r_xv_prev}); mb <= $signed({{1{1'b0}}, ki_c_ks});
             r_o_a1 <= mk5_y;
             r_eq_fs <= v_eq_fs;
             r_ddm <= v_ddm;
         end
         9'd22: begin
-            ma <= $signed({{3{i_xv_in[21]}}, i_xv_in}); mb <= $signed({{1{1'b0}}, ki_c_ksx});
             r_o_mu00 <= g_mu;
             if (ov) dbg_o_mu00[co] <= g_mu;
             r_o_a2 <= mk5_y;
@@ -2086,7 +2227,6 @@ module force_top #(
             r_ddm_b <= v_ddm_b;
         end
         9'd23: begin
-            ma <= $signed({r_ddm_b}); mb <= $signed({{1{1'b0}}, m_il_a_ms[0]});
             r_o_ms00 <= v_o_ms00;
             r_o_mu01 <= g_mu;
             if (ov) dbg_o_mu01[co] <= g_mu;
@@ -2096,7 +2236,6 @@ module force_top #(
             r_u3 <= mk38_y;
         end
         9'd24: begin
-            ma <= $signed({{3{o_zd_in[21]}}, o_zd_in}); mb <= $signed({{1{1'b0}}, k_kcz});
             r_o_ms01 <= v_o_ms01;
             r_o_mu10 <= g_mu;
             if (ov) dbg_o_mu10[co] <= g_mu;
@@ -2105,7 +2244,6 @@ module force_top #(
             r_u4 <= mk39_y;
         end
         9'd25: begin
-            ma <= $signed({r_o_phib}); mb <= $signed({{1{1'b0}}, k_m2h});
             r_o_ms10 <= v_o_ms10;
             r_o_mu11 <= g_mu;
             if (ov) dbg_o_mu11[co] <= g_mu;
@@ -2115,7 +2253,6 @@ module force_top #(
             r_dms_inc <= mk41_y;
         end
         9'd26: begin
-            ma <= $signed({{1{r_fd_c[23]}}, r_fd_c}); mb <= $signed({{1{1'b0}}, m_il_kinvf[0]});
             r_o_mu02 <= g_mu;
             if (ov) dbg_o_mu02[co] <= g_mu;
             r_o_ms11 <= v_o_ms11;
@@ -2128,7 +2265,6 @@ module force_top #(
             if (iv) dbg_i_dvms[ci] <= v_dvms;
         end
         9'd27: begin
-            ma <= $signed({r_o_s}); mb <= $signed({{1{1'b0}}, k_kmu});
             r_o_ms02 <= v_o_ms02;
             r_o_mu12 <= g_mu;
             if (ov) dbg_o_mu12[co] <= g_mu;
@@ -2142,14 +2278,12 @@ module force_top #(
             if (iv) dbg_i_dvms_f[ci] <= v_dvms_f;
         end
         9'd28: begin
-            ma <= $signed({{1{r_dfr[23]}}, r_dfr}); mb <= $signed({{2{1'b0}}, m_il_pred[0]});
             r_o_mu03 <= g_mu;
             if (ov) dbg_o_mu03[co] <= g_mu;
             r_o_ms12 <= v_o_ms12;
             r_e1 <= mk24_y;
         end
         9'd29: begin
-            ma <= $signed({r_o_phib}); mb <= $signed({r_o_sb});
             r_o_ms03 <= v_o_ms03;
             r_o_mu13 <= g_mu;
             if (ov) dbg_o_mu13[co] <= g_mu;
@@ -2157,7 +2291,6 @@ module force_top #(
             r_ea <= v_ea;
         end
         9'd30: begin
-            ma <= $signed({r_o_s}); mb <= $signed({r_o_sb});
             r_o_ms13 <= v_o_ms13;
             r_o_mu20 <= g_mu;
             if (ov) dbg_o_mu20[co] <= g_mu;
@@ -2166,7 +2299,6 @@ module force_top #(
             if (iv) dbg_i_ef[ci] <= v_ef;
         end
         9'd31: begin
-            ma <= $signed({{8{1'b0}}, ki_kp_t}); mb <= $signed({{1{r_ef[16]}}, r_ef});
             r_o_mu04 <= g_mu;
             if (ov) dbg_o_mu04[co] <= g_mu;
             r_o_ms20 <= v_o_ms20;
@@ -2176,7 +2308,6 @@ module force_top #(
             if (iv) dbg_i_fd_p[ci] <= v_fd_p;
         end
         9'd32: begin
-            ma <= $signed({{1{r_fd_p[23]}}, r_fd_p}); mb <= $signed({{1{1'b0}}, ki_c_kf});
             r_o_ms04 <= v_o_ms04;
             if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
             r_o_mu14 <= g_mu;
@@ -2187,7 +2318,6 @@ module force_top #(
             if (iv) dbg_i_dfd[ci] <= v_dfd;
         end
         9'd33: begin
-            ma <= $signed({r_dfd}); mb <= $signed({{1{1'b0}}, m_il_c_rate[0]});
             r_o_ms14 <= v_o_ms14;
             if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
             r_o_mu21 <= g_mu;
@@ -2196,7 +2326,6 @@ module force_top #(
             if (iv) dbg_i_up_t[ci] <= mk26_y;
         end
         9'd34: begin
-            ma <= $signed({{8{r_ef[16]}}, r_ef}); mb <= $signed({r_dv_b});
             r_o_ms21 <= v_o_ms21;
             r_o_mu22 <= g_mu;
             if (ov) dbg_o_mu22[co] <= g_mu;
@@ -2230,14 +2359,12 @@ module force_top #(
             if (iv) dbg_i_ed_b[ci] <= v_ed_b;
         end
         9'd38: begin
-            ma <= $signed({r_d_int_t}); mb <= $signed({{1{1'b0}}, ki_ki_t});
             r_o_ms24 <= v_o_ms24;
             if (ov) dbg_o_mu_sum2[co] <= v_o_ms24;
             r_o_mu31 <= g_mu;
             if (ov) dbg_o_mu31[co] <= g_mu;
         end
         9'd39: begin
-            ma <= $signed({r_d_der_t}); mb <= $signed({{1{1'b0}}, ki_kd_t});
             r_o_ms31 <= v_o_ms31;
             r_o_mu32 <= g_mu;
             if (ov) dbg_o_mu32[co] <= g_mu;
@@ -2261,11 +2388,8 @@ module force_top #(
             if (ov) dbg_o_mu_sum3[co] <= v_o_ms34;
             r_ui_t <= v_ui_t;
             if (iv) dbg_i_ui_t[ci] <= v_ui_t;
-            r_inv_ms <= ri_y;
-            if (iv) dbg_i_inv_ms[ci] <= ri_y;
         end
         9'd43: begin
-            ma <= $signed({{1{1'b0}}, r_inv_ms}); mb <= $signed({{1{1'b0}}, ki_g_ad});
             r_utr1 <= v_utr1;
         end
         9'd44: begin
@@ -2274,381 +2398,343 @@ module force_top #(
         9'd45: begin
             r_u_trim <= v_u_trim;
             if (iv) dbg_i_u_trim[ci] <= v_u_trim;
-            r_w_ad <= mk42_y;
-            if (iv) dbg_i_w_ad[ci] <= mk42_y;
-        end
-        9'd46: begin
-            ma <= $signed({r_u_trim}); mb <= $signed({{1{1'b0}}, m_il_c_trim[0]});
         end
         9'd47: begin
-            ma <= $signed({r_ed_b}); mb <= $signed({{1{1'b0}}, r_w_ad});
-            r_o_r0 <= rc_y;
-            if (ov) dbg_o_recip0[co] <= rc_y;
+            r_inv_ms <= ri_y;
+            if (iv) dbg_i_inv_ms[ci] <= ri_y;
         end
         9'd48: begin
-            ma <= $signed({{1{1'b0}}, r_o_r0}); mb <= $signed({{1{1'b0}}, r_o_mu00});
             r_r_trim <= mk31_y;
             if (iv) dbg_i_r_trim[ci] <= mk31_y;
         end
         9'd49: begin
-            ma <= $signed({{1{1'b0}}, r_o_r0}); mb <= $signed({{1{1'b0}}, r_o_mu01});
             r_qa3 <= v_qa3;
-            r_inc_w <= mk44_y;
         end
         9'd50: begin
-            ma <= $signed({{1{1'b0}}, r_o_r0}); mb <= $signed({{1{1'b0}}, r_o_mu02});
-            r_o_nu00 <= mk1_y;
-            if (ov) dbg_o_nu00[co] <= mk1_y;
             r_qa4 <= v_qa4;
-            r_inc_s <= v_inc_s;
+            r_w_ad <= mk42_y;
+            if (iv) dbg_i_w_ad[ci] <= mk42_y;
         end
         9'd51: begin
-            ma <= $signed({{8{1'b0}}, r_o_nu00}); mb <= $signed({{1{1'b0}}, r_o_nu00});
-            r_o_nu01 <= mk1_y;
-            if (ov) dbg_o_nu01[co] <= mk1_y;
             r_qv_acc <= v_qv_acc;
             if (iv) dbg_i_qv_acc[ci] <= v_qv_acc;
-            r_inc <= v_inc;
-            if (iv) dbg_i_inc[ci] <= v_inc;
         end
         9'd52: begin
-            ma <= $signed({{1{1'b0}}, r_o_r0}); mb <= $signed({{1{1'b0}}, r_o_mu03});
-            r_o_nu02 <= mk1_y;
-            if (ov) dbg_o_nu02[co] <= mk1_y;
+            r_o_r0 <= rc_y;
+            if (ov) dbg_o_recip0[co] <= rc_y;
             r_qv_s <= v_qv_s;
         end
         9'd53: begin
-            ma <= $signed({{8{1'b0}}, r_o_nu01}); mb <= $signed({{1{1'b0}}, r_o_nu01});
-            r_o_sq00 <= mk2_y;
             r_qv <= v_qv;
             if (iv) dbg_i_qv[ci] <= v_qv;
+            r_inc_w <= mk44_y;
         end
         9'd54: begin
-            ma <= $signed({{1{1'b0}}, r_o_r0}); mb <= $signed({{1{1'b0}}, r_o_mu04});
-            r_o_qa00 <= v_o_qa00;
-            r_o_nu03 <= mk1_y;
-            if (ov) dbg_o_nu03[co] <= mk1_y;
             r_qv_pos <= v_qv_pos;
+            r_inc_s <= v_inc_s;
         end
         9'd55: begin
-            ma <= $signed({{8{1'b0}}, r_o_nu02}); mb <= $signed({{1{1'b0}}, r_o_nu02});
-            r_o_sq01 <= mk2_y;
+            r_o_nu00 <= mk1_y;
+            if (ov) dbg_o_nu00[co] <= mk1_y;
             r_rad_sub <= v_rad_sub;
             r_qv_neg <= v_qv_neg;
+            r_inc <= v_inc;
+            if (iv) dbg_i_inc[ci] <= v_inc;
         end
         9'd56: begin
-            ma <= $signed({{8{1'b0}}, r_o_nu03}); mb <= $signed({{1{1'b0}}, r_o_nu03});
-            r_o_qa01 <= v_o_qa01;
-            r_o_nu04 <= mk1_y;
-            if (ov) dbg_o_nu04[co] <= mk1_y;
+            r_o_nu01 <= mk1_y;
+            if (ov) dbg_o_nu01[co] <= mk1_y;
             r_rad_add <= v_rad_add;
         end
         9'd57: begin
-            ma <= $signed({{8{1'b0}}, r_o_nu04}); mb <= $signed({{1{1'b0}}, r_o_nu04});
-            r_o_sq02 <= mk2_y;
+            r_o_nu02 <= mk1_y;
+            if (ov) dbg_o_nu02[co] <= mk1_y;
             r_rad_w <= v_rad_w;
         end
         9'd58: begin
-            r_o_qa02 <= v_o_qa02;
-            r_o_sq03 <= mk2_y;
+            r_o_sq00 <= mk2_y;
             r_rad_f <= v_rad_f;
         end
         9'd59: begin
-            r_o_qa03 <= v_o_qa03;
-            r_o_sq04 <= mk2_y;
+            r_o_qa00 <= v_o_qa00;
+            r_o_nu03 <= mk1_y;
+            if (ov) dbg_o_nu03[co] <= mk1_y;
             r_rad <= v_rad;
             if (iv) dbg_i_rad[ci] <= v_rad;
         end
         9'd60: begin
-            r_o_qa04 <= v_o_qa04;
-            r_o_r1 <= rc_y;
-            if (ov) dbg_o_recip1[co] <= rc_y;
+            r_o_sq01 <= mk2_y;
         end
         9'd61: begin
-            ma <= $signed({{1{1'b0}}, r_o_r1}); mb <= $signed({{1{1'b0}}, r_o_mu10});
+            r_o_qa01 <= v_o_qa01;
+            r_o_nu04 <= mk1_y;
+            if (ov) dbg_o_nu04[co] <= mk1_y;
+        end
+        9'd62: begin
+            r_o_sq02 <= mk2_y;
+        end
+        9'd63: begin
+            r_o_qa02 <= v_o_qa02;
+            r_o_sq03 <= mk2_y;
+        end
+        9'd64: begin
+            r_o_qa03 <= v_o_qa03;
+            r_o_sq04 <= mk2_y;
+        end
+        9'd65: begin
+            r_o_qa04 <= v_o_qa04;
+        end
+        9'd66: begin
             r_o_q0 <= v_o_q0;
             if (ov) dbg_o_q0[co] <= v_o_q0;
         end
-        9'd62: begin
-            ma <= $signed({{1{1'b0}}, r_o_r1}); mb <= $signed({{1{1'b0}}, r_o_mu11});
+        9'd70: begin
+            r_o_r1 <= rc_y;
+            if (ov) dbg_o_recip1[co] <= rc_y;
         end
-        9'd63: begin
-            ma <= $signed({{1{1'b0}}, r_o_r1}); mb <= $signed({{1{1'b0}}, r_o_mu12});
+        9'd73: begin
             r_o_nu10 <= mk1_y;
             if (ov) dbg_o_nu10[co] <= mk1_y;
         end
-        9'd64: begin
-            ma <= $signed({{8{1'b0}}, r_o_nu10}); mb <= $signed({{1{1'b0}}, r_o_nu10});
+        9'd74: begin
             r_o_nu11 <= mk1_y;
             if (ov) dbg_o_nu11[co] <= mk1_y;
         end
-        9'd65: begin
-            ma <= $signed({{1{1'b0}}, r_o_r1}); mb <= $signed({{1{1'b0}}, r_o_mu13});
+        9'd75: begin
             r_o_nu12 <= mk1_y;
             if (ov) dbg_o_nu12[co] <= mk1_y;
         end
-        9'd66: begin
-            ma <= $signed({{8{1'b0}}, r_o_nu11}); mb <= $signed({{1{1'b0}}, r_o_nu11});
+        9'd76: begin
             r_o_sq10 <= mk2_y;
         end
-        9'd67: begin
-            ma <= $signed({{1{1'b0}}, r_o_r1}); mb <= $signed({{1{1'b0}}, r_o_mu14});
+        9'd77: begin
             r_o_qa10 <= v_o_qa10;
             r_o_nu13 <= mk1_y;
             if (ov) dbg_o_nu13[co] <= mk1_y;
         end
-        9'd68: begin
-            ma <= $signed({{8{1'b0}}, r_o_nu12}); mb <= $signed({{1{1'b0}}, r_o_nu12});
+        9'd78: begin
             r_o_sq11 <= mk2_y;
         end
-        9'd69: begin
-            ma <= $signed({{8{1'b0}}, r_o_nu13}); mb <= $signed({{1{1'b0}}, r_o_nu13});
+        9'd79: begin
             r_o_qa11 <= v_o_qa11;
             r_o_nu14 <= mk1_y;
             if (ov) dbg_o_nu14[co] <= mk1_y;
         end
-        9'd70: begin
-            ma <= $signed({{8{1'b0}}, r_o_nu14}); mb <= $signed({{1{1'b0}}, r_o_nu14});
+        9'd80: begin
             r_o_sq12 <= mk2_y;
         end
-        9'd71: begin
+        9'd81: begin
             r_o_qa12 <= v_o_qa12;
             r_o_sq13 <= mk2_y;
         end
-        9'd72: begin
+        9'd82: begin
             r_o_qa13 <= v_o_qa13;
             r_o_sq14 <= mk2_y;
         end
-        9'd73: begin
+        9'd83: begin
             r_o_qa14 <= v_o_qa14;
+        end
+        9'd84: begin
+            r_o_q1 <= v_o_q1;
+            if (ov) dbg_o_q1[co] <= v_o_q1;
+            r_sq <= sq_y;
+            if (iv) dbg_i_sq[ci] <= sq_y;
+        end
+        9'd87: begin
+            r_o_p1 <= mk3_y;
+            if (ov) dbg_o_xi2p0[co] <= mk3_y;
+        end
+        9'd88: begin
             r_o_r2 <= rc_y;
             if (ov) dbg_o_recip2[co] <= rc_y;
         end
-        9'd74: begin
-            ma <= $signed({{1{1'b0}}, r_o_r2}); mb <= $signed({{1{1'b0}}, r_o_mu20});
-            r_o_q1 <= v_o_q1;
-            if (ov) dbg_o_q1[co] <= v_o_q1;
-        end
-        9'd75: begin
-            ma <= $signed({{1{1'b0}}, r_o_r2}); mb <= $signed({{1{1'b0}}, r_o_mu21});
-        end
-        9'd76: begin
-            ma <= $signed({{1{1'b0}}, r_o_r2}); mb <= $signed({{1{1'b0}}, r_o_mu22});
+        9'd91: begin
             r_o_nu20 <= mk1_y;
             if (ov) dbg_o_nu20[co] <= mk1_y;
         end
-        9'd77: begin
-            ma <= $signed({{8{1'b0}}, r_o_nu20}); mb <= $signed({{1{1'b0}}, r_o_nu20});
+        9'd92: begin
             r_o_nu21 <= mk1_y;
             if (ov) dbg_o_nu21[co] <= mk1_y;
         end
-        9'd78: begin
-            ma <= $signed({{1{1'b0}}, r_o_r2}); mb <= $signed({{1{1'b0}}, r_o_mu23});
+        9'd93: begin
             r_o_nu22 <= mk1_y;
             if (ov) dbg_o_nu22[co] <= mk1_y;
         end
-        9'd79: begin
-            ma <= $signed({{8{1'b0}}, r_o_nu21}); mb <= $signed({{1{1'b0}}, r_o_nu21});
+        9'd94: begin
             r_o_sq20 <= mk2_y;
         end
-        9'd80: begin
-            ma <= $signed({{1{1'b0}}, r_o_r2}); mb <= $signed({{1{1'b0}}, r_o_mu24});
+        9'd95: begin
             r_o_qa20 <= v_o_qa20;
             r_o_nu23 <= mk1_y;
             if (ov) dbg_o_nu23[co] <= mk1_y;
         end
-        9'd81: begin
-            ma <= $signed({{8{1'b0}}, r_o_nu22}); mb <= $signed({{1{1'b0}}, r_o_nu22});
+        9'd96: begin
             r_o_sq21 <= mk2_y;
         end
-        9'd82: begin
-            ma <= $signed({{8{1'b0}}, r_o_nu23}); mb <= $signed({{1{1'b0}}, r_o_nu23});
+        9'd97: begin
             r_o_qa21 <= v_o_qa21;
             r_o_nu24 <= mk1_y;
             if (ov) dbg_o_nu24[co] <= mk1_y;
         end
-        9'd83: begin
-            ma <= $signed({{8{1'b0}}, r_o_nu24}); mb <= $signed({{1{1'b0}}, r_o_nu24});
+        9'd98: begin
             r_o_sq22 <= mk2_y;
         end
-        9'd84: begin
-            ma <= $signed({{8{1'b0}}, r_o_q0}); mb <= $signed({{1{1'b0}}, r_o_q1});
+        9'd99: begin
             r_o_qa22 <= v_o_qa22;
             r_o_sq23 <= mk2_y;
-            r_sq <= sq_y;
-            if (iv) dbg_i_sq[ci] <= sq_y;
         end
-        9'd85: begin
+        9'd100: begin
             r_o_qa23 <= v_o_qa23;
             r_o_sq24 <= mk2_y;
         end
-        9'd86: begin
+        9'd101: begin
             r_o_qa24 <= v_o_qa24;
-            r_o_r3 <= rc_y;
-            if (ov) dbg_o_recip3[co] <= rc_y;
-            r_o_p1 <= mk3_y;
-            if (ov) dbg_o_xi2p0[co] <= mk3_y;
         end
-        9'd87: begin
-            ma <= $signed({{1{1'b0}}, r_o_r3}); mb <= $signed({{1{1'b0}}, r_o_mu30});
+        9'd102: begin
             r_o_q2 <= v_o_q2;
             if (ov) dbg_o_q2[co] <= v_o_q2;
         end
-        9'd88: begin
-            ma <= $signed({{1{1'b0}}, r_o_r3}); mb <= $signed({{1{1'b0}}, r_o_mu31});
+        9'd104: begin
+            r_rsq <= rs_y;
+            if (iv) dbg_i_rsq[ci] <= rs_y;
         end
-        9'd89: begin
-            ma <= $signed({{1{1'b0}}, r_o_r3}); mb <= $signed({{1{1'b0}}, r_o_mu32});
+        9'd105: begin
+            r_o_p2 <= mk3_y;
+            if (ov) dbg_o_xi2p1[co] <= mk3_y;
+        end
+        9'd106: begin
+            r_o_r3 <= rc_y;
+            if (ov) dbg_o_recip3[co] <= rc_y;
+        end
+        9'd107: begin
+            r_xv_w <= mk35_y;
+            if (iv) dbg_i_xv_w[ci] <= mk35_y;
+        end
+        9'd108: begin
+            r_xv_s <= v_xv_s;
+            r_xv_in_lim <= v_xv_in_lim;
+        end
+        9'd109: begin
             r_o_nu30 <= mk1_y;
             if (ov) dbg_o_nu30[co] <= mk1_y;
+            r_xv_ref <= v_xv_ref;
+            if (iv) dbg_i_xv_ref[ci] <= v_xv_ref;
         end
-        9'd90: begin
-            ma <= $signed({{8{1'b0}}, r_o_nu30}); mb <= $signed({{1{1'b0}}, r_o_nu30});
+        9'd110: begin
             r_o_nu31 <= mk1_y;
             if (ov) dbg_o_nu31[co] <= mk1_y;
+            r_dxv <= v_dxv;
+            if (iv) dbg_i_dxv[ci] <= v_dxv;
         end
-        9'd91: begin
-            ma <= $signed({{1{1'b0}}, r_o_r3}); mb <= $signed({{1{1'b0}}, r_o_mu33});
+        9'd111: begin
             r_o_nu32 <= mk1_y;
             if (ov) dbg_o_nu32[co] <= mk1_y;
         end
-        9'd92: begin
-            ma <= $signed({{8{1'b0}}, r_o_nu31}); mb <= $signed({{1{1'b0}}, r_o_nu31});
+        9'd112: begin
             r_o_sq30 <= mk2_y;
         end
-        9'd93: begin
-            ma <= $signed({{1{1'b0}}, r_o_r3}); mb <= $signed({{1{1'b0}}, r_o_mu34});
+        9'd113: begin
             r_o_qa30 <= v_o_qa30;
             r_o_nu33 <= mk1_y;
             if (ov) dbg_o_nu33[co] <= mk1_y;
         end
-        9'd94: begin
-            ma <= $signed({{8{1'b0}}, r_o_nu32}); mb <= $signed({{1{1'b0}}, r_o_nu32});
+        9'd114: begin
             r_o_sq31 <= mk2_y;
         end
-        9'd95: begin
-            ma <= $signed({{8{1'b0}}, r_o_nu33}); mb <= $signed({{1{1'b0}}, r_o_nu33});
+        9'd115: begin
             r_o_qa31 <= v_o_qa31;
             r_o_nu34 <= mk1_y;
             if (ov) dbg_o_nu34[co] <= mk1_y;
         end
-        9'd96: begin
-            ma <= $signed({{8{1'b0}}, r_o_nu34}); mb <= $signed({{1{1'b0}}, r_o_nu34});
+        9'd116: begin
             r_o_sq32 <= mk2_y;
         end
-        9'd97: begin
-            ma <= $signed({{8{1'b0}}, r_o_p1}); mb <= $signed({{1{1'b0}}, r_o_q2});
+        9'd117: begin
             r_o_qa32 <= v_o_qa32;
             r_o_sq33 <= mk2_y;
         end
-        9'd98: begin
+        9'd118: begin
             r_o_qa33 <= v_o_qa33;
             r_o_sq34 <= mk2_y;
         end
-        9'd99: begin
+        9'd119: begin
             r_o_qa34 <= v_o_qa34;
-            r_o_p2 <= mk3_y;
-            if (ov) dbg_o_xi2p1[co] <= mk3_y;
-            r_rsq <= rs_y;
-            if (iv) dbg_i_rsq[ci] <= rs_y;
-        end
-        9'd100: begin
-            ma <= $signed({r_qv}); mb <= $signed({{1{1'b0}}, r_rsq});
-            r_o_q3 <= v_o_q3;
-            if (ov) dbg_o_q3[co] <= v_o_q3;
-        end
-        9'd101: begin
-            ma <= $signed({{8{1'b0}}, r_o_p2}); mb <= $signed({{1{1'b0}}, r_o_q3});
-        end
-        9'd102: begin
-            r_xv_w <= mk35_y;
-            if (iv) dbg_i_xv_w[ci] <= mk35_y;
-        end
-        9'd103: begin
-            r_o_xi2 <= mk4_y;
-            if (ov) dbg_o_xi2[co] <= mk4_y;
-            r_xv_s <= v_xv_s;
-            r_xv_in_lim <= v_xv_in_lim;
-        end
-        9'd104: begin
-            ma <= $signed({r_o_t1}); mb <= $signed({{1{1'b0}}, r_o_xi2});
-            r_xv_ref <= v_xv_ref;
-            if (iv) dbg_i_xv_ref[ci] <= v_xv_ref;
-        end
-        9'd105: begin
-            ma <= $signed({{4{r_xv_ref[20]}}, r_xv_ref}); mb <= $signed({{1{1'b0}}, m_il_inv_kc[0]});
-            r_dxv <= v_dxv;
-            if (iv) dbg_i_dxv[ci] <= v_dxv;
-        end
-        9'd106: begin
-            ma <= $signed({{3{r_dxv[21]}}, r_dxv}); mb <= $signed({{1{1'b0}}, ki_c_lead});
-            r_o_t2 <= mk7_y;
-            if (ov) dbg_o_t2[co] <= mk7_y;
-        end
-        9'd107: begin
-            ma <= $signed({r_o_t2}); mb <= $signed({{1{1'b0}}, k_khm});
             r_u1 <= mk36_y;
         end
-        9'd108: begin
-            ma <= $signed({{1{1'b0}}, r_o_s2}); mb <= $signed({{1{1'b0}}, r_o_xi2});
+        9'd120: begin
+            r_o_q3 <= v_o_q3;
+            if (ov) dbg_o_q3[co] <= v_o_q3;
             r_u2 <= mk37_y;
         end
-        9'd109: begin
-            r_o_fa <= mk8_y;
+        9'd121: begin
             r_uacc1 <= v_uacc1;
         end
-        9'd110: begin
-            r_o_acc1 <= v_o_acc1;
-            r_o_sx <= mk12_y;
-            if (ov) dbg_o_sx[co] <= mk12_y;
+        9'd122: begin
             r_uacc2 <= v_uacc2;
         end
-        9'd111: begin
-            ma <= $signed({{1{1'b0}}, r_o_sx}); mb <= $signed({{1{1'b0}}, k_g2h});
-            r_o_acc2 <= v_o_acc2;
+        9'd123: begin
+            r_o_xi2 <= mk4_y;
+            if (ov) dbg_o_xi2[co] <= mk4_y;
             r_u_acc <= v_u_acc;
             if (iv) dbg_i_u_acc[ci] <= v_u_acc;
         end
-        9'd112: begin
-            r_o_acc3 <= v_o_acc3;
+        9'd124: begin
             r_u_s <= v_u_s;
             r_u_in <= v_u_in;
         end
-        9'd113: begin
-            r_o_fdw <= v_o_fdw;
-            r_o_inc <= mk13_y;
-            if (ov) dbg_o_phi_inc[co] <= mk13_y;
+        9'd125: begin
             r_u <= v_u;
             if (iv) dbg_i_u[ci] <= v_u;
             r_adapt <= v_adapt;
             if (iv) dbg_i_adapt[ci] <= v_adapt;
         end
-        9'd114: begin
-            r_o_fdws <= v_o_fdws;
-            r_o_phn1 <= v_o_phn1;
+        9'd126: begin
+            r_o_t2 <= mk7_y;
+            if (ov) dbg_o_t2[co] <= mk7_y;
             r_ks_adapt <= v_ks_adapt;
             r_frozen <= v_frozen;
         end
-        9'd115: begin
-            r_o_fd <= v_o_fd;
-            if (ov) dbg_o_fd[co] <= v_o_fd;
-            r_o_phn <= v_o_phn;
-            if (ov) dbg_o_phi_next[co] <= v_o_phn;
+        9'd127: begin
+            r_o_sx <= mk12_y;
+            if (ov) dbg_o_sx[co] <= mk12_y;
             r_ks_hold <= v_ks_hold;
         end
-        9'd116: begin
+        9'd128: begin
             r_kff_sum <= v_kff_sum;
         end
-        9'd117: begin
+        9'd129: begin
+            r_o_fa <= mk8_y;
             r_kff_c <= v_kff_c;
         end
-        9'd118: begin
+        9'd130: begin
+            r_o_acc1 <= v_o_acc1;
+            r_o_inc <= mk13_y;
+            if (ov) dbg_o_phi_inc[co] <= mk13_y;
             r_kff_next <= v_kff_next;
             if (iv) dbg_i_kff_next[ci] <= v_kff_next;
         end
+        9'd131: begin
+            r_o_acc2 <= v_o_acc2;
+            r_o_phn1 <= v_o_phn1;
+        end
+        9'd132: begin
+            r_o_acc3 <= v_o_acc3;
+            r_o_phn <= v_o_phn;
+            if (ov) dbg_o_phi_next[co] <= v_o_phn;
+        end
+        9'd133: begin
+            r_o_fdw <= v_o_fdw;
+        end
+        9'd134: begin
+            r_o_fdws <= v_o_fdws;
+        end
+        9'd135: begin
+            r_o_fd <= v_o_fd;
+            if (ov) dbg_o_fd[co] <= v_o_fd;
+        end
         default: ;
         endcase
-        if (st == 9'd119) begin  // hand-over: the inner corner's state and command, the outer's phi_hat and Fd
+        if (st == 9'd136) begin  // hand-over: the inner corner's state and command, the outer's phi_hat and Fd
             if (iv) begin
                 fs_fdr_m[ci] <= r_fd_c;
                 fs_fdp_m[ci] <= r_fd_p;
@@ -2725,11 +2811,11 @@ module force_top #(
             9'd34: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[3]; end
             9'd35: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[4]; end
             9'd38: begin gl_pre = iv && ov; gl_bank = co; end
-            9'd46: begin rc_start_n = 1'b1; rc_x_n = r_o_ms14; end
-            9'd59: begin rc_start_n = 1'b1; rc_x_n = r_o_ms24; end
+            9'd51: begin rc_start_n = 1'b1; rc_x_n = r_o_ms14; end
             9'd60: begin sq_start_n = 1'b1; sq_x_n = r_rad; end
-            9'd72: begin rc_start_n = 1'b1; rc_x_n = r_o_ms34; end
+            9'd69: begin rc_start_n = 1'b1; rc_x_n = r_o_ms24; end
             9'd85: begin rs_start_n = 1'b1; rs_x_n = r_sq; end
+            9'd87: begin rc_start_n = 1'b1; rc_x_n = r_o_ms34; end
             default: ;
         endcase
     end
@@ -2773,6 +2859,6 @@ module force_top #(
         end
     end
     // the events of the cycle: checked overflows [210:0], then each saturating point's ops
-    always @(posedge clk) ev_q <= rst ? 230'd0 : {(b_iv && st == 9'd22 && (v_eq_fss_hi | v_eq_fss_lo)), (b_iv && st == 9'd11 && ((v_eq_v_fwc_hi) & r_eq_v_mid)), (b_iv && st == 9'd10 && ((v_eq_d_fwc_hi) & r_eq_d_mid)), (b_iv && st == 9'd117 && (v_kff_c_lo | v_kff_c_hi)), (b_iv && st == 9'd50 && (v_inc_s_hi | v_inc_s_lo)), (b_iv && st == 9'd27 && (v_dvms_f_lo)), (b_iv && st == 9'd41 && (v_ui_s_hi | v_ui_s_lo)), (b_iv && st == 9'd112 && (v_u_s_hi | v_u_s_lo)), (b_iv && st == 9'd103 && (v_xv_s_hi | v_xv_s_lo)), (b_iv && st == 9'd58 && (v_rad_f_lo)), (b_iv && st == 9'd52 && (v_qv_s_hi | v_qv_s_lo)), (b_iv && st == 9'd1 && (v_dv_s_hi | v_dv_s_lo)), (b_iv && st == 9'd24 && (v_fd_cs_hi | v_fd_cs_lo)), (b_ov && st == 9'd114 && (v_o_fdws_hi | v_o_fdws_lo)), (b_ov && st == 9'd25 && (v_o_sws_hi | v_o_sws_lo)), (b_ov && st == 9'd19 && (v_o_xs3_hi | v_o_xs3_lo)), (b_ov && st == 9'd18 && (v_o_xs2_hi | v_o_xs2_lo)), (b_ov && st == 9'd16 && (v_o_xs1_hi | v_o_xs1_lo)), (b_ov && st == 9'd14 && (v_o_xs0_hi | v_o_xs0_lo)), (b_iv && st == 9'd118 && v_kff_next_ovf), (b_iv && st == 9'd115 && (v_ks_hold_ovf & r_frozen)), (b_iv && st == 9'd114 && (v_ks_adapt_ovf & r_adapt)), (b_iv && st == 9'd51 && v_inc_ovf), (b_iv && st == 9'd49 && mk44_ovf), (b_iv && st == 9'd37 && v_ed_b_ovf), (b_iv && st == 9'd36 && mk43_ovf), (b_iv && st == 9'd45 && mk42_ovf), (b_iv && st == 9'd42 && (ri_ovf | ri_dz)), (b_iv && st == 9'd26 && v_dvms_ovf), (b_iv && st == 9'd25 && mk41_ovf), (b_iv && st == 9'd22 && v_ddm_b_ovf), (b_iv && st == 9'd21 && v_ddm_ovf), (b_iv && st == 9'd20 && mk40_ovf), (b_iv && st == 9'd113 && v_u_ovf), (b_iv && st == 9'd111 && v_u_acc_ovf), (b_iv && st == 9'd110 && v_uacc2_ovf), (b_iv && st == 9'd109 && v_uacc1_ovf), (b_iv && st == 9'd24 && mk39_ovf), (b_iv && st == 9'd23 && mk38_ovf), (b_iv && st == 9'd108 && mk37_ovf), (b_iv && st == 9'd107 && mk36_ovf), (b_iv && st == 9'd105 && v_dxv_ovf), (b_iv && st == 9'd104 && v_xv_ref_ovf), (b_iv && st == 9'd102 && mk35_ovf), (b_iv && st == 9'd99 && (rs_ovf | rs_dz)), (b_iv && st == 9'd84 && (sq_ovf | sq_bad)), (b_iv && st == 9'd59 && v_rad_ovf), (b_iv && st == 9'd56 && (v_rad_add_ovf & r_qv_neg)), (b_iv && st == 9'd55 && (v_rad_sub_ovf & r_qv_pos)), (b_iv && st == 9'd12 && mk34_ovf), (b_iv && st == 9'd53 && v_qv_ovf), (b_iv && st == 9'd51 && v_qv_acc_ovf), (b_iv && st == 9'd50 && v_qa4_ovf), (b_iv && st == 9'd49 && v_qa3_ovf), (b_iv && st == 9'd37 && v_qa2_ovf), (b_iv && st == 9'd36 && v_qa1_ovf), (b_iv && st == 9'd8 && mk33_ovf), (b_iv && st == 9'd14 && mk32_ovf), (b_iv && st == 9'd48 && mk31_ovf), (b_iv && st == 9'd6 && mk30_ovf), (b_iv && st == 9'd34 && mk29_ovf), (b_iv && st == 9'd35 && mk29_ovf), (b_iv && st == 9'd2 && v_kff_b_ovf), (b_iv && st == 9'd45 && v_u_trim_ovf), (b_iv && st == 9'd44 && v_utr2_ovf), (b_iv && st == 9'd43 && v_utr1_ovf), (b_iv && st == 9'd41 && mk28_ovf), (b_iv && st == 9'd42 && v_ui_t_ovf), (b_iv && st == 9'd40 && mk27_ovf), (b_iv && st == 9'd33 && mk26_ovf), (b_iv && st == 9'd30 && v_ef_ovf), (b_iv && st == 9'd29 && v_ea_ovf), (b_iv && st == 9'd5 && mk25_ovf), (b_iv && st == 9'd28 && mk24_ovf), (b_iv && st == 9'd11 && mk23_ovf), (b_iv && st == 9'd8 && v_dv_p_ovf), (b_iv && st == 9'd7 && mk22_ovf), (b_iv && st == 9'd4 && v_ddv_ovf), (b_iv && st == 9'd32 && v_dfd_ovf), (b_iv && st == 9'd31 && v_fd_p_ovf), (b_iv && st == 9'd30 && mk21_ovf), (b_iv && st == 9'd27 && v_dfr_ovf), (b_iv && st == 9'd26 && (v_fdp0_ovf & r_first)), (b_iv && st == 9'd3 && v_dv_b_ovf), (b_iv && st == 9'd2 && v_dv_ovf), (b_iv && st == 9'd0 && v_dv_w_ovf), (b_iv && st == 9'd25 && v_fd_c_ovf), (b_iv && st == 9'd23 && v_eq_fd_ovf), (b_iv && st == 9'd21 && v_eq_fs_ovf), (b_iv && st == 9'd20 && v_eq_acc_ovf), (b_iv && st == 9'd2 && mk20_ovf), (b_iv && st == 9'd19 && mk19_ovf), (b_iv && st == 9'd6 && v_eq_cancel_ovf), (b_iv && st == 9'd5 && v_eq_ca_ovf), (b_iv && st == 9'd4 && mk18_ovf), (b_iv && st == 9'd3 && mk18_ovf), (b_iv && st == 9'd16 && mk17_ovf), (b_iv && st == 9'd10 && (mk16_ovf & r_eq_v_mid)), (b_iv && st == 9'd6 && (v_eq_v_rem_b_ovf & r_eq_v_mid)), (b_iv && st == 9'd5 && (v_eq_v_rem_ovf & r_eq_v_mid)), (b_iv && st == 9'd1 && v_eq_av_ovf), (b_iv && st == 9'd0 && v_eq_dd_ovf), (b_iv && st == 9'd9 && (mk15_ovf & r_eq_d_mid)), (b_iv && st == 9'd6 && (v_eq_d_rem_b_ovf & r_eq_d_mid)), (b_iv && st == 9'd5 && (v_eq_d_rem_ovf & r_eq_d_mid)), (b_iv && st == 9'd1 && v_eq_ad_ovf), (b_iv && st == 9'd0 && v_eq_d_ovf), (b_ov && st == 9'd115 && v_o_phn_ovf), (b_ov && st == 9'd114 && v_o_phn1_ovf), (b_ov && st == 9'd27 && mk14_ovf), (b_ov && st == 9'd113 && mk13_ovf), (b_ov && st == 9'd110 && mk12_ovf), (b_ov && st == 9'd32 && mk11_ovf), (b_ov && st == 9'd115 && v_o_fd_ovf), (b_ov && st == 9'd113 && v_o_fdw_ovf), (b_ov && st == 9'd112 && v_o_acc3_ovf), (b_ov && st == 9'd111 && v_o_acc2_ovf), (b_ov && st == 9'd110 && v_o_acc1_ovf), (b_ov && st == 9'd29 && mk10_ovf), (b_ov && st == 9'd26 && mk9_ovf), (b_ov && st == 9'd109 && mk8_ovf), (b_ov && st == 9'd106 && mk7_ovf), (b_ov && st == 9'd31 && mk6_ovf), (b_ov && st == 9'd0 && v_o_phib_ovf), (b_ov && st == 9'd0 && v_o_phi0_ovf), (b_ov && st == 9'd27 && v_o_sb_ovf), (b_ov && st == 9'd26 && v_o_s_ovf), (b_ov && st == 9'd24 && v_o_sw_ovf), (b_ov && st == 9'd23 && v_o_sa_ovf), (b_ov && st == 9'd22 && mk5_ovf), (b_ov && st == 9'd21 && mk5_ovf), (b_ov && st == 9'd103 && mk4_ovf), (b_ov && st == 9'd99 && mk3_ovf), (b_ov && st == 9'd86 && mk3_ovf), (b_ov && st == 9'd100 && v_o_q3_ovf), (b_ov && st == 9'd99 && v_o_qa34_ovf), (b_ov && st == 9'd98 && mk2_ovf), (b_ov && st == 9'd95 && mk1_ovf), (b_ov && st == 9'd98 && v_o_qa33_ovf), (b_ov && st == 9'd97 && mk2_ovf), (b_ov && st == 9'd93 && mk1_ovf), (b_ov && st == 9'd97 && v_o_qa32_ovf), (b_ov && st == 9'd96 && mk2_ovf), (b_ov && st == 9'd91 && mk1_ovf), (b_ov && st == 9'd95 && v_o_qa31_ovf), (b_ov && st == 9'd94 && mk2_ovf), (b_ov && st == 9'd90 && mk1_ovf), (b_ov && st == 9'd93 && v_o_qa30_ovf), (b_ov && st == 9'd92 && mk2_ovf), (b_ov && st == 9'd89 && mk1_ovf), (b_ov && st == 9'd86 && (rc_ovf | rc_dz)), (b_ov && st == 9'd42 && v_o_ms34_ovf), (b_ov && st == 9'd41 && v_o_ms33_ovf), (b_ov && st == 9'd40 && v_o_ms32_ovf), (b_ov && st == 9'd39 && v_o_ms31_ovf), (b_ov && st == 9'd37 && v_o_ms30_ovf), (b_ov && st == 9'd20 && v_o_x3_ovf), (b_ov && st == 9'd18 && mk0_ovf), (b_ov && st == 9'd87 && v_o_q2_ovf), (b_ov && st == 9'd86 && v_o_qa24_ovf), (b_ov && st == 9'd85 && mk2_ovf), (b_ov && st == 9'd82 && mk1_ovf), (b_ov && st == 9'd85 && v_o_qa23_ovf), (b_ov && st == 9'd84 && mk2_ovf), (b_ov && st == 9'd80 && mk1_ovf), (b_ov && st == 9'd84 && v_o_qa22_ovf), (b_ov && st == 9'd83 && mk2_ovf), (b_ov && st == 9'd78 && mk1_ovf), (b_ov && st == 9'd82 && v_o_qa21_ovf), (b_ov && st == 9'd81 && mk2_ovf), (b_ov && st == 9'd77 && mk1_ovf), (b_ov && st == 9'd80 && v_o_qa20_ovf), (b_ov && st == 9'd79 && mk2_ovf), (b_ov && st == 9'd76 && mk1_ovf), (b_ov && st == 9'd73 && (rc_ovf | rc_dz)), (b_ov && st == 9'd38 && v_o_ms24_ovf), (b_ov && st == 9'd36 && v_o_ms23_ovf), (b_ov && st == 9'd35 && v_o_ms22_ovf), (b_ov && st == 9'd34 && v_o_ms21_ovf), (b_ov && st == 9'd31 && v_o_ms20_ovf), (b_ov && st == 9'd19 && v_o_x2_ovf), (b_ov && st == 9'd17 && mk0_ovf), (b_ov && st == 9'd74 && v_o_q1_ovf), (b_ov && st == 9'd73 && v_o_qa14_ovf), (b_ov && st == 9'd72 && mk2_ovf), (b_ov && st == 9'd69 && mk1_ovf), (b_ov && st == 9'd72 && v_o_qa13_ovf), (b_ov && st == 9'd71 && mk2_ovf), (b_ov && st == 9'd67 && mk1_ovf), (b_ov && st == 9'd71 && v_o_qa12_ovf), (b_ov && st == 9'd70 && mk2_ovf), (b_ov && st == 9'd65 && mk1_ovf), (b_ov && st == 9'd69 && v_o_qa11_ovf), (b_ov && st == 9'd68 && mk2_ovf), (b_ov && st == 9'd64 && mk1_ovf), (b_ov && st == 9'd67 && v_o_qa10_ovf), (b_ov && st == 9'd66 && mk2_ovf), (b_ov && st == 9'd63 && mk1_ovf), (b_ov && st == 9'd60 && (rc_ovf | rc_dz)), (b_ov && st == 9'd33 && v_o_ms14_ovf), (b_ov && st == 9'd30 && v_o_ms13_ovf), (b_ov && st == 9'd28 && v_o_ms12_ovf), (b_ov && st == 9'd26 && v_o_ms11_ovf), (b_ov && st == 9'd25 && v_o_ms10_ovf), (b_ov && st == 9'd17 && v_o_x1_ovf), (b_ov && st == 9'd15 && mk0_ovf), (b_ov && st == 9'd61 && v_o_q0_ovf), (b_ov && st == 9'd60 && v_o_qa04_ovf), (b_ov && st == 9'd59 && mk2_ovf), (b_ov && st == 9'd56 && mk1_ovf), (b_ov && st == 9'd59 && v_o_qa03_ovf), (b_ov && st == 9'd58 && mk2_ovf), (b_ov && st == 9'd54 && mk1_ovf), (b_ov && st == 9'd58 && v_o_qa02_ovf), (b_ov && st == 9'd57 && mk2_ovf), (b_ov && st == 9'd52 && mk1_ovf), (b_ov && st == 9'd56 && v_o_qa01_ovf), (b_ov && st == 9'd55 && mk2_ovf), (b_ov && st == 9'd51 && mk1_ovf), (b_ov && st == 9'd54 && v_o_qa00_ovf), (b_ov && st == 9'd53 && mk2_ovf), (b_ov && st == 9'd50 && mk1_ovf), (b_ov && st == 9'd47 && (rc_ovf | rc_dz)), (b_ov && st == 9'd32 && v_o_ms04_ovf), (b_ov && st == 9'd29 && v_o_ms03_ovf), (b_ov && st == 9'd27 && v_o_ms02_ovf), (b_ov && st == 9'd24 && v_o_ms01_ovf), (b_ov && st == 9'd23 && v_o_ms00_ovf), (b_ov && st == 9'd15 && v_o_x0_ovf), (b_ov && st == 9'd13 && mk0_ovf)};
+    always @(posedge clk) ev_q <= rst ? 230'd0 : {(b_iv && st == 9'd22 && (v_eq_fss_hi | v_eq_fss_lo)), (b_iv && st == 9'd11 && ((v_eq_v_fwc_hi) & r_eq_v_mid)), (b_iv && st == 9'd10 && ((v_eq_d_fwc_hi) & r_eq_d_mid)), (b_iv && st == 9'd129 && (v_kff_c_lo | v_kff_c_hi)), (b_iv && st == 9'd54 && (v_inc_s_hi | v_inc_s_lo)), (b_iv && st == 9'd27 && (v_dvms_f_lo)), (b_iv && st == 9'd41 && (v_ui_s_hi | v_ui_s_lo)), (b_iv && st == 9'd124 && (v_u_s_hi | v_u_s_lo)), (b_iv && st == 9'd108 && (v_xv_s_hi | v_xv_s_lo)), (b_iv && st == 9'd58 && (v_rad_f_lo)), (b_iv && st == 9'd52 && (v_qv_s_hi | v_qv_s_lo)), (b_iv && st == 9'd1 && (v_dv_s_hi | v_dv_s_lo)), (b_iv && st == 9'd24 && (v_fd_cs_hi | v_fd_cs_lo)), (b_ov && st == 9'd134 && (v_o_fdws_hi | v_o_fdws_lo)), (b_ov && st == 9'd25 && (v_o_sws_hi | v_o_sws_lo)), (b_ov && st == 9'd19 && (v_o_xs3_hi | v_o_xs3_lo)), (b_ov && st == 9'd18 && (v_o_xs2_hi | v_o_xs2_lo)), (b_ov && st == 9'd16 && (v_o_xs1_hi | v_o_xs1_lo)), (b_ov && st == 9'd14 && (v_o_xs0_hi | v_o_xs0_lo)), (b_iv && st == 9'd130 && v_kff_next_ovf), (b_iv && st == 9'd127 && (v_ks_hold_ovf & r_frozen)), (b_iv && st == 9'd126 && (v_ks_adapt_ovf & r_adapt)), (b_iv && st == 9'd55 && v_inc_ovf), (b_iv && st == 9'd53 && mk44_ovf), (b_iv && st == 9'd37 && v_ed_b_ovf), (b_iv && st == 9'd36 && mk43_ovf), (b_iv && st == 9'd50 && mk42_ovf), (b_iv && st == 9'd47 && (ri_ovf | ri_dz)), (b_iv && st == 9'd26 && v_dvms_ovf), (b_iv && st == 9'd25 && mk41_ovf), (b_iv && st == 9'd22 && v_ddm_b_ovf), (b_iv && st == 9'd21 && v_ddm_ovf), (b_iv && st == 9'd20 && mk40_ovf), (b_iv && st == 9'd125 && v_u_ovf), (b_iv && st == 9'd123 && v_u_acc_ovf), (b_iv && st == 9'd122 && v_uacc2_ovf), (b_iv && st == 9'd121 && v_uacc1_ovf), (b_iv && st == 9'd24 && mk39_ovf), (b_iv && st == 9'd23 && mk38_ovf), (b_iv && st == 9'd120 && mk37_ovf), (b_iv && st == 9'd119 && mk36_ovf), (b_iv && st == 9'd110 && v_dxv_ovf), (b_iv && st == 9'd109 && v_xv_ref_ovf), (b_iv && st == 9'd107 && mk35_ovf), (b_iv && st == 9'd104 && (rs_ovf | rs_dz)), (b_iv && st == 9'd84 && (sq_ovf | sq_bad)), (b_iv && st == 9'd59 && v_rad_ovf), (b_iv && st == 9'd56 && (v_rad_add_ovf & r_qv_neg)), (b_iv && st == 9'd55 && (v_rad_sub_ovf & r_qv_pos)), (b_iv && st == 9'd12 && mk34_ovf), (b_iv && st == 9'd53 && v_qv_ovf), (b_iv && st == 9'd51 && v_qv_acc_ovf), (b_iv && st == 9'd50 && v_qa4_ovf), (b_iv && st == 9'd49 && v_qa3_ovf), (b_iv && st == 9'd37 && v_qa2_ovf), (b_iv && st == 9'd36 && v_qa1_ovf), (b_iv && st == 9'd8 && mk33_ovf), (b_iv && st == 9'd14 && mk32_ovf), (b_iv && st == 9'd48 && mk31_ovf), (b_iv && st == 9'd6 && mk30_ovf), (b_iv && st == 9'd34 && mk29_ovf), (b_iv && st == 9'd35 && mk29_ovf), (b_iv && st == 9'd2 && v_kff_b_ovf), (b_iv && st == 9'd45 && v_u_trim_ovf), (b_iv && st == 9'd44 && v_utr2_ovf), (b_iv && st == 9'd43 && v_utr1_ovf), (b_iv && st == 9'd41 && mk28_ovf), (b_iv && st == 9'd42 && v_ui_t_ovf), (b_iv && st == 9'd40 && mk27_ovf), (b_iv && st == 9'd33 && mk26_ovf), (b_iv && st == 9'd30 && v_ef_ovf), (b_iv && st == 9'd29 && v_ea_ovf), (b_iv && st == 9'd5 && mk25_ovf), (b_iv && st == 9'd28 && mk24_ovf), (b_iv && st == 9'd11 && mk23_ovf), (b_iv && st == 9'd8 && v_dv_p_ovf), (b_iv && st == 9'd7 && mk22_ovf), (b_iv && st == 9'd4 && v_ddv_ovf), (b_iv && st == 9'd32 && v_dfd_ovf), (b_iv && st == 9'd31 && v_fd_p_ovf), (b_iv && st == 9'd30 && mk21_ovf), (b_iv && st == 9'd27 && v_dfr_ovf), (b_iv && st == 9'd26 && (v_fdp0_ovf & r_first)), (b_iv && st == 9'd3 && v_dv_b_ovf), (b_iv && st == 9'd2 && v_dv_ovf), (b_iv && st == 9'd0 && v_dv_w_ovf), (b_iv && st == 9'd25 && v_fd_c_ovf), (b_iv && st == 9'd23 && v_eq_fd_ovf), (b_iv && st == 9'd21 && v_eq_fs_ovf), (b_iv && st == 9'd20 && v_eq_acc_ovf), (b_iv && st == 9'd2 && mk20_ovf), (b_iv && st == 9'd19 && mk19_ovf), (b_iv && st == 9'd6 && v_eq_cancel_ovf), (b_iv && st == 9'd5 && v_eq_ca_ovf), (b_iv && st == 9'd4 && mk18_ovf), (b_iv && st == 9'd3 && mk18_ovf), (b_iv && st == 9'd16 && mk17_ovf), (b_iv && st == 9'd10 && (mk16_ovf & r_eq_v_mid)), (b_iv && st == 9'd6 && (v_eq_v_rem_b_ovf & r_eq_v_mid)), (b_iv && st == 9'd5 && (v_eq_v_rem_ovf & r_eq_v_mid)), (b_iv && st == 9'd1 && v_eq_av_ovf), (b_iv && st == 9'd0 && v_eq_dd_ovf), (b_iv && st == 9'd9 && (mk15_ovf & r_eq_d_mid)), (b_iv && st == 9'd6 && (v_eq_d_rem_b_ovf & r_eq_d_mid)), (b_iv && st == 9'd5 && (v_eq_d_rem_ovf & r_eq_d_mid)), (b_iv && st == 9'd1 && v_eq_ad_ovf), (b_iv && st == 9'd0 && v_eq_d_ovf), (b_ov && st == 9'd132 && v_o_phn_ovf), (b_ov && st == 9'd131 && v_o_phn1_ovf), (b_ov && st == 9'd27 && mk14_ovf), (b_ov && st == 9'd130 && mk13_ovf), (b_ov && st == 9'd127 && mk12_ovf), (b_ov && st == 9'd32 && mk11_ovf), (b_ov && st == 9'd135 && v_o_fd_ovf), (b_ov && st == 9'd133 && v_o_fdw_ovf), (b_ov && st == 9'd132 && v_o_acc3_ovf), (b_ov && st == 9'd131 && v_o_acc2_ovf), (b_ov && st == 9'd130 && v_o_acc1_ovf), (b_ov && st == 9'd29 && mk10_ovf), (b_ov && st == 9'd26 && mk9_ovf), (b_ov && st == 9'd129 && mk8_ovf), (b_ov && st == 9'd126 && mk7_ovf), (b_ov && st == 9'd31 && mk6_ovf), (b_ov && st == 9'd0 && v_o_phib_ovf), (b_ov && st == 9'd0 && v_o_phi0_ovf), (b_ov && st == 9'd27 && v_o_sb_ovf), (b_ov && st == 9'd26 && v_o_s_ovf), (b_ov && st == 9'd24 && v_o_sw_ovf), (b_ov && st == 9'd23 && v_o_sa_ovf), (b_ov && st == 9'd22 && mk5_ovf), (b_ov && st == 9'd21 && mk5_ovf), (b_ov && st == 9'd123 && mk4_ovf), (b_ov && st == 9'd105 && mk3_ovf), (b_ov && st == 9'd87 && mk3_ovf), (b_ov && st == 9'd120 && v_o_q3_ovf), (b_ov && st == 9'd119 && v_o_qa34_ovf), (b_ov && st == 9'd118 && mk2_ovf), (b_ov && st == 9'd115 && mk1_ovf), (b_ov && st == 9'd118 && v_o_qa33_ovf), (b_ov && st == 9'd117 && mk2_ovf), (b_ov && st == 9'd113 && mk1_ovf), (b_ov && st == 9'd117 && v_o_qa32_ovf), (b_ov && st == 9'd116 && mk2_ovf), (b_ov && st == 9'd111 && mk1_ovf), (b_ov && st == 9'd115 && v_o_qa31_ovf), (b_ov && st == 9'd114 && mk2_ovf), (b_ov && st == 9'd110 && mk1_ovf), (b_ov && st == 9'd113 && v_o_qa30_ovf), (b_ov && st == 9'd112 && mk2_ovf), (b_ov && st == 9'd109 && mk1_ovf), (b_ov && st == 9'd106 && (rc_ovf | rc_dz)), (b_ov && st == 9'd42 && v_o_ms34_ovf), (b_ov && st == 9'd41 && v_o_ms33_ovf), (b_ov && st == 9'd40 && v_o_ms32_ovf), (b_ov && st == 9'd39 && v_o_ms31_ovf), (b_ov && st == 9'd37 && v_o_ms30_ovf), (b_ov && st == 9'd20 && v_o_x3_ovf), (b_ov && st == 9'd18 && mk0_ovf), (b_ov && st == 9'd102 && v_o_q2_ovf), (b_ov && st == 9'd101 && v_o_qa24_ovf), (b_ov && st == 9'd100 && mk2_ovf), (b_ov && st == 9'd97 && mk1_ovf), (b_ov && st == 9'd100 && v_o_qa23_ovf), (b_ov && st == 9'd99 && mk2_ovf), (b_ov && st == 9'd95 && mk1_ovf), (b_ov && st == 9'd99 && v_o_qa22_ovf), (b_ov && st == 9'd98 && mk2_ovf), (b_ov && st == 9'd93 && mk1_ovf), (b_ov && st == 9'd97 && v_o_qa21_ovf), (b_ov && st == 9'd96 && mk2_ovf), (b_ov && st == 9'd92 && mk1_ovf), (b_ov && st == 9'd95 && v_o_qa20_ovf), (b_ov && st == 9'd94 && mk2_ovf), (b_ov && st == 9'd91 && mk1_ovf), (b_ov && st == 9'd88 && (rc_ovf | rc_dz)), (b_ov && st == 9'd38 && v_o_ms24_ovf), (b_ov && st == 9'd36 && v_o_ms23_ovf), (b_ov && st == 9'd35 && v_o_ms22_ovf), (b_ov && st == 9'd34 && v_o_ms21_ovf), (b_ov && st == 9'd31 && v_o_ms20_ovf), (b_ov && st == 9'd19 && v_o_x2_ovf), (b_ov && st == 9'd17 && mk0_ovf), (b_ov && st == 9'd84 && v_o_q1_ovf), (b_ov && st == 9'd83 && v_o_qa14_ovf), (b_ov && st == 9'd82 && mk2_ovf), (b_ov && st == 9'd79 && mk1_ovf), (b_ov && st == 9'd82 && v_o_qa13_ovf), (b_ov && st == 9'd81 && mk2_ovf), (b_ov && st == 9'd77 && mk1_ovf), (b_ov && st == 9'd81 && v_o_qa12_ovf), (b_ov && st == 9'd80 && mk2_ovf), (b_ov && st == 9'd75 && mk1_ovf), (b_ov && st == 9'd79 && v_o_qa11_ovf), (b_ov && st == 9'd78 && mk2_ovf), (b_ov && st == 9'd74 && mk1_ovf), (b_ov && st == 9'd77 && v_o_qa10_ovf), (b_ov && st == 9'd76 && mk2_ovf), (b_ov && st == 9'd73 && mk1_ovf), (b_ov && st == 9'd70 && (rc_ovf | rc_dz)), (b_ov && st == 9'd33 && v_o_ms14_ovf), (b_ov && st == 9'd30 && v_o_ms13_ovf), (b_ov && st == 9'd28 && v_o_ms12_ovf), (b_ov && st == 9'd26 && v_o_ms11_ovf), (b_ov && st == 9'd25 && v_o_ms10_ovf), (b_ov && st == 9'd17 && v_o_x1_ovf), (b_ov && st == 9'd15 && mk0_ovf), (b_ov && st == 9'd66 && v_o_q0_ovf), (b_ov && st == 9'd65 && v_o_qa04_ovf), (b_ov && st == 9'd64 && mk2_ovf), (b_ov && st == 9'd61 && mk1_ovf), (b_ov && st == 9'd64 && v_o_qa03_ovf), (b_ov && st == 9'd63 && mk2_ovf), (b_ov && st == 9'd59 && mk1_ovf), (b_ov && st == 9'd63 && v_o_qa02_ovf), (b_ov && st == 9'd62 && mk2_ovf), (b_ov && st == 9'd57 && mk1_ovf), (b_ov && st == 9'd61 && v_o_qa01_ovf), (b_ov && st == 9'd60 && mk2_ovf), (b_ov && st == 9'd56 && mk1_ovf), (b_ov && st == 9'd59 && v_o_qa00_ovf), (b_ov && st == 9'd58 && mk2_ovf), (b_ov && st == 9'd55 && mk1_ovf), (b_ov && st == 9'd52 && (rc_ovf | rc_dz)), (b_ov && st == 9'd32 && v_o_ms04_ovf), (b_ov && st == 9'd29 && v_o_ms03_ovf), (b_ov && st == 9'd27 && v_o_ms02_ovf), (b_ov && st == 9'd24 && v_o_ms01_ovf), (b_ov && st == 9'd23 && v_o_ms00_ovf), (b_ov && st == 9'd15 && v_o_x0_ovf), (b_ov && st == 9'd13 && mk0_ovf)};
 endmodule
 `default_nettype wire

@@ -30,8 +30,6 @@ module fx_resize #(
     // bits so that floor() of a tiny negative value is -1
     localparam integer BASE = (IN_W + 1 > RS + 2) ? IN_W + 1 : RS + 2;
     localparam integer XW = BASE + LS;
-    localparam integer QW = XW + 1;             // q + rounding increment
-    localparam integer CW = ((QW > OUT_W + 1) ? QW : OUT_W + 1) + 1;
 
     wire signed [XW-1:0] xe;
     generate
@@ -76,20 +74,62 @@ module fx_resize #(
         end
     endgenerate
 
-    wire signed [QW-1:0] qx = {q[XW-1], q};
-    wire signed [QW-1:0] v = qx + $signed({{(QW - 1){1'b0}}, inc});
-    wire signed [CW-1:0] vx = {{(CW - QW){v[QW-1]}}, v};
-    wire signed [CW-1:0] one = 1;
-    wire signed [CW-1:0] hi = (one <<< OUT_MAG) - one;
-    wire signed [CW-1:0] lo = (OUT_SIGNED != 0) ? ~hi : {CW{1'b0}};
-    wire above = vx > hi;
-    wire under = vx < lo;
+    // Overflow without comparators: with M = OUT_MAG, q = H 2^M + Lq (Lq the low M bits) and c the
+    // carry of Lq + inc, the value is v = (H + c) 2^M + low, low < 2^M. So v > 2^M - 1 iff H + c >= 1,
+    // v < -2^M iff H + c <= -2 (signed out), v < 0 iff H + c <= -1 (unsigned out): reductions over
+    // H's bits and c, no carry chain wider than the output. (A widening resize, where H is copies of
+    // the sign bit, reduces to wiring.) y is the low OUT_W bits of v: low, and (H + c)[0] = H[0] ^ c
+    // for a signed output.
+    localparam integer M = OUT_MAG;
+    localparam integer XE = (XW > M + 2) ? XW : M + 2;
+    localparam integer HW = XE - M;             // >= 2
+    wire signed [XE-1:0] qe = {{(XE - XW){q[XW-1]}}, q};
+    wire [HW-1:0] h = qe[XE-1:M];
+    wire hs = h[HW-1];
+    wire c;
+    wire [OUT_W-1:0] vlow;                      // v mod 2^OUT_W
+    generate
+        if (M == 0) begin : g_m0
+            assign c = inc;
+            if (OUT_SIGNED != 0) begin : g_s
+                assign vlow = h[0] ^ c;
+            end
+        end else begin : g_m
+            wire [M:0] ls;
+            if (RS == 0) begin : g_nr            // no rounding: no adder
+                assign ls = {1'b0, qe[M-1:0]};
+            end else begin : g_r
+                assign ls = {1'b0, qe[M-1:0]} + {{M{1'b0}}, inc};
+            end
+            assign c = ls[M];
+            if (OUT_SIGNED != 0) begin : g_s
+                assign vlow = {h[0] ^ c, ls[M-1:0]};
+            end else begin : g_u
+                assign vlow = ls[M-1:0];
+            end
+        end
+    endgenerate
+    wire h_zero = ~|h;
+    wire h_ones = &h;
+    wire h_ge1 = ~hs & ~h_zero;                 // H >= 1
+    wire above = h_ge1 | (h_zero & c);
+    wire under;
+    generate
+        if (OUT_SIGNED != 0) begin : g_lo_s
+            // H <= -2, except H = -2 with a carry (H + c = -1)
+            assign under = hs & ~h_ones & ~(c & (&h[HW-1:1]) & ~h[0]);
+        end else begin : g_lo_u
+            assign under = hs & ~(h_ones & c);  // H <= -1, except H = -1 with a carry
+        end
+    endgenerate
     assign ovf = above | under;
     generate
         if (OVF == 2) begin : g_wrap
-            assign y = vx[OUT_W-1:0];
+            assign y = vlow;
         end else begin : g_sat
-            assign y = above ? hi[OUT_W-1:0] : (under ? lo[OUT_W-1:0] : vx[OUT_W-1:0]);
+            wire [OUT_W-1:0] hi = {{OUT_SIGNED{1'b0}}, {M{1'b1}}};
+            wire [OUT_W-1:0] lo = ~hi & {OUT_W{OUT_SIGNED != 0}};
+            assign y = above ? hi : (under ? lo : vlow);
         end
     endgenerate
 endmodule

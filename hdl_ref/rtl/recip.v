@@ -6,8 +6,16 @@
 // The variable shift d is turned into a constant one: y is shifted left by (A_W - L) >= 0, which
 // is exact, and the constant-shift fx_resize then does the model's single rounding/overflow.
 // One multiplier is shared by the 2 products of each Newton step (sequential FSM):
-// start (1 cycle, idle only) -> done pulses CYCLES = 3 + 4 ITER + OUT_REG cycles later with y valid
-// (held until the next start). x == 0 gives the output maximum and div_zero, as the model does.
+// start (1 cycle, idle only) -> done pulses CYCLES = 3 + 4 ITER + OUT_REG + PIPE (1 + 2 ITER) cycles
+// later with y valid (held until the next start). x == 0 gives the output maximum and div_zero, as
+// the model does.
+// PIPE = 1 (force_top): every path of the FSM cut at the device's register-to-register depth: |x|
+// and its bit length registered with x at start (not computed from x_r before the normalising
+// shift), the seed table read into its own register (the
+// block RAM's output register: the normalisation no longer feeds the RAM address) and loaded one
+// state later (S_LOAD), the 34 x 34 Newton product from operand registers (no state-decoded
+// multiplexer before the DSPs; the operands are written where y and e are) into four registered
+// 17/18-bit partial products (S_MUL*), summed in the next state (S_ACC*). Same results bit for bit.
 `default_nettype none
 module recip #(
     parameter integer X_SIGNED = 1,
@@ -21,6 +29,7 @@ module recip #(
     parameter integer RND = 0,
     parameter integer OVF = 0,
     parameter integer OUT_REG = 0,    // 1: the shifted y registered before the requantisation (+1 cycle)
+    parameter integer PIPE = 0,       // 1: the pipelined FSM above (+1 + 2 ITER cycles)
     parameter SEED_FILE = "recip_seed.hex"
 ) (
     input  wire                                         clk,
@@ -50,7 +59,8 @@ module recip #(
     localparam integer Z_FRAC = 30 + AW - X_FRAC;
 
     localparam [3:0] S_IDLE = 4'd0, S_NORM = 4'd1, S_SEED = 4'd2, S_MUL1 = 4'd3, S_E = 4'd4,
-                     S_MUL2 = 4'd5, S_Y = 4'd6, S_OUT = 4'd7, S_Z = 4'd8;
+                     S_MUL2 = 4'd5, S_Y = 4'd6, S_OUT = 4'd7, S_Z = 4'd8, S_LOAD = 4'd9,
+                     S_ACC1 = 4'd10, S_ACC2 = 4'd11;
     // the state after the last Newton step (or the seed): the output, or first the z register
     localparam [3:0] S_END = (OUT_REG != 0) ? S_Z : S_OUT;
     reg [3:0] state;
@@ -68,23 +78,42 @@ module recip #(
     endgenerate
     /* verilator lint_off UNUSEDSIGNAL */
     wire signed [AW:0] nxe = -xe;                      // -(-2^mag) = 2^mag fits AW bits
-    wire [AW-1:0] a = neg_x ? nxe[AW-1:0] : xe[AW-1:0];
+    wire [AW-1:0] a_x = neg_x ? nxe[AW-1:0] : xe[AW-1:0];
     /* verilator lint_on UNUSEDSIGNAL */
+    // PIPE: |x| of the input, registered with x at start (force_top's dvms_f -> inv_ms recip had
+    // x_r -> |x| -> bit length -> shift -> seed address as its critical path, 17.0 ns)
+    wire signed [AW:0] xi_e;
+    generate
+        if (X_SIGNED != 0) begin : g_sxi
+            assign xi_e = {x[XW-1], x};
+        end else begin : g_uxi
+            assign xi_e = {2'b00, x};
+        end
+    endgenerate
+    /* verilator lint_off UNUSEDSIGNAL */
+    wire signed [AW:0] xi_n = -xi_e;
+    /* verilator lint_on UNUSEDSIGNAL */
+    wire [AW-1:0] a_in = ((X_SIGNED != 0) && x[XW-1]) ? xi_n[AW-1:0] : xi_e[AW-1:0];
+    reg [AW-1:0] a_r;
+    wire [AW-1:0] a = (PIPE != 0) ? a_r : a_x;
 
-    // bit_length and normalisation (m = a << (31 - L) or a >> (L - 31), as the model)
+    // bit_length and normalisation (m = a << (31 - L) or a >> (L - 31), as the model); PIPE: the
+    // bit length of the input's |x|, registered at start with it (len_r), the shift one state later
+    wire [AW-1:0] a_len = (PIPE != 0) ? a_in : a;
     reg [LW-1:0] len;
     integer k;
     always @* begin
         len = {LW{1'b0}};
         for (k = 0; k < AW; k = k + 1)
-            if (a[k]) len = k[LW-1:0] + 1'b1;
+            if (a_len[k]) len = k[LW-1:0] + 1'b1;
     end
-    wire [NW-1:0] aw = {{(NW - AW){1'b0}}, a};
-    wire [NW-1:0] na = aw << (NW_L - len);
-    wire [30:0] m = na[NW-1:NW-31];
-
     reg [30:0] m_r;
     reg [LW-1:0] len_r;
+    wire [LW-1:0] len_n = (PIPE != 0) ? len_r : len;
+    wire [NW-1:0] aw = {{(NW - AW){1'b0}}, a};
+    wire [NW-1:0] na = aw << (NW_L - len_n);
+    wire [30:0] m = na[NW-1:NW-31];
+
     reg neg_r, zero_r;
     reg [31:0] seed [0:(1 << S) - 1];
     initial $readmemh(SEED_FILE, seed);
@@ -92,6 +121,23 @@ module recip #(
     reg signed [YW-1:0] y_r, e_r;
     reg signed [YW-1:0] mul_a, mul_b;
     reg signed [PW-1:0] p_r;
+    // PIPE: the seed word registered (block RAM output register), the product's operand registers,
+    // its four partial products (a = ah 2^17 + al, al unsigned 17 bits: each fits a MULT18X18D) and
+    // their exact sum
+    reg [31:0] seed_q;
+    always @(posedge clk) seed_q <= (PIPE != 0) ? seed[m_r[29:30-S]] : 32'd0;
+    reg signed [YW-1:0] op_a, op_b;
+    wire signed [17:0] op_al = $signed({1'b0, op_a[16:0]}), op_bl = $signed({1'b0, op_b[16:0]});
+    wire signed [16:0] op_ah = op_a[33:17], op_bh = op_b[33:17];
+    reg signed [35:0] pp_lh, pp_hl;
+    reg signed [33:0] pp_hh;
+    reg [33:0] pp_ll;                                  // al bl < 2^34: its low 34 bits
+    // ah bh 2^34 + al bl is a concatenation (0 <= al bl < 2^34): two carry chains, not three
+    /* verilator lint_off UNUSEDSIGNAL */
+    wire signed [36:0] pp_mid = $signed({pp_lh[35], pp_lh}) + $signed({pp_hl[35], pp_hl});
+    /* verilator lint_on UNUSEDSIGNAL */
+    wire signed [PW-1:0] pp_sum = $signed({pp_hh, pp_ll})
+                                + ($signed({{(PW - 37){pp_mid[36]}}, pp_mid}) <<< 17);
     reg [3:0] it;
     /* verilator lint_off UNUSEDSIGNAL */
     // e and y are < 2^32 by the model's proof (docs/fixed_point.md 5.2): high bits unused
@@ -99,6 +145,8 @@ module recip #(
     wire signed [PW-1:0] e_full = (two62 - p_r + (1 << 30)) >>> 31;
     wire signed [PW-1:0] y_full = (p_r + (1 << 29)) >>> 30;
     /* verilator lint_on UNUSEDSIGNAL */
+    wire signed [YW-1:0] e_nx = e_full[YW-1:0];
+    wire signed [YW-1:0] y_nx = y_full[YW-1:0];
 
     always @* begin
         if (state == S_MUL1) begin
@@ -108,6 +156,13 @@ module recip #(
             mul_a = y_r;
             mul_b = e_r;
         end
+    end
+
+    always @(posedge clk) begin  // PIPE = 0: no partial products (one product, p_r)
+        pp_ll <= (PIPE != 0) ? op_al * op_bl : 34'sd0;
+        pp_lh <= (PIPE != 0) ? op_al * op_bh : 36'sd0;
+        pp_hl <= (PIPE != 0) ? op_ah * op_bl : 36'sd0;
+        pp_hh <= (PIPE != 0) ? op_ah * op_bh : 34'sd0;
     end
 
     wire signed [YW-1:0] y_sgn = neg_r ? -y_r : y_r;
@@ -135,34 +190,56 @@ module recip #(
             case (state)
                 S_IDLE: if (start) begin
                     x_r <= x;
+                    if (PIPE != 0) begin
+                        a_r <= a_in;
+                        len_r <= len;
+                    end
                     state <= S_NORM;
                 end
                 S_NORM: begin
                     m_r <= m;
-                    len_r <= len;
+                    if (PIPE == 0) len_r <= len;
                     neg_r <= neg_x;
                     zero_r <= (a == {AW{1'b0}});
                     state <= S_SEED;
                 end
                 S_SEED: begin
-                    y_r <= $signed({{(YW - 32){1'b0}}, seed[m_r[29:30-S]]});
+                    if (PIPE == 0) y_r <= $signed({{(YW - 32){1'b0}}, seed[m_r[29:30-S]]});
                     it <= 4'd0;
+                    state <= (PIPE != 0) ? S_LOAD : ((ITER > 0) ? S_MUL1 : S_END);
+                end
+                S_LOAD: begin  // PIPE: seed_q holds the seed word
+                    y_r <= $signed({{(YW - 32){1'b0}}, seed_q});
+                    op_a <= $signed({{(YW - 31){1'b0}}, m_r});
+                    op_b <= $signed({{(YW - 32){1'b0}}, seed_q});
                     state <= (ITER > 0) ? S_MUL1 : S_END;
                 end
                 S_MUL1: begin
-                    p_r <= mul_a * mul_b;
+                    if (PIPE == 0) p_r <= mul_a * mul_b;
+                    state <= (PIPE != 0) ? S_ACC1 : S_E;
+                end
+                S_ACC1: begin
+                    p_r <= pp_sum;
                     state <= S_E;
                 end
                 S_E: begin
-                    e_r <= e_full[YW-1:0];
+                    e_r <= e_nx;
+                    op_a <= y_r;
+                    op_b <= e_nx;
                     state <= S_MUL2;
                 end
                 S_MUL2: begin
-                    p_r <= mul_a * mul_b;
+                    if (PIPE == 0) p_r <= mul_a * mul_b;
+                    state <= (PIPE != 0) ? S_ACC2 : S_Y;
+                end
+                S_ACC2: begin
+                    p_r <= pp_sum;
                     state <= S_Y;
                 end
                 S_Y: begin
-                    y_r <= y_full[YW-1:0];
+                    y_r <= y_nx;
+                    op_a <= $signed({{(YW - 31){1'b0}}, m_r});
+                    op_b <= y_nx;
                     it <= it + 1'b1;
                     state <= (it == ITER_LAST) ? S_END : S_MUL1;
                 end

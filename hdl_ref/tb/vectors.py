@@ -36,7 +36,18 @@ RESIZE_CASES = (
        (F("a", "s2.45"), F("y", "s9.16"), ops.RND_HALF_EVEN, ops.OVF_SAT),
        (F("a", "s0.62"), F("y", "s3.-2"), ops.RND_HALF_UP, ops.OVF_SAT),
        (F("a", "s0.62"), F("y", "s3.-2"), ops.RND_FLOOR, ops.OVF_SAT),
-       (F("a", "s0.62"), F("y", "s3.-2"), ops.RND_ZERO, ops.OVF_SAT)]
+       (F("a", "s0.62"), F("y", "s3.-2"), ops.RND_ZERO, ops.OVF_SAT),
+       # fx_resize's overflow from the high bits and the low carry: widening (never overflows),
+       # unsigned -> unsigned with a rounding carry out, signed -> unsigned (wrap, checked), a
+       # one-bit signed output (no magnitude bits), the shared product's 43 bits into a narrow output
+       (F("a", "s1.3"), F("y", "s5.6"), ops.RND_HALF_UP, ops.OVF_SAT),
+       (F("a", "u2.3"), F("y", "u4.3"), ops.RND_HALF_UP, ops.OVF_CHECKED),
+       (F("a", "u4.4"), F("y", "u4.2"), ops.RND_HALF_UP, ops.OVF_SAT),
+       (F("a", "s3.6"), F("y", "u2.0"), ops.RND_HALF_EVEN, ops.OVF_WRAP),
+       (F("a", "s3.6"), F("y", "u2.0"), ops.RND_HALF_UP, ops.OVF_CHECKED),
+       (F("a", "s3.4"), F("y", "s0.0"), ops.RND_HALF_UP, ops.OVF_SAT),
+       (F("a", "s3.4"), F("y", "s0.0"), ops.RND_FLOOR, ops.OVF_WRAP),
+       (F("a", "s10.32"), F("y", "s1.14"), ops.RND_HALF_UP, ops.OVF_CHECKED)]
 )
 
 # (a, b, out, rnd, ovf): a 25 x 18 DSP product, unsigned operands, every rounding mode on a small
@@ -172,13 +183,18 @@ def gauss_bank(gen_dir: Path, seed: int = 2):
     return insts, {"kind": "pipe", "steps": N_GAUSS, "instances": vec}
 
 
-# (x, out, seed_bits, iterations, rnd, ovf)
+# (x, out, seed_bits, iterations, rnd, ovf[, params]); params: recip.v's OUT_REG / PIPE (force_top's
+# three recips, in its formats, run with both, and PIPE with one step and with the seed only)
 RECIP_CASES = [
     (F("x", "s3.12"), F("y", "s13.16"), 7, 2, ops.RND_HALF_UP, ops.OVF_SAT),    # exhaustive-doc case
     (F("x", "s20.20"), F("y", "s5.30"), 7, 2, ops.RND_HALF_UP, ops.OVF_SAT),    # mantissa truncation
     (F("x", "u0.31"), F("y", "u2.30"), 7, 2, ops.RND_HALF_UP, ops.OVF_SAT),     # y itself
     (F("x", "s3.12"), F("y", "s1.14"), 4, 1, ops.RND_FLOOR, ops.OVF_SAT),       # saturating, 1 step
     (F("x", "s1.14"), F("y", "s6.9"), 5, 0, ops.RND_HALF_EVEN, ops.OVF_WRAP),   # seed only, wrap
+    (F("x", "s20.20"), F("y", "s5.30"), 7, 2, ops.RND_HALF_UP, ops.OVF_SAT, {"OUT_REG": 1, "PIPE": 1}),
+    (F("x", "u0.31"), F("y", "u2.30"), 7, 2, ops.RND_HALF_UP, ops.OVF_CHECKED, {"OUT_REG": 1, "PIPE": 1}),
+    (F("x", "s3.12"), F("y", "s1.14"), 4, 1, ops.RND_FLOOR, ops.OVF_SAT, {"PIPE": 1}),
+    (F("x", "s1.14"), F("y", "s6.9"), 5, 0, ops.RND_HALF_EVEN, ops.OVF_WRAP, {"OUT_REG": 1, "PIPE": 1}),
 ]
 N_RECIP = 400
 
@@ -186,7 +202,8 @@ N_RECIP = 400
 def recip_bank(gen_dir: Path, seed: int = 3):
     rng = np.random.default_rng(seed)
     insts, vec = [], []
-    for k, (xf, of, sb, it, rnd, ovf) in enumerate(RECIP_CASES):
+    for k, (xf, of, sb, it, rnd, ovf, *opt) in enumerate(RECIP_CASES):
+        rparams = opt[0] if opt else {}
         rl = lut.build_recip(seed_bits=sb, iterations=it)
         sfile = gen.recip_seed_file(rl, gen_dir / f"recip{k}.hex")
         x = _sample(xf, N_RECIP, rng)
@@ -206,22 +223,24 @@ def recip_bank(gen_dir: Path, seed: int = 3):
             exp_z.append(1 if int(st[0]) & ops.FLAG_DIV_ZERO else 0)
         name = f"r{k}"
         params = {**gen.fmt_params("X", xf), **gen.fmt_params("OUT", of), "SEED_BITS": sb, "ITER": it,
-                  "RND": rnd, "OVF": ovf, "SEED_FILE": str(sfile)}
+                  "RND": rnd, "OVF": ovf, **rparams, "SEED_FILE": str(sfile)}
         insts.append(Instance("recip", name, params, [
             Port("start", 1, "in"), Port("x", xf.total_bits, "in"), Port("done", 1, "out"),
             Port("busy", 1, "out"), Port("y", of.total_bits, "out"), Port("ovf", 1, "out"),
             Port("div_zero", 1, "out")], clocked=True))
         vec.append({"name": name, "desc": f"recip {xf.short}->{of.short} S={sb} it={it} {ops.RND_NAMES[rnd]} "
-                    f"{ops.OVF_NAMES[ovf]}", "cycles": recip_cycles(it),
+                    f"{ops.OVF_NAMES[ovf]}" + "".join(f" {n}={v}" for n, v in rparams.items()),
+                    "cycles": recip_cycles(it, **{n.lower(): v for n, v in rparams.items()}),
                     "inputs": {"x": [xf.total_bits, x.tolist()]},
                     "outputs": {"y": [of.total_bits, int(of.signed), exp_y], "ovf": [1, 0, exp_o],
                                 "div_zero": [1, 0, exp_z]}})
     return insts, {"kind": "seq", "steps": N_RECIP, "instances": vec}
 
 
-def recip_cycles(iterations: int) -> int:
-    """start -> done latency of recip.v (its FSM: latch, normalise, seed, 4 per step, output)."""
-    return 3 + 4 * iterations
+def recip_cycles(iterations: int, out_reg: int = 0, pipe: int = 0) -> int:
+    """start -> done latency of recip.v (its FSM: latch, normalise, seed, 4 per step, output; OUT_REG:
+    the z register; PIPE: the seed-load state, 6 per step)."""
+    return 3 + 4 * iterations + out_reg + pipe * (1 + 2 * iterations)
 
 
 # (x, out, rnd, ovf): every rounding mode exhaustively on a small pair; a signed x (negatives are
