@@ -17,7 +17,8 @@ def register(subparsers) -> None:
     r.add_argument("--out", default=DEFAULT_OUT, metavar="DIR", help=f"output folder (default {DEFAULT_OUT})")
     r.add_argument("--no-pnr", action="store_true", help="synthesis only (no nextpnr, no fmax)")
     r.add_argument("--block", action="append", default=[], metavar="NAME",
-                   help="only this block (fx_mul, fx_resize, gauss_mu, recip, gl_mac, afsmc_top); repeatable")
+                   help="only this block (fx_mul, fx_resize, gauss_mu, recip, gl_mac, the stage modules, afsmc_top, "
+                        "force_top); repeatable")
     r.set_defaults(func=cmd_report)
 
 
@@ -38,7 +39,7 @@ def cmd_report(args) -> int:
     names = list(dict.fromkeys(args.block)) or None
     with Progress(TextColumn("{task.description:<28}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=Console(stderr=True)) as bar:
-        # afsmc_top takes most of the time (yosys ~3 min per family, nextpnr ~2 min)
+        # afsmc_top and force_top take most of the time (yosys ~3-6 min per family, nextpnr ~5-20 min)
         task = bar.add_task("synthesis", total=synth.count_steps(names, pnr=not args.no_pnr))
         rep = synth.report(Path(args.out), pnr=not args.no_pnr, names=names,
                            progress=lambda desc: bar.update(task, advance=1, description=desc[:28]))

@@ -79,9 +79,13 @@ def lat(o) -> int:
     if o.kind == "sqrt":
         return UNIT_IN_REG + SQRT_WB + 1
     if o.kind == "recip":
-        return UNIT_IN_REG + RECIP_WB_F + 1
+        return UNIT_IN_REG + recip_wb(_recip_of(o.dst)[0]) + 1
     if o.kind == "gl":
         return GL_READ + 1
+    if o.kind == "mul":
+        return LAT["mul"] + MUL_WB_REG
+    if o.kind == "gauss":
+        return LAT["gauss"] + GAUSS_PIPE_AD
     return LAT[o.kind]
 
 
@@ -104,7 +108,23 @@ RECIP_OUT_REG = 1
 RECIP_PIPE = 1
 RECIP_ITER = 2                 # the Newton steps RECIP_WB counts (top.RECIP_WB = 3 + 4 ITER + 1)
 RECIP_WB_F = RECIP_WB + RECIP_OUT_REG + RECIP_PIPE * (1 + 2 * RECIP_ITER)
-OCCUPANCY = {"mul": 1, "gauss": 1, "sqrt": SQRT_WB, **{r[0]: RECIP_WB_F for r in RECIPS.values()}}
+
+
+def recip_wb(name: str) -> int:
+    """Start -> result written, of recip instance ``name``: RECIP_WB_F, and with PIPE one cycle more
+    for a signed input (its |x| and bit length in two states: dvms_f)."""
+    xf = next(x for n, x, _ in RECIPS.values() if n == name)
+    return RECIP_WB_F + RECIP_PIPE * int(load_table()[xf].signed)
+
+
+#: each product kind's rounded result registered, then written to its destinations (+1 cycle per
+#: product): with the product -> kind's fx_resize -> destination registers in one cycle, mp -> the
+#: overflow reductions -> a destination's set/reset was the critical path (15.1 ns, 66.4 MHz: the
+#: 45 kinds' results fan out to registers all over the chip)
+MUL_WB_REG = 1
+#: gauss_mu's PIPE_AD: |x - c| registered before the |x - c| inv_w product (+1 cycle of its latency)
+GAUSS_PIPE_AD = 1
+OCCUPANCY = {"mul": 1, "gauss": 1, "sqrt": SQRT_WB, **{r[0]: recip_wb(r[0]) for r in RECIPS.values()}}
 
 
 def outer_constants(ft) -> dict:
@@ -165,6 +185,9 @@ def program(ft, table: FormatTable | None = None) -> fpg.ForceProgram:
 class _ForceEmitter(top.Emitter):
     """afsmc_top's emitter (its datapath code and hooks) for the pipelined force-family body."""
 
+    MUL_WB_REG = MUL_WB_REG
+    GAUSS_PIPE_AD = GAUSS_PIPE_AD
+
     def __init__(self, table, ft, prog, T, items):
         super().__init__(table, ft.outer, prog, None, T, 0)
         self.fft, self.p, self.T, self.items = ft, prog, T, items
@@ -222,7 +245,8 @@ class _ForceEmitter(top.Emitter):
             return super().unit_op(o, srcs, writes, comb, ph)
         if o.kind in ("recip", "sqrt"):
             (ex, _), = srcs
-            name, wb, flags = ((_recip_of(o.dst)[0], RECIP_WB_F, "dz") if o.kind == "recip" else ("sq", SQRT_WB, "bad"))
+            name, flags = (_recip_of(o.dst)[0], "dz") if o.kind == "recip" else ("sq", "bad")
+            wb = recip_wb(name) if o.kind == "recip" else SQRT_WB
             comb.setdefault(o.t, []).append(f"{name}_start_n = 1'b1; {name}_x_n = {ex};")
             at = o.t + UNIT_IN_REG + wb
             writes.setdefault(at, []).append((o.dst, f"{name}_y"))

@@ -447,12 +447,13 @@ class Emitter:
         w("    always @(posedge clk) mp <= ma * mb;")
         gl = ft.gauss_lut
         n_log2 = (len(ft.gauss) - 1).bit_length() - 1
+        pad = f", .PIPE_AD({self.GAUSS_PIPE_AD})" if self.GAUSS_PIPE_AD else ""
         ovalid = ("    /* verilator lint_off UNUSEDSIGNAL */\n    wire g_ovalid;\n    /* verilator lint_on UNUSEDSIGNAL */\n"
                   if lint_unused_ovalid else "    wire g_ovalid;\n")
         w(f"    // ---- {title}")
         w("    reg g_valid, g_valid_n;\n    reg [FMT_X_BITS-1:0] g_x, g_c, g_x_n, g_c_n;\n" + ovalid + "    wire [FMT_MU_BITS-1:0] g_mu;")
         w(f"    gauss_mu #({fp('X', 'x')}, .W_INT(FMT_INV_W_INT), .W_FRAC(FMT_INV_W_FRAC), {fp('OUT', 'gauss_table')}, "
-          f".SHIFT({gl.shift}), .N_LOG2({n_log2}), .PIPE({GAUSS_PIPE}), .PIPE_IN({GAUSS_PIPE_IN}), .PIPE_RD({GAUSS_PIPE_RD}), .TABLE_FILE(GAUSS_TABLE_FILE)) u_gauss (.clk(clk), .rst(rst), "
+          f".SHIFT({gl.shift}), .N_LOG2({n_log2}), .PIPE({GAUSS_PIPE}), .PIPE_IN({GAUSS_PIPE_IN}), .PIPE_RD({GAUSS_PIPE_RD}){pad}, .TABLE_FILE(GAUSS_TABLE_FILE)) u_gauss (.clk(clk), .rst(rst), "
           ".in_valid(g_valid), .x(g_x), .c(g_c), .inv_w(m_inv_w[0]), .out_valid(g_ovalid), .mu(g_mu));")
 
     def units(self):
@@ -508,6 +509,11 @@ class Emitter:
             out.append(f"u_m[corner] <= {val};")
         return out
 
+    #: 1: each product kind's rounded result registered before the destination registers (+1 cycle)
+    MUL_WB_REG = 0
+    #: gauss_mu's PIPE_AD (|x - c| registered before the product, +1 cycle)
+    GAUSS_PIPE_AD = 0
+
     def mul_issue(self, issue: dict, o: Op, a: str, b: str) -> None:
         """The shared multiplier's operands of product o, loaded at the end of its issue state."""
         issue.setdefault(o.t, []).append(f"ma <= {a}; mb <= {b};")
@@ -517,7 +523,8 @@ class Emitter:
         if o.kind == "gauss":
             (ex, _), (ec, _) = srcs
             comb.setdefault(o.t, []).append(f"g_valid_n = 1'b1; g_x_n = {ex}; g_c_n = {ec};")
-            writes.setdefault(o.t + UNIT_IN_REG + GAUSS_PIPE + GAUSS_PIPE_IN + GAUSS_PIPE_RD + 2, []).append((o.dst, "g_mu"))
+            writes.setdefault(o.t + UNIT_IN_REG + GAUSS_PIPE + GAUSS_PIPE_IN + GAUSS_PIPE_RD + self.GAUSS_PIPE_AD + 2,
+                              []).append((o.dst, "g_mu"))
         elif o.kind == "recip":
             (ex, _), = srcs
             comb.setdefault(o.t, []).append(f"rc_start_n = 1'b1; rc_x_n = {ex};")
@@ -561,10 +568,14 @@ class Emitter:
                     w(f"    wire [{bits(o.out)}-1:0] {k}_y;\n    wire {k}_ovf;")
                     w(f"    fx_resize #(.IN_SIGNED(1), .IN_INT({MUL_P - 1 - key[0]}), .IN_FRAC({key[0]}), {fp('OUT', o.out)}, "
                       f".RND(0), .OVF(1)) u_{k} (.x(mp), .y({k}_y), .ovf({k}_ovf));")
+                    if self.MUL_WB_REG:
+                        w(f"    reg [{bits(o.out)}-1:0] {k}_yq;\n    reg {k}_ovq;\n"
+                          f"    always @(posedge clk) begin {k}_yq <= {k}_y; {k}_ovq <= {k}_ovf; end")
                 k = kinds[key]
                 self.mul_issue(issue, o, ext(ea, fa, MUL_A), ext(eb, fb, MUL_B))
-                writes.setdefault(o.t + 2, []).append((o.dst, f"{k}_y"))
-                self.err_terms.append((self.term_phase(o, ph), o.t + 2, self.gate(o, f"{k}_ovf")))
+                wb, q = 2 + self.MUL_WB_REG, "q" if self.MUL_WB_REG else ""
+                writes.setdefault(o.t + wb, []).append((o.dst, f"{k}_y{q}"))
+                self.err_terms.append((self.term_phase(o, ph), o.t + wb, self.gate(o, f"{k}_ov{q or 'f'}")))
             elif o.kind in self.alu_kinds:
                 lines, ovf, sat = self.alu(o, srcs, v, p)
                 for line in lines:

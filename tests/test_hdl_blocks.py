@@ -66,7 +66,8 @@ def test_gauss_mu(blocks):
     vec = banks["pipe"][1]
     res = _run(blocks, "pipe")
     assert _check_ports(vec, res) == len(vec["instances"]) * vec["steps"]
-    assert {i["latency"] for i in vec["instances"]} == {2, 3, 5}  # PIPE = 0, 1 and the top's PIPE = PIPE_IN = PIPE_RD = 1
+    # PIPE = 0, 1, afsmc_top's PIPE = PIPE_IN = PIPE_RD = 1 and force_top's PIPE_AD = 1 on top
+    assert {i["latency"] for i in vec["instances"]} == {2, 3, 5, 6}
     for inst in vec["instances"]:  # both branches exercised: interpolated and beyond d_max
         mu = inst["outputs"]["mu"][2]
         assert 0 in mu and len(set(mu)) > 100

@@ -101,7 +101,7 @@ def test_report_cli_rejects_an_unknown_block(capsys):
 
     assert main(["hdl", "report", "--block", "gauss", "--out", "unused"]) == 2
     out = capsys.readouterr().out
-    assert "'gauss' is not a block" in out and "gauss_mu" in out and "afsmc_top" in out
+    assert "'gauss' is not a block" in out and "gauss_mu" in out and "afsmc_top" in out and "force_top" in out
 
 
 def test_report_cli_one_block(tmp_path):

@@ -4,7 +4,8 @@
 //   mu = i >= N ? 0 : T[i] + floor(((T[i+1] - T[i]) t + 2^(SHIFT-1)) / 2^SHIFT)
 // The table is the one lut.build_gauss_lut builds, loaded with $readmemh from TABLE_FILE
 // (hdl_ref.gen writes it). Two read ports of one ROM (block RAM): T[i] and T[i+1] arrive
-// together. Pipelined: a new input every cycle, out_valid 2 + PIPE + PIPE_IN + PIPE_RD cycles after in_valid
+// together. Pipelined: a new input every cycle, out_valid 2 + PIPE + PIPE_IN + PIPE_RD + PIPE_AD cycles
+// after in_valid
 // (PIPE = 1 puts a register after the interpolation product: the block-RAM -> multiply -> add path
 // was the critical path of afsmc_top, 52 MHz; PIPE_IN = 1 one after |x - c| * inv_w: the
 // subtract -> multiply -> index -> table address path was the next one, 57.9 MHz; PIPE_RD = 1 one
@@ -26,6 +27,7 @@ module gauss_mu #(
     parameter integer PIPE = 0,        // 1: register the interpolation product (latency + 1)
     parameter integer PIPE_IN = 0,     // 1: register dr = |x - c| inv_w (latency + 1)
     parameter integer PIPE_RD = 0,     // 1: register the table outputs T0, T1 (latency + 1)
+    parameter integer PIPE_AD = 0,     // 1: register |x - c| before the product (latency + 1)
     parameter TABLE_FILE = "gauss.hex"
 ) (
     input  wire                                         clk,
@@ -52,17 +54,30 @@ module gauss_mu #(
     wire signed [XW+1:0] dx = xe - ce;
     /* verilator lint_off UNUSEDSIGNAL */
     wire signed [XW+1:0] ndx = -dx;             // only its low DW bits: |dx| < 2^DW
-    wire [DW-1:0] adx = dx[XW+1] ? ndx[DW-1:0] : dx[DW-1:0];
-    wire [RW-1:0] dr0 = adx * inv_w;
+    wire [DW-1:0] adx0 = dx[XW+1] ? ndx[DW-1:0] : dx[DW-1:0];
+    // optional stage 0a (PIPE_AD = 1): |x - c| one cycle later (force_top: x - c -> abs -> product
+    // -> dr in one cycle was a path of 13-16 ns)
+    reg [DW-1:0] adx_p;
+    reg [WW-1:0] inv_w_p;
+    reg valid_ad_p;
+    always @(posedge clk) begin
+        adx_p <= adx0;
+        inv_w_p <= inv_w;
+        valid_ad_p <= in_valid & ~rst;
+    end
+    wire [DW-1:0] adx = (PIPE_AD != 0) ? adx_p : adx0;
+    wire [WW-1:0] inv_w_s = (PIPE_AD != 0) ? inv_w_p : inv_w;
+    wire valid_ad = (PIPE_AD != 0) ? valid_ad_p : in_valid;
+    wire [RW-1:0] dr0 = adx * inv_w_s;
     // optional stage 0b (PIPE_IN = 1): the product one cycle later
     reg [RW-1:0] dr_p;
     reg valid_in_p;
     always @(posedge clk) begin
         dr_p <= dr0;
-        valid_in_p <= in_valid & ~rst;
+        valid_in_p <= valid_ad & ~rst;
     end
     wire [RW-1:0] dr = (PIPE_IN != 0) ? dr_p : dr0;
-    wire valid0 = (PIPE_IN != 0) ? valid_in_p : in_valid;
+    wire valid0 = (PIPE_IN != 0) ? valid_in_p : valid_ad;
     wire [IW-1:0] idx = {{(IW - (RW - SHIFT)){1'b0}}, dr[RW-1:SHIFT]};
     wire beyond = idx >= N[IW-1:0];
     wire [N_LOG2:0] a0 = beyond ? {(N_LOG2 + 1){1'b0}} : idx[N_LOG2:0];

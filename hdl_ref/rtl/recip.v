@@ -6,12 +6,12 @@
 // The variable shift d is turned into a constant one: y is shifted left by (A_W - L) >= 0, which
 // is exact, and the constant-shift fx_resize then does the model's single rounding/overflow.
 // One multiplier is shared by the 2 products of each Newton step (sequential FSM):
-// start (1 cycle, idle only) -> done pulses CYCLES = 3 + 4 ITER + OUT_REG + PIPE (1 + 2 ITER) cycles
+// start (1 cycle, idle only) -> done pulses CYCLES = 3 + 4 ITER + OUT_REG + PIPE (1 + 2 ITER + X_SIGNED) cycles
 // later with y valid (held until the next start). x == 0 gives the output maximum and div_zero, as
 // the model does.
 // PIPE = 1 (force_top): every path of the FSM cut at the device's register-to-register depth: |x|
 // and its bit length registered with x at start (not computed from x_r before the normalising
-// shift), the seed table read into its own register (the
+// shift; a signed x's bit length one state later, S_LEN), the seed table read into its own register (the
 // block RAM's output register: the normalisation no longer feeds the RAM address) and loaded one
 // state later (S_LOAD), the 34 x 34 Newton product from operand registers (no state-decoded
 // multiplexer before the DSPs; the operands are written where y and e are) into four registered
@@ -29,7 +29,7 @@ module recip #(
     parameter integer RND = 0,
     parameter integer OVF = 0,
     parameter integer OUT_REG = 0,    // 1: the shifted y registered before the requantisation (+1 cycle)
-    parameter integer PIPE = 0,       // 1: the pipelined FSM above (+1 + 2 ITER cycles)
+    parameter integer PIPE = 0,       // 1: the pipelined FSM above (+1 + 2 ITER + X_SIGNED cycles)
     parameter SEED_FILE = "recip_seed.hex"
 ) (
     input  wire                                         clk,
@@ -59,7 +59,7 @@ module recip #(
     localparam integer Z_FRAC = 30 + AW - X_FRAC;
 
     localparam [3:0] S_IDLE = 4'd0, S_NORM = 4'd1, S_SEED = 4'd2, S_MUL1 = 4'd3, S_E = 4'd4,
-                     S_MUL2 = 4'd5, S_Y = 4'd6, S_OUT = 4'd7, S_Z = 4'd8, S_LOAD = 4'd9,
+                     S_MUL2 = 4'd5, S_Y = 4'd6, S_OUT = 4'd7, S_Z = 4'd8, S_LOAD = 4'd9, S_LEN = 4'd12,
                      S_ACC1 = 4'd10, S_ACC2 = 4'd11;
     // the state after the last Newton step (or the seed): the output, or first the z register
     localparam [3:0] S_END = (OUT_REG != 0) ? S_Z : S_OUT;
@@ -99,7 +99,10 @@ module recip #(
 
     // bit_length and normalisation (m = a << (31 - L) or a >> (L - 31), as the model); PIPE: the
     // bit length of the input's |x|, registered at start with it (len_r), the shift one state later
-    wire [AW-1:0] a_len = (PIPE != 0) ? a_in : a;
+    // a signed x: |x| first, its bit length a state later (S_LEN: the 44-bit negation and the bit
+    // length in one cycle were a 13-15 ns path of force_top's dvms_f recip)
+    localparam integer LEN_REG = (PIPE != 0 && X_SIGNED != 0) ? 1 : 0;
+    wire [AW-1:0] a_len = (PIPE != 0 && LEN_REG == 0) ? a_in : a;
     reg [LW-1:0] len;
     integer k;
     always @* begin
@@ -192,8 +195,12 @@ module recip #(
                     x_r <= x;
                     if (PIPE != 0) begin
                         a_r <= a_in;
-                        len_r <= len;
+                        if (LEN_REG == 0) len_r <= len;
                     end
+                    state <= (LEN_REG != 0) ? S_LEN : S_NORM;
+                end
+                S_LEN: begin
+                    len_r <= len;
                     state <= S_NORM;
                 end
                 S_NORM: begin

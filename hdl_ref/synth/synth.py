@@ -199,11 +199,12 @@ def _cells(stat_path: Path, top: str) -> dict:
 
 
 def _synthesise(work: Path, read: str, top: str, label: str, res: dict, pnr: bool, seed: int,
-                progress, families=("ecp5", "xilinx"), freq_mhz: float = TARGET_MHZ) -> dict:
+                progress, families=("ecp5", "xilinx"), freq_mhz: float = TARGET_MHZ, ecp5_opts: str = "") -> dict:
     """yosys for each family (cell counts, check / latch problems into res), then nextpnr-ecp5 on
     the ECP5 netlist (utilisation, fmax, critical path; timing-driven for freq_mhz). The sources in
-    `read` are in `work`."""
-    cmds = {"ecp5": f"synth_ecp5 -top {top} -json {top}_ecp5.json", "xilinx": f"synth_xilinx -family xc7 -top {top}"}
+    `read` are in `work`; ecp5_opts: further synth_ecp5 options (tool experiments)."""
+    cmds = {"ecp5": f"synth_ecp5 {ecp5_opts} -top {top} -json {top}_ecp5.json".replace("  ", " "),
+            "xilinx": f"synth_xilinx -family xc7 -top {top}"}
     for fam, cmd in ((f, cmds[f]) for f in families):
         script = (f"read_verilog -defer {read}; hierarchy -top {top}; proc; check; {cmd}; "
                   f"check; tee -q -o {top}_{fam}_stat.json stat -json")
@@ -253,13 +254,16 @@ def _tick(progress, desc: str) -> None:
         progress(desc)
 
 
-BLOCK_NAMES = ("fx_mul", "fx_resize", "gauss_mu", "recip", "gl_mac", *STAGE_MODULES, *FORCE_STAGE_MODULES, "afsmc_top")
+BLOCK_NAMES = ("fx_mul", "fx_resize", "gauss_mu", "recip", "gl_mac", *STAGE_MODULES, *FORCE_STAGE_MODULES, "afsmc_top",
+               "force_top")
+#: blocks synthesised for ECP5 only (no 7-series run)
+ECP5_ONLY = ("force_top",)
 FAMILIES = ("ecp5", "xilinx")
 
 
 def count_steps(names=None, pnr: bool = True) -> int:
     """Progress steps of report(): one per yosys run and per nextpnr run."""
-    return len(names or BLOCK_NAMES) * (len(FAMILIES) + int(pnr))
+    return sum((1 if n in ECP5_ONLY else len(FAMILIES)) + int(pnr) for n in (names or BLOCK_NAMES))
 
 
 def _critical(rep: dict) -> str:
@@ -286,6 +290,8 @@ def report(out_dir: Path, pnr: bool = True, names=None, progress=None) -> dict:
         rows.append(synth_block(blk, out_dir / blk.name, pnr=pnr, progress=progress))
     if not names or "afsmc_top" in names:
         rows.append(synth_top(out_dir / "afsmc_top", pnr=pnr, progress=progress))
+    if not names or "force_top" in names:
+        rows.append(synth_force_top(out_dir / "force_top", pnr=pnr, progress=progress))
     rep = {"device": "LFE5U-25F-CABGA381", "target_mhz": TARGET_MHZ, "blocks": rows,
            "note": "registered-I/O wrappers; the wrapper adds its I/O flip-flops to the FF counts"}
     (out_dir / "hdl_report.json").write_text(json.dumps(rep, indent=1))
@@ -307,17 +313,20 @@ def to_markdown(rep: dict) -> str:
         e, x = r["ecp5"], r.get("xilinx", {})
         p = r.get("pnr", {})
         u = p.get("utilization", {})
-        xl = sum(v for k, v in x.items() if re.fullmatch(r"LUT\d", k))
-        xf = sum(v for k, v in x.items() if re.fullmatch(r"FD[A-Z]+", k))
+        xl = sum(v for k, v in x.items() if re.fullmatch(r"LUT\d", k)) if x else "-"
+        xf = sum(v for k, v in x.items() if re.fullmatch(r"FD[A-Z]+", k)) if x else "-"
+        xd, xr = (x.get("DSP48E1", 0), f"{x.get('RAMB18E1', 0)}/{x.get('RAMB36E1', 0)}") if x else ("-", "-")
         fm = p.get("fmax_mhz")
         us = f"{r['cycles_n'] / fm:.1f}" if fm and r.get("cycles_n") else "-"
         lines.append(f"| {r['block']} | {_ecp5_luts(e)} | {e.get('TRELLIS_FF', 0)} | {e.get('MULT18X18D', 0)} | "
                      f"{e.get('DP16KD', 0)} | {u.get('TRELLIS_COMB', '-')} | {'-' if fm is None else f'{fm:.1f}'} | "
-                     f"{xl} | {xf} | {x.get('DSP48E1', 0)} | {x.get('RAMB18E1', 0)}/{x.get('RAMB36E1', 0)} | {r['cycles']} | {us} |")
+                     f"{xl} | {xf} | {xd} | {xr} | {r['cycles']} | {us} |")
     probs = [p for r in rep["blocks"] for p in r["problems"]]
     lines += ["", "Critical paths: " + "; ".join(f"{r['block']}: {r.get('pnr', {}).get('critical_path', '-')}"
                                                  for r in rep["blocks"]),
               "", f"yosys check / latch problems: {len(probs)}" + ("".join(f"\n- {p}" for p in probs))]
+    if any(r["block"] == "force_top" for r in rep["blocks"]):
+        lines += ["", f"force_top: ECP5 only, P&R timing-driven for {FORCE_TOP_TARGETS['fmax_mhz']:.0f} MHz (issue 13's target)."]
     return "\n".join(lines) + "\n"
 
 
@@ -361,7 +370,7 @@ def synth_top(work: Path, pnr: bool = True, seed: int = 1, progress=None) -> dic
 FORCE_TOP_TARGETS = {"fmax_mhz": 75.0, "lut_frac": 0.40, "update_us": 10.0}
 
 
-def synth_force_top(work: Path, pnr: bool = True, seed: int = 1, progress=None) -> dict:
+def synth_force_top(work: Path, pnr: bool = True, seed: int = 1, progress=None, ecp5_opts: str = "") -> dict:
     """force_top (hdl_ref.force_top: afsmc-eq-fixed, afsmc-eq default gains) for ECP5 only, P&R on the
     LFE5U-25F timing-driven for 75 MHz (issue 13's target). As synth_top: the sensor inputs enter
     through a shift register, the debug and state buses stay unconnected, the commands are registered."""
@@ -395,4 +404,4 @@ def synth_force_top(work: Path, pnr: bool = True, seed: int = 1, progress=None) 
     res = {"block": "force_top", "problems": [], "t_body": d.t_body,
            "cycles": f"{d.cycles} per 4-corner update (start -> done)", "cycles_n": d.cycles}
     return _synthesise(work, read, top_name, "force_top", res, pnr, seed, progress, families=("ecp5",),
-                       freq_mhz=FORCE_TOP_TARGETS["fmax_mhz"])
+                       freq_mhz=FORCE_TOP_TARGETS["fmax_mhz"], ecp5_opts=ecp5_opts)

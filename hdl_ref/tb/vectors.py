@@ -167,16 +167,16 @@ def gauss_bank(gen_dir: Path, seed: int = 2):
         n_log2 = l2d - l2h
         params = {**gen.fmt_params("X", xf), **gen.fmt_params("W", wf, signed=False),
                   **gen.fmt_params("OUT", of), "SHIFT": g.shift, "N_LOG2": n_log2, "TABLE_FILE": str(tfile)}
-        # the first (the controller's) format also with PIPE = 1 and with PIPE = PIPE_IN = PIPE_RD
-        # = 1, as afsmc_top instantiates it
-        for pipe, pin, prd in ((0, 0, 0), (1, 0, 0), (1, 1, 1)) if k == 0 else ((0, 0, 0),):
-            nm = name + ("p" if pipe else "") + ("i" if pin else "") + ("r" if prd else "")
-            insts.append(Instance("gauss_mu", nm, {**params, "PIPE": pipe, "PIPE_IN": pin, "PIPE_RD": prd}, [
+        # the first (the controller's) format also with PIPE = 1, with PIPE = PIPE_IN = PIPE_RD = 1,
+        # as afsmc_top instantiates it, and with PIPE_AD = 1 too, as force_top does
+        for pipe, pin, prd, pad in ((0, 0, 0, 0), (1, 0, 0, 0), (1, 1, 1, 0), (1, 1, 1, 1)) if k == 0 else ((0, 0, 0, 0),):
+            nm = name + ("p" if pipe else "") + ("i" if pin else "") + ("r" if prd else "") + ("a" if pad else "")
+            insts.append(Instance("gauss_mu", nm, {**params, "PIPE": pipe, "PIPE_IN": pin, "PIPE_RD": prd, "PIPE_AD": pad}, [
                 Port("in_valid", 1, "in"), Port("x", xf.total_bits, "in"), Port("c", xf.total_bits, "in"),
                 Port("inv_w", wf.total_bits, "in"), Port("out_valid", 1, "out"), Port("mu", of.total_bits, "out")],
                 clocked=True))
             vec.append({"name": nm, "desc": f"gauss {xf.short} 1/w {wf.short} -> {of.short} h=2^{l2h} PIPE={pipe} "
-                                            f"PIPE_IN={pin} PIPE_RD={prd}", "latency": 2 + pipe + pin + prd,
+                                            f"PIPE_IN={pin} PIPE_RD={prd} PIPE_AD={pad}", "latency": 2 + pipe + pin + prd + pad,
                         "inputs": {"x": [xf.total_bits, x.tolist()], "c": [xf.total_bits, c.tolist()],
                                    "inv_w": [wf.total_bits, iw.tolist()]},
                         "outputs": {"mu": [of.total_bits, int(of.signed), exp]}})
@@ -195,6 +195,7 @@ RECIP_CASES = [
     (F("x", "u0.31"), F("y", "u2.30"), 7, 2, ops.RND_HALF_UP, ops.OVF_CHECKED, {"OUT_REG": 1, "PIPE": 1}),
     (F("x", "s3.12"), F("y", "s1.14"), 4, 1, ops.RND_FLOOR, ops.OVF_SAT, {"PIPE": 1}),
     (F("x", "s1.14"), F("y", "s6.9"), 5, 0, ops.RND_HALF_EVEN, ops.OVF_WRAP, {"OUT_REG": 1, "PIPE": 1}),
+    (F("x", "s38.4"), F("y", "u-21.45"), 7, 2, ops.RND_HALF_UP, ops.OVF_CHECKED, {"OUT_REG": 1, "PIPE": 1}),
 ]
 N_RECIP = 400
 
@@ -230,17 +231,17 @@ def recip_bank(gen_dir: Path, seed: int = 3):
             Port("div_zero", 1, "out")], clocked=True))
         vec.append({"name": name, "desc": f"recip {xf.short}->{of.short} S={sb} it={it} {ops.RND_NAMES[rnd]} "
                     f"{ops.OVF_NAMES[ovf]}" + "".join(f" {n}={v}" for n, v in rparams.items()),
-                    "cycles": recip_cycles(it, **{n.lower(): v for n, v in rparams.items()}),
+                    "cycles": recip_cycles(it, **{n.lower(): v for n, v in rparams.items()}, signed=xf.signed),
                     "inputs": {"x": [xf.total_bits, x.tolist()]},
                     "outputs": {"y": [of.total_bits, int(of.signed), exp_y], "ovf": [1, 0, exp_o],
                                 "div_zero": [1, 0, exp_z]}})
     return insts, {"kind": "seq", "steps": N_RECIP, "instances": vec}
 
 
-def recip_cycles(iterations: int, out_reg: int = 0, pipe: int = 0) -> int:
+def recip_cycles(iterations: int, out_reg: int = 0, pipe: int = 0, signed: bool = False) -> int:
     """start -> done latency of recip.v (its FSM: latch, normalise, seed, 4 per step, output; OUT_REG:
-    the z register; PIPE: the seed-load state, 6 per step)."""
-    return 3 + 4 * iterations + out_reg + pipe * (1 + 2 * iterations)
+    the z register; PIPE: the seed-load state, 6 per step, a signed x's bit-length state)."""
+    return 3 + 4 * iterations + out_reg + pipe * (1 + 2 * iterations + int(signed))
 
 
 # (x, out, rnd, ovf): every rounding mode exhaustively on a small pair; a signed x (negatives are
