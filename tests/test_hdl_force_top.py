@@ -170,9 +170,9 @@ MISSED = "issue 13's target is missed (docs/hdl.md, force_top: the numbers and w
 
 
 @SLOW
-@pytest.mark.parametrize("target", [pytest.param("fmax", marks=pytest.mark.xfail(strict=True, reason=MISSED)),
+@pytest.mark.parametrize("target", ["fmax",  # met in session 7: 75.2 MHz (docs/hdl.md, force_top)
                                     pytest.param("luts", marks=pytest.mark.xfail(strict=True, reason=MISSED)),
-                                    pytest.param("update", marks=pytest.mark.xfail(strict=True, reason=MISSED))])
+                                    "update"])  # met: 687 cycles = 9.13 us
 def test_force_top_meets_the_issue_13_targets(force_top_pnr, target):
     """fmax >= 75 MHz, <= 40 % of the 25F's LUTs, a 4-corner update <= 10 us at the achieved clock."""
     value, met = _target(force_top_pnr, target)
