@@ -79,9 +79,13 @@ def lat(o) -> int:
     if o.kind == "sqrt":
         return UNIT_IN_REG + SQRT_WB + 1
     if o.kind == "recip":
-        return UNIT_IN_REG + RECIP_WB_F + 1
+        return UNIT_IN_REG + recip_wb(_recip_of(o.dst)[0]) + 1
     if o.kind == "gl":
         return GL_READ + 1
+    if o.kind == "mul":
+        return LAT["mul"] + MUL_WB_REG
+    if o.kind == "gauss":
+        return LAT["gauss"] + GAUSS_PIPE_AD
     return LAT[o.kind]
 
 
@@ -97,8 +101,30 @@ def unit(o):
 #: with registered events had the dvms_f -> inv_ms recip's y_r -> shift -> round -> y as its
 #: critical path (18.1 ns, 55.1 MHz)
 RECIP_OUT_REG = 1
-RECIP_WB_F = RECIP_WB + RECIP_OUT_REG
-OCCUPANCY = {"mul": 1, "gauss": 1, "sqrt": SQRT_WB, **{r[0]: RECIP_WB_F for r in RECIPS.values()}}
+#: recip's PIPE (|x| registered with x, the seed word loaded from the block RAM's output register, the
+#: Newton product from operand registers into registered partial products, summed one cycle later:
+#: +1 + 2 ITER cycles): its state -> operand mux -> 34 x 34 product -> p_r path was the critical one
+#: (17.0 ns, 58.8 MHz), and with OUT_REG alone x_r -> |x| -> bit length -> shift -> seed address
+RECIP_PIPE = 1
+RECIP_ITER = 2                 # the Newton steps RECIP_WB counts (top.RECIP_WB = 3 + 4 ITER + 1)
+RECIP_WB_F = RECIP_WB + RECIP_OUT_REG + RECIP_PIPE * (1 + 2 * RECIP_ITER)
+
+
+def recip_wb(name: str) -> int:
+    """Start -> result written, of recip instance ``name``: RECIP_WB_F, and with PIPE one cycle more
+    for a signed input (its |x| and bit length in two states: dvms_f)."""
+    xf = next(x for n, x, _ in RECIPS.values() if n == name)
+    return RECIP_WB_F + RECIP_PIPE * int(load_table()[xf].signed)
+
+
+#: each product kind's rounded result registered, then written to its destinations (+1 cycle per
+#: product): with the product -> kind's fx_resize -> destination registers in one cycle, mp -> the
+#: overflow reductions -> a destination's set/reset was the critical path (15.1 ns, 66.4 MHz: the
+#: 45 kinds' results fan out to registers all over the chip)
+MUL_WB_REG = 1
+#: gauss_mu's PIPE_AD: |x - c| registered before the |x - c| inv_w product (+1 cycle of its latency)
+GAUSS_PIPE_AD = 1
+OCCUPANCY = {"mul": 1, "gauss": 1, "sqrt": SQRT_WB, **{r[0]: recip_wb(r[0]) for r in RECIPS.values()}}
 
 
 def outer_constants(ft) -> dict:
@@ -159,6 +185,9 @@ def program(ft, table: FormatTable | None = None) -> fpg.ForceProgram:
 class _ForceEmitter(top.Emitter):
     """afsmc_top's emitter (its datapath code and hooks) for the pipelined force-family body."""
 
+    MUL_WB_REG = MUL_WB_REG
+    GAUSS_PIPE_AD = GAUSS_PIPE_AD
+
     def __init__(self, table, ft, prog, T, items):
         super().__init__(table, ft.outer, prog, None, T, 0)
         self.fft, self.p, self.T, self.items = ft, prog, T, items
@@ -185,12 +214,39 @@ class _ForceEmitter(top.Emitter):
             return [f"if (iv) dbg_i_{self.inner_dbg[dst]}[ci] <= {val};"]
         return []
 
+    def mul_issue(self, issue, o, a, b):
+        self.mul_ops.append((o.t, a, b))
+
+    def mul_operands(self):
+        """The multiplier's operand registers loaded from one-hot selects decoded a cycle ahead (one
+        per distinct operand expression): with ma / mb decoded from the state counter, st ->
+        decode -> 90-way operand mux -> mb was the critical path (14.7 ns, 68.0 MHz)."""
+        w = self.w
+        w("    // ---- the multiplier's operands: ma / mb <= the source whose select is set; a select is")
+        w("    // registered in the cycle before its product's issue state (the body's state 0 follows the")
+        w("    // hand-over state T or the idle start)")
+        for reg, wd, k in (("ma", MUL_A, 1), ("mb", MUL_B, 2)):
+            srcs = {}
+            for t, *ab in self.mul_ops:
+                srcs.setdefault(ab[k - 1], []).append(t)
+            w(f"    reg [{len(srcs) - 1}:0] {reg}_sel;")
+            w("    always @(posedge clk) begin")
+            for j, (e, ts) in enumerate(srcs.items()):
+                conds = []
+                for t in sorted(set(ts)):
+                    conds.append(f"(body && st == 9'd{t - 1})" if t > 0 else "(body && st == T_LAST) || (phase == PH_IDLE && start)")
+                w(f"        {reg}_sel[{j}] <= {' || '.join(conds)};")
+            w("    end")
+            terms = " | ".join(f"({{{wd}{{{reg}_sel[{j}]}}}} & {e})" for j, e in enumerate(srcs))
+            w(f"    always @(posedge clk) {reg} <= {terms};")
+
     def unit_op(self, o, srcs, writes, comb, ph):
         if o.kind == "gauss":
             return super().unit_op(o, srcs, writes, comb, ph)
         if o.kind in ("recip", "sqrt"):
             (ex, _), = srcs
-            name, wb, flags = ((_recip_of(o.dst)[0], RECIP_WB_F, "dz") if o.kind == "recip" else ("sq", SQRT_WB, "bad"))
+            name, flags = (_recip_of(o.dst)[0], "dz") if o.kind == "recip" else ("sq", "bad")
+            wb = recip_wb(name) if o.kind == "recip" else SQRT_WB
             comb.setdefault(o.t, []).append(f"{name}_start_n = 1'b1; {name}_x_n = {ex};")
             at = o.t + UNIT_IN_REG + wb
             writes.setdefault(at, []).append((o.dst, f"{name}_y"))
@@ -326,7 +382,9 @@ class _ForceEmitter(top.Emitter):
         self.units()
         self.seq = []
         self.kinds = {}
+        self.mul_ops = []
         self.datapath(self.p, "body")
+        self.mul_operands()
         w("    // ---- the schedule: multiplier operands, register writes per state, the hand-over")
         w("    always @(posedge clk) begin")
         self.L += self.seq
@@ -346,6 +404,7 @@ class _ForceEmitter(top.Emitter):
         ft, w = self.ft, self.w
         self.multiplier_and_gauss("the outer law's Gaussian membership pipeline", lint_unused_ovalid=True)
         rl = ft.recip_lut
+        assert rl.iterations == RECIP_ITER, (rl.iterations, RECIP_ITER)
         w("    // ---- reciprocals (outer mu_sum, inner sq and dvms_f) and the square root")
         self.unit_names = []
         for name, xf, yf in RECIPS.values():
@@ -354,7 +413,7 @@ class _ForceEmitter(top.Emitter):
             w(f"    /* verilator lint_off UNUSEDSIGNAL */\n    wire {name}_done, {name}_busy;\n"
               f"    /* verilator lint_on UNUSEDSIGNAL */\n    wire {name}_ovf, {name}_dz;\n    wire [{bits(yf)}-1:0] {name}_y;")
             w(f"    recip #({fp('X', xf)}, {fp('OUT', yf)}, .SEED_BITS({rl.seed_bits}), .ITER({rl.iterations}), "
-              f".RND(0), .OVF(1), .OUT_REG({RECIP_OUT_REG}), .SEED_FILE(RECIP_SEED_FILE)) u_{name} (.clk(clk), .rst(rst), .start({name}_start), "
+              f".RND(0), .OVF(1), .OUT_REG({RECIP_OUT_REG}), .PIPE({RECIP_PIPE}), .SEED_FILE(RECIP_SEED_FILE)) u_{name} (.clk(clk), .rst(rst), .start({name}_start), "
               f".x({name}_x), .done({name}_done), .busy({name}_busy), .y({name}_y), .ovf({name}_ovf), .div_zero({name}_dz));")
         self.unit_names.append(("sq", "rad"))
         w("    reg sq_start, sq_start_n;\n    reg [FMT_RAD_BITS-1:0] sq_x, sq_x_n;")
