@@ -310,6 +310,16 @@ def fixed_sample(sensors, in_lsb, in_max, sin, fc, kc, pc, gauss, seed, w_int, w
     diag_from_internals(fc, internals, u_v, diag)
 
 
+def runs_generated_step(own: bool, use_generated: bool | None) -> bool:
+    """Whether a fixed-point controller runs fixed/step_gen.py's step: its tables are the ones the
+    step was generated for (`own`, step_gen.matches) and `use_generated` is not False; True asks
+    for it and is refused (ConfigError) when the tables are not its own."""
+    if use_generated and not own:
+        raise ConfigError("use_generated=True: these format tables are not the ones fixed/step_gen.py was "
+                          "generated for (regenerate it: python -m firmware_model.fixed.codegen)")
+    return own and use_generated is not False
+
+
 class FixedController:
     """The fixed-point firmware model with the float reference's interface (`step`, `diag`).
 
@@ -325,12 +335,8 @@ class FixedController:
     def __init__(self, gains: GainSet | None = None, config: ControllerConfig | None = None,
                  table: FormatTable | None = None, use_generated: bool | None = None):
         self.tables: FirmwareTables = build_tables(gains, config, table)
-        own = step_gen.matches(self.tables.fc, pc=self.tables.pc)
-        if use_generated and not own:
-            raise ConfigError("use_generated=True: these format tables are not the ones fixed/step_gen.py was "
-                              "generated for (regenerate it: python -m firmware_model.fixed.codegen)")
         #: the generated step runs (the tables are its own and use_generated is not False)
-        self.generated = own and use_generated is not False
+        self.generated = runs_generated_step(step_gen.matches(self.tables.fc, pc=self.tables.pc), use_generated)
         self._sample_fn = step_gen.fixed_sample if self.generated else fixed_sample
         self._step_fn = step_gen.fixed_step if self.generated else fixed_step
         self.gains = self.tables.gains

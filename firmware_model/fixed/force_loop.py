@@ -38,7 +38,7 @@ from numba import njit
 from afsmc_common import ConfigError
 from firmware_model.config import ControllerConfig
 from firmware_model.fixed import ops, step_gen
-from firmware_model.fixed.controller import afsmc_outer
+from firmware_model.fixed.controller import afsmc_outer, runs_generated_step
 from firmware_model.fixed.formats import ACC_BITS, FormatTable
 from firmware_model.fixed.force_tables import (
     FF_A_MS, FF_C_FF, FF_C_KF, FF_C_KF_F, FF_C_KS, FF_C_KSX, FF_C_LEAD, FF_C_LEAK, FF_C_RATE, FF_C_TRIM, FF_D_DER_T,
@@ -461,11 +461,7 @@ class FixedForceController:
         self._inner = (t.ffc, t.fkc, t.fpc, t.tw_int, t.tw_der)
         #: the step generated for formats.toml (fixed/step_gen.py) when these tables are the ones it
         #: was generated for (format codes and the constants it takes as literals), else the generic one
-        own = step_gen.matches(o.fc, t.ffc, o.pc, t.fpc)
-        if use_generated and not own:
-            raise ConfigError("use_generated=True: these format tables are not the ones fixed/step_gen.py was "
-                              "generated for (regenerate it: python -m firmware_model.fixed.codegen)")
-        self.generated = own and use_generated is not False
+        self.generated = runs_generated_step(step_gen.matches(o.fc, t.ffc, o.pc, t.fpc), use_generated)
         self._sample_fn = step_gen.fixed_force_sample if self.generated else fixed_force_sample
         self._step_fn = step_gen.fixed_force_step if self.generated else fixed_force_step
 
