@@ -129,18 +129,22 @@ class OpWriter:
                 f"{ind}elif {var} < {lo}:", f"{ind}    status[0] |= FLAG_BAD_INPUT", f"{ind}    {var} = {lo}"]
 
     @staticmethod
-    def _limit(var, code, ovf, vmin, vmax, ind="    "):
+    def _saturate(var, ovf, sides, ind):
+        """Lines clamping var with ops._overflow's flag (FLAG_SAT, or FLAG_OVERFLOW for CHECKED):
+        `sides` is a list of (test, value): where var's test holds it becomes value. One if/elif
+        chain, left open so that a caller can end it with an else."""
+        flag = "FLAG_OVERFLOW" if ovf == ops.OVF_CHECKED else "FLAG_SAT"
+        out = []
+        for n, (test, value) in enumerate(sides):
+            out += [f"{ind}{'if' if n == 0 else 'elif'} {test}:", f"{ind}    status[0] |= {flag}", f"{ind}    {var} = {value}"]
+        return out
+
+    def _limit(self, var, code, ovf, vmin, vmax, ind="    "):
         """ops._overflow for ovf in (SAT, CHECKED): clamp to the output range with the flag; a side
         the bounds [vmin, vmax] of var prove unreachable is left out."""
         _, _, _, lo, hi = _fmt(code)
-        flag = "FLAG_OVERFLOW" if ovf == ops.OVF_CHECKED else "FLAG_SAT"
-        out, kw = [], "if"
-        if vmax > hi:
-            out += [f"{ind}{kw} {var} > {hi}:", f"{ind}    status[0] |= {flag}", f"{ind}    {var} = {hi}"]
-            kw = "elif"
-        if vmin < lo:
-            out += [f"{ind}{kw} {var} < {lo}:", f"{ind}    status[0] |= {flag}", f"{ind}    {var} = {lo}"]
-        return out
+        sides = ([(f"{var} > {hi}", hi)] if vmax > hi else []) + ([(f"{var} < {lo}", lo)] if vmin < lo else [])
+        return self._saturate(var, ovf, sides, ind)
 
     def _requant(self, var, d, code, rnd, ovf, vmin, vmax, ind="    "):
         """ops.requant(var, d, code, rnd, ovf) for a literal d; var in [vmin, vmax] (|var| <= 2^62).
@@ -161,19 +165,11 @@ class OpWriter:
             _refuse(f"left shift by {k} >= 63 bits")
         if k == 0:
             return self._limit(var, code, ovf, vmin, vmax, ind)
-        nlo = -lo
-        up, dn = hi >> k, -(nlo >> k)
-        flag = "FLAG_OVERFLOW" if ovf == ops.OVF_CHECKED else "FLAG_SAT"
-        out, kw = [], "if"
-        if vmax > up:
-            out += [f"{ind}{kw} {var} > {up}:", f"{ind}    status[0] |= {flag}", f"{ind}    {var} = {hi}"]
-            kw = "elif"
-        if vmin < dn:
-            out += [f"{ind}{kw} {var} < {dn}:", f"{ind}    status[0] |= {flag}", f"{ind}    {var} = {lo}"]
-            kw = "elif"
-        if kw == "if":
-            return out + [f"{ind}{var} = {var} << {k}"]
-        return out + [f"{ind}else:", f"{ind}    {var} = {var} << {k}"]
+        up, dn = hi >> k, -((-lo) >> k)
+        sides = ([(f"{var} > {up}", hi)] if vmax > up else []) + ([(f"{var} < {dn}", lo)] if vmin < dn else [])
+        if not sides:
+            return [f"{ind}{var} = {var} << {k}"]
+        return self._saturate(var, ovf, sides, ind) + [f"{ind}else:", f"{ind}    {var} = {var} << {k}"]
 
     @staticmethod
     def _round(var, d, rnd, vmin, vmax, ind):
@@ -202,7 +198,6 @@ class OpWriter:
         if dmax >= 63 or dmin <= -63:
             _refuse(f"run-time shift range [{dmin}, {dmax}] reaches 63 bits")
         _, _, _, lo, hi = _fmt(code)
-        flag = "FLAG_OVERFLOW" if ovf == ops.OVF_CHECKED else "FLAG_SAT"
         i2 = ind + "    "
         lines = [f"{ind}if {dvar} > 0:", f"{i2}q_ = {var} >> {dvar}", f"{i2}rem_ = {var} & ((1 << {dvar}) - 1)",
                  f"{i2}half_ = 1 << ({dvar} - 1)"]
@@ -218,10 +213,9 @@ class OpWriter:
             cond = f"{var} < 0 and rem_ != 0"
         lines += [f"{i2}{var} = q_ + 1 if {cond} else q_"]
         lines += self._limit(var, code, ovf, -(1 << 62), 1 << 62, i2)
-        lines += [f"{ind}else:", f"{i2}k_ = -{dvar}",
-                  f"{i2}if {var} > ({hi} >> k_):", f"{i2}    status[0] |= {flag}", f"{i2}    {var} = {hi}",
-                  f"{i2}elif {var} < -({-lo} >> k_):", f"{i2}    status[0] |= {flag}", f"{i2}    {var} = {lo}",
-                  f"{i2}else:", f"{i2}    {var} = {var} << k_"]
+        lines += [f"{ind}else:", f"{i2}k_ = -{dvar}"]
+        lines += self._saturate(var, ovf, [(f"{var} > ({hi} >> k_)", hi), (f"{var} < -({-lo} >> k_)", lo)], i2)
+        lines += [f"{i2}else:", f"{i2}    {var} = {var} << k_"]
         return lines
 
     def _add(self, name, args, body, inline=True):
@@ -912,7 +906,7 @@ class Generator:
                     cur = "   "
                 cur += f" {n},"
             lines += [cur, ")"]
-        lines += ["", f"#: sha256 of the format table it was generated from (codegen.table_digest)",
+        lines += ["", "#: sha256 of the format table it was generated from (codegen.table_digest)",
                   f"TABLE_SHA256 = {table_sha!r}"]
         for arr in CODE_ARRAYS:
             vals = ", ".join(str(c) for c in self.codes[arr])
