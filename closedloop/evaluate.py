@@ -26,8 +26,8 @@ from plant.sim import Excitation, StepUnstable, check_sub_step, substeps_per_sam
 
 from . import registry
 from .registry import FAMILY_FORCE
-from .step import (N_FULL, Controller, Exo, FixedCtrl, FloatCtrl, ForceCtrl, Io, Plant, Record, SensorModel, can_quant,
-                   empties, sample_step, sense)
+from .step import (N_FULL, ControllerFloatOrForce, Exo, FloatCtrl, ForceCtrl, Io, Plant, Record, SensorModel, can_quant,
+                   sample_step, sense)
 
 # Columns of the per-run result row.
 EV_COST1 = 0
@@ -55,7 +55,7 @@ EV_INDEX.update({"bumpstop_samples": EV_BUMPSTOP, "liftoff_samples": EV_LIFTOFF}
 
 @njit(cache=True)
 def run_costs(p, static_load_n, road, rate, torque, n_sub, h_sub, n, family, kind, mode, gains, cfg, gl_w,
-              law, ig, icfg, gl_trim, quant, fix_outer, fix_inner, coef, out):
+              law, ig, icfg, gl_trim, quant, coef, out):
     """One closed-loop run that keeps only the costs: the one sample step recording into a
     single row, accumulated after each sample (allocates its own state once). family: the
     legacy float step (FAMILY_FLOAT) or an outer law through the inner force loop (FAMILY_FORCE,
@@ -71,12 +71,7 @@ def run_costs(p, static_load_n, road, rate, torque, n_sub, h_sub, n, family, kin
                     np.zeros(N_LAW_STATE), np.zeros(N_LQR_X), np.zeros(4), ig, icfg, gl_trim,
                     np.zeros((4, fl.N_ISTATE)), np.zeros((4, gl_trim.shape[2])), np.zeros(1, dtype=np.int64),
                     np.zeros(4))
-    # The unused fixed family's placeholder, assembled here: a parallel kernel's arguments may not
-    # nest a named tuple in another (numba's parfor gufunc lowering refuses FixedCtrl.inner).
-    e = fix_outer
-    empty_fix = FixedCtrl(e[0], e[1], e[2], e[3], e[4], e[5], e[6], e[7], e[8], e[9], e[10], e[11], e[12], e[13],
-                          e[14], e[15], fix_inner)
-    ctrl = Controller(np.int64(family), flt, empty_fix, frc)
+    ctrl = ControllerFloatOrForce(np.int64(family), flt, None, frc)  # the two families, chosen per run
     rec = Record(np.zeros((1, N_X)), np.zeros((1, N_SAMPLE_OUT)), np.zeros((1, 4)), np.zeros((1, 4, ref.N_DIAG)),
                  np.zeros((1, 4, N_SENSORS)))
     exo = Exo(road, rate, torque, n_sub, h_sub)
@@ -152,7 +147,7 @@ def run_costs(p, static_load_n, road, rate, torque, n_sub, h_sub, n, family, kin
 # event loop (heartbeats, transfers) for the whole task.
 @njit(cache=True, parallel=True, nogil=True)
 def evaluate_kernel(p, static_load_n, road, rate, torque, n_sub, h_sub, n, family, kind, mode, gains, cfg, gl_w,
-                    laws, ig, icfg, gl_trim, quant, fix_outer, fix_inner, coef, out):
+                    laws, ig, icfg, gl_trim, quant, coef, out):
     """All (gain set i, excitation r) runs, spread over the cores; p (M, N_P) and static_load_n
     (M, 4) are the vehicle of excitation r. Each run writes only out[i, r]."""
     n_gain = gains.shape[0]
@@ -161,7 +156,7 @@ def evaluate_kernel(p, static_load_n, road, rate, torque, n_sub, h_sub, n, famil
         i = idx // n_road
         r = idx - i * n_road
         run_costs(p[r], static_load_n[r], road[r], rate[r], torque[r], n_sub, h_sub, n, family, kind, mode, gains[i],
-                  cfg, gl_w[i], laws[i], ig, icfg, gl_trim, quant, fix_outer, fix_inner, coef, out[i, r])
+                  cfg, gl_w[i], laws[i], ig, icfg, gl_trim, quant, coef, out[i, r])
 
 
 @dataclass(frozen=True)
@@ -351,10 +346,8 @@ def evaluate_batch(
     gl_w = np.ascontiguousarray(np.stack([ref.gl_weight_table(row, config.memory_len, config.h_s) for row in g]))
     mode = ACT_NONE if not spec.actuated else (ACT_FORCE if actuator == "ideal" else ACT_HYDRAULIC)
     out = np.zeros((g.shape[0], road.shape[0], N_EV))
-    empty_fix = empties()[1]
     evaluate_kernel(p, static, road, rate, torque, n_sub, dt_sub, n, spec.family, spec.kind, mode, g,
-                    config.to_array(), gl_w, laws, ig, icfg, gl_trim, can_quant(can_quantization), tuple(empty_fix[:-1]),
-                    empty_fix.inner,
+                    config.to_array(), gl_w, laws, ig, icfg, gl_trim, can_quant(can_quantization),
                     comfort.accumulator_coefficients(1.0 / dt_s), out)
     # A run whose sub-step RK4 cannot integrate (plant.stability) chattered instead of diverging:
     # recorded as diverged, as the kernel records a run that went non-finite.

@@ -68,10 +68,8 @@ from afsmc_common import SAMPLE_PERIOD_S, ConfigError, check_sample_period
 from canframes import FAILSAFE_AFTER_MISSES, RECOVER_AFTER_VALID
 from canframes.e2e import FailsafeMonitor
 from canframes.faultspec import FRAME_FAULTS, FaultSpec, parse_fault, parse_faults
-from firmware_model.force_loop import X_PHASE
 
 from . import registry, step
-from .registry import FAMILY_FIXED, FAMILY_FLOAT, FAMILY_FORCE, FAMILY_FORCE_FIXED
 
 #: Why an offline run refuses kill-ecu (the rest of the syntax is the HIL's: canframes.faultspec).
 KILL_ECU_REFUSED = ("kill-ecu needs a HIL session (an offline run has no ECU to kill); "
@@ -409,43 +407,6 @@ def lockstep_protocol(n: int, faults, seed: int, *, act_stream: bool = False, dt
 
 
 @njit(cache=True)
-def reset_controller(ctrl):
-    """The controller's power-on state, as its object's reset() leaves it: ReferenceController,
-    FixedController (all state, history and ring positions zero), ForceLoopController (its arrays
-    back to their initial values: the registry's controllers start from zeros, the sine phase
-    too), FixedForceController (zeros). tests/test_campaign_faults.py checks each against reset()."""
-    if ctrl.family == FAMILY_FLOAT:
-        f = ctrl.flt
-        f.state[:] = 0.0
-        f.hist[:] = 0.0
-        f.pos[:] = 0
-    elif ctrl.family == FAMILY_FIXED or ctrl.family == FAMILY_FORCE_FIXED:
-        q = ctrl.fix
-        q.state[:] = 0
-        q.hist[:] = 0
-        q.pos[:] = 0
-        q.internals[:] = 0
-        q.status[:] = 0
-        q.u_raw[:] = 0
-        r = q.inner  # (empty arrays for the legacy fixed family)
-        r.fstate[:] = 0
-        r.thist[:] = 0
-        r.tpos[:] = 0
-        r.fint[:] = 0
-    elif ctrl.family == FAMILY_FORCE:
-        g = ctrl.frc
-        g.state[:] = 0.0
-        g.extra[X_PHASE] = 0.0
-        g.law_state[:] = 0.0
-        g.law_scratch[:] = 0.0
-        g.fd_buf[:] = 0.0
-        g.istate[:] = 0.0
-        g.hist[:] = 0.0
-        g.pos[:] = 0
-        g.scratch[:] = 0.0
-
-
-@njit(cache=True)
 def run_faulted(n, ctrl, plant, plant_bypass, exo, quant, smodel, io, rec, ev_ptr, ev_frame, ev_act, src, bypass,
                 out, act_hist, cur):
     """Samples 0..n-1 with the protocol's events (closedloop.step's two halves; rec has n rows):
@@ -463,7 +424,7 @@ def run_faulted(n, ctrl, plant, plant_bypass, exo, quant, smodel, io, rec, ev_pt
         for e in range(ev_ptr[k], ev_ptr[k + 1]):
             j = ev_frame[e]
             if j < 0:
-                reset_controller(ctrl)
+                step.reset_controller(ctrl)
                 continue
             ja = ev_act[e]
             held = j != k or ja != k

@@ -251,8 +251,13 @@ def test_reset_controller_is_the_controllers_reset(controller):
     """The faulted loop's reset (the ECU's failsafe entry) leaves every kernel array as the
     controller object's own reset() does (which the HIL's ECU calls), after steps that moved them.
     (Mutation: the force family's reset without `istate` -> afsmc-force and skyhook fail.)"""
+    from numba import njit
+
+    from closedloop import step
     from closedloop.loop import controller_struct
     from closedloop.registry import get, make_controller
+
+    reset = njit(lambda c: step.reset_controller(c))  # the faulted loop's call, compiled
 
     spec = get(controller)
     a, b = make_controller(controller), make_controller(controller)
@@ -264,7 +269,7 @@ def test_reset_controller_is_the_controllers_reset(controller):
         b.step(s)
     before = [np.array(x, copy=True) for x in b.kernel_args() if isinstance(x, np.ndarray)]
     a.reset()
-    ff.reset_controller(controller_struct(b, spec))
+    reset(controller_struct(b, spec))
     after_a = [x for x in a.kernel_args() if isinstance(x, np.ndarray)]
     after_b = [x for x in b.kernel_args() if isinstance(x, np.ndarray)]
     assert any(not np.array_equal(x, y) for x, y in zip(before, after_b))  # the reset did something

@@ -120,3 +120,41 @@ def test_batch_evaluator_rejects_bad_input(exc):
 def test_unknown_controller_is_a_config_error():
     with pytest.raises(ConfigError, match="not one of"):
         make_controller("h-infinity")
+
+
+# The Controller class of each registry controller: the class, not `family`, chooses the kernel a
+# loop compiles (closedloop.step), so a wrong class runs another family's step or the slow one.
+EXPECTED_CLASS = {"passive": "ControllerFloat", "smc": "ControllerFloat", "afsmc": "ControllerFloat",
+                  "afsmc-fixed": "ControllerFixedGen", "afsmc-force": "ControllerForce",
+                  "afsmc-force-fixed": "ControllerForceFixedGen", "afsmc-eq": "ControllerForce",
+                  "afsmc-eq-fixed": "ControllerForceFixedGen", "smc-force": "ControllerForce",
+                  "skyhook": "ControllerForce", "lqr": "ControllerForce"}
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED_CLASS))
+def test_each_controller_compiles_as_its_own_family(name):
+    """The shipped fixed-point models run the step generated for their tables; the unused families'
+    fields are None (each class's loop compiles only its own kernel; their arrays are not passed).
+    (Mutation: fixed_controller ignoring `generated` -> the fixed cases fail.)"""
+    from closedloop import registry, step
+    from closedloop.loop import controller_struct
+
+    assert set(EXPECTED_CLASS) == set(registry.CONTROLLERS)  # a new controller gets a row here
+    spec = registry.get(name)
+    c = controller_struct(registry.make_controller(name), spec)
+    assert type(c).__name__ == EXPECTED_CLASS[name] and type(c) in step.KERNELS_OF_CLASS
+    used = {"ControllerFloat": "flt", "ControllerForce": "frc"}.get(type(c).__name__, "fix")
+    assert all((getattr(c, f) is None) == (f != used) for f in ("flt", "fix", "frc")), c._fields
+    assert c.family == spec.family
+
+
+def test_a_generic_fixed_controller_gets_the_generic_class():
+    from closedloop import registry, step
+    from closedloop.loop import controller_struct
+    from firmware_model.fixed.controller import FixedController
+    from firmware_model.fixed.force_loop import FixedForceController
+
+    assert type(controller_struct(FixedController(use_generated=False), registry.get("afsmc-fixed"))) \
+        is step.ControllerFixed
+    assert type(controller_struct(FixedForceController(use_generated=False), registry.get("afsmc-eq-fixed"))) \
+        is step.ControllerForceFixed

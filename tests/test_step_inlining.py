@@ -4,9 +4,10 @@
 separate compiled calls numba increfs and decrefs every array inside them, ~1 us per sample
 (measured). Inlined, the calls and the reference counts are gone. Losing it is not a wrong result,
 only a slower loop, and only the IR shows it. numba keeps no IR for a kernel loaded from its cache,
-so a child process compiles `run_samples` into an empty cache folder (~1-2 min: slow) and lists
-the closedloop.step functions its optimised IR still calls. (Mutation: `controller_step` without
-`inline="always"` -> it is called, and this fails.)
+so a child process compiles `run_samples` into an empty cache folder (~1 min: slow) and lists
+the closedloop.step functions its optimised IR still calls (the family's kernel, an overload, is
+the one call by design). (Mutation: `controller_step` without `inline="always"` -> it is called,
+and this fails.)
 """
 
 from __future__ import annotations
@@ -40,7 +41,9 @@ def name(sym):
 called = set()
 for fn in re.split(r"\ndefine ", ir)[1:]:
     called |= {name(c) for c in re.findall(r"call [^@\n]*@\"?(_ZN10closedloop4step\w+)", fn)}
-print(json.dumps({"called": sorted(called), "ir_chars": len(ir)}))
+# the firmware_model functions the loop's IR names (non-inlined kernels, by module path)
+fw = sorted({m[1] for m in re.finditer(r"_ZN\d+firmware_model((?:\d+[a-z_]+)+?)\d+[a-z_]", ir)})
+print(json.dumps({"called": sorted(called), "ir_chars": len(ir), "fw_modules": fw}))
 """
 
 
@@ -50,3 +53,8 @@ def test_run_samples_calls_no_step_layer(tmp_path):
     assert got["ir_chars"] > 10_000, got  # the probe saw the loop's IR
     # (run_samples itself is called: by its CPython wrapper)
     assert not set(got["called"]) & {"sense", "sample_step", "controller_step", "plant_step"}, got
+    # The run's own family only (closedloop.step: one Controller class per family): a passive run
+    # is the float family, and its loop holds no fixed-point or force-loop code. (Mutation: c9b7cb1,
+    # one class for every family behind run-time branches -> 73 firmware_model symbols, among them
+    # fixed.controller and force_loop, IR 2.75 MB against 0.86 MB.)
+    assert not [m for m in got["fw_modules"] if m.startswith(("5fixed", "10force_loop", "10outer_laws"))], got
