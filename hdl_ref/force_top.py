@@ -63,9 +63,27 @@ SQRT_DONE = 22
 SQRT_WB = SQRT_DONE + 1
 ROM_TABLES = ("gauss_table", "recip_seed", INNER_PREFIX + "trim_w_int", INNER_PREFIX + "trim_w_der")
 FILE = RTL_DIR / "force_top.v"
-SOURCES = ["fx_resize.v", "gauss_mu.v", "recip.v", "sqrt_fx.v", "gl_mac.v", "force_top.v"]
-#: recip instances by result register: (name, input format, output format)
-RECIPS = {"o_r": ("rc", "mu_sum", "recip"), "rsq": ("rs", "sq", "rsq"), "inv_ms": ("ri", "dvms_f", "inv_ms")}
+SOURCES = ["fx_resize.v", "fx_resize_rt.v", "gauss_mu.v", "recip.v", "sqrt_fx.v", "gl_mac.v", "force_top.v"]
+#: recip instances by result register: (name, input format, output format). The outer law's four
+#: 1 / mu_sum run on the dvms_f -> inv_ms instance (``recip_input_shift``), which the inner loop uses
+#: once per body: one recip fewer (the schedule still fits, docs/hdl.md)
+RECIPS = {"o_r": ("rc", "dvms_f", "inv_ms"), "rsq": ("rs", "sq", "rsq"), "inv_ms": ("rc", "dvms_f", "inv_ms")}
+
+
+def recip_input_shift(x_fmt, y_fmt, unit) -> int:
+    """Left shift c of an x (format x_fmt, result y_fmt) into recip instance ``unit`` = (name, its x and
+    y formats) that gives the model's result bit for bit: lut.recip's raw result is round(y_newton
+    2^-d), d = 30 + L - x.frac - y.frac (L the bit length of |x|), and the Newton value depends only
+    on |x|'s bits normalised; x << c has bit length L + c, so with the unit's formats d is the same
+    when c = (unit x.frac + unit y.frac) - (x.frac + y.frac). The raw result then saturates at the
+    same bound when the two output formats have the same signedness and magnitude bits."""
+    t = load_table()
+    ux, uy, xf, yf = t[unit[1]], t[unit[2]], t[x_fmt], t[y_fmt]
+    c = ux.frac_bits + uy.frac_bits - xf.frac_bits - yf.frac_bits
+    assert c >= 0 and xf.total_bits - xf.signed + c <= ux.total_bits - ux.signed, (x_fmt, unit, c)
+    assert (uy.signed, uy.int_bits + uy.frac_bits) == (yf.signed, yf.int_bits + yf.frac_bits), (y_fmt, unit)
+    assert ux.signed or not xf.signed, (x_fmt, unit)
+    return c
 
 
 def _recip_of(dst: str):
@@ -83,7 +101,7 @@ def lat(o) -> int:
     if o.kind == "gl":
         return GL_READ + 1
     if o.kind == "mul":
-        return LAT["mul"] + MUL_WB_REG
+        return LAT["mul"] + MUL_WB_REG + MUL_GENERIC
     if o.kind == "gauss":
         return LAT["gauss"] + GAUSS_PIPE_AD
     return LAT[o.kind]
@@ -122,9 +140,33 @@ def recip_wb(name: str) -> int:
 #: overflow reductions -> a destination's set/reset was the critical path (15.1 ns, 66.4 MHz: the
 #: 45 kinds' results fan out to registers all over the chip)
 MUL_WB_REG = 1
+#: 1: every product requantised by one run-time-format resize (``_ForceEmitter.product_resize``:
+#: shift, rounding and saturation bounds per product from a microcode ROM indexed by the state)
+#: instead of one fx_resize per product kind (45), +1 cycle per product (the shift registered)
+MUL_GENERIC = 1
 #: gauss_mu's PIPE_AD: |x - c| registered before the |x - c| inv_w product (+1 cycle of its latency)
 GAUSS_PIPE_AD = 1
 OCCUPANCY = {"mul": 1, "gauss": 1, "sqrt": SQRT_WB, **{r[0]: recip_wb(r[0]) for r in RECIPS.values()}}
+
+
+def product_formats(prods, in_w: int = MUL_P) -> dict:
+    """fx_resize_rt's parameters and control words for products (frac of the exact product, result
+    Fmt), in order: LS (largest left shift), RB (shift bits), M_LO / M_HI (the range of the outputs'
+    magnitude bits M that the mask spans), Y_W (the widest result) and per product the word
+    {signed, mask of bits >= M in M_LO .. M_HI - 1, r = frac - out.frac + LS}."""
+    ds = [frac - f.frac_bits for frac, f in prods]
+    ms = [f.int_bits + f.frac_bits for _, f in prods]
+    ls = max(0, -min(ds))
+    rb = max(1, (max(ds) + ls).bit_length())
+    m_lo, m_hi = min(ms), max(ms)
+    y_w = max(f.total_bits for _, f in prods)
+    assert m_hi + 2 <= in_w + ls and y_w <= in_w + ls - 1, (m_hi, y_w, in_w, ls)
+    mw = m_hi - m_lo
+    words = []
+    for (frac, f), d, m in zip(prods, ds, ms):
+        mask = sum(1 << (i - m_lo) for i in range(m_lo, m_hi) if i >= m)
+        words.append((int(f.signed) << (rb + mw)) | (mask << rb) | (d + ls))
+    return {"ls": ls, "rb": rb, "m_lo": m_lo, "m_hi": m_hi, "y_w": y_w, "words": words}
 
 
 def outer_constants(ft) -> dict:
@@ -179,7 +221,137 @@ def program(ft, table: FormatTable | None = None) -> fpg.ForceProgram:
             m.reg(d, inner.src[d][1].name if inner.src[d][1] is not None else None)
     m.cols = dict(inner.cols)
     m.dbg = {n: ren(r) for n, r in front.dbg.items() if ren(r) in {o.dst for o in m.ops}}
+    if FOLD_ACCUMULATIONS:
+        fold_accumulations(m)
+        fold_post_chains(m)
     return m
+
+
+def fold_post_chains(m: fpg.ForceProgram) -> None:
+    """Results of one pipelined unit (same result format) that each go through the same chain of
+    ``sat`` / ``resize`` ops (their other operands constants or inputs, the same ones): the chain as
+    one operator applied to the unit's output as each result is written, the chain's last register
+    written then (``extra["post"]`` on the unit op: the chain's ops; ``also``: the last register). The
+    outer law's four x_wide -> clip -> x. The intermediate registers must have no other reader and no
+    debug column."""
+    prod = {d: o for o in m.ops for d in top.op_outputs(o)}
+    readers = {}
+    for o in m.ops:
+        for s_ in top.op_deps(o):
+            readers.setdefault(s_, []).append(o)
+    dbg_regs = set(m.dbg.values()) | set(m.cols.values())
+    groups = {}
+    for u in m.ops:
+        if u.kind not in ("mul", "gauss") or "when" in u.extra or "acc" in u.extra or "also" in u.extra:
+            continue
+        chain, cur = [], u.dst
+        while True:
+            nxt = readers.get(cur, [])
+            if len(nxt) != 1 or cur in dbg_regs:
+                break
+            a = nxt[0]
+            if (a.kind not in ("sat", "resize") or a.srcs[0] != cur or "when" in a.extra
+                    or any(x in prod for x in a.srcs[1:])):
+                break
+            chain.append(a)
+            cur = a.dst
+        if chain:
+            sig = (u.kind, u.out, tuple((a.kind, a.srcs[1:], a.out, a.extra.get("point")) for a in chain))
+            groups.setdefault(sig, []).append((u, chain))
+    drop = set()
+    for sig, members in groups.items():
+        if len(members) < 2:
+            continue
+        for u, chain in members:
+            u.extra = {**u.extra, "post": sig, "also": (chain[-1].dst,)}
+            drop |= {a.id for a in chain}
+    m.ops = [o for o in m.ops if o.id not in drop]
+    for j, o in enumerate(m.ops):
+        o.id = j
+
+
+#: the outer law's sums of a unit's results (mu_sum: the five memberships, q_acc: the five nu^2) as
+#: accumulators written with each result, one adder per sum instead of a resize and four adds with
+#: registers of their own (``fold_accumulations``)
+FOLD_ACCUMULATIONS = True
+
+
+def fold_accumulations(m: fpg.ForceProgram) -> None:
+    """Fold each chain ``a0 = resize(u0)`` (or ``a1 = add(u0, u1)``), ``a_k = add(a_{k-1}, u_k)`` or
+    ``sub(a_{k-1}, u_k)`` (the u_k results of one pipelined unit: the gauss pipeline, or the multiplier
+    with one result format) into an accumulator: the chain's last register ``A`` is cleared before
+    the body and ``A <= A + u_k`` (or ``A - u_k``) is written with each u_k (``extra["acc"] = A`` on
+    the unit ops; the last one also produces A, so A's readers wait for it). add(0, u0) is
+    resize(u0) (the exact sum rounded once; for an add head, u0 must fit A's format exactly), and
+    the model's order of the adds is kept: each u_k issues after u_{k-1} (``extra["after"]``) and a
+    pipelined unit writes in issue order (``design`` asserts it on the schedule). The intermediate
+    sums must have no reader but the next add (no debug column); ops under a ``when`` are left alone.
+    One operator per accumulator (two with a sub) instead of one per add."""
+    t = m.t
+    prod = {o.dst: o for o in m.ops if o.dst}
+    readers = {}
+    for o in m.ops:
+        for s_ in top.op_deps(o):
+            readers.setdefault(s_, []).append(o)
+    dbg_regs = set(m.dbg.values()) | set(m.cols.values())
+    fmt = lambda f: (f.signed, f.int_bits, f.frac_bits)  # noqa: E731
+
+    def unit_of(name):
+        u = prod.get(name)
+        if u is None or "when" in u.extra or "acc" in u.extra:
+            return None, None
+        if u.kind == "gauss":
+            return u, ("gauss",)
+        if u.kind == "mul":
+            fa, fb = (m.src[x][1] for x in u.srcs)
+            key = fmt(t[u.out]) if MUL_GENERIC else (fa.frac_bits + fb.frac_bits, u.out)
+            return u, ("mul", key)
+        return None, None
+
+    drop = set()
+    for head in list(m.ops):
+        if "when" in head.extra or head.id in drop:
+            continue
+        if head.kind == "resize":
+            u0, key = unit_of(head.srcs[0])
+            members = [(u0, False)]
+        elif head.kind == "add":
+            (u0, key), (u1, k1) = unit_of(head.srcs[0]), unit_of(head.srcs[1])
+            f0, fo = m.src[head.srcs[0]][1], t[head.out]
+            exact = (f0 is not None and f0.frac_bits <= fo.frac_bits and f0.int_bits <= fo.int_bits
+                     and (fo.signed or not f0.signed))
+            if u1 is None or k1 != key or not exact or u0 is u1:
+                continue
+            members = [(u0, False), (u1, False)]
+        else:
+            continue
+        if u0 is None:
+            continue
+        chain = [head]
+        while True:
+            cur = chain[-1]
+            nxt = readers.get(cur.dst, [])
+            if len(nxt) != 1 or cur.dst in dbg_regs:
+                break
+            a = nxt[0]
+            if a.kind not in ("add", "sub") or a.srcs[0] != cur.dst or a.out != head.out or "when" in a.extra:
+                break
+            u, k = unit_of(a.srcs[1])
+            if u is None or k != key or any(u is x for x, _ in members):
+                break
+            chain.append(a)
+            members.append((u, a.kind == "sub"))
+        if len(chain) < 2:
+            continue
+        acc = chain[-1].dst
+        for k, (u, sub) in enumerate(members):
+            u.extra = {**u.extra, "acc": acc, "acc_k": k, "acc_sub": sub,
+                       **({"after": members[k - 1][0].dst} if k else {})}
+        members[-1][0].extra["also"] = (acc,)
+        drop |= {c.id for c in chain}
+    m.ops = [o for o in m.ops if o.id not in drop]
+    for j, o in enumerate(m.ops):
+        o.id = j
 
 
 class _ForceEmitter(top.Emitter):
@@ -195,6 +367,12 @@ class _ForceEmitter(top.Emitter):
         self.sat_terms = {p: [] for p in SAT_ORDER}
         self.outer_dbg = {r: n for n, r in prog.dbg.items()}
         self.inner_dbg = {r: n for n, r in prog.cols.items() if n in FI_NAMES}
+        # fold_accumulations' members: result register -> its op (the accumulator in extra["acc"])
+        self.acc_member = {o.dst: o for o in prog.ops if "acc" in o.extra}
+        self.accs = sorted({o.extra["acc"] for o in self.acc_member.values()})
+        self.acc_val = {}
+        self.post_member = {o.dst: o for o in prog.ops if "post" in o.extra}
+        self.post_ops = {}
 
     # hooks
     def alu(self, o, srcs, v, p):
@@ -208,6 +386,48 @@ class _ForceEmitter(top.Emitter):
         return "b_ov" if o.extra["part"] == "o" else "b_iv"
 
     def on_write(self, dst, val, dbg_of):
+        out = self._dbg_write(dst, val)
+        if dst in self.acc_member:  # fold_accumulations: the accumulator takes the result too
+            o = self.acc_member[dst]
+            a, kind = o.extra["acc"], "sub" if o.extra["acc_sub"] else "add"
+            v = f"v_{a}" + ("_sub" if kind == "sub" else "")
+            if (a, kind) not in self.acc_val:  # its adder (A + the unit's result), and its subtractor
+                self.acc_val[a, kind] = val
+                lines, ovf, _ = top.alu_op(top.Op(kind, v[2:], (a, dst), self.p.src[a][1].name),
+                                           [(f"r_{a}", self.p.src[a][1]), (val, self.p.src[dst][1])], v)
+                for line in lines:
+                    self.w(line)
+            assert self.acc_val[a, kind] == val, (a, val, self.acc_val[a, kind])
+            self.err_terms.append((self.term_phase(o, None), o.t + lat(o) - 1, self.gate(o, f"{v}_ovf")))
+            out += [f"r_{a} <= {v};"] + self._dbg_write(a, v)
+        if dst in self.post_member:  # fold_post_chains: the chain's operator on the written result
+            o = self.post_member[dst]
+            sig = o.extra["post"]
+            if sig not in self.post_ops:
+                k = len(self.post_ops)
+                e, f, ops = val, self.p.src[dst][1], []
+                for j, (kind, rest, out_f, point) in enumerate(sig[2]):
+                    v = f"v_pf{k}_{j}"
+                    lines, ovf, sat = top.alu_op(top.Op(kind, v[2:], (None,) + rest, out_f, {"point": point}),
+                                                 [(e, f)] + [self.p.src[x] for x in rest], v)
+                    for line in lines:
+                        self.w(line)
+                    ops.append((ovf, sat, point))
+                    e, f = v, self.t[out_f]
+                self.post_ops[sig] = (val, e, ops)
+            v0, e, ops = self.post_ops[sig]
+            assert v0 == val, (dst, val, v0)
+            at = o.t + lat(o) - 1
+            for ovf, sat, point in ops:
+                if ovf:
+                    self.err_terms.append((self.term_phase(o, None), at, self.gate(o, ovf)))
+                if sat:
+                    self.sat_terms[point].append((self.term_phase(o, None), at, self.gate(o, sat)))
+            fin, = o.extra["also"]
+            out += [f"r_{fin} <= {e};"] + self._dbg_write(fin, e)
+        return out
+
+    def _dbg_write(self, dst, val):
         if dst in self.outer_dbg:
             return [f"if (ov) dbg_o_{self.outer_dbg[dst]}[co] <= {val};"]
         if dst in self.inner_dbg:
@@ -216,6 +436,51 @@ class _ForceEmitter(top.Emitter):
 
     def mul_issue(self, issue, o, a, b):
         self.mul_ops.append((o.t, a, b))
+
+    def mul_result(self, o, frac):
+        if not MUL_GENERIC:
+            return super().mul_result(o, frac)
+        # product_resize: the product of issue state t is in mp in state t + 2, shifted in t + 2, rounded
+        # and saturated in t + 3, written from gp_y in t + 4
+        assert (o.t, frac, self.t[o.out]) in self.gp_ops
+        # an ungated product's overflow is counted by the one event of product_resize (its part in the ROM)
+        return o.t + 4, f"gp_y_{o.out}", "gp_ovf" if "when" in o.extra else None
+
+    def product_resize(self):
+        """One requantisation of the shared product for every product (MUL_GENERIC): fx_resize_rt
+        (fx_resize's RND(0) OVF(1) with the format a run-time input) fed from a ROM indexed by the
+        state (a block RAM with its output register: read in t + 1 for the product issued in t, whose
+        product is in mp in t + 2): the shift, the mask of the output's bits >= M, its signedness,
+        and whether its overflow counts when the outer / inner part runs (``product_formats``)."""
+        w = self.w
+        muls = sorted((o for o in self.p.ops if o.kind == "mul"), key=lambda o: o.t)
+        self.gp_ops = [(o.t, sum(self.p.src[s][1].frac_bits for s in o.srcs), self.t[o.out]) for o in muls]
+        # the product's overflow counts (as the model's status) when its part runs: the ROM's bits o / i;
+        # a product under a `when` has an event of its own (mul_result)
+        cnt = [0 if "when" in o.extra else (1 if o.extra["part"] == "o" else 2) for o in muls]
+        pf = product_formats([(frac, f) for _, frac, f in self.gp_ops])
+        rb, mw, uw = pf["rb"], pf["m_hi"] - pf["m_lo"], pf["rb"] + pf["m_hi"] - pf["m_lo"] + 3
+        w(f"    // ---- the product's requantisation (MUL_GENERIC): one fx_resize_rt for the {len(muls)} products, its")
+        w("    // format per state in gp_rom: {counted in part i / o, signed, mask of bits >= M, shift r}")
+        w(f"    (* ram_style = \"block\" *) reg [{uw - 1}:0] gp_rom [0:511];")
+        w(f"    reg [{uw - 1}:0] gp_uc;")
+        w("    initial begin")
+        seen = set()
+        for (t, frac, f), c, word in zip(self.gp_ops, cnt, pf["words"]):
+            assert t + 1 not in seen, ("one product per issue state", t)
+            seen.add(t + 1)
+            w(f"        gp_rom[{t + 1}] = {uw}'h{(c << (uw - 2)) | word:x};  // {f.name}: shift {frac - f.frac_bits}")
+        w("    end")
+        w("    always @(posedge clk) gp_uc <= gp_rom[st];  // the product issued in state st - 1")
+        w(f"    wire [{pf['y_w'] - 1}:0] gp_y;\n    wire gp_ovf;\n    reg [1:0] gp_c1, gp_c2;  // counted when the outer [0] / inner [1] part runs")
+        w(f"    always @(posedge clk) begin gp_c1 <= gp_uc[{uw - 1}:{uw - 2}]; gp_c2 <= gp_c1; end")
+        w(f"    fx_resize_rt #(.IN_W({MUL_P}), .LS({pf['ls']}), .RB({rb}), .M_LO({pf['m_lo']}), .M_HI({pf['m_hi']}), "
+          f".Y_W({pf['y_w']})) u_gp (.clk(clk), .x(mp), .r(gp_uc[{rb - 1}:0]), .mk(gp_uc[{rb + mw - 1}:{rb}]), "
+          f".sg(gp_uc[{rb + mw}]), .y(gp_y), .ovf(gp_ovf));")
+        # the ungated products' checked overflows: one event (gp_ovf is the product of state st - 4's)
+        self.err_terms.append((None, None, "(body & gp_ovf & ((gp_c2[0] & ov) | (gp_c2[1] & iv)))"))
+        for n in sorted({f.name for _, _, f in self.gp_ops}):  # each result format's view (its destinations' width)
+            w(f"    wire [{bits(n)}-1:0] gp_y_{n} = gp_y[{bits(n)}-1:0];")
 
     def mul_operands(self):
         """The multiplier's operand registers loaded from one-hot selects decoded a cycle ahead (one
@@ -244,8 +509,11 @@ class _ForceEmitter(top.Emitter):
         if o.kind == "gauss":
             return super().unit_op(o, srcs, writes, comb, ph)
         if o.kind in ("recip", "sqrt"):
-            (ex, _), = srcs
+            (ex, fx), = srcs
             name, flags = (_recip_of(o.dst)[0], "dz") if o.kind == "recip" else ("sq", "bad")
+            if o.kind == "recip" and (fx.name, o.out) != _recip_of(o.dst)[1:]:  # a shared instance
+                ux = self.t[_recip_of(o.dst)[1]]
+                ex = top.ext(ex, fx, ux.total_bits, recip_input_shift(fx.name, o.out, _recip_of(o.dst)))
             wb = recip_wb(name) if o.kind == "recip" else SQRT_WB
             comb.setdefault(o.t, []).append(f"{name}_start_n = 1'b1; {name}_x_n = {ex};")
             at = o.t + UNIT_IN_REG + wb
@@ -272,6 +540,8 @@ class _ForceEmitter(top.Emitter):
         w("            end")
         w("            if (ov) phi_m[co] <= r_o_phn;")
         w("            r_fd_hand <= r_o_fd;")
+        for a in self.accs:  # fold_accumulations: each sum starts from 0 in the next body
+            w(f"            r_{a} <= 0;")
         w("        end")
 
     # the module
@@ -383,13 +653,19 @@ class _ForceEmitter(top.Emitter):
         self.seq = []
         self.kinds = {}
         self.mul_ops = []
+        if MUL_GENERIC:
+            self.product_resize()
         self.datapath(self.p, "body")
+        if self.accs:  # (rst clears them too)
+            w("    initial begin " + " ".join(f"r_{a} = 0;" for a in self.accs) + " end")
         self.mul_operands()
         w("    // ---- the schedule: multiplier operands, register writes per state, the hand-over")
         w("    always @(posedge clk) begin")
         self.L += self.seq
         w("        if (rst | clr) begin  // the model's reset(): phi_hat and the inner state to zero")
         w("            started <= 4'd0;")
+        for a in self.accs:
+            w(f"            r_{a} <= 0;")
         for c in range(4):
             w(f"            phi_m[{c}] <= {{FMT_PHI_BITS{{1'b0}}}};")
             for s, _ in STATE_OUT:
@@ -407,7 +683,7 @@ class _ForceEmitter(top.Emitter):
         assert rl.iterations == RECIP_ITER, (rl.iterations, RECIP_ITER)
         w("    // ---- reciprocals (outer mu_sum, inner sq and dvms_f) and the square root")
         self.unit_names = []
-        for name, xf, yf in RECIPS.values():
+        for name, xf, yf in dict.fromkeys(RECIPS.values()):
             self.unit_names.append((name, xf))
             w(f"    reg {name}_start, {name}_start_n;\n    reg [{bits(xf)}-1:0] {name}_x, {name}_x_n;")
             w(f"    /* verilator lint_off UNUSEDSIGNAL */\n    wire {name}_done, {name}_busy;\n"
@@ -461,6 +737,16 @@ class _ForceEmitter(top.Emitter):
             w(f"        {name}_start <= {name}_start_n & ~rst; {name}_x <= {name}_x_n;")
         w("    end")
         w("    // ---- sequencing, saturation counters and the checked-overflow flag")
+        # events of one condition in several states (an accumulator's adds, the x clips) are one event:
+        # they exclude each other (one state at a time), so the counts do not change
+        def merged(terms):
+            out = {}
+            for ph, s_, c in terms:
+                out.setdefault((ph, c), []).append(s_)
+            return [(ph, ss, c) for (ph, c), ss in out.items()]
+
+        self.err_terms = merged(self.err_terms)
+        self.sat_terms = {p: merged(v) for p, v in self.sat_terms.items()}
         n_ev = len(self.err_terms) + sum(len(v) for v in self.sat_terms.values())
         w(f"    reg [{n_ev - 1}:0] ev_q;")
         w("    always @(posedge clk) begin")
@@ -496,7 +782,13 @@ class _ForceEmitter(top.Emitter):
         self.events = events
         w("        end\n    end")
         w(f"    // the events of the cycle: checked overflows [{n_err - 1}:0], then each saturating point's ops")
-        bus = ", ".join(f"({ph} && st == 9'd{s_} && {c})" for ph, s_, c in reversed(events))
+        def term(ph, ss, c):
+            if ss == [None]:
+                return c
+            at = " || ".join(f"st == 9'd{s_}" for s_ in sorted(ss))
+            return f"({ph} && {at if len(ss) == 1 else '(' + at + ')'} && {c})"
+
+        bus = ", ".join(term(*e) for e in reversed(events))
         w(f"    always @(posedge clk) ev_q <= rst ? {len(events)}'d0 : {{{bus}}};")
 
 
@@ -527,8 +819,19 @@ def design(ft=None, files: dict | None = None) -> ForceTopDesign:
     table = ft.table
     p = program(ft)
     T = top.list_schedule(p.ops, lat, unit, OCCUPANCY)
+    # fold_accumulations: each sum's terms written in the model's order (pipelined units: written in
+    # issue order), the last one (which produces the sum for its readers) after the others
+    accs = {}
+    for o in p.ops:
+        if "acc" in o.extra:
+            accs.setdefault(o.extra["acc"], []).append(o)
+    for a, ms in accs.items():
+        ts = [o.t for o in sorted(ms, key=lambda o: o.extra["acc_k"])]
+        assert ts == sorted(set(ts)) and "also" in max(ms, key=lambda o: o.t).extra, (a, ts)
     items = {n: (f, a) for n, f, a in items_for(CONTROLLER_EQ, ft)}
     exprs = {p.src[s][0] for o in p.ops for s in top.op_deps(o) if s in p.src}
+    # and the constants of the folded chains' operators (fold_post_chains)
+    exprs |= {p.src[x][0] for o in p.ops if "post" in o.extra for c in o.extra["post"][2] for x in c[1] if x in p.src}
 
     def reads(n):  # the datapath reads table n (a memory word, a per-corner wire or a unit's file)
         inner = n[len(INNER_PREFIX):] if n.startswith(INNER_PREFIX) else None

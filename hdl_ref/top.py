@@ -225,27 +225,35 @@ def list_schedule(ops, lat, unit, occupancy: dict, earliest=None) -> int:
     result in its register; ``unit(o)``: the shared unit it issues on (None: its own ALU);
     ``occupancy[unit]``: 1 = pipelined (one issue per cycle, any free cycle), n > 1 = an FSM busy n
     cycles from its issue (issues in scheduling order); ``earliest(o)``: a lower bound of its issue.
+    ``o.extra["after"]`` (an earlier op's result name): o issues at least one cycle after that op
+    (an issue order, not a data dependency: hdl_ref.force_top's accumulations).
     Sets every ``o.t``; returns the program length (every result written)."""
     prod = {d: o for o in ops for d in op_outputs(o)}
     lat_of = {o.id: lat(o) for o in ops}
     succ = {o.id: [] for o in ops}
+    later = {o.id: [] for o in ops}
     for o in ops:
         for s in op_deps(o):
             if s in prod:
                 succ[prod[s].id].append(o.id)
+        if "after" in o.extra:
+            later[prod[o.extra["after"]].id].append(o.id)
     prio = {}
     for o in reversed(ops):
-        prio[o.id] = lat_of[o.id] + max((prio[s] for s in succ[o.id]), default=0)
+        prio[o.id] = max(lat_of[o.id] + max((prio[s] for s in succ[o.id]), default=0),
+                         1 + max((prio[s] for s in later[o.id]), default=-1))
     ready = {}
     busy = {u: set() for u, n in occupancy.items() if n == 1}
     free = {u: 0 for u, n in occupancy.items() if n > 1}
     done = set()
     pending = list(ops)
     while pending:
-        cand = [o for o in pending if all(s not in prod or prod[s].id in done for s in op_deps(o))]
+        cand = [o for o in pending if all(s not in prod or prod[s].id in done for s in op_deps(o))
+                and ("after" not in o.extra or prod[o.extra["after"]].id in done)]
         cand.sort(key=lambda o: -prio[o.id])
         o = cand[0]
-        t = max([ready[s] for s in op_deps(o) if s in prod] + [earliest(o) if earliest else 0])
+        t = max([ready[s] for s in op_deps(o) if s in prod] + [earliest(o) if earliest else 0]
+                + ([prod[o.extra["after"]].t + 1] if "after" in o.extra else []))
         u = unit(o)
         if u in busy:
             while t in busy[u]:
@@ -518,6 +526,25 @@ class Emitter:
         """The shared multiplier's operands of product o, loaded at the end of its issue state."""
         issue.setdefault(o.t, []).append(f"ma <= {a}; mb <= {b};")
 
+    def mul_result(self, o: Op, frac: int) -> tuple[int, str, str]:
+        """(write state, value, checked-overflow flag or None) of product o (its exact product has
+        ``frac`` fraction bits): each product kind (frac, out) rounds the shared product with its own
+        fx_resize."""
+        w, kinds = self.w, self.kinds
+        key = (frac, o.out)
+        if key not in kinds:
+            k = f"mk{len(kinds)}"
+            kinds[key] = k
+            w(f"    wire [{bits(o.out)}-1:0] {k}_y;\n    wire {k}_ovf;")
+            w(f"    fx_resize #(.IN_SIGNED(1), .IN_INT({MUL_P - 1 - key[0]}), .IN_FRAC({key[0]}), {fp('OUT', o.out)}, "
+              f".RND(0), .OVF(1)) u_{k} (.x(mp), .y({k}_y), .ovf({k}_ovf));")
+            if self.MUL_WB_REG:
+                w(f"    reg [{bits(o.out)}-1:0] {k}_yq;\n    reg {k}_ovq;\n"
+                  f"    always @(posedge clk) begin {k}_yq <= {k}_y; {k}_ovq <= {k}_ovf; end")
+        k = kinds[key]
+        wb, q = 2 + self.MUL_WB_REG, "q" if self.MUL_WB_REG else ""
+        return o.t + wb, f"{k}_y{q}", f"{k}_ov{q or 'f'}"
+
     def unit_op(self, o: Op, srcs, writes: dict, comb: dict, ph: str) -> None:
         """A gauss / recip / GL issue: its decoded inputs (comb) and result writes."""
         if o.kind == "gauss":
@@ -561,21 +588,11 @@ class Emitter:
                 if not (wa <= MUL_A and wb <= MUL_B):
                     (ea, fa), (eb, fb), wa, wb = (eb, fb), (ea, fa), wb, wa
                 assert wa <= MUL_A and wb <= MUL_B, (o.dst, fa.short, fb.short)
-                key = (fa.frac_bits + fb.frac_bits, o.out)
-                if key not in kinds:
-                    k = f"mk{len(kinds)}"
-                    kinds[key] = k
-                    w(f"    wire [{bits(o.out)}-1:0] {k}_y;\n    wire {k}_ovf;")
-                    w(f"    fx_resize #(.IN_SIGNED(1), .IN_INT({MUL_P - 1 - key[0]}), .IN_FRAC({key[0]}), {fp('OUT', o.out)}, "
-                      f".RND(0), .OVF(1)) u_{k} (.x(mp), .y({k}_y), .ovf({k}_ovf));")
-                    if self.MUL_WB_REG:
-                        w(f"    reg [{bits(o.out)}-1:0] {k}_yq;\n    reg {k}_ovq;\n"
-                          f"    always @(posedge clk) begin {k}_yq <= {k}_y; {k}_ovq <= {k}_ovf; end")
-                k = kinds[key]
                 self.mul_issue(issue, o, ext(ea, fa, MUL_A), ext(eb, fb, MUL_B))
-                wb, q = 2 + self.MUL_WB_REG, "q" if self.MUL_WB_REG else ""
-                writes.setdefault(o.t + wb, []).append((o.dst, f"{k}_y{q}"))
-                self.err_terms.append((self.term_phase(o, ph), o.t + wb, self.gate(o, f"{k}_ov{q or 'f'}")))
+                at, val, ovf = self.mul_result(o, fa.frac_bits + fb.frac_bits)
+                writes.setdefault(at, []).append((o.dst, val))
+                if ovf:  # (None: the emitter counts the product's overflow its own way)
+                    self.err_terms.append((self.term_phase(o, ph), at, self.gate(o, ovf)))
             elif o.kind in self.alu_kinds:
                 lines, ovf, sat = self.alu(o, srcs, v, p)
                 for line in lines:

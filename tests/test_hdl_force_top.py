@@ -177,3 +177,97 @@ def test_force_top_meets_the_issue_13_targets(force_top_pnr, target):
     """fmax >= 75 MHz, <= 40 % of the 25F's LUTs, a 4-corner update <= 10 us at the achieved clock."""
     value, met = _target(force_top_pnr, target)
     assert met, (target, value)
+
+
+# ---- fx_resize_rt (every product's requantisation in force_top) against the model's fx_resize
+def _rt_vectors(prods, n_rand, rng):
+    """(x, word, expected y, expected ovf, product index) for each product format: random raws over the
+    whole 43-bit range and over random bit lengths, 0, +-1, the extremes, and each output bound's raw
+    neighbourhood (its rounding tie and one LSB either side, both signs)."""
+    from firmware_model.fixed import ops
+
+    pf = force_top.product_formats(prods)
+    top_ = (1 << (force_top.MUL_P - 1)) - 1
+    out = []
+    st = np.zeros(1, dtype=np.int64)
+    for j, ((frac, f), word) in enumerate(zip(prods, pf["words"])):
+        d = frac - f.frac_bits
+        hi, lo = (1 << (f.int_bits + f.frac_bits)) - 1, -(1 << (f.int_bits + f.frac_bits)) if f.signed else 0
+        xs = [0, 1, -1, top_, -top_ - 1]
+        for b in (hi, lo, hi + 1, lo - 1):
+            c = b << d if d >= 0 else b >> -d
+            xs += [c + k for k in range(-2, 3)] + ([c - (1 << (d - 1)) + k for k in (-1, 0, 1)] if d > 0 else [])
+        xs += [int(v) for v in rng.integers(-top_ - 1, top_, n_rand, endpoint=True)]
+        xs += [int(rng.integers(0, 1 << int(b))) * int(s) for b, s in zip(rng.integers(1, 43, n_rand), rng.choice([-1, 1], n_rand))]
+        in_code = ops.fmt_code(1, force_top.MUL_P - 1 - frac, frac)
+        for x in xs:
+            x = max(-top_ - 1, min(top_, x))
+            st[0] = 0
+            y = int(ops.fx_resize(np.int64(x), in_code, f.code, ops.RND_HALF_UP, ops.OVF_CHECKED, st))
+            out.append((x, word, y, int(bool(st[0] & ops.FLAG_OVERFLOW)), j))
+    return pf, out
+
+
+def test_product_resize_matches_the_model(tmp_path):
+    """fx_resize_rt with each of force_top's product formats (shift, output magnitude and sign from
+    the control word, as force_top's ROM gives them) equals ops.fx_resize (round half up, checked)
+    of the 43-bit product, y and the overflow flag, on Icarus: random raws, the extremes and every
+    output bound's rounding neighbourhood, both signs (each format saturates both ways)."""
+    import shutil
+    import subprocess
+
+    from hdl_ref import RTL_DIR
+
+    if shutil.which("iverilog") is None:
+        pytest.skip("Icarus not installed")
+    ft = force_top.default_tables()
+    p = force_top.program(ft)
+    prods = sorted({(sum(p.src[s][1].frac_bits for s in o.srcs), p.t[o.out]) for o in p.ops if o.kind == "mul"},
+                   key=lambda k: (k[0], k[1].name))
+    assert len(prods) > 40
+    pf, vec = _rt_vectors(prods, 150, np.random.default_rng(13))
+    mw = pf["m_hi"] - pf["m_lo"]
+    uw = pf["rb"] + mw + 1
+    W = force_top.MUL_P
+    (tmp_path / "vec.hex").write_text("".join(f"{(w << W) | (x & ((1 << W) - 1)):x}\n" for x, w, *_ in vec))
+    n = len(vec)
+    (tmp_path / "tb.v").write_text(f"""`timescale 1ns/1ps
+module tb;
+    reg clk = 0;
+    reg [{uw + W - 1}:0] mem [0:{n - 1}];
+    reg [{W - 1}:0] x; reg [{uw - 1}:0] w;
+    wire [{pf['y_w'] - 1}:0] y; wire ovf;
+    fx_resize_rt #(.IN_W({W}), .LS({pf['ls']}), .RB({pf['rb']}), .M_LO({pf['m_lo']}), .M_HI({pf['m_hi']}), .Y_W({pf['y_w']}))
+        dut (.clk(clk), .x(x), .r(w[{pf['rb'] - 1}:0]), .mk(w[{pf['rb'] + mw - 1}:{pf['rb']}]), .sg(w[{pf['rb'] + mw}]), .y(y), .ovf(ovf));
+    integer k, fd;
+    initial begin
+        $readmemh("vec.hex", mem);
+        fd = $fopen("out.txt", "w");
+        for (k = 0; k < {n + 1}; k = k + 1) begin
+            {{w, x}} = (k < {n}) ? mem[k] : 0;
+            #1 clk = 1; #1 clk = 0;
+            if (k >= 1) $fdisplay(fd, "%h %b", y, ovf);  // after edge k: the result of vector k - 1
+        end
+        $fclose(fd);
+        $finish;
+    end
+endmodule
+""")
+    subprocess.run(["iverilog", "-g2012", "-o", "tb.vvp", str(RTL_DIR / "fx_resize_rt.v"), "tb.v"], cwd=tmp_path, check=True)
+    subprocess.run(["vvp", "-n", "tb.vvp"], cwd=tmp_path, check=True, capture_output=True)
+    got = [line.split() for line in (tmp_path / "out.txt").read_text().split("\n") if line]
+    assert len(got) == n
+    sat = {}
+    for (x, _, y, ovf, j), (gy, go) in zip(vec, got):
+        f = prods[j][1]
+        mask = (1 << f.total_bits) - 1
+        assert (int(gy, 16) & mask, int(go)) == (y & mask, ovf), (prods[j][0], f.name, x, int(gy, 16) & mask, y & mask, go, ovf)
+        if ovf:
+            sat.setdefault(j, set()).add(y > 0)
+    # the vectors reach both bounds of every format that a product can leave (an unsigned output's
+    # lower one: a negative raw -> 0); a format wider than every product never clamps
+    # (fx_resize is monotonic: the extreme products tell whether a bound can be reached)
+    ext = {(j, x > 0): o for x, _, _, o, j in vec if abs(x) >= (1 << (force_top.MUL_P - 1)) - 1}
+    for j, (frac, f) in enumerate(prods):
+        assert sat.get(j, set()) == {k for k in (True, False) if ext[j, k]}, (f.name, frac, sat.get(j))
+    assert sum(len(v) == 2 for v in sat.values()) > 30

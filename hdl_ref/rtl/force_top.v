@@ -2,7 +2,7 @@
 // force_top: the fixed-point afsmc-eq-fixed controller of firmware_model/fixed/force_loop.py
 // (fixed_force_step: AFSMC outer law, stage E, inner force loop), four corners on one
 // time-multiplexed datapath, bit for bit. Body k (of 5) runs corner k's outer law and corner
-// k-1's inner loop on one static schedule of 136 cycles + 1 hand-over cycle.
+// k-1's inner loop on one static schedule of 141 cycles + 1 hand-over cycle.
 // Handshake: start (1 cycle, busy low) samples sin = {corner 3, .., corner 0}, each
 // {xv_in, pl_in, f_in, wd_in, w_in, zd_in, z_in} raw; done pulses when u (4 x u), phi (phi_hat),
 // state (4 x {started, dvms, kff, xv_ref, dv, fd_p, fd_c}), pos (ring position of the next sample),
@@ -86,7 +86,7 @@ module force_top #(
     output reg  [15*32-1:0] sat_cnt;
     output reg  err;
     output wire [4*2765-1:0] dbg;
-    localparam [8:0] T_LAST = 9'd136;
+    localparam [8:0] T_LAST = 9'd141;
     localparam [1:0] PH_IDLE = 2'd0, PH_BODY = 2'd1, PH_ADV = 2'd2, PH_CLEAR = 2'd3;
     reg [1:0] phase;
     reg [2:0] it;
@@ -901,13 +901,13 @@ module force_top #(
     gauss_mu #(.X_SIGNED(FMT_X_SIGNED), .X_INT(FMT_X_INT), .X_FRAC(FMT_X_FRAC), .W_INT(FMT_INV_W_INT), .W_FRAC(FMT_INV_W_FRAC), .OUT_SIGNED(FMT_GAUSS_TABLE_SIGNED), .OUT_INT(FMT_GAUSS_TABLE_INT), .OUT_FRAC(FMT_GAUSS_TABLE_FRAC), .SHIFT(6), .N_LOG2(10), .PIPE(1), .PIPE_IN(1), .PIPE_RD(1), .PIPE_AD(1), .TABLE_FILE(GAUSS_TABLE_FILE)) u_gauss (.clk(clk), .rst(rst), .in_valid(g_valid), .x(g_x), .c(g_c), .inv_w(m_inv_w[0]), .out_valid(g_ovalid), .mu(g_mu));
     // ---- reciprocals (outer mu_sum, inner sq and dvms_f) and the square root
     reg rc_start, rc_start_n;
-    reg [FMT_MU_SUM_BITS-1:0] rc_x, rc_x_n;
+    reg [FMT_DVMS_F_BITS-1:0] rc_x, rc_x_n;
     /* verilator lint_off UNUSEDSIGNAL */
     wire rc_done, rc_busy;
     /* verilator lint_on UNUSEDSIGNAL */
     wire rc_ovf, rc_dz;
-    wire [FMT_RECIP_BITS-1:0] rc_y;
-    recip #(.X_SIGNED(FMT_MU_SUM_SIGNED), .X_INT(FMT_MU_SUM_INT), .X_FRAC(FMT_MU_SUM_FRAC), .OUT_SIGNED(FMT_RECIP_SIGNED), .OUT_INT(FMT_RECIP_INT), .OUT_FRAC(FMT_RECIP_FRAC), .SEED_BITS(7), .ITER(2), .RND(0), .OVF(1), .OUT_REG(1), .PIPE(1), .SEED_FILE(RECIP_SEED_FILE)) u_rc (.clk(clk), .rst(rst), .start(rc_start), .x(rc_x), .done(rc_done), .busy(rc_busy), .y(rc_y), .ovf(rc_ovf), .div_zero(rc_dz));
+    wire [FMT_INV_MS_BITS-1:0] rc_y;
+    recip #(.X_SIGNED(FMT_DVMS_F_SIGNED), .X_INT(FMT_DVMS_F_INT), .X_FRAC(FMT_DVMS_F_FRAC), .OUT_SIGNED(FMT_INV_MS_SIGNED), .OUT_INT(FMT_INV_MS_INT), .OUT_FRAC(FMT_INV_MS_FRAC), .SEED_BITS(7), .ITER(2), .RND(0), .OVF(1), .OUT_REG(1), .PIPE(1), .SEED_FILE(RECIP_SEED_FILE)) u_rc (.clk(clk), .rst(rst), .start(rc_start), .x(rc_x), .done(rc_done), .busy(rc_busy), .y(rc_y), .ovf(rc_ovf), .div_zero(rc_dz));
     reg rs_start, rs_start_n;
     reg [FMT_SQ_BITS-1:0] rs_x, rs_x_n;
     /* verilator lint_off UNUSEDSIGNAL */
@@ -916,14 +916,6 @@ module force_top #(
     wire rs_ovf, rs_dz;
     wire [FMT_RSQ_BITS-1:0] rs_y;
     recip #(.X_SIGNED(FMT_SQ_SIGNED), .X_INT(FMT_SQ_INT), .X_FRAC(FMT_SQ_FRAC), .OUT_SIGNED(FMT_RSQ_SIGNED), .OUT_INT(FMT_RSQ_INT), .OUT_FRAC(FMT_RSQ_FRAC), .SEED_BITS(7), .ITER(2), .RND(0), .OVF(1), .OUT_REG(1), .PIPE(1), .SEED_FILE(RECIP_SEED_FILE)) u_rs (.clk(clk), .rst(rst), .start(rs_start), .x(rs_x), .done(rs_done), .busy(rs_busy), .y(rs_y), .ovf(rs_ovf), .div_zero(rs_dz));
-    reg ri_start, ri_start_n;
-    reg [FMT_DVMS_F_BITS-1:0] ri_x, ri_x_n;
-    /* verilator lint_off UNUSEDSIGNAL */
-    wire ri_done, ri_busy;
-    /* verilator lint_on UNUSEDSIGNAL */
-    wire ri_ovf, ri_dz;
-    wire [FMT_INV_MS_BITS-1:0] ri_y;
-    recip #(.X_SIGNED(FMT_DVMS_F_SIGNED), .X_INT(FMT_DVMS_F_INT), .X_FRAC(FMT_DVMS_F_FRAC), .OUT_SIGNED(FMT_INV_MS_SIGNED), .OUT_INT(FMT_INV_MS_INT), .OUT_FRAC(FMT_INV_MS_FRAC), .SEED_BITS(7), .ITER(2), .RND(0), .OVF(1), .OUT_REG(1), .PIPE(1), .SEED_FILE(RECIP_SEED_FILE)) u_ri (.clk(clk), .rst(rst), .start(ri_start), .x(ri_x), .done(ri_done), .busy(ri_busy), .y(ri_y), .ovf(ri_ovf), .div_zero(ri_dz));
     reg sq_start, sq_start_n;
     reg [FMT_RAD_BITS-1:0] sq_x, sq_x_n;
     /* verilator lint_off UNUSEDSIGNAL */
@@ -946,123 +938,222 @@ module force_top #(
     wire [FMT_D_INT_T_BITS-1:0] gli_y;
     wire [FMT_D_DER_T_BITS-1:0] gld_y;
     gl_mac_pair_banked #(.E_INT(FMT_EF_INT), .E_FRAC(FMT_EF_FRAC), .A_W_INT(FMT_W_INT_INT), .A_W_FRAC(FMT_W_INT_FRAC), .A_OUT_SIGNED(FMT_D_INT_T_SIGNED), .A_OUT_INT(FMT_D_INT_T_INT), .A_OUT_FRAC(FMT_D_INT_T_FRAC), .B_W_INT(FMT_W_DER_INT), .B_W_FRAC(FMT_W_DER_FRAC), .B_OUT_SIGNED(FMT_D_DER_T_SIGNED), .B_OUT_INT(FMT_D_DER_T_INT), .B_OUT_FRAC(FMT_D_DER_T_FRAC), .ACC_BITS(48), .L(64), .H(64), .BANK_BITS(2), .WSEL_BITS(2), .W_ROW(0), .W_ROWS(4), .RD_REG(1), .RND(0), .OVF(1), .A_W_FILE(IL_TRIM_W_INT_FILE), .B_W_FILE(IL_TRIM_W_DER_FILE)) u_gl (.clk(clk), .rst(rst), .push(clr), .start(1'b0), .pre(gl_pre), .fin(gl_fin), .advance(gl_adv | clr), .bank(gl_bank), .wsel(gl_bank), .e_in(clr ? {FMT_EF_BITS{1'b0}} : r_ef), .done(gl_done), .busy(gl_busy), .ya(gli_y), .yb(gld_y));
+    // ---- the product's requantisation (MUL_GENERIC): one fx_resize_rt for the 90 products, its
+    // format per state in gp_rom: {counted in part i / o, signed, mask of bits >= M, shift r}
+    (* ram_style = "block" *) reg [35:0] gp_rom [0:511];
+    reg [35:0] gp_uc;
+    initial begin
+        gp_rom[1] = 36'hbc0000005;  // eq_acc: shift -1
+        gp_rom[2] = 36'hbe0000006;  // eq_cancel_acc: shift 0
+        gp_rom[3] = 36'hbe0000006;  // eq_cancel_acc: shift 0
+        gp_rom[4] = 36'hbe0000002;  // e_acc: shift -4
+        gp_rom[5] = 36'h7ffffff18;  // x_wide: shift 18
+        gp_rom[6] = 36'hbff000006;  // pdv: shift 0
+        gp_rom[7] = 36'h7ffffff18;  // x_wide: shift 18
+        gp_rom[8] = 36'h1fffffff5;  // eq_fade_w: shift 15
+        gp_rom[9] = 36'h1fffffff4;  // eq_fade_w: shift 14
+        gp_rom[10] = 36'h7ffffff18;  // x_wide: shift 18
+        gp_rom[11] = 36'hbfffffc18;  // pl_n: shift 18
+        gp_rom[12] = 36'hbfffff016;  // ff: shift 16
+        gp_rom[13] = 36'h7ffffff18;  // x_wide: shift 18
+        gp_rom[14] = 36'h9ff000006;  // dv2: shift 0
+        gp_rom[15] = 36'h7f8000006;  // s_acc: shift 0
+        gp_rom[16] = 36'h7f8000006;  // s_acc: shift 0
+        gp_rom[17] = 36'h9fffffff6;  // eq_fade: shift 16
+        gp_rom[18] = 36'h600000000;  // fd_acc: shift -6
+        gp_rom[19] = 36'h7e0000006;  // phi_leak: shift 0
+        gp_rom[21] = 36'hbc0000005;  // dms_inc: shift -1
+        gp_rom[22] = 36'hbc0000006;  // eq_acc: shift 0
+        gp_rom[25] = 36'h600000005;  // fd_acc: shift -1
+        gp_rom[26] = 36'h7fffff017;  // t1: shift 17
+        gp_rom[27] = 36'h5fffff017;  // s2: shift 17
+        gp_rom[33] = 36'hbe0000006;  // e_acc: shift 0
+        gp_rom[35] = 36'hbf8000006;  // pdf: shift 0
+        gp_rom[40] = 36'hbffe00006;  // up_t: shift 0
+        gp_rom[41] = 36'hbffe00006;  // ed: shift 0
+        gp_rom[42] = 36'hbf800000b;  // r_term: shift 5
+        gp_rom[43] = 36'hbf800000b;  // r_term: shift 5
+        gp_rom[44] = 36'hbf8000009;  // r_term: shift 3
+        gp_rom[47] = 36'hbe0000005;  // ui_t_wide: shift -1
+        gp_rom[48] = 36'hbe0000006;  // ud_t: shift 0
+        gp_rom[49] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[50] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[51] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[52] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[53] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[54] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[55] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[56] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[57] = 36'hbf800000a;  // r_term: shift 4
+        gp_rom[58] = 36'hbf8000008;  // r_term: shift 2
+        gp_rom[59] = 36'hbf8000017;  // r_term: shift 17
+        gp_rom[60] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[61] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[66] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[67] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[68] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[69] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[70] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[71] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[72] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[73] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[74] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[75] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[81] = 36'h5fffffff6;  // xi2p: shift 16
+        gp_rom[85] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[86] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[87] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[88] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[89] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[90] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[91] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[92] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[93] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[94] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[100] = 36'h5fffffff6;  // xi2p: shift 16
+        gp_rom[104] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[105] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[106] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[107] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[108] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[109] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[110] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[111] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[112] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[113] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[117] = 36'hbffff8015;  // xv_w: shift 15
+        gp_rom[119] = 36'h5fffffff6;  // xi2: shift 16
+        gp_rom[123] = 36'h9fffffffd;  // w_ad: shift 23
+        gp_rom[124] = 36'h7fffff016;  // t2: shift 16
+        gp_rom[125] = 36'ha00000006;  // u_acc: shift 0
+        gp_rom[126] = 36'ha00000000;  // u_acc: shift -6
+        gp_rom[127] = 36'ha00000001;  // u_acc: shift -5
+        gp_rom[128] = 36'h5fffff017;  // sx: shift 17
+        gp_rom[129] = 36'ha00000002;  // u_acc: shift -4
+        gp_rom[130] = 36'h600000006;  // fd_acc: shift 0
+        gp_rom[131] = 36'hbc0000005;  // inc_w: shift -1
+        gp_rom[133] = 36'h5e0000006;  // phi_inc: shift 0
+    end
+    always @(posedge clk) gp_uc <= gp_rom[st];  // the product issued in state st - 1
+    wire [45:0] gp_y;
+    wire gp_ovf;
+    reg [1:0] gp_c1, gp_c2;  // counted when the outer [0] / inner [1] part runs
+    always @(posedge clk) begin gp_c1 <= gp_uc[35:34]; gp_c2 <= gp_c1; end
+    fx_resize_rt #(.IN_W(43), .LS(6), .RB(5), .M_LO(17), .M_HI(45), .Y_W(46)) u_gp (.clk(clk), .x(mp), .r(gp_uc[4:0]), .mk(gp_uc[32:5]), .sg(gp_uc[33]), .y(gp_y), .ovf(gp_ovf));
+    wire [FMT_DMS_INC_BITS-1:0] gp_y_dms_inc = gp_y[FMT_DMS_INC_BITS-1:0];
+    wire [FMT_DV2_BITS-1:0] gp_y_dv2 = gp_y[FMT_DV2_BITS-1:0];
+    wire [FMT_E_ACC_BITS-1:0] gp_y_e_acc = gp_y[FMT_E_ACC_BITS-1:0];
+    wire [FMT_ED_BITS-1:0] gp_y_ed = gp_y[FMT_ED_BITS-1:0];
+    wire [FMT_EQ_ACC_BITS-1:0] gp_y_eq_acc = gp_y[FMT_EQ_ACC_BITS-1:0];
+    wire [FMT_EQ_CANCEL_ACC_BITS-1:0] gp_y_eq_cancel_acc = gp_y[FMT_EQ_CANCEL_ACC_BITS-1:0];
+    wire [FMT_EQ_FADE_BITS-1:0] gp_y_eq_fade = gp_y[FMT_EQ_FADE_BITS-1:0];
+    wire [FMT_EQ_FADE_W_BITS-1:0] gp_y_eq_fade_w = gp_y[FMT_EQ_FADE_W_BITS-1:0];
+    wire [FMT_FD_ACC_BITS-1:0] gp_y_fd_acc = gp_y[FMT_FD_ACC_BITS-1:0];
+    wire [FMT_FF_BITS-1:0] gp_y_ff = gp_y[FMT_FF_BITS-1:0];
+    wire [FMT_INC_W_BITS-1:0] gp_y_inc_w = gp_y[FMT_INC_W_BITS-1:0];
+    wire [FMT_NU_BITS-1:0] gp_y_nu = gp_y[FMT_NU_BITS-1:0];
+    wire [FMT_NU_SQ_BITS-1:0] gp_y_nu_sq = gp_y[FMT_NU_SQ_BITS-1:0];
+    wire [FMT_PDF_BITS-1:0] gp_y_pdf = gp_y[FMT_PDF_BITS-1:0];
+    wire [FMT_PDV_BITS-1:0] gp_y_pdv = gp_y[FMT_PDV_BITS-1:0];
+    wire [FMT_PHI_INC_BITS-1:0] gp_y_phi_inc = gp_y[FMT_PHI_INC_BITS-1:0];
+    wire [FMT_PHI_LEAK_BITS-1:0] gp_y_phi_leak = gp_y[FMT_PHI_LEAK_BITS-1:0];
+    wire [FMT_PL_N_BITS-1:0] gp_y_pl_n = gp_y[FMT_PL_N_BITS-1:0];
+    wire [FMT_R_TERM_BITS-1:0] gp_y_r_term = gp_y[FMT_R_TERM_BITS-1:0];
+    wire [FMT_S2_BITS-1:0] gp_y_s2 = gp_y[FMT_S2_BITS-1:0];
+    wire [FMT_S_ACC_BITS-1:0] gp_y_s_acc = gp_y[FMT_S_ACC_BITS-1:0];
+    wire [FMT_SX_BITS-1:0] gp_y_sx = gp_y[FMT_SX_BITS-1:0];
+    wire [FMT_T1_BITS-1:0] gp_y_t1 = gp_y[FMT_T1_BITS-1:0];
+    wire [FMT_T2_BITS-1:0] gp_y_t2 = gp_y[FMT_T2_BITS-1:0];
+    wire [FMT_U_ACC_BITS-1:0] gp_y_u_acc = gp_y[FMT_U_ACC_BITS-1:0];
+    wire [FMT_UD_T_BITS-1:0] gp_y_ud_t = gp_y[FMT_UD_T_BITS-1:0];
+    wire [FMT_UI_T_WIDE_BITS-1:0] gp_y_ui_t_wide = gp_y[FMT_UI_T_WIDE_BITS-1:0];
+    wire [FMT_UP_T_BITS-1:0] gp_y_up_t = gp_y[FMT_UP_T_BITS-1:0];
+    wire [FMT_W_AD_BITS-1:0] gp_y_w_ad = gp_y[FMT_W_AD_BITS-1:0];
+    wire [FMT_X_WIDE_BITS-1:0] gp_y_x_wide = gp_y[FMT_X_WIDE_BITS-1:0];
+    wire [FMT_XI2_BITS-1:0] gp_y_xi2 = gp_y[FMT_XI2_BITS-1:0];
+    wire [FMT_XI2P_BITS-1:0] gp_y_xi2p = gp_y[FMT_XI2P_BITS-1:0];
+    wire [FMT_XV_W_BITS-1:0] gp_y_xv_w = gp_y[FMT_XV_W_BITS-1:0];
     // ---- body program: registers and their operators
     reg [FMT_X_WIDE_BITS-1:0] r_o_xw0;
-    reg [FMT_X_WIDE_BITS-1:0] r_o_xs0;
     reg [FMT_X_BITS-1:0] r_o_x0;
     reg [FMT_MU_BITS-1:0] r_o_mu00;
-    reg [FMT_MU_SUM_BITS-1:0] r_o_ms00;
     reg [FMT_MU_BITS-1:0] r_o_mu01;
-    reg [FMT_MU_SUM_BITS-1:0] r_o_ms01;
     reg [FMT_MU_BITS-1:0] r_o_mu02;
-    reg [FMT_MU_SUM_BITS-1:0] r_o_ms02;
     reg [FMT_MU_BITS-1:0] r_o_mu03;
-    reg [FMT_MU_SUM_BITS-1:0] r_o_ms03;
     reg [FMT_MU_BITS-1:0] r_o_mu04;
     reg [FMT_MU_SUM_BITS-1:0] r_o_ms04;
     reg [FMT_RECIP_BITS-1:0] r_o_r0;
     reg [FMT_NU_BITS-1:0] r_o_nu00;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq00;
-    reg [FMT_Q_ACC_BITS-1:0] r_o_qa00;
     reg [FMT_NU_BITS-1:0] r_o_nu01;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq01;
-    reg [FMT_Q_ACC_BITS-1:0] r_o_qa01;
     reg [FMT_NU_BITS-1:0] r_o_nu02;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq02;
-    reg [FMT_Q_ACC_BITS-1:0] r_o_qa02;
     reg [FMT_NU_BITS-1:0] r_o_nu03;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq03;
-    reg [FMT_Q_ACC_BITS-1:0] r_o_qa03;
     reg [FMT_NU_BITS-1:0] r_o_nu04;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq04;
     reg [FMT_Q_ACC_BITS-1:0] r_o_qa04;
     reg [FMT_Q_BITS-1:0] r_o_q0;
     reg [FMT_X_WIDE_BITS-1:0] r_o_xw1;
-    reg [FMT_X_WIDE_BITS-1:0] r_o_xs1;
     reg [FMT_X_BITS-1:0] r_o_x1;
     reg [FMT_MU_BITS-1:0] r_o_mu10;
-    reg [FMT_MU_SUM_BITS-1:0] r_o_ms10;
     reg [FMT_MU_BITS-1:0] r_o_mu11;
-    reg [FMT_MU_SUM_BITS-1:0] r_o_ms11;
     reg [FMT_MU_BITS-1:0] r_o_mu12;
-    reg [FMT_MU_SUM_BITS-1:0] r_o_ms12;
     reg [FMT_MU_BITS-1:0] r_o_mu13;
-    reg [FMT_MU_SUM_BITS-1:0] r_o_ms13;
     reg [FMT_MU_BITS-1:0] r_o_mu14;
     reg [FMT_MU_SUM_BITS-1:0] r_o_ms14;
     reg [FMT_RECIP_BITS-1:0] r_o_r1;
     reg [FMT_NU_BITS-1:0] r_o_nu10;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq10;
-    reg [FMT_Q_ACC_BITS-1:0] r_o_qa10;
     reg [FMT_NU_BITS-1:0] r_o_nu11;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq11;
-    reg [FMT_Q_ACC_BITS-1:0] r_o_qa11;
     reg [FMT_NU_BITS-1:0] r_o_nu12;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq12;
-    reg [FMT_Q_ACC_BITS-1:0] r_o_qa12;
     reg [FMT_NU_BITS-1:0] r_o_nu13;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq13;
-    reg [FMT_Q_ACC_BITS-1:0] r_o_qa13;
     reg [FMT_NU_BITS-1:0] r_o_nu14;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq14;
     reg [FMT_Q_ACC_BITS-1:0] r_o_qa14;
     reg [FMT_Q_BITS-1:0] r_o_q1;
     reg [FMT_X_WIDE_BITS-1:0] r_o_xw2;
-    reg [FMT_X_WIDE_BITS-1:0] r_o_xs2;
     reg [FMT_X_BITS-1:0] r_o_x2;
     reg [FMT_MU_BITS-1:0] r_o_mu20;
-    reg [FMT_MU_SUM_BITS-1:0] r_o_ms20;
     reg [FMT_MU_BITS-1:0] r_o_mu21;
-    reg [FMT_MU_SUM_BITS-1:0] r_o_ms21;
     reg [FMT_MU_BITS-1:0] r_o_mu22;
-    reg [FMT_MU_SUM_BITS-1:0] r_o_ms22;
     reg [FMT_MU_BITS-1:0] r_o_mu23;
-    reg [FMT_MU_SUM_BITS-1:0] r_o_ms23;
     reg [FMT_MU_BITS-1:0] r_o_mu24;
     reg [FMT_MU_SUM_BITS-1:0] r_o_ms24;
     reg [FMT_RECIP_BITS-1:0] r_o_r2;
     reg [FMT_NU_BITS-1:0] r_o_nu20;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq20;
-    reg [FMT_Q_ACC_BITS-1:0] r_o_qa20;
     reg [FMT_NU_BITS-1:0] r_o_nu21;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq21;
-    reg [FMT_Q_ACC_BITS-1:0] r_o_qa21;
     reg [FMT_NU_BITS-1:0] r_o_nu22;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq22;
-    reg [FMT_Q_ACC_BITS-1:0] r_o_qa22;
     reg [FMT_NU_BITS-1:0] r_o_nu23;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq23;
-    reg [FMT_Q_ACC_BITS-1:0] r_o_qa23;
     reg [FMT_NU_BITS-1:0] r_o_nu24;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq24;
     reg [FMT_Q_ACC_BITS-1:0] r_o_qa24;
     reg [FMT_Q_BITS-1:0] r_o_q2;
     reg [FMT_X_WIDE_BITS-1:0] r_o_xw3;
-    reg [FMT_X_WIDE_BITS-1:0] r_o_xs3;
     reg [FMT_X_BITS-1:0] r_o_x3;
     reg [FMT_MU_BITS-1:0] r_o_mu30;
-    reg [FMT_MU_SUM_BITS-1:0] r_o_ms30;
     reg [FMT_MU_BITS-1:0] r_o_mu31;
-    reg [FMT_MU_SUM_BITS-1:0] r_o_ms31;
     reg [FMT_MU_BITS-1:0] r_o_mu32;
-    reg [FMT_MU_SUM_BITS-1:0] r_o_ms32;
     reg [FMT_MU_BITS-1:0] r_o_mu33;
-    reg [FMT_MU_SUM_BITS-1:0] r_o_ms33;
     reg [FMT_MU_BITS-1:0] r_o_mu34;
     reg [FMT_MU_SUM_BITS-1:0] r_o_ms34;
     reg [FMT_RECIP_BITS-1:0] r_o_r3;
     reg [FMT_NU_BITS-1:0] r_o_nu30;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq30;
-    reg [FMT_Q_ACC_BITS-1:0] r_o_qa30;
     reg [FMT_NU_BITS-1:0] r_o_nu31;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq31;
-    reg [FMT_Q_ACC_BITS-1:0] r_o_qa31;
     reg [FMT_NU_BITS-1:0] r_o_nu32;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq32;
-    reg [FMT_Q_ACC_BITS-1:0] r_o_qa32;
     reg [FMT_NU_BITS-1:0] r_o_nu33;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq33;
-    reg [FMT_Q_ACC_BITS-1:0] r_o_qa33;
     reg [FMT_NU_BITS-1:0] r_o_nu34;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq34;
     reg [FMT_Q_ACC_BITS-1:0] r_o_qa34;
@@ -1175,10 +1266,6 @@ module force_top #(
     reg [FMT_R_TERM_BITS-1:0] r_r_trim;
     reg [FMT_R_TERM_BITS-1:0] r_r_ff;
     reg [FMT_R_TERM_BITS-1:0] r_r_leak;
-    reg [FMT_QV_ACC_BITS-1:0] r_qa1;
-    reg [FMT_QV_ACC_BITS-1:0] r_qa2;
-    reg [FMT_QV_ACC_BITS-1:0] r_qa3;
-    reg [FMT_QV_ACC_BITS-1:0] r_qa4;
     reg [FMT_QV_ACC_BITS-1:0] r_qv_acc;
     reg [FMT_QV_ACC_BITS-1:0] r_qv_s;
     reg [FMT_QV_BITS-1:0] r_qv;
@@ -1200,8 +1287,6 @@ module force_top #(
     reg [FMT_U_ACC_BITS-1:0] r_u2;
     reg [FMT_U_ACC_BITS-1:0] r_u3;
     reg [FMT_U_ACC_BITS-1:0] r_u4;
-    reg [FMT_U_ACC_BITS-1:0] r_uacc1;
-    reg [FMT_U_ACC_BITS-1:0] r_uacc2;
     reg [FMT_U_ACC_BITS-1:0] r_u_acc;
     reg [FMT_U_ACC_BITS-1:0] r_u_s;
     reg [FMT_U_BITS-1:0] r_u;
@@ -1227,242 +1312,18 @@ module force_top #(
     reg [FMT_KFF_SUM_BITS-1:0] r_kff_sum;
     reg [FMT_KFF_SUM_BITS-1:0] r_kff_c;
     reg [FMT_KFF_BITS-1:0] r_kff_next;
-    wire [FMT_X_WIDE_BITS-1:0] mk0_y;
-    wire mk0_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(10), .IN_FRAC(32), .OUT_SIGNED(FMT_X_WIDE_SIGNED), .OUT_INT(FMT_X_WIDE_INT), .OUT_FRAC(FMT_X_WIDE_FRAC), .RND(0), .OVF(1)) u_mk0 (.x(mp), .y(mk0_y), .ovf(mk0_ovf));
-    reg [FMT_X_WIDE_BITS-1:0] mk0_yq;
-    reg mk0_ovq;
-    always @(posedge clk) begin mk0_yq <= mk0_y; mk0_ovq <= mk0_ovf; end
-    wire signed [22:0] v_o_xs0_a = $signed({{2{r_o_xw0[20]}}, r_o_xw0});
-    wire signed [22:0] v_o_xs0_l = $signed({{7{m_clip[0][15]}}, m_clip[0]});
-    wire signed [22:0] v_o_xs0_nl = -v_o_xs0_l;
-    wire v_o_xs0_hi = v_o_xs0_a > v_o_xs0_l;
-    wire v_o_xs0_lo = v_o_xs0_a < v_o_xs0_nl;
-    wire [FMT_X_WIDE_BITS-1:0] v_o_xs0 = v_o_xs0_hi ? v_o_xs0_l[20:0] : (v_o_xs0_lo ? v_o_xs0_nl[20:0] : r_o_xw0);
-    wire [FMT_X_BITS-1:0] v_o_x0;
-    wire v_o_x0_ovf;
-    fx_resize #(.IN_SIGNED(FMT_X_WIDE_SIGNED), .IN_INT(FMT_X_WIDE_INT), .IN_FRAC(FMT_X_WIDE_FRAC), .OUT_SIGNED(FMT_X_SIGNED), .OUT_INT(FMT_X_INT), .OUT_FRAC(FMT_X_FRAC), .RND(0), .OVF(1)) u_o_x0 (.x(r_o_xs0), .y(v_o_x0), .ovf(v_o_x0_ovf));
-    wire [FMT_MU_SUM_BITS-1:0] v_o_ms00;
-    wire v_o_ms00_ovf;
-    fx_resize #(.IN_SIGNED(FMT_MU_SIGNED), .IN_INT(FMT_MU_INT), .IN_FRAC(FMT_MU_FRAC), .OUT_SIGNED(FMT_MU_SUM_SIGNED), .OUT_INT(FMT_MU_SUM_INT), .OUT_FRAC(FMT_MU_SUM_FRAC), .RND(0), .OVF(1)) u_o_ms00 (.x(r_o_mu00), .y(v_o_ms00), .ovf(v_o_ms00_ovf));
-    wire signed [20:0] v_o_ms01_x = $signed({{2{1'b0}}, r_o_ms00}) + $signed({{4{1'b0}}, r_o_mu01});
-    wire [FMT_MU_SUM_BITS-1:0] v_o_ms01;
-    wire v_o_ms01_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(4), .IN_FRAC(16), .OUT_SIGNED(FMT_MU_SUM_SIGNED), .OUT_INT(FMT_MU_SUM_INT), .OUT_FRAC(FMT_MU_SUM_FRAC), .RND(0), .OVF(1)) u_o_ms01 (.x(v_o_ms01_x), .y(v_o_ms01), .ovf(v_o_ms01_ovf));
-    wire signed [20:0] v_o_ms02_x = $signed({{2{1'b0}}, r_o_ms01}) + $signed({{4{1'b0}}, r_o_mu02});
-    wire [FMT_MU_SUM_BITS-1:0] v_o_ms02;
-    wire v_o_ms02_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(4), .IN_FRAC(16), .OUT_SIGNED(FMT_MU_SUM_SIGNED), .OUT_INT(FMT_MU_SUM_INT), .OUT_FRAC(FMT_MU_SUM_FRAC), .RND(0), .OVF(1)) u_o_ms02 (.x(v_o_ms02_x), .y(v_o_ms02), .ovf(v_o_ms02_ovf));
-    wire signed [20:0] v_o_ms03_x = $signed({{2{1'b0}}, r_o_ms02}) + $signed({{4{1'b0}}, r_o_mu03});
-    wire [FMT_MU_SUM_BITS-1:0] v_o_ms03;
-    wire v_o_ms03_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(4), .IN_FRAC(16), .OUT_SIGNED(FMT_MU_SUM_SIGNED), .OUT_INT(FMT_MU_SUM_INT), .OUT_FRAC(FMT_MU_SUM_FRAC), .RND(0), .OVF(1)) u_o_ms03 (.x(v_o_ms03_x), .y(v_o_ms03), .ovf(v_o_ms03_ovf));
-    wire signed [20:0] v_o_ms04_x = $signed({{2{1'b0}}, r_o_ms03}) + $signed({{4{1'b0}}, r_o_mu04});
-    wire [FMT_MU_SUM_BITS-1:0] v_o_ms04;
-    wire v_o_ms04_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(4), .IN_FRAC(16), .OUT_SIGNED(FMT_MU_SUM_SIGNED), .OUT_INT(FMT_MU_SUM_INT), .OUT_FRAC(FMT_MU_SUM_FRAC), .RND(0), .OVF(1)) u_o_ms04 (.x(v_o_ms04_x), .y(v_o_ms04), .ovf(v_o_ms04_ovf));
-    wire [FMT_NU_BITS-1:0] mk1_y;
-    wire mk1_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(8), .IN_FRAC(34), .OUT_SIGNED(FMT_NU_SIGNED), .OUT_INT(FMT_NU_INT), .OUT_FRAC(FMT_NU_FRAC), .RND(0), .OVF(1)) u_mk1 (.x(mp), .y(mk1_y), .ovf(mk1_ovf));
-    reg [FMT_NU_BITS-1:0] mk1_yq;
-    reg mk1_ovq;
-    always @(posedge clk) begin mk1_yq <= mk1_y; mk1_ovq <= mk1_ovf; end
-    wire [FMT_NU_SQ_BITS-1:0] mk2_y;
-    wire mk2_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(10), .IN_FRAC(32), .OUT_SIGNED(FMT_NU_SQ_SIGNED), .OUT_INT(FMT_NU_SQ_INT), .OUT_FRAC(FMT_NU_SQ_FRAC), .RND(0), .OVF(1)) u_mk2 (.x(mp), .y(mk2_y), .ovf(mk2_ovf));
-    reg [FMT_NU_SQ_BITS-1:0] mk2_yq;
-    reg mk2_ovq;
-    always @(posedge clk) begin mk2_yq <= mk2_y; mk2_ovq <= mk2_ovf; end
-    wire [FMT_Q_ACC_BITS-1:0] v_o_qa00;
-    wire v_o_qa00_ovf;
-    fx_resize #(.IN_SIGNED(FMT_NU_SQ_SIGNED), .IN_INT(FMT_NU_SQ_INT), .IN_FRAC(FMT_NU_SQ_FRAC), .OUT_SIGNED(FMT_Q_ACC_SIGNED), .OUT_INT(FMT_Q_ACC_INT), .OUT_FRAC(FMT_Q_ACC_FRAC), .RND(0), .OVF(1)) u_o_qa00 (.x(r_o_sq00), .y(v_o_qa00), .ovf(v_o_qa00_ovf));
-    wire signed [38:0] v_o_qa01_x = $signed({{2{1'b0}}, r_o_qa00}) + $signed({{5{1'b0}}, r_o_sq01});
-    wire [FMT_Q_ACC_BITS-1:0] v_o_qa01;
-    wire v_o_qa01_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(6), .IN_FRAC(32), .OUT_SIGNED(FMT_Q_ACC_SIGNED), .OUT_INT(FMT_Q_ACC_INT), .OUT_FRAC(FMT_Q_ACC_FRAC), .RND(0), .OVF(1)) u_o_qa01 (.x(v_o_qa01_x), .y(v_o_qa01), .ovf(v_o_qa01_ovf));
-    wire signed [38:0] v_o_qa02_x = $signed({{2{1'b0}}, r_o_qa01}) + $signed({{5{1'b0}}, r_o_sq02});
-    wire [FMT_Q_ACC_BITS-1:0] v_o_qa02;
-    wire v_o_qa02_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(6), .IN_FRAC(32), .OUT_SIGNED(FMT_Q_ACC_SIGNED), .OUT_INT(FMT_Q_ACC_INT), .OUT_FRAC(FMT_Q_ACC_FRAC), .RND(0), .OVF(1)) u_o_qa02 (.x(v_o_qa02_x), .y(v_o_qa02), .ovf(v_o_qa02_ovf));
-    wire signed [38:0] v_o_qa03_x = $signed({{2{1'b0}}, r_o_qa02}) + $signed({{5{1'b0}}, r_o_sq03});
-    wire [FMT_Q_ACC_BITS-1:0] v_o_qa03;
-    wire v_o_qa03_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(6), .IN_FRAC(32), .OUT_SIGNED(FMT_Q_ACC_SIGNED), .OUT_INT(FMT_Q_ACC_INT), .OUT_FRAC(FMT_Q_ACC_FRAC), .RND(0), .OVF(1)) u_o_qa03 (.x(v_o_qa03_x), .y(v_o_qa03), .ovf(v_o_qa03_ovf));
-    wire signed [38:0] v_o_qa04_x = $signed({{2{1'b0}}, r_o_qa03}) + $signed({{5{1'b0}}, r_o_sq04});
-    wire [FMT_Q_ACC_BITS-1:0] v_o_qa04;
-    wire v_o_qa04_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(6), .IN_FRAC(32), .OUT_SIGNED(FMT_Q_ACC_SIGNED), .OUT_INT(FMT_Q_ACC_INT), .OUT_FRAC(FMT_Q_ACC_FRAC), .RND(0), .OVF(1)) u_o_qa04 (.x(v_o_qa04_x), .y(v_o_qa04), .ovf(v_o_qa04_ovf));
     wire [FMT_Q_BITS-1:0] v_o_q0;
     wire v_o_q0_ovf;
     fx_resize #(.IN_SIGNED(FMT_Q_ACC_SIGNED), .IN_INT(FMT_Q_ACC_INT), .IN_FRAC(FMT_Q_ACC_FRAC), .OUT_SIGNED(FMT_Q_SIGNED), .OUT_INT(FMT_Q_INT), .OUT_FRAC(FMT_Q_FRAC), .RND(0), .OVF(1)) u_o_q0 (.x(r_o_qa04), .y(v_o_q0), .ovf(v_o_q0_ovf));
-    wire signed [22:0] v_o_xs1_a = $signed({{2{r_o_xw1[20]}}, r_o_xw1});
-    wire signed [22:0] v_o_xs1_l = $signed({{7{m_clip[0][15]}}, m_clip[0]});
-    wire signed [22:0] v_o_xs1_nl = -v_o_xs1_l;
-    wire v_o_xs1_hi = v_o_xs1_a > v_o_xs1_l;
-    wire v_o_xs1_lo = v_o_xs1_a < v_o_xs1_nl;
-    wire [FMT_X_WIDE_BITS-1:0] v_o_xs1 = v_o_xs1_hi ? v_o_xs1_l[20:0] : (v_o_xs1_lo ? v_o_xs1_nl[20:0] : r_o_xw1);
-    wire [FMT_X_BITS-1:0] v_o_x1;
-    wire v_o_x1_ovf;
-    fx_resize #(.IN_SIGNED(FMT_X_WIDE_SIGNED), .IN_INT(FMT_X_WIDE_INT), .IN_FRAC(FMT_X_WIDE_FRAC), .OUT_SIGNED(FMT_X_SIGNED), .OUT_INT(FMT_X_INT), .OUT_FRAC(FMT_X_FRAC), .RND(0), .OVF(1)) u_o_x1 (.x(r_o_xs1), .y(v_o_x1), .ovf(v_o_x1_ovf));
-    wire [FMT_MU_SUM_BITS-1:0] v_o_ms10;
-    wire v_o_ms10_ovf;
-    fx_resize #(.IN_SIGNED(FMT_MU_SIGNED), .IN_INT(FMT_MU_INT), .IN_FRAC(FMT_MU_FRAC), .OUT_SIGNED(FMT_MU_SUM_SIGNED), .OUT_INT(FMT_MU_SUM_INT), .OUT_FRAC(FMT_MU_SUM_FRAC), .RND(0), .OVF(1)) u_o_ms10 (.x(r_o_mu10), .y(v_o_ms10), .ovf(v_o_ms10_ovf));
-    wire signed [20:0] v_o_ms11_x = $signed({{2{1'b0}}, r_o_ms10}) + $signed({{4{1'b0}}, r_o_mu11});
-    wire [FMT_MU_SUM_BITS-1:0] v_o_ms11;
-    wire v_o_ms11_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(4), .IN_FRAC(16), .OUT_SIGNED(FMT_MU_SUM_SIGNED), .OUT_INT(FMT_MU_SUM_INT), .OUT_FRAC(FMT_MU_SUM_FRAC), .RND(0), .OVF(1)) u_o_ms11 (.x(v_o_ms11_x), .y(v_o_ms11), .ovf(v_o_ms11_ovf));
-    wire signed [20:0] v_o_ms12_x = $signed({{2{1'b0}}, r_o_ms11}) + $signed({{4{1'b0}}, r_o_mu12});
-    wire [FMT_MU_SUM_BITS-1:0] v_o_ms12;
-    wire v_o_ms12_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(4), .IN_FRAC(16), .OUT_SIGNED(FMT_MU_SUM_SIGNED), .OUT_INT(FMT_MU_SUM_INT), .OUT_FRAC(FMT_MU_SUM_FRAC), .RND(0), .OVF(1)) u_o_ms12 (.x(v_o_ms12_x), .y(v_o_ms12), .ovf(v_o_ms12_ovf));
-    wire signed [20:0] v_o_ms13_x = $signed({{2{1'b0}}, r_o_ms12}) + $signed({{4{1'b0}}, r_o_mu13});
-    wire [FMT_MU_SUM_BITS-1:0] v_o_ms13;
-    wire v_o_ms13_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(4), .IN_FRAC(16), .OUT_SIGNED(FMT_MU_SUM_SIGNED), .OUT_INT(FMT_MU_SUM_INT), .OUT_FRAC(FMT_MU_SUM_FRAC), .RND(0), .OVF(1)) u_o_ms13 (.x(v_o_ms13_x), .y(v_o_ms13), .ovf(v_o_ms13_ovf));
-    wire signed [20:0] v_o_ms14_x = $signed({{2{1'b0}}, r_o_ms13}) + $signed({{4{1'b0}}, r_o_mu14});
-    wire [FMT_MU_SUM_BITS-1:0] v_o_ms14;
-    wire v_o_ms14_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(4), .IN_FRAC(16), .OUT_SIGNED(FMT_MU_SUM_SIGNED), .OUT_INT(FMT_MU_SUM_INT), .OUT_FRAC(FMT_MU_SUM_FRAC), .RND(0), .OVF(1)) u_o_ms14 (.x(v_o_ms14_x), .y(v_o_ms14), .ovf(v_o_ms14_ovf));
-    wire [FMT_Q_ACC_BITS-1:0] v_o_qa10;
-    wire v_o_qa10_ovf;
-    fx_resize #(.IN_SIGNED(FMT_NU_SQ_SIGNED), .IN_INT(FMT_NU_SQ_INT), .IN_FRAC(FMT_NU_SQ_FRAC), .OUT_SIGNED(FMT_Q_ACC_SIGNED), .OUT_INT(FMT_Q_ACC_INT), .OUT_FRAC(FMT_Q_ACC_FRAC), .RND(0), .OVF(1)) u_o_qa10 (.x(r_o_sq10), .y(v_o_qa10), .ovf(v_o_qa10_ovf));
-    wire signed [38:0] v_o_qa11_x = $signed({{2{1'b0}}, r_o_qa10}) + $signed({{5{1'b0}}, r_o_sq11});
-    wire [FMT_Q_ACC_BITS-1:0] v_o_qa11;
-    wire v_o_qa11_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(6), .IN_FRAC(32), .OUT_SIGNED(FMT_Q_ACC_SIGNED), .OUT_INT(FMT_Q_ACC_INT), .OUT_FRAC(FMT_Q_ACC_FRAC), .RND(0), .OVF(1)) u_o_qa11 (.x(v_o_qa11_x), .y(v_o_qa11), .ovf(v_o_qa11_ovf));
-    wire signed [38:0] v_o_qa12_x = $signed({{2{1'b0}}, r_o_qa11}) + $signed({{5{1'b0}}, r_o_sq12});
-    wire [FMT_Q_ACC_BITS-1:0] v_o_qa12;
-    wire v_o_qa12_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(6), .IN_FRAC(32), .OUT_SIGNED(FMT_Q_ACC_SIGNED), .OUT_INT(FMT_Q_ACC_INT), .OUT_FRAC(FMT_Q_ACC_FRAC), .RND(0), .OVF(1)) u_o_qa12 (.x(v_o_qa12_x), .y(v_o_qa12), .ovf(v_o_qa12_ovf));
-    wire signed [38:0] v_o_qa13_x = $signed({{2{1'b0}}, r_o_qa12}) + $signed({{5{1'b0}}, r_o_sq13});
-    wire [FMT_Q_ACC_BITS-1:0] v_o_qa13;
-    wire v_o_qa13_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(6), .IN_FRAC(32), .OUT_SIGNED(FMT_Q_ACC_SIGNED), .OUT_INT(FMT_Q_ACC_INT), .OUT_FRAC(FMT_Q_ACC_FRAC), .RND(0), .OVF(1)) u_o_qa13 (.x(v_o_qa13_x), .y(v_o_qa13), .ovf(v_o_qa13_ovf));
-    wire signed [38:0] v_o_qa14_x = $signed({{2{1'b0}}, r_o_qa13}) + $signed({{5{1'b0}}, r_o_sq14});
-    wire [FMT_Q_ACC_BITS-1:0] v_o_qa14;
-    wire v_o_qa14_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(6), .IN_FRAC(32), .OUT_SIGNED(FMT_Q_ACC_SIGNED), .OUT_INT(FMT_Q_ACC_INT), .OUT_FRAC(FMT_Q_ACC_FRAC), .RND(0), .OVF(1)) u_o_qa14 (.x(v_o_qa14_x), .y(v_o_qa14), .ovf(v_o_qa14_ovf));
     wire [FMT_Q_BITS-1:0] v_o_q1;
     wire v_o_q1_ovf;
     fx_resize #(.IN_SIGNED(FMT_Q_ACC_SIGNED), .IN_INT(FMT_Q_ACC_INT), .IN_FRAC(FMT_Q_ACC_FRAC), .OUT_SIGNED(FMT_Q_SIGNED), .OUT_INT(FMT_Q_INT), .OUT_FRAC(FMT_Q_FRAC), .RND(0), .OVF(1)) u_o_q1 (.x(r_o_qa14), .y(v_o_q1), .ovf(v_o_q1_ovf));
-    wire signed [22:0] v_o_xs2_a = $signed({{2{r_o_xw2[20]}}, r_o_xw2});
-    wire signed [22:0] v_o_xs2_l = $signed({{7{m_clip[0][15]}}, m_clip[0]});
-    wire signed [22:0] v_o_xs2_nl = -v_o_xs2_l;
-    wire v_o_xs2_hi = v_o_xs2_a > v_o_xs2_l;
-    wire v_o_xs2_lo = v_o_xs2_a < v_o_xs2_nl;
-    wire [FMT_X_WIDE_BITS-1:0] v_o_xs2 = v_o_xs2_hi ? v_o_xs2_l[20:0] : (v_o_xs2_lo ? v_o_xs2_nl[20:0] : r_o_xw2);
-    wire [FMT_X_BITS-1:0] v_o_x2;
-    wire v_o_x2_ovf;
-    fx_resize #(.IN_SIGNED(FMT_X_WIDE_SIGNED), .IN_INT(FMT_X_WIDE_INT), .IN_FRAC(FMT_X_WIDE_FRAC), .OUT_SIGNED(FMT_X_SIGNED), .OUT_INT(FMT_X_INT), .OUT_FRAC(FMT_X_FRAC), .RND(0), .OVF(1)) u_o_x2 (.x(r_o_xs2), .y(v_o_x2), .ovf(v_o_x2_ovf));
-    wire [FMT_MU_SUM_BITS-1:0] v_o_ms20;
-    wire v_o_ms20_ovf;
-    fx_resize #(.IN_SIGNED(FMT_MU_SIGNED), .IN_INT(FMT_MU_INT), .IN_FRAC(FMT_MU_FRAC), .OUT_SIGNED(FMT_MU_SUM_SIGNED), .OUT_INT(FMT_MU_SUM_INT), .OUT_FRAC(FMT_MU_SUM_FRAC), .RND(0), .OVF(1)) u_o_ms20 (.x(r_o_mu20), .y(v_o_ms20), .ovf(v_o_ms20_ovf));
-    wire signed [20:0] v_o_ms21_x = $signed({{2{1'b0}}, r_o_ms20}) + $signed({{4{1'b0}}, r_o_mu21});
-    wire [FMT_MU_SUM_BITS-1:0] v_o_ms21;
-    wire v_o_ms21_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(4), .IN_FRAC(16), .OUT_SIGNED(FMT_MU_SUM_SIGNED), .OUT_INT(FMT_MU_SUM_INT), .OUT_FRAC(FMT_MU_SUM_FRAC), .RND(0), .OVF(1)) u_o_ms21 (.x(v_o_ms21_x), .y(v_o_ms21), .ovf(v_o_ms21_ovf));
-    wire signed [20:0] v_o_ms22_x = $signed({{2{1'b0}}, r_o_ms21}) + $signed({{4{1'b0}}, r_o_mu22});
-    wire [FMT_MU_SUM_BITS-1:0] v_o_ms22;
-    wire v_o_ms22_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(4), .IN_FRAC(16), .OUT_SIGNED(FMT_MU_SUM_SIGNED), .OUT_INT(FMT_MU_SUM_INT), .OUT_FRAC(FMT_MU_SUM_FRAC), .RND(0), .OVF(1)) u_o_ms22 (.x(v_o_ms22_x), .y(v_o_ms22), .ovf(v_o_ms22_ovf));
-    wire signed [20:0] v_o_ms23_x = $signed({{2{1'b0}}, r_o_ms22}) + $signed({{4{1'b0}}, r_o_mu23});
-    wire [FMT_MU_SUM_BITS-1:0] v_o_ms23;
-    wire v_o_ms23_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(4), .IN_FRAC(16), .OUT_SIGNED(FMT_MU_SUM_SIGNED), .OUT_INT(FMT_MU_SUM_INT), .OUT_FRAC(FMT_MU_SUM_FRAC), .RND(0), .OVF(1)) u_o_ms23 (.x(v_o_ms23_x), .y(v_o_ms23), .ovf(v_o_ms23_ovf));
-    wire signed [20:0] v_o_ms24_x = $signed({{2{1'b0}}, r_o_ms23}) + $signed({{4{1'b0}}, r_o_mu24});
-    wire [FMT_MU_SUM_BITS-1:0] v_o_ms24;
-    wire v_o_ms24_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(4), .IN_FRAC(16), .OUT_SIGNED(FMT_MU_SUM_SIGNED), .OUT_INT(FMT_MU_SUM_INT), .OUT_FRAC(FMT_MU_SUM_FRAC), .RND(0), .OVF(1)) u_o_ms24 (.x(v_o_ms24_x), .y(v_o_ms24), .ovf(v_o_ms24_ovf));
-    wire [FMT_Q_ACC_BITS-1:0] v_o_qa20;
-    wire v_o_qa20_ovf;
-    fx_resize #(.IN_SIGNED(FMT_NU_SQ_SIGNED), .IN_INT(FMT_NU_SQ_INT), .IN_FRAC(FMT_NU_SQ_FRAC), .OUT_SIGNED(FMT_Q_ACC_SIGNED), .OUT_INT(FMT_Q_ACC_INT), .OUT_FRAC(FMT_Q_ACC_FRAC), .RND(0), .OVF(1)) u_o_qa20 (.x(r_o_sq20), .y(v_o_qa20), .ovf(v_o_qa20_ovf));
-    wire signed [38:0] v_o_qa21_x = $signed({{2{1'b0}}, r_o_qa20}) + $signed({{5{1'b0}}, r_o_sq21});
-    wire [FMT_Q_ACC_BITS-1:0] v_o_qa21;
-    wire v_o_qa21_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(6), .IN_FRAC(32), .OUT_SIGNED(FMT_Q_ACC_SIGNED), .OUT_INT(FMT_Q_ACC_INT), .OUT_FRAC(FMT_Q_ACC_FRAC), .RND(0), .OVF(1)) u_o_qa21 (.x(v_o_qa21_x), .y(v_o_qa21), .ovf(v_o_qa21_ovf));
-    wire signed [38:0] v_o_qa22_x = $signed({{2{1'b0}}, r_o_qa21}) + $signed({{5{1'b0}}, r_o_sq22});
-    wire [FMT_Q_ACC_BITS-1:0] v_o_qa22;
-    wire v_o_qa22_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(6), .IN_FRAC(32), .OUT_SIGNED(FMT_Q_ACC_SIGNED), .OUT_INT(FMT_Q_ACC_INT), .OUT_FRAC(FMT_Q_ACC_FRAC), .RND(0), .OVF(1)) u_o_qa22 (.x(v_o_qa22_x), .y(v_o_qa22), .ovf(v_o_qa22_ovf));
-    wire signed [38:0] v_o_qa23_x = $signed({{2{1'b0}}, r_o_qa22}) + $signed({{5{1'b0}}, r_o_sq23});
-    wire [FMT_Q_ACC_BITS-1:0] v_o_qa23;
-    wire v_o_qa23_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(6), .IN_FRAC(32), .OUT_SIGNED(FMT_Q_ACC_SIGNED), .OUT_INT(FMT_Q_ACC_INT), .OUT_FRAC(FMT_Q_ACC_FRAC), .RND(0), .OVF(1)) u_o_qa23 (.x(v_o_qa23_x), .y(v_o_qa23), .ovf(v_o_qa23_ovf));
-    wire signed [38:0] v_o_qa24_x = $signed({{2{1'b0}}, r_o_qa23}) + $signed({{5{1'b0}}, r_o_sq24});
-    wire [FMT_Q_ACC_BITS-1:0] v_o_qa24;
-    wire v_o_qa24_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(6), .IN_FRAC(32), .OUT_SIGNED(FMT_Q_ACC_SIGNED), .OUT_INT(FMT_Q_ACC_INT), .OUT_FRAC(FMT_Q_ACC_FRAC), .RND(0), .OVF(1)) u_o_qa24 (.x(v_o_qa24_x), .y(v_o_qa24), .ovf(v_o_qa24_ovf));
     wire [FMT_Q_BITS-1:0] v_o_q2;
     wire v_o_q2_ovf;
     fx_resize #(.IN_SIGNED(FMT_Q_ACC_SIGNED), .IN_INT(FMT_Q_ACC_INT), .IN_FRAC(FMT_Q_ACC_FRAC), .OUT_SIGNED(FMT_Q_SIGNED), .OUT_INT(FMT_Q_INT), .OUT_FRAC(FMT_Q_FRAC), .RND(0), .OVF(1)) u_o_q2 (.x(r_o_qa24), .y(v_o_q2), .ovf(v_o_q2_ovf));
-    wire signed [22:0] v_o_xs3_a = $signed({{2{r_o_xw3[20]}}, r_o_xw3});
-    wire signed [22:0] v_o_xs3_l = $signed({{7{m_clip[0][15]}}, m_clip[0]});
-    wire signed [22:0] v_o_xs3_nl = -v_o_xs3_l;
-    wire v_o_xs3_hi = v_o_xs3_a > v_o_xs3_l;
-    wire v_o_xs3_lo = v_o_xs3_a < v_o_xs3_nl;
-    wire [FMT_X_WIDE_BITS-1:0] v_o_xs3 = v_o_xs3_hi ? v_o_xs3_l[20:0] : (v_o_xs3_lo ? v_o_xs3_nl[20:0] : r_o_xw3);
-    wire [FMT_X_BITS-1:0] v_o_x3;
-    wire v_o_x3_ovf;
-    fx_resize #(.IN_SIGNED(FMT_X_WIDE_SIGNED), .IN_INT(FMT_X_WIDE_INT), .IN_FRAC(FMT_X_WIDE_FRAC), .OUT_SIGNED(FMT_X_SIGNED), .OUT_INT(FMT_X_INT), .OUT_FRAC(FMT_X_FRAC), .RND(0), .OVF(1)) u_o_x3 (.x(r_o_xs3), .y(v_o_x3), .ovf(v_o_x3_ovf));
-    wire [FMT_MU_SUM_BITS-1:0] v_o_ms30;
-    wire v_o_ms30_ovf;
-    fx_resize #(.IN_SIGNED(FMT_MU_SIGNED), .IN_INT(FMT_MU_INT), .IN_FRAC(FMT_MU_FRAC), .OUT_SIGNED(FMT_MU_SUM_SIGNED), .OUT_INT(FMT_MU_SUM_INT), .OUT_FRAC(FMT_MU_SUM_FRAC), .RND(0), .OVF(1)) u_o_ms30 (.x(r_o_mu30), .y(v_o_ms30), .ovf(v_o_ms30_ovf));
-    wire signed [20:0] v_o_ms31_x = $signed({{2{1'b0}}, r_o_ms30}) + $signed({{4{1'b0}}, r_o_mu31});
-    wire [FMT_MU_SUM_BITS-1:0] v_o_ms31;
-    wire v_o_ms31_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(4), .IN_FRAC(16), .OUT_SIGNED(FMT_MU_SUM_SIGNED), .OUT_INT(FMT_MU_SUM_INT), .OUT_FRAC(FMT_MU_SUM_FRAC), .RND(0), .OVF(1)) u_o_ms31 (.x(v_o_ms31_x), .y(v_o_ms31), .ovf(v_o_ms31_ovf));
-    wire signed [20:0] v_o_ms32_x = $signed({{2{1'b0}}, r_o_ms31}) + $signed({{4{1'b0}}, r_o_mu32});
-    wire [FMT_MU_SUM_BITS-1:0] v_o_ms32;
-    wire v_o_ms32_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(4), .IN_FRAC(16), .OUT_SIGNED(FMT_MU_SUM_SIGNED), .OUT_INT(FMT_MU_SUM_INT), .OUT_FRAC(FMT_MU_SUM_FRAC), .RND(0), .OVF(1)) u_o_ms32 (.x(v_o_ms32_x), .y(v_o_ms32), .ovf(v_o_ms32_ovf));
-    wire signed [20:0] v_o_ms33_x = $signed({{2{1'b0}}, r_o_ms32}) + $signed({{4{1'b0}}, r_o_mu33});
-    wire [FMT_MU_SUM_BITS-1:0] v_o_ms33;
-    wire v_o_ms33_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(4), .IN_FRAC(16), .OUT_SIGNED(FMT_MU_SUM_SIGNED), .OUT_INT(FMT_MU_SUM_INT), .OUT_FRAC(FMT_MU_SUM_FRAC), .RND(0), .OVF(1)) u_o_ms33 (.x(v_o_ms33_x), .y(v_o_ms33), .ovf(v_o_ms33_ovf));
-    wire signed [20:0] v_o_ms34_x = $signed({{2{1'b0}}, r_o_ms33}) + $signed({{4{1'b0}}, r_o_mu34});
-    wire [FMT_MU_SUM_BITS-1:0] v_o_ms34;
-    wire v_o_ms34_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(4), .IN_FRAC(16), .OUT_SIGNED(FMT_MU_SUM_SIGNED), .OUT_INT(FMT_MU_SUM_INT), .OUT_FRAC(FMT_MU_SUM_FRAC), .RND(0), .OVF(1)) u_o_ms34 (.x(v_o_ms34_x), .y(v_o_ms34), .ovf(v_o_ms34_ovf));
-    wire [FMT_Q_ACC_BITS-1:0] v_o_qa30;
-    wire v_o_qa30_ovf;
-    fx_resize #(.IN_SIGNED(FMT_NU_SQ_SIGNED), .IN_INT(FMT_NU_SQ_INT), .IN_FRAC(FMT_NU_SQ_FRAC), .OUT_SIGNED(FMT_Q_ACC_SIGNED), .OUT_INT(FMT_Q_ACC_INT), .OUT_FRAC(FMT_Q_ACC_FRAC), .RND(0), .OVF(1)) u_o_qa30 (.x(r_o_sq30), .y(v_o_qa30), .ovf(v_o_qa30_ovf));
-    wire signed [38:0] v_o_qa31_x = $signed({{2{1'b0}}, r_o_qa30}) + $signed({{5{1'b0}}, r_o_sq31});
-    wire [FMT_Q_ACC_BITS-1:0] v_o_qa31;
-    wire v_o_qa31_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(6), .IN_FRAC(32), .OUT_SIGNED(FMT_Q_ACC_SIGNED), .OUT_INT(FMT_Q_ACC_INT), .OUT_FRAC(FMT_Q_ACC_FRAC), .RND(0), .OVF(1)) u_o_qa31 (.x(v_o_qa31_x), .y(v_o_qa31), .ovf(v_o_qa31_ovf));
-    wire signed [38:0] v_o_qa32_x = $signed({{2{1'b0}}, r_o_qa31}) + $signed({{5{1'b0}}, r_o_sq32});
-    wire [FMT_Q_ACC_BITS-1:0] v_o_qa32;
-    wire v_o_qa32_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(6), .IN_FRAC(32), .OUT_SIGNED(FMT_Q_ACC_SIGNED), .OUT_INT(FMT_Q_ACC_INT), .OUT_FRAC(FMT_Q_ACC_FRAC), .RND(0), .OVF(1)) u_o_qa32 (.x(v_o_qa32_x), .y(v_o_qa32), .ovf(v_o_qa32_ovf));
-    wire signed [38:0] v_o_qa33_x = $signed({{2{1'b0}}, r_o_qa32}) + $signed({{5{1'b0}}, r_o_sq33});
-    wire [FMT_Q_ACC_BITS-1:0] v_o_qa33;
-    wire v_o_qa33_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(6), .IN_FRAC(32), .OUT_SIGNED(FMT_Q_ACC_SIGNED), .OUT_INT(FMT_Q_ACC_INT), .OUT_FRAC(FMT_Q_ACC_FRAC), .RND(0), .OVF(1)) u_o_qa33 (.x(v_o_qa33_x), .y(v_o_qa33), .ovf(v_o_qa33_ovf));
-    wire signed [38:0] v_o_qa34_x = $signed({{2{1'b0}}, r_o_qa33}) + $signed({{5{1'b0}}, r_o_sq34});
-    wire [FMT_Q_ACC_BITS-1:0] v_o_qa34;
-    wire v_o_qa34_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(6), .IN_FRAC(32), .OUT_SIGNED(FMT_Q_ACC_SIGNED), .OUT_INT(FMT_Q_ACC_INT), .OUT_FRAC(FMT_Q_ACC_FRAC), .RND(0), .OVF(1)) u_o_qa34 (.x(v_o_qa34_x), .y(v_o_qa34), .ovf(v_o_qa34_ovf));
     wire [FMT_Q_BITS-1:0] v_o_q3;
     wire v_o_q3_ovf;
     fx_resize #(.IN_SIGNED(FMT_Q_ACC_SIGNED), .IN_INT(FMT_Q_ACC_INT), .IN_FRAC(FMT_Q_ACC_FRAC), .OUT_SIGNED(FMT_Q_SIGNED), .OUT_INT(FMT_Q_INT), .OUT_FRAC(FMT_Q_FRAC), .RND(0), .OVF(1)) u_o_q3 (.x(r_o_qa34), .y(v_o_q3), .ovf(v_o_q3_ovf));
-    wire [FMT_XI2P_BITS-1:0] mk3_y;
-    wire mk3_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(10), .IN_FRAC(32), .OUT_SIGNED(FMT_XI2P_SIGNED), .OUT_INT(FMT_XI2P_INT), .OUT_FRAC(FMT_XI2P_FRAC), .RND(0), .OVF(1)) u_mk3 (.x(mp), .y(mk3_y), .ovf(mk3_ovf));
-    reg [FMT_XI2P_BITS-1:0] mk3_yq;
-    reg mk3_ovq;
-    always @(posedge clk) begin mk3_yq <= mk3_y; mk3_ovq <= mk3_ovf; end
-    wire [FMT_XI2_BITS-1:0] mk4_y;
-    wire mk4_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(10), .IN_FRAC(32), .OUT_SIGNED(FMT_XI2_SIGNED), .OUT_INT(FMT_XI2_INT), .OUT_FRAC(FMT_XI2_FRAC), .RND(0), .OVF(1)) u_mk4 (.x(mp), .y(mk4_y), .ovf(mk4_ovf));
-    reg [FMT_XI2_BITS-1:0] mk4_yq;
-    reg mk4_ovq;
-    always @(posedge clk) begin mk4_yq <= mk4_y; mk4_ovq <= mk4_ovf; end
-    wire [FMT_S_ACC_BITS-1:0] mk5_y;
-    wire mk5_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(9), .IN_FRAC(33), .OUT_SIGNED(FMT_S_ACC_SIGNED), .OUT_INT(FMT_S_ACC_INT), .OUT_FRAC(FMT_S_ACC_FRAC), .RND(0), .OVF(1)) u_mk5 (.x(mp), .y(mk5_y), .ovf(mk5_ovf));
-    reg [FMT_S_ACC_BITS-1:0] mk5_yq;
-    reg mk5_ovq;
-    always @(posedge clk) begin mk5_yq <= mk5_y; mk5_ovq <= mk5_ovf; end
     wire signed [40:0] v_o_sa_x = $signed({{1{r_o_a1[39]}}, r_o_a1}) + $signed({{1{r_o_a2[39]}}, r_o_a2});
     wire [FMT_S_ACC_BITS-1:0] v_o_sa;
     wire v_o_sa_ovf;
@@ -1488,36 +1349,6 @@ module force_top #(
     wire [FMT_PHI_B_BITS-1:0] v_o_phib;
     wire v_o_phib_ovf;
     fx_resize #(.IN_SIGNED(FMT_PHI_SIGNED), .IN_INT(FMT_PHI_INT), .IN_FRAC(FMT_PHI_FRAC), .OUT_SIGNED(FMT_PHI_B_SIGNED), .OUT_INT(FMT_PHI_B_INT), .OUT_FRAC(FMT_PHI_B_FRAC), .RND(0), .OVF(1)) u_o_phib (.x(phi_cur), .y(v_o_phib), .ovf(v_o_phib_ovf));
-    wire [FMT_T1_BITS-1:0] mk6_y;
-    wire mk6_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(6), .IN_FRAC(36), .OUT_SIGNED(FMT_T1_SIGNED), .OUT_INT(FMT_T1_INT), .OUT_FRAC(FMT_T1_FRAC), .RND(0), .OVF(1)) u_mk6 (.x(mp), .y(mk6_y), .ovf(mk6_ovf));
-    reg [FMT_T1_BITS-1:0] mk6_yq;
-    reg mk6_ovq;
-    always @(posedge clk) begin mk6_yq <= mk6_y; mk6_ovq <= mk6_ovf; end
-    wire [FMT_T2_BITS-1:0] mk7_y;
-    wire mk7_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(7), .IN_FRAC(35), .OUT_SIGNED(FMT_T2_SIGNED), .OUT_INT(FMT_T2_INT), .OUT_FRAC(FMT_T2_FRAC), .RND(0), .OVF(1)) u_mk7 (.x(mp), .y(mk7_y), .ovf(mk7_ovf));
-    reg [FMT_T2_BITS-1:0] mk7_yq;
-    reg mk7_ovq;
-    always @(posedge clk) begin mk7_yq <= mk7_y; mk7_ovq <= mk7_ovf; end
-    wire [FMT_FD_ACC_BITS-1:0] mk8_y;
-    wire mk8_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(14), .IN_FRAC(28), .OUT_SIGNED(FMT_FD_ACC_SIGNED), .OUT_INT(FMT_FD_ACC_INT), .OUT_FRAC(FMT_FD_ACC_FRAC), .RND(0), .OVF(1)) u_mk8 (.x(mp), .y(mk8_y), .ovf(mk8_ovf));
-    reg [FMT_FD_ACC_BITS-1:0] mk8_yq;
-    reg mk8_ovq;
-    always @(posedge clk) begin mk8_yq <= mk8_y; mk8_ovq <= mk8_ovf; end
-    wire [FMT_FD_ACC_BITS-1:0] mk9_y;
-    wire mk9_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(20), .IN_FRAC(22), .OUT_SIGNED(FMT_FD_ACC_SIGNED), .OUT_INT(FMT_FD_ACC_INT), .OUT_FRAC(FMT_FD_ACC_FRAC), .RND(0), .OVF(1)) u_mk9 (.x(mp), .y(mk9_y), .ovf(mk9_ovf));
-    reg [FMT_FD_ACC_BITS-1:0] mk9_yq;
-    reg mk9_ovq;
-    always @(posedge clk) begin mk9_yq <= mk9_y; mk9_ovq <= mk9_ovf; end
-    wire [FMT_FD_ACC_BITS-1:0] mk10_y;
-    wire mk10_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(15), .IN_FRAC(27), .OUT_SIGNED(FMT_FD_ACC_SIGNED), .OUT_INT(FMT_FD_ACC_INT), .OUT_FRAC(FMT_FD_ACC_FRAC), .RND(0), .OVF(1)) u_mk10 (.x(mp), .y(mk10_y), .ovf(mk10_ovf));
-    reg [FMT_FD_ACC_BITS-1:0] mk10_yq;
-    reg mk10_ovq;
-    always @(posedge clk) begin mk10_yq <= mk10_y; mk10_ovq <= mk10_ovf; end
     wire signed [46:0] v_o_acc1_x = -$signed({{1{r_o_fa[45]}}, r_o_fa});
     wire [FMT_FD_ACC_BITS-1:0] v_o_acc1;
     wire v_o_acc1_ovf;
@@ -1542,30 +1373,6 @@ module force_top #(
     wire [FMT_FD_BITS-1:0] v_o_fd;
     wire v_o_fd_ovf;
     fx_resize #(.IN_SIGNED(FMT_FD_WIDE_SIGNED), .IN_INT(FMT_FD_WIDE_INT), .IN_FRAC(FMT_FD_WIDE_FRAC), .OUT_SIGNED(FMT_FD_SIGNED), .OUT_INT(FMT_FD_INT), .OUT_FRAC(FMT_FD_FRAC), .RND(0), .OVF(1)) u_o_fd (.x(r_o_fdws), .y(v_o_fd), .ovf(v_o_fd_ovf));
-    wire [FMT_S2_BITS-1:0] mk11_y;
-    wire mk11_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(5), .IN_FRAC(37), .OUT_SIGNED(FMT_S2_SIGNED), .OUT_INT(FMT_S2_INT), .OUT_FRAC(FMT_S2_FRAC), .RND(0), .OVF(1)) u_mk11 (.x(mp), .y(mk11_y), .ovf(mk11_ovf));
-    reg [FMT_S2_BITS-1:0] mk11_yq;
-    reg mk11_ovq;
-    always @(posedge clk) begin mk11_yq <= mk11_y; mk11_ovq <= mk11_ovf; end
-    wire [FMT_SX_BITS-1:0] mk12_y;
-    wire mk12_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(6), .IN_FRAC(36), .OUT_SIGNED(FMT_SX_SIGNED), .OUT_INT(FMT_SX_INT), .OUT_FRAC(FMT_SX_FRAC), .RND(0), .OVF(1)) u_mk12 (.x(mp), .y(mk12_y), .ovf(mk12_ovf));
-    reg [FMT_SX_BITS-1:0] mk12_yq;
-    reg mk12_ovq;
-    always @(posedge clk) begin mk12_yq <= mk12_y; mk12_ovq <= mk12_ovf; end
-    wire [FMT_PHI_INC_BITS-1:0] mk13_y;
-    wire mk13_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(-4), .IN_FRAC(46), .OUT_SIGNED(FMT_PHI_INC_SIGNED), .OUT_INT(FMT_PHI_INC_INT), .OUT_FRAC(FMT_PHI_INC_FRAC), .RND(0), .OVF(1)) u_mk13 (.x(mp), .y(mk13_y), .ovf(mk13_ovf));
-    reg [FMT_PHI_INC_BITS-1:0] mk13_yq;
-    reg mk13_ovq;
-    always @(posedge clk) begin mk13_yq <= mk13_y; mk13_ovq <= mk13_ovf; end
-    wire [FMT_PHI_LEAK_BITS-1:0] mk14_y;
-    wire mk14_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(-1), .IN_FRAC(43), .OUT_SIGNED(FMT_PHI_LEAK_SIGNED), .OUT_INT(FMT_PHI_LEAK_INT), .OUT_FRAC(FMT_PHI_LEAK_FRAC), .RND(0), .OVF(1)) u_mk14 (.x(mp), .y(mk14_y), .ovf(mk14_ovf));
-    reg [FMT_PHI_LEAK_BITS-1:0] mk14_yq;
-    reg mk14_ovq;
-    always @(posedge clk) begin mk14_yq <= mk14_y; mk14_ovq <= mk14_ovf; end
     wire signed [50:0] v_o_phn1_x = $signed({{1{phi_cur[47]}}, phi_cur, 2'd0}) + $signed({{10{1'b0}}, r_o_inc});
     wire [FMT_PHI_BITS-1:0] v_o_phn1;
     wire v_o_phn1_ovf;
@@ -1595,12 +1402,6 @@ module force_top #(
     wire [FMT_EQ_D_REM_B_BITS-1:0] v_eq_d_rem_b;
     wire v_eq_d_rem_b_ovf;
     fx_resize #(.IN_SIGNED(FMT_EQ_D_REM_SIGNED), .IN_INT(FMT_EQ_D_REM_INT), .IN_FRAC(FMT_EQ_D_REM_FRAC), .OUT_SIGNED(FMT_EQ_D_REM_B_SIGNED), .OUT_INT(FMT_EQ_D_REM_B_INT), .OUT_FRAC(FMT_EQ_D_REM_B_FRAC), .RND(0), .OVF(1)) u_eq_d_rem_b (.x(r_eq_d_rem), .y(v_eq_d_rem_b), .ovf(v_eq_d_rem_b_ovf));
-    wire [FMT_EQ_FADE_W_BITS-1:0] mk15_y;
-    wire mk15_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(11), .IN_FRAC(31), .OUT_SIGNED(FMT_EQ_FADE_W_SIGNED), .OUT_INT(FMT_EQ_FADE_W_INT), .OUT_FRAC(FMT_EQ_FADE_W_FRAC), .RND(0), .OVF(1)) u_mk15 (.x(mp), .y(mk15_y), .ovf(mk15_ovf));
-    reg [FMT_EQ_FADE_W_BITS-1:0] mk15_yq;
-    reg mk15_ovq;
-    always @(posedge clk) begin mk15_yq <= mk15_y; mk15_ovq <= mk15_ovf; end
     wire signed [18:0] v_eq_d_fwc_a = $signed({{2{1'b0}}, r_eq_d_fw});
     wire signed [18:0] v_eq_d_fwc_hil = $signed({{2{1'b0}}, m_il_eq_one[0]});
     wire v_eq_d_fwc_hi = v_eq_d_fwc_a > v_eq_d_fwc_hil;
@@ -1628,30 +1429,12 @@ module force_top #(
     wire [FMT_EQ_V_REM_B_BITS-1:0] v_eq_v_rem_b;
     wire v_eq_v_rem_b_ovf;
     fx_resize #(.IN_SIGNED(FMT_EQ_V_REM_SIGNED), .IN_INT(FMT_EQ_V_REM_INT), .IN_FRAC(FMT_EQ_V_REM_FRAC), .OUT_SIGNED(FMT_EQ_V_REM_B_SIGNED), .OUT_INT(FMT_EQ_V_REM_B_INT), .OUT_FRAC(FMT_EQ_V_REM_B_FRAC), .RND(0), .OVF(1)) u_eq_v_rem_b (.x(r_eq_v_rem), .y(v_eq_v_rem_b), .ovf(v_eq_v_rem_b_ovf));
-    wire [FMT_EQ_FADE_W_BITS-1:0] mk16_y;
-    wire mk16_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(12), .IN_FRAC(30), .OUT_SIGNED(FMT_EQ_FADE_W_SIGNED), .OUT_INT(FMT_EQ_FADE_W_INT), .OUT_FRAC(FMT_EQ_FADE_W_FRAC), .RND(0), .OVF(1)) u_mk16 (.x(mp), .y(mk16_y), .ovf(mk16_ovf));
-    reg [FMT_EQ_FADE_W_BITS-1:0] mk16_yq;
-    reg mk16_ovq;
-    always @(posedge clk) begin mk16_yq <= mk16_y; mk16_ovq <= mk16_ovf; end
     wire signed [18:0] v_eq_v_fwc_a = $signed({{2{1'b0}}, r_eq_v_fw});
     wire signed [18:0] v_eq_v_fwc_hil = $signed({{2{1'b0}}, m_il_eq_one[0]});
     wire v_eq_v_fwc_hi = v_eq_v_fwc_a > v_eq_v_fwc_hil;
     wire [FMT_EQ_FADE_W_BITS-1:0] v_eq_v_fwc = v_eq_v_fwc_hi ? v_eq_v_fwc_hil[16:0] : (v_eq_v_fwc_a[16:0]);
     wire [FMT_EQ_FADE_W_BITS-1:0] v_eq_v_tail = r_eq_v_is_off ? {FMT_EQ_FADE_W_BITS{1'b0}} : r_eq_v_fwc;
     wire [FMT_EQ_FADE_V_BITS-1:0] v_eq_fade_v = r_eq_v_is_on ? m_il_eq_one[0] : r_eq_v_tail;
-    wire [FMT_EQ_FADE_BITS-1:0] mk17_y;
-    wire mk17_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(10), .IN_FRAC(32), .OUT_SIGNED(FMT_EQ_FADE_SIGNED), .OUT_INT(FMT_EQ_FADE_INT), .OUT_FRAC(FMT_EQ_FADE_FRAC), .RND(0), .OVF(1)) u_mk17 (.x(mp), .y(mk17_y), .ovf(mk17_ovf));
-    reg [FMT_EQ_FADE_BITS-1:0] mk17_yq;
-    reg mk17_ovq;
-    always @(posedge clk) begin mk17_yq <= mk17_y; mk17_ovq <= mk17_ovf; end
-    wire [FMT_EQ_CANCEL_ACC_BITS-1:0] mk18_y;
-    wire mk18_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(20), .IN_FRAC(22), .OUT_SIGNED(FMT_EQ_CANCEL_ACC_SIGNED), .OUT_INT(FMT_EQ_CANCEL_ACC_INT), .OUT_FRAC(FMT_EQ_CANCEL_ACC_FRAC), .RND(0), .OVF(1)) u_mk18 (.x(mp), .y(mk18_y), .ovf(mk18_ovf));
-    reg [FMT_EQ_CANCEL_ACC_BITS-1:0] mk18_yq;
-    reg mk18_ovq;
-    always @(posedge clk) begin mk18_yq <= mk18_y; mk18_ovq <= mk18_ovf; end
     wire signed [42:0] v_eq_ca_x = $signed({{1{r_eq_ck[41]}}, r_eq_ck}) + $signed({{1{r_eq_cc[41]}}, r_eq_cc});
     wire [FMT_EQ_CANCEL_ACC_BITS-1:0] v_eq_ca;
     wire v_eq_ca_ovf;
@@ -1659,18 +1442,6 @@ module force_top #(
     wire [FMT_EQ_CANCEL_BITS-1:0] v_eq_cancel;
     wire v_eq_cancel_ovf;
     fx_resize #(.IN_SIGNED(FMT_EQ_CANCEL_ACC_SIGNED), .IN_INT(FMT_EQ_CANCEL_ACC_INT), .IN_FRAC(FMT_EQ_CANCEL_ACC_FRAC), .OUT_SIGNED(FMT_EQ_CANCEL_SIGNED), .OUT_INT(FMT_EQ_CANCEL_INT), .OUT_FRAC(FMT_EQ_CANCEL_FRAC), .RND(0), .OVF(1)) u_eq_cancel (.x(r_eq_ca), .y(v_eq_cancel), .ovf(v_eq_cancel_ovf));
-    wire [FMT_EQ_ACC_BITS-1:0] mk19_y;
-    wire mk19_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(20), .IN_FRAC(22), .OUT_SIGNED(FMT_EQ_ACC_SIGNED), .OUT_INT(FMT_EQ_ACC_INT), .OUT_FRAC(FMT_EQ_ACC_FRAC), .RND(0), .OVF(1)) u_mk19 (.x(mp), .y(mk19_y), .ovf(mk19_ovf));
-    reg [FMT_EQ_ACC_BITS-1:0] mk19_yq;
-    reg mk19_ovq;
-    always @(posedge clk) begin mk19_yq <= mk19_y; mk19_ovq <= mk19_ovf; end
-    wire [FMT_EQ_ACC_BITS-1:0] mk20_y;
-    wire mk20_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(21), .IN_FRAC(21), .OUT_SIGNED(FMT_EQ_ACC_SIGNED), .OUT_INT(FMT_EQ_ACC_INT), .OUT_FRAC(FMT_EQ_ACC_FRAC), .RND(0), .OVF(1)) u_mk20 (.x(mp), .y(mk20_y), .ovf(mk20_ovf));
-    reg [FMT_EQ_ACC_BITS-1:0] mk20_yq;
-    reg mk20_ovq;
-    always @(posedge clk) begin mk20_yq <= mk20_y; mk20_ovq <= mk20_ovf; end
     wire signed [43:0] v_eq_acc_x = $signed({{1{r_eq_t1[42]}}, r_eq_t1}) + $signed({{1{r_eq_t2[42]}}, r_eq_t2});
     wire [FMT_EQ_ACC_BITS-1:0] v_eq_acc;
     wire v_eq_acc_ovf;
@@ -1726,12 +1497,6 @@ module force_top #(
     wire [FMT_DFR_BITS-1:0] v_dfr;
     wire v_dfr_ovf;
     fx_resize #(.IN_SIGNED(1), .IN_INT(14), .IN_FRAC(10), .OUT_SIGNED(FMT_DFR_SIGNED), .OUT_INT(FMT_DFR_INT), .OUT_FRAC(FMT_DFR_FRAC), .RND(0), .OVF(1)) u_dfr (.x(v_dfr_x), .y(v_dfr), .ovf(v_dfr_ovf));
-    wire [FMT_PDF_BITS-1:0] mk21_y;
-    wire mk21_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(18), .IN_FRAC(24), .OUT_SIGNED(FMT_PDF_SIGNED), .OUT_INT(FMT_PDF_INT), .OUT_FRAC(FMT_PDF_FRAC), .RND(0), .OVF(1)) u_mk21 (.x(mp), .y(mk21_y), .ovf(mk21_ovf));
-    reg [FMT_PDF_BITS-1:0] mk21_yq;
-    reg mk21_ovq;
-    always @(posedge clk) begin mk21_yq <= mk21_y; mk21_ovq <= mk21_ovf; end
     wire signed [40:0] v_fd_p_x = $signed({{3{r_fd_c[23]}}, r_fd_c, 14'd0}) + $signed({{1{r_pdf[39]}}, r_pdf});
     wire [FMT_FD_P_BITS-1:0] v_fd_p;
     wire v_fd_p_ovf;
@@ -1744,34 +1509,10 @@ module force_top #(
     wire [FMT_DDV_BITS-1:0] v_ddv;
     wire v_ddv_ovf;
     fx_resize #(.IN_SIGNED(1), .IN_INT(20), .IN_FRAC(0), .OUT_SIGNED(FMT_DDV_SIGNED), .OUT_INT(FMT_DDV_INT), .OUT_FRAC(FMT_DDV_FRAC), .RND(0), .OVF(1)) u_ddv (.x(v_ddv_x), .y(v_ddv), .ovf(v_ddv_ovf));
-    wire [FMT_PDV_BITS-1:0] mk22_y;
-    wire mk22_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(28), .IN_FRAC(14), .OUT_SIGNED(FMT_PDV_SIGNED), .OUT_INT(FMT_PDV_INT), .OUT_FRAC(FMT_PDV_FRAC), .RND(0), .OVF(1)) u_mk22 (.x(mp), .y(mk22_y), .ovf(mk22_ovf));
-    reg [FMT_PDV_BITS-1:0] mk22_yq;
-    reg mk22_ovq;
-    always @(posedge clk) begin mk22_yq <= mk22_y; mk22_ovq <= mk22_ovf; end
     wire signed [37:0] v_dv_p_x = $signed({{4{r_dv[19]}}, r_dv, 14'd0}) + $signed({{1{r_pdv[36]}}, r_pdv});
     wire [FMT_DV_P_BITS-1:0] v_dv_p;
     wire v_dv_p_ovf;
     fx_resize #(.IN_SIGNED(1), .IN_INT(23), .IN_FRAC(14), .OUT_SIGNED(FMT_DV_P_SIGNED), .OUT_INT(FMT_DV_P_INT), .OUT_FRAC(FMT_DV_P_FRAC), .RND(0), .OVF(1)) u_dv_p (.x(v_dv_p_x), .y(v_dv_p), .ovf(v_dv_p_ovf));
-    wire [FMT_FF_BITS-1:0] mk23_y;
-    wire mk23_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(-1), .IN_FRAC(43), .OUT_SIGNED(FMT_FF_SIGNED), .OUT_INT(FMT_FF_INT), .OUT_FRAC(FMT_FF_FRAC), .RND(0), .OVF(1)) u_mk23 (.x(mp), .y(mk23_y), .ovf(mk23_ovf));
-    reg [FMT_FF_BITS-1:0] mk23_yq;
-    reg mk23_ovq;
-    always @(posedge clk) begin mk23_yq <= mk23_y; mk23_ovq <= mk23_ovf; end
-    wire [FMT_E_ACC_BITS-1:0] mk24_y;
-    wire mk24_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(4), .IN_FRAC(38), .OUT_SIGNED(FMT_E_ACC_SIGNED), .OUT_INT(FMT_E_ACC_INT), .OUT_FRAC(FMT_E_ACC_FRAC), .RND(0), .OVF(1)) u_mk24 (.x(mp), .y(mk24_y), .ovf(mk24_ovf));
-    reg [FMT_E_ACC_BITS-1:0] mk24_yq;
-    reg mk24_ovq;
-    always @(posedge clk) begin mk24_yq <= mk24_y; mk24_ovq <= mk24_ovf; end
-    wire [FMT_E_ACC_BITS-1:0] mk25_y;
-    wire mk25_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(8), .IN_FRAC(34), .OUT_SIGNED(FMT_E_ACC_SIGNED), .OUT_INT(FMT_E_ACC_INT), .OUT_FRAC(FMT_E_ACC_FRAC), .RND(0), .OVF(1)) u_mk25 (.x(mp), .y(mk25_y), .ovf(mk25_ovf));
-    reg [FMT_E_ACC_BITS-1:0] mk25_yq;
-    reg mk25_ovq;
-    always @(posedge clk) begin mk25_yq <= mk25_y; mk25_ovq <= mk25_ovf; end
     wire signed [42:0] v_ea_x = $signed({{1{r_e1[41]}}, r_e1}) - $signed({{1{r_e2[41]}}, r_e2});
     wire [FMT_E_ACC_BITS-1:0] v_ea;
     wire v_ea_ovf;
@@ -1779,18 +1520,6 @@ module force_top #(
     wire [FMT_EF_BITS-1:0] v_ef;
     wire v_ef_ovf;
     fx_resize #(.IN_SIGNED(FMT_E_ACC_SIGNED), .IN_INT(FMT_E_ACC_INT), .IN_FRAC(FMT_E_ACC_FRAC), .OUT_SIGNED(FMT_EF_SIGNED), .OUT_INT(FMT_EF_INT), .OUT_FRAC(FMT_EF_FRAC), .RND(0), .OVF(1)) u_ef (.x(r_ea), .y(v_ef), .ovf(v_ef_ovf));
-    wire [FMT_UP_T_BITS-1:0] mk26_y;
-    wire mk26_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(21), .IN_FRAC(21), .OUT_SIGNED(FMT_UP_T_SIGNED), .OUT_INT(FMT_UP_T_INT), .OUT_FRAC(FMT_UP_T_FRAC), .RND(0), .OVF(1)) u_mk26 (.x(mp), .y(mk26_y), .ovf(mk26_ovf));
-    reg [FMT_UP_T_BITS-1:0] mk26_yq;
-    reg mk26_ovq;
-    always @(posedge clk) begin mk26_yq <= mk26_y; mk26_ovq <= mk26_ovf; end
-    wire [FMT_UI_T_WIDE_BITS-1:0] mk27_y;
-    wire mk27_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(15), .IN_FRAC(27), .OUT_SIGNED(FMT_UI_T_WIDE_SIGNED), .OUT_INT(FMT_UI_T_WIDE_INT), .OUT_FRAC(FMT_UI_T_WIDE_FRAC), .RND(0), .OVF(1)) u_mk27 (.x(mp), .y(mk27_y), .ovf(mk27_ovf));
-    reg [FMT_UI_T_WIDE_BITS-1:0] mk27_yq;
-    reg mk27_ovq;
-    always @(posedge clk) begin mk27_yq <= mk27_y; mk27_ovq <= mk27_ovf; end
     wire signed [43:0] v_ui_s_a = $signed({{2{r_ui_t_wide[41]}}, r_ui_t_wide});
     wire signed [43:0] v_ui_s_l = $signed({{2{m_il_ui_lim[0][41]}}, m_il_ui_lim[0]});
     wire signed [43:0] v_ui_s_nl = -v_ui_s_l;
@@ -1800,12 +1529,6 @@ module force_top #(
     wire [FMT_UI_T_BITS-1:0] v_ui_t;
     wire v_ui_t_ovf;
     fx_resize #(.IN_SIGNED(FMT_UI_T_WIDE_SIGNED), .IN_INT(FMT_UI_T_WIDE_INT), .IN_FRAC(FMT_UI_T_WIDE_FRAC), .OUT_SIGNED(FMT_UI_T_SIGNED), .OUT_INT(FMT_UI_T_INT), .OUT_FRAC(FMT_UI_T_FRAC), .RND(0), .OVF(1)) u_ui_t (.x(r_ui_s), .y(v_ui_t), .ovf(v_ui_t_ovf));
-    wire [FMT_UD_T_BITS-1:0] mk28_y;
-    wire mk28_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(16), .IN_FRAC(26), .OUT_SIGNED(FMT_UD_T_SIGNED), .OUT_INT(FMT_UD_T_INT), .OUT_FRAC(FMT_UD_T_FRAC), .RND(0), .OVF(1)) u_mk28 (.x(mp), .y(mk28_y), .ovf(mk28_ovf));
-    reg [FMT_UD_T_BITS-1:0] mk28_yq;
-    reg mk28_ovq;
-    always @(posedge clk) begin mk28_yq <= mk28_y; mk28_ovq <= mk28_ovf; end
     wire signed [42:0] v_utr1_x = $signed({{2{r_up_t[33]}}, r_up_t, 7'd0}) + $signed({{1{r_ui_t[41]}}, r_ui_t});
     wire [FMT_UTR_ACC_BITS-1:0] v_utr1;
     wire v_utr1_ovf;
@@ -1820,56 +1543,6 @@ module force_top #(
     wire [FMT_KFF_B_BITS-1:0] v_kff_b;
     wire v_kff_b_ovf;
     fx_resize #(.IN_SIGNED(FMT_KFF_SIGNED), .IN_INT(FMT_KFF_INT), .IN_FRAC(FMT_KFF_FRAC), .OUT_SIGNED(FMT_KFF_B_SIGNED), .OUT_INT(FMT_KFF_B_INT), .OUT_FRAC(FMT_KFF_B_FRAC), .RND(0), .OVF(1)) u_kff_b (.x(r_kff_cur), .y(v_kff_b), .ovf(v_kff_b_ovf));
-    wire [FMT_R_TERM_BITS-1:0] mk29_y;
-    wire mk29_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(-3), .IN_FRAC(45), .OUT_SIGNED(FMT_R_TERM_SIGNED), .OUT_INT(FMT_R_TERM_INT), .OUT_FRAC(FMT_R_TERM_FRAC), .RND(0), .OVF(1)) u_mk29 (.x(mp), .y(mk29_y), .ovf(mk29_ovf));
-    reg [FMT_R_TERM_BITS-1:0] mk29_yq;
-    reg mk29_ovq;
-    always @(posedge clk) begin mk29_yq <= mk29_y; mk29_ovq <= mk29_ovf; end
-    wire [FMT_R_TERM_BITS-1:0] mk30_y;
-    wire mk30_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(-1), .IN_FRAC(43), .OUT_SIGNED(FMT_R_TERM_SIGNED), .OUT_INT(FMT_R_TERM_INT), .OUT_FRAC(FMT_R_TERM_FRAC), .RND(0), .OVF(1)) u_mk30 (.x(mp), .y(mk30_y), .ovf(mk30_ovf));
-    reg [FMT_R_TERM_BITS-1:0] mk30_yq;
-    reg mk30_ovq;
-    always @(posedge clk) begin mk30_yq <= mk30_y; mk30_ovq <= mk30_ovf; end
-    wire [FMT_R_TERM_BITS-1:0] mk31_y;
-    wire mk31_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(-2), .IN_FRAC(44), .OUT_SIGNED(FMT_R_TERM_SIGNED), .OUT_INT(FMT_R_TERM_INT), .OUT_FRAC(FMT_R_TERM_FRAC), .RND(0), .OVF(1)) u_mk31 (.x(mp), .y(mk31_y), .ovf(mk31_ovf));
-    reg [FMT_R_TERM_BITS-1:0] mk31_yq;
-    reg mk31_ovq;
-    always @(posedge clk) begin mk31_yq <= mk31_y; mk31_ovq <= mk31_ovf; end
-    wire [FMT_R_TERM_BITS-1:0] mk32_y;
-    wire mk32_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(0), .IN_FRAC(42), .OUT_SIGNED(FMT_R_TERM_SIGNED), .OUT_INT(FMT_R_TERM_INT), .OUT_FRAC(FMT_R_TERM_FRAC), .RND(0), .OVF(1)) u_mk32 (.x(mp), .y(mk32_y), .ovf(mk32_ovf));
-    reg [FMT_R_TERM_BITS-1:0] mk32_yq;
-    reg mk32_ovq;
-    always @(posedge clk) begin mk32_yq <= mk32_y; mk32_ovq <= mk32_ovf; end
-    wire [FMT_R_TERM_BITS-1:0] mk33_y;
-    wire mk33_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(-15), .IN_FRAC(57), .OUT_SIGNED(FMT_R_TERM_SIGNED), .OUT_INT(FMT_R_TERM_INT), .OUT_FRAC(FMT_R_TERM_FRAC), .RND(0), .OVF(1)) u_mk33 (.x(mp), .y(mk33_y), .ovf(mk33_ovf));
-    reg [FMT_R_TERM_BITS-1:0] mk33_yq;
-    reg mk33_ovq;
-    always @(posedge clk) begin mk33_yq <= mk33_y; mk33_ovq <= mk33_ovf; end
-    wire signed [40:0] v_qa1_x = $signed({{1{r_r_rate[39]}}, r_r_rate}) + $signed({{1{r_r_kf[39]}}, r_r_kf});
-    wire [FMT_QV_ACC_BITS-1:0] v_qa1;
-    wire v_qa1_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(0), .IN_FRAC(40), .OUT_SIGNED(FMT_QV_ACC_SIGNED), .OUT_INT(FMT_QV_ACC_INT), .OUT_FRAC(FMT_QV_ACC_FRAC), .RND(0), .OVF(1)) u_qa1 (.x(v_qa1_x), .y(v_qa1), .ovf(v_qa1_ovf));
-    wire signed [40:0] v_qa2_x = $signed({{1{r_qa1[39]}}, r_qa1}) - $signed({{1{r_r_kf_f[39]}}, r_r_kf_f});
-    wire [FMT_QV_ACC_BITS-1:0] v_qa2;
-    wire v_qa2_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(0), .IN_FRAC(40), .OUT_SIGNED(FMT_QV_ACC_SIGNED), .OUT_INT(FMT_QV_ACC_INT), .OUT_FRAC(FMT_QV_ACC_FRAC), .RND(0), .OVF(1)) u_qa2 (.x(v_qa2_x), .y(v_qa2), .ovf(v_qa2_ovf));
-    wire signed [40:0] v_qa3_x = $signed({{1{r_qa2[39]}}, r_qa2}) + $signed({{1{r_r_trim[39]}}, r_r_trim});
-    wire [FMT_QV_ACC_BITS-1:0] v_qa3;
-    wire v_qa3_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(0), .IN_FRAC(40), .OUT_SIGNED(FMT_QV_ACC_SIGNED), .OUT_INT(FMT_QV_ACC_INT), .OUT_FRAC(FMT_QV_ACC_FRAC), .RND(0), .OVF(1)) u_qa3 (.x(v_qa3_x), .y(v_qa3), .ovf(v_qa3_ovf));
-    wire signed [40:0] v_qa4_x = $signed({{1{r_qa3[39]}}, r_qa3}) + $signed({{1{r_r_ff[39]}}, r_r_ff});
-    wire [FMT_QV_ACC_BITS-1:0] v_qa4;
-    wire v_qa4_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(0), .IN_FRAC(40), .OUT_SIGNED(FMT_QV_ACC_SIGNED), .OUT_INT(FMT_QV_ACC_INT), .OUT_FRAC(FMT_QV_ACC_FRAC), .RND(0), .OVF(1)) u_qa4 (.x(v_qa4_x), .y(v_qa4), .ovf(v_qa4_ovf));
-    wire signed [40:0] v_qv_acc_x = $signed({{1{r_qa4[39]}}, r_qa4}) + $signed({{1{r_r_leak[39]}}, r_r_leak});
-    wire [FMT_QV_ACC_BITS-1:0] v_qv_acc;
-    wire v_qv_acc_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(0), .IN_FRAC(40), .OUT_SIGNED(FMT_QV_ACC_SIGNED), .OUT_INT(FMT_QV_ACC_INT), .OUT_FRAC(FMT_QV_ACC_FRAC), .RND(0), .OVF(1)) u_qv_acc (.x(v_qv_acc_x), .y(v_qv_acc), .ovf(v_qv_acc_ovf));
     wire signed [41:0] v_qv_s_a = $signed({{2{r_qv_acc[39]}}, r_qv_acc});
     wire signed [41:0] v_qv_s_l = $signed({{2{m_il_qv_lim[0][39]}}, m_il_qv_lim[0]});
     wire signed [41:0] v_qv_s_nl = -v_qv_s_l;
@@ -1879,12 +1552,6 @@ module force_top #(
     wire [FMT_QV_BITS-1:0] v_qv;
     wire v_qv_ovf;
     fx_resize #(.IN_SIGNED(FMT_QV_ACC_SIGNED), .IN_INT(FMT_QV_ACC_INT), .IN_FRAC(FMT_QV_ACC_FRAC), .OUT_SIGNED(FMT_QV_SIGNED), .OUT_INT(FMT_QV_INT), .OUT_FRAC(FMT_QV_FRAC), .RND(0), .OVF(1)) u_qv (.x(r_qv_s), .y(v_qv), .ovf(v_qv_ovf));
-    wire [FMT_PL_N_BITS-1:0] mk34_y;
-    wire mk34_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(4), .IN_FRAC(38), .OUT_SIGNED(FMT_PL_N_SIGNED), .OUT_INT(FMT_PL_N_INT), .OUT_FRAC(FMT_PL_N_FRAC), .RND(0), .OVF(1)) u_mk34 (.x(mp), .y(mk34_y), .ovf(mk34_ovf));
-    reg [FMT_PL_N_BITS-1:0] mk34_yq;
-    reg mk34_ovq;
-    always @(posedge clk) begin mk34_yq <= mk34_y; mk34_ovq <= mk34_ovf; end
     wire v_qv_pos = $signed({{2{r_qv[24]}}, r_qv}) >= 27'sd0;
     wire signed [24:0] v_rad_sub_x = $signed({{1{m_il_one[0][23]}}, m_il_one[0]}) - $signed({{2{r_pl_n[22]}}, r_pl_n});
     wire [FMT_RAD_W_BITS-1:0] v_rad_sub;
@@ -1903,12 +1570,6 @@ module force_top #(
     wire [FMT_RAD_BITS-1:0] v_rad;
     wire v_rad_ovf;
     fx_resize #(.IN_SIGNED(FMT_RAD_W_SIGNED), .IN_INT(FMT_RAD_W_INT), .IN_FRAC(FMT_RAD_W_FRAC), .OUT_SIGNED(FMT_RAD_SIGNED), .OUT_INT(FMT_RAD_INT), .OUT_FRAC(FMT_RAD_FRAC), .RND(0), .OVF(1)) u_rad (.x(r_rad_f), .y(v_rad), .ovf(v_rad_ovf));
-    wire [FMT_XV_W_BITS-1:0] mk35_y;
-    wire mk35_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(1), .IN_FRAC(41), .OUT_SIGNED(FMT_XV_W_SIGNED), .OUT_INT(FMT_XV_W_INT), .OUT_FRAC(FMT_XV_W_FRAC), .RND(0), .OVF(1)) u_mk35 (.x(mp), .y(mk35_y), .ovf(mk35_ovf));
-    reg [FMT_XV_W_BITS-1:0] mk35_yq;
-    reg mk35_ovq;
-    always @(posedge clk) begin mk35_yq <= mk35_y; mk35_ovq <= mk35_ovf; end
     wire signed [29:0] v_xv_s_a = $signed({{2{r_xv_w[27]}}, r_xv_w});
     wire signed [29:0] v_xv_s_l = $signed({{2{m_il_xv_max[0][27]}}, m_il_xv_max[0]});
     wire signed [29:0] v_xv_s_nl = -v_xv_s_l;
@@ -1922,42 +1583,6 @@ module force_top #(
     wire [FMT_DXV_BITS-1:0] v_dxv;
     wire v_dxv_ovf;
     fx_resize #(.IN_SIGNED(1), .IN_INT(-5), .IN_FRAC(26), .OUT_SIGNED(FMT_DXV_SIGNED), .OUT_INT(FMT_DXV_INT), .OUT_FRAC(FMT_DXV_FRAC), .RND(0), .OVF(1)) u_dxv (.x(v_dxv_x), .y(v_dxv), .ovf(v_dxv_ovf));
-    wire [FMT_U_ACC_BITS-1:0] mk36_y;
-    wire mk36_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(9), .IN_FRAC(33), .OUT_SIGNED(FMT_U_ACC_SIGNED), .OUT_INT(FMT_U_ACC_INT), .OUT_FRAC(FMT_U_ACC_FRAC), .RND(0), .OVF(1)) u_mk36 (.x(mp), .y(mk36_y), .ovf(mk36_ovf));
-    reg [FMT_U_ACC_BITS-1:0] mk36_yq;
-    reg mk36_ovq;
-    always @(posedge clk) begin mk36_yq <= mk36_y; mk36_ovq <= mk36_ovf; end
-    wire [FMT_U_ACC_BITS-1:0] mk37_y;
-    wire mk37_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(15), .IN_FRAC(27), .OUT_SIGNED(FMT_U_ACC_SIGNED), .OUT_INT(FMT_U_ACC_INT), .OUT_FRAC(FMT_U_ACC_FRAC), .RND(0), .OVF(1)) u_mk37 (.x(mp), .y(mk37_y), .ovf(mk37_ovf));
-    reg [FMT_U_ACC_BITS-1:0] mk37_yq;
-    reg mk37_ovq;
-    always @(posedge clk) begin mk37_yq <= mk37_y; mk37_ovq <= mk37_ovf; end
-    wire [FMT_U_ACC_BITS-1:0] mk38_y;
-    wire mk38_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(14), .IN_FRAC(28), .OUT_SIGNED(FMT_U_ACC_SIGNED), .OUT_INT(FMT_U_ACC_INT), .OUT_FRAC(FMT_U_ACC_FRAC), .RND(0), .OVF(1)) u_mk38 (.x(mp), .y(mk38_y), .ovf(mk38_ovf));
-    reg [FMT_U_ACC_BITS-1:0] mk38_yq;
-    reg mk38_ovq;
-    always @(posedge clk) begin mk38_yq <= mk38_y; mk38_ovq <= mk38_ovf; end
-    wire [FMT_U_ACC_BITS-1:0] mk39_y;
-    wire mk39_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(13), .IN_FRAC(29), .OUT_SIGNED(FMT_U_ACC_SIGNED), .OUT_INT(FMT_U_ACC_INT), .OUT_FRAC(FMT_U_ACC_FRAC), .RND(0), .OVF(1)) u_mk39 (.x(mp), .y(mk39_y), .ovf(mk39_ovf));
-    reg [FMT_U_ACC_BITS-1:0] mk39_yq;
-    reg mk39_ovq;
-    always @(posedge clk) begin mk39_yq <= mk39_y; mk39_ovq <= mk39_ovf; end
-    wire signed [46:0] v_uacc1_x = $signed({{1{r_u1[45]}}, r_u1}) + $signed({{1{r_u2[45]}}, r_u2});
-    wire [FMT_U_ACC_BITS-1:0] v_uacc1;
-    wire v_uacc1_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(13), .IN_FRAC(33), .OUT_SIGNED(FMT_U_ACC_SIGNED), .OUT_INT(FMT_U_ACC_INT), .OUT_FRAC(FMT_U_ACC_FRAC), .RND(0), .OVF(1)) u_uacc1 (.x(v_uacc1_x), .y(v_uacc1), .ovf(v_uacc1_ovf));
-    wire signed [46:0] v_uacc2_x = $signed({{1{r_uacc1[45]}}, r_uacc1}) + $signed({{1{r_u3[45]}}, r_u3});
-    wire [FMT_U_ACC_BITS-1:0] v_uacc2;
-    wire v_uacc2_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(13), .IN_FRAC(33), .OUT_SIGNED(FMT_U_ACC_SIGNED), .OUT_INT(FMT_U_ACC_INT), .OUT_FRAC(FMT_U_ACC_FRAC), .RND(0), .OVF(1)) u_uacc2 (.x(v_uacc2_x), .y(v_uacc2), .ovf(v_uacc2_ovf));
-    wire signed [46:0] v_u_acc_x = $signed({{1{r_uacc2[45]}}, r_uacc2}) - $signed({{1{r_u4[45]}}, r_u4});
-    wire [FMT_U_ACC_BITS-1:0] v_u_acc;
-    wire v_u_acc_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(13), .IN_FRAC(33), .OUT_SIGNED(FMT_U_ACC_SIGNED), .OUT_INT(FMT_U_ACC_INT), .OUT_FRAC(FMT_U_ACC_FRAC), .RND(0), .OVF(1)) u_u_acc (.x(v_u_acc_x), .y(v_u_acc), .ovf(v_u_acc_ovf));
     wire signed [47:0] v_u_s_a = $signed({{2{r_u_acc[45]}}, r_u_acc});
     wire signed [47:0] v_u_s_l = $signed({{2{m_il_umax_acc[0][45]}}, m_il_umax_acc[0]});
     wire signed [47:0] v_u_s_nl = -v_u_s_l;
@@ -1967,12 +1592,6 @@ module force_top #(
     wire [FMT_U_BITS-1:0] v_u;
     wire v_u_ovf;
     fx_resize #(.IN_SIGNED(FMT_U_ACC_SIGNED), .IN_INT(FMT_U_ACC_INT), .IN_FRAC(FMT_U_ACC_FRAC), .OUT_SIGNED(FMT_U_SIGNED), .OUT_INT(FMT_U_INT), .OUT_FRAC(FMT_U_FRAC), .RND(0), .OVF(1)) u_u (.x(r_u_s), .y(v_u), .ovf(v_u_ovf));
-    wire [FMT_DV2_BITS-1:0] mk40_y;
-    wire mk40_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(44), .IN_FRAC(-2), .OUT_SIGNED(FMT_DV2_SIGNED), .OUT_INT(FMT_DV2_INT), .OUT_FRAC(FMT_DV2_FRAC), .RND(0), .OVF(1)) u_mk40 (.x(mp), .y(mk40_y), .ovf(mk40_ovf));
-    reg [FMT_DV2_BITS-1:0] mk40_yq;
-    reg mk40_ovq;
-    always @(posedge clk) begin mk40_yq <= mk40_y; mk40_ovq <= mk40_ovf; end
     wire signed [43:0] v_ddm_x = $signed({{2{1'b0}}, r_dv2, 6'd0}) - $signed({{1{fs_dvms_cur[42]}}, fs_dvms_cur});
     wire [FMT_DDM_BITS-1:0] v_ddm;
     wire v_ddm_ovf;
@@ -1980,12 +1599,6 @@ module force_top #(
     wire [FMT_DDM_B_BITS-1:0] v_ddm_b;
     wire v_ddm_b_ovf;
     fx_resize #(.IN_SIGNED(FMT_DDM_SIGNED), .IN_INT(FMT_DDM_INT), .IN_FRAC(FMT_DDM_FRAC), .OUT_SIGNED(FMT_DDM_B_SIGNED), .OUT_INT(FMT_DDM_B_INT), .OUT_FRAC(FMT_DDM_B_FRAC), .RND(0), .OVF(1)) u_ddm_b (.x(r_ddm), .y(v_ddm_b), .ovf(v_ddm_b_ovf));
-    wire [FMT_DMS_INC_BITS-1:0] mk41_y;
-    wire mk41_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(39), .IN_FRAC(3), .OUT_SIGNED(FMT_DMS_INC_SIGNED), .OUT_INT(FMT_DMS_INC_INT), .OUT_FRAC(FMT_DMS_INC_FRAC), .RND(0), .OVF(1)) u_mk41 (.x(mp), .y(mk41_y), .ovf(mk41_ovf));
-    reg [FMT_DMS_INC_BITS-1:0] mk41_yq;
-    reg mk41_ovq;
-    always @(posedge clk) begin mk41_yq <= mk41_y; mk41_ovq <= mk41_ovf; end
     wire signed [43:0] v_dvms_x = $signed({{1{fs_dvms_cur[42]}}, fs_dvms_cur}) + $signed({{1{r_dms_inc[42]}}, r_dms_inc});
     wire [FMT_DVMS_BITS-1:0] v_dvms;
     wire v_dvms_ovf;
@@ -1994,27 +1607,9 @@ module force_top #(
     wire signed [44:0] v_dvms_f_lol = $signed({{2{m_il_dvms_floor[0][42]}}, m_il_dvms_floor[0]});
     wire v_dvms_f_lo = v_dvms_f_a < v_dvms_f_lol;
     wire [FMT_DVMS_F_BITS-1:0] v_dvms_f = v_dvms_f_lo ? v_dvms_f_lol[42:0] : (v_dvms_f_a[42:0]);
-    wire [FMT_W_AD_BITS-1:0] mk42_y;
-    wire mk42_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(-7), .IN_FRAC(49), .OUT_SIGNED(FMT_W_AD_SIGNED), .OUT_INT(FMT_W_AD_INT), .OUT_FRAC(FMT_W_AD_FRAC), .RND(0), .OVF(1)) u_mk42 (.x(mp), .y(mk42_y), .ovf(mk42_ovf));
-    reg [FMT_W_AD_BITS-1:0] mk42_yq;
-    reg mk42_ovq;
-    always @(posedge clk) begin mk42_yq <= mk42_y; mk42_ovq <= mk42_ovf; end
-    wire [FMT_ED_BITS-1:0] mk43_y;
-    wire mk43_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(30), .IN_FRAC(12), .OUT_SIGNED(FMT_ED_SIGNED), .OUT_INT(FMT_ED_INT), .OUT_FRAC(FMT_ED_FRAC), .RND(0), .OVF(1)) u_mk43 (.x(mp), .y(mk43_y), .ovf(mk43_ovf));
-    reg [FMT_ED_BITS-1:0] mk43_yq;
-    reg mk43_ovq;
-    always @(posedge clk) begin mk43_yq <= mk43_y; mk43_ovq <= mk43_ovf; end
     wire [FMT_ED_B_BITS-1:0] v_ed_b;
     wire v_ed_b_ovf;
     fx_resize #(.IN_SIGNED(FMT_ED_SIGNED), .IN_INT(FMT_ED_INT), .IN_FRAC(FMT_ED_FRAC), .OUT_SIGNED(FMT_ED_B_SIGNED), .OUT_INT(FMT_ED_B_INT), .OUT_FRAC(FMT_ED_B_FRAC), .RND(0), .OVF(1)) u_ed_b (.x(r_ed), .y(v_ed_b), .ovf(v_ed_b_ovf));
-    wire [FMT_INC_W_BITS-1:0] mk44_y;
-    wire mk44_ovf;
-    fx_resize #(.IN_SIGNED(1), .IN_INT(13), .IN_FRAC(29), .OUT_SIGNED(FMT_INC_W_SIGNED), .OUT_INT(FMT_INC_W_INT), .OUT_FRAC(FMT_INC_W_FRAC), .RND(0), .OVF(1)) u_mk44 (.x(mp), .y(mk44_y), .ovf(mk44_ovf));
-    reg [FMT_INC_W_BITS-1:0] mk44_yq;
-    reg mk44_ovq;
-    always @(posedge clk) begin mk44_yq <= mk44_y; mk44_ovq <= mk44_ovf; end
     wire signed [44:0] v_inc_s_a = $signed({{2{r_inc_w[42]}}, r_inc_w});
     wire signed [44:0] v_inc_s_l = $signed({{2{m_il_inc_lim[0][42]}}, m_il_inc_lim[0]});
     wire signed [44:0] v_inc_s_nl = -v_inc_s_l;
@@ -2049,168 +1644,226 @@ module force_top #(
     wire [FMT_KFF_BITS-1:0] v_kff_next;
     wire v_kff_next_ovf;
     fx_resize #(.IN_SIGNED(FMT_KFF_SUM_SIGNED), .IN_INT(FMT_KFF_SUM_INT), .IN_FRAC(FMT_KFF_SUM_FRAC), .OUT_SIGNED(FMT_KFF_SIGNED), .OUT_INT(FMT_KFF_INT), .OUT_FRAC(FMT_KFF_FRAC), .RND(0), .OVF(1)) u_kff_next (.x(r_kff_c), .y(v_kff_next), .ovf(v_kff_next_ovf));
+    wire signed [22:0] v_pf0_0_a = $signed({{2{gp_y_x_wide[20]}}, gp_y_x_wide});
+    wire signed [22:0] v_pf0_0_l = $signed({{7{m_clip[0][15]}}, m_clip[0]});
+    wire signed [22:0] v_pf0_0_nl = -v_pf0_0_l;
+    wire v_pf0_0_hi = v_pf0_0_a > v_pf0_0_l;
+    wire v_pf0_0_lo = v_pf0_0_a < v_pf0_0_nl;
+    wire [FMT_X_WIDE_BITS-1:0] v_pf0_0 = v_pf0_0_hi ? v_pf0_0_l[20:0] : (v_pf0_0_lo ? v_pf0_0_nl[20:0] : gp_y_x_wide);
+    wire [FMT_X_BITS-1:0] v_pf0_1;
+    wire v_pf0_1_ovf;
+    fx_resize #(.IN_SIGNED(FMT_X_WIDE_SIGNED), .IN_INT(FMT_X_WIDE_INT), .IN_FRAC(FMT_X_WIDE_FRAC), .OUT_SIGNED(FMT_X_SIGNED), .OUT_INT(FMT_X_INT), .OUT_FRAC(FMT_X_FRAC), .RND(0), .OVF(1)) u_pf0_1 (.x(v_pf0_0), .y(v_pf0_1), .ovf(v_pf0_1_ovf));
+    wire signed [20:0] v_o_ms04_x = $signed({{2{1'b0}}, r_o_ms04}) + $signed({{4{1'b0}}, g_mu});
+    wire [FMT_MU_SUM_BITS-1:0] v_o_ms04;
+    wire v_o_ms04_ovf;
+    fx_resize #(.IN_SIGNED(1), .IN_INT(4), .IN_FRAC(16), .OUT_SIGNED(FMT_MU_SUM_SIGNED), .OUT_INT(FMT_MU_SUM_INT), .OUT_FRAC(FMT_MU_SUM_FRAC), .RND(0), .OVF(1)) u_o_ms04 (.x(v_o_ms04_x), .y(v_o_ms04), .ovf(v_o_ms04_ovf));
+    wire signed [20:0] v_o_ms14_x = $signed({{2{1'b0}}, r_o_ms14}) + $signed({{4{1'b0}}, g_mu});
+    wire [FMT_MU_SUM_BITS-1:0] v_o_ms14;
+    wire v_o_ms14_ovf;
+    fx_resize #(.IN_SIGNED(1), .IN_INT(4), .IN_FRAC(16), .OUT_SIGNED(FMT_MU_SUM_SIGNED), .OUT_INT(FMT_MU_SUM_INT), .OUT_FRAC(FMT_MU_SUM_FRAC), .RND(0), .OVF(1)) u_o_ms14 (.x(v_o_ms14_x), .y(v_o_ms14), .ovf(v_o_ms14_ovf));
+    wire signed [20:0] v_o_ms24_x = $signed({{2{1'b0}}, r_o_ms24}) + $signed({{4{1'b0}}, g_mu});
+    wire [FMT_MU_SUM_BITS-1:0] v_o_ms24;
+    wire v_o_ms24_ovf;
+    fx_resize #(.IN_SIGNED(1), .IN_INT(4), .IN_FRAC(16), .OUT_SIGNED(FMT_MU_SUM_SIGNED), .OUT_INT(FMT_MU_SUM_INT), .OUT_FRAC(FMT_MU_SUM_FRAC), .RND(0), .OVF(1)) u_o_ms24 (.x(v_o_ms24_x), .y(v_o_ms24), .ovf(v_o_ms24_ovf));
+    wire signed [20:0] v_o_ms34_x = $signed({{2{1'b0}}, r_o_ms34}) + $signed({{4{1'b0}}, g_mu});
+    wire [FMT_MU_SUM_BITS-1:0] v_o_ms34;
+    wire v_o_ms34_ovf;
+    fx_resize #(.IN_SIGNED(1), .IN_INT(4), .IN_FRAC(16), .OUT_SIGNED(FMT_MU_SUM_SIGNED), .OUT_INT(FMT_MU_SUM_INT), .OUT_FRAC(FMT_MU_SUM_FRAC), .RND(0), .OVF(1)) u_o_ms34 (.x(v_o_ms34_x), .y(v_o_ms34), .ovf(v_o_ms34_ovf));
+    wire signed [40:0] v_qv_acc_x = $signed({{1{r_qv_acc[39]}}, r_qv_acc}) + $signed({{1{gp_y_r_term[39]}}, gp_y_r_term});
+    wire [FMT_QV_ACC_BITS-1:0] v_qv_acc;
+    wire v_qv_acc_ovf;
+    fx_resize #(.IN_SIGNED(1), .IN_INT(0), .IN_FRAC(40), .OUT_SIGNED(FMT_QV_ACC_SIGNED), .OUT_INT(FMT_QV_ACC_INT), .OUT_FRAC(FMT_QV_ACC_FRAC), .RND(0), .OVF(1)) u_qv_acc (.x(v_qv_acc_x), .y(v_qv_acc), .ovf(v_qv_acc_ovf));
+    wire signed [40:0] v_qv_acc_sub_x = $signed({{1{r_qv_acc[39]}}, r_qv_acc}) - $signed({{1{gp_y_r_term[39]}}, gp_y_r_term});
+    wire [FMT_QV_ACC_BITS-1:0] v_qv_acc_sub;
+    wire v_qv_acc_sub_ovf;
+    fx_resize #(.IN_SIGNED(1), .IN_INT(0), .IN_FRAC(40), .OUT_SIGNED(FMT_QV_ACC_SIGNED), .OUT_INT(FMT_QV_ACC_INT), .OUT_FRAC(FMT_QV_ACC_FRAC), .RND(0), .OVF(1)) u_qv_acc_sub (.x(v_qv_acc_sub_x), .y(v_qv_acc_sub), .ovf(v_qv_acc_sub_ovf));
+    wire signed [38:0] v_o_qa04_x = $signed({{2{1'b0}}, r_o_qa04}) + $signed({{5{1'b0}}, gp_y_nu_sq});
+    wire [FMT_Q_ACC_BITS-1:0] v_o_qa04;
+    wire v_o_qa04_ovf;
+    fx_resize #(.IN_SIGNED(1), .IN_INT(6), .IN_FRAC(32), .OUT_SIGNED(FMT_Q_ACC_SIGNED), .OUT_INT(FMT_Q_ACC_INT), .OUT_FRAC(FMT_Q_ACC_FRAC), .RND(0), .OVF(1)) u_o_qa04 (.x(v_o_qa04_x), .y(v_o_qa04), .ovf(v_o_qa04_ovf));
+    wire signed [38:0] v_o_qa14_x = $signed({{2{1'b0}}, r_o_qa14}) + $signed({{5{1'b0}}, gp_y_nu_sq});
+    wire [FMT_Q_ACC_BITS-1:0] v_o_qa14;
+    wire v_o_qa14_ovf;
+    fx_resize #(.IN_SIGNED(1), .IN_INT(6), .IN_FRAC(32), .OUT_SIGNED(FMT_Q_ACC_SIGNED), .OUT_INT(FMT_Q_ACC_INT), .OUT_FRAC(FMT_Q_ACC_FRAC), .RND(0), .OVF(1)) u_o_qa14 (.x(v_o_qa14_x), .y(v_o_qa14), .ovf(v_o_qa14_ovf));
+    wire signed [38:0] v_o_qa24_x = $signed({{2{1'b0}}, r_o_qa24}) + $signed({{5{1'b0}}, gp_y_nu_sq});
+    wire [FMT_Q_ACC_BITS-1:0] v_o_qa24;
+    wire v_o_qa24_ovf;
+    fx_resize #(.IN_SIGNED(1), .IN_INT(6), .IN_FRAC(32), .OUT_SIGNED(FMT_Q_ACC_SIGNED), .OUT_INT(FMT_Q_ACC_INT), .OUT_FRAC(FMT_Q_ACC_FRAC), .RND(0), .OVF(1)) u_o_qa24 (.x(v_o_qa24_x), .y(v_o_qa24), .ovf(v_o_qa24_ovf));
+    wire signed [38:0] v_o_qa34_x = $signed({{2{1'b0}}, r_o_qa34}) + $signed({{5{1'b0}}, gp_y_nu_sq});
+    wire [FMT_Q_ACC_BITS-1:0] v_o_qa34;
+    wire v_o_qa34_ovf;
+    fx_resize #(.IN_SIGNED(1), .IN_INT(6), .IN_FRAC(32), .OUT_SIGNED(FMT_Q_ACC_SIGNED), .OUT_INT(FMT_Q_ACC_INT), .OUT_FRAC(FMT_Q_ACC_FRAC), .RND(0), .OVF(1)) u_o_qa34 (.x(v_o_qa34_x), .y(v_o_qa34), .ovf(v_o_qa34_ovf));
+    wire signed [46:0] v_u_acc_x = $signed({{1{r_u_acc[45]}}, r_u_acc}) + $signed({{1{gp_y_u_acc[45]}}, gp_y_u_acc});
+    wire [FMT_U_ACC_BITS-1:0] v_u_acc;
+    wire v_u_acc_ovf;
+    fx_resize #(.IN_SIGNED(1), .IN_INT(13), .IN_FRAC(33), .OUT_SIGNED(FMT_U_ACC_SIGNED), .OUT_INT(FMT_U_ACC_INT), .OUT_FRAC(FMT_U_ACC_FRAC), .RND(0), .OVF(1)) u_u_acc (.x(v_u_acc_x), .y(v_u_acc), .ovf(v_u_acc_ovf));
+    wire signed [46:0] v_u_acc_sub_x = $signed({{1{r_u_acc[45]}}, r_u_acc}) - $signed({{1{gp_y_u_acc[45]}}, gp_y_u_acc});
+    wire [FMT_U_ACC_BITS-1:0] v_u_acc_sub;
+    wire v_u_acc_sub_ovf;
+    fx_resize #(.IN_SIGNED(1), .IN_INT(13), .IN_FRAC(33), .OUT_SIGNED(FMT_U_ACC_SIGNED), .OUT_INT(FMT_U_ACC_INT), .OUT_FRAC(FMT_U_ACC_FRAC), .RND(0), .OVF(1)) u_u_acc_sub (.x(v_u_acc_sub_x), .y(v_u_acc_sub), .ovf(v_u_acc_sub_ovf));
+    initial begin r_o_ms04 = 0; r_o_ms14 = 0; r_o_ms24 = 0; r_o_ms34 = 0; r_o_qa04 = 0; r_o_qa14 = 0; r_o_qa24 = 0; r_o_qa34 = 0; r_qv_acc = 0; r_u_acc = 0; end
     // ---- the multiplier's operands: ma / mb <= the source whose select is set; a select is
     // registered in the cycle before its product's issue state (the body's state 0 follows the
     // hand-over state T or the idle start)
     reg [66:0] ma_sel;
     always @(posedge clk) begin
-        ma_sel[0] <= (body && st == 9'd5) || (body && st == 9'd19);
-        ma_sel[1] <= (body && st == 9'd48) || (body && st == 9'd49) || (body && st == 9'd51) || (body && st == 9'd52) || (body && st == 9'd54);
-        ma_sel[2] <= (body && st == 9'd53);
-        ma_sel[3] <= (body && st == 9'd55);
-        ma_sel[4] <= (body && st == 9'd56);
-        ma_sel[5] <= (body && st == 9'd57);
-        ma_sel[6] <= (body && st == 9'd58);
-        ma_sel[7] <= (body && st == 9'd8) || (body && st == 9'd17) || (body && st == 9'd23);
-        ma_sel[8] <= (body && st == 9'd66) || (body && st == 9'd67) || (body && st == 9'd68) || (body && st == 9'd69) || (body && st == 9'd71);
-        ma_sel[9] <= (body && st == 9'd70);
-        ma_sel[10] <= (body && st == 9'd72);
-        ma_sel[11] <= (body && st == 9'd73);
-        ma_sel[12] <= (body && st == 9'd74);
-        ma_sel[13] <= (body && st == 9'd75);
-        ma_sel[14] <= (body && st == 9'd11);
-        ma_sel[15] <= (body && st == 9'd84) || (body && st == 9'd85) || (body && st == 9'd86) || (body && st == 9'd87) || (body && st == 9'd89);
+        ma_sel[0] <= (body && st == 9'd3) || (body && st == 9'd14);
+        ma_sel[1] <= (body && st == 9'd47) || (body && st == 9'd48) || (body && st == 9'd49) || (body && st == 9'd50) || (body && st == 9'd51);
+        ma_sel[2] <= (body && st == 9'd52);
+        ma_sel[3] <= (body && st == 9'd53);
+        ma_sel[4] <= (body && st == 9'd54);
+        ma_sel[5] <= (body && st == 9'd58);
+        ma_sel[6] <= (body && st == 9'd59);
+        ma_sel[7] <= (body && st == 9'd5) || (body && st == 9'd13) || (body && st == 9'd16);
+        ma_sel[8] <= (body && st == 9'd64) || (body && st == 9'd65) || (body && st == 9'd66) || (body && st == 9'd67) || (body && st == 9'd68);
+        ma_sel[9] <= (body && st == 9'd69);
+        ma_sel[10] <= (body && st == 9'd70);
+        ma_sel[11] <= (body && st == 9'd71);
+        ma_sel[12] <= (body && st == 9'd72);
+        ma_sel[13] <= (body && st == 9'd73);
+        ma_sel[14] <= (body && st == 9'd8);
+        ma_sel[15] <= (body && st == 9'd83) || (body && st == 9'd84) || (body && st == 9'd85) || (body && st == 9'd86) || (body && st == 9'd87);
         ma_sel[16] <= (body && st == 9'd88);
-        ma_sel[17] <= (body && st == 9'd90);
-        ma_sel[18] <= (body && st == 9'd91);
-        ma_sel[19] <= (body && st == 9'd92);
-        ma_sel[20] <= (body && st == 9'd93);
-        ma_sel[21] <= (body && st == 9'd15);
-        ma_sel[22] <= (body && st == 9'd102) || (body && st == 9'd103) || (body && st == 9'd104) || (body && st == 9'd105) || (body && st == 9'd107);
-        ma_sel[23] <= (body && st == 9'd106);
+        ma_sel[17] <= (body && st == 9'd89);
+        ma_sel[18] <= (body && st == 9'd90);
+        ma_sel[19] <= (body && st == 9'd91);
+        ma_sel[20] <= (body && st == 9'd92);
+        ma_sel[21] <= (body && st == 9'd11);
+        ma_sel[22] <= (body && st == 9'd102) || (body && st == 9'd103) || (body && st == 9'd104) || (body && st == 9'd105) || (body && st == 9'd106);
+        ma_sel[23] <= (body && st == 9'd107);
         ma_sel[24] <= (body && st == 9'd108);
         ma_sel[25] <= (body && st == 9'd109);
         ma_sel[26] <= (body && st == 9'd110);
         ma_sel[27] <= (body && st == 9'd111);
-        ma_sel[28] <= (body && st == 9'd81);
-        ma_sel[29] <= (body && st == 9'd99);
+        ma_sel[28] <= (body && st == 9'd79);
+        ma_sel[29] <= (body && st == 9'd98);
         ma_sel[30] <= (body && st == 9'd117);
-        ma_sel[31] <= (body && st == 9'd24) || (body && st == 9'd29);
-        ma_sel[32] <= (body && st == 9'd121);
-        ma_sel[33] <= (body && st == 9'd125);
-        ma_sel[34] <= (body && st == 9'd27) || (body && st == 9'd31);
-        ma_sel[35] <= (body && st == 9'd122);
-        ma_sel[36] <= (body && st == 9'd126);
+        ma_sel[31] <= (body && st == 9'd17) || (body && st == 9'd24);
+        ma_sel[32] <= (body && st == 9'd122);
+        ma_sel[33] <= (body && st == 9'd128);
+        ma_sel[34] <= (body && st == 9'd23) || (body && st == 9'd25);
+        ma_sel[35] <= (body && st == 9'd126);
+        ma_sel[36] <= (body && st == 9'd131);
         ma_sel[37] <= (body && st == 9'd6);
         ma_sel[38] <= (body && st == 9'd7);
-        ma_sel[39] <= (body && st == 9'd14);
+        ma_sel[39] <= (body && st == 9'd15);
         ma_sel[40] <= (body && st == 9'd0);
         ma_sel[41] <= (body && st == 9'd1);
-        ma_sel[42] <= (body && st == 9'd18);
+        ma_sel[42] <= (body && st == 9'd20);
         ma_sel[43] <= (body && st == T_LAST) || (phase == PH_IDLE && start);
-        ma_sel[44] <= (body && st == 9'd30);
+        ma_sel[44] <= (body && st == 9'd33);
         ma_sel[45] <= (body && st == 9'd4);
-        ma_sel[46] <= (body && st == 9'd9);
-        ma_sel[47] <= (body && st == 9'd28);
-        ma_sel[48] <= (body && st == 9'd2) || (body && st == 9'd3);
-        ma_sel[49] <= (body && st == 9'd34);
-        ma_sel[50] <= (body && st == 9'd41);
-        ma_sel[51] <= (body && st == 9'd42);
-        ma_sel[52] <= (body && st == 9'd36);
-        ma_sel[53] <= (body && st == 9'd35);
-        ma_sel[54] <= (body && st == 9'd50);
-        ma_sel[55] <= (body && st == 9'd13);
-        ma_sel[56] <= (body && st == 9'd10) || (body && st == 9'd12);
-        ma_sel[57] <= (body && st == 9'd112);
-        ma_sel[58] <= (body && st == 9'd118);
-        ma_sel[59] <= (body && st == 9'd119);
-        ma_sel[60] <= (body && st == 9'd20);
-        ma_sel[61] <= (body && st == 9'd21);
-        ma_sel[62] <= (body && st == 9'd16);
-        ma_sel[63] <= (body && st == 9'd22);
-        ma_sel[64] <= (body && st == 9'd59);
-        ma_sel[65] <= (body && st == 9'd37);
-        ma_sel[66] <= (body && st == 9'd63);
+        ma_sel[46] <= (body && st == 9'd10);
+        ma_sel[47] <= (body && st == 9'd31);
+        ma_sel[48] <= (body && st == 9'd2) || (body && st == 9'd42);
+        ma_sel[49] <= (body && st == 9'd38);
+        ma_sel[50] <= (body && st == 9'd45);
+        ma_sel[51] <= (body && st == 9'd46);
+        ma_sel[52] <= (body && st == 9'd40);
+        ma_sel[53] <= (body && st == 9'd41);
+        ma_sel[54] <= (body && st == 9'd55);
+        ma_sel[55] <= (body && st == 9'd56);
+        ma_sel[56] <= (body && st == 9'd9) || (body && st == 9'd57);
+        ma_sel[57] <= (body && st == 9'd115);
+        ma_sel[58] <= (body && st == 9'd123);
+        ma_sel[59] <= (body && st == 9'd124);
+        ma_sel[60] <= (body && st == 9'd125);
+        ma_sel[61] <= (body && st == 9'd127);
+        ma_sel[62] <= (body && st == 9'd12);
+        ma_sel[63] <= (body && st == 9'd19);
+        ma_sel[64] <= (body && st == 9'd121);
+        ma_sel[65] <= (body && st == 9'd39);
+        ma_sel[66] <= (body && st == 9'd129);
     end
     always @(posedge clk) ma <= ({25{ma_sel[0]}} & $signed({{3{o_z_in[21]}}, o_z_in})) | ({25{ma_sel[1]}} & $signed({{1{1'b0}}, r_o_r0})) | ({25{ma_sel[2]}} & $signed({{8{1'b0}}, r_o_nu00})) | ({25{ma_sel[3]}} & $signed({{8{1'b0}}, r_o_nu01})) | ({25{ma_sel[4]}} & $signed({{8{1'b0}}, r_o_nu02})) | ({25{ma_sel[5]}} & $signed({{8{1'b0}}, r_o_nu03})) | ({25{ma_sel[6]}} & $signed({{8{1'b0}}, r_o_nu04})) | ({25{ma_sel[7]}} & $signed({{3{o_zd_in[21]}}, o_zd_in})) | ({25{ma_sel[8]}} & $signed({{1{1'b0}}, r_o_r1})) | ({25{ma_sel[9]}} & $signed({{8{1'b0}}, r_o_nu10})) | ({25{ma_sel[10]}} & $signed({{8{1'b0}}, r_o_nu11})) | ({25{ma_sel[11]}} & $signed({{8{1'b0}}, r_o_nu12})) | ({25{ma_sel[12]}} & $signed({{8{1'b0}}, r_o_nu13})) | ({25{ma_sel[13]}} & $signed({{8{1'b0}}, r_o_nu14})) | ({25{ma_sel[14]}} & $signed({{3{o_w_in[21]}}, o_w_in})) | ({25{ma_sel[15]}} & $signed({{1{1'b0}}, r_o_r2})) | ({25{ma_sel[16]}} & $signed({{8{1'b0}}, r_o_nu20})) | ({25{ma_sel[17]}} & $signed({{8{1'b0}}, r_o_nu21})) | ({25{ma_sel[18]}} & $signed({{8{1'b0}}, r_o_nu22})) | ({25{ma_sel[19]}} & $signed({{8{1'b0}}, r_o_nu23})) | ({25{ma_sel[20]}} & $signed({{8{1'b0}}, r_o_nu24})) | ({25{ma_sel[21]}} & $signed({{3{o_wd_in[21]}}, o_wd_in})) | ({25{ma_sel[22]}} & $signed({{1{1'b0}}, r_o_r3})) | ({25{ma_sel[23]}} & $signed({{8{1'b0}}, r_o_nu30})) | ({25{ma_sel[24]}} & $signed({{8{1'b0}}, r_o_nu31})) | ({25{ma_sel[25]}} & $signed({{8{1'b0}}, r_o_nu32})) | ({25{ma_sel[26]}} & $signed({{8{1'b0}}, r_o_nu33})) | ({25{ma_sel[27]}} & $signed({{8{1'b0}}, r_o_nu34})) | ({25{ma_sel[28]}} & $signed({{8{1'b0}}, r_o_q0})) | ({25{ma_sel[29]}} & $signed({{8{1'b0}}, r_o_p1})) | ({25{ma_sel[30]}} & $signed({{8{1'b0}}, r_o_p2})) | ({25{ma_sel[31]}} & $signed({r_o_phib})) | ({25{ma_sel[32]}} & $signed({r_o_t1})) | ({25{ma_sel[33]}} & $signed({r_o_t2})) | ({25{ma_sel[34]}} & $signed({r_o_s})) | ({25{ma_sel[35]}} & $signed({{1{1'b0}}, r_o_s2})) | ({25{ma_sel[36]}} & $signed({{1{1'b0}}, r_o_sx})) | ({25{ma_sel[37]}} & $signed({{1{1'b0}}, ki_eq_kfd})) | ({25{ma_sel[38]}} & $signed({{1{1'b0}}, ki_eq_kfv})) | ({25{ma_sel[39]}} & $signed({{8{1'b0}}, r_eq_fade_d})) | ({25{ma_sel[40]}} & $signed({{2{r_eq_d[22]}}, r_eq_d})) | ({25{ma_sel[41]}} & $signed({{2{r_eq_dd[22]}}, r_eq_dd})) | ({25{ma_sel[42]}} & $signed({r_eq_cancel})) | ({25{ma_sel[43]}} & $signed({{3{i_wd_in[21]}}, i_wd_in})) | ({25{ma_sel[44]}} & $signed({{1{r_dfr[23]}}, r_dfr})) | ({25{ma_sel[45]}} & $signed({{4{r_ddv[20]}}, r_ddv})) | ({25{ma_sel[46]}} & $signed({r_dv_p})) | ({25{ma_sel[47]}} & $signed({{1{r_fd_c[23]}}, r_fd_c})) | ({25{ma_sel[48]}} & $signed({{5{i_f_in[19]}}, i_f_in})) | ({25{ma_sel[49]}} & $signed({{8{1'b0}}, ki_kp_t})) | ({25{ma_sel[50]}} & $signed({r_d_int_t})) | ({25{ma_sel[51]}} & $signed({r_d_der_t})) | ({25{ma_sel[52]}} & $signed({r_dfd})) | ({25{ma_sel[53]}} & $signed({{1{r_fd_p[23]}}, r_fd_p})) | ({25{ma_sel[54]}} & $signed({r_u_trim})) | ({25{ma_sel[55]}} & $signed({r_ff})) | ({25{ma_sel[56]}} & $signed({{1{i_pl_in[23]}}, i_pl_in})) | ({25{ma_sel[57]}} & $signed({r_qv})) | ({25{ma_sel[58]}} & $signed({{4{r_xv_ref[20]}}, r_xv_ref})) | ({25{ma_sel[59]}} & $signed({{3{r_dxv[21]}}, r_dxv})) | ({25{ma_sel[60]}} & $signed({{4{r_xv_prev[20]}}, r_xv_prev})) | ({25{ma_sel[61]}} & $signed({{3{i_xv_in[21]}}, i_xv_in})) | ({25{ma_sel[62]}} & $signed({{5{r_dv[19]}}, r_dv})) | ({25{ma_sel[63]}} & $signed({r_ddm_b})) | ({25{ma_sel[64]}} & $signed({{1{1'b0}}, r_inv_ms})) | ({25{ma_sel[65]}} & $signed({{8{r_ef[16]}}, r_ef})) | ({25{ma_sel[66]}} & $signed({r_ed_b}));
     reg [85:0] mb_sel;
     always @(posedge clk) begin
-        mb_sel[0] <= (body && st == 9'd5);
-        mb_sel[1] <= (body && st == 9'd48);
-        mb_sel[2] <= (body && st == 9'd53);
-        mb_sel[3] <= (body && st == 9'd49);
-        mb_sel[4] <= (body && st == 9'd55);
-        mb_sel[5] <= (body && st == 9'd51);
-        mb_sel[6] <= (body && st == 9'd56);
-        mb_sel[7] <= (body && st == 9'd52);
-        mb_sel[8] <= (body && st == 9'd57);
-        mb_sel[9] <= (body && st == 9'd54);
-        mb_sel[10] <= (body && st == 9'd58);
-        mb_sel[11] <= (body && st == 9'd8);
-        mb_sel[12] <= (body && st == 9'd66);
-        mb_sel[13] <= (body && st == 9'd70);
-        mb_sel[14] <= (body && st == 9'd67);
-        mb_sel[15] <= (body && st == 9'd72);
-        mb_sel[16] <= (body && st == 9'd68);
-        mb_sel[17] <= (body && st == 9'd73);
-        mb_sel[18] <= (body && st == 9'd69);
-        mb_sel[19] <= (body && st == 9'd74);
-        mb_sel[20] <= (body && st == 9'd71);
-        mb_sel[21] <= (body && st == 9'd75);
-        mb_sel[22] <= (body && st == 9'd11);
-        mb_sel[23] <= (body && st == 9'd84);
+        mb_sel[0] <= (body && st == 9'd3);
+        mb_sel[1] <= (body && st == 9'd47);
+        mb_sel[2] <= (body && st == 9'd52);
+        mb_sel[3] <= (body && st == 9'd48);
+        mb_sel[4] <= (body && st == 9'd53);
+        mb_sel[5] <= (body && st == 9'd49);
+        mb_sel[6] <= (body && st == 9'd54);
+        mb_sel[7] <= (body && st == 9'd50);
+        mb_sel[8] <= (body && st == 9'd58);
+        mb_sel[9] <= (body && st == 9'd51);
+        mb_sel[10] <= (body && st == 9'd59);
+        mb_sel[11] <= (body && st == 9'd5);
+        mb_sel[12] <= (body && st == 9'd64);
+        mb_sel[13] <= (body && st == 9'd69);
+        mb_sel[14] <= (body && st == 9'd65);
+        mb_sel[15] <= (body && st == 9'd70);
+        mb_sel[16] <= (body && st == 9'd66);
+        mb_sel[17] <= (body && st == 9'd71);
+        mb_sel[18] <= (body && st == 9'd67);
+        mb_sel[19] <= (body && st == 9'd72);
+        mb_sel[20] <= (body && st == 9'd68);
+        mb_sel[21] <= (body && st == 9'd73);
+        mb_sel[22] <= (body && st == 9'd8);
+        mb_sel[23] <= (body && st == 9'd83);
         mb_sel[24] <= (body && st == 9'd88);
-        mb_sel[25] <= (body && st == 9'd85);
-        mb_sel[26] <= (body && st == 9'd90);
-        mb_sel[27] <= (body && st == 9'd86);
-        mb_sel[28] <= (body && st == 9'd91);
-        mb_sel[29] <= (body && st == 9'd87);
-        mb_sel[30] <= (body && st == 9'd92);
-        mb_sel[31] <= (body && st == 9'd89);
-        mb_sel[32] <= (body && st == 9'd93);
-        mb_sel[33] <= (body && st == 9'd15);
+        mb_sel[25] <= (body && st == 9'd84);
+        mb_sel[26] <= (body && st == 9'd89);
+        mb_sel[27] <= (body && st == 9'd85);
+        mb_sel[28] <= (body && st == 9'd90);
+        mb_sel[29] <= (body && st == 9'd86);
+        mb_sel[30] <= (body && st == 9'd91);
+        mb_sel[31] <= (body && st == 9'd87);
+        mb_sel[32] <= (body && st == 9'd92);
+        mb_sel[33] <= (body && st == 9'd11);
         mb_sel[34] <= (body && st == 9'd102);
-        mb_sel[35] <= (body && st == 9'd106);
+        mb_sel[35] <= (body && st == 9'd107);
         mb_sel[36] <= (body && st == 9'd103);
         mb_sel[37] <= (body && st == 9'd108);
         mb_sel[38] <= (body && st == 9'd104);
         mb_sel[39] <= (body && st == 9'd109);
         mb_sel[40] <= (body && st == 9'd105);
         mb_sel[41] <= (body && st == 9'd110);
-        mb_sel[42] <= (body && st == 9'd107);
+        mb_sel[42] <= (body && st == 9'd106);
         mb_sel[43] <= (body && st == 9'd111);
-        mb_sel[44] <= (body && st == 9'd81);
-        mb_sel[45] <= (body && st == 9'd99);
+        mb_sel[44] <= (body && st == 9'd79);
+        mb_sel[45] <= (body && st == 9'd98);
         mb_sel[46] <= (body && st == 9'd117);
-        mb_sel[47] <= (body && st == 9'd17);
-        mb_sel[48] <= (body && st == 9'd19);
-        mb_sel[49] <= (body && st == 9'd29) || (body && st == 9'd31);
-        mb_sel[50] <= (body && st == 9'd121) || (body && st == 9'd122);
-        mb_sel[51] <= (body && st == 9'd125);
-        mb_sel[52] <= (body && st == 9'd23);
-        mb_sel[53] <= (body && st == 9'd27);
-        mb_sel[54] <= (body && st == 9'd126);
-        mb_sel[55] <= (body && st == 9'd24);
+        mb_sel[47] <= (body && st == 9'd13);
+        mb_sel[48] <= (body && st == 9'd14);
+        mb_sel[49] <= (body && st == 9'd24) || (body && st == 9'd25);
+        mb_sel[50] <= (body && st == 9'd122) || (body && st == 9'd126);
+        mb_sel[51] <= (body && st == 9'd128);
+        mb_sel[52] <= (body && st == 9'd16);
+        mb_sel[53] <= (body && st == 9'd23);
+        mb_sel[54] <= (body && st == 9'd131);
+        mb_sel[55] <= (body && st == 9'd17);
         mb_sel[56] <= (body && st == 9'd6);
         mb_sel[57] <= (body && st == 9'd7);
-        mb_sel[58] <= (body && st == 9'd14);
+        mb_sel[58] <= (body && st == 9'd15);
         mb_sel[59] <= (body && st == 9'd0);
         mb_sel[60] <= (body && st == 9'd1);
-        mb_sel[61] <= (body && st == 9'd18);
+        mb_sel[61] <= (body && st == 9'd20);
         mb_sel[62] <= (body && st == T_LAST) || (phase == PH_IDLE && start);
-        mb_sel[63] <= (body && st == 9'd4) || (body && st == 9'd30);
-        mb_sel[64] <= (body && st == 9'd9);
-        mb_sel[65] <= (body && st == 9'd28);
+        mb_sel[63] <= (body && st == 9'd4) || (body && st == 9'd33);
+        mb_sel[64] <= (body && st == 9'd10);
+        mb_sel[65] <= (body && st == 9'd31);
         mb_sel[66] <= (body && st == 9'd2);
-        mb_sel[67] <= (body && st == 9'd34);
-        mb_sel[68] <= (body && st == 9'd41);
-        mb_sel[69] <= (body && st == 9'd42);
-        mb_sel[70] <= (body && st == 9'd36);
-        mb_sel[71] <= (body && st == 9'd35);
-        mb_sel[72] <= (body && st == 9'd3);
-        mb_sel[73] <= (body && st == 9'd50);
-        mb_sel[74] <= (body && st == 9'd13);
-        mb_sel[75] <= (body && st == 9'd10);
-        mb_sel[76] <= (body && st == 9'd12);
-        mb_sel[77] <= (body && st == 9'd112);
-        mb_sel[78] <= (body && st == 9'd118);
-        mb_sel[79] <= (body && st == 9'd119);
-        mb_sel[80] <= (body && st == 9'd20);
-        mb_sel[81] <= (body && st == 9'd21);
-        mb_sel[82] <= (body && st == 9'd16) || (body && st == 9'd37);
-        mb_sel[83] <= (body && st == 9'd22);
-        mb_sel[84] <= (body && st == 9'd59);
-        mb_sel[85] <= (body && st == 9'd63);
+        mb_sel[67] <= (body && st == 9'd38);
+        mb_sel[68] <= (body && st == 9'd45);
+        mb_sel[69] <= (body && st == 9'd46);
+        mb_sel[70] <= (body && st == 9'd40);
+        mb_sel[71] <= (body && st == 9'd41);
+        mb_sel[72] <= (body && st == 9'd42);
+        mb_sel[73] <= (body && st == 9'd55);
+        mb_sel[74] <= (body && st == 9'd56);
+        mb_sel[75] <= (body && st == 9'd57);
+        mb_sel[76] <= (body && st == 9'd9);
+        mb_sel[77] <= (body && st == 9'd115);
+        mb_sel[78] <= (body && st == 9'd123);
+        mb_sel[79] <= (body && st == 9'd124);
+        mb_sel[80] <= (body && st == 9'd125);
+        mb_sel[81] <= (body && st == 9'd127);
+        mb_sel[82] <= (body && st == 9'd12) || (body && st == 9'd39);
+        mb_sel[83] <= (body && st == 9'd19);
+        mb_sel[84] <= (body && st == 9'd121);
+        mb_sel[85] <= (body && st == 9'd129);
     end
     always @(posedge clk) mb <= ({18{mb_sel[0]}} & $signed({{1{1'b0}}, m_kx[0]})) | ({18{mb_sel[1]}} & $signed({{1{1'b0}}, r_o_mu00})) | ({18{mb_sel[2]}} & $signed({{1{1'b0}}, r_o_nu00})) | ({18{mb_sel[3]}} & $signed({{1{1'b0}}, r_o_mu01})) | ({18{mb_sel[4]}} & $signed({{1{1'b0}}, r_o_nu01})) | ({18{mb_sel[5]}} & $signed({{1{1'b0}}, r_o_mu02})) | ({18{mb_sel[6]}} & $signed({{1{1'b0}}, r_o_nu02})) | ({18{mb_sel[7]}} & $signed({{1{1'b0}}, r_o_mu03})) | ({18{mb_sel[8]}} & $signed({{1{1'b0}}, r_o_nu03})) | ({18{mb_sel[9]}} & $signed({{1{1'b0}}, r_o_mu04})) | ({18{mb_sel[10]}} & $signed({{1{1'b0}}, r_o_nu04})) | ({18{mb_sel[11]}} & $signed({{1{1'b0}}, m_kx[1]})) | ({18{mb_sel[12]}} & $signed({{1{1'b0}}, r_o_mu10})) | ({18{mb_sel[13]}} & $signed({{1{1'b0}}, r_o_nu10})) | ({18{mb_sel[14]}} & $signed({{1{1'b0}}, r_o_mu11})) | ({18{mb_sel[15]}} & $signed({{1{1'b0}}, r_o_nu11})) | ({18{mb_sel[16]}} & $signed({{1{1'b0}}, r_o_mu12})) | ({18{mb_sel[17]}} & $signed({{1{1'b0}}, r_o_nu12})) | ({18{mb_sel[18]}} & $signed({{1{1'b0}}, r_o_mu13})) | ({18{mb_sel[19]}} & $signed({{1{1'b0}}, r_o_nu13})) | ({18{mb_sel[20]}} & $signed({{1{1'b0}}, r_o_mu14})) | ({18{mb_sel[21]}} & $signed({{1{1'b0}}, r_o_nu14})) | ({18{mb_sel[22]}} & $signed({{1{1'b0}}, m_kx[2]})) | ({18{mb_sel[23]}} & $signed({{1{1'b0}}, r_o_mu20})) | ({18{mb_sel[24]}} & $signed({{1{1'b0}}, r_o_nu20})) | ({18{mb_sel[25]}} & $signed({{1{1'b0}}, r_o_mu21})) | ({18{mb_sel[26]}} & $signed({{1{1'b0}}, r_o_nu21})) | ({18{mb_sel[27]}} & $signed({{1{1'b0}}, r_o_mu22})) | ({18{mb_sel[28]}} & $signed({{1{1'b0}}, r_o_nu22})) | ({18{mb_sel[29]}} & $signed({{1{1'b0}}, r_o_mu23})) | ({18{mb_sel[30]}} & $signed({{1{1'b0}}, r_o_nu23})) | ({18{mb_sel[31]}} & $signed({{1{1'b0}}, r_o_mu24})) | ({18{mb_sel[32]}} & $signed({{1{1'b0}}, r_o_nu24})) | ({18{mb_sel[33]}} & $signed({{1{1'b0}}, m_kx[3]})) | ({18{mb_sel[34]}} & $signed({{1{1'b0}}, r_o_mu30})) | ({18{mb_sel[35]}} & $signed({{1{1'b0}}, r_o_nu30})) | ({18{mb_sel[36]}} & $signed({{1{1'b0}}, r_o_mu31})) | ({18{mb_sel[37]}} & $signed({{1{1'b0}}, r_o_nu31})) | ({18{mb_sel[38]}} & $signed({{1{1'b0}}, r_o_mu32})) | ({18{mb_sel[39]}} & $signed({{1{1'b0}}, r_o_nu32})) | ({18{mb_sel[40]}} & $signed({{1{1'b0}}, r_o_mu33})) | ({18{mb_sel[41]}} & $signed({{1{1'b0}}, r_o_nu33})) | ({18{mb_sel[42]}} & $signed({{1{1'b0}}, r_o_mu34})) | ({18{mb_sel[43]}} & $signed({{1{1'b0}}, r_o_nu34})) | ({18{mb_sel[44]}} & $signed({{1{1'b0}}, r_o_q1})) | ({18{mb_sel[45]}} & $signed({{1{1'b0}}, r_o_q2})) | ({18{mb_sel[46]}} & $signed({{1{1'b0}}, r_o_q3})) | ({18{mb_sel[47]}} & $signed({{1{1'b0}}, m_kv[0]})) | ({18{mb_sel[48]}} & $signed({{1{1'b0}}, k_cz})) | ({18{mb_sel[49]}} & $signed({r_o_sb})) | ({18{mb_sel[50]}} & $signed({{1{1'b0}}, r_o_xi2})) | ({18{mb_sel[51]}} & $signed({{1{1'b0}}, k_khm})) | ({18{mb_sel[52]}} & $signed({{1{1'b0}}, k_kcz})) | ({18{mb_sel[53]}} & $signed({{1{1'b0}}, k_kmu})) | ({18{mb_sel[54]}} & $signed({{1{1'b0}}, k_g2h})) | ({18{mb_sel[55]}} & $signed({{1{1'b0}}, k_m2h})) | ({18{mb_sel[56]}} & $signed({{2{1'b0}}, r_eq_d_rem_b})) | ({18{mb_sel[57]}} & $signed({{2{1'b0}}, r_eq_v_rem_b})) | ({18{mb_sel[58]}} & $signed({{1{1'b0}}, r_eq_fade_v})) | ({18{mb_sel[59]}} & $signed({ki_eq_k_rel})) | ({18{mb_sel[60]}} & $signed({ki_eq_c_rel})) | ({18{mb_sel[61]}} & $signed({{1{1'b0}}, r_eq_fade})) | ({18{mb_sel[62]}} & $signed({{1{1'b0}}, ki_eq_c_gnd})) | ({18{mb_sel[63]}} & $signed({{2{1'b0}}, m_il_pred[0]})) | ({18{mb_sel[64]}} & $signed({{1{1'b0}}, m_il_c_ff[0]})) | ({18{mb_sel[65]}} & $signed({{1{1'b0}}, m_il_kinvf[0]})) | ({18{mb_sel[66]}} & $signed({{1{1'b0}}, m_il_kf[0]})) | ({18{mb_sel[67]}} & $signed({{1{r_ef[16]}}, r_ef})) | ({18{mb_sel[68]}} & $signed({{1{1'b0}}, ki_ki_t})) | ({18{mb_sel[69]}} & $signed({{1{1'b0}}, ki_kd_t})) | ({18{mb_sel[70]}} & $signed({{1{1'b0}}, m_il_c_rate[0]})) | ({18{mb_sel[71]}} & $signed({{1{1'b0}}, ki_c_kf})) | ({18{mb_sel[72]}} & $signed({{1{1'b0}}, ki_c_kf_f})) | ({18{mb_sel[73]}} & $signed({{1{1'b0}}, m_il_c_trim[0]})) | ({18{mb_sel[74]}} & $signed({{1{1'b0}}, r_kff_b})) | ({18{mb_sel[75]}} & $signed({{1{1'b0}}, m_il_c_leak[0]})) | ({18{mb_sel[76]}} & $signed({{1{1'b0}}, m_il_kpl[0]})) | ({18{mb_sel[77]}} & $signed({{1{1'b0}}, r_rsq})) | ({18{mb_sel[78]}} & $signed({{1{1'b0}}, m_il_inv_kc[0]})) | ({18{mb_sel[79]}} & $signed({{1{1'b0}}, ki_c_lead})) | ({18{mb_sel[80]}} & $signed({{1{1'b0}}, ki_c_ks})) | ({18{mb_sel[81]}} & $signed({{1{1'b0}}, ki_c_ksx})) | ({18{mb_sel[82]}} & $signed({r_dv_b})) | ({18{mb_sel[83]}} & $signed({{1{1'b0}}, m_il_a_ms[0]})) | ({18{mb_sel[84]}} & $signed({{1{1'b0}}, ki_g_ad})) | ({18{mb_sel[85]}} & $signed({{1{1'b0}}, r_w_ad}));
     // ---- the schedule: multiplier operands, register writes per state, the hand-over
@@ -2251,7 +1904,6 @@ module force_top #(
             r_eq_d_n_off <= v_eq_d_n_off;
             r_eq_v_n_on <= v_eq_v_n_on;
             r_eq_v_n_off <= v_eq_v_n_off;
-            r_eq_t2 <= mk20_yq;
             r_dv_b <= v_dv_b;
             if (iv) dbg_i_dv_b[ci] <= v_dv_b;
             r_dv_prev <= v_dv_prev;
@@ -2259,473 +1911,474 @@ module force_top #(
         9'd4: begin
             r_eq_d_mid <= v_eq_d_mid;
             r_eq_v_mid <= v_eq_v_mid;
-            r_eq_ck <= mk18_yq;
+            r_eq_t2 <= gp_y_eq_acc;
             r_ddv <= v_ddv;
         end
         9'd5: begin
             r_eq_d_rem <= v_eq_d_rem;
             r_eq_v_rem <= v_eq_v_rem;
-            r_eq_cc <= mk18_yq;
+            r_eq_ck <= gp_y_eq_cancel_acc;
         end
         9'd6: begin
             r_eq_d_rem_b <= v_eq_d_rem_b;
             r_eq_v_rem_b <= v_eq_v_rem_b;
-            r_eq_ca <= v_eq_ca;
-            r_e2 <= mk25_yq;
+            r_eq_cc <= gp_y_eq_cancel_acc;
         end
         9'd7: begin
-            r_eq_cancel <= v_eq_cancel;
-            if (iv) dbg_i_eq_cancel[ci] <= v_eq_cancel;
-            r_r_kf_f <= mk30_yq;
-            if (iv) dbg_i_r_kf_f[ci] <= mk30_yq;
+            r_eq_ca <= v_eq_ca;
+            r_e2 <= gp_y_e_acc;
         end
         9'd8: begin
-            r_pdv <= mk22_yq;
+            r_o_xw0 <= gp_y_x_wide;
+            r_o_x0 <= v_pf0_1;
+            if (ov) dbg_o_x0[co] <= v_pf0_1;
+            r_eq_cancel <= v_eq_cancel;
+            if (iv) dbg_i_eq_cancel[ci] <= v_eq_cancel;
         end
         9'd9: begin
-            r_o_xw0 <= mk0_yq;
+            r_pdv <= gp_y_pdv;
+        end
+        9'd10: begin
+            r_o_xw1 <= gp_y_x_wide;
+            r_o_x1 <= v_pf0_1;
+            if (ov) dbg_o_x1[co] <= v_pf0_1;
             r_dv_p <= v_dv_p;
             if (iv) dbg_i_dv_p[ci] <= v_dv_p;
         end
-        9'd10: begin
-            r_o_xs0 <= v_o_xs0;
-            r_eq_d_fw <= mk15_yq;
-        end
         9'd11: begin
-            r_o_x0 <= v_o_x0;
-            if (ov) dbg_o_x0[co] <= v_o_x0;
-            r_eq_d_fwc <= v_eq_d_fwc;
-            r_eq_v_fw <= mk16_yq;
+            r_eq_d_fw <= gp_y_eq_fade_w;
         end
         9'd12: begin
-            r_o_xw1 <= mk0_yq;
+            r_eq_d_fwc <= v_eq_d_fwc;
+            r_eq_v_fw <= gp_y_eq_fade_w;
+        end
+        9'd13: begin
+            r_o_xw2 <= gp_y_x_wide;
+            r_o_x2 <= v_pf0_1;
+            if (ov) dbg_o_x2[co] <= v_pf0_1;
             r_eq_d_tail <= v_eq_d_tail;
             r_eq_v_fwc <= v_eq_v_fwc;
         end
-        9'd13: begin
-            r_o_xs1 <= v_o_xs1;
+        9'd14: begin
             r_eq_fade_d <= v_eq_fade_d;
             if (iv) dbg_i_eq_fade_d[ci] <= v_eq_fade_d;
             r_eq_v_tail <= v_eq_v_tail;
-            r_ff <= mk23_yq;
-            if (iv) dbg_i_ff[ci] <= mk23_yq;
-        end
-        9'd14: begin
-            r_o_x1 <= v_o_x1;
-            if (ov) dbg_o_x1[co] <= v_o_x1;
-            r_eq_fade_v <= v_eq_fade_v;
-            if (iv) dbg_i_eq_fade_v[ci] <= v_eq_fade_v;
-            r_r_leak <= mk33_yq;
-            if (iv) dbg_i_r_leak[ci] <= mk33_yq;
+            r_pl_n <= gp_y_pl_n;
+            if (iv) dbg_i_pl_n[ci] <= gp_y_pl_n;
         end
         9'd15: begin
-            r_o_xw2 <= mk0_yq;
+            r_eq_fade_v <= v_eq_fade_v;
+            if (iv) dbg_i_eq_fade_v[ci] <= v_eq_fade_v;
+            r_ff <= gp_y_ff;
+            if (iv) dbg_i_ff[ci] <= gp_y_ff;
         end
         9'd16: begin
-            r_o_xs2 <= v_o_xs2;
-            r_pl_n <= mk34_yq;
-            if (iv) dbg_i_pl_n[ci] <= mk34_yq;
-        end
-        9'd17: begin
-            r_o_x2 <= v_o_x2;
-            if (ov) dbg_o_x2[co] <= v_o_x2;
-            r_r_ff <= mk32_yq;
-            if (iv) dbg_i_r_ff[ci] <= mk32_yq;
-        end
-        9'd18: begin
-            r_eq_fade <= mk17_yq;
-            if (iv) dbg_i_eq_fade[ci] <= mk17_yq;
-        end
-        9'd19: begin
             r_o_mu00 <= g_mu;
             if (ov) dbg_o_mu00[co] <= g_mu;
-            r_o_xw3 <= mk0_yq;
+            r_o_ms04 <= v_o_ms04;
+            if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
+            r_o_xw3 <= gp_y_x_wide;
+            r_o_x3 <= v_pf0_1;
+            if (ov) dbg_o_x3[co] <= v_pf0_1;
         end
-        9'd20: begin
-            r_o_ms00 <= v_o_ms00;
+        9'd17: begin
             r_o_mu01 <= g_mu;
             if (ov) dbg_o_mu01[co] <= g_mu;
-            r_o_xs3 <= v_o_xs3;
-            r_dv2 <= mk40_yq;
-            if (iv) dbg_i_dv2[ci] <= mk40_yq;
+            r_o_ms04 <= v_o_ms04;
+            if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
+            r_dv2 <= gp_y_dv2;
+            if (iv) dbg_i_dv2[ci] <= gp_y_dv2;
         end
-        9'd21: begin
-            r_o_ms01 <= v_o_ms01;
-            r_o_mu02 <= g_mu;
-            if (ov) dbg_o_mu02[co] <= g_mu;
-            r_o_x3 <= v_o_x3;
-            if (ov) dbg_o_x3[co] <= v_o_x3;
-            r_o_a1 <= mk5_yq;
-            r_ddm <= v_ddm;
-        end
-        9'd22: begin
-            r_o_ms02 <= v_o_ms02;
+        9'd18: begin
             r_o_mu10 <= g_mu;
             if (ov) dbg_o_mu10[co] <= g_mu;
-            r_eq_t1 <= mk19_yq;
-            r_ddm_b <= v_ddm_b;
+            r_o_ms14 <= v_o_ms14;
+            if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
+            r_o_a1 <= gp_y_s_acc;
+            r_ddm <= v_ddm;
         end
-        9'd23: begin
-            r_o_ms10 <= v_o_ms10;
+        9'd19: begin
             r_o_mu11 <= g_mu;
             if (ov) dbg_o_mu11[co] <= g_mu;
-            r_o_a2 <= mk5_yq;
-            r_eq_acc <= v_eq_acc;
-            if (iv) dbg_i_eq_acc[ci] <= v_eq_acc;
+            r_o_ms14 <= v_o_ms14;
+            if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
+            r_o_a2 <= gp_y_s_acc;
+            r_ddm_b <= v_ddm_b;
         end
-        9'd24: begin
-            r_o_ms11 <= v_o_ms11;
+        9'd20: begin
+            r_o_mu02 <= g_mu;
+            if (ov) dbg_o_mu02[co] <= g_mu;
+            r_o_ms04 <= v_o_ms04;
+            if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
+            r_o_sa <= v_o_sa;
+            r_eq_fade <= gp_y_eq_fade;
+            if (iv) dbg_i_eq_fade[ci] <= gp_y_eq_fade;
+        end
+        9'd21: begin
             r_o_mu12 <= g_mu;
             if (ov) dbg_o_mu12[co] <= g_mu;
-            r_o_sa <= v_o_sa;
-            r_eq_fs <= v_eq_fs;
-            r_u3 <= mk38_yq;
+            r_o_ms14 <= v_o_ms14;
+            if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
+            r_o_sw <= v_o_sw;
+            r_o_fb <= gp_y_fd_acc;
         end
-        9'd25: begin
+        9'd22: begin
             r_o_mu03 <= g_mu;
             if (ov) dbg_o_mu03[co] <= g_mu;
-            r_o_ms12 <= v_o_ms12;
-            r_o_sw <= v_o_sw;
-            r_eq_fss <= v_eq_fss;
-            r_u4 <= mk39_yq;
+            r_o_ms04 <= v_o_ms04;
+            if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
+            r_o_sws <= v_o_sws;
+            r_o_leak <= gp_y_phi_leak;
+            if (ov) dbg_o_phi_leak[co] <= gp_y_phi_leak;
         end
-        9'd26: begin
-            r_o_ms03 <= v_o_ms03;
+        9'd23: begin
             r_o_mu13 <= g_mu;
             if (ov) dbg_o_mu13[co] <= g_mu;
-            r_o_sws <= v_o_sws;
-            r_eq_fd <= v_eq_fd;
-            if (iv) dbg_i_eq_fd[ci] <= v_eq_fd;
-            r_dms_inc <= mk41_yq;
-        end
-        9'd27: begin
-            r_o_mu04 <= g_mu;
-            if (ov) dbg_o_mu04[co] <= g_mu;
-            r_o_ms13 <= v_o_ms13;
+            r_o_ms14 <= v_o_ms14;
+            if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
             r_o_s <= v_o_s;
             if (ov) dbg_o_s[co] <= v_o_s;
-            r_o_fb <= mk9_yq;
-            r_fd_cs <= v_fd_cs;
+        end
+        9'd24: begin
+            r_o_mu04 <= g_mu;
+            if (ov) dbg_o_mu04[co] <= g_mu;
+            r_o_ms04 <= v_o_ms04;
+            if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
+            r_o_sb <= v_o_sb;
+            if (ov) dbg_o_s_b[co] <= v_o_sb;
+            r_dms_inc <= gp_y_dms_inc;
+        end
+        9'd25: begin
+            r_o_mu14 <= g_mu;
+            if (ov) dbg_o_mu14[co] <= g_mu;
+            r_o_ms14 <= v_o_ms14;
+            if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
+            r_eq_t1 <= gp_y_eq_acc;
             r_dvms <= v_dvms;
             if (iv) dbg_i_dvms[ci] <= v_dvms;
         end
-        9'd28: begin
-            r_o_ms04 <= v_o_ms04;
-            if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
-            r_o_mu14 <= g_mu;
-            if (ov) dbg_o_mu14[co] <= g_mu;
-            r_o_sb <= v_o_sb;
-            if (ov) dbg_o_s_b[co] <= v_o_sb;
-            r_o_leak <= mk14_yq;
-            if (ov) dbg_o_phi_leak[co] <= mk14_yq;
-            r_fd_c <= v_fd_c;
-            if (iv) dbg_i_fd_c[ci] <= v_fd_c;
+        9'd26: begin
+            r_o_mu20 <= g_mu;
+            if (ov) dbg_o_mu20[co] <= g_mu;
+            r_o_ms24 <= v_o_ms24;
+            if (ov) dbg_o_mu_sum2[co] <= v_o_ms24;
+            r_eq_acc <= v_eq_acc;
+            if (iv) dbg_i_eq_acc[ci] <= v_eq_acc;
             r_dvms_f <= v_dvms_f;
             if (iv) dbg_i_dvms_f[ci] <= v_dvms_f;
         end
+        9'd27: begin
+            r_o_mu21 <= g_mu;
+            if (ov) dbg_o_mu21[co] <= g_mu;
+            r_o_ms24 <= v_o_ms24;
+            if (ov) dbg_o_mu_sum2[co] <= v_o_ms24;
+            r_eq_fs <= v_eq_fs;
+        end
+        9'd28: begin
+            r_o_mu22 <= g_mu;
+            if (ov) dbg_o_mu22[co] <= g_mu;
+            r_o_ms24 <= v_o_ms24;
+            if (ov) dbg_o_mu_sum2[co] <= v_o_ms24;
+            r_o_fm <= gp_y_fd_acc;
+            r_eq_fss <= v_eq_fss;
+        end
         9'd29: begin
-            r_o_ms14 <= v_o_ms14;
-            if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
-            r_o_mu20 <= g_mu;
-            if (ov) dbg_o_mu20[co] <= g_mu;
+            r_o_mu23 <= g_mu;
+            if (ov) dbg_o_mu23[co] <= g_mu;
+            r_o_ms24 <= v_o_ms24;
+            if (ov) dbg_o_mu_sum2[co] <= v_o_ms24;
+            r_o_t1 <= gp_y_t1;
+            if (ov) dbg_o_t1[co] <= gp_y_t1;
+            r_eq_fd <= v_eq_fd;
+            if (iv) dbg_i_eq_fd[ci] <= v_eq_fd;
+        end
+        9'd30: begin
+            r_o_mu24 <= g_mu;
+            if (ov) dbg_o_mu24[co] <= g_mu;
+            r_o_ms24 <= v_o_ms24;
+            if (ov) dbg_o_mu_sum2[co] <= v_o_ms24;
+            r_o_s2 <= gp_y_s2;
+            if (ov) dbg_o_s2[co] <= gp_y_s2;
+            r_fd_cs <= v_fd_cs;
+        end
+        9'd31: begin
+            r_o_mu30 <= g_mu;
+            if (ov) dbg_o_mu30[co] <= g_mu;
+            r_o_ms34 <= v_o_ms34;
+            if (ov) dbg_o_mu_sum3[co] <= v_o_ms34;
+            r_fd_c <= v_fd_c;
+            if (iv) dbg_i_fd_c[ci] <= v_fd_c;
+        end
+        9'd32: begin
+            r_o_mu31 <= g_mu;
+            if (ov) dbg_o_mu31[co] <= g_mu;
+            r_o_ms34 <= v_o_ms34;
+            if (ov) dbg_o_mu_sum3[co] <= v_o_ms34;
             r_fdp0 <= v_fdp0;
             r_fdr_prev <= v_fdr_prev;
         end
-        9'd30: begin
-            r_o_ms20 <= v_o_ms20;
-            r_o_mu21 <= g_mu;
-            if (ov) dbg_o_mu21[co] <= g_mu;
+        9'd33: begin
+            r_o_mu32 <= g_mu;
+            if (ov) dbg_o_mu32[co] <= g_mu;
+            r_o_ms34 <= v_o_ms34;
+            if (ov) dbg_o_mu_sum3[co] <= v_o_ms34;
             r_fdp_prev <= v_fdp_prev;
             r_dfr <= v_dfr;
         end
-        9'd31: begin
-            r_o_ms21 <= v_o_ms21;
-            r_o_mu22 <= g_mu;
-            if (ov) dbg_o_mu22[co] <= g_mu;
-            r_o_fm <= mk10_yq;
+        9'd34: begin
+            r_o_mu33 <= g_mu;
+            if (ov) dbg_o_mu33[co] <= g_mu;
+            r_o_ms34 <= v_o_ms34;
+            if (ov) dbg_o_mu_sum3[co] <= v_o_ms34;
         end
-        9'd32: begin
-            r_o_ms22 <= v_o_ms22;
-            r_o_mu23 <= g_mu;
-            if (ov) dbg_o_mu23[co] <= g_mu;
-            r_e1 <= mk24_yq;
+        9'd35: begin
+            r_o_mu34 <= g_mu;
+            if (ov) dbg_o_mu34[co] <= g_mu;
+            r_o_ms34 <= v_o_ms34;
+            if (ov) dbg_o_mu_sum3[co] <= v_o_ms34;
         end
-        9'd33: begin
-            r_o_ms23 <= v_o_ms23;
-            r_o_mu24 <= g_mu;
-            if (ov) dbg_o_mu24[co] <= g_mu;
-            r_o_t1 <= mk6_yq;
-            if (ov) dbg_o_t1[co] <= mk6_yq;
+        9'd36: begin
+            r_e1 <= gp_y_e_acc;
+        end
+        9'd37: begin
             r_ea <= v_ea;
         end
-        9'd34: begin
-            r_o_ms24 <= v_o_ms24;
-            if (ov) dbg_o_mu_sum2[co] <= v_o_ms24;
-            r_o_mu30 <= g_mu;
-            if (ov) dbg_o_mu30[co] <= g_mu;
-            r_pdf <= mk21_yq;
+        9'd38: begin
+            r_pdf <= gp_y_pdf;
             r_ef <= v_ef;
             if (iv) dbg_i_ef[ci] <= v_ef;
         end
-        9'd35: begin
-            r_o_ms30 <= v_o_ms30;
-            r_o_mu31 <= g_mu;
-            if (ov) dbg_o_mu31[co] <= g_mu;
-            r_o_s2 <= mk11_yq;
-            if (ov) dbg_o_s2[co] <= mk11_yq;
+        9'd39: begin
             r_fd_p <= v_fd_p;
             if (iv) dbg_i_fd_p[ci] <= v_fd_p;
         end
-        9'd36: begin
-            r_o_ms31 <= v_o_ms31;
-            r_o_mu32 <= g_mu;
-            if (ov) dbg_o_mu32[co] <= g_mu;
+        9'd40: begin
             r_dfd <= v_dfd;
             if (iv) dbg_i_dfd[ci] <= v_dfd;
         end
-        9'd37: begin
-            r_o_ms32 <= v_o_ms32;
-            r_o_mu33 <= g_mu;
-            if (ov) dbg_o_mu33[co] <= g_mu;
+        9'd43: begin
+            r_up_t <= gp_y_up_t;
+            if (iv) dbg_i_up_t[ci] <= gp_y_up_t;
         end
-        9'd38: begin
-            r_o_ms33 <= v_o_ms33;
-            r_o_mu34 <= g_mu;
-            if (ov) dbg_o_mu34[co] <= g_mu;
-            r_up_t <= mk26_yq;
-            if (iv) dbg_i_up_t[ci] <= mk26_yq;
+        9'd44: begin
+            r_ed <= gp_y_ed;
         end
-        9'd39: begin
-            r_o_ms34 <= v_o_ms34;
-            if (ov) dbg_o_mu_sum3[co] <= v_o_ms34;
-            r_r_kf <= mk29_yq;
-            if (iv) dbg_i_r_kf[ci] <= mk29_yq;
-        end
-        9'd40: begin
-            r_r_rate <= mk29_yq;
-            if (iv) dbg_i_r_rate[ci] <= mk29_yq;
-        end
-        9'd41: begin
+        9'd45: begin
+            r_o_r0 <= rc_y;
+            if (ov) dbg_o_recip0[co] <= rc_y;
             r_d_int_t <= gli_y;
             if (iv) dbg_i_d_int_t[ci] <= gli_y;
             r_d_der_t <= gld_y;
             if (iv) dbg_i_d_der_t[ci] <= gld_y;
-            r_qa1 <= v_qa1;
-            r_ed <= mk43_yq;
-        end
-        9'd42: begin
-            r_qa2 <= v_qa2;
+            r_r_rate <= gp_y_r_term;
+            if (iv) dbg_i_r_rate[ci] <= gp_y_r_term;
+            r_qv_acc <= v_qv_acc;
+            if (iv) dbg_i_qv_acc[ci] <= v_qv_acc;
             r_ed_b <= v_ed_b;
             if (iv) dbg_i_ed_b[ci] <= v_ed_b;
         end
-        9'd45: begin
-            r_ui_t_wide <= mk27_yq;
-        end
         9'd46: begin
-            r_ui_s <= v_ui_s;
-            r_ud_t <= mk28_yq;
-            if (iv) dbg_i_ud_t[ci] <= mk28_yq;
-        end
-        9'd47: begin
-            r_ui_t <= v_ui_t;
-            if (iv) dbg_i_ui_t[ci] <= v_ui_t;
-        end
-        9'd48: begin
-            r_o_r0 <= rc_y;
-            if (ov) dbg_o_recip0[co] <= rc_y;
-            r_utr1 <= v_utr1;
-        end
-        9'd49: begin
-            r_utr2 <= v_utr2;
-            r_inv_ms <= ri_y;
-            if (iv) dbg_i_inv_ms[ci] <= ri_y;
-        end
-        9'd50: begin
-            r_u_trim <= v_u_trim;
-            if (iv) dbg_i_u_trim[ci] <= v_u_trim;
-        end
-        9'd52: begin
-            r_o_nu00 <= mk1_yq;
-            if (ov) dbg_o_nu00[co] <= mk1_yq;
-        end
-        9'd53: begin
-            r_o_nu01 <= mk1_yq;
-            if (ov) dbg_o_nu01[co] <= mk1_yq;
-        end
-        9'd54: begin
-            r_r_trim <= mk31_yq;
-            if (iv) dbg_i_r_trim[ci] <= mk31_yq;
-        end
-        9'd55: begin
-            r_o_nu02 <= mk1_yq;
-            if (ov) dbg_o_nu02[co] <= mk1_yq;
-            r_qa3 <= v_qa3;
-        end
-        9'd56: begin
-            r_o_nu03 <= mk1_yq;
-            if (ov) dbg_o_nu03[co] <= mk1_yq;
-            r_qa4 <= v_qa4;
-        end
-        9'd57: begin
-            r_o_sq00 <= mk2_yq;
+            r_r_kf <= gp_y_r_term;
+            if (iv) dbg_i_r_kf[ci] <= gp_y_r_term;
             r_qv_acc <= v_qv_acc;
             if (iv) dbg_i_qv_acc[ci] <= v_qv_acc;
         end
+        9'd47: begin
+            r_r_kf_f <= gp_y_r_term;
+            if (iv) dbg_i_r_kf_f[ci] <= gp_y_r_term;
+            r_qv_acc <= v_qv_acc_sub;
+            if (iv) dbg_i_qv_acc[ci] <= v_qv_acc_sub;
+        end
+        9'd50: begin
+            r_ui_t_wide <= gp_y_ui_t_wide;
+        end
+        9'd51: begin
+            r_ui_s <= v_ui_s;
+            r_ud_t <= gp_y_ud_t;
+            if (iv) dbg_i_ud_t[ci] <= gp_y_ud_t;
+        end
+        9'd52: begin
+            r_o_nu00 <= gp_y_nu;
+            if (ov) dbg_o_nu00[co] <= gp_y_nu;
+            r_ui_t <= v_ui_t;
+            if (iv) dbg_i_ui_t[ci] <= v_ui_t;
+        end
+        9'd53: begin
+            r_o_nu01 <= gp_y_nu;
+            if (ov) dbg_o_nu01[co] <= gp_y_nu;
+            r_utr1 <= v_utr1;
+        end
+        9'd54: begin
+            r_o_nu02 <= gp_y_nu;
+            if (ov) dbg_o_nu02[co] <= gp_y_nu;
+            r_utr2 <= v_utr2;
+        end
+        9'd55: begin
+            r_o_nu03 <= gp_y_nu;
+            if (ov) dbg_o_nu03[co] <= gp_y_nu;
+            r_u_trim <= v_u_trim;
+            if (iv) dbg_i_u_trim[ci] <= v_u_trim;
+        end
+        9'd56: begin
+            r_o_nu04 <= gp_y_nu;
+            if (ov) dbg_o_nu04[co] <= gp_y_nu;
+        end
+        9'd57: begin
+            r_o_sq00 <= gp_y_nu_sq;
+            r_o_qa04 <= v_o_qa04;
+        end
         9'd58: begin
-            r_o_qa00 <= v_o_qa00;
-            r_o_nu04 <= mk1_yq;
-            if (ov) dbg_o_nu04[co] <= mk1_yq;
-            r_qv_s <= v_qv_s;
+            r_o_sq01 <= gp_y_nu_sq;
+            r_o_qa04 <= v_o_qa04;
         end
         9'd59: begin
-            r_o_sq01 <= mk2_yq;
+            r_o_sq02 <= gp_y_nu_sq;
+            r_o_qa04 <= v_o_qa04;
+        end
+        9'd60: begin
+            r_r_trim <= gp_y_r_term;
+            if (iv) dbg_i_r_trim[ci] <= gp_y_r_term;
+            r_qv_acc <= v_qv_acc;
+            if (iv) dbg_i_qv_acc[ci] <= v_qv_acc;
+        end
+        9'd61: begin
+            r_r_ff <= gp_y_r_term;
+            if (iv) dbg_i_r_ff[ci] <= gp_y_r_term;
+            r_qv_acc <= v_qv_acc;
+            if (iv) dbg_i_qv_acc[ci] <= v_qv_acc;
+        end
+        9'd62: begin
+            r_r_leak <= gp_y_r_term;
+            if (iv) dbg_i_r_leak[ci] <= gp_y_r_term;
+            r_qv_acc <= v_qv_acc;
+            if (iv) dbg_i_qv_acc[ci] <= v_qv_acc;
+        end
+        9'd63: begin
+            r_o_sq03 <= gp_y_nu_sq;
+            r_o_qa04 <= v_o_qa04;
+            r_qv_s <= v_qv_s;
+        end
+        9'd64: begin
+            r_o_sq04 <= gp_y_nu_sq;
+            r_o_qa04 <= v_o_qa04;
+            r_o_r1 <= rc_y;
+            if (ov) dbg_o_recip1[co] <= rc_y;
             r_qv <= v_qv;
             if (iv) dbg_i_qv[ci] <= v_qv;
         end
-        9'd60: begin
-            r_o_qa01 <= v_o_qa01;
-            r_o_sq02 <= mk2_yq;
+        9'd65: begin
+            r_o_q0 <= v_o_q0;
+            if (ov) dbg_o_q0[co] <= v_o_q0;
             r_qv_pos <= v_qv_pos;
         end
-        9'd61: begin
-            r_o_qa02 <= v_o_qa02;
-            r_o_sq03 <= mk2_yq;
+        9'd66: begin
             r_rad_sub <= v_rad_sub;
             r_qv_neg <= v_qv_neg;
         end
-        9'd62: begin
-            r_o_qa03 <= v_o_qa03;
-            r_o_sq04 <= mk2_yq;
+        9'd67: begin
             r_rad_add <= v_rad_add;
         end
-        9'd63: begin
-            r_o_qa04 <= v_o_qa04;
+        9'd68: begin
             r_rad_w <= v_rad_w;
-            r_w_ad <= mk42_yq;
-            if (iv) dbg_i_w_ad[ci] <= mk42_yq;
         end
-        9'd64: begin
-            r_o_q0 <= v_o_q0;
-            if (ov) dbg_o_q0[co] <= v_o_q0;
+        9'd69: begin
+            r_o_nu10 <= gp_y_nu;
+            if (ov) dbg_o_nu10[co] <= gp_y_nu;
             r_rad_f <= v_rad_f;
         end
-        9'd65: begin
+        9'd70: begin
+            r_o_nu11 <= gp_y_nu;
+            if (ov) dbg_o_nu11[co] <= gp_y_nu;
             r_rad <= v_rad;
             if (iv) dbg_i_rad[ci] <= v_rad;
         end
-        9'd66: begin
-            r_o_r1 <= rc_y;
-            if (ov) dbg_o_recip1[co] <= rc_y;
-        end
-        9'd67: begin
-            r_inc_w <= mk44_yq;
-        end
-        9'd68: begin
-            r_inc_s <= v_inc_s;
-        end
-        9'd69: begin
-            r_inc <= v_inc;
-            if (iv) dbg_i_inc[ci] <= v_inc;
-        end
-        9'd70: begin
-            r_o_nu10 <= mk1_yq;
-            if (ov) dbg_o_nu10[co] <= mk1_yq;
-        end
         9'd71: begin
-            r_o_nu11 <= mk1_yq;
-            if (ov) dbg_o_nu11[co] <= mk1_yq;
+            r_o_nu12 <= gp_y_nu;
+            if (ov) dbg_o_nu12[co] <= gp_y_nu;
         end
         9'd72: begin
-            r_o_nu12 <= mk1_yq;
-            if (ov) dbg_o_nu12[co] <= mk1_yq;
+            r_o_nu13 <= gp_y_nu;
+            if (ov) dbg_o_nu13[co] <= gp_y_nu;
         end
         9'd73: begin
-            r_o_nu13 <= mk1_yq;
-            if (ov) dbg_o_nu13[co] <= mk1_yq;
+            r_o_nu14 <= gp_y_nu;
+            if (ov) dbg_o_nu14[co] <= gp_y_nu;
         end
         9'd74: begin
-            r_o_sq10 <= mk2_yq;
-        end
-        9'd75: begin
-            r_o_qa10 <= v_o_qa10;
-            r_o_nu14 <= mk1_yq;
-            if (ov) dbg_o_nu14[co] <= mk1_yq;
-        end
-        9'd76: begin
-            r_o_sq11 <= mk2_yq;
-        end
-        9'd77: begin
-            r_o_qa11 <= v_o_qa11;
-            r_o_sq12 <= mk2_yq;
-        end
-        9'd78: begin
-            r_o_qa12 <= v_o_qa12;
-            r_o_sq13 <= mk2_yq;
-        end
-        9'd79: begin
-            r_o_qa13 <= v_o_qa13;
-            r_o_sq14 <= mk2_yq;
-        end
-        9'd80: begin
+            r_o_sq10 <= gp_y_nu_sq;
             r_o_qa14 <= v_o_qa14;
         end
-        9'd81: begin
+        9'd75: begin
+            r_o_sq11 <= gp_y_nu_sq;
+            r_o_qa14 <= v_o_qa14;
+        end
+        9'd76: begin
+            r_o_sq12 <= gp_y_nu_sq;
+            r_o_qa14 <= v_o_qa14;
+        end
+        9'd77: begin
+            r_o_sq13 <= gp_y_nu_sq;
+            r_o_qa14 <= v_o_qa14;
+        end
+        9'd78: begin
+            r_o_sq14 <= gp_y_nu_sq;
+            r_o_qa14 <= v_o_qa14;
+        end
+        9'd79: begin
             r_o_q1 <= v_o_q1;
             if (ov) dbg_o_q1[co] <= v_o_q1;
         end
-        9'd84: begin
+        9'd83: begin
             r_o_r2 <= rc_y;
             if (ov) dbg_o_recip2[co] <= rc_y;
         end
-        9'd85: begin
-            r_o_p1 <= mk3_yq;
-            if (ov) dbg_o_xi2p0[co] <= mk3_yq;
+        9'd84: begin
+            r_o_p1 <= gp_y_xi2p;
+            if (ov) dbg_o_xi2p0[co] <= gp_y_xi2p;
         end
         9'd88: begin
-            r_o_nu20 <= mk1_yq;
-            if (ov) dbg_o_nu20[co] <= mk1_yq;
+            r_o_nu20 <= gp_y_nu;
+            if (ov) dbg_o_nu20[co] <= gp_y_nu;
         end
         9'd89: begin
-            r_o_nu21 <= mk1_yq;
-            if (ov) dbg_o_nu21[co] <= mk1_yq;
+            r_o_nu21 <= gp_y_nu;
+            if (ov) dbg_o_nu21[co] <= gp_y_nu;
         end
         9'd90: begin
-            r_o_nu22 <= mk1_yq;
-            if (ov) dbg_o_nu22[co] <= mk1_yq;
+            r_o_nu22 <= gp_y_nu;
+            if (ov) dbg_o_nu22[co] <= gp_y_nu;
+        end
+        9'd91: begin
+            r_o_nu23 <= gp_y_nu;
+            if (ov) dbg_o_nu23[co] <= gp_y_nu;
+        end
+        9'd92: begin
+            r_o_nu24 <= gp_y_nu;
+            if (ov) dbg_o_nu24[co] <= gp_y_nu;
+        end
+        9'd93: begin
+            r_o_sq20 <= gp_y_nu_sq;
+            r_o_qa24 <= v_o_qa24;
+        end
+        9'd94: begin
+            r_o_sq21 <= gp_y_nu_sq;
+            r_o_qa24 <= v_o_qa24;
+        end
+        9'd95: begin
+            r_o_sq22 <= gp_y_nu_sq;
+            r_o_qa24 <= v_o_qa24;
             r_sq <= sq_y;
             if (iv) dbg_i_sq[ci] <= sq_y;
         end
-        9'd91: begin
-            r_o_nu23 <= mk1_yq;
-            if (ov) dbg_o_nu23[co] <= mk1_yq;
-        end
-        9'd92: begin
-            r_o_sq20 <= mk2_yq;
-        end
-        9'd93: begin
-            r_o_qa20 <= v_o_qa20;
-            r_o_nu24 <= mk1_yq;
-            if (ov) dbg_o_nu24[co] <= mk1_yq;
-        end
-        9'd94: begin
-            r_o_sq21 <= mk2_yq;
-        end
-        9'd95: begin
-            r_o_qa21 <= v_o_qa21;
-            r_o_sq22 <= mk2_yq;
-        end
         9'd96: begin
-            r_o_qa22 <= v_o_qa22;
-            r_o_sq23 <= mk2_yq;
-        end
-        9'd97: begin
-            r_o_qa23 <= v_o_qa23;
-            r_o_sq24 <= mk2_yq;
-        end
-        9'd98: begin
+            r_o_sq23 <= gp_y_nu_sq;
             r_o_qa24 <= v_o_qa24;
         end
-        9'd99: begin
+        9'd97: begin
+            r_o_sq24 <= gp_y_nu_sq;
+            r_o_qa24 <= v_o_qa24;
+        end
+        9'd98: begin
             r_o_q2 <= v_o_q2;
             if (ov) dbg_o_q2[co] <= v_o_q2;
         end
@@ -2734,140 +2387,156 @@ module force_top #(
             if (ov) dbg_o_recip3[co] <= rc_y;
         end
         9'd103: begin
-            r_o_p2 <= mk3_yq;
-            if (ov) dbg_o_xi2p1[co] <= mk3_yq;
-        end
-        9'd106: begin
-            r_o_nu30 <= mk1_yq;
-            if (ov) dbg_o_nu30[co] <= mk1_yq;
+            r_o_p2 <= gp_y_xi2p;
+            if (ov) dbg_o_xi2p1[co] <= gp_y_xi2p;
         end
         9'd107: begin
-            r_o_nu31 <= mk1_yq;
-            if (ov) dbg_o_nu31[co] <= mk1_yq;
+            r_o_nu30 <= gp_y_nu;
+            if (ov) dbg_o_nu30[co] <= gp_y_nu;
         end
         9'd108: begin
-            r_o_nu32 <= mk1_yq;
-            if (ov) dbg_o_nu32[co] <= mk1_yq;
+            r_o_nu31 <= gp_y_nu;
+            if (ov) dbg_o_nu31[co] <= gp_y_nu;
         end
         9'd109: begin
-            r_o_nu33 <= mk1_yq;
-            if (ov) dbg_o_nu33[co] <= mk1_yq;
+            r_o_nu32 <= gp_y_nu;
+            if (ov) dbg_o_nu32[co] <= gp_y_nu;
         end
         9'd110: begin
-            r_o_sq30 <= mk2_yq;
+            r_o_nu33 <= gp_y_nu;
+            if (ov) dbg_o_nu33[co] <= gp_y_nu;
+        end
+        9'd111: begin
+            r_o_nu34 <= gp_y_nu;
+            if (ov) dbg_o_nu34[co] <= gp_y_nu;
+        end
+        9'd112: begin
+            r_o_sq30 <= gp_y_nu_sq;
+            r_o_qa34 <= v_o_qa34;
+        end
+        9'd113: begin
+            r_o_sq31 <= gp_y_nu_sq;
+            r_o_qa34 <= v_o_qa34;
+        end
+        9'd114: begin
+            r_o_sq32 <= gp_y_nu_sq;
+            r_o_qa34 <= v_o_qa34;
+        end
+        9'd115: begin
+            r_o_sq33 <= gp_y_nu_sq;
+            r_o_qa34 <= v_o_qa34;
             r_rsq <= rs_y;
             if (iv) dbg_i_rsq[ci] <= rs_y;
         end
-        9'd111: begin
-            r_o_qa30 <= v_o_qa30;
-            r_o_nu34 <= mk1_yq;
-            if (ov) dbg_o_nu34[co] <= mk1_yq;
-        end
-        9'd112: begin
-            r_o_sq31 <= mk2_yq;
-        end
-        9'd113: begin
-            r_o_qa31 <= v_o_qa31;
-            r_o_sq32 <= mk2_yq;
-        end
-        9'd114: begin
-            r_o_qa32 <= v_o_qa32;
-            r_o_sq33 <= mk2_yq;
-        end
-        9'd115: begin
-            r_o_qa33 <= v_o_qa33;
-            r_o_sq34 <= mk2_yq;
-        end
         9'd116: begin
+            r_o_sq34 <= gp_y_nu_sq;
             r_o_qa34 <= v_o_qa34;
-            r_xv_w <= mk35_yq;
-            if (iv) dbg_i_xv_w[ci] <= mk35_yq;
         end
         9'd117: begin
             r_o_q3 <= v_o_q3;
             if (ov) dbg_o_q3[co] <= v_o_q3;
+        end
+        9'd120: begin
+            r_xv_w <= gp_y_xv_w;
+            if (iv) dbg_i_xv_w[ci] <= gp_y_xv_w;
+        end
+        9'd121: begin
             r_xv_s <= v_xv_s;
+            r_inv_ms <= rc_y;
+            if (iv) dbg_i_inv_ms[ci] <= rc_y;
             r_xv_in_lim <= v_xv_in_lim;
         end
-        9'd118: begin
+        9'd122: begin
+            r_o_xi2 <= gp_y_xi2;
+            if (ov) dbg_o_xi2[co] <= gp_y_xi2;
             r_xv_ref <= v_xv_ref;
             if (iv) dbg_i_xv_ref[ci] <= v_xv_ref;
         end
-        9'd119: begin
+        9'd123: begin
             r_dxv <= v_dxv;
             if (iv) dbg_i_dxv[ci] <= v_dxv;
         end
-        9'd121: begin
-            r_o_xi2 <= mk4_yq;
-            if (ov) dbg_o_xi2[co] <= mk4_yq;
-        end
-        9'd122: begin
-            r_u1 <= mk36_yq;
-        end
-        9'd123: begin
-            r_u2 <= mk37_yq;
-        end
-        9'd124: begin
-            r_uacc1 <= v_uacc1;
-        end
-        9'd125: begin
-            r_o_t2 <= mk7_yq;
-            if (ov) dbg_o_t2[co] <= mk7_yq;
-            r_uacc2 <= v_uacc2;
-        end
         9'd126: begin
-            r_o_sx <= mk12_yq;
-            if (ov) dbg_o_sx[co] <= mk12_yq;
+            r_w_ad <= gp_y_w_ad;
+            if (iv) dbg_i_w_ad[ci] <= gp_y_w_ad;
+        end
+        9'd127: begin
+            r_o_t2 <= gp_y_t2;
+            if (ov) dbg_o_t2[co] <= gp_y_t2;
+        end
+        9'd128: begin
+            r_u1 <= gp_y_u_acc;
             r_u_acc <= v_u_acc;
             if (iv) dbg_i_u_acc[ci] <= v_u_acc;
         end
-        9'd127: begin
+        9'd129: begin
+            r_u2 <= gp_y_u_acc;
+            r_u_acc <= v_u_acc;
+            if (iv) dbg_i_u_acc[ci] <= v_u_acc;
+        end
+        9'd130: begin
+            r_u3 <= gp_y_u_acc;
+            r_u_acc <= v_u_acc;
+            if (iv) dbg_i_u_acc[ci] <= v_u_acc;
+        end
+        9'd131: begin
+            r_o_sx <= gp_y_sx;
+            if (ov) dbg_o_sx[co] <= gp_y_sx;
+        end
+        9'd132: begin
+            r_u4 <= gp_y_u_acc;
+            r_u_acc <= v_u_acc_sub;
+            if (iv) dbg_i_u_acc[ci] <= v_u_acc_sub;
+        end
+        9'd133: begin
+            r_o_fa <= gp_y_fd_acc;
             r_u_s <= v_u_s;
             r_u_in <= v_u_in;
         end
-        9'd128: begin
+        9'd134: begin
+            r_o_acc1 <= v_o_acc1;
             r_u <= v_u;
             if (iv) dbg_i_u[ci] <= v_u;
+            r_inc_w <= gp_y_inc_w;
             r_adapt <= v_adapt;
             if (iv) dbg_i_adapt[ci] <= v_adapt;
         end
-        9'd129: begin
-            r_o_fa <= mk8_yq;
-            r_ks_adapt <= v_ks_adapt;
+        9'd135: begin
+            r_o_acc2 <= v_o_acc2;
+            r_inc_s <= v_inc_s;
             r_frozen <= v_frozen;
         end
-        9'd130: begin
-            r_o_acc1 <= v_o_acc1;
-            r_o_inc <= mk13_yq;
-            if (ov) dbg_o_phi_inc[co] <= mk13_yq;
+        9'd136: begin
+            r_o_acc3 <= v_o_acc3;
+            r_o_inc <= gp_y_phi_inc;
+            if (ov) dbg_o_phi_inc[co] <= gp_y_phi_inc;
+            r_inc <= v_inc;
+            if (iv) dbg_i_inc[ci] <= v_inc;
             r_ks_hold <= v_ks_hold;
         end
-        9'd131: begin
-            r_o_acc2 <= v_o_acc2;
+        9'd137: begin
+            r_o_fdw <= v_o_fdw;
             r_o_phn1 <= v_o_phn1;
-            r_kff_sum <= v_kff_sum;
+            r_ks_adapt <= v_ks_adapt;
         end
-        9'd132: begin
-            r_o_acc3 <= v_o_acc3;
+        9'd138: begin
+            r_o_fdws <= v_o_fdws;
             r_o_phn <= v_o_phn;
             if (ov) dbg_o_phi_next[co] <= v_o_phn;
+            r_kff_sum <= v_kff_sum;
+        end
+        9'd139: begin
+            r_o_fd <= v_o_fd;
+            if (ov) dbg_o_fd[co] <= v_o_fd;
             r_kff_c <= v_kff_c;
         end
-        9'd133: begin
-            r_o_fdw <= v_o_fdw;
+        9'd140: begin
             r_kff_next <= v_kff_next;
             if (iv) dbg_i_kff_next[ci] <= v_kff_next;
         end
-        9'd134: begin
-            r_o_fdws <= v_o_fdws;
-        end
-        9'd135: begin
-            r_o_fd <= v_o_fd;
-            if (ov) dbg_o_fd[co] <= v_o_fd;
-        end
         default: ;
         endcase
-        if (st == 9'd136) begin  // hand-over: the inner corner's state and command, the outer's phi_hat and Fd
+        if (st == 9'd141) begin  // hand-over: the inner corner's state and command, the outer's phi_hat and Fd
             if (iv) begin
                 fs_fdr_m[ci] <= r_fd_c;
                 fs_fdp_m[ci] <= r_fd_p;
@@ -2879,10 +2548,30 @@ module force_top #(
             end
             if (ov) phi_m[co] <= r_o_phn;
             r_fd_hand <= r_o_fd;
+            r_o_ms04 <= 0;
+            r_o_ms14 <= 0;
+            r_o_ms24 <= 0;
+            r_o_ms34 <= 0;
+            r_o_qa04 <= 0;
+            r_o_qa14 <= 0;
+            r_o_qa24 <= 0;
+            r_o_qa34 <= 0;
+            r_qv_acc <= 0;
+            r_u_acc <= 0;
         end
         end
         if (rst | clr) begin  // the model's reset(): phi_hat and the inner state to zero
             started <= 4'd0;
+            r_o_ms04 <= 0;
+            r_o_ms14 <= 0;
+            r_o_ms24 <= 0;
+            r_o_ms34 <= 0;
+            r_o_qa04 <= 0;
+            r_o_qa14 <= 0;
+            r_o_qa24 <= 0;
+            r_o_qa34 <= 0;
+            r_qv_acc <= 0;
+            r_u_acc <= 0;
             phi_m[0] <= {FMT_PHI_BITS{1'b0}};
             fs_fdr_m[0] <= 0;
             fs_fdp_m[0] <= 0;
@@ -2918,38 +2607,38 @@ module force_top #(
         g_valid_n = 1'b0; g_x_n = {FMT_X_BITS{1'b0}}; g_c_n = {FMT_X_BITS{1'b0}}; gl_fin = 1'b0;
         gl_pre = phase == PH_IDLE && start;  // corner 0's older samples: with the update
         gl_bank = clr ? st[7:6] : 2'd0;  // the clear writes bank st[7:6] at position st[5:0]
-        rc_start_n = 1'b0; rc_x_n = {FMT_MU_SUM_BITS{1'b0}};
+        rc_start_n = 1'b0; rc_x_n = {FMT_DVMS_F_BITS{1'b0}};
         rs_start_n = 1'b0; rs_x_n = {FMT_SQ_BITS{1'b0}};
-        ri_start_n = 1'b0; ri_x_n = {FMT_DVMS_F_BITS{1'b0}};
         sq_start_n = 1'b0; sq_x_n = {FMT_RAD_BITS{1'b0}};
         if (body) case (st)
-            9'd12: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[0]; end
-            9'd13: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[1]; end
-            9'd14: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[2]; end
-            9'd15: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[0]; end
-            9'd16: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[1]; end
-            9'd17: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[2]; end
-            9'd18: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[3]; end
-            9'd19: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[3]; end
-            9'd20: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[4]; end
-            9'd21: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[4]; end
-            9'd22: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[0]; end
-            9'd23: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[1]; end
-            9'd24: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[2]; end
-            9'd25: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[3]; end
-            9'd26: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[4]; end
-            9'd27: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[0]; end
-            9'd28: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[1]; end
-            9'd29: begin rc_start_n = 1'b1; rc_x_n = r_o_ms04; g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[2]; ri_start_n = 1'b1; ri_x_n = r_dvms_f; end
-            9'd30: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[3]; end
-            9'd31: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[4]; end
-            9'd35: begin gl_fin = iv; end
-            9'd42: begin gl_pre = iv && ov; gl_bank = co; end
-            9'd47: begin rc_start_n = 1'b1; rc_x_n = r_o_ms14; end
-            9'd65: begin rc_start_n = 1'b1; rc_x_n = r_o_ms24; end
-            9'd66: begin sq_start_n = 1'b1; sq_x_n = r_rad; end
-            9'd83: begin rc_start_n = 1'b1; rc_x_n = r_o_ms34; end
-            9'd91: begin rs_start_n = 1'b1; rs_x_n = r_sq; end
+            9'd9: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[0]; end
+            9'd10: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[1]; end
+            9'd11: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[0]; end
+            9'd12: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[1]; end
+            9'd13: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[2]; end
+            9'd14: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[2]; end
+            9'd15: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[3]; end
+            9'd16: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[3]; end
+            9'd17: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[4]; end
+            9'd18: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[4]; end
+            9'd19: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[0]; end
+            9'd20: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[1]; end
+            9'd21: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[2]; end
+            9'd22: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[3]; end
+            9'd23: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[4]; end
+            9'd24: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[0]; end
+            9'd25: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms04, 15'd0}); g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[1]; end
+            9'd26: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[2]; end
+            9'd27: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[3]; end
+            9'd28: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[4]; end
+            9'd39: begin gl_fin = iv; end
+            9'd44: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms14, 15'd0}); end
+            9'd46: begin gl_pre = iv && ov; gl_bank = co; end
+            9'd63: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms24, 15'd0}); end
+            9'd71: begin sq_start_n = 1'b1; sq_x_n = r_rad; end
+            9'd82: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms34, 15'd0}); end
+            9'd96: begin rs_start_n = 1'b1; rs_x_n = r_sq; end
+            9'd101: begin rc_start_n = 1'b1; rc_x_n = r_dvms_f; end
             default: ;
         endcase
     end
@@ -2957,11 +2646,10 @@ module force_top #(
         g_valid <= g_valid_n & ~rst; g_x <= g_x_n; g_c <= g_c_n;
         rc_start <= rc_start_n & ~rst; rc_x <= rc_x_n;
         rs_start <= rs_start_n & ~rst; rs_x <= rs_x_n;
-        ri_start <= ri_start_n & ~rst; ri_x <= ri_x_n;
         sq_start <= sq_start_n & ~rst; sq_x <= sq_x_n;
     end
     // ---- sequencing, saturation counters and the checked-overflow flag
-    reg [229:0] ev_q;
+    reg [97:0] ev_q;
     always @(posedge clk) begin
         done <= 1'b0;
         if (rst) begin
@@ -2974,25 +2662,25 @@ module force_top #(
             PH_CLEAR: if (st == 9'd255) begin phase <= PH_IDLE; st <= 9'd0; end else st <= st + 9'd1;
             default: phase <= PH_IDLE;
             endcase
-            sat_cnt[0 +: 32] <= sat_cnt[0 +: 32] + {31'd0, ev_q[211]} + {31'd0, ev_q[212]} + {31'd0, ev_q[213]} + {31'd0, ev_q[214]};
-            sat_cnt[32 +: 32] <= sat_cnt[32 +: 32] + {31'd0, ev_q[215]};
-            sat_cnt[64 +: 32] <= sat_cnt[64 +: 32] + {31'd0, ev_q[216]};
-            sat_cnt[96 +: 32] <= sat_cnt[96 +: 32] + {31'd0, ev_q[217]};
-            sat_cnt[128 +: 32] <= sat_cnt[128 +: 32] + {31'd0, ev_q[218]};
-            sat_cnt[160 +: 32] <= sat_cnt[160 +: 32] + {31'd0, ev_q[219]};
-            sat_cnt[192 +: 32] <= sat_cnt[192 +: 32] + {31'd0, ev_q[220]};
-            sat_cnt[224 +: 32] <= sat_cnt[224 +: 32] + {31'd0, ev_q[221]};
-            sat_cnt[256 +: 32] <= sat_cnt[256 +: 32] + {31'd0, ev_q[222]};
-            sat_cnt[288 +: 32] <= sat_cnt[288 +: 32] + {31'd0, ev_q[223]};
-            sat_cnt[320 +: 32] <= sat_cnt[320 +: 32] + {31'd0, ev_q[224]};
-            sat_cnt[352 +: 32] <= sat_cnt[352 +: 32] + {31'd0, ev_q[225]};
-            sat_cnt[384 +: 32] <= sat_cnt[384 +: 32] + {31'd0, ev_q[226]};
-            sat_cnt[416 +: 32] <= sat_cnt[416 +: 32] + {31'd0, ev_q[227]} + {31'd0, ev_q[228]};
-            sat_cnt[448 +: 32] <= sat_cnt[448 +: 32] + {31'd0, ev_q[229]};
-            if (|ev_q[210:0]) err <= 1'b1;
+            sat_cnt[0 +: 32] <= sat_cnt[0 +: 32] + {31'd0, ev_q[82]};
+            sat_cnt[32 +: 32] <= sat_cnt[32 +: 32] + {31'd0, ev_q[83]};
+            sat_cnt[64 +: 32] <= sat_cnt[64 +: 32] + {31'd0, ev_q[84]};
+            sat_cnt[96 +: 32] <= sat_cnt[96 +: 32] + {31'd0, ev_q[85]};
+            sat_cnt[128 +: 32] <= sat_cnt[128 +: 32] + {31'd0, ev_q[86]};
+            sat_cnt[160 +: 32] <= sat_cnt[160 +: 32] + {31'd0, ev_q[87]};
+            sat_cnt[192 +: 32] <= sat_cnt[192 +: 32] + {31'd0, ev_q[88]};
+            sat_cnt[224 +: 32] <= sat_cnt[224 +: 32] + {31'd0, ev_q[89]};
+            sat_cnt[256 +: 32] <= sat_cnt[256 +: 32] + {31'd0, ev_q[90]};
+            sat_cnt[288 +: 32] <= sat_cnt[288 +: 32] + {31'd0, ev_q[91]};
+            sat_cnt[320 +: 32] <= sat_cnt[320 +: 32] + {31'd0, ev_q[92]};
+            sat_cnt[352 +: 32] <= sat_cnt[352 +: 32] + {31'd0, ev_q[93]};
+            sat_cnt[384 +: 32] <= sat_cnt[384 +: 32] + {31'd0, ev_q[94]};
+            sat_cnt[416 +: 32] <= sat_cnt[416 +: 32] + {31'd0, ev_q[95]} + {31'd0, ev_q[96]};
+            sat_cnt[448 +: 32] <= sat_cnt[448 +: 32] + {31'd0, ev_q[97]};
+            if (|ev_q[81:0]) err <= 1'b1;
         end
     end
-    // the events of the cycle: checked overflows [210:0], then each saturating point's ops
-    always @(posedge clk) ev_q <= rst ? 230'd0 : {(b_iv && st == 9'd25 && (v_eq_fss_hi | v_eq_fss_lo)), (b_iv && st == 9'd12 && ((v_eq_v_fwc_hi) & r_eq_v_mid)), (b_iv && st == 9'd11 && ((v_eq_d_fwc_hi) & r_eq_d_mid)), (b_iv && st == 9'd132 && (v_kff_c_lo | v_kff_c_hi)), (b_iv && st == 9'd68 && (v_inc_s_hi | v_inc_s_lo)), (b_iv && st == 9'd28 && (v_dvms_f_lo)), (b_iv && st == 9'd46 && (v_ui_s_hi | v_ui_s_lo)), (b_iv && st == 9'd127 && (v_u_s_hi | v_u_s_lo)), (b_iv && st == 9'd117 && (v_xv_s_hi | v_xv_s_lo)), (b_iv && st == 9'd64 && (v_rad_f_lo)), (b_iv && st == 9'd58 && (v_qv_s_hi | v_qv_s_lo)), (b_iv && st == 9'd1 && (v_dv_s_hi | v_dv_s_lo)), (b_iv && st == 9'd27 && (v_fd_cs_hi | v_fd_cs_lo)), (b_ov && st == 9'd134 && (v_o_fdws_hi | v_o_fdws_lo)), (b_ov && st == 9'd26 && (v_o_sws_hi | v_o_sws_lo)), (b_ov && st == 9'd20 && (v_o_xs3_hi | v_o_xs3_lo)), (b_ov && st == 9'd16 && (v_o_xs2_hi | v_o_xs2_lo)), (b_ov && st == 9'd13 && (v_o_xs1_hi | v_o_xs1_lo)), (b_ov && st == 9'd10 && (v_o_xs0_hi | v_o_xs0_lo)), (b_iv && st == 9'd133 && v_kff_next_ovf), (b_iv && st == 9'd130 && (v_ks_hold_ovf & r_frozen)), (b_iv && st == 9'd129 && (v_ks_adapt_ovf & r_adapt)), (b_iv && st == 9'd69 && v_inc_ovf), (b_iv && st == 9'd67 && mk44_ovq), (b_iv && st == 9'd42 && v_ed_b_ovf), (b_iv && st == 9'd41 && mk43_ovq), (b_iv && st == 9'd63 && mk42_ovq), (b_iv && st == 9'd49 && (ri_ovf | ri_dz)), (b_iv && st == 9'd27 && v_dvms_ovf), (b_iv && st == 9'd26 && mk41_ovq), (b_iv && st == 9'd22 && v_ddm_b_ovf), (b_iv && st == 9'd21 && v_ddm_ovf), (b_iv && st == 9'd20 && mk40_ovq), (b_iv && st == 9'd128 && v_u_ovf), (b_iv && st == 9'd126 && v_u_acc_ovf), (b_iv && st == 9'd125 && v_uacc2_ovf), (b_iv && st == 9'd124 && v_uacc1_ovf), (b_iv && st == 9'd25 && mk39_ovq), (b_iv && st == 9'd24 && mk38_ovq), (b_iv && st == 9'd123 && mk37_ovq), (b_iv && st == 9'd122 && mk36_ovq), (b_iv && st == 9'd119 && v_dxv_ovf), (b_iv && st == 9'd118 && v_xv_ref_ovf), (b_iv && st == 9'd116 && mk35_ovq), (b_iv && st == 9'd110 && (rs_ovf | rs_dz)), (b_iv && st == 9'd90 && (sq_ovf | sq_bad)), (b_iv && st == 9'd65 && v_rad_ovf), (b_iv && st == 9'd62 && (v_rad_add_ovf & r_qv_neg)), (b_iv && st == 9'd61 && (v_rad_sub_ovf & r_qv_pos)), (b_iv && st == 9'd16 && mk34_ovq), (b_iv && st == 9'd59 && v_qv_ovf), (b_iv && st == 9'd57 && v_qv_acc_ovf), (b_iv && st == 9'd56 && v_qa4_ovf), (b_iv && st == 9'd55 && v_qa3_ovf), (b_iv && st == 9'd42 && v_qa2_ovf), (b_iv && st == 9'd41 && v_qa1_ovf), (b_iv && st == 9'd14 && mk33_ovq), (b_iv && st == 9'd17 && mk32_ovq), (b_iv && st == 9'd54 && mk31_ovq), (b_iv && st == 9'd7 && mk30_ovq), (b_iv && st == 9'd39 && mk29_ovq), (b_iv && st == 9'd40 && mk29_ovq), (b_iv && st == 9'd2 && v_kff_b_ovf), (b_iv && st == 9'd50 && v_u_trim_ovf), (b_iv && st == 9'd49 && v_utr2_ovf), (b_iv && st == 9'd48 && v_utr1_ovf), (b_iv && st == 9'd46 && mk28_ovq), (b_iv && st == 9'd47 && v_ui_t_ovf), (b_iv && st == 9'd45 && mk27_ovq), (b_iv && st == 9'd38 && mk26_ovq), (b_iv && st == 9'd34 && v_ef_ovf), (b_iv && st == 9'd33 && v_ea_ovf), (b_iv && st == 9'd6 && mk25_ovq), (b_iv && st == 9'd32 && mk24_ovq), (b_iv && st == 9'd13 && mk23_ovq), (b_iv && st == 9'd9 && v_dv_p_ovf), (b_iv && st == 9'd8 && mk22_ovq), (b_iv && st == 9'd4 && v_ddv_ovf), (b_iv && st == 9'd36 && v_dfd_ovf), (b_iv && st == 9'd35 && v_fd_p_ovf), (b_iv && st == 9'd34 && mk21_ovq), (b_iv && st == 9'd30 && v_dfr_ovf), (b_iv && st == 9'd29 && (v_fdp0_ovf & r_first)), (b_iv && st == 9'd3 && v_dv_b_ovf), (b_iv && st == 9'd2 && v_dv_ovf), (b_iv && st == 9'd0 && v_dv_w_ovf), (b_iv && st == 9'd28 && v_fd_c_ovf), (b_iv && st == 9'd26 && v_eq_fd_ovf), (b_iv && st == 9'd24 && v_eq_fs_ovf), (b_iv && st == 9'd23 && v_eq_acc_ovf), (b_iv && st == 9'd3 && mk20_ovq), (b_iv && st == 9'd22 && mk19_ovq), (b_iv && st == 9'd7 && v_eq_cancel_ovf), (b_iv && st == 9'd6 && v_eq_ca_ovf), (b_iv && st == 9'd5 && mk18_ovq), (b_iv && st == 9'd4 && mk18_ovq), (b_iv && st == 9'd18 && mk17_ovq), (b_iv && st == 9'd11 && (mk16_ovq & r_eq_v_mid)), (b_iv && st == 9'd6 && (v_eq_v_rem_b_ovf & r_eq_v_mid)), (b_iv && st == 9'd5 && (v_eq_v_rem_ovf & r_eq_v_mid)), (b_iv && st == 9'd1 && v_eq_av_ovf), (b_iv && st == 9'd0 && v_eq_dd_ovf), (b_iv && st == 9'd10 && (mk15_ovq & r_eq_d_mid)), (b_iv && st == 9'd6 && (v_eq_d_rem_b_ovf & r_eq_d_mid)), (b_iv && st == 9'd5 && (v_eq_d_rem_ovf & r_eq_d_mid)), (b_iv && st == 9'd1 && v_eq_ad_ovf), (b_iv && st == 9'd0 && v_eq_d_ovf), (b_ov && st == 9'd132 && v_o_phn_ovf), (b_ov && st == 9'd131 && v_o_phn1_ovf), (b_ov && st == 9'd28 && mk14_ovq), (b_ov && st == 9'd130 && mk13_ovq), (b_ov && st == 9'd126 && mk12_ovq), (b_ov && st == 9'd35 && mk11_ovq), (b_ov && st == 9'd135 && v_o_fd_ovf), (b_ov && st == 9'd133 && v_o_fdw_ovf), (b_ov && st == 9'd132 && v_o_acc3_ovf), (b_ov && st == 9'd131 && v_o_acc2_ovf), (b_ov && st == 9'd130 && v_o_acc1_ovf), (b_ov && st == 9'd31 && mk10_ovq), (b_ov && st == 9'd27 && mk9_ovq), (b_ov && st == 9'd129 && mk8_ovq), (b_ov && st == 9'd125 && mk7_ovq), (b_ov && st == 9'd33 && mk6_ovq), (b_ov && st == 9'd0 && v_o_phib_ovf), (b_ov && st == 9'd0 && v_o_phi0_ovf), (b_ov && st == 9'd28 && v_o_sb_ovf), (b_ov && st == 9'd27 && v_o_s_ovf), (b_ov && st == 9'd25 && v_o_sw_ovf), (b_ov && st == 9'd24 && v_o_sa_ovf), (b_ov && st == 9'd23 && mk5_ovq), (b_ov && st == 9'd21 && mk5_ovq), (b_ov && st == 9'd121 && mk4_ovq), (b_ov && st == 9'd103 && mk3_ovq), (b_ov && st == 9'd85 && mk3_ovq), (b_ov && st == 9'd117 && v_o_q3_ovf), (b_ov && st == 9'd116 && v_o_qa34_ovf), (b_ov && st == 9'd115 && mk2_ovq), (b_ov && st == 9'd111 && mk1_ovq), (b_ov && st == 9'd115 && v_o_qa33_ovf), (b_ov && st == 9'd114 && mk2_ovq), (b_ov && st == 9'd109 && mk1_ovq), (b_ov && st == 9'd114 && v_o_qa32_ovf), (b_ov && st == 9'd113 && mk2_ovq), (b_ov && st == 9'd108 && mk1_ovq), (b_ov && st == 9'd113 && v_o_qa31_ovf), (b_ov && st == 9'd112 && mk2_ovq), (b_ov && st == 9'd107 && mk1_ovq), (b_ov && st == 9'd111 && v_o_qa30_ovf), (b_ov && st == 9'd110 && mk2_ovq), (b_ov && st == 9'd106 && mk1_ovq), (b_ov && st == 9'd102 && (rc_ovf | rc_dz)), (b_ov && st == 9'd39 && v_o_ms34_ovf), (b_ov && st == 9'd38 && v_o_ms33_ovf), (b_ov && st == 9'd37 && v_o_ms32_ovf), (b_ov && st == 9'd36 && v_o_ms31_ovf), (b_ov && st == 9'd35 && v_o_ms30_ovf), (b_ov && st == 9'd21 && v_o_x3_ovf), (b_ov && st == 9'd19 && mk0_ovq), (b_ov && st == 9'd99 && v_o_q2_ovf), (b_ov && st == 9'd98 && v_o_qa24_ovf), (b_ov && st == 9'd97 && mk2_ovq), (b_ov && st == 9'd93 && mk1_ovq), (b_ov && st == 9'd97 && v_o_qa23_ovf), (b_ov && st == 9'd96 && mk2_ovq), (b_ov && st == 9'd91 && mk1_ovq), (b_ov && st == 9'd96 && v_o_qa22_ovf), (b_ov && st == 9'd95 && mk2_ovq), (b_ov && st == 9'd90 && mk1_ovq), (b_ov && st == 9'd95 && v_o_qa21_ovf), (b_ov && st == 9'd94 && mk2_ovq), (b_ov && st == 9'd89 && mk1_ovq), (b_ov && st == 9'd93 && v_o_qa20_ovf), (b_ov && st == 9'd92 && mk2_ovq), (b_ov && st == 9'd88 && mk1_ovq), (b_ov && st == 9'd84 && (rc_ovf | rc_dz)), (b_ov && st == 9'd34 && v_o_ms24_ovf), (b_ov && st == 9'd33 && v_o_ms23_ovf), (b_ov && st == 9'd32 && v_o_ms22_ovf), (b_ov && st == 9'd31 && v_o_ms21_ovf), (b_ov && st == 9'd30 && v_o_ms20_ovf), (b_ov && st == 9'd17 && v_o_x2_ovf), (b_ov && st == 9'd15 && mk0_ovq), (b_ov && st == 9'd81 && v_o_q1_ovf), (b_ov && st == 9'd80 && v_o_qa14_ovf), (b_ov && st == 9'd79 && mk2_ovq), (b_ov && st == 9'd75 && mk1_ovq), (b_ov && st == 9'd79 && v_o_qa13_ovf), (b_ov && st == 9'd78 && mk2_ovq), (b_ov && st == 9'd73 && mk1_ovq), (b_ov && st == 9'd78 && v_o_qa12_ovf), (b_ov && st == 9'd77 && mk2_ovq), (b_ov && st == 9'd72 && mk1_ovq), (b_ov && st == 9'd77 && v_o_qa11_ovf), (b_ov && st == 9'd76 && mk2_ovq), (b_ov && st == 9'd71 && mk1_ovq), (b_ov && st == 9'd75 && v_o_qa10_ovf), (b_ov && st == 9'd74 && mk2_ovq), (b_ov && st == 9'd70 && mk1_ovq), (b_ov && st == 9'd66 && (rc_ovf | rc_dz)), (b_ov && st == 9'd29 && v_o_ms14_ovf), (b_ov && st == 9'd27 && v_o_ms13_ovf), (b_ov && st == 9'd25 && v_o_ms12_ovf), (b_ov && st == 9'd24 && v_o_ms11_ovf), (b_ov && st == 9'd23 && v_o_ms10_ovf), (b_ov && st == 9'd14 && v_o_x1_ovf), (b_ov && st == 9'd12 && mk0_ovq), (b_ov && st == 9'd64 && v_o_q0_ovf), (b_ov && st == 9'd63 && v_o_qa04_ovf), (b_ov && st == 9'd62 && mk2_ovq), (b_ov && st == 9'd58 && mk1_ovq), (b_ov && st == 9'd62 && v_o_qa03_ovf), (b_ov && st == 9'd61 && mk2_ovq), (b_ov && st == 9'd56 && mk1_ovq), (b_ov && st == 9'd61 && v_o_qa02_ovf), (b_ov && st == 9'd60 && mk2_ovq), (b_ov && st == 9'd55 && mk1_ovq), (b_ov && st == 9'd60 && v_o_qa01_ovf), (b_ov && st == 9'd59 && mk2_ovq), (b_ov && st == 9'd53 && mk1_ovq), (b_ov && st == 9'd58 && v_o_qa00_ovf), (b_ov && st == 9'd57 && mk2_ovq), (b_ov && st == 9'd52 && mk1_ovq), (b_ov && st == 9'd48 && (rc_ovf | rc_dz)), (b_ov && st == 9'd28 && v_o_ms04_ovf), (b_ov && st == 9'd26 && v_o_ms03_ovf), (b_ov && st == 9'd22 && v_o_ms02_ovf), (b_ov && st == 9'd21 && v_o_ms01_ovf), (b_ov && st == 9'd20 && v_o_ms00_ovf), (b_ov && st == 9'd11 && v_o_x0_ovf), (b_ov && st == 9'd9 && mk0_ovq)};
+    // the events of the cycle: checked overflows [81:0], then each saturating point's ops
+    always @(posedge clk) ev_q <= rst ? 98'd0 : {(b_iv && st == 9'd28 && (v_eq_fss_hi | v_eq_fss_lo)), (b_iv && st == 9'd13 && ((v_eq_v_fwc_hi) & r_eq_v_mid)), (b_iv && st == 9'd12 && ((v_eq_d_fwc_hi) & r_eq_d_mid)), (b_iv && st == 9'd139 && (v_kff_c_lo | v_kff_c_hi)), (b_iv && st == 9'd135 && (v_inc_s_hi | v_inc_s_lo)), (b_iv && st == 9'd26 && (v_dvms_f_lo)), (b_iv && st == 9'd51 && (v_ui_s_hi | v_ui_s_lo)), (b_iv && st == 9'd133 && (v_u_s_hi | v_u_s_lo)), (b_iv && st == 9'd121 && (v_xv_s_hi | v_xv_s_lo)), (b_iv && st == 9'd69 && (v_rad_f_lo)), (b_iv && st == 9'd63 && (v_qv_s_hi | v_qv_s_lo)), (b_iv && st == 9'd1 && (v_dv_s_hi | v_dv_s_lo)), (b_iv && st == 9'd30 && (v_fd_cs_hi | v_fd_cs_lo)), (b_ov && st == 9'd138 && (v_o_fdws_hi | v_o_fdws_lo)), (b_ov && st == 9'd22 && (v_o_sws_hi | v_o_sws_lo)), (b_ov && (st == 9'd8 || st == 9'd10 || st == 9'd13 || st == 9'd16) && (v_pf0_0_hi | v_pf0_0_lo)), (b_iv && st == 9'd132 && v_u_acc_sub_ovf), (b_iv && (st == 9'd128 || st == 9'd129 || st == 9'd130) && v_u_acc_ovf), (b_ov && (st == 9'd112 || st == 9'd113 || st == 9'd114 || st == 9'd115 || st == 9'd116) && v_o_qa34_ovf), (b_ov && (st == 9'd93 || st == 9'd94 || st == 9'd95 || st == 9'd96 || st == 9'd97) && v_o_qa24_ovf), (b_ov && (st == 9'd74 || st == 9'd75 || st == 9'd76 || st == 9'd77 || st == 9'd78) && v_o_qa14_ovf), (b_ov && (st == 9'd57 || st == 9'd58 || st == 9'd59 || st == 9'd63 || st == 9'd64) && v_o_qa04_ovf), (b_iv && st == 9'd47 && v_qv_acc_sub_ovf), (b_iv && (st == 9'd45 || st == 9'd46 || st == 9'd60 || st == 9'd61 || st == 9'd62) && v_qv_acc_ovf), (b_ov && (st == 9'd31 || st == 9'd32 || st == 9'd33 || st == 9'd34 || st == 9'd35) && v_o_ms34_ovf), (b_ov && (st == 9'd26 || st == 9'd27 || st == 9'd28 || st == 9'd29 || st == 9'd30) && v_o_ms24_ovf), (b_ov && (st == 9'd18 || st == 9'd19 || st == 9'd21 || st == 9'd23 || st == 9'd25) && v_o_ms14_ovf), (b_ov && (st == 9'd16 || st == 9'd17 || st == 9'd20 || st == 9'd22 || st == 9'd24) && v_o_ms04_ovf), (b_ov && (st == 9'd8 || st == 9'd10 || st == 9'd13 || st == 9'd16) && v_pf0_1_ovf), (b_iv && st == 9'd140 && v_kff_next_ovf), (b_iv && st == 9'd136 && (v_ks_hold_ovf & r_frozen)), (b_iv && st == 9'd137 && (v_ks_adapt_ovf & r_adapt)), (b_iv && st == 9'd136 && v_inc_ovf), (b_iv && st == 9'd45 && v_ed_b_ovf), (b_iv && st == 9'd121 && (rc_ovf | rc_dz)), (b_iv && st == 9'd25 && v_dvms_ovf), (b_iv && st == 9'd19 && v_ddm_b_ovf), (b_iv && st == 9'd18 && v_ddm_ovf), (b_iv && st == 9'd134 && v_u_ovf), (b_iv && st == 9'd123 && v_dxv_ovf), (b_iv && st == 9'd122 && v_xv_ref_ovf), (b_iv && st == 9'd115 && (rs_ovf | rs_dz)), (b_iv && st == 9'd95 && (sq_ovf | sq_bad)), (b_iv && st == 9'd70 && v_rad_ovf), (b_iv && st == 9'd67 && (v_rad_add_ovf & r_qv_neg)), (b_iv && st == 9'd66 && (v_rad_sub_ovf & r_qv_pos)), (b_iv && st == 9'd64 && v_qv_ovf), (b_iv && st == 9'd2 && v_kff_b_ovf), (b_iv && st == 9'd55 && v_u_trim_ovf), (b_iv && st == 9'd54 && v_utr2_ovf), (b_iv && st == 9'd53 && v_utr1_ovf), (b_iv && st == 9'd52 && v_ui_t_ovf), (b_iv && st == 9'd38 && v_ef_ovf), (b_iv && st == 9'd37 && v_ea_ovf), (b_iv && st == 9'd10 && v_dv_p_ovf), (b_iv && st == 9'd4 && v_ddv_ovf), (b_iv && st == 9'd40 && v_dfd_ovf), (b_iv && st == 9'd39 && v_fd_p_ovf), (b_iv && st == 9'd33 && v_dfr_ovf), (b_iv && st == 9'd32 && (v_fdp0_ovf & r_first)), (b_iv && st == 9'd3 && v_dv_b_ovf), (b_iv && st == 9'd2 && v_dv_ovf), (b_iv && st == 9'd0 && v_dv_w_ovf), (b_iv && st == 9'd31 && v_fd_c_ovf), (b_iv && st == 9'd29 && v_eq_fd_ovf), (b_iv && st == 9'd27 && v_eq_fs_ovf), (b_iv && st == 9'd26 && v_eq_acc_ovf), (b_iv && st == 9'd8 && v_eq_cancel_ovf), (b_iv && st == 9'd7 && v_eq_ca_ovf), (b_iv && st == 9'd12 && (gp_ovf & r_eq_v_mid)), (b_iv && st == 9'd6 && (v_eq_v_rem_b_ovf & r_eq_v_mid)), (b_iv && st == 9'd5 && (v_eq_v_rem_ovf & r_eq_v_mid)), (b_iv && st == 9'd1 && v_eq_av_ovf), (b_iv && st == 9'd0 && v_eq_dd_ovf), (b_iv && st == 9'd11 && (gp_ovf & r_eq_d_mid)), (b_iv && st == 9'd6 && (v_eq_d_rem_b_ovf & r_eq_d_mid)), (b_iv && st == 9'd5 && (v_eq_d_rem_ovf & r_eq_d_mid)), (b_iv && st == 9'd1 && v_eq_ad_ovf), (b_iv && st == 9'd0 && v_eq_d_ovf), (b_ov && st == 9'd138 && v_o_phn_ovf), (b_ov && st == 9'd137 && v_o_phn1_ovf), (b_ov && st == 9'd139 && v_o_fd_ovf), (b_ov && st == 9'd137 && v_o_fdw_ovf), (b_ov && st == 9'd136 && v_o_acc3_ovf), (b_ov && st == 9'd135 && v_o_acc2_ovf), (b_ov && st == 9'd134 && v_o_acc1_ovf), (b_ov && st == 9'd0 && v_o_phib_ovf), (b_ov && st == 9'd0 && v_o_phi0_ovf), (b_ov && st == 9'd24 && v_o_sb_ovf), (b_ov && st == 9'd23 && v_o_s_ovf), (b_ov && st == 9'd21 && v_o_sw_ovf), (b_ov && st == 9'd20 && v_o_sa_ovf), (b_ov && st == 9'd117 && v_o_q3_ovf), (b_ov && st == 9'd98 && v_o_q2_ovf), (b_ov && st == 9'd79 && v_o_q1_ovf), (b_ov && st == 9'd65 && v_o_q0_ovf), (b_ov && (st == 9'd45 || st == 9'd64 || st == 9'd83 || st == 9'd102) && (rc_ovf | rc_dz)), (body & gp_ovf & ((gp_c2[0] & ov) | (gp_c2[1] & iv)))};
 endmodule
 `default_nettype wire
