@@ -124,15 +124,37 @@ RECIP_OUT_REG = 1
 #: +1 + 2 ITER cycles): its state -> operand mux -> 34 x 34 product -> p_r path was the critical one
 #: (17.0 ns, 58.8 MHz), and with OUT_REG alone x_r -> |x| -> bit length -> shift -> seed address
 RECIP_PIPE = 1
+#: recip's NARROW (an unsigned x: the output overflow from y's bit length and the shift, so only the
+#: output's window of the shifted y is built): both instances (RECIP_NONNEG makes the shared one unsigned)
+RECIP_NARROW = 1
 RECIP_ITER = 2                 # the Newton steps RECIP_WB counts (top.RECIP_WB = 3 + 4 ITER + 1)
 RECIP_WB_F = RECIP_WB + RECIP_OUT_REG + RECIP_PIPE * (1 + 2 * RECIP_ITER)
 
 
+#: recip instances whose x is taken as unsigned (its sign bit dropped): x >= 0 for every valid table
+#: (mu_sum is unsigned; dvms_f = max(dvms, dvms_floor), and force_tables requires 1 / floor to fit
+#: inv_ms: floor > 0). A negative x still gives the model's result: the model's y < 0 into an unsigned
+#: output clamps to 0 with the overflow flag (|1/x| >= 2^-x.int is at least one output LSB,
+#: ``nonneg_recip``), so the instance's result is replaced by 0 and flagged when x's sign is set. Its
+#: |x| negation, its bit length's extra state and the sign handling of its 78-bit output shift go.
+RECIP_NONNEG = ("rc",)
+
+
+def nonneg_recip(unit) -> bool:
+    """RECIP_NONNEG for instance (name, x format, y format); asserts the replacement is exact."""
+    if unit[0] not in RECIP_NONNEG:
+        return False
+    t = load_table()
+    xf, yf = t[unit[1]], t[unit[2]]
+    assert not yf.signed and yf.frac_bits >= xf.int_bits, unit  # the model clamps 1/x for x < 0 to 0, flagged
+    return True
+
+
 def recip_wb(name: str) -> int:
     """Start -> result written, of recip instance ``name``: RECIP_WB_F, and with PIPE one cycle more
-    for a signed input (its |x| and bit length in two states: dvms_f)."""
-    xf = next(x for n, x, _ in RECIPS.values() if n == name)
-    return RECIP_WB_F + RECIP_PIPE * int(load_table()[xf].signed)
+    for a signed input (its |x| and bit length in two states)."""
+    unit = next(u for u in RECIPS.values() if u[0] == name)
+    return RECIP_WB_F + RECIP_PIPE * int(load_table()[unit[1]].signed and not nonneg_recip(unit))
 
 
 #: each product kind's rounded result registered, then written to its destinations (+1 cycle per
@@ -517,8 +539,10 @@ class _ForceEmitter(top.Emitter):
             wb = recip_wb(name) if o.kind == "recip" else SQRT_WB
             comb.setdefault(o.t, []).append(f"{name}_start_n = 1'b1; {name}_x_n = {ex};")
             at = o.t + UNIT_IN_REG + wb
-            writes.setdefault(at, []).append((o.dst, f"{name}_y"))
-            self.err_terms.append((self.term_phase(o, ph), at, self.gate(o, f"({name}_ovf | {name}_{flags})")))
+            nn = o.kind == "recip" and nonneg_recip(_recip_of(o.dst))
+            writes.setdefault(at, []).append((o.dst, f"{name}_yv" if nn else f"{name}_y"))
+            ovf = f"{name}_ovv" if nn else f"{name}_ovf"
+            self.err_terms.append((self.term_phase(o, ph), at, self.gate(o, f"({ovf} | {name}_{flags})")))
             return None
         if o.kind == "gl":
             comb.setdefault(o.t, []).append("gl_fin = iv;")
@@ -683,14 +707,27 @@ class _ForceEmitter(top.Emitter):
         assert rl.iterations == RECIP_ITER, (rl.iterations, RECIP_ITER)
         w("    // ---- reciprocals (outer mu_sum, inner sq and dvms_f) and the square root")
         self.unit_names = []
-        for name, xf, yf in dict.fromkeys(RECIPS.values()):
+        for unit in dict.fromkeys(RECIPS.values()):
+            name, xf, yf = unit
             self.unit_names.append((name, xf))
             w(f"    reg {name}_start, {name}_start_n;\n    reg [{bits(xf)}-1:0] {name}_x, {name}_x_n;")
             w(f"    /* verilator lint_off UNUSEDSIGNAL */\n    wire {name}_done, {name}_busy;\n"
               f"    /* verilator lint_on UNUSEDSIGNAL */\n    wire {name}_ovf, {name}_dz;\n    wire [{bits(yf)}-1:0] {name}_y;")
-            w(f"    recip #({fp('X', xf)}, {fp('OUT', yf)}, .SEED_BITS({rl.seed_bits}), .ITER({rl.iterations}), "
-              f".RND(0), .OVF(1), .OUT_REG({RECIP_OUT_REG}), .PIPE({RECIP_PIPE}), .SEED_FILE(RECIP_SEED_FILE)) u_{name} (.clk(clk), .rst(rst), .start({name}_start), "
-              f".x({name}_x), .done({name}_done), .busy({name}_busy), .y({name}_y), .ovf({name}_ovf), .div_zero({name}_dz));")
+            nn = nonneg_recip(unit)
+            xpar = (f".X_SIGNED(0), .X_INT({bits(xf).replace('_BITS', '_INT')}), .X_FRAC({bits(xf).replace('_BITS', '_FRAC')})"
+                    if nn else fp('X', xf))
+            xin = f"{name}_x[{bits(xf)}-2:0]" if nn else f"{name}_x"
+            w(f"    recip #({xpar}, {fp('OUT', yf)}, .SEED_BITS({rl.seed_bits}), .ITER({rl.iterations}), "
+              f".RND(0), .OVF(1), .OUT_REG({RECIP_OUT_REG}), .PIPE({RECIP_PIPE}), "
+              f"{f'.NARROW({RECIP_NARROW}), ' if RECIP_NARROW and (nn or not self.t[xf].signed) else ''}"
+              f".SEED_FILE(RECIP_SEED_FILE)) u_{name} (.clk(clk), .rst(rst), .start({name}_start), "
+              f".x({xin}), .done({name}_done), .busy({name}_busy), .y({name}_y), .ovf({name}_ovf), .div_zero({name}_dz));")
+            if nn:  # RECIP_NONNEG: a negative x (an invalid table) gives the model's 0, flagged
+                assert self.t[xf].signed
+                w(f"    reg {name}_neg;  // the sign of the x in flight (its result is read before the next start)")
+                w(f"    always @(posedge clk) if ({name}_start) {name}_neg <= {name}_x[{bits(xf)}-1];")
+                w(f"    wire [{bits(yf)}-1:0] {name}_yv = {name}_neg ? {{{bits(yf)}{{1'b0}}}} : {name}_y;")
+                w(f"    wire {name}_ovv = {name}_neg | {name}_ovf;")
         self.unit_names.append(("sq", "rad"))
         w("    reg sq_start, sq_start_n;\n    reg [FMT_RAD_BITS-1:0] sq_x, sq_x_n;")
         w("    /* verilator lint_off UNUSEDSIGNAL */\n    wire sq_done, sq_busy;\n    /* verilator lint_on UNUSEDSIGNAL */\n"

@@ -2,7 +2,7 @@
 // force_top: the fixed-point afsmc-eq-fixed controller of firmware_model/fixed/force_loop.py
 // (fixed_force_step: AFSMC outer law, stage E, inner force loop), four corners on one
 // time-multiplexed datapath, bit for bit. Body k (of 5) runs corner k's outer law and corner
-// k-1's inner loop on one static schedule of 141 cycles + 1 hand-over cycle.
+// k-1's inner loop on one static schedule of 138 cycles + 1 hand-over cycle.
 // Handshake: start (1 cycle, busy low) samples sin = {corner 3, .., corner 0}, each
 // {xv_in, pl_in, f_in, wd_in, w_in, zd_in, z_in} raw; done pulses when u (4 x u), phi (phi_hat),
 // state (4 x {started, dvms, kff, xv_ref, dv, fd_p, fd_c}), pos (ring position of the next sample),
@@ -86,7 +86,7 @@ module force_top #(
     output reg  [15*32-1:0] sat_cnt;
     output reg  err;
     output wire [4*2765-1:0] dbg;
-    localparam [8:0] T_LAST = 9'd141;
+    localparam [8:0] T_LAST = 9'd138;
     localparam [1:0] PH_IDLE = 2'd0, PH_BODY = 2'd1, PH_ADV = 2'd2, PH_CLEAR = 2'd3;
     reg [1:0] phase;
     reg [2:0] it;
@@ -907,7 +907,11 @@ module force_top #(
     /* verilator lint_on UNUSEDSIGNAL */
     wire rc_ovf, rc_dz;
     wire [FMT_INV_MS_BITS-1:0] rc_y;
-    recip #(.X_SIGNED(FMT_DVMS_F_SIGNED), .X_INT(FMT_DVMS_F_INT), .X_FRAC(FMT_DVMS_F_FRAC), .OUT_SIGNED(FMT_INV_MS_SIGNED), .OUT_INT(FMT_INV_MS_INT), .OUT_FRAC(FMT_INV_MS_FRAC), .SEED_BITS(7), .ITER(2), .RND(0), .OVF(1), .OUT_REG(1), .PIPE(1), .SEED_FILE(RECIP_SEED_FILE)) u_rc (.clk(clk), .rst(rst), .start(rc_start), .x(rc_x), .done(rc_done), .busy(rc_busy), .y(rc_y), .ovf(rc_ovf), .div_zero(rc_dz));
+    recip #(.X_SIGNED(0), .X_INT(FMT_DVMS_F_INT), .X_FRAC(FMT_DVMS_F_FRAC), .OUT_SIGNED(FMT_INV_MS_SIGNED), .OUT_INT(FMT_INV_MS_INT), .OUT_FRAC(FMT_INV_MS_FRAC), .SEED_BITS(7), .ITER(2), .RND(0), .OVF(1), .OUT_REG(1), .PIPE(1), .NARROW(1), .SEED_FILE(RECIP_SEED_FILE)) u_rc (.clk(clk), .rst(rst), .start(rc_start), .x(rc_x[FMT_DVMS_F_BITS-2:0]), .done(rc_done), .busy(rc_busy), .y(rc_y), .ovf(rc_ovf), .div_zero(rc_dz));
+    reg rc_neg;  // the sign of the x in flight (its result is read before the next start)
+    always @(posedge clk) if (rc_start) rc_neg <= rc_x[FMT_DVMS_F_BITS-1];
+    wire [FMT_INV_MS_BITS-1:0] rc_yv = rc_neg ? {FMT_INV_MS_BITS{1'b0}} : rc_y;
+    wire rc_ovv = rc_neg | rc_ovf;
     reg rs_start, rs_start_n;
     reg [FMT_SQ_BITS-1:0] rs_x, rs_x_n;
     /* verilator lint_off UNUSEDSIGNAL */
@@ -915,7 +919,7 @@ module force_top #(
     /* verilator lint_on UNUSEDSIGNAL */
     wire rs_ovf, rs_dz;
     wire [FMT_RSQ_BITS-1:0] rs_y;
-    recip #(.X_SIGNED(FMT_SQ_SIGNED), .X_INT(FMT_SQ_INT), .X_FRAC(FMT_SQ_FRAC), .OUT_SIGNED(FMT_RSQ_SIGNED), .OUT_INT(FMT_RSQ_INT), .OUT_FRAC(FMT_RSQ_FRAC), .SEED_BITS(7), .ITER(2), .RND(0), .OVF(1), .OUT_REG(1), .PIPE(1), .SEED_FILE(RECIP_SEED_FILE)) u_rs (.clk(clk), .rst(rst), .start(rs_start), .x(rs_x), .done(rs_done), .busy(rs_busy), .y(rs_y), .ovf(rs_ovf), .div_zero(rs_dz));
+    recip #(.X_SIGNED(FMT_SQ_SIGNED), .X_INT(FMT_SQ_INT), .X_FRAC(FMT_SQ_FRAC), .OUT_SIGNED(FMT_RSQ_SIGNED), .OUT_INT(FMT_RSQ_INT), .OUT_FRAC(FMT_RSQ_FRAC), .SEED_BITS(7), .ITER(2), .RND(0), .OVF(1), .OUT_REG(1), .PIPE(1), .NARROW(1), .SEED_FILE(RECIP_SEED_FILE)) u_rs (.clk(clk), .rst(rst), .start(rs_start), .x(rs_x), .done(rs_done), .busy(rs_busy), .y(rs_y), .ovf(rs_ovf), .div_zero(rs_dz));
     reg sq_start, sq_start_n;
     reg [FMT_RAD_BITS-1:0] sq_x, sq_x_n;
     /* verilator lint_off UNUSEDSIGNAL */
@@ -974,13 +978,14 @@ module force_top #(
         gp_rom[42] = 36'hbf800000b;  // r_term: shift 5
         gp_rom[43] = 36'hbf800000b;  // r_term: shift 5
         gp_rom[44] = 36'hbf8000009;  // r_term: shift 3
+        gp_rom[46] = 36'h5fffffff8;  // nu: shift 18
         gp_rom[47] = 36'hbe0000005;  // ui_t_wide: shift -1
         gp_rom[48] = 36'hbe0000006;  // ud_t: shift 0
         gp_rom[49] = 36'h5fffffff8;  // nu: shift 18
         gp_rom[50] = 36'h5fffffff8;  // nu: shift 18
         gp_rom[51] = 36'h5fffffff8;  // nu: shift 18
         gp_rom[52] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[53] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[53] = 36'h5ffc00006;  // nu_sq: shift 0
         gp_rom[54] = 36'h5ffc00006;  // nu_sq: shift 0
         gp_rom[55] = 36'h5ffc00006;  // nu_sq: shift 0
         gp_rom[56] = 36'h5ffc00006;  // nu_sq: shift 0
@@ -988,51 +993,50 @@ module force_top #(
         gp_rom[58] = 36'hbf8000008;  // r_term: shift 2
         gp_rom[59] = 36'hbf8000017;  // r_term: shift 17
         gp_rom[60] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[61] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[64] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[65] = 36'h5fffffff8;  // nu: shift 18
         gp_rom[66] = 36'h5fffffff8;  // nu: shift 18
         gp_rom[67] = 36'h5fffffff8;  // nu: shift 18
         gp_rom[68] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[69] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[70] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[69] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[70] = 36'h5ffc00006;  // nu_sq: shift 0
         gp_rom[71] = 36'h5ffc00006;  // nu_sq: shift 0
         gp_rom[72] = 36'h5ffc00006;  // nu_sq: shift 0
         gp_rom[73] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[74] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[75] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[81] = 36'h5fffffff6;  // xi2p: shift 16
+        gp_rom[79] = 36'h5fffffff6;  // xi2p: shift 16
+        gp_rom[82] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[83] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[84] = 36'h5fffffff8;  // nu: shift 18
         gp_rom[85] = 36'h5fffffff8;  // nu: shift 18
         gp_rom[86] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[87] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[88] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[89] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[87] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[88] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[89] = 36'h5ffc00006;  // nu_sq: shift 0
         gp_rom[90] = 36'h5ffc00006;  // nu_sq: shift 0
         gp_rom[91] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[92] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[93] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[94] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[100] = 36'h5fffffff6;  // xi2p: shift 16
+        gp_rom[97] = 36'h5fffffff6;  // xi2p: shift 16
+        gp_rom[100] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[101] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[102] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[103] = 36'h5fffffff8;  // nu: shift 18
         gp_rom[104] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[105] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[106] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[107] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[108] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[105] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[106] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[107] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[108] = 36'h5ffc00006;  // nu_sq: shift 0
         gp_rom[109] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[110] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[111] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[112] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[113] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[115] = 36'h5fffffff6;  // xi2: shift 16
         gp_rom[117] = 36'hbffff8015;  // xv_w: shift 15
-        gp_rom[119] = 36'h5fffffff6;  // xi2: shift 16
-        gp_rom[123] = 36'h9fffffffd;  // w_ad: shift 23
-        gp_rom[124] = 36'h7fffff016;  // t2: shift 16
-        gp_rom[125] = 36'ha00000006;  // u_acc: shift 0
-        gp_rom[126] = 36'ha00000000;  // u_acc: shift -6
-        gp_rom[127] = 36'ha00000001;  // u_acc: shift -5
-        gp_rom[128] = 36'h5fffff017;  // sx: shift 17
-        gp_rom[129] = 36'ha00000002;  // u_acc: shift -4
-        gp_rom[130] = 36'h600000006;  // fd_acc: shift 0
-        gp_rom[131] = 36'hbc0000005;  // inc_w: shift -1
-        gp_rom[133] = 36'h5e0000006;  // phi_inc: shift 0
+        gp_rom[118] = 36'h9fffffffd;  // w_ad: shift 23
+        gp_rom[120] = 36'h7fffff016;  // t2: shift 16
+        gp_rom[121] = 36'h5fffff017;  // sx: shift 17
+        gp_rom[123] = 36'hbc0000005;  // inc_w: shift -1
+        gp_rom[124] = 36'ha00000006;  // u_acc: shift 0
+        gp_rom[125] = 36'ha00000000;  // u_acc: shift -6
+        gp_rom[126] = 36'ha00000001;  // u_acc: shift -5
+        gp_rom[127] = 36'ha00000002;  // u_acc: shift -4
+        gp_rom[128] = 36'h600000006;  // fd_acc: shift 0
+        gp_rom[129] = 36'h5e0000006;  // phi_inc: shift 0
     end
     always @(posedge clk) gp_uc <= gp_rom[st];  // the product issued in state st - 1
     wire [45:0] gp_y;
@@ -1708,42 +1712,42 @@ module force_top #(
     reg [66:0] ma_sel;
     always @(posedge clk) begin
         ma_sel[0] <= (body && st == 9'd3) || (body && st == 9'd14);
-        ma_sel[1] <= (body && st == 9'd47) || (body && st == 9'd48) || (body && st == 9'd49) || (body && st == 9'd50) || (body && st == 9'd51);
-        ma_sel[2] <= (body && st == 9'd52);
-        ma_sel[3] <= (body && st == 9'd53);
-        ma_sel[4] <= (body && st == 9'd54);
-        ma_sel[5] <= (body && st == 9'd58);
-        ma_sel[6] <= (body && st == 9'd59);
+        ma_sel[1] <= (body && st == 9'd44) || (body && st == 9'd47) || (body && st == 9'd48) || (body && st == 9'd49) || (body && st == 9'd50);
+        ma_sel[2] <= (body && st == 9'd51);
+        ma_sel[3] <= (body && st == 9'd52);
+        ma_sel[4] <= (body && st == 9'd53);
+        ma_sel[5] <= (body && st == 9'd54);
+        ma_sel[6] <= (body && st == 9'd58);
         ma_sel[7] <= (body && st == 9'd5) || (body && st == 9'd13) || (body && st == 9'd16);
-        ma_sel[8] <= (body && st == 9'd64) || (body && st == 9'd65) || (body && st == 9'd66) || (body && st == 9'd67) || (body && st == 9'd68);
-        ma_sel[9] <= (body && st == 9'd69);
-        ma_sel[10] <= (body && st == 9'd70);
-        ma_sel[11] <= (body && st == 9'd71);
-        ma_sel[12] <= (body && st == 9'd72);
-        ma_sel[13] <= (body && st == 9'd73);
+        ma_sel[8] <= (body && st == 9'd62) || (body && st == 9'd63) || (body && st == 9'd64) || (body && st == 9'd65) || (body && st == 9'd66);
+        ma_sel[9] <= (body && st == 9'd67);
+        ma_sel[10] <= (body && st == 9'd68);
+        ma_sel[11] <= (body && st == 9'd69);
+        ma_sel[12] <= (body && st == 9'd70);
+        ma_sel[13] <= (body && st == 9'd71);
         ma_sel[14] <= (body && st == 9'd8);
-        ma_sel[15] <= (body && st == 9'd83) || (body && st == 9'd84) || (body && st == 9'd85) || (body && st == 9'd86) || (body && st == 9'd87);
-        ma_sel[16] <= (body && st == 9'd88);
-        ma_sel[17] <= (body && st == 9'd89);
-        ma_sel[18] <= (body && st == 9'd90);
-        ma_sel[19] <= (body && st == 9'd91);
-        ma_sel[20] <= (body && st == 9'd92);
+        ma_sel[15] <= (body && st == 9'd80) || (body && st == 9'd81) || (body && st == 9'd82) || (body && st == 9'd83) || (body && st == 9'd84);
+        ma_sel[16] <= (body && st == 9'd85);
+        ma_sel[17] <= (body && st == 9'd86);
+        ma_sel[18] <= (body && st == 9'd87);
+        ma_sel[19] <= (body && st == 9'd88);
+        ma_sel[20] <= (body && st == 9'd89);
         ma_sel[21] <= (body && st == 9'd11);
-        ma_sel[22] <= (body && st == 9'd102) || (body && st == 9'd103) || (body && st == 9'd104) || (body && st == 9'd105) || (body && st == 9'd106);
-        ma_sel[23] <= (body && st == 9'd107);
-        ma_sel[24] <= (body && st == 9'd108);
-        ma_sel[25] <= (body && st == 9'd109);
-        ma_sel[26] <= (body && st == 9'd110);
-        ma_sel[27] <= (body && st == 9'd111);
-        ma_sel[28] <= (body && st == 9'd79);
-        ma_sel[29] <= (body && st == 9'd98);
-        ma_sel[30] <= (body && st == 9'd117);
+        ma_sel[22] <= (body && st == 9'd98) || (body && st == 9'd99) || (body && st == 9'd100) || (body && st == 9'd101) || (body && st == 9'd102);
+        ma_sel[23] <= (body && st == 9'd103);
+        ma_sel[24] <= (body && st == 9'd104);
+        ma_sel[25] <= (body && st == 9'd105);
+        ma_sel[26] <= (body && st == 9'd106);
+        ma_sel[27] <= (body && st == 9'd107);
+        ma_sel[28] <= (body && st == 9'd77);
+        ma_sel[29] <= (body && st == 9'd95);
+        ma_sel[30] <= (body && st == 9'd113);
         ma_sel[31] <= (body && st == 9'd17) || (body && st == 9'd24);
-        ma_sel[32] <= (body && st == 9'd122);
-        ma_sel[33] <= (body && st == 9'd128);
+        ma_sel[32] <= (body && st == 9'd118);
+        ma_sel[33] <= (body && st == 9'd126);
         ma_sel[34] <= (body && st == 9'd23) || (body && st == 9'd25);
-        ma_sel[35] <= (body && st == 9'd126);
-        ma_sel[36] <= (body && st == 9'd131);
+        ma_sel[35] <= (body && st == 9'd119);
+        ma_sel[36] <= (body && st == 9'd127);
         ma_sel[37] <= (body && st == 9'd6);
         ma_sel[38] <= (body && st == 9'd7);
         ma_sel[39] <= (body && st == 9'd15);
@@ -1765,74 +1769,74 @@ module force_top #(
         ma_sel[55] <= (body && st == 9'd56);
         ma_sel[56] <= (body && st == 9'd9) || (body && st == 9'd57);
         ma_sel[57] <= (body && st == 9'd115);
-        ma_sel[58] <= (body && st == 9'd123);
-        ma_sel[59] <= (body && st == 9'd124);
-        ma_sel[60] <= (body && st == 9'd125);
-        ma_sel[61] <= (body && st == 9'd127);
+        ma_sel[58] <= (body && st == 9'd122);
+        ma_sel[59] <= (body && st == 9'd123);
+        ma_sel[60] <= (body && st == 9'd124);
+        ma_sel[61] <= (body && st == 9'd125);
         ma_sel[62] <= (body && st == 9'd12);
         ma_sel[63] <= (body && st == 9'd19);
-        ma_sel[64] <= (body && st == 9'd121);
+        ma_sel[64] <= (body && st == 9'd116);
         ma_sel[65] <= (body && st == 9'd39);
-        ma_sel[66] <= (body && st == 9'd129);
+        ma_sel[66] <= (body && st == 9'd121);
     end
     always @(posedge clk) ma <= ({25{ma_sel[0]}} & $signed({{3{o_z_in[21]}}, o_z_in})) | ({25{ma_sel[1]}} & $signed({{1{1'b0}}, r_o_r0})) | ({25{ma_sel[2]}} & $signed({{8{1'b0}}, r_o_nu00})) | ({25{ma_sel[3]}} & $signed({{8{1'b0}}, r_o_nu01})) | ({25{ma_sel[4]}} & $signed({{8{1'b0}}, r_o_nu02})) | ({25{ma_sel[5]}} & $signed({{8{1'b0}}, r_o_nu03})) | ({25{ma_sel[6]}} & $signed({{8{1'b0}}, r_o_nu04})) | ({25{ma_sel[7]}} & $signed({{3{o_zd_in[21]}}, o_zd_in})) | ({25{ma_sel[8]}} & $signed({{1{1'b0}}, r_o_r1})) | ({25{ma_sel[9]}} & $signed({{8{1'b0}}, r_o_nu10})) | ({25{ma_sel[10]}} & $signed({{8{1'b0}}, r_o_nu11})) | ({25{ma_sel[11]}} & $signed({{8{1'b0}}, r_o_nu12})) | ({25{ma_sel[12]}} & $signed({{8{1'b0}}, r_o_nu13})) | ({25{ma_sel[13]}} & $signed({{8{1'b0}}, r_o_nu14})) | ({25{ma_sel[14]}} & $signed({{3{o_w_in[21]}}, o_w_in})) | ({25{ma_sel[15]}} & $signed({{1{1'b0}}, r_o_r2})) | ({25{ma_sel[16]}} & $signed({{8{1'b0}}, r_o_nu20})) | ({25{ma_sel[17]}} & $signed({{8{1'b0}}, r_o_nu21})) | ({25{ma_sel[18]}} & $signed({{8{1'b0}}, r_o_nu22})) | ({25{ma_sel[19]}} & $signed({{8{1'b0}}, r_o_nu23})) | ({25{ma_sel[20]}} & $signed({{8{1'b0}}, r_o_nu24})) | ({25{ma_sel[21]}} & $signed({{3{o_wd_in[21]}}, o_wd_in})) | ({25{ma_sel[22]}} & $signed({{1{1'b0}}, r_o_r3})) | ({25{ma_sel[23]}} & $signed({{8{1'b0}}, r_o_nu30})) | ({25{ma_sel[24]}} & $signed({{8{1'b0}}, r_o_nu31})) | ({25{ma_sel[25]}} & $signed({{8{1'b0}}, r_o_nu32})) | ({25{ma_sel[26]}} & $signed({{8{1'b0}}, r_o_nu33})) | ({25{ma_sel[27]}} & $signed({{8{1'b0}}, r_o_nu34})) | ({25{ma_sel[28]}} & $signed({{8{1'b0}}, r_o_q0})) | ({25{ma_sel[29]}} & $signed({{8{1'b0}}, r_o_p1})) | ({25{ma_sel[30]}} & $signed({{8{1'b0}}, r_o_p2})) | ({25{ma_sel[31]}} & $signed({r_o_phib})) | ({25{ma_sel[32]}} & $signed({r_o_t1})) | ({25{ma_sel[33]}} & $signed({r_o_t2})) | ({25{ma_sel[34]}} & $signed({r_o_s})) | ({25{ma_sel[35]}} & $signed({{1{1'b0}}, r_o_s2})) | ({25{ma_sel[36]}} & $signed({{1{1'b0}}, r_o_sx})) | ({25{ma_sel[37]}} & $signed({{1{1'b0}}, ki_eq_kfd})) | ({25{ma_sel[38]}} & $signed({{1{1'b0}}, ki_eq_kfv})) | ({25{ma_sel[39]}} & $signed({{8{1'b0}}, r_eq_fade_d})) | ({25{ma_sel[40]}} & $signed({{2{r_eq_d[22]}}, r_eq_d})) | ({25{ma_sel[41]}} & $signed({{2{r_eq_dd[22]}}, r_eq_dd})) | ({25{ma_sel[42]}} & $signed({r_eq_cancel})) | ({25{ma_sel[43]}} & $signed({{3{i_wd_in[21]}}, i_wd_in})) | ({25{ma_sel[44]}} & $signed({{1{r_dfr[23]}}, r_dfr})) | ({25{ma_sel[45]}} & $signed({{4{r_ddv[20]}}, r_ddv})) | ({25{ma_sel[46]}} & $signed({r_dv_p})) | ({25{ma_sel[47]}} & $signed({{1{r_fd_c[23]}}, r_fd_c})) | ({25{ma_sel[48]}} & $signed({{5{i_f_in[19]}}, i_f_in})) | ({25{ma_sel[49]}} & $signed({{8{1'b0}}, ki_kp_t})) | ({25{ma_sel[50]}} & $signed({r_d_int_t})) | ({25{ma_sel[51]}} & $signed({r_d_der_t})) | ({25{ma_sel[52]}} & $signed({r_dfd})) | ({25{ma_sel[53]}} & $signed({{1{r_fd_p[23]}}, r_fd_p})) | ({25{ma_sel[54]}} & $signed({r_u_trim})) | ({25{ma_sel[55]}} & $signed({r_ff})) | ({25{ma_sel[56]}} & $signed({{1{i_pl_in[23]}}, i_pl_in})) | ({25{ma_sel[57]}} & $signed({r_qv})) | ({25{ma_sel[58]}} & $signed({{4{r_xv_ref[20]}}, r_xv_ref})) | ({25{ma_sel[59]}} & $signed({{3{r_dxv[21]}}, r_dxv})) | ({25{ma_sel[60]}} & $signed({{4{r_xv_prev[20]}}, r_xv_prev})) | ({25{ma_sel[61]}} & $signed({{3{i_xv_in[21]}}, i_xv_in})) | ({25{ma_sel[62]}} & $signed({{5{r_dv[19]}}, r_dv})) | ({25{ma_sel[63]}} & $signed({r_ddm_b})) | ({25{ma_sel[64]}} & $signed({{1{1'b0}}, r_inv_ms})) | ({25{ma_sel[65]}} & $signed({{8{r_ef[16]}}, r_ef})) | ({25{ma_sel[66]}} & $signed({r_ed_b}));
     reg [85:0] mb_sel;
     always @(posedge clk) begin
         mb_sel[0] <= (body && st == 9'd3);
-        mb_sel[1] <= (body && st == 9'd47);
-        mb_sel[2] <= (body && st == 9'd52);
-        mb_sel[3] <= (body && st == 9'd48);
-        mb_sel[4] <= (body && st == 9'd53);
-        mb_sel[5] <= (body && st == 9'd49);
-        mb_sel[6] <= (body && st == 9'd54);
-        mb_sel[7] <= (body && st == 9'd50);
-        mb_sel[8] <= (body && st == 9'd58);
-        mb_sel[9] <= (body && st == 9'd51);
-        mb_sel[10] <= (body && st == 9'd59);
+        mb_sel[1] <= (body && st == 9'd44);
+        mb_sel[2] <= (body && st == 9'd51);
+        mb_sel[3] <= (body && st == 9'd47);
+        mb_sel[4] <= (body && st == 9'd52);
+        mb_sel[5] <= (body && st == 9'd48);
+        mb_sel[6] <= (body && st == 9'd53);
+        mb_sel[7] <= (body && st == 9'd49);
+        mb_sel[8] <= (body && st == 9'd54);
+        mb_sel[9] <= (body && st == 9'd50);
+        mb_sel[10] <= (body && st == 9'd58);
         mb_sel[11] <= (body && st == 9'd5);
-        mb_sel[12] <= (body && st == 9'd64);
-        mb_sel[13] <= (body && st == 9'd69);
-        mb_sel[14] <= (body && st == 9'd65);
-        mb_sel[15] <= (body && st == 9'd70);
-        mb_sel[16] <= (body && st == 9'd66);
-        mb_sel[17] <= (body && st == 9'd71);
-        mb_sel[18] <= (body && st == 9'd67);
-        mb_sel[19] <= (body && st == 9'd72);
-        mb_sel[20] <= (body && st == 9'd68);
-        mb_sel[21] <= (body && st == 9'd73);
+        mb_sel[12] <= (body && st == 9'd62);
+        mb_sel[13] <= (body && st == 9'd67);
+        mb_sel[14] <= (body && st == 9'd63);
+        mb_sel[15] <= (body && st == 9'd68);
+        mb_sel[16] <= (body && st == 9'd64);
+        mb_sel[17] <= (body && st == 9'd69);
+        mb_sel[18] <= (body && st == 9'd65);
+        mb_sel[19] <= (body && st == 9'd70);
+        mb_sel[20] <= (body && st == 9'd66);
+        mb_sel[21] <= (body && st == 9'd71);
         mb_sel[22] <= (body && st == 9'd8);
-        mb_sel[23] <= (body && st == 9'd83);
-        mb_sel[24] <= (body && st == 9'd88);
-        mb_sel[25] <= (body && st == 9'd84);
-        mb_sel[26] <= (body && st == 9'd89);
-        mb_sel[27] <= (body && st == 9'd85);
-        mb_sel[28] <= (body && st == 9'd90);
-        mb_sel[29] <= (body && st == 9'd86);
-        mb_sel[30] <= (body && st == 9'd91);
-        mb_sel[31] <= (body && st == 9'd87);
-        mb_sel[32] <= (body && st == 9'd92);
+        mb_sel[23] <= (body && st == 9'd80);
+        mb_sel[24] <= (body && st == 9'd85);
+        mb_sel[25] <= (body && st == 9'd81);
+        mb_sel[26] <= (body && st == 9'd86);
+        mb_sel[27] <= (body && st == 9'd82);
+        mb_sel[28] <= (body && st == 9'd87);
+        mb_sel[29] <= (body && st == 9'd83);
+        mb_sel[30] <= (body && st == 9'd88);
+        mb_sel[31] <= (body && st == 9'd84);
+        mb_sel[32] <= (body && st == 9'd89);
         mb_sel[33] <= (body && st == 9'd11);
-        mb_sel[34] <= (body && st == 9'd102);
-        mb_sel[35] <= (body && st == 9'd107);
-        mb_sel[36] <= (body && st == 9'd103);
-        mb_sel[37] <= (body && st == 9'd108);
-        mb_sel[38] <= (body && st == 9'd104);
-        mb_sel[39] <= (body && st == 9'd109);
-        mb_sel[40] <= (body && st == 9'd105);
-        mb_sel[41] <= (body && st == 9'd110);
-        mb_sel[42] <= (body && st == 9'd106);
-        mb_sel[43] <= (body && st == 9'd111);
-        mb_sel[44] <= (body && st == 9'd79);
-        mb_sel[45] <= (body && st == 9'd98);
-        mb_sel[46] <= (body && st == 9'd117);
+        mb_sel[34] <= (body && st == 9'd98);
+        mb_sel[35] <= (body && st == 9'd103);
+        mb_sel[36] <= (body && st == 9'd99);
+        mb_sel[37] <= (body && st == 9'd104);
+        mb_sel[38] <= (body && st == 9'd100);
+        mb_sel[39] <= (body && st == 9'd105);
+        mb_sel[40] <= (body && st == 9'd101);
+        mb_sel[41] <= (body && st == 9'd106);
+        mb_sel[42] <= (body && st == 9'd102);
+        mb_sel[43] <= (body && st == 9'd107);
+        mb_sel[44] <= (body && st == 9'd77);
+        mb_sel[45] <= (body && st == 9'd95);
+        mb_sel[46] <= (body && st == 9'd113);
         mb_sel[47] <= (body && st == 9'd13);
         mb_sel[48] <= (body && st == 9'd14);
         mb_sel[49] <= (body && st == 9'd24) || (body && st == 9'd25);
-        mb_sel[50] <= (body && st == 9'd122) || (body && st == 9'd126);
-        mb_sel[51] <= (body && st == 9'd128);
+        mb_sel[50] <= (body && st == 9'd118) || (body && st == 9'd119);
+        mb_sel[51] <= (body && st == 9'd126);
         mb_sel[52] <= (body && st == 9'd16);
         mb_sel[53] <= (body && st == 9'd23);
-        mb_sel[54] <= (body && st == 9'd131);
+        mb_sel[54] <= (body && st == 9'd127);
         mb_sel[55] <= (body && st == 9'd17);
         mb_sel[56] <= (body && st == 9'd6);
         mb_sel[57] <= (body && st == 9'd7);
@@ -1856,14 +1860,14 @@ module force_top #(
         mb_sel[75] <= (body && st == 9'd57);
         mb_sel[76] <= (body && st == 9'd9);
         mb_sel[77] <= (body && st == 9'd115);
-        mb_sel[78] <= (body && st == 9'd123);
-        mb_sel[79] <= (body && st == 9'd124);
-        mb_sel[80] <= (body && st == 9'd125);
-        mb_sel[81] <= (body && st == 9'd127);
+        mb_sel[78] <= (body && st == 9'd122);
+        mb_sel[79] <= (body && st == 9'd123);
+        mb_sel[80] <= (body && st == 9'd124);
+        mb_sel[81] <= (body && st == 9'd125);
         mb_sel[82] <= (body && st == 9'd12) || (body && st == 9'd39);
         mb_sel[83] <= (body && st == 9'd19);
-        mb_sel[84] <= (body && st == 9'd121);
-        mb_sel[85] <= (body && st == 9'd129);
+        mb_sel[84] <= (body && st == 9'd116);
+        mb_sel[85] <= (body && st == 9'd121);
     end
     always @(posedge clk) mb <= ({18{mb_sel[0]}} & $signed({{1{1'b0}}, m_kx[0]})) | ({18{mb_sel[1]}} & $signed({{1{1'b0}}, r_o_mu00})) | ({18{mb_sel[2]}} & $signed({{1{1'b0}}, r_o_nu00})) | ({18{mb_sel[3]}} & $signed({{1{1'b0}}, r_o_mu01})) | ({18{mb_sel[4]}} & $signed({{1{1'b0}}, r_o_nu01})) | ({18{mb_sel[5]}} & $signed({{1{1'b0}}, r_o_mu02})) | ({18{mb_sel[6]}} & $signed({{1{1'b0}}, r_o_nu02})) | ({18{mb_sel[7]}} & $signed({{1{1'b0}}, r_o_mu03})) | ({18{mb_sel[8]}} & $signed({{1{1'b0}}, r_o_nu03})) | ({18{mb_sel[9]}} & $signed({{1{1'b0}}, r_o_mu04})) | ({18{mb_sel[10]}} & $signed({{1{1'b0}}, r_o_nu04})) | ({18{mb_sel[11]}} & $signed({{1{1'b0}}, m_kx[1]})) | ({18{mb_sel[12]}} & $signed({{1{1'b0}}, r_o_mu10})) | ({18{mb_sel[13]}} & $signed({{1{1'b0}}, r_o_nu10})) | ({18{mb_sel[14]}} & $signed({{1{1'b0}}, r_o_mu11})) | ({18{mb_sel[15]}} & $signed({{1{1'b0}}, r_o_nu11})) | ({18{mb_sel[16]}} & $signed({{1{1'b0}}, r_o_mu12})) | ({18{mb_sel[17]}} & $signed({{1{1'b0}}, r_o_nu12})) | ({18{mb_sel[18]}} & $signed({{1{1'b0}}, r_o_mu13})) | ({18{mb_sel[19]}} & $signed({{1{1'b0}}, r_o_nu13})) | ({18{mb_sel[20]}} & $signed({{1{1'b0}}, r_o_mu14})) | ({18{mb_sel[21]}} & $signed({{1{1'b0}}, r_o_nu14})) | ({18{mb_sel[22]}} & $signed({{1{1'b0}}, m_kx[2]})) | ({18{mb_sel[23]}} & $signed({{1{1'b0}}, r_o_mu20})) | ({18{mb_sel[24]}} & $signed({{1{1'b0}}, r_o_nu20})) | ({18{mb_sel[25]}} & $signed({{1{1'b0}}, r_o_mu21})) | ({18{mb_sel[26]}} & $signed({{1{1'b0}}, r_o_nu21})) | ({18{mb_sel[27]}} & $signed({{1{1'b0}}, r_o_mu22})) | ({18{mb_sel[28]}} & $signed({{1{1'b0}}, r_o_nu22})) | ({18{mb_sel[29]}} & $signed({{1{1'b0}}, r_o_mu23})) | ({18{mb_sel[30]}} & $signed({{1{1'b0}}, r_o_nu23})) | ({18{mb_sel[31]}} & $signed({{1{1'b0}}, r_o_mu24})) | ({18{mb_sel[32]}} & $signed({{1{1'b0}}, r_o_nu24})) | ({18{mb_sel[33]}} & $signed({{1{1'b0}}, m_kx[3]})) | ({18{mb_sel[34]}} & $signed({{1{1'b0}}, r_o_mu30})) | ({18{mb_sel[35]}} & $signed({{1{1'b0}}, r_o_nu30})) | ({18{mb_sel[36]}} & $signed({{1{1'b0}}, r_o_mu31})) | ({18{mb_sel[37]}} & $signed({{1{1'b0}}, r_o_nu31})) | ({18{mb_sel[38]}} & $signed({{1{1'b0}}, r_o_mu32})) | ({18{mb_sel[39]}} & $signed({{1{1'b0}}, r_o_nu32})) | ({18{mb_sel[40]}} & $signed({{1{1'b0}}, r_o_mu33})) | ({18{mb_sel[41]}} & $signed({{1{1'b0}}, r_o_nu33})) | ({18{mb_sel[42]}} & $signed({{1{1'b0}}, r_o_mu34})) | ({18{mb_sel[43]}} & $signed({{1{1'b0}}, r_o_nu34})) | ({18{mb_sel[44]}} & $signed({{1{1'b0}}, r_o_q1})) | ({18{mb_sel[45]}} & $signed({{1{1'b0}}, r_o_q2})) | ({18{mb_sel[46]}} & $signed({{1{1'b0}}, r_o_q3})) | ({18{mb_sel[47]}} & $signed({{1{1'b0}}, m_kv[0]})) | ({18{mb_sel[48]}} & $signed({{1{1'b0}}, k_cz})) | ({18{mb_sel[49]}} & $signed({r_o_sb})) | ({18{mb_sel[50]}} & $signed({{1{1'b0}}, r_o_xi2})) | ({18{mb_sel[51]}} & $signed({{1{1'b0}}, k_khm})) | ({18{mb_sel[52]}} & $signed({{1{1'b0}}, k_kcz})) | ({18{mb_sel[53]}} & $signed({{1{1'b0}}, k_kmu})) | ({18{mb_sel[54]}} & $signed({{1{1'b0}}, k_g2h})) | ({18{mb_sel[55]}} & $signed({{1{1'b0}}, k_m2h})) | ({18{mb_sel[56]}} & $signed({{2{1'b0}}, r_eq_d_rem_b})) | ({18{mb_sel[57]}} & $signed({{2{1'b0}}, r_eq_v_rem_b})) | ({18{mb_sel[58]}} & $signed({{1{1'b0}}, r_eq_fade_v})) | ({18{mb_sel[59]}} & $signed({ki_eq_k_rel})) | ({18{mb_sel[60]}} & $signed({ki_eq_c_rel})) | ({18{mb_sel[61]}} & $signed({{1{1'b0}}, r_eq_fade})) | ({18{mb_sel[62]}} & $signed({{1{1'b0}}, ki_eq_c_gnd})) | ({18{mb_sel[63]}} & $signed({{2{1'b0}}, m_il_pred[0]})) | ({18{mb_sel[64]}} & $signed({{1{1'b0}}, m_il_c_ff[0]})) | ({18{mb_sel[65]}} & $signed({{1{1'b0}}, m_il_kinvf[0]})) | ({18{mb_sel[66]}} & $signed({{1{1'b0}}, m_il_kf[0]})) | ({18{mb_sel[67]}} & $signed({{1{r_ef[16]}}, r_ef})) | ({18{mb_sel[68]}} & $signed({{1{1'b0}}, ki_ki_t})) | ({18{mb_sel[69]}} & $signed({{1{1'b0}}, ki_kd_t})) | ({18{mb_sel[70]}} & $signed({{1{1'b0}}, m_il_c_rate[0]})) | ({18{mb_sel[71]}} & $signed({{1{1'b0}}, ki_c_kf})) | ({18{mb_sel[72]}} & $signed({{1{1'b0}}, ki_c_kf_f})) | ({18{mb_sel[73]}} & $signed({{1{1'b0}}, m_il_c_trim[0]})) | ({18{mb_sel[74]}} & $signed({{1{1'b0}}, r_kff_b})) | ({18{mb_sel[75]}} & $signed({{1{1'b0}}, m_il_c_leak[0]})) | ({18{mb_sel[76]}} & $signed({{1{1'b0}}, m_il_kpl[0]})) | ({18{mb_sel[77]}} & $signed({{1{1'b0}}, r_rsq})) | ({18{mb_sel[78]}} & $signed({{1{1'b0}}, m_il_inv_kc[0]})) | ({18{mb_sel[79]}} & $signed({{1{1'b0}}, ki_c_lead})) | ({18{mb_sel[80]}} & $signed({{1{1'b0}}, ki_c_ks})) | ({18{mb_sel[81]}} & $signed({{1{1'b0}}, ki_c_ksx})) | ({18{mb_sel[82]}} & $signed({r_dv_b})) | ({18{mb_sel[83]}} & $signed({{1{1'b0}}, m_il_a_ms[0]})) | ({18{mb_sel[84]}} & $signed({{1{1'b0}}, ki_g_ad})) | ({18{mb_sel[85]}} & $signed({{1{1'b0}}, r_w_ad}));
     // ---- the schedule: multiplier operands, register writes per state, the hand-over
@@ -2161,11 +2165,11 @@ module force_top #(
             if (iv) dbg_i_up_t[ci] <= gp_y_up_t;
         end
         9'd44: begin
+            r_o_r0 <= rc_yv;
+            if (ov) dbg_o_recip0[co] <= rc_yv;
             r_ed <= gp_y_ed;
         end
         9'd45: begin
-            r_o_r0 <= rc_y;
-            if (ov) dbg_o_recip0[co] <= rc_y;
             r_d_int_t <= gli_y;
             if (iv) dbg_i_d_int_t[ci] <= gli_y;
             r_d_der_t <= gld_y;
@@ -2189,6 +2193,10 @@ module force_top #(
             r_qv_acc <= v_qv_acc_sub;
             if (iv) dbg_i_qv_acc[ci] <= v_qv_acc_sub;
         end
+        9'd49: begin
+            r_o_nu00 <= gp_y_nu;
+            if (ov) dbg_o_nu00[co] <= gp_y_nu;
+        end
         9'd50: begin
             r_ui_t_wide <= gp_y_ui_t_wide;
         end
@@ -2198,41 +2206,41 @@ module force_top #(
             if (iv) dbg_i_ud_t[ci] <= gp_y_ud_t;
         end
         9'd52: begin
-            r_o_nu00 <= gp_y_nu;
-            if (ov) dbg_o_nu00[co] <= gp_y_nu;
+            r_o_nu01 <= gp_y_nu;
+            if (ov) dbg_o_nu01[co] <= gp_y_nu;
             r_ui_t <= v_ui_t;
             if (iv) dbg_i_ui_t[ci] <= v_ui_t;
         end
         9'd53: begin
-            r_o_nu01 <= gp_y_nu;
-            if (ov) dbg_o_nu01[co] <= gp_y_nu;
+            r_o_nu02 <= gp_y_nu;
+            if (ov) dbg_o_nu02[co] <= gp_y_nu;
             r_utr1 <= v_utr1;
         end
         9'd54: begin
-            r_o_nu02 <= gp_y_nu;
-            if (ov) dbg_o_nu02[co] <= gp_y_nu;
+            r_o_nu03 <= gp_y_nu;
+            if (ov) dbg_o_nu03[co] <= gp_y_nu;
             r_utr2 <= v_utr2;
         end
         9'd55: begin
-            r_o_nu03 <= gp_y_nu;
-            if (ov) dbg_o_nu03[co] <= gp_y_nu;
+            r_o_nu04 <= gp_y_nu;
+            if (ov) dbg_o_nu04[co] <= gp_y_nu;
             r_u_trim <= v_u_trim;
             if (iv) dbg_i_u_trim[ci] <= v_u_trim;
         end
         9'd56: begin
-            r_o_nu04 <= gp_y_nu;
-            if (ov) dbg_o_nu04[co] <= gp_y_nu;
-        end
-        9'd57: begin
             r_o_sq00 <= gp_y_nu_sq;
             r_o_qa04 <= v_o_qa04;
         end
-        9'd58: begin
+        9'd57: begin
             r_o_sq01 <= gp_y_nu_sq;
             r_o_qa04 <= v_o_qa04;
         end
-        9'd59: begin
+        9'd58: begin
             r_o_sq02 <= gp_y_nu_sq;
+            r_o_qa04 <= v_o_qa04;
+        end
+        9'd59: begin
+            r_o_sq03 <= gp_y_nu_sq;
             r_o_qa04 <= v_o_qa04;
         end
         9'd60: begin
@@ -2248,27 +2256,25 @@ module force_top #(
             if (iv) dbg_i_qv_acc[ci] <= v_qv_acc;
         end
         9'd62: begin
+            r_o_r1 <= rc_yv;
+            if (ov) dbg_o_recip1[co] <= rc_yv;
             r_r_leak <= gp_y_r_term;
             if (iv) dbg_i_r_leak[ci] <= gp_y_r_term;
             r_qv_acc <= v_qv_acc;
             if (iv) dbg_i_qv_acc[ci] <= v_qv_acc;
         end
         9'd63: begin
-            r_o_sq03 <= gp_y_nu_sq;
+            r_o_sq04 <= gp_y_nu_sq;
             r_o_qa04 <= v_o_qa04;
             r_qv_s <= v_qv_s;
         end
         9'd64: begin
-            r_o_sq04 <= gp_y_nu_sq;
-            r_o_qa04 <= v_o_qa04;
-            r_o_r1 <= rc_y;
-            if (ov) dbg_o_recip1[co] <= rc_y;
+            r_o_q0 <= v_o_q0;
+            if (ov) dbg_o_q0[co] <= v_o_q0;
             r_qv <= v_qv;
             if (iv) dbg_i_qv[ci] <= v_qv;
         end
         9'd65: begin
-            r_o_q0 <= v_o_q0;
-            if (ov) dbg_o_q0[co] <= v_o_q0;
             r_qv_pos <= v_qv_pos;
         end
         9'd66: begin
@@ -2276,165 +2282,171 @@ module force_top #(
             r_qv_neg <= v_qv_neg;
         end
         9'd67: begin
+            r_o_nu10 <= gp_y_nu;
+            if (ov) dbg_o_nu10[co] <= gp_y_nu;
             r_rad_add <= v_rad_add;
         end
         9'd68: begin
+            r_o_nu11 <= gp_y_nu;
+            if (ov) dbg_o_nu11[co] <= gp_y_nu;
             r_rad_w <= v_rad_w;
         end
         9'd69: begin
-            r_o_nu10 <= gp_y_nu;
-            if (ov) dbg_o_nu10[co] <= gp_y_nu;
+            r_o_nu12 <= gp_y_nu;
+            if (ov) dbg_o_nu12[co] <= gp_y_nu;
             r_rad_f <= v_rad_f;
         end
         9'd70: begin
-            r_o_nu11 <= gp_y_nu;
-            if (ov) dbg_o_nu11[co] <= gp_y_nu;
+            r_o_nu13 <= gp_y_nu;
+            if (ov) dbg_o_nu13[co] <= gp_y_nu;
             r_rad <= v_rad;
             if (iv) dbg_i_rad[ci] <= v_rad;
         end
         9'd71: begin
-            r_o_nu12 <= gp_y_nu;
-            if (ov) dbg_o_nu12[co] <= gp_y_nu;
-        end
-        9'd72: begin
-            r_o_nu13 <= gp_y_nu;
-            if (ov) dbg_o_nu13[co] <= gp_y_nu;
-        end
-        9'd73: begin
             r_o_nu14 <= gp_y_nu;
             if (ov) dbg_o_nu14[co] <= gp_y_nu;
         end
-        9'd74: begin
+        9'd72: begin
             r_o_sq10 <= gp_y_nu_sq;
             r_o_qa14 <= v_o_qa14;
         end
-        9'd75: begin
+        9'd73: begin
             r_o_sq11 <= gp_y_nu_sq;
             r_o_qa14 <= v_o_qa14;
         end
-        9'd76: begin
+        9'd74: begin
             r_o_sq12 <= gp_y_nu_sq;
             r_o_qa14 <= v_o_qa14;
         end
-        9'd77: begin
+        9'd75: begin
             r_o_sq13 <= gp_y_nu_sq;
             r_o_qa14 <= v_o_qa14;
         end
-        9'd78: begin
+        9'd76: begin
             r_o_sq14 <= gp_y_nu_sq;
             r_o_qa14 <= v_o_qa14;
         end
-        9'd79: begin
+        9'd77: begin
             r_o_q1 <= v_o_q1;
             if (ov) dbg_o_q1[co] <= v_o_q1;
         end
-        9'd83: begin
-            r_o_r2 <= rc_y;
-            if (ov) dbg_o_recip2[co] <= rc_y;
+        9'd80: begin
+            r_o_r2 <= rc_yv;
+            if (ov) dbg_o_recip2[co] <= rc_yv;
         end
-        9'd84: begin
+        9'd82: begin
             r_o_p1 <= gp_y_xi2p;
             if (ov) dbg_o_xi2p0[co] <= gp_y_xi2p;
         end
-        9'd88: begin
+        9'd85: begin
             r_o_nu20 <= gp_y_nu;
             if (ov) dbg_o_nu20[co] <= gp_y_nu;
         end
-        9'd89: begin
+        9'd86: begin
             r_o_nu21 <= gp_y_nu;
             if (ov) dbg_o_nu21[co] <= gp_y_nu;
         end
-        9'd90: begin
+        9'd87: begin
             r_o_nu22 <= gp_y_nu;
             if (ov) dbg_o_nu22[co] <= gp_y_nu;
         end
-        9'd91: begin
+        9'd88: begin
             r_o_nu23 <= gp_y_nu;
             if (ov) dbg_o_nu23[co] <= gp_y_nu;
         end
-        9'd92: begin
+        9'd89: begin
             r_o_nu24 <= gp_y_nu;
             if (ov) dbg_o_nu24[co] <= gp_y_nu;
         end
-        9'd93: begin
+        9'd90: begin
             r_o_sq20 <= gp_y_nu_sq;
             r_o_qa24 <= v_o_qa24;
         end
-        9'd94: begin
+        9'd91: begin
             r_o_sq21 <= gp_y_nu_sq;
             r_o_qa24 <= v_o_qa24;
         end
-        9'd95: begin
+        9'd92: begin
             r_o_sq22 <= gp_y_nu_sq;
             r_o_qa24 <= v_o_qa24;
-            r_sq <= sq_y;
-            if (iv) dbg_i_sq[ci] <= sq_y;
         end
-        9'd96: begin
+        9'd93: begin
             r_o_sq23 <= gp_y_nu_sq;
             r_o_qa24 <= v_o_qa24;
         end
-        9'd97: begin
+        9'd94: begin
             r_o_sq24 <= gp_y_nu_sq;
             r_o_qa24 <= v_o_qa24;
         end
-        9'd98: begin
+        9'd95: begin
             r_o_q2 <= v_o_q2;
             if (ov) dbg_o_q2[co] <= v_o_q2;
+            r_sq <= sq_y;
+            if (iv) dbg_i_sq[ci] <= sq_y;
         end
-        9'd102: begin
-            r_o_r3 <= rc_y;
-            if (ov) dbg_o_recip3[co] <= rc_y;
+        9'd98: begin
+            r_o_r3 <= rc_yv;
+            if (ov) dbg_o_recip3[co] <= rc_yv;
         end
-        9'd103: begin
+        9'd100: begin
             r_o_p2 <= gp_y_xi2p;
             if (ov) dbg_o_xi2p1[co] <= gp_y_xi2p;
         end
-        9'd107: begin
+        9'd103: begin
             r_o_nu30 <= gp_y_nu;
             if (ov) dbg_o_nu30[co] <= gp_y_nu;
         end
-        9'd108: begin
+        9'd104: begin
             r_o_nu31 <= gp_y_nu;
             if (ov) dbg_o_nu31[co] <= gp_y_nu;
         end
-        9'd109: begin
+        9'd105: begin
             r_o_nu32 <= gp_y_nu;
             if (ov) dbg_o_nu32[co] <= gp_y_nu;
         end
-        9'd110: begin
+        9'd106: begin
             r_o_nu33 <= gp_y_nu;
             if (ov) dbg_o_nu33[co] <= gp_y_nu;
         end
-        9'd111: begin
+        9'd107: begin
             r_o_nu34 <= gp_y_nu;
             if (ov) dbg_o_nu34[co] <= gp_y_nu;
         end
-        9'd112: begin
+        9'd108: begin
             r_o_sq30 <= gp_y_nu_sq;
             r_o_qa34 <= v_o_qa34;
         end
-        9'd113: begin
+        9'd109: begin
             r_o_sq31 <= gp_y_nu_sq;
             r_o_qa34 <= v_o_qa34;
         end
-        9'd114: begin
+        9'd110: begin
             r_o_sq32 <= gp_y_nu_sq;
             r_o_qa34 <= v_o_qa34;
         end
-        9'd115: begin
+        9'd111: begin
             r_o_sq33 <= gp_y_nu_sq;
             r_o_qa34 <= v_o_qa34;
+        end
+        9'd112: begin
+            r_o_sq34 <= gp_y_nu_sq;
+            r_o_qa34 <= v_o_qa34;
+        end
+        9'd113: begin
+            r_o_q3 <= v_o_q3;
+            if (ov) dbg_o_q3[co] <= v_o_q3;
+        end
+        9'd115: begin
             r_rsq <= rs_y;
             if (iv) dbg_i_rsq[ci] <= rs_y;
         end
         9'd116: begin
-            r_o_sq34 <= gp_y_nu_sq;
-            r_o_qa34 <= v_o_qa34;
+            r_inv_ms <= rc_yv;
+            if (iv) dbg_i_inv_ms[ci] <= rc_yv;
         end
-        9'd117: begin
-            r_o_q3 <= v_o_q3;
-            if (ov) dbg_o_q3[co] <= v_o_q3;
+        9'd118: begin
+            r_o_xi2 <= gp_y_xi2;
+            if (ov) dbg_o_xi2[co] <= gp_y_xi2;
         end
         9'd120: begin
             r_xv_w <= gp_y_xv_w;
@@ -2442,101 +2454,93 @@ module force_top #(
         end
         9'd121: begin
             r_xv_s <= v_xv_s;
-            r_inv_ms <= rc_y;
-            if (iv) dbg_i_inv_ms[ci] <= rc_y;
+            r_w_ad <= gp_y_w_ad;
+            if (iv) dbg_i_w_ad[ci] <= gp_y_w_ad;
             r_xv_in_lim <= v_xv_in_lim;
         end
         9'd122: begin
-            r_o_xi2 <= gp_y_xi2;
-            if (ov) dbg_o_xi2[co] <= gp_y_xi2;
             r_xv_ref <= v_xv_ref;
             if (iv) dbg_i_xv_ref[ci] <= v_xv_ref;
         end
         9'd123: begin
+            r_o_t2 <= gp_y_t2;
+            if (ov) dbg_o_t2[co] <= gp_y_t2;
             r_dxv <= v_dxv;
             if (iv) dbg_i_dxv[ci] <= v_dxv;
         end
+        9'd124: begin
+            r_o_sx <= gp_y_sx;
+            if (ov) dbg_o_sx[co] <= gp_y_sx;
+        end
         9'd126: begin
-            r_w_ad <= gp_y_w_ad;
-            if (iv) dbg_i_w_ad[ci] <= gp_y_w_ad;
+            r_inc_w <= gp_y_inc_w;
         end
         9'd127: begin
-            r_o_t2 <= gp_y_t2;
-            if (ov) dbg_o_t2[co] <= gp_y_t2;
-        end
-        9'd128: begin
             r_u1 <= gp_y_u_acc;
             r_u_acc <= v_u_acc;
             if (iv) dbg_i_u_acc[ci] <= v_u_acc;
+            r_inc_s <= v_inc_s;
         end
-        9'd129: begin
+        9'd128: begin
             r_u2 <= gp_y_u_acc;
             r_u_acc <= v_u_acc;
             if (iv) dbg_i_u_acc[ci] <= v_u_acc;
+            r_inc <= v_inc;
+            if (iv) dbg_i_inc[ci] <= v_inc;
         end
-        9'd130: begin
+        9'd129: begin
             r_u3 <= gp_y_u_acc;
             r_u_acc <= v_u_acc;
             if (iv) dbg_i_u_acc[ci] <= v_u_acc;
         end
-        9'd131: begin
-            r_o_sx <= gp_y_sx;
-            if (ov) dbg_o_sx[co] <= gp_y_sx;
-        end
-        9'd132: begin
+        9'd130: begin
             r_u4 <= gp_y_u_acc;
             r_u_acc <= v_u_acc_sub;
             if (iv) dbg_i_u_acc[ci] <= v_u_acc_sub;
         end
-        9'd133: begin
+        9'd131: begin
             r_o_fa <= gp_y_fd_acc;
             r_u_s <= v_u_s;
             r_u_in <= v_u_in;
         end
-        9'd134: begin
+        9'd132: begin
             r_o_acc1 <= v_o_acc1;
+            r_o_inc <= gp_y_phi_inc;
+            if (ov) dbg_o_phi_inc[co] <= gp_y_phi_inc;
             r_u <= v_u;
             if (iv) dbg_i_u[ci] <= v_u;
-            r_inc_w <= gp_y_inc_w;
             r_adapt <= v_adapt;
             if (iv) dbg_i_adapt[ci] <= v_adapt;
         end
-        9'd135: begin
+        9'd133: begin
             r_o_acc2 <= v_o_acc2;
-            r_inc_s <= v_inc_s;
-            r_frozen <= v_frozen;
-        end
-        9'd136: begin
-            r_o_acc3 <= v_o_acc3;
-            r_o_inc <= gp_y_phi_inc;
-            if (ov) dbg_o_phi_inc[co] <= gp_y_phi_inc;
-            r_inc <= v_inc;
-            if (iv) dbg_i_inc[ci] <= v_inc;
-            r_ks_hold <= v_ks_hold;
-        end
-        9'd137: begin
-            r_o_fdw <= v_o_fdw;
             r_o_phn1 <= v_o_phn1;
             r_ks_adapt <= v_ks_adapt;
+            r_frozen <= v_frozen;
         end
-        9'd138: begin
-            r_o_fdws <= v_o_fdws;
+        9'd134: begin
+            r_o_acc3 <= v_o_acc3;
             r_o_phn <= v_o_phn;
             if (ov) dbg_o_phi_next[co] <= v_o_phn;
+            r_ks_hold <= v_ks_hold;
+        end
+        9'd135: begin
+            r_o_fdw <= v_o_fdw;
             r_kff_sum <= v_kff_sum;
         end
-        9'd139: begin
-            r_o_fd <= v_o_fd;
-            if (ov) dbg_o_fd[co] <= v_o_fd;
+        9'd136: begin
+            r_o_fdws <= v_o_fdws;
             r_kff_c <= v_kff_c;
         end
-        9'd140: begin
+        9'd137: begin
+            r_o_fd <= v_o_fd;
+            if (ov) dbg_o_fd[co] <= v_o_fd;
             r_kff_next <= v_kff_next;
             if (iv) dbg_i_kff_next[ci] <= v_kff_next;
         end
         default: ;
         endcase
-        if (st == 9'd141) begin  // hand-over: the inner corner's state and command, the outer's phi_hat and Fd
+        if (st == 9'd138) begin  // hand-over: the inner corner's state and command, the outer's phi_hat and Fd
             if (iv) begin
                 fs_fdr_m[ci] <= r_fd_c;
                 fs_fdp_m[ci] <= r_fd_p;
@@ -2632,13 +2636,13 @@ module force_top #(
             9'd27: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[3]; end
             9'd28: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[4]; end
             9'd39: begin gl_fin = iv; end
-            9'd44: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms14, 15'd0}); end
+            9'd43: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms14, 15'd0}); end
             9'd46: begin gl_pre = iv && ov; gl_bank = co; end
-            9'd63: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms24, 15'd0}); end
+            9'd61: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms24, 15'd0}); end
             9'd71: begin sq_start_n = 1'b1; sq_x_n = r_rad; end
-            9'd82: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms34, 15'd0}); end
+            9'd79: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms34, 15'd0}); end
             9'd96: begin rs_start_n = 1'b1; rs_x_n = r_sq; end
-            9'd101: begin rc_start_n = 1'b1; rc_x_n = r_dvms_f; end
+            9'd97: begin rc_start_n = 1'b1; rc_x_n = r_dvms_f; end
             default: ;
         endcase
     end
@@ -2681,6 +2685,6 @@ module force_top #(
         end
     end
     // the events of the cycle: checked overflows [81:0], then each saturating point's ops
-    always @(posedge clk) ev_q <= rst ? 98'd0 : {(b_iv && st == 9'd28 && (v_eq_fss_hi | v_eq_fss_lo)), (b_iv && st == 9'd13 && ((v_eq_v_fwc_hi) & r_eq_v_mid)), (b_iv && st == 9'd12 && ((v_eq_d_fwc_hi) & r_eq_d_mid)), (b_iv && st == 9'd139 && (v_kff_c_lo | v_kff_c_hi)), (b_iv && st == 9'd135 && (v_inc_s_hi | v_inc_s_lo)), (b_iv && st == 9'd26 && (v_dvms_f_lo)), (b_iv && st == 9'd51 && (v_ui_s_hi | v_ui_s_lo)), (b_iv && st == 9'd133 && (v_u_s_hi | v_u_s_lo)), (b_iv && st == 9'd121 && (v_xv_s_hi | v_xv_s_lo)), (b_iv && st == 9'd69 && (v_rad_f_lo)), (b_iv && st == 9'd63 && (v_qv_s_hi | v_qv_s_lo)), (b_iv && st == 9'd1 && (v_dv_s_hi | v_dv_s_lo)), (b_iv && st == 9'd30 && (v_fd_cs_hi | v_fd_cs_lo)), (b_ov && st == 9'd138 && (v_o_fdws_hi | v_o_fdws_lo)), (b_ov && st == 9'd22 && (v_o_sws_hi | v_o_sws_lo)), (b_ov && (st == 9'd8 || st == 9'd10 || st == 9'd13 || st == 9'd16) && (v_pf0_0_hi | v_pf0_0_lo)), (b_iv && st == 9'd132 && v_u_acc_sub_ovf), (b_iv && (st == 9'd128 || st == 9'd129 || st == 9'd130) && v_u_acc_ovf), (b_ov && (st == 9'd112 || st == 9'd113 || st == 9'd114 || st == 9'd115 || st == 9'd116) && v_o_qa34_ovf), (b_ov && (st == 9'd93 || st == 9'd94 || st == 9'd95 || st == 9'd96 || st == 9'd97) && v_o_qa24_ovf), (b_ov && (st == 9'd74 || st == 9'd75 || st == 9'd76 || st == 9'd77 || st == 9'd78) && v_o_qa14_ovf), (b_ov && (st == 9'd57 || st == 9'd58 || st == 9'd59 || st == 9'd63 || st == 9'd64) && v_o_qa04_ovf), (b_iv && st == 9'd47 && v_qv_acc_sub_ovf), (b_iv && (st == 9'd45 || st == 9'd46 || st == 9'd60 || st == 9'd61 || st == 9'd62) && v_qv_acc_ovf), (b_ov && (st == 9'd31 || st == 9'd32 || st == 9'd33 || st == 9'd34 || st == 9'd35) && v_o_ms34_ovf), (b_ov && (st == 9'd26 || st == 9'd27 || st == 9'd28 || st == 9'd29 || st == 9'd30) && v_o_ms24_ovf), (b_ov && (st == 9'd18 || st == 9'd19 || st == 9'd21 || st == 9'd23 || st == 9'd25) && v_o_ms14_ovf), (b_ov && (st == 9'd16 || st == 9'd17 || st == 9'd20 || st == 9'd22 || st == 9'd24) && v_o_ms04_ovf), (b_ov && (st == 9'd8 || st == 9'd10 || st == 9'd13 || st == 9'd16) && v_pf0_1_ovf), (b_iv && st == 9'd140 && v_kff_next_ovf), (b_iv && st == 9'd136 && (v_ks_hold_ovf & r_frozen)), (b_iv && st == 9'd137 && (v_ks_adapt_ovf & r_adapt)), (b_iv && st == 9'd136 && v_inc_ovf), (b_iv && st == 9'd45 && v_ed_b_ovf), (b_iv && st == 9'd121 && (rc_ovf | rc_dz)), (b_iv && st == 9'd25 && v_dvms_ovf), (b_iv && st == 9'd19 && v_ddm_b_ovf), (b_iv && st == 9'd18 && v_ddm_ovf), (b_iv && st == 9'd134 && v_u_ovf), (b_iv && st == 9'd123 && v_dxv_ovf), (b_iv && st == 9'd122 && v_xv_ref_ovf), (b_iv && st == 9'd115 && (rs_ovf | rs_dz)), (b_iv && st == 9'd95 && (sq_ovf | sq_bad)), (b_iv && st == 9'd70 && v_rad_ovf), (b_iv && st == 9'd67 && (v_rad_add_ovf & r_qv_neg)), (b_iv && st == 9'd66 && (v_rad_sub_ovf & r_qv_pos)), (b_iv && st == 9'd64 && v_qv_ovf), (b_iv && st == 9'd2 && v_kff_b_ovf), (b_iv && st == 9'd55 && v_u_trim_ovf), (b_iv && st == 9'd54 && v_utr2_ovf), (b_iv && st == 9'd53 && v_utr1_ovf), (b_iv && st == 9'd52 && v_ui_t_ovf), (b_iv && st == 9'd38 && v_ef_ovf), (b_iv && st == 9'd37 && v_ea_ovf), (b_iv && st == 9'd10 && v_dv_p_ovf), (b_iv && st == 9'd4 && v_ddv_ovf), (b_iv && st == 9'd40 && v_dfd_ovf), (b_iv && st == 9'd39 && v_fd_p_ovf), (b_iv && st == 9'd33 && v_dfr_ovf), (b_iv && st == 9'd32 && (v_fdp0_ovf & r_first)), (b_iv && st == 9'd3 && v_dv_b_ovf), (b_iv && st == 9'd2 && v_dv_ovf), (b_iv && st == 9'd0 && v_dv_w_ovf), (b_iv && st == 9'd31 && v_fd_c_ovf), (b_iv && st == 9'd29 && v_eq_fd_ovf), (b_iv && st == 9'd27 && v_eq_fs_ovf), (b_iv && st == 9'd26 && v_eq_acc_ovf), (b_iv && st == 9'd8 && v_eq_cancel_ovf), (b_iv && st == 9'd7 && v_eq_ca_ovf), (b_iv && st == 9'd12 && (gp_ovf & r_eq_v_mid)), (b_iv && st == 9'd6 && (v_eq_v_rem_b_ovf & r_eq_v_mid)), (b_iv && st == 9'd5 && (v_eq_v_rem_ovf & r_eq_v_mid)), (b_iv && st == 9'd1 && v_eq_av_ovf), (b_iv && st == 9'd0 && v_eq_dd_ovf), (b_iv && st == 9'd11 && (gp_ovf & r_eq_d_mid)), (b_iv && st == 9'd6 && (v_eq_d_rem_b_ovf & r_eq_d_mid)), (b_iv && st == 9'd5 && (v_eq_d_rem_ovf & r_eq_d_mid)), (b_iv && st == 9'd1 && v_eq_ad_ovf), (b_iv && st == 9'd0 && v_eq_d_ovf), (b_ov && st == 9'd138 && v_o_phn_ovf), (b_ov && st == 9'd137 && v_o_phn1_ovf), (b_ov && st == 9'd139 && v_o_fd_ovf), (b_ov && st == 9'd137 && v_o_fdw_ovf), (b_ov && st == 9'd136 && v_o_acc3_ovf), (b_ov && st == 9'd135 && v_o_acc2_ovf), (b_ov && st == 9'd134 && v_o_acc1_ovf), (b_ov && st == 9'd0 && v_o_phib_ovf), (b_ov && st == 9'd0 && v_o_phi0_ovf), (b_ov && st == 9'd24 && v_o_sb_ovf), (b_ov && st == 9'd23 && v_o_s_ovf), (b_ov && st == 9'd21 && v_o_sw_ovf), (b_ov && st == 9'd20 && v_o_sa_ovf), (b_ov && st == 9'd117 && v_o_q3_ovf), (b_ov && st == 9'd98 && v_o_q2_ovf), (b_ov && st == 9'd79 && v_o_q1_ovf), (b_ov && st == 9'd65 && v_o_q0_ovf), (b_ov && (st == 9'd45 || st == 9'd64 || st == 9'd83 || st == 9'd102) && (rc_ovf | rc_dz)), (body & gp_ovf & ((gp_c2[0] & ov) | (gp_c2[1] & iv)))};
+    always @(posedge clk) ev_q <= rst ? 98'd0 : {(b_iv && st == 9'd28 && (v_eq_fss_hi | v_eq_fss_lo)), (b_iv && st == 9'd13 && ((v_eq_v_fwc_hi) & r_eq_v_mid)), (b_iv && st == 9'd12 && ((v_eq_d_fwc_hi) & r_eq_d_mid)), (b_iv && st == 9'd136 && (v_kff_c_lo | v_kff_c_hi)), (b_iv && st == 9'd127 && (v_inc_s_hi | v_inc_s_lo)), (b_iv && st == 9'd26 && (v_dvms_f_lo)), (b_iv && st == 9'd51 && (v_ui_s_hi | v_ui_s_lo)), (b_iv && st == 9'd131 && (v_u_s_hi | v_u_s_lo)), (b_iv && st == 9'd121 && (v_xv_s_hi | v_xv_s_lo)), (b_iv && st == 9'd69 && (v_rad_f_lo)), (b_iv && st == 9'd63 && (v_qv_s_hi | v_qv_s_lo)), (b_iv && st == 9'd1 && (v_dv_s_hi | v_dv_s_lo)), (b_iv && st == 9'd30 && (v_fd_cs_hi | v_fd_cs_lo)), (b_ov && st == 9'd136 && (v_o_fdws_hi | v_o_fdws_lo)), (b_ov && st == 9'd22 && (v_o_sws_hi | v_o_sws_lo)), (b_ov && (st == 9'd8 || st == 9'd10 || st == 9'd13 || st == 9'd16) && (v_pf0_0_hi | v_pf0_0_lo)), (b_iv && st == 9'd130 && v_u_acc_sub_ovf), (b_iv && (st == 9'd127 || st == 9'd128 || st == 9'd129) && v_u_acc_ovf), (b_ov && (st == 9'd108 || st == 9'd109 || st == 9'd110 || st == 9'd111 || st == 9'd112) && v_o_qa34_ovf), (b_ov && (st == 9'd90 || st == 9'd91 || st == 9'd92 || st == 9'd93 || st == 9'd94) && v_o_qa24_ovf), (b_ov && (st == 9'd72 || st == 9'd73 || st == 9'd74 || st == 9'd75 || st == 9'd76) && v_o_qa14_ovf), (b_ov && (st == 9'd56 || st == 9'd57 || st == 9'd58 || st == 9'd59 || st == 9'd63) && v_o_qa04_ovf), (b_iv && st == 9'd47 && v_qv_acc_sub_ovf), (b_iv && (st == 9'd45 || st == 9'd46 || st == 9'd60 || st == 9'd61 || st == 9'd62) && v_qv_acc_ovf), (b_ov && (st == 9'd31 || st == 9'd32 || st == 9'd33 || st == 9'd34 || st == 9'd35) && v_o_ms34_ovf), (b_ov && (st == 9'd26 || st == 9'd27 || st == 9'd28 || st == 9'd29 || st == 9'd30) && v_o_ms24_ovf), (b_ov && (st == 9'd18 || st == 9'd19 || st == 9'd21 || st == 9'd23 || st == 9'd25) && v_o_ms14_ovf), (b_ov && (st == 9'd16 || st == 9'd17 || st == 9'd20 || st == 9'd22 || st == 9'd24) && v_o_ms04_ovf), (b_ov && (st == 9'd8 || st == 9'd10 || st == 9'd13 || st == 9'd16) && v_pf0_1_ovf), (b_iv && st == 9'd137 && v_kff_next_ovf), (b_iv && st == 9'd134 && (v_ks_hold_ovf & r_frozen)), (b_iv && st == 9'd133 && (v_ks_adapt_ovf & r_adapt)), (b_iv && st == 9'd128 && v_inc_ovf), (b_iv && st == 9'd45 && v_ed_b_ovf), (b_iv && st == 9'd116 && (rc_ovv | rc_dz)), (b_iv && st == 9'd25 && v_dvms_ovf), (b_iv && st == 9'd19 && v_ddm_b_ovf), (b_iv && st == 9'd18 && v_ddm_ovf), (b_iv && st == 9'd132 && v_u_ovf), (b_iv && st == 9'd123 && v_dxv_ovf), (b_iv && st == 9'd122 && v_xv_ref_ovf), (b_iv && st == 9'd115 && (rs_ovf | rs_dz)), (b_iv && st == 9'd95 && (sq_ovf | sq_bad)), (b_iv && st == 9'd70 && v_rad_ovf), (b_iv && st == 9'd67 && (v_rad_add_ovf & r_qv_neg)), (b_iv && st == 9'd66 && (v_rad_sub_ovf & r_qv_pos)), (b_iv && st == 9'd64 && v_qv_ovf), (b_iv && st == 9'd2 && v_kff_b_ovf), (b_iv && st == 9'd55 && v_u_trim_ovf), (b_iv && st == 9'd54 && v_utr2_ovf), (b_iv && st == 9'd53 && v_utr1_ovf), (b_iv && st == 9'd52 && v_ui_t_ovf), (b_iv && st == 9'd38 && v_ef_ovf), (b_iv && st == 9'd37 && v_ea_ovf), (b_iv && st == 9'd10 && v_dv_p_ovf), (b_iv && st == 9'd4 && v_ddv_ovf), (b_iv && st == 9'd40 && v_dfd_ovf), (b_iv && st == 9'd39 && v_fd_p_ovf), (b_iv && st == 9'd33 && v_dfr_ovf), (b_iv && st == 9'd32 && (v_fdp0_ovf & r_first)), (b_iv && st == 9'd3 && v_dv_b_ovf), (b_iv && st == 9'd2 && v_dv_ovf), (b_iv && st == 9'd0 && v_dv_w_ovf), (b_iv && st == 9'd31 && v_fd_c_ovf), (b_iv && st == 9'd29 && v_eq_fd_ovf), (b_iv && st == 9'd27 && v_eq_fs_ovf), (b_iv && st == 9'd26 && v_eq_acc_ovf), (b_iv && st == 9'd8 && v_eq_cancel_ovf), (b_iv && st == 9'd7 && v_eq_ca_ovf), (b_iv && st == 9'd12 && (gp_ovf & r_eq_v_mid)), (b_iv && st == 9'd6 && (v_eq_v_rem_b_ovf & r_eq_v_mid)), (b_iv && st == 9'd5 && (v_eq_v_rem_ovf & r_eq_v_mid)), (b_iv && st == 9'd1 && v_eq_av_ovf), (b_iv && st == 9'd0 && v_eq_dd_ovf), (b_iv && st == 9'd11 && (gp_ovf & r_eq_d_mid)), (b_iv && st == 9'd6 && (v_eq_d_rem_b_ovf & r_eq_d_mid)), (b_iv && st == 9'd5 && (v_eq_d_rem_ovf & r_eq_d_mid)), (b_iv && st == 9'd1 && v_eq_ad_ovf), (b_iv && st == 9'd0 && v_eq_d_ovf), (b_ov && st == 9'd134 && v_o_phn_ovf), (b_ov && st == 9'd133 && v_o_phn1_ovf), (b_ov && st == 9'd137 && v_o_fd_ovf), (b_ov && st == 9'd135 && v_o_fdw_ovf), (b_ov && st == 9'd134 && v_o_acc3_ovf), (b_ov && st == 9'd133 && v_o_acc2_ovf), (b_ov && st == 9'd132 && v_o_acc1_ovf), (b_ov && st == 9'd0 && v_o_phib_ovf), (b_ov && st == 9'd0 && v_o_phi0_ovf), (b_ov && st == 9'd24 && v_o_sb_ovf), (b_ov && st == 9'd23 && v_o_s_ovf), (b_ov && st == 9'd21 && v_o_sw_ovf), (b_ov && st == 9'd20 && v_o_sa_ovf), (b_ov && st == 9'd113 && v_o_q3_ovf), (b_ov && st == 9'd95 && v_o_q2_ovf), (b_ov && st == 9'd77 && v_o_q1_ovf), (b_ov && st == 9'd64 && v_o_q0_ovf), (b_ov && (st == 9'd44 || st == 9'd62 || st == 9'd80 || st == 9'd98) && (rc_ovv | rc_dz)), (body & gp_ovf & ((gp_c2[0] & ov) | (gp_c2[1] & iv)))};
 endmodule
 `default_nettype wire

@@ -30,6 +30,7 @@ module recip #(
     parameter integer OVF = 0,
     parameter integer OUT_REG = 0,    // 1: the shifted y registered before the requantisation (+1 cycle)
     parameter integer PIPE = 0,       // 1: the pipelined FSM above (+1 + 2 ITER + X_SIGNED cycles)
+    parameter integer NARROW = 0,     // 1: the requantisation's overflow from bit lengths (below)
     parameter SEED_FILE = "recip_seed.hex"
 ) (
     input  wire                                         clk,
@@ -181,6 +182,38 @@ module recip #(
         .OUT_SIGNED(OUT_SIGNED), .OUT_INT(OUT_INT), .OUT_FRAC(OUT_FRAC), .RND(RND), .OVF(OVF)
     ) u_rq (.x(z_op), .y(rq_y), .ovf(rq_ovf));
     wire [OW-1:0] out_max = {{OUT_SIGNED{1'b0}}, {(OW - OUT_SIGNED){1'b1}}};
+    // NARROW (an unsigned x, so y >= 0 and z = y 2^s, s = AW - L; OUT_REG; round half up; sat or
+    // checked): fx_resize(z) is q = z >> RS, plus the half bit z[RS - 1], clamped at 2^M - 1. Its
+    // overflow q >= 2^M is bit_length(y) + s > RS + M (computed from y's bit length with z, in
+    // S_Z), so only z's window [RS - 1, RS + M - 1] is needed: the shift's other output bits and
+    // the reductions over z's high bits go. Same result and flag bit for bit.
+    localparam integer RQ_RS = Z_FRAC - OUT_FRAC;
+    localparam integer RQ_M = OUT_INT + OUT_FRAC;
+    localparam integer NAR = (NARROW != 0 && X_SIGNED == 0 && OUT_REG != 0 && RND == 0 && OVF != 2
+                              && RQ_RS >= 1 && RQ_RS + RQ_M <= ZW) ? 1 : 0;
+    reg [LW-1:0] ylen;
+    integer k2;
+    always @* begin
+        ylen = {LW{1'b0}};
+        for (k2 = 0; k2 < YW; k2 = k2 + 1)
+            if (y_r[k2]) ylen = k2[LW-1:0] + 1'b1;
+    end
+    localparam integer RQ_LIM_I = RQ_RS + RQ_M;
+    localparam [LW-1:0] RQ_LIM = RQ_LIM_I[LW-1:0];
+    reg big_r;
+    wire [OW-1:0] ny_y;
+    wire ny_ovf;
+    generate
+        if (NAR != 0) begin : g_nar
+            wire [RQ_M:0] zw = z_r[RQ_RS + RQ_M - 1:RQ_RS - 1];
+            wire [RQ_M:0] vq = {1'b0, zw[RQ_M:1]} + {{RQ_M{1'b0}}, zw[0]};
+            assign ny_ovf = big_r | vq[RQ_M];
+            assign ny_y = ny_ovf ? out_max : {{OUT_SIGNED{1'b0}}, vq[RQ_M-1:0]};
+        end else begin : g_full
+            assign ny_y = rq_y;
+            assign ny_ovf = rq_ovf;
+        end
+    endgenerate
 
     always @(posedge clk) begin
         done <= 1'b0;
@@ -252,11 +285,12 @@ module recip #(
                 end
                 S_Z: begin
                     z_r <= z;
+                    big_r <= (ylen != {LW{1'b0}}) && (ylen + (AW_L - len_r) > RQ_LIM);
                     state <= S_OUT;
                 end
                 S_OUT: begin
-                    y <= zero_r ? out_max : rq_y;
-                    ovf <= zero_r ? 1'b0 : rq_ovf;
+                    y <= zero_r ? out_max : ny_y;
+                    ovf <= zero_r ? 1'b0 : ny_ovf;
                     div_zero <= zero_r;
                     done <= 1'b1;
                     state <= S_IDLE;

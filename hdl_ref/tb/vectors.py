@@ -196,6 +196,12 @@ RECIP_CASES = [
     (F("x", "s3.12"), F("y", "s1.14"), 4, 1, ops.RND_FLOOR, ops.OVF_SAT, {"PIPE": 1}),
     (F("x", "s1.14"), F("y", "s6.9"), 5, 0, ops.RND_HALF_EVEN, ops.OVF_WRAP, {"OUT_REG": 1, "PIPE": 1}),
     (F("x", "s38.4"), F("y", "u-21.45"), 7, 2, ops.RND_HALF_UP, ops.OVF_CHECKED, {"OUT_REG": 1, "PIPE": 1}),
+    # NARROW (overflow from bit lengths, unsigned x): force_top's two recips in their formats (the
+    # shared one takes dvms_f's magnitude bits unsigned), the outer law's own pair, and a saturating one
+    (F("x", "u38.4"), F("y", "u-21.45"), 7, 2, ops.RND_HALF_UP, ops.OVF_CHECKED, {"OUT_REG": 1, "PIPE": 1, "NARROW": 1}),
+    (F("x", "u1.20"), F("y", "u3.14"), 7, 2, ops.RND_HALF_UP, ops.OVF_CHECKED, {"OUT_REG": 1, "PIPE": 1, "NARROW": 1}),
+    (F("x", "u3.16"), F("y", "u6.18"), 7, 2, ops.RND_HALF_UP, ops.OVF_CHECKED, {"OUT_REG": 1, "PIPE": 1, "NARROW": 1}),
+    (F("x", "u3.12"), F("y", "s1.14"), 7, 2, ops.RND_HALF_UP, ops.OVF_SAT, {"OUT_REG": 1, "PIPE": 1, "NARROW": 1}),
 ]
 N_RECIP = 400
 
@@ -238,9 +244,10 @@ def recip_bank(gen_dir: Path, seed: int = 3):
     return insts, {"kind": "seq", "steps": N_RECIP, "instances": vec}
 
 
-def recip_cycles(iterations: int, out_reg: int = 0, pipe: int = 0, signed: bool = False) -> int:
+def recip_cycles(iterations: int, out_reg: int = 0, pipe: int = 0, signed: bool = False, narrow: int = 0) -> int:
     """start -> done latency of recip.v (its FSM: latch, normalise, seed, 4 per step, output; OUT_REG:
-    the z register; PIPE: the seed-load state, 6 per step, a signed x's bit-length state)."""
+    the z register; PIPE: the seed-load state, 6 per step, a signed x's bit-length state; NARROW
+    changes no latency)."""
     return 3 + 4 * iterations + out_reg + pipe * (1 + 2 * iterations + int(signed))
 
 
