@@ -67,7 +67,11 @@ SOURCES = ["fx_resize.v", "fx_resize_rt.v", "gauss_mu.v", "recip.v", "sqrt_fx.v"
 #: recip instances by result register: (name, input format, output format). The outer law's four
 #: 1 / mu_sum run on the dvms_f -> inv_ms instance (``recip_input_shift``), which the inner loop uses
 #: once per body: one recip fewer (the schedule still fits, docs/hdl.md)
-RECIPS = {"o_r": ("rc", "dvms_f", "inv_ms"), "rsq": ("rs", "sq", "rsq"), "inv_ms": ("rc", "dvms_f", "inv_ms")}
+#: SHARE_RSQ: the inner loop's sq -> rsq on it too (one recip for all six uses per body: 151 cycles per
+#: body, 762 per update, <= 10 us above 76.2 MHz), its result clamped to rsq's 17 bits
+SHARE_RSQ = True
+RECIPS = {"o_r": ("rc", "dvms_f", "inv_ms"), "rsq": ("rc", "dvms_f", "inv_ms") if SHARE_RSQ else ("rs", "sq", "rsq"),
+          "inv_ms": ("rc", "dvms_f", "inv_ms")}
 
 
 def recip_input_shift(x_fmt, y_fmt, unit) -> int:
@@ -76,14 +80,24 @@ def recip_input_shift(x_fmt, y_fmt, unit) -> int:
     2^-d), d = 30 + L - x.frac - y.frac (L the bit length of |x|), and the Newton value depends only
     on |x|'s bits normalised; x << c has bit length L + c, so with the unit's formats d is the same
     when c = (unit x.frac + unit y.frac) - (x.frac + y.frac). The raw result then saturates at the
-    same bound when the two output formats have the same signedness and magnitude bits."""
+    same bound when the two output formats have the same signedness and magnitude bits; an unsigned
+    output with fewer magnitude bits takes the unit's raw clamped to its own bound (``recip_clamp``):
+    saturating at the wider bound, then the narrower, is saturating at the narrower."""
     t = load_table()
     ux, uy, xf, yf = t[unit[1]], t[unit[2]], t[x_fmt], t[y_fmt]
     c = ux.frac_bits + uy.frac_bits - xf.frac_bits - yf.frac_bits
     assert c >= 0 and xf.total_bits - xf.signed + c <= ux.total_bits - ux.signed, (x_fmt, unit, c)
-    assert (uy.signed, uy.int_bits + uy.frac_bits) == (yf.signed, yf.int_bits + yf.frac_bits), (y_fmt, unit)
+    m_u, m_y = uy.int_bits + uy.frac_bits, yf.int_bits + yf.frac_bits
+    assert uy.signed == yf.signed and (m_u == m_y or (m_u > m_y and not yf.signed)), (y_fmt, unit)
     assert ux.signed or not xf.signed, (x_fmt, unit)
     return c
+
+
+def recip_clamp(y_fmt, unit) -> int | None:
+    """The magnitude bits to clamp the unit's raw result to for a result of format y_fmt (None: the same)."""
+    t = load_table()
+    m_u, m_y = (t[f].int_bits + t[f].frac_bits for f in (unit[2], y_fmt))
+    return m_y if m_y < m_u else None
 
 
 def _recip_of(dst: str):
@@ -540,8 +554,14 @@ class _ForceEmitter(top.Emitter):
             comb.setdefault(o.t, []).append(f"{name}_start_n = 1'b1; {name}_x_n = {ex};")
             at = o.t + UNIT_IN_REG + wb
             nn = o.kind == "recip" and nonneg_recip(_recip_of(o.dst))
-            writes.setdefault(at, []).append((o.dst, f"{name}_yv" if nn else f"{name}_y"))
-            ovf = f"{name}_ovv" if nn else f"{name}_ovf"
+            val, ovf = (f"{name}_yv", f"{name}_ovv") if nn else (f"{name}_y", f"{name}_ovf")
+            m = recip_clamp(o.out, _recip_of(o.dst)) if o.kind == "recip" else None
+            if m is not None:  # a narrower result of a shared recip (SHARE_RSQ): its own bound
+                um = self.t[_recip_of(o.dst)[2]].int_bits + self.t[_recip_of(o.dst)[2]].frac_bits
+                self.w(f"    wire {name}_hi_{o.out} = |{val}[{um - 1}:{m}];")
+                self.w(f"    wire [{bits(o.out)}-1:0] {name}_y_{o.out} = {name}_hi_{o.out} ? {{{m}{{1'b1}}}} : {val}[{m - 1}:0];")
+                val, ovf = f"{name}_y_{o.out}", f"{ovf} | {name}_hi_{o.out}"
+            writes.setdefault(at, []).append((o.dst, val))
             self.err_terms.append((self.term_phase(o, ph), at, self.gate(o, f"({ovf} | {name}_{flags})")))
             return None
         if o.kind == "gl":

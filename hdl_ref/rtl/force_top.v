@@ -2,7 +2,7 @@
 // force_top: the fixed-point afsmc-eq-fixed controller of firmware_model/fixed/force_loop.py
 // (fixed_force_step: AFSMC outer law, stage E, inner force loop), four corners on one
 // time-multiplexed datapath, bit for bit. Body k (of 5) runs corner k's outer law and corner
-// k-1's inner loop on one static schedule of 138 cycles + 1 hand-over cycle.
+// k-1's inner loop on one static schedule of 151 cycles + 1 hand-over cycle.
 // Handshake: start (1 cycle, busy low) samples sin = {corner 3, .., corner 0}, each
 // {xv_in, pl_in, f_in, wd_in, w_in, zd_in, z_in} raw; done pulses when u (4 x u), phi (phi_hat),
 // state (4 x {started, dvms, kff, xv_ref, dv, fd_p, fd_c}), pos (ring position of the next sample),
@@ -86,7 +86,7 @@ module force_top #(
     output reg  [15*32-1:0] sat_cnt;
     output reg  err;
     output wire [4*2765-1:0] dbg;
-    localparam [8:0] T_LAST = 9'd138;
+    localparam [8:0] T_LAST = 9'd151;
     localparam [1:0] PH_IDLE = 2'd0, PH_BODY = 2'd1, PH_ADV = 2'd2, PH_CLEAR = 2'd3;
     reg [1:0] phase;
     reg [2:0] it;
@@ -912,14 +912,6 @@ module force_top #(
     always @(posedge clk) if (rc_start) rc_neg <= rc_x[FMT_DVMS_F_BITS-1];
     wire [FMT_INV_MS_BITS-1:0] rc_yv = rc_neg ? {FMT_INV_MS_BITS{1'b0}} : rc_y;
     wire rc_ovv = rc_neg | rc_ovf;
-    reg rs_start, rs_start_n;
-    reg [FMT_SQ_BITS-1:0] rs_x, rs_x_n;
-    /* verilator lint_off UNUSEDSIGNAL */
-    wire rs_done, rs_busy;
-    /* verilator lint_on UNUSEDSIGNAL */
-    wire rs_ovf, rs_dz;
-    wire [FMT_RSQ_BITS-1:0] rs_y;
-    recip #(.X_SIGNED(FMT_SQ_SIGNED), .X_INT(FMT_SQ_INT), .X_FRAC(FMT_SQ_FRAC), .OUT_SIGNED(FMT_RSQ_SIGNED), .OUT_INT(FMT_RSQ_INT), .OUT_FRAC(FMT_RSQ_FRAC), .SEED_BITS(7), .ITER(2), .RND(0), .OVF(1), .OUT_REG(1), .PIPE(1), .NARROW(1), .SEED_FILE(RECIP_SEED_FILE)) u_rs (.clk(clk), .rst(rst), .start(rs_start), .x(rs_x), .done(rs_done), .busy(rs_busy), .y(rs_y), .ovf(rs_ovf), .div_zero(rs_dz));
     reg sq_start, sq_start_n;
     reg [FMT_RAD_BITS-1:0] sq_x, sq_x_n;
     /* verilator lint_off UNUSEDSIGNAL */
@@ -1026,17 +1018,17 @@ module force_top #(
         gp_rom[108] = 36'h5ffc00006;  // nu_sq: shift 0
         gp_rom[109] = 36'h5ffc00006;  // nu_sq: shift 0
         gp_rom[115] = 36'h5fffffff6;  // xi2: shift 16
-        gp_rom[117] = 36'hbffff8015;  // xv_w: shift 15
-        gp_rom[118] = 36'h9fffffffd;  // w_ad: shift 23
+        gp_rom[118] = 36'hbffff8015;  // xv_w: shift 15
         gp_rom[120] = 36'h7fffff016;  // t2: shift 16
         gp_rom[121] = 36'h5fffff017;  // sx: shift 17
-        gp_rom[123] = 36'hbc0000005;  // inc_w: shift -1
-        gp_rom[124] = 36'ha00000006;  // u_acc: shift 0
-        gp_rom[125] = 36'ha00000000;  // u_acc: shift -6
-        gp_rom[126] = 36'ha00000001;  // u_acc: shift -5
-        gp_rom[127] = 36'ha00000002;  // u_acc: shift -4
-        gp_rom[128] = 36'h600000006;  // fd_acc: shift 0
-        gp_rom[129] = 36'h5e0000006;  // phi_inc: shift 0
+        gp_rom[125] = 36'ha00000006;  // u_acc: shift 0
+        gp_rom[126] = 36'ha00000000;  // u_acc: shift -6
+        gp_rom[127] = 36'ha00000001;  // u_acc: shift -5
+        gp_rom[128] = 36'ha00000002;  // u_acc: shift -4
+        gp_rom[129] = 36'h600000006;  // fd_acc: shift 0
+        gp_rom[130] = 36'h5e0000006;  // phi_inc: shift 0
+        gp_rom[136] = 36'h9fffffffd;  // w_ad: shift 23
+        gp_rom[141] = 36'hbc0000005;  // inc_w: shift -1
     end
     always @(posedge clk) gp_uc <= gp_rom[st];  // the product issued in state st - 1
     wire [45:0] gp_y;
@@ -1574,6 +1566,8 @@ module force_top #(
     wire [FMT_RAD_BITS-1:0] v_rad;
     wire v_rad_ovf;
     fx_resize #(.IN_SIGNED(FMT_RAD_W_SIGNED), .IN_INT(FMT_RAD_W_INT), .IN_FRAC(FMT_RAD_W_FRAC), .OUT_SIGNED(FMT_RAD_SIGNED), .OUT_INT(FMT_RAD_INT), .OUT_FRAC(FMT_RAD_FRAC), .RND(0), .OVF(1)) u_rad (.x(r_rad_f), .y(v_rad), .ovf(v_rad_ovf));
+    wire rc_hi_rsq = |rc_yv[23:17];
+    wire [FMT_RSQ_BITS-1:0] rc_y_rsq = rc_hi_rsq ? {17{1'b1}} : rc_yv[16:0];
     wire signed [29:0] v_xv_s_a = $signed({{2{r_xv_w[27]}}, r_xv_w});
     wire signed [29:0] v_xv_s_l = $signed({{2{m_il_xv_max[0][27]}}, m_il_xv_max[0]});
     wire signed [29:0] v_xv_s_nl = -v_xv_s_l;
@@ -1744,10 +1738,10 @@ module force_top #(
         ma_sel[30] <= (body && st == 9'd113);
         ma_sel[31] <= (body && st == 9'd17) || (body && st == 9'd24);
         ma_sel[32] <= (body && st == 9'd118);
-        ma_sel[33] <= (body && st == 9'd126);
+        ma_sel[33] <= (body && st == 9'd127);
         ma_sel[34] <= (body && st == 9'd23) || (body && st == 9'd25);
         ma_sel[35] <= (body && st == 9'd119);
-        ma_sel[36] <= (body && st == 9'd127);
+        ma_sel[36] <= (body && st == 9'd128);
         ma_sel[37] <= (body && st == 9'd6);
         ma_sel[38] <= (body && st == 9'd7);
         ma_sel[39] <= (body && st == 9'd15);
@@ -1768,16 +1762,16 @@ module force_top #(
         ma_sel[54] <= (body && st == 9'd55);
         ma_sel[55] <= (body && st == 9'd56);
         ma_sel[56] <= (body && st == 9'd9) || (body && st == 9'd57);
-        ma_sel[57] <= (body && st == 9'd115);
-        ma_sel[58] <= (body && st == 9'd122);
-        ma_sel[59] <= (body && st == 9'd123);
-        ma_sel[60] <= (body && st == 9'd124);
-        ma_sel[61] <= (body && st == 9'd125);
+        ma_sel[57] <= (body && st == 9'd116);
+        ma_sel[58] <= (body && st == 9'd123);
+        ma_sel[59] <= (body && st == 9'd124);
+        ma_sel[60] <= (body && st == 9'd125);
+        ma_sel[61] <= (body && st == 9'd126);
         ma_sel[62] <= (body && st == 9'd12);
         ma_sel[63] <= (body && st == 9'd19);
-        ma_sel[64] <= (body && st == 9'd116);
+        ma_sel[64] <= (body && st == 9'd134);
         ma_sel[65] <= (body && st == 9'd39);
-        ma_sel[66] <= (body && st == 9'd121);
+        ma_sel[66] <= (body && st == 9'd139);
     end
     always @(posedge clk) ma <= ({25{ma_sel[0]}} & $signed({{3{o_z_in[21]}}, o_z_in})) | ({25{ma_sel[1]}} & $signed({{1{1'b0}}, r_o_r0})) | ({25{ma_sel[2]}} & $signed({{8{1'b0}}, r_o_nu00})) | ({25{ma_sel[3]}} & $signed({{8{1'b0}}, r_o_nu01})) | ({25{ma_sel[4]}} & $signed({{8{1'b0}}, r_o_nu02})) | ({25{ma_sel[5]}} & $signed({{8{1'b0}}, r_o_nu03})) | ({25{ma_sel[6]}} & $signed({{8{1'b0}}, r_o_nu04})) | ({25{ma_sel[7]}} & $signed({{3{o_zd_in[21]}}, o_zd_in})) | ({25{ma_sel[8]}} & $signed({{1{1'b0}}, r_o_r1})) | ({25{ma_sel[9]}} & $signed({{8{1'b0}}, r_o_nu10})) | ({25{ma_sel[10]}} & $signed({{8{1'b0}}, r_o_nu11})) | ({25{ma_sel[11]}} & $signed({{8{1'b0}}, r_o_nu12})) | ({25{ma_sel[12]}} & $signed({{8{1'b0}}, r_o_nu13})) | ({25{ma_sel[13]}} & $signed({{8{1'b0}}, r_o_nu14})) | ({25{ma_sel[14]}} & $signed({{3{o_w_in[21]}}, o_w_in})) | ({25{ma_sel[15]}} & $signed({{1{1'b0}}, r_o_r2})) | ({25{ma_sel[16]}} & $signed({{8{1'b0}}, r_o_nu20})) | ({25{ma_sel[17]}} & $signed({{8{1'b0}}, r_o_nu21})) | ({25{ma_sel[18]}} & $signed({{8{1'b0}}, r_o_nu22})) | ({25{ma_sel[19]}} & $signed({{8{1'b0}}, r_o_nu23})) | ({25{ma_sel[20]}} & $signed({{8{1'b0}}, r_o_nu24})) | ({25{ma_sel[21]}} & $signed({{3{o_wd_in[21]}}, o_wd_in})) | ({25{ma_sel[22]}} & $signed({{1{1'b0}}, r_o_r3})) | ({25{ma_sel[23]}} & $signed({{8{1'b0}}, r_o_nu30})) | ({25{ma_sel[24]}} & $signed({{8{1'b0}}, r_o_nu31})) | ({25{ma_sel[25]}} & $signed({{8{1'b0}}, r_o_nu32})) | ({25{ma_sel[26]}} & $signed({{8{1'b0}}, r_o_nu33})) | ({25{ma_sel[27]}} & $signed({{8{1'b0}}, r_o_nu34})) | ({25{ma_sel[28]}} & $signed({{8{1'b0}}, r_o_q0})) | ({25{ma_sel[29]}} & $signed({{8{1'b0}}, r_o_p1})) | ({25{ma_sel[30]}} & $signed({{8{1'b0}}, r_o_p2})) | ({25{ma_sel[31]}} & $signed({r_o_phib})) | ({25{ma_sel[32]}} & $signed({r_o_t1})) | ({25{ma_sel[33]}} & $signed({r_o_t2})) | ({25{ma_sel[34]}} & $signed({r_o_s})) | ({25{ma_sel[35]}} & $signed({{1{1'b0}}, r_o_s2})) | ({25{ma_sel[36]}} & $signed({{1{1'b0}}, r_o_sx})) | ({25{ma_sel[37]}} & $signed({{1{1'b0}}, ki_eq_kfd})) | ({25{ma_sel[38]}} & $signed({{1{1'b0}}, ki_eq_kfv})) | ({25{ma_sel[39]}} & $signed({{8{1'b0}}, r_eq_fade_d})) | ({25{ma_sel[40]}} & $signed({{2{r_eq_d[22]}}, r_eq_d})) | ({25{ma_sel[41]}} & $signed({{2{r_eq_dd[22]}}, r_eq_dd})) | ({25{ma_sel[42]}} & $signed({r_eq_cancel})) | ({25{ma_sel[43]}} & $signed({{3{i_wd_in[21]}}, i_wd_in})) | ({25{ma_sel[44]}} & $signed({{1{r_dfr[23]}}, r_dfr})) | ({25{ma_sel[45]}} & $signed({{4{r_ddv[20]}}, r_ddv})) | ({25{ma_sel[46]}} & $signed({r_dv_p})) | ({25{ma_sel[47]}} & $signed({{1{r_fd_c[23]}}, r_fd_c})) | ({25{ma_sel[48]}} & $signed({{5{i_f_in[19]}}, i_f_in})) | ({25{ma_sel[49]}} & $signed({{8{1'b0}}, ki_kp_t})) | ({25{ma_sel[50]}} & $signed({r_d_int_t})) | ({25{ma_sel[51]}} & $signed({r_d_der_t})) | ({25{ma_sel[52]}} & $signed({r_dfd})) | ({25{ma_sel[53]}} & $signed({{1{r_fd_p[23]}}, r_fd_p})) | ({25{ma_sel[54]}} & $signed({r_u_trim})) | ({25{ma_sel[55]}} & $signed({r_ff})) | ({25{ma_sel[56]}} & $signed({{1{i_pl_in[23]}}, i_pl_in})) | ({25{ma_sel[57]}} & $signed({r_qv})) | ({25{ma_sel[58]}} & $signed({{4{r_xv_ref[20]}}, r_xv_ref})) | ({25{ma_sel[59]}} & $signed({{3{r_dxv[21]}}, r_dxv})) | ({25{ma_sel[60]}} & $signed({{4{r_xv_prev[20]}}, r_xv_prev})) | ({25{ma_sel[61]}} & $signed({{3{i_xv_in[21]}}, i_xv_in})) | ({25{ma_sel[62]}} & $signed({{5{r_dv[19]}}, r_dv})) | ({25{ma_sel[63]}} & $signed({r_ddm_b})) | ({25{ma_sel[64]}} & $signed({{1{1'b0}}, r_inv_ms})) | ({25{ma_sel[65]}} & $signed({{8{r_ef[16]}}, r_ef})) | ({25{ma_sel[66]}} & $signed({r_ed_b}));
     reg [85:0] mb_sel;
@@ -1833,10 +1827,10 @@ module force_top #(
         mb_sel[48] <= (body && st == 9'd14);
         mb_sel[49] <= (body && st == 9'd24) || (body && st == 9'd25);
         mb_sel[50] <= (body && st == 9'd118) || (body && st == 9'd119);
-        mb_sel[51] <= (body && st == 9'd126);
+        mb_sel[51] <= (body && st == 9'd127);
         mb_sel[52] <= (body && st == 9'd16);
         mb_sel[53] <= (body && st == 9'd23);
-        mb_sel[54] <= (body && st == 9'd127);
+        mb_sel[54] <= (body && st == 9'd128);
         mb_sel[55] <= (body && st == 9'd17);
         mb_sel[56] <= (body && st == 9'd6);
         mb_sel[57] <= (body && st == 9'd7);
@@ -1859,15 +1853,15 @@ module force_top #(
         mb_sel[74] <= (body && st == 9'd56);
         mb_sel[75] <= (body && st == 9'd57);
         mb_sel[76] <= (body && st == 9'd9);
-        mb_sel[77] <= (body && st == 9'd115);
-        mb_sel[78] <= (body && st == 9'd122);
-        mb_sel[79] <= (body && st == 9'd123);
-        mb_sel[80] <= (body && st == 9'd124);
-        mb_sel[81] <= (body && st == 9'd125);
+        mb_sel[77] <= (body && st == 9'd116);
+        mb_sel[78] <= (body && st == 9'd123);
+        mb_sel[79] <= (body && st == 9'd124);
+        mb_sel[80] <= (body && st == 9'd125);
+        mb_sel[81] <= (body && st == 9'd126);
         mb_sel[82] <= (body && st == 9'd12) || (body && st == 9'd39);
         mb_sel[83] <= (body && st == 9'd19);
-        mb_sel[84] <= (body && st == 9'd116);
-        mb_sel[85] <= (body && st == 9'd121);
+        mb_sel[84] <= (body && st == 9'd134);
+        mb_sel[85] <= (body && st == 9'd139);
     end
     always @(posedge clk) mb <= ({18{mb_sel[0]}} & $signed({{1{1'b0}}, m_kx[0]})) | ({18{mb_sel[1]}} & $signed({{1{1'b0}}, r_o_mu00})) | ({18{mb_sel[2]}} & $signed({{1{1'b0}}, r_o_nu00})) | ({18{mb_sel[3]}} & $signed({{1{1'b0}}, r_o_mu01})) | ({18{mb_sel[4]}} & $signed({{1{1'b0}}, r_o_nu01})) | ({18{mb_sel[5]}} & $signed({{1{1'b0}}, r_o_mu02})) | ({18{mb_sel[6]}} & $signed({{1{1'b0}}, r_o_nu02})) | ({18{mb_sel[7]}} & $signed({{1{1'b0}}, r_o_mu03})) | ({18{mb_sel[8]}} & $signed({{1{1'b0}}, r_o_nu03})) | ({18{mb_sel[9]}} & $signed({{1{1'b0}}, r_o_mu04})) | ({18{mb_sel[10]}} & $signed({{1{1'b0}}, r_o_nu04})) | ({18{mb_sel[11]}} & $signed({{1{1'b0}}, m_kx[1]})) | ({18{mb_sel[12]}} & $signed({{1{1'b0}}, r_o_mu10})) | ({18{mb_sel[13]}} & $signed({{1{1'b0}}, r_o_nu10})) | ({18{mb_sel[14]}} & $signed({{1{1'b0}}, r_o_mu11})) | ({18{mb_sel[15]}} & $signed({{1{1'b0}}, r_o_nu11})) | ({18{mb_sel[16]}} & $signed({{1{1'b0}}, r_o_mu12})) | ({18{mb_sel[17]}} & $signed({{1{1'b0}}, r_o_nu12})) | ({18{mb_sel[18]}} & $signed({{1{1'b0}}, r_o_mu13})) | ({18{mb_sel[19]}} & $signed({{1{1'b0}}, r_o_nu13})) | ({18{mb_sel[20]}} & $signed({{1{1'b0}}, r_o_mu14})) | ({18{mb_sel[21]}} & $signed({{1{1'b0}}, r_o_nu14})) | ({18{mb_sel[22]}} & $signed({{1{1'b0}}, m_kx[2]})) | ({18{mb_sel[23]}} & $signed({{1{1'b0}}, r_o_mu20})) | ({18{mb_sel[24]}} & $signed({{1{1'b0}}, r_o_nu20})) | ({18{mb_sel[25]}} & $signed({{1{1'b0}}, r_o_mu21})) | ({18{mb_sel[26]}} & $signed({{1{1'b0}}, r_o_nu21})) | ({18{mb_sel[27]}} & $signed({{1{1'b0}}, r_o_mu22})) | ({18{mb_sel[28]}} & $signed({{1{1'b0}}, r_o_nu22})) | ({18{mb_sel[29]}} & $signed({{1{1'b0}}, r_o_mu23})) | ({18{mb_sel[30]}} & $signed({{1{1'b0}}, r_o_nu23})) | ({18{mb_sel[31]}} & $signed({{1{1'b0}}, r_o_mu24})) | ({18{mb_sel[32]}} & $signed({{1{1'b0}}, r_o_nu24})) | ({18{mb_sel[33]}} & $signed({{1{1'b0}}, m_kx[3]})) | ({18{mb_sel[34]}} & $signed({{1{1'b0}}, r_o_mu30})) | ({18{mb_sel[35]}} & $signed({{1{1'b0}}, r_o_nu30})) | ({18{mb_sel[36]}} & $signed({{1{1'b0}}, r_o_mu31})) | ({18{mb_sel[37]}} & $signed({{1{1'b0}}, r_o_nu31})) | ({18{mb_sel[38]}} & $signed({{1{1'b0}}, r_o_mu32})) | ({18{mb_sel[39]}} & $signed({{1{1'b0}}, r_o_nu32})) | ({18{mb_sel[40]}} & $signed({{1{1'b0}}, r_o_mu33})) | ({18{mb_sel[41]}} & $signed({{1{1'b0}}, r_o_nu33})) | ({18{mb_sel[42]}} & $signed({{1{1'b0}}, r_o_mu34})) | ({18{mb_sel[43]}} & $signed({{1{1'b0}}, r_o_nu34})) | ({18{mb_sel[44]}} & $signed({{1{1'b0}}, r_o_q1})) | ({18{mb_sel[45]}} & $signed({{1{1'b0}}, r_o_q2})) | ({18{mb_sel[46]}} & $signed({{1{1'b0}}, r_o_q3})) | ({18{mb_sel[47]}} & $signed({{1{1'b0}}, m_kv[0]})) | ({18{mb_sel[48]}} & $signed({{1{1'b0}}, k_cz})) | ({18{mb_sel[49]}} & $signed({r_o_sb})) | ({18{mb_sel[50]}} & $signed({{1{1'b0}}, r_o_xi2})) | ({18{mb_sel[51]}} & $signed({{1{1'b0}}, k_khm})) | ({18{mb_sel[52]}} & $signed({{1{1'b0}}, k_kcz})) | ({18{mb_sel[53]}} & $signed({{1{1'b0}}, k_kmu})) | ({18{mb_sel[54]}} & $signed({{1{1'b0}}, k_g2h})) | ({18{mb_sel[55]}} & $signed({{1{1'b0}}, k_m2h})) | ({18{mb_sel[56]}} & $signed({{2{1'b0}}, r_eq_d_rem_b})) | ({18{mb_sel[57]}} & $signed({{2{1'b0}}, r_eq_v_rem_b})) | ({18{mb_sel[58]}} & $signed({{1{1'b0}}, r_eq_fade_v})) | ({18{mb_sel[59]}} & $signed({ki_eq_k_rel})) | ({18{mb_sel[60]}} & $signed({ki_eq_c_rel})) | ({18{mb_sel[61]}} & $signed({{1{1'b0}}, r_eq_fade})) | ({18{mb_sel[62]}} & $signed({{1{1'b0}}, ki_eq_c_gnd})) | ({18{mb_sel[63]}} & $signed({{2{1'b0}}, m_il_pred[0]})) | ({18{mb_sel[64]}} & $signed({{1{1'b0}}, m_il_c_ff[0]})) | ({18{mb_sel[65]}} & $signed({{1{1'b0}}, m_il_kinvf[0]})) | ({18{mb_sel[66]}} & $signed({{1{1'b0}}, m_il_kf[0]})) | ({18{mb_sel[67]}} & $signed({{1{r_ef[16]}}, r_ef})) | ({18{mb_sel[68]}} & $signed({{1{1'b0}}, ki_ki_t})) | ({18{mb_sel[69]}} & $signed({{1{1'b0}}, ki_kd_t})) | ({18{mb_sel[70]}} & $signed({{1{1'b0}}, m_il_c_rate[0]})) | ({18{mb_sel[71]}} & $signed({{1{1'b0}}, ki_c_kf})) | ({18{mb_sel[72]}} & $signed({{1{1'b0}}, ki_c_kf_f})) | ({18{mb_sel[73]}} & $signed({{1{1'b0}}, m_il_c_trim[0]})) | ({18{mb_sel[74]}} & $signed({{1{1'b0}}, r_kff_b})) | ({18{mb_sel[75]}} & $signed({{1{1'b0}}, m_il_c_leak[0]})) | ({18{mb_sel[76]}} & $signed({{1{1'b0}}, m_il_kpl[0]})) | ({18{mb_sel[77]}} & $signed({{1{1'b0}}, r_rsq})) | ({18{mb_sel[78]}} & $signed({{1{1'b0}}, m_il_inv_kc[0]})) | ({18{mb_sel[79]}} & $signed({{1{1'b0}}, ki_c_lead})) | ({18{mb_sel[80]}} & $signed({{1{1'b0}}, ki_c_ks})) | ({18{mb_sel[81]}} & $signed({{1{1'b0}}, ki_c_ksx})) | ({18{mb_sel[82]}} & $signed({r_dv_b})) | ({18{mb_sel[83]}} & $signed({{1{1'b0}}, m_il_a_ms[0]})) | ({18{mb_sel[84]}} & $signed({{1{1'b0}}, ki_g_ad})) | ({18{mb_sel[85]}} & $signed({{1{1'b0}}, r_w_ad}));
     // ---- the schedule: multiplier operands, register writes per state, the hand-over
@@ -2436,74 +2430,60 @@ module force_top #(
             r_o_q3 <= v_o_q3;
             if (ov) dbg_o_q3[co] <= v_o_q3;
         end
-        9'd115: begin
-            r_rsq <= rs_y;
-            if (iv) dbg_i_rsq[ci] <= rs_y;
-        end
         9'd116: begin
-            r_inv_ms <= rc_yv;
-            if (iv) dbg_i_inv_ms[ci] <= rc_yv;
+            r_rsq <= rc_y_rsq;
+            if (iv) dbg_i_rsq[ci] <= rc_y_rsq;
         end
         9'd118: begin
             r_o_xi2 <= gp_y_xi2;
             if (ov) dbg_o_xi2[co] <= gp_y_xi2;
         end
-        9'd120: begin
+        9'd121: begin
             r_xv_w <= gp_y_xv_w;
             if (iv) dbg_i_xv_w[ci] <= gp_y_xv_w;
         end
-        9'd121: begin
-            r_xv_s <= v_xv_s;
-            r_w_ad <= gp_y_w_ad;
-            if (iv) dbg_i_w_ad[ci] <= gp_y_w_ad;
-            r_xv_in_lim <= v_xv_in_lim;
-        end
         9'd122: begin
-            r_xv_ref <= v_xv_ref;
-            if (iv) dbg_i_xv_ref[ci] <= v_xv_ref;
+            r_xv_s <= v_xv_s;
+            r_xv_in_lim <= v_xv_in_lim;
         end
         9'd123: begin
             r_o_t2 <= gp_y_t2;
             if (ov) dbg_o_t2[co] <= gp_y_t2;
-            r_dxv <= v_dxv;
-            if (iv) dbg_i_dxv[ci] <= v_dxv;
+            r_xv_ref <= v_xv_ref;
+            if (iv) dbg_i_xv_ref[ci] <= v_xv_ref;
         end
         9'd124: begin
             r_o_sx <= gp_y_sx;
             if (ov) dbg_o_sx[co] <= gp_y_sx;
+            r_dxv <= v_dxv;
+            if (iv) dbg_i_dxv[ci] <= v_dxv;
         end
-        9'd126: begin
-            r_inc_w <= gp_y_inc_w;
-        end
-        9'd127: begin
+        9'd128: begin
             r_u1 <= gp_y_u_acc;
             r_u_acc <= v_u_acc;
             if (iv) dbg_i_u_acc[ci] <= v_u_acc;
-            r_inc_s <= v_inc_s;
-        end
-        9'd128: begin
-            r_u2 <= gp_y_u_acc;
-            r_u_acc <= v_u_acc;
-            if (iv) dbg_i_u_acc[ci] <= v_u_acc;
-            r_inc <= v_inc;
-            if (iv) dbg_i_inc[ci] <= v_inc;
         end
         9'd129: begin
-            r_u3 <= gp_y_u_acc;
+            r_u2 <= gp_y_u_acc;
             r_u_acc <= v_u_acc;
             if (iv) dbg_i_u_acc[ci] <= v_u_acc;
         end
         9'd130: begin
+            r_u3 <= gp_y_u_acc;
+            r_u_acc <= v_u_acc;
+            if (iv) dbg_i_u_acc[ci] <= v_u_acc;
+        end
+        9'd131: begin
             r_u4 <= gp_y_u_acc;
             r_u_acc <= v_u_acc_sub;
             if (iv) dbg_i_u_acc[ci] <= v_u_acc_sub;
         end
-        9'd131: begin
+        9'd132: begin
             r_o_fa <= gp_y_fd_acc;
             r_u_s <= v_u_s;
             r_u_in <= v_u_in;
         end
-        9'd132: begin
+        9'd133: begin
             r_o_acc1 <= v_o_acc1;
             r_o_inc <= gp_y_phi_inc;
             if (ov) dbg_o_phi_inc[co] <= gp_y_phi_inc;
@@ -2512,35 +2492,59 @@ module force_top #(
             r_adapt <= v_adapt;
             if (iv) dbg_i_adapt[ci] <= v_adapt;
         end
-        9'd133: begin
+        9'd134: begin
             r_o_acc2 <= v_o_acc2;
             r_o_phn1 <= v_o_phn1;
-            r_ks_adapt <= v_ks_adapt;
+            r_inv_ms <= rc_yv;
+            if (iv) dbg_i_inv_ms[ci] <= rc_yv;
             r_frozen <= v_frozen;
         end
-        9'd134: begin
+        9'd135: begin
             r_o_acc3 <= v_o_acc3;
             r_o_phn <= v_o_phn;
             if (ov) dbg_o_phi_next[co] <= v_o_phn;
             r_ks_hold <= v_ks_hold;
         end
-        9'd135: begin
-            r_o_fdw <= v_o_fdw;
-            r_kff_sum <= v_kff_sum;
-        end
         9'd136: begin
-            r_o_fdws <= v_o_fdws;
-            r_kff_c <= v_kff_c;
+            r_o_fdw <= v_o_fdw;
         end
         9'd137: begin
+            r_o_fdws <= v_o_fdws;
+        end
+        9'd138: begin
             r_o_fd <= v_o_fd;
             if (ov) dbg_o_fd[co] <= v_o_fd;
+        end
+        9'd139: begin
+            r_w_ad <= gp_y_w_ad;
+            if (iv) dbg_i_w_ad[ci] <= gp_y_w_ad;
+        end
+        9'd144: begin
+            r_inc_w <= gp_y_inc_w;
+        end
+        9'd145: begin
+            r_inc_s <= v_inc_s;
+        end
+        9'd146: begin
+            r_inc <= v_inc;
+            if (iv) dbg_i_inc[ci] <= v_inc;
+        end
+        9'd147: begin
+            r_ks_adapt <= v_ks_adapt;
+        end
+        9'd148: begin
+            r_kff_sum <= v_kff_sum;
+        end
+        9'd149: begin
+            r_kff_c <= v_kff_c;
+        end
+        9'd150: begin
             r_kff_next <= v_kff_next;
             if (iv) dbg_i_kff_next[ci] <= v_kff_next;
         end
         default: ;
         endcase
-        if (st == 9'd138) begin  // hand-over: the inner corner's state and command, the outer's phi_hat and Fd
+        if (st == 9'd151) begin  // hand-over: the inner corner's state and command, the outer's phi_hat and Fd
             if (iv) begin
                 fs_fdr_m[ci] <= r_fd_c;
                 fs_fdp_m[ci] <= r_fd_p;
@@ -2612,7 +2616,6 @@ module force_top #(
         gl_pre = phase == PH_IDLE && start;  // corner 0's older samples: with the update
         gl_bank = clr ? st[7:6] : 2'd0;  // the clear writes bank st[7:6] at position st[5:0]
         rc_start_n = 1'b0; rc_x_n = {FMT_DVMS_F_BITS{1'b0}};
-        rs_start_n = 1'b0; rs_x_n = {FMT_SQ_BITS{1'b0}};
         sq_start_n = 1'b0; sq_x_n = {FMT_RAD_BITS{1'b0}};
         if (body) case (st)
             9'd9: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[0]; end
@@ -2641,15 +2644,14 @@ module force_top #(
             9'd61: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms24, 15'd0}); end
             9'd71: begin sq_start_n = 1'b1; sq_x_n = r_rad; end
             9'd79: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms34, 15'd0}); end
-            9'd96: begin rs_start_n = 1'b1; rs_x_n = r_sq; end
-            9'd97: begin rc_start_n = 1'b1; rc_x_n = r_dvms_f; end
+            9'd97: begin rc_start_n = 1'b1; rc_x_n = $signed({{7{1'b0}}, r_sq, 15'd0}); end
+            9'd115: begin rc_start_n = 1'b1; rc_x_n = r_dvms_f; end
             default: ;
         endcase
     end
     always @(posedge clk) begin
         g_valid <= g_valid_n & ~rst; g_x <= g_x_n; g_c <= g_c_n;
         rc_start <= rc_start_n & ~rst; rc_x <= rc_x_n;
-        rs_start <= rs_start_n & ~rst; rs_x <= rs_x_n;
         sq_start <= sq_start_n & ~rst; sq_x <= sq_x_n;
     end
     // ---- sequencing, saturation counters and the checked-overflow flag
@@ -2685,6 +2687,6 @@ module force_top #(
         end
     end
     // the events of the cycle: checked overflows [81:0], then each saturating point's ops
-    always @(posedge clk) ev_q <= rst ? 98'd0 : {(b_iv && st == 9'd28 && (v_eq_fss_hi | v_eq_fss_lo)), (b_iv && st == 9'd13 && ((v_eq_v_fwc_hi) & r_eq_v_mid)), (b_iv && st == 9'd12 && ((v_eq_d_fwc_hi) & r_eq_d_mid)), (b_iv && st == 9'd136 && (v_kff_c_lo | v_kff_c_hi)), (b_iv && st == 9'd127 && (v_inc_s_hi | v_inc_s_lo)), (b_iv && st == 9'd26 && (v_dvms_f_lo)), (b_iv && st == 9'd51 && (v_ui_s_hi | v_ui_s_lo)), (b_iv && st == 9'd131 && (v_u_s_hi | v_u_s_lo)), (b_iv && st == 9'd121 && (v_xv_s_hi | v_xv_s_lo)), (b_iv && st == 9'd69 && (v_rad_f_lo)), (b_iv && st == 9'd63 && (v_qv_s_hi | v_qv_s_lo)), (b_iv && st == 9'd1 && (v_dv_s_hi | v_dv_s_lo)), (b_iv && st == 9'd30 && (v_fd_cs_hi | v_fd_cs_lo)), (b_ov && st == 9'd136 && (v_o_fdws_hi | v_o_fdws_lo)), (b_ov && st == 9'd22 && (v_o_sws_hi | v_o_sws_lo)), (b_ov && (st == 9'd8 || st == 9'd10 || st == 9'd13 || st == 9'd16) && (v_pf0_0_hi | v_pf0_0_lo)), (b_iv && st == 9'd130 && v_u_acc_sub_ovf), (b_iv && (st == 9'd127 || st == 9'd128 || st == 9'd129) && v_u_acc_ovf), (b_ov && (st == 9'd108 || st == 9'd109 || st == 9'd110 || st == 9'd111 || st == 9'd112) && v_o_qa34_ovf), (b_ov && (st == 9'd90 || st == 9'd91 || st == 9'd92 || st == 9'd93 || st == 9'd94) && v_o_qa24_ovf), (b_ov && (st == 9'd72 || st == 9'd73 || st == 9'd74 || st == 9'd75 || st == 9'd76) && v_o_qa14_ovf), (b_ov && (st == 9'd56 || st == 9'd57 || st == 9'd58 || st == 9'd59 || st == 9'd63) && v_o_qa04_ovf), (b_iv && st == 9'd47 && v_qv_acc_sub_ovf), (b_iv && (st == 9'd45 || st == 9'd46 || st == 9'd60 || st == 9'd61 || st == 9'd62) && v_qv_acc_ovf), (b_ov && (st == 9'd31 || st == 9'd32 || st == 9'd33 || st == 9'd34 || st == 9'd35) && v_o_ms34_ovf), (b_ov && (st == 9'd26 || st == 9'd27 || st == 9'd28 || st == 9'd29 || st == 9'd30) && v_o_ms24_ovf), (b_ov && (st == 9'd18 || st == 9'd19 || st == 9'd21 || st == 9'd23 || st == 9'd25) && v_o_ms14_ovf), (b_ov && (st == 9'd16 || st == 9'd17 || st == 9'd20 || st == 9'd22 || st == 9'd24) && v_o_ms04_ovf), (b_ov && (st == 9'd8 || st == 9'd10 || st == 9'd13 || st == 9'd16) && v_pf0_1_ovf), (b_iv && st == 9'd137 && v_kff_next_ovf), (b_iv && st == 9'd134 && (v_ks_hold_ovf & r_frozen)), (b_iv && st == 9'd133 && (v_ks_adapt_ovf & r_adapt)), (b_iv && st == 9'd128 && v_inc_ovf), (b_iv && st == 9'd45 && v_ed_b_ovf), (b_iv && st == 9'd116 && (rc_ovv | rc_dz)), (b_iv && st == 9'd25 && v_dvms_ovf), (b_iv && st == 9'd19 && v_ddm_b_ovf), (b_iv && st == 9'd18 && v_ddm_ovf), (b_iv && st == 9'd132 && v_u_ovf), (b_iv && st == 9'd123 && v_dxv_ovf), (b_iv && st == 9'd122 && v_xv_ref_ovf), (b_iv && st == 9'd115 && (rs_ovf | rs_dz)), (b_iv && st == 9'd95 && (sq_ovf | sq_bad)), (b_iv && st == 9'd70 && v_rad_ovf), (b_iv && st == 9'd67 && (v_rad_add_ovf & r_qv_neg)), (b_iv && st == 9'd66 && (v_rad_sub_ovf & r_qv_pos)), (b_iv && st == 9'd64 && v_qv_ovf), (b_iv && st == 9'd2 && v_kff_b_ovf), (b_iv && st == 9'd55 && v_u_trim_ovf), (b_iv && st == 9'd54 && v_utr2_ovf), (b_iv && st == 9'd53 && v_utr1_ovf), (b_iv && st == 9'd52 && v_ui_t_ovf), (b_iv && st == 9'd38 && v_ef_ovf), (b_iv && st == 9'd37 && v_ea_ovf), (b_iv && st == 9'd10 && v_dv_p_ovf), (b_iv && st == 9'd4 && v_ddv_ovf), (b_iv && st == 9'd40 && v_dfd_ovf), (b_iv && st == 9'd39 && v_fd_p_ovf), (b_iv && st == 9'd33 && v_dfr_ovf), (b_iv && st == 9'd32 && (v_fdp0_ovf & r_first)), (b_iv && st == 9'd3 && v_dv_b_ovf), (b_iv && st == 9'd2 && v_dv_ovf), (b_iv && st == 9'd0 && v_dv_w_ovf), (b_iv && st == 9'd31 && v_fd_c_ovf), (b_iv && st == 9'd29 && v_eq_fd_ovf), (b_iv && st == 9'd27 && v_eq_fs_ovf), (b_iv && st == 9'd26 && v_eq_acc_ovf), (b_iv && st == 9'd8 && v_eq_cancel_ovf), (b_iv && st == 9'd7 && v_eq_ca_ovf), (b_iv && st == 9'd12 && (gp_ovf & r_eq_v_mid)), (b_iv && st == 9'd6 && (v_eq_v_rem_b_ovf & r_eq_v_mid)), (b_iv && st == 9'd5 && (v_eq_v_rem_ovf & r_eq_v_mid)), (b_iv && st == 9'd1 && v_eq_av_ovf), (b_iv && st == 9'd0 && v_eq_dd_ovf), (b_iv && st == 9'd11 && (gp_ovf & r_eq_d_mid)), (b_iv && st == 9'd6 && (v_eq_d_rem_b_ovf & r_eq_d_mid)), (b_iv && st == 9'd5 && (v_eq_d_rem_ovf & r_eq_d_mid)), (b_iv && st == 9'd1 && v_eq_ad_ovf), (b_iv && st == 9'd0 && v_eq_d_ovf), (b_ov && st == 9'd134 && v_o_phn_ovf), (b_ov && st == 9'd133 && v_o_phn1_ovf), (b_ov && st == 9'd137 && v_o_fd_ovf), (b_ov && st == 9'd135 && v_o_fdw_ovf), (b_ov && st == 9'd134 && v_o_acc3_ovf), (b_ov && st == 9'd133 && v_o_acc2_ovf), (b_ov && st == 9'd132 && v_o_acc1_ovf), (b_ov && st == 9'd0 && v_o_phib_ovf), (b_ov && st == 9'd0 && v_o_phi0_ovf), (b_ov && st == 9'd24 && v_o_sb_ovf), (b_ov && st == 9'd23 && v_o_s_ovf), (b_ov && st == 9'd21 && v_o_sw_ovf), (b_ov && st == 9'd20 && v_o_sa_ovf), (b_ov && st == 9'd113 && v_o_q3_ovf), (b_ov && st == 9'd95 && v_o_q2_ovf), (b_ov && st == 9'd77 && v_o_q1_ovf), (b_ov && st == 9'd64 && v_o_q0_ovf), (b_ov && (st == 9'd44 || st == 9'd62 || st == 9'd80 || st == 9'd98) && (rc_ovv | rc_dz)), (body & gp_ovf & ((gp_c2[0] & ov) | (gp_c2[1] & iv)))};
+    always @(posedge clk) ev_q <= rst ? 98'd0 : {(b_iv && st == 9'd28 && (v_eq_fss_hi | v_eq_fss_lo)), (b_iv && st == 9'd13 && ((v_eq_v_fwc_hi) & r_eq_v_mid)), (b_iv && st == 9'd12 && ((v_eq_d_fwc_hi) & r_eq_d_mid)), (b_iv && st == 9'd149 && (v_kff_c_lo | v_kff_c_hi)), (b_iv && st == 9'd145 && (v_inc_s_hi | v_inc_s_lo)), (b_iv && st == 9'd26 && (v_dvms_f_lo)), (b_iv && st == 9'd51 && (v_ui_s_hi | v_ui_s_lo)), (b_iv && st == 9'd132 && (v_u_s_hi | v_u_s_lo)), (b_iv && st == 9'd122 && (v_xv_s_hi | v_xv_s_lo)), (b_iv && st == 9'd69 && (v_rad_f_lo)), (b_iv && st == 9'd63 && (v_qv_s_hi | v_qv_s_lo)), (b_iv && st == 9'd1 && (v_dv_s_hi | v_dv_s_lo)), (b_iv && st == 9'd30 && (v_fd_cs_hi | v_fd_cs_lo)), (b_ov && st == 9'd137 && (v_o_fdws_hi | v_o_fdws_lo)), (b_ov && st == 9'd22 && (v_o_sws_hi | v_o_sws_lo)), (b_ov && (st == 9'd8 || st == 9'd10 || st == 9'd13 || st == 9'd16) && (v_pf0_0_hi | v_pf0_0_lo)), (b_iv && st == 9'd131 && v_u_acc_sub_ovf), (b_iv && (st == 9'd128 || st == 9'd129 || st == 9'd130) && v_u_acc_ovf), (b_ov && (st == 9'd108 || st == 9'd109 || st == 9'd110 || st == 9'd111 || st == 9'd112) && v_o_qa34_ovf), (b_ov && (st == 9'd90 || st == 9'd91 || st == 9'd92 || st == 9'd93 || st == 9'd94) && v_o_qa24_ovf), (b_ov && (st == 9'd72 || st == 9'd73 || st == 9'd74 || st == 9'd75 || st == 9'd76) && v_o_qa14_ovf), (b_ov && (st == 9'd56 || st == 9'd57 || st == 9'd58 || st == 9'd59 || st == 9'd63) && v_o_qa04_ovf), (b_iv && st == 9'd47 && v_qv_acc_sub_ovf), (b_iv && (st == 9'd45 || st == 9'd46 || st == 9'd60 || st == 9'd61 || st == 9'd62) && v_qv_acc_ovf), (b_ov && (st == 9'd31 || st == 9'd32 || st == 9'd33 || st == 9'd34 || st == 9'd35) && v_o_ms34_ovf), (b_ov && (st == 9'd26 || st == 9'd27 || st == 9'd28 || st == 9'd29 || st == 9'd30) && v_o_ms24_ovf), (b_ov && (st == 9'd18 || st == 9'd19 || st == 9'd21 || st == 9'd23 || st == 9'd25) && v_o_ms14_ovf), (b_ov && (st == 9'd16 || st == 9'd17 || st == 9'd20 || st == 9'd22 || st == 9'd24) && v_o_ms04_ovf), (b_ov && (st == 9'd8 || st == 9'd10 || st == 9'd13 || st == 9'd16) && v_pf0_1_ovf), (b_iv && st == 9'd150 && v_kff_next_ovf), (b_iv && st == 9'd135 && (v_ks_hold_ovf & r_frozen)), (b_iv && st == 9'd147 && (v_ks_adapt_ovf & r_adapt)), (b_iv && st == 9'd146 && v_inc_ovf), (b_iv && st == 9'd45 && v_ed_b_ovf), (b_iv && st == 9'd134 && (rc_ovv | rc_dz)), (b_iv && st == 9'd25 && v_dvms_ovf), (b_iv && st == 9'd19 && v_ddm_b_ovf), (b_iv && st == 9'd18 && v_ddm_ovf), (b_iv && st == 9'd133 && v_u_ovf), (b_iv && st == 9'd124 && v_dxv_ovf), (b_iv && st == 9'd123 && v_xv_ref_ovf), (b_iv && st == 9'd116 && (rc_ovv | rc_hi_rsq | rc_dz)), (b_iv && st == 9'd95 && (sq_ovf | sq_bad)), (b_iv && st == 9'd70 && v_rad_ovf), (b_iv && st == 9'd67 && (v_rad_add_ovf & r_qv_neg)), (b_iv && st == 9'd66 && (v_rad_sub_ovf & r_qv_pos)), (b_iv && st == 9'd64 && v_qv_ovf), (b_iv && st == 9'd2 && v_kff_b_ovf), (b_iv && st == 9'd55 && v_u_trim_ovf), (b_iv && st == 9'd54 && v_utr2_ovf), (b_iv && st == 9'd53 && v_utr1_ovf), (b_iv && st == 9'd52 && v_ui_t_ovf), (b_iv && st == 9'd38 && v_ef_ovf), (b_iv && st == 9'd37 && v_ea_ovf), (b_iv && st == 9'd10 && v_dv_p_ovf), (b_iv && st == 9'd4 && v_ddv_ovf), (b_iv && st == 9'd40 && v_dfd_ovf), (b_iv && st == 9'd39 && v_fd_p_ovf), (b_iv && st == 9'd33 && v_dfr_ovf), (b_iv && st == 9'd32 && (v_fdp0_ovf & r_first)), (b_iv && st == 9'd3 && v_dv_b_ovf), (b_iv && st == 9'd2 && v_dv_ovf), (b_iv && st == 9'd0 && v_dv_w_ovf), (b_iv && st == 9'd31 && v_fd_c_ovf), (b_iv && st == 9'd29 && v_eq_fd_ovf), (b_iv && st == 9'd27 && v_eq_fs_ovf), (b_iv && st == 9'd26 && v_eq_acc_ovf), (b_iv && st == 9'd8 && v_eq_cancel_ovf), (b_iv && st == 9'd7 && v_eq_ca_ovf), (b_iv && st == 9'd12 && (gp_ovf & r_eq_v_mid)), (b_iv && st == 9'd6 && (v_eq_v_rem_b_ovf & r_eq_v_mid)), (b_iv && st == 9'd5 && (v_eq_v_rem_ovf & r_eq_v_mid)), (b_iv && st == 9'd1 && v_eq_av_ovf), (b_iv && st == 9'd0 && v_eq_dd_ovf), (b_iv && st == 9'd11 && (gp_ovf & r_eq_d_mid)), (b_iv && st == 9'd6 && (v_eq_d_rem_b_ovf & r_eq_d_mid)), (b_iv && st == 9'd5 && (v_eq_d_rem_ovf & r_eq_d_mid)), (b_iv && st == 9'd1 && v_eq_ad_ovf), (b_iv && st == 9'd0 && v_eq_d_ovf), (b_ov && st == 9'd135 && v_o_phn_ovf), (b_ov && st == 9'd134 && v_o_phn1_ovf), (b_ov && st == 9'd138 && v_o_fd_ovf), (b_ov && st == 9'd136 && v_o_fdw_ovf), (b_ov && st == 9'd135 && v_o_acc3_ovf), (b_ov && st == 9'd134 && v_o_acc2_ovf), (b_ov && st == 9'd133 && v_o_acc1_ovf), (b_ov && st == 9'd0 && v_o_phib_ovf), (b_ov && st == 9'd0 && v_o_phi0_ovf), (b_ov && st == 9'd24 && v_o_sb_ovf), (b_ov && st == 9'd23 && v_o_s_ovf), (b_ov && st == 9'd21 && v_o_sw_ovf), (b_ov && st == 9'd20 && v_o_sa_ovf), (b_ov && st == 9'd113 && v_o_q3_ovf), (b_ov && st == 9'd95 && v_o_q2_ovf), (b_ov && st == 9'd77 && v_o_q1_ovf), (b_ov && st == 9'd64 && v_o_q0_ovf), (b_ov && (st == 9'd44 || st == 9'd62 || st == 9'd80 || st == 9'd98) && (rc_ovv | rc_dz)), (body & gp_ovf & ((gp_c2[0] & ov) | (gp_c2[1] & iv)))};
 endmodule
 `default_nettype wire
