@@ -143,8 +143,8 @@ def force_top_pnr(tmp_path_factory):
 def test_force_top_fits_the_25f(force_top_pnr):
     """force_top on the LFE5U-25F (~8-20 min: yosys, then nextpnr): clean synthesis, it fits, and
     every memory once: the four corners' trim rings in one memory and the two weight ROMs with the
-    four rows each (4 x 64 x 16 / 24 bits), gauss_mu's table, the three recips' seed tables: at most
-    8 DP16KD. The first fitting version had 32 MULT18X18D (four GL pairs of 4 each): the 25F has 28."""
+    four rows each (4 x 64 x 16 / 24 bits), gauss_mu's table, the recip's seed table, the products'
+    format ROM: at most 8 DP16KD (7 since session 8's one recip). The first fitting version had 32 MULT18X18D (four GL pairs of 4 each): the 25F has 28."""
     from hdl_ref.synth import synth
 
     r = force_top_pnr
@@ -170,9 +170,9 @@ MISSED = "issue 13's target is missed (docs/hdl.md, force_top: the numbers and w
 
 
 @SLOW
-@pytest.mark.parametrize("target", ["fmax",  # met in session 7: 75.2 MHz (docs/hdl.md, force_top)
+@pytest.mark.parametrize("target", ["fmax",  # met: 80.0 MHz in session 8 (docs/hdl.md, force_top)
                                     pytest.param("luts", marks=pytest.mark.xfail(strict=True, reason=MISSED)),
-                                    "update"])  # met: 687 cycles = 9.13 us
+                                    "update"])  # met: 762 cycles = 9.53 us (needs >= 76.2 MHz)
 def test_force_top_meets_the_issue_13_targets(force_top_pnr, target):
     """fmax >= 75 MHz, <= 40 % of the 25F's LUTs, a 4-corner update <= 10 us at the achieved clock."""
     value, met = _target(force_top_pnr, target)
