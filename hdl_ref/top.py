@@ -571,7 +571,6 @@ class Emitter:
         w, t = self.w, self.t
         ph = name
         w(f"    // ---- {name} program: registers and their operators")
-        kinds = self.kinds
         writes = {}     # state -> list of (dst, value expr)
         issue = {}      # state -> list of verilog statements (sequential, multiplier operands)
         comb = {}       # state -> list of blocking statements (gauss / recip inputs)
