@@ -15,8 +15,11 @@ python3 -m pip install -q -e ".[test]"
 
 # Default: everything but the tests marked slow (long HDL replays, place and route, full peer
 # comparisons); `bash scripts/test.sh -m slow` runs those, `bash scripts/test.sh -m ""` all.
+# The default run uses every core (pytest-xdist; AFSMC_TEST_WORKERS=1 for one process), a test
+# file per worker at a time (--dist loadfile: a module's fixtures, e.g. one simulator build, are
+# built once); tests/conftest.py gives each worker its own HDL build folder.
 if [ "$#" -eq 0 ]; then
-    set -- -m "not slow"
+    set -- -m "not slow" -n "${AFSMC_TEST_WORKERS:-auto}" --dist loadfile
 fi
 set +e
 python3 -m pytest -q -p no:cacheprovider --durations=25 "$@"
