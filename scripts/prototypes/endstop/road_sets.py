@@ -5,18 +5,12 @@
 import sys, itertools, numpy as np
 from closedloop.loop import run_closed_loop
 from closedloop.registry import resolve_gains
-from firmware_model import gains as G
 from plant.comfort import comfort_metrics
 from plant.params import VehicleParams
 from studies.tuning.problem import COMFORT_VALIDATION, COMFORT_TRAINING
-SET = {"v": None}
-orig = G.GainSet.equivalent_array
-def patched(self):
-    a = orig(self)
-    if a is None or SET["v"] is None:
-        return a
-    return np.concatenate([a, np.tile(list(SET["v"]) + [0.0] * (4 - len(SET["v"])), 4)])
-G.GainSet.equivalent_array = patched
+import os
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from end_stop_law import SET  # noqa: E402 (patches GainSet.equivalent_array)
 gs = resolve_gains("afsmc-eq")
 K = ("heave_wk_rms", "pitch_w_rms", "roll_w_rms", "tyre_load_rms_n")
 which = sys.argv[1] if len(sys.argv) > 1 else "val"

@@ -6,19 +6,13 @@ import sys, numpy as np
 from closedloop.force import robustness_corners
 from closedloop.loop import run_closed_loop
 from closedloop.registry import resolve_gains
-from firmware_model import gains as G
 from plant.comfort import comfort_metrics
 from plant.params import VehicleParams
 from plant.sim import make_excitation
 from studies.tuning.problem import COMFORT_VALIDATION
-SET = {"v": None}
-orig = G.GainSet.equivalent_array
-def patched(self):
-    a = orig(self)
-    if a is None or SET["v"] is None:
-        return a
-    return np.concatenate([a, np.tile(list(SET["v"]) + [0.0] * (4 - len(SET["v"])), 4)])
-G.GainSet.equivalent_array = patched
+import os
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from end_stop_law import SET  # noqa: E402 (patches GainSet.equivalent_array)
 gs = resolve_gains("afsmc-eq")
 K = ("heave_wk_rms", "pitch_w_rms", "roll_w_rms", "tyre_load_rms_n")
 setting = tuple(map(float, sys.argv[1].split(",")))

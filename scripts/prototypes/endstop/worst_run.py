@@ -1,4 +1,4 @@
-"""Where the worst unseen run's peak travel happens, and what the actuator delivers there."""
+"""PROTOTYPE (after equivalent_force_end_stop.patch): where the worst unseen run's peak travel happens, and what the actuator delivers there."""
 import sys, numpy as np
 sys.argv = [sys.argv[0], "0.05,100000,0", "none"]
 exec(open(__file__.replace("worst_run.py", "robustness.py")).read().split("# unseen: other seeds")[0])
@@ -23,8 +23,8 @@ print("worst", t)
 S_Z, S_ZD, S_W, S_WD, S_F = 0, 1, 2, 3, 4
 d = r.sensors[:, :, S_Z] - r.sensors[:, :, S_W]
 k, j = np.unravel_index(np.argmax(np.abs(d)), d.shape)
-psup = v0.to_array()[__import__("plant.params", fromlist=["P_PSUP"]).P_PSUP]
 from plant.params import P_PSUP
+psup = v0.to_array()[P_PSUP]
 print(f"peak |d| {abs(d[k,j]):.4f} at sample {k} corner {j}; dd {r.sensors[k,j,S_ZD]-r.sensors[k,j,S_WD]:.3f} m/s")
 fd = r.diag[:, j, 0]
 for kk in range(max(0, k - 60), k + 5, 5):
