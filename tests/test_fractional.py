@@ -69,7 +69,7 @@ def test_short_memory_error_is_below_podlubny_bound(order, k, record_property):
         bound = fr.podlubny_bound(order, max_abs=t_end**k, memory_s=mem * h)
         assert bound == pytest.approx((mem * h) ** (-order) / abs(G(1 - order)), rel=1e-12)
         assert 0.0 < measured <= bound
-        ratios.append(measured / bound)
+        ratios.append(float(measured / bound))  # builtin floats: a report crosses to xdist's controller
     record_property(f"podlubny_ratio_a{order}_k{k}", ratios)
     # The bound is pessimistic and gets more so with L (the old samples of t^k are small).
     assert ratios[-1] < ratios[0] < 1.0
@@ -84,7 +84,7 @@ def test_truncated_integral_is_below_its_bound(lam, k, record_property):
         measured = abs(_gl_at_one(-lam, k, h, memory_len=mem) - full)
         bound = fr.podlubny_bound(-lam, max_abs=1.0, memory_s=mem * h, t_s=1.0)
         assert 0.0 < measured <= bound
-        record_property(f"integral_ratio_l{lam}_k{k}_L{mem}", measured / bound)
+        record_property(f"integral_ratio_l{lam}_k{k}_L{mem}", float(measured / bound))
 
 
 def test_special_orders():
