@@ -293,13 +293,53 @@ def run_demo(a) -> int:
             warm.wait()
 
 
+def _demo_workers(a) -> int:
+    """Processes for the demo's HIL sessions: two in lockstep on an in-process bus (the sessions
+    are independent and each is one core's per-frame Python), else one (a real-time session
+    needs the cores to itself; sessions on one external bus would share its traffic)."""
+    from hil.bus import parse_bus_spec
+
+    if a.mode != "lockstep" or not parse_bus_spec(a.bus).in_process:
+        return 1
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+def run_demo_sessions(cfgs: dict, a) -> dict:
+    """The demo's HIL sessions, {name: SessionResult} in cfgs' order. On two processes where
+    `_demo_workers` allows (forked: each child runs whole sessions and returns their results);
+    each session's folder is transactional on its own, as in `afsmc hil session`."""
+    from hil.session import run_session
+
+    workers = min(_demo_workers(a), len(cfgs))
+    if workers < 2:
+        results = {}
+        for name, cfg in cfgs.items():
+            print(f"HIL session {name} ({a.mode}, {a.road}, {a.duration:g} s) ...", flush=True)
+            results[name] = run_session(cfg)
+        return results
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    print(f"HIL sessions {', '.join(cfgs)} ({a.mode}, {a.road}, {a.duration:g} s; {workers} at a time) ...",
+          flush=True)
+    # fork: the children inherit the loaded modules and kernels (no second start-up)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork")) as pool:
+        futures = {name: pool.submit(run_session, cfg) for name, cfg in cfgs.items()}
+        try:
+            return {name: f.result() for name, f in futures.items()}
+        except BaseException:
+            for f in futures.values():
+                f.cancel()
+            raise
+
+
 def _run_demo(a, warm) -> int:
     import numpy as np
 
     from afsmc_cli.main import print_ratio_table
     from closedloop.loop import run_closed_loop
     from hil.nodes import fixed_model_error
-    from hil.session import SessionConfig, run_session
+    from hil.session import SessionConfig
     from plant import metrics
     from plant.comfort import comfort_metrics
     from plant.plots import plot_ride, plot_run
@@ -321,13 +361,10 @@ def _run_demo(a, warm) -> int:
         force_firmware = None
     runs = (["passive", "afsmc"] + ([firmware] if firmware else []) + [DEMO_HIL_FORCE]
             + ([force_firmware] if force_firmware else []))
-    results = {}
-    for name in runs:
-        cfg = SessionConfig(controller=name, mode=a.mode, bus=a.bus, road=a.road, speed_mps=a.speed,
-                            duration_s=a.duration, seed=a.seed, torque=a.torque, vehicle=vehicle, out_dir=out / name,
-                            force=a.force)
-        print(f"HIL session {name} ({a.mode}, {a.road}, {a.duration:g} s) ...", flush=True)
-        results[name] = run_session(cfg)
+    cfgs = {name: SessionConfig(controller=name, mode=a.mode, bus=a.bus, road=a.road, speed_mps=a.speed,
+                                duration_s=a.duration, seed=a.seed, torque=a.torque, vehicle=vehicle,
+                                out_dir=out / name, force=a.force) for name in runs}
+    results = run_demo_sessions(cfgs, a)
     exc = make_excitation(a.road, a.torque, duration_s=a.duration, speed_mps=a.speed, seed=a.seed, vehicle=vehicle)
     if warm is not None:
         warm.wait()  # its kernels are in the cache now (or it failed, and the loop compiles here)
