@@ -75,7 +75,7 @@ CanQuant = namedtuple("CanQuant", ["enabled", "s_scale", "s_offset", "s_min", "s
 FloatCtrl = namedtuple("FloatCtrl", ["kind", "gains", "cfg", "gl_w", "state", "hist", "pos"])
 FixedCtrl = namedtuple("FixedCtrl", ["in_lsb", "in_max", "sin", "fc", "kc", "pc", "gauss", "seed", "w_int",
                                      "w_der", "state", "hist", "pos", "internals", "status", "u_raw", "inner"])
-#: The fixed inner force loop's own arrays (FAMILY_FORCE_FIXED; empty for the legacy fixed family),
+#: The fixed inner force loop's own arrays (FAMILY_FORCE_FIXED; None for the legacy fixed family),
 #: carried inside FixedCtrl: its outer law uses FixedCtrl's fc .. seed, state, internals, status.
 FixedInner = namedtuple("FixedInner", ["in_lsb", "in_max", "sfull", "ffc", "fkc", "fpc", "tw_int", "tw_der",
                                        "fstate", "thist", "tpos", "fint"])

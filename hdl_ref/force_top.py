@@ -39,7 +39,7 @@ from pathlib import Path
 
 from firmware_model.export import MEMH_PATTERN
 from firmware_model.export.layout import CONTROLLER_EQ, INNER_PREFIX, items_for
-from firmware_model.fixed.force_tables import FI_NAMES, FK_NAMES, FP_NAMES, FSAT_POINTS, build_force_tables
+from firmware_model.fixed.force_tables import FI_NAMES, FK_NAMES, FSAT_POINTS, build_force_tables
 from firmware_model.fixed.formats import FormatTable, load_table
 from firmware_model.fixed.tables import INTERNAL_NAMES
 
@@ -263,6 +263,23 @@ def program(ft, table: FormatTable | None = None) -> fpg.ForceProgram:
     return m
 
 
+def _readers(m: fpg.ForceProgram) -> tuple[dict, set]:
+    """(register -> the ops that read it, the registers a debug column or output reads): what the
+    folds below check before they take an intermediate register away."""
+    readers = {}
+    for o in m.ops:
+        for s_ in top.op_deps(o):
+            readers.setdefault(s_, []).append(o)
+    return readers, set(m.dbg.values()) | set(m.cols.values())
+
+
+def _drop_ops(m: fpg.ForceProgram, drop: set) -> None:
+    """The program without the ops of ids `drop`, renumbered in order."""
+    m.ops = [o for o in m.ops if o.id not in drop]
+    for j, o in enumerate(m.ops):
+        o.id = j
+
+
 def fold_post_chains(m: fpg.ForceProgram) -> None:
     """Results of one pipelined unit (same result format) that each go through the same chain of
     ``sat`` / ``resize`` ops (their other operands constants or inputs, the same ones): the chain as
@@ -271,11 +288,7 @@ def fold_post_chains(m: fpg.ForceProgram) -> None:
     outer law's four x_wide -> clip -> x. The intermediate registers must have no other reader and no
     debug column."""
     prod = {d: o for o in m.ops for d in top.op_outputs(o)}
-    readers = {}
-    for o in m.ops:
-        for s_ in top.op_deps(o):
-            readers.setdefault(s_, []).append(o)
-    dbg_regs = set(m.dbg.values()) | set(m.cols.values())
+    readers, dbg_regs = _readers(m)
     groups = {}
     for u in m.ops:
         if u.kind not in ("mul", "gauss") or "when" in u.extra or "acc" in u.extra or "also" in u.extra:
@@ -301,9 +314,7 @@ def fold_post_chains(m: fpg.ForceProgram) -> None:
         for u, chain in members:
             u.extra = {**u.extra, "post": sig, "also": (chain[-1].dst,)}
             drop |= {a.id for a in chain}
-    m.ops = [o for o in m.ops if o.id not in drop]
-    for j, o in enumerate(m.ops):
-        o.id = j
+    _drop_ops(m, drop)
 
 
 #: the outer law's sums of a unit's results (mu_sum: the five memberships, q_acc: the five nu^2) as
@@ -325,11 +336,7 @@ def fold_accumulations(m: fpg.ForceProgram) -> None:
     One operator per accumulator (two with a sub) instead of one per add."""
     t = m.t
     prod = {o.dst: o for o in m.ops if o.dst}
-    readers = {}
-    for o in m.ops:
-        for s_ in top.op_deps(o):
-            readers.setdefault(s_, []).append(o)
-    dbg_regs = set(m.dbg.values()) | set(m.cols.values())
+    readers, dbg_regs = _readers(m)
     fmt = lambda f: (f.signed, f.int_bits, f.frac_bits)  # noqa: E731
 
     def unit_of(name):
@@ -385,9 +392,7 @@ def fold_accumulations(m: fpg.ForceProgram) -> None:
                        **({"after": members[k - 1][0].dst} if k else {})}
         members[-1][0].extra["also"] = (acc,)
         drop |= {c.id for c in chain}
-    m.ops = [o for o in m.ops if o.id not in drop]
-    for j, o in enumerate(m.ops):
-        o.id = j
+    _drop_ops(m, drop)
 
 
 class _ForceEmitter(top.Emitter):
