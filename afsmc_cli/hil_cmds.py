@@ -48,6 +48,9 @@ def _add_session_args(p, *, controller_default: str = "afsmc", with_ecu: bool = 
     p.add_argument("--log-flush-ms", type=float, default=LOG_FLUSH_MS_DEFAULT, metavar="MS",
                    help=f"every node writes its CAN logs out every MS ms, 10..10000 (default {LOG_FLUSH_MS_DEFAULT:g}): "
                         f"a node killed with SIGKILL loses at most its last MS ms; 0: at exit only")
+    p.add_argument("--no-spin", action="store_true",
+                   help="real time: never busy-poll for an expected frame (default: a SCHED_FIFO node on udp or "
+                        "socketcan does, for ~0.2 ms a sample, which saves the wake-up of a blocking wait)")
     if with_ecu:
         p.add_argument("--ecu-log", action="store_true", help="also write the ECU's log when it runs in a thread")
 
@@ -142,6 +145,8 @@ def _session_argv(a, command: str) -> list[str]:
     argv += ["--log-flush-ms", repr(a.log_flush_ms)]
     if getattr(a, "ecu_log", False):
         argv.append("--ecu-log")
+    if getattr(a, "no_spin", False):
+        argv.append("--no-spin")
     return argv
 
 
@@ -160,6 +165,7 @@ def _session_config(a, *, ecu: str = "auto"):
         out_dir=a.out, timeout_s=a.timeout_ms * 1e-3, deadline_s=a.deadline_us * 1e-6,
         max_delta_counter=a.max_delta_counter, ecu=ecu, ecu_log=True if getattr(a, "ecu_log", False) else None,
         rt_priority=a.rt_priority, cpus=_parse_cpus(a.cpus), force=a.force, log_flush_ms=a.log_flush_ms,
+        spin=not getattr(a, "no_spin", False),
     )
 
 

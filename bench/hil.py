@@ -7,7 +7,9 @@ between two processes inside a private network namespace):
   formats), and its ratio to the baseline measured in the same run: the offline fused loop
   (`run_closed_loop(..., can_quantization=True)`, same controller, same road, same length);
 - real-time: a paced 1 kHz session (`--seconds`, default 10; 60 for the full run): deadline
-  misses, round-trip latency p50 / p99 / p99.9, tick lateness (jitter), overruns, failsafe entries.
+  misses, round-trip latency p50 / p99 / p99.9, tick lateness (jitter), overruns, failsafe entries;
+  before it, `machine_floor`: bench.rt_probe on the node CPUs under the same load (`--probe-s`),
+  the stalls that no node on this machine could avoid.
 
 The load average is recorded: these are wall-clock numbers, and on a shared machine the other
 processes' load is part of them.
@@ -47,7 +49,7 @@ def _offline_rate(controller: str, duration_s: float) -> float:
 
 
 def _session(bus: str, mode: str, duration_s: float, controller: str, rt_priority=None, cpus=None,
-             log_flush_ms=None) -> dict:
+             log_flush_ms=None, spin: bool = True) -> dict:
     from hil.session import SessionConfig, run_session
 
     rt = mode == "realtime"
@@ -58,7 +60,7 @@ def _session(bus: str, mode: str, duration_s: float, controller: str, rt_priorit
     with tempfile.TemporaryDirectory() as tmp:
         res = run_session(SessionConfig(controller=controller, mode=mode, bus=bus, duration_s=duration_s,
                                         out_dir=Path(tmp) / "s", rt_priority=rt_priority if rt else None,
-                                        cpus=cpus if rt and rt_priority is not None else None,
+                                        cpus=cpus if rt and rt_priority is not None else None, spin=spin,
                                         **({} if log_flush_ms is None else {"log_flush_ms": log_flush_ms})))
     steal1 = _steal_ms()
     p = res.summary["plant"]
@@ -132,15 +134,38 @@ def _transport(bus: str, args) -> dict:
         for rep in range(args.repeat):
             for label, prio, busy in _cases(args):
                 for flush_ms in flushes:  # interleaved: each value sees the same machine
-                    with _Busy(busy):
-                        r = _session(bus, "realtime", args.seconds, args.controller, prio, args.cpus, flush_ms)
-                    r["rt_priority"], r["busy_cpu"], r["cpus"], r["log_flush_ms"] = prio, busy, args.cpus, flush_ms
-                    key = "realtime" if not args.matrix else f"realtime: {label}"
-                    if args.log_flush_ms:
-                        key += f", log flush {flush_ms:g} ms"
-                    if args.repeat > 1:
-                        key += f", run {rep + 1}"
-                    out[key] = r
+                    for spin in args.spin:
+                        with _Busy(busy):
+                            floor = _machine_floor(args.probe_s, args.cpus, prio)
+                            r = _session(bus, "realtime", args.seconds, args.controller, prio, args.cpus, flush_ms,
+                                         spin)
+                        r["machine_floor"] = floor
+                        r["rt_priority"], r["busy_cpu"], r["cpus"], r["log_flush_ms"] = prio, busy, args.cpus, flush_ms
+                        r["spin"] = spin
+                        key = "realtime" if not args.matrix else f"realtime: {label}"
+                        if args.log_flush_ms:
+                            key += f", log flush {flush_ms:g} ms"
+                        if len(args.spin) > 1:
+                            key += ", spin" if spin else ", no spin"
+                        if args.repeat > 1:
+                            key += f", run {rep + 1}"
+                        out[key] = r
+    return out
+
+
+def _machine_floor(seconds: float, cpus, prio) -> dict | None:
+    """bench.rt_probe on each node CPU at once, right before a real-time cell and under its load:
+    the stalls a node there cannot avoid (None when `seconds` is 0 or the nodes are not pinned)."""
+    if not seconds or cpus is None:
+        return None
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=str(root))
+    procs = {cpu: subprocess.Popen([sys.executable, "-m", "bench.rt_probe", str(cpu), str(seconds), str(prio or 0)],
+                                   stdout=subprocess.PIPE, text=True, cwd=root, env=env) for cpu in cpus}
+    out = {}
+    for cpu, p in procs.items():
+        text, _ = p.communicate()
+        out[f"cpu{cpu}"] = json.loads(text) if p.returncode == 0 else {"error": p.returncode}
     return out
 
 
@@ -161,6 +186,14 @@ def _udp_in_netns(args, argv_extra) -> dict:
 
 def _floats(text):
     return [float(v) for v in text.split(",")]
+
+
+def _spins(text):
+    vals = {"on": True, "off": False}
+    try:
+        return [vals[v] for v in text.split(",")]
+    except KeyError:
+        raise argparse.ArgumentTypeError(f"--spin {text!r}: on, off or on,off") from None
 
 
 def _cpus(text):
@@ -188,11 +221,19 @@ def main(argv=None) -> int:
                     help="real-time runs with each of these log flush periods, interleaved (0: logs written at "
                          "exit only); default: the session's default")
     ap.add_argument("--repeat", type=int, default=1, help="real-time runs of every case, interleaved")
+    ap.add_argument("--spin", type=_spins, default=[True], metavar="on|off|on,off",
+                    help="real-time runs with the nodes' busy-polling on, off, or both interleaved (default on; "
+                         "it applies to SCHED_FIFO nodes on udp only)")
+    ap.add_argument("--probe-s", type=float, default=None,
+                    help="before each real-time run, bench.rt_probe on the node CPUs for this long, s (the "
+                         "machine's own stalls; default: the run's length, at most 20 s; 0: none)")
     ap.add_argument("--cases", default=None, help=argparse.SUPPRESS)  # with --matrix: labels to run, ';'-separated
     ap.add_argument("--busy-cpu-m", type=int, default=1, help=argparse.SUPPRESS)
     ap.add_argument("--inner-udp", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     args.cpus = _cpus(args.cpus)
+    if args.probe_s is None:
+        args.probe_s = min(args.seconds, 20.0)
     if args.inner_udp:
         print(dumps_strict(_transport(UDP_BUS, args)))
         return 0

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import can
 import numpy as np
+from can.interfaces.virtual import VirtualBus
 
 from afsmc_common import ConfigError
 from afsmc_common.outputs import LOG_FLUSH_MS_DEFAULT, log_flush_period_s
@@ -488,6 +489,8 @@ class Link:
         self.bus = bus
         self.log = log
         self.own_ids = frozenset(own_ids)
+        # python-can's virtual bus lives in one interpreter: its peer is a thread of this process.
+        self.in_process = isinstance(bus, VirtualBus)
         self.n_tx = 0
         self.n_rx = 0
         self._pending: list[can.Message] = []
@@ -512,6 +515,16 @@ class Link:
         """Nothing for this node to do until `until_perf_s` (perf_counter): its log may write."""
         if self.log is not None:
             self.log.idle(until_perf_s)
+
+    def poll(self, until_perf_s: float) -> can.Message | None:
+        """Busy-poll the bus (non-blocking reads) until a frame for this node arrives or
+        `until_perf_s` (perf_counter) passes. For a SCHED_FIFO node on a process transport: a
+        blocking wait's wake-up costs 50-150 us on this VM (the idle vCPU halts and the hypervisor
+        must wake it), which is most of a command's round trip."""
+        while True:
+            msg = self.recv(0.0)
+            if msg is not None or time.perf_counter() >= until_perf_s:
+                return msg
 
     def recv(self, timeout: float | None) -> can.Message | None:
         deadline = None if timeout is None else time.perf_counter() + timeout

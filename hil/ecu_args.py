@@ -37,5 +37,8 @@ def add_ecu_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--buffer-log", action="store_true",
                    help="with --log-flush-ms 0: keep the CAN log in memory and write it at exit (real-time: no "
                         "zlib stalls mid-run; a SIGKILL loses it)")
+    p.add_argument("--no-spin", action="store_true",
+                   help="real time: never busy-poll for the next sensor frame (default: under --rt-priority on "
+                        "udp / socketcan the node polls from 0.15 ms before a frame is due to 0.25 ms after)")
     p.add_argument("--idle-timeout", type=float, default=30.0,
                    help="end a run when no frame arrives for this long, s (default 30)")

@@ -89,6 +89,9 @@ class SessionConfig:
     force: bool = False  # replace an existing non-empty out_dir (else refused before the run)
     # Every node's CAN logs go to the kernel this often (0: at exit only): what a SIGKILL can lose.
     log_flush_ms: float = LOG_FLUSH_MS_DEFAULT
+    # Real time: a SCHED_FIFO node on a process transport busy-polls for the frames it expects
+    # (hil.nodes.may_spin); False: it always waits blocking.
+    spin: bool = True
 
     def validate(self) -> None:
         check_controller_name(self.controller)
@@ -180,6 +183,8 @@ class _ProcessEcu:
             argv += ["--rt-priority", str(cfg.rt_priority)]
         if cfg.cpus is not None:
             argv += ["--cpu", str(cfg.cpus[1])]
+        if not cfg.spin:
+            argv += ["--no-spin"]
         if gains is not None:
             argv += ["--gains", str(out_dir / "gains.json")]
         for f in faults:
@@ -398,7 +403,7 @@ def _run_nodes(cfg, spec, placement, faults, gains, stepper, out_dir, t_kill):
         plant = PlantNode(stepper, link, controller=cfg.controller, mode=cfg.mode, faults=faults, seed=cfg.seed,
                           timeout_s=cfg.timeout_s, deadline_s=cfg.deadline_s,
                           max_delta_counter=cfg.max_delta_counter,
-                          kill=ecu.kill if ecu is not None else None, kill_sample=kill_sample)
+                          kill=ecu.kill if ecu is not None else None, kill_sample=kill_sample, spin=cfg.spin)
         plant.connect(cfg.ready_timeout_s, alive=ecu.alive if ecu is not None else None)
         started = True
         plant.start()

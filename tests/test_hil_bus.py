@@ -1,4 +1,7 @@
-"""Bus specs, the UDP loopback guard, node logs that survive their reader."""
+"""Bus specs, the UDP loopback guard, node logs that survive their reader, busy-polling."""
+
+import threading
+import time
 
 import can
 import pytest
@@ -100,3 +103,99 @@ def test_link_drops_its_own_echoes(tmp_path):
     link.bus.q.append(can.Message(arbitration_id=0x101, data=bytes(16), is_fd=True))
     assert link.recv(0).arbitration_id == 0x101
     assert link.recv(0) is None
+
+
+class _ScriptedBus:
+    """A bus whose non-blocking reads find nothing `empty_reads` times, then `frames` in turn;
+    it records every timeout it is read with."""
+
+    def __init__(self, frames=(), empty_reads=0):
+        self.frames = list(frames)
+        self.empty_reads = empty_reads
+        self.timeouts = []
+
+    def send(self, msg):
+        pass
+
+    def recv(self, timeout):
+        self.timeouts.append(timeout)
+        if timeout:
+            time.sleep(timeout)
+        if self.empty_reads > 0:
+            self.empty_reads -= 1
+            return None
+        return self.frames.pop(0) if self.frames else None
+
+    def shutdown(self):
+        pass
+
+
+def test_link_poll_reads_without_blocking_until_a_frame_for_it_comes():
+    echo = can.Message(arbitration_id=0x100, data=bytes(8), is_fd=True)
+    cmd = can.Message(arbitration_id=0x101, data=bytes(8), is_fd=True)
+    bus = _ScriptedBus([echo, cmd], empty_reads=50)
+    link = hb.Link(bus, own_ids=(0x100,))
+    got = link.poll(time.perf_counter() + 5.0)
+    assert got is cmd  # its own echo skipped, the poll went on
+    assert len(bus.timeouts) == 52 and set(bus.timeouts) == {0.0}  # never a blocking wait
+
+
+def test_link_poll_gives_up_at_its_deadline():
+    bus = _ScriptedBus()
+    link = hb.Link(bus)
+    t0 = time.perf_counter()
+    assert link.poll(t0 + 0.02) is None
+    took = time.perf_counter() - t0
+    assert 0.02 <= took < 0.5 and set(bus.timeouts) == {0.0} and len(bus.timeouts) > 10
+
+
+def test_only_a_fifo_node_between_processes_spins():
+    from hil.nodes import RealtimeThread, may_spin
+
+    assert not may_spin(True) and not may_spin(False)  # normal scheduling: never
+    seen = {}
+
+    def probe():
+        try:
+            with RealtimeThread(1):
+                seen["fifo"] = (may_spin(False), may_spin(True))
+        except ConfigError as exc:  # no permission for SCHED_FIFO here
+            seen["error"] = str(exc)
+
+    t = threading.Thread(target=probe)
+    t.start()
+    t.join()
+    if "error" in seen:
+        pytest.skip(f"SCHED_FIFO not permitted: {seen['error']}")
+    assert seen["fifo"] == (True, False)  # on the in-process bus the peer needs the GIL: no spin
+    assert hb.Link(hb.open_bus("virtual:spin")).in_process
+
+
+def test_ecu_polls_only_inside_its_window_around_the_due_frame():
+    from hil.nodes import ECU_SPIN_EARLY_S, ECU_SPIN_LATE_S
+    from hil.nodes.ecu_node import EcuNode
+
+    class FakeLink:
+        def __init__(self):
+            self.calls = []
+
+        def recv(self, timeout):
+            self.calls.append(("recv", timeout))
+
+        def poll(self, until):
+            self.calls.append(("poll", until))
+
+    node = EcuNode.__new__(EcuNode)  # only _recv_realtime's link is used
+    node.link = FakeLink()
+    now = time.perf_counter()
+    due = now + 0.010  # the window opens at due - early: wait blocking until then, not longer
+    node._recv_realtime(0.05, due)
+    kind, timeout = node.link.calls[-1]
+    assert kind == "recv" and abs(timeout - (due - ECU_SPIN_EARLY_S - now)) < 1e-3
+    due = time.perf_counter() + ECU_SPIN_EARLY_S / 2  # inside the window: poll to its end
+    node._recv_realtime(0.05, due)
+    kind, until = node.link.calls[-1]
+    assert kind == "poll" and abs(until - (due + ECU_SPIN_LATE_S)) < 1e-9
+    due = time.perf_counter() - 2 * ECU_SPIN_LATE_S  # past the window (the frame is late): wait
+    node._recv_realtime(0.0004, due)
+    assert node.link.calls[-1] == ("recv", 0.0004)

@@ -163,3 +163,39 @@ def test_force_family_ecu_process_over_udp_is_bit_identical(tmp_path):
         dec = read_log(d / "ecu.blf")  # the ECU's view: both sensor frames in
         assert dec.frames["AFSMC_ActSensor"] == {"tx": 0, "rx": 400}
         assert np.array_equal(dec.act_sensors, npz["hil_act_sensors"])
+
+
+RT_SCRIPT = r"""
+import json, sys
+from pathlib import Path
+from hil.session import SessionConfig, run_session
+out = Path(sys.argv[1])
+res = {}
+for spin in (True, False):
+    r = run_session(SessionConfig(controller="smc", mode="realtime", bus=sys.argv[2], duration_s=0.5, rt_priority=1,
+                                  cpus=(0, 1), spin=spin, out_dir=out / str(spin)))
+    res[str(spin)] = {"plant": r.summary["plant"]["busy_polled"], "ecu": r.ecu_report["busy_polled"],
+                      "answered": r.summary["plant"]["samples"] - r.summary["plant"]["misses"]}
+print(json.dumps(res))
+"""
+
+
+def test_fifo_nodes_over_udp_busy_poll_unless_told_not_to(tmp_path):
+    """Real time under SCHED_FIFO between processes: both nodes busy-poll for the frames they
+    expect (hil.nodes.may_spin), and `spin=False` (`--no-spin`) turns it off in both; either way
+    the run closes its loop (commands answer the samples; the timing itself is bench.hil's)."""
+    ok, why = netns_available()
+    if not ok:
+        pytest.skip(f"needs a private network namespace: {why}")
+    if (os.cpu_count() or 1) < 2:
+        pytest.skip("needs two CPUs to pin the nodes to")
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    r = subprocess.run(netns_command([sys.executable, "-c", RT_SCRIPT, str(tmp_path), BUS]), cwd=ROOT, env=env,
+                       capture_output=True, text=True, timeout=600)
+    if r.returncode != 0 and "SCHED_FIFO" in r.stderr:
+        pytest.skip("SCHED_FIFO not permitted here")
+    assert r.returncode == 0, r.stderr[-3000:]
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    assert (res["True"]["plant"], res["True"]["ecu"]) == (True, True)
+    assert (res["False"]["plant"], res["False"]["ecu"]) == (False, False)
+    assert res["True"]["answered"] >= 450 and res["False"]["answered"] >= 450  # of 500

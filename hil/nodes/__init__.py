@@ -136,6 +136,29 @@ def failsafe_command(out: np.ndarray, action: FailsafeAction = FAILSAFE_ACTION) 
 #: 200 us of spinning absorbs that (and, at <= 20 % of a core, stays clear of the kernel's
 #: real-time throttling, sched_rt_runtime_us = 95 %).
 SPIN_S = 200e-6
+#: Real-time: the plant's first tick comes this long after its START frame (the ECU sets its
+#: session up first); the ECU expects the first sensor frame then.
+START_LEAD_S = 20e-3
+#: Real-time, process transports, SCHED_FIFO: how long a node busy-polls for a frame it expects
+#: before it falls back to a blocking wait (`may_spin`): the plant after each sensor frame (for
+#: its command; a dead ECU then costs 40 % of a core, below the kernel's 95 % real-time limit),
+#: the ECU from ECU_SPIN_EARLY_S before the next sensor frame is due to ECU_SPIN_LATE_S after.
+PLANT_SPIN_S = 400e-6
+ECU_SPIN_EARLY_S = 150e-6
+ECU_SPIN_LATE_S = 250e-6
+
+
+def may_spin(in_process_bus: bool) -> bool:
+    """Whether the calling thread should busy-poll for frames it expects: only under SCHED_FIFO
+    (a normally scheduled thread that spins just loses its time slice sooner) and only between
+    processes (on the in-process virtual bus the other node is a thread of this interpreter: a
+    spinning node would hold the GIL the other needs to answer)."""
+    if in_process_bus:
+        return False
+    try:
+        return os.sched_getscheduler(0) == os.SCHED_FIFO
+    except (AttributeError, OSError):
+        return False
 
 _PR_SET_TIMERSLACK = 29
 

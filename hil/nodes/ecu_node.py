@@ -64,9 +64,12 @@ from . import (
     DIAG_ID,
     DIAG_MIN_SLACK_S,
     DT_S,
+    ECU_SPIN_EARLY_S,
+    ECU_SPIN_LATE_S,
     READS_ACT_SENSORS,
     SENSOR_ID,
     SESSION_ID,
+    START_LEAD_S,
     FailsafeMonitor,
     NoGC,
     RealtimeThread,
@@ -75,6 +78,7 @@ from . import (
     e2e_counts,
     failsafe_command,
     make_node_controller,
+    may_spin,
     percentiles_us,
 )
 
@@ -111,7 +115,7 @@ class EcuKilled(Exception):
 class EcuNode:
     def __init__(self, link: Link, controller: str, gains=None, *, faults=(), max_delta_counter: int | None = None,
                  stop_event: threading.Event | None = None, kill_event: threading.Event | None = None,
-                 idle_timeout_s: float = 30.0, report_dir: Path | None = None):
+                 idle_timeout_s: float = 30.0, report_dir: Path | None = None, spin: bool = True):
         self.link = link
         self.controller_name = controller
         self.ctrl = make_node_controller(controller, gains)
@@ -122,9 +126,11 @@ class EcuNode:
         self.stop_event = stop_event or threading.Event()
         self.kill_event = kill_event or threading.Event()
         self.idle_timeout_s = idle_timeout_s
+        self.spin = spin  # real time: may busy-poll for the next sensor frame (may_spin decides)
         self.report_dir = Path(report_dir) if report_dir else None
         self.reports: list[dict] = []
         self.in_session = False  # between START and the session's end
+        self._t_start = 0.0  # perf_counter when the session's START arrived
         self._sensor = SensorFrame()
         self._act = ActSensorFrame()
         self._command = CommandFrame()
@@ -208,8 +214,22 @@ class EcuNode:
                     print(f"afsmc ecu: ignoring START for kind {ctl.kind.name.lower()}: this ECU runs "
                           f"{self.controller_name}", file=sys.stderr)
                     continue
+                self._t_start = time.perf_counter()
                 return ctl
         return None
+
+    def _recv_realtime(self, timeout: float, due: float):
+        """The next frame, busy-polled from ECU_SPIN_EARLY_S before the sensor frame `due`
+        (perf_counter) to ECU_SPIN_LATE_S after it, waited for otherwise; None when `timeout`
+        passes or the spin window opens (the caller's loop comes back)."""
+        now = time.perf_counter()
+        lo = due - ECU_SPIN_EARLY_S
+        if now < lo:
+            return self.link.recv(min(timeout, lo - now))
+        hi = due + ECU_SPIN_LATE_S
+        if now < hi:
+            return self.link.poll(min(hi, now + timeout))
+        return self.link.recv(timeout)
 
     def _run(self, ctl) -> dict:
         self.in_session = True
@@ -253,6 +273,7 @@ class EcuNode:
         k = 0
         missing_since_arrival = 0  # real-time stale cycles since the last sensor frame arrived
         n_run = ctl.n_samples  # 0: open-ended
+        spin = realtime and self.spin and may_spin(self.link.in_process)
         while True:
             if self.stop_event.is_set():
                 stopped_by = "stop-event"
@@ -263,7 +284,13 @@ class EcuNode:
             if realtime and t_last_arrival is not None:
                 stale_at = t_last_arrival + STALE_AFTER_S + DT_S * missing_since_arrival
                 timeout = min(_POLL_S, max(0.0, stale_at - time.perf_counter()))
-            msg = self.link.recv(timeout)
+            if spin:
+                # When the next sensor frame is due: the first comes START_LEAD_S after START.
+                due = (self._t_start + START_LEAD_S if t_last_arrival is None
+                       else t_last_arrival + DT_S * (1 + missing_since_arrival))
+                msg = self._recv_realtime(timeout, due)
+            else:
+                msg = self.link.recv(timeout)
             self._check_kill()
             now = time.perf_counter()
             # This frame's cycles, in order: True (a valid sample in `values`) or False (stale). A
@@ -418,6 +445,7 @@ class EcuNode:
             "failsafe": monitor.report(),
             "faults": injector.report(),
             "exec_time_us": percentiles_us(exec_s[: min(valid_cycles, n_cap)]),
+            "busy_polled": spin,
         }
         if reads_act:
             report["act_sensor_rx"] = e2e_counts(act_rx)
@@ -485,7 +513,7 @@ def run_ecu(args) -> int:
                 raise
             try:
                 node = EcuNode(link, args.controller, gains, faults=faults, max_delta_counter=args.max_delta_counter,
-                               idle_timeout_s=args.idle_timeout, report_dir=out)
+                               idle_timeout_s=args.idle_timeout, report_dir=out, spin=not args.no_spin)
                 print(f"afsmc ecu: {args.controller} on {spec}, ready", flush=True)
                 node.serve(args.sessions)
             except KeyboardInterrupt as exc:  # SIGINT or SIGTERM, honoured between polls (afsmc_common.interrupts)

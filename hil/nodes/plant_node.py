@@ -58,7 +58,9 @@ from . import (
     DT_S,
     FAILSAFE_ACTION,
     READS_ACT_SENSORS,
+    PLANT_SPIN_S,
     SPIN_S,
+    START_LEAD_S,
     FailsafeAction,
     FailsafeMonitor,
     NoGC,
@@ -66,11 +68,10 @@ from . import (
     collect_and_freeze,
     failsafe_command,
     e2e_counts,
+    may_spin,
     percentiles_us,
 )
 
-#: Real-time mode: the first tick comes this long after START (the ECU handles START first).
-START_LEAD_S = 20e-3
 #: Real-time: the log thread stops writing this long before the plant's spin to the tick begins.
 LOG_MARGIN_S = 100e-6
 _RESET_EVERY_S = 0.05
@@ -81,9 +82,12 @@ class PlantNode:
     def __init__(self, stepper: PlantStepper, link: Link, *, controller: str, mode: str = "lockstep",
                  faults=(), seed: int = 0, timeout_s: float = 1.0, deadline_s: float = 0.8e-3,
                  max_delta_counter: int | None = None, kill: Callable[[], None] | None = None,
-                 kill_sample: int | None = None, failsafe_action: FailsafeAction = FAILSAFE_ACTION):
+                 kill_sample: int | None = None, failsafe_action: FailsafeAction = FAILSAFE_ACTION,
+                 spin: bool = True):
         self.stepper = stepper
         self.failsafe_action = failsafe_action
+        self.spin = spin  # real time: may busy-poll for its command (may_spin decides)
+        self.busy_polled = False  # whether the run did
         self.link = link
         self.controller = controller
         self.kind = CONTROLLER_KINDS[controller]
@@ -240,14 +244,21 @@ class PlantNode:
         self.other_frames += 1
         return None
 
-    def _wait_for(self, k: int, deadline: float) -> bool:
+    def _wait_for(self, k: int, deadline: float, spin_until: float | None = None) -> bool:
         """True when a usable command answering k is read by `deadline`. A command frame that
         fails E2E ends the wait at once (a miss): in lockstep the ECU sends exactly one command
-        per sensor frame, so waiting out the timeout would only stall the run (issue 14)."""
+        per sensor frame, so waiting out the timeout would only stall the run (issue 14). Until
+        `spin_until` (real time, `may_spin`) the bus is busy-polled rather than waited on."""
         while True:
-            # Past the deadline, frames already queued are still read (recv(0)): a plant that runs
-            # late must not leave the ECU's answers piling up unread.
-            msg = self.link.recv(max(0.0, deadline - time.perf_counter()))
+            now = time.perf_counter()
+            if spin_until is not None and now < spin_until:
+                msg = self.link.poll(min(spin_until, deadline))
+                if msg is None and time.perf_counter() < deadline:
+                    continue  # the spin is over, the wait is not: block for the rest
+            else:
+                # Past the deadline, frames already queued are still read (recv(0)): a plant that
+                # runs late must not leave the ECU's answers piling up unread.
+                msg = self.link.recv(max(0.0, deadline - now))
             if msg is None:
                 return False
             now = time.perf_counter()
@@ -293,6 +304,9 @@ class PlantNode:
         data = sensor.encode(0, stepper.sensors(), 0) if n else b""
         sends_act = self.sends_act
         data_act = act.encode(0, stepper.actuator_sensors(), 0) if n and sends_act else b""
+        spin = realtime and self.spin and may_spin(self.link.in_process)
+        self.busy_polled = spin
+        spin_until = None
         for k in range(n):
             interrupts.check()  # a SIGINT / SIGTERM ends the run here, between two samples
             if self.kill_sample is not None and k == self.kill_sample and self.kill is not None:
@@ -318,11 +332,13 @@ class PlantNode:
                 # fell behind catches up instead of waiting out full budgets (its lateness is
                 # recorded apart; the ECU's own latency is the round trip).
                 deadline = tick + self.deadline_s
+                if spin:
+                    spin_until = t_send + PLANT_SPIN_S
             else:
                 dead = self.monitor.misses >= DEAD_AFTER_MISSES
                 wait = min(self.timeout_s, DT_S) if dead else self.timeout_s
                 deadline = t_send + wait
-            got = self._wait_for(k, deadline)
+            got = self._wait_for(k, deadline, spin_until)
             active = self.monitor.update(got)
             self.cmd_valid[k] = got
             self.failsafe[k] = active
@@ -398,6 +414,7 @@ class PlantNode:
             "rtt_us": percentiles_us(self.rtt_s[:k]),
             "lateness_us": percentiles_us(late),
             "overruns": int(np.sum(late > DT_S)) if self.mode == "realtime" else 0,
+            "busy_polled": self.busy_polled,
             "faults": self.injector.report(),
             "faults_act": self.act_injector.report() if self.sends_act else None,
             "killed_at_sample": self.killed_at,
