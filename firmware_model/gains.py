@@ -68,6 +68,8 @@ class _CornerGains:
 
     #: (JSON key, low, high) per field, in column order.
     SPEC: ClassVar[tuple[tuple[str, float, float], ...]] = ()
+    #: JSON keys a file may leave out, with the value they then take (fields added after files existed).
+    OPTIONAL: ClassVar[dict[str, float]] = {}
     CONTROLLER: ClassVar[str] = ""
 
     def __post_init__(self) -> None:
@@ -102,9 +104,9 @@ class _CornerGains:
             if k not in keys:
                 raise ConfigError(f"{where}unknown gain '{k}' for controller '{cls.CONTROLLER}' (allowed: {', '.join(keys)})")
         for k in keys:
-            if k not in data:
+            if k not in data and k not in cls.OPTIONAL:
                 raise ConfigError(f"{where}gain '{k}' is missing (needs {', '.join(keys)})")
-        values = [_check_value(k, data[k], lo, hi, corner) for k, lo, hi in cls.SPEC]
+        values = [_check_value(k, data.get(k, cls.OPTIONAL.get(k)), lo, hi, corner) for k, lo, hi in cls.SPEC]
         try:
             return cls(*values)
         except ConfigError as exc:  # a check across fields (_validate): name the corner too
@@ -204,7 +206,11 @@ class EquivalentGains(_CornerGains):
     "Equivalent control"): the cancellation of at most the passive spring (17.5-20 kN/m) and
     damper (1.3-1.6 kN s/m) of the corner or as much again added, a groundhook up to the wheel's
     critical damping (~5.3 kN s/m), fades inside the travel to the stops (0.10 m) and the
-    relative speeds a road gives (< 3 m/s); a fade may end beyond them (then it never acts)."""
+    relative speeds a road gives (< 3 m/s); a fade may end beyond them (then it never acts).
+    The soft end stop (d_end, k_end; docs/controller.md "Peak travel: a soft end stop"): d_end
+    inside the travel to the stops' 0.2 m bound as the fades', k_end up to 200 kN/m (Ap Psup =
+    3.5 kN at 17 mm past d_end: a stiffer stop only saturates sooner). A file without them (every
+    file before the ninth session) has no stop: k_end 0 (d_end then 0.1 m, the stops, and inert)."""
 
     k_rel: float  # N/m on Zj - Wj (> 0 cancels part of the passive spring)
     c_rel: float  # N s/m on Zj' - Wj' (> 0 cancels part of the passive damper)
@@ -213,11 +219,15 @@ class EquivalentGains(_CornerGains):
     d_off: float  # m: none from this travel
     v_on: float  # m/s: full cancellation up to this relative speed
     v_off: float  # m/s: none from this relative speed
+    d_end: float = 0.1  # m: the end stop acts beyond this travel
+    k_end: float = 0.0  # N/m on |Zj - Wj| - d_end (0: no end stop)
 
     SPEC: ClassVar = (
         ("k_rel_n_per_m", -20000.0, 20000.0), ("c_rel_ns_per_m", -2000.0, 2000.0), ("c_gnd_ns_per_m", 0.0, 6000.0),
         ("d_on_m", 0.0, 0.2), ("d_off_m", 0.0, 0.2), ("v_on_mps", 0.0, 5.0), ("v_off_mps", 0.0, 5.0),
+        ("d_end_m", 0.0, 0.2), ("k_end_n_per_m", 0.0, 200000.0),
     )
+    OPTIONAL: ClassVar = {"d_end_m": 0.1, "k_end_n_per_m": 0.0}
     CONTROLLER: ClassVar = "equivalent"
 
     def _validate(self, corner: str | None) -> None:

@@ -45,7 +45,9 @@ EQ_D_ON = 3  # travel |Zj - Wj| up to which the cancellation acts in full, m
 EQ_D_OFF = 4  # travel from which it is off (linear fade between), m
 EQ_V_ON = 5  # relative speed |Zj' - Wj'| up to which the cancellation acts in full, m/s
 EQ_V_OFF = 6  # relative speed from which it is off (linear fade between), m/s
-N_EQ_CORNER = 7
+EQ_D_END = 7  # travel |Zj - Wj| beyond which the soft end stop pushes back, m
+EQ_K_END = 8  # the end stop's rate, N/m on |Zj - Wj| - d_end (0: no stop)
+N_EQ_CORNER = 9
 N_EQ = 4 * N_EQ_CORNER
 LAW_NAMES = {"skyhook": LAW_SKYHOOK, "lqr": LAW_LQR}
 
@@ -141,7 +143,7 @@ def skyhook_params(
 @njit(cache=True)
 def equivalent_force(c, sensors, params):
     """The AFSMC's nominal-model equivalent control at corner c (N): fade (k_rel d + c_rel d') +
-    c_gnd Wj', d = Zj - Wj, fade = fade_d(|d|) fade_v(|d'|). The paper leaves the suspension forces the body feels to the fuzzy
+    c_gnd Wj' - k_end max(|d| - d_end, 0) sgn d, d = Zj - Wj, fade = fade_d(|d|) fade_v(|d'|). The paper leaves the suspension forces the body feels to the fuzzy
     estimator (which stays inert at a comfort optimum); a sliding-mode equivalent control that
     knows them in part cancels the passive damper, the path that carries the road to the body
     between the body modes and wheel hop (where Wk weighs most). The cancellation fades out
@@ -149,7 +151,11 @@ def equivalent_force(c, sensors, params):
     off the stops, and at high relative speed (v_on -> v_off): cancelling the damper pushes oil
     into the motion (active power), so the load pressure rises with the piston flow and the
     valve, whose flow falls as sqrt(Psup - |PL|), runs out of opening first there. The
-    groundhook damps the wheel hop the cancellation would otherwise excite."""
+    groundhook damps the wheel hop the cancellation would otherwise excite. Beyond d_end a soft
+    end stop (a spring of rate k_end on the travel past d_end, towards static) keeps the peak
+    travel on rough roads off the bump stops (issue 12's 0.08 m; docs/controller.md, "Peak
+    travel: a soft end stop"): with the damper's cancellation faded out there, the passive damper
+    alone let class D roads at 25-30 m/s reach 0.09 m."""
     z = sensors[c, S_Z]
     w = sensors[c, S_W]
     wd = sensors[c, S_WD]
@@ -173,7 +179,12 @@ def equivalent_force(c, sensors, params):
     elif av > v_on:
         fade *= (v_off - av) / (v_off - v_on)
     cancel = params[b + EQ_K_REL] * d + params[b + EQ_C_REL] * dd
-    return fade * cancel + params[b + EQ_C_GND] * wd
+    out = fade * cancel + params[b + EQ_C_GND] * wd
+    x = ad - params[b + EQ_D_END]
+    if x > 0.0:  # the end stop: towards static, so against d's sign
+        stop = params[b + EQ_K_END] * x
+        out = out - stop if d > 0.0 else out + stop
+    return out
 
 
 @njit(cache=True)

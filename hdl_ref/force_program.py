@@ -159,6 +159,19 @@ def program(table: FormatTable | None = None, eq: bool = True) -> ForceProgram:
         t2 = p.mul("eq_t2", "eq_c_gnd", "wd_in", "eq_acc")
         eqa = p.col("eq_acc", p.add("eq_acc", t1, t2, "eq_acc"))
         fs = p.add("eq_fs", "fd_outer", eqa, "eq_fd_acc")
+        # the end stop: x = |d| - d_end beyond d_end (else 0), k_end x, subtracted for d > 0 (added else)
+        on = p.cmp("eq_stop_on", ad, "gt", "eq_d_end")
+        p.when = on
+        xr = p.sub("eq_xr", ad, "eq_d_end", "eq_x")
+        p.when = None
+        x = p.mux("eq_x", on, xr, None, "eq_x")
+        st = p.mul("eq_st", "eq_k_end", x, "eq_stop")
+        pos = p.cmp("eq_d_pos", d, "gt")
+        # both sides without a ``when``: eq_fd_acc holds either exactly (force_tables.range_proof), so
+        # neither can raise the overflow flag the model would count only on its own side
+        fsm = p.sub("eq_fs_m", fs, st, "eq_fd_acc")
+        fsp = p.add("eq_fs_p", fs, st, "eq_fd_acc")
+        fs = p.mux("eq_fs_st", pos, fsm, fsp, "eq_fd_acc")
         fd = p.col("eq_fd", p.resize("eq_fd", p.sat("eq_fss", fs, "eq_fd_lim", "eq_fd_guard"), "fd"))
 
     p.stage = "predict"

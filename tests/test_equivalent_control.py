@@ -33,15 +33,17 @@ def _eq_all(sensors, params, out):
 
 
 def _expected(sensors, eq):
-    """fade_d(|d|) fade_v(|d'|) (k_rel d + c_rel d') + c_gnd W', fades linear from 1 at *_on to
-    0 at *_off (np.interp: another implementation of the same piecewise line)."""
+    """fade_d(|d|) fade_v(|d'|) (k_rel d + c_rel d') + c_gnd W' - end stop, fades linear from 1 at
+    *_on to 0 at *_off (np.interp: another implementation of the same piecewise line), the end stop
+    k_end (d - d_end) beyond +d_end and k_end (d + d_end) beyond -d_end (a dead band between)."""
     out = np.zeros(4)
     for c in range(4):
-        k, cr, cg, d_on, d_off, v_on, v_off = eq[c]
+        k, cr, cg, d_on, d_off, v_on, v_off, d_end, k_end = eq[c]
         z, zd, w, wd = sensors[c, :4]
         d, dd = z - w, zd - wd
         fade = np.interp(abs(d), [d_on, d_off], [1.0, 0.0]) * np.interp(abs(dd), [v_on, v_off], [1.0, 0.0])
-        out[c] = fade * (k * d + cr * dd) + cg * wd
+        stop = k_end * (d - d_end) if d > d_end else (k_end * (d + d_end) if d < -d_end else 0.0)
+        out[c] = fade * (k * d + cr * dd) + cg * wd - stop
     return out
 
 
@@ -51,7 +53,7 @@ def test_equivalent_force_is_the_documented_formula():
         eq = np.column_stack([rng.uniform(-2e4, 2e4, 4), rng.uniform(-2e3, 2e3, 4), rng.uniform(0, 6e3, 4),
                               rng.uniform(0, 0.05, 4)])
         eq = np.column_stack([eq, eq[:, 3] + rng.uniform(1e-3, 0.05, 4), rng.uniform(0, 1.0, 4)])
-        eq = np.column_stack([eq, eq[:, 5] + rng.uniform(1e-2, 1.0, 4)])
+        eq = np.column_stack([eq, eq[:, 5] + rng.uniform(1e-2, 1.0, 4), rng.uniform(0, 0.1, 4), rng.uniform(0, 2e5, 4)])
         sensors = np.zeros((4, 7))
         # travel and relative speed across the three regions of both fades
         sensors[:, 0] = rng.uniform(-0.12, 0.12, 4)
@@ -63,8 +65,33 @@ def test_equivalent_force_is_the_documented_formula():
         _eq_all(sensors, params, got)
         np.testing.assert_allclose(got, _expected(sensors, eq), rtol=1e-12, atol=1e-9)
     # the layout the gain file maps to
-    assert (ol.EQ_K_REL, ol.EQ_C_REL, ol.EQ_C_GND, ol.EQ_D_ON, ol.EQ_D_OFF, ol.EQ_V_ON, ol.EQ_V_OFF) == tuple(range(7))
+    assert (ol.EQ_K_REL, ol.EQ_C_REL, ol.EQ_C_GND, ol.EQ_D_ON, ol.EQ_D_OFF, ol.EQ_V_ON, ol.EQ_V_OFF, ol.EQ_D_END,
+            ol.EQ_K_END) == tuple(range(9))
     assert ol.N_EQ == 4 * ol.N_EQ_CORNER == 4 * len(EquivalentGains.keys())
+
+
+def test_end_stop_in_closed_form():
+    """The end stop alone (cancellation and groundhook zero) on sensor rows beyond and within
+    d_end, by hand: d_end 0.05 m, k_end 100 kN/m; |d| = 0.07 m pushes 2000 N back towards static
+    in either direction, |d| = 0.04 m and |d| = d_end none; with the cancellation on as well (inside
+    its travel fade) the two add."""
+    row = [0.0, 0.0, 0.0, 0.03, 0.06, 0.8, 1.6, 0.05, 1e5]
+    params = np.array(row * 4)
+    sensors = np.zeros((4, 7))
+    sensors[:, 0] = [0.07, -0.07, 0.04, 0.05]  # Z
+    sensors[:, 2] = [0.0, 0.0, 0.0, 0.0]  # W
+    got = np.zeros(4)
+    _eq_all(sensors, params, got)
+    np.testing.assert_allclose(got, [-2000.0, 2000.0, 0.0, 0.0], rtol=1e-12, atol=1e-9)
+    # with W moving: d = Z - W is what counts (Z 0.03, W -0.05: d = 0.08, 3000 N)
+    sensors[0, 0], sensors[0, 2] = 0.03, -0.05
+    # the cancellation inside its fades adds to the stop: k_rel 2000 N/m at d = -0.055 (fade
+    # (0.06 - 0.055) / 0.03 = 1/6 at zero relative speed): -110 / 6 N, the stop +500 N
+    row2 = [2000.0, 0.0, 0.0, 0.03, 0.06, 0.8, 1.6, 0.05, 1e5]
+    params[9:18] = row2
+    sensors[1, 0], sensors[1, 2] = -0.045, 0.01
+    _eq_all(sensors, params, got)
+    np.testing.assert_allclose(got[:2], [-3000.0, 500.0 - 2000.0 * 0.055 / 6.0], rtol=1e-12, atol=1e-9)
 
 
 def _eq_block(**over):
@@ -88,6 +115,9 @@ def test_gain_file_block_round_trips_and_refuses_bad_values(tmp_path):
         ("FL", "v_off_mps", 0.8, "corner FL: equivalent control v_off_mps = 0.8 must be > v_on_mps = 0.8"),
         ("FR", "c_gnd_ns_per_m", -1.0, "corner FR: gain 'c_gnd_ns_per_m' = -1.0 is out of range [0, 6000]"),
         ("RL", "k_rel_n_per_m", 3e4, "corner RL: gain 'k_rel_n_per_m' = 30000.0 is out of range [-20000, 20000]"),
+        ("FL", "k_end_n_per_m", -1.0, "corner FL: gain 'k_end_n_per_m' = -1.0 is out of range [0, 200000]"),
+        ("RR", "d_end_m", 0.25, "corner RR: gain 'd_end_m' = 0.25 is out of range [0, 0.2]"),
+        ("FR", "k_end_n_per_m", "hard", "corner FR: gain 'k_end_n_per_m' must be a number in [0, 200000], got str 'hard'"),
     ]:
         bad = json.loads(json.dumps(doc))
         bad["equivalent"][corner][field] = value
@@ -95,6 +125,13 @@ def test_gain_file_block_round_trips_and_refuses_bad_values(tmp_path):
         with pytest.raises(ConfigError) as e:
             load_gains(p)
         assert str(e.value) == f"gain file '{p}': {msg}"
+    # a block written before the end stop existed (no d_end_m / k_end_n_per_m) has none: k_end 0
+    old = json.loads(json.dumps(doc))
+    for corner in old["equivalent"].values():
+        corner.pop("d_end_m", None), corner.pop("k_end_n_per_m", None)
+    p.write_text(json.dumps(old))
+    assert [(g.d_end, g.k_end) for g in load_gains(p).equivalent] == [(0.1, 0.0)] * 4
+    assert "k_end_n_per_m" in gs.to_dict()["equivalent"]["FL"]  # and every file written since carries them
     legacy = load_gains(GAINS_DIR / "tuned_afsmc.json")  # no inner block: the paper's FOPID loop
     with pytest.raises(ConfigError, match="needs an AFSMC gain set with an 'inner' block"):
         GainSet(legacy.controller, legacy.corners, {}, None, gs.equivalent)

@@ -64,7 +64,7 @@ def test_default_export_holds_the_force_tables_and_stage_e(eq_export, capsys):
     inner = ([n for n in FT.FK_NAMES] + [n for k, n in enumerate(FT.FP_NAMES) if FT.FP_FMT[k] is not None]
              + ["trim_w_int", "trim_w_der"])
     assert p["table_order"] == list(export.FORCE_OUTER_TABLES) + [export.INNER_PREFIX + n for n in inner]
-    assert len(EQ_TABLES) == 12 and set(EQ_TABLES) <= set(p["table_order"]) and len(p["table_order"]) == 61
+    assert len(EQ_TABLES) == 14 and set(EQ_TABLES) <= set(p["table_order"]) and len(p["table_order"]) == 63
     # stage E's integers are the kernel's (fkc / fpc columns of build_force_tables), the flag on
     ft = FT.build_force_tables(GAINS)
     for k, n in enumerate(FT.FK_NAMES):
@@ -76,13 +76,13 @@ def test_default_export_holds_the_force_tables_and_stage_e(eq_export, capsys):
     assert p["tables"]["il_eq_on"]["raw"] == [1] and p["tables"]["il_eq_on"]["short"] == "u1.0"
     assert main(["gains", "check", str(out / "afsmc_tables.json"), "--rebuild", "--files"]) == 0
     got = capsys.readouterr().out
-    assert "afsmc-firmware-tables/3 afsmc-eq-fixed" in got and "63 header/memh files" in got, got
+    assert "afsmc-firmware-tables/3 afsmc-eq-fixed" in got and "65 header/memh files" in got, got
 
 
 def test_stage_e_adds_tables_and_changes_none_of_the_force_export(eq_export):
     """The same gains without the equivalent block, exported as afsmc-force-fixed: every table of
     that export is in the afsmc-eq-fixed export with the same format and integers; the eq export
-    has exactly stage E's 12 tables more."""
+    has exactly stage E's 14 tables more."""
     _, doc = eq_export
     force, _ = export.build_document(dataclasses.replace(GAINS, equivalent=None), controller="afsmc-force-fixed")
     fp, ep = force["payload"], doc["payload"]
@@ -126,7 +126,7 @@ def test_eq_readmemh_in_icarus(eq_export, tmp_path):
 
 
 def test_one_lsb_in_each_stage_e_memh_file_is_refused(eq_export, tmp_path):
-    """The last word of each of stage E's 12 ROM files one LSB off: check_files names it."""
+    """The last word of each of stage E's 14 ROM files one LSB off: check_files names it."""
     src, doc = eq_export
     d = tmp_path / "e"
     shutil.copytree(src, d)

@@ -4,7 +4,7 @@ Three documents: the afsmc-fixed export of Table IV (schema 1, 25 tables), the a
 export (schema 2, 49 tables: the 15 outer-law tables it reads and the 34 inner-loop ones) of the
 other gain set of test_table_spec.py (Table IV outside, per-corner inner gains with the trim on, so
 no inner table is all zeros) and the afsmc-eq-fixed export of gains/afsmc_eq.json (schema 3, 61
-tables: those 49 and stage E's 12, none of them zero; its 12 are tested here). For every table of each, on its largest-magnitude element (where a one-LSB change is the
+tables: those 49 and stage E's 14, none of them zero; its 14 are tested here). For every table of each, on its largest-magnitude element (where a one-LSB change is the
 smallest relative change, < 1 % wherever the raw exceeds 100, so a checker that compares with a
 tolerance lets it through):
 
@@ -47,7 +47,7 @@ FORCE_NAMES = (list(FORCE_OUTER_TABLES) + [INNER_PREFIX + n for n in FK_NAMES if
 EQ_TABLES = [INNER_PREFIX + n for n in EQ_NAMES]
 #: every table of the schema-1 file; of the schema-2 file every inner-loop table and two of the outer
 #: law's (the other 13 are the schema-1 tables' names, formats and code path); of the schema-3 file
-#: stage E's 12 tables (the others are the schema-2 tables' names, formats and code path)
+#: stage E's 14 tables (the others are the schema-2 tables' names, formats and code path)
 CASES = ([("afsmc-fixed", n) for n in NAMES] + [("afsmc-force-fixed", n) for n in ("kx", "gauss_table")]
          + [("afsmc-force-fixed", n) for n in FORCE_NAMES if n.startswith(INNER_PREFIX)]
          + [("afsmc-eq-fixed", n) for n in EQ_TABLES])

@@ -16,14 +16,16 @@ import pytest
 from afsmc_common import ConfigError
 from firmware_model.fixed import ops
 from firmware_model.fixed.force_loop import FixedForceController
-from firmware_model.fixed.force_tables import (FF_EQ_C_GND, FF_EQ_C_REL, FF_EQ_K_REL, FF_EQ_KFD, FF_EQ_KFV,
+from firmware_model.fixed.force_tables import (FF_EQ_C_GND, FF_EQ_C_REL, FF_EQ_K_END, FF_EQ_K_REL, FF_EQ_KFD, FF_EQ_KFV,
+                                               FK_EQ_D_END, FK_EQ_K_END,
                                                FI_EQ_ACC, FI_EQ_FADE_D, FI_EQ_FADE_V, FI_EQ_FD, FI_NAMES, FK_EQ_KFD,
                                                FK_EQ_KFV, FORCE_STAGES, FP_EQ_ON, FSC_EQ_FADE, FSAT_POINTS, FULL_LSB, build_force_tables)
 from firmware_model.fixed.formats import load_table
 from firmware_model.fixed.tables import I_FD
 from firmware_model.fixed.twin import QuantisedForceReference
 from firmware_model.gains import GAINS_DIR, EquivalentGains, load_gains
-from firmware_model.outer_laws import EQ_D_OFF, EQ_D_ON, EQ_V_OFF, EQ_V_ON, N_EQ_CORNER, equivalent_force
+from firmware_model.outer_laws import (EQ_D_END, EQ_D_OFF, EQ_D_ON, EQ_K_END, EQ_V_OFF, EQ_V_ON, N_EQ_CORNER,
+                                       equivalent_force)
 
 GAINS = load_gains(GAINS_DIR / "afsmc_eq.json")  # the registry's default for afsmc-eq(-fixed)
 LSB = np.array(FULL_LSB)
@@ -47,7 +49,7 @@ def _sweep_frames(gains, n=400, seed=7):
     raw = sweep_frames(gains, n, seed)
     # the exact ends of the fades on the grid (x = x_on, x_off and one raw either side)
     ft = build_force_tables(gains)
-    from firmware_model.fixed.force_tables import FK_EQ_D_OFF, FK_EQ_D_ON, FK_EQ_V_OFF, FK_EQ_V_ON
+    from firmware_model.fixed.force_tables import FK_EQ_D_END, FK_EQ_D_OFF, FK_EQ_D_ON, FK_EQ_V_OFF, FK_EQ_V_ON
 
     ends = []
     for kd in (FK_EQ_D_ON, FK_EQ_D_OFF):
@@ -55,6 +57,11 @@ def _sweep_frames(gains, n=400, seed=7):
             f = np.zeros((4, 7), dtype=np.int64)
             f[:, 0] = ft.fkc[:, kd] + off
             f[:, 1] = ft.fkc[:, (FK_EQ_V_ON if kd == FK_EQ_D_ON else FK_EQ_V_OFF)] + off
+            ends.append(f)
+    for off in (-1, 0, 1):  # the end stop's d_end, both signs of d
+        for sgn in (1, -1):
+            f = np.zeros((4, 7), dtype=np.int64)
+            f[:, 0] = sgn * (ft.fkc[:, FK_EQ_D_END] + off)
             ends.append(f)
     return np.concatenate([raw, np.array(ends)])
 
@@ -65,8 +72,9 @@ def eq_error_bound(ft, raw):
     each fade is off by at most (1 + half the remainder grid) / span raw (limits rounded by half a
     raw each, the remainder onto its port) + 2^-17 (its rounding) + the slope's rounding times the
     remainder; their product by 2^-17 more; the cancellation by half an LSB of k_rel and c_rel times
-    |d|, |dd| plus half its port's LSB; the groundhook by half an LSB of c_gnd times |wd_in|; the sum
-    by half an LSB of fd."""
+    |d|, |dd| plus half its port's LSB; the groundhook by half an LSB of c_gnd times |wd_in|; the end
+    stop by half an LSB of k_end times |d| - d_end plus k_end times half a raw of d_end (its limit
+    rounded onto the um grid; the stop is k_end-Lipschitz in d_end); the sum by half an LSB of fd."""
     t = ft.table
     fk = ft.values()["fkc"]
     eq = GAINS.equivalent_array()
@@ -82,8 +90,10 @@ def eq_error_bound(ft, raw):
         cancel = abs(eq[b] * d * LSB[0] + eq[b + 1] * dd * LSB[1])
         e_cancel = (0.5 * ft.fmt(FF_EQ_K_REL).resolution * abs(d) + 0.5 * ft.fmt(FF_EQ_C_REL).resolution * abs(dd)
                     + 0.5 * t["eq_cancel"].resolution)
+        x = max(abs(d) - eq[b + EQ_D_END] / LSB[0], 0.0) + 0.5
+        e_stop = 0.5 * ft.fmt(FF_EQ_K_END).resolution * x + eq[b + EQ_K_END] * LSB[0] * 0.5
         out[c] = (e_fade * (cancel + e_cancel) + e_cancel + 0.5 * ft.fmt(FF_EQ_C_GND).resolution * abs(wd)
-                  + 0.5 * t["fd"].resolution)
+                  + e_stop + 0.5 * t["fd"].resolution)
     return out
 
 
@@ -112,7 +122,7 @@ def test_stage_e_bit_exact_and_within_its_bound_on_swept_frames():
     frames = _sweep_frames(GAINS)
     eq = GAINS.equivalent_array()
     sens = np.zeros((4, 5))
-    worst, partial = 0.0, [0, 0]
+    worst, partial, stopped = 0.0, [0, 0], 0
     for k, raw in enumerate(frames):
         s = raw * LSB
         uf, uq = fx.step(s), q.step(s)
@@ -123,14 +133,21 @@ def test_stage_e_bit_exact_and_within_its_bound_on_swept_frames():
         sens[...] = s[:, :5]
         bound = eq_error_bound(fx.tables, raw)
         for c in range(4):
-            # the term before it joins Fd (Fd saturates on some random frames: then the guard binds)
+            # the term before it joins Fd (Fd saturates on some random frames: then the guard binds):
+            # eq_acc, and the end stop the stage adds with it (k_end x on the raws, exact, by hand)
             got = fi[c, FI_EQ_ACC] * 2.0 ** -fx.tables.table["eq_acc"].frac_bits
+            dr = int(raw[c, 0] - raw[c, 2])
+            x = max(abs(dr) - int(fx.tables.fkc[c, FK_EQ_D_END]), 0)
+            stop = x * int(fx.tables.fkc[c, FK_EQ_K_END]) * 2.0 ** -fx.tables.table["eq_k_end"].frac_bits
+            got -= stop if dr > 0 else -stop
+            stopped += x > 0
             err = abs(got - equivalent_force(c, sens, eq))
             assert err <= bound[c], (k, c, err, bound[c])
             worst = max(worst, err / bound[c])
             partial[0] += 0 < fi[c, FI_EQ_FADE_D] < 1 << 16
             partial[1] += 0 < fi[c, FI_EQ_FADE_V] < 1 << 16
     assert min(partial) > 100, partial  # both fades ran between their ends
+    assert stopped > 100, stopped  # and the end stop beyond d_end
     assert fx.status[0] & ops.FLAGS_ERROR == 0 and q.qstat[0] == 0, fx.flags
     assert fx.saturations["eq_fd_guard"] > 0  # the guard ran too (random frames saturate the AFSMC's Fd)
 
@@ -157,7 +174,7 @@ def test_bit_exact_on_a_closed_loop_trace_and_a_zero_block_is_afsmc_force_fixed(
     assert run.controller == "afsmc-eq-fixed"
     fx, q = FixedForceController(GAINS), QuantisedForceReference(GAINS)
     zero = dataclasses.replace(GAINS, equivalent=tuple(
-        dataclasses.replace(e, k_rel=0.0, c_rel=0.0, c_gnd=0.0) for e in GAINS.equivalent))
+        dataclasses.replace(e, k_rel=0.0, c_rel=0.0, c_gnd=0.0, k_end=0.0) for e in GAINS.equivalent))
     fz, fn = FixedForceController(zero), FixedForceController(dataclasses.replace(GAINS, equivalent=None))
     assert fz.name == "afsmc-eq-fixed" and fn.name == "afsmc-force-fixed"
     other = [i for i in range(len(FI_NAMES)) if i not in EQ_COLS]

@@ -433,7 +433,7 @@ def expected_inner(inner: list, ic, spec: dict, trim_len: int, config=None, equi
 
 def expected_equivalent(equivalent, t) -> dict:
     """Stage E's constants (docs/fixed_point.md 8.7): the gains times the sensor LSBs (N per raw),
-    the fade limits in raws, the slopes 1 / (x_off - x_on) of the raw limits, 1 on the fade grid and
+    the fade limits and the end stop's d_end in raws, the slopes 1 / (x_off - x_on) of the raw limits, 1 on the fade grid and
     the guard at Fd's largest raw on the sum's grid."""
     from firmware_model.fixed.tables import IN_LSB
 
@@ -442,7 +442,8 @@ def expected_equivalent(equivalent, t) -> dict:
         return {}
     ex = {"eq_on": [1], "eq_one": [2 ** t["eq_one"].frac_bits],
           "eq_fd_lim": [t["fd"].max_raw * 2 ** (t["eq_fd_acc"].frac_bits - t["fd"].frac_bits)]}
-    names = ("eq_k_rel", "eq_c_rel", "eq_c_gnd", "eq_d_on", "eq_d_off", "eq_kfd", "eq_v_on", "eq_v_off", "eq_kfv")
+    names = ("eq_k_rel", "eq_c_rel", "eq_c_gnd", "eq_d_on", "eq_d_off", "eq_kfd", "eq_v_on", "eq_v_off", "eq_kfv",
+             "eq_d_end", "eq_k_end")
     lsb_z = Iv.of(DBC_LSB[0], IN_LSB[0], IN_LSB[2])
     lsb_dv = Iv.of(DBC_LSB[1], IN_LSB[1], IN_LSB[3])
     hu = lambda x, name, what: q_half_up(x.ends(), t[name], what)  # noqa: E731
@@ -451,6 +452,9 @@ def expected_equivalent(equivalent, t) -> dict:
         ex["eq_k_rel"].append(hu(F(e["k_rel_n_per_m"]) * lsb_z, "eq_k_rel", f"k_rel c{c}"))
         ex["eq_c_rel"].append(hu(F(e["c_rel_ns_per_m"]) * lsb_dv, "eq_c_rel", f"c_rel c{c}"))
         ex["eq_c_gnd"].append(hu(F(e["c_gnd_ns_per_m"]) * lsb_dv, "eq_c_gnd", f"c_gnd c{c}"))
+        # the end stop (a block without it: none, k_end 0 at d_end 0.1 m)
+        ex["eq_d_end"].append(hu(F(e.get("d_end_m", "0.1")) / lsb_z, "eq_dlim", f"d_end c{c}"))
+        ex["eq_k_end"].append(hu(F(e.get("k_end_n_per_m", 0)) * lsb_z, "eq_k_end", f"k_end c{c}"))
         for x, lsb, lim in (("d", lsb_z, "eq_dlim"), ("v", lsb_dv, "eq_vlim")):
             on_key, off_key = ("d_on_m", "d_off_m") if x == "d" else ("v_on_mps", "v_off_mps")
             on = hu(F(e[on_key]) / lsb, lim, f"{on_key} c{c}")
@@ -543,7 +547,7 @@ def test_exported_force_document_equals_the_spec(inner_case):
         with pytest.raises(ConfigError, match="has an 'equivalent' block \\(afsmc-eq-fixed\\)"):
             export.build_document(g, controller=controller, inner_config=ic, trim_memory_len=n)
         controller = "afsmc-eq-fixed"
-        assert sum(k.startswith("eq_") for k in expected) == 12  # 9 per corner, eq_on, eq_one, eq_fd_lim
+        assert sum(k.startswith("eq_") for k in expected) == 14  # 11 per corner (9 + the end stop's 2), eq_on, eq_one, eq_fd_lim
     doc, _ = export.build_document(g, controller=controller, inner_config=ic, trim_memory_len=n)
     assert doc["payload"]["controller"] == controller
     got = {k: np.asarray(t["raw"], dtype=np.int64) for k, t in doc["payload"]["tables"].items()}

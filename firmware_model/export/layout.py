@@ -11,7 +11,7 @@ Three controllers are exported (docs/firmware_tables.md):
   force_tables name (`il_c_kf`, `il_trim_w_int`, ...; the prefix keeps `il_kinvf` apart from the
   outer law's `kinvf`);
 - `afsmc-eq-fixed` (version 3): afsmc-force-fixed's tables plus stage E's (the equivalent control,
-  `force_tables.EQ_NAMES`: 9 per-corner constants and the globals `eq_on`, `eq_one`, `eq_fd_lim`),
+  `force_tables.EQ_NAMES`: 11 per-corner constants (the end stop's eq_d_end, eq_k_end among them) and the globals `eq_on`, `eq_one`, `eq_fd_lim`),
   in `ForceTables.items()` order (stage E's per-corner constants after `kff0`, its globals after
   `dvms_floor`). An afsmc-force-fixed export never holds them (its kernel runs with them 0: stage
   E skipped); an afsmc-eq-fixed export always does.

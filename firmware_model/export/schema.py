@@ -33,7 +33,8 @@ CONST_INNER_GAIN = {"c_kf": "kF", "c_kf_f": "kF", "kp_t": "Kp", "ki_t": "Ki", "k
                     "c_ks": "ks", "c_ksx": "ks", "g_ad": "ga", "kff0": "kff",
                     "eq_k_rel": "k_rel_n_per_m", "eq_c_rel": "c_rel_ns_per_m", "eq_c_gnd": "c_gnd_ns_per_m",
                     "eq_d_on": "d_on_m", "eq_d_off": "d_off_m", "eq_kfd": "d_off_m - d_on_m",
-                    "eq_v_on": "v_on_mps", "eq_v_off": "v_off_mps", "eq_kfv": "v_off_mps - v_on_mps"}
+                    "eq_v_on": "v_on_mps", "eq_v_off": "v_off_mps", "eq_kfv": "v_off_mps - v_on_mps",
+                    "eq_d_end": "d_end_m", "eq_k_end": "k_end_n_per_m"}
 
 
 class TableCheckError(ConfigError):

@@ -19,7 +19,7 @@ section 8):
      sq    = sqrt(rad) (lut.sqrt_fx),  rsq = recip(sq) (lut.recip),  xv_ref = sat(round(qv rsq), Kc u_max) [SAT xv]
  F4  u     = sat(inv_kc xv_ref + c_lead (xv_ref - xv_ref[k-1]) + c_ks xv_ref[k-1] - c_ksx xv_in, u_max) [SAT u]
  E   (afsmc-eq-fixed, before F0) fd += fade_d(|z-w|) fade_v(|zd-wd|) (k_rel d + c_rel dd) + c_gnd wd
-                                                                             [SAT eq_fade, GUARD eq_fd]
+         - sgn(d) k_end max(|d| - d_end, 0)                                  [SAT eq_fade, GUARD eq_fd]
  F5  dvms  = dvms + a_ms round(dv dv_b - dvms);  w_ad = round(g_ad recip(max(dvms, floor))) [SAT dvms_floor]
      kff   = sat(kff + guard(round(ef dv_b) w_ad), [kff_min, kff_max])  unless the valve saturates [SAT kff]
 
@@ -62,6 +62,7 @@ from firmware_model.fixed.force_tables import (
     FF_EQ_ACC, FF_EQ_AD, FF_EQ_AV, FF_EQ_C_GND, FF_EQ_C_REL, FF_EQ_CANCEL, FF_EQ_CANCEL_ACC, FF_EQ_D, FF_EQ_D_REM,
     FF_EQ_D_REM_B, FF_EQ_DD, FF_EQ_DLIM, FF_EQ_FADE, FF_EQ_FADE_D, FF_EQ_FADE_V, FF_EQ_FADE_W, FF_EQ_FD_ACC,
     FF_EQ_K_REL, FF_EQ_KFD, FF_EQ_KFV, FF_EQ_V_REM, FF_EQ_V_REM_B, FF_EQ_VLIM, FF_W_IN, FF_Z_IN,
+    FF_EQ_K_END, FF_EQ_STOP, FF_EQ_X, FK_EQ_D_END, FK_EQ_K_END,
     FI_EQ_ACC, FI_EQ_CANCEL, FI_EQ_D, FI_EQ_DD, FI_EQ_FADE, FI_EQ_FADE_D, FI_EQ_FADE_V, FI_EQ_FD,
     FK_EQ_C_GND, FK_EQ_C_REL, FK_EQ_D_OFF, FK_EQ_D_ON, FK_EQ_K_REL, FK_EQ_KFD, FK_EQ_KFV, FK_EQ_V_OFF, FK_EQ_V_ON,
     FP_EQ_FD_LIM, FP_EQ_ON, FP_EQ_ONE, FSC_EQ_FADE, FSC_EQ_FD,
@@ -120,8 +121,9 @@ def fade(ax, x_on, x_off, slope, lim_fmt, ax_fmt, rem_fmt, remb_fmt, slope_fmt, 
 @njit(cache=True, inline="always")
 def equivalent(c, fd, sfull, ffc, fkc, fpc, fint, status):
     """Stage E (afsmc-eq-fixed): fd' = round(guard(fd + round(fade_d fade_v) round(k_rel d + c_rel dd)
-    + c_gnd wd_in)) [GUARD eq_fd], d = z_in - w_in, dd = zd_in - wd_in (outer_laws.equivalent_force on
-    the sensor grids). Returns fd' raw (format fd)."""
+    + c_gnd wd_in -+ k_end x)) [GUARD eq_fd], d = z_in - w_in, dd = zd_in - wd_in, x = |d| - d_end
+    beyond d_end (else 0; the end stop, subtracted for d > 0) (outer_laws.equivalent_force on the
+    sensor grids). Returns fd' raw (format fd)."""
     one = fpc[FP_EQ_ONE]
     d = fx_sub(sfull[c, 0], ffc[FF_Z_IN], sfull[c, 2], ffc[FF_W_IN], ffc[FF_EQ_D], RND, CHK, status)
     ad = fx_abs(d, ffc[FF_EQ_D], ffc[FF_EQ_AD], RND, CHK, status)
@@ -140,6 +142,15 @@ def equivalent(c, fd, sfull, ffc, fkc, fpc, fint, status):
     t2 = fx_mul(fkc[c, FK_EQ_C_GND], ffc[FF_EQ_C_GND], sfull[c, 3], ffc[FF_WD_IN], ffc[FF_EQ_ACC], RND, CHK, status)
     eq = fx_add(t1, ffc[FF_EQ_ACC], t2, ffc[FF_EQ_ACC], ffc[FF_EQ_ACC], RND, CHK, status)
     fs = fx_add(fd, ffc[FF_FD], eq, ffc[FF_EQ_ACC], ffc[FF_EQ_FD_ACC], RND, CHK, status)
+    # the end stop: x and its product run on every sample (0 within d_end), the RTL's mux order
+    x = 0
+    if ad > fkc[c, FK_EQ_D_END]:  # same grid (frac 0)
+        x = fx_sub(ad, ffc[FF_EQ_AD], fkc[c, FK_EQ_D_END], ffc[FF_EQ_DLIM], ffc[FF_EQ_X], RND, CHK, status)
+    st = fx_mul(fkc[c, FK_EQ_K_END], ffc[FF_EQ_K_END], x, ffc[FF_EQ_X], ffc[FF_EQ_STOP], RND, CHK, status)
+    if d > 0:  # towards static: against d's sign
+        fs = fx_sub(fs, ffc[FF_EQ_FD_ACC], st, ffc[FF_EQ_STOP], ffc[FF_EQ_FD_ACC], RND, CHK, status)
+    else:
+        fs = fx_add(fs, ffc[FF_EQ_FD_ACC], st, ffc[FF_EQ_STOP], ffc[FF_EQ_FD_ACC], RND, CHK, status)
     fdn = fx_resize(_sat(fs, fpc[FP_EQ_FD_LIM], status, FSC_EQ_FD), ffc[FF_EQ_FD_ACC], ffc[FF_FD], RND, CHK, status)
     fint[c, FI_EQ_D] = d
     fint[c, FI_EQ_DD] = dd

@@ -35,7 +35,8 @@ from firmware_model.fixed.tables import (IN_LSB, IN_RAW_MAX, FirmwareTables, act
 from firmware_model.force_loop import (IG_GA, IG_KD, IG_KF, IG_KFF, IG_KI, IG_KP, IG_KS, IG_LAMBDA, IG_ETA,
                                        IG_LEAD, N_INNER_GAINS, InnerLoopConfig)
 from firmware_model.fractional import gl_weights
-from firmware_model.outer_laws import EQ_C_GND, EQ_C_REL, EQ_D_OFF, EQ_D_ON, EQ_K_REL, EQ_V_OFF, EQ_V_ON, N_EQ_CORNER
+from firmware_model.outer_laws import (EQ_C_GND, EQ_C_REL, EQ_D_END, EQ_D_OFF, EQ_D_ON, EQ_K_END, EQ_K_REL, EQ_V_OFF,
+                                       EQ_V_ON, N_EQ_CORNER)
 from firmware_model.gains import CORNER_NAMES, GainSet, InnerGains, default_gains, default_inner_gains
 
 #: Transducer LSBs (Pa, m) and symmetric raw limits of the actuator-sensor frame, from the DBC at
@@ -67,6 +68,7 @@ FFMT_NAMES = (
     "z_in", "w_in", "eq_d", "eq_ad", "eq_dd", "eq_av", "eq_dlim", "eq_vlim", "eq_d_rem", "eq_d_rem_b", "eq_v_rem",
     "eq_v_rem_b", "eq_kfd", "eq_kfv", "eq_fade_w", "eq_fade_d", "eq_fade_v", "eq_fade", "eq_one", "eq_on",
     "eq_k_rel", "eq_c_rel", "eq_c_gnd", "eq_cancel_acc", "eq_cancel", "eq_acc", "eq_fd_acc",
+    "eq_k_end", "eq_x", "eq_stop",
 )
 (FF_ZD_IN, FF_WD_IN, FF_F_IN, FF_PL_IN, FF_XV_IN, FF_FD, FF_KINVF, FF_KF, FF_E_ACC, FF_W_INT, FF_W_DER,
  FF_GL_INT_ACC, FF_GL_DER_ACC, FF_U,
@@ -80,18 +82,20 @@ FFMT_NAMES = (
  FF_Z_IN, FF_W_IN, FF_EQ_D, FF_EQ_AD, FF_EQ_DD, FF_EQ_AV, FF_EQ_DLIM, FF_EQ_VLIM, FF_EQ_D_REM, FF_EQ_D_REM_B,
  FF_EQ_V_REM, FF_EQ_V_REM_B, FF_EQ_KFD, FF_EQ_KFV, FF_EQ_FADE_W, FF_EQ_FADE_D, FF_EQ_FADE_V, FF_EQ_FADE, FF_EQ_ONE,
  FF_EQ_ON, FF_EQ_K_REL, FF_EQ_C_REL, FF_EQ_C_GND, FF_EQ_CANCEL_ACC, FF_EQ_CANCEL, FF_EQ_ACC,
- FF_EQ_FD_ACC) = range(len(FFMT_NAMES))
+ FF_EQ_FD_ACC, FF_EQ_K_END, FF_EQ_X, FF_EQ_STOP) = range(len(FFMT_NAMES))
 N_FF = len(FFMT_NAMES)
 
 # ---- per-corner constants fkc[c, FK_*] ------------------------------------------------------------
 FK_NAMES = ("c_kf", "c_kf_f", "kp_t", "ki_t", "kd_t", "c_lead", "c_ks", "c_ksx", "g_ad", "kff0",
-            "eq_k_rel", "eq_c_rel", "eq_c_gnd", "eq_d_on", "eq_d_off", "eq_kfd", "eq_v_on", "eq_v_off", "eq_kfv")
+            "eq_k_rel", "eq_c_rel", "eq_c_gnd", "eq_d_on", "eq_d_off", "eq_kfd", "eq_v_on", "eq_v_off", "eq_kfv",
+            "eq_d_end", "eq_k_end")
 (FK_C_KF, FK_C_KF_F, FK_KP, FK_KI, FK_KD, FK_C_LEAD, FK_C_KS, FK_C_KSX, FK_G_AD, FK_KFF0,
  FK_EQ_K_REL, FK_EQ_C_REL, FK_EQ_C_GND, FK_EQ_D_ON, FK_EQ_D_OFF, FK_EQ_KFD, FK_EQ_V_ON, FK_EQ_V_OFF,
- FK_EQ_KFV) = range(len(FK_NAMES))
+ FK_EQ_KFV, FK_EQ_D_END, FK_EQ_K_END) = range(len(FK_NAMES))
 N_FK = len(FK_NAMES)
 FK_FMT = (FF_C_KF, FF_C_KF_F, FF_KP_T, FF_KI_T, FF_KD_T, FF_C_LEAD, FF_C_KS, FF_C_KSX, FF_G_AD, FF_KFF,
-          FF_EQ_K_REL, FF_EQ_C_REL, FF_EQ_C_GND, FF_EQ_DLIM, FF_EQ_DLIM, FF_EQ_KFD, FF_EQ_VLIM, FF_EQ_VLIM, FF_EQ_KFV)
+          FF_EQ_K_REL, FF_EQ_C_REL, FF_EQ_C_GND, FF_EQ_DLIM, FF_EQ_DLIM, FF_EQ_KFD, FF_EQ_VLIM, FF_EQ_VLIM, FF_EQ_KFV,
+          FF_EQ_DLIM, FF_EQ_K_END)
 
 # ---- global constants and limits fpc[FP_*] (raw in the format named) -----------------------------
 FP_NAMES = ("pred", "c_rate", "c_trim", "c_ff", "c_leak", "kpl", "inv_kc", "a_ms", "kinvf", "kf",
@@ -169,7 +173,8 @@ FORCE_STAGES = (
     ("E fade2", "fade_d x fade_v", "eq_fade", "half_up", "checked"),
     ("E cancel", "k_rel d + c_rel dd", "eq_cancel_acc -> eq_cancel", "half_up", "checked"),
     ("E eq", "fade x cancel + c_gnd wd_in", "eq_acc", "exact", "checked"),
-    ("E fd", "fd + eq_acc", "eq_fd_acc -> fd", "half_up", "GUARD eq_fd"),
+    ("E stop", "|d| - d_end beyond d_end, k_end x", "eq_x, eq_stop", "exact", "checked"),
+    ("E fd", "fd + eq_acc -+ eq_stop", "eq_fd_acc -> fd", "half_up", "GUARD eq_fd"),
 )
 
 
@@ -385,6 +390,8 @@ def _equivalent_constants(gains: GainSet, t, fkc: np.ndarray, fp: np.ndarray) ->
         fkc[c, FK_EQ_K_REL] = _const("eq_k_rel", row[EQ_K_REL] * Z_LSB, t["eq_k_rel"], where + ", k_rel_n_per_m")
         fkc[c, FK_EQ_C_REL] = _const("eq_c_rel", row[EQ_C_REL] * DV_LSB, t["eq_c_rel"], where + ", c_rel_ns_per_m")
         fkc[c, FK_EQ_C_GND] = _const("eq_c_gnd", row[EQ_C_GND] * DV_LSB, t["eq_c_gnd"], where + ", c_gnd_ns_per_m")
+        fkc[c, FK_EQ_D_END] = _const("eq_d_end", row[EQ_D_END] / Z_LSB, t["eq_dlim"], where + ", d_end_m")
+        fkc[c, FK_EQ_K_END] = _const("eq_k_end", row[EQ_K_END] * Z_LSB, t["eq_k_end"], where + ", k_end_n_per_m")
         for kon, koff, kslope, ion, ioff, lsb, lim, unit in (
                 (FK_EQ_D_ON, FK_EQ_D_OFF, FK_EQ_KFD, EQ_D_ON, EQ_D_OFF, Z_LSB, "eq_dlim", "d"),
                 (FK_EQ_V_ON, FK_EQ_V_OFF, FK_EQ_KFV, EQ_V_ON, EQ_V_OFF, DV_LSB, "eq_vlim", "v")):
@@ -442,8 +449,9 @@ def range_proof(ft: ForceTables) -> list[str]:
     dd_max = IN_RAW_MAX[1] + IN_RAW_MAX[3]
     canc = np.abs(fk[:, FK_EQ_K_REL]).max() * d_max + np.abs(fk[:, FK_EQ_C_REL]).max() * dd_max
     eqv = canc + fk[:, FK_EQ_C_GND].max() * IN_RAW_MAX[3]
-    for name, worst in (("eq_cancel_acc", canc), ("eq_cancel", canc), ("eq_acc", eqv),
-                        ("eq_fd_acc", eqv + t["fd"].max_value)):
+    stop = fk[:, FK_EQ_K_END].max() * d_max  # the end stop at the full |d| range, d_end = 0
+    for name, worst in (("eq_cancel_acc", canc), ("eq_cancel", canc), ("eq_acc", eqv), ("eq_x", d_max),
+                        ("eq_stop", stop), ("eq_fd_acc", eqv + stop + t["fd"].max_value)):
         if worst > t[name].max_value:
             problems.append(f"{name} can reach {worst:.6g} > {t[name].max_value:.6g}")
     # a fade before its clamp: |x| > x_on (>= x_on + 1 raw) so x_off - |x| <= span - 1, rounded up by at

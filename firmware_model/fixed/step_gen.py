@@ -16,12 +16,13 @@ from firmware_model.fixed.force_tables import (
     FI_EQ_FD, FI_FD_C, FI_FD_P, FI_FF, FI_INC, FI_INV_MS, FI_KFF_B, FI_KFF_NEXT, FI_PL, FI_PL_N, FI_QV,
     FI_QV_ACC, FI_RAD, FI_RSQ, FI_R_FF, FI_R_KF, FI_R_KF_F, FI_R_LEAK, FI_R_RATE, FI_R_TRIM, FI_SQ, FI_U,
     FI_UD, FI_UI, FI_UP, FI_U_ACC, FI_U_TRIM, FI_W_AD, FI_XV, FI_XV_REF, FI_XV_W, FK_C_KF, FK_C_KF_F, FK_C_KS,
-    FK_C_KSX, FK_C_LEAD, FK_EQ_C_GND, FK_EQ_C_REL, FK_EQ_D_OFF, FK_EQ_D_ON, FK_EQ_KFD, FK_EQ_KFV, FK_EQ_K_REL,
-    FK_EQ_V_OFF, FK_EQ_V_ON, FK_G_AD, FK_KD, FK_KFF0, FK_KI, FK_KP, FP_A_MS, FP_C_FF, FP_C_LEAK, FP_C_RATE,
-    FP_C_TRIM, FP_DVMS_FLOOR, FP_DV_LIM, FP_EQ_FD_LIM, FP_EQ_ON, FP_EQ_ONE, FP_FD_MAX, FP_INC_LIM, FP_INV_KC,
-    FP_KF, FP_KFF_HI, FP_KFF_LO, FP_KINVF, FP_KPL, FP_ONE, FP_PRED, FP_QV_LIM, FP_RAD_MIN, FP_UI_LIM,
-    FP_UMAX_ACC, FP_XV_MAX, FSC_DV, FSC_DVMS, FSC_EQ_FADE, FSC_EQ_FD, FSC_FDMAX, FSC_INC, FSC_KFF, FSC_QV,
-    FSC_RAD, FSC_U, FSC_UI, FSC_XV, FS_DV, FS_DVMS, FS_FDP, FS_FDR, FS_KFF, FS_STARTED, FS_XVR, N_FULL_IN,
+    FK_C_KSX, FK_C_LEAD, FK_EQ_C_GND, FK_EQ_C_REL, FK_EQ_D_END, FK_EQ_D_OFF, FK_EQ_D_ON, FK_EQ_KFD, FK_EQ_KFV,
+    FK_EQ_K_END, FK_EQ_K_REL, FK_EQ_V_OFF, FK_EQ_V_ON, FK_G_AD, FK_KD, FK_KFF0, FK_KI, FK_KP, FP_A_MS,
+    FP_C_FF, FP_C_LEAK, FP_C_RATE, FP_C_TRIM, FP_DVMS_FLOOR, FP_DV_LIM, FP_EQ_FD_LIM, FP_EQ_ON, FP_EQ_ONE,
+    FP_FD_MAX, FP_INC_LIM, FP_INV_KC, FP_KF, FP_KFF_HI, FP_KFF_LO, FP_KINVF, FP_KPL, FP_ONE, FP_PRED,
+    FP_QV_LIM, FP_RAD_MIN, FP_UI_LIM, FP_UMAX_ACC, FP_XV_MAX, FSC_DV, FSC_DVMS, FSC_EQ_FADE, FSC_EQ_FD,
+    FSC_FDMAX, FSC_INC, FSC_KFF, FSC_QV, FSC_RAD, FSC_U, FSC_UI, FSC_XV, FS_DV, FS_DVMS, FS_FDP, FS_FDR,
+    FS_KFF, FS_STARTED, FS_XVR, N_FULL_IN,
 )
 from firmware_model.fixed.lut import (
     FLAG_BAD_INPUT, FLAG_DIV_ZERO, FLAG_OVERFLOW, bit_length, gl_mac_pair, gl_partial_sum_leaves, isqrt_rem,
@@ -37,11 +38,11 @@ from firmware_model.force_loop import (
 )
 
 #: sha256 of the format table it was generated from (codegen.table_digest)
-TABLE_SHA256 = '66e7f1677e538591c68b2502136ebcbfc8ea1306b9378ec321d97e02e8c933fb'
+TABLE_SHA256 = '44e67f3896f8220a104fc02ddd77025a1a4e600c0a9f0d8651de0f48749a1b21'
 #: the format codes (fc) every specialised op was written for
 FC_CODES = (65835, 65835, 65835, 65835, 65831, 82146, 82656, 82656, 77046, 68376, 70416, 79596, 77046, 80106, 83166, 73490, 69906, 69906, 77059, 72469, 65798, 73986, 72973, 72963, 73986, 73990, 75020, 73986, 82180, 82186, 73986, 73986, 73986, 82701, 77069, 77061, 73477, 76040, 75530, 88327, 76551, 89334, 87805, 75531, 75531, 80163, 70947, 70939, 85255, 72967, 72963, 77571, 71961, 76053, 76053, 76053, 76075, 76077, 76041,)
 #: the format codes (ffc) every specialised op was written for
-FFC_CODES = (65835, 65835, 65831, 65839, 65835, 70939, 80106, 83166, 85255, 77059, 72469, 84247, 79657, 76041, 72964, 84696, 84696, 87756, 83676, 86736, 94896, 85206, 69396, 68886, 73476, 69396, 66336, 66846, 80616, 67866, 74496, 65837, 65831, 64807, 65833, 73005, 66861, 79611, 70939, 70939, 78111, 69919, 69921, 72965, 76551, 71451, 76569, 80155, 80155, 79135, 80159, 70431, 86271, 86271, 79611, 76037, 76039, 76036, 76034, 72966, 79107, 79093, 79095, 82713, 64844, 67917, 67917, 58701, 67917, 67917, 88790, 79086, 71979, 67371, 81177, 81157, 81159, 81156, 73476, 65835, 65835, 65837, 65836, 65837, 65836, 65828, 65830, 65828, 64804, 65830, 64294, 82670, 82670, 73986, 73986, 73986, 73986, 73986, 65794, 77047, 77047, 76536, 77095, 68901, 77097, 77099,)
+FFC_CODES = (65835, 65835, 65831, 65839, 65835, 70939, 80106, 83166, 85255, 77059, 72469, 84247, 79657, 76041, 72964, 84696, 84696, 87756, 83676, 86736, 94896, 85206, 69396, 68886, 73476, 69396, 66336, 66846, 80616, 67866, 74496, 65837, 65831, 64807, 65833, 73005, 66861, 79611, 70939, 70939, 78111, 69919, 69921, 72965, 76551, 71451, 76569, 80155, 80155, 79135, 80159, 70431, 86271, 86271, 79611, 76037, 76039, 76036, 76034, 72966, 79107, 79093, 79095, 82713, 64844, 67917, 67917, 58701, 67917, 67917, 88790, 79086, 71979, 67371, 81177, 81157, 81159, 81156, 73476, 65835, 65835, 65837, 65836, 65837, 65836, 65828, 65830, 65828, 64804, 65830, 64294, 82670, 82670, 73986, 73986, 73986, 73986, 73986, 65794, 77047, 77047, 76536, 77095, 68901, 77097, 77099, 75516, 65836, 75560,)
 #: table constants taken as literals: (array, index, value)
 ASSUMED = (('fpc', 22, 2), ('pc', 16, 6), ('pc', 17, 2),)
 D_E = 4  # as in the kernel module
@@ -1871,31 +1872,77 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
             add_s13_10_s20_22_s21_22_p01_137_s = (add_s13_10_s20_22_s21_22_p01_137_a << 12) + equivalent_116_eq
             add_s13_10_s20_22_s21_22_p01_137_ret = add_s13_10_s20_22_s21_22_p01_137_s
             equivalent_116_fs = add_s13_10_s20_22_s21_22_p01_137_ret
-            _sat_138_lim = fpc[FP_EQ_FD_LIM]
-            if equivalent_116_fs > _sat_138_lim:
-                status[FSC_EQ_FD] += 1
-                _sat_138_ret = _sat_138_lim
-            elif equivalent_116_fs < -_sat_138_lim:
-                status[FSC_EQ_FD] += 1
-                _sat_138_ret = -_sat_138_lim
+            equivalent_116_x = 0
+            if equivalent_116_ad > fkc[c, FK_EQ_D_END]:
+                sub_u22_0_u18_0_u22_0_p10_138_b = fkc[c, FK_EQ_D_END]
+                if sub_u22_0_u18_0_u22_0_p10_138_b > 262143:
+                    status[0] |= FLAG_BAD_INPUT
+                    sub_u22_0_u18_0_u22_0_p10_138_b = 262143
+                elif sub_u22_0_u18_0_u22_0_p10_138_b < 0:
+                    status[0] |= FLAG_BAD_INPUT
+                    sub_u22_0_u18_0_u22_0_p10_138_b = 0
+                sub_u22_0_u18_0_u22_0_p10_138_s = equivalent_116_ad - sub_u22_0_u18_0_u22_0_p10_138_b
+                if sub_u22_0_u18_0_u22_0_p10_138_s < 0:
+                    status[0] |= FLAG_OVERFLOW
+                    sub_u22_0_u18_0_u22_0_p10_138_s = 0
+                sub_u22_0_u18_0_u22_0_p10_138_ret = sub_u22_0_u18_0_u22_0_p10_138_s
+                equivalent_116_x = sub_u22_0_u18_0_u22_0_p10_138_ret
+            mul_um2_19_u22_0_u20_19_139_a = fkc[c, FK_EQ_K_END]
+            mul_um2_19_u22_0_u20_19_139_b = equivalent_116_x
+            if mul_um2_19_u22_0_u20_19_139_a > 131071:
+                status[0] |= FLAG_BAD_INPUT
+                mul_um2_19_u22_0_u20_19_139_a = 131071
+            elif mul_um2_19_u22_0_u20_19_139_a < 0:
+                status[0] |= FLAG_BAD_INPUT
+                mul_um2_19_u22_0_u20_19_139_a = 0
+            if mul_um2_19_u22_0_u20_19_139_b > 4194303:
+                status[0] |= FLAG_BAD_INPUT
+                mul_um2_19_u22_0_u20_19_139_b = 4194303
+            elif mul_um2_19_u22_0_u20_19_139_b < 0:
+                status[0] |= FLAG_BAD_INPUT
+                mul_um2_19_u22_0_u20_19_139_b = 0
+            mul_um2_19_u22_0_u20_19_139_p = mul_um2_19_u22_0_u20_19_139_a * mul_um2_19_u22_0_u20_19_139_b
+            mul_um2_19_u22_0_u20_19_139_ret = mul_um2_19_u22_0_u20_19_139_p
+            equivalent_116_st = mul_um2_19_u22_0_u20_19_139_ret
+            if equivalent_116_d > 0:
+                sub_s21_22_u20_19_s21_22_p11_140_s = equivalent_116_fs - (equivalent_116_st << 3)
+                if sub_s21_22_u20_19_s21_22_p11_140_s < -8796093022208:
+                    status[0] |= FLAG_OVERFLOW
+                    sub_s21_22_u20_19_s21_22_p11_140_s = -8796093022208
+                sub_s21_22_u20_19_s21_22_p11_140_ret = sub_s21_22_u20_19_s21_22_p11_140_s
+                equivalent_116_fs = sub_s21_22_u20_19_s21_22_p11_140_ret
             else:
-                _sat_138_ret = equivalent_116_fs
-            resize_s21_22_s13_10_139_r = _sat_138_ret
-            if resize_s21_22_s13_10_139_r > 8796093022207:
+                add_s21_22_u20_19_s21_22_p11_141_s = equivalent_116_fs + (equivalent_116_st << 3)
+                if add_s21_22_u20_19_s21_22_p11_141_s > 8796093022207:
+                    status[0] |= FLAG_OVERFLOW
+                    add_s21_22_u20_19_s21_22_p11_141_s = 8796093022207
+                add_s21_22_u20_19_s21_22_p11_141_ret = add_s21_22_u20_19_s21_22_p11_141_s
+                equivalent_116_fs = add_s21_22_u20_19_s21_22_p11_141_ret
+            _sat_142_lim = fpc[FP_EQ_FD_LIM]
+            if equivalent_116_fs > _sat_142_lim:
+                status[FSC_EQ_FD] += 1
+                _sat_142_ret = _sat_142_lim
+            elif equivalent_116_fs < -_sat_142_lim:
+                status[FSC_EQ_FD] += 1
+                _sat_142_ret = -_sat_142_lim
+            else:
+                _sat_142_ret = equivalent_116_fs
+            resize_s21_22_s13_10_143_r = _sat_142_ret
+            if resize_s21_22_s13_10_143_r > 8796093022207:
                 status[0] |= FLAG_BAD_INPUT
-                resize_s21_22_s13_10_139_r = 8796093022207
-            elif resize_s21_22_s13_10_139_r < -8796093022208:
+                resize_s21_22_s13_10_143_r = 8796093022207
+            elif resize_s21_22_s13_10_143_r < -8796093022208:
                 status[0] |= FLAG_BAD_INPUT
-                resize_s21_22_s13_10_139_r = -8796093022208
-            resize_s21_22_s13_10_139_r = resize_s21_22_s13_10_139_r + 2048 >> 12
-            if resize_s21_22_s13_10_139_r > 8388607:
+                resize_s21_22_s13_10_143_r = -8796093022208
+            resize_s21_22_s13_10_143_r = resize_s21_22_s13_10_143_r + 2048 >> 12
+            if resize_s21_22_s13_10_143_r > 8388607:
                 status[0] |= FLAG_OVERFLOW
-                resize_s21_22_s13_10_139_r = 8388607
-            elif resize_s21_22_s13_10_139_r < -8388608:
+                resize_s21_22_s13_10_143_r = 8388607
+            elif resize_s21_22_s13_10_143_r < -8388608:
                 status[0] |= FLAG_OVERFLOW
-                resize_s21_22_s13_10_139_r = -8388608
-            resize_s21_22_s13_10_139_ret = resize_s21_22_s13_10_139_r
-            equivalent_116_fdn = resize_s21_22_s13_10_139_ret
+                resize_s21_22_s13_10_143_r = -8388608
+            resize_s21_22_s13_10_143_ret = resize_s21_22_s13_10_143_r
+            equivalent_116_fdn = resize_s21_22_s13_10_143_ret
             fint[c, FI_EQ_D] = equivalent_116_d
             fint[c, FI_EQ_DD] = equivalent_116_dd
             fint[c, FI_EQ_FADE_D] = equivalent_116_fdd
@@ -1910,488 +1957,452 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         fint[c, FI_XV] = sfull[c, 6]
         if fstate[c, FS_STARTED] == 0:
             fstate[c, FS_KFF] = fkc[c, FK_KFF0]
-        _sat_142_lim = fpc[FP_FD_MAX]
-        if fd > _sat_142_lim:
+        _sat_146_lim = fpc[FP_FD_MAX]
+        if fd > _sat_146_lim:
             status[FSC_FDMAX] += 1
-            _sat_142_ret = _sat_142_lim
-        elif fd < -_sat_142_lim:
+            _sat_146_ret = _sat_146_lim
+        elif fd < -_sat_146_lim:
             status[FSC_FDMAX] += 1
-            _sat_142_ret = -_sat_142_lim
+            _sat_146_ret = -_sat_146_lim
         else:
-            _sat_142_ret = fd
-        resize_s13_10_s13_10_143_r = _sat_142_ret
-        if resize_s13_10_s13_10_143_r > 8388607:
+            _sat_146_ret = fd
+        resize_s13_10_s13_10_147_r = _sat_146_ret
+        if resize_s13_10_s13_10_147_r > 8388607:
             status[0] |= FLAG_BAD_INPUT
-            resize_s13_10_s13_10_143_r = 8388607
-        elif resize_s13_10_s13_10_143_r < -8388608:
+            resize_s13_10_s13_10_147_r = 8388607
+        elif resize_s13_10_s13_10_147_r < -8388608:
             status[0] |= FLAG_BAD_INPUT
-            resize_s13_10_s13_10_143_r = -8388608
-        resize_s13_10_s13_10_143_ret = resize_s13_10_s13_10_143_r
-        predict_141_fdc = resize_s13_10_s13_10_143_ret
-        sub_s21_0_s21_0_s22_0_144_a = sfull[c, 1]
-        sub_s21_0_s21_0_s22_0_144_b = sfull[c, 3]
-        if sub_s21_0_s21_0_s22_0_144_a > 2097151:
+            resize_s13_10_s13_10_147_r = -8388608
+        resize_s13_10_s13_10_147_ret = resize_s13_10_s13_10_147_r
+        predict_145_fdc = resize_s13_10_s13_10_147_ret
+        sub_s21_0_s21_0_s22_0_148_a = sfull[c, 1]
+        sub_s21_0_s21_0_s22_0_148_b = sfull[c, 3]
+        if sub_s21_0_s21_0_s22_0_148_a > 2097151:
             status[0] |= FLAG_BAD_INPUT
-            sub_s21_0_s21_0_s22_0_144_a = 2097151
-        elif sub_s21_0_s21_0_s22_0_144_a < -2097152:
+            sub_s21_0_s21_0_s22_0_148_a = 2097151
+        elif sub_s21_0_s21_0_s22_0_148_a < -2097152:
             status[0] |= FLAG_BAD_INPUT
-            sub_s21_0_s21_0_s22_0_144_a = -2097152
-        if sub_s21_0_s21_0_s22_0_144_b > 2097151:
+            sub_s21_0_s21_0_s22_0_148_a = -2097152
+        if sub_s21_0_s21_0_s22_0_148_b > 2097151:
             status[0] |= FLAG_BAD_INPUT
-            sub_s21_0_s21_0_s22_0_144_b = 2097151
-        elif sub_s21_0_s21_0_s22_0_144_b < -2097152:
+            sub_s21_0_s21_0_s22_0_148_b = 2097151
+        elif sub_s21_0_s21_0_s22_0_148_b < -2097152:
             status[0] |= FLAG_BAD_INPUT
-            sub_s21_0_s21_0_s22_0_144_b = -2097152
-        sub_s21_0_s21_0_s22_0_144_s = sub_s21_0_s21_0_s22_0_144_a - sub_s21_0_s21_0_s22_0_144_b
-        sub_s21_0_s21_0_s22_0_144_ret = sub_s21_0_s21_0_s22_0_144_s
-        predict_141_dvw = sub_s21_0_s21_0_s22_0_144_ret
-        _sat_145_lim = fpc[FP_DV_LIM]
-        if predict_141_dvw > _sat_145_lim:
+            sub_s21_0_s21_0_s22_0_148_b = -2097152
+        sub_s21_0_s21_0_s22_0_148_s = sub_s21_0_s21_0_s22_0_148_a - sub_s21_0_s21_0_s22_0_148_b
+        sub_s21_0_s21_0_s22_0_148_ret = sub_s21_0_s21_0_s22_0_148_s
+        predict_145_dvw = sub_s21_0_s21_0_s22_0_148_ret
+        _sat_149_lim = fpc[FP_DV_LIM]
+        if predict_145_dvw > _sat_149_lim:
             status[FSC_DV] += 1
-            _sat_145_ret = _sat_145_lim
-        elif predict_141_dvw < -_sat_145_lim:
+            _sat_149_ret = _sat_149_lim
+        elif predict_145_dvw < -_sat_149_lim:
             status[FSC_DV] += 1
-            _sat_145_ret = -_sat_145_lim
+            _sat_149_ret = -_sat_149_lim
         else:
-            _sat_145_ret = predict_141_dvw
-        resize_s22_0_s19_0_146_r = _sat_145_ret
-        if resize_s22_0_s19_0_146_r > 4194303:
+            _sat_149_ret = predict_145_dvw
+        resize_s22_0_s19_0_150_r = _sat_149_ret
+        if resize_s22_0_s19_0_150_r > 4194303:
             status[0] |= FLAG_BAD_INPUT
-            resize_s22_0_s19_0_146_r = 4194303
-        elif resize_s22_0_s19_0_146_r < -4194304:
+            resize_s22_0_s19_0_150_r = 4194303
+        elif resize_s22_0_s19_0_150_r < -4194304:
             status[0] |= FLAG_BAD_INPUT
-            resize_s22_0_s19_0_146_r = -4194304
-        if resize_s22_0_s19_0_146_r > 524287:
+            resize_s22_0_s19_0_150_r = -4194304
+        if resize_s22_0_s19_0_150_r > 524287:
             status[0] |= FLAG_OVERFLOW
-            resize_s22_0_s19_0_146_r = 524287
-        elif resize_s22_0_s19_0_146_r < -524288:
+            resize_s22_0_s19_0_150_r = 524287
+        elif resize_s22_0_s19_0_150_r < -524288:
             status[0] |= FLAG_OVERFLOW
-            resize_s22_0_s19_0_146_r = -524288
-        resize_s22_0_s19_0_146_ret = resize_s22_0_s19_0_146_r
-        predict_141_dv = resize_s22_0_s19_0_146_ret
-        resize_s19_0_s19_m2_p1_147_r = predict_141_dv
-        resize_s19_0_s19_m2_p1_147_r = resize_s19_0_s19_m2_p1_147_r + 2 >> 2
-        if resize_s19_0_s19_m2_p1_147_r > 131071:
+            resize_s22_0_s19_0_150_r = -524288
+        resize_s22_0_s19_0_150_ret = resize_s22_0_s19_0_150_r
+        predict_145_dv = resize_s22_0_s19_0_150_ret
+        resize_s19_0_s19_m2_p1_151_r = predict_145_dv
+        resize_s19_0_s19_m2_p1_151_r = resize_s19_0_s19_m2_p1_151_r + 2 >> 2
+        if resize_s19_0_s19_m2_p1_151_r > 131071:
             status[0] |= FLAG_OVERFLOW
-            resize_s19_0_s19_m2_p1_147_r = 131071
-        resize_s19_0_s19_m2_p1_147_ret = resize_s19_0_s19_m2_p1_147_r
-        predict_141_dvb = resize_s19_0_s19_m2_p1_147_ret
+            resize_s19_0_s19_m2_p1_151_r = 131071
+        resize_s19_0_s19_m2_p1_151_ret = resize_s19_0_s19_m2_p1_151_r
+        predict_145_dvb = resize_s19_0_s19_m2_p1_151_ret
         if fstate[c, FS_STARTED] == 0:
-            fstate[c, FS_FDR] = predict_141_fdc
-            fstate[c, FS_DV] = predict_141_dv
-            resize_s13_10_s15_8_p1_148_r = predict_141_fdc
-            resize_s13_10_s15_8_p1_148_r = resize_s13_10_s15_8_p1_148_r + 2 >> 2
-            resize_s13_10_s15_8_p1_148_ret = resize_s13_10_s15_8_p1_148_r
-            fstate[c, FS_FDP] = resize_s13_10_s15_8_p1_148_ret
+            fstate[c, FS_FDR] = predict_145_fdc
+            fstate[c, FS_DV] = predict_145_dv
+            resize_s13_10_s15_8_p1_152_r = predict_145_fdc
+            resize_s13_10_s15_8_p1_152_r = resize_s13_10_s15_8_p1_152_r + 2 >> 2
+            resize_s13_10_s15_8_p1_152_ret = resize_s13_10_s15_8_p1_152_r
+            fstate[c, FS_FDP] = resize_s13_10_s15_8_p1_152_ret
             fstate[c, FS_XVR] = 0
             fstate[c, FS_STARTED] = 1
-        sub_s13_10_s13_10_s13_10_p10_149_b = fstate[c, FS_FDR]
-        if sub_s13_10_s13_10_s13_10_p10_149_b > 8388607:
+        sub_s13_10_s13_10_s13_10_p10_153_b = fstate[c, FS_FDR]
+        if sub_s13_10_s13_10_s13_10_p10_153_b > 8388607:
             status[0] |= FLAG_BAD_INPUT
-            sub_s13_10_s13_10_s13_10_p10_149_b = 8388607
-        elif sub_s13_10_s13_10_s13_10_p10_149_b < -8388608:
+            sub_s13_10_s13_10_s13_10_p10_153_b = 8388607
+        elif sub_s13_10_s13_10_s13_10_p10_153_b < -8388608:
             status[0] |= FLAG_BAD_INPUT
-            sub_s13_10_s13_10_s13_10_p10_149_b = -8388608
-        sub_s13_10_s13_10_s13_10_p10_149_s = predict_141_fdc - sub_s13_10_s13_10_s13_10_p10_149_b
-        if sub_s13_10_s13_10_s13_10_p10_149_s > 8388607:
+            sub_s13_10_s13_10_s13_10_p10_153_b = -8388608
+        sub_s13_10_s13_10_s13_10_p10_153_s = predict_145_fdc - sub_s13_10_s13_10_s13_10_p10_153_b
+        if sub_s13_10_s13_10_s13_10_p10_153_s > 8388607:
             status[0] |= FLAG_OVERFLOW
-            sub_s13_10_s13_10_s13_10_p10_149_s = 8388607
-        elif sub_s13_10_s13_10_s13_10_p10_149_s < -8388608:
+            sub_s13_10_s13_10_s13_10_p10_153_s = 8388607
+        elif sub_s13_10_s13_10_s13_10_p10_153_s < -8388608:
             status[0] |= FLAG_OVERFLOW
-            sub_s13_10_s13_10_s13_10_p10_149_s = -8388608
-        sub_s13_10_s13_10_s13_10_p10_149_ret = sub_s13_10_s13_10_s13_10_p10_149_s
-        predict_141_dfr = sub_s13_10_s13_10_s13_10_p10_149_ret
-        mul_u2_14_s13_10_s15_24_p01_150_a = fpc[FP_PRED]
-        if mul_u2_14_s13_10_s15_24_p01_150_a > 65535:
+            sub_s13_10_s13_10_s13_10_p10_153_s = -8388608
+        sub_s13_10_s13_10_s13_10_p10_153_ret = sub_s13_10_s13_10_s13_10_p10_153_s
+        predict_145_dfr = sub_s13_10_s13_10_s13_10_p10_153_ret
+        mul_u2_14_s13_10_s15_24_p01_154_a = fpc[FP_PRED]
+        if mul_u2_14_s13_10_s15_24_p01_154_a > 65535:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_14_s13_10_s15_24_p01_150_a = 65535
-        elif mul_u2_14_s13_10_s15_24_p01_150_a < 0:
+            mul_u2_14_s13_10_s15_24_p01_154_a = 65535
+        elif mul_u2_14_s13_10_s15_24_p01_154_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_14_s13_10_s15_24_p01_150_a = 0
-        mul_u2_14_s13_10_s15_24_p01_150_p = mul_u2_14_s13_10_s15_24_p01_150_a * predict_141_dfr
-        mul_u2_14_s13_10_s15_24_p01_150_ret = mul_u2_14_s13_10_s15_24_p01_150_p
-        predict_141_pdf = mul_u2_14_s13_10_s15_24_p01_150_ret
-        add_s13_10_s15_24_s15_8_p11_151_s = (predict_141_fdc << 14) + predict_141_pdf
-        add_s13_10_s15_24_s15_8_p11_151_s = add_s13_10_s15_24_s15_8_p11_151_s + 32768 >> 16
-        if add_s13_10_s15_24_s15_8_p11_151_s > 8388607:
+            mul_u2_14_s13_10_s15_24_p01_154_a = 0
+        mul_u2_14_s13_10_s15_24_p01_154_p = mul_u2_14_s13_10_s15_24_p01_154_a * predict_145_dfr
+        mul_u2_14_s13_10_s15_24_p01_154_ret = mul_u2_14_s13_10_s15_24_p01_154_p
+        predict_145_pdf = mul_u2_14_s13_10_s15_24_p01_154_ret
+        add_s13_10_s15_24_s15_8_p11_155_s = (predict_145_fdc << 14) + predict_145_pdf
+        add_s13_10_s15_24_s15_8_p11_155_s = add_s13_10_s15_24_s15_8_p11_155_s + 32768 >> 16
+        if add_s13_10_s15_24_s15_8_p11_155_s > 8388607:
             status[0] |= FLAG_OVERFLOW
-            add_s13_10_s15_24_s15_8_p11_151_s = 8388607
-        elif add_s13_10_s15_24_s15_8_p11_151_s < -8388608:
+            add_s13_10_s15_24_s15_8_p11_155_s = 8388607
+        elif add_s13_10_s15_24_s15_8_p11_155_s < -8388608:
             status[0] |= FLAG_OVERFLOW
-            add_s13_10_s15_24_s15_8_p11_151_s = -8388608
-        add_s13_10_s15_24_s15_8_p11_151_ret = add_s13_10_s15_24_s15_8_p11_151_s
-        predict_141_fdp = add_s13_10_s15_24_s15_8_p11_151_ret
-        sub_s15_8_s15_8_s16_8_p10_152_b = fstate[c, FS_FDP]
-        if sub_s15_8_s15_8_s16_8_p10_152_b > 8388607:
+            add_s13_10_s15_24_s15_8_p11_155_s = -8388608
+        add_s13_10_s15_24_s15_8_p11_155_ret = add_s13_10_s15_24_s15_8_p11_155_s
+        predict_145_fdp = add_s13_10_s15_24_s15_8_p11_155_ret
+        sub_s15_8_s15_8_s16_8_p10_156_b = fstate[c, FS_FDP]
+        if sub_s15_8_s15_8_s16_8_p10_156_b > 8388607:
             status[0] |= FLAG_BAD_INPUT
-            sub_s15_8_s15_8_s16_8_p10_152_b = 8388607
-        elif sub_s15_8_s15_8_s16_8_p10_152_b < -8388608:
+            sub_s15_8_s15_8_s16_8_p10_156_b = 8388607
+        elif sub_s15_8_s15_8_s16_8_p10_156_b < -8388608:
             status[0] |= FLAG_BAD_INPUT
-            sub_s15_8_s15_8_s16_8_p10_152_b = -8388608
-        sub_s15_8_s15_8_s16_8_p10_152_s = predict_141_fdp - sub_s15_8_s15_8_s16_8_p10_152_b
-        sub_s15_8_s15_8_s16_8_p10_152_ret = sub_s15_8_s15_8_s16_8_p10_152_s
-        predict_141_dfd = sub_s15_8_s15_8_s16_8_p10_152_ret
-        sub_s19_0_s19_0_s20_0_p10_153_b = fstate[c, FS_DV]
-        if sub_s19_0_s19_0_s20_0_p10_153_b > 524287:
+            sub_s15_8_s15_8_s16_8_p10_156_b = -8388608
+        sub_s15_8_s15_8_s16_8_p10_156_s = predict_145_fdp - sub_s15_8_s15_8_s16_8_p10_156_b
+        sub_s15_8_s15_8_s16_8_p10_156_ret = sub_s15_8_s15_8_s16_8_p10_156_s
+        predict_145_dfd = sub_s15_8_s15_8_s16_8_p10_156_ret
+        sub_s19_0_s19_0_s20_0_p10_157_b = fstate[c, FS_DV]
+        if sub_s19_0_s19_0_s20_0_p10_157_b > 524287:
             status[0] |= FLAG_BAD_INPUT
-            sub_s19_0_s19_0_s20_0_p10_153_b = 524287
-        elif sub_s19_0_s19_0_s20_0_p10_153_b < -524288:
+            sub_s19_0_s19_0_s20_0_p10_157_b = 524287
+        elif sub_s19_0_s19_0_s20_0_p10_157_b < -524288:
             status[0] |= FLAG_BAD_INPUT
-            sub_s19_0_s19_0_s20_0_p10_153_b = -524288
-        sub_s19_0_s19_0_s20_0_p10_153_s = predict_141_dv - sub_s19_0_s19_0_s20_0_p10_153_b
-        sub_s19_0_s19_0_s20_0_p10_153_ret = sub_s19_0_s19_0_s20_0_p10_153_s
-        predict_141_ddv = sub_s19_0_s19_0_s20_0_p10_153_ret
-        mul_u2_14_s20_0_s22_14_p01_154_a = fpc[FP_PRED]
-        if mul_u2_14_s20_0_s22_14_p01_154_a > 65535:
+            sub_s19_0_s19_0_s20_0_p10_157_b = -524288
+        sub_s19_0_s19_0_s20_0_p10_157_s = predict_145_dv - sub_s19_0_s19_0_s20_0_p10_157_b
+        sub_s19_0_s19_0_s20_0_p10_157_ret = sub_s19_0_s19_0_s20_0_p10_157_s
+        predict_145_ddv = sub_s19_0_s19_0_s20_0_p10_157_ret
+        mul_u2_14_s20_0_s22_14_p01_158_a = fpc[FP_PRED]
+        if mul_u2_14_s20_0_s22_14_p01_158_a > 65535:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_14_s20_0_s22_14_p01_154_a = 65535
-        elif mul_u2_14_s20_0_s22_14_p01_154_a < 0:
+            mul_u2_14_s20_0_s22_14_p01_158_a = 65535
+        elif mul_u2_14_s20_0_s22_14_p01_158_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_14_s20_0_s22_14_p01_154_a = 0
-        mul_u2_14_s20_0_s22_14_p01_154_p = mul_u2_14_s20_0_s22_14_p01_154_a * predict_141_ddv
-        mul_u2_14_s20_0_s22_14_p01_154_ret = mul_u2_14_s20_0_s22_14_p01_154_p
-        predict_141_pdv = mul_u2_14_s20_0_s22_14_p01_154_ret
-        add_s19_0_s22_14_s22_2_p11_155_s = (predict_141_dv << 14) + predict_141_pdv
-        add_s19_0_s22_14_s22_2_p11_155_s = add_s19_0_s22_14_s22_2_p11_155_s + 2048 >> 12
-        if add_s19_0_s22_14_s22_2_p11_155_s > 16777215:
+            mul_u2_14_s20_0_s22_14_p01_158_a = 0
+        mul_u2_14_s20_0_s22_14_p01_158_p = mul_u2_14_s20_0_s22_14_p01_158_a * predict_145_ddv
+        mul_u2_14_s20_0_s22_14_p01_158_ret = mul_u2_14_s20_0_s22_14_p01_158_p
+        predict_145_pdv = mul_u2_14_s20_0_s22_14_p01_158_ret
+        add_s19_0_s22_14_s22_2_p11_159_s = (predict_145_dv << 14) + predict_145_pdv
+        add_s19_0_s22_14_s22_2_p11_159_s = add_s19_0_s22_14_s22_2_p11_159_s + 2048 >> 12
+        if add_s19_0_s22_14_s22_2_p11_159_s > 16777215:
             status[0] |= FLAG_OVERFLOW
-            add_s19_0_s22_14_s22_2_p11_155_s = 16777215
-        elif add_s19_0_s22_14_s22_2_p11_155_s < -16777216:
+            add_s19_0_s22_14_s22_2_p11_159_s = 16777215
+        elif add_s19_0_s22_14_s22_2_p11_159_s < -16777216:
             status[0] |= FLAG_OVERFLOW
-            add_s19_0_s22_14_s22_2_p11_155_s = -16777216
-        add_s19_0_s22_14_s22_2_p11_155_ret = add_s19_0_s22_14_s22_2_p11_155_s
-        predict_141_dvp = add_s19_0_s22_14_s22_2_p11_155_ret
-        mul_um24_41_s22_2_sm3_27_p01_156_a = fpc[FP_C_FF]
-        if mul_um24_41_s22_2_sm3_27_p01_156_a > 131071:
+            add_s19_0_s22_14_s22_2_p11_159_s = -16777216
+        add_s19_0_s22_14_s22_2_p11_159_ret = add_s19_0_s22_14_s22_2_p11_159_s
+        predict_145_dvp = add_s19_0_s22_14_s22_2_p11_159_ret
+        mul_um24_41_s22_2_sm3_27_p01_160_a = fpc[FP_C_FF]
+        if mul_um24_41_s22_2_sm3_27_p01_160_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um24_41_s22_2_sm3_27_p01_156_a = 131071
-        elif mul_um24_41_s22_2_sm3_27_p01_156_a < 0:
+            mul_um24_41_s22_2_sm3_27_p01_160_a = 131071
+        elif mul_um24_41_s22_2_sm3_27_p01_160_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um24_41_s22_2_sm3_27_p01_156_a = 0
-        mul_um24_41_s22_2_sm3_27_p01_156_p = mul_um24_41_s22_2_sm3_27_p01_156_a * predict_141_dvp
-        mul_um24_41_s22_2_sm3_27_p01_156_p = mul_um24_41_s22_2_sm3_27_p01_156_p + 32768 >> 16
-        if mul_um24_41_s22_2_sm3_27_p01_156_p > 16777215:
+            mul_um24_41_s22_2_sm3_27_p01_160_a = 0
+        mul_um24_41_s22_2_sm3_27_p01_160_p = mul_um24_41_s22_2_sm3_27_p01_160_a * predict_145_dvp
+        mul_um24_41_s22_2_sm3_27_p01_160_p = mul_um24_41_s22_2_sm3_27_p01_160_p + 32768 >> 16
+        if mul_um24_41_s22_2_sm3_27_p01_160_p > 16777215:
             status[0] |= FLAG_OVERFLOW
-            mul_um24_41_s22_2_sm3_27_p01_156_p = 16777215
-        elif mul_um24_41_s22_2_sm3_27_p01_156_p < -16777216:
+            mul_um24_41_s22_2_sm3_27_p01_160_p = 16777215
+        elif mul_um24_41_s22_2_sm3_27_p01_160_p < -16777216:
             status[0] |= FLAG_OVERFLOW
-            mul_um24_41_s22_2_sm3_27_p01_156_p = -16777216
-        mul_um24_41_s22_2_sm3_27_p01_156_ret = mul_um24_41_s22_2_sm3_27_p01_156_p
-        predict_141_ff = mul_um24_41_s22_2_sm3_27_p01_156_ret
-        fint[c, FI_FD_C] = predict_141_fdc
-        fint[c, FI_DV] = predict_141_dv
-        fint[c, FI_DV_B] = predict_141_dvb
-        fint[c, FI_DV_P] = predict_141_dvp
-        fint[c, FI_FF] = predict_141_ff
-        fint[c, FI_FD_P] = predict_141_fdp
-        fint[c, FI_DFD] = predict_141_dfd
-        predict_141_ret = (predict_141_fdc, predict_141_dv, predict_141_dvb, predict_141_fdp, predict_141_dfd, predict_141_ff)
-        fixed_inner_140_fdc, fixed_inner_140_dv, fixed_inner_140_dvb, fixed_inner_140_fdp, fixed_inner_140_dfd, fixed_inner_140_ff = predict_141_ret
-        mul_um11_28_s13_10_s3_38_158_a = fpc[FP_KINVF]
-        mul_um11_28_s13_10_s3_38_158_b = fixed_inner_140_fdc
-        if mul_um11_28_s13_10_s3_38_158_a > 131071:
+            mul_um24_41_s22_2_sm3_27_p01_160_p = -16777216
+        mul_um24_41_s22_2_sm3_27_p01_160_ret = mul_um24_41_s22_2_sm3_27_p01_160_p
+        predict_145_ff = mul_um24_41_s22_2_sm3_27_p01_160_ret
+        fint[c, FI_FD_C] = predict_145_fdc
+        fint[c, FI_DV] = predict_145_dv
+        fint[c, FI_DV_B] = predict_145_dvb
+        fint[c, FI_DV_P] = predict_145_dvp
+        fint[c, FI_FF] = predict_145_ff
+        fint[c, FI_FD_P] = predict_145_fdp
+        fint[c, FI_DFD] = predict_145_dfd
+        predict_145_ret = (predict_145_fdc, predict_145_dv, predict_145_dvb, predict_145_fdp, predict_145_dfd, predict_145_ff)
+        fixed_inner_144_fdc, fixed_inner_144_dv, fixed_inner_144_dvb, fixed_inner_144_fdp, fixed_inner_144_dfd, fixed_inner_144_ff = predict_145_ret
+        mul_um11_28_s13_10_s3_38_162_a = fpc[FP_KINVF]
+        mul_um11_28_s13_10_s3_38_162_b = fixed_inner_144_fdc
+        if mul_um11_28_s13_10_s3_38_162_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um11_28_s13_10_s3_38_158_a = 131071
-        elif mul_um11_28_s13_10_s3_38_158_a < 0:
+            mul_um11_28_s13_10_s3_38_162_a = 131071
+        elif mul_um11_28_s13_10_s3_38_162_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um11_28_s13_10_s3_38_158_a = 0
-        if mul_um11_28_s13_10_s3_38_158_b > 8388607:
+            mul_um11_28_s13_10_s3_38_162_a = 0
+        if mul_um11_28_s13_10_s3_38_162_b > 8388607:
             status[0] |= FLAG_BAD_INPUT
-            mul_um11_28_s13_10_s3_38_158_b = 8388607
-        elif mul_um11_28_s13_10_s3_38_158_b < -8388608:
+            mul_um11_28_s13_10_s3_38_162_b = 8388607
+        elif mul_um11_28_s13_10_s3_38_162_b < -8388608:
             status[0] |= FLAG_BAD_INPUT
-            mul_um11_28_s13_10_s3_38_158_b = -8388608
-        mul_um11_28_s13_10_s3_38_158_p = mul_um11_28_s13_10_s3_38_158_a * mul_um11_28_s13_10_s3_38_158_b
-        mul_um11_28_s13_10_s3_38_158_ret = mul_um11_28_s13_10_s3_38_158_p
-        trim_157_e1 = mul_um11_28_s13_10_s3_38_158_ret
-        mul_um17_34_s19_0_s3_38_159_a = fpc[FP_KF]
-        mul_um17_34_s19_0_s3_38_159_b = sfull[c, 4]
-        if mul_um17_34_s19_0_s3_38_159_a > 131071:
+            mul_um11_28_s13_10_s3_38_162_b = -8388608
+        mul_um11_28_s13_10_s3_38_162_p = mul_um11_28_s13_10_s3_38_162_a * mul_um11_28_s13_10_s3_38_162_b
+        mul_um11_28_s13_10_s3_38_162_ret = mul_um11_28_s13_10_s3_38_162_p
+        trim_161_e1 = mul_um11_28_s13_10_s3_38_162_ret
+        mul_um17_34_s19_0_s3_38_163_a = fpc[FP_KF]
+        mul_um17_34_s19_0_s3_38_163_b = sfull[c, 4]
+        if mul_um17_34_s19_0_s3_38_163_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um17_34_s19_0_s3_38_159_a = 131071
-        elif mul_um17_34_s19_0_s3_38_159_a < 0:
+            mul_um17_34_s19_0_s3_38_163_a = 131071
+        elif mul_um17_34_s19_0_s3_38_163_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um17_34_s19_0_s3_38_159_a = 0
-        if mul_um17_34_s19_0_s3_38_159_b > 524287:
+            mul_um17_34_s19_0_s3_38_163_a = 0
+        if mul_um17_34_s19_0_s3_38_163_b > 524287:
             status[0] |= FLAG_BAD_INPUT
-            mul_um17_34_s19_0_s3_38_159_b = 524287
-        elif mul_um17_34_s19_0_s3_38_159_b < -524288:
+            mul_um17_34_s19_0_s3_38_163_b = 524287
+        elif mul_um17_34_s19_0_s3_38_163_b < -524288:
             status[0] |= FLAG_BAD_INPUT
-            mul_um17_34_s19_0_s3_38_159_b = -524288
-        mul_um17_34_s19_0_s3_38_159_p = mul_um17_34_s19_0_s3_38_159_a * mul_um17_34_s19_0_s3_38_159_b
-        mul_um17_34_s19_0_s3_38_159_p = mul_um17_34_s19_0_s3_38_159_p << 4
-        mul_um17_34_s19_0_s3_38_159_ret = mul_um17_34_s19_0_s3_38_159_p
-        trim_157_e2 = mul_um17_34_s19_0_s3_38_159_ret
-        sub_s3_38_s3_38_s3_38_p11_160_s = trim_157_e1 - trim_157_e2
-        if sub_s3_38_s3_38_s3_38_p11_160_s > 2199023255551:
+            mul_um17_34_s19_0_s3_38_163_b = -524288
+        mul_um17_34_s19_0_s3_38_163_p = mul_um17_34_s19_0_s3_38_163_a * mul_um17_34_s19_0_s3_38_163_b
+        mul_um17_34_s19_0_s3_38_163_p = mul_um17_34_s19_0_s3_38_163_p << 4
+        mul_um17_34_s19_0_s3_38_163_ret = mul_um17_34_s19_0_s3_38_163_p
+        trim_161_e2 = mul_um17_34_s19_0_s3_38_163_ret
+        sub_s3_38_s3_38_s3_38_p11_164_s = trim_161_e1 - trim_161_e2
+        if sub_s3_38_s3_38_s3_38_p11_164_s > 2199023255551:
             status[0] |= FLAG_OVERFLOW
-            sub_s3_38_s3_38_s3_38_p11_160_s = 2199023255551
-        elif sub_s3_38_s3_38_s3_38_p11_160_s < -2199023255552:
+            sub_s3_38_s3_38_s3_38_p11_164_s = 2199023255551
+        elif sub_s3_38_s3_38_s3_38_p11_164_s < -2199023255552:
             status[0] |= FLAG_OVERFLOW
-            sub_s3_38_s3_38_s3_38_p11_160_s = -2199023255552
-        sub_s3_38_s3_38_s3_38_p11_160_ret = sub_s3_38_s3_38_s3_38_p11_160_s
-        resize_s3_38_s2_14_p1_161_r = sub_s3_38_s3_38_s3_38_p11_160_ret
-        resize_s3_38_s2_14_p1_161_r = resize_s3_38_s2_14_p1_161_r + 8388608 >> 24
-        if resize_s3_38_s2_14_p1_161_r > 65535:
+            sub_s3_38_s3_38_s3_38_p11_164_s = -2199023255552
+        sub_s3_38_s3_38_s3_38_p11_164_ret = sub_s3_38_s3_38_s3_38_p11_164_s
+        resize_s3_38_s2_14_p1_165_r = sub_s3_38_s3_38_s3_38_p11_164_ret
+        resize_s3_38_s2_14_p1_165_r = resize_s3_38_s2_14_p1_165_r + 8388608 >> 24
+        if resize_s3_38_s2_14_p1_165_r > 65535:
             status[0] |= FLAG_OVERFLOW
-            resize_s3_38_s2_14_p1_161_r = 65535
-        elif resize_s3_38_s2_14_p1_161_r < -65536:
+            resize_s3_38_s2_14_p1_165_r = 65535
+        elif resize_s3_38_s2_14_p1_165_r < -65536:
             status[0] |= FLAG_OVERFLOW
-            resize_s3_38_s2_14_p1_161_r = -65536
-        resize_s3_38_s2_14_p1_161_ret = resize_s3_38_s2_14_p1_161_r
-        trim_157_ef = resize_s3_38_s2_14_p1_161_ret
-        thist[c, p] = trim_157_ef
-        trim_157_hc = thist[c]
-        trim_157_di, trim_157_dd = glpair_s2_14_s1_22_s10_13_s3_21_s13_11(trim_157_hc, p, tw_int[c], tw_der[c], status)
-        mul_u10_7_s2_14_s12_21_p01_162_a = fkc[c, FK_KP]
-        if mul_u10_7_s2_14_s12_21_p01_162_a > 131071:
+            resize_s3_38_s2_14_p1_165_r = -65536
+        resize_s3_38_s2_14_p1_165_ret = resize_s3_38_s2_14_p1_165_r
+        trim_161_ef = resize_s3_38_s2_14_p1_165_ret
+        thist[c, p] = trim_161_ef
+        trim_161_hc = thist[c]
+        trim_161_di, trim_161_dd = glpair_s2_14_s1_22_s10_13_s3_21_s13_11(trim_161_hc, p, tw_int[c], tw_der[c], status)
+        mul_u10_7_s2_14_s12_21_p01_166_a = fkc[c, FK_KP]
+        if mul_u10_7_s2_14_s12_21_p01_166_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u10_7_s2_14_s12_21_p01_162_a = 131071
-        elif mul_u10_7_s2_14_s12_21_p01_162_a < 0:
+            mul_u10_7_s2_14_s12_21_p01_166_a = 131071
+        elif mul_u10_7_s2_14_s12_21_p01_166_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u10_7_s2_14_s12_21_p01_162_a = 0
-        mul_u10_7_s2_14_s12_21_p01_162_p = mul_u10_7_s2_14_s12_21_p01_162_a * trim_157_ef
-        mul_u10_7_s2_14_s12_21_p01_162_ret = mul_u10_7_s2_14_s12_21_p01_162_p
-        trim_157_up = mul_u10_7_s2_14_s12_21_p01_162_ret
-        mul_u11_6_s3_21_s13_28_163_a = fkc[c, FK_KI]
-        mul_u11_6_s3_21_s13_28_163_b = trim_157_di
-        if mul_u11_6_s3_21_s13_28_163_a > 131071:
+            mul_u10_7_s2_14_s12_21_p01_166_a = 0
+        mul_u10_7_s2_14_s12_21_p01_166_p = mul_u10_7_s2_14_s12_21_p01_166_a * trim_161_ef
+        mul_u10_7_s2_14_s12_21_p01_166_ret = mul_u10_7_s2_14_s12_21_p01_166_p
+        trim_161_up = mul_u10_7_s2_14_s12_21_p01_166_ret
+        mul_u11_6_s3_21_s13_28_167_a = fkc[c, FK_KI]
+        mul_u11_6_s3_21_s13_28_167_b = trim_161_di
+        if mul_u11_6_s3_21_s13_28_167_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u11_6_s3_21_s13_28_163_a = 131071
-        elif mul_u11_6_s3_21_s13_28_163_a < 0:
+            mul_u11_6_s3_21_s13_28_167_a = 131071
+        elif mul_u11_6_s3_21_s13_28_167_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u11_6_s3_21_s13_28_163_a = 0
-        if mul_u11_6_s3_21_s13_28_163_b > 16777215:
+            mul_u11_6_s3_21_s13_28_167_a = 0
+        if mul_u11_6_s3_21_s13_28_167_b > 16777215:
             status[0] |= FLAG_BAD_INPUT
-            mul_u11_6_s3_21_s13_28_163_b = 16777215
-        elif mul_u11_6_s3_21_s13_28_163_b < -16777216:
+            mul_u11_6_s3_21_s13_28_167_b = 16777215
+        elif mul_u11_6_s3_21_s13_28_167_b < -16777216:
             status[0] |= FLAG_BAD_INPUT
-            mul_u11_6_s3_21_s13_28_163_b = -16777216
-        mul_u11_6_s3_21_s13_28_163_p = mul_u11_6_s3_21_s13_28_163_a * mul_u11_6_s3_21_s13_28_163_b
-        if mul_u11_6_s3_21_s13_28_163_p > 1099511627775:
+            mul_u11_6_s3_21_s13_28_167_b = -16777216
+        mul_u11_6_s3_21_s13_28_167_p = mul_u11_6_s3_21_s13_28_167_a * mul_u11_6_s3_21_s13_28_167_b
+        if mul_u11_6_s3_21_s13_28_167_p > 1099511627775:
             status[0] |= FLAG_OVERFLOW
-            mul_u11_6_s3_21_s13_28_163_p = 2199023255551
-        elif mul_u11_6_s3_21_s13_28_163_p < -1099511627776:
+            mul_u11_6_s3_21_s13_28_167_p = 2199023255551
+        elif mul_u11_6_s3_21_s13_28_167_p < -1099511627776:
             status[0] |= FLAG_OVERFLOW
-            mul_u11_6_s3_21_s13_28_163_p = -2199023255552
+            mul_u11_6_s3_21_s13_28_167_p = -2199023255552
         else:
-            mul_u11_6_s3_21_s13_28_163_p = mul_u11_6_s3_21_s13_28_163_p << 1
-        mul_u11_6_s3_21_s13_28_163_ret = mul_u11_6_s3_21_s13_28_163_p
-        trim_157_uiw = mul_u11_6_s3_21_s13_28_163_ret
-        _sat_164_lim = fpc[FP_UI_LIM]
-        if trim_157_uiw > _sat_164_lim:
+            mul_u11_6_s3_21_s13_28_167_p = mul_u11_6_s3_21_s13_28_167_p << 1
+        mul_u11_6_s3_21_s13_28_167_ret = mul_u11_6_s3_21_s13_28_167_p
+        trim_161_uiw = mul_u11_6_s3_21_s13_28_167_ret
+        _sat_168_lim = fpc[FP_UI_LIM]
+        if trim_161_uiw > _sat_168_lim:
             status[FSC_UI] += 1
-            _sat_164_ret = _sat_164_lim
-        elif trim_157_uiw < -_sat_164_lim:
+            _sat_168_ret = _sat_168_lim
+        elif trim_161_uiw < -_sat_168_lim:
             status[FSC_UI] += 1
-            _sat_164_ret = -_sat_164_lim
+            _sat_168_ret = -_sat_168_lim
         else:
-            _sat_164_ret = trim_157_uiw
-        resize_s13_28_s13_28_165_r = _sat_164_ret
-        if resize_s13_28_s13_28_165_r > 2199023255551:
+            _sat_168_ret = trim_161_uiw
+        resize_s13_28_s13_28_169_r = _sat_168_ret
+        if resize_s13_28_s13_28_169_r > 2199023255551:
             status[0] |= FLAG_BAD_INPUT
-            resize_s13_28_s13_28_165_r = 2199023255551
-        elif resize_s13_28_s13_28_165_r < -2199023255552:
+            resize_s13_28_s13_28_169_r = 2199023255551
+        elif resize_s13_28_s13_28_169_r < -2199023255552:
             status[0] |= FLAG_BAD_INPUT
-            resize_s13_28_s13_28_165_r = -2199023255552
-        resize_s13_28_s13_28_165_ret = resize_s13_28_s13_28_165_r
-        trim_157_ui = resize_s13_28_s13_28_165_ret
-        mul_u2_15_s13_11_s15_26_166_a = fkc[c, FK_KD]
-        mul_u2_15_s13_11_s15_26_166_b = trim_157_dd
-        if mul_u2_15_s13_11_s15_26_166_a > 131071:
+            resize_s13_28_s13_28_169_r = -2199023255552
+        resize_s13_28_s13_28_169_ret = resize_s13_28_s13_28_169_r
+        trim_161_ui = resize_s13_28_s13_28_169_ret
+        mul_u2_15_s13_11_s15_26_170_a = fkc[c, FK_KD]
+        mul_u2_15_s13_11_s15_26_170_b = trim_161_dd
+        if mul_u2_15_s13_11_s15_26_170_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_15_s13_11_s15_26_166_a = 131071
-        elif mul_u2_15_s13_11_s15_26_166_a < 0:
+            mul_u2_15_s13_11_s15_26_170_a = 131071
+        elif mul_u2_15_s13_11_s15_26_170_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_15_s13_11_s15_26_166_a = 0
-        if mul_u2_15_s13_11_s15_26_166_b > 16777215:
+            mul_u2_15_s13_11_s15_26_170_a = 0
+        if mul_u2_15_s13_11_s15_26_170_b > 16777215:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_15_s13_11_s15_26_166_b = 16777215
-        elif mul_u2_15_s13_11_s15_26_166_b < -16777216:
+            mul_u2_15_s13_11_s15_26_170_b = 16777215
+        elif mul_u2_15_s13_11_s15_26_170_b < -16777216:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_15_s13_11_s15_26_166_b = -16777216
-        mul_u2_15_s13_11_s15_26_166_p = mul_u2_15_s13_11_s15_26_166_a * mul_u2_15_s13_11_s15_26_166_b
-        mul_u2_15_s13_11_s15_26_166_ret = mul_u2_15_s13_11_s15_26_166_p
-        trim_157_ud = mul_u2_15_s13_11_s15_26_166_ret
-        add_s12_21_s13_28_s15_28_p11_167_s = (trim_157_up << 7) + trim_157_ui
-        add_s12_21_s13_28_s15_28_p11_167_ret = add_s12_21_s13_28_s15_28_p11_167_s
-        trim_157_ua = add_s12_21_s13_28_s15_28_p11_167_ret
-        add_s15_28_s15_26_s15_28_p11_168_s = trim_157_ua + (trim_157_ud << 2)
-        if add_s15_28_s15_26_s15_28_p11_168_s > 8796093022207:
+            mul_u2_15_s13_11_s15_26_170_b = -16777216
+        mul_u2_15_s13_11_s15_26_170_p = mul_u2_15_s13_11_s15_26_170_a * mul_u2_15_s13_11_s15_26_170_b
+        mul_u2_15_s13_11_s15_26_170_ret = mul_u2_15_s13_11_s15_26_170_p
+        trim_161_ud = mul_u2_15_s13_11_s15_26_170_ret
+        add_s12_21_s13_28_s15_28_p11_171_s = (trim_161_up << 7) + trim_161_ui
+        add_s12_21_s13_28_s15_28_p11_171_ret = add_s12_21_s13_28_s15_28_p11_171_s
+        trim_161_ua = add_s12_21_s13_28_s15_28_p11_171_ret
+        add_s15_28_s15_26_s15_28_p11_172_s = trim_161_ua + (trim_161_ud << 2)
+        if add_s15_28_s15_26_s15_28_p11_172_s > 8796093022207:
             status[0] |= FLAG_OVERFLOW
-            add_s15_28_s15_26_s15_28_p11_168_s = 8796093022207
-        elif add_s15_28_s15_26_s15_28_p11_168_s < -8796093022208:
+            add_s15_28_s15_26_s15_28_p11_172_s = 8796093022207
+        elif add_s15_28_s15_26_s15_28_p11_172_s < -8796093022208:
             status[0] |= FLAG_OVERFLOW
-            add_s15_28_s15_26_s15_28_p11_168_s = -8796093022208
-        add_s15_28_s15_26_s15_28_p11_168_ret = add_s15_28_s15_26_s15_28_p11_168_s
-        trim_157_ua = add_s15_28_s15_26_s15_28_p11_168_ret
-        resize_s15_28_s15_9_p1_169_r = trim_157_ua
-        resize_s15_28_s15_9_p1_169_r = resize_s15_28_s15_9_p1_169_r + 262144 >> 19
-        if resize_s15_28_s15_9_p1_169_r > 16777215:
+            add_s15_28_s15_26_s15_28_p11_172_s = -8796093022208
+        add_s15_28_s15_26_s15_28_p11_172_ret = add_s15_28_s15_26_s15_28_p11_172_s
+        trim_161_ua = add_s15_28_s15_26_s15_28_p11_172_ret
+        resize_s15_28_s15_9_p1_173_r = trim_161_ua
+        resize_s15_28_s15_9_p1_173_r = resize_s15_28_s15_9_p1_173_r + 262144 >> 19
+        if resize_s15_28_s15_9_p1_173_r > 16777215:
             status[0] |= FLAG_OVERFLOW
-            resize_s15_28_s15_9_p1_169_r = 16777215
-        resize_s15_28_s15_9_p1_169_ret = resize_s15_28_s15_9_p1_169_r
-        trim_157_ut = resize_s15_28_s15_9_p1_169_ret
-        fint[c, FI_EF] = trim_157_ef
-        fint[c, FI_D_INT] = trim_157_di
-        fint[c, FI_D_DER] = trim_157_dd
-        fint[c, FI_UP] = trim_157_up
-        fint[c, FI_UI] = trim_157_ui
-        fint[c, FI_UD] = trim_157_ud
-        fint[c, FI_U_TRIM] = trim_157_ut
-        trim_157_ret = (trim_157_ef, trim_157_ut)
-        fixed_inner_140_ef, fixed_inner_140_ut = trim_157_ret
-        resize_u2_30_u2_15_171_r = fstate[c, FS_KFF]
-        if resize_u2_30_u2_15_171_r > 4294967295:
+            resize_s15_28_s15_9_p1_173_r = 16777215
+        resize_s15_28_s15_9_p1_173_ret = resize_s15_28_s15_9_p1_173_r
+        trim_161_ut = resize_s15_28_s15_9_p1_173_ret
+        fint[c, FI_EF] = trim_161_ef
+        fint[c, FI_D_INT] = trim_161_di
+        fint[c, FI_D_DER] = trim_161_dd
+        fint[c, FI_UP] = trim_161_up
+        fint[c, FI_UI] = trim_161_ui
+        fint[c, FI_UD] = trim_161_ud
+        fint[c, FI_U_TRIM] = trim_161_ut
+        trim_161_ret = (trim_161_ef, trim_161_ut)
+        fixed_inner_144_ef, fixed_inner_144_ut = trim_161_ret
+        resize_u2_30_u2_15_175_r = fstate[c, FS_KFF]
+        if resize_u2_30_u2_15_175_r > 4294967295:
             status[0] |= FLAG_BAD_INPUT
-            resize_u2_30_u2_15_171_r = 4294967295
-        elif resize_u2_30_u2_15_171_r < 0:
+            resize_u2_30_u2_15_175_r = 4294967295
+        elif resize_u2_30_u2_15_175_r < 0:
             status[0] |= FLAG_BAD_INPUT
-            resize_u2_30_u2_15_171_r = 0
-        resize_u2_30_u2_15_171_r = resize_u2_30_u2_15_171_r + 16384 >> 15
-        if resize_u2_30_u2_15_171_r > 131071:
+            resize_u2_30_u2_15_175_r = 0
+        resize_u2_30_u2_15_175_r = resize_u2_30_u2_15_175_r + 16384 >> 15
+        if resize_u2_30_u2_15_175_r > 131071:
             status[0] |= FLAG_OVERFLOW
-            resize_u2_30_u2_15_171_r = 131071
-        resize_u2_30_u2_15_171_ret = resize_u2_30_u2_15_171_r
-        flow_demand_170_kffb = resize_u2_30_u2_15_171_ret
-        mul_um20_37_s16_8_sm1_40_172_a = fpc[FP_C_RATE]
-        mul_um20_37_s16_8_sm1_40_172_b = fixed_inner_140_dfd
-        if mul_um20_37_s16_8_sm1_40_172_a > 131071:
+            resize_u2_30_u2_15_175_r = 131071
+        resize_u2_30_u2_15_175_ret = resize_u2_30_u2_15_175_r
+        flow_demand_174_kffb = resize_u2_30_u2_15_175_ret
+        mul_um20_37_s16_8_sm1_40_176_a = fpc[FP_C_RATE]
+        mul_um20_37_s16_8_sm1_40_176_b = fixed_inner_144_dfd
+        if mul_um20_37_s16_8_sm1_40_176_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um20_37_s16_8_sm1_40_172_a = 131071
-        elif mul_um20_37_s16_8_sm1_40_172_a < 0:
+            mul_um20_37_s16_8_sm1_40_176_a = 131071
+        elif mul_um20_37_s16_8_sm1_40_176_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um20_37_s16_8_sm1_40_172_a = 0
-        if mul_um20_37_s16_8_sm1_40_172_b > 16777215:
+            mul_um20_37_s16_8_sm1_40_176_a = 0
+        if mul_um20_37_s16_8_sm1_40_176_b > 16777215:
             status[0] |= FLAG_BAD_INPUT
-            mul_um20_37_s16_8_sm1_40_172_b = 16777215
-        elif mul_um20_37_s16_8_sm1_40_172_b < -16777216:
+            mul_um20_37_s16_8_sm1_40_176_b = 16777215
+        elif mul_um20_37_s16_8_sm1_40_176_b < -16777216:
             status[0] |= FLAG_BAD_INPUT
-            mul_um20_37_s16_8_sm1_40_172_b = -16777216
-        mul_um20_37_s16_8_sm1_40_172_p = mul_um20_37_s16_8_sm1_40_172_a * mul_um20_37_s16_8_sm1_40_172_b
-        mul_um20_37_s16_8_sm1_40_172_p = mul_um20_37_s16_8_sm1_40_172_p + 16 >> 5
-        mul_um20_37_s16_8_sm1_40_172_ret = mul_um20_37_s16_8_sm1_40_172_p
-        flow_demand_170_r1 = mul_um20_37_s16_8_sm1_40_172_ret
-        mul_um20_37_s15_8_sm1_40_173_a = fkc[c, FK_C_KF]
-        mul_um20_37_s15_8_sm1_40_173_b = fixed_inner_140_fdp
-        if mul_um20_37_s15_8_sm1_40_173_a > 131071:
+            mul_um20_37_s16_8_sm1_40_176_b = -16777216
+        mul_um20_37_s16_8_sm1_40_176_p = mul_um20_37_s16_8_sm1_40_176_a * mul_um20_37_s16_8_sm1_40_176_b
+        mul_um20_37_s16_8_sm1_40_176_p = mul_um20_37_s16_8_sm1_40_176_p + 16 >> 5
+        mul_um20_37_s16_8_sm1_40_176_ret = mul_um20_37_s16_8_sm1_40_176_p
+        flow_demand_174_r1 = mul_um20_37_s16_8_sm1_40_176_ret
+        mul_um20_37_s15_8_sm1_40_177_a = fkc[c, FK_C_KF]
+        mul_um20_37_s15_8_sm1_40_177_b = fixed_inner_144_fdp
+        if mul_um20_37_s15_8_sm1_40_177_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um20_37_s15_8_sm1_40_173_a = 131071
-        elif mul_um20_37_s15_8_sm1_40_173_a < 0:
+            mul_um20_37_s15_8_sm1_40_177_a = 131071
+        elif mul_um20_37_s15_8_sm1_40_177_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um20_37_s15_8_sm1_40_173_a = 0
-        if mul_um20_37_s15_8_sm1_40_173_b > 8388607:
+            mul_um20_37_s15_8_sm1_40_177_a = 0
+        if mul_um20_37_s15_8_sm1_40_177_b > 8388607:
             status[0] |= FLAG_BAD_INPUT
-            mul_um20_37_s15_8_sm1_40_173_b = 8388607
-        elif mul_um20_37_s15_8_sm1_40_173_b < -8388608:
+            mul_um20_37_s15_8_sm1_40_177_b = 8388607
+        elif mul_um20_37_s15_8_sm1_40_177_b < -8388608:
             status[0] |= FLAG_BAD_INPUT
-            mul_um20_37_s15_8_sm1_40_173_b = -8388608
-        mul_um20_37_s15_8_sm1_40_173_p = mul_um20_37_s15_8_sm1_40_173_a * mul_um20_37_s15_8_sm1_40_173_b
-        mul_um20_37_s15_8_sm1_40_173_p = mul_um20_37_s15_8_sm1_40_173_p + 16 >> 5
-        mul_um20_37_s15_8_sm1_40_173_ret = mul_um20_37_s15_8_sm1_40_173_p
-        flow_demand_170_r2 = mul_um20_37_s15_8_sm1_40_173_ret
-        mul_um26_43_s19_0_sm1_40_174_a = fkc[c, FK_C_KF_F]
-        mul_um26_43_s19_0_sm1_40_174_b = sfull[c, 4]
-        if mul_um26_43_s19_0_sm1_40_174_a > 131071:
+            mul_um20_37_s15_8_sm1_40_177_b = -8388608
+        mul_um20_37_s15_8_sm1_40_177_p = mul_um20_37_s15_8_sm1_40_177_a * mul_um20_37_s15_8_sm1_40_177_b
+        mul_um20_37_s15_8_sm1_40_177_p = mul_um20_37_s15_8_sm1_40_177_p + 16 >> 5
+        mul_um20_37_s15_8_sm1_40_177_ret = mul_um20_37_s15_8_sm1_40_177_p
+        flow_demand_174_r2 = mul_um20_37_s15_8_sm1_40_177_ret
+        mul_um26_43_s19_0_sm1_40_178_a = fkc[c, FK_C_KF_F]
+        mul_um26_43_s19_0_sm1_40_178_b = sfull[c, 4]
+        if mul_um26_43_s19_0_sm1_40_178_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um26_43_s19_0_sm1_40_174_a = 131071
-        elif mul_um26_43_s19_0_sm1_40_174_a < 0:
+            mul_um26_43_s19_0_sm1_40_178_a = 131071
+        elif mul_um26_43_s19_0_sm1_40_178_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um26_43_s19_0_sm1_40_174_a = 0
-        if mul_um26_43_s19_0_sm1_40_174_b > 524287:
+            mul_um26_43_s19_0_sm1_40_178_a = 0
+        if mul_um26_43_s19_0_sm1_40_178_b > 524287:
             status[0] |= FLAG_BAD_INPUT
-            mul_um26_43_s19_0_sm1_40_174_b = 524287
-        elif mul_um26_43_s19_0_sm1_40_174_b < -524288:
+            mul_um26_43_s19_0_sm1_40_178_b = 524287
+        elif mul_um26_43_s19_0_sm1_40_178_b < -524288:
             status[0] |= FLAG_BAD_INPUT
-            mul_um26_43_s19_0_sm1_40_174_b = -524288
-        mul_um26_43_s19_0_sm1_40_174_p = mul_um26_43_s19_0_sm1_40_174_a * mul_um26_43_s19_0_sm1_40_174_b
-        mul_um26_43_s19_0_sm1_40_174_p = mul_um26_43_s19_0_sm1_40_174_p + 4 >> 3
-        mul_um26_43_s19_0_sm1_40_174_ret = mul_um26_43_s19_0_sm1_40_174_p
-        flow_demand_170_r3 = mul_um26_43_s19_0_sm1_40_174_ret
-        mul_um18_35_s15_9_sm1_40_175_a = fpc[FP_C_TRIM]
-        mul_um18_35_s15_9_sm1_40_175_b = fixed_inner_140_ut
-        if mul_um18_35_s15_9_sm1_40_175_a > 131071:
+            mul_um26_43_s19_0_sm1_40_178_b = -524288
+        mul_um26_43_s19_0_sm1_40_178_p = mul_um26_43_s19_0_sm1_40_178_a * mul_um26_43_s19_0_sm1_40_178_b
+        mul_um26_43_s19_0_sm1_40_178_p = mul_um26_43_s19_0_sm1_40_178_p + 4 >> 3
+        mul_um26_43_s19_0_sm1_40_178_ret = mul_um26_43_s19_0_sm1_40_178_p
+        flow_demand_174_r3 = mul_um26_43_s19_0_sm1_40_178_ret
+        mul_um18_35_s15_9_sm1_40_179_a = fpc[FP_C_TRIM]
+        mul_um18_35_s15_9_sm1_40_179_b = fixed_inner_144_ut
+        if mul_um18_35_s15_9_sm1_40_179_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um18_35_s15_9_sm1_40_175_a = 131071
-        elif mul_um18_35_s15_9_sm1_40_175_a < 0:
+            mul_um18_35_s15_9_sm1_40_179_a = 131071
+        elif mul_um18_35_s15_9_sm1_40_179_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um18_35_s15_9_sm1_40_175_a = 0
-        if mul_um18_35_s15_9_sm1_40_175_b > 16777215:
+            mul_um18_35_s15_9_sm1_40_179_a = 0
+        if mul_um18_35_s15_9_sm1_40_179_b > 16777215:
             status[0] |= FLAG_BAD_INPUT
-            mul_um18_35_s15_9_sm1_40_175_b = 16777215
-        elif mul_um18_35_s15_9_sm1_40_175_b < -16777216:
+            mul_um18_35_s15_9_sm1_40_179_b = 16777215
+        elif mul_um18_35_s15_9_sm1_40_179_b < -16777216:
             status[0] |= FLAG_BAD_INPUT
-            mul_um18_35_s15_9_sm1_40_175_b = -16777216
-        mul_um18_35_s15_9_sm1_40_175_p = mul_um18_35_s15_9_sm1_40_175_a * mul_um18_35_s15_9_sm1_40_175_b
-        mul_um18_35_s15_9_sm1_40_175_p = mul_um18_35_s15_9_sm1_40_175_p + 8 >> 4
-        mul_um18_35_s15_9_sm1_40_175_ret = mul_um18_35_s15_9_sm1_40_175_p
-        flow_demand_170_r4 = mul_um18_35_s15_9_sm1_40_175_ret
-        mul_u2_15_sm3_27_sm1_40_p10_176_b = fixed_inner_140_ff
-        if mul_u2_15_sm3_27_sm1_40_p10_176_b > 16777215:
+            mul_um18_35_s15_9_sm1_40_179_b = -16777216
+        mul_um18_35_s15_9_sm1_40_179_p = mul_um18_35_s15_9_sm1_40_179_a * mul_um18_35_s15_9_sm1_40_179_b
+        mul_um18_35_s15_9_sm1_40_179_p = mul_um18_35_s15_9_sm1_40_179_p + 8 >> 4
+        mul_um18_35_s15_9_sm1_40_179_ret = mul_um18_35_s15_9_sm1_40_179_p
+        flow_demand_174_r4 = mul_um18_35_s15_9_sm1_40_179_ret
+        mul_u2_15_sm3_27_sm1_40_p10_180_b = fixed_inner_144_ff
+        if mul_u2_15_sm3_27_sm1_40_p10_180_b > 16777215:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_15_sm3_27_sm1_40_p10_176_b = 16777215
-        elif mul_u2_15_sm3_27_sm1_40_p10_176_b < -16777216:
+            mul_u2_15_sm3_27_sm1_40_p10_180_b = 16777215
+        elif mul_u2_15_sm3_27_sm1_40_p10_180_b < -16777216:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_15_sm3_27_sm1_40_p10_176_b = -16777216
-        mul_u2_15_sm3_27_sm1_40_p10_176_p = flow_demand_170_kffb * mul_u2_15_sm3_27_sm1_40_p10_176_b
-        mul_u2_15_sm3_27_sm1_40_p10_176_p = mul_u2_15_sm3_27_sm1_40_p10_176_p + 2 >> 2
-        mul_u2_15_sm3_27_sm1_40_p10_176_ret = mul_u2_15_sm3_27_sm1_40_p10_176_p
-        flow_demand_170_r5 = mul_u2_15_sm3_27_sm1_40_p10_176_ret
-        mul_um40_57_s23_0_sm1_40_177_a = fpc[FP_C_LEAK]
-        mul_um40_57_s23_0_sm1_40_177_b = sfull[c, 5]
-        if mul_um40_57_s23_0_sm1_40_177_a > 131071:
+            mul_u2_15_sm3_27_sm1_40_p10_180_b = -16777216
+        mul_u2_15_sm3_27_sm1_40_p10_180_p = flow_demand_174_kffb * mul_u2_15_sm3_27_sm1_40_p10_180_b
+        mul_u2_15_sm3_27_sm1_40_p10_180_p = mul_u2_15_sm3_27_sm1_40_p10_180_p + 2 >> 2
+        mul_u2_15_sm3_27_sm1_40_p10_180_ret = mul_u2_15_sm3_27_sm1_40_p10_180_p
+        flow_demand_174_r5 = mul_u2_15_sm3_27_sm1_40_p10_180_ret
+        mul_um40_57_s23_0_sm1_40_181_a = fpc[FP_C_LEAK]
+        mul_um40_57_s23_0_sm1_40_181_b = sfull[c, 5]
+        if mul_um40_57_s23_0_sm1_40_181_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um40_57_s23_0_sm1_40_177_a = 131071
-        elif mul_um40_57_s23_0_sm1_40_177_a < 0:
+            mul_um40_57_s23_0_sm1_40_181_a = 131071
+        elif mul_um40_57_s23_0_sm1_40_181_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um40_57_s23_0_sm1_40_177_a = 0
-        if mul_um40_57_s23_0_sm1_40_177_b > 8388607:
+            mul_um40_57_s23_0_sm1_40_181_a = 0
+        if mul_um40_57_s23_0_sm1_40_181_b > 8388607:
             status[0] |= FLAG_BAD_INPUT
-            mul_um40_57_s23_0_sm1_40_177_b = 8388607
-        elif mul_um40_57_s23_0_sm1_40_177_b < -8388608:
+            mul_um40_57_s23_0_sm1_40_181_b = 8388607
+        elif mul_um40_57_s23_0_sm1_40_181_b < -8388608:
             status[0] |= FLAG_BAD_INPUT
-            mul_um40_57_s23_0_sm1_40_177_b = -8388608
-        mul_um40_57_s23_0_sm1_40_177_p = mul_um40_57_s23_0_sm1_40_177_a * mul_um40_57_s23_0_sm1_40_177_b
-        mul_um40_57_s23_0_sm1_40_177_p = mul_um40_57_s23_0_sm1_40_177_p + 65536 >> 17
-        mul_um40_57_s23_0_sm1_40_177_ret = mul_um40_57_s23_0_sm1_40_177_p
-        flow_demand_170_r6 = mul_um40_57_s23_0_sm1_40_177_ret
-        add_sm1_40_sm1_40_sm1_40_p11_178_s = flow_demand_170_r1 + flow_demand_170_r2
-        if add_sm1_40_sm1_40_sm1_40_p11_178_s > 549755813887:
-            status[0] |= FLAG_OVERFLOW
-            add_sm1_40_sm1_40_sm1_40_p11_178_s = 549755813887
-        elif add_sm1_40_sm1_40_sm1_40_p11_178_s < -549755813888:
-            status[0] |= FLAG_OVERFLOW
-            add_sm1_40_sm1_40_sm1_40_p11_178_s = -549755813888
-        add_sm1_40_sm1_40_sm1_40_p11_178_ret = add_sm1_40_sm1_40_sm1_40_p11_178_s
-        flow_demand_170_qa = add_sm1_40_sm1_40_sm1_40_p11_178_ret
-        sub_sm1_40_sm1_40_sm1_40_p11_179_s = flow_demand_170_qa - flow_demand_170_r3
-        if sub_sm1_40_sm1_40_sm1_40_p11_179_s > 549755813887:
-            status[0] |= FLAG_OVERFLOW
-            sub_sm1_40_sm1_40_sm1_40_p11_179_s = 549755813887
-        elif sub_sm1_40_sm1_40_sm1_40_p11_179_s < -549755813888:
-            status[0] |= FLAG_OVERFLOW
-            sub_sm1_40_sm1_40_sm1_40_p11_179_s = -549755813888
-        sub_sm1_40_sm1_40_sm1_40_p11_179_ret = sub_sm1_40_sm1_40_sm1_40_p11_179_s
-        flow_demand_170_qa = sub_sm1_40_sm1_40_sm1_40_p11_179_ret
-        add_sm1_40_sm1_40_sm1_40_p11_180_s = flow_demand_170_qa + flow_demand_170_r4
-        if add_sm1_40_sm1_40_sm1_40_p11_180_s > 549755813887:
-            status[0] |= FLAG_OVERFLOW
-            add_sm1_40_sm1_40_sm1_40_p11_180_s = 549755813887
-        elif add_sm1_40_sm1_40_sm1_40_p11_180_s < -549755813888:
-            status[0] |= FLAG_OVERFLOW
-            add_sm1_40_sm1_40_sm1_40_p11_180_s = -549755813888
-        add_sm1_40_sm1_40_sm1_40_p11_180_ret = add_sm1_40_sm1_40_sm1_40_p11_180_s
-        flow_demand_170_qa = add_sm1_40_sm1_40_sm1_40_p11_180_ret
-        add_sm1_40_sm1_40_sm1_40_p11_181_s = flow_demand_170_qa + flow_demand_170_r5
-        if add_sm1_40_sm1_40_sm1_40_p11_181_s > 549755813887:
-            status[0] |= FLAG_OVERFLOW
-            add_sm1_40_sm1_40_sm1_40_p11_181_s = 549755813887
-        elif add_sm1_40_sm1_40_sm1_40_p11_181_s < -549755813888:
-            status[0] |= FLAG_OVERFLOW
-            add_sm1_40_sm1_40_sm1_40_p11_181_s = -549755813888
-        add_sm1_40_sm1_40_sm1_40_p11_181_ret = add_sm1_40_sm1_40_sm1_40_p11_181_s
-        flow_demand_170_qa = add_sm1_40_sm1_40_sm1_40_p11_181_ret
-        add_sm1_40_sm1_40_sm1_40_p11_182_s = flow_demand_170_qa + flow_demand_170_r6
+            mul_um40_57_s23_0_sm1_40_181_b = -8388608
+        mul_um40_57_s23_0_sm1_40_181_p = mul_um40_57_s23_0_sm1_40_181_a * mul_um40_57_s23_0_sm1_40_181_b
+        mul_um40_57_s23_0_sm1_40_181_p = mul_um40_57_s23_0_sm1_40_181_p + 65536 >> 17
+        mul_um40_57_s23_0_sm1_40_181_ret = mul_um40_57_s23_0_sm1_40_181_p
+        flow_demand_174_r6 = mul_um40_57_s23_0_sm1_40_181_ret
+        add_sm1_40_sm1_40_sm1_40_p11_182_s = flow_demand_174_r1 + flow_demand_174_r2
         if add_sm1_40_sm1_40_sm1_40_p11_182_s > 549755813887:
             status[0] |= FLAG_OVERFLOW
             add_sm1_40_sm1_40_sm1_40_p11_182_s = 549755813887
@@ -2399,608 +2410,644 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
             status[0] |= FLAG_OVERFLOW
             add_sm1_40_sm1_40_sm1_40_p11_182_s = -549755813888
         add_sm1_40_sm1_40_sm1_40_p11_182_ret = add_sm1_40_sm1_40_sm1_40_p11_182_s
-        flow_demand_170_qa = add_sm1_40_sm1_40_sm1_40_p11_182_ret
-        _sat_183_lim = fpc[FP_QV_LIM]
-        if flow_demand_170_qa > _sat_183_lim:
-            status[FSC_QV] += 1
-            _sat_183_ret = _sat_183_lim
-        elif flow_demand_170_qa < -_sat_183_lim:
-            status[FSC_QV] += 1
-            _sat_183_ret = -_sat_183_lim
-        else:
-            _sat_183_ret = flow_demand_170_qa
-        resize_sm1_40_sm3_27_184_r = _sat_183_ret
-        if resize_sm1_40_sm3_27_184_r > 549755813887:
-            status[0] |= FLAG_BAD_INPUT
-            resize_sm1_40_sm3_27_184_r = 549755813887
-        elif resize_sm1_40_sm3_27_184_r < -549755813888:
-            status[0] |= FLAG_BAD_INPUT
-            resize_sm1_40_sm3_27_184_r = -549755813888
-        resize_sm1_40_sm3_27_184_r = resize_sm1_40_sm3_27_184_r + 4096 >> 13
-        if resize_sm1_40_sm3_27_184_r > 16777215:
+        flow_demand_174_qa = add_sm1_40_sm1_40_sm1_40_p11_182_ret
+        sub_sm1_40_sm1_40_sm1_40_p11_183_s = flow_demand_174_qa - flow_demand_174_r3
+        if sub_sm1_40_sm1_40_sm1_40_p11_183_s > 549755813887:
             status[0] |= FLAG_OVERFLOW
-            resize_sm1_40_sm3_27_184_r = 16777215
-        elif resize_sm1_40_sm3_27_184_r < -16777216:
+            sub_sm1_40_sm1_40_sm1_40_p11_183_s = 549755813887
+        elif sub_sm1_40_sm1_40_sm1_40_p11_183_s < -549755813888:
             status[0] |= FLAG_OVERFLOW
-            resize_sm1_40_sm3_27_184_r = -16777216
-        resize_sm1_40_sm3_27_184_ret = resize_sm1_40_sm3_27_184_r
-        flow_demand_170_qv = resize_sm1_40_sm3_27_184_ret
-        fint[c, FI_KFF_B] = flow_demand_170_kffb
-        fint[c, FI_R_RATE] = flow_demand_170_r1
-        fint[c, FI_R_KF] = flow_demand_170_r2
-        fint[c, FI_R_KF_F] = flow_demand_170_r3
-        fint[c, FI_R_TRIM] = flow_demand_170_r4
-        fint[c, FI_R_FF] = flow_demand_170_r5
-        fint[c, FI_R_LEAK] = flow_demand_170_r6
-        fint[c, FI_QV_ACC] = flow_demand_170_qa
-        fint[c, FI_QV] = flow_demand_170_qv
-        flow_demand_170_ret = flow_demand_170_qv
-        fixed_inner_140_qv = flow_demand_170_ret
-        mul_um21_38_s23_0_s2_20_186_a = fpc[FP_KPL]
-        mul_um21_38_s23_0_s2_20_186_b = sfull[c, 5]
-        if mul_um21_38_s23_0_s2_20_186_a > 131071:
-            status[0] |= FLAG_BAD_INPUT
-            mul_um21_38_s23_0_s2_20_186_a = 131071
-        elif mul_um21_38_s23_0_s2_20_186_a < 0:
-            status[0] |= FLAG_BAD_INPUT
-            mul_um21_38_s23_0_s2_20_186_a = 0
-        if mul_um21_38_s23_0_s2_20_186_b > 8388607:
-            status[0] |= FLAG_BAD_INPUT
-            mul_um21_38_s23_0_s2_20_186_b = 8388607
-        elif mul_um21_38_s23_0_s2_20_186_b < -8388608:
-            status[0] |= FLAG_BAD_INPUT
-            mul_um21_38_s23_0_s2_20_186_b = -8388608
-        mul_um21_38_s23_0_s2_20_186_p = mul_um21_38_s23_0_s2_20_186_a * mul_um21_38_s23_0_s2_20_186_b
-        mul_um21_38_s23_0_s2_20_186_p = mul_um21_38_s23_0_s2_20_186_p + 131072 >> 18
-        mul_um21_38_s23_0_s2_20_186_ret = mul_um21_38_s23_0_s2_20_186_p
-        valve_inversion_185_pln = mul_um21_38_s23_0_s2_20_186_ret
-        if fixed_inner_140_qv >= 0:
-            sub_s3_20_s2_20_s3_20_p01_187_a = fpc[FP_ONE]
-            if sub_s3_20_s2_20_s3_20_p01_187_a > 8388607:
-                status[0] |= FLAG_BAD_INPUT
-                sub_s3_20_s2_20_s3_20_p01_187_a = 8388607
-            elif sub_s3_20_s2_20_s3_20_p01_187_a < -8388608:
-                status[0] |= FLAG_BAD_INPUT
-                sub_s3_20_s2_20_s3_20_p01_187_a = -8388608
-            sub_s3_20_s2_20_s3_20_p01_187_s = sub_s3_20_s2_20_s3_20_p01_187_a - valve_inversion_185_pln
-            if sub_s3_20_s2_20_s3_20_p01_187_s > 8388607:
-                status[0] |= FLAG_OVERFLOW
-                sub_s3_20_s2_20_s3_20_p01_187_s = 8388607
-            elif sub_s3_20_s2_20_s3_20_p01_187_s < -8388608:
-                status[0] |= FLAG_OVERFLOW
-                sub_s3_20_s2_20_s3_20_p01_187_s = -8388608
-            sub_s3_20_s2_20_s3_20_p01_187_ret = sub_s3_20_s2_20_s3_20_p01_187_s
-            valve_inversion_185_radw = sub_s3_20_s2_20_s3_20_p01_187_ret
+            sub_sm1_40_sm1_40_sm1_40_p11_183_s = -549755813888
+        sub_sm1_40_sm1_40_sm1_40_p11_183_ret = sub_sm1_40_sm1_40_sm1_40_p11_183_s
+        flow_demand_174_qa = sub_sm1_40_sm1_40_sm1_40_p11_183_ret
+        add_sm1_40_sm1_40_sm1_40_p11_184_s = flow_demand_174_qa + flow_demand_174_r4
+        if add_sm1_40_sm1_40_sm1_40_p11_184_s > 549755813887:
+            status[0] |= FLAG_OVERFLOW
+            add_sm1_40_sm1_40_sm1_40_p11_184_s = 549755813887
+        elif add_sm1_40_sm1_40_sm1_40_p11_184_s < -549755813888:
+            status[0] |= FLAG_OVERFLOW
+            add_sm1_40_sm1_40_sm1_40_p11_184_s = -549755813888
+        add_sm1_40_sm1_40_sm1_40_p11_184_ret = add_sm1_40_sm1_40_sm1_40_p11_184_s
+        flow_demand_174_qa = add_sm1_40_sm1_40_sm1_40_p11_184_ret
+        add_sm1_40_sm1_40_sm1_40_p11_185_s = flow_demand_174_qa + flow_demand_174_r5
+        if add_sm1_40_sm1_40_sm1_40_p11_185_s > 549755813887:
+            status[0] |= FLAG_OVERFLOW
+            add_sm1_40_sm1_40_sm1_40_p11_185_s = 549755813887
+        elif add_sm1_40_sm1_40_sm1_40_p11_185_s < -549755813888:
+            status[0] |= FLAG_OVERFLOW
+            add_sm1_40_sm1_40_sm1_40_p11_185_s = -549755813888
+        add_sm1_40_sm1_40_sm1_40_p11_185_ret = add_sm1_40_sm1_40_sm1_40_p11_185_s
+        flow_demand_174_qa = add_sm1_40_sm1_40_sm1_40_p11_185_ret
+        add_sm1_40_sm1_40_sm1_40_p11_186_s = flow_demand_174_qa + flow_demand_174_r6
+        if add_sm1_40_sm1_40_sm1_40_p11_186_s > 549755813887:
+            status[0] |= FLAG_OVERFLOW
+            add_sm1_40_sm1_40_sm1_40_p11_186_s = 549755813887
+        elif add_sm1_40_sm1_40_sm1_40_p11_186_s < -549755813888:
+            status[0] |= FLAG_OVERFLOW
+            add_sm1_40_sm1_40_sm1_40_p11_186_s = -549755813888
+        add_sm1_40_sm1_40_sm1_40_p11_186_ret = add_sm1_40_sm1_40_sm1_40_p11_186_s
+        flow_demand_174_qa = add_sm1_40_sm1_40_sm1_40_p11_186_ret
+        _sat_187_lim = fpc[FP_QV_LIM]
+        if flow_demand_174_qa > _sat_187_lim:
+            status[FSC_QV] += 1
+            _sat_187_ret = _sat_187_lim
+        elif flow_demand_174_qa < -_sat_187_lim:
+            status[FSC_QV] += 1
+            _sat_187_ret = -_sat_187_lim
         else:
-            add_s3_20_s2_20_s3_20_p01_188_a = fpc[FP_ONE]
-            if add_s3_20_s2_20_s3_20_p01_188_a > 8388607:
+            _sat_187_ret = flow_demand_174_qa
+        resize_sm1_40_sm3_27_188_r = _sat_187_ret
+        if resize_sm1_40_sm3_27_188_r > 549755813887:
+            status[0] |= FLAG_BAD_INPUT
+            resize_sm1_40_sm3_27_188_r = 549755813887
+        elif resize_sm1_40_sm3_27_188_r < -549755813888:
+            status[0] |= FLAG_BAD_INPUT
+            resize_sm1_40_sm3_27_188_r = -549755813888
+        resize_sm1_40_sm3_27_188_r = resize_sm1_40_sm3_27_188_r + 4096 >> 13
+        if resize_sm1_40_sm3_27_188_r > 16777215:
+            status[0] |= FLAG_OVERFLOW
+            resize_sm1_40_sm3_27_188_r = 16777215
+        elif resize_sm1_40_sm3_27_188_r < -16777216:
+            status[0] |= FLAG_OVERFLOW
+            resize_sm1_40_sm3_27_188_r = -16777216
+        resize_sm1_40_sm3_27_188_ret = resize_sm1_40_sm3_27_188_r
+        flow_demand_174_qv = resize_sm1_40_sm3_27_188_ret
+        fint[c, FI_KFF_B] = flow_demand_174_kffb
+        fint[c, FI_R_RATE] = flow_demand_174_r1
+        fint[c, FI_R_KF] = flow_demand_174_r2
+        fint[c, FI_R_KF_F] = flow_demand_174_r3
+        fint[c, FI_R_TRIM] = flow_demand_174_r4
+        fint[c, FI_R_FF] = flow_demand_174_r5
+        fint[c, FI_R_LEAK] = flow_demand_174_r6
+        fint[c, FI_QV_ACC] = flow_demand_174_qa
+        fint[c, FI_QV] = flow_demand_174_qv
+        flow_demand_174_ret = flow_demand_174_qv
+        fixed_inner_144_qv = flow_demand_174_ret
+        mul_um21_38_s23_0_s2_20_190_a = fpc[FP_KPL]
+        mul_um21_38_s23_0_s2_20_190_b = sfull[c, 5]
+        if mul_um21_38_s23_0_s2_20_190_a > 131071:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um21_38_s23_0_s2_20_190_a = 131071
+        elif mul_um21_38_s23_0_s2_20_190_a < 0:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um21_38_s23_0_s2_20_190_a = 0
+        if mul_um21_38_s23_0_s2_20_190_b > 8388607:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um21_38_s23_0_s2_20_190_b = 8388607
+        elif mul_um21_38_s23_0_s2_20_190_b < -8388608:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um21_38_s23_0_s2_20_190_b = -8388608
+        mul_um21_38_s23_0_s2_20_190_p = mul_um21_38_s23_0_s2_20_190_a * mul_um21_38_s23_0_s2_20_190_b
+        mul_um21_38_s23_0_s2_20_190_p = mul_um21_38_s23_0_s2_20_190_p + 131072 >> 18
+        mul_um21_38_s23_0_s2_20_190_ret = mul_um21_38_s23_0_s2_20_190_p
+        valve_inversion_189_pln = mul_um21_38_s23_0_s2_20_190_ret
+        if fixed_inner_144_qv >= 0:
+            sub_s3_20_s2_20_s3_20_p01_191_a = fpc[FP_ONE]
+            if sub_s3_20_s2_20_s3_20_p01_191_a > 8388607:
                 status[0] |= FLAG_BAD_INPUT
-                add_s3_20_s2_20_s3_20_p01_188_a = 8388607
-            elif add_s3_20_s2_20_s3_20_p01_188_a < -8388608:
+                sub_s3_20_s2_20_s3_20_p01_191_a = 8388607
+            elif sub_s3_20_s2_20_s3_20_p01_191_a < -8388608:
                 status[0] |= FLAG_BAD_INPUT
-                add_s3_20_s2_20_s3_20_p01_188_a = -8388608
-            add_s3_20_s2_20_s3_20_p01_188_s = add_s3_20_s2_20_s3_20_p01_188_a + valve_inversion_185_pln
-            if add_s3_20_s2_20_s3_20_p01_188_s > 8388607:
+                sub_s3_20_s2_20_s3_20_p01_191_a = -8388608
+            sub_s3_20_s2_20_s3_20_p01_191_s = sub_s3_20_s2_20_s3_20_p01_191_a - valve_inversion_189_pln
+            if sub_s3_20_s2_20_s3_20_p01_191_s > 8388607:
                 status[0] |= FLAG_OVERFLOW
-                add_s3_20_s2_20_s3_20_p01_188_s = 8388607
-            elif add_s3_20_s2_20_s3_20_p01_188_s < -8388608:
+                sub_s3_20_s2_20_s3_20_p01_191_s = 8388607
+            elif sub_s3_20_s2_20_s3_20_p01_191_s < -8388608:
                 status[0] |= FLAG_OVERFLOW
-                add_s3_20_s2_20_s3_20_p01_188_s = -8388608
-            add_s3_20_s2_20_s3_20_p01_188_ret = add_s3_20_s2_20_s3_20_p01_188_s
-            valve_inversion_185_radw = add_s3_20_s2_20_s3_20_p01_188_ret
-        if valve_inversion_185_radw < fpc[FP_RAD_MIN]:
+                sub_s3_20_s2_20_s3_20_p01_191_s = -8388608
+            sub_s3_20_s2_20_s3_20_p01_191_ret = sub_s3_20_s2_20_s3_20_p01_191_s
+            valve_inversion_189_radw = sub_s3_20_s2_20_s3_20_p01_191_ret
+        else:
+            add_s3_20_s2_20_s3_20_p01_192_a = fpc[FP_ONE]
+            if add_s3_20_s2_20_s3_20_p01_192_a > 8388607:
+                status[0] |= FLAG_BAD_INPUT
+                add_s3_20_s2_20_s3_20_p01_192_a = 8388607
+            elif add_s3_20_s2_20_s3_20_p01_192_a < -8388608:
+                status[0] |= FLAG_BAD_INPUT
+                add_s3_20_s2_20_s3_20_p01_192_a = -8388608
+            add_s3_20_s2_20_s3_20_p01_192_s = add_s3_20_s2_20_s3_20_p01_192_a + valve_inversion_189_pln
+            if add_s3_20_s2_20_s3_20_p01_192_s > 8388607:
+                status[0] |= FLAG_OVERFLOW
+                add_s3_20_s2_20_s3_20_p01_192_s = 8388607
+            elif add_s3_20_s2_20_s3_20_p01_192_s < -8388608:
+                status[0] |= FLAG_OVERFLOW
+                add_s3_20_s2_20_s3_20_p01_192_s = -8388608
+            add_s3_20_s2_20_s3_20_p01_192_ret = add_s3_20_s2_20_s3_20_p01_192_s
+            valve_inversion_189_radw = add_s3_20_s2_20_s3_20_p01_192_ret
+        if valve_inversion_189_radw < fpc[FP_RAD_MIN]:
             status[FSC_RAD] += 1
-            valve_inversion_185_radw = fpc[FP_RAD_MIN]
-        resize_s3_20_u2_20_189_r = valve_inversion_185_radw
-        if resize_s3_20_u2_20_189_r > 8388607:
+            valve_inversion_189_radw = fpc[FP_RAD_MIN]
+        resize_s3_20_u2_20_193_r = valve_inversion_189_radw
+        if resize_s3_20_u2_20_193_r > 8388607:
             status[0] |= FLAG_BAD_INPUT
-            resize_s3_20_u2_20_189_r = 8388607
-        elif resize_s3_20_u2_20_189_r < -8388608:
+            resize_s3_20_u2_20_193_r = 8388607
+        elif resize_s3_20_u2_20_193_r < -8388608:
             status[0] |= FLAG_BAD_INPUT
-            resize_s3_20_u2_20_189_r = -8388608
-        if resize_s3_20_u2_20_189_r > 4194303:
+            resize_s3_20_u2_20_193_r = -8388608
+        if resize_s3_20_u2_20_193_r > 4194303:
             status[0] |= FLAG_OVERFLOW
-            resize_s3_20_u2_20_189_r = 4194303
-        elif resize_s3_20_u2_20_189_r < 0:
+            resize_s3_20_u2_20_193_r = 4194303
+        elif resize_s3_20_u2_20_193_r < 0:
             status[0] |= FLAG_OVERFLOW
-            resize_s3_20_u2_20_189_r = 0
-        resize_s3_20_u2_20_189_ret = resize_s3_20_u2_20_189_r
-        valve_inversion_185_rad = resize_s3_20_u2_20_189_ret
-        sqrt_u2_20_u1_20_p1_190_x = valve_inversion_185_rad
-        if sqrt_u2_20_u1_20_p1_190_x < 0:
+            resize_s3_20_u2_20_193_r = 0
+        resize_s3_20_u2_20_193_ret = resize_s3_20_u2_20_193_r
+        valve_inversion_189_rad = resize_s3_20_u2_20_193_ret
+        sqrt_u2_20_u1_20_p1_194_x = valve_inversion_189_rad
+        if sqrt_u2_20_u1_20_p1_194_x < 0:
             status[0] |= FLAG_BAD_INPUT
-            sqrt_u2_20_u1_20_p1_190_x = 0
-        sqrt_u2_20_u1_20_p1_190_r, sqrt_u2_20_u1_20_p1_190_rem = isqrt_rem(sqrt_u2_20_u1_20_p1_190_x << 20)
-        if sqrt_u2_20_u1_20_p1_190_rem > sqrt_u2_20_u1_20_p1_190_r:
-            sqrt_u2_20_u1_20_p1_190_r += 1
-        if sqrt_u2_20_u1_20_p1_190_r > 2097151:
+            sqrt_u2_20_u1_20_p1_194_x = 0
+        sqrt_u2_20_u1_20_p1_194_r, sqrt_u2_20_u1_20_p1_194_rem = isqrt_rem(sqrt_u2_20_u1_20_p1_194_x << 20)
+        if sqrt_u2_20_u1_20_p1_194_rem > sqrt_u2_20_u1_20_p1_194_r:
+            sqrt_u2_20_u1_20_p1_194_r += 1
+        if sqrt_u2_20_u1_20_p1_194_r > 2097151:
             status[0] |= FLAG_OVERFLOW
-            sqrt_u2_20_u1_20_p1_190_r = 2097151
-        sqrt_u2_20_u1_20_p1_190_ret = sqrt_u2_20_u1_20_p1_190_r
-        valve_inversion_185_sq = sqrt_u2_20_u1_20_p1_190_ret
-        if valve_inversion_185_sq == 0:
+            sqrt_u2_20_u1_20_p1_194_r = 2097151
+        sqrt_u2_20_u1_20_p1_194_ret = sqrt_u2_20_u1_20_p1_194_r
+        valve_inversion_189_sq = sqrt_u2_20_u1_20_p1_194_ret
+        if valve_inversion_189_sq == 0:
             status[0] |= FLAG_DIV_ZERO
-            recip_u1_20_u3_14_2_p1_191_ret = 131071
+            recip_u1_20_u3_14_2_p1_195_ret = 131071
         else:
-            recip_u1_20_u3_14_2_p1_191_a = -valve_inversion_185_sq if valve_inversion_185_sq < 0 else valve_inversion_185_sq
-            recip_u1_20_u3_14_2_p1_191_L = bit_length(recip_u1_20_u3_14_2_p1_191_a)
-            if recip_u1_20_u3_14_2_p1_191_L <= 31:
-                recip_u1_20_u3_14_2_p1_191_m = recip_u1_20_u3_14_2_p1_191_a << 31 - recip_u1_20_u3_14_2_p1_191_L
+            recip_u1_20_u3_14_2_p1_195_a = -valve_inversion_189_sq if valve_inversion_189_sq < 0 else valve_inversion_189_sq
+            recip_u1_20_u3_14_2_p1_195_L = bit_length(recip_u1_20_u3_14_2_p1_195_a)
+            if recip_u1_20_u3_14_2_p1_195_L <= 31:
+                recip_u1_20_u3_14_2_p1_195_m = recip_u1_20_u3_14_2_p1_195_a << 31 - recip_u1_20_u3_14_2_p1_195_L
             else:
-                recip_u1_20_u3_14_2_p1_191_m = recip_u1_20_u3_14_2_p1_191_a >> recip_u1_20_u3_14_2_p1_191_L - 31
-            recip_u1_20_u3_14_2_p1_191_s = bit_length(seed.size) - 1
-            recip_u1_20_u3_14_2_p1_191_y = seed[(recip_u1_20_u3_14_2_p1_191_m >> 30 - recip_u1_20_u3_14_2_p1_191_s) - (1 << recip_u1_20_u3_14_2_p1_191_s)]
-            recip_u1_20_u3_14_2_p1_191_e = 4611686018427387904 - recip_u1_20_u3_14_2_p1_191_m * recip_u1_20_u3_14_2_p1_191_y
-            recip_u1_20_u3_14_2_p1_191_e = recip_u1_20_u3_14_2_p1_191_e + 1073741824 >> 31
-            recip_u1_20_u3_14_2_p1_191_y = recip_u1_20_u3_14_2_p1_191_y * recip_u1_20_u3_14_2_p1_191_e + 536870912 >> 30
-            recip_u1_20_u3_14_2_p1_191_e = 4611686018427387904 - recip_u1_20_u3_14_2_p1_191_m * recip_u1_20_u3_14_2_p1_191_y
-            recip_u1_20_u3_14_2_p1_191_e = recip_u1_20_u3_14_2_p1_191_e + 1073741824 >> 31
-            recip_u1_20_u3_14_2_p1_191_y = recip_u1_20_u3_14_2_p1_191_y * recip_u1_20_u3_14_2_p1_191_e + 536870912 >> 30
-            if valve_inversion_185_sq < 0:
-                recip_u1_20_u3_14_2_p1_191_y = -recip_u1_20_u3_14_2_p1_191_y
-            recip_u1_20_u3_14_2_p1_191_d = recip_u1_20_u3_14_2_p1_191_L + -4
-            if recip_u1_20_u3_14_2_p1_191_d > 0:
-                recip_u1_20_u3_14_2_p1_191_q_ = recip_u1_20_u3_14_2_p1_191_y >> recip_u1_20_u3_14_2_p1_191_d
-                recip_u1_20_u3_14_2_p1_191_rem_ = recip_u1_20_u3_14_2_p1_191_y & (1 << recip_u1_20_u3_14_2_p1_191_d) - 1
-                recip_u1_20_u3_14_2_p1_191_half_ = 1 << recip_u1_20_u3_14_2_p1_191_d - 1
-                recip_u1_20_u3_14_2_p1_191_y = recip_u1_20_u3_14_2_p1_191_q_ + 1 if recip_u1_20_u3_14_2_p1_191_rem_ >= recip_u1_20_u3_14_2_p1_191_half_ else recip_u1_20_u3_14_2_p1_191_q_
-                if recip_u1_20_u3_14_2_p1_191_y > 131071:
+                recip_u1_20_u3_14_2_p1_195_m = recip_u1_20_u3_14_2_p1_195_a >> recip_u1_20_u3_14_2_p1_195_L - 31
+            recip_u1_20_u3_14_2_p1_195_s = bit_length(seed.size) - 1
+            recip_u1_20_u3_14_2_p1_195_y = seed[(recip_u1_20_u3_14_2_p1_195_m >> 30 - recip_u1_20_u3_14_2_p1_195_s) - (1 << recip_u1_20_u3_14_2_p1_195_s)]
+            recip_u1_20_u3_14_2_p1_195_e = 4611686018427387904 - recip_u1_20_u3_14_2_p1_195_m * recip_u1_20_u3_14_2_p1_195_y
+            recip_u1_20_u3_14_2_p1_195_e = recip_u1_20_u3_14_2_p1_195_e + 1073741824 >> 31
+            recip_u1_20_u3_14_2_p1_195_y = recip_u1_20_u3_14_2_p1_195_y * recip_u1_20_u3_14_2_p1_195_e + 536870912 >> 30
+            recip_u1_20_u3_14_2_p1_195_e = 4611686018427387904 - recip_u1_20_u3_14_2_p1_195_m * recip_u1_20_u3_14_2_p1_195_y
+            recip_u1_20_u3_14_2_p1_195_e = recip_u1_20_u3_14_2_p1_195_e + 1073741824 >> 31
+            recip_u1_20_u3_14_2_p1_195_y = recip_u1_20_u3_14_2_p1_195_y * recip_u1_20_u3_14_2_p1_195_e + 536870912 >> 30
+            if valve_inversion_189_sq < 0:
+                recip_u1_20_u3_14_2_p1_195_y = -recip_u1_20_u3_14_2_p1_195_y
+            recip_u1_20_u3_14_2_p1_195_d = recip_u1_20_u3_14_2_p1_195_L + -4
+            if recip_u1_20_u3_14_2_p1_195_d > 0:
+                recip_u1_20_u3_14_2_p1_195_q_ = recip_u1_20_u3_14_2_p1_195_y >> recip_u1_20_u3_14_2_p1_195_d
+                recip_u1_20_u3_14_2_p1_195_rem_ = recip_u1_20_u3_14_2_p1_195_y & (1 << recip_u1_20_u3_14_2_p1_195_d) - 1
+                recip_u1_20_u3_14_2_p1_195_half_ = 1 << recip_u1_20_u3_14_2_p1_195_d - 1
+                recip_u1_20_u3_14_2_p1_195_y = recip_u1_20_u3_14_2_p1_195_q_ + 1 if recip_u1_20_u3_14_2_p1_195_rem_ >= recip_u1_20_u3_14_2_p1_195_half_ else recip_u1_20_u3_14_2_p1_195_q_
+                if recip_u1_20_u3_14_2_p1_195_y > 131071:
                     status[0] |= FLAG_OVERFLOW
-                    recip_u1_20_u3_14_2_p1_191_y = 131071
-                elif recip_u1_20_u3_14_2_p1_191_y < 0:
+                    recip_u1_20_u3_14_2_p1_195_y = 131071
+                elif recip_u1_20_u3_14_2_p1_195_y < 0:
                     status[0] |= FLAG_OVERFLOW
-                    recip_u1_20_u3_14_2_p1_191_y = 0
+                    recip_u1_20_u3_14_2_p1_195_y = 0
             else:
-                recip_u1_20_u3_14_2_p1_191_k_ = -recip_u1_20_u3_14_2_p1_191_d
-                if recip_u1_20_u3_14_2_p1_191_y > 131071 >> recip_u1_20_u3_14_2_p1_191_k_:
+                recip_u1_20_u3_14_2_p1_195_k_ = -recip_u1_20_u3_14_2_p1_195_d
+                if recip_u1_20_u3_14_2_p1_195_y > 131071 >> recip_u1_20_u3_14_2_p1_195_k_:
                     status[0] |= FLAG_OVERFLOW
-                    recip_u1_20_u3_14_2_p1_191_y = 131071
-                elif recip_u1_20_u3_14_2_p1_191_y < -(0 >> recip_u1_20_u3_14_2_p1_191_k_):
+                    recip_u1_20_u3_14_2_p1_195_y = 131071
+                elif recip_u1_20_u3_14_2_p1_195_y < -(0 >> recip_u1_20_u3_14_2_p1_195_k_):
                     status[0] |= FLAG_OVERFLOW
-                    recip_u1_20_u3_14_2_p1_191_y = 0
+                    recip_u1_20_u3_14_2_p1_195_y = 0
                 else:
-                    recip_u1_20_u3_14_2_p1_191_y = recip_u1_20_u3_14_2_p1_191_y << recip_u1_20_u3_14_2_p1_191_k_
-            recip_u1_20_u3_14_2_p1_191_ret = recip_u1_20_u3_14_2_p1_191_y
-        valve_inversion_185_rsq = recip_u1_20_u3_14_2_p1_191_ret
-        mul_sm3_27_u3_14_s1_26_p01_192_a = fixed_inner_140_qv
-        if mul_sm3_27_u3_14_s1_26_p01_192_a > 16777215:
+                    recip_u1_20_u3_14_2_p1_195_y = recip_u1_20_u3_14_2_p1_195_y << recip_u1_20_u3_14_2_p1_195_k_
+            recip_u1_20_u3_14_2_p1_195_ret = recip_u1_20_u3_14_2_p1_195_y
+        valve_inversion_189_rsq = recip_u1_20_u3_14_2_p1_195_ret
+        mul_sm3_27_u3_14_s1_26_p01_196_a = fixed_inner_144_qv
+        if mul_sm3_27_u3_14_s1_26_p01_196_a > 16777215:
             status[0] |= FLAG_BAD_INPUT
-            mul_sm3_27_u3_14_s1_26_p01_192_a = 16777215
-        elif mul_sm3_27_u3_14_s1_26_p01_192_a < -16777216:
+            mul_sm3_27_u3_14_s1_26_p01_196_a = 16777215
+        elif mul_sm3_27_u3_14_s1_26_p01_196_a < -16777216:
             status[0] |= FLAG_BAD_INPUT
-            mul_sm3_27_u3_14_s1_26_p01_192_a = -16777216
-        mul_sm3_27_u3_14_s1_26_p01_192_p = mul_sm3_27_u3_14_s1_26_p01_192_a * valve_inversion_185_rsq
-        mul_sm3_27_u3_14_s1_26_p01_192_p = mul_sm3_27_u3_14_s1_26_p01_192_p + 16384 >> 15
-        mul_sm3_27_u3_14_s1_26_p01_192_ret = mul_sm3_27_u3_14_s1_26_p01_192_p
-        valve_inversion_185_xvw = mul_sm3_27_u3_14_s1_26_p01_192_ret
-        _sat_193_lim = fpc[FP_XV_MAX]
-        if valve_inversion_185_xvw > _sat_193_lim:
+            mul_sm3_27_u3_14_s1_26_p01_196_a = -16777216
+        mul_sm3_27_u3_14_s1_26_p01_196_p = mul_sm3_27_u3_14_s1_26_p01_196_a * valve_inversion_189_rsq
+        mul_sm3_27_u3_14_s1_26_p01_196_p = mul_sm3_27_u3_14_s1_26_p01_196_p + 16384 >> 15
+        mul_sm3_27_u3_14_s1_26_p01_196_ret = mul_sm3_27_u3_14_s1_26_p01_196_p
+        valve_inversion_189_xvw = mul_sm3_27_u3_14_s1_26_p01_196_ret
+        _sat_197_lim = fpc[FP_XV_MAX]
+        if valve_inversion_189_xvw > _sat_197_lim:
             status[FSC_XV] += 1
-            _sat_193_ret = _sat_193_lim
-        elif valve_inversion_185_xvw < -_sat_193_lim:
+            _sat_197_ret = _sat_197_lim
+        elif valve_inversion_189_xvw < -_sat_197_lim:
             status[FSC_XV] += 1
-            _sat_193_ret = -_sat_193_lim
+            _sat_197_ret = -_sat_197_lim
         else:
-            _sat_193_ret = valve_inversion_185_xvw
-        resize_s1_26_sm6_26_194_r = _sat_193_ret
-        if resize_s1_26_sm6_26_194_r > 134217727:
+            _sat_197_ret = valve_inversion_189_xvw
+        resize_s1_26_sm6_26_198_r = _sat_197_ret
+        if resize_s1_26_sm6_26_198_r > 134217727:
             status[0] |= FLAG_BAD_INPUT
-            resize_s1_26_sm6_26_194_r = 134217727
-        elif resize_s1_26_sm6_26_194_r < -134217728:
+            resize_s1_26_sm6_26_198_r = 134217727
+        elif resize_s1_26_sm6_26_198_r < -134217728:
             status[0] |= FLAG_BAD_INPUT
-            resize_s1_26_sm6_26_194_r = -134217728
-        if resize_s1_26_sm6_26_194_r > 1048575:
+            resize_s1_26_sm6_26_198_r = -134217728
+        if resize_s1_26_sm6_26_198_r > 1048575:
             status[0] |= FLAG_OVERFLOW
-            resize_s1_26_sm6_26_194_r = 1048575
-        elif resize_s1_26_sm6_26_194_r < -1048576:
+            resize_s1_26_sm6_26_198_r = 1048575
+        elif resize_s1_26_sm6_26_198_r < -1048576:
             status[0] |= FLAG_OVERFLOW
-            resize_s1_26_sm6_26_194_r = -1048576
-        resize_s1_26_sm6_26_194_ret = resize_s1_26_sm6_26_194_r
-        valve_inversion_185_xvr = resize_s1_26_sm6_26_194_ret
-        fint[c, FI_PL_N] = valve_inversion_185_pln
-        fint[c, FI_RAD] = valve_inversion_185_rad
-        fint[c, FI_SQ] = valve_inversion_185_sq
-        fint[c, FI_RSQ] = valve_inversion_185_rsq
-        fint[c, FI_XV_W] = valve_inversion_185_xvw
-        fint[c, FI_XV_REF] = valve_inversion_185_xvr
-        valve_inversion_185_ret = (valve_inversion_185_xvw, valve_inversion_185_xvr)
-        fixed_inner_140_xvw, fixed_inner_140_xvr = valve_inversion_185_ret
-        spool_command_195_xprev = fstate[c, FS_XVR]
-        sub_sm6_26_sm6_26_sm5_26_196_a = fixed_inner_140_xvr
-        sub_sm6_26_sm6_26_sm5_26_196_b = spool_command_195_xprev
-        if sub_sm6_26_sm6_26_sm5_26_196_a > 1048575:
+            resize_s1_26_sm6_26_198_r = -1048576
+        resize_s1_26_sm6_26_198_ret = resize_s1_26_sm6_26_198_r
+        valve_inversion_189_xvr = resize_s1_26_sm6_26_198_ret
+        fint[c, FI_PL_N] = valve_inversion_189_pln
+        fint[c, FI_RAD] = valve_inversion_189_rad
+        fint[c, FI_SQ] = valve_inversion_189_sq
+        fint[c, FI_RSQ] = valve_inversion_189_rsq
+        fint[c, FI_XV_W] = valve_inversion_189_xvw
+        fint[c, FI_XV_REF] = valve_inversion_189_xvr
+        valve_inversion_189_ret = (valve_inversion_189_xvw, valve_inversion_189_xvr)
+        fixed_inner_144_xvw, fixed_inner_144_xvr = valve_inversion_189_ret
+        spool_command_199_xprev = fstate[c, FS_XVR]
+        sub_sm6_26_sm6_26_sm5_26_200_a = fixed_inner_144_xvr
+        sub_sm6_26_sm6_26_sm5_26_200_b = spool_command_199_xprev
+        if sub_sm6_26_sm6_26_sm5_26_200_a > 1048575:
             status[0] |= FLAG_BAD_INPUT
-            sub_sm6_26_sm6_26_sm5_26_196_a = 1048575
-        elif sub_sm6_26_sm6_26_sm5_26_196_a < -1048576:
+            sub_sm6_26_sm6_26_sm5_26_200_a = 1048575
+        elif sub_sm6_26_sm6_26_sm5_26_200_a < -1048576:
             status[0] |= FLAG_BAD_INPUT
-            sub_sm6_26_sm6_26_sm5_26_196_a = -1048576
-        if sub_sm6_26_sm6_26_sm5_26_196_b > 1048575:
+            sub_sm6_26_sm6_26_sm5_26_200_a = -1048576
+        if sub_sm6_26_sm6_26_sm5_26_200_b > 1048575:
             status[0] |= FLAG_BAD_INPUT
-            sub_sm6_26_sm6_26_sm5_26_196_b = 1048575
-        elif sub_sm6_26_sm6_26_sm5_26_196_b < -1048576:
+            sub_sm6_26_sm6_26_sm5_26_200_b = 1048575
+        elif sub_sm6_26_sm6_26_sm5_26_200_b < -1048576:
             status[0] |= FLAG_BAD_INPUT
-            sub_sm6_26_sm6_26_sm5_26_196_b = -1048576
-        sub_sm6_26_sm6_26_sm5_26_196_s = sub_sm6_26_sm6_26_sm5_26_196_a - sub_sm6_26_sm6_26_sm5_26_196_b
-        sub_sm6_26_sm6_26_sm5_26_196_ret = sub_sm6_26_sm6_26_sm5_26_196_s
-        spool_command_195_dxv = sub_sm6_26_sm6_26_sm5_26_196_ret
-        mul_u10_7_sm6_26_s12_33_197_a = fpc[FP_INV_KC]
-        mul_u10_7_sm6_26_s12_33_197_b = fixed_inner_140_xvr
-        if mul_u10_7_sm6_26_s12_33_197_a > 131071:
+            sub_sm6_26_sm6_26_sm5_26_200_b = -1048576
+        sub_sm6_26_sm6_26_sm5_26_200_s = sub_sm6_26_sm6_26_sm5_26_200_a - sub_sm6_26_sm6_26_sm5_26_200_b
+        sub_sm6_26_sm6_26_sm5_26_200_ret = sub_sm6_26_sm6_26_sm5_26_200_s
+        spool_command_199_dxv = sub_sm6_26_sm6_26_sm5_26_200_ret
+        mul_u10_7_sm6_26_s12_33_201_a = fpc[FP_INV_KC]
+        mul_u10_7_sm6_26_s12_33_201_b = fixed_inner_144_xvr
+        if mul_u10_7_sm6_26_s12_33_201_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u10_7_sm6_26_s12_33_197_a = 131071
-        elif mul_u10_7_sm6_26_s12_33_197_a < 0:
+            mul_u10_7_sm6_26_s12_33_201_a = 131071
+        elif mul_u10_7_sm6_26_s12_33_201_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u10_7_sm6_26_s12_33_197_a = 0
-        if mul_u10_7_sm6_26_s12_33_197_b > 1048575:
+            mul_u10_7_sm6_26_s12_33_201_a = 0
+        if mul_u10_7_sm6_26_s12_33_201_b > 1048575:
             status[0] |= FLAG_BAD_INPUT
-            mul_u10_7_sm6_26_s12_33_197_b = 1048575
-        elif mul_u10_7_sm6_26_s12_33_197_b < -1048576:
+            mul_u10_7_sm6_26_s12_33_201_b = 1048575
+        elif mul_u10_7_sm6_26_s12_33_201_b < -1048576:
             status[0] |= FLAG_BAD_INPUT
-            mul_u10_7_sm6_26_s12_33_197_b = -1048576
-        mul_u10_7_sm6_26_s12_33_197_p = mul_u10_7_sm6_26_s12_33_197_a * mul_u10_7_sm6_26_s12_33_197_b
-        mul_u10_7_sm6_26_s12_33_197_ret = mul_u10_7_sm6_26_s12_33_197_p
-        spool_command_195_u1 = mul_u10_7_sm6_26_s12_33_197_ret
-        mul_u16_1_sm5_26_s12_33_p01_198_a = fkc[c, FK_C_LEAD]
-        if mul_u16_1_sm5_26_s12_33_p01_198_a > 131071:
+            mul_u10_7_sm6_26_s12_33_201_b = -1048576
+        mul_u10_7_sm6_26_s12_33_201_p = mul_u10_7_sm6_26_s12_33_201_a * mul_u10_7_sm6_26_s12_33_201_b
+        mul_u10_7_sm6_26_s12_33_201_ret = mul_u10_7_sm6_26_s12_33_201_p
+        spool_command_199_u1 = mul_u10_7_sm6_26_s12_33_201_ret
+        mul_u16_1_sm5_26_s12_33_p01_202_a = fkc[c, FK_C_LEAD]
+        if mul_u16_1_sm5_26_s12_33_p01_202_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u16_1_sm5_26_s12_33_p01_198_a = 131071
-        elif mul_u16_1_sm5_26_s12_33_p01_198_a < 0:
+            mul_u16_1_sm5_26_s12_33_p01_202_a = 131071
+        elif mul_u16_1_sm5_26_s12_33_p01_202_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u16_1_sm5_26_s12_33_p01_198_a = 0
-        mul_u16_1_sm5_26_s12_33_p01_198_p = mul_u16_1_sm5_26_s12_33_p01_198_a * spool_command_195_dxv
-        mul_u16_1_sm5_26_s12_33_p01_198_p = mul_u16_1_sm5_26_s12_33_p01_198_p << 6
-        mul_u16_1_sm5_26_s12_33_p01_198_ret = mul_u16_1_sm5_26_s12_33_p01_198_p
-        spool_command_195_u2 = mul_u16_1_sm5_26_s12_33_p01_198_ret
-        mul_u15_2_sm6_26_s12_33_199_a = fkc[c, FK_C_KS]
-        mul_u15_2_sm6_26_s12_33_199_b = spool_command_195_xprev
-        if mul_u15_2_sm6_26_s12_33_199_a > 131071:
+            mul_u16_1_sm5_26_s12_33_p01_202_a = 0
+        mul_u16_1_sm5_26_s12_33_p01_202_p = mul_u16_1_sm5_26_s12_33_p01_202_a * spool_command_199_dxv
+        mul_u16_1_sm5_26_s12_33_p01_202_p = mul_u16_1_sm5_26_s12_33_p01_202_p << 6
+        mul_u16_1_sm5_26_s12_33_p01_202_ret = mul_u16_1_sm5_26_s12_33_p01_202_p
+        spool_command_199_u2 = mul_u16_1_sm5_26_s12_33_p01_202_ret
+        mul_u15_2_sm6_26_s12_33_203_a = fkc[c, FK_C_KS]
+        mul_u15_2_sm6_26_s12_33_203_b = spool_command_199_xprev
+        if mul_u15_2_sm6_26_s12_33_203_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u15_2_sm6_26_s12_33_199_a = 131071
-        elif mul_u15_2_sm6_26_s12_33_199_a < 0:
+            mul_u15_2_sm6_26_s12_33_203_a = 131071
+        elif mul_u15_2_sm6_26_s12_33_203_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u15_2_sm6_26_s12_33_199_a = 0
-        if mul_u15_2_sm6_26_s12_33_199_b > 1048575:
+            mul_u15_2_sm6_26_s12_33_203_a = 0
+        if mul_u15_2_sm6_26_s12_33_203_b > 1048575:
             status[0] |= FLAG_BAD_INPUT
-            mul_u15_2_sm6_26_s12_33_199_b = 1048575
-        elif mul_u15_2_sm6_26_s12_33_199_b < -1048576:
+            mul_u15_2_sm6_26_s12_33_203_b = 1048575
+        elif mul_u15_2_sm6_26_s12_33_203_b < -1048576:
             status[0] |= FLAG_BAD_INPUT
-            mul_u15_2_sm6_26_s12_33_199_b = -1048576
-        mul_u15_2_sm6_26_s12_33_199_p = mul_u15_2_sm6_26_s12_33_199_a * mul_u15_2_sm6_26_s12_33_199_b
-        mul_u15_2_sm6_26_s12_33_199_p = mul_u15_2_sm6_26_s12_33_199_p << 5
-        mul_u15_2_sm6_26_s12_33_199_ret = mul_u15_2_sm6_26_s12_33_199_p
-        spool_command_195_u3 = mul_u15_2_sm6_26_s12_33_199_ret
-        mul_um12_29_s21_0_s12_33_200_a = fkc[c, FK_C_KSX]
-        mul_um12_29_s21_0_s12_33_200_b = sfull[c, 6]
-        if mul_um12_29_s21_0_s12_33_200_a > 131071:
+            mul_u15_2_sm6_26_s12_33_203_b = -1048576
+        mul_u15_2_sm6_26_s12_33_203_p = mul_u15_2_sm6_26_s12_33_203_a * mul_u15_2_sm6_26_s12_33_203_b
+        mul_u15_2_sm6_26_s12_33_203_p = mul_u15_2_sm6_26_s12_33_203_p << 5
+        mul_u15_2_sm6_26_s12_33_203_ret = mul_u15_2_sm6_26_s12_33_203_p
+        spool_command_199_u3 = mul_u15_2_sm6_26_s12_33_203_ret
+        mul_um12_29_s21_0_s12_33_204_a = fkc[c, FK_C_KSX]
+        mul_um12_29_s21_0_s12_33_204_b = sfull[c, 6]
+        if mul_um12_29_s21_0_s12_33_204_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um12_29_s21_0_s12_33_200_a = 131071
-        elif mul_um12_29_s21_0_s12_33_200_a < 0:
+            mul_um12_29_s21_0_s12_33_204_a = 131071
+        elif mul_um12_29_s21_0_s12_33_204_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um12_29_s21_0_s12_33_200_a = 0
-        if mul_um12_29_s21_0_s12_33_200_b > 2097151:
+            mul_um12_29_s21_0_s12_33_204_a = 0
+        if mul_um12_29_s21_0_s12_33_204_b > 2097151:
             status[0] |= FLAG_BAD_INPUT
-            mul_um12_29_s21_0_s12_33_200_b = 2097151
-        elif mul_um12_29_s21_0_s12_33_200_b < -2097152:
+            mul_um12_29_s21_0_s12_33_204_b = 2097151
+        elif mul_um12_29_s21_0_s12_33_204_b < -2097152:
             status[0] |= FLAG_BAD_INPUT
-            mul_um12_29_s21_0_s12_33_200_b = -2097152
-        mul_um12_29_s21_0_s12_33_200_p = mul_um12_29_s21_0_s12_33_200_a * mul_um12_29_s21_0_s12_33_200_b
-        mul_um12_29_s21_0_s12_33_200_p = mul_um12_29_s21_0_s12_33_200_p << 4
-        mul_um12_29_s21_0_s12_33_200_ret = mul_um12_29_s21_0_s12_33_200_p
-        spool_command_195_u4 = mul_um12_29_s21_0_s12_33_200_ret
-        add_s12_33_s12_33_s12_33_p11_201_s = spool_command_195_u1 + spool_command_195_u2
-        if add_s12_33_s12_33_s12_33_p11_201_s > 35184372088831:
+            mul_um12_29_s21_0_s12_33_204_b = -2097152
+        mul_um12_29_s21_0_s12_33_204_p = mul_um12_29_s21_0_s12_33_204_a * mul_um12_29_s21_0_s12_33_204_b
+        mul_um12_29_s21_0_s12_33_204_p = mul_um12_29_s21_0_s12_33_204_p << 4
+        mul_um12_29_s21_0_s12_33_204_ret = mul_um12_29_s21_0_s12_33_204_p
+        spool_command_199_u4 = mul_um12_29_s21_0_s12_33_204_ret
+        add_s12_33_s12_33_s12_33_p11_205_s = spool_command_199_u1 + spool_command_199_u2
+        if add_s12_33_s12_33_s12_33_p11_205_s > 35184372088831:
             status[0] |= FLAG_OVERFLOW
-            add_s12_33_s12_33_s12_33_p11_201_s = 35184372088831
-        elif add_s12_33_s12_33_s12_33_p11_201_s < -35184372088832:
+            add_s12_33_s12_33_s12_33_p11_205_s = 35184372088831
+        elif add_s12_33_s12_33_s12_33_p11_205_s < -35184372088832:
             status[0] |= FLAG_OVERFLOW
-            add_s12_33_s12_33_s12_33_p11_201_s = -35184372088832
-        add_s12_33_s12_33_s12_33_p11_201_ret = add_s12_33_s12_33_s12_33_p11_201_s
-        spool_command_195_ua = add_s12_33_s12_33_s12_33_p11_201_ret
-        add_s12_33_s12_33_s12_33_p11_202_s = spool_command_195_ua + spool_command_195_u3
-        if add_s12_33_s12_33_s12_33_p11_202_s > 35184372088831:
+            add_s12_33_s12_33_s12_33_p11_205_s = -35184372088832
+        add_s12_33_s12_33_s12_33_p11_205_ret = add_s12_33_s12_33_s12_33_p11_205_s
+        spool_command_199_ua = add_s12_33_s12_33_s12_33_p11_205_ret
+        add_s12_33_s12_33_s12_33_p11_206_s = spool_command_199_ua + spool_command_199_u3
+        if add_s12_33_s12_33_s12_33_p11_206_s > 35184372088831:
             status[0] |= FLAG_OVERFLOW
-            add_s12_33_s12_33_s12_33_p11_202_s = 35184372088831
-        elif add_s12_33_s12_33_s12_33_p11_202_s < -35184372088832:
+            add_s12_33_s12_33_s12_33_p11_206_s = 35184372088831
+        elif add_s12_33_s12_33_s12_33_p11_206_s < -35184372088832:
             status[0] |= FLAG_OVERFLOW
-            add_s12_33_s12_33_s12_33_p11_202_s = -35184372088832
-        add_s12_33_s12_33_s12_33_p11_202_ret = add_s12_33_s12_33_s12_33_p11_202_s
-        spool_command_195_ua = add_s12_33_s12_33_s12_33_p11_202_ret
-        sub_s12_33_s12_33_s12_33_p11_203_s = spool_command_195_ua - spool_command_195_u4
-        if sub_s12_33_s12_33_s12_33_p11_203_s > 35184372088831:
+            add_s12_33_s12_33_s12_33_p11_206_s = -35184372088832
+        add_s12_33_s12_33_s12_33_p11_206_ret = add_s12_33_s12_33_s12_33_p11_206_s
+        spool_command_199_ua = add_s12_33_s12_33_s12_33_p11_206_ret
+        sub_s12_33_s12_33_s12_33_p11_207_s = spool_command_199_ua - spool_command_199_u4
+        if sub_s12_33_s12_33_s12_33_p11_207_s > 35184372088831:
             status[0] |= FLAG_OVERFLOW
-            sub_s12_33_s12_33_s12_33_p11_203_s = 35184372088831
-        elif sub_s12_33_s12_33_s12_33_p11_203_s < -35184372088832:
+            sub_s12_33_s12_33_s12_33_p11_207_s = 35184372088831
+        elif sub_s12_33_s12_33_s12_33_p11_207_s < -35184372088832:
             status[0] |= FLAG_OVERFLOW
-            sub_s12_33_s12_33_s12_33_p11_203_s = -35184372088832
-        sub_s12_33_s12_33_s12_33_p11_203_ret = sub_s12_33_s12_33_s12_33_p11_203_s
-        spool_command_195_ua = sub_s12_33_s12_33_s12_33_p11_203_ret
-        _sat_204_lim = fpc[FP_UMAX_ACC]
-        if spool_command_195_ua > _sat_204_lim:
+            sub_s12_33_s12_33_s12_33_p11_207_s = -35184372088832
+        sub_s12_33_s12_33_s12_33_p11_207_ret = sub_s12_33_s12_33_s12_33_p11_207_s
+        spool_command_199_ua = sub_s12_33_s12_33_s12_33_p11_207_ret
+        _sat_208_lim = fpc[FP_UMAX_ACC]
+        if spool_command_199_ua > _sat_208_lim:
             status[FSC_U] += 1
-            _sat_204_ret = _sat_204_lim
-        elif spool_command_195_ua < -_sat_204_lim:
+            _sat_208_ret = _sat_208_lim
+        elif spool_command_199_ua < -_sat_208_lim:
             status[FSC_U] += 1
-            _sat_204_ret = -_sat_204_lim
+            _sat_208_ret = -_sat_208_lim
         else:
-            _sat_204_ret = spool_command_195_ua
-        resize_s12_33_s4_20_205_r = _sat_204_ret
-        if resize_s12_33_s4_20_205_r > 35184372088831:
+            _sat_208_ret = spool_command_199_ua
+        resize_s12_33_s4_20_209_r = _sat_208_ret
+        if resize_s12_33_s4_20_209_r > 35184372088831:
             status[0] |= FLAG_BAD_INPUT
-            resize_s12_33_s4_20_205_r = 35184372088831
-        elif resize_s12_33_s4_20_205_r < -35184372088832:
+            resize_s12_33_s4_20_209_r = 35184372088831
+        elif resize_s12_33_s4_20_209_r < -35184372088832:
             status[0] |= FLAG_BAD_INPUT
-            resize_s12_33_s4_20_205_r = -35184372088832
-        resize_s12_33_s4_20_205_r = resize_s12_33_s4_20_205_r + 4096 >> 13
-        if resize_s12_33_s4_20_205_r > 16777215:
+            resize_s12_33_s4_20_209_r = -35184372088832
+        resize_s12_33_s4_20_209_r = resize_s12_33_s4_20_209_r + 4096 >> 13
+        if resize_s12_33_s4_20_209_r > 16777215:
             status[0] |= FLAG_OVERFLOW
-            resize_s12_33_s4_20_205_r = 16777215
-        elif resize_s12_33_s4_20_205_r < -16777216:
+            resize_s12_33_s4_20_209_r = 16777215
+        elif resize_s12_33_s4_20_209_r < -16777216:
             status[0] |= FLAG_OVERFLOW
-            resize_s12_33_s4_20_205_r = -16777216
-        resize_s12_33_s4_20_205_ret = resize_s12_33_s4_20_205_r
-        spool_command_195_u = resize_s12_33_s4_20_205_ret
-        fint[c, FI_DXV] = spool_command_195_dxv
-        fint[c, FI_U_ACC] = spool_command_195_ua
-        fint[c, FI_U] = spool_command_195_u
-        spool_command_195_ret = (spool_command_195_ua, spool_command_195_u)
-        fixed_inner_140_ua, fixed_inner_140_u = spool_command_195_ret
-        fixed_inner_140_adapt = -fpc[FP_UMAX_ACC] < fixed_inner_140_ua < fpc[FP_UMAX_ACC] and -fpc[FP_XV_MAX] < fixed_inner_140_xvw < fpc[FP_XV_MAX]
-        mul_s19_0_s19_m2_u38_m2_207_a = fixed_inner_140_dv
-        mul_s19_0_s19_m2_u38_m2_207_b = fixed_inner_140_dvb
-        if mul_s19_0_s19_m2_u38_m2_207_a > 524287:
+            resize_s12_33_s4_20_209_r = -16777216
+        resize_s12_33_s4_20_209_ret = resize_s12_33_s4_20_209_r
+        spool_command_199_u = resize_s12_33_s4_20_209_ret
+        fint[c, FI_DXV] = spool_command_199_dxv
+        fint[c, FI_U_ACC] = spool_command_199_ua
+        fint[c, FI_U] = spool_command_199_u
+        spool_command_199_ret = (spool_command_199_ua, spool_command_199_u)
+        fixed_inner_144_ua, fixed_inner_144_u = spool_command_199_ret
+        fixed_inner_144_adapt = -fpc[FP_UMAX_ACC] < fixed_inner_144_ua < fpc[FP_UMAX_ACC] and -fpc[FP_XV_MAX] < fixed_inner_144_xvw < fpc[FP_XV_MAX]
+        mul_s19_0_s19_m2_u38_m2_211_a = fixed_inner_144_dv
+        mul_s19_0_s19_m2_u38_m2_211_b = fixed_inner_144_dvb
+        if mul_s19_0_s19_m2_u38_m2_211_a > 524287:
             status[0] |= FLAG_BAD_INPUT
-            mul_s19_0_s19_m2_u38_m2_207_a = 524287
-        elif mul_s19_0_s19_m2_u38_m2_207_a < -524288:
+            mul_s19_0_s19_m2_u38_m2_211_a = 524287
+        elif mul_s19_0_s19_m2_u38_m2_211_a < -524288:
             status[0] |= FLAG_BAD_INPUT
-            mul_s19_0_s19_m2_u38_m2_207_a = -524288
-        if mul_s19_0_s19_m2_u38_m2_207_b > 131071:
+            mul_s19_0_s19_m2_u38_m2_211_a = -524288
+        if mul_s19_0_s19_m2_u38_m2_211_b > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_s19_0_s19_m2_u38_m2_207_b = 131071
-        elif mul_s19_0_s19_m2_u38_m2_207_b < -131072:
+            mul_s19_0_s19_m2_u38_m2_211_b = 131071
+        elif mul_s19_0_s19_m2_u38_m2_211_b < -131072:
             status[0] |= FLAG_BAD_INPUT
-            mul_s19_0_s19_m2_u38_m2_207_b = -131072
-        mul_s19_0_s19_m2_u38_m2_207_p = mul_s19_0_s19_m2_u38_m2_207_a * mul_s19_0_s19_m2_u38_m2_207_b
-        if mul_s19_0_s19_m2_u38_m2_207_p > 68719476735:
+            mul_s19_0_s19_m2_u38_m2_211_b = -131072
+        mul_s19_0_s19_m2_u38_m2_211_p = mul_s19_0_s19_m2_u38_m2_211_a * mul_s19_0_s19_m2_u38_m2_211_b
+        if mul_s19_0_s19_m2_u38_m2_211_p > 68719476735:
             status[0] |= FLAG_OVERFLOW
-            mul_s19_0_s19_m2_u38_m2_207_p = 68719476735
-        elif mul_s19_0_s19_m2_u38_m2_207_p < 0:
+            mul_s19_0_s19_m2_u38_m2_211_p = 68719476735
+        elif mul_s19_0_s19_m2_u38_m2_211_p < 0:
             status[0] |= FLAG_OVERFLOW
-            mul_s19_0_s19_m2_u38_m2_207_p = 0
-        mul_s19_0_s19_m2_u38_m2_207_ret = mul_s19_0_s19_m2_u38_m2_207_p
-        adapt_kff_206_dv2 = mul_s19_0_s19_m2_u38_m2_207_ret
-        adapt_kff_206_dvms = fstate[c, FS_DVMS]
-        sub_u38_m2_s38_4_s38_4_p10_208_b = adapt_kff_206_dvms
-        if sub_u38_m2_s38_4_s38_4_p10_208_b > 4398046511103:
+            mul_s19_0_s19_m2_u38_m2_211_p = 0
+        mul_s19_0_s19_m2_u38_m2_211_ret = mul_s19_0_s19_m2_u38_m2_211_p
+        adapt_kff_210_dv2 = mul_s19_0_s19_m2_u38_m2_211_ret
+        adapt_kff_210_dvms = fstate[c, FS_DVMS]
+        sub_u38_m2_s38_4_s38_4_p10_212_b = adapt_kff_210_dvms
+        if sub_u38_m2_s38_4_s38_4_p10_212_b > 4398046511103:
             status[0] |= FLAG_BAD_INPUT
-            sub_u38_m2_s38_4_s38_4_p10_208_b = 4398046511103
-        elif sub_u38_m2_s38_4_s38_4_p10_208_b < -4398046511104:
+            sub_u38_m2_s38_4_s38_4_p10_212_b = 4398046511103
+        elif sub_u38_m2_s38_4_s38_4_p10_212_b < -4398046511104:
             status[0] |= FLAG_BAD_INPUT
-            sub_u38_m2_s38_4_s38_4_p10_208_b = -4398046511104
-        sub_u38_m2_s38_4_s38_4_p10_208_s = (adapt_kff_206_dv2 << 6) - sub_u38_m2_s38_4_s38_4_p10_208_b
-        if sub_u38_m2_s38_4_s38_4_p10_208_s > 4398046511103:
+            sub_u38_m2_s38_4_s38_4_p10_212_b = -4398046511104
+        sub_u38_m2_s38_4_s38_4_p10_212_s = (adapt_kff_210_dv2 << 6) - sub_u38_m2_s38_4_s38_4_p10_212_b
+        if sub_u38_m2_s38_4_s38_4_p10_212_s > 4398046511103:
             status[0] |= FLAG_OVERFLOW
-            sub_u38_m2_s38_4_s38_4_p10_208_s = 4398046511103
-        sub_u38_m2_s38_4_s38_4_p10_208_ret = sub_u38_m2_s38_4_s38_4_p10_208_s
-        adapt_kff_206_ddm = sub_u38_m2_s38_4_s38_4_p10_208_ret
-        resize_s38_4_s38_m14_p1_209_r = adapt_kff_206_ddm
-        resize_s38_4_s38_m14_p1_209_r = resize_s38_4_s38_m14_p1_209_r + 131072 >> 18
-        if resize_s38_4_s38_m14_p1_209_r > 16777215:
+            sub_u38_m2_s38_4_s38_4_p10_212_s = 4398046511103
+        sub_u38_m2_s38_4_s38_4_p10_212_ret = sub_u38_m2_s38_4_s38_4_p10_212_s
+        adapt_kff_210_ddm = sub_u38_m2_s38_4_s38_4_p10_212_ret
+        resize_s38_4_s38_m14_p1_213_r = adapt_kff_210_ddm
+        resize_s38_4_s38_m14_p1_213_r = resize_s38_4_s38_m14_p1_213_r + 131072 >> 18
+        if resize_s38_4_s38_m14_p1_213_r > 16777215:
             status[0] |= FLAG_OVERFLOW
-            resize_s38_4_s38_m14_p1_209_r = 16777215
-        resize_s38_4_s38_m14_p1_209_ret = resize_s38_4_s38_m14_p1_209_r
-        adapt_kff_206_ddmb = resize_s38_4_s38_m14_p1_209_ret
-        mul_u0_17_s38_m14_s38_4_p01_210_a = fpc[FP_A_MS]
-        if mul_u0_17_s38_m14_s38_4_p01_210_a > 131071:
+            resize_s38_4_s38_m14_p1_213_r = 16777215
+        resize_s38_4_s38_m14_p1_213_ret = resize_s38_4_s38_m14_p1_213_r
+        adapt_kff_210_ddmb = resize_s38_4_s38_m14_p1_213_ret
+        mul_u0_17_s38_m14_s38_4_p01_214_a = fpc[FP_A_MS]
+        if mul_u0_17_s38_m14_s38_4_p01_214_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u0_17_s38_m14_s38_4_p01_210_a = 131071
-        elif mul_u0_17_s38_m14_s38_4_p01_210_a < 0:
+            mul_u0_17_s38_m14_s38_4_p01_214_a = 131071
+        elif mul_u0_17_s38_m14_s38_4_p01_214_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u0_17_s38_m14_s38_4_p01_210_a = 0
-        mul_u0_17_s38_m14_s38_4_p01_210_p = mul_u0_17_s38_m14_s38_4_p01_210_a * adapt_kff_206_ddmb
-        mul_u0_17_s38_m14_s38_4_p01_210_p = mul_u0_17_s38_m14_s38_4_p01_210_p << 1
-        mul_u0_17_s38_m14_s38_4_p01_210_ret = mul_u0_17_s38_m14_s38_4_p01_210_p
-        adapt_kff_206_dinc = mul_u0_17_s38_m14_s38_4_p01_210_ret
-        add_s38_4_s38_4_s38_4_p01_211_a = adapt_kff_206_dvms
-        if add_s38_4_s38_4_s38_4_p01_211_a > 4398046511103:
+            mul_u0_17_s38_m14_s38_4_p01_214_a = 0
+        mul_u0_17_s38_m14_s38_4_p01_214_p = mul_u0_17_s38_m14_s38_4_p01_214_a * adapt_kff_210_ddmb
+        mul_u0_17_s38_m14_s38_4_p01_214_p = mul_u0_17_s38_m14_s38_4_p01_214_p << 1
+        mul_u0_17_s38_m14_s38_4_p01_214_ret = mul_u0_17_s38_m14_s38_4_p01_214_p
+        adapt_kff_210_dinc = mul_u0_17_s38_m14_s38_4_p01_214_ret
+        add_s38_4_s38_4_s38_4_p01_215_a = adapt_kff_210_dvms
+        if add_s38_4_s38_4_s38_4_p01_215_a > 4398046511103:
             status[0] |= FLAG_BAD_INPUT
-            add_s38_4_s38_4_s38_4_p01_211_a = 4398046511103
-        elif add_s38_4_s38_4_s38_4_p01_211_a < -4398046511104:
+            add_s38_4_s38_4_s38_4_p01_215_a = 4398046511103
+        elif add_s38_4_s38_4_s38_4_p01_215_a < -4398046511104:
             status[0] |= FLAG_BAD_INPUT
-            add_s38_4_s38_4_s38_4_p01_211_a = -4398046511104
-        add_s38_4_s38_4_s38_4_p01_211_s = add_s38_4_s38_4_s38_4_p01_211_a + adapt_kff_206_dinc
-        if add_s38_4_s38_4_s38_4_p01_211_s > 4398046511103:
+            add_s38_4_s38_4_s38_4_p01_215_a = -4398046511104
+        add_s38_4_s38_4_s38_4_p01_215_s = add_s38_4_s38_4_s38_4_p01_215_a + adapt_kff_210_dinc
+        if add_s38_4_s38_4_s38_4_p01_215_s > 4398046511103:
             status[0] |= FLAG_OVERFLOW
-            add_s38_4_s38_4_s38_4_p01_211_s = 4398046511103
-        elif add_s38_4_s38_4_s38_4_p01_211_s < -4398046511104:
+            add_s38_4_s38_4_s38_4_p01_215_s = 4398046511103
+        elif add_s38_4_s38_4_s38_4_p01_215_s < -4398046511104:
             status[0] |= FLAG_OVERFLOW
-            add_s38_4_s38_4_s38_4_p01_211_s = -4398046511104
-        add_s38_4_s38_4_s38_4_p01_211_ret = add_s38_4_s38_4_s38_4_p01_211_s
-        adapt_kff_206_dvms = add_s38_4_s38_4_s38_4_p01_211_ret
-        fstate[c, FS_DVMS] = adapt_kff_206_dvms
-        adapt_kff_206_dvf = adapt_kff_206_dvms
-        if adapt_kff_206_dvf < fpc[FP_DVMS_FLOOR]:
+            add_s38_4_s38_4_s38_4_p01_215_s = -4398046511104
+        add_s38_4_s38_4_s38_4_p01_215_ret = add_s38_4_s38_4_s38_4_p01_215_s
+        adapt_kff_210_dvms = add_s38_4_s38_4_s38_4_p01_215_ret
+        fstate[c, FS_DVMS] = adapt_kff_210_dvms
+        adapt_kff_210_dvf = adapt_kff_210_dvms
+        if adapt_kff_210_dvf < fpc[FP_DVMS_FLOOR]:
             status[FSC_DVMS] += 1
-            adapt_kff_206_dvf = fpc[FP_DVMS_FLOOR]
-        recip_s38_4_um21_45_2_212_x = adapt_kff_206_dvf
-        if recip_s38_4_um21_45_2_212_x > 4398046511103:
+            adapt_kff_210_dvf = fpc[FP_DVMS_FLOOR]
+        recip_s38_4_um21_45_2_216_x = adapt_kff_210_dvf
+        if recip_s38_4_um21_45_2_216_x > 4398046511103:
             status[0] |= FLAG_BAD_INPUT
-            recip_s38_4_um21_45_2_212_x = 4398046511103
-        elif recip_s38_4_um21_45_2_212_x < -4398046511104:
+            recip_s38_4_um21_45_2_216_x = 4398046511103
+        elif recip_s38_4_um21_45_2_216_x < -4398046511104:
             status[0] |= FLAG_BAD_INPUT
-            recip_s38_4_um21_45_2_212_x = -4398046511104
-        if recip_s38_4_um21_45_2_212_x == 0:
+            recip_s38_4_um21_45_2_216_x = -4398046511104
+        if recip_s38_4_um21_45_2_216_x == 0:
             status[0] |= FLAG_DIV_ZERO
-            recip_s38_4_um21_45_2_212_ret = 16777215
+            recip_s38_4_um21_45_2_216_ret = 16777215
         else:
-            recip_s38_4_um21_45_2_212_a = -recip_s38_4_um21_45_2_212_x if recip_s38_4_um21_45_2_212_x < 0 else recip_s38_4_um21_45_2_212_x
-            recip_s38_4_um21_45_2_212_L = bit_length(recip_s38_4_um21_45_2_212_a)
-            if recip_s38_4_um21_45_2_212_L <= 31:
-                recip_s38_4_um21_45_2_212_m = recip_s38_4_um21_45_2_212_a << 31 - recip_s38_4_um21_45_2_212_L
+            recip_s38_4_um21_45_2_216_a = -recip_s38_4_um21_45_2_216_x if recip_s38_4_um21_45_2_216_x < 0 else recip_s38_4_um21_45_2_216_x
+            recip_s38_4_um21_45_2_216_L = bit_length(recip_s38_4_um21_45_2_216_a)
+            if recip_s38_4_um21_45_2_216_L <= 31:
+                recip_s38_4_um21_45_2_216_m = recip_s38_4_um21_45_2_216_a << 31 - recip_s38_4_um21_45_2_216_L
             else:
-                recip_s38_4_um21_45_2_212_m = recip_s38_4_um21_45_2_212_a >> recip_s38_4_um21_45_2_212_L - 31
-            recip_s38_4_um21_45_2_212_s = bit_length(seed.size) - 1
-            recip_s38_4_um21_45_2_212_y = seed[(recip_s38_4_um21_45_2_212_m >> 30 - recip_s38_4_um21_45_2_212_s) - (1 << recip_s38_4_um21_45_2_212_s)]
-            recip_s38_4_um21_45_2_212_e = 4611686018427387904 - recip_s38_4_um21_45_2_212_m * recip_s38_4_um21_45_2_212_y
-            recip_s38_4_um21_45_2_212_e = recip_s38_4_um21_45_2_212_e + 1073741824 >> 31
-            recip_s38_4_um21_45_2_212_y = recip_s38_4_um21_45_2_212_y * recip_s38_4_um21_45_2_212_e + 536870912 >> 30
-            recip_s38_4_um21_45_2_212_e = 4611686018427387904 - recip_s38_4_um21_45_2_212_m * recip_s38_4_um21_45_2_212_y
-            recip_s38_4_um21_45_2_212_e = recip_s38_4_um21_45_2_212_e + 1073741824 >> 31
-            recip_s38_4_um21_45_2_212_y = recip_s38_4_um21_45_2_212_y * recip_s38_4_um21_45_2_212_e + 536870912 >> 30
-            if recip_s38_4_um21_45_2_212_x < 0:
-                recip_s38_4_um21_45_2_212_y = -recip_s38_4_um21_45_2_212_y
-            recip_s38_4_um21_45_2_212_d = recip_s38_4_um21_45_2_212_L + -19
-            if recip_s38_4_um21_45_2_212_d > 0:
-                recip_s38_4_um21_45_2_212_q_ = recip_s38_4_um21_45_2_212_y >> recip_s38_4_um21_45_2_212_d
-                recip_s38_4_um21_45_2_212_rem_ = recip_s38_4_um21_45_2_212_y & (1 << recip_s38_4_um21_45_2_212_d) - 1
-                recip_s38_4_um21_45_2_212_half_ = 1 << recip_s38_4_um21_45_2_212_d - 1
-                recip_s38_4_um21_45_2_212_y = recip_s38_4_um21_45_2_212_q_ + 1 if recip_s38_4_um21_45_2_212_rem_ >= recip_s38_4_um21_45_2_212_half_ else recip_s38_4_um21_45_2_212_q_
-                if recip_s38_4_um21_45_2_212_y > 16777215:
+                recip_s38_4_um21_45_2_216_m = recip_s38_4_um21_45_2_216_a >> recip_s38_4_um21_45_2_216_L - 31
+            recip_s38_4_um21_45_2_216_s = bit_length(seed.size) - 1
+            recip_s38_4_um21_45_2_216_y = seed[(recip_s38_4_um21_45_2_216_m >> 30 - recip_s38_4_um21_45_2_216_s) - (1 << recip_s38_4_um21_45_2_216_s)]
+            recip_s38_4_um21_45_2_216_e = 4611686018427387904 - recip_s38_4_um21_45_2_216_m * recip_s38_4_um21_45_2_216_y
+            recip_s38_4_um21_45_2_216_e = recip_s38_4_um21_45_2_216_e + 1073741824 >> 31
+            recip_s38_4_um21_45_2_216_y = recip_s38_4_um21_45_2_216_y * recip_s38_4_um21_45_2_216_e + 536870912 >> 30
+            recip_s38_4_um21_45_2_216_e = 4611686018427387904 - recip_s38_4_um21_45_2_216_m * recip_s38_4_um21_45_2_216_y
+            recip_s38_4_um21_45_2_216_e = recip_s38_4_um21_45_2_216_e + 1073741824 >> 31
+            recip_s38_4_um21_45_2_216_y = recip_s38_4_um21_45_2_216_y * recip_s38_4_um21_45_2_216_e + 536870912 >> 30
+            if recip_s38_4_um21_45_2_216_x < 0:
+                recip_s38_4_um21_45_2_216_y = -recip_s38_4_um21_45_2_216_y
+            recip_s38_4_um21_45_2_216_d = recip_s38_4_um21_45_2_216_L + -19
+            if recip_s38_4_um21_45_2_216_d > 0:
+                recip_s38_4_um21_45_2_216_q_ = recip_s38_4_um21_45_2_216_y >> recip_s38_4_um21_45_2_216_d
+                recip_s38_4_um21_45_2_216_rem_ = recip_s38_4_um21_45_2_216_y & (1 << recip_s38_4_um21_45_2_216_d) - 1
+                recip_s38_4_um21_45_2_216_half_ = 1 << recip_s38_4_um21_45_2_216_d - 1
+                recip_s38_4_um21_45_2_216_y = recip_s38_4_um21_45_2_216_q_ + 1 if recip_s38_4_um21_45_2_216_rem_ >= recip_s38_4_um21_45_2_216_half_ else recip_s38_4_um21_45_2_216_q_
+                if recip_s38_4_um21_45_2_216_y > 16777215:
                     status[0] |= FLAG_OVERFLOW
-                    recip_s38_4_um21_45_2_212_y = 16777215
-                elif recip_s38_4_um21_45_2_212_y < 0:
+                    recip_s38_4_um21_45_2_216_y = 16777215
+                elif recip_s38_4_um21_45_2_216_y < 0:
                     status[0] |= FLAG_OVERFLOW
-                    recip_s38_4_um21_45_2_212_y = 0
+                    recip_s38_4_um21_45_2_216_y = 0
             else:
-                recip_s38_4_um21_45_2_212_k_ = -recip_s38_4_um21_45_2_212_d
-                if recip_s38_4_um21_45_2_212_y > 16777215 >> recip_s38_4_um21_45_2_212_k_:
+                recip_s38_4_um21_45_2_216_k_ = -recip_s38_4_um21_45_2_216_d
+                if recip_s38_4_um21_45_2_216_y > 16777215 >> recip_s38_4_um21_45_2_216_k_:
                     status[0] |= FLAG_OVERFLOW
-                    recip_s38_4_um21_45_2_212_y = 16777215
-                elif recip_s38_4_um21_45_2_212_y < -(0 >> recip_s38_4_um21_45_2_212_k_):
+                    recip_s38_4_um21_45_2_216_y = 16777215
+                elif recip_s38_4_um21_45_2_216_y < -(0 >> recip_s38_4_um21_45_2_216_k_):
                     status[0] |= FLAG_OVERFLOW
-                    recip_s38_4_um21_45_2_212_y = 0
+                    recip_s38_4_um21_45_2_216_y = 0
                 else:
-                    recip_s38_4_um21_45_2_212_y = recip_s38_4_um21_45_2_212_y << recip_s38_4_um21_45_2_212_k_
-            recip_s38_4_um21_45_2_212_ret = recip_s38_4_um21_45_2_212_y
-        adapt_kff_206_inv = recip_s38_4_um21_45_2_212_ret
-        mul_u13_4_um21_45_um9_26_p01_213_a = fkc[c, FK_G_AD]
-        if mul_u13_4_um21_45_um9_26_p01_213_a > 131071:
+                    recip_s38_4_um21_45_2_216_y = recip_s38_4_um21_45_2_216_y << recip_s38_4_um21_45_2_216_k_
+            recip_s38_4_um21_45_2_216_ret = recip_s38_4_um21_45_2_216_y
+        adapt_kff_210_inv = recip_s38_4_um21_45_2_216_ret
+        mul_u13_4_um21_45_um9_26_p01_217_a = fkc[c, FK_G_AD]
+        if mul_u13_4_um21_45_um9_26_p01_217_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u13_4_um21_45_um9_26_p01_213_a = 131071
-        elif mul_u13_4_um21_45_um9_26_p01_213_a < 0:
+            mul_u13_4_um21_45_um9_26_p01_217_a = 131071
+        elif mul_u13_4_um21_45_um9_26_p01_217_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u13_4_um21_45_um9_26_p01_213_a = 0
-        mul_u13_4_um21_45_um9_26_p01_213_p = mul_u13_4_um21_45_um9_26_p01_213_a * adapt_kff_206_inv
-        mul_u13_4_um21_45_um9_26_p01_213_p = mul_u13_4_um21_45_um9_26_p01_213_p + 4194304 >> 23
-        if mul_u13_4_um21_45_um9_26_p01_213_p > 131071:
+            mul_u13_4_um21_45_um9_26_p01_217_a = 0
+        mul_u13_4_um21_45_um9_26_p01_217_p = mul_u13_4_um21_45_um9_26_p01_217_a * adapt_kff_210_inv
+        mul_u13_4_um21_45_um9_26_p01_217_p = mul_u13_4_um21_45_um9_26_p01_217_p + 4194304 >> 23
+        if mul_u13_4_um21_45_um9_26_p01_217_p > 131071:
             status[0] |= FLAG_OVERFLOW
-            mul_u13_4_um21_45_um9_26_p01_213_p = 131071
-        mul_u13_4_um21_45_um9_26_p01_213_ret = mul_u13_4_um21_45_um9_26_p01_213_p
-        adapt_kff_206_wad = mul_u13_4_um21_45_um9_26_p01_213_ret
-        mul_s2_14_s19_m2_s21_12_214_a = fixed_inner_140_ef
-        mul_s2_14_s19_m2_s21_12_214_b = fixed_inner_140_dvb
-        if mul_s2_14_s19_m2_s21_12_214_a > 65535:
+            mul_u13_4_um21_45_um9_26_p01_217_p = 131071
+        mul_u13_4_um21_45_um9_26_p01_217_ret = mul_u13_4_um21_45_um9_26_p01_217_p
+        adapt_kff_210_wad = mul_u13_4_um21_45_um9_26_p01_217_ret
+        mul_s2_14_s19_m2_s21_12_218_a = fixed_inner_144_ef
+        mul_s2_14_s19_m2_s21_12_218_b = fixed_inner_144_dvb
+        if mul_s2_14_s19_m2_s21_12_218_a > 65535:
             status[0] |= FLAG_BAD_INPUT
-            mul_s2_14_s19_m2_s21_12_214_a = 65535
-        elif mul_s2_14_s19_m2_s21_12_214_a < -65536:
+            mul_s2_14_s19_m2_s21_12_218_a = 65535
+        elif mul_s2_14_s19_m2_s21_12_218_a < -65536:
             status[0] |= FLAG_BAD_INPUT
-            mul_s2_14_s19_m2_s21_12_214_a = -65536
-        if mul_s2_14_s19_m2_s21_12_214_b > 131071:
+            mul_s2_14_s19_m2_s21_12_218_a = -65536
+        if mul_s2_14_s19_m2_s21_12_218_b > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_s2_14_s19_m2_s21_12_214_b = 131071
-        elif mul_s2_14_s19_m2_s21_12_214_b < -131072:
+            mul_s2_14_s19_m2_s21_12_218_b = 131071
+        elif mul_s2_14_s19_m2_s21_12_218_b < -131072:
             status[0] |= FLAG_BAD_INPUT
-            mul_s2_14_s19_m2_s21_12_214_b = -131072
-        mul_s2_14_s19_m2_s21_12_214_p = mul_s2_14_s19_m2_s21_12_214_a * mul_s2_14_s19_m2_s21_12_214_b
-        if mul_s2_14_s19_m2_s21_12_214_p > 8589934591:
+            mul_s2_14_s19_m2_s21_12_218_b = -131072
+        mul_s2_14_s19_m2_s21_12_218_p = mul_s2_14_s19_m2_s21_12_218_a * mul_s2_14_s19_m2_s21_12_218_b
+        if mul_s2_14_s19_m2_s21_12_218_p > 8589934591:
             status[0] |= FLAG_OVERFLOW
-            mul_s2_14_s19_m2_s21_12_214_p = 8589934591
-        mul_s2_14_s19_m2_s21_12_214_ret = mul_s2_14_s19_m2_s21_12_214_p
-        adapt_kff_206_ed = mul_s2_14_s19_m2_s21_12_214_ret
-        resize_s21_12_s21_3_p1_215_r = adapt_kff_206_ed
-        resize_s21_12_s21_3_p1_215_r = resize_s21_12_s21_3_p1_215_r + 256 >> 9
-        if resize_s21_12_s21_3_p1_215_r > 16777215:
+            mul_s2_14_s19_m2_s21_12_218_p = 8589934591
+        mul_s2_14_s19_m2_s21_12_218_ret = mul_s2_14_s19_m2_s21_12_218_p
+        adapt_kff_210_ed = mul_s2_14_s19_m2_s21_12_218_ret
+        resize_s21_12_s21_3_p1_219_r = adapt_kff_210_ed
+        resize_s21_12_s21_3_p1_219_r = resize_s21_12_s21_3_p1_219_r + 256 >> 9
+        if resize_s21_12_s21_3_p1_219_r > 16777215:
             status[0] |= FLAG_OVERFLOW
-            resize_s21_12_s21_3_p1_215_r = 16777215
-        resize_s21_12_s21_3_p1_215_ret = resize_s21_12_s21_3_p1_215_r
-        adapt_kff_206_edb = resize_s21_12_s21_3_p1_215_ret
-        mul_s21_3_um9_26_s12_30_p11_216_p = adapt_kff_206_edb * adapt_kff_206_wad
-        mul_s21_3_um9_26_s12_30_p11_216_p = mul_s21_3_um9_26_s12_30_p11_216_p << 1
-        mul_s21_3_um9_26_s12_30_p11_216_ret = mul_s21_3_um9_26_s12_30_p11_216_p
-        adapt_kff_206_incw = mul_s21_3_um9_26_s12_30_p11_216_ret
-        _sat_217_lim = fpc[FP_INC_LIM]
-        if adapt_kff_206_incw > _sat_217_lim:
+            resize_s21_12_s21_3_p1_219_r = 16777215
+        resize_s21_12_s21_3_p1_219_ret = resize_s21_12_s21_3_p1_219_r
+        adapt_kff_210_edb = resize_s21_12_s21_3_p1_219_ret
+        mul_s21_3_um9_26_s12_30_p11_220_p = adapt_kff_210_edb * adapt_kff_210_wad
+        mul_s21_3_um9_26_s12_30_p11_220_p = mul_s21_3_um9_26_s12_30_p11_220_p << 1
+        mul_s21_3_um9_26_s12_30_p11_220_ret = mul_s21_3_um9_26_s12_30_p11_220_p
+        adapt_kff_210_incw = mul_s21_3_um9_26_s12_30_p11_220_ret
+        _sat_221_lim = fpc[FP_INC_LIM]
+        if adapt_kff_210_incw > _sat_221_lim:
             status[FSC_INC] += 1
-            _sat_217_ret = _sat_217_lim
-        elif adapt_kff_206_incw < -_sat_217_lim:
+            _sat_221_ret = _sat_221_lim
+        elif adapt_kff_210_incw < -_sat_221_lim:
             status[FSC_INC] += 1
-            _sat_217_ret = -_sat_217_lim
+            _sat_221_ret = -_sat_221_lim
         else:
-            _sat_217_ret = adapt_kff_206_incw
-        resize_s12_30_s2_30_218_r = _sat_217_ret
-        if resize_s12_30_s2_30_218_r > 4398046511103:
+            _sat_221_ret = adapt_kff_210_incw
+        resize_s12_30_s2_30_222_r = _sat_221_ret
+        if resize_s12_30_s2_30_222_r > 4398046511103:
             status[0] |= FLAG_BAD_INPUT
-            resize_s12_30_s2_30_218_r = 4398046511103
-        elif resize_s12_30_s2_30_218_r < -4398046511104:
+            resize_s12_30_s2_30_222_r = 4398046511103
+        elif resize_s12_30_s2_30_222_r < -4398046511104:
             status[0] |= FLAG_BAD_INPUT
-            resize_s12_30_s2_30_218_r = -4398046511104
-        if resize_s12_30_s2_30_218_r > 4294967295:
+            resize_s12_30_s2_30_222_r = -4398046511104
+        if resize_s12_30_s2_30_222_r > 4294967295:
             status[0] |= FLAG_OVERFLOW
-            resize_s12_30_s2_30_218_r = 4294967295
-        elif resize_s12_30_s2_30_218_r < -4294967296:
+            resize_s12_30_s2_30_222_r = 4294967295
+        elif resize_s12_30_s2_30_222_r < -4294967296:
             status[0] |= FLAG_OVERFLOW
-            resize_s12_30_s2_30_218_r = -4294967296
-        resize_s12_30_s2_30_218_ret = resize_s12_30_s2_30_218_r
-        adapt_kff_206_inc = resize_s12_30_s2_30_218_ret
-        adapt_kff_206_kff = fstate[c, FS_KFF]
-        if fixed_inner_140_adapt:
-            add_u2_30_s2_30_s3_30_p01_219_a = adapt_kff_206_kff
-            if add_u2_30_s2_30_s3_30_p01_219_a > 4294967295:
+            resize_s12_30_s2_30_222_r = -4294967296
+        resize_s12_30_s2_30_222_ret = resize_s12_30_s2_30_222_r
+        adapt_kff_210_inc = resize_s12_30_s2_30_222_ret
+        adapt_kff_210_kff = fstate[c, FS_KFF]
+        if fixed_inner_144_adapt:
+            add_u2_30_s2_30_s3_30_p01_223_a = adapt_kff_210_kff
+            if add_u2_30_s2_30_s3_30_p01_223_a > 4294967295:
                 status[0] |= FLAG_BAD_INPUT
-                add_u2_30_s2_30_s3_30_p01_219_a = 4294967295
-            elif add_u2_30_s2_30_s3_30_p01_219_a < 0:
+                add_u2_30_s2_30_s3_30_p01_223_a = 4294967295
+            elif add_u2_30_s2_30_s3_30_p01_223_a < 0:
                 status[0] |= FLAG_BAD_INPUT
-                add_u2_30_s2_30_s3_30_p01_219_a = 0
-            add_u2_30_s2_30_s3_30_p01_219_s = add_u2_30_s2_30_s3_30_p01_219_a + adapt_kff_206_inc
-            add_u2_30_s2_30_s3_30_p01_219_ret = add_u2_30_s2_30_s3_30_p01_219_s
-            adapt_kff_206_ks = add_u2_30_s2_30_s3_30_p01_219_ret
+                add_u2_30_s2_30_s3_30_p01_223_a = 0
+            add_u2_30_s2_30_s3_30_p01_223_s = add_u2_30_s2_30_s3_30_p01_223_a + adapt_kff_210_inc
+            add_u2_30_s2_30_s3_30_p01_223_ret = add_u2_30_s2_30_s3_30_p01_223_s
+            adapt_kff_210_ks = add_u2_30_s2_30_s3_30_p01_223_ret
         else:
-            resize_u2_30_s3_30_220_r = adapt_kff_206_kff
-            if resize_u2_30_s3_30_220_r > 4294967295:
+            resize_u2_30_s3_30_224_r = adapt_kff_210_kff
+            if resize_u2_30_s3_30_224_r > 4294967295:
                 status[0] |= FLAG_BAD_INPUT
-                resize_u2_30_s3_30_220_r = 4294967295
-            elif resize_u2_30_s3_30_220_r < 0:
+                resize_u2_30_s3_30_224_r = 4294967295
+            elif resize_u2_30_s3_30_224_r < 0:
                 status[0] |= FLAG_BAD_INPUT
-                resize_u2_30_s3_30_220_r = 0
-            resize_u2_30_s3_30_220_ret = resize_u2_30_s3_30_220_r
-            adapt_kff_206_ks = resize_u2_30_s3_30_220_ret
-        if adapt_kff_206_ks < fpc[FP_KFF_LO]:
+                resize_u2_30_s3_30_224_r = 0
+            resize_u2_30_s3_30_224_ret = resize_u2_30_s3_30_224_r
+            adapt_kff_210_ks = resize_u2_30_s3_30_224_ret
+        if adapt_kff_210_ks < fpc[FP_KFF_LO]:
             status[FSC_KFF] += 1
-            adapt_kff_206_ks = fpc[FP_KFF_LO]
-        elif adapt_kff_206_ks > fpc[FP_KFF_HI]:
+            adapt_kff_210_ks = fpc[FP_KFF_LO]
+        elif adapt_kff_210_ks > fpc[FP_KFF_HI]:
             status[FSC_KFF] += 1
-            adapt_kff_206_ks = fpc[FP_KFF_HI]
-        resize_s3_30_u2_30_221_r = adapt_kff_206_ks
-        if resize_s3_30_u2_30_221_r > 8589934591:
+            adapt_kff_210_ks = fpc[FP_KFF_HI]
+        resize_s3_30_u2_30_225_r = adapt_kff_210_ks
+        if resize_s3_30_u2_30_225_r > 8589934591:
             status[0] |= FLAG_BAD_INPUT
-            resize_s3_30_u2_30_221_r = 8589934591
-        elif resize_s3_30_u2_30_221_r < -8589934592:
+            resize_s3_30_u2_30_225_r = 8589934591
+        elif resize_s3_30_u2_30_225_r < -8589934592:
             status[0] |= FLAG_BAD_INPUT
-            resize_s3_30_u2_30_221_r = -8589934592
-        if resize_s3_30_u2_30_221_r > 4294967295:
+            resize_s3_30_u2_30_225_r = -8589934592
+        if resize_s3_30_u2_30_225_r > 4294967295:
             status[0] |= FLAG_OVERFLOW
-            resize_s3_30_u2_30_221_r = 4294967295
-        elif resize_s3_30_u2_30_221_r < 0:
+            resize_s3_30_u2_30_225_r = 4294967295
+        elif resize_s3_30_u2_30_225_r < 0:
             status[0] |= FLAG_OVERFLOW
-            resize_s3_30_u2_30_221_r = 0
-        resize_s3_30_u2_30_221_ret = resize_s3_30_u2_30_221_r
-        adapt_kff_206_kffn = resize_s3_30_u2_30_221_ret
-        fint[c, FI_DV2] = adapt_kff_206_dv2
-        fint[c, FI_DVMS] = adapt_kff_206_dvms
-        fint[c, FI_DVMS_F] = adapt_kff_206_dvf
-        fint[c, FI_INV_MS] = adapt_kff_206_inv
-        fint[c, FI_W_AD] = adapt_kff_206_wad
-        fint[c, FI_ED_B] = adapt_kff_206_edb
-        fint[c, FI_INC] = adapt_kff_206_inc
-        fint[c, FI_KFF_NEXT] = adapt_kff_206_kffn
-        fint[c, FI_ADAPT] = 1 if fixed_inner_140_adapt else 0
-        adapt_kff_206_ret = adapt_kff_206_kffn
-        fstate[c, FS_KFF] = adapt_kff_206_ret
-        fstate[c, FS_FDP] = fixed_inner_140_fdp
-        fstate[c, FS_FDR] = fixed_inner_140_fdc
-        fstate[c, FS_DV] = fixed_inner_140_dv
-        fstate[c, FS_XVR] = fixed_inner_140_xvr
-        fixed_inner_140_ret = fixed_inner_140_u
-        u_out[c] = fixed_inner_140_ret
+            resize_s3_30_u2_30_225_r = 0
+        resize_s3_30_u2_30_225_ret = resize_s3_30_u2_30_225_r
+        adapt_kff_210_kffn = resize_s3_30_u2_30_225_ret
+        fint[c, FI_DV2] = adapt_kff_210_dv2
+        fint[c, FI_DVMS] = adapt_kff_210_dvms
+        fint[c, FI_DVMS_F] = adapt_kff_210_dvf
+        fint[c, FI_INV_MS] = adapt_kff_210_inv
+        fint[c, FI_W_AD] = adapt_kff_210_wad
+        fint[c, FI_ED_B] = adapt_kff_210_edb
+        fint[c, FI_INC] = adapt_kff_210_inc
+        fint[c, FI_KFF_NEXT] = adapt_kff_210_kffn
+        fint[c, FI_ADAPT] = 1 if fixed_inner_144_adapt else 0
+        adapt_kff_210_ret = adapt_kff_210_kffn
+        fstate[c, FS_KFF] = adapt_kff_210_ret
+        fstate[c, FS_FDP] = fixed_inner_144_fdp
+        fstate[c, FS_FDR] = fixed_inner_144_fdc
+        fstate[c, FS_DV] = fixed_inner_144_dv
+        fstate[c, FS_XVR] = fixed_inner_144_xvr
+        fixed_inner_144_ret = fixed_inner_144_u
+        u_out[c] = fixed_inner_144_ret
     tpos[0] = p + 1 if p + 1 < thist.shape[1] else 0
 
 
@@ -3024,39 +3071,39 @@ def force_diag(fc, ffc, fpc, internals, fint, u_v, diag):
     """Raws -> volts and SI for the recorded diagnostics (force_loop.DIAG_COLUMNS; outside the step).
     fd_n is the demand the inner loop gets (with stage E: the outer law's + the equivalent control)."""
     for c in range(4):
-        tofloat_s4_20_222_r = fint[c, FI_U]
-        tofloat_s4_20_222_ret = float(tofloat_s4_20_222_r) * 9.5367431640625e-07
-        u_v[c] = tofloat_s4_20_222_ret
+        tofloat_s4_20_226_r = fint[c, FI_U]
+        tofloat_s4_20_226_ret = float(tofloat_s4_20_226_r) * 9.5367431640625e-07
+        u_v[c] = tofloat_s4_20_226_ret
         if fpc[FP_EQ_ON] != 0:
-            tofloat_s13_10_223_r = fint[c, FI_EQ_FD]
-            tofloat_s13_10_223_ret = float(tofloat_s13_10_223_r) * 0.0009765625
-            diag[c, FD_FD] = tofloat_s13_10_223_ret
+            tofloat_s13_10_227_r = fint[c, FI_EQ_FD]
+            tofloat_s13_10_227_ret = float(tofloat_s13_10_227_r) * 0.0009765625
+            diag[c, FD_FD] = tofloat_s13_10_227_ret
         else:
-            tofloat_s13_10_224_r = internals[c, I_FD]
-            tofloat_s13_10_224_ret = float(tofloat_s13_10_224_r) * 0.0009765625
-            diag[c, FD_FD] = tofloat_s13_10_224_ret
-        tofloat_s2_22_225_r = internals[c, I_S]
-        tofloat_s2_22_225_ret = float(tofloat_s2_22_225_r) * 2.384185791015625e-07
-        diag[c, FD_S] = tofloat_s2_22_225_ret
-        tofloat_s3_21_226_r = internals[c, I_PHI_B]
-        tofloat_s3_21_226_ret = float(tofloat_s3_21_226_r) * 4.76837158203125e-07
-        diag[c, FD_PHI] = tofloat_s3_21_226_ret
-        tofloat_u1_16_227_r = internals[c, I_XI2]
-        tofloat_u1_16_227_ret = float(tofloat_u1_16_227_r) * 1.52587890625e-05
-        diag[c, FD_XI2] = tofloat_u1_16_227_ret
-        tofloat_s2_14_228_r = fint[c, FI_EF]
-        tofloat_s2_14_228_ret = float(tofloat_s2_14_228_r) * 6.103515625e-05
-        diag[c, FD_E] = tofloat_s2_14_228_ret
+            tofloat_s13_10_228_r = internals[c, I_FD]
+            tofloat_s13_10_228_ret = float(tofloat_s13_10_228_r) * 0.0009765625
+            diag[c, FD_FD] = tofloat_s13_10_228_ret
+        tofloat_s2_22_229_r = internals[c, I_S]
+        tofloat_s2_22_229_ret = float(tofloat_s2_22_229_r) * 2.384185791015625e-07
+        diag[c, FD_S] = tofloat_s2_22_229_ret
+        tofloat_s3_21_230_r = internals[c, I_PHI_B]
+        tofloat_s3_21_230_ret = float(tofloat_s3_21_230_r) * 4.76837158203125e-07
+        diag[c, FD_PHI] = tofloat_s3_21_230_ret
+        tofloat_u1_16_231_r = internals[c, I_XI2]
+        tofloat_u1_16_231_ret = float(tofloat_u1_16_231_r) * 1.52587890625e-05
+        diag[c, FD_XI2] = tofloat_u1_16_231_ret
+        tofloat_s2_14_232_r = fint[c, FI_EF]
+        tofloat_s2_14_232_ret = float(tofloat_s2_14_232_r) * 6.103515625e-05
+        diag[c, FD_E] = tofloat_s2_14_232_ret
         diag[c, FD_U] = u_v[c]
-        tofloat_sm6_26_229_r = fint[c, FI_XV_REF]
-        tofloat_sm6_26_229_ret = float(tofloat_sm6_26_229_r) * 1.4901161193847656e-08
-        diag[c, FD_XVREF] = tofloat_sm6_26_229_ret
-        tofloat_s15_9_230_r = fint[c, FI_U_TRIM]
-        tofloat_s15_9_230_ret = float(tofloat_s15_9_230_r) * 0.001953125
-        diag[c, FD_TRIM] = tofloat_s15_9_230_ret
-        tofloat_u2_30_231_r = fint[c, FI_KFF_NEXT]
-        tofloat_u2_30_231_ret = float(tofloat_u2_30_231_r) * 9.313225746154785e-10
-        diag[c, FD_KFF] = tofloat_u2_30_231_ret
+        tofloat_sm6_26_233_r = fint[c, FI_XV_REF]
+        tofloat_sm6_26_233_ret = float(tofloat_sm6_26_233_r) * 1.4901161193847656e-08
+        diag[c, FD_XVREF] = tofloat_sm6_26_233_ret
+        tofloat_s15_9_234_r = fint[c, FI_U_TRIM]
+        tofloat_s15_9_234_ret = float(tofloat_s15_9_234_r) * 0.001953125
+        diag[c, FD_TRIM] = tofloat_s15_9_234_ret
+        tofloat_u2_30_235_r = fint[c, FI_KFF_NEXT]
+        tofloat_u2_30_235_ret = float(tofloat_u2_30_235_r) * 9.313225746154785e-10
+        diag[c, FD_KFF] = tofloat_u2_30_235_ret
         diag[c, FD_SPARE] = 0.0
 
 

@@ -526,7 +526,7 @@ def _q_fade(ax, x_on, x_off, slope, remb_fmt, fq, one, qstat):
 def q_equivalent(c, fd, raw, fq, fkq, fpq, fint, qstat):
     """afsmc-eq's equivalent control (outer_laws.equivalent_force) in float64 with the firmware's
     grids: d and dd in sensor LSBs, both fades, the cancellation rounded onto its port, the exact sum
-    with the groundhook and Fd, guarded to Fd's range and rounded onto it. Returns Fd' (N)."""
+    with the groundhook, the end stop and Fd, guarded to Fd's range and rounded onto it. Returns Fd' (N)."""
     one = fpq[_ff.FP_EQ_ONE]
     d = raw[0] - raw[2]
     dd = raw[1] - raw[3]
@@ -537,7 +537,10 @@ def q_equivalent(c, fd, raw, fq, fkq, fpq, fint, qstat):
     fade = _qround(fdd * fvv, fq, _ff.FF_EQ_FADE, qstat)
     cancel = _qround(fkq[c, _ff.FK_EQ_K_REL] * d + fkq[c, _ff.FK_EQ_C_REL] * dd, fq, _ff.FF_EQ_CANCEL, qstat)
     eq = fade * cancel + fkq[c, _ff.FK_EQ_C_GND] * raw[3]
-    out = _qround(_qsat(fd + eq, fpq[_ff.FP_EQ_FD_LIM], qstat, _ff.FSC_EQ_FD), fq, _ff.FF_FD, qstat)
+    x = max(abs(d) - fkq[c, _ff.FK_EQ_D_END], 0.0)  # the end stop (exact: integers on the um grid)
+    stop = fkq[c, _ff.FK_EQ_K_END] * x  # exact in float64 (<= 39 significant bits)
+    fs = fd + eq - stop if d > 0.0 else fd + eq + stop
+    out = _qround(_qsat(fs, fpq[_ff.FP_EQ_FD_LIM], qstat, _ff.FSC_EQ_FD), fq, _ff.FF_FD, qstat)
     fint[c, _ff.FI_EQ_D] = d
     fint[c, _ff.FI_EQ_DD] = dd
     fint[c, _ff.FI_EQ_FADE_D] = _fv(fq, _ff.FF_EQ_FADE_D, fdd)
