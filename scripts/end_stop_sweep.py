@@ -11,7 +11,8 @@ the peak travel happens, which the protocol's training set holds only at 26 m/s 
 without torque); `val` = the protocol's held-out roads (the target table's); `fresh` = 24 roads never
 used for a choice (B-D at 12/17/25/28 m/s, with and without torques, 8 s, seeds 7000 + 13 i (+1)).
 One JSON line per setting: peak travel (all, front, rear corners), heave Wk, pitch / roll We (mean,
-max), tyre-load RMS ratio max, valve saturation share max, per-road peak travel.
+max), tyre-load RMS ratio max, valve saturation share max, the unweighted heave / pitch / roll
+acceleration ratios (mean), per-road peak travel.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from studies.tuning.problem import COMFORT_HELD_OUT_TORQUE, COMFORT_TRAINING, CO
 EXTRA_TRAINING = (RoadCase("iso8608:D", COMFORT_HELD_OUT_TORQUE, 10.0, 111, 25.0),
                   RoadCase("iso8608:D", COMFORT_HELD_OUT_TORQUE, 10.0, 112, 30.0))
 TRAINING = tuple(COMFORT_TRAINING) + EXTRA_TRAINING
-KEYS = ("heave_wk_rms", "pitch_w_rms", "roll_w_rms", "tyre_load_rms_n")
+KEYS = ("heave_wk_rms", "pitch_w_rms", "roll_w_rms", "tyre_load_rms_n", "heave_rms", "pitch_rms", "roll_rms")
 
 
 def excitations(which: str, vehicle: VehicleParams) -> list:
@@ -77,14 +78,16 @@ def main(argv) -> None:
             r = run_closed_loop(v0, e, "afsmc-eq", gains=gs)
             c = comfort_metrics(r, v0)
             d = np.abs(r.sensors[:, :, 0] - r.sensors[:, :, 2]).max(axis=0)
-            rows.append([c[k] / p[k] for k in KEYS]
-                        + [c["travel_max_m"], np.mean(np.abs(r.u) >= 10 - 1e-9), max(d[0], d[1]), max(d[2], d[3])])
+            rows.append([c[k] / p[k] for k in KEYS[:4]]
+                        + [c["travel_max_m"], np.mean(np.abs(r.u) >= 10 - 1e-9), max(d[0], d[1]), max(d[2], d[3])]
+                        + [c[k] / p[k] for k in KEYS[4:]])
         a = np.array(rows)
         r4 = lambda x: round(float(x), 4)  # noqa: E731
         print(json.dumps({"set": which, "stop": s, "travel": r4(a[:, 4].max()), "travel_front": r4(a[:, 6].max()),
                           "travel_rear": r4(a[:, 7].max()), "wk": [r4(a[:, 0].mean()), r4(a[:, 0].max())],
                           "pitch": [r4(a[:, 1].mean()), r4(a[:, 1].max())], "roll": [r4(a[:, 2].mean()), r4(a[:, 2].max())],
                           "tyre_max": r4(a[:, 3].max()), "sat_max": r4(a[:, 5].max()),
+                          "acc_heave_pitch_roll": [r4(a[:, 8].mean()), r4(a[:, 9].mean()), r4(a[:, 10].mean())],
                           "per_road_travel": [r4(x) for x in a[:, 4]], "elapsed_s": round(time.time() - t0)}), flush=True)
 
 

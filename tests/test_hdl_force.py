@@ -42,7 +42,7 @@ def built(request, cases):
 def test_vectors_reach_every_branch(cases):
     """The cases run every branch of the loop: both fades' three regions, every saturating point
     clamping and passing, checked overflows (random cases only), the first sample, the frozen and
-    the adapting kff update, both signs of qv."""
+    the adapting kff update, both signs of qv, the end stop on either side and off."""
     from firmware_model.fixed.force_tables import FSAT_POINTS
 
     from hdl_ref.tb.force_vectors import GROUP
@@ -64,6 +64,9 @@ def test_vectors_reach_every_branch(cases):
     n_model = sum(not c["src"].startswith("afsmc_eq") for c in cases)
     assert not any(ovf[:n_model]) and sum(ovf) > 20
     assert {s["fs_started"] for s in sig} == {0, 1} and {s["adapt"] for s in sig} == {0, 1}
+    # the end stop: beyond d_end with both signs of d (k_end on), and within it
+    beyond = [s["eq_d"] for s in sig if abs(s["eq_d"]) > s["eq_d_end"] and s["eq_k_end"] > 0]
+    assert min(beyond) < 0 < max(beyond) and sum(abs(s["eq_d"]) <= s["eq_d_end"] for s in sig) > 50, len(beyond)
     assert min(s["qv"] for s in sig) < 0 < max(s["qv"] for s in sig)
 
 

@@ -2,7 +2,7 @@
 // force_top: the fixed-point afsmc-eq-fixed controller of firmware_model/fixed/force_loop.py
 // (fixed_force_step: AFSMC outer law, stage E, inner force loop), four corners on one
 // time-multiplexed datapath, bit for bit. Body k (of 5) runs corner k's outer law and corner
-// k-1's inner loop on one static schedule of 151 cycles + 1 hand-over cycle.
+// k-1's inner loop on one static schedule of 152 cycles + 1 hand-over cycle.
 // Handshake: start (1 cycle, busy low) samples sin = {corner 3, .., corner 0}, each
 // {xv_in, pl_in, f_in, wd_in, w_in, zd_in, z_in} raw; done pulses when u (4 x u), phi (phi_hat),
 // state (4 x {started, dvms, kff, xv_ref, dv, fd_p, fd_c}), pos (ring position of the next sample),
@@ -45,6 +45,8 @@ module force_top #(
     parameter IL_EQ_V_ON_FILE = "afsmc_il_eq_v_on.memh",
     parameter IL_EQ_V_OFF_FILE = "afsmc_il_eq_v_off.memh",
     parameter IL_EQ_KFV_FILE = "afsmc_il_eq_kfv.memh",
+    parameter IL_EQ_D_END_FILE = "afsmc_il_eq_d_end.memh",
+    parameter IL_EQ_K_END_FILE = "afsmc_il_eq_k_end.memh",
     parameter IL_PRED_FILE = "afsmc_il_pred.memh",
     parameter IL_C_RATE_FILE = "afsmc_il_c_rate.memh",
     parameter IL_C_TRIM_FILE = "afsmc_il_c_trim.memh",
@@ -86,7 +88,7 @@ module force_top #(
     output reg  [15*32-1:0] sat_cnt;
     output reg  err;
     output wire [4*2765-1:0] dbg;
-    localparam [8:0] T_LAST = 9'd151;
+    localparam [8:0] T_LAST = 9'd152;
     localparam [1:0] PH_IDLE = 2'd0, PH_BODY = 2'd1, PH_ADV = 2'd2, PH_CLEAR = 2'd3;
     reg [1:0] phase;
     reg [2:0] it;
@@ -165,6 +167,10 @@ module force_top #(
     initial $readmemh(IL_EQ_V_OFF_FILE, m_il_eq_v_off);
     reg [FMT_EQ_KFV_BITS-1:0] m_il_eq_kfv [0:3];
     initial $readmemh(IL_EQ_KFV_FILE, m_il_eq_kfv);
+    reg [FMT_EQ_DLIM_BITS-1:0] m_il_eq_d_end [0:3];
+    initial $readmemh(IL_EQ_D_END_FILE, m_il_eq_d_end);
+    reg [FMT_EQ_K_END_BITS-1:0] m_il_eq_k_end [0:3];
+    initial $readmemh(IL_EQ_K_END_FILE, m_il_eq_k_end);
     reg [FMT_IL_PRED_BITS-1:0] m_il_pred [0:0];
     initial $readmemh(IL_PRED_FILE, m_il_pred);
     reg [FMT_C_RATE_BITS-1:0] m_il_c_rate [0:0];
@@ -238,6 +244,8 @@ module force_top #(
     wire [FMT_EQ_VLIM_BITS-1:0] ki_eq_v_on = m_il_eq_v_on[ci];
     wire [FMT_EQ_VLIM_BITS-1:0] ki_eq_v_off = m_il_eq_v_off[ci];
     wire [FMT_EQ_KFV_BITS-1:0] ki_eq_kfv = m_il_eq_kfv[ci];
+    wire [FMT_EQ_DLIM_BITS-1:0] ki_eq_d_end = m_il_eq_d_end[ci];
+    wire [FMT_EQ_K_END_BITS-1:0] ki_eq_k_end = m_il_eq_k_end[ci];
     reg [4*154-1:0] sin_r;
     wire [153:0] sin_o = sin_r[co*154 +: 154];
     wire [153:0] sin_i = sin_r[ci*154 +: 154];
@@ -934,7 +942,7 @@ module force_top #(
     wire [FMT_D_INT_T_BITS-1:0] gli_y;
     wire [FMT_D_DER_T_BITS-1:0] gld_y;
     gl_mac_pair_banked #(.E_INT(FMT_EF_INT), .E_FRAC(FMT_EF_FRAC), .A_W_INT(FMT_W_INT_INT), .A_W_FRAC(FMT_W_INT_FRAC), .A_OUT_SIGNED(FMT_D_INT_T_SIGNED), .A_OUT_INT(FMT_D_INT_T_INT), .A_OUT_FRAC(FMT_D_INT_T_FRAC), .B_W_INT(FMT_W_DER_INT), .B_W_FRAC(FMT_W_DER_FRAC), .B_OUT_SIGNED(FMT_D_DER_T_SIGNED), .B_OUT_INT(FMT_D_DER_T_INT), .B_OUT_FRAC(FMT_D_DER_T_FRAC), .ACC_BITS(48), .L(64), .H(64), .BANK_BITS(2), .WSEL_BITS(2), .W_ROW(0), .W_ROWS(4), .RD_REG(1), .RND(0), .OVF(1), .A_W_FILE(IL_TRIM_W_INT_FILE), .B_W_FILE(IL_TRIM_W_DER_FILE)) u_gl (.clk(clk), .rst(rst), .push(clr), .start(1'b0), .pre(gl_pre), .fin(gl_fin), .advance(gl_adv | clr), .bank(gl_bank), .wsel(gl_bank), .e_in(clr ? {FMT_EF_BITS{1'b0}} : r_ef), .done(gl_done), .busy(gl_busy), .ya(gli_y), .yb(gld_y));
-    // ---- the product's requantisation (MUL_GENERIC): one fx_resize_rt for the 90 products, its
+    // ---- the product's requantisation (MUL_GENERIC): one fx_resize_rt for the 91 products, its
     // format per state in gp_rom: {counted in part i / o, signed, mask of bits >= M, shift r}
     (* ram_style = "block" *) reg [35:0] gp_rom [0:511];
     reg [35:0] gp_uc;
@@ -944,91 +952,92 @@ module force_top #(
         gp_rom[3] = 36'hbe0000006;  // eq_cancel_acc: shift 0
         gp_rom[4] = 36'hbe0000002;  // e_acc: shift -4
         gp_rom[5] = 36'h7ffffff18;  // x_wide: shift 18
-        gp_rom[6] = 36'hbff000006;  // pdv: shift 0
-        gp_rom[7] = 36'h7ffffff18;  // x_wide: shift 18
+        gp_rom[6] = 36'h9f8000006;  // eq_stop: shift 0
+        gp_rom[7] = 36'hbff000006;  // pdv: shift 0
         gp_rom[8] = 36'h1fffffff5;  // eq_fade_w: shift 15
         gp_rom[9] = 36'h1fffffff4;  // eq_fade_w: shift 14
         gp_rom[10] = 36'h7ffffff18;  // x_wide: shift 18
-        gp_rom[11] = 36'hbfffffc18;  // pl_n: shift 18
-        gp_rom[12] = 36'hbfffff016;  // ff: shift 16
-        gp_rom[13] = 36'h7ffffff18;  // x_wide: shift 18
-        gp_rom[14] = 36'h9ff000006;  // dv2: shift 0
-        gp_rom[15] = 36'h7f8000006;  // s_acc: shift 0
+        gp_rom[11] = 36'h7ffffff18;  // x_wide: shift 18
+        gp_rom[12] = 36'hbfffffc18;  // pl_n: shift 18
+        gp_rom[13] = 36'hbfffff016;  // ff: shift 16
+        gp_rom[14] = 36'h7ffffff18;  // x_wide: shift 18
+        gp_rom[15] = 36'h9ff000006;  // dv2: shift 0
         gp_rom[16] = 36'h7f8000006;  // s_acc: shift 0
         gp_rom[17] = 36'h9fffffff6;  // eq_fade: shift 16
-        gp_rom[18] = 36'h600000000;  // fd_acc: shift -6
-        gp_rom[19] = 36'h7e0000006;  // phi_leak: shift 0
-        gp_rom[21] = 36'hbc0000005;  // dms_inc: shift -1
+        gp_rom[18] = 36'h7f8000006;  // s_acc: shift 0
+        gp_rom[19] = 36'h600000000;  // fd_acc: shift -6
+        gp_rom[20] = 36'h7e0000006;  // phi_leak: shift 0
         gp_rom[22] = 36'hbc0000006;  // eq_acc: shift 0
-        gp_rom[25] = 36'h600000005;  // fd_acc: shift -1
-        gp_rom[26] = 36'h7fffff017;  // t1: shift 17
-        gp_rom[27] = 36'h5fffff017;  // s2: shift 17
-        gp_rom[33] = 36'hbe0000006;  // e_acc: shift 0
-        gp_rom[35] = 36'hbf8000006;  // pdf: shift 0
-        gp_rom[40] = 36'hbffe00006;  // up_t: shift 0
-        gp_rom[41] = 36'hbffe00006;  // ed: shift 0
-        gp_rom[42] = 36'hbf800000b;  // r_term: shift 5
-        gp_rom[43] = 36'hbf800000b;  // r_term: shift 5
-        gp_rom[44] = 36'hbf8000009;  // r_term: shift 3
-        gp_rom[46] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[47] = 36'hbe0000005;  // ui_t_wide: shift -1
-        gp_rom[48] = 36'hbe0000006;  // ud_t: shift 0
-        gp_rom[49] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[50] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[23] = 36'hbc0000005;  // dms_inc: shift -1
+        gp_rom[27] = 36'h600000005;  // fd_acc: shift -1
+        gp_rom[28] = 36'h7fffff017;  // t1: shift 17
+        gp_rom[29] = 36'h5fffff017;  // s2: shift 17
+        gp_rom[35] = 36'hbe0000006;  // e_acc: shift 0
+        gp_rom[37] = 36'hbf8000006;  // pdf: shift 0
+        gp_rom[42] = 36'hbffe00006;  // up_t: shift 0
+        gp_rom[43] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[44] = 36'hbf800000b;  // r_term: shift 5
+        gp_rom[45] = 36'hbf800000b;  // r_term: shift 5
+        gp_rom[46] = 36'hbf8000009;  // r_term: shift 3
+        gp_rom[47] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[48] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[49] = 36'hbe0000005;  // ui_t_wide: shift -1
+        gp_rom[50] = 36'hbe0000006;  // ud_t: shift 0
         gp_rom[51] = 36'h5fffffff8;  // nu: shift 18
         gp_rom[52] = 36'h5fffffff8;  // nu: shift 18
         gp_rom[53] = 36'h5ffc00006;  // nu_sq: shift 0
         gp_rom[54] = 36'h5ffc00006;  // nu_sq: shift 0
         gp_rom[55] = 36'h5ffc00006;  // nu_sq: shift 0
         gp_rom[56] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[57] = 36'hbf800000a;  // r_term: shift 4
-        gp_rom[58] = 36'hbf8000008;  // r_term: shift 2
-        gp_rom[59] = 36'hbf8000017;  // r_term: shift 17
-        gp_rom[60] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[57] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[58] = 36'hbffe00006;  // ed: shift 0
+        gp_rom[59] = 36'hbf800000a;  // r_term: shift 4
+        gp_rom[60] = 36'hbf8000008;  // r_term: shift 2
+        gp_rom[61] = 36'hbf8000017;  // r_term: shift 17
+        gp_rom[62] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[63] = 36'h5fffffff8;  // nu: shift 18
         gp_rom[64] = 36'h5fffffff8;  // nu: shift 18
         gp_rom[65] = 36'h5fffffff8;  // nu: shift 18
         gp_rom[66] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[67] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[68] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[67] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[68] = 36'h5ffc00006;  // nu_sq: shift 0
         gp_rom[69] = 36'h5ffc00006;  // nu_sq: shift 0
         gp_rom[70] = 36'h5ffc00006;  // nu_sq: shift 0
         gp_rom[71] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[72] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[73] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[79] = 36'h5fffffff6;  // xi2p: shift 16
+        gp_rom[77] = 36'h5fffffff6;  // xi2p: shift 16
+        gp_rom[78] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[79] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[80] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[81] = 36'h5fffffff8;  // nu: shift 18
         gp_rom[82] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[83] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[84] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[85] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[86] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[83] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[84] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[85] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[86] = 36'h5ffc00006;  // nu_sq: shift 0
         gp_rom[87] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[88] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[89] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[90] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[91] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[97] = 36'h5fffffff6;  // xi2p: shift 16
+        gp_rom[93] = 36'h5fffffff6;  // xi2p: shift 16
+        gp_rom[96] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[97] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[98] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[99] = 36'h5fffffff8;  // nu: shift 18
         gp_rom[100] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[101] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[102] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[103] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[104] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[101] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[102] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[103] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[104] = 36'h5ffc00006;  // nu_sq: shift 0
         gp_rom[105] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[106] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[107] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[108] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[109] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[115] = 36'h5fffffff6;  // xi2: shift 16
-        gp_rom[118] = 36'hbffff8015;  // xv_w: shift 15
-        gp_rom[120] = 36'h7fffff016;  // t2: shift 16
-        gp_rom[121] = 36'h5fffff017;  // sx: shift 17
-        gp_rom[125] = 36'ha00000006;  // u_acc: shift 0
-        gp_rom[126] = 36'ha00000000;  // u_acc: shift -6
-        gp_rom[127] = 36'ha00000001;  // u_acc: shift -5
-        gp_rom[128] = 36'ha00000002;  // u_acc: shift -4
-        gp_rom[129] = 36'h600000006;  // fd_acc: shift 0
-        gp_rom[130] = 36'h5e0000006;  // phi_inc: shift 0
-        gp_rom[136] = 36'h9fffffffd;  // w_ad: shift 23
-        gp_rom[141] = 36'hbc0000005;  // inc_w: shift -1
+        gp_rom[111] = 36'h5fffffff6;  // xi2: shift 16
+        gp_rom[116] = 36'h7fffff016;  // t2: shift 16
+        gp_rom[117] = 36'h5fffff017;  // sx: shift 17
+        gp_rom[119] = 36'hbffff8015;  // xv_w: shift 15
+        gp_rom[121] = 36'h600000006;  // fd_acc: shift 0
+        gp_rom[122] = 36'h5e0000006;  // phi_inc: shift 0
+        gp_rom[126] = 36'ha00000006;  // u_acc: shift 0
+        gp_rom[127] = 36'ha00000000;  // u_acc: shift -6
+        gp_rom[128] = 36'ha00000001;  // u_acc: shift -5
+        gp_rom[129] = 36'ha00000002;  // u_acc: shift -4
+        gp_rom[137] = 36'h9fffffffd;  // w_ad: shift 23
+        gp_rom[142] = 36'hbc0000005;  // inc_w: shift -1
     end
     always @(posedge clk) gp_uc <= gp_rom[st];  // the product issued in state st - 1
     wire [45:0] gp_y;
@@ -1044,6 +1053,7 @@ module force_top #(
     wire [FMT_EQ_CANCEL_ACC_BITS-1:0] gp_y_eq_cancel_acc = gp_y[FMT_EQ_CANCEL_ACC_BITS-1:0];
     wire [FMT_EQ_FADE_BITS-1:0] gp_y_eq_fade = gp_y[FMT_EQ_FADE_BITS-1:0];
     wire [FMT_EQ_FADE_W_BITS-1:0] gp_y_eq_fade_w = gp_y[FMT_EQ_FADE_W_BITS-1:0];
+    wire [FMT_EQ_STOP_BITS-1:0] gp_y_eq_stop = gp_y[FMT_EQ_STOP_BITS-1:0];
     wire [FMT_FD_ACC_BITS-1:0] gp_y_fd_acc = gp_y[FMT_FD_ACC_BITS-1:0];
     wire [FMT_FF_BITS-1:0] gp_y_ff = gp_y[FMT_FF_BITS-1:0];
     wire [FMT_INC_W_BITS-1:0] gp_y_inc_w = gp_y[FMT_INC_W_BITS-1:0];
@@ -1218,6 +1228,14 @@ module force_top #(
     reg [FMT_EQ_ACC_BITS-1:0] r_eq_t2;
     reg [FMT_EQ_ACC_BITS-1:0] r_eq_acc;
     reg [FMT_EQ_FD_ACC_BITS-1:0] r_eq_fs;
+    reg r_eq_stop_on;
+    reg [FMT_EQ_X_BITS-1:0] r_eq_xr;
+    reg [FMT_EQ_X_BITS-1:0] r_eq_x;
+    reg [FMT_EQ_STOP_BITS-1:0] r_eq_st;
+    reg r_eq_d_pos;
+    reg [FMT_EQ_FD_ACC_BITS-1:0] r_eq_fs_m;
+    reg [FMT_EQ_FD_ACC_BITS-1:0] r_eq_fs_p;
+    reg [FMT_EQ_FD_ACC_BITS-1:0] r_eq_fs_st;
     reg [FMT_EQ_FD_ACC_BITS-1:0] r_eq_fss;
     reg [FMT_FD_BITS-1:0] r_eq_fd;
     reg [FMT_FD_BITS-1:0] r_fd_cs;
@@ -1446,12 +1464,28 @@ module force_top #(
     wire [FMT_EQ_FD_ACC_BITS-1:0] v_eq_fs;
     wire v_eq_fs_ovf;
     fx_resize #(.IN_SIGNED(1), .IN_INT(21), .IN_FRAC(22), .OUT_SIGNED(FMT_EQ_FD_ACC_SIGNED), .OUT_INT(FMT_EQ_FD_ACC_INT), .OUT_FRAC(FMT_EQ_FD_ACC_FRAC), .RND(0), .OVF(1)) u_eq_fs (.x(v_eq_fs_x), .y(v_eq_fs), .ovf(v_eq_fs_ovf));
-    wire signed [45:0] v_eq_fss_a = $signed({{2{r_eq_fs[43]}}, r_eq_fs});
+    wire v_eq_stop_on = $signed({{2{1'b0}}, r_eq_ad}) > $signed({{6{1'b0}}, ki_eq_d_end});
+    wire signed [23:0] v_eq_xr_x = $signed({{2{1'b0}}, r_eq_ad}) - $signed({{6{1'b0}}, ki_eq_d_end});
+    wire [FMT_EQ_X_BITS-1:0] v_eq_xr;
+    wire v_eq_xr_ovf;
+    fx_resize #(.IN_SIGNED(1), .IN_INT(23), .IN_FRAC(0), .OUT_SIGNED(FMT_EQ_X_SIGNED), .OUT_INT(FMT_EQ_X_INT), .OUT_FRAC(FMT_EQ_X_FRAC), .RND(0), .OVF(1)) u_eq_xr (.x(v_eq_xr_x), .y(v_eq_xr), .ovf(v_eq_xr_ovf));
+    wire [FMT_EQ_X_BITS-1:0] v_eq_x = r_eq_stop_on ? r_eq_xr : {FMT_EQ_X_BITS{1'b0}};
+    wire v_eq_d_pos = $signed({{2{r_eq_d[22]}}, r_eq_d}) > 25'sd0;
+    wire signed [44:0] v_eq_fs_m_x = $signed({{1{r_eq_fs[43]}}, r_eq_fs}) - $signed({{3{1'b0}}, r_eq_st, 3'd0});
+    wire [FMT_EQ_FD_ACC_BITS-1:0] v_eq_fs_m;
+    wire v_eq_fs_m_ovf;
+    fx_resize #(.IN_SIGNED(1), .IN_INT(22), .IN_FRAC(22), .OUT_SIGNED(FMT_EQ_FD_ACC_SIGNED), .OUT_INT(FMT_EQ_FD_ACC_INT), .OUT_FRAC(FMT_EQ_FD_ACC_FRAC), .RND(0), .OVF(1)) u_eq_fs_m (.x(v_eq_fs_m_x), .y(v_eq_fs_m), .ovf(v_eq_fs_m_ovf));
+    wire signed [44:0] v_eq_fs_p_x = $signed({{1{r_eq_fs[43]}}, r_eq_fs}) + $signed({{3{1'b0}}, r_eq_st, 3'd0});
+    wire [FMT_EQ_FD_ACC_BITS-1:0] v_eq_fs_p;
+    wire v_eq_fs_p_ovf;
+    fx_resize #(.IN_SIGNED(1), .IN_INT(22), .IN_FRAC(22), .OUT_SIGNED(FMT_EQ_FD_ACC_SIGNED), .OUT_INT(FMT_EQ_FD_ACC_INT), .OUT_FRAC(FMT_EQ_FD_ACC_FRAC), .RND(0), .OVF(1)) u_eq_fs_p (.x(v_eq_fs_p_x), .y(v_eq_fs_p), .ovf(v_eq_fs_p_ovf));
+    wire [FMT_EQ_FD_ACC_BITS-1:0] v_eq_fs_st = r_eq_d_pos ? r_eq_fs_m : r_eq_fs_p;
+    wire signed [45:0] v_eq_fss_a = $signed({{2{r_eq_fs_st[43]}}, r_eq_fs_st});
     wire signed [45:0] v_eq_fss_l = $signed({{2{m_il_eq_fd_lim[0][43]}}, m_il_eq_fd_lim[0]});
     wire signed [45:0] v_eq_fss_nl = -v_eq_fss_l;
     wire v_eq_fss_hi = v_eq_fss_a > v_eq_fss_l;
     wire v_eq_fss_lo = v_eq_fss_a < v_eq_fss_nl;
-    wire [FMT_EQ_FD_ACC_BITS-1:0] v_eq_fss = v_eq_fss_hi ? v_eq_fss_l[43:0] : (v_eq_fss_lo ? v_eq_fss_nl[43:0] : r_eq_fs);
+    wire [FMT_EQ_FD_ACC_BITS-1:0] v_eq_fss = v_eq_fss_hi ? v_eq_fss_l[43:0] : (v_eq_fss_lo ? v_eq_fss_nl[43:0] : r_eq_fs_st);
     wire [FMT_FD_BITS-1:0] v_eq_fd;
     wire v_eq_fd_ovf;
     fx_resize #(.IN_SIGNED(FMT_EQ_FD_ACC_SIGNED), .IN_INT(FMT_EQ_FD_ACC_INT), .IN_FRAC(FMT_EQ_FD_ACC_FRAC), .OUT_SIGNED(FMT_FD_SIGNED), .OUT_INT(FMT_FD_INT), .OUT_FRAC(FMT_FD_FRAC), .RND(0), .OVF(1)) u_eq_fd (.x(r_eq_fss), .y(v_eq_fd), .ovf(v_eq_fd_ovf));
@@ -1703,45 +1737,45 @@ module force_top #(
     // ---- the multiplier's operands: ma / mb <= the source whose select is set; a select is
     // registered in the cycle before its product's issue state (the body's state 0 follows the
     // hand-over state T or the idle start)
-    reg [66:0] ma_sel;
+    reg [67:0] ma_sel;
     always @(posedge clk) begin
-        ma_sel[0] <= (body && st == 9'd3) || (body && st == 9'd14);
-        ma_sel[1] <= (body && st == 9'd44) || (body && st == 9'd47) || (body && st == 9'd48) || (body && st == 9'd49) || (body && st == 9'd50);
+        ma_sel[0] <= (body && st == 9'd3) || (body && st == 9'd16);
+        ma_sel[1] <= (body && st == 9'd41) || (body && st == 9'd45) || (body && st == 9'd46) || (body && st == 9'd49) || (body && st == 9'd50);
         ma_sel[2] <= (body && st == 9'd51);
         ma_sel[3] <= (body && st == 9'd52);
         ma_sel[4] <= (body && st == 9'd53);
         ma_sel[5] <= (body && st == 9'd54);
-        ma_sel[6] <= (body && st == 9'd58);
-        ma_sel[7] <= (body && st == 9'd5) || (body && st == 9'd13) || (body && st == 9'd16);
-        ma_sel[8] <= (body && st == 9'd62) || (body && st == 9'd63) || (body && st == 9'd64) || (body && st == 9'd65) || (body && st == 9'd66);
-        ma_sel[9] <= (body && st == 9'd67);
-        ma_sel[10] <= (body && st == 9'd68);
-        ma_sel[11] <= (body && st == 9'd69);
-        ma_sel[12] <= (body && st == 9'd70);
-        ma_sel[13] <= (body && st == 9'd71);
-        ma_sel[14] <= (body && st == 9'd8);
-        ma_sel[15] <= (body && st == 9'd80) || (body && st == 9'd81) || (body && st == 9'd82) || (body && st == 9'd83) || (body && st == 9'd84);
-        ma_sel[16] <= (body && st == 9'd85);
-        ma_sel[17] <= (body && st == 9'd86);
-        ma_sel[18] <= (body && st == 9'd87);
-        ma_sel[19] <= (body && st == 9'd88);
-        ma_sel[20] <= (body && st == 9'd89);
-        ma_sel[21] <= (body && st == 9'd11);
-        ma_sel[22] <= (body && st == 9'd98) || (body && st == 9'd99) || (body && st == 9'd100) || (body && st == 9'd101) || (body && st == 9'd102);
-        ma_sel[23] <= (body && st == 9'd103);
-        ma_sel[24] <= (body && st == 9'd104);
-        ma_sel[25] <= (body && st == 9'd105);
-        ma_sel[26] <= (body && st == 9'd106);
-        ma_sel[27] <= (body && st == 9'd107);
-        ma_sel[28] <= (body && st == 9'd77);
-        ma_sel[29] <= (body && st == 9'd95);
-        ma_sel[30] <= (body && st == 9'd113);
-        ma_sel[31] <= (body && st == 9'd17) || (body && st == 9'd24);
-        ma_sel[32] <= (body && st == 9'd118);
-        ma_sel[33] <= (body && st == 9'd127);
-        ma_sel[34] <= (body && st == 9'd23) || (body && st == 9'd25);
-        ma_sel[35] <= (body && st == 9'd119);
-        ma_sel[36] <= (body && st == 9'd128);
+        ma_sel[6] <= (body && st == 9'd55);
+        ma_sel[7] <= (body && st == 9'd8) || (body && st == 9'd14) || (body && st == 9'd17);
+        ma_sel[8] <= (body && st == 9'd60) || (body && st == 9'd61) || (body && st == 9'd62) || (body && st == 9'd63) || (body && st == 9'd64);
+        ma_sel[9] <= (body && st == 9'd65);
+        ma_sel[10] <= (body && st == 9'd66);
+        ma_sel[11] <= (body && st == 9'd67);
+        ma_sel[12] <= (body && st == 9'd68);
+        ma_sel[13] <= (body && st == 9'd69);
+        ma_sel[14] <= (body && st == 9'd9);
+        ma_sel[15] <= (body && st == 9'd76) || (body && st == 9'd77) || (body && st == 9'd78) || (body && st == 9'd79) || (body && st == 9'd80);
+        ma_sel[16] <= (body && st == 9'd81);
+        ma_sel[17] <= (body && st == 9'd82);
+        ma_sel[18] <= (body && st == 9'd83);
+        ma_sel[19] <= (body && st == 9'd84);
+        ma_sel[20] <= (body && st == 9'd85);
+        ma_sel[21] <= (body && st == 9'd12);
+        ma_sel[22] <= (body && st == 9'd94) || (body && st == 9'd95) || (body && st == 9'd96) || (body && st == 9'd97) || (body && st == 9'd98);
+        ma_sel[23] <= (body && st == 9'd99);
+        ma_sel[24] <= (body && st == 9'd100);
+        ma_sel[25] <= (body && st == 9'd101);
+        ma_sel[26] <= (body && st == 9'd102);
+        ma_sel[27] <= (body && st == 9'd103);
+        ma_sel[28] <= (body && st == 9'd75);
+        ma_sel[29] <= (body && st == 9'd91);
+        ma_sel[30] <= (body && st == 9'd109);
+        ma_sel[31] <= (body && st == 9'd18) || (body && st == 9'd26);
+        ma_sel[32] <= (body && st == 9'd114);
+        ma_sel[33] <= (body && st == 9'd119);
+        ma_sel[34] <= (body && st == 9'd25) || (body && st == 9'd27);
+        ma_sel[35] <= (body && st == 9'd115);
+        ma_sel[36] <= (body && st == 9'd120);
         ma_sel[37] <= (body && st == 9'd6);
         ma_sel[38] <= (body && st == 9'd7);
         ma_sel[39] <= (body && st == 9'd15);
@@ -1749,89 +1783,90 @@ module force_top #(
         ma_sel[41] <= (body && st == 9'd1);
         ma_sel[42] <= (body && st == 9'd20);
         ma_sel[43] <= (body && st == T_LAST) || (phase == PH_IDLE && start);
-        ma_sel[44] <= (body && st == 9'd33);
-        ma_sel[45] <= (body && st == 9'd4);
-        ma_sel[46] <= (body && st == 9'd10);
-        ma_sel[47] <= (body && st == 9'd31);
-        ma_sel[48] <= (body && st == 9'd2) || (body && st == 9'd42);
-        ma_sel[49] <= (body && st == 9'd38);
-        ma_sel[50] <= (body && st == 9'd45);
-        ma_sel[51] <= (body && st == 9'd46);
-        ma_sel[52] <= (body && st == 9'd40);
-        ma_sel[53] <= (body && st == 9'd41);
-        ma_sel[54] <= (body && st == 9'd55);
-        ma_sel[55] <= (body && st == 9'd56);
-        ma_sel[56] <= (body && st == 9'd9) || (body && st == 9'd57);
-        ma_sel[57] <= (body && st == 9'd116);
-        ma_sel[58] <= (body && st == 9'd123);
+        ma_sel[44] <= (body && st == 9'd4);
+        ma_sel[45] <= (body && st == 9'd35);
+        ma_sel[46] <= (body && st == 9'd5);
+        ma_sel[47] <= (body && st == 9'd11);
+        ma_sel[48] <= (body && st == 9'd33);
+        ma_sel[49] <= (body && st == 9'd2) || (body && st == 9'd44);
+        ma_sel[50] <= (body && st == 9'd40);
+        ma_sel[51] <= (body && st == 9'd47);
+        ma_sel[52] <= (body && st == 9'd48);
+        ma_sel[53] <= (body && st == 9'd42);
+        ma_sel[54] <= (body && st == 9'd43);
+        ma_sel[55] <= (body && st == 9'd57);
+        ma_sel[56] <= (body && st == 9'd58);
+        ma_sel[57] <= (body && st == 9'd10) || (body && st == 9'd59);
+        ma_sel[58] <= (body && st == 9'd117);
         ma_sel[59] <= (body && st == 9'd124);
         ma_sel[60] <= (body && st == 9'd125);
         ma_sel[61] <= (body && st == 9'd126);
-        ma_sel[62] <= (body && st == 9'd12);
-        ma_sel[63] <= (body && st == 9'd19);
-        ma_sel[64] <= (body && st == 9'd134);
-        ma_sel[65] <= (body && st == 9'd39);
-        ma_sel[66] <= (body && st == 9'd139);
+        ma_sel[62] <= (body && st == 9'd127);
+        ma_sel[63] <= (body && st == 9'd13);
+        ma_sel[64] <= (body && st == 9'd21);
+        ma_sel[65] <= (body && st == 9'd135);
+        ma_sel[66] <= (body && st == 9'd56);
+        ma_sel[67] <= (body && st == 9'd140);
     end
-    always @(posedge clk) ma <= ({25{ma_sel[0]}} & $signed({{3{o_z_in[21]}}, o_z_in})) | ({25{ma_sel[1]}} & $signed({{1{1'b0}}, r_o_r0})) | ({25{ma_sel[2]}} & $signed({{8{1'b0}}, r_o_nu00})) | ({25{ma_sel[3]}} & $signed({{8{1'b0}}, r_o_nu01})) | ({25{ma_sel[4]}} & $signed({{8{1'b0}}, r_o_nu02})) | ({25{ma_sel[5]}} & $signed({{8{1'b0}}, r_o_nu03})) | ({25{ma_sel[6]}} & $signed({{8{1'b0}}, r_o_nu04})) | ({25{ma_sel[7]}} & $signed({{3{o_zd_in[21]}}, o_zd_in})) | ({25{ma_sel[8]}} & $signed({{1{1'b0}}, r_o_r1})) | ({25{ma_sel[9]}} & $signed({{8{1'b0}}, r_o_nu10})) | ({25{ma_sel[10]}} & $signed({{8{1'b0}}, r_o_nu11})) | ({25{ma_sel[11]}} & $signed({{8{1'b0}}, r_o_nu12})) | ({25{ma_sel[12]}} & $signed({{8{1'b0}}, r_o_nu13})) | ({25{ma_sel[13]}} & $signed({{8{1'b0}}, r_o_nu14})) | ({25{ma_sel[14]}} & $signed({{3{o_w_in[21]}}, o_w_in})) | ({25{ma_sel[15]}} & $signed({{1{1'b0}}, r_o_r2})) | ({25{ma_sel[16]}} & $signed({{8{1'b0}}, r_o_nu20})) | ({25{ma_sel[17]}} & $signed({{8{1'b0}}, r_o_nu21})) | ({25{ma_sel[18]}} & $signed({{8{1'b0}}, r_o_nu22})) | ({25{ma_sel[19]}} & $signed({{8{1'b0}}, r_o_nu23})) | ({25{ma_sel[20]}} & $signed({{8{1'b0}}, r_o_nu24})) | ({25{ma_sel[21]}} & $signed({{3{o_wd_in[21]}}, o_wd_in})) | ({25{ma_sel[22]}} & $signed({{1{1'b0}}, r_o_r3})) | ({25{ma_sel[23]}} & $signed({{8{1'b0}}, r_o_nu30})) | ({25{ma_sel[24]}} & $signed({{8{1'b0}}, r_o_nu31})) | ({25{ma_sel[25]}} & $signed({{8{1'b0}}, r_o_nu32})) | ({25{ma_sel[26]}} & $signed({{8{1'b0}}, r_o_nu33})) | ({25{ma_sel[27]}} & $signed({{8{1'b0}}, r_o_nu34})) | ({25{ma_sel[28]}} & $signed({{8{1'b0}}, r_o_q0})) | ({25{ma_sel[29]}} & $signed({{8{1'b0}}, r_o_p1})) | ({25{ma_sel[30]}} & $signed({{8{1'b0}}, r_o_p2})) | ({25{ma_sel[31]}} & $signed({r_o_phib})) | ({25{ma_sel[32]}} & $signed({r_o_t1})) | ({25{ma_sel[33]}} & $signed({r_o_t2})) | ({25{ma_sel[34]}} & $signed({r_o_s})) | ({25{ma_sel[35]}} & $signed({{1{1'b0}}, r_o_s2})) | ({25{ma_sel[36]}} & $signed({{1{1'b0}}, r_o_sx})) | ({25{ma_sel[37]}} & $signed({{1{1'b0}}, ki_eq_kfd})) | ({25{ma_sel[38]}} & $signed({{1{1'b0}}, ki_eq_kfv})) | ({25{ma_sel[39]}} & $signed({{8{1'b0}}, r_eq_fade_d})) | ({25{ma_sel[40]}} & $signed({{2{r_eq_d[22]}}, r_eq_d})) | ({25{ma_sel[41]}} & $signed({{2{r_eq_dd[22]}}, r_eq_dd})) | ({25{ma_sel[42]}} & $signed({r_eq_cancel})) | ({25{ma_sel[43]}} & $signed({{3{i_wd_in[21]}}, i_wd_in})) | ({25{ma_sel[44]}} & $signed({{1{r_dfr[23]}}, r_dfr})) | ({25{ma_sel[45]}} & $signed({{4{r_ddv[20]}}, r_ddv})) | ({25{ma_sel[46]}} & $signed({r_dv_p})) | ({25{ma_sel[47]}} & $signed({{1{r_fd_c[23]}}, r_fd_c})) | ({25{ma_sel[48]}} & $signed({{5{i_f_in[19]}}, i_f_in})) | ({25{ma_sel[49]}} & $signed({{8{1'b0}}, ki_kp_t})) | ({25{ma_sel[50]}} & $signed({r_d_int_t})) | ({25{ma_sel[51]}} & $signed({r_d_der_t})) | ({25{ma_sel[52]}} & $signed({r_dfd})) | ({25{ma_sel[53]}} & $signed({{1{r_fd_p[23]}}, r_fd_p})) | ({25{ma_sel[54]}} & $signed({r_u_trim})) | ({25{ma_sel[55]}} & $signed({r_ff})) | ({25{ma_sel[56]}} & $signed({{1{i_pl_in[23]}}, i_pl_in})) | ({25{ma_sel[57]}} & $signed({r_qv})) | ({25{ma_sel[58]}} & $signed({{4{r_xv_ref[20]}}, r_xv_ref})) | ({25{ma_sel[59]}} & $signed({{3{r_dxv[21]}}, r_dxv})) | ({25{ma_sel[60]}} & $signed({{4{r_xv_prev[20]}}, r_xv_prev})) | ({25{ma_sel[61]}} & $signed({{3{i_xv_in[21]}}, i_xv_in})) | ({25{ma_sel[62]}} & $signed({{5{r_dv[19]}}, r_dv})) | ({25{ma_sel[63]}} & $signed({r_ddm_b})) | ({25{ma_sel[64]}} & $signed({{1{1'b0}}, r_inv_ms})) | ({25{ma_sel[65]}} & $signed({{8{r_ef[16]}}, r_ef})) | ({25{ma_sel[66]}} & $signed({r_ed_b}));
-    reg [85:0] mb_sel;
+    always @(posedge clk) ma <= ({25{ma_sel[0]}} & $signed({{3{o_z_in[21]}}, o_z_in})) | ({25{ma_sel[1]}} & $signed({{1{1'b0}}, r_o_r0})) | ({25{ma_sel[2]}} & $signed({{8{1'b0}}, r_o_nu00})) | ({25{ma_sel[3]}} & $signed({{8{1'b0}}, r_o_nu01})) | ({25{ma_sel[4]}} & $signed({{8{1'b0}}, r_o_nu02})) | ({25{ma_sel[5]}} & $signed({{8{1'b0}}, r_o_nu03})) | ({25{ma_sel[6]}} & $signed({{8{1'b0}}, r_o_nu04})) | ({25{ma_sel[7]}} & $signed({{3{o_zd_in[21]}}, o_zd_in})) | ({25{ma_sel[8]}} & $signed({{1{1'b0}}, r_o_r1})) | ({25{ma_sel[9]}} & $signed({{8{1'b0}}, r_o_nu10})) | ({25{ma_sel[10]}} & $signed({{8{1'b0}}, r_o_nu11})) | ({25{ma_sel[11]}} & $signed({{8{1'b0}}, r_o_nu12})) | ({25{ma_sel[12]}} & $signed({{8{1'b0}}, r_o_nu13})) | ({25{ma_sel[13]}} & $signed({{8{1'b0}}, r_o_nu14})) | ({25{ma_sel[14]}} & $signed({{3{o_w_in[21]}}, o_w_in})) | ({25{ma_sel[15]}} & $signed({{1{1'b0}}, r_o_r2})) | ({25{ma_sel[16]}} & $signed({{8{1'b0}}, r_o_nu20})) | ({25{ma_sel[17]}} & $signed({{8{1'b0}}, r_o_nu21})) | ({25{ma_sel[18]}} & $signed({{8{1'b0}}, r_o_nu22})) | ({25{ma_sel[19]}} & $signed({{8{1'b0}}, r_o_nu23})) | ({25{ma_sel[20]}} & $signed({{8{1'b0}}, r_o_nu24})) | ({25{ma_sel[21]}} & $signed({{3{o_wd_in[21]}}, o_wd_in})) | ({25{ma_sel[22]}} & $signed({{1{1'b0}}, r_o_r3})) | ({25{ma_sel[23]}} & $signed({{8{1'b0}}, r_o_nu30})) | ({25{ma_sel[24]}} & $signed({{8{1'b0}}, r_o_nu31})) | ({25{ma_sel[25]}} & $signed({{8{1'b0}}, r_o_nu32})) | ({25{ma_sel[26]}} & $signed({{8{1'b0}}, r_o_nu33})) | ({25{ma_sel[27]}} & $signed({{8{1'b0}}, r_o_nu34})) | ({25{ma_sel[28]}} & $signed({{8{1'b0}}, r_o_q0})) | ({25{ma_sel[29]}} & $signed({{8{1'b0}}, r_o_p1})) | ({25{ma_sel[30]}} & $signed({{8{1'b0}}, r_o_p2})) | ({25{ma_sel[31]}} & $signed({r_o_phib})) | ({25{ma_sel[32]}} & $signed({r_o_t1})) | ({25{ma_sel[33]}} & $signed({r_o_t2})) | ({25{ma_sel[34]}} & $signed({r_o_s})) | ({25{ma_sel[35]}} & $signed({{1{1'b0}}, r_o_s2})) | ({25{ma_sel[36]}} & $signed({{1{1'b0}}, r_o_sx})) | ({25{ma_sel[37]}} & $signed({{1{1'b0}}, ki_eq_kfd})) | ({25{ma_sel[38]}} & $signed({{1{1'b0}}, ki_eq_kfv})) | ({25{ma_sel[39]}} & $signed({{8{1'b0}}, r_eq_fade_d})) | ({25{ma_sel[40]}} & $signed({{2{r_eq_d[22]}}, r_eq_d})) | ({25{ma_sel[41]}} & $signed({{2{r_eq_dd[22]}}, r_eq_dd})) | ({25{ma_sel[42]}} & $signed({r_eq_cancel})) | ({25{ma_sel[43]}} & $signed({{3{i_wd_in[21]}}, i_wd_in})) | ({25{ma_sel[44]}} & $signed({{3{1'b0}}, r_eq_x})) | ({25{ma_sel[45]}} & $signed({{1{r_dfr[23]}}, r_dfr})) | ({25{ma_sel[46]}} & $signed({{4{r_ddv[20]}}, r_ddv})) | ({25{ma_sel[47]}} & $signed({r_dv_p})) | ({25{ma_sel[48]}} & $signed({{1{r_fd_c[23]}}, r_fd_c})) | ({25{ma_sel[49]}} & $signed({{5{i_f_in[19]}}, i_f_in})) | ({25{ma_sel[50]}} & $signed({{8{1'b0}}, ki_kp_t})) | ({25{ma_sel[51]}} & $signed({r_d_int_t})) | ({25{ma_sel[52]}} & $signed({r_d_der_t})) | ({25{ma_sel[53]}} & $signed({r_dfd})) | ({25{ma_sel[54]}} & $signed({{1{r_fd_p[23]}}, r_fd_p})) | ({25{ma_sel[55]}} & $signed({r_u_trim})) | ({25{ma_sel[56]}} & $signed({r_ff})) | ({25{ma_sel[57]}} & $signed({{1{i_pl_in[23]}}, i_pl_in})) | ({25{ma_sel[58]}} & $signed({r_qv})) | ({25{ma_sel[59]}} & $signed({{4{r_xv_ref[20]}}, r_xv_ref})) | ({25{ma_sel[60]}} & $signed({{3{r_dxv[21]}}, r_dxv})) | ({25{ma_sel[61]}} & $signed({{4{r_xv_prev[20]}}, r_xv_prev})) | ({25{ma_sel[62]}} & $signed({{3{i_xv_in[21]}}, i_xv_in})) | ({25{ma_sel[63]}} & $signed({{5{r_dv[19]}}, r_dv})) | ({25{ma_sel[64]}} & $signed({r_ddm_b})) | ({25{ma_sel[65]}} & $signed({{1{1'b0}}, r_inv_ms})) | ({25{ma_sel[66]}} & $signed({{8{r_ef[16]}}, r_ef})) | ({25{ma_sel[67]}} & $signed({r_ed_b}));
+    reg [86:0] mb_sel;
     always @(posedge clk) begin
         mb_sel[0] <= (body && st == 9'd3);
-        mb_sel[1] <= (body && st == 9'd44);
+        mb_sel[1] <= (body && st == 9'd41);
         mb_sel[2] <= (body && st == 9'd51);
-        mb_sel[3] <= (body && st == 9'd47);
+        mb_sel[3] <= (body && st == 9'd45);
         mb_sel[4] <= (body && st == 9'd52);
-        mb_sel[5] <= (body && st == 9'd48);
+        mb_sel[5] <= (body && st == 9'd46);
         mb_sel[6] <= (body && st == 9'd53);
         mb_sel[7] <= (body && st == 9'd49);
         mb_sel[8] <= (body && st == 9'd54);
         mb_sel[9] <= (body && st == 9'd50);
-        mb_sel[10] <= (body && st == 9'd58);
-        mb_sel[11] <= (body && st == 9'd5);
-        mb_sel[12] <= (body && st == 9'd62);
-        mb_sel[13] <= (body && st == 9'd67);
-        mb_sel[14] <= (body && st == 9'd63);
-        mb_sel[15] <= (body && st == 9'd68);
-        mb_sel[16] <= (body && st == 9'd64);
-        mb_sel[17] <= (body && st == 9'd69);
-        mb_sel[18] <= (body && st == 9'd65);
-        mb_sel[19] <= (body && st == 9'd70);
-        mb_sel[20] <= (body && st == 9'd66);
-        mb_sel[21] <= (body && st == 9'd71);
-        mb_sel[22] <= (body && st == 9'd8);
-        mb_sel[23] <= (body && st == 9'd80);
-        mb_sel[24] <= (body && st == 9'd85);
-        mb_sel[25] <= (body && st == 9'd81);
-        mb_sel[26] <= (body && st == 9'd86);
-        mb_sel[27] <= (body && st == 9'd82);
-        mb_sel[28] <= (body && st == 9'd87);
-        mb_sel[29] <= (body && st == 9'd83);
-        mb_sel[30] <= (body && st == 9'd88);
-        mb_sel[31] <= (body && st == 9'd84);
-        mb_sel[32] <= (body && st == 9'd89);
-        mb_sel[33] <= (body && st == 9'd11);
-        mb_sel[34] <= (body && st == 9'd98);
-        mb_sel[35] <= (body && st == 9'd103);
-        mb_sel[36] <= (body && st == 9'd99);
-        mb_sel[37] <= (body && st == 9'd104);
-        mb_sel[38] <= (body && st == 9'd100);
-        mb_sel[39] <= (body && st == 9'd105);
-        mb_sel[40] <= (body && st == 9'd101);
-        mb_sel[41] <= (body && st == 9'd106);
-        mb_sel[42] <= (body && st == 9'd102);
-        mb_sel[43] <= (body && st == 9'd107);
-        mb_sel[44] <= (body && st == 9'd77);
-        mb_sel[45] <= (body && st == 9'd95);
-        mb_sel[46] <= (body && st == 9'd113);
-        mb_sel[47] <= (body && st == 9'd13);
-        mb_sel[48] <= (body && st == 9'd14);
-        mb_sel[49] <= (body && st == 9'd24) || (body && st == 9'd25);
-        mb_sel[50] <= (body && st == 9'd118) || (body && st == 9'd119);
-        mb_sel[51] <= (body && st == 9'd127);
-        mb_sel[52] <= (body && st == 9'd16);
-        mb_sel[53] <= (body && st == 9'd23);
-        mb_sel[54] <= (body && st == 9'd128);
-        mb_sel[55] <= (body && st == 9'd17);
+        mb_sel[10] <= (body && st == 9'd55);
+        mb_sel[11] <= (body && st == 9'd8);
+        mb_sel[12] <= (body && st == 9'd60);
+        mb_sel[13] <= (body && st == 9'd65);
+        mb_sel[14] <= (body && st == 9'd61);
+        mb_sel[15] <= (body && st == 9'd66);
+        mb_sel[16] <= (body && st == 9'd62);
+        mb_sel[17] <= (body && st == 9'd67);
+        mb_sel[18] <= (body && st == 9'd63);
+        mb_sel[19] <= (body && st == 9'd68);
+        mb_sel[20] <= (body && st == 9'd64);
+        mb_sel[21] <= (body && st == 9'd69);
+        mb_sel[22] <= (body && st == 9'd9);
+        mb_sel[23] <= (body && st == 9'd76);
+        mb_sel[24] <= (body && st == 9'd81);
+        mb_sel[25] <= (body && st == 9'd77);
+        mb_sel[26] <= (body && st == 9'd82);
+        mb_sel[27] <= (body && st == 9'd78);
+        mb_sel[28] <= (body && st == 9'd83);
+        mb_sel[29] <= (body && st == 9'd79);
+        mb_sel[30] <= (body && st == 9'd84);
+        mb_sel[31] <= (body && st == 9'd80);
+        mb_sel[32] <= (body && st == 9'd85);
+        mb_sel[33] <= (body && st == 9'd12);
+        mb_sel[34] <= (body && st == 9'd94);
+        mb_sel[35] <= (body && st == 9'd99);
+        mb_sel[36] <= (body && st == 9'd95);
+        mb_sel[37] <= (body && st == 9'd100);
+        mb_sel[38] <= (body && st == 9'd96);
+        mb_sel[39] <= (body && st == 9'd101);
+        mb_sel[40] <= (body && st == 9'd97);
+        mb_sel[41] <= (body && st == 9'd102);
+        mb_sel[42] <= (body && st == 9'd98);
+        mb_sel[43] <= (body && st == 9'd103);
+        mb_sel[44] <= (body && st == 9'd75);
+        mb_sel[45] <= (body && st == 9'd91);
+        mb_sel[46] <= (body && st == 9'd109);
+        mb_sel[47] <= (body && st == 9'd14);
+        mb_sel[48] <= (body && st == 9'd16);
+        mb_sel[49] <= (body && st == 9'd26) || (body && st == 9'd27);
+        mb_sel[50] <= (body && st == 9'd114) || (body && st == 9'd115);
+        mb_sel[51] <= (body && st == 9'd119);
+        mb_sel[52] <= (body && st == 9'd17);
+        mb_sel[53] <= (body && st == 9'd25);
+        mb_sel[54] <= (body && st == 9'd120);
+        mb_sel[55] <= (body && st == 9'd18);
         mb_sel[56] <= (body && st == 9'd6);
         mb_sel[57] <= (body && st == 9'd7);
         mb_sel[58] <= (body && st == 9'd15);
@@ -1839,31 +1874,32 @@ module force_top #(
         mb_sel[60] <= (body && st == 9'd1);
         mb_sel[61] <= (body && st == 9'd20);
         mb_sel[62] <= (body && st == T_LAST) || (phase == PH_IDLE && start);
-        mb_sel[63] <= (body && st == 9'd4) || (body && st == 9'd33);
-        mb_sel[64] <= (body && st == 9'd10);
-        mb_sel[65] <= (body && st == 9'd31);
-        mb_sel[66] <= (body && st == 9'd2);
-        mb_sel[67] <= (body && st == 9'd38);
-        mb_sel[68] <= (body && st == 9'd45);
-        mb_sel[69] <= (body && st == 9'd46);
-        mb_sel[70] <= (body && st == 9'd40);
-        mb_sel[71] <= (body && st == 9'd41);
-        mb_sel[72] <= (body && st == 9'd42);
-        mb_sel[73] <= (body && st == 9'd55);
-        mb_sel[74] <= (body && st == 9'd56);
-        mb_sel[75] <= (body && st == 9'd57);
-        mb_sel[76] <= (body && st == 9'd9);
-        mb_sel[77] <= (body && st == 9'd116);
-        mb_sel[78] <= (body && st == 9'd123);
+        mb_sel[63] <= (body && st == 9'd4);
+        mb_sel[64] <= (body && st == 9'd5) || (body && st == 9'd35);
+        mb_sel[65] <= (body && st == 9'd11);
+        mb_sel[66] <= (body && st == 9'd33);
+        mb_sel[67] <= (body && st == 9'd2);
+        mb_sel[68] <= (body && st == 9'd40);
+        mb_sel[69] <= (body && st == 9'd47);
+        mb_sel[70] <= (body && st == 9'd48);
+        mb_sel[71] <= (body && st == 9'd42);
+        mb_sel[72] <= (body && st == 9'd43);
+        mb_sel[73] <= (body && st == 9'd44);
+        mb_sel[74] <= (body && st == 9'd57);
+        mb_sel[75] <= (body && st == 9'd58);
+        mb_sel[76] <= (body && st == 9'd59);
+        mb_sel[77] <= (body && st == 9'd10);
+        mb_sel[78] <= (body && st == 9'd117);
         mb_sel[79] <= (body && st == 9'd124);
         mb_sel[80] <= (body && st == 9'd125);
         mb_sel[81] <= (body && st == 9'd126);
-        mb_sel[82] <= (body && st == 9'd12) || (body && st == 9'd39);
-        mb_sel[83] <= (body && st == 9'd19);
-        mb_sel[84] <= (body && st == 9'd134);
-        mb_sel[85] <= (body && st == 9'd139);
+        mb_sel[82] <= (body && st == 9'd127);
+        mb_sel[83] <= (body && st == 9'd13) || (body && st == 9'd56);
+        mb_sel[84] <= (body && st == 9'd21);
+        mb_sel[85] <= (body && st == 9'd135);
+        mb_sel[86] <= (body && st == 9'd140);
     end
-    always @(posedge clk) mb <= ({18{mb_sel[0]}} & $signed({{1{1'b0}}, m_kx[0]})) | ({18{mb_sel[1]}} & $signed({{1{1'b0}}, r_o_mu00})) | ({18{mb_sel[2]}} & $signed({{1{1'b0}}, r_o_nu00})) | ({18{mb_sel[3]}} & $signed({{1{1'b0}}, r_o_mu01})) | ({18{mb_sel[4]}} & $signed({{1{1'b0}}, r_o_nu01})) | ({18{mb_sel[5]}} & $signed({{1{1'b0}}, r_o_mu02})) | ({18{mb_sel[6]}} & $signed({{1{1'b0}}, r_o_nu02})) | ({18{mb_sel[7]}} & $signed({{1{1'b0}}, r_o_mu03})) | ({18{mb_sel[8]}} & $signed({{1{1'b0}}, r_o_nu03})) | ({18{mb_sel[9]}} & $signed({{1{1'b0}}, r_o_mu04})) | ({18{mb_sel[10]}} & $signed({{1{1'b0}}, r_o_nu04})) | ({18{mb_sel[11]}} & $signed({{1{1'b0}}, m_kx[1]})) | ({18{mb_sel[12]}} & $signed({{1{1'b0}}, r_o_mu10})) | ({18{mb_sel[13]}} & $signed({{1{1'b0}}, r_o_nu10})) | ({18{mb_sel[14]}} & $signed({{1{1'b0}}, r_o_mu11})) | ({18{mb_sel[15]}} & $signed({{1{1'b0}}, r_o_nu11})) | ({18{mb_sel[16]}} & $signed({{1{1'b0}}, r_o_mu12})) | ({18{mb_sel[17]}} & $signed({{1{1'b0}}, r_o_nu12})) | ({18{mb_sel[18]}} & $signed({{1{1'b0}}, r_o_mu13})) | ({18{mb_sel[19]}} & $signed({{1{1'b0}}, r_o_nu13})) | ({18{mb_sel[20]}} & $signed({{1{1'b0}}, r_o_mu14})) | ({18{mb_sel[21]}} & $signed({{1{1'b0}}, r_o_nu14})) | ({18{mb_sel[22]}} & $signed({{1{1'b0}}, m_kx[2]})) | ({18{mb_sel[23]}} & $signed({{1{1'b0}}, r_o_mu20})) | ({18{mb_sel[24]}} & $signed({{1{1'b0}}, r_o_nu20})) | ({18{mb_sel[25]}} & $signed({{1{1'b0}}, r_o_mu21})) | ({18{mb_sel[26]}} & $signed({{1{1'b0}}, r_o_nu21})) | ({18{mb_sel[27]}} & $signed({{1{1'b0}}, r_o_mu22})) | ({18{mb_sel[28]}} & $signed({{1{1'b0}}, r_o_nu22})) | ({18{mb_sel[29]}} & $signed({{1{1'b0}}, r_o_mu23})) | ({18{mb_sel[30]}} & $signed({{1{1'b0}}, r_o_nu23})) | ({18{mb_sel[31]}} & $signed({{1{1'b0}}, r_o_mu24})) | ({18{mb_sel[32]}} & $signed({{1{1'b0}}, r_o_nu24})) | ({18{mb_sel[33]}} & $signed({{1{1'b0}}, m_kx[3]})) | ({18{mb_sel[34]}} & $signed({{1{1'b0}}, r_o_mu30})) | ({18{mb_sel[35]}} & $signed({{1{1'b0}}, r_o_nu30})) | ({18{mb_sel[36]}} & $signed({{1{1'b0}}, r_o_mu31})) | ({18{mb_sel[37]}} & $signed({{1{1'b0}}, r_o_nu31})) | ({18{mb_sel[38]}} & $signed({{1{1'b0}}, r_o_mu32})) | ({18{mb_sel[39]}} & $signed({{1{1'b0}}, r_o_nu32})) | ({18{mb_sel[40]}} & $signed({{1{1'b0}}, r_o_mu33})) | ({18{mb_sel[41]}} & $signed({{1{1'b0}}, r_o_nu33})) | ({18{mb_sel[42]}} & $signed({{1{1'b0}}, r_o_mu34})) | ({18{mb_sel[43]}} & $signed({{1{1'b0}}, r_o_nu34})) | ({18{mb_sel[44]}} & $signed({{1{1'b0}}, r_o_q1})) | ({18{mb_sel[45]}} & $signed({{1{1'b0}}, r_o_q2})) | ({18{mb_sel[46]}} & $signed({{1{1'b0}}, r_o_q3})) | ({18{mb_sel[47]}} & $signed({{1{1'b0}}, m_kv[0]})) | ({18{mb_sel[48]}} & $signed({{1{1'b0}}, k_cz})) | ({18{mb_sel[49]}} & $signed({r_o_sb})) | ({18{mb_sel[50]}} & $signed({{1{1'b0}}, r_o_xi2})) | ({18{mb_sel[51]}} & $signed({{1{1'b0}}, k_khm})) | ({18{mb_sel[52]}} & $signed({{1{1'b0}}, k_kcz})) | ({18{mb_sel[53]}} & $signed({{1{1'b0}}, k_kmu})) | ({18{mb_sel[54]}} & $signed({{1{1'b0}}, k_g2h})) | ({18{mb_sel[55]}} & $signed({{1{1'b0}}, k_m2h})) | ({18{mb_sel[56]}} & $signed({{2{1'b0}}, r_eq_d_rem_b})) | ({18{mb_sel[57]}} & $signed({{2{1'b0}}, r_eq_v_rem_b})) | ({18{mb_sel[58]}} & $signed({{1{1'b0}}, r_eq_fade_v})) | ({18{mb_sel[59]}} & $signed({ki_eq_k_rel})) | ({18{mb_sel[60]}} & $signed({ki_eq_c_rel})) | ({18{mb_sel[61]}} & $signed({{1{1'b0}}, r_eq_fade})) | ({18{mb_sel[62]}} & $signed({{1{1'b0}}, ki_eq_c_gnd})) | ({18{mb_sel[63]}} & $signed({{2{1'b0}}, m_il_pred[0]})) | ({18{mb_sel[64]}} & $signed({{1{1'b0}}, m_il_c_ff[0]})) | ({18{mb_sel[65]}} & $signed({{1{1'b0}}, m_il_kinvf[0]})) | ({18{mb_sel[66]}} & $signed({{1{1'b0}}, m_il_kf[0]})) | ({18{mb_sel[67]}} & $signed({{1{r_ef[16]}}, r_ef})) | ({18{mb_sel[68]}} & $signed({{1{1'b0}}, ki_ki_t})) | ({18{mb_sel[69]}} & $signed({{1{1'b0}}, ki_kd_t})) | ({18{mb_sel[70]}} & $signed({{1{1'b0}}, m_il_c_rate[0]})) | ({18{mb_sel[71]}} & $signed({{1{1'b0}}, ki_c_kf})) | ({18{mb_sel[72]}} & $signed({{1{1'b0}}, ki_c_kf_f})) | ({18{mb_sel[73]}} & $signed({{1{1'b0}}, m_il_c_trim[0]})) | ({18{mb_sel[74]}} & $signed({{1{1'b0}}, r_kff_b})) | ({18{mb_sel[75]}} & $signed({{1{1'b0}}, m_il_c_leak[0]})) | ({18{mb_sel[76]}} & $signed({{1{1'b0}}, m_il_kpl[0]})) | ({18{mb_sel[77]}} & $signed({{1{1'b0}}, r_rsq})) | ({18{mb_sel[78]}} & $signed({{1{1'b0}}, m_il_inv_kc[0]})) | ({18{mb_sel[79]}} & $signed({{1{1'b0}}, ki_c_lead})) | ({18{mb_sel[80]}} & $signed({{1{1'b0}}, ki_c_ks})) | ({18{mb_sel[81]}} & $signed({{1{1'b0}}, ki_c_ksx})) | ({18{mb_sel[82]}} & $signed({r_dv_b})) | ({18{mb_sel[83]}} & $signed({{1{1'b0}}, m_il_a_ms[0]})) | ({18{mb_sel[84]}} & $signed({{1{1'b0}}, ki_g_ad})) | ({18{mb_sel[85]}} & $signed({{1{1'b0}}, r_w_ad}));
+    always @(posedge clk) mb <= ({18{mb_sel[0]}} & $signed({{1{1'b0}}, m_kx[0]})) | ({18{mb_sel[1]}} & $signed({{1{1'b0}}, r_o_mu00})) | ({18{mb_sel[2]}} & $signed({{1{1'b0}}, r_o_nu00})) | ({18{mb_sel[3]}} & $signed({{1{1'b0}}, r_o_mu01})) | ({18{mb_sel[4]}} & $signed({{1{1'b0}}, r_o_nu01})) | ({18{mb_sel[5]}} & $signed({{1{1'b0}}, r_o_mu02})) | ({18{mb_sel[6]}} & $signed({{1{1'b0}}, r_o_nu02})) | ({18{mb_sel[7]}} & $signed({{1{1'b0}}, r_o_mu03})) | ({18{mb_sel[8]}} & $signed({{1{1'b0}}, r_o_nu03})) | ({18{mb_sel[9]}} & $signed({{1{1'b0}}, r_o_mu04})) | ({18{mb_sel[10]}} & $signed({{1{1'b0}}, r_o_nu04})) | ({18{mb_sel[11]}} & $signed({{1{1'b0}}, m_kx[1]})) | ({18{mb_sel[12]}} & $signed({{1{1'b0}}, r_o_mu10})) | ({18{mb_sel[13]}} & $signed({{1{1'b0}}, r_o_nu10})) | ({18{mb_sel[14]}} & $signed({{1{1'b0}}, r_o_mu11})) | ({18{mb_sel[15]}} & $signed({{1{1'b0}}, r_o_nu11})) | ({18{mb_sel[16]}} & $signed({{1{1'b0}}, r_o_mu12})) | ({18{mb_sel[17]}} & $signed({{1{1'b0}}, r_o_nu12})) | ({18{mb_sel[18]}} & $signed({{1{1'b0}}, r_o_mu13})) | ({18{mb_sel[19]}} & $signed({{1{1'b0}}, r_o_nu13})) | ({18{mb_sel[20]}} & $signed({{1{1'b0}}, r_o_mu14})) | ({18{mb_sel[21]}} & $signed({{1{1'b0}}, r_o_nu14})) | ({18{mb_sel[22]}} & $signed({{1{1'b0}}, m_kx[2]})) | ({18{mb_sel[23]}} & $signed({{1{1'b0}}, r_o_mu20})) | ({18{mb_sel[24]}} & $signed({{1{1'b0}}, r_o_nu20})) | ({18{mb_sel[25]}} & $signed({{1{1'b0}}, r_o_mu21})) | ({18{mb_sel[26]}} & $signed({{1{1'b0}}, r_o_nu21})) | ({18{mb_sel[27]}} & $signed({{1{1'b0}}, r_o_mu22})) | ({18{mb_sel[28]}} & $signed({{1{1'b0}}, r_o_nu22})) | ({18{mb_sel[29]}} & $signed({{1{1'b0}}, r_o_mu23})) | ({18{mb_sel[30]}} & $signed({{1{1'b0}}, r_o_nu23})) | ({18{mb_sel[31]}} & $signed({{1{1'b0}}, r_o_mu24})) | ({18{mb_sel[32]}} & $signed({{1{1'b0}}, r_o_nu24})) | ({18{mb_sel[33]}} & $signed({{1{1'b0}}, m_kx[3]})) | ({18{mb_sel[34]}} & $signed({{1{1'b0}}, r_o_mu30})) | ({18{mb_sel[35]}} & $signed({{1{1'b0}}, r_o_nu30})) | ({18{mb_sel[36]}} & $signed({{1{1'b0}}, r_o_mu31})) | ({18{mb_sel[37]}} & $signed({{1{1'b0}}, r_o_nu31})) | ({18{mb_sel[38]}} & $signed({{1{1'b0}}, r_o_mu32})) | ({18{mb_sel[39]}} & $signed({{1{1'b0}}, r_o_nu32})) | ({18{mb_sel[40]}} & $signed({{1{1'b0}}, r_o_mu33})) | ({18{mb_sel[41]}} & $signed({{1{1'b0}}, r_o_nu33})) | ({18{mb_sel[42]}} & $signed({{1{1'b0}}, r_o_mu34})) | ({18{mb_sel[43]}} & $signed({{1{1'b0}}, r_o_nu34})) | ({18{mb_sel[44]}} & $signed({{1{1'b0}}, r_o_q1})) | ({18{mb_sel[45]}} & $signed({{1{1'b0}}, r_o_q2})) | ({18{mb_sel[46]}} & $signed({{1{1'b0}}, r_o_q3})) | ({18{mb_sel[47]}} & $signed({{1{1'b0}}, m_kv[0]})) | ({18{mb_sel[48]}} & $signed({{1{1'b0}}, k_cz})) | ({18{mb_sel[49]}} & $signed({r_o_sb})) | ({18{mb_sel[50]}} & $signed({{1{1'b0}}, r_o_xi2})) | ({18{mb_sel[51]}} & $signed({{1{1'b0}}, k_khm})) | ({18{mb_sel[52]}} & $signed({{1{1'b0}}, k_kcz})) | ({18{mb_sel[53]}} & $signed({{1{1'b0}}, k_kmu})) | ({18{mb_sel[54]}} & $signed({{1{1'b0}}, k_g2h})) | ({18{mb_sel[55]}} & $signed({{1{1'b0}}, k_m2h})) | ({18{mb_sel[56]}} & $signed({{2{1'b0}}, r_eq_d_rem_b})) | ({18{mb_sel[57]}} & $signed({{2{1'b0}}, r_eq_v_rem_b})) | ({18{mb_sel[58]}} & $signed({{1{1'b0}}, r_eq_fade_v})) | ({18{mb_sel[59]}} & $signed({ki_eq_k_rel})) | ({18{mb_sel[60]}} & $signed({ki_eq_c_rel})) | ({18{mb_sel[61]}} & $signed({{1{1'b0}}, r_eq_fade})) | ({18{mb_sel[62]}} & $signed({{1{1'b0}}, ki_eq_c_gnd})) | ({18{mb_sel[63]}} & $signed({{1{1'b0}}, ki_eq_k_end})) | ({18{mb_sel[64]}} & $signed({{2{1'b0}}, m_il_pred[0]})) | ({18{mb_sel[65]}} & $signed({{1{1'b0}}, m_il_c_ff[0]})) | ({18{mb_sel[66]}} & $signed({{1{1'b0}}, m_il_kinvf[0]})) | ({18{mb_sel[67]}} & $signed({{1{1'b0}}, m_il_kf[0]})) | ({18{mb_sel[68]}} & $signed({{1{r_ef[16]}}, r_ef})) | ({18{mb_sel[69]}} & $signed({{1{1'b0}}, ki_ki_t})) | ({18{mb_sel[70]}} & $signed({{1{1'b0}}, ki_kd_t})) | ({18{mb_sel[71]}} & $signed({{1{1'b0}}, m_il_c_rate[0]})) | ({18{mb_sel[72]}} & $signed({{1{1'b0}}, ki_c_kf})) | ({18{mb_sel[73]}} & $signed({{1{1'b0}}, ki_c_kf_f})) | ({18{mb_sel[74]}} & $signed({{1{1'b0}}, m_il_c_trim[0]})) | ({18{mb_sel[75]}} & $signed({{1{1'b0}}, r_kff_b})) | ({18{mb_sel[76]}} & $signed({{1{1'b0}}, m_il_c_leak[0]})) | ({18{mb_sel[77]}} & $signed({{1{1'b0}}, m_il_kpl[0]})) | ({18{mb_sel[78]}} & $signed({{1{1'b0}}, r_rsq})) | ({18{mb_sel[79]}} & $signed({{1{1'b0}}, m_il_inv_kc[0]})) | ({18{mb_sel[80]}} & $signed({{1{1'b0}}, ki_c_lead})) | ({18{mb_sel[81]}} & $signed({{1{1'b0}}, ki_c_ks})) | ({18{mb_sel[82]}} & $signed({{1{1'b0}}, ki_c_ksx})) | ({18{mb_sel[83]}} & $signed({r_dv_b})) | ({18{mb_sel[84]}} & $signed({{1{1'b0}}, m_il_a_ms[0]})) | ({18{mb_sel[85]}} & $signed({{1{1'b0}}, ki_g_ad})) | ({18{mb_sel[86]}} & $signed({{1{1'b0}}, r_w_ad}));
     // ---- the schedule: multiplier operands, register writes per state, the hand-over
     always @(posedge clk) begin
         if (body) begin
@@ -1883,6 +1919,7 @@ module force_top #(
         9'd1: begin
             r_eq_ad <= v_eq_ad;
             r_eq_av <= v_eq_av;
+            r_eq_d_pos <= v_eq_d_pos;
             r_dv_s <= v_dv_s;
             r_kff_cur <= v_kff_cur;
             r_xv_prev <= v_xv_prev;
@@ -1892,6 +1929,7 @@ module force_top #(
             r_eq_d_is_off <= v_eq_d_is_off;
             r_eq_v_is_on <= v_eq_v_is_on;
             r_eq_v_is_off <= v_eq_v_is_off;
+            r_eq_stop_on <= v_eq_stop_on;
             r_dv <= v_dv;
             if (iv) dbg_i_dv[ci] <= v_dv;
             r_kff_b <= v_kff_b;
@@ -1902,6 +1940,7 @@ module force_top #(
             r_eq_d_n_off <= v_eq_d_n_off;
             r_eq_v_n_on <= v_eq_v_n_on;
             r_eq_v_n_off <= v_eq_v_n_off;
+            r_eq_xr <= v_eq_xr;
             r_dv_b <= v_dv_b;
             if (iv) dbg_i_dv_b[ci] <= v_dv_b;
             r_dv_prev <= v_dv_prev;
@@ -1910,6 +1949,7 @@ module force_top #(
             r_eq_d_mid <= v_eq_d_mid;
             r_eq_v_mid <= v_eq_v_mid;
             r_eq_t2 <= gp_y_eq_acc;
+            r_eq_x <= v_eq_x;
             r_ddv <= v_ddv;
         end
         9'd5: begin
@@ -1934,136 +1974,133 @@ module force_top #(
             if (iv) dbg_i_eq_cancel[ci] <= v_eq_cancel;
         end
         9'd9: begin
-            r_pdv <= gp_y_pdv;
+            r_eq_st <= gp_y_eq_stop;
         end
         9'd10: begin
-            r_o_xw1 <= gp_y_x_wide;
-            r_o_x1 <= v_pf0_1;
-            if (ov) dbg_o_x1[co] <= v_pf0_1;
-            r_dv_p <= v_dv_p;
-            if (iv) dbg_i_dv_p[ci] <= v_dv_p;
+            r_pdv <= gp_y_pdv;
         end
         9'd11: begin
             r_eq_d_fw <= gp_y_eq_fade_w;
+            r_dv_p <= v_dv_p;
+            if (iv) dbg_i_dv_p[ci] <= v_dv_p;
         end
         9'd12: begin
             r_eq_d_fwc <= v_eq_d_fwc;
             r_eq_v_fw <= gp_y_eq_fade_w;
         end
         9'd13: begin
-            r_o_xw2 <= gp_y_x_wide;
-            r_o_x2 <= v_pf0_1;
-            if (ov) dbg_o_x2[co] <= v_pf0_1;
+            r_o_xw1 <= gp_y_x_wide;
+            r_o_x1 <= v_pf0_1;
+            if (ov) dbg_o_x1[co] <= v_pf0_1;
             r_eq_d_tail <= v_eq_d_tail;
             r_eq_v_fwc <= v_eq_v_fwc;
         end
         9'd14: begin
+            r_o_xw2 <= gp_y_x_wide;
+            r_o_x2 <= v_pf0_1;
+            if (ov) dbg_o_x2[co] <= v_pf0_1;
             r_eq_fade_d <= v_eq_fade_d;
             if (iv) dbg_i_eq_fade_d[ci] <= v_eq_fade_d;
             r_eq_v_tail <= v_eq_v_tail;
-            r_pl_n <= gp_y_pl_n;
-            if (iv) dbg_i_pl_n[ci] <= gp_y_pl_n;
         end
         9'd15: begin
             r_eq_fade_v <= v_eq_fade_v;
             if (iv) dbg_i_eq_fade_v[ci] <= v_eq_fade_v;
-            r_ff <= gp_y_ff;
-            if (iv) dbg_i_ff[ci] <= gp_y_ff;
+            r_pl_n <= gp_y_pl_n;
+            if (iv) dbg_i_pl_n[ci] <= gp_y_pl_n;
         end
         9'd16: begin
             r_o_mu00 <= g_mu;
             if (ov) dbg_o_mu00[co] <= g_mu;
             r_o_ms04 <= v_o_ms04;
             if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
-            r_o_xw3 <= gp_y_x_wide;
-            r_o_x3 <= v_pf0_1;
-            if (ov) dbg_o_x3[co] <= v_pf0_1;
+            r_ff <= gp_y_ff;
+            if (iv) dbg_i_ff[ci] <= gp_y_ff;
         end
         9'd17: begin
             r_o_mu01 <= g_mu;
             if (ov) dbg_o_mu01[co] <= g_mu;
             r_o_ms04 <= v_o_ms04;
             if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
-            r_dv2 <= gp_y_dv2;
-            if (iv) dbg_i_dv2[ci] <= gp_y_dv2;
+            r_o_xw3 <= gp_y_x_wide;
+            r_o_x3 <= v_pf0_1;
+            if (ov) dbg_o_x3[co] <= v_pf0_1;
         end
         9'd18: begin
-            r_o_mu10 <= g_mu;
-            if (ov) dbg_o_mu10[co] <= g_mu;
-            r_o_ms14 <= v_o_ms14;
-            if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
-            r_o_a1 <= gp_y_s_acc;
-            r_ddm <= v_ddm;
-        end
-        9'd19: begin
-            r_o_mu11 <= g_mu;
-            if (ov) dbg_o_mu11[co] <= g_mu;
-            r_o_ms14 <= v_o_ms14;
-            if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
-            r_o_a2 <= gp_y_s_acc;
-            r_ddm_b <= v_ddm_b;
-        end
-        9'd20: begin
             r_o_mu02 <= g_mu;
             if (ov) dbg_o_mu02[co] <= g_mu;
             r_o_ms04 <= v_o_ms04;
             if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
-            r_o_sa <= v_o_sa;
+            r_dv2 <= gp_y_dv2;
+            if (iv) dbg_i_dv2[ci] <= gp_y_dv2;
+        end
+        9'd19: begin
+            r_o_mu03 <= g_mu;
+            if (ov) dbg_o_mu03[co] <= g_mu;
+            r_o_ms04 <= v_o_ms04;
+            if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
+            r_o_a1 <= gp_y_s_acc;
+            r_ddm <= v_ddm;
+        end
+        9'd20: begin
+            r_o_mu04 <= g_mu;
+            if (ov) dbg_o_mu04[co] <= g_mu;
+            r_o_ms04 <= v_o_ms04;
+            if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
             r_eq_fade <= gp_y_eq_fade;
             if (iv) dbg_i_eq_fade[ci] <= gp_y_eq_fade;
+            r_ddm_b <= v_ddm_b;
         end
         9'd21: begin
+            r_o_mu10 <= g_mu;
+            if (ov) dbg_o_mu10[co] <= g_mu;
+            r_o_ms14 <= v_o_ms14;
+            if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
+            r_o_a2 <= gp_y_s_acc;
+        end
+        9'd22: begin
+            r_o_mu11 <= g_mu;
+            if (ov) dbg_o_mu11[co] <= g_mu;
+            r_o_ms14 <= v_o_ms14;
+            if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
+            r_o_sa <= v_o_sa;
+            r_o_fb <= gp_y_fd_acc;
+        end
+        9'd23: begin
             r_o_mu12 <= g_mu;
             if (ov) dbg_o_mu12[co] <= g_mu;
             r_o_ms14 <= v_o_ms14;
             if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
             r_o_sw <= v_o_sw;
-            r_o_fb <= gp_y_fd_acc;
-        end
-        9'd22: begin
-            r_o_mu03 <= g_mu;
-            if (ov) dbg_o_mu03[co] <= g_mu;
-            r_o_ms04 <= v_o_ms04;
-            if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
-            r_o_sws <= v_o_sws;
             r_o_leak <= gp_y_phi_leak;
             if (ov) dbg_o_phi_leak[co] <= gp_y_phi_leak;
         end
-        9'd23: begin
+        9'd24: begin
             r_o_mu13 <= g_mu;
             if (ov) dbg_o_mu13[co] <= g_mu;
             r_o_ms14 <= v_o_ms14;
             if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
-            r_o_s <= v_o_s;
-            if (ov) dbg_o_s[co] <= v_o_s;
-        end
-        9'd24: begin
-            r_o_mu04 <= g_mu;
-            if (ov) dbg_o_mu04[co] <= g_mu;
-            r_o_ms04 <= v_o_ms04;
-            if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
-            r_o_sb <= v_o_sb;
-            if (ov) dbg_o_s_b[co] <= v_o_sb;
-            r_dms_inc <= gp_y_dms_inc;
+            r_o_sws <= v_o_sws;
         end
         9'd25: begin
             r_o_mu14 <= g_mu;
             if (ov) dbg_o_mu14[co] <= g_mu;
             r_o_ms14 <= v_o_ms14;
             if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
+            r_o_s <= v_o_s;
+            if (ov) dbg_o_s[co] <= v_o_s;
             r_eq_t1 <= gp_y_eq_acc;
-            r_dvms <= v_dvms;
-            if (iv) dbg_i_dvms[ci] <= v_dvms;
         end
         9'd26: begin
             r_o_mu20 <= g_mu;
             if (ov) dbg_o_mu20[co] <= g_mu;
             r_o_ms24 <= v_o_ms24;
             if (ov) dbg_o_mu_sum2[co] <= v_o_ms24;
+            r_o_sb <= v_o_sb;
+            if (ov) dbg_o_s_b[co] <= v_o_sb;
             r_eq_acc <= v_eq_acc;
             if (iv) dbg_i_eq_acc[ci] <= v_eq_acc;
-            r_dvms_f <= v_dvms_f;
-            if (iv) dbg_i_dvms_f[ci] <= v_dvms_f;
+            r_dms_inc <= gp_y_dms_inc;
         end
         9'd27: begin
             r_o_mu21 <= g_mu;
@@ -2071,99 +2108,107 @@ module force_top #(
             r_o_ms24 <= v_o_ms24;
             if (ov) dbg_o_mu_sum2[co] <= v_o_ms24;
             r_eq_fs <= v_eq_fs;
+            r_dvms <= v_dvms;
+            if (iv) dbg_i_dvms[ci] <= v_dvms;
         end
         9'd28: begin
             r_o_mu22 <= g_mu;
             if (ov) dbg_o_mu22[co] <= g_mu;
             r_o_ms24 <= v_o_ms24;
             if (ov) dbg_o_mu_sum2[co] <= v_o_ms24;
-            r_o_fm <= gp_y_fd_acc;
-            r_eq_fss <= v_eq_fss;
+            r_eq_fs_m <= v_eq_fs_m;
+            r_eq_fs_p <= v_eq_fs_p;
+            r_dvms_f <= v_dvms_f;
+            if (iv) dbg_i_dvms_f[ci] <= v_dvms_f;
         end
         9'd29: begin
             r_o_mu23 <= g_mu;
             if (ov) dbg_o_mu23[co] <= g_mu;
             r_o_ms24 <= v_o_ms24;
             if (ov) dbg_o_mu_sum2[co] <= v_o_ms24;
-            r_o_t1 <= gp_y_t1;
-            if (ov) dbg_o_t1[co] <= gp_y_t1;
-            r_eq_fd <= v_eq_fd;
-            if (iv) dbg_i_eq_fd[ci] <= v_eq_fd;
+            r_eq_fs_st <= v_eq_fs_st;
         end
         9'd30: begin
             r_o_mu24 <= g_mu;
             if (ov) dbg_o_mu24[co] <= g_mu;
             r_o_ms24 <= v_o_ms24;
             if (ov) dbg_o_mu_sum2[co] <= v_o_ms24;
-            r_o_s2 <= gp_y_s2;
-            if (ov) dbg_o_s2[co] <= gp_y_s2;
-            r_fd_cs <= v_fd_cs;
+            r_o_fm <= gp_y_fd_acc;
+            r_eq_fss <= v_eq_fss;
         end
         9'd31: begin
             r_o_mu30 <= g_mu;
             if (ov) dbg_o_mu30[co] <= g_mu;
             r_o_ms34 <= v_o_ms34;
             if (ov) dbg_o_mu_sum3[co] <= v_o_ms34;
-            r_fd_c <= v_fd_c;
-            if (iv) dbg_i_fd_c[ci] <= v_fd_c;
+            r_o_t1 <= gp_y_t1;
+            if (ov) dbg_o_t1[co] <= gp_y_t1;
+            r_eq_fd <= v_eq_fd;
+            if (iv) dbg_i_eq_fd[ci] <= v_eq_fd;
         end
         9'd32: begin
             r_o_mu31 <= g_mu;
             if (ov) dbg_o_mu31[co] <= g_mu;
             r_o_ms34 <= v_o_ms34;
             if (ov) dbg_o_mu_sum3[co] <= v_o_ms34;
-            r_fdp0 <= v_fdp0;
-            r_fdr_prev <= v_fdr_prev;
+            r_o_s2 <= gp_y_s2;
+            if (ov) dbg_o_s2[co] <= gp_y_s2;
+            r_fd_cs <= v_fd_cs;
         end
         9'd33: begin
             r_o_mu32 <= g_mu;
             if (ov) dbg_o_mu32[co] <= g_mu;
             r_o_ms34 <= v_o_ms34;
             if (ov) dbg_o_mu_sum3[co] <= v_o_ms34;
-            r_fdp_prev <= v_fdp_prev;
-            r_dfr <= v_dfr;
+            r_fd_c <= v_fd_c;
+            if (iv) dbg_i_fd_c[ci] <= v_fd_c;
         end
         9'd34: begin
             r_o_mu33 <= g_mu;
             if (ov) dbg_o_mu33[co] <= g_mu;
             r_o_ms34 <= v_o_ms34;
             if (ov) dbg_o_mu_sum3[co] <= v_o_ms34;
+            r_fdp0 <= v_fdp0;
+            r_fdr_prev <= v_fdr_prev;
         end
         9'd35: begin
             r_o_mu34 <= g_mu;
             if (ov) dbg_o_mu34[co] <= g_mu;
             r_o_ms34 <= v_o_ms34;
             if (ov) dbg_o_mu_sum3[co] <= v_o_ms34;
-        end
-        9'd36: begin
-            r_e1 <= gp_y_e_acc;
-        end
-        9'd37: begin
-            r_ea <= v_ea;
+            r_fdp_prev <= v_fdp_prev;
+            r_dfr <= v_dfr;
         end
         9'd38: begin
+            r_e1 <= gp_y_e_acc;
+        end
+        9'd39: begin
+            r_ea <= v_ea;
+        end
+        9'd40: begin
+            r_o_r0 <= rc_yv;
+            if (ov) dbg_o_recip0[co] <= rc_yv;
             r_pdf <= gp_y_pdf;
             r_ef <= v_ef;
             if (iv) dbg_i_ef[ci] <= v_ef;
         end
-        9'd39: begin
+        9'd41: begin
             r_fd_p <= v_fd_p;
             if (iv) dbg_i_fd_p[ci] <= v_fd_p;
         end
-        9'd40: begin
+        9'd42: begin
             r_dfd <= v_dfd;
             if (iv) dbg_i_dfd[ci] <= v_dfd;
         end
-        9'd43: begin
+        9'd45: begin
             r_up_t <= gp_y_up_t;
             if (iv) dbg_i_up_t[ci] <= gp_y_up_t;
         end
-        9'd44: begin
-            r_o_r0 <= rc_yv;
-            if (ov) dbg_o_recip0[co] <= rc_yv;
-            r_ed <= gp_y_ed;
+        9'd46: begin
+            r_o_nu00 <= gp_y_nu;
+            if (ov) dbg_o_nu00[co] <= gp_y_nu;
         end
-        9'd45: begin
+        9'd47: begin
             r_d_int_t <= gli_y;
             if (iv) dbg_i_d_int_t[ci] <= gli_y;
             r_d_der_t <= gld_y;
@@ -2172,379 +2217,378 @@ module force_top #(
             if (iv) dbg_i_r_rate[ci] <= gp_y_r_term;
             r_qv_acc <= v_qv_acc;
             if (iv) dbg_i_qv_acc[ci] <= v_qv_acc;
-            r_ed_b <= v_ed_b;
-            if (iv) dbg_i_ed_b[ci] <= v_ed_b;
         end
-        9'd46: begin
+        9'd48: begin
             r_r_kf <= gp_y_r_term;
             if (iv) dbg_i_r_kf[ci] <= gp_y_r_term;
             r_qv_acc <= v_qv_acc;
             if (iv) dbg_i_qv_acc[ci] <= v_qv_acc;
         end
-        9'd47: begin
+        9'd49: begin
             r_r_kf_f <= gp_y_r_term;
             if (iv) dbg_i_r_kf_f[ci] <= gp_y_r_term;
             r_qv_acc <= v_qv_acc_sub;
             if (iv) dbg_i_qv_acc[ci] <= v_qv_acc_sub;
         end
-        9'd49: begin
-            r_o_nu00 <= gp_y_nu;
-            if (ov) dbg_o_nu00[co] <= gp_y_nu;
-        end
         9'd50: begin
-            r_ui_t_wide <= gp_y_ui_t_wide;
+            r_o_nu01 <= gp_y_nu;
+            if (ov) dbg_o_nu01[co] <= gp_y_nu;
         end
         9'd51: begin
+            r_o_nu02 <= gp_y_nu;
+            if (ov) dbg_o_nu02[co] <= gp_y_nu;
+        end
+        9'd52: begin
+            r_ui_t_wide <= gp_y_ui_t_wide;
+        end
+        9'd53: begin
             r_ui_s <= v_ui_s;
             r_ud_t <= gp_y_ud_t;
             if (iv) dbg_i_ud_t[ci] <= gp_y_ud_t;
         end
-        9'd52: begin
-            r_o_nu01 <= gp_y_nu;
-            if (ov) dbg_o_nu01[co] <= gp_y_nu;
-            r_ui_t <= v_ui_t;
-            if (iv) dbg_i_ui_t[ci] <= v_ui_t;
-        end
-        9'd53: begin
-            r_o_nu02 <= gp_y_nu;
-            if (ov) dbg_o_nu02[co] <= gp_y_nu;
-            r_utr1 <= v_utr1;
-        end
         9'd54: begin
             r_o_nu03 <= gp_y_nu;
             if (ov) dbg_o_nu03[co] <= gp_y_nu;
-            r_utr2 <= v_utr2;
+            r_ui_t <= v_ui_t;
+            if (iv) dbg_i_ui_t[ci] <= v_ui_t;
         end
         9'd55: begin
             r_o_nu04 <= gp_y_nu;
             if (ov) dbg_o_nu04[co] <= gp_y_nu;
-            r_u_trim <= v_u_trim;
-            if (iv) dbg_i_u_trim[ci] <= v_u_trim;
+            r_utr1 <= v_utr1;
         end
         9'd56: begin
             r_o_sq00 <= gp_y_nu_sq;
             r_o_qa04 <= v_o_qa04;
+            r_utr2 <= v_utr2;
         end
         9'd57: begin
             r_o_sq01 <= gp_y_nu_sq;
             r_o_qa04 <= v_o_qa04;
+            r_u_trim <= v_u_trim;
+            if (iv) dbg_i_u_trim[ci] <= v_u_trim;
         end
         9'd58: begin
             r_o_sq02 <= gp_y_nu_sq;
             r_o_qa04 <= v_o_qa04;
+            r_o_r1 <= rc_yv;
+            if (ov) dbg_o_recip1[co] <= rc_yv;
         end
         9'd59: begin
             r_o_sq03 <= gp_y_nu_sq;
             r_o_qa04 <= v_o_qa04;
         end
         9'd60: begin
+            r_o_sq04 <= gp_y_nu_sq;
+            r_o_qa04 <= v_o_qa04;
+        end
+        9'd61: begin
+            r_o_q0 <= v_o_q0;
+            if (ov) dbg_o_q0[co] <= v_o_q0;
+            r_ed <= gp_y_ed;
+        end
+        9'd62: begin
             r_r_trim <= gp_y_r_term;
             if (iv) dbg_i_r_trim[ci] <= gp_y_r_term;
             r_qv_acc <= v_qv_acc;
             if (iv) dbg_i_qv_acc[ci] <= v_qv_acc;
+            r_ed_b <= v_ed_b;
+            if (iv) dbg_i_ed_b[ci] <= v_ed_b;
         end
-        9'd61: begin
+        9'd63: begin
             r_r_ff <= gp_y_r_term;
             if (iv) dbg_i_r_ff[ci] <= gp_y_r_term;
             r_qv_acc <= v_qv_acc;
             if (iv) dbg_i_qv_acc[ci] <= v_qv_acc;
         end
-        9'd62: begin
-            r_o_r1 <= rc_yv;
-            if (ov) dbg_o_recip1[co] <= rc_yv;
+        9'd64: begin
             r_r_leak <= gp_y_r_term;
             if (iv) dbg_i_r_leak[ci] <= gp_y_r_term;
             r_qv_acc <= v_qv_acc;
             if (iv) dbg_i_qv_acc[ci] <= v_qv_acc;
         end
-        9'd63: begin
-            r_o_sq04 <= gp_y_nu_sq;
-            r_o_qa04 <= v_o_qa04;
+        9'd65: begin
+            r_o_nu10 <= gp_y_nu;
+            if (ov) dbg_o_nu10[co] <= gp_y_nu;
             r_qv_s <= v_qv_s;
         end
-        9'd64: begin
-            r_o_q0 <= v_o_q0;
-            if (ov) dbg_o_q0[co] <= v_o_q0;
+        9'd66: begin
+            r_o_nu11 <= gp_y_nu;
+            if (ov) dbg_o_nu11[co] <= gp_y_nu;
             r_qv <= v_qv;
             if (iv) dbg_i_qv[ci] <= v_qv;
         end
-        9'd65: begin
+        9'd67: begin
+            r_o_nu12 <= gp_y_nu;
+            if (ov) dbg_o_nu12[co] <= gp_y_nu;
             r_qv_pos <= v_qv_pos;
         end
-        9'd66: begin
+        9'd68: begin
+            r_o_nu13 <= gp_y_nu;
+            if (ov) dbg_o_nu13[co] <= gp_y_nu;
             r_rad_sub <= v_rad_sub;
             r_qv_neg <= v_qv_neg;
         end
-        9'd67: begin
-            r_o_nu10 <= gp_y_nu;
-            if (ov) dbg_o_nu10[co] <= gp_y_nu;
+        9'd69: begin
+            r_o_nu14 <= gp_y_nu;
+            if (ov) dbg_o_nu14[co] <= gp_y_nu;
             r_rad_add <= v_rad_add;
         end
-        9'd68: begin
-            r_o_nu11 <= gp_y_nu;
-            if (ov) dbg_o_nu11[co] <= gp_y_nu;
+        9'd70: begin
+            r_o_sq10 <= gp_y_nu_sq;
+            r_o_qa14 <= v_o_qa14;
             r_rad_w <= v_rad_w;
         end
-        9'd69: begin
-            r_o_nu12 <= gp_y_nu;
-            if (ov) dbg_o_nu12[co] <= gp_y_nu;
+        9'd71: begin
+            r_o_sq11 <= gp_y_nu_sq;
+            r_o_qa14 <= v_o_qa14;
             r_rad_f <= v_rad_f;
         end
-        9'd70: begin
-            r_o_nu13 <= gp_y_nu;
-            if (ov) dbg_o_nu13[co] <= gp_y_nu;
+        9'd72: begin
+            r_o_sq12 <= gp_y_nu_sq;
+            r_o_qa14 <= v_o_qa14;
             r_rad <= v_rad;
             if (iv) dbg_i_rad[ci] <= v_rad;
         end
-        9'd71: begin
-            r_o_nu14 <= gp_y_nu;
-            if (ov) dbg_o_nu14[co] <= gp_y_nu;
-        end
-        9'd72: begin
-            r_o_sq10 <= gp_y_nu_sq;
-            r_o_qa14 <= v_o_qa14;
-        end
         9'd73: begin
-            r_o_sq11 <= gp_y_nu_sq;
-            r_o_qa14 <= v_o_qa14;
-        end
-        9'd74: begin
-            r_o_sq12 <= gp_y_nu_sq;
-            r_o_qa14 <= v_o_qa14;
-        end
-        9'd75: begin
             r_o_sq13 <= gp_y_nu_sq;
             r_o_qa14 <= v_o_qa14;
         end
-        9'd76: begin
+        9'd74: begin
             r_o_sq14 <= gp_y_nu_sq;
             r_o_qa14 <= v_o_qa14;
         end
-        9'd77: begin
+        9'd75: begin
             r_o_q1 <= v_o_q1;
             if (ov) dbg_o_q1[co] <= v_o_q1;
         end
-        9'd80: begin
+        9'd76: begin
             r_o_r2 <= rc_yv;
             if (ov) dbg_o_recip2[co] <= rc_yv;
         end
-        9'd82: begin
+        9'd80: begin
             r_o_p1 <= gp_y_xi2p;
             if (ov) dbg_o_xi2p0[co] <= gp_y_xi2p;
         end
-        9'd85: begin
+        9'd81: begin
             r_o_nu20 <= gp_y_nu;
             if (ov) dbg_o_nu20[co] <= gp_y_nu;
         end
-        9'd86: begin
+        9'd82: begin
             r_o_nu21 <= gp_y_nu;
             if (ov) dbg_o_nu21[co] <= gp_y_nu;
         end
-        9'd87: begin
+        9'd83: begin
             r_o_nu22 <= gp_y_nu;
             if (ov) dbg_o_nu22[co] <= gp_y_nu;
         end
-        9'd88: begin
+        9'd84: begin
             r_o_nu23 <= gp_y_nu;
             if (ov) dbg_o_nu23[co] <= gp_y_nu;
         end
-        9'd89: begin
+        9'd85: begin
             r_o_nu24 <= gp_y_nu;
             if (ov) dbg_o_nu24[co] <= gp_y_nu;
         end
-        9'd90: begin
+        9'd86: begin
             r_o_sq20 <= gp_y_nu_sq;
             r_o_qa24 <= v_o_qa24;
         end
-        9'd91: begin
+        9'd87: begin
             r_o_sq21 <= gp_y_nu_sq;
             r_o_qa24 <= v_o_qa24;
         end
-        9'd92: begin
+        9'd88: begin
             r_o_sq22 <= gp_y_nu_sq;
             r_o_qa24 <= v_o_qa24;
         end
-        9'd93: begin
+        9'd89: begin
             r_o_sq23 <= gp_y_nu_sq;
             r_o_qa24 <= v_o_qa24;
         end
-        9'd94: begin
+        9'd90: begin
             r_o_sq24 <= gp_y_nu_sq;
             r_o_qa24 <= v_o_qa24;
         end
-        9'd95: begin
+        9'd91: begin
             r_o_q2 <= v_o_q2;
             if (ov) dbg_o_q2[co] <= v_o_q2;
-            r_sq <= sq_y;
-            if (iv) dbg_i_sq[ci] <= sq_y;
         end
-        9'd98: begin
+        9'd94: begin
             r_o_r3 <= rc_yv;
             if (ov) dbg_o_recip3[co] <= rc_yv;
         end
-        9'd100: begin
+        9'd96: begin
             r_o_p2 <= gp_y_xi2p;
             if (ov) dbg_o_xi2p1[co] <= gp_y_xi2p;
         end
-        9'd103: begin
+        9'd97: begin
+            r_sq <= sq_y;
+            if (iv) dbg_i_sq[ci] <= sq_y;
+        end
+        9'd99: begin
             r_o_nu30 <= gp_y_nu;
             if (ov) dbg_o_nu30[co] <= gp_y_nu;
         end
-        9'd104: begin
+        9'd100: begin
             r_o_nu31 <= gp_y_nu;
             if (ov) dbg_o_nu31[co] <= gp_y_nu;
         end
-        9'd105: begin
+        9'd101: begin
             r_o_nu32 <= gp_y_nu;
             if (ov) dbg_o_nu32[co] <= gp_y_nu;
         end
-        9'd106: begin
+        9'd102: begin
             r_o_nu33 <= gp_y_nu;
             if (ov) dbg_o_nu33[co] <= gp_y_nu;
         end
-        9'd107: begin
+        9'd103: begin
             r_o_nu34 <= gp_y_nu;
             if (ov) dbg_o_nu34[co] <= gp_y_nu;
         end
-        9'd108: begin
+        9'd104: begin
             r_o_sq30 <= gp_y_nu_sq;
             r_o_qa34 <= v_o_qa34;
         end
-        9'd109: begin
+        9'd105: begin
             r_o_sq31 <= gp_y_nu_sq;
             r_o_qa34 <= v_o_qa34;
         end
-        9'd110: begin
+        9'd106: begin
             r_o_sq32 <= gp_y_nu_sq;
             r_o_qa34 <= v_o_qa34;
         end
-        9'd111: begin
+        9'd107: begin
             r_o_sq33 <= gp_y_nu_sq;
             r_o_qa34 <= v_o_qa34;
         end
-        9'd112: begin
+        9'd108: begin
             r_o_sq34 <= gp_y_nu_sq;
             r_o_qa34 <= v_o_qa34;
         end
-        9'd113: begin
+        9'd109: begin
             r_o_q3 <= v_o_q3;
             if (ov) dbg_o_q3[co] <= v_o_q3;
         end
-        9'd116: begin
-            r_rsq <= rc_y_rsq;
-            if (iv) dbg_i_rsq[ci] <= rc_y_rsq;
-        end
-        9'd118: begin
+        9'd114: begin
             r_o_xi2 <= gp_y_xi2;
             if (ov) dbg_o_xi2[co] <= gp_y_xi2;
         end
-        9'd121: begin
+        9'd117: begin
+            r_rsq <= rc_y_rsq;
+            if (iv) dbg_i_rsq[ci] <= rc_y_rsq;
+        end
+        9'd119: begin
+            r_o_t2 <= gp_y_t2;
+            if (ov) dbg_o_t2[co] <= gp_y_t2;
+        end
+        9'd120: begin
+            r_o_sx <= gp_y_sx;
+            if (ov) dbg_o_sx[co] <= gp_y_sx;
+        end
+        9'd122: begin
             r_xv_w <= gp_y_xv_w;
             if (iv) dbg_i_xv_w[ci] <= gp_y_xv_w;
         end
-        9'd122: begin
+        9'd123: begin
             r_xv_s <= v_xv_s;
             r_xv_in_lim <= v_xv_in_lim;
         end
-        9'd123: begin
-            r_o_t2 <= gp_y_t2;
-            if (ov) dbg_o_t2[co] <= gp_y_t2;
+        9'd124: begin
+            r_o_fa <= gp_y_fd_acc;
             r_xv_ref <= v_xv_ref;
             if (iv) dbg_i_xv_ref[ci] <= v_xv_ref;
         end
-        9'd124: begin
-            r_o_sx <= gp_y_sx;
-            if (ov) dbg_o_sx[co] <= gp_y_sx;
+        9'd125: begin
+            r_o_acc1 <= v_o_acc1;
+            r_o_inc <= gp_y_phi_inc;
+            if (ov) dbg_o_phi_inc[co] <= gp_y_phi_inc;
             r_dxv <= v_dxv;
             if (iv) dbg_i_dxv[ci] <= v_dxv;
         end
+        9'd126: begin
+            r_o_acc2 <= v_o_acc2;
+            r_o_phn1 <= v_o_phn1;
+        end
+        9'd127: begin
+            r_o_acc3 <= v_o_acc3;
+            r_o_phn <= v_o_phn;
+            if (ov) dbg_o_phi_next[co] <= v_o_phn;
+        end
         9'd128: begin
+            r_o_fdw <= v_o_fdw;
+        end
+        9'd129: begin
+            r_o_fdws <= v_o_fdws;
             r_u1 <= gp_y_u_acc;
             r_u_acc <= v_u_acc;
             if (iv) dbg_i_u_acc[ci] <= v_u_acc;
         end
-        9'd129: begin
+        9'd130: begin
+            r_o_fd <= v_o_fd;
+            if (ov) dbg_o_fd[co] <= v_o_fd;
             r_u2 <= gp_y_u_acc;
             r_u_acc <= v_u_acc;
             if (iv) dbg_i_u_acc[ci] <= v_u_acc;
         end
-        9'd130: begin
+        9'd131: begin
             r_u3 <= gp_y_u_acc;
             r_u_acc <= v_u_acc;
             if (iv) dbg_i_u_acc[ci] <= v_u_acc;
         end
-        9'd131: begin
+        9'd132: begin
             r_u4 <= gp_y_u_acc;
             r_u_acc <= v_u_acc_sub;
             if (iv) dbg_i_u_acc[ci] <= v_u_acc_sub;
         end
-        9'd132: begin
-            r_o_fa <= gp_y_fd_acc;
+        9'd133: begin
             r_u_s <= v_u_s;
             r_u_in <= v_u_in;
         end
-        9'd133: begin
-            r_o_acc1 <= v_o_acc1;
-            r_o_inc <= gp_y_phi_inc;
-            if (ov) dbg_o_phi_inc[co] <= gp_y_phi_inc;
+        9'd134: begin
             r_u <= v_u;
             if (iv) dbg_i_u[ci] <= v_u;
             r_adapt <= v_adapt;
             if (iv) dbg_i_adapt[ci] <= v_adapt;
         end
-        9'd134: begin
-            r_o_acc2 <= v_o_acc2;
-            r_o_phn1 <= v_o_phn1;
+        9'd135: begin
             r_inv_ms <= rc_yv;
             if (iv) dbg_i_inv_ms[ci] <= rc_yv;
             r_frozen <= v_frozen;
         end
-        9'd135: begin
-            r_o_acc3 <= v_o_acc3;
-            r_o_phn <= v_o_phn;
-            if (ov) dbg_o_phi_next[co] <= v_o_phn;
+        9'd136: begin
             r_ks_hold <= v_ks_hold;
         end
-        9'd136: begin
-            r_o_fdw <= v_o_fdw;
-        end
-        9'd137: begin
-            r_o_fdws <= v_o_fdws;
-        end
-        9'd138: begin
-            r_o_fd <= v_o_fd;
-            if (ov) dbg_o_fd[co] <= v_o_fd;
-        end
-        9'd139: begin
+        9'd140: begin
             r_w_ad <= gp_y_w_ad;
             if (iv) dbg_i_w_ad[ci] <= gp_y_w_ad;
         end
-        9'd144: begin
+        9'd145: begin
             r_inc_w <= gp_y_inc_w;
         end
-        9'd145: begin
+        9'd146: begin
             r_inc_s <= v_inc_s;
         end
-        9'd146: begin
+        9'd147: begin
             r_inc <= v_inc;
             if (iv) dbg_i_inc[ci] <= v_inc;
         end
-        9'd147: begin
+        9'd148: begin
             r_ks_adapt <= v_ks_adapt;
         end
-        9'd148: begin
+        9'd149: begin
             r_kff_sum <= v_kff_sum;
         end
-        9'd149: begin
+        9'd150: begin
             r_kff_c <= v_kff_c;
         end
-        9'd150: begin
+        9'd151: begin
             r_kff_next <= v_kff_next;
             if (iv) dbg_i_kff_next[ci] <= v_kff_next;
         end
         default: ;
         endcase
-        if (st == 9'd151) begin  // hand-over: the inner corner's state and command, the outer's phi_hat and Fd
+        if (st == 9'd152) begin  // hand-over: the inner corner's state and command, the outer's phi_hat and Fd
             if (iv) begin
                 fs_fdr_m[ci] <= r_fd_c;
                 fs_fdp_m[ci] <= r_fd_p;
@@ -2620,32 +2664,32 @@ module force_top #(
         if (body) case (st)
             9'd9: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[0]; end
             9'd10: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[1]; end
-            9'd11: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[0]; end
-            9'd12: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[1]; end
-            9'd13: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[2]; end
-            9'd14: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[2]; end
-            9'd15: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[3]; end
-            9'd16: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[3]; end
-            9'd17: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[4]; end
+            9'd11: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[2]; end
+            9'd12: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[3]; end
+            9'd13: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[4]; end
+            9'd14: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[0]; end
+            9'd15: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[1]; end
+            9'd16: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[2]; end
+            9'd17: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[3]; end
             9'd18: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[4]; end
             9'd19: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[0]; end
             9'd20: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[1]; end
-            9'd21: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[2]; end
+            9'd21: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms04, 15'd0}); g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[2]; end
             9'd22: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[3]; end
             9'd23: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[4]; end
             9'd24: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[0]; end
-            9'd25: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms04, 15'd0}); g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[1]; end
+            9'd25: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[1]; end
             9'd26: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[2]; end
             9'd27: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[3]; end
             9'd28: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[4]; end
-            9'd39: begin gl_fin = iv; end
-            9'd43: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms14, 15'd0}); end
-            9'd46: begin gl_pre = iv && ov; gl_bank = co; end
-            9'd61: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms24, 15'd0}); end
-            9'd71: begin sq_start_n = 1'b1; sq_x_n = r_rad; end
-            9'd79: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms34, 15'd0}); end
-            9'd97: begin rc_start_n = 1'b1; rc_x_n = $signed({{7{1'b0}}, r_sq, 15'd0}); end
-            9'd115: begin rc_start_n = 1'b1; rc_x_n = r_dvms_f; end
+            9'd39: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms14, 15'd0}); end
+            9'd41: begin gl_fin = iv; end
+            9'd48: begin gl_pre = iv && ov; gl_bank = co; end
+            9'd57: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms24, 15'd0}); end
+            9'd73: begin sq_start_n = 1'b1; sq_x_n = r_rad; end
+            9'd75: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms34, 15'd0}); end
+            9'd98: begin rc_start_n = 1'b1; rc_x_n = $signed({{7{1'b0}}, r_sq, 15'd0}); end
+            9'd116: begin rc_start_n = 1'b1; rc_x_n = r_dvms_f; end
             default: ;
         endcase
     end
@@ -2655,7 +2699,7 @@ module force_top #(
         sq_start <= sq_start_n & ~rst; sq_x <= sq_x_n;
     end
     // ---- sequencing, saturation counters and the checked-overflow flag
-    reg [97:0] ev_q;
+    reg [100:0] ev_q;
     always @(posedge clk) begin
         done <= 1'b0;
         if (rst) begin
@@ -2668,25 +2712,25 @@ module force_top #(
             PH_CLEAR: if (st == 9'd255) begin phase <= PH_IDLE; st <= 9'd0; end else st <= st + 9'd1;
             default: phase <= PH_IDLE;
             endcase
-            sat_cnt[0 +: 32] <= sat_cnt[0 +: 32] + {31'd0, ev_q[82]};
-            sat_cnt[32 +: 32] <= sat_cnt[32 +: 32] + {31'd0, ev_q[83]};
-            sat_cnt[64 +: 32] <= sat_cnt[64 +: 32] + {31'd0, ev_q[84]};
-            sat_cnt[96 +: 32] <= sat_cnt[96 +: 32] + {31'd0, ev_q[85]};
-            sat_cnt[128 +: 32] <= sat_cnt[128 +: 32] + {31'd0, ev_q[86]};
-            sat_cnt[160 +: 32] <= sat_cnt[160 +: 32] + {31'd0, ev_q[87]};
-            sat_cnt[192 +: 32] <= sat_cnt[192 +: 32] + {31'd0, ev_q[88]};
-            sat_cnt[224 +: 32] <= sat_cnt[224 +: 32] + {31'd0, ev_q[89]};
-            sat_cnt[256 +: 32] <= sat_cnt[256 +: 32] + {31'd0, ev_q[90]};
-            sat_cnt[288 +: 32] <= sat_cnt[288 +: 32] + {31'd0, ev_q[91]};
-            sat_cnt[320 +: 32] <= sat_cnt[320 +: 32] + {31'd0, ev_q[92]};
-            sat_cnt[352 +: 32] <= sat_cnt[352 +: 32] + {31'd0, ev_q[93]};
-            sat_cnt[384 +: 32] <= sat_cnt[384 +: 32] + {31'd0, ev_q[94]};
-            sat_cnt[416 +: 32] <= sat_cnt[416 +: 32] + {31'd0, ev_q[95]} + {31'd0, ev_q[96]};
-            sat_cnt[448 +: 32] <= sat_cnt[448 +: 32] + {31'd0, ev_q[97]};
-            if (|ev_q[81:0]) err <= 1'b1;
+            sat_cnt[0 +: 32] <= sat_cnt[0 +: 32] + {31'd0, ev_q[85]};
+            sat_cnt[32 +: 32] <= sat_cnt[32 +: 32] + {31'd0, ev_q[86]};
+            sat_cnt[64 +: 32] <= sat_cnt[64 +: 32] + {31'd0, ev_q[87]};
+            sat_cnt[96 +: 32] <= sat_cnt[96 +: 32] + {31'd0, ev_q[88]};
+            sat_cnt[128 +: 32] <= sat_cnt[128 +: 32] + {31'd0, ev_q[89]};
+            sat_cnt[160 +: 32] <= sat_cnt[160 +: 32] + {31'd0, ev_q[90]};
+            sat_cnt[192 +: 32] <= sat_cnt[192 +: 32] + {31'd0, ev_q[91]};
+            sat_cnt[224 +: 32] <= sat_cnt[224 +: 32] + {31'd0, ev_q[92]};
+            sat_cnt[256 +: 32] <= sat_cnt[256 +: 32] + {31'd0, ev_q[93]};
+            sat_cnt[288 +: 32] <= sat_cnt[288 +: 32] + {31'd0, ev_q[94]};
+            sat_cnt[320 +: 32] <= sat_cnt[320 +: 32] + {31'd0, ev_q[95]};
+            sat_cnt[352 +: 32] <= sat_cnt[352 +: 32] + {31'd0, ev_q[96]};
+            sat_cnt[384 +: 32] <= sat_cnt[384 +: 32] + {31'd0, ev_q[97]};
+            sat_cnt[416 +: 32] <= sat_cnt[416 +: 32] + {31'd0, ev_q[98]} + {31'd0, ev_q[99]};
+            sat_cnt[448 +: 32] <= sat_cnt[448 +: 32] + {31'd0, ev_q[100]};
+            if (|ev_q[84:0]) err <= 1'b1;
         end
     end
-    // the events of the cycle: checked overflows [81:0], then each saturating point's ops
-    always @(posedge clk) ev_q <= rst ? 98'd0 : {(b_iv && st == 9'd28 && (v_eq_fss_hi | v_eq_fss_lo)), (b_iv && st == 9'd13 && ((v_eq_v_fwc_hi) & r_eq_v_mid)), (b_iv && st == 9'd12 && ((v_eq_d_fwc_hi) & r_eq_d_mid)), (b_iv && st == 9'd149 && (v_kff_c_lo | v_kff_c_hi)), (b_iv && st == 9'd145 && (v_inc_s_hi | v_inc_s_lo)), (b_iv && st == 9'd26 && (v_dvms_f_lo)), (b_iv && st == 9'd51 && (v_ui_s_hi | v_ui_s_lo)), (b_iv && st == 9'd132 && (v_u_s_hi | v_u_s_lo)), (b_iv && st == 9'd122 && (v_xv_s_hi | v_xv_s_lo)), (b_iv && st == 9'd69 && (v_rad_f_lo)), (b_iv && st == 9'd63 && (v_qv_s_hi | v_qv_s_lo)), (b_iv && st == 9'd1 && (v_dv_s_hi | v_dv_s_lo)), (b_iv && st == 9'd30 && (v_fd_cs_hi | v_fd_cs_lo)), (b_ov && st == 9'd137 && (v_o_fdws_hi | v_o_fdws_lo)), (b_ov && st == 9'd22 && (v_o_sws_hi | v_o_sws_lo)), (b_ov && (st == 9'd8 || st == 9'd10 || st == 9'd13 || st == 9'd16) && (v_pf0_0_hi | v_pf0_0_lo)), (b_iv && st == 9'd131 && v_u_acc_sub_ovf), (b_iv && (st == 9'd128 || st == 9'd129 || st == 9'd130) && v_u_acc_ovf), (b_ov && (st == 9'd108 || st == 9'd109 || st == 9'd110 || st == 9'd111 || st == 9'd112) && v_o_qa34_ovf), (b_ov && (st == 9'd90 || st == 9'd91 || st == 9'd92 || st == 9'd93 || st == 9'd94) && v_o_qa24_ovf), (b_ov && (st == 9'd72 || st == 9'd73 || st == 9'd74 || st == 9'd75 || st == 9'd76) && v_o_qa14_ovf), (b_ov && (st == 9'd56 || st == 9'd57 || st == 9'd58 || st == 9'd59 || st == 9'd63) && v_o_qa04_ovf), (b_iv && st == 9'd47 && v_qv_acc_sub_ovf), (b_iv && (st == 9'd45 || st == 9'd46 || st == 9'd60 || st == 9'd61 || st == 9'd62) && v_qv_acc_ovf), (b_ov && (st == 9'd31 || st == 9'd32 || st == 9'd33 || st == 9'd34 || st == 9'd35) && v_o_ms34_ovf), (b_ov && (st == 9'd26 || st == 9'd27 || st == 9'd28 || st == 9'd29 || st == 9'd30) && v_o_ms24_ovf), (b_ov && (st == 9'd18 || st == 9'd19 || st == 9'd21 || st == 9'd23 || st == 9'd25) && v_o_ms14_ovf), (b_ov && (st == 9'd16 || st == 9'd17 || st == 9'd20 || st == 9'd22 || st == 9'd24) && v_o_ms04_ovf), (b_ov && (st == 9'd8 || st == 9'd10 || st == 9'd13 || st == 9'd16) && v_pf0_1_ovf), (b_iv && st == 9'd150 && v_kff_next_ovf), (b_iv && st == 9'd135 && (v_ks_hold_ovf & r_frozen)), (b_iv && st == 9'd147 && (v_ks_adapt_ovf & r_adapt)), (b_iv && st == 9'd146 && v_inc_ovf), (b_iv && st == 9'd45 && v_ed_b_ovf), (b_iv && st == 9'd134 && (rc_ovv | rc_dz)), (b_iv && st == 9'd25 && v_dvms_ovf), (b_iv && st == 9'd19 && v_ddm_b_ovf), (b_iv && st == 9'd18 && v_ddm_ovf), (b_iv && st == 9'd133 && v_u_ovf), (b_iv && st == 9'd124 && v_dxv_ovf), (b_iv && st == 9'd123 && v_xv_ref_ovf), (b_iv && st == 9'd116 && (rc_ovv | rc_hi_rsq | rc_dz)), (b_iv && st == 9'd95 && (sq_ovf | sq_bad)), (b_iv && st == 9'd70 && v_rad_ovf), (b_iv && st == 9'd67 && (v_rad_add_ovf & r_qv_neg)), (b_iv && st == 9'd66 && (v_rad_sub_ovf & r_qv_pos)), (b_iv && st == 9'd64 && v_qv_ovf), (b_iv && st == 9'd2 && v_kff_b_ovf), (b_iv && st == 9'd55 && v_u_trim_ovf), (b_iv && st == 9'd54 && v_utr2_ovf), (b_iv && st == 9'd53 && v_utr1_ovf), (b_iv && st == 9'd52 && v_ui_t_ovf), (b_iv && st == 9'd38 && v_ef_ovf), (b_iv && st == 9'd37 && v_ea_ovf), (b_iv && st == 9'd10 && v_dv_p_ovf), (b_iv && st == 9'd4 && v_ddv_ovf), (b_iv && st == 9'd40 && v_dfd_ovf), (b_iv && st == 9'd39 && v_fd_p_ovf), (b_iv && st == 9'd33 && v_dfr_ovf), (b_iv && st == 9'd32 && (v_fdp0_ovf & r_first)), (b_iv && st == 9'd3 && v_dv_b_ovf), (b_iv && st == 9'd2 && v_dv_ovf), (b_iv && st == 9'd0 && v_dv_w_ovf), (b_iv && st == 9'd31 && v_fd_c_ovf), (b_iv && st == 9'd29 && v_eq_fd_ovf), (b_iv && st == 9'd27 && v_eq_fs_ovf), (b_iv && st == 9'd26 && v_eq_acc_ovf), (b_iv && st == 9'd8 && v_eq_cancel_ovf), (b_iv && st == 9'd7 && v_eq_ca_ovf), (b_iv && st == 9'd12 && (gp_ovf & r_eq_v_mid)), (b_iv && st == 9'd6 && (v_eq_v_rem_b_ovf & r_eq_v_mid)), (b_iv && st == 9'd5 && (v_eq_v_rem_ovf & r_eq_v_mid)), (b_iv && st == 9'd1 && v_eq_av_ovf), (b_iv && st == 9'd0 && v_eq_dd_ovf), (b_iv && st == 9'd11 && (gp_ovf & r_eq_d_mid)), (b_iv && st == 9'd6 && (v_eq_d_rem_b_ovf & r_eq_d_mid)), (b_iv && st == 9'd5 && (v_eq_d_rem_ovf & r_eq_d_mid)), (b_iv && st == 9'd1 && v_eq_ad_ovf), (b_iv && st == 9'd0 && v_eq_d_ovf), (b_ov && st == 9'd135 && v_o_phn_ovf), (b_ov && st == 9'd134 && v_o_phn1_ovf), (b_ov && st == 9'd138 && v_o_fd_ovf), (b_ov && st == 9'd136 && v_o_fdw_ovf), (b_ov && st == 9'd135 && v_o_acc3_ovf), (b_ov && st == 9'd134 && v_o_acc2_ovf), (b_ov && st == 9'd133 && v_o_acc1_ovf), (b_ov && st == 9'd0 && v_o_phib_ovf), (b_ov && st == 9'd0 && v_o_phi0_ovf), (b_ov && st == 9'd24 && v_o_sb_ovf), (b_ov && st == 9'd23 && v_o_s_ovf), (b_ov && st == 9'd21 && v_o_sw_ovf), (b_ov && st == 9'd20 && v_o_sa_ovf), (b_ov && st == 9'd113 && v_o_q3_ovf), (b_ov && st == 9'd95 && v_o_q2_ovf), (b_ov && st == 9'd77 && v_o_q1_ovf), (b_ov && st == 9'd64 && v_o_q0_ovf), (b_ov && (st == 9'd44 || st == 9'd62 || st == 9'd80 || st == 9'd98) && (rc_ovv | rc_dz)), (body & gp_ovf & ((gp_c2[0] & ov) | (gp_c2[1] & iv)))};
+    // the events of the cycle: checked overflows [84:0], then each saturating point's ops
+    always @(posedge clk) ev_q <= rst ? 101'd0 : {(b_iv && st == 9'd30 && (v_eq_fss_hi | v_eq_fss_lo)), (b_iv && st == 9'd13 && ((v_eq_v_fwc_hi) & r_eq_v_mid)), (b_iv && st == 9'd12 && ((v_eq_d_fwc_hi) & r_eq_d_mid)), (b_iv && st == 9'd150 && (v_kff_c_lo | v_kff_c_hi)), (b_iv && st == 9'd146 && (v_inc_s_hi | v_inc_s_lo)), (b_iv && st == 9'd28 && (v_dvms_f_lo)), (b_iv && st == 9'd53 && (v_ui_s_hi | v_ui_s_lo)), (b_iv && st == 9'd133 && (v_u_s_hi | v_u_s_lo)), (b_iv && st == 9'd123 && (v_xv_s_hi | v_xv_s_lo)), (b_iv && st == 9'd71 && (v_rad_f_lo)), (b_iv && st == 9'd65 && (v_qv_s_hi | v_qv_s_lo)), (b_iv && st == 9'd1 && (v_dv_s_hi | v_dv_s_lo)), (b_iv && st == 9'd32 && (v_fd_cs_hi | v_fd_cs_lo)), (b_ov && st == 9'd129 && (v_o_fdws_hi | v_o_fdws_lo)), (b_ov && st == 9'd24 && (v_o_sws_hi | v_o_sws_lo)), (b_ov && (st == 9'd8 || st == 9'd13 || st == 9'd14 || st == 9'd17) && (v_pf0_0_hi | v_pf0_0_lo)), (b_iv && st == 9'd132 && v_u_acc_sub_ovf), (b_iv && (st == 9'd129 || st == 9'd130 || st == 9'd131) && v_u_acc_ovf), (b_ov && (st == 9'd104 || st == 9'd105 || st == 9'd106 || st == 9'd107 || st == 9'd108) && v_o_qa34_ovf), (b_ov && (st == 9'd86 || st == 9'd87 || st == 9'd88 || st == 9'd89 || st == 9'd90) && v_o_qa24_ovf), (b_ov && (st == 9'd70 || st == 9'd71 || st == 9'd72 || st == 9'd73 || st == 9'd74) && v_o_qa14_ovf), (b_ov && (st == 9'd56 || st == 9'd57 || st == 9'd58 || st == 9'd59 || st == 9'd60) && v_o_qa04_ovf), (b_iv && st == 9'd49 && v_qv_acc_sub_ovf), (b_iv && (st == 9'd47 || st == 9'd48 || st == 9'd62 || st == 9'd63 || st == 9'd64) && v_qv_acc_ovf), (b_ov && (st == 9'd31 || st == 9'd32 || st == 9'd33 || st == 9'd34 || st == 9'd35) && v_o_ms34_ovf), (b_ov && (st == 9'd26 || st == 9'd27 || st == 9'd28 || st == 9'd29 || st == 9'd30) && v_o_ms24_ovf), (b_ov && (st == 9'd21 || st == 9'd22 || st == 9'd23 || st == 9'd24 || st == 9'd25) && v_o_ms14_ovf), (b_ov && (st == 9'd16 || st == 9'd17 || st == 9'd18 || st == 9'd19 || st == 9'd20) && v_o_ms04_ovf), (b_ov && (st == 9'd8 || st == 9'd13 || st == 9'd14 || st == 9'd17) && v_pf0_1_ovf), (b_iv && st == 9'd151 && v_kff_next_ovf), (b_iv && st == 9'd136 && (v_ks_hold_ovf & r_frozen)), (b_iv && st == 9'd148 && (v_ks_adapt_ovf & r_adapt)), (b_iv && st == 9'd147 && v_inc_ovf), (b_iv && st == 9'd62 && v_ed_b_ovf), (b_iv && st == 9'd135 && (rc_ovv | rc_dz)), (b_iv && st == 9'd27 && v_dvms_ovf), (b_iv && st == 9'd20 && v_ddm_b_ovf), (b_iv && st == 9'd19 && v_ddm_ovf), (b_iv && st == 9'd134 && v_u_ovf), (b_iv && st == 9'd125 && v_dxv_ovf), (b_iv && st == 9'd124 && v_xv_ref_ovf), (b_iv && st == 9'd117 && (rc_ovv | rc_hi_rsq | rc_dz)), (b_iv && st == 9'd97 && (sq_ovf | sq_bad)), (b_iv && st == 9'd72 && v_rad_ovf), (b_iv && st == 9'd69 && (v_rad_add_ovf & r_qv_neg)), (b_iv && st == 9'd68 && (v_rad_sub_ovf & r_qv_pos)), (b_iv && st == 9'd66 && v_qv_ovf), (b_iv && st == 9'd2 && v_kff_b_ovf), (b_iv && st == 9'd57 && v_u_trim_ovf), (b_iv && st == 9'd56 && v_utr2_ovf), (b_iv && st == 9'd55 && v_utr1_ovf), (b_iv && st == 9'd54 && v_ui_t_ovf), (b_iv && st == 9'd40 && v_ef_ovf), (b_iv && st == 9'd39 && v_ea_ovf), (b_iv && st == 9'd11 && v_dv_p_ovf), (b_iv && st == 9'd4 && v_ddv_ovf), (b_iv && st == 9'd42 && v_dfd_ovf), (b_iv && st == 9'd41 && v_fd_p_ovf), (b_iv && st == 9'd35 && v_dfr_ovf), (b_iv && st == 9'd34 && (v_fdp0_ovf & r_first)), (b_iv && st == 9'd3 && v_dv_b_ovf), (b_iv && st == 9'd2 && v_dv_ovf), (b_iv && st == 9'd0 && v_dv_w_ovf), (b_iv && st == 9'd33 && v_fd_c_ovf), (b_iv && st == 9'd31 && v_eq_fd_ovf), (b_iv && st == 9'd28 && v_eq_fs_p_ovf), (b_iv && st == 9'd28 && v_eq_fs_m_ovf), (b_iv && st == 9'd3 && (v_eq_xr_ovf & r_eq_stop_on)), (b_iv && st == 9'd27 && v_eq_fs_ovf), (b_iv && st == 9'd26 && v_eq_acc_ovf), (b_iv && st == 9'd8 && v_eq_cancel_ovf), (b_iv && st == 9'd7 && v_eq_ca_ovf), (b_iv && st == 9'd12 && (gp_ovf & r_eq_v_mid)), (b_iv && st == 9'd6 && (v_eq_v_rem_b_ovf & r_eq_v_mid)), (b_iv && st == 9'd5 && (v_eq_v_rem_ovf & r_eq_v_mid)), (b_iv && st == 9'd1 && v_eq_av_ovf), (b_iv && st == 9'd0 && v_eq_dd_ovf), (b_iv && st == 9'd11 && (gp_ovf & r_eq_d_mid)), (b_iv && st == 9'd6 && (v_eq_d_rem_b_ovf & r_eq_d_mid)), (b_iv && st == 9'd5 && (v_eq_d_rem_ovf & r_eq_d_mid)), (b_iv && st == 9'd1 && v_eq_ad_ovf), (b_iv && st == 9'd0 && v_eq_d_ovf), (b_ov && st == 9'd127 && v_o_phn_ovf), (b_ov && st == 9'd126 && v_o_phn1_ovf), (b_ov && st == 9'd130 && v_o_fd_ovf), (b_ov && st == 9'd128 && v_o_fdw_ovf), (b_ov && st == 9'd127 && v_o_acc3_ovf), (b_ov && st == 9'd126 && v_o_acc2_ovf), (b_ov && st == 9'd125 && v_o_acc1_ovf), (b_ov && st == 9'd0 && v_o_phib_ovf), (b_ov && st == 9'd0 && v_o_phi0_ovf), (b_ov && st == 9'd26 && v_o_sb_ovf), (b_ov && st == 9'd25 && v_o_s_ovf), (b_ov && st == 9'd23 && v_o_sw_ovf), (b_ov && st == 9'd22 && v_o_sa_ovf), (b_ov && st == 9'd109 && v_o_q3_ovf), (b_ov && st == 9'd91 && v_o_q2_ovf), (b_ov && st == 9'd75 && v_o_q1_ovf), (b_ov && st == 9'd61 && v_o_q0_ovf), (b_ov && (st == 9'd40 || st == 9'd58 || st == 9'd76 || st == 9'd94) && (rc_ovv | rc_dz)), (body & gp_ovf & ((gp_c2[0] & ov) | (gp_c2[1] & iv)))};
 endmodule
 `default_nettype wire
