@@ -2,14 +2,16 @@
 peak travel and ratios to passive for stop settings on one road set (docs/controller.md, "Peak
 travel: a soft end stop").
 
-    python scripts/end_stop_sweep.py train|val|fresh SETTING ...
+    python scripts/end_stop_sweep.py train|val|fresh|corners SETTING ...
 
 SETTING: `none` (k_end 0), `d_end,k_end` (m, N/m, all corners) or `dF,kF,dR,kR` (front, rear), on
 the installed afsmc-eq gains otherwise. Sets: `train` = the comfort protocol's training roads plus
 class D at 25 and 30 m/s with the held-out torque sequence (10 s, seeds 111 / 112: the roads where
 the peak travel happens, which the protocol's training set holds only at 26 m/s for 5 s and at 33 m/s
 without torque); `val` = the protocol's held-out roads (the target table's); `fresh` = 24 roads never
-used for a choice (B-D at 12/17/25/28 m/s, with and without torques, 8 s, seeds 7000 + 13 i (+1)).
+used for a choice (B-D at 12/17/25/28 m/s, with and without torques, 8 s, seeds 7000 + 13 i (+1));
+`corners` = the held-out class D roads on each plant of closedloop.force.robustness_corners (ratios
+to passive on the same plant).
 One JSON line per setting: peak travel (all, front, rear corners), heave Wk, pitch / roll We (mean,
 max), tyre-load RMS ratio max, valve saturation share max, the unweighted heave / pitch / roll
 acceleration ratios (mean), per-road peak travel.
@@ -66,9 +68,19 @@ def main(argv) -> None:
     which = argv[0]
     settings = [None if s == "none" else tuple(map(float, s.split(","))) for s in argv[1:]]
     v0 = VehicleParams()
+    if which == "corners":  # the held-out class D roads on each robustness corner (closedloop.force)
+        from closedloop.force import robustness_corners
+
+        for tag, v in robustness_corners(v0):
+            run_set(f"corner {tag}", v, [c.excitation(v) for c in COMFORT_VALIDATION if c.road == "iso8608:D"],
+                    settings)
+        return
+    run_set(which, v0, excitations(which, v0), settings)
+
+
+def run_set(which: str, v0, excs: list, settings: list) -> None:
     base = resolve_gains("afsmc-eq")
     t0 = time.time()
-    excs = excitations(which, v0)
     pas = [comfort_metrics(run_closed_loop(v0, e, "passive"), v0) for e in excs]
     print(f"# {which}: {len(excs)} roads, passive travel max {max(p['travel_max_m'] for p in pas):.4f}", flush=True)
     for s in settings:
@@ -78,9 +90,9 @@ def main(argv) -> None:
             r = run_closed_loop(v0, e, "afsmc-eq", gains=gs)
             c = comfort_metrics(r, v0)
             d = np.abs(r.sensors[:, :, 0] - r.sensors[:, :, 2]).max(axis=0)
-            rows.append([c[k] / p[k] for k in KEYS[:4]]
+            rows.append([c[k] / p[k] if p[k] > 0 else 1.0 for k in KEYS[:4]]
                         + [c["travel_max_m"], np.mean(np.abs(r.u) >= 10 - 1e-9), max(d[0], d[1]), max(d[2], d[3])]
-                        + [c[k] / p[k] for k in KEYS[4:]])
+                        + [c[k] / p[k] if p[k] > 0 else 1.0 for k in KEYS[4:]])
         a = np.array(rows)
         r4 = lambda x: round(float(x), 4)  # noqa: E731
         print(json.dumps({"set": which, "stop": s, "travel": r4(a[:, 4].max()), "travel_front": r4(a[:, 6].max()),
@@ -88,6 +100,7 @@ def main(argv) -> None:
                           "pitch": [r4(a[:, 1].mean()), r4(a[:, 1].max())], "roll": [r4(a[:, 2].mean()), r4(a[:, 2].max())],
                           "tyre_max": r4(a[:, 3].max()), "sat_max": r4(a[:, 5].max()),
                           "acc_heave_pitch_roll": [r4(a[:, 8].mean()), r4(a[:, 9].mean()), r4(a[:, 10].mean())],
+                          "worse_than_passive": int(np.sum(a[:, :3].max(axis=1) > 1.0)),
                           "per_road_travel": [r4(x) for x in a[:, 4]], "elapsed_s": round(time.time() - t0)}), flush=True)
 
 

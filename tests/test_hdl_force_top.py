@@ -170,9 +170,9 @@ MISSED = "issue 13's target is missed (docs/hdl.md, force_top: the numbers and w
 
 
 @SLOW
-@pytest.mark.parametrize("target", ["fmax",  # met: 80.0 MHz in session 8 (docs/hdl.md, force_top)
+@pytest.mark.parametrize("target", ["fmax",  # met: 80.0 MHz in session 8, 80.65 in session 9 (docs/hdl.md, force_top)
                                     pytest.param("luts", marks=pytest.mark.xfail(strict=True, reason=MISSED)),
-                                    "update"])  # met: 762 cycles = 9.53 us (needs >= 76.2 MHz)
+                                    "update"])  # met: 767 cycles = 9.51 us (needs >= 76.7 MHz; session 8: 762 = 9.53 us)
 def test_force_top_meets_the_issue_13_targets(force_top_pnr, target):
     """fmax >= 75 MHz, <= 40 % of the 25F's LUTs, a 4-corner update <= 10 us at the achieved clock."""
     value, met = _target(force_top_pnr, target)
