@@ -359,3 +359,58 @@ def test_comfort_quick_tune_writes_force_gain_files(tmp_path, comfort_roads):
     assert doc["schema"] == ol.SKYHOOK_SCHEMA and doc["provenance"]["tuner"] == "abc"
     assert doc["provenance"]["evaluations"] == 2 + 1 * (2 + 2)
     registry.resolve_gains("skyhook", sky)
+
+
+def _installed_eq_file() -> dict:
+    """gains/afsmc_eq.json as plain JSON (not through GainSet)."""
+    from firmware_model.gains import GAINS_DIR
+
+    return json.loads((GAINS_DIR / "afsmc_eq.json").read_text())
+
+
+def test_afsmc_eq_candidates_and_files_carry_the_end_stop():
+    from firmware_model.gains import CORNER_NAMES, EquivalentGains, InnerGains
+
+    raw = _installed_eq_file()
+    want = {n: (raw["equivalent"][n]["d_end_m"], raw["equivalent"][n]["k_end_n_per_m"]) for n in CORNER_NAMES}
+    assert all(k > 0.0 for _, k in want.values())  # the premise: the installed file has a stop
+    fp = ForceParams("afsmc-eq", VEHICLE)
+    X = np.stack([fp.lower, fp.upper, 0.5 * (fp.lower + fp.upper)])
+    _, inner, eq = fp.candidates(X)
+    for i in range(3):
+        doc = fp.document(X[i], {})
+        assert {n: (g.d_end, g.k_end) for n, g in zip(CORNER_NAMES, doc.equivalent)} == want, i
+        np.testing.assert_array_equal(eq[i], doc.equivalent_array())  # what is scored is what is written
+        for c, n in enumerate(CORNER_NAMES):  # the inner gains but kF (e.g. ks 20) are the file's too
+            assert dict(zip(InnerGains.keys()[1:], inner[i, c, 1:])) == {k: v for k, v in raw["inner"][n].items() if k != "kF"}
+    assert fp.carried()["end stop"]["corners"] == {n: {"d_end_m": d, "k_end_n_per_m": k} for n, (d, k) in want.items()}
+    # from another base, corner by corner (front and rear differ here)
+    base = registry.resolve_gains("afsmc-eq")
+    stop = {"FL": (0.06, 90000.0), "FR": (0.06, 90000.0), "RR": (0.045, 150000.0), "RL": (0.045, 150000.0)}
+    other = base.with_equivalent(tuple(EquivalentGains.from_dict({**g.to_dict(), "d_end_m": stop[n][0],
+                                                                  "k_end_n_per_m": stop[n][1]}, n)
+                                       for n, g in zip(CORNER_NAMES, base.equivalent)))
+    doc = ForceParams("afsmc-eq", VEHICLE, other).document(X[2], {})
+    assert {n: (g.d_end, g.k_end) for n, g in zip(CORNER_NAMES, doc.equivalent)} == stop
+    # a base without a stop gives none, and says so
+    bare = base.with_equivalent(tuple(EquivalentGains.from_dict({k: v for k, v in g.to_dict().items()
+                                                                 if k not in ("d_end_m", "k_end_n_per_m")}, n)
+                                      for n, g in zip(CORNER_NAMES, base.equivalent)))
+    assert ForceParams("afsmc-eq", VEHICLE, bare).carried()["end stop"]["state"].startswith("none")
+
+
+def test_comfort_quick_afsmc_eq_tune_keeps_the_end_stop(tmp_path):
+    from firmware_model.gains import CORNER_NAMES
+
+    raw = _installed_eq_file()
+    out = tmp_path / "eq.json"
+    assert main(["tune", "--controller", "afsmc-eq", "--protocol", "comfort-quick", "--optimiser", "cma",
+                 "--max-evals", "3", "--no-progress", "--out", str(out)]) == 0
+    written = json.loads(out.read_text())
+    for n in CORNER_NAMES:
+        for k in ("d_end_m", "k_end_n_per_m"):
+            assert written["equivalent"][n][k] == raw["equivalent"][n][k], (n, k)
+        assert written["inner"][n]["ks"] == raw["inner"][n]["ks"]
+    stop = written["provenance"]["carried"]["end stop"]
+    assert stop["state"].startswith("carried") and stop["corners"]["FL"]["k_end_n_per_m"] == raw["equivalent"]["FL"]["k_end_n_per_m"]
+    assert written["provenance"]["carried"]["from"].startswith("gains/afsmc_eq.json")

@@ -27,6 +27,17 @@ lqr (LQR of the linearised full car, studies.design.lqr_design): log10 weights r
 10^-2..10^2, rho_tyre 10^-2..10^3, rho_force 10^-4..10^0 (relative to the comfort terms, which are
 ISO-weighted accelerations), roll and pitch 10^-1..10^1.5, and the tyre-deflection estimate's low
 pass 10^0.7..10^2.3 Hz (5-200 Hz: from below the wheel hop to transparent).
+
+What is not a coordinate comes from a base gain file into every candidate and into the written
+file (`ForceParams.carried`, recorded in the file's provenance as `carried`): afsmc-force's from
+gains/afsmc_force.json, afsmc-eq's from gains/afsmc_eq.json (its FOPID columns, the inner gains
+other than kF, e.g. ks 20, and the soft end stop d_end / k_end per corner). The end stop is
+carried, not tuned: the comfort objective's travel limit is max(0.08 m, passive's travel) per
+road, so on the roads where the stop acts (class D, where passive needs 0.09-0.11 m) the
+objective does not ask for it: at the installed law every stop raises the training J, and three
+300-evaluation runs with the stop as coordinates ended with a stop that acts late or not at all
+and held-out peaks of 0.091-0.095 m (docs/tuning.md, "afsmc-eq: the end stop in a retune"). The
+stop is chosen on its own set by scripts/end_stop_sweep.py and set with scripts/set_end_stop.py.
 """
 
 from __future__ import annotations
@@ -104,11 +115,19 @@ class ForceParams:
         if controller in ("afsmc-force", "afsmc-eq"):
             from closedloop import registry
 
-            self.base = base_gains or registry.resolve_gains("afsmc-force")
+            # The base: what the coordinates leave alone, from the controller's own installed
+            # file (afsmc-eq's, not afsmc-force's: its inner ks and its end stop differ).
+            self.base = base_gains or registry.resolve_gains(controller)
+            self.base_source = (f"gains/{registry.get(controller).default_gains} (the installed {controller} file)"
+                                if base_gains is None else "the base gain set given to ForceParams")
             self.base_inner = (self.base.inner_array() if self.base.inner is not None
                                else np.array([g.to_tuple() for g in default_inner_gains()]))  # fmt: skip
         if controller == "afsmc-eq":  # its first six coordinates are afsmc-force's
             self.force_part = ForceParams("afsmc-force", self.vehicle, self.base)
+            # The soft end stop per corner, carried (module docstring); a base without an
+            # equivalent block has none (EquivalentGains' defaults: k_end 0).
+            none = (EquivalentGains.OPTIONAL["d_end_m"], EquivalentGains.OPTIONAL["k_end_n_per_m"])
+            self.end_stop = tuple((g.d_end, g.k_end) for g in self.base.equivalent) if self.base.equivalent else (none,) * 4
 
     def physical(self, x) -> np.ndarray:
         """(n, D) search points -> (n, D) physical values (clipped; a face of the box is the bound)."""
@@ -161,7 +180,31 @@ class ForceParams:
             out.append({"k_rel_n_per_m": prm[f"k_rel_share_{axle}"] * ks, "c_rel_ns_per_m": prm[f"c_rel_share_{axle}"] * cs,
                         "c_gnd_ns_per_m": prm[f"c_gnd_{axle}_ns_per_m"], "d_on_m": prm["d_on_m"],
                         "d_off_m": prm["d_on_m"] + prm["d_gap_m"], "v_on_mps": prm["v_on_mps"],
-                        "v_off_mps": prm["v_on_mps"] + prm["v_gap_mps"]})  # fmt: skip
+                        "v_off_mps": prm["v_on_mps"] + prm["v_gap_mps"], "d_end_m": self.end_stop[corner][0],
+                        "k_end_n_per_m": self.end_stop[corner][1]})  # fmt: skip
+        return out
+
+    def carried(self) -> dict | None:
+        """What every candidate takes from the base rather than from the coordinates (for the
+        written file's provenance), or None for the laws without a base (skyhook, lqr)."""
+        if self.controller not in ("afsmc-force", "afsmc-eq"):
+            return None
+        inner_keys = InnerGains.keys()
+        out = {"from": self.base_source,
+               "corners (all but c, mu, gamma)": {n: {k: v for k, v in g.to_dict().items() if k not in ("c", "mu", "gamma")}
+                                                   for n, g in zip(CORNER_NAMES, self.base.corners)},
+               "inner (all but kF)": {n: dict(zip(inner_keys[1:], map(float, row[1:])))
+                                      for n, row in zip(CORNER_NAMES, self.base_inner)}}  # fmt: skip
+        if self.controller == "afsmc-eq":
+            stops = {n: {"d_end_m": d, "k_end_n_per_m": k} for n, (d, k) in zip(CORNER_NAMES, self.end_stop)}
+            out["end stop"] = {
+                "corners": stops,
+                "state": ("carried from the base into every candidate and this file, not tuned (the objective's travel "
+                          "limit relaxes to passive's where the stop acts; docs/tuning.md): it was chosen for the base's "
+                          "law, so check the retuned law's peak travel (scripts/end_stop_sweep.py) before installing"
+                          if any(k > 0 for _, k in self.end_stop)
+                          else "none: the base has no end stop (k_end 0), so neither has this file"),
+            }  # fmt: skip
         return out
 
     def _eq(self, row) -> np.ndarray:

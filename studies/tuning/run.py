@@ -204,6 +204,7 @@ def run_tuning(
         "tuner": optimiser,
         "actuator": actuator if controller in FORCE_CONTROLLERS else "hydraulic (paper FOPID loop)",
         "parameters": (problem.params.decode(res.x_best) if controller in FORCE_CONTROLLERS else None),
+        "carried": (problem.params.carried() if controller in FORCE_CONTROLLERS else None),
         "scores": {k: {"training": v["training"], "validation": v["validation"]} for k, v in arms.items()},
         "cost": float(res.f_best),
         "cost_validation": t_arm["validation"]["cost"],
