@@ -4,7 +4,8 @@ road events"). None of these roads is in a tuning or validation set.
 
 `python scripts/road_events.py` (about 1 min with a warm cache): nominal car, 4 s runs, seven
 events at 8, 15 and 25 m/s; heave Wk and pitch We as ratios to passive on the same road, and the
-share of corner-samples with afsmc-eq's command at the 10 V limit.
+share of corner-samples with afsmc-eq's command at the 10 V limit, and the peak travel |Zj - Wj| of
+afsmc-eq and of passive (m).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ def main() -> None:
     v = VehicleParams()
     gains = resolve_gains("afsmc-eq")
     print("road | speed m/s | heave Wk: afsmc-eq | Fd = 0 | afsmc-eq ideal | skyhook | lqr | pitch We: afsmc-eq | Fd = 0 | lqr"
-          " | afsmc-eq at 10 V")
+          " | afsmc-eq at 10 V | peak travel m: afsmc-eq | passive")
     for road in EVENTS:
         for speed in SPEEDS_MPS:
             exc = make_excitation(road, None, duration_s=4.0, speed_mps=speed, seed=0, vehicle=v)
@@ -47,7 +48,8 @@ def main() -> None:
             wk = " | ".join(f"{ratio(runs[k], pas, 'heave_wk_rms'):.3f}" for k in ("eq", "zero", "ideal", "sky", "lqr"))
             pitch = " | ".join(f"{ratio(runs[k], pas, 'pitch_w_rms'):.3f}" for k in ("eq", "zero", "lqr"))
             sat = np.mean(np.abs(act.u) >= U_MAX_V * (1 - 1e-9))
-            print(f"{road} | {speed:.0f} | {wk} | {pitch} | {sat:.3f}", flush=True)
+            travel = f"{runs['eq']['travel_max_m']:.4f} | {pas['travel_max_m']:.4f}"
+            print(f"{road} | {speed:.0f} | {wk} | {pitch} | {sat:.3f} | {travel}", flush=True)
 
 
 if __name__ == "__main__":
