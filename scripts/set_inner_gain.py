@@ -13,15 +13,11 @@ with its margin, validation without). Used once so far: afsmc-eq's spool-loop ga
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 from pathlib import Path
 
-from afsmc_common import code_version
-from firmware_model.config import ControllerConfig
-from firmware_model.gains import CORNER_NAMES, GainSet, InnerGains, load_gains, save_gains
-from plant.params import VehicleParams
-from studies.tuning.problem import RoadSet, get_protocol, score_arm
+from firmware_model.gains import CORNER_NAMES, InnerGains, load_gains
+from studies.tuning.amend import amend_gain_file
 
 
 def main(argv=None) -> None:
@@ -34,31 +30,15 @@ def main(argv=None) -> None:
     gs = load_gains(args.path)
     if gs.inner is None:
         raise SystemExit(f"{args.path}: no inner block")
-    prov = dict(gs.provenance)
     controller = "afsmc-eq" if gs.equivalent is not None else "afsmc-force"
-    label = f"tuned ({controller})"
     old = [dict(g.to_dict()) for g in gs.inner]
     new = [InnerGains.from_dict({**d, args.name: args.value}, n) for n, d in zip(CORNER_NAMES, old)]
     amended = gs.with_inner(tuple(new))
-    proto = get_protocol(prov["protocol"])
-    vehicle, config = VehicleParams(), ControllerConfig()
-    scores = {"training": score_arm(RoadSet(proto.training, vehicle, config), controller, amended, proto.objective),
-              "validation": score_arm(RoadSet(proto.validation, vehicle, config), controller, amended,
-                                      proto.report_objective)}
-    record = {
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "change": f"inner {args.name}: {sorted({d[args.name] for d in old})} -> {args.value} on every corner",
-        "why": args.why,
-        "command": "python scripts/set_inner_gain.py " + " ".join([str(args.path), args.name, repr(args.value), "--why", "..."]),
-        "code_version": code_version(),
-        "before": {"cost": prov.get("cost"), "cost_validation": prov.get("cost_validation"),
-                   "scores": prov["scores"].get(label)},
-    }
-    prov["scores"] = {**prov["scores"], label: scores}
-    prov["cost"] = scores["training"]["cost"]
-    prov["cost_validation"] = scores["validation"]["cost"]
-    prov["amendments"] = list(prov.get("amendments", [])) + [record]
-    save_gains(GainSet(amended.controller, amended.corners, prov, amended.inner, amended.equivalent), args.path)
+    scores, record = amend_gain_file(
+        args.path, gs, amended, controller,
+        change=f"inner {args.name}: {sorted({d[args.name] for d in old})} -> {args.value} on every corner",
+        why=args.why,
+        command="python scripts/set_inner_gain.py " + " ".join([str(args.path), args.name, repr(args.value), "--why", "..."]))
     print(json.dumps({"training": {k: scores["training"][k] for k in ("cost", "comfort", "tyre_n_max", "saturation_max")},
                       "validation": {k: scores["validation"][k] for k in ("cost", "comfort", "tyre_n_max", "saturation_max")},
                       "before": {"cost": record["before"]["cost"], "cost_validation": record["before"]["cost_validation"]}},
