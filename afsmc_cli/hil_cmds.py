@@ -50,7 +50,7 @@ def _add_session_args(p, *, controller_default: str = "afsmc", with_ecu: bool = 
                         f"a node killed with SIGKILL loses at most its last MS ms; 0: at exit only")
     p.add_argument("--no-spin", action="store_true",
                    help="real time: never busy-poll for an expected frame (default: a SCHED_FIFO node on udp or "
-                        "socketcan does, for ~0.2 ms a sample, which saves the wake-up of a blocking wait)")
+                        "socketcan does, for up to 0.4 ms a sample, which saves the wake-up of a blocking wait)")
     if with_ecu:
         p.add_argument("--ecu-log", action="store_true", help="also write the ECU's log when it runs in a thread")
 
