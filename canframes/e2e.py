@@ -18,6 +18,9 @@ over 64 bytes costs about 6 us, the compiled loop about 0.6 us including the dis
 from __future__ import annotations
 
 import enum
+from collections.abc import MutableMapping
+
+import numpy as np
 
 from afsmc_common import ConfigError
 
@@ -129,6 +132,41 @@ class E2EStatus(enum.IntEnum):
         return self <= E2EStatus.OK_SOME_LOST
 
 
+if [int(s) for s in E2EStatus] != [_k.E2E_OK, _k.E2E_OK_SOME_LOST, _k.E2E_REPEATED, _k.E2E_JUMPED, _k.E2E_BAD_CRC,
+                                   _k.E2E_WRONG_LENGTH, _k.E2E_WRONG_ID]:
+    raise RuntimeError("E2EStatus differs from the kernel's status codes (canframes/kernels.py)")
+
+
+class _StatusCounts(MutableMapping):
+    """E2EReceiver.counts: a dict-like view {E2EStatus: count} of the receiver's state array."""
+
+    __slots__ = ("_state",)
+
+    def __init__(self, state) -> None:
+        self._state = state
+
+    def __getitem__(self, status) -> int:
+        return int(self._state[_k.E2E_COUNTS + E2EStatus(status)])
+
+    def __setitem__(self, status, n) -> None:
+        self._state[_k.E2E_COUNTS + E2EStatus(status)] = n
+
+    def __delitem__(self, status) -> None:
+        raise TypeError("an E2EReceiver counts every status")
+
+    def __iter__(self):
+        return iter(E2EStatus)
+
+    def __len__(self) -> int:
+        return len(E2EStatus)
+
+    def __repr__(self) -> str:
+        return repr(dict(self))
+
+
+_STATUS_OF = tuple(E2EStatus)
+
+
 class E2EReceiver:
     """Receiver-side Profile 5 check for one frame (ID, length, Data ID) with counters.
 
@@ -137,6 +175,12 @@ class E2EReceiver:
     JUMPED frame is rejected but its counter becomes the reference, so the stream recovers on the
     next frame, as in AUTOSAR's Profile 5 check; REPEATED and corrupt frames leave the reference
     unchanged.
+
+    The classification is the compiled `kernels.e2e_check`, and everything the receiver knows
+    lives in `state` (int64, kernels.E2E_STATE_LEN: reference counter, lost, per-status counts)
+    with its configuration in `config` (int64 [frame_id, length, data_id, max_delta_counter]):
+    a compiled caller (the HIL ECU's per-frame call, hil/nodes/ecu_fast.py) runs the same kernel
+    on the same arrays, and `counts`, `lost`, `last_counter` read them.
     """
 
     def __init__(self, frame_id: int, length: int, data_id: int, max_delta_counter: int = 1) -> None:
@@ -150,18 +194,36 @@ class E2EReceiver:
         self.length = length
         self.data_id = data_id
         self.max_delta_counter = max_delta_counter
-        self.counts: dict[E2EStatus, int] = {s: 0 for s in E2EStatus}
-        self.lost = 0  # frames missing before OK_SOME_LOST frames (sum of the gaps)
-        self.last_counter: int | None = None
+        self.config = np.array([frame_id, length, data_id, max_delta_counter], dtype=np.int64)
+        self.config.setflags(write=False)
+        self.state = np.zeros(_k.E2E_STATE_LEN, dtype=np.int64)
+        self.state[_k.E2E_LAST] = -1
+        self.counts = _StatusCounts(self.state)
+
+    @property
+    def lost(self) -> int:
+        """Frames missing before OK_SOME_LOST frames (the sum of the gaps)."""
+        return int(self.state[_k.E2E_LOST])
+
+    @lost.setter
+    def lost(self, n: int) -> None:
+        self.state[_k.E2E_LOST] = n
+
+    @property
+    def last_counter(self) -> int | None:
+        last = int(self.state[_k.E2E_LAST])
+        return None if last < 0 else last
+
+    @last_counter.setter
+    def last_counter(self, counter: int | None) -> None:
+        self.state[_k.E2E_LAST] = -1 if counter is None else counter & 0xFF
 
     def reset(self) -> None:
         """Forget the reference counter (a new session); the counts are kept."""
-        self.last_counter = None
+        self.state[_k.E2E_LAST] = -1
 
     def check(self, arbitration_id: int, data) -> E2EStatus:
-        status = self._classify(arbitration_id, data)
-        self.counts[status] += 1
-        return status
+        return _STATUS_OF[_k.e2e_check(self.state, self.config, int(arbitration_id), _as_buffer(data))]
 
     def accept(self, arbitration_id: int, data) -> bytes | None:
         """The frame's bytes when usable, else None (the rejection is counted)."""
@@ -172,30 +234,6 @@ class E2EReceiver:
     @property
     def rejected(self) -> int:
         return sum(n for s, n in self.counts.items() if not s.usable)
-
-    def _classify(self, arbitration_id: int, data) -> E2EStatus:
-        if arbitration_id != self.frame_id:
-            return E2EStatus.WRONG_ID
-        if len(data) != self.length:
-            return E2EStatus.WRONG_LENGTH
-        buf = _as_buffer(data)
-        if p05_crc(buf, self.data_id) != (buf[0] | (buf[1] << 8)):
-            return E2EStatus.BAD_CRC
-        counter = buf[2]
-        last = self.last_counter
-        if last is None:
-            self.last_counter = counter
-            return E2EStatus.OK
-        delta = (counter - last) & 0xFF
-        if delta == 0:
-            return E2EStatus.REPEATED
-        self.last_counter = counter
-        if delta == 1:
-            return E2EStatus.OK
-        if delta <= self.max_delta_counter:
-            self.lost += delta - 1
-            return E2EStatus.OK_SOME_LOST
-        return E2EStatus.JUMPED
 
 
 class FailsafeMonitor:

@@ -81,11 +81,9 @@ def pack(raws, layout, nbytes):
 
 
 @numba.njit(cache=True)
-def unpack(data, layout):
-    """int64 raw value of every signal (sign-extended where the layout says so)."""
-    n = layout.shape[0]
-    out = np.empty(n, np.int64)
-    for i in range(n):
+def unpack_into(data, layout, out):
+    """int64 raw value of every signal into out (n_signals,), sign-extended where the layout says so."""
+    for i in range(layout.shape[0]):
         start = layout[i, L_START]
         length = layout[i, L_LENGTH]
         byte = start >> 3
@@ -97,7 +95,40 @@ def unpack(data, layout):
         if layout[i, L_SIGNED] and (v >> (length - 1)) & 1:
             v -= np.int64(1) << length
         out[i] = v
+
+
+@numba.njit(cache=True)
+def unpack(data, layout):
+    """int64 raw value of every signal (sign-extended where the layout says so)."""
+    out = np.empty(layout.shape[0], np.int64)
+    unpack_into(data, layout, out)
     return out
+
+
+@numba.njit(cache=True)
+def encode_sealed_into(out, header, values, qtab, layout, data_id):
+    """`encode_sealed` into the preallocated frame `out` (uint8, the frame length; overwritten):
+    returns the number saturated, or -1 - index at a NaN (out then partial). Allocation free."""
+    out[:] = 0
+    h = header.shape[0]
+    for i in range(h):
+        _put(out, layout[i, L_START], layout[i, L_LENGTH], header[i])
+    n_sat = 0
+    for k in range(values.shape[0]):
+        r = np.rint((values[k] - qtab[k, Q_OFFSET]) / qtab[k, Q_SCALE])
+        if r != r:
+            return -1 - k
+        if r > qtab[k, Q_RAW_MAX]:
+            r = qtab[k, Q_RAW_MAX]
+            n_sat += 1
+        elif r < qtab[k, Q_RAW_MIN]:
+            r = qtab[k, Q_RAW_MIN]
+            n_sat += 1
+        _put(out, layout[h + k, L_START], layout[h + k, L_LENGTH], np.int64(r))
+    crc = p05_crc(out, out.shape[0], 0, data_id)
+    out[0] = crc & 0xFF
+    out[1] = crc >> 8
+    return n_sat
 
 
 @numba.njit(cache=True)
@@ -106,37 +137,77 @@ def encode_sealed(header, values, qtab, layout, nbytes, data_id):
     `values` (rounded half to even, saturated to [raw_min, raw_max]), sealed with the P05 CRC.
     Returns (frame uint8, number saturated), or (partial frame, -1 - index) at a NaN."""
     out = np.zeros(nbytes, np.uint8)
-    h = header.shape[0]
-    for i in range(h):
-        _put(out, layout[i, L_START], layout[i, L_LENGTH], header[i])
-    n_sat = 0
-    for k in range(values.shape[0]):
-        r = np.rint((values[k] - qtab[k, Q_OFFSET]) / qtab[k, Q_SCALE])
-        if r != r:
-            return out, -1 - k
-        if r > qtab[k, Q_RAW_MAX]:
-            r = qtab[k, Q_RAW_MAX]
-            n_sat += 1
-        elif r < qtab[k, Q_RAW_MIN]:
-            r = qtab[k, Q_RAW_MIN]
-            n_sat += 1
-        _put(out, layout[h + k, L_START], layout[h + k, L_LENGTH], np.int64(r))
-    crc = p05_crc(out, nbytes, 0, data_id)
-    out[0] = crc & 0xFF
-    out[1] = crc >> 8
+    n_sat = encode_sealed_into(out, header, values, qtab, layout, data_id)
     return out, n_sat
+
+
+@numba.njit(cache=True)
+def decode_scaled_into(data, layout, n_header, qtab, raws, vals):
+    """`decode_scaled` into preallocated raws (n_signals,) int64 (the header raws first) and
+    vals (m,) float64. Allocation free."""
+    unpack_into(data, layout, raws)
+    for k in range(qtab.shape[0]):
+        vals[k] = np.float64(raws[n_header + k]) * qtab[k, Q_SCALE] + qtab[k, Q_OFFSET]
 
 
 @numba.njit(cache=True)
 def decode_scaled(data, layout, n_header, qtab):
     """(header raws int64, scaled values float64 = raw * scale + offset), the same float
     operations cantools performs, so the results are bit-identical to its decode."""
-    raws = unpack(data, layout)
-    m = qtab.shape[0]
-    vals = np.empty(m, np.float64)
-    for k in range(m):
-        vals[k] = np.float64(raws[n_header + k]) * qtab[k, Q_SCALE] + qtab[k, Q_OFFSET]
+    raws = np.empty(layout.shape[0], np.int64)
+    vals = np.empty(qtab.shape[0], np.float64)
+    decode_scaled_into(data, layout, n_header, qtab, raws, vals)
     return raws[:n_header], vals
+
+
+# ------------------------------------------------------------------ E2E Profile 5 receiver
+# The one classification of a received frame (canframes.e2e.E2EReceiver is its Python face; the
+# HIL ECU's fused per-frame call runs it inline). A receiver's state is an int64 array of
+# E2E_STATE_LEN: the reference counter (-1: none yet), the frames lost before OK_SOME_LOST
+# frames, then one count per status. Its configuration: int64 [frame_id, length, data_id,
+# max_delta_counter].
+
+E2E_OK, E2E_OK_SOME_LOST, E2E_REPEATED, E2E_JUMPED, E2E_BAD_CRC, E2E_WRONG_LENGTH, E2E_WRONG_ID = range(7)
+E2E_N_STATUS = 7
+E2E_LAST, E2E_LOST, E2E_COUNTS = 0, 1, 2
+E2E_STATE_LEN = E2E_COUNTS + E2E_N_STATUS
+E2E_CFG_ID, E2E_CFG_LENGTH, E2E_CFG_DATA_ID, E2E_CFG_MAX_DELTA = 0, 1, 2, 3
+
+
+@numba.njit(cache=True)
+def e2e_classify(state, cfg, arbitration_id, data):
+    """The status of one frame: checks in the order ID, length, CRC, counter, the first failure
+    classifies. Updates the reference counter (first valid frame: OK; JUMPED resynchronises;
+    REPEATED and corrupt frames leave it) and the lost count; not the status counts."""
+    if arbitration_id != cfg[E2E_CFG_ID]:
+        return E2E_WRONG_ID
+    if len(data) != cfg[E2E_CFG_LENGTH]:
+        return E2E_WRONG_LENGTH
+    if p05_crc(data, cfg[E2E_CFG_LENGTH], 0, cfg[E2E_CFG_DATA_ID]) != (np.int64(data[0]) | (np.int64(data[1]) << 8)):
+        return E2E_BAD_CRC
+    counter = np.int64(data[2])
+    last = state[E2E_LAST]
+    if last < 0:
+        state[E2E_LAST] = counter
+        return E2E_OK
+    delta = (counter - last) & 0xFF
+    if delta == 0:
+        return E2E_REPEATED
+    state[E2E_LAST] = counter
+    if delta == 1:
+        return E2E_OK
+    if delta <= cfg[E2E_CFG_MAX_DELTA]:
+        state[E2E_LOST] += delta - 1
+        return E2E_OK_SOME_LOST
+    return E2E_JUMPED
+
+
+@numba.njit(cache=True)
+def e2e_check(state, cfg, arbitration_id, data):
+    """e2e_classify, the status counted in state. Returns the status (E2E_OK .. E2E_WRONG_ID)."""
+    status = e2e_classify(state, cfg, arbitration_id, data)
+    state[E2E_COUNTS + status] += 1
+    return status
 
 
 @numba.njit(cache=True)

@@ -21,6 +21,7 @@ from plant.sensors import N_SENSORS
 from plant.sim import Excitation, SimResult, check_sub_step, raise_diverged, substeps_per_sample
 
 from . import registry, step
+from .control import controller_struct  # noqa: F401  (re-exported: callers of the loop use it)
 from .registry import CONTROLLER_NAMES  # noqa: F401  (re-exported for callers of the loop)
 
 
@@ -52,19 +53,6 @@ def result_from_record(rec: step.Record, n: int, excitation: Excitation, n_sub: 
         excitation.road_m[::stride][:n].copy(), excitation.road_rate_mps[::stride][:n].copy(),
         controller=controller, diag=rec.diag[:n], sensors=rec.sensors[:n] if sensors is None else sensors,
     )
-
-
-def controller_struct(ctrl, spec: registry.ControllerSpec) -> step.Controller:
-    """The kernel structure of a controller object (its own arrays: the loop mutates them)."""
-    if spec.family == registry.FAMILY_FIXED:
-        return step.fixed_controller(ctrl.kernel_args(), np.zeros(4, dtype=np.int64),
-                                     getattr(ctrl, "generated", False))
-    if spec.family == registry.FAMILY_FORCE:
-        return step.force_controller(ctrl.kernel_args())
-    if spec.family == registry.FAMILY_FORCE_FIXED:
-        return step.fixed_force_controller(ctrl.kernel_args(), np.zeros(4, dtype=np.int64),
-                                           getattr(ctrl, "generated", False))
-    return step.float_controller(spec.kind, *ctrl.kernel_args())
 
 
 def plant_mode(spec: registry.ControllerSpec, ctrl) -> int:

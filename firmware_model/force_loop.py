@@ -437,6 +437,11 @@ class ForceLoopController:
         self._diag = np.zeros((4, _ref.N_DIAG))
         self._initial = [a.copy() if isinstance(a, np.ndarray) else a for a in self._args]
 
+    def kernel_outputs(self) -> tuple:
+        """(u (4,), diag (4, N_DIAG)): the arrays `step` writes, for a fused caller of the same
+        kernel (hil/nodes/ecu_fast.py) to write into, so `diag` reads its last sample."""
+        return (self._u, self._diag)
+
     def kernel_args(self) -> tuple:
         return self._args
 

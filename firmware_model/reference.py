@@ -294,6 +294,11 @@ class ReferenceController:
         """(4,) the adaptive estimate the next sample will use."""
         return self._state[:, ST_PHI].copy()
 
+    def kernel_outputs(self) -> tuple:
+        """(u (4,), diag (4, N_DIAG)): the arrays `step` writes, for a fused caller of the same
+        kernel (hil/nodes/ecu_fast.py) to write into, so `diag` reads its last sample."""
+        return (self._u, self._diag)
+
     def kernel_args(self) -> tuple:
         """(gains, cfg, gl_w, state, hist, pos): the controller's own arrays, for a fused loop
         calling `step_kernel(kind_code, sensors, *kernel_args(), u_out, diag)`; the loop mutates them."""

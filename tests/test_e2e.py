@@ -226,3 +226,75 @@ def test_receiver_against_a_model(ops):
         assert (rx.accept(FID, bytes(data)) is not None) == usable
         if crc_ok and delta != 0:
             ref = counter
+
+
+class _ReferenceReceiver:
+    """A plain-Python Profile 5 receiver written from the rules (independent of the kernel): ID,
+    length, CRC (autosar-e2e's check), then the counter against the reference."""
+
+    def __init__(self, max_delta):
+        self.max_delta = max_delta
+        self.last = None
+        self.lost = 0
+        self.counts = {s: 0 for s in E2EStatus}
+
+    def check(self, fid, data):
+        if fid != FID:
+            s = E2EStatus.WRONG_ID
+        elif len(data) != LEN:
+            s = E2EStatus.WRONG_LENGTH
+        elif not e2e_p05_check(bytearray(data), DID):
+            s = E2EStatus.BAD_CRC
+        elif self.last is None:
+            self.last, s = data[2], E2EStatus.OK
+        else:
+            delta = (data[2] - self.last) % 256
+            if delta == 0:
+                s = E2EStatus.REPEATED
+            else:
+                self.last = data[2]
+                if delta == 1:
+                    s = E2EStatus.OK
+                elif delta <= self.max_delta:
+                    self.lost += delta - 1
+                    s = E2EStatus.OK_SOME_LOST
+                else:
+                    s = E2EStatus.JUMPED
+        self.counts[s] += 1
+        return s
+
+
+_OPS = st.one_of(
+    st.tuples(st.just("next"), st.just(1)), st.tuples(st.just("dup"), st.just(0)),
+    st.tuples(st.just("jump"), st.integers(2, 255)), st.tuples(st.just("corrupt"), st.integers(0, 8 * LEN - 1)),
+    st.tuples(st.just("length"), st.integers(0, 70)), st.tuples(st.just("id"), st.integers(1, 0x7FF)),
+    st.tuples(st.just("reset"), st.just(0)))
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.integers(1, 254), st.lists(_OPS, min_size=1, max_size=60))
+def test_kernel_receiver_matches_a_python_reference(max_delta, ops):
+    """Random streams of good, duplicated, jumped (any gap), bit-flipped, wrong-length and
+    wrong-ID frames and resets: the compiled receiver's status of every frame, its counts, lost
+    and reference counter equal the plain-Python reference's."""
+    rx = E2EReceiver(FID, LEN, DID, max_delta_counter=max_delta)
+    ref = _ReferenceReceiver(max_delta)
+    counter = 0
+    for op, arg in ops:
+        fid = FID
+        if op == "reset":
+            rx.reset()
+            ref.last = None
+            continue
+        counter = (counter + (arg if op in ("next", "jump") else 0)) & 0xFF
+        data = bytearray(frame(counter, payload=counter * 7))
+        if op == "corrupt":
+            data[arg // 8] ^= 1 << (arg % 8)
+        elif op == "length":
+            data = (data * 5)[:arg] if arg != LEN else data + b"\0"
+        elif op == "id":
+            fid = FID ^ arg
+        assert rx.check(fid, bytes(data)) == ref.check(fid, bytes(data))
+        assert rx.last_counter == ref.last and rx.lost == ref.lost
+    assert dict(rx.counts) == ref.counts
+    assert rx.rejected == sum(n for s, n in ref.counts.items() if s > E2EStatus.OK_SOME_LOST)

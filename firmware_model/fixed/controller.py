@@ -434,6 +434,11 @@ class FixedController:
         """(4, L) int64 raw GL history ring (a copy)."""
         return self._hist.copy()
 
+    def kernel_outputs(self) -> tuple:
+        """(u (4,), diag (4, N_DIAG)): the arrays `step` writes, for a fused caller of the same
+        kernel (hil/nodes/ecu_fast.py) to write into, so `diag` reads its last sample."""
+        return (self._u, self._diag)
+
     def kernel_args(self) -> tuple:
         """(in_lsb, in_max, sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, internals,
         status): the controller's own arrays for `fixed_sample(sensors, *kernel_args(), u_raw, u_v,

@@ -512,6 +512,11 @@ class FixedForceController:
         return (self._in_lsb, self._in_max, self._sfull, *self._outer, self._state, self._internals, *self._inner,
                 self._fstate, self._thist, self._tpos, self._fint, self._status)
 
+    def kernel_outputs(self) -> tuple:
+        """(u (4,), diag (4, N_DIAG)): the arrays `step` writes, for a fused caller of the same
+        kernel (hil/nodes/ecu_fast.py) to write into, so `diag` reads its last sample."""
+        return (self._u, self._diag)
+
     def kernel_args(self) -> tuple:
         """Same as sample_args (the closed loop's closedloop.step.FixedForceCtrl field order)."""
         return self.sample_args()

@@ -24,6 +24,11 @@ Per cycle (a sensor frame arriving, or in real-time mode a 1 ms period passing w
   reset (its integrals describe a loop that no longer exists); RECOVER_AFTER_VALID consecutive
   valid frames leave it (the controller runs on those, its output withheld until the last).
 
+A valid cycle's E2E check, decode, controller step and command encode are one compiled call
+(`hil.nodes.ecu_fast`, on the receivers' and the controller's own arrays); its duration is the
+cycle's exec time (`ecu.json` `exec_time_us`, the Diag frame's ExecTime). The rest of the cycle
+(stale cycles, the failsafe monitor and its command, diag, faults, sends) stays here.
+
 Run it alone with `afsmc hil ecu` (or `python -m hil.nodes.ecu_node`) against a plant on a real bus.
 """
 
@@ -56,6 +61,7 @@ from canframes.codec import RX_COUNTER_FIELDS, rx_counters
 from afsmc_common import ConfigError, interrupts
 from afsmc_common.outputs import OutputFolder, dumps_strict, log_flush_period_s
 
+from .ecu_fast import R_SAMPLE, R_SAT, R_STEPPED, WANT_ANY, WANT_NONE, FastPath
 from . import (
     ACT_SENSOR_ID,
     COMMAND_ID,
@@ -147,6 +153,8 @@ class EcuNode:
         self._command.encode(0, np.zeros(4), 0)
         self._sensor.decode(self._sensor.encode(0, np.zeros((4, 5)), 0))
         self._act.decode(self._act.encode(0, np.zeros((4, 2)), 0))
+        # The per-frame compiled calls (compiled or loaded from the cache here, not mid-session).
+        FastPath(self.ctrl, self.controller_name, self._sensor.receiver(), self._act.receiver())
 
     # ------------------------------------------------------------------------------ sending
 
@@ -253,11 +261,14 @@ class EcuNode:
         exec_s = np.full(n_cap, np.nan)
         last_out = np.zeros(4)
         fs_out = np.zeros(4)  # the failsafe command, preallocated
-        # The force family's sample: the sensor frame's (4, 5) and the actuator frame's (4, 2)
-        # side by side, the inner loop's (4, 7) row; each half waits here for its partner.
-        full = np.zeros((4, 7))
-        pend_s = np.zeros((4, 5))
-        pend_a = np.zeros((4, 2))
+        # The per-frame compiled calls (hil/nodes/ecu_fast.py) on the receivers' state arrays and
+        # the controller's own. The force family's sample: the sensor frame's (4, 5) and the
+        # actuator frame's (4, 2) side by side in fast.io.full, the inner loop's (4, 7) row; each
+        # half waits in fast.pend_s / fast.pend_a for its partner.
+        fast = FastPath(ctrl, self.controller_name, sensor_rx, act_rx)
+        res = fast.res
+        full, pend_s, pend_a = fast.io.full, fast.pend_s, fast.pend_a
+        fused_dt = 0.0  # the last fused call's duration (its exec time)
         pend_s_k = pend_a_k = -1  # sample index of the frame waiting for its partner (-1: none)
         incomplete_cycles = 0  # stale cycles for want of a usable actuator-sensor frame
         last_valid_k = -1
@@ -293,10 +304,11 @@ class EcuNode:
                 msg = self.link.recv(timeout)
             self._check_kill()
             now = time.perf_counter()
-            # This frame's cycles, in order: True (a valid sample in `values`) or False (stale). A
-            # sensor frame can close its predecessor's cycle (stale: no partner came) and open its own.
+            # This frame's cycles, in order: 2 (a valid sample, stepped and its command encoded in
+            # fast.command by the frame's fused call), 1 (a valid sample in the row, to step) or 0
+            # (stale). A sensor frame can close its predecessor's cycle (stale: no partner came) and
+            # open its own.
             cycles = []
-            values = None
             if msg is None:
                 if now - t_last_frame > self.idle_timeout_s:
                     stopped_by = "idle-timeout"
@@ -311,7 +323,7 @@ class EcuNode:
                     incomplete_cycles += 1
                 else:
                     missing_cycles += 1
-                cycles.append(False)
+                cycles.append(0)
             else:
                 t_last_frame = now
                 fid = msg.arbitration_id
@@ -322,33 +334,40 @@ class EcuNode:
                         break
                     continue
                 if fid == ACT_SENSOR_ID and reads_act:
-                    status = act_rx.check(fid, msg.data)
+                    data = msg.data if type(msg.data) is bytes else bytes(msg.data)
+                    t0 = time.perf_counter()
+                    status = fast.act(fid, data, pend_s_k, counter)  # steps when it completes pend_s_k
+                    fused_dt = time.perf_counter() - t0
                     if status == E2EStatus.REPEATED:
                         continue
-                    if status.usable:
-                        ka, av = self._act.decode(msg.data)
-                        if ka == pend_s_k:  # completes the waiting sensor frame's sample
+                    if status <= E2EStatus.OK_SOME_LOST:
+                        if res[R_STEPPED]:  # it completed the waiting sensor frame's sample
                             # (straight into the row: pend_a keeps the frame still waiting, if any)
-                            k = ka
-                            full[:, :5] = pend_s
-                            full[:, 5:] = av
-                            values = full
+                            k = int(res[R_SAMPLE])
                             pend_s_k = -1
-                            cycles.append(True)
+                            cycles.append(2)
                         else:  # arrived first (or its sensor frame was lost): wait for the partner
-                            pend_a[:] = av
-                            pend_a_k = ka
+                            pend_a_k = int(res[R_SAMPLE])  # its values are in pend_a
                             continue
                     elif pend_s_k >= 0:  # the waiting sample's second frame is bad
                         pend_s_k = -1
                         incomplete_cycles += 1
-                        cycles.append(False)
+                        cycles.append(0)
                     else:
                         continue  # its sensor frame already made the cycle stale
                 elif fid != SENSOR_ID:
                     continue
                 else:
-                    status = sensor_rx.check(fid, msg.data)
+                    data = msg.data if type(msg.data) is bytes else bytes(msg.data)
+                    # Without the inner loop every usable sensor frame is a sample: check, decode,
+                    # step and encode in the one call. The force family steps when the frame
+                    # completes the waiting actuator frame's sample, unless a previous sensor
+                    # frame still waits: its stale cycle (a failsafe entry resets the controller)
+                    # comes first, and the step after it (cycle 1).
+                    want = WANT_ANY if not reads_act else (pend_a_k if pend_s_k < 0 else WANT_NONE)
+                    t0 = time.perf_counter()
+                    status = fast.sensor(fid, data, want, counter)
+                    fused_dt = time.perf_counter() - t0
                     if status == E2EStatus.REPEATED:
                         continue
                     t_last_arrival = t_cycle = now
@@ -356,29 +375,32 @@ class EcuNode:
                     if pend_s_k >= 0:  # the previous sample's actuator frame never came
                         pend_s_k = -1
                         incomplete_cycles += 1
-                        cycles.append(False)
-                    if status.usable:
-                        ks, vs = self._sensor.decode(msg.data)
-                        if not reads_act:
-                            k, values = ks, vs
-                            cycles.append(True)
-                        elif ks == pend_a_k:  # its actuator frame came first
+                        cycles.append(0)
+                    if status <= E2EStatus.OK_SOME_LOST:
+                        ks = int(res[R_SAMPLE])
+                        if res[R_STEPPED]:  # without the inner loop, or its actuator frame came first
                             k = ks
-                            full[:, :5] = vs
+                            if reads_act:
+                                pend_a_k = -1
+                            cycles.append(2)
+                        elif ks == pend_a_k:  # its actuator frame came first, after a stale cycle
+                            k = ks
+                            full[:, :5] = pend_s
                             full[:, 5:] = pend_a
-                            values = full
                             pend_a_k = -1
-                            cycles.append(True)
-                        else:
-                            pend_s[:] = vs
+                            cycles.append(1)
+                        else:  # its values are in pend_s
                             pend_s_k = ks
                     else:
-                        cycles.append(False)
+                        cycles.append(0)
             for cycle in cycles:
                 if cycle:
-                    t0 = time.perf_counter()
-                    u = ctrl.step(values)
-                    dt_exec = time.perf_counter() - t0
+                    if cycle == 1:
+                        t0 = time.perf_counter()
+                        fast.step(k, counter)
+                        dt_exec = time.perf_counter() - t0
+                    else:
+                        dt_exec = fused_dt  # E2E check, decode, step and encode
                     if valid_cycles < n_cap:
                         exec_s[valid_cycles] = dt_exec
                     valid_cycles += 1
@@ -389,7 +411,9 @@ class EcuNode:
                         out = fs_out
                         failsafe_command(out)
                     else:
-                        out = u
+                        # The controller's own output array: only its next step (or a failsafe
+                        # entry's reset, after which fs_out is sent) changes it.
+                        out = fast.io.u
                     ok_bit, stale_bit, failsafe_bit = not active, False, active
                     exec_us = int(round(dt_exec * 1e6))
                 else:
@@ -408,7 +432,11 @@ class EcuNode:
                     ok_bit, stale_bit, failsafe_bit = False, True, active
                     exec_us = 0
                 last_out = out
-                data = cmd.encode(k, out, counter, ok=ok_bit, sensor_stale=stale_bit, failsafe=failsafe_bit)
+                if cycle and ok_bit and res[R_SAT] >= 0:  # the fused call's command, as encoded
+                    cmd.saturated += int(res[R_SAT])
+                    data = fast.command.tobytes()
+                else:  # (a NaN volt raises here, as CommandFrame.encode does)
+                    data = cmd.encode(k, out, counter, ok=ok_bit, sensor_stale=stale_bit, failsafe=failsafe_bit)
                 counter += 1
                 injector.send(cmd.message(data), k * DT_S)
                 if k % DIAG_EVERY_SAMPLES == 0:
