@@ -185,7 +185,15 @@ def e2e_classify(state, cfg, arbitration_id, data):
         return E2E_WRONG_LENGTH
     if p05_crc(data, cfg[E2E_CFG_LENGTH], 0, cfg[E2E_CFG_DATA_ID]) != (np.int64(data[0]) | (np.int64(data[1]) << 8)):
         return E2E_BAD_CRC
-    counter = np.int64(data[2])
+    return e2e_counter(state, cfg[E2E_CFG_MAX_DELTA], np.int64(data[2]))
+
+
+@numba.njit(cache=True)
+def e2e_counter(state, max_delta, counter):
+    """The alive-counter rule of a frame that passed ID, length and CRC (also the offline fault
+    model's, closedloop.frame_faults.CounterReceiver): the first frame is OK; the same counter is
+    REPEATED (reference kept); a step of 1 is OK, of 2..max_delta OK_SOME_LOST (the gap counted
+    in lost), more JUMPED (the reference resynchronises)."""
     last = state[E2E_LAST]
     if last < 0:
         state[E2E_LAST] = counter
@@ -196,7 +204,7 @@ def e2e_classify(state, cfg, arbitration_id, data):
     state[E2E_LAST] = counter
     if delta == 1:
         return E2E_OK
-    if delta <= cfg[E2E_CFG_MAX_DELTA]:
+    if delta <= max_delta:
         state[E2E_LOST] += delta - 1
         return E2E_OK_SOME_LOST
     return E2E_JUMPED

@@ -68,6 +68,8 @@ from afsmc_common import SAMPLE_PERIOD_S, ConfigError, check_sample_period
 from canframes import FAILSAFE_AFTER_MISSES, RECOVER_AFTER_VALID
 from canframes.e2e import FailsafeMonitor
 from canframes.faultspec import FRAME_FAULTS, FaultSpec, parse_fault, parse_faults
+from canframes.kernels import (E2E_BAD_CRC, E2E_JUMPED, E2E_LAST, E2E_OK, E2E_OK_SOME_LOST, E2E_REPEATED,
+                               E2E_STATE_LEN, e2e_counter)
 
 from . import registry, step
 
@@ -183,7 +185,7 @@ class FrameInjector:
 
 
 # E2E statuses (canframes.e2e.E2EStatus values)
-_OK, _SOME_LOST, _REPEATED, _JUMPED, _BAD_CRC = 0, 1, 2, 3, 4
+_OK, _SOME_LOST, _REPEATED, _JUMPED, _BAD_CRC = E2E_OK, E2E_OK_SOME_LOST, E2E_REPEATED, E2E_JUMPED, E2E_BAD_CRC
 
 
 class CounterReceiver:
@@ -191,7 +193,8 @@ class CounterReceiver:
 
     def __init__(self, max_delta: int):
         self.max_delta = max_delta
-        self.last = None
+        self.state = np.zeros(E2E_STATE_LEN, dtype=np.int64)
+        self.state[E2E_LAST] = -1  # no frame yet
         self.counts = {"ok": 0, "ok_some_lost": 0, "repeated": 0, "jumped": 0, "bad_crc": 0}
 
     def check(self, f: Frame) -> int:
@@ -202,16 +205,7 @@ class CounterReceiver:
     def _classify(self, f):
         if f.corrupt:
             return _BAD_CRC
-        if self.last is None:
-            self.last = f.counter
-            return _OK
-        delta = (f.counter - self.last) & 0xFF
-        if delta == 0:
-            return _REPEATED
-        self.last = f.counter
-        if delta == 1:
-            return _OK
-        return _SOME_LOST if delta <= self.max_delta else _JUMPED
+        return int(e2e_counter(self.state, self.max_delta, f.counter))  # the receivers' one rule
 
 
 @dataclasses.dataclass
