@@ -439,13 +439,109 @@ def _rk4_step(x, u, road_tab, rate_tab, torque_tab, k, p, actuated, h, work):
     return _rk4(x, uv, road_tab, rate_tab, torque_tab, k, constants(p), actuated, h, work)
 
 
+#: Paired sub-steps (issue 15): where the next two sub-steps of a sample are smooth, one RK4 step
+#: of twice the length replaces them (half the rhs evaluations); elsewhere the two sub-steps are
+#: taken as before. "Smooth" is decided at the pair's start from the state and its slope k1
+#: (already computed: it is stage 1 of either path), by what costs RK4 its order or its
+#: stability at 2 h (docs/model.md, "Paired sub-steps"):
+#: - a spool zero crossing: the flow term gamma xv sqrt(Psup - sgn(xv) PL) has a kink there. With
+#:   u held xv follows Kc u + (xv0 - Kc u) e^(-t / tau), monotone, so a crossing within 2 h is a
+#:   sign change between xv0 and its closed-form value at 2 h;
+#: - the load pressure near supply (the radicand's square root, the relief band at g = 1e4 1/s):
+#:   |PL| or its linear extrapolation over 2 h at or above PAIR_PL_FRACTION Psup;
+#: - a bump stop within reach or a tyre near lift-off (the force is C0 there): the travel's or
+#:   the tyre force's linear extrapolation over 2 h within the margins below;
+#: - the bypass mode (PL decays at 1e4 1/s, g 2 h = 2: stable but not accurate): never paired.
+PAIR_PL_FRACTION = 0.8
+#: m: the travel's margin to a stop's contact point (its extrapolation error over 0.2 ms at
+#: 100 m/s^2 of relative acceleration is 2e-6 m)
+PAIR_STOP_MARGIN_M = 1e-3
+#: of the static load: the tyre force's margin to lift-off
+PAIR_TYRE_MARGIN = 0.05
+
+
+@njit(inline="always", **_OPTS)
+def _pair_is_smooth(x, dx, uv, road_tab, rate_tab, k_end, c, actuated, h2, e2):
+    """Whether the two sub-steps from x (slope dx) to exo row k_end may be one RK4 step of h2."""
+    body, hyd, c1, c2, c3, c4, stop = c
+    h, a, b = body[0], body[1], body[2]
+    jounce, rebound = stop[0], stop[1]
+    cc = (c1, c2, c3, c4)
+    cr = (-h, h, h, -h)
+    cp = (a, a, -b, -b)
+    for j in range(4):
+        dl = x[X_Q] + cr[j] * x[X_Q + 1] + cp[j] * x[X_Q + 2] - x[X_W + j]
+        dv = x[X_QD] + cr[j] * x[X_QD + 1] + cp[j] * x[X_QD + 2] - x[X_WD + j]
+        dl2 = dl + h2 * dv
+        lim = rebound - PAIR_STOP_MARGIN_M
+        if dl > lim or dl2 > lim:
+            return False
+        lim = -jounce + PAIR_STOP_MARGIN_M
+        if dl < lim or dl2 < lim:
+            return False
+        kt, ct, neg_load = cc[j][2], cc[j][3], cc[j][5]
+        w2 = x[X_W + j] + h2 * x[X_WD + j]
+        wd2 = x[X_WD + j] + h2 * dx[X_WD + j]
+        tyre = -kt * (x[X_W + j] - road_tab[k_end - 4, j]) - ct * (x[X_WD + j] - rate_tab[k_end - 4, j])
+        tyre2 = -kt * (w2 - road_tab[k_end, j]) - ct * (wd2 - rate_tab[k_end, j])
+        floor = neg_load * (1.0 - PAIR_TYRE_MARGIN)  # neg_load < 0: a margin above -load
+        if tyre < floor or tyre2 < floor:
+            return False
+        if actuated == ACT_HYDRAULIC:
+            psup, kc = hyd[3], hyd[7]
+            pl = x[X_PL + j]
+            pl2 = pl + h2 * dx[X_PL + j]
+            lim = PAIR_PL_FRACTION * psup
+            if abs(pl) >= lim or abs(pl2) >= lim:
+                return False
+            xv0 = x[X_XV + j]
+            xinf = kc * uv[j]
+            xv2 = xinf + (xv0 - xinf) * e2
+            if (xv0 > 0.0 and xv2 <= 0.0) or (xv0 < 0.0 and xv2 >= 0.0) or (xv0 == 0.0 and xv2 != 0.0):
+                return False
+    return True
+
+
 @njit(**_OPTS)
 def _steps(x, uv, road_tab, rate_tab, torque_tab, k0, n_sub, c, actuated, h_sub, work):
-    """n_sub RK4 steps; stops at the first one that leaves a non-finite state."""
-    for i in range(n_sub):
-        status = _rk4(x, uv, road_tab, rate_tab, torque_tab, k0 + 2 * i, c, actuated, h_sub, work)
-        if status != STATUS_OK:
-            return status
+    """n_sub RK4 sub-steps of h_sub, paired into steps of 2 h_sub where smooth (above); stops at
+    the first step that leaves a non-finite state.
+
+    One copy of the rhs: the stage loop decides the step's length after its first stage.
+    """
+    pairs = actuated != ACT_BYPASS
+    h2 = 2.0 * h_sub
+    e2 = math.exp(-h2 * c[1][8])  # the spool's decay over 2 h (c[1][8] = 1 / tau)
+    xs = work[4]
+    j = 0
+    while j < n_sub:
+        k = k0 + 2 * j
+        h = h_sub
+        stride = 1
+        for s in range(4):
+            ks = work[s]
+            r, rd, tq = exo_row(road_tab, rate_tab, torque_tab, k + stride * ((s + 1) // 2))
+            _deriv(x if s == 0 else xs, uv, r, rd, tq, c, actuated, ks)
+            if s == 0 and pairs and j % 2 == 0 and j + 1 < n_sub:
+                if _pair_is_smooth(x, ks, uv, road_tab, rate_tab, k + 4, c, actuated, h2, e2):
+                    h = h2
+                    stride = 2
+            if s < 3:
+                hs = h if s == 2 else 0.5 * h
+                for i in range(N_X):
+                    xs[i] = x[i] + hs * ks[i]
+        k1 = work[0]
+        k2 = work[1]
+        k3 = work[2]
+        k4 = work[3]
+        h6 = h / 6.0
+        finite = True
+        for i in range(N_X):
+            x[i] += h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            finite &= math.isfinite(x[i])
+        if not finite:
+            return STATUS_NONFINITE
+        j += stride
     return STATUS_OK
 
 
