@@ -240,7 +240,9 @@ def main(argv: list[str] | None = None) -> None:
             "cpu_s_scaled": cpu * scale,
             "ratio_vs_numba": wall * scale / out[name]["wall_s"],
             "ratio_vs_numba_cpu": cpu * scale / out[name]["cpu_s"],
-            # same integrator, same step: agreement to round-off says it is the same plant
+            # the plain loop takes every 0.1 ms sub-step, the kernel pairs the smooth ones into 0.2 ms
+            # steps (plant.model, issue 15): agreement to RK4's own error (~1e-8 here, not round-off)
+            # says it is the same plant
             "max_rel_diff_vs_numba": float(np.max(np.abs(x_plain - x_numba)) / max(np.max(np.abs(x_numba)), 1e-300)),
         }
     out["scipy_rk45"] = {"span_s": span, "max_step_s": DT_SUB, "rtol": 1e-3, "scaled_to_s": DURATION}

@@ -18,7 +18,7 @@ Travel limits (issue 14): bump stops past `bump_stop_jounce_m` / `bump_stop_rebo
 that cannot pull (its total force, static load + dynamic term, is held at >= 0), both exactly
 inactive inside the limits (docs/model.md, "Bump stops and tyre lift-off").
 
-Kernels (`rhs`, `_rk4_step`, `advance`, `sample_outputs`) are what the fused closed
+Kernels (`rhs`, `rk4_step`, `advance`, `sample_outputs`) are what the fused closed
 loops call; the validated Python wrappers are in `plant.sim`. docs/model.md has the equations as
 implemented and why the kernels are written the way they are ("Speed").
 """
@@ -404,8 +404,9 @@ def rhs(x, u, road, road_rate, torque, p, actuated, dx):
 
 
 @njit(inline="always", **_OPTS)
-def _rk4(x, uv, road_tab, rate_tab, torque_tab, k, c, actuated, h, work):
-    """One RK4 step of length h from exo row k (time of x) to row k + 2 (time + h), in place."""
+def _rk4(x, uv, road_tab, rate_tab, torque_tab, k, c, actuated, h, work, stride=1):
+    """One RK4 step of length h from exo row k (time of x) to row k + 2 stride (time + h), in
+    place; the exo rows are h / (2 stride) apart (stride 2: a paired step over two sub-steps)."""
     hh = 0.5 * h
     xs = work[4]
     # The four stages as one loop over one copy of the rhs (numba copies an inlined body at every
@@ -413,7 +414,7 @@ def _rk4(x, uv, road_tab, rate_tab, torque_tab, k, c, actuated, h, work):
     # k + (s + 1) // 2 (k, k + 1, k + 1, k + 2) and state x, xs, xs, xs; it leaves
     # xs = x + (h/2, h/2, h)[s] k_s for the next stage.
     for s in range(4):
-        r, rd, tq = exo_row(road_tab, rate_tab, torque_tab, k + (s + 1) // 2)
+        r, rd, tq = exo_row(road_tab, rate_tab, torque_tab, k + stride * ((s + 1) // 2))
         ks = work[s]
         _deriv(x if s == 0 else xs, uv, r, rd, tq, c, actuated, ks)
         if s < 3:
@@ -433,7 +434,7 @@ def _rk4(x, uv, road_tab, rate_tab, torque_tab, k, c, actuated, h, work):
 
 
 @njit(**_OPTS)
-def _rk4_step(x, u, road_tab, rate_tab, torque_tab, k, p, actuated, h, work):
+def rk4_step(x, u, road_tab, rate_tab, torque_tab, k, p, actuated, h, work):
     """One RK4 step of length h from exo row k (time of x) to row k + 2 (time + h), in place."""
     uv = (u[0], u[1], u[2], u[3])
     return _rk4(x, uv, road_tab, rate_tab, torque_tab, k, constants(p), actuated, h, work)
@@ -452,7 +453,11 @@ def _rk4_step(x, u, road_tab, rate_tab, torque_tab, k, p, actuated, h, work):
 #: - a bump stop within reach or a tyre near lift-off (the force is C0 there): the travel's or
 #:   the tyre force's linear extrapolation over 2 h within the margins below;
 #: - the bypass mode (PL decays at 1e4 1/s, g 2 h = 2: stable but not accurate): never paired.
-PAIR_PL_FRACTION = 0.8
+PAIR_PL_FRACTION = 0.95
+#: the largest |lambda| 2 h of the flow term's rate on a paired step (RK4's error on that mode
+#: per step ~ z^5 / 120: 2.6e-4 of its amplitude at 0.5; a 10 V valve at PL = 0 made z = 0.24
+#: on the 0.1 ms sub-step)
+PAIR_Z_MAX = 0.5
 #: m: the travel's margin to a stop's contact point (its extrapolation error over 0.2 ms at
 #: 100 m/s^2 of relative acceleration is 2e-6 m)
 PAIR_STOP_MARGIN_M = 1e-3
@@ -460,46 +465,67 @@ PAIR_STOP_MARGIN_M = 1e-3
 PAIR_TYRE_MARGIN = 0.05
 
 
+@njit(**_OPTS)
+def _corner_smooth(dl, dv, w, wd, wdd, r0, rd0, r2, rd2, pl, pld, xv0, xinf, cc, stop, psup, gamma, h2, e2, hydraulic):
+    """One corner's part of `pair_is_smooth`, on scalars (LLVM inlines it: no arrays, no
+    reference counts)."""
+    dl2 = dl + h2 * dv
+    hi = stop[1] - PAIR_STOP_MARGIN_M
+    lo = PAIR_STOP_MARGIN_M - stop[0]
+    if dl > hi or dl2 > hi or dl < lo or dl2 < lo:
+        return False
+    kt, ct, neg_load = cc[2], cc[3], cc[5]
+    floor = neg_load * (1.0 - PAIR_TYRE_MARGIN)  # neg_load < 0: a margin above -load
+    if -kt * (w - r0) - ct * (wd - rd0) < floor:
+        return False
+    if -kt * (w + h2 * wd - r2) - ct * (wd + h2 * wdd - rd2) < floor:
+        return False
+    if hydraulic:
+        pl2 = pl + h2 * pld
+        lim = PAIR_PL_FRACTION * psup
+        if abs(pl) >= lim or abs(pl2) >= lim:
+            return False
+        xv2 = xinf + (xv0 - xinf) * e2
+        if (xv0 > 0.0 and xv2 <= 0.0) or (xv0 < 0.0 and xv2 >= 0.0) or (xv0 == 0.0 and xv2 != 0.0):
+            return False
+        # the flow term's own rate, d(PL')/dPL = -gamma |xv| / (2 sqrt(Psup - sgn(xv) PL)), times
+        # 2 h at most PAIR_Z_MAX, in squares (no sqrt): (gamma |xv| 2h)^2 <= (2 Z)^2 radicand
+        sv = 1.0 if xv0 > 0.0 else -1.0
+        rad = min(psup - sv * pl, psup - sv * pl2)
+        g = gamma * max(abs(xv0), abs(xv2)) * h2
+        if g * g > (4.0 * PAIR_Z_MAX * PAIR_Z_MAX) * rad:
+            return False
+    return True
+
+
 @njit(inline="always", **_OPTS)
-def _pair_is_smooth(x, dx, uv, road_tab, rate_tab, k_end, c, actuated, h2, e2):
+def pair_is_smooth(x, dx, uv, road_tab, rate_tab, k_end, c, actuated, h2, e2):
     """Whether the two sub-steps from x (slope dx) to exo row k_end may be one RK4 step of h2."""
     body, hyd, c1, c2, c3, c4, stop = c
     h, a, b = body[0], body[1], body[2]
-    jounce, rebound = stop[0], stop[1]
-    cc = (c1, c2, c3, c4)
-    cr = (-h, h, h, -h)
-    cp = (a, a, -b, -b)
-    for j in range(4):
-        dl = x[X_Q] + cr[j] * x[X_Q + 1] + cp[j] * x[X_Q + 2] - x[X_W + j]
-        dv = x[X_QD] + cr[j] * x[X_QD + 1] + cp[j] * x[X_QD + 2] - x[X_WD + j]
-        dl2 = dl + h2 * dv
-        lim = rebound - PAIR_STOP_MARGIN_M
-        if dl > lim or dl2 > lim:
-            return False
-        lim = -jounce + PAIR_STOP_MARGIN_M
-        if dl < lim or dl2 < lim:
-            return False
-        kt, ct, neg_load = cc[j][2], cc[j][3], cc[j][5]
-        w2 = x[X_W + j] + h2 * x[X_WD + j]
-        wd2 = x[X_WD + j] + h2 * dx[X_WD + j]
-        tyre = -kt * (x[X_W + j] - road_tab[k_end - 4, j]) - ct * (x[X_WD + j] - rate_tab[k_end - 4, j])
-        tyre2 = -kt * (w2 - road_tab[k_end, j]) - ct * (wd2 - rate_tab[k_end, j])
-        floor = neg_load * (1.0 - PAIR_TYRE_MARGIN)  # neg_load < 0: a margin above -load
-        if tyre < floor or tyre2 < floor:
-            return False
-        if actuated == ACT_HYDRAULIC:
-            psup, kc = hyd[3], hyd[7]
-            pl = x[X_PL + j]
-            pl2 = pl + h2 * dx[X_PL + j]
-            lim = PAIR_PL_FRACTION * psup
-            if abs(pl) >= lim or abs(pl2) >= lim:
-                return False
-            xv0 = x[X_XV + j]
-            xinf = kc * uv[j]
-            xv2 = xinf + (xv0 - xinf) * e2
-            if (xv0 > 0.0 and xv2 <= 0.0) or (xv0 < 0.0 and xv2 >= 0.0) or (xv0 == 0.0 and xv2 != 0.0):
-                return False
-    return True
+    psup, gamma, kc = hyd[3], hyd[6], hyd[7]
+    hyd_on = actuated == ACT_HYDRAULIC
+    k0 = k_end - 4
+    zc, roll, pitch = x[X_Q], x[X_Q + 1], x[X_Q + 2]
+    zcd, rolld, pitchd = x[X_QD], x[X_QD + 1], x[X_QD + 2]
+    za = zc + a * pitch
+    zb = zc - b * pitch
+    va = zcd + a * pitchd
+    vb = zcd - b * pitchd
+    return (
+        _corner_smooth(za - h * roll - x[X_W], va - h * rolld - x[X_WD], x[X_W], x[X_WD], dx[X_WD],
+                       road_tab[k0, 0], rate_tab[k0, 0], road_tab[k_end, 0], rate_tab[k_end, 0],
+                       x[X_PL], dx[X_PL], x[X_XV], kc * uv[0], c1, stop, psup, gamma, h2, e2, hyd_on)
+        and _corner_smooth(za + h * roll - x[X_W + 1], va + h * rolld - x[X_WD + 1], x[X_W + 1], x[X_WD + 1],
+                           dx[X_WD + 1], road_tab[k0, 1], rate_tab[k0, 1], road_tab[k_end, 1], rate_tab[k_end, 1],
+                           x[X_PL + 1], dx[X_PL + 1], x[X_XV + 1], kc * uv[1], c2, stop, psup, gamma, h2, e2, hyd_on)
+        and _corner_smooth(zb + h * roll - x[X_W + 2], vb + h * rolld - x[X_WD + 2], x[X_W + 2], x[X_WD + 2],
+                           dx[X_WD + 2], road_tab[k0, 2], rate_tab[k0, 2], road_tab[k_end, 2], rate_tab[k_end, 2],
+                           x[X_PL + 2], dx[X_PL + 2], x[X_XV + 2], kc * uv[2], c3, stop, psup, gamma, h2, e2, hyd_on)
+        and _corner_smooth(zb - h * roll - x[X_W + 3], vb - h * rolld - x[X_WD + 3], x[X_W + 3], x[X_WD + 3],
+                           dx[X_WD + 3], road_tab[k0, 3], rate_tab[k0, 3], road_tab[k_end, 3], rate_tab[k_end, 3],
+                           x[X_PL + 3], dx[X_PL + 3], x[X_XV + 3], kc * uv[3], c4, stop, psup, gamma, h2, e2, hyd_on)
+    )
 
 
 @njit(**_OPTS)
@@ -507,41 +533,24 @@ def _steps(x, uv, road_tab, rate_tab, torque_tab, k0, n_sub, c, actuated, h_sub,
     """n_sub RK4 sub-steps of h_sub, paired into steps of 2 h_sub where smooth (above); stops at
     the first step that leaves a non-finite state.
 
-    One copy of the rhs: the stage loop decides the step's length after its first stage.
+    The pair's slope is the last stage's (work[3], f at the previous step's end point up to
+    O(h)): the decision is a prediction with margins, so it needs no rhs of its own, and the
+    two paths are two copies of the rhs (one `_rk4` each), each with its step a constant.
     """
     pairs = actuated != ACT_BYPASS
     h2 = 2.0 * h_sub
     e2 = math.exp(-h2 * c[1][8])  # the spool's decay over 2 h (c[1][8] = 1 / tau)
-    xs = work[4]
     j = 0
     while j < n_sub:
         k = k0 + 2 * j
-        h = h_sub
-        stride = 1
-        for s in range(4):
-            ks = work[s]
-            r, rd, tq = exo_row(road_tab, rate_tab, torque_tab, k + stride * ((s + 1) // 2))
-            _deriv(x if s == 0 else xs, uv, r, rd, tq, c, actuated, ks)
-            if s == 0 and pairs and j % 2 == 0 and j + 1 < n_sub:
-                if _pair_is_smooth(x, ks, uv, road_tab, rate_tab, k + 4, c, actuated, h2, e2):
-                    h = h2
-                    stride = 2
-            if s < 3:
-                hs = h if s == 2 else 0.5 * h
-                for i in range(N_X):
-                    xs[i] = x[i] + hs * ks[i]
-        k1 = work[0]
-        k2 = work[1]
-        k3 = work[2]
-        k4 = work[3]
-        h6 = h / 6.0
-        finite = True
-        for i in range(N_X):
-            x[i] += h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-            finite &= math.isfinite(x[i])
-        if not finite:
-            return STATUS_NONFINITE
-        j += stride
+        if pairs and j + 1 < n_sub and pair_is_smooth(x, work[3], uv, road_tab, rate_tab, k + 4, c, actuated, h2, e2):
+            status = _rk4(x, uv, road_tab, rate_tab, torque_tab, k, c, actuated, h2, work, 2)
+            j += 2
+        else:
+            status = _rk4(x, uv, road_tab, rate_tab, torque_tab, k, c, actuated, h_sub, work, 1)
+            j += 1
+        if status != STATUS_OK:
+            return status
     return STATUS_OK
 
 

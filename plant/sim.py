@@ -47,16 +47,22 @@ def check_sub_step(p: np.ndarray, dt_sub_s: float, mode: int, *, bypass: bool = 
     from . import stability
 
     modes = (mode, model.ACT_BYPASS) if bypass and mode != model.ACT_BYPASS else (mode,)
-    for m in modes:
-        bad = stability.unstable_mode(p, m, dt_sub_s)
+    # each mode at the sub-step, and (but the bypass, never paired) at the paired step 2 dt_sub
+    # of plant.model's smooth stretches, which is taken only away from the relief valves
+    checks = [(m, dt_sub_s, False) for m in modes] + [(m, 2.0 * dt_sub_s, True) for m in modes if m != model.ACT_BYPASS]
+    for m, h_s, rest_only in checks:
+        bad = stability.unstable_mode(p, m, h_s, rest_only=rest_only)
         if bad is None:
             continue
         mag, h_max, state = bad
+        paired = " (its paired step 2 dt_sub_s, taken where the run is smooth)" if rest_only else ""
+        if rest_only:
+            h_max = 0.5 * h_max  # as a limit on dt_sub_s
         kind = next(k for k in _MODE_FIELDS if state.startswith(k))
         where = "" if run is None else f"batch run {run}: "
         raise StepUnstable(
             f"{where}vehicle: a mode of the plant in {state} ({mag:.3g} 1/s) is outside explicit RK4's stability "
-            f"region at the sub-step dt_sub_s = {dt_sub_s:g} s (stable up to {h_max:.3g} s): the run would diverge "
+            f"region at the sub-step dt_sub_s = {dt_sub_s:g} s{paired} (stable up to dt_sub_s = {h_max:.3g} s): the run would diverge "
             f"or chatter; check {_MODE_FIELDS[kind]}")
 
 

@@ -92,10 +92,10 @@ def _step_limit(lam: complex, h_s: float) -> float:
 
 
 @functools.lru_cache(maxsize=256)
-def _analyse(p_bytes: bytes, mode: int, h_s: float) -> tuple[float, float, str] | None:
+def _analyse(p_bytes: bytes, mode: int, h_s: float, rest_only: bool = False) -> tuple[float, float, str] | None:
     p = np.frombuffer(p_bytes, dtype=np.float64)
     points = [np.zeros(model.N_X)]
-    if mode == model.ACT_HYDRAULIC:
+    if mode == model.ACT_HYDRAULIC and not rest_only:
         relief = np.zeros(model.N_X)
         relief[model.X_PL:model.X_PL + 4] = p[model.P_PSUP] + 2.0 * p[model.P_RELIEF_BAND]
         points.append(relief)
@@ -125,9 +125,11 @@ def _analyse(p_bytes: bytes, mode: int, h_s: float) -> tuple[float, float, str] 
     return mag, h_max, state
 
 
-def unstable_mode(p: np.ndarray, mode: int, h_s: float) -> tuple[float, float, str] | None:
+def unstable_mode(p: np.ndarray, mode: int, h_s: float, *, rest_only: bool = False) -> tuple[float, float, str] | None:
     """None if RK4 at step h_s integrates every non-growing mode of the plant (mode: an ACT_*
     code) without growth; else (|lambda| in 1/s, the largest stable step in s, the state the
-    fastest offending mode lives in)."""
+    fastest offending mode lives in). `rest_only`: the rest point only, without the relief
+    valves' linear part (what the paired step of plant.model sees: it is never taken with a
+    load pressure near supply)."""
     p = np.ascontiguousarray(p, dtype=np.float64)
-    return _analyse(p.tobytes(), int(mode), float(h_s))
+    return _analyse(p.tobytes(), int(mode), float(h_s), bool(rest_only))

@@ -17,7 +17,7 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import eig, eigh
 
 from plant import limits, model, sim
-from plant.params import P_LOAD, P_STOP_JOUNCE, P_STOP_REBOUND, VehicleParams
+from plant.params import P_CT, P_KT, P_LOAD, P_STOP_JOUNCE, P_STOP_REBOUND, VehicleParams
 from plant.sim import Excitation, make_excitation, simulate
 
 N_X = 22
@@ -518,12 +518,16 @@ def test_wheel_leaves_and_meets_the_ground_when_the_closed_form_says(corner, how
 
 def test_runs_inside_the_limits_are_bit_identical_to_the_kernel_without_them():
     # (The open-loop hydraulic car, valve nearly closed, is a stiff strut: on iso8608:C its rear
-    # tyres lift off even at 0.02 V, so its case runs on a smoother road.)
+    # tyres lift off even at 0.02 V, so its case runs on a smoother road. The steps' pairing
+    # (plant.model.pair_is_smooth) reads the limits too: within its margins of a stop or of
+    # lift-off it takes two sub-steps where a car without limits takes one paired step, so every
+    # case keeps off those margins -- the force case at 150 N, where 300 N brought a rear tyre
+    # within 2 % of lift-off.)
     n = 1500
     exc_c = make_excitation("iso8608:C", "braking", duration_s=1.5, speed_mps=20.0, seed=3)
     exc_a = make_excitation("iso8608:A", "braking", duration_s=1.5, speed_mps=20.0, seed=3)
     cases = ((model.ACT_NONE, np.zeros((n, 4)), exc_c), (model.ACT_HYDRAULIC, valve_command(n, 0.5)[:n], exc_a),
-             (model.ACT_FORCE, 300.0 * valve_command(n, 1.0)[:n], exc_c))
+             (model.ACT_FORCE, 150.0 * valve_command(n, 1.0)[:n], exc_c))
     for mode, u, exc in cases:
         res = simulate(DEFAULT, exc, u_v=u, actuated=mode)
         x_off, y_off = kernel_run(limits_off(DEFAULT), exc, u, mode)
@@ -531,6 +535,10 @@ def test_runs_inside_the_limits_are_bit_identical_to_the_kernel_without_them():
         np.testing.assert_array_equal(res.y, y_off)
         assert not limits.limit_events(res, DEFAULT).any
         assert 0.015 < np.abs(res.Z - res.W).max() < 0.1  # a run that moves, inside the stops
+        p = DEFAULT.to_array()
+        rows = np.arange(res.x.shape[0]) * 20
+        tyre = -p[P_KT] * (res.x[:, 3:7] - exc.road_m[rows]) - p[P_CT] * (res.x[:, 10:14] - exc.road_rate_mps[rows])
+        assert ((p[P_LOAD:P_LOAD + 4] + tyre) / p[P_LOAD:P_LOAD + 4]).min() > model.PAIR_TYRE_MARGIN  # off the margin
     # the same comparison sees a run that reaches the limits
     exc = make_excitation("iso8608:H", None, duration_s=0.5, speed_mps=100.0, seed=3)
     res = simulate(DEFAULT, exc)
@@ -799,3 +807,143 @@ def test_advance_stops_at_the_first_non_finite_sub_step():
         assert np.all(np.isfinite(x))
     else:
         pytest.fail("the unstable car never diverged")
+
+
+# ---------------------------------------------------------------- paired sub-steps (issue 15)
+H_SUB = 1e-4
+
+
+def pair_inputs(v=DEFAULT, n_rows=5):
+    """A flat road, no torque: the exo tables for one pair (rows 0..4, h/2 apart)."""
+    z = np.zeros((n_rows, 4))
+    return z, z.copy(), np.zeros((n_rows, 2)), model.constants(v.to_array())
+
+
+def smooth(x, dx, u, mode=model.ACT_HYDRAULIC, v=DEFAULT):
+    road, rate, _, c = pair_inputs(v)
+    e2 = math.exp(-2 * H_SUB / v.valve_tau_s)
+    return model.pair_is_smooth(x, dx, (u[0], u[1], u[2], u[3]), road, rate, 4, c, mode, 2 * H_SUB, e2)
+
+
+def test_pair_decision_matches_the_closed_forms():
+    """Each reason to split a pair, at its boundary, from closed forms written here."""
+    v = DEFAULT
+    x, dx, u = np.zeros(N_X), np.zeros(N_X), np.zeros(4)
+    assert smooth(x, dx, u)  # at rest: smooth
+    # spool crossing: xv = Kc u + (xv0 - Kc u) e^(-t / tau) reaches 0 at t* = tau ln(1 - xv0 / (Kc u))
+    xv0 = 2e-5
+    for t_star, want in ((1.9e-4, False), (2.1e-4, True)):
+        u_c = -xv0 / (v.valve_gain_m_per_v * (math.exp(t_star / v.valve_tau_s) - 1.0))
+        xs = x.copy()
+        xs[18] = xv0
+        assert smooth(xs, dx, np.array([u_c, 0, 0, 0])) is want, t_star
+        assert smooth(-xs, dx, np.array([0, 0, 0, 0]) - np.array([u_c, 0, 0, 0])) is want, t_star
+    xs = x.copy()
+    assert not smooth(xs, dx, np.array([0, 0, 0.1, 0]))  # xv leaves 0: sgn(xv) switches
+    # load pressure near supply: |PL| and its extrapolation PL + 2h PL' below 0.95 Psup
+    psup = v.supply_pressure_pa
+    for pl, pld, want in ((0.949, 0.0, True), (0.951, 0.0, False), (-0.951, 0.0, False), (0.9, 0.06 / 2e-4, False),
+                          (0.9, 0.04 / 2e-4, True)):
+        xs = x.copy()
+        xs[15] = pl * psup
+        d = dx.copy()
+        d[15] = pld * psup
+        assert smooth(xs, d, u) is want, (pl, pld)
+    # the flow term's rate gamma |xv| / (2 sqrt(Psup - sgn(xv) PL)) times 2h at most 0.5
+    xv = 5e-3
+    for z, want in ((0.49, True), (0.51, False)):
+        rad = (v.flow_gamma * xv * 2 * H_SUB / (2 * z)) ** 2
+        xs = x.copy()
+        xs[20], xs[16] = xv, psup - rad  # corner 3, its spool held (u = xv / Kc)
+        assert abs(xs[16]) < 0.95 * psup
+        assert smooth(xs, dx, np.array([0.0, 0.0, xv / v.valve_gain_m_per_v, 0.0])) is want, z
+    # stops: the travel Zj - Wj (here the body's heave Zc at every corner) and its extrapolation
+    # Zc + 2h Zc' 1 mm off the contact point
+    reb, jou = v.bump_stop_rebound_m, v.bump_stop_jounce_m
+    for zc, zcd, want in ((reb - 1.1e-3, 0.0, True), (reb - 0.9e-3, 0.0, False), (-(jou - 1.1e-3), 0.0, True),
+                          (-(jou - 0.9e-3), 0.0, False), (reb - 1.5e-3, 1.0, True), (reb - 1.5e-3, 4.0, False),
+                          (-(jou - 1.5e-3), -4.0, False)):
+        xs = x.copy()
+        xs[0], xs[7] = zc, zcd
+        assert smooth(xs, dx, u, model.ACT_NONE) is want, (zc, zcd)
+    # tyre: static load + dynamic force (-Kt (W - r)) at least 5 % of the load, now and in 2h
+    p = v.to_array()
+    load = p[P_LOAD]
+    for frac, want in ((0.06, True), (0.04, False)):
+        xs = x.copy()
+        xs[3] = (1 - frac) * load / v.tyre_stiffness_n_per_m  # the wheel above the road: the tyre unloads
+        xs[7:10] = 0.0
+        xs[0] = xs[3]  # the body with it: no travel
+        assert smooth(xs, dx, u, model.ACT_NONE) is want, frac
+    # ... and in 2h: a wheel rising at W1' unloads the tyre by Kt 2h W1' (dx = 0: no acceleration)
+    kt, ct = v.tyre_stiffness_n_per_m, p[P_CT]
+    for drop, want in ((0.05, False), (0.01, True)):
+        wd = drop * load / (kt * 2 * H_SUB)
+        xs = x.copy()
+        xs[3] = (0.92 * load - ct * wd) / kt  # load + tyre = 8 % of the load now
+        xs[10] = wd
+        xs[0], xs[7] = xs[3], wd  # the body with the wheel: no travel at corner 1
+        assert smooth(xs, dx, u, model.ACT_NONE) is want, drop
+
+
+def test_a_smooth_pair_is_one_rk4_step_of_twice_the_length():
+    """advance over 2 sub-steps == rk4_step once at 2h on the tables' even rows, bit for bit, when
+    the pair is smooth; == rk4_step twice at h when it is not."""
+    duration = 0.2
+    r, rd = road_fns(0.01)
+    exc = make_exc(duration, H_SUB, r, rd)
+    p = DEFAULT.to_array()
+    res = simulate(DEFAULT, exc, u_v=np.full((200, 4), 0.2), actuated=True)
+    x0 = res.x[100].copy()
+    k = 100 * 20
+    for u, paired in ((np.full(4, 0.2), True), (np.array([0.2, 0.2, -1.0, 0.2]), False)):
+        if not paired:
+            x0 = x0.copy()
+            x0[20] = 1e-7  # corner 3's spool just open, driven the other way: it crosses 0 at once
+        work = model.new_work()
+        assert smooth_at(x0, work[3], u, exc, k) is paired
+        xa = x0.copy()
+        assert model.advance(xa, u, exc.road_m, exc.road_rate_mps, exc.torque_nm, k, 2, p, model.ACT_HYDRAULIC, H_SUB, work) == 0
+        xb = x0.copy()
+        w2 = model.new_work()
+        if paired:
+            even = (exc.road_m[::2].copy(), exc.road_rate_mps[::2].copy(), exc.torque_nm[::2].copy())
+            model.rk4_step(xb, u, *even, k // 2, p, model.ACT_HYDRAULIC, 2 * H_SUB, w2)
+        else:
+            for i in range(2):
+                model.rk4_step(xb, u, exc.road_m, exc.road_rate_mps, exc.torque_nm, k + 2 * i, p, model.ACT_HYDRAULIC, H_SUB, w2)
+        np.testing.assert_array_equal(xa, xb)
+
+
+def smooth_at(x, dx, u, exc, k):
+    c = model.constants(DEFAULT.to_array())
+    e2 = math.exp(-2 * H_SUB / DEFAULT.valve_tau_s)
+    return model.pair_is_smooth(x, dx, (u[0], u[1], u[2], u[3]), exc.road_m, exc.road_rate_mps, k + 4, c,
+                                model.ACT_HYDRAULIC, 2 * H_SUB, e2)
+
+
+def test_validation_runs_take_paired_steps():
+    """The DOP853 cases above hold the 1e-6 bound with the pairs, not around them: the smooth actuated
+    run differs from sub-steps of h throughout (rk4_step from Python, unpaired), and both are
+    within the bound."""
+    duration = 0.3
+    r, rd = road_fns(0.002)
+    n = int(round(duration / 1e-3))
+    u = valve_command(n, 0.3)
+    exc = make_exc(duration + 1e-3, H_SUB, r, rd)
+    res = simulate(DEFAULT, exc, u_v=u, actuated=True)
+    p = DEFAULT.to_array()
+    x = np.zeros(N_X)
+    work = model.new_work()
+    fine = [x.copy()]
+    for s in range(n):
+        for i in range(10):
+            model.rk4_step(x, u[s], exc.road_m, exc.road_rate_mps, exc.torque_nm, 20 * s + 2 * i, p, model.ACT_HYDRAULIC, H_SUB, work)
+        fine.append(x.copy())
+    fine = np.array(fine)
+    want = scipy_reference(Ref(DEFAULT), duration, r, rd, u, True)
+    e_pair, _ = relative_error_per_state(res.x, want)
+    e_fine, _ = relative_error_per_state(fine, want)
+    assert e_pair.max() < 1e-6 and e_fine.max() < 1e-6
+    differs = np.abs(res.x - fine).max(axis=1) > 0
+    assert differs[n // 10:].all()  # paired from the first pairs on (not identical anywhere later)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 
 import numpy as np
 import pytest
@@ -82,6 +83,28 @@ def test_stiff_tyre_limit_matches_the_wheel_hop_closed_form():
     h_ref = brentq(lambda h: stability.rk4_amplification(lam * h) - 1.0, 1e-7, 2.0 * math.sqrt(2.0) / abs(lam) * 1.5)
     assert h_max == pytest.approx(h_ref, rel=1e-4)
     assert state in ("W3", "W4")
+
+
+def test_paired_step_is_checked_at_twice_the_sub_step():
+    """plant.model pairs two sub-steps into one RK4 step of 2 dt_sub where the run is smooth, so a
+    vehicle whose fastest mode is stable at dt_sub but not at 2 dt_sub is refused too, with the
+    limit on dt_sub it implies. A 1.6e10 N/m tyre: the wheel hop's step limit (closed form, as
+    above) lies between 0.1 and 0.2 ms."""
+    v = dataclasses.replace(VehicleParams(), tyre_stiffness_n_per_m=1.6e10)
+    mu = v.unsprung_rear_kg
+    lam = np.roots([mu, v.damper_rear_ns_per_m + v.tyre_damping_ns_per_m, v.spring_rear_n_per_m + v.tyre_stiffness_n_per_m])
+    lam = lam[np.argmax(lam.imag)]
+    from scipy.optimize import brentq
+
+    h_ref = brentq(lambda h: stability.rk4_amplification(lam * h) - 1.0, 1e-7, 2.0 * math.sqrt(2.0) / abs(lam) * 1.5)
+    assert H < h_ref < 2 * H
+    p = v.to_array()
+    assert stability.unstable_mode(p, model.ACT_NONE, H) is None  # the sub-step alone is fine
+    with pytest.raises(StepUnstable, match="paired step") as err:
+        check_sub_step(p, H, model.ACT_NONE)
+    limit = float(re.search(r"stable up to dt_sub_s = ([0-9.e+-]+) s", str(err.value)).group(1))
+    assert limit == pytest.approx(h_ref / 2, rel=1e-2)
+    check_sub_step(p, 0.45 * h_ref, model.ACT_NONE)  # pairs of 0.9 h_ref: accepted
 
 
 def test_an_unstable_vehicle_is_not_the_integrators_business():
