@@ -1,16 +1,27 @@
 """Cost of one 4-corner controller sample (`python -m bench.controller`), printed as JSON.
 
 Times `reference.step_kernel` inside an njit driver loop (what the fused closed loop pays, no Python
-overhead) for afsmc, smc and the 625-rule brute-force afsmc; then the memory length L sweep used
-to choose the default: ns per step and the measured GL truncation error (relative error of the
-bounded-memory frequency response against the infinite-memory GL one, docs/controller.md).
+overhead) for afsmc, smc and the 625-rule brute-force afsmc, and `force_loop.step_inner` for
+afsmc-eq (the default controller: the AFSMC law, its equivalent control and the inner force
+loop, shipped gains); then the memory length L sweep used to choose the default: ns per step and
+the measured GL truncation error (relative error of the bounded-memory frequency response against
+the infinite-memory GL one, docs/controller.md).
+
+`--baseline-root DIR` (a checkout of another commit) instead measures the step costs only, in
+subprocesses alternating between this checkout and DIR (`--ab-rounds` each), both running this
+file's drivers against their own firmware_model, so before and after share the machine's load:
+best and median ns per step of each, the ratio of the bests, the load average of every run.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from numba import njit
@@ -18,6 +29,7 @@ from numba import njit
 from firmware_model import reference as ref
 from firmware_model.config import ControllerConfig
 from firmware_model.fractional import binomial_weights
+from firmware_model.force_loop import step_inner
 from firmware_model.gains import default_gains
 
 
@@ -26,6 +38,17 @@ def drive(kind, sensors_seq, gains, cfg, gl_w, state, hist, pos, u, diag):
     acc = 0.0
     for k in range(sensors_seq.shape[0]):
         ref.step_kernel(kind, sensors_seq[k], gains, cfg, gl_w, state, hist, pos, u, diag)
+        acc += u[0]
+    return acc
+
+
+@njit(cache=True)
+def drive_inner(seq, kind, ideal, gains, cfg, state, extra, law, law_state, law_scratch, fd_buf, ig, icfg, gl_w, istate,
+                hist, pos, scratch, u, diag):
+    acc = 0.0
+    for k in range(seq.shape[0]):
+        step_inner(kind, ideal, seq[k], gains, cfg, state, extra, law, law_state, law_scratch, fd_buf, ig, icfg, gl_w,
+                   istate, hist, pos, scratch, u, diag)
         acc += u[0]
     return acc
 
@@ -46,21 +69,86 @@ def sensor_sequence(n: int, seed: int = 0) -> np.ndarray:
     return seq
 
 
-def time_kind(kind: str, memory_len: int, n_steps: int, repeats: int) -> float:
-    """Best-of-`repeats` ns per 4-corner step."""
+def time_kind(kind: str, memory_len: int, n_steps: int, repeats: int, cpu: bool = False) -> float:
+    """Best-of-`repeats` ns per 4-corner step (wall, or thread CPU time)."""
     gains = default_gains("smc" if kind == "smc" else "afsmc")
     ctrl = ref.ReferenceController(gains, kind=kind, config=ControllerConfig(memory_len=memory_len))
     seq = sensor_sequence(n_steps)
     u = np.zeros(4)
     diag = np.zeros((4, ref.N_DIAG))
     drive(ctrl.kind_code, seq[:10], *ctrl.kernel_args(), u, diag)  # compile / warm
+    return _best(lambda: drive(ctrl.kind_code, seq, *ctrl.kernel_args(), u, diag), ctrl.reset, n_steps, repeats, cpu)
+
+
+def _best(run, reset, n_steps: int, repeats: int, cpu: bool) -> float:
+    """Best-of-`repeats` ns per step of `run`, wall clock or (cpu) this thread's CPU time."""
+    clock = time.thread_time if cpu else time.perf_counter
     best = np.inf
     for _ in range(repeats):
-        ctrl.reset()
-        t0 = time.perf_counter()
-        drive(ctrl.kind_code, seq, *ctrl.kernel_args(), u, diag)
-        best = min(best, time.perf_counter() - t0)
+        reset()
+        t0 = clock()
+        run()
+        best = min(best, clock() - t0)
     return best / n_steps * 1e9
+
+
+def time_force(name: str, n_steps: int, repeats: int, cpu: bool = False) -> float:
+    """Best-of-`repeats` ns per 4-corner step of an inner-loop controller (registry name, shipped gains)."""
+    from closedloop.registry import make_controller
+
+    ctrl = make_controller(name)
+    base = sensor_sequence(n_steps)
+    seq = np.zeros((n_steps, 4, 7))
+    seq[:, :, :5] = base
+    seq[:, :, 5] = 2e6 * np.tanh(base[:, :, 4] / 1000.0)  # load pressure PL, Pa
+    seq[:, :, 6] = 1e-4 * np.sin(np.arange(n_steps) * 2e-3)[:, None]  # spool position, m
+    u = np.zeros(4)
+    diag = np.zeros((4, ref.N_DIAG))
+    drive_inner(seq[:10], *ctrl.kernel_args(), u, diag)
+    return _best(lambda: drive_inner(seq, *ctrl.kernel_args(), u, diag), ctrl.reset, n_steps, repeats, cpu)
+
+
+def step_times(n_steps: int, repeats: int) -> dict:
+    """ns per 4-corner step: afsmc, smc, passive (reference kernel, default L) and afsmc-eq, wall
+    clock, and thread CPU time under "<kind>_cpu" (measured in separate runs)."""
+    default_l = ControllerConfig().memory_len
+    out = {}
+    for cpu in (False, True):
+        tag = "_cpu" if cpu else ""
+        for k in ("afsmc", "smc", "passive"):
+            out[k + tag] = time_kind(k, default_l, n_steps, repeats, cpu)
+        out["afsmc-eq" + tag] = time_force("afsmc-eq", n_steps, repeats, cpu)
+    return out
+
+
+def compare_roots(baseline: Path, n_steps: int, repeats: int, rounds: int) -> dict:
+    """step_times in subprocesses, alternating this checkout and `baseline` (module docstring)."""
+    from bench.perf import child_env, load
+
+    this = Path(__file__).resolve().parents[1]
+    code = ("import importlib.util, json, sys; spec = importlib.util.spec_from_file_location('bench_controller_ab', "
+            f"{str(Path(__file__).resolve())!r}); m = importlib.util.module_from_spec(spec); "
+            "sys.modules['bench_controller_ab'] = m; spec.loader.exec_module(m); "
+            f"print(json.dumps(m.step_times({n_steps}, {repeats})))")
+    runs: dict = {"this": [], "baseline": []}
+    for _ in range(rounds):
+        for label, root in (("this", this), ("baseline", baseline.resolve())):
+            proc = subprocess.run([sys.executable, "-c", code], cwd=root, env=child_env(root), capture_output=True,
+                                  text=True, check=False)
+            if proc.returncode != 0:
+                raise RuntimeError(f"{root}: {proc.stderr[-600:]}")
+            runs[label].append({"ns_per_step": json.loads(proc.stdout.strip().splitlines()[-1]), "load_1min": load()})
+    out: dict = {"roots": {"this": str(this), "baseline": str(baseline.resolve())}, "rounds": rounds, "runs": runs,
+                 "best_ns_per_step": {}, "median_ns_per_step": {}, "baseline_over_this": {}}
+    for label in runs:
+        kinds = runs[label][0]["ns_per_step"]
+        out["best_ns_per_step"][label] = {k: min(r["ns_per_step"][k] for r in runs[label]) for k in kinds}
+        out["median_ns_per_step"][label] = {k: float(np.median([r["ns_per_step"][k] for r in runs[label]])) for k in kinds}
+    for k, v in out["best_ns_per_step"]["this"].items():
+        out["baseline_over_this"][k] = out["best_ns_per_step"]["baseline"][k] / v
+    out["load_1min_runs"] = [r["load_1min"] for label in runs for r in runs[label]]
+    out["cpu_count"] = os.cpu_count()
+    return out
 
 
 def truncation_error(order: float, memory_len: int, freq_hz: float, h_s: float = 1e-3) -> float:
@@ -77,9 +165,15 @@ def main(argv=None) -> None:
     ap.add_argument("--steps", type=int, default=20000)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--sweep", type=int, nargs="*", default=[64, 128, 256, 512, 1024, 2048, 4096])
+    ap.add_argument("--baseline-root", type=Path, default=None, help="another checkout: before/after step costs only")
+    ap.add_argument("--ab-rounds", type=int, default=3, help="subprocess runs of each checkout (--baseline-root)")
     args = ap.parse_args(argv)
+    if args.baseline_root is not None:
+        print(json.dumps(compare_roots(args.baseline_root, args.steps, args.repeats, args.ab_rounds), indent=2))
+        return
     default_l = ControllerConfig().memory_len
     ns = {k: time_kind(k, default_l, args.steps, args.repeats) for k in ("afsmc", "smc", "afsmc-brute", "passive")}
+    ns["afsmc-eq"] = time_force("afsmc-eq", args.steps, args.repeats)
     sweep = []
     for n_mem in args.sweep:
         ns_step = time_kind("afsmc", n_mem, args.steps // 2, args.repeats)

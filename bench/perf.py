@@ -11,7 +11,9 @@ Ratios compare numbers taken in this same run.
 
 - `plant`: `plant.sim.simulate` of a 10 s actuated run (bench.sim's sine roads and valve
   command, outputs recorded every sample) and the same sub-steps through `model.advance` alone.
-- `controller`: `reference.step_kernel`, 4 corners, AFSMC, in an njit loop (bench.controller).
+- `controller`: `reference.step_kernel`, 4 corners, AFSMC, in an njit loop (bench.controller);
+  with `--baseline-root`, also `bench.controller.compare_roots`: afsmc, smc, passive and afsmc-eq
+  per step in subprocesses alternating between this checkout and the baseline (`--repeat` each).
 - `closed_loop`: `closedloop.loop.run_closed_loop` of 10 s on iso8608:C at 20 m/s (excitation
   built outside the timing), float `afsmc` and `afsmc-force`, one core.
 - `batch`: `evaluate_batch` of 8 AFSMC runs (one gain set, 8 road seeds, 10 s) with numba's
@@ -353,6 +355,11 @@ def main(argv=None) -> None:
     for name, fn in sections.items():
         if only is None or name in only:
             out[name] = fn(args.repeat)
+    if args.baseline_root and (only is None or "controller" in only):
+        from bench.controller import compare_roots
+
+        # before/after of the controller steps (afsmc, smc, passive, afsmc-eq), interleaved subprocesses
+        out["controller"]["baseline_ab"] = compare_roots(args.baseline_root, 20000, args.repeat, args.repeat)
     roots = {"this": ROOT}
     if args.baseline_root:
         roots["baseline"] = args.baseline_root.resolve()

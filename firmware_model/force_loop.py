@@ -32,6 +32,7 @@ from numba import njit
 
 from afsmc_common import ConfigError
 
+from .fractional import gl_step
 from .reference import clamp as _clamp  # one saturating clamp for the reference and the inner loop
 
 # Extended sensor row the inner loop reads (the legacy 5 columns first, then the actuator's own).
@@ -88,10 +89,10 @@ def inner_loop(c, fd_n, sensors, ig, icfg, gl_w, istate, hist, pos, out):
     """Corner c: valve command (V) for demand fd_n from the sensor row sensors[c] (N_INNER_SENSORS).
 
     ig: (4, N_INNER_GAINS) gains; icfg: (N_ICFG,); gl_w: (4, 2, L) trim GL weights (h^-a folded
-    in); istate: (4, N_ISTATE); hist: (4, L) trim error ring buffer, newest at pos. out receives
+    in); istate: (4, N_ISTATE); hist: (4, L) trim error history, newest first (fractional's
+    shift register; pos stays 0). out receives
     (e, xv_ref, u_trim, kff) for the diagnostics. Returns u in V (saturated).
-    Any outer law can call it per corner; the caller advances pos[0] once per sample after all
-    four corners (as step_inner does). Allocation-free.
+    Any outer law can call it per corner, once per sample. Allocation-free.
     """
     h = icfg[IC_H]
     ap = icfg[IC_AP]
@@ -112,18 +113,7 @@ def inner_loop(c, fd_n, sensors, ig, icfg, gl_w, istate, hist, pos, out):
     dv_p = dv + pred * (dv - istate[c, IS_DV_PREV])
     # FOPID trim on the normalised force error (bounded GL memory, as the legacy loop)
     e = (fd - f) * icfg[IC_INV_FREF]
-    p = pos[0]
-    hist[c, p] = e
-    n_mem = hist.shape[1]
-    acc_i = 0.0
-    acc_d = 0.0
-    idx = p
-    for j in range(gl_w.shape[2]):
-        acc_i += gl_w[c, 0, j] * hist[c, idx]
-        acc_d += gl_w[c, 1, j] * hist[c, idx]
-        idx -= 1
-        if idx < 0:
-            idx = n_mem - 1
+    acc_i, acc_d = gl_step(gl_w, c, hist, e)
     u_trim = ig[c, IG_KP] * e + _clamp(ig[c, IG_KI] * acc_i, icfg[IC_ICLAMP]) + ig[c, IG_KD] * acc_d
     inv_ap = 1.0 / ap
     r = (fd_p - istate[c, IS_FD_PREV]) * inv_ap / h + ig[c, IG_KF] * (fd_p - f) * inv_ap + psup * u_trim
@@ -316,7 +306,7 @@ def outer_fd(kind, c, sensors, gains, cfg, state, extra, law):
     x1 = fuzzy.scale_clip(zd, cfg[C_INV_SCALE + 1], clip)
     x2 = fuzzy.scale_clip(sensors[c, S_W], cfg[C_INV_SCALE + 2], clip)
     x3 = fuzzy.scale_clip(sensors[c, S_WD], cfg[C_INV_SCALE + 3], clip)
-    xi2 = fuzzy.xi2_factorised(x0, x1, x2, x3)
+    xi2 = fuzzy.xi2_grid(x0, x1, x2, x3)
     mu = gains[c, G_MU]
     phi = state[c, _ref.ST_PHI]
     fd = _ref.fd_afsmc(s, zd, phi, xi2, slope, mu, msj)
@@ -332,16 +322,27 @@ def step_inner(kind, ideal, sensors, gains, cfg, state, extra, law, law_state, l
     """All four corners: outer law -> fd; `ideal`: u = fd (N, clamped to the demand limit),
     else u = inner_loop(...) (V). sensors: (4, N_INNER_SENSORS). The modal laws (skyhook, LQR)
     compute all four corners' fd first (outer_laws.outer_step into fd_buf, from `law` and its
-    state); the corner laws (AFSMC, SMC, the measurement laws) one corner at a time."""
+    state); the corner laws (AFSMC, SMC, the measurement laws) one corner at a time, into
+    fd_buf as well."""
     modal = kind == KIND_SKYHOOK or kind == KIND_LQR
     if modal:
         _ol.outer_step(_ol.LAW_SKYHOOK if kind == KIND_SKYHOOK else _ol.LAW_LQR, sensors, law, law_state,
                        law_scratch, fd_buf)
+    # The outer law of all four corners first, then the four inner loops: the same operations per
+    # corner as one pass (each touches only its corner's state), in an order that lets the CPU
+    # overlap the corners' independent chains.
     for c in range(4):
         if modal:
-            fd, s, phi, xi2 = fd_buf[c], 0.0, 0.0, 0.0
+            s, phi, xi2 = 0.0, 0.0, 0.0
         else:
             fd, s, phi, xi2 = outer_fd(kind, c, sensors, gains, cfg, state, extra, law)
+            fd_buf[c] = fd
+        diag[c, FD_FD] = fd_buf[c]
+        diag[c, FD_S] = s
+        diag[c, FD_PHI] = phi
+        diag[c, FD_XI2] = xi2
+    for c in range(4):
+        fd = fd_buf[c]
         if ideal:
             u = _clamp(fd, icfg[IC_FD_MAX])
             for i in range(4):
@@ -349,18 +350,12 @@ def step_inner(kind, ideal, sensors, gains, cfg, state, extra, law, law_state, l
         else:
             u = inner_loop(c, fd, sensors, ig, icfg, gl_w, istate, hist, pos, scratch)
         u_out[c] = u
-        diag[c, FD_FD] = fd
-        diag[c, FD_S] = s
-        diag[c, FD_PHI] = phi
-        diag[c, FD_XI2] = xi2
         diag[c, FD_E] = scratch[0]
         diag[c, FD_U] = u
         diag[c, FD_XVREF] = scratch[1]
         diag[c, FD_TRIM] = scratch[2]
         diag[c, FD_KFF] = scratch[3]
         diag[c, FD_SPARE] = 0.0
-    p = pos[0]
-    pos[0] = p + 1 if p + 1 < hist.shape[1] else 0
     if kind == KIND_SINE_FD:
         extra[X_PHASE] += 2.0 * math.pi * extra[X_FREQ] * icfg[IC_H]
 

@@ -6,10 +6,20 @@ a > 0 is a derivative, a < 0 an integral of order -a, a = 0 the identity. Sample
 first one are zero (lower terminal at the first sample). The weights are computed once, with
 h^-a folded in (`gl_weights`), so the per-step work is one dot product with the error history.
 
-History layout (shared by the integral and the derivative of a corner): `hist (4, L)` is a ring
-buffer; the newest sample e_k sits at `hist[c, pos]`, e_{k-j} at `hist[c, (pos - j) mod L]`.
-`gl_pair` walks j = 0 .. L-1 (newest first) in two contiguous runs, no modulo, and sums in that
-order; the fixed-point twin must accumulate in the same order to round the same way.
+History layout (shared by the integral and the derivative of a corner): a shift register,
+`hist (4, L)`, newest first: hist[c, j] = e_{k-j}. `gl_step` shifts corner c's row by one sample,
+stores the new one at hist[c, 0] and, in the same pass, forms both dot products with the new
+window. (Until the tenth session this was a ring with a moving position; the kernels keep the
+`pos` argument, which now stays 0: the newest sample is at hist[c, pos] as before.)
+
+The pass is one loop with a fixed trip count L, so its summation order does not depend on the
+sample number. That order is left to LLVM (`fastmath` with only the `reassoc` and `contract`
+flags: vector partial sums and fused multiply-adds, no `nnan`/`ninf`/`arcp`), which vectorises
+it. Against the sequential newest-first sum (what the kernels did until the tenth session, kept
+in tests/test_fast_kernels.py as the reference) the result moves in its last bits: both are
+within gamma_L sum_j |w_j e_{k-j}| of the exact dot product (gamma_L = L u / (1 - L u),
+u = 2^-53: any summation order of L products, FMA or not), so they differ by at most twice that.
+The fixed-point twin's integer MAC is exact and has no order to match.
 """
 
 from __future__ import annotations
@@ -61,35 +71,36 @@ def podlubny_bound(order: float, max_abs: float, memory_s: float, t_s: float | N
     return 0.0
 
 
-@njit(cache=True)
-def gl_pair(gl_w, c, hist, pos):
-    """(D^-lambda e, D^eta e) of corner c from its ring buffer; newest sample at hist[c, pos]."""
-    n = hist.shape[1]
+#: The flags of the GL dot product (module docstring): reassociation and FMA contraction only.
+GL_FASTMATH = {"reassoc", "contract"}
+
+
+@njit(cache=True, fastmath=GL_FASTMATH)
+def gl_step(gl_w, c, hist, e):
+    """Push e as corner c's newest sample (hist[c, 0], the older ones one place on) and return
+    (D^-lambda e, D^eta e) over the new window: one pass, vectorised (module docstring)."""
+    wi = gl_w[c, OP_INTEGRAL]
+    wd = gl_w[c, OP_DERIVATIVE]
+    row = hist[c]
     acc_i = 0.0
     acc_d = 0.0
-    for j in range(pos + 1):
-        e = hist[c, pos - j]
-        acc_i += gl_w[c, OP_INTEGRAL, j] * e
-        acc_d += gl_w[c, OP_DERIVATIVE, j] * e
-    for j in range(pos + 1, n):
-        e = hist[c, pos - j + n]
-        acc_i += gl_w[c, OP_INTEGRAL, j] * e
-        acc_d += gl_w[c, OP_DERIVATIVE, j] * e
+    cur = e
+    for j in range(wi.shape[0]):
+        older = row[j]
+        row[j] = cur
+        acc_i += wi[j] * cur
+        acc_d += wd[j] * cur
+        cur = older
     return acc_i, acc_d
 
 
 @njit(cache=True)
-def _gl_series(signal, gl_w, hist, pos, out):
-    """Both operators of corner 0 over a whole signal, through the kernel's ring buffer."""
-    n = hist.shape[1]
-    p = pos[0]
+def _gl_series(signal, gl_w, hist, out):
+    """Both operators of corner 0 over a whole signal, through the kernel's history."""
     for k in range(signal.shape[0]):
-        hist[0, p] = signal[k]
-        a, b = gl_pair(gl_w, 0, hist, p)
+        a, b = gl_step(gl_w, 0, hist, signal[k])
         out[k, 0] = a
         out[k, 1] = b
-        p = p + 1 if p + 1 < n else 0
-    pos[0] = p
 
 
 def gl_series(signal, integral_order: float, derivative_order: float, memory_len: int, h_s: float) -> np.ndarray:
@@ -104,5 +115,5 @@ def gl_series(signal, integral_order: float, derivative_order: float, memory_len
     gl_w[0, OP_DERIVATIVE] = gl_weights(derivative_order, memory_len, h_s)
     hist = np.zeros((4, int(memory_len)))
     out = np.zeros((signal.shape[0], 2))
-    _gl_series(signal, gl_w, hist, np.zeros(1, dtype=np.int64), out)
+    _gl_series(signal, gl_w, hist, out)
     return out

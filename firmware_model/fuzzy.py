@@ -15,6 +15,15 @@ one membership >= exp(-((clip - 1) / w)^2) (exp(-4) at 1.5), so the normaliser n
 zero or by an underflowed sum, and for |x| beyond the clip xi is that of the grid edge. Inputs
 must be finite (the wrapper checks; the firmware sees integers).
 
+The kernels' form, `xi2_grid`: the centres are a uniform grid symmetric about 0 (spacing
+D = 0.5 = 2 w; the paper's +-pi/3, +-pi/6, 0 with width pi/12 on the axis scaled by 3/pi, the same
+grid), so for a = |x| the five grades are, up to one common factor that the normalisation
+cancels, t^i K_i with t = exp(-(2 D / w^2) a) = exp(-16 a) and K = (e^-16, e^-4, 1, e^-4, e^-16)
+(centre 2D first): one `exp` per input instead of five, q(x) = q(-x) exactly, and one division
+for the four inputs instead of four reciprocals. It rounds
+differently from the stage form: both are within a few hundred u (u = 2^-53) of the exact
+xi^T xi (tests/test_fast_kernels.py derives the bounds and checks them).
+
 `xi2_brute` is the literal 625-rule form (eq. 16 then xi^T xi), kept as the check and the
 benchmark baseline; `xi_vector` is the same in numpy for tests and plots.
 """
@@ -36,6 +45,15 @@ N_RULES = N_MF**N_INPUTS
 # 1/w is exactly 4, so (x - c) * _INV_W rounds exactly like (x - c) / w.
 _INV_W = 1.0 / MF_WIDTH
 _C0, _C1, _C2, _C3, _C4 = MF_CENTRES
+
+#: Grid spacing of the centres; `xi2_grid` needs them uniform and symmetric about 0.
+MF_SPACING = _C1 - _C0
+if any(c != (k - 2) * MF_SPACING for k, c in enumerate(MF_CENTRES)):
+    raise ImportError("fuzzy.xi2_grid needs centres -2D, -D, 0, D, 2D")
+#: t = exp(-GRID_RATE |x|) (16 for D = 0.5, w = 0.25: exact), and the grades' constant factors.
+GRID_RATE = 2.0 * MF_SPACING / (MF_WIDTH * MF_WIDTH)
+GRID_K1 = math.exp(-((MF_SPACING / MF_WIDTH) ** 2))  # e^-4: the centres one step from the nearest side
+GRID_K2 = math.exp(-((2.0 * MF_SPACING / MF_WIDTH) ** 2))  # e^-16: the outer centres
 
 
 @njit(cache=True, inline="always")
@@ -82,6 +100,33 @@ def xi2_factorised(x0, x1, x2, x3):
     q2 = sum_sq(normalise(memberships(x2)))
     q3 = sum_sq(normalise(memberships(x3)))
     return ((q0 * q1) * q2) * q3
+
+
+@njit(cache=True, inline="always")
+def grid_sums(x):
+    """(sum_k v_k, sum_k v_k^2) of one scaled, clipped input's grades v_k = t^i K_i (module
+    docstring): q(x) = sum_k nu_k^2 is their second over the square of the first."""
+    t = math.exp(-GRID_RATE * abs(x))
+    t2 = t * t
+    v1 = t * GRID_K1
+    v3 = t2 * v1
+    v4 = (t2 * t2) * GRID_K2
+    total = (((GRID_K2 + v1) + t2) + v3) + v4
+    squares = (((GRID_K2 * GRID_K2 + v1 * v1) + t2 * t2) + v3 * v3) + v4 * v4
+    return total, squares
+
+
+@njit(cache=True)
+def xi2_grid(x0, x1, x2, x3):
+    """xi^T xi as the kernels compute it: prod_i q(x_i) with one division for the four inputs,
+    ((Q0 Q1)(Q2 Q3)) / ((S0 S1)(S2 S3))^2 (each S_i >= e^-16, the grade of the nearest centre at
+    the clip: no underflow)."""
+    s0, q0 = grid_sums(x0)
+    s1, q1 = grid_sums(x1)
+    s2, q2 = grid_sums(x2)
+    s3, q3 = grid_sums(x3)
+    den = (s0 * s1) * (s2 * s3)
+    return ((q0 * q1) * (q2 * q3)) / (den * den)
 
 
 @njit(cache=True)

@@ -7,14 +7,17 @@ and the exact expression order; the fixed-point twin mirrors them one for one):
  1. input scaling     x_i = clip(signal_i / scale_i, +-clip)            (fuzzy.scale_clip)
  2. memberships       m_ik = exp(-((x_i - c_k) / w)^2)                   (fuzzy.memberships)
  3. normalisation     nu_ik = m_ik / sum_k m_ik                          (fuzzy.normalise)
- 4. xi^T xi           xi2 = prod_i sum_k nu_ik^2                         (fuzzy.xi2_factorised)
+ 4. xi^T xi           xi2 = prod_i sum_k nu_ik^2: stages 2-4 by one exp per input on the
+                      uniform grid of centres (fuzzy.xi2_grid; fuzzy.xi2_factorised is the
+                      stage-by-stage form the fixed-point twin mirrors)
  5. surface           s = Zj' + c Zj                                     (surface)
  6. adaptive law      Fd uses phi_hat[k]; then
                       phi_hat[k+1] = phi_hat[k] + h ((gamma/2) s^2 xi2 - 2 mu phi_hat[k])
  7. Fd                AFSMC: Msj (-0.5 s phi_hat[k] xi2 - c Zj' - mu s)  (fd_afsmc)
                       SMC:   Msj (-c Zj' - K sat(s / Phi))               (fd_smc)
- 8. force error       e = (Fd - Fj) / Fref, pushed into the corner's ring buffer
- 9. GL operators      D^-lambda e, D^eta e over the last L samples       (fractional.gl_pair)
+ 8. force error       e = (Fd - Fj) / Fref
+ 9. GL operators      e pushed into the corner's history, D^-lambda e and D^eta e over the
+                      last L samples in the same pass                   (fractional.gl_step)
 10. FOPID             u = Kp e + clamp(Ki D^-lambda e, +-Iclamp) + Kd D^eta e
 11. saturation        |u| <= u_max
 
@@ -40,7 +43,7 @@ from .config import (
     ControllerConfig,
 )
 from afsmc_common import ConfigError
-from .fractional import OP_DERIVATIVE, OP_INTEGRAL, gl_pair, gl_weights
+from .fractional import OP_DERIVATIVE, OP_INTEGRAL, gl_step, gl_weights
 from .gains import (
     CORNER_NAMES,
     G_C,
@@ -146,13 +149,14 @@ def step_kernel(kind, sensors, gains, cfg, gl_w, state, hist, pos, u_out, diag):
             for d in range(diag.shape[1]):
                 diag[c, d] = 0.0
         return
-    p = pos[0]
-    n_mem = hist.shape[1]
     h = cfg[C_H]
     msj = cfg[C_MSJ]
     inv_fref = cfg[C_INV_FREF]
     u_max = cfg[C_UMAX]
     i_clamp = cfg[C_ICLAMP]
+    # Two passes over the corners, the same operations per corner as one: the four corners' outer
+    # laws are independent chains (the fuzzy basis, a division, the adaptive law) that the CPU
+    # overlaps when they are not separated by the GL loops.
     for c in range(4):
         z = sensors[c, S_Z]
         zd = sensors[c, S_ZD]
@@ -171,31 +175,31 @@ def step_kernel(kind, sensors, gains, cfg, gl_w, state, hist, pos, u_out, diag):
             if kind == KIND_AFSMC_BRUTE:
                 xi2 = fuzzy.xi2_brute(x0, x1, x2, x3)
             else:
-                xi2 = fuzzy.xi2_factorised(x0, x1, x2, x3)
+                xi2 = fuzzy.xi2_grid(x0, x1, x2, x3)
             mu = gains[c, G_MU]
             phi = state[c, ST_PHI]
             fd = fd_afsmc(s, zd, phi, xi2, slope, mu, msj)
             state[c, ST_PHI] = adapt_phi(phi, s, xi2, gains[c, G_GAMMA], mu, h)
         e = (fd - sensors[c, S_F]) * inv_fref
-        hist[c, p] = e
-        d_int, d_der = gl_pair(gl_w, c, hist, p)
+        diag[c, D_FD] = fd
+        diag[c, D_S] = s
+        diag[c, D_PHI] = phi
+        diag[c, D_XI2] = xi2
+        diag[c, D_E] = e
+    for c in range(4):
+        e = diag[c, D_E]
+        d_int, d_der = gl_step(gl_w, c, hist, e)
         up = gains[c, G_KP] * e
         ui = clamp(gains[c, G_KI] * d_int, i_clamp)
         ud = gains[c, G_KD] * d_der
         u_unsat = (up + ui) + ud
         u = clamp(u_unsat, u_max)
         u_out[c] = u
-        diag[c, D_FD] = fd
-        diag[c, D_S] = s
-        diag[c, D_PHI] = phi
-        diag[c, D_XI2] = xi2
-        diag[c, D_E] = e
         diag[c, D_U] = u
         diag[c, D_U_UNSAT] = u_unsat
         diag[c, D_UP] = up
         diag[c, D_UI] = ui
         diag[c, D_UD] = ud
-    pos[0] = p + 1 if p + 1 < n_mem else 0
 
 
 def gl_weight_table(gains_array: np.ndarray, memory_len: int, h_s: float) -> np.ndarray:
