@@ -125,10 +125,19 @@ def compare_roots(baseline: Path, n_steps: int, repeats: int, rounds: int) -> di
     """step_times in subprocesses, alternating this checkout and `baseline` (module docstring)."""
     from bench.perf import child_env, load
 
+    import tempfile
+
     this = Path(__file__).resolve().parents[1]
-    code = ("import importlib.util, json, sys; spec = importlib.util.spec_from_file_location('bench_controller_ab', "
-            f"{str(Path(__file__).resolve())!r}); m = importlib.util.module_from_spec(spec); "
-            "sys.modules['bench_controller_ab'] = m; spec.loader.exec_module(m); "
+    # This file, copied under its own module name and path: numba caches its drivers per source
+    # path, so the copy's cache entries (compiled against each root's firmware_model, in each
+    # root's cache folder) never mix with this module's.
+    folder = Path(tempfile.gettempdir()) / "afsmc_bench_controller_ab"
+    folder.mkdir(exist_ok=True)
+    copy = folder / "bench_controller_ab.py"
+    text = Path(__file__).read_text()
+    if not copy.is_file() or copy.read_text() != text:
+        copy.write_text(text)
+    code = (f"import json, sys; sys.path.insert(0, {str(folder)!r}); import bench_controller_ab as m; "
             f"print(json.dumps(m.step_times({n_steps}, {repeats})))")
     runs: dict = {"this": [], "baseline": []}
     for _ in range(rounds):

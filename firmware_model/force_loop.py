@@ -84,7 +84,7 @@ IS_DVMS = 6  # running mean of dv^2 (the adaptation's normaliser), m^2/s^2
 N_ISTATE = 7
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def inner_loop(c, fd_n, sensors, ig, icfg, gl_w, istate, hist, pos, out):
     """Corner c: valve command (V) for demand fd_n from the sensor row sensors[c] (N_INNER_SENSORS).
 
@@ -285,7 +285,7 @@ DIAG_COLUMNS = {"fd_n": FD_FD, "s_mps": FD_S, "phi_hat": FD_PHI, "xi2": FD_XI2, 
                 "u_v": FD_U, "xv_ref_m": FD_XVREF, "u_trim": FD_TRIM, "kff": FD_KFF}
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def outer_fd(kind, c, sensors, gains, cfg, state, extra, law):
     """The outer law's desired force at corner c (updates the AFSMC's phi_hat). Returns (fd, s, phi, xi2)."""
     z = sensors[c, S_Z]
