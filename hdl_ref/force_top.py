@@ -182,6 +182,19 @@ MUL_WB_REG = 1
 MUL_GENERIC = 1
 #: gauss_mu's PIPE_AD: |x - c| registered before the |x - c| inv_w product (+1 cycle of its latency)
 GAUSS_PIPE_AD = 1
+#: the per-corner state words (fd_c, fd_p, dv, xv_ref, kff, dvms, started) and phi_hat as 4-deep shift
+#: registers advanced at the hand-over (the running corner's word always in entry 3; between updates
+#: entry 3 - c holds corner c), and the inner corner's sensor slice a register taken from the outer
+#: corner's at the hand-over (the inner loop runs the previous body's outer corner): no 4-way read
+#: multiplexers on ~370 bits of state and sensors
+ROTATE_CORNERS = True
+#: results that only products read, each written by a pipelined unit (the outer law's 20 memberships mu
+#: and 20 nu = mu r, and the xi / t / sx / ff products that lengthen no chain), kept in one block RAM
+#: (``operand_store``) instead of registers: each is one source of the multiplier's operand multiplexers
+#: less (the store's output is one source); read two cycles ahead (address, then the RAM's output
+#: register), so a product reading one waits STORE_EXTRA cycles more than on a register
+OPERAND_STORE = True
+STORE_EXTRA = 2
 OCCUPANCY = {"mul": 1, "gauss": 1, "sqrt": SQRT_WB, **{r[0]: recip_wb(r[0]) for r in RECIPS.values()}}
 
 
@@ -237,7 +250,7 @@ def program(ft, table: FormatTable | None = None) -> fpg.ForceProgram:
         m.src[n] = (expr, fm)
     for s, fmt in fpg.STATE_INPUTS.items():
         m.src[s] = (f"{s}_cur", table[fmt])
-    m.src["fs_started"] = ("started[ci]", None)
+    m.src["fs_started"] = ("started[3]" if ROTATE_CORNERS else "started[ci]", None)
     m.src["phi"] = ("phi_cur", table["phi"])
     m.src["fd_hand"] = ("r_fd_hand", table["fd"])
     for o in outer:
@@ -395,14 +408,45 @@ def fold_accumulations(m: fpg.ForceProgram) -> None:
     _drop_ops(m, drop)
 
 
+def operand_store(p: fpg.ForceProgram, T: int) -> list:
+    """The operand store's registers (address order) for program p, whose body is T cycles on registers:
+    results of a gauss or (ungated) product op whose every reader is a product, taken in program order
+    while the body stays T cycles with each read STORE_EXTRA cycles later (the scheduler decides) and
+    no product reads two of them (one read port) and no two are written in one state (one write port)."""
+    if not OPERAND_STORE:
+        return []
+    readers, _ = _readers(p)
+    cand = [o.dst for o in p.ops if o.kind in ("gauss", "mul") and o.dst and "when" not in o.extra
+            and "post" not in o.extra and readers.get(o.dst) and all(r.kind == "mul" for r in readers[o.dst])]
+    muls = [o for o in p.ops if o.kind == "mul"]
+    chosen = set()
+    for d in cand:
+        trial = chosen | {d}
+        if any(len({s_ for s_ in o.srcs if s_ in trial}) > 1 for o in muls):
+            continue
+        if _schedule(p, trial) == T and len({o.t + lat(o) - 1 for o in p.ops if o.dst in trial}) == len(trial):
+            chosen = trial  # (the body as long, one write per state: a unit's result is written lat - 1 after its issue)
+    _schedule(p, set())  # (the caller schedules again with the chosen store)
+    return [d for d in cand if d in chosen]
+
+
+def _schedule(p: fpg.ForceProgram, stored) -> int:
+    """top.list_schedule of the body on the shared units, products reading a stored register later."""
+    extra = lambda pr, o: STORE_EXTRA if (o.kind == "mul" and pr.dst in stored) else 0  # noqa: E731
+    return top.list_schedule(p.ops, lat, unit, OCCUPANCY, edge_extra=extra)
+
+
 class _ForceEmitter(top.Emitter):
     """afsmc_top's emitter (its datapath code and hooks) for the pipelined force-family body."""
 
     MUL_WB_REG = MUL_WB_REG
     GAUSS_PIPE_AD = GAUSS_PIPE_AD
 
-    def __init__(self, table, ft, prog, T, items):
+    def __init__(self, table, ft, prog, T, items, store=()):
         super().__init__(table, ft.outer, prog, None, T, 0)
+        self.store = list(store)
+        self.stored = frozenset(store)
+        self.store_writes = []
         self.fft, self.p, self.T, self.items = ft, prog, T, items
         self.alu_kinds = ALU_KINDS
         self.sat_terms = {p: [] for p in SAT_ORDER}
@@ -523,6 +567,68 @@ class _ForceEmitter(top.Emitter):
         for n in sorted({f.name for _, _, f in self.gp_ops}):  # each result format's view (its destinations' width)
             w(f"    wire [{bits(n)}-1:0] gp_y_{n} = gp_y[{bits(n)}-1:0];")
 
+    def operand_store_decl(self):
+        """The operand store's read side (OPERAND_STORE): each stored register's operand expression is
+        the store's output viewed in its format."""
+        w, p = self.w, self.p
+        p.src = dict(p.src)
+        fmts = {p.src[d][1].name: p.src[d][1] for d in self.store}
+        self.store_w = max(f.total_bits for f in fmts.values())
+        self.store_aw = max(1, (len(self.store) - 1).bit_length())
+        w(f"    // ---- the operand store (OPERAND_STORE): {len(self.store)} results that only products read, in one block RAM,")
+        w(f"    // address = {{{', '.join(self.store)}}} in order; read {STORE_EXTRA} cycles before the issue (address, output register)")
+        w(f"    reg [{self.store_w - 1}:0] os_rd, os_q;")
+        for n in sorted(fmts):
+            w(f"    wire [{bits(n)}-1:0] os_rd_{n} = os_rd[{bits(n)}-1:0];")
+        for d in self.store:
+            p.src[d] = (f"os_rd_{p.src[d][1].name}", p.src[d][1])
+
+    def store_write(self, state, dst, val):
+        self.store_writes.append((state, dst, val))
+
+    def operand_store_ports(self):
+        """Its write port (one write per state: the unit result as the register would take it) and read
+        port (the address decoded two states before the reading product's issue)."""
+        w, W, A = self.w, self.store_w, self.store_aw
+        addr = {d: j for j, d in enumerate(self.store)}
+        ws = {}
+        for s_, d, val in self.store_writes:
+            assert s_ not in ws, ("one operand-store write per state", s_, d, ws.get(s_))
+            ws[s_] = (d, val)
+        assert sorted(d for d, _ in ws.values()) == sorted(self.store), "each stored register written once per body"
+        rd = {}
+        for o in self.p.ops:
+            if o.kind != "mul":
+                continue
+            ss = {s_ for s_ in o.srcs if s_ in addr}
+            if not ss:
+                continue
+            d, = ss
+            wt = next(s_ for s_, (dd, _) in ws.items() if dd == d)
+            # the address is sampled at the end of state t - STORE_EXTRA: after the write's edge (end of wt)
+            assert o.t - STORE_EXTRA > wt and o.t - STORE_EXTRA not in rd, (o.dst, o.t, d, wt)
+            rd[o.t - STORE_EXTRA] = d
+        w(f"    (* ram_style = \"block\", no_rw_check *) reg [{W - 1}:0] os_ram [0:{(1 << A) - 1}];")
+        w(f"    reg os_we;\n    reg [{A - 1}:0] os_wa, os_ra;\n    reg [{W - 1}:0] os_wd;")
+        w("    always @* begin")
+        w(f"        os_we = 1'b0; os_wa = {A}'d0; os_wd = {W}'d0; os_ra = {A}'d0;")
+        w("        if (body) case (st)")
+        for s_ in sorted(ws):
+            d, val = ws[s_]
+            wd = self.p.src[d][1].total_bits
+            v = val if wd == W else f"{{{W - wd}'d0, {val}}}"
+            w(f"            9'd{s_}: begin os_we = 1'b1; os_wa = {A}'d{addr[d]}; os_wd = {v}; end")
+        w("            default: ;\n        endcase")
+        w("        if (body) case (st)")
+        for s_ in sorted(rd):
+            w(f"            9'd{s_}: os_ra = {A}'d{addr[rd[s_]]};")
+        w("            default: ;\n        endcase")
+        w("    end")
+        w("    always @(posedge clk) begin")
+        w("        if (os_we) os_ram[os_wa] <= os_wd;")
+        w("        os_q <= os_ram[os_ra];\n        os_rd <= os_q;")
+        w("    end")
+
     def mul_operands(self):
         """The multiplier's operand registers loaded from one-hot selects decoded a cycle ahead (one
         per distinct operand expression): with ma / mb decoded from the state counter, st ->
@@ -583,11 +689,20 @@ class _ForceEmitter(top.Emitter):
         w = self.seq.append
         w(f"        if (st == 9'd{self.T}) begin  // hand-over: the inner corner's state and command, the outer's phi_hat and Fd")
         w("            if (iv) begin")
-        for s, col in STATE_OUT:
-            w(f"                {s}_m[ci] <= r_{col};")
-        w("                started[ci] <= 1'b1; u_m[ci] <= r_u;")
+        if ROTATE_CORNERS:  # each per-corner word a 4-deep shift register: the next corner's word moves to [3]
+            for s, col in STATE_OUT:
+                w(f"                {s}_m[0] <= r_{col}; {s}_m[1] <= {s}_m[0]; {s}_m[2] <= {s}_m[1]; {s}_m[3] <= {s}_m[2];")
+            w("                started <= {started[2:0], 1'b1}; u_m[ci] <= r_u;")
+        else:
+            for s, col in STATE_OUT:
+                w(f"                {s}_m[ci] <= r_{col};")
+            w("                started[ci] <= 1'b1; u_m[ci] <= r_u;")
         w("            end")
-        w("            if (ov) phi_m[co] <= r_o_phn;")
+        if ROTATE_CORNERS:
+            w("            if (ov) begin phi_m[0] <= r_o_phn; phi_m[1] <= phi_m[0]; phi_m[2] <= phi_m[1]; phi_m[3] <= phi_m[2]; end")
+            w("            sin_i <= sin_o;  // the outer corner's sensors are the next body's inner corner's")
+        else:
+            w("            if (ov) phi_m[co] <= r_o_phn;")
         w("            r_fd_hand <= r_o_fd;")
         for a in self.accs:  # fold_accumulations: each sum starts from 0 in the next body
             w(f"            r_{a} <= 0;")
@@ -665,7 +780,10 @@ class _ForceEmitter(top.Emitter):
                 w(f"    wire [{bits(fm.name)}-1:0] k_{n} = m_{n}[co];")
         w(f"    reg [4*{sin_w}-1:0] sin_r;")
         w(f"    wire [{sin_w - 1}:0] sin_o = sin_r[co*{sin_w} +: {sin_w}];")
-        w(f"    wire [{sin_w - 1}:0] sin_i = sin_r[ci*{sin_w} +: {sin_w}];")
+        if ROTATE_CORNERS:  # the inner corner (it - 1) is the previous body's outer corner: its slice kept
+            w(f"    reg [{sin_w - 1}:0] sin_i;\n    initial sin_i = {sin_w}'d0;")
+        else:
+            w(f"    wire [{sin_w - 1}:0] sin_i = sin_r[ci*{sin_w} +: {sin_w}];")
         off = 0
         for c in fpg.SFULL_COLS:
             wd = t[c].total_bits
@@ -679,15 +797,18 @@ class _ForceEmitter(top.Emitter):
             self.sin_layout.append((c, off, t[c].total_bits))
             off += t[c].total_bits
         # state
-        w(f"    reg [{bits('phi')}-1:0] phi_m [0:3];\n    wire [FMT_PHI_BITS-1:0] phi_cur = phi_m[co];")
-        w("    assign phi = {phi_m[3], phi_m[2], phi_m[1], phi_m[0]};")
+        # ROTATE_CORNERS: entry 3 - c holds corner c between updates, entry 3 the running corner's
+        slot = (lambda c: 3 - c) if ROTATE_CORNERS else (lambda c: c)  # noqa: E731
+        cur_o, cur_i = ("3", "3") if ROTATE_CORNERS else ("co", "ci")
+        w(f"    reg [{bits('phi')}-1:0] phi_m [0:3];\n    wire [FMT_PHI_BITS-1:0] phi_cur = phi_m[{cur_o}];")
+        w(f"    assign phi = {{phi_m[{slot(3)}], phi_m[{slot(2)}], phi_m[{slot(1)}], phi_m[{slot(0)}]}};")
         for s, _ in STATE_OUT:
             fm = fpg.STATE_INPUTS[s]
-            w(f"    reg [{bits(fm)}-1:0] {s}_m [0:3];\n    wire [{bits(fm)}-1:0] {s}_cur = {s}_m[ci];")
+            w(f"    reg [{bits(fm)}-1:0] {s}_m [0:3];\n    wire [{bits(fm)}-1:0] {s}_cur = {s}_m[{cur_i}];")
         w("    reg [3:0] started;")
         w(f"    reg [{bits('u')}-1:0] u_m [0:3];\n    assign u = {{u_m[3], u_m[2], u_m[1], u_m[0]}};")
         w(f"    reg [{bits('fd')}-1:0] r_fd_hand;  // the outer law's Fd of the corner whose inner loop runs next")
-        srow = lambda c: "{" + ", ".join([f"started[{c}]"] + [f"{s}_m[{c}]" for s, _ in reversed(STATE_OUT)]) + "}"  # noqa: E731
+        srow = lambda c: "{" + ", ".join([f"started[{slot(c)}]"] + [f"{s}_m[{slot(c)}]" for s, _ in reversed(STATE_OUT)]) + "}"  # noqa: E731
         w(f"    assign state = {{{', '.join(srow(c) for c in (3, 2, 1, 0))}}};")
         w("    integer ci0;\n    initial begin\n        for (ci0 = 0; ci0 < 4; ci0 = ci0 + 1) begin")
         w("            phi_m[ci0] = {FMT_PHI_BITS{1'b0}}; u_m[ci0] = {FMT_U_BITS{1'b0}};")
@@ -704,7 +825,11 @@ class _ForceEmitter(top.Emitter):
         self.mul_ops = []
         if MUL_GENERIC:
             self.product_resize()
+        if self.store:
+            self.operand_store_decl()
         self.datapath(self.p, "body")
+        if self.store:
+            self.operand_store_ports()
         if self.accs:  # (rst clears them too)
             w("    initial begin " + " ".join(f"r_{a} = 0;" for a in self.accs) + " end")
         self.mul_operands()
@@ -880,7 +1005,8 @@ def design(ft=None, files: dict | None = None) -> ForceTopDesign:
     ft = default_tables() if ft is None else ft
     table = ft.table
     p = program(ft)
-    T = top.list_schedule(p.ops, lat, unit, OCCUPANCY)
+    store = operand_store(p, _schedule(p, set()))
+    T = _schedule(p, set(store))
     # fold_accumulations: each sum's terms written in the model's order (pipelined units: written in
     # issue order), the last one (which produces the sum for its readers) after the others
     accs = {}
@@ -901,7 +1027,7 @@ def design(ft=None, files: dict | None = None) -> ForceTopDesign:
                 or (inner is not None and f"ki_{inner}" in exprs))
 
     keep = {n: v for n, v in items.items() if reads(n)}
-    em = _ForceEmitter(table, ft, p, T, keep)
+    em = _ForceEmitter(table, ft, p, T, keep, store)
     em.files = files
     text = em.run()
     gl_t = next(o.t for o in p.ops if o.kind == "gl")

@@ -220,13 +220,15 @@ def op_deps(o: Op) -> tuple:
     return tuple(s for s in (*o.srcs, o.extra.get("when")) if s is not None)
 
 
-def list_schedule(ops, lat, unit, occupancy: dict, earliest=None) -> int:
+def list_schedule(ops, lat, unit, occupancy: dict, earliest=None, edge_extra=None) -> int:
     """ASAP list scheduling, longest remaining path first. ``lat(o)``: cycles from issue to the
     result in its register; ``unit(o)``: the shared unit it issues on (None: its own ALU);
     ``occupancy[unit]``: 1 = pipelined (one issue per cycle, any free cycle), n > 1 = an FSM busy n
     cycles from its issue (issues in scheduling order); ``earliest(o)``: a lower bound of its issue.
     ``o.extra["after"]`` (an earlier op's result name): o issues at least one cycle after that op
     (an issue order, not a data dependency: hdl_ref.force_top's accumulations).
+    ``edge_extra(p, o)``: cycles more than ``lat(p)`` before o may issue on p's result (a result that
+    o reads from a synchronous memory rather than a register: hdl_ref.force_top's operand stores).
     Sets every ``o.t``; returns the program length (every result written)."""
     prod = {d: o for o in ops for d in op_outputs(o)}
     lat_of = {o.id: lat(o) for o in ops}
@@ -238,9 +240,11 @@ def list_schedule(ops, lat, unit, occupancy: dict, earliest=None) -> int:
                 succ[prod[s].id].append(o.id)
         if "after" in o.extra:
             later[prod[o.extra["after"]].id].append(o.id)
+    extra = edge_extra or (lambda p_, o_: 0)
+    by_id = {o.id: o for o in ops}
     prio = {}
     for o in reversed(ops):
-        prio[o.id] = max(lat_of[o.id] + max((prio[s] for s in succ[o.id]), default=0),
+        prio[o.id] = max(lat_of[o.id] + max((extra(o, by_id[s]) + prio[s] for s in succ[o.id]), default=0),
                          1 + max((prio[s] for s in later[o.id]), default=-1))
     ready = {}
     busy = {u: set() for u, n in occupancy.items() if n == 1}
@@ -252,7 +256,7 @@ def list_schedule(ops, lat, unit, occupancy: dict, earliest=None) -> int:
                 and ("after" not in o.extra or prod[o.extra["after"]].id in done)]
         cand.sort(key=lambda o: -prio[o.id])
         o = cand[0]
-        t = max([ready[s] for s in op_deps(o) if s in prod] + [earliest(o) if earliest else 0]
+        t = max([ready[s] + extra(prod[s], o) for s in op_deps(o) if s in prod] + [earliest(o) if earliest else 0]
                 + ([prod[o.extra["after"]].t + 1] if "after" in o.extra else []))
         u = unit(o)
         if u in busy:
@@ -492,6 +496,13 @@ class Emitter:
         w("    end endgenerate")
 
     # ---- hooks (hdl_ref.force_top's emitter overrides them) ----
+    #: registers kept outside the register set (hdl_ref.force_top's operand store): datapath declares
+    #: and writes no ``r_<name>`` for them and hands each write to ``store_write``
+    stored = frozenset()
+
+    def store_write(self, state: int, dst: str, val: str) -> None:
+        raise NotImplementedError
+
     def alu(self, o: Op, srcs, v, p: Program):
         """(lines, checked-overflow wire, saturation expression) of one combinational op."""
         return alu_op(o, srcs, v)
@@ -576,6 +587,8 @@ class Emitter:
         comb = {}       # state -> list of blocking statements (gauss / recip inputs)
         for o in p.ops:
             for d in op_outputs(o):
+                if d in self.stored:
+                    continue
                 fm = p.src[d][1]
                 w(f"    reg [{bits(fm.name)}-1:0] r_{d};" if fm is not None else f"    reg r_{d};")
         for o in p.ops:
@@ -613,7 +626,10 @@ class Emitter:
             for stmt in issue.get(s, []):
                 w(f"            {stmt}")
             for dst, val in writes.get(s, []):
-                w(f"            r_{dst} <= {val};")
+                if dst in self.stored:
+                    self.store_write(s, dst, val)
+                else:
+                    w(f"            r_{dst} <= {val};")
                 for stmt in self.on_write(dst, val, dbg_of):
                     w(f"            {stmt}")
             w("        end")

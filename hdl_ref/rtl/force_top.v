@@ -248,7 +248,8 @@ module force_top #(
     wire [FMT_EQ_K_END_BITS-1:0] ki_eq_k_end = m_il_eq_k_end[ci];
     reg [4*154-1:0] sin_r;
     wire [153:0] sin_o = sin_r[co*154 +: 154];
-    wire [153:0] sin_i = sin_r[ci*154 +: 154];
+    reg [153:0] sin_i;
+    initial sin_i = 154'd0;
     wire [FMT_Z_IN_BITS-1:0] o_z_in = sin_o[0 +: 22];
     wire [FMT_Z_IN_BITS-1:0] i_z_in = sin_i[0 +: 22];
     wire [FMT_ZD_IN_BITS-1:0] o_zd_in = sin_o[22 +: 22];
@@ -262,25 +263,25 @@ module force_top #(
     wire [FMT_PL_IN_BITS-1:0] i_pl_in = sin_i[108 +: 24];
     wire [FMT_XV_IN_BITS-1:0] i_xv_in = sin_i[132 +: 22];
     reg [FMT_PHI_BITS-1:0] phi_m [0:3];
-    wire [FMT_PHI_BITS-1:0] phi_cur = phi_m[co];
-    assign phi = {phi_m[3], phi_m[2], phi_m[1], phi_m[0]};
+    wire [FMT_PHI_BITS-1:0] phi_cur = phi_m[3];
+    assign phi = {phi_m[0], phi_m[1], phi_m[2], phi_m[3]};
     reg [FMT_FD_C_BITS-1:0] fs_fdr_m [0:3];
-    wire [FMT_FD_C_BITS-1:0] fs_fdr_cur = fs_fdr_m[ci];
+    wire [FMT_FD_C_BITS-1:0] fs_fdr_cur = fs_fdr_m[3];
     reg [FMT_FD_P_BITS-1:0] fs_fdp_m [0:3];
-    wire [FMT_FD_P_BITS-1:0] fs_fdp_cur = fs_fdp_m[ci];
+    wire [FMT_FD_P_BITS-1:0] fs_fdp_cur = fs_fdp_m[3];
     reg [FMT_DV_BITS-1:0] fs_dv_m [0:3];
-    wire [FMT_DV_BITS-1:0] fs_dv_cur = fs_dv_m[ci];
+    wire [FMT_DV_BITS-1:0] fs_dv_cur = fs_dv_m[3];
     reg [FMT_XV_REF_BITS-1:0] fs_xvr_m [0:3];
-    wire [FMT_XV_REF_BITS-1:0] fs_xvr_cur = fs_xvr_m[ci];
+    wire [FMT_XV_REF_BITS-1:0] fs_xvr_cur = fs_xvr_m[3];
     reg [FMT_KFF_BITS-1:0] fs_kff_m [0:3];
-    wire [FMT_KFF_BITS-1:0] fs_kff_cur = fs_kff_m[ci];
+    wire [FMT_KFF_BITS-1:0] fs_kff_cur = fs_kff_m[3];
     reg [FMT_DVMS_BITS-1:0] fs_dvms_m [0:3];
-    wire [FMT_DVMS_BITS-1:0] fs_dvms_cur = fs_dvms_m[ci];
+    wire [FMT_DVMS_BITS-1:0] fs_dvms_cur = fs_dvms_m[3];
     reg [3:0] started;
     reg [FMT_U_BITS-1:0] u_m [0:3];
     assign u = {u_m[3], u_m[2], u_m[1], u_m[0]};
     reg [FMT_FD_BITS-1:0] r_fd_hand;  // the outer law's Fd of the corner whose inner loop runs next
-    assign state = {{started[3], fs_dvms_m[3], fs_kff_m[3], fs_xvr_m[3], fs_dv_m[3], fs_fdp_m[3], fs_fdr_m[3]}, {started[2], fs_dvms_m[2], fs_kff_m[2], fs_xvr_m[2], fs_dv_m[2], fs_fdp_m[2], fs_fdr_m[2]}, {started[1], fs_dvms_m[1], fs_kff_m[1], fs_xvr_m[1], fs_dv_m[1], fs_fdp_m[1], fs_fdr_m[1]}, {started[0], fs_dvms_m[0], fs_kff_m[0], fs_xvr_m[0], fs_dv_m[0], fs_fdp_m[0], fs_fdr_m[0]}};
+    assign state = {{started[0], fs_dvms_m[0], fs_kff_m[0], fs_xvr_m[0], fs_dv_m[0], fs_fdp_m[0], fs_fdr_m[0]}, {started[1], fs_dvms_m[1], fs_kff_m[1], fs_xvr_m[1], fs_dv_m[1], fs_fdp_m[1], fs_fdr_m[1]}, {started[2], fs_dvms_m[2], fs_kff_m[2], fs_xvr_m[2], fs_dv_m[2], fs_fdp_m[2], fs_fdr_m[2]}, {started[3], fs_dvms_m[3], fs_kff_m[3], fs_xvr_m[3], fs_dv_m[3], fs_fdp_m[3], fs_fdr_m[3]}};
     integer ci0;
     initial begin
         for (ci0 = 0; ci0 < 4; ci0 = ci0 + 1) begin
@@ -953,29 +954,29 @@ module force_top #(
         gp_rom[4] = 36'hbe0000002;  // e_acc: shift -4
         gp_rom[5] = 36'h7ffffff18;  // x_wide: shift 18
         gp_rom[6] = 36'h9f8000006;  // eq_stop: shift 0
-        gp_rom[7] = 36'hbff000006;  // pdv: shift 0
+        gp_rom[7] = 36'h7ffffff18;  // x_wide: shift 18
         gp_rom[8] = 36'h1fffffff5;  // eq_fade_w: shift 15
         gp_rom[9] = 36'h1fffffff4;  // eq_fade_w: shift 14
-        gp_rom[10] = 36'h7ffffff18;  // x_wide: shift 18
+        gp_rom[10] = 36'hbff000006;  // pdv: shift 0
         gp_rom[11] = 36'h7ffffff18;  // x_wide: shift 18
-        gp_rom[12] = 36'hbfffffc18;  // pl_n: shift 18
-        gp_rom[13] = 36'hbfffff016;  // ff: shift 16
-        gp_rom[14] = 36'h7ffffff18;  // x_wide: shift 18
-        gp_rom[15] = 36'h9ff000006;  // dv2: shift 0
-        gp_rom[16] = 36'h7f8000006;  // s_acc: shift 0
+        gp_rom[12] = 36'h7ffffff18;  // x_wide: shift 18
+        gp_rom[13] = 36'hbfffffc18;  // pl_n: shift 18
+        gp_rom[14] = 36'h9ff000006;  // dv2: shift 0
+        gp_rom[15] = 36'h7f8000006;  // s_acc: shift 0
+        gp_rom[16] = 36'hbfffff016;  // ff: shift 16
         gp_rom[17] = 36'h9fffffff6;  // eq_fade: shift 16
         gp_rom[18] = 36'h7f8000006;  // s_acc: shift 0
         gp_rom[19] = 36'h600000000;  // fd_acc: shift -6
         gp_rom[20] = 36'h7e0000006;  // phi_leak: shift 0
+        gp_rom[21] = 36'hbc0000005;  // dms_inc: shift -1
         gp_rom[22] = 36'hbc0000006;  // eq_acc: shift 0
-        gp_rom[23] = 36'hbc0000005;  // dms_inc: shift -1
         gp_rom[27] = 36'h600000005;  // fd_acc: shift -1
         gp_rom[28] = 36'h7fffff017;  // t1: shift 17
         gp_rom[29] = 36'h5fffff017;  // s2: shift 17
         gp_rom[35] = 36'hbe0000006;  // e_acc: shift 0
         gp_rom[37] = 36'hbf8000006;  // pdf: shift 0
         gp_rom[42] = 36'hbffe00006;  // up_t: shift 0
-        gp_rom[43] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[43] = 36'hbffe00006;  // ed: shift 0
         gp_rom[44] = 36'hbf800000b;  // r_term: shift 5
         gp_rom[45] = 36'hbf800000b;  // r_term: shift 5
         gp_rom[46] = 36'hbf8000009;  // r_term: shift 3
@@ -985,57 +986,57 @@ module force_top #(
         gp_rom[50] = 36'hbe0000006;  // ud_t: shift 0
         gp_rom[51] = 36'h5fffffff8;  // nu: shift 18
         gp_rom[52] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[53] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[53] = 36'h5fffffff8;  // nu: shift 18
         gp_rom[54] = 36'h5ffc00006;  // nu_sq: shift 0
         gp_rom[55] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[56] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[57] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[58] = 36'hbffe00006;  // ed: shift 0
+        gp_rom[58] = 36'h5ffc00006;  // nu_sq: shift 0
         gp_rom[59] = 36'hbf800000a;  // r_term: shift 4
         gp_rom[60] = 36'hbf8000008;  // r_term: shift 2
         gp_rom[61] = 36'hbf8000017;  // r_term: shift 17
-        gp_rom[62] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[63] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[62] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[63] = 36'h5ffc00006;  // nu_sq: shift 0
         gp_rom[64] = 36'h5fffffff8;  // nu: shift 18
         gp_rom[65] = 36'h5fffffff8;  // nu: shift 18
         gp_rom[66] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[67] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[68] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[69] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[70] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[67] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[68] = 36'h5fffffff8;  // nu: shift 18
         gp_rom[71] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[77] = 36'h5fffffff6;  // xi2p: shift 16
-        gp_rom[78] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[79] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[80] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[81] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[72] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[73] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[74] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[75] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[81] = 36'h5fffffff6;  // xi2p: shift 16
         gp_rom[82] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[83] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[84] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[85] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[86] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[87] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[93] = 36'h5fffffff6;  // xi2p: shift 16
-        gp_rom[96] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[97] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[98] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[99] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[83] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[84] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[85] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[86] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[89] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[90] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[91] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[92] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[93] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[99] = 36'h5fffffff6;  // xi2p: shift 16
         gp_rom[100] = 36'h5fffffff8;  // nu: shift 18
-        gp_rom[101] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[102] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[103] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[104] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[105] = 36'h5ffc00006;  // nu_sq: shift 0
-        gp_rom[111] = 36'h5fffffff6;  // xi2: shift 16
-        gp_rom[116] = 36'h7fffff016;  // t2: shift 16
-        gp_rom[117] = 36'h5fffff017;  // sx: shift 17
+        gp_rom[101] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[102] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[103] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[104] = 36'h5fffffff8;  // nu: shift 18
+        gp_rom[107] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[108] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[109] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[110] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[111] = 36'h5ffc00006;  // nu_sq: shift 0
+        gp_rom[117] = 36'h5fffffff6;  // xi2: shift 16
         gp_rom[119] = 36'hbffff8015;  // xv_w: shift 15
-        gp_rom[121] = 36'h600000006;  // fd_acc: shift 0
-        gp_rom[122] = 36'h5e0000006;  // phi_inc: shift 0
+        gp_rom[124] = 36'h7fffff016;  // t2: shift 16
+        gp_rom[125] = 36'h5fffff017;  // sx: shift 17
         gp_rom[126] = 36'ha00000006;  // u_acc: shift 0
         gp_rom[127] = 36'ha00000000;  // u_acc: shift -6
         gp_rom[128] = 36'ha00000001;  // u_acc: shift -5
         gp_rom[129] = 36'ha00000002;  // u_acc: shift -4
+        gp_rom[131] = 36'h600000006;  // fd_acc: shift 0
+        gp_rom[132] = 36'h5e0000006;  // phi_inc: shift 0
         gp_rom[137] = 36'h9fffffffd;  // w_ad: shift 23
         gp_rom[142] = 36'hbc0000005;  // inc_w: shift -1
     end
@@ -1079,94 +1080,60 @@ module force_top #(
     wire [FMT_XI2_BITS-1:0] gp_y_xi2 = gp_y[FMT_XI2_BITS-1:0];
     wire [FMT_XI2P_BITS-1:0] gp_y_xi2p = gp_y[FMT_XI2P_BITS-1:0];
     wire [FMT_XV_W_BITS-1:0] gp_y_xv_w = gp_y[FMT_XV_W_BITS-1:0];
+    // ---- the operand store (OPERAND_STORE): 45 results that only products read, in one block RAM,
+    // address = {o_mu00, o_mu01, o_mu02, o_mu03, o_mu04, o_nu00, o_nu01, o_nu02, o_nu03, o_nu04, o_mu10, o_mu11, o_mu12, o_mu13, o_mu14, o_nu10, o_nu11, o_nu12, o_nu13, o_nu14, o_mu20, o_mu21, o_mu22, o_mu23, o_mu24, o_nu20, o_nu21, o_nu22, o_nu23, o_nu24, o_mu30, o_mu31, o_mu32, o_mu33, o_mu34, o_nu30, o_nu31, o_nu32, o_nu33, o_nu34, o_p1, o_p2, o_xi2, o_t2, o_sx} in order; read 2 cycles before the issue (address, output register)
+    reg [24:0] os_rd, os_q;
+    wire [FMT_MU_BITS-1:0] os_rd_mu = os_rd[FMT_MU_BITS-1:0];
+    wire [FMT_NU_BITS-1:0] os_rd_nu = os_rd[FMT_NU_BITS-1:0];
+    wire [FMT_SX_BITS-1:0] os_rd_sx = os_rd[FMT_SX_BITS-1:0];
+    wire [FMT_T2_BITS-1:0] os_rd_t2 = os_rd[FMT_T2_BITS-1:0];
+    wire [FMT_XI2_BITS-1:0] os_rd_xi2 = os_rd[FMT_XI2_BITS-1:0];
+    wire [FMT_XI2P_BITS-1:0] os_rd_xi2p = os_rd[FMT_XI2P_BITS-1:0];
     // ---- body program: registers and their operators
     reg [FMT_X_WIDE_BITS-1:0] r_o_xw0;
     reg [FMT_X_BITS-1:0] r_o_x0;
-    reg [FMT_MU_BITS-1:0] r_o_mu00;
-    reg [FMT_MU_BITS-1:0] r_o_mu01;
-    reg [FMT_MU_BITS-1:0] r_o_mu02;
-    reg [FMT_MU_BITS-1:0] r_o_mu03;
-    reg [FMT_MU_BITS-1:0] r_o_mu04;
     reg [FMT_MU_SUM_BITS-1:0] r_o_ms04;
     reg [FMT_RECIP_BITS-1:0] r_o_r0;
-    reg [FMT_NU_BITS-1:0] r_o_nu00;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq00;
-    reg [FMT_NU_BITS-1:0] r_o_nu01;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq01;
-    reg [FMT_NU_BITS-1:0] r_o_nu02;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq02;
-    reg [FMT_NU_BITS-1:0] r_o_nu03;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq03;
-    reg [FMT_NU_BITS-1:0] r_o_nu04;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq04;
     reg [FMT_Q_ACC_BITS-1:0] r_o_qa04;
     reg [FMT_Q_BITS-1:0] r_o_q0;
     reg [FMT_X_WIDE_BITS-1:0] r_o_xw1;
     reg [FMT_X_BITS-1:0] r_o_x1;
-    reg [FMT_MU_BITS-1:0] r_o_mu10;
-    reg [FMT_MU_BITS-1:0] r_o_mu11;
-    reg [FMT_MU_BITS-1:0] r_o_mu12;
-    reg [FMT_MU_BITS-1:0] r_o_mu13;
-    reg [FMT_MU_BITS-1:0] r_o_mu14;
     reg [FMT_MU_SUM_BITS-1:0] r_o_ms14;
     reg [FMT_RECIP_BITS-1:0] r_o_r1;
-    reg [FMT_NU_BITS-1:0] r_o_nu10;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq10;
-    reg [FMT_NU_BITS-1:0] r_o_nu11;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq11;
-    reg [FMT_NU_BITS-1:0] r_o_nu12;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq12;
-    reg [FMT_NU_BITS-1:0] r_o_nu13;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq13;
-    reg [FMT_NU_BITS-1:0] r_o_nu14;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq14;
     reg [FMT_Q_ACC_BITS-1:0] r_o_qa14;
     reg [FMT_Q_BITS-1:0] r_o_q1;
     reg [FMT_X_WIDE_BITS-1:0] r_o_xw2;
     reg [FMT_X_BITS-1:0] r_o_x2;
-    reg [FMT_MU_BITS-1:0] r_o_mu20;
-    reg [FMT_MU_BITS-1:0] r_o_mu21;
-    reg [FMT_MU_BITS-1:0] r_o_mu22;
-    reg [FMT_MU_BITS-1:0] r_o_mu23;
-    reg [FMT_MU_BITS-1:0] r_o_mu24;
     reg [FMT_MU_SUM_BITS-1:0] r_o_ms24;
     reg [FMT_RECIP_BITS-1:0] r_o_r2;
-    reg [FMT_NU_BITS-1:0] r_o_nu20;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq20;
-    reg [FMT_NU_BITS-1:0] r_o_nu21;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq21;
-    reg [FMT_NU_BITS-1:0] r_o_nu22;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq22;
-    reg [FMT_NU_BITS-1:0] r_o_nu23;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq23;
-    reg [FMT_NU_BITS-1:0] r_o_nu24;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq24;
     reg [FMT_Q_ACC_BITS-1:0] r_o_qa24;
     reg [FMT_Q_BITS-1:0] r_o_q2;
     reg [FMT_X_WIDE_BITS-1:0] r_o_xw3;
     reg [FMT_X_BITS-1:0] r_o_x3;
-    reg [FMT_MU_BITS-1:0] r_o_mu30;
-    reg [FMT_MU_BITS-1:0] r_o_mu31;
-    reg [FMT_MU_BITS-1:0] r_o_mu32;
-    reg [FMT_MU_BITS-1:0] r_o_mu33;
-    reg [FMT_MU_BITS-1:0] r_o_mu34;
     reg [FMT_MU_SUM_BITS-1:0] r_o_ms34;
     reg [FMT_RECIP_BITS-1:0] r_o_r3;
-    reg [FMT_NU_BITS-1:0] r_o_nu30;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq30;
-    reg [FMT_NU_BITS-1:0] r_o_nu31;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq31;
-    reg [FMT_NU_BITS-1:0] r_o_nu32;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq32;
-    reg [FMT_NU_BITS-1:0] r_o_nu33;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq33;
-    reg [FMT_NU_BITS-1:0] r_o_nu34;
     reg [FMT_NU_SQ_BITS-1:0] r_o_sq34;
     reg [FMT_Q_ACC_BITS-1:0] r_o_qa34;
     reg [FMT_Q_BITS-1:0] r_o_q3;
-    reg [FMT_XI2P_BITS-1:0] r_o_p1;
-    reg [FMT_XI2P_BITS-1:0] r_o_p2;
-    reg [FMT_XI2_BITS-1:0] r_o_xi2;
     reg [FMT_S_ACC_BITS-1:0] r_o_a1;
     reg [FMT_S_ACC_BITS-1:0] r_o_a2;
     reg [FMT_S_ACC_BITS-1:0] r_o_sa;
@@ -1177,7 +1144,6 @@ module force_top #(
     reg [FMT_PHI_BITS-1:0] r_o_phi0;
     reg [FMT_PHI_B_BITS-1:0] r_o_phib;
     reg [FMT_T1_BITS-1:0] r_o_t1;
-    reg [FMT_T2_BITS-1:0] r_o_t2;
     reg [FMT_FD_ACC_BITS-1:0] r_o_fa;
     reg [FMT_FD_ACC_BITS-1:0] r_o_fb;
     reg [FMT_FD_ACC_BITS-1:0] r_o_fm;
@@ -1188,7 +1154,6 @@ module force_top #(
     reg [FMT_FD_WIDE_BITS-1:0] r_o_fdws;
     reg [FMT_FD_BITS-1:0] r_o_fd;
     reg [FMT_S2_BITS-1:0] r_o_s2;
-    reg [FMT_SX_BITS-1:0] r_o_sx;
     reg [FMT_PHI_INC_BITS-1:0] r_o_inc;
     reg [FMT_PHI_LEAK_BITS-1:0] r_o_leak;
     reg [FMT_PHI_BITS-1:0] r_o_phn1;
@@ -1514,7 +1479,7 @@ module force_top #(
     wire [FMT_DV_B_BITS-1:0] v_dv_b;
     wire v_dv_b_ovf;
     fx_resize #(.IN_SIGNED(FMT_DV_SIGNED), .IN_INT(FMT_DV_INT), .IN_FRAC(FMT_DV_FRAC), .OUT_SIGNED(FMT_DV_B_SIGNED), .OUT_INT(FMT_DV_B_INT), .OUT_FRAC(FMT_DV_B_FRAC), .RND(0), .OVF(1)) u_dv_b (.x(r_dv), .y(v_dv_b), .ovf(v_dv_b_ovf));
-    wire v_first = ~started[ci];
+    wire v_first = ~started[3];
     wire [FMT_KFF_BITS-1:0] v_kff_cur = r_first ? ki_kff0 : fs_kff_cur;
     wire [FMT_FD_P_BITS-1:0] v_fdp0;
     wire v_fdp0_ovf;
@@ -1733,173 +1698,224 @@ module force_top #(
     wire [FMT_U_ACC_BITS-1:0] v_u_acc_sub;
     wire v_u_acc_sub_ovf;
     fx_resize #(.IN_SIGNED(1), .IN_INT(13), .IN_FRAC(33), .OUT_SIGNED(FMT_U_ACC_SIGNED), .OUT_INT(FMT_U_ACC_INT), .OUT_FRAC(FMT_U_ACC_FRAC), .RND(0), .OVF(1)) u_u_acc_sub (.x(v_u_acc_sub_x), .y(v_u_acc_sub), .ovf(v_u_acc_sub_ovf));
+    (* ram_style = "block", no_rw_check *) reg [24:0] os_ram [0:63];
+    reg os_we;
+    reg [5:0] os_wa, os_ra;
+    reg [24:0] os_wd;
+    always @* begin
+        os_we = 1'b0; os_wa = 6'd0; os_wd = 25'd0; os_ra = 6'd0;
+        if (body) case (st)
+            9'd16: begin os_we = 1'b1; os_wa = 6'd0; os_wd = {8'd0, g_mu}; end
+            9'd17: begin os_we = 1'b1; os_wa = 6'd1; os_wd = {8'd0, g_mu}; end
+            9'd18: begin os_we = 1'b1; os_wa = 6'd10; os_wd = {8'd0, g_mu}; end
+            9'd19: begin os_we = 1'b1; os_wa = 6'd11; os_wd = {8'd0, g_mu}; end
+            9'd20: begin os_we = 1'b1; os_wa = 6'd2; os_wd = {8'd0, g_mu}; end
+            9'd21: begin os_we = 1'b1; os_wa = 6'd12; os_wd = {8'd0, g_mu}; end
+            9'd22: begin os_we = 1'b1; os_wa = 6'd3; os_wd = {8'd0, g_mu}; end
+            9'd23: begin os_we = 1'b1; os_wa = 6'd13; os_wd = {8'd0, g_mu}; end
+            9'd24: begin os_we = 1'b1; os_wa = 6'd4; os_wd = {8'd0, g_mu}; end
+            9'd25: begin os_we = 1'b1; os_wa = 6'd14; os_wd = {8'd0, g_mu}; end
+            9'd26: begin os_we = 1'b1; os_wa = 6'd20; os_wd = {8'd0, g_mu}; end
+            9'd27: begin os_we = 1'b1; os_wa = 6'd21; os_wd = {8'd0, g_mu}; end
+            9'd28: begin os_we = 1'b1; os_wa = 6'd22; os_wd = {8'd0, g_mu}; end
+            9'd29: begin os_we = 1'b1; os_wa = 6'd23; os_wd = {8'd0, g_mu}; end
+            9'd30: begin os_we = 1'b1; os_wa = 6'd24; os_wd = {8'd0, g_mu}; end
+            9'd31: begin os_we = 1'b1; os_wa = 6'd30; os_wd = {8'd0, g_mu}; end
+            9'd32: begin os_we = 1'b1; os_wa = 6'd31; os_wd = {8'd0, g_mu}; end
+            9'd33: begin os_we = 1'b1; os_wa = 6'd32; os_wd = {8'd0, g_mu}; end
+            9'd34: begin os_we = 1'b1; os_wa = 6'd33; os_wd = {8'd0, g_mu}; end
+            9'd35: begin os_we = 1'b1; os_wa = 6'd34; os_wd = {8'd0, g_mu}; end
+            9'd50: begin os_we = 1'b1; os_wa = 6'd5; os_wd = {8'd0, gp_y_nu}; end
+            9'd51: begin os_we = 1'b1; os_wa = 6'd6; os_wd = {8'd0, gp_y_nu}; end
+            9'd54: begin os_we = 1'b1; os_wa = 6'd7; os_wd = {8'd0, gp_y_nu}; end
+            9'd55: begin os_we = 1'b1; os_wa = 6'd8; os_wd = {8'd0, gp_y_nu}; end
+            9'd56: begin os_we = 1'b1; os_wa = 6'd9; os_wd = {8'd0, gp_y_nu}; end
+            9'd67: begin os_we = 1'b1; os_wa = 6'd15; os_wd = {8'd0, gp_y_nu}; end
+            9'd68: begin os_we = 1'b1; os_wa = 6'd16; os_wd = {8'd0, gp_y_nu}; end
+            9'd69: begin os_we = 1'b1; os_wa = 6'd17; os_wd = {8'd0, gp_y_nu}; end
+            9'd70: begin os_we = 1'b1; os_wa = 6'd18; os_wd = {8'd0, gp_y_nu}; end
+            9'd71: begin os_we = 1'b1; os_wa = 6'd19; os_wd = {8'd0, gp_y_nu}; end
+            9'd84: begin os_we = 1'b1; os_wa = 6'd40; os_wd = {8'd0, gp_y_xi2p}; end
+            9'd85: begin os_we = 1'b1; os_wa = 6'd25; os_wd = {8'd0, gp_y_nu}; end
+            9'd86: begin os_we = 1'b1; os_wa = 6'd26; os_wd = {8'd0, gp_y_nu}; end
+            9'd87: begin os_we = 1'b1; os_wa = 6'd27; os_wd = {8'd0, gp_y_nu}; end
+            9'd88: begin os_we = 1'b1; os_wa = 6'd28; os_wd = {8'd0, gp_y_nu}; end
+            9'd89: begin os_we = 1'b1; os_wa = 6'd29; os_wd = {8'd0, gp_y_nu}; end
+            9'd102: begin os_we = 1'b1; os_wa = 6'd41; os_wd = {8'd0, gp_y_xi2p}; end
+            9'd103: begin os_we = 1'b1; os_wa = 6'd35; os_wd = {8'd0, gp_y_nu}; end
+            9'd104: begin os_we = 1'b1; os_wa = 6'd36; os_wd = {8'd0, gp_y_nu}; end
+            9'd105: begin os_we = 1'b1; os_wa = 6'd37; os_wd = {8'd0, gp_y_nu}; end
+            9'd106: begin os_we = 1'b1; os_wa = 6'd38; os_wd = {8'd0, gp_y_nu}; end
+            9'd107: begin os_we = 1'b1; os_wa = 6'd39; os_wd = {8'd0, gp_y_nu}; end
+            9'd120: begin os_we = 1'b1; os_wa = 6'd42; os_wd = {8'd0, gp_y_xi2}; end
+            9'd127: begin os_we = 1'b1; os_wa = 6'd43; os_wd = gp_y_t2; end
+            9'd128: begin os_we = 1'b1; os_wa = 6'd44; os_wd = {1'd0, gp_y_sx}; end
+            default: ;
+        endcase
+        if (body) case (st)
+            9'd44: os_ra = 6'd0;
+            9'd45: os_ra = 6'd1;
+            9'd48: os_ra = 6'd2;
+            9'd49: os_ra = 6'd3;
+            9'd50: os_ra = 6'd4;
+            9'd51: os_ra = 6'd5;
+            9'd52: os_ra = 6'd6;
+            9'd55: os_ra = 6'd7;
+            9'd59: os_ra = 6'd8;
+            9'd60: os_ra = 6'd9;
+            9'd61: os_ra = 6'd10;
+            9'd62: os_ra = 6'd11;
+            9'd63: os_ra = 6'd12;
+            9'd64: os_ra = 6'd13;
+            9'd65: os_ra = 6'd14;
+            9'd68: os_ra = 6'd15;
+            9'd69: os_ra = 6'd16;
+            9'd70: os_ra = 6'd17;
+            9'd71: os_ra = 6'd18;
+            9'd72: os_ra = 6'd19;
+            9'd79: os_ra = 6'd20;
+            9'd80: os_ra = 6'd21;
+            9'd81: os_ra = 6'd22;
+            9'd82: os_ra = 6'd23;
+            9'd83: os_ra = 6'd24;
+            9'd86: os_ra = 6'd25;
+            9'd87: os_ra = 6'd26;
+            9'd88: os_ra = 6'd27;
+            9'd89: os_ra = 6'd28;
+            9'd90: os_ra = 6'd29;
+            9'd96: os_ra = 6'd40;
+            9'd97: os_ra = 6'd30;
+            9'd98: os_ra = 6'd31;
+            9'd99: os_ra = 6'd32;
+            9'd100: os_ra = 6'd33;
+            9'd101: os_ra = 6'd34;
+            9'd104: os_ra = 6'd35;
+            9'd105: os_ra = 6'd36;
+            9'd106: os_ra = 6'd37;
+            9'd107: os_ra = 6'd38;
+            9'd108: os_ra = 6'd39;
+            9'd114: os_ra = 6'd41;
+            9'd121: os_ra = 6'd42;
+            9'd122: os_ra = 6'd42;
+            9'd128: os_ra = 6'd43;
+            9'd129: os_ra = 6'd44;
+            default: ;
+        endcase
+    end
+    always @(posedge clk) begin
+        if (os_we) os_ram[os_wa] <= os_wd;
+        os_q <= os_ram[os_ra];
+        os_rd <= os_q;
+    end
     initial begin r_o_ms04 = 0; r_o_ms14 = 0; r_o_ms24 = 0; r_o_ms34 = 0; r_o_qa04 = 0; r_o_qa14 = 0; r_o_qa24 = 0; r_o_qa34 = 0; r_qv_acc = 0; r_u_acc = 0; end
     // ---- the multiplier's operands: ma / mb <= the source whose select is set; a select is
     // registered in the cycle before its product's issue state (the body's state 0 follows the
     // hand-over state T or the idle start)
-    reg [67:0] ma_sel;
+    reg [47:0] ma_sel;
     always @(posedge clk) begin
         ma_sel[0] <= (body && st == 9'd3) || (body && st == 9'd16);
-        ma_sel[1] <= (body && st == 9'd41) || (body && st == 9'd45) || (body && st == 9'd46) || (body && st == 9'd49) || (body && st == 9'd50);
-        ma_sel[2] <= (body && st == 9'd51);
-        ma_sel[3] <= (body && st == 9'd52);
-        ma_sel[4] <= (body && st == 9'd53);
-        ma_sel[5] <= (body && st == 9'd54);
-        ma_sel[6] <= (body && st == 9'd55);
-        ma_sel[7] <= (body && st == 9'd8) || (body && st == 9'd14) || (body && st == 9'd17);
-        ma_sel[8] <= (body && st == 9'd60) || (body && st == 9'd61) || (body && st == 9'd62) || (body && st == 9'd63) || (body && st == 9'd64);
-        ma_sel[9] <= (body && st == 9'd65);
-        ma_sel[10] <= (body && st == 9'd66);
-        ma_sel[11] <= (body && st == 9'd67);
-        ma_sel[12] <= (body && st == 9'd68);
-        ma_sel[13] <= (body && st == 9'd69);
-        ma_sel[14] <= (body && st == 9'd9);
-        ma_sel[15] <= (body && st == 9'd76) || (body && st == 9'd77) || (body && st == 9'd78) || (body && st == 9'd79) || (body && st == 9'd80);
-        ma_sel[16] <= (body && st == 9'd81);
-        ma_sel[17] <= (body && st == 9'd82);
-        ma_sel[18] <= (body && st == 9'd83);
-        ma_sel[19] <= (body && st == 9'd84);
-        ma_sel[20] <= (body && st == 9'd85);
-        ma_sel[21] <= (body && st == 9'd12);
-        ma_sel[22] <= (body && st == 9'd94) || (body && st == 9'd95) || (body && st == 9'd96) || (body && st == 9'd97) || (body && st == 9'd98);
-        ma_sel[23] <= (body && st == 9'd99);
-        ma_sel[24] <= (body && st == 9'd100);
-        ma_sel[25] <= (body && st == 9'd101);
-        ma_sel[26] <= (body && st == 9'd102);
-        ma_sel[27] <= (body && st == 9'd103);
-        ma_sel[28] <= (body && st == 9'd75);
-        ma_sel[29] <= (body && st == 9'd91);
-        ma_sel[30] <= (body && st == 9'd109);
-        ma_sel[31] <= (body && st == 9'd18) || (body && st == 9'd26);
-        ma_sel[32] <= (body && st == 9'd114);
-        ma_sel[33] <= (body && st == 9'd119);
-        ma_sel[34] <= (body && st == 9'd25) || (body && st == 9'd27);
-        ma_sel[35] <= (body && st == 9'd115);
-        ma_sel[36] <= (body && st == 9'd120);
-        ma_sel[37] <= (body && st == 9'd6);
-        ma_sel[38] <= (body && st == 9'd7);
-        ma_sel[39] <= (body && st == 9'd15);
-        ma_sel[40] <= (body && st == 9'd0);
-        ma_sel[41] <= (body && st == 9'd1);
-        ma_sel[42] <= (body && st == 9'd20);
-        ma_sel[43] <= (body && st == T_LAST) || (phase == PH_IDLE && start);
-        ma_sel[44] <= (body && st == 9'd4);
-        ma_sel[45] <= (body && st == 9'd35);
-        ma_sel[46] <= (body && st == 9'd5);
-        ma_sel[47] <= (body && st == 9'd11);
-        ma_sel[48] <= (body && st == 9'd33);
-        ma_sel[49] <= (body && st == 9'd2) || (body && st == 9'd44);
-        ma_sel[50] <= (body && st == 9'd40);
-        ma_sel[51] <= (body && st == 9'd47);
-        ma_sel[52] <= (body && st == 9'd48);
-        ma_sel[53] <= (body && st == 9'd42);
-        ma_sel[54] <= (body && st == 9'd43);
-        ma_sel[55] <= (body && st == 9'd57);
-        ma_sel[56] <= (body && st == 9'd58);
-        ma_sel[57] <= (body && st == 9'd10) || (body && st == 9'd59);
-        ma_sel[58] <= (body && st == 9'd117);
-        ma_sel[59] <= (body && st == 9'd124);
-        ma_sel[60] <= (body && st == 9'd125);
-        ma_sel[61] <= (body && st == 9'd126);
-        ma_sel[62] <= (body && st == 9'd127);
-        ma_sel[63] <= (body && st == 9'd13);
-        ma_sel[64] <= (body && st == 9'd21);
-        ma_sel[65] <= (body && st == 9'd135);
-        ma_sel[66] <= (body && st == 9'd56);
-        ma_sel[67] <= (body && st == 9'd140);
+        ma_sel[1] <= (body && st == 9'd45) || (body && st == 9'd46) || (body && st == 9'd49) || (body && st == 9'd50) || (body && st == 9'd51);
+        ma_sel[2] <= (body && st == 9'd52) || (body && st == 9'd53) || (body && st == 9'd56) || (body && st == 9'd60) || (body && st == 9'd61) || (body && st == 9'd69) || (body && st == 9'd70) || (body && st == 9'd71) || (body && st == 9'd72) || (body && st == 9'd73) || (body && st == 9'd87) || (body && st == 9'd88) || (body && st == 9'd89) || (body && st == 9'd90) || (body && st == 9'd91) || (body && st == 9'd105) || (body && st == 9'd106) || (body && st == 9'd107) || (body && st == 9'd108) || (body && st == 9'd109);
+        ma_sel[3] <= (body && st == 9'd5) || (body && st == 9'd13) || (body && st == 9'd17);
+        ma_sel[4] <= (body && st == 9'd62) || (body && st == 9'd63) || (body && st == 9'd64) || (body && st == 9'd65) || (body && st == 9'd66);
+        ma_sel[5] <= (body && st == 9'd9);
+        ma_sel[6] <= (body && st == 9'd80) || (body && st == 9'd81) || (body && st == 9'd82) || (body && st == 9'd83) || (body && st == 9'd84);
+        ma_sel[7] <= (body && st == 9'd10);
+        ma_sel[8] <= (body && st == 9'd98) || (body && st == 9'd99) || (body && st == 9'd100) || (body && st == 9'd101) || (body && st == 9'd102);
+        ma_sel[9] <= (body && st == 9'd79);
+        ma_sel[10] <= (body && st == 9'd97) || (body && st == 9'd115);
+        ma_sel[11] <= (body && st == 9'd18) || (body && st == 9'd26);
+        ma_sel[12] <= (body && st == 9'd122);
+        ma_sel[13] <= (body && st == 9'd129);
+        ma_sel[14] <= (body && st == 9'd25) || (body && st == 9'd27);
+        ma_sel[15] <= (body && st == 9'd123);
+        ma_sel[16] <= (body && st == 9'd130);
+        ma_sel[17] <= (body && st == 9'd6);
+        ma_sel[18] <= (body && st == 9'd7);
+        ma_sel[19] <= (body && st == 9'd15);
+        ma_sel[20] <= (body && st == 9'd0);
+        ma_sel[21] <= (body && st == 9'd1);
+        ma_sel[22] <= (body && st == 9'd20);
+        ma_sel[23] <= (body && st == T_LAST) || (phase == PH_IDLE && start);
+        ma_sel[24] <= (body && st == 9'd4);
+        ma_sel[25] <= (body && st == 9'd35);
+        ma_sel[26] <= (body && st == 9'd8);
+        ma_sel[27] <= (body && st == 9'd14);
+        ma_sel[28] <= (body && st == 9'd33);
+        ma_sel[29] <= (body && st == 9'd2) || (body && st == 9'd44);
+        ma_sel[30] <= (body && st == 9'd40);
+        ma_sel[31] <= (body && st == 9'd47);
+        ma_sel[32] <= (body && st == 9'd48);
+        ma_sel[33] <= (body && st == 9'd42);
+        ma_sel[34] <= (body && st == 9'd43);
+        ma_sel[35] <= (body && st == 9'd57);
+        ma_sel[36] <= (body && st == 9'd58);
+        ma_sel[37] <= (body && st == 9'd11) || (body && st == 9'd59);
+        ma_sel[38] <= (body && st == 9'd117);
+        ma_sel[39] <= (body && st == 9'd124);
+        ma_sel[40] <= (body && st == 9'd125);
+        ma_sel[41] <= (body && st == 9'd126);
+        ma_sel[42] <= (body && st == 9'd127);
+        ma_sel[43] <= (body && st == 9'd12);
+        ma_sel[44] <= (body && st == 9'd19);
+        ma_sel[45] <= (body && st == 9'd135);
+        ma_sel[46] <= (body && st == 9'd41);
+        ma_sel[47] <= (body && st == 9'd140);
     end
-    always @(posedge clk) ma <= ({25{ma_sel[0]}} & $signed({{3{o_z_in[21]}}, o_z_in})) | ({25{ma_sel[1]}} & $signed({{1{1'b0}}, r_o_r0})) | ({25{ma_sel[2]}} & $signed({{8{1'b0}}, r_o_nu00})) | ({25{ma_sel[3]}} & $signed({{8{1'b0}}, r_o_nu01})) | ({25{ma_sel[4]}} & $signed({{8{1'b0}}, r_o_nu02})) | ({25{ma_sel[5]}} & $signed({{8{1'b0}}, r_o_nu03})) | ({25{ma_sel[6]}} & $signed({{8{1'b0}}, r_o_nu04})) | ({25{ma_sel[7]}} & $signed({{3{o_zd_in[21]}}, o_zd_in})) | ({25{ma_sel[8]}} & $signed({{1{1'b0}}, r_o_r1})) | ({25{ma_sel[9]}} & $signed({{8{1'b0}}, r_o_nu10})) | ({25{ma_sel[10]}} & $signed({{8{1'b0}}, r_o_nu11})) | ({25{ma_sel[11]}} & $signed({{8{1'b0}}, r_o_nu12})) | ({25{ma_sel[12]}} & $signed({{8{1'b0}}, r_o_nu13})) | ({25{ma_sel[13]}} & $signed({{8{1'b0}}, r_o_nu14})) | ({25{ma_sel[14]}} & $signed({{3{o_w_in[21]}}, o_w_in})) | ({25{ma_sel[15]}} & $signed({{1{1'b0}}, r_o_r2})) | ({25{ma_sel[16]}} & $signed({{8{1'b0}}, r_o_nu20})) | ({25{ma_sel[17]}} & $signed({{8{1'b0}}, r_o_nu21})) | ({25{ma_sel[18]}} & $signed({{8{1'b0}}, r_o_nu22})) | ({25{ma_sel[19]}} & $signed({{8{1'b0}}, r_o_nu23})) | ({25{ma_sel[20]}} & $signed({{8{1'b0}}, r_o_nu24})) | ({25{ma_sel[21]}} & $signed({{3{o_wd_in[21]}}, o_wd_in})) | ({25{ma_sel[22]}} & $signed({{1{1'b0}}, r_o_r3})) | ({25{ma_sel[23]}} & $signed({{8{1'b0}}, r_o_nu30})) | ({25{ma_sel[24]}} & $signed({{8{1'b0}}, r_o_nu31})) | ({25{ma_sel[25]}} & $signed({{8{1'b0}}, r_o_nu32})) | ({25{ma_sel[26]}} & $signed({{8{1'b0}}, r_o_nu33})) | ({25{ma_sel[27]}} & $signed({{8{1'b0}}, r_o_nu34})) | ({25{ma_sel[28]}} & $signed({{8{1'b0}}, r_o_q0})) | ({25{ma_sel[29]}} & $signed({{8{1'b0}}, r_o_p1})) | ({25{ma_sel[30]}} & $signed({{8{1'b0}}, r_o_p2})) | ({25{ma_sel[31]}} & $signed({r_o_phib})) | ({25{ma_sel[32]}} & $signed({r_o_t1})) | ({25{ma_sel[33]}} & $signed({r_o_t2})) | ({25{ma_sel[34]}} & $signed({r_o_s})) | ({25{ma_sel[35]}} & $signed({{1{1'b0}}, r_o_s2})) | ({25{ma_sel[36]}} & $signed({{1{1'b0}}, r_o_sx})) | ({25{ma_sel[37]}} & $signed({{1{1'b0}}, ki_eq_kfd})) | ({25{ma_sel[38]}} & $signed({{1{1'b0}}, ki_eq_kfv})) | ({25{ma_sel[39]}} & $signed({{8{1'b0}}, r_eq_fade_d})) | ({25{ma_sel[40]}} & $signed({{2{r_eq_d[22]}}, r_eq_d})) | ({25{ma_sel[41]}} & $signed({{2{r_eq_dd[22]}}, r_eq_dd})) | ({25{ma_sel[42]}} & $signed({r_eq_cancel})) | ({25{ma_sel[43]}} & $signed({{3{i_wd_in[21]}}, i_wd_in})) | ({25{ma_sel[44]}} & $signed({{3{1'b0}}, r_eq_x})) | ({25{ma_sel[45]}} & $signed({{1{r_dfr[23]}}, r_dfr})) | ({25{ma_sel[46]}} & $signed({{4{r_ddv[20]}}, r_ddv})) | ({25{ma_sel[47]}} & $signed({r_dv_p})) | ({25{ma_sel[48]}} & $signed({{1{r_fd_c[23]}}, r_fd_c})) | ({25{ma_sel[49]}} & $signed({{5{i_f_in[19]}}, i_f_in})) | ({25{ma_sel[50]}} & $signed({{8{1'b0}}, ki_kp_t})) | ({25{ma_sel[51]}} & $signed({r_d_int_t})) | ({25{ma_sel[52]}} & $signed({r_d_der_t})) | ({25{ma_sel[53]}} & $signed({r_dfd})) | ({25{ma_sel[54]}} & $signed({{1{r_fd_p[23]}}, r_fd_p})) | ({25{ma_sel[55]}} & $signed({r_u_trim})) | ({25{ma_sel[56]}} & $signed({r_ff})) | ({25{ma_sel[57]}} & $signed({{1{i_pl_in[23]}}, i_pl_in})) | ({25{ma_sel[58]}} & $signed({r_qv})) | ({25{ma_sel[59]}} & $signed({{4{r_xv_ref[20]}}, r_xv_ref})) | ({25{ma_sel[60]}} & $signed({{3{r_dxv[21]}}, r_dxv})) | ({25{ma_sel[61]}} & $signed({{4{r_xv_prev[20]}}, r_xv_prev})) | ({25{ma_sel[62]}} & $signed({{3{i_xv_in[21]}}, i_xv_in})) | ({25{ma_sel[63]}} & $signed({{5{r_dv[19]}}, r_dv})) | ({25{ma_sel[64]}} & $signed({r_ddm_b})) | ({25{ma_sel[65]}} & $signed({{1{1'b0}}, r_inv_ms})) | ({25{ma_sel[66]}} & $signed({{8{r_ef[16]}}, r_ef})) | ({25{ma_sel[67]}} & $signed({r_ed_b}));
-    reg [86:0] mb_sel;
+    always @(posedge clk) ma <= ({25{ma_sel[0]}} & $signed({{3{o_z_in[21]}}, o_z_in})) | ({25{ma_sel[1]}} & $signed({{1{1'b0}}, r_o_r0})) | ({25{ma_sel[2]}} & $signed({{8{1'b0}}, os_rd_nu})) | ({25{ma_sel[3]}} & $signed({{3{o_zd_in[21]}}, o_zd_in})) | ({25{ma_sel[4]}} & $signed({{1{1'b0}}, r_o_r1})) | ({25{ma_sel[5]}} & $signed({{3{o_w_in[21]}}, o_w_in})) | ({25{ma_sel[6]}} & $signed({{1{1'b0}}, r_o_r2})) | ({25{ma_sel[7]}} & $signed({{3{o_wd_in[21]}}, o_wd_in})) | ({25{ma_sel[8]}} & $signed({{1{1'b0}}, r_o_r3})) | ({25{ma_sel[9]}} & $signed({{8{1'b0}}, r_o_q0})) | ({25{ma_sel[10]}} & $signed({{8{1'b0}}, os_rd_xi2p})) | ({25{ma_sel[11]}} & $signed({r_o_phib})) | ({25{ma_sel[12]}} & $signed({r_o_t1})) | ({25{ma_sel[13]}} & $signed({os_rd_t2})) | ({25{ma_sel[14]}} & $signed({r_o_s})) | ({25{ma_sel[15]}} & $signed({{1{1'b0}}, r_o_s2})) | ({25{ma_sel[16]}} & $signed({{1{1'b0}}, os_rd_sx})) | ({25{ma_sel[17]}} & $signed({{1{1'b0}}, ki_eq_kfd})) | ({25{ma_sel[18]}} & $signed({{1{1'b0}}, ki_eq_kfv})) | ({25{ma_sel[19]}} & $signed({{8{1'b0}}, r_eq_fade_d})) | ({25{ma_sel[20]}} & $signed({{2{r_eq_d[22]}}, r_eq_d})) | ({25{ma_sel[21]}} & $signed({{2{r_eq_dd[22]}}, r_eq_dd})) | ({25{ma_sel[22]}} & $signed({r_eq_cancel})) | ({25{ma_sel[23]}} & $signed({{3{i_wd_in[21]}}, i_wd_in})) | ({25{ma_sel[24]}} & $signed({{3{1'b0}}, r_eq_x})) | ({25{ma_sel[25]}} & $signed({{1{r_dfr[23]}}, r_dfr})) | ({25{ma_sel[26]}} & $signed({{4{r_ddv[20]}}, r_ddv})) | ({25{ma_sel[27]}} & $signed({r_dv_p})) | ({25{ma_sel[28]}} & $signed({{1{r_fd_c[23]}}, r_fd_c})) | ({25{ma_sel[29]}} & $signed({{5{i_f_in[19]}}, i_f_in})) | ({25{ma_sel[30]}} & $signed({{8{1'b0}}, ki_kp_t})) | ({25{ma_sel[31]}} & $signed({r_d_int_t})) | ({25{ma_sel[32]}} & $signed({r_d_der_t})) | ({25{ma_sel[33]}} & $signed({r_dfd})) | ({25{ma_sel[34]}} & $signed({{1{r_fd_p[23]}}, r_fd_p})) | ({25{ma_sel[35]}} & $signed({r_u_trim})) | ({25{ma_sel[36]}} & $signed({r_ff})) | ({25{ma_sel[37]}} & $signed({{1{i_pl_in[23]}}, i_pl_in})) | ({25{ma_sel[38]}} & $signed({r_qv})) | ({25{ma_sel[39]}} & $signed({{4{r_xv_ref[20]}}, r_xv_ref})) | ({25{ma_sel[40]}} & $signed({{3{r_dxv[21]}}, r_dxv})) | ({25{ma_sel[41]}} & $signed({{4{r_xv_prev[20]}}, r_xv_prev})) | ({25{ma_sel[42]}} & $signed({{3{i_xv_in[21]}}, i_xv_in})) | ({25{ma_sel[43]}} & $signed({{5{r_dv[19]}}, r_dv})) | ({25{ma_sel[44]}} & $signed({r_ddm_b})) | ({25{ma_sel[45]}} & $signed({{1{1'b0}}, r_inv_ms})) | ({25{ma_sel[46]}} & $signed({{8{r_ef[16]}}, r_ef})) | ({25{ma_sel[47]}} & $signed({r_ed_b}));
+    reg [48:0] mb_sel;
     always @(posedge clk) begin
         mb_sel[0] <= (body && st == 9'd3);
-        mb_sel[1] <= (body && st == 9'd41);
-        mb_sel[2] <= (body && st == 9'd51);
-        mb_sel[3] <= (body && st == 9'd45);
-        mb_sel[4] <= (body && st == 9'd52);
-        mb_sel[5] <= (body && st == 9'd46);
-        mb_sel[6] <= (body && st == 9'd53);
-        mb_sel[7] <= (body && st == 9'd49);
-        mb_sel[8] <= (body && st == 9'd54);
-        mb_sel[9] <= (body && st == 9'd50);
-        mb_sel[10] <= (body && st == 9'd55);
-        mb_sel[11] <= (body && st == 9'd8);
-        mb_sel[12] <= (body && st == 9'd60);
-        mb_sel[13] <= (body && st == 9'd65);
-        mb_sel[14] <= (body && st == 9'd61);
-        mb_sel[15] <= (body && st == 9'd66);
-        mb_sel[16] <= (body && st == 9'd62);
-        mb_sel[17] <= (body && st == 9'd67);
-        mb_sel[18] <= (body && st == 9'd63);
-        mb_sel[19] <= (body && st == 9'd68);
-        mb_sel[20] <= (body && st == 9'd64);
-        mb_sel[21] <= (body && st == 9'd69);
-        mb_sel[22] <= (body && st == 9'd9);
-        mb_sel[23] <= (body && st == 9'd76);
-        mb_sel[24] <= (body && st == 9'd81);
-        mb_sel[25] <= (body && st == 9'd77);
-        mb_sel[26] <= (body && st == 9'd82);
-        mb_sel[27] <= (body && st == 9'd78);
-        mb_sel[28] <= (body && st == 9'd83);
-        mb_sel[29] <= (body && st == 9'd79);
-        mb_sel[30] <= (body && st == 9'd84);
-        mb_sel[31] <= (body && st == 9'd80);
-        mb_sel[32] <= (body && st == 9'd85);
-        mb_sel[33] <= (body && st == 9'd12);
-        mb_sel[34] <= (body && st == 9'd94);
-        mb_sel[35] <= (body && st == 9'd99);
-        mb_sel[36] <= (body && st == 9'd95);
-        mb_sel[37] <= (body && st == 9'd100);
-        mb_sel[38] <= (body && st == 9'd96);
-        mb_sel[39] <= (body && st == 9'd101);
-        mb_sel[40] <= (body && st == 9'd97);
-        mb_sel[41] <= (body && st == 9'd102);
-        mb_sel[42] <= (body && st == 9'd98);
-        mb_sel[43] <= (body && st == 9'd103);
-        mb_sel[44] <= (body && st == 9'd75);
-        mb_sel[45] <= (body && st == 9'd91);
-        mb_sel[46] <= (body && st == 9'd109);
-        mb_sel[47] <= (body && st == 9'd14);
-        mb_sel[48] <= (body && st == 9'd16);
-        mb_sel[49] <= (body && st == 9'd26) || (body && st == 9'd27);
-        mb_sel[50] <= (body && st == 9'd114) || (body && st == 9'd115);
-        mb_sel[51] <= (body && st == 9'd119);
-        mb_sel[52] <= (body && st == 9'd17);
-        mb_sel[53] <= (body && st == 9'd25);
-        mb_sel[54] <= (body && st == 9'd120);
-        mb_sel[55] <= (body && st == 9'd18);
-        mb_sel[56] <= (body && st == 9'd6);
-        mb_sel[57] <= (body && st == 9'd7);
-        mb_sel[58] <= (body && st == 9'd15);
-        mb_sel[59] <= (body && st == 9'd0);
-        mb_sel[60] <= (body && st == 9'd1);
-        mb_sel[61] <= (body && st == 9'd20);
-        mb_sel[62] <= (body && st == T_LAST) || (phase == PH_IDLE && start);
-        mb_sel[63] <= (body && st == 9'd4);
-        mb_sel[64] <= (body && st == 9'd5) || (body && st == 9'd35);
-        mb_sel[65] <= (body && st == 9'd11);
-        mb_sel[66] <= (body && st == 9'd33);
-        mb_sel[67] <= (body && st == 9'd2);
-        mb_sel[68] <= (body && st == 9'd40);
-        mb_sel[69] <= (body && st == 9'd47);
-        mb_sel[70] <= (body && st == 9'd48);
-        mb_sel[71] <= (body && st == 9'd42);
-        mb_sel[72] <= (body && st == 9'd43);
-        mb_sel[73] <= (body && st == 9'd44);
-        mb_sel[74] <= (body && st == 9'd57);
-        mb_sel[75] <= (body && st == 9'd58);
-        mb_sel[76] <= (body && st == 9'd59);
-        mb_sel[77] <= (body && st == 9'd10);
-        mb_sel[78] <= (body && st == 9'd117);
-        mb_sel[79] <= (body && st == 9'd124);
-        mb_sel[80] <= (body && st == 9'd125);
-        mb_sel[81] <= (body && st == 9'd126);
-        mb_sel[82] <= (body && st == 9'd127);
-        mb_sel[83] <= (body && st == 9'd13) || (body && st == 9'd56);
-        mb_sel[84] <= (body && st == 9'd21);
-        mb_sel[85] <= (body && st == 9'd135);
-        mb_sel[86] <= (body && st == 9'd140);
+        mb_sel[1] <= (body && st == 9'd45) || (body && st == 9'd46) || (body && st == 9'd49) || (body && st == 9'd50) || (body && st == 9'd51) || (body && st == 9'd62) || (body && st == 9'd63) || (body && st == 9'd64) || (body && st == 9'd65) || (body && st == 9'd66) || (body && st == 9'd80) || (body && st == 9'd81) || (body && st == 9'd82) || (body && st == 9'd83) || (body && st == 9'd84) || (body && st == 9'd98) || (body && st == 9'd99) || (body && st == 9'd100) || (body && st == 9'd101) || (body && st == 9'd102);
+        mb_sel[2] <= (body && st == 9'd52) || (body && st == 9'd53) || (body && st == 9'd56) || (body && st == 9'd60) || (body && st == 9'd61) || (body && st == 9'd69) || (body && st == 9'd70) || (body && st == 9'd71) || (body && st == 9'd72) || (body && st == 9'd73) || (body && st == 9'd87) || (body && st == 9'd88) || (body && st == 9'd89) || (body && st == 9'd90) || (body && st == 9'd91) || (body && st == 9'd105) || (body && st == 9'd106) || (body && st == 9'd107) || (body && st == 9'd108) || (body && st == 9'd109);
+        mb_sel[3] <= (body && st == 9'd5);
+        mb_sel[4] <= (body && st == 9'd9);
+        mb_sel[5] <= (body && st == 9'd10);
+        mb_sel[6] <= (body && st == 9'd79);
+        mb_sel[7] <= (body && st == 9'd97);
+        mb_sel[8] <= (body && st == 9'd115);
+        mb_sel[9] <= (body && st == 9'd13);
+        mb_sel[10] <= (body && st == 9'd16);
+        mb_sel[11] <= (body && st == 9'd26) || (body && st == 9'd27);
+        mb_sel[12] <= (body && st == 9'd122) || (body && st == 9'd123);
+        mb_sel[13] <= (body && st == 9'd129);
+        mb_sel[14] <= (body && st == 9'd17);
+        mb_sel[15] <= (body && st == 9'd25);
+        mb_sel[16] <= (body && st == 9'd130);
+        mb_sel[17] <= (body && st == 9'd18);
+        mb_sel[18] <= (body && st == 9'd6);
+        mb_sel[19] <= (body && st == 9'd7);
+        mb_sel[20] <= (body && st == 9'd15);
+        mb_sel[21] <= (body && st == 9'd0);
+        mb_sel[22] <= (body && st == 9'd1);
+        mb_sel[23] <= (body && st == 9'd20);
+        mb_sel[24] <= (body && st == T_LAST) || (phase == PH_IDLE && start);
+        mb_sel[25] <= (body && st == 9'd4);
+        mb_sel[26] <= (body && st == 9'd8) || (body && st == 9'd35);
+        mb_sel[27] <= (body && st == 9'd14);
+        mb_sel[28] <= (body && st == 9'd33);
+        mb_sel[29] <= (body && st == 9'd2);
+        mb_sel[30] <= (body && st == 9'd40);
+        mb_sel[31] <= (body && st == 9'd47);
+        mb_sel[32] <= (body && st == 9'd48);
+        mb_sel[33] <= (body && st == 9'd42);
+        mb_sel[34] <= (body && st == 9'd43);
+        mb_sel[35] <= (body && st == 9'd44);
+        mb_sel[36] <= (body && st == 9'd57);
+        mb_sel[37] <= (body && st == 9'd58);
+        mb_sel[38] <= (body && st == 9'd59);
+        mb_sel[39] <= (body && st == 9'd11);
+        mb_sel[40] <= (body && st == 9'd117);
+        mb_sel[41] <= (body && st == 9'd124);
+        mb_sel[42] <= (body && st == 9'd125);
+        mb_sel[43] <= (body && st == 9'd126);
+        mb_sel[44] <= (body && st == 9'd127);
+        mb_sel[45] <= (body && st == 9'd12) || (body && st == 9'd41);
+        mb_sel[46] <= (body && st == 9'd19);
+        mb_sel[47] <= (body && st == 9'd135);
+        mb_sel[48] <= (body && st == 9'd140);
     end
-    always @(posedge clk) mb <= ({18{mb_sel[0]}} & $signed({{1{1'b0}}, m_kx[0]})) | ({18{mb_sel[1]}} & $signed({{1{1'b0}}, r_o_mu00})) | ({18{mb_sel[2]}} & $signed({{1{1'b0}}, r_o_nu00})) | ({18{mb_sel[3]}} & $signed({{1{1'b0}}, r_o_mu01})) | ({18{mb_sel[4]}} & $signed({{1{1'b0}}, r_o_nu01})) | ({18{mb_sel[5]}} & $signed({{1{1'b0}}, r_o_mu02})) | ({18{mb_sel[6]}} & $signed({{1{1'b0}}, r_o_nu02})) | ({18{mb_sel[7]}} & $signed({{1{1'b0}}, r_o_mu03})) | ({18{mb_sel[8]}} & $signed({{1{1'b0}}, r_o_nu03})) | ({18{mb_sel[9]}} & $signed({{1{1'b0}}, r_o_mu04})) | ({18{mb_sel[10]}} & $signed({{1{1'b0}}, r_o_nu04})) | ({18{mb_sel[11]}} & $signed({{1{1'b0}}, m_kx[1]})) | ({18{mb_sel[12]}} & $signed({{1{1'b0}}, r_o_mu10})) | ({18{mb_sel[13]}} & $signed({{1{1'b0}}, r_o_nu10})) | ({18{mb_sel[14]}} & $signed({{1{1'b0}}, r_o_mu11})) | ({18{mb_sel[15]}} & $signed({{1{1'b0}}, r_o_nu11})) | ({18{mb_sel[16]}} & $signed({{1{1'b0}}, r_o_mu12})) | ({18{mb_sel[17]}} & $signed({{1{1'b0}}, r_o_nu12})) | ({18{mb_sel[18]}} & $signed({{1{1'b0}}, r_o_mu13})) | ({18{mb_sel[19]}} & $signed({{1{1'b0}}, r_o_nu13})) | ({18{mb_sel[20]}} & $signed({{1{1'b0}}, r_o_mu14})) | ({18{mb_sel[21]}} & $signed({{1{1'b0}}, r_o_nu14})) | ({18{mb_sel[22]}} & $signed({{1{1'b0}}, m_kx[2]})) | ({18{mb_sel[23]}} & $signed({{1{1'b0}}, r_o_mu20})) | ({18{mb_sel[24]}} & $signed({{1{1'b0}}, r_o_nu20})) | ({18{mb_sel[25]}} & $signed({{1{1'b0}}, r_o_mu21})) | ({18{mb_sel[26]}} & $signed({{1{1'b0}}, r_o_nu21})) | ({18{mb_sel[27]}} & $signed({{1{1'b0}}, r_o_mu22})) | ({18{mb_sel[28]}} & $signed({{1{1'b0}}, r_o_nu22})) | ({18{mb_sel[29]}} & $signed({{1{1'b0}}, r_o_mu23})) | ({18{mb_sel[30]}} & $signed({{1{1'b0}}, r_o_nu23})) | ({18{mb_sel[31]}} & $signed({{1{1'b0}}, r_o_mu24})) | ({18{mb_sel[32]}} & $signed({{1{1'b0}}, r_o_nu24})) | ({18{mb_sel[33]}} & $signed({{1{1'b0}}, m_kx[3]})) | ({18{mb_sel[34]}} & $signed({{1{1'b0}}, r_o_mu30})) | ({18{mb_sel[35]}} & $signed({{1{1'b0}}, r_o_nu30})) | ({18{mb_sel[36]}} & $signed({{1{1'b0}}, r_o_mu31})) | ({18{mb_sel[37]}} & $signed({{1{1'b0}}, r_o_nu31})) | ({18{mb_sel[38]}} & $signed({{1{1'b0}}, r_o_mu32})) | ({18{mb_sel[39]}} & $signed({{1{1'b0}}, r_o_nu32})) | ({18{mb_sel[40]}} & $signed({{1{1'b0}}, r_o_mu33})) | ({18{mb_sel[41]}} & $signed({{1{1'b0}}, r_o_nu33})) | ({18{mb_sel[42]}} & $signed({{1{1'b0}}, r_o_mu34})) | ({18{mb_sel[43]}} & $signed({{1{1'b0}}, r_o_nu34})) | ({18{mb_sel[44]}} & $signed({{1{1'b0}}, r_o_q1})) | ({18{mb_sel[45]}} & $signed({{1{1'b0}}, r_o_q2})) | ({18{mb_sel[46]}} & $signed({{1{1'b0}}, r_o_q3})) | ({18{mb_sel[47]}} & $signed({{1{1'b0}}, m_kv[0]})) | ({18{mb_sel[48]}} & $signed({{1{1'b0}}, k_cz})) | ({18{mb_sel[49]}} & $signed({r_o_sb})) | ({18{mb_sel[50]}} & $signed({{1{1'b0}}, r_o_xi2})) | ({18{mb_sel[51]}} & $signed({{1{1'b0}}, k_khm})) | ({18{mb_sel[52]}} & $signed({{1{1'b0}}, k_kcz})) | ({18{mb_sel[53]}} & $signed({{1{1'b0}}, k_kmu})) | ({18{mb_sel[54]}} & $signed({{1{1'b0}}, k_g2h})) | ({18{mb_sel[55]}} & $signed({{1{1'b0}}, k_m2h})) | ({18{mb_sel[56]}} & $signed({{2{1'b0}}, r_eq_d_rem_b})) | ({18{mb_sel[57]}} & $signed({{2{1'b0}}, r_eq_v_rem_b})) | ({18{mb_sel[58]}} & $signed({{1{1'b0}}, r_eq_fade_v})) | ({18{mb_sel[59]}} & $signed({ki_eq_k_rel})) | ({18{mb_sel[60]}} & $signed({ki_eq_c_rel})) | ({18{mb_sel[61]}} & $signed({{1{1'b0}}, r_eq_fade})) | ({18{mb_sel[62]}} & $signed({{1{1'b0}}, ki_eq_c_gnd})) | ({18{mb_sel[63]}} & $signed({{1{1'b0}}, ki_eq_k_end})) | ({18{mb_sel[64]}} & $signed({{2{1'b0}}, m_il_pred[0]})) | ({18{mb_sel[65]}} & $signed({{1{1'b0}}, m_il_c_ff[0]})) | ({18{mb_sel[66]}} & $signed({{1{1'b0}}, m_il_kinvf[0]})) | ({18{mb_sel[67]}} & $signed({{1{1'b0}}, m_il_kf[0]})) | ({18{mb_sel[68]}} & $signed({{1{r_ef[16]}}, r_ef})) | ({18{mb_sel[69]}} & $signed({{1{1'b0}}, ki_ki_t})) | ({18{mb_sel[70]}} & $signed({{1{1'b0}}, ki_kd_t})) | ({18{mb_sel[71]}} & $signed({{1{1'b0}}, m_il_c_rate[0]})) | ({18{mb_sel[72]}} & $signed({{1{1'b0}}, ki_c_kf})) | ({18{mb_sel[73]}} & $signed({{1{1'b0}}, ki_c_kf_f})) | ({18{mb_sel[74]}} & $signed({{1{1'b0}}, m_il_c_trim[0]})) | ({18{mb_sel[75]}} & $signed({{1{1'b0}}, r_kff_b})) | ({18{mb_sel[76]}} & $signed({{1{1'b0}}, m_il_c_leak[0]})) | ({18{mb_sel[77]}} & $signed({{1{1'b0}}, m_il_kpl[0]})) | ({18{mb_sel[78]}} & $signed({{1{1'b0}}, r_rsq})) | ({18{mb_sel[79]}} & $signed({{1{1'b0}}, m_il_inv_kc[0]})) | ({18{mb_sel[80]}} & $signed({{1{1'b0}}, ki_c_lead})) | ({18{mb_sel[81]}} & $signed({{1{1'b0}}, ki_c_ks})) | ({18{mb_sel[82]}} & $signed({{1{1'b0}}, ki_c_ksx})) | ({18{mb_sel[83]}} & $signed({r_dv_b})) | ({18{mb_sel[84]}} & $signed({{1{1'b0}}, m_il_a_ms[0]})) | ({18{mb_sel[85]}} & $signed({{1{1'b0}}, ki_g_ad})) | ({18{mb_sel[86]}} & $signed({{1{1'b0}}, r_w_ad}));
+    always @(posedge clk) mb <= ({18{mb_sel[0]}} & $signed({{1{1'b0}}, m_kx[0]})) | ({18{mb_sel[1]}} & $signed({{1{1'b0}}, os_rd_mu})) | ({18{mb_sel[2]}} & $signed({{1{1'b0}}, os_rd_nu})) | ({18{mb_sel[3]}} & $signed({{1{1'b0}}, m_kx[1]})) | ({18{mb_sel[4]}} & $signed({{1{1'b0}}, m_kx[2]})) | ({18{mb_sel[5]}} & $signed({{1{1'b0}}, m_kx[3]})) | ({18{mb_sel[6]}} & $signed({{1{1'b0}}, r_o_q1})) | ({18{mb_sel[7]}} & $signed({{1{1'b0}}, r_o_q2})) | ({18{mb_sel[8]}} & $signed({{1{1'b0}}, r_o_q3})) | ({18{mb_sel[9]}} & $signed({{1{1'b0}}, m_kv[0]})) | ({18{mb_sel[10]}} & $signed({{1{1'b0}}, k_cz})) | ({18{mb_sel[11]}} & $signed({r_o_sb})) | ({18{mb_sel[12]}} & $signed({{1{1'b0}}, os_rd_xi2})) | ({18{mb_sel[13]}} & $signed({{1{1'b0}}, k_khm})) | ({18{mb_sel[14]}} & $signed({{1{1'b0}}, k_kcz})) | ({18{mb_sel[15]}} & $signed({{1{1'b0}}, k_kmu})) | ({18{mb_sel[16]}} & $signed({{1{1'b0}}, k_g2h})) | ({18{mb_sel[17]}} & $signed({{1{1'b0}}, k_m2h})) | ({18{mb_sel[18]}} & $signed({{2{1'b0}}, r_eq_d_rem_b})) | ({18{mb_sel[19]}} & $signed({{2{1'b0}}, r_eq_v_rem_b})) | ({18{mb_sel[20]}} & $signed({{1{1'b0}}, r_eq_fade_v})) | ({18{mb_sel[21]}} & $signed({ki_eq_k_rel})) | ({18{mb_sel[22]}} & $signed({ki_eq_c_rel})) | ({18{mb_sel[23]}} & $signed({{1{1'b0}}, r_eq_fade})) | ({18{mb_sel[24]}} & $signed({{1{1'b0}}, ki_eq_c_gnd})) | ({18{mb_sel[25]}} & $signed({{1{1'b0}}, ki_eq_k_end})) | ({18{mb_sel[26]}} & $signed({{2{1'b0}}, m_il_pred[0]})) | ({18{mb_sel[27]}} & $signed({{1{1'b0}}, m_il_c_ff[0]})) | ({18{mb_sel[28]}} & $signed({{1{1'b0}}, m_il_kinvf[0]})) | ({18{mb_sel[29]}} & $signed({{1{1'b0}}, m_il_kf[0]})) | ({18{mb_sel[30]}} & $signed({{1{r_ef[16]}}, r_ef})) | ({18{mb_sel[31]}} & $signed({{1{1'b0}}, ki_ki_t})) | ({18{mb_sel[32]}} & $signed({{1{1'b0}}, ki_kd_t})) | ({18{mb_sel[33]}} & $signed({{1{1'b0}}, m_il_c_rate[0]})) | ({18{mb_sel[34]}} & $signed({{1{1'b0}}, ki_c_kf})) | ({18{mb_sel[35]}} & $signed({{1{1'b0}}, ki_c_kf_f})) | ({18{mb_sel[36]}} & $signed({{1{1'b0}}, m_il_c_trim[0]})) | ({18{mb_sel[37]}} & $signed({{1{1'b0}}, r_kff_b})) | ({18{mb_sel[38]}} & $signed({{1{1'b0}}, m_il_c_leak[0]})) | ({18{mb_sel[39]}} & $signed({{1{1'b0}}, m_il_kpl[0]})) | ({18{mb_sel[40]}} & $signed({{1{1'b0}}, r_rsq})) | ({18{mb_sel[41]}} & $signed({{1{1'b0}}, m_il_inv_kc[0]})) | ({18{mb_sel[42]}} & $signed({{1{1'b0}}, ki_c_lead})) | ({18{mb_sel[43]}} & $signed({{1{1'b0}}, ki_c_ks})) | ({18{mb_sel[44]}} & $signed({{1{1'b0}}, ki_c_ksx})) | ({18{mb_sel[45]}} & $signed({r_dv_b})) | ({18{mb_sel[46]}} & $signed({{1{1'b0}}, m_il_a_ms[0]})) | ({18{mb_sel[47]}} & $signed({{1{1'b0}}, ki_g_ad})) | ({18{mb_sel[48]}} & $signed({{1{1'b0}}, r_w_ad}));
     // ---- the schedule: multiplier operands, register writes per state, the hand-over
     always @(posedge clk) begin
         if (body) begin
@@ -1977,23 +1993,21 @@ module force_top #(
             r_eq_st <= gp_y_eq_stop;
         end
         9'd10: begin
-            r_pdv <= gp_y_pdv;
+            r_o_xw1 <= gp_y_x_wide;
+            r_o_x1 <= v_pf0_1;
+            if (ov) dbg_o_x1[co] <= v_pf0_1;
         end
         9'd11: begin
             r_eq_d_fw <= gp_y_eq_fade_w;
-            r_dv_p <= v_dv_p;
-            if (iv) dbg_i_dv_p[ci] <= v_dv_p;
         end
         9'd12: begin
             r_eq_d_fwc <= v_eq_d_fwc;
             r_eq_v_fw <= gp_y_eq_fade_w;
         end
         9'd13: begin
-            r_o_xw1 <= gp_y_x_wide;
-            r_o_x1 <= v_pf0_1;
-            if (ov) dbg_o_x1[co] <= v_pf0_1;
             r_eq_d_tail <= v_eq_d_tail;
             r_eq_v_fwc <= v_eq_v_fwc;
+            r_pdv <= gp_y_pdv;
         end
         9'd14: begin
             r_o_xw2 <= gp_y_x_wide;
@@ -2002,73 +2016,67 @@ module force_top #(
             r_eq_fade_d <= v_eq_fade_d;
             if (iv) dbg_i_eq_fade_d[ci] <= v_eq_fade_d;
             r_eq_v_tail <= v_eq_v_tail;
+            r_dv_p <= v_dv_p;
+            if (iv) dbg_i_dv_p[ci] <= v_dv_p;
         end
         9'd15: begin
-            r_eq_fade_v <= v_eq_fade_v;
-            if (iv) dbg_i_eq_fade_v[ci] <= v_eq_fade_v;
-            r_pl_n <= gp_y_pl_n;
-            if (iv) dbg_i_pl_n[ci] <= gp_y_pl_n;
-        end
-        9'd16: begin
-            r_o_mu00 <= g_mu;
-            if (ov) dbg_o_mu00[co] <= g_mu;
-            r_o_ms04 <= v_o_ms04;
-            if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
-            r_ff <= gp_y_ff;
-            if (iv) dbg_i_ff[ci] <= gp_y_ff;
-        end
-        9'd17: begin
-            r_o_mu01 <= g_mu;
-            if (ov) dbg_o_mu01[co] <= g_mu;
-            r_o_ms04 <= v_o_ms04;
-            if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
             r_o_xw3 <= gp_y_x_wide;
             r_o_x3 <= v_pf0_1;
             if (ov) dbg_o_x3[co] <= v_pf0_1;
+            r_eq_fade_v <= v_eq_fade_v;
+            if (iv) dbg_i_eq_fade_v[ci] <= v_eq_fade_v;
         end
-        9'd18: begin
-            r_o_mu02 <= g_mu;
-            if (ov) dbg_o_mu02[co] <= g_mu;
+        9'd16: begin
+            if (ov) dbg_o_mu00[co] <= g_mu;
+            r_o_ms04 <= v_o_ms04;
+            if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
+            r_pl_n <= gp_y_pl_n;
+            if (iv) dbg_i_pl_n[ci] <= gp_y_pl_n;
+        end
+        9'd17: begin
+            if (ov) dbg_o_mu01[co] <= g_mu;
             r_o_ms04 <= v_o_ms04;
             if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
             r_dv2 <= gp_y_dv2;
             if (iv) dbg_i_dv2[ci] <= gp_y_dv2;
         end
-        9'd19: begin
-            r_o_mu03 <= g_mu;
-            if (ov) dbg_o_mu03[co] <= g_mu;
-            r_o_ms04 <= v_o_ms04;
-            if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
+        9'd18: begin
+            if (ov) dbg_o_mu10[co] <= g_mu;
+            r_o_ms14 <= v_o_ms14;
+            if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
             r_o_a1 <= gp_y_s_acc;
             r_ddm <= v_ddm;
         end
+        9'd19: begin
+            if (ov) dbg_o_mu11[co] <= g_mu;
+            r_o_ms14 <= v_o_ms14;
+            if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
+            r_ff <= gp_y_ff;
+            if (iv) dbg_i_ff[ci] <= gp_y_ff;
+            r_ddm_b <= v_ddm_b;
+        end
         9'd20: begin
-            r_o_mu04 <= g_mu;
-            if (ov) dbg_o_mu04[co] <= g_mu;
+            if (ov) dbg_o_mu02[co] <= g_mu;
             r_o_ms04 <= v_o_ms04;
             if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
             r_eq_fade <= gp_y_eq_fade;
             if (iv) dbg_i_eq_fade[ci] <= gp_y_eq_fade;
-            r_ddm_b <= v_ddm_b;
         end
         9'd21: begin
-            r_o_mu10 <= g_mu;
-            if (ov) dbg_o_mu10[co] <= g_mu;
+            if (ov) dbg_o_mu12[co] <= g_mu;
             r_o_ms14 <= v_o_ms14;
             if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
             r_o_a2 <= gp_y_s_acc;
         end
         9'd22: begin
-            r_o_mu11 <= g_mu;
-            if (ov) dbg_o_mu11[co] <= g_mu;
-            r_o_ms14 <= v_o_ms14;
-            if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
+            if (ov) dbg_o_mu03[co] <= g_mu;
+            r_o_ms04 <= v_o_ms04;
+            if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
             r_o_sa <= v_o_sa;
             r_o_fb <= gp_y_fd_acc;
         end
         9'd23: begin
-            r_o_mu12 <= g_mu;
-            if (ov) dbg_o_mu12[co] <= g_mu;
+            if (ov) dbg_o_mu13[co] <= g_mu;
             r_o_ms14 <= v_o_ms14;
             if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
             r_o_sw <= v_o_sw;
@@ -2076,23 +2084,23 @@ module force_top #(
             if (ov) dbg_o_phi_leak[co] <= gp_y_phi_leak;
         end
         9'd24: begin
-            r_o_mu13 <= g_mu;
-            if (ov) dbg_o_mu13[co] <= g_mu;
-            r_o_ms14 <= v_o_ms14;
-            if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
+            if (ov) dbg_o_mu04[co] <= g_mu;
+            r_o_ms04 <= v_o_ms04;
+            if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
             r_o_sws <= v_o_sws;
+            r_dms_inc <= gp_y_dms_inc;
         end
         9'd25: begin
-            r_o_mu14 <= g_mu;
             if (ov) dbg_o_mu14[co] <= g_mu;
             r_o_ms14 <= v_o_ms14;
             if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
             r_o_s <= v_o_s;
             if (ov) dbg_o_s[co] <= v_o_s;
             r_eq_t1 <= gp_y_eq_acc;
+            r_dvms <= v_dvms;
+            if (iv) dbg_i_dvms[ci] <= v_dvms;
         end
         9'd26: begin
-            r_o_mu20 <= g_mu;
             if (ov) dbg_o_mu20[co] <= g_mu;
             r_o_ms24 <= v_o_ms24;
             if (ov) dbg_o_mu_sum2[co] <= v_o_ms24;
@@ -2100,36 +2108,29 @@ module force_top #(
             if (ov) dbg_o_s_b[co] <= v_o_sb;
             r_eq_acc <= v_eq_acc;
             if (iv) dbg_i_eq_acc[ci] <= v_eq_acc;
-            r_dms_inc <= gp_y_dms_inc;
+            r_dvms_f <= v_dvms_f;
+            if (iv) dbg_i_dvms_f[ci] <= v_dvms_f;
         end
         9'd27: begin
-            r_o_mu21 <= g_mu;
             if (ov) dbg_o_mu21[co] <= g_mu;
             r_o_ms24 <= v_o_ms24;
             if (ov) dbg_o_mu_sum2[co] <= v_o_ms24;
             r_eq_fs <= v_eq_fs;
-            r_dvms <= v_dvms;
-            if (iv) dbg_i_dvms[ci] <= v_dvms;
         end
         9'd28: begin
-            r_o_mu22 <= g_mu;
             if (ov) dbg_o_mu22[co] <= g_mu;
             r_o_ms24 <= v_o_ms24;
             if (ov) dbg_o_mu_sum2[co] <= v_o_ms24;
             r_eq_fs_m <= v_eq_fs_m;
             r_eq_fs_p <= v_eq_fs_p;
-            r_dvms_f <= v_dvms_f;
-            if (iv) dbg_i_dvms_f[ci] <= v_dvms_f;
         end
         9'd29: begin
-            r_o_mu23 <= g_mu;
             if (ov) dbg_o_mu23[co] <= g_mu;
             r_o_ms24 <= v_o_ms24;
             if (ov) dbg_o_mu_sum2[co] <= v_o_ms24;
             r_eq_fs_st <= v_eq_fs_st;
         end
         9'd30: begin
-            r_o_mu24 <= g_mu;
             if (ov) dbg_o_mu24[co] <= g_mu;
             r_o_ms24 <= v_o_ms24;
             if (ov) dbg_o_mu_sum2[co] <= v_o_ms24;
@@ -2137,7 +2138,6 @@ module force_top #(
             r_eq_fss <= v_eq_fss;
         end
         9'd31: begin
-            r_o_mu30 <= g_mu;
             if (ov) dbg_o_mu30[co] <= g_mu;
             r_o_ms34 <= v_o_ms34;
             if (ov) dbg_o_mu_sum3[co] <= v_o_ms34;
@@ -2147,7 +2147,6 @@ module force_top #(
             if (iv) dbg_i_eq_fd[ci] <= v_eq_fd;
         end
         9'd32: begin
-            r_o_mu31 <= g_mu;
             if (ov) dbg_o_mu31[co] <= g_mu;
             r_o_ms34 <= v_o_ms34;
             if (ov) dbg_o_mu_sum3[co] <= v_o_ms34;
@@ -2156,7 +2155,6 @@ module force_top #(
             r_fd_cs <= v_fd_cs;
         end
         9'd33: begin
-            r_o_mu32 <= g_mu;
             if (ov) dbg_o_mu32[co] <= g_mu;
             r_o_ms34 <= v_o_ms34;
             if (ov) dbg_o_mu_sum3[co] <= v_o_ms34;
@@ -2164,7 +2162,6 @@ module force_top #(
             if (iv) dbg_i_fd_c[ci] <= v_fd_c;
         end
         9'd34: begin
-            r_o_mu33 <= g_mu;
             if (ov) dbg_o_mu33[co] <= g_mu;
             r_o_ms34 <= v_o_ms34;
             if (ov) dbg_o_mu_sum3[co] <= v_o_ms34;
@@ -2172,7 +2169,6 @@ module force_top #(
             r_fdr_prev <= v_fdr_prev;
         end
         9'd35: begin
-            r_o_mu34 <= g_mu;
             if (ov) dbg_o_mu34[co] <= g_mu;
             r_o_ms34 <= v_o_ms34;
             if (ov) dbg_o_mu_sum3[co] <= v_o_ms34;
@@ -2186,8 +2182,6 @@ module force_top #(
             r_ea <= v_ea;
         end
         9'd40: begin
-            r_o_r0 <= rc_yv;
-            if (ov) dbg_o_recip0[co] <= rc_yv;
             r_pdf <= gp_y_pdf;
             r_ef <= v_ef;
             if (iv) dbg_i_ef[ci] <= v_ef;
@@ -2200,13 +2194,16 @@ module force_top #(
             r_dfd <= v_dfd;
             if (iv) dbg_i_dfd[ci] <= v_dfd;
         end
+        9'd44: begin
+            r_o_r0 <= rc_yv;
+            if (ov) dbg_o_recip0[co] <= rc_yv;
+        end
         9'd45: begin
             r_up_t <= gp_y_up_t;
             if (iv) dbg_i_up_t[ci] <= gp_y_up_t;
         end
         9'd46: begin
-            r_o_nu00 <= gp_y_nu;
-            if (ov) dbg_o_nu00[co] <= gp_y_nu;
+            r_ed <= gp_y_ed;
         end
         9'd47: begin
             r_d_int_t <= gli_y;
@@ -2217,6 +2214,8 @@ module force_top #(
             if (iv) dbg_i_r_rate[ci] <= gp_y_r_term;
             r_qv_acc <= v_qv_acc;
             if (iv) dbg_i_qv_acc[ci] <= v_qv_acc;
+            r_ed_b <= v_ed_b;
+            if (iv) dbg_i_ed_b[ci] <= v_ed_b;
         end
         9'd48: begin
             r_r_kf <= gp_y_r_term;
@@ -2231,12 +2230,10 @@ module force_top #(
             if (iv) dbg_i_qv_acc[ci] <= v_qv_acc_sub;
         end
         9'd50: begin
-            r_o_nu01 <= gp_y_nu;
-            if (ov) dbg_o_nu01[co] <= gp_y_nu;
+            if (ov) dbg_o_nu00[co] <= gp_y_nu;
         end
         9'd51: begin
-            r_o_nu02 <= gp_y_nu;
-            if (ov) dbg_o_nu02[co] <= gp_y_nu;
+            if (ov) dbg_o_nu01[co] <= gp_y_nu;
         end
         9'd52: begin
             r_ui_t_wide <= gp_y_ui_t_wide;
@@ -2247,53 +2244,39 @@ module force_top #(
             if (iv) dbg_i_ud_t[ci] <= gp_y_ud_t;
         end
         9'd54: begin
-            r_o_nu03 <= gp_y_nu;
-            if (ov) dbg_o_nu03[co] <= gp_y_nu;
+            if (ov) dbg_o_nu02[co] <= gp_y_nu;
             r_ui_t <= v_ui_t;
             if (iv) dbg_i_ui_t[ci] <= v_ui_t;
         end
         9'd55: begin
-            r_o_nu04 <= gp_y_nu;
-            if (ov) dbg_o_nu04[co] <= gp_y_nu;
+            if (ov) dbg_o_nu03[co] <= gp_y_nu;
             r_utr1 <= v_utr1;
         end
         9'd56: begin
-            r_o_sq00 <= gp_y_nu_sq;
-            r_o_qa04 <= v_o_qa04;
+            if (ov) dbg_o_nu04[co] <= gp_y_nu;
             r_utr2 <= v_utr2;
         end
         9'd57: begin
-            r_o_sq01 <= gp_y_nu_sq;
+            r_o_sq00 <= gp_y_nu_sq;
             r_o_qa04 <= v_o_qa04;
             r_u_trim <= v_u_trim;
             if (iv) dbg_i_u_trim[ci] <= v_u_trim;
         end
         9'd58: begin
-            r_o_sq02 <= gp_y_nu_sq;
-            r_o_qa04 <= v_o_qa04;
-            r_o_r1 <= rc_yv;
-            if (ov) dbg_o_recip1[co] <= rc_yv;
-        end
-        9'd59: begin
-            r_o_sq03 <= gp_y_nu_sq;
-            r_o_qa04 <= v_o_qa04;
-        end
-        9'd60: begin
-            r_o_sq04 <= gp_y_nu_sq;
+            r_o_sq01 <= gp_y_nu_sq;
             r_o_qa04 <= v_o_qa04;
         end
         9'd61: begin
-            r_o_q0 <= v_o_q0;
-            if (ov) dbg_o_q0[co] <= v_o_q0;
-            r_ed <= gp_y_ed;
+            r_o_sq02 <= gp_y_nu_sq;
+            r_o_qa04 <= v_o_qa04;
         end
         9'd62: begin
+            r_o_r1 <= rc_yv;
+            if (ov) dbg_o_recip1[co] <= rc_yv;
             r_r_trim <= gp_y_r_term;
             if (iv) dbg_i_r_trim[ci] <= gp_y_r_term;
             r_qv_acc <= v_qv_acc;
             if (iv) dbg_i_qv_acc[ci] <= v_qv_acc;
-            r_ed_b <= v_ed_b;
-            if (iv) dbg_i_ed_b[ci] <= v_ed_b;
         end
         9'd63: begin
             r_r_ff <= gp_y_r_term;
@@ -2308,183 +2291,167 @@ module force_top #(
             if (iv) dbg_i_qv_acc[ci] <= v_qv_acc;
         end
         9'd65: begin
-            r_o_nu10 <= gp_y_nu;
-            if (ov) dbg_o_nu10[co] <= gp_y_nu;
+            r_o_sq03 <= gp_y_nu_sq;
+            r_o_qa04 <= v_o_qa04;
             r_qv_s <= v_qv_s;
         end
         9'd66: begin
-            r_o_nu11 <= gp_y_nu;
-            if (ov) dbg_o_nu11[co] <= gp_y_nu;
+            r_o_sq04 <= gp_y_nu_sq;
+            r_o_qa04 <= v_o_qa04;
             r_qv <= v_qv;
             if (iv) dbg_i_qv[ci] <= v_qv;
         end
         9'd67: begin
-            r_o_nu12 <= gp_y_nu;
-            if (ov) dbg_o_nu12[co] <= gp_y_nu;
+            r_o_q0 <= v_o_q0;
+            if (ov) dbg_o_q0[co] <= v_o_q0;
+            if (ov) dbg_o_nu10[co] <= gp_y_nu;
             r_qv_pos <= v_qv_pos;
         end
         9'd68: begin
-            r_o_nu13 <= gp_y_nu;
-            if (ov) dbg_o_nu13[co] <= gp_y_nu;
+            if (ov) dbg_o_nu11[co] <= gp_y_nu;
             r_rad_sub <= v_rad_sub;
             r_qv_neg <= v_qv_neg;
         end
         9'd69: begin
-            r_o_nu14 <= gp_y_nu;
-            if (ov) dbg_o_nu14[co] <= gp_y_nu;
+            if (ov) dbg_o_nu12[co] <= gp_y_nu;
             r_rad_add <= v_rad_add;
         end
         9'd70: begin
-            r_o_sq10 <= gp_y_nu_sq;
-            r_o_qa14 <= v_o_qa14;
+            if (ov) dbg_o_nu13[co] <= gp_y_nu;
             r_rad_w <= v_rad_w;
         end
         9'd71: begin
-            r_o_sq11 <= gp_y_nu_sq;
-            r_o_qa14 <= v_o_qa14;
+            if (ov) dbg_o_nu14[co] <= gp_y_nu;
             r_rad_f <= v_rad_f;
         end
         9'd72: begin
-            r_o_sq12 <= gp_y_nu_sq;
-            r_o_qa14 <= v_o_qa14;
             r_rad <= v_rad;
             if (iv) dbg_i_rad[ci] <= v_rad;
         end
-        9'd73: begin
-            r_o_sq13 <= gp_y_nu_sq;
-            r_o_qa14 <= v_o_qa14;
-        end
         9'd74: begin
-            r_o_sq14 <= gp_y_nu_sq;
+            r_o_sq10 <= gp_y_nu_sq;
             r_o_qa14 <= v_o_qa14;
         end
         9'd75: begin
+            r_o_sq11 <= gp_y_nu_sq;
+            r_o_qa14 <= v_o_qa14;
+        end
+        9'd76: begin
+            r_o_sq12 <= gp_y_nu_sq;
+            r_o_qa14 <= v_o_qa14;
+        end
+        9'd77: begin
+            r_o_sq13 <= gp_y_nu_sq;
+            r_o_qa14 <= v_o_qa14;
+        end
+        9'd78: begin
+            r_o_sq14 <= gp_y_nu_sq;
+            r_o_qa14 <= v_o_qa14;
+        end
+        9'd79: begin
             r_o_q1 <= v_o_q1;
             if (ov) dbg_o_q1[co] <= v_o_q1;
         end
-        9'd76: begin
+        9'd80: begin
             r_o_r2 <= rc_yv;
             if (ov) dbg_o_recip2[co] <= rc_yv;
         end
-        9'd80: begin
-            r_o_p1 <= gp_y_xi2p;
+        9'd84: begin
             if (ov) dbg_o_xi2p0[co] <= gp_y_xi2p;
         end
-        9'd81: begin
-            r_o_nu20 <= gp_y_nu;
+        9'd85: begin
             if (ov) dbg_o_nu20[co] <= gp_y_nu;
         end
-        9'd82: begin
-            r_o_nu21 <= gp_y_nu;
+        9'd86: begin
             if (ov) dbg_o_nu21[co] <= gp_y_nu;
         end
-        9'd83: begin
-            r_o_nu22 <= gp_y_nu;
+        9'd87: begin
             if (ov) dbg_o_nu22[co] <= gp_y_nu;
         end
-        9'd84: begin
-            r_o_nu23 <= gp_y_nu;
+        9'd88: begin
             if (ov) dbg_o_nu23[co] <= gp_y_nu;
         end
-        9'd85: begin
-            r_o_nu24 <= gp_y_nu;
+        9'd89: begin
             if (ov) dbg_o_nu24[co] <= gp_y_nu;
         end
-        9'd86: begin
+        9'd92: begin
             r_o_sq20 <= gp_y_nu_sq;
             r_o_qa24 <= v_o_qa24;
         end
-        9'd87: begin
+        9'd93: begin
             r_o_sq21 <= gp_y_nu_sq;
             r_o_qa24 <= v_o_qa24;
         end
-        9'd88: begin
+        9'd94: begin
             r_o_sq22 <= gp_y_nu_sq;
             r_o_qa24 <= v_o_qa24;
         end
-        9'd89: begin
+        9'd95: begin
             r_o_sq23 <= gp_y_nu_sq;
             r_o_qa24 <= v_o_qa24;
         end
-        9'd90: begin
+        9'd96: begin
             r_o_sq24 <= gp_y_nu_sq;
             r_o_qa24 <= v_o_qa24;
         end
-        9'd91: begin
+        9'd97: begin
             r_o_q2 <= v_o_q2;
             if (ov) dbg_o_q2[co] <= v_o_q2;
-        end
-        9'd94: begin
-            r_o_r3 <= rc_yv;
-            if (ov) dbg_o_recip3[co] <= rc_yv;
-        end
-        9'd96: begin
-            r_o_p2 <= gp_y_xi2p;
-            if (ov) dbg_o_xi2p1[co] <= gp_y_xi2p;
-        end
-        9'd97: begin
             r_sq <= sq_y;
             if (iv) dbg_i_sq[ci] <= sq_y;
         end
-        9'd99: begin
-            r_o_nu30 <= gp_y_nu;
-            if (ov) dbg_o_nu30[co] <= gp_y_nu;
-        end
-        9'd100: begin
-            r_o_nu31 <= gp_y_nu;
-            if (ov) dbg_o_nu31[co] <= gp_y_nu;
-        end
-        9'd101: begin
-            r_o_nu32 <= gp_y_nu;
-            if (ov) dbg_o_nu32[co] <= gp_y_nu;
+        9'd98: begin
+            r_o_r3 <= rc_yv;
+            if (ov) dbg_o_recip3[co] <= rc_yv;
         end
         9'd102: begin
-            r_o_nu33 <= gp_y_nu;
-            if (ov) dbg_o_nu33[co] <= gp_y_nu;
+            if (ov) dbg_o_xi2p1[co] <= gp_y_xi2p;
         end
         9'd103: begin
-            r_o_nu34 <= gp_y_nu;
-            if (ov) dbg_o_nu34[co] <= gp_y_nu;
+            if (ov) dbg_o_nu30[co] <= gp_y_nu;
         end
         9'd104: begin
+            if (ov) dbg_o_nu31[co] <= gp_y_nu;
+        end
+        9'd105: begin
+            if (ov) dbg_o_nu32[co] <= gp_y_nu;
+        end
+        9'd106: begin
+            if (ov) dbg_o_nu33[co] <= gp_y_nu;
+        end
+        9'd107: begin
+            if (ov) dbg_o_nu34[co] <= gp_y_nu;
+        end
+        9'd110: begin
             r_o_sq30 <= gp_y_nu_sq;
             r_o_qa34 <= v_o_qa34;
         end
-        9'd105: begin
+        9'd111: begin
             r_o_sq31 <= gp_y_nu_sq;
             r_o_qa34 <= v_o_qa34;
         end
-        9'd106: begin
+        9'd112: begin
             r_o_sq32 <= gp_y_nu_sq;
             r_o_qa34 <= v_o_qa34;
         end
-        9'd107: begin
+        9'd113: begin
             r_o_sq33 <= gp_y_nu_sq;
             r_o_qa34 <= v_o_qa34;
         end
-        9'd108: begin
+        9'd114: begin
             r_o_sq34 <= gp_y_nu_sq;
             r_o_qa34 <= v_o_qa34;
         end
-        9'd109: begin
+        9'd115: begin
             r_o_q3 <= v_o_q3;
             if (ov) dbg_o_q3[co] <= v_o_q3;
-        end
-        9'd114: begin
-            r_o_xi2 <= gp_y_xi2;
-            if (ov) dbg_o_xi2[co] <= gp_y_xi2;
         end
         9'd117: begin
             r_rsq <= rc_y_rsq;
             if (iv) dbg_i_rsq[ci] <= rc_y_rsq;
         end
-        9'd119: begin
-            r_o_t2 <= gp_y_t2;
-            if (ov) dbg_o_t2[co] <= gp_y_t2;
-        end
         9'd120: begin
-            r_o_sx <= gp_y_sx;
-            if (ov) dbg_o_sx[co] <= gp_y_sx;
+            if (ov) dbg_o_xi2[co] <= gp_y_xi2;
         end
         9'd122: begin
             r_xv_w <= gp_y_xv_w;
@@ -2495,38 +2462,25 @@ module force_top #(
             r_xv_in_lim <= v_xv_in_lim;
         end
         9'd124: begin
-            r_o_fa <= gp_y_fd_acc;
             r_xv_ref <= v_xv_ref;
             if (iv) dbg_i_xv_ref[ci] <= v_xv_ref;
         end
         9'd125: begin
-            r_o_acc1 <= v_o_acc1;
-            r_o_inc <= gp_y_phi_inc;
-            if (ov) dbg_o_phi_inc[co] <= gp_y_phi_inc;
             r_dxv <= v_dxv;
             if (iv) dbg_i_dxv[ci] <= v_dxv;
         end
-        9'd126: begin
-            r_o_acc2 <= v_o_acc2;
-            r_o_phn1 <= v_o_phn1;
-        end
         9'd127: begin
-            r_o_acc3 <= v_o_acc3;
-            r_o_phn <= v_o_phn;
-            if (ov) dbg_o_phi_next[co] <= v_o_phn;
+            if (ov) dbg_o_t2[co] <= gp_y_t2;
         end
         9'd128: begin
-            r_o_fdw <= v_o_fdw;
+            if (ov) dbg_o_sx[co] <= gp_y_sx;
         end
         9'd129: begin
-            r_o_fdws <= v_o_fdws;
             r_u1 <= gp_y_u_acc;
             r_u_acc <= v_u_acc;
             if (iv) dbg_i_u_acc[ci] <= v_u_acc;
         end
         9'd130: begin
-            r_o_fd <= v_o_fd;
-            if (ov) dbg_o_fd[co] <= v_o_fd;
             r_u2 <= gp_y_u_acc;
             r_u_acc <= v_u_acc;
             if (iv) dbg_i_u_acc[ci] <= v_u_acc;
@@ -2546,20 +2500,39 @@ module force_top #(
             r_u_in <= v_u_in;
         end
         9'd134: begin
+            r_o_fa <= gp_y_fd_acc;
             r_u <= v_u;
             if (iv) dbg_i_u[ci] <= v_u;
             r_adapt <= v_adapt;
             if (iv) dbg_i_adapt[ci] <= v_adapt;
         end
         9'd135: begin
+            r_o_acc1 <= v_o_acc1;
+            r_o_inc <= gp_y_phi_inc;
+            if (ov) dbg_o_phi_inc[co] <= gp_y_phi_inc;
             r_inv_ms <= rc_yv;
             if (iv) dbg_i_inv_ms[ci] <= rc_yv;
             r_frozen <= v_frozen;
         end
         9'd136: begin
+            r_o_acc2 <= v_o_acc2;
+            r_o_phn1 <= v_o_phn1;
             r_ks_hold <= v_ks_hold;
         end
+        9'd137: begin
+            r_o_acc3 <= v_o_acc3;
+            r_o_phn <= v_o_phn;
+            if (ov) dbg_o_phi_next[co] <= v_o_phn;
+        end
+        9'd138: begin
+            r_o_fdw <= v_o_fdw;
+        end
+        9'd139: begin
+            r_o_fdws <= v_o_fdws;
+        end
         9'd140: begin
+            r_o_fd <= v_o_fd;
+            if (ov) dbg_o_fd[co] <= v_o_fd;
             r_w_ad <= gp_y_w_ad;
             if (iv) dbg_i_w_ad[ci] <= gp_y_w_ad;
         end
@@ -2590,15 +2563,16 @@ module force_top #(
         endcase
         if (st == 9'd152) begin  // hand-over: the inner corner's state and command, the outer's phi_hat and Fd
             if (iv) begin
-                fs_fdr_m[ci] <= r_fd_c;
-                fs_fdp_m[ci] <= r_fd_p;
-                fs_dv_m[ci] <= r_dv;
-                fs_xvr_m[ci] <= r_xv_ref;
-                fs_kff_m[ci] <= r_kff_next;
-                fs_dvms_m[ci] <= r_dvms;
-                started[ci] <= 1'b1; u_m[ci] <= r_u;
+                fs_fdr_m[0] <= r_fd_c; fs_fdr_m[1] <= fs_fdr_m[0]; fs_fdr_m[2] <= fs_fdr_m[1]; fs_fdr_m[3] <= fs_fdr_m[2];
+                fs_fdp_m[0] <= r_fd_p; fs_fdp_m[1] <= fs_fdp_m[0]; fs_fdp_m[2] <= fs_fdp_m[1]; fs_fdp_m[3] <= fs_fdp_m[2];
+                fs_dv_m[0] <= r_dv; fs_dv_m[1] <= fs_dv_m[0]; fs_dv_m[2] <= fs_dv_m[1]; fs_dv_m[3] <= fs_dv_m[2];
+                fs_xvr_m[0] <= r_xv_ref; fs_xvr_m[1] <= fs_xvr_m[0]; fs_xvr_m[2] <= fs_xvr_m[1]; fs_xvr_m[3] <= fs_xvr_m[2];
+                fs_kff_m[0] <= r_kff_next; fs_kff_m[1] <= fs_kff_m[0]; fs_kff_m[2] <= fs_kff_m[1]; fs_kff_m[3] <= fs_kff_m[2];
+                fs_dvms_m[0] <= r_dvms; fs_dvms_m[1] <= fs_dvms_m[0]; fs_dvms_m[2] <= fs_dvms_m[1]; fs_dvms_m[3] <= fs_dvms_m[2];
+                started <= {started[2:0], 1'b1}; u_m[ci] <= r_u;
             end
-            if (ov) phi_m[co] <= r_o_phn;
+            if (ov) begin phi_m[0] <= r_o_phn; phi_m[1] <= phi_m[0]; phi_m[2] <= phi_m[1]; phi_m[3] <= phi_m[2]; end
+            sin_i <= sin_o;  // the outer corner's sensors are the next body's inner corner's
             r_fd_hand <= r_o_fd;
             r_o_ms04 <= 0;
             r_o_ms14 <= 0;
@@ -2664,30 +2638,30 @@ module force_top #(
         if (body) case (st)
             9'd9: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[0]; end
             9'd10: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[1]; end
-            9'd11: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[2]; end
-            9'd12: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[3]; end
-            9'd13: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[4]; end
-            9'd14: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[0]; end
-            9'd15: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[1]; end
-            9'd16: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[2]; end
-            9'd17: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[3]; end
+            9'd11: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[0]; end
+            9'd12: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[1]; end
+            9'd13: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[2]; end
+            9'd14: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[2]; end
+            9'd15: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[3]; end
+            9'd16: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[3]; end
+            9'd17: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[4]; end
             9'd18: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[4]; end
             9'd19: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[0]; end
             9'd20: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[1]; end
-            9'd21: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms04, 15'd0}); g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[2]; end
+            9'd21: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[2]; end
             9'd22: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[3]; end
             9'd23: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[4]; end
             9'd24: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[0]; end
-            9'd25: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[1]; end
+            9'd25: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms04, 15'd0}); g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[1]; end
             9'd26: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[2]; end
             9'd27: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[3]; end
             9'd28: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[4]; end
-            9'd39: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms14, 15'd0}); end
             9'd41: begin gl_fin = iv; end
+            9'd43: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms14, 15'd0}); end
             9'd48: begin gl_pre = iv && ov; gl_bank = co; end
-            9'd57: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms24, 15'd0}); end
+            9'd61: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms24, 15'd0}); end
             9'd73: begin sq_start_n = 1'b1; sq_x_n = r_rad; end
-            9'd75: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms34, 15'd0}); end
+            9'd79: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms34, 15'd0}); end
             9'd98: begin rc_start_n = 1'b1; rc_x_n = $signed({{7{1'b0}}, r_sq, 15'd0}); end
             9'd116: begin rc_start_n = 1'b1; rc_x_n = r_dvms_f; end
             default: ;
@@ -2731,6 +2705,6 @@ module force_top #(
         end
     end
     // the events of the cycle: checked overflows [84:0], then each saturating point's ops
-    always @(posedge clk) ev_q <= rst ? 101'd0 : {(b_iv && st == 9'd30 && (v_eq_fss_hi | v_eq_fss_lo)), (b_iv && st == 9'd13 && ((v_eq_v_fwc_hi) & r_eq_v_mid)), (b_iv && st == 9'd12 && ((v_eq_d_fwc_hi) & r_eq_d_mid)), (b_iv && st == 9'd150 && (v_kff_c_lo | v_kff_c_hi)), (b_iv && st == 9'd146 && (v_inc_s_hi | v_inc_s_lo)), (b_iv && st == 9'd28 && (v_dvms_f_lo)), (b_iv && st == 9'd53 && (v_ui_s_hi | v_ui_s_lo)), (b_iv && st == 9'd133 && (v_u_s_hi | v_u_s_lo)), (b_iv && st == 9'd123 && (v_xv_s_hi | v_xv_s_lo)), (b_iv && st == 9'd71 && (v_rad_f_lo)), (b_iv && st == 9'd65 && (v_qv_s_hi | v_qv_s_lo)), (b_iv && st == 9'd1 && (v_dv_s_hi | v_dv_s_lo)), (b_iv && st == 9'd32 && (v_fd_cs_hi | v_fd_cs_lo)), (b_ov && st == 9'd129 && (v_o_fdws_hi | v_o_fdws_lo)), (b_ov && st == 9'd24 && (v_o_sws_hi | v_o_sws_lo)), (b_ov && (st == 9'd8 || st == 9'd13 || st == 9'd14 || st == 9'd17) && (v_pf0_0_hi | v_pf0_0_lo)), (b_iv && st == 9'd132 && v_u_acc_sub_ovf), (b_iv && (st == 9'd129 || st == 9'd130 || st == 9'd131) && v_u_acc_ovf), (b_ov && (st == 9'd104 || st == 9'd105 || st == 9'd106 || st == 9'd107 || st == 9'd108) && v_o_qa34_ovf), (b_ov && (st == 9'd86 || st == 9'd87 || st == 9'd88 || st == 9'd89 || st == 9'd90) && v_o_qa24_ovf), (b_ov && (st == 9'd70 || st == 9'd71 || st == 9'd72 || st == 9'd73 || st == 9'd74) && v_o_qa14_ovf), (b_ov && (st == 9'd56 || st == 9'd57 || st == 9'd58 || st == 9'd59 || st == 9'd60) && v_o_qa04_ovf), (b_iv && st == 9'd49 && v_qv_acc_sub_ovf), (b_iv && (st == 9'd47 || st == 9'd48 || st == 9'd62 || st == 9'd63 || st == 9'd64) && v_qv_acc_ovf), (b_ov && (st == 9'd31 || st == 9'd32 || st == 9'd33 || st == 9'd34 || st == 9'd35) && v_o_ms34_ovf), (b_ov && (st == 9'd26 || st == 9'd27 || st == 9'd28 || st == 9'd29 || st == 9'd30) && v_o_ms24_ovf), (b_ov && (st == 9'd21 || st == 9'd22 || st == 9'd23 || st == 9'd24 || st == 9'd25) && v_o_ms14_ovf), (b_ov && (st == 9'd16 || st == 9'd17 || st == 9'd18 || st == 9'd19 || st == 9'd20) && v_o_ms04_ovf), (b_ov && (st == 9'd8 || st == 9'd13 || st == 9'd14 || st == 9'd17) && v_pf0_1_ovf), (b_iv && st == 9'd151 && v_kff_next_ovf), (b_iv && st == 9'd136 && (v_ks_hold_ovf & r_frozen)), (b_iv && st == 9'd148 && (v_ks_adapt_ovf & r_adapt)), (b_iv && st == 9'd147 && v_inc_ovf), (b_iv && st == 9'd62 && v_ed_b_ovf), (b_iv && st == 9'd135 && (rc_ovv | rc_dz)), (b_iv && st == 9'd27 && v_dvms_ovf), (b_iv && st == 9'd20 && v_ddm_b_ovf), (b_iv && st == 9'd19 && v_ddm_ovf), (b_iv && st == 9'd134 && v_u_ovf), (b_iv && st == 9'd125 && v_dxv_ovf), (b_iv && st == 9'd124 && v_xv_ref_ovf), (b_iv && st == 9'd117 && (rc_ovv | rc_hi_rsq | rc_dz)), (b_iv && st == 9'd97 && (sq_ovf | sq_bad)), (b_iv && st == 9'd72 && v_rad_ovf), (b_iv && st == 9'd69 && (v_rad_add_ovf & r_qv_neg)), (b_iv && st == 9'd68 && (v_rad_sub_ovf & r_qv_pos)), (b_iv && st == 9'd66 && v_qv_ovf), (b_iv && st == 9'd2 && v_kff_b_ovf), (b_iv && st == 9'd57 && v_u_trim_ovf), (b_iv && st == 9'd56 && v_utr2_ovf), (b_iv && st == 9'd55 && v_utr1_ovf), (b_iv && st == 9'd54 && v_ui_t_ovf), (b_iv && st == 9'd40 && v_ef_ovf), (b_iv && st == 9'd39 && v_ea_ovf), (b_iv && st == 9'd11 && v_dv_p_ovf), (b_iv && st == 9'd4 && v_ddv_ovf), (b_iv && st == 9'd42 && v_dfd_ovf), (b_iv && st == 9'd41 && v_fd_p_ovf), (b_iv && st == 9'd35 && v_dfr_ovf), (b_iv && st == 9'd34 && (v_fdp0_ovf & r_first)), (b_iv && st == 9'd3 && v_dv_b_ovf), (b_iv && st == 9'd2 && v_dv_ovf), (b_iv && st == 9'd0 && v_dv_w_ovf), (b_iv && st == 9'd33 && v_fd_c_ovf), (b_iv && st == 9'd31 && v_eq_fd_ovf), (b_iv && st == 9'd28 && v_eq_fs_p_ovf), (b_iv && st == 9'd28 && v_eq_fs_m_ovf), (b_iv && st == 9'd3 && (v_eq_xr_ovf & r_eq_stop_on)), (b_iv && st == 9'd27 && v_eq_fs_ovf), (b_iv && st == 9'd26 && v_eq_acc_ovf), (b_iv && st == 9'd8 && v_eq_cancel_ovf), (b_iv && st == 9'd7 && v_eq_ca_ovf), (b_iv && st == 9'd12 && (gp_ovf & r_eq_v_mid)), (b_iv && st == 9'd6 && (v_eq_v_rem_b_ovf & r_eq_v_mid)), (b_iv && st == 9'd5 && (v_eq_v_rem_ovf & r_eq_v_mid)), (b_iv && st == 9'd1 && v_eq_av_ovf), (b_iv && st == 9'd0 && v_eq_dd_ovf), (b_iv && st == 9'd11 && (gp_ovf & r_eq_d_mid)), (b_iv && st == 9'd6 && (v_eq_d_rem_b_ovf & r_eq_d_mid)), (b_iv && st == 9'd5 && (v_eq_d_rem_ovf & r_eq_d_mid)), (b_iv && st == 9'd1 && v_eq_ad_ovf), (b_iv && st == 9'd0 && v_eq_d_ovf), (b_ov && st == 9'd127 && v_o_phn_ovf), (b_ov && st == 9'd126 && v_o_phn1_ovf), (b_ov && st == 9'd130 && v_o_fd_ovf), (b_ov && st == 9'd128 && v_o_fdw_ovf), (b_ov && st == 9'd127 && v_o_acc3_ovf), (b_ov && st == 9'd126 && v_o_acc2_ovf), (b_ov && st == 9'd125 && v_o_acc1_ovf), (b_ov && st == 9'd0 && v_o_phib_ovf), (b_ov && st == 9'd0 && v_o_phi0_ovf), (b_ov && st == 9'd26 && v_o_sb_ovf), (b_ov && st == 9'd25 && v_o_s_ovf), (b_ov && st == 9'd23 && v_o_sw_ovf), (b_ov && st == 9'd22 && v_o_sa_ovf), (b_ov && st == 9'd109 && v_o_q3_ovf), (b_ov && st == 9'd91 && v_o_q2_ovf), (b_ov && st == 9'd75 && v_o_q1_ovf), (b_ov && st == 9'd61 && v_o_q0_ovf), (b_ov && (st == 9'd40 || st == 9'd58 || st == 9'd76 || st == 9'd94) && (rc_ovv | rc_dz)), (body & gp_ovf & ((gp_c2[0] & ov) | (gp_c2[1] & iv)))};
+    always @(posedge clk) ev_q <= rst ? 101'd0 : {(b_iv && st == 9'd30 && (v_eq_fss_hi | v_eq_fss_lo)), (b_iv && st == 9'd13 && ((v_eq_v_fwc_hi) & r_eq_v_mid)), (b_iv && st == 9'd12 && ((v_eq_d_fwc_hi) & r_eq_d_mid)), (b_iv && st == 9'd150 && (v_kff_c_lo | v_kff_c_hi)), (b_iv && st == 9'd146 && (v_inc_s_hi | v_inc_s_lo)), (b_iv && st == 9'd26 && (v_dvms_f_lo)), (b_iv && st == 9'd53 && (v_ui_s_hi | v_ui_s_lo)), (b_iv && st == 9'd133 && (v_u_s_hi | v_u_s_lo)), (b_iv && st == 9'd123 && (v_xv_s_hi | v_xv_s_lo)), (b_iv && st == 9'd71 && (v_rad_f_lo)), (b_iv && st == 9'd65 && (v_qv_s_hi | v_qv_s_lo)), (b_iv && st == 9'd1 && (v_dv_s_hi | v_dv_s_lo)), (b_iv && st == 9'd32 && (v_fd_cs_hi | v_fd_cs_lo)), (b_ov && st == 9'd139 && (v_o_fdws_hi | v_o_fdws_lo)), (b_ov && st == 9'd24 && (v_o_sws_hi | v_o_sws_lo)), (b_ov && (st == 9'd8 || st == 9'd10 || st == 9'd14 || st == 9'd15) && (v_pf0_0_hi | v_pf0_0_lo)), (b_iv && st == 9'd132 && v_u_acc_sub_ovf), (b_iv && (st == 9'd129 || st == 9'd130 || st == 9'd131) && v_u_acc_ovf), (b_ov && (st == 9'd110 || st == 9'd111 || st == 9'd112 || st == 9'd113 || st == 9'd114) && v_o_qa34_ovf), (b_ov && (st == 9'd92 || st == 9'd93 || st == 9'd94 || st == 9'd95 || st == 9'd96) && v_o_qa24_ovf), (b_ov && (st == 9'd74 || st == 9'd75 || st == 9'd76 || st == 9'd77 || st == 9'd78) && v_o_qa14_ovf), (b_ov && (st == 9'd57 || st == 9'd58 || st == 9'd61 || st == 9'd65 || st == 9'd66) && v_o_qa04_ovf), (b_iv && st == 9'd49 && v_qv_acc_sub_ovf), (b_iv && (st == 9'd47 || st == 9'd48 || st == 9'd62 || st == 9'd63 || st == 9'd64) && v_qv_acc_ovf), (b_ov && (st == 9'd31 || st == 9'd32 || st == 9'd33 || st == 9'd34 || st == 9'd35) && v_o_ms34_ovf), (b_ov && (st == 9'd26 || st == 9'd27 || st == 9'd28 || st == 9'd29 || st == 9'd30) && v_o_ms24_ovf), (b_ov && (st == 9'd18 || st == 9'd19 || st == 9'd21 || st == 9'd23 || st == 9'd25) && v_o_ms14_ovf), (b_ov && (st == 9'd16 || st == 9'd17 || st == 9'd20 || st == 9'd22 || st == 9'd24) && v_o_ms04_ovf), (b_ov && (st == 9'd8 || st == 9'd10 || st == 9'd14 || st == 9'd15) && v_pf0_1_ovf), (b_iv && st == 9'd151 && v_kff_next_ovf), (b_iv && st == 9'd136 && (v_ks_hold_ovf & r_frozen)), (b_iv && st == 9'd148 && (v_ks_adapt_ovf & r_adapt)), (b_iv && st == 9'd147 && v_inc_ovf), (b_iv && st == 9'd47 && v_ed_b_ovf), (b_iv && st == 9'd135 && (rc_ovv | rc_dz)), (b_iv && st == 9'd25 && v_dvms_ovf), (b_iv && st == 9'd19 && v_ddm_b_ovf), (b_iv && st == 9'd18 && v_ddm_ovf), (b_iv && st == 9'd134 && v_u_ovf), (b_iv && st == 9'd125 && v_dxv_ovf), (b_iv && st == 9'd124 && v_xv_ref_ovf), (b_iv && st == 9'd117 && (rc_ovv | rc_hi_rsq | rc_dz)), (b_iv && st == 9'd97 && (sq_ovf | sq_bad)), (b_iv && st == 9'd72 && v_rad_ovf), (b_iv && st == 9'd69 && (v_rad_add_ovf & r_qv_neg)), (b_iv && st == 9'd68 && (v_rad_sub_ovf & r_qv_pos)), (b_iv && st == 9'd66 && v_qv_ovf), (b_iv && st == 9'd2 && v_kff_b_ovf), (b_iv && st == 9'd57 && v_u_trim_ovf), (b_iv && st == 9'd56 && v_utr2_ovf), (b_iv && st == 9'd55 && v_utr1_ovf), (b_iv && st == 9'd54 && v_ui_t_ovf), (b_iv && st == 9'd40 && v_ef_ovf), (b_iv && st == 9'd39 && v_ea_ovf), (b_iv && st == 9'd14 && v_dv_p_ovf), (b_iv && st == 9'd4 && v_ddv_ovf), (b_iv && st == 9'd42 && v_dfd_ovf), (b_iv && st == 9'd41 && v_fd_p_ovf), (b_iv && st == 9'd35 && v_dfr_ovf), (b_iv && st == 9'd34 && (v_fdp0_ovf & r_first)), (b_iv && st == 9'd3 && v_dv_b_ovf), (b_iv && st == 9'd2 && v_dv_ovf), (b_iv && st == 9'd0 && v_dv_w_ovf), (b_iv && st == 9'd33 && v_fd_c_ovf), (b_iv && st == 9'd31 && v_eq_fd_ovf), (b_iv && st == 9'd28 && v_eq_fs_p_ovf), (b_iv && st == 9'd28 && v_eq_fs_m_ovf), (b_iv && st == 9'd3 && (v_eq_xr_ovf & r_eq_stop_on)), (b_iv && st == 9'd27 && v_eq_fs_ovf), (b_iv && st == 9'd26 && v_eq_acc_ovf), (b_iv && st == 9'd8 && v_eq_cancel_ovf), (b_iv && st == 9'd7 && v_eq_ca_ovf), (b_iv && st == 9'd12 && (gp_ovf & r_eq_v_mid)), (b_iv && st == 9'd6 && (v_eq_v_rem_b_ovf & r_eq_v_mid)), (b_iv && st == 9'd5 && (v_eq_v_rem_ovf & r_eq_v_mid)), (b_iv && st == 9'd1 && v_eq_av_ovf), (b_iv && st == 9'd0 && v_eq_dd_ovf), (b_iv && st == 9'd11 && (gp_ovf & r_eq_d_mid)), (b_iv && st == 9'd6 && (v_eq_d_rem_b_ovf & r_eq_d_mid)), (b_iv && st == 9'd5 && (v_eq_d_rem_ovf & r_eq_d_mid)), (b_iv && st == 9'd1 && v_eq_ad_ovf), (b_iv && st == 9'd0 && v_eq_d_ovf), (b_ov && st == 9'd137 && v_o_phn_ovf), (b_ov && st == 9'd136 && v_o_phn1_ovf), (b_ov && st == 9'd140 && v_o_fd_ovf), (b_ov && st == 9'd138 && v_o_fdw_ovf), (b_ov && st == 9'd137 && v_o_acc3_ovf), (b_ov && st == 9'd136 && v_o_acc2_ovf), (b_ov && st == 9'd135 && v_o_acc1_ovf), (b_ov && st == 9'd0 && v_o_phib_ovf), (b_ov && st == 9'd0 && v_o_phi0_ovf), (b_ov && st == 9'd26 && v_o_sb_ovf), (b_ov && st == 9'd25 && v_o_s_ovf), (b_ov && st == 9'd23 && v_o_sw_ovf), (b_ov && st == 9'd22 && v_o_sa_ovf), (b_ov && st == 9'd115 && v_o_q3_ovf), (b_ov && st == 9'd97 && v_o_q2_ovf), (b_ov && st == 9'd79 && v_o_q1_ovf), (b_ov && st == 9'd67 && v_o_q0_ovf), (b_ov && (st == 9'd44 || st == 9'd62 || st == 9'd80 || st == 9'd98) && (rc_ovv | rc_dz)), (body & gp_ovf & ((gp_c2[0] & ov) | (gp_c2[1] & iv)))};
 endmodule
 `default_nettype wire
