@@ -194,6 +194,10 @@ ROTATE_CORNERS = True
 #: less (the store's output is one source); read two cycles ahead (address, then the RAM's output
 #: register), so a product reading one waits STORE_EXTRA cycles more than on a register
 OPERAND_STORE = True
+#: the body's state also as a one-hot ring ``sd`` (T + 1 flip-flops, sd[k] = body && st == k): every
+#: per-state write, operand select, unit issue and event reads one flip-flop instead of a decode of the
+#: 9-bit counter (kept for the clear phase and the product-format ROM's address)
+ONE_HOT_STATE = True
 STORE_EXTRA = 2
 OCCUPANCY = {"mul": 1, "gauss": 1, "sqrt": SQRT_WB, **{r[0]: recip_wb(r[0]) for r in RECIPS.values()}}
 
@@ -447,6 +451,7 @@ class _ForceEmitter(top.Emitter):
         self.store = list(store)
         self.stored = frozenset(store)
         self.store_writes = []
+        self.one_hot = "sd" if ONE_HOT_STATE else None
         self.fft, self.p, self.T, self.items = ft, prog, T, items
         self.alu_kinds = ALU_KINDS
         self.sat_terms = {p: [] for p in SAT_ORDER}
@@ -567,6 +572,18 @@ class _ForceEmitter(top.Emitter):
         for n in sorted({f.name for _, _, f in self.gp_ops}):  # each result format's view (its destinations' width)
             w(f"    wire [{bits(n)}-1:0] gp_y_{n} = gp_y[{bits(n)}-1:0];")
 
+    # the body's state k: decoded from the counter, or ONE_HOT_STATE's bit sd[k]
+    def in_state(self, k: int, body: bool = True) -> str:
+        if self.one_hot:
+            return f"{self.one_hot}[{k}]"
+        return f"(body && st == 9'd{k})" if body else f"st == 9'd{k}"
+
+    def state_case(self) -> str:
+        return "(* parallel_case *) case (1'b1)" if self.one_hot else "if (body) case (st)"
+
+    def state_item(self, k: int) -> str:
+        return f"{self.one_hot}[{k}]" if self.one_hot else f"9'd{k}"
+
     def operand_store_decl(self):
         """The operand store's read side (OPERAND_STORE): each stored register's operand expression is
         the store's output viewed in its format."""
@@ -612,16 +629,16 @@ class _ForceEmitter(top.Emitter):
         w(f"    reg os_we;\n    reg [{A - 1}:0] os_wa, os_ra;\n    reg [{W - 1}:0] os_wd;")
         w("    always @* begin")
         w(f"        os_we = 1'b0; os_wa = {A}'d0; os_wd = {W}'d0; os_ra = {A}'d0;")
-        w("        if (body) case (st)")
+        w(f"        {self.state_case()}")
         for s_ in sorted(ws):
             d, val = ws[s_]
             wd = self.p.src[d][1].total_bits
             v = val if wd == W else f"{{{W - wd}'d0, {val}}}"
-            w(f"            9'd{s_}: begin os_we = 1'b1; os_wa = {A}'d{addr[d]}; os_wd = {v}; end")
+            w(f"            {self.state_item(s_)}: begin os_we = 1'b1; os_wa = {A}'d{addr[d]}; os_wd = {v}; end")
         w("            default: ;\n        endcase")
-        w("        if (body) case (st)")
+        w(f"        {self.state_case()}")
         for s_ in sorted(rd):
-            w(f"            9'd{s_}: os_ra = {A}'d{addr[rd[s_]]};")
+            w(f"            {self.state_item(s_)}: os_ra = {A}'d{addr[rd[s_]]};")
         w("            default: ;\n        endcase")
         w("    end")
         w("    always @(posedge clk) begin")
@@ -646,7 +663,7 @@ class _ForceEmitter(top.Emitter):
             for j, (e, ts) in enumerate(srcs.items()):
                 conds = []
                 for t in sorted(set(ts)):
-                    conds.append(f"(body && st == 9'd{t - 1})" if t > 0 else "(body && st == T_LAST) || (phase == PH_IDLE && start)")
+                    conds.append(self.in_state(t - 1) if t > 0 else f"{self.in_state(self.T)} || (phase == PH_IDLE && start)")
                 w(f"        {reg}_sel[{j}] <= {' || '.join(conds)};")
             w("    end")
             terms = " | ".join(f"({{{wd}{{{reg}_sel[{j}]}}}} & {e})" for j, e in enumerate(srcs))
@@ -687,7 +704,7 @@ class _ForceEmitter(top.Emitter):
 
     def after_case(self, ph):
         w = self.seq.append
-        w(f"        if (st == 9'd{self.T}) begin  // hand-over: the inner corner's state and command, the outer's phi_hat and Fd")
+        w(f"        if ({self.in_state(self.T)}) begin  // hand-over: the inner corner's state and command, the outer's phi_hat and Fd")
         w("            if (iv) begin")
         if ROTATE_CORNERS:  # each per-corner word a 4-deep shift register: the next corner's word moves to [3]
             for s, col in STATE_OUT:
@@ -758,6 +775,10 @@ class _ForceEmitter(top.Emitter):
         w(f"    localparam [8:0] T_LAST = 9'd{T};")
         w("    localparam [1:0] PH_IDLE = 2'd0, PH_BODY = 2'd1, PH_ADV = 2'd2, PH_CLEAR = 2'd3;")
         w("    reg [1:0] phase;\n    reg [2:0] it;\n    reg [8:0] st;")
+        if self.one_hot:
+            w(f"    reg [{T}:0] sd;  // one-hot body state (ONE_HOT_STATE): sd[k] = body && st == k")
+            w(f"    initial sd = {T + 1}'d0;")
+            w(f"    always @(posedge clk) sd <= rst ? {T + 1}'d0 : {{sd[{T - 1}:0], (phase == PH_IDLE && start) || (sd[{T}] && it != 3'd4)}};")
         w("    assign busy = phase != PH_IDLE;")
         w("    wire body = phase == PH_BODY;\n    wire clr = phase == PH_CLEAR;  // after rst: the rings are zeroed, one entry per cycle")
         w("    // body it: the outer half runs corner co = it (valid: ov), the inner half corner ci = it - 1 (iv);")
@@ -913,9 +934,9 @@ class _ForceEmitter(top.Emitter):
             w(f"        {name}_start_n = 1'b0; {name}_x_n = {{{bits(xf)}{{1'b0}}}};")
         comb = self.body_comb
         assert self.memory_len == 64, "the clear's bank / position split of st assumes L = 64"
-        w("        if (body) case (st)")
+        w(f"        {self.state_case()}")
         for s in sorted(comb):
-            w(f"            9'd{s}: begin {' '.join(comb[s])} end")
+            w(f"            {self.state_item(s)}: begin {' '.join(comb[s])} end")
         w("            default: ;\n        endcase")
         w("    end")
         w("    always @(posedge clk) begin")
@@ -972,7 +993,7 @@ class _ForceEmitter(top.Emitter):
         def term(ph, ss, c):
             if ss == [None]:
                 return c
-            at = " || ".join(f"st == 9'd{s_}" for s_ in sorted(ss))
+            at = " || ".join(self.in_state(s_, body=False) for s_ in sorted(ss))
             return f"({ph} && {at if len(ss) == 1 else '(' + at + ')'} && {c})"
 
         bus = ", ".join(term(*e) for e in reversed(events))

@@ -499,6 +499,9 @@ class Emitter:
     #: registers kept outside the register set (hdl_ref.force_top's operand store): datapath declares
     #: and writes no ``r_<name>`` for them and hands each write to ``store_write``
     stored = frozenset()
+    #: the one-hot state vector (hdl_ref.force_top's ONE_HOT_STATE: ``sd[k]`` = the phase's state k) whose
+    #: bits select the per-state writes instead of a ``case (st)`` (None: the state counter decoded)
+    one_hot = None
 
     def store_write(self, state: int, dst: str, val: str) -> None:
         raise NotImplementedError
@@ -619,10 +622,14 @@ class Emitter:
         setattr(self, f"{ph}_comb", comb)
         dbg_of = {r: n for n, r in p.dbg.items()}
         w = self.seq.append
-        w(f"        if ({ph}) begin")
-        w("        case (st)")
+        if self.one_hot:  # sd[s] implies the phase: a write of one state is the register's enable
+            w("        begin")
+            w(f"        (* parallel_case *) case (1'b1)")
+        else:
+            w(f"        if ({ph}) begin")
+            w("        case (st)")
         for s in sorted(set(writes) | set(issue)):
-            w(f"        9'd{s}: begin")
+            w(f"        {self.one_hot}[{s}]: begin" if self.one_hot else f"        9'd{s}: begin")
             for stmt in issue.get(s, []):
                 w(f"            {stmt}")
             for dst, val in writes.get(s, []):

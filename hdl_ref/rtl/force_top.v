@@ -93,6 +93,9 @@ module force_top #(
     reg [1:0] phase;
     reg [2:0] it;
     reg [8:0] st;
+    reg [152:0] sd;  // one-hot body state (ONE_HOT_STATE): sd[k] = body && st == k
+    initial sd = 153'd0;
+    always @(posedge clk) sd <= rst ? 153'd0 : {sd[151:0], (phase == PH_IDLE && start) || (sd[152] && it != 3'd4)};
     assign busy = phase != PH_IDLE;
     wire body = phase == PH_BODY;
     wire clr = phase == PH_CLEAR;  // after rst: the rings are zeroed, one entry per cycle
@@ -1704,101 +1707,101 @@ module force_top #(
     reg [24:0] os_wd;
     always @* begin
         os_we = 1'b0; os_wa = 6'd0; os_wd = 25'd0; os_ra = 6'd0;
-        if (body) case (st)
-            9'd16: begin os_we = 1'b1; os_wa = 6'd0; os_wd = {8'd0, g_mu}; end
-            9'd17: begin os_we = 1'b1; os_wa = 6'd1; os_wd = {8'd0, g_mu}; end
-            9'd18: begin os_we = 1'b1; os_wa = 6'd10; os_wd = {8'd0, g_mu}; end
-            9'd19: begin os_we = 1'b1; os_wa = 6'd11; os_wd = {8'd0, g_mu}; end
-            9'd20: begin os_we = 1'b1; os_wa = 6'd2; os_wd = {8'd0, g_mu}; end
-            9'd21: begin os_we = 1'b1; os_wa = 6'd12; os_wd = {8'd0, g_mu}; end
-            9'd22: begin os_we = 1'b1; os_wa = 6'd3; os_wd = {8'd0, g_mu}; end
-            9'd23: begin os_we = 1'b1; os_wa = 6'd13; os_wd = {8'd0, g_mu}; end
-            9'd24: begin os_we = 1'b1; os_wa = 6'd4; os_wd = {8'd0, g_mu}; end
-            9'd25: begin os_we = 1'b1; os_wa = 6'd14; os_wd = {8'd0, g_mu}; end
-            9'd26: begin os_we = 1'b1; os_wa = 6'd20; os_wd = {8'd0, g_mu}; end
-            9'd27: begin os_we = 1'b1; os_wa = 6'd21; os_wd = {8'd0, g_mu}; end
-            9'd28: begin os_we = 1'b1; os_wa = 6'd22; os_wd = {8'd0, g_mu}; end
-            9'd29: begin os_we = 1'b1; os_wa = 6'd23; os_wd = {8'd0, g_mu}; end
-            9'd30: begin os_we = 1'b1; os_wa = 6'd24; os_wd = {8'd0, g_mu}; end
-            9'd31: begin os_we = 1'b1; os_wa = 6'd30; os_wd = {8'd0, g_mu}; end
-            9'd32: begin os_we = 1'b1; os_wa = 6'd31; os_wd = {8'd0, g_mu}; end
-            9'd33: begin os_we = 1'b1; os_wa = 6'd32; os_wd = {8'd0, g_mu}; end
-            9'd34: begin os_we = 1'b1; os_wa = 6'd33; os_wd = {8'd0, g_mu}; end
-            9'd35: begin os_we = 1'b1; os_wa = 6'd34; os_wd = {8'd0, g_mu}; end
-            9'd50: begin os_we = 1'b1; os_wa = 6'd5; os_wd = {8'd0, gp_y_nu}; end
-            9'd51: begin os_we = 1'b1; os_wa = 6'd6; os_wd = {8'd0, gp_y_nu}; end
-            9'd54: begin os_we = 1'b1; os_wa = 6'd7; os_wd = {8'd0, gp_y_nu}; end
-            9'd55: begin os_we = 1'b1; os_wa = 6'd8; os_wd = {8'd0, gp_y_nu}; end
-            9'd56: begin os_we = 1'b1; os_wa = 6'd9; os_wd = {8'd0, gp_y_nu}; end
-            9'd67: begin os_we = 1'b1; os_wa = 6'd15; os_wd = {8'd0, gp_y_nu}; end
-            9'd68: begin os_we = 1'b1; os_wa = 6'd16; os_wd = {8'd0, gp_y_nu}; end
-            9'd69: begin os_we = 1'b1; os_wa = 6'd17; os_wd = {8'd0, gp_y_nu}; end
-            9'd70: begin os_we = 1'b1; os_wa = 6'd18; os_wd = {8'd0, gp_y_nu}; end
-            9'd71: begin os_we = 1'b1; os_wa = 6'd19; os_wd = {8'd0, gp_y_nu}; end
-            9'd84: begin os_we = 1'b1; os_wa = 6'd40; os_wd = {8'd0, gp_y_xi2p}; end
-            9'd85: begin os_we = 1'b1; os_wa = 6'd25; os_wd = {8'd0, gp_y_nu}; end
-            9'd86: begin os_we = 1'b1; os_wa = 6'd26; os_wd = {8'd0, gp_y_nu}; end
-            9'd87: begin os_we = 1'b1; os_wa = 6'd27; os_wd = {8'd0, gp_y_nu}; end
-            9'd88: begin os_we = 1'b1; os_wa = 6'd28; os_wd = {8'd0, gp_y_nu}; end
-            9'd89: begin os_we = 1'b1; os_wa = 6'd29; os_wd = {8'd0, gp_y_nu}; end
-            9'd102: begin os_we = 1'b1; os_wa = 6'd41; os_wd = {8'd0, gp_y_xi2p}; end
-            9'd103: begin os_we = 1'b1; os_wa = 6'd35; os_wd = {8'd0, gp_y_nu}; end
-            9'd104: begin os_we = 1'b1; os_wa = 6'd36; os_wd = {8'd0, gp_y_nu}; end
-            9'd105: begin os_we = 1'b1; os_wa = 6'd37; os_wd = {8'd0, gp_y_nu}; end
-            9'd106: begin os_we = 1'b1; os_wa = 6'd38; os_wd = {8'd0, gp_y_nu}; end
-            9'd107: begin os_we = 1'b1; os_wa = 6'd39; os_wd = {8'd0, gp_y_nu}; end
-            9'd120: begin os_we = 1'b1; os_wa = 6'd42; os_wd = {8'd0, gp_y_xi2}; end
-            9'd127: begin os_we = 1'b1; os_wa = 6'd43; os_wd = gp_y_t2; end
-            9'd128: begin os_we = 1'b1; os_wa = 6'd44; os_wd = {1'd0, gp_y_sx}; end
+        (* parallel_case *) case (1'b1)
+            sd[16]: begin os_we = 1'b1; os_wa = 6'd0; os_wd = {8'd0, g_mu}; end
+            sd[17]: begin os_we = 1'b1; os_wa = 6'd1; os_wd = {8'd0, g_mu}; end
+            sd[18]: begin os_we = 1'b1; os_wa = 6'd10; os_wd = {8'd0, g_mu}; end
+            sd[19]: begin os_we = 1'b1; os_wa = 6'd11; os_wd = {8'd0, g_mu}; end
+            sd[20]: begin os_we = 1'b1; os_wa = 6'd2; os_wd = {8'd0, g_mu}; end
+            sd[21]: begin os_we = 1'b1; os_wa = 6'd12; os_wd = {8'd0, g_mu}; end
+            sd[22]: begin os_we = 1'b1; os_wa = 6'd3; os_wd = {8'd0, g_mu}; end
+            sd[23]: begin os_we = 1'b1; os_wa = 6'd13; os_wd = {8'd0, g_mu}; end
+            sd[24]: begin os_we = 1'b1; os_wa = 6'd4; os_wd = {8'd0, g_mu}; end
+            sd[25]: begin os_we = 1'b1; os_wa = 6'd14; os_wd = {8'd0, g_mu}; end
+            sd[26]: begin os_we = 1'b1; os_wa = 6'd20; os_wd = {8'd0, g_mu}; end
+            sd[27]: begin os_we = 1'b1; os_wa = 6'd21; os_wd = {8'd0, g_mu}; end
+            sd[28]: begin os_we = 1'b1; os_wa = 6'd22; os_wd = {8'd0, g_mu}; end
+            sd[29]: begin os_we = 1'b1; os_wa = 6'd23; os_wd = {8'd0, g_mu}; end
+            sd[30]: begin os_we = 1'b1; os_wa = 6'd24; os_wd = {8'd0, g_mu}; end
+            sd[31]: begin os_we = 1'b1; os_wa = 6'd30; os_wd = {8'd0, g_mu}; end
+            sd[32]: begin os_we = 1'b1; os_wa = 6'd31; os_wd = {8'd0, g_mu}; end
+            sd[33]: begin os_we = 1'b1; os_wa = 6'd32; os_wd = {8'd0, g_mu}; end
+            sd[34]: begin os_we = 1'b1; os_wa = 6'd33; os_wd = {8'd0, g_mu}; end
+            sd[35]: begin os_we = 1'b1; os_wa = 6'd34; os_wd = {8'd0, g_mu}; end
+            sd[50]: begin os_we = 1'b1; os_wa = 6'd5; os_wd = {8'd0, gp_y_nu}; end
+            sd[51]: begin os_we = 1'b1; os_wa = 6'd6; os_wd = {8'd0, gp_y_nu}; end
+            sd[54]: begin os_we = 1'b1; os_wa = 6'd7; os_wd = {8'd0, gp_y_nu}; end
+            sd[55]: begin os_we = 1'b1; os_wa = 6'd8; os_wd = {8'd0, gp_y_nu}; end
+            sd[56]: begin os_we = 1'b1; os_wa = 6'd9; os_wd = {8'd0, gp_y_nu}; end
+            sd[67]: begin os_we = 1'b1; os_wa = 6'd15; os_wd = {8'd0, gp_y_nu}; end
+            sd[68]: begin os_we = 1'b1; os_wa = 6'd16; os_wd = {8'd0, gp_y_nu}; end
+            sd[69]: begin os_we = 1'b1; os_wa = 6'd17; os_wd = {8'd0, gp_y_nu}; end
+            sd[70]: begin os_we = 1'b1; os_wa = 6'd18; os_wd = {8'd0, gp_y_nu}; end
+            sd[71]: begin os_we = 1'b1; os_wa = 6'd19; os_wd = {8'd0, gp_y_nu}; end
+            sd[84]: begin os_we = 1'b1; os_wa = 6'd40; os_wd = {8'd0, gp_y_xi2p}; end
+            sd[85]: begin os_we = 1'b1; os_wa = 6'd25; os_wd = {8'd0, gp_y_nu}; end
+            sd[86]: begin os_we = 1'b1; os_wa = 6'd26; os_wd = {8'd0, gp_y_nu}; end
+            sd[87]: begin os_we = 1'b1; os_wa = 6'd27; os_wd = {8'd0, gp_y_nu}; end
+            sd[88]: begin os_we = 1'b1; os_wa = 6'd28; os_wd = {8'd0, gp_y_nu}; end
+            sd[89]: begin os_we = 1'b1; os_wa = 6'd29; os_wd = {8'd0, gp_y_nu}; end
+            sd[102]: begin os_we = 1'b1; os_wa = 6'd41; os_wd = {8'd0, gp_y_xi2p}; end
+            sd[103]: begin os_we = 1'b1; os_wa = 6'd35; os_wd = {8'd0, gp_y_nu}; end
+            sd[104]: begin os_we = 1'b1; os_wa = 6'd36; os_wd = {8'd0, gp_y_nu}; end
+            sd[105]: begin os_we = 1'b1; os_wa = 6'd37; os_wd = {8'd0, gp_y_nu}; end
+            sd[106]: begin os_we = 1'b1; os_wa = 6'd38; os_wd = {8'd0, gp_y_nu}; end
+            sd[107]: begin os_we = 1'b1; os_wa = 6'd39; os_wd = {8'd0, gp_y_nu}; end
+            sd[120]: begin os_we = 1'b1; os_wa = 6'd42; os_wd = {8'd0, gp_y_xi2}; end
+            sd[127]: begin os_we = 1'b1; os_wa = 6'd43; os_wd = gp_y_t2; end
+            sd[128]: begin os_we = 1'b1; os_wa = 6'd44; os_wd = {1'd0, gp_y_sx}; end
             default: ;
         endcase
-        if (body) case (st)
-            9'd44: os_ra = 6'd0;
-            9'd45: os_ra = 6'd1;
-            9'd48: os_ra = 6'd2;
-            9'd49: os_ra = 6'd3;
-            9'd50: os_ra = 6'd4;
-            9'd51: os_ra = 6'd5;
-            9'd52: os_ra = 6'd6;
-            9'd55: os_ra = 6'd7;
-            9'd59: os_ra = 6'd8;
-            9'd60: os_ra = 6'd9;
-            9'd61: os_ra = 6'd10;
-            9'd62: os_ra = 6'd11;
-            9'd63: os_ra = 6'd12;
-            9'd64: os_ra = 6'd13;
-            9'd65: os_ra = 6'd14;
-            9'd68: os_ra = 6'd15;
-            9'd69: os_ra = 6'd16;
-            9'd70: os_ra = 6'd17;
-            9'd71: os_ra = 6'd18;
-            9'd72: os_ra = 6'd19;
-            9'd79: os_ra = 6'd20;
-            9'd80: os_ra = 6'd21;
-            9'd81: os_ra = 6'd22;
-            9'd82: os_ra = 6'd23;
-            9'd83: os_ra = 6'd24;
-            9'd86: os_ra = 6'd25;
-            9'd87: os_ra = 6'd26;
-            9'd88: os_ra = 6'd27;
-            9'd89: os_ra = 6'd28;
-            9'd90: os_ra = 6'd29;
-            9'd96: os_ra = 6'd40;
-            9'd97: os_ra = 6'd30;
-            9'd98: os_ra = 6'd31;
-            9'd99: os_ra = 6'd32;
-            9'd100: os_ra = 6'd33;
-            9'd101: os_ra = 6'd34;
-            9'd104: os_ra = 6'd35;
-            9'd105: os_ra = 6'd36;
-            9'd106: os_ra = 6'd37;
-            9'd107: os_ra = 6'd38;
-            9'd108: os_ra = 6'd39;
-            9'd114: os_ra = 6'd41;
-            9'd121: os_ra = 6'd42;
-            9'd122: os_ra = 6'd42;
-            9'd128: os_ra = 6'd43;
-            9'd129: os_ra = 6'd44;
+        (* parallel_case *) case (1'b1)
+            sd[44]: os_ra = 6'd0;
+            sd[45]: os_ra = 6'd1;
+            sd[48]: os_ra = 6'd2;
+            sd[49]: os_ra = 6'd3;
+            sd[50]: os_ra = 6'd4;
+            sd[51]: os_ra = 6'd5;
+            sd[52]: os_ra = 6'd6;
+            sd[55]: os_ra = 6'd7;
+            sd[59]: os_ra = 6'd8;
+            sd[60]: os_ra = 6'd9;
+            sd[61]: os_ra = 6'd10;
+            sd[62]: os_ra = 6'd11;
+            sd[63]: os_ra = 6'd12;
+            sd[64]: os_ra = 6'd13;
+            sd[65]: os_ra = 6'd14;
+            sd[68]: os_ra = 6'd15;
+            sd[69]: os_ra = 6'd16;
+            sd[70]: os_ra = 6'd17;
+            sd[71]: os_ra = 6'd18;
+            sd[72]: os_ra = 6'd19;
+            sd[79]: os_ra = 6'd20;
+            sd[80]: os_ra = 6'd21;
+            sd[81]: os_ra = 6'd22;
+            sd[82]: os_ra = 6'd23;
+            sd[83]: os_ra = 6'd24;
+            sd[86]: os_ra = 6'd25;
+            sd[87]: os_ra = 6'd26;
+            sd[88]: os_ra = 6'd27;
+            sd[89]: os_ra = 6'd28;
+            sd[90]: os_ra = 6'd29;
+            sd[96]: os_ra = 6'd40;
+            sd[97]: os_ra = 6'd30;
+            sd[98]: os_ra = 6'd31;
+            sd[99]: os_ra = 6'd32;
+            sd[100]: os_ra = 6'd33;
+            sd[101]: os_ra = 6'd34;
+            sd[104]: os_ra = 6'd35;
+            sd[105]: os_ra = 6'd36;
+            sd[106]: os_ra = 6'd37;
+            sd[107]: os_ra = 6'd38;
+            sd[108]: os_ra = 6'd39;
+            sd[114]: os_ra = 6'd41;
+            sd[121]: os_ra = 6'd42;
+            sd[122]: os_ra = 6'd42;
+            sd[128]: os_ra = 6'd43;
+            sd[129]: os_ra = 6'd44;
             default: ;
         endcase
     end
@@ -1813,114 +1816,114 @@ module force_top #(
     // hand-over state T or the idle start)
     reg [47:0] ma_sel;
     always @(posedge clk) begin
-        ma_sel[0] <= (body && st == 9'd3) || (body && st == 9'd16);
-        ma_sel[1] <= (body && st == 9'd45) || (body && st == 9'd46) || (body && st == 9'd49) || (body && st == 9'd50) || (body && st == 9'd51);
-        ma_sel[2] <= (body && st == 9'd52) || (body && st == 9'd53) || (body && st == 9'd56) || (body && st == 9'd60) || (body && st == 9'd61) || (body && st == 9'd69) || (body && st == 9'd70) || (body && st == 9'd71) || (body && st == 9'd72) || (body && st == 9'd73) || (body && st == 9'd87) || (body && st == 9'd88) || (body && st == 9'd89) || (body && st == 9'd90) || (body && st == 9'd91) || (body && st == 9'd105) || (body && st == 9'd106) || (body && st == 9'd107) || (body && st == 9'd108) || (body && st == 9'd109);
-        ma_sel[3] <= (body && st == 9'd5) || (body && st == 9'd13) || (body && st == 9'd17);
-        ma_sel[4] <= (body && st == 9'd62) || (body && st == 9'd63) || (body && st == 9'd64) || (body && st == 9'd65) || (body && st == 9'd66);
-        ma_sel[5] <= (body && st == 9'd9);
-        ma_sel[6] <= (body && st == 9'd80) || (body && st == 9'd81) || (body && st == 9'd82) || (body && st == 9'd83) || (body && st == 9'd84);
-        ma_sel[7] <= (body && st == 9'd10);
-        ma_sel[8] <= (body && st == 9'd98) || (body && st == 9'd99) || (body && st == 9'd100) || (body && st == 9'd101) || (body && st == 9'd102);
-        ma_sel[9] <= (body && st == 9'd79);
-        ma_sel[10] <= (body && st == 9'd97) || (body && st == 9'd115);
-        ma_sel[11] <= (body && st == 9'd18) || (body && st == 9'd26);
-        ma_sel[12] <= (body && st == 9'd122);
-        ma_sel[13] <= (body && st == 9'd129);
-        ma_sel[14] <= (body && st == 9'd25) || (body && st == 9'd27);
-        ma_sel[15] <= (body && st == 9'd123);
-        ma_sel[16] <= (body && st == 9'd130);
-        ma_sel[17] <= (body && st == 9'd6);
-        ma_sel[18] <= (body && st == 9'd7);
-        ma_sel[19] <= (body && st == 9'd15);
-        ma_sel[20] <= (body && st == 9'd0);
-        ma_sel[21] <= (body && st == 9'd1);
-        ma_sel[22] <= (body && st == 9'd20);
-        ma_sel[23] <= (body && st == T_LAST) || (phase == PH_IDLE && start);
-        ma_sel[24] <= (body && st == 9'd4);
-        ma_sel[25] <= (body && st == 9'd35);
-        ma_sel[26] <= (body && st == 9'd8);
-        ma_sel[27] <= (body && st == 9'd14);
-        ma_sel[28] <= (body && st == 9'd33);
-        ma_sel[29] <= (body && st == 9'd2) || (body && st == 9'd44);
-        ma_sel[30] <= (body && st == 9'd40);
-        ma_sel[31] <= (body && st == 9'd47);
-        ma_sel[32] <= (body && st == 9'd48);
-        ma_sel[33] <= (body && st == 9'd42);
-        ma_sel[34] <= (body && st == 9'd43);
-        ma_sel[35] <= (body && st == 9'd57);
-        ma_sel[36] <= (body && st == 9'd58);
-        ma_sel[37] <= (body && st == 9'd11) || (body && st == 9'd59);
-        ma_sel[38] <= (body && st == 9'd117);
-        ma_sel[39] <= (body && st == 9'd124);
-        ma_sel[40] <= (body && st == 9'd125);
-        ma_sel[41] <= (body && st == 9'd126);
-        ma_sel[42] <= (body && st == 9'd127);
-        ma_sel[43] <= (body && st == 9'd12);
-        ma_sel[44] <= (body && st == 9'd19);
-        ma_sel[45] <= (body && st == 9'd135);
-        ma_sel[46] <= (body && st == 9'd41);
-        ma_sel[47] <= (body && st == 9'd140);
+        ma_sel[0] <= sd[3] || sd[16];
+        ma_sel[1] <= sd[45] || sd[46] || sd[49] || sd[50] || sd[51];
+        ma_sel[2] <= sd[52] || sd[53] || sd[56] || sd[60] || sd[61] || sd[69] || sd[70] || sd[71] || sd[72] || sd[73] || sd[87] || sd[88] || sd[89] || sd[90] || sd[91] || sd[105] || sd[106] || sd[107] || sd[108] || sd[109];
+        ma_sel[3] <= sd[5] || sd[13] || sd[17];
+        ma_sel[4] <= sd[62] || sd[63] || sd[64] || sd[65] || sd[66];
+        ma_sel[5] <= sd[9];
+        ma_sel[6] <= sd[80] || sd[81] || sd[82] || sd[83] || sd[84];
+        ma_sel[7] <= sd[10];
+        ma_sel[8] <= sd[98] || sd[99] || sd[100] || sd[101] || sd[102];
+        ma_sel[9] <= sd[79];
+        ma_sel[10] <= sd[97] || sd[115];
+        ma_sel[11] <= sd[18] || sd[26];
+        ma_sel[12] <= sd[122];
+        ma_sel[13] <= sd[129];
+        ma_sel[14] <= sd[25] || sd[27];
+        ma_sel[15] <= sd[123];
+        ma_sel[16] <= sd[130];
+        ma_sel[17] <= sd[6];
+        ma_sel[18] <= sd[7];
+        ma_sel[19] <= sd[15];
+        ma_sel[20] <= sd[0];
+        ma_sel[21] <= sd[1];
+        ma_sel[22] <= sd[20];
+        ma_sel[23] <= sd[152] || (phase == PH_IDLE && start);
+        ma_sel[24] <= sd[4];
+        ma_sel[25] <= sd[35];
+        ma_sel[26] <= sd[8];
+        ma_sel[27] <= sd[14];
+        ma_sel[28] <= sd[33];
+        ma_sel[29] <= sd[2] || sd[44];
+        ma_sel[30] <= sd[40];
+        ma_sel[31] <= sd[47];
+        ma_sel[32] <= sd[48];
+        ma_sel[33] <= sd[42];
+        ma_sel[34] <= sd[43];
+        ma_sel[35] <= sd[57];
+        ma_sel[36] <= sd[58];
+        ma_sel[37] <= sd[11] || sd[59];
+        ma_sel[38] <= sd[117];
+        ma_sel[39] <= sd[124];
+        ma_sel[40] <= sd[125];
+        ma_sel[41] <= sd[126];
+        ma_sel[42] <= sd[127];
+        ma_sel[43] <= sd[12];
+        ma_sel[44] <= sd[19];
+        ma_sel[45] <= sd[135];
+        ma_sel[46] <= sd[41];
+        ma_sel[47] <= sd[140];
     end
     always @(posedge clk) ma <= ({25{ma_sel[0]}} & $signed({{3{o_z_in[21]}}, o_z_in})) | ({25{ma_sel[1]}} & $signed({{1{1'b0}}, r_o_r0})) | ({25{ma_sel[2]}} & $signed({{8{1'b0}}, os_rd_nu})) | ({25{ma_sel[3]}} & $signed({{3{o_zd_in[21]}}, o_zd_in})) | ({25{ma_sel[4]}} & $signed({{1{1'b0}}, r_o_r1})) | ({25{ma_sel[5]}} & $signed({{3{o_w_in[21]}}, o_w_in})) | ({25{ma_sel[6]}} & $signed({{1{1'b0}}, r_o_r2})) | ({25{ma_sel[7]}} & $signed({{3{o_wd_in[21]}}, o_wd_in})) | ({25{ma_sel[8]}} & $signed({{1{1'b0}}, r_o_r3})) | ({25{ma_sel[9]}} & $signed({{8{1'b0}}, r_o_q0})) | ({25{ma_sel[10]}} & $signed({{8{1'b0}}, os_rd_xi2p})) | ({25{ma_sel[11]}} & $signed({r_o_phib})) | ({25{ma_sel[12]}} & $signed({r_o_t1})) | ({25{ma_sel[13]}} & $signed({os_rd_t2})) | ({25{ma_sel[14]}} & $signed({r_o_s})) | ({25{ma_sel[15]}} & $signed({{1{1'b0}}, r_o_s2})) | ({25{ma_sel[16]}} & $signed({{1{1'b0}}, os_rd_sx})) | ({25{ma_sel[17]}} & $signed({{1{1'b0}}, ki_eq_kfd})) | ({25{ma_sel[18]}} & $signed({{1{1'b0}}, ki_eq_kfv})) | ({25{ma_sel[19]}} & $signed({{8{1'b0}}, r_eq_fade_d})) | ({25{ma_sel[20]}} & $signed({{2{r_eq_d[22]}}, r_eq_d})) | ({25{ma_sel[21]}} & $signed({{2{r_eq_dd[22]}}, r_eq_dd})) | ({25{ma_sel[22]}} & $signed({r_eq_cancel})) | ({25{ma_sel[23]}} & $signed({{3{i_wd_in[21]}}, i_wd_in})) | ({25{ma_sel[24]}} & $signed({{3{1'b0}}, r_eq_x})) | ({25{ma_sel[25]}} & $signed({{1{r_dfr[23]}}, r_dfr})) | ({25{ma_sel[26]}} & $signed({{4{r_ddv[20]}}, r_ddv})) | ({25{ma_sel[27]}} & $signed({r_dv_p})) | ({25{ma_sel[28]}} & $signed({{1{r_fd_c[23]}}, r_fd_c})) | ({25{ma_sel[29]}} & $signed({{5{i_f_in[19]}}, i_f_in})) | ({25{ma_sel[30]}} & $signed({{8{1'b0}}, ki_kp_t})) | ({25{ma_sel[31]}} & $signed({r_d_int_t})) | ({25{ma_sel[32]}} & $signed({r_d_der_t})) | ({25{ma_sel[33]}} & $signed({r_dfd})) | ({25{ma_sel[34]}} & $signed({{1{r_fd_p[23]}}, r_fd_p})) | ({25{ma_sel[35]}} & $signed({r_u_trim})) | ({25{ma_sel[36]}} & $signed({r_ff})) | ({25{ma_sel[37]}} & $signed({{1{i_pl_in[23]}}, i_pl_in})) | ({25{ma_sel[38]}} & $signed({r_qv})) | ({25{ma_sel[39]}} & $signed({{4{r_xv_ref[20]}}, r_xv_ref})) | ({25{ma_sel[40]}} & $signed({{3{r_dxv[21]}}, r_dxv})) | ({25{ma_sel[41]}} & $signed({{4{r_xv_prev[20]}}, r_xv_prev})) | ({25{ma_sel[42]}} & $signed({{3{i_xv_in[21]}}, i_xv_in})) | ({25{ma_sel[43]}} & $signed({{5{r_dv[19]}}, r_dv})) | ({25{ma_sel[44]}} & $signed({r_ddm_b})) | ({25{ma_sel[45]}} & $signed({{1{1'b0}}, r_inv_ms})) | ({25{ma_sel[46]}} & $signed({{8{r_ef[16]}}, r_ef})) | ({25{ma_sel[47]}} & $signed({r_ed_b}));
     reg [48:0] mb_sel;
     always @(posedge clk) begin
-        mb_sel[0] <= (body && st == 9'd3);
-        mb_sel[1] <= (body && st == 9'd45) || (body && st == 9'd46) || (body && st == 9'd49) || (body && st == 9'd50) || (body && st == 9'd51) || (body && st == 9'd62) || (body && st == 9'd63) || (body && st == 9'd64) || (body && st == 9'd65) || (body && st == 9'd66) || (body && st == 9'd80) || (body && st == 9'd81) || (body && st == 9'd82) || (body && st == 9'd83) || (body && st == 9'd84) || (body && st == 9'd98) || (body && st == 9'd99) || (body && st == 9'd100) || (body && st == 9'd101) || (body && st == 9'd102);
-        mb_sel[2] <= (body && st == 9'd52) || (body && st == 9'd53) || (body && st == 9'd56) || (body && st == 9'd60) || (body && st == 9'd61) || (body && st == 9'd69) || (body && st == 9'd70) || (body && st == 9'd71) || (body && st == 9'd72) || (body && st == 9'd73) || (body && st == 9'd87) || (body && st == 9'd88) || (body && st == 9'd89) || (body && st == 9'd90) || (body && st == 9'd91) || (body && st == 9'd105) || (body && st == 9'd106) || (body && st == 9'd107) || (body && st == 9'd108) || (body && st == 9'd109);
-        mb_sel[3] <= (body && st == 9'd5);
-        mb_sel[4] <= (body && st == 9'd9);
-        mb_sel[5] <= (body && st == 9'd10);
-        mb_sel[6] <= (body && st == 9'd79);
-        mb_sel[7] <= (body && st == 9'd97);
-        mb_sel[8] <= (body && st == 9'd115);
-        mb_sel[9] <= (body && st == 9'd13);
-        mb_sel[10] <= (body && st == 9'd16);
-        mb_sel[11] <= (body && st == 9'd26) || (body && st == 9'd27);
-        mb_sel[12] <= (body && st == 9'd122) || (body && st == 9'd123);
-        mb_sel[13] <= (body && st == 9'd129);
-        mb_sel[14] <= (body && st == 9'd17);
-        mb_sel[15] <= (body && st == 9'd25);
-        mb_sel[16] <= (body && st == 9'd130);
-        mb_sel[17] <= (body && st == 9'd18);
-        mb_sel[18] <= (body && st == 9'd6);
-        mb_sel[19] <= (body && st == 9'd7);
-        mb_sel[20] <= (body && st == 9'd15);
-        mb_sel[21] <= (body && st == 9'd0);
-        mb_sel[22] <= (body && st == 9'd1);
-        mb_sel[23] <= (body && st == 9'd20);
-        mb_sel[24] <= (body && st == T_LAST) || (phase == PH_IDLE && start);
-        mb_sel[25] <= (body && st == 9'd4);
-        mb_sel[26] <= (body && st == 9'd8) || (body && st == 9'd35);
-        mb_sel[27] <= (body && st == 9'd14);
-        mb_sel[28] <= (body && st == 9'd33);
-        mb_sel[29] <= (body && st == 9'd2);
-        mb_sel[30] <= (body && st == 9'd40);
-        mb_sel[31] <= (body && st == 9'd47);
-        mb_sel[32] <= (body && st == 9'd48);
-        mb_sel[33] <= (body && st == 9'd42);
-        mb_sel[34] <= (body && st == 9'd43);
-        mb_sel[35] <= (body && st == 9'd44);
-        mb_sel[36] <= (body && st == 9'd57);
-        mb_sel[37] <= (body && st == 9'd58);
-        mb_sel[38] <= (body && st == 9'd59);
-        mb_sel[39] <= (body && st == 9'd11);
-        mb_sel[40] <= (body && st == 9'd117);
-        mb_sel[41] <= (body && st == 9'd124);
-        mb_sel[42] <= (body && st == 9'd125);
-        mb_sel[43] <= (body && st == 9'd126);
-        mb_sel[44] <= (body && st == 9'd127);
-        mb_sel[45] <= (body && st == 9'd12) || (body && st == 9'd41);
-        mb_sel[46] <= (body && st == 9'd19);
-        mb_sel[47] <= (body && st == 9'd135);
-        mb_sel[48] <= (body && st == 9'd140);
+        mb_sel[0] <= sd[3];
+        mb_sel[1] <= sd[45] || sd[46] || sd[49] || sd[50] || sd[51] || sd[62] || sd[63] || sd[64] || sd[65] || sd[66] || sd[80] || sd[81] || sd[82] || sd[83] || sd[84] || sd[98] || sd[99] || sd[100] || sd[101] || sd[102];
+        mb_sel[2] <= sd[52] || sd[53] || sd[56] || sd[60] || sd[61] || sd[69] || sd[70] || sd[71] || sd[72] || sd[73] || sd[87] || sd[88] || sd[89] || sd[90] || sd[91] || sd[105] || sd[106] || sd[107] || sd[108] || sd[109];
+        mb_sel[3] <= sd[5];
+        mb_sel[4] <= sd[9];
+        mb_sel[5] <= sd[10];
+        mb_sel[6] <= sd[79];
+        mb_sel[7] <= sd[97];
+        mb_sel[8] <= sd[115];
+        mb_sel[9] <= sd[13];
+        mb_sel[10] <= sd[16];
+        mb_sel[11] <= sd[26] || sd[27];
+        mb_sel[12] <= sd[122] || sd[123];
+        mb_sel[13] <= sd[129];
+        mb_sel[14] <= sd[17];
+        mb_sel[15] <= sd[25];
+        mb_sel[16] <= sd[130];
+        mb_sel[17] <= sd[18];
+        mb_sel[18] <= sd[6];
+        mb_sel[19] <= sd[7];
+        mb_sel[20] <= sd[15];
+        mb_sel[21] <= sd[0];
+        mb_sel[22] <= sd[1];
+        mb_sel[23] <= sd[20];
+        mb_sel[24] <= sd[152] || (phase == PH_IDLE && start);
+        mb_sel[25] <= sd[4];
+        mb_sel[26] <= sd[8] || sd[35];
+        mb_sel[27] <= sd[14];
+        mb_sel[28] <= sd[33];
+        mb_sel[29] <= sd[2];
+        mb_sel[30] <= sd[40];
+        mb_sel[31] <= sd[47];
+        mb_sel[32] <= sd[48];
+        mb_sel[33] <= sd[42];
+        mb_sel[34] <= sd[43];
+        mb_sel[35] <= sd[44];
+        mb_sel[36] <= sd[57];
+        mb_sel[37] <= sd[58];
+        mb_sel[38] <= sd[59];
+        mb_sel[39] <= sd[11];
+        mb_sel[40] <= sd[117];
+        mb_sel[41] <= sd[124];
+        mb_sel[42] <= sd[125];
+        mb_sel[43] <= sd[126];
+        mb_sel[44] <= sd[127];
+        mb_sel[45] <= sd[12] || sd[41];
+        mb_sel[46] <= sd[19];
+        mb_sel[47] <= sd[135];
+        mb_sel[48] <= sd[140];
     end
     always @(posedge clk) mb <= ({18{mb_sel[0]}} & $signed({{1{1'b0}}, m_kx[0]})) | ({18{mb_sel[1]}} & $signed({{1{1'b0}}, os_rd_mu})) | ({18{mb_sel[2]}} & $signed({{1{1'b0}}, os_rd_nu})) | ({18{mb_sel[3]}} & $signed({{1{1'b0}}, m_kx[1]})) | ({18{mb_sel[4]}} & $signed({{1{1'b0}}, m_kx[2]})) | ({18{mb_sel[5]}} & $signed({{1{1'b0}}, m_kx[3]})) | ({18{mb_sel[6]}} & $signed({{1{1'b0}}, r_o_q1})) | ({18{mb_sel[7]}} & $signed({{1{1'b0}}, r_o_q2})) | ({18{mb_sel[8]}} & $signed({{1{1'b0}}, r_o_q3})) | ({18{mb_sel[9]}} & $signed({{1{1'b0}}, m_kv[0]})) | ({18{mb_sel[10]}} & $signed({{1{1'b0}}, k_cz})) | ({18{mb_sel[11]}} & $signed({r_o_sb})) | ({18{mb_sel[12]}} & $signed({{1{1'b0}}, os_rd_xi2})) | ({18{mb_sel[13]}} & $signed({{1{1'b0}}, k_khm})) | ({18{mb_sel[14]}} & $signed({{1{1'b0}}, k_kcz})) | ({18{mb_sel[15]}} & $signed({{1{1'b0}}, k_kmu})) | ({18{mb_sel[16]}} & $signed({{1{1'b0}}, k_g2h})) | ({18{mb_sel[17]}} & $signed({{1{1'b0}}, k_m2h})) | ({18{mb_sel[18]}} & $signed({{2{1'b0}}, r_eq_d_rem_b})) | ({18{mb_sel[19]}} & $signed({{2{1'b0}}, r_eq_v_rem_b})) | ({18{mb_sel[20]}} & $signed({{1{1'b0}}, r_eq_fade_v})) | ({18{mb_sel[21]}} & $signed({ki_eq_k_rel})) | ({18{mb_sel[22]}} & $signed({ki_eq_c_rel})) | ({18{mb_sel[23]}} & $signed({{1{1'b0}}, r_eq_fade})) | ({18{mb_sel[24]}} & $signed({{1{1'b0}}, ki_eq_c_gnd})) | ({18{mb_sel[25]}} & $signed({{1{1'b0}}, ki_eq_k_end})) | ({18{mb_sel[26]}} & $signed({{2{1'b0}}, m_il_pred[0]})) | ({18{mb_sel[27]}} & $signed({{1{1'b0}}, m_il_c_ff[0]})) | ({18{mb_sel[28]}} & $signed({{1{1'b0}}, m_il_kinvf[0]})) | ({18{mb_sel[29]}} & $signed({{1{1'b0}}, m_il_kf[0]})) | ({18{mb_sel[30]}} & $signed({{1{r_ef[16]}}, r_ef})) | ({18{mb_sel[31]}} & $signed({{1{1'b0}}, ki_ki_t})) | ({18{mb_sel[32]}} & $signed({{1{1'b0}}, ki_kd_t})) | ({18{mb_sel[33]}} & $signed({{1{1'b0}}, m_il_c_rate[0]})) | ({18{mb_sel[34]}} & $signed({{1{1'b0}}, ki_c_kf})) | ({18{mb_sel[35]}} & $signed({{1{1'b0}}, ki_c_kf_f})) | ({18{mb_sel[36]}} & $signed({{1{1'b0}}, m_il_c_trim[0]})) | ({18{mb_sel[37]}} & $signed({{1{1'b0}}, r_kff_b})) | ({18{mb_sel[38]}} & $signed({{1{1'b0}}, m_il_c_leak[0]})) | ({18{mb_sel[39]}} & $signed({{1{1'b0}}, m_il_kpl[0]})) | ({18{mb_sel[40]}} & $signed({{1{1'b0}}, r_rsq})) | ({18{mb_sel[41]}} & $signed({{1{1'b0}}, m_il_inv_kc[0]})) | ({18{mb_sel[42]}} & $signed({{1{1'b0}}, ki_c_lead})) | ({18{mb_sel[43]}} & $signed({{1{1'b0}}, ki_c_ks})) | ({18{mb_sel[44]}} & $signed({{1{1'b0}}, ki_c_ksx})) | ({18{mb_sel[45]}} & $signed({r_dv_b})) | ({18{mb_sel[46]}} & $signed({{1{1'b0}}, m_il_a_ms[0]})) | ({18{mb_sel[47]}} & $signed({{1{1'b0}}, ki_g_ad})) | ({18{mb_sel[48]}} & $signed({{1{1'b0}}, r_w_ad}));
     // ---- the schedule: multiplier operands, register writes per state, the hand-over
     always @(posedge clk) begin
-        if (body) begin
-        case (st)
-        9'd0: begin
+        begin
+        (* parallel_case *) case (1'b1)
+        sd[0]: begin
             r_o_phi0 <= v_o_phi0;
             if (ov) dbg_o_phi[co] <= v_o_phi0;
             r_o_phib <= v_o_phib;
@@ -1932,7 +1935,7 @@ module force_top #(
             r_dv_w <= v_dv_w;
             r_first <= v_first;
         end
-        9'd1: begin
+        sd[1]: begin
             r_eq_ad <= v_eq_ad;
             r_eq_av <= v_eq_av;
             r_eq_d_pos <= v_eq_d_pos;
@@ -1940,7 +1943,7 @@ module force_top #(
             r_kff_cur <= v_kff_cur;
             r_xv_prev <= v_xv_prev;
         end
-        9'd2: begin
+        sd[2]: begin
             r_eq_d_is_on <= v_eq_d_is_on;
             r_eq_d_is_off <= v_eq_d_is_off;
             r_eq_v_is_on <= v_eq_v_is_on;
@@ -1951,7 +1954,7 @@ module force_top #(
             r_kff_b <= v_kff_b;
             if (iv) dbg_i_kff_b[ci] <= v_kff_b;
         end
-        9'd3: begin
+        sd[3]: begin
             r_eq_d_n_on <= v_eq_d_n_on;
             r_eq_d_n_off <= v_eq_d_n_off;
             r_eq_v_n_on <= v_eq_v_n_on;
@@ -1961,55 +1964,55 @@ module force_top #(
             if (iv) dbg_i_dv_b[ci] <= v_dv_b;
             r_dv_prev <= v_dv_prev;
         end
-        9'd4: begin
+        sd[4]: begin
             r_eq_d_mid <= v_eq_d_mid;
             r_eq_v_mid <= v_eq_v_mid;
             r_eq_t2 <= gp_y_eq_acc;
             r_eq_x <= v_eq_x;
             r_ddv <= v_ddv;
         end
-        9'd5: begin
+        sd[5]: begin
             r_eq_d_rem <= v_eq_d_rem;
             r_eq_v_rem <= v_eq_v_rem;
             r_eq_ck <= gp_y_eq_cancel_acc;
         end
-        9'd6: begin
+        sd[6]: begin
             r_eq_d_rem_b <= v_eq_d_rem_b;
             r_eq_v_rem_b <= v_eq_v_rem_b;
             r_eq_cc <= gp_y_eq_cancel_acc;
         end
-        9'd7: begin
+        sd[7]: begin
             r_eq_ca <= v_eq_ca;
             r_e2 <= gp_y_e_acc;
         end
-        9'd8: begin
+        sd[8]: begin
             r_o_xw0 <= gp_y_x_wide;
             r_o_x0 <= v_pf0_1;
             if (ov) dbg_o_x0[co] <= v_pf0_1;
             r_eq_cancel <= v_eq_cancel;
             if (iv) dbg_i_eq_cancel[ci] <= v_eq_cancel;
         end
-        9'd9: begin
+        sd[9]: begin
             r_eq_st <= gp_y_eq_stop;
         end
-        9'd10: begin
+        sd[10]: begin
             r_o_xw1 <= gp_y_x_wide;
             r_o_x1 <= v_pf0_1;
             if (ov) dbg_o_x1[co] <= v_pf0_1;
         end
-        9'd11: begin
+        sd[11]: begin
             r_eq_d_fw <= gp_y_eq_fade_w;
         end
-        9'd12: begin
+        sd[12]: begin
             r_eq_d_fwc <= v_eq_d_fwc;
             r_eq_v_fw <= gp_y_eq_fade_w;
         end
-        9'd13: begin
+        sd[13]: begin
             r_eq_d_tail <= v_eq_d_tail;
             r_eq_v_fwc <= v_eq_v_fwc;
             r_pdv <= gp_y_pdv;
         end
-        9'd14: begin
+        sd[14]: begin
             r_o_xw2 <= gp_y_x_wide;
             r_o_x2 <= v_pf0_1;
             if (ov) dbg_o_x2[co] <= v_pf0_1;
@@ -2019,35 +2022,35 @@ module force_top #(
             r_dv_p <= v_dv_p;
             if (iv) dbg_i_dv_p[ci] <= v_dv_p;
         end
-        9'd15: begin
+        sd[15]: begin
             r_o_xw3 <= gp_y_x_wide;
             r_o_x3 <= v_pf0_1;
             if (ov) dbg_o_x3[co] <= v_pf0_1;
             r_eq_fade_v <= v_eq_fade_v;
             if (iv) dbg_i_eq_fade_v[ci] <= v_eq_fade_v;
         end
-        9'd16: begin
+        sd[16]: begin
             if (ov) dbg_o_mu00[co] <= g_mu;
             r_o_ms04 <= v_o_ms04;
             if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
             r_pl_n <= gp_y_pl_n;
             if (iv) dbg_i_pl_n[ci] <= gp_y_pl_n;
         end
-        9'd17: begin
+        sd[17]: begin
             if (ov) dbg_o_mu01[co] <= g_mu;
             r_o_ms04 <= v_o_ms04;
             if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
             r_dv2 <= gp_y_dv2;
             if (iv) dbg_i_dv2[ci] <= gp_y_dv2;
         end
-        9'd18: begin
+        sd[18]: begin
             if (ov) dbg_o_mu10[co] <= g_mu;
             r_o_ms14 <= v_o_ms14;
             if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
             r_o_a1 <= gp_y_s_acc;
             r_ddm <= v_ddm;
         end
-        9'd19: begin
+        sd[19]: begin
             if (ov) dbg_o_mu11[co] <= g_mu;
             r_o_ms14 <= v_o_ms14;
             if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
@@ -2055,27 +2058,27 @@ module force_top #(
             if (iv) dbg_i_ff[ci] <= gp_y_ff;
             r_ddm_b <= v_ddm_b;
         end
-        9'd20: begin
+        sd[20]: begin
             if (ov) dbg_o_mu02[co] <= g_mu;
             r_o_ms04 <= v_o_ms04;
             if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
             r_eq_fade <= gp_y_eq_fade;
             if (iv) dbg_i_eq_fade[ci] <= gp_y_eq_fade;
         end
-        9'd21: begin
+        sd[21]: begin
             if (ov) dbg_o_mu12[co] <= g_mu;
             r_o_ms14 <= v_o_ms14;
             if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
             r_o_a2 <= gp_y_s_acc;
         end
-        9'd22: begin
+        sd[22]: begin
             if (ov) dbg_o_mu03[co] <= g_mu;
             r_o_ms04 <= v_o_ms04;
             if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
             r_o_sa <= v_o_sa;
             r_o_fb <= gp_y_fd_acc;
         end
-        9'd23: begin
+        sd[23]: begin
             if (ov) dbg_o_mu13[co] <= g_mu;
             r_o_ms14 <= v_o_ms14;
             if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
@@ -2083,14 +2086,14 @@ module force_top #(
             r_o_leak <= gp_y_phi_leak;
             if (ov) dbg_o_phi_leak[co] <= gp_y_phi_leak;
         end
-        9'd24: begin
+        sd[24]: begin
             if (ov) dbg_o_mu04[co] <= g_mu;
             r_o_ms04 <= v_o_ms04;
             if (ov) dbg_o_mu_sum0[co] <= v_o_ms04;
             r_o_sws <= v_o_sws;
             r_dms_inc <= gp_y_dms_inc;
         end
-        9'd25: begin
+        sd[25]: begin
             if (ov) dbg_o_mu14[co] <= g_mu;
             r_o_ms14 <= v_o_ms14;
             if (ov) dbg_o_mu_sum1[co] <= v_o_ms14;
@@ -2100,7 +2103,7 @@ module force_top #(
             r_dvms <= v_dvms;
             if (iv) dbg_i_dvms[ci] <= v_dvms;
         end
-        9'd26: begin
+        sd[26]: begin
             if (ov) dbg_o_mu20[co] <= g_mu;
             r_o_ms24 <= v_o_ms24;
             if (ov) dbg_o_mu_sum2[co] <= v_o_ms24;
@@ -2111,33 +2114,33 @@ module force_top #(
             r_dvms_f <= v_dvms_f;
             if (iv) dbg_i_dvms_f[ci] <= v_dvms_f;
         end
-        9'd27: begin
+        sd[27]: begin
             if (ov) dbg_o_mu21[co] <= g_mu;
             r_o_ms24 <= v_o_ms24;
             if (ov) dbg_o_mu_sum2[co] <= v_o_ms24;
             r_eq_fs <= v_eq_fs;
         end
-        9'd28: begin
+        sd[28]: begin
             if (ov) dbg_o_mu22[co] <= g_mu;
             r_o_ms24 <= v_o_ms24;
             if (ov) dbg_o_mu_sum2[co] <= v_o_ms24;
             r_eq_fs_m <= v_eq_fs_m;
             r_eq_fs_p <= v_eq_fs_p;
         end
-        9'd29: begin
+        sd[29]: begin
             if (ov) dbg_o_mu23[co] <= g_mu;
             r_o_ms24 <= v_o_ms24;
             if (ov) dbg_o_mu_sum2[co] <= v_o_ms24;
             r_eq_fs_st <= v_eq_fs_st;
         end
-        9'd30: begin
+        sd[30]: begin
             if (ov) dbg_o_mu24[co] <= g_mu;
             r_o_ms24 <= v_o_ms24;
             if (ov) dbg_o_mu_sum2[co] <= v_o_ms24;
             r_o_fm <= gp_y_fd_acc;
             r_eq_fss <= v_eq_fss;
         end
-        9'd31: begin
+        sd[31]: begin
             if (ov) dbg_o_mu30[co] <= g_mu;
             r_o_ms34 <= v_o_ms34;
             if (ov) dbg_o_mu_sum3[co] <= v_o_ms34;
@@ -2146,7 +2149,7 @@ module force_top #(
             r_eq_fd <= v_eq_fd;
             if (iv) dbg_i_eq_fd[ci] <= v_eq_fd;
         end
-        9'd32: begin
+        sd[32]: begin
             if (ov) dbg_o_mu31[co] <= g_mu;
             r_o_ms34 <= v_o_ms34;
             if (ov) dbg_o_mu_sum3[co] <= v_o_ms34;
@@ -2154,58 +2157,58 @@ module force_top #(
             if (ov) dbg_o_s2[co] <= gp_y_s2;
             r_fd_cs <= v_fd_cs;
         end
-        9'd33: begin
+        sd[33]: begin
             if (ov) dbg_o_mu32[co] <= g_mu;
             r_o_ms34 <= v_o_ms34;
             if (ov) dbg_o_mu_sum3[co] <= v_o_ms34;
             r_fd_c <= v_fd_c;
             if (iv) dbg_i_fd_c[ci] <= v_fd_c;
         end
-        9'd34: begin
+        sd[34]: begin
             if (ov) dbg_o_mu33[co] <= g_mu;
             r_o_ms34 <= v_o_ms34;
             if (ov) dbg_o_mu_sum3[co] <= v_o_ms34;
             r_fdp0 <= v_fdp0;
             r_fdr_prev <= v_fdr_prev;
         end
-        9'd35: begin
+        sd[35]: begin
             if (ov) dbg_o_mu34[co] <= g_mu;
             r_o_ms34 <= v_o_ms34;
             if (ov) dbg_o_mu_sum3[co] <= v_o_ms34;
             r_fdp_prev <= v_fdp_prev;
             r_dfr <= v_dfr;
         end
-        9'd38: begin
+        sd[38]: begin
             r_e1 <= gp_y_e_acc;
         end
-        9'd39: begin
+        sd[39]: begin
             r_ea <= v_ea;
         end
-        9'd40: begin
+        sd[40]: begin
             r_pdf <= gp_y_pdf;
             r_ef <= v_ef;
             if (iv) dbg_i_ef[ci] <= v_ef;
         end
-        9'd41: begin
+        sd[41]: begin
             r_fd_p <= v_fd_p;
             if (iv) dbg_i_fd_p[ci] <= v_fd_p;
         end
-        9'd42: begin
+        sd[42]: begin
             r_dfd <= v_dfd;
             if (iv) dbg_i_dfd[ci] <= v_dfd;
         end
-        9'd44: begin
+        sd[44]: begin
             r_o_r0 <= rc_yv;
             if (ov) dbg_o_recip0[co] <= rc_yv;
         end
-        9'd45: begin
+        sd[45]: begin
             r_up_t <= gp_y_up_t;
             if (iv) dbg_i_up_t[ci] <= gp_y_up_t;
         end
-        9'd46: begin
+        sd[46]: begin
             r_ed <= gp_y_ed;
         end
-        9'd47: begin
+        sd[47]: begin
             r_d_int_t <= gli_y;
             if (iv) dbg_i_d_int_t[ci] <= gli_y;
             r_d_der_t <= gld_y;
@@ -2217,60 +2220,60 @@ module force_top #(
             r_ed_b <= v_ed_b;
             if (iv) dbg_i_ed_b[ci] <= v_ed_b;
         end
-        9'd48: begin
+        sd[48]: begin
             r_r_kf <= gp_y_r_term;
             if (iv) dbg_i_r_kf[ci] <= gp_y_r_term;
             r_qv_acc <= v_qv_acc;
             if (iv) dbg_i_qv_acc[ci] <= v_qv_acc;
         end
-        9'd49: begin
+        sd[49]: begin
             r_r_kf_f <= gp_y_r_term;
             if (iv) dbg_i_r_kf_f[ci] <= gp_y_r_term;
             r_qv_acc <= v_qv_acc_sub;
             if (iv) dbg_i_qv_acc[ci] <= v_qv_acc_sub;
         end
-        9'd50: begin
+        sd[50]: begin
             if (ov) dbg_o_nu00[co] <= gp_y_nu;
         end
-        9'd51: begin
+        sd[51]: begin
             if (ov) dbg_o_nu01[co] <= gp_y_nu;
         end
-        9'd52: begin
+        sd[52]: begin
             r_ui_t_wide <= gp_y_ui_t_wide;
         end
-        9'd53: begin
+        sd[53]: begin
             r_ui_s <= v_ui_s;
             r_ud_t <= gp_y_ud_t;
             if (iv) dbg_i_ud_t[ci] <= gp_y_ud_t;
         end
-        9'd54: begin
+        sd[54]: begin
             if (ov) dbg_o_nu02[co] <= gp_y_nu;
             r_ui_t <= v_ui_t;
             if (iv) dbg_i_ui_t[ci] <= v_ui_t;
         end
-        9'd55: begin
+        sd[55]: begin
             if (ov) dbg_o_nu03[co] <= gp_y_nu;
             r_utr1 <= v_utr1;
         end
-        9'd56: begin
+        sd[56]: begin
             if (ov) dbg_o_nu04[co] <= gp_y_nu;
             r_utr2 <= v_utr2;
         end
-        9'd57: begin
+        sd[57]: begin
             r_o_sq00 <= gp_y_nu_sq;
             r_o_qa04 <= v_o_qa04;
             r_u_trim <= v_u_trim;
             if (iv) dbg_i_u_trim[ci] <= v_u_trim;
         end
-        9'd58: begin
+        sd[58]: begin
             r_o_sq01 <= gp_y_nu_sq;
             r_o_qa04 <= v_o_qa04;
         end
-        9'd61: begin
+        sd[61]: begin
             r_o_sq02 <= gp_y_nu_sq;
             r_o_qa04 <= v_o_qa04;
         end
-        9'd62: begin
+        sd[62]: begin
             r_o_r1 <= rc_yv;
             if (ov) dbg_o_recip1[co] <= rc_yv;
             r_r_trim <= gp_y_r_term;
@@ -2278,235 +2281,235 @@ module force_top #(
             r_qv_acc <= v_qv_acc;
             if (iv) dbg_i_qv_acc[ci] <= v_qv_acc;
         end
-        9'd63: begin
+        sd[63]: begin
             r_r_ff <= gp_y_r_term;
             if (iv) dbg_i_r_ff[ci] <= gp_y_r_term;
             r_qv_acc <= v_qv_acc;
             if (iv) dbg_i_qv_acc[ci] <= v_qv_acc;
         end
-        9'd64: begin
+        sd[64]: begin
             r_r_leak <= gp_y_r_term;
             if (iv) dbg_i_r_leak[ci] <= gp_y_r_term;
             r_qv_acc <= v_qv_acc;
             if (iv) dbg_i_qv_acc[ci] <= v_qv_acc;
         end
-        9'd65: begin
+        sd[65]: begin
             r_o_sq03 <= gp_y_nu_sq;
             r_o_qa04 <= v_o_qa04;
             r_qv_s <= v_qv_s;
         end
-        9'd66: begin
+        sd[66]: begin
             r_o_sq04 <= gp_y_nu_sq;
             r_o_qa04 <= v_o_qa04;
             r_qv <= v_qv;
             if (iv) dbg_i_qv[ci] <= v_qv;
         end
-        9'd67: begin
+        sd[67]: begin
             r_o_q0 <= v_o_q0;
             if (ov) dbg_o_q0[co] <= v_o_q0;
             if (ov) dbg_o_nu10[co] <= gp_y_nu;
             r_qv_pos <= v_qv_pos;
         end
-        9'd68: begin
+        sd[68]: begin
             if (ov) dbg_o_nu11[co] <= gp_y_nu;
             r_rad_sub <= v_rad_sub;
             r_qv_neg <= v_qv_neg;
         end
-        9'd69: begin
+        sd[69]: begin
             if (ov) dbg_o_nu12[co] <= gp_y_nu;
             r_rad_add <= v_rad_add;
         end
-        9'd70: begin
+        sd[70]: begin
             if (ov) dbg_o_nu13[co] <= gp_y_nu;
             r_rad_w <= v_rad_w;
         end
-        9'd71: begin
+        sd[71]: begin
             if (ov) dbg_o_nu14[co] <= gp_y_nu;
             r_rad_f <= v_rad_f;
         end
-        9'd72: begin
+        sd[72]: begin
             r_rad <= v_rad;
             if (iv) dbg_i_rad[ci] <= v_rad;
         end
-        9'd74: begin
+        sd[74]: begin
             r_o_sq10 <= gp_y_nu_sq;
             r_o_qa14 <= v_o_qa14;
         end
-        9'd75: begin
+        sd[75]: begin
             r_o_sq11 <= gp_y_nu_sq;
             r_o_qa14 <= v_o_qa14;
         end
-        9'd76: begin
+        sd[76]: begin
             r_o_sq12 <= gp_y_nu_sq;
             r_o_qa14 <= v_o_qa14;
         end
-        9'd77: begin
+        sd[77]: begin
             r_o_sq13 <= gp_y_nu_sq;
             r_o_qa14 <= v_o_qa14;
         end
-        9'd78: begin
+        sd[78]: begin
             r_o_sq14 <= gp_y_nu_sq;
             r_o_qa14 <= v_o_qa14;
         end
-        9'd79: begin
+        sd[79]: begin
             r_o_q1 <= v_o_q1;
             if (ov) dbg_o_q1[co] <= v_o_q1;
         end
-        9'd80: begin
+        sd[80]: begin
             r_o_r2 <= rc_yv;
             if (ov) dbg_o_recip2[co] <= rc_yv;
         end
-        9'd84: begin
+        sd[84]: begin
             if (ov) dbg_o_xi2p0[co] <= gp_y_xi2p;
         end
-        9'd85: begin
+        sd[85]: begin
             if (ov) dbg_o_nu20[co] <= gp_y_nu;
         end
-        9'd86: begin
+        sd[86]: begin
             if (ov) dbg_o_nu21[co] <= gp_y_nu;
         end
-        9'd87: begin
+        sd[87]: begin
             if (ov) dbg_o_nu22[co] <= gp_y_nu;
         end
-        9'd88: begin
+        sd[88]: begin
             if (ov) dbg_o_nu23[co] <= gp_y_nu;
         end
-        9'd89: begin
+        sd[89]: begin
             if (ov) dbg_o_nu24[co] <= gp_y_nu;
         end
-        9'd92: begin
+        sd[92]: begin
             r_o_sq20 <= gp_y_nu_sq;
             r_o_qa24 <= v_o_qa24;
         end
-        9'd93: begin
+        sd[93]: begin
             r_o_sq21 <= gp_y_nu_sq;
             r_o_qa24 <= v_o_qa24;
         end
-        9'd94: begin
+        sd[94]: begin
             r_o_sq22 <= gp_y_nu_sq;
             r_o_qa24 <= v_o_qa24;
         end
-        9'd95: begin
+        sd[95]: begin
             r_o_sq23 <= gp_y_nu_sq;
             r_o_qa24 <= v_o_qa24;
         end
-        9'd96: begin
+        sd[96]: begin
             r_o_sq24 <= gp_y_nu_sq;
             r_o_qa24 <= v_o_qa24;
         end
-        9'd97: begin
+        sd[97]: begin
             r_o_q2 <= v_o_q2;
             if (ov) dbg_o_q2[co] <= v_o_q2;
             r_sq <= sq_y;
             if (iv) dbg_i_sq[ci] <= sq_y;
         end
-        9'd98: begin
+        sd[98]: begin
             r_o_r3 <= rc_yv;
             if (ov) dbg_o_recip3[co] <= rc_yv;
         end
-        9'd102: begin
+        sd[102]: begin
             if (ov) dbg_o_xi2p1[co] <= gp_y_xi2p;
         end
-        9'd103: begin
+        sd[103]: begin
             if (ov) dbg_o_nu30[co] <= gp_y_nu;
         end
-        9'd104: begin
+        sd[104]: begin
             if (ov) dbg_o_nu31[co] <= gp_y_nu;
         end
-        9'd105: begin
+        sd[105]: begin
             if (ov) dbg_o_nu32[co] <= gp_y_nu;
         end
-        9'd106: begin
+        sd[106]: begin
             if (ov) dbg_o_nu33[co] <= gp_y_nu;
         end
-        9'd107: begin
+        sd[107]: begin
             if (ov) dbg_o_nu34[co] <= gp_y_nu;
         end
-        9'd110: begin
+        sd[110]: begin
             r_o_sq30 <= gp_y_nu_sq;
             r_o_qa34 <= v_o_qa34;
         end
-        9'd111: begin
+        sd[111]: begin
             r_o_sq31 <= gp_y_nu_sq;
             r_o_qa34 <= v_o_qa34;
         end
-        9'd112: begin
+        sd[112]: begin
             r_o_sq32 <= gp_y_nu_sq;
             r_o_qa34 <= v_o_qa34;
         end
-        9'd113: begin
+        sd[113]: begin
             r_o_sq33 <= gp_y_nu_sq;
             r_o_qa34 <= v_o_qa34;
         end
-        9'd114: begin
+        sd[114]: begin
             r_o_sq34 <= gp_y_nu_sq;
             r_o_qa34 <= v_o_qa34;
         end
-        9'd115: begin
+        sd[115]: begin
             r_o_q3 <= v_o_q3;
             if (ov) dbg_o_q3[co] <= v_o_q3;
         end
-        9'd117: begin
+        sd[117]: begin
             r_rsq <= rc_y_rsq;
             if (iv) dbg_i_rsq[ci] <= rc_y_rsq;
         end
-        9'd120: begin
+        sd[120]: begin
             if (ov) dbg_o_xi2[co] <= gp_y_xi2;
         end
-        9'd122: begin
+        sd[122]: begin
             r_xv_w <= gp_y_xv_w;
             if (iv) dbg_i_xv_w[ci] <= gp_y_xv_w;
         end
-        9'd123: begin
+        sd[123]: begin
             r_xv_s <= v_xv_s;
             r_xv_in_lim <= v_xv_in_lim;
         end
-        9'd124: begin
+        sd[124]: begin
             r_xv_ref <= v_xv_ref;
             if (iv) dbg_i_xv_ref[ci] <= v_xv_ref;
         end
-        9'd125: begin
+        sd[125]: begin
             r_dxv <= v_dxv;
             if (iv) dbg_i_dxv[ci] <= v_dxv;
         end
-        9'd127: begin
+        sd[127]: begin
             if (ov) dbg_o_t2[co] <= gp_y_t2;
         end
-        9'd128: begin
+        sd[128]: begin
             if (ov) dbg_o_sx[co] <= gp_y_sx;
         end
-        9'd129: begin
+        sd[129]: begin
             r_u1 <= gp_y_u_acc;
             r_u_acc <= v_u_acc;
             if (iv) dbg_i_u_acc[ci] <= v_u_acc;
         end
-        9'd130: begin
+        sd[130]: begin
             r_u2 <= gp_y_u_acc;
             r_u_acc <= v_u_acc;
             if (iv) dbg_i_u_acc[ci] <= v_u_acc;
         end
-        9'd131: begin
+        sd[131]: begin
             r_u3 <= gp_y_u_acc;
             r_u_acc <= v_u_acc;
             if (iv) dbg_i_u_acc[ci] <= v_u_acc;
         end
-        9'd132: begin
+        sd[132]: begin
             r_u4 <= gp_y_u_acc;
             r_u_acc <= v_u_acc_sub;
             if (iv) dbg_i_u_acc[ci] <= v_u_acc_sub;
         end
-        9'd133: begin
+        sd[133]: begin
             r_u_s <= v_u_s;
             r_u_in <= v_u_in;
         end
-        9'd134: begin
+        sd[134]: begin
             r_o_fa <= gp_y_fd_acc;
             r_u <= v_u;
             if (iv) dbg_i_u[ci] <= v_u;
             r_adapt <= v_adapt;
             if (iv) dbg_i_adapt[ci] <= v_adapt;
         end
-        9'd135: begin
+        sd[135]: begin
             r_o_acc1 <= v_o_acc1;
             r_o_inc <= gp_y_phi_inc;
             if (ov) dbg_o_phi_inc[co] <= gp_y_phi_inc;
@@ -2514,54 +2517,54 @@ module force_top #(
             if (iv) dbg_i_inv_ms[ci] <= rc_yv;
             r_frozen <= v_frozen;
         end
-        9'd136: begin
+        sd[136]: begin
             r_o_acc2 <= v_o_acc2;
             r_o_phn1 <= v_o_phn1;
             r_ks_hold <= v_ks_hold;
         end
-        9'd137: begin
+        sd[137]: begin
             r_o_acc3 <= v_o_acc3;
             r_o_phn <= v_o_phn;
             if (ov) dbg_o_phi_next[co] <= v_o_phn;
         end
-        9'd138: begin
+        sd[138]: begin
             r_o_fdw <= v_o_fdw;
         end
-        9'd139: begin
+        sd[139]: begin
             r_o_fdws <= v_o_fdws;
         end
-        9'd140: begin
+        sd[140]: begin
             r_o_fd <= v_o_fd;
             if (ov) dbg_o_fd[co] <= v_o_fd;
             r_w_ad <= gp_y_w_ad;
             if (iv) dbg_i_w_ad[ci] <= gp_y_w_ad;
         end
-        9'd145: begin
+        sd[145]: begin
             r_inc_w <= gp_y_inc_w;
         end
-        9'd146: begin
+        sd[146]: begin
             r_inc_s <= v_inc_s;
         end
-        9'd147: begin
+        sd[147]: begin
             r_inc <= v_inc;
             if (iv) dbg_i_inc[ci] <= v_inc;
         end
-        9'd148: begin
+        sd[148]: begin
             r_ks_adapt <= v_ks_adapt;
         end
-        9'd149: begin
+        sd[149]: begin
             r_kff_sum <= v_kff_sum;
         end
-        9'd150: begin
+        sd[150]: begin
             r_kff_c <= v_kff_c;
         end
-        9'd151: begin
+        sd[151]: begin
             r_kff_next <= v_kff_next;
             if (iv) dbg_i_kff_next[ci] <= v_kff_next;
         end
         default: ;
         endcase
-        if (st == 9'd152) begin  // hand-over: the inner corner's state and command, the outer's phi_hat and Fd
+        if (sd[152]) begin  // hand-over: the inner corner's state and command, the outer's phi_hat and Fd
             if (iv) begin
                 fs_fdr_m[0] <= r_fd_c; fs_fdr_m[1] <= fs_fdr_m[0]; fs_fdr_m[2] <= fs_fdr_m[1]; fs_fdr_m[3] <= fs_fdr_m[2];
                 fs_fdp_m[0] <= r_fd_p; fs_fdp_m[1] <= fs_fdp_m[0]; fs_fdp_m[2] <= fs_fdp_m[1]; fs_fdp_m[3] <= fs_fdp_m[2];
@@ -2635,35 +2638,35 @@ module force_top #(
         gl_bank = clr ? st[7:6] : 2'd0;  // the clear writes bank st[7:6] at position st[5:0]
         rc_start_n = 1'b0; rc_x_n = {FMT_DVMS_F_BITS{1'b0}};
         sq_start_n = 1'b0; sq_x_n = {FMT_RAD_BITS{1'b0}};
-        if (body) case (st)
-            9'd9: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[0]; end
-            9'd10: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[1]; end
-            9'd11: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[0]; end
-            9'd12: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[1]; end
-            9'd13: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[2]; end
-            9'd14: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[2]; end
-            9'd15: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[3]; end
-            9'd16: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[3]; end
-            9'd17: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[4]; end
-            9'd18: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[4]; end
-            9'd19: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[0]; end
-            9'd20: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[1]; end
-            9'd21: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[2]; end
-            9'd22: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[3]; end
-            9'd23: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[4]; end
-            9'd24: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[0]; end
-            9'd25: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms04, 15'd0}); g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[1]; end
-            9'd26: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[2]; end
-            9'd27: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[3]; end
-            9'd28: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[4]; end
-            9'd41: begin gl_fin = iv; end
-            9'd43: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms14, 15'd0}); end
-            9'd48: begin gl_pre = iv && ov; gl_bank = co; end
-            9'd61: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms24, 15'd0}); end
-            9'd73: begin sq_start_n = 1'b1; sq_x_n = r_rad; end
-            9'd79: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms34, 15'd0}); end
-            9'd98: begin rc_start_n = 1'b1; rc_x_n = $signed({{7{1'b0}}, r_sq, 15'd0}); end
-            9'd116: begin rc_start_n = 1'b1; rc_x_n = r_dvms_f; end
+        (* parallel_case *) case (1'b1)
+            sd[9]: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[0]; end
+            sd[10]: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[1]; end
+            sd[11]: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[0]; end
+            sd[12]: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[1]; end
+            sd[13]: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[2]; end
+            sd[14]: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[2]; end
+            sd[15]: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[3]; end
+            sd[16]: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[3]; end
+            sd[17]: begin g_valid_n = 1'b1; g_x_n = r_o_x0; g_c_n = m_centres[4]; end
+            sd[18]: begin g_valid_n = 1'b1; g_x_n = r_o_x1; g_c_n = m_centres[4]; end
+            sd[19]: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[0]; end
+            sd[20]: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[1]; end
+            sd[21]: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[2]; end
+            sd[22]: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[3]; end
+            sd[23]: begin g_valid_n = 1'b1; g_x_n = r_o_x2; g_c_n = m_centres[4]; end
+            sd[24]: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[0]; end
+            sd[25]: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms04, 15'd0}); g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[1]; end
+            sd[26]: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[2]; end
+            sd[27]: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[3]; end
+            sd[28]: begin g_valid_n = 1'b1; g_x_n = r_o_x3; g_c_n = m_centres[4]; end
+            sd[41]: begin gl_fin = iv; end
+            sd[43]: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms14, 15'd0}); end
+            sd[48]: begin gl_pre = iv && ov; gl_bank = co; end
+            sd[61]: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms24, 15'd0}); end
+            sd[73]: begin sq_start_n = 1'b1; sq_x_n = r_rad; end
+            sd[79]: begin rc_start_n = 1'b1; rc_x_n = $signed({{9{1'b0}}, r_o_ms34, 15'd0}); end
+            sd[98]: begin rc_start_n = 1'b1; rc_x_n = $signed({{7{1'b0}}, r_sq, 15'd0}); end
+            sd[116]: begin rc_start_n = 1'b1; rc_x_n = r_dvms_f; end
             default: ;
         endcase
     end
@@ -2705,6 +2708,6 @@ module force_top #(
         end
     end
     // the events of the cycle: checked overflows [84:0], then each saturating point's ops
-    always @(posedge clk) ev_q <= rst ? 101'd0 : {(b_iv && st == 9'd30 && (v_eq_fss_hi | v_eq_fss_lo)), (b_iv && st == 9'd13 && ((v_eq_v_fwc_hi) & r_eq_v_mid)), (b_iv && st == 9'd12 && ((v_eq_d_fwc_hi) & r_eq_d_mid)), (b_iv && st == 9'd150 && (v_kff_c_lo | v_kff_c_hi)), (b_iv && st == 9'd146 && (v_inc_s_hi | v_inc_s_lo)), (b_iv && st == 9'd26 && (v_dvms_f_lo)), (b_iv && st == 9'd53 && (v_ui_s_hi | v_ui_s_lo)), (b_iv && st == 9'd133 && (v_u_s_hi | v_u_s_lo)), (b_iv && st == 9'd123 && (v_xv_s_hi | v_xv_s_lo)), (b_iv && st == 9'd71 && (v_rad_f_lo)), (b_iv && st == 9'd65 && (v_qv_s_hi | v_qv_s_lo)), (b_iv && st == 9'd1 && (v_dv_s_hi | v_dv_s_lo)), (b_iv && st == 9'd32 && (v_fd_cs_hi | v_fd_cs_lo)), (b_ov && st == 9'd139 && (v_o_fdws_hi | v_o_fdws_lo)), (b_ov && st == 9'd24 && (v_o_sws_hi | v_o_sws_lo)), (b_ov && (st == 9'd8 || st == 9'd10 || st == 9'd14 || st == 9'd15) && (v_pf0_0_hi | v_pf0_0_lo)), (b_iv && st == 9'd132 && v_u_acc_sub_ovf), (b_iv && (st == 9'd129 || st == 9'd130 || st == 9'd131) && v_u_acc_ovf), (b_ov && (st == 9'd110 || st == 9'd111 || st == 9'd112 || st == 9'd113 || st == 9'd114) && v_o_qa34_ovf), (b_ov && (st == 9'd92 || st == 9'd93 || st == 9'd94 || st == 9'd95 || st == 9'd96) && v_o_qa24_ovf), (b_ov && (st == 9'd74 || st == 9'd75 || st == 9'd76 || st == 9'd77 || st == 9'd78) && v_o_qa14_ovf), (b_ov && (st == 9'd57 || st == 9'd58 || st == 9'd61 || st == 9'd65 || st == 9'd66) && v_o_qa04_ovf), (b_iv && st == 9'd49 && v_qv_acc_sub_ovf), (b_iv && (st == 9'd47 || st == 9'd48 || st == 9'd62 || st == 9'd63 || st == 9'd64) && v_qv_acc_ovf), (b_ov && (st == 9'd31 || st == 9'd32 || st == 9'd33 || st == 9'd34 || st == 9'd35) && v_o_ms34_ovf), (b_ov && (st == 9'd26 || st == 9'd27 || st == 9'd28 || st == 9'd29 || st == 9'd30) && v_o_ms24_ovf), (b_ov && (st == 9'd18 || st == 9'd19 || st == 9'd21 || st == 9'd23 || st == 9'd25) && v_o_ms14_ovf), (b_ov && (st == 9'd16 || st == 9'd17 || st == 9'd20 || st == 9'd22 || st == 9'd24) && v_o_ms04_ovf), (b_ov && (st == 9'd8 || st == 9'd10 || st == 9'd14 || st == 9'd15) && v_pf0_1_ovf), (b_iv && st == 9'd151 && v_kff_next_ovf), (b_iv && st == 9'd136 && (v_ks_hold_ovf & r_frozen)), (b_iv && st == 9'd148 && (v_ks_adapt_ovf & r_adapt)), (b_iv && st == 9'd147 && v_inc_ovf), (b_iv && st == 9'd47 && v_ed_b_ovf), (b_iv && st == 9'd135 && (rc_ovv | rc_dz)), (b_iv && st == 9'd25 && v_dvms_ovf), (b_iv && st == 9'd19 && v_ddm_b_ovf), (b_iv && st == 9'd18 && v_ddm_ovf), (b_iv && st == 9'd134 && v_u_ovf), (b_iv && st == 9'd125 && v_dxv_ovf), (b_iv && st == 9'd124 && v_xv_ref_ovf), (b_iv && st == 9'd117 && (rc_ovv | rc_hi_rsq | rc_dz)), (b_iv && st == 9'd97 && (sq_ovf | sq_bad)), (b_iv && st == 9'd72 && v_rad_ovf), (b_iv && st == 9'd69 && (v_rad_add_ovf & r_qv_neg)), (b_iv && st == 9'd68 && (v_rad_sub_ovf & r_qv_pos)), (b_iv && st == 9'd66 && v_qv_ovf), (b_iv && st == 9'd2 && v_kff_b_ovf), (b_iv && st == 9'd57 && v_u_trim_ovf), (b_iv && st == 9'd56 && v_utr2_ovf), (b_iv && st == 9'd55 && v_utr1_ovf), (b_iv && st == 9'd54 && v_ui_t_ovf), (b_iv && st == 9'd40 && v_ef_ovf), (b_iv && st == 9'd39 && v_ea_ovf), (b_iv && st == 9'd14 && v_dv_p_ovf), (b_iv && st == 9'd4 && v_ddv_ovf), (b_iv && st == 9'd42 && v_dfd_ovf), (b_iv && st == 9'd41 && v_fd_p_ovf), (b_iv && st == 9'd35 && v_dfr_ovf), (b_iv && st == 9'd34 && (v_fdp0_ovf & r_first)), (b_iv && st == 9'd3 && v_dv_b_ovf), (b_iv && st == 9'd2 && v_dv_ovf), (b_iv && st == 9'd0 && v_dv_w_ovf), (b_iv && st == 9'd33 && v_fd_c_ovf), (b_iv && st == 9'd31 && v_eq_fd_ovf), (b_iv && st == 9'd28 && v_eq_fs_p_ovf), (b_iv && st == 9'd28 && v_eq_fs_m_ovf), (b_iv && st == 9'd3 && (v_eq_xr_ovf & r_eq_stop_on)), (b_iv && st == 9'd27 && v_eq_fs_ovf), (b_iv && st == 9'd26 && v_eq_acc_ovf), (b_iv && st == 9'd8 && v_eq_cancel_ovf), (b_iv && st == 9'd7 && v_eq_ca_ovf), (b_iv && st == 9'd12 && (gp_ovf & r_eq_v_mid)), (b_iv && st == 9'd6 && (v_eq_v_rem_b_ovf & r_eq_v_mid)), (b_iv && st == 9'd5 && (v_eq_v_rem_ovf & r_eq_v_mid)), (b_iv && st == 9'd1 && v_eq_av_ovf), (b_iv && st == 9'd0 && v_eq_dd_ovf), (b_iv && st == 9'd11 && (gp_ovf & r_eq_d_mid)), (b_iv && st == 9'd6 && (v_eq_d_rem_b_ovf & r_eq_d_mid)), (b_iv && st == 9'd5 && (v_eq_d_rem_ovf & r_eq_d_mid)), (b_iv && st == 9'd1 && v_eq_ad_ovf), (b_iv && st == 9'd0 && v_eq_d_ovf), (b_ov && st == 9'd137 && v_o_phn_ovf), (b_ov && st == 9'd136 && v_o_phn1_ovf), (b_ov && st == 9'd140 && v_o_fd_ovf), (b_ov && st == 9'd138 && v_o_fdw_ovf), (b_ov && st == 9'd137 && v_o_acc3_ovf), (b_ov && st == 9'd136 && v_o_acc2_ovf), (b_ov && st == 9'd135 && v_o_acc1_ovf), (b_ov && st == 9'd0 && v_o_phib_ovf), (b_ov && st == 9'd0 && v_o_phi0_ovf), (b_ov && st == 9'd26 && v_o_sb_ovf), (b_ov && st == 9'd25 && v_o_s_ovf), (b_ov && st == 9'd23 && v_o_sw_ovf), (b_ov && st == 9'd22 && v_o_sa_ovf), (b_ov && st == 9'd115 && v_o_q3_ovf), (b_ov && st == 9'd97 && v_o_q2_ovf), (b_ov && st == 9'd79 && v_o_q1_ovf), (b_ov && st == 9'd67 && v_o_q0_ovf), (b_ov && (st == 9'd44 || st == 9'd62 || st == 9'd80 || st == 9'd98) && (rc_ovv | rc_dz)), (body & gp_ovf & ((gp_c2[0] & ov) | (gp_c2[1] & iv)))};
+    always @(posedge clk) ev_q <= rst ? 101'd0 : {(b_iv && sd[30] && (v_eq_fss_hi | v_eq_fss_lo)), (b_iv && sd[13] && ((v_eq_v_fwc_hi) & r_eq_v_mid)), (b_iv && sd[12] && ((v_eq_d_fwc_hi) & r_eq_d_mid)), (b_iv && sd[150] && (v_kff_c_lo | v_kff_c_hi)), (b_iv && sd[146] && (v_inc_s_hi | v_inc_s_lo)), (b_iv && sd[26] && (v_dvms_f_lo)), (b_iv && sd[53] && (v_ui_s_hi | v_ui_s_lo)), (b_iv && sd[133] && (v_u_s_hi | v_u_s_lo)), (b_iv && sd[123] && (v_xv_s_hi | v_xv_s_lo)), (b_iv && sd[71] && (v_rad_f_lo)), (b_iv && sd[65] && (v_qv_s_hi | v_qv_s_lo)), (b_iv && sd[1] && (v_dv_s_hi | v_dv_s_lo)), (b_iv && sd[32] && (v_fd_cs_hi | v_fd_cs_lo)), (b_ov && sd[139] && (v_o_fdws_hi | v_o_fdws_lo)), (b_ov && sd[24] && (v_o_sws_hi | v_o_sws_lo)), (b_ov && (sd[8] || sd[10] || sd[14] || sd[15]) && (v_pf0_0_hi | v_pf0_0_lo)), (b_iv && sd[132] && v_u_acc_sub_ovf), (b_iv && (sd[129] || sd[130] || sd[131]) && v_u_acc_ovf), (b_ov && (sd[110] || sd[111] || sd[112] || sd[113] || sd[114]) && v_o_qa34_ovf), (b_ov && (sd[92] || sd[93] || sd[94] || sd[95] || sd[96]) && v_o_qa24_ovf), (b_ov && (sd[74] || sd[75] || sd[76] || sd[77] || sd[78]) && v_o_qa14_ovf), (b_ov && (sd[57] || sd[58] || sd[61] || sd[65] || sd[66]) && v_o_qa04_ovf), (b_iv && sd[49] && v_qv_acc_sub_ovf), (b_iv && (sd[47] || sd[48] || sd[62] || sd[63] || sd[64]) && v_qv_acc_ovf), (b_ov && (sd[31] || sd[32] || sd[33] || sd[34] || sd[35]) && v_o_ms34_ovf), (b_ov && (sd[26] || sd[27] || sd[28] || sd[29] || sd[30]) && v_o_ms24_ovf), (b_ov && (sd[18] || sd[19] || sd[21] || sd[23] || sd[25]) && v_o_ms14_ovf), (b_ov && (sd[16] || sd[17] || sd[20] || sd[22] || sd[24]) && v_o_ms04_ovf), (b_ov && (sd[8] || sd[10] || sd[14] || sd[15]) && v_pf0_1_ovf), (b_iv && sd[151] && v_kff_next_ovf), (b_iv && sd[136] && (v_ks_hold_ovf & r_frozen)), (b_iv && sd[148] && (v_ks_adapt_ovf & r_adapt)), (b_iv && sd[147] && v_inc_ovf), (b_iv && sd[47] && v_ed_b_ovf), (b_iv && sd[135] && (rc_ovv | rc_dz)), (b_iv && sd[25] && v_dvms_ovf), (b_iv && sd[19] && v_ddm_b_ovf), (b_iv && sd[18] && v_ddm_ovf), (b_iv && sd[134] && v_u_ovf), (b_iv && sd[125] && v_dxv_ovf), (b_iv && sd[124] && v_xv_ref_ovf), (b_iv && sd[117] && (rc_ovv | rc_hi_rsq | rc_dz)), (b_iv && sd[97] && (sq_ovf | sq_bad)), (b_iv && sd[72] && v_rad_ovf), (b_iv && sd[69] && (v_rad_add_ovf & r_qv_neg)), (b_iv && sd[68] && (v_rad_sub_ovf & r_qv_pos)), (b_iv && sd[66] && v_qv_ovf), (b_iv && sd[2] && v_kff_b_ovf), (b_iv && sd[57] && v_u_trim_ovf), (b_iv && sd[56] && v_utr2_ovf), (b_iv && sd[55] && v_utr1_ovf), (b_iv && sd[54] && v_ui_t_ovf), (b_iv && sd[40] && v_ef_ovf), (b_iv && sd[39] && v_ea_ovf), (b_iv && sd[14] && v_dv_p_ovf), (b_iv && sd[4] && v_ddv_ovf), (b_iv && sd[42] && v_dfd_ovf), (b_iv && sd[41] && v_fd_p_ovf), (b_iv && sd[35] && v_dfr_ovf), (b_iv && sd[34] && (v_fdp0_ovf & r_first)), (b_iv && sd[3] && v_dv_b_ovf), (b_iv && sd[2] && v_dv_ovf), (b_iv && sd[0] && v_dv_w_ovf), (b_iv && sd[33] && v_fd_c_ovf), (b_iv && sd[31] && v_eq_fd_ovf), (b_iv && sd[28] && v_eq_fs_p_ovf), (b_iv && sd[28] && v_eq_fs_m_ovf), (b_iv && sd[3] && (v_eq_xr_ovf & r_eq_stop_on)), (b_iv && sd[27] && v_eq_fs_ovf), (b_iv && sd[26] && v_eq_acc_ovf), (b_iv && sd[8] && v_eq_cancel_ovf), (b_iv && sd[7] && v_eq_ca_ovf), (b_iv && sd[12] && (gp_ovf & r_eq_v_mid)), (b_iv && sd[6] && (v_eq_v_rem_b_ovf & r_eq_v_mid)), (b_iv && sd[5] && (v_eq_v_rem_ovf & r_eq_v_mid)), (b_iv && sd[1] && v_eq_av_ovf), (b_iv && sd[0] && v_eq_dd_ovf), (b_iv && sd[11] && (gp_ovf & r_eq_d_mid)), (b_iv && sd[6] && (v_eq_d_rem_b_ovf & r_eq_d_mid)), (b_iv && sd[5] && (v_eq_d_rem_ovf & r_eq_d_mid)), (b_iv && sd[1] && v_eq_ad_ovf), (b_iv && sd[0] && v_eq_d_ovf), (b_ov && sd[137] && v_o_phn_ovf), (b_ov && sd[136] && v_o_phn1_ovf), (b_ov && sd[140] && v_o_fd_ovf), (b_ov && sd[138] && v_o_fdw_ovf), (b_ov && sd[137] && v_o_acc3_ovf), (b_ov && sd[136] && v_o_acc2_ovf), (b_ov && sd[135] && v_o_acc1_ovf), (b_ov && sd[0] && v_o_phib_ovf), (b_ov && sd[0] && v_o_phi0_ovf), (b_ov && sd[26] && v_o_sb_ovf), (b_ov && sd[25] && v_o_s_ovf), (b_ov && sd[23] && v_o_sw_ovf), (b_ov && sd[22] && v_o_sa_ovf), (b_ov && sd[115] && v_o_q3_ovf), (b_ov && sd[97] && v_o_q2_ovf), (b_ov && sd[79] && v_o_q1_ovf), (b_ov && sd[67] && v_o_q0_ovf), (b_ov && (sd[44] || sd[62] || sd[80] || sd[98]) && (rc_ovv | rc_dz)), (body & gp_ovf & ((gp_c2[0] & ov) | (gp_c2[1] & iv)))};
 endmodule
 `default_nettype wire
