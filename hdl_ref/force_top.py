@@ -198,6 +198,9 @@ OPERAND_STORE = True
 #: per-state write, operand select, unit issue and event reads one flip-flop instead of a decode of the
 #: 9-bit counter (kept for the clear phase and the product-format ROM's address)
 ONE_HOT_STATE = True
+#: checked adds whose rounding can ride in the adder's carry chain (``round_in_add``): phi_hat's update
+#: and dv_p
+ROUND_IN_ADD = True
 STORE_EXTRA = 2
 OCCUPANCY = {"mul": 1, "gauss": 1, "sqrt": SQRT_WB, **{r[0]: recip_wb(r[0]) for r in RECIPS.values()}}
 
@@ -440,6 +443,38 @@ def _schedule(p: fpg.ForceProgram, stored) -> int:
     return top.list_schedule(p.ops, lat, unit, OCCUPANCY, edge_extra=extra)
 
 
+def round_in_add(o, srcs, v, fo):
+    """The checked add ``o`` (sources srcs, result format fo) with its half-up rounding in the adder itself
+    (ROUND_IN_ADD), or None when it does not apply: when the sum drops RS >= 1 fraction bits and one
+    operand b has at most fo.frac + 1 of them, x = a + b rounded is floor((x + 2^(RS-1)) 2^-RS) =
+    floor((a_h + b_h + 1) / 2) with a_h = floor(a 2^(fo.frac+1)) and b_h = b 2^(fo.frac+1) exact (a's bits
+    below the half bit carry into nothing: b has none there, and half up reads only the half bit), and
+    a_h + b_h + 1 is one carry chain ({a_h, 1} + {b_h, 1} = 2 (a_h + b_h + 1)). The rounded value goes
+    through fx_resize with no fraction bits to drop (its overflow, clamp and flag as before): the
+    rounding's incrementer over the result's magnitude bits goes, bit for bit the same."""
+    (ea, fa), (eb, fb) = srcs
+    fm = max(fa.frac_bits, fb.frac_bits)
+    fh = fo.frac_bits + 1
+    if fm - fo.frac_bits < 1 or min(fa.frac_bits, fb.frac_bits) > fh:
+        return None
+    if fa.frac_bits < fb.frac_bits:
+        (ea, fa), (eb, fb) = (eb, fb), (ea, fa)
+    k = fa.frac_bits - fh          # a's bits below the half bit, dropped (floor)
+    ia = fa.total_bits + (0 if fa.signed else 1) - k
+    ib = fb.total_bits + (0 if fb.signed else 1) + fh - fb.frac_bits
+    wd = max(ia, ib) + 1           # a_h + b_h + 1 fits
+    lines = [f"    wire signed [{wd + k - 1}:0] {v}_a0 = {top.ext(ea, fa, wd + k)};",
+             f"    wire signed [{wd - 1}:0] {v}_a = {v}_a0[{wd + k - 1}:{k}];" if k else
+             f"    wire signed [{wd - 1}:0] {v}_a = {v}_a0;",
+             f"    wire signed [{wd - 1}:0] {v}_b = {top.ext(eb, fb, wd, fh - fb.frac_bits)};",
+             f"    wire signed [{wd}:0] {v}_s = {{{v}_a, 1'b1}} + {{{v}_b, 1'b1}};  // 2 (a_h + b_h + 1)",
+             f"    wire signed [{wd - 2}:0] {v}_x = {v}_s[{wd}:2];  // x rounded half up (frac {fo.frac_bits})",
+             f"    wire [{top.bits(fo.name)}-1:0] {v};\n    wire {v}_ovf;",
+             f"    fx_resize #(.IN_SIGNED(1), .IN_INT({wd - 2 - fo.frac_bits}), .IN_FRAC({fo.frac_bits}), "
+             f"{top.fp('OUT', fo.name)}, .RND(0), .OVF(1)) u_{o.dst} (.x({v}_x), .y({v}), .ovf({v}_ovf));"]
+    return lines, f"{v}_ovf", None
+
+
 class _ForceEmitter(top.Emitter):
     """afsmc_top's emitter (its datapath code and hooks) for the pipelined force-family body."""
 
@@ -466,6 +501,10 @@ class _ForceEmitter(top.Emitter):
 
     # hooks
     def alu(self, o, srcs, v, p):
+        if ROUND_IN_ADD and o.kind == "add":
+            r = round_in_add(o, srcs, v, self.t[o.out])
+            if r is not None:
+                return r
         return force_stages.alu_op(o, srcs, v, p.src[o.dst][1])
 
     def gate(self, o, cond):
