@@ -18,6 +18,12 @@ on the shared units:
   after corner c-1's result); ``fin`` writes ef and adds its j = 0 term when ef exists;
 - adds, resizes, comparisons, muxes and the saturating points as their own small operators.
 
+Issue 13's LUT budget (docs/hdl.md, force_top, session 10): the per-corner state words and phi_hat
+are 4-deep shift registers and the inner corner's sensors a copy of the outer's (``ROTATE_CORNERS``:
+no 4-way read multiplexers), the results that only products read sit in one block RAM
+(``OPERAND_STORE``), the body state is also a one-hot ring (``ONE_HOT_STATE``) and two checked adds
+round in their own carry chain (``ROUND_IN_ADD``): all bit for bit the model's, the cycles unchanged.
+
 The two parts of one corner share nothing but Fd, so the schedule is *software pipelined*: body k
 (T + 1 cycles, the same static schedule every time) runs the outer law of corner k and the inner
 loop of corner k - 1, whose Fd the previous body handed over; five bodies cover the four corners
@@ -463,11 +469,13 @@ def round_in_add(o, srcs, v, fo):
     ia = fa.total_bits + (0 if fa.signed else 1) - k
     ib = fb.total_bits + (0 if fb.signed else 1) + fh - fb.frac_bits
     wd = max(ia, ib) + 1           # a_h + b_h + 1 fits
-    lines = [f"    wire signed [{wd + k - 1}:0] {v}_a0 = {top.ext(ea, fa, wd + k)};",
+    lines = ["    /* verilator lint_off UNUSEDSIGNAL */",  # (a's bits under the half bit, the sum's two low bits)
+             f"    wire signed [{wd + k - 1}:0] {v}_a0 = {top.ext(ea, fa, wd + k)};",
              f"    wire signed [{wd - 1}:0] {v}_a = {v}_a0[{wd + k - 1}:{k}];" if k else
              f"    wire signed [{wd - 1}:0] {v}_a = {v}_a0;",
              f"    wire signed [{wd - 1}:0] {v}_b = {top.ext(eb, fb, wd, fh - fb.frac_bits)};",
              f"    wire signed [{wd}:0] {v}_s = {{{v}_a, 1'b1}} + {{{v}_b, 1'b1}};  // 2 (a_h + b_h + 1)",
+             "    /* verilator lint_on UNUSEDSIGNAL */",
              f"    wire signed [{wd - 2}:0] {v}_x = {v}_s[{wd}:2];  // x rounded half up (frac {fo.frac_bits})",
              f"    wire [{top.bits(fo.name)}-1:0] {v};\n    wire {v}_ovf;",
              f"    fx_resize #(.IN_SIGNED(1), .IN_INT({wd - 2 - fo.frac_bits}), .IN_FRAC({fo.frac_bits}), "
@@ -815,7 +823,8 @@ class _ForceEmitter(top.Emitter):
         w("    localparam [1:0] PH_IDLE = 2'd0, PH_BODY = 2'd1, PH_ADV = 2'd2, PH_CLEAR = 2'd3;")
         w("    reg [1:0] phase;\n    reg [2:0] it;\n    reg [8:0] st;")
         if self.one_hot:
-            w(f"    reg [{T}:0] sd;  // one-hot body state (ONE_HOT_STATE): sd[k] = body && st == k")
+            w(f"    /* verilator lint_off UNUSEDSIGNAL */\n    reg [{T}:0] sd;  // one-hot body state (ONE_HOT_STATE): sd[k] = body && st == k\n"
+              "    /* verilator lint_on UNUSEDSIGNAL */")
             w(f"    initial sd = {T + 1}'d0;")
             w(f"    always @(posedge clk) sd <= rst ? {T + 1}'d0 : {{sd[{T - 1}:0], (phase == PH_IDLE && start) || (sd[{T}] && it != 3'd4)}};")
         w("    assign busy = phase != PH_IDLE;")

@@ -144,7 +144,7 @@ def test_force_top_fits_the_25f(force_top_pnr):
     """force_top on the LFE5U-25F (~8-20 min: yosys, then nextpnr): clean synthesis, it fits, and
     every memory once: the four corners' trim rings in one memory and the two weight ROMs with the
     four rows each (4 x 64 x 16 / 24 bits), gauss_mu's table, the recip's seed table, the products'
-    format ROM: at most 8 DP16KD (7 since session 8's one recip). The first fitting version had 32 MULT18X18D (four GL pairs of 4 each): the 25F has 28."""
+    format ROM, and since session 10 the operand store: at most 8 DP16KD (8 now). The first fitting version had 32 MULT18X18D (four GL pairs of 4 each): the 25F has 28."""
     from hdl_ref.synth import synth
 
     r = force_top_pnr
@@ -166,12 +166,9 @@ def _target(r, name):
             "update": (r["cycles_n"] / fmax, r["cycles_n"] / fmax <= t["update_us"])}[name]
 
 
-MISSED = "issue 13's target is missed (docs/hdl.md, force_top: the numbers and why); strict: meeting it fails here"
-
-
 @SLOW
 @pytest.mark.parametrize("target", ["fmax",  # met: 80.0 MHz in session 8, 80.65 in session 9 (docs/hdl.md, force_top)
-                                    pytest.param("luts", marks=pytest.mark.xfail(strict=True, reason=MISSED)),
+                                    "luts",  # met since session 10 (the corner rotation, operand store, one-hot state)
                                     "update"])  # met: 767 cycles = 9.51 us (needs >= 76.7 MHz; session 8: 762 = 9.53 us)
 def test_force_top_meets_the_issue_13_targets(force_top_pnr, target):
     """fmax >= 75 MHz, <= 40 % of the 25F's LUTs, a 4-corner update <= 10 us at the achieved clock."""

@@ -93,7 +93,9 @@ module force_top #(
     reg [1:0] phase;
     reg [2:0] it;
     reg [8:0] st;
+    /* verilator lint_off UNUSEDSIGNAL */
     reg [152:0] sd;  // one-hot body state (ONE_HOT_STATE): sd[k] = body && st == k
+    /* verilator lint_on UNUSEDSIGNAL */
     initial sd = 153'd0;
     always @(posedge clk) sd <= rst ? 153'd0 : {sd[151:0], (phase == PH_IDLE && start) || (sd[152] && it != 3'd4)};
     assign busy = phase != PH_IDLE;
@@ -1355,10 +1357,12 @@ module force_top #(
     wire [FMT_FD_BITS-1:0] v_o_fd;
     wire v_o_fd_ovf;
     fx_resize #(.IN_SIGNED(FMT_FD_WIDE_SIGNED), .IN_INT(FMT_FD_WIDE_INT), .IN_FRAC(FMT_FD_WIDE_FRAC), .OUT_SIGNED(FMT_FD_SIGNED), .OUT_INT(FMT_FD_INT), .OUT_FRAC(FMT_FD_FRAC), .RND(0), .OVF(1)) u_o_fd (.x(r_o_fdws), .y(v_o_fd), .ovf(v_o_fd_ovf));
+    /* verilator lint_off UNUSEDSIGNAL */
     wire signed [50:0] v_o_phn1_a0 = $signed({{10{1'b0}}, r_o_inc});
     wire signed [49:0] v_o_phn1_a = v_o_phn1_a0[50:1];
     wire signed [49:0] v_o_phn1_b = $signed({{1{phi_cur[47]}}, phi_cur, 1'd0});
     wire signed [50:0] v_o_phn1_s = {v_o_phn1_a, 1'b1} + {v_o_phn1_b, 1'b1};  // 2 (a_h + b_h + 1)
+    /* verilator lint_on UNUSEDSIGNAL */
     wire signed [48:0] v_o_phn1_x = v_o_phn1_s[50:2];  // x rounded half up (frac 44)
     wire [FMT_PHI_BITS-1:0] v_o_phn1;
     wire v_o_phn1_ovf;
@@ -1511,10 +1515,12 @@ module force_top #(
     wire [FMT_DDV_BITS-1:0] v_ddv;
     wire v_ddv_ovf;
     fx_resize #(.IN_SIGNED(1), .IN_INT(20), .IN_FRAC(0), .OUT_SIGNED(FMT_DDV_SIGNED), .OUT_INT(FMT_DDV_INT), .OUT_FRAC(FMT_DDV_FRAC), .RND(0), .OVF(1)) u_ddv (.x(v_ddv_x), .y(v_ddv), .ovf(v_ddv_ovf));
+    /* verilator lint_off UNUSEDSIGNAL */
     wire signed [37:0] v_dv_p_a0 = $signed({{1{r_pdv[36]}}, r_pdv});
     wire signed [26:0] v_dv_p_a = v_dv_p_a0[37:11];
     wire signed [26:0] v_dv_p_b = $signed({{4{r_dv[19]}}, r_dv, 3'd0});
     wire signed [27:0] v_dv_p_s = {v_dv_p_a, 1'b1} + {v_dv_p_b, 1'b1};  // 2 (a_h + b_h + 1)
+    /* verilator lint_on UNUSEDSIGNAL */
     wire signed [25:0] v_dv_p_x = v_dv_p_s[27:2];  // x rounded half up (frac 2)
     wire [FMT_DV_P_BITS-1:0] v_dv_p;
     wire v_dv_p_ovf;
