@@ -18,6 +18,12 @@ on the shared units:
   after corner c-1's result); ``fin`` writes ef and adds its j = 0 term when ef exists;
 - adds, resizes, comparisons, muxes and the saturating points as their own small operators.
 
+Issue 13's LUT budget (docs/hdl.md, force_top, session 10): the per-corner state words and phi_hat
+are 4-deep shift registers and the inner corner's sensors a copy of the outer's (``ROTATE_CORNERS``:
+no 4-way read multiplexers), the results that only products read sit in one block RAM
+(``OPERAND_STORE``), the body state is also a one-hot ring (``ONE_HOT_STATE``) and two checked adds
+round in their own carry chain (``ROUND_IN_ADD``): all bit for bit the model's, the cycles unchanged.
+
 The two parts of one corner share nothing but Fd, so the schedule is *software pipelined*: body k
 (T + 1 cycles, the same static schedule every time) runs the outer law of corner k and the inner
 loop of corner k - 1, whose Fd the previous body handed over; five bodies cover the four corners
@@ -182,6 +188,26 @@ MUL_WB_REG = 1
 MUL_GENERIC = 1
 #: gauss_mu's PIPE_AD: |x - c| registered before the |x - c| inv_w product (+1 cycle of its latency)
 GAUSS_PIPE_AD = 1
+#: the per-corner state words (fd_c, fd_p, dv, xv_ref, kff, dvms, started) and phi_hat as 4-deep shift
+#: registers advanced at the hand-over (the running corner's word always in entry 3; between updates
+#: entry 3 - c holds corner c), and the inner corner's sensor slice a register taken from the outer
+#: corner's at the hand-over (the inner loop runs the previous body's outer corner): no 4-way read
+#: multiplexers on ~370 bits of state and sensors
+ROTATE_CORNERS = True
+#: results that only products read, each written by a pipelined unit (the outer law's 20 memberships mu
+#: and 20 nu = mu r, and the xi / t / sx / ff products that lengthen no chain), kept in one block RAM
+#: (``operand_store``) instead of registers: each is one source of the multiplier's operand multiplexers
+#: less (the store's output is one source); read two cycles ahead (address, then the RAM's output
+#: register), so a product reading one waits STORE_EXTRA cycles more than on a register
+OPERAND_STORE = True
+#: the body's state also as a one-hot ring ``sd`` (T + 1 flip-flops, sd[k] = body && st == k): every
+#: per-state write, operand select, unit issue and event reads one flip-flop instead of a decode of the
+#: 9-bit counter (kept for the clear phase and the product-format ROM's address)
+ONE_HOT_STATE = True
+#: checked adds whose rounding can ride in the adder's carry chain (``round_in_add``): phi_hat's update
+#: and dv_p
+ROUND_IN_ADD = True
+STORE_EXTRA = 2
 OCCUPANCY = {"mul": 1, "gauss": 1, "sqrt": SQRT_WB, **{r[0]: recip_wb(r[0]) for r in RECIPS.values()}}
 
 
@@ -237,7 +263,7 @@ def program(ft, table: FormatTable | None = None) -> fpg.ForceProgram:
         m.src[n] = (expr, fm)
     for s, fmt in fpg.STATE_INPUTS.items():
         m.src[s] = (f"{s}_cur", table[fmt])
-    m.src["fs_started"] = ("started[ci]", None)
+    m.src["fs_started"] = ("started[3]" if ROTATE_CORNERS else "started[ci]", None)
     m.src["phi"] = ("phi_cur", table["phi"])
     m.src["fd_hand"] = ("r_fd_hand", table["fd"])
     for o in outer:
@@ -395,14 +421,80 @@ def fold_accumulations(m: fpg.ForceProgram) -> None:
     _drop_ops(m, drop)
 
 
+def operand_store(p: fpg.ForceProgram, T: int) -> list:
+    """The operand store's registers (address order) for program p, whose body is T cycles on registers:
+    results of a gauss or (ungated) product op whose every reader is a product, taken in program order
+    while the body stays T cycles with each read STORE_EXTRA cycles later (the scheduler decides) and
+    no product reads two of them (one read port) and no two are written in one state (one write port)."""
+    if not OPERAND_STORE:
+        return []
+    readers, _ = _readers(p)
+    cand = [o.dst for o in p.ops if o.kind in ("gauss", "mul") and o.dst and "when" not in o.extra
+            and "post" not in o.extra and readers.get(o.dst) and all(r.kind == "mul" for r in readers[o.dst])]
+    muls = [o for o in p.ops if o.kind == "mul"]
+    chosen = set()
+    for d in cand:
+        trial = chosen | {d}
+        if any(len({s_ for s_ in o.srcs if s_ in trial}) > 1 for o in muls):
+            continue
+        if _schedule(p, trial) == T and len({o.t + lat(o) - 1 for o in p.ops if o.dst in trial}) == len(trial):
+            chosen = trial  # (the body as long, one write per state: a unit's result is written lat - 1 after its issue)
+    _schedule(p, set())  # (the caller schedules again with the chosen store)
+    return [d for d in cand if d in chosen]
+
+
+def _schedule(p: fpg.ForceProgram, stored) -> int:
+    """top.list_schedule of the body on the shared units, products reading a stored register later."""
+    extra = lambda pr, o: STORE_EXTRA if (o.kind == "mul" and pr.dst in stored) else 0  # noqa: E731
+    return top.list_schedule(p.ops, lat, unit, OCCUPANCY, edge_extra=extra)
+
+
+def round_in_add(o, srcs, v, fo):
+    """The checked add ``o`` (sources srcs, result format fo) with its half-up rounding in the adder itself
+    (ROUND_IN_ADD), or None when it does not apply: when the sum drops RS >= 1 fraction bits and one
+    operand b has at most fo.frac + 1 of them, x = a + b rounded is floor((x + 2^(RS-1)) 2^-RS) =
+    floor((a_h + b_h + 1) / 2) with a_h = floor(a 2^(fo.frac+1)) and b_h = b 2^(fo.frac+1) exact (a's bits
+    below the half bit carry into nothing: b has none there, and half up reads only the half bit), and
+    a_h + b_h + 1 is one carry chain ({a_h, 1} + {b_h, 1} = 2 (a_h + b_h + 1)). The rounded value goes
+    through fx_resize with no fraction bits to drop (its overflow, clamp and flag as before): the
+    rounding's incrementer over the result's magnitude bits goes, bit for bit the same."""
+    (ea, fa), (eb, fb) = srcs
+    fm = max(fa.frac_bits, fb.frac_bits)
+    fh = fo.frac_bits + 1
+    if fm - fo.frac_bits < 1 or min(fa.frac_bits, fb.frac_bits) > fh:
+        return None
+    if fa.frac_bits < fb.frac_bits:
+        (ea, fa), (eb, fb) = (eb, fb), (ea, fa)
+    k = fa.frac_bits - fh          # a's bits below the half bit, dropped (floor)
+    ia = fa.total_bits + (0 if fa.signed else 1) - k
+    ib = fb.total_bits + (0 if fb.signed else 1) + fh - fb.frac_bits
+    wd = max(ia, ib) + 1           # a_h + b_h + 1 fits
+    lines = ["    /* verilator lint_off UNUSEDSIGNAL */",  # (a's bits under the half bit, the sum's two low bits)
+             f"    wire signed [{wd + k - 1}:0] {v}_a0 = {top.ext(ea, fa, wd + k)};",
+             f"    wire signed [{wd - 1}:0] {v}_a = {v}_a0[{wd + k - 1}:{k}];" if k else
+             f"    wire signed [{wd - 1}:0] {v}_a = {v}_a0;",
+             f"    wire signed [{wd - 1}:0] {v}_b = {top.ext(eb, fb, wd, fh - fb.frac_bits)};",
+             f"    wire signed [{wd}:0] {v}_s = {{{v}_a, 1'b1}} + {{{v}_b, 1'b1}};  // 2 (a_h + b_h + 1)",
+             "    /* verilator lint_on UNUSEDSIGNAL */",
+             f"    wire signed [{wd - 2}:0] {v}_x = {v}_s[{wd}:2];  // x rounded half up (frac {fo.frac_bits})",
+             f"    wire [{top.bits(fo.name)}-1:0] {v};\n    wire {v}_ovf;",
+             f"    fx_resize #(.IN_SIGNED(1), .IN_INT({wd - 2 - fo.frac_bits}), .IN_FRAC({fo.frac_bits}), "
+             f"{top.fp('OUT', fo.name)}, .RND(0), .OVF(1)) u_{o.dst} (.x({v}_x), .y({v}), .ovf({v}_ovf));"]
+    return lines, f"{v}_ovf", None
+
+
 class _ForceEmitter(top.Emitter):
     """afsmc_top's emitter (its datapath code and hooks) for the pipelined force-family body."""
 
     MUL_WB_REG = MUL_WB_REG
     GAUSS_PIPE_AD = GAUSS_PIPE_AD
 
-    def __init__(self, table, ft, prog, T, items):
+    def __init__(self, table, ft, prog, T, items, store=()):
         super().__init__(table, ft.outer, prog, None, T, 0)
+        self.store = list(store)
+        self.stored = frozenset(store)
+        self.store_writes = []
+        self.one_hot = "sd" if ONE_HOT_STATE else None
         self.fft, self.p, self.T, self.items = ft, prog, T, items
         self.alu_kinds = ALU_KINDS
         self.sat_terms = {p: [] for p in SAT_ORDER}
@@ -417,6 +509,10 @@ class _ForceEmitter(top.Emitter):
 
     # hooks
     def alu(self, o, srcs, v, p):
+        if ROUND_IN_ADD and o.kind == "add":
+            r = round_in_add(o, srcs, v, self.t[o.out])
+            if r is not None:
+                return r
         return force_stages.alu_op(o, srcs, v, p.src[o.dst][1])
 
     def gate(self, o, cond):
@@ -523,6 +619,80 @@ class _ForceEmitter(top.Emitter):
         for n in sorted({f.name for _, _, f in self.gp_ops}):  # each result format's view (its destinations' width)
             w(f"    wire [{bits(n)}-1:0] gp_y_{n} = gp_y[{bits(n)}-1:0];")
 
+    # the body's state k: decoded from the counter, or ONE_HOT_STATE's bit sd[k]
+    def in_state(self, k: int, body: bool = True) -> str:
+        if self.one_hot:
+            return f"{self.one_hot}[{k}]"
+        return f"(body && st == 9'd{k})" if body else f"st == 9'd{k}"
+
+    def state_case(self) -> str:
+        return "(* parallel_case *) case (1'b1)" if self.one_hot else "if (body) case (st)"
+
+    def state_item(self, k: int) -> str:
+        return f"{self.one_hot}[{k}]" if self.one_hot else f"9'd{k}"
+
+    def operand_store_decl(self):
+        """The operand store's read side (OPERAND_STORE): each stored register's operand expression is
+        the store's output viewed in its format."""
+        w, p = self.w, self.p
+        p.src = dict(p.src)
+        fmts = {p.src[d][1].name: p.src[d][1] for d in self.store}
+        self.store_w = max(f.total_bits for f in fmts.values())
+        self.store_aw = max(1, (len(self.store) - 1).bit_length())
+        w(f"    // ---- the operand store (OPERAND_STORE): {len(self.store)} results that only products read, in one block RAM,")
+        w(f"    // address = {{{', '.join(self.store)}}} in order; read {STORE_EXTRA} cycles before the issue (address, output register)")
+        w(f"    reg [{self.store_w - 1}:0] os_rd, os_q;")
+        for n in sorted(fmts):
+            w(f"    wire [{bits(n)}-1:0] os_rd_{n} = os_rd[{bits(n)}-1:0];")
+        for d in self.store:
+            p.src[d] = (f"os_rd_{p.src[d][1].name}", p.src[d][1])
+
+    def store_write(self, state, dst, val):
+        self.store_writes.append((state, dst, val))
+
+    def operand_store_ports(self):
+        """Its write port (one write per state: the unit result as the register would take it) and read
+        port (the address decoded two states before the reading product's issue)."""
+        w, W, A = self.w, self.store_w, self.store_aw
+        addr = {d: j for j, d in enumerate(self.store)}
+        ws = {}
+        for s_, d, val in self.store_writes:
+            assert s_ not in ws, ("one operand-store write per state", s_, d, ws.get(s_))
+            ws[s_] = (d, val)
+        assert sorted(d for d, _ in ws.values()) == sorted(self.store), "each stored register written once per body"
+        rd = {}
+        for o in self.p.ops:
+            if o.kind != "mul":
+                continue
+            ss = {s_ for s_ in o.srcs if s_ in addr}
+            if not ss:
+                continue
+            d, = ss
+            wt = next(s_ for s_, (dd, _) in ws.items() if dd == d)
+            # the address is sampled at the end of state t - STORE_EXTRA: after the write's edge (end of wt)
+            assert o.t - STORE_EXTRA > wt and o.t - STORE_EXTRA not in rd, (o.dst, o.t, d, wt)
+            rd[o.t - STORE_EXTRA] = d
+        w(f"    (* ram_style = \"block\", no_rw_check *) reg [{W - 1}:0] os_ram [0:{(1 << A) - 1}];")
+        w(f"    reg os_we;\n    reg [{A - 1}:0] os_wa, os_ra;\n    reg [{W - 1}:0] os_wd;")
+        w("    always @* begin")
+        w(f"        os_we = 1'b0; os_wa = {A}'d0; os_wd = {W}'d0; os_ra = {A}'d0;")
+        w(f"        {self.state_case()}")
+        for s_ in sorted(ws):
+            d, val = ws[s_]
+            wd = self.p.src[d][1].total_bits
+            v = val if wd == W else f"{{{W - wd}'d0, {val}}}"
+            w(f"            {self.state_item(s_)}: begin os_we = 1'b1; os_wa = {A}'d{addr[d]}; os_wd = {v}; end")
+        w("            default: ;\n        endcase")
+        w(f"        {self.state_case()}")
+        for s_ in sorted(rd):
+            w(f"            {self.state_item(s_)}: os_ra = {A}'d{addr[rd[s_]]};")
+        w("            default: ;\n        endcase")
+        w("    end")
+        w("    always @(posedge clk) begin")
+        w("        if (os_we) os_ram[os_wa] <= os_wd;")
+        w("        os_q <= os_ram[os_ra];\n        os_rd <= os_q;")
+        w("    end")
+
     def mul_operands(self):
         """The multiplier's operand registers loaded from one-hot selects decoded a cycle ahead (one
         per distinct operand expression): with ma / mb decoded from the state counter, st ->
@@ -540,7 +710,7 @@ class _ForceEmitter(top.Emitter):
             for j, (e, ts) in enumerate(srcs.items()):
                 conds = []
                 for t in sorted(set(ts)):
-                    conds.append(f"(body && st == 9'd{t - 1})" if t > 0 else "(body && st == T_LAST) || (phase == PH_IDLE && start)")
+                    conds.append(self.in_state(t - 1) if t > 0 else f"{self.in_state(self.T)} || (phase == PH_IDLE && start)")
                 w(f"        {reg}_sel[{j}] <= {' || '.join(conds)};")
             w("    end")
             terms = " | ".join(f"({{{wd}{{{reg}_sel[{j}]}}}} & {e})" for j, e in enumerate(srcs))
@@ -581,13 +751,22 @@ class _ForceEmitter(top.Emitter):
 
     def after_case(self, ph):
         w = self.seq.append
-        w(f"        if (st == 9'd{self.T}) begin  // hand-over: the inner corner's state and command, the outer's phi_hat and Fd")
+        w(f"        if ({self.in_state(self.T)}) begin  // hand-over: the inner corner's state and command, the outer's phi_hat and Fd")
         w("            if (iv) begin")
-        for s, col in STATE_OUT:
-            w(f"                {s}_m[ci] <= r_{col};")
-        w("                started[ci] <= 1'b1; u_m[ci] <= r_u;")
+        if ROTATE_CORNERS:  # each per-corner word a 4-deep shift register: the next corner's word moves to [3]
+            for s, col in STATE_OUT:
+                w(f"                {s}_m[0] <= r_{col}; {s}_m[1] <= {s}_m[0]; {s}_m[2] <= {s}_m[1]; {s}_m[3] <= {s}_m[2];")
+            w("                started <= {started[2:0], 1'b1}; u_m[ci] <= r_u;")
+        else:
+            for s, col in STATE_OUT:
+                w(f"                {s}_m[ci] <= r_{col};")
+            w("                started[ci] <= 1'b1; u_m[ci] <= r_u;")
         w("            end")
-        w("            if (ov) phi_m[co] <= r_o_phn;")
+        if ROTATE_CORNERS:
+            w("            if (ov) begin phi_m[0] <= r_o_phn; phi_m[1] <= phi_m[0]; phi_m[2] <= phi_m[1]; phi_m[3] <= phi_m[2]; end")
+            w("            sin_i <= sin_o;  // the outer corner's sensors are the next body's inner corner's")
+        else:
+            w("            if (ov) phi_m[co] <= r_o_phn;")
         w("            r_fd_hand <= r_o_fd;")
         for a in self.accs:  # fold_accumulations: each sum starts from 0 in the next body
             w(f"            r_{a} <= 0;")
@@ -643,6 +822,11 @@ class _ForceEmitter(top.Emitter):
         w(f"    localparam [8:0] T_LAST = 9'd{T};")
         w("    localparam [1:0] PH_IDLE = 2'd0, PH_BODY = 2'd1, PH_ADV = 2'd2, PH_CLEAR = 2'd3;")
         w("    reg [1:0] phase;\n    reg [2:0] it;\n    reg [8:0] st;")
+        if self.one_hot:
+            w(f"    /* verilator lint_off UNUSEDSIGNAL */\n    reg [{T}:0] sd;  // one-hot body state (ONE_HOT_STATE): sd[k] = body && st == k\n"
+              "    /* verilator lint_on UNUSEDSIGNAL */")
+            w(f"    initial sd = {T + 1}'d0;")
+            w(f"    always @(posedge clk) sd <= rst ? {T + 1}'d0 : {{sd[{T - 1}:0], (phase == PH_IDLE && start) || (sd[{T}] && it != 3'd4)}};")
         w("    assign busy = phase != PH_IDLE;")
         w("    wire body = phase == PH_BODY;\n    wire clr = phase == PH_CLEAR;  // after rst: the rings are zeroed, one entry per cycle")
         w("    // body it: the outer half runs corner co = it (valid: ov), the inner half corner ci = it - 1 (iv);")
@@ -665,7 +849,10 @@ class _ForceEmitter(top.Emitter):
                 w(f"    wire [{bits(fm.name)}-1:0] k_{n} = m_{n}[co];")
         w(f"    reg [4*{sin_w}-1:0] sin_r;")
         w(f"    wire [{sin_w - 1}:0] sin_o = sin_r[co*{sin_w} +: {sin_w}];")
-        w(f"    wire [{sin_w - 1}:0] sin_i = sin_r[ci*{sin_w} +: {sin_w}];")
+        if ROTATE_CORNERS:  # the inner corner (it - 1) is the previous body's outer corner: its slice kept
+            w(f"    reg [{sin_w - 1}:0] sin_i;\n    initial sin_i = {sin_w}'d0;")
+        else:
+            w(f"    wire [{sin_w - 1}:0] sin_i = sin_r[ci*{sin_w} +: {sin_w}];")
         off = 0
         for c in fpg.SFULL_COLS:
             wd = t[c].total_bits
@@ -679,15 +866,18 @@ class _ForceEmitter(top.Emitter):
             self.sin_layout.append((c, off, t[c].total_bits))
             off += t[c].total_bits
         # state
-        w(f"    reg [{bits('phi')}-1:0] phi_m [0:3];\n    wire [FMT_PHI_BITS-1:0] phi_cur = phi_m[co];")
-        w("    assign phi = {phi_m[3], phi_m[2], phi_m[1], phi_m[0]};")
+        # ROTATE_CORNERS: entry 3 - c holds corner c between updates, entry 3 the running corner's
+        slot = (lambda c: 3 - c) if ROTATE_CORNERS else (lambda c: c)  # noqa: E731
+        cur_o, cur_i = ("3", "3") if ROTATE_CORNERS else ("co", "ci")
+        w(f"    reg [{bits('phi')}-1:0] phi_m [0:3];\n    wire [FMT_PHI_BITS-1:0] phi_cur = phi_m[{cur_o}];")
+        w(f"    assign phi = {{phi_m[{slot(3)}], phi_m[{slot(2)}], phi_m[{slot(1)}], phi_m[{slot(0)}]}};")
         for s, _ in STATE_OUT:
             fm = fpg.STATE_INPUTS[s]
-            w(f"    reg [{bits(fm)}-1:0] {s}_m [0:3];\n    wire [{bits(fm)}-1:0] {s}_cur = {s}_m[ci];")
+            w(f"    reg [{bits(fm)}-1:0] {s}_m [0:3];\n    wire [{bits(fm)}-1:0] {s}_cur = {s}_m[{cur_i}];")
         w("    reg [3:0] started;")
         w(f"    reg [{bits('u')}-1:0] u_m [0:3];\n    assign u = {{u_m[3], u_m[2], u_m[1], u_m[0]}};")
         w(f"    reg [{bits('fd')}-1:0] r_fd_hand;  // the outer law's Fd of the corner whose inner loop runs next")
-        srow = lambda c: "{" + ", ".join([f"started[{c}]"] + [f"{s}_m[{c}]" for s, _ in reversed(STATE_OUT)]) + "}"  # noqa: E731
+        srow = lambda c: "{" + ", ".join([f"started[{slot(c)}]"] + [f"{s}_m[{slot(c)}]" for s, _ in reversed(STATE_OUT)]) + "}"  # noqa: E731
         w(f"    assign state = {{{', '.join(srow(c) for c in (3, 2, 1, 0))}}};")
         w("    integer ci0;\n    initial begin\n        for (ci0 = 0; ci0 < 4; ci0 = ci0 + 1) begin")
         w("            phi_m[ci0] = {FMT_PHI_BITS{1'b0}}; u_m[ci0] = {FMT_U_BITS{1'b0}};")
@@ -704,7 +894,11 @@ class _ForceEmitter(top.Emitter):
         self.mul_ops = []
         if MUL_GENERIC:
             self.product_resize()
+        if self.store:
+            self.operand_store_decl()
         self.datapath(self.p, "body")
+        if self.store:
+            self.operand_store_ports()
         if self.accs:  # (rst clears them too)
             w("    initial begin " + " ".join(f"r_{a} = 0;" for a in self.accs) + " end")
         self.mul_operands()
@@ -788,9 +982,9 @@ class _ForceEmitter(top.Emitter):
             w(f"        {name}_start_n = 1'b0; {name}_x_n = {{{bits(xf)}{{1'b0}}}};")
         comb = self.body_comb
         assert self.memory_len == 64, "the clear's bank / position split of st assumes L = 64"
-        w("        if (body) case (st)")
+        w(f"        {self.state_case()}")
         for s in sorted(comb):
-            w(f"            9'd{s}: begin {' '.join(comb[s])} end")
+            w(f"            {self.state_item(s)}: begin {' '.join(comb[s])} end")
         w("            default: ;\n        endcase")
         w("    end")
         w("    always @(posedge clk) begin")
@@ -847,7 +1041,7 @@ class _ForceEmitter(top.Emitter):
         def term(ph, ss, c):
             if ss == [None]:
                 return c
-            at = " || ".join(f"st == 9'd{s_}" for s_ in sorted(ss))
+            at = " || ".join(self.in_state(s_, body=False) for s_ in sorted(ss))
             return f"({ph} && {at if len(ss) == 1 else '(' + at + ')'} && {c})"
 
         bus = ", ".join(term(*e) for e in reversed(events))
@@ -880,7 +1074,8 @@ def design(ft=None, files: dict | None = None) -> ForceTopDesign:
     ft = default_tables() if ft is None else ft
     table = ft.table
     p = program(ft)
-    T = top.list_schedule(p.ops, lat, unit, OCCUPANCY)
+    store = operand_store(p, _schedule(p, set()))
+    T = _schedule(p, set(store))
     # fold_accumulations: each sum's terms written in the model's order (pipelined units: written in
     # issue order), the last one (which produces the sum for its readers) after the others
     accs = {}
@@ -901,7 +1096,7 @@ def design(ft=None, files: dict | None = None) -> ForceTopDesign:
                 or (inner is not None and f"ki_{inner}" in exprs))
 
     keep = {n: v for n, v in items.items() if reads(n)}
-    em = _ForceEmitter(table, ft, p, T, keep)
+    em = _ForceEmitter(table, ft, p, T, keep, store)
     em.files = files
     text = em.run()
     gl_t = next(o.t for o in p.ops if o.kind == "gl")
