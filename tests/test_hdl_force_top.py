@@ -168,7 +168,9 @@ def _target(r, name):
 
 @SLOW
 @pytest.mark.parametrize("target", ["fmax",  # met: 80.0 MHz in session 8, 80.65 in session 9 (docs/hdl.md, force_top)
-                                    "luts",  # met since session 10 (the corner rotation, operand store, one-hot state)
+                                    "luts",  # met since session 10, by the P&R wrapper's design, which leaves
+                                    # sat_cnt unconnected so yosys prunes the 15 saturation counters (+480
+                                    # yosys LUTs kept: ~41 %, docs/hdl.md)
                                     "update"])  # met: 767 cycles = 9.51 us (needs >= 76.7 MHz; session 8: 762 = 9.53 us)
 def test_force_top_meets_the_issue_13_targets(force_top_pnr, target):
     """fmax >= 75 MHz, <= 40 % of the 25F's LUTs, a 4-corner update <= 10 us at the achieved clock."""
