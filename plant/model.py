@@ -442,14 +442,15 @@ def rk4_step(x, u, road_tab, rate_tab, torque_tab, k, p, actuated, h, work):
 
 #: Paired sub-steps (issue 15): where the next two sub-steps of a sample are smooth, one RK4 step
 #: of twice the length replaces them (half the rhs evaluations); elsewhere the two sub-steps are
-#: taken as before. "Smooth" is decided at the pair's start from the state and its slope k1
-#: (already computed: it is stage 1 of either path), by what costs RK4 its order or its
-#: stability at 2 h (docs/model.md, "Paired sub-steps"):
+#: taken as before. "Smooth" is decided at the pair's start from the state and a slope (the
+#: previous step's last stage, `_steps`), by what costs RK4 its order or its accuracy at 2 h
+#: (docs/model.md, "Paired sub-steps"):
 #: - a spool zero crossing: the flow term gamma xv sqrt(Psup - sgn(xv) PL) has a kink there. With
 #:   u held xv follows Kc u + (xv0 - Kc u) e^(-t / tau), monotone, so a crossing within 2 h is a
 #:   sign change between xv0 and its closed-form value at 2 h;
 #: - the load pressure near supply (the radicand's square root, the relief band at g = 1e4 1/s):
 #:   |PL| or its linear extrapolation over 2 h at or above PAIR_PL_FRACTION Psup;
+#: - the flow term's own rate, gamma |xv| / (2 sqrt(radicand)), times 2 h above PAIR_Z_MAX;
 #: - a bump stop within reach or a tyre near lift-off (the force is C0 there): the travel's or
 #:   the tyre force's linear extrapolation over 2 h within the margins below;
 #: - the bypass mode (PL decays at 1e4 1/s, g 2 h = 2: stable but not accurate): never paired.
