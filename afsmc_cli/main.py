@@ -11,6 +11,9 @@ import sys
 from pathlib import Path
 
 EXIT_USAGE = 2
+#: The reader of the output went away (`afsmc ... | head`): exit 1 quietly, as rich's console (the
+#: tables) and Python's documentation ("Note on SIGPIPE") do.
+EXIT_PIPE = 1
 
 
 
@@ -388,7 +391,27 @@ def _blame_log(args) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """The CLI's one boundary for user errors: any of them prints `afsmc <cmd>: error: ...` on one
-    line and exits 2 (EXIT_USAGE); an interrupt exits 130."""
+    line and exits 2 (EXIT_USAGE); an interrupt exits 130; a closed output pipe ends the command
+    quietly with EXIT_PIPE."""
+    import os
+
+    try:
+        code = run(argv)
+        sys.stdout.flush()  # here, not at the interpreter's exit, where a closed pipe is an ignored error
+        return code
+    except BrokenPipeError:
+        # Python ignores SIGPIPE, so a write to a pipe whose reader has gone raises instead of
+        # killing the process. Stop as a shell tool would; stdout onto /dev/null, or the
+        # interpreter's final flush fails again. A session's folder was already committed or
+        # marked interrupted by its own handlers, which this exception passed through.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        return EXIT_PIPE
+
+
+def run(argv: list[str] | None = None) -> int:
+    """Parse argv and run the command (main's body, without the pipe handling)."""
     from afsmc_common import interrupts
 
     parser = build_parser()

@@ -467,3 +467,20 @@ def test_summary_and_json_outputs_are_strict_json_with_null_for_nan(session_dir,
     code, out, _ = run(["hil", "replay", session_dir / "plant.log", "--json"], capsys)
     assert code == 0
     strict_json(out)
+
+
+# ------------------------------------------------------------------------- a closed output pipe
+
+@pytest.mark.parametrize("argv", [["simulate", "--duration", "0.1", "--json"],  # print(): the CLI's own handler
+                                  ["simulate", "--duration", "0.1"]])  # the rich table: rich's handler
+def test_closed_output_pipe_ends_quietly(argv):
+    """`afsmc ... | head`: the reader closes the pipe before the command writes. The command ends
+    with exit 1 (EXIT_PIPE) and nothing on stderr: no traceback, no 'Exception ignored'."""
+    from afsmc_cli.main import EXIT_PIPE
+
+    p = subprocess.Popen([sys.executable, "-m", "afsmc_cli.main", *argv], cwd=ROOT, env=env(),
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.close()  # closed before the child has imported anything, so its first write fails
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=120) == EXIT_PIPE, err
+    assert err == "", err
