@@ -16,12 +16,15 @@ the 1-min load average read next to it (bench.perf.best_of); ratios compare figu
   what the controller runs), on the sensor rows (corner sensors, PL, xv) of a recorded afsmc-eq
   closed loop (iso8608:C, 20 m/s); ratios against the float step and against the generic step.
 - `controller_build`: `make_controller` of afsmc-fixed, afsmc-eq-fixed and afsmc-eq, ms (what
-  each `run_closed_loop` pays first: the fixed models build their integer tables).
+  each `run_closed_loop` pays first: the fixed models build their integer tables; repeated, i.e. a
+  memo hit, and `ms_uncached` with the memos emptied).
 - `closed_loop`: `run_closed_loop` of `--duration` s on iso8608:C at 20 m/s (excitation built
   outside the timing), default gains, one core: passive, afsmc, afsmc-fixed, afsmc-eq,
   afsmc-eq-fixed (the generated step) and afsmc-eq-fixed-generic (the same with the generic step),
   in simulated s per wall s (and per CPU s), and without the controller's table build
-  (`real_time_factor_no_build`: the run's wall time less `controller_build`'s).
+  (`real_time_factor_no_build`: the run's wall time less `controller_build`'s). Every run but the
+  first of a gain set finds its tables memoised; `real_time_factor_uncached` is the run with the
+  memos emptied before it (the first run of a gain set: the tuner's, a campaign's).
 """
 
 from __future__ import annotations
@@ -289,16 +292,30 @@ def step_eq(duration_s: float, repeats: int) -> dict:
                                         "float_afsmc_eq")}
 
 
+def clear_table_memos() -> None:
+    """Empty the table builds' memos (firmware_model/fixed/table_memo.py; a checkout without them:
+    nothing to do), so the next make_controller of a fixed model builds its tables."""
+    from firmware_model.fixed import force_tables, tables
+
+    for memo in (getattr(tables, "TABLES_MEMO", None), getattr(force_tables, "FORCE_TABLES_MEMO", None)):
+        if memo is not None:
+            memo.clear()
+
+
 def controller_builds(repeats: int) -> dict:
     """What run_closed_loop pays before its first sample: make_controller (the fixed models build
-    their integer tables: exact constants, the GL weights, the Gaussian LUT)."""
+    their integer tables: exact constants, the GL weights, the Gaussian LUT). `ms`: a repeated
+    build (the gains of the previous run: a memo hit where the tables are memoised), `ms_uncached`:
+    with the memos emptied first (the first run of a gain set)."""
     from closedloop.registry import make_controller
 
     out = {}
     for name in ("afsmc-fixed", "afsmc-eq-fixed", "afsmc-eq"):
         make_controller(name)
         r = best_of(lambda: make_controller(name), repeats)
-        out[name] = {**r, "ms": r["wall_s"] * 1e3, "ms_cpu": r["cpu_s"] * 1e3}
+        c = best_of(lambda: (clear_table_memos(), make_controller(name)), repeats)
+        out[name] = {**r, "ms": r["wall_s"] * 1e3, "ms_cpu": r["cpu_s"] * 1e3, "ms_uncached": c["wall_s"] * 1e3,
+                     "ms_uncached_cpu": c["cpu_s"] * 1e3}
     return out
 
 
@@ -334,8 +351,11 @@ def loop_rtf(duration_s: float, repeats: int) -> dict:
         make_controller(name, g)
         build = best_of(lambda: make_controller(name, g), repeats)["wall_s"]
         r = best_of(lambda: run(v, ex, name, gains=g), repeats)
+        u = best_of(lambda: (clear_table_memos(), run(v, ex, name, gains=g)), repeats)
         out[key] = {**r, "real_time_factor": duration_s / r["wall_s"], "real_time_factor_cpu": duration_s / r["cpu_s"],
-                    "build_s": build, "real_time_factor_no_build": duration_s / (r["wall_s"] - build)}
+                    "build_s": build, "real_time_factor_no_build": duration_s / (r["wall_s"] - build),
+                    "real_time_factor_uncached": duration_s / u["wall_s"],
+                    "real_time_factor_uncached_cpu": duration_s / u["cpu_s"]}
     out["rtf_ratio_afsmc-eq-fixed_over_generic"] = (out["afsmc-eq-fixed"]["real_time_factor"]
                                                     / out["afsmc-eq-fixed-generic"]["real_time_factor"])
     for fixed, flt in (("afsmc-fixed", "afsmc"), ("afsmc-eq-fixed", "afsmc-eq"), ("afsmc-eq-fixed", "passive")):

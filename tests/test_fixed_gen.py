@@ -304,3 +304,74 @@ def test_every_specialised_op_matches_the_generic_op():
                     assert (got, int(st_a[0])) == (int(want), int(st_b[0])), (name, x, c, inv_w)
         n_ops += 1
     assert n_ops >= 80 and n_ties >= 500, (n_ops, n_ties)
+
+
+def _gl_cases(rng, e, wa, wb, acc_hi):
+    """(hist, pos, w_a, w_b) cases for a glpair op: in range at every ring position (the vectorised
+    path), at the formats' extremes, one operand one past its limit (each of e, w_a, w_b: the general
+    loop), L < H, L beyond the length the vectorised path proves (with partial sums that leave the
+    accumulator), and failed preconditions (the generic pair)."""
+    (elo, ehi), (alo, ahi), (blo, bhi) = _fmt_range(e), _fmt_range(wa), _fmt_range(wb)
+
+    def ring(h, lo=elo, hi=ehi):
+        return rng.integers(lo, hi, size=h, endpoint=True).astype(np.int64)
+
+    def weights(n):
+        return (rng.integers(alo, ahi, size=n, endpoint=True).astype(np.int64),
+                rng.integers(blo, bhi, size=n, endpoint=True).astype(np.int64))
+
+    cases = []
+    for h, n in ((64, 64), (64, 40), (7, 7), (1, 1)):
+        for pos in range(h):
+            cases.append((ring(h), pos, *weights(n)))
+    ext = np.array([elo, ehi] * 32, dtype=np.int64)
+    cases.append((ext, 5, np.full(64, alo, dtype=np.int64), np.full(64, bhi, dtype=np.int64)))
+    cases.append((ext, 63, np.full(64, ahi, dtype=np.int64), np.full(64, blo, dtype=np.int64)))
+    for pos in (0, 17, 63):
+        for which, bad in (("e", ehi + 1), ("e", elo - 1), ("e", 1 << 40), ("a", ahi + 1), ("a", alo - 1),
+                           ("b", bhi + 1), ("b", blo - 1), ("b", -(1 << 35))):
+            h = ring(64)
+            w_a, w_b = weights(64)
+            j = int(rng.integers(0, 64))
+            {"e": h, "a": w_a, "b": w_b}[which][j] = bad
+            cases.append((h, pos, w_a, w_b))
+    # beyond the proven length: max-magnitude operands of one sign, so the partial sums leave 48 bits
+    long = acc_hi // ((ehi + 1) * (max(ahi, bhi) + 1)) + 1
+    for pos in (0, long // 2):
+        cases.append((np.full(long, elo, dtype=np.int64), pos, np.full(long, alo, dtype=np.int64),
+                      np.full(long, blo, dtype=np.int64)))
+        cases.append((ring(long), pos, *weights(long)))
+    # a partial sum leaves the accumulator, the sum does not (the flag from gl_partial_sum_leaves alone)
+    n = 2 * long + 2
+    w = np.where(np.arange(n) <= long, alo, ahi).astype(np.int64)
+    cases.append((np.full(n, elo, dtype=np.int64), n - 1, w, w.copy() if (alo, ahi) == (blo, bhi) else
+                  np.where(np.arange(n) <= long, blo, bhi).astype(np.int64)))
+    h = ring(64)
+    w_a, w_b = weights(64)
+    cases += [(h, -1, w_a, w_b), (h, 64, w_a, w_b), (h, 3, w_a, w_b[:63]), (h[:32], 3, w_a, w_b)]
+    return cases, long
+
+
+def test_every_glpair_op_matches_the_generic_pair():
+    """Each GL pair written for formats.toml (the compiled op in step_gen, what the step calls)
+    against lut.gl_mac_pair: both values and the flags, on the cases of _gl_cases. The shipped
+    table's pairs take the vectorised path (the source has it) and the general loop is reached too."""
+    from firmware_model.fixed import lut
+
+    gen = codegen.Generator(load_table())
+    gen.run()
+    assert len(gen.ops.gl_meta) >= 2
+    rng = np.random.default_rng(11)
+    for name, ((e, wa, wb, oa, ob), acc_bits, rnd, ovf) in gen.ops.gl_meta.items():
+        assert "ok = (eo >> " in gen.op_sources[name], f"{name}: no vectorised path"
+        fn = getattr(step_gen, name)
+        cases, long = _gl_cases(rng, e, wa, wb, (1 << (acc_bits - 1)) - 1)
+        flags = 0
+        for hist, pos, w_a, w_b in cases:
+            st_a, st_b = ops.new_status(), ops.new_status()
+            got = fn(hist, pos, w_a, w_b, st_a)
+            want = lut.gl_mac_pair(hist, pos, w_a, w_b, e, wa, wb, oa, ob, acc_bits, rnd, ovf, st_b)
+            assert (tuple(int(x) for x in got), int(st_a[0])) == (tuple(int(x) for x in want), int(st_b[0])), (
+                name, hist.size, pos, w_a.size)
+            flags |= int(st_b[0])
+        assert flags & ops.FLAG_BAD_INPUT and flags & ops.FLAG_OVERFLOW, (name, flags)

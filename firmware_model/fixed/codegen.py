@@ -17,6 +17,8 @@ specialisation; each specialised op has the generic op's semantics (exact result
 then ovf, flags ORed into status[0]), which tests/test_fixed_gen.py checks op by op and on whole
 traces. Finally every stage and op is inlined in the source (``Inliner``) into one flat function
 per step (``ENTRY_FUNCTIONS``): numba's own inlining refcounts every array argument per call site.
+The GL pairs stay functions, with a vectorised common case (``OpWriter._gl_pair_fast``); the entry
+functions and the pairs are compiled without numba's reference counting (``NJIT_STEP``).
 
 Why the kernel and not hdl_ref's op list (``hdl_ref.top.program``, ``force_program.program``):
 that IR is a dataflow for the RTL scheduler (the model's branches computed on both sides and
@@ -73,6 +75,12 @@ CODE_ARRAYS = {"fc": tables.FMT_NAMES, "ffc": force_tables.FFMT_NAMES}
 IMPORT_FROM = ("firmware_model.fixed.tables", "firmware_model.fixed.force_tables", "firmware_model.fixed.lut",
                "firmware_model.fixed.ops", "firmware_model.force_loop", "firmware_model.reference")
 BUILTINS = {"range", "float", "int", "min", "max", "abs", "True", "False", "None"}
+#: the decorator of every generated function numba compiles on its own (the entry functions and
+#: the GL pairs): without numba's reference counting (NRT). The steps allocate nothing (a function
+#: that did would not compile so), so NRT's only work in them was an atomic incref/decref of each
+#: array argument and view per call: ~0.2 us of the force step's ~1.7 us, ~0.3 us more with the
+#: float boundary (docs/performance.md, "The fixed-point step"). Their callers keep NRT.
+NJIT_STEP = "njit(cache=True, _nrt=False)"
 
 
 def _fmt(code: int):
@@ -105,6 +113,9 @@ class OpWriter:
         #: op name -> (generic op, its format codes and modes, which operands are proven in range):
         #: what tests/test_fixed_gen.py checks each written op against
         self.meta: dict[str, tuple] = {}
+        #: glpair op name -> (its format codes e, w_a, w_b, out_a, out_b; acc_bits, rnd, ovf): what
+        #: tests/test_fixed_gen.py checks each against lut.gl_mac_pair (compiled: it reads arrays)
+        self.gl_meta: dict[str, tuple] = {}
 
     # -- pieces --------------------------------------------------------------------------------
     @staticmethod
@@ -220,7 +231,7 @@ class OpWriter:
 
     def _add(self, name, args, body, inline=True):
         if name not in self.defs:
-            deco = '@njit(cache=True, inline="always")' if inline else "@njit(cache=True)"
+            deco = '@njit(cache=True, inline="always")' if inline else f"@{NJIT_STEP}"
             self.defs[name] = "\n".join([deco, f"def {name}({', '.join(args)}):"] + body)
         return name
 
@@ -357,6 +368,41 @@ class OpWriter:
         body += self._requant("r", 0, o, rnd, ovf, 0, rmax) + ["    return r"]
         return self._add(name, ("x", "status"), body)
 
+    @staticmethod
+    def _gl_pair_fast(e, wa, wb, acc_hi):
+        """The pair's common case as a loop LLVM vectorises (its 4 calls were ~0.5 of the ~2 us step):
+        when every operand lies in its format, the clamps are the identity and no flag is set;
+        when L max|e| max|w| <= acc_hi, no partial sum can leave the accumulator (so neither the
+        magnitude sums nor gl_partial_sum_leaves are needed); and when the formats are signed
+        of <= 31 magnitude bits, the operands are exact as int32 and their products (< 2^62) as
+        int64 (LLVM's vpmuldq). The loop forms the sums and, alongside, the OR of x ^ (x >> 63)
+        (= |x| or |x| - 1) per operand: in [-2^m, 2^m - 1] exactly when it is below 2^m. `ok`
+        False (an operand out of range, or L too long): the sums are thrown away and the general
+        loop runs, so the bits and flags are the general loop's either way (a sum of truncated
+        out-of-range operands may have wrapped in int64 then -- numba's add wraps, defined -- and is
+        never used). The ring is read as
+        its two contiguous runs (newest back to index 0, then from the end), with unsigned
+        indices (numba adds no negative-index fix-up). Lines, or [] where it does not apply."""
+        codes = (e, wa, wb)
+        fm = [_fmt(c) for c in codes]
+        if not all(s and lo == -(hi + 1) and 1 <= i + f <= 31 for s, i, f, lo, hi in fm):
+            return []
+        m_e, m_a, m_b = (i + f for _, i, f, _, _ in fm)
+        l_safe = acc_hi // ((1 << m_e) * (1 << max(m_a, m_b)))
+        if l_safe < 1:
+            return []
+        run = ("    ej = hist[np.uint64({idx})]", "    wa = w_a[np.uint64(j)]", "    wb = w_b[np.uint64(j)]",
+               "    eo |= ej ^ (ej >> 63)", "    wo_a |= wa ^ (wa >> 63)", "    wo_b |= wb ^ (wb >> 63)",
+               "    ec = np.int64(np.int32(ej))", "    acc_a += np.int64(np.int32(wa)) * ec",
+               "    acc_b += np.int64(np.int32(wb)) * ec")
+        lines = ["    ok = False", f"    if L <= {l_safe}:", "        eo = 0", "        wo_a = 0", "        wo_b = 0",
+                 "        n1 = min(pos + 1, L)", "        for j in range(n1):"]
+        lines += ["        " + x.format(idx="pos - j") for x in run]
+        lines += ["        for j in range(n1, L):"]
+        lines += ["        " + x.format(idx="H + pos - j") for x in run]
+        lines += [f"        ok = (eo >> {m_e}) == 0 and (wo_a >> {m_a}) == 0 and (wo_b >> {m_b}) == 0"]
+        return lines
+
     def gl_pair(self, e, wa, wb, oa, ob, acc_bits, rnd, ovf):
         self._modes(rnd, ovf)
         if not 2 <= acc_bits <= 63:
@@ -369,24 +415,32 @@ class OpWriter:
         if lbits < 1:
             _refuse("gl_mac: e x w leaves no room for the sum in int64")
         name = f"glpair_{_fname(e)}_{_fname(wa)}_{_fname(wb)}_{_fname(oa)}_{_fname(ob)}{self._suffix(rnd, ovf)}"
+        self.gl_meta[name] = ((e, wa, wb, oa, ob), acc_bits, rnd, ovf)
         acc_hi = (1 << (acc_bits - 1)) - 1
         body = ["    H = hist.size", "    L = w_a.size",
                 f"    if w_b.size != L or L > H or pos < 0 or pos >= H or bit_length(L) > {lbits}:",
                 "        # a failed precondition: the generic pair (which flags it) gives the same bits",
                 f"        return gl_mac_pair(hist, pos, w_a, w_b, {e}, {wa}, {wb}, {oa}, {ob}, {acc_bits}, {rnd}, "
                 f"{ovf}, status)",
-                "    acc_a = 0", "    acc_b = 0", "    mag_a = 0", "    mag_b = 0", "    bad = False",
-                "    for j in range(L):", "        i = pos - j if j <= pos else H + pos - j",
-                "        ej = hist[i]", "        wa = w_a[j]", "        wb = w_b[j]",
-                f"        bad |= (ej > {ehi}) | (ej < {elo}) | (wa > {ahi}) | (wa < {alo}) | (wb > {bhi}) | (wb < {blo})",
-                f"        ec = min(max(ej, {elo}), {ehi})",
-                f"        pa = min(max(wa, {alo}), {ahi}) * ec", f"        pb = min(max(wb, {blo}), {bhi}) * ec",
-                "        acc_a += pa", "        acc_b += pb",
-                "        mag_a += pa if pa >= 0 else -pa", "        mag_b += pb if pb >= 0 else -pb",
-                "    if bad:", "        status[0] |= FLAG_BAD_INPUT",
-                f"    if ((mag_a > {acc_hi} and gl_partial_sum_leaves(hist, pos, w_a, {wa}, {e}, {acc_bits}))",
-                f"            or (mag_b > {acc_hi} and gl_partial_sum_leaves(hist, pos, w_b, {wb}, {e}, {acc_bits}))):",
-                "        status[0] |= FLAG_OVERFLOW"]
+                "    acc_a = 0", "    acc_b = 0"]
+        fast = self._gl_pair_fast(e, wa, wb, acc_hi)
+        i0 = "    "
+        if fast:
+            body += fast + ["    if not ok:", "        acc_a = 0", "        acc_b = 0"]
+            i0 = "        "
+        body += [i0 + x for x in (
+            "mag_a = 0", "mag_b = 0", "bad = False",
+            "for j in range(L):", "    i = pos - j if j <= pos else H + pos - j",
+            "    ej = hist[i]", "    wa = w_a[j]", "    wb = w_b[j]",
+            f"    bad |= (ej > {ehi}) | (ej < {elo}) | (wa > {ahi}) | (wa < {alo}) | (wb > {bhi}) | (wb < {blo})",
+            f"    ec = min(max(ej, {elo}), {ehi})",
+            f"    pa = min(max(wa, {alo}), {ahi}) * ec", f"    pb = min(max(wb, {blo}), {bhi}) * ec",
+            "    acc_a += pa", "    acc_b += pb",
+            "    mag_a += pa if pa >= 0 else -pa", "    mag_b += pb if pb >= 0 else -pb",
+            "if bad:", "    status[0] |= FLAG_BAD_INPUT",
+            f"if ((mag_a > {acc_hi} and gl_partial_sum_leaves(hist, pos, w_a, {wa}, {e}, {acc_bits}))",
+            f"        or (mag_b > {acc_hi} and gl_partial_sum_leaves(hist, pos, w_b, {wb}, {e}, {acc_bits}))):",
+            "    status[0] |= FLAG_OVERFLOW")]
         big = 1 << 62
         body += self._requant("acc_a", fe + fwa - _fmt(oa)[2], oa, rnd, ovf, -big, big)
         body += self._requant("acc_b", fe + fwb - _fmt(ob)[2], ob, rnd, ovf, -big, big)
@@ -828,6 +882,7 @@ class Generator:
         self.out = {}
         for n in ENTRY_FUNCTIONS:
             fd = inl.function(spec[n])
+            fd.decorator_list = [ast.parse(NJIT_STEP).body[0].value]
             ast.fix_missing_locations(fd)
             self.out[n] = ast.unparse(fd)
         #: every op written (inlined ones included), for the op-by-op test

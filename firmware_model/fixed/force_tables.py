@@ -28,10 +28,10 @@ import numpy as np
 
 from afsmc_common import ConfigError
 from firmware_model.config import ControllerConfig
-from firmware_model.fixed import lut, ops
-from firmware_model.fixed.formats import FormatTable, Fmt, load_table
+from firmware_model.fixed import lut, ops, table_memo
+from firmware_model.fixed.formats import DEFAULT_TABLE, FormatTable, Fmt, load_table
 from firmware_model.fixed.tables import (IN_LSB, IN_RAW_MAX, FirmwareTables, act_sensor_boundary_from_dbc,
-                                         build_tables)
+                                         build_tables_uncached, copy_tables)
 from firmware_model.force_loop import (IG_GA, IG_KD, IG_KF, IG_KFF, IG_KI, IG_KP, IG_KS, IG_LAMBDA, IG_ETA,
                                        IG_LEAD, N_INNER_GAINS, InnerLoopConfig)
 from firmware_model.fractional import gl_weights
@@ -266,11 +266,57 @@ def _inner_gain_array(gains: GainSet, inner_gains) -> np.ndarray:
     return ig
 
 
+#: build_force_tables' memo (firmware_model/fixed/table_memo.py): keyed on the value of every input
+FORCE_TABLES_MEMO = table_memo.TableMemo()
+
+
+def module_inputs() -> tuple:
+    """The module constants build_force_tables reads besides build_tables' (part of its memo key)."""
+    from firmware_model.fixed import tables
+
+    return (tables.module_inputs(), IN_LSB, IN_RAW_MAX, PL_LSB_PA, XV_LSB_M, PL_RAW_MAX, XV_RAW_MAX, DV_LSB, Z_LSB)
+
+
 def build_force_tables(gains: GainSet | None = None, config: ControllerConfig | None = None,
                        inner_config: InnerLoopConfig | None = None, inner_gains=None, memory_len: int = 64,
                        table: FormatTable | None = None) -> ForceTables:
     """All constants of the fixed AFSMC + inner force loop (None: the defaults; the inner gains
-    from the gain set's inner block, else the defaults). ConfigError if one does not fit."""
+    from the gain set's inner block, else the defaults). ConfigError if one does not fit.
+
+    Memoised on the value of every input (`FORCE_TABLES_MEMO`, table_memo's docstring): a repeated
+    build returns a copy of the first one's result, holding this call's gains, configs and table."""
+    gains = default_gains("afsmc") if gains is None else gains
+    config = ControllerConfig() if config is None else config
+    ic = InnerLoopConfig(h_s=config.h_s) if inner_config is None else inner_config
+    try:
+        ig_key = None if inner_gains is None else table_memo.exact(np.asarray(inner_gains, dtype=np.float64))
+        key = ("force", table_memo.gains_key(gains), table_memo.exact(config), table_memo.exact(ic), ig_key,
+               table_memo.exact(memory_len), table_memo.table_key(table, DEFAULT_TABLE),
+               table_memo.exact(module_inputs()))
+    except (table_memo.Unkeyable, TypeError, ValueError):
+        return build_force_tables_uncached(gains, config, ic, inner_gains, memory_len, table)
+    hit = FORCE_TABLES_MEMO.get(key)
+    if hit is not None:
+        t = table_memo.copy_format_table(hit.table) if table is None else table
+        return copy_force_tables(hit, gains=gains, config=config, inner_config=ic, table=t)
+    ft = build_force_tables_uncached(gains, config, ic, inner_gains, memory_len,
+                                     load_table(DEFAULT_TABLE) if table is None else table)
+    FORCE_TABLES_MEMO.put(key, copy_force_tables(ft, table=table_memo.copy_format_table(ft.table)))
+    return ft
+
+
+def copy_force_tables(ft: ForceTables, *, table=None, gains=None, config=None, inner_config=None) -> ForceTables:
+    """ft with new arrays throughout (its outer tables' too); the arguments given replace the
+    format table (both levels), the gain set, the controller config and the inner config."""
+    oc = {k: v for k, v in (("table", table), ("gains", gains), ("config", config)) if v is not None}
+    fc = {k: v for k, v in (("table", table), ("inner_config", inner_config)) if v is not None}
+    return table_memo.copy_arrays(ft, outer=copy_tables(ft.outer, **oc), **fc)
+
+
+def build_force_tables_uncached(gains: GainSet | None = None, config: ControllerConfig | None = None,
+                                inner_config: InnerLoopConfig | None = None, inner_gains=None,
+                                memory_len: int = 64, table: FormatTable | None = None) -> ForceTables:
+    """build_force_tables without its memo (the build itself)."""
     gains = default_gains("afsmc") if gains is None else gains
     config = ControllerConfig() if config is None else config
     ic = InnerLoopConfig(h_s=config.h_s) if inner_config is None else inner_config
@@ -284,7 +330,7 @@ def build_force_tables(gains: GainSet | None = None, config: ControllerConfig | 
     missing = [n for n in FFMT_NAMES if n not in table]
     if missing:
         raise ConfigError(f"format table lacks signals {missing}")
-    outer = build_tables(gains, config, table)
+    outer = build_tables_uncached(gains, config, table)
     t = table
     ig = _inner_gain_array(gains, inner_gains)
     for n, rmax in (("pl_in", PL_RAW_MAX), ("xv_in", XV_RAW_MAX)):

@@ -80,7 +80,7 @@ def matches(fc, ffc=None, pc=None, fpc=None) -> bool:
 # ---- the specialised ops -------------------------------------------------------------------
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def glpair_s1_14_s1_22_s10_13_s1_23_s12_12(hist, pos, w_a, w_b, status):
     H = hist.size
     L = w_a.size
@@ -89,27 +89,57 @@ def glpair_s1_14_s1_22_s10_13_s1_23_s12_12(hist, pos, w_a, w_b, status):
         return gl_mac_pair(hist, pos, w_a, w_b, 72963, 77059, 72469, 77571, 71961, 48, 0, 1, status)
     acc_a = 0
     acc_b = 0
-    mag_a = 0
-    mag_b = 0
-    bad = False
-    for j in range(L):
-        i = pos - j if j <= pos else H + pos - j
-        ej = hist[i]
-        wa = w_a[j]
-        wb = w_b[j]
-        bad |= (ej > 32767) | (ej < -32768) | (wa > 8388607) | (wa < -8388608) | (wb > 8388607) | (wb < -8388608)
-        ec = min(max(ej, -32768), 32767)
-        pa = min(max(wa, -8388608), 8388607) * ec
-        pb = min(max(wb, -8388608), 8388607) * ec
-        acc_a += pa
-        acc_b += pb
-        mag_a += pa if pa >= 0 else -pa
-        mag_b += pb if pb >= 0 else -pb
-    if bad:
-        status[0] |= FLAG_BAD_INPUT
-    if ((mag_a > 140737488355327 and gl_partial_sum_leaves(hist, pos, w_a, 77059, 72963, 48))
-            or (mag_b > 140737488355327 and gl_partial_sum_leaves(hist, pos, w_b, 72469, 72963, 48))):
-        status[0] |= FLAG_OVERFLOW
+    ok = False
+    if L <= 511:
+        eo = 0
+        wo_a = 0
+        wo_b = 0
+        n1 = min(pos + 1, L)
+        for j in range(n1):
+            ej = hist[np.uint64(pos - j)]
+            wa = w_a[np.uint64(j)]
+            wb = w_b[np.uint64(j)]
+            eo |= ej ^ (ej >> 63)
+            wo_a |= wa ^ (wa >> 63)
+            wo_b |= wb ^ (wb >> 63)
+            ec = np.int64(np.int32(ej))
+            acc_a += np.int64(np.int32(wa)) * ec
+            acc_b += np.int64(np.int32(wb)) * ec
+        for j in range(n1, L):
+            ej = hist[np.uint64(H + pos - j)]
+            wa = w_a[np.uint64(j)]
+            wb = w_b[np.uint64(j)]
+            eo |= ej ^ (ej >> 63)
+            wo_a |= wa ^ (wa >> 63)
+            wo_b |= wb ^ (wb >> 63)
+            ec = np.int64(np.int32(ej))
+            acc_a += np.int64(np.int32(wa)) * ec
+            acc_b += np.int64(np.int32(wb)) * ec
+        ok = (eo >> 15) == 0 and (wo_a >> 23) == 0 and (wo_b >> 23) == 0
+    if not ok:
+        acc_a = 0
+        acc_b = 0
+        mag_a = 0
+        mag_b = 0
+        bad = False
+        for j in range(L):
+            i = pos - j if j <= pos else H + pos - j
+            ej = hist[i]
+            wa = w_a[j]
+            wb = w_b[j]
+            bad |= (ej > 32767) | (ej < -32768) | (wa > 8388607) | (wa < -8388608) | (wb > 8388607) | (wb < -8388608)
+            ec = min(max(ej, -32768), 32767)
+            pa = min(max(wa, -8388608), 8388607) * ec
+            pb = min(max(wb, -8388608), 8388607) * ec
+            acc_a += pa
+            acc_b += pb
+            mag_a += pa if pa >= 0 else -pa
+            mag_b += pb if pb >= 0 else -pb
+        if bad:
+            status[0] |= FLAG_BAD_INPUT
+        if ((mag_a > 140737488355327 and gl_partial_sum_leaves(hist, pos, w_a, 77059, 72963, 48))
+                or (mag_b > 140737488355327 and gl_partial_sum_leaves(hist, pos, w_b, 72469, 72963, 48))):
+            status[0] |= FLAG_OVERFLOW
     acc_a = (acc_a + 4096) >> 13
     if acc_a > 16777215:
         status[0] |= FLAG_OVERFLOW
@@ -127,7 +157,7 @@ def glpair_s1_14_s1_22_s10_13_s1_23_s12_12(hist, pos, w_a, w_b, status):
     return acc_a, acc_b
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def glpair_s2_14_s1_22_s10_13_s3_21_s13_11(hist, pos, w_a, w_b, status):
     H = hist.size
     L = w_a.size
@@ -136,27 +166,57 @@ def glpair_s2_14_s1_22_s10_13_s3_21_s13_11(hist, pos, w_a, w_b, status):
         return gl_mac_pair(hist, pos, w_a, w_b, 72965, 77059, 72469, 76551, 71451, 48, 0, 1, status)
     acc_a = 0
     acc_b = 0
-    mag_a = 0
-    mag_b = 0
-    bad = False
-    for j in range(L):
-        i = pos - j if j <= pos else H + pos - j
-        ej = hist[i]
-        wa = w_a[j]
-        wb = w_b[j]
-        bad |= (ej > 65535) | (ej < -65536) | (wa > 8388607) | (wa < -8388608) | (wb > 8388607) | (wb < -8388608)
-        ec = min(max(ej, -65536), 65535)
-        pa = min(max(wa, -8388608), 8388607) * ec
-        pb = min(max(wb, -8388608), 8388607) * ec
-        acc_a += pa
-        acc_b += pb
-        mag_a += pa if pa >= 0 else -pa
-        mag_b += pb if pb >= 0 else -pb
-    if bad:
-        status[0] |= FLAG_BAD_INPUT
-    if ((mag_a > 140737488355327 and gl_partial_sum_leaves(hist, pos, w_a, 77059, 72965, 48))
-            or (mag_b > 140737488355327 and gl_partial_sum_leaves(hist, pos, w_b, 72469, 72965, 48))):
-        status[0] |= FLAG_OVERFLOW
+    ok = False
+    if L <= 255:
+        eo = 0
+        wo_a = 0
+        wo_b = 0
+        n1 = min(pos + 1, L)
+        for j in range(n1):
+            ej = hist[np.uint64(pos - j)]
+            wa = w_a[np.uint64(j)]
+            wb = w_b[np.uint64(j)]
+            eo |= ej ^ (ej >> 63)
+            wo_a |= wa ^ (wa >> 63)
+            wo_b |= wb ^ (wb >> 63)
+            ec = np.int64(np.int32(ej))
+            acc_a += np.int64(np.int32(wa)) * ec
+            acc_b += np.int64(np.int32(wb)) * ec
+        for j in range(n1, L):
+            ej = hist[np.uint64(H + pos - j)]
+            wa = w_a[np.uint64(j)]
+            wb = w_b[np.uint64(j)]
+            eo |= ej ^ (ej >> 63)
+            wo_a |= wa ^ (wa >> 63)
+            wo_b |= wb ^ (wb >> 63)
+            ec = np.int64(np.int32(ej))
+            acc_a += np.int64(np.int32(wa)) * ec
+            acc_b += np.int64(np.int32(wb)) * ec
+        ok = (eo >> 16) == 0 and (wo_a >> 23) == 0 and (wo_b >> 23) == 0
+    if not ok:
+        acc_a = 0
+        acc_b = 0
+        mag_a = 0
+        mag_b = 0
+        bad = False
+        for j in range(L):
+            i = pos - j if j <= pos else H + pos - j
+            ej = hist[i]
+            wa = w_a[j]
+            wb = w_b[j]
+            bad |= (ej > 65535) | (ej < -65536) | (wa > 8388607) | (wa < -8388608) | (wb > 8388607) | (wb < -8388608)
+            ec = min(max(ej, -65536), 65535)
+            pa = min(max(wa, -8388608), 8388607) * ec
+            pb = min(max(wb, -8388608), 8388607) * ec
+            acc_a += pa
+            acc_b += pb
+            mag_a += pa if pa >= 0 else -pa
+            mag_b += pb if pb >= 0 else -pb
+        if bad:
+            status[0] |= FLAG_BAD_INPUT
+        if ((mag_a > 140737488355327 and gl_partial_sum_leaves(hist, pos, w_a, 77059, 72965, 48))
+                or (mag_b > 140737488355327 and gl_partial_sum_leaves(hist, pos, w_b, 72469, 72965, 48))):
+            status[0] |= FLAG_OVERFLOW
     acc_a = (acc_a + 16384) >> 15
     if acc_a > 16777215:
         status[0] |= FLAG_OVERFLOW
@@ -177,7 +237,7 @@ def glpair_s2_14_s1_22_s10_13_s3_21_s13_11(hist, pos, w_a, w_b, status):
 # ---- the kernels (their generic source, each op replaced) -------------------------------------
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_out, internals, status):
     """One sample of the four corners, int64 only. sin (4, 5) raw sensor inputs; writes u_out (4,)
     raw in `u`, internals (4, N_INT) and the status (flags in status[0], saturation counts)."""
@@ -964,7 +1024,7 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
     pos[0] = p + 1 if p + 1 < n_mem else 0
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def quantise_inputs(sensors, in_lsb, in_max, out):
     """The ADC / CAN-frame boundary: raw = round_half_even(value / LSB), saturated to +-raw_max."""
     for c in range(4):
@@ -979,7 +1039,7 @@ def quantise_inputs(sensors, in_lsb, in_max, out):
                 out[c, j] = np.int64(v)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def diag_from_internals(fc, internals, u_v, diag):
     """Raw -> float volts/SI for the recorded diagnostics (outside the integer step)."""
     for c in range(4):
@@ -1016,7 +1076,7 @@ def diag_from_internals(fc, internals, u_v, diag):
         diag[c, D_UD] = tofloat_s21_20_71_ret
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def fixed_sample(sensors, in_lsb, in_max, sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, internals, status, u_raw, u_v, diag):
     """Boundary (float sensors -> raws), the integer step, then raws -> volts and diagnostics."""
     quantise_inputs(sensors, in_lsb, in_max, sin)
@@ -1024,7 +1084,7 @@ def fixed_sample(sensors, in_lsb, in_max, sin, fc, kc, pc, gauss, seed, w_int, w
     diag_from_internals(fc, internals, u_v, diag)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc, fpc, tw_int, tw_der, fstate, thist, tpos, fint, u_out, status):
     """One sample of the four corners, int64 only: the integer AFSMC outer law (controller.afsmc_outer),
     stage E when the tables switch it on (fpc[FP_EQ_ON], afsmc-eq-fixed), then the inner loop. sfull (4, 7) raw sensors; writes u_out (4,) raw in `u`, the outer law's
@@ -3051,7 +3111,7 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
     tpos[0] = p + 1 if p + 1 < thist.shape[1] else 0
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def quantise_full(sensors, in_lsb, in_max, out):
     """The ADC / frame boundary of the 7-column row: raw = round_half_even(value / LSB), saturated."""
     for c in range(4):
@@ -3066,7 +3126,7 @@ def quantise_full(sensors, in_lsb, in_max, out):
                 out[c, j] = np.int64(v)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def force_diag(fc, ffc, fpc, internals, fint, u_v, diag):
     """Raws -> volts and SI for the recorded diagnostics (force_loop.DIAG_COLUMNS; outside the step).
     fd_n is the demand the inner loop gets (with stage E: the outer law's + the equivalent control)."""
@@ -3107,7 +3167,7 @@ def force_diag(fc, ffc, fpc, internals, fint, u_v, diag):
         diag[c, FD_SPARE] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def fixed_force_sample(sensors, in_lsb, in_max, sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc, fpc, tw_int, tw_der, fstate, thist, tpos, fint, status, u_raw, u_v, diag):
     """Boundary (float sensors (4, 7) -> raws), the integer step, then raws -> volts and diagnostics."""
     quantise_full(sensors, in_lsb, in_max, sfull)

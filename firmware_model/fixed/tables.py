@@ -36,8 +36,8 @@ from firmware_model.fractional import gl_weights
 from firmware_model.fuzzy import MF_CENTRES, MF_WIDTH
 from firmware_model.gains import (G_C, G_ETA, G_GAMMA, G_KD, G_KI, G_KP, G_LAMBDA, G_MU, GainSet,
                                   default_gains)
-from firmware_model.fixed import lut, ops
-from firmware_model.fixed.formats import FormatTable, Fmt, load_table
+from firmware_model.fixed import lut, ops, table_memo
+from firmware_model.fixed.formats import DEFAULT_TABLE, FormatTable, Fmt, load_table
 
 # ---- sensor boundary (docs/can.md): DBC resolution and symmetric raw range per sensor column ----
 #: DBC signals of the sensor columns: `<prefix>_<corner>` in frame IN_FRAME, column order Z, Z', W, W', F.
@@ -314,9 +314,50 @@ def _sym_limit(fmt: Fmt, value: float | None = None, grid: Fmt | None = None) ->
     return max(0, min(raw, hi))
 
 
+#: build_tables' memo (firmware_model/fixed/table_memo.py): keyed on the value of every input
+TABLES_MEMO = table_memo.TableMemo()
+
+
+def module_inputs() -> tuple:
+    """The module constants build_tables reads (part of its memo key)."""
+    return (IN_LSB, IN_RAW_MAX, GAUSS_LOG2_STEP, GAUSS_LOG2_DMAX, RECIP_SEED_BITS, RECIP_ITERATIONS,
+            tuple(MF_CENTRES), MF_WIDTH)
+
+
 def build_tables(gains: GainSet | None = None, config: ControllerConfig | None = None,
                  table: FormatTable | None = None) -> FirmwareTables:
-    """All firmware constants for an AFSMC gain set (None: the default AFSMC gains) and config."""
+    """All firmware constants for an AFSMC gain set (None: the default AFSMC gains) and config.
+
+    Memoised on the value of every input (`TABLES_MEMO`, table_memo's docstring): a repeated build
+    returns a copy of the first one's result, holding this call's gains, config and table."""
+    config = ControllerConfig() if config is None else config
+    if not isinstance(config, ControllerConfig):
+        raise ConfigError(f"config must be a ControllerConfig, got {type(config).__name__}")
+    gains = default_gains("afsmc") if gains is None else gains
+    if not isinstance(gains, GainSet):
+        raise ConfigError(f"gains must be a GainSet, got {type(gains).__name__}")
+    try:
+        key = ("tables", table_memo.gains_key(gains), table_memo.exact(config),
+               table_memo.table_key(table, DEFAULT_TABLE), table_memo.exact(module_inputs()))
+    except table_memo.Unkeyable:
+        return build_tables_uncached(gains, config, table)
+    hit = TABLES_MEMO.get(key)
+    if hit is not None:
+        t = table_memo.copy_format_table(hit.table) if table is None else table
+        return copy_tables(hit, gains=gains, config=config, table=t)
+    ft = build_tables_uncached(gains, config, load_table(DEFAULT_TABLE) if table is None else table)
+    TABLES_MEMO.put(key, copy_tables(ft, table=table_memo.copy_format_table(ft.table)))
+    return ft
+
+
+def copy_tables(ft: FirmwareTables, **changes) -> FirmwareTables:
+    """ft with new arrays (its LUT and GL objects' too); `changes` replace fields (table, gains, config)."""
+    return table_memo.copy_arrays(ft, **changes)
+
+
+def build_tables_uncached(gains: GainSet | None = None, config: ControllerConfig | None = None,
+                          table: FormatTable | None = None) -> FirmwareTables:
+    """build_tables without its memo (the build itself)."""
     config = ControllerConfig() if config is None else config
     if not isinstance(config, ControllerConfig):
         raise ConfigError(f"config must be a ControllerConfig, got {type(config).__name__}")
