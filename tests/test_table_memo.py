@@ -64,11 +64,11 @@ def _arrays(obj, out=None) -> list:
 
 @pytest.fixture(autouse=True)
 def fresh_memo():
-    FT.FORCE_TABLES_MEMO.clear()
-    T.TABLES_MEMO.clear()
+    for m in (FT.FORCE_TABLES_MEMO, T.TABLES_MEMO, table_memo.FILE_TABLES):
+        m.clear()
     yield
-    FT.FORCE_TABLES_MEMO.clear()
-    T.TABLES_MEMO.clear()
+    for m in (FT.FORCE_TABLES_MEMO, T.TABLES_MEMO, table_memo.FILE_TABLES):
+        m.clear()
 
 
 def _with_corner(gains: GainSet, **change) -> GainSet:
@@ -251,3 +251,16 @@ def test_tables_memo_misses_on_every_input(monkeypatch):
     for a in _arrays(first):
         a[...] = 3
     _same(T.build_tables(g), base)
+
+
+def test_new_gains_reuse_the_parsed_default_table():
+    """A miss with table=None (a new gain set) takes formats.toml's parse from FILE_TABLES: a new
+    FormatTable equal to load_table()'s, not shared with the memo or another build."""
+    files = table_memo.FILE_TABLES
+    a = FT.build_force_tables(EQ_GAINS)
+    b = FT.build_force_tables(EQ_GAINS, memory_len=32)  # a force-memo miss
+    assert (files.misses, files.hits) == (1, 1)
+    assert b.table == load_table() and b.table is not a.table and b.table.signals is not a.table.signals
+    _same(b, FT.build_force_tables_uncached(EQ_GAINS, memory_len=32))
+    b.table.signals.clear()
+    _same(FT.build_force_tables(EQ_GAINS, memory_len=16), FT.build_force_tables_uncached(EQ_GAINS, memory_len=16))

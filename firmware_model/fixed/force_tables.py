@@ -290,9 +290,9 @@ def build_force_tables(gains: GainSet | None = None, config: ControllerConfig | 
     ic = InnerLoopConfig(h_s=config.h_s) if inner_config is None else inner_config
     try:
         ig_key = None if inner_gains is None else table_memo.exact(np.asarray(inner_gains, dtype=np.float64))
+        tkey = table_memo.table_key(table, DEFAULT_TABLE)
         key = ("force", table_memo.gains_key(gains), table_memo.exact(config), table_memo.exact(ic), ig_key,
-               table_memo.exact(memory_len), table_memo.table_key(table, DEFAULT_TABLE),
-               table_memo.exact(module_inputs()))
+               table_memo.exact(memory_len), tkey, table_memo.exact(module_inputs()))
     except (table_memo.Unkeyable, TypeError, ValueError):
         return build_force_tables_uncached(gains, config, ic, inner_gains, memory_len, table)
     hit = FORCE_TABLES_MEMO.get(key)
@@ -300,7 +300,7 @@ def build_force_tables(gains: GainSet | None = None, config: ControllerConfig | 
         t = table_memo.copy_format_table(hit.table) if table is None else table
         return copy_force_tables(hit, gains=gains, config=config, inner_config=ic, table=t)
     ft = build_force_tables_uncached(gains, config, ic, inner_gains, memory_len,
-                                     load_table(DEFAULT_TABLE) if table is None else table)
+                                     table_memo.default_table(tkey, DEFAULT_TABLE) if table is None else table)
     FORCE_TABLES_MEMO.put(key, copy_force_tables(ft, table=table_memo.copy_format_table(ft.table)))
     return ft
 

@@ -18,6 +18,9 @@ The key is the *value* of everything a build reads, never an object's identity:
   (`table=None`) by the sha256 of formats.toml's bytes, read on each call;
 - the module constants the builders read (the DBC's LSBs and raw limits, the LUT design).
 
+A build that misses with `table=None` (new gains) takes formats.toml's parse from `FILE_TABLES`
+(keyed likewise on the file's bytes; a copy), not from the parser (~8 ms).
+
 A hit returns a copy: new arrays, new table objects around the same frozen formats, and the
 caller's own gain set, configs and format table (as a fresh build would hold them); a miss stores a
 private copy, so no caller can change an entry. An input the key cannot read exactly (not a
@@ -119,17 +122,37 @@ def gains_key(gains) -> tuple:
             exact(gains.equivalent_array()))
 
 
-def file_key(path) -> tuple:
-    """A format-table file by its bytes (read now: an edit on disk is a new key)."""
-    p = Path(path)
-    return ("file", str(p.resolve()), hashlib.sha256(p.read_bytes()).hexdigest())
+def file_key(path, data: bytes) -> tuple:
+    """A format-table file by its bytes (read at each call: an edit on disk is a new key)."""
+    return ("file", str(Path(path).resolve()), hashlib.sha256(data).hexdigest())
 
 
 def table_key(table, default_path) -> tuple:
     """The format table: `None` -> the default file's bytes, else the table's content."""
     if table is None:
-        return file_key(default_path)
+        return file_key(default_path, Path(default_path).read_bytes())
     return ("table", exact(table))
+
+
+#: parsed format-table files by file_key: a build that misses (a new gain set) with table=None
+#: would otherwise parse formats.toml (~8 ms of a ~19 ms build)
+FILE_TABLES = TableMemo(max_entries=4)
+
+
+def default_table(key: tuple, path):
+    """The FormatTable of the file whose table_key is `key` (what load_table(path) gives for those
+    bytes): a copy of the memoised parse; else the file parsed and, if its bytes still have that
+    key, memoised."""
+    hit = FILE_TABLES.get(key)
+    if hit is not None:
+        return copy_format_table(hit)
+    from firmware_model.fixed.formats import load_table
+
+    data = Path(path).read_bytes()
+    table = load_table(path)
+    if file_key(path, data) == key and file_key(path, Path(path).read_bytes()) == key:
+        FILE_TABLES.put(key, copy_format_table(table))  # unchanged while it was parsed
+    return table
 
 
 def copy_format_table(table):

@@ -337,15 +337,17 @@ def build_tables(gains: GainSet | None = None, config: ControllerConfig | None =
     if not isinstance(gains, GainSet):
         raise ConfigError(f"gains must be a GainSet, got {type(gains).__name__}")
     try:
-        key = ("tables", table_memo.gains_key(gains), table_memo.exact(config),
-               table_memo.table_key(table, DEFAULT_TABLE), table_memo.exact(module_inputs()))
+        tkey = table_memo.table_key(table, DEFAULT_TABLE)
+        key = ("tables", table_memo.gains_key(gains), table_memo.exact(config), tkey,
+               table_memo.exact(module_inputs()))
     except table_memo.Unkeyable:
         return build_tables_uncached(gains, config, table)
     hit = TABLES_MEMO.get(key)
     if hit is not None:
         t = table_memo.copy_format_table(hit.table) if table is None else table
         return copy_tables(hit, gains=gains, config=config, table=t)
-    ft = build_tables_uncached(gains, config, load_table(DEFAULT_TABLE) if table is None else table)
+    ft = build_tables_uncached(gains, config,
+                               table_memo.default_table(tkey, DEFAULT_TABLE) if table is None else table)
     TABLES_MEMO.put(key, copy_tables(ft, table=table_memo.copy_format_table(ft.table)))
     return ft
 
