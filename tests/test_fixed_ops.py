@@ -395,3 +395,31 @@ def test_quantize_exact_float_path_equals_the_fraction_path():
                             (x, fmt, rnd, ovf)
                         n += 1
     assert n > 50000
+
+
+def test_quantize_exact_array_matches_quantize_exact():
+    """ops.quantize_exact_array (the GL weight tables' vectorised path) against quantize_exact one
+    value at a time: random values over many scales, exact ties (k + 1/2) 2^-f and their one-ulp
+    neighbours (both signs), zeros, -0.0, subnormals, values beyond the format (flags), |v 2^f|
+    at and beyond 2^52 (the scalar fallback), f = 0 and unsigned formats, the other modes."""
+    from firmware_model.fixed.formats import Fmt
+
+    rng = np.random.default_rng(23)
+    fmts = [Fmt("w", True, 1, 22), Fmt("w", True, 10, 13), Fmt("u", False, 3, 21), Fmt("z", True, 20, 0),
+            Fmt("n", True, 30, -4), Fmt("b", True, 9, 50)]
+    for fm in fmts:
+        f = fm.frac_bits
+        k = rng.integers(-(1 << 20), 1 << 20, 300)
+        ties = np.ldexp(k + 0.5, -f)
+        vals = np.concatenate([
+            rng.standard_normal(300) * 10.0 ** rng.integers(-8, 4, 300), ties, np.nextafter(ties, np.inf),
+            np.nextafter(ties, -np.inf), -ties, [0.0, -0.0, 5e-324, -5e-324, 2.2e-308],
+            [fm.max_value, fm.min_value, fm.max_value * 2, fm.min_value * 2 - 1, np.ldexp(1.0, 52 - f),
+             np.ldexp(1.0, 52 - f) - np.ldexp(1.0, -f - 1), -np.ldexp(1.0, 53 - f)]])
+        for rnd in (ops.RND_HALF_UP, ops.RND_HALF_EVEN, ops.RND_FLOOR):
+            inner = vals[np.abs(np.ldexp(vals, f)) < 2.0 ** 51]  # the vectorised path (f >= 0)
+            for sub in (inner, vals, vals[-7:], inner[::-1]):
+                raw, flags = ops.quantize_exact_array(sub, fm, rnd, ops.OVF_CHECKED)
+                want = [ops.quantize_exact(float(v), fm, rnd, ops.OVF_CHECKED) for v in sub]
+                assert raw.dtype == np.int64 and flags.dtype == np.int64
+                assert [(int(r), int(g)) for r, g in zip(raw, flags)] == want, (fm.short, rnd)

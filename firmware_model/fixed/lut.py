@@ -275,9 +275,8 @@ def build_gl_mac(weights, e_fmt: Fmt, w_fmt: Fmt, out_fmt: Fmt, acc_bits: int = 
         raise ConfigError(f"gl_mac: {e_fmt.short} x {w_fmt.short} does not fit a {dsp[0]} x {dsp[1]} multiplier")
     if not 2 <= acc_bits <= 63:
         raise ConfigError(f"gl_mac: acc_bits = {acc_bits} outside [2, 63]")
-    q = [ops.quantize_exact(float(v), w_fmt, ops.RND_HALF_UP, ops.OVF_CHECKED) for v in w]
-    raw = np.array([r for r, _ in q], dtype=np.int64)
-    over = [j for j, (_, flags) in enumerate(q) if flags]
+    raw, flags = ops.quantize_exact_array(w, w_fmt, ops.RND_HALF_UP, ops.OVF_CHECKED)
+    over = [int(j) for j in np.flatnonzero(flags)]
     if over:
         raise ConfigError(f"gl_mac: weight {over[0]} = {w[over[0]]:.6g} does not fit {w_fmt.short}")
     emax = max(-e_fmt.min_raw, e_fmt.max_raw)

@@ -599,6 +599,36 @@ def quantize_exact(value, a_fmt, rnd=RND_HALF_UP, ovf=OVF_SAT) -> tuple[int, int
     return int(hi if x > hi else lo), (FLAG_OVERFLOW if ovf == OVF_CHECKED else FLAG_SAT)
 
 
+def quantize_exact_array(values, a_fmt, rnd=RND_HALF_UP, ovf=OVF_CHECKED) -> tuple[np.ndarray, np.ndarray]:
+    """quantize_exact of each float64 of `values` (flattened): (raws, flags) int64 arrays, element
+    for element the same as quantize_exact(float(v), a_fmt, rnd, ovf).
+
+    Vectorised for round half up, checked (the GL weight tables, ~2500 a build): with f >= 0 the
+    scale t = v 2^f is exact (a power of two), and for |t| < 2^52 so is t + 1/2 (its ulp is at most
+    1/2), hence floor(t + 1/2) = floor(t) + (frac(t) >= 1/2) is quantize_exact's RND_HALF_UP result
+    exactly; a value outside its format saturates with FLAG_OVERFLOW as there. Any other mode, a
+    non-finite value, f < 0 or an element with |t| >= 2^52: quantize_exact one by one."""
+    v = np.asarray(values, dtype=np.float64).ravel()
+    s, i, f = decode(_as_code(a_fmt))
+    if rnd == RND_HALF_UP and ovf == OVF_CHECKED and f >= 0 and bool(np.all(np.isfinite(v))):
+        t = np.ldexp(v, f)
+        if bool(np.all(np.abs(t) < 2.0 ** 52)):
+            raw = np.floor(t + 0.5).astype(np.int64)
+            m = i + f
+            lo = -(1 << m) if s else 0
+            hi = (1 << m) - 1
+            flags = np.zeros(v.size, dtype=np.int64)
+            if m < 63:
+                above, below = raw > hi, raw < lo
+                raw[above] = hi
+                raw[below] = lo
+                flags[above | below] = FLAG_OVERFLOW
+            return raw, flags
+    out = [quantize_exact(float(x), a_fmt, rnd, ovf) for x in v]
+    return (np.array([r for r, _ in out], dtype=np.int64).reshape(v.shape),
+            np.array([fl for _, fl in out], dtype=np.int64).reshape(v.shape))
+
+
 def fx_from_float(x, a_fmt, rnd=RND_HALF_UP, ovf=OVF_CHECKED) -> int:
     """Constant builder: float -> raw. Defaults to checked, so an unrepresentable constant raises."""
     raw, flags = quantize_exact(x, a_fmt, rnd, ovf)
