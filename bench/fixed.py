@@ -294,7 +294,8 @@ def step_eq(duration_s: float, repeats: int) -> dict:
 
 def clear_table_memos() -> None:
     """Empty the table builds' memos (firmware_model/fixed/table_memo.py; a checkout without them:
-    nothing to do), so the next make_controller of a fixed model builds its tables."""
+    nothing to do), so the next make_controller of a fixed model builds its tables, as for a new
+    gain set (formats.toml's parse, `table_memo.FILE_TABLES`, is kept: it does not change then)."""
     from firmware_model.fixed import force_tables, tables
 
     for memo in (getattr(tables, "TABLES_MEMO", None), getattr(force_tables, "FORCE_TABLES_MEMO", None)):
