@@ -1,10 +1,10 @@
 """Memo of the integer table builds (`tables.build_tables`, `force_tables.build_force_tables`).
 
 Every `run_closed_loop` of a fixed-point controller builds its tables first (`make_controller`):
-~20 ms of exact quantisation (~2700 constants and GL weights), 2 us a sample over a 10 s run, the
-largest item after the step itself (issue 13, "Speed"; docs/performance.md, "The fixed-point
-step"). The builds are pure functions of their inputs, so a second build of the same inputs is
-answered from here.
+exact quantisation of ~2700 constants and GL weights, ~18 ms until the eleventh session (1.8 us a
+sample over a 10 s run, the largest item after the step itself), ~6 ms since (issue 13, "Speed";
+docs/performance.md, "The fixed-point step"). The builds are pure functions of their inputs, so a
+second build of the same inputs is answered from here (~0.6 ms).
 
 The key is the *value* of everything a build reads, never an object's identity:
 
