@@ -23,6 +23,8 @@ are 4-deep shift registers and the inner corner's sensors a copy of the outer's 
 no 4-way read multiplexers), the results that only products read sit in one block RAM
 (``OPERAND_STORE``), the body state is also a one-hot ring (``ONE_HOT_STATE``) and two checked adds
 round in their own carry chain (``ROUND_IN_ADD``): all bit for bit the model's, the cycles unchanged.
+Session 11: the fifteen saturation counters count each body's events in narrow counters folded into
+32-bit totals in a block RAM through one adder, read out by index (``COUNTER_FOLD``).
 
 The two parts of one corner share nothing but Fd, so the schedule is *software pipelined*: body k
 (T + 1 cycles, the same static schedule every time) runs the outer law of corner k and the inner
@@ -55,6 +57,8 @@ from hdl_ref.top import GL_FIN_CYCLES, GL_RD_REG, LAT, MUL_A, MUL_B, MUL_P, RECI
 #: the outer law's saturating points that afsmc_outer runs (status[1..3]), then the inner loop's (status[8..19])
 OUTER_SAT = ("x_clip", "s", "fd")
 SAT_ORDER = OUTER_SAT + FSAT_POINTS
+#: the counter readout's index width (COUNTER_FOLD: cnt_sel = the counter's SAT_ORDER index)
+CNT_SEL_W = (len(SAT_ORDER) - 1).bit_length()
 #: inner-loop state written back at the hand-over: (state source, the register it takes)
 STATE_OUT = (("fs_fdr", "fd_c"), ("fs_fdp", "fd_p"), ("fs_dv", "dv"), ("fs_xvr", "xv_ref"), ("fs_kff", "kff_next"),
              ("fs_dvms", "dvms"))
@@ -207,6 +211,12 @@ ONE_HOT_STATE = True
 #: checked adds whose rounding can ride in the adder's carry chain (``round_in_add``): phi_hat's update
 #: and dv_p
 ROUND_IN_ADD = True
+#: the fifteen 32-bit saturation counters as narrow per-body counters (one bit per event state of the
+#: body: mostly 1 bit) folded into 32-bit totals in a 16-word block RAM through one shared adder,
+#: one counter per cycle in the body's last len(SAT_ORDER) states (every body, after its last event),
+#: read out by index (``cnt_sel`` -> ``cnt_q``, one cycle, while busy is low) instead of a 480-bit
+#: register bus that adds in every cycle (False: the ``sat_cnt`` bus as before)
+COUNTER_FOLD = True
 STORE_EXTRA = 2
 OCCUPANCY = {"mul": 1, "gauss": 1, "sqrt": SQRT_WB, **{r[0]: recip_wb(r[0]) for r in RECIPS.values()}}
 
@@ -498,6 +508,7 @@ class _ForceEmitter(top.Emitter):
         self.fft, self.p, self.T, self.items = ft, prog, T, items
         self.alu_kinds = ALU_KINDS
         self.sat_terms = {p: [] for p in SAT_ORDER}
+        self.cnt_slots = None
         self.outer_dbg = {r: n for n, r in prog.dbg.items()}
         self.inner_dbg = {r: n for n, r in prog.cols.items() if n in FI_NAMES}
         # fold_accumulations' members: result register -> its op (the accumulator in extra["acc"])
@@ -801,14 +812,20 @@ class _ForceEmitter(top.Emitter):
         w("// Handshake: start (1 cycle, busy low) samples sin = {corner 3, .., corner 0}, each")
         w("// {xv_in, pl_in, f_in, wd_in, w_in, zd_in, z_in} raw; done pulses when u (4 x u), phi (phi_hat),")
         w("// state (4 x {started, dvms, kff, xv_ref, dv, fd_p, fd_c}), pos (ring position of the next sample),")
-        w("// sat_cnt (status[1..3] x_clip, s, fd, then status[8..19]), err (a checked narrowing or a unit")
-        w("// flagged: must stay 0) and dbg (internals, layout in hdl_ref.force_top) are valid until the next done.")
+        if COUNTER_FOLD:
+            w("// err (a checked narrowing or a unit flagged: must stay 0) and dbg (internals, layout in")
+            w("// hdl_ref.force_top) are valid until the next done. The saturation counters (status[1..3] x_clip,")
+            w("// s, fd, then status[8..19], 32 bits each, wrapping) are read by index while busy is low:")
+            w("// cnt_q = counter cnt_sel one cycle after cnt_sel (during an update the fold owns the read port).")
+        else:
+            w("// sat_cnt (status[1..3] x_clip, s, fd, then status[8..19]), err (a checked narrowing or a unit")
+            w("// flagged: must stay 0) and dbg (internals, layout in hdl_ref.force_top) are valid until the next done.")
         w(f"// rst: the model's reset(): state, counters, err to zero, then busy {4 * L} cycles while the rings clear.")
         w("`default_nettype none")
         files = self.files or {}
         params = [f"    parameter {n.upper()}_FILE = \"{files.get(n, MEMH_PATTERN.format(name=n))}\"" for n in self.items]
         w("module force_top #(\n" + ",\n".join(params) + "\n) (clk, rst, start, sin, done, busy, u, phi, state, pos, "
-          "sat_cnt, err, dbg);")
+          + ("cnt_sel, cnt_q, " if COUNTER_FOLD else "sat_cnt, ") + "err, dbg);")
         w(f"`include \"{top.FORMATS_INCLUDE}\"")
         w("    input  wire clk;\n    input  wire rst;\n    input  wire start;")
         w(f"    input  wire [4*{sin_w}-1:0] sin;")
@@ -816,7 +833,10 @@ class _ForceEmitter(top.Emitter):
         w(f"    output wire [4*{bits('u')}-1:0] u;\n    output wire [4*{bits('phi')}-1:0] phi;")
         w(f"    output wire [4*{st_w}-1:0] state;")
         w(f"    output reg  [{hb - 1}:0] pos;")
-        w(f"    output reg  [{len(SAT_ORDER)}*32-1:0] sat_cnt;")
+        if COUNTER_FOLD:
+            w(f"    input  wire [{CNT_SEL_W - 1}:0] cnt_sel;\n    output reg  [31:0] cnt_q;")
+        else:
+            w(f"    output reg  [{len(SAT_ORDER)}*32-1:0] sat_cnt;")
         w("    output reg  err;")
         w(f"    output wire [4*{self.dbg_w}-1:0] dbg;")
         w(f"    localparam [8:0] T_LAST = 9'd{T};")
@@ -1008,7 +1028,8 @@ class _ForceEmitter(top.Emitter):
         w("    always @(posedge clk) begin")
         w("        done <= 1'b0;")
         w("        if (rst) begin")
-        w("            phase <= PH_CLEAR; st <= 9'd0; it <= 3'd0; pos <= 0; sat_cnt <= 0; err <= 1'b0;"
+        w("            phase <= PH_CLEAR; st <= 9'd0; it <= 3'd0; pos <= 0; " + ("" if COUNTER_FOLD else "sat_cnt <= 0; ")
+          + "err <= 1'b0;"
           " ov <= 1'b0; iv <= 1'b0; co <= 2'd0; ci <= 2'd0;")
         w("        end else begin")
         w("            case (phase)")
@@ -1031,12 +1052,15 @@ class _ForceEmitter(top.Emitter):
             sat_at.append((len(events), len(terms)))
             events += terms
         n_err = len(self.err_terms)
-        for k, (first, n) in enumerate(sat_at):
-            inc = " + ".join(f"{{31'd0, ev_q[{first + j}]}}" for j in range(n))
-            w(f"            sat_cnt[{32 * k} +: 32] <= sat_cnt[{32 * k} +: 32] + {inc};")
+        if not COUNTER_FOLD:
+            for k, (first, n) in enumerate(sat_at):
+                inc = " + ".join(f"{{31'd0, ev_q[{first + j}]}}" for j in range(n))
+                w(f"            sat_cnt[{32 * k} +: 32] <= sat_cnt[{32 * k} +: 32] + {inc};")
         w(f"            if (|ev_q[{n_err - 1}:0]) err <= 1'b1;")
         self.events = events
         w("        end\n    end")
+        if COUNTER_FOLD:
+            self.counter_fold(sat_at)
         w(f"    // the events of the cycle: checked overflows [{n_err - 1}:0], then each saturating point's ops")
         def term(ph, ss, c):
             if ss == [None]:
@@ -1046,6 +1070,66 @@ class _ForceEmitter(top.Emitter):
 
         bus = ", ".join(term(*e) for e in reversed(events))
         w(f"    always @(posedge clk) ev_q <= rst ? {len(events)}'d0 : {{{bus}}};")
+
+    def counter_fold(self, sat_at):
+        """COUNTER_FOLD: counter k's events of one body in a narrow counter n_k (as many bits as the
+        body has event states for it), folded into its 32-bit total (word k of a 16 x 32 block RAM)
+        in its slot: one of the body's last len(SAT_ORDER) states, at least two after its last event
+        state (the event's register, then n_k's), so every body's events are in the totals by the
+        body's end (body 4's last slot writes in the advance cycle, before done). The fold of slot f:
+        the RAM's read address (the slot's counter, from st[3:0] of state f - 2) registered in state
+        f - 1, so its output holds the total in state f; in state f the total plus n_k into the sum
+        register, n_k cleared; the write (the RAM's other port) in state f + 1. The read port serves
+        the readout (cnt_sel -> cnt_q, the RAM's output register) while busy is low. PH_CLEAR (rst)
+        writes 0 to every word (the sum register held at 0 by its synchronous reset)."""
+        w, T = self.w, self.T
+        n_sat = len(SAT_ORDER)
+        last, width = [], []
+        for pt in SAT_ORDER:
+            states = [s_ for _, ss, _ in self.sat_terms[pt] for s_ in ss]
+            assert None not in states, pt  # a counted event belongs to a body state
+            last.append(max(states))
+            width.append(len(states).bit_length())  # one event per state and body at most
+        order = sorted(range(n_sat), key=lambda k: (last[k], k))
+        slots = {k: T - n_sat + 1 + j for j, k in enumerate(order)}  # the body's last n_sat states
+        for k, f in slots.items():
+            assert f >= last[k] + 2, (SAT_ORDER[k], f, last[k])
+        # st[3:0] of state f - 2 names slot f's counter: the slots lie in 16 consecutive states
+        assert n_sat <= 16 and (1 << CNT_SEL_W) >= n_sat and min(slots.values()) >= 2
+        self.cnt_slots = {SAT_ORDER[k]: f for k, f in slots.items()}
+        nw = max(width)
+        w("    // ---- saturation counters (COUNTER_FOLD): per-body narrow counts folded into 32-bit totals")
+        w(f"    (* ram_style = \"block\", no_rw_check *) reg [31:0] cnt_ram [0:{(1 << CNT_SEL_W) - 1}];"
+          "  // word k: counter k (SAT_ORDER)")
+        w(f"    reg [{CNT_SEL_W - 1}:0] cnt_fa, cnt_fb, cnt_wa;  // slot f's counter in states f - 1, f; the write's")
+        w("    reg [31:0] cnt_sum;\n    reg cnt_we;")
+        w(f"    wire [{CNT_SEL_W - 1}:0] cnt_ra = busy ? cnt_fa : cnt_sel;")
+        fold = {k: self.in_state(f, body=False) for k, f in slots.items()}
+        for k, (first, n) in enumerate(sat_at):
+            if width[k] == 1:  # one event state: a flag
+                nxt = f"(cnt_n{k} | ev_q[{first}])"
+            else:
+                nxt = f"cnt_n{k} + " + " + ".join(f"{{{width[k] - 1}'d0, ev_q[{first + j}]}}" for j in range(n))
+            w(f"    reg [{width[k] - 1}:0] cnt_n{k};  // {SAT_ORDER[k]}: last event state {last[k]}, folded in state {slots[k]}")
+            w(f"    always @(posedge clk) cnt_n{k} <= (rst || {fold[k]}) ? {width[k]}'d0 : {nxt};")
+        sel = " | ".join(f"({{{nw}{{{fold[k]}}}}} & " + (f"cnt_n{k}" if width[k] == nw else
+                                                           f"{{{nw - width[k]}'d0, cnt_n{k}}}") + ")"
+                         for k in order)
+        w(f"    wire [{nw - 1}:0] cnt_nsel = {sel};")
+        w(f"    wire cnt_fold = {' | '.join(fold[k] for k in order)};")
+        w("    always @(posedge clk) begin")
+        w(f"        case (st[{CNT_SEL_W - 1}:0])  // the counter of the slot two states on")
+        for k in order:
+            w(f"        {CNT_SEL_W}'d{(slots[k] - 2) % 16}: cnt_fa <= {CNT_SEL_W}'d{k};")
+        w(f"        default: cnt_fa <= {CNT_SEL_W}'d0;\n        endcase")
+        w("        cnt_fb <= cnt_fa;")
+        w(f"        if (phase == PH_CLEAR) begin cnt_sum <= 32'd0; cnt_wa <= st[{CNT_SEL_W - 1}:0]; cnt_we <= 1'b1; end")
+        w(f"        else begin cnt_sum <= cnt_q + {{{32 - nw}'d0, cnt_nsel}}; cnt_wa <= cnt_fb; cnt_we <= cnt_fold; end")
+        w("    end")
+        w("    always @(posedge clk) begin  // the RAM: read port (fold / readout), write port")
+        w("        cnt_q <= cnt_ram[cnt_ra];")
+        w("        if (cnt_we) cnt_ram[cnt_wa] <= cnt_sum;")
+        w("    end")
 
 
 @dataclass
@@ -1060,6 +1144,8 @@ class ForceTopDesign:
     gl_t: int
     memory_len: int
     tables: list          # the $readmemh tables it loads (export names)
+    cnt_slots: dict | None = None  # COUNTER_FOLD: saturating point -> the body state its count folds in
+                                   # (None: the sat_cnt bus)
 
     @property
     def cycles(self) -> int:
@@ -1107,7 +1193,7 @@ def design(ft=None, files: dict | None = None) -> ForceTopDesign:
     mac = L + 3 + GL_RD_REG
     assert (T + 1) + gl_t > mac and (T + 1) + gl_t - em.gl_pre_t > mac, (T, gl_t, em.gl_pre_t, L)
     return ForceTopDesign(text, T, em.layout, em.dbg_w, em.sin_layout, em.st_w, sum(o.kind == "mul" for o in p.ops),
-                          gl_t, L, list(keep))
+                          gl_t, L, list(keep), em.cnt_slots)
 
 
 def default_tables():

@@ -144,15 +144,20 @@ def test_force_top_fits_the_25f(force_top_pnr):
     """force_top on the LFE5U-25F (~8-20 min: yosys, then nextpnr): clean synthesis, it fits, and
     every memory once: the four corners' trim rings in one memory and the two weight ROMs with the
     four rows each (4 x 64 x 16 / 24 bits), gauss_mu's table, the recip's seed table, the products'
-    format ROM, and since session 10 the operand store: at most 8 DP16KD (8 now). The first fitting version had 32 MULT18X18D (four GL pairs of 4 each): the 25F has 28."""
+    format ROM, since session 10 the operand store, since session 11 the saturation counters' totals:
+    at most 9 DP16KD (9 now). The first fitting version had 32 MULT18X18D (four GL pairs of 4 each): the 25F has 28."""
     from hdl_ref.synth import synth
 
     r = force_top_pnr
     assert r["problems"] == [], r["problems"]
     u, cap = r["pnr"]["utilization"], synth.ECP5_25F
     assert u["TRELLIS_COMB"] <= cap["LUT4"] and u["TRELLIS_FF"] <= cap["TRELLIS_FF"], u
-    assert u["MULT18X18D"] <= cap["MULT18X18D"] and u["DP16KD"] <= 8, u
+    assert u["MULT18X18D"] <= cap["MULT18X18D"] and u["DP16KD"] <= 9, u
     assert r["cycles_n"] == force_top.design().cycles
+    # the wrapper reads the saturation counters out (synth.counter_readout), so the netlist keeps
+    # them: their 16 x 32-bit totals are the ninth block RAM (8 when the readout is unconnected:
+    # yosys prunes the counters, as the wrappers did until the eleventh session)
+    assert force_top.COUNTER_FOLD and u["DP16KD"] == 9, u
 
 
 def _target(r, name):
@@ -168,9 +173,9 @@ def _target(r, name):
 
 @SLOW
 @pytest.mark.parametrize("target", ["fmax",  # met: 80.0 MHz in session 8, 80.65 in session 9 (docs/hdl.md, force_top)
-                                    "luts",  # met since session 10, by the P&R wrapper's design, which leaves
-                                    # sat_cnt unconnected so yosys prunes the 15 saturation counters (+480
-                                    # yosys LUTs kept: ~41 %, docs/hdl.md)
+                                    "luts",  # session 10's 39.2 % pruned the 15 saturation counters (the
+                                    # wrapper left sat_cnt unconnected; kept: ~41 %); since session 11 the
+                                    # wrapper reads them out and they are folded into a RAM (docs/hdl.md)
                                     "update"])  # met: 767 cycles = 9.51 us (needs >= 76.7 MHz; session 8: 762 = 9.53 us)
 def test_force_top_meets_the_issue_13_targets(force_top_pnr, target):
     """fmax >= 75 MHz, <= 40 % of the 25F's LUTs, a 4-corner update <= 10 us at the achieved clock."""

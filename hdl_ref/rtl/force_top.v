@@ -6,8 +6,10 @@
 // Handshake: start (1 cycle, busy low) samples sin = {corner 3, .., corner 0}, each
 // {xv_in, pl_in, f_in, wd_in, w_in, zd_in, z_in} raw; done pulses when u (4 x u), phi (phi_hat),
 // state (4 x {started, dvms, kff, xv_ref, dv, fd_p, fd_c}), pos (ring position of the next sample),
-// sat_cnt (status[1..3] x_clip, s, fd, then status[8..19]), err (a checked narrowing or a unit
-// flagged: must stay 0) and dbg (internals, layout in hdl_ref.force_top) are valid until the next done.
+// err (a checked narrowing or a unit flagged: must stay 0) and dbg (internals, layout in
+// hdl_ref.force_top) are valid until the next done. The saturation counters (status[1..3] x_clip,
+// s, fd, then status[8..19], 32 bits each, wrapping) are read by index while busy is low:
+// cnt_q = counter cnt_sel one cycle after cnt_sel (during an update the fold owns the read port).
 // rst: the model's reset(): state, counters, err to zero, then busy 256 cycles while the rings clear.
 `default_nettype none
 module force_top #(
@@ -73,7 +75,7 @@ module force_top #(
     parameter IL_EQ_FD_LIM_FILE = "afsmc_il_eq_fd_lim.memh",
     parameter IL_TRIM_W_INT_FILE = "afsmc_il_trim_w_int.memh",
     parameter IL_TRIM_W_DER_FILE = "afsmc_il_trim_w_der.memh"
-) (clk, rst, start, sin, done, busy, u, phi, state, pos, sat_cnt, err, dbg);
+) (clk, rst, start, sin, done, busy, u, phi, state, pos, cnt_sel, cnt_q, err, dbg);
 `include "afsmc_formats.vh"
     input  wire clk;
     input  wire rst;
@@ -85,7 +87,8 @@ module force_top #(
     output wire [4*FMT_PHI_BITS-1:0] phi;
     output wire [4*165-1:0] state;
     output reg  [5:0] pos;
-    output reg  [15*32-1:0] sat_cnt;
+    input  wire [3:0] cnt_sel;
+    output reg  [31:0] cnt_q;
     output reg  err;
     output wire [4*2765-1:0] dbg;
     localparam [8:0] T_LAST = 9'd152;
@@ -2694,7 +2697,7 @@ module force_top #(
     always @(posedge clk) begin
         done <= 1'b0;
         if (rst) begin
-            phase <= PH_CLEAR; st <= 9'd0; it <= 3'd0; pos <= 0; sat_cnt <= 0; err <= 1'b0; ov <= 1'b0; iv <= 1'b0; co <= 2'd0; ci <= 2'd0;
+            phase <= PH_CLEAR; st <= 9'd0; it <= 3'd0; pos <= 0; err <= 1'b0; ov <= 1'b0; iv <= 1'b0; co <= 2'd0; ci <= 2'd0;
         end else begin
             case (phase)
             PH_IDLE: if (start) begin sin_r <= sin; phase <= PH_BODY; st <= 9'd0; it <= 3'd0; ov <= 1'b1; iv <= 1'b0; co <= 2'd0; ci <= 2'd3; end
@@ -2703,23 +2706,73 @@ module force_top #(
             PH_CLEAR: if (st == 9'd255) begin phase <= PH_IDLE; st <= 9'd0; end else st <= st + 9'd1;
             default: phase <= PH_IDLE;
             endcase
-            sat_cnt[0 +: 32] <= sat_cnt[0 +: 32] + {31'd0, ev_q[85]};
-            sat_cnt[32 +: 32] <= sat_cnt[32 +: 32] + {31'd0, ev_q[86]};
-            sat_cnt[64 +: 32] <= sat_cnt[64 +: 32] + {31'd0, ev_q[87]};
-            sat_cnt[96 +: 32] <= sat_cnt[96 +: 32] + {31'd0, ev_q[88]};
-            sat_cnt[128 +: 32] <= sat_cnt[128 +: 32] + {31'd0, ev_q[89]};
-            sat_cnt[160 +: 32] <= sat_cnt[160 +: 32] + {31'd0, ev_q[90]};
-            sat_cnt[192 +: 32] <= sat_cnt[192 +: 32] + {31'd0, ev_q[91]};
-            sat_cnt[224 +: 32] <= sat_cnt[224 +: 32] + {31'd0, ev_q[92]};
-            sat_cnt[256 +: 32] <= sat_cnt[256 +: 32] + {31'd0, ev_q[93]};
-            sat_cnt[288 +: 32] <= sat_cnt[288 +: 32] + {31'd0, ev_q[94]};
-            sat_cnt[320 +: 32] <= sat_cnt[320 +: 32] + {31'd0, ev_q[95]};
-            sat_cnt[352 +: 32] <= sat_cnt[352 +: 32] + {31'd0, ev_q[96]};
-            sat_cnt[384 +: 32] <= sat_cnt[384 +: 32] + {31'd0, ev_q[97]};
-            sat_cnt[416 +: 32] <= sat_cnt[416 +: 32] + {31'd0, ev_q[98]} + {31'd0, ev_q[99]};
-            sat_cnt[448 +: 32] <= sat_cnt[448 +: 32] + {31'd0, ev_q[100]};
             if (|ev_q[84:0]) err <= 1'b1;
         end
+    end
+    // ---- saturation counters (COUNTER_FOLD): per-body narrow counts folded into 32-bit totals
+    (* ram_style = "block", no_rw_check *) reg [31:0] cnt_ram [0:15];  // word k: counter k (SAT_ORDER)
+    reg [3:0] cnt_fa, cnt_fb, cnt_wa;  // slot f's counter in states f - 1, f; the write's
+    reg [31:0] cnt_sum;
+    reg cnt_we;
+    wire [3:0] cnt_ra = busy ? cnt_fa : cnt_sel;
+    reg [2:0] cnt_n0;  // x_clip: last event state 15, folded in state 140
+    always @(posedge clk) cnt_n0 <= (rst || sd[140]) ? 3'd0 : cnt_n0 + {2'd0, ev_q[85]};
+    reg [0:0] cnt_n1;  // s: last event state 24, folded in state 141
+    always @(posedge clk) cnt_n1 <= (rst || sd[141]) ? 1'd0 : (cnt_n1 | ev_q[86]);
+    reg [0:0] cnt_n2;  // fd: last event state 139, folded in state 150
+    always @(posedge clk) cnt_n2 <= (rst || sd[150]) ? 1'd0 : (cnt_n2 | ev_q[87]);
+    reg [0:0] cnt_n3;  // fd_max: last event state 32, folded in state 144
+    always @(posedge clk) cnt_n3 <= (rst || sd[144]) ? 1'd0 : (cnt_n3 | ev_q[88]);
+    reg [0:0] cnt_n4;  // dv: last event state 1, folded in state 138
+    always @(posedge clk) cnt_n4 <= (rst || sd[138]) ? 1'd0 : (cnt_n4 | ev_q[89]);
+    reg [0:0] cnt_n5;  // qv_guard: last event state 65, folded in state 146
+    always @(posedge clk) cnt_n5 <= (rst || sd[146]) ? 1'd0 : (cnt_n5 | ev_q[90]);
+    reg [0:0] cnt_n6;  // rad_floor: last event state 71, folded in state 147
+    always @(posedge clk) cnt_n6 <= (rst || sd[147]) ? 1'd0 : (cnt_n6 | ev_q[91]);
+    reg [0:0] cnt_n7;  // xv: last event state 123, folded in state 148
+    always @(posedge clk) cnt_n7 <= (rst || sd[148]) ? 1'd0 : (cnt_n7 | ev_q[92]);
+    reg [0:0] cnt_n8;  // u: last event state 133, folded in state 149
+    always @(posedge clk) cnt_n8 <= (rst || sd[149]) ? 1'd0 : (cnt_n8 | ev_q[93]);
+    reg [0:0] cnt_n9;  // ui_t: last event state 53, folded in state 145
+    always @(posedge clk) cnt_n9 <= (rst || sd[145]) ? 1'd0 : (cnt_n9 | ev_q[94]);
+    reg [0:0] cnt_n10;  // dvms_floor: last event state 26, folded in state 142
+    always @(posedge clk) cnt_n10 <= (rst || sd[142]) ? 1'd0 : (cnt_n10 | ev_q[95]);
+    reg [0:0] cnt_n11;  // inc_guard: last event state 146, folded in state 151
+    always @(posedge clk) cnt_n11 <= (rst || sd[151]) ? 1'd0 : (cnt_n11 | ev_q[96]);
+    reg [0:0] cnt_n12;  // kff: last event state 150, folded in state 152
+    always @(posedge clk) cnt_n12 <= (rst || sd[152]) ? 1'd0 : (cnt_n12 | ev_q[97]);
+    reg [1:0] cnt_n13;  // eq_fade: last event state 13, folded in state 139
+    always @(posedge clk) cnt_n13 <= (rst || sd[139]) ? 2'd0 : cnt_n13 + {1'd0, ev_q[98]} + {1'd0, ev_q[99]};
+    reg [0:0] cnt_n14;  // eq_fd_guard: last event state 30, folded in state 143
+    always @(posedge clk) cnt_n14 <= (rst || sd[143]) ? 1'd0 : (cnt_n14 | ev_q[100]);
+    wire [2:0] cnt_nsel = ({3{sd[138]}} & {2'd0, cnt_n4}) | ({3{sd[139]}} & {1'd0, cnt_n13}) | ({3{sd[140]}} & cnt_n0) | ({3{sd[141]}} & {2'd0, cnt_n1}) | ({3{sd[142]}} & {2'd0, cnt_n10}) | ({3{sd[143]}} & {2'd0, cnt_n14}) | ({3{sd[144]}} & {2'd0, cnt_n3}) | ({3{sd[145]}} & {2'd0, cnt_n9}) | ({3{sd[146]}} & {2'd0, cnt_n5}) | ({3{sd[147]}} & {2'd0, cnt_n6}) | ({3{sd[148]}} & {2'd0, cnt_n7}) | ({3{sd[149]}} & {2'd0, cnt_n8}) | ({3{sd[150]}} & {2'd0, cnt_n2}) | ({3{sd[151]}} & {2'd0, cnt_n11}) | ({3{sd[152]}} & {2'd0, cnt_n12});
+    wire cnt_fold = sd[138] | sd[139] | sd[140] | sd[141] | sd[142] | sd[143] | sd[144] | sd[145] | sd[146] | sd[147] | sd[148] | sd[149] | sd[150] | sd[151] | sd[152];
+    always @(posedge clk) begin
+        case (st[3:0])  // the counter of the slot two states on
+        4'd8: cnt_fa <= 4'd4;
+        4'd9: cnt_fa <= 4'd13;
+        4'd10: cnt_fa <= 4'd0;
+        4'd11: cnt_fa <= 4'd1;
+        4'd12: cnt_fa <= 4'd10;
+        4'd13: cnt_fa <= 4'd14;
+        4'd14: cnt_fa <= 4'd3;
+        4'd15: cnt_fa <= 4'd9;
+        4'd0: cnt_fa <= 4'd5;
+        4'd1: cnt_fa <= 4'd6;
+        4'd2: cnt_fa <= 4'd7;
+        4'd3: cnt_fa <= 4'd8;
+        4'd4: cnt_fa <= 4'd2;
+        4'd5: cnt_fa <= 4'd11;
+        4'd6: cnt_fa <= 4'd12;
+        default: cnt_fa <= 4'd0;
+        endcase
+        cnt_fb <= cnt_fa;
+        if (phase == PH_CLEAR) begin cnt_sum <= 32'd0; cnt_wa <= st[3:0]; cnt_we <= 1'b1; end
+        else begin cnt_sum <= cnt_q + {29'd0, cnt_nsel}; cnt_wa <= cnt_fb; cnt_we <= cnt_fold; end
+    end
+    always @(posedge clk) begin  // the RAM: read port (fold / readout), write port
+        cnt_q <= cnt_ram[cnt_ra];
+        if (cnt_we) cnt_ram[cnt_wa] <= cnt_sum;
     end
     // the events of the cycle: checked overflows [84:0], then each saturating point's ops
     always @(posedge clk) ev_q <= rst ? 101'd0 : {(b_iv && sd[30] && (v_eq_fss_hi | v_eq_fss_lo)), (b_iv && sd[13] && ((v_eq_v_fwc_hi) & r_eq_v_mid)), (b_iv && sd[12] && ((v_eq_d_fwc_hi) & r_eq_d_mid)), (b_iv && sd[150] && (v_kff_c_lo | v_kff_c_hi)), (b_iv && sd[146] && (v_inc_s_hi | v_inc_s_lo)), (b_iv && sd[26] && (v_dvms_f_lo)), (b_iv && sd[53] && (v_ui_s_hi | v_ui_s_lo)), (b_iv && sd[133] && (v_u_s_hi | v_u_s_lo)), (b_iv && sd[123] && (v_xv_s_hi | v_xv_s_lo)), (b_iv && sd[71] && (v_rad_f_lo)), (b_iv && sd[65] && (v_qv_s_hi | v_qv_s_lo)), (b_iv && sd[1] && (v_dv_s_hi | v_dv_s_lo)), (b_iv && sd[32] && (v_fd_cs_hi | v_fd_cs_lo)), (b_ov && sd[139] && (v_o_fdws_hi | v_o_fdws_lo)), (b_ov && sd[24] && (v_o_sws_hi | v_o_sws_lo)), (b_ov && (sd[8] || sd[10] || sd[14] || sd[15]) && (v_pf0_0_hi | v_pf0_0_lo)), (b_iv && sd[132] && v_u_acc_sub_ovf), (b_iv && (sd[129] || sd[130] || sd[131]) && v_u_acc_ovf), (b_ov && (sd[110] || sd[111] || sd[112] || sd[113] || sd[114]) && v_o_qa34_ovf), (b_ov && (sd[92] || sd[93] || sd[94] || sd[95] || sd[96]) && v_o_qa24_ovf), (b_ov && (sd[74] || sd[75] || sd[76] || sd[77] || sd[78]) && v_o_qa14_ovf), (b_ov && (sd[57] || sd[58] || sd[61] || sd[65] || sd[66]) && v_o_qa04_ovf), (b_iv && sd[49] && v_qv_acc_sub_ovf), (b_iv && (sd[47] || sd[48] || sd[62] || sd[63] || sd[64]) && v_qv_acc_ovf), (b_ov && (sd[31] || sd[32] || sd[33] || sd[34] || sd[35]) && v_o_ms34_ovf), (b_ov && (sd[26] || sd[27] || sd[28] || sd[29] || sd[30]) && v_o_ms24_ovf), (b_ov && (sd[18] || sd[19] || sd[21] || sd[23] || sd[25]) && v_o_ms14_ovf), (b_ov && (sd[16] || sd[17] || sd[20] || sd[22] || sd[24]) && v_o_ms04_ovf), (b_ov && (sd[8] || sd[10] || sd[14] || sd[15]) && v_pf0_1_ovf), (b_iv && sd[151] && v_kff_next_ovf), (b_iv && sd[136] && (v_ks_hold_ovf & r_frozen)), (b_iv && sd[148] && (v_ks_adapt_ovf & r_adapt)), (b_iv && sd[147] && v_inc_ovf), (b_iv && sd[47] && v_ed_b_ovf), (b_iv && sd[135] && (rc_ovv | rc_dz)), (b_iv && sd[25] && v_dvms_ovf), (b_iv && sd[19] && v_ddm_b_ovf), (b_iv && sd[18] && v_ddm_ovf), (b_iv && sd[134] && v_u_ovf), (b_iv && sd[125] && v_dxv_ovf), (b_iv && sd[124] && v_xv_ref_ovf), (b_iv && sd[117] && (rc_ovv | rc_hi_rsq | rc_dz)), (b_iv && sd[97] && (sq_ovf | sq_bad)), (b_iv && sd[72] && v_rad_ovf), (b_iv && sd[69] && (v_rad_add_ovf & r_qv_neg)), (b_iv && sd[68] && (v_rad_sub_ovf & r_qv_pos)), (b_iv && sd[66] && v_qv_ovf), (b_iv && sd[2] && v_kff_b_ovf), (b_iv && sd[57] && v_u_trim_ovf), (b_iv && sd[56] && v_utr2_ovf), (b_iv && sd[55] && v_utr1_ovf), (b_iv && sd[54] && v_ui_t_ovf), (b_iv && sd[40] && v_ef_ovf), (b_iv && sd[39] && v_ea_ovf), (b_iv && sd[14] && v_dv_p_ovf), (b_iv && sd[4] && v_ddv_ovf), (b_iv && sd[42] && v_dfd_ovf), (b_iv && sd[41] && v_fd_p_ovf), (b_iv && sd[35] && v_dfr_ovf), (b_iv && sd[34] && (v_fdp0_ovf & r_first)), (b_iv && sd[3] && v_dv_b_ovf), (b_iv && sd[2] && v_dv_ovf), (b_iv && sd[0] && v_dv_w_ovf), (b_iv && sd[33] && v_fd_c_ovf), (b_iv && sd[31] && v_eq_fd_ovf), (b_iv && sd[28] && v_eq_fs_p_ovf), (b_iv && sd[28] && v_eq_fs_m_ovf), (b_iv && sd[3] && (v_eq_xr_ovf & r_eq_stop_on)), (b_iv && sd[27] && v_eq_fs_ovf), (b_iv && sd[26] && v_eq_acc_ovf), (b_iv && sd[8] && v_eq_cancel_ovf), (b_iv && sd[7] && v_eq_ca_ovf), (b_iv && sd[12] && (gp_ovf & r_eq_v_mid)), (b_iv && sd[6] && (v_eq_v_rem_b_ovf & r_eq_v_mid)), (b_iv && sd[5] && (v_eq_v_rem_ovf & r_eq_v_mid)), (b_iv && sd[1] && v_eq_av_ovf), (b_iv && sd[0] && v_eq_dd_ovf), (b_iv && sd[11] && (gp_ovf & r_eq_d_mid)), (b_iv && sd[6] && (v_eq_d_rem_b_ovf & r_eq_d_mid)), (b_iv && sd[5] && (v_eq_d_rem_ovf & r_eq_d_mid)), (b_iv && sd[1] && v_eq_ad_ovf), (b_iv && sd[0] && v_eq_d_ovf), (b_ov && sd[137] && v_o_phn_ovf), (b_ov && sd[136] && v_o_phn1_ovf), (b_ov && sd[140] && v_o_fd_ovf), (b_ov && sd[138] && v_o_fdw_ovf), (b_ov && sd[137] && v_o_acc3_ovf), (b_ov && sd[136] && v_o_acc2_ovf), (b_ov && sd[135] && v_o_acc1_ovf), (b_ov && sd[0] && v_o_phib_ovf), (b_ov && sd[0] && v_o_phi0_ovf), (b_ov && sd[26] && v_o_sb_ovf), (b_ov && sd[25] && v_o_s_ovf), (b_ov && sd[23] && v_o_sw_ovf), (b_ov && sd[22] && v_o_sa_ovf), (b_ov && sd[115] && v_o_q3_ovf), (b_ov && sd[97] && v_o_q2_ovf), (b_ov && sd[79] && v_o_q1_ovf), (b_ov && sd[67] && v_o_q0_ovf), (b_ov && (sd[44] || sd[62] || sd[80] || sd[98]) && (rc_ovv | rc_dz)), (body & gp_ovf & ((gp_c2[0] & ov) | (gp_c2[1] & iv)))};

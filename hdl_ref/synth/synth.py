@@ -332,8 +332,10 @@ def to_markdown(rep: dict) -> str:
 
 def synth_top(work: Path, pnr: bool = True, seed: int = 1, progress=None) -> dict:
     """afsmc_top for ECP5 and 7-series, P&R on the LFE5U-25F. The 432 sensor-input bits enter
-    through a shift register (the package has 197 I/O) and the debug buses stay unconnected, so
-    the figures are those of the controller with its command outputs."""
+    through a shift register (the package has 197 I/O), the debug buses stay unconnected, the
+    commands, err and the six saturation counters (through ``counter_readout``'s registered 6:1
+    multiplexer: until the eleventh session they were unconnected and yosys removed them) are
+    registered out, so the figures are those of the controller with the outputs it reports."""
     from firmware_model import export
     from firmware_model.gains import default_gains
     from hdl_ref import RTL_DIR, top
@@ -350,20 +352,41 @@ def synth_top(work: Path, pnr: bool = True, seed: int = 1, progress=None) -> dic
     t = load_table()
     sin_w = 4 * sum(t[c].total_bits for c in top.SIN_COLS)
     ub = 4 * t["u"].total_bits
+    cnt = counter_readout(len(top.SAT_POINTS), "sat_cnt")  # afsmc_top's six counters
     (work / "synth_afsmc_top.v").write_text(
         "`default_nettype none\nmodule synth_afsmc_top (input wire clk, input wire rst, input wire start_io, "
-        f"input wire din, output reg [{ub - 1}:0] u_io, output reg done_io, output reg busy_io);\n"
-        f"    reg [{sin_w - 1}:0] sin_sr;\n    reg start_r;\n    wire done, busy;\n    wire [{ub - 1}:0] u;\n"
+        f"input wire din, output reg [{ub - 1}:0] u_io, output reg done_io, output reg busy_io, output reg err_io, "
+        f"{cnt['ports']});\n"
+        f"    reg [{sin_w - 1}:0] sin_sr;\n    reg start_r;\n    wire done, busy, err;\n    wire [{ub - 1}:0] u;\n"
+        f"{cnt['decl']}"
         f"    always @(posedge clk) begin sin_sr <= {{sin_sr[{sin_w - 2}:0], din}}; start_r <= start_io; "
-        "u_io <= u; done_io <= done; busy_io <= busy; end\n"
+        f"u_io <= u; done_io <= done; busy_io <= busy; err_io <= err; {cnt['regs']} end\n"
         "    /* verilator lint_off PINCONNECTEMPTY */\n"
         "    afsmc_top u_top (.clk(clk), .rst(rst), .start(start_r), .sin(sin_sr), .done(done), .busy(busy), .u(u), "
-        ".phi(), .pos(), .sat_cnt(), .err(), .dbg());\nendmodule\n`default_nettype wire\n")
+        f".phi(), .pos(), {cnt['conn']}, .err(err), .dbg());\nendmodule\n`default_nettype wire\n")
     top_name = "synth_afsmc_top"
     read = " ".join(top.TOP_SOURCES + [f"{top_name}.v"])
     res = {"block": "afsmc_top", "problems": [], "tf": d.tf, "tb": d.tb,
            "cycles": f"{d.cycles} per 4-corner update (start -> done)", "cycles_n": d.cycles}
     return _synthesise(work, read, top_name, "afsmc_top", res, pnr, seed, progress)
+
+
+def counter_readout(n: int, bus: str | None) -> dict:
+    """The wrappers' saturation-counter readout (so that yosys keeps the counters, as a firmware
+    that reports them does): a registered index input ``cnt_sel_io`` and a registered 32-bit
+    ``cnt_io``; from a top with an indexed readout (``bus`` None: its cnt_sel / cnt_q ports) or
+    through an n:1 register-bank multiplexer on its n x 32-bit counter bus ``bus``. Verilog pieces:
+    wrapper ports, declarations, register updates, the top's connections."""
+    sw = max(1, (n - 1).bit_length())
+    ports = f"input wire [{sw - 1}:0] cnt_sel_io, output reg [31:0] cnt_io"
+    decl = f"    reg [{sw - 1}:0] cnt_sel_r;\n"
+    if bus is None:
+        decl += "    wire [31:0] cnt_q;\n"
+        return {"ports": ports, "decl": decl, "regs": "cnt_sel_r <= cnt_sel_io; cnt_io <= cnt_q;",
+                "conn": ".cnt_sel(cnt_sel_r), .cnt_q(cnt_q)"}
+    decl += f"    wire [{n * 32 - 1}:0] cnt_bus;\n"
+    return {"ports": ports, "decl": decl, "regs": f"cnt_sel_r <= cnt_sel_io; cnt_io <= cnt_bus[cnt_sel_r * 32 +: 32];",
+            "conn": f".{bus}(cnt_bus)"}
 
 
 #: issue 13's targets for a force-family top on the LFE5U-25F
@@ -373,7 +396,9 @@ FORCE_TOP_TARGETS = {"fmax_mhz": 75.0, "lut_frac": 0.40, "update_us": 10.0}
 def synth_force_top(work: Path, pnr: bool = True, seed: int = 1, progress=None, ecp5_opts: str = "") -> dict:
     """force_top (hdl_ref.force_top: afsmc-eq-fixed, afsmc-eq default gains) for ECP5 only, P&R on the
     LFE5U-25F timing-driven for 75 MHz (issue 13's target). As synth_top: the sensor inputs enter
-    through a shift register, the debug and state buses stay unconnected, the commands are registered."""
+    through a shift register, the debug and state buses stay unconnected, the commands, err and the
+    fifteen saturation counters (``counter_readout``: force_top's cnt_sel / cnt_q, or a 15:1
+    multiplexer on the sat_cnt bus with COUNTER_FOLD off) are registered out."""
     from firmware_model import export
     from firmware_model.export.layout import CONTROLLER_EQ
     from hdl_ref import RTL_DIR, force_top, top
@@ -391,14 +416,17 @@ def synth_force_top(work: Path, pnr: bool = True, seed: int = 1, progress=None, 
     t = load_table()
     sin_w = 4 * sum(w for _, _, w in d.sin_layout)
     ub = 4 * t["u"].total_bits
+    cnt = counter_readout(len(force_top.SAT_ORDER), None if d.cnt_slots else "sat_cnt")
     (work / "synth_force_top.v").write_text(
         "`default_nettype none\nmodule synth_force_top (input wire clk, input wire rst, input wire start_io, "
-        f"input wire din, output reg [{ub - 1}:0] u_io, output reg done_io, output reg busy_io, output reg err_io);\n"
+        f"input wire din, output reg [{ub - 1}:0] u_io, output reg done_io, output reg busy_io, output reg err_io, "
+        f"{cnt['ports']});\n"
         f"    reg [{sin_w - 1}:0] sin_sr;\n    reg start_r;\n    wire done, busy, err;\n    wire [{ub - 1}:0] u;\n"
+        f"{cnt['decl']}"
         f"    always @(posedge clk) begin sin_sr <= {{sin_sr[{sin_w - 2}:0], din}}; start_r <= start_io; "
-        "u_io <= u; done_io <= done; busy_io <= busy; err_io <= err; end\n"
+        f"u_io <= u; done_io <= done; busy_io <= busy; err_io <= err; {cnt['regs']} end\n"
         "    force_top u_top (.clk(clk), .rst(rst), .start(start_r), .sin(sin_sr), .done(done), .busy(busy), .u(u), "
-        ".phi(), .state(), .pos(), .sat_cnt(), .err(err), .dbg());\nendmodule\n`default_nettype wire\n")
+        f".phi(), .state(), .pos(), {cnt['conn']}, .err(err), .dbg());\nendmodule\n`default_nettype wire\n")
     top_name = "synth_force_top"
     read = " ".join(force_top.SOURCES + [f"{top_name}.v"])
     res = {"block": "force_top", "problems": [], "t_body": d.t_body,

@@ -151,7 +151,7 @@ def vectors(d: force_top.ForceTopDesign, tr: dict) -> dict:
     t = load_table()
     return {"sin_w": sum(w for _, _, w in d.sin_layout), "sin_layout": d.sin_layout, "u_bits": t["u"].total_bits,
             "u_frac": t["u"].frac_bits, "sin": tr["sin"].tolist(), "reset_at": list(tr["reset_at"]),
-            "outputs": list(OUTPUTS)}
+            "outputs": list(OUTPUTS), **({"cnt_read": len(force_top.SAT_ORDER)} if d.cnt_slots else {})}
 
 
 def decode(d: force_top.ForceTopDesign, res: dict) -> dict:

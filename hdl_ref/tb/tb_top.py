@@ -58,18 +58,38 @@ async def _sample(dut, vec, sin, keys=OUTPUTS):
     return out, cyc
 
 
+async def _read_counters(dut, n):
+    """force_top's counter readout (COUNTER_FOLD), after done while busy is low: cnt_sel = i, cnt_q
+    one cycle later, for i < n; packed as the sat_cnt bus was (counter i at bits 32 i)."""
+    v = 0
+    for i in range(n):
+        dut.cnt_sel.value = i
+        await RisingEdge(dut.clk)
+        await ReadOnly()
+        assert not int(dut.busy.value)
+        v |= int(dut.cnt_q.value) << (32 * i)
+        await Timer(1, unit="ns")
+    return v
+
+
 @cocotb.test()
 async def replay(dut):
     vec = load_vectors()
+    n_cnt = vec.get("cnt_read", 0)  # force_top: the counters by index, not a bus
+    if n_cnt:
+        dut.cnt_sel.value = 0
     await _reset(dut)
     cycles = set()
     resets = set(vec.get("reset_at", ()))
     keys = tuple(vec.get("outputs", OUTPUTS))  # force_top has a state output too
     res = {k: [] for k in keys}
+    keys = tuple(k for k in keys if not (n_cnt and k == "sat_cnt"))
     for k, sin in enumerate(vec["sin"]):
         if k in resets:  # rst between samples: the model's reset() before sample k
             await _reset(dut, clock=False)
         out, cyc = await _sample(dut, vec, sin, keys)
+        if n_cnt:
+            out["sat_cnt"] = await _read_counters(dut, n_cnt)
         for k, v in out.items():
             res[k].append(str(v) if k == "dbg" else v)
         cycles.add(cyc)
