@@ -1,4 +1,4 @@
-"""The suspension tuning problem (hil/tuning/problem.py) and `afsmc tune` (hil/tuning/cli.py)."""
+"""The suspension tuning problem (studies/tuning/problem.py) and `afsmc tune` (afsmc_cli/tune_cmd.py, studies/tuning/run.py)."""
 
 from __future__ import annotations
 

@@ -195,7 +195,7 @@ def run_tuning(
     }
     t_arm = arms[f"tuned ({controller})"]
     prov = {
-        "source": "afsmc tune (hil/tuning/cli.py): ABC on the suspension problem, docs/tuning.md",
+        "source": "afsmc tune (afsmc_cli/tune_cmd.py, studies/tuning/run.py): ABC on the suspension problem, docs/tuning.md",
         "command": command or f"afsmc tune --controller {controller} --protocol {protocol} --seed {seed} --mode {mode}",
         "protocol": protocol,
         "seed": seed,
