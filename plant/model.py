@@ -117,7 +117,11 @@ N_SAMPLE_OUT = 15
 # `_rk4`, whose stages are a loop; `_steps` is called per mode, not inlined). Inlining further up
 # (into `advance`'s callers), or the old one-function corner with `inline="always"` (64 sites),
 # made compiling take minutes.
-_OPTS = dict(cache=True, error_model="numpy")
+# _nrt=False: no kernel here allocates, and with NRT on every call between them increfs and decrefs
+# each array argument (atomic operations: x, the exo tables, p, work, per call, four calls deep per
+# sample). Off: 0.02-0.1 us less a sample (bench.sample_split, docs/performance.md "Where a
+# closed-loop sample goes"). numba's underscore option, as firmware_model/fixed/codegen.NJIT_STEP.
+_OPTS = dict(cache=True, error_model="numpy", _nrt=False)
 
 # sin(pi s / 2) on |s| < 1 as s + s Q(s^2), Q of degree 7: a relative-weight least-squares fit
 # on Chebyshev nodes (script in docs/model.md). Max error 1.22 eps absolute, 1.7 eps relative,
