@@ -316,7 +316,9 @@ def outer_fd(kind, c, sensors, gains, cfg, state, extra, law):
     return fd, s, phi, xi2
 
 
-@njit(cache=True)
+# _nrt=False: allocation-free; with NRT each call increfed and decrefed its ~19 array arguments
+# and those of gl_step / equivalent_force per corner: 857 -> 530 ns a step (bench.fixed, idle).
+@njit(cache=True, _nrt=False)
 def step_inner(kind, ideal, sensors, gains, cfg, state, extra, law, law_state, law_scratch, fd_buf,
                ig, icfg, gl_w, istate, hist, pos, scratch, u_out, diag):
     """All four corners: outer law -> fd; `ideal`: u = fd (N, clamped to the demand limit),

@@ -75,7 +75,7 @@ def podlubny_bound(order: float, max_abs: float, memory_s: float, t_s: float | N
 GL_FASTMATH = {"reassoc", "contract"}
 
 
-@njit(cache=True, fastmath=GL_FASTMATH)
+@njit(cache=True, fastmath=GL_FASTMATH, _nrt=False)
 def gl_step(gl_w, c, hist, e):
     """Push e as corner c's newest sample (hist[c, 0], the older ones one place on) and return
     (D^-lambda e, D^eta e) over the new window: one pass, vectorised (module docstring)."""

@@ -140,7 +140,7 @@ def skyhook_params(
     return p
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def equivalent_force(c, sensors, params):
     """The AFSMC's nominal-model equivalent control at corner c (N): fade (k_rel d + c_rel d') +
     c_gnd Wj' - k_end max(|d| - d_end, 0) sgn d, d = Zj - Wj, fade = fade_d(|d|) fade_v(|d'|). The paper leaves the suspension forces the body feels to the fuzzy

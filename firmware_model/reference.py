@@ -140,7 +140,9 @@ def fd_smc(s, zd, c, k, phi_bl, msj):
     return msj * ((-(c * zd)) - k * clamp(s / phi_bl, 1.0))
 
 
-@njit(cache=True)
+# _nrt=False: allocation-free, so no reference counting of its nine array arguments per call
+# (docs/performance.md, "Where a closed-loop sample goes"; as plant/model.py _OPTS).
+@njit(cache=True, _nrt=False)
 def step_kernel(kind, sensors, gains, cfg, gl_w, state, hist, pos, u_out, diag):
     """Advance the four corners by one sample; writes u_out (4,) and diag (4, N_DIAG)."""
     if kind == KIND_PASSIVE:
