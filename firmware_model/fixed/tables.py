@@ -324,18 +324,25 @@ def module_inputs() -> tuple:
             tuple(MF_CENTRES), MF_WIDTH)
 
 
-def build_tables(gains: GainSet | None = None, config: ControllerConfig | None = None,
-                 table: FormatTable | None = None) -> FirmwareTables:
-    """All firmware constants for an AFSMC gain set (None: the default AFSMC gains) and config.
-
-    Memoised on the value of every input (`TABLES_MEMO`, table_memo's docstring): a repeated build
-    returns a copy of the first one's result, holding this call's gains, config and table."""
+def checked_inputs(gains: GainSet | None, config: ControllerConfig | None) -> tuple[GainSet, ControllerConfig]:
+    """(gains, config) with their defaults (the default AFSMC gains, ControllerConfig()), or a
+    ConfigError naming the one of the wrong type."""
     config = ControllerConfig() if config is None else config
     if not isinstance(config, ControllerConfig):
         raise ConfigError(f"config must be a ControllerConfig, got {type(config).__name__}")
     gains = default_gains("afsmc") if gains is None else gains
     if not isinstance(gains, GainSet):
         raise ConfigError(f"gains must be a GainSet, got {type(gains).__name__}")
+    return gains, config
+
+
+def build_tables(gains: GainSet | None = None, config: ControllerConfig | None = None,
+                 table: FormatTable | None = None) -> FirmwareTables:
+    """All firmware constants for an AFSMC gain set (None: the default AFSMC gains) and config.
+
+    Memoised on the value of every input (`TABLES_MEMO`, table_memo's docstring): a repeated build
+    returns a copy of the first one's result, holding this call's gains, config and table."""
+    gains, config = checked_inputs(gains, config)
     try:
         tkey = table_memo.table_key(table, DEFAULT_TABLE)
         key = ("tables", table_memo.gains_key(gains), table_memo.exact(config), tkey,
@@ -360,12 +367,7 @@ def copy_tables(ft: FirmwareTables, **changes) -> FirmwareTables:
 def build_tables_uncached(gains: GainSet | None = None, config: ControllerConfig | None = None,
                           table: FormatTable | None = None) -> FirmwareTables:
     """build_tables without its memo (the build itself)."""
-    config = ControllerConfig() if config is None else config
-    if not isinstance(config, ControllerConfig):
-        raise ConfigError(f"config must be a ControllerConfig, got {type(config).__name__}")
-    gains = default_gains("afsmc") if gains is None else gains
-    if not isinstance(gains, GainSet):
-        raise ConfigError(f"gains must be a GainSet, got {type(gains).__name__}")
+    gains, config = checked_inputs(gains, config)
     if gains.controller != "afsmc":
         raise ConfigError(f"the fixed-point firmware implements the AFSMC; gains are for '{gains.controller}'")
     table = load_table() if table is None else table
