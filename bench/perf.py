@@ -16,7 +16,8 @@ Ratios compare numbers taken in this same run.
   per step in subprocesses alternating between this checkout and the baseline (`--repeat` each).
 - `closed_loop`: `closedloop.loop.run_closed_loop` of 10 s on iso8608:C at 20 m/s (excitation
   built outside the timing), float `afsmc` and `afsmc-force`, one core.
-- `batch`: `evaluate_batch` of 8 AFSMC runs (one gain set, 8 road seeds, 10 s) with numba's
+- `batch`: `evaluate_batch` of 8 AFSMC runs (one gain set, 8 road seeds, 10 s; the roads stacked
+  once as the tuner does, and `_list`: stacked at each call) with numba's
   threads at the machine's count and at 1 (serial), in simulated s per wall s and as a ratio.
 - `roads`: `plant.roads.road_tables` of iso8608:C for 300 s at the half-sub-step rate, against
   the four-pass form it replaced (rebuilt here from the module's per-track kernel, the same bits).
@@ -136,23 +137,26 @@ def closed_loop_figures(repeat: int) -> dict:
 def batch_figures(repeat: int) -> dict:
     import numba
 
-    from closedloop.evaluate import evaluate_batch
+    from closedloop.evaluate import evaluate_batch, stack_excitations
     from firmware_model.gains import default_gains
     from plant.params import VehicleParams
     from plant.sim import make_excitation
 
     v = VehicleParams()
     excs = [make_excitation("iso8608:C", None, duration_s=10.0, speed_mps=20.0, seed=s, vehicle=v) for s in range(8)]
+    # As the tuner calls it (its RoadSet stacks the roads once), and with a list stacked per call.
+    stacked = stack_excitations(excs)
     g = default_gains("afsmc")
     evaluate_batch(v, excs[:2], "afsmc", g)
     threads = numba.config.NUMBA_NUM_THREADS
     res = {}
-    for label, n_threads in (("parallel", threads), ("serial", 1)):
-        numba.set_num_threads(n_threads)
-        r = best_of(lambda: evaluate_batch(v, excs, "afsmc", g), repeat, clock=time.process_time)
-        res[label] = {**r, "threads": n_threads, "simulated_s_per_wall_s": 80.0 / r["wall_s"]}
+    for suffix, arg in (("", stacked), ("_list", excs)):
+        for label, n_threads in (("parallel", threads), ("serial", 1)):
+            numba.set_num_threads(n_threads)
+            r = best_of(lambda: evaluate_batch(v, arg, "afsmc", g), repeat, clock=time.process_time)
+            res[label + suffix] = {**r, "threads": n_threads, "simulated_s_per_wall_s": 80.0 / r["wall_s"]}
+        res["speedup_vs_serial" + suffix] = res["serial" + suffix]["wall_s"] / res["parallel" + suffix]["wall_s"]
     numba.set_num_threads(threads)
-    res["speedup_vs_serial"] = res["serial"]["wall_s"] / res["parallel"]["wall_s"]
     return res
 
 

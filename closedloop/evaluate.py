@@ -225,15 +225,48 @@ class BatchCosts:
         return self.column(EV_COMFORT + comfort.COMFORT_KEYS.index(key))
 
 
-def stack_excitations(excitations: list[Excitation]) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+@dataclass(frozen=True)
+class ExcitationBatch:
+    """M excitations of one length and sub-step, stacked once into the (M, K, .) tables the kernel
+    reads. A tuner evaluates thousands of gain sets on the same roads: stacking them for every
+    call copied ~30 MB a run-second and was the serial part of each parallel call. `self[i]` is
+    run i as an Excitation whose tables are views of these (writing to one writes to the batch).
+    """
+
+    road_m: np.ndarray  # (M, K, 4)
+    road_rate_mps: np.ndarray  # (M, K, 4)
+    torque_nm: np.ndarray  # (M, K, 2)
+    dt_sub_s: float
+
+    def __len__(self) -> int:
+        return self.road_m.shape[0]
+
+    def __getitem__(self, i: int) -> Excitation:
+        return Excitation(self.dt_sub_s, self.road_m[i], self.road_rate_mps[i], self.torque_nm[i])
+
+    @property
+    def n_sub_steps(self) -> int:
+        return (self.road_m.shape[1] - 1) // 2
+
+    def runs(self) -> list[Excitation]:
+        return [self[i] for i in range(len(self))]
+
+
+def stack_excitations(excitations) -> ExcitationBatch:
+    """The batch of a list of Excitations (copied once); an ExcitationBatch is returned as it is."""
+    if isinstance(excitations, ExcitationBatch):
+        return excitations
+    excitations = list(excitations)
     if not excitations:
         raise ConfigError("need at least one excitation")
+    if not all(isinstance(e, Excitation) for e in excitations):
+        raise ConfigError("excitations must be plant.sim.Excitation objects or an ExcitationBatch")
     if len({e.road_m.shape for e in excitations}) != 1 or len({e.dt_sub_s for e in excitations}) != 1:
         raise ConfigError("all excitations of a batch must have the same length and sub-step")
-    road = np.ascontiguousarray(np.stack([e.road_m for e in excitations]))
-    rate = np.ascontiguousarray(np.stack([e.road_rate_mps for e in excitations]))
-    torque = np.ascontiguousarray(np.stack([e.torque_nm for e in excitations]))
-    return road, rate, torque, excitations[0].dt_sub_s
+    return ExcitationBatch(np.ascontiguousarray(np.stack([e.road_m for e in excitations])),
+                           np.ascontiguousarray(np.stack([e.road_rate_mps for e in excitations])),
+                           np.ascontiguousarray(np.stack([e.torque_nm for e in excitations])),
+                           excitations[0].dt_sub_s)
 
 
 def gains_batch(controller: str, gains) -> np.ndarray:
@@ -266,7 +299,7 @@ def vehicle_table(vehicle, n_excitations: int) -> np.ndarray:
 
 def evaluate_batch(
     vehicle,
-    excitations: list[Excitation],
+    excitations: list[Excitation] | ExcitationBatch,
     controller: str,
     gains,
     *,
@@ -281,6 +314,8 @@ def evaluate_batch(
     """Run every gain set on every excitation (closed loop, float controller) in parallel.
 
     `vehicle`: a VehicleParams, or a list with one per excitation (campaigns vary the car).
+    `excitations`: a list of Excitations, or an ExcitationBatch (`stack_excitations`) when the same
+    roads are evaluated many times (the tuner's RoadSet): a list is stacked at every call.
     `gains`: for the AFSMC / SMC laws GainSets or an (N, 4, 8) array (rows as GainSet.to_array());
     for skyhook / LQR an (N, P) array of law parameter vectors (or a list of them). With
     validate=False an array is not checked against the bounds (the tuner clips to them itself).
@@ -337,12 +372,13 @@ def evaluate_batch(
     ctrl0 = fl.ForceLoopController(fl.KIND_ZERO_FD, config=config, inner_gains=inner_gains)
     k0 = ctrl0.kernel_args()  # the inner gains validated, icfg and the trim's GL weights
     ig, icfg, gl_trim = k0[10], k0[11], k0[12]
-    road, rate, torque, dt_sub = stack_excitations(excitations)
+    batch = stack_excitations(excitations)
+    road, rate, torque, dt_sub = batch.road_m, batch.road_rate_mps, batch.torque_nm, batch.dt_sub_s
     p = vehicle_table(vehicle, road.shape[0])
     vehicles = [vehicle] * road.shape[0] if isinstance(vehicle, VehicleParams) else list(vehicle)
     static = np.ascontiguousarray(np.stack([metrics.static_tyre_loads_n(v) for v in vehicles]))
     n_sub = substeps_per_sample(dt_s, dt_sub)
-    n = excitations[0].n_sub_steps // n_sub
+    n = batch.n_sub_steps // n_sub
     gl_w = np.ascontiguousarray(np.stack([ref.gl_weight_table(row, config.memory_len, config.h_s) for row in g]))
     mode = ACT_NONE if not spec.actuated else (ACT_FORCE if actuator == "ideal" else ACT_HYDRAULIC)
     out = np.zeros((g.shape[0], road.shape[0], N_EV))

@@ -35,6 +35,7 @@ scipy.signal's bilinear, butter and sosfilt).
 
 from __future__ import annotations
 
+import functools
 import math
 from fractions import Fraction
 
@@ -339,7 +340,14 @@ N_COMFORT = len(COMFORT_KEYS)
 
 
 def accumulator_coefficients(fs_hz: float) -> np.ndarray:
-    """(N_FLT, N_SEC, 6) section table [b0, b1, b2, 1, a1, a2] of Wk, We and the command HP."""
+    """(N_FLT, N_SEC, 6) section table [b0, b1, b2, 1, a1, a2] of Wk, We and the command HP (a new array)."""
+    return _accumulator_coefficients(float(fs_hz)).copy()
+
+
+@functools.lru_cache(maxsize=8)
+def _accumulator_coefficients(fs_hz: float) -> np.ndarray:
+    # Kept per rate: the sections' exact bilinear maps take ~2 ms, and the batch evaluator asks
+    # for the same rate at every call (the tuner's thousands); callers get a copy.
     coef = np.zeros((N_FLT, N_SEC, 6))
     coef[:, :, 0] = 1.0  # pass-through padding
     coef[:, :, 3] = 1.0

@@ -227,3 +227,13 @@ def test_weighted_rms_equals_the_scipy_pipeline(name):
         x = np.random.default_rng(seed).normal(size=20000)
         want = metrics.rms(scipy.signal.sosfilt(_scipy_weighting_sos(name, FS), x))
         assert metrics.rms(comfort.weighted(x, name, FS)) == pytest.approx(want, rel=1e-11, abs=0.0)
+
+
+def test_kept_coefficients_are_a_copy_per_caller():
+    """The table is computed once per rate; a caller that writes into its copy changes no other."""
+    first = accumulator_coefficients(FS)
+    expected = first.copy()
+    first[:] = 0.0
+    again = accumulator_coefficients(FS)
+    assert np.array_equal(again, expected) and not np.shares_memory(again, first)
+    assert not np.array_equal(accumulator_coefficients(FS / 2), expected)  # kept per rate

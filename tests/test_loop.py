@@ -5,7 +5,7 @@ import pytest
 
 from firmware_model.gains import default_gains, paper_table_iv
 from firmware_model.reference import ReferenceController
-from closedloop.evaluate import EV_COST1, EV_DIVERGED, EV_TABLEV, evaluate_batch
+from closedloop.evaluate import EV_COST1, EV_DIVERGED, EV_TABLEV, ExcitationBatch, evaluate_batch, stack_excitations
 from closedloop.loop import run_closed_loop
 from closedloop.registry import make_controller
 from closedloop.stepper import run_stepwise
@@ -106,6 +106,35 @@ def test_batch_evaluator_matches_ride_metrics(exc):
     quant = evaluate_batch(VEHICLE, [exc], "afsmc", gains[:1], can_quantization=True)
     res_q = run_closed_loop(VEHICLE, exc, "afsmc", gains=gains[0], can_quantization=True)
     assert quant.table[0, 0, EV_COST1] == pytest.approx(metrics.ride_metrics(res_q, VEHICLE)["cost1"], rel=1e-12)
+
+
+def test_a_stacked_batch_runs_as_its_list(exc):
+    other = make_excitation("iso8608:B", None, duration_s=2.0, speed_mps=15.0, seed=8, vehicle=VEHICLE)
+    batch = stack_excitations([exc, other])
+    assert isinstance(batch, ExcitationBatch) and len(batch) == 2 and stack_excitations(batch) is batch
+    for i, e in enumerate((exc, other)):
+        assert np.array_equal(batch[i].road_m, e.road_m) and np.array_equal(batch[i].torque_nm, e.torque_nm)
+        assert batch[i].n_sub_steps == e.n_sub_steps
+    gains = [default_gains("afsmc")]
+    from_list = evaluate_batch(VEHICLE, [exc, other], "afsmc", gains).table
+    assert np.array_equal(evaluate_batch(VEHICLE, batch, "afsmc", gains).table, from_list)
+    res = run_closed_loop(VEHICLE, other, "afsmc", gains=gains[0])  # the recorded loop, run on its own
+    assert from_list[0, 1, EV_COST1] == pytest.approx(metrics.ride_metrics(res, VEHICLE)["cost1"], rel=1e-12)
+    # A run is a view of the batch: a road edited through it is the road the batch runs.
+    runs = batch.runs()
+    assert np.shares_memory(runs[1].road_m, batch.road_m)
+    runs[1].road_m[1000:, 0] = np.nan
+    assert list(evaluate_batch(VEHICLE, batch, "afsmc", gains).table[0, :, EV_DIVERGED]) == [0.0, 1.0]
+
+
+def test_stacking_rejects_mixed_or_empty_excitations(exc):
+    short = make_excitation("iso8608:C", None, duration_s=1.0, speed_mps=20.0, seed=3, vehicle=VEHICLE)
+    with pytest.raises(ConfigError, match="same length"):
+        stack_excitations([exc, short])
+    with pytest.raises(ConfigError, match="at least one"):
+        stack_excitations([])
+    with pytest.raises(ConfigError, match="Excitation"):
+        stack_excitations([exc, exc.road_m])
 
 
 def test_batch_evaluator_rejects_bad_input(exc):

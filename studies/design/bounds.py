@@ -37,7 +37,7 @@ OBJ = get_protocol("comfort").report_objective
 
 
 def _scores(rs: RoadSet, controller: str, gains, **kw):
-    tab = evaluate_batch(rs.vehicle, rs.excitations, controller, gains, actuator="ideal", **kw).table
+    tab = evaluate_batch(rs.vehicle, rs.batch, controller, gains, actuator="ideal", **kw).table
     return tab, road_scores(tab, rs.passive, OBJ)
 
 

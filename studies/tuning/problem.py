@@ -44,6 +44,7 @@ from closedloop.evaluate import (
     EV_SAT_FRAC,
     EV_TRAVEL_MAX,
     evaluate_batch,
+    stack_excitations,
 )
 from afsmc_common import ConfigError
 from plant.params import VehicleParams
@@ -256,8 +257,10 @@ class RoadSet:
         self.cases = cases
         self.vehicle = vehicle
         self.config = config
-        self.excitations = [c.excitation(vehicle) for c in cases]
-        self.passive = evaluate_batch(vehicle, self.excitations, "passive", np.zeros((1, 4, N_GAINS)), config=config).table[0]
+        # Stacked once: every evaluation reads the same tables (the runs are views of them).
+        self.batch = stack_excitations([c.excitation(vehicle) for c in cases])
+        self.excitations = self.batch.runs()
+        self.passive = evaluate_batch(vehicle, self.batch, "passive", np.zeros((1, 4, N_GAINS)), config=config).table[0]
         if not np.all(np.isfinite(self.passive)) or np.any(self.passive[:, [EV_COST1, EV_COST2]] <= 0.0):
             raise ConfigError("passive run on a road of the set is not finite/positive; cannot normalise")
 
@@ -268,7 +271,7 @@ class RoadSet:
         kw = {"actuator": actuator} if registry.get(controller).family == registry.FAMILY_FORCE else {}
         lw = None if law is None else np.atleast_2d(np.asarray(law, dtype=np.float64))
         if inner_gains is None:
-            table = evaluate_batch(self.vehicle, self.excitations, controller, gains, config=self.config,
+            table = evaluate_batch(self.vehicle, self.batch, controller, gains, config=self.config,
                                    validate=validate, law=lw, **kw).table
         else:
             inner = np.asarray(inner_gains, dtype=np.float64)
@@ -277,7 +280,7 @@ class RoadSet:
             uniq, inv = np.unique(inner.reshape(inner.shape[0], -1), axis=0, return_inverse=True)
             for u in range(uniq.shape[0]):
                 rows = np.flatnonzero(inv.reshape(-1) == u)
-                table[rows] = evaluate_batch(self.vehicle, self.excitations, controller, np.ascontiguousarray(g[rows]),
+                table[rows] = evaluate_batch(self.vehicle, self.batch, controller, np.ascontiguousarray(g[rows]),
                                              config=self.config, validate=validate, inner_gains=inner[rows[0]],
                                              law=None if lw is None else lw[rows if lw.shape[0] > 1 else [0]],
                                              **kw).table  # fmt: skip
