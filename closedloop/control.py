@@ -18,9 +18,6 @@ from numba.extending import overload
 
 from firmware_model import force_loop as fl
 from firmware_model import reference as ref
-from firmware_model.fixed.controller import fixed_sample
-from firmware_model.fixed.force_loop import fixed_force_sample
-from firmware_model.fixed import step_gen
 
 from . import registry
 from .registry import FAMILY_FIXED, FAMILY_FLOAT, FAMILY_FORCE, FAMILY_FORCE_FIXED, FAMILY_HELD
@@ -99,38 +96,6 @@ def controller_step(ctrl, io, diag):
 def float_step(ctrl, io, diag):
     f = ctrl.flt
     ref.step_kernel(f.kind, io.sensors, f.gains, f.cfg, f.gl_w, f.state, f.hist, f.pos, io.u, diag)
-
-
-@njit(cache=True, inline="always")
-def fixed_step(ctrl, io, diag):
-    q = ctrl.fix
-    fixed_sample(io.sensors, q.in_lsb, q.in_max, q.sin, q.fc, q.kc, q.pc, q.gauss, q.seed, q.w_int, q.w_der, q.state,
-                 q.hist, q.pos, q.internals, q.status, q.u_raw, io.u, diag)
-
-
-@njit(cache=True, inline="always")
-def fixed_gen_step(ctrl, io, diag):
-    q = ctrl.fix
-    step_gen.fixed_sample(io.sensors, q.in_lsb, q.in_max, q.sin, q.fc, q.kc, q.pc, q.gauss, q.seed, q.w_int,
-                          q.w_der, q.state, q.hist, q.pos, q.internals, q.status, q.u_raw, io.u, diag)
-
-
-@njit(cache=True, inline="always")
-def force_fixed_step(ctrl, io, diag):
-    q = ctrl.fix
-    r = q.inner
-    fixed_force_sample(io.full, r.in_lsb, r.in_max, r.sfull, q.fc, q.kc, q.pc, q.gauss, q.seed, q.state, q.internals,
-                       r.ffc, r.fkc, r.fpc, r.tw_int, r.tw_der, r.fstate, r.thist, r.tpos, r.fint, q.status, q.u_raw,
-                       io.u, diag)
-
-
-@njit(cache=True, inline="always")
-def force_fixed_gen_step(ctrl, io, diag):
-    q = ctrl.fix
-    r = q.inner
-    step_gen.fixed_force_sample(io.full, r.in_lsb, r.in_max, r.sfull, q.fc, q.kc, q.pc, q.gauss, q.seed, q.state,
-                                q.internals, r.ffc, r.fkc, r.fpc, r.tw_int, r.tw_der, r.fstate, r.thist, r.tpos,
-                                r.fint, q.status, q.u_raw, io.u, diag)
 
 
 @njit(cache=True, inline="always")
@@ -215,23 +180,41 @@ def float_or_force_reset(ctrl):
         float_reset(ctrl)
 
 
-#: Each Controller class's compiled (step, power-on reset).
+#: Each Controller class's compiled (step, power-on reset). The fixed-point steps are in
+#: closedloop.control_fixed, imported when a loop for one of their classes is compiled (a float or
+#: passive run, whose loops load from the cache, then never imports the fixed-point model: ~0.1 s
+#: of a short `afsmc simulate`).
 KERNELS_OF_CLASS = {
     ControllerHeld: (held_step, held_reset),
     ControllerFloat: (float_step, float_reset),
-    ControllerFixed: (fixed_step, fixed_reset),
-    ControllerFixedGen: (fixed_gen_step, fixed_reset),
-    ControllerForceFixed: (force_fixed_step, force_fixed_reset),
-    ControllerForceFixedGen: (force_fixed_gen_step, force_fixed_reset),
     ControllerForce: (force_step, force_reset),
     ControllerFloatOrForce: (float_or_force_step, float_or_force_reset),
 }
+#: The fixed-point classes: (name of their step in closedloop.control_fixed, power-on reset).
+FIXED_KERNELS_OF_CLASS = {
+    ControllerFixed: ("fixed_step", fixed_reset),
+    ControllerFixedGen: ("fixed_gen_step", fixed_reset),
+    ControllerForceFixed: ("force_fixed_step", force_fixed_reset),
+    ControllerForceFixedGen: ("force_fixed_gen_step", force_fixed_reset),
+}
+
+
+def kernels_of_class(cls):
+    """(step, reset) compiled for a Controller class; None for any other class."""
+    if cls in KERNELS_OF_CLASS:
+        return KERNELS_OF_CLASS[cls]
+    if cls in FIXED_KERNELS_OF_CLASS:
+        from . import control_fixed
+
+        name, reset = FIXED_KERNELS_OF_CLASS[cls]
+        return getattr(control_fixed, name), reset
+    return None
 
 
 def _kernel_of(ctrl, which: int):
     """The Python source of ctrl's class's kernel (numba compiles it as the overload below; its
     own calls are inlined into it). None: not a Controller subclass (numba's no-match error)."""
-    kernels = KERNELS_OF_CLASS.get(getattr(ctrl, "instance_class", None))
+    kernels = kernels_of_class(getattr(ctrl, "instance_class", None))
     return None if kernels is None else kernels[which].py_func
 
 

@@ -22,7 +22,7 @@ rows).
 `Controller` has one subclass per family (and per fixed-point step: generated or generic), and
 numba types a named tuple by its class: a loop compiles one specialisation per class it is called
 with, holding that family's controller only (`controller_step` picks the family's kernel at
-compile time from `KERNELS_OF_CLASS`); the fields of the other families are None. A passive run
+compile time through `kernels_of_class`); the fields of the other families are None. A passive run
 or the HIL's stepwise plant (ControllerHeld) compiles no controller at all, a float run no
 fixed-point step; the tuner's batch kernel takes ControllerFloatOrForce, whose two families it
 selects per run. (Before, one class held every family behind run-time branches: every first run
@@ -58,10 +58,10 @@ from plant.sensors import N_ACT_SENSORS, N_SENSORS, S_F, read_actuator_sensors, 
 from .control import (  # noqa: F401
     KERNELS_OF_CLASS, Controller, ControllerFixed, ControllerFixedGen, ControllerFloat, ControllerFloatOrForce,
     ControllerForce, ControllerForceFixed, ControllerForceFixedGen, ControllerHeld, FixedCtrl, FixedInner, FloatCtrl,
-    ForceCtrl, Io, controller_step, family_step, fixed_controller, fixed_force_controller, fixed_gen_step,
-    fixed_reset, fixed_step, float_controller, float_or_force_reset, float_or_force_step, float_reset, float_step,
-    force_controller, force_fixed_gen_step, force_fixed_reset, force_fixed_step, force_reset, force_step,
-    held_controller, held_reset, held_step, reset_controller)
+    ForceCtrl, Io, controller_step, family_step, fixed_controller, fixed_force_controller, fixed_reset,
+    float_controller, float_or_force_reset, float_or_force_step, float_reset, float_step, force_controller,
+    force_fixed_reset, force_reset, force_step, held_controller, held_reset, held_step, kernels_of_class,
+    reset_controller)
 
 #: Columns of the full sensor row the inner force loop reads: the corner sensors, then PL, xv.
 N_FULL = N_SENSORS + N_ACT_SENSORS

@@ -171,7 +171,7 @@ def test_each_controller_compiles_as_its_own_family(name):
     assert set(EXPECTED_CLASS) == set(registry.CONTROLLERS)  # a new controller gets a row here
     spec = registry.get(name)
     c = controller_struct(registry.make_controller(name), spec)
-    assert type(c).__name__ == EXPECTED_CLASS[name] and type(c) in step.KERNELS_OF_CLASS
+    assert type(c).__name__ == EXPECTED_CLASS[name] and step.kernels_of_class(type(c)) is not None
     used = {"ControllerFloat": "flt", "ControllerForce": "frc"}.get(type(c).__name__, "fix")
     assert all((getattr(c, f) is None) == (f != used) for f in ("flt", "fix", "frc")), c._fields
     assert c.family == spec.family

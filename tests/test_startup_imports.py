@@ -28,6 +28,18 @@ def test_an_offline_run_loads_neither_scipy_linalg_nor_the_can_stack():
     assert _child(code) == "0 - True"
 
 
+def test_a_float_run_does_not_import_the_fixed_point_model_but_a_fixed_run_does():
+    """The fixed-point steps are compiled (or loaded) only for a fixed-point class's loop
+    (closedloop.control.kernels_of_class); their modules take ~0.1 s to import."""
+    code = ("import sys; from afsmc_cli.main import main; "
+            "rc = [main(['simulate', '--road', 'zero', '--duration', '0.05', '--json', '--controller', c]) "
+            "for c in ('passive', 'afsmc-eq')]; "
+            "print(rc, any(m.startswith('firmware_model.fixed') or m == 'closedloop.control_fixed' for m in sys.modules))")
+    assert _child(code) == "[0, 0] False"
+    code_fixed = code.replace("('passive', 'afsmc-eq')", "('afsmc-eq-fixed',)")
+    assert _child(code_fixed) == "[0] True"
+
+
 def test_the_deferred_probe_leaves_numba_knowing_blas_and_its_own_check():
     code = (
         "import numpy as np; import plant; from numba import njit\n"
