@@ -6,6 +6,7 @@ returns an exit code; user mistakes raise ConfigError (printed as one line, exit
 
 from __future__ import annotations
 
+import functools
 import os
 import signal
 import subprocess
@@ -289,8 +290,16 @@ def start_offline_warm_up(runs) -> subprocess.Popen | None:
 def run_demo(a) -> int:
     """Passive, the float reference, the fixed-point firmware, afsmc-eq and its fixed-point
     firmware afsmc-eq-fixed, each a HIL session on one road; then afsmc-eq's ideal-actuator bound,
-    afsmc-force, skyhook and lqr offline on the same road; the comfort table and figures."""
-    warm = start_offline_warm_up([(name, act, False) for _, name, act in DEMO_OFFLINE] + [("passive", "hydraulic", True)])
+    afsmc-force, skyhook and lqr offline on the same road; the comfort table and figures.
+
+    Sessions one at a time (real time, an external bus): the offline runs follow them, their
+    kernels loaded meanwhile by a second process (`start_offline_warm_up`). Two at a time (lockstep
+    on the in-process bus, `run_demo_jobs`): the offline runs are one more job of the same two
+    processes, so no process loads kernels that another one then loads again."""
+    warm = None
+    if _demo_workers(a) < 2:
+        warm = start_offline_warm_up([(name, act, False) for _, name, act in DEMO_OFFLINE]
+                                     + [("passive", "hydraulic", True)])
     try:
         return _run_demo(a, warm)
     finally:
@@ -310,46 +319,127 @@ def _demo_workers(a) -> int:
     return max(1, min(2, os.cpu_count() or 1))
 
 
-def run_demo_sessions(cfgs: dict, a) -> dict:
-    """The demo's HIL sessions, {name: SessionResult} in cfgs' order. On two processes where
-    `_demo_workers` allows (forked: each child runs whole sessions and returns their results);
-    each session's folder is transactional on its own, as in `afsmc hil session`."""
-    from hil.session import run_session
+def _demo_excitation(cfg):
+    from plant.sim import make_excitation
 
+    return make_excitation(cfg.road, cfg.torque, duration_s=cfg.duration_s, speed_mps=cfg.speed_mps, seed=cfg.seed,
+                           vehicle=cfg.vehicle)
+
+
+def lockstep_check(r) -> str:
+    """The line saying whether lockstep session `r` (a SessionResult) equals the offline loop with
+    CAN quantisation on its road, with the gains its ECU ran."""
+    import numpy as np
+
+    from closedloop.loop import run_closed_loop
+    from closedloop.registry import resolve_gains
+
+    cfg = r.config
+    name = cfg.controller
+    gains = None if name == "passive" else resolve_gains(name, r.out_dir / "gains.json")  # what the ECU ran
+    off = run_closed_loop(cfg.vehicle, _demo_excitation(cfg), name, gains=gains, can_quantization=True)
+    same = np.array_equal(off.x, r.result.x) and np.array_equal(off.u, r.result.u)
+    return (f"HIL {name} vs offline loop with CAN quantisation: "
+            + ("bit-identical" if same else f"DIFFERENT (max |du| {np.abs(off.u - r.result.u).max():.3g} V)"))
+
+
+def demo_session(cfg):
+    """One demo session: (SessionResult, its lockstep_check line (None in real time), its
+    plant.comfort metrics)."""
+    from hil.session import run_session
+    from plant.comfort import comfort_metrics
+
+    r = run_session(cfg)
+    return r, (lockstep_check(r) if cfg.mode == "lockstep" else None), comfort_metrics(r.result, cfg.vehicle)
+
+
+def demo_offline(cfg) -> dict:
+    """The demo's offline runs (DEMO_OFFLINE) on cfg's road: {label: (LoopResult, its
+    plant.comfort metrics)}."""
+    from closedloop.loop import run_closed_loop
+    from plant.comfort import comfort_metrics
+
+    exc = _demo_excitation(cfg)
+    runs = {label: run_closed_loop(cfg.vehicle, exc, name, actuator=actuator) for label, name, actuator in DEMO_OFFLINE}
+    return {label: (res, comfort_metrics(res, cfg.vehicle)) for label, res in runs.items()}
+
+
+def run_demo_jobs(cfgs: dict, a, offline: bool = True, warm=None):
+    """The demo's HIL sessions and offline runs: ({name: demo_session(cfg)} in cfgs' order,
+    demo_offline(...) or None). On two processes where
+    `_demo_workers` allows (forked: they inherit the loaded modules and kernels): the offline
+    runs first (on an empty numba cache their compile then overlaps the first session's), then
+    the sessions, each checked against the offline loop in the process that ran it. Each
+    session's folder is transactional on its own, as in `afsmc hil session`. One at a time
+    otherwise, the offline runs last (after `warm`, the warm-up process, if any, is done)."""
+    first = next(iter(cfgs.values()))
     workers = min(_demo_workers(a), len(cfgs))
+    off_labels = ", ".join(label for label, _, _ in DEMO_OFFLINE)
     if workers < 2:
         results = {}
         for name, cfg in cfgs.items():
             print(f"HIL session {name} ({a.mode}, {a.road}, {a.duration:g} s) ...", flush=True)
-            results[name] = run_session(cfg)
-        return results
+            results[name] = demo_session(cfg)
+        runs = None
+        if offline:
+            if warm is not None:
+                warm.wait()  # its kernels are in the cache now (or it failed, and the loop compiles here)
+            print(f"offline (the fused loop, no frames): {off_labels} ...", flush=True)
+            runs = demo_offline(first)
+        return results, runs
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
     print(f"HIL sessions {', '.join(cfgs)} ({a.mode}, {a.road}, {a.duration:g} s; {workers} at a time) ...",
           flush=True)
-    # fork: the children inherit the loaded modules and kernels (no second start-up)
+    if offline:
+        print(f"offline (the fused loop, no frames), beside them: {off_labels} ...", flush=True)
     with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork")) as pool:
-        futures = {name: pool.submit(run_session, cfg) for name, cfg in cfgs.items()}
+        off_future = pool.submit(demo_offline, first) if offline else None
+        futures = {name: pool.submit(demo_session, cfg) for name, cfg in cfgs.items()}
         try:
-            return {name: f.result() for name, f in futures.items()}
+            _preload_report_modules()  # this process waits meanwhile
+            results = {name: f.result() for name, f in futures.items()}
+            return results, (off_future.result() if off_future is not None else None)
         except BaseException:
-            for f in futures.values():
-                f.cancel()
+            for f in [*futures.values(), off_future]:
+                if f is not None:
+                    f.cancel()
             raise
+
+
+def _preload_report_modules() -> None:
+    """What the demo's table and figures import (matplotlib, scipy.signal for the spectra),
+    while this process would otherwise only wait for its workers."""
+    import scipy.signal  # noqa: F401  (plant.plots imports it where it draws the spectra)
+
+    import plant.plots  # noqa: F401
+
+
+def _in_forked_child(fn, *args) -> "multiprocessing.Process":
+    """fn(*args) in a forked child (it inherits this process's modules and data); join it with
+    `_join_child`."""
+    import multiprocessing
+
+    proc = multiprocessing.get_context("fork").Process(target=fn, args=args)
+    proc.start()
+    return proc
+
+
+def _join_child(proc, what: str) -> None:
+    proc.join()
+    if proc.exitcode != 0:
+        raise RuntimeError(f"afsmc demo: {what} failed in its process (exit code {proc.exitcode})")
 
 
 def _run_demo(a, warm) -> int:
     import numpy as np
 
     from afsmc_cli.main import print_ratio_table
-    from closedloop.loop import run_closed_loop
     from hil.nodes import fixed_model_error
     from hil.session import SessionConfig
     from plant import metrics
-    from plant.comfort import comfort_metrics
     from plant.plots import plot_ride, plot_run
-    from plant.sim import make_excitation
 
     check_scenario(a)
     vehicle = load_vehicle_arg(a.vehicle)
@@ -370,33 +460,19 @@ def _run_demo(a, warm) -> int:
     cfgs = {name: SessionConfig(controller=name, mode=a.mode, bus=a.bus, road=a.road, speed_mps=a.speed,
                                 duration_s=a.duration, seed=a.seed, torque=a.torque, vehicle=vehicle,
                                 out_dir=out / name, force=a.force) for name in runs}
-    results = run_demo_sessions(cfgs, a)
-    exc = make_excitation(a.road, a.torque, duration_s=a.duration, speed_mps=a.speed, seed=a.seed, vehicle=vehicle)
-    if warm is not None:
-        warm.wait()  # its kernels are in the cache now (or it failed, and the loop compiles here)
-    offline = {}
-    print(f"offline (the fused loop, no frames): {', '.join(label for label, _, _ in DEMO_OFFLINE)} ...", flush=True)
-    for label, name, actuator in DEMO_OFFLINE:
-        offline[label] = run_closed_loop(vehicle, exc, name, actuator=actuator)
+    jobs, off_jobs = run_demo_jobs(cfgs, a, warm=warm)
+    results = {name: r for name, (r, _, _) in jobs.items()}
+    offline = {label: res for label, (res, _) in off_jobs.items()}
     s0 = results["passive"].summary
     print(f"transport {s0['transport']} (ECU: {s0['ecu']}), {s0['samples']} samples per run")
-    table = {("passive" if n == "passive" else f"{n} (HIL)"): {**r.summary["metrics"], **comfort_metrics(r.result, vehicle)}
-             for n, r in results.items()}
-    for label, res in offline.items():
-        table[label] = {**metrics.ride_metrics(res, vehicle), **comfort_metrics(res, vehicle)}
+    table = {("passive" if n == "passive" else f"{n} (HIL)"): {**r.summary["metrics"], **comfort}
+             for n, (r, _, comfort) in jobs.items()}
+    for label, (res, comfort) in off_jobs.items():
+        table[label] = {**metrics.ride_metrics(res, vehicle), **comfort}
     print_ratio_table(table, f"HIL demo: {a.road}, {a.speed:g} m/s, {a.duration:g} s, {a.mode}: passive's values, "
                              f"the others as ratios vs passive (< 1: better than passive)",
                       note="'= v': the value itself where passive is 0. Command of the ideal actuator: its force (N).")
-    lines = []
-    if a.mode == "lockstep":
-        from closedloop.registry import resolve_gains
-
-        for name, r in results.items():
-            gains = None if name == "passive" else resolve_gains(name, r.out_dir / "gains.json")  # what the ECU ran
-            off = run_closed_loop(vehicle, exc, name, gains=gains, can_quantization=True)
-            same = np.array_equal(off.x, r.result.x) and np.array_equal(off.u, r.result.u)
-            lines.append(f"HIL {name} vs offline loop with CAN quantisation: "
-                         + ("bit-identical" if same else f"DIFFERENT (max |du| {np.abs(off.u - r.result.u).max():.3g} V)"))
+    lines = [line for _, line, _ in jobs.values() if line is not None]  # lockstep: each session vs the offline loop
     for fixed, flt, what in ((firmware, "afsmc", "fixed vs float"),
                              (force_firmware, DEMO_HIL_FORCE, "fixed vs float, inner force loop")):
         fw = results.get(fixed) if fixed else None
@@ -426,13 +502,19 @@ def _run_demo(a, warm) -> int:
                  (f"{DEMO_HIL_FORCE} (HIL)", results[DEMO_HIL_FORCE].result)]
     ride_runs += list(offline.items())
     bound = tuple(label for label, _, act in DEMO_OFFLINE if act == "ideal")
-    ride_png = plot_ride(ride_runs, vehicle, out / DEMO_RIDE_PNG, bound_labels=bound,
-                         title=f"Demo: {a.road} at {a.speed:g} m/s, {a.duration:g} s: what the occupants feel "
-                               f"(ISO 2631-1 weighted spectra) and what it costs")
     plot = out / DEMO_OVERLAY_PNG
     overlays = {f"{n} (HIL)": r.result for n, r in results.items() if n != "passive"}
-    plot_run(results["passive"].result, plot, title=f"HIL demo: {a.road} at {a.speed:g} m/s: displacements "
-             f"(accelerations, which the occupants feel: {DEMO_RIDE_PNG})", overlays=overlays, label="passive")
+    # The two figures are independent: the overlay in a forked child while this process draws the
+    # spectra (each is one core's matplotlib and Welch work).
+    child = _in_forked_child(functools.partial(plot_run, label="passive"), results["passive"].result, plot,
+                             f"HIL demo: {a.road} at {a.speed:g} m/s: displacements "
+                             f"(accelerations, which the occupants feel: {DEMO_RIDE_PNG})", overlays)
+    try:
+        ride_png = plot_ride(ride_runs, vehicle, out / DEMO_RIDE_PNG, bound_labels=bound,
+                             title=f"Demo: {a.road} at {a.speed:g} m/s, {a.duration:g} s: what the occupants feel "
+                                   f"(ISO 2631-1 weighted spectra) and what it costs")
+    finally:
+        _join_child(child, DEMO_OVERLAY_PNG)
     summary = {"runs": {n: r.summary for n, r in results.items()}, "checks": lines, "plot": str(plot),
                "ride_plot": str(ride_png), "table": table,
                "offline": {label: {"controller": name, "actuator": act, "metrics": table[label]}

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from afsmc_common import SAMPLE_PERIOD_S, ConfigError, check_sample_period
+from afsmc_common.jit import compiled_entry_point
 from firmware_model import reference as ref
 from plant import model
 from plant.params import VehicleParams
@@ -42,6 +43,9 @@ class PlantStepper:
         self._rec = step.new_record(self.n_samples)
         self.k = 0
         self._smodel = step.EXACT_SENSORS
+        # step.sample_step per plant variant (bypass False / True): the dispatcher at the first
+        # call, then its compiled entry point (afsmc_common.jit: no per-call typing, ~9 us a sample)
+        self._calls = {False: step.sample_step, True: step.sample_step}
         step.sense(0, self._plant, self._quant, self._smodel, self._io)
 
     @property
@@ -73,8 +77,11 @@ class PlantStepper:
             self._io.u[:] = 0.0
         k = self.k
         plant = self._plant_bypass if bypass else self._plant
-        status = step.sample_step(k, k, self._ctrl, plant, self._exo, self._quant, self._smodel, self._io,
-                                  self._rec)
+        call = self._calls[bypass]
+        status = call(k, k, self._ctrl, plant, self._exo, self._quant, self._smodel, self._io, self._rec)
+        if call is step.sample_step:  # the first call: compiled or loaded; the next ones skip the typing
+            self._calls[bypass] = compiled_entry_point(
+                step.sample_step, (k, k, self._ctrl, plant, self._exo, self._quant, self._smodel, self._io, self._rec))
         if status != 0:
             raise_diverged(status, k, self._plant.x, self.dt_s)
         self.k += 1

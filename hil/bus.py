@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import ipaddress
 import os
+import queue
 import re
 import shutil
 import subprocess
@@ -132,12 +133,64 @@ def check_udp_stays_local(spec: BusSpec) -> None:
         )
 
 
+#: The python-can interface name of `InProcessBus` (the package's "can.interface" entry point,
+#: pyproject.toml; `open_bus` also registers it at run time, below).
+IN_PROCESS_INTERFACE = "afsmc_virtual"
+
+
+class InProcessBus(VirtualBus):
+    """python-can's virtual bus (`can.interfaces.virtual.VirtualBus`: the same channels, queues
+    and semantics; a VirtualBus on the same channel name in this process shares the traffic)
+    with a cheaper copy per receiver. VirtualBus.send hands each receiver `copy.deepcopy(msg)`,
+    27 us a frame on this machine (deepcopy's memo and dispatch around Message.__deepcopy__), a
+    tenth of a lockstep sample; here each receiver gets a new Message with its own bytearray of
+    the data, which is what the deep copy amounts to for a Message (its fields are numbers,
+    booleans and the data; the channel is overwritten with this bus's, as VirtualBus does). ~4 us.
+
+    `send` is VirtualBus.send with that copy; everything else is inherited."""
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._check_if_open()
+        timestamp = msg.timestamp if self.preserve_timestamps else time.time()
+        all_sent = True
+        own = self.queue
+        for bus_queue in self.channel:
+            if bus_queue is own and not self.receive_own_messages:
+                continue
+            copy = can.Message(timestamp=timestamp, arbitration_id=msg.arbitration_id,
+                               is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+                               is_error_frame=msg.is_error_frame, channel=self.channel_id, dlc=msg.dlc,
+                               data=bytearray(msg.data), is_fd=msg.is_fd, is_rx=bus_queue is not own,
+                               bitrate_switch=msg.bitrate_switch, error_state_indicator=msg.error_state_indicator)
+            try:
+                bus_queue.put(copy, block=True, timeout=timeout)
+            except queue.Full:
+                all_sent = False
+        if not all_sent:
+            raise can.CanOperationError("Could not send message to one or more recipients")
+
+
+def register_in_process_interface() -> None:
+    """`can.Bus(interface="afsmc_virtual")` in this process, as the installed entry point does
+    for a fresh interpreter (python-can reads entry points once, at its import)."""
+    import can.interfaces
+    import can.util
+
+    if IN_PROCESS_INTERFACE not in can.interfaces.BACKENDS:
+        can.interfaces.BACKENDS[IN_PROCESS_INTERFACE] = (__name__, InProcessBus.__name__)
+        valid = frozenset(can.interfaces.BACKENDS)
+        can.interfaces.VALID_INTERFACES = valid
+        can.util.VALID_INTERFACES = valid  # what can.Bus checks the name against
+
+
 def open_bus(spec: BusSpec | str) -> can.BusABC:
-    """A python-can bus for `spec`, CAN FD; one-line ConfigError when it cannot be opened."""
+    """A python-can bus for `spec`, CAN FD; one-line ConfigError when it cannot be opened.
+    `virtual`: `InProcessBus`, python-can's virtual bus with a cheaper per-receiver copy."""
     spec = parse_bus_spec(spec)
     try:
         if spec.interface == "virtual":
-            return can.Bus(interface="virtual", channel=spec.channel, receive_own_messages=False,
+            register_in_process_interface()
+            return can.Bus(interface=IN_PROCESS_INTERFACE, channel=spec.channel, receive_own_messages=False,
                            protocol=can.CanProtocol.CAN_FD)
         if spec.interface == "udp_multicast":
             check_udp_stays_local(spec)
@@ -238,6 +291,131 @@ class FrameStore:
             yield self.message(i)
 
 
+# ------------------------------------------------------------------- writers from a store
+#
+# NodeLog's log thread writes the frames a node recorded (a FrameStore) to python-can's ASC, BLF
+# and candump writers. Through `on_message_received` that costs ~35 us a frame (a can.Message
+# built from the row, then each writer's generic path: ASC 19 us, candump 5, BLF 5), which at
+# 2-3 frames a sample was a third of a lockstep session's CPU. The writers below are python-can's
+# own classes (file headers, containers, `stop()` unchanged) with one more method, `write_row`:
+# what `on_message_received(store.message(i))` writes, byte for byte
+# (tests/test_hil_bus.py compares the files), taken from the store's arrays for the frames a
+# FrameStore holds (data or remote-less frames, no error frames, no channel: Link clears it).
+
+from can.io.blf import BRS as _BLF_BRS  # noqa: E402
+from can.io.blf import CAN_FD_MESSAGE as _BLF_CAN_FD_MESSAGE  # noqa: E402
+from can.io.blf import CAN_FD_MSG_STRUCT as _BLF_CAN_FD_MSG_STRUCT  # noqa: E402
+from can.io.blf import CAN_MESSAGE as _BLF_CAN_MESSAGE  # noqa: E402
+from can.io.blf import CAN_MSG_EXT as _BLF_CAN_MSG_EXT  # noqa: E402
+from can.io.blf import CAN_MSG_STRUCT as _BLF_CAN_MSG_STRUCT  # noqa: E402
+from can.io.blf import DIR as _BLF_DIR  # noqa: E402
+from can.io.blf import EDL as _BLF_EDL  # noqa: E402
+from can.io.canutils import CANFD_BRS as _CANUTILS_BRS  # noqa: E402
+from can.util import len2dlc as _len2dlc  # noqa: E402
+
+_F_RX, _F_FD, _F_BRS, _F_EXT = 1, 2, 4, 8  # FrameStore.flags bits
+
+
+@dataclasses.dataclass(frozen=True)
+class StoreRows:
+    """A FrameStore's frames as Python lists (what the writers read per frame: list indexing
+    instead of numpy scalars): time s, frame ID, flags, length, data bytes."""
+
+    t_s: list
+    frame_id: list
+    flags: list
+    dlc: list
+    data: list
+
+    @classmethod
+    def of(cls, st: FrameStore) -> StoreRows:
+        n = st.n
+        dlc = st.dlc[:n].tolist()
+        raw = st.data[:n].tobytes()
+        width = st.data.shape[1]
+        return cls(st.t_s[:n].tolist(), st.frame_id[:n].tolist(), st.flags[:n].tolist(), dlc,
+                   [raw[width * i: width * i + d] for i, d in enumerate(dlc)])
+
+
+class StoreASCWriter(can.ASCWriter):
+    """python-can's ASCWriter with `write_row(rows, i)` (see above): FORMAT_EVENT around
+    FORMAT_MESSAGE_FD / FORMAT_MESSAGE with this writer's channel, the fields that are the same
+    for every frame of one direction and bit-rate switch formatted once."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        ch = self.channel
+        # FORMAT_MESSAGE_FD's fields before the ID and after the data, per (rx, brs)
+        self._fd_head = {rx: f"CANFD {ch:>3} {'Rx' if rx else 'Tx':<4} " for rx in (0, 1)}
+        self._fd_mid = {brs: f"  {'':>32} {brs} 0 " for brs in (0, 1)}
+        self._fd_tail = {brs: f" {0:>8} {0:>4} {(1 << 12) | (brs << 13):>8X} {0:>8} {0:>8} {0:>8} {0:>8} {0:>8}"
+                         for brs in (0, 1)}
+
+    def write_row(self, rows: StoreRows, i: int) -> None:
+        f = rows.flags[i]
+        n = rows.dlc[i]
+        ts = rows.t_s[i]
+        data = rows.data[i].hex(" ").upper()
+        arb_id = f"{rows.frame_id[i]:X}x" if f & _F_EXT else f"{rows.frame_id[i]:X}"
+        if f & _F_FD:
+            brs = 1 if f & _F_BRS else 0
+            message = (f"{self._fd_head[f & _F_RX]}{arb_id:>8}{self._fd_mid[brs]}{_len2dlc(n):x} {n:>2} {data}"
+                       f"{self._fd_tail[brs]}")
+        else:
+            message = f"{self.channel}  {arb_id:<15} {'Rx' if f & _F_RX else 'Tx':<4} d {n:x} {data}"
+        if not self.header_written:  # the first frame: python-can's own path writes the header
+            self.log_event(message, ts)
+            return
+        if ts >= self.started:
+            ts -= self.started
+        self.file.write(f"{ts: 9.6f} {message}\n")
+
+
+class StoreBLFWriter(can.BLFWriter):
+    """python-can's BLFWriter with `write_row(rows, i)` (see above)."""
+
+    def write_row(self, rows: StoreRows, i: int) -> None:
+        f = rows.flags[i]
+        n = rows.dlc[i]
+        arb_id = rows.frame_id[i] | (_BLF_CAN_MSG_EXT if f & _F_EXT else 0)
+        flags = 0 if f & _F_RX else _BLF_DIR
+        if f & _F_FD:
+            data = _BLF_CAN_FD_MSG_STRUCT.pack(self.channel, flags, _len2dlc(n), arb_id, 0, 0,
+                                               _BLF_EDL | (_BLF_BRS if f & _F_BRS else 0), n, rows.data[i])
+            self._add_object(_BLF_CAN_FD_MESSAGE, data, rows.t_s[i])
+        else:
+            data = _BLF_CAN_MSG_STRUCT.pack(self.channel, flags, n, arb_id, rows.data[i])
+            self._add_object(_BLF_CAN_MESSAGE, data, rows.t_s[i])
+
+
+class StoreCanutilsLogWriter(can.CanutilsLogWriter):
+    """python-can's CanutilsLogWriter (candump -L) with `write_row(rows, i)` (see above)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        channel = self.channel
+        if isinstance(channel, int) or (isinstance(channel, str) and channel.isdigit()):
+            channel = f"can{channel}"
+        self._channel_text = channel
+
+    def write_row(self, rows: StoreRows, i: int) -> None:
+        ts = rows.t_s[i]
+        if self.last_timestamp is None:  # as python-can: set by the first frame only
+            self.last_timestamp = ts or 0.0
+        if ts < self.last_timestamp:
+            ts = self.last_timestamp
+        f = rows.flags[i]
+        fid = rows.frame_id[i]
+        ident = f"{fid:08X}" if f & _F_EXT else f"{fid:03X}"
+        fd = (f"#{_CANUTILS_BRS:X}" if f & _F_BRS else "#0") if f & _F_FD else ""
+        eol = " R" if f & _F_RX else " T"
+        self.file.write(f"({ts:f}) {self._channel_text} {ident}#{fd}{rows.data[i].hex().upper()}{eol}\n")
+
+
+#: NodeLog's writer per format (what can.Logger would open for the suffix, with `write_row`).
+STORE_WRITERS = {"asc": StoreASCWriter, "blf": StoreBLFWriter, "log": StoreCanutilsLogWriter}
+
+
 def flush_writer(w) -> None:
     """Hand everything a python-can writer holds to the kernel (what a SIGKILL of this process can
     no longer lose). BLFWriter keeps the objects of its current container in memory until 128 kB
@@ -326,7 +504,7 @@ class NodeLog:
         self._stop_flusher = threading.Event()
         self._wake = threading.Event()
         self._idle_until = 0.0
-        self._batch: FrameStore | None = None  # the log thread's frames being written, and the next one
+        self._batch: StoreRows | None = None  # the log thread's frames being written, and the next one
         self._batch_i = 0
         periodic = self.flush_period_s > 0
         self.store = FrameStore(capacity) if buffered or periodic else None
@@ -348,7 +526,7 @@ class NodeLog:
 
     def _open(self, fmt: str):
         kwargs = {"channel": self._channel_name} if fmt == "log" else {}
-        return can.Logger(self.paths[fmt], **kwargs)
+        return STORE_WRITERS[fmt](self.paths[fmt], **kwargs)
 
     def write(self, msg: can.Message) -> None:
         with self._lock:
@@ -408,21 +586,22 @@ class NodeLog:
         True when none is left."""
         writers = self._writers
         while True:
-            batch, i = self._batch, self._batch_i
-            if batch is None or i >= batch.n:
+            rows, i = self._batch, self._batch_i
+            if rows is None or i >= len(rows.t_s):
                 with self._lock:
                     batch = self.store.take()
-                self._batch, self._batch_i = batch, 0
-                if batch is None:
+                rows = None if batch is None else StoreRows.of(batch)
+                self._batch, self._batch_i = rows, 0
+                if rows is None:
                     return True
                 i = 0
-            while i < batch.n:
+            n = len(rows.t_s)
+            while i < n:
                 if until_perf_s is not None and time.perf_counter() >= until_perf_s:
                     self._batch_i = i
                     return False
-                msg = batch.message(i)
                 for w in writers:
-                    w.on_message_received(msg)
+                    w.write_row(rows, i)  # what w.on_message_received(batch.message(i)) writes
                 i += 1
             self._batch_i = i
 
@@ -484,6 +663,9 @@ class Link:
     Received frames are logged after the node's next send (or `flush()`), not inside `recv`:
     writing three formats costs ~30 us a frame, which belongs after the reply is on the wire,
     not between a sensor frame and the controller step."""
+
+    #: True once the peer node can send nothing more (hil.session's inline ECU after its session).
+    peer_finished = False
 
     def __init__(self, bus: can.BusABC, log: NodeLog | None = None, own_ids: Iterable[int] = ()):
         self.bus = bus

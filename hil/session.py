@@ -1,7 +1,9 @@
 """A HIL session: plant node + ECU node on one bus, a run, its logs, NPZ and summary.
 
-Placement of the ECU by transport: on python-can's in-process `virtual` bus the ECU runs in a
-thread of this process; on `udp` multicast and `socketcan` it runs as a separate process
+Placement of the ECU by transport: on the in-process `virtual` bus (hil.bus.InProcessBus) a
+lockstep session runs the ECU inline, driven from the plant's thread by the frames queued for it
+(`InlineEcu`: the nodes hand frames over through the bus without a thread switch), a real-time
+one in a thread of this process; on `udp` multicast and `socketcan` it runs as a separate process
 (`python -m hil.nodes.ecu_node`), so it shares nothing with the plant but the bus. `external`
 runs the plant and host only, against an ECU already on the bus (a board, or `afsmc hil ecu`).
 
@@ -54,10 +56,10 @@ from .nodes import (
     RealtimeThread,
     check_cpu,
 )
-from .nodes.ecu_node import EcuNode
+from .nodes.ecu_node import EcuKilled, EcuNode
 from .nodes.plant_node import PlantNode
 
-ECU_PLACEMENTS = ("auto", "thread", "process", "external")
+ECU_PLACEMENTS = ("auto", "inline", "thread", "process", "external")
 
 
 @dataclasses.dataclass
@@ -228,8 +230,128 @@ class _ProcessEcu:
             self._out.close()
 
 
+class _InlineLink(Link):
+    """The plant's Link when the ECU runs inline (`InlineEcu`): before each read the ECU handles
+    every frame queued for it on its own bus (its answers go onto the bus, into this node's
+    queue). A read then waits as before (a lockstep miss still waits out its timeout), except once
+    the ECU has ended: it sends nothing more, so the read does not wait."""
+
+    def __init__(self, bus, log=None, own_ids=()):
+        super().__init__(bus, log, own_ids)
+        self.peer: InlineEcu | None = None
+
+    @property
+    def peer_finished(self) -> bool:
+        return self.peer is not None and self.peer.done
+
+    def recv(self, timeout):
+        peer = self.peer
+        if peer is not None:
+            peer.pump()
+            if peer.done:
+                timeout = 0.0
+        return super().recv(timeout)
+
+
+class InlineEcu:
+    """The ECU node driven from the plant's thread: a lockstep session on an in-process bus.
+
+    The node is the same EcuNode on its own Link and bus (it sees only the CAN frames its bus
+    delivers, as in a thread or a process); only who runs it differs. `EcuNode.serve_steps` is a
+    generator that asks for its next frame; `pump()`, which the plant's Link calls before every
+    read (`_InlineLink`), hands it each frame queued on its bus until none is left. So a lockstep
+    sample is: the plant sends its sensor frame(s), its read pumps the ECU, which checks, steps
+    and sends the command frame (and every 10 samples the Diag frame), and the read returns the
+    command: no thread switch, no condition-variable hand-over, no GIL contention between the
+    nodes (measured in docs/hil.md, "Lockstep without threads"). The frames, their order, the
+    E2E counters, faults and logs are what they are with the ECU in a thread; a real-time
+    session keeps the thread (its ECU must answer while the plant idles to its tick)."""
+
+    def __init__(self, cfg: SessionConfig, spec: BusSpec, out_dir: Path, faults, gains):
+        log = NodeLog(out_dir, "ecu", cfg.log_formats, channel_name=spec.channel, buffered=False,
+                      capacity=_log_capacity(cfg.duration_s),
+                      flush_period_s=log_flush_period_s(cfg.log_flush_ms)) if cfg.ecu_log else None
+        try:
+            link = Link(open_bus(spec), log, own_ids=(COMMAND_ID, DIAG_ID))
+        except BaseException:
+            if log is not None:
+                log.close()
+            raise
+        self.link = link
+        self.stop_event = threading.Event()
+        self.kill_event = threading.Event()
+        self.error: BaseException | None = None
+        self.killed = False
+        self.done = False
+        try:
+            self.node = EcuNode(link, cfg.controller, gains, faults=[f for f in faults if f.kind != "kill-ecu"],
+                                max_delta_counter=cfg.max_delta_counter, stop_event=self.stop_event,
+                                kill_event=self.kill_event, report_dir=out_dir, honour_signals=False,
+                                collect_at_reset=False)
+            self._steps = self.node.serve_steps(1)
+            self._advance(None, first=True)  # to its first read
+        except BaseException:
+            link.close()
+            raise
+
+    def _advance(self, msg, first: bool = False) -> None:
+        try:
+            if first:
+                next(self._steps)
+            else:
+                self._steps.send(msg)
+        except (StopIteration, EcuKilled):
+            self._end()
+        except BaseException as exc:
+            self.error = exc
+            self._end()
+            raise
+
+    def _end(self) -> None:
+        if not self.done:
+            self.done = True
+            self.link.close()
+
+    def pump(self) -> None:
+        """Hand the ECU every frame queued for it; return when none is left (or it has ended).
+        After the kill-ecu fault it is handed one more read, where it stops dead (as its thread
+        does at its next read)."""
+        link = self.link
+        while not self.done:
+            msg = link.recv(0.0)
+            if msg is None and not self.kill_event.is_set():
+                return
+            self._advance(msg)
+
+    def alive(self) -> None:
+        if self.error is not None:
+            raise self.error
+        if self.done:
+            raise ConfigError("the ECU ended before the session started")
+
+    def kill(self) -> None:
+        self.kill_event.set()
+        self.killed = True
+
+    def close(self, timeout_s: float = 10.0, raise_error: bool = True) -> None:
+        """Stop the node where it is (it writes its report, as its thread does on the stop event)
+        and close its link; then the error it raised, if any."""
+        if not self.done:
+            self.stop_event.set()
+            for _ in range(100):  # it ends at its next read; bounded in case it does not
+                if self.done:
+                    break
+                try:
+                    self._advance(None)
+                except BaseException:  # kept in self.error
+                    break
+            self._end()
+        if self.error is not None and raise_error:
+            raise self.error
+
+
 class _ThreadEcu:
-    """The ECU in a thread of this process (python-can's virtual bus is in-process)."""
+    """The ECU in a thread of this process (an in-process bus, real-time sessions)."""
 
     def __init__(self, cfg: SessionConfig, spec: BusSpec, out_dir: Path, faults, gains):
         log = NodeLog(out_dir, "ecu", cfg.log_formats, channel_name=spec.channel, buffered=cfg.mode == "realtime",
@@ -299,7 +421,10 @@ def run_session(cfg: SessionConfig) -> SessionResult:
     spec = parse_bus_spec(cfg.bus)
     placement = cfg.ecu
     if placement == "auto":
-        placement = "thread" if spec.in_process else "process"
+        placement = ("inline" if cfg.mode == "lockstep" else "thread") if spec.in_process else "process"
+    if placement == "inline" and not (spec.in_process and cfg.mode == "lockstep"):
+        raise ConfigError("an inline ECU (driven by the plant's thread) needs a lockstep session on the "
+                          "in-process virtual bus")
     if placement == "process" and spec.in_process:
         raise ConfigError("the virtual bus is in-process: the ECU cannot run as a separate process on it")
     if placement == "external" and spec.in_process:
@@ -394,8 +519,12 @@ def _run_nodes(cfg, spec, placement, faults, gains, stepper, out_dir, t_kill):
             sys.setswitchinterval(1e-4)
         plant_log = NodeLog(out_dir, "plant", cfg.log_formats, channel_name=spec.channel, buffered=realtime,
                             capacity=_log_capacity(cfg.duration_s), flush_period_s=log_flush_period_s(cfg.log_flush_ms))
-        link = Link(open_bus(spec), plant_log, own_ids=(SENSOR_ID, ACT_SENSOR_ID, SESSION_ID))
-        if placement == "thread":
+        link_class = _InlineLink if placement == "inline" else Link
+        link = link_class(open_bus(spec), plant_log, own_ids=(SENSOR_ID, ACT_SENSOR_ID, SESSION_ID))
+        if placement == "inline":
+            ecu = InlineEcu(cfg, spec, out_dir, faults, gains)
+            link.peer = ecu
+        elif placement == "thread":
             ecu = _ThreadEcu(cfg, spec, out_dir, faults, gains)
         elif placement == "process":
             ecu = _ProcessEcu(cfg, spec, out_dir, faults, gains)
@@ -432,7 +561,7 @@ def _run_nodes(cfg, spec, placement, faults, gains, stepper, out_dir, t_kill):
 
 
 def _ecu_report(placement, ecu, out_dir):
-    if placement == "thread" and ecu is not None and ecu.node.reports:
+    if placement in ("thread", "inline") and ecu is not None and ecu.node.reports:
         return ecu.node.reports[-1]
     path = out_dir / "ecu.json"
     if path.exists():
@@ -489,7 +618,7 @@ def _save_interrupted(cfg, spec, placement, faults, folder, state, exc) -> Path:
 
 def _abort(plant, ecu) -> None:
     """An error or interrupt mid-session: tell the ECU to stop so that it closes its logs too."""
-    if isinstance(ecu, _ThreadEcu):
+    if isinstance(ecu, (_ThreadEcu, InlineEcu)):
         ecu.stop_event.set()
     if plant is not None:
         try:

@@ -199,3 +199,78 @@ def test_ecu_polls_only_inside_its_window_around_the_due_frame():
     due = time.perf_counter() - 2 * ECU_SPIN_LATE_S  # past the window (the frame is late): wait
     node._recv_realtime(0.0004, due)
     assert node.link.calls[-1] == ("recv", 0.0004)
+
+
+def _random_store(seed=1, n=3000):
+    """Frames of every kind a FrameStore holds: CAN FD (with and without bit-rate switch) and
+    classic, standard and extended IDs, 0..64 data bytes, Rx and Tx, and timestamps that now and
+    then step back (the candump writer holds the first one then)."""
+    import random
+
+    rng = random.Random(seed)
+    st = hb.FrameStore(16)  # grows on the way
+    t = 1.7e9
+    for _ in range(n):
+        fd = rng.random() < 0.8
+        length = rng.choice([0, 1, 8, 12, 16, 20, 24, 32, 48, 64]) if fd else rng.randint(0, 8)
+        ext = rng.random() < 0.3
+        t += rng.random() * 1e-3 if rng.random() < 0.95 else -0.01
+        st.append(can.Message(timestamp=t, arbitration_id=rng.randrange(1 << (29 if ext else 11)), is_extended_id=ext,
+                              is_fd=fd, bitrate_switch=fd and rng.random() < 0.7, is_rx=rng.random() < 0.5,
+                              data=bytes(rng.randrange(256) for _ in range(length))))
+    return st
+
+
+@pytest.mark.parametrize("fmt", ["asc", "blf", "log"])
+def test_store_writers_write_what_python_can_writes(tmp_path, fmt):
+    """The log thread's writers (`write_row` from the store's arrays) against python-can's own
+    writer of the format fed the same frames as can.Message objects (`on_message_received`):
+    the same file, byte for byte (the ASC file's first line is the writer's creation time)."""
+    st = _random_store()
+    rows = hb.StoreRows.of(st)
+    kw = {"channel": "afsmc"} if fmt == "log" else {}
+    ref = can.Logger(tmp_path / f"ref.{fmt}", **kw)
+    ours = hb.STORE_WRITERS[fmt](tmp_path / f"ours.{fmt}", **kw)
+    assert type(ref) in type(ours).__mro__  # python-can's writer for the suffix, subclassed
+    for i in range(st.n):
+        ref.on_message_received(st.message(i))
+        ours.write_row(rows, i)
+    ref.stop()
+    ours.stop()
+    a, b = (tmp_path / f"ref.{fmt}").read_bytes(), (tmp_path / f"ours.{fmt}").read_bytes()
+    if fmt == "asc":
+        assert a.startswith(b"date ") and b.startswith(b"date ")
+        a, b = a.split(b"\n", 1)[1], b.split(b"\n", 1)[1]
+    assert len(a) > 50_000 and a == b
+
+
+def test_in_process_bus_is_python_cans_virtual_bus_with_its_own_copy_per_receiver():
+    """InProcessBus shares python-can's virtual channels (a plain VirtualBus on the same channel
+    hears it and is heard), opens through can.Bus under its interface name, and hands every
+    receiver a Message of its own equal to what VirtualBus's deep copy gives."""
+    from can.interfaces.virtual import VirtualBus
+
+    hb.register_in_process_interface()
+    ours = can.Bus(interface=hb.IN_PROCESS_INTERFACE, channel="t-inproc", receive_own_messages=False)
+    plain = VirtualBus(channel="t-inproc")
+    other = hb.InProcessBus(channel="t-inproc")
+    try:
+        assert isinstance(ours, hb.InProcessBus)
+        msg = can.Message(arbitration_id=0x123, is_extended_id=False, is_fd=True, bitrate_switch=True,
+                          data=bytes(range(48)), timestamp=5.0)
+        ours.send(msg)
+        got = [plain.recv(1.0), other.recv(1.0)]
+        assert ours.recv(0.0) is None  # receive_own_messages=False
+        plain.send(msg)  # python-can's own send, for the reference copy
+        want = ours.recv(1.0)
+        assert other.recv(1.0) is not None
+        for g in got:
+            assert g is not msg and g.data is not msg.data
+            for field in ("arbitration_id", "is_extended_id", "is_fd", "bitrate_switch", "error_state_indicator",
+                          "is_remote_frame", "is_error_frame", "dlc", "data", "channel", "is_rx"):
+                assert getattr(g, field) == getattr(want, field), field
+            g.data[0] ^= 0xFF  # a receiver's copy is its own
+        assert msg.data[0] == 0 and got[0].data[0] == got[1].data[0] == 0xFF
+    finally:
+        for b in (ours, plain, other):
+            b.shutdown()

@@ -1,4 +1,5 @@
-"""HIL sessions on python-can's in-process virtual bus (ECU in a thread).
+"""HIL sessions on the in-process virtual bus (lockstep: the ECU inline, driven by the plant's
+thread; real time: the ECU in a thread).
 
 Lockstep results are compared with the offline loop with CAN quantisation (an independent
 implementation of the same sample semantics); logs are decoded with python-can's LogReader and
@@ -58,7 +59,101 @@ def test_lockstep_afsmc_is_bit_identical_to_the_offline_loop(afsmc_session):
 def test_lockstep_smc_is_bit_identical_to_the_offline_loop(tmp_path_factory):
     s = _run(tmp_path_factory, "smc")
     _assert_same_run(s.result, _offline("smc", session=s))
-    assert s.ecu_placement == "thread"
+    assert s.ecu_placement == "inline" and s.summary["ecu"] == "inline"
+
+
+def _is_reset_or_its_answer(fid, data):
+    """A session RESET frame, or the Diag frame answering one (sample 0, no exec time). The host
+    repeats RESET every 50 ms until an answer comes; a thread ECU busy with its first garbage
+    collection when the first one comes answers two."""
+    from canframes import DiagFrame, SessionCommand, SessionFrame
+    from hil.nodes import DIAG_ID, SESSION_ID
+
+    if fid == SESSION_ID:
+        return SessionFrame().decode(data).command == SessionCommand.RESET
+    if fid == DIAG_ID:
+        d = DiagFrame().decode(data)
+        return d.sample == 0 and d.exec_time_us == 0
+    return False
+
+
+def _wire_frames(path):
+    """(ID, data, direction) of every frame of a log, in order (the times are the wall clock's),
+    RESETs and their answers left out; a session frame as its command and sample count, a Diag
+    frame as its content (their alive counters count the RESETs and answers before them)."""
+    import can
+
+    from canframes import DiagFrame, SessionFrame
+    from hil.nodes import DIAG_ID, SESSION_ID
+
+    out = []
+    for m in can.LogReader(str(path)):
+        fid, data = m.arbitration_id, bytes(m.data)
+        if _is_reset_or_its_answer(fid, data):
+            continue
+        if fid == SESSION_ID:
+            c = SessionFrame().decode(data)
+            data = (c.command, c.n_samples)
+        elif fid == DIAG_ID:  # its content; not its alive counter (the RESET answers count) nor exec time
+            d = DiagFrame().decode(data)
+            data = (d.sample, d.kind, d.ok, d.sensor_stale, d.failsafe, d.fd_n.tobytes(), d.s.tobytes(),
+                    d.phi_hat.tobytes(), tuple(sorted(d.rx.items())))
+        out.append((fid, data, m.is_rx))
+    return out
+
+
+def _without_times(report):
+    """An ECU report without its timings (exec time percentiles: wall-clock figures)."""
+    return {k: v for k, v in report.items() if k != "exec_time_us"}
+
+
+@pytest.mark.parametrize("controller, faults, duration_s", [
+    ("afsmc", (), 0.3),
+    ("afsmc-eq", (), 0.3),  # the force family: two sensor-side frames a sample
+    # every fault the injectors know, on both streams (their draws are seeded, so both placements
+    # meet the same faults): duplicates, drops (misses), corruption, counter jumps, reordering
+    ("afsmc-eq", ("duplicate:0.03", "drop:0.01", "corrupt:0.01", "counter-jump:0.01", "reorder:0.01"), 0.4),
+    ("afsmc", ("delay:4:100", "kill-ecu:0.25"), 0.3),
+])
+def test_inline_ecu_is_the_thread_ecu_frame_for_frame(tmp_path_factory, controller, faults, duration_s):
+    """The lockstep scheduler (the ECU driven inline from the plant's thread) against the ECU in
+    its own thread, the placement the inline one replaced: the same run, the same frames in the
+    same order on the plant's wire view and in the ECU's own log, the same HIL records and E2E
+    counts on both nodes, the same ECU report."""
+    runs = {}
+    for ecu in ("thread", "inline"):
+        out = tmp_path_factory.mktemp(f"{controller}-{ecu}")
+        runs[ecu] = run_session(SessionConfig(controller=controller, bus=f"virtual:test-{ecu}", out_dir=out, ecu=ecu,
+                                              duration_s=duration_s, faults=faults, timeout_s=0.05, seed=3,
+                                              ecu_log=True))
+    t, i = runs["thread"], runs["inline"]
+    assert (t.ecu_placement, i.ecu_placement) == ("thread", "inline")
+    _assert_same_run(i.result, t.result)
+    periodic = {}  # the Diag frames the plant recorded, RESET answers left out (see _wire_frames)
+    for name, r in runs.items():
+        periodic[name] = ~((r.hil["diag_sample"] == 0) & (r.hil["diag_exec_time_us"] == 0))
+    for key in t.hil:
+        if key in ("hil_t_send_s", "hil_rtt_s", "diag_exec_time_us"):  # wall-clock records
+            continue
+        a, b = i.hil[key], t.hil[key]
+        if key.startswith("diag_"):
+            a, b = a[periodic["inline"]], b[periodic["thread"]]
+        assert np.array_equal(a, b, equal_nan=True), key
+    for key in ("samples", "command_rx", "usable_commands", "misses", "rejected_commands", "late_commands",
+                "other_sample_commands", "failsafe", "faults", "faults_act", "killed_at_sample"):
+        assert i.summary["plant"][key] == t.summary["plant"][key], key
+    if "kill-ecu:0.25" in faults:
+        assert i.ecu_report is None and t.ecu_report is None  # it died mid-session: no report
+        assert i.summary["plant"]["misses"] > 0
+    else:
+        assert _without_times(i.ecu_report) == _without_times(t.ecu_report)
+    if faults:
+        assert sum(i.summary["plant"]["faults"]["counts"].values()) > 0
+    # The ECU's own log too, but not around a kill: the thread's last read before it stops dead
+    # may be its 50 ms poll rather than the next frame (a race the inline ECU does not have).
+    for node in ("plant",) if "kill-ecu:0.25" in faults else ("plant", "ecu"):
+        ft, fi = _wire_frames(t.out_dir / f"{node}.blf"), _wire_frames(i.out_dir / f"{node}.blf")
+        assert len(fi) > 2 * 100 * duration_s and ft == fi, node
 
 
 def test_lockstep_fixed_point_firmware_is_bit_identical_to_its_offline_loop(tmp_path_factory):

@@ -21,10 +21,10 @@ the session's arrays), which `_bind` checks against the dispatcher's own typing.
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 from numba import njit
 
+from afsmc_common.jit import compiled_entry_point
 from canframes import kernels as _k
 from canframes.codec import ActSensorFrame, CommandFrame, SensorFrame
 from closedloop import control, registry
@@ -85,14 +85,6 @@ def frame_cycle(arbitration_id, data, want_k, counter, rx_state, rx_cfg, layout,
     return status
 
 
-def _entry_point(dispatcher, args):
-    """The compiled entry point of dispatcher for these arguments' types (compiled or loaded
-    from the cache by calling it once), or the dispatcher itself when numba keys it otherwise."""
-    sig = tuple(numba.typeof(a) for a in args)
-    cres = dispatcher.overloads.get(sig)
-    return dispatcher if cres is None else cres.entry_point
-
-
 class FastPath:
     """One session's compiled per-frame calls for an ECU controller: `sensor(...)`, `act(...)`,
     `step(...)`, with the arrays they share (`io.sensors` / `io.full`: the sample row; `pend_s`,
@@ -143,7 +135,7 @@ class FastPath:
         saved = rx_state.copy()
         dispatcher(*probe, *args)  # compile or load; the probe's classification is undone
         rx_state[:] = saved
-        return _entry_point(dispatcher, probe + args)
+        return compiled_entry_point(dispatcher, probe + args)
 
     def sensor(self, arbitration_id: int, data: bytes, want_k: int, counter: int) -> int:
         """frame_cycle on a sensor frame (data: bytes). Returns the E2E status code."""

@@ -121,8 +121,15 @@ class EcuKilled(Exception):
 class EcuNode:
     def __init__(self, link: Link, controller: str, gains=None, *, faults=(), max_delta_counter: int | None = None,
                  stop_event: threading.Event | None = None, kill_event: threading.Event | None = None,
-                 idle_timeout_s: float = 30.0, report_dir: Path | None = None, spin: bool = True):
+                 idle_timeout_s: float = 30.0, report_dir: Path | None = None, spin: bool = True,
+                 honour_signals: bool = True, collect_at_reset: bool = True):
         self.link = link
+        # False for an ECU driven inline by the plant's thread (hil.session's lockstep scheduler):
+        # the plant's loop honours SIGINT / SIGTERM; the ECU's steps do not raise in its middle.
+        self.honour_signals = honour_signals
+        # False when the node shares its interpreter with a plant node, which collects and freezes
+        # right before START (PlantNode.start): one full collection per session, not two.
+        self.collect_at_reset = collect_at_reset
         self.controller_name = controller
         self.ctrl = make_node_controller(controller, gains)
         self.kind = CONTROLLER_KINDS[controller]
@@ -175,18 +182,36 @@ class EcuNode:
         """Answer RESETs and run sessions until `sessions` runs are done (0: until stopped)."""
         try:
             with interrupts.honoured():
-                self._serve(sessions)
+                self._drive(self.serve_steps(sessions))
         except EcuKilled:
             pass
         return self.reports
 
-    def _serve(self, sessions: int) -> None:
+    def _drive(self, steps) -> None:
+        """Run `serve_steps` on this thread: each frame it asks for is read from the bus."""
+        try:
+            req = next(steps)
+            while True:
+                timeout, due = req
+                msg = self.link.recv(timeout) if due is None else self._recv_realtime(timeout, due)
+                req = steps.send(msg)
+        except StopIteration:
+            return
+
+    def serve_steps(self, sessions: int = 1):
+        """`serve` as a generator: it yields `(timeout_s, due)` where the node reads the next frame
+        (due: the perf_counter time a real-time sensor frame is expected, for the busy-poll window;
+        None: a plain read) and is sent the frame, or None when none came within the timeout. A
+        thread drives it from the bus (`serve`); a lockstep session on an in-process bus drives it
+        from the plant's thread with the frames queued for this node (hil.session.InlineEcu), so
+        that the two nodes hand frames over without a thread switch. Raises EcuKilled on the
+        kill-ecu fault."""
         done = 0
         while not self.stop_event.is_set() and (sessions == 0 or done < sessions):
-            ctl = self._wait_session()
+            ctl = yield from self._wait_session()
             if ctl is None:
                 break
-            report = self._run(ctl)
+            report = yield from self._run(ctl)
             self.reports.append(report)
             self._write_report(report)
             done += 1
@@ -204,8 +229,9 @@ class EcuNode:
         """Idle: answer RESET with a Diag frame; return the START control (None when stopped)."""
         while not self.stop_event.is_set():
             self._check_kill()
-            interrupts.check()
-            msg = self.link.recv(_POLL_S)
+            if self.honour_signals:
+                interrupts.check()
+            msg = yield (_POLL_S, None)
             if msg is None or msg.arbitration_id != SESSION_ID:
                 continue
             ctl = self._session_frame(msg)
@@ -215,7 +241,8 @@ class EcuNode:
                 self.ctrl.reset()
                 # Collect now, while the host waits for our answer; after START a collection of
                 # this interpreter's ~10^6 objects would cost the first 100+ samples.
-                collect_and_freeze()
+                if self.collect_at_reset:
+                    collect_and_freeze()
                 self._send_diag(0, ok=True, stale=False, failsafe=False)
             elif ctl.command == SessionCommand.START:
                 if ctl.kind != self.kind:
@@ -239,10 +266,10 @@ class EcuNode:
             return self.link.poll(min(hi, now + timeout))
         return self.link.recv(timeout)
 
-    def _run(self, ctl) -> dict:
+    def _run(self, ctl):
         self.in_session = True
         with NoGC(collect=False):  # collected when RESET was answered
-            report = self._run_session(ctl)
+            report = yield from self._run_session(ctl)
         self.in_session = False
         return report
 
@@ -289,19 +316,19 @@ class EcuNode:
             if self.stop_event.is_set():
                 stopped_by = "stop-event"
                 break
-            interrupts.check()  # SIGTERM / SIGINT (an ECU process): end here, between frames
+            if self.honour_signals:
+                interrupts.check()  # SIGTERM / SIGINT (an ECU process): end here, between frames
             stale_at = None
             timeout = _POLL_S
             if realtime and t_last_arrival is not None:
                 stale_at = t_last_arrival + STALE_AFTER_S + DT_S * missing_since_arrival
                 timeout = min(_POLL_S, max(0.0, stale_at - time.perf_counter()))
+            due = None
             if spin:
                 # When the next sensor frame is due: the first comes START_LEAD_S after START.
                 due = (self._t_start + START_LEAD_S if t_last_arrival is None
                        else t_last_arrival + DT_S * (1 + missing_since_arrival))
-                msg = self._recv_realtime(timeout, due)
-            else:
-                msg = self.link.recv(timeout)
+            msg = yield (timeout, due)  # the next frame (_drive: _recv_realtime or link.recv)
             self._check_kill()
             now = time.perf_counter()
             # This frame's cycles, in order: 2 (a valid sample, stepped and its command encoded in

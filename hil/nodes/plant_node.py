@@ -211,6 +211,8 @@ class PlantNode:
             if msg is not None:
                 last = time.perf_counter()
                 self._handle(msg, last)
+            elif self.link.peer_finished:  # an inline ECU that has ended sends nothing more
+                break
         self._running = False
         if len(self.diags) > n_diag:
             self.final_diag = self.diags[-1]
