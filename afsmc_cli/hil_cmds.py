@@ -364,9 +364,11 @@ def demo_offline(cfg) -> dict:
     return {label: (res, comfort_metrics(res, cfg.vehicle)) for label, res in runs.items()}
 
 
-def run_demo_jobs(cfgs: dict, a, offline: bool = True, warm=None):
+def run_demo_jobs(cfgs: dict, a, offline: bool = True, warm=None, early=None):
     """The demo's HIL sessions and offline runs: ({name: demo_session(cfg)} in cfgs' order,
-    demo_offline(...) or None). On two processes where
+    demo_offline(...) or None, early's return value or None). `early`: (names, fn), fn called
+    with {name: SessionResult} of those sessions and {label: LoopResult} of the offline runs as
+    soon as they are done (the figure of the ride, while the last sessions run). On two processes where
     `_demo_workers` allows (forked: they inherit the loaded modules and kernels): the offline
     runs first (on an empty numba cache their compile then overlaps the first session's), then
     the sessions, each checked against the offline loop in the process that ran it. Each
@@ -386,7 +388,11 @@ def run_demo_jobs(cfgs: dict, a, offline: bool = True, warm=None):
                 warm.wait()  # its kernels are in the cache now (or it failed, and the loop compiles here)
             print(f"offline (the fused loop, no frames): {off_labels} ...", flush=True)
             runs = demo_offline(first)
-        return results, runs
+        early_out = None
+        if early is not None and runs is not None:
+            names, fn = early
+            early_out = fn({n: results[n][0] for n in names}, {label: res for label, (res, _) in runs.items()})
+        return results, runs, early_out
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
@@ -399,8 +405,13 @@ def run_demo_jobs(cfgs: dict, a, offline: bool = True, warm=None):
         futures = {name: pool.submit(demo_session, cfg) for name, cfg in cfgs.items()}
         try:
             _preload_report_modules()  # this process waits meanwhile
+            early_out = None
+            if early is not None and off_future is not None:
+                names, fn = early
+                off = off_future.result()
+                early_out = fn({n: futures[n].result()[0] for n in names}, {label: res for label, (res, _) in off.items()})
             results = {name: f.result() for name, f in futures.items()}
-            return results, (off_future.result() if off_future is not None else None)
+            return results, (off_future.result() if off_future is not None else None), early_out
         except BaseException:
             for f in [*futures.values(), off_future]:
                 if f is not None:
@@ -433,13 +444,9 @@ def _join_child(proc, what: str) -> None:
 
 
 def _run_demo(a, warm) -> int:
-    import numpy as np
-
-    from afsmc_cli.main import print_ratio_table
     from hil.nodes import fixed_model_error
     from hil.session import SessionConfig
-    from plant import metrics
-    from plant.plots import plot_ride, plot_run
+    from plant.plots import plot_ride
 
     check_scenario(a)
     vehicle = load_vehicle_arg(a.vehicle)
@@ -460,7 +467,36 @@ def _run_demo(a, warm) -> int:
     cfgs = {name: SessionConfig(controller=name, mode=a.mode, bus=a.bus, road=a.road, speed_mps=a.speed,
                                 duration_s=a.duration, seed=a.seed, torque=a.torque, vehicle=vehicle,
                                 out_dir=out / name, force=a.force) for name in runs}
-    jobs, off_jobs = run_demo_jobs(cfgs, a, warm=warm)
+    hil_active = firmware or "afsmc"
+    bound = tuple(label for label, _, act in DEMO_OFFLINE if act == "ideal")
+    ride_path = out / DEMO_RIDE_PNG
+
+    def draw_ride(hil, offline_runs):
+        """The ride figure in a forked child, started as soon as its runs are there."""
+        ride_runs = [("passive", hil["passive"].result), (f"{hil_active} (HIL)", hil[hil_active].result),
+                     (f"{DEMO_HIL_FORCE} (HIL)", hil[DEMO_HIL_FORCE].result), *offline_runs.items()]
+        return _in_forked_child(functools.partial(plot_ride, bound_labels=bound, title=(
+            f"Demo: {a.road} at {a.speed:g} m/s, {a.duration:g} s: what the occupants feel "
+            f"(ISO 2631-1 weighted spectra) and what it costs")), ride_runs, vehicle, ride_path)
+
+    jobs, off_jobs, ride_child = run_demo_jobs(cfgs, a, warm=warm,
+                                               early=(("passive", hil_active, DEMO_HIL_FORCE), draw_ride))
+    try:
+        return _demo_report(a, vehicle, out, jobs, off_jobs, firmware, force_firmware, ride_path, ride_child)
+    finally:
+        if ride_child.exitcode is None:  # an error on the way: the figure's process is not left behind
+            ride_child.join()
+
+
+def _demo_report(a, vehicle, out, jobs, off_jobs, firmware, force_firmware, ride_png, ride_child) -> int:
+    """The demo's table, checks, overlay figure and demo.json; the ride figure's process
+    (`ride_child`, drawing ride_png) is joined before demo.json is written."""
+    import numpy as np
+
+    from afsmc_cli.main import print_ratio_table
+    from plant import metrics
+    from plant.plots import plot_run
+
     results = {name: r for name, (r, _, _) in jobs.items()}
     offline = {label: res for label, (res, _) in off_jobs.items()}
     s0 = results["passive"].summary
@@ -497,24 +533,13 @@ def _run_demo(a, warm) -> int:
         warning = run_warning(res, vehicle, label)
         if warning:
             print(warning, file=sys.stderr)
-    hil_active = firmware or "afsmc"
-    ride_runs = [("passive", results["passive"].result), (f"{hil_active} (HIL)", results[hil_active].result),
-                 (f"{DEMO_HIL_FORCE} (HIL)", results[DEMO_HIL_FORCE].result)]
-    ride_runs += list(offline.items())
-    bound = tuple(label for label, _, act in DEMO_OFFLINE if act == "ideal")
     plot = out / DEMO_OVERLAY_PNG
     overlays = {f"{n} (HIL)": r.result for n, r in results.items() if n != "passive"}
-    # The two figures are independent: the overlay in a forked child while this process draws the
-    # spectra (each is one core's matplotlib and Welch work).
-    child = _in_forked_child(functools.partial(plot_run, label="passive"), results["passive"].result, plot,
-                             f"HIL demo: {a.road} at {a.speed:g} m/s: displacements "
-                             f"(accelerations, which the occupants feel: {DEMO_RIDE_PNG})", overlays)
-    try:
-        ride_png = plot_ride(ride_runs, vehicle, out / DEMO_RIDE_PNG, bound_labels=bound,
-                             title=f"Demo: {a.road} at {a.speed:g} m/s, {a.duration:g} s: what the occupants feel "
-                                   f"(ISO 2631-1 weighted spectra) and what it costs")
-    finally:
-        _join_child(child, DEMO_OVERLAY_PNG)
+    # The ride figure (spectra) is drawn in a forked child from when its runs were done
+    # (run_demo_jobs' `early`); the overlay of every HIL run here meanwhile.
+    plot_run(results["passive"].result, plot, title=f"HIL demo: {a.road} at {a.speed:g} m/s: displacements "
+             f"(accelerations, which the occupants feel: {DEMO_RIDE_PNG})", overlays=overlays, label="passive")
+    _join_child(ride_child, DEMO_RIDE_PNG)
     summary = {"runs": {n: r.summary for n, r in results.items()}, "checks": lines, "plot": str(plot),
                "ride_plot": str(ride_png), "table": table,
                "offline": {label: {"controller": name, "actuator": act, "metrics": table[label]}

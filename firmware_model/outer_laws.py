@@ -318,15 +318,27 @@ def lqr_params_from_dict(doc: dict, h_s: float = 1e-3, f_max_n: float | None = N
     p[LQ_E_ALPHA] = 1.0 - np.exp(-2.0 * np.pi * f_e * h_s) if f_e > 0.0 else 1.0
     flt = doc.get("filter")
     if flt is not None:
-        import scipy.signal
-
         a, b = np.asarray(flt["A"], dtype=np.float64), np.asarray(flt["B"], dtype=np.float64)
         if a.shape != (N_LQR_F, N_LQR_F) or b.shape != (N_LQR_F, 3):
             raise ConfigError(f"{where}: filter A must be {N_LQR_F} x {N_LQR_F} and B {N_LQR_F} x 3")
-        ad, bd, *_ = scipy.signal.cont2discrete((a, b, np.zeros((1, N_LQR_F)), np.zeros((1, 3))), h_s, method="zoh")
+        ad, bd = zoh_discretise(a, b, h_s)
         p[LQ_FA : LQ_FA + N_LQR_F * N_LQR_F] = ad.reshape(-1)
         p[LQ_FB : LQ_FB + 3 * N_LQR_F] = bd.reshape(-1)
     return p
+
+
+def zoh_discretise(a: np.ndarray, b: np.ndarray, h_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(Ad, Bd) of x' = A x + B u under a zero-order hold of h_s: scipy.signal.cont2discrete's
+    "zoh" step for step (expm of the block matrix [[A, B], [0, 0]] h_s, the same scipy.linalg
+    call on the same array), so the same bits (tests/test_outer_laws.py), without importing
+    scipy.signal (1.0 s; scipy.linalg 0.4 s)."""
+    import scipy.linalg
+
+    em_upper = np.hstack((a, b))
+    em_lower = np.hstack((np.zeros((b.shape[1], a.shape[0])), np.zeros((b.shape[1], b.shape[1]))))
+    em = np.vstack((em_upper, em_lower))
+    ms = scipy.linalg.expm(h_s * em)[: a.shape[0], :]
+    return ms[:, 0 : a.shape[1]], ms[:, a.shape[1] :]
 
 
 SKYHOOK_SCHEMA = "afsmc-skyhook/1"

@@ -204,3 +204,25 @@ def test_skyhook_high_pass_forgets_a_constant_rate():
     share = V.cg_to_rear_m / (2 * V.wheelbase_m)
     want = -share * 1000.0 * 0.2 * alpha ** (np.arange(1, 400))
     np.testing.assert_allclose(forces[1:], want, rtol=1e-9)
+
+
+def test_zoh_discretisation_is_scipy_signals_bit_for_bit():
+    """outer_laws.zoh_discretise (the LQR filter's discretisation without importing scipy.signal)
+    against scipy.signal.cont2discrete "zoh": the shipped filter and random systems, the same
+    bits."""
+    import json
+
+    import scipy.signal
+
+    from firmware_model.gains import GAINS_DIR
+
+    doc = json.loads((GAINS_DIR / "lqr.json").read_text())
+    cases = [(np.asarray(doc["filter"]["A"], dtype=np.float64), np.asarray(doc["filter"]["B"], dtype=np.float64))]
+    rng = np.random.default_rng(7)
+    cases += [(rng.normal(size=(n, n)) * 30.0, rng.normal(size=(n, m))) for n, m in ((3, 1), (6, 3), (8, 2))]
+    for a, b in cases:
+        for h_s in (1e-3, 2.5e-4):
+            want = scipy.signal.cont2discrete((a, b, np.zeros((1, a.shape[0])), np.zeros((1, b.shape[1]))), h_s,
+                                              method="zoh")
+            ad, bd = ol.zoh_discretise(a, b, h_s)
+            assert np.array_equal(ad, want[0]) and np.array_equal(bd, want[1])
