@@ -463,8 +463,9 @@ class NodeLog:
     each file to the kernel (`flush_writer`: a BLF container, the header updated). A node killed with
     SIGKILL therefore loses at most the frames of the last period plus the write in flight: every
     file is a valid log up to its last flush (python-can's readers read a BLF whose `stop()`
-    never ran; `hil.replay` drops a torn last object or line). Formatting is ~30 us a frame
-    (ASC 19, BLF 5, candump 5; 9 ms for a period of 300 frames), so it has no place on the
+    never ran; `hil.replay` drops a torn last object or line). Formatting was ~30 us a frame
+    through python-can's `on_message_received` (ASC 19, BLF 5, candump 5; 9 ms for a period of
+    300 frames) and is ~8 us through the writers' `write_row` (STORE_WRITERS), so it has no place on the
     per-frame path nor in one burst on the node's thread (9 deadline misses a period), and a log
     thread on a timer competes with the node for the GIL (27-67 % misses measured, docs/hil.md);
     in the node's slack it costs nothing measurable. A node with no slack lags its log (the
