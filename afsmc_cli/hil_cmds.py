@@ -491,14 +491,35 @@ def _run_demo(a, warm) -> int:
 def _demo_report(a, vehicle, out, jobs, off_jobs, firmware, force_firmware, ride_png, ride_child) -> int:
     """The demo's table, checks, overlay figure and demo.json; the ride figure's process
     (`ride_child`, drawing ride_png) is joined before demo.json is written."""
-    import numpy as np
-
-    from afsmc_cli.main import print_ratio_table
-    from plant import metrics
     from plant.plots import plot_run
 
     results = {name: r for name, (r, _, _) in jobs.items()}
     offline = {label: res for label, (res, _) in off_jobs.items()}
+    # The overlay of every HIL run in a forked child while this process writes the table and the
+    # checks; the ride figure (spectra) has been drawing in another since its runs were done
+    # (run_demo_jobs' `early`). Both are joined before demo.json is written.
+    plot = out / DEMO_OVERLAY_PNG
+    overlays = {f"{n} (HIL)": r.result for n, r in results.items() if n != "passive"}
+    overlay_child = _in_forked_child(functools.partial(plot_run, overlays=overlays, label="passive"),
+                                     results["passive"].result, plot,
+                                     f"HIL demo: {a.road} at {a.speed:g} m/s: displacements "
+                                     f"(accelerations, which the occupants feel: {DEMO_RIDE_PNG})")
+    try:
+        return _demo_tables(a, vehicle, out, jobs, off_jobs, results, offline, firmware, force_firmware, ride_png,
+                            ride_child, plot, overlay_child)
+    finally:
+        if overlay_child.exitcode is None:  # an error on the way: the figure's process is not left behind
+            overlay_child.join()
+
+
+def _demo_tables(a, vehicle, out, jobs, off_jobs, results, offline, firmware, force_firmware, ride_png, ride_child,
+                 plot, overlay_child) -> int:
+    """The table and checks (printed), the figures' processes joined, demo.json."""
+    import numpy as np
+
+    from afsmc_cli.main import print_ratio_table
+    from plant import metrics
+
     s0 = results["passive"].summary
     print(f"transport {s0['transport']} (ECU: {s0['ecu']}), {s0['samples']} samples per run")
     table = {("passive" if n == "passive" else f"{n} (HIL)"): {**r.summary["metrics"], **comfort}
@@ -533,12 +554,7 @@ def _demo_report(a, vehicle, out, jobs, off_jobs, firmware, force_firmware, ride
         warning = run_warning(res, vehicle, label)
         if warning:
             print(warning, file=sys.stderr)
-    plot = out / DEMO_OVERLAY_PNG
-    overlays = {f"{n} (HIL)": r.result for n, r in results.items() if n != "passive"}
-    # The ride figure (spectra) is drawn in a forked child from when its runs were done
-    # (run_demo_jobs' `early`); the overlay of every HIL run here meanwhile.
-    plot_run(results["passive"].result, plot, title=f"HIL demo: {a.road} at {a.speed:g} m/s: displacements "
-             f"(accelerations, which the occupants feel: {DEMO_RIDE_PNG})", overlays=overlays, label="passive")
+    _join_child(overlay_child, DEMO_OVERLAY_PNG)
     _join_child(ride_child, DEMO_RIDE_PNG)
     summary = {"runs": {n: r.summary for n, r in results.items()}, "checks": lines, "plot": str(plot),
                "ride_plot": str(ride_png), "table": table,
