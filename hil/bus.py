@@ -412,8 +412,38 @@ class StoreCanutilsLogWriter(can.CanutilsLogWriter):
         self.file.write(f"({ts:f}) {self._channel_text} {ident}#{fd}{rows.data[i].hex().upper()}{eol}\n")
 
 
+def row_message(rows: StoreRows, i: int) -> can.Message:
+    """Frame i of `rows` as the can.Message FrameStore.message(i) builds."""
+    f = rows.flags[i]
+    return can.Message(timestamp=rows.t_s[i], arbitration_id=rows.frame_id[i], is_extended_id=bool(f & _F_EXT),
+                       is_rx=bool(f & _F_RX), is_fd=bool(f & _F_FD), bitrate_switch=bool(f & _F_BRS),
+                       dlc=rows.dlc[i], data=rows.data[i])
+
+
+def _generic_row_writer(base):
+    """python-can's writer `base` with `write_row` through its own `on_message_received`."""
+
+    def write_row(self, rows: StoreRows, i: int) -> None:
+        self.on_message_received(row_message(rows, i))
+
+    return type(f"Row{base.__name__}", (base,), {"write_row": write_row, "__doc__": _generic_row_writer.__doc__})
+
+
+#: The python-can series the Store*Writer formats were checked against, byte for byte
+#: (tests/test_hil_bus.py). They restate python-can's line formats and BLF structs, so with any
+#: other series NodeLog uses python-can's writers through `on_message_received` (the same files,
+#: ~27 us a frame more) rather than formats that python-can may have changed.
+STORE_WRITERS_TESTED_SERIES = "4.6."
+STORE_WRITERS_FAST = {"asc": StoreASCWriter, "blf": StoreBLFWriter, "log": StoreCanutilsLogWriter}
+STORE_WRITERS_GENERIC = {"asc": _generic_row_writer(can.ASCWriter), "blf": _generic_row_writer(can.BLFWriter),
+                         "log": _generic_row_writer(can.CanutilsLogWriter)}
 #: NodeLog's writer per format (what can.Logger would open for the suffix, with `write_row`).
-STORE_WRITERS = {"asc": StoreASCWriter, "blf": StoreBLFWriter, "log": StoreCanutilsLogWriter}
+def store_writers(can_version: str) -> dict:
+    """NodeLog's writer table for an installed python-can version."""
+    return STORE_WRITERS_FAST if can_version.startswith(STORE_WRITERS_TESTED_SERIES) else STORE_WRITERS_GENERIC
+
+
+STORE_WRITERS = store_writers(can.__version__)
 
 
 def flush_writer(w) -> None:

@@ -221,16 +221,22 @@ def _random_store(seed=1, n=3000):
     return st
 
 
+@pytest.mark.parametrize("table", ["fast", "generic"])
 @pytest.mark.parametrize("fmt", ["asc", "blf", "log"])
-def test_store_writers_write_what_python_can_writes(tmp_path, fmt):
+def test_store_writers_write_what_python_can_writes(tmp_path, fmt, table):
     """The log thread's writers (`write_row` from the store's arrays) against python-can's own
     writer of the format fed the same frames as can.Message objects (`on_message_received`):
-    the same file, byte for byte (the ASC file's first line is the writer's creation time)."""
+    the same file, byte for byte (the ASC file's first line is the writer's creation time).
+    The fast table restates python-can's formats: checked on the series it was written for."""
+    if table == "fast" and not can.__version__.startswith(hb.STORE_WRITERS_TESTED_SERIES):
+        pytest.skip(f"python-can {can.__version__}: NodeLog uses the generic writers (the fast ones are for "
+                    f"{hb.STORE_WRITERS_TESTED_SERIES}x)")
     st = _random_store()
     rows = hb.StoreRows.of(st)
     kw = {"channel": "afsmc"} if fmt == "log" else {}
     ref = can.Logger(tmp_path / f"ref.{fmt}", **kw)
-    ours = hb.STORE_WRITERS[fmt](tmp_path / f"ours.{fmt}", **kw)
+    writers = hb.STORE_WRITERS_FAST if table == "fast" else hb.STORE_WRITERS_GENERIC
+    ours = writers[fmt](tmp_path / f"ours.{fmt}", **kw)
     assert type(ref) in type(ours).__mro__  # python-can's writer for the suffix, subclassed
     for i in range(st.n):
         ref.on_message_received(st.message(i))
@@ -242,6 +248,11 @@ def test_store_writers_write_what_python_can_writes(tmp_path, fmt):
         assert a.startswith(b"date ") and b.startswith(b"date ")
         a, b = a.split(b"\n", 1)[1], b.split(b"\n", 1)[1]
     assert len(a) > 50_000 and a == b
+
+
+def test_the_fast_writers_are_used_only_on_the_python_can_series_they_were_checked_on():
+    assert hb.store_writers(hb.STORE_WRITERS_TESTED_SERIES + "9") is hb.STORE_WRITERS_FAST
+    assert hb.store_writers("4.7.0") is hb.STORE_WRITERS_GENERIC and hb.store_writers("5.0.0") is hb.STORE_WRITERS_GENERIC
 
 
 def test_in_process_bus_is_python_cans_virtual_bus_with_its_own_copy_per_receiver():
