@@ -103,6 +103,50 @@ def test_other_tables_select_the_generic_step():
     assert not FixedController(table=t).generated and FixedController().generated
 
 
+def test_inlined_gl_pair_general_loop_in_the_step():
+    """The GL pairs are inlined into the generated step (codegen.INLINED_AND_KEPT): with rings holding
+    values outside the error's format (state from outside: a tampered ring), the step's copy leaves
+    its vectorised path for the general loop, and the bits equal the generic step's on every array
+    (the kept pair functions are checked on their own in test_every_glpair_op_matches_the_generic_pair)."""
+    gen, ref = _pair(EQ_GAINS)
+    stim = _stimulus(90, 21)
+    _same_trace(gen, ref, stim[:70])
+    rng = np.random.default_rng(22)
+    bad = rng.integers(-(1 << 20), 1 << 20, size=gen._thist.shape)
+    bad[:, ::3] = rng.integers(-1000, 1000, size=bad[:, ::3].shape)  # in-range taps between
+    bad[1] = rng.integers(-1000, 1000, size=bad.shape[1])  # one corner in range: the fast path
+    for c in (gen, ref):
+        c._thist[...] = bad
+        c._status[0] = 0
+    status = _same_trace(gen, ref, stim[70:])
+    assert status[0] & ops.FLAG_BAD_INPUT, status[0]
+
+
+def test_sqrt_loop_started_at_the_bound_is_isqrt():
+    """OpWriter._isqrt (the restoring square root started at the highest power of 4 below the
+    radicand's bound) against math.isqrt (exact): every n up to 2^12, the powers of 4, their
+    neighbours and the squares' around them up to the bound, random n; for the shipped sqrt's bound
+    and small ones."""
+    import math
+
+    rng = np.random.default_rng(23)
+    for n_max in (1, 2, 3, 4, 5, 15, 16, 17, 1000, ((1 << 22) - 1) << 20, (1 << 61) + 12345):
+        src = "\n".join(["def f(x):"] + codegen.OpWriter._isqrt("x", 0, n_max) + ["    return r, rem"])
+        ns = {}
+        exec(src, ns)
+        f = ns["f"]
+        cand = set(range(min(n_max, 1 << 12) + 1))
+        k = 1
+        while k <= n_max:
+            r = math.isqrt(k)
+            cand |= {k - 1, k, k + 1, r * r - 1, r * r, r * r + 1, (r + 1) ** 2 - 1}
+            k *= 4
+        cand |= {n_max, n_max - 1} | {int(x) for x in rng.integers(0, n_max, size=300, endpoint=True)}
+        for n in sorted(x for x in cand if 0 <= x <= n_max):
+            r = math.isqrt(n)
+            assert f(n) == (r, n - r * r), (n_max, n)
+
+
 def test_generator_refuses_shifts_of_64_bits():
     """Formats whose narrowing needs a shift >= 64 (or a product beyond int64) are refused, one line."""
     w = codegen.OpWriter()

@@ -17,8 +17,10 @@ specialisation; each specialised op has the generic op's semantics (exact result
 then ovf, flags ORed into status[0]), which tests/test_fixed_gen.py checks op by op and on whole
 traces. Finally every stage and op is inlined in the source (``Inliner``) into one flat function
 per step (``ENTRY_FUNCTIONS``): numba's own inlining refcounts every array argument per call site.
-The GL pairs stay functions, with a vectorised common case (``OpWriter._gl_pair_fast``); the entry
-functions and the pairs are compiled without numba's reference counting (``NJIT_STEP``).
+The GL pairs (a vectorised common case, ``OpWriter._gl_pair_fast``) are inlined the same way and
+also kept as functions of their own (``INLINED_AND_KEPT``: what tests/test_fixed_gen.py runs against
+lut.gl_mac_pair; the step's copy is the same source, its locals renamed); the entry functions and
+the pairs are compiled without numba's reference counting (``NJIT_STEP``).
 
 Why the kernel and not hdl_ref's op list (``hdl_ref.top.program``, ``force_program.program``):
 that IR is a dataflow for the RTL scheduler (the model's branches computed on both sides and
@@ -81,6 +83,11 @@ BUILTINS = {"range", "float", "int", "min", "max", "abs", "True", "False", "None
 #: array argument and view per call: ~0.2 us of the force step's ~1.7 us, ~0.3 us more with the
 #: float boundary (docs/performance.md, "The fixed-point step"). Their callers keep NRT.
 NJIT_STEP = "njit(cache=True, _nrt=False)"
+#: op name prefixes whose ops are inlined into the entry functions *and* written as functions of
+#: their own: the GL pairs. As calls (four a step) they cost the calling convention -- ~30 array
+#: fields pushed per call -- about 35 ns of the 4-corner step (docs/performance.md, "The fixed-point
+#: step", twelfth session); the kept function is what the op test compiles and runs.
+INLINED_AND_KEPT = ("glpair_",)
 
 
 def _fmt(code: int):
@@ -181,6 +188,24 @@ class OpWriter:
         if not sides:
             return [f"{ind}{var} = {var} << {k}"]
         return self._saturate(var, ovf, sides, ind) + [f"{ind}else:", f"{ind}    {var} = {var} << {k}"]
+
+    @staticmethod
+    def _isqrt(var, d, n_max, ind="    "):
+        """r, rem = lut.isqrt_rem(var << d) for 0 <= var << d <= n_max, its restoring loop started at
+        b0, the highest power of 4 <= n_max, instead of searched down from 2^60 (a loop of ~10
+        steps, ~15 ns of the 4-corner step): the same bits. isqrt_rem's main loop starts at B(n), the
+        highest power of 4 <= n (n = 0: no step, r = rem = 0); every step from b0 >= B(n) down to
+        4 B(n) meets r = 0 and t = bit > n (n < 4 B(n) <= bit), so it only shifts r = 0 and bit:
+        the state at bit = B(n) is isqrt_rem's, and both end at bit = 0 (tests/test_fixed_gen.py,
+        the sqrt ops against lut.sqrt_fx at the format's extremes)."""
+        if not 1 <= n_max < 1 << 62:
+            _refuse(f"sqrt: radicand bound {n_max} outside [1, 2^62)")
+        k = (n_max.bit_length() - 1) // 2  # b0 = 4^k
+        n0 = f"{var} << {d}" if d else var
+        return [f"{ind}rem = {n0}", f"{ind}r = 0", f"{ind}bit_ = {1 << (2 * k)}",
+                f"{ind}for _ in range({k + 1}):", f"{ind}    t_ = r + bit_", f"{ind}    if rem >= t_:",
+                f"{ind}        rem -= t_", f"{ind}        r = (r >> 1) + bit_", f"{ind}    else:",
+                f"{ind}        r >>= 1", f"{ind}    bit_ >>= 2"]
 
     @staticmethod
     def _round(var, d, rnd, vmin, vmax, ind):
@@ -360,8 +385,8 @@ class OpWriter:
         self.out_code[name] = o
         self.meta[name] = ("sqrt_fx", (x, o), rnd, ovf, proven)
         body = self._clamp("x", x, proven[0])
-        body += ["    if x < 0:", "        status[0] |= FLAG_BAD_INPUT", "        x = 0",
-                 f"    r, rem = isqrt_rem(x << {d})" if d else "    r, rem = isqrt_rem(x)"]
+        body += ["    if x < 0:", "        status[0] |= FLAG_BAD_INPUT", "        x = 0"]
+        body += self._isqrt("x", d, ((1 << (ix + fx)) - 1) << d)
         if rnd not in (ops.RND_FLOOR, ops.RND_ZERO):
             body += ["    if rem > r:", "        r += 1"]
         rmax = math.isqrt(((1 << (ix + fx)) - 1) << d) + 1
@@ -876,7 +901,7 @@ class Generator:
         spec.update(self.out)  # the clones
         templates = {n: fd for n, fd in spec.items() if n not in ENTRY_FUNCTIONS}
         for n, src in self.ops.defs.items():
-            if 'inline="always"' in src.splitlines()[0]:
+            if 'inline="always"' in src.splitlines()[0] or n.startswith(INLINED_AND_KEPT):
                 templates[n] = ast.parse(src).body[0]
         inl = Inliner(templates)
         self.out = {}
@@ -887,7 +912,8 @@ class Generator:
             self.out[n] = ast.unparse(fd)
         #: every op written (inlined ones included), for the op-by-op test
         self.op_sources = dict(self.ops.defs)
-        self.ops.defs = {n: src for n, src in self.ops.defs.items() if n not in templates}
+        self.ops.defs = {n: src for n, src in self.ops.defs.items()
+                         if n not in templates or n.startswith(INLINED_AND_KEPT)}
         return self.module_text()
 
     def _free_names(self):

@@ -25,7 +25,7 @@ from firmware_model.fixed.force_tables import (
     FS_KFF, FS_STARTED, FS_XVR, N_FULL_IN,
 )
 from firmware_model.fixed.lut import (
-    FLAG_BAD_INPUT, FLAG_DIV_ZERO, FLAG_OVERFLOW, bit_length, gl_mac_pair, gl_partial_sum_leaves, isqrt_rem,
+    FLAG_BAD_INPUT, FLAG_DIV_ZERO, FLAG_OVERFLOW, bit_length, gl_mac_pair, gl_partial_sum_leaves,
 )
 from firmware_model.fixed.tables import (
     I_D_DER, I_D_INT, I_E, I_FD, I_IN, I_MSUM, I_MU, I_NU, I_PHI, I_PHI_B, I_PHI_INC, I_PHI_LEAK, I_PHI_NEXT,
@@ -903,123 +903,197 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
         e = force_error_45_ret
         hist[c, p] = e
         hc = hist[c]
-        di, dd = glpair_s1_14_s1_22_s10_13_s1_23_s12_12(hc, p, w_int[c], w_der[c], status)
+        glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_w_a = w_int[c]
+        glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_w_b = w_der[c]
+        glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_H = hc.size
+        glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_L = glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_w_a.size
+        if glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_w_b.size != glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_L or glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_L > glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_H or p < 0 or (p >= glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_H) or (bit_length(glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_L) > 24):
+            glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ret = gl_mac_pair(hc, p, glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_w_a, glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_w_b, 72963, 77059, 72469, 77571, 71961, 48, 0, 1, status)
+        else:
+            glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_a = 0
+            glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_b = 0
+            glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ok = False
+            if glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_L <= 511:
+                glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_eo = 0
+                glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wo_a = 0
+                glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wo_b = 0
+                glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_n1 = min(p + 1, glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_L)
+                for glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_j in range(glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_n1):
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ej = hc[np.uint64(p - glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_j)]
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wa = glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_w_a[np.uint64(glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_j)]
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wb = glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_w_b[np.uint64(glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_j)]
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_eo |= glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ej ^ glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ej >> 63
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wo_a |= glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wa ^ glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wa >> 63
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wo_b |= glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wb ^ glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wb >> 63
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ec = np.int64(np.int32(glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ej))
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_a += np.int64(np.int32(glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wa)) * glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ec
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_b += np.int64(np.int32(glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wb)) * glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ec
+                for glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_j in range(glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_n1, glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_L):
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ej = hc[np.uint64(glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_H + p - glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_j)]
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wa = glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_w_a[np.uint64(glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_j)]
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wb = glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_w_b[np.uint64(glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_j)]
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_eo |= glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ej ^ glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ej >> 63
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wo_a |= glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wa ^ glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wa >> 63
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wo_b |= glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wb ^ glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wb >> 63
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ec = np.int64(np.int32(glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ej))
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_a += np.int64(np.int32(glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wa)) * glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ec
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_b += np.int64(np.int32(glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wb)) * glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ec
+                glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ok = glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_eo >> 15 == 0 and glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wo_a >> 23 == 0 and (glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wo_b >> 23 == 0)
+            if not glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ok:
+                glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_a = 0
+                glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_b = 0
+                glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_mag_a = 0
+                glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_mag_b = 0
+                glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_bad = False
+                for glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_j in range(glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_L):
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_i = p - glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_j if glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_j <= p else glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_H + p - glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_j
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ej = hc[glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_i]
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wa = glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_w_a[glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_j]
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wb = glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_w_b[glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_j]
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_bad |= (glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ej > 32767) | (glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ej < -32768) | (glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wa > 8388607) | (glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wa < -8388608) | (glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wb > 8388607) | (glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wb < -8388608)
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ec = min(max(glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ej, -32768), 32767)
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_pa = min(max(glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wa, -8388608), 8388607) * glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ec
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_pb = min(max(glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_wb, -8388608), 8388607) * glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ec
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_a += glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_pa
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_b += glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_pb
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_mag_a += glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_pa if glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_pa >= 0 else -glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_pa
+                    glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_mag_b += glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_pb if glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_pb >= 0 else -glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_pb
+                if glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_bad:
+                    status[0] |= FLAG_BAD_INPUT
+                if glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_mag_a > 140737488355327 and gl_partial_sum_leaves(hc, p, glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_w_a, 77059, 72963, 48) or (glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_mag_b > 140737488355327 and gl_partial_sum_leaves(hc, p, glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_w_b, 72469, 72963, 48)):
+                    status[0] |= FLAG_OVERFLOW
+            glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_a = glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_a + 4096 >> 13
+            if glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_a > 16777215:
+                status[0] |= FLAG_OVERFLOW
+                glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_a = 16777215
+            elif glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_a < -16777216:
+                status[0] |= FLAG_OVERFLOW
+                glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_a = -16777216
+            glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_b = glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_b + 16384 >> 15
+            if glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_b > 16777215:
+                status[0] |= FLAG_OVERFLOW
+                glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_b = 16777215
+            elif glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_b < -16777216:
+                status[0] |= FLAG_OVERFLOW
+                glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_b = -16777216
+            glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ret = (glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_a, glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_b)
+        di, dd = glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ret
         internals[c, I_D_INT] = di
         internals[c, I_D_DER] = dd
-        mul_u9_15_s1_14_s10_20_53_a = kc[c, K_KP]
-        mul_u9_15_s1_14_s10_20_53_b = internals[c, I_E]
-        if mul_u9_15_s1_14_s10_20_53_a > 16777215:
+        mul_u9_15_s1_14_s10_20_54_a = kc[c, K_KP]
+        mul_u9_15_s1_14_s10_20_54_b = internals[c, I_E]
+        if mul_u9_15_s1_14_s10_20_54_a > 16777215:
             status[0] |= FLAG_BAD_INPUT
-            mul_u9_15_s1_14_s10_20_53_a = 16777215
-        elif mul_u9_15_s1_14_s10_20_53_a < 0:
+            mul_u9_15_s1_14_s10_20_54_a = 16777215
+        elif mul_u9_15_s1_14_s10_20_54_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u9_15_s1_14_s10_20_53_a = 0
-        if mul_u9_15_s1_14_s10_20_53_b > 32767:
+            mul_u9_15_s1_14_s10_20_54_a = 0
+        if mul_u9_15_s1_14_s10_20_54_b > 32767:
             status[0] |= FLAG_BAD_INPUT
-            mul_u9_15_s1_14_s10_20_53_b = 32767
-        elif mul_u9_15_s1_14_s10_20_53_b < -32768:
+            mul_u9_15_s1_14_s10_20_54_b = 32767
+        elif mul_u9_15_s1_14_s10_20_54_b < -32768:
             status[0] |= FLAG_BAD_INPUT
-            mul_u9_15_s1_14_s10_20_53_b = -32768
-        mul_u9_15_s1_14_s10_20_53_p = mul_u9_15_s1_14_s10_20_53_a * mul_u9_15_s1_14_s10_20_53_b
-        mul_u9_15_s1_14_s10_20_53_p = mul_u9_15_s1_14_s10_20_53_p + 256 >> 9
-        mul_u9_15_s1_14_s10_20_53_ret = mul_u9_15_s1_14_s10_20_53_p
-        fopid_52_up = mul_u9_15_s1_14_s10_20_53_ret
-        mul_u9_8_s1_23_s10_20_54_a = kc[c, K_KI]
-        mul_u9_8_s1_23_s10_20_54_b = internals[c, I_D_INT]
-        if mul_u9_8_s1_23_s10_20_54_a > 131071:
+            mul_u9_15_s1_14_s10_20_54_b = -32768
+        mul_u9_15_s1_14_s10_20_54_p = mul_u9_15_s1_14_s10_20_54_a * mul_u9_15_s1_14_s10_20_54_b
+        mul_u9_15_s1_14_s10_20_54_p = mul_u9_15_s1_14_s10_20_54_p + 256 >> 9
+        mul_u9_15_s1_14_s10_20_54_ret = mul_u9_15_s1_14_s10_20_54_p
+        fopid_53_up = mul_u9_15_s1_14_s10_20_54_ret
+        mul_u9_8_s1_23_s10_20_55_a = kc[c, K_KI]
+        mul_u9_8_s1_23_s10_20_55_b = internals[c, I_D_INT]
+        if mul_u9_8_s1_23_s10_20_55_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u9_8_s1_23_s10_20_54_a = 131071
-        elif mul_u9_8_s1_23_s10_20_54_a < 0:
+            mul_u9_8_s1_23_s10_20_55_a = 131071
+        elif mul_u9_8_s1_23_s10_20_55_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u9_8_s1_23_s10_20_54_a = 0
-        if mul_u9_8_s1_23_s10_20_54_b > 16777215:
+            mul_u9_8_s1_23_s10_20_55_a = 0
+        if mul_u9_8_s1_23_s10_20_55_b > 16777215:
             status[0] |= FLAG_BAD_INPUT
-            mul_u9_8_s1_23_s10_20_54_b = 16777215
-        elif mul_u9_8_s1_23_s10_20_54_b < -16777216:
+            mul_u9_8_s1_23_s10_20_55_b = 16777215
+        elif mul_u9_8_s1_23_s10_20_55_b < -16777216:
             status[0] |= FLAG_BAD_INPUT
-            mul_u9_8_s1_23_s10_20_54_b = -16777216
-        mul_u9_8_s1_23_s10_20_54_p = mul_u9_8_s1_23_s10_20_54_a * mul_u9_8_s1_23_s10_20_54_b
-        mul_u9_8_s1_23_s10_20_54_p = mul_u9_8_s1_23_s10_20_54_p + 1024 >> 11
-        mul_u9_8_s1_23_s10_20_54_ret = mul_u9_8_s1_23_s10_20_54_p
-        fopid_52_uiw = mul_u9_8_s1_23_s10_20_54_ret
-        _sat_55_lim = pc[P_ICLAMP]
-        if fopid_52_uiw > _sat_55_lim:
+            mul_u9_8_s1_23_s10_20_55_b = -16777216
+        mul_u9_8_s1_23_s10_20_55_p = mul_u9_8_s1_23_s10_20_55_a * mul_u9_8_s1_23_s10_20_55_b
+        mul_u9_8_s1_23_s10_20_55_p = mul_u9_8_s1_23_s10_20_55_p + 1024 >> 11
+        mul_u9_8_s1_23_s10_20_55_ret = mul_u9_8_s1_23_s10_20_55_p
+        fopid_53_uiw = mul_u9_8_s1_23_s10_20_55_ret
+        _sat_56_lim = pc[P_ICLAMP]
+        if fopid_53_uiw > _sat_56_lim:
             status[SC_UI] += 1
-            _sat_55_ret = _sat_55_lim
-        elif fopid_52_uiw < -_sat_55_lim:
+            _sat_56_ret = _sat_56_lim
+        elif fopid_53_uiw < -_sat_56_lim:
             status[SC_UI] += 1
-            _sat_55_ret = -_sat_55_lim
+            _sat_56_ret = -_sat_56_lim
         else:
-            _sat_55_ret = fopid_52_uiw
-        resize_s10_20_s10_20_56_r = _sat_55_ret
-        if resize_s10_20_s10_20_56_r > 1073741823:
+            _sat_56_ret = fopid_53_uiw
+        resize_s10_20_s10_20_57_r = _sat_56_ret
+        if resize_s10_20_s10_20_57_r > 1073741823:
             status[0] |= FLAG_BAD_INPUT
-            resize_s10_20_s10_20_56_r = 1073741823
-        elif resize_s10_20_s10_20_56_r < -1073741824:
+            resize_s10_20_s10_20_57_r = 1073741823
+        elif resize_s10_20_s10_20_57_r < -1073741824:
             status[0] |= FLAG_BAD_INPUT
-            resize_s10_20_s10_20_56_r = -1073741824
-        resize_s10_20_s10_20_56_ret = resize_s10_20_s10_20_56_r
-        fopid_52_ui = resize_s10_20_s10_20_56_ret
-        mul_u9_8_s12_12_s21_20_57_a = kc[c, K_KD]
-        mul_u9_8_s12_12_s21_20_57_b = internals[c, I_D_DER]
-        if mul_u9_8_s12_12_s21_20_57_a > 131071:
+            resize_s10_20_s10_20_57_r = -1073741824
+        resize_s10_20_s10_20_57_ret = resize_s10_20_s10_20_57_r
+        fopid_53_ui = resize_s10_20_s10_20_57_ret
+        mul_u9_8_s12_12_s21_20_58_a = kc[c, K_KD]
+        mul_u9_8_s12_12_s21_20_58_b = internals[c, I_D_DER]
+        if mul_u9_8_s12_12_s21_20_58_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u9_8_s12_12_s21_20_57_a = 131071
-        elif mul_u9_8_s12_12_s21_20_57_a < 0:
+            mul_u9_8_s12_12_s21_20_58_a = 131071
+        elif mul_u9_8_s12_12_s21_20_58_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u9_8_s12_12_s21_20_57_a = 0
-        if mul_u9_8_s12_12_s21_20_57_b > 16777215:
+            mul_u9_8_s12_12_s21_20_58_a = 0
+        if mul_u9_8_s12_12_s21_20_58_b > 16777215:
             status[0] |= FLAG_BAD_INPUT
-            mul_u9_8_s12_12_s21_20_57_b = 16777215
-        elif mul_u9_8_s12_12_s21_20_57_b < -16777216:
+            mul_u9_8_s12_12_s21_20_58_b = 16777215
+        elif mul_u9_8_s12_12_s21_20_58_b < -16777216:
             status[0] |= FLAG_BAD_INPUT
-            mul_u9_8_s12_12_s21_20_57_b = -16777216
-        mul_u9_8_s12_12_s21_20_57_p = mul_u9_8_s12_12_s21_20_57_a * mul_u9_8_s12_12_s21_20_57_b
-        mul_u9_8_s12_12_s21_20_57_ret = mul_u9_8_s12_12_s21_20_57_p
-        fopid_52_ud = mul_u9_8_s12_12_s21_20_57_ret
-        add_s10_20_s10_20_s22_20_p11_58_s = fopid_52_up + fopid_52_ui
-        add_s10_20_s10_20_s22_20_p11_58_ret = add_s10_20_s10_20_s22_20_p11_58_s
-        fopid_52_uu = add_s10_20_s10_20_s22_20_p11_58_ret
-        add_s22_20_s21_20_s22_20_p11_59_s = fopid_52_uu + fopid_52_ud
-        if add_s22_20_s21_20_s22_20_p11_59_s > 4398046511103:
+            mul_u9_8_s12_12_s21_20_58_b = -16777216
+        mul_u9_8_s12_12_s21_20_58_p = mul_u9_8_s12_12_s21_20_58_a * mul_u9_8_s12_12_s21_20_58_b
+        mul_u9_8_s12_12_s21_20_58_ret = mul_u9_8_s12_12_s21_20_58_p
+        fopid_53_ud = mul_u9_8_s12_12_s21_20_58_ret
+        add_s10_20_s10_20_s22_20_p11_59_s = fopid_53_up + fopid_53_ui
+        add_s10_20_s10_20_s22_20_p11_59_ret = add_s10_20_s10_20_s22_20_p11_59_s
+        fopid_53_uu = add_s10_20_s10_20_s22_20_p11_59_ret
+        add_s22_20_s21_20_s22_20_p11_60_s = fopid_53_uu + fopid_53_ud
+        if add_s22_20_s21_20_s22_20_p11_60_s > 4398046511103:
             status[0] |= FLAG_OVERFLOW
-            add_s22_20_s21_20_s22_20_p11_59_s = 4398046511103
-        elif add_s22_20_s21_20_s22_20_p11_59_s < -4398046511104:
+            add_s22_20_s21_20_s22_20_p11_60_s = 4398046511103
+        elif add_s22_20_s21_20_s22_20_p11_60_s < -4398046511104:
             status[0] |= FLAG_OVERFLOW
-            add_s22_20_s21_20_s22_20_p11_59_s = -4398046511104
-        add_s22_20_s21_20_s22_20_p11_59_ret = add_s22_20_s21_20_s22_20_p11_59_s
-        fopid_52_uu = add_s22_20_s21_20_s22_20_p11_59_ret
-        _sat_60_lim = pc[P_UMAX]
-        if fopid_52_uu > _sat_60_lim:
+            add_s22_20_s21_20_s22_20_p11_60_s = -4398046511104
+        add_s22_20_s21_20_s22_20_p11_60_ret = add_s22_20_s21_20_s22_20_p11_60_s
+        fopid_53_uu = add_s22_20_s21_20_s22_20_p11_60_ret
+        _sat_61_lim = pc[P_UMAX]
+        if fopid_53_uu > _sat_61_lim:
             status[SC_U] += 1
-            _sat_60_ret = _sat_60_lim
-        elif fopid_52_uu < -_sat_60_lim:
+            _sat_61_ret = _sat_61_lim
+        elif fopid_53_uu < -_sat_61_lim:
             status[SC_U] += 1
-            _sat_60_ret = -_sat_60_lim
+            _sat_61_ret = -_sat_61_lim
         else:
-            _sat_60_ret = fopid_52_uu
-        resize_s22_20_s4_20_61_r = _sat_60_ret
-        if resize_s22_20_s4_20_61_r > 4398046511103:
+            _sat_61_ret = fopid_53_uu
+        resize_s22_20_s4_20_62_r = _sat_61_ret
+        if resize_s22_20_s4_20_62_r > 4398046511103:
             status[0] |= FLAG_BAD_INPUT
-            resize_s22_20_s4_20_61_r = 4398046511103
-        elif resize_s22_20_s4_20_61_r < -4398046511104:
+            resize_s22_20_s4_20_62_r = 4398046511103
+        elif resize_s22_20_s4_20_62_r < -4398046511104:
             status[0] |= FLAG_BAD_INPUT
-            resize_s22_20_s4_20_61_r = -4398046511104
-        if resize_s22_20_s4_20_61_r > 16777215:
+            resize_s22_20_s4_20_62_r = -4398046511104
+        if resize_s22_20_s4_20_62_r > 16777215:
             status[0] |= FLAG_OVERFLOW
-            resize_s22_20_s4_20_61_r = 16777215
-        elif resize_s22_20_s4_20_61_r < -16777216:
+            resize_s22_20_s4_20_62_r = 16777215
+        elif resize_s22_20_s4_20_62_r < -16777216:
             status[0] |= FLAG_OVERFLOW
-            resize_s22_20_s4_20_61_r = -16777216
-        resize_s22_20_s4_20_61_ret = resize_s22_20_s4_20_61_r
-        fopid_52_u = resize_s22_20_s4_20_61_ret
-        internals[c, I_U_P] = fopid_52_up
-        internals[c, I_U_I] = fopid_52_ui
-        internals[c, I_U_D] = fopid_52_ud
-        internals[c, I_U_UNSAT] = fopid_52_uu
-        internals[c, I_U] = fopid_52_u
-        fopid_52_ret = fopid_52_u
-        u = fopid_52_ret
+            resize_s22_20_s4_20_62_r = -16777216
+        resize_s22_20_s4_20_62_ret = resize_s22_20_s4_20_62_r
+        fopid_53_u = resize_s22_20_s4_20_62_ret
+        internals[c, I_U_P] = fopid_53_up
+        internals[c, I_U_I] = fopid_53_ui
+        internals[c, I_U_D] = fopid_53_ud
+        internals[c, I_U_UNSAT] = fopid_53_uu
+        internals[c, I_U] = fopid_53_u
+        fopid_53_ret = fopid_53_u
+        u = fopid_53_ret
         u_out[c] = u
     pos[0] = p + 1 if p + 1 < n_mem else 0
 
@@ -1043,37 +1117,37 @@ def quantise_inputs(sensors, in_lsb, in_max, out):
 def diag_from_internals(fc, internals, u_v, diag):
     """Raw -> float volts/SI for the recorded diagnostics (outside the integer step)."""
     for c in range(4):
-        tofloat_s4_20_62_r = internals[c, I_U]
-        tofloat_s4_20_62_ret = float(tofloat_s4_20_62_r) * 9.5367431640625e-07
-        u_v[c] = tofloat_s4_20_62_ret
-        tofloat_s13_10_63_r = internals[c, I_FD]
-        tofloat_s13_10_63_ret = float(tofloat_s13_10_63_r) * 0.0009765625
-        diag[c, D_FD] = tofloat_s13_10_63_ret
-        tofloat_s2_22_64_r = internals[c, I_S]
-        tofloat_s2_22_64_ret = float(tofloat_s2_22_64_r) * 2.384185791015625e-07
-        diag[c, D_S] = tofloat_s2_22_64_ret
-        tofloat_s3_21_65_r = internals[c, I_PHI_B]
-        tofloat_s3_21_65_ret = float(tofloat_s3_21_65_r) * 4.76837158203125e-07
-        diag[c, D_PHI] = tofloat_s3_21_65_ret
-        tofloat_u1_16_66_r = internals[c, I_XI2]
-        tofloat_u1_16_66_ret = float(tofloat_u1_16_66_r) * 1.52587890625e-05
-        diag[c, D_XI2] = tofloat_u1_16_66_ret
-        tofloat_s1_14_67_r = internals[c, I_E]
-        tofloat_s1_14_67_ret = float(tofloat_s1_14_67_r) * 6.103515625e-05
-        diag[c, D_E] = tofloat_s1_14_67_ret
+        tofloat_s4_20_63_r = internals[c, I_U]
+        tofloat_s4_20_63_ret = float(tofloat_s4_20_63_r) * 9.5367431640625e-07
+        u_v[c] = tofloat_s4_20_63_ret
+        tofloat_s13_10_64_r = internals[c, I_FD]
+        tofloat_s13_10_64_ret = float(tofloat_s13_10_64_r) * 0.0009765625
+        diag[c, D_FD] = tofloat_s13_10_64_ret
+        tofloat_s2_22_65_r = internals[c, I_S]
+        tofloat_s2_22_65_ret = float(tofloat_s2_22_65_r) * 2.384185791015625e-07
+        diag[c, D_S] = tofloat_s2_22_65_ret
+        tofloat_s3_21_66_r = internals[c, I_PHI_B]
+        tofloat_s3_21_66_ret = float(tofloat_s3_21_66_r) * 4.76837158203125e-07
+        diag[c, D_PHI] = tofloat_s3_21_66_ret
+        tofloat_u1_16_67_r = internals[c, I_XI2]
+        tofloat_u1_16_67_ret = float(tofloat_u1_16_67_r) * 1.52587890625e-05
+        diag[c, D_XI2] = tofloat_u1_16_67_ret
+        tofloat_s1_14_68_r = internals[c, I_E]
+        tofloat_s1_14_68_ret = float(tofloat_s1_14_68_r) * 6.103515625e-05
+        diag[c, D_E] = tofloat_s1_14_68_ret
         diag[c, D_U] = u_v[c]
-        tofloat_s22_20_68_r = internals[c, I_U_UNSAT]
-        tofloat_s22_20_68_ret = float(tofloat_s22_20_68_r) * 9.5367431640625e-07
-        diag[c, D_U_UNSAT] = tofloat_s22_20_68_ret
-        tofloat_s10_20_69_r = internals[c, I_U_P]
-        tofloat_s10_20_69_ret = float(tofloat_s10_20_69_r) * 9.5367431640625e-07
-        diag[c, D_UP] = tofloat_s10_20_69_ret
-        tofloat_s10_20_70_r = internals[c, I_U_I]
+        tofloat_s22_20_69_r = internals[c, I_U_UNSAT]
+        tofloat_s22_20_69_ret = float(tofloat_s22_20_69_r) * 9.5367431640625e-07
+        diag[c, D_U_UNSAT] = tofloat_s22_20_69_ret
+        tofloat_s10_20_70_r = internals[c, I_U_P]
         tofloat_s10_20_70_ret = float(tofloat_s10_20_70_r) * 9.5367431640625e-07
-        diag[c, D_UI] = tofloat_s10_20_70_ret
-        tofloat_s21_20_71_r = internals[c, I_U_D]
-        tofloat_s21_20_71_ret = float(tofloat_s21_20_71_r) * 9.5367431640625e-07
-        diag[c, D_UD] = tofloat_s21_20_71_ret
+        diag[c, D_UP] = tofloat_s10_20_70_ret
+        tofloat_s10_20_71_r = internals[c, I_U_I]
+        tofloat_s10_20_71_ret = float(tofloat_s10_20_71_r) * 9.5367431640625e-07
+        diag[c, D_UI] = tofloat_s10_20_71_ret
+        tofloat_s21_20_72_r = internals[c, I_U_D]
+        tofloat_s21_20_72_ret = float(tofloat_s21_20_72_r) * 9.5367431640625e-07
+        diag[c, D_UD] = tofloat_s21_20_72_ret
 
 
 @njit(cache=True, _nrt=False)
@@ -1091,273 +1165,256 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
     internals (4, tables.N_INT), the inner loop's fint (4, N_FI) and status (N_FSTATUS)."""
     p = tpos[0]
     for c in range(4):
-        for afsmc_outer_72_j in range(5):
-            internals[c, I_IN + afsmc_outer_72_j] = sfull[c, afsmc_outer_72_j]
-        for fuzzy_basis_73_i in range(4):
-            mul_s21_0_um15_32_s6_14_74_a = internals[c, I_IN + fuzzy_basis_73_i]
-            mul_s21_0_um15_32_s6_14_74_b = pc[P_KX + fuzzy_basis_73_i]
-            if mul_s21_0_um15_32_s6_14_74_a > 2097151:
+        for afsmc_outer_73_j in range(5):
+            internals[c, I_IN + afsmc_outer_73_j] = sfull[c, afsmc_outer_73_j]
+        for fuzzy_basis_74_i in range(4):
+            mul_s21_0_um15_32_s6_14_75_a = internals[c, I_IN + fuzzy_basis_74_i]
+            mul_s21_0_um15_32_s6_14_75_b = pc[P_KX + fuzzy_basis_74_i]
+            if mul_s21_0_um15_32_s6_14_75_a > 2097151:
                 status[0] |= FLAG_BAD_INPUT
-                mul_s21_0_um15_32_s6_14_74_a = 2097151
-            elif mul_s21_0_um15_32_s6_14_74_a < -2097152:
+                mul_s21_0_um15_32_s6_14_75_a = 2097151
+            elif mul_s21_0_um15_32_s6_14_75_a < -2097152:
                 status[0] |= FLAG_BAD_INPUT
-                mul_s21_0_um15_32_s6_14_74_a = -2097152
-            if mul_s21_0_um15_32_s6_14_74_b > 131071:
+                mul_s21_0_um15_32_s6_14_75_a = -2097152
+            if mul_s21_0_um15_32_s6_14_75_b > 131071:
                 status[0] |= FLAG_BAD_INPUT
-                mul_s21_0_um15_32_s6_14_74_b = 131071
-            elif mul_s21_0_um15_32_s6_14_74_b < 0:
+                mul_s21_0_um15_32_s6_14_75_b = 131071
+            elif mul_s21_0_um15_32_s6_14_75_b < 0:
                 status[0] |= FLAG_BAD_INPUT
-                mul_s21_0_um15_32_s6_14_74_b = 0
-            mul_s21_0_um15_32_s6_14_74_p = mul_s21_0_um15_32_s6_14_74_a * mul_s21_0_um15_32_s6_14_74_b
-            mul_s21_0_um15_32_s6_14_74_p = mul_s21_0_um15_32_s6_14_74_p + 131072 >> 18
-            mul_s21_0_um15_32_s6_14_74_ret = mul_s21_0_um15_32_s6_14_74_p
-            fuzzy_basis_73_xw = mul_s21_0_um15_32_s6_14_74_ret
-            _sat_75_lim = pc[P_CLIP]
-            if fuzzy_basis_73_xw > _sat_75_lim:
+                mul_s21_0_um15_32_s6_14_75_b = 0
+            mul_s21_0_um15_32_s6_14_75_p = mul_s21_0_um15_32_s6_14_75_a * mul_s21_0_um15_32_s6_14_75_b
+            mul_s21_0_um15_32_s6_14_75_p = mul_s21_0_um15_32_s6_14_75_p + 131072 >> 18
+            mul_s21_0_um15_32_s6_14_75_ret = mul_s21_0_um15_32_s6_14_75_p
+            fuzzy_basis_74_xw = mul_s21_0_um15_32_s6_14_75_ret
+            _sat_76_lim = pc[P_CLIP]
+            if fuzzy_basis_74_xw > _sat_76_lim:
                 status[SC_X] += 1
-                _sat_75_ret = _sat_75_lim
-            elif fuzzy_basis_73_xw < -_sat_75_lim:
+                _sat_76_ret = _sat_76_lim
+            elif fuzzy_basis_74_xw < -_sat_76_lim:
                 status[SC_X] += 1
-                _sat_75_ret = -_sat_75_lim
+                _sat_76_ret = -_sat_76_lim
             else:
-                _sat_75_ret = fuzzy_basis_73_xw
-            fuzzy_basis_73_xw = _sat_75_ret
-            resize_s6_14_s1_14_76_r = fuzzy_basis_73_xw
-            if resize_s6_14_s1_14_76_r > 1048575:
+                _sat_76_ret = fuzzy_basis_74_xw
+            fuzzy_basis_74_xw = _sat_76_ret
+            resize_s6_14_s1_14_77_r = fuzzy_basis_74_xw
+            if resize_s6_14_s1_14_77_r > 1048575:
                 status[0] |= FLAG_BAD_INPUT
-                resize_s6_14_s1_14_76_r = 1048575
-            elif resize_s6_14_s1_14_76_r < -1048576:
+                resize_s6_14_s1_14_77_r = 1048575
+            elif resize_s6_14_s1_14_77_r < -1048576:
                 status[0] |= FLAG_BAD_INPUT
-                resize_s6_14_s1_14_76_r = -1048576
-            if resize_s6_14_s1_14_76_r > 32767:
+                resize_s6_14_s1_14_77_r = -1048576
+            if resize_s6_14_s1_14_77_r > 32767:
                 status[0] |= FLAG_OVERFLOW
-                resize_s6_14_s1_14_76_r = 32767
-            elif resize_s6_14_s1_14_76_r < -32768:
+                resize_s6_14_s1_14_77_r = 32767
+            elif resize_s6_14_s1_14_77_r < -32768:
                 status[0] |= FLAG_OVERFLOW
-                resize_s6_14_s1_14_76_r = -32768
-            resize_s6_14_s1_14_76_ret = resize_s6_14_s1_14_76_r
-            fuzzy_basis_73_xi = resize_s6_14_s1_14_76_ret
-            internals[c, I_X + fuzzy_basis_73_i] = fuzzy_basis_73_xi
-            fuzzy_basis_73_msum = np.int64(0)
-            for fuzzy_basis_73_k in range(5):
-                gauss_s1_14_u3_0_6_p1_77_c = pc[P_C0 + fuzzy_basis_73_k]
-                gauss_s1_14_u3_0_6_p1_77_inv_w = pc[P_INV_W]
-                if gauss_s1_14_u3_0_6_p1_77_c > 32767:
+                resize_s6_14_s1_14_77_r = -32768
+            resize_s6_14_s1_14_77_ret = resize_s6_14_s1_14_77_r
+            fuzzy_basis_74_xi = resize_s6_14_s1_14_77_ret
+            internals[c, I_X + fuzzy_basis_74_i] = fuzzy_basis_74_xi
+            fuzzy_basis_74_msum = np.int64(0)
+            for fuzzy_basis_74_k in range(5):
+                gauss_s1_14_u3_0_6_p1_78_c = pc[P_C0 + fuzzy_basis_74_k]
+                gauss_s1_14_u3_0_6_p1_78_inv_w = pc[P_INV_W]
+                if gauss_s1_14_u3_0_6_p1_78_c > 32767:
                     status[0] |= FLAG_BAD_INPUT
-                    gauss_s1_14_u3_0_6_p1_77_c = 32767
-                elif gauss_s1_14_u3_0_6_p1_77_c < -32768:
+                    gauss_s1_14_u3_0_6_p1_78_c = 32767
+                elif gauss_s1_14_u3_0_6_p1_78_c < -32768:
                     status[0] |= FLAG_BAD_INPUT
-                    gauss_s1_14_u3_0_6_p1_77_c = -32768
-                if gauss_s1_14_u3_0_6_p1_77_inv_w > 7:
+                    gauss_s1_14_u3_0_6_p1_78_c = -32768
+                if gauss_s1_14_u3_0_6_p1_78_inv_w > 7:
                     status[0] |= FLAG_BAD_INPUT
-                    gauss_s1_14_u3_0_6_p1_77_inv_w = 7
-                elif gauss_s1_14_u3_0_6_p1_77_inv_w < 0:
+                    gauss_s1_14_u3_0_6_p1_78_inv_w = 7
+                elif gauss_s1_14_u3_0_6_p1_78_inv_w < 0:
                     status[0] |= FLAG_BAD_INPUT
-                    gauss_s1_14_u3_0_6_p1_77_inv_w = 0
-                gauss_s1_14_u3_0_6_p1_77_dx = fuzzy_basis_73_xi - gauss_s1_14_u3_0_6_p1_77_c
-                if gauss_s1_14_u3_0_6_p1_77_dx < 0:
-                    gauss_s1_14_u3_0_6_p1_77_dx = -gauss_s1_14_u3_0_6_p1_77_dx
-                gauss_s1_14_u3_0_6_p1_77_dr = gauss_s1_14_u3_0_6_p1_77_dx * gauss_s1_14_u3_0_6_p1_77_inv_w
-                gauss_s1_14_u3_0_6_p1_77_i = gauss_s1_14_u3_0_6_p1_77_dr >> 6
-                if gauss_s1_14_u3_0_6_p1_77_i >= gauss.size - 1:
-                    gauss_s1_14_u3_0_6_p1_77_ret = 0
+                    gauss_s1_14_u3_0_6_p1_78_inv_w = 0
+                gauss_s1_14_u3_0_6_p1_78_dx = fuzzy_basis_74_xi - gauss_s1_14_u3_0_6_p1_78_c
+                if gauss_s1_14_u3_0_6_p1_78_dx < 0:
+                    gauss_s1_14_u3_0_6_p1_78_dx = -gauss_s1_14_u3_0_6_p1_78_dx
+                gauss_s1_14_u3_0_6_p1_78_dr = gauss_s1_14_u3_0_6_p1_78_dx * gauss_s1_14_u3_0_6_p1_78_inv_w
+                gauss_s1_14_u3_0_6_p1_78_i = gauss_s1_14_u3_0_6_p1_78_dr >> 6
+                if gauss_s1_14_u3_0_6_p1_78_i >= gauss.size - 1:
+                    gauss_s1_14_u3_0_6_p1_78_ret = 0
                 else:
-                    gauss_s1_14_u3_0_6_p1_77_t0 = gauss[gauss_s1_14_u3_0_6_p1_77_i]
-                    gauss_s1_14_u3_0_6_p1_77_t = gauss_s1_14_u3_0_6_p1_77_dr - (gauss_s1_14_u3_0_6_p1_77_i << 6)
-                    gauss_s1_14_u3_0_6_p1_77_ret = gauss_s1_14_u3_0_6_p1_77_t0 + ((gauss[gauss_s1_14_u3_0_6_p1_77_i + 1] - gauss_s1_14_u3_0_6_p1_77_t0) * gauss_s1_14_u3_0_6_p1_77_t + 32 >> 6)
-                fuzzy_basis_73_m = gauss_s1_14_u3_0_6_p1_77_ret
-                internals[c, I_MU + 5 * fuzzy_basis_73_i + fuzzy_basis_73_k] = fuzzy_basis_73_m
-                add_u3_16_u1_16_u3_16_78_a = fuzzy_basis_73_msum
-                add_u3_16_u1_16_u3_16_78_b = fuzzy_basis_73_m
-                if add_u3_16_u1_16_u3_16_78_a > 524287:
+                    gauss_s1_14_u3_0_6_p1_78_t0 = gauss[gauss_s1_14_u3_0_6_p1_78_i]
+                    gauss_s1_14_u3_0_6_p1_78_t = gauss_s1_14_u3_0_6_p1_78_dr - (gauss_s1_14_u3_0_6_p1_78_i << 6)
+                    gauss_s1_14_u3_0_6_p1_78_ret = gauss_s1_14_u3_0_6_p1_78_t0 + ((gauss[gauss_s1_14_u3_0_6_p1_78_i + 1] - gauss_s1_14_u3_0_6_p1_78_t0) * gauss_s1_14_u3_0_6_p1_78_t + 32 >> 6)
+                fuzzy_basis_74_m = gauss_s1_14_u3_0_6_p1_78_ret
+                internals[c, I_MU + 5 * fuzzy_basis_74_i + fuzzy_basis_74_k] = fuzzy_basis_74_m
+                add_u3_16_u1_16_u3_16_79_a = fuzzy_basis_74_msum
+                add_u3_16_u1_16_u3_16_79_b = fuzzy_basis_74_m
+                if add_u3_16_u1_16_u3_16_79_a > 524287:
                     status[0] |= FLAG_BAD_INPUT
-                    add_u3_16_u1_16_u3_16_78_a = 524287
-                elif add_u3_16_u1_16_u3_16_78_a < 0:
+                    add_u3_16_u1_16_u3_16_79_a = 524287
+                elif add_u3_16_u1_16_u3_16_79_a < 0:
                     status[0] |= FLAG_BAD_INPUT
-                    add_u3_16_u1_16_u3_16_78_a = 0
-                if add_u3_16_u1_16_u3_16_78_b > 131071:
+                    add_u3_16_u1_16_u3_16_79_a = 0
+                if add_u3_16_u1_16_u3_16_79_b > 131071:
                     status[0] |= FLAG_BAD_INPUT
-                    add_u3_16_u1_16_u3_16_78_b = 131071
-                elif add_u3_16_u1_16_u3_16_78_b < 0:
+                    add_u3_16_u1_16_u3_16_79_b = 131071
+                elif add_u3_16_u1_16_u3_16_79_b < 0:
                     status[0] |= FLAG_BAD_INPUT
-                    add_u3_16_u1_16_u3_16_78_b = 0
-                add_u3_16_u1_16_u3_16_78_s = add_u3_16_u1_16_u3_16_78_a + add_u3_16_u1_16_u3_16_78_b
-                if add_u3_16_u1_16_u3_16_78_s > 524287:
+                    add_u3_16_u1_16_u3_16_79_b = 0
+                add_u3_16_u1_16_u3_16_79_s = add_u3_16_u1_16_u3_16_79_a + add_u3_16_u1_16_u3_16_79_b
+                if add_u3_16_u1_16_u3_16_79_s > 524287:
                     status[0] |= FLAG_OVERFLOW
-                    add_u3_16_u1_16_u3_16_78_s = 524287
-                add_u3_16_u1_16_u3_16_78_ret = add_u3_16_u1_16_u3_16_78_s
-                fuzzy_basis_73_msum = add_u3_16_u1_16_u3_16_78_ret
-            internals[c, I_MSUM + fuzzy_basis_73_i] = fuzzy_basis_73_msum
-            recip_u3_16_u6_18_2_79_x = fuzzy_basis_73_msum
-            if recip_u3_16_u6_18_2_79_x > 524287:
+                    add_u3_16_u1_16_u3_16_79_s = 524287
+                add_u3_16_u1_16_u3_16_79_ret = add_u3_16_u1_16_u3_16_79_s
+                fuzzy_basis_74_msum = add_u3_16_u1_16_u3_16_79_ret
+            internals[c, I_MSUM + fuzzy_basis_74_i] = fuzzy_basis_74_msum
+            recip_u3_16_u6_18_2_80_x = fuzzy_basis_74_msum
+            if recip_u3_16_u6_18_2_80_x > 524287:
                 status[0] |= FLAG_BAD_INPUT
-                recip_u3_16_u6_18_2_79_x = 524287
-            elif recip_u3_16_u6_18_2_79_x < 0:
+                recip_u3_16_u6_18_2_80_x = 524287
+            elif recip_u3_16_u6_18_2_80_x < 0:
                 status[0] |= FLAG_BAD_INPUT
-                recip_u3_16_u6_18_2_79_x = 0
-            if recip_u3_16_u6_18_2_79_x == 0:
+                recip_u3_16_u6_18_2_80_x = 0
+            if recip_u3_16_u6_18_2_80_x == 0:
                 status[0] |= FLAG_DIV_ZERO
-                recip_u3_16_u6_18_2_79_ret = 16777215
+                recip_u3_16_u6_18_2_80_ret = 16777215
             else:
-                recip_u3_16_u6_18_2_79_a = -recip_u3_16_u6_18_2_79_x if recip_u3_16_u6_18_2_79_x < 0 else recip_u3_16_u6_18_2_79_x
-                recip_u3_16_u6_18_2_79_L = bit_length(recip_u3_16_u6_18_2_79_a)
-                if recip_u3_16_u6_18_2_79_L <= 31:
-                    recip_u3_16_u6_18_2_79_m = recip_u3_16_u6_18_2_79_a << 31 - recip_u3_16_u6_18_2_79_L
+                recip_u3_16_u6_18_2_80_a = -recip_u3_16_u6_18_2_80_x if recip_u3_16_u6_18_2_80_x < 0 else recip_u3_16_u6_18_2_80_x
+                recip_u3_16_u6_18_2_80_L = bit_length(recip_u3_16_u6_18_2_80_a)
+                if recip_u3_16_u6_18_2_80_L <= 31:
+                    recip_u3_16_u6_18_2_80_m = recip_u3_16_u6_18_2_80_a << 31 - recip_u3_16_u6_18_2_80_L
                 else:
-                    recip_u3_16_u6_18_2_79_m = recip_u3_16_u6_18_2_79_a >> recip_u3_16_u6_18_2_79_L - 31
-                recip_u3_16_u6_18_2_79_s = bit_length(seed.size) - 1
-                recip_u3_16_u6_18_2_79_y = seed[(recip_u3_16_u6_18_2_79_m >> 30 - recip_u3_16_u6_18_2_79_s) - (1 << recip_u3_16_u6_18_2_79_s)]
-                recip_u3_16_u6_18_2_79_e = 4611686018427387904 - recip_u3_16_u6_18_2_79_m * recip_u3_16_u6_18_2_79_y
-                recip_u3_16_u6_18_2_79_e = recip_u3_16_u6_18_2_79_e + 1073741824 >> 31
-                recip_u3_16_u6_18_2_79_y = recip_u3_16_u6_18_2_79_y * recip_u3_16_u6_18_2_79_e + 536870912 >> 30
-                recip_u3_16_u6_18_2_79_e = 4611686018427387904 - recip_u3_16_u6_18_2_79_m * recip_u3_16_u6_18_2_79_y
-                recip_u3_16_u6_18_2_79_e = recip_u3_16_u6_18_2_79_e + 1073741824 >> 31
-                recip_u3_16_u6_18_2_79_y = recip_u3_16_u6_18_2_79_y * recip_u3_16_u6_18_2_79_e + 536870912 >> 30
-                if recip_u3_16_u6_18_2_79_x < 0:
-                    recip_u3_16_u6_18_2_79_y = -recip_u3_16_u6_18_2_79_y
-                recip_u3_16_u6_18_2_79_d = recip_u3_16_u6_18_2_79_L + -4
-                if recip_u3_16_u6_18_2_79_d > 0:
-                    recip_u3_16_u6_18_2_79_q_ = recip_u3_16_u6_18_2_79_y >> recip_u3_16_u6_18_2_79_d
-                    recip_u3_16_u6_18_2_79_rem_ = recip_u3_16_u6_18_2_79_y & (1 << recip_u3_16_u6_18_2_79_d) - 1
-                    recip_u3_16_u6_18_2_79_half_ = 1 << recip_u3_16_u6_18_2_79_d - 1
-                    recip_u3_16_u6_18_2_79_y = recip_u3_16_u6_18_2_79_q_ + 1 if recip_u3_16_u6_18_2_79_rem_ >= recip_u3_16_u6_18_2_79_half_ else recip_u3_16_u6_18_2_79_q_
-                    if recip_u3_16_u6_18_2_79_y > 16777215:
+                    recip_u3_16_u6_18_2_80_m = recip_u3_16_u6_18_2_80_a >> recip_u3_16_u6_18_2_80_L - 31
+                recip_u3_16_u6_18_2_80_s = bit_length(seed.size) - 1
+                recip_u3_16_u6_18_2_80_y = seed[(recip_u3_16_u6_18_2_80_m >> 30 - recip_u3_16_u6_18_2_80_s) - (1 << recip_u3_16_u6_18_2_80_s)]
+                recip_u3_16_u6_18_2_80_e = 4611686018427387904 - recip_u3_16_u6_18_2_80_m * recip_u3_16_u6_18_2_80_y
+                recip_u3_16_u6_18_2_80_e = recip_u3_16_u6_18_2_80_e + 1073741824 >> 31
+                recip_u3_16_u6_18_2_80_y = recip_u3_16_u6_18_2_80_y * recip_u3_16_u6_18_2_80_e + 536870912 >> 30
+                recip_u3_16_u6_18_2_80_e = 4611686018427387904 - recip_u3_16_u6_18_2_80_m * recip_u3_16_u6_18_2_80_y
+                recip_u3_16_u6_18_2_80_e = recip_u3_16_u6_18_2_80_e + 1073741824 >> 31
+                recip_u3_16_u6_18_2_80_y = recip_u3_16_u6_18_2_80_y * recip_u3_16_u6_18_2_80_e + 536870912 >> 30
+                if recip_u3_16_u6_18_2_80_x < 0:
+                    recip_u3_16_u6_18_2_80_y = -recip_u3_16_u6_18_2_80_y
+                recip_u3_16_u6_18_2_80_d = recip_u3_16_u6_18_2_80_L + -4
+                if recip_u3_16_u6_18_2_80_d > 0:
+                    recip_u3_16_u6_18_2_80_q_ = recip_u3_16_u6_18_2_80_y >> recip_u3_16_u6_18_2_80_d
+                    recip_u3_16_u6_18_2_80_rem_ = recip_u3_16_u6_18_2_80_y & (1 << recip_u3_16_u6_18_2_80_d) - 1
+                    recip_u3_16_u6_18_2_80_half_ = 1 << recip_u3_16_u6_18_2_80_d - 1
+                    recip_u3_16_u6_18_2_80_y = recip_u3_16_u6_18_2_80_q_ + 1 if recip_u3_16_u6_18_2_80_rem_ >= recip_u3_16_u6_18_2_80_half_ else recip_u3_16_u6_18_2_80_q_
+                    if recip_u3_16_u6_18_2_80_y > 16777215:
                         status[0] |= FLAG_OVERFLOW
-                        recip_u3_16_u6_18_2_79_y = 16777215
-                    elif recip_u3_16_u6_18_2_79_y < 0:
+                        recip_u3_16_u6_18_2_80_y = 16777215
+                    elif recip_u3_16_u6_18_2_80_y < 0:
                         status[0] |= FLAG_OVERFLOW
-                        recip_u3_16_u6_18_2_79_y = 0
+                        recip_u3_16_u6_18_2_80_y = 0
                 else:
-                    recip_u3_16_u6_18_2_79_k_ = -recip_u3_16_u6_18_2_79_d
-                    if recip_u3_16_u6_18_2_79_y > 16777215 >> recip_u3_16_u6_18_2_79_k_:
+                    recip_u3_16_u6_18_2_80_k_ = -recip_u3_16_u6_18_2_80_d
+                    if recip_u3_16_u6_18_2_80_y > 16777215 >> recip_u3_16_u6_18_2_80_k_:
                         status[0] |= FLAG_OVERFLOW
-                        recip_u3_16_u6_18_2_79_y = 16777215
-                    elif recip_u3_16_u6_18_2_79_y < -(0 >> recip_u3_16_u6_18_2_79_k_):
+                        recip_u3_16_u6_18_2_80_y = 16777215
+                    elif recip_u3_16_u6_18_2_80_y < -(0 >> recip_u3_16_u6_18_2_80_k_):
                         status[0] |= FLAG_OVERFLOW
-                        recip_u3_16_u6_18_2_79_y = 0
+                        recip_u3_16_u6_18_2_80_y = 0
                     else:
-                        recip_u3_16_u6_18_2_79_y = recip_u3_16_u6_18_2_79_y << recip_u3_16_u6_18_2_79_k_
-                recip_u3_16_u6_18_2_79_ret = recip_u3_16_u6_18_2_79_y
-            fuzzy_basis_73_r = recip_u3_16_u6_18_2_79_ret
-            internals[c, I_RECIP + fuzzy_basis_73_i] = fuzzy_basis_73_r
-            fuzzy_basis_73_qa = np.int64(0)
-            for fuzzy_basis_73_k in range(5):
-                mul_u1_16_u6_18_u1_16_p01_80_a = internals[c, I_MU + 5 * fuzzy_basis_73_i + fuzzy_basis_73_k]
-                if mul_u1_16_u6_18_u1_16_p01_80_a > 131071:
+                        recip_u3_16_u6_18_2_80_y = recip_u3_16_u6_18_2_80_y << recip_u3_16_u6_18_2_80_k_
+                recip_u3_16_u6_18_2_80_ret = recip_u3_16_u6_18_2_80_y
+            fuzzy_basis_74_r = recip_u3_16_u6_18_2_80_ret
+            internals[c, I_RECIP + fuzzy_basis_74_i] = fuzzy_basis_74_r
+            fuzzy_basis_74_qa = np.int64(0)
+            for fuzzy_basis_74_k in range(5):
+                mul_u1_16_u6_18_u1_16_p01_81_a = internals[c, I_MU + 5 * fuzzy_basis_74_i + fuzzy_basis_74_k]
+                if mul_u1_16_u6_18_u1_16_p01_81_a > 131071:
                     status[0] |= FLAG_BAD_INPUT
-                    mul_u1_16_u6_18_u1_16_p01_80_a = 131071
-                elif mul_u1_16_u6_18_u1_16_p01_80_a < 0:
+                    mul_u1_16_u6_18_u1_16_p01_81_a = 131071
+                elif mul_u1_16_u6_18_u1_16_p01_81_a < 0:
                     status[0] |= FLAG_BAD_INPUT
-                    mul_u1_16_u6_18_u1_16_p01_80_a = 0
-                mul_u1_16_u6_18_u1_16_p01_80_p = mul_u1_16_u6_18_u1_16_p01_80_a * fuzzy_basis_73_r
-                mul_u1_16_u6_18_u1_16_p01_80_p = mul_u1_16_u6_18_u1_16_p01_80_p + 131072 >> 18
-                if mul_u1_16_u6_18_u1_16_p01_80_p > 131071:
+                    mul_u1_16_u6_18_u1_16_p01_81_a = 0
+                mul_u1_16_u6_18_u1_16_p01_81_p = mul_u1_16_u6_18_u1_16_p01_81_a * fuzzy_basis_74_r
+                mul_u1_16_u6_18_u1_16_p01_81_p = mul_u1_16_u6_18_u1_16_p01_81_p + 131072 >> 18
+                if mul_u1_16_u6_18_u1_16_p01_81_p > 131071:
                     status[0] |= FLAG_OVERFLOW
-                    mul_u1_16_u6_18_u1_16_p01_80_p = 131071
-                mul_u1_16_u6_18_u1_16_p01_80_ret = mul_u1_16_u6_18_u1_16_p01_80_p
-                fuzzy_basis_73_nu = mul_u1_16_u6_18_u1_16_p01_80_ret
-                internals[c, I_NU + 5 * fuzzy_basis_73_i + fuzzy_basis_73_k] = fuzzy_basis_73_nu
-                mul_u1_16_u1_16_u2_32_p11_81_p = fuzzy_basis_73_nu * fuzzy_basis_73_nu
-                mul_u1_16_u1_16_u2_32_p11_81_ret = mul_u1_16_u1_16_u2_32_p11_81_p
-                fuzzy_basis_73_sq = mul_u1_16_u1_16_u2_32_p11_81_ret
-                add_u5_32_u2_32_u5_32_p01_82_a = fuzzy_basis_73_qa
-                if add_u5_32_u2_32_u5_32_p01_82_a > 137438953471:
+                    mul_u1_16_u6_18_u1_16_p01_81_p = 131071
+                mul_u1_16_u6_18_u1_16_p01_81_ret = mul_u1_16_u6_18_u1_16_p01_81_p
+                fuzzy_basis_74_nu = mul_u1_16_u6_18_u1_16_p01_81_ret
+                internals[c, I_NU + 5 * fuzzy_basis_74_i + fuzzy_basis_74_k] = fuzzy_basis_74_nu
+                mul_u1_16_u1_16_u2_32_p11_82_p = fuzzy_basis_74_nu * fuzzy_basis_74_nu
+                mul_u1_16_u1_16_u2_32_p11_82_ret = mul_u1_16_u1_16_u2_32_p11_82_p
+                fuzzy_basis_74_sq = mul_u1_16_u1_16_u2_32_p11_82_ret
+                add_u5_32_u2_32_u5_32_p01_83_a = fuzzy_basis_74_qa
+                if add_u5_32_u2_32_u5_32_p01_83_a > 137438953471:
                     status[0] |= FLAG_BAD_INPUT
-                    add_u5_32_u2_32_u5_32_p01_82_a = 137438953471
-                elif add_u5_32_u2_32_u5_32_p01_82_a < 0:
+                    add_u5_32_u2_32_u5_32_p01_83_a = 137438953471
+                elif add_u5_32_u2_32_u5_32_p01_83_a < 0:
                     status[0] |= FLAG_BAD_INPUT
-                    add_u5_32_u2_32_u5_32_p01_82_a = 0
-                add_u5_32_u2_32_u5_32_p01_82_s = add_u5_32_u2_32_u5_32_p01_82_a + fuzzy_basis_73_sq
-                if add_u5_32_u2_32_u5_32_p01_82_s > 137438953471:
+                    add_u5_32_u2_32_u5_32_p01_83_a = 0
+                add_u5_32_u2_32_u5_32_p01_83_s = add_u5_32_u2_32_u5_32_p01_83_a + fuzzy_basis_74_sq
+                if add_u5_32_u2_32_u5_32_p01_83_s > 137438953471:
                     status[0] |= FLAG_OVERFLOW
-                    add_u5_32_u2_32_u5_32_p01_82_s = 137438953471
-                add_u5_32_u2_32_u5_32_p01_82_ret = add_u5_32_u2_32_u5_32_p01_82_s
-                fuzzy_basis_73_qa = add_u5_32_u2_32_u5_32_p01_82_ret
-            resize_u5_32_u1_16_83_r = fuzzy_basis_73_qa
-            if resize_u5_32_u1_16_83_r > 137438953471:
+                    add_u5_32_u2_32_u5_32_p01_83_s = 137438953471
+                add_u5_32_u2_32_u5_32_p01_83_ret = add_u5_32_u2_32_u5_32_p01_83_s
+                fuzzy_basis_74_qa = add_u5_32_u2_32_u5_32_p01_83_ret
+            resize_u5_32_u1_16_84_r = fuzzy_basis_74_qa
+            if resize_u5_32_u1_16_84_r > 137438953471:
                 status[0] |= FLAG_BAD_INPUT
-                resize_u5_32_u1_16_83_r = 137438953471
-            elif resize_u5_32_u1_16_83_r < 0:
+                resize_u5_32_u1_16_84_r = 137438953471
+            elif resize_u5_32_u1_16_84_r < 0:
                 status[0] |= FLAG_BAD_INPUT
-                resize_u5_32_u1_16_83_r = 0
-            resize_u5_32_u1_16_83_r = resize_u5_32_u1_16_83_r + 32768 >> 16
-            if resize_u5_32_u1_16_83_r > 131071:
+                resize_u5_32_u1_16_84_r = 0
+            resize_u5_32_u1_16_84_r = resize_u5_32_u1_16_84_r + 32768 >> 16
+            if resize_u5_32_u1_16_84_r > 131071:
                 status[0] |= FLAG_OVERFLOW
-                resize_u5_32_u1_16_83_r = 131071
-            resize_u5_32_u1_16_83_ret = resize_u5_32_u1_16_83_r
-            internals[c, I_Q + fuzzy_basis_73_i] = resize_u5_32_u1_16_83_ret
-        mul_u1_16_u1_16_u1_16_85_a = internals[c, I_Q]
-        mul_u1_16_u1_16_u1_16_85_b = internals[c, I_Q + 1]
-        if mul_u1_16_u1_16_u1_16_85_a > 131071:
+                resize_u5_32_u1_16_84_r = 131071
+            resize_u5_32_u1_16_84_ret = resize_u5_32_u1_16_84_r
+            internals[c, I_Q + fuzzy_basis_74_i] = resize_u5_32_u1_16_84_ret
+        mul_u1_16_u1_16_u1_16_86_a = internals[c, I_Q]
+        mul_u1_16_u1_16_u1_16_86_b = internals[c, I_Q + 1]
+        if mul_u1_16_u1_16_u1_16_86_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u1_16_u1_16_u1_16_85_a = 131071
-        elif mul_u1_16_u1_16_u1_16_85_a < 0:
+            mul_u1_16_u1_16_u1_16_86_a = 131071
+        elif mul_u1_16_u1_16_u1_16_86_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u1_16_u1_16_u1_16_85_a = 0
-        if mul_u1_16_u1_16_u1_16_85_b > 131071:
+            mul_u1_16_u1_16_u1_16_86_a = 0
+        if mul_u1_16_u1_16_u1_16_86_b > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u1_16_u1_16_u1_16_85_b = 131071
-        elif mul_u1_16_u1_16_u1_16_85_b < 0:
+            mul_u1_16_u1_16_u1_16_86_b = 131071
+        elif mul_u1_16_u1_16_u1_16_86_b < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u1_16_u1_16_u1_16_85_b = 0
-        mul_u1_16_u1_16_u1_16_85_p = mul_u1_16_u1_16_u1_16_85_a * mul_u1_16_u1_16_u1_16_85_b
-        mul_u1_16_u1_16_u1_16_85_p = mul_u1_16_u1_16_u1_16_85_p + 32768 >> 16
-        if mul_u1_16_u1_16_u1_16_85_p > 131071:
+            mul_u1_16_u1_16_u1_16_86_b = 0
+        mul_u1_16_u1_16_u1_16_86_p = mul_u1_16_u1_16_u1_16_86_a * mul_u1_16_u1_16_u1_16_86_b
+        mul_u1_16_u1_16_u1_16_86_p = mul_u1_16_u1_16_u1_16_86_p + 32768 >> 16
+        if mul_u1_16_u1_16_u1_16_86_p > 131071:
             status[0] |= FLAG_OVERFLOW
-            mul_u1_16_u1_16_u1_16_85_p = 131071
-        mul_u1_16_u1_16_u1_16_85_ret = mul_u1_16_u1_16_u1_16_85_p
-        xi_sq_84_p1 = mul_u1_16_u1_16_u1_16_85_ret
-        mul_u1_16_u1_16_u1_16_p10_86_b = internals[c, I_Q + 2]
-        if mul_u1_16_u1_16_u1_16_p10_86_b > 131071:
-            status[0] |= FLAG_BAD_INPUT
-            mul_u1_16_u1_16_u1_16_p10_86_b = 131071
-        elif mul_u1_16_u1_16_u1_16_p10_86_b < 0:
-            status[0] |= FLAG_BAD_INPUT
-            mul_u1_16_u1_16_u1_16_p10_86_b = 0
-        mul_u1_16_u1_16_u1_16_p10_86_p = xi_sq_84_p1 * mul_u1_16_u1_16_u1_16_p10_86_b
-        mul_u1_16_u1_16_u1_16_p10_86_p = mul_u1_16_u1_16_u1_16_p10_86_p + 32768 >> 16
-        if mul_u1_16_u1_16_u1_16_p10_86_p > 131071:
-            status[0] |= FLAG_OVERFLOW
-            mul_u1_16_u1_16_u1_16_p10_86_p = 131071
-        mul_u1_16_u1_16_u1_16_p10_86_ret = mul_u1_16_u1_16_u1_16_p10_86_p
-        xi_sq_84_p2 = mul_u1_16_u1_16_u1_16_p10_86_ret
-        mul_u1_16_u1_16_u1_16_p10_87_b = internals[c, I_Q + 3]
+            mul_u1_16_u1_16_u1_16_86_p = 131071
+        mul_u1_16_u1_16_u1_16_86_ret = mul_u1_16_u1_16_u1_16_86_p
+        xi_sq_85_p1 = mul_u1_16_u1_16_u1_16_86_ret
+        mul_u1_16_u1_16_u1_16_p10_87_b = internals[c, I_Q + 2]
         if mul_u1_16_u1_16_u1_16_p10_87_b > 131071:
             status[0] |= FLAG_BAD_INPUT
             mul_u1_16_u1_16_u1_16_p10_87_b = 131071
         elif mul_u1_16_u1_16_u1_16_p10_87_b < 0:
             status[0] |= FLAG_BAD_INPUT
             mul_u1_16_u1_16_u1_16_p10_87_b = 0
-        mul_u1_16_u1_16_u1_16_p10_87_p = xi_sq_84_p2 * mul_u1_16_u1_16_u1_16_p10_87_b
+        mul_u1_16_u1_16_u1_16_p10_87_p = xi_sq_85_p1 * mul_u1_16_u1_16_u1_16_p10_87_b
         mul_u1_16_u1_16_u1_16_p10_87_p = mul_u1_16_u1_16_u1_16_p10_87_p + 32768 >> 16
         if mul_u1_16_u1_16_u1_16_p10_87_p > 131071:
             status[0] |= FLAG_OVERFLOW
             mul_u1_16_u1_16_u1_16_p10_87_p = 131071
         mul_u1_16_u1_16_u1_16_p10_87_ret = mul_u1_16_u1_16_u1_16_p10_87_p
-        xi_sq_84_xi2 = mul_u1_16_u1_16_u1_16_p10_87_ret
-        internals[c, I_XI2P] = xi_sq_84_p1
-        internals[c, I_XI2P + 1] = xi_sq_84_p2
-        internals[c, I_XI2] = xi_sq_84_xi2
-        xi_sq_84_ret = xi_sq_84_xi2
-        mul_s21_0_um16_33_s6_33_89_a = internals[c, I_IN + 1]
-        mul_s21_0_um16_33_s6_33_89_b = pc[P_KV]
-        if mul_s21_0_um16_33_s6_33_89_a > 2097151:
+        xi_sq_85_p2 = mul_u1_16_u1_16_u1_16_p10_87_ret
+        mul_u1_16_u1_16_u1_16_p10_88_b = internals[c, I_Q + 3]
+        if mul_u1_16_u1_16_u1_16_p10_88_b > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_s21_0_um16_33_s6_33_89_a = 2097151
-        elif mul_s21_0_um16_33_s6_33_89_a < -2097152:
+            mul_u1_16_u1_16_u1_16_p10_88_b = 131071
+        elif mul_u1_16_u1_16_u1_16_p10_88_b < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_s21_0_um16_33_s6_33_89_a = -2097152
-        if mul_s21_0_um16_33_s6_33_89_b > 131071:
-            status[0] |= FLAG_BAD_INPUT
-            mul_s21_0_um16_33_s6_33_89_b = 131071
-        elif mul_s21_0_um16_33_s6_33_89_b < 0:
-            status[0] |= FLAG_BAD_INPUT
-            mul_s21_0_um16_33_s6_33_89_b = 0
-        mul_s21_0_um16_33_s6_33_89_p = mul_s21_0_um16_33_s6_33_89_a * mul_s21_0_um16_33_s6_33_89_b
-        mul_s21_0_um16_33_s6_33_89_ret = mul_s21_0_um16_33_s6_33_89_p
-        sliding_surface_88_a1 = mul_s21_0_um16_33_s6_33_89_ret
-        mul_s21_0_um16_33_s6_33_90_a = internals[c, I_IN]
-        mul_s21_0_um16_33_s6_33_90_b = kc[c, K_CZ]
+            mul_u1_16_u1_16_u1_16_p10_88_b = 0
+        mul_u1_16_u1_16_u1_16_p10_88_p = xi_sq_85_p2 * mul_u1_16_u1_16_u1_16_p10_88_b
+        mul_u1_16_u1_16_u1_16_p10_88_p = mul_u1_16_u1_16_u1_16_p10_88_p + 32768 >> 16
+        if mul_u1_16_u1_16_u1_16_p10_88_p > 131071:
+            status[0] |= FLAG_OVERFLOW
+            mul_u1_16_u1_16_u1_16_p10_88_p = 131071
+        mul_u1_16_u1_16_u1_16_p10_88_ret = mul_u1_16_u1_16_u1_16_p10_88_p
+        xi_sq_85_xi2 = mul_u1_16_u1_16_u1_16_p10_88_ret
+        internals[c, I_XI2P] = xi_sq_85_p1
+        internals[c, I_XI2P + 1] = xi_sq_85_p2
+        internals[c, I_XI2] = xi_sq_85_xi2
+        xi_sq_85_ret = xi_sq_85_xi2
+        mul_s21_0_um16_33_s6_33_90_a = internals[c, I_IN + 1]
+        mul_s21_0_um16_33_s6_33_90_b = pc[P_KV]
         if mul_s21_0_um16_33_s6_33_90_a > 2097151:
             status[0] |= FLAG_BAD_INPUT
             mul_s21_0_um16_33_s6_33_90_a = 2097151
@@ -1372,165 +1429,173 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
             mul_s21_0_um16_33_s6_33_90_b = 0
         mul_s21_0_um16_33_s6_33_90_p = mul_s21_0_um16_33_s6_33_90_a * mul_s21_0_um16_33_s6_33_90_b
         mul_s21_0_um16_33_s6_33_90_ret = mul_s21_0_um16_33_s6_33_90_p
-        sliding_surface_88_a2 = mul_s21_0_um16_33_s6_33_90_ret
-        add_s6_33_s6_33_s6_33_p11_91_s = sliding_surface_88_a1 + sliding_surface_88_a2
-        if add_s6_33_s6_33_s6_33_p11_91_s > 549755813887:
+        sliding_surface_89_a1 = mul_s21_0_um16_33_s6_33_90_ret
+        mul_s21_0_um16_33_s6_33_91_a = internals[c, I_IN]
+        mul_s21_0_um16_33_s6_33_91_b = kc[c, K_CZ]
+        if mul_s21_0_um16_33_s6_33_91_a > 2097151:
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um16_33_s6_33_91_a = 2097151
+        elif mul_s21_0_um16_33_s6_33_91_a < -2097152:
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um16_33_s6_33_91_a = -2097152
+        if mul_s21_0_um16_33_s6_33_91_b > 131071:
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um16_33_s6_33_91_b = 131071
+        elif mul_s21_0_um16_33_s6_33_91_b < 0:
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um16_33_s6_33_91_b = 0
+        mul_s21_0_um16_33_s6_33_91_p = mul_s21_0_um16_33_s6_33_91_a * mul_s21_0_um16_33_s6_33_91_b
+        mul_s21_0_um16_33_s6_33_91_ret = mul_s21_0_um16_33_s6_33_91_p
+        sliding_surface_89_a2 = mul_s21_0_um16_33_s6_33_91_ret
+        add_s6_33_s6_33_s6_33_p11_92_s = sliding_surface_89_a1 + sliding_surface_89_a2
+        if add_s6_33_s6_33_s6_33_p11_92_s > 549755813887:
             status[0] |= FLAG_OVERFLOW
-            add_s6_33_s6_33_s6_33_p11_91_s = 549755813887
-        elif add_s6_33_s6_33_s6_33_p11_91_s < -549755813888:
+            add_s6_33_s6_33_s6_33_p11_92_s = 549755813887
+        elif add_s6_33_s6_33_s6_33_p11_92_s < -549755813888:
             status[0] |= FLAG_OVERFLOW
-            add_s6_33_s6_33_s6_33_p11_91_s = -549755813888
-        add_s6_33_s6_33_s6_33_p11_91_ret = add_s6_33_s6_33_s6_33_p11_91_s
-        resize_s6_33_s6_22_p1_92_r = add_s6_33_s6_33_s6_33_p11_91_ret
-        resize_s6_33_s6_22_p1_92_r = resize_s6_33_s6_22_p1_92_r + 1024 >> 11
-        if resize_s6_33_s6_22_p1_92_r > 268435455:
+            add_s6_33_s6_33_s6_33_p11_92_s = -549755813888
+        add_s6_33_s6_33_s6_33_p11_92_ret = add_s6_33_s6_33_s6_33_p11_92_s
+        resize_s6_33_s6_22_p1_93_r = add_s6_33_s6_33_s6_33_p11_92_ret
+        resize_s6_33_s6_22_p1_93_r = resize_s6_33_s6_22_p1_93_r + 1024 >> 11
+        if resize_s6_33_s6_22_p1_93_r > 268435455:
             status[0] |= FLAG_OVERFLOW
-            resize_s6_33_s6_22_p1_92_r = 268435455
-        resize_s6_33_s6_22_p1_92_ret = resize_s6_33_s6_22_p1_92_r
-        sliding_surface_88_sw = resize_s6_33_s6_22_p1_92_ret
-        _sat_93_lim = pc[P_S_LIM]
-        if sliding_surface_88_sw > _sat_93_lim:
+            resize_s6_33_s6_22_p1_93_r = 268435455
+        resize_s6_33_s6_22_p1_93_ret = resize_s6_33_s6_22_p1_93_r
+        sliding_surface_89_sw = resize_s6_33_s6_22_p1_93_ret
+        _sat_94_lim = pc[P_S_LIM]
+        if sliding_surface_89_sw > _sat_94_lim:
             status[SC_S] += 1
-            _sat_93_ret = _sat_93_lim
-        elif sliding_surface_88_sw < -_sat_93_lim:
+            _sat_94_ret = _sat_94_lim
+        elif sliding_surface_89_sw < -_sat_94_lim:
             status[SC_S] += 1
-            _sat_93_ret = -_sat_93_lim
+            _sat_94_ret = -_sat_94_lim
         else:
-            _sat_93_ret = sliding_surface_88_sw
-        sliding_surface_88_sw = _sat_93_ret
-        resize_s6_22_s2_22_94_r = sliding_surface_88_sw
-        if resize_s6_22_s2_22_94_r > 268435455:
+            _sat_94_ret = sliding_surface_89_sw
+        sliding_surface_89_sw = _sat_94_ret
+        resize_s6_22_s2_22_95_r = sliding_surface_89_sw
+        if resize_s6_22_s2_22_95_r > 268435455:
             status[0] |= FLAG_BAD_INPUT
-            resize_s6_22_s2_22_94_r = 268435455
-        elif resize_s6_22_s2_22_94_r < -268435456:
+            resize_s6_22_s2_22_95_r = 268435455
+        elif resize_s6_22_s2_22_95_r < -268435456:
             status[0] |= FLAG_BAD_INPUT
-            resize_s6_22_s2_22_94_r = -268435456
-        if resize_s6_22_s2_22_94_r > 16777215:
+            resize_s6_22_s2_22_95_r = -268435456
+        if resize_s6_22_s2_22_95_r > 16777215:
             status[0] |= FLAG_OVERFLOW
-            resize_s6_22_s2_22_94_r = 16777215
-        elif resize_s6_22_s2_22_94_r < -16777216:
+            resize_s6_22_s2_22_95_r = 16777215
+        elif resize_s6_22_s2_22_95_r < -16777216:
             status[0] |= FLAG_OVERFLOW
-            resize_s6_22_s2_22_94_r = -16777216
-        resize_s6_22_s2_22_94_ret = resize_s6_22_s2_22_94_r
-        sliding_surface_88_s = resize_s6_22_s2_22_94_ret
-        internals[c, I_S] = sliding_surface_88_s
-        resize_s2_22_s2_15_p1_95_r = sliding_surface_88_s
-        resize_s2_22_s2_15_p1_95_r = resize_s2_22_s2_15_p1_95_r + 64 >> 7
-        if resize_s2_22_s2_15_p1_95_r > 131071:
+            resize_s6_22_s2_22_95_r = -16777216
+        resize_s6_22_s2_22_95_ret = resize_s6_22_s2_22_95_r
+        sliding_surface_89_s = resize_s6_22_s2_22_95_ret
+        internals[c, I_S] = sliding_surface_89_s
+        resize_s2_22_s2_15_p1_96_r = sliding_surface_89_s
+        resize_s2_22_s2_15_p1_96_r = resize_s2_22_s2_15_p1_96_r + 64 >> 7
+        if resize_s2_22_s2_15_p1_96_r > 131071:
             status[0] |= FLAG_OVERFLOW
-            resize_s2_22_s2_15_p1_95_r = 131071
-        resize_s2_22_s2_15_p1_95_ret = resize_s2_22_s2_15_p1_95_r
-        internals[c, I_S_B] = resize_s2_22_s2_15_p1_95_ret
-        sliding_surface_88_ret = sliding_surface_88_s
-        desired_force_96_phi = state[c, ST_PHI]
-        desired_force_96_sb, desired_force_96_s, desired_force_96_xi2, desired_force_96_zd = (internals[c, I_S_B], internals[c, I_S], internals[c, I_XI2], internals[c, I_IN + 1])
-        resize_s3_44_s3_21_97_r = desired_force_96_phi
-        if resize_s3_44_s3_21_97_r > 140737488355327:
+            resize_s2_22_s2_15_p1_96_r = 131071
+        resize_s2_22_s2_15_p1_96_ret = resize_s2_22_s2_15_p1_96_r
+        internals[c, I_S_B] = resize_s2_22_s2_15_p1_96_ret
+        sliding_surface_89_ret = sliding_surface_89_s
+        desired_force_97_phi = state[c, ST_PHI]
+        desired_force_97_sb, desired_force_97_s, desired_force_97_xi2, desired_force_97_zd = (internals[c, I_S_B], internals[c, I_S], internals[c, I_XI2], internals[c, I_IN + 1])
+        resize_s3_44_s3_21_98_r = desired_force_97_phi
+        if resize_s3_44_s3_21_98_r > 140737488355327:
             status[0] |= FLAG_BAD_INPUT
-            resize_s3_44_s3_21_97_r = 140737488355327
-        elif resize_s3_44_s3_21_97_r < -140737488355328:
+            resize_s3_44_s3_21_98_r = 140737488355327
+        elif resize_s3_44_s3_21_98_r < -140737488355328:
             status[0] |= FLAG_BAD_INPUT
-            resize_s3_44_s3_21_97_r = -140737488355328
-        resize_s3_44_s3_21_97_r = resize_s3_44_s3_21_97_r + 4194304 >> 23
-        if resize_s3_44_s3_21_97_r > 16777215:
+            resize_s3_44_s3_21_98_r = -140737488355328
+        resize_s3_44_s3_21_98_r = resize_s3_44_s3_21_98_r + 4194304 >> 23
+        if resize_s3_44_s3_21_98_r > 16777215:
             status[0] |= FLAG_OVERFLOW
-            resize_s3_44_s3_21_97_r = 16777215
-        resize_s3_44_s3_21_97_ret = resize_s3_44_s3_21_97_r
-        desired_force_96_phib = resize_s3_44_s3_21_97_ret
-        mul_s2_15_s3_21_s5_19_p01_98_a = desired_force_96_sb
-        if mul_s2_15_s3_21_s5_19_p01_98_a > 131071:
+            resize_s3_44_s3_21_98_r = 16777215
+        resize_s3_44_s3_21_98_ret = resize_s3_44_s3_21_98_r
+        desired_force_97_phib = resize_s3_44_s3_21_98_ret
+        mul_s2_15_s3_21_s5_19_p01_99_a = desired_force_97_sb
+        if mul_s2_15_s3_21_s5_19_p01_99_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_s2_15_s3_21_s5_19_p01_98_a = 131071
-        elif mul_s2_15_s3_21_s5_19_p01_98_a < -131072:
+            mul_s2_15_s3_21_s5_19_p01_99_a = 131071
+        elif mul_s2_15_s3_21_s5_19_p01_99_a < -131072:
             status[0] |= FLAG_BAD_INPUT
-            mul_s2_15_s3_21_s5_19_p01_98_a = -131072
-        mul_s2_15_s3_21_s5_19_p01_98_p = mul_s2_15_s3_21_s5_19_p01_98_a * desired_force_96_phib
-        mul_s2_15_s3_21_s5_19_p01_98_p = mul_s2_15_s3_21_s5_19_p01_98_p + 65536 >> 17
-        if mul_s2_15_s3_21_s5_19_p01_98_p > 16777215:
+            mul_s2_15_s3_21_s5_19_p01_99_a = -131072
+        mul_s2_15_s3_21_s5_19_p01_99_p = mul_s2_15_s3_21_s5_19_p01_99_a * desired_force_97_phib
+        mul_s2_15_s3_21_s5_19_p01_99_p = mul_s2_15_s3_21_s5_19_p01_99_p + 65536 >> 17
+        if mul_s2_15_s3_21_s5_19_p01_99_p > 16777215:
             status[0] |= FLAG_OVERFLOW
-            mul_s2_15_s3_21_s5_19_p01_98_p = 16777215
-        mul_s2_15_s3_21_s5_19_p01_98_ret = mul_s2_15_s3_21_s5_19_p01_98_p
-        desired_force_96_t1 = mul_s2_15_s3_21_s5_19_p01_98_ret
-        mul_s5_19_u1_16_s5_19_p10_99_b = desired_force_96_xi2
-        if mul_s5_19_u1_16_s5_19_p10_99_b > 131071:
+            mul_s2_15_s3_21_s5_19_p01_99_p = 16777215
+        mul_s2_15_s3_21_s5_19_p01_99_ret = mul_s2_15_s3_21_s5_19_p01_99_p
+        desired_force_97_t1 = mul_s2_15_s3_21_s5_19_p01_99_ret
+        mul_s5_19_u1_16_s5_19_p10_100_b = desired_force_97_xi2
+        if mul_s5_19_u1_16_s5_19_p10_100_b > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_s5_19_u1_16_s5_19_p10_99_b = 131071
-        elif mul_s5_19_u1_16_s5_19_p10_99_b < 0:
+            mul_s5_19_u1_16_s5_19_p10_100_b = 131071
+        elif mul_s5_19_u1_16_s5_19_p10_100_b < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_s5_19_u1_16_s5_19_p10_99_b = 0
-        mul_s5_19_u1_16_s5_19_p10_99_p = desired_force_96_t1 * mul_s5_19_u1_16_s5_19_p10_99_b
-        mul_s5_19_u1_16_s5_19_p10_99_p = mul_s5_19_u1_16_s5_19_p10_99_p + 32768 >> 16
-        if mul_s5_19_u1_16_s5_19_p10_99_p > 16777215:
+            mul_s5_19_u1_16_s5_19_p10_100_b = 0
+        mul_s5_19_u1_16_s5_19_p10_100_p = desired_force_97_t1 * mul_s5_19_u1_16_s5_19_p10_100_b
+        mul_s5_19_u1_16_s5_19_p10_100_p = mul_s5_19_u1_16_s5_19_p10_100_p + 32768 >> 16
+        if mul_s5_19_u1_16_s5_19_p10_100_p > 16777215:
             status[0] |= FLAG_OVERFLOW
-            mul_s5_19_u1_16_s5_19_p10_99_p = 16777215
-        elif mul_s5_19_u1_16_s5_19_p10_99_p < -16777216:
+            mul_s5_19_u1_16_s5_19_p10_100_p = 16777215
+        elif mul_s5_19_u1_16_s5_19_p10_100_p < -16777216:
             status[0] |= FLAG_OVERFLOW
-            mul_s5_19_u1_16_s5_19_p10_99_p = -16777216
-        mul_s5_19_u1_16_s5_19_p10_99_ret = mul_s5_19_u1_16_s5_19_p10_99_p
-        desired_force_96_t2 = mul_s5_19_u1_16_s5_19_p10_99_ret
-        mul_u8_9_s5_19_s17_28_p01_100_a = kc[c, K_KHM]
-        if mul_u8_9_s5_19_s17_28_p01_100_a > 131071:
+            mul_s5_19_u1_16_s5_19_p10_100_p = -16777216
+        mul_s5_19_u1_16_s5_19_p10_100_ret = mul_s5_19_u1_16_s5_19_p10_100_p
+        desired_force_97_t2 = mul_s5_19_u1_16_s5_19_p10_100_ret
+        mul_u8_9_s5_19_s17_28_p01_101_a = kc[c, K_KHM]
+        if mul_u8_9_s5_19_s17_28_p01_101_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u8_9_s5_19_s17_28_p01_100_a = 131071
-        elif mul_u8_9_s5_19_s17_28_p01_100_a < 0:
+            mul_u8_9_s5_19_s17_28_p01_101_a = 131071
+        elif mul_u8_9_s5_19_s17_28_p01_101_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u8_9_s5_19_s17_28_p01_100_a = 0
-        mul_u8_9_s5_19_s17_28_p01_100_p = mul_u8_9_s5_19_s17_28_p01_100_a * desired_force_96_t2
-        mul_u8_9_s5_19_s17_28_p01_100_ret = mul_u8_9_s5_19_s17_28_p01_100_p
-        desired_force_96_fa = mul_u8_9_s5_19_s17_28_p01_100_ret
-        mul_um5_22_s21_0_s17_28_101_a = kc[c, K_KCZ]
-        mul_um5_22_s21_0_s17_28_101_b = desired_force_96_zd
-        if mul_um5_22_s21_0_s17_28_101_a > 131071:
+            mul_u8_9_s5_19_s17_28_p01_101_a = 0
+        mul_u8_9_s5_19_s17_28_p01_101_p = mul_u8_9_s5_19_s17_28_p01_101_a * desired_force_97_t2
+        mul_u8_9_s5_19_s17_28_p01_101_ret = mul_u8_9_s5_19_s17_28_p01_101_p
+        desired_force_97_fa = mul_u8_9_s5_19_s17_28_p01_101_ret
+        mul_um5_22_s21_0_s17_28_102_a = kc[c, K_KCZ]
+        mul_um5_22_s21_0_s17_28_102_b = desired_force_97_zd
+        if mul_um5_22_s21_0_s17_28_102_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um5_22_s21_0_s17_28_101_a = 131071
-        elif mul_um5_22_s21_0_s17_28_101_a < 0:
+            mul_um5_22_s21_0_s17_28_102_a = 131071
+        elif mul_um5_22_s21_0_s17_28_102_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um5_22_s21_0_s17_28_101_a = 0
-        if mul_um5_22_s21_0_s17_28_101_b > 2097151:
+            mul_um5_22_s21_0_s17_28_102_a = 0
+        if mul_um5_22_s21_0_s17_28_102_b > 2097151:
             status[0] |= FLAG_BAD_INPUT
-            mul_um5_22_s21_0_s17_28_101_b = 2097151
-        elif mul_um5_22_s21_0_s17_28_101_b < -2097152:
+            mul_um5_22_s21_0_s17_28_102_b = 2097151
+        elif mul_um5_22_s21_0_s17_28_102_b < -2097152:
             status[0] |= FLAG_BAD_INPUT
-            mul_um5_22_s21_0_s17_28_101_b = -2097152
-        mul_um5_22_s21_0_s17_28_101_p = mul_um5_22_s21_0_s17_28_101_a * mul_um5_22_s21_0_s17_28_101_b
-        mul_um5_22_s21_0_s17_28_101_p = mul_um5_22_s21_0_s17_28_101_p << 6
-        mul_um5_22_s21_0_s17_28_101_ret = mul_um5_22_s21_0_s17_28_101_p
-        desired_force_96_fb = mul_um5_22_s21_0_s17_28_101_ret
-        mul_u12_5_s2_22_s17_28_102_a = kc[c, K_KMU]
-        mul_u12_5_s2_22_s17_28_102_b = desired_force_96_s
-        if mul_u12_5_s2_22_s17_28_102_a > 131071:
+            mul_um5_22_s21_0_s17_28_102_b = -2097152
+        mul_um5_22_s21_0_s17_28_102_p = mul_um5_22_s21_0_s17_28_102_a * mul_um5_22_s21_0_s17_28_102_b
+        mul_um5_22_s21_0_s17_28_102_p = mul_um5_22_s21_0_s17_28_102_p << 6
+        mul_um5_22_s21_0_s17_28_102_ret = mul_um5_22_s21_0_s17_28_102_p
+        desired_force_97_fb = mul_um5_22_s21_0_s17_28_102_ret
+        mul_u12_5_s2_22_s17_28_103_a = kc[c, K_KMU]
+        mul_u12_5_s2_22_s17_28_103_b = desired_force_97_s
+        if mul_u12_5_s2_22_s17_28_103_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u12_5_s2_22_s17_28_102_a = 131071
-        elif mul_u12_5_s2_22_s17_28_102_a < 0:
+            mul_u12_5_s2_22_s17_28_103_a = 131071
+        elif mul_u12_5_s2_22_s17_28_103_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u12_5_s2_22_s17_28_102_a = 0
-        if mul_u12_5_s2_22_s17_28_102_b > 16777215:
+            mul_u12_5_s2_22_s17_28_103_a = 0
+        if mul_u12_5_s2_22_s17_28_103_b > 16777215:
             status[0] |= FLAG_BAD_INPUT
-            mul_u12_5_s2_22_s17_28_102_b = 16777215
-        elif mul_u12_5_s2_22_s17_28_102_b < -16777216:
+            mul_u12_5_s2_22_s17_28_103_b = 16777215
+        elif mul_u12_5_s2_22_s17_28_103_b < -16777216:
             status[0] |= FLAG_BAD_INPUT
-            mul_u12_5_s2_22_s17_28_102_b = -16777216
-        mul_u12_5_s2_22_s17_28_102_p = mul_u12_5_s2_22_s17_28_102_a * mul_u12_5_s2_22_s17_28_102_b
-        mul_u12_5_s2_22_s17_28_102_p = mul_u12_5_s2_22_s17_28_102_p << 1
-        mul_u12_5_s2_22_s17_28_102_ret = mul_u12_5_s2_22_s17_28_102_p
-        desired_force_96_fm = mul_u12_5_s2_22_s17_28_102_ret
-        neg_s17_28_s17_28_p1_103_r = desired_force_96_fa
-        neg_s17_28_s17_28_p1_103_r = -neg_s17_28_s17_28_p1_103_r
-        if neg_s17_28_s17_28_p1_103_r > 35184372088831:
+            mul_u12_5_s2_22_s17_28_103_b = -16777216
+        mul_u12_5_s2_22_s17_28_103_p = mul_u12_5_s2_22_s17_28_103_a * mul_u12_5_s2_22_s17_28_103_b
+        mul_u12_5_s2_22_s17_28_103_p = mul_u12_5_s2_22_s17_28_103_p << 1
+        mul_u12_5_s2_22_s17_28_103_ret = mul_u12_5_s2_22_s17_28_103_p
+        desired_force_97_fm = mul_u12_5_s2_22_s17_28_103_ret
+        neg_s17_28_s17_28_p1_104_r = desired_force_97_fa
+        neg_s17_28_s17_28_p1_104_r = -neg_s17_28_s17_28_p1_104_r
+        if neg_s17_28_s17_28_p1_104_r > 35184372088831:
             status[0] |= FLAG_OVERFLOW
-            neg_s17_28_s17_28_p1_103_r = 35184372088831
-        neg_s17_28_s17_28_p1_103_ret = neg_s17_28_s17_28_p1_103_r
-        desired_force_96_acc = neg_s17_28_s17_28_p1_103_ret
-        sub_s17_28_s17_28_s17_28_p11_104_s = desired_force_96_acc - desired_force_96_fb
-        if sub_s17_28_s17_28_s17_28_p11_104_s > 35184372088831:
-            status[0] |= FLAG_OVERFLOW
-            sub_s17_28_s17_28_s17_28_p11_104_s = 35184372088831
-        elif sub_s17_28_s17_28_s17_28_p11_104_s < -35184372088832:
-            status[0] |= FLAG_OVERFLOW
-            sub_s17_28_s17_28_s17_28_p11_104_s = -35184372088832
-        sub_s17_28_s17_28_s17_28_p11_104_ret = sub_s17_28_s17_28_s17_28_p11_104_s
-        desired_force_96_acc = sub_s17_28_s17_28_s17_28_p11_104_ret
-        sub_s17_28_s17_28_s17_28_p11_105_s = desired_force_96_acc - desired_force_96_fm
+            neg_s17_28_s17_28_p1_104_r = 35184372088831
+        neg_s17_28_s17_28_p1_104_ret = neg_s17_28_s17_28_p1_104_r
+        desired_force_97_acc = neg_s17_28_s17_28_p1_104_ret
+        sub_s17_28_s17_28_s17_28_p11_105_s = desired_force_97_acc - desired_force_97_fb
         if sub_s17_28_s17_28_s17_28_p11_105_s > 35184372088831:
             status[0] |= FLAG_OVERFLOW
             sub_s17_28_s17_28_s17_28_p11_105_s = 35184372088831
@@ -1538,949 +1603,1014 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
             status[0] |= FLAG_OVERFLOW
             sub_s17_28_s17_28_s17_28_p11_105_s = -35184372088832
         sub_s17_28_s17_28_s17_28_p11_105_ret = sub_s17_28_s17_28_s17_28_p11_105_s
-        desired_force_96_acc = sub_s17_28_s17_28_s17_28_p11_105_ret
-        resize_s17_28_s17_10_p1_106_r = desired_force_96_acc
-        resize_s17_28_s17_10_p1_106_r = resize_s17_28_s17_10_p1_106_r + 131072 >> 18
-        if resize_s17_28_s17_10_p1_106_r > 134217727:
+        desired_force_97_acc = sub_s17_28_s17_28_s17_28_p11_105_ret
+        sub_s17_28_s17_28_s17_28_p11_106_s = desired_force_97_acc - desired_force_97_fm
+        if sub_s17_28_s17_28_s17_28_p11_106_s > 35184372088831:
             status[0] |= FLAG_OVERFLOW
-            resize_s17_28_s17_10_p1_106_r = 134217727
-        resize_s17_28_s17_10_p1_106_ret = resize_s17_28_s17_10_p1_106_r
-        _sat_107_lim = pc[P_FD_LIM]
-        if resize_s17_28_s17_10_p1_106_ret > _sat_107_lim:
+            sub_s17_28_s17_28_s17_28_p11_106_s = 35184372088831
+        elif sub_s17_28_s17_28_s17_28_p11_106_s < -35184372088832:
+            status[0] |= FLAG_OVERFLOW
+            sub_s17_28_s17_28_s17_28_p11_106_s = -35184372088832
+        sub_s17_28_s17_28_s17_28_p11_106_ret = sub_s17_28_s17_28_s17_28_p11_106_s
+        desired_force_97_acc = sub_s17_28_s17_28_s17_28_p11_106_ret
+        resize_s17_28_s17_10_p1_107_r = desired_force_97_acc
+        resize_s17_28_s17_10_p1_107_r = resize_s17_28_s17_10_p1_107_r + 131072 >> 18
+        if resize_s17_28_s17_10_p1_107_r > 134217727:
+            status[0] |= FLAG_OVERFLOW
+            resize_s17_28_s17_10_p1_107_r = 134217727
+        resize_s17_28_s17_10_p1_107_ret = resize_s17_28_s17_10_p1_107_r
+        _sat_108_lim = pc[P_FD_LIM]
+        if resize_s17_28_s17_10_p1_107_ret > _sat_108_lim:
             status[SC_FD] += 1
-            _sat_107_ret = _sat_107_lim
-        elif resize_s17_28_s17_10_p1_106_ret < -_sat_107_lim:
+            _sat_108_ret = _sat_108_lim
+        elif resize_s17_28_s17_10_p1_107_ret < -_sat_108_lim:
             status[SC_FD] += 1
-            _sat_107_ret = -_sat_107_lim
+            _sat_108_ret = -_sat_108_lim
         else:
-            _sat_107_ret = resize_s17_28_s17_10_p1_106_ret
-        desired_force_96_fdw = _sat_107_ret
-        resize_s17_10_s13_10_108_r = desired_force_96_fdw
-        if resize_s17_10_s13_10_108_r > 134217727:
+            _sat_108_ret = resize_s17_28_s17_10_p1_107_ret
+        desired_force_97_fdw = _sat_108_ret
+        resize_s17_10_s13_10_109_r = desired_force_97_fdw
+        if resize_s17_10_s13_10_109_r > 134217727:
             status[0] |= FLAG_BAD_INPUT
-            resize_s17_10_s13_10_108_r = 134217727
-        elif resize_s17_10_s13_10_108_r < -134217728:
+            resize_s17_10_s13_10_109_r = 134217727
+        elif resize_s17_10_s13_10_109_r < -134217728:
             status[0] |= FLAG_BAD_INPUT
-            resize_s17_10_s13_10_108_r = -134217728
-        if resize_s17_10_s13_10_108_r > 8388607:
+            resize_s17_10_s13_10_109_r = -134217728
+        if resize_s17_10_s13_10_109_r > 8388607:
             status[0] |= FLAG_OVERFLOW
-            resize_s17_10_s13_10_108_r = 8388607
-        elif resize_s17_10_s13_10_108_r < -8388608:
+            resize_s17_10_s13_10_109_r = 8388607
+        elif resize_s17_10_s13_10_109_r < -8388608:
             status[0] |= FLAG_OVERFLOW
-            resize_s17_10_s13_10_108_r = -8388608
-        resize_s17_10_s13_10_108_ret = resize_s17_10_s13_10_108_r
-        desired_force_96_fd = resize_s17_10_s13_10_108_ret
-        internals[c, I_PHI] = desired_force_96_phi
-        internals[c, I_PHI_B] = desired_force_96_phib
-        internals[c, I_T1] = desired_force_96_t1
-        internals[c, I_T2] = desired_force_96_t2
-        internals[c, I_FD] = desired_force_96_fd
-        desired_force_96_ret = desired_force_96_fd
-        afsmc_outer_72_fd = desired_force_96_ret
-        phi_update_109_s, phi_update_109_sb, phi_update_109_xi2, phi_update_109_phi, phi_update_109_phib = (internals[c, I_S], internals[c, I_S_B], internals[c, I_XI2], internals[c, I_PHI], internals[c, I_PHI_B])
-        mul_s2_22_s2_15_u4_20_110_a = phi_update_109_s
-        mul_s2_22_s2_15_u4_20_110_b = phi_update_109_sb
-        if mul_s2_22_s2_15_u4_20_110_a > 16777215:
+            resize_s17_10_s13_10_109_r = -8388608
+        resize_s17_10_s13_10_109_ret = resize_s17_10_s13_10_109_r
+        desired_force_97_fd = resize_s17_10_s13_10_109_ret
+        internals[c, I_PHI] = desired_force_97_phi
+        internals[c, I_PHI_B] = desired_force_97_phib
+        internals[c, I_T1] = desired_force_97_t1
+        internals[c, I_T2] = desired_force_97_t2
+        internals[c, I_FD] = desired_force_97_fd
+        desired_force_97_ret = desired_force_97_fd
+        afsmc_outer_73_fd = desired_force_97_ret
+        phi_update_110_s, phi_update_110_sb, phi_update_110_xi2, phi_update_110_phi, phi_update_110_phib = (internals[c, I_S], internals[c, I_S_B], internals[c, I_XI2], internals[c, I_PHI], internals[c, I_PHI_B])
+        mul_s2_22_s2_15_u4_20_111_a = phi_update_110_s
+        mul_s2_22_s2_15_u4_20_111_b = phi_update_110_sb
+        if mul_s2_22_s2_15_u4_20_111_a > 16777215:
             status[0] |= FLAG_BAD_INPUT
-            mul_s2_22_s2_15_u4_20_110_a = 16777215
-        elif mul_s2_22_s2_15_u4_20_110_a < -16777216:
+            mul_s2_22_s2_15_u4_20_111_a = 16777215
+        elif mul_s2_22_s2_15_u4_20_111_a < -16777216:
             status[0] |= FLAG_BAD_INPUT
-            mul_s2_22_s2_15_u4_20_110_a = -16777216
-        if mul_s2_22_s2_15_u4_20_110_b > 131071:
+            mul_s2_22_s2_15_u4_20_111_a = -16777216
+        if mul_s2_22_s2_15_u4_20_111_b > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_s2_22_s2_15_u4_20_110_b = 131071
-        elif mul_s2_22_s2_15_u4_20_110_b < -131072:
+            mul_s2_22_s2_15_u4_20_111_b = 131071
+        elif mul_s2_22_s2_15_u4_20_111_b < -131072:
             status[0] |= FLAG_BAD_INPUT
-            mul_s2_22_s2_15_u4_20_110_b = -131072
-        mul_s2_22_s2_15_u4_20_110_p = mul_s2_22_s2_15_u4_20_110_a * mul_s2_22_s2_15_u4_20_110_b
-        mul_s2_22_s2_15_u4_20_110_p = mul_s2_22_s2_15_u4_20_110_p + 65536 >> 17
-        if mul_s2_22_s2_15_u4_20_110_p > 16777215:
+            mul_s2_22_s2_15_u4_20_111_b = -131072
+        mul_s2_22_s2_15_u4_20_111_p = mul_s2_22_s2_15_u4_20_111_a * mul_s2_22_s2_15_u4_20_111_b
+        mul_s2_22_s2_15_u4_20_111_p = mul_s2_22_s2_15_u4_20_111_p + 65536 >> 17
+        if mul_s2_22_s2_15_u4_20_111_p > 16777215:
             status[0] |= FLAG_OVERFLOW
-            mul_s2_22_s2_15_u4_20_110_p = 16777215
-        elif mul_s2_22_s2_15_u4_20_110_p < 0:
+            mul_s2_22_s2_15_u4_20_111_p = 16777215
+        elif mul_s2_22_s2_15_u4_20_111_p < 0:
             status[0] |= FLAG_OVERFLOW
-            mul_s2_22_s2_15_u4_20_110_p = 0
-        mul_s2_22_s2_15_u4_20_110_ret = mul_s2_22_s2_15_u4_20_110_p
-        phi_update_109_s2 = mul_s2_22_s2_15_u4_20_110_ret
-        mul_u4_20_u1_16_u5_19_p10_111_b = phi_update_109_xi2
-        if mul_u4_20_u1_16_u5_19_p10_111_b > 131071:
+            mul_s2_22_s2_15_u4_20_111_p = 0
+        mul_s2_22_s2_15_u4_20_111_ret = mul_s2_22_s2_15_u4_20_111_p
+        phi_update_110_s2 = mul_s2_22_s2_15_u4_20_111_ret
+        mul_u4_20_u1_16_u5_19_p10_112_b = phi_update_110_xi2
+        if mul_u4_20_u1_16_u5_19_p10_112_b > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u4_20_u1_16_u5_19_p10_111_b = 131071
-        elif mul_u4_20_u1_16_u5_19_p10_111_b < 0:
+            mul_u4_20_u1_16_u5_19_p10_112_b = 131071
+        elif mul_u4_20_u1_16_u5_19_p10_112_b < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u4_20_u1_16_u5_19_p10_111_b = 0
-        mul_u4_20_u1_16_u5_19_p10_111_p = phi_update_109_s2 * mul_u4_20_u1_16_u5_19_p10_111_b
-        mul_u4_20_u1_16_u5_19_p10_111_p = mul_u4_20_u1_16_u5_19_p10_111_p + 65536 >> 17
-        mul_u4_20_u1_16_u5_19_p10_111_ret = mul_u4_20_u1_16_u5_19_p10_111_p
-        phi_update_109_sx = mul_u4_20_u1_16_u5_19_p10_111_ret
-        mul_um10_27_u5_19_um5_46_p01_112_a = kc[c, K_G2H]
-        if mul_um10_27_u5_19_um5_46_p01_112_a > 131071:
+            mul_u4_20_u1_16_u5_19_p10_112_b = 0
+        mul_u4_20_u1_16_u5_19_p10_112_p = phi_update_110_s2 * mul_u4_20_u1_16_u5_19_p10_112_b
+        mul_u4_20_u1_16_u5_19_p10_112_p = mul_u4_20_u1_16_u5_19_p10_112_p + 65536 >> 17
+        mul_u4_20_u1_16_u5_19_p10_112_ret = mul_u4_20_u1_16_u5_19_p10_112_p
+        phi_update_110_sx = mul_u4_20_u1_16_u5_19_p10_112_ret
+        mul_um10_27_u5_19_um5_46_p01_113_a = kc[c, K_G2H]
+        if mul_um10_27_u5_19_um5_46_p01_113_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um10_27_u5_19_um5_46_p01_112_a = 131071
-        elif mul_um10_27_u5_19_um5_46_p01_112_a < 0:
+            mul_um10_27_u5_19_um5_46_p01_113_a = 131071
+        elif mul_um10_27_u5_19_um5_46_p01_113_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um10_27_u5_19_um5_46_p01_112_a = 0
-        mul_um10_27_u5_19_um5_46_p01_112_p = mul_um10_27_u5_19_um5_46_p01_112_a * phi_update_109_sx
-        mul_um10_27_u5_19_um5_46_p01_112_ret = mul_um10_27_u5_19_um5_46_p01_112_p
-        phi_update_109_inc = mul_um10_27_u5_19_um5_46_p01_112_ret
-        mul_um5_22_s3_21_sm2_43_113_a = kc[c, K_M2H]
-        mul_um5_22_s3_21_sm2_43_113_b = phi_update_109_phib
-        if mul_um5_22_s3_21_sm2_43_113_a > 131071:
+            mul_um10_27_u5_19_um5_46_p01_113_a = 0
+        mul_um10_27_u5_19_um5_46_p01_113_p = mul_um10_27_u5_19_um5_46_p01_113_a * phi_update_110_sx
+        mul_um10_27_u5_19_um5_46_p01_113_ret = mul_um10_27_u5_19_um5_46_p01_113_p
+        phi_update_110_inc = mul_um10_27_u5_19_um5_46_p01_113_ret
+        mul_um5_22_s3_21_sm2_43_114_a = kc[c, K_M2H]
+        mul_um5_22_s3_21_sm2_43_114_b = phi_update_110_phib
+        if mul_um5_22_s3_21_sm2_43_114_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um5_22_s3_21_sm2_43_113_a = 131071
-        elif mul_um5_22_s3_21_sm2_43_113_a < 0:
+            mul_um5_22_s3_21_sm2_43_114_a = 131071
+        elif mul_um5_22_s3_21_sm2_43_114_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um5_22_s3_21_sm2_43_113_a = 0
-        if mul_um5_22_s3_21_sm2_43_113_b > 16777215:
+            mul_um5_22_s3_21_sm2_43_114_a = 0
+        if mul_um5_22_s3_21_sm2_43_114_b > 16777215:
             status[0] |= FLAG_BAD_INPUT
-            mul_um5_22_s3_21_sm2_43_113_b = 16777215
-        elif mul_um5_22_s3_21_sm2_43_113_b < -16777216:
+            mul_um5_22_s3_21_sm2_43_114_b = 16777215
+        elif mul_um5_22_s3_21_sm2_43_114_b < -16777216:
             status[0] |= FLAG_BAD_INPUT
-            mul_um5_22_s3_21_sm2_43_113_b = -16777216
-        mul_um5_22_s3_21_sm2_43_113_p = mul_um5_22_s3_21_sm2_43_113_a * mul_um5_22_s3_21_sm2_43_113_b
-        mul_um5_22_s3_21_sm2_43_113_ret = mul_um5_22_s3_21_sm2_43_113_p
-        phi_update_109_leak = mul_um5_22_s3_21_sm2_43_113_ret
-        add_s3_44_um5_46_s3_44_p01_114_a = phi_update_109_phi
-        if add_s3_44_um5_46_s3_44_p01_114_a > 140737488355327:
+            mul_um5_22_s3_21_sm2_43_114_b = -16777216
+        mul_um5_22_s3_21_sm2_43_114_p = mul_um5_22_s3_21_sm2_43_114_a * mul_um5_22_s3_21_sm2_43_114_b
+        mul_um5_22_s3_21_sm2_43_114_ret = mul_um5_22_s3_21_sm2_43_114_p
+        phi_update_110_leak = mul_um5_22_s3_21_sm2_43_114_ret
+        add_s3_44_um5_46_s3_44_p01_115_a = phi_update_110_phi
+        if add_s3_44_um5_46_s3_44_p01_115_a > 140737488355327:
             status[0] |= FLAG_BAD_INPUT
-            add_s3_44_um5_46_s3_44_p01_114_a = 140737488355327
-        elif add_s3_44_um5_46_s3_44_p01_114_a < -140737488355328:
+            add_s3_44_um5_46_s3_44_p01_115_a = 140737488355327
+        elif add_s3_44_um5_46_s3_44_p01_115_a < -140737488355328:
             status[0] |= FLAG_BAD_INPUT
-            add_s3_44_um5_46_s3_44_p01_114_a = -140737488355328
-        add_s3_44_um5_46_s3_44_p01_114_s = (add_s3_44_um5_46_s3_44_p01_114_a << 2) + phi_update_109_inc
-        add_s3_44_um5_46_s3_44_p01_114_s = add_s3_44_um5_46_s3_44_p01_114_s + 2 >> 2
-        if add_s3_44_um5_46_s3_44_p01_114_s > 140737488355327:
+            add_s3_44_um5_46_s3_44_p01_115_a = -140737488355328
+        add_s3_44_um5_46_s3_44_p01_115_s = (add_s3_44_um5_46_s3_44_p01_115_a << 2) + phi_update_110_inc
+        add_s3_44_um5_46_s3_44_p01_115_s = add_s3_44_um5_46_s3_44_p01_115_s + 2 >> 2
+        if add_s3_44_um5_46_s3_44_p01_115_s > 140737488355327:
             status[0] |= FLAG_OVERFLOW
-            add_s3_44_um5_46_s3_44_p01_114_s = 140737488355327
-        add_s3_44_um5_46_s3_44_p01_114_ret = add_s3_44_um5_46_s3_44_p01_114_s
-        phi_update_109_phn = add_s3_44_um5_46_s3_44_p01_114_ret
-        sub_s3_44_sm2_43_s3_44_p11_115_s = phi_update_109_phn - (phi_update_109_leak << 1)
-        if sub_s3_44_sm2_43_s3_44_p11_115_s > 140737488355327:
+            add_s3_44_um5_46_s3_44_p01_115_s = 140737488355327
+        add_s3_44_um5_46_s3_44_p01_115_ret = add_s3_44_um5_46_s3_44_p01_115_s
+        phi_update_110_phn = add_s3_44_um5_46_s3_44_p01_115_ret
+        sub_s3_44_sm2_43_s3_44_p11_116_s = phi_update_110_phn - (phi_update_110_leak << 1)
+        if sub_s3_44_sm2_43_s3_44_p11_116_s > 140737488355327:
             status[0] |= FLAG_OVERFLOW
-            sub_s3_44_sm2_43_s3_44_p11_115_s = 140737488355327
-        elif sub_s3_44_sm2_43_s3_44_p11_115_s < -140737488355328:
+            sub_s3_44_sm2_43_s3_44_p11_116_s = 140737488355327
+        elif sub_s3_44_sm2_43_s3_44_p11_116_s < -140737488355328:
             status[0] |= FLAG_OVERFLOW
-            sub_s3_44_sm2_43_s3_44_p11_115_s = -140737488355328
-        sub_s3_44_sm2_43_s3_44_p11_115_ret = sub_s3_44_sm2_43_s3_44_p11_115_s
-        phi_update_109_phn = sub_s3_44_sm2_43_s3_44_p11_115_ret
-        internals[c, I_S2] = phi_update_109_s2
-        internals[c, I_SX] = phi_update_109_sx
-        internals[c, I_PHI_INC] = phi_update_109_inc
-        internals[c, I_PHI_LEAK] = phi_update_109_leak
-        internals[c, I_PHI_NEXT] = phi_update_109_phn
-        phi_update_109_ret = phi_update_109_phn
-        state[c, ST_PHI] = phi_update_109_ret
-        afsmc_outer_72_ret = afsmc_outer_72_fd
-        fd = afsmc_outer_72_ret
+            sub_s3_44_sm2_43_s3_44_p11_116_s = -140737488355328
+        sub_s3_44_sm2_43_s3_44_p11_116_ret = sub_s3_44_sm2_43_s3_44_p11_116_s
+        phi_update_110_phn = sub_s3_44_sm2_43_s3_44_p11_116_ret
+        internals[c, I_S2] = phi_update_110_s2
+        internals[c, I_SX] = phi_update_110_sx
+        internals[c, I_PHI_INC] = phi_update_110_inc
+        internals[c, I_PHI_LEAK] = phi_update_110_leak
+        internals[c, I_PHI_NEXT] = phi_update_110_phn
+        phi_update_110_ret = phi_update_110_phn
+        state[c, ST_PHI] = phi_update_110_ret
+        afsmc_outer_73_ret = afsmc_outer_73_fd
+        fd = afsmc_outer_73_ret
         if fpc[FP_EQ_ON] != 0:
-            equivalent_116_one = fpc[FP_EQ_ONE]
-            sub_s21_0_s21_0_s22_0_117_a = sfull[c, 0]
-            sub_s21_0_s21_0_s22_0_117_b = sfull[c, 2]
-            if sub_s21_0_s21_0_s22_0_117_a > 2097151:
+            equivalent_117_one = fpc[FP_EQ_ONE]
+            sub_s21_0_s21_0_s22_0_118_a = sfull[c, 0]
+            sub_s21_0_s21_0_s22_0_118_b = sfull[c, 2]
+            if sub_s21_0_s21_0_s22_0_118_a > 2097151:
                 status[0] |= FLAG_BAD_INPUT
-                sub_s21_0_s21_0_s22_0_117_a = 2097151
-            elif sub_s21_0_s21_0_s22_0_117_a < -2097152:
+                sub_s21_0_s21_0_s22_0_118_a = 2097151
+            elif sub_s21_0_s21_0_s22_0_118_a < -2097152:
                 status[0] |= FLAG_BAD_INPUT
-                sub_s21_0_s21_0_s22_0_117_a = -2097152
-            if sub_s21_0_s21_0_s22_0_117_b > 2097151:
+                sub_s21_0_s21_0_s22_0_118_a = -2097152
+            if sub_s21_0_s21_0_s22_0_118_b > 2097151:
                 status[0] |= FLAG_BAD_INPUT
-                sub_s21_0_s21_0_s22_0_117_b = 2097151
-            elif sub_s21_0_s21_0_s22_0_117_b < -2097152:
+                sub_s21_0_s21_0_s22_0_118_b = 2097151
+            elif sub_s21_0_s21_0_s22_0_118_b < -2097152:
                 status[0] |= FLAG_BAD_INPUT
-                sub_s21_0_s21_0_s22_0_117_b = -2097152
-            sub_s21_0_s21_0_s22_0_117_s = sub_s21_0_s21_0_s22_0_117_a - sub_s21_0_s21_0_s22_0_117_b
-            sub_s21_0_s21_0_s22_0_117_ret = sub_s21_0_s21_0_s22_0_117_s
-            equivalent_116_d = sub_s21_0_s21_0_s22_0_117_ret
-            abs_s22_0_u22_0_p1_118_r = equivalent_116_d
-            if abs_s22_0_u22_0_p1_118_r < 0:
-                abs_s22_0_u22_0_p1_118_r = -abs_s22_0_u22_0_p1_118_r
-            if abs_s22_0_u22_0_p1_118_r > 4194303:
+                sub_s21_0_s21_0_s22_0_118_b = -2097152
+            sub_s21_0_s21_0_s22_0_118_s = sub_s21_0_s21_0_s22_0_118_a - sub_s21_0_s21_0_s22_0_118_b
+            sub_s21_0_s21_0_s22_0_118_ret = sub_s21_0_s21_0_s22_0_118_s
+            equivalent_117_d = sub_s21_0_s21_0_s22_0_118_ret
+            abs_s22_0_u22_0_p1_119_r = equivalent_117_d
+            if abs_s22_0_u22_0_p1_119_r < 0:
+                abs_s22_0_u22_0_p1_119_r = -abs_s22_0_u22_0_p1_119_r
+            if abs_s22_0_u22_0_p1_119_r > 4194303:
                 status[0] |= FLAG_OVERFLOW
-                abs_s22_0_u22_0_p1_118_r = 4194303
-            abs_s22_0_u22_0_p1_118_ret = abs_s22_0_u22_0_p1_118_r
-            equivalent_116_ad = abs_s22_0_u22_0_p1_118_ret
-            fade_0_119_x_on = fkc[c, FK_EQ_D_ON]
-            fade_0_119_x_off = fkc[c, FK_EQ_D_OFF]
-            fade_0_119_slope = fkc[c, FK_EQ_KFD]
-            if equivalent_116_ad <= fade_0_119_x_on:
-                fade_0_119_ret = equivalent_116_one
-            elif equivalent_116_ad >= fade_0_119_x_off:
-                fade_0_119_ret = 0
+                abs_s22_0_u22_0_p1_119_r = 4194303
+            abs_s22_0_u22_0_p1_119_ret = abs_s22_0_u22_0_p1_119_r
+            equivalent_117_ad = abs_s22_0_u22_0_p1_119_ret
+            fade_0_120_x_on = fkc[c, FK_EQ_D_ON]
+            fade_0_120_x_off = fkc[c, FK_EQ_D_OFF]
+            fade_0_120_slope = fkc[c, FK_EQ_KFD]
+            if equivalent_117_ad <= fade_0_120_x_on:
+                fade_0_120_ret = equivalent_117_one
+            elif equivalent_117_ad >= fade_0_120_x_off:
+                fade_0_120_ret = 0
             else:
-                sub_u18_0_u22_0_u18_0_120_a = fade_0_119_x_off
-                sub_u18_0_u22_0_u18_0_120_b = equivalent_116_ad
-                if sub_u18_0_u22_0_u18_0_120_a > 262143:
+                sub_u18_0_u22_0_u18_0_121_a = fade_0_120_x_off
+                sub_u18_0_u22_0_u18_0_121_b = equivalent_117_ad
+                if sub_u18_0_u22_0_u18_0_121_a > 262143:
                     status[0] |= FLAG_BAD_INPUT
-                    sub_u18_0_u22_0_u18_0_120_a = 262143
-                elif sub_u18_0_u22_0_u18_0_120_a < 0:
+                    sub_u18_0_u22_0_u18_0_121_a = 262143
+                elif sub_u18_0_u22_0_u18_0_121_a < 0:
                     status[0] |= FLAG_BAD_INPUT
-                    sub_u18_0_u22_0_u18_0_120_a = 0
-                if sub_u18_0_u22_0_u18_0_120_b > 4194303:
+                    sub_u18_0_u22_0_u18_0_121_a = 0
+                if sub_u18_0_u22_0_u18_0_121_b > 4194303:
                     status[0] |= FLAG_BAD_INPUT
-                    sub_u18_0_u22_0_u18_0_120_b = 4194303
-                elif sub_u18_0_u22_0_u18_0_120_b < 0:
+                    sub_u18_0_u22_0_u18_0_121_b = 4194303
+                elif sub_u18_0_u22_0_u18_0_121_b < 0:
                     status[0] |= FLAG_BAD_INPUT
-                    sub_u18_0_u22_0_u18_0_120_b = 0
-                sub_u18_0_u22_0_u18_0_120_s = sub_u18_0_u22_0_u18_0_120_a - sub_u18_0_u22_0_u18_0_120_b
-                if sub_u18_0_u22_0_u18_0_120_s < 0:
+                    sub_u18_0_u22_0_u18_0_121_b = 0
+                sub_u18_0_u22_0_u18_0_121_s = sub_u18_0_u22_0_u18_0_121_a - sub_u18_0_u22_0_u18_0_121_b
+                if sub_u18_0_u22_0_u18_0_121_s < 0:
                     status[0] |= FLAG_OVERFLOW
-                    sub_u18_0_u22_0_u18_0_120_s = 0
-                sub_u18_0_u22_0_u18_0_120_ret = sub_u18_0_u22_0_u18_0_120_s
-                fade_0_119_rem = sub_u18_0_u22_0_u18_0_120_ret
-                resize_u18_0_u18_m2_p1_121_r = fade_0_119_rem
-                resize_u18_0_u18_m2_p1_121_r = resize_u18_0_u18_m2_p1_121_r + 2 >> 2
-                if resize_u18_0_u18_m2_p1_121_r > 65535:
+                    sub_u18_0_u22_0_u18_0_121_s = 0
+                sub_u18_0_u22_0_u18_0_121_ret = sub_u18_0_u22_0_u18_0_121_s
+                fade_0_120_rem = sub_u18_0_u22_0_u18_0_121_ret
+                resize_u18_0_u18_m2_p1_122_r = fade_0_120_rem
+                resize_u18_0_u18_m2_p1_122_r = resize_u18_0_u18_m2_p1_122_r + 2 >> 2
+                if resize_u18_0_u18_m2_p1_122_r > 65535:
                     status[0] |= FLAG_OVERFLOW
-                    resize_u18_0_u18_m2_p1_121_r = 65535
-                resize_u18_0_u18_m2_p1_121_ret = resize_u18_0_u18_m2_p1_121_r
-                fade_0_119_remb = resize_u18_0_u18_m2_p1_121_ret
-                mul_um9_33_u18_m2_u1_16_p01_122_a = fade_0_119_slope
-                if mul_um9_33_u18_m2_u1_16_p01_122_a > 16777215:
+                    resize_u18_0_u18_m2_p1_122_r = 65535
+                resize_u18_0_u18_m2_p1_122_ret = resize_u18_0_u18_m2_p1_122_r
+                fade_0_120_remb = resize_u18_0_u18_m2_p1_122_ret
+                mul_um9_33_u18_m2_u1_16_p01_123_a = fade_0_120_slope
+                if mul_um9_33_u18_m2_u1_16_p01_123_a > 16777215:
                     status[0] |= FLAG_BAD_INPUT
-                    mul_um9_33_u18_m2_u1_16_p01_122_a = 16777215
-                elif mul_um9_33_u18_m2_u1_16_p01_122_a < 0:
+                    mul_um9_33_u18_m2_u1_16_p01_123_a = 16777215
+                elif mul_um9_33_u18_m2_u1_16_p01_123_a < 0:
                     status[0] |= FLAG_BAD_INPUT
-                    mul_um9_33_u18_m2_u1_16_p01_122_a = 0
-                mul_um9_33_u18_m2_u1_16_p01_122_p = mul_um9_33_u18_m2_u1_16_p01_122_a * fade_0_119_remb
-                mul_um9_33_u18_m2_u1_16_p01_122_p = mul_um9_33_u18_m2_u1_16_p01_122_p + 16384 >> 15
-                if mul_um9_33_u18_m2_u1_16_p01_122_p > 131071:
+                    mul_um9_33_u18_m2_u1_16_p01_123_a = 0
+                mul_um9_33_u18_m2_u1_16_p01_123_p = mul_um9_33_u18_m2_u1_16_p01_123_a * fade_0_120_remb
+                mul_um9_33_u18_m2_u1_16_p01_123_p = mul_um9_33_u18_m2_u1_16_p01_123_p + 16384 >> 15
+                if mul_um9_33_u18_m2_u1_16_p01_123_p > 131071:
                     status[0] |= FLAG_OVERFLOW
-                    mul_um9_33_u18_m2_u1_16_p01_122_p = 131071
-                mul_um9_33_u18_m2_u1_16_p01_122_ret = mul_um9_33_u18_m2_u1_16_p01_122_p
-                fade_0_119_fw = mul_um9_33_u18_m2_u1_16_p01_122_ret
-                if fade_0_119_fw > equivalent_116_one:
+                    mul_um9_33_u18_m2_u1_16_p01_123_p = 131071
+                mul_um9_33_u18_m2_u1_16_p01_123_ret = mul_um9_33_u18_m2_u1_16_p01_123_p
+                fade_0_120_fw = mul_um9_33_u18_m2_u1_16_p01_123_ret
+                if fade_0_120_fw > equivalent_117_one:
                     status[FSC_EQ_FADE] += 1
-                    fade_0_119_fw = equivalent_116_one
-                fade_0_119_ret = fade_0_119_fw
-            equivalent_116_fdd = fade_0_119_ret
-            sub_s21_0_s21_0_s22_0_123_a = sfull[c, 1]
-            sub_s21_0_s21_0_s22_0_123_b = sfull[c, 3]
-            if sub_s21_0_s21_0_s22_0_123_a > 2097151:
+                    fade_0_120_fw = equivalent_117_one
+                fade_0_120_ret = fade_0_120_fw
+            equivalent_117_fdd = fade_0_120_ret
+            sub_s21_0_s21_0_s22_0_124_a = sfull[c, 1]
+            sub_s21_0_s21_0_s22_0_124_b = sfull[c, 3]
+            if sub_s21_0_s21_0_s22_0_124_a > 2097151:
                 status[0] |= FLAG_BAD_INPUT
-                sub_s21_0_s21_0_s22_0_123_a = 2097151
-            elif sub_s21_0_s21_0_s22_0_123_a < -2097152:
+                sub_s21_0_s21_0_s22_0_124_a = 2097151
+            elif sub_s21_0_s21_0_s22_0_124_a < -2097152:
                 status[0] |= FLAG_BAD_INPUT
-                sub_s21_0_s21_0_s22_0_123_a = -2097152
-            if sub_s21_0_s21_0_s22_0_123_b > 2097151:
+                sub_s21_0_s21_0_s22_0_124_a = -2097152
+            if sub_s21_0_s21_0_s22_0_124_b > 2097151:
                 status[0] |= FLAG_BAD_INPUT
-                sub_s21_0_s21_0_s22_0_123_b = 2097151
-            elif sub_s21_0_s21_0_s22_0_123_b < -2097152:
+                sub_s21_0_s21_0_s22_0_124_b = 2097151
+            elif sub_s21_0_s21_0_s22_0_124_b < -2097152:
                 status[0] |= FLAG_BAD_INPUT
-                sub_s21_0_s21_0_s22_0_123_b = -2097152
-            sub_s21_0_s21_0_s22_0_123_s = sub_s21_0_s21_0_s22_0_123_a - sub_s21_0_s21_0_s22_0_123_b
-            sub_s21_0_s21_0_s22_0_123_ret = sub_s21_0_s21_0_s22_0_123_s
-            equivalent_116_dd = sub_s21_0_s21_0_s22_0_123_ret
-            abs_s22_0_u22_0_p1_124_r = equivalent_116_dd
-            if abs_s22_0_u22_0_p1_124_r < 0:
-                abs_s22_0_u22_0_p1_124_r = -abs_s22_0_u22_0_p1_124_r
-            if abs_s22_0_u22_0_p1_124_r > 4194303:
+                sub_s21_0_s21_0_s22_0_124_b = -2097152
+            sub_s21_0_s21_0_s22_0_124_s = sub_s21_0_s21_0_s22_0_124_a - sub_s21_0_s21_0_s22_0_124_b
+            sub_s21_0_s21_0_s22_0_124_ret = sub_s21_0_s21_0_s22_0_124_s
+            equivalent_117_dd = sub_s21_0_s21_0_s22_0_124_ret
+            abs_s22_0_u22_0_p1_125_r = equivalent_117_dd
+            if abs_s22_0_u22_0_p1_125_r < 0:
+                abs_s22_0_u22_0_p1_125_r = -abs_s22_0_u22_0_p1_125_r
+            if abs_s22_0_u22_0_p1_125_r > 4194303:
                 status[0] |= FLAG_OVERFLOW
-                abs_s22_0_u22_0_p1_124_r = 4194303
-            abs_s22_0_u22_0_p1_124_ret = abs_s22_0_u22_0_p1_124_r
-            equivalent_116_av = abs_s22_0_u22_0_p1_124_ret
-            fade_1_125_x_on = fkc[c, FK_EQ_V_ON]
-            fade_1_125_x_off = fkc[c, FK_EQ_V_OFF]
-            fade_1_125_slope = fkc[c, FK_EQ_KFV]
-            if equivalent_116_av <= fade_1_125_x_on:
-                fade_1_125_ret = equivalent_116_one
-            elif equivalent_116_av >= fade_1_125_x_off:
-                fade_1_125_ret = 0
+                abs_s22_0_u22_0_p1_125_r = 4194303
+            abs_s22_0_u22_0_p1_125_ret = abs_s22_0_u22_0_p1_125_r
+            equivalent_117_av = abs_s22_0_u22_0_p1_125_ret
+            fade_1_126_x_on = fkc[c, FK_EQ_V_ON]
+            fade_1_126_x_off = fkc[c, FK_EQ_V_OFF]
+            fade_1_126_slope = fkc[c, FK_EQ_KFV]
+            if equivalent_117_av <= fade_1_126_x_on:
+                fade_1_126_ret = equivalent_117_one
+            elif equivalent_117_av >= fade_1_126_x_off:
+                fade_1_126_ret = 0
             else:
-                sub_u19_0_u22_0_u19_0_126_a = fade_1_125_x_off
-                sub_u19_0_u22_0_u19_0_126_b = equivalent_116_av
-                if sub_u19_0_u22_0_u19_0_126_a > 524287:
+                sub_u19_0_u22_0_u19_0_127_a = fade_1_126_x_off
+                sub_u19_0_u22_0_u19_0_127_b = equivalent_117_av
+                if sub_u19_0_u22_0_u19_0_127_a > 524287:
                     status[0] |= FLAG_BAD_INPUT
-                    sub_u19_0_u22_0_u19_0_126_a = 524287
-                elif sub_u19_0_u22_0_u19_0_126_a < 0:
+                    sub_u19_0_u22_0_u19_0_127_a = 524287
+                elif sub_u19_0_u22_0_u19_0_127_a < 0:
                     status[0] |= FLAG_BAD_INPUT
-                    sub_u19_0_u22_0_u19_0_126_a = 0
-                if sub_u19_0_u22_0_u19_0_126_b > 4194303:
+                    sub_u19_0_u22_0_u19_0_127_a = 0
+                if sub_u19_0_u22_0_u19_0_127_b > 4194303:
                     status[0] |= FLAG_BAD_INPUT
-                    sub_u19_0_u22_0_u19_0_126_b = 4194303
-                elif sub_u19_0_u22_0_u19_0_126_b < 0:
+                    sub_u19_0_u22_0_u19_0_127_b = 4194303
+                elif sub_u19_0_u22_0_u19_0_127_b < 0:
                     status[0] |= FLAG_BAD_INPUT
-                    sub_u19_0_u22_0_u19_0_126_b = 0
-                sub_u19_0_u22_0_u19_0_126_s = sub_u19_0_u22_0_u19_0_126_a - sub_u19_0_u22_0_u19_0_126_b
-                if sub_u19_0_u22_0_u19_0_126_s < 0:
+                    sub_u19_0_u22_0_u19_0_127_b = 0
+                sub_u19_0_u22_0_u19_0_127_s = sub_u19_0_u22_0_u19_0_127_a - sub_u19_0_u22_0_u19_0_127_b
+                if sub_u19_0_u22_0_u19_0_127_s < 0:
                     status[0] |= FLAG_OVERFLOW
-                    sub_u19_0_u22_0_u19_0_126_s = 0
-                sub_u19_0_u22_0_u19_0_126_ret = sub_u19_0_u22_0_u19_0_126_s
-                fade_1_125_rem = sub_u19_0_u22_0_u19_0_126_ret
-                resize_u19_0_u19_m3_p1_127_r = fade_1_125_rem
-                resize_u19_0_u19_m3_p1_127_r = resize_u19_0_u19_m3_p1_127_r + 4 >> 3
-                if resize_u19_0_u19_m3_p1_127_r > 65535:
+                    sub_u19_0_u22_0_u19_0_127_s = 0
+                sub_u19_0_u22_0_u19_0_127_ret = sub_u19_0_u22_0_u19_0_127_s
+                fade_1_126_rem = sub_u19_0_u22_0_u19_0_127_ret
+                resize_u19_0_u19_m3_p1_128_r = fade_1_126_rem
+                resize_u19_0_u19_m3_p1_128_r = resize_u19_0_u19_m3_p1_128_r + 4 >> 3
+                if resize_u19_0_u19_m3_p1_128_r > 65535:
                     status[0] |= FLAG_OVERFLOW
-                    resize_u19_0_u19_m3_p1_127_r = 65535
-                resize_u19_0_u19_m3_p1_127_ret = resize_u19_0_u19_m3_p1_127_r
-                fade_1_125_remb = resize_u19_0_u19_m3_p1_127_ret
-                mul_um9_33_u19_m3_u1_16_p01_128_a = fade_1_125_slope
-                if mul_um9_33_u19_m3_u1_16_p01_128_a > 16777215:
+                    resize_u19_0_u19_m3_p1_128_r = 65535
+                resize_u19_0_u19_m3_p1_128_ret = resize_u19_0_u19_m3_p1_128_r
+                fade_1_126_remb = resize_u19_0_u19_m3_p1_128_ret
+                mul_um9_33_u19_m3_u1_16_p01_129_a = fade_1_126_slope
+                if mul_um9_33_u19_m3_u1_16_p01_129_a > 16777215:
                     status[0] |= FLAG_BAD_INPUT
-                    mul_um9_33_u19_m3_u1_16_p01_128_a = 16777215
-                elif mul_um9_33_u19_m3_u1_16_p01_128_a < 0:
+                    mul_um9_33_u19_m3_u1_16_p01_129_a = 16777215
+                elif mul_um9_33_u19_m3_u1_16_p01_129_a < 0:
                     status[0] |= FLAG_BAD_INPUT
-                    mul_um9_33_u19_m3_u1_16_p01_128_a = 0
-                mul_um9_33_u19_m3_u1_16_p01_128_p = mul_um9_33_u19_m3_u1_16_p01_128_a * fade_1_125_remb
-                mul_um9_33_u19_m3_u1_16_p01_128_p = mul_um9_33_u19_m3_u1_16_p01_128_p + 8192 >> 14
-                if mul_um9_33_u19_m3_u1_16_p01_128_p > 131071:
+                    mul_um9_33_u19_m3_u1_16_p01_129_a = 0
+                mul_um9_33_u19_m3_u1_16_p01_129_p = mul_um9_33_u19_m3_u1_16_p01_129_a * fade_1_126_remb
+                mul_um9_33_u19_m3_u1_16_p01_129_p = mul_um9_33_u19_m3_u1_16_p01_129_p + 8192 >> 14
+                if mul_um9_33_u19_m3_u1_16_p01_129_p > 131071:
                     status[0] |= FLAG_OVERFLOW
-                    mul_um9_33_u19_m3_u1_16_p01_128_p = 131071
-                mul_um9_33_u19_m3_u1_16_p01_128_ret = mul_um9_33_u19_m3_u1_16_p01_128_p
-                fade_1_125_fw = mul_um9_33_u19_m3_u1_16_p01_128_ret
-                if fade_1_125_fw > equivalent_116_one:
+                    mul_um9_33_u19_m3_u1_16_p01_129_p = 131071
+                mul_um9_33_u19_m3_u1_16_p01_129_ret = mul_um9_33_u19_m3_u1_16_p01_129_p
+                fade_1_126_fw = mul_um9_33_u19_m3_u1_16_p01_129_ret
+                if fade_1_126_fw > equivalent_117_one:
                     status[FSC_EQ_FADE] += 1
-                    fade_1_125_fw = equivalent_116_one
-                fade_1_125_ret = fade_1_125_fw
-            equivalent_116_fvv = fade_1_125_ret
-            mul_u1_16_u1_16_u1_16_129_a = equivalent_116_fdd
-            mul_u1_16_u1_16_u1_16_129_b = equivalent_116_fvv
-            if mul_u1_16_u1_16_u1_16_129_a > 131071:
+                    fade_1_126_fw = equivalent_117_one
+                fade_1_126_ret = fade_1_126_fw
+            equivalent_117_fvv = fade_1_126_ret
+            mul_u1_16_u1_16_u1_16_130_a = equivalent_117_fdd
+            mul_u1_16_u1_16_u1_16_130_b = equivalent_117_fvv
+            if mul_u1_16_u1_16_u1_16_130_a > 131071:
                 status[0] |= FLAG_BAD_INPUT
-                mul_u1_16_u1_16_u1_16_129_a = 131071
-            elif mul_u1_16_u1_16_u1_16_129_a < 0:
+                mul_u1_16_u1_16_u1_16_130_a = 131071
+            elif mul_u1_16_u1_16_u1_16_130_a < 0:
                 status[0] |= FLAG_BAD_INPUT
-                mul_u1_16_u1_16_u1_16_129_a = 0
-            if mul_u1_16_u1_16_u1_16_129_b > 131071:
+                mul_u1_16_u1_16_u1_16_130_a = 0
+            if mul_u1_16_u1_16_u1_16_130_b > 131071:
                 status[0] |= FLAG_BAD_INPUT
-                mul_u1_16_u1_16_u1_16_129_b = 131071
-            elif mul_u1_16_u1_16_u1_16_129_b < 0:
+                mul_u1_16_u1_16_u1_16_130_b = 131071
+            elif mul_u1_16_u1_16_u1_16_130_b < 0:
                 status[0] |= FLAG_BAD_INPUT
-                mul_u1_16_u1_16_u1_16_129_b = 0
-            mul_u1_16_u1_16_u1_16_129_p = mul_u1_16_u1_16_u1_16_129_a * mul_u1_16_u1_16_u1_16_129_b
-            mul_u1_16_u1_16_u1_16_129_p = mul_u1_16_u1_16_u1_16_129_p + 32768 >> 16
-            if mul_u1_16_u1_16_u1_16_129_p > 131071:
+                mul_u1_16_u1_16_u1_16_130_b = 0
+            mul_u1_16_u1_16_u1_16_130_p = mul_u1_16_u1_16_u1_16_130_a * mul_u1_16_u1_16_u1_16_130_b
+            mul_u1_16_u1_16_u1_16_130_p = mul_u1_16_u1_16_u1_16_130_p + 32768 >> 16
+            if mul_u1_16_u1_16_u1_16_130_p > 131071:
                 status[0] |= FLAG_OVERFLOW
-                mul_u1_16_u1_16_u1_16_129_p = 131071
-            mul_u1_16_u1_16_u1_16_129_ret = mul_u1_16_u1_16_u1_16_129_p
-            equivalent_116_fa = mul_u1_16_u1_16_u1_16_129_ret
-            mul_sm5_22_s22_0_s19_22_p01_130_a = fkc[c, FK_EQ_K_REL]
-            if mul_sm5_22_s22_0_s19_22_p01_130_a > 131071:
-                status[0] |= FLAG_BAD_INPUT
-                mul_sm5_22_s22_0_s19_22_p01_130_a = 131071
-            elif mul_sm5_22_s22_0_s19_22_p01_130_a < -131072:
-                status[0] |= FLAG_BAD_INPUT
-                mul_sm5_22_s22_0_s19_22_p01_130_a = -131072
-            mul_sm5_22_s22_0_s19_22_p01_130_p = mul_sm5_22_s22_0_s19_22_p01_130_a * equivalent_116_d
-            mul_sm5_22_s22_0_s19_22_p01_130_ret = mul_sm5_22_s22_0_s19_22_p01_130_p
-            equivalent_116_ck = mul_sm5_22_s22_0_s19_22_p01_130_ret
-            mul_sm5_22_s22_0_s19_22_p01_131_a = fkc[c, FK_EQ_C_REL]
+                mul_u1_16_u1_16_u1_16_130_p = 131071
+            mul_u1_16_u1_16_u1_16_130_ret = mul_u1_16_u1_16_u1_16_130_p
+            equivalent_117_fa = mul_u1_16_u1_16_u1_16_130_ret
+            mul_sm5_22_s22_0_s19_22_p01_131_a = fkc[c, FK_EQ_K_REL]
             if mul_sm5_22_s22_0_s19_22_p01_131_a > 131071:
                 status[0] |= FLAG_BAD_INPUT
                 mul_sm5_22_s22_0_s19_22_p01_131_a = 131071
             elif mul_sm5_22_s22_0_s19_22_p01_131_a < -131072:
                 status[0] |= FLAG_BAD_INPUT
                 mul_sm5_22_s22_0_s19_22_p01_131_a = -131072
-            mul_sm5_22_s22_0_s19_22_p01_131_p = mul_sm5_22_s22_0_s19_22_p01_131_a * equivalent_116_dd
+            mul_sm5_22_s22_0_s19_22_p01_131_p = mul_sm5_22_s22_0_s19_22_p01_131_a * equivalent_117_d
             mul_sm5_22_s22_0_s19_22_p01_131_ret = mul_sm5_22_s22_0_s19_22_p01_131_p
-            equivalent_116_cc = mul_sm5_22_s22_0_s19_22_p01_131_ret
-            add_s19_22_s19_22_s19_22_p11_132_s = equivalent_116_ck + equivalent_116_cc
-            if add_s19_22_s19_22_s19_22_p11_132_s > 2199023255551:
-                status[0] |= FLAG_OVERFLOW
-                add_s19_22_s19_22_s19_22_p11_132_s = 2199023255551
-            elif add_s19_22_s19_22_s19_22_p11_132_s < -2199023255552:
-                status[0] |= FLAG_OVERFLOW
-                add_s19_22_s19_22_s19_22_p11_132_s = -2199023255552
-            add_s19_22_s19_22_s19_22_p11_132_ret = add_s19_22_s19_22_s19_22_p11_132_s
-            equivalent_116_ca = add_s19_22_s19_22_s19_22_p11_132_ret
-            resize_s19_22_s18_6_p1_133_r = equivalent_116_ca
-            resize_s19_22_s18_6_p1_133_r = resize_s19_22_s18_6_p1_133_r + 32768 >> 16
-            if resize_s19_22_s18_6_p1_133_r > 16777215:
-                status[0] |= FLAG_OVERFLOW
-                resize_s19_22_s18_6_p1_133_r = 16777215
-            elif resize_s19_22_s18_6_p1_133_r < -16777216:
-                status[0] |= FLAG_OVERFLOW
-                resize_s19_22_s18_6_p1_133_r = -16777216
-            resize_s19_22_s18_6_p1_133_ret = resize_s19_22_s18_6_p1_133_r
-            equivalent_116_cn = resize_s19_22_s18_6_p1_133_ret
-            mul_u1_16_s18_6_s20_22_p11_134_p = equivalent_116_fa * equivalent_116_cn
-            mul_u1_16_s18_6_s20_22_p11_134_ret = mul_u1_16_s18_6_s20_22_p11_134_p
-            equivalent_116_t1 = mul_u1_16_s18_6_s20_22_p11_134_ret
-            mul_um4_21_s21_0_s20_22_135_a = fkc[c, FK_EQ_C_GND]
-            mul_um4_21_s21_0_s20_22_135_b = sfull[c, 3]
-            if mul_um4_21_s21_0_s20_22_135_a > 131071:
+            equivalent_117_ck = mul_sm5_22_s22_0_s19_22_p01_131_ret
+            mul_sm5_22_s22_0_s19_22_p01_132_a = fkc[c, FK_EQ_C_REL]
+            if mul_sm5_22_s22_0_s19_22_p01_132_a > 131071:
                 status[0] |= FLAG_BAD_INPUT
-                mul_um4_21_s21_0_s20_22_135_a = 131071
-            elif mul_um4_21_s21_0_s20_22_135_a < 0:
+                mul_sm5_22_s22_0_s19_22_p01_132_a = 131071
+            elif mul_sm5_22_s22_0_s19_22_p01_132_a < -131072:
                 status[0] |= FLAG_BAD_INPUT
-                mul_um4_21_s21_0_s20_22_135_a = 0
-            if mul_um4_21_s21_0_s20_22_135_b > 2097151:
-                status[0] |= FLAG_BAD_INPUT
-                mul_um4_21_s21_0_s20_22_135_b = 2097151
-            elif mul_um4_21_s21_0_s20_22_135_b < -2097152:
-                status[0] |= FLAG_BAD_INPUT
-                mul_um4_21_s21_0_s20_22_135_b = -2097152
-            mul_um4_21_s21_0_s20_22_135_p = mul_um4_21_s21_0_s20_22_135_a * mul_um4_21_s21_0_s20_22_135_b
-            mul_um4_21_s21_0_s20_22_135_p = mul_um4_21_s21_0_s20_22_135_p << 1
-            mul_um4_21_s21_0_s20_22_135_ret = mul_um4_21_s21_0_s20_22_135_p
-            equivalent_116_t2 = mul_um4_21_s21_0_s20_22_135_ret
-            add_s20_22_s20_22_s20_22_p11_136_s = equivalent_116_t1 + equivalent_116_t2
-            if add_s20_22_s20_22_s20_22_p11_136_s > 4398046511103:
+                mul_sm5_22_s22_0_s19_22_p01_132_a = -131072
+            mul_sm5_22_s22_0_s19_22_p01_132_p = mul_sm5_22_s22_0_s19_22_p01_132_a * equivalent_117_dd
+            mul_sm5_22_s22_0_s19_22_p01_132_ret = mul_sm5_22_s22_0_s19_22_p01_132_p
+            equivalent_117_cc = mul_sm5_22_s22_0_s19_22_p01_132_ret
+            add_s19_22_s19_22_s19_22_p11_133_s = equivalent_117_ck + equivalent_117_cc
+            if add_s19_22_s19_22_s19_22_p11_133_s > 2199023255551:
                 status[0] |= FLAG_OVERFLOW
-                add_s20_22_s20_22_s20_22_p11_136_s = 4398046511103
-            elif add_s20_22_s20_22_s20_22_p11_136_s < -4398046511104:
+                add_s19_22_s19_22_s19_22_p11_133_s = 2199023255551
+            elif add_s19_22_s19_22_s19_22_p11_133_s < -2199023255552:
                 status[0] |= FLAG_OVERFLOW
-                add_s20_22_s20_22_s20_22_p11_136_s = -4398046511104
-            add_s20_22_s20_22_s20_22_p11_136_ret = add_s20_22_s20_22_s20_22_p11_136_s
-            equivalent_116_eq = add_s20_22_s20_22_s20_22_p11_136_ret
-            add_s13_10_s20_22_s21_22_p01_137_a = fd
-            if add_s13_10_s20_22_s21_22_p01_137_a > 8388607:
+                add_s19_22_s19_22_s19_22_p11_133_s = -2199023255552
+            add_s19_22_s19_22_s19_22_p11_133_ret = add_s19_22_s19_22_s19_22_p11_133_s
+            equivalent_117_ca = add_s19_22_s19_22_s19_22_p11_133_ret
+            resize_s19_22_s18_6_p1_134_r = equivalent_117_ca
+            resize_s19_22_s18_6_p1_134_r = resize_s19_22_s18_6_p1_134_r + 32768 >> 16
+            if resize_s19_22_s18_6_p1_134_r > 16777215:
+                status[0] |= FLAG_OVERFLOW
+                resize_s19_22_s18_6_p1_134_r = 16777215
+            elif resize_s19_22_s18_6_p1_134_r < -16777216:
+                status[0] |= FLAG_OVERFLOW
+                resize_s19_22_s18_6_p1_134_r = -16777216
+            resize_s19_22_s18_6_p1_134_ret = resize_s19_22_s18_6_p1_134_r
+            equivalent_117_cn = resize_s19_22_s18_6_p1_134_ret
+            mul_u1_16_s18_6_s20_22_p11_135_p = equivalent_117_fa * equivalent_117_cn
+            mul_u1_16_s18_6_s20_22_p11_135_ret = mul_u1_16_s18_6_s20_22_p11_135_p
+            equivalent_117_t1 = mul_u1_16_s18_6_s20_22_p11_135_ret
+            mul_um4_21_s21_0_s20_22_136_a = fkc[c, FK_EQ_C_GND]
+            mul_um4_21_s21_0_s20_22_136_b = sfull[c, 3]
+            if mul_um4_21_s21_0_s20_22_136_a > 131071:
                 status[0] |= FLAG_BAD_INPUT
-                add_s13_10_s20_22_s21_22_p01_137_a = 8388607
-            elif add_s13_10_s20_22_s21_22_p01_137_a < -8388608:
+                mul_um4_21_s21_0_s20_22_136_a = 131071
+            elif mul_um4_21_s21_0_s20_22_136_a < 0:
                 status[0] |= FLAG_BAD_INPUT
-                add_s13_10_s20_22_s21_22_p01_137_a = -8388608
-            add_s13_10_s20_22_s21_22_p01_137_s = (add_s13_10_s20_22_s21_22_p01_137_a << 12) + equivalent_116_eq
-            add_s13_10_s20_22_s21_22_p01_137_ret = add_s13_10_s20_22_s21_22_p01_137_s
-            equivalent_116_fs = add_s13_10_s20_22_s21_22_p01_137_ret
-            equivalent_116_x = 0
-            if equivalent_116_ad > fkc[c, FK_EQ_D_END]:
-                sub_u22_0_u18_0_u22_0_p10_138_b = fkc[c, FK_EQ_D_END]
-                if sub_u22_0_u18_0_u22_0_p10_138_b > 262143:
+                mul_um4_21_s21_0_s20_22_136_a = 0
+            if mul_um4_21_s21_0_s20_22_136_b > 2097151:
+                status[0] |= FLAG_BAD_INPUT
+                mul_um4_21_s21_0_s20_22_136_b = 2097151
+            elif mul_um4_21_s21_0_s20_22_136_b < -2097152:
+                status[0] |= FLAG_BAD_INPUT
+                mul_um4_21_s21_0_s20_22_136_b = -2097152
+            mul_um4_21_s21_0_s20_22_136_p = mul_um4_21_s21_0_s20_22_136_a * mul_um4_21_s21_0_s20_22_136_b
+            mul_um4_21_s21_0_s20_22_136_p = mul_um4_21_s21_0_s20_22_136_p << 1
+            mul_um4_21_s21_0_s20_22_136_ret = mul_um4_21_s21_0_s20_22_136_p
+            equivalent_117_t2 = mul_um4_21_s21_0_s20_22_136_ret
+            add_s20_22_s20_22_s20_22_p11_137_s = equivalent_117_t1 + equivalent_117_t2
+            if add_s20_22_s20_22_s20_22_p11_137_s > 4398046511103:
+                status[0] |= FLAG_OVERFLOW
+                add_s20_22_s20_22_s20_22_p11_137_s = 4398046511103
+            elif add_s20_22_s20_22_s20_22_p11_137_s < -4398046511104:
+                status[0] |= FLAG_OVERFLOW
+                add_s20_22_s20_22_s20_22_p11_137_s = -4398046511104
+            add_s20_22_s20_22_s20_22_p11_137_ret = add_s20_22_s20_22_s20_22_p11_137_s
+            equivalent_117_eq = add_s20_22_s20_22_s20_22_p11_137_ret
+            add_s13_10_s20_22_s21_22_p01_138_a = fd
+            if add_s13_10_s20_22_s21_22_p01_138_a > 8388607:
+                status[0] |= FLAG_BAD_INPUT
+                add_s13_10_s20_22_s21_22_p01_138_a = 8388607
+            elif add_s13_10_s20_22_s21_22_p01_138_a < -8388608:
+                status[0] |= FLAG_BAD_INPUT
+                add_s13_10_s20_22_s21_22_p01_138_a = -8388608
+            add_s13_10_s20_22_s21_22_p01_138_s = (add_s13_10_s20_22_s21_22_p01_138_a << 12) + equivalent_117_eq
+            add_s13_10_s20_22_s21_22_p01_138_ret = add_s13_10_s20_22_s21_22_p01_138_s
+            equivalent_117_fs = add_s13_10_s20_22_s21_22_p01_138_ret
+            equivalent_117_x = 0
+            if equivalent_117_ad > fkc[c, FK_EQ_D_END]:
+                sub_u22_0_u18_0_u22_0_p10_139_b = fkc[c, FK_EQ_D_END]
+                if sub_u22_0_u18_0_u22_0_p10_139_b > 262143:
                     status[0] |= FLAG_BAD_INPUT
-                    sub_u22_0_u18_0_u22_0_p10_138_b = 262143
-                elif sub_u22_0_u18_0_u22_0_p10_138_b < 0:
+                    sub_u22_0_u18_0_u22_0_p10_139_b = 262143
+                elif sub_u22_0_u18_0_u22_0_p10_139_b < 0:
                     status[0] |= FLAG_BAD_INPUT
-                    sub_u22_0_u18_0_u22_0_p10_138_b = 0
-                sub_u22_0_u18_0_u22_0_p10_138_s = equivalent_116_ad - sub_u22_0_u18_0_u22_0_p10_138_b
-                if sub_u22_0_u18_0_u22_0_p10_138_s < 0:
+                    sub_u22_0_u18_0_u22_0_p10_139_b = 0
+                sub_u22_0_u18_0_u22_0_p10_139_s = equivalent_117_ad - sub_u22_0_u18_0_u22_0_p10_139_b
+                if sub_u22_0_u18_0_u22_0_p10_139_s < 0:
                     status[0] |= FLAG_OVERFLOW
-                    sub_u22_0_u18_0_u22_0_p10_138_s = 0
-                sub_u22_0_u18_0_u22_0_p10_138_ret = sub_u22_0_u18_0_u22_0_p10_138_s
-                equivalent_116_x = sub_u22_0_u18_0_u22_0_p10_138_ret
-            mul_um2_19_u22_0_u20_19_139_a = fkc[c, FK_EQ_K_END]
-            mul_um2_19_u22_0_u20_19_139_b = equivalent_116_x
-            if mul_um2_19_u22_0_u20_19_139_a > 131071:
+                    sub_u22_0_u18_0_u22_0_p10_139_s = 0
+                sub_u22_0_u18_0_u22_0_p10_139_ret = sub_u22_0_u18_0_u22_0_p10_139_s
+                equivalent_117_x = sub_u22_0_u18_0_u22_0_p10_139_ret
+            mul_um2_19_u22_0_u20_19_140_a = fkc[c, FK_EQ_K_END]
+            mul_um2_19_u22_0_u20_19_140_b = equivalent_117_x
+            if mul_um2_19_u22_0_u20_19_140_a > 131071:
                 status[0] |= FLAG_BAD_INPUT
-                mul_um2_19_u22_0_u20_19_139_a = 131071
-            elif mul_um2_19_u22_0_u20_19_139_a < 0:
+                mul_um2_19_u22_0_u20_19_140_a = 131071
+            elif mul_um2_19_u22_0_u20_19_140_a < 0:
                 status[0] |= FLAG_BAD_INPUT
-                mul_um2_19_u22_0_u20_19_139_a = 0
-            if mul_um2_19_u22_0_u20_19_139_b > 4194303:
+                mul_um2_19_u22_0_u20_19_140_a = 0
+            if mul_um2_19_u22_0_u20_19_140_b > 4194303:
                 status[0] |= FLAG_BAD_INPUT
-                mul_um2_19_u22_0_u20_19_139_b = 4194303
-            elif mul_um2_19_u22_0_u20_19_139_b < 0:
+                mul_um2_19_u22_0_u20_19_140_b = 4194303
+            elif mul_um2_19_u22_0_u20_19_140_b < 0:
                 status[0] |= FLAG_BAD_INPUT
-                mul_um2_19_u22_0_u20_19_139_b = 0
-            mul_um2_19_u22_0_u20_19_139_p = mul_um2_19_u22_0_u20_19_139_a * mul_um2_19_u22_0_u20_19_139_b
-            mul_um2_19_u22_0_u20_19_139_ret = mul_um2_19_u22_0_u20_19_139_p
-            equivalent_116_st = mul_um2_19_u22_0_u20_19_139_ret
-            if equivalent_116_d > 0:
-                sub_s21_22_u20_19_s21_22_p11_140_s = equivalent_116_fs - (equivalent_116_st << 3)
-                if sub_s21_22_u20_19_s21_22_p11_140_s < -8796093022208:
+                mul_um2_19_u22_0_u20_19_140_b = 0
+            mul_um2_19_u22_0_u20_19_140_p = mul_um2_19_u22_0_u20_19_140_a * mul_um2_19_u22_0_u20_19_140_b
+            mul_um2_19_u22_0_u20_19_140_ret = mul_um2_19_u22_0_u20_19_140_p
+            equivalent_117_st = mul_um2_19_u22_0_u20_19_140_ret
+            if equivalent_117_d > 0:
+                sub_s21_22_u20_19_s21_22_p11_141_s = equivalent_117_fs - (equivalent_117_st << 3)
+                if sub_s21_22_u20_19_s21_22_p11_141_s < -8796093022208:
                     status[0] |= FLAG_OVERFLOW
-                    sub_s21_22_u20_19_s21_22_p11_140_s = -8796093022208
-                sub_s21_22_u20_19_s21_22_p11_140_ret = sub_s21_22_u20_19_s21_22_p11_140_s
-                equivalent_116_fs = sub_s21_22_u20_19_s21_22_p11_140_ret
+                    sub_s21_22_u20_19_s21_22_p11_141_s = -8796093022208
+                sub_s21_22_u20_19_s21_22_p11_141_ret = sub_s21_22_u20_19_s21_22_p11_141_s
+                equivalent_117_fs = sub_s21_22_u20_19_s21_22_p11_141_ret
             else:
-                add_s21_22_u20_19_s21_22_p11_141_s = equivalent_116_fs + (equivalent_116_st << 3)
-                if add_s21_22_u20_19_s21_22_p11_141_s > 8796093022207:
+                add_s21_22_u20_19_s21_22_p11_142_s = equivalent_117_fs + (equivalent_117_st << 3)
+                if add_s21_22_u20_19_s21_22_p11_142_s > 8796093022207:
                     status[0] |= FLAG_OVERFLOW
-                    add_s21_22_u20_19_s21_22_p11_141_s = 8796093022207
-                add_s21_22_u20_19_s21_22_p11_141_ret = add_s21_22_u20_19_s21_22_p11_141_s
-                equivalent_116_fs = add_s21_22_u20_19_s21_22_p11_141_ret
-            _sat_142_lim = fpc[FP_EQ_FD_LIM]
-            if equivalent_116_fs > _sat_142_lim:
+                    add_s21_22_u20_19_s21_22_p11_142_s = 8796093022207
+                add_s21_22_u20_19_s21_22_p11_142_ret = add_s21_22_u20_19_s21_22_p11_142_s
+                equivalent_117_fs = add_s21_22_u20_19_s21_22_p11_142_ret
+            _sat_143_lim = fpc[FP_EQ_FD_LIM]
+            if equivalent_117_fs > _sat_143_lim:
                 status[FSC_EQ_FD] += 1
-                _sat_142_ret = _sat_142_lim
-            elif equivalent_116_fs < -_sat_142_lim:
+                _sat_143_ret = _sat_143_lim
+            elif equivalent_117_fs < -_sat_143_lim:
                 status[FSC_EQ_FD] += 1
-                _sat_142_ret = -_sat_142_lim
+                _sat_143_ret = -_sat_143_lim
             else:
-                _sat_142_ret = equivalent_116_fs
-            resize_s21_22_s13_10_143_r = _sat_142_ret
-            if resize_s21_22_s13_10_143_r > 8796093022207:
+                _sat_143_ret = equivalent_117_fs
+            resize_s21_22_s13_10_144_r = _sat_143_ret
+            if resize_s21_22_s13_10_144_r > 8796093022207:
                 status[0] |= FLAG_BAD_INPUT
-                resize_s21_22_s13_10_143_r = 8796093022207
-            elif resize_s21_22_s13_10_143_r < -8796093022208:
+                resize_s21_22_s13_10_144_r = 8796093022207
+            elif resize_s21_22_s13_10_144_r < -8796093022208:
                 status[0] |= FLAG_BAD_INPUT
-                resize_s21_22_s13_10_143_r = -8796093022208
-            resize_s21_22_s13_10_143_r = resize_s21_22_s13_10_143_r + 2048 >> 12
-            if resize_s21_22_s13_10_143_r > 8388607:
+                resize_s21_22_s13_10_144_r = -8796093022208
+            resize_s21_22_s13_10_144_r = resize_s21_22_s13_10_144_r + 2048 >> 12
+            if resize_s21_22_s13_10_144_r > 8388607:
                 status[0] |= FLAG_OVERFLOW
-                resize_s21_22_s13_10_143_r = 8388607
-            elif resize_s21_22_s13_10_143_r < -8388608:
+                resize_s21_22_s13_10_144_r = 8388607
+            elif resize_s21_22_s13_10_144_r < -8388608:
                 status[0] |= FLAG_OVERFLOW
-                resize_s21_22_s13_10_143_r = -8388608
-            resize_s21_22_s13_10_143_ret = resize_s21_22_s13_10_143_r
-            equivalent_116_fdn = resize_s21_22_s13_10_143_ret
-            fint[c, FI_EQ_D] = equivalent_116_d
-            fint[c, FI_EQ_DD] = equivalent_116_dd
-            fint[c, FI_EQ_FADE_D] = equivalent_116_fdd
-            fint[c, FI_EQ_FADE_V] = equivalent_116_fvv
-            fint[c, FI_EQ_FADE] = equivalent_116_fa
-            fint[c, FI_EQ_CANCEL] = equivalent_116_cn
-            fint[c, FI_EQ_ACC] = equivalent_116_eq
-            fint[c, FI_EQ_FD] = equivalent_116_fdn
-            equivalent_116_ret = equivalent_116_fdn
-            fd = equivalent_116_ret
+                resize_s21_22_s13_10_144_r = -8388608
+            resize_s21_22_s13_10_144_ret = resize_s21_22_s13_10_144_r
+            equivalent_117_fdn = resize_s21_22_s13_10_144_ret
+            fint[c, FI_EQ_D] = equivalent_117_d
+            fint[c, FI_EQ_DD] = equivalent_117_dd
+            fint[c, FI_EQ_FADE_D] = equivalent_117_fdd
+            fint[c, FI_EQ_FADE_V] = equivalent_117_fvv
+            fint[c, FI_EQ_FADE] = equivalent_117_fa
+            fint[c, FI_EQ_CANCEL] = equivalent_117_cn
+            fint[c, FI_EQ_ACC] = equivalent_117_eq
+            fint[c, FI_EQ_FD] = equivalent_117_fdn
+            equivalent_117_ret = equivalent_117_fdn
+            fd = equivalent_117_ret
         fint[c, FI_PL] = sfull[c, 5]
         fint[c, FI_XV] = sfull[c, 6]
         if fstate[c, FS_STARTED] == 0:
             fstate[c, FS_KFF] = fkc[c, FK_KFF0]
-        _sat_146_lim = fpc[FP_FD_MAX]
-        if fd > _sat_146_lim:
+        _sat_147_lim = fpc[FP_FD_MAX]
+        if fd > _sat_147_lim:
             status[FSC_FDMAX] += 1
-            _sat_146_ret = _sat_146_lim
-        elif fd < -_sat_146_lim:
+            _sat_147_ret = _sat_147_lim
+        elif fd < -_sat_147_lim:
             status[FSC_FDMAX] += 1
-            _sat_146_ret = -_sat_146_lim
+            _sat_147_ret = -_sat_147_lim
         else:
-            _sat_146_ret = fd
-        resize_s13_10_s13_10_147_r = _sat_146_ret
-        if resize_s13_10_s13_10_147_r > 8388607:
+            _sat_147_ret = fd
+        resize_s13_10_s13_10_148_r = _sat_147_ret
+        if resize_s13_10_s13_10_148_r > 8388607:
             status[0] |= FLAG_BAD_INPUT
-            resize_s13_10_s13_10_147_r = 8388607
-        elif resize_s13_10_s13_10_147_r < -8388608:
+            resize_s13_10_s13_10_148_r = 8388607
+        elif resize_s13_10_s13_10_148_r < -8388608:
             status[0] |= FLAG_BAD_INPUT
-            resize_s13_10_s13_10_147_r = -8388608
-        resize_s13_10_s13_10_147_ret = resize_s13_10_s13_10_147_r
-        predict_145_fdc = resize_s13_10_s13_10_147_ret
-        sub_s21_0_s21_0_s22_0_148_a = sfull[c, 1]
-        sub_s21_0_s21_0_s22_0_148_b = sfull[c, 3]
-        if sub_s21_0_s21_0_s22_0_148_a > 2097151:
+            resize_s13_10_s13_10_148_r = -8388608
+        resize_s13_10_s13_10_148_ret = resize_s13_10_s13_10_148_r
+        predict_146_fdc = resize_s13_10_s13_10_148_ret
+        sub_s21_0_s21_0_s22_0_149_a = sfull[c, 1]
+        sub_s21_0_s21_0_s22_0_149_b = sfull[c, 3]
+        if sub_s21_0_s21_0_s22_0_149_a > 2097151:
             status[0] |= FLAG_BAD_INPUT
-            sub_s21_0_s21_0_s22_0_148_a = 2097151
-        elif sub_s21_0_s21_0_s22_0_148_a < -2097152:
+            sub_s21_0_s21_0_s22_0_149_a = 2097151
+        elif sub_s21_0_s21_0_s22_0_149_a < -2097152:
             status[0] |= FLAG_BAD_INPUT
-            sub_s21_0_s21_0_s22_0_148_a = -2097152
-        if sub_s21_0_s21_0_s22_0_148_b > 2097151:
+            sub_s21_0_s21_0_s22_0_149_a = -2097152
+        if sub_s21_0_s21_0_s22_0_149_b > 2097151:
             status[0] |= FLAG_BAD_INPUT
-            sub_s21_0_s21_0_s22_0_148_b = 2097151
-        elif sub_s21_0_s21_0_s22_0_148_b < -2097152:
+            sub_s21_0_s21_0_s22_0_149_b = 2097151
+        elif sub_s21_0_s21_0_s22_0_149_b < -2097152:
             status[0] |= FLAG_BAD_INPUT
-            sub_s21_0_s21_0_s22_0_148_b = -2097152
-        sub_s21_0_s21_0_s22_0_148_s = sub_s21_0_s21_0_s22_0_148_a - sub_s21_0_s21_0_s22_0_148_b
-        sub_s21_0_s21_0_s22_0_148_ret = sub_s21_0_s21_0_s22_0_148_s
-        predict_145_dvw = sub_s21_0_s21_0_s22_0_148_ret
-        _sat_149_lim = fpc[FP_DV_LIM]
-        if predict_145_dvw > _sat_149_lim:
+            sub_s21_0_s21_0_s22_0_149_b = -2097152
+        sub_s21_0_s21_0_s22_0_149_s = sub_s21_0_s21_0_s22_0_149_a - sub_s21_0_s21_0_s22_0_149_b
+        sub_s21_0_s21_0_s22_0_149_ret = sub_s21_0_s21_0_s22_0_149_s
+        predict_146_dvw = sub_s21_0_s21_0_s22_0_149_ret
+        _sat_150_lim = fpc[FP_DV_LIM]
+        if predict_146_dvw > _sat_150_lim:
             status[FSC_DV] += 1
-            _sat_149_ret = _sat_149_lim
-        elif predict_145_dvw < -_sat_149_lim:
+            _sat_150_ret = _sat_150_lim
+        elif predict_146_dvw < -_sat_150_lim:
             status[FSC_DV] += 1
-            _sat_149_ret = -_sat_149_lim
+            _sat_150_ret = -_sat_150_lim
         else:
-            _sat_149_ret = predict_145_dvw
-        resize_s22_0_s19_0_150_r = _sat_149_ret
-        if resize_s22_0_s19_0_150_r > 4194303:
+            _sat_150_ret = predict_146_dvw
+        resize_s22_0_s19_0_151_r = _sat_150_ret
+        if resize_s22_0_s19_0_151_r > 4194303:
             status[0] |= FLAG_BAD_INPUT
-            resize_s22_0_s19_0_150_r = 4194303
-        elif resize_s22_0_s19_0_150_r < -4194304:
+            resize_s22_0_s19_0_151_r = 4194303
+        elif resize_s22_0_s19_0_151_r < -4194304:
             status[0] |= FLAG_BAD_INPUT
-            resize_s22_0_s19_0_150_r = -4194304
-        if resize_s22_0_s19_0_150_r > 524287:
+            resize_s22_0_s19_0_151_r = -4194304
+        if resize_s22_0_s19_0_151_r > 524287:
             status[0] |= FLAG_OVERFLOW
-            resize_s22_0_s19_0_150_r = 524287
-        elif resize_s22_0_s19_0_150_r < -524288:
+            resize_s22_0_s19_0_151_r = 524287
+        elif resize_s22_0_s19_0_151_r < -524288:
             status[0] |= FLAG_OVERFLOW
-            resize_s22_0_s19_0_150_r = -524288
-        resize_s22_0_s19_0_150_ret = resize_s22_0_s19_0_150_r
-        predict_145_dv = resize_s22_0_s19_0_150_ret
-        resize_s19_0_s19_m2_p1_151_r = predict_145_dv
-        resize_s19_0_s19_m2_p1_151_r = resize_s19_0_s19_m2_p1_151_r + 2 >> 2
-        if resize_s19_0_s19_m2_p1_151_r > 131071:
+            resize_s22_0_s19_0_151_r = -524288
+        resize_s22_0_s19_0_151_ret = resize_s22_0_s19_0_151_r
+        predict_146_dv = resize_s22_0_s19_0_151_ret
+        resize_s19_0_s19_m2_p1_152_r = predict_146_dv
+        resize_s19_0_s19_m2_p1_152_r = resize_s19_0_s19_m2_p1_152_r + 2 >> 2
+        if resize_s19_0_s19_m2_p1_152_r > 131071:
             status[0] |= FLAG_OVERFLOW
-            resize_s19_0_s19_m2_p1_151_r = 131071
-        resize_s19_0_s19_m2_p1_151_ret = resize_s19_0_s19_m2_p1_151_r
-        predict_145_dvb = resize_s19_0_s19_m2_p1_151_ret
+            resize_s19_0_s19_m2_p1_152_r = 131071
+        resize_s19_0_s19_m2_p1_152_ret = resize_s19_0_s19_m2_p1_152_r
+        predict_146_dvb = resize_s19_0_s19_m2_p1_152_ret
         if fstate[c, FS_STARTED] == 0:
-            fstate[c, FS_FDR] = predict_145_fdc
-            fstate[c, FS_DV] = predict_145_dv
-            resize_s13_10_s15_8_p1_152_r = predict_145_fdc
-            resize_s13_10_s15_8_p1_152_r = resize_s13_10_s15_8_p1_152_r + 2 >> 2
-            resize_s13_10_s15_8_p1_152_ret = resize_s13_10_s15_8_p1_152_r
-            fstate[c, FS_FDP] = resize_s13_10_s15_8_p1_152_ret
+            fstate[c, FS_FDR] = predict_146_fdc
+            fstate[c, FS_DV] = predict_146_dv
+            resize_s13_10_s15_8_p1_153_r = predict_146_fdc
+            resize_s13_10_s15_8_p1_153_r = resize_s13_10_s15_8_p1_153_r + 2 >> 2
+            resize_s13_10_s15_8_p1_153_ret = resize_s13_10_s15_8_p1_153_r
+            fstate[c, FS_FDP] = resize_s13_10_s15_8_p1_153_ret
             fstate[c, FS_XVR] = 0
             fstate[c, FS_STARTED] = 1
-        sub_s13_10_s13_10_s13_10_p10_153_b = fstate[c, FS_FDR]
-        if sub_s13_10_s13_10_s13_10_p10_153_b > 8388607:
+        sub_s13_10_s13_10_s13_10_p10_154_b = fstate[c, FS_FDR]
+        if sub_s13_10_s13_10_s13_10_p10_154_b > 8388607:
             status[0] |= FLAG_BAD_INPUT
-            sub_s13_10_s13_10_s13_10_p10_153_b = 8388607
-        elif sub_s13_10_s13_10_s13_10_p10_153_b < -8388608:
+            sub_s13_10_s13_10_s13_10_p10_154_b = 8388607
+        elif sub_s13_10_s13_10_s13_10_p10_154_b < -8388608:
             status[0] |= FLAG_BAD_INPUT
-            sub_s13_10_s13_10_s13_10_p10_153_b = -8388608
-        sub_s13_10_s13_10_s13_10_p10_153_s = predict_145_fdc - sub_s13_10_s13_10_s13_10_p10_153_b
-        if sub_s13_10_s13_10_s13_10_p10_153_s > 8388607:
+            sub_s13_10_s13_10_s13_10_p10_154_b = -8388608
+        sub_s13_10_s13_10_s13_10_p10_154_s = predict_146_fdc - sub_s13_10_s13_10_s13_10_p10_154_b
+        if sub_s13_10_s13_10_s13_10_p10_154_s > 8388607:
             status[0] |= FLAG_OVERFLOW
-            sub_s13_10_s13_10_s13_10_p10_153_s = 8388607
-        elif sub_s13_10_s13_10_s13_10_p10_153_s < -8388608:
+            sub_s13_10_s13_10_s13_10_p10_154_s = 8388607
+        elif sub_s13_10_s13_10_s13_10_p10_154_s < -8388608:
             status[0] |= FLAG_OVERFLOW
-            sub_s13_10_s13_10_s13_10_p10_153_s = -8388608
-        sub_s13_10_s13_10_s13_10_p10_153_ret = sub_s13_10_s13_10_s13_10_p10_153_s
-        predict_145_dfr = sub_s13_10_s13_10_s13_10_p10_153_ret
-        mul_u2_14_s13_10_s15_24_p01_154_a = fpc[FP_PRED]
-        if mul_u2_14_s13_10_s15_24_p01_154_a > 65535:
+            sub_s13_10_s13_10_s13_10_p10_154_s = -8388608
+        sub_s13_10_s13_10_s13_10_p10_154_ret = sub_s13_10_s13_10_s13_10_p10_154_s
+        predict_146_dfr = sub_s13_10_s13_10_s13_10_p10_154_ret
+        mul_u2_14_s13_10_s15_24_p01_155_a = fpc[FP_PRED]
+        if mul_u2_14_s13_10_s15_24_p01_155_a > 65535:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_14_s13_10_s15_24_p01_154_a = 65535
-        elif mul_u2_14_s13_10_s15_24_p01_154_a < 0:
+            mul_u2_14_s13_10_s15_24_p01_155_a = 65535
+        elif mul_u2_14_s13_10_s15_24_p01_155_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_14_s13_10_s15_24_p01_154_a = 0
-        mul_u2_14_s13_10_s15_24_p01_154_p = mul_u2_14_s13_10_s15_24_p01_154_a * predict_145_dfr
-        mul_u2_14_s13_10_s15_24_p01_154_ret = mul_u2_14_s13_10_s15_24_p01_154_p
-        predict_145_pdf = mul_u2_14_s13_10_s15_24_p01_154_ret
-        add_s13_10_s15_24_s15_8_p11_155_s = (predict_145_fdc << 14) + predict_145_pdf
-        add_s13_10_s15_24_s15_8_p11_155_s = add_s13_10_s15_24_s15_8_p11_155_s + 32768 >> 16
-        if add_s13_10_s15_24_s15_8_p11_155_s > 8388607:
+            mul_u2_14_s13_10_s15_24_p01_155_a = 0
+        mul_u2_14_s13_10_s15_24_p01_155_p = mul_u2_14_s13_10_s15_24_p01_155_a * predict_146_dfr
+        mul_u2_14_s13_10_s15_24_p01_155_ret = mul_u2_14_s13_10_s15_24_p01_155_p
+        predict_146_pdf = mul_u2_14_s13_10_s15_24_p01_155_ret
+        add_s13_10_s15_24_s15_8_p11_156_s = (predict_146_fdc << 14) + predict_146_pdf
+        add_s13_10_s15_24_s15_8_p11_156_s = add_s13_10_s15_24_s15_8_p11_156_s + 32768 >> 16
+        if add_s13_10_s15_24_s15_8_p11_156_s > 8388607:
             status[0] |= FLAG_OVERFLOW
-            add_s13_10_s15_24_s15_8_p11_155_s = 8388607
-        elif add_s13_10_s15_24_s15_8_p11_155_s < -8388608:
+            add_s13_10_s15_24_s15_8_p11_156_s = 8388607
+        elif add_s13_10_s15_24_s15_8_p11_156_s < -8388608:
             status[0] |= FLAG_OVERFLOW
-            add_s13_10_s15_24_s15_8_p11_155_s = -8388608
-        add_s13_10_s15_24_s15_8_p11_155_ret = add_s13_10_s15_24_s15_8_p11_155_s
-        predict_145_fdp = add_s13_10_s15_24_s15_8_p11_155_ret
-        sub_s15_8_s15_8_s16_8_p10_156_b = fstate[c, FS_FDP]
-        if sub_s15_8_s15_8_s16_8_p10_156_b > 8388607:
+            add_s13_10_s15_24_s15_8_p11_156_s = -8388608
+        add_s13_10_s15_24_s15_8_p11_156_ret = add_s13_10_s15_24_s15_8_p11_156_s
+        predict_146_fdp = add_s13_10_s15_24_s15_8_p11_156_ret
+        sub_s15_8_s15_8_s16_8_p10_157_b = fstate[c, FS_FDP]
+        if sub_s15_8_s15_8_s16_8_p10_157_b > 8388607:
             status[0] |= FLAG_BAD_INPUT
-            sub_s15_8_s15_8_s16_8_p10_156_b = 8388607
-        elif sub_s15_8_s15_8_s16_8_p10_156_b < -8388608:
+            sub_s15_8_s15_8_s16_8_p10_157_b = 8388607
+        elif sub_s15_8_s15_8_s16_8_p10_157_b < -8388608:
             status[0] |= FLAG_BAD_INPUT
-            sub_s15_8_s15_8_s16_8_p10_156_b = -8388608
-        sub_s15_8_s15_8_s16_8_p10_156_s = predict_145_fdp - sub_s15_8_s15_8_s16_8_p10_156_b
-        sub_s15_8_s15_8_s16_8_p10_156_ret = sub_s15_8_s15_8_s16_8_p10_156_s
-        predict_145_dfd = sub_s15_8_s15_8_s16_8_p10_156_ret
-        sub_s19_0_s19_0_s20_0_p10_157_b = fstate[c, FS_DV]
-        if sub_s19_0_s19_0_s20_0_p10_157_b > 524287:
+            sub_s15_8_s15_8_s16_8_p10_157_b = -8388608
+        sub_s15_8_s15_8_s16_8_p10_157_s = predict_146_fdp - sub_s15_8_s15_8_s16_8_p10_157_b
+        sub_s15_8_s15_8_s16_8_p10_157_ret = sub_s15_8_s15_8_s16_8_p10_157_s
+        predict_146_dfd = sub_s15_8_s15_8_s16_8_p10_157_ret
+        sub_s19_0_s19_0_s20_0_p10_158_b = fstate[c, FS_DV]
+        if sub_s19_0_s19_0_s20_0_p10_158_b > 524287:
             status[0] |= FLAG_BAD_INPUT
-            sub_s19_0_s19_0_s20_0_p10_157_b = 524287
-        elif sub_s19_0_s19_0_s20_0_p10_157_b < -524288:
+            sub_s19_0_s19_0_s20_0_p10_158_b = 524287
+        elif sub_s19_0_s19_0_s20_0_p10_158_b < -524288:
             status[0] |= FLAG_BAD_INPUT
-            sub_s19_0_s19_0_s20_0_p10_157_b = -524288
-        sub_s19_0_s19_0_s20_0_p10_157_s = predict_145_dv - sub_s19_0_s19_0_s20_0_p10_157_b
-        sub_s19_0_s19_0_s20_0_p10_157_ret = sub_s19_0_s19_0_s20_0_p10_157_s
-        predict_145_ddv = sub_s19_0_s19_0_s20_0_p10_157_ret
-        mul_u2_14_s20_0_s22_14_p01_158_a = fpc[FP_PRED]
-        if mul_u2_14_s20_0_s22_14_p01_158_a > 65535:
+            sub_s19_0_s19_0_s20_0_p10_158_b = -524288
+        sub_s19_0_s19_0_s20_0_p10_158_s = predict_146_dv - sub_s19_0_s19_0_s20_0_p10_158_b
+        sub_s19_0_s19_0_s20_0_p10_158_ret = sub_s19_0_s19_0_s20_0_p10_158_s
+        predict_146_ddv = sub_s19_0_s19_0_s20_0_p10_158_ret
+        mul_u2_14_s20_0_s22_14_p01_159_a = fpc[FP_PRED]
+        if mul_u2_14_s20_0_s22_14_p01_159_a > 65535:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_14_s20_0_s22_14_p01_158_a = 65535
-        elif mul_u2_14_s20_0_s22_14_p01_158_a < 0:
+            mul_u2_14_s20_0_s22_14_p01_159_a = 65535
+        elif mul_u2_14_s20_0_s22_14_p01_159_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_14_s20_0_s22_14_p01_158_a = 0
-        mul_u2_14_s20_0_s22_14_p01_158_p = mul_u2_14_s20_0_s22_14_p01_158_a * predict_145_ddv
-        mul_u2_14_s20_0_s22_14_p01_158_ret = mul_u2_14_s20_0_s22_14_p01_158_p
-        predict_145_pdv = mul_u2_14_s20_0_s22_14_p01_158_ret
-        add_s19_0_s22_14_s22_2_p11_159_s = (predict_145_dv << 14) + predict_145_pdv
-        add_s19_0_s22_14_s22_2_p11_159_s = add_s19_0_s22_14_s22_2_p11_159_s + 2048 >> 12
-        if add_s19_0_s22_14_s22_2_p11_159_s > 16777215:
+            mul_u2_14_s20_0_s22_14_p01_159_a = 0
+        mul_u2_14_s20_0_s22_14_p01_159_p = mul_u2_14_s20_0_s22_14_p01_159_a * predict_146_ddv
+        mul_u2_14_s20_0_s22_14_p01_159_ret = mul_u2_14_s20_0_s22_14_p01_159_p
+        predict_146_pdv = mul_u2_14_s20_0_s22_14_p01_159_ret
+        add_s19_0_s22_14_s22_2_p11_160_s = (predict_146_dv << 14) + predict_146_pdv
+        add_s19_0_s22_14_s22_2_p11_160_s = add_s19_0_s22_14_s22_2_p11_160_s + 2048 >> 12
+        if add_s19_0_s22_14_s22_2_p11_160_s > 16777215:
             status[0] |= FLAG_OVERFLOW
-            add_s19_0_s22_14_s22_2_p11_159_s = 16777215
-        elif add_s19_0_s22_14_s22_2_p11_159_s < -16777216:
+            add_s19_0_s22_14_s22_2_p11_160_s = 16777215
+        elif add_s19_0_s22_14_s22_2_p11_160_s < -16777216:
             status[0] |= FLAG_OVERFLOW
-            add_s19_0_s22_14_s22_2_p11_159_s = -16777216
-        add_s19_0_s22_14_s22_2_p11_159_ret = add_s19_0_s22_14_s22_2_p11_159_s
-        predict_145_dvp = add_s19_0_s22_14_s22_2_p11_159_ret
-        mul_um24_41_s22_2_sm3_27_p01_160_a = fpc[FP_C_FF]
-        if mul_um24_41_s22_2_sm3_27_p01_160_a > 131071:
+            add_s19_0_s22_14_s22_2_p11_160_s = -16777216
+        add_s19_0_s22_14_s22_2_p11_160_ret = add_s19_0_s22_14_s22_2_p11_160_s
+        predict_146_dvp = add_s19_0_s22_14_s22_2_p11_160_ret
+        mul_um24_41_s22_2_sm3_27_p01_161_a = fpc[FP_C_FF]
+        if mul_um24_41_s22_2_sm3_27_p01_161_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um24_41_s22_2_sm3_27_p01_160_a = 131071
-        elif mul_um24_41_s22_2_sm3_27_p01_160_a < 0:
+            mul_um24_41_s22_2_sm3_27_p01_161_a = 131071
+        elif mul_um24_41_s22_2_sm3_27_p01_161_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um24_41_s22_2_sm3_27_p01_160_a = 0
-        mul_um24_41_s22_2_sm3_27_p01_160_p = mul_um24_41_s22_2_sm3_27_p01_160_a * predict_145_dvp
-        mul_um24_41_s22_2_sm3_27_p01_160_p = mul_um24_41_s22_2_sm3_27_p01_160_p + 32768 >> 16
-        if mul_um24_41_s22_2_sm3_27_p01_160_p > 16777215:
+            mul_um24_41_s22_2_sm3_27_p01_161_a = 0
+        mul_um24_41_s22_2_sm3_27_p01_161_p = mul_um24_41_s22_2_sm3_27_p01_161_a * predict_146_dvp
+        mul_um24_41_s22_2_sm3_27_p01_161_p = mul_um24_41_s22_2_sm3_27_p01_161_p + 32768 >> 16
+        if mul_um24_41_s22_2_sm3_27_p01_161_p > 16777215:
             status[0] |= FLAG_OVERFLOW
-            mul_um24_41_s22_2_sm3_27_p01_160_p = 16777215
-        elif mul_um24_41_s22_2_sm3_27_p01_160_p < -16777216:
+            mul_um24_41_s22_2_sm3_27_p01_161_p = 16777215
+        elif mul_um24_41_s22_2_sm3_27_p01_161_p < -16777216:
             status[0] |= FLAG_OVERFLOW
-            mul_um24_41_s22_2_sm3_27_p01_160_p = -16777216
-        mul_um24_41_s22_2_sm3_27_p01_160_ret = mul_um24_41_s22_2_sm3_27_p01_160_p
-        predict_145_ff = mul_um24_41_s22_2_sm3_27_p01_160_ret
-        fint[c, FI_FD_C] = predict_145_fdc
-        fint[c, FI_DV] = predict_145_dv
-        fint[c, FI_DV_B] = predict_145_dvb
-        fint[c, FI_DV_P] = predict_145_dvp
-        fint[c, FI_FF] = predict_145_ff
-        fint[c, FI_FD_P] = predict_145_fdp
-        fint[c, FI_DFD] = predict_145_dfd
-        predict_145_ret = (predict_145_fdc, predict_145_dv, predict_145_dvb, predict_145_fdp, predict_145_dfd, predict_145_ff)
-        fixed_inner_144_fdc, fixed_inner_144_dv, fixed_inner_144_dvb, fixed_inner_144_fdp, fixed_inner_144_dfd, fixed_inner_144_ff = predict_145_ret
-        mul_um11_28_s13_10_s3_38_162_a = fpc[FP_KINVF]
-        mul_um11_28_s13_10_s3_38_162_b = fixed_inner_144_fdc
-        if mul_um11_28_s13_10_s3_38_162_a > 131071:
+            mul_um24_41_s22_2_sm3_27_p01_161_p = -16777216
+        mul_um24_41_s22_2_sm3_27_p01_161_ret = mul_um24_41_s22_2_sm3_27_p01_161_p
+        predict_146_ff = mul_um24_41_s22_2_sm3_27_p01_161_ret
+        fint[c, FI_FD_C] = predict_146_fdc
+        fint[c, FI_DV] = predict_146_dv
+        fint[c, FI_DV_B] = predict_146_dvb
+        fint[c, FI_DV_P] = predict_146_dvp
+        fint[c, FI_FF] = predict_146_ff
+        fint[c, FI_FD_P] = predict_146_fdp
+        fint[c, FI_DFD] = predict_146_dfd
+        predict_146_ret = (predict_146_fdc, predict_146_dv, predict_146_dvb, predict_146_fdp, predict_146_dfd, predict_146_ff)
+        fixed_inner_145_fdc, fixed_inner_145_dv, fixed_inner_145_dvb, fixed_inner_145_fdp, fixed_inner_145_dfd, fixed_inner_145_ff = predict_146_ret
+        mul_um11_28_s13_10_s3_38_163_a = fpc[FP_KINVF]
+        mul_um11_28_s13_10_s3_38_163_b = fixed_inner_145_fdc
+        if mul_um11_28_s13_10_s3_38_163_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um11_28_s13_10_s3_38_162_a = 131071
-        elif mul_um11_28_s13_10_s3_38_162_a < 0:
+            mul_um11_28_s13_10_s3_38_163_a = 131071
+        elif mul_um11_28_s13_10_s3_38_163_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um11_28_s13_10_s3_38_162_a = 0
-        if mul_um11_28_s13_10_s3_38_162_b > 8388607:
+            mul_um11_28_s13_10_s3_38_163_a = 0
+        if mul_um11_28_s13_10_s3_38_163_b > 8388607:
             status[0] |= FLAG_BAD_INPUT
-            mul_um11_28_s13_10_s3_38_162_b = 8388607
-        elif mul_um11_28_s13_10_s3_38_162_b < -8388608:
+            mul_um11_28_s13_10_s3_38_163_b = 8388607
+        elif mul_um11_28_s13_10_s3_38_163_b < -8388608:
             status[0] |= FLAG_BAD_INPUT
-            mul_um11_28_s13_10_s3_38_162_b = -8388608
-        mul_um11_28_s13_10_s3_38_162_p = mul_um11_28_s13_10_s3_38_162_a * mul_um11_28_s13_10_s3_38_162_b
-        mul_um11_28_s13_10_s3_38_162_ret = mul_um11_28_s13_10_s3_38_162_p
-        trim_161_e1 = mul_um11_28_s13_10_s3_38_162_ret
-        mul_um17_34_s19_0_s3_38_163_a = fpc[FP_KF]
-        mul_um17_34_s19_0_s3_38_163_b = sfull[c, 4]
-        if mul_um17_34_s19_0_s3_38_163_a > 131071:
+            mul_um11_28_s13_10_s3_38_163_b = -8388608
+        mul_um11_28_s13_10_s3_38_163_p = mul_um11_28_s13_10_s3_38_163_a * mul_um11_28_s13_10_s3_38_163_b
+        mul_um11_28_s13_10_s3_38_163_ret = mul_um11_28_s13_10_s3_38_163_p
+        trim_162_e1 = mul_um11_28_s13_10_s3_38_163_ret
+        mul_um17_34_s19_0_s3_38_164_a = fpc[FP_KF]
+        mul_um17_34_s19_0_s3_38_164_b = sfull[c, 4]
+        if mul_um17_34_s19_0_s3_38_164_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um17_34_s19_0_s3_38_163_a = 131071
-        elif mul_um17_34_s19_0_s3_38_163_a < 0:
+            mul_um17_34_s19_0_s3_38_164_a = 131071
+        elif mul_um17_34_s19_0_s3_38_164_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um17_34_s19_0_s3_38_163_a = 0
-        if mul_um17_34_s19_0_s3_38_163_b > 524287:
+            mul_um17_34_s19_0_s3_38_164_a = 0
+        if mul_um17_34_s19_0_s3_38_164_b > 524287:
             status[0] |= FLAG_BAD_INPUT
-            mul_um17_34_s19_0_s3_38_163_b = 524287
-        elif mul_um17_34_s19_0_s3_38_163_b < -524288:
+            mul_um17_34_s19_0_s3_38_164_b = 524287
+        elif mul_um17_34_s19_0_s3_38_164_b < -524288:
             status[0] |= FLAG_BAD_INPUT
-            mul_um17_34_s19_0_s3_38_163_b = -524288
-        mul_um17_34_s19_0_s3_38_163_p = mul_um17_34_s19_0_s3_38_163_a * mul_um17_34_s19_0_s3_38_163_b
-        mul_um17_34_s19_0_s3_38_163_p = mul_um17_34_s19_0_s3_38_163_p << 4
-        mul_um17_34_s19_0_s3_38_163_ret = mul_um17_34_s19_0_s3_38_163_p
-        trim_161_e2 = mul_um17_34_s19_0_s3_38_163_ret
-        sub_s3_38_s3_38_s3_38_p11_164_s = trim_161_e1 - trim_161_e2
-        if sub_s3_38_s3_38_s3_38_p11_164_s > 2199023255551:
+            mul_um17_34_s19_0_s3_38_164_b = -524288
+        mul_um17_34_s19_0_s3_38_164_p = mul_um17_34_s19_0_s3_38_164_a * mul_um17_34_s19_0_s3_38_164_b
+        mul_um17_34_s19_0_s3_38_164_p = mul_um17_34_s19_0_s3_38_164_p << 4
+        mul_um17_34_s19_0_s3_38_164_ret = mul_um17_34_s19_0_s3_38_164_p
+        trim_162_e2 = mul_um17_34_s19_0_s3_38_164_ret
+        sub_s3_38_s3_38_s3_38_p11_165_s = trim_162_e1 - trim_162_e2
+        if sub_s3_38_s3_38_s3_38_p11_165_s > 2199023255551:
             status[0] |= FLAG_OVERFLOW
-            sub_s3_38_s3_38_s3_38_p11_164_s = 2199023255551
-        elif sub_s3_38_s3_38_s3_38_p11_164_s < -2199023255552:
+            sub_s3_38_s3_38_s3_38_p11_165_s = 2199023255551
+        elif sub_s3_38_s3_38_s3_38_p11_165_s < -2199023255552:
             status[0] |= FLAG_OVERFLOW
-            sub_s3_38_s3_38_s3_38_p11_164_s = -2199023255552
-        sub_s3_38_s3_38_s3_38_p11_164_ret = sub_s3_38_s3_38_s3_38_p11_164_s
-        resize_s3_38_s2_14_p1_165_r = sub_s3_38_s3_38_s3_38_p11_164_ret
-        resize_s3_38_s2_14_p1_165_r = resize_s3_38_s2_14_p1_165_r + 8388608 >> 24
-        if resize_s3_38_s2_14_p1_165_r > 65535:
+            sub_s3_38_s3_38_s3_38_p11_165_s = -2199023255552
+        sub_s3_38_s3_38_s3_38_p11_165_ret = sub_s3_38_s3_38_s3_38_p11_165_s
+        resize_s3_38_s2_14_p1_166_r = sub_s3_38_s3_38_s3_38_p11_165_ret
+        resize_s3_38_s2_14_p1_166_r = resize_s3_38_s2_14_p1_166_r + 8388608 >> 24
+        if resize_s3_38_s2_14_p1_166_r > 65535:
             status[0] |= FLAG_OVERFLOW
-            resize_s3_38_s2_14_p1_165_r = 65535
-        elif resize_s3_38_s2_14_p1_165_r < -65536:
+            resize_s3_38_s2_14_p1_166_r = 65535
+        elif resize_s3_38_s2_14_p1_166_r < -65536:
             status[0] |= FLAG_OVERFLOW
-            resize_s3_38_s2_14_p1_165_r = -65536
-        resize_s3_38_s2_14_p1_165_ret = resize_s3_38_s2_14_p1_165_r
-        trim_161_ef = resize_s3_38_s2_14_p1_165_ret
-        thist[c, p] = trim_161_ef
-        trim_161_hc = thist[c]
-        trim_161_di, trim_161_dd = glpair_s2_14_s1_22_s10_13_s3_21_s13_11(trim_161_hc, p, tw_int[c], tw_der[c], status)
-        mul_u10_7_s2_14_s12_21_p01_166_a = fkc[c, FK_KP]
-        if mul_u10_7_s2_14_s12_21_p01_166_a > 131071:
-            status[0] |= FLAG_BAD_INPUT
-            mul_u10_7_s2_14_s12_21_p01_166_a = 131071
-        elif mul_u10_7_s2_14_s12_21_p01_166_a < 0:
-            status[0] |= FLAG_BAD_INPUT
-            mul_u10_7_s2_14_s12_21_p01_166_a = 0
-        mul_u10_7_s2_14_s12_21_p01_166_p = mul_u10_7_s2_14_s12_21_p01_166_a * trim_161_ef
-        mul_u10_7_s2_14_s12_21_p01_166_ret = mul_u10_7_s2_14_s12_21_p01_166_p
-        trim_161_up = mul_u10_7_s2_14_s12_21_p01_166_ret
-        mul_u11_6_s3_21_s13_28_167_a = fkc[c, FK_KI]
-        mul_u11_6_s3_21_s13_28_167_b = trim_161_di
-        if mul_u11_6_s3_21_s13_28_167_a > 131071:
-            status[0] |= FLAG_BAD_INPUT
-            mul_u11_6_s3_21_s13_28_167_a = 131071
-        elif mul_u11_6_s3_21_s13_28_167_a < 0:
-            status[0] |= FLAG_BAD_INPUT
-            mul_u11_6_s3_21_s13_28_167_a = 0
-        if mul_u11_6_s3_21_s13_28_167_b > 16777215:
-            status[0] |= FLAG_BAD_INPUT
-            mul_u11_6_s3_21_s13_28_167_b = 16777215
-        elif mul_u11_6_s3_21_s13_28_167_b < -16777216:
-            status[0] |= FLAG_BAD_INPUT
-            mul_u11_6_s3_21_s13_28_167_b = -16777216
-        mul_u11_6_s3_21_s13_28_167_p = mul_u11_6_s3_21_s13_28_167_a * mul_u11_6_s3_21_s13_28_167_b
-        if mul_u11_6_s3_21_s13_28_167_p > 1099511627775:
-            status[0] |= FLAG_OVERFLOW
-            mul_u11_6_s3_21_s13_28_167_p = 2199023255551
-        elif mul_u11_6_s3_21_s13_28_167_p < -1099511627776:
-            status[0] |= FLAG_OVERFLOW
-            mul_u11_6_s3_21_s13_28_167_p = -2199023255552
+            resize_s3_38_s2_14_p1_166_r = -65536
+        resize_s3_38_s2_14_p1_166_ret = resize_s3_38_s2_14_p1_166_r
+        trim_162_ef = resize_s3_38_s2_14_p1_166_ret
+        thist[c, p] = trim_162_ef
+        trim_162_hc = thist[c]
+        glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_w_a = tw_int[c]
+        glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_w_b = tw_der[c]
+        glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_H = trim_162_hc.size
+        glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_L = glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_w_a.size
+        if glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_w_b.size != glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_L or glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_L > glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_H or p < 0 or (p >= glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_H) or (bit_length(glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_L) > 23):
+            glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ret = gl_mac_pair(trim_162_hc, p, glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_w_a, glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_w_b, 72965, 77059, 72469, 76551, 71451, 48, 0, 1, status)
         else:
-            mul_u11_6_s3_21_s13_28_167_p = mul_u11_6_s3_21_s13_28_167_p << 1
-        mul_u11_6_s3_21_s13_28_167_ret = mul_u11_6_s3_21_s13_28_167_p
-        trim_161_uiw = mul_u11_6_s3_21_s13_28_167_ret
-        _sat_168_lim = fpc[FP_UI_LIM]
-        if trim_161_uiw > _sat_168_lim:
-            status[FSC_UI] += 1
-            _sat_168_ret = _sat_168_lim
-        elif trim_161_uiw < -_sat_168_lim:
-            status[FSC_UI] += 1
-            _sat_168_ret = -_sat_168_lim
+            glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_a = 0
+            glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_b = 0
+            glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ok = False
+            if glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_L <= 255:
+                glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_eo = 0
+                glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wo_a = 0
+                glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wo_b = 0
+                glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_n1 = min(p + 1, glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_L)
+                for glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_j in range(glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_n1):
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ej = trim_162_hc[np.uint64(p - glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_j)]
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wa = glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_w_a[np.uint64(glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_j)]
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wb = glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_w_b[np.uint64(glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_j)]
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_eo |= glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ej ^ glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ej >> 63
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wo_a |= glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wa ^ glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wa >> 63
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wo_b |= glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wb ^ glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wb >> 63
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ec = np.int64(np.int32(glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ej))
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_a += np.int64(np.int32(glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wa)) * glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ec
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_b += np.int64(np.int32(glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wb)) * glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ec
+                for glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_j in range(glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_n1, glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_L):
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ej = trim_162_hc[np.uint64(glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_H + p - glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_j)]
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wa = glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_w_a[np.uint64(glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_j)]
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wb = glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_w_b[np.uint64(glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_j)]
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_eo |= glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ej ^ glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ej >> 63
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wo_a |= glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wa ^ glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wa >> 63
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wo_b |= glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wb ^ glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wb >> 63
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ec = np.int64(np.int32(glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ej))
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_a += np.int64(np.int32(glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wa)) * glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ec
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_b += np.int64(np.int32(glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wb)) * glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ec
+                glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ok = glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_eo >> 16 == 0 and glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wo_a >> 23 == 0 and (glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wo_b >> 23 == 0)
+            if not glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ok:
+                glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_a = 0
+                glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_b = 0
+                glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_mag_a = 0
+                glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_mag_b = 0
+                glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_bad = False
+                for glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_j in range(glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_L):
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_i = p - glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_j if glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_j <= p else glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_H + p - glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_j
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ej = trim_162_hc[glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_i]
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wa = glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_w_a[glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_j]
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wb = glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_w_b[glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_j]
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_bad |= (glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ej > 65535) | (glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ej < -65536) | (glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wa > 8388607) | (glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wa < -8388608) | (glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wb > 8388607) | (glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wb < -8388608)
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ec = min(max(glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ej, -65536), 65535)
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_pa = min(max(glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wa, -8388608), 8388607) * glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ec
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_pb = min(max(glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_wb, -8388608), 8388607) * glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ec
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_a += glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_pa
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_b += glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_pb
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_mag_a += glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_pa if glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_pa >= 0 else -glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_pa
+                    glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_mag_b += glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_pb if glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_pb >= 0 else -glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_pb
+                if glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_bad:
+                    status[0] |= FLAG_BAD_INPUT
+                if glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_mag_a > 140737488355327 and gl_partial_sum_leaves(trim_162_hc, p, glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_w_a, 77059, 72965, 48) or (glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_mag_b > 140737488355327 and gl_partial_sum_leaves(trim_162_hc, p, glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_w_b, 72469, 72965, 48)):
+                    status[0] |= FLAG_OVERFLOW
+            glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_a = glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_a + 16384 >> 15
+            if glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_a > 16777215:
+                status[0] |= FLAG_OVERFLOW
+                glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_a = 16777215
+            elif glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_a < -16777216:
+                status[0] |= FLAG_OVERFLOW
+                glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_a = -16777216
+            glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_b = glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_b + 32768 >> 16
+            if glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_b > 16777215:
+                status[0] |= FLAG_OVERFLOW
+                glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_b = 16777215
+            elif glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_b < -16777216:
+                status[0] |= FLAG_OVERFLOW
+                glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_b = -16777216
+            glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ret = (glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_a, glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_b)
+        trim_162_di, trim_162_dd = glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ret
+        mul_u10_7_s2_14_s12_21_p01_168_a = fkc[c, FK_KP]
+        if mul_u10_7_s2_14_s12_21_p01_168_a > 131071:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u10_7_s2_14_s12_21_p01_168_a = 131071
+        elif mul_u10_7_s2_14_s12_21_p01_168_a < 0:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u10_7_s2_14_s12_21_p01_168_a = 0
+        mul_u10_7_s2_14_s12_21_p01_168_p = mul_u10_7_s2_14_s12_21_p01_168_a * trim_162_ef
+        mul_u10_7_s2_14_s12_21_p01_168_ret = mul_u10_7_s2_14_s12_21_p01_168_p
+        trim_162_up = mul_u10_7_s2_14_s12_21_p01_168_ret
+        mul_u11_6_s3_21_s13_28_169_a = fkc[c, FK_KI]
+        mul_u11_6_s3_21_s13_28_169_b = trim_162_di
+        if mul_u11_6_s3_21_s13_28_169_a > 131071:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u11_6_s3_21_s13_28_169_a = 131071
+        elif mul_u11_6_s3_21_s13_28_169_a < 0:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u11_6_s3_21_s13_28_169_a = 0
+        if mul_u11_6_s3_21_s13_28_169_b > 16777215:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u11_6_s3_21_s13_28_169_b = 16777215
+        elif mul_u11_6_s3_21_s13_28_169_b < -16777216:
+            status[0] |= FLAG_BAD_INPUT
+            mul_u11_6_s3_21_s13_28_169_b = -16777216
+        mul_u11_6_s3_21_s13_28_169_p = mul_u11_6_s3_21_s13_28_169_a * mul_u11_6_s3_21_s13_28_169_b
+        if mul_u11_6_s3_21_s13_28_169_p > 1099511627775:
+            status[0] |= FLAG_OVERFLOW
+            mul_u11_6_s3_21_s13_28_169_p = 2199023255551
+        elif mul_u11_6_s3_21_s13_28_169_p < -1099511627776:
+            status[0] |= FLAG_OVERFLOW
+            mul_u11_6_s3_21_s13_28_169_p = -2199023255552
         else:
-            _sat_168_ret = trim_161_uiw
-        resize_s13_28_s13_28_169_r = _sat_168_ret
-        if resize_s13_28_s13_28_169_r > 2199023255551:
+            mul_u11_6_s3_21_s13_28_169_p = mul_u11_6_s3_21_s13_28_169_p << 1
+        mul_u11_6_s3_21_s13_28_169_ret = mul_u11_6_s3_21_s13_28_169_p
+        trim_162_uiw = mul_u11_6_s3_21_s13_28_169_ret
+        _sat_170_lim = fpc[FP_UI_LIM]
+        if trim_162_uiw > _sat_170_lim:
+            status[FSC_UI] += 1
+            _sat_170_ret = _sat_170_lim
+        elif trim_162_uiw < -_sat_170_lim:
+            status[FSC_UI] += 1
+            _sat_170_ret = -_sat_170_lim
+        else:
+            _sat_170_ret = trim_162_uiw
+        resize_s13_28_s13_28_171_r = _sat_170_ret
+        if resize_s13_28_s13_28_171_r > 2199023255551:
             status[0] |= FLAG_BAD_INPUT
-            resize_s13_28_s13_28_169_r = 2199023255551
-        elif resize_s13_28_s13_28_169_r < -2199023255552:
+            resize_s13_28_s13_28_171_r = 2199023255551
+        elif resize_s13_28_s13_28_171_r < -2199023255552:
             status[0] |= FLAG_BAD_INPUT
-            resize_s13_28_s13_28_169_r = -2199023255552
-        resize_s13_28_s13_28_169_ret = resize_s13_28_s13_28_169_r
-        trim_161_ui = resize_s13_28_s13_28_169_ret
-        mul_u2_15_s13_11_s15_26_170_a = fkc[c, FK_KD]
-        mul_u2_15_s13_11_s15_26_170_b = trim_161_dd
-        if mul_u2_15_s13_11_s15_26_170_a > 131071:
+            resize_s13_28_s13_28_171_r = -2199023255552
+        resize_s13_28_s13_28_171_ret = resize_s13_28_s13_28_171_r
+        trim_162_ui = resize_s13_28_s13_28_171_ret
+        mul_u2_15_s13_11_s15_26_172_a = fkc[c, FK_KD]
+        mul_u2_15_s13_11_s15_26_172_b = trim_162_dd
+        if mul_u2_15_s13_11_s15_26_172_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_15_s13_11_s15_26_170_a = 131071
-        elif mul_u2_15_s13_11_s15_26_170_a < 0:
+            mul_u2_15_s13_11_s15_26_172_a = 131071
+        elif mul_u2_15_s13_11_s15_26_172_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_15_s13_11_s15_26_170_a = 0
-        if mul_u2_15_s13_11_s15_26_170_b > 16777215:
+            mul_u2_15_s13_11_s15_26_172_a = 0
+        if mul_u2_15_s13_11_s15_26_172_b > 16777215:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_15_s13_11_s15_26_170_b = 16777215
-        elif mul_u2_15_s13_11_s15_26_170_b < -16777216:
+            mul_u2_15_s13_11_s15_26_172_b = 16777215
+        elif mul_u2_15_s13_11_s15_26_172_b < -16777216:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_15_s13_11_s15_26_170_b = -16777216
-        mul_u2_15_s13_11_s15_26_170_p = mul_u2_15_s13_11_s15_26_170_a * mul_u2_15_s13_11_s15_26_170_b
-        mul_u2_15_s13_11_s15_26_170_ret = mul_u2_15_s13_11_s15_26_170_p
-        trim_161_ud = mul_u2_15_s13_11_s15_26_170_ret
-        add_s12_21_s13_28_s15_28_p11_171_s = (trim_161_up << 7) + trim_161_ui
-        add_s12_21_s13_28_s15_28_p11_171_ret = add_s12_21_s13_28_s15_28_p11_171_s
-        trim_161_ua = add_s12_21_s13_28_s15_28_p11_171_ret
-        add_s15_28_s15_26_s15_28_p11_172_s = trim_161_ua + (trim_161_ud << 2)
-        if add_s15_28_s15_26_s15_28_p11_172_s > 8796093022207:
+            mul_u2_15_s13_11_s15_26_172_b = -16777216
+        mul_u2_15_s13_11_s15_26_172_p = mul_u2_15_s13_11_s15_26_172_a * mul_u2_15_s13_11_s15_26_172_b
+        mul_u2_15_s13_11_s15_26_172_ret = mul_u2_15_s13_11_s15_26_172_p
+        trim_162_ud = mul_u2_15_s13_11_s15_26_172_ret
+        add_s12_21_s13_28_s15_28_p11_173_s = (trim_162_up << 7) + trim_162_ui
+        add_s12_21_s13_28_s15_28_p11_173_ret = add_s12_21_s13_28_s15_28_p11_173_s
+        trim_162_ua = add_s12_21_s13_28_s15_28_p11_173_ret
+        add_s15_28_s15_26_s15_28_p11_174_s = trim_162_ua + (trim_162_ud << 2)
+        if add_s15_28_s15_26_s15_28_p11_174_s > 8796093022207:
             status[0] |= FLAG_OVERFLOW
-            add_s15_28_s15_26_s15_28_p11_172_s = 8796093022207
-        elif add_s15_28_s15_26_s15_28_p11_172_s < -8796093022208:
+            add_s15_28_s15_26_s15_28_p11_174_s = 8796093022207
+        elif add_s15_28_s15_26_s15_28_p11_174_s < -8796093022208:
             status[0] |= FLAG_OVERFLOW
-            add_s15_28_s15_26_s15_28_p11_172_s = -8796093022208
-        add_s15_28_s15_26_s15_28_p11_172_ret = add_s15_28_s15_26_s15_28_p11_172_s
-        trim_161_ua = add_s15_28_s15_26_s15_28_p11_172_ret
-        resize_s15_28_s15_9_p1_173_r = trim_161_ua
-        resize_s15_28_s15_9_p1_173_r = resize_s15_28_s15_9_p1_173_r + 262144 >> 19
-        if resize_s15_28_s15_9_p1_173_r > 16777215:
+            add_s15_28_s15_26_s15_28_p11_174_s = -8796093022208
+        add_s15_28_s15_26_s15_28_p11_174_ret = add_s15_28_s15_26_s15_28_p11_174_s
+        trim_162_ua = add_s15_28_s15_26_s15_28_p11_174_ret
+        resize_s15_28_s15_9_p1_175_r = trim_162_ua
+        resize_s15_28_s15_9_p1_175_r = resize_s15_28_s15_9_p1_175_r + 262144 >> 19
+        if resize_s15_28_s15_9_p1_175_r > 16777215:
             status[0] |= FLAG_OVERFLOW
-            resize_s15_28_s15_9_p1_173_r = 16777215
-        resize_s15_28_s15_9_p1_173_ret = resize_s15_28_s15_9_p1_173_r
-        trim_161_ut = resize_s15_28_s15_9_p1_173_ret
-        fint[c, FI_EF] = trim_161_ef
-        fint[c, FI_D_INT] = trim_161_di
-        fint[c, FI_D_DER] = trim_161_dd
-        fint[c, FI_UP] = trim_161_up
-        fint[c, FI_UI] = trim_161_ui
-        fint[c, FI_UD] = trim_161_ud
-        fint[c, FI_U_TRIM] = trim_161_ut
-        trim_161_ret = (trim_161_ef, trim_161_ut)
-        fixed_inner_144_ef, fixed_inner_144_ut = trim_161_ret
-        resize_u2_30_u2_15_175_r = fstate[c, FS_KFF]
-        if resize_u2_30_u2_15_175_r > 4294967295:
+            resize_s15_28_s15_9_p1_175_r = 16777215
+        resize_s15_28_s15_9_p1_175_ret = resize_s15_28_s15_9_p1_175_r
+        trim_162_ut = resize_s15_28_s15_9_p1_175_ret
+        fint[c, FI_EF] = trim_162_ef
+        fint[c, FI_D_INT] = trim_162_di
+        fint[c, FI_D_DER] = trim_162_dd
+        fint[c, FI_UP] = trim_162_up
+        fint[c, FI_UI] = trim_162_ui
+        fint[c, FI_UD] = trim_162_ud
+        fint[c, FI_U_TRIM] = trim_162_ut
+        trim_162_ret = (trim_162_ef, trim_162_ut)
+        fixed_inner_145_ef, fixed_inner_145_ut = trim_162_ret
+        resize_u2_30_u2_15_177_r = fstate[c, FS_KFF]
+        if resize_u2_30_u2_15_177_r > 4294967295:
             status[0] |= FLAG_BAD_INPUT
-            resize_u2_30_u2_15_175_r = 4294967295
-        elif resize_u2_30_u2_15_175_r < 0:
+            resize_u2_30_u2_15_177_r = 4294967295
+        elif resize_u2_30_u2_15_177_r < 0:
             status[0] |= FLAG_BAD_INPUT
-            resize_u2_30_u2_15_175_r = 0
-        resize_u2_30_u2_15_175_r = resize_u2_30_u2_15_175_r + 16384 >> 15
-        if resize_u2_30_u2_15_175_r > 131071:
+            resize_u2_30_u2_15_177_r = 0
+        resize_u2_30_u2_15_177_r = resize_u2_30_u2_15_177_r + 16384 >> 15
+        if resize_u2_30_u2_15_177_r > 131071:
             status[0] |= FLAG_OVERFLOW
-            resize_u2_30_u2_15_175_r = 131071
-        resize_u2_30_u2_15_175_ret = resize_u2_30_u2_15_175_r
-        flow_demand_174_kffb = resize_u2_30_u2_15_175_ret
-        mul_um20_37_s16_8_sm1_40_176_a = fpc[FP_C_RATE]
-        mul_um20_37_s16_8_sm1_40_176_b = fixed_inner_144_dfd
-        if mul_um20_37_s16_8_sm1_40_176_a > 131071:
+            resize_u2_30_u2_15_177_r = 131071
+        resize_u2_30_u2_15_177_ret = resize_u2_30_u2_15_177_r
+        flow_demand_176_kffb = resize_u2_30_u2_15_177_ret
+        mul_um20_37_s16_8_sm1_40_178_a = fpc[FP_C_RATE]
+        mul_um20_37_s16_8_sm1_40_178_b = fixed_inner_145_dfd
+        if mul_um20_37_s16_8_sm1_40_178_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um20_37_s16_8_sm1_40_176_a = 131071
-        elif mul_um20_37_s16_8_sm1_40_176_a < 0:
+            mul_um20_37_s16_8_sm1_40_178_a = 131071
+        elif mul_um20_37_s16_8_sm1_40_178_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um20_37_s16_8_sm1_40_176_a = 0
-        if mul_um20_37_s16_8_sm1_40_176_b > 16777215:
+            mul_um20_37_s16_8_sm1_40_178_a = 0
+        if mul_um20_37_s16_8_sm1_40_178_b > 16777215:
             status[0] |= FLAG_BAD_INPUT
-            mul_um20_37_s16_8_sm1_40_176_b = 16777215
-        elif mul_um20_37_s16_8_sm1_40_176_b < -16777216:
+            mul_um20_37_s16_8_sm1_40_178_b = 16777215
+        elif mul_um20_37_s16_8_sm1_40_178_b < -16777216:
             status[0] |= FLAG_BAD_INPUT
-            mul_um20_37_s16_8_sm1_40_176_b = -16777216
-        mul_um20_37_s16_8_sm1_40_176_p = mul_um20_37_s16_8_sm1_40_176_a * mul_um20_37_s16_8_sm1_40_176_b
-        mul_um20_37_s16_8_sm1_40_176_p = mul_um20_37_s16_8_sm1_40_176_p + 16 >> 5
-        mul_um20_37_s16_8_sm1_40_176_ret = mul_um20_37_s16_8_sm1_40_176_p
-        flow_demand_174_r1 = mul_um20_37_s16_8_sm1_40_176_ret
-        mul_um20_37_s15_8_sm1_40_177_a = fkc[c, FK_C_KF]
-        mul_um20_37_s15_8_sm1_40_177_b = fixed_inner_144_fdp
-        if mul_um20_37_s15_8_sm1_40_177_a > 131071:
+            mul_um20_37_s16_8_sm1_40_178_b = -16777216
+        mul_um20_37_s16_8_sm1_40_178_p = mul_um20_37_s16_8_sm1_40_178_a * mul_um20_37_s16_8_sm1_40_178_b
+        mul_um20_37_s16_8_sm1_40_178_p = mul_um20_37_s16_8_sm1_40_178_p + 16 >> 5
+        mul_um20_37_s16_8_sm1_40_178_ret = mul_um20_37_s16_8_sm1_40_178_p
+        flow_demand_176_r1 = mul_um20_37_s16_8_sm1_40_178_ret
+        mul_um20_37_s15_8_sm1_40_179_a = fkc[c, FK_C_KF]
+        mul_um20_37_s15_8_sm1_40_179_b = fixed_inner_145_fdp
+        if mul_um20_37_s15_8_sm1_40_179_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um20_37_s15_8_sm1_40_177_a = 131071
-        elif mul_um20_37_s15_8_sm1_40_177_a < 0:
+            mul_um20_37_s15_8_sm1_40_179_a = 131071
+        elif mul_um20_37_s15_8_sm1_40_179_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um20_37_s15_8_sm1_40_177_a = 0
-        if mul_um20_37_s15_8_sm1_40_177_b > 8388607:
+            mul_um20_37_s15_8_sm1_40_179_a = 0
+        if mul_um20_37_s15_8_sm1_40_179_b > 8388607:
             status[0] |= FLAG_BAD_INPUT
-            mul_um20_37_s15_8_sm1_40_177_b = 8388607
-        elif mul_um20_37_s15_8_sm1_40_177_b < -8388608:
+            mul_um20_37_s15_8_sm1_40_179_b = 8388607
+        elif mul_um20_37_s15_8_sm1_40_179_b < -8388608:
             status[0] |= FLAG_BAD_INPUT
-            mul_um20_37_s15_8_sm1_40_177_b = -8388608
-        mul_um20_37_s15_8_sm1_40_177_p = mul_um20_37_s15_8_sm1_40_177_a * mul_um20_37_s15_8_sm1_40_177_b
-        mul_um20_37_s15_8_sm1_40_177_p = mul_um20_37_s15_8_sm1_40_177_p + 16 >> 5
-        mul_um20_37_s15_8_sm1_40_177_ret = mul_um20_37_s15_8_sm1_40_177_p
-        flow_demand_174_r2 = mul_um20_37_s15_8_sm1_40_177_ret
-        mul_um26_43_s19_0_sm1_40_178_a = fkc[c, FK_C_KF_F]
-        mul_um26_43_s19_0_sm1_40_178_b = sfull[c, 4]
-        if mul_um26_43_s19_0_sm1_40_178_a > 131071:
+            mul_um20_37_s15_8_sm1_40_179_b = -8388608
+        mul_um20_37_s15_8_sm1_40_179_p = mul_um20_37_s15_8_sm1_40_179_a * mul_um20_37_s15_8_sm1_40_179_b
+        mul_um20_37_s15_8_sm1_40_179_p = mul_um20_37_s15_8_sm1_40_179_p + 16 >> 5
+        mul_um20_37_s15_8_sm1_40_179_ret = mul_um20_37_s15_8_sm1_40_179_p
+        flow_demand_176_r2 = mul_um20_37_s15_8_sm1_40_179_ret
+        mul_um26_43_s19_0_sm1_40_180_a = fkc[c, FK_C_KF_F]
+        mul_um26_43_s19_0_sm1_40_180_b = sfull[c, 4]
+        if mul_um26_43_s19_0_sm1_40_180_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um26_43_s19_0_sm1_40_178_a = 131071
-        elif mul_um26_43_s19_0_sm1_40_178_a < 0:
+            mul_um26_43_s19_0_sm1_40_180_a = 131071
+        elif mul_um26_43_s19_0_sm1_40_180_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um26_43_s19_0_sm1_40_178_a = 0
-        if mul_um26_43_s19_0_sm1_40_178_b > 524287:
+            mul_um26_43_s19_0_sm1_40_180_a = 0
+        if mul_um26_43_s19_0_sm1_40_180_b > 524287:
             status[0] |= FLAG_BAD_INPUT
-            mul_um26_43_s19_0_sm1_40_178_b = 524287
-        elif mul_um26_43_s19_0_sm1_40_178_b < -524288:
+            mul_um26_43_s19_0_sm1_40_180_b = 524287
+        elif mul_um26_43_s19_0_sm1_40_180_b < -524288:
             status[0] |= FLAG_BAD_INPUT
-            mul_um26_43_s19_0_sm1_40_178_b = -524288
-        mul_um26_43_s19_0_sm1_40_178_p = mul_um26_43_s19_0_sm1_40_178_a * mul_um26_43_s19_0_sm1_40_178_b
-        mul_um26_43_s19_0_sm1_40_178_p = mul_um26_43_s19_0_sm1_40_178_p + 4 >> 3
-        mul_um26_43_s19_0_sm1_40_178_ret = mul_um26_43_s19_0_sm1_40_178_p
-        flow_demand_174_r3 = mul_um26_43_s19_0_sm1_40_178_ret
-        mul_um18_35_s15_9_sm1_40_179_a = fpc[FP_C_TRIM]
-        mul_um18_35_s15_9_sm1_40_179_b = fixed_inner_144_ut
-        if mul_um18_35_s15_9_sm1_40_179_a > 131071:
+            mul_um26_43_s19_0_sm1_40_180_b = -524288
+        mul_um26_43_s19_0_sm1_40_180_p = mul_um26_43_s19_0_sm1_40_180_a * mul_um26_43_s19_0_sm1_40_180_b
+        mul_um26_43_s19_0_sm1_40_180_p = mul_um26_43_s19_0_sm1_40_180_p + 4 >> 3
+        mul_um26_43_s19_0_sm1_40_180_ret = mul_um26_43_s19_0_sm1_40_180_p
+        flow_demand_176_r3 = mul_um26_43_s19_0_sm1_40_180_ret
+        mul_um18_35_s15_9_sm1_40_181_a = fpc[FP_C_TRIM]
+        mul_um18_35_s15_9_sm1_40_181_b = fixed_inner_145_ut
+        if mul_um18_35_s15_9_sm1_40_181_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um18_35_s15_9_sm1_40_179_a = 131071
-        elif mul_um18_35_s15_9_sm1_40_179_a < 0:
+            mul_um18_35_s15_9_sm1_40_181_a = 131071
+        elif mul_um18_35_s15_9_sm1_40_181_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um18_35_s15_9_sm1_40_179_a = 0
-        if mul_um18_35_s15_9_sm1_40_179_b > 16777215:
+            mul_um18_35_s15_9_sm1_40_181_a = 0
+        if mul_um18_35_s15_9_sm1_40_181_b > 16777215:
             status[0] |= FLAG_BAD_INPUT
-            mul_um18_35_s15_9_sm1_40_179_b = 16777215
-        elif mul_um18_35_s15_9_sm1_40_179_b < -16777216:
+            mul_um18_35_s15_9_sm1_40_181_b = 16777215
+        elif mul_um18_35_s15_9_sm1_40_181_b < -16777216:
             status[0] |= FLAG_BAD_INPUT
-            mul_um18_35_s15_9_sm1_40_179_b = -16777216
-        mul_um18_35_s15_9_sm1_40_179_p = mul_um18_35_s15_9_sm1_40_179_a * mul_um18_35_s15_9_sm1_40_179_b
-        mul_um18_35_s15_9_sm1_40_179_p = mul_um18_35_s15_9_sm1_40_179_p + 8 >> 4
-        mul_um18_35_s15_9_sm1_40_179_ret = mul_um18_35_s15_9_sm1_40_179_p
-        flow_demand_174_r4 = mul_um18_35_s15_9_sm1_40_179_ret
-        mul_u2_15_sm3_27_sm1_40_p10_180_b = fixed_inner_144_ff
-        if mul_u2_15_sm3_27_sm1_40_p10_180_b > 16777215:
+            mul_um18_35_s15_9_sm1_40_181_b = -16777216
+        mul_um18_35_s15_9_sm1_40_181_p = mul_um18_35_s15_9_sm1_40_181_a * mul_um18_35_s15_9_sm1_40_181_b
+        mul_um18_35_s15_9_sm1_40_181_p = mul_um18_35_s15_9_sm1_40_181_p + 8 >> 4
+        mul_um18_35_s15_9_sm1_40_181_ret = mul_um18_35_s15_9_sm1_40_181_p
+        flow_demand_176_r4 = mul_um18_35_s15_9_sm1_40_181_ret
+        mul_u2_15_sm3_27_sm1_40_p10_182_b = fixed_inner_145_ff
+        if mul_u2_15_sm3_27_sm1_40_p10_182_b > 16777215:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_15_sm3_27_sm1_40_p10_180_b = 16777215
-        elif mul_u2_15_sm3_27_sm1_40_p10_180_b < -16777216:
+            mul_u2_15_sm3_27_sm1_40_p10_182_b = 16777215
+        elif mul_u2_15_sm3_27_sm1_40_p10_182_b < -16777216:
             status[0] |= FLAG_BAD_INPUT
-            mul_u2_15_sm3_27_sm1_40_p10_180_b = -16777216
-        mul_u2_15_sm3_27_sm1_40_p10_180_p = flow_demand_174_kffb * mul_u2_15_sm3_27_sm1_40_p10_180_b
-        mul_u2_15_sm3_27_sm1_40_p10_180_p = mul_u2_15_sm3_27_sm1_40_p10_180_p + 2 >> 2
-        mul_u2_15_sm3_27_sm1_40_p10_180_ret = mul_u2_15_sm3_27_sm1_40_p10_180_p
-        flow_demand_174_r5 = mul_u2_15_sm3_27_sm1_40_p10_180_ret
-        mul_um40_57_s23_0_sm1_40_181_a = fpc[FP_C_LEAK]
-        mul_um40_57_s23_0_sm1_40_181_b = sfull[c, 5]
-        if mul_um40_57_s23_0_sm1_40_181_a > 131071:
+            mul_u2_15_sm3_27_sm1_40_p10_182_b = -16777216
+        mul_u2_15_sm3_27_sm1_40_p10_182_p = flow_demand_176_kffb * mul_u2_15_sm3_27_sm1_40_p10_182_b
+        mul_u2_15_sm3_27_sm1_40_p10_182_p = mul_u2_15_sm3_27_sm1_40_p10_182_p + 2 >> 2
+        mul_u2_15_sm3_27_sm1_40_p10_182_ret = mul_u2_15_sm3_27_sm1_40_p10_182_p
+        flow_demand_176_r5 = mul_u2_15_sm3_27_sm1_40_p10_182_ret
+        mul_um40_57_s23_0_sm1_40_183_a = fpc[FP_C_LEAK]
+        mul_um40_57_s23_0_sm1_40_183_b = sfull[c, 5]
+        if mul_um40_57_s23_0_sm1_40_183_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um40_57_s23_0_sm1_40_181_a = 131071
-        elif mul_um40_57_s23_0_sm1_40_181_a < 0:
+            mul_um40_57_s23_0_sm1_40_183_a = 131071
+        elif mul_um40_57_s23_0_sm1_40_183_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um40_57_s23_0_sm1_40_181_a = 0
-        if mul_um40_57_s23_0_sm1_40_181_b > 8388607:
+            mul_um40_57_s23_0_sm1_40_183_a = 0
+        if mul_um40_57_s23_0_sm1_40_183_b > 8388607:
             status[0] |= FLAG_BAD_INPUT
-            mul_um40_57_s23_0_sm1_40_181_b = 8388607
-        elif mul_um40_57_s23_0_sm1_40_181_b < -8388608:
+            mul_um40_57_s23_0_sm1_40_183_b = 8388607
+        elif mul_um40_57_s23_0_sm1_40_183_b < -8388608:
             status[0] |= FLAG_BAD_INPUT
-            mul_um40_57_s23_0_sm1_40_181_b = -8388608
-        mul_um40_57_s23_0_sm1_40_181_p = mul_um40_57_s23_0_sm1_40_181_a * mul_um40_57_s23_0_sm1_40_181_b
-        mul_um40_57_s23_0_sm1_40_181_p = mul_um40_57_s23_0_sm1_40_181_p + 65536 >> 17
-        mul_um40_57_s23_0_sm1_40_181_ret = mul_um40_57_s23_0_sm1_40_181_p
-        flow_demand_174_r6 = mul_um40_57_s23_0_sm1_40_181_ret
-        add_sm1_40_sm1_40_sm1_40_p11_182_s = flow_demand_174_r1 + flow_demand_174_r2
-        if add_sm1_40_sm1_40_sm1_40_p11_182_s > 549755813887:
-            status[0] |= FLAG_OVERFLOW
-            add_sm1_40_sm1_40_sm1_40_p11_182_s = 549755813887
-        elif add_sm1_40_sm1_40_sm1_40_p11_182_s < -549755813888:
-            status[0] |= FLAG_OVERFLOW
-            add_sm1_40_sm1_40_sm1_40_p11_182_s = -549755813888
-        add_sm1_40_sm1_40_sm1_40_p11_182_ret = add_sm1_40_sm1_40_sm1_40_p11_182_s
-        flow_demand_174_qa = add_sm1_40_sm1_40_sm1_40_p11_182_ret
-        sub_sm1_40_sm1_40_sm1_40_p11_183_s = flow_demand_174_qa - flow_demand_174_r3
-        if sub_sm1_40_sm1_40_sm1_40_p11_183_s > 549755813887:
-            status[0] |= FLAG_OVERFLOW
-            sub_sm1_40_sm1_40_sm1_40_p11_183_s = 549755813887
-        elif sub_sm1_40_sm1_40_sm1_40_p11_183_s < -549755813888:
-            status[0] |= FLAG_OVERFLOW
-            sub_sm1_40_sm1_40_sm1_40_p11_183_s = -549755813888
-        sub_sm1_40_sm1_40_sm1_40_p11_183_ret = sub_sm1_40_sm1_40_sm1_40_p11_183_s
-        flow_demand_174_qa = sub_sm1_40_sm1_40_sm1_40_p11_183_ret
-        add_sm1_40_sm1_40_sm1_40_p11_184_s = flow_demand_174_qa + flow_demand_174_r4
+            mul_um40_57_s23_0_sm1_40_183_b = -8388608
+        mul_um40_57_s23_0_sm1_40_183_p = mul_um40_57_s23_0_sm1_40_183_a * mul_um40_57_s23_0_sm1_40_183_b
+        mul_um40_57_s23_0_sm1_40_183_p = mul_um40_57_s23_0_sm1_40_183_p + 65536 >> 17
+        mul_um40_57_s23_0_sm1_40_183_ret = mul_um40_57_s23_0_sm1_40_183_p
+        flow_demand_176_r6 = mul_um40_57_s23_0_sm1_40_183_ret
+        add_sm1_40_sm1_40_sm1_40_p11_184_s = flow_demand_176_r1 + flow_demand_176_r2
         if add_sm1_40_sm1_40_sm1_40_p11_184_s > 549755813887:
             status[0] |= FLAG_OVERFLOW
             add_sm1_40_sm1_40_sm1_40_p11_184_s = 549755813887
@@ -2488,17 +2618,17 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
             status[0] |= FLAG_OVERFLOW
             add_sm1_40_sm1_40_sm1_40_p11_184_s = -549755813888
         add_sm1_40_sm1_40_sm1_40_p11_184_ret = add_sm1_40_sm1_40_sm1_40_p11_184_s
-        flow_demand_174_qa = add_sm1_40_sm1_40_sm1_40_p11_184_ret
-        add_sm1_40_sm1_40_sm1_40_p11_185_s = flow_demand_174_qa + flow_demand_174_r5
-        if add_sm1_40_sm1_40_sm1_40_p11_185_s > 549755813887:
+        flow_demand_176_qa = add_sm1_40_sm1_40_sm1_40_p11_184_ret
+        sub_sm1_40_sm1_40_sm1_40_p11_185_s = flow_demand_176_qa - flow_demand_176_r3
+        if sub_sm1_40_sm1_40_sm1_40_p11_185_s > 549755813887:
             status[0] |= FLAG_OVERFLOW
-            add_sm1_40_sm1_40_sm1_40_p11_185_s = 549755813887
-        elif add_sm1_40_sm1_40_sm1_40_p11_185_s < -549755813888:
+            sub_sm1_40_sm1_40_sm1_40_p11_185_s = 549755813887
+        elif sub_sm1_40_sm1_40_sm1_40_p11_185_s < -549755813888:
             status[0] |= FLAG_OVERFLOW
-            add_sm1_40_sm1_40_sm1_40_p11_185_s = -549755813888
-        add_sm1_40_sm1_40_sm1_40_p11_185_ret = add_sm1_40_sm1_40_sm1_40_p11_185_s
-        flow_demand_174_qa = add_sm1_40_sm1_40_sm1_40_p11_185_ret
-        add_sm1_40_sm1_40_sm1_40_p11_186_s = flow_demand_174_qa + flow_demand_174_r6
+            sub_sm1_40_sm1_40_sm1_40_p11_185_s = -549755813888
+        sub_sm1_40_sm1_40_sm1_40_p11_185_ret = sub_sm1_40_sm1_40_sm1_40_p11_185_s
+        flow_demand_176_qa = sub_sm1_40_sm1_40_sm1_40_p11_185_ret
+        add_sm1_40_sm1_40_sm1_40_p11_186_s = flow_demand_176_qa + flow_demand_176_r4
         if add_sm1_40_sm1_40_sm1_40_p11_186_s > 549755813887:
             status[0] |= FLAG_OVERFLOW
             add_sm1_40_sm1_40_sm1_40_p11_186_s = 549755813887
@@ -2506,608 +2636,636 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
             status[0] |= FLAG_OVERFLOW
             add_sm1_40_sm1_40_sm1_40_p11_186_s = -549755813888
         add_sm1_40_sm1_40_sm1_40_p11_186_ret = add_sm1_40_sm1_40_sm1_40_p11_186_s
-        flow_demand_174_qa = add_sm1_40_sm1_40_sm1_40_p11_186_ret
-        _sat_187_lim = fpc[FP_QV_LIM]
-        if flow_demand_174_qa > _sat_187_lim:
-            status[FSC_QV] += 1
-            _sat_187_ret = _sat_187_lim
-        elif flow_demand_174_qa < -_sat_187_lim:
-            status[FSC_QV] += 1
-            _sat_187_ret = -_sat_187_lim
-        else:
-            _sat_187_ret = flow_demand_174_qa
-        resize_sm1_40_sm3_27_188_r = _sat_187_ret
-        if resize_sm1_40_sm3_27_188_r > 549755813887:
-            status[0] |= FLAG_BAD_INPUT
-            resize_sm1_40_sm3_27_188_r = 549755813887
-        elif resize_sm1_40_sm3_27_188_r < -549755813888:
-            status[0] |= FLAG_BAD_INPUT
-            resize_sm1_40_sm3_27_188_r = -549755813888
-        resize_sm1_40_sm3_27_188_r = resize_sm1_40_sm3_27_188_r + 4096 >> 13
-        if resize_sm1_40_sm3_27_188_r > 16777215:
+        flow_demand_176_qa = add_sm1_40_sm1_40_sm1_40_p11_186_ret
+        add_sm1_40_sm1_40_sm1_40_p11_187_s = flow_demand_176_qa + flow_demand_176_r5
+        if add_sm1_40_sm1_40_sm1_40_p11_187_s > 549755813887:
             status[0] |= FLAG_OVERFLOW
-            resize_sm1_40_sm3_27_188_r = 16777215
-        elif resize_sm1_40_sm3_27_188_r < -16777216:
+            add_sm1_40_sm1_40_sm1_40_p11_187_s = 549755813887
+        elif add_sm1_40_sm1_40_sm1_40_p11_187_s < -549755813888:
             status[0] |= FLAG_OVERFLOW
-            resize_sm1_40_sm3_27_188_r = -16777216
-        resize_sm1_40_sm3_27_188_ret = resize_sm1_40_sm3_27_188_r
-        flow_demand_174_qv = resize_sm1_40_sm3_27_188_ret
-        fint[c, FI_KFF_B] = flow_demand_174_kffb
-        fint[c, FI_R_RATE] = flow_demand_174_r1
-        fint[c, FI_R_KF] = flow_demand_174_r2
-        fint[c, FI_R_KF_F] = flow_demand_174_r3
-        fint[c, FI_R_TRIM] = flow_demand_174_r4
-        fint[c, FI_R_FF] = flow_demand_174_r5
-        fint[c, FI_R_LEAK] = flow_demand_174_r6
-        fint[c, FI_QV_ACC] = flow_demand_174_qa
-        fint[c, FI_QV] = flow_demand_174_qv
-        flow_demand_174_ret = flow_demand_174_qv
-        fixed_inner_144_qv = flow_demand_174_ret
-        mul_um21_38_s23_0_s2_20_190_a = fpc[FP_KPL]
-        mul_um21_38_s23_0_s2_20_190_b = sfull[c, 5]
-        if mul_um21_38_s23_0_s2_20_190_a > 131071:
-            status[0] |= FLAG_BAD_INPUT
-            mul_um21_38_s23_0_s2_20_190_a = 131071
-        elif mul_um21_38_s23_0_s2_20_190_a < 0:
-            status[0] |= FLAG_BAD_INPUT
-            mul_um21_38_s23_0_s2_20_190_a = 0
-        if mul_um21_38_s23_0_s2_20_190_b > 8388607:
-            status[0] |= FLAG_BAD_INPUT
-            mul_um21_38_s23_0_s2_20_190_b = 8388607
-        elif mul_um21_38_s23_0_s2_20_190_b < -8388608:
-            status[0] |= FLAG_BAD_INPUT
-            mul_um21_38_s23_0_s2_20_190_b = -8388608
-        mul_um21_38_s23_0_s2_20_190_p = mul_um21_38_s23_0_s2_20_190_a * mul_um21_38_s23_0_s2_20_190_b
-        mul_um21_38_s23_0_s2_20_190_p = mul_um21_38_s23_0_s2_20_190_p + 131072 >> 18
-        mul_um21_38_s23_0_s2_20_190_ret = mul_um21_38_s23_0_s2_20_190_p
-        valve_inversion_189_pln = mul_um21_38_s23_0_s2_20_190_ret
-        if fixed_inner_144_qv >= 0:
-            sub_s3_20_s2_20_s3_20_p01_191_a = fpc[FP_ONE]
-            if sub_s3_20_s2_20_s3_20_p01_191_a > 8388607:
-                status[0] |= FLAG_BAD_INPUT
-                sub_s3_20_s2_20_s3_20_p01_191_a = 8388607
-            elif sub_s3_20_s2_20_s3_20_p01_191_a < -8388608:
-                status[0] |= FLAG_BAD_INPUT
-                sub_s3_20_s2_20_s3_20_p01_191_a = -8388608
-            sub_s3_20_s2_20_s3_20_p01_191_s = sub_s3_20_s2_20_s3_20_p01_191_a - valve_inversion_189_pln
-            if sub_s3_20_s2_20_s3_20_p01_191_s > 8388607:
-                status[0] |= FLAG_OVERFLOW
-                sub_s3_20_s2_20_s3_20_p01_191_s = 8388607
-            elif sub_s3_20_s2_20_s3_20_p01_191_s < -8388608:
-                status[0] |= FLAG_OVERFLOW
-                sub_s3_20_s2_20_s3_20_p01_191_s = -8388608
-            sub_s3_20_s2_20_s3_20_p01_191_ret = sub_s3_20_s2_20_s3_20_p01_191_s
-            valve_inversion_189_radw = sub_s3_20_s2_20_s3_20_p01_191_ret
+            add_sm1_40_sm1_40_sm1_40_p11_187_s = -549755813888
+        add_sm1_40_sm1_40_sm1_40_p11_187_ret = add_sm1_40_sm1_40_sm1_40_p11_187_s
+        flow_demand_176_qa = add_sm1_40_sm1_40_sm1_40_p11_187_ret
+        add_sm1_40_sm1_40_sm1_40_p11_188_s = flow_demand_176_qa + flow_demand_176_r6
+        if add_sm1_40_sm1_40_sm1_40_p11_188_s > 549755813887:
+            status[0] |= FLAG_OVERFLOW
+            add_sm1_40_sm1_40_sm1_40_p11_188_s = 549755813887
+        elif add_sm1_40_sm1_40_sm1_40_p11_188_s < -549755813888:
+            status[0] |= FLAG_OVERFLOW
+            add_sm1_40_sm1_40_sm1_40_p11_188_s = -549755813888
+        add_sm1_40_sm1_40_sm1_40_p11_188_ret = add_sm1_40_sm1_40_sm1_40_p11_188_s
+        flow_demand_176_qa = add_sm1_40_sm1_40_sm1_40_p11_188_ret
+        _sat_189_lim = fpc[FP_QV_LIM]
+        if flow_demand_176_qa > _sat_189_lim:
+            status[FSC_QV] += 1
+            _sat_189_ret = _sat_189_lim
+        elif flow_demand_176_qa < -_sat_189_lim:
+            status[FSC_QV] += 1
+            _sat_189_ret = -_sat_189_lim
         else:
-            add_s3_20_s2_20_s3_20_p01_192_a = fpc[FP_ONE]
-            if add_s3_20_s2_20_s3_20_p01_192_a > 8388607:
+            _sat_189_ret = flow_demand_176_qa
+        resize_sm1_40_sm3_27_190_r = _sat_189_ret
+        if resize_sm1_40_sm3_27_190_r > 549755813887:
+            status[0] |= FLAG_BAD_INPUT
+            resize_sm1_40_sm3_27_190_r = 549755813887
+        elif resize_sm1_40_sm3_27_190_r < -549755813888:
+            status[0] |= FLAG_BAD_INPUT
+            resize_sm1_40_sm3_27_190_r = -549755813888
+        resize_sm1_40_sm3_27_190_r = resize_sm1_40_sm3_27_190_r + 4096 >> 13
+        if resize_sm1_40_sm3_27_190_r > 16777215:
+            status[0] |= FLAG_OVERFLOW
+            resize_sm1_40_sm3_27_190_r = 16777215
+        elif resize_sm1_40_sm3_27_190_r < -16777216:
+            status[0] |= FLAG_OVERFLOW
+            resize_sm1_40_sm3_27_190_r = -16777216
+        resize_sm1_40_sm3_27_190_ret = resize_sm1_40_sm3_27_190_r
+        flow_demand_176_qv = resize_sm1_40_sm3_27_190_ret
+        fint[c, FI_KFF_B] = flow_demand_176_kffb
+        fint[c, FI_R_RATE] = flow_demand_176_r1
+        fint[c, FI_R_KF] = flow_demand_176_r2
+        fint[c, FI_R_KF_F] = flow_demand_176_r3
+        fint[c, FI_R_TRIM] = flow_demand_176_r4
+        fint[c, FI_R_FF] = flow_demand_176_r5
+        fint[c, FI_R_LEAK] = flow_demand_176_r6
+        fint[c, FI_QV_ACC] = flow_demand_176_qa
+        fint[c, FI_QV] = flow_demand_176_qv
+        flow_demand_176_ret = flow_demand_176_qv
+        fixed_inner_145_qv = flow_demand_176_ret
+        mul_um21_38_s23_0_s2_20_192_a = fpc[FP_KPL]
+        mul_um21_38_s23_0_s2_20_192_b = sfull[c, 5]
+        if mul_um21_38_s23_0_s2_20_192_a > 131071:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um21_38_s23_0_s2_20_192_a = 131071
+        elif mul_um21_38_s23_0_s2_20_192_a < 0:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um21_38_s23_0_s2_20_192_a = 0
+        if mul_um21_38_s23_0_s2_20_192_b > 8388607:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um21_38_s23_0_s2_20_192_b = 8388607
+        elif mul_um21_38_s23_0_s2_20_192_b < -8388608:
+            status[0] |= FLAG_BAD_INPUT
+            mul_um21_38_s23_0_s2_20_192_b = -8388608
+        mul_um21_38_s23_0_s2_20_192_p = mul_um21_38_s23_0_s2_20_192_a * mul_um21_38_s23_0_s2_20_192_b
+        mul_um21_38_s23_0_s2_20_192_p = mul_um21_38_s23_0_s2_20_192_p + 131072 >> 18
+        mul_um21_38_s23_0_s2_20_192_ret = mul_um21_38_s23_0_s2_20_192_p
+        valve_inversion_191_pln = mul_um21_38_s23_0_s2_20_192_ret
+        if fixed_inner_145_qv >= 0:
+            sub_s3_20_s2_20_s3_20_p01_193_a = fpc[FP_ONE]
+            if sub_s3_20_s2_20_s3_20_p01_193_a > 8388607:
                 status[0] |= FLAG_BAD_INPUT
-                add_s3_20_s2_20_s3_20_p01_192_a = 8388607
-            elif add_s3_20_s2_20_s3_20_p01_192_a < -8388608:
+                sub_s3_20_s2_20_s3_20_p01_193_a = 8388607
+            elif sub_s3_20_s2_20_s3_20_p01_193_a < -8388608:
                 status[0] |= FLAG_BAD_INPUT
-                add_s3_20_s2_20_s3_20_p01_192_a = -8388608
-            add_s3_20_s2_20_s3_20_p01_192_s = add_s3_20_s2_20_s3_20_p01_192_a + valve_inversion_189_pln
-            if add_s3_20_s2_20_s3_20_p01_192_s > 8388607:
+                sub_s3_20_s2_20_s3_20_p01_193_a = -8388608
+            sub_s3_20_s2_20_s3_20_p01_193_s = sub_s3_20_s2_20_s3_20_p01_193_a - valve_inversion_191_pln
+            if sub_s3_20_s2_20_s3_20_p01_193_s > 8388607:
                 status[0] |= FLAG_OVERFLOW
-                add_s3_20_s2_20_s3_20_p01_192_s = 8388607
-            elif add_s3_20_s2_20_s3_20_p01_192_s < -8388608:
+                sub_s3_20_s2_20_s3_20_p01_193_s = 8388607
+            elif sub_s3_20_s2_20_s3_20_p01_193_s < -8388608:
                 status[0] |= FLAG_OVERFLOW
-                add_s3_20_s2_20_s3_20_p01_192_s = -8388608
-            add_s3_20_s2_20_s3_20_p01_192_ret = add_s3_20_s2_20_s3_20_p01_192_s
-            valve_inversion_189_radw = add_s3_20_s2_20_s3_20_p01_192_ret
-        if valve_inversion_189_radw < fpc[FP_RAD_MIN]:
+                sub_s3_20_s2_20_s3_20_p01_193_s = -8388608
+            sub_s3_20_s2_20_s3_20_p01_193_ret = sub_s3_20_s2_20_s3_20_p01_193_s
+            valve_inversion_191_radw = sub_s3_20_s2_20_s3_20_p01_193_ret
+        else:
+            add_s3_20_s2_20_s3_20_p01_194_a = fpc[FP_ONE]
+            if add_s3_20_s2_20_s3_20_p01_194_a > 8388607:
+                status[0] |= FLAG_BAD_INPUT
+                add_s3_20_s2_20_s3_20_p01_194_a = 8388607
+            elif add_s3_20_s2_20_s3_20_p01_194_a < -8388608:
+                status[0] |= FLAG_BAD_INPUT
+                add_s3_20_s2_20_s3_20_p01_194_a = -8388608
+            add_s3_20_s2_20_s3_20_p01_194_s = add_s3_20_s2_20_s3_20_p01_194_a + valve_inversion_191_pln
+            if add_s3_20_s2_20_s3_20_p01_194_s > 8388607:
+                status[0] |= FLAG_OVERFLOW
+                add_s3_20_s2_20_s3_20_p01_194_s = 8388607
+            elif add_s3_20_s2_20_s3_20_p01_194_s < -8388608:
+                status[0] |= FLAG_OVERFLOW
+                add_s3_20_s2_20_s3_20_p01_194_s = -8388608
+            add_s3_20_s2_20_s3_20_p01_194_ret = add_s3_20_s2_20_s3_20_p01_194_s
+            valve_inversion_191_radw = add_s3_20_s2_20_s3_20_p01_194_ret
+        if valve_inversion_191_radw < fpc[FP_RAD_MIN]:
             status[FSC_RAD] += 1
-            valve_inversion_189_radw = fpc[FP_RAD_MIN]
-        resize_s3_20_u2_20_193_r = valve_inversion_189_radw
-        if resize_s3_20_u2_20_193_r > 8388607:
+            valve_inversion_191_radw = fpc[FP_RAD_MIN]
+        resize_s3_20_u2_20_195_r = valve_inversion_191_radw
+        if resize_s3_20_u2_20_195_r > 8388607:
             status[0] |= FLAG_BAD_INPUT
-            resize_s3_20_u2_20_193_r = 8388607
-        elif resize_s3_20_u2_20_193_r < -8388608:
+            resize_s3_20_u2_20_195_r = 8388607
+        elif resize_s3_20_u2_20_195_r < -8388608:
             status[0] |= FLAG_BAD_INPUT
-            resize_s3_20_u2_20_193_r = -8388608
-        if resize_s3_20_u2_20_193_r > 4194303:
+            resize_s3_20_u2_20_195_r = -8388608
+        if resize_s3_20_u2_20_195_r > 4194303:
             status[0] |= FLAG_OVERFLOW
-            resize_s3_20_u2_20_193_r = 4194303
-        elif resize_s3_20_u2_20_193_r < 0:
+            resize_s3_20_u2_20_195_r = 4194303
+        elif resize_s3_20_u2_20_195_r < 0:
             status[0] |= FLAG_OVERFLOW
-            resize_s3_20_u2_20_193_r = 0
-        resize_s3_20_u2_20_193_ret = resize_s3_20_u2_20_193_r
-        valve_inversion_189_rad = resize_s3_20_u2_20_193_ret
-        sqrt_u2_20_u1_20_p1_194_x = valve_inversion_189_rad
-        if sqrt_u2_20_u1_20_p1_194_x < 0:
+            resize_s3_20_u2_20_195_r = 0
+        resize_s3_20_u2_20_195_ret = resize_s3_20_u2_20_195_r
+        valve_inversion_191_rad = resize_s3_20_u2_20_195_ret
+        sqrt_u2_20_u1_20_p1_196_x = valve_inversion_191_rad
+        if sqrt_u2_20_u1_20_p1_196_x < 0:
             status[0] |= FLAG_BAD_INPUT
-            sqrt_u2_20_u1_20_p1_194_x = 0
-        sqrt_u2_20_u1_20_p1_194_r, sqrt_u2_20_u1_20_p1_194_rem = isqrt_rem(sqrt_u2_20_u1_20_p1_194_x << 20)
-        if sqrt_u2_20_u1_20_p1_194_rem > sqrt_u2_20_u1_20_p1_194_r:
-            sqrt_u2_20_u1_20_p1_194_r += 1
-        if sqrt_u2_20_u1_20_p1_194_r > 2097151:
+            sqrt_u2_20_u1_20_p1_196_x = 0
+        sqrt_u2_20_u1_20_p1_196_rem = sqrt_u2_20_u1_20_p1_196_x << 20
+        sqrt_u2_20_u1_20_p1_196_r = 0
+        sqrt_u2_20_u1_20_p1_196_bit_ = 1099511627776
+        for sqrt_u2_20_u1_20_p1_196__ in range(21):
+            sqrt_u2_20_u1_20_p1_196_t_ = sqrt_u2_20_u1_20_p1_196_r + sqrt_u2_20_u1_20_p1_196_bit_
+            if sqrt_u2_20_u1_20_p1_196_rem >= sqrt_u2_20_u1_20_p1_196_t_:
+                sqrt_u2_20_u1_20_p1_196_rem -= sqrt_u2_20_u1_20_p1_196_t_
+                sqrt_u2_20_u1_20_p1_196_r = (sqrt_u2_20_u1_20_p1_196_r >> 1) + sqrt_u2_20_u1_20_p1_196_bit_
+            else:
+                sqrt_u2_20_u1_20_p1_196_r >>= 1
+            sqrt_u2_20_u1_20_p1_196_bit_ >>= 2
+        if sqrt_u2_20_u1_20_p1_196_rem > sqrt_u2_20_u1_20_p1_196_r:
+            sqrt_u2_20_u1_20_p1_196_r += 1
+        if sqrt_u2_20_u1_20_p1_196_r > 2097151:
             status[0] |= FLAG_OVERFLOW
-            sqrt_u2_20_u1_20_p1_194_r = 2097151
-        sqrt_u2_20_u1_20_p1_194_ret = sqrt_u2_20_u1_20_p1_194_r
-        valve_inversion_189_sq = sqrt_u2_20_u1_20_p1_194_ret
-        if valve_inversion_189_sq == 0:
+            sqrt_u2_20_u1_20_p1_196_r = 2097151
+        sqrt_u2_20_u1_20_p1_196_ret = sqrt_u2_20_u1_20_p1_196_r
+        valve_inversion_191_sq = sqrt_u2_20_u1_20_p1_196_ret
+        if valve_inversion_191_sq == 0:
             status[0] |= FLAG_DIV_ZERO
-            recip_u1_20_u3_14_2_p1_195_ret = 131071
+            recip_u1_20_u3_14_2_p1_197_ret = 131071
         else:
-            recip_u1_20_u3_14_2_p1_195_a = -valve_inversion_189_sq if valve_inversion_189_sq < 0 else valve_inversion_189_sq
-            recip_u1_20_u3_14_2_p1_195_L = bit_length(recip_u1_20_u3_14_2_p1_195_a)
-            if recip_u1_20_u3_14_2_p1_195_L <= 31:
-                recip_u1_20_u3_14_2_p1_195_m = recip_u1_20_u3_14_2_p1_195_a << 31 - recip_u1_20_u3_14_2_p1_195_L
+            recip_u1_20_u3_14_2_p1_197_a = -valve_inversion_191_sq if valve_inversion_191_sq < 0 else valve_inversion_191_sq
+            recip_u1_20_u3_14_2_p1_197_L = bit_length(recip_u1_20_u3_14_2_p1_197_a)
+            if recip_u1_20_u3_14_2_p1_197_L <= 31:
+                recip_u1_20_u3_14_2_p1_197_m = recip_u1_20_u3_14_2_p1_197_a << 31 - recip_u1_20_u3_14_2_p1_197_L
             else:
-                recip_u1_20_u3_14_2_p1_195_m = recip_u1_20_u3_14_2_p1_195_a >> recip_u1_20_u3_14_2_p1_195_L - 31
-            recip_u1_20_u3_14_2_p1_195_s = bit_length(seed.size) - 1
-            recip_u1_20_u3_14_2_p1_195_y = seed[(recip_u1_20_u3_14_2_p1_195_m >> 30 - recip_u1_20_u3_14_2_p1_195_s) - (1 << recip_u1_20_u3_14_2_p1_195_s)]
-            recip_u1_20_u3_14_2_p1_195_e = 4611686018427387904 - recip_u1_20_u3_14_2_p1_195_m * recip_u1_20_u3_14_2_p1_195_y
-            recip_u1_20_u3_14_2_p1_195_e = recip_u1_20_u3_14_2_p1_195_e + 1073741824 >> 31
-            recip_u1_20_u3_14_2_p1_195_y = recip_u1_20_u3_14_2_p1_195_y * recip_u1_20_u3_14_2_p1_195_e + 536870912 >> 30
-            recip_u1_20_u3_14_2_p1_195_e = 4611686018427387904 - recip_u1_20_u3_14_2_p1_195_m * recip_u1_20_u3_14_2_p1_195_y
-            recip_u1_20_u3_14_2_p1_195_e = recip_u1_20_u3_14_2_p1_195_e + 1073741824 >> 31
-            recip_u1_20_u3_14_2_p1_195_y = recip_u1_20_u3_14_2_p1_195_y * recip_u1_20_u3_14_2_p1_195_e + 536870912 >> 30
-            if valve_inversion_189_sq < 0:
-                recip_u1_20_u3_14_2_p1_195_y = -recip_u1_20_u3_14_2_p1_195_y
-            recip_u1_20_u3_14_2_p1_195_d = recip_u1_20_u3_14_2_p1_195_L + -4
-            if recip_u1_20_u3_14_2_p1_195_d > 0:
-                recip_u1_20_u3_14_2_p1_195_q_ = recip_u1_20_u3_14_2_p1_195_y >> recip_u1_20_u3_14_2_p1_195_d
-                recip_u1_20_u3_14_2_p1_195_rem_ = recip_u1_20_u3_14_2_p1_195_y & (1 << recip_u1_20_u3_14_2_p1_195_d) - 1
-                recip_u1_20_u3_14_2_p1_195_half_ = 1 << recip_u1_20_u3_14_2_p1_195_d - 1
-                recip_u1_20_u3_14_2_p1_195_y = recip_u1_20_u3_14_2_p1_195_q_ + 1 if recip_u1_20_u3_14_2_p1_195_rem_ >= recip_u1_20_u3_14_2_p1_195_half_ else recip_u1_20_u3_14_2_p1_195_q_
-                if recip_u1_20_u3_14_2_p1_195_y > 131071:
+                recip_u1_20_u3_14_2_p1_197_m = recip_u1_20_u3_14_2_p1_197_a >> recip_u1_20_u3_14_2_p1_197_L - 31
+            recip_u1_20_u3_14_2_p1_197_s = bit_length(seed.size) - 1
+            recip_u1_20_u3_14_2_p1_197_y = seed[(recip_u1_20_u3_14_2_p1_197_m >> 30 - recip_u1_20_u3_14_2_p1_197_s) - (1 << recip_u1_20_u3_14_2_p1_197_s)]
+            recip_u1_20_u3_14_2_p1_197_e = 4611686018427387904 - recip_u1_20_u3_14_2_p1_197_m * recip_u1_20_u3_14_2_p1_197_y
+            recip_u1_20_u3_14_2_p1_197_e = recip_u1_20_u3_14_2_p1_197_e + 1073741824 >> 31
+            recip_u1_20_u3_14_2_p1_197_y = recip_u1_20_u3_14_2_p1_197_y * recip_u1_20_u3_14_2_p1_197_e + 536870912 >> 30
+            recip_u1_20_u3_14_2_p1_197_e = 4611686018427387904 - recip_u1_20_u3_14_2_p1_197_m * recip_u1_20_u3_14_2_p1_197_y
+            recip_u1_20_u3_14_2_p1_197_e = recip_u1_20_u3_14_2_p1_197_e + 1073741824 >> 31
+            recip_u1_20_u3_14_2_p1_197_y = recip_u1_20_u3_14_2_p1_197_y * recip_u1_20_u3_14_2_p1_197_e + 536870912 >> 30
+            if valve_inversion_191_sq < 0:
+                recip_u1_20_u3_14_2_p1_197_y = -recip_u1_20_u3_14_2_p1_197_y
+            recip_u1_20_u3_14_2_p1_197_d = recip_u1_20_u3_14_2_p1_197_L + -4
+            if recip_u1_20_u3_14_2_p1_197_d > 0:
+                recip_u1_20_u3_14_2_p1_197_q_ = recip_u1_20_u3_14_2_p1_197_y >> recip_u1_20_u3_14_2_p1_197_d
+                recip_u1_20_u3_14_2_p1_197_rem_ = recip_u1_20_u3_14_2_p1_197_y & (1 << recip_u1_20_u3_14_2_p1_197_d) - 1
+                recip_u1_20_u3_14_2_p1_197_half_ = 1 << recip_u1_20_u3_14_2_p1_197_d - 1
+                recip_u1_20_u3_14_2_p1_197_y = recip_u1_20_u3_14_2_p1_197_q_ + 1 if recip_u1_20_u3_14_2_p1_197_rem_ >= recip_u1_20_u3_14_2_p1_197_half_ else recip_u1_20_u3_14_2_p1_197_q_
+                if recip_u1_20_u3_14_2_p1_197_y > 131071:
                     status[0] |= FLAG_OVERFLOW
-                    recip_u1_20_u3_14_2_p1_195_y = 131071
-                elif recip_u1_20_u3_14_2_p1_195_y < 0:
+                    recip_u1_20_u3_14_2_p1_197_y = 131071
+                elif recip_u1_20_u3_14_2_p1_197_y < 0:
                     status[0] |= FLAG_OVERFLOW
-                    recip_u1_20_u3_14_2_p1_195_y = 0
+                    recip_u1_20_u3_14_2_p1_197_y = 0
             else:
-                recip_u1_20_u3_14_2_p1_195_k_ = -recip_u1_20_u3_14_2_p1_195_d
-                if recip_u1_20_u3_14_2_p1_195_y > 131071 >> recip_u1_20_u3_14_2_p1_195_k_:
+                recip_u1_20_u3_14_2_p1_197_k_ = -recip_u1_20_u3_14_2_p1_197_d
+                if recip_u1_20_u3_14_2_p1_197_y > 131071 >> recip_u1_20_u3_14_2_p1_197_k_:
                     status[0] |= FLAG_OVERFLOW
-                    recip_u1_20_u3_14_2_p1_195_y = 131071
-                elif recip_u1_20_u3_14_2_p1_195_y < -(0 >> recip_u1_20_u3_14_2_p1_195_k_):
+                    recip_u1_20_u3_14_2_p1_197_y = 131071
+                elif recip_u1_20_u3_14_2_p1_197_y < -(0 >> recip_u1_20_u3_14_2_p1_197_k_):
                     status[0] |= FLAG_OVERFLOW
-                    recip_u1_20_u3_14_2_p1_195_y = 0
+                    recip_u1_20_u3_14_2_p1_197_y = 0
                 else:
-                    recip_u1_20_u3_14_2_p1_195_y = recip_u1_20_u3_14_2_p1_195_y << recip_u1_20_u3_14_2_p1_195_k_
-            recip_u1_20_u3_14_2_p1_195_ret = recip_u1_20_u3_14_2_p1_195_y
-        valve_inversion_189_rsq = recip_u1_20_u3_14_2_p1_195_ret
-        mul_sm3_27_u3_14_s1_26_p01_196_a = fixed_inner_144_qv
-        if mul_sm3_27_u3_14_s1_26_p01_196_a > 16777215:
+                    recip_u1_20_u3_14_2_p1_197_y = recip_u1_20_u3_14_2_p1_197_y << recip_u1_20_u3_14_2_p1_197_k_
+            recip_u1_20_u3_14_2_p1_197_ret = recip_u1_20_u3_14_2_p1_197_y
+        valve_inversion_191_rsq = recip_u1_20_u3_14_2_p1_197_ret
+        mul_sm3_27_u3_14_s1_26_p01_198_a = fixed_inner_145_qv
+        if mul_sm3_27_u3_14_s1_26_p01_198_a > 16777215:
             status[0] |= FLAG_BAD_INPUT
-            mul_sm3_27_u3_14_s1_26_p01_196_a = 16777215
-        elif mul_sm3_27_u3_14_s1_26_p01_196_a < -16777216:
+            mul_sm3_27_u3_14_s1_26_p01_198_a = 16777215
+        elif mul_sm3_27_u3_14_s1_26_p01_198_a < -16777216:
             status[0] |= FLAG_BAD_INPUT
-            mul_sm3_27_u3_14_s1_26_p01_196_a = -16777216
-        mul_sm3_27_u3_14_s1_26_p01_196_p = mul_sm3_27_u3_14_s1_26_p01_196_a * valve_inversion_189_rsq
-        mul_sm3_27_u3_14_s1_26_p01_196_p = mul_sm3_27_u3_14_s1_26_p01_196_p + 16384 >> 15
-        mul_sm3_27_u3_14_s1_26_p01_196_ret = mul_sm3_27_u3_14_s1_26_p01_196_p
-        valve_inversion_189_xvw = mul_sm3_27_u3_14_s1_26_p01_196_ret
-        _sat_197_lim = fpc[FP_XV_MAX]
-        if valve_inversion_189_xvw > _sat_197_lim:
+            mul_sm3_27_u3_14_s1_26_p01_198_a = -16777216
+        mul_sm3_27_u3_14_s1_26_p01_198_p = mul_sm3_27_u3_14_s1_26_p01_198_a * valve_inversion_191_rsq
+        mul_sm3_27_u3_14_s1_26_p01_198_p = mul_sm3_27_u3_14_s1_26_p01_198_p + 16384 >> 15
+        mul_sm3_27_u3_14_s1_26_p01_198_ret = mul_sm3_27_u3_14_s1_26_p01_198_p
+        valve_inversion_191_xvw = mul_sm3_27_u3_14_s1_26_p01_198_ret
+        _sat_199_lim = fpc[FP_XV_MAX]
+        if valve_inversion_191_xvw > _sat_199_lim:
             status[FSC_XV] += 1
-            _sat_197_ret = _sat_197_lim
-        elif valve_inversion_189_xvw < -_sat_197_lim:
+            _sat_199_ret = _sat_199_lim
+        elif valve_inversion_191_xvw < -_sat_199_lim:
             status[FSC_XV] += 1
-            _sat_197_ret = -_sat_197_lim
+            _sat_199_ret = -_sat_199_lim
         else:
-            _sat_197_ret = valve_inversion_189_xvw
-        resize_s1_26_sm6_26_198_r = _sat_197_ret
-        if resize_s1_26_sm6_26_198_r > 134217727:
+            _sat_199_ret = valve_inversion_191_xvw
+        resize_s1_26_sm6_26_200_r = _sat_199_ret
+        if resize_s1_26_sm6_26_200_r > 134217727:
             status[0] |= FLAG_BAD_INPUT
-            resize_s1_26_sm6_26_198_r = 134217727
-        elif resize_s1_26_sm6_26_198_r < -134217728:
+            resize_s1_26_sm6_26_200_r = 134217727
+        elif resize_s1_26_sm6_26_200_r < -134217728:
             status[0] |= FLAG_BAD_INPUT
-            resize_s1_26_sm6_26_198_r = -134217728
-        if resize_s1_26_sm6_26_198_r > 1048575:
+            resize_s1_26_sm6_26_200_r = -134217728
+        if resize_s1_26_sm6_26_200_r > 1048575:
             status[0] |= FLAG_OVERFLOW
-            resize_s1_26_sm6_26_198_r = 1048575
-        elif resize_s1_26_sm6_26_198_r < -1048576:
+            resize_s1_26_sm6_26_200_r = 1048575
+        elif resize_s1_26_sm6_26_200_r < -1048576:
             status[0] |= FLAG_OVERFLOW
-            resize_s1_26_sm6_26_198_r = -1048576
-        resize_s1_26_sm6_26_198_ret = resize_s1_26_sm6_26_198_r
-        valve_inversion_189_xvr = resize_s1_26_sm6_26_198_ret
-        fint[c, FI_PL_N] = valve_inversion_189_pln
-        fint[c, FI_RAD] = valve_inversion_189_rad
-        fint[c, FI_SQ] = valve_inversion_189_sq
-        fint[c, FI_RSQ] = valve_inversion_189_rsq
-        fint[c, FI_XV_W] = valve_inversion_189_xvw
-        fint[c, FI_XV_REF] = valve_inversion_189_xvr
-        valve_inversion_189_ret = (valve_inversion_189_xvw, valve_inversion_189_xvr)
-        fixed_inner_144_xvw, fixed_inner_144_xvr = valve_inversion_189_ret
-        spool_command_199_xprev = fstate[c, FS_XVR]
-        sub_sm6_26_sm6_26_sm5_26_200_a = fixed_inner_144_xvr
-        sub_sm6_26_sm6_26_sm5_26_200_b = spool_command_199_xprev
-        if sub_sm6_26_sm6_26_sm5_26_200_a > 1048575:
+            resize_s1_26_sm6_26_200_r = -1048576
+        resize_s1_26_sm6_26_200_ret = resize_s1_26_sm6_26_200_r
+        valve_inversion_191_xvr = resize_s1_26_sm6_26_200_ret
+        fint[c, FI_PL_N] = valve_inversion_191_pln
+        fint[c, FI_RAD] = valve_inversion_191_rad
+        fint[c, FI_SQ] = valve_inversion_191_sq
+        fint[c, FI_RSQ] = valve_inversion_191_rsq
+        fint[c, FI_XV_W] = valve_inversion_191_xvw
+        fint[c, FI_XV_REF] = valve_inversion_191_xvr
+        valve_inversion_191_ret = (valve_inversion_191_xvw, valve_inversion_191_xvr)
+        fixed_inner_145_xvw, fixed_inner_145_xvr = valve_inversion_191_ret
+        spool_command_201_xprev = fstate[c, FS_XVR]
+        sub_sm6_26_sm6_26_sm5_26_202_a = fixed_inner_145_xvr
+        sub_sm6_26_sm6_26_sm5_26_202_b = spool_command_201_xprev
+        if sub_sm6_26_sm6_26_sm5_26_202_a > 1048575:
             status[0] |= FLAG_BAD_INPUT
-            sub_sm6_26_sm6_26_sm5_26_200_a = 1048575
-        elif sub_sm6_26_sm6_26_sm5_26_200_a < -1048576:
+            sub_sm6_26_sm6_26_sm5_26_202_a = 1048575
+        elif sub_sm6_26_sm6_26_sm5_26_202_a < -1048576:
             status[0] |= FLAG_BAD_INPUT
-            sub_sm6_26_sm6_26_sm5_26_200_a = -1048576
-        if sub_sm6_26_sm6_26_sm5_26_200_b > 1048575:
+            sub_sm6_26_sm6_26_sm5_26_202_a = -1048576
+        if sub_sm6_26_sm6_26_sm5_26_202_b > 1048575:
             status[0] |= FLAG_BAD_INPUT
-            sub_sm6_26_sm6_26_sm5_26_200_b = 1048575
-        elif sub_sm6_26_sm6_26_sm5_26_200_b < -1048576:
+            sub_sm6_26_sm6_26_sm5_26_202_b = 1048575
+        elif sub_sm6_26_sm6_26_sm5_26_202_b < -1048576:
             status[0] |= FLAG_BAD_INPUT
-            sub_sm6_26_sm6_26_sm5_26_200_b = -1048576
-        sub_sm6_26_sm6_26_sm5_26_200_s = sub_sm6_26_sm6_26_sm5_26_200_a - sub_sm6_26_sm6_26_sm5_26_200_b
-        sub_sm6_26_sm6_26_sm5_26_200_ret = sub_sm6_26_sm6_26_sm5_26_200_s
-        spool_command_199_dxv = sub_sm6_26_sm6_26_sm5_26_200_ret
-        mul_u10_7_sm6_26_s12_33_201_a = fpc[FP_INV_KC]
-        mul_u10_7_sm6_26_s12_33_201_b = fixed_inner_144_xvr
-        if mul_u10_7_sm6_26_s12_33_201_a > 131071:
+            sub_sm6_26_sm6_26_sm5_26_202_b = -1048576
+        sub_sm6_26_sm6_26_sm5_26_202_s = sub_sm6_26_sm6_26_sm5_26_202_a - sub_sm6_26_sm6_26_sm5_26_202_b
+        sub_sm6_26_sm6_26_sm5_26_202_ret = sub_sm6_26_sm6_26_sm5_26_202_s
+        spool_command_201_dxv = sub_sm6_26_sm6_26_sm5_26_202_ret
+        mul_u10_7_sm6_26_s12_33_203_a = fpc[FP_INV_KC]
+        mul_u10_7_sm6_26_s12_33_203_b = fixed_inner_145_xvr
+        if mul_u10_7_sm6_26_s12_33_203_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u10_7_sm6_26_s12_33_201_a = 131071
-        elif mul_u10_7_sm6_26_s12_33_201_a < 0:
+            mul_u10_7_sm6_26_s12_33_203_a = 131071
+        elif mul_u10_7_sm6_26_s12_33_203_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u10_7_sm6_26_s12_33_201_a = 0
-        if mul_u10_7_sm6_26_s12_33_201_b > 1048575:
+            mul_u10_7_sm6_26_s12_33_203_a = 0
+        if mul_u10_7_sm6_26_s12_33_203_b > 1048575:
             status[0] |= FLAG_BAD_INPUT
-            mul_u10_7_sm6_26_s12_33_201_b = 1048575
-        elif mul_u10_7_sm6_26_s12_33_201_b < -1048576:
+            mul_u10_7_sm6_26_s12_33_203_b = 1048575
+        elif mul_u10_7_sm6_26_s12_33_203_b < -1048576:
             status[0] |= FLAG_BAD_INPUT
-            mul_u10_7_sm6_26_s12_33_201_b = -1048576
-        mul_u10_7_sm6_26_s12_33_201_p = mul_u10_7_sm6_26_s12_33_201_a * mul_u10_7_sm6_26_s12_33_201_b
-        mul_u10_7_sm6_26_s12_33_201_ret = mul_u10_7_sm6_26_s12_33_201_p
-        spool_command_199_u1 = mul_u10_7_sm6_26_s12_33_201_ret
-        mul_u16_1_sm5_26_s12_33_p01_202_a = fkc[c, FK_C_LEAD]
-        if mul_u16_1_sm5_26_s12_33_p01_202_a > 131071:
+            mul_u10_7_sm6_26_s12_33_203_b = -1048576
+        mul_u10_7_sm6_26_s12_33_203_p = mul_u10_7_sm6_26_s12_33_203_a * mul_u10_7_sm6_26_s12_33_203_b
+        mul_u10_7_sm6_26_s12_33_203_ret = mul_u10_7_sm6_26_s12_33_203_p
+        spool_command_201_u1 = mul_u10_7_sm6_26_s12_33_203_ret
+        mul_u16_1_sm5_26_s12_33_p01_204_a = fkc[c, FK_C_LEAD]
+        if mul_u16_1_sm5_26_s12_33_p01_204_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u16_1_sm5_26_s12_33_p01_202_a = 131071
-        elif mul_u16_1_sm5_26_s12_33_p01_202_a < 0:
+            mul_u16_1_sm5_26_s12_33_p01_204_a = 131071
+        elif mul_u16_1_sm5_26_s12_33_p01_204_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u16_1_sm5_26_s12_33_p01_202_a = 0
-        mul_u16_1_sm5_26_s12_33_p01_202_p = mul_u16_1_sm5_26_s12_33_p01_202_a * spool_command_199_dxv
-        mul_u16_1_sm5_26_s12_33_p01_202_p = mul_u16_1_sm5_26_s12_33_p01_202_p << 6
-        mul_u16_1_sm5_26_s12_33_p01_202_ret = mul_u16_1_sm5_26_s12_33_p01_202_p
-        spool_command_199_u2 = mul_u16_1_sm5_26_s12_33_p01_202_ret
-        mul_u15_2_sm6_26_s12_33_203_a = fkc[c, FK_C_KS]
-        mul_u15_2_sm6_26_s12_33_203_b = spool_command_199_xprev
-        if mul_u15_2_sm6_26_s12_33_203_a > 131071:
+            mul_u16_1_sm5_26_s12_33_p01_204_a = 0
+        mul_u16_1_sm5_26_s12_33_p01_204_p = mul_u16_1_sm5_26_s12_33_p01_204_a * spool_command_201_dxv
+        mul_u16_1_sm5_26_s12_33_p01_204_p = mul_u16_1_sm5_26_s12_33_p01_204_p << 6
+        mul_u16_1_sm5_26_s12_33_p01_204_ret = mul_u16_1_sm5_26_s12_33_p01_204_p
+        spool_command_201_u2 = mul_u16_1_sm5_26_s12_33_p01_204_ret
+        mul_u15_2_sm6_26_s12_33_205_a = fkc[c, FK_C_KS]
+        mul_u15_2_sm6_26_s12_33_205_b = spool_command_201_xprev
+        if mul_u15_2_sm6_26_s12_33_205_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u15_2_sm6_26_s12_33_203_a = 131071
-        elif mul_u15_2_sm6_26_s12_33_203_a < 0:
+            mul_u15_2_sm6_26_s12_33_205_a = 131071
+        elif mul_u15_2_sm6_26_s12_33_205_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u15_2_sm6_26_s12_33_203_a = 0
-        if mul_u15_2_sm6_26_s12_33_203_b > 1048575:
+            mul_u15_2_sm6_26_s12_33_205_a = 0
+        if mul_u15_2_sm6_26_s12_33_205_b > 1048575:
             status[0] |= FLAG_BAD_INPUT
-            mul_u15_2_sm6_26_s12_33_203_b = 1048575
-        elif mul_u15_2_sm6_26_s12_33_203_b < -1048576:
+            mul_u15_2_sm6_26_s12_33_205_b = 1048575
+        elif mul_u15_2_sm6_26_s12_33_205_b < -1048576:
             status[0] |= FLAG_BAD_INPUT
-            mul_u15_2_sm6_26_s12_33_203_b = -1048576
-        mul_u15_2_sm6_26_s12_33_203_p = mul_u15_2_sm6_26_s12_33_203_a * mul_u15_2_sm6_26_s12_33_203_b
-        mul_u15_2_sm6_26_s12_33_203_p = mul_u15_2_sm6_26_s12_33_203_p << 5
-        mul_u15_2_sm6_26_s12_33_203_ret = mul_u15_2_sm6_26_s12_33_203_p
-        spool_command_199_u3 = mul_u15_2_sm6_26_s12_33_203_ret
-        mul_um12_29_s21_0_s12_33_204_a = fkc[c, FK_C_KSX]
-        mul_um12_29_s21_0_s12_33_204_b = sfull[c, 6]
-        if mul_um12_29_s21_0_s12_33_204_a > 131071:
+            mul_u15_2_sm6_26_s12_33_205_b = -1048576
+        mul_u15_2_sm6_26_s12_33_205_p = mul_u15_2_sm6_26_s12_33_205_a * mul_u15_2_sm6_26_s12_33_205_b
+        mul_u15_2_sm6_26_s12_33_205_p = mul_u15_2_sm6_26_s12_33_205_p << 5
+        mul_u15_2_sm6_26_s12_33_205_ret = mul_u15_2_sm6_26_s12_33_205_p
+        spool_command_201_u3 = mul_u15_2_sm6_26_s12_33_205_ret
+        mul_um12_29_s21_0_s12_33_206_a = fkc[c, FK_C_KSX]
+        mul_um12_29_s21_0_s12_33_206_b = sfull[c, 6]
+        if mul_um12_29_s21_0_s12_33_206_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_um12_29_s21_0_s12_33_204_a = 131071
-        elif mul_um12_29_s21_0_s12_33_204_a < 0:
+            mul_um12_29_s21_0_s12_33_206_a = 131071
+        elif mul_um12_29_s21_0_s12_33_206_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_um12_29_s21_0_s12_33_204_a = 0
-        if mul_um12_29_s21_0_s12_33_204_b > 2097151:
+            mul_um12_29_s21_0_s12_33_206_a = 0
+        if mul_um12_29_s21_0_s12_33_206_b > 2097151:
             status[0] |= FLAG_BAD_INPUT
-            mul_um12_29_s21_0_s12_33_204_b = 2097151
-        elif mul_um12_29_s21_0_s12_33_204_b < -2097152:
+            mul_um12_29_s21_0_s12_33_206_b = 2097151
+        elif mul_um12_29_s21_0_s12_33_206_b < -2097152:
             status[0] |= FLAG_BAD_INPUT
-            mul_um12_29_s21_0_s12_33_204_b = -2097152
-        mul_um12_29_s21_0_s12_33_204_p = mul_um12_29_s21_0_s12_33_204_a * mul_um12_29_s21_0_s12_33_204_b
-        mul_um12_29_s21_0_s12_33_204_p = mul_um12_29_s21_0_s12_33_204_p << 4
-        mul_um12_29_s21_0_s12_33_204_ret = mul_um12_29_s21_0_s12_33_204_p
-        spool_command_199_u4 = mul_um12_29_s21_0_s12_33_204_ret
-        add_s12_33_s12_33_s12_33_p11_205_s = spool_command_199_u1 + spool_command_199_u2
-        if add_s12_33_s12_33_s12_33_p11_205_s > 35184372088831:
+            mul_um12_29_s21_0_s12_33_206_b = -2097152
+        mul_um12_29_s21_0_s12_33_206_p = mul_um12_29_s21_0_s12_33_206_a * mul_um12_29_s21_0_s12_33_206_b
+        mul_um12_29_s21_0_s12_33_206_p = mul_um12_29_s21_0_s12_33_206_p << 4
+        mul_um12_29_s21_0_s12_33_206_ret = mul_um12_29_s21_0_s12_33_206_p
+        spool_command_201_u4 = mul_um12_29_s21_0_s12_33_206_ret
+        add_s12_33_s12_33_s12_33_p11_207_s = spool_command_201_u1 + spool_command_201_u2
+        if add_s12_33_s12_33_s12_33_p11_207_s > 35184372088831:
             status[0] |= FLAG_OVERFLOW
-            add_s12_33_s12_33_s12_33_p11_205_s = 35184372088831
-        elif add_s12_33_s12_33_s12_33_p11_205_s < -35184372088832:
+            add_s12_33_s12_33_s12_33_p11_207_s = 35184372088831
+        elif add_s12_33_s12_33_s12_33_p11_207_s < -35184372088832:
             status[0] |= FLAG_OVERFLOW
-            add_s12_33_s12_33_s12_33_p11_205_s = -35184372088832
-        add_s12_33_s12_33_s12_33_p11_205_ret = add_s12_33_s12_33_s12_33_p11_205_s
-        spool_command_199_ua = add_s12_33_s12_33_s12_33_p11_205_ret
-        add_s12_33_s12_33_s12_33_p11_206_s = spool_command_199_ua + spool_command_199_u3
-        if add_s12_33_s12_33_s12_33_p11_206_s > 35184372088831:
+            add_s12_33_s12_33_s12_33_p11_207_s = -35184372088832
+        add_s12_33_s12_33_s12_33_p11_207_ret = add_s12_33_s12_33_s12_33_p11_207_s
+        spool_command_201_ua = add_s12_33_s12_33_s12_33_p11_207_ret
+        add_s12_33_s12_33_s12_33_p11_208_s = spool_command_201_ua + spool_command_201_u3
+        if add_s12_33_s12_33_s12_33_p11_208_s > 35184372088831:
             status[0] |= FLAG_OVERFLOW
-            add_s12_33_s12_33_s12_33_p11_206_s = 35184372088831
-        elif add_s12_33_s12_33_s12_33_p11_206_s < -35184372088832:
+            add_s12_33_s12_33_s12_33_p11_208_s = 35184372088831
+        elif add_s12_33_s12_33_s12_33_p11_208_s < -35184372088832:
             status[0] |= FLAG_OVERFLOW
-            add_s12_33_s12_33_s12_33_p11_206_s = -35184372088832
-        add_s12_33_s12_33_s12_33_p11_206_ret = add_s12_33_s12_33_s12_33_p11_206_s
-        spool_command_199_ua = add_s12_33_s12_33_s12_33_p11_206_ret
-        sub_s12_33_s12_33_s12_33_p11_207_s = spool_command_199_ua - spool_command_199_u4
-        if sub_s12_33_s12_33_s12_33_p11_207_s > 35184372088831:
+            add_s12_33_s12_33_s12_33_p11_208_s = -35184372088832
+        add_s12_33_s12_33_s12_33_p11_208_ret = add_s12_33_s12_33_s12_33_p11_208_s
+        spool_command_201_ua = add_s12_33_s12_33_s12_33_p11_208_ret
+        sub_s12_33_s12_33_s12_33_p11_209_s = spool_command_201_ua - spool_command_201_u4
+        if sub_s12_33_s12_33_s12_33_p11_209_s > 35184372088831:
             status[0] |= FLAG_OVERFLOW
-            sub_s12_33_s12_33_s12_33_p11_207_s = 35184372088831
-        elif sub_s12_33_s12_33_s12_33_p11_207_s < -35184372088832:
+            sub_s12_33_s12_33_s12_33_p11_209_s = 35184372088831
+        elif sub_s12_33_s12_33_s12_33_p11_209_s < -35184372088832:
             status[0] |= FLAG_OVERFLOW
-            sub_s12_33_s12_33_s12_33_p11_207_s = -35184372088832
-        sub_s12_33_s12_33_s12_33_p11_207_ret = sub_s12_33_s12_33_s12_33_p11_207_s
-        spool_command_199_ua = sub_s12_33_s12_33_s12_33_p11_207_ret
-        _sat_208_lim = fpc[FP_UMAX_ACC]
-        if spool_command_199_ua > _sat_208_lim:
+            sub_s12_33_s12_33_s12_33_p11_209_s = -35184372088832
+        sub_s12_33_s12_33_s12_33_p11_209_ret = sub_s12_33_s12_33_s12_33_p11_209_s
+        spool_command_201_ua = sub_s12_33_s12_33_s12_33_p11_209_ret
+        _sat_210_lim = fpc[FP_UMAX_ACC]
+        if spool_command_201_ua > _sat_210_lim:
             status[FSC_U] += 1
-            _sat_208_ret = _sat_208_lim
-        elif spool_command_199_ua < -_sat_208_lim:
+            _sat_210_ret = _sat_210_lim
+        elif spool_command_201_ua < -_sat_210_lim:
             status[FSC_U] += 1
-            _sat_208_ret = -_sat_208_lim
+            _sat_210_ret = -_sat_210_lim
         else:
-            _sat_208_ret = spool_command_199_ua
-        resize_s12_33_s4_20_209_r = _sat_208_ret
-        if resize_s12_33_s4_20_209_r > 35184372088831:
+            _sat_210_ret = spool_command_201_ua
+        resize_s12_33_s4_20_211_r = _sat_210_ret
+        if resize_s12_33_s4_20_211_r > 35184372088831:
             status[0] |= FLAG_BAD_INPUT
-            resize_s12_33_s4_20_209_r = 35184372088831
-        elif resize_s12_33_s4_20_209_r < -35184372088832:
+            resize_s12_33_s4_20_211_r = 35184372088831
+        elif resize_s12_33_s4_20_211_r < -35184372088832:
             status[0] |= FLAG_BAD_INPUT
-            resize_s12_33_s4_20_209_r = -35184372088832
-        resize_s12_33_s4_20_209_r = resize_s12_33_s4_20_209_r + 4096 >> 13
-        if resize_s12_33_s4_20_209_r > 16777215:
+            resize_s12_33_s4_20_211_r = -35184372088832
+        resize_s12_33_s4_20_211_r = resize_s12_33_s4_20_211_r + 4096 >> 13
+        if resize_s12_33_s4_20_211_r > 16777215:
             status[0] |= FLAG_OVERFLOW
-            resize_s12_33_s4_20_209_r = 16777215
-        elif resize_s12_33_s4_20_209_r < -16777216:
+            resize_s12_33_s4_20_211_r = 16777215
+        elif resize_s12_33_s4_20_211_r < -16777216:
             status[0] |= FLAG_OVERFLOW
-            resize_s12_33_s4_20_209_r = -16777216
-        resize_s12_33_s4_20_209_ret = resize_s12_33_s4_20_209_r
-        spool_command_199_u = resize_s12_33_s4_20_209_ret
-        fint[c, FI_DXV] = spool_command_199_dxv
-        fint[c, FI_U_ACC] = spool_command_199_ua
-        fint[c, FI_U] = spool_command_199_u
-        spool_command_199_ret = (spool_command_199_ua, spool_command_199_u)
-        fixed_inner_144_ua, fixed_inner_144_u = spool_command_199_ret
-        fixed_inner_144_adapt = -fpc[FP_UMAX_ACC] < fixed_inner_144_ua < fpc[FP_UMAX_ACC] and -fpc[FP_XV_MAX] < fixed_inner_144_xvw < fpc[FP_XV_MAX]
-        mul_s19_0_s19_m2_u38_m2_211_a = fixed_inner_144_dv
-        mul_s19_0_s19_m2_u38_m2_211_b = fixed_inner_144_dvb
-        if mul_s19_0_s19_m2_u38_m2_211_a > 524287:
+            resize_s12_33_s4_20_211_r = -16777216
+        resize_s12_33_s4_20_211_ret = resize_s12_33_s4_20_211_r
+        spool_command_201_u = resize_s12_33_s4_20_211_ret
+        fint[c, FI_DXV] = spool_command_201_dxv
+        fint[c, FI_U_ACC] = spool_command_201_ua
+        fint[c, FI_U] = spool_command_201_u
+        spool_command_201_ret = (spool_command_201_ua, spool_command_201_u)
+        fixed_inner_145_ua, fixed_inner_145_u = spool_command_201_ret
+        fixed_inner_145_adapt = -fpc[FP_UMAX_ACC] < fixed_inner_145_ua < fpc[FP_UMAX_ACC] and -fpc[FP_XV_MAX] < fixed_inner_145_xvw < fpc[FP_XV_MAX]
+        mul_s19_0_s19_m2_u38_m2_213_a = fixed_inner_145_dv
+        mul_s19_0_s19_m2_u38_m2_213_b = fixed_inner_145_dvb
+        if mul_s19_0_s19_m2_u38_m2_213_a > 524287:
             status[0] |= FLAG_BAD_INPUT
-            mul_s19_0_s19_m2_u38_m2_211_a = 524287
-        elif mul_s19_0_s19_m2_u38_m2_211_a < -524288:
+            mul_s19_0_s19_m2_u38_m2_213_a = 524287
+        elif mul_s19_0_s19_m2_u38_m2_213_a < -524288:
             status[0] |= FLAG_BAD_INPUT
-            mul_s19_0_s19_m2_u38_m2_211_a = -524288
-        if mul_s19_0_s19_m2_u38_m2_211_b > 131071:
+            mul_s19_0_s19_m2_u38_m2_213_a = -524288
+        if mul_s19_0_s19_m2_u38_m2_213_b > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_s19_0_s19_m2_u38_m2_211_b = 131071
-        elif mul_s19_0_s19_m2_u38_m2_211_b < -131072:
+            mul_s19_0_s19_m2_u38_m2_213_b = 131071
+        elif mul_s19_0_s19_m2_u38_m2_213_b < -131072:
             status[0] |= FLAG_BAD_INPUT
-            mul_s19_0_s19_m2_u38_m2_211_b = -131072
-        mul_s19_0_s19_m2_u38_m2_211_p = mul_s19_0_s19_m2_u38_m2_211_a * mul_s19_0_s19_m2_u38_m2_211_b
-        if mul_s19_0_s19_m2_u38_m2_211_p > 68719476735:
+            mul_s19_0_s19_m2_u38_m2_213_b = -131072
+        mul_s19_0_s19_m2_u38_m2_213_p = mul_s19_0_s19_m2_u38_m2_213_a * mul_s19_0_s19_m2_u38_m2_213_b
+        if mul_s19_0_s19_m2_u38_m2_213_p > 68719476735:
             status[0] |= FLAG_OVERFLOW
-            mul_s19_0_s19_m2_u38_m2_211_p = 68719476735
-        elif mul_s19_0_s19_m2_u38_m2_211_p < 0:
+            mul_s19_0_s19_m2_u38_m2_213_p = 68719476735
+        elif mul_s19_0_s19_m2_u38_m2_213_p < 0:
             status[0] |= FLAG_OVERFLOW
-            mul_s19_0_s19_m2_u38_m2_211_p = 0
-        mul_s19_0_s19_m2_u38_m2_211_ret = mul_s19_0_s19_m2_u38_m2_211_p
-        adapt_kff_210_dv2 = mul_s19_0_s19_m2_u38_m2_211_ret
-        adapt_kff_210_dvms = fstate[c, FS_DVMS]
-        sub_u38_m2_s38_4_s38_4_p10_212_b = adapt_kff_210_dvms
-        if sub_u38_m2_s38_4_s38_4_p10_212_b > 4398046511103:
+            mul_s19_0_s19_m2_u38_m2_213_p = 0
+        mul_s19_0_s19_m2_u38_m2_213_ret = mul_s19_0_s19_m2_u38_m2_213_p
+        adapt_kff_212_dv2 = mul_s19_0_s19_m2_u38_m2_213_ret
+        adapt_kff_212_dvms = fstate[c, FS_DVMS]
+        sub_u38_m2_s38_4_s38_4_p10_214_b = adapt_kff_212_dvms
+        if sub_u38_m2_s38_4_s38_4_p10_214_b > 4398046511103:
             status[0] |= FLAG_BAD_INPUT
-            sub_u38_m2_s38_4_s38_4_p10_212_b = 4398046511103
-        elif sub_u38_m2_s38_4_s38_4_p10_212_b < -4398046511104:
+            sub_u38_m2_s38_4_s38_4_p10_214_b = 4398046511103
+        elif sub_u38_m2_s38_4_s38_4_p10_214_b < -4398046511104:
             status[0] |= FLAG_BAD_INPUT
-            sub_u38_m2_s38_4_s38_4_p10_212_b = -4398046511104
-        sub_u38_m2_s38_4_s38_4_p10_212_s = (adapt_kff_210_dv2 << 6) - sub_u38_m2_s38_4_s38_4_p10_212_b
-        if sub_u38_m2_s38_4_s38_4_p10_212_s > 4398046511103:
+            sub_u38_m2_s38_4_s38_4_p10_214_b = -4398046511104
+        sub_u38_m2_s38_4_s38_4_p10_214_s = (adapt_kff_212_dv2 << 6) - sub_u38_m2_s38_4_s38_4_p10_214_b
+        if sub_u38_m2_s38_4_s38_4_p10_214_s > 4398046511103:
             status[0] |= FLAG_OVERFLOW
-            sub_u38_m2_s38_4_s38_4_p10_212_s = 4398046511103
-        sub_u38_m2_s38_4_s38_4_p10_212_ret = sub_u38_m2_s38_4_s38_4_p10_212_s
-        adapt_kff_210_ddm = sub_u38_m2_s38_4_s38_4_p10_212_ret
-        resize_s38_4_s38_m14_p1_213_r = adapt_kff_210_ddm
-        resize_s38_4_s38_m14_p1_213_r = resize_s38_4_s38_m14_p1_213_r + 131072 >> 18
-        if resize_s38_4_s38_m14_p1_213_r > 16777215:
+            sub_u38_m2_s38_4_s38_4_p10_214_s = 4398046511103
+        sub_u38_m2_s38_4_s38_4_p10_214_ret = sub_u38_m2_s38_4_s38_4_p10_214_s
+        adapt_kff_212_ddm = sub_u38_m2_s38_4_s38_4_p10_214_ret
+        resize_s38_4_s38_m14_p1_215_r = adapt_kff_212_ddm
+        resize_s38_4_s38_m14_p1_215_r = resize_s38_4_s38_m14_p1_215_r + 131072 >> 18
+        if resize_s38_4_s38_m14_p1_215_r > 16777215:
             status[0] |= FLAG_OVERFLOW
-            resize_s38_4_s38_m14_p1_213_r = 16777215
-        resize_s38_4_s38_m14_p1_213_ret = resize_s38_4_s38_m14_p1_213_r
-        adapt_kff_210_ddmb = resize_s38_4_s38_m14_p1_213_ret
-        mul_u0_17_s38_m14_s38_4_p01_214_a = fpc[FP_A_MS]
-        if mul_u0_17_s38_m14_s38_4_p01_214_a > 131071:
+            resize_s38_4_s38_m14_p1_215_r = 16777215
+        resize_s38_4_s38_m14_p1_215_ret = resize_s38_4_s38_m14_p1_215_r
+        adapt_kff_212_ddmb = resize_s38_4_s38_m14_p1_215_ret
+        mul_u0_17_s38_m14_s38_4_p01_216_a = fpc[FP_A_MS]
+        if mul_u0_17_s38_m14_s38_4_p01_216_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u0_17_s38_m14_s38_4_p01_214_a = 131071
-        elif mul_u0_17_s38_m14_s38_4_p01_214_a < 0:
+            mul_u0_17_s38_m14_s38_4_p01_216_a = 131071
+        elif mul_u0_17_s38_m14_s38_4_p01_216_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u0_17_s38_m14_s38_4_p01_214_a = 0
-        mul_u0_17_s38_m14_s38_4_p01_214_p = mul_u0_17_s38_m14_s38_4_p01_214_a * adapt_kff_210_ddmb
-        mul_u0_17_s38_m14_s38_4_p01_214_p = mul_u0_17_s38_m14_s38_4_p01_214_p << 1
-        mul_u0_17_s38_m14_s38_4_p01_214_ret = mul_u0_17_s38_m14_s38_4_p01_214_p
-        adapt_kff_210_dinc = mul_u0_17_s38_m14_s38_4_p01_214_ret
-        add_s38_4_s38_4_s38_4_p01_215_a = adapt_kff_210_dvms
-        if add_s38_4_s38_4_s38_4_p01_215_a > 4398046511103:
+            mul_u0_17_s38_m14_s38_4_p01_216_a = 0
+        mul_u0_17_s38_m14_s38_4_p01_216_p = mul_u0_17_s38_m14_s38_4_p01_216_a * adapt_kff_212_ddmb
+        mul_u0_17_s38_m14_s38_4_p01_216_p = mul_u0_17_s38_m14_s38_4_p01_216_p << 1
+        mul_u0_17_s38_m14_s38_4_p01_216_ret = mul_u0_17_s38_m14_s38_4_p01_216_p
+        adapt_kff_212_dinc = mul_u0_17_s38_m14_s38_4_p01_216_ret
+        add_s38_4_s38_4_s38_4_p01_217_a = adapt_kff_212_dvms
+        if add_s38_4_s38_4_s38_4_p01_217_a > 4398046511103:
             status[0] |= FLAG_BAD_INPUT
-            add_s38_4_s38_4_s38_4_p01_215_a = 4398046511103
-        elif add_s38_4_s38_4_s38_4_p01_215_a < -4398046511104:
+            add_s38_4_s38_4_s38_4_p01_217_a = 4398046511103
+        elif add_s38_4_s38_4_s38_4_p01_217_a < -4398046511104:
             status[0] |= FLAG_BAD_INPUT
-            add_s38_4_s38_4_s38_4_p01_215_a = -4398046511104
-        add_s38_4_s38_4_s38_4_p01_215_s = add_s38_4_s38_4_s38_4_p01_215_a + adapt_kff_210_dinc
-        if add_s38_4_s38_4_s38_4_p01_215_s > 4398046511103:
+            add_s38_4_s38_4_s38_4_p01_217_a = -4398046511104
+        add_s38_4_s38_4_s38_4_p01_217_s = add_s38_4_s38_4_s38_4_p01_217_a + adapt_kff_212_dinc
+        if add_s38_4_s38_4_s38_4_p01_217_s > 4398046511103:
             status[0] |= FLAG_OVERFLOW
-            add_s38_4_s38_4_s38_4_p01_215_s = 4398046511103
-        elif add_s38_4_s38_4_s38_4_p01_215_s < -4398046511104:
+            add_s38_4_s38_4_s38_4_p01_217_s = 4398046511103
+        elif add_s38_4_s38_4_s38_4_p01_217_s < -4398046511104:
             status[0] |= FLAG_OVERFLOW
-            add_s38_4_s38_4_s38_4_p01_215_s = -4398046511104
-        add_s38_4_s38_4_s38_4_p01_215_ret = add_s38_4_s38_4_s38_4_p01_215_s
-        adapt_kff_210_dvms = add_s38_4_s38_4_s38_4_p01_215_ret
-        fstate[c, FS_DVMS] = adapt_kff_210_dvms
-        adapt_kff_210_dvf = adapt_kff_210_dvms
-        if adapt_kff_210_dvf < fpc[FP_DVMS_FLOOR]:
+            add_s38_4_s38_4_s38_4_p01_217_s = -4398046511104
+        add_s38_4_s38_4_s38_4_p01_217_ret = add_s38_4_s38_4_s38_4_p01_217_s
+        adapt_kff_212_dvms = add_s38_4_s38_4_s38_4_p01_217_ret
+        fstate[c, FS_DVMS] = adapt_kff_212_dvms
+        adapt_kff_212_dvf = adapt_kff_212_dvms
+        if adapt_kff_212_dvf < fpc[FP_DVMS_FLOOR]:
             status[FSC_DVMS] += 1
-            adapt_kff_210_dvf = fpc[FP_DVMS_FLOOR]
-        recip_s38_4_um21_45_2_216_x = adapt_kff_210_dvf
-        if recip_s38_4_um21_45_2_216_x > 4398046511103:
+            adapt_kff_212_dvf = fpc[FP_DVMS_FLOOR]
+        recip_s38_4_um21_45_2_218_x = adapt_kff_212_dvf
+        if recip_s38_4_um21_45_2_218_x > 4398046511103:
             status[0] |= FLAG_BAD_INPUT
-            recip_s38_4_um21_45_2_216_x = 4398046511103
-        elif recip_s38_4_um21_45_2_216_x < -4398046511104:
+            recip_s38_4_um21_45_2_218_x = 4398046511103
+        elif recip_s38_4_um21_45_2_218_x < -4398046511104:
             status[0] |= FLAG_BAD_INPUT
-            recip_s38_4_um21_45_2_216_x = -4398046511104
-        if recip_s38_4_um21_45_2_216_x == 0:
+            recip_s38_4_um21_45_2_218_x = -4398046511104
+        if recip_s38_4_um21_45_2_218_x == 0:
             status[0] |= FLAG_DIV_ZERO
-            recip_s38_4_um21_45_2_216_ret = 16777215
+            recip_s38_4_um21_45_2_218_ret = 16777215
         else:
-            recip_s38_4_um21_45_2_216_a = -recip_s38_4_um21_45_2_216_x if recip_s38_4_um21_45_2_216_x < 0 else recip_s38_4_um21_45_2_216_x
-            recip_s38_4_um21_45_2_216_L = bit_length(recip_s38_4_um21_45_2_216_a)
-            if recip_s38_4_um21_45_2_216_L <= 31:
-                recip_s38_4_um21_45_2_216_m = recip_s38_4_um21_45_2_216_a << 31 - recip_s38_4_um21_45_2_216_L
+            recip_s38_4_um21_45_2_218_a = -recip_s38_4_um21_45_2_218_x if recip_s38_4_um21_45_2_218_x < 0 else recip_s38_4_um21_45_2_218_x
+            recip_s38_4_um21_45_2_218_L = bit_length(recip_s38_4_um21_45_2_218_a)
+            if recip_s38_4_um21_45_2_218_L <= 31:
+                recip_s38_4_um21_45_2_218_m = recip_s38_4_um21_45_2_218_a << 31 - recip_s38_4_um21_45_2_218_L
             else:
-                recip_s38_4_um21_45_2_216_m = recip_s38_4_um21_45_2_216_a >> recip_s38_4_um21_45_2_216_L - 31
-            recip_s38_4_um21_45_2_216_s = bit_length(seed.size) - 1
-            recip_s38_4_um21_45_2_216_y = seed[(recip_s38_4_um21_45_2_216_m >> 30 - recip_s38_4_um21_45_2_216_s) - (1 << recip_s38_4_um21_45_2_216_s)]
-            recip_s38_4_um21_45_2_216_e = 4611686018427387904 - recip_s38_4_um21_45_2_216_m * recip_s38_4_um21_45_2_216_y
-            recip_s38_4_um21_45_2_216_e = recip_s38_4_um21_45_2_216_e + 1073741824 >> 31
-            recip_s38_4_um21_45_2_216_y = recip_s38_4_um21_45_2_216_y * recip_s38_4_um21_45_2_216_e + 536870912 >> 30
-            recip_s38_4_um21_45_2_216_e = 4611686018427387904 - recip_s38_4_um21_45_2_216_m * recip_s38_4_um21_45_2_216_y
-            recip_s38_4_um21_45_2_216_e = recip_s38_4_um21_45_2_216_e + 1073741824 >> 31
-            recip_s38_4_um21_45_2_216_y = recip_s38_4_um21_45_2_216_y * recip_s38_4_um21_45_2_216_e + 536870912 >> 30
-            if recip_s38_4_um21_45_2_216_x < 0:
-                recip_s38_4_um21_45_2_216_y = -recip_s38_4_um21_45_2_216_y
-            recip_s38_4_um21_45_2_216_d = recip_s38_4_um21_45_2_216_L + -19
-            if recip_s38_4_um21_45_2_216_d > 0:
-                recip_s38_4_um21_45_2_216_q_ = recip_s38_4_um21_45_2_216_y >> recip_s38_4_um21_45_2_216_d
-                recip_s38_4_um21_45_2_216_rem_ = recip_s38_4_um21_45_2_216_y & (1 << recip_s38_4_um21_45_2_216_d) - 1
-                recip_s38_4_um21_45_2_216_half_ = 1 << recip_s38_4_um21_45_2_216_d - 1
-                recip_s38_4_um21_45_2_216_y = recip_s38_4_um21_45_2_216_q_ + 1 if recip_s38_4_um21_45_2_216_rem_ >= recip_s38_4_um21_45_2_216_half_ else recip_s38_4_um21_45_2_216_q_
-                if recip_s38_4_um21_45_2_216_y > 16777215:
+                recip_s38_4_um21_45_2_218_m = recip_s38_4_um21_45_2_218_a >> recip_s38_4_um21_45_2_218_L - 31
+            recip_s38_4_um21_45_2_218_s = bit_length(seed.size) - 1
+            recip_s38_4_um21_45_2_218_y = seed[(recip_s38_4_um21_45_2_218_m >> 30 - recip_s38_4_um21_45_2_218_s) - (1 << recip_s38_4_um21_45_2_218_s)]
+            recip_s38_4_um21_45_2_218_e = 4611686018427387904 - recip_s38_4_um21_45_2_218_m * recip_s38_4_um21_45_2_218_y
+            recip_s38_4_um21_45_2_218_e = recip_s38_4_um21_45_2_218_e + 1073741824 >> 31
+            recip_s38_4_um21_45_2_218_y = recip_s38_4_um21_45_2_218_y * recip_s38_4_um21_45_2_218_e + 536870912 >> 30
+            recip_s38_4_um21_45_2_218_e = 4611686018427387904 - recip_s38_4_um21_45_2_218_m * recip_s38_4_um21_45_2_218_y
+            recip_s38_4_um21_45_2_218_e = recip_s38_4_um21_45_2_218_e + 1073741824 >> 31
+            recip_s38_4_um21_45_2_218_y = recip_s38_4_um21_45_2_218_y * recip_s38_4_um21_45_2_218_e + 536870912 >> 30
+            if recip_s38_4_um21_45_2_218_x < 0:
+                recip_s38_4_um21_45_2_218_y = -recip_s38_4_um21_45_2_218_y
+            recip_s38_4_um21_45_2_218_d = recip_s38_4_um21_45_2_218_L + -19
+            if recip_s38_4_um21_45_2_218_d > 0:
+                recip_s38_4_um21_45_2_218_q_ = recip_s38_4_um21_45_2_218_y >> recip_s38_4_um21_45_2_218_d
+                recip_s38_4_um21_45_2_218_rem_ = recip_s38_4_um21_45_2_218_y & (1 << recip_s38_4_um21_45_2_218_d) - 1
+                recip_s38_4_um21_45_2_218_half_ = 1 << recip_s38_4_um21_45_2_218_d - 1
+                recip_s38_4_um21_45_2_218_y = recip_s38_4_um21_45_2_218_q_ + 1 if recip_s38_4_um21_45_2_218_rem_ >= recip_s38_4_um21_45_2_218_half_ else recip_s38_4_um21_45_2_218_q_
+                if recip_s38_4_um21_45_2_218_y > 16777215:
                     status[0] |= FLAG_OVERFLOW
-                    recip_s38_4_um21_45_2_216_y = 16777215
-                elif recip_s38_4_um21_45_2_216_y < 0:
+                    recip_s38_4_um21_45_2_218_y = 16777215
+                elif recip_s38_4_um21_45_2_218_y < 0:
                     status[0] |= FLAG_OVERFLOW
-                    recip_s38_4_um21_45_2_216_y = 0
+                    recip_s38_4_um21_45_2_218_y = 0
             else:
-                recip_s38_4_um21_45_2_216_k_ = -recip_s38_4_um21_45_2_216_d
-                if recip_s38_4_um21_45_2_216_y > 16777215 >> recip_s38_4_um21_45_2_216_k_:
+                recip_s38_4_um21_45_2_218_k_ = -recip_s38_4_um21_45_2_218_d
+                if recip_s38_4_um21_45_2_218_y > 16777215 >> recip_s38_4_um21_45_2_218_k_:
                     status[0] |= FLAG_OVERFLOW
-                    recip_s38_4_um21_45_2_216_y = 16777215
-                elif recip_s38_4_um21_45_2_216_y < -(0 >> recip_s38_4_um21_45_2_216_k_):
+                    recip_s38_4_um21_45_2_218_y = 16777215
+                elif recip_s38_4_um21_45_2_218_y < -(0 >> recip_s38_4_um21_45_2_218_k_):
                     status[0] |= FLAG_OVERFLOW
-                    recip_s38_4_um21_45_2_216_y = 0
+                    recip_s38_4_um21_45_2_218_y = 0
                 else:
-                    recip_s38_4_um21_45_2_216_y = recip_s38_4_um21_45_2_216_y << recip_s38_4_um21_45_2_216_k_
-            recip_s38_4_um21_45_2_216_ret = recip_s38_4_um21_45_2_216_y
-        adapt_kff_210_inv = recip_s38_4_um21_45_2_216_ret
-        mul_u13_4_um21_45_um9_26_p01_217_a = fkc[c, FK_G_AD]
-        if mul_u13_4_um21_45_um9_26_p01_217_a > 131071:
+                    recip_s38_4_um21_45_2_218_y = recip_s38_4_um21_45_2_218_y << recip_s38_4_um21_45_2_218_k_
+            recip_s38_4_um21_45_2_218_ret = recip_s38_4_um21_45_2_218_y
+        adapt_kff_212_inv = recip_s38_4_um21_45_2_218_ret
+        mul_u13_4_um21_45_um9_26_p01_219_a = fkc[c, FK_G_AD]
+        if mul_u13_4_um21_45_um9_26_p01_219_a > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_u13_4_um21_45_um9_26_p01_217_a = 131071
-        elif mul_u13_4_um21_45_um9_26_p01_217_a < 0:
+            mul_u13_4_um21_45_um9_26_p01_219_a = 131071
+        elif mul_u13_4_um21_45_um9_26_p01_219_a < 0:
             status[0] |= FLAG_BAD_INPUT
-            mul_u13_4_um21_45_um9_26_p01_217_a = 0
-        mul_u13_4_um21_45_um9_26_p01_217_p = mul_u13_4_um21_45_um9_26_p01_217_a * adapt_kff_210_inv
-        mul_u13_4_um21_45_um9_26_p01_217_p = mul_u13_4_um21_45_um9_26_p01_217_p + 4194304 >> 23
-        if mul_u13_4_um21_45_um9_26_p01_217_p > 131071:
+            mul_u13_4_um21_45_um9_26_p01_219_a = 0
+        mul_u13_4_um21_45_um9_26_p01_219_p = mul_u13_4_um21_45_um9_26_p01_219_a * adapt_kff_212_inv
+        mul_u13_4_um21_45_um9_26_p01_219_p = mul_u13_4_um21_45_um9_26_p01_219_p + 4194304 >> 23
+        if mul_u13_4_um21_45_um9_26_p01_219_p > 131071:
             status[0] |= FLAG_OVERFLOW
-            mul_u13_4_um21_45_um9_26_p01_217_p = 131071
-        mul_u13_4_um21_45_um9_26_p01_217_ret = mul_u13_4_um21_45_um9_26_p01_217_p
-        adapt_kff_210_wad = mul_u13_4_um21_45_um9_26_p01_217_ret
-        mul_s2_14_s19_m2_s21_12_218_a = fixed_inner_144_ef
-        mul_s2_14_s19_m2_s21_12_218_b = fixed_inner_144_dvb
-        if mul_s2_14_s19_m2_s21_12_218_a > 65535:
+            mul_u13_4_um21_45_um9_26_p01_219_p = 131071
+        mul_u13_4_um21_45_um9_26_p01_219_ret = mul_u13_4_um21_45_um9_26_p01_219_p
+        adapt_kff_212_wad = mul_u13_4_um21_45_um9_26_p01_219_ret
+        mul_s2_14_s19_m2_s21_12_220_a = fixed_inner_145_ef
+        mul_s2_14_s19_m2_s21_12_220_b = fixed_inner_145_dvb
+        if mul_s2_14_s19_m2_s21_12_220_a > 65535:
             status[0] |= FLAG_BAD_INPUT
-            mul_s2_14_s19_m2_s21_12_218_a = 65535
-        elif mul_s2_14_s19_m2_s21_12_218_a < -65536:
+            mul_s2_14_s19_m2_s21_12_220_a = 65535
+        elif mul_s2_14_s19_m2_s21_12_220_a < -65536:
             status[0] |= FLAG_BAD_INPUT
-            mul_s2_14_s19_m2_s21_12_218_a = -65536
-        if mul_s2_14_s19_m2_s21_12_218_b > 131071:
+            mul_s2_14_s19_m2_s21_12_220_a = -65536
+        if mul_s2_14_s19_m2_s21_12_220_b > 131071:
             status[0] |= FLAG_BAD_INPUT
-            mul_s2_14_s19_m2_s21_12_218_b = 131071
-        elif mul_s2_14_s19_m2_s21_12_218_b < -131072:
+            mul_s2_14_s19_m2_s21_12_220_b = 131071
+        elif mul_s2_14_s19_m2_s21_12_220_b < -131072:
             status[0] |= FLAG_BAD_INPUT
-            mul_s2_14_s19_m2_s21_12_218_b = -131072
-        mul_s2_14_s19_m2_s21_12_218_p = mul_s2_14_s19_m2_s21_12_218_a * mul_s2_14_s19_m2_s21_12_218_b
-        if mul_s2_14_s19_m2_s21_12_218_p > 8589934591:
+            mul_s2_14_s19_m2_s21_12_220_b = -131072
+        mul_s2_14_s19_m2_s21_12_220_p = mul_s2_14_s19_m2_s21_12_220_a * mul_s2_14_s19_m2_s21_12_220_b
+        if mul_s2_14_s19_m2_s21_12_220_p > 8589934591:
             status[0] |= FLAG_OVERFLOW
-            mul_s2_14_s19_m2_s21_12_218_p = 8589934591
-        mul_s2_14_s19_m2_s21_12_218_ret = mul_s2_14_s19_m2_s21_12_218_p
-        adapt_kff_210_ed = mul_s2_14_s19_m2_s21_12_218_ret
-        resize_s21_12_s21_3_p1_219_r = adapt_kff_210_ed
-        resize_s21_12_s21_3_p1_219_r = resize_s21_12_s21_3_p1_219_r + 256 >> 9
-        if resize_s21_12_s21_3_p1_219_r > 16777215:
+            mul_s2_14_s19_m2_s21_12_220_p = 8589934591
+        mul_s2_14_s19_m2_s21_12_220_ret = mul_s2_14_s19_m2_s21_12_220_p
+        adapt_kff_212_ed = mul_s2_14_s19_m2_s21_12_220_ret
+        resize_s21_12_s21_3_p1_221_r = adapt_kff_212_ed
+        resize_s21_12_s21_3_p1_221_r = resize_s21_12_s21_3_p1_221_r + 256 >> 9
+        if resize_s21_12_s21_3_p1_221_r > 16777215:
             status[0] |= FLAG_OVERFLOW
-            resize_s21_12_s21_3_p1_219_r = 16777215
-        resize_s21_12_s21_3_p1_219_ret = resize_s21_12_s21_3_p1_219_r
-        adapt_kff_210_edb = resize_s21_12_s21_3_p1_219_ret
-        mul_s21_3_um9_26_s12_30_p11_220_p = adapt_kff_210_edb * adapt_kff_210_wad
-        mul_s21_3_um9_26_s12_30_p11_220_p = mul_s21_3_um9_26_s12_30_p11_220_p << 1
-        mul_s21_3_um9_26_s12_30_p11_220_ret = mul_s21_3_um9_26_s12_30_p11_220_p
-        adapt_kff_210_incw = mul_s21_3_um9_26_s12_30_p11_220_ret
-        _sat_221_lim = fpc[FP_INC_LIM]
-        if adapt_kff_210_incw > _sat_221_lim:
+            resize_s21_12_s21_3_p1_221_r = 16777215
+        resize_s21_12_s21_3_p1_221_ret = resize_s21_12_s21_3_p1_221_r
+        adapt_kff_212_edb = resize_s21_12_s21_3_p1_221_ret
+        mul_s21_3_um9_26_s12_30_p11_222_p = adapt_kff_212_edb * adapt_kff_212_wad
+        mul_s21_3_um9_26_s12_30_p11_222_p = mul_s21_3_um9_26_s12_30_p11_222_p << 1
+        mul_s21_3_um9_26_s12_30_p11_222_ret = mul_s21_3_um9_26_s12_30_p11_222_p
+        adapt_kff_212_incw = mul_s21_3_um9_26_s12_30_p11_222_ret
+        _sat_223_lim = fpc[FP_INC_LIM]
+        if adapt_kff_212_incw > _sat_223_lim:
             status[FSC_INC] += 1
-            _sat_221_ret = _sat_221_lim
-        elif adapt_kff_210_incw < -_sat_221_lim:
+            _sat_223_ret = _sat_223_lim
+        elif adapt_kff_212_incw < -_sat_223_lim:
             status[FSC_INC] += 1
-            _sat_221_ret = -_sat_221_lim
+            _sat_223_ret = -_sat_223_lim
         else:
-            _sat_221_ret = adapt_kff_210_incw
-        resize_s12_30_s2_30_222_r = _sat_221_ret
-        if resize_s12_30_s2_30_222_r > 4398046511103:
+            _sat_223_ret = adapt_kff_212_incw
+        resize_s12_30_s2_30_224_r = _sat_223_ret
+        if resize_s12_30_s2_30_224_r > 4398046511103:
             status[0] |= FLAG_BAD_INPUT
-            resize_s12_30_s2_30_222_r = 4398046511103
-        elif resize_s12_30_s2_30_222_r < -4398046511104:
+            resize_s12_30_s2_30_224_r = 4398046511103
+        elif resize_s12_30_s2_30_224_r < -4398046511104:
             status[0] |= FLAG_BAD_INPUT
-            resize_s12_30_s2_30_222_r = -4398046511104
-        if resize_s12_30_s2_30_222_r > 4294967295:
+            resize_s12_30_s2_30_224_r = -4398046511104
+        if resize_s12_30_s2_30_224_r > 4294967295:
             status[0] |= FLAG_OVERFLOW
-            resize_s12_30_s2_30_222_r = 4294967295
-        elif resize_s12_30_s2_30_222_r < -4294967296:
+            resize_s12_30_s2_30_224_r = 4294967295
+        elif resize_s12_30_s2_30_224_r < -4294967296:
             status[0] |= FLAG_OVERFLOW
-            resize_s12_30_s2_30_222_r = -4294967296
-        resize_s12_30_s2_30_222_ret = resize_s12_30_s2_30_222_r
-        adapt_kff_210_inc = resize_s12_30_s2_30_222_ret
-        adapt_kff_210_kff = fstate[c, FS_KFF]
-        if fixed_inner_144_adapt:
-            add_u2_30_s2_30_s3_30_p01_223_a = adapt_kff_210_kff
-            if add_u2_30_s2_30_s3_30_p01_223_a > 4294967295:
+            resize_s12_30_s2_30_224_r = -4294967296
+        resize_s12_30_s2_30_224_ret = resize_s12_30_s2_30_224_r
+        adapt_kff_212_inc = resize_s12_30_s2_30_224_ret
+        adapt_kff_212_kff = fstate[c, FS_KFF]
+        if fixed_inner_145_adapt:
+            add_u2_30_s2_30_s3_30_p01_225_a = adapt_kff_212_kff
+            if add_u2_30_s2_30_s3_30_p01_225_a > 4294967295:
                 status[0] |= FLAG_BAD_INPUT
-                add_u2_30_s2_30_s3_30_p01_223_a = 4294967295
-            elif add_u2_30_s2_30_s3_30_p01_223_a < 0:
+                add_u2_30_s2_30_s3_30_p01_225_a = 4294967295
+            elif add_u2_30_s2_30_s3_30_p01_225_a < 0:
                 status[0] |= FLAG_BAD_INPUT
-                add_u2_30_s2_30_s3_30_p01_223_a = 0
-            add_u2_30_s2_30_s3_30_p01_223_s = add_u2_30_s2_30_s3_30_p01_223_a + adapt_kff_210_inc
-            add_u2_30_s2_30_s3_30_p01_223_ret = add_u2_30_s2_30_s3_30_p01_223_s
-            adapt_kff_210_ks = add_u2_30_s2_30_s3_30_p01_223_ret
+                add_u2_30_s2_30_s3_30_p01_225_a = 0
+            add_u2_30_s2_30_s3_30_p01_225_s = add_u2_30_s2_30_s3_30_p01_225_a + adapt_kff_212_inc
+            add_u2_30_s2_30_s3_30_p01_225_ret = add_u2_30_s2_30_s3_30_p01_225_s
+            adapt_kff_212_ks = add_u2_30_s2_30_s3_30_p01_225_ret
         else:
-            resize_u2_30_s3_30_224_r = adapt_kff_210_kff
-            if resize_u2_30_s3_30_224_r > 4294967295:
+            resize_u2_30_s3_30_226_r = adapt_kff_212_kff
+            if resize_u2_30_s3_30_226_r > 4294967295:
                 status[0] |= FLAG_BAD_INPUT
-                resize_u2_30_s3_30_224_r = 4294967295
-            elif resize_u2_30_s3_30_224_r < 0:
+                resize_u2_30_s3_30_226_r = 4294967295
+            elif resize_u2_30_s3_30_226_r < 0:
                 status[0] |= FLAG_BAD_INPUT
-                resize_u2_30_s3_30_224_r = 0
-            resize_u2_30_s3_30_224_ret = resize_u2_30_s3_30_224_r
-            adapt_kff_210_ks = resize_u2_30_s3_30_224_ret
-        if adapt_kff_210_ks < fpc[FP_KFF_LO]:
+                resize_u2_30_s3_30_226_r = 0
+            resize_u2_30_s3_30_226_ret = resize_u2_30_s3_30_226_r
+            adapt_kff_212_ks = resize_u2_30_s3_30_226_ret
+        if adapt_kff_212_ks < fpc[FP_KFF_LO]:
             status[FSC_KFF] += 1
-            adapt_kff_210_ks = fpc[FP_KFF_LO]
-        elif adapt_kff_210_ks > fpc[FP_KFF_HI]:
+            adapt_kff_212_ks = fpc[FP_KFF_LO]
+        elif adapt_kff_212_ks > fpc[FP_KFF_HI]:
             status[FSC_KFF] += 1
-            adapt_kff_210_ks = fpc[FP_KFF_HI]
-        resize_s3_30_u2_30_225_r = adapt_kff_210_ks
-        if resize_s3_30_u2_30_225_r > 8589934591:
+            adapt_kff_212_ks = fpc[FP_KFF_HI]
+        resize_s3_30_u2_30_227_r = adapt_kff_212_ks
+        if resize_s3_30_u2_30_227_r > 8589934591:
             status[0] |= FLAG_BAD_INPUT
-            resize_s3_30_u2_30_225_r = 8589934591
-        elif resize_s3_30_u2_30_225_r < -8589934592:
+            resize_s3_30_u2_30_227_r = 8589934591
+        elif resize_s3_30_u2_30_227_r < -8589934592:
             status[0] |= FLAG_BAD_INPUT
-            resize_s3_30_u2_30_225_r = -8589934592
-        if resize_s3_30_u2_30_225_r > 4294967295:
+            resize_s3_30_u2_30_227_r = -8589934592
+        if resize_s3_30_u2_30_227_r > 4294967295:
             status[0] |= FLAG_OVERFLOW
-            resize_s3_30_u2_30_225_r = 4294967295
-        elif resize_s3_30_u2_30_225_r < 0:
+            resize_s3_30_u2_30_227_r = 4294967295
+        elif resize_s3_30_u2_30_227_r < 0:
             status[0] |= FLAG_OVERFLOW
-            resize_s3_30_u2_30_225_r = 0
-        resize_s3_30_u2_30_225_ret = resize_s3_30_u2_30_225_r
-        adapt_kff_210_kffn = resize_s3_30_u2_30_225_ret
-        fint[c, FI_DV2] = adapt_kff_210_dv2
-        fint[c, FI_DVMS] = adapt_kff_210_dvms
-        fint[c, FI_DVMS_F] = adapt_kff_210_dvf
-        fint[c, FI_INV_MS] = adapt_kff_210_inv
-        fint[c, FI_W_AD] = adapt_kff_210_wad
-        fint[c, FI_ED_B] = adapt_kff_210_edb
-        fint[c, FI_INC] = adapt_kff_210_inc
-        fint[c, FI_KFF_NEXT] = adapt_kff_210_kffn
-        fint[c, FI_ADAPT] = 1 if fixed_inner_144_adapt else 0
-        adapt_kff_210_ret = adapt_kff_210_kffn
-        fstate[c, FS_KFF] = adapt_kff_210_ret
-        fstate[c, FS_FDP] = fixed_inner_144_fdp
-        fstate[c, FS_FDR] = fixed_inner_144_fdc
-        fstate[c, FS_DV] = fixed_inner_144_dv
-        fstate[c, FS_XVR] = fixed_inner_144_xvr
-        fixed_inner_144_ret = fixed_inner_144_u
-        u_out[c] = fixed_inner_144_ret
+            resize_s3_30_u2_30_227_r = 0
+        resize_s3_30_u2_30_227_ret = resize_s3_30_u2_30_227_r
+        adapt_kff_212_kffn = resize_s3_30_u2_30_227_ret
+        fint[c, FI_DV2] = adapt_kff_212_dv2
+        fint[c, FI_DVMS] = adapt_kff_212_dvms
+        fint[c, FI_DVMS_F] = adapt_kff_212_dvf
+        fint[c, FI_INV_MS] = adapt_kff_212_inv
+        fint[c, FI_W_AD] = adapt_kff_212_wad
+        fint[c, FI_ED_B] = adapt_kff_212_edb
+        fint[c, FI_INC] = adapt_kff_212_inc
+        fint[c, FI_KFF_NEXT] = adapt_kff_212_kffn
+        fint[c, FI_ADAPT] = 1 if fixed_inner_145_adapt else 0
+        adapt_kff_212_ret = adapt_kff_212_kffn
+        fstate[c, FS_KFF] = adapt_kff_212_ret
+        fstate[c, FS_FDP] = fixed_inner_145_fdp
+        fstate[c, FS_FDR] = fixed_inner_145_fdc
+        fstate[c, FS_DV] = fixed_inner_145_dv
+        fstate[c, FS_XVR] = fixed_inner_145_xvr
+        fixed_inner_145_ret = fixed_inner_145_u
+        u_out[c] = fixed_inner_145_ret
     tpos[0] = p + 1 if p + 1 < thist.shape[1] else 0
 
 
@@ -3131,39 +3289,39 @@ def force_diag(fc, ffc, fpc, internals, fint, u_v, diag):
     """Raws -> volts and SI for the recorded diagnostics (force_loop.DIAG_COLUMNS; outside the step).
     fd_n is the demand the inner loop gets (with stage E: the outer law's + the equivalent control)."""
     for c in range(4):
-        tofloat_s4_20_226_r = fint[c, FI_U]
-        tofloat_s4_20_226_ret = float(tofloat_s4_20_226_r) * 9.5367431640625e-07
-        u_v[c] = tofloat_s4_20_226_ret
+        tofloat_s4_20_228_r = fint[c, FI_U]
+        tofloat_s4_20_228_ret = float(tofloat_s4_20_228_r) * 9.5367431640625e-07
+        u_v[c] = tofloat_s4_20_228_ret
         if fpc[FP_EQ_ON] != 0:
-            tofloat_s13_10_227_r = fint[c, FI_EQ_FD]
-            tofloat_s13_10_227_ret = float(tofloat_s13_10_227_r) * 0.0009765625
-            diag[c, FD_FD] = tofloat_s13_10_227_ret
+            tofloat_s13_10_229_r = fint[c, FI_EQ_FD]
+            tofloat_s13_10_229_ret = float(tofloat_s13_10_229_r) * 0.0009765625
+            diag[c, FD_FD] = tofloat_s13_10_229_ret
         else:
-            tofloat_s13_10_228_r = internals[c, I_FD]
-            tofloat_s13_10_228_ret = float(tofloat_s13_10_228_r) * 0.0009765625
-            diag[c, FD_FD] = tofloat_s13_10_228_ret
-        tofloat_s2_22_229_r = internals[c, I_S]
-        tofloat_s2_22_229_ret = float(tofloat_s2_22_229_r) * 2.384185791015625e-07
-        diag[c, FD_S] = tofloat_s2_22_229_ret
-        tofloat_s3_21_230_r = internals[c, I_PHI_B]
-        tofloat_s3_21_230_ret = float(tofloat_s3_21_230_r) * 4.76837158203125e-07
-        diag[c, FD_PHI] = tofloat_s3_21_230_ret
-        tofloat_u1_16_231_r = internals[c, I_XI2]
-        tofloat_u1_16_231_ret = float(tofloat_u1_16_231_r) * 1.52587890625e-05
-        diag[c, FD_XI2] = tofloat_u1_16_231_ret
-        tofloat_s2_14_232_r = fint[c, FI_EF]
-        tofloat_s2_14_232_ret = float(tofloat_s2_14_232_r) * 6.103515625e-05
-        diag[c, FD_E] = tofloat_s2_14_232_ret
+            tofloat_s13_10_230_r = internals[c, I_FD]
+            tofloat_s13_10_230_ret = float(tofloat_s13_10_230_r) * 0.0009765625
+            diag[c, FD_FD] = tofloat_s13_10_230_ret
+        tofloat_s2_22_231_r = internals[c, I_S]
+        tofloat_s2_22_231_ret = float(tofloat_s2_22_231_r) * 2.384185791015625e-07
+        diag[c, FD_S] = tofloat_s2_22_231_ret
+        tofloat_s3_21_232_r = internals[c, I_PHI_B]
+        tofloat_s3_21_232_ret = float(tofloat_s3_21_232_r) * 4.76837158203125e-07
+        diag[c, FD_PHI] = tofloat_s3_21_232_ret
+        tofloat_u1_16_233_r = internals[c, I_XI2]
+        tofloat_u1_16_233_ret = float(tofloat_u1_16_233_r) * 1.52587890625e-05
+        diag[c, FD_XI2] = tofloat_u1_16_233_ret
+        tofloat_s2_14_234_r = fint[c, FI_EF]
+        tofloat_s2_14_234_ret = float(tofloat_s2_14_234_r) * 6.103515625e-05
+        diag[c, FD_E] = tofloat_s2_14_234_ret
         diag[c, FD_U] = u_v[c]
-        tofloat_sm6_26_233_r = fint[c, FI_XV_REF]
-        tofloat_sm6_26_233_ret = float(tofloat_sm6_26_233_r) * 1.4901161193847656e-08
-        diag[c, FD_XVREF] = tofloat_sm6_26_233_ret
-        tofloat_s15_9_234_r = fint[c, FI_U_TRIM]
-        tofloat_s15_9_234_ret = float(tofloat_s15_9_234_r) * 0.001953125
-        diag[c, FD_TRIM] = tofloat_s15_9_234_ret
-        tofloat_u2_30_235_r = fint[c, FI_KFF_NEXT]
-        tofloat_u2_30_235_ret = float(tofloat_u2_30_235_r) * 9.313225746154785e-10
-        diag[c, FD_KFF] = tofloat_u2_30_235_ret
+        tofloat_sm6_26_235_r = fint[c, FI_XV_REF]
+        tofloat_sm6_26_235_ret = float(tofloat_sm6_26_235_r) * 1.4901161193847656e-08
+        diag[c, FD_XVREF] = tofloat_sm6_26_235_ret
+        tofloat_s15_9_236_r = fint[c, FI_U_TRIM]
+        tofloat_s15_9_236_ret = float(tofloat_s15_9_236_r) * 0.001953125
+        diag[c, FD_TRIM] = tofloat_s15_9_236_ret
+        tofloat_u2_30_237_r = fint[c, FI_KFF_NEXT]
+        tofloat_u2_30_237_ret = float(tofloat_u2_30_237_r) * 9.313225746154785e-10
+        diag[c, FD_KFF] = tofloat_u2_30_237_ret
         diag[c, FD_SPARE] = 0.0
 
 
