@@ -20,7 +20,9 @@ per step (``ENTRY_FUNCTIONS``): numba's own inlining refcounts every array argum
 The GL pairs (a vectorised common case, ``OpWriter._gl_pair_fast``) are inlined the same way and
 also kept as functions of their own (``INLINED_AND_KEPT``: what tests/test_fixed_gen.py runs against
 lut.gl_mac_pair; the step's copy is the same source, its locals renamed); the entry functions and
-the pairs are compiled without numba's reference counting (``NJIT_STEP``).
+the pairs are compiled without numba's reference counting (``NJIT_STEP``). Every branch that records
+a flag or a saturation count is hinted cold (``mark_cold_branches``, ``hints.unlikely``), so LLVM
+keeps the hot path a straight run of not-taken branches.
 
 Why the kernel and not hdl_ref's op list (``hdl_ref.top.program``, ``force_program.program``):
 that IR is a dataflow for the RTL scheduler (the model's branches computed on both sides and
@@ -53,7 +55,7 @@ import numpy as np
 from afsmc_common import ConfigError
 from firmware_model.fixed import controller as _ctl_mod
 from firmware_model.fixed import force_loop as _force_mod
-from firmware_model.fixed import force_tables, lut, ops, tables
+from firmware_model.fixed import force_tables, hints, lut, ops, tables
 from firmware_model.fixed.formats import DEFAULT_TABLE, FormatTable, load_table
 
 OUT_PATH = Path(__file__).with_name("step_gen.py")
@@ -75,7 +77,8 @@ ENTRY_FUNCTIONS = ("fixed_step", "quantise_inputs", "diag_from_internals", "fixe
 CODE_ARRAYS = {"fc": tables.FMT_NAMES, "ffc": force_tables.FFMT_NAMES}
 #: modules the generated code may import names from (none imports controller or force_loop)
 IMPORT_FROM = ("firmware_model.fixed.tables", "firmware_model.fixed.force_tables", "firmware_model.fixed.lut",
-               "firmware_model.fixed.ops", "firmware_model.force_loop", "firmware_model.reference")
+               "firmware_model.fixed.ops", "firmware_model.fixed.hints", "firmware_model.force_loop",
+               "firmware_model.reference")
 BUILTINS = {"range", "float", "int", "min", "max", "abs", "True", "False", "None"}
 #: the decorator of every generated function numba compiles on its own (the entry functions and
 #: the GL pairs): without numba's reference counting (NRT). The steps allocate nothing (a function
@@ -824,6 +827,31 @@ class _ExprInliner(ast.NodeTransformer):
             return self.inl.call(node, self.pre)
         return node
 
+def _writes_status(st) -> bool:
+    """Whether statement st writes status[...] (a flag ORed in, a saturation count incremented)."""
+    tg = st.targets if isinstance(st, ast.Assign) else [st.target] if isinstance(st, ast.AugAssign) else []
+    return any(isinstance(t, ast.Subscript) and isinstance(t.value, ast.Name) and t.value.id == "status" for t in tg)
+
+
+class _ColdBranches(ast.NodeTransformer):
+    """Wraps the test of every `if` (and `elif`) whose body starts by writing status[...] in
+    hints.unlikely: the branches that record a flag or a saturation count, laid out of the hot
+    path by LLVM. The test's value is unchanged (unlikely returns it)."""
+
+    def visit_If(self, node):
+        self.generic_visit(node)
+        if node.body and _writes_status(node.body[0]):
+            node.test = ast.Call(func=ast.Name("unlikely", ast.Load()), args=[node.test], keywords=[])
+        return node
+
+
+def mark_cold_branches(fd: ast.FunctionDef) -> ast.FunctionDef:
+    """fd with its flag- and count-recording branches hinted cold (_ColdBranches)."""
+    fd = _ColdBranches().visit(fd)
+    ast.fix_missing_locations(fd)
+    return fd
+
+
 class Generator:
     def __init__(self, table: FormatTable):
         self.table = table
@@ -906,13 +934,15 @@ class Generator:
         inl = Inliner(templates)
         self.out = {}
         for n in ENTRY_FUNCTIONS:
-            fd = inl.function(spec[n])
+            fd = mark_cold_branches(inl.function(spec[n]))
             fd.decorator_list = [ast.parse(NJIT_STEP).body[0].value]
             ast.fix_missing_locations(fd)
             self.out[n] = ast.unparse(fd)
-        #: every op written (inlined ones included), for the op-by-op test
+        #: every op written (inlined ones included), for the op-by-op test (without the cold hints:
+        #: it runs them as plain Python)
         self.op_sources = dict(self.ops.defs)
-        self.ops.defs = {n: src for n, src in self.ops.defs.items()
+        self.ops.defs = {n: ast.unparse(mark_cold_branches(ast.parse(src).body[0]))
+                         for n, src in self.ops.defs.items()
                          if n not in templates or n.startswith(INLINED_AND_KEPT)}
         return self.module_text()
 
@@ -954,6 +984,8 @@ class Generator:
                 obj = getattr(ops, name)
             if name in ("bit_length", "isqrt_rem", "gl_mac_pair", "gl_partial_sum_leaves"):
                 obj = getattr(lut, name)
+            if name == "unlikely":
+                obj = hints.unlikely
             if obj is None:
                 _refuse(f"name {name!r} of the kernel not found")
             src = None

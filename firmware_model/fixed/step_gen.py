@@ -24,6 +24,9 @@ from firmware_model.fixed.force_tables import (
     FSC_FDMAX, FSC_INC, FSC_KFF, FSC_QV, FSC_RAD, FSC_U, FSC_UI, FSC_XV, FS_DV, FS_DVMS, FS_FDP, FS_FDR,
     FS_KFF, FS_STARTED, FS_XVR, N_FULL_IN,
 )
+from firmware_model.fixed.hints import (
+    unlikely,
+)
 from firmware_model.fixed.lut import (
     FLAG_BAD_INPUT, FLAG_DIV_ZERO, FLAG_OVERFLOW, bit_length, gl_mac_pair, gl_partial_sum_leaves,
 )
@@ -84,8 +87,7 @@ def matches(fc, ffc=None, pc=None, fpc=None) -> bool:
 def glpair_s1_14_s1_22_s10_13_s1_23_s12_12(hist, pos, w_a, w_b, status):
     H = hist.size
     L = w_a.size
-    if w_b.size != L or L > H or pos < 0 or pos >= H or bit_length(L) > 24:
-        # a failed precondition: the generic pair (which flags it) gives the same bits
+    if w_b.size != L or L > H or pos < 0 or (pos >= H) or (bit_length(L) > 24):
         return gl_mac_pair(hist, pos, w_a, w_b, 72963, 77059, 72469, 77571, 71961, 48, 0, 1, status)
     acc_a = 0
     acc_b = 0
@@ -99,9 +101,9 @@ def glpair_s1_14_s1_22_s10_13_s1_23_s12_12(hist, pos, w_a, w_b, status):
             ej = hist[np.uint64(pos - j)]
             wa = w_a[np.uint64(j)]
             wb = w_b[np.uint64(j)]
-            eo |= ej ^ (ej >> 63)
-            wo_a |= wa ^ (wa >> 63)
-            wo_b |= wb ^ (wb >> 63)
+            eo |= ej ^ ej >> 63
+            wo_a |= wa ^ wa >> 63
+            wo_b |= wb ^ wb >> 63
             ec = np.int64(np.int32(ej))
             acc_a += np.int64(np.int32(wa)) * ec
             acc_b += np.int64(np.int32(wb)) * ec
@@ -109,13 +111,13 @@ def glpair_s1_14_s1_22_s10_13_s1_23_s12_12(hist, pos, w_a, w_b, status):
             ej = hist[np.uint64(H + pos - j)]
             wa = w_a[np.uint64(j)]
             wb = w_b[np.uint64(j)]
-            eo |= ej ^ (ej >> 63)
-            wo_a |= wa ^ (wa >> 63)
-            wo_b |= wb ^ (wb >> 63)
+            eo |= ej ^ ej >> 63
+            wo_a |= wa ^ wa >> 63
+            wo_b |= wb ^ wb >> 63
             ec = np.int64(np.int32(ej))
             acc_a += np.int64(np.int32(wa)) * ec
             acc_b += np.int64(np.int32(wb)) * ec
-        ok = (eo >> 15) == 0 and (wo_a >> 23) == 0 and (wo_b >> 23) == 0
+        ok = eo >> 15 == 0 and wo_a >> 23 == 0 and (wo_b >> 23 == 0)
     if not ok:
         acc_a = 0
         acc_b = 0
@@ -135,34 +137,32 @@ def glpair_s1_14_s1_22_s10_13_s1_23_s12_12(hist, pos, w_a, w_b, status):
             acc_b += pb
             mag_a += pa if pa >= 0 else -pa
             mag_b += pb if pb >= 0 else -pb
-        if bad:
+        if unlikely(bad):
             status[0] |= FLAG_BAD_INPUT
-        if ((mag_a > 140737488355327 and gl_partial_sum_leaves(hist, pos, w_a, 77059, 72963, 48))
-                or (mag_b > 140737488355327 and gl_partial_sum_leaves(hist, pos, w_b, 72469, 72963, 48))):
+        if unlikely(mag_a > 140737488355327 and gl_partial_sum_leaves(hist, pos, w_a, 77059, 72963, 48) or (mag_b > 140737488355327 and gl_partial_sum_leaves(hist, pos, w_b, 72469, 72963, 48))):
             status[0] |= FLAG_OVERFLOW
-    acc_a = (acc_a + 4096) >> 13
-    if acc_a > 16777215:
+    acc_a = acc_a + 4096 >> 13
+    if unlikely(acc_a > 16777215):
         status[0] |= FLAG_OVERFLOW
         acc_a = 16777215
-    elif acc_a < -16777216:
+    elif unlikely(acc_a < -16777216):
         status[0] |= FLAG_OVERFLOW
         acc_a = -16777216
-    acc_b = (acc_b + 16384) >> 15
-    if acc_b > 16777215:
+    acc_b = acc_b + 16384 >> 15
+    if unlikely(acc_b > 16777215):
         status[0] |= FLAG_OVERFLOW
         acc_b = 16777215
-    elif acc_b < -16777216:
+    elif unlikely(acc_b < -16777216):
         status[0] |= FLAG_OVERFLOW
         acc_b = -16777216
-    return acc_a, acc_b
+    return (acc_a, acc_b)
 
 
 @njit(cache=True, _nrt=False)
 def glpair_s2_14_s1_22_s10_13_s3_21_s13_11(hist, pos, w_a, w_b, status):
     H = hist.size
     L = w_a.size
-    if w_b.size != L or L > H or pos < 0 or pos >= H or bit_length(L) > 23:
-        # a failed precondition: the generic pair (which flags it) gives the same bits
+    if w_b.size != L or L > H or pos < 0 or (pos >= H) or (bit_length(L) > 23):
         return gl_mac_pair(hist, pos, w_a, w_b, 72965, 77059, 72469, 76551, 71451, 48, 0, 1, status)
     acc_a = 0
     acc_b = 0
@@ -176,9 +176,9 @@ def glpair_s2_14_s1_22_s10_13_s3_21_s13_11(hist, pos, w_a, w_b, status):
             ej = hist[np.uint64(pos - j)]
             wa = w_a[np.uint64(j)]
             wb = w_b[np.uint64(j)]
-            eo |= ej ^ (ej >> 63)
-            wo_a |= wa ^ (wa >> 63)
-            wo_b |= wb ^ (wb >> 63)
+            eo |= ej ^ ej >> 63
+            wo_a |= wa ^ wa >> 63
+            wo_b |= wb ^ wb >> 63
             ec = np.int64(np.int32(ej))
             acc_a += np.int64(np.int32(wa)) * ec
             acc_b += np.int64(np.int32(wb)) * ec
@@ -186,13 +186,13 @@ def glpair_s2_14_s1_22_s10_13_s3_21_s13_11(hist, pos, w_a, w_b, status):
             ej = hist[np.uint64(H + pos - j)]
             wa = w_a[np.uint64(j)]
             wb = w_b[np.uint64(j)]
-            eo |= ej ^ (ej >> 63)
-            wo_a |= wa ^ (wa >> 63)
-            wo_b |= wb ^ (wb >> 63)
+            eo |= ej ^ ej >> 63
+            wo_a |= wa ^ wa >> 63
+            wo_b |= wb ^ wb >> 63
             ec = np.int64(np.int32(ej))
             acc_a += np.int64(np.int32(wa)) * ec
             acc_b += np.int64(np.int32(wb)) * ec
-        ok = (eo >> 16) == 0 and (wo_a >> 23) == 0 and (wo_b >> 23) == 0
+        ok = eo >> 16 == 0 and wo_a >> 23 == 0 and (wo_b >> 23 == 0)
     if not ok:
         acc_a = 0
         acc_b = 0
@@ -212,26 +212,25 @@ def glpair_s2_14_s1_22_s10_13_s3_21_s13_11(hist, pos, w_a, w_b, status):
             acc_b += pb
             mag_a += pa if pa >= 0 else -pa
             mag_b += pb if pb >= 0 else -pb
-        if bad:
+        if unlikely(bad):
             status[0] |= FLAG_BAD_INPUT
-        if ((mag_a > 140737488355327 and gl_partial_sum_leaves(hist, pos, w_a, 77059, 72965, 48))
-                or (mag_b > 140737488355327 and gl_partial_sum_leaves(hist, pos, w_b, 72469, 72965, 48))):
+        if unlikely(mag_a > 140737488355327 and gl_partial_sum_leaves(hist, pos, w_a, 77059, 72965, 48) or (mag_b > 140737488355327 and gl_partial_sum_leaves(hist, pos, w_b, 72469, 72965, 48))):
             status[0] |= FLAG_OVERFLOW
-    acc_a = (acc_a + 16384) >> 15
-    if acc_a > 16777215:
+    acc_a = acc_a + 16384 >> 15
+    if unlikely(acc_a > 16777215):
         status[0] |= FLAG_OVERFLOW
         acc_a = 16777215
-    elif acc_a < -16777216:
+    elif unlikely(acc_a < -16777216):
         status[0] |= FLAG_OVERFLOW
         acc_a = -16777216
-    acc_b = (acc_b + 32768) >> 16
-    if acc_b > 16777215:
+    acc_b = acc_b + 32768 >> 16
+    if unlikely(acc_b > 16777215):
         status[0] |= FLAG_OVERFLOW
         acc_b = 16777215
-    elif acc_b < -16777216:
+    elif unlikely(acc_b < -16777216):
         status[0] |= FLAG_OVERFLOW
         acc_b = -16777216
-    return acc_a, acc_b
+    return (acc_a, acc_b)
 
 
 # ---- the kernels (their generic source, each op replaced) -------------------------------------
@@ -249,16 +248,16 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
         for fuzzy_basis_2_i in range(4):
             mul_s21_0_um15_32_s6_14_3_a = internals[c, I_IN + fuzzy_basis_2_i]
             mul_s21_0_um15_32_s6_14_3_b = pc[P_KX + fuzzy_basis_2_i]
-            if mul_s21_0_um15_32_s6_14_3_a > 2097151:
+            if unlikely(mul_s21_0_um15_32_s6_14_3_a > 2097151):
                 status[0] |= FLAG_BAD_INPUT
                 mul_s21_0_um15_32_s6_14_3_a = 2097151
-            elif mul_s21_0_um15_32_s6_14_3_a < -2097152:
+            elif unlikely(mul_s21_0_um15_32_s6_14_3_a < -2097152):
                 status[0] |= FLAG_BAD_INPUT
                 mul_s21_0_um15_32_s6_14_3_a = -2097152
-            if mul_s21_0_um15_32_s6_14_3_b > 131071:
+            if unlikely(mul_s21_0_um15_32_s6_14_3_b > 131071):
                 status[0] |= FLAG_BAD_INPUT
                 mul_s21_0_um15_32_s6_14_3_b = 131071
-            elif mul_s21_0_um15_32_s6_14_3_b < 0:
+            elif unlikely(mul_s21_0_um15_32_s6_14_3_b < 0):
                 status[0] |= FLAG_BAD_INPUT
                 mul_s21_0_um15_32_s6_14_3_b = 0
             mul_s21_0_um15_32_s6_14_3_p = mul_s21_0_um15_32_s6_14_3_a * mul_s21_0_um15_32_s6_14_3_b
@@ -266,26 +265,26 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
             mul_s21_0_um15_32_s6_14_3_ret = mul_s21_0_um15_32_s6_14_3_p
             fuzzy_basis_2_xw = mul_s21_0_um15_32_s6_14_3_ret
             _sat_4_lim = pc[P_CLIP]
-            if fuzzy_basis_2_xw > _sat_4_lim:
+            if unlikely(fuzzy_basis_2_xw > _sat_4_lim):
                 status[SC_X] += 1
                 _sat_4_ret = _sat_4_lim
-            elif fuzzy_basis_2_xw < -_sat_4_lim:
+            elif unlikely(fuzzy_basis_2_xw < -_sat_4_lim):
                 status[SC_X] += 1
                 _sat_4_ret = -_sat_4_lim
             else:
                 _sat_4_ret = fuzzy_basis_2_xw
             fuzzy_basis_2_xw = _sat_4_ret
             resize_s6_14_s1_14_5_r = fuzzy_basis_2_xw
-            if resize_s6_14_s1_14_5_r > 1048575:
+            if unlikely(resize_s6_14_s1_14_5_r > 1048575):
                 status[0] |= FLAG_BAD_INPUT
                 resize_s6_14_s1_14_5_r = 1048575
-            elif resize_s6_14_s1_14_5_r < -1048576:
+            elif unlikely(resize_s6_14_s1_14_5_r < -1048576):
                 status[0] |= FLAG_BAD_INPUT
                 resize_s6_14_s1_14_5_r = -1048576
-            if resize_s6_14_s1_14_5_r > 32767:
+            if unlikely(resize_s6_14_s1_14_5_r > 32767):
                 status[0] |= FLAG_OVERFLOW
                 resize_s6_14_s1_14_5_r = 32767
-            elif resize_s6_14_s1_14_5_r < -32768:
+            elif unlikely(resize_s6_14_s1_14_5_r < -32768):
                 status[0] |= FLAG_OVERFLOW
                 resize_s6_14_s1_14_5_r = -32768
             resize_s6_14_s1_14_5_ret = resize_s6_14_s1_14_5_r
@@ -295,16 +294,16 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
             for fuzzy_basis_2_k in range(5):
                 gauss_s1_14_u3_0_6_p1_6_c = pc[P_C0 + fuzzy_basis_2_k]
                 gauss_s1_14_u3_0_6_p1_6_inv_w = pc[P_INV_W]
-                if gauss_s1_14_u3_0_6_p1_6_c > 32767:
+                if unlikely(gauss_s1_14_u3_0_6_p1_6_c > 32767):
                     status[0] |= FLAG_BAD_INPUT
                     gauss_s1_14_u3_0_6_p1_6_c = 32767
-                elif gauss_s1_14_u3_0_6_p1_6_c < -32768:
+                elif unlikely(gauss_s1_14_u3_0_6_p1_6_c < -32768):
                     status[0] |= FLAG_BAD_INPUT
                     gauss_s1_14_u3_0_6_p1_6_c = -32768
-                if gauss_s1_14_u3_0_6_p1_6_inv_w > 7:
+                if unlikely(gauss_s1_14_u3_0_6_p1_6_inv_w > 7):
                     status[0] |= FLAG_BAD_INPUT
                     gauss_s1_14_u3_0_6_p1_6_inv_w = 7
-                elif gauss_s1_14_u3_0_6_p1_6_inv_w < 0:
+                elif unlikely(gauss_s1_14_u3_0_6_p1_6_inv_w < 0):
                     status[0] |= FLAG_BAD_INPUT
                     gauss_s1_14_u3_0_6_p1_6_inv_w = 0
                 gauss_s1_14_u3_0_6_p1_6_dx = fuzzy_basis_2_xi - gauss_s1_14_u3_0_6_p1_6_c
@@ -322,33 +321,33 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
                 internals[c, I_MU + 5 * fuzzy_basis_2_i + fuzzy_basis_2_k] = fuzzy_basis_2_m
                 add_u3_16_u1_16_u3_16_7_a = fuzzy_basis_2_msum
                 add_u3_16_u1_16_u3_16_7_b = fuzzy_basis_2_m
-                if add_u3_16_u1_16_u3_16_7_a > 524287:
+                if unlikely(add_u3_16_u1_16_u3_16_7_a > 524287):
                     status[0] |= FLAG_BAD_INPUT
                     add_u3_16_u1_16_u3_16_7_a = 524287
-                elif add_u3_16_u1_16_u3_16_7_a < 0:
+                elif unlikely(add_u3_16_u1_16_u3_16_7_a < 0):
                     status[0] |= FLAG_BAD_INPUT
                     add_u3_16_u1_16_u3_16_7_a = 0
-                if add_u3_16_u1_16_u3_16_7_b > 131071:
+                if unlikely(add_u3_16_u1_16_u3_16_7_b > 131071):
                     status[0] |= FLAG_BAD_INPUT
                     add_u3_16_u1_16_u3_16_7_b = 131071
-                elif add_u3_16_u1_16_u3_16_7_b < 0:
+                elif unlikely(add_u3_16_u1_16_u3_16_7_b < 0):
                     status[0] |= FLAG_BAD_INPUT
                     add_u3_16_u1_16_u3_16_7_b = 0
                 add_u3_16_u1_16_u3_16_7_s = add_u3_16_u1_16_u3_16_7_a + add_u3_16_u1_16_u3_16_7_b
-                if add_u3_16_u1_16_u3_16_7_s > 524287:
+                if unlikely(add_u3_16_u1_16_u3_16_7_s > 524287):
                     status[0] |= FLAG_OVERFLOW
                     add_u3_16_u1_16_u3_16_7_s = 524287
                 add_u3_16_u1_16_u3_16_7_ret = add_u3_16_u1_16_u3_16_7_s
                 fuzzy_basis_2_msum = add_u3_16_u1_16_u3_16_7_ret
             internals[c, I_MSUM + fuzzy_basis_2_i] = fuzzy_basis_2_msum
             recip_u3_16_u6_18_2_8_x = fuzzy_basis_2_msum
-            if recip_u3_16_u6_18_2_8_x > 524287:
+            if unlikely(recip_u3_16_u6_18_2_8_x > 524287):
                 status[0] |= FLAG_BAD_INPUT
                 recip_u3_16_u6_18_2_8_x = 524287
-            elif recip_u3_16_u6_18_2_8_x < 0:
+            elif unlikely(recip_u3_16_u6_18_2_8_x < 0):
                 status[0] |= FLAG_BAD_INPUT
                 recip_u3_16_u6_18_2_8_x = 0
-            if recip_u3_16_u6_18_2_8_x == 0:
+            if unlikely(recip_u3_16_u6_18_2_8_x == 0):
                 status[0] |= FLAG_DIV_ZERO
                 recip_u3_16_u6_18_2_8_ret = 16777215
             else:
@@ -374,18 +373,18 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
                     recip_u3_16_u6_18_2_8_rem_ = recip_u3_16_u6_18_2_8_y & (1 << recip_u3_16_u6_18_2_8_d) - 1
                     recip_u3_16_u6_18_2_8_half_ = 1 << recip_u3_16_u6_18_2_8_d - 1
                     recip_u3_16_u6_18_2_8_y = recip_u3_16_u6_18_2_8_q_ + 1 if recip_u3_16_u6_18_2_8_rem_ >= recip_u3_16_u6_18_2_8_half_ else recip_u3_16_u6_18_2_8_q_
-                    if recip_u3_16_u6_18_2_8_y > 16777215:
+                    if unlikely(recip_u3_16_u6_18_2_8_y > 16777215):
                         status[0] |= FLAG_OVERFLOW
                         recip_u3_16_u6_18_2_8_y = 16777215
-                    elif recip_u3_16_u6_18_2_8_y < 0:
+                    elif unlikely(recip_u3_16_u6_18_2_8_y < 0):
                         status[0] |= FLAG_OVERFLOW
                         recip_u3_16_u6_18_2_8_y = 0
                 else:
                     recip_u3_16_u6_18_2_8_k_ = -recip_u3_16_u6_18_2_8_d
-                    if recip_u3_16_u6_18_2_8_y > 16777215 >> recip_u3_16_u6_18_2_8_k_:
+                    if unlikely(recip_u3_16_u6_18_2_8_y > 16777215 >> recip_u3_16_u6_18_2_8_k_):
                         status[0] |= FLAG_OVERFLOW
                         recip_u3_16_u6_18_2_8_y = 16777215
-                    elif recip_u3_16_u6_18_2_8_y < -(0 >> recip_u3_16_u6_18_2_8_k_):
+                    elif unlikely(recip_u3_16_u6_18_2_8_y < -(0 >> recip_u3_16_u6_18_2_8_k_)):
                         status[0] |= FLAG_OVERFLOW
                         recip_u3_16_u6_18_2_8_y = 0
                     else:
@@ -396,15 +395,15 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
             fuzzy_basis_2_qa = np.int64(0)
             for fuzzy_basis_2_k in range(5):
                 mul_u1_16_u6_18_u1_16_p01_9_a = internals[c, I_MU + 5 * fuzzy_basis_2_i + fuzzy_basis_2_k]
-                if mul_u1_16_u6_18_u1_16_p01_9_a > 131071:
+                if unlikely(mul_u1_16_u6_18_u1_16_p01_9_a > 131071):
                     status[0] |= FLAG_BAD_INPUT
                     mul_u1_16_u6_18_u1_16_p01_9_a = 131071
-                elif mul_u1_16_u6_18_u1_16_p01_9_a < 0:
+                elif unlikely(mul_u1_16_u6_18_u1_16_p01_9_a < 0):
                     status[0] |= FLAG_BAD_INPUT
                     mul_u1_16_u6_18_u1_16_p01_9_a = 0
                 mul_u1_16_u6_18_u1_16_p01_9_p = mul_u1_16_u6_18_u1_16_p01_9_a * fuzzy_basis_2_r
                 mul_u1_16_u6_18_u1_16_p01_9_p = mul_u1_16_u6_18_u1_16_p01_9_p + 131072 >> 18
-                if mul_u1_16_u6_18_u1_16_p01_9_p > 131071:
+                if unlikely(mul_u1_16_u6_18_u1_16_p01_9_p > 131071):
                     status[0] |= FLAG_OVERFLOW
                     mul_u1_16_u6_18_u1_16_p01_9_p = 131071
                 mul_u1_16_u6_18_u1_16_p01_9_ret = mul_u1_16_u6_18_u1_16_p01_9_p
@@ -414,76 +413,76 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
                 mul_u1_16_u1_16_u2_32_p11_10_ret = mul_u1_16_u1_16_u2_32_p11_10_p
                 fuzzy_basis_2_sq = mul_u1_16_u1_16_u2_32_p11_10_ret
                 add_u5_32_u2_32_u5_32_p01_11_a = fuzzy_basis_2_qa
-                if add_u5_32_u2_32_u5_32_p01_11_a > 137438953471:
+                if unlikely(add_u5_32_u2_32_u5_32_p01_11_a > 137438953471):
                     status[0] |= FLAG_BAD_INPUT
                     add_u5_32_u2_32_u5_32_p01_11_a = 137438953471
-                elif add_u5_32_u2_32_u5_32_p01_11_a < 0:
+                elif unlikely(add_u5_32_u2_32_u5_32_p01_11_a < 0):
                     status[0] |= FLAG_BAD_INPUT
                     add_u5_32_u2_32_u5_32_p01_11_a = 0
                 add_u5_32_u2_32_u5_32_p01_11_s = add_u5_32_u2_32_u5_32_p01_11_a + fuzzy_basis_2_sq
-                if add_u5_32_u2_32_u5_32_p01_11_s > 137438953471:
+                if unlikely(add_u5_32_u2_32_u5_32_p01_11_s > 137438953471):
                     status[0] |= FLAG_OVERFLOW
                     add_u5_32_u2_32_u5_32_p01_11_s = 137438953471
                 add_u5_32_u2_32_u5_32_p01_11_ret = add_u5_32_u2_32_u5_32_p01_11_s
                 fuzzy_basis_2_qa = add_u5_32_u2_32_u5_32_p01_11_ret
             resize_u5_32_u1_16_12_r = fuzzy_basis_2_qa
-            if resize_u5_32_u1_16_12_r > 137438953471:
+            if unlikely(resize_u5_32_u1_16_12_r > 137438953471):
                 status[0] |= FLAG_BAD_INPUT
                 resize_u5_32_u1_16_12_r = 137438953471
-            elif resize_u5_32_u1_16_12_r < 0:
+            elif unlikely(resize_u5_32_u1_16_12_r < 0):
                 status[0] |= FLAG_BAD_INPUT
                 resize_u5_32_u1_16_12_r = 0
             resize_u5_32_u1_16_12_r = resize_u5_32_u1_16_12_r + 32768 >> 16
-            if resize_u5_32_u1_16_12_r > 131071:
+            if unlikely(resize_u5_32_u1_16_12_r > 131071):
                 status[0] |= FLAG_OVERFLOW
                 resize_u5_32_u1_16_12_r = 131071
             resize_u5_32_u1_16_12_ret = resize_u5_32_u1_16_12_r
             internals[c, I_Q + fuzzy_basis_2_i] = resize_u5_32_u1_16_12_ret
         mul_u1_16_u1_16_u1_16_14_a = internals[c, I_Q]
         mul_u1_16_u1_16_u1_16_14_b = internals[c, I_Q + 1]
-        if mul_u1_16_u1_16_u1_16_14_a > 131071:
+        if unlikely(mul_u1_16_u1_16_u1_16_14_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_u1_16_u1_16_u1_16_14_a = 131071
-        elif mul_u1_16_u1_16_u1_16_14_a < 0:
+        elif unlikely(mul_u1_16_u1_16_u1_16_14_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u1_16_u1_16_u1_16_14_a = 0
-        if mul_u1_16_u1_16_u1_16_14_b > 131071:
+        if unlikely(mul_u1_16_u1_16_u1_16_14_b > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_u1_16_u1_16_u1_16_14_b = 131071
-        elif mul_u1_16_u1_16_u1_16_14_b < 0:
+        elif unlikely(mul_u1_16_u1_16_u1_16_14_b < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u1_16_u1_16_u1_16_14_b = 0
         mul_u1_16_u1_16_u1_16_14_p = mul_u1_16_u1_16_u1_16_14_a * mul_u1_16_u1_16_u1_16_14_b
         mul_u1_16_u1_16_u1_16_14_p = mul_u1_16_u1_16_u1_16_14_p + 32768 >> 16
-        if mul_u1_16_u1_16_u1_16_14_p > 131071:
+        if unlikely(mul_u1_16_u1_16_u1_16_14_p > 131071):
             status[0] |= FLAG_OVERFLOW
             mul_u1_16_u1_16_u1_16_14_p = 131071
         mul_u1_16_u1_16_u1_16_14_ret = mul_u1_16_u1_16_u1_16_14_p
         xi_sq_13_p1 = mul_u1_16_u1_16_u1_16_14_ret
         mul_u1_16_u1_16_u1_16_p10_15_b = internals[c, I_Q + 2]
-        if mul_u1_16_u1_16_u1_16_p10_15_b > 131071:
+        if unlikely(mul_u1_16_u1_16_u1_16_p10_15_b > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_u1_16_u1_16_u1_16_p10_15_b = 131071
-        elif mul_u1_16_u1_16_u1_16_p10_15_b < 0:
+        elif unlikely(mul_u1_16_u1_16_u1_16_p10_15_b < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u1_16_u1_16_u1_16_p10_15_b = 0
         mul_u1_16_u1_16_u1_16_p10_15_p = xi_sq_13_p1 * mul_u1_16_u1_16_u1_16_p10_15_b
         mul_u1_16_u1_16_u1_16_p10_15_p = mul_u1_16_u1_16_u1_16_p10_15_p + 32768 >> 16
-        if mul_u1_16_u1_16_u1_16_p10_15_p > 131071:
+        if unlikely(mul_u1_16_u1_16_u1_16_p10_15_p > 131071):
             status[0] |= FLAG_OVERFLOW
             mul_u1_16_u1_16_u1_16_p10_15_p = 131071
         mul_u1_16_u1_16_u1_16_p10_15_ret = mul_u1_16_u1_16_u1_16_p10_15_p
         xi_sq_13_p2 = mul_u1_16_u1_16_u1_16_p10_15_ret
         mul_u1_16_u1_16_u1_16_p10_16_b = internals[c, I_Q + 3]
-        if mul_u1_16_u1_16_u1_16_p10_16_b > 131071:
+        if unlikely(mul_u1_16_u1_16_u1_16_p10_16_b > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_u1_16_u1_16_u1_16_p10_16_b = 131071
-        elif mul_u1_16_u1_16_u1_16_p10_16_b < 0:
+        elif unlikely(mul_u1_16_u1_16_u1_16_p10_16_b < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u1_16_u1_16_u1_16_p10_16_b = 0
         mul_u1_16_u1_16_u1_16_p10_16_p = xi_sq_13_p2 * mul_u1_16_u1_16_u1_16_p10_16_b
         mul_u1_16_u1_16_u1_16_p10_16_p = mul_u1_16_u1_16_u1_16_p10_16_p + 32768 >> 16
-        if mul_u1_16_u1_16_u1_16_p10_16_p > 131071:
+        if unlikely(mul_u1_16_u1_16_u1_16_p10_16_p > 131071):
             status[0] |= FLAG_OVERFLOW
             mul_u1_16_u1_16_u1_16_p10_16_p = 131071
         mul_u1_16_u1_16_u1_16_p10_16_ret = mul_u1_16_u1_16_u1_16_p10_16_p
@@ -494,16 +493,16 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
         xi_sq_13_ret = xi_sq_13_xi2
         mul_s21_0_um16_33_s6_33_18_a = internals[c, I_IN + 1]
         mul_s21_0_um16_33_s6_33_18_b = pc[P_KV]
-        if mul_s21_0_um16_33_s6_33_18_a > 2097151:
+        if unlikely(mul_s21_0_um16_33_s6_33_18_a > 2097151):
             status[0] |= FLAG_BAD_INPUT
             mul_s21_0_um16_33_s6_33_18_a = 2097151
-        elif mul_s21_0_um16_33_s6_33_18_a < -2097152:
+        elif unlikely(mul_s21_0_um16_33_s6_33_18_a < -2097152):
             status[0] |= FLAG_BAD_INPUT
             mul_s21_0_um16_33_s6_33_18_a = -2097152
-        if mul_s21_0_um16_33_s6_33_18_b > 131071:
+        if unlikely(mul_s21_0_um16_33_s6_33_18_b > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_s21_0_um16_33_s6_33_18_b = 131071
-        elif mul_s21_0_um16_33_s6_33_18_b < 0:
+        elif unlikely(mul_s21_0_um16_33_s6_33_18_b < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_s21_0_um16_33_s6_33_18_b = 0
         mul_s21_0_um16_33_s6_33_18_p = mul_s21_0_um16_33_s6_33_18_a * mul_s21_0_um16_33_s6_33_18_b
@@ -511,57 +510,57 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
         sliding_surface_17_a1 = mul_s21_0_um16_33_s6_33_18_ret
         mul_s21_0_um16_33_s6_33_19_a = internals[c, I_IN]
         mul_s21_0_um16_33_s6_33_19_b = kc[c, K_CZ]
-        if mul_s21_0_um16_33_s6_33_19_a > 2097151:
+        if unlikely(mul_s21_0_um16_33_s6_33_19_a > 2097151):
             status[0] |= FLAG_BAD_INPUT
             mul_s21_0_um16_33_s6_33_19_a = 2097151
-        elif mul_s21_0_um16_33_s6_33_19_a < -2097152:
+        elif unlikely(mul_s21_0_um16_33_s6_33_19_a < -2097152):
             status[0] |= FLAG_BAD_INPUT
             mul_s21_0_um16_33_s6_33_19_a = -2097152
-        if mul_s21_0_um16_33_s6_33_19_b > 131071:
+        if unlikely(mul_s21_0_um16_33_s6_33_19_b > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_s21_0_um16_33_s6_33_19_b = 131071
-        elif mul_s21_0_um16_33_s6_33_19_b < 0:
+        elif unlikely(mul_s21_0_um16_33_s6_33_19_b < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_s21_0_um16_33_s6_33_19_b = 0
         mul_s21_0_um16_33_s6_33_19_p = mul_s21_0_um16_33_s6_33_19_a * mul_s21_0_um16_33_s6_33_19_b
         mul_s21_0_um16_33_s6_33_19_ret = mul_s21_0_um16_33_s6_33_19_p
         sliding_surface_17_a2 = mul_s21_0_um16_33_s6_33_19_ret
         add_s6_33_s6_33_s6_33_p11_20_s = sliding_surface_17_a1 + sliding_surface_17_a2
-        if add_s6_33_s6_33_s6_33_p11_20_s > 549755813887:
+        if unlikely(add_s6_33_s6_33_s6_33_p11_20_s > 549755813887):
             status[0] |= FLAG_OVERFLOW
             add_s6_33_s6_33_s6_33_p11_20_s = 549755813887
-        elif add_s6_33_s6_33_s6_33_p11_20_s < -549755813888:
+        elif unlikely(add_s6_33_s6_33_s6_33_p11_20_s < -549755813888):
             status[0] |= FLAG_OVERFLOW
             add_s6_33_s6_33_s6_33_p11_20_s = -549755813888
         add_s6_33_s6_33_s6_33_p11_20_ret = add_s6_33_s6_33_s6_33_p11_20_s
         resize_s6_33_s6_22_p1_21_r = add_s6_33_s6_33_s6_33_p11_20_ret
         resize_s6_33_s6_22_p1_21_r = resize_s6_33_s6_22_p1_21_r + 1024 >> 11
-        if resize_s6_33_s6_22_p1_21_r > 268435455:
+        if unlikely(resize_s6_33_s6_22_p1_21_r > 268435455):
             status[0] |= FLAG_OVERFLOW
             resize_s6_33_s6_22_p1_21_r = 268435455
         resize_s6_33_s6_22_p1_21_ret = resize_s6_33_s6_22_p1_21_r
         sliding_surface_17_sw = resize_s6_33_s6_22_p1_21_ret
         _sat_22_lim = pc[P_S_LIM]
-        if sliding_surface_17_sw > _sat_22_lim:
+        if unlikely(sliding_surface_17_sw > _sat_22_lim):
             status[SC_S] += 1
             _sat_22_ret = _sat_22_lim
-        elif sliding_surface_17_sw < -_sat_22_lim:
+        elif unlikely(sliding_surface_17_sw < -_sat_22_lim):
             status[SC_S] += 1
             _sat_22_ret = -_sat_22_lim
         else:
             _sat_22_ret = sliding_surface_17_sw
         sliding_surface_17_sw = _sat_22_ret
         resize_s6_22_s2_22_23_r = sliding_surface_17_sw
-        if resize_s6_22_s2_22_23_r > 268435455:
+        if unlikely(resize_s6_22_s2_22_23_r > 268435455):
             status[0] |= FLAG_BAD_INPUT
             resize_s6_22_s2_22_23_r = 268435455
-        elif resize_s6_22_s2_22_23_r < -268435456:
+        elif unlikely(resize_s6_22_s2_22_23_r < -268435456):
             status[0] |= FLAG_BAD_INPUT
             resize_s6_22_s2_22_23_r = -268435456
-        if resize_s6_22_s2_22_23_r > 16777215:
+        if unlikely(resize_s6_22_s2_22_23_r > 16777215):
             status[0] |= FLAG_OVERFLOW
             resize_s6_22_s2_22_23_r = 16777215
-        elif resize_s6_22_s2_22_23_r < -16777216:
+        elif unlikely(resize_s6_22_s2_22_23_r < -16777216):
             status[0] |= FLAG_OVERFLOW
             resize_s6_22_s2_22_23_r = -16777216
         resize_s6_22_s2_22_23_ret = resize_s6_22_s2_22_23_r
@@ -569,7 +568,7 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
         internals[c, I_S] = sliding_surface_17_s
         resize_s2_22_s2_15_p1_24_r = sliding_surface_17_s
         resize_s2_22_s2_15_p1_24_r = resize_s2_22_s2_15_p1_24_r + 64 >> 7
-        if resize_s2_22_s2_15_p1_24_r > 131071:
+        if unlikely(resize_s2_22_s2_15_p1_24_r > 131071):
             status[0] |= FLAG_OVERFLOW
             resize_s2_22_s2_15_p1_24_r = 131071
         resize_s2_22_s2_15_p1_24_ret = resize_s2_22_s2_15_p1_24_r
@@ -578,54 +577,54 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
         desired_force_25_phi = state[c, ST_PHI]
         desired_force_25_sb, desired_force_25_s, desired_force_25_xi2, desired_force_25_zd = (internals[c, I_S_B], internals[c, I_S], internals[c, I_XI2], internals[c, I_IN + 1])
         resize_s3_44_s3_21_26_r = desired_force_25_phi
-        if resize_s3_44_s3_21_26_r > 140737488355327:
+        if unlikely(resize_s3_44_s3_21_26_r > 140737488355327):
             status[0] |= FLAG_BAD_INPUT
             resize_s3_44_s3_21_26_r = 140737488355327
-        elif resize_s3_44_s3_21_26_r < -140737488355328:
+        elif unlikely(resize_s3_44_s3_21_26_r < -140737488355328):
             status[0] |= FLAG_BAD_INPUT
             resize_s3_44_s3_21_26_r = -140737488355328
         resize_s3_44_s3_21_26_r = resize_s3_44_s3_21_26_r + 4194304 >> 23
-        if resize_s3_44_s3_21_26_r > 16777215:
+        if unlikely(resize_s3_44_s3_21_26_r > 16777215):
             status[0] |= FLAG_OVERFLOW
             resize_s3_44_s3_21_26_r = 16777215
         resize_s3_44_s3_21_26_ret = resize_s3_44_s3_21_26_r
         desired_force_25_phib = resize_s3_44_s3_21_26_ret
         mul_s2_15_s3_21_s5_19_p01_27_a = desired_force_25_sb
-        if mul_s2_15_s3_21_s5_19_p01_27_a > 131071:
+        if unlikely(mul_s2_15_s3_21_s5_19_p01_27_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_s2_15_s3_21_s5_19_p01_27_a = 131071
-        elif mul_s2_15_s3_21_s5_19_p01_27_a < -131072:
+        elif unlikely(mul_s2_15_s3_21_s5_19_p01_27_a < -131072):
             status[0] |= FLAG_BAD_INPUT
             mul_s2_15_s3_21_s5_19_p01_27_a = -131072
         mul_s2_15_s3_21_s5_19_p01_27_p = mul_s2_15_s3_21_s5_19_p01_27_a * desired_force_25_phib
         mul_s2_15_s3_21_s5_19_p01_27_p = mul_s2_15_s3_21_s5_19_p01_27_p + 65536 >> 17
-        if mul_s2_15_s3_21_s5_19_p01_27_p > 16777215:
+        if unlikely(mul_s2_15_s3_21_s5_19_p01_27_p > 16777215):
             status[0] |= FLAG_OVERFLOW
             mul_s2_15_s3_21_s5_19_p01_27_p = 16777215
         mul_s2_15_s3_21_s5_19_p01_27_ret = mul_s2_15_s3_21_s5_19_p01_27_p
         desired_force_25_t1 = mul_s2_15_s3_21_s5_19_p01_27_ret
         mul_s5_19_u1_16_s5_19_p10_28_b = desired_force_25_xi2
-        if mul_s5_19_u1_16_s5_19_p10_28_b > 131071:
+        if unlikely(mul_s5_19_u1_16_s5_19_p10_28_b > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_s5_19_u1_16_s5_19_p10_28_b = 131071
-        elif mul_s5_19_u1_16_s5_19_p10_28_b < 0:
+        elif unlikely(mul_s5_19_u1_16_s5_19_p10_28_b < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_s5_19_u1_16_s5_19_p10_28_b = 0
         mul_s5_19_u1_16_s5_19_p10_28_p = desired_force_25_t1 * mul_s5_19_u1_16_s5_19_p10_28_b
         mul_s5_19_u1_16_s5_19_p10_28_p = mul_s5_19_u1_16_s5_19_p10_28_p + 32768 >> 16
-        if mul_s5_19_u1_16_s5_19_p10_28_p > 16777215:
+        if unlikely(mul_s5_19_u1_16_s5_19_p10_28_p > 16777215):
             status[0] |= FLAG_OVERFLOW
             mul_s5_19_u1_16_s5_19_p10_28_p = 16777215
-        elif mul_s5_19_u1_16_s5_19_p10_28_p < -16777216:
+        elif unlikely(mul_s5_19_u1_16_s5_19_p10_28_p < -16777216):
             status[0] |= FLAG_OVERFLOW
             mul_s5_19_u1_16_s5_19_p10_28_p = -16777216
         mul_s5_19_u1_16_s5_19_p10_28_ret = mul_s5_19_u1_16_s5_19_p10_28_p
         desired_force_25_t2 = mul_s5_19_u1_16_s5_19_p10_28_ret
         mul_u8_9_s5_19_s17_28_p01_29_a = kc[c, K_KHM]
-        if mul_u8_9_s5_19_s17_28_p01_29_a > 131071:
+        if unlikely(mul_u8_9_s5_19_s17_28_p01_29_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_u8_9_s5_19_s17_28_p01_29_a = 131071
-        elif mul_u8_9_s5_19_s17_28_p01_29_a < 0:
+        elif unlikely(mul_u8_9_s5_19_s17_28_p01_29_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u8_9_s5_19_s17_28_p01_29_a = 0
         mul_u8_9_s5_19_s17_28_p01_29_p = mul_u8_9_s5_19_s17_28_p01_29_a * desired_force_25_t2
@@ -633,16 +632,16 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
         desired_force_25_fa = mul_u8_9_s5_19_s17_28_p01_29_ret
         mul_um5_22_s21_0_s17_28_30_a = kc[c, K_KCZ]
         mul_um5_22_s21_0_s17_28_30_b = desired_force_25_zd
-        if mul_um5_22_s21_0_s17_28_30_a > 131071:
+        if unlikely(mul_um5_22_s21_0_s17_28_30_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_um5_22_s21_0_s17_28_30_a = 131071
-        elif mul_um5_22_s21_0_s17_28_30_a < 0:
+        elif unlikely(mul_um5_22_s21_0_s17_28_30_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_um5_22_s21_0_s17_28_30_a = 0
-        if mul_um5_22_s21_0_s17_28_30_b > 2097151:
+        if unlikely(mul_um5_22_s21_0_s17_28_30_b > 2097151):
             status[0] |= FLAG_BAD_INPUT
             mul_um5_22_s21_0_s17_28_30_b = 2097151
-        elif mul_um5_22_s21_0_s17_28_30_b < -2097152:
+        elif unlikely(mul_um5_22_s21_0_s17_28_30_b < -2097152):
             status[0] |= FLAG_BAD_INPUT
             mul_um5_22_s21_0_s17_28_30_b = -2097152
         mul_um5_22_s21_0_s17_28_30_p = mul_um5_22_s21_0_s17_28_30_a * mul_um5_22_s21_0_s17_28_30_b
@@ -651,16 +650,16 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
         desired_force_25_fb = mul_um5_22_s21_0_s17_28_30_ret
         mul_u12_5_s2_22_s17_28_31_a = kc[c, K_KMU]
         mul_u12_5_s2_22_s17_28_31_b = desired_force_25_s
-        if mul_u12_5_s2_22_s17_28_31_a > 131071:
+        if unlikely(mul_u12_5_s2_22_s17_28_31_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_u12_5_s2_22_s17_28_31_a = 131071
-        elif mul_u12_5_s2_22_s17_28_31_a < 0:
+        elif unlikely(mul_u12_5_s2_22_s17_28_31_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u12_5_s2_22_s17_28_31_a = 0
-        if mul_u12_5_s2_22_s17_28_31_b > 16777215:
+        if unlikely(mul_u12_5_s2_22_s17_28_31_b > 16777215):
             status[0] |= FLAG_BAD_INPUT
             mul_u12_5_s2_22_s17_28_31_b = 16777215
-        elif mul_u12_5_s2_22_s17_28_31_b < -16777216:
+        elif unlikely(mul_u12_5_s2_22_s17_28_31_b < -16777216):
             status[0] |= FLAG_BAD_INPUT
             mul_u12_5_s2_22_s17_28_31_b = -16777216
         mul_u12_5_s2_22_s17_28_31_p = mul_u12_5_s2_22_s17_28_31_a * mul_u12_5_s2_22_s17_28_31_b
@@ -669,56 +668,56 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
         desired_force_25_fm = mul_u12_5_s2_22_s17_28_31_ret
         neg_s17_28_s17_28_p1_32_r = desired_force_25_fa
         neg_s17_28_s17_28_p1_32_r = -neg_s17_28_s17_28_p1_32_r
-        if neg_s17_28_s17_28_p1_32_r > 35184372088831:
+        if unlikely(neg_s17_28_s17_28_p1_32_r > 35184372088831):
             status[0] |= FLAG_OVERFLOW
             neg_s17_28_s17_28_p1_32_r = 35184372088831
         neg_s17_28_s17_28_p1_32_ret = neg_s17_28_s17_28_p1_32_r
         desired_force_25_acc = neg_s17_28_s17_28_p1_32_ret
         sub_s17_28_s17_28_s17_28_p11_33_s = desired_force_25_acc - desired_force_25_fb
-        if sub_s17_28_s17_28_s17_28_p11_33_s > 35184372088831:
+        if unlikely(sub_s17_28_s17_28_s17_28_p11_33_s > 35184372088831):
             status[0] |= FLAG_OVERFLOW
             sub_s17_28_s17_28_s17_28_p11_33_s = 35184372088831
-        elif sub_s17_28_s17_28_s17_28_p11_33_s < -35184372088832:
+        elif unlikely(sub_s17_28_s17_28_s17_28_p11_33_s < -35184372088832):
             status[0] |= FLAG_OVERFLOW
             sub_s17_28_s17_28_s17_28_p11_33_s = -35184372088832
         sub_s17_28_s17_28_s17_28_p11_33_ret = sub_s17_28_s17_28_s17_28_p11_33_s
         desired_force_25_acc = sub_s17_28_s17_28_s17_28_p11_33_ret
         sub_s17_28_s17_28_s17_28_p11_34_s = desired_force_25_acc - desired_force_25_fm
-        if sub_s17_28_s17_28_s17_28_p11_34_s > 35184372088831:
+        if unlikely(sub_s17_28_s17_28_s17_28_p11_34_s > 35184372088831):
             status[0] |= FLAG_OVERFLOW
             sub_s17_28_s17_28_s17_28_p11_34_s = 35184372088831
-        elif sub_s17_28_s17_28_s17_28_p11_34_s < -35184372088832:
+        elif unlikely(sub_s17_28_s17_28_s17_28_p11_34_s < -35184372088832):
             status[0] |= FLAG_OVERFLOW
             sub_s17_28_s17_28_s17_28_p11_34_s = -35184372088832
         sub_s17_28_s17_28_s17_28_p11_34_ret = sub_s17_28_s17_28_s17_28_p11_34_s
         desired_force_25_acc = sub_s17_28_s17_28_s17_28_p11_34_ret
         resize_s17_28_s17_10_p1_35_r = desired_force_25_acc
         resize_s17_28_s17_10_p1_35_r = resize_s17_28_s17_10_p1_35_r + 131072 >> 18
-        if resize_s17_28_s17_10_p1_35_r > 134217727:
+        if unlikely(resize_s17_28_s17_10_p1_35_r > 134217727):
             status[0] |= FLAG_OVERFLOW
             resize_s17_28_s17_10_p1_35_r = 134217727
         resize_s17_28_s17_10_p1_35_ret = resize_s17_28_s17_10_p1_35_r
         _sat_36_lim = pc[P_FD_LIM]
-        if resize_s17_28_s17_10_p1_35_ret > _sat_36_lim:
+        if unlikely(resize_s17_28_s17_10_p1_35_ret > _sat_36_lim):
             status[SC_FD] += 1
             _sat_36_ret = _sat_36_lim
-        elif resize_s17_28_s17_10_p1_35_ret < -_sat_36_lim:
+        elif unlikely(resize_s17_28_s17_10_p1_35_ret < -_sat_36_lim):
             status[SC_FD] += 1
             _sat_36_ret = -_sat_36_lim
         else:
             _sat_36_ret = resize_s17_28_s17_10_p1_35_ret
         desired_force_25_fdw = _sat_36_ret
         resize_s17_10_s13_10_37_r = desired_force_25_fdw
-        if resize_s17_10_s13_10_37_r > 134217727:
+        if unlikely(resize_s17_10_s13_10_37_r > 134217727):
             status[0] |= FLAG_BAD_INPUT
             resize_s17_10_s13_10_37_r = 134217727
-        elif resize_s17_10_s13_10_37_r < -134217728:
+        elif unlikely(resize_s17_10_s13_10_37_r < -134217728):
             status[0] |= FLAG_BAD_INPUT
             resize_s17_10_s13_10_37_r = -134217728
-        if resize_s17_10_s13_10_37_r > 8388607:
+        if unlikely(resize_s17_10_s13_10_37_r > 8388607):
             status[0] |= FLAG_OVERFLOW
             resize_s17_10_s13_10_37_r = 8388607
-        elif resize_s17_10_s13_10_37_r < -8388608:
+        elif unlikely(resize_s17_10_s13_10_37_r < -8388608):
             status[0] |= FLAG_OVERFLOW
             resize_s17_10_s13_10_37_r = -8388608
         resize_s17_10_s13_10_37_ret = resize_s17_10_s13_10_37_r
@@ -733,33 +732,33 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
         phi_update_38_s, phi_update_38_sb, phi_update_38_xi2, phi_update_38_phi, phi_update_38_phib = (internals[c, I_S], internals[c, I_S_B], internals[c, I_XI2], internals[c, I_PHI], internals[c, I_PHI_B])
         mul_s2_22_s2_15_u4_20_39_a = phi_update_38_s
         mul_s2_22_s2_15_u4_20_39_b = phi_update_38_sb
-        if mul_s2_22_s2_15_u4_20_39_a > 16777215:
+        if unlikely(mul_s2_22_s2_15_u4_20_39_a > 16777215):
             status[0] |= FLAG_BAD_INPUT
             mul_s2_22_s2_15_u4_20_39_a = 16777215
-        elif mul_s2_22_s2_15_u4_20_39_a < -16777216:
+        elif unlikely(mul_s2_22_s2_15_u4_20_39_a < -16777216):
             status[0] |= FLAG_BAD_INPUT
             mul_s2_22_s2_15_u4_20_39_a = -16777216
-        if mul_s2_22_s2_15_u4_20_39_b > 131071:
+        if unlikely(mul_s2_22_s2_15_u4_20_39_b > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_s2_22_s2_15_u4_20_39_b = 131071
-        elif mul_s2_22_s2_15_u4_20_39_b < -131072:
+        elif unlikely(mul_s2_22_s2_15_u4_20_39_b < -131072):
             status[0] |= FLAG_BAD_INPUT
             mul_s2_22_s2_15_u4_20_39_b = -131072
         mul_s2_22_s2_15_u4_20_39_p = mul_s2_22_s2_15_u4_20_39_a * mul_s2_22_s2_15_u4_20_39_b
         mul_s2_22_s2_15_u4_20_39_p = mul_s2_22_s2_15_u4_20_39_p + 65536 >> 17
-        if mul_s2_22_s2_15_u4_20_39_p > 16777215:
+        if unlikely(mul_s2_22_s2_15_u4_20_39_p > 16777215):
             status[0] |= FLAG_OVERFLOW
             mul_s2_22_s2_15_u4_20_39_p = 16777215
-        elif mul_s2_22_s2_15_u4_20_39_p < 0:
+        elif unlikely(mul_s2_22_s2_15_u4_20_39_p < 0):
             status[0] |= FLAG_OVERFLOW
             mul_s2_22_s2_15_u4_20_39_p = 0
         mul_s2_22_s2_15_u4_20_39_ret = mul_s2_22_s2_15_u4_20_39_p
         phi_update_38_s2 = mul_s2_22_s2_15_u4_20_39_ret
         mul_u4_20_u1_16_u5_19_p10_40_b = phi_update_38_xi2
-        if mul_u4_20_u1_16_u5_19_p10_40_b > 131071:
+        if unlikely(mul_u4_20_u1_16_u5_19_p10_40_b > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_u4_20_u1_16_u5_19_p10_40_b = 131071
-        elif mul_u4_20_u1_16_u5_19_p10_40_b < 0:
+        elif unlikely(mul_u4_20_u1_16_u5_19_p10_40_b < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u4_20_u1_16_u5_19_p10_40_b = 0
         mul_u4_20_u1_16_u5_19_p10_40_p = phi_update_38_s2 * mul_u4_20_u1_16_u5_19_p10_40_b
@@ -767,10 +766,10 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
         mul_u4_20_u1_16_u5_19_p10_40_ret = mul_u4_20_u1_16_u5_19_p10_40_p
         phi_update_38_sx = mul_u4_20_u1_16_u5_19_p10_40_ret
         mul_um10_27_u5_19_um5_46_p01_41_a = kc[c, K_G2H]
-        if mul_um10_27_u5_19_um5_46_p01_41_a > 131071:
+        if unlikely(mul_um10_27_u5_19_um5_46_p01_41_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_um10_27_u5_19_um5_46_p01_41_a = 131071
-        elif mul_um10_27_u5_19_um5_46_p01_41_a < 0:
+        elif unlikely(mul_um10_27_u5_19_um5_46_p01_41_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_um10_27_u5_19_um5_46_p01_41_a = 0
         mul_um10_27_u5_19_um5_46_p01_41_p = mul_um10_27_u5_19_um5_46_p01_41_a * phi_update_38_sx
@@ -778,40 +777,40 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
         phi_update_38_inc = mul_um10_27_u5_19_um5_46_p01_41_ret
         mul_um5_22_s3_21_sm2_43_42_a = kc[c, K_M2H]
         mul_um5_22_s3_21_sm2_43_42_b = phi_update_38_phib
-        if mul_um5_22_s3_21_sm2_43_42_a > 131071:
+        if unlikely(mul_um5_22_s3_21_sm2_43_42_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_um5_22_s3_21_sm2_43_42_a = 131071
-        elif mul_um5_22_s3_21_sm2_43_42_a < 0:
+        elif unlikely(mul_um5_22_s3_21_sm2_43_42_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_um5_22_s3_21_sm2_43_42_a = 0
-        if mul_um5_22_s3_21_sm2_43_42_b > 16777215:
+        if unlikely(mul_um5_22_s3_21_sm2_43_42_b > 16777215):
             status[0] |= FLAG_BAD_INPUT
             mul_um5_22_s3_21_sm2_43_42_b = 16777215
-        elif mul_um5_22_s3_21_sm2_43_42_b < -16777216:
+        elif unlikely(mul_um5_22_s3_21_sm2_43_42_b < -16777216):
             status[0] |= FLAG_BAD_INPUT
             mul_um5_22_s3_21_sm2_43_42_b = -16777216
         mul_um5_22_s3_21_sm2_43_42_p = mul_um5_22_s3_21_sm2_43_42_a * mul_um5_22_s3_21_sm2_43_42_b
         mul_um5_22_s3_21_sm2_43_42_ret = mul_um5_22_s3_21_sm2_43_42_p
         phi_update_38_leak = mul_um5_22_s3_21_sm2_43_42_ret
         add_s3_44_um5_46_s3_44_p01_43_a = phi_update_38_phi
-        if add_s3_44_um5_46_s3_44_p01_43_a > 140737488355327:
+        if unlikely(add_s3_44_um5_46_s3_44_p01_43_a > 140737488355327):
             status[0] |= FLAG_BAD_INPUT
             add_s3_44_um5_46_s3_44_p01_43_a = 140737488355327
-        elif add_s3_44_um5_46_s3_44_p01_43_a < -140737488355328:
+        elif unlikely(add_s3_44_um5_46_s3_44_p01_43_a < -140737488355328):
             status[0] |= FLAG_BAD_INPUT
             add_s3_44_um5_46_s3_44_p01_43_a = -140737488355328
         add_s3_44_um5_46_s3_44_p01_43_s = (add_s3_44_um5_46_s3_44_p01_43_a << 2) + phi_update_38_inc
         add_s3_44_um5_46_s3_44_p01_43_s = add_s3_44_um5_46_s3_44_p01_43_s + 2 >> 2
-        if add_s3_44_um5_46_s3_44_p01_43_s > 140737488355327:
+        if unlikely(add_s3_44_um5_46_s3_44_p01_43_s > 140737488355327):
             status[0] |= FLAG_OVERFLOW
             add_s3_44_um5_46_s3_44_p01_43_s = 140737488355327
         add_s3_44_um5_46_s3_44_p01_43_ret = add_s3_44_um5_46_s3_44_p01_43_s
         phi_update_38_phn = add_s3_44_um5_46_s3_44_p01_43_ret
         sub_s3_44_sm2_43_s3_44_p11_44_s = phi_update_38_phn - (phi_update_38_leak << 1)
-        if sub_s3_44_sm2_43_s3_44_p11_44_s > 140737488355327:
+        if unlikely(sub_s3_44_sm2_43_s3_44_p11_44_s > 140737488355327):
             status[0] |= FLAG_OVERFLOW
             sub_s3_44_sm2_43_s3_44_p11_44_s = 140737488355327
-        elif sub_s3_44_sm2_43_s3_44_p11_44_s < -140737488355328:
+        elif unlikely(sub_s3_44_sm2_43_s3_44_p11_44_s < -140737488355328):
             status[0] |= FLAG_OVERFLOW
             sub_s3_44_sm2_43_s3_44_p11_44_s = -140737488355328
         sub_s3_44_sm2_43_s3_44_p11_44_ret = sub_s3_44_sm2_43_s3_44_p11_44_s
@@ -826,16 +825,16 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
         afsmc_outer_1_ret = afsmc_outer_1_fd
         mul_um11_28_s13_10_s3_38_46_a = pc[P_KINVF]
         mul_um11_28_s13_10_s3_38_46_b = internals[c, I_FD]
-        if mul_um11_28_s13_10_s3_38_46_a > 131071:
+        if unlikely(mul_um11_28_s13_10_s3_38_46_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_um11_28_s13_10_s3_38_46_a = 131071
-        elif mul_um11_28_s13_10_s3_38_46_a < 0:
+        elif unlikely(mul_um11_28_s13_10_s3_38_46_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_um11_28_s13_10_s3_38_46_a = 0
-        if mul_um11_28_s13_10_s3_38_46_b > 8388607:
+        if unlikely(mul_um11_28_s13_10_s3_38_46_b > 8388607):
             status[0] |= FLAG_BAD_INPUT
             mul_um11_28_s13_10_s3_38_46_b = 8388607
-        elif mul_um11_28_s13_10_s3_38_46_b < -8388608:
+        elif unlikely(mul_um11_28_s13_10_s3_38_46_b < -8388608):
             status[0] |= FLAG_BAD_INPUT
             mul_um11_28_s13_10_s3_38_46_b = -8388608
         mul_um11_28_s13_10_s3_38_46_p = mul_um11_28_s13_10_s3_38_46_a * mul_um11_28_s13_10_s3_38_46_b
@@ -843,16 +842,16 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
         force_error_45_e1 = mul_um11_28_s13_10_s3_38_46_ret
         mul_um17_34_s19_0_s3_38_47_a = pc[P_KF]
         mul_um17_34_s19_0_s3_38_47_b = internals[c, I_IN + 4]
-        if mul_um17_34_s19_0_s3_38_47_a > 131071:
+        if unlikely(mul_um17_34_s19_0_s3_38_47_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_um17_34_s19_0_s3_38_47_a = 131071
-        elif mul_um17_34_s19_0_s3_38_47_a < 0:
+        elif unlikely(mul_um17_34_s19_0_s3_38_47_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_um17_34_s19_0_s3_38_47_a = 0
-        if mul_um17_34_s19_0_s3_38_47_b > 524287:
+        if unlikely(mul_um17_34_s19_0_s3_38_47_b > 524287):
             status[0] |= FLAG_BAD_INPUT
             mul_um17_34_s19_0_s3_38_47_b = 524287
-        elif mul_um17_34_s19_0_s3_38_47_b < -524288:
+        elif unlikely(mul_um17_34_s19_0_s3_38_47_b < -524288):
             status[0] |= FLAG_BAD_INPUT
             mul_um17_34_s19_0_s3_38_47_b = -524288
         mul_um17_34_s19_0_s3_38_47_p = mul_um17_34_s19_0_s3_38_47_a * mul_um17_34_s19_0_s3_38_47_b
@@ -860,40 +859,40 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
         mul_um17_34_s19_0_s3_38_47_ret = mul_um17_34_s19_0_s3_38_47_p
         force_error_45_e2 = mul_um17_34_s19_0_s3_38_47_ret
         sub_s3_38_s3_38_s3_38_p11_48_s = force_error_45_e1 - force_error_45_e2
-        if sub_s3_38_s3_38_s3_38_p11_48_s > 2199023255551:
+        if unlikely(sub_s3_38_s3_38_s3_38_p11_48_s > 2199023255551):
             status[0] |= FLAG_OVERFLOW
             sub_s3_38_s3_38_s3_38_p11_48_s = 2199023255551
-        elif sub_s3_38_s3_38_s3_38_p11_48_s < -2199023255552:
+        elif unlikely(sub_s3_38_s3_38_s3_38_p11_48_s < -2199023255552):
             status[0] |= FLAG_OVERFLOW
             sub_s3_38_s3_38_s3_38_p11_48_s = -2199023255552
         sub_s3_38_s3_38_s3_38_p11_48_ret = sub_s3_38_s3_38_s3_38_p11_48_s
         resize_s3_38_s3_14_p1_49_r = sub_s3_38_s3_38_s3_38_p11_48_ret
         resize_s3_38_s3_14_p1_49_r = resize_s3_38_s3_14_p1_49_r + 8388608 >> 24
-        if resize_s3_38_s3_14_p1_49_r > 131071:
+        if unlikely(resize_s3_38_s3_14_p1_49_r > 131071):
             status[0] |= FLAG_OVERFLOW
             resize_s3_38_s3_14_p1_49_r = 131071
         resize_s3_38_s3_14_p1_49_ret = resize_s3_38_s3_14_p1_49_r
         force_error_45_ew = resize_s3_38_s3_14_p1_49_ret
         _sat_50_lim = pc[P_E_LIM]
-        if force_error_45_ew > _sat_50_lim:
+        if unlikely(force_error_45_ew > _sat_50_lim):
             status[SC_E] += 1
             _sat_50_ret = _sat_50_lim
-        elif force_error_45_ew < -_sat_50_lim:
+        elif unlikely(force_error_45_ew < -_sat_50_lim):
             status[SC_E] += 1
             _sat_50_ret = -_sat_50_lim
         else:
             _sat_50_ret = force_error_45_ew
         resize_s3_14_s1_14_51_r = _sat_50_ret
-        if resize_s3_14_s1_14_51_r > 131071:
+        if unlikely(resize_s3_14_s1_14_51_r > 131071):
             status[0] |= FLAG_BAD_INPUT
             resize_s3_14_s1_14_51_r = 131071
-        elif resize_s3_14_s1_14_51_r < -131072:
+        elif unlikely(resize_s3_14_s1_14_51_r < -131072):
             status[0] |= FLAG_BAD_INPUT
             resize_s3_14_s1_14_51_r = -131072
-        if resize_s3_14_s1_14_51_r > 32767:
+        if unlikely(resize_s3_14_s1_14_51_r > 32767):
             status[0] |= FLAG_OVERFLOW
             resize_s3_14_s1_14_51_r = 32767
-        elif resize_s3_14_s1_14_51_r < -32768:
+        elif unlikely(resize_s3_14_s1_14_51_r < -32768):
             status[0] |= FLAG_OVERFLOW
             resize_s3_14_s1_14_51_r = -32768
         resize_s3_14_s1_14_51_ret = resize_s3_14_s1_14_51_r
@@ -958,22 +957,22 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
                     glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_b += glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_pb
                     glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_mag_a += glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_pa if glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_pa >= 0 else -glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_pa
                     glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_mag_b += glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_pb if glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_pb >= 0 else -glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_pb
-                if glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_bad:
+                if unlikely(glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_bad):
                     status[0] |= FLAG_BAD_INPUT
-                if glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_mag_a > 140737488355327 and gl_partial_sum_leaves(hc, p, glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_w_a, 77059, 72963, 48) or (glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_mag_b > 140737488355327 and gl_partial_sum_leaves(hc, p, glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_w_b, 72469, 72963, 48)):
+                if unlikely(glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_mag_a > 140737488355327 and gl_partial_sum_leaves(hc, p, glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_w_a, 77059, 72963, 48) or (glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_mag_b > 140737488355327 and gl_partial_sum_leaves(hc, p, glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_w_b, 72469, 72963, 48))):
                     status[0] |= FLAG_OVERFLOW
             glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_a = glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_a + 4096 >> 13
-            if glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_a > 16777215:
+            if unlikely(glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_a > 16777215):
                 status[0] |= FLAG_OVERFLOW
                 glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_a = 16777215
-            elif glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_a < -16777216:
+            elif unlikely(glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_a < -16777216):
                 status[0] |= FLAG_OVERFLOW
                 glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_a = -16777216
             glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_b = glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_b + 16384 >> 15
-            if glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_b > 16777215:
+            if unlikely(glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_b > 16777215):
                 status[0] |= FLAG_OVERFLOW
                 glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_b = 16777215
-            elif glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_b < -16777216:
+            elif unlikely(glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_b < -16777216):
                 status[0] |= FLAG_OVERFLOW
                 glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_b = -16777216
             glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_ret = (glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_a, glpair_s1_14_s1_22_s10_13_s1_23_s12_12_52_acc_b)
@@ -982,16 +981,16 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
         internals[c, I_D_DER] = dd
         mul_u9_15_s1_14_s10_20_54_a = kc[c, K_KP]
         mul_u9_15_s1_14_s10_20_54_b = internals[c, I_E]
-        if mul_u9_15_s1_14_s10_20_54_a > 16777215:
+        if unlikely(mul_u9_15_s1_14_s10_20_54_a > 16777215):
             status[0] |= FLAG_BAD_INPUT
             mul_u9_15_s1_14_s10_20_54_a = 16777215
-        elif mul_u9_15_s1_14_s10_20_54_a < 0:
+        elif unlikely(mul_u9_15_s1_14_s10_20_54_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u9_15_s1_14_s10_20_54_a = 0
-        if mul_u9_15_s1_14_s10_20_54_b > 32767:
+        if unlikely(mul_u9_15_s1_14_s10_20_54_b > 32767):
             status[0] |= FLAG_BAD_INPUT
             mul_u9_15_s1_14_s10_20_54_b = 32767
-        elif mul_u9_15_s1_14_s10_20_54_b < -32768:
+        elif unlikely(mul_u9_15_s1_14_s10_20_54_b < -32768):
             status[0] |= FLAG_BAD_INPUT
             mul_u9_15_s1_14_s10_20_54_b = -32768
         mul_u9_15_s1_14_s10_20_54_p = mul_u9_15_s1_14_s10_20_54_a * mul_u9_15_s1_14_s10_20_54_b
@@ -1000,16 +999,16 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
         fopid_53_up = mul_u9_15_s1_14_s10_20_54_ret
         mul_u9_8_s1_23_s10_20_55_a = kc[c, K_KI]
         mul_u9_8_s1_23_s10_20_55_b = internals[c, I_D_INT]
-        if mul_u9_8_s1_23_s10_20_55_a > 131071:
+        if unlikely(mul_u9_8_s1_23_s10_20_55_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_u9_8_s1_23_s10_20_55_a = 131071
-        elif mul_u9_8_s1_23_s10_20_55_a < 0:
+        elif unlikely(mul_u9_8_s1_23_s10_20_55_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u9_8_s1_23_s10_20_55_a = 0
-        if mul_u9_8_s1_23_s10_20_55_b > 16777215:
+        if unlikely(mul_u9_8_s1_23_s10_20_55_b > 16777215):
             status[0] |= FLAG_BAD_INPUT
             mul_u9_8_s1_23_s10_20_55_b = 16777215
-        elif mul_u9_8_s1_23_s10_20_55_b < -16777216:
+        elif unlikely(mul_u9_8_s1_23_s10_20_55_b < -16777216):
             status[0] |= FLAG_BAD_INPUT
             mul_u9_8_s1_23_s10_20_55_b = -16777216
         mul_u9_8_s1_23_s10_20_55_p = mul_u9_8_s1_23_s10_20_55_a * mul_u9_8_s1_23_s10_20_55_b
@@ -1017,35 +1016,35 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
         mul_u9_8_s1_23_s10_20_55_ret = mul_u9_8_s1_23_s10_20_55_p
         fopid_53_uiw = mul_u9_8_s1_23_s10_20_55_ret
         _sat_56_lim = pc[P_ICLAMP]
-        if fopid_53_uiw > _sat_56_lim:
+        if unlikely(fopid_53_uiw > _sat_56_lim):
             status[SC_UI] += 1
             _sat_56_ret = _sat_56_lim
-        elif fopid_53_uiw < -_sat_56_lim:
+        elif unlikely(fopid_53_uiw < -_sat_56_lim):
             status[SC_UI] += 1
             _sat_56_ret = -_sat_56_lim
         else:
             _sat_56_ret = fopid_53_uiw
         resize_s10_20_s10_20_57_r = _sat_56_ret
-        if resize_s10_20_s10_20_57_r > 1073741823:
+        if unlikely(resize_s10_20_s10_20_57_r > 1073741823):
             status[0] |= FLAG_BAD_INPUT
             resize_s10_20_s10_20_57_r = 1073741823
-        elif resize_s10_20_s10_20_57_r < -1073741824:
+        elif unlikely(resize_s10_20_s10_20_57_r < -1073741824):
             status[0] |= FLAG_BAD_INPUT
             resize_s10_20_s10_20_57_r = -1073741824
         resize_s10_20_s10_20_57_ret = resize_s10_20_s10_20_57_r
         fopid_53_ui = resize_s10_20_s10_20_57_ret
         mul_u9_8_s12_12_s21_20_58_a = kc[c, K_KD]
         mul_u9_8_s12_12_s21_20_58_b = internals[c, I_D_DER]
-        if mul_u9_8_s12_12_s21_20_58_a > 131071:
+        if unlikely(mul_u9_8_s12_12_s21_20_58_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_u9_8_s12_12_s21_20_58_a = 131071
-        elif mul_u9_8_s12_12_s21_20_58_a < 0:
+        elif unlikely(mul_u9_8_s12_12_s21_20_58_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u9_8_s12_12_s21_20_58_a = 0
-        if mul_u9_8_s12_12_s21_20_58_b > 16777215:
+        if unlikely(mul_u9_8_s12_12_s21_20_58_b > 16777215):
             status[0] |= FLAG_BAD_INPUT
             mul_u9_8_s12_12_s21_20_58_b = 16777215
-        elif mul_u9_8_s12_12_s21_20_58_b < -16777216:
+        elif unlikely(mul_u9_8_s12_12_s21_20_58_b < -16777216):
             status[0] |= FLAG_BAD_INPUT
             mul_u9_8_s12_12_s21_20_58_b = -16777216
         mul_u9_8_s12_12_s21_20_58_p = mul_u9_8_s12_12_s21_20_58_a * mul_u9_8_s12_12_s21_20_58_b
@@ -1055,34 +1054,34 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
         add_s10_20_s10_20_s22_20_p11_59_ret = add_s10_20_s10_20_s22_20_p11_59_s
         fopid_53_uu = add_s10_20_s10_20_s22_20_p11_59_ret
         add_s22_20_s21_20_s22_20_p11_60_s = fopid_53_uu + fopid_53_ud
-        if add_s22_20_s21_20_s22_20_p11_60_s > 4398046511103:
+        if unlikely(add_s22_20_s21_20_s22_20_p11_60_s > 4398046511103):
             status[0] |= FLAG_OVERFLOW
             add_s22_20_s21_20_s22_20_p11_60_s = 4398046511103
-        elif add_s22_20_s21_20_s22_20_p11_60_s < -4398046511104:
+        elif unlikely(add_s22_20_s21_20_s22_20_p11_60_s < -4398046511104):
             status[0] |= FLAG_OVERFLOW
             add_s22_20_s21_20_s22_20_p11_60_s = -4398046511104
         add_s22_20_s21_20_s22_20_p11_60_ret = add_s22_20_s21_20_s22_20_p11_60_s
         fopid_53_uu = add_s22_20_s21_20_s22_20_p11_60_ret
         _sat_61_lim = pc[P_UMAX]
-        if fopid_53_uu > _sat_61_lim:
+        if unlikely(fopid_53_uu > _sat_61_lim):
             status[SC_U] += 1
             _sat_61_ret = _sat_61_lim
-        elif fopid_53_uu < -_sat_61_lim:
+        elif unlikely(fopid_53_uu < -_sat_61_lim):
             status[SC_U] += 1
             _sat_61_ret = -_sat_61_lim
         else:
             _sat_61_ret = fopid_53_uu
         resize_s22_20_s4_20_62_r = _sat_61_ret
-        if resize_s22_20_s4_20_62_r > 4398046511103:
+        if unlikely(resize_s22_20_s4_20_62_r > 4398046511103):
             status[0] |= FLAG_BAD_INPUT
             resize_s22_20_s4_20_62_r = 4398046511103
-        elif resize_s22_20_s4_20_62_r < -4398046511104:
+        elif unlikely(resize_s22_20_s4_20_62_r < -4398046511104):
             status[0] |= FLAG_BAD_INPUT
             resize_s22_20_s4_20_62_r = -4398046511104
-        if resize_s22_20_s4_20_62_r > 16777215:
+        if unlikely(resize_s22_20_s4_20_62_r > 16777215):
             status[0] |= FLAG_OVERFLOW
             resize_s22_20_s4_20_62_r = 16777215
-        elif resize_s22_20_s4_20_62_r < -16777216:
+        elif unlikely(resize_s22_20_s4_20_62_r < -16777216):
             status[0] |= FLAG_OVERFLOW
             resize_s22_20_s4_20_62_r = -16777216
         resize_s22_20_s4_20_62_ret = resize_s22_20_s4_20_62_r
@@ -1170,16 +1169,16 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         for fuzzy_basis_74_i in range(4):
             mul_s21_0_um15_32_s6_14_75_a = internals[c, I_IN + fuzzy_basis_74_i]
             mul_s21_0_um15_32_s6_14_75_b = pc[P_KX + fuzzy_basis_74_i]
-            if mul_s21_0_um15_32_s6_14_75_a > 2097151:
+            if unlikely(mul_s21_0_um15_32_s6_14_75_a > 2097151):
                 status[0] |= FLAG_BAD_INPUT
                 mul_s21_0_um15_32_s6_14_75_a = 2097151
-            elif mul_s21_0_um15_32_s6_14_75_a < -2097152:
+            elif unlikely(mul_s21_0_um15_32_s6_14_75_a < -2097152):
                 status[0] |= FLAG_BAD_INPUT
                 mul_s21_0_um15_32_s6_14_75_a = -2097152
-            if mul_s21_0_um15_32_s6_14_75_b > 131071:
+            if unlikely(mul_s21_0_um15_32_s6_14_75_b > 131071):
                 status[0] |= FLAG_BAD_INPUT
                 mul_s21_0_um15_32_s6_14_75_b = 131071
-            elif mul_s21_0_um15_32_s6_14_75_b < 0:
+            elif unlikely(mul_s21_0_um15_32_s6_14_75_b < 0):
                 status[0] |= FLAG_BAD_INPUT
                 mul_s21_0_um15_32_s6_14_75_b = 0
             mul_s21_0_um15_32_s6_14_75_p = mul_s21_0_um15_32_s6_14_75_a * mul_s21_0_um15_32_s6_14_75_b
@@ -1187,26 +1186,26 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
             mul_s21_0_um15_32_s6_14_75_ret = mul_s21_0_um15_32_s6_14_75_p
             fuzzy_basis_74_xw = mul_s21_0_um15_32_s6_14_75_ret
             _sat_76_lim = pc[P_CLIP]
-            if fuzzy_basis_74_xw > _sat_76_lim:
+            if unlikely(fuzzy_basis_74_xw > _sat_76_lim):
                 status[SC_X] += 1
                 _sat_76_ret = _sat_76_lim
-            elif fuzzy_basis_74_xw < -_sat_76_lim:
+            elif unlikely(fuzzy_basis_74_xw < -_sat_76_lim):
                 status[SC_X] += 1
                 _sat_76_ret = -_sat_76_lim
             else:
                 _sat_76_ret = fuzzy_basis_74_xw
             fuzzy_basis_74_xw = _sat_76_ret
             resize_s6_14_s1_14_77_r = fuzzy_basis_74_xw
-            if resize_s6_14_s1_14_77_r > 1048575:
+            if unlikely(resize_s6_14_s1_14_77_r > 1048575):
                 status[0] |= FLAG_BAD_INPUT
                 resize_s6_14_s1_14_77_r = 1048575
-            elif resize_s6_14_s1_14_77_r < -1048576:
+            elif unlikely(resize_s6_14_s1_14_77_r < -1048576):
                 status[0] |= FLAG_BAD_INPUT
                 resize_s6_14_s1_14_77_r = -1048576
-            if resize_s6_14_s1_14_77_r > 32767:
+            if unlikely(resize_s6_14_s1_14_77_r > 32767):
                 status[0] |= FLAG_OVERFLOW
                 resize_s6_14_s1_14_77_r = 32767
-            elif resize_s6_14_s1_14_77_r < -32768:
+            elif unlikely(resize_s6_14_s1_14_77_r < -32768):
                 status[0] |= FLAG_OVERFLOW
                 resize_s6_14_s1_14_77_r = -32768
             resize_s6_14_s1_14_77_ret = resize_s6_14_s1_14_77_r
@@ -1216,16 +1215,16 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
             for fuzzy_basis_74_k in range(5):
                 gauss_s1_14_u3_0_6_p1_78_c = pc[P_C0 + fuzzy_basis_74_k]
                 gauss_s1_14_u3_0_6_p1_78_inv_w = pc[P_INV_W]
-                if gauss_s1_14_u3_0_6_p1_78_c > 32767:
+                if unlikely(gauss_s1_14_u3_0_6_p1_78_c > 32767):
                     status[0] |= FLAG_BAD_INPUT
                     gauss_s1_14_u3_0_6_p1_78_c = 32767
-                elif gauss_s1_14_u3_0_6_p1_78_c < -32768:
+                elif unlikely(gauss_s1_14_u3_0_6_p1_78_c < -32768):
                     status[0] |= FLAG_BAD_INPUT
                     gauss_s1_14_u3_0_6_p1_78_c = -32768
-                if gauss_s1_14_u3_0_6_p1_78_inv_w > 7:
+                if unlikely(gauss_s1_14_u3_0_6_p1_78_inv_w > 7):
                     status[0] |= FLAG_BAD_INPUT
                     gauss_s1_14_u3_0_6_p1_78_inv_w = 7
-                elif gauss_s1_14_u3_0_6_p1_78_inv_w < 0:
+                elif unlikely(gauss_s1_14_u3_0_6_p1_78_inv_w < 0):
                     status[0] |= FLAG_BAD_INPUT
                     gauss_s1_14_u3_0_6_p1_78_inv_w = 0
                 gauss_s1_14_u3_0_6_p1_78_dx = fuzzy_basis_74_xi - gauss_s1_14_u3_0_6_p1_78_c
@@ -1243,33 +1242,33 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
                 internals[c, I_MU + 5 * fuzzy_basis_74_i + fuzzy_basis_74_k] = fuzzy_basis_74_m
                 add_u3_16_u1_16_u3_16_79_a = fuzzy_basis_74_msum
                 add_u3_16_u1_16_u3_16_79_b = fuzzy_basis_74_m
-                if add_u3_16_u1_16_u3_16_79_a > 524287:
+                if unlikely(add_u3_16_u1_16_u3_16_79_a > 524287):
                     status[0] |= FLAG_BAD_INPUT
                     add_u3_16_u1_16_u3_16_79_a = 524287
-                elif add_u3_16_u1_16_u3_16_79_a < 0:
+                elif unlikely(add_u3_16_u1_16_u3_16_79_a < 0):
                     status[0] |= FLAG_BAD_INPUT
                     add_u3_16_u1_16_u3_16_79_a = 0
-                if add_u3_16_u1_16_u3_16_79_b > 131071:
+                if unlikely(add_u3_16_u1_16_u3_16_79_b > 131071):
                     status[0] |= FLAG_BAD_INPUT
                     add_u3_16_u1_16_u3_16_79_b = 131071
-                elif add_u3_16_u1_16_u3_16_79_b < 0:
+                elif unlikely(add_u3_16_u1_16_u3_16_79_b < 0):
                     status[0] |= FLAG_BAD_INPUT
                     add_u3_16_u1_16_u3_16_79_b = 0
                 add_u3_16_u1_16_u3_16_79_s = add_u3_16_u1_16_u3_16_79_a + add_u3_16_u1_16_u3_16_79_b
-                if add_u3_16_u1_16_u3_16_79_s > 524287:
+                if unlikely(add_u3_16_u1_16_u3_16_79_s > 524287):
                     status[0] |= FLAG_OVERFLOW
                     add_u3_16_u1_16_u3_16_79_s = 524287
                 add_u3_16_u1_16_u3_16_79_ret = add_u3_16_u1_16_u3_16_79_s
                 fuzzy_basis_74_msum = add_u3_16_u1_16_u3_16_79_ret
             internals[c, I_MSUM + fuzzy_basis_74_i] = fuzzy_basis_74_msum
             recip_u3_16_u6_18_2_80_x = fuzzy_basis_74_msum
-            if recip_u3_16_u6_18_2_80_x > 524287:
+            if unlikely(recip_u3_16_u6_18_2_80_x > 524287):
                 status[0] |= FLAG_BAD_INPUT
                 recip_u3_16_u6_18_2_80_x = 524287
-            elif recip_u3_16_u6_18_2_80_x < 0:
+            elif unlikely(recip_u3_16_u6_18_2_80_x < 0):
                 status[0] |= FLAG_BAD_INPUT
                 recip_u3_16_u6_18_2_80_x = 0
-            if recip_u3_16_u6_18_2_80_x == 0:
+            if unlikely(recip_u3_16_u6_18_2_80_x == 0):
                 status[0] |= FLAG_DIV_ZERO
                 recip_u3_16_u6_18_2_80_ret = 16777215
             else:
@@ -1295,18 +1294,18 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
                     recip_u3_16_u6_18_2_80_rem_ = recip_u3_16_u6_18_2_80_y & (1 << recip_u3_16_u6_18_2_80_d) - 1
                     recip_u3_16_u6_18_2_80_half_ = 1 << recip_u3_16_u6_18_2_80_d - 1
                     recip_u3_16_u6_18_2_80_y = recip_u3_16_u6_18_2_80_q_ + 1 if recip_u3_16_u6_18_2_80_rem_ >= recip_u3_16_u6_18_2_80_half_ else recip_u3_16_u6_18_2_80_q_
-                    if recip_u3_16_u6_18_2_80_y > 16777215:
+                    if unlikely(recip_u3_16_u6_18_2_80_y > 16777215):
                         status[0] |= FLAG_OVERFLOW
                         recip_u3_16_u6_18_2_80_y = 16777215
-                    elif recip_u3_16_u6_18_2_80_y < 0:
+                    elif unlikely(recip_u3_16_u6_18_2_80_y < 0):
                         status[0] |= FLAG_OVERFLOW
                         recip_u3_16_u6_18_2_80_y = 0
                 else:
                     recip_u3_16_u6_18_2_80_k_ = -recip_u3_16_u6_18_2_80_d
-                    if recip_u3_16_u6_18_2_80_y > 16777215 >> recip_u3_16_u6_18_2_80_k_:
+                    if unlikely(recip_u3_16_u6_18_2_80_y > 16777215 >> recip_u3_16_u6_18_2_80_k_):
                         status[0] |= FLAG_OVERFLOW
                         recip_u3_16_u6_18_2_80_y = 16777215
-                    elif recip_u3_16_u6_18_2_80_y < -(0 >> recip_u3_16_u6_18_2_80_k_):
+                    elif unlikely(recip_u3_16_u6_18_2_80_y < -(0 >> recip_u3_16_u6_18_2_80_k_)):
                         status[0] |= FLAG_OVERFLOW
                         recip_u3_16_u6_18_2_80_y = 0
                     else:
@@ -1317,15 +1316,15 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
             fuzzy_basis_74_qa = np.int64(0)
             for fuzzy_basis_74_k in range(5):
                 mul_u1_16_u6_18_u1_16_p01_81_a = internals[c, I_MU + 5 * fuzzy_basis_74_i + fuzzy_basis_74_k]
-                if mul_u1_16_u6_18_u1_16_p01_81_a > 131071:
+                if unlikely(mul_u1_16_u6_18_u1_16_p01_81_a > 131071):
                     status[0] |= FLAG_BAD_INPUT
                     mul_u1_16_u6_18_u1_16_p01_81_a = 131071
-                elif mul_u1_16_u6_18_u1_16_p01_81_a < 0:
+                elif unlikely(mul_u1_16_u6_18_u1_16_p01_81_a < 0):
                     status[0] |= FLAG_BAD_INPUT
                     mul_u1_16_u6_18_u1_16_p01_81_a = 0
                 mul_u1_16_u6_18_u1_16_p01_81_p = mul_u1_16_u6_18_u1_16_p01_81_a * fuzzy_basis_74_r
                 mul_u1_16_u6_18_u1_16_p01_81_p = mul_u1_16_u6_18_u1_16_p01_81_p + 131072 >> 18
-                if mul_u1_16_u6_18_u1_16_p01_81_p > 131071:
+                if unlikely(mul_u1_16_u6_18_u1_16_p01_81_p > 131071):
                     status[0] |= FLAG_OVERFLOW
                     mul_u1_16_u6_18_u1_16_p01_81_p = 131071
                 mul_u1_16_u6_18_u1_16_p01_81_ret = mul_u1_16_u6_18_u1_16_p01_81_p
@@ -1335,76 +1334,76 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
                 mul_u1_16_u1_16_u2_32_p11_82_ret = mul_u1_16_u1_16_u2_32_p11_82_p
                 fuzzy_basis_74_sq = mul_u1_16_u1_16_u2_32_p11_82_ret
                 add_u5_32_u2_32_u5_32_p01_83_a = fuzzy_basis_74_qa
-                if add_u5_32_u2_32_u5_32_p01_83_a > 137438953471:
+                if unlikely(add_u5_32_u2_32_u5_32_p01_83_a > 137438953471):
                     status[0] |= FLAG_BAD_INPUT
                     add_u5_32_u2_32_u5_32_p01_83_a = 137438953471
-                elif add_u5_32_u2_32_u5_32_p01_83_a < 0:
+                elif unlikely(add_u5_32_u2_32_u5_32_p01_83_a < 0):
                     status[0] |= FLAG_BAD_INPUT
                     add_u5_32_u2_32_u5_32_p01_83_a = 0
                 add_u5_32_u2_32_u5_32_p01_83_s = add_u5_32_u2_32_u5_32_p01_83_a + fuzzy_basis_74_sq
-                if add_u5_32_u2_32_u5_32_p01_83_s > 137438953471:
+                if unlikely(add_u5_32_u2_32_u5_32_p01_83_s > 137438953471):
                     status[0] |= FLAG_OVERFLOW
                     add_u5_32_u2_32_u5_32_p01_83_s = 137438953471
                 add_u5_32_u2_32_u5_32_p01_83_ret = add_u5_32_u2_32_u5_32_p01_83_s
                 fuzzy_basis_74_qa = add_u5_32_u2_32_u5_32_p01_83_ret
             resize_u5_32_u1_16_84_r = fuzzy_basis_74_qa
-            if resize_u5_32_u1_16_84_r > 137438953471:
+            if unlikely(resize_u5_32_u1_16_84_r > 137438953471):
                 status[0] |= FLAG_BAD_INPUT
                 resize_u5_32_u1_16_84_r = 137438953471
-            elif resize_u5_32_u1_16_84_r < 0:
+            elif unlikely(resize_u5_32_u1_16_84_r < 0):
                 status[0] |= FLAG_BAD_INPUT
                 resize_u5_32_u1_16_84_r = 0
             resize_u5_32_u1_16_84_r = resize_u5_32_u1_16_84_r + 32768 >> 16
-            if resize_u5_32_u1_16_84_r > 131071:
+            if unlikely(resize_u5_32_u1_16_84_r > 131071):
                 status[0] |= FLAG_OVERFLOW
                 resize_u5_32_u1_16_84_r = 131071
             resize_u5_32_u1_16_84_ret = resize_u5_32_u1_16_84_r
             internals[c, I_Q + fuzzy_basis_74_i] = resize_u5_32_u1_16_84_ret
         mul_u1_16_u1_16_u1_16_86_a = internals[c, I_Q]
         mul_u1_16_u1_16_u1_16_86_b = internals[c, I_Q + 1]
-        if mul_u1_16_u1_16_u1_16_86_a > 131071:
+        if unlikely(mul_u1_16_u1_16_u1_16_86_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_u1_16_u1_16_u1_16_86_a = 131071
-        elif mul_u1_16_u1_16_u1_16_86_a < 0:
+        elif unlikely(mul_u1_16_u1_16_u1_16_86_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u1_16_u1_16_u1_16_86_a = 0
-        if mul_u1_16_u1_16_u1_16_86_b > 131071:
+        if unlikely(mul_u1_16_u1_16_u1_16_86_b > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_u1_16_u1_16_u1_16_86_b = 131071
-        elif mul_u1_16_u1_16_u1_16_86_b < 0:
+        elif unlikely(mul_u1_16_u1_16_u1_16_86_b < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u1_16_u1_16_u1_16_86_b = 0
         mul_u1_16_u1_16_u1_16_86_p = mul_u1_16_u1_16_u1_16_86_a * mul_u1_16_u1_16_u1_16_86_b
         mul_u1_16_u1_16_u1_16_86_p = mul_u1_16_u1_16_u1_16_86_p + 32768 >> 16
-        if mul_u1_16_u1_16_u1_16_86_p > 131071:
+        if unlikely(mul_u1_16_u1_16_u1_16_86_p > 131071):
             status[0] |= FLAG_OVERFLOW
             mul_u1_16_u1_16_u1_16_86_p = 131071
         mul_u1_16_u1_16_u1_16_86_ret = mul_u1_16_u1_16_u1_16_86_p
         xi_sq_85_p1 = mul_u1_16_u1_16_u1_16_86_ret
         mul_u1_16_u1_16_u1_16_p10_87_b = internals[c, I_Q + 2]
-        if mul_u1_16_u1_16_u1_16_p10_87_b > 131071:
+        if unlikely(mul_u1_16_u1_16_u1_16_p10_87_b > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_u1_16_u1_16_u1_16_p10_87_b = 131071
-        elif mul_u1_16_u1_16_u1_16_p10_87_b < 0:
+        elif unlikely(mul_u1_16_u1_16_u1_16_p10_87_b < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u1_16_u1_16_u1_16_p10_87_b = 0
         mul_u1_16_u1_16_u1_16_p10_87_p = xi_sq_85_p1 * mul_u1_16_u1_16_u1_16_p10_87_b
         mul_u1_16_u1_16_u1_16_p10_87_p = mul_u1_16_u1_16_u1_16_p10_87_p + 32768 >> 16
-        if mul_u1_16_u1_16_u1_16_p10_87_p > 131071:
+        if unlikely(mul_u1_16_u1_16_u1_16_p10_87_p > 131071):
             status[0] |= FLAG_OVERFLOW
             mul_u1_16_u1_16_u1_16_p10_87_p = 131071
         mul_u1_16_u1_16_u1_16_p10_87_ret = mul_u1_16_u1_16_u1_16_p10_87_p
         xi_sq_85_p2 = mul_u1_16_u1_16_u1_16_p10_87_ret
         mul_u1_16_u1_16_u1_16_p10_88_b = internals[c, I_Q + 3]
-        if mul_u1_16_u1_16_u1_16_p10_88_b > 131071:
+        if unlikely(mul_u1_16_u1_16_u1_16_p10_88_b > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_u1_16_u1_16_u1_16_p10_88_b = 131071
-        elif mul_u1_16_u1_16_u1_16_p10_88_b < 0:
+        elif unlikely(mul_u1_16_u1_16_u1_16_p10_88_b < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u1_16_u1_16_u1_16_p10_88_b = 0
         mul_u1_16_u1_16_u1_16_p10_88_p = xi_sq_85_p2 * mul_u1_16_u1_16_u1_16_p10_88_b
         mul_u1_16_u1_16_u1_16_p10_88_p = mul_u1_16_u1_16_u1_16_p10_88_p + 32768 >> 16
-        if mul_u1_16_u1_16_u1_16_p10_88_p > 131071:
+        if unlikely(mul_u1_16_u1_16_u1_16_p10_88_p > 131071):
             status[0] |= FLAG_OVERFLOW
             mul_u1_16_u1_16_u1_16_p10_88_p = 131071
         mul_u1_16_u1_16_u1_16_p10_88_ret = mul_u1_16_u1_16_u1_16_p10_88_p
@@ -1415,16 +1414,16 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         xi_sq_85_ret = xi_sq_85_xi2
         mul_s21_0_um16_33_s6_33_90_a = internals[c, I_IN + 1]
         mul_s21_0_um16_33_s6_33_90_b = pc[P_KV]
-        if mul_s21_0_um16_33_s6_33_90_a > 2097151:
+        if unlikely(mul_s21_0_um16_33_s6_33_90_a > 2097151):
             status[0] |= FLAG_BAD_INPUT
             mul_s21_0_um16_33_s6_33_90_a = 2097151
-        elif mul_s21_0_um16_33_s6_33_90_a < -2097152:
+        elif unlikely(mul_s21_0_um16_33_s6_33_90_a < -2097152):
             status[0] |= FLAG_BAD_INPUT
             mul_s21_0_um16_33_s6_33_90_a = -2097152
-        if mul_s21_0_um16_33_s6_33_90_b > 131071:
+        if unlikely(mul_s21_0_um16_33_s6_33_90_b > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_s21_0_um16_33_s6_33_90_b = 131071
-        elif mul_s21_0_um16_33_s6_33_90_b < 0:
+        elif unlikely(mul_s21_0_um16_33_s6_33_90_b < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_s21_0_um16_33_s6_33_90_b = 0
         mul_s21_0_um16_33_s6_33_90_p = mul_s21_0_um16_33_s6_33_90_a * mul_s21_0_um16_33_s6_33_90_b
@@ -1432,57 +1431,57 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         sliding_surface_89_a1 = mul_s21_0_um16_33_s6_33_90_ret
         mul_s21_0_um16_33_s6_33_91_a = internals[c, I_IN]
         mul_s21_0_um16_33_s6_33_91_b = kc[c, K_CZ]
-        if mul_s21_0_um16_33_s6_33_91_a > 2097151:
+        if unlikely(mul_s21_0_um16_33_s6_33_91_a > 2097151):
             status[0] |= FLAG_BAD_INPUT
             mul_s21_0_um16_33_s6_33_91_a = 2097151
-        elif mul_s21_0_um16_33_s6_33_91_a < -2097152:
+        elif unlikely(mul_s21_0_um16_33_s6_33_91_a < -2097152):
             status[0] |= FLAG_BAD_INPUT
             mul_s21_0_um16_33_s6_33_91_a = -2097152
-        if mul_s21_0_um16_33_s6_33_91_b > 131071:
+        if unlikely(mul_s21_0_um16_33_s6_33_91_b > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_s21_0_um16_33_s6_33_91_b = 131071
-        elif mul_s21_0_um16_33_s6_33_91_b < 0:
+        elif unlikely(mul_s21_0_um16_33_s6_33_91_b < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_s21_0_um16_33_s6_33_91_b = 0
         mul_s21_0_um16_33_s6_33_91_p = mul_s21_0_um16_33_s6_33_91_a * mul_s21_0_um16_33_s6_33_91_b
         mul_s21_0_um16_33_s6_33_91_ret = mul_s21_0_um16_33_s6_33_91_p
         sliding_surface_89_a2 = mul_s21_0_um16_33_s6_33_91_ret
         add_s6_33_s6_33_s6_33_p11_92_s = sliding_surface_89_a1 + sliding_surface_89_a2
-        if add_s6_33_s6_33_s6_33_p11_92_s > 549755813887:
+        if unlikely(add_s6_33_s6_33_s6_33_p11_92_s > 549755813887):
             status[0] |= FLAG_OVERFLOW
             add_s6_33_s6_33_s6_33_p11_92_s = 549755813887
-        elif add_s6_33_s6_33_s6_33_p11_92_s < -549755813888:
+        elif unlikely(add_s6_33_s6_33_s6_33_p11_92_s < -549755813888):
             status[0] |= FLAG_OVERFLOW
             add_s6_33_s6_33_s6_33_p11_92_s = -549755813888
         add_s6_33_s6_33_s6_33_p11_92_ret = add_s6_33_s6_33_s6_33_p11_92_s
         resize_s6_33_s6_22_p1_93_r = add_s6_33_s6_33_s6_33_p11_92_ret
         resize_s6_33_s6_22_p1_93_r = resize_s6_33_s6_22_p1_93_r + 1024 >> 11
-        if resize_s6_33_s6_22_p1_93_r > 268435455:
+        if unlikely(resize_s6_33_s6_22_p1_93_r > 268435455):
             status[0] |= FLAG_OVERFLOW
             resize_s6_33_s6_22_p1_93_r = 268435455
         resize_s6_33_s6_22_p1_93_ret = resize_s6_33_s6_22_p1_93_r
         sliding_surface_89_sw = resize_s6_33_s6_22_p1_93_ret
         _sat_94_lim = pc[P_S_LIM]
-        if sliding_surface_89_sw > _sat_94_lim:
+        if unlikely(sliding_surface_89_sw > _sat_94_lim):
             status[SC_S] += 1
             _sat_94_ret = _sat_94_lim
-        elif sliding_surface_89_sw < -_sat_94_lim:
+        elif unlikely(sliding_surface_89_sw < -_sat_94_lim):
             status[SC_S] += 1
             _sat_94_ret = -_sat_94_lim
         else:
             _sat_94_ret = sliding_surface_89_sw
         sliding_surface_89_sw = _sat_94_ret
         resize_s6_22_s2_22_95_r = sliding_surface_89_sw
-        if resize_s6_22_s2_22_95_r > 268435455:
+        if unlikely(resize_s6_22_s2_22_95_r > 268435455):
             status[0] |= FLAG_BAD_INPUT
             resize_s6_22_s2_22_95_r = 268435455
-        elif resize_s6_22_s2_22_95_r < -268435456:
+        elif unlikely(resize_s6_22_s2_22_95_r < -268435456):
             status[0] |= FLAG_BAD_INPUT
             resize_s6_22_s2_22_95_r = -268435456
-        if resize_s6_22_s2_22_95_r > 16777215:
+        if unlikely(resize_s6_22_s2_22_95_r > 16777215):
             status[0] |= FLAG_OVERFLOW
             resize_s6_22_s2_22_95_r = 16777215
-        elif resize_s6_22_s2_22_95_r < -16777216:
+        elif unlikely(resize_s6_22_s2_22_95_r < -16777216):
             status[0] |= FLAG_OVERFLOW
             resize_s6_22_s2_22_95_r = -16777216
         resize_s6_22_s2_22_95_ret = resize_s6_22_s2_22_95_r
@@ -1490,7 +1489,7 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         internals[c, I_S] = sliding_surface_89_s
         resize_s2_22_s2_15_p1_96_r = sliding_surface_89_s
         resize_s2_22_s2_15_p1_96_r = resize_s2_22_s2_15_p1_96_r + 64 >> 7
-        if resize_s2_22_s2_15_p1_96_r > 131071:
+        if unlikely(resize_s2_22_s2_15_p1_96_r > 131071):
             status[0] |= FLAG_OVERFLOW
             resize_s2_22_s2_15_p1_96_r = 131071
         resize_s2_22_s2_15_p1_96_ret = resize_s2_22_s2_15_p1_96_r
@@ -1499,54 +1498,54 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         desired_force_97_phi = state[c, ST_PHI]
         desired_force_97_sb, desired_force_97_s, desired_force_97_xi2, desired_force_97_zd = (internals[c, I_S_B], internals[c, I_S], internals[c, I_XI2], internals[c, I_IN + 1])
         resize_s3_44_s3_21_98_r = desired_force_97_phi
-        if resize_s3_44_s3_21_98_r > 140737488355327:
+        if unlikely(resize_s3_44_s3_21_98_r > 140737488355327):
             status[0] |= FLAG_BAD_INPUT
             resize_s3_44_s3_21_98_r = 140737488355327
-        elif resize_s3_44_s3_21_98_r < -140737488355328:
+        elif unlikely(resize_s3_44_s3_21_98_r < -140737488355328):
             status[0] |= FLAG_BAD_INPUT
             resize_s3_44_s3_21_98_r = -140737488355328
         resize_s3_44_s3_21_98_r = resize_s3_44_s3_21_98_r + 4194304 >> 23
-        if resize_s3_44_s3_21_98_r > 16777215:
+        if unlikely(resize_s3_44_s3_21_98_r > 16777215):
             status[0] |= FLAG_OVERFLOW
             resize_s3_44_s3_21_98_r = 16777215
         resize_s3_44_s3_21_98_ret = resize_s3_44_s3_21_98_r
         desired_force_97_phib = resize_s3_44_s3_21_98_ret
         mul_s2_15_s3_21_s5_19_p01_99_a = desired_force_97_sb
-        if mul_s2_15_s3_21_s5_19_p01_99_a > 131071:
+        if unlikely(mul_s2_15_s3_21_s5_19_p01_99_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_s2_15_s3_21_s5_19_p01_99_a = 131071
-        elif mul_s2_15_s3_21_s5_19_p01_99_a < -131072:
+        elif unlikely(mul_s2_15_s3_21_s5_19_p01_99_a < -131072):
             status[0] |= FLAG_BAD_INPUT
             mul_s2_15_s3_21_s5_19_p01_99_a = -131072
         mul_s2_15_s3_21_s5_19_p01_99_p = mul_s2_15_s3_21_s5_19_p01_99_a * desired_force_97_phib
         mul_s2_15_s3_21_s5_19_p01_99_p = mul_s2_15_s3_21_s5_19_p01_99_p + 65536 >> 17
-        if mul_s2_15_s3_21_s5_19_p01_99_p > 16777215:
+        if unlikely(mul_s2_15_s3_21_s5_19_p01_99_p > 16777215):
             status[0] |= FLAG_OVERFLOW
             mul_s2_15_s3_21_s5_19_p01_99_p = 16777215
         mul_s2_15_s3_21_s5_19_p01_99_ret = mul_s2_15_s3_21_s5_19_p01_99_p
         desired_force_97_t1 = mul_s2_15_s3_21_s5_19_p01_99_ret
         mul_s5_19_u1_16_s5_19_p10_100_b = desired_force_97_xi2
-        if mul_s5_19_u1_16_s5_19_p10_100_b > 131071:
+        if unlikely(mul_s5_19_u1_16_s5_19_p10_100_b > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_s5_19_u1_16_s5_19_p10_100_b = 131071
-        elif mul_s5_19_u1_16_s5_19_p10_100_b < 0:
+        elif unlikely(mul_s5_19_u1_16_s5_19_p10_100_b < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_s5_19_u1_16_s5_19_p10_100_b = 0
         mul_s5_19_u1_16_s5_19_p10_100_p = desired_force_97_t1 * mul_s5_19_u1_16_s5_19_p10_100_b
         mul_s5_19_u1_16_s5_19_p10_100_p = mul_s5_19_u1_16_s5_19_p10_100_p + 32768 >> 16
-        if mul_s5_19_u1_16_s5_19_p10_100_p > 16777215:
+        if unlikely(mul_s5_19_u1_16_s5_19_p10_100_p > 16777215):
             status[0] |= FLAG_OVERFLOW
             mul_s5_19_u1_16_s5_19_p10_100_p = 16777215
-        elif mul_s5_19_u1_16_s5_19_p10_100_p < -16777216:
+        elif unlikely(mul_s5_19_u1_16_s5_19_p10_100_p < -16777216):
             status[0] |= FLAG_OVERFLOW
             mul_s5_19_u1_16_s5_19_p10_100_p = -16777216
         mul_s5_19_u1_16_s5_19_p10_100_ret = mul_s5_19_u1_16_s5_19_p10_100_p
         desired_force_97_t2 = mul_s5_19_u1_16_s5_19_p10_100_ret
         mul_u8_9_s5_19_s17_28_p01_101_a = kc[c, K_KHM]
-        if mul_u8_9_s5_19_s17_28_p01_101_a > 131071:
+        if unlikely(mul_u8_9_s5_19_s17_28_p01_101_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_u8_9_s5_19_s17_28_p01_101_a = 131071
-        elif mul_u8_9_s5_19_s17_28_p01_101_a < 0:
+        elif unlikely(mul_u8_9_s5_19_s17_28_p01_101_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u8_9_s5_19_s17_28_p01_101_a = 0
         mul_u8_9_s5_19_s17_28_p01_101_p = mul_u8_9_s5_19_s17_28_p01_101_a * desired_force_97_t2
@@ -1554,16 +1553,16 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         desired_force_97_fa = mul_u8_9_s5_19_s17_28_p01_101_ret
         mul_um5_22_s21_0_s17_28_102_a = kc[c, K_KCZ]
         mul_um5_22_s21_0_s17_28_102_b = desired_force_97_zd
-        if mul_um5_22_s21_0_s17_28_102_a > 131071:
+        if unlikely(mul_um5_22_s21_0_s17_28_102_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_um5_22_s21_0_s17_28_102_a = 131071
-        elif mul_um5_22_s21_0_s17_28_102_a < 0:
+        elif unlikely(mul_um5_22_s21_0_s17_28_102_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_um5_22_s21_0_s17_28_102_a = 0
-        if mul_um5_22_s21_0_s17_28_102_b > 2097151:
+        if unlikely(mul_um5_22_s21_0_s17_28_102_b > 2097151):
             status[0] |= FLAG_BAD_INPUT
             mul_um5_22_s21_0_s17_28_102_b = 2097151
-        elif mul_um5_22_s21_0_s17_28_102_b < -2097152:
+        elif unlikely(mul_um5_22_s21_0_s17_28_102_b < -2097152):
             status[0] |= FLAG_BAD_INPUT
             mul_um5_22_s21_0_s17_28_102_b = -2097152
         mul_um5_22_s21_0_s17_28_102_p = mul_um5_22_s21_0_s17_28_102_a * mul_um5_22_s21_0_s17_28_102_b
@@ -1572,16 +1571,16 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         desired_force_97_fb = mul_um5_22_s21_0_s17_28_102_ret
         mul_u12_5_s2_22_s17_28_103_a = kc[c, K_KMU]
         mul_u12_5_s2_22_s17_28_103_b = desired_force_97_s
-        if mul_u12_5_s2_22_s17_28_103_a > 131071:
+        if unlikely(mul_u12_5_s2_22_s17_28_103_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_u12_5_s2_22_s17_28_103_a = 131071
-        elif mul_u12_5_s2_22_s17_28_103_a < 0:
+        elif unlikely(mul_u12_5_s2_22_s17_28_103_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u12_5_s2_22_s17_28_103_a = 0
-        if mul_u12_5_s2_22_s17_28_103_b > 16777215:
+        if unlikely(mul_u12_5_s2_22_s17_28_103_b > 16777215):
             status[0] |= FLAG_BAD_INPUT
             mul_u12_5_s2_22_s17_28_103_b = 16777215
-        elif mul_u12_5_s2_22_s17_28_103_b < -16777216:
+        elif unlikely(mul_u12_5_s2_22_s17_28_103_b < -16777216):
             status[0] |= FLAG_BAD_INPUT
             mul_u12_5_s2_22_s17_28_103_b = -16777216
         mul_u12_5_s2_22_s17_28_103_p = mul_u12_5_s2_22_s17_28_103_a * mul_u12_5_s2_22_s17_28_103_b
@@ -1590,56 +1589,56 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         desired_force_97_fm = mul_u12_5_s2_22_s17_28_103_ret
         neg_s17_28_s17_28_p1_104_r = desired_force_97_fa
         neg_s17_28_s17_28_p1_104_r = -neg_s17_28_s17_28_p1_104_r
-        if neg_s17_28_s17_28_p1_104_r > 35184372088831:
+        if unlikely(neg_s17_28_s17_28_p1_104_r > 35184372088831):
             status[0] |= FLAG_OVERFLOW
             neg_s17_28_s17_28_p1_104_r = 35184372088831
         neg_s17_28_s17_28_p1_104_ret = neg_s17_28_s17_28_p1_104_r
         desired_force_97_acc = neg_s17_28_s17_28_p1_104_ret
         sub_s17_28_s17_28_s17_28_p11_105_s = desired_force_97_acc - desired_force_97_fb
-        if sub_s17_28_s17_28_s17_28_p11_105_s > 35184372088831:
+        if unlikely(sub_s17_28_s17_28_s17_28_p11_105_s > 35184372088831):
             status[0] |= FLAG_OVERFLOW
             sub_s17_28_s17_28_s17_28_p11_105_s = 35184372088831
-        elif sub_s17_28_s17_28_s17_28_p11_105_s < -35184372088832:
+        elif unlikely(sub_s17_28_s17_28_s17_28_p11_105_s < -35184372088832):
             status[0] |= FLAG_OVERFLOW
             sub_s17_28_s17_28_s17_28_p11_105_s = -35184372088832
         sub_s17_28_s17_28_s17_28_p11_105_ret = sub_s17_28_s17_28_s17_28_p11_105_s
         desired_force_97_acc = sub_s17_28_s17_28_s17_28_p11_105_ret
         sub_s17_28_s17_28_s17_28_p11_106_s = desired_force_97_acc - desired_force_97_fm
-        if sub_s17_28_s17_28_s17_28_p11_106_s > 35184372088831:
+        if unlikely(sub_s17_28_s17_28_s17_28_p11_106_s > 35184372088831):
             status[0] |= FLAG_OVERFLOW
             sub_s17_28_s17_28_s17_28_p11_106_s = 35184372088831
-        elif sub_s17_28_s17_28_s17_28_p11_106_s < -35184372088832:
+        elif unlikely(sub_s17_28_s17_28_s17_28_p11_106_s < -35184372088832):
             status[0] |= FLAG_OVERFLOW
             sub_s17_28_s17_28_s17_28_p11_106_s = -35184372088832
         sub_s17_28_s17_28_s17_28_p11_106_ret = sub_s17_28_s17_28_s17_28_p11_106_s
         desired_force_97_acc = sub_s17_28_s17_28_s17_28_p11_106_ret
         resize_s17_28_s17_10_p1_107_r = desired_force_97_acc
         resize_s17_28_s17_10_p1_107_r = resize_s17_28_s17_10_p1_107_r + 131072 >> 18
-        if resize_s17_28_s17_10_p1_107_r > 134217727:
+        if unlikely(resize_s17_28_s17_10_p1_107_r > 134217727):
             status[0] |= FLAG_OVERFLOW
             resize_s17_28_s17_10_p1_107_r = 134217727
         resize_s17_28_s17_10_p1_107_ret = resize_s17_28_s17_10_p1_107_r
         _sat_108_lim = pc[P_FD_LIM]
-        if resize_s17_28_s17_10_p1_107_ret > _sat_108_lim:
+        if unlikely(resize_s17_28_s17_10_p1_107_ret > _sat_108_lim):
             status[SC_FD] += 1
             _sat_108_ret = _sat_108_lim
-        elif resize_s17_28_s17_10_p1_107_ret < -_sat_108_lim:
+        elif unlikely(resize_s17_28_s17_10_p1_107_ret < -_sat_108_lim):
             status[SC_FD] += 1
             _sat_108_ret = -_sat_108_lim
         else:
             _sat_108_ret = resize_s17_28_s17_10_p1_107_ret
         desired_force_97_fdw = _sat_108_ret
         resize_s17_10_s13_10_109_r = desired_force_97_fdw
-        if resize_s17_10_s13_10_109_r > 134217727:
+        if unlikely(resize_s17_10_s13_10_109_r > 134217727):
             status[0] |= FLAG_BAD_INPUT
             resize_s17_10_s13_10_109_r = 134217727
-        elif resize_s17_10_s13_10_109_r < -134217728:
+        elif unlikely(resize_s17_10_s13_10_109_r < -134217728):
             status[0] |= FLAG_BAD_INPUT
             resize_s17_10_s13_10_109_r = -134217728
-        if resize_s17_10_s13_10_109_r > 8388607:
+        if unlikely(resize_s17_10_s13_10_109_r > 8388607):
             status[0] |= FLAG_OVERFLOW
             resize_s17_10_s13_10_109_r = 8388607
-        elif resize_s17_10_s13_10_109_r < -8388608:
+        elif unlikely(resize_s17_10_s13_10_109_r < -8388608):
             status[0] |= FLAG_OVERFLOW
             resize_s17_10_s13_10_109_r = -8388608
         resize_s17_10_s13_10_109_ret = resize_s17_10_s13_10_109_r
@@ -1654,33 +1653,33 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         phi_update_110_s, phi_update_110_sb, phi_update_110_xi2, phi_update_110_phi, phi_update_110_phib = (internals[c, I_S], internals[c, I_S_B], internals[c, I_XI2], internals[c, I_PHI], internals[c, I_PHI_B])
         mul_s2_22_s2_15_u4_20_111_a = phi_update_110_s
         mul_s2_22_s2_15_u4_20_111_b = phi_update_110_sb
-        if mul_s2_22_s2_15_u4_20_111_a > 16777215:
+        if unlikely(mul_s2_22_s2_15_u4_20_111_a > 16777215):
             status[0] |= FLAG_BAD_INPUT
             mul_s2_22_s2_15_u4_20_111_a = 16777215
-        elif mul_s2_22_s2_15_u4_20_111_a < -16777216:
+        elif unlikely(mul_s2_22_s2_15_u4_20_111_a < -16777216):
             status[0] |= FLAG_BAD_INPUT
             mul_s2_22_s2_15_u4_20_111_a = -16777216
-        if mul_s2_22_s2_15_u4_20_111_b > 131071:
+        if unlikely(mul_s2_22_s2_15_u4_20_111_b > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_s2_22_s2_15_u4_20_111_b = 131071
-        elif mul_s2_22_s2_15_u4_20_111_b < -131072:
+        elif unlikely(mul_s2_22_s2_15_u4_20_111_b < -131072):
             status[0] |= FLAG_BAD_INPUT
             mul_s2_22_s2_15_u4_20_111_b = -131072
         mul_s2_22_s2_15_u4_20_111_p = mul_s2_22_s2_15_u4_20_111_a * mul_s2_22_s2_15_u4_20_111_b
         mul_s2_22_s2_15_u4_20_111_p = mul_s2_22_s2_15_u4_20_111_p + 65536 >> 17
-        if mul_s2_22_s2_15_u4_20_111_p > 16777215:
+        if unlikely(mul_s2_22_s2_15_u4_20_111_p > 16777215):
             status[0] |= FLAG_OVERFLOW
             mul_s2_22_s2_15_u4_20_111_p = 16777215
-        elif mul_s2_22_s2_15_u4_20_111_p < 0:
+        elif unlikely(mul_s2_22_s2_15_u4_20_111_p < 0):
             status[0] |= FLAG_OVERFLOW
             mul_s2_22_s2_15_u4_20_111_p = 0
         mul_s2_22_s2_15_u4_20_111_ret = mul_s2_22_s2_15_u4_20_111_p
         phi_update_110_s2 = mul_s2_22_s2_15_u4_20_111_ret
         mul_u4_20_u1_16_u5_19_p10_112_b = phi_update_110_xi2
-        if mul_u4_20_u1_16_u5_19_p10_112_b > 131071:
+        if unlikely(mul_u4_20_u1_16_u5_19_p10_112_b > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_u4_20_u1_16_u5_19_p10_112_b = 131071
-        elif mul_u4_20_u1_16_u5_19_p10_112_b < 0:
+        elif unlikely(mul_u4_20_u1_16_u5_19_p10_112_b < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u4_20_u1_16_u5_19_p10_112_b = 0
         mul_u4_20_u1_16_u5_19_p10_112_p = phi_update_110_s2 * mul_u4_20_u1_16_u5_19_p10_112_b
@@ -1688,10 +1687,10 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         mul_u4_20_u1_16_u5_19_p10_112_ret = mul_u4_20_u1_16_u5_19_p10_112_p
         phi_update_110_sx = mul_u4_20_u1_16_u5_19_p10_112_ret
         mul_um10_27_u5_19_um5_46_p01_113_a = kc[c, K_G2H]
-        if mul_um10_27_u5_19_um5_46_p01_113_a > 131071:
+        if unlikely(mul_um10_27_u5_19_um5_46_p01_113_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_um10_27_u5_19_um5_46_p01_113_a = 131071
-        elif mul_um10_27_u5_19_um5_46_p01_113_a < 0:
+        elif unlikely(mul_um10_27_u5_19_um5_46_p01_113_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_um10_27_u5_19_um5_46_p01_113_a = 0
         mul_um10_27_u5_19_um5_46_p01_113_p = mul_um10_27_u5_19_um5_46_p01_113_a * phi_update_110_sx
@@ -1699,40 +1698,40 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         phi_update_110_inc = mul_um10_27_u5_19_um5_46_p01_113_ret
         mul_um5_22_s3_21_sm2_43_114_a = kc[c, K_M2H]
         mul_um5_22_s3_21_sm2_43_114_b = phi_update_110_phib
-        if mul_um5_22_s3_21_sm2_43_114_a > 131071:
+        if unlikely(mul_um5_22_s3_21_sm2_43_114_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_um5_22_s3_21_sm2_43_114_a = 131071
-        elif mul_um5_22_s3_21_sm2_43_114_a < 0:
+        elif unlikely(mul_um5_22_s3_21_sm2_43_114_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_um5_22_s3_21_sm2_43_114_a = 0
-        if mul_um5_22_s3_21_sm2_43_114_b > 16777215:
+        if unlikely(mul_um5_22_s3_21_sm2_43_114_b > 16777215):
             status[0] |= FLAG_BAD_INPUT
             mul_um5_22_s3_21_sm2_43_114_b = 16777215
-        elif mul_um5_22_s3_21_sm2_43_114_b < -16777216:
+        elif unlikely(mul_um5_22_s3_21_sm2_43_114_b < -16777216):
             status[0] |= FLAG_BAD_INPUT
             mul_um5_22_s3_21_sm2_43_114_b = -16777216
         mul_um5_22_s3_21_sm2_43_114_p = mul_um5_22_s3_21_sm2_43_114_a * mul_um5_22_s3_21_sm2_43_114_b
         mul_um5_22_s3_21_sm2_43_114_ret = mul_um5_22_s3_21_sm2_43_114_p
         phi_update_110_leak = mul_um5_22_s3_21_sm2_43_114_ret
         add_s3_44_um5_46_s3_44_p01_115_a = phi_update_110_phi
-        if add_s3_44_um5_46_s3_44_p01_115_a > 140737488355327:
+        if unlikely(add_s3_44_um5_46_s3_44_p01_115_a > 140737488355327):
             status[0] |= FLAG_BAD_INPUT
             add_s3_44_um5_46_s3_44_p01_115_a = 140737488355327
-        elif add_s3_44_um5_46_s3_44_p01_115_a < -140737488355328:
+        elif unlikely(add_s3_44_um5_46_s3_44_p01_115_a < -140737488355328):
             status[0] |= FLAG_BAD_INPUT
             add_s3_44_um5_46_s3_44_p01_115_a = -140737488355328
         add_s3_44_um5_46_s3_44_p01_115_s = (add_s3_44_um5_46_s3_44_p01_115_a << 2) + phi_update_110_inc
         add_s3_44_um5_46_s3_44_p01_115_s = add_s3_44_um5_46_s3_44_p01_115_s + 2 >> 2
-        if add_s3_44_um5_46_s3_44_p01_115_s > 140737488355327:
+        if unlikely(add_s3_44_um5_46_s3_44_p01_115_s > 140737488355327):
             status[0] |= FLAG_OVERFLOW
             add_s3_44_um5_46_s3_44_p01_115_s = 140737488355327
         add_s3_44_um5_46_s3_44_p01_115_ret = add_s3_44_um5_46_s3_44_p01_115_s
         phi_update_110_phn = add_s3_44_um5_46_s3_44_p01_115_ret
         sub_s3_44_sm2_43_s3_44_p11_116_s = phi_update_110_phn - (phi_update_110_leak << 1)
-        if sub_s3_44_sm2_43_s3_44_p11_116_s > 140737488355327:
+        if unlikely(sub_s3_44_sm2_43_s3_44_p11_116_s > 140737488355327):
             status[0] |= FLAG_OVERFLOW
             sub_s3_44_sm2_43_s3_44_p11_116_s = 140737488355327
-        elif sub_s3_44_sm2_43_s3_44_p11_116_s < -140737488355328:
+        elif unlikely(sub_s3_44_sm2_43_s3_44_p11_116_s < -140737488355328):
             status[0] |= FLAG_OVERFLOW
             sub_s3_44_sm2_43_s3_44_p11_116_s = -140737488355328
         sub_s3_44_sm2_43_s3_44_p11_116_ret = sub_s3_44_sm2_43_s3_44_p11_116_s
@@ -1750,16 +1749,16 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
             equivalent_117_one = fpc[FP_EQ_ONE]
             sub_s21_0_s21_0_s22_0_118_a = sfull[c, 0]
             sub_s21_0_s21_0_s22_0_118_b = sfull[c, 2]
-            if sub_s21_0_s21_0_s22_0_118_a > 2097151:
+            if unlikely(sub_s21_0_s21_0_s22_0_118_a > 2097151):
                 status[0] |= FLAG_BAD_INPUT
                 sub_s21_0_s21_0_s22_0_118_a = 2097151
-            elif sub_s21_0_s21_0_s22_0_118_a < -2097152:
+            elif unlikely(sub_s21_0_s21_0_s22_0_118_a < -2097152):
                 status[0] |= FLAG_BAD_INPUT
                 sub_s21_0_s21_0_s22_0_118_a = -2097152
-            if sub_s21_0_s21_0_s22_0_118_b > 2097151:
+            if unlikely(sub_s21_0_s21_0_s22_0_118_b > 2097151):
                 status[0] |= FLAG_BAD_INPUT
                 sub_s21_0_s21_0_s22_0_118_b = 2097151
-            elif sub_s21_0_s21_0_s22_0_118_b < -2097152:
+            elif unlikely(sub_s21_0_s21_0_s22_0_118_b < -2097152):
                 status[0] |= FLAG_BAD_INPUT
                 sub_s21_0_s21_0_s22_0_118_b = -2097152
             sub_s21_0_s21_0_s22_0_118_s = sub_s21_0_s21_0_s22_0_118_a - sub_s21_0_s21_0_s22_0_118_b
@@ -1768,7 +1767,7 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
             abs_s22_0_u22_0_p1_119_r = equivalent_117_d
             if abs_s22_0_u22_0_p1_119_r < 0:
                 abs_s22_0_u22_0_p1_119_r = -abs_s22_0_u22_0_p1_119_r
-            if abs_s22_0_u22_0_p1_119_r > 4194303:
+            if unlikely(abs_s22_0_u22_0_p1_119_r > 4194303):
                 status[0] |= FLAG_OVERFLOW
                 abs_s22_0_u22_0_p1_119_r = 4194303
             abs_s22_0_u22_0_p1_119_ret = abs_s22_0_u22_0_p1_119_r
@@ -1783,62 +1782,62 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
             else:
                 sub_u18_0_u22_0_u18_0_121_a = fade_0_120_x_off
                 sub_u18_0_u22_0_u18_0_121_b = equivalent_117_ad
-                if sub_u18_0_u22_0_u18_0_121_a > 262143:
+                if unlikely(sub_u18_0_u22_0_u18_0_121_a > 262143):
                     status[0] |= FLAG_BAD_INPUT
                     sub_u18_0_u22_0_u18_0_121_a = 262143
-                elif sub_u18_0_u22_0_u18_0_121_a < 0:
+                elif unlikely(sub_u18_0_u22_0_u18_0_121_a < 0):
                     status[0] |= FLAG_BAD_INPUT
                     sub_u18_0_u22_0_u18_0_121_a = 0
-                if sub_u18_0_u22_0_u18_0_121_b > 4194303:
+                if unlikely(sub_u18_0_u22_0_u18_0_121_b > 4194303):
                     status[0] |= FLAG_BAD_INPUT
                     sub_u18_0_u22_0_u18_0_121_b = 4194303
-                elif sub_u18_0_u22_0_u18_0_121_b < 0:
+                elif unlikely(sub_u18_0_u22_0_u18_0_121_b < 0):
                     status[0] |= FLAG_BAD_INPUT
                     sub_u18_0_u22_0_u18_0_121_b = 0
                 sub_u18_0_u22_0_u18_0_121_s = sub_u18_0_u22_0_u18_0_121_a - sub_u18_0_u22_0_u18_0_121_b
-                if sub_u18_0_u22_0_u18_0_121_s < 0:
+                if unlikely(sub_u18_0_u22_0_u18_0_121_s < 0):
                     status[0] |= FLAG_OVERFLOW
                     sub_u18_0_u22_0_u18_0_121_s = 0
                 sub_u18_0_u22_0_u18_0_121_ret = sub_u18_0_u22_0_u18_0_121_s
                 fade_0_120_rem = sub_u18_0_u22_0_u18_0_121_ret
                 resize_u18_0_u18_m2_p1_122_r = fade_0_120_rem
                 resize_u18_0_u18_m2_p1_122_r = resize_u18_0_u18_m2_p1_122_r + 2 >> 2
-                if resize_u18_0_u18_m2_p1_122_r > 65535:
+                if unlikely(resize_u18_0_u18_m2_p1_122_r > 65535):
                     status[0] |= FLAG_OVERFLOW
                     resize_u18_0_u18_m2_p1_122_r = 65535
                 resize_u18_0_u18_m2_p1_122_ret = resize_u18_0_u18_m2_p1_122_r
                 fade_0_120_remb = resize_u18_0_u18_m2_p1_122_ret
                 mul_um9_33_u18_m2_u1_16_p01_123_a = fade_0_120_slope
-                if mul_um9_33_u18_m2_u1_16_p01_123_a > 16777215:
+                if unlikely(mul_um9_33_u18_m2_u1_16_p01_123_a > 16777215):
                     status[0] |= FLAG_BAD_INPUT
                     mul_um9_33_u18_m2_u1_16_p01_123_a = 16777215
-                elif mul_um9_33_u18_m2_u1_16_p01_123_a < 0:
+                elif unlikely(mul_um9_33_u18_m2_u1_16_p01_123_a < 0):
                     status[0] |= FLAG_BAD_INPUT
                     mul_um9_33_u18_m2_u1_16_p01_123_a = 0
                 mul_um9_33_u18_m2_u1_16_p01_123_p = mul_um9_33_u18_m2_u1_16_p01_123_a * fade_0_120_remb
                 mul_um9_33_u18_m2_u1_16_p01_123_p = mul_um9_33_u18_m2_u1_16_p01_123_p + 16384 >> 15
-                if mul_um9_33_u18_m2_u1_16_p01_123_p > 131071:
+                if unlikely(mul_um9_33_u18_m2_u1_16_p01_123_p > 131071):
                     status[0] |= FLAG_OVERFLOW
                     mul_um9_33_u18_m2_u1_16_p01_123_p = 131071
                 mul_um9_33_u18_m2_u1_16_p01_123_ret = mul_um9_33_u18_m2_u1_16_p01_123_p
                 fade_0_120_fw = mul_um9_33_u18_m2_u1_16_p01_123_ret
-                if fade_0_120_fw > equivalent_117_one:
+                if unlikely(fade_0_120_fw > equivalent_117_one):
                     status[FSC_EQ_FADE] += 1
                     fade_0_120_fw = equivalent_117_one
                 fade_0_120_ret = fade_0_120_fw
             equivalent_117_fdd = fade_0_120_ret
             sub_s21_0_s21_0_s22_0_124_a = sfull[c, 1]
             sub_s21_0_s21_0_s22_0_124_b = sfull[c, 3]
-            if sub_s21_0_s21_0_s22_0_124_a > 2097151:
+            if unlikely(sub_s21_0_s21_0_s22_0_124_a > 2097151):
                 status[0] |= FLAG_BAD_INPUT
                 sub_s21_0_s21_0_s22_0_124_a = 2097151
-            elif sub_s21_0_s21_0_s22_0_124_a < -2097152:
+            elif unlikely(sub_s21_0_s21_0_s22_0_124_a < -2097152):
                 status[0] |= FLAG_BAD_INPUT
                 sub_s21_0_s21_0_s22_0_124_a = -2097152
-            if sub_s21_0_s21_0_s22_0_124_b > 2097151:
+            if unlikely(sub_s21_0_s21_0_s22_0_124_b > 2097151):
                 status[0] |= FLAG_BAD_INPUT
                 sub_s21_0_s21_0_s22_0_124_b = 2097151
-            elif sub_s21_0_s21_0_s22_0_124_b < -2097152:
+            elif unlikely(sub_s21_0_s21_0_s22_0_124_b < -2097152):
                 status[0] |= FLAG_BAD_INPUT
                 sub_s21_0_s21_0_s22_0_124_b = -2097152
             sub_s21_0_s21_0_s22_0_124_s = sub_s21_0_s21_0_s22_0_124_a - sub_s21_0_s21_0_s22_0_124_b
@@ -1847,7 +1846,7 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
             abs_s22_0_u22_0_p1_125_r = equivalent_117_dd
             if abs_s22_0_u22_0_p1_125_r < 0:
                 abs_s22_0_u22_0_p1_125_r = -abs_s22_0_u22_0_p1_125_r
-            if abs_s22_0_u22_0_p1_125_r > 4194303:
+            if unlikely(abs_s22_0_u22_0_p1_125_r > 4194303):
                 status[0] |= FLAG_OVERFLOW
                 abs_s22_0_u22_0_p1_125_r = 4194303
             abs_s22_0_u22_0_p1_125_ret = abs_s22_0_u22_0_p1_125_r
@@ -1862,106 +1861,106 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
             else:
                 sub_u19_0_u22_0_u19_0_127_a = fade_1_126_x_off
                 sub_u19_0_u22_0_u19_0_127_b = equivalent_117_av
-                if sub_u19_0_u22_0_u19_0_127_a > 524287:
+                if unlikely(sub_u19_0_u22_0_u19_0_127_a > 524287):
                     status[0] |= FLAG_BAD_INPUT
                     sub_u19_0_u22_0_u19_0_127_a = 524287
-                elif sub_u19_0_u22_0_u19_0_127_a < 0:
+                elif unlikely(sub_u19_0_u22_0_u19_0_127_a < 0):
                     status[0] |= FLAG_BAD_INPUT
                     sub_u19_0_u22_0_u19_0_127_a = 0
-                if sub_u19_0_u22_0_u19_0_127_b > 4194303:
+                if unlikely(sub_u19_0_u22_0_u19_0_127_b > 4194303):
                     status[0] |= FLAG_BAD_INPUT
                     sub_u19_0_u22_0_u19_0_127_b = 4194303
-                elif sub_u19_0_u22_0_u19_0_127_b < 0:
+                elif unlikely(sub_u19_0_u22_0_u19_0_127_b < 0):
                     status[0] |= FLAG_BAD_INPUT
                     sub_u19_0_u22_0_u19_0_127_b = 0
                 sub_u19_0_u22_0_u19_0_127_s = sub_u19_0_u22_0_u19_0_127_a - sub_u19_0_u22_0_u19_0_127_b
-                if sub_u19_0_u22_0_u19_0_127_s < 0:
+                if unlikely(sub_u19_0_u22_0_u19_0_127_s < 0):
                     status[0] |= FLAG_OVERFLOW
                     sub_u19_0_u22_0_u19_0_127_s = 0
                 sub_u19_0_u22_0_u19_0_127_ret = sub_u19_0_u22_0_u19_0_127_s
                 fade_1_126_rem = sub_u19_0_u22_0_u19_0_127_ret
                 resize_u19_0_u19_m3_p1_128_r = fade_1_126_rem
                 resize_u19_0_u19_m3_p1_128_r = resize_u19_0_u19_m3_p1_128_r + 4 >> 3
-                if resize_u19_0_u19_m3_p1_128_r > 65535:
+                if unlikely(resize_u19_0_u19_m3_p1_128_r > 65535):
                     status[0] |= FLAG_OVERFLOW
                     resize_u19_0_u19_m3_p1_128_r = 65535
                 resize_u19_0_u19_m3_p1_128_ret = resize_u19_0_u19_m3_p1_128_r
                 fade_1_126_remb = resize_u19_0_u19_m3_p1_128_ret
                 mul_um9_33_u19_m3_u1_16_p01_129_a = fade_1_126_slope
-                if mul_um9_33_u19_m3_u1_16_p01_129_a > 16777215:
+                if unlikely(mul_um9_33_u19_m3_u1_16_p01_129_a > 16777215):
                     status[0] |= FLAG_BAD_INPUT
                     mul_um9_33_u19_m3_u1_16_p01_129_a = 16777215
-                elif mul_um9_33_u19_m3_u1_16_p01_129_a < 0:
+                elif unlikely(mul_um9_33_u19_m3_u1_16_p01_129_a < 0):
                     status[0] |= FLAG_BAD_INPUT
                     mul_um9_33_u19_m3_u1_16_p01_129_a = 0
                 mul_um9_33_u19_m3_u1_16_p01_129_p = mul_um9_33_u19_m3_u1_16_p01_129_a * fade_1_126_remb
                 mul_um9_33_u19_m3_u1_16_p01_129_p = mul_um9_33_u19_m3_u1_16_p01_129_p + 8192 >> 14
-                if mul_um9_33_u19_m3_u1_16_p01_129_p > 131071:
+                if unlikely(mul_um9_33_u19_m3_u1_16_p01_129_p > 131071):
                     status[0] |= FLAG_OVERFLOW
                     mul_um9_33_u19_m3_u1_16_p01_129_p = 131071
                 mul_um9_33_u19_m3_u1_16_p01_129_ret = mul_um9_33_u19_m3_u1_16_p01_129_p
                 fade_1_126_fw = mul_um9_33_u19_m3_u1_16_p01_129_ret
-                if fade_1_126_fw > equivalent_117_one:
+                if unlikely(fade_1_126_fw > equivalent_117_one):
                     status[FSC_EQ_FADE] += 1
                     fade_1_126_fw = equivalent_117_one
                 fade_1_126_ret = fade_1_126_fw
             equivalent_117_fvv = fade_1_126_ret
             mul_u1_16_u1_16_u1_16_130_a = equivalent_117_fdd
             mul_u1_16_u1_16_u1_16_130_b = equivalent_117_fvv
-            if mul_u1_16_u1_16_u1_16_130_a > 131071:
+            if unlikely(mul_u1_16_u1_16_u1_16_130_a > 131071):
                 status[0] |= FLAG_BAD_INPUT
                 mul_u1_16_u1_16_u1_16_130_a = 131071
-            elif mul_u1_16_u1_16_u1_16_130_a < 0:
+            elif unlikely(mul_u1_16_u1_16_u1_16_130_a < 0):
                 status[0] |= FLAG_BAD_INPUT
                 mul_u1_16_u1_16_u1_16_130_a = 0
-            if mul_u1_16_u1_16_u1_16_130_b > 131071:
+            if unlikely(mul_u1_16_u1_16_u1_16_130_b > 131071):
                 status[0] |= FLAG_BAD_INPUT
                 mul_u1_16_u1_16_u1_16_130_b = 131071
-            elif mul_u1_16_u1_16_u1_16_130_b < 0:
+            elif unlikely(mul_u1_16_u1_16_u1_16_130_b < 0):
                 status[0] |= FLAG_BAD_INPUT
                 mul_u1_16_u1_16_u1_16_130_b = 0
             mul_u1_16_u1_16_u1_16_130_p = mul_u1_16_u1_16_u1_16_130_a * mul_u1_16_u1_16_u1_16_130_b
             mul_u1_16_u1_16_u1_16_130_p = mul_u1_16_u1_16_u1_16_130_p + 32768 >> 16
-            if mul_u1_16_u1_16_u1_16_130_p > 131071:
+            if unlikely(mul_u1_16_u1_16_u1_16_130_p > 131071):
                 status[0] |= FLAG_OVERFLOW
                 mul_u1_16_u1_16_u1_16_130_p = 131071
             mul_u1_16_u1_16_u1_16_130_ret = mul_u1_16_u1_16_u1_16_130_p
             equivalent_117_fa = mul_u1_16_u1_16_u1_16_130_ret
             mul_sm5_22_s22_0_s19_22_p01_131_a = fkc[c, FK_EQ_K_REL]
-            if mul_sm5_22_s22_0_s19_22_p01_131_a > 131071:
+            if unlikely(mul_sm5_22_s22_0_s19_22_p01_131_a > 131071):
                 status[0] |= FLAG_BAD_INPUT
                 mul_sm5_22_s22_0_s19_22_p01_131_a = 131071
-            elif mul_sm5_22_s22_0_s19_22_p01_131_a < -131072:
+            elif unlikely(mul_sm5_22_s22_0_s19_22_p01_131_a < -131072):
                 status[0] |= FLAG_BAD_INPUT
                 mul_sm5_22_s22_0_s19_22_p01_131_a = -131072
             mul_sm5_22_s22_0_s19_22_p01_131_p = mul_sm5_22_s22_0_s19_22_p01_131_a * equivalent_117_d
             mul_sm5_22_s22_0_s19_22_p01_131_ret = mul_sm5_22_s22_0_s19_22_p01_131_p
             equivalent_117_ck = mul_sm5_22_s22_0_s19_22_p01_131_ret
             mul_sm5_22_s22_0_s19_22_p01_132_a = fkc[c, FK_EQ_C_REL]
-            if mul_sm5_22_s22_0_s19_22_p01_132_a > 131071:
+            if unlikely(mul_sm5_22_s22_0_s19_22_p01_132_a > 131071):
                 status[0] |= FLAG_BAD_INPUT
                 mul_sm5_22_s22_0_s19_22_p01_132_a = 131071
-            elif mul_sm5_22_s22_0_s19_22_p01_132_a < -131072:
+            elif unlikely(mul_sm5_22_s22_0_s19_22_p01_132_a < -131072):
                 status[0] |= FLAG_BAD_INPUT
                 mul_sm5_22_s22_0_s19_22_p01_132_a = -131072
             mul_sm5_22_s22_0_s19_22_p01_132_p = mul_sm5_22_s22_0_s19_22_p01_132_a * equivalent_117_dd
             mul_sm5_22_s22_0_s19_22_p01_132_ret = mul_sm5_22_s22_0_s19_22_p01_132_p
             equivalent_117_cc = mul_sm5_22_s22_0_s19_22_p01_132_ret
             add_s19_22_s19_22_s19_22_p11_133_s = equivalent_117_ck + equivalent_117_cc
-            if add_s19_22_s19_22_s19_22_p11_133_s > 2199023255551:
+            if unlikely(add_s19_22_s19_22_s19_22_p11_133_s > 2199023255551):
                 status[0] |= FLAG_OVERFLOW
                 add_s19_22_s19_22_s19_22_p11_133_s = 2199023255551
-            elif add_s19_22_s19_22_s19_22_p11_133_s < -2199023255552:
+            elif unlikely(add_s19_22_s19_22_s19_22_p11_133_s < -2199023255552):
                 status[0] |= FLAG_OVERFLOW
                 add_s19_22_s19_22_s19_22_p11_133_s = -2199023255552
             add_s19_22_s19_22_s19_22_p11_133_ret = add_s19_22_s19_22_s19_22_p11_133_s
             equivalent_117_ca = add_s19_22_s19_22_s19_22_p11_133_ret
             resize_s19_22_s18_6_p1_134_r = equivalent_117_ca
             resize_s19_22_s18_6_p1_134_r = resize_s19_22_s18_6_p1_134_r + 32768 >> 16
-            if resize_s19_22_s18_6_p1_134_r > 16777215:
+            if unlikely(resize_s19_22_s18_6_p1_134_r > 16777215):
                 status[0] |= FLAG_OVERFLOW
                 resize_s19_22_s18_6_p1_134_r = 16777215
-            elif resize_s19_22_s18_6_p1_134_r < -16777216:
+            elif unlikely(resize_s19_22_s18_6_p1_134_r < -16777216):
                 status[0] |= FLAG_OVERFLOW
                 resize_s19_22_s18_6_p1_134_r = -16777216
             resize_s19_22_s18_6_p1_134_ret = resize_s19_22_s18_6_p1_134_r
@@ -1971,16 +1970,16 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
             equivalent_117_t1 = mul_u1_16_s18_6_s20_22_p11_135_ret
             mul_um4_21_s21_0_s20_22_136_a = fkc[c, FK_EQ_C_GND]
             mul_um4_21_s21_0_s20_22_136_b = sfull[c, 3]
-            if mul_um4_21_s21_0_s20_22_136_a > 131071:
+            if unlikely(mul_um4_21_s21_0_s20_22_136_a > 131071):
                 status[0] |= FLAG_BAD_INPUT
                 mul_um4_21_s21_0_s20_22_136_a = 131071
-            elif mul_um4_21_s21_0_s20_22_136_a < 0:
+            elif unlikely(mul_um4_21_s21_0_s20_22_136_a < 0):
                 status[0] |= FLAG_BAD_INPUT
                 mul_um4_21_s21_0_s20_22_136_a = 0
-            if mul_um4_21_s21_0_s20_22_136_b > 2097151:
+            if unlikely(mul_um4_21_s21_0_s20_22_136_b > 2097151):
                 status[0] |= FLAG_BAD_INPUT
                 mul_um4_21_s21_0_s20_22_136_b = 2097151
-            elif mul_um4_21_s21_0_s20_22_136_b < -2097152:
+            elif unlikely(mul_um4_21_s21_0_s20_22_136_b < -2097152):
                 status[0] |= FLAG_BAD_INPUT
                 mul_um4_21_s21_0_s20_22_136_b = -2097152
             mul_um4_21_s21_0_s20_22_136_p = mul_um4_21_s21_0_s20_22_136_a * mul_um4_21_s21_0_s20_22_136_b
@@ -1988,19 +1987,19 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
             mul_um4_21_s21_0_s20_22_136_ret = mul_um4_21_s21_0_s20_22_136_p
             equivalent_117_t2 = mul_um4_21_s21_0_s20_22_136_ret
             add_s20_22_s20_22_s20_22_p11_137_s = equivalent_117_t1 + equivalent_117_t2
-            if add_s20_22_s20_22_s20_22_p11_137_s > 4398046511103:
+            if unlikely(add_s20_22_s20_22_s20_22_p11_137_s > 4398046511103):
                 status[0] |= FLAG_OVERFLOW
                 add_s20_22_s20_22_s20_22_p11_137_s = 4398046511103
-            elif add_s20_22_s20_22_s20_22_p11_137_s < -4398046511104:
+            elif unlikely(add_s20_22_s20_22_s20_22_p11_137_s < -4398046511104):
                 status[0] |= FLAG_OVERFLOW
                 add_s20_22_s20_22_s20_22_p11_137_s = -4398046511104
             add_s20_22_s20_22_s20_22_p11_137_ret = add_s20_22_s20_22_s20_22_p11_137_s
             equivalent_117_eq = add_s20_22_s20_22_s20_22_p11_137_ret
             add_s13_10_s20_22_s21_22_p01_138_a = fd
-            if add_s13_10_s20_22_s21_22_p01_138_a > 8388607:
+            if unlikely(add_s13_10_s20_22_s21_22_p01_138_a > 8388607):
                 status[0] |= FLAG_BAD_INPUT
                 add_s13_10_s20_22_s21_22_p01_138_a = 8388607
-            elif add_s13_10_s20_22_s21_22_p01_138_a < -8388608:
+            elif unlikely(add_s13_10_s20_22_s21_22_p01_138_a < -8388608):
                 status[0] |= FLAG_BAD_INPUT
                 add_s13_10_s20_22_s21_22_p01_138_a = -8388608
             add_s13_10_s20_22_s21_22_p01_138_s = (add_s13_10_s20_22_s21_22_p01_138_a << 12) + equivalent_117_eq
@@ -2009,30 +2008,30 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
             equivalent_117_x = 0
             if equivalent_117_ad > fkc[c, FK_EQ_D_END]:
                 sub_u22_0_u18_0_u22_0_p10_139_b = fkc[c, FK_EQ_D_END]
-                if sub_u22_0_u18_0_u22_0_p10_139_b > 262143:
+                if unlikely(sub_u22_0_u18_0_u22_0_p10_139_b > 262143):
                     status[0] |= FLAG_BAD_INPUT
                     sub_u22_0_u18_0_u22_0_p10_139_b = 262143
-                elif sub_u22_0_u18_0_u22_0_p10_139_b < 0:
+                elif unlikely(sub_u22_0_u18_0_u22_0_p10_139_b < 0):
                     status[0] |= FLAG_BAD_INPUT
                     sub_u22_0_u18_0_u22_0_p10_139_b = 0
                 sub_u22_0_u18_0_u22_0_p10_139_s = equivalent_117_ad - sub_u22_0_u18_0_u22_0_p10_139_b
-                if sub_u22_0_u18_0_u22_0_p10_139_s < 0:
+                if unlikely(sub_u22_0_u18_0_u22_0_p10_139_s < 0):
                     status[0] |= FLAG_OVERFLOW
                     sub_u22_0_u18_0_u22_0_p10_139_s = 0
                 sub_u22_0_u18_0_u22_0_p10_139_ret = sub_u22_0_u18_0_u22_0_p10_139_s
                 equivalent_117_x = sub_u22_0_u18_0_u22_0_p10_139_ret
             mul_um2_19_u22_0_u20_19_140_a = fkc[c, FK_EQ_K_END]
             mul_um2_19_u22_0_u20_19_140_b = equivalent_117_x
-            if mul_um2_19_u22_0_u20_19_140_a > 131071:
+            if unlikely(mul_um2_19_u22_0_u20_19_140_a > 131071):
                 status[0] |= FLAG_BAD_INPUT
                 mul_um2_19_u22_0_u20_19_140_a = 131071
-            elif mul_um2_19_u22_0_u20_19_140_a < 0:
+            elif unlikely(mul_um2_19_u22_0_u20_19_140_a < 0):
                 status[0] |= FLAG_BAD_INPUT
                 mul_um2_19_u22_0_u20_19_140_a = 0
-            if mul_um2_19_u22_0_u20_19_140_b > 4194303:
+            if unlikely(mul_um2_19_u22_0_u20_19_140_b > 4194303):
                 status[0] |= FLAG_BAD_INPUT
                 mul_um2_19_u22_0_u20_19_140_b = 4194303
-            elif mul_um2_19_u22_0_u20_19_140_b < 0:
+            elif unlikely(mul_um2_19_u22_0_u20_19_140_b < 0):
                 status[0] |= FLAG_BAD_INPUT
                 mul_um2_19_u22_0_u20_19_140_b = 0
             mul_um2_19_u22_0_u20_19_140_p = mul_um2_19_u22_0_u20_19_140_a * mul_um2_19_u22_0_u20_19_140_b
@@ -2040,39 +2039,39 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
             equivalent_117_st = mul_um2_19_u22_0_u20_19_140_ret
             if equivalent_117_d > 0:
                 sub_s21_22_u20_19_s21_22_p11_141_s = equivalent_117_fs - (equivalent_117_st << 3)
-                if sub_s21_22_u20_19_s21_22_p11_141_s < -8796093022208:
+                if unlikely(sub_s21_22_u20_19_s21_22_p11_141_s < -8796093022208):
                     status[0] |= FLAG_OVERFLOW
                     sub_s21_22_u20_19_s21_22_p11_141_s = -8796093022208
                 sub_s21_22_u20_19_s21_22_p11_141_ret = sub_s21_22_u20_19_s21_22_p11_141_s
                 equivalent_117_fs = sub_s21_22_u20_19_s21_22_p11_141_ret
             else:
                 add_s21_22_u20_19_s21_22_p11_142_s = equivalent_117_fs + (equivalent_117_st << 3)
-                if add_s21_22_u20_19_s21_22_p11_142_s > 8796093022207:
+                if unlikely(add_s21_22_u20_19_s21_22_p11_142_s > 8796093022207):
                     status[0] |= FLAG_OVERFLOW
                     add_s21_22_u20_19_s21_22_p11_142_s = 8796093022207
                 add_s21_22_u20_19_s21_22_p11_142_ret = add_s21_22_u20_19_s21_22_p11_142_s
                 equivalent_117_fs = add_s21_22_u20_19_s21_22_p11_142_ret
             _sat_143_lim = fpc[FP_EQ_FD_LIM]
-            if equivalent_117_fs > _sat_143_lim:
+            if unlikely(equivalent_117_fs > _sat_143_lim):
                 status[FSC_EQ_FD] += 1
                 _sat_143_ret = _sat_143_lim
-            elif equivalent_117_fs < -_sat_143_lim:
+            elif unlikely(equivalent_117_fs < -_sat_143_lim):
                 status[FSC_EQ_FD] += 1
                 _sat_143_ret = -_sat_143_lim
             else:
                 _sat_143_ret = equivalent_117_fs
             resize_s21_22_s13_10_144_r = _sat_143_ret
-            if resize_s21_22_s13_10_144_r > 8796093022207:
+            if unlikely(resize_s21_22_s13_10_144_r > 8796093022207):
                 status[0] |= FLAG_BAD_INPUT
                 resize_s21_22_s13_10_144_r = 8796093022207
-            elif resize_s21_22_s13_10_144_r < -8796093022208:
+            elif unlikely(resize_s21_22_s13_10_144_r < -8796093022208):
                 status[0] |= FLAG_BAD_INPUT
                 resize_s21_22_s13_10_144_r = -8796093022208
             resize_s21_22_s13_10_144_r = resize_s21_22_s13_10_144_r + 2048 >> 12
-            if resize_s21_22_s13_10_144_r > 8388607:
+            if unlikely(resize_s21_22_s13_10_144_r > 8388607):
                 status[0] |= FLAG_OVERFLOW
                 resize_s21_22_s13_10_144_r = 8388607
-            elif resize_s21_22_s13_10_144_r < -8388608:
+            elif unlikely(resize_s21_22_s13_10_144_r < -8388608):
                 status[0] |= FLAG_OVERFLOW
                 resize_s21_22_s13_10_144_r = -8388608
             resize_s21_22_s13_10_144_ret = resize_s21_22_s13_10_144_r
@@ -2092,67 +2091,67 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         if fstate[c, FS_STARTED] == 0:
             fstate[c, FS_KFF] = fkc[c, FK_KFF0]
         _sat_147_lim = fpc[FP_FD_MAX]
-        if fd > _sat_147_lim:
+        if unlikely(fd > _sat_147_lim):
             status[FSC_FDMAX] += 1
             _sat_147_ret = _sat_147_lim
-        elif fd < -_sat_147_lim:
+        elif unlikely(fd < -_sat_147_lim):
             status[FSC_FDMAX] += 1
             _sat_147_ret = -_sat_147_lim
         else:
             _sat_147_ret = fd
         resize_s13_10_s13_10_148_r = _sat_147_ret
-        if resize_s13_10_s13_10_148_r > 8388607:
+        if unlikely(resize_s13_10_s13_10_148_r > 8388607):
             status[0] |= FLAG_BAD_INPUT
             resize_s13_10_s13_10_148_r = 8388607
-        elif resize_s13_10_s13_10_148_r < -8388608:
+        elif unlikely(resize_s13_10_s13_10_148_r < -8388608):
             status[0] |= FLAG_BAD_INPUT
             resize_s13_10_s13_10_148_r = -8388608
         resize_s13_10_s13_10_148_ret = resize_s13_10_s13_10_148_r
         predict_146_fdc = resize_s13_10_s13_10_148_ret
         sub_s21_0_s21_0_s22_0_149_a = sfull[c, 1]
         sub_s21_0_s21_0_s22_0_149_b = sfull[c, 3]
-        if sub_s21_0_s21_0_s22_0_149_a > 2097151:
+        if unlikely(sub_s21_0_s21_0_s22_0_149_a > 2097151):
             status[0] |= FLAG_BAD_INPUT
             sub_s21_0_s21_0_s22_0_149_a = 2097151
-        elif sub_s21_0_s21_0_s22_0_149_a < -2097152:
+        elif unlikely(sub_s21_0_s21_0_s22_0_149_a < -2097152):
             status[0] |= FLAG_BAD_INPUT
             sub_s21_0_s21_0_s22_0_149_a = -2097152
-        if sub_s21_0_s21_0_s22_0_149_b > 2097151:
+        if unlikely(sub_s21_0_s21_0_s22_0_149_b > 2097151):
             status[0] |= FLAG_BAD_INPUT
             sub_s21_0_s21_0_s22_0_149_b = 2097151
-        elif sub_s21_0_s21_0_s22_0_149_b < -2097152:
+        elif unlikely(sub_s21_0_s21_0_s22_0_149_b < -2097152):
             status[0] |= FLAG_BAD_INPUT
             sub_s21_0_s21_0_s22_0_149_b = -2097152
         sub_s21_0_s21_0_s22_0_149_s = sub_s21_0_s21_0_s22_0_149_a - sub_s21_0_s21_0_s22_0_149_b
         sub_s21_0_s21_0_s22_0_149_ret = sub_s21_0_s21_0_s22_0_149_s
         predict_146_dvw = sub_s21_0_s21_0_s22_0_149_ret
         _sat_150_lim = fpc[FP_DV_LIM]
-        if predict_146_dvw > _sat_150_lim:
+        if unlikely(predict_146_dvw > _sat_150_lim):
             status[FSC_DV] += 1
             _sat_150_ret = _sat_150_lim
-        elif predict_146_dvw < -_sat_150_lim:
+        elif unlikely(predict_146_dvw < -_sat_150_lim):
             status[FSC_DV] += 1
             _sat_150_ret = -_sat_150_lim
         else:
             _sat_150_ret = predict_146_dvw
         resize_s22_0_s19_0_151_r = _sat_150_ret
-        if resize_s22_0_s19_0_151_r > 4194303:
+        if unlikely(resize_s22_0_s19_0_151_r > 4194303):
             status[0] |= FLAG_BAD_INPUT
             resize_s22_0_s19_0_151_r = 4194303
-        elif resize_s22_0_s19_0_151_r < -4194304:
+        elif unlikely(resize_s22_0_s19_0_151_r < -4194304):
             status[0] |= FLAG_BAD_INPUT
             resize_s22_0_s19_0_151_r = -4194304
-        if resize_s22_0_s19_0_151_r > 524287:
+        if unlikely(resize_s22_0_s19_0_151_r > 524287):
             status[0] |= FLAG_OVERFLOW
             resize_s22_0_s19_0_151_r = 524287
-        elif resize_s22_0_s19_0_151_r < -524288:
+        elif unlikely(resize_s22_0_s19_0_151_r < -524288):
             status[0] |= FLAG_OVERFLOW
             resize_s22_0_s19_0_151_r = -524288
         resize_s22_0_s19_0_151_ret = resize_s22_0_s19_0_151_r
         predict_146_dv = resize_s22_0_s19_0_151_ret
         resize_s19_0_s19_m2_p1_152_r = predict_146_dv
         resize_s19_0_s19_m2_p1_152_r = resize_s19_0_s19_m2_p1_152_r + 2 >> 2
-        if resize_s19_0_s19_m2_p1_152_r > 131071:
+        if unlikely(resize_s19_0_s19_m2_p1_152_r > 131071):
             status[0] |= FLAG_OVERFLOW
             resize_s19_0_s19_m2_p1_152_r = 131071
         resize_s19_0_s19_m2_p1_152_ret = resize_s19_0_s19_m2_p1_152_r
@@ -2167,26 +2166,26 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
             fstate[c, FS_XVR] = 0
             fstate[c, FS_STARTED] = 1
         sub_s13_10_s13_10_s13_10_p10_154_b = fstate[c, FS_FDR]
-        if sub_s13_10_s13_10_s13_10_p10_154_b > 8388607:
+        if unlikely(sub_s13_10_s13_10_s13_10_p10_154_b > 8388607):
             status[0] |= FLAG_BAD_INPUT
             sub_s13_10_s13_10_s13_10_p10_154_b = 8388607
-        elif sub_s13_10_s13_10_s13_10_p10_154_b < -8388608:
+        elif unlikely(sub_s13_10_s13_10_s13_10_p10_154_b < -8388608):
             status[0] |= FLAG_BAD_INPUT
             sub_s13_10_s13_10_s13_10_p10_154_b = -8388608
         sub_s13_10_s13_10_s13_10_p10_154_s = predict_146_fdc - sub_s13_10_s13_10_s13_10_p10_154_b
-        if sub_s13_10_s13_10_s13_10_p10_154_s > 8388607:
+        if unlikely(sub_s13_10_s13_10_s13_10_p10_154_s > 8388607):
             status[0] |= FLAG_OVERFLOW
             sub_s13_10_s13_10_s13_10_p10_154_s = 8388607
-        elif sub_s13_10_s13_10_s13_10_p10_154_s < -8388608:
+        elif unlikely(sub_s13_10_s13_10_s13_10_p10_154_s < -8388608):
             status[0] |= FLAG_OVERFLOW
             sub_s13_10_s13_10_s13_10_p10_154_s = -8388608
         sub_s13_10_s13_10_s13_10_p10_154_ret = sub_s13_10_s13_10_s13_10_p10_154_s
         predict_146_dfr = sub_s13_10_s13_10_s13_10_p10_154_ret
         mul_u2_14_s13_10_s15_24_p01_155_a = fpc[FP_PRED]
-        if mul_u2_14_s13_10_s15_24_p01_155_a > 65535:
+        if unlikely(mul_u2_14_s13_10_s15_24_p01_155_a > 65535):
             status[0] |= FLAG_BAD_INPUT
             mul_u2_14_s13_10_s15_24_p01_155_a = 65535
-        elif mul_u2_14_s13_10_s15_24_p01_155_a < 0:
+        elif unlikely(mul_u2_14_s13_10_s15_24_p01_155_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u2_14_s13_10_s15_24_p01_155_a = 0
         mul_u2_14_s13_10_s15_24_p01_155_p = mul_u2_14_s13_10_s15_24_p01_155_a * predict_146_dfr
@@ -2194,39 +2193,39 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         predict_146_pdf = mul_u2_14_s13_10_s15_24_p01_155_ret
         add_s13_10_s15_24_s15_8_p11_156_s = (predict_146_fdc << 14) + predict_146_pdf
         add_s13_10_s15_24_s15_8_p11_156_s = add_s13_10_s15_24_s15_8_p11_156_s + 32768 >> 16
-        if add_s13_10_s15_24_s15_8_p11_156_s > 8388607:
+        if unlikely(add_s13_10_s15_24_s15_8_p11_156_s > 8388607):
             status[0] |= FLAG_OVERFLOW
             add_s13_10_s15_24_s15_8_p11_156_s = 8388607
-        elif add_s13_10_s15_24_s15_8_p11_156_s < -8388608:
+        elif unlikely(add_s13_10_s15_24_s15_8_p11_156_s < -8388608):
             status[0] |= FLAG_OVERFLOW
             add_s13_10_s15_24_s15_8_p11_156_s = -8388608
         add_s13_10_s15_24_s15_8_p11_156_ret = add_s13_10_s15_24_s15_8_p11_156_s
         predict_146_fdp = add_s13_10_s15_24_s15_8_p11_156_ret
         sub_s15_8_s15_8_s16_8_p10_157_b = fstate[c, FS_FDP]
-        if sub_s15_8_s15_8_s16_8_p10_157_b > 8388607:
+        if unlikely(sub_s15_8_s15_8_s16_8_p10_157_b > 8388607):
             status[0] |= FLAG_BAD_INPUT
             sub_s15_8_s15_8_s16_8_p10_157_b = 8388607
-        elif sub_s15_8_s15_8_s16_8_p10_157_b < -8388608:
+        elif unlikely(sub_s15_8_s15_8_s16_8_p10_157_b < -8388608):
             status[0] |= FLAG_BAD_INPUT
             sub_s15_8_s15_8_s16_8_p10_157_b = -8388608
         sub_s15_8_s15_8_s16_8_p10_157_s = predict_146_fdp - sub_s15_8_s15_8_s16_8_p10_157_b
         sub_s15_8_s15_8_s16_8_p10_157_ret = sub_s15_8_s15_8_s16_8_p10_157_s
         predict_146_dfd = sub_s15_8_s15_8_s16_8_p10_157_ret
         sub_s19_0_s19_0_s20_0_p10_158_b = fstate[c, FS_DV]
-        if sub_s19_0_s19_0_s20_0_p10_158_b > 524287:
+        if unlikely(sub_s19_0_s19_0_s20_0_p10_158_b > 524287):
             status[0] |= FLAG_BAD_INPUT
             sub_s19_0_s19_0_s20_0_p10_158_b = 524287
-        elif sub_s19_0_s19_0_s20_0_p10_158_b < -524288:
+        elif unlikely(sub_s19_0_s19_0_s20_0_p10_158_b < -524288):
             status[0] |= FLAG_BAD_INPUT
             sub_s19_0_s19_0_s20_0_p10_158_b = -524288
         sub_s19_0_s19_0_s20_0_p10_158_s = predict_146_dv - sub_s19_0_s19_0_s20_0_p10_158_b
         sub_s19_0_s19_0_s20_0_p10_158_ret = sub_s19_0_s19_0_s20_0_p10_158_s
         predict_146_ddv = sub_s19_0_s19_0_s20_0_p10_158_ret
         mul_u2_14_s20_0_s22_14_p01_159_a = fpc[FP_PRED]
-        if mul_u2_14_s20_0_s22_14_p01_159_a > 65535:
+        if unlikely(mul_u2_14_s20_0_s22_14_p01_159_a > 65535):
             status[0] |= FLAG_BAD_INPUT
             mul_u2_14_s20_0_s22_14_p01_159_a = 65535
-        elif mul_u2_14_s20_0_s22_14_p01_159_a < 0:
+        elif unlikely(mul_u2_14_s20_0_s22_14_p01_159_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u2_14_s20_0_s22_14_p01_159_a = 0
         mul_u2_14_s20_0_s22_14_p01_159_p = mul_u2_14_s20_0_s22_14_p01_159_a * predict_146_ddv
@@ -2234,27 +2233,27 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         predict_146_pdv = mul_u2_14_s20_0_s22_14_p01_159_ret
         add_s19_0_s22_14_s22_2_p11_160_s = (predict_146_dv << 14) + predict_146_pdv
         add_s19_0_s22_14_s22_2_p11_160_s = add_s19_0_s22_14_s22_2_p11_160_s + 2048 >> 12
-        if add_s19_0_s22_14_s22_2_p11_160_s > 16777215:
+        if unlikely(add_s19_0_s22_14_s22_2_p11_160_s > 16777215):
             status[0] |= FLAG_OVERFLOW
             add_s19_0_s22_14_s22_2_p11_160_s = 16777215
-        elif add_s19_0_s22_14_s22_2_p11_160_s < -16777216:
+        elif unlikely(add_s19_0_s22_14_s22_2_p11_160_s < -16777216):
             status[0] |= FLAG_OVERFLOW
             add_s19_0_s22_14_s22_2_p11_160_s = -16777216
         add_s19_0_s22_14_s22_2_p11_160_ret = add_s19_0_s22_14_s22_2_p11_160_s
         predict_146_dvp = add_s19_0_s22_14_s22_2_p11_160_ret
         mul_um24_41_s22_2_sm3_27_p01_161_a = fpc[FP_C_FF]
-        if mul_um24_41_s22_2_sm3_27_p01_161_a > 131071:
+        if unlikely(mul_um24_41_s22_2_sm3_27_p01_161_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_um24_41_s22_2_sm3_27_p01_161_a = 131071
-        elif mul_um24_41_s22_2_sm3_27_p01_161_a < 0:
+        elif unlikely(mul_um24_41_s22_2_sm3_27_p01_161_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_um24_41_s22_2_sm3_27_p01_161_a = 0
         mul_um24_41_s22_2_sm3_27_p01_161_p = mul_um24_41_s22_2_sm3_27_p01_161_a * predict_146_dvp
         mul_um24_41_s22_2_sm3_27_p01_161_p = mul_um24_41_s22_2_sm3_27_p01_161_p + 32768 >> 16
-        if mul_um24_41_s22_2_sm3_27_p01_161_p > 16777215:
+        if unlikely(mul_um24_41_s22_2_sm3_27_p01_161_p > 16777215):
             status[0] |= FLAG_OVERFLOW
             mul_um24_41_s22_2_sm3_27_p01_161_p = 16777215
-        elif mul_um24_41_s22_2_sm3_27_p01_161_p < -16777216:
+        elif unlikely(mul_um24_41_s22_2_sm3_27_p01_161_p < -16777216):
             status[0] |= FLAG_OVERFLOW
             mul_um24_41_s22_2_sm3_27_p01_161_p = -16777216
         mul_um24_41_s22_2_sm3_27_p01_161_ret = mul_um24_41_s22_2_sm3_27_p01_161_p
@@ -2270,16 +2269,16 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         fixed_inner_145_fdc, fixed_inner_145_dv, fixed_inner_145_dvb, fixed_inner_145_fdp, fixed_inner_145_dfd, fixed_inner_145_ff = predict_146_ret
         mul_um11_28_s13_10_s3_38_163_a = fpc[FP_KINVF]
         mul_um11_28_s13_10_s3_38_163_b = fixed_inner_145_fdc
-        if mul_um11_28_s13_10_s3_38_163_a > 131071:
+        if unlikely(mul_um11_28_s13_10_s3_38_163_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_um11_28_s13_10_s3_38_163_a = 131071
-        elif mul_um11_28_s13_10_s3_38_163_a < 0:
+        elif unlikely(mul_um11_28_s13_10_s3_38_163_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_um11_28_s13_10_s3_38_163_a = 0
-        if mul_um11_28_s13_10_s3_38_163_b > 8388607:
+        if unlikely(mul_um11_28_s13_10_s3_38_163_b > 8388607):
             status[0] |= FLAG_BAD_INPUT
             mul_um11_28_s13_10_s3_38_163_b = 8388607
-        elif mul_um11_28_s13_10_s3_38_163_b < -8388608:
+        elif unlikely(mul_um11_28_s13_10_s3_38_163_b < -8388608):
             status[0] |= FLAG_BAD_INPUT
             mul_um11_28_s13_10_s3_38_163_b = -8388608
         mul_um11_28_s13_10_s3_38_163_p = mul_um11_28_s13_10_s3_38_163_a * mul_um11_28_s13_10_s3_38_163_b
@@ -2287,16 +2286,16 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         trim_162_e1 = mul_um11_28_s13_10_s3_38_163_ret
         mul_um17_34_s19_0_s3_38_164_a = fpc[FP_KF]
         mul_um17_34_s19_0_s3_38_164_b = sfull[c, 4]
-        if mul_um17_34_s19_0_s3_38_164_a > 131071:
+        if unlikely(mul_um17_34_s19_0_s3_38_164_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_um17_34_s19_0_s3_38_164_a = 131071
-        elif mul_um17_34_s19_0_s3_38_164_a < 0:
+        elif unlikely(mul_um17_34_s19_0_s3_38_164_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_um17_34_s19_0_s3_38_164_a = 0
-        if mul_um17_34_s19_0_s3_38_164_b > 524287:
+        if unlikely(mul_um17_34_s19_0_s3_38_164_b > 524287):
             status[0] |= FLAG_BAD_INPUT
             mul_um17_34_s19_0_s3_38_164_b = 524287
-        elif mul_um17_34_s19_0_s3_38_164_b < -524288:
+        elif unlikely(mul_um17_34_s19_0_s3_38_164_b < -524288):
             status[0] |= FLAG_BAD_INPUT
             mul_um17_34_s19_0_s3_38_164_b = -524288
         mul_um17_34_s19_0_s3_38_164_p = mul_um17_34_s19_0_s3_38_164_a * mul_um17_34_s19_0_s3_38_164_b
@@ -2304,19 +2303,19 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         mul_um17_34_s19_0_s3_38_164_ret = mul_um17_34_s19_0_s3_38_164_p
         trim_162_e2 = mul_um17_34_s19_0_s3_38_164_ret
         sub_s3_38_s3_38_s3_38_p11_165_s = trim_162_e1 - trim_162_e2
-        if sub_s3_38_s3_38_s3_38_p11_165_s > 2199023255551:
+        if unlikely(sub_s3_38_s3_38_s3_38_p11_165_s > 2199023255551):
             status[0] |= FLAG_OVERFLOW
             sub_s3_38_s3_38_s3_38_p11_165_s = 2199023255551
-        elif sub_s3_38_s3_38_s3_38_p11_165_s < -2199023255552:
+        elif unlikely(sub_s3_38_s3_38_s3_38_p11_165_s < -2199023255552):
             status[0] |= FLAG_OVERFLOW
             sub_s3_38_s3_38_s3_38_p11_165_s = -2199023255552
         sub_s3_38_s3_38_s3_38_p11_165_ret = sub_s3_38_s3_38_s3_38_p11_165_s
         resize_s3_38_s2_14_p1_166_r = sub_s3_38_s3_38_s3_38_p11_165_ret
         resize_s3_38_s2_14_p1_166_r = resize_s3_38_s2_14_p1_166_r + 8388608 >> 24
-        if resize_s3_38_s2_14_p1_166_r > 65535:
+        if unlikely(resize_s3_38_s2_14_p1_166_r > 65535):
             status[0] |= FLAG_OVERFLOW
             resize_s3_38_s2_14_p1_166_r = 65535
-        elif resize_s3_38_s2_14_p1_166_r < -65536:
+        elif unlikely(resize_s3_38_s2_14_p1_166_r < -65536):
             status[0] |= FLAG_OVERFLOW
             resize_s3_38_s2_14_p1_166_r = -65536
         resize_s3_38_s2_14_p1_166_ret = resize_s3_38_s2_14_p1_166_r
@@ -2378,31 +2377,31 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
                     glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_b += glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_pb
                     glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_mag_a += glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_pa if glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_pa >= 0 else -glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_pa
                     glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_mag_b += glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_pb if glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_pb >= 0 else -glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_pb
-                if glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_bad:
+                if unlikely(glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_bad):
                     status[0] |= FLAG_BAD_INPUT
-                if glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_mag_a > 140737488355327 and gl_partial_sum_leaves(trim_162_hc, p, glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_w_a, 77059, 72965, 48) or (glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_mag_b > 140737488355327 and gl_partial_sum_leaves(trim_162_hc, p, glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_w_b, 72469, 72965, 48)):
+                if unlikely(glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_mag_a > 140737488355327 and gl_partial_sum_leaves(trim_162_hc, p, glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_w_a, 77059, 72965, 48) or (glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_mag_b > 140737488355327 and gl_partial_sum_leaves(trim_162_hc, p, glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_w_b, 72469, 72965, 48))):
                     status[0] |= FLAG_OVERFLOW
             glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_a = glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_a + 16384 >> 15
-            if glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_a > 16777215:
+            if unlikely(glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_a > 16777215):
                 status[0] |= FLAG_OVERFLOW
                 glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_a = 16777215
-            elif glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_a < -16777216:
+            elif unlikely(glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_a < -16777216):
                 status[0] |= FLAG_OVERFLOW
                 glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_a = -16777216
             glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_b = glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_b + 32768 >> 16
-            if glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_b > 16777215:
+            if unlikely(glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_b > 16777215):
                 status[0] |= FLAG_OVERFLOW
                 glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_b = 16777215
-            elif glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_b < -16777216:
+            elif unlikely(glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_b < -16777216):
                 status[0] |= FLAG_OVERFLOW
                 glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_b = -16777216
             glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ret = (glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_a, glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_acc_b)
         trim_162_di, trim_162_dd = glpair_s2_14_s1_22_s10_13_s3_21_s13_11_167_ret
         mul_u10_7_s2_14_s12_21_p01_168_a = fkc[c, FK_KP]
-        if mul_u10_7_s2_14_s12_21_p01_168_a > 131071:
+        if unlikely(mul_u10_7_s2_14_s12_21_p01_168_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_u10_7_s2_14_s12_21_p01_168_a = 131071
-        elif mul_u10_7_s2_14_s12_21_p01_168_a < 0:
+        elif unlikely(mul_u10_7_s2_14_s12_21_p01_168_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u10_7_s2_14_s12_21_p01_168_a = 0
         mul_u10_7_s2_14_s12_21_p01_168_p = mul_u10_7_s2_14_s12_21_p01_168_a * trim_162_ef
@@ -2410,23 +2409,23 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         trim_162_up = mul_u10_7_s2_14_s12_21_p01_168_ret
         mul_u11_6_s3_21_s13_28_169_a = fkc[c, FK_KI]
         mul_u11_6_s3_21_s13_28_169_b = trim_162_di
-        if mul_u11_6_s3_21_s13_28_169_a > 131071:
+        if unlikely(mul_u11_6_s3_21_s13_28_169_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_u11_6_s3_21_s13_28_169_a = 131071
-        elif mul_u11_6_s3_21_s13_28_169_a < 0:
+        elif unlikely(mul_u11_6_s3_21_s13_28_169_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u11_6_s3_21_s13_28_169_a = 0
-        if mul_u11_6_s3_21_s13_28_169_b > 16777215:
+        if unlikely(mul_u11_6_s3_21_s13_28_169_b > 16777215):
             status[0] |= FLAG_BAD_INPUT
             mul_u11_6_s3_21_s13_28_169_b = 16777215
-        elif mul_u11_6_s3_21_s13_28_169_b < -16777216:
+        elif unlikely(mul_u11_6_s3_21_s13_28_169_b < -16777216):
             status[0] |= FLAG_BAD_INPUT
             mul_u11_6_s3_21_s13_28_169_b = -16777216
         mul_u11_6_s3_21_s13_28_169_p = mul_u11_6_s3_21_s13_28_169_a * mul_u11_6_s3_21_s13_28_169_b
-        if mul_u11_6_s3_21_s13_28_169_p > 1099511627775:
+        if unlikely(mul_u11_6_s3_21_s13_28_169_p > 1099511627775):
             status[0] |= FLAG_OVERFLOW
             mul_u11_6_s3_21_s13_28_169_p = 2199023255551
-        elif mul_u11_6_s3_21_s13_28_169_p < -1099511627776:
+        elif unlikely(mul_u11_6_s3_21_s13_28_169_p < -1099511627776):
             status[0] |= FLAG_OVERFLOW
             mul_u11_6_s3_21_s13_28_169_p = -2199023255552
         else:
@@ -2434,35 +2433,35 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         mul_u11_6_s3_21_s13_28_169_ret = mul_u11_6_s3_21_s13_28_169_p
         trim_162_uiw = mul_u11_6_s3_21_s13_28_169_ret
         _sat_170_lim = fpc[FP_UI_LIM]
-        if trim_162_uiw > _sat_170_lim:
+        if unlikely(trim_162_uiw > _sat_170_lim):
             status[FSC_UI] += 1
             _sat_170_ret = _sat_170_lim
-        elif trim_162_uiw < -_sat_170_lim:
+        elif unlikely(trim_162_uiw < -_sat_170_lim):
             status[FSC_UI] += 1
             _sat_170_ret = -_sat_170_lim
         else:
             _sat_170_ret = trim_162_uiw
         resize_s13_28_s13_28_171_r = _sat_170_ret
-        if resize_s13_28_s13_28_171_r > 2199023255551:
+        if unlikely(resize_s13_28_s13_28_171_r > 2199023255551):
             status[0] |= FLAG_BAD_INPUT
             resize_s13_28_s13_28_171_r = 2199023255551
-        elif resize_s13_28_s13_28_171_r < -2199023255552:
+        elif unlikely(resize_s13_28_s13_28_171_r < -2199023255552):
             status[0] |= FLAG_BAD_INPUT
             resize_s13_28_s13_28_171_r = -2199023255552
         resize_s13_28_s13_28_171_ret = resize_s13_28_s13_28_171_r
         trim_162_ui = resize_s13_28_s13_28_171_ret
         mul_u2_15_s13_11_s15_26_172_a = fkc[c, FK_KD]
         mul_u2_15_s13_11_s15_26_172_b = trim_162_dd
-        if mul_u2_15_s13_11_s15_26_172_a > 131071:
+        if unlikely(mul_u2_15_s13_11_s15_26_172_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_u2_15_s13_11_s15_26_172_a = 131071
-        elif mul_u2_15_s13_11_s15_26_172_a < 0:
+        elif unlikely(mul_u2_15_s13_11_s15_26_172_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u2_15_s13_11_s15_26_172_a = 0
-        if mul_u2_15_s13_11_s15_26_172_b > 16777215:
+        if unlikely(mul_u2_15_s13_11_s15_26_172_b > 16777215):
             status[0] |= FLAG_BAD_INPUT
             mul_u2_15_s13_11_s15_26_172_b = 16777215
-        elif mul_u2_15_s13_11_s15_26_172_b < -16777216:
+        elif unlikely(mul_u2_15_s13_11_s15_26_172_b < -16777216):
             status[0] |= FLAG_BAD_INPUT
             mul_u2_15_s13_11_s15_26_172_b = -16777216
         mul_u2_15_s13_11_s15_26_172_p = mul_u2_15_s13_11_s15_26_172_a * mul_u2_15_s13_11_s15_26_172_b
@@ -2472,17 +2471,17 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         add_s12_21_s13_28_s15_28_p11_173_ret = add_s12_21_s13_28_s15_28_p11_173_s
         trim_162_ua = add_s12_21_s13_28_s15_28_p11_173_ret
         add_s15_28_s15_26_s15_28_p11_174_s = trim_162_ua + (trim_162_ud << 2)
-        if add_s15_28_s15_26_s15_28_p11_174_s > 8796093022207:
+        if unlikely(add_s15_28_s15_26_s15_28_p11_174_s > 8796093022207):
             status[0] |= FLAG_OVERFLOW
             add_s15_28_s15_26_s15_28_p11_174_s = 8796093022207
-        elif add_s15_28_s15_26_s15_28_p11_174_s < -8796093022208:
+        elif unlikely(add_s15_28_s15_26_s15_28_p11_174_s < -8796093022208):
             status[0] |= FLAG_OVERFLOW
             add_s15_28_s15_26_s15_28_p11_174_s = -8796093022208
         add_s15_28_s15_26_s15_28_p11_174_ret = add_s15_28_s15_26_s15_28_p11_174_s
         trim_162_ua = add_s15_28_s15_26_s15_28_p11_174_ret
         resize_s15_28_s15_9_p1_175_r = trim_162_ua
         resize_s15_28_s15_9_p1_175_r = resize_s15_28_s15_9_p1_175_r + 262144 >> 19
-        if resize_s15_28_s15_9_p1_175_r > 16777215:
+        if unlikely(resize_s15_28_s15_9_p1_175_r > 16777215):
             status[0] |= FLAG_OVERFLOW
             resize_s15_28_s15_9_p1_175_r = 16777215
         resize_s15_28_s15_9_p1_175_ret = resize_s15_28_s15_9_p1_175_r
@@ -2497,30 +2496,30 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         trim_162_ret = (trim_162_ef, trim_162_ut)
         fixed_inner_145_ef, fixed_inner_145_ut = trim_162_ret
         resize_u2_30_u2_15_177_r = fstate[c, FS_KFF]
-        if resize_u2_30_u2_15_177_r > 4294967295:
+        if unlikely(resize_u2_30_u2_15_177_r > 4294967295):
             status[0] |= FLAG_BAD_INPUT
             resize_u2_30_u2_15_177_r = 4294967295
-        elif resize_u2_30_u2_15_177_r < 0:
+        elif unlikely(resize_u2_30_u2_15_177_r < 0):
             status[0] |= FLAG_BAD_INPUT
             resize_u2_30_u2_15_177_r = 0
         resize_u2_30_u2_15_177_r = resize_u2_30_u2_15_177_r + 16384 >> 15
-        if resize_u2_30_u2_15_177_r > 131071:
+        if unlikely(resize_u2_30_u2_15_177_r > 131071):
             status[0] |= FLAG_OVERFLOW
             resize_u2_30_u2_15_177_r = 131071
         resize_u2_30_u2_15_177_ret = resize_u2_30_u2_15_177_r
         flow_demand_176_kffb = resize_u2_30_u2_15_177_ret
         mul_um20_37_s16_8_sm1_40_178_a = fpc[FP_C_RATE]
         mul_um20_37_s16_8_sm1_40_178_b = fixed_inner_145_dfd
-        if mul_um20_37_s16_8_sm1_40_178_a > 131071:
+        if unlikely(mul_um20_37_s16_8_sm1_40_178_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_um20_37_s16_8_sm1_40_178_a = 131071
-        elif mul_um20_37_s16_8_sm1_40_178_a < 0:
+        elif unlikely(mul_um20_37_s16_8_sm1_40_178_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_um20_37_s16_8_sm1_40_178_a = 0
-        if mul_um20_37_s16_8_sm1_40_178_b > 16777215:
+        if unlikely(mul_um20_37_s16_8_sm1_40_178_b > 16777215):
             status[0] |= FLAG_BAD_INPUT
             mul_um20_37_s16_8_sm1_40_178_b = 16777215
-        elif mul_um20_37_s16_8_sm1_40_178_b < -16777216:
+        elif unlikely(mul_um20_37_s16_8_sm1_40_178_b < -16777216):
             status[0] |= FLAG_BAD_INPUT
             mul_um20_37_s16_8_sm1_40_178_b = -16777216
         mul_um20_37_s16_8_sm1_40_178_p = mul_um20_37_s16_8_sm1_40_178_a * mul_um20_37_s16_8_sm1_40_178_b
@@ -2529,16 +2528,16 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         flow_demand_176_r1 = mul_um20_37_s16_8_sm1_40_178_ret
         mul_um20_37_s15_8_sm1_40_179_a = fkc[c, FK_C_KF]
         mul_um20_37_s15_8_sm1_40_179_b = fixed_inner_145_fdp
-        if mul_um20_37_s15_8_sm1_40_179_a > 131071:
+        if unlikely(mul_um20_37_s15_8_sm1_40_179_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_um20_37_s15_8_sm1_40_179_a = 131071
-        elif mul_um20_37_s15_8_sm1_40_179_a < 0:
+        elif unlikely(mul_um20_37_s15_8_sm1_40_179_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_um20_37_s15_8_sm1_40_179_a = 0
-        if mul_um20_37_s15_8_sm1_40_179_b > 8388607:
+        if unlikely(mul_um20_37_s15_8_sm1_40_179_b > 8388607):
             status[0] |= FLAG_BAD_INPUT
             mul_um20_37_s15_8_sm1_40_179_b = 8388607
-        elif mul_um20_37_s15_8_sm1_40_179_b < -8388608:
+        elif unlikely(mul_um20_37_s15_8_sm1_40_179_b < -8388608):
             status[0] |= FLAG_BAD_INPUT
             mul_um20_37_s15_8_sm1_40_179_b = -8388608
         mul_um20_37_s15_8_sm1_40_179_p = mul_um20_37_s15_8_sm1_40_179_a * mul_um20_37_s15_8_sm1_40_179_b
@@ -2547,16 +2546,16 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         flow_demand_176_r2 = mul_um20_37_s15_8_sm1_40_179_ret
         mul_um26_43_s19_0_sm1_40_180_a = fkc[c, FK_C_KF_F]
         mul_um26_43_s19_0_sm1_40_180_b = sfull[c, 4]
-        if mul_um26_43_s19_0_sm1_40_180_a > 131071:
+        if unlikely(mul_um26_43_s19_0_sm1_40_180_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_um26_43_s19_0_sm1_40_180_a = 131071
-        elif mul_um26_43_s19_0_sm1_40_180_a < 0:
+        elif unlikely(mul_um26_43_s19_0_sm1_40_180_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_um26_43_s19_0_sm1_40_180_a = 0
-        if mul_um26_43_s19_0_sm1_40_180_b > 524287:
+        if unlikely(mul_um26_43_s19_0_sm1_40_180_b > 524287):
             status[0] |= FLAG_BAD_INPUT
             mul_um26_43_s19_0_sm1_40_180_b = 524287
-        elif mul_um26_43_s19_0_sm1_40_180_b < -524288:
+        elif unlikely(mul_um26_43_s19_0_sm1_40_180_b < -524288):
             status[0] |= FLAG_BAD_INPUT
             mul_um26_43_s19_0_sm1_40_180_b = -524288
         mul_um26_43_s19_0_sm1_40_180_p = mul_um26_43_s19_0_sm1_40_180_a * mul_um26_43_s19_0_sm1_40_180_b
@@ -2565,16 +2564,16 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         flow_demand_176_r3 = mul_um26_43_s19_0_sm1_40_180_ret
         mul_um18_35_s15_9_sm1_40_181_a = fpc[FP_C_TRIM]
         mul_um18_35_s15_9_sm1_40_181_b = fixed_inner_145_ut
-        if mul_um18_35_s15_9_sm1_40_181_a > 131071:
+        if unlikely(mul_um18_35_s15_9_sm1_40_181_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_um18_35_s15_9_sm1_40_181_a = 131071
-        elif mul_um18_35_s15_9_sm1_40_181_a < 0:
+        elif unlikely(mul_um18_35_s15_9_sm1_40_181_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_um18_35_s15_9_sm1_40_181_a = 0
-        if mul_um18_35_s15_9_sm1_40_181_b > 16777215:
+        if unlikely(mul_um18_35_s15_9_sm1_40_181_b > 16777215):
             status[0] |= FLAG_BAD_INPUT
             mul_um18_35_s15_9_sm1_40_181_b = 16777215
-        elif mul_um18_35_s15_9_sm1_40_181_b < -16777216:
+        elif unlikely(mul_um18_35_s15_9_sm1_40_181_b < -16777216):
             status[0] |= FLAG_BAD_INPUT
             mul_um18_35_s15_9_sm1_40_181_b = -16777216
         mul_um18_35_s15_9_sm1_40_181_p = mul_um18_35_s15_9_sm1_40_181_a * mul_um18_35_s15_9_sm1_40_181_b
@@ -2582,10 +2581,10 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         mul_um18_35_s15_9_sm1_40_181_ret = mul_um18_35_s15_9_sm1_40_181_p
         flow_demand_176_r4 = mul_um18_35_s15_9_sm1_40_181_ret
         mul_u2_15_sm3_27_sm1_40_p10_182_b = fixed_inner_145_ff
-        if mul_u2_15_sm3_27_sm1_40_p10_182_b > 16777215:
+        if unlikely(mul_u2_15_sm3_27_sm1_40_p10_182_b > 16777215):
             status[0] |= FLAG_BAD_INPUT
             mul_u2_15_sm3_27_sm1_40_p10_182_b = 16777215
-        elif mul_u2_15_sm3_27_sm1_40_p10_182_b < -16777216:
+        elif unlikely(mul_u2_15_sm3_27_sm1_40_p10_182_b < -16777216):
             status[0] |= FLAG_BAD_INPUT
             mul_u2_15_sm3_27_sm1_40_p10_182_b = -16777216
         mul_u2_15_sm3_27_sm1_40_p10_182_p = flow_demand_176_kffb * mul_u2_15_sm3_27_sm1_40_p10_182_b
@@ -2594,16 +2593,16 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         flow_demand_176_r5 = mul_u2_15_sm3_27_sm1_40_p10_182_ret
         mul_um40_57_s23_0_sm1_40_183_a = fpc[FP_C_LEAK]
         mul_um40_57_s23_0_sm1_40_183_b = sfull[c, 5]
-        if mul_um40_57_s23_0_sm1_40_183_a > 131071:
+        if unlikely(mul_um40_57_s23_0_sm1_40_183_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_um40_57_s23_0_sm1_40_183_a = 131071
-        elif mul_um40_57_s23_0_sm1_40_183_a < 0:
+        elif unlikely(mul_um40_57_s23_0_sm1_40_183_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_um40_57_s23_0_sm1_40_183_a = 0
-        if mul_um40_57_s23_0_sm1_40_183_b > 8388607:
+        if unlikely(mul_um40_57_s23_0_sm1_40_183_b > 8388607):
             status[0] |= FLAG_BAD_INPUT
             mul_um40_57_s23_0_sm1_40_183_b = 8388607
-        elif mul_um40_57_s23_0_sm1_40_183_b < -8388608:
+        elif unlikely(mul_um40_57_s23_0_sm1_40_183_b < -8388608):
             status[0] |= FLAG_BAD_INPUT
             mul_um40_57_s23_0_sm1_40_183_b = -8388608
         mul_um40_57_s23_0_sm1_40_183_p = mul_um40_57_s23_0_sm1_40_183_a * mul_um40_57_s23_0_sm1_40_183_b
@@ -2611,71 +2610,71 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         mul_um40_57_s23_0_sm1_40_183_ret = mul_um40_57_s23_0_sm1_40_183_p
         flow_demand_176_r6 = mul_um40_57_s23_0_sm1_40_183_ret
         add_sm1_40_sm1_40_sm1_40_p11_184_s = flow_demand_176_r1 + flow_demand_176_r2
-        if add_sm1_40_sm1_40_sm1_40_p11_184_s > 549755813887:
+        if unlikely(add_sm1_40_sm1_40_sm1_40_p11_184_s > 549755813887):
             status[0] |= FLAG_OVERFLOW
             add_sm1_40_sm1_40_sm1_40_p11_184_s = 549755813887
-        elif add_sm1_40_sm1_40_sm1_40_p11_184_s < -549755813888:
+        elif unlikely(add_sm1_40_sm1_40_sm1_40_p11_184_s < -549755813888):
             status[0] |= FLAG_OVERFLOW
             add_sm1_40_sm1_40_sm1_40_p11_184_s = -549755813888
         add_sm1_40_sm1_40_sm1_40_p11_184_ret = add_sm1_40_sm1_40_sm1_40_p11_184_s
         flow_demand_176_qa = add_sm1_40_sm1_40_sm1_40_p11_184_ret
         sub_sm1_40_sm1_40_sm1_40_p11_185_s = flow_demand_176_qa - flow_demand_176_r3
-        if sub_sm1_40_sm1_40_sm1_40_p11_185_s > 549755813887:
+        if unlikely(sub_sm1_40_sm1_40_sm1_40_p11_185_s > 549755813887):
             status[0] |= FLAG_OVERFLOW
             sub_sm1_40_sm1_40_sm1_40_p11_185_s = 549755813887
-        elif sub_sm1_40_sm1_40_sm1_40_p11_185_s < -549755813888:
+        elif unlikely(sub_sm1_40_sm1_40_sm1_40_p11_185_s < -549755813888):
             status[0] |= FLAG_OVERFLOW
             sub_sm1_40_sm1_40_sm1_40_p11_185_s = -549755813888
         sub_sm1_40_sm1_40_sm1_40_p11_185_ret = sub_sm1_40_sm1_40_sm1_40_p11_185_s
         flow_demand_176_qa = sub_sm1_40_sm1_40_sm1_40_p11_185_ret
         add_sm1_40_sm1_40_sm1_40_p11_186_s = flow_demand_176_qa + flow_demand_176_r4
-        if add_sm1_40_sm1_40_sm1_40_p11_186_s > 549755813887:
+        if unlikely(add_sm1_40_sm1_40_sm1_40_p11_186_s > 549755813887):
             status[0] |= FLAG_OVERFLOW
             add_sm1_40_sm1_40_sm1_40_p11_186_s = 549755813887
-        elif add_sm1_40_sm1_40_sm1_40_p11_186_s < -549755813888:
+        elif unlikely(add_sm1_40_sm1_40_sm1_40_p11_186_s < -549755813888):
             status[0] |= FLAG_OVERFLOW
             add_sm1_40_sm1_40_sm1_40_p11_186_s = -549755813888
         add_sm1_40_sm1_40_sm1_40_p11_186_ret = add_sm1_40_sm1_40_sm1_40_p11_186_s
         flow_demand_176_qa = add_sm1_40_sm1_40_sm1_40_p11_186_ret
         add_sm1_40_sm1_40_sm1_40_p11_187_s = flow_demand_176_qa + flow_demand_176_r5
-        if add_sm1_40_sm1_40_sm1_40_p11_187_s > 549755813887:
+        if unlikely(add_sm1_40_sm1_40_sm1_40_p11_187_s > 549755813887):
             status[0] |= FLAG_OVERFLOW
             add_sm1_40_sm1_40_sm1_40_p11_187_s = 549755813887
-        elif add_sm1_40_sm1_40_sm1_40_p11_187_s < -549755813888:
+        elif unlikely(add_sm1_40_sm1_40_sm1_40_p11_187_s < -549755813888):
             status[0] |= FLAG_OVERFLOW
             add_sm1_40_sm1_40_sm1_40_p11_187_s = -549755813888
         add_sm1_40_sm1_40_sm1_40_p11_187_ret = add_sm1_40_sm1_40_sm1_40_p11_187_s
         flow_demand_176_qa = add_sm1_40_sm1_40_sm1_40_p11_187_ret
         add_sm1_40_sm1_40_sm1_40_p11_188_s = flow_demand_176_qa + flow_demand_176_r6
-        if add_sm1_40_sm1_40_sm1_40_p11_188_s > 549755813887:
+        if unlikely(add_sm1_40_sm1_40_sm1_40_p11_188_s > 549755813887):
             status[0] |= FLAG_OVERFLOW
             add_sm1_40_sm1_40_sm1_40_p11_188_s = 549755813887
-        elif add_sm1_40_sm1_40_sm1_40_p11_188_s < -549755813888:
+        elif unlikely(add_sm1_40_sm1_40_sm1_40_p11_188_s < -549755813888):
             status[0] |= FLAG_OVERFLOW
             add_sm1_40_sm1_40_sm1_40_p11_188_s = -549755813888
         add_sm1_40_sm1_40_sm1_40_p11_188_ret = add_sm1_40_sm1_40_sm1_40_p11_188_s
         flow_demand_176_qa = add_sm1_40_sm1_40_sm1_40_p11_188_ret
         _sat_189_lim = fpc[FP_QV_LIM]
-        if flow_demand_176_qa > _sat_189_lim:
+        if unlikely(flow_demand_176_qa > _sat_189_lim):
             status[FSC_QV] += 1
             _sat_189_ret = _sat_189_lim
-        elif flow_demand_176_qa < -_sat_189_lim:
+        elif unlikely(flow_demand_176_qa < -_sat_189_lim):
             status[FSC_QV] += 1
             _sat_189_ret = -_sat_189_lim
         else:
             _sat_189_ret = flow_demand_176_qa
         resize_sm1_40_sm3_27_190_r = _sat_189_ret
-        if resize_sm1_40_sm3_27_190_r > 549755813887:
+        if unlikely(resize_sm1_40_sm3_27_190_r > 549755813887):
             status[0] |= FLAG_BAD_INPUT
             resize_sm1_40_sm3_27_190_r = 549755813887
-        elif resize_sm1_40_sm3_27_190_r < -549755813888:
+        elif unlikely(resize_sm1_40_sm3_27_190_r < -549755813888):
             status[0] |= FLAG_BAD_INPUT
             resize_sm1_40_sm3_27_190_r = -549755813888
         resize_sm1_40_sm3_27_190_r = resize_sm1_40_sm3_27_190_r + 4096 >> 13
-        if resize_sm1_40_sm3_27_190_r > 16777215:
+        if unlikely(resize_sm1_40_sm3_27_190_r > 16777215):
             status[0] |= FLAG_OVERFLOW
             resize_sm1_40_sm3_27_190_r = 16777215
-        elif resize_sm1_40_sm3_27_190_r < -16777216:
+        elif unlikely(resize_sm1_40_sm3_27_190_r < -16777216):
             status[0] |= FLAG_OVERFLOW
             resize_sm1_40_sm3_27_190_r = -16777216
         resize_sm1_40_sm3_27_190_ret = resize_sm1_40_sm3_27_190_r
@@ -2693,16 +2692,16 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         fixed_inner_145_qv = flow_demand_176_ret
         mul_um21_38_s23_0_s2_20_192_a = fpc[FP_KPL]
         mul_um21_38_s23_0_s2_20_192_b = sfull[c, 5]
-        if mul_um21_38_s23_0_s2_20_192_a > 131071:
+        if unlikely(mul_um21_38_s23_0_s2_20_192_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_um21_38_s23_0_s2_20_192_a = 131071
-        elif mul_um21_38_s23_0_s2_20_192_a < 0:
+        elif unlikely(mul_um21_38_s23_0_s2_20_192_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_um21_38_s23_0_s2_20_192_a = 0
-        if mul_um21_38_s23_0_s2_20_192_b > 8388607:
+        if unlikely(mul_um21_38_s23_0_s2_20_192_b > 8388607):
             status[0] |= FLAG_BAD_INPUT
             mul_um21_38_s23_0_s2_20_192_b = 8388607
-        elif mul_um21_38_s23_0_s2_20_192_b < -8388608:
+        elif unlikely(mul_um21_38_s23_0_s2_20_192_b < -8388608):
             status[0] |= FLAG_BAD_INPUT
             mul_um21_38_s23_0_s2_20_192_b = -8388608
         mul_um21_38_s23_0_s2_20_192_p = mul_um21_38_s23_0_s2_20_192_a * mul_um21_38_s23_0_s2_20_192_b
@@ -2711,58 +2710,58 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         valve_inversion_191_pln = mul_um21_38_s23_0_s2_20_192_ret
         if fixed_inner_145_qv >= 0:
             sub_s3_20_s2_20_s3_20_p01_193_a = fpc[FP_ONE]
-            if sub_s3_20_s2_20_s3_20_p01_193_a > 8388607:
+            if unlikely(sub_s3_20_s2_20_s3_20_p01_193_a > 8388607):
                 status[0] |= FLAG_BAD_INPUT
                 sub_s3_20_s2_20_s3_20_p01_193_a = 8388607
-            elif sub_s3_20_s2_20_s3_20_p01_193_a < -8388608:
+            elif unlikely(sub_s3_20_s2_20_s3_20_p01_193_a < -8388608):
                 status[0] |= FLAG_BAD_INPUT
                 sub_s3_20_s2_20_s3_20_p01_193_a = -8388608
             sub_s3_20_s2_20_s3_20_p01_193_s = sub_s3_20_s2_20_s3_20_p01_193_a - valve_inversion_191_pln
-            if sub_s3_20_s2_20_s3_20_p01_193_s > 8388607:
+            if unlikely(sub_s3_20_s2_20_s3_20_p01_193_s > 8388607):
                 status[0] |= FLAG_OVERFLOW
                 sub_s3_20_s2_20_s3_20_p01_193_s = 8388607
-            elif sub_s3_20_s2_20_s3_20_p01_193_s < -8388608:
+            elif unlikely(sub_s3_20_s2_20_s3_20_p01_193_s < -8388608):
                 status[0] |= FLAG_OVERFLOW
                 sub_s3_20_s2_20_s3_20_p01_193_s = -8388608
             sub_s3_20_s2_20_s3_20_p01_193_ret = sub_s3_20_s2_20_s3_20_p01_193_s
             valve_inversion_191_radw = sub_s3_20_s2_20_s3_20_p01_193_ret
         else:
             add_s3_20_s2_20_s3_20_p01_194_a = fpc[FP_ONE]
-            if add_s3_20_s2_20_s3_20_p01_194_a > 8388607:
+            if unlikely(add_s3_20_s2_20_s3_20_p01_194_a > 8388607):
                 status[0] |= FLAG_BAD_INPUT
                 add_s3_20_s2_20_s3_20_p01_194_a = 8388607
-            elif add_s3_20_s2_20_s3_20_p01_194_a < -8388608:
+            elif unlikely(add_s3_20_s2_20_s3_20_p01_194_a < -8388608):
                 status[0] |= FLAG_BAD_INPUT
                 add_s3_20_s2_20_s3_20_p01_194_a = -8388608
             add_s3_20_s2_20_s3_20_p01_194_s = add_s3_20_s2_20_s3_20_p01_194_a + valve_inversion_191_pln
-            if add_s3_20_s2_20_s3_20_p01_194_s > 8388607:
+            if unlikely(add_s3_20_s2_20_s3_20_p01_194_s > 8388607):
                 status[0] |= FLAG_OVERFLOW
                 add_s3_20_s2_20_s3_20_p01_194_s = 8388607
-            elif add_s3_20_s2_20_s3_20_p01_194_s < -8388608:
+            elif unlikely(add_s3_20_s2_20_s3_20_p01_194_s < -8388608):
                 status[0] |= FLAG_OVERFLOW
                 add_s3_20_s2_20_s3_20_p01_194_s = -8388608
             add_s3_20_s2_20_s3_20_p01_194_ret = add_s3_20_s2_20_s3_20_p01_194_s
             valve_inversion_191_radw = add_s3_20_s2_20_s3_20_p01_194_ret
-        if valve_inversion_191_radw < fpc[FP_RAD_MIN]:
+        if unlikely(valve_inversion_191_radw < fpc[FP_RAD_MIN]):
             status[FSC_RAD] += 1
             valve_inversion_191_radw = fpc[FP_RAD_MIN]
         resize_s3_20_u2_20_195_r = valve_inversion_191_radw
-        if resize_s3_20_u2_20_195_r > 8388607:
+        if unlikely(resize_s3_20_u2_20_195_r > 8388607):
             status[0] |= FLAG_BAD_INPUT
             resize_s3_20_u2_20_195_r = 8388607
-        elif resize_s3_20_u2_20_195_r < -8388608:
+        elif unlikely(resize_s3_20_u2_20_195_r < -8388608):
             status[0] |= FLAG_BAD_INPUT
             resize_s3_20_u2_20_195_r = -8388608
-        if resize_s3_20_u2_20_195_r > 4194303:
+        if unlikely(resize_s3_20_u2_20_195_r > 4194303):
             status[0] |= FLAG_OVERFLOW
             resize_s3_20_u2_20_195_r = 4194303
-        elif resize_s3_20_u2_20_195_r < 0:
+        elif unlikely(resize_s3_20_u2_20_195_r < 0):
             status[0] |= FLAG_OVERFLOW
             resize_s3_20_u2_20_195_r = 0
         resize_s3_20_u2_20_195_ret = resize_s3_20_u2_20_195_r
         valve_inversion_191_rad = resize_s3_20_u2_20_195_ret
         sqrt_u2_20_u1_20_p1_196_x = valve_inversion_191_rad
-        if sqrt_u2_20_u1_20_p1_196_x < 0:
+        if unlikely(sqrt_u2_20_u1_20_p1_196_x < 0):
             status[0] |= FLAG_BAD_INPUT
             sqrt_u2_20_u1_20_p1_196_x = 0
         sqrt_u2_20_u1_20_p1_196_rem = sqrt_u2_20_u1_20_p1_196_x << 20
@@ -2778,12 +2777,12 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
             sqrt_u2_20_u1_20_p1_196_bit_ >>= 2
         if sqrt_u2_20_u1_20_p1_196_rem > sqrt_u2_20_u1_20_p1_196_r:
             sqrt_u2_20_u1_20_p1_196_r += 1
-        if sqrt_u2_20_u1_20_p1_196_r > 2097151:
+        if unlikely(sqrt_u2_20_u1_20_p1_196_r > 2097151):
             status[0] |= FLAG_OVERFLOW
             sqrt_u2_20_u1_20_p1_196_r = 2097151
         sqrt_u2_20_u1_20_p1_196_ret = sqrt_u2_20_u1_20_p1_196_r
         valve_inversion_191_sq = sqrt_u2_20_u1_20_p1_196_ret
-        if valve_inversion_191_sq == 0:
+        if unlikely(valve_inversion_191_sq == 0):
             status[0] |= FLAG_DIV_ZERO
             recip_u1_20_u3_14_2_p1_197_ret = 131071
         else:
@@ -2809,18 +2808,18 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
                 recip_u1_20_u3_14_2_p1_197_rem_ = recip_u1_20_u3_14_2_p1_197_y & (1 << recip_u1_20_u3_14_2_p1_197_d) - 1
                 recip_u1_20_u3_14_2_p1_197_half_ = 1 << recip_u1_20_u3_14_2_p1_197_d - 1
                 recip_u1_20_u3_14_2_p1_197_y = recip_u1_20_u3_14_2_p1_197_q_ + 1 if recip_u1_20_u3_14_2_p1_197_rem_ >= recip_u1_20_u3_14_2_p1_197_half_ else recip_u1_20_u3_14_2_p1_197_q_
-                if recip_u1_20_u3_14_2_p1_197_y > 131071:
+                if unlikely(recip_u1_20_u3_14_2_p1_197_y > 131071):
                     status[0] |= FLAG_OVERFLOW
                     recip_u1_20_u3_14_2_p1_197_y = 131071
-                elif recip_u1_20_u3_14_2_p1_197_y < 0:
+                elif unlikely(recip_u1_20_u3_14_2_p1_197_y < 0):
                     status[0] |= FLAG_OVERFLOW
                     recip_u1_20_u3_14_2_p1_197_y = 0
             else:
                 recip_u1_20_u3_14_2_p1_197_k_ = -recip_u1_20_u3_14_2_p1_197_d
-                if recip_u1_20_u3_14_2_p1_197_y > 131071 >> recip_u1_20_u3_14_2_p1_197_k_:
+                if unlikely(recip_u1_20_u3_14_2_p1_197_y > 131071 >> recip_u1_20_u3_14_2_p1_197_k_):
                     status[0] |= FLAG_OVERFLOW
                     recip_u1_20_u3_14_2_p1_197_y = 131071
-                elif recip_u1_20_u3_14_2_p1_197_y < -(0 >> recip_u1_20_u3_14_2_p1_197_k_):
+                elif unlikely(recip_u1_20_u3_14_2_p1_197_y < -(0 >> recip_u1_20_u3_14_2_p1_197_k_)):
                     status[0] |= FLAG_OVERFLOW
                     recip_u1_20_u3_14_2_p1_197_y = 0
                 else:
@@ -2828,10 +2827,10 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
             recip_u1_20_u3_14_2_p1_197_ret = recip_u1_20_u3_14_2_p1_197_y
         valve_inversion_191_rsq = recip_u1_20_u3_14_2_p1_197_ret
         mul_sm3_27_u3_14_s1_26_p01_198_a = fixed_inner_145_qv
-        if mul_sm3_27_u3_14_s1_26_p01_198_a > 16777215:
+        if unlikely(mul_sm3_27_u3_14_s1_26_p01_198_a > 16777215):
             status[0] |= FLAG_BAD_INPUT
             mul_sm3_27_u3_14_s1_26_p01_198_a = 16777215
-        elif mul_sm3_27_u3_14_s1_26_p01_198_a < -16777216:
+        elif unlikely(mul_sm3_27_u3_14_s1_26_p01_198_a < -16777216):
             status[0] |= FLAG_BAD_INPUT
             mul_sm3_27_u3_14_s1_26_p01_198_a = -16777216
         mul_sm3_27_u3_14_s1_26_p01_198_p = mul_sm3_27_u3_14_s1_26_p01_198_a * valve_inversion_191_rsq
@@ -2839,25 +2838,25 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         mul_sm3_27_u3_14_s1_26_p01_198_ret = mul_sm3_27_u3_14_s1_26_p01_198_p
         valve_inversion_191_xvw = mul_sm3_27_u3_14_s1_26_p01_198_ret
         _sat_199_lim = fpc[FP_XV_MAX]
-        if valve_inversion_191_xvw > _sat_199_lim:
+        if unlikely(valve_inversion_191_xvw > _sat_199_lim):
             status[FSC_XV] += 1
             _sat_199_ret = _sat_199_lim
-        elif valve_inversion_191_xvw < -_sat_199_lim:
+        elif unlikely(valve_inversion_191_xvw < -_sat_199_lim):
             status[FSC_XV] += 1
             _sat_199_ret = -_sat_199_lim
         else:
             _sat_199_ret = valve_inversion_191_xvw
         resize_s1_26_sm6_26_200_r = _sat_199_ret
-        if resize_s1_26_sm6_26_200_r > 134217727:
+        if unlikely(resize_s1_26_sm6_26_200_r > 134217727):
             status[0] |= FLAG_BAD_INPUT
             resize_s1_26_sm6_26_200_r = 134217727
-        elif resize_s1_26_sm6_26_200_r < -134217728:
+        elif unlikely(resize_s1_26_sm6_26_200_r < -134217728):
             status[0] |= FLAG_BAD_INPUT
             resize_s1_26_sm6_26_200_r = -134217728
-        if resize_s1_26_sm6_26_200_r > 1048575:
+        if unlikely(resize_s1_26_sm6_26_200_r > 1048575):
             status[0] |= FLAG_OVERFLOW
             resize_s1_26_sm6_26_200_r = 1048575
-        elif resize_s1_26_sm6_26_200_r < -1048576:
+        elif unlikely(resize_s1_26_sm6_26_200_r < -1048576):
             status[0] |= FLAG_OVERFLOW
             resize_s1_26_sm6_26_200_r = -1048576
         resize_s1_26_sm6_26_200_ret = resize_s1_26_sm6_26_200_r
@@ -2873,16 +2872,16 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         spool_command_201_xprev = fstate[c, FS_XVR]
         sub_sm6_26_sm6_26_sm5_26_202_a = fixed_inner_145_xvr
         sub_sm6_26_sm6_26_sm5_26_202_b = spool_command_201_xprev
-        if sub_sm6_26_sm6_26_sm5_26_202_a > 1048575:
+        if unlikely(sub_sm6_26_sm6_26_sm5_26_202_a > 1048575):
             status[0] |= FLAG_BAD_INPUT
             sub_sm6_26_sm6_26_sm5_26_202_a = 1048575
-        elif sub_sm6_26_sm6_26_sm5_26_202_a < -1048576:
+        elif unlikely(sub_sm6_26_sm6_26_sm5_26_202_a < -1048576):
             status[0] |= FLAG_BAD_INPUT
             sub_sm6_26_sm6_26_sm5_26_202_a = -1048576
-        if sub_sm6_26_sm6_26_sm5_26_202_b > 1048575:
+        if unlikely(sub_sm6_26_sm6_26_sm5_26_202_b > 1048575):
             status[0] |= FLAG_BAD_INPUT
             sub_sm6_26_sm6_26_sm5_26_202_b = 1048575
-        elif sub_sm6_26_sm6_26_sm5_26_202_b < -1048576:
+        elif unlikely(sub_sm6_26_sm6_26_sm5_26_202_b < -1048576):
             status[0] |= FLAG_BAD_INPUT
             sub_sm6_26_sm6_26_sm5_26_202_b = -1048576
         sub_sm6_26_sm6_26_sm5_26_202_s = sub_sm6_26_sm6_26_sm5_26_202_a - sub_sm6_26_sm6_26_sm5_26_202_b
@@ -2890,26 +2889,26 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         spool_command_201_dxv = sub_sm6_26_sm6_26_sm5_26_202_ret
         mul_u10_7_sm6_26_s12_33_203_a = fpc[FP_INV_KC]
         mul_u10_7_sm6_26_s12_33_203_b = fixed_inner_145_xvr
-        if mul_u10_7_sm6_26_s12_33_203_a > 131071:
+        if unlikely(mul_u10_7_sm6_26_s12_33_203_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_u10_7_sm6_26_s12_33_203_a = 131071
-        elif mul_u10_7_sm6_26_s12_33_203_a < 0:
+        elif unlikely(mul_u10_7_sm6_26_s12_33_203_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u10_7_sm6_26_s12_33_203_a = 0
-        if mul_u10_7_sm6_26_s12_33_203_b > 1048575:
+        if unlikely(mul_u10_7_sm6_26_s12_33_203_b > 1048575):
             status[0] |= FLAG_BAD_INPUT
             mul_u10_7_sm6_26_s12_33_203_b = 1048575
-        elif mul_u10_7_sm6_26_s12_33_203_b < -1048576:
+        elif unlikely(mul_u10_7_sm6_26_s12_33_203_b < -1048576):
             status[0] |= FLAG_BAD_INPUT
             mul_u10_7_sm6_26_s12_33_203_b = -1048576
         mul_u10_7_sm6_26_s12_33_203_p = mul_u10_7_sm6_26_s12_33_203_a * mul_u10_7_sm6_26_s12_33_203_b
         mul_u10_7_sm6_26_s12_33_203_ret = mul_u10_7_sm6_26_s12_33_203_p
         spool_command_201_u1 = mul_u10_7_sm6_26_s12_33_203_ret
         mul_u16_1_sm5_26_s12_33_p01_204_a = fkc[c, FK_C_LEAD]
-        if mul_u16_1_sm5_26_s12_33_p01_204_a > 131071:
+        if unlikely(mul_u16_1_sm5_26_s12_33_p01_204_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_u16_1_sm5_26_s12_33_p01_204_a = 131071
-        elif mul_u16_1_sm5_26_s12_33_p01_204_a < 0:
+        elif unlikely(mul_u16_1_sm5_26_s12_33_p01_204_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u16_1_sm5_26_s12_33_p01_204_a = 0
         mul_u16_1_sm5_26_s12_33_p01_204_p = mul_u16_1_sm5_26_s12_33_p01_204_a * spool_command_201_dxv
@@ -2918,16 +2917,16 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         spool_command_201_u2 = mul_u16_1_sm5_26_s12_33_p01_204_ret
         mul_u15_2_sm6_26_s12_33_205_a = fkc[c, FK_C_KS]
         mul_u15_2_sm6_26_s12_33_205_b = spool_command_201_xprev
-        if mul_u15_2_sm6_26_s12_33_205_a > 131071:
+        if unlikely(mul_u15_2_sm6_26_s12_33_205_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_u15_2_sm6_26_s12_33_205_a = 131071
-        elif mul_u15_2_sm6_26_s12_33_205_a < 0:
+        elif unlikely(mul_u15_2_sm6_26_s12_33_205_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u15_2_sm6_26_s12_33_205_a = 0
-        if mul_u15_2_sm6_26_s12_33_205_b > 1048575:
+        if unlikely(mul_u15_2_sm6_26_s12_33_205_b > 1048575):
             status[0] |= FLAG_BAD_INPUT
             mul_u15_2_sm6_26_s12_33_205_b = 1048575
-        elif mul_u15_2_sm6_26_s12_33_205_b < -1048576:
+        elif unlikely(mul_u15_2_sm6_26_s12_33_205_b < -1048576):
             status[0] |= FLAG_BAD_INPUT
             mul_u15_2_sm6_26_s12_33_205_b = -1048576
         mul_u15_2_sm6_26_s12_33_205_p = mul_u15_2_sm6_26_s12_33_205_a * mul_u15_2_sm6_26_s12_33_205_b
@@ -2936,16 +2935,16 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         spool_command_201_u3 = mul_u15_2_sm6_26_s12_33_205_ret
         mul_um12_29_s21_0_s12_33_206_a = fkc[c, FK_C_KSX]
         mul_um12_29_s21_0_s12_33_206_b = sfull[c, 6]
-        if mul_um12_29_s21_0_s12_33_206_a > 131071:
+        if unlikely(mul_um12_29_s21_0_s12_33_206_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_um12_29_s21_0_s12_33_206_a = 131071
-        elif mul_um12_29_s21_0_s12_33_206_a < 0:
+        elif unlikely(mul_um12_29_s21_0_s12_33_206_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_um12_29_s21_0_s12_33_206_a = 0
-        if mul_um12_29_s21_0_s12_33_206_b > 2097151:
+        if unlikely(mul_um12_29_s21_0_s12_33_206_b > 2097151):
             status[0] |= FLAG_BAD_INPUT
             mul_um12_29_s21_0_s12_33_206_b = 2097151
-        elif mul_um12_29_s21_0_s12_33_206_b < -2097152:
+        elif unlikely(mul_um12_29_s21_0_s12_33_206_b < -2097152):
             status[0] |= FLAG_BAD_INPUT
             mul_um12_29_s21_0_s12_33_206_b = -2097152
         mul_um12_29_s21_0_s12_33_206_p = mul_um12_29_s21_0_s12_33_206_a * mul_um12_29_s21_0_s12_33_206_b
@@ -2953,53 +2952,53 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         mul_um12_29_s21_0_s12_33_206_ret = mul_um12_29_s21_0_s12_33_206_p
         spool_command_201_u4 = mul_um12_29_s21_0_s12_33_206_ret
         add_s12_33_s12_33_s12_33_p11_207_s = spool_command_201_u1 + spool_command_201_u2
-        if add_s12_33_s12_33_s12_33_p11_207_s > 35184372088831:
+        if unlikely(add_s12_33_s12_33_s12_33_p11_207_s > 35184372088831):
             status[0] |= FLAG_OVERFLOW
             add_s12_33_s12_33_s12_33_p11_207_s = 35184372088831
-        elif add_s12_33_s12_33_s12_33_p11_207_s < -35184372088832:
+        elif unlikely(add_s12_33_s12_33_s12_33_p11_207_s < -35184372088832):
             status[0] |= FLAG_OVERFLOW
             add_s12_33_s12_33_s12_33_p11_207_s = -35184372088832
         add_s12_33_s12_33_s12_33_p11_207_ret = add_s12_33_s12_33_s12_33_p11_207_s
         spool_command_201_ua = add_s12_33_s12_33_s12_33_p11_207_ret
         add_s12_33_s12_33_s12_33_p11_208_s = spool_command_201_ua + spool_command_201_u3
-        if add_s12_33_s12_33_s12_33_p11_208_s > 35184372088831:
+        if unlikely(add_s12_33_s12_33_s12_33_p11_208_s > 35184372088831):
             status[0] |= FLAG_OVERFLOW
             add_s12_33_s12_33_s12_33_p11_208_s = 35184372088831
-        elif add_s12_33_s12_33_s12_33_p11_208_s < -35184372088832:
+        elif unlikely(add_s12_33_s12_33_s12_33_p11_208_s < -35184372088832):
             status[0] |= FLAG_OVERFLOW
             add_s12_33_s12_33_s12_33_p11_208_s = -35184372088832
         add_s12_33_s12_33_s12_33_p11_208_ret = add_s12_33_s12_33_s12_33_p11_208_s
         spool_command_201_ua = add_s12_33_s12_33_s12_33_p11_208_ret
         sub_s12_33_s12_33_s12_33_p11_209_s = spool_command_201_ua - spool_command_201_u4
-        if sub_s12_33_s12_33_s12_33_p11_209_s > 35184372088831:
+        if unlikely(sub_s12_33_s12_33_s12_33_p11_209_s > 35184372088831):
             status[0] |= FLAG_OVERFLOW
             sub_s12_33_s12_33_s12_33_p11_209_s = 35184372088831
-        elif sub_s12_33_s12_33_s12_33_p11_209_s < -35184372088832:
+        elif unlikely(sub_s12_33_s12_33_s12_33_p11_209_s < -35184372088832):
             status[0] |= FLAG_OVERFLOW
             sub_s12_33_s12_33_s12_33_p11_209_s = -35184372088832
         sub_s12_33_s12_33_s12_33_p11_209_ret = sub_s12_33_s12_33_s12_33_p11_209_s
         spool_command_201_ua = sub_s12_33_s12_33_s12_33_p11_209_ret
         _sat_210_lim = fpc[FP_UMAX_ACC]
-        if spool_command_201_ua > _sat_210_lim:
+        if unlikely(spool_command_201_ua > _sat_210_lim):
             status[FSC_U] += 1
             _sat_210_ret = _sat_210_lim
-        elif spool_command_201_ua < -_sat_210_lim:
+        elif unlikely(spool_command_201_ua < -_sat_210_lim):
             status[FSC_U] += 1
             _sat_210_ret = -_sat_210_lim
         else:
             _sat_210_ret = spool_command_201_ua
         resize_s12_33_s4_20_211_r = _sat_210_ret
-        if resize_s12_33_s4_20_211_r > 35184372088831:
+        if unlikely(resize_s12_33_s4_20_211_r > 35184372088831):
             status[0] |= FLAG_BAD_INPUT
             resize_s12_33_s4_20_211_r = 35184372088831
-        elif resize_s12_33_s4_20_211_r < -35184372088832:
+        elif unlikely(resize_s12_33_s4_20_211_r < -35184372088832):
             status[0] |= FLAG_BAD_INPUT
             resize_s12_33_s4_20_211_r = -35184372088832
         resize_s12_33_s4_20_211_r = resize_s12_33_s4_20_211_r + 4096 >> 13
-        if resize_s12_33_s4_20_211_r > 16777215:
+        if unlikely(resize_s12_33_s4_20_211_r > 16777215):
             status[0] |= FLAG_OVERFLOW
             resize_s12_33_s4_20_211_r = 16777215
-        elif resize_s12_33_s4_20_211_r < -16777216:
+        elif unlikely(resize_s12_33_s4_20_211_r < -16777216):
             status[0] |= FLAG_OVERFLOW
             resize_s12_33_s4_20_211_r = -16777216
         resize_s12_33_s4_20_211_ret = resize_s12_33_s4_20_211_r
@@ -3012,53 +3011,53 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         fixed_inner_145_adapt = -fpc[FP_UMAX_ACC] < fixed_inner_145_ua < fpc[FP_UMAX_ACC] and -fpc[FP_XV_MAX] < fixed_inner_145_xvw < fpc[FP_XV_MAX]
         mul_s19_0_s19_m2_u38_m2_213_a = fixed_inner_145_dv
         mul_s19_0_s19_m2_u38_m2_213_b = fixed_inner_145_dvb
-        if mul_s19_0_s19_m2_u38_m2_213_a > 524287:
+        if unlikely(mul_s19_0_s19_m2_u38_m2_213_a > 524287):
             status[0] |= FLAG_BAD_INPUT
             mul_s19_0_s19_m2_u38_m2_213_a = 524287
-        elif mul_s19_0_s19_m2_u38_m2_213_a < -524288:
+        elif unlikely(mul_s19_0_s19_m2_u38_m2_213_a < -524288):
             status[0] |= FLAG_BAD_INPUT
             mul_s19_0_s19_m2_u38_m2_213_a = -524288
-        if mul_s19_0_s19_m2_u38_m2_213_b > 131071:
+        if unlikely(mul_s19_0_s19_m2_u38_m2_213_b > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_s19_0_s19_m2_u38_m2_213_b = 131071
-        elif mul_s19_0_s19_m2_u38_m2_213_b < -131072:
+        elif unlikely(mul_s19_0_s19_m2_u38_m2_213_b < -131072):
             status[0] |= FLAG_BAD_INPUT
             mul_s19_0_s19_m2_u38_m2_213_b = -131072
         mul_s19_0_s19_m2_u38_m2_213_p = mul_s19_0_s19_m2_u38_m2_213_a * mul_s19_0_s19_m2_u38_m2_213_b
-        if mul_s19_0_s19_m2_u38_m2_213_p > 68719476735:
+        if unlikely(mul_s19_0_s19_m2_u38_m2_213_p > 68719476735):
             status[0] |= FLAG_OVERFLOW
             mul_s19_0_s19_m2_u38_m2_213_p = 68719476735
-        elif mul_s19_0_s19_m2_u38_m2_213_p < 0:
+        elif unlikely(mul_s19_0_s19_m2_u38_m2_213_p < 0):
             status[0] |= FLAG_OVERFLOW
             mul_s19_0_s19_m2_u38_m2_213_p = 0
         mul_s19_0_s19_m2_u38_m2_213_ret = mul_s19_0_s19_m2_u38_m2_213_p
         adapt_kff_212_dv2 = mul_s19_0_s19_m2_u38_m2_213_ret
         adapt_kff_212_dvms = fstate[c, FS_DVMS]
         sub_u38_m2_s38_4_s38_4_p10_214_b = adapt_kff_212_dvms
-        if sub_u38_m2_s38_4_s38_4_p10_214_b > 4398046511103:
+        if unlikely(sub_u38_m2_s38_4_s38_4_p10_214_b > 4398046511103):
             status[0] |= FLAG_BAD_INPUT
             sub_u38_m2_s38_4_s38_4_p10_214_b = 4398046511103
-        elif sub_u38_m2_s38_4_s38_4_p10_214_b < -4398046511104:
+        elif unlikely(sub_u38_m2_s38_4_s38_4_p10_214_b < -4398046511104):
             status[0] |= FLAG_BAD_INPUT
             sub_u38_m2_s38_4_s38_4_p10_214_b = -4398046511104
         sub_u38_m2_s38_4_s38_4_p10_214_s = (adapt_kff_212_dv2 << 6) - sub_u38_m2_s38_4_s38_4_p10_214_b
-        if sub_u38_m2_s38_4_s38_4_p10_214_s > 4398046511103:
+        if unlikely(sub_u38_m2_s38_4_s38_4_p10_214_s > 4398046511103):
             status[0] |= FLAG_OVERFLOW
             sub_u38_m2_s38_4_s38_4_p10_214_s = 4398046511103
         sub_u38_m2_s38_4_s38_4_p10_214_ret = sub_u38_m2_s38_4_s38_4_p10_214_s
         adapt_kff_212_ddm = sub_u38_m2_s38_4_s38_4_p10_214_ret
         resize_s38_4_s38_m14_p1_215_r = adapt_kff_212_ddm
         resize_s38_4_s38_m14_p1_215_r = resize_s38_4_s38_m14_p1_215_r + 131072 >> 18
-        if resize_s38_4_s38_m14_p1_215_r > 16777215:
+        if unlikely(resize_s38_4_s38_m14_p1_215_r > 16777215):
             status[0] |= FLAG_OVERFLOW
             resize_s38_4_s38_m14_p1_215_r = 16777215
         resize_s38_4_s38_m14_p1_215_ret = resize_s38_4_s38_m14_p1_215_r
         adapt_kff_212_ddmb = resize_s38_4_s38_m14_p1_215_ret
         mul_u0_17_s38_m14_s38_4_p01_216_a = fpc[FP_A_MS]
-        if mul_u0_17_s38_m14_s38_4_p01_216_a > 131071:
+        if unlikely(mul_u0_17_s38_m14_s38_4_p01_216_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_u0_17_s38_m14_s38_4_p01_216_a = 131071
-        elif mul_u0_17_s38_m14_s38_4_p01_216_a < 0:
+        elif unlikely(mul_u0_17_s38_m14_s38_4_p01_216_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u0_17_s38_m14_s38_4_p01_216_a = 0
         mul_u0_17_s38_m14_s38_4_p01_216_p = mul_u0_17_s38_m14_s38_4_p01_216_a * adapt_kff_212_ddmb
@@ -3066,34 +3065,34 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         mul_u0_17_s38_m14_s38_4_p01_216_ret = mul_u0_17_s38_m14_s38_4_p01_216_p
         adapt_kff_212_dinc = mul_u0_17_s38_m14_s38_4_p01_216_ret
         add_s38_4_s38_4_s38_4_p01_217_a = adapt_kff_212_dvms
-        if add_s38_4_s38_4_s38_4_p01_217_a > 4398046511103:
+        if unlikely(add_s38_4_s38_4_s38_4_p01_217_a > 4398046511103):
             status[0] |= FLAG_BAD_INPUT
             add_s38_4_s38_4_s38_4_p01_217_a = 4398046511103
-        elif add_s38_4_s38_4_s38_4_p01_217_a < -4398046511104:
+        elif unlikely(add_s38_4_s38_4_s38_4_p01_217_a < -4398046511104):
             status[0] |= FLAG_BAD_INPUT
             add_s38_4_s38_4_s38_4_p01_217_a = -4398046511104
         add_s38_4_s38_4_s38_4_p01_217_s = add_s38_4_s38_4_s38_4_p01_217_a + adapt_kff_212_dinc
-        if add_s38_4_s38_4_s38_4_p01_217_s > 4398046511103:
+        if unlikely(add_s38_4_s38_4_s38_4_p01_217_s > 4398046511103):
             status[0] |= FLAG_OVERFLOW
             add_s38_4_s38_4_s38_4_p01_217_s = 4398046511103
-        elif add_s38_4_s38_4_s38_4_p01_217_s < -4398046511104:
+        elif unlikely(add_s38_4_s38_4_s38_4_p01_217_s < -4398046511104):
             status[0] |= FLAG_OVERFLOW
             add_s38_4_s38_4_s38_4_p01_217_s = -4398046511104
         add_s38_4_s38_4_s38_4_p01_217_ret = add_s38_4_s38_4_s38_4_p01_217_s
         adapt_kff_212_dvms = add_s38_4_s38_4_s38_4_p01_217_ret
         fstate[c, FS_DVMS] = adapt_kff_212_dvms
         adapt_kff_212_dvf = adapt_kff_212_dvms
-        if adapt_kff_212_dvf < fpc[FP_DVMS_FLOOR]:
+        if unlikely(adapt_kff_212_dvf < fpc[FP_DVMS_FLOOR]):
             status[FSC_DVMS] += 1
             adapt_kff_212_dvf = fpc[FP_DVMS_FLOOR]
         recip_s38_4_um21_45_2_218_x = adapt_kff_212_dvf
-        if recip_s38_4_um21_45_2_218_x > 4398046511103:
+        if unlikely(recip_s38_4_um21_45_2_218_x > 4398046511103):
             status[0] |= FLAG_BAD_INPUT
             recip_s38_4_um21_45_2_218_x = 4398046511103
-        elif recip_s38_4_um21_45_2_218_x < -4398046511104:
+        elif unlikely(recip_s38_4_um21_45_2_218_x < -4398046511104):
             status[0] |= FLAG_BAD_INPUT
             recip_s38_4_um21_45_2_218_x = -4398046511104
-        if recip_s38_4_um21_45_2_218_x == 0:
+        if unlikely(recip_s38_4_um21_45_2_218_x == 0):
             status[0] |= FLAG_DIV_ZERO
             recip_s38_4_um21_45_2_218_ret = 16777215
         else:
@@ -3119,18 +3118,18 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
                 recip_s38_4_um21_45_2_218_rem_ = recip_s38_4_um21_45_2_218_y & (1 << recip_s38_4_um21_45_2_218_d) - 1
                 recip_s38_4_um21_45_2_218_half_ = 1 << recip_s38_4_um21_45_2_218_d - 1
                 recip_s38_4_um21_45_2_218_y = recip_s38_4_um21_45_2_218_q_ + 1 if recip_s38_4_um21_45_2_218_rem_ >= recip_s38_4_um21_45_2_218_half_ else recip_s38_4_um21_45_2_218_q_
-                if recip_s38_4_um21_45_2_218_y > 16777215:
+                if unlikely(recip_s38_4_um21_45_2_218_y > 16777215):
                     status[0] |= FLAG_OVERFLOW
                     recip_s38_4_um21_45_2_218_y = 16777215
-                elif recip_s38_4_um21_45_2_218_y < 0:
+                elif unlikely(recip_s38_4_um21_45_2_218_y < 0):
                     status[0] |= FLAG_OVERFLOW
                     recip_s38_4_um21_45_2_218_y = 0
             else:
                 recip_s38_4_um21_45_2_218_k_ = -recip_s38_4_um21_45_2_218_d
-                if recip_s38_4_um21_45_2_218_y > 16777215 >> recip_s38_4_um21_45_2_218_k_:
+                if unlikely(recip_s38_4_um21_45_2_218_y > 16777215 >> recip_s38_4_um21_45_2_218_k_):
                     status[0] |= FLAG_OVERFLOW
                     recip_s38_4_um21_45_2_218_y = 16777215
-                elif recip_s38_4_um21_45_2_218_y < -(0 >> recip_s38_4_um21_45_2_218_k_):
+                elif unlikely(recip_s38_4_um21_45_2_218_y < -(0 >> recip_s38_4_um21_45_2_218_k_)):
                     status[0] |= FLAG_OVERFLOW
                     recip_s38_4_um21_45_2_218_y = 0
                 else:
@@ -3138,42 +3137,42 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
             recip_s38_4_um21_45_2_218_ret = recip_s38_4_um21_45_2_218_y
         adapt_kff_212_inv = recip_s38_4_um21_45_2_218_ret
         mul_u13_4_um21_45_um9_26_p01_219_a = fkc[c, FK_G_AD]
-        if mul_u13_4_um21_45_um9_26_p01_219_a > 131071:
+        if unlikely(mul_u13_4_um21_45_um9_26_p01_219_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_u13_4_um21_45_um9_26_p01_219_a = 131071
-        elif mul_u13_4_um21_45_um9_26_p01_219_a < 0:
+        elif unlikely(mul_u13_4_um21_45_um9_26_p01_219_a < 0):
             status[0] |= FLAG_BAD_INPUT
             mul_u13_4_um21_45_um9_26_p01_219_a = 0
         mul_u13_4_um21_45_um9_26_p01_219_p = mul_u13_4_um21_45_um9_26_p01_219_a * adapt_kff_212_inv
         mul_u13_4_um21_45_um9_26_p01_219_p = mul_u13_4_um21_45_um9_26_p01_219_p + 4194304 >> 23
-        if mul_u13_4_um21_45_um9_26_p01_219_p > 131071:
+        if unlikely(mul_u13_4_um21_45_um9_26_p01_219_p > 131071):
             status[0] |= FLAG_OVERFLOW
             mul_u13_4_um21_45_um9_26_p01_219_p = 131071
         mul_u13_4_um21_45_um9_26_p01_219_ret = mul_u13_4_um21_45_um9_26_p01_219_p
         adapt_kff_212_wad = mul_u13_4_um21_45_um9_26_p01_219_ret
         mul_s2_14_s19_m2_s21_12_220_a = fixed_inner_145_ef
         mul_s2_14_s19_m2_s21_12_220_b = fixed_inner_145_dvb
-        if mul_s2_14_s19_m2_s21_12_220_a > 65535:
+        if unlikely(mul_s2_14_s19_m2_s21_12_220_a > 65535):
             status[0] |= FLAG_BAD_INPUT
             mul_s2_14_s19_m2_s21_12_220_a = 65535
-        elif mul_s2_14_s19_m2_s21_12_220_a < -65536:
+        elif unlikely(mul_s2_14_s19_m2_s21_12_220_a < -65536):
             status[0] |= FLAG_BAD_INPUT
             mul_s2_14_s19_m2_s21_12_220_a = -65536
-        if mul_s2_14_s19_m2_s21_12_220_b > 131071:
+        if unlikely(mul_s2_14_s19_m2_s21_12_220_b > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_s2_14_s19_m2_s21_12_220_b = 131071
-        elif mul_s2_14_s19_m2_s21_12_220_b < -131072:
+        elif unlikely(mul_s2_14_s19_m2_s21_12_220_b < -131072):
             status[0] |= FLAG_BAD_INPUT
             mul_s2_14_s19_m2_s21_12_220_b = -131072
         mul_s2_14_s19_m2_s21_12_220_p = mul_s2_14_s19_m2_s21_12_220_a * mul_s2_14_s19_m2_s21_12_220_b
-        if mul_s2_14_s19_m2_s21_12_220_p > 8589934591:
+        if unlikely(mul_s2_14_s19_m2_s21_12_220_p > 8589934591):
             status[0] |= FLAG_OVERFLOW
             mul_s2_14_s19_m2_s21_12_220_p = 8589934591
         mul_s2_14_s19_m2_s21_12_220_ret = mul_s2_14_s19_m2_s21_12_220_p
         adapt_kff_212_ed = mul_s2_14_s19_m2_s21_12_220_ret
         resize_s21_12_s21_3_p1_221_r = adapt_kff_212_ed
         resize_s21_12_s21_3_p1_221_r = resize_s21_12_s21_3_p1_221_r + 256 >> 9
-        if resize_s21_12_s21_3_p1_221_r > 16777215:
+        if unlikely(resize_s21_12_s21_3_p1_221_r > 16777215):
             status[0] |= FLAG_OVERFLOW
             resize_s21_12_s21_3_p1_221_r = 16777215
         resize_s21_12_s21_3_p1_221_ret = resize_s21_12_s21_3_p1_221_r
@@ -3183,25 +3182,25 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         mul_s21_3_um9_26_s12_30_p11_222_ret = mul_s21_3_um9_26_s12_30_p11_222_p
         adapt_kff_212_incw = mul_s21_3_um9_26_s12_30_p11_222_ret
         _sat_223_lim = fpc[FP_INC_LIM]
-        if adapt_kff_212_incw > _sat_223_lim:
+        if unlikely(adapt_kff_212_incw > _sat_223_lim):
             status[FSC_INC] += 1
             _sat_223_ret = _sat_223_lim
-        elif adapt_kff_212_incw < -_sat_223_lim:
+        elif unlikely(adapt_kff_212_incw < -_sat_223_lim):
             status[FSC_INC] += 1
             _sat_223_ret = -_sat_223_lim
         else:
             _sat_223_ret = adapt_kff_212_incw
         resize_s12_30_s2_30_224_r = _sat_223_ret
-        if resize_s12_30_s2_30_224_r > 4398046511103:
+        if unlikely(resize_s12_30_s2_30_224_r > 4398046511103):
             status[0] |= FLAG_BAD_INPUT
             resize_s12_30_s2_30_224_r = 4398046511103
-        elif resize_s12_30_s2_30_224_r < -4398046511104:
+        elif unlikely(resize_s12_30_s2_30_224_r < -4398046511104):
             status[0] |= FLAG_BAD_INPUT
             resize_s12_30_s2_30_224_r = -4398046511104
-        if resize_s12_30_s2_30_224_r > 4294967295:
+        if unlikely(resize_s12_30_s2_30_224_r > 4294967295):
             status[0] |= FLAG_OVERFLOW
             resize_s12_30_s2_30_224_r = 4294967295
-        elif resize_s12_30_s2_30_224_r < -4294967296:
+        elif unlikely(resize_s12_30_s2_30_224_r < -4294967296):
             status[0] |= FLAG_OVERFLOW
             resize_s12_30_s2_30_224_r = -4294967296
         resize_s12_30_s2_30_224_ret = resize_s12_30_s2_30_224_r
@@ -3209,10 +3208,10 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         adapt_kff_212_kff = fstate[c, FS_KFF]
         if fixed_inner_145_adapt:
             add_u2_30_s2_30_s3_30_p01_225_a = adapt_kff_212_kff
-            if add_u2_30_s2_30_s3_30_p01_225_a > 4294967295:
+            if unlikely(add_u2_30_s2_30_s3_30_p01_225_a > 4294967295):
                 status[0] |= FLAG_BAD_INPUT
                 add_u2_30_s2_30_s3_30_p01_225_a = 4294967295
-            elif add_u2_30_s2_30_s3_30_p01_225_a < 0:
+            elif unlikely(add_u2_30_s2_30_s3_30_p01_225_a < 0):
                 status[0] |= FLAG_BAD_INPUT
                 add_u2_30_s2_30_s3_30_p01_225_a = 0
             add_u2_30_s2_30_s3_30_p01_225_s = add_u2_30_s2_30_s3_30_p01_225_a + adapt_kff_212_inc
@@ -3220,31 +3219,31 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
             adapt_kff_212_ks = add_u2_30_s2_30_s3_30_p01_225_ret
         else:
             resize_u2_30_s3_30_226_r = adapt_kff_212_kff
-            if resize_u2_30_s3_30_226_r > 4294967295:
+            if unlikely(resize_u2_30_s3_30_226_r > 4294967295):
                 status[0] |= FLAG_BAD_INPUT
                 resize_u2_30_s3_30_226_r = 4294967295
-            elif resize_u2_30_s3_30_226_r < 0:
+            elif unlikely(resize_u2_30_s3_30_226_r < 0):
                 status[0] |= FLAG_BAD_INPUT
                 resize_u2_30_s3_30_226_r = 0
             resize_u2_30_s3_30_226_ret = resize_u2_30_s3_30_226_r
             adapt_kff_212_ks = resize_u2_30_s3_30_226_ret
-        if adapt_kff_212_ks < fpc[FP_KFF_LO]:
+        if unlikely(adapt_kff_212_ks < fpc[FP_KFF_LO]):
             status[FSC_KFF] += 1
             adapt_kff_212_ks = fpc[FP_KFF_LO]
-        elif adapt_kff_212_ks > fpc[FP_KFF_HI]:
+        elif unlikely(adapt_kff_212_ks > fpc[FP_KFF_HI]):
             status[FSC_KFF] += 1
             adapt_kff_212_ks = fpc[FP_KFF_HI]
         resize_s3_30_u2_30_227_r = adapt_kff_212_ks
-        if resize_s3_30_u2_30_227_r > 8589934591:
+        if unlikely(resize_s3_30_u2_30_227_r > 8589934591):
             status[0] |= FLAG_BAD_INPUT
             resize_s3_30_u2_30_227_r = 8589934591
-        elif resize_s3_30_u2_30_227_r < -8589934592:
+        elif unlikely(resize_s3_30_u2_30_227_r < -8589934592):
             status[0] |= FLAG_BAD_INPUT
             resize_s3_30_u2_30_227_r = -8589934592
-        if resize_s3_30_u2_30_227_r > 4294967295:
+        if unlikely(resize_s3_30_u2_30_227_r > 4294967295):
             status[0] |= FLAG_OVERFLOW
             resize_s3_30_u2_30_227_r = 4294967295
-        elif resize_s3_30_u2_30_227_r < 0:
+        elif unlikely(resize_s3_30_u2_30_227_r < 0):
             status[0] |= FLAG_OVERFLOW
             resize_s3_30_u2_30_227_r = 0
         resize_s3_30_u2_30_227_ret = resize_s3_30_u2_30_227_r
