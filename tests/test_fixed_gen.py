@@ -147,6 +147,33 @@ def test_sqrt_loop_started_at_the_bound_is_isqrt():
             assert f(n) == (r, n - r * r), (n_max, n)
 
 
+def test_cold_hint_is_the_identity_and_marks_every_recording_branch():
+    """hints.unlikely returns its boolean (both values, in compiled code); in step_gen.py every
+    `if`/`elif` whose body starts by writing status[...] has its test wrapped in it, and no other."""
+    import ast
+
+    from numba import njit
+
+    from firmware_model.fixed.hints import unlikely
+
+    @njit
+    def pick(x):
+        return 1 if unlikely(x > 0) else 2
+
+    assert (pick(1), pick(-1), pick(0)) == (1, 2, 2)
+    tree = ast.parse(codegen.OUT_PATH.read_text())
+    n_hinted = n_plain = 0
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If):
+            hinted = (isinstance(node.test, ast.Call) and isinstance(node.test.func, ast.Name)
+                      and node.test.func.id == "unlikely")
+            records = codegen._writes_status(node.body[0])
+            assert hinted == records, ast.unparse(node).splitlines()[0]
+            n_hinted += hinted
+            n_plain += not hinted
+    assert n_hinted > 500 and n_plain > 20, (n_hinted, n_plain)
+
+
 def test_generator_refuses_shifts_of_64_bits():
     """Formats whose narrowing needs a shift >= 64 (or a product beyond int64) are refused, one line."""
     w = codegen.OpWriter()
