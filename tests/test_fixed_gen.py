@@ -174,6 +174,69 @@ def test_cold_hint_is_the_identity_and_marks_every_recording_branch():
     assert n_hinted > 500 and n_plain > 20, (n_hinted, n_plain)
 
 
+def _interleave_src(src):
+    import ast
+
+    fd = ast.parse(src).body[0]
+    return codegen.interleave_loops(fd, {"K": 3}, loops=(("stage", "i"),))
+
+
+@pytest.mark.parametrize("body, why", [
+    ("    t = 0\n    for stage_1_i in range(4):\n        a[stage_1_i] = t\n        t = a[stage_1_i] + 1\n",
+     "read before it is assigned"),                                     # a scalar carried over
+    ("    for stage_1_i in range(3):\n        a[stage_1_i + 1] = a[stage_1_i] + 1\n", "share an array cell"),
+    ("    for stage_1_i in range(3):\n        b[0] = a[stage_1_i]\n", "share an array cell"),  # same cell written
+    ("    for stage_1_i in range(3):\n        if status[0] > 0:\n            a[stage_1_i] = 1\n", "status read"),
+    ("    for stage_1_i in range(3):\n        a[stage_1_i] = g(a)\n", "call of g"),
+    ("    for stage_1_i in range(3):\n        x = a[stage_1_i]\n        b[x] = 1\n", "depends on a value computed"),
+    ("    for stage_1_i in range(3):\n        if a[stage_1_i] > 0:\n            y = 1\n        b[stage_1_i] = y\n",
+     "read before it is assigned"),                                     # assigned on one path only
+])
+def test_interleave_refuses_dependent_iterations(body, why):
+    """codegen.check_independent refuses a loop whose iterations depend on each other (a carried
+    scalar, a cell one iteration writes and another reads or writes, status read, an impure call,
+    an index computed in the loop, a name assigned on one path only)."""
+    with pytest.raises(ConfigError, match=why):
+        _interleave_src("def f(a, b, status):\n" + body)
+
+
+def test_interleave_keeps_the_values():
+    """An independent loop (a nested loop carrying a scalar it initialises, an if, status updated
+    with |= and +=, reads of a read-only array at computed indices) interleaved: run as Python, the
+    same arrays as the loop itself on random inputs; the loop is gone (its copies side by side)."""
+    import ast
+
+    src = """def f(a, b, g, status):
+    for stage_1_i in range(4):
+        acc = 0
+        for k in range(3):
+            v = g[(a[stage_1_i] + k) % 5]
+            if v > 2:
+                status[0] |= 4
+                v = 2
+            acc = acc + v * (k + 1)
+        b[stage_1_i, 0] = acc
+        if acc < 0:
+            status[1] += 1
+        b[stage_1_i, 1] = a[stage_1_i] - acc + K
+"""
+    fd, done = _interleave_src(src)
+    assert done == 1 and "stage_1_i" not in ast.unparse(fd) and "acc_v3" in ast.unparse(fd)
+    ns_a, ns_b = {"K": 3}, {"K": 3}
+    exec(src, ns_a)
+    exec(ast.unparse(fd), ns_b)
+    rng = np.random.default_rng(24)
+    for _ in range(50):
+        a = rng.integers(-9, 9, 4)
+        g = rng.integers(-4, 5, 5)
+        outs = []
+        for ns in (ns_a, ns_b):
+            b, st = np.zeros((4, 2), dtype=np.int64), np.zeros(2, dtype=np.int64)
+            ns["f"](a, b, g, st)
+            outs.append((b, st))
+        assert np.array_equal(outs[0][0], outs[1][0]) and np.array_equal(outs[0][1], outs[1][1])
+
+
 def test_generator_refuses_shifts_of_64_bits():
     """Formats whose narrowing needs a shift >= 64 (or a product beyond int64) are refused, one line."""
     w = codegen.OpWriter()

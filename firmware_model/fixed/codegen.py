@@ -48,6 +48,7 @@ import copy
 import hashlib
 import inspect
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -852,6 +853,215 @@ def mark_cold_branches(fd: ast.FunctionDef) -> ast.FunctionDef:
     return fd
 
 
+#: kernel loops whose iterations the generator interleaves, by (stage function, loop variable): the
+#: loop is replaced by its body once per iteration (the loop variable a literal, the body's names
+#: renamed per iteration), statement by statement side by side -- nested loops of equal literal
+#: ranges merged -- so the out-of-order core sees the iterations' dependency chains together. Only
+#: when `check_independent` proves the iterations independent (else ConfigError). fuzzy_basis's four
+#: inputs: 1.18 -> 1.12 us a 4-corner step (docs/performance.md, "The fixed-point step", twelfth
+#: session); the corners interleaved the same way were slower (1.51 us: twice the code).
+INTERLEAVED_LOOPS = (("fuzzy_basis", "i"),)
+#: calls an interleaved body may make: pure functions of their arguments
+PURE_CALLS = {"range", "bit_length", "min", "max", "abs", "int", "unlikely", "np.int64", "np.int32", "np.uint64"}
+
+
+def _call_name(node) -> str:
+    f = node.func
+    return f.id if isinstance(f, ast.Name) else ast.unparse(f)
+
+
+def _literal_range(it):
+    if (isinstance(it, ast.Call) and isinstance(it.func, ast.Name) and it.func.id == "range" and len(it.args) == 1
+            and isinstance(it.args[0], ast.Constant) and isinstance(it.args[0].value, int)):
+        return it.args[0].value
+    return None
+
+
+def check_independent(loop: ast.For, env: dict) -> None:
+    """ConfigError unless the iterations of `loop` (a `for v in range(<literal>)`) are independent,
+    so that interleaving them keeps every value: (1) it calls only PURE_CALLS; (2) status is only
+    updated by `|=` / `+=` (commutative: the order of the iterations does not change it) and never
+    read otherwise; (3) no scalar is carried from one iteration to the next: every name the body
+    assigns is assigned, on every path, before it is read (a nested loop may carry a scalar it
+    initialised before it); (4) for every array the body writes, the cells iteration v writes are
+    neither written nor read by any other iteration, the indices evaluated for every value of v and
+    of the nested loops' variables (module constants from env; an index part without loop
+    variables is the same cell part in every iteration, a part depending on any other assigned name
+    is refused). Arrays passed to the step are taken not to share memory (as every caller passes them)."""
+    var = loop.target.id
+    n = _literal_range(loop.iter)
+    if n is None:
+        _refuse(f"interleave: loop over {var} has no literal range")
+    assigned = {x.id for st in loop.body for x in ast.walk(st) if isinstance(x, ast.Name) and isinstance(x.ctx, ast.Store)}
+    for x in ast.walk(loop):
+        if isinstance(x, ast.Call) and _call_name(x) not in PURE_CALLS:
+            _refuse(f"interleave: call of {_call_name(x)} in the loop over {var}")
+        if isinstance(x, (ast.While, ast.Return, ast.Break, ast.Continue)):
+            _refuse(f"interleave: {type(x).__name__} in the loop over {var}")
+    # (2) status
+    ok_status = set()
+    for x in ast.walk(loop):
+        if (isinstance(x, ast.AugAssign) and isinstance(x.target, ast.Subscript) and isinstance(x.target.value, ast.Name)
+                and x.target.value.id == "status"):
+            if not isinstance(x.op, (ast.BitOr, ast.Add)):
+                _refuse("interleave: status updated by other than |= or +=")
+            ok_status.add(id(x.target.value))
+    for x in ast.walk(loop):
+        if isinstance(x, ast.Name) and x.id == "status" and id(x) not in ok_status:
+            _refuse("interleave: status read in the loop")
+
+    # (3) scalars: definite assignment before use, per iteration
+    def loads(node, defined):
+        for x in ast.walk(node):
+            if isinstance(x, ast.Name) and isinstance(x.ctx, ast.Load) and x.id in assigned and x.id not in defined:
+                _refuse(f"interleave: {x.id} may be read before it is assigned in an iteration over {var}")
+
+    def names_of(t):
+        return {x.id for x in ast.walk(t) if isinstance(x, ast.Name) and isinstance(x.ctx, ast.Store)}
+
+    def block(stmts, defined):
+        for st in stmts:
+            if isinstance(st, ast.If):
+                loads(st.test, defined)
+                defined |= block(st.body, set(defined)) & block(st.orelse, set(defined))
+            elif isinstance(st, ast.For):
+                loads(st.iter, defined)
+                inner = block(st.body, set(defined) | names_of(st.target))
+                m = _literal_range(st.iter)
+                defined |= inner if m else set()
+            elif isinstance(st, (ast.Assign, ast.AugAssign)):
+                loads(st.value, defined)
+                tgs = st.targets if isinstance(st, ast.Assign) else [st.target]
+                for t in tgs:
+                    if isinstance(st, ast.AugAssign) or isinstance(t, ast.Subscript):
+                        loads(t, defined)
+                    if isinstance(t, ast.Subscript):
+                        loads(t.slice, defined)
+                    defined |= {x.id for x in ast.walk(t) if isinstance(x, ast.Name) and isinstance(x.ctx, ast.Store)}
+            elif isinstance(st, (ast.Expr, ast.Pass)):
+                loads(st, defined)
+            else:
+                _refuse(f"interleave: statement {type(st).__name__} in the loop over {var}")
+        return defined
+
+    block(loop.body, {var})
+
+    # (4) arrays: the cells each iteration writes and reads, of the arrays the body writes
+    written_arrays = {x.value.id for x in ast.walk(loop) if isinstance(x, ast.Subscript)
+                      and isinstance(x.ctx, ast.Store) and isinstance(x.value, ast.Name)} - {"status"}
+
+    def cells(stmts, loopvals, out):
+        for st in stmts:
+            if isinstance(st, ast.For):
+                m = _literal_range(st.iter)
+                if m is None:
+                    _refuse("interleave: nested loop without a literal range")
+                for v in range(m):
+                    cells(st.body, {**loopvals, st.target.id: v}, out)
+                continue
+            if isinstance(st, ast.If):
+                cells([ast.Expr(value=st.test)], loopvals, out)
+                cells(st.body, loopvals, out)
+                cells(st.orelse, loopvals, out)
+                continue
+            for x in ast.walk(st):
+                if isinstance(x, ast.Subscript) and isinstance(x.value, ast.Name) and x.value.id in assigned:
+                    _refuse(f"interleave: array {x.value.id} assigned in the loop over {var}")
+                if isinstance(x, ast.Subscript) and isinstance(x.value, ast.Name) and x.value.id in written_arrays:
+                    parts = x.slice.elts if isinstance(x.slice, ast.Tuple) else [x.slice]
+                    key = []
+                    for part in parts:
+                        used = {y.id for y in ast.walk(part) if isinstance(y, ast.Name)}
+                        if not used & (assigned | {var}):
+                            key.append(ast.unparse(part))
+                        elif used & assigned - set(loopvals):
+                            _refuse(f"interleave: index {ast.unparse(part)!r} depends on a value computed in the loop")
+                        else:
+                            key.append(int(eval(compile(ast.Expression(body=part), "<index>", "eval"), dict(env),
+                                                dict(loopvals))))
+                    out.append((x.value.id, isinstance(x.ctx, ast.Store), tuple(key)))
+
+    per = []
+    for v in range(n):
+        acc = []
+        cells([st for st in loop.body], {var: v}, acc)
+        per.append(acc)
+    for v in range(n):
+        w_v = {(a, k) for a, store, k in per[v] if store}
+        for u in range(n):
+            if u != v and w_v & {(a, k) for a, _, k in per[u]}:
+                _refuse(f"interleave: iterations {v} and {u} of the loop over {var} share an array cell")
+
+
+class _Rename2(ast.NodeTransformer):
+    def __init__(self, names, sfx, var, value):
+        self.names, self.sfx, self.var, self.value = names, sfx, var, value
+
+    def visit_Name(self, node):
+        if node.id == self.var and isinstance(node.ctx, ast.Load):
+            return ast.copy_location(ast.Constant(self.value), node)
+        if node.id in self.names:
+            return ast.copy_location(ast.Name(node.id + self.sfx, node.ctx), node)
+        return node
+
+
+def _side_by_side(copies):
+    """The statement lists of the copies zipped: nested loops of one literal range merged (their
+    targets but the first set from it), everything else one copy after the other."""
+    out = []
+    for grp in zip(*copies):
+        a = grp[0]
+        if (all(isinstance(x, ast.For) for x in grp) and _literal_range(a.iter) is not None
+                and len({ast.unparse(x.iter) for x in grp}) == 1 and not any(x.orelse for x in grp)):
+            body = [ast.Assign(targets=[ast.Name(x.target.id, ast.Store())], value=ast.Name(a.target.id, ast.Load()),
+                               lineno=0) for x in grp[1:]]
+            out.append(ast.For(target=a.target, iter=a.iter, body=body + _side_by_side([x.body for x in grp]),
+                               orelse=[], lineno=0))
+        else:
+            out += list(grp)
+    return out
+
+
+class _Interleave(ast.NodeTransformer):
+    def __init__(self, loops, env):
+        self.pats = [re.compile(rf"^{re.escape(fn)}_\d+_{re.escape(v)}$") for fn, v in loops]
+        self.env = env
+        self.done = 0
+
+    def _blk(self, stmts):
+        out = []
+        for st in stmts:
+            r = self.visit(st)
+            out += r if isinstance(r, list) else [r]
+        return out
+
+    def generic_visit(self, node):
+        for field in ("body", "orelse"):
+            if isinstance(getattr(node, field, None), list) and not isinstance(node, ast.expr):
+                setattr(node, field, self._blk(getattr(node, field)))
+        return node
+
+    def visit_For(self, node):
+        self.generic_visit(node)
+        if not (isinstance(node.target, ast.Name) and any(p.match(node.target.id) for p in self.pats)):
+            return node
+        check_independent(node, self.env)
+        var = node.target.id
+        names = {x.id for st in node.body for x in ast.walk(st) if isinstance(x, ast.Name) and isinstance(x.ctx, ast.Store)}
+        copies = [[_Rename2(names, f"_v{v}", var, v).visit(copy.deepcopy(st)) for st in node.body]
+                  for v in range(_literal_range(node.iter))]
+        self.done += 1
+        return _side_by_side(copies)
+
+
+def interleave_loops(fd: ast.FunctionDef, env: dict, loops=INTERLEAVED_LOOPS) -> tuple[ast.FunctionDef, int]:
+    """fd with the INTERLEAVED_LOOPS interleaved (check_independent first); and how many were."""
+    t = _Interleave(loops, env)
+    fd.body = t._blk(fd.body)
+    ast.fix_missing_locations(fd)
+    return fd, t.done
+
+
 class Generator:
     def __init__(self, table: FormatTable):
         self.table = table
@@ -920,6 +1130,13 @@ class Generator:
         ast.fix_missing_locations(fd)
         return fd
 
+    def index_env(self) -> dict:
+        """The kernel modules' globals (the index constants an interleaved loop's cells use)."""
+        env = {}
+        for _, e in self.funcs.values():
+            env.update(e)
+        return env
+
     def run(self) -> str:
         spec = {}
         for n, (fd, env) in self.funcs.items():
@@ -934,7 +1151,8 @@ class Generator:
         inl = Inliner(templates)
         self.out = {}
         for n in ENTRY_FUNCTIONS:
-            fd = mark_cold_branches(inl.function(spec[n]))
+            fd, _ = interleave_loops(inl.function(spec[n]), self.index_env())
+            fd = mark_cold_branches(fd)
             fd.decorator_list = [ast.parse(NJIT_STEP).body[0].value]
             ast.fix_missing_locations(fd)
             self.out[n] = ast.unparse(fd)

@@ -245,199 +245,774 @@ def fixed_step(sin, fc, kc, pc, gauss, seed, w_int, w_der, state, hist, pos, u_o
     for c in range(4):
         for afsmc_outer_1_j in range(5):
             internals[c, I_IN + afsmc_outer_1_j] = sin[c, afsmc_outer_1_j]
-        for fuzzy_basis_2_i in range(4):
-            mul_s21_0_um15_32_s6_14_3_a = internals[c, I_IN + fuzzy_basis_2_i]
-            mul_s21_0_um15_32_s6_14_3_b = pc[P_KX + fuzzy_basis_2_i]
-            if unlikely(mul_s21_0_um15_32_s6_14_3_a > 2097151):
+        mul_s21_0_um15_32_s6_14_3_a_v0 = internals[c, I_IN + 0]
+        mul_s21_0_um15_32_s6_14_3_a_v1 = internals[c, I_IN + 1]
+        mul_s21_0_um15_32_s6_14_3_a_v2 = internals[c, I_IN + 2]
+        mul_s21_0_um15_32_s6_14_3_a_v3 = internals[c, I_IN + 3]
+        mul_s21_0_um15_32_s6_14_3_b_v0 = pc[P_KX + 0]
+        mul_s21_0_um15_32_s6_14_3_b_v1 = pc[P_KX + 1]
+        mul_s21_0_um15_32_s6_14_3_b_v2 = pc[P_KX + 2]
+        mul_s21_0_um15_32_s6_14_3_b_v3 = pc[P_KX + 3]
+        if unlikely(mul_s21_0_um15_32_s6_14_3_a_v0 > 2097151):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_3_a_v0 = 2097151
+        elif unlikely(mul_s21_0_um15_32_s6_14_3_a_v0 < -2097152):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_3_a_v0 = -2097152
+        if unlikely(mul_s21_0_um15_32_s6_14_3_a_v1 > 2097151):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_3_a_v1 = 2097151
+        elif unlikely(mul_s21_0_um15_32_s6_14_3_a_v1 < -2097152):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_3_a_v1 = -2097152
+        if unlikely(mul_s21_0_um15_32_s6_14_3_a_v2 > 2097151):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_3_a_v2 = 2097151
+        elif unlikely(mul_s21_0_um15_32_s6_14_3_a_v2 < -2097152):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_3_a_v2 = -2097152
+        if unlikely(mul_s21_0_um15_32_s6_14_3_a_v3 > 2097151):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_3_a_v3 = 2097151
+        elif unlikely(mul_s21_0_um15_32_s6_14_3_a_v3 < -2097152):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_3_a_v3 = -2097152
+        if unlikely(mul_s21_0_um15_32_s6_14_3_b_v0 > 131071):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_3_b_v0 = 131071
+        elif unlikely(mul_s21_0_um15_32_s6_14_3_b_v0 < 0):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_3_b_v0 = 0
+        if unlikely(mul_s21_0_um15_32_s6_14_3_b_v1 > 131071):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_3_b_v1 = 131071
+        elif unlikely(mul_s21_0_um15_32_s6_14_3_b_v1 < 0):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_3_b_v1 = 0
+        if unlikely(mul_s21_0_um15_32_s6_14_3_b_v2 > 131071):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_3_b_v2 = 131071
+        elif unlikely(mul_s21_0_um15_32_s6_14_3_b_v2 < 0):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_3_b_v2 = 0
+        if unlikely(mul_s21_0_um15_32_s6_14_3_b_v3 > 131071):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_3_b_v3 = 131071
+        elif unlikely(mul_s21_0_um15_32_s6_14_3_b_v3 < 0):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_3_b_v3 = 0
+        mul_s21_0_um15_32_s6_14_3_p_v0 = mul_s21_0_um15_32_s6_14_3_a_v0 * mul_s21_0_um15_32_s6_14_3_b_v0
+        mul_s21_0_um15_32_s6_14_3_p_v1 = mul_s21_0_um15_32_s6_14_3_a_v1 * mul_s21_0_um15_32_s6_14_3_b_v1
+        mul_s21_0_um15_32_s6_14_3_p_v2 = mul_s21_0_um15_32_s6_14_3_a_v2 * mul_s21_0_um15_32_s6_14_3_b_v2
+        mul_s21_0_um15_32_s6_14_3_p_v3 = mul_s21_0_um15_32_s6_14_3_a_v3 * mul_s21_0_um15_32_s6_14_3_b_v3
+        mul_s21_0_um15_32_s6_14_3_p_v0 = mul_s21_0_um15_32_s6_14_3_p_v0 + 131072 >> 18
+        mul_s21_0_um15_32_s6_14_3_p_v1 = mul_s21_0_um15_32_s6_14_3_p_v1 + 131072 >> 18
+        mul_s21_0_um15_32_s6_14_3_p_v2 = mul_s21_0_um15_32_s6_14_3_p_v2 + 131072 >> 18
+        mul_s21_0_um15_32_s6_14_3_p_v3 = mul_s21_0_um15_32_s6_14_3_p_v3 + 131072 >> 18
+        mul_s21_0_um15_32_s6_14_3_ret_v0 = mul_s21_0_um15_32_s6_14_3_p_v0
+        mul_s21_0_um15_32_s6_14_3_ret_v1 = mul_s21_0_um15_32_s6_14_3_p_v1
+        mul_s21_0_um15_32_s6_14_3_ret_v2 = mul_s21_0_um15_32_s6_14_3_p_v2
+        mul_s21_0_um15_32_s6_14_3_ret_v3 = mul_s21_0_um15_32_s6_14_3_p_v3
+        fuzzy_basis_2_xw_v0 = mul_s21_0_um15_32_s6_14_3_ret_v0
+        fuzzy_basis_2_xw_v1 = mul_s21_0_um15_32_s6_14_3_ret_v1
+        fuzzy_basis_2_xw_v2 = mul_s21_0_um15_32_s6_14_3_ret_v2
+        fuzzy_basis_2_xw_v3 = mul_s21_0_um15_32_s6_14_3_ret_v3
+        _sat_4_lim_v0 = pc[P_CLIP]
+        _sat_4_lim_v1 = pc[P_CLIP]
+        _sat_4_lim_v2 = pc[P_CLIP]
+        _sat_4_lim_v3 = pc[P_CLIP]
+        if unlikely(fuzzy_basis_2_xw_v0 > _sat_4_lim_v0):
+            status[SC_X] += 1
+            _sat_4_ret_v0 = _sat_4_lim_v0
+        elif unlikely(fuzzy_basis_2_xw_v0 < -_sat_4_lim_v0):
+            status[SC_X] += 1
+            _sat_4_ret_v0 = -_sat_4_lim_v0
+        else:
+            _sat_4_ret_v0 = fuzzy_basis_2_xw_v0
+        if unlikely(fuzzy_basis_2_xw_v1 > _sat_4_lim_v1):
+            status[SC_X] += 1
+            _sat_4_ret_v1 = _sat_4_lim_v1
+        elif unlikely(fuzzy_basis_2_xw_v1 < -_sat_4_lim_v1):
+            status[SC_X] += 1
+            _sat_4_ret_v1 = -_sat_4_lim_v1
+        else:
+            _sat_4_ret_v1 = fuzzy_basis_2_xw_v1
+        if unlikely(fuzzy_basis_2_xw_v2 > _sat_4_lim_v2):
+            status[SC_X] += 1
+            _sat_4_ret_v2 = _sat_4_lim_v2
+        elif unlikely(fuzzy_basis_2_xw_v2 < -_sat_4_lim_v2):
+            status[SC_X] += 1
+            _sat_4_ret_v2 = -_sat_4_lim_v2
+        else:
+            _sat_4_ret_v2 = fuzzy_basis_2_xw_v2
+        if unlikely(fuzzy_basis_2_xw_v3 > _sat_4_lim_v3):
+            status[SC_X] += 1
+            _sat_4_ret_v3 = _sat_4_lim_v3
+        elif unlikely(fuzzy_basis_2_xw_v3 < -_sat_4_lim_v3):
+            status[SC_X] += 1
+            _sat_4_ret_v3 = -_sat_4_lim_v3
+        else:
+            _sat_4_ret_v3 = fuzzy_basis_2_xw_v3
+        fuzzy_basis_2_xw_v0 = _sat_4_ret_v0
+        fuzzy_basis_2_xw_v1 = _sat_4_ret_v1
+        fuzzy_basis_2_xw_v2 = _sat_4_ret_v2
+        fuzzy_basis_2_xw_v3 = _sat_4_ret_v3
+        resize_s6_14_s1_14_5_r_v0 = fuzzy_basis_2_xw_v0
+        resize_s6_14_s1_14_5_r_v1 = fuzzy_basis_2_xw_v1
+        resize_s6_14_s1_14_5_r_v2 = fuzzy_basis_2_xw_v2
+        resize_s6_14_s1_14_5_r_v3 = fuzzy_basis_2_xw_v3
+        if unlikely(resize_s6_14_s1_14_5_r_v0 > 1048575):
+            status[0] |= FLAG_BAD_INPUT
+            resize_s6_14_s1_14_5_r_v0 = 1048575
+        elif unlikely(resize_s6_14_s1_14_5_r_v0 < -1048576):
+            status[0] |= FLAG_BAD_INPUT
+            resize_s6_14_s1_14_5_r_v0 = -1048576
+        if unlikely(resize_s6_14_s1_14_5_r_v1 > 1048575):
+            status[0] |= FLAG_BAD_INPUT
+            resize_s6_14_s1_14_5_r_v1 = 1048575
+        elif unlikely(resize_s6_14_s1_14_5_r_v1 < -1048576):
+            status[0] |= FLAG_BAD_INPUT
+            resize_s6_14_s1_14_5_r_v1 = -1048576
+        if unlikely(resize_s6_14_s1_14_5_r_v2 > 1048575):
+            status[0] |= FLAG_BAD_INPUT
+            resize_s6_14_s1_14_5_r_v2 = 1048575
+        elif unlikely(resize_s6_14_s1_14_5_r_v2 < -1048576):
+            status[0] |= FLAG_BAD_INPUT
+            resize_s6_14_s1_14_5_r_v2 = -1048576
+        if unlikely(resize_s6_14_s1_14_5_r_v3 > 1048575):
+            status[0] |= FLAG_BAD_INPUT
+            resize_s6_14_s1_14_5_r_v3 = 1048575
+        elif unlikely(resize_s6_14_s1_14_5_r_v3 < -1048576):
+            status[0] |= FLAG_BAD_INPUT
+            resize_s6_14_s1_14_5_r_v3 = -1048576
+        if unlikely(resize_s6_14_s1_14_5_r_v0 > 32767):
+            status[0] |= FLAG_OVERFLOW
+            resize_s6_14_s1_14_5_r_v0 = 32767
+        elif unlikely(resize_s6_14_s1_14_5_r_v0 < -32768):
+            status[0] |= FLAG_OVERFLOW
+            resize_s6_14_s1_14_5_r_v0 = -32768
+        if unlikely(resize_s6_14_s1_14_5_r_v1 > 32767):
+            status[0] |= FLAG_OVERFLOW
+            resize_s6_14_s1_14_5_r_v1 = 32767
+        elif unlikely(resize_s6_14_s1_14_5_r_v1 < -32768):
+            status[0] |= FLAG_OVERFLOW
+            resize_s6_14_s1_14_5_r_v1 = -32768
+        if unlikely(resize_s6_14_s1_14_5_r_v2 > 32767):
+            status[0] |= FLAG_OVERFLOW
+            resize_s6_14_s1_14_5_r_v2 = 32767
+        elif unlikely(resize_s6_14_s1_14_5_r_v2 < -32768):
+            status[0] |= FLAG_OVERFLOW
+            resize_s6_14_s1_14_5_r_v2 = -32768
+        if unlikely(resize_s6_14_s1_14_5_r_v3 > 32767):
+            status[0] |= FLAG_OVERFLOW
+            resize_s6_14_s1_14_5_r_v3 = 32767
+        elif unlikely(resize_s6_14_s1_14_5_r_v3 < -32768):
+            status[0] |= FLAG_OVERFLOW
+            resize_s6_14_s1_14_5_r_v3 = -32768
+        resize_s6_14_s1_14_5_ret_v0 = resize_s6_14_s1_14_5_r_v0
+        resize_s6_14_s1_14_5_ret_v1 = resize_s6_14_s1_14_5_r_v1
+        resize_s6_14_s1_14_5_ret_v2 = resize_s6_14_s1_14_5_r_v2
+        resize_s6_14_s1_14_5_ret_v3 = resize_s6_14_s1_14_5_r_v3
+        fuzzy_basis_2_xi_v0 = resize_s6_14_s1_14_5_ret_v0
+        fuzzy_basis_2_xi_v1 = resize_s6_14_s1_14_5_ret_v1
+        fuzzy_basis_2_xi_v2 = resize_s6_14_s1_14_5_ret_v2
+        fuzzy_basis_2_xi_v3 = resize_s6_14_s1_14_5_ret_v3
+        internals[c, I_X + 0] = fuzzy_basis_2_xi_v0
+        internals[c, I_X + 1] = fuzzy_basis_2_xi_v1
+        internals[c, I_X + 2] = fuzzy_basis_2_xi_v2
+        internals[c, I_X + 3] = fuzzy_basis_2_xi_v3
+        fuzzy_basis_2_msum_v0 = np.int64(0)
+        fuzzy_basis_2_msum_v1 = np.int64(0)
+        fuzzy_basis_2_msum_v2 = np.int64(0)
+        fuzzy_basis_2_msum_v3 = np.int64(0)
+        for fuzzy_basis_2_k_v0 in range(5):
+            fuzzy_basis_2_k_v1 = fuzzy_basis_2_k_v0
+            fuzzy_basis_2_k_v2 = fuzzy_basis_2_k_v0
+            fuzzy_basis_2_k_v3 = fuzzy_basis_2_k_v0
+            gauss_s1_14_u3_0_6_p1_6_c_v0 = pc[P_C0 + fuzzy_basis_2_k_v0]
+            gauss_s1_14_u3_0_6_p1_6_c_v1 = pc[P_C0 + fuzzy_basis_2_k_v1]
+            gauss_s1_14_u3_0_6_p1_6_c_v2 = pc[P_C0 + fuzzy_basis_2_k_v2]
+            gauss_s1_14_u3_0_6_p1_6_c_v3 = pc[P_C0 + fuzzy_basis_2_k_v3]
+            gauss_s1_14_u3_0_6_p1_6_inv_w_v0 = pc[P_INV_W]
+            gauss_s1_14_u3_0_6_p1_6_inv_w_v1 = pc[P_INV_W]
+            gauss_s1_14_u3_0_6_p1_6_inv_w_v2 = pc[P_INV_W]
+            gauss_s1_14_u3_0_6_p1_6_inv_w_v3 = pc[P_INV_W]
+            if unlikely(gauss_s1_14_u3_0_6_p1_6_c_v0 > 32767):
                 status[0] |= FLAG_BAD_INPUT
-                mul_s21_0_um15_32_s6_14_3_a = 2097151
-            elif unlikely(mul_s21_0_um15_32_s6_14_3_a < -2097152):
+                gauss_s1_14_u3_0_6_p1_6_c_v0 = 32767
+            elif unlikely(gauss_s1_14_u3_0_6_p1_6_c_v0 < -32768):
                 status[0] |= FLAG_BAD_INPUT
-                mul_s21_0_um15_32_s6_14_3_a = -2097152
-            if unlikely(mul_s21_0_um15_32_s6_14_3_b > 131071):
+                gauss_s1_14_u3_0_6_p1_6_c_v0 = -32768
+            if unlikely(gauss_s1_14_u3_0_6_p1_6_c_v1 > 32767):
                 status[0] |= FLAG_BAD_INPUT
-                mul_s21_0_um15_32_s6_14_3_b = 131071
-            elif unlikely(mul_s21_0_um15_32_s6_14_3_b < 0):
+                gauss_s1_14_u3_0_6_p1_6_c_v1 = 32767
+            elif unlikely(gauss_s1_14_u3_0_6_p1_6_c_v1 < -32768):
                 status[0] |= FLAG_BAD_INPUT
-                mul_s21_0_um15_32_s6_14_3_b = 0
-            mul_s21_0_um15_32_s6_14_3_p = mul_s21_0_um15_32_s6_14_3_a * mul_s21_0_um15_32_s6_14_3_b
-            mul_s21_0_um15_32_s6_14_3_p = mul_s21_0_um15_32_s6_14_3_p + 131072 >> 18
-            mul_s21_0_um15_32_s6_14_3_ret = mul_s21_0_um15_32_s6_14_3_p
-            fuzzy_basis_2_xw = mul_s21_0_um15_32_s6_14_3_ret
-            _sat_4_lim = pc[P_CLIP]
-            if unlikely(fuzzy_basis_2_xw > _sat_4_lim):
-                status[SC_X] += 1
-                _sat_4_ret = _sat_4_lim
-            elif unlikely(fuzzy_basis_2_xw < -_sat_4_lim):
-                status[SC_X] += 1
-                _sat_4_ret = -_sat_4_lim
+                gauss_s1_14_u3_0_6_p1_6_c_v1 = -32768
+            if unlikely(gauss_s1_14_u3_0_6_p1_6_c_v2 > 32767):
+                status[0] |= FLAG_BAD_INPUT
+                gauss_s1_14_u3_0_6_p1_6_c_v2 = 32767
+            elif unlikely(gauss_s1_14_u3_0_6_p1_6_c_v2 < -32768):
+                status[0] |= FLAG_BAD_INPUT
+                gauss_s1_14_u3_0_6_p1_6_c_v2 = -32768
+            if unlikely(gauss_s1_14_u3_0_6_p1_6_c_v3 > 32767):
+                status[0] |= FLAG_BAD_INPUT
+                gauss_s1_14_u3_0_6_p1_6_c_v3 = 32767
+            elif unlikely(gauss_s1_14_u3_0_6_p1_6_c_v3 < -32768):
+                status[0] |= FLAG_BAD_INPUT
+                gauss_s1_14_u3_0_6_p1_6_c_v3 = -32768
+            if unlikely(gauss_s1_14_u3_0_6_p1_6_inv_w_v0 > 7):
+                status[0] |= FLAG_BAD_INPUT
+                gauss_s1_14_u3_0_6_p1_6_inv_w_v0 = 7
+            elif unlikely(gauss_s1_14_u3_0_6_p1_6_inv_w_v0 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                gauss_s1_14_u3_0_6_p1_6_inv_w_v0 = 0
+            if unlikely(gauss_s1_14_u3_0_6_p1_6_inv_w_v1 > 7):
+                status[0] |= FLAG_BAD_INPUT
+                gauss_s1_14_u3_0_6_p1_6_inv_w_v1 = 7
+            elif unlikely(gauss_s1_14_u3_0_6_p1_6_inv_w_v1 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                gauss_s1_14_u3_0_6_p1_6_inv_w_v1 = 0
+            if unlikely(gauss_s1_14_u3_0_6_p1_6_inv_w_v2 > 7):
+                status[0] |= FLAG_BAD_INPUT
+                gauss_s1_14_u3_0_6_p1_6_inv_w_v2 = 7
+            elif unlikely(gauss_s1_14_u3_0_6_p1_6_inv_w_v2 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                gauss_s1_14_u3_0_6_p1_6_inv_w_v2 = 0
+            if unlikely(gauss_s1_14_u3_0_6_p1_6_inv_w_v3 > 7):
+                status[0] |= FLAG_BAD_INPUT
+                gauss_s1_14_u3_0_6_p1_6_inv_w_v3 = 7
+            elif unlikely(gauss_s1_14_u3_0_6_p1_6_inv_w_v3 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                gauss_s1_14_u3_0_6_p1_6_inv_w_v3 = 0
+            gauss_s1_14_u3_0_6_p1_6_dx_v0 = fuzzy_basis_2_xi_v0 - gauss_s1_14_u3_0_6_p1_6_c_v0
+            gauss_s1_14_u3_0_6_p1_6_dx_v1 = fuzzy_basis_2_xi_v1 - gauss_s1_14_u3_0_6_p1_6_c_v1
+            gauss_s1_14_u3_0_6_p1_6_dx_v2 = fuzzy_basis_2_xi_v2 - gauss_s1_14_u3_0_6_p1_6_c_v2
+            gauss_s1_14_u3_0_6_p1_6_dx_v3 = fuzzy_basis_2_xi_v3 - gauss_s1_14_u3_0_6_p1_6_c_v3
+            if gauss_s1_14_u3_0_6_p1_6_dx_v0 < 0:
+                gauss_s1_14_u3_0_6_p1_6_dx_v0 = -gauss_s1_14_u3_0_6_p1_6_dx_v0
+            if gauss_s1_14_u3_0_6_p1_6_dx_v1 < 0:
+                gauss_s1_14_u3_0_6_p1_6_dx_v1 = -gauss_s1_14_u3_0_6_p1_6_dx_v1
+            if gauss_s1_14_u3_0_6_p1_6_dx_v2 < 0:
+                gauss_s1_14_u3_0_6_p1_6_dx_v2 = -gauss_s1_14_u3_0_6_p1_6_dx_v2
+            if gauss_s1_14_u3_0_6_p1_6_dx_v3 < 0:
+                gauss_s1_14_u3_0_6_p1_6_dx_v3 = -gauss_s1_14_u3_0_6_p1_6_dx_v3
+            gauss_s1_14_u3_0_6_p1_6_dr_v0 = gauss_s1_14_u3_0_6_p1_6_dx_v0 * gauss_s1_14_u3_0_6_p1_6_inv_w_v0
+            gauss_s1_14_u3_0_6_p1_6_dr_v1 = gauss_s1_14_u3_0_6_p1_6_dx_v1 * gauss_s1_14_u3_0_6_p1_6_inv_w_v1
+            gauss_s1_14_u3_0_6_p1_6_dr_v2 = gauss_s1_14_u3_0_6_p1_6_dx_v2 * gauss_s1_14_u3_0_6_p1_6_inv_w_v2
+            gauss_s1_14_u3_0_6_p1_6_dr_v3 = gauss_s1_14_u3_0_6_p1_6_dx_v3 * gauss_s1_14_u3_0_6_p1_6_inv_w_v3
+            gauss_s1_14_u3_0_6_p1_6_i_v0 = gauss_s1_14_u3_0_6_p1_6_dr_v0 >> 6
+            gauss_s1_14_u3_0_6_p1_6_i_v1 = gauss_s1_14_u3_0_6_p1_6_dr_v1 >> 6
+            gauss_s1_14_u3_0_6_p1_6_i_v2 = gauss_s1_14_u3_0_6_p1_6_dr_v2 >> 6
+            gauss_s1_14_u3_0_6_p1_6_i_v3 = gauss_s1_14_u3_0_6_p1_6_dr_v3 >> 6
+            if gauss_s1_14_u3_0_6_p1_6_i_v0 >= gauss.size - 1:
+                gauss_s1_14_u3_0_6_p1_6_ret_v0 = 0
             else:
-                _sat_4_ret = fuzzy_basis_2_xw
-            fuzzy_basis_2_xw = _sat_4_ret
-            resize_s6_14_s1_14_5_r = fuzzy_basis_2_xw
-            if unlikely(resize_s6_14_s1_14_5_r > 1048575):
-                status[0] |= FLAG_BAD_INPUT
-                resize_s6_14_s1_14_5_r = 1048575
-            elif unlikely(resize_s6_14_s1_14_5_r < -1048576):
-                status[0] |= FLAG_BAD_INPUT
-                resize_s6_14_s1_14_5_r = -1048576
-            if unlikely(resize_s6_14_s1_14_5_r > 32767):
-                status[0] |= FLAG_OVERFLOW
-                resize_s6_14_s1_14_5_r = 32767
-            elif unlikely(resize_s6_14_s1_14_5_r < -32768):
-                status[0] |= FLAG_OVERFLOW
-                resize_s6_14_s1_14_5_r = -32768
-            resize_s6_14_s1_14_5_ret = resize_s6_14_s1_14_5_r
-            fuzzy_basis_2_xi = resize_s6_14_s1_14_5_ret
-            internals[c, I_X + fuzzy_basis_2_i] = fuzzy_basis_2_xi
-            fuzzy_basis_2_msum = np.int64(0)
-            for fuzzy_basis_2_k in range(5):
-                gauss_s1_14_u3_0_6_p1_6_c = pc[P_C0 + fuzzy_basis_2_k]
-                gauss_s1_14_u3_0_6_p1_6_inv_w = pc[P_INV_W]
-                if unlikely(gauss_s1_14_u3_0_6_p1_6_c > 32767):
-                    status[0] |= FLAG_BAD_INPUT
-                    gauss_s1_14_u3_0_6_p1_6_c = 32767
-                elif unlikely(gauss_s1_14_u3_0_6_p1_6_c < -32768):
-                    status[0] |= FLAG_BAD_INPUT
-                    gauss_s1_14_u3_0_6_p1_6_c = -32768
-                if unlikely(gauss_s1_14_u3_0_6_p1_6_inv_w > 7):
-                    status[0] |= FLAG_BAD_INPUT
-                    gauss_s1_14_u3_0_6_p1_6_inv_w = 7
-                elif unlikely(gauss_s1_14_u3_0_6_p1_6_inv_w < 0):
-                    status[0] |= FLAG_BAD_INPUT
-                    gauss_s1_14_u3_0_6_p1_6_inv_w = 0
-                gauss_s1_14_u3_0_6_p1_6_dx = fuzzy_basis_2_xi - gauss_s1_14_u3_0_6_p1_6_c
-                if gauss_s1_14_u3_0_6_p1_6_dx < 0:
-                    gauss_s1_14_u3_0_6_p1_6_dx = -gauss_s1_14_u3_0_6_p1_6_dx
-                gauss_s1_14_u3_0_6_p1_6_dr = gauss_s1_14_u3_0_6_p1_6_dx * gauss_s1_14_u3_0_6_p1_6_inv_w
-                gauss_s1_14_u3_0_6_p1_6_i = gauss_s1_14_u3_0_6_p1_6_dr >> 6
-                if gauss_s1_14_u3_0_6_p1_6_i >= gauss.size - 1:
-                    gauss_s1_14_u3_0_6_p1_6_ret = 0
-                else:
-                    gauss_s1_14_u3_0_6_p1_6_t0 = gauss[gauss_s1_14_u3_0_6_p1_6_i]
-                    gauss_s1_14_u3_0_6_p1_6_t = gauss_s1_14_u3_0_6_p1_6_dr - (gauss_s1_14_u3_0_6_p1_6_i << 6)
-                    gauss_s1_14_u3_0_6_p1_6_ret = gauss_s1_14_u3_0_6_p1_6_t0 + ((gauss[gauss_s1_14_u3_0_6_p1_6_i + 1] - gauss_s1_14_u3_0_6_p1_6_t0) * gauss_s1_14_u3_0_6_p1_6_t + 32 >> 6)
-                fuzzy_basis_2_m = gauss_s1_14_u3_0_6_p1_6_ret
-                internals[c, I_MU + 5 * fuzzy_basis_2_i + fuzzy_basis_2_k] = fuzzy_basis_2_m
-                add_u3_16_u1_16_u3_16_7_a = fuzzy_basis_2_msum
-                add_u3_16_u1_16_u3_16_7_b = fuzzy_basis_2_m
-                if unlikely(add_u3_16_u1_16_u3_16_7_a > 524287):
-                    status[0] |= FLAG_BAD_INPUT
-                    add_u3_16_u1_16_u3_16_7_a = 524287
-                elif unlikely(add_u3_16_u1_16_u3_16_7_a < 0):
-                    status[0] |= FLAG_BAD_INPUT
-                    add_u3_16_u1_16_u3_16_7_a = 0
-                if unlikely(add_u3_16_u1_16_u3_16_7_b > 131071):
-                    status[0] |= FLAG_BAD_INPUT
-                    add_u3_16_u1_16_u3_16_7_b = 131071
-                elif unlikely(add_u3_16_u1_16_u3_16_7_b < 0):
-                    status[0] |= FLAG_BAD_INPUT
-                    add_u3_16_u1_16_u3_16_7_b = 0
-                add_u3_16_u1_16_u3_16_7_s = add_u3_16_u1_16_u3_16_7_a + add_u3_16_u1_16_u3_16_7_b
-                if unlikely(add_u3_16_u1_16_u3_16_7_s > 524287):
-                    status[0] |= FLAG_OVERFLOW
-                    add_u3_16_u1_16_u3_16_7_s = 524287
-                add_u3_16_u1_16_u3_16_7_ret = add_u3_16_u1_16_u3_16_7_s
-                fuzzy_basis_2_msum = add_u3_16_u1_16_u3_16_7_ret
-            internals[c, I_MSUM + fuzzy_basis_2_i] = fuzzy_basis_2_msum
-            recip_u3_16_u6_18_2_8_x = fuzzy_basis_2_msum
-            if unlikely(recip_u3_16_u6_18_2_8_x > 524287):
-                status[0] |= FLAG_BAD_INPUT
-                recip_u3_16_u6_18_2_8_x = 524287
-            elif unlikely(recip_u3_16_u6_18_2_8_x < 0):
-                status[0] |= FLAG_BAD_INPUT
-                recip_u3_16_u6_18_2_8_x = 0
-            if unlikely(recip_u3_16_u6_18_2_8_x == 0):
-                status[0] |= FLAG_DIV_ZERO
-                recip_u3_16_u6_18_2_8_ret = 16777215
+                gauss_s1_14_u3_0_6_p1_6_t0_v0 = gauss[gauss_s1_14_u3_0_6_p1_6_i_v0]
+                gauss_s1_14_u3_0_6_p1_6_t_v0 = gauss_s1_14_u3_0_6_p1_6_dr_v0 - (gauss_s1_14_u3_0_6_p1_6_i_v0 << 6)
+                gauss_s1_14_u3_0_6_p1_6_ret_v0 = gauss_s1_14_u3_0_6_p1_6_t0_v0 + ((gauss[gauss_s1_14_u3_0_6_p1_6_i_v0 + 1] - gauss_s1_14_u3_0_6_p1_6_t0_v0) * gauss_s1_14_u3_0_6_p1_6_t_v0 + 32 >> 6)
+            if gauss_s1_14_u3_0_6_p1_6_i_v1 >= gauss.size - 1:
+                gauss_s1_14_u3_0_6_p1_6_ret_v1 = 0
             else:
-                recip_u3_16_u6_18_2_8_a = -recip_u3_16_u6_18_2_8_x if recip_u3_16_u6_18_2_8_x < 0 else recip_u3_16_u6_18_2_8_x
-                recip_u3_16_u6_18_2_8_L = bit_length(recip_u3_16_u6_18_2_8_a)
-                if recip_u3_16_u6_18_2_8_L <= 31:
-                    recip_u3_16_u6_18_2_8_m = recip_u3_16_u6_18_2_8_a << 31 - recip_u3_16_u6_18_2_8_L
-                else:
-                    recip_u3_16_u6_18_2_8_m = recip_u3_16_u6_18_2_8_a >> recip_u3_16_u6_18_2_8_L - 31
-                recip_u3_16_u6_18_2_8_s = bit_length(seed.size) - 1
-                recip_u3_16_u6_18_2_8_y = seed[(recip_u3_16_u6_18_2_8_m >> 30 - recip_u3_16_u6_18_2_8_s) - (1 << recip_u3_16_u6_18_2_8_s)]
-                recip_u3_16_u6_18_2_8_e = 4611686018427387904 - recip_u3_16_u6_18_2_8_m * recip_u3_16_u6_18_2_8_y
-                recip_u3_16_u6_18_2_8_e = recip_u3_16_u6_18_2_8_e + 1073741824 >> 31
-                recip_u3_16_u6_18_2_8_y = recip_u3_16_u6_18_2_8_y * recip_u3_16_u6_18_2_8_e + 536870912 >> 30
-                recip_u3_16_u6_18_2_8_e = 4611686018427387904 - recip_u3_16_u6_18_2_8_m * recip_u3_16_u6_18_2_8_y
-                recip_u3_16_u6_18_2_8_e = recip_u3_16_u6_18_2_8_e + 1073741824 >> 31
-                recip_u3_16_u6_18_2_8_y = recip_u3_16_u6_18_2_8_y * recip_u3_16_u6_18_2_8_e + 536870912 >> 30
-                if recip_u3_16_u6_18_2_8_x < 0:
-                    recip_u3_16_u6_18_2_8_y = -recip_u3_16_u6_18_2_8_y
-                recip_u3_16_u6_18_2_8_d = recip_u3_16_u6_18_2_8_L + -4
-                if recip_u3_16_u6_18_2_8_d > 0:
-                    recip_u3_16_u6_18_2_8_q_ = recip_u3_16_u6_18_2_8_y >> recip_u3_16_u6_18_2_8_d
-                    recip_u3_16_u6_18_2_8_rem_ = recip_u3_16_u6_18_2_8_y & (1 << recip_u3_16_u6_18_2_8_d) - 1
-                    recip_u3_16_u6_18_2_8_half_ = 1 << recip_u3_16_u6_18_2_8_d - 1
-                    recip_u3_16_u6_18_2_8_y = recip_u3_16_u6_18_2_8_q_ + 1 if recip_u3_16_u6_18_2_8_rem_ >= recip_u3_16_u6_18_2_8_half_ else recip_u3_16_u6_18_2_8_q_
-                    if unlikely(recip_u3_16_u6_18_2_8_y > 16777215):
-                        status[0] |= FLAG_OVERFLOW
-                        recip_u3_16_u6_18_2_8_y = 16777215
-                    elif unlikely(recip_u3_16_u6_18_2_8_y < 0):
-                        status[0] |= FLAG_OVERFLOW
-                        recip_u3_16_u6_18_2_8_y = 0
-                else:
-                    recip_u3_16_u6_18_2_8_k_ = -recip_u3_16_u6_18_2_8_d
-                    if unlikely(recip_u3_16_u6_18_2_8_y > 16777215 >> recip_u3_16_u6_18_2_8_k_):
-                        status[0] |= FLAG_OVERFLOW
-                        recip_u3_16_u6_18_2_8_y = 16777215
-                    elif unlikely(recip_u3_16_u6_18_2_8_y < -(0 >> recip_u3_16_u6_18_2_8_k_)):
-                        status[0] |= FLAG_OVERFLOW
-                        recip_u3_16_u6_18_2_8_y = 0
-                    else:
-                        recip_u3_16_u6_18_2_8_y = recip_u3_16_u6_18_2_8_y << recip_u3_16_u6_18_2_8_k_
-                recip_u3_16_u6_18_2_8_ret = recip_u3_16_u6_18_2_8_y
-            fuzzy_basis_2_r = recip_u3_16_u6_18_2_8_ret
-            internals[c, I_RECIP + fuzzy_basis_2_i] = fuzzy_basis_2_r
-            fuzzy_basis_2_qa = np.int64(0)
-            for fuzzy_basis_2_k in range(5):
-                mul_u1_16_u6_18_u1_16_p01_9_a = internals[c, I_MU + 5 * fuzzy_basis_2_i + fuzzy_basis_2_k]
-                if unlikely(mul_u1_16_u6_18_u1_16_p01_9_a > 131071):
-                    status[0] |= FLAG_BAD_INPUT
-                    mul_u1_16_u6_18_u1_16_p01_9_a = 131071
-                elif unlikely(mul_u1_16_u6_18_u1_16_p01_9_a < 0):
-                    status[0] |= FLAG_BAD_INPUT
-                    mul_u1_16_u6_18_u1_16_p01_9_a = 0
-                mul_u1_16_u6_18_u1_16_p01_9_p = mul_u1_16_u6_18_u1_16_p01_9_a * fuzzy_basis_2_r
-                mul_u1_16_u6_18_u1_16_p01_9_p = mul_u1_16_u6_18_u1_16_p01_9_p + 131072 >> 18
-                if unlikely(mul_u1_16_u6_18_u1_16_p01_9_p > 131071):
-                    status[0] |= FLAG_OVERFLOW
-                    mul_u1_16_u6_18_u1_16_p01_9_p = 131071
-                mul_u1_16_u6_18_u1_16_p01_9_ret = mul_u1_16_u6_18_u1_16_p01_9_p
-                fuzzy_basis_2_nu = mul_u1_16_u6_18_u1_16_p01_9_ret
-                internals[c, I_NU + 5 * fuzzy_basis_2_i + fuzzy_basis_2_k] = fuzzy_basis_2_nu
-                mul_u1_16_u1_16_u2_32_p11_10_p = fuzzy_basis_2_nu * fuzzy_basis_2_nu
-                mul_u1_16_u1_16_u2_32_p11_10_ret = mul_u1_16_u1_16_u2_32_p11_10_p
-                fuzzy_basis_2_sq = mul_u1_16_u1_16_u2_32_p11_10_ret
-                add_u5_32_u2_32_u5_32_p01_11_a = fuzzy_basis_2_qa
-                if unlikely(add_u5_32_u2_32_u5_32_p01_11_a > 137438953471):
-                    status[0] |= FLAG_BAD_INPUT
-                    add_u5_32_u2_32_u5_32_p01_11_a = 137438953471
-                elif unlikely(add_u5_32_u2_32_u5_32_p01_11_a < 0):
-                    status[0] |= FLAG_BAD_INPUT
-                    add_u5_32_u2_32_u5_32_p01_11_a = 0
-                add_u5_32_u2_32_u5_32_p01_11_s = add_u5_32_u2_32_u5_32_p01_11_a + fuzzy_basis_2_sq
-                if unlikely(add_u5_32_u2_32_u5_32_p01_11_s > 137438953471):
-                    status[0] |= FLAG_OVERFLOW
-                    add_u5_32_u2_32_u5_32_p01_11_s = 137438953471
-                add_u5_32_u2_32_u5_32_p01_11_ret = add_u5_32_u2_32_u5_32_p01_11_s
-                fuzzy_basis_2_qa = add_u5_32_u2_32_u5_32_p01_11_ret
-            resize_u5_32_u1_16_12_r = fuzzy_basis_2_qa
-            if unlikely(resize_u5_32_u1_16_12_r > 137438953471):
+                gauss_s1_14_u3_0_6_p1_6_t0_v1 = gauss[gauss_s1_14_u3_0_6_p1_6_i_v1]
+                gauss_s1_14_u3_0_6_p1_6_t_v1 = gauss_s1_14_u3_0_6_p1_6_dr_v1 - (gauss_s1_14_u3_0_6_p1_6_i_v1 << 6)
+                gauss_s1_14_u3_0_6_p1_6_ret_v1 = gauss_s1_14_u3_0_6_p1_6_t0_v1 + ((gauss[gauss_s1_14_u3_0_6_p1_6_i_v1 + 1] - gauss_s1_14_u3_0_6_p1_6_t0_v1) * gauss_s1_14_u3_0_6_p1_6_t_v1 + 32 >> 6)
+            if gauss_s1_14_u3_0_6_p1_6_i_v2 >= gauss.size - 1:
+                gauss_s1_14_u3_0_6_p1_6_ret_v2 = 0
+            else:
+                gauss_s1_14_u3_0_6_p1_6_t0_v2 = gauss[gauss_s1_14_u3_0_6_p1_6_i_v2]
+                gauss_s1_14_u3_0_6_p1_6_t_v2 = gauss_s1_14_u3_0_6_p1_6_dr_v2 - (gauss_s1_14_u3_0_6_p1_6_i_v2 << 6)
+                gauss_s1_14_u3_0_6_p1_6_ret_v2 = gauss_s1_14_u3_0_6_p1_6_t0_v2 + ((gauss[gauss_s1_14_u3_0_6_p1_6_i_v2 + 1] - gauss_s1_14_u3_0_6_p1_6_t0_v2) * gauss_s1_14_u3_0_6_p1_6_t_v2 + 32 >> 6)
+            if gauss_s1_14_u3_0_6_p1_6_i_v3 >= gauss.size - 1:
+                gauss_s1_14_u3_0_6_p1_6_ret_v3 = 0
+            else:
+                gauss_s1_14_u3_0_6_p1_6_t0_v3 = gauss[gauss_s1_14_u3_0_6_p1_6_i_v3]
+                gauss_s1_14_u3_0_6_p1_6_t_v3 = gauss_s1_14_u3_0_6_p1_6_dr_v3 - (gauss_s1_14_u3_0_6_p1_6_i_v3 << 6)
+                gauss_s1_14_u3_0_6_p1_6_ret_v3 = gauss_s1_14_u3_0_6_p1_6_t0_v3 + ((gauss[gauss_s1_14_u3_0_6_p1_6_i_v3 + 1] - gauss_s1_14_u3_0_6_p1_6_t0_v3) * gauss_s1_14_u3_0_6_p1_6_t_v3 + 32 >> 6)
+            fuzzy_basis_2_m_v0 = gauss_s1_14_u3_0_6_p1_6_ret_v0
+            fuzzy_basis_2_m_v1 = gauss_s1_14_u3_0_6_p1_6_ret_v1
+            fuzzy_basis_2_m_v2 = gauss_s1_14_u3_0_6_p1_6_ret_v2
+            fuzzy_basis_2_m_v3 = gauss_s1_14_u3_0_6_p1_6_ret_v3
+            internals[c, I_MU + 5 * 0 + fuzzy_basis_2_k_v0] = fuzzy_basis_2_m_v0
+            internals[c, I_MU + 5 * 1 + fuzzy_basis_2_k_v1] = fuzzy_basis_2_m_v1
+            internals[c, I_MU + 5 * 2 + fuzzy_basis_2_k_v2] = fuzzy_basis_2_m_v2
+            internals[c, I_MU + 5 * 3 + fuzzy_basis_2_k_v3] = fuzzy_basis_2_m_v3
+            add_u3_16_u1_16_u3_16_7_a_v0 = fuzzy_basis_2_msum_v0
+            add_u3_16_u1_16_u3_16_7_a_v1 = fuzzy_basis_2_msum_v1
+            add_u3_16_u1_16_u3_16_7_a_v2 = fuzzy_basis_2_msum_v2
+            add_u3_16_u1_16_u3_16_7_a_v3 = fuzzy_basis_2_msum_v3
+            add_u3_16_u1_16_u3_16_7_b_v0 = fuzzy_basis_2_m_v0
+            add_u3_16_u1_16_u3_16_7_b_v1 = fuzzy_basis_2_m_v1
+            add_u3_16_u1_16_u3_16_7_b_v2 = fuzzy_basis_2_m_v2
+            add_u3_16_u1_16_u3_16_7_b_v3 = fuzzy_basis_2_m_v3
+            if unlikely(add_u3_16_u1_16_u3_16_7_a_v0 > 524287):
                 status[0] |= FLAG_BAD_INPUT
-                resize_u5_32_u1_16_12_r = 137438953471
-            elif unlikely(resize_u5_32_u1_16_12_r < 0):
+                add_u3_16_u1_16_u3_16_7_a_v0 = 524287
+            elif unlikely(add_u3_16_u1_16_u3_16_7_a_v0 < 0):
                 status[0] |= FLAG_BAD_INPUT
-                resize_u5_32_u1_16_12_r = 0
-            resize_u5_32_u1_16_12_r = resize_u5_32_u1_16_12_r + 32768 >> 16
-            if unlikely(resize_u5_32_u1_16_12_r > 131071):
+                add_u3_16_u1_16_u3_16_7_a_v0 = 0
+            if unlikely(add_u3_16_u1_16_u3_16_7_a_v1 > 524287):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_7_a_v1 = 524287
+            elif unlikely(add_u3_16_u1_16_u3_16_7_a_v1 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_7_a_v1 = 0
+            if unlikely(add_u3_16_u1_16_u3_16_7_a_v2 > 524287):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_7_a_v2 = 524287
+            elif unlikely(add_u3_16_u1_16_u3_16_7_a_v2 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_7_a_v2 = 0
+            if unlikely(add_u3_16_u1_16_u3_16_7_a_v3 > 524287):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_7_a_v3 = 524287
+            elif unlikely(add_u3_16_u1_16_u3_16_7_a_v3 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_7_a_v3 = 0
+            if unlikely(add_u3_16_u1_16_u3_16_7_b_v0 > 131071):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_7_b_v0 = 131071
+            elif unlikely(add_u3_16_u1_16_u3_16_7_b_v0 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_7_b_v0 = 0
+            if unlikely(add_u3_16_u1_16_u3_16_7_b_v1 > 131071):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_7_b_v1 = 131071
+            elif unlikely(add_u3_16_u1_16_u3_16_7_b_v1 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_7_b_v1 = 0
+            if unlikely(add_u3_16_u1_16_u3_16_7_b_v2 > 131071):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_7_b_v2 = 131071
+            elif unlikely(add_u3_16_u1_16_u3_16_7_b_v2 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_7_b_v2 = 0
+            if unlikely(add_u3_16_u1_16_u3_16_7_b_v3 > 131071):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_7_b_v3 = 131071
+            elif unlikely(add_u3_16_u1_16_u3_16_7_b_v3 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_7_b_v3 = 0
+            add_u3_16_u1_16_u3_16_7_s_v0 = add_u3_16_u1_16_u3_16_7_a_v0 + add_u3_16_u1_16_u3_16_7_b_v0
+            add_u3_16_u1_16_u3_16_7_s_v1 = add_u3_16_u1_16_u3_16_7_a_v1 + add_u3_16_u1_16_u3_16_7_b_v1
+            add_u3_16_u1_16_u3_16_7_s_v2 = add_u3_16_u1_16_u3_16_7_a_v2 + add_u3_16_u1_16_u3_16_7_b_v2
+            add_u3_16_u1_16_u3_16_7_s_v3 = add_u3_16_u1_16_u3_16_7_a_v3 + add_u3_16_u1_16_u3_16_7_b_v3
+            if unlikely(add_u3_16_u1_16_u3_16_7_s_v0 > 524287):
                 status[0] |= FLAG_OVERFLOW
-                resize_u5_32_u1_16_12_r = 131071
-            resize_u5_32_u1_16_12_ret = resize_u5_32_u1_16_12_r
-            internals[c, I_Q + fuzzy_basis_2_i] = resize_u5_32_u1_16_12_ret
+                add_u3_16_u1_16_u3_16_7_s_v0 = 524287
+            if unlikely(add_u3_16_u1_16_u3_16_7_s_v1 > 524287):
+                status[0] |= FLAG_OVERFLOW
+                add_u3_16_u1_16_u3_16_7_s_v1 = 524287
+            if unlikely(add_u3_16_u1_16_u3_16_7_s_v2 > 524287):
+                status[0] |= FLAG_OVERFLOW
+                add_u3_16_u1_16_u3_16_7_s_v2 = 524287
+            if unlikely(add_u3_16_u1_16_u3_16_7_s_v3 > 524287):
+                status[0] |= FLAG_OVERFLOW
+                add_u3_16_u1_16_u3_16_7_s_v3 = 524287
+            add_u3_16_u1_16_u3_16_7_ret_v0 = add_u3_16_u1_16_u3_16_7_s_v0
+            add_u3_16_u1_16_u3_16_7_ret_v1 = add_u3_16_u1_16_u3_16_7_s_v1
+            add_u3_16_u1_16_u3_16_7_ret_v2 = add_u3_16_u1_16_u3_16_7_s_v2
+            add_u3_16_u1_16_u3_16_7_ret_v3 = add_u3_16_u1_16_u3_16_7_s_v3
+            fuzzy_basis_2_msum_v0 = add_u3_16_u1_16_u3_16_7_ret_v0
+            fuzzy_basis_2_msum_v1 = add_u3_16_u1_16_u3_16_7_ret_v1
+            fuzzy_basis_2_msum_v2 = add_u3_16_u1_16_u3_16_7_ret_v2
+            fuzzy_basis_2_msum_v3 = add_u3_16_u1_16_u3_16_7_ret_v3
+        internals[c, I_MSUM + 0] = fuzzy_basis_2_msum_v0
+        internals[c, I_MSUM + 1] = fuzzy_basis_2_msum_v1
+        internals[c, I_MSUM + 2] = fuzzy_basis_2_msum_v2
+        internals[c, I_MSUM + 3] = fuzzy_basis_2_msum_v3
+        recip_u3_16_u6_18_2_8_x_v0 = fuzzy_basis_2_msum_v0
+        recip_u3_16_u6_18_2_8_x_v1 = fuzzy_basis_2_msum_v1
+        recip_u3_16_u6_18_2_8_x_v2 = fuzzy_basis_2_msum_v2
+        recip_u3_16_u6_18_2_8_x_v3 = fuzzy_basis_2_msum_v3
+        if unlikely(recip_u3_16_u6_18_2_8_x_v0 > 524287):
+            status[0] |= FLAG_BAD_INPUT
+            recip_u3_16_u6_18_2_8_x_v0 = 524287
+        elif unlikely(recip_u3_16_u6_18_2_8_x_v0 < 0):
+            status[0] |= FLAG_BAD_INPUT
+            recip_u3_16_u6_18_2_8_x_v0 = 0
+        if unlikely(recip_u3_16_u6_18_2_8_x_v1 > 524287):
+            status[0] |= FLAG_BAD_INPUT
+            recip_u3_16_u6_18_2_8_x_v1 = 524287
+        elif unlikely(recip_u3_16_u6_18_2_8_x_v1 < 0):
+            status[0] |= FLAG_BAD_INPUT
+            recip_u3_16_u6_18_2_8_x_v1 = 0
+        if unlikely(recip_u3_16_u6_18_2_8_x_v2 > 524287):
+            status[0] |= FLAG_BAD_INPUT
+            recip_u3_16_u6_18_2_8_x_v2 = 524287
+        elif unlikely(recip_u3_16_u6_18_2_8_x_v2 < 0):
+            status[0] |= FLAG_BAD_INPUT
+            recip_u3_16_u6_18_2_8_x_v2 = 0
+        if unlikely(recip_u3_16_u6_18_2_8_x_v3 > 524287):
+            status[0] |= FLAG_BAD_INPUT
+            recip_u3_16_u6_18_2_8_x_v3 = 524287
+        elif unlikely(recip_u3_16_u6_18_2_8_x_v3 < 0):
+            status[0] |= FLAG_BAD_INPUT
+            recip_u3_16_u6_18_2_8_x_v3 = 0
+        if unlikely(recip_u3_16_u6_18_2_8_x_v0 == 0):
+            status[0] |= FLAG_DIV_ZERO
+            recip_u3_16_u6_18_2_8_ret_v0 = 16777215
+        else:
+            recip_u3_16_u6_18_2_8_a_v0 = -recip_u3_16_u6_18_2_8_x_v0 if recip_u3_16_u6_18_2_8_x_v0 < 0 else recip_u3_16_u6_18_2_8_x_v0
+            recip_u3_16_u6_18_2_8_L_v0 = bit_length(recip_u3_16_u6_18_2_8_a_v0)
+            if recip_u3_16_u6_18_2_8_L_v0 <= 31:
+                recip_u3_16_u6_18_2_8_m_v0 = recip_u3_16_u6_18_2_8_a_v0 << 31 - recip_u3_16_u6_18_2_8_L_v0
+            else:
+                recip_u3_16_u6_18_2_8_m_v0 = recip_u3_16_u6_18_2_8_a_v0 >> recip_u3_16_u6_18_2_8_L_v0 - 31
+            recip_u3_16_u6_18_2_8_s_v0 = bit_length(seed.size) - 1
+            recip_u3_16_u6_18_2_8_y_v0 = seed[(recip_u3_16_u6_18_2_8_m_v0 >> 30 - recip_u3_16_u6_18_2_8_s_v0) - (1 << recip_u3_16_u6_18_2_8_s_v0)]
+            recip_u3_16_u6_18_2_8_e_v0 = 4611686018427387904 - recip_u3_16_u6_18_2_8_m_v0 * recip_u3_16_u6_18_2_8_y_v0
+            recip_u3_16_u6_18_2_8_e_v0 = recip_u3_16_u6_18_2_8_e_v0 + 1073741824 >> 31
+            recip_u3_16_u6_18_2_8_y_v0 = recip_u3_16_u6_18_2_8_y_v0 * recip_u3_16_u6_18_2_8_e_v0 + 536870912 >> 30
+            recip_u3_16_u6_18_2_8_e_v0 = 4611686018427387904 - recip_u3_16_u6_18_2_8_m_v0 * recip_u3_16_u6_18_2_8_y_v0
+            recip_u3_16_u6_18_2_8_e_v0 = recip_u3_16_u6_18_2_8_e_v0 + 1073741824 >> 31
+            recip_u3_16_u6_18_2_8_y_v0 = recip_u3_16_u6_18_2_8_y_v0 * recip_u3_16_u6_18_2_8_e_v0 + 536870912 >> 30
+            if recip_u3_16_u6_18_2_8_x_v0 < 0:
+                recip_u3_16_u6_18_2_8_y_v0 = -recip_u3_16_u6_18_2_8_y_v0
+            recip_u3_16_u6_18_2_8_d_v0 = recip_u3_16_u6_18_2_8_L_v0 + -4
+            if recip_u3_16_u6_18_2_8_d_v0 > 0:
+                recip_u3_16_u6_18_2_8_q__v0 = recip_u3_16_u6_18_2_8_y_v0 >> recip_u3_16_u6_18_2_8_d_v0
+                recip_u3_16_u6_18_2_8_rem__v0 = recip_u3_16_u6_18_2_8_y_v0 & (1 << recip_u3_16_u6_18_2_8_d_v0) - 1
+                recip_u3_16_u6_18_2_8_half__v0 = 1 << recip_u3_16_u6_18_2_8_d_v0 - 1
+                recip_u3_16_u6_18_2_8_y_v0 = recip_u3_16_u6_18_2_8_q__v0 + 1 if recip_u3_16_u6_18_2_8_rem__v0 >= recip_u3_16_u6_18_2_8_half__v0 else recip_u3_16_u6_18_2_8_q__v0
+                if unlikely(recip_u3_16_u6_18_2_8_y_v0 > 16777215):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_8_y_v0 = 16777215
+                elif unlikely(recip_u3_16_u6_18_2_8_y_v0 < 0):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_8_y_v0 = 0
+            else:
+                recip_u3_16_u6_18_2_8_k__v0 = -recip_u3_16_u6_18_2_8_d_v0
+                if unlikely(recip_u3_16_u6_18_2_8_y_v0 > 16777215 >> recip_u3_16_u6_18_2_8_k__v0):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_8_y_v0 = 16777215
+                elif unlikely(recip_u3_16_u6_18_2_8_y_v0 < -(0 >> recip_u3_16_u6_18_2_8_k__v0)):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_8_y_v0 = 0
+                else:
+                    recip_u3_16_u6_18_2_8_y_v0 = recip_u3_16_u6_18_2_8_y_v0 << recip_u3_16_u6_18_2_8_k__v0
+            recip_u3_16_u6_18_2_8_ret_v0 = recip_u3_16_u6_18_2_8_y_v0
+        if unlikely(recip_u3_16_u6_18_2_8_x_v1 == 0):
+            status[0] |= FLAG_DIV_ZERO
+            recip_u3_16_u6_18_2_8_ret_v1 = 16777215
+        else:
+            recip_u3_16_u6_18_2_8_a_v1 = -recip_u3_16_u6_18_2_8_x_v1 if recip_u3_16_u6_18_2_8_x_v1 < 0 else recip_u3_16_u6_18_2_8_x_v1
+            recip_u3_16_u6_18_2_8_L_v1 = bit_length(recip_u3_16_u6_18_2_8_a_v1)
+            if recip_u3_16_u6_18_2_8_L_v1 <= 31:
+                recip_u3_16_u6_18_2_8_m_v1 = recip_u3_16_u6_18_2_8_a_v1 << 31 - recip_u3_16_u6_18_2_8_L_v1
+            else:
+                recip_u3_16_u6_18_2_8_m_v1 = recip_u3_16_u6_18_2_8_a_v1 >> recip_u3_16_u6_18_2_8_L_v1 - 31
+            recip_u3_16_u6_18_2_8_s_v1 = bit_length(seed.size) - 1
+            recip_u3_16_u6_18_2_8_y_v1 = seed[(recip_u3_16_u6_18_2_8_m_v1 >> 30 - recip_u3_16_u6_18_2_8_s_v1) - (1 << recip_u3_16_u6_18_2_8_s_v1)]
+            recip_u3_16_u6_18_2_8_e_v1 = 4611686018427387904 - recip_u3_16_u6_18_2_8_m_v1 * recip_u3_16_u6_18_2_8_y_v1
+            recip_u3_16_u6_18_2_8_e_v1 = recip_u3_16_u6_18_2_8_e_v1 + 1073741824 >> 31
+            recip_u3_16_u6_18_2_8_y_v1 = recip_u3_16_u6_18_2_8_y_v1 * recip_u3_16_u6_18_2_8_e_v1 + 536870912 >> 30
+            recip_u3_16_u6_18_2_8_e_v1 = 4611686018427387904 - recip_u3_16_u6_18_2_8_m_v1 * recip_u3_16_u6_18_2_8_y_v1
+            recip_u3_16_u6_18_2_8_e_v1 = recip_u3_16_u6_18_2_8_e_v1 + 1073741824 >> 31
+            recip_u3_16_u6_18_2_8_y_v1 = recip_u3_16_u6_18_2_8_y_v1 * recip_u3_16_u6_18_2_8_e_v1 + 536870912 >> 30
+            if recip_u3_16_u6_18_2_8_x_v1 < 0:
+                recip_u3_16_u6_18_2_8_y_v1 = -recip_u3_16_u6_18_2_8_y_v1
+            recip_u3_16_u6_18_2_8_d_v1 = recip_u3_16_u6_18_2_8_L_v1 + -4
+            if recip_u3_16_u6_18_2_8_d_v1 > 0:
+                recip_u3_16_u6_18_2_8_q__v1 = recip_u3_16_u6_18_2_8_y_v1 >> recip_u3_16_u6_18_2_8_d_v1
+                recip_u3_16_u6_18_2_8_rem__v1 = recip_u3_16_u6_18_2_8_y_v1 & (1 << recip_u3_16_u6_18_2_8_d_v1) - 1
+                recip_u3_16_u6_18_2_8_half__v1 = 1 << recip_u3_16_u6_18_2_8_d_v1 - 1
+                recip_u3_16_u6_18_2_8_y_v1 = recip_u3_16_u6_18_2_8_q__v1 + 1 if recip_u3_16_u6_18_2_8_rem__v1 >= recip_u3_16_u6_18_2_8_half__v1 else recip_u3_16_u6_18_2_8_q__v1
+                if unlikely(recip_u3_16_u6_18_2_8_y_v1 > 16777215):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_8_y_v1 = 16777215
+                elif unlikely(recip_u3_16_u6_18_2_8_y_v1 < 0):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_8_y_v1 = 0
+            else:
+                recip_u3_16_u6_18_2_8_k__v1 = -recip_u3_16_u6_18_2_8_d_v1
+                if unlikely(recip_u3_16_u6_18_2_8_y_v1 > 16777215 >> recip_u3_16_u6_18_2_8_k__v1):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_8_y_v1 = 16777215
+                elif unlikely(recip_u3_16_u6_18_2_8_y_v1 < -(0 >> recip_u3_16_u6_18_2_8_k__v1)):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_8_y_v1 = 0
+                else:
+                    recip_u3_16_u6_18_2_8_y_v1 = recip_u3_16_u6_18_2_8_y_v1 << recip_u3_16_u6_18_2_8_k__v1
+            recip_u3_16_u6_18_2_8_ret_v1 = recip_u3_16_u6_18_2_8_y_v1
+        if unlikely(recip_u3_16_u6_18_2_8_x_v2 == 0):
+            status[0] |= FLAG_DIV_ZERO
+            recip_u3_16_u6_18_2_8_ret_v2 = 16777215
+        else:
+            recip_u3_16_u6_18_2_8_a_v2 = -recip_u3_16_u6_18_2_8_x_v2 if recip_u3_16_u6_18_2_8_x_v2 < 0 else recip_u3_16_u6_18_2_8_x_v2
+            recip_u3_16_u6_18_2_8_L_v2 = bit_length(recip_u3_16_u6_18_2_8_a_v2)
+            if recip_u3_16_u6_18_2_8_L_v2 <= 31:
+                recip_u3_16_u6_18_2_8_m_v2 = recip_u3_16_u6_18_2_8_a_v2 << 31 - recip_u3_16_u6_18_2_8_L_v2
+            else:
+                recip_u3_16_u6_18_2_8_m_v2 = recip_u3_16_u6_18_2_8_a_v2 >> recip_u3_16_u6_18_2_8_L_v2 - 31
+            recip_u3_16_u6_18_2_8_s_v2 = bit_length(seed.size) - 1
+            recip_u3_16_u6_18_2_8_y_v2 = seed[(recip_u3_16_u6_18_2_8_m_v2 >> 30 - recip_u3_16_u6_18_2_8_s_v2) - (1 << recip_u3_16_u6_18_2_8_s_v2)]
+            recip_u3_16_u6_18_2_8_e_v2 = 4611686018427387904 - recip_u3_16_u6_18_2_8_m_v2 * recip_u3_16_u6_18_2_8_y_v2
+            recip_u3_16_u6_18_2_8_e_v2 = recip_u3_16_u6_18_2_8_e_v2 + 1073741824 >> 31
+            recip_u3_16_u6_18_2_8_y_v2 = recip_u3_16_u6_18_2_8_y_v2 * recip_u3_16_u6_18_2_8_e_v2 + 536870912 >> 30
+            recip_u3_16_u6_18_2_8_e_v2 = 4611686018427387904 - recip_u3_16_u6_18_2_8_m_v2 * recip_u3_16_u6_18_2_8_y_v2
+            recip_u3_16_u6_18_2_8_e_v2 = recip_u3_16_u6_18_2_8_e_v2 + 1073741824 >> 31
+            recip_u3_16_u6_18_2_8_y_v2 = recip_u3_16_u6_18_2_8_y_v2 * recip_u3_16_u6_18_2_8_e_v2 + 536870912 >> 30
+            if recip_u3_16_u6_18_2_8_x_v2 < 0:
+                recip_u3_16_u6_18_2_8_y_v2 = -recip_u3_16_u6_18_2_8_y_v2
+            recip_u3_16_u6_18_2_8_d_v2 = recip_u3_16_u6_18_2_8_L_v2 + -4
+            if recip_u3_16_u6_18_2_8_d_v2 > 0:
+                recip_u3_16_u6_18_2_8_q__v2 = recip_u3_16_u6_18_2_8_y_v2 >> recip_u3_16_u6_18_2_8_d_v2
+                recip_u3_16_u6_18_2_8_rem__v2 = recip_u3_16_u6_18_2_8_y_v2 & (1 << recip_u3_16_u6_18_2_8_d_v2) - 1
+                recip_u3_16_u6_18_2_8_half__v2 = 1 << recip_u3_16_u6_18_2_8_d_v2 - 1
+                recip_u3_16_u6_18_2_8_y_v2 = recip_u3_16_u6_18_2_8_q__v2 + 1 if recip_u3_16_u6_18_2_8_rem__v2 >= recip_u3_16_u6_18_2_8_half__v2 else recip_u3_16_u6_18_2_8_q__v2
+                if unlikely(recip_u3_16_u6_18_2_8_y_v2 > 16777215):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_8_y_v2 = 16777215
+                elif unlikely(recip_u3_16_u6_18_2_8_y_v2 < 0):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_8_y_v2 = 0
+            else:
+                recip_u3_16_u6_18_2_8_k__v2 = -recip_u3_16_u6_18_2_8_d_v2
+                if unlikely(recip_u3_16_u6_18_2_8_y_v2 > 16777215 >> recip_u3_16_u6_18_2_8_k__v2):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_8_y_v2 = 16777215
+                elif unlikely(recip_u3_16_u6_18_2_8_y_v2 < -(0 >> recip_u3_16_u6_18_2_8_k__v2)):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_8_y_v2 = 0
+                else:
+                    recip_u3_16_u6_18_2_8_y_v2 = recip_u3_16_u6_18_2_8_y_v2 << recip_u3_16_u6_18_2_8_k__v2
+            recip_u3_16_u6_18_2_8_ret_v2 = recip_u3_16_u6_18_2_8_y_v2
+        if unlikely(recip_u3_16_u6_18_2_8_x_v3 == 0):
+            status[0] |= FLAG_DIV_ZERO
+            recip_u3_16_u6_18_2_8_ret_v3 = 16777215
+        else:
+            recip_u3_16_u6_18_2_8_a_v3 = -recip_u3_16_u6_18_2_8_x_v3 if recip_u3_16_u6_18_2_8_x_v3 < 0 else recip_u3_16_u6_18_2_8_x_v3
+            recip_u3_16_u6_18_2_8_L_v3 = bit_length(recip_u3_16_u6_18_2_8_a_v3)
+            if recip_u3_16_u6_18_2_8_L_v3 <= 31:
+                recip_u3_16_u6_18_2_8_m_v3 = recip_u3_16_u6_18_2_8_a_v3 << 31 - recip_u3_16_u6_18_2_8_L_v3
+            else:
+                recip_u3_16_u6_18_2_8_m_v3 = recip_u3_16_u6_18_2_8_a_v3 >> recip_u3_16_u6_18_2_8_L_v3 - 31
+            recip_u3_16_u6_18_2_8_s_v3 = bit_length(seed.size) - 1
+            recip_u3_16_u6_18_2_8_y_v3 = seed[(recip_u3_16_u6_18_2_8_m_v3 >> 30 - recip_u3_16_u6_18_2_8_s_v3) - (1 << recip_u3_16_u6_18_2_8_s_v3)]
+            recip_u3_16_u6_18_2_8_e_v3 = 4611686018427387904 - recip_u3_16_u6_18_2_8_m_v3 * recip_u3_16_u6_18_2_8_y_v3
+            recip_u3_16_u6_18_2_8_e_v3 = recip_u3_16_u6_18_2_8_e_v3 + 1073741824 >> 31
+            recip_u3_16_u6_18_2_8_y_v3 = recip_u3_16_u6_18_2_8_y_v3 * recip_u3_16_u6_18_2_8_e_v3 + 536870912 >> 30
+            recip_u3_16_u6_18_2_8_e_v3 = 4611686018427387904 - recip_u3_16_u6_18_2_8_m_v3 * recip_u3_16_u6_18_2_8_y_v3
+            recip_u3_16_u6_18_2_8_e_v3 = recip_u3_16_u6_18_2_8_e_v3 + 1073741824 >> 31
+            recip_u3_16_u6_18_2_8_y_v3 = recip_u3_16_u6_18_2_8_y_v3 * recip_u3_16_u6_18_2_8_e_v3 + 536870912 >> 30
+            if recip_u3_16_u6_18_2_8_x_v3 < 0:
+                recip_u3_16_u6_18_2_8_y_v3 = -recip_u3_16_u6_18_2_8_y_v3
+            recip_u3_16_u6_18_2_8_d_v3 = recip_u3_16_u6_18_2_8_L_v3 + -4
+            if recip_u3_16_u6_18_2_8_d_v3 > 0:
+                recip_u3_16_u6_18_2_8_q__v3 = recip_u3_16_u6_18_2_8_y_v3 >> recip_u3_16_u6_18_2_8_d_v3
+                recip_u3_16_u6_18_2_8_rem__v3 = recip_u3_16_u6_18_2_8_y_v3 & (1 << recip_u3_16_u6_18_2_8_d_v3) - 1
+                recip_u3_16_u6_18_2_8_half__v3 = 1 << recip_u3_16_u6_18_2_8_d_v3 - 1
+                recip_u3_16_u6_18_2_8_y_v3 = recip_u3_16_u6_18_2_8_q__v3 + 1 if recip_u3_16_u6_18_2_8_rem__v3 >= recip_u3_16_u6_18_2_8_half__v3 else recip_u3_16_u6_18_2_8_q__v3
+                if unlikely(recip_u3_16_u6_18_2_8_y_v3 > 16777215):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_8_y_v3 = 16777215
+                elif unlikely(recip_u3_16_u6_18_2_8_y_v3 < 0):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_8_y_v3 = 0
+            else:
+                recip_u3_16_u6_18_2_8_k__v3 = -recip_u3_16_u6_18_2_8_d_v3
+                if unlikely(recip_u3_16_u6_18_2_8_y_v3 > 16777215 >> recip_u3_16_u6_18_2_8_k__v3):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_8_y_v3 = 16777215
+                elif unlikely(recip_u3_16_u6_18_2_8_y_v3 < -(0 >> recip_u3_16_u6_18_2_8_k__v3)):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_8_y_v3 = 0
+                else:
+                    recip_u3_16_u6_18_2_8_y_v3 = recip_u3_16_u6_18_2_8_y_v3 << recip_u3_16_u6_18_2_8_k__v3
+            recip_u3_16_u6_18_2_8_ret_v3 = recip_u3_16_u6_18_2_8_y_v3
+        fuzzy_basis_2_r_v0 = recip_u3_16_u6_18_2_8_ret_v0
+        fuzzy_basis_2_r_v1 = recip_u3_16_u6_18_2_8_ret_v1
+        fuzzy_basis_2_r_v2 = recip_u3_16_u6_18_2_8_ret_v2
+        fuzzy_basis_2_r_v3 = recip_u3_16_u6_18_2_8_ret_v3
+        internals[c, I_RECIP + 0] = fuzzy_basis_2_r_v0
+        internals[c, I_RECIP + 1] = fuzzy_basis_2_r_v1
+        internals[c, I_RECIP + 2] = fuzzy_basis_2_r_v2
+        internals[c, I_RECIP + 3] = fuzzy_basis_2_r_v3
+        fuzzy_basis_2_qa_v0 = np.int64(0)
+        fuzzy_basis_2_qa_v1 = np.int64(0)
+        fuzzy_basis_2_qa_v2 = np.int64(0)
+        fuzzy_basis_2_qa_v3 = np.int64(0)
+        for fuzzy_basis_2_k_v0 in range(5):
+            fuzzy_basis_2_k_v1 = fuzzy_basis_2_k_v0
+            fuzzy_basis_2_k_v2 = fuzzy_basis_2_k_v0
+            fuzzy_basis_2_k_v3 = fuzzy_basis_2_k_v0
+            mul_u1_16_u6_18_u1_16_p01_9_a_v0 = internals[c, I_MU + 5 * 0 + fuzzy_basis_2_k_v0]
+            mul_u1_16_u6_18_u1_16_p01_9_a_v1 = internals[c, I_MU + 5 * 1 + fuzzy_basis_2_k_v1]
+            mul_u1_16_u6_18_u1_16_p01_9_a_v2 = internals[c, I_MU + 5 * 2 + fuzzy_basis_2_k_v2]
+            mul_u1_16_u6_18_u1_16_p01_9_a_v3 = internals[c, I_MU + 5 * 3 + fuzzy_basis_2_k_v3]
+            if unlikely(mul_u1_16_u6_18_u1_16_p01_9_a_v0 > 131071):
+                status[0] |= FLAG_BAD_INPUT
+                mul_u1_16_u6_18_u1_16_p01_9_a_v0 = 131071
+            elif unlikely(mul_u1_16_u6_18_u1_16_p01_9_a_v0 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                mul_u1_16_u6_18_u1_16_p01_9_a_v0 = 0
+            if unlikely(mul_u1_16_u6_18_u1_16_p01_9_a_v1 > 131071):
+                status[0] |= FLAG_BAD_INPUT
+                mul_u1_16_u6_18_u1_16_p01_9_a_v1 = 131071
+            elif unlikely(mul_u1_16_u6_18_u1_16_p01_9_a_v1 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                mul_u1_16_u6_18_u1_16_p01_9_a_v1 = 0
+            if unlikely(mul_u1_16_u6_18_u1_16_p01_9_a_v2 > 131071):
+                status[0] |= FLAG_BAD_INPUT
+                mul_u1_16_u6_18_u1_16_p01_9_a_v2 = 131071
+            elif unlikely(mul_u1_16_u6_18_u1_16_p01_9_a_v2 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                mul_u1_16_u6_18_u1_16_p01_9_a_v2 = 0
+            if unlikely(mul_u1_16_u6_18_u1_16_p01_9_a_v3 > 131071):
+                status[0] |= FLAG_BAD_INPUT
+                mul_u1_16_u6_18_u1_16_p01_9_a_v3 = 131071
+            elif unlikely(mul_u1_16_u6_18_u1_16_p01_9_a_v3 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                mul_u1_16_u6_18_u1_16_p01_9_a_v3 = 0
+            mul_u1_16_u6_18_u1_16_p01_9_p_v0 = mul_u1_16_u6_18_u1_16_p01_9_a_v0 * fuzzy_basis_2_r_v0
+            mul_u1_16_u6_18_u1_16_p01_9_p_v1 = mul_u1_16_u6_18_u1_16_p01_9_a_v1 * fuzzy_basis_2_r_v1
+            mul_u1_16_u6_18_u1_16_p01_9_p_v2 = mul_u1_16_u6_18_u1_16_p01_9_a_v2 * fuzzy_basis_2_r_v2
+            mul_u1_16_u6_18_u1_16_p01_9_p_v3 = mul_u1_16_u6_18_u1_16_p01_9_a_v3 * fuzzy_basis_2_r_v3
+            mul_u1_16_u6_18_u1_16_p01_9_p_v0 = mul_u1_16_u6_18_u1_16_p01_9_p_v0 + 131072 >> 18
+            mul_u1_16_u6_18_u1_16_p01_9_p_v1 = mul_u1_16_u6_18_u1_16_p01_9_p_v1 + 131072 >> 18
+            mul_u1_16_u6_18_u1_16_p01_9_p_v2 = mul_u1_16_u6_18_u1_16_p01_9_p_v2 + 131072 >> 18
+            mul_u1_16_u6_18_u1_16_p01_9_p_v3 = mul_u1_16_u6_18_u1_16_p01_9_p_v3 + 131072 >> 18
+            if unlikely(mul_u1_16_u6_18_u1_16_p01_9_p_v0 > 131071):
+                status[0] |= FLAG_OVERFLOW
+                mul_u1_16_u6_18_u1_16_p01_9_p_v0 = 131071
+            if unlikely(mul_u1_16_u6_18_u1_16_p01_9_p_v1 > 131071):
+                status[0] |= FLAG_OVERFLOW
+                mul_u1_16_u6_18_u1_16_p01_9_p_v1 = 131071
+            if unlikely(mul_u1_16_u6_18_u1_16_p01_9_p_v2 > 131071):
+                status[0] |= FLAG_OVERFLOW
+                mul_u1_16_u6_18_u1_16_p01_9_p_v2 = 131071
+            if unlikely(mul_u1_16_u6_18_u1_16_p01_9_p_v3 > 131071):
+                status[0] |= FLAG_OVERFLOW
+                mul_u1_16_u6_18_u1_16_p01_9_p_v3 = 131071
+            mul_u1_16_u6_18_u1_16_p01_9_ret_v0 = mul_u1_16_u6_18_u1_16_p01_9_p_v0
+            mul_u1_16_u6_18_u1_16_p01_9_ret_v1 = mul_u1_16_u6_18_u1_16_p01_9_p_v1
+            mul_u1_16_u6_18_u1_16_p01_9_ret_v2 = mul_u1_16_u6_18_u1_16_p01_9_p_v2
+            mul_u1_16_u6_18_u1_16_p01_9_ret_v3 = mul_u1_16_u6_18_u1_16_p01_9_p_v3
+            fuzzy_basis_2_nu_v0 = mul_u1_16_u6_18_u1_16_p01_9_ret_v0
+            fuzzy_basis_2_nu_v1 = mul_u1_16_u6_18_u1_16_p01_9_ret_v1
+            fuzzy_basis_2_nu_v2 = mul_u1_16_u6_18_u1_16_p01_9_ret_v2
+            fuzzy_basis_2_nu_v3 = mul_u1_16_u6_18_u1_16_p01_9_ret_v3
+            internals[c, I_NU + 5 * 0 + fuzzy_basis_2_k_v0] = fuzzy_basis_2_nu_v0
+            internals[c, I_NU + 5 * 1 + fuzzy_basis_2_k_v1] = fuzzy_basis_2_nu_v1
+            internals[c, I_NU + 5 * 2 + fuzzy_basis_2_k_v2] = fuzzy_basis_2_nu_v2
+            internals[c, I_NU + 5 * 3 + fuzzy_basis_2_k_v3] = fuzzy_basis_2_nu_v3
+            mul_u1_16_u1_16_u2_32_p11_10_p_v0 = fuzzy_basis_2_nu_v0 * fuzzy_basis_2_nu_v0
+            mul_u1_16_u1_16_u2_32_p11_10_p_v1 = fuzzy_basis_2_nu_v1 * fuzzy_basis_2_nu_v1
+            mul_u1_16_u1_16_u2_32_p11_10_p_v2 = fuzzy_basis_2_nu_v2 * fuzzy_basis_2_nu_v2
+            mul_u1_16_u1_16_u2_32_p11_10_p_v3 = fuzzy_basis_2_nu_v3 * fuzzy_basis_2_nu_v3
+            mul_u1_16_u1_16_u2_32_p11_10_ret_v0 = mul_u1_16_u1_16_u2_32_p11_10_p_v0
+            mul_u1_16_u1_16_u2_32_p11_10_ret_v1 = mul_u1_16_u1_16_u2_32_p11_10_p_v1
+            mul_u1_16_u1_16_u2_32_p11_10_ret_v2 = mul_u1_16_u1_16_u2_32_p11_10_p_v2
+            mul_u1_16_u1_16_u2_32_p11_10_ret_v3 = mul_u1_16_u1_16_u2_32_p11_10_p_v3
+            fuzzy_basis_2_sq_v0 = mul_u1_16_u1_16_u2_32_p11_10_ret_v0
+            fuzzy_basis_2_sq_v1 = mul_u1_16_u1_16_u2_32_p11_10_ret_v1
+            fuzzy_basis_2_sq_v2 = mul_u1_16_u1_16_u2_32_p11_10_ret_v2
+            fuzzy_basis_2_sq_v3 = mul_u1_16_u1_16_u2_32_p11_10_ret_v3
+            add_u5_32_u2_32_u5_32_p01_11_a_v0 = fuzzy_basis_2_qa_v0
+            add_u5_32_u2_32_u5_32_p01_11_a_v1 = fuzzy_basis_2_qa_v1
+            add_u5_32_u2_32_u5_32_p01_11_a_v2 = fuzzy_basis_2_qa_v2
+            add_u5_32_u2_32_u5_32_p01_11_a_v3 = fuzzy_basis_2_qa_v3
+            if unlikely(add_u5_32_u2_32_u5_32_p01_11_a_v0 > 137438953471):
+                status[0] |= FLAG_BAD_INPUT
+                add_u5_32_u2_32_u5_32_p01_11_a_v0 = 137438953471
+            elif unlikely(add_u5_32_u2_32_u5_32_p01_11_a_v0 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                add_u5_32_u2_32_u5_32_p01_11_a_v0 = 0
+            if unlikely(add_u5_32_u2_32_u5_32_p01_11_a_v1 > 137438953471):
+                status[0] |= FLAG_BAD_INPUT
+                add_u5_32_u2_32_u5_32_p01_11_a_v1 = 137438953471
+            elif unlikely(add_u5_32_u2_32_u5_32_p01_11_a_v1 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                add_u5_32_u2_32_u5_32_p01_11_a_v1 = 0
+            if unlikely(add_u5_32_u2_32_u5_32_p01_11_a_v2 > 137438953471):
+                status[0] |= FLAG_BAD_INPUT
+                add_u5_32_u2_32_u5_32_p01_11_a_v2 = 137438953471
+            elif unlikely(add_u5_32_u2_32_u5_32_p01_11_a_v2 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                add_u5_32_u2_32_u5_32_p01_11_a_v2 = 0
+            if unlikely(add_u5_32_u2_32_u5_32_p01_11_a_v3 > 137438953471):
+                status[0] |= FLAG_BAD_INPUT
+                add_u5_32_u2_32_u5_32_p01_11_a_v3 = 137438953471
+            elif unlikely(add_u5_32_u2_32_u5_32_p01_11_a_v3 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                add_u5_32_u2_32_u5_32_p01_11_a_v3 = 0
+            add_u5_32_u2_32_u5_32_p01_11_s_v0 = add_u5_32_u2_32_u5_32_p01_11_a_v0 + fuzzy_basis_2_sq_v0
+            add_u5_32_u2_32_u5_32_p01_11_s_v1 = add_u5_32_u2_32_u5_32_p01_11_a_v1 + fuzzy_basis_2_sq_v1
+            add_u5_32_u2_32_u5_32_p01_11_s_v2 = add_u5_32_u2_32_u5_32_p01_11_a_v2 + fuzzy_basis_2_sq_v2
+            add_u5_32_u2_32_u5_32_p01_11_s_v3 = add_u5_32_u2_32_u5_32_p01_11_a_v3 + fuzzy_basis_2_sq_v3
+            if unlikely(add_u5_32_u2_32_u5_32_p01_11_s_v0 > 137438953471):
+                status[0] |= FLAG_OVERFLOW
+                add_u5_32_u2_32_u5_32_p01_11_s_v0 = 137438953471
+            if unlikely(add_u5_32_u2_32_u5_32_p01_11_s_v1 > 137438953471):
+                status[0] |= FLAG_OVERFLOW
+                add_u5_32_u2_32_u5_32_p01_11_s_v1 = 137438953471
+            if unlikely(add_u5_32_u2_32_u5_32_p01_11_s_v2 > 137438953471):
+                status[0] |= FLAG_OVERFLOW
+                add_u5_32_u2_32_u5_32_p01_11_s_v2 = 137438953471
+            if unlikely(add_u5_32_u2_32_u5_32_p01_11_s_v3 > 137438953471):
+                status[0] |= FLAG_OVERFLOW
+                add_u5_32_u2_32_u5_32_p01_11_s_v3 = 137438953471
+            add_u5_32_u2_32_u5_32_p01_11_ret_v0 = add_u5_32_u2_32_u5_32_p01_11_s_v0
+            add_u5_32_u2_32_u5_32_p01_11_ret_v1 = add_u5_32_u2_32_u5_32_p01_11_s_v1
+            add_u5_32_u2_32_u5_32_p01_11_ret_v2 = add_u5_32_u2_32_u5_32_p01_11_s_v2
+            add_u5_32_u2_32_u5_32_p01_11_ret_v3 = add_u5_32_u2_32_u5_32_p01_11_s_v3
+            fuzzy_basis_2_qa_v0 = add_u5_32_u2_32_u5_32_p01_11_ret_v0
+            fuzzy_basis_2_qa_v1 = add_u5_32_u2_32_u5_32_p01_11_ret_v1
+            fuzzy_basis_2_qa_v2 = add_u5_32_u2_32_u5_32_p01_11_ret_v2
+            fuzzy_basis_2_qa_v3 = add_u5_32_u2_32_u5_32_p01_11_ret_v3
+        resize_u5_32_u1_16_12_r_v0 = fuzzy_basis_2_qa_v0
+        resize_u5_32_u1_16_12_r_v1 = fuzzy_basis_2_qa_v1
+        resize_u5_32_u1_16_12_r_v2 = fuzzy_basis_2_qa_v2
+        resize_u5_32_u1_16_12_r_v3 = fuzzy_basis_2_qa_v3
+        if unlikely(resize_u5_32_u1_16_12_r_v0 > 137438953471):
+            status[0] |= FLAG_BAD_INPUT
+            resize_u5_32_u1_16_12_r_v0 = 137438953471
+        elif unlikely(resize_u5_32_u1_16_12_r_v0 < 0):
+            status[0] |= FLAG_BAD_INPUT
+            resize_u5_32_u1_16_12_r_v0 = 0
+        if unlikely(resize_u5_32_u1_16_12_r_v1 > 137438953471):
+            status[0] |= FLAG_BAD_INPUT
+            resize_u5_32_u1_16_12_r_v1 = 137438953471
+        elif unlikely(resize_u5_32_u1_16_12_r_v1 < 0):
+            status[0] |= FLAG_BAD_INPUT
+            resize_u5_32_u1_16_12_r_v1 = 0
+        if unlikely(resize_u5_32_u1_16_12_r_v2 > 137438953471):
+            status[0] |= FLAG_BAD_INPUT
+            resize_u5_32_u1_16_12_r_v2 = 137438953471
+        elif unlikely(resize_u5_32_u1_16_12_r_v2 < 0):
+            status[0] |= FLAG_BAD_INPUT
+            resize_u5_32_u1_16_12_r_v2 = 0
+        if unlikely(resize_u5_32_u1_16_12_r_v3 > 137438953471):
+            status[0] |= FLAG_BAD_INPUT
+            resize_u5_32_u1_16_12_r_v3 = 137438953471
+        elif unlikely(resize_u5_32_u1_16_12_r_v3 < 0):
+            status[0] |= FLAG_BAD_INPUT
+            resize_u5_32_u1_16_12_r_v3 = 0
+        resize_u5_32_u1_16_12_r_v0 = resize_u5_32_u1_16_12_r_v0 + 32768 >> 16
+        resize_u5_32_u1_16_12_r_v1 = resize_u5_32_u1_16_12_r_v1 + 32768 >> 16
+        resize_u5_32_u1_16_12_r_v2 = resize_u5_32_u1_16_12_r_v2 + 32768 >> 16
+        resize_u5_32_u1_16_12_r_v3 = resize_u5_32_u1_16_12_r_v3 + 32768 >> 16
+        if unlikely(resize_u5_32_u1_16_12_r_v0 > 131071):
+            status[0] |= FLAG_OVERFLOW
+            resize_u5_32_u1_16_12_r_v0 = 131071
+        if unlikely(resize_u5_32_u1_16_12_r_v1 > 131071):
+            status[0] |= FLAG_OVERFLOW
+            resize_u5_32_u1_16_12_r_v1 = 131071
+        if unlikely(resize_u5_32_u1_16_12_r_v2 > 131071):
+            status[0] |= FLAG_OVERFLOW
+            resize_u5_32_u1_16_12_r_v2 = 131071
+        if unlikely(resize_u5_32_u1_16_12_r_v3 > 131071):
+            status[0] |= FLAG_OVERFLOW
+            resize_u5_32_u1_16_12_r_v3 = 131071
+        resize_u5_32_u1_16_12_ret_v0 = resize_u5_32_u1_16_12_r_v0
+        resize_u5_32_u1_16_12_ret_v1 = resize_u5_32_u1_16_12_r_v1
+        resize_u5_32_u1_16_12_ret_v2 = resize_u5_32_u1_16_12_r_v2
+        resize_u5_32_u1_16_12_ret_v3 = resize_u5_32_u1_16_12_r_v3
+        internals[c, I_Q + 0] = resize_u5_32_u1_16_12_ret_v0
+        internals[c, I_Q + 1] = resize_u5_32_u1_16_12_ret_v1
+        internals[c, I_Q + 2] = resize_u5_32_u1_16_12_ret_v2
+        internals[c, I_Q + 3] = resize_u5_32_u1_16_12_ret_v3
         mul_u1_16_u1_16_u1_16_14_a = internals[c, I_Q]
         mul_u1_16_u1_16_u1_16_14_b = internals[c, I_Q + 1]
         if unlikely(mul_u1_16_u1_16_u1_16_14_a > 131071):
@@ -1166,199 +1741,774 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
     for c in range(4):
         for afsmc_outer_73_j in range(5):
             internals[c, I_IN + afsmc_outer_73_j] = sfull[c, afsmc_outer_73_j]
-        for fuzzy_basis_74_i in range(4):
-            mul_s21_0_um15_32_s6_14_75_a = internals[c, I_IN + fuzzy_basis_74_i]
-            mul_s21_0_um15_32_s6_14_75_b = pc[P_KX + fuzzy_basis_74_i]
-            if unlikely(mul_s21_0_um15_32_s6_14_75_a > 2097151):
+        mul_s21_0_um15_32_s6_14_75_a_v0 = internals[c, I_IN + 0]
+        mul_s21_0_um15_32_s6_14_75_a_v1 = internals[c, I_IN + 1]
+        mul_s21_0_um15_32_s6_14_75_a_v2 = internals[c, I_IN + 2]
+        mul_s21_0_um15_32_s6_14_75_a_v3 = internals[c, I_IN + 3]
+        mul_s21_0_um15_32_s6_14_75_b_v0 = pc[P_KX + 0]
+        mul_s21_0_um15_32_s6_14_75_b_v1 = pc[P_KX + 1]
+        mul_s21_0_um15_32_s6_14_75_b_v2 = pc[P_KX + 2]
+        mul_s21_0_um15_32_s6_14_75_b_v3 = pc[P_KX + 3]
+        if unlikely(mul_s21_0_um15_32_s6_14_75_a_v0 > 2097151):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_75_a_v0 = 2097151
+        elif unlikely(mul_s21_0_um15_32_s6_14_75_a_v0 < -2097152):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_75_a_v0 = -2097152
+        if unlikely(mul_s21_0_um15_32_s6_14_75_a_v1 > 2097151):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_75_a_v1 = 2097151
+        elif unlikely(mul_s21_0_um15_32_s6_14_75_a_v1 < -2097152):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_75_a_v1 = -2097152
+        if unlikely(mul_s21_0_um15_32_s6_14_75_a_v2 > 2097151):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_75_a_v2 = 2097151
+        elif unlikely(mul_s21_0_um15_32_s6_14_75_a_v2 < -2097152):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_75_a_v2 = -2097152
+        if unlikely(mul_s21_0_um15_32_s6_14_75_a_v3 > 2097151):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_75_a_v3 = 2097151
+        elif unlikely(mul_s21_0_um15_32_s6_14_75_a_v3 < -2097152):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_75_a_v3 = -2097152
+        if unlikely(mul_s21_0_um15_32_s6_14_75_b_v0 > 131071):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_75_b_v0 = 131071
+        elif unlikely(mul_s21_0_um15_32_s6_14_75_b_v0 < 0):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_75_b_v0 = 0
+        if unlikely(mul_s21_0_um15_32_s6_14_75_b_v1 > 131071):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_75_b_v1 = 131071
+        elif unlikely(mul_s21_0_um15_32_s6_14_75_b_v1 < 0):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_75_b_v1 = 0
+        if unlikely(mul_s21_0_um15_32_s6_14_75_b_v2 > 131071):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_75_b_v2 = 131071
+        elif unlikely(mul_s21_0_um15_32_s6_14_75_b_v2 < 0):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_75_b_v2 = 0
+        if unlikely(mul_s21_0_um15_32_s6_14_75_b_v3 > 131071):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_75_b_v3 = 131071
+        elif unlikely(mul_s21_0_um15_32_s6_14_75_b_v3 < 0):
+            status[0] |= FLAG_BAD_INPUT
+            mul_s21_0_um15_32_s6_14_75_b_v3 = 0
+        mul_s21_0_um15_32_s6_14_75_p_v0 = mul_s21_0_um15_32_s6_14_75_a_v0 * mul_s21_0_um15_32_s6_14_75_b_v0
+        mul_s21_0_um15_32_s6_14_75_p_v1 = mul_s21_0_um15_32_s6_14_75_a_v1 * mul_s21_0_um15_32_s6_14_75_b_v1
+        mul_s21_0_um15_32_s6_14_75_p_v2 = mul_s21_0_um15_32_s6_14_75_a_v2 * mul_s21_0_um15_32_s6_14_75_b_v2
+        mul_s21_0_um15_32_s6_14_75_p_v3 = mul_s21_0_um15_32_s6_14_75_a_v3 * mul_s21_0_um15_32_s6_14_75_b_v3
+        mul_s21_0_um15_32_s6_14_75_p_v0 = mul_s21_0_um15_32_s6_14_75_p_v0 + 131072 >> 18
+        mul_s21_0_um15_32_s6_14_75_p_v1 = mul_s21_0_um15_32_s6_14_75_p_v1 + 131072 >> 18
+        mul_s21_0_um15_32_s6_14_75_p_v2 = mul_s21_0_um15_32_s6_14_75_p_v2 + 131072 >> 18
+        mul_s21_0_um15_32_s6_14_75_p_v3 = mul_s21_0_um15_32_s6_14_75_p_v3 + 131072 >> 18
+        mul_s21_0_um15_32_s6_14_75_ret_v0 = mul_s21_0_um15_32_s6_14_75_p_v0
+        mul_s21_0_um15_32_s6_14_75_ret_v1 = mul_s21_0_um15_32_s6_14_75_p_v1
+        mul_s21_0_um15_32_s6_14_75_ret_v2 = mul_s21_0_um15_32_s6_14_75_p_v2
+        mul_s21_0_um15_32_s6_14_75_ret_v3 = mul_s21_0_um15_32_s6_14_75_p_v3
+        fuzzy_basis_74_xw_v0 = mul_s21_0_um15_32_s6_14_75_ret_v0
+        fuzzy_basis_74_xw_v1 = mul_s21_0_um15_32_s6_14_75_ret_v1
+        fuzzy_basis_74_xw_v2 = mul_s21_0_um15_32_s6_14_75_ret_v2
+        fuzzy_basis_74_xw_v3 = mul_s21_0_um15_32_s6_14_75_ret_v3
+        _sat_76_lim_v0 = pc[P_CLIP]
+        _sat_76_lim_v1 = pc[P_CLIP]
+        _sat_76_lim_v2 = pc[P_CLIP]
+        _sat_76_lim_v3 = pc[P_CLIP]
+        if unlikely(fuzzy_basis_74_xw_v0 > _sat_76_lim_v0):
+            status[SC_X] += 1
+            _sat_76_ret_v0 = _sat_76_lim_v0
+        elif unlikely(fuzzy_basis_74_xw_v0 < -_sat_76_lim_v0):
+            status[SC_X] += 1
+            _sat_76_ret_v0 = -_sat_76_lim_v0
+        else:
+            _sat_76_ret_v0 = fuzzy_basis_74_xw_v0
+        if unlikely(fuzzy_basis_74_xw_v1 > _sat_76_lim_v1):
+            status[SC_X] += 1
+            _sat_76_ret_v1 = _sat_76_lim_v1
+        elif unlikely(fuzzy_basis_74_xw_v1 < -_sat_76_lim_v1):
+            status[SC_X] += 1
+            _sat_76_ret_v1 = -_sat_76_lim_v1
+        else:
+            _sat_76_ret_v1 = fuzzy_basis_74_xw_v1
+        if unlikely(fuzzy_basis_74_xw_v2 > _sat_76_lim_v2):
+            status[SC_X] += 1
+            _sat_76_ret_v2 = _sat_76_lim_v2
+        elif unlikely(fuzzy_basis_74_xw_v2 < -_sat_76_lim_v2):
+            status[SC_X] += 1
+            _sat_76_ret_v2 = -_sat_76_lim_v2
+        else:
+            _sat_76_ret_v2 = fuzzy_basis_74_xw_v2
+        if unlikely(fuzzy_basis_74_xw_v3 > _sat_76_lim_v3):
+            status[SC_X] += 1
+            _sat_76_ret_v3 = _sat_76_lim_v3
+        elif unlikely(fuzzy_basis_74_xw_v3 < -_sat_76_lim_v3):
+            status[SC_X] += 1
+            _sat_76_ret_v3 = -_sat_76_lim_v3
+        else:
+            _sat_76_ret_v3 = fuzzy_basis_74_xw_v3
+        fuzzy_basis_74_xw_v0 = _sat_76_ret_v0
+        fuzzy_basis_74_xw_v1 = _sat_76_ret_v1
+        fuzzy_basis_74_xw_v2 = _sat_76_ret_v2
+        fuzzy_basis_74_xw_v3 = _sat_76_ret_v3
+        resize_s6_14_s1_14_77_r_v0 = fuzzy_basis_74_xw_v0
+        resize_s6_14_s1_14_77_r_v1 = fuzzy_basis_74_xw_v1
+        resize_s6_14_s1_14_77_r_v2 = fuzzy_basis_74_xw_v2
+        resize_s6_14_s1_14_77_r_v3 = fuzzy_basis_74_xw_v3
+        if unlikely(resize_s6_14_s1_14_77_r_v0 > 1048575):
+            status[0] |= FLAG_BAD_INPUT
+            resize_s6_14_s1_14_77_r_v0 = 1048575
+        elif unlikely(resize_s6_14_s1_14_77_r_v0 < -1048576):
+            status[0] |= FLAG_BAD_INPUT
+            resize_s6_14_s1_14_77_r_v0 = -1048576
+        if unlikely(resize_s6_14_s1_14_77_r_v1 > 1048575):
+            status[0] |= FLAG_BAD_INPUT
+            resize_s6_14_s1_14_77_r_v1 = 1048575
+        elif unlikely(resize_s6_14_s1_14_77_r_v1 < -1048576):
+            status[0] |= FLAG_BAD_INPUT
+            resize_s6_14_s1_14_77_r_v1 = -1048576
+        if unlikely(resize_s6_14_s1_14_77_r_v2 > 1048575):
+            status[0] |= FLAG_BAD_INPUT
+            resize_s6_14_s1_14_77_r_v2 = 1048575
+        elif unlikely(resize_s6_14_s1_14_77_r_v2 < -1048576):
+            status[0] |= FLAG_BAD_INPUT
+            resize_s6_14_s1_14_77_r_v2 = -1048576
+        if unlikely(resize_s6_14_s1_14_77_r_v3 > 1048575):
+            status[0] |= FLAG_BAD_INPUT
+            resize_s6_14_s1_14_77_r_v3 = 1048575
+        elif unlikely(resize_s6_14_s1_14_77_r_v3 < -1048576):
+            status[0] |= FLAG_BAD_INPUT
+            resize_s6_14_s1_14_77_r_v3 = -1048576
+        if unlikely(resize_s6_14_s1_14_77_r_v0 > 32767):
+            status[0] |= FLAG_OVERFLOW
+            resize_s6_14_s1_14_77_r_v0 = 32767
+        elif unlikely(resize_s6_14_s1_14_77_r_v0 < -32768):
+            status[0] |= FLAG_OVERFLOW
+            resize_s6_14_s1_14_77_r_v0 = -32768
+        if unlikely(resize_s6_14_s1_14_77_r_v1 > 32767):
+            status[0] |= FLAG_OVERFLOW
+            resize_s6_14_s1_14_77_r_v1 = 32767
+        elif unlikely(resize_s6_14_s1_14_77_r_v1 < -32768):
+            status[0] |= FLAG_OVERFLOW
+            resize_s6_14_s1_14_77_r_v1 = -32768
+        if unlikely(resize_s6_14_s1_14_77_r_v2 > 32767):
+            status[0] |= FLAG_OVERFLOW
+            resize_s6_14_s1_14_77_r_v2 = 32767
+        elif unlikely(resize_s6_14_s1_14_77_r_v2 < -32768):
+            status[0] |= FLAG_OVERFLOW
+            resize_s6_14_s1_14_77_r_v2 = -32768
+        if unlikely(resize_s6_14_s1_14_77_r_v3 > 32767):
+            status[0] |= FLAG_OVERFLOW
+            resize_s6_14_s1_14_77_r_v3 = 32767
+        elif unlikely(resize_s6_14_s1_14_77_r_v3 < -32768):
+            status[0] |= FLAG_OVERFLOW
+            resize_s6_14_s1_14_77_r_v3 = -32768
+        resize_s6_14_s1_14_77_ret_v0 = resize_s6_14_s1_14_77_r_v0
+        resize_s6_14_s1_14_77_ret_v1 = resize_s6_14_s1_14_77_r_v1
+        resize_s6_14_s1_14_77_ret_v2 = resize_s6_14_s1_14_77_r_v2
+        resize_s6_14_s1_14_77_ret_v3 = resize_s6_14_s1_14_77_r_v3
+        fuzzy_basis_74_xi_v0 = resize_s6_14_s1_14_77_ret_v0
+        fuzzy_basis_74_xi_v1 = resize_s6_14_s1_14_77_ret_v1
+        fuzzy_basis_74_xi_v2 = resize_s6_14_s1_14_77_ret_v2
+        fuzzy_basis_74_xi_v3 = resize_s6_14_s1_14_77_ret_v3
+        internals[c, I_X + 0] = fuzzy_basis_74_xi_v0
+        internals[c, I_X + 1] = fuzzy_basis_74_xi_v1
+        internals[c, I_X + 2] = fuzzy_basis_74_xi_v2
+        internals[c, I_X + 3] = fuzzy_basis_74_xi_v3
+        fuzzy_basis_74_msum_v0 = np.int64(0)
+        fuzzy_basis_74_msum_v1 = np.int64(0)
+        fuzzy_basis_74_msum_v2 = np.int64(0)
+        fuzzy_basis_74_msum_v3 = np.int64(0)
+        for fuzzy_basis_74_k_v0 in range(5):
+            fuzzy_basis_74_k_v1 = fuzzy_basis_74_k_v0
+            fuzzy_basis_74_k_v2 = fuzzy_basis_74_k_v0
+            fuzzy_basis_74_k_v3 = fuzzy_basis_74_k_v0
+            gauss_s1_14_u3_0_6_p1_78_c_v0 = pc[P_C0 + fuzzy_basis_74_k_v0]
+            gauss_s1_14_u3_0_6_p1_78_c_v1 = pc[P_C0 + fuzzy_basis_74_k_v1]
+            gauss_s1_14_u3_0_6_p1_78_c_v2 = pc[P_C0 + fuzzy_basis_74_k_v2]
+            gauss_s1_14_u3_0_6_p1_78_c_v3 = pc[P_C0 + fuzzy_basis_74_k_v3]
+            gauss_s1_14_u3_0_6_p1_78_inv_w_v0 = pc[P_INV_W]
+            gauss_s1_14_u3_0_6_p1_78_inv_w_v1 = pc[P_INV_W]
+            gauss_s1_14_u3_0_6_p1_78_inv_w_v2 = pc[P_INV_W]
+            gauss_s1_14_u3_0_6_p1_78_inv_w_v3 = pc[P_INV_W]
+            if unlikely(gauss_s1_14_u3_0_6_p1_78_c_v0 > 32767):
                 status[0] |= FLAG_BAD_INPUT
-                mul_s21_0_um15_32_s6_14_75_a = 2097151
-            elif unlikely(mul_s21_0_um15_32_s6_14_75_a < -2097152):
+                gauss_s1_14_u3_0_6_p1_78_c_v0 = 32767
+            elif unlikely(gauss_s1_14_u3_0_6_p1_78_c_v0 < -32768):
                 status[0] |= FLAG_BAD_INPUT
-                mul_s21_0_um15_32_s6_14_75_a = -2097152
-            if unlikely(mul_s21_0_um15_32_s6_14_75_b > 131071):
+                gauss_s1_14_u3_0_6_p1_78_c_v0 = -32768
+            if unlikely(gauss_s1_14_u3_0_6_p1_78_c_v1 > 32767):
                 status[0] |= FLAG_BAD_INPUT
-                mul_s21_0_um15_32_s6_14_75_b = 131071
-            elif unlikely(mul_s21_0_um15_32_s6_14_75_b < 0):
+                gauss_s1_14_u3_0_6_p1_78_c_v1 = 32767
+            elif unlikely(gauss_s1_14_u3_0_6_p1_78_c_v1 < -32768):
                 status[0] |= FLAG_BAD_INPUT
-                mul_s21_0_um15_32_s6_14_75_b = 0
-            mul_s21_0_um15_32_s6_14_75_p = mul_s21_0_um15_32_s6_14_75_a * mul_s21_0_um15_32_s6_14_75_b
-            mul_s21_0_um15_32_s6_14_75_p = mul_s21_0_um15_32_s6_14_75_p + 131072 >> 18
-            mul_s21_0_um15_32_s6_14_75_ret = mul_s21_0_um15_32_s6_14_75_p
-            fuzzy_basis_74_xw = mul_s21_0_um15_32_s6_14_75_ret
-            _sat_76_lim = pc[P_CLIP]
-            if unlikely(fuzzy_basis_74_xw > _sat_76_lim):
-                status[SC_X] += 1
-                _sat_76_ret = _sat_76_lim
-            elif unlikely(fuzzy_basis_74_xw < -_sat_76_lim):
-                status[SC_X] += 1
-                _sat_76_ret = -_sat_76_lim
+                gauss_s1_14_u3_0_6_p1_78_c_v1 = -32768
+            if unlikely(gauss_s1_14_u3_0_6_p1_78_c_v2 > 32767):
+                status[0] |= FLAG_BAD_INPUT
+                gauss_s1_14_u3_0_6_p1_78_c_v2 = 32767
+            elif unlikely(gauss_s1_14_u3_0_6_p1_78_c_v2 < -32768):
+                status[0] |= FLAG_BAD_INPUT
+                gauss_s1_14_u3_0_6_p1_78_c_v2 = -32768
+            if unlikely(gauss_s1_14_u3_0_6_p1_78_c_v3 > 32767):
+                status[0] |= FLAG_BAD_INPUT
+                gauss_s1_14_u3_0_6_p1_78_c_v3 = 32767
+            elif unlikely(gauss_s1_14_u3_0_6_p1_78_c_v3 < -32768):
+                status[0] |= FLAG_BAD_INPUT
+                gauss_s1_14_u3_0_6_p1_78_c_v3 = -32768
+            if unlikely(gauss_s1_14_u3_0_6_p1_78_inv_w_v0 > 7):
+                status[0] |= FLAG_BAD_INPUT
+                gauss_s1_14_u3_0_6_p1_78_inv_w_v0 = 7
+            elif unlikely(gauss_s1_14_u3_0_6_p1_78_inv_w_v0 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                gauss_s1_14_u3_0_6_p1_78_inv_w_v0 = 0
+            if unlikely(gauss_s1_14_u3_0_6_p1_78_inv_w_v1 > 7):
+                status[0] |= FLAG_BAD_INPUT
+                gauss_s1_14_u3_0_6_p1_78_inv_w_v1 = 7
+            elif unlikely(gauss_s1_14_u3_0_6_p1_78_inv_w_v1 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                gauss_s1_14_u3_0_6_p1_78_inv_w_v1 = 0
+            if unlikely(gauss_s1_14_u3_0_6_p1_78_inv_w_v2 > 7):
+                status[0] |= FLAG_BAD_INPUT
+                gauss_s1_14_u3_0_6_p1_78_inv_w_v2 = 7
+            elif unlikely(gauss_s1_14_u3_0_6_p1_78_inv_w_v2 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                gauss_s1_14_u3_0_6_p1_78_inv_w_v2 = 0
+            if unlikely(gauss_s1_14_u3_0_6_p1_78_inv_w_v3 > 7):
+                status[0] |= FLAG_BAD_INPUT
+                gauss_s1_14_u3_0_6_p1_78_inv_w_v3 = 7
+            elif unlikely(gauss_s1_14_u3_0_6_p1_78_inv_w_v3 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                gauss_s1_14_u3_0_6_p1_78_inv_w_v3 = 0
+            gauss_s1_14_u3_0_6_p1_78_dx_v0 = fuzzy_basis_74_xi_v0 - gauss_s1_14_u3_0_6_p1_78_c_v0
+            gauss_s1_14_u3_0_6_p1_78_dx_v1 = fuzzy_basis_74_xi_v1 - gauss_s1_14_u3_0_6_p1_78_c_v1
+            gauss_s1_14_u3_0_6_p1_78_dx_v2 = fuzzy_basis_74_xi_v2 - gauss_s1_14_u3_0_6_p1_78_c_v2
+            gauss_s1_14_u3_0_6_p1_78_dx_v3 = fuzzy_basis_74_xi_v3 - gauss_s1_14_u3_0_6_p1_78_c_v3
+            if gauss_s1_14_u3_0_6_p1_78_dx_v0 < 0:
+                gauss_s1_14_u3_0_6_p1_78_dx_v0 = -gauss_s1_14_u3_0_6_p1_78_dx_v0
+            if gauss_s1_14_u3_0_6_p1_78_dx_v1 < 0:
+                gauss_s1_14_u3_0_6_p1_78_dx_v1 = -gauss_s1_14_u3_0_6_p1_78_dx_v1
+            if gauss_s1_14_u3_0_6_p1_78_dx_v2 < 0:
+                gauss_s1_14_u3_0_6_p1_78_dx_v2 = -gauss_s1_14_u3_0_6_p1_78_dx_v2
+            if gauss_s1_14_u3_0_6_p1_78_dx_v3 < 0:
+                gauss_s1_14_u3_0_6_p1_78_dx_v3 = -gauss_s1_14_u3_0_6_p1_78_dx_v3
+            gauss_s1_14_u3_0_6_p1_78_dr_v0 = gauss_s1_14_u3_0_6_p1_78_dx_v0 * gauss_s1_14_u3_0_6_p1_78_inv_w_v0
+            gauss_s1_14_u3_0_6_p1_78_dr_v1 = gauss_s1_14_u3_0_6_p1_78_dx_v1 * gauss_s1_14_u3_0_6_p1_78_inv_w_v1
+            gauss_s1_14_u3_0_6_p1_78_dr_v2 = gauss_s1_14_u3_0_6_p1_78_dx_v2 * gauss_s1_14_u3_0_6_p1_78_inv_w_v2
+            gauss_s1_14_u3_0_6_p1_78_dr_v3 = gauss_s1_14_u3_0_6_p1_78_dx_v3 * gauss_s1_14_u3_0_6_p1_78_inv_w_v3
+            gauss_s1_14_u3_0_6_p1_78_i_v0 = gauss_s1_14_u3_0_6_p1_78_dr_v0 >> 6
+            gauss_s1_14_u3_0_6_p1_78_i_v1 = gauss_s1_14_u3_0_6_p1_78_dr_v1 >> 6
+            gauss_s1_14_u3_0_6_p1_78_i_v2 = gauss_s1_14_u3_0_6_p1_78_dr_v2 >> 6
+            gauss_s1_14_u3_0_6_p1_78_i_v3 = gauss_s1_14_u3_0_6_p1_78_dr_v3 >> 6
+            if gauss_s1_14_u3_0_6_p1_78_i_v0 >= gauss.size - 1:
+                gauss_s1_14_u3_0_6_p1_78_ret_v0 = 0
             else:
-                _sat_76_ret = fuzzy_basis_74_xw
-            fuzzy_basis_74_xw = _sat_76_ret
-            resize_s6_14_s1_14_77_r = fuzzy_basis_74_xw
-            if unlikely(resize_s6_14_s1_14_77_r > 1048575):
-                status[0] |= FLAG_BAD_INPUT
-                resize_s6_14_s1_14_77_r = 1048575
-            elif unlikely(resize_s6_14_s1_14_77_r < -1048576):
-                status[0] |= FLAG_BAD_INPUT
-                resize_s6_14_s1_14_77_r = -1048576
-            if unlikely(resize_s6_14_s1_14_77_r > 32767):
-                status[0] |= FLAG_OVERFLOW
-                resize_s6_14_s1_14_77_r = 32767
-            elif unlikely(resize_s6_14_s1_14_77_r < -32768):
-                status[0] |= FLAG_OVERFLOW
-                resize_s6_14_s1_14_77_r = -32768
-            resize_s6_14_s1_14_77_ret = resize_s6_14_s1_14_77_r
-            fuzzy_basis_74_xi = resize_s6_14_s1_14_77_ret
-            internals[c, I_X + fuzzy_basis_74_i] = fuzzy_basis_74_xi
-            fuzzy_basis_74_msum = np.int64(0)
-            for fuzzy_basis_74_k in range(5):
-                gauss_s1_14_u3_0_6_p1_78_c = pc[P_C0 + fuzzy_basis_74_k]
-                gauss_s1_14_u3_0_6_p1_78_inv_w = pc[P_INV_W]
-                if unlikely(gauss_s1_14_u3_0_6_p1_78_c > 32767):
-                    status[0] |= FLAG_BAD_INPUT
-                    gauss_s1_14_u3_0_6_p1_78_c = 32767
-                elif unlikely(gauss_s1_14_u3_0_6_p1_78_c < -32768):
-                    status[0] |= FLAG_BAD_INPUT
-                    gauss_s1_14_u3_0_6_p1_78_c = -32768
-                if unlikely(gauss_s1_14_u3_0_6_p1_78_inv_w > 7):
-                    status[0] |= FLAG_BAD_INPUT
-                    gauss_s1_14_u3_0_6_p1_78_inv_w = 7
-                elif unlikely(gauss_s1_14_u3_0_6_p1_78_inv_w < 0):
-                    status[0] |= FLAG_BAD_INPUT
-                    gauss_s1_14_u3_0_6_p1_78_inv_w = 0
-                gauss_s1_14_u3_0_6_p1_78_dx = fuzzy_basis_74_xi - gauss_s1_14_u3_0_6_p1_78_c
-                if gauss_s1_14_u3_0_6_p1_78_dx < 0:
-                    gauss_s1_14_u3_0_6_p1_78_dx = -gauss_s1_14_u3_0_6_p1_78_dx
-                gauss_s1_14_u3_0_6_p1_78_dr = gauss_s1_14_u3_0_6_p1_78_dx * gauss_s1_14_u3_0_6_p1_78_inv_w
-                gauss_s1_14_u3_0_6_p1_78_i = gauss_s1_14_u3_0_6_p1_78_dr >> 6
-                if gauss_s1_14_u3_0_6_p1_78_i >= gauss.size - 1:
-                    gauss_s1_14_u3_0_6_p1_78_ret = 0
-                else:
-                    gauss_s1_14_u3_0_6_p1_78_t0 = gauss[gauss_s1_14_u3_0_6_p1_78_i]
-                    gauss_s1_14_u3_0_6_p1_78_t = gauss_s1_14_u3_0_6_p1_78_dr - (gauss_s1_14_u3_0_6_p1_78_i << 6)
-                    gauss_s1_14_u3_0_6_p1_78_ret = gauss_s1_14_u3_0_6_p1_78_t0 + ((gauss[gauss_s1_14_u3_0_6_p1_78_i + 1] - gauss_s1_14_u3_0_6_p1_78_t0) * gauss_s1_14_u3_0_6_p1_78_t + 32 >> 6)
-                fuzzy_basis_74_m = gauss_s1_14_u3_0_6_p1_78_ret
-                internals[c, I_MU + 5 * fuzzy_basis_74_i + fuzzy_basis_74_k] = fuzzy_basis_74_m
-                add_u3_16_u1_16_u3_16_79_a = fuzzy_basis_74_msum
-                add_u3_16_u1_16_u3_16_79_b = fuzzy_basis_74_m
-                if unlikely(add_u3_16_u1_16_u3_16_79_a > 524287):
-                    status[0] |= FLAG_BAD_INPUT
-                    add_u3_16_u1_16_u3_16_79_a = 524287
-                elif unlikely(add_u3_16_u1_16_u3_16_79_a < 0):
-                    status[0] |= FLAG_BAD_INPUT
-                    add_u3_16_u1_16_u3_16_79_a = 0
-                if unlikely(add_u3_16_u1_16_u3_16_79_b > 131071):
-                    status[0] |= FLAG_BAD_INPUT
-                    add_u3_16_u1_16_u3_16_79_b = 131071
-                elif unlikely(add_u3_16_u1_16_u3_16_79_b < 0):
-                    status[0] |= FLAG_BAD_INPUT
-                    add_u3_16_u1_16_u3_16_79_b = 0
-                add_u3_16_u1_16_u3_16_79_s = add_u3_16_u1_16_u3_16_79_a + add_u3_16_u1_16_u3_16_79_b
-                if unlikely(add_u3_16_u1_16_u3_16_79_s > 524287):
-                    status[0] |= FLAG_OVERFLOW
-                    add_u3_16_u1_16_u3_16_79_s = 524287
-                add_u3_16_u1_16_u3_16_79_ret = add_u3_16_u1_16_u3_16_79_s
-                fuzzy_basis_74_msum = add_u3_16_u1_16_u3_16_79_ret
-            internals[c, I_MSUM + fuzzy_basis_74_i] = fuzzy_basis_74_msum
-            recip_u3_16_u6_18_2_80_x = fuzzy_basis_74_msum
-            if unlikely(recip_u3_16_u6_18_2_80_x > 524287):
-                status[0] |= FLAG_BAD_INPUT
-                recip_u3_16_u6_18_2_80_x = 524287
-            elif unlikely(recip_u3_16_u6_18_2_80_x < 0):
-                status[0] |= FLAG_BAD_INPUT
-                recip_u3_16_u6_18_2_80_x = 0
-            if unlikely(recip_u3_16_u6_18_2_80_x == 0):
-                status[0] |= FLAG_DIV_ZERO
-                recip_u3_16_u6_18_2_80_ret = 16777215
+                gauss_s1_14_u3_0_6_p1_78_t0_v0 = gauss[gauss_s1_14_u3_0_6_p1_78_i_v0]
+                gauss_s1_14_u3_0_6_p1_78_t_v0 = gauss_s1_14_u3_0_6_p1_78_dr_v0 - (gauss_s1_14_u3_0_6_p1_78_i_v0 << 6)
+                gauss_s1_14_u3_0_6_p1_78_ret_v0 = gauss_s1_14_u3_0_6_p1_78_t0_v0 + ((gauss[gauss_s1_14_u3_0_6_p1_78_i_v0 + 1] - gauss_s1_14_u3_0_6_p1_78_t0_v0) * gauss_s1_14_u3_0_6_p1_78_t_v0 + 32 >> 6)
+            if gauss_s1_14_u3_0_6_p1_78_i_v1 >= gauss.size - 1:
+                gauss_s1_14_u3_0_6_p1_78_ret_v1 = 0
             else:
-                recip_u3_16_u6_18_2_80_a = -recip_u3_16_u6_18_2_80_x if recip_u3_16_u6_18_2_80_x < 0 else recip_u3_16_u6_18_2_80_x
-                recip_u3_16_u6_18_2_80_L = bit_length(recip_u3_16_u6_18_2_80_a)
-                if recip_u3_16_u6_18_2_80_L <= 31:
-                    recip_u3_16_u6_18_2_80_m = recip_u3_16_u6_18_2_80_a << 31 - recip_u3_16_u6_18_2_80_L
-                else:
-                    recip_u3_16_u6_18_2_80_m = recip_u3_16_u6_18_2_80_a >> recip_u3_16_u6_18_2_80_L - 31
-                recip_u3_16_u6_18_2_80_s = bit_length(seed.size) - 1
-                recip_u3_16_u6_18_2_80_y = seed[(recip_u3_16_u6_18_2_80_m >> 30 - recip_u3_16_u6_18_2_80_s) - (1 << recip_u3_16_u6_18_2_80_s)]
-                recip_u3_16_u6_18_2_80_e = 4611686018427387904 - recip_u3_16_u6_18_2_80_m * recip_u3_16_u6_18_2_80_y
-                recip_u3_16_u6_18_2_80_e = recip_u3_16_u6_18_2_80_e + 1073741824 >> 31
-                recip_u3_16_u6_18_2_80_y = recip_u3_16_u6_18_2_80_y * recip_u3_16_u6_18_2_80_e + 536870912 >> 30
-                recip_u3_16_u6_18_2_80_e = 4611686018427387904 - recip_u3_16_u6_18_2_80_m * recip_u3_16_u6_18_2_80_y
-                recip_u3_16_u6_18_2_80_e = recip_u3_16_u6_18_2_80_e + 1073741824 >> 31
-                recip_u3_16_u6_18_2_80_y = recip_u3_16_u6_18_2_80_y * recip_u3_16_u6_18_2_80_e + 536870912 >> 30
-                if recip_u3_16_u6_18_2_80_x < 0:
-                    recip_u3_16_u6_18_2_80_y = -recip_u3_16_u6_18_2_80_y
-                recip_u3_16_u6_18_2_80_d = recip_u3_16_u6_18_2_80_L + -4
-                if recip_u3_16_u6_18_2_80_d > 0:
-                    recip_u3_16_u6_18_2_80_q_ = recip_u3_16_u6_18_2_80_y >> recip_u3_16_u6_18_2_80_d
-                    recip_u3_16_u6_18_2_80_rem_ = recip_u3_16_u6_18_2_80_y & (1 << recip_u3_16_u6_18_2_80_d) - 1
-                    recip_u3_16_u6_18_2_80_half_ = 1 << recip_u3_16_u6_18_2_80_d - 1
-                    recip_u3_16_u6_18_2_80_y = recip_u3_16_u6_18_2_80_q_ + 1 if recip_u3_16_u6_18_2_80_rem_ >= recip_u3_16_u6_18_2_80_half_ else recip_u3_16_u6_18_2_80_q_
-                    if unlikely(recip_u3_16_u6_18_2_80_y > 16777215):
-                        status[0] |= FLAG_OVERFLOW
-                        recip_u3_16_u6_18_2_80_y = 16777215
-                    elif unlikely(recip_u3_16_u6_18_2_80_y < 0):
-                        status[0] |= FLAG_OVERFLOW
-                        recip_u3_16_u6_18_2_80_y = 0
-                else:
-                    recip_u3_16_u6_18_2_80_k_ = -recip_u3_16_u6_18_2_80_d
-                    if unlikely(recip_u3_16_u6_18_2_80_y > 16777215 >> recip_u3_16_u6_18_2_80_k_):
-                        status[0] |= FLAG_OVERFLOW
-                        recip_u3_16_u6_18_2_80_y = 16777215
-                    elif unlikely(recip_u3_16_u6_18_2_80_y < -(0 >> recip_u3_16_u6_18_2_80_k_)):
-                        status[0] |= FLAG_OVERFLOW
-                        recip_u3_16_u6_18_2_80_y = 0
-                    else:
-                        recip_u3_16_u6_18_2_80_y = recip_u3_16_u6_18_2_80_y << recip_u3_16_u6_18_2_80_k_
-                recip_u3_16_u6_18_2_80_ret = recip_u3_16_u6_18_2_80_y
-            fuzzy_basis_74_r = recip_u3_16_u6_18_2_80_ret
-            internals[c, I_RECIP + fuzzy_basis_74_i] = fuzzy_basis_74_r
-            fuzzy_basis_74_qa = np.int64(0)
-            for fuzzy_basis_74_k in range(5):
-                mul_u1_16_u6_18_u1_16_p01_81_a = internals[c, I_MU + 5 * fuzzy_basis_74_i + fuzzy_basis_74_k]
-                if unlikely(mul_u1_16_u6_18_u1_16_p01_81_a > 131071):
-                    status[0] |= FLAG_BAD_INPUT
-                    mul_u1_16_u6_18_u1_16_p01_81_a = 131071
-                elif unlikely(mul_u1_16_u6_18_u1_16_p01_81_a < 0):
-                    status[0] |= FLAG_BAD_INPUT
-                    mul_u1_16_u6_18_u1_16_p01_81_a = 0
-                mul_u1_16_u6_18_u1_16_p01_81_p = mul_u1_16_u6_18_u1_16_p01_81_a * fuzzy_basis_74_r
-                mul_u1_16_u6_18_u1_16_p01_81_p = mul_u1_16_u6_18_u1_16_p01_81_p + 131072 >> 18
-                if unlikely(mul_u1_16_u6_18_u1_16_p01_81_p > 131071):
-                    status[0] |= FLAG_OVERFLOW
-                    mul_u1_16_u6_18_u1_16_p01_81_p = 131071
-                mul_u1_16_u6_18_u1_16_p01_81_ret = mul_u1_16_u6_18_u1_16_p01_81_p
-                fuzzy_basis_74_nu = mul_u1_16_u6_18_u1_16_p01_81_ret
-                internals[c, I_NU + 5 * fuzzy_basis_74_i + fuzzy_basis_74_k] = fuzzy_basis_74_nu
-                mul_u1_16_u1_16_u2_32_p11_82_p = fuzzy_basis_74_nu * fuzzy_basis_74_nu
-                mul_u1_16_u1_16_u2_32_p11_82_ret = mul_u1_16_u1_16_u2_32_p11_82_p
-                fuzzy_basis_74_sq = mul_u1_16_u1_16_u2_32_p11_82_ret
-                add_u5_32_u2_32_u5_32_p01_83_a = fuzzy_basis_74_qa
-                if unlikely(add_u5_32_u2_32_u5_32_p01_83_a > 137438953471):
-                    status[0] |= FLAG_BAD_INPUT
-                    add_u5_32_u2_32_u5_32_p01_83_a = 137438953471
-                elif unlikely(add_u5_32_u2_32_u5_32_p01_83_a < 0):
-                    status[0] |= FLAG_BAD_INPUT
-                    add_u5_32_u2_32_u5_32_p01_83_a = 0
-                add_u5_32_u2_32_u5_32_p01_83_s = add_u5_32_u2_32_u5_32_p01_83_a + fuzzy_basis_74_sq
-                if unlikely(add_u5_32_u2_32_u5_32_p01_83_s > 137438953471):
-                    status[0] |= FLAG_OVERFLOW
-                    add_u5_32_u2_32_u5_32_p01_83_s = 137438953471
-                add_u5_32_u2_32_u5_32_p01_83_ret = add_u5_32_u2_32_u5_32_p01_83_s
-                fuzzy_basis_74_qa = add_u5_32_u2_32_u5_32_p01_83_ret
-            resize_u5_32_u1_16_84_r = fuzzy_basis_74_qa
-            if unlikely(resize_u5_32_u1_16_84_r > 137438953471):
+                gauss_s1_14_u3_0_6_p1_78_t0_v1 = gauss[gauss_s1_14_u3_0_6_p1_78_i_v1]
+                gauss_s1_14_u3_0_6_p1_78_t_v1 = gauss_s1_14_u3_0_6_p1_78_dr_v1 - (gauss_s1_14_u3_0_6_p1_78_i_v1 << 6)
+                gauss_s1_14_u3_0_6_p1_78_ret_v1 = gauss_s1_14_u3_0_6_p1_78_t0_v1 + ((gauss[gauss_s1_14_u3_0_6_p1_78_i_v1 + 1] - gauss_s1_14_u3_0_6_p1_78_t0_v1) * gauss_s1_14_u3_0_6_p1_78_t_v1 + 32 >> 6)
+            if gauss_s1_14_u3_0_6_p1_78_i_v2 >= gauss.size - 1:
+                gauss_s1_14_u3_0_6_p1_78_ret_v2 = 0
+            else:
+                gauss_s1_14_u3_0_6_p1_78_t0_v2 = gauss[gauss_s1_14_u3_0_6_p1_78_i_v2]
+                gauss_s1_14_u3_0_6_p1_78_t_v2 = gauss_s1_14_u3_0_6_p1_78_dr_v2 - (gauss_s1_14_u3_0_6_p1_78_i_v2 << 6)
+                gauss_s1_14_u3_0_6_p1_78_ret_v2 = gauss_s1_14_u3_0_6_p1_78_t0_v2 + ((gauss[gauss_s1_14_u3_0_6_p1_78_i_v2 + 1] - gauss_s1_14_u3_0_6_p1_78_t0_v2) * gauss_s1_14_u3_0_6_p1_78_t_v2 + 32 >> 6)
+            if gauss_s1_14_u3_0_6_p1_78_i_v3 >= gauss.size - 1:
+                gauss_s1_14_u3_0_6_p1_78_ret_v3 = 0
+            else:
+                gauss_s1_14_u3_0_6_p1_78_t0_v3 = gauss[gauss_s1_14_u3_0_6_p1_78_i_v3]
+                gauss_s1_14_u3_0_6_p1_78_t_v3 = gauss_s1_14_u3_0_6_p1_78_dr_v3 - (gauss_s1_14_u3_0_6_p1_78_i_v3 << 6)
+                gauss_s1_14_u3_0_6_p1_78_ret_v3 = gauss_s1_14_u3_0_6_p1_78_t0_v3 + ((gauss[gauss_s1_14_u3_0_6_p1_78_i_v3 + 1] - gauss_s1_14_u3_0_6_p1_78_t0_v3) * gauss_s1_14_u3_0_6_p1_78_t_v3 + 32 >> 6)
+            fuzzy_basis_74_m_v0 = gauss_s1_14_u3_0_6_p1_78_ret_v0
+            fuzzy_basis_74_m_v1 = gauss_s1_14_u3_0_6_p1_78_ret_v1
+            fuzzy_basis_74_m_v2 = gauss_s1_14_u3_0_6_p1_78_ret_v2
+            fuzzy_basis_74_m_v3 = gauss_s1_14_u3_0_6_p1_78_ret_v3
+            internals[c, I_MU + 5 * 0 + fuzzy_basis_74_k_v0] = fuzzy_basis_74_m_v0
+            internals[c, I_MU + 5 * 1 + fuzzy_basis_74_k_v1] = fuzzy_basis_74_m_v1
+            internals[c, I_MU + 5 * 2 + fuzzy_basis_74_k_v2] = fuzzy_basis_74_m_v2
+            internals[c, I_MU + 5 * 3 + fuzzy_basis_74_k_v3] = fuzzy_basis_74_m_v3
+            add_u3_16_u1_16_u3_16_79_a_v0 = fuzzy_basis_74_msum_v0
+            add_u3_16_u1_16_u3_16_79_a_v1 = fuzzy_basis_74_msum_v1
+            add_u3_16_u1_16_u3_16_79_a_v2 = fuzzy_basis_74_msum_v2
+            add_u3_16_u1_16_u3_16_79_a_v3 = fuzzy_basis_74_msum_v3
+            add_u3_16_u1_16_u3_16_79_b_v0 = fuzzy_basis_74_m_v0
+            add_u3_16_u1_16_u3_16_79_b_v1 = fuzzy_basis_74_m_v1
+            add_u3_16_u1_16_u3_16_79_b_v2 = fuzzy_basis_74_m_v2
+            add_u3_16_u1_16_u3_16_79_b_v3 = fuzzy_basis_74_m_v3
+            if unlikely(add_u3_16_u1_16_u3_16_79_a_v0 > 524287):
                 status[0] |= FLAG_BAD_INPUT
-                resize_u5_32_u1_16_84_r = 137438953471
-            elif unlikely(resize_u5_32_u1_16_84_r < 0):
+                add_u3_16_u1_16_u3_16_79_a_v0 = 524287
+            elif unlikely(add_u3_16_u1_16_u3_16_79_a_v0 < 0):
                 status[0] |= FLAG_BAD_INPUT
-                resize_u5_32_u1_16_84_r = 0
-            resize_u5_32_u1_16_84_r = resize_u5_32_u1_16_84_r + 32768 >> 16
-            if unlikely(resize_u5_32_u1_16_84_r > 131071):
+                add_u3_16_u1_16_u3_16_79_a_v0 = 0
+            if unlikely(add_u3_16_u1_16_u3_16_79_a_v1 > 524287):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_79_a_v1 = 524287
+            elif unlikely(add_u3_16_u1_16_u3_16_79_a_v1 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_79_a_v1 = 0
+            if unlikely(add_u3_16_u1_16_u3_16_79_a_v2 > 524287):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_79_a_v2 = 524287
+            elif unlikely(add_u3_16_u1_16_u3_16_79_a_v2 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_79_a_v2 = 0
+            if unlikely(add_u3_16_u1_16_u3_16_79_a_v3 > 524287):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_79_a_v3 = 524287
+            elif unlikely(add_u3_16_u1_16_u3_16_79_a_v3 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_79_a_v3 = 0
+            if unlikely(add_u3_16_u1_16_u3_16_79_b_v0 > 131071):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_79_b_v0 = 131071
+            elif unlikely(add_u3_16_u1_16_u3_16_79_b_v0 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_79_b_v0 = 0
+            if unlikely(add_u3_16_u1_16_u3_16_79_b_v1 > 131071):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_79_b_v1 = 131071
+            elif unlikely(add_u3_16_u1_16_u3_16_79_b_v1 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_79_b_v1 = 0
+            if unlikely(add_u3_16_u1_16_u3_16_79_b_v2 > 131071):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_79_b_v2 = 131071
+            elif unlikely(add_u3_16_u1_16_u3_16_79_b_v2 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_79_b_v2 = 0
+            if unlikely(add_u3_16_u1_16_u3_16_79_b_v3 > 131071):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_79_b_v3 = 131071
+            elif unlikely(add_u3_16_u1_16_u3_16_79_b_v3 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                add_u3_16_u1_16_u3_16_79_b_v3 = 0
+            add_u3_16_u1_16_u3_16_79_s_v0 = add_u3_16_u1_16_u3_16_79_a_v0 + add_u3_16_u1_16_u3_16_79_b_v0
+            add_u3_16_u1_16_u3_16_79_s_v1 = add_u3_16_u1_16_u3_16_79_a_v1 + add_u3_16_u1_16_u3_16_79_b_v1
+            add_u3_16_u1_16_u3_16_79_s_v2 = add_u3_16_u1_16_u3_16_79_a_v2 + add_u3_16_u1_16_u3_16_79_b_v2
+            add_u3_16_u1_16_u3_16_79_s_v3 = add_u3_16_u1_16_u3_16_79_a_v3 + add_u3_16_u1_16_u3_16_79_b_v3
+            if unlikely(add_u3_16_u1_16_u3_16_79_s_v0 > 524287):
                 status[0] |= FLAG_OVERFLOW
-                resize_u5_32_u1_16_84_r = 131071
-            resize_u5_32_u1_16_84_ret = resize_u5_32_u1_16_84_r
-            internals[c, I_Q + fuzzy_basis_74_i] = resize_u5_32_u1_16_84_ret
+                add_u3_16_u1_16_u3_16_79_s_v0 = 524287
+            if unlikely(add_u3_16_u1_16_u3_16_79_s_v1 > 524287):
+                status[0] |= FLAG_OVERFLOW
+                add_u3_16_u1_16_u3_16_79_s_v1 = 524287
+            if unlikely(add_u3_16_u1_16_u3_16_79_s_v2 > 524287):
+                status[0] |= FLAG_OVERFLOW
+                add_u3_16_u1_16_u3_16_79_s_v2 = 524287
+            if unlikely(add_u3_16_u1_16_u3_16_79_s_v3 > 524287):
+                status[0] |= FLAG_OVERFLOW
+                add_u3_16_u1_16_u3_16_79_s_v3 = 524287
+            add_u3_16_u1_16_u3_16_79_ret_v0 = add_u3_16_u1_16_u3_16_79_s_v0
+            add_u3_16_u1_16_u3_16_79_ret_v1 = add_u3_16_u1_16_u3_16_79_s_v1
+            add_u3_16_u1_16_u3_16_79_ret_v2 = add_u3_16_u1_16_u3_16_79_s_v2
+            add_u3_16_u1_16_u3_16_79_ret_v3 = add_u3_16_u1_16_u3_16_79_s_v3
+            fuzzy_basis_74_msum_v0 = add_u3_16_u1_16_u3_16_79_ret_v0
+            fuzzy_basis_74_msum_v1 = add_u3_16_u1_16_u3_16_79_ret_v1
+            fuzzy_basis_74_msum_v2 = add_u3_16_u1_16_u3_16_79_ret_v2
+            fuzzy_basis_74_msum_v3 = add_u3_16_u1_16_u3_16_79_ret_v3
+        internals[c, I_MSUM + 0] = fuzzy_basis_74_msum_v0
+        internals[c, I_MSUM + 1] = fuzzy_basis_74_msum_v1
+        internals[c, I_MSUM + 2] = fuzzy_basis_74_msum_v2
+        internals[c, I_MSUM + 3] = fuzzy_basis_74_msum_v3
+        recip_u3_16_u6_18_2_80_x_v0 = fuzzy_basis_74_msum_v0
+        recip_u3_16_u6_18_2_80_x_v1 = fuzzy_basis_74_msum_v1
+        recip_u3_16_u6_18_2_80_x_v2 = fuzzy_basis_74_msum_v2
+        recip_u3_16_u6_18_2_80_x_v3 = fuzzy_basis_74_msum_v3
+        if unlikely(recip_u3_16_u6_18_2_80_x_v0 > 524287):
+            status[0] |= FLAG_BAD_INPUT
+            recip_u3_16_u6_18_2_80_x_v0 = 524287
+        elif unlikely(recip_u3_16_u6_18_2_80_x_v0 < 0):
+            status[0] |= FLAG_BAD_INPUT
+            recip_u3_16_u6_18_2_80_x_v0 = 0
+        if unlikely(recip_u3_16_u6_18_2_80_x_v1 > 524287):
+            status[0] |= FLAG_BAD_INPUT
+            recip_u3_16_u6_18_2_80_x_v1 = 524287
+        elif unlikely(recip_u3_16_u6_18_2_80_x_v1 < 0):
+            status[0] |= FLAG_BAD_INPUT
+            recip_u3_16_u6_18_2_80_x_v1 = 0
+        if unlikely(recip_u3_16_u6_18_2_80_x_v2 > 524287):
+            status[0] |= FLAG_BAD_INPUT
+            recip_u3_16_u6_18_2_80_x_v2 = 524287
+        elif unlikely(recip_u3_16_u6_18_2_80_x_v2 < 0):
+            status[0] |= FLAG_BAD_INPUT
+            recip_u3_16_u6_18_2_80_x_v2 = 0
+        if unlikely(recip_u3_16_u6_18_2_80_x_v3 > 524287):
+            status[0] |= FLAG_BAD_INPUT
+            recip_u3_16_u6_18_2_80_x_v3 = 524287
+        elif unlikely(recip_u3_16_u6_18_2_80_x_v3 < 0):
+            status[0] |= FLAG_BAD_INPUT
+            recip_u3_16_u6_18_2_80_x_v3 = 0
+        if unlikely(recip_u3_16_u6_18_2_80_x_v0 == 0):
+            status[0] |= FLAG_DIV_ZERO
+            recip_u3_16_u6_18_2_80_ret_v0 = 16777215
+        else:
+            recip_u3_16_u6_18_2_80_a_v0 = -recip_u3_16_u6_18_2_80_x_v0 if recip_u3_16_u6_18_2_80_x_v0 < 0 else recip_u3_16_u6_18_2_80_x_v0
+            recip_u3_16_u6_18_2_80_L_v0 = bit_length(recip_u3_16_u6_18_2_80_a_v0)
+            if recip_u3_16_u6_18_2_80_L_v0 <= 31:
+                recip_u3_16_u6_18_2_80_m_v0 = recip_u3_16_u6_18_2_80_a_v0 << 31 - recip_u3_16_u6_18_2_80_L_v0
+            else:
+                recip_u3_16_u6_18_2_80_m_v0 = recip_u3_16_u6_18_2_80_a_v0 >> recip_u3_16_u6_18_2_80_L_v0 - 31
+            recip_u3_16_u6_18_2_80_s_v0 = bit_length(seed.size) - 1
+            recip_u3_16_u6_18_2_80_y_v0 = seed[(recip_u3_16_u6_18_2_80_m_v0 >> 30 - recip_u3_16_u6_18_2_80_s_v0) - (1 << recip_u3_16_u6_18_2_80_s_v0)]
+            recip_u3_16_u6_18_2_80_e_v0 = 4611686018427387904 - recip_u3_16_u6_18_2_80_m_v0 * recip_u3_16_u6_18_2_80_y_v0
+            recip_u3_16_u6_18_2_80_e_v0 = recip_u3_16_u6_18_2_80_e_v0 + 1073741824 >> 31
+            recip_u3_16_u6_18_2_80_y_v0 = recip_u3_16_u6_18_2_80_y_v0 * recip_u3_16_u6_18_2_80_e_v0 + 536870912 >> 30
+            recip_u3_16_u6_18_2_80_e_v0 = 4611686018427387904 - recip_u3_16_u6_18_2_80_m_v0 * recip_u3_16_u6_18_2_80_y_v0
+            recip_u3_16_u6_18_2_80_e_v0 = recip_u3_16_u6_18_2_80_e_v0 + 1073741824 >> 31
+            recip_u3_16_u6_18_2_80_y_v0 = recip_u3_16_u6_18_2_80_y_v0 * recip_u3_16_u6_18_2_80_e_v0 + 536870912 >> 30
+            if recip_u3_16_u6_18_2_80_x_v0 < 0:
+                recip_u3_16_u6_18_2_80_y_v0 = -recip_u3_16_u6_18_2_80_y_v0
+            recip_u3_16_u6_18_2_80_d_v0 = recip_u3_16_u6_18_2_80_L_v0 + -4
+            if recip_u3_16_u6_18_2_80_d_v0 > 0:
+                recip_u3_16_u6_18_2_80_q__v0 = recip_u3_16_u6_18_2_80_y_v0 >> recip_u3_16_u6_18_2_80_d_v0
+                recip_u3_16_u6_18_2_80_rem__v0 = recip_u3_16_u6_18_2_80_y_v0 & (1 << recip_u3_16_u6_18_2_80_d_v0) - 1
+                recip_u3_16_u6_18_2_80_half__v0 = 1 << recip_u3_16_u6_18_2_80_d_v0 - 1
+                recip_u3_16_u6_18_2_80_y_v0 = recip_u3_16_u6_18_2_80_q__v0 + 1 if recip_u3_16_u6_18_2_80_rem__v0 >= recip_u3_16_u6_18_2_80_half__v0 else recip_u3_16_u6_18_2_80_q__v0
+                if unlikely(recip_u3_16_u6_18_2_80_y_v0 > 16777215):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_80_y_v0 = 16777215
+                elif unlikely(recip_u3_16_u6_18_2_80_y_v0 < 0):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_80_y_v0 = 0
+            else:
+                recip_u3_16_u6_18_2_80_k__v0 = -recip_u3_16_u6_18_2_80_d_v0
+                if unlikely(recip_u3_16_u6_18_2_80_y_v0 > 16777215 >> recip_u3_16_u6_18_2_80_k__v0):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_80_y_v0 = 16777215
+                elif unlikely(recip_u3_16_u6_18_2_80_y_v0 < -(0 >> recip_u3_16_u6_18_2_80_k__v0)):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_80_y_v0 = 0
+                else:
+                    recip_u3_16_u6_18_2_80_y_v0 = recip_u3_16_u6_18_2_80_y_v0 << recip_u3_16_u6_18_2_80_k__v0
+            recip_u3_16_u6_18_2_80_ret_v0 = recip_u3_16_u6_18_2_80_y_v0
+        if unlikely(recip_u3_16_u6_18_2_80_x_v1 == 0):
+            status[0] |= FLAG_DIV_ZERO
+            recip_u3_16_u6_18_2_80_ret_v1 = 16777215
+        else:
+            recip_u3_16_u6_18_2_80_a_v1 = -recip_u3_16_u6_18_2_80_x_v1 if recip_u3_16_u6_18_2_80_x_v1 < 0 else recip_u3_16_u6_18_2_80_x_v1
+            recip_u3_16_u6_18_2_80_L_v1 = bit_length(recip_u3_16_u6_18_2_80_a_v1)
+            if recip_u3_16_u6_18_2_80_L_v1 <= 31:
+                recip_u3_16_u6_18_2_80_m_v1 = recip_u3_16_u6_18_2_80_a_v1 << 31 - recip_u3_16_u6_18_2_80_L_v1
+            else:
+                recip_u3_16_u6_18_2_80_m_v1 = recip_u3_16_u6_18_2_80_a_v1 >> recip_u3_16_u6_18_2_80_L_v1 - 31
+            recip_u3_16_u6_18_2_80_s_v1 = bit_length(seed.size) - 1
+            recip_u3_16_u6_18_2_80_y_v1 = seed[(recip_u3_16_u6_18_2_80_m_v1 >> 30 - recip_u3_16_u6_18_2_80_s_v1) - (1 << recip_u3_16_u6_18_2_80_s_v1)]
+            recip_u3_16_u6_18_2_80_e_v1 = 4611686018427387904 - recip_u3_16_u6_18_2_80_m_v1 * recip_u3_16_u6_18_2_80_y_v1
+            recip_u3_16_u6_18_2_80_e_v1 = recip_u3_16_u6_18_2_80_e_v1 + 1073741824 >> 31
+            recip_u3_16_u6_18_2_80_y_v1 = recip_u3_16_u6_18_2_80_y_v1 * recip_u3_16_u6_18_2_80_e_v1 + 536870912 >> 30
+            recip_u3_16_u6_18_2_80_e_v1 = 4611686018427387904 - recip_u3_16_u6_18_2_80_m_v1 * recip_u3_16_u6_18_2_80_y_v1
+            recip_u3_16_u6_18_2_80_e_v1 = recip_u3_16_u6_18_2_80_e_v1 + 1073741824 >> 31
+            recip_u3_16_u6_18_2_80_y_v1 = recip_u3_16_u6_18_2_80_y_v1 * recip_u3_16_u6_18_2_80_e_v1 + 536870912 >> 30
+            if recip_u3_16_u6_18_2_80_x_v1 < 0:
+                recip_u3_16_u6_18_2_80_y_v1 = -recip_u3_16_u6_18_2_80_y_v1
+            recip_u3_16_u6_18_2_80_d_v1 = recip_u3_16_u6_18_2_80_L_v1 + -4
+            if recip_u3_16_u6_18_2_80_d_v1 > 0:
+                recip_u3_16_u6_18_2_80_q__v1 = recip_u3_16_u6_18_2_80_y_v1 >> recip_u3_16_u6_18_2_80_d_v1
+                recip_u3_16_u6_18_2_80_rem__v1 = recip_u3_16_u6_18_2_80_y_v1 & (1 << recip_u3_16_u6_18_2_80_d_v1) - 1
+                recip_u3_16_u6_18_2_80_half__v1 = 1 << recip_u3_16_u6_18_2_80_d_v1 - 1
+                recip_u3_16_u6_18_2_80_y_v1 = recip_u3_16_u6_18_2_80_q__v1 + 1 if recip_u3_16_u6_18_2_80_rem__v1 >= recip_u3_16_u6_18_2_80_half__v1 else recip_u3_16_u6_18_2_80_q__v1
+                if unlikely(recip_u3_16_u6_18_2_80_y_v1 > 16777215):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_80_y_v1 = 16777215
+                elif unlikely(recip_u3_16_u6_18_2_80_y_v1 < 0):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_80_y_v1 = 0
+            else:
+                recip_u3_16_u6_18_2_80_k__v1 = -recip_u3_16_u6_18_2_80_d_v1
+                if unlikely(recip_u3_16_u6_18_2_80_y_v1 > 16777215 >> recip_u3_16_u6_18_2_80_k__v1):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_80_y_v1 = 16777215
+                elif unlikely(recip_u3_16_u6_18_2_80_y_v1 < -(0 >> recip_u3_16_u6_18_2_80_k__v1)):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_80_y_v1 = 0
+                else:
+                    recip_u3_16_u6_18_2_80_y_v1 = recip_u3_16_u6_18_2_80_y_v1 << recip_u3_16_u6_18_2_80_k__v1
+            recip_u3_16_u6_18_2_80_ret_v1 = recip_u3_16_u6_18_2_80_y_v1
+        if unlikely(recip_u3_16_u6_18_2_80_x_v2 == 0):
+            status[0] |= FLAG_DIV_ZERO
+            recip_u3_16_u6_18_2_80_ret_v2 = 16777215
+        else:
+            recip_u3_16_u6_18_2_80_a_v2 = -recip_u3_16_u6_18_2_80_x_v2 if recip_u3_16_u6_18_2_80_x_v2 < 0 else recip_u3_16_u6_18_2_80_x_v2
+            recip_u3_16_u6_18_2_80_L_v2 = bit_length(recip_u3_16_u6_18_2_80_a_v2)
+            if recip_u3_16_u6_18_2_80_L_v2 <= 31:
+                recip_u3_16_u6_18_2_80_m_v2 = recip_u3_16_u6_18_2_80_a_v2 << 31 - recip_u3_16_u6_18_2_80_L_v2
+            else:
+                recip_u3_16_u6_18_2_80_m_v2 = recip_u3_16_u6_18_2_80_a_v2 >> recip_u3_16_u6_18_2_80_L_v2 - 31
+            recip_u3_16_u6_18_2_80_s_v2 = bit_length(seed.size) - 1
+            recip_u3_16_u6_18_2_80_y_v2 = seed[(recip_u3_16_u6_18_2_80_m_v2 >> 30 - recip_u3_16_u6_18_2_80_s_v2) - (1 << recip_u3_16_u6_18_2_80_s_v2)]
+            recip_u3_16_u6_18_2_80_e_v2 = 4611686018427387904 - recip_u3_16_u6_18_2_80_m_v2 * recip_u3_16_u6_18_2_80_y_v2
+            recip_u3_16_u6_18_2_80_e_v2 = recip_u3_16_u6_18_2_80_e_v2 + 1073741824 >> 31
+            recip_u3_16_u6_18_2_80_y_v2 = recip_u3_16_u6_18_2_80_y_v2 * recip_u3_16_u6_18_2_80_e_v2 + 536870912 >> 30
+            recip_u3_16_u6_18_2_80_e_v2 = 4611686018427387904 - recip_u3_16_u6_18_2_80_m_v2 * recip_u3_16_u6_18_2_80_y_v2
+            recip_u3_16_u6_18_2_80_e_v2 = recip_u3_16_u6_18_2_80_e_v2 + 1073741824 >> 31
+            recip_u3_16_u6_18_2_80_y_v2 = recip_u3_16_u6_18_2_80_y_v2 * recip_u3_16_u6_18_2_80_e_v2 + 536870912 >> 30
+            if recip_u3_16_u6_18_2_80_x_v2 < 0:
+                recip_u3_16_u6_18_2_80_y_v2 = -recip_u3_16_u6_18_2_80_y_v2
+            recip_u3_16_u6_18_2_80_d_v2 = recip_u3_16_u6_18_2_80_L_v2 + -4
+            if recip_u3_16_u6_18_2_80_d_v2 > 0:
+                recip_u3_16_u6_18_2_80_q__v2 = recip_u3_16_u6_18_2_80_y_v2 >> recip_u3_16_u6_18_2_80_d_v2
+                recip_u3_16_u6_18_2_80_rem__v2 = recip_u3_16_u6_18_2_80_y_v2 & (1 << recip_u3_16_u6_18_2_80_d_v2) - 1
+                recip_u3_16_u6_18_2_80_half__v2 = 1 << recip_u3_16_u6_18_2_80_d_v2 - 1
+                recip_u3_16_u6_18_2_80_y_v2 = recip_u3_16_u6_18_2_80_q__v2 + 1 if recip_u3_16_u6_18_2_80_rem__v2 >= recip_u3_16_u6_18_2_80_half__v2 else recip_u3_16_u6_18_2_80_q__v2
+                if unlikely(recip_u3_16_u6_18_2_80_y_v2 > 16777215):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_80_y_v2 = 16777215
+                elif unlikely(recip_u3_16_u6_18_2_80_y_v2 < 0):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_80_y_v2 = 0
+            else:
+                recip_u3_16_u6_18_2_80_k__v2 = -recip_u3_16_u6_18_2_80_d_v2
+                if unlikely(recip_u3_16_u6_18_2_80_y_v2 > 16777215 >> recip_u3_16_u6_18_2_80_k__v2):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_80_y_v2 = 16777215
+                elif unlikely(recip_u3_16_u6_18_2_80_y_v2 < -(0 >> recip_u3_16_u6_18_2_80_k__v2)):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_80_y_v2 = 0
+                else:
+                    recip_u3_16_u6_18_2_80_y_v2 = recip_u3_16_u6_18_2_80_y_v2 << recip_u3_16_u6_18_2_80_k__v2
+            recip_u3_16_u6_18_2_80_ret_v2 = recip_u3_16_u6_18_2_80_y_v2
+        if unlikely(recip_u3_16_u6_18_2_80_x_v3 == 0):
+            status[0] |= FLAG_DIV_ZERO
+            recip_u3_16_u6_18_2_80_ret_v3 = 16777215
+        else:
+            recip_u3_16_u6_18_2_80_a_v3 = -recip_u3_16_u6_18_2_80_x_v3 if recip_u3_16_u6_18_2_80_x_v3 < 0 else recip_u3_16_u6_18_2_80_x_v3
+            recip_u3_16_u6_18_2_80_L_v3 = bit_length(recip_u3_16_u6_18_2_80_a_v3)
+            if recip_u3_16_u6_18_2_80_L_v3 <= 31:
+                recip_u3_16_u6_18_2_80_m_v3 = recip_u3_16_u6_18_2_80_a_v3 << 31 - recip_u3_16_u6_18_2_80_L_v3
+            else:
+                recip_u3_16_u6_18_2_80_m_v3 = recip_u3_16_u6_18_2_80_a_v3 >> recip_u3_16_u6_18_2_80_L_v3 - 31
+            recip_u3_16_u6_18_2_80_s_v3 = bit_length(seed.size) - 1
+            recip_u3_16_u6_18_2_80_y_v3 = seed[(recip_u3_16_u6_18_2_80_m_v3 >> 30 - recip_u3_16_u6_18_2_80_s_v3) - (1 << recip_u3_16_u6_18_2_80_s_v3)]
+            recip_u3_16_u6_18_2_80_e_v3 = 4611686018427387904 - recip_u3_16_u6_18_2_80_m_v3 * recip_u3_16_u6_18_2_80_y_v3
+            recip_u3_16_u6_18_2_80_e_v3 = recip_u3_16_u6_18_2_80_e_v3 + 1073741824 >> 31
+            recip_u3_16_u6_18_2_80_y_v3 = recip_u3_16_u6_18_2_80_y_v3 * recip_u3_16_u6_18_2_80_e_v3 + 536870912 >> 30
+            recip_u3_16_u6_18_2_80_e_v3 = 4611686018427387904 - recip_u3_16_u6_18_2_80_m_v3 * recip_u3_16_u6_18_2_80_y_v3
+            recip_u3_16_u6_18_2_80_e_v3 = recip_u3_16_u6_18_2_80_e_v3 + 1073741824 >> 31
+            recip_u3_16_u6_18_2_80_y_v3 = recip_u3_16_u6_18_2_80_y_v3 * recip_u3_16_u6_18_2_80_e_v3 + 536870912 >> 30
+            if recip_u3_16_u6_18_2_80_x_v3 < 0:
+                recip_u3_16_u6_18_2_80_y_v3 = -recip_u3_16_u6_18_2_80_y_v3
+            recip_u3_16_u6_18_2_80_d_v3 = recip_u3_16_u6_18_2_80_L_v3 + -4
+            if recip_u3_16_u6_18_2_80_d_v3 > 0:
+                recip_u3_16_u6_18_2_80_q__v3 = recip_u3_16_u6_18_2_80_y_v3 >> recip_u3_16_u6_18_2_80_d_v3
+                recip_u3_16_u6_18_2_80_rem__v3 = recip_u3_16_u6_18_2_80_y_v3 & (1 << recip_u3_16_u6_18_2_80_d_v3) - 1
+                recip_u3_16_u6_18_2_80_half__v3 = 1 << recip_u3_16_u6_18_2_80_d_v3 - 1
+                recip_u3_16_u6_18_2_80_y_v3 = recip_u3_16_u6_18_2_80_q__v3 + 1 if recip_u3_16_u6_18_2_80_rem__v3 >= recip_u3_16_u6_18_2_80_half__v3 else recip_u3_16_u6_18_2_80_q__v3
+                if unlikely(recip_u3_16_u6_18_2_80_y_v3 > 16777215):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_80_y_v3 = 16777215
+                elif unlikely(recip_u3_16_u6_18_2_80_y_v3 < 0):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_80_y_v3 = 0
+            else:
+                recip_u3_16_u6_18_2_80_k__v3 = -recip_u3_16_u6_18_2_80_d_v3
+                if unlikely(recip_u3_16_u6_18_2_80_y_v3 > 16777215 >> recip_u3_16_u6_18_2_80_k__v3):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_80_y_v3 = 16777215
+                elif unlikely(recip_u3_16_u6_18_2_80_y_v3 < -(0 >> recip_u3_16_u6_18_2_80_k__v3)):
+                    status[0] |= FLAG_OVERFLOW
+                    recip_u3_16_u6_18_2_80_y_v3 = 0
+                else:
+                    recip_u3_16_u6_18_2_80_y_v3 = recip_u3_16_u6_18_2_80_y_v3 << recip_u3_16_u6_18_2_80_k__v3
+            recip_u3_16_u6_18_2_80_ret_v3 = recip_u3_16_u6_18_2_80_y_v3
+        fuzzy_basis_74_r_v0 = recip_u3_16_u6_18_2_80_ret_v0
+        fuzzy_basis_74_r_v1 = recip_u3_16_u6_18_2_80_ret_v1
+        fuzzy_basis_74_r_v2 = recip_u3_16_u6_18_2_80_ret_v2
+        fuzzy_basis_74_r_v3 = recip_u3_16_u6_18_2_80_ret_v3
+        internals[c, I_RECIP + 0] = fuzzy_basis_74_r_v0
+        internals[c, I_RECIP + 1] = fuzzy_basis_74_r_v1
+        internals[c, I_RECIP + 2] = fuzzy_basis_74_r_v2
+        internals[c, I_RECIP + 3] = fuzzy_basis_74_r_v3
+        fuzzy_basis_74_qa_v0 = np.int64(0)
+        fuzzy_basis_74_qa_v1 = np.int64(0)
+        fuzzy_basis_74_qa_v2 = np.int64(0)
+        fuzzy_basis_74_qa_v3 = np.int64(0)
+        for fuzzy_basis_74_k_v0 in range(5):
+            fuzzy_basis_74_k_v1 = fuzzy_basis_74_k_v0
+            fuzzy_basis_74_k_v2 = fuzzy_basis_74_k_v0
+            fuzzy_basis_74_k_v3 = fuzzy_basis_74_k_v0
+            mul_u1_16_u6_18_u1_16_p01_81_a_v0 = internals[c, I_MU + 5 * 0 + fuzzy_basis_74_k_v0]
+            mul_u1_16_u6_18_u1_16_p01_81_a_v1 = internals[c, I_MU + 5 * 1 + fuzzy_basis_74_k_v1]
+            mul_u1_16_u6_18_u1_16_p01_81_a_v2 = internals[c, I_MU + 5 * 2 + fuzzy_basis_74_k_v2]
+            mul_u1_16_u6_18_u1_16_p01_81_a_v3 = internals[c, I_MU + 5 * 3 + fuzzy_basis_74_k_v3]
+            if unlikely(mul_u1_16_u6_18_u1_16_p01_81_a_v0 > 131071):
+                status[0] |= FLAG_BAD_INPUT
+                mul_u1_16_u6_18_u1_16_p01_81_a_v0 = 131071
+            elif unlikely(mul_u1_16_u6_18_u1_16_p01_81_a_v0 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                mul_u1_16_u6_18_u1_16_p01_81_a_v0 = 0
+            if unlikely(mul_u1_16_u6_18_u1_16_p01_81_a_v1 > 131071):
+                status[0] |= FLAG_BAD_INPUT
+                mul_u1_16_u6_18_u1_16_p01_81_a_v1 = 131071
+            elif unlikely(mul_u1_16_u6_18_u1_16_p01_81_a_v1 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                mul_u1_16_u6_18_u1_16_p01_81_a_v1 = 0
+            if unlikely(mul_u1_16_u6_18_u1_16_p01_81_a_v2 > 131071):
+                status[0] |= FLAG_BAD_INPUT
+                mul_u1_16_u6_18_u1_16_p01_81_a_v2 = 131071
+            elif unlikely(mul_u1_16_u6_18_u1_16_p01_81_a_v2 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                mul_u1_16_u6_18_u1_16_p01_81_a_v2 = 0
+            if unlikely(mul_u1_16_u6_18_u1_16_p01_81_a_v3 > 131071):
+                status[0] |= FLAG_BAD_INPUT
+                mul_u1_16_u6_18_u1_16_p01_81_a_v3 = 131071
+            elif unlikely(mul_u1_16_u6_18_u1_16_p01_81_a_v3 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                mul_u1_16_u6_18_u1_16_p01_81_a_v3 = 0
+            mul_u1_16_u6_18_u1_16_p01_81_p_v0 = mul_u1_16_u6_18_u1_16_p01_81_a_v0 * fuzzy_basis_74_r_v0
+            mul_u1_16_u6_18_u1_16_p01_81_p_v1 = mul_u1_16_u6_18_u1_16_p01_81_a_v1 * fuzzy_basis_74_r_v1
+            mul_u1_16_u6_18_u1_16_p01_81_p_v2 = mul_u1_16_u6_18_u1_16_p01_81_a_v2 * fuzzy_basis_74_r_v2
+            mul_u1_16_u6_18_u1_16_p01_81_p_v3 = mul_u1_16_u6_18_u1_16_p01_81_a_v3 * fuzzy_basis_74_r_v3
+            mul_u1_16_u6_18_u1_16_p01_81_p_v0 = mul_u1_16_u6_18_u1_16_p01_81_p_v0 + 131072 >> 18
+            mul_u1_16_u6_18_u1_16_p01_81_p_v1 = mul_u1_16_u6_18_u1_16_p01_81_p_v1 + 131072 >> 18
+            mul_u1_16_u6_18_u1_16_p01_81_p_v2 = mul_u1_16_u6_18_u1_16_p01_81_p_v2 + 131072 >> 18
+            mul_u1_16_u6_18_u1_16_p01_81_p_v3 = mul_u1_16_u6_18_u1_16_p01_81_p_v3 + 131072 >> 18
+            if unlikely(mul_u1_16_u6_18_u1_16_p01_81_p_v0 > 131071):
+                status[0] |= FLAG_OVERFLOW
+                mul_u1_16_u6_18_u1_16_p01_81_p_v0 = 131071
+            if unlikely(mul_u1_16_u6_18_u1_16_p01_81_p_v1 > 131071):
+                status[0] |= FLAG_OVERFLOW
+                mul_u1_16_u6_18_u1_16_p01_81_p_v1 = 131071
+            if unlikely(mul_u1_16_u6_18_u1_16_p01_81_p_v2 > 131071):
+                status[0] |= FLAG_OVERFLOW
+                mul_u1_16_u6_18_u1_16_p01_81_p_v2 = 131071
+            if unlikely(mul_u1_16_u6_18_u1_16_p01_81_p_v3 > 131071):
+                status[0] |= FLAG_OVERFLOW
+                mul_u1_16_u6_18_u1_16_p01_81_p_v3 = 131071
+            mul_u1_16_u6_18_u1_16_p01_81_ret_v0 = mul_u1_16_u6_18_u1_16_p01_81_p_v0
+            mul_u1_16_u6_18_u1_16_p01_81_ret_v1 = mul_u1_16_u6_18_u1_16_p01_81_p_v1
+            mul_u1_16_u6_18_u1_16_p01_81_ret_v2 = mul_u1_16_u6_18_u1_16_p01_81_p_v2
+            mul_u1_16_u6_18_u1_16_p01_81_ret_v3 = mul_u1_16_u6_18_u1_16_p01_81_p_v3
+            fuzzy_basis_74_nu_v0 = mul_u1_16_u6_18_u1_16_p01_81_ret_v0
+            fuzzy_basis_74_nu_v1 = mul_u1_16_u6_18_u1_16_p01_81_ret_v1
+            fuzzy_basis_74_nu_v2 = mul_u1_16_u6_18_u1_16_p01_81_ret_v2
+            fuzzy_basis_74_nu_v3 = mul_u1_16_u6_18_u1_16_p01_81_ret_v3
+            internals[c, I_NU + 5 * 0 + fuzzy_basis_74_k_v0] = fuzzy_basis_74_nu_v0
+            internals[c, I_NU + 5 * 1 + fuzzy_basis_74_k_v1] = fuzzy_basis_74_nu_v1
+            internals[c, I_NU + 5 * 2 + fuzzy_basis_74_k_v2] = fuzzy_basis_74_nu_v2
+            internals[c, I_NU + 5 * 3 + fuzzy_basis_74_k_v3] = fuzzy_basis_74_nu_v3
+            mul_u1_16_u1_16_u2_32_p11_82_p_v0 = fuzzy_basis_74_nu_v0 * fuzzy_basis_74_nu_v0
+            mul_u1_16_u1_16_u2_32_p11_82_p_v1 = fuzzy_basis_74_nu_v1 * fuzzy_basis_74_nu_v1
+            mul_u1_16_u1_16_u2_32_p11_82_p_v2 = fuzzy_basis_74_nu_v2 * fuzzy_basis_74_nu_v2
+            mul_u1_16_u1_16_u2_32_p11_82_p_v3 = fuzzy_basis_74_nu_v3 * fuzzy_basis_74_nu_v3
+            mul_u1_16_u1_16_u2_32_p11_82_ret_v0 = mul_u1_16_u1_16_u2_32_p11_82_p_v0
+            mul_u1_16_u1_16_u2_32_p11_82_ret_v1 = mul_u1_16_u1_16_u2_32_p11_82_p_v1
+            mul_u1_16_u1_16_u2_32_p11_82_ret_v2 = mul_u1_16_u1_16_u2_32_p11_82_p_v2
+            mul_u1_16_u1_16_u2_32_p11_82_ret_v3 = mul_u1_16_u1_16_u2_32_p11_82_p_v3
+            fuzzy_basis_74_sq_v0 = mul_u1_16_u1_16_u2_32_p11_82_ret_v0
+            fuzzy_basis_74_sq_v1 = mul_u1_16_u1_16_u2_32_p11_82_ret_v1
+            fuzzy_basis_74_sq_v2 = mul_u1_16_u1_16_u2_32_p11_82_ret_v2
+            fuzzy_basis_74_sq_v3 = mul_u1_16_u1_16_u2_32_p11_82_ret_v3
+            add_u5_32_u2_32_u5_32_p01_83_a_v0 = fuzzy_basis_74_qa_v0
+            add_u5_32_u2_32_u5_32_p01_83_a_v1 = fuzzy_basis_74_qa_v1
+            add_u5_32_u2_32_u5_32_p01_83_a_v2 = fuzzy_basis_74_qa_v2
+            add_u5_32_u2_32_u5_32_p01_83_a_v3 = fuzzy_basis_74_qa_v3
+            if unlikely(add_u5_32_u2_32_u5_32_p01_83_a_v0 > 137438953471):
+                status[0] |= FLAG_BAD_INPUT
+                add_u5_32_u2_32_u5_32_p01_83_a_v0 = 137438953471
+            elif unlikely(add_u5_32_u2_32_u5_32_p01_83_a_v0 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                add_u5_32_u2_32_u5_32_p01_83_a_v0 = 0
+            if unlikely(add_u5_32_u2_32_u5_32_p01_83_a_v1 > 137438953471):
+                status[0] |= FLAG_BAD_INPUT
+                add_u5_32_u2_32_u5_32_p01_83_a_v1 = 137438953471
+            elif unlikely(add_u5_32_u2_32_u5_32_p01_83_a_v1 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                add_u5_32_u2_32_u5_32_p01_83_a_v1 = 0
+            if unlikely(add_u5_32_u2_32_u5_32_p01_83_a_v2 > 137438953471):
+                status[0] |= FLAG_BAD_INPUT
+                add_u5_32_u2_32_u5_32_p01_83_a_v2 = 137438953471
+            elif unlikely(add_u5_32_u2_32_u5_32_p01_83_a_v2 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                add_u5_32_u2_32_u5_32_p01_83_a_v2 = 0
+            if unlikely(add_u5_32_u2_32_u5_32_p01_83_a_v3 > 137438953471):
+                status[0] |= FLAG_BAD_INPUT
+                add_u5_32_u2_32_u5_32_p01_83_a_v3 = 137438953471
+            elif unlikely(add_u5_32_u2_32_u5_32_p01_83_a_v3 < 0):
+                status[0] |= FLAG_BAD_INPUT
+                add_u5_32_u2_32_u5_32_p01_83_a_v3 = 0
+            add_u5_32_u2_32_u5_32_p01_83_s_v0 = add_u5_32_u2_32_u5_32_p01_83_a_v0 + fuzzy_basis_74_sq_v0
+            add_u5_32_u2_32_u5_32_p01_83_s_v1 = add_u5_32_u2_32_u5_32_p01_83_a_v1 + fuzzy_basis_74_sq_v1
+            add_u5_32_u2_32_u5_32_p01_83_s_v2 = add_u5_32_u2_32_u5_32_p01_83_a_v2 + fuzzy_basis_74_sq_v2
+            add_u5_32_u2_32_u5_32_p01_83_s_v3 = add_u5_32_u2_32_u5_32_p01_83_a_v3 + fuzzy_basis_74_sq_v3
+            if unlikely(add_u5_32_u2_32_u5_32_p01_83_s_v0 > 137438953471):
+                status[0] |= FLAG_OVERFLOW
+                add_u5_32_u2_32_u5_32_p01_83_s_v0 = 137438953471
+            if unlikely(add_u5_32_u2_32_u5_32_p01_83_s_v1 > 137438953471):
+                status[0] |= FLAG_OVERFLOW
+                add_u5_32_u2_32_u5_32_p01_83_s_v1 = 137438953471
+            if unlikely(add_u5_32_u2_32_u5_32_p01_83_s_v2 > 137438953471):
+                status[0] |= FLAG_OVERFLOW
+                add_u5_32_u2_32_u5_32_p01_83_s_v2 = 137438953471
+            if unlikely(add_u5_32_u2_32_u5_32_p01_83_s_v3 > 137438953471):
+                status[0] |= FLAG_OVERFLOW
+                add_u5_32_u2_32_u5_32_p01_83_s_v3 = 137438953471
+            add_u5_32_u2_32_u5_32_p01_83_ret_v0 = add_u5_32_u2_32_u5_32_p01_83_s_v0
+            add_u5_32_u2_32_u5_32_p01_83_ret_v1 = add_u5_32_u2_32_u5_32_p01_83_s_v1
+            add_u5_32_u2_32_u5_32_p01_83_ret_v2 = add_u5_32_u2_32_u5_32_p01_83_s_v2
+            add_u5_32_u2_32_u5_32_p01_83_ret_v3 = add_u5_32_u2_32_u5_32_p01_83_s_v3
+            fuzzy_basis_74_qa_v0 = add_u5_32_u2_32_u5_32_p01_83_ret_v0
+            fuzzy_basis_74_qa_v1 = add_u5_32_u2_32_u5_32_p01_83_ret_v1
+            fuzzy_basis_74_qa_v2 = add_u5_32_u2_32_u5_32_p01_83_ret_v2
+            fuzzy_basis_74_qa_v3 = add_u5_32_u2_32_u5_32_p01_83_ret_v3
+        resize_u5_32_u1_16_84_r_v0 = fuzzy_basis_74_qa_v0
+        resize_u5_32_u1_16_84_r_v1 = fuzzy_basis_74_qa_v1
+        resize_u5_32_u1_16_84_r_v2 = fuzzy_basis_74_qa_v2
+        resize_u5_32_u1_16_84_r_v3 = fuzzy_basis_74_qa_v3
+        if unlikely(resize_u5_32_u1_16_84_r_v0 > 137438953471):
+            status[0] |= FLAG_BAD_INPUT
+            resize_u5_32_u1_16_84_r_v0 = 137438953471
+        elif unlikely(resize_u5_32_u1_16_84_r_v0 < 0):
+            status[0] |= FLAG_BAD_INPUT
+            resize_u5_32_u1_16_84_r_v0 = 0
+        if unlikely(resize_u5_32_u1_16_84_r_v1 > 137438953471):
+            status[0] |= FLAG_BAD_INPUT
+            resize_u5_32_u1_16_84_r_v1 = 137438953471
+        elif unlikely(resize_u5_32_u1_16_84_r_v1 < 0):
+            status[0] |= FLAG_BAD_INPUT
+            resize_u5_32_u1_16_84_r_v1 = 0
+        if unlikely(resize_u5_32_u1_16_84_r_v2 > 137438953471):
+            status[0] |= FLAG_BAD_INPUT
+            resize_u5_32_u1_16_84_r_v2 = 137438953471
+        elif unlikely(resize_u5_32_u1_16_84_r_v2 < 0):
+            status[0] |= FLAG_BAD_INPUT
+            resize_u5_32_u1_16_84_r_v2 = 0
+        if unlikely(resize_u5_32_u1_16_84_r_v3 > 137438953471):
+            status[0] |= FLAG_BAD_INPUT
+            resize_u5_32_u1_16_84_r_v3 = 137438953471
+        elif unlikely(resize_u5_32_u1_16_84_r_v3 < 0):
+            status[0] |= FLAG_BAD_INPUT
+            resize_u5_32_u1_16_84_r_v3 = 0
+        resize_u5_32_u1_16_84_r_v0 = resize_u5_32_u1_16_84_r_v0 + 32768 >> 16
+        resize_u5_32_u1_16_84_r_v1 = resize_u5_32_u1_16_84_r_v1 + 32768 >> 16
+        resize_u5_32_u1_16_84_r_v2 = resize_u5_32_u1_16_84_r_v2 + 32768 >> 16
+        resize_u5_32_u1_16_84_r_v3 = resize_u5_32_u1_16_84_r_v3 + 32768 >> 16
+        if unlikely(resize_u5_32_u1_16_84_r_v0 > 131071):
+            status[0] |= FLAG_OVERFLOW
+            resize_u5_32_u1_16_84_r_v0 = 131071
+        if unlikely(resize_u5_32_u1_16_84_r_v1 > 131071):
+            status[0] |= FLAG_OVERFLOW
+            resize_u5_32_u1_16_84_r_v1 = 131071
+        if unlikely(resize_u5_32_u1_16_84_r_v2 > 131071):
+            status[0] |= FLAG_OVERFLOW
+            resize_u5_32_u1_16_84_r_v2 = 131071
+        if unlikely(resize_u5_32_u1_16_84_r_v3 > 131071):
+            status[0] |= FLAG_OVERFLOW
+            resize_u5_32_u1_16_84_r_v3 = 131071
+        resize_u5_32_u1_16_84_ret_v0 = resize_u5_32_u1_16_84_r_v0
+        resize_u5_32_u1_16_84_ret_v1 = resize_u5_32_u1_16_84_r_v1
+        resize_u5_32_u1_16_84_ret_v2 = resize_u5_32_u1_16_84_r_v2
+        resize_u5_32_u1_16_84_ret_v3 = resize_u5_32_u1_16_84_r_v3
+        internals[c, I_Q + 0] = resize_u5_32_u1_16_84_ret_v0
+        internals[c, I_Q + 1] = resize_u5_32_u1_16_84_ret_v1
+        internals[c, I_Q + 2] = resize_u5_32_u1_16_84_ret_v2
+        internals[c, I_Q + 3] = resize_u5_32_u1_16_84_ret_v3
         mul_u1_16_u1_16_u1_16_86_a = internals[c, I_Q]
         mul_u1_16_u1_16_u1_16_86_b = internals[c, I_Q + 1]
         if unlikely(mul_u1_16_u1_16_u1_16_86_a > 131071):
