@@ -858,7 +858,7 @@ def mark_cold_branches(fd: ast.FunctionDef) -> ast.FunctionDef:
 #: renamed per iteration), statement by statement side by side -- nested loops of equal literal
 #: ranges merged -- so the out-of-order core sees the iterations' dependency chains together. Only
 #: when `check_independent` proves the iterations independent (else ConfigError). fuzzy_basis's four
-#: inputs: 1.18 -> 1.12 us a 4-corner step (docs/performance.md, "The fixed-point step", twelfth
+#: inputs: 1.18 -> 1.08 us a 4-corner step (docs/performance.md, "The fixed-point step", twelfth
 #: session); the corners interleaved the same way were slower (1.51 us: twice the code).
 INTERLEAVED_LOOPS = (("fuzzy_basis", "i"),)
 #: calls an interleaved body may make: pure functions of their arguments

@@ -6,8 +6,8 @@
 generator wraps with it the test of every branch that records a flag or a saturation count
 (`status[...]` written first in its body): the operand clamps, the overflow checks, the declared
 saturating points, the division-by-zero and negative-radicand tests. Measured: the 4-corner
-afsmc-eq-fixed step 1.28 -> 1.15 us (docs/performance.md, "The fixed-point step", twelfth
-session). A hint only: the bits cannot change (tests/test_fixed_gen.py compares the generated
+afsmc-eq-fixed step 1.28 -> 1.16 us in a scratch A/B (docs/performance.md, "The fixed-point
+step", twelfth session). A hint only: the bits cannot change (tests/test_fixed_gen.py compares the generated
 step with the generic one on every array, and checks `unlikely` on both values).
 """
 
