@@ -118,8 +118,8 @@ def test_compiled_step_has_no_floating_point(tmp_path):
         ir = next(iter(irs.values()))
         assert "define" in ir and len(ir) > 20000, name  # the whole step, not a placeholder
         assert _FP.findall(ir) == [], (name, sorted(set(_FP.findall(ir))))
-    # the callees are linked in (the generated step writes its square root inline, codegen.OpWriter._isqrt,
-    # and calls the generic GL pair on a failed precondition)
+    # the callees are linked in (the generated step writes its square root inline,
+    # codegen.OpWriter.isqrt_lines, and calls the generic GL pair on a failed precondition)
     assert "isqrt_rem" in next(iter(kernels["fixed_force_step"].values()))
     for name in ("fixed_force_step", "gen_fixed_force_step"):
         assert "gl_mac_pair" in next(iter(kernels[name].values()))

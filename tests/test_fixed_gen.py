@@ -123,7 +123,7 @@ def test_inlined_gl_pair_general_loop_in_the_step():
 
 
 def test_sqrt_loop_started_at_the_bound_is_isqrt():
-    """OpWriter._isqrt (the restoring square root started at the highest power of 4 below the
+    """OpWriter.isqrt_lines (the restoring square root started at the highest power of 4 below the
     radicand's bound) against math.isqrt (exact): every n up to 2^12, the powers of 4, their
     neighbours and the squares' around them up to the bound, random n; for the shipped sqrt's bound
     and small ones."""
@@ -131,7 +131,7 @@ def test_sqrt_loop_started_at_the_bound_is_isqrt():
 
     rng = np.random.default_rng(23)
     for n_max in (1, 2, 3, 4, 5, 15, 16, 17, 1000, ((1 << 22) - 1) << 20, (1 << 61) + 12345):
-        src = "\n".join(["def f(x):"] + codegen.OpWriter._isqrt("x", 0, n_max) + ["    return r, rem"])
+        src = "\n".join(["def f(x):"] + codegen.OpWriter.isqrt_lines("x", 0, n_max) + ["    return r, rem"])
         ns = {}
         exec(src, ns)
         f = ns["f"]
@@ -167,7 +167,7 @@ def test_cold_hint_is_the_identity_and_marks_every_recording_branch():
         if isinstance(node, ast.If):
             hinted = (isinstance(node.test, ast.Call) and isinstance(node.test.func, ast.Name)
                       and node.test.func.id == "unlikely")
-            records = codegen._writes_status(node.body[0])
+            records = codegen.writes_status(node.body[0])
             assert hinted == records, ast.unparse(node).splitlines()[0]
             n_hinted += hinted
             n_plain += not hinted

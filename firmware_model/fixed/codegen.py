@@ -22,7 +22,9 @@ also kept as functions of their own (``INLINED_AND_KEPT``: what tests/test_fixed
 lut.gl_mac_pair; the step's copy is the same source, its locals renamed); the entry functions and
 the pairs are compiled without numba's reference counting (``NJIT_STEP``). Every branch that records
 a flag or a saturation count is hinted cold (``mark_cold_branches``, ``hints.unlikely``), so LLVM
-keeps the hot path a straight run of not-taken branches.
+keeps the hot path a straight run of not-taken branches. The loops of ``INTERLEAVED_LOOPS`` (the
+fuzzy basis's four inputs) are interleaved once ``check_independent`` has proven their iterations
+independent: four dependency chains side by side for the out-of-order core.
 
 Why the kernel and not hdl_ref's op list (``hdl_ref.top.program``, ``force_program.program``):
 that IR is a dataflow for the RTL scheduler (the model's branches computed on both sides and
@@ -194,7 +196,7 @@ class OpWriter:
         return self._saturate(var, ovf, sides, ind) + [f"{ind}else:", f"{ind}    {var} = {var} << {k}"]
 
     @staticmethod
-    def _isqrt(var, d, n_max, ind="    "):
+    def isqrt_lines(var, d, n_max, ind="    "):
         """r, rem = lut.isqrt_rem(var << d) for 0 <= var << d <= n_max, its restoring loop started at
         b0, the highest power of 4 <= n_max, instead of searched down from 2^60 (a loop of ~10
         steps, ~15 ns of the 4-corner step): the same bits. isqrt_rem's main loop starts at B(n), the
@@ -390,7 +392,7 @@ class OpWriter:
         self.meta[name] = ("sqrt_fx", (x, o), rnd, ovf, proven)
         body = self._clamp("x", x, proven[0])
         body += ["    if x < 0:", "        status[0] |= FLAG_BAD_INPUT", "        x = 0"]
-        body += self._isqrt("x", d, ((1 << (ix + fx)) - 1) << d)
+        body += self.isqrt_lines("x", d, ((1 << (ix + fx)) - 1) << d)
         if rnd not in (ops.RND_FLOOR, ops.RND_ZERO):
             body += ["    if rem > r:", "        r += 1"]
         rmax = math.isqrt(((1 << (ix + fx)) - 1) << d) + 1
@@ -828,7 +830,7 @@ class _ExprInliner(ast.NodeTransformer):
             return self.inl.call(node, self.pre)
         return node
 
-def _writes_status(st) -> bool:
+def writes_status(st) -> bool:
     """Whether statement st writes status[...] (a flag ORed in, a saturation count incremented)."""
     tg = st.targets if isinstance(st, ast.Assign) else [st.target] if isinstance(st, ast.AugAssign) else []
     return any(isinstance(t, ast.Subscript) and isinstance(t.value, ast.Name) and t.value.id == "status" for t in tg)
@@ -841,7 +843,7 @@ class _ColdBranches(ast.NodeTransformer):
 
     def visit_If(self, node):
         self.generic_visit(node)
-        if node.body and _writes_status(node.body[0]):
+        if node.body and writes_status(node.body[0]):
             node.test = ast.Call(func=ast.Name("unlikely", ast.Load()), args=[node.test], keywords=[])
         return node
 
