@@ -103,6 +103,140 @@ def test_other_tables_select_the_generic_step():
     assert not FixedController(table=t).generated and FixedController().generated
 
 
+def test_inlined_gl_pair_general_loop_in_the_step():
+    """The GL pairs are inlined into the generated step (codegen.INLINED_AND_KEPT): with rings holding
+    values outside the error's format (state from outside: a tampered ring), the step's copy leaves
+    its vectorised path for the general loop, and the bits equal the generic step's on every array
+    (the kept pair functions are checked on their own in test_every_glpair_op_matches_the_generic_pair)."""
+    gen, ref = _pair(EQ_GAINS)
+    stim = _stimulus(90, 21)
+    _same_trace(gen, ref, stim[:70])
+    rng = np.random.default_rng(22)
+    bad = rng.integers(-(1 << 20), 1 << 20, size=gen._thist.shape)
+    bad[:, ::3] = rng.integers(-1000, 1000, size=bad[:, ::3].shape)  # in-range taps between
+    bad[1] = rng.integers(-1000, 1000, size=bad.shape[1])  # one corner in range: the fast path
+    for c in (gen, ref):
+        c._thist[...] = bad
+        c._status[0] = 0
+    status = _same_trace(gen, ref, stim[70:])
+    assert status[0] & ops.FLAG_BAD_INPUT, status[0]
+
+
+def test_sqrt_loop_started_at_the_bound_is_isqrt():
+    """OpWriter.isqrt_lines (the restoring square root started at the highest power of 4 below the
+    radicand's bound) against math.isqrt (exact): every n up to 2^12, the powers of 4, their
+    neighbours and the squares' around them up to the bound, random n; for the shipped sqrt's bound
+    and small ones."""
+    import math
+
+    rng = np.random.default_rng(23)
+    for n_max in (1, 2, 3, 4, 5, 15, 16, 17, 1000, ((1 << 22) - 1) << 20, (1 << 61) + 12345):
+        src = "\n".join(["def f(x):"] + codegen.OpWriter.isqrt_lines("x", 0, n_max) + ["    return r, rem"])
+        ns = {}
+        exec(src, ns)
+        f = ns["f"]
+        cand = set(range(min(n_max, 1 << 12) + 1))
+        k = 1
+        while k <= n_max:
+            r = math.isqrt(k)
+            cand |= {k - 1, k, k + 1, r * r - 1, r * r, r * r + 1, (r + 1) ** 2 - 1}
+            k *= 4
+        cand |= {n_max, n_max - 1} | {int(x) for x in rng.integers(0, n_max, size=300, endpoint=True)}
+        for n in sorted(x for x in cand if 0 <= x <= n_max):
+            r = math.isqrt(n)
+            assert f(n) == (r, n - r * r), (n_max, n)
+
+
+def test_cold_hint_is_the_identity_and_marks_every_recording_branch():
+    """hints.unlikely returns its boolean (both values, in compiled code); in step_gen.py every
+    `if`/`elif` whose body starts by writing status[...] has its test wrapped in it, and no other."""
+    import ast
+
+    from numba import njit
+
+    from firmware_model.fixed.hints import unlikely
+
+    @njit
+    def pick(x):
+        return 1 if unlikely(x > 0) else 2
+
+    assert (pick(1), pick(-1), pick(0)) == (1, 2, 2)
+    tree = ast.parse(codegen.OUT_PATH.read_text())
+    n_hinted = n_plain = 0
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If):
+            hinted = (isinstance(node.test, ast.Call) and isinstance(node.test.func, ast.Name)
+                      and node.test.func.id == "unlikely")
+            records = codegen.writes_status(node.body[0])
+            assert hinted == records, ast.unparse(node).splitlines()[0]
+            n_hinted += hinted
+            n_plain += not hinted
+    assert n_hinted > 500 and n_plain > 20, (n_hinted, n_plain)
+
+
+def _interleave_src(src):
+    import ast
+
+    fd = ast.parse(src).body[0]
+    return codegen.interleave_loops(fd, {"K": 3}, loops=(("stage", "i"),))
+
+
+@pytest.mark.parametrize("body, why", [
+    ("    t = 0\n    for stage_1_i in range(4):\n        a[stage_1_i] = t\n        t = a[stage_1_i] + 1\n",
+     "read before it is assigned"),                                     # a scalar carried over
+    ("    for stage_1_i in range(3):\n        a[stage_1_i + 1] = a[stage_1_i] + 1\n", "share an array cell"),
+    ("    for stage_1_i in range(3):\n        b[0] = a[stage_1_i]\n", "share an array cell"),  # same cell written
+    ("    for stage_1_i in range(3):\n        if status[0] > 0:\n            a[stage_1_i] = 1\n", "status read"),
+    ("    for stage_1_i in range(3):\n        a[stage_1_i] = g(a)\n", "call of g"),
+    ("    for stage_1_i in range(3):\n        x = a[stage_1_i]\n        b[x] = 1\n", "depends on a value computed"),
+    ("    for stage_1_i in range(3):\n        if a[stage_1_i] > 0:\n            y = 1\n        b[stage_1_i] = y\n",
+     "read before it is assigned"),                                     # assigned on one path only
+])
+def test_interleave_refuses_dependent_iterations(body, why):
+    """codegen.check_independent refuses a loop whose iterations depend on each other (a carried
+    scalar, a cell one iteration writes and another reads or writes, status read, an impure call,
+    an index computed in the loop, a name assigned on one path only)."""
+    with pytest.raises(ConfigError, match=why):
+        _interleave_src("def f(a, b, status):\n" + body)
+
+
+def test_interleave_keeps_the_values():
+    """An independent loop (a nested loop carrying a scalar it initialises, an if, status updated
+    with |= and +=, reads of a read-only array at computed indices) interleaved: run as Python, the
+    same arrays as the loop itself on random inputs; the loop is gone (its copies side by side)."""
+    import ast
+
+    src = """def f(a, b, g, status):
+    for stage_1_i in range(4):
+        acc = 0
+        for k in range(3):
+            v = g[(a[stage_1_i] + k) % 5]
+            if v > 2:
+                status[0] |= 4
+                v = 2
+            acc = acc + v * (k + 1)
+        b[stage_1_i, 0] = acc
+        if acc < 0:
+            status[1] += 1
+        b[stage_1_i, 1] = a[stage_1_i] - acc + K
+"""
+    fd, done = _interleave_src(src)
+    assert done == 1 and "stage_1_i" not in ast.unparse(fd) and "acc_v3" in ast.unparse(fd)
+    ns_a, ns_b = {"K": 3}, {"K": 3}
+    exec(src, ns_a)
+    exec(ast.unparse(fd), ns_b)
+    rng = np.random.default_rng(24)
+    for _ in range(50):
+        a = rng.integers(-9, 9, 4)
+        g = rng.integers(-4, 5, 5)
+        outs = []
+        for ns in (ns_a, ns_b):
+            b, st = np.zeros((4, 2), dtype=np.int64), np.zeros(2, dtype=np.int64)
+            ns["f"](a, b, g, st)
+            outs.append((b, st))
+        assert np.array_equal(outs[0][0], outs[1][0]) and np.array_equal(outs[0][1], outs[1][1])
+
+
 def test_generator_refuses_shifts_of_64_bits():
     """Formats whose narrowing needs a shift >= 64 (or a product beyond int64) are refused, one line."""
     w = codegen.OpWriter()

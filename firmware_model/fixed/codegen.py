@@ -17,8 +17,14 @@ specialisation; each specialised op has the generic op's semantics (exact result
 then ovf, flags ORed into status[0]), which tests/test_fixed_gen.py checks op by op and on whole
 traces. Finally every stage and op is inlined in the source (``Inliner``) into one flat function
 per step (``ENTRY_FUNCTIONS``): numba's own inlining refcounts every array argument per call site.
-The GL pairs stay functions, with a vectorised common case (``OpWriter._gl_pair_fast``); the entry
-functions and the pairs are compiled without numba's reference counting (``NJIT_STEP``).
+The GL pairs (a vectorised common case, ``OpWriter._gl_pair_fast``) are inlined the same way and
+also kept as functions of their own (``INLINED_AND_KEPT``: what tests/test_fixed_gen.py runs against
+lut.gl_mac_pair; the step's copy is the same source, its locals renamed); the entry functions and
+the pairs are compiled without numba's reference counting (``NJIT_STEP``). Every branch that records
+a flag or a saturation count is hinted cold (``mark_cold_branches``, ``hints.unlikely``), so LLVM
+keeps the hot path a straight run of not-taken branches. The loops of ``INTERLEAVED_LOOPS`` (the
+fuzzy basis's four inputs) are interleaved once ``check_independent`` has proven their iterations
+independent: four dependency chains side by side for the out-of-order core.
 
 Why the kernel and not hdl_ref's op list (``hdl_ref.top.program``, ``force_program.program``):
 that IR is a dataflow for the RTL scheduler (the model's branches computed on both sides and
@@ -44,6 +50,7 @@ import copy
 import hashlib
 import inspect
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -51,7 +58,7 @@ import numpy as np
 from afsmc_common import ConfigError
 from firmware_model.fixed import controller as _ctl_mod
 from firmware_model.fixed import force_loop as _force_mod
-from firmware_model.fixed import force_tables, lut, ops, tables
+from firmware_model.fixed import force_tables, hints, lut, ops, tables
 from firmware_model.fixed.formats import DEFAULT_TABLE, FormatTable, load_table
 
 OUT_PATH = Path(__file__).with_name("step_gen.py")
@@ -73,7 +80,8 @@ ENTRY_FUNCTIONS = ("fixed_step", "quantise_inputs", "diag_from_internals", "fixe
 CODE_ARRAYS = {"fc": tables.FMT_NAMES, "ffc": force_tables.FFMT_NAMES}
 #: modules the generated code may import names from (none imports controller or force_loop)
 IMPORT_FROM = ("firmware_model.fixed.tables", "firmware_model.fixed.force_tables", "firmware_model.fixed.lut",
-               "firmware_model.fixed.ops", "firmware_model.force_loop", "firmware_model.reference")
+               "firmware_model.fixed.ops", "firmware_model.fixed.hints", "firmware_model.force_loop",
+               "firmware_model.reference")
 BUILTINS = {"range", "float", "int", "min", "max", "abs", "True", "False", "None"}
 #: the decorator of every generated function numba compiles on its own (the entry functions and
 #: the GL pairs): without numba's reference counting (NRT). The steps allocate nothing (a function
@@ -81,6 +89,11 @@ BUILTINS = {"range", "float", "int", "min", "max", "abs", "True", "False", "None
 #: array argument and view per call: ~0.2 us of the force step's ~1.7 us, ~0.3 us more with the
 #: float boundary (docs/performance.md, "The fixed-point step"). Their callers keep NRT.
 NJIT_STEP = "njit(cache=True, _nrt=False)"
+#: op name prefixes whose ops are inlined into the entry functions *and* written as functions of
+#: their own: the GL pairs. As calls (four a step) they cost the calling convention -- ~30 array
+#: fields pushed per call -- about 35 ns of the 4-corner step (docs/performance.md, "The fixed-point
+#: step", twelfth session); the kept function is what the op test compiles and runs.
+INLINED_AND_KEPT = ("glpair_",)
 
 
 def _fmt(code: int):
@@ -181,6 +194,24 @@ class OpWriter:
         if not sides:
             return [f"{ind}{var} = {var} << {k}"]
         return self._saturate(var, ovf, sides, ind) + [f"{ind}else:", f"{ind}    {var} = {var} << {k}"]
+
+    @staticmethod
+    def isqrt_lines(var, d, n_max, ind="    "):
+        """r, rem = lut.isqrt_rem(var << d) for 0 <= var << d <= n_max, its restoring loop started at
+        b0, the highest power of 4 <= n_max, instead of searched down from 2^60 (a loop of ~10
+        steps, ~15 ns of the 4-corner step): the same bits. isqrt_rem's main loop starts at B(n), the
+        highest power of 4 <= n (n = 0: no step, r = rem = 0); every step from b0 >= B(n) down to
+        4 B(n) meets r = 0 and t = bit > n (n < 4 B(n) <= bit), so it only shifts r = 0 and bit:
+        the state at bit = B(n) is isqrt_rem's, and both end at bit = 0 (tests/test_fixed_gen.py,
+        the sqrt ops against lut.sqrt_fx at the format's extremes)."""
+        if not 1 <= n_max < 1 << 62:
+            _refuse(f"sqrt: radicand bound {n_max} outside [1, 2^62)")
+        k = (n_max.bit_length() - 1) // 2  # b0 = 4^k
+        n0 = f"{var} << {d}" if d else var
+        return [f"{ind}rem = {n0}", f"{ind}r = 0", f"{ind}bit_ = {1 << (2 * k)}",
+                f"{ind}for _ in range({k + 1}):", f"{ind}    t_ = r + bit_", f"{ind}    if rem >= t_:",
+                f"{ind}        rem -= t_", f"{ind}        r = (r >> 1) + bit_", f"{ind}    else:",
+                f"{ind}        r >>= 1", f"{ind}    bit_ >>= 2"]
 
     @staticmethod
     def _round(var, d, rnd, vmin, vmax, ind):
@@ -360,8 +391,8 @@ class OpWriter:
         self.out_code[name] = o
         self.meta[name] = ("sqrt_fx", (x, o), rnd, ovf, proven)
         body = self._clamp("x", x, proven[0])
-        body += ["    if x < 0:", "        status[0] |= FLAG_BAD_INPUT", "        x = 0",
-                 f"    r, rem = isqrt_rem(x << {d})" if d else "    r, rem = isqrt_rem(x)"]
+        body += ["    if x < 0:", "        status[0] |= FLAG_BAD_INPUT", "        x = 0"]
+        body += self.isqrt_lines("x", d, ((1 << (ix + fx)) - 1) << d)
         if rnd not in (ops.RND_FLOOR, ops.RND_ZERO):
             body += ["    if rem > r:", "        r += 1"]
         rmax = math.isqrt(((1 << (ix + fx)) - 1) << d) + 1
@@ -799,6 +830,240 @@ class _ExprInliner(ast.NodeTransformer):
             return self.inl.call(node, self.pre)
         return node
 
+def writes_status(st) -> bool:
+    """Whether statement st writes status[...] (a flag ORed in, a saturation count incremented)."""
+    tg = st.targets if isinstance(st, ast.Assign) else [st.target] if isinstance(st, ast.AugAssign) else []
+    return any(isinstance(t, ast.Subscript) and isinstance(t.value, ast.Name) and t.value.id == "status" for t in tg)
+
+
+class _ColdBranches(ast.NodeTransformer):
+    """Wraps the test of every `if` (and `elif`) whose body starts by writing status[...] in
+    hints.unlikely: the branches that record a flag or a saturation count, laid out of the hot
+    path by LLVM. The test's value is unchanged (unlikely returns it)."""
+
+    def visit_If(self, node):
+        self.generic_visit(node)
+        if node.body and writes_status(node.body[0]):
+            node.test = ast.Call(func=ast.Name("unlikely", ast.Load()), args=[node.test], keywords=[])
+        return node
+
+
+def mark_cold_branches(fd: ast.FunctionDef) -> ast.FunctionDef:
+    """fd with its flag- and count-recording branches hinted cold (_ColdBranches)."""
+    fd = _ColdBranches().visit(fd)
+    ast.fix_missing_locations(fd)
+    return fd
+
+
+#: kernel loops whose iterations the generator interleaves, by (stage function, loop variable): the
+#: loop is replaced by its body once per iteration (the loop variable a literal, the body's names
+#: renamed per iteration), statement by statement side by side -- nested loops of equal literal
+#: ranges merged -- so the out-of-order core sees the iterations' dependency chains together. Only
+#: when `check_independent` proves the iterations independent (else ConfigError). fuzzy_basis's four
+#: inputs: 1.18 -> 1.08 us a 4-corner step (docs/performance.md, "The fixed-point step", twelfth
+#: session); the corners interleaved the same way were slower (1.51 us: twice the code).
+INTERLEAVED_LOOPS = (("fuzzy_basis", "i"),)
+#: calls an interleaved body may make: pure functions of their arguments
+PURE_CALLS = {"range", "bit_length", "min", "max", "abs", "int", "unlikely", "np.int64", "np.int32", "np.uint64"}
+
+
+def _call_name(node) -> str:
+    f = node.func
+    return f.id if isinstance(f, ast.Name) else ast.unparse(f)
+
+
+def _literal_range(it):
+    if (isinstance(it, ast.Call) and isinstance(it.func, ast.Name) and it.func.id == "range" and len(it.args) == 1
+            and isinstance(it.args[0], ast.Constant) and isinstance(it.args[0].value, int)):
+        return it.args[0].value
+    return None
+
+
+def check_independent(loop: ast.For, env: dict) -> None:
+    """ConfigError unless the iterations of `loop` (a `for v in range(<literal>)`) are independent,
+    so that interleaving them keeps every value: (1) it calls only PURE_CALLS; (2) status is only
+    updated by `|=` / `+=` (commutative: the order of the iterations does not change it) and never
+    read otherwise; (3) no scalar is carried from one iteration to the next: every name the body
+    assigns is assigned, on every path, before it is read (a nested loop may carry a scalar it
+    initialised before it); (4) for every array the body writes, the cells iteration v writes are
+    neither written nor read by any other iteration, the indices evaluated for every value of v and
+    of the nested loops' variables (module constants from env; an index part without loop
+    variables is the same cell part in every iteration, a part depending on any other assigned name
+    is refused). Arrays passed to the step are taken not to share memory (as every caller passes them)."""
+    var = loop.target.id
+    n = _literal_range(loop.iter)
+    if n is None:
+        _refuse(f"interleave: loop over {var} has no literal range")
+    assigned = {x.id for st in loop.body for x in ast.walk(st) if isinstance(x, ast.Name) and isinstance(x.ctx, ast.Store)}
+    for x in ast.walk(loop):
+        if isinstance(x, ast.Call) and _call_name(x) not in PURE_CALLS:
+            _refuse(f"interleave: call of {_call_name(x)} in the loop over {var}")
+        if isinstance(x, (ast.While, ast.Return, ast.Break, ast.Continue)):
+            _refuse(f"interleave: {type(x).__name__} in the loop over {var}")
+    # (2) status
+    ok_status = set()
+    for x in ast.walk(loop):
+        if (isinstance(x, ast.AugAssign) and isinstance(x.target, ast.Subscript) and isinstance(x.target.value, ast.Name)
+                and x.target.value.id == "status"):
+            if not isinstance(x.op, (ast.BitOr, ast.Add)):
+                _refuse("interleave: status updated by other than |= or +=")
+            ok_status.add(id(x.target.value))
+    for x in ast.walk(loop):
+        if isinstance(x, ast.Name) and x.id == "status" and id(x) not in ok_status:
+            _refuse("interleave: status read in the loop")
+
+    # (3) scalars: definite assignment before use, per iteration
+    def loads(node, defined):
+        for x in ast.walk(node):
+            if isinstance(x, ast.Name) and isinstance(x.ctx, ast.Load) and x.id in assigned and x.id not in defined:
+                _refuse(f"interleave: {x.id} may be read before it is assigned in an iteration over {var}")
+
+    def names_of(t):
+        return {x.id for x in ast.walk(t) if isinstance(x, ast.Name) and isinstance(x.ctx, ast.Store)}
+
+    def block(stmts, defined):
+        for st in stmts:
+            if isinstance(st, ast.If):
+                loads(st.test, defined)
+                defined |= block(st.body, set(defined)) & block(st.orelse, set(defined))
+            elif isinstance(st, ast.For):
+                loads(st.iter, defined)
+                inner = block(st.body, set(defined) | names_of(st.target))
+                m = _literal_range(st.iter)
+                defined |= inner if m else set()
+            elif isinstance(st, (ast.Assign, ast.AugAssign)):
+                loads(st.value, defined)
+                tgs = st.targets if isinstance(st, ast.Assign) else [st.target]
+                for t in tgs:
+                    if isinstance(st, ast.AugAssign) or isinstance(t, ast.Subscript):
+                        loads(t, defined)
+                    if isinstance(t, ast.Subscript):
+                        loads(t.slice, defined)
+                    defined |= {x.id for x in ast.walk(t) if isinstance(x, ast.Name) and isinstance(x.ctx, ast.Store)}
+            elif isinstance(st, (ast.Expr, ast.Pass)):
+                loads(st, defined)
+            else:
+                _refuse(f"interleave: statement {type(st).__name__} in the loop over {var}")
+        return defined
+
+    block(loop.body, {var})
+
+    # (4) arrays: the cells each iteration writes and reads, of the arrays the body writes
+    written_arrays = {x.value.id for x in ast.walk(loop) if isinstance(x, ast.Subscript)
+                      and isinstance(x.ctx, ast.Store) and isinstance(x.value, ast.Name)} - {"status"}
+
+    def cells(stmts, loopvals, out):
+        for st in stmts:
+            if isinstance(st, ast.For):
+                m = _literal_range(st.iter)
+                if m is None:
+                    _refuse("interleave: nested loop without a literal range")
+                for v in range(m):
+                    cells(st.body, {**loopvals, st.target.id: v}, out)
+                continue
+            if isinstance(st, ast.If):
+                cells([ast.Expr(value=st.test)], loopvals, out)
+                cells(st.body, loopvals, out)
+                cells(st.orelse, loopvals, out)
+                continue
+            for x in ast.walk(st):
+                if isinstance(x, ast.Subscript) and isinstance(x.value, ast.Name) and x.value.id in assigned:
+                    _refuse(f"interleave: array {x.value.id} assigned in the loop over {var}")
+                if isinstance(x, ast.Subscript) and isinstance(x.value, ast.Name) and x.value.id in written_arrays:
+                    parts = x.slice.elts if isinstance(x.slice, ast.Tuple) else [x.slice]
+                    key = []
+                    for part in parts:
+                        used = {y.id for y in ast.walk(part) if isinstance(y, ast.Name)}
+                        if not used & (assigned | {var}):
+                            key.append(ast.unparse(part))
+                        elif used & assigned - set(loopvals):
+                            _refuse(f"interleave: index {ast.unparse(part)!r} depends on a value computed in the loop")
+                        else:
+                            key.append(int(eval(compile(ast.Expression(body=part), "<index>", "eval"), dict(env),
+                                                dict(loopvals))))
+                    out.append((x.value.id, isinstance(x.ctx, ast.Store), tuple(key)))
+
+    per = []
+    for v in range(n):
+        acc = []
+        cells([st for st in loop.body], {var: v}, acc)
+        per.append(acc)
+    for v in range(n):
+        w_v = {(a, k) for a, store, k in per[v] if store}
+        for u in range(n):
+            if u != v and w_v & {(a, k) for a, _, k in per[u]}:
+                _refuse(f"interleave: iterations {v} and {u} of the loop over {var} share an array cell")
+
+
+class _Rename2(ast.NodeTransformer):
+    def __init__(self, names, sfx, var, value):
+        self.names, self.sfx, self.var, self.value = names, sfx, var, value
+
+    def visit_Name(self, node):
+        if node.id == self.var and isinstance(node.ctx, ast.Load):
+            return ast.copy_location(ast.Constant(self.value), node)
+        if node.id in self.names:
+            return ast.copy_location(ast.Name(node.id + self.sfx, node.ctx), node)
+        return node
+
+
+def _side_by_side(copies):
+    """The statement lists of the copies zipped: nested loops of one literal range merged (their
+    targets but the first set from it), everything else one copy after the other."""
+    out = []
+    for grp in zip(*copies):
+        a = grp[0]
+        if (all(isinstance(x, ast.For) for x in grp) and _literal_range(a.iter) is not None
+                and len({ast.unparse(x.iter) for x in grp}) == 1 and not any(x.orelse for x in grp)):
+            body = [ast.Assign(targets=[ast.Name(x.target.id, ast.Store())], value=ast.Name(a.target.id, ast.Load()),
+                               lineno=0) for x in grp[1:]]
+            out.append(ast.For(target=a.target, iter=a.iter, body=body + _side_by_side([x.body for x in grp]),
+                               orelse=[], lineno=0))
+        else:
+            out += list(grp)
+    return out
+
+
+class _Interleave(ast.NodeTransformer):
+    def __init__(self, loops, env):
+        self.pats = [re.compile(rf"^{re.escape(fn)}_\d+_{re.escape(v)}$") for fn, v in loops]
+        self.env = env
+        self.done = 0
+
+    def _blk(self, stmts):
+        out = []
+        for st in stmts:
+            r = self.visit(st)
+            out += r if isinstance(r, list) else [r]
+        return out
+
+    def generic_visit(self, node):
+        for field in ("body", "orelse"):
+            if isinstance(getattr(node, field, None), list) and not isinstance(node, ast.expr):
+                setattr(node, field, self._blk(getattr(node, field)))
+        return node
+
+    def visit_For(self, node):
+        self.generic_visit(node)
+        if not (isinstance(node.target, ast.Name) and any(p.match(node.target.id) for p in self.pats)):
+            return node
+        check_independent(node, self.env)
+        var = node.target.id
+        names = {x.id for st in node.body for x in ast.walk(st) if isinstance(x, ast.Name) and isinstance(x.ctx, ast.Store)}
+        copies = [[_Rename2(names, f"_v{v}", var, v).visit(copy.deepcopy(st)) for st in node.body]
+                  for v in range(_literal_range(node.iter))]
+        self.done += 1
+        return _side_by_side(copies)
+
+
+def interleave_loops(fd: ast.FunctionDef, env: dict, loops=INTERLEAVED_LOOPS) -> tuple[ast.FunctionDef, int]:
+    """fd with the INTERLEAVED_LOOPS interleaved (check_independent first); and how many were."""
+    t = _Interleave(loops, env)
+    fd.body = t._blk(fd.body)
+    ast.fix_missing_locations(fd)
+    return fd, t.done
+
+
 class Generator:
     def __init__(self, table: FormatTable):
         self.table = table
@@ -867,6 +1132,13 @@ class Generator:
         ast.fix_missing_locations(fd)
         return fd
 
+    def index_env(self) -> dict:
+        """The kernel modules' globals (the index constants an interleaved loop's cells use)."""
+        env = {}
+        for _, e in self.funcs.values():
+            env.update(e)
+        return env
+
     def run(self) -> str:
         spec = {}
         for n, (fd, env) in self.funcs.items():
@@ -876,18 +1148,22 @@ class Generator:
         spec.update(self.out)  # the clones
         templates = {n: fd for n, fd in spec.items() if n not in ENTRY_FUNCTIONS}
         for n, src in self.ops.defs.items():
-            if 'inline="always"' in src.splitlines()[0]:
+            if 'inline="always"' in src.splitlines()[0] or n.startswith(INLINED_AND_KEPT):
                 templates[n] = ast.parse(src).body[0]
         inl = Inliner(templates)
         self.out = {}
         for n in ENTRY_FUNCTIONS:
-            fd = inl.function(spec[n])
+            fd, _ = interleave_loops(inl.function(spec[n]), self.index_env())
+            fd = mark_cold_branches(fd)
             fd.decorator_list = [ast.parse(NJIT_STEP).body[0].value]
             ast.fix_missing_locations(fd)
             self.out[n] = ast.unparse(fd)
-        #: every op written (inlined ones included), for the op-by-op test
+        #: every op written (inlined ones included), for the op-by-op test (without the cold hints:
+        #: it runs them as plain Python)
         self.op_sources = dict(self.ops.defs)
-        self.ops.defs = {n: src for n, src in self.ops.defs.items() if n not in templates}
+        self.ops.defs = {n: ast.unparse(mark_cold_branches(ast.parse(src).body[0]))
+                         for n, src in self.ops.defs.items()
+                         if n not in templates or n.startswith(INLINED_AND_KEPT)}
         return self.module_text()
 
     def _free_names(self):
@@ -928,6 +1204,8 @@ class Generator:
                 obj = getattr(ops, name)
             if name in ("bit_length", "isqrt_rem", "gl_mac_pair", "gl_partial_sum_leaves"):
                 obj = getattr(lut, name)
+            if name == "unlikely":
+                obj = hints.unlikely
             if obj is None:
                 _refuse(f"name {name!r} of the kernel not found")
             src = None
