@@ -230,6 +230,20 @@ class _ProcessEcu:
             self._out.close()
 
 
+def _ecu_link(cfg: SessionConfig, spec: BusSpec, out_dir: Path, buffered: bool) -> Link:
+    """The in-process ECU's Link on its own bus, with its log when the session keeps one (the log
+    closed again if the bus does not open)."""
+    log = NodeLog(out_dir, "ecu", cfg.log_formats, channel_name=spec.channel, buffered=buffered,
+                  capacity=_log_capacity(cfg.duration_s),
+                  flush_period_s=log_flush_period_s(cfg.log_flush_ms)) if cfg.ecu_log else None
+    try:
+        return Link(open_bus(spec), log, own_ids=(COMMAND_ID, DIAG_ID))
+    except BaseException:
+        if log is not None:
+            log.close()
+        raise
+
+
 class _InlineLink(Link):
     """The plant's Link when the ECU runs inline (`InlineEcu`): before each read the ECU handles
     every frame queued for it on its own bus (its answers go onto the bus, into this node's
@@ -268,16 +282,7 @@ class InlineEcu:
     session keeps the thread (its ECU must answer while the plant idles to its tick)."""
 
     def __init__(self, cfg: SessionConfig, spec: BusSpec, out_dir: Path, faults, gains):
-        log = NodeLog(out_dir, "ecu", cfg.log_formats, channel_name=spec.channel, buffered=False,
-                      capacity=_log_capacity(cfg.duration_s),
-                      flush_period_s=log_flush_period_s(cfg.log_flush_ms)) if cfg.ecu_log else None
-        try:
-            link = Link(open_bus(spec), log, own_ids=(COMMAND_ID, DIAG_ID))
-        except BaseException:
-            if log is not None:
-                log.close()
-            raise
-        self.link = link
+        link = self.link = _ecu_link(cfg, spec, out_dir, buffered=False)
         self.stop_event = threading.Event()
         self.kill_event = threading.Event()
         self.error: BaseException | None = None
@@ -354,16 +359,7 @@ class _ThreadEcu:
     """The ECU in a thread of this process (an in-process bus, real-time sessions)."""
 
     def __init__(self, cfg: SessionConfig, spec: BusSpec, out_dir: Path, faults, gains):
-        log = NodeLog(out_dir, "ecu", cfg.log_formats, channel_name=spec.channel, buffered=cfg.mode == "realtime",
-                      capacity=_log_capacity(cfg.duration_s),
-                      flush_period_s=log_flush_period_s(cfg.log_flush_ms)) if cfg.ecu_log else None
-        try:
-            link = Link(open_bus(spec), log, own_ids=(COMMAND_ID, DIAG_ID))
-        except BaseException:
-            if log is not None:
-                log.close()
-            raise
-        self.link = link
+        link = self.link = _ecu_link(cfg, spec, out_dir, buffered=cfg.mode == "realtime")
         self.stop_event = threading.Event()
         self.kill_event = threading.Event()
         try:
