@@ -319,13 +319,6 @@ def _demo_workers(a) -> int:
     return max(1, min(2, os.cpu_count() or 1))
 
 
-def _demo_excitation(cfg):
-    from plant.sim import make_excitation
-
-    return make_excitation(cfg.road, cfg.torque, duration_s=cfg.duration_s, speed_mps=cfg.speed_mps, seed=cfg.seed,
-                           vehicle=cfg.vehicle)
-
-
 def lockstep_check(r) -> str:
     """The line saying whether lockstep session `r` (a SessionResult) equals the offline loop with
     CAN quantisation on its road, with the gains its ECU ran."""
@@ -337,7 +330,7 @@ def lockstep_check(r) -> str:
     cfg = r.config
     name = cfg.controller
     gains = None if name == "passive" else resolve_gains(name, r.out_dir / "gains.json")  # what the ECU ran
-    off = run_closed_loop(cfg.vehicle, _demo_excitation(cfg), name, gains=gains, can_quantization=True)
+    off = run_closed_loop(cfg.vehicle, cfg.excitation(), name, gains=gains, can_quantization=True)
     same = np.array_equal(off.x, r.result.x) and np.array_equal(off.u, r.result.u)
     return (f"HIL {name} vs offline loop with CAN quantisation: "
             + ("bit-identical" if same else f"DIFFERENT (max |du| {np.abs(off.u - r.result.u).max():.3g} V)"))
@@ -359,7 +352,7 @@ def demo_offline(cfg) -> dict:
     from closedloop.loop import run_closed_loop
     from plant.comfort import comfort_metrics
 
-    exc = _demo_excitation(cfg)
+    exc = cfg.excitation()
     runs = {label: run_closed_loop(cfg.vehicle, exc, name, actuator=actuator) for label, name, actuator in DEMO_OFFLINE}
     return {label: (res, comfort_metrics(res, cfg.vehicle)) for label, res in runs.items()}
 

@@ -233,6 +233,9 @@ def netns_command(argv: Sequence[str]) -> list[str]:
 _STORE_FIELDS = ("t_s", "frame_id", "flags", "dlc", "data")
 
 
+_F_RX, _F_FD, _F_BRS, _F_EXT = 1, 2, 4, 8  # FrameStore.flags bits
+
+
 class FrameStore:
     """Frames kept in preallocated arrays (time, ID, flags, length, 64 data bytes): recording one
     costs a few array writes and allocates nothing (the arrays double when full, which a session
@@ -243,7 +246,7 @@ class FrameStore:
         self.n = 0
         self.t_s = np.zeros(capacity)
         self.frame_id = np.zeros(capacity, dtype=np.int64)
-        self.flags = np.zeros(capacity, dtype=np.uint8)  # bit 0 rx, 1 fd, 2 brs, 3 extended id
+        self.flags = np.zeros(capacity, dtype=np.uint8)  # _F_RX | _F_FD | _F_BRS | _F_EXT
         self.dlc = np.zeros(capacity, dtype=np.uint8)
         self.data = np.zeros((capacity, 64), dtype=np.uint8)
 
@@ -260,7 +263,8 @@ class FrameStore:
             self._grow()
         self.t_s[i] = msg.timestamp
         self.frame_id[i] = msg.arbitration_id
-        self.flags[i] = msg.is_rx | (msg.is_fd << 1) | (msg.bitrate_switch << 2) | (msg.is_extended_id << 3)
+        self.flags[i] = ((_F_RX if msg.is_rx else 0) | (_F_FD if msg.is_fd else 0) | (_F_BRS if msg.bitrate_switch else 0)
+                         | (_F_EXT if msg.is_extended_id else 0))
         n = len(msg.data)
         self.dlc[i] = n
         self.data[i, :n] = msg.data
@@ -283,8 +287,8 @@ class FrameStore:
         f = int(self.flags[i])
         n = int(self.dlc[i])
         return can.Message(timestamp=float(self.t_s[i]), arbitration_id=int(self.frame_id[i]),
-                           is_extended_id=bool(f & 8), is_rx=bool(f & 1), is_fd=bool(f & 2),
-                           bitrate_switch=bool(f & 4), dlc=n, data=self.data[i, :n].tobytes())
+                           is_extended_id=bool(f & _F_EXT), is_rx=bool(f & _F_RX), is_fd=bool(f & _F_FD),
+                           bitrate_switch=bool(f & _F_BRS), dlc=n, data=self.data[i, :n].tobytes())
 
     def messages(self):
         for i in range(self.n):
@@ -312,8 +316,6 @@ from can.io.blf import DIR as _BLF_DIR  # noqa: E402
 from can.io.blf import EDL as _BLF_EDL  # noqa: E402
 from can.io.canutils import CANFD_BRS as _CANUTILS_BRS  # noqa: E402
 from can.util import len2dlc as _len2dlc  # noqa: E402
-
-_F_RX, _F_FD, _F_BRS, _F_EXT = 1, 2, 4, 8  # FrameStore.flags bits
 
 
 @dataclasses.dataclass(frozen=True)
@@ -437,12 +439,12 @@ STORE_WRITERS_TESTED_SERIES = "4.6."
 STORE_WRITERS_FAST = {"asc": StoreASCWriter, "blf": StoreBLFWriter, "log": StoreCanutilsLogWriter}
 STORE_WRITERS_GENERIC = {"asc": _generic_row_writer(can.ASCWriter), "blf": _generic_row_writer(can.BLFWriter),
                          "log": _generic_row_writer(can.CanutilsLogWriter)}
-#: NodeLog's writer per format (what can.Logger would open for the suffix, with `write_row`).
 def store_writers(can_version: str) -> dict:
     """NodeLog's writer table for an installed python-can version."""
     return STORE_WRITERS_FAST if can_version.startswith(STORE_WRITERS_TESTED_SERIES) else STORE_WRITERS_GENERIC
 
 
+#: NodeLog's writer per format (what can.Logger would open for the suffix, with `write_row`).
 STORE_WRITERS = store_writers(can.__version__)
 
 

@@ -95,6 +95,13 @@ class SessionConfig:
     # (hil.nodes.may_spin); False: it always waits blocking.
     spin: bool = True
 
+    def excitation(self):
+        """The road and torque tables of this session's scenario (what the plant node runs on)."""
+        from plant.sim import make_excitation
+
+        return make_excitation(self.road, self.torque, duration_s=self.duration_s, speed_mps=self.speed_mps,
+                               seed=self.seed, vehicle=self.vehicle)
+
     def validate(self) -> None:
         check_controller_name(self.controller)
         check_mode(self.mode)
@@ -429,11 +436,7 @@ def run_session(cfg: SessionConfig) -> SessionResult:
     if t_kill is not None and placement == "external":
         raise ConfigError("--fault kill-ecu needs an ECU started by the session (not an external one)")
 
-    from plant.sim import make_excitation
-
-    exc = make_excitation(cfg.road, cfg.torque, duration_s=cfg.duration_s, speed_mps=cfg.speed_mps,
-                          seed=cfg.seed, vehicle=cfg.vehicle)
-    stepper = PlantStepper(cfg.vehicle, exc, actuated=cfg.controller != "passive", dt_s=DT_S)
+    stepper = PlantStepper(cfg.vehicle, cfg.excitation(), actuated=cfg.controller != "passive", dt_s=DT_S)
     gains = _gains(cfg)
     final_dir = Path(cfg.out_dir) if cfg.out_dir is not None else default_out_dir(cfg.controller, cfg.mode)
     folder = OutputFolder(final_dir, force=cfg.force)
