@@ -50,6 +50,13 @@ def check_scenario(args) -> None:
         raise UsageError(f"--speed {args.speed:g} m/s is out of range (0, 100]")
     if args.seed < 0:
         raise UsageError(f"--seed {args.seed} must be >= 0")
+    # The road and torque specs are parsed here too (pure Python, no tables built), so that a
+    # mistyped spec stops a command before it starts sessions or workers, not after.
+    from plant.roads import parse_road
+    from plant.torques import parse_torque
+
+    parse_road(args.road)
+    parse_torque(getattr(args, "torque", None))
 
 
 def _excitation(args, vehicle):

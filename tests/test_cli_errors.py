@@ -484,3 +484,17 @@ def test_closed_output_pipe_ends_quietly(argv):
     err = p.stderr.read().decode()
     assert p.wait(timeout=120) == EXIT_PIPE, err
     assert err == "", err
+
+
+@pytest.mark.parametrize("command", [["demo"], ["hil", "session"], ["simulate"]], ids=["demo", "hil-session", "simulate"])
+@pytest.mark.parametrize("spec, fragment", [(["--road", "iso8608:Q"], "iso8608:Q"), (["--road", "bumpy:0.1"], "bumpy"),
+                                            (["--torque", "braking:x"], "braking:x")], ids=["road-class", "road-kind", "torque"])
+def test_a_bad_road_or_torque_spec_stops_before_anything_starts(command, spec, fragment, tmp_path, capsys):
+    # The demo printed its "HIL sessions ..." line and started its workers before the road was
+    # parsed: the spec is checked with the other scenario options, before any work.
+    code, out, err = run([*command, *spec, "--out", tmp_path / "o"] if command != ["simulate"] else [*command, *spec],
+                         capsys)
+    assert code == 2
+    one_line_error(err, fragment)
+    assert out == "", out
+    assert not (tmp_path / "o").exists()
