@@ -103,10 +103,10 @@ def cmd_tune(args) -> int:
     ckpt.parent.mkdir(parents=True, exist_ok=True)
     cmd = (f"afsmc tune --controller {args.controller} --protocol {args.protocol} --seed {args.seed} "
            f"--mode {args.mode} --optimiser {args.optimiser} --actuator {args.actuator} --out {args.out}"
-           + (f" --max-evals {args.max_evals}" if args.max_evals else "")
-           + (f" --n-food {args.n_food}" if args.n_food else "") + (f" --cycles {args.cycles}" if args.cycles else "")
+           + (f" --max-evals {args.max_evals}" if args.max_evals is not None else "")
+           + (f" --n-food {args.n_food}" if args.n_food is not None else "") + (f" --cycles {args.cycles}" if args.cycles is not None else "")
            + (f" --margin {args.margin}" if args.margin is not None else "")
-           + (f" --abc-mr {args.abc_mr}" if args.abc_mr else "") + (f" --abc-gbest {args.abc_gbest}" if args.abc_gbest else ""))
+           + (f" --abc-mr {args.abc_mr}" if args.abc_mr is not None else "") + (f" --abc-gbest {args.abc_gbest}" if args.abc_gbest is not None else ""))
     outcome = run_tuning(
         args.controller, args.protocol, seed=args.seed, mode=args.mode, checkpoint=ckpt, resume=args.resume,
         progress=not args.no_progress, command=cmd, optimiser=args.optimiser, max_evals=args.max_evals,

@@ -414,3 +414,18 @@ def test_comfort_quick_afsmc_eq_tune_keeps_the_end_stop(tmp_path):
     stop = written["provenance"]["carried"]["end stop"]
     assert stop["state"].startswith("carried") and stop["corners"]["FL"]["k_end_n_per_m"] == raw["equivalent"]["FL"]["k_end_n_per_m"]
     assert written["provenance"]["carried"]["from"].startswith("gains/afsmc_eq.json")
+
+
+def test_recorded_command_reproduces_a_zero_cycle_run(tmp_path):
+    # `--cycles 0` (the initial colony only) is a run of its own; the provenance's command once
+    # dropped it (a falsy check), so re-running the recorded command tuned the protocol's cycles.
+    import shlex
+
+    from afsmc_cli.main import build_parser
+
+    g = load_gains(_tune(tmp_path, "zero", "--seed", "2", "--cycles", "0"))
+    assert g.provenance["evaluations"] == 3  # SN: the initialisation only
+    argv = shlex.split(g.provenance["command"])
+    assert argv[0] == "afsmc"
+    again = build_parser().parse_args(argv[1:])
+    assert again.cycles == 0 and again.seed == 2 and again.protocol == "quick" and again.controller == "smc"
