@@ -5,7 +5,7 @@ stays light).
 1. The on-disk cache (`configure`). numba's `cache=True` keys a cached kernel on its own file only:
    a kernel in closedloop/loop.py that inlines plant/model.py keeps running the old plant after
    model.py changes. Keying the cache folder on a hash of every package source makes any edit
-   start a fresh cache.
+   start a fresh cache (the packages that define kernels: an edit of the CLI or the studies keeps it).
 2. numba's BLAS probe, deferred (`defer_blas_probe`). When numba sets up its CPU target (the first
    call of any kernel, cached or not) it imports `numba.np.arraymath`, whose module body asks
    whether BLAS is there by importing `scipy.linalg.cython_blas`: all of scipy.linalg (and through
@@ -29,9 +29,14 @@ PACKAGES = ("afsmc_common", "plant", "firmware_model", "canframes", "closedloop"
             "afsmc_cli")
 
 
-def source_digest(root: Path) -> str:
+#: The packages that define numba kernels (the cache key): the CLI and the studies define none
+#: (tests/test_common.py checks), so editing them keeps the compiled kernels.
+KERNEL_PACKAGES = tuple(p for p in PACKAGES if p not in ("studies", "afsmc_cli"))
+
+
+def source_digest(root: Path, packages: tuple[str, ...] = PACKAGES) -> str:
     h = hashlib.sha1()
-    for pkg in PACKAGES:
+    for pkg in packages:
         for path in sorted((root / pkg).rglob("*.py")):
             h.update(str(path.relative_to(root)).encode())
             h.update(path.read_bytes())
@@ -50,7 +55,7 @@ def configure() -> None:
         return
     root = Path(__file__).resolve().parent
     base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "afsmc" / "numba"
-    folder = str(base / source_digest(root))
+    folder = str(base / source_digest(root, KERNEL_PACKAGES))
     # Through the environment, which numba reads when it is imported (and on every config
     # reload): importing a package does not import numba (~0.5 s), so `afsmc --help` and the CLI's
     # argument tables stay light. If numba is already loaded, its config is set directly as well.

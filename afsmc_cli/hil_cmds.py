@@ -53,7 +53,8 @@ def _add_session_args(p, *, controller_default: str = "afsmc", with_ecu: bool = 
                    help="real time: never busy-poll for an expected frame (default: a SCHED_FIFO node on udp or "
                         "socketcan does, for up to 0.4 ms a sample, which saves the wake-up of a blocking wait)")
     if with_ecu:
-        p.add_argument("--ecu-log", action="store_true", help="also write the ECU's log when it runs in a thread")
+        p.add_argument("--ecu-log", action="store_true", help="also write the ECU's own log when it runs in this process (inline in lockstep, or a "
+                                                             "thread); an ECU process always writes one")
 
 
 def register(subparsers) -> None:
@@ -393,12 +394,13 @@ def run_demo_jobs(cfgs: dict, a, offline: bool = True, warm=None, early=None):
           flush=True)
     if offline:
         print(f"offline (the fused loop, no frames), beside them: {off_labels} ...", flush=True)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork")) as pool:
-        off_future = pool.submit(demo_offline, first) if offline else None
-        futures = {name: pool.submit(demo_session, cfg) for name, cfg in cfgs.items()}
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork"),
+                             initializer=_pool_worker_init) as pool:
+        off_future = pool.submit(_pool_job, demo_offline, first) if offline else None
+        futures = {name: pool.submit(_pool_job, demo_session, cfg) for name, cfg in cfgs.items()}
+        early_out = None
         try:
             _preload_report_modules()  # this process waits meanwhile
-            early_out = None
             if early is not None and off_future is not None:
                 names, fn = early
                 off = off_future.result()
@@ -409,6 +411,9 @@ def run_demo_jobs(cfgs: dict, a, offline: bool = True, warm=None, early=None):
             for f in [*futures.values(), off_future]:
                 if f is not None:
                     f.cancel()
+            if isinstance(early_out, multiprocessing.process.BaseProcess):  # a figure still drawing
+                early_out.terminate()  # its file is written atomically: none or whole
+                early_out.join()
             raise
 
 
@@ -420,23 +425,113 @@ def _preload_report_modules() -> None:
     import plant.plots  # noqa: F401
 
 
+#: A forked child's exit code for a user error it sent to its parent (`_child_main`).
+_CHILD_USER_ERROR = 2
+#: ... and for an interrupt (as the command's own).
+_CHILD_INTERRUPTED = 130
+
+
+def _quiet_interrupt(signum, frame) -> None:
+    """SIGINT / SIGTERM in a forked worker that is not running a job: end quietly (the parent
+    got the same Ctrl-C and reports it once), not with multiprocessing's traceback."""
+    raise SystemExit(_CHILD_INTERRUPTED)
+
+
+#: In a demo pool worker: a job is running (`_pool_job`); an interrupt has arrived.
+_worker_busy = False
+_worker_interrupted = False
+
+
+def _worker_interrupt(signum, frame) -> None:
+    """A demo pool worker's SIGINT / SIGTERM handler. Idle: end quietly. In a job: the command's
+    handler (afsmc_common.interrupts), which a session honours at its next sample. Either way the
+    jobs still queued for this worker (the pool hands them out before they can be cancelled) are
+    refused when they reach it, so a Ctrl-C does not wait for sessions that start after it."""
+    global _worker_interrupted
+    from afsmc_common import interrupts
+
+    _worker_interrupted = True
+    if not _worker_busy:
+        _quiet_interrupt(signum, frame)
+    interrupts.handler(signum, frame)
+
+
+def _pool_worker_init() -> None:
+    import signal
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _worker_interrupt)
+
+
+def _pool_job(fn, *args):
+    """fn(*args) in a demo pool worker (see `_worker_interrupt`); an interrupted session saves its
+    records marked interrupted and its KeyboardInterrupt goes to the parent as the job's result."""
+    global _worker_busy
+    if _worker_interrupted:
+        raise KeyboardInterrupt()
+    _worker_busy = True
+    try:
+        return fn(*args)
+    finally:
+        _worker_busy = False
+
+
+def _child_main(conn, fn, args) -> None:
+    """A forked child's body: fn(*args); a user error (what `main` would print on one line) goes
+    to the parent through `conn` with exit code 2, an interrupt ends it with 130, both without a
+    traceback; any other exception is a bug and keeps its traceback."""
+    import signal
+
+    from afsmc_cli.main import user_error_message
+    from afsmc_common import ConfigError
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _quiet_interrupt)
+    try:
+        fn(*args)
+    except (ConfigError, OSError) as exc:  # what a figure meets; user_error_message reads no args for them
+        msg = user_error_message(None, exc)
+        if msg is None:
+            raise
+        conn.send(" ".join(str(msg).split()))
+        sys.exit(_CHILD_USER_ERROR)
+    finally:
+        conn.close()
+
+
 def _in_forked_child(fn, *args) -> "multiprocessing.Process":
     """fn(*args) in a forked child (it inherits this process's modules and data); join it with
     `_join_child`."""
     import multiprocessing
 
-    proc = multiprocessing.get_context("fork").Process(target=fn, args=args)
+    ctx = multiprocessing.get_context("fork")
+    recv, send = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_child_main, args=(send, fn, args))
     proc.start()
+    send.close()  # the child holds its own end
+    proc.afsmc_errors = recv
     return proc
 
 
 def _join_child(proc, what: str) -> None:
+    """Wait for a child of `_in_forked_child`: its user error raised here as ConfigError (one
+    line from `main`), an interrupt as KeyboardInterrupt, anything else as a bug."""
+    from afsmc_common import ConfigError
+
     proc.join()
+    recv = proc.afsmc_errors
+    msg = recv.recv() if proc.exitcode == _CHILD_USER_ERROR and recv.poll() else None
+    recv.close()
+    if msg is not None:
+        raise ConfigError(msg)
+    if proc.exitcode == _CHILD_INTERRUPTED:
+        raise KeyboardInterrupt()
     if proc.exitcode != 0:
         raise RuntimeError(f"afsmc demo: {what} failed in its process (exit code {proc.exitcode})")
 
 
 def _run_demo(a, warm) -> int:
+    from afsmc_common.outputs import check_folder_free
     from hil.nodes import fixed_model_error
     from hil.session import SessionConfig
     from plant.plots import plot_ride
@@ -460,6 +555,8 @@ def _run_demo(a, warm) -> int:
     cfgs = {name: SessionConfig(controller=name, mode=a.mode, bus=a.bus, road=a.road, speed_mps=a.speed,
                                 duration_s=a.duration, seed=a.seed, torque=a.torque, vehicle=vehicle,
                                 out_dir=out / name, force=a.force) for name in runs}
+    for cfg in cfgs.values():  # all refused now, before any runs: the workers would find them one by one
+        check_folder_free(cfg.out_dir, force=a.force, what="demo session folder")
     hil_active = firmware or "afsmc"
     bound = tuple(label for label, _, act in DEMO_OFFLINE if act == "ideal")
     ride_path = out / DEMO_RIDE_PNG

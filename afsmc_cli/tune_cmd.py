@@ -8,6 +8,7 @@ Checkpoint: `--checkpoint FILE` (kept), else `<out stem>.checkpoint.json` (remov
 
 from __future__ import annotations
 
+import shlex
 from pathlib import Path
 
 from typing import TYPE_CHECKING
@@ -102,7 +103,7 @@ def cmd_tune(args) -> int:
             raise ConfigError(f"--resume: checkpoint {ckpt} is damaged (not JSON: {exc}); remove it to start afresh") from None
     ckpt.parent.mkdir(parents=True, exist_ok=True)
     cmd = (f"afsmc tune --controller {args.controller} --protocol {args.protocol} --seed {args.seed} "
-           f"--mode {args.mode} --optimiser {args.optimiser} --actuator {args.actuator} --out {args.out}"
+           f"--mode {args.mode} --optimiser {args.optimiser} --actuator {args.actuator} --out {shlex.quote(args.out)}"
            + (f" --max-evals {args.max_evals}" if args.max_evals is not None else "")
            + (f" --n-food {args.n_food}" if args.n_food is not None else "") + (f" --cycles {args.cycles}" if args.cycles is not None else "")
            + (f" --margin {args.margin}" if args.margin is not None else "")

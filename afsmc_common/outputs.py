@@ -105,6 +105,18 @@ def atomic_write_text(path, text: str, what: str = "--out") -> Path:
     return atomic_write(path, lambda p: p.write_text(text), what)
 
 
+def check_folder_free(final, *, force: bool = False, what: str = "--out") -> None:
+    """ConfigError unless `final` may become an OutputFolder: not a file, and absent, empty or
+    forced. OutputFolder checks it when it is made; a command that makes several folders later
+    (the demo's sessions, in its workers) checks them all before it starts any."""
+    f = Path(final)
+    if f.exists() and not f.is_dir():
+        raise ConfigError(f"{what} '{f}' is a file, not a folder")
+    if f.is_dir() and any(f.iterdir()) and not force:
+        raise ConfigError(f"{what} '{f}' exists and is not empty; pass --force to replace it "
+                          "(or choose a new folder)")
+
+
 class OutputFolder:
     """A folder written whole or not at all (see the module docstring). Use:
 
@@ -121,11 +133,7 @@ class OutputFolder:
         self.what = what
         self.force = bool(force)
         f = self.final
-        if f.exists() and not f.is_dir():
-            raise ConfigError(f"{what} '{f}' is a file, not a folder")
-        if f.is_dir() and any(f.iterdir()) and not self.force:
-            raise ConfigError(f"{what} '{f}' exists and is not empty; pass --force to replace it "
-                              "(or choose a new folder)")
+        check_folder_free(f, force=self.force, what=what)
         _make_parent(f, what)
         self.tmp = f.with_name(f".{f.name}.tmp-{os.getpid()}-{next(_SEQ)}")
         try:

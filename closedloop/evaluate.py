@@ -225,7 +225,7 @@ class BatchCosts:
         return self.column(EV_COMFORT + comfort.COMFORT_KEYS.index(key))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # identity equality: the default compared (and hashed) the arrays
 class ExcitationBatch:
     """M excitations of one length and sub-step, stacked once into the (M, K, .) tables the kernel
     reads. A tuner evaluates thousands of gain sets on the same roads: stacking them for every
@@ -246,7 +246,7 @@ class ExcitationBatch:
 
     @property
     def n_sub_steps(self) -> int:
-        return (self.road_m.shape[1] - 1) // 2
+        return self[0].n_sub_steps  # one rule for the table's length: Excitation's
 
     def runs(self) -> list[Excitation]:
         return [self[i] for i in range(len(self))]

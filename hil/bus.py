@@ -133,6 +133,18 @@ def check_udp_stays_local(spec: BusSpec) -> None:
         )
 
 
+#: The python-can series this module's restatements of python-can internals were checked against
+#: (tests/test_hil_bus.py): `InProcessBus.send` (VirtualBus.send's fields and queues) and the
+#: Store*Writers (python-can's line formats and BLF structs, byte for byte). With any other series
+#: the virtual bus is python-can's own and NodeLog uses python-can's writers through
+#: `on_message_received` (the same traffic and files, ~27 us a frame more each).
+PYTHON_CAN_TESTED_SERIES = "4.6."
+
+
+def tested_python_can(can_version: str) -> bool:
+    return can_version.startswith(PYTHON_CAN_TESTED_SERIES)
+
+
 #: The python-can interface name of `InProcessBus` (the package's "can.interface" entry point,
 #: pyproject.toml; `open_bus` also registers it at run time, below).
 IN_PROCESS_INTERFACE = "afsmc_virtual"
@@ -183,15 +195,24 @@ def register_in_process_interface() -> None:
         can.util.VALID_INTERFACES = valid  # what can.Bus checks the name against
 
 
+def virtual_interface(can_version: str) -> str:
+    """The python-can interface `virtual` opens: InProcessBus (registered here) on the series its
+    send was checked against, else python-can's own "virtual"."""
+    if not tested_python_can(can_version):
+        return "virtual"
+    register_in_process_interface()
+    return IN_PROCESS_INTERFACE
+
+
 def open_bus(spec: BusSpec | str) -> can.BusABC:
     """A python-can bus for `spec`, CAN FD; one-line ConfigError when it cannot be opened.
-    `virtual`: `InProcessBus`, python-can's virtual bus with a cheaper per-receiver copy."""
+    `virtual`: `InProcessBus`, python-can's virtual bus with a cheaper per-receiver copy
+    (`virtual_interface`)."""
     spec = parse_bus_spec(spec)
     try:
         if spec.interface == "virtual":
-            register_in_process_interface()
-            return can.Bus(interface=IN_PROCESS_INTERFACE, channel=spec.channel, receive_own_messages=False,
-                           protocol=can.CanProtocol.CAN_FD)
+            return can.Bus(interface=virtual_interface(can.__version__), channel=spec.channel,
+                           receive_own_messages=False, protocol=can.CanProtocol.CAN_FD)
         if spec.interface == "udp_multicast":
             check_udp_stays_local(spec)
             return can.Bus(interface="udp_multicast", channel=spec.channel, port=spec.port, fd=True)
@@ -431,17 +452,13 @@ def _generic_row_writer(base):
     return type(f"Row{base.__name__}", (base,), {"write_row": write_row, "__doc__": _generic_row_writer.__doc__})
 
 
-#: The python-can series the Store*Writer formats were checked against, byte for byte
-#: (tests/test_hil_bus.py). They restate python-can's line formats and BLF structs, so with any
-#: other series NodeLog uses python-can's writers through `on_message_received` (the same files,
-#: ~27 us a frame more) rather than formats that python-can may have changed.
-STORE_WRITERS_TESTED_SERIES = "4.6."
+#: NodeLog's writer tables: the fast ones on PYTHON_CAN_TESTED_SERIES only.
 STORE_WRITERS_FAST = {"asc": StoreASCWriter, "blf": StoreBLFWriter, "log": StoreCanutilsLogWriter}
 STORE_WRITERS_GENERIC = {"asc": _generic_row_writer(can.ASCWriter), "blf": _generic_row_writer(can.BLFWriter),
                          "log": _generic_row_writer(can.CanutilsLogWriter)}
 def store_writers(can_version: str) -> dict:
     """NodeLog's writer table for an installed python-can version."""
-    return STORE_WRITERS_FAST if can_version.startswith(STORE_WRITERS_TESTED_SERIES) else STORE_WRITERS_GENERIC
+    return STORE_WRITERS_FAST if tested_python_can(can_version) else STORE_WRITERS_GENERIC
 
 
 #: NodeLog's writer per format (what can.Logger would open for the suffix, with `write_row`).

@@ -270,11 +270,9 @@ def plot_log(dec: DecodedLog, path: str | Path, title: str | None = None) -> Pat
     ax[2].legend(loc="upper right", fontsize="small", ncol=3)
     ax[-1].set_xlabel("sample time [s]")
     fig.suptitle(title or f"{dec.path.name}: {dec.n_frames} frames")
-    try:
-        fig.savefig(path, dpi=110)
-    except (OSError, ValueError) as exc:
-        raise ConfigError(f"cannot write plot '{path}': {exc}") from None
-    return path
+    from plant.plots import save_figure
+
+    return save_figure(fig, path, dpi=110)
 
 
 def print_log_summary(dec: DecodedLog, console=None) -> None:

@@ -83,8 +83,8 @@ class SessionConfig:
     ecu: str = "auto"
     ready_timeout_s: float = 120.0  # a fresh ECU process may have to compile its kernels
     log_formats: tuple = LOG_FORMATS
-    # The ECU's own log: None = only when it is a separate process. In a thread it sees the very
-    # frames the plant logs, and writing them twice costs ~0.1 ms of the shared interpreter a sample.
+    # The ECU's own log: None = only when it is a separate process. In this process (inline or a
+    # thread) it sees the very frames the plant logs, and writing them twice costs ~0.1 ms of the shared interpreter a sample.
     ecu_log: bool | None = None
     rt_priority: int | None = None  # SCHED_FIFO priority of both nodes (None: normal scheduling)
     cpus: tuple | None = None  # (plant CPU, ECU CPU): each node pinned to one (None: anywhere)
@@ -452,6 +452,11 @@ def run_session(cfg: SessionConfig) -> SessionResult:
         # Nothing ran (a bad bus, no ECU): the temporary folder goes and final_dir is untouched.
         # Something ran: keep it, marked interrupted.
         state = getattr(exc, "_afsmc_session", None)
+        if state is not None:
+            # The live nodes (bus queues, locks, a generator) must not travel on with the
+            # exception: a demo worker pickles it back to its parent, which then got "cannot
+            # pickle '_thread.lock'" instead of the session's own error.
+            del exc._afsmc_session
         if not started and state is None:
             folder.abort()
             raise

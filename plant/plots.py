@@ -78,13 +78,19 @@ def figure_run(result, title: str | None = None, overlays=None, *, label: str = 
 
 def plot_run(result, path, title: str | None = None, overlays=None, *, label: str = "run") -> Path:
     """Save the run figure to `path` (format from the suffix: .png, .pdf, .svg); returns the path."""
+    return save_figure(figure_run(result, title, overlays, label=label), path, dpi=120)
+
+
+def save_figure(fig: Figure, path, dpi: int) -> Path:
+    """Write `fig` to `path` (format from the suffix) through a temporary sibling, so that an
+    interrupt or a failing write never leaves a half-written figure; ConfigError naming the path."""
+    from afsmc_common.outputs import atomic_write
+
     path = Path(path)
-    fig = figure_run(result, title, overlays, label=label)
     try:
-        fig.savefig(path, dpi=120)
+        return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=dpi), what="plot")
     except (OSError, ValueError) as exc:
         raise ConfigError(f"cannot write plot '{path}': {exc}") from None
-    return path
 
 
 def _psd(sig: np.ndarray, fs_hz: float) -> tuple[np.ndarray, np.ndarray]:
@@ -186,10 +192,4 @@ def figure_ride(runs, vehicle, title: str | None = None, *, bound_labels=(), win
 
 def plot_ride(runs, vehicle, path, title: str | None = None, **kw) -> Path:
     """Save `figure_ride` to `path`; returns the path."""
-    path = Path(path)
-    fig = figure_ride(runs, vehicle, title, **kw)
-    try:
-        fig.savefig(path, dpi=110)
-    except (OSError, ValueError) as exc:
-        raise ConfigError(f"cannot write plot '{path}': {exc}") from None
-    return path
+    return save_figure(figure_ride(runs, vehicle, title, **kw), path, dpi=110)

@@ -498,3 +498,74 @@ def test_a_bad_road_or_torque_spec_stops_before_anything_starts(command, spec, f
     one_line_error(err, fragment)
     assert out == "", out
     assert not (tmp_path / "o").exists()
+
+
+def test_a_demo_session_folder_in_the_way_is_refused_before_anything_runs(tmp_path, capsys):
+    # Each worker refused its own folder when its session came up, after the others had run.
+    (tmp_path / "afsmc-eq").mkdir()
+    (tmp_path / "afsmc-eq" / "keep.txt").write_text("mine")
+    before = snapshot(tmp_path)
+    code, out, err = run(["demo", "--duration", "0.2", "--out", tmp_path], capsys)
+    assert code == 2
+    one_line_error(err, "afsmc-eq", "--force")
+    assert "HIL session" not in out, out
+    assert snapshot(tmp_path) == before and sorted(q.name for q in tmp_path.iterdir()) == ["afsmc-eq"]
+
+
+def test_a_session_error_in_a_demo_worker_reaches_the_user_as_its_own_line(tmp_path, capsys, monkeypatch):
+    # A session that fails after START carried its live nodes on the exception, which the demo's
+    # worker could not pickle back ("cannot pickle '_thread.lock'", a traceback). The workers are
+    # forked: they inherit this patch.
+    from afsmc_common import ConfigError
+    from hil.nodes.plant_node import PlantNode
+
+    def fail(self, *args, **kwargs):
+        raise ConfigError("the simulation diverged at 0.01 s (test)")
+
+    monkeypatch.setattr(PlantNode, "run", fail)
+    code, out, err = run(["demo", "--duration", "0.2", "--out", tmp_path / "d"], capsys)
+    assert code == 2, err
+    lines = [ln for ln in err.splitlines() if ln.startswith("afsmc demo:")]
+    assert lines == ["afsmc demo: error: the simulation diverged at 0.01 s (test)"], err
+    assert "Traceback" not in err and "pickle" not in err, err
+
+
+def test_a_figure_that_cannot_be_written_is_one_line_not_two_tracebacks(tmp_path, capsys):
+    # The figures are drawn in forked children: a ConfigError there printed the child's traceback
+    # and then the parent's RuntimeError (exit 1).
+    from afsmc_cli.hil_cmds import DEMO_RIDE_PNG
+
+    (tmp_path / DEMO_RIDE_PNG).mkdir()
+    code, out, err = run(["demo", "--duration", "0.2", "--out", tmp_path], capsys)
+    assert code == 2, err
+    one_line_error(err, DEMO_RIDE_PNG, "is a folder")
+
+
+def test_ctrl_c_in_the_demo_ends_it_without_tracebacks(tmp_path):
+    # Ctrl-C reaches the whole process group: the demo's pool workers (idle or in a session) and
+    # its figure children printed multiprocessing's tracebacks beside the command's one line.
+    p = subprocess.Popen([sys.executable, "-m", "afsmc_cli.main", "demo", "--duration", "30", "--out", str(tmp_path)],
+                         cwd=ROOT, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    try:
+        t_end = time.monotonic() + 300
+        # Once a session is finished the kernels are compiled and the others are mid-run.
+        while not any((q / "summary.json").exists() for q in tmp_path.iterdir() if not q.name.startswith(".")):
+            assert p.poll() is None, p.communicate()
+            assert time.monotonic() < t_end, "no session started"
+            time.sleep(0.2)
+        time.sleep(0.5)
+        os.killpg(p.pid, signal.SIGINT)  # what the terminal does
+        _, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    assert err.splitlines()[-1] == "afsmc demo: interrupted", err
+    # Each session folder is whole: finished, or (a session mid-run) what it recorded, marked
+    # interrupted; one that had not started leaves none. Which of them a run meets is timing.
+    summaries = [strict_json((q / "summary.json").read_text()) for q in tmp_path.iterdir() if q.is_dir()]
+    assert any(not s["interrupted"] for s in summaries), summaries
+    assert all(s["samples"] > 0 for s in summaries if s["interrupted"]), summaries
+    assert not [q for q in tmp_path.iterdir() if ".tmp-" in q.name]

@@ -178,9 +178,31 @@ def test_the_numba_cache_folder_is_set_without_importing_numba(tmp_path):
     code = ("import sys, os, plant; assert 'numba' not in sys.modules; import numba; "
             "print(numba.config.CACHE_DIR == os.environ['NUMBA_CACHE_DIR'], os.environ['NUMBA_CACHE_DIR'])")
     ok, folder = _child(code, {"XDG_CACHE_HOME": str(tmp_path)}).split()
-    assert ok == "True" and folder.endswith(_afsmc_cache.source_digest(Path(_afsmc_cache.__file__).parent))
+    root = Path(_afsmc_cache.__file__).parent
+    assert ok == "True" and folder.endswith(_afsmc_cache.source_digest(root, _afsmc_cache.KERNEL_PACKAGES))
     assert folder.startswith(str(tmp_path))
     mine = str(tmp_path / "mine")
     assert _child(code, {"NUMBA_CACHE_DIR": mine}).split() == ["True", mine]
     assert _child(code, {"NUMBA_CACHE_DIR": mine, _afsmc_cache.AUTO_ENV: mine,
                          "XDG_CACHE_HOME": str(tmp_path)}).split() == ["True", folder]
+
+
+def test_only_the_kernel_packages_define_kernels():
+    """The numba cache is keyed on KERNEL_PACKAGES' sources only, so a package outside them must
+    not define a kernel (numba would keep running its old machine code after an edit there)."""
+    import re
+    from pathlib import Path
+
+    import _afsmc_cache
+
+    root = Path(_afsmc_cache.__file__).parent
+    kernel = re.compile(r"^\s*@(numba\.)?(njit|jit|vectorize|guvectorize|cfunc|generated_jit)\b|\b(njit|compiled_entry_point)\(",
+                        re.M)
+    outside = [p for p in _afsmc_cache.PACKAGES if p not in _afsmc_cache.KERNEL_PACKAGES]
+    assert outside, "every package is in the key: nothing to check"
+    for pkg in outside:
+        for path in sorted((root / pkg).rglob("*.py")):
+            hit = kernel.search(path.read_text())
+            assert hit is None, f"{path.relative_to(root)} defines a kernel ({hit.group(0).strip()}): add {pkg} to KERNEL_PACKAGES"
+    # and the pattern finds the kernels where they are
+    assert kernel.search((root / "plant" / "model.py").read_text())

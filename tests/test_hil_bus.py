@@ -228,9 +228,9 @@ def test_store_writers_write_what_python_can_writes(tmp_path, fmt, table):
     writer of the format fed the same frames as can.Message objects (`on_message_received`):
     the same file, byte for byte (the ASC file's first line is the writer's creation time).
     The fast table restates python-can's formats: checked on the series it was written for."""
-    if table == "fast" and not can.__version__.startswith(hb.STORE_WRITERS_TESTED_SERIES):
+    if table == "fast" and not can.__version__.startswith(hb.PYTHON_CAN_TESTED_SERIES):
         pytest.skip(f"python-can {can.__version__}: NodeLog uses the generic writers (the fast ones are for "
-                    f"{hb.STORE_WRITERS_TESTED_SERIES}x)")
+                    f"{hb.PYTHON_CAN_TESTED_SERIES}x)")
     st = _random_store()
     rows = hb.StoreRows.of(st)
     kw = {"channel": "afsmc"} if fmt == "log" else {}
@@ -251,8 +251,24 @@ def test_store_writers_write_what_python_can_writes(tmp_path, fmt, table):
 
 
 def test_the_fast_writers_are_used_only_on_the_python_can_series_they_were_checked_on():
-    assert hb.store_writers(hb.STORE_WRITERS_TESTED_SERIES + "9") is hb.STORE_WRITERS_FAST
+    assert hb.store_writers(hb.PYTHON_CAN_TESTED_SERIES + "9") is hb.STORE_WRITERS_FAST
     assert hb.store_writers("4.7.0") is hb.STORE_WRITERS_GENERIC and hb.store_writers("5.0.0") is hb.STORE_WRITERS_GENERIC
+
+
+def test_the_in_process_bus_is_used_only_on_the_python_can_series_it_was_checked_on():
+    assert hb.virtual_interface(hb.PYTHON_CAN_TESTED_SERIES + "9") == hb.IN_PROCESS_INTERFACE
+    assert hb.virtual_interface("4.7.0") == "virtual" and hb.virtual_interface("5.0.0") == "virtual"
+    bus = can.Bus(interface=hb.virtual_interface("5.0.0"), channel="t-series", receive_own_messages=False)
+    try:
+        assert type(bus).__name__ == "VirtualBus"  # python-can's own
+    finally:
+        bus.shutdown()
+    if hb.tested_python_can(can.__version__):  # what the sessions open here
+        b = hb.open_bus("virtual:t-series")
+        try:
+            assert isinstance(b, hb.InProcessBus)
+        finally:
+            b.shutdown()
 
 
 def test_in_process_bus_is_python_cans_virtual_bus_with_its_own_copy_per_receiver():

@@ -179,5 +179,12 @@ def test_run_figure_with_overlays(tmp_path):
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(ConfigError, match="overlay"):
         figure_run(a, overlays=[("x", 3)])
+    # A missing folder is made, as for every output (afsmc_common.outputs.writable_file); a file in
+    # the way and a format matplotlib does not write are refused by name, and leave no temporary.
+    assert plot_run(a, tmp_path / "missing_dir" / "run.png").stat().st_size > 1000
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(ConfigError, match="is a file, not a folder"):
+        plot_run(a, tmp_path / "afile" / "run.png")
     with pytest.raises(ConfigError, match="cannot write plot"):
-        plot_run(a, tmp_path / "missing_dir" / "run.png")
+        plot_run(a, tmp_path / "run.xyz")
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["afile", "missing_dir", "run.png"]

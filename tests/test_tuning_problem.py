@@ -423,9 +423,10 @@ def test_recorded_command_reproduces_a_zero_cycle_run(tmp_path):
 
     from afsmc_cli.main import build_parser
 
-    g = load_gains(_tune(tmp_path, "zero", "--seed", "2", "--cycles", "0"))
+    g = load_gains(_tune(tmp_path, "zero cycles", "--seed", "2", "--cycles", "0"))  # and a space in --out
     assert g.provenance["evaluations"] == 3  # SN: the initialisation only
     argv = shlex.split(g.provenance["command"])
     assert argv[0] == "afsmc"
     again = build_parser().parse_args(argv[1:])
     assert again.cycles == 0 and again.seed == 2 and again.protocol == "quick" and again.controller == "smc"
+    assert again.out == str(tmp_path / "zero cycles.json")

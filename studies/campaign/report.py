@@ -212,10 +212,12 @@ def plot_cdfs(out: str | Path, path: str | Path) -> Path:
         ax.legend()
     fig.suptitle(f"campaign {spec.name}: comfort ratios vs passive (same road and vehicle)")
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    from plant.plots import save_figure
+
+    try:
+        return save_figure(fig, path, dpi=110)
+    finally:
+        plt.close(fig)
 
 
 def render_markdown(res: dict, png_name: str | None = None) -> str:

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from plant import metrics
-from plant.params import CORNERS, ConfigError
+from plant.params import CORNERS
 from .scenarios import AMPLITUDES_M, COMFORT_PNG, COST_PNG, PAPER_LABELS, PAPER_TABLE_V, ProgressFn, SCENARIOS
 from .runs import PaperResults
 
@@ -49,11 +49,9 @@ def figure_accelerations(runs: list[tuple[str, object]], title: str | None = Non
 
 
 def _save(fig, path: Path) -> Path:
-    try:
-        fig.savefig(path, dpi=110)
-    except (OSError, ValueError) as e:
-        raise ConfigError(f"cannot write figure '{path}': {e}") from None
-    return path
+    from plant.plots import save_figure
+
+    return save_figure(fig, path, dpi=110)
 
 
 def _arm_color(i: int) -> str:

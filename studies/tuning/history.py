@@ -49,8 +49,9 @@ def plot_history(
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize="small")
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    from plant.plots import save_figure
+
+    try:
+        return save_figure(fig, path, dpi=120)
+    finally:
+        plt.close(fig)
