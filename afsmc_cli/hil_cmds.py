@@ -362,9 +362,10 @@ def run_demo_jobs(cfgs: dict, a, offline: bool = True, warm=None, early=None):
     demo_offline(...) or None, early's return value or None). `early`: (names, fn), fn called
     with {name: SessionResult} of those sessions and {label: LoopResult} of the offline runs as
     soon as they are done (the figure of the ride, while the last sessions run). On two processes where
-    `_demo_workers` allows (forked: they inherit the loaded modules and kernels): the offline
-    runs first (on an empty numba cache their compile then overlaps the first session's), then
-    the sessions, each checked against the offline loop in the process that ran it. Each
+    `_demo_workers` allows (forked: they inherit the loaded modules and kernels), in the order of
+    `_submit_demo_jobs` (the firmwares' ECU kernels compiled beside the first session, then the
+    offline runs and the other sessions), each session checked against the offline loop in the
+    process that ran it. Each
     session's folder is transactional on its own, as in `afsmc hil session`. One at a time
     otherwise, the offline runs last (after `warm`, the warm-up process, if any, is done)."""
     first = next(iter(cfgs.values()))
@@ -394,8 +395,7 @@ def run_demo_jobs(cfgs: dict, a, offline: bool = True, warm=None, early=None):
     if offline:
         print(f"offline (the fused loop, no frames), beside them: {off_labels} ...", flush=True)
     with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork")) as pool:
-        off_future = pool.submit(demo_offline, first) if offline else None
-        futures = {name: pool.submit(demo_session, cfg) for name, cfg in cfgs.items()}
+        off_future, futures, warms = _submit_demo_jobs(pool, cfgs, first, offline)
         try:
             _preload_report_modules()  # this process waits meanwhile
             early_out = None
@@ -404,12 +404,48 @@ def run_demo_jobs(cfgs: dict, a, offline: bool = True, warm=None, early=None):
                 off = off_future.result()
                 early_out = fn({n: futures[n].result()[0] for n in names}, {label: res for label, (res, _) in off.items()})
             results = {name: f.result() for name, f in futures.items()}
+            for f in warms:
+                f.result()  # a failed warm-up is a failed demo (its session would fail the same way)
             return results, (off_future.result() if off_future is not None else None), early_out
         except BaseException:
-            for f in [*futures.values(), off_future]:
+            for f in [*futures.values(), off_future, *warms]:
                 if f is not None:
                     f.cancel()
             raise
+
+
+#: The firmwares whose ECU kernels the demo compiles in a job of their own, heaviest first (on an
+#: empty numba cache, thirteenth session: afsmc-eq-fixed's generated step ~60 s CPU, afsmc-fixed's
+#: ~27 s; nothing else the demo compiles takes over 20 s). See `_submit_demo_jobs`.
+DEMO_WARM_ECUS = (DEMO_HIL_FORCE_FIXED, "afsmc-fixed")
+
+
+def demo_warm_ecu(controller: str) -> None:
+    """Compile (or load) the kernels of an ECU running `controller` (hil.nodes.ecu_node.
+    warm_up_ecu_kernels): none of the plant's."""
+    from hil.nodes import make_node_controller
+    from hil.nodes.ecu_node import warm_up_ecu_kernels
+
+    warm_up_ecu_kernels(make_node_controller(controller), controller)
+
+
+def _submit_demo_jobs(pool, cfgs: dict, first, offline: bool):
+    """The demo's jobs on the two workers, in the order that has each kernel compiled in one
+    process only on an empty numba cache (a kernel one worker has compiled is in the cache
+    folder, where the other loads it): first the heaviest firmware's ECU kernels (DEMO_WARM_ECUS,
+    which need none of the plant's) beside the first session (passive: the plant's kernels, which
+    every later job then loads), then the other firmware's, the offline runs and the remaining
+    sessions. Before (twelfth session) the two workers started with the offline runs and passive,
+    so both compiled the plant (~28 s CPU each), and the firmware steps came last, one after the
+    other on one worker. Returns (offline future or None, {name: session future}, warm-up futures)."""
+    names = list(cfgs)
+    warm_names = [n for n in DEMO_WARM_ECUS if n in cfgs]
+    warms = [pool.submit(demo_warm_ecu, warm_names[0])] if warm_names else []
+    futures = {names[0]: pool.submit(demo_session, cfgs[names[0]])}
+    warms += [pool.submit(demo_warm_ecu, n) for n in warm_names[1:]]
+    off_future = pool.submit(demo_offline, first) if offline else None
+    futures.update((name, pool.submit(demo_session, cfgs[name])) for name in names[1:])
+    return off_future, {name: futures[name] for name in names}, warms
 
 
 def _preload_report_modules() -> None:

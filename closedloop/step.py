@@ -221,18 +221,29 @@ def can_quant(enabled: bool) -> CanQuant:
     """The DBC's quantisation (canframes owns it) as tables: sensors (20,) in (corner, column)
     order, valve commands (4,), actuator sensors (4, N_ACT_SENSORS). Disabled: tables of the same
     shapes and dtypes (the same compiled step), zeros, never read (every use is under
-    `quant.enabled`): an offline run without CAN does not build the DBC (cantools, python-can)."""
+    `quant.enabled`): an offline run without CAN does not build the DBC (cantools, python-can).
+    Both sets of tables are read-only C arrays: numba types an array's writability, so tables
+    writable in one set and not in the other would compile every loop twice for a controller
+    run both with and without CAN (afsmc demo: afsmc-eq offline and its lockstep check, ~5 s CPU
+    on an empty cache)."""
     global _NO_QUANT, _QUANT
     if not enabled:
         if _NO_QUANT is None:
             shapes = ((N_SENSORS * 4,),) * 4 + ((4,),) * 4 + ((4, N_ACT_SENSORS),) * 4
-            _NO_QUANT = CanQuant(False, *(np.zeros(sh) for sh in shapes))
+            _NO_QUANT = CanQuant(False, *(_readonly_table(np.zeros(sh)) for sh in shapes))
         return _NO_QUANT
     if _QUANT is None:
         from canframes.codec import ACT_SENSOR_QUANT, COMMAND_QUANT, SENSOR_QUANT
 
-        sens = tuple(np.ascontiguousarray(t.reshape(-1)) for t in SENSOR_QUANT)
-        cmd = tuple(np.ascontiguousarray(t) for t in COMMAND_QUANT)
-        act = tuple(np.ascontiguousarray(t.reshape(4, N_ACT_SENSORS)) for t in ACT_SENSOR_QUANT)
+        sens = tuple(_readonly_table(t.reshape(-1)) for t in SENSOR_QUANT)
+        cmd = tuple(_readonly_table(t) for t in COMMAND_QUANT)
+        act = tuple(_readonly_table(t.reshape(4, N_ACT_SENSORS)) for t in ACT_SENSOR_QUANT)
         _QUANT = CanQuant(True, *sens, *cmd, *act)
     return _QUANT
+
+
+def _readonly_table(a: np.ndarray) -> np.ndarray:
+    """A read-only C-contiguous float64 copy of `a` (can_quant's tables all type alike)."""
+    out = np.array(a, dtype=np.float64, order="C", copy=True)
+    out.setflags(write=False)
+    return out

@@ -114,6 +114,26 @@ class _SumOfReceivers:
         return self.get(field)
 
 
+def warm_up_ecu_kernels(ctrl, controller: str, command=None, sensor=None, act=None) -> None:
+    """Compile (or load from the cache) every kernel an ECU node running `controller` calls in a
+    session: its controller's step (`ctrl`, a node controller, reset after), the frames' codecs
+    and the per-frame compiled calls (FastPath). Nothing here touches the plant's kernels, so
+    `afsmc demo` runs it for a firmware in one worker while the other compiles the plant
+    (`afsmc_cli.hil_cmds.demo_warm_ecu`). `command`, `sensor`, `act`: the node's frame objects
+    (new ones by default)."""
+    command = command or CommandFrame()
+    sensor = sensor or SensorFrame()
+    act = act or ActSensorFrame()
+    reads_act = controller in READS_ACT_SENSORS
+    ctrl.step(np.zeros((4, 7 if reads_act else 5)))
+    ctrl.reset()
+    command.encode(0, np.zeros(4), 0)
+    sensor.decode(sensor.encode(0, np.zeros((4, 5)), 0))
+    act.decode(act.encode(0, np.zeros((4, 2)), 0))
+    # The per-frame compiled calls (compiled or loaded from the cache here, not mid-session).
+    FastPath(ctrl, controller, sensor.receiver(), act.receiver())
+
+
 class EcuKilled(Exception):
     """The kill-ecu fault in thread mode: the node stops dead, mid-session."""
 
@@ -155,13 +175,7 @@ class EcuNode:
 
     def _warm_up(self) -> None:
         # First calls compile / load numba kernels; do it before telling the host we are ready.
-        self.ctrl.step(np.zeros((4, 7 if self.reads_act else 5)))
-        self.ctrl.reset()
-        self._command.encode(0, np.zeros(4), 0)
-        self._sensor.decode(self._sensor.encode(0, np.zeros((4, 5)), 0))
-        self._act.decode(self._act.encode(0, np.zeros((4, 2)), 0))
-        # The per-frame compiled calls (compiled or loaded from the cache here, not mid-session).
-        FastPath(self.ctrl, self.controller_name, self._sensor.receiver(), self._act.receiver())
+        warm_up_ecu_kernels(self.ctrl, self.controller_name, self._command, self._sensor, self._act)
 
     # ------------------------------------------------------------------------------ sending
 
