@@ -27,7 +27,7 @@ def test_can_quant_tables_with_and_without_can_type_alike():
 def test_the_ecu_warm_up_compiles_or_loads_no_plant_kernel(tmp_path):
     """The demo compiles a firmware's ECU kernels (demo_warm_ecu) in one worker while the other
     compiles the plant's: the warm-up must leave every plant kernel untouched (none compiled or
-    loaded) and the ECU's per-frame call ready. In a fresh interpreter, on the float reference
+    loaded) and the ECU's per-frame call ready (compiled or loaded). In a fresh interpreter, on the float reference
     (the quickest firmware to compile)."""
     code = textwrap.dedent("""
         import numba
@@ -38,12 +38,12 @@ def test_the_ecu_warm_up_compiles_or_loads_no_plant_kernel(tmp_path):
         demo_warm_ecu("afsmc")
         plant_kernels = [f"{m.__name__}.{n}" for m in (plant.model, plant.sensors, closedloop.step)
                          for n, d in vars(m).items() if isinstance(d, CPUDispatcher) and d.overloads]
-        print(plant_kernels, len(ecu_fast.frame_cycle.overloads), len(ecu_fast.step_encode.overloads))
+        print(plant_kernels, len(ecu_fast.frame_cycle.overloads))
     """)
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
                          env={**__import__("os").environ, "PYTHONPATH": str(ROOT)}, timeout=900)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert out.stdout.split() == ["[]", "1", "1"]
+    assert out.stdout.split() == ["[]", "1"]  # (frame_cycle's callees have none when it loads from the cache)
 
 
 class _RecordingPool:
