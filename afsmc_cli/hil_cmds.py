@@ -436,8 +436,8 @@ def _submit_demo_jobs(pool, cfgs: dict, first, offline: bool):
     which need none of the plant's) beside the first session (passive: the plant's kernels, which
     every later job then loads), then the other firmware's, the offline runs and the remaining
     sessions. Before (twelfth session) the two workers started with the offline runs and passive,
-    so both compiled the plant (~28 s CPU each), and the firmware steps came last, one after the
-    other on one worker. Returns (offline future or None, {name: session future}, warm-up futures)."""
+    so both compiled the plant (~22-25 s CPU each), and each firmware step came last on its
+    worker (docs/performance.md, "Thirteenth session"). Returns (offline future or None, {name: session future}, warm-up futures)."""
     names = list(cfgs)
     warm_names = [n for n in DEMO_WARM_ECUS if n in cfgs]
     warms = [pool.submit(demo_warm_ecu, warm_names[0])] if warm_names else []

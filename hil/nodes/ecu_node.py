@@ -121,9 +121,9 @@ def warm_up_ecu_kernels(ctrl, controller: str, command=None, sensor=None, act=No
     `afsmc demo` runs it for a firmware in one worker while the other compiles the plant
     (`afsmc_cli.hil_cmds.demo_warm_ecu`). `command`, `sensor`, `act`: the node's frame objects
     (new ones by default)."""
-    command = command or CommandFrame()
-    sensor = sensor or SensorFrame()
-    act = act or ActSensorFrame()
+    command = CommandFrame() if command is None else command
+    sensor = SensorFrame() if sensor is None else sensor
+    act = ActSensorFrame() if act is None else act
     reads_act = controller in READS_ACT_SENSORS
     ctrl.step(np.zeros((4, 7 if reads_act else 5)))
     ctrl.reset()
