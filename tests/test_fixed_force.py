@@ -9,11 +9,13 @@ import math
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
+from numba import njit
 
 from afsmc_common import ConfigError
 from firmware_model.fixed import ops
-from firmware_model.fixed.force_loop import FixedForceController
-from firmware_model.fixed.force_tables import (FFMT_NAMES, FI_NAMES, FORCE_STAGES, FSAT_POINTS,
+from firmware_model.fixed.controller import afsmc_outer
+from firmware_model.fixed.force_loop import FixedForceController, equivalent, fixed_inner
+from firmware_model.fixed.force_tables import (FFMT_NAMES, FI_NAMES, FORCE_STAGES, FP_EQ_ON, FSAT_POINTS,
                                                FULL_LSB, FULL_RAW_MAX, build_force_tables)
 from firmware_model.fixed.formats import Fmt, check_float64_exact, check_table, load_table
 from firmware_model.fixed.lut import build_recip, sqrt_raw
@@ -271,3 +273,53 @@ def test_registry_kind():
     g = registry.resolve_gains("afsmc-force-fixed")
     assert g.inner is not None and g == registry.resolve_gains("afsmc-force")
     assert InnerGains.keys()[0] == "kF"
+
+
+# ------------------------------------------------------------------- the step's loops (issue 13)
+@njit(cache=True)
+def _corner_by_corner(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc, fpc, tw_int, tw_der, fstate,
+                      thist, tpos, fint, u_out, status):
+    """fixed_force_step as it was before its corner loop was split (docs/performance.md, issue 13,
+    thirteenth session): each corner's outer law, stage E and inner loop in turn."""
+    p = tpos[0]
+    for c in range(4):
+        fd = afsmc_outer(sfull, c, fc, kc, pc, gauss, seed, state, internals, status)
+        if fpc[FP_EQ_ON] != 0:
+            fd = equivalent(c, fd, sfull, ffc, fkc, fpc, fint, status)
+        u_out[c] = fixed_inner(c, fd, sfull, ffc, fkc, fpc, seed, tw_int, tw_der, fstate, thist, p, fint, status)
+    tpos[0] = p + 1 if p + 1 < thist.shape[1] else 0
+
+
+@pytest.mark.parametrize("eq", [False, True])
+def test_split_corner_loops_equal_the_corner_by_corner_step(eq):
+    """fixed_force_step runs its corners stage group by stage group (the outer laws and stage E,
+    then inner_head, valve_inversion and inner_tail, each for all four corners): every array it
+    writes, sample after sample, equals the corner-by-corner order's (afsmc_outer, equivalent,
+    fixed_inner per corner), for the generic step and the generated one, eq on and off, on
+    segments of every kind (saturating points, the first sample, the ring wrapping: 340 samples)."""
+    from firmware_model.fixed import step_gen
+    from firmware_model.fixed.force_loop import fixed_force_step
+
+    gains = load_gains(GAINS_DIR / "afsmc_eq.json") if eq else GAINS
+    fx = FixedForceController(gains, inner_gains=None if eq else TRIM)
+    assert fx.generated and bool(fx.tables.fpc[FP_EQ_ON]) == eq
+    frames = np.concatenate([_segment(40 + i, i % 4) for i in range(17)])
+    steps = {"corner_by_corner": _corner_by_corner, "generic": fixed_force_step, "generated": step_gen.fixed_force_step}
+    args = fx.sample_args()[2:]  # sfull .. status
+    runs = {}
+    for name, fn in steps.items():
+        fx.reset()
+        arrays = [a.copy() for a in args]
+        u = np.zeros(4, dtype=np.int64)
+        trace = []
+        for raw in frames:
+            arrays[0][...] = raw
+            fn(*arrays[:-1], u, arrays[-1])
+            trace.append(np.concatenate([u] + [a.ravel() for a in arrays[1:]]))
+        runs[name] = np.array(trace)
+    ref = runs.pop("corner_by_corner")
+    assert (ref[:, :4] != 0).any()
+    for name, tr in runs.items():
+        if not np.array_equal(tr, ref):
+            k = np.argwhere((tr != ref).any(axis=1))[0][0]
+            pytest.fail(f"{name}: sample {k} differs from the corner-by-corner step")

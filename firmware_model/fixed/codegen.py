@@ -24,7 +24,8 @@ the pairs are compiled without numba's reference counting (``NJIT_STEP``). Every
 a flag or a saturation count is hinted cold (``mark_cold_branches``, ``hints.unlikely``), so LLVM
 keeps the hot path a straight run of not-taken branches. The loops of ``INTERLEAVED_LOOPS`` (the
 fuzzy basis's four inputs) are interleaved once ``check_independent`` has proven their iterations
-independent: four dependency chains side by side for the out-of-order core.
+independent: four dependency chains side by side for the out-of-order core. (The kernel's own
+corner loop is split into stage groups -- force_loop.fixed_force_step -- for the same reason.)
 
 Why the kernel and not hdl_ref's op list (``hdl_ref.top.program``, ``force_program.program``):
 that IR is a dataflow for the RTL scheduler (the model's branches computed on both sides and
@@ -70,8 +71,8 @@ KERNEL_FUNCTIONS = (
                 "fuzzy_basis", "afsmc_outer", "fixed_step", "quantise_inputs", "diag_from_internals",
                 "fixed_sample")),
     (_force_mod, ("fade", "equivalent", "predict", "trim", "flow_demand", "valve_inversion", "spool_command",
-                  "adapt_kff", "fixed_inner", "fixed_force_step", "quantise_full", "force_diag",
-                  "fixed_force_sample")),
+                  "adapt_kff", "inner_head", "inner_tail", "fixed_inner", "fixed_force_step", "quantise_full",
+                  "force_diag", "fixed_force_sample")),
 )
 #: the functions the generated module defines (each a flat function: everything it calls inlined)
 ENTRY_FUNCTIONS = ("fixed_step", "quantise_inputs", "diag_from_internals", "fixed_sample",

@@ -346,26 +346,43 @@ def adapt_kff(c, ef, dv, dvb, adapt, ffc, fkc, fpc, seed, fstate, fint, status):
 
 
 @njit(cache=True, inline="always")
-def fixed_inner(c, fd, sfull, ffc, fkc, fpc, seed, tw_int, tw_der, fstate, thist, p, fint, status):
-    """The inner loop of corner c (stages F0-F5) for demand fd (raw, format fd) and the raw sensor
-    row sfull[c] = [z, zd, w, wd, f, pl, xv]; updates fstate[c] and the ring at p. Returns u raw."""
+def inner_head(c, fd, sfull, ffc, fkc, fpc, tw_int, tw_der, fstate, thist, p, fint, status):
+    """Stages F0-F3a of corner c (fixed_inner's first part): the demand clamp and prediction, the
+    trim (the ring at p) and the flow demand. Returns qv raw; every value the tail reads is in fint."""
     fint[c, FI_PL] = sfull[c, 5]
     fint[c, FI_XV] = sfull[c, 6]
     if fstate[c, FS_STARTED] == 0:
         fstate[c, FS_KFF] = fkc[c, FK_KFF0]
     fdc, dv, dvb, fdp, dfd, ff = predict(c, fd, sfull, ffc, fpc, fstate, fint, status)
     ef, ut = trim(c, fdc, sfull, ffc, fkc, fpc, tw_int, tw_der, thist, p, fint, status)
-    qv = flow_demand(c, fdp, dfd, ut, ff, sfull, ffc, fkc, fpc, fstate, fint, status)
-    xvw, xvr = valve_inversion(c, qv, sfull, ffc, fpc, seed, fint, status)
+    return flow_demand(c, fdp, dfd, ut, ff, sfull, ffc, fkc, fpc, fstate, fint, status)
+
+
+@njit(cache=True, inline="always")
+def inner_tail(c, xvw, xvr, sfull, ffc, fkc, fpc, seed, fstate, fint, status):
+    """Stages F4-F5 of corner c (fixed_inner's last part) after the valve inversion (xv_w, xv_ref):
+    the spool command, the kff adaptation and the state update; reads inner_head's values from
+    fint. Returns u raw."""
     ua, u = spool_command(c, xvr, sfull, ffc, fkc, fpc, fstate, fint, status)
     # frozen while the valve saturates (the float design's condition, on the same grids)
     adapt = (-fpc[FP_UMAX_ACC] < ua < fpc[FP_UMAX_ACC]) and (-fpc[FP_XV_MAX] < xvw < fpc[FP_XV_MAX])
-    fstate[c, FS_KFF] = adapt_kff(c, ef, dv, dvb, adapt, ffc, fkc, fpc, seed, fstate, fint, status)
-    fstate[c, FS_FDP] = fdp
-    fstate[c, FS_FDR] = fdc
+    dv = fint[c, FI_DV]
+    fstate[c, FS_KFF] = adapt_kff(c, fint[c, FI_EF], dv, fint[c, FI_DV_B], adapt, ffc, fkc, fpc, seed, fstate, fint,
+                                  status)
+    fstate[c, FS_FDP] = fint[c, FI_FD_P]
+    fstate[c, FS_FDR] = fint[c, FI_FD_C]
     fstate[c, FS_DV] = dv
     fstate[c, FS_XVR] = xvr
     return u
+
+
+@njit(cache=True, inline="always")
+def fixed_inner(c, fd, sfull, ffc, fkc, fpc, seed, tw_int, tw_der, fstate, thist, p, fint, status):
+    """The inner loop of corner c (stages F0-F5) for demand fd (raw, format fd) and the raw sensor
+    row sfull[c] = [z, zd, w, wd, f, pl, xv]; updates fstate[c] and the ring at p. Returns u raw."""
+    qv = inner_head(c, fd, sfull, ffc, fkc, fpc, tw_int, tw_der, fstate, thist, p, fint, status)
+    xvw, xvr = valve_inversion(c, qv, sfull, ffc, fpc, seed, fint, status)
+    return inner_tail(c, xvw, xvr, sfull, ffc, fkc, fpc, seed, fstate, fint, status)
 
 
 @njit(cache=True)
@@ -373,13 +390,31 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
                      thist, tpos, fint, u_out, status):
     """One sample of the four corners, int64 only: the integer AFSMC outer law (controller.afsmc_outer),
     stage E when the tables switch it on (fpc[FP_EQ_ON], afsmc-eq-fixed), then the inner loop. sfull (4, 7) raw sensors; writes u_out (4,) raw in `u`, the outer law's
-    internals (4, tables.N_INT), the inner loop's fint (4, N_FI) and status (N_FSTATUS)."""
+    internals (4, tables.N_INT), the inner loop's fint (4, N_FI) and status (N_FSTATUS).
+
+    The corners run stage group by stage group (the outer laws and stage E, inner_head, the valve
+    inversions, inner_tail: each for all four corners) rather than corner by corner, so that the
+    long dependent chains of one corner (the valve inversion's square root and reciprocal, the kff
+    adaptation's reciprocal) sit beside the next corner's, within the out-of-order window: 7-8 %
+    off the generated 4-corner step (docs/performance.md, "The fixed-point step", thirteenth
+    session). The values are fixed_inner's, corner by corner: the corners share no cell (each
+    stage reads and writes row c of the state and internals arrays, the ring's row c, the
+    read-only tables), status is only ORed into and counted (commutative), and the values handed
+    from one group to the next (fd, qv, xv_w, xv_ref, and what inner_tail reads) are the ones
+    stored in fint / internals row c, which no other corner writes (tests/test_fixed_force.py,
+    the corner-by-corner order against both steps)."""
     p = tpos[0]
     for c in range(4):
         fd = afsmc_outer(sfull, c, fc, kc, pc, gauss, seed, state, internals, status)
         if fpc[FP_EQ_ON] != 0:  # afsmc-eq-fixed: the equivalent control added to Fd
-            fd = equivalent(c, fd, sfull, ffc, fkc, fpc, fint, status)
-        u_out[c] = fixed_inner(c, fd, sfull, ffc, fkc, fpc, seed, tw_int, tw_der, fstate, thist, p, fint, status)
+            equivalent(c, fd, sfull, ffc, fkc, fpc, fint, status)
+    for c in range(4):
+        fd = fint[c, FI_EQ_FD] if fpc[FP_EQ_ON] != 0 else internals[c, I_FD]
+        inner_head(c, fd, sfull, ffc, fkc, fpc, tw_int, tw_der, fstate, thist, p, fint, status)
+    for c in range(4):
+        valve_inversion(c, fint[c, FI_QV], sfull, ffc, fpc, seed, fint, status)
+    for c in range(4):
+        u_out[c] = inner_tail(c, fint[c, FI_XV_W], fint[c, FI_XV_REF], sfull, ffc, fkc, fpc, seed, fstate, fint, status)
     tpos[0] = p + 1 if p + 1 < thist.shape[1] else 0
 
 

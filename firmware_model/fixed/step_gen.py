@@ -1736,7 +1736,19 @@ def fixed_sample(sensors, in_lsb, in_max, sin, fc, kc, pc, gauss, seed, w_int, w
 def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc, fpc, tw_int, tw_der, fstate, thist, tpos, fint, u_out, status):
     """One sample of the four corners, int64 only: the integer AFSMC outer law (controller.afsmc_outer),
     stage E when the tables switch it on (fpc[FP_EQ_ON], afsmc-eq-fixed), then the inner loop. sfull (4, 7) raw sensors; writes u_out (4,) raw in `u`, the outer law's
-    internals (4, tables.N_INT), the inner loop's fint (4, N_FI) and status (N_FSTATUS)."""
+    internals (4, tables.N_INT), the inner loop's fint (4, N_FI) and status (N_FSTATUS).
+
+    The corners run stage group by stage group (the outer laws and stage E, inner_head, the valve
+    inversions, inner_tail: each for all four corners) rather than corner by corner, so that the
+    long dependent chains of one corner (the valve inversion's square root and reciprocal, the kff
+    adaptation's reciprocal) sit beside the next corner's, within the out-of-order window: 7-8 %
+    off the generated 4-corner step (docs/performance.md, "The fixed-point step", thirteenth
+    session). The values are fixed_inner's, corner by corner: the corners share no cell (each
+    stage reads and writes row c of the state and internals arrays, the ring's row c, the
+    read-only tables), status is only ORed into and counted (commutative), and the values handed
+    from one group to the next (fd, qv, xv_w, xv_ref, and what inner_tail reads) are the ones
+    stored in fint / internals row c, which no other corner writes (tests/test_fixed_force.py,
+    the corner-by-corner order against both steps)."""
     p = tpos[0]
     for c in range(4):
         for afsmc_outer_73_j in range(5):
@@ -3235,7 +3247,8 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
             fint[c, FI_EQ_ACC] = equivalent_117_eq
             fint[c, FI_EQ_FD] = equivalent_117_fdn
             equivalent_117_ret = equivalent_117_fdn
-            fd = equivalent_117_ret
+    for c in range(4):
+        fd = fint[c, FI_EQ_FD] if fpc[FP_EQ_ON] != 0 else internals[c, I_FD]
         fint[c, FI_PL] = sfull[c, 5]
         fint[c, FI_XV] = sfull[c, 6]
         if fstate[c, FS_STARTED] == 0:
@@ -3416,9 +3429,9 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         fint[c, FI_FD_P] = predict_146_fdp
         fint[c, FI_DFD] = predict_146_dfd
         predict_146_ret = (predict_146_fdc, predict_146_dv, predict_146_dvb, predict_146_fdp, predict_146_dfd, predict_146_ff)
-        fixed_inner_145_fdc, fixed_inner_145_dv, fixed_inner_145_dvb, fixed_inner_145_fdp, fixed_inner_145_dfd, fixed_inner_145_ff = predict_146_ret
+        inner_head_145_fdc, inner_head_145_dv, inner_head_145_dvb, inner_head_145_fdp, inner_head_145_dfd, inner_head_145_ff = predict_146_ret
         mul_um11_28_s13_10_s3_38_163_a = fpc[FP_KINVF]
-        mul_um11_28_s13_10_s3_38_163_b = fixed_inner_145_fdc
+        mul_um11_28_s13_10_s3_38_163_b = inner_head_145_fdc
         if unlikely(mul_um11_28_s13_10_s3_38_163_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_um11_28_s13_10_s3_38_163_a = 131071
@@ -3644,7 +3657,7 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         fint[c, FI_UD] = trim_162_ud
         fint[c, FI_U_TRIM] = trim_162_ut
         trim_162_ret = (trim_162_ef, trim_162_ut)
-        fixed_inner_145_ef, fixed_inner_145_ut = trim_162_ret
+        inner_head_145_ef, inner_head_145_ut = trim_162_ret
         resize_u2_30_u2_15_177_r = fstate[c, FS_KFF]
         if unlikely(resize_u2_30_u2_15_177_r > 4294967295):
             status[0] |= FLAG_BAD_INPUT
@@ -3659,7 +3672,7 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         resize_u2_30_u2_15_177_ret = resize_u2_30_u2_15_177_r
         flow_demand_176_kffb = resize_u2_30_u2_15_177_ret
         mul_um20_37_s16_8_sm1_40_178_a = fpc[FP_C_RATE]
-        mul_um20_37_s16_8_sm1_40_178_b = fixed_inner_145_dfd
+        mul_um20_37_s16_8_sm1_40_178_b = inner_head_145_dfd
         if unlikely(mul_um20_37_s16_8_sm1_40_178_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_um20_37_s16_8_sm1_40_178_a = 131071
@@ -3677,7 +3690,7 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         mul_um20_37_s16_8_sm1_40_178_ret = mul_um20_37_s16_8_sm1_40_178_p
         flow_demand_176_r1 = mul_um20_37_s16_8_sm1_40_178_ret
         mul_um20_37_s15_8_sm1_40_179_a = fkc[c, FK_C_KF]
-        mul_um20_37_s15_8_sm1_40_179_b = fixed_inner_145_fdp
+        mul_um20_37_s15_8_sm1_40_179_b = inner_head_145_fdp
         if unlikely(mul_um20_37_s15_8_sm1_40_179_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_um20_37_s15_8_sm1_40_179_a = 131071
@@ -3713,7 +3726,7 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         mul_um26_43_s19_0_sm1_40_180_ret = mul_um26_43_s19_0_sm1_40_180_p
         flow_demand_176_r3 = mul_um26_43_s19_0_sm1_40_180_ret
         mul_um18_35_s15_9_sm1_40_181_a = fpc[FP_C_TRIM]
-        mul_um18_35_s15_9_sm1_40_181_b = fixed_inner_145_ut
+        mul_um18_35_s15_9_sm1_40_181_b = inner_head_145_ut
         if unlikely(mul_um18_35_s15_9_sm1_40_181_a > 131071):
             status[0] |= FLAG_BAD_INPUT
             mul_um18_35_s15_9_sm1_40_181_a = 131071
@@ -3730,7 +3743,7 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         mul_um18_35_s15_9_sm1_40_181_p = mul_um18_35_s15_9_sm1_40_181_p + 8 >> 4
         mul_um18_35_s15_9_sm1_40_181_ret = mul_um18_35_s15_9_sm1_40_181_p
         flow_demand_176_r4 = mul_um18_35_s15_9_sm1_40_181_ret
-        mul_u2_15_sm3_27_sm1_40_p10_182_b = fixed_inner_145_ff
+        mul_u2_15_sm3_27_sm1_40_p10_182_b = inner_head_145_ff
         if unlikely(mul_u2_15_sm3_27_sm1_40_p10_182_b > 16777215):
             status[0] |= FLAG_BAD_INPUT
             mul_u2_15_sm3_27_sm1_40_p10_182_b = 16777215
@@ -3839,7 +3852,9 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         fint[c, FI_QV_ACC] = flow_demand_176_qa
         fint[c, FI_QV] = flow_demand_176_qv
         flow_demand_176_ret = flow_demand_176_qv
-        fixed_inner_145_qv = flow_demand_176_ret
+        inner_head_145_ret = flow_demand_176_ret
+    for c in range(4):
+        valve_inversion_191_qv = fint[c, FI_QV]
         mul_um21_38_s23_0_s2_20_192_a = fpc[FP_KPL]
         mul_um21_38_s23_0_s2_20_192_b = sfull[c, 5]
         if unlikely(mul_um21_38_s23_0_s2_20_192_a > 131071):
@@ -3858,7 +3873,7 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         mul_um21_38_s23_0_s2_20_192_p = mul_um21_38_s23_0_s2_20_192_p + 131072 >> 18
         mul_um21_38_s23_0_s2_20_192_ret = mul_um21_38_s23_0_s2_20_192_p
         valve_inversion_191_pln = mul_um21_38_s23_0_s2_20_192_ret
-        if fixed_inner_145_qv >= 0:
+        if valve_inversion_191_qv >= 0:
             sub_s3_20_s2_20_s3_20_p01_193_a = fpc[FP_ONE]
             if unlikely(sub_s3_20_s2_20_s3_20_p01_193_a > 8388607):
                 status[0] |= FLAG_BAD_INPUT
@@ -3976,7 +3991,7 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
                     recip_u1_20_u3_14_2_p1_197_y = recip_u1_20_u3_14_2_p1_197_y << recip_u1_20_u3_14_2_p1_197_k_
             recip_u1_20_u3_14_2_p1_197_ret = recip_u1_20_u3_14_2_p1_197_y
         valve_inversion_191_rsq = recip_u1_20_u3_14_2_p1_197_ret
-        mul_sm3_27_u3_14_s1_26_p01_198_a = fixed_inner_145_qv
+        mul_sm3_27_u3_14_s1_26_p01_198_a = valve_inversion_191_qv
         if unlikely(mul_sm3_27_u3_14_s1_26_p01_198_a > 16777215):
             status[0] |= FLAG_BAD_INPUT
             mul_sm3_27_u3_14_s1_26_p01_198_a = 16777215
@@ -4018,99 +4033,92 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
         fint[c, FI_XV_W] = valve_inversion_191_xvw
         fint[c, FI_XV_REF] = valve_inversion_191_xvr
         valve_inversion_191_ret = (valve_inversion_191_xvw, valve_inversion_191_xvr)
-        fixed_inner_145_xvw, fixed_inner_145_xvr = valve_inversion_191_ret
-        spool_command_201_xprev = fstate[c, FS_XVR]
-        sub_sm6_26_sm6_26_sm5_26_202_a = fixed_inner_145_xvr
-        sub_sm6_26_sm6_26_sm5_26_202_b = spool_command_201_xprev
-        if unlikely(sub_sm6_26_sm6_26_sm5_26_202_a > 1048575):
+    for c in range(4):
+        inner_tail_201_xvw = fint[c, FI_XV_W]
+        inner_tail_201_xvr = fint[c, FI_XV_REF]
+        spool_command_202_xprev = fstate[c, FS_XVR]
+        sub_sm6_26_sm6_26_sm5_26_203_a = inner_tail_201_xvr
+        sub_sm6_26_sm6_26_sm5_26_203_b = spool_command_202_xprev
+        if unlikely(sub_sm6_26_sm6_26_sm5_26_203_a > 1048575):
             status[0] |= FLAG_BAD_INPUT
-            sub_sm6_26_sm6_26_sm5_26_202_a = 1048575
-        elif unlikely(sub_sm6_26_sm6_26_sm5_26_202_a < -1048576):
+            sub_sm6_26_sm6_26_sm5_26_203_a = 1048575
+        elif unlikely(sub_sm6_26_sm6_26_sm5_26_203_a < -1048576):
             status[0] |= FLAG_BAD_INPUT
-            sub_sm6_26_sm6_26_sm5_26_202_a = -1048576
-        if unlikely(sub_sm6_26_sm6_26_sm5_26_202_b > 1048575):
+            sub_sm6_26_sm6_26_sm5_26_203_a = -1048576
+        if unlikely(sub_sm6_26_sm6_26_sm5_26_203_b > 1048575):
             status[0] |= FLAG_BAD_INPUT
-            sub_sm6_26_sm6_26_sm5_26_202_b = 1048575
-        elif unlikely(sub_sm6_26_sm6_26_sm5_26_202_b < -1048576):
+            sub_sm6_26_sm6_26_sm5_26_203_b = 1048575
+        elif unlikely(sub_sm6_26_sm6_26_sm5_26_203_b < -1048576):
             status[0] |= FLAG_BAD_INPUT
-            sub_sm6_26_sm6_26_sm5_26_202_b = -1048576
-        sub_sm6_26_sm6_26_sm5_26_202_s = sub_sm6_26_sm6_26_sm5_26_202_a - sub_sm6_26_sm6_26_sm5_26_202_b
-        sub_sm6_26_sm6_26_sm5_26_202_ret = sub_sm6_26_sm6_26_sm5_26_202_s
-        spool_command_201_dxv = sub_sm6_26_sm6_26_sm5_26_202_ret
-        mul_u10_7_sm6_26_s12_33_203_a = fpc[FP_INV_KC]
-        mul_u10_7_sm6_26_s12_33_203_b = fixed_inner_145_xvr
-        if unlikely(mul_u10_7_sm6_26_s12_33_203_a > 131071):
+            sub_sm6_26_sm6_26_sm5_26_203_b = -1048576
+        sub_sm6_26_sm6_26_sm5_26_203_s = sub_sm6_26_sm6_26_sm5_26_203_a - sub_sm6_26_sm6_26_sm5_26_203_b
+        sub_sm6_26_sm6_26_sm5_26_203_ret = sub_sm6_26_sm6_26_sm5_26_203_s
+        spool_command_202_dxv = sub_sm6_26_sm6_26_sm5_26_203_ret
+        mul_u10_7_sm6_26_s12_33_204_a = fpc[FP_INV_KC]
+        mul_u10_7_sm6_26_s12_33_204_b = inner_tail_201_xvr
+        if unlikely(mul_u10_7_sm6_26_s12_33_204_a > 131071):
             status[0] |= FLAG_BAD_INPUT
-            mul_u10_7_sm6_26_s12_33_203_a = 131071
-        elif unlikely(mul_u10_7_sm6_26_s12_33_203_a < 0):
+            mul_u10_7_sm6_26_s12_33_204_a = 131071
+        elif unlikely(mul_u10_7_sm6_26_s12_33_204_a < 0):
             status[0] |= FLAG_BAD_INPUT
-            mul_u10_7_sm6_26_s12_33_203_a = 0
-        if unlikely(mul_u10_7_sm6_26_s12_33_203_b > 1048575):
+            mul_u10_7_sm6_26_s12_33_204_a = 0
+        if unlikely(mul_u10_7_sm6_26_s12_33_204_b > 1048575):
             status[0] |= FLAG_BAD_INPUT
-            mul_u10_7_sm6_26_s12_33_203_b = 1048575
-        elif unlikely(mul_u10_7_sm6_26_s12_33_203_b < -1048576):
+            mul_u10_7_sm6_26_s12_33_204_b = 1048575
+        elif unlikely(mul_u10_7_sm6_26_s12_33_204_b < -1048576):
             status[0] |= FLAG_BAD_INPUT
-            mul_u10_7_sm6_26_s12_33_203_b = -1048576
-        mul_u10_7_sm6_26_s12_33_203_p = mul_u10_7_sm6_26_s12_33_203_a * mul_u10_7_sm6_26_s12_33_203_b
-        mul_u10_7_sm6_26_s12_33_203_ret = mul_u10_7_sm6_26_s12_33_203_p
-        spool_command_201_u1 = mul_u10_7_sm6_26_s12_33_203_ret
-        mul_u16_1_sm5_26_s12_33_p01_204_a = fkc[c, FK_C_LEAD]
-        if unlikely(mul_u16_1_sm5_26_s12_33_p01_204_a > 131071):
+            mul_u10_7_sm6_26_s12_33_204_b = -1048576
+        mul_u10_7_sm6_26_s12_33_204_p = mul_u10_7_sm6_26_s12_33_204_a * mul_u10_7_sm6_26_s12_33_204_b
+        mul_u10_7_sm6_26_s12_33_204_ret = mul_u10_7_sm6_26_s12_33_204_p
+        spool_command_202_u1 = mul_u10_7_sm6_26_s12_33_204_ret
+        mul_u16_1_sm5_26_s12_33_p01_205_a = fkc[c, FK_C_LEAD]
+        if unlikely(mul_u16_1_sm5_26_s12_33_p01_205_a > 131071):
             status[0] |= FLAG_BAD_INPUT
-            mul_u16_1_sm5_26_s12_33_p01_204_a = 131071
-        elif unlikely(mul_u16_1_sm5_26_s12_33_p01_204_a < 0):
+            mul_u16_1_sm5_26_s12_33_p01_205_a = 131071
+        elif unlikely(mul_u16_1_sm5_26_s12_33_p01_205_a < 0):
             status[0] |= FLAG_BAD_INPUT
-            mul_u16_1_sm5_26_s12_33_p01_204_a = 0
-        mul_u16_1_sm5_26_s12_33_p01_204_p = mul_u16_1_sm5_26_s12_33_p01_204_a * spool_command_201_dxv
-        mul_u16_1_sm5_26_s12_33_p01_204_p = mul_u16_1_sm5_26_s12_33_p01_204_p << 6
-        mul_u16_1_sm5_26_s12_33_p01_204_ret = mul_u16_1_sm5_26_s12_33_p01_204_p
-        spool_command_201_u2 = mul_u16_1_sm5_26_s12_33_p01_204_ret
-        mul_u15_2_sm6_26_s12_33_205_a = fkc[c, FK_C_KS]
-        mul_u15_2_sm6_26_s12_33_205_b = spool_command_201_xprev
-        if unlikely(mul_u15_2_sm6_26_s12_33_205_a > 131071):
+            mul_u16_1_sm5_26_s12_33_p01_205_a = 0
+        mul_u16_1_sm5_26_s12_33_p01_205_p = mul_u16_1_sm5_26_s12_33_p01_205_a * spool_command_202_dxv
+        mul_u16_1_sm5_26_s12_33_p01_205_p = mul_u16_1_sm5_26_s12_33_p01_205_p << 6
+        mul_u16_1_sm5_26_s12_33_p01_205_ret = mul_u16_1_sm5_26_s12_33_p01_205_p
+        spool_command_202_u2 = mul_u16_1_sm5_26_s12_33_p01_205_ret
+        mul_u15_2_sm6_26_s12_33_206_a = fkc[c, FK_C_KS]
+        mul_u15_2_sm6_26_s12_33_206_b = spool_command_202_xprev
+        if unlikely(mul_u15_2_sm6_26_s12_33_206_a > 131071):
             status[0] |= FLAG_BAD_INPUT
-            mul_u15_2_sm6_26_s12_33_205_a = 131071
-        elif unlikely(mul_u15_2_sm6_26_s12_33_205_a < 0):
+            mul_u15_2_sm6_26_s12_33_206_a = 131071
+        elif unlikely(mul_u15_2_sm6_26_s12_33_206_a < 0):
             status[0] |= FLAG_BAD_INPUT
-            mul_u15_2_sm6_26_s12_33_205_a = 0
-        if unlikely(mul_u15_2_sm6_26_s12_33_205_b > 1048575):
+            mul_u15_2_sm6_26_s12_33_206_a = 0
+        if unlikely(mul_u15_2_sm6_26_s12_33_206_b > 1048575):
             status[0] |= FLAG_BAD_INPUT
-            mul_u15_2_sm6_26_s12_33_205_b = 1048575
-        elif unlikely(mul_u15_2_sm6_26_s12_33_205_b < -1048576):
+            mul_u15_2_sm6_26_s12_33_206_b = 1048575
+        elif unlikely(mul_u15_2_sm6_26_s12_33_206_b < -1048576):
             status[0] |= FLAG_BAD_INPUT
-            mul_u15_2_sm6_26_s12_33_205_b = -1048576
-        mul_u15_2_sm6_26_s12_33_205_p = mul_u15_2_sm6_26_s12_33_205_a * mul_u15_2_sm6_26_s12_33_205_b
-        mul_u15_2_sm6_26_s12_33_205_p = mul_u15_2_sm6_26_s12_33_205_p << 5
-        mul_u15_2_sm6_26_s12_33_205_ret = mul_u15_2_sm6_26_s12_33_205_p
-        spool_command_201_u3 = mul_u15_2_sm6_26_s12_33_205_ret
-        mul_um12_29_s21_0_s12_33_206_a = fkc[c, FK_C_KSX]
-        mul_um12_29_s21_0_s12_33_206_b = sfull[c, 6]
-        if unlikely(mul_um12_29_s21_0_s12_33_206_a > 131071):
+            mul_u15_2_sm6_26_s12_33_206_b = -1048576
+        mul_u15_2_sm6_26_s12_33_206_p = mul_u15_2_sm6_26_s12_33_206_a * mul_u15_2_sm6_26_s12_33_206_b
+        mul_u15_2_sm6_26_s12_33_206_p = mul_u15_2_sm6_26_s12_33_206_p << 5
+        mul_u15_2_sm6_26_s12_33_206_ret = mul_u15_2_sm6_26_s12_33_206_p
+        spool_command_202_u3 = mul_u15_2_sm6_26_s12_33_206_ret
+        mul_um12_29_s21_0_s12_33_207_a = fkc[c, FK_C_KSX]
+        mul_um12_29_s21_0_s12_33_207_b = sfull[c, 6]
+        if unlikely(mul_um12_29_s21_0_s12_33_207_a > 131071):
             status[0] |= FLAG_BAD_INPUT
-            mul_um12_29_s21_0_s12_33_206_a = 131071
-        elif unlikely(mul_um12_29_s21_0_s12_33_206_a < 0):
+            mul_um12_29_s21_0_s12_33_207_a = 131071
+        elif unlikely(mul_um12_29_s21_0_s12_33_207_a < 0):
             status[0] |= FLAG_BAD_INPUT
-            mul_um12_29_s21_0_s12_33_206_a = 0
-        if unlikely(mul_um12_29_s21_0_s12_33_206_b > 2097151):
+            mul_um12_29_s21_0_s12_33_207_a = 0
+        if unlikely(mul_um12_29_s21_0_s12_33_207_b > 2097151):
             status[0] |= FLAG_BAD_INPUT
-            mul_um12_29_s21_0_s12_33_206_b = 2097151
-        elif unlikely(mul_um12_29_s21_0_s12_33_206_b < -2097152):
+            mul_um12_29_s21_0_s12_33_207_b = 2097151
+        elif unlikely(mul_um12_29_s21_0_s12_33_207_b < -2097152):
             status[0] |= FLAG_BAD_INPUT
-            mul_um12_29_s21_0_s12_33_206_b = -2097152
-        mul_um12_29_s21_0_s12_33_206_p = mul_um12_29_s21_0_s12_33_206_a * mul_um12_29_s21_0_s12_33_206_b
-        mul_um12_29_s21_0_s12_33_206_p = mul_um12_29_s21_0_s12_33_206_p << 4
-        mul_um12_29_s21_0_s12_33_206_ret = mul_um12_29_s21_0_s12_33_206_p
-        spool_command_201_u4 = mul_um12_29_s21_0_s12_33_206_ret
-        add_s12_33_s12_33_s12_33_p11_207_s = spool_command_201_u1 + spool_command_201_u2
-        if unlikely(add_s12_33_s12_33_s12_33_p11_207_s > 35184372088831):
-            status[0] |= FLAG_OVERFLOW
-            add_s12_33_s12_33_s12_33_p11_207_s = 35184372088831
-        elif unlikely(add_s12_33_s12_33_s12_33_p11_207_s < -35184372088832):
-            status[0] |= FLAG_OVERFLOW
-            add_s12_33_s12_33_s12_33_p11_207_s = -35184372088832
-        add_s12_33_s12_33_s12_33_p11_207_ret = add_s12_33_s12_33_s12_33_p11_207_s
-        spool_command_201_ua = add_s12_33_s12_33_s12_33_p11_207_ret
-        add_s12_33_s12_33_s12_33_p11_208_s = spool_command_201_ua + spool_command_201_u3
+            mul_um12_29_s21_0_s12_33_207_b = -2097152
+        mul_um12_29_s21_0_s12_33_207_p = mul_um12_29_s21_0_s12_33_207_a * mul_um12_29_s21_0_s12_33_207_b
+        mul_um12_29_s21_0_s12_33_207_p = mul_um12_29_s21_0_s12_33_207_p << 4
+        mul_um12_29_s21_0_s12_33_207_ret = mul_um12_29_s21_0_s12_33_207_p
+        spool_command_202_u4 = mul_um12_29_s21_0_s12_33_207_ret
+        add_s12_33_s12_33_s12_33_p11_208_s = spool_command_202_u1 + spool_command_202_u2
         if unlikely(add_s12_33_s12_33_s12_33_p11_208_s > 35184372088831):
             status[0] |= FLAG_OVERFLOW
             add_s12_33_s12_33_s12_33_p11_208_s = 35184372088831
@@ -4118,303 +4126,315 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
             status[0] |= FLAG_OVERFLOW
             add_s12_33_s12_33_s12_33_p11_208_s = -35184372088832
         add_s12_33_s12_33_s12_33_p11_208_ret = add_s12_33_s12_33_s12_33_p11_208_s
-        spool_command_201_ua = add_s12_33_s12_33_s12_33_p11_208_ret
-        sub_s12_33_s12_33_s12_33_p11_209_s = spool_command_201_ua - spool_command_201_u4
-        if unlikely(sub_s12_33_s12_33_s12_33_p11_209_s > 35184372088831):
+        spool_command_202_ua = add_s12_33_s12_33_s12_33_p11_208_ret
+        add_s12_33_s12_33_s12_33_p11_209_s = spool_command_202_ua + spool_command_202_u3
+        if unlikely(add_s12_33_s12_33_s12_33_p11_209_s > 35184372088831):
             status[0] |= FLAG_OVERFLOW
-            sub_s12_33_s12_33_s12_33_p11_209_s = 35184372088831
-        elif unlikely(sub_s12_33_s12_33_s12_33_p11_209_s < -35184372088832):
+            add_s12_33_s12_33_s12_33_p11_209_s = 35184372088831
+        elif unlikely(add_s12_33_s12_33_s12_33_p11_209_s < -35184372088832):
             status[0] |= FLAG_OVERFLOW
-            sub_s12_33_s12_33_s12_33_p11_209_s = -35184372088832
-        sub_s12_33_s12_33_s12_33_p11_209_ret = sub_s12_33_s12_33_s12_33_p11_209_s
-        spool_command_201_ua = sub_s12_33_s12_33_s12_33_p11_209_ret
-        _sat_210_lim = fpc[FP_UMAX_ACC]
-        if unlikely(spool_command_201_ua > _sat_210_lim):
+            add_s12_33_s12_33_s12_33_p11_209_s = -35184372088832
+        add_s12_33_s12_33_s12_33_p11_209_ret = add_s12_33_s12_33_s12_33_p11_209_s
+        spool_command_202_ua = add_s12_33_s12_33_s12_33_p11_209_ret
+        sub_s12_33_s12_33_s12_33_p11_210_s = spool_command_202_ua - spool_command_202_u4
+        if unlikely(sub_s12_33_s12_33_s12_33_p11_210_s > 35184372088831):
+            status[0] |= FLAG_OVERFLOW
+            sub_s12_33_s12_33_s12_33_p11_210_s = 35184372088831
+        elif unlikely(sub_s12_33_s12_33_s12_33_p11_210_s < -35184372088832):
+            status[0] |= FLAG_OVERFLOW
+            sub_s12_33_s12_33_s12_33_p11_210_s = -35184372088832
+        sub_s12_33_s12_33_s12_33_p11_210_ret = sub_s12_33_s12_33_s12_33_p11_210_s
+        spool_command_202_ua = sub_s12_33_s12_33_s12_33_p11_210_ret
+        _sat_211_lim = fpc[FP_UMAX_ACC]
+        if unlikely(spool_command_202_ua > _sat_211_lim):
             status[FSC_U] += 1
-            _sat_210_ret = _sat_210_lim
-        elif unlikely(spool_command_201_ua < -_sat_210_lim):
+            _sat_211_ret = _sat_211_lim
+        elif unlikely(spool_command_202_ua < -_sat_211_lim):
             status[FSC_U] += 1
-            _sat_210_ret = -_sat_210_lim
+            _sat_211_ret = -_sat_211_lim
         else:
-            _sat_210_ret = spool_command_201_ua
-        resize_s12_33_s4_20_211_r = _sat_210_ret
-        if unlikely(resize_s12_33_s4_20_211_r > 35184372088831):
+            _sat_211_ret = spool_command_202_ua
+        resize_s12_33_s4_20_212_r = _sat_211_ret
+        if unlikely(resize_s12_33_s4_20_212_r > 35184372088831):
             status[0] |= FLAG_BAD_INPUT
-            resize_s12_33_s4_20_211_r = 35184372088831
-        elif unlikely(resize_s12_33_s4_20_211_r < -35184372088832):
+            resize_s12_33_s4_20_212_r = 35184372088831
+        elif unlikely(resize_s12_33_s4_20_212_r < -35184372088832):
             status[0] |= FLAG_BAD_INPUT
-            resize_s12_33_s4_20_211_r = -35184372088832
-        resize_s12_33_s4_20_211_r = resize_s12_33_s4_20_211_r + 4096 >> 13
-        if unlikely(resize_s12_33_s4_20_211_r > 16777215):
+            resize_s12_33_s4_20_212_r = -35184372088832
+        resize_s12_33_s4_20_212_r = resize_s12_33_s4_20_212_r + 4096 >> 13
+        if unlikely(resize_s12_33_s4_20_212_r > 16777215):
             status[0] |= FLAG_OVERFLOW
-            resize_s12_33_s4_20_211_r = 16777215
-        elif unlikely(resize_s12_33_s4_20_211_r < -16777216):
+            resize_s12_33_s4_20_212_r = 16777215
+        elif unlikely(resize_s12_33_s4_20_212_r < -16777216):
             status[0] |= FLAG_OVERFLOW
-            resize_s12_33_s4_20_211_r = -16777216
-        resize_s12_33_s4_20_211_ret = resize_s12_33_s4_20_211_r
-        spool_command_201_u = resize_s12_33_s4_20_211_ret
-        fint[c, FI_DXV] = spool_command_201_dxv
-        fint[c, FI_U_ACC] = spool_command_201_ua
-        fint[c, FI_U] = spool_command_201_u
-        spool_command_201_ret = (spool_command_201_ua, spool_command_201_u)
-        fixed_inner_145_ua, fixed_inner_145_u = spool_command_201_ret
-        fixed_inner_145_adapt = -fpc[FP_UMAX_ACC] < fixed_inner_145_ua < fpc[FP_UMAX_ACC] and -fpc[FP_XV_MAX] < fixed_inner_145_xvw < fpc[FP_XV_MAX]
-        mul_s19_0_s19_m2_u38_m2_213_a = fixed_inner_145_dv
-        mul_s19_0_s19_m2_u38_m2_213_b = fixed_inner_145_dvb
-        if unlikely(mul_s19_0_s19_m2_u38_m2_213_a > 524287):
+            resize_s12_33_s4_20_212_r = -16777216
+        resize_s12_33_s4_20_212_ret = resize_s12_33_s4_20_212_r
+        spool_command_202_u = resize_s12_33_s4_20_212_ret
+        fint[c, FI_DXV] = spool_command_202_dxv
+        fint[c, FI_U_ACC] = spool_command_202_ua
+        fint[c, FI_U] = spool_command_202_u
+        spool_command_202_ret = (spool_command_202_ua, spool_command_202_u)
+        inner_tail_201_ua, inner_tail_201_u = spool_command_202_ret
+        inner_tail_201_adapt = -fpc[FP_UMAX_ACC] < inner_tail_201_ua < fpc[FP_UMAX_ACC] and -fpc[FP_XV_MAX] < inner_tail_201_xvw < fpc[FP_XV_MAX]
+        inner_tail_201_dv = fint[c, FI_DV]
+        adapt_kff_213_ef = fint[c, FI_EF]
+        adapt_kff_213_dvb = fint[c, FI_DV_B]
+        mul_s19_0_s19_m2_u38_m2_214_a = inner_tail_201_dv
+        mul_s19_0_s19_m2_u38_m2_214_b = adapt_kff_213_dvb
+        if unlikely(mul_s19_0_s19_m2_u38_m2_214_a > 524287):
             status[0] |= FLAG_BAD_INPUT
-            mul_s19_0_s19_m2_u38_m2_213_a = 524287
-        elif unlikely(mul_s19_0_s19_m2_u38_m2_213_a < -524288):
+            mul_s19_0_s19_m2_u38_m2_214_a = 524287
+        elif unlikely(mul_s19_0_s19_m2_u38_m2_214_a < -524288):
             status[0] |= FLAG_BAD_INPUT
-            mul_s19_0_s19_m2_u38_m2_213_a = -524288
-        if unlikely(mul_s19_0_s19_m2_u38_m2_213_b > 131071):
+            mul_s19_0_s19_m2_u38_m2_214_a = -524288
+        if unlikely(mul_s19_0_s19_m2_u38_m2_214_b > 131071):
             status[0] |= FLAG_BAD_INPUT
-            mul_s19_0_s19_m2_u38_m2_213_b = 131071
-        elif unlikely(mul_s19_0_s19_m2_u38_m2_213_b < -131072):
+            mul_s19_0_s19_m2_u38_m2_214_b = 131071
+        elif unlikely(mul_s19_0_s19_m2_u38_m2_214_b < -131072):
             status[0] |= FLAG_BAD_INPUT
-            mul_s19_0_s19_m2_u38_m2_213_b = -131072
-        mul_s19_0_s19_m2_u38_m2_213_p = mul_s19_0_s19_m2_u38_m2_213_a * mul_s19_0_s19_m2_u38_m2_213_b
-        if unlikely(mul_s19_0_s19_m2_u38_m2_213_p > 68719476735):
+            mul_s19_0_s19_m2_u38_m2_214_b = -131072
+        mul_s19_0_s19_m2_u38_m2_214_p = mul_s19_0_s19_m2_u38_m2_214_a * mul_s19_0_s19_m2_u38_m2_214_b
+        if unlikely(mul_s19_0_s19_m2_u38_m2_214_p > 68719476735):
             status[0] |= FLAG_OVERFLOW
-            mul_s19_0_s19_m2_u38_m2_213_p = 68719476735
-        elif unlikely(mul_s19_0_s19_m2_u38_m2_213_p < 0):
+            mul_s19_0_s19_m2_u38_m2_214_p = 68719476735
+        elif unlikely(mul_s19_0_s19_m2_u38_m2_214_p < 0):
             status[0] |= FLAG_OVERFLOW
-            mul_s19_0_s19_m2_u38_m2_213_p = 0
-        mul_s19_0_s19_m2_u38_m2_213_ret = mul_s19_0_s19_m2_u38_m2_213_p
-        adapt_kff_212_dv2 = mul_s19_0_s19_m2_u38_m2_213_ret
-        adapt_kff_212_dvms = fstate[c, FS_DVMS]
-        sub_u38_m2_s38_4_s38_4_p10_214_b = adapt_kff_212_dvms
-        if unlikely(sub_u38_m2_s38_4_s38_4_p10_214_b > 4398046511103):
+            mul_s19_0_s19_m2_u38_m2_214_p = 0
+        mul_s19_0_s19_m2_u38_m2_214_ret = mul_s19_0_s19_m2_u38_m2_214_p
+        adapt_kff_213_dv2 = mul_s19_0_s19_m2_u38_m2_214_ret
+        adapt_kff_213_dvms = fstate[c, FS_DVMS]
+        sub_u38_m2_s38_4_s38_4_p10_215_b = adapt_kff_213_dvms
+        if unlikely(sub_u38_m2_s38_4_s38_4_p10_215_b > 4398046511103):
             status[0] |= FLAG_BAD_INPUT
-            sub_u38_m2_s38_4_s38_4_p10_214_b = 4398046511103
-        elif unlikely(sub_u38_m2_s38_4_s38_4_p10_214_b < -4398046511104):
+            sub_u38_m2_s38_4_s38_4_p10_215_b = 4398046511103
+        elif unlikely(sub_u38_m2_s38_4_s38_4_p10_215_b < -4398046511104):
             status[0] |= FLAG_BAD_INPUT
-            sub_u38_m2_s38_4_s38_4_p10_214_b = -4398046511104
-        sub_u38_m2_s38_4_s38_4_p10_214_s = (adapt_kff_212_dv2 << 6) - sub_u38_m2_s38_4_s38_4_p10_214_b
-        if unlikely(sub_u38_m2_s38_4_s38_4_p10_214_s > 4398046511103):
+            sub_u38_m2_s38_4_s38_4_p10_215_b = -4398046511104
+        sub_u38_m2_s38_4_s38_4_p10_215_s = (adapt_kff_213_dv2 << 6) - sub_u38_m2_s38_4_s38_4_p10_215_b
+        if unlikely(sub_u38_m2_s38_4_s38_4_p10_215_s > 4398046511103):
             status[0] |= FLAG_OVERFLOW
-            sub_u38_m2_s38_4_s38_4_p10_214_s = 4398046511103
-        sub_u38_m2_s38_4_s38_4_p10_214_ret = sub_u38_m2_s38_4_s38_4_p10_214_s
-        adapt_kff_212_ddm = sub_u38_m2_s38_4_s38_4_p10_214_ret
-        resize_s38_4_s38_m14_p1_215_r = adapt_kff_212_ddm
-        resize_s38_4_s38_m14_p1_215_r = resize_s38_4_s38_m14_p1_215_r + 131072 >> 18
-        if unlikely(resize_s38_4_s38_m14_p1_215_r > 16777215):
+            sub_u38_m2_s38_4_s38_4_p10_215_s = 4398046511103
+        sub_u38_m2_s38_4_s38_4_p10_215_ret = sub_u38_m2_s38_4_s38_4_p10_215_s
+        adapt_kff_213_ddm = sub_u38_m2_s38_4_s38_4_p10_215_ret
+        resize_s38_4_s38_m14_p1_216_r = adapt_kff_213_ddm
+        resize_s38_4_s38_m14_p1_216_r = resize_s38_4_s38_m14_p1_216_r + 131072 >> 18
+        if unlikely(resize_s38_4_s38_m14_p1_216_r > 16777215):
             status[0] |= FLAG_OVERFLOW
-            resize_s38_4_s38_m14_p1_215_r = 16777215
-        resize_s38_4_s38_m14_p1_215_ret = resize_s38_4_s38_m14_p1_215_r
-        adapt_kff_212_ddmb = resize_s38_4_s38_m14_p1_215_ret
-        mul_u0_17_s38_m14_s38_4_p01_216_a = fpc[FP_A_MS]
-        if unlikely(mul_u0_17_s38_m14_s38_4_p01_216_a > 131071):
+            resize_s38_4_s38_m14_p1_216_r = 16777215
+        resize_s38_4_s38_m14_p1_216_ret = resize_s38_4_s38_m14_p1_216_r
+        adapt_kff_213_ddmb = resize_s38_4_s38_m14_p1_216_ret
+        mul_u0_17_s38_m14_s38_4_p01_217_a = fpc[FP_A_MS]
+        if unlikely(mul_u0_17_s38_m14_s38_4_p01_217_a > 131071):
             status[0] |= FLAG_BAD_INPUT
-            mul_u0_17_s38_m14_s38_4_p01_216_a = 131071
-        elif unlikely(mul_u0_17_s38_m14_s38_4_p01_216_a < 0):
+            mul_u0_17_s38_m14_s38_4_p01_217_a = 131071
+        elif unlikely(mul_u0_17_s38_m14_s38_4_p01_217_a < 0):
             status[0] |= FLAG_BAD_INPUT
-            mul_u0_17_s38_m14_s38_4_p01_216_a = 0
-        mul_u0_17_s38_m14_s38_4_p01_216_p = mul_u0_17_s38_m14_s38_4_p01_216_a * adapt_kff_212_ddmb
-        mul_u0_17_s38_m14_s38_4_p01_216_p = mul_u0_17_s38_m14_s38_4_p01_216_p << 1
-        mul_u0_17_s38_m14_s38_4_p01_216_ret = mul_u0_17_s38_m14_s38_4_p01_216_p
-        adapt_kff_212_dinc = mul_u0_17_s38_m14_s38_4_p01_216_ret
-        add_s38_4_s38_4_s38_4_p01_217_a = adapt_kff_212_dvms
-        if unlikely(add_s38_4_s38_4_s38_4_p01_217_a > 4398046511103):
+            mul_u0_17_s38_m14_s38_4_p01_217_a = 0
+        mul_u0_17_s38_m14_s38_4_p01_217_p = mul_u0_17_s38_m14_s38_4_p01_217_a * adapt_kff_213_ddmb
+        mul_u0_17_s38_m14_s38_4_p01_217_p = mul_u0_17_s38_m14_s38_4_p01_217_p << 1
+        mul_u0_17_s38_m14_s38_4_p01_217_ret = mul_u0_17_s38_m14_s38_4_p01_217_p
+        adapt_kff_213_dinc = mul_u0_17_s38_m14_s38_4_p01_217_ret
+        add_s38_4_s38_4_s38_4_p01_218_a = adapt_kff_213_dvms
+        if unlikely(add_s38_4_s38_4_s38_4_p01_218_a > 4398046511103):
             status[0] |= FLAG_BAD_INPUT
-            add_s38_4_s38_4_s38_4_p01_217_a = 4398046511103
-        elif unlikely(add_s38_4_s38_4_s38_4_p01_217_a < -4398046511104):
+            add_s38_4_s38_4_s38_4_p01_218_a = 4398046511103
+        elif unlikely(add_s38_4_s38_4_s38_4_p01_218_a < -4398046511104):
             status[0] |= FLAG_BAD_INPUT
-            add_s38_4_s38_4_s38_4_p01_217_a = -4398046511104
-        add_s38_4_s38_4_s38_4_p01_217_s = add_s38_4_s38_4_s38_4_p01_217_a + adapt_kff_212_dinc
-        if unlikely(add_s38_4_s38_4_s38_4_p01_217_s > 4398046511103):
+            add_s38_4_s38_4_s38_4_p01_218_a = -4398046511104
+        add_s38_4_s38_4_s38_4_p01_218_s = add_s38_4_s38_4_s38_4_p01_218_a + adapt_kff_213_dinc
+        if unlikely(add_s38_4_s38_4_s38_4_p01_218_s > 4398046511103):
             status[0] |= FLAG_OVERFLOW
-            add_s38_4_s38_4_s38_4_p01_217_s = 4398046511103
-        elif unlikely(add_s38_4_s38_4_s38_4_p01_217_s < -4398046511104):
+            add_s38_4_s38_4_s38_4_p01_218_s = 4398046511103
+        elif unlikely(add_s38_4_s38_4_s38_4_p01_218_s < -4398046511104):
             status[0] |= FLAG_OVERFLOW
-            add_s38_4_s38_4_s38_4_p01_217_s = -4398046511104
-        add_s38_4_s38_4_s38_4_p01_217_ret = add_s38_4_s38_4_s38_4_p01_217_s
-        adapt_kff_212_dvms = add_s38_4_s38_4_s38_4_p01_217_ret
-        fstate[c, FS_DVMS] = adapt_kff_212_dvms
-        adapt_kff_212_dvf = adapt_kff_212_dvms
-        if unlikely(adapt_kff_212_dvf < fpc[FP_DVMS_FLOOR]):
+            add_s38_4_s38_4_s38_4_p01_218_s = -4398046511104
+        add_s38_4_s38_4_s38_4_p01_218_ret = add_s38_4_s38_4_s38_4_p01_218_s
+        adapt_kff_213_dvms = add_s38_4_s38_4_s38_4_p01_218_ret
+        fstate[c, FS_DVMS] = adapt_kff_213_dvms
+        adapt_kff_213_dvf = adapt_kff_213_dvms
+        if unlikely(adapt_kff_213_dvf < fpc[FP_DVMS_FLOOR]):
             status[FSC_DVMS] += 1
-            adapt_kff_212_dvf = fpc[FP_DVMS_FLOOR]
-        recip_s38_4_um21_45_2_218_x = adapt_kff_212_dvf
-        if unlikely(recip_s38_4_um21_45_2_218_x > 4398046511103):
+            adapt_kff_213_dvf = fpc[FP_DVMS_FLOOR]
+        recip_s38_4_um21_45_2_219_x = adapt_kff_213_dvf
+        if unlikely(recip_s38_4_um21_45_2_219_x > 4398046511103):
             status[0] |= FLAG_BAD_INPUT
-            recip_s38_4_um21_45_2_218_x = 4398046511103
-        elif unlikely(recip_s38_4_um21_45_2_218_x < -4398046511104):
+            recip_s38_4_um21_45_2_219_x = 4398046511103
+        elif unlikely(recip_s38_4_um21_45_2_219_x < -4398046511104):
             status[0] |= FLAG_BAD_INPUT
-            recip_s38_4_um21_45_2_218_x = -4398046511104
-        if unlikely(recip_s38_4_um21_45_2_218_x == 0):
+            recip_s38_4_um21_45_2_219_x = -4398046511104
+        if unlikely(recip_s38_4_um21_45_2_219_x == 0):
             status[0] |= FLAG_DIV_ZERO
-            recip_s38_4_um21_45_2_218_ret = 16777215
+            recip_s38_4_um21_45_2_219_ret = 16777215
         else:
-            recip_s38_4_um21_45_2_218_a = -recip_s38_4_um21_45_2_218_x if recip_s38_4_um21_45_2_218_x < 0 else recip_s38_4_um21_45_2_218_x
-            recip_s38_4_um21_45_2_218_L = bit_length(recip_s38_4_um21_45_2_218_a)
-            if recip_s38_4_um21_45_2_218_L <= 31:
-                recip_s38_4_um21_45_2_218_m = recip_s38_4_um21_45_2_218_a << 31 - recip_s38_4_um21_45_2_218_L
+            recip_s38_4_um21_45_2_219_a = -recip_s38_4_um21_45_2_219_x if recip_s38_4_um21_45_2_219_x < 0 else recip_s38_4_um21_45_2_219_x
+            recip_s38_4_um21_45_2_219_L = bit_length(recip_s38_4_um21_45_2_219_a)
+            if recip_s38_4_um21_45_2_219_L <= 31:
+                recip_s38_4_um21_45_2_219_m = recip_s38_4_um21_45_2_219_a << 31 - recip_s38_4_um21_45_2_219_L
             else:
-                recip_s38_4_um21_45_2_218_m = recip_s38_4_um21_45_2_218_a >> recip_s38_4_um21_45_2_218_L - 31
-            recip_s38_4_um21_45_2_218_s = bit_length(seed.size) - 1
-            recip_s38_4_um21_45_2_218_y = seed[(recip_s38_4_um21_45_2_218_m >> 30 - recip_s38_4_um21_45_2_218_s) - (1 << recip_s38_4_um21_45_2_218_s)]
-            recip_s38_4_um21_45_2_218_e = 4611686018427387904 - recip_s38_4_um21_45_2_218_m * recip_s38_4_um21_45_2_218_y
-            recip_s38_4_um21_45_2_218_e = recip_s38_4_um21_45_2_218_e + 1073741824 >> 31
-            recip_s38_4_um21_45_2_218_y = recip_s38_4_um21_45_2_218_y * recip_s38_4_um21_45_2_218_e + 536870912 >> 30
-            recip_s38_4_um21_45_2_218_e = 4611686018427387904 - recip_s38_4_um21_45_2_218_m * recip_s38_4_um21_45_2_218_y
-            recip_s38_4_um21_45_2_218_e = recip_s38_4_um21_45_2_218_e + 1073741824 >> 31
-            recip_s38_4_um21_45_2_218_y = recip_s38_4_um21_45_2_218_y * recip_s38_4_um21_45_2_218_e + 536870912 >> 30
-            if recip_s38_4_um21_45_2_218_x < 0:
-                recip_s38_4_um21_45_2_218_y = -recip_s38_4_um21_45_2_218_y
-            recip_s38_4_um21_45_2_218_d = recip_s38_4_um21_45_2_218_L + -19
-            if recip_s38_4_um21_45_2_218_d > 0:
-                recip_s38_4_um21_45_2_218_q_ = recip_s38_4_um21_45_2_218_y >> recip_s38_4_um21_45_2_218_d
-                recip_s38_4_um21_45_2_218_rem_ = recip_s38_4_um21_45_2_218_y & (1 << recip_s38_4_um21_45_2_218_d) - 1
-                recip_s38_4_um21_45_2_218_half_ = 1 << recip_s38_4_um21_45_2_218_d - 1
-                recip_s38_4_um21_45_2_218_y = recip_s38_4_um21_45_2_218_q_ + 1 if recip_s38_4_um21_45_2_218_rem_ >= recip_s38_4_um21_45_2_218_half_ else recip_s38_4_um21_45_2_218_q_
-                if unlikely(recip_s38_4_um21_45_2_218_y > 16777215):
+                recip_s38_4_um21_45_2_219_m = recip_s38_4_um21_45_2_219_a >> recip_s38_4_um21_45_2_219_L - 31
+            recip_s38_4_um21_45_2_219_s = bit_length(seed.size) - 1
+            recip_s38_4_um21_45_2_219_y = seed[(recip_s38_4_um21_45_2_219_m >> 30 - recip_s38_4_um21_45_2_219_s) - (1 << recip_s38_4_um21_45_2_219_s)]
+            recip_s38_4_um21_45_2_219_e = 4611686018427387904 - recip_s38_4_um21_45_2_219_m * recip_s38_4_um21_45_2_219_y
+            recip_s38_4_um21_45_2_219_e = recip_s38_4_um21_45_2_219_e + 1073741824 >> 31
+            recip_s38_4_um21_45_2_219_y = recip_s38_4_um21_45_2_219_y * recip_s38_4_um21_45_2_219_e + 536870912 >> 30
+            recip_s38_4_um21_45_2_219_e = 4611686018427387904 - recip_s38_4_um21_45_2_219_m * recip_s38_4_um21_45_2_219_y
+            recip_s38_4_um21_45_2_219_e = recip_s38_4_um21_45_2_219_e + 1073741824 >> 31
+            recip_s38_4_um21_45_2_219_y = recip_s38_4_um21_45_2_219_y * recip_s38_4_um21_45_2_219_e + 536870912 >> 30
+            if recip_s38_4_um21_45_2_219_x < 0:
+                recip_s38_4_um21_45_2_219_y = -recip_s38_4_um21_45_2_219_y
+            recip_s38_4_um21_45_2_219_d = recip_s38_4_um21_45_2_219_L + -19
+            if recip_s38_4_um21_45_2_219_d > 0:
+                recip_s38_4_um21_45_2_219_q_ = recip_s38_4_um21_45_2_219_y >> recip_s38_4_um21_45_2_219_d
+                recip_s38_4_um21_45_2_219_rem_ = recip_s38_4_um21_45_2_219_y & (1 << recip_s38_4_um21_45_2_219_d) - 1
+                recip_s38_4_um21_45_2_219_half_ = 1 << recip_s38_4_um21_45_2_219_d - 1
+                recip_s38_4_um21_45_2_219_y = recip_s38_4_um21_45_2_219_q_ + 1 if recip_s38_4_um21_45_2_219_rem_ >= recip_s38_4_um21_45_2_219_half_ else recip_s38_4_um21_45_2_219_q_
+                if unlikely(recip_s38_4_um21_45_2_219_y > 16777215):
                     status[0] |= FLAG_OVERFLOW
-                    recip_s38_4_um21_45_2_218_y = 16777215
-                elif unlikely(recip_s38_4_um21_45_2_218_y < 0):
+                    recip_s38_4_um21_45_2_219_y = 16777215
+                elif unlikely(recip_s38_4_um21_45_2_219_y < 0):
                     status[0] |= FLAG_OVERFLOW
-                    recip_s38_4_um21_45_2_218_y = 0
+                    recip_s38_4_um21_45_2_219_y = 0
             else:
-                recip_s38_4_um21_45_2_218_k_ = -recip_s38_4_um21_45_2_218_d
-                if unlikely(recip_s38_4_um21_45_2_218_y > 16777215 >> recip_s38_4_um21_45_2_218_k_):
+                recip_s38_4_um21_45_2_219_k_ = -recip_s38_4_um21_45_2_219_d
+                if unlikely(recip_s38_4_um21_45_2_219_y > 16777215 >> recip_s38_4_um21_45_2_219_k_):
                     status[0] |= FLAG_OVERFLOW
-                    recip_s38_4_um21_45_2_218_y = 16777215
-                elif unlikely(recip_s38_4_um21_45_2_218_y < -(0 >> recip_s38_4_um21_45_2_218_k_)):
+                    recip_s38_4_um21_45_2_219_y = 16777215
+                elif unlikely(recip_s38_4_um21_45_2_219_y < -(0 >> recip_s38_4_um21_45_2_219_k_)):
                     status[0] |= FLAG_OVERFLOW
-                    recip_s38_4_um21_45_2_218_y = 0
+                    recip_s38_4_um21_45_2_219_y = 0
                 else:
-                    recip_s38_4_um21_45_2_218_y = recip_s38_4_um21_45_2_218_y << recip_s38_4_um21_45_2_218_k_
-            recip_s38_4_um21_45_2_218_ret = recip_s38_4_um21_45_2_218_y
-        adapt_kff_212_inv = recip_s38_4_um21_45_2_218_ret
-        mul_u13_4_um21_45_um9_26_p01_219_a = fkc[c, FK_G_AD]
-        if unlikely(mul_u13_4_um21_45_um9_26_p01_219_a > 131071):
+                    recip_s38_4_um21_45_2_219_y = recip_s38_4_um21_45_2_219_y << recip_s38_4_um21_45_2_219_k_
+            recip_s38_4_um21_45_2_219_ret = recip_s38_4_um21_45_2_219_y
+        adapt_kff_213_inv = recip_s38_4_um21_45_2_219_ret
+        mul_u13_4_um21_45_um9_26_p01_220_a = fkc[c, FK_G_AD]
+        if unlikely(mul_u13_4_um21_45_um9_26_p01_220_a > 131071):
             status[0] |= FLAG_BAD_INPUT
-            mul_u13_4_um21_45_um9_26_p01_219_a = 131071
-        elif unlikely(mul_u13_4_um21_45_um9_26_p01_219_a < 0):
+            mul_u13_4_um21_45_um9_26_p01_220_a = 131071
+        elif unlikely(mul_u13_4_um21_45_um9_26_p01_220_a < 0):
             status[0] |= FLAG_BAD_INPUT
-            mul_u13_4_um21_45_um9_26_p01_219_a = 0
-        mul_u13_4_um21_45_um9_26_p01_219_p = mul_u13_4_um21_45_um9_26_p01_219_a * adapt_kff_212_inv
-        mul_u13_4_um21_45_um9_26_p01_219_p = mul_u13_4_um21_45_um9_26_p01_219_p + 4194304 >> 23
-        if unlikely(mul_u13_4_um21_45_um9_26_p01_219_p > 131071):
+            mul_u13_4_um21_45_um9_26_p01_220_a = 0
+        mul_u13_4_um21_45_um9_26_p01_220_p = mul_u13_4_um21_45_um9_26_p01_220_a * adapt_kff_213_inv
+        mul_u13_4_um21_45_um9_26_p01_220_p = mul_u13_4_um21_45_um9_26_p01_220_p + 4194304 >> 23
+        if unlikely(mul_u13_4_um21_45_um9_26_p01_220_p > 131071):
             status[0] |= FLAG_OVERFLOW
-            mul_u13_4_um21_45_um9_26_p01_219_p = 131071
-        mul_u13_4_um21_45_um9_26_p01_219_ret = mul_u13_4_um21_45_um9_26_p01_219_p
-        adapt_kff_212_wad = mul_u13_4_um21_45_um9_26_p01_219_ret
-        mul_s2_14_s19_m2_s21_12_220_a = fixed_inner_145_ef
-        mul_s2_14_s19_m2_s21_12_220_b = fixed_inner_145_dvb
-        if unlikely(mul_s2_14_s19_m2_s21_12_220_a > 65535):
+            mul_u13_4_um21_45_um9_26_p01_220_p = 131071
+        mul_u13_4_um21_45_um9_26_p01_220_ret = mul_u13_4_um21_45_um9_26_p01_220_p
+        adapt_kff_213_wad = mul_u13_4_um21_45_um9_26_p01_220_ret
+        mul_s2_14_s19_m2_s21_12_221_a = adapt_kff_213_ef
+        mul_s2_14_s19_m2_s21_12_221_b = adapt_kff_213_dvb
+        if unlikely(mul_s2_14_s19_m2_s21_12_221_a > 65535):
             status[0] |= FLAG_BAD_INPUT
-            mul_s2_14_s19_m2_s21_12_220_a = 65535
-        elif unlikely(mul_s2_14_s19_m2_s21_12_220_a < -65536):
+            mul_s2_14_s19_m2_s21_12_221_a = 65535
+        elif unlikely(mul_s2_14_s19_m2_s21_12_221_a < -65536):
             status[0] |= FLAG_BAD_INPUT
-            mul_s2_14_s19_m2_s21_12_220_a = -65536
-        if unlikely(mul_s2_14_s19_m2_s21_12_220_b > 131071):
+            mul_s2_14_s19_m2_s21_12_221_a = -65536
+        if unlikely(mul_s2_14_s19_m2_s21_12_221_b > 131071):
             status[0] |= FLAG_BAD_INPUT
-            mul_s2_14_s19_m2_s21_12_220_b = 131071
-        elif unlikely(mul_s2_14_s19_m2_s21_12_220_b < -131072):
+            mul_s2_14_s19_m2_s21_12_221_b = 131071
+        elif unlikely(mul_s2_14_s19_m2_s21_12_221_b < -131072):
             status[0] |= FLAG_BAD_INPUT
-            mul_s2_14_s19_m2_s21_12_220_b = -131072
-        mul_s2_14_s19_m2_s21_12_220_p = mul_s2_14_s19_m2_s21_12_220_a * mul_s2_14_s19_m2_s21_12_220_b
-        if unlikely(mul_s2_14_s19_m2_s21_12_220_p > 8589934591):
+            mul_s2_14_s19_m2_s21_12_221_b = -131072
+        mul_s2_14_s19_m2_s21_12_221_p = mul_s2_14_s19_m2_s21_12_221_a * mul_s2_14_s19_m2_s21_12_221_b
+        if unlikely(mul_s2_14_s19_m2_s21_12_221_p > 8589934591):
             status[0] |= FLAG_OVERFLOW
-            mul_s2_14_s19_m2_s21_12_220_p = 8589934591
-        mul_s2_14_s19_m2_s21_12_220_ret = mul_s2_14_s19_m2_s21_12_220_p
-        adapt_kff_212_ed = mul_s2_14_s19_m2_s21_12_220_ret
-        resize_s21_12_s21_3_p1_221_r = adapt_kff_212_ed
-        resize_s21_12_s21_3_p1_221_r = resize_s21_12_s21_3_p1_221_r + 256 >> 9
-        if unlikely(resize_s21_12_s21_3_p1_221_r > 16777215):
+            mul_s2_14_s19_m2_s21_12_221_p = 8589934591
+        mul_s2_14_s19_m2_s21_12_221_ret = mul_s2_14_s19_m2_s21_12_221_p
+        adapt_kff_213_ed = mul_s2_14_s19_m2_s21_12_221_ret
+        resize_s21_12_s21_3_p1_222_r = adapt_kff_213_ed
+        resize_s21_12_s21_3_p1_222_r = resize_s21_12_s21_3_p1_222_r + 256 >> 9
+        if unlikely(resize_s21_12_s21_3_p1_222_r > 16777215):
             status[0] |= FLAG_OVERFLOW
-            resize_s21_12_s21_3_p1_221_r = 16777215
-        resize_s21_12_s21_3_p1_221_ret = resize_s21_12_s21_3_p1_221_r
-        adapt_kff_212_edb = resize_s21_12_s21_3_p1_221_ret
-        mul_s21_3_um9_26_s12_30_p11_222_p = adapt_kff_212_edb * adapt_kff_212_wad
-        mul_s21_3_um9_26_s12_30_p11_222_p = mul_s21_3_um9_26_s12_30_p11_222_p << 1
-        mul_s21_3_um9_26_s12_30_p11_222_ret = mul_s21_3_um9_26_s12_30_p11_222_p
-        adapt_kff_212_incw = mul_s21_3_um9_26_s12_30_p11_222_ret
-        _sat_223_lim = fpc[FP_INC_LIM]
-        if unlikely(adapt_kff_212_incw > _sat_223_lim):
+            resize_s21_12_s21_3_p1_222_r = 16777215
+        resize_s21_12_s21_3_p1_222_ret = resize_s21_12_s21_3_p1_222_r
+        adapt_kff_213_edb = resize_s21_12_s21_3_p1_222_ret
+        mul_s21_3_um9_26_s12_30_p11_223_p = adapt_kff_213_edb * adapt_kff_213_wad
+        mul_s21_3_um9_26_s12_30_p11_223_p = mul_s21_3_um9_26_s12_30_p11_223_p << 1
+        mul_s21_3_um9_26_s12_30_p11_223_ret = mul_s21_3_um9_26_s12_30_p11_223_p
+        adapt_kff_213_incw = mul_s21_3_um9_26_s12_30_p11_223_ret
+        _sat_224_lim = fpc[FP_INC_LIM]
+        if unlikely(adapt_kff_213_incw > _sat_224_lim):
             status[FSC_INC] += 1
-            _sat_223_ret = _sat_223_lim
-        elif unlikely(adapt_kff_212_incw < -_sat_223_lim):
+            _sat_224_ret = _sat_224_lim
+        elif unlikely(adapt_kff_213_incw < -_sat_224_lim):
             status[FSC_INC] += 1
-            _sat_223_ret = -_sat_223_lim
+            _sat_224_ret = -_sat_224_lim
         else:
-            _sat_223_ret = adapt_kff_212_incw
-        resize_s12_30_s2_30_224_r = _sat_223_ret
-        if unlikely(resize_s12_30_s2_30_224_r > 4398046511103):
+            _sat_224_ret = adapt_kff_213_incw
+        resize_s12_30_s2_30_225_r = _sat_224_ret
+        if unlikely(resize_s12_30_s2_30_225_r > 4398046511103):
             status[0] |= FLAG_BAD_INPUT
-            resize_s12_30_s2_30_224_r = 4398046511103
-        elif unlikely(resize_s12_30_s2_30_224_r < -4398046511104):
+            resize_s12_30_s2_30_225_r = 4398046511103
+        elif unlikely(resize_s12_30_s2_30_225_r < -4398046511104):
             status[0] |= FLAG_BAD_INPUT
-            resize_s12_30_s2_30_224_r = -4398046511104
-        if unlikely(resize_s12_30_s2_30_224_r > 4294967295):
+            resize_s12_30_s2_30_225_r = -4398046511104
+        if unlikely(resize_s12_30_s2_30_225_r > 4294967295):
             status[0] |= FLAG_OVERFLOW
-            resize_s12_30_s2_30_224_r = 4294967295
-        elif unlikely(resize_s12_30_s2_30_224_r < -4294967296):
+            resize_s12_30_s2_30_225_r = 4294967295
+        elif unlikely(resize_s12_30_s2_30_225_r < -4294967296):
             status[0] |= FLAG_OVERFLOW
-            resize_s12_30_s2_30_224_r = -4294967296
-        resize_s12_30_s2_30_224_ret = resize_s12_30_s2_30_224_r
-        adapt_kff_212_inc = resize_s12_30_s2_30_224_ret
-        adapt_kff_212_kff = fstate[c, FS_KFF]
-        if fixed_inner_145_adapt:
-            add_u2_30_s2_30_s3_30_p01_225_a = adapt_kff_212_kff
-            if unlikely(add_u2_30_s2_30_s3_30_p01_225_a > 4294967295):
+            resize_s12_30_s2_30_225_r = -4294967296
+        resize_s12_30_s2_30_225_ret = resize_s12_30_s2_30_225_r
+        adapt_kff_213_inc = resize_s12_30_s2_30_225_ret
+        adapt_kff_213_kff = fstate[c, FS_KFF]
+        if inner_tail_201_adapt:
+            add_u2_30_s2_30_s3_30_p01_226_a = adapt_kff_213_kff
+            if unlikely(add_u2_30_s2_30_s3_30_p01_226_a > 4294967295):
                 status[0] |= FLAG_BAD_INPUT
-                add_u2_30_s2_30_s3_30_p01_225_a = 4294967295
-            elif unlikely(add_u2_30_s2_30_s3_30_p01_225_a < 0):
+                add_u2_30_s2_30_s3_30_p01_226_a = 4294967295
+            elif unlikely(add_u2_30_s2_30_s3_30_p01_226_a < 0):
                 status[0] |= FLAG_BAD_INPUT
-                add_u2_30_s2_30_s3_30_p01_225_a = 0
-            add_u2_30_s2_30_s3_30_p01_225_s = add_u2_30_s2_30_s3_30_p01_225_a + adapt_kff_212_inc
-            add_u2_30_s2_30_s3_30_p01_225_ret = add_u2_30_s2_30_s3_30_p01_225_s
-            adapt_kff_212_ks = add_u2_30_s2_30_s3_30_p01_225_ret
+                add_u2_30_s2_30_s3_30_p01_226_a = 0
+            add_u2_30_s2_30_s3_30_p01_226_s = add_u2_30_s2_30_s3_30_p01_226_a + adapt_kff_213_inc
+            add_u2_30_s2_30_s3_30_p01_226_ret = add_u2_30_s2_30_s3_30_p01_226_s
+            adapt_kff_213_ks = add_u2_30_s2_30_s3_30_p01_226_ret
         else:
-            resize_u2_30_s3_30_226_r = adapt_kff_212_kff
-            if unlikely(resize_u2_30_s3_30_226_r > 4294967295):
+            resize_u2_30_s3_30_227_r = adapt_kff_213_kff
+            if unlikely(resize_u2_30_s3_30_227_r > 4294967295):
                 status[0] |= FLAG_BAD_INPUT
-                resize_u2_30_s3_30_226_r = 4294967295
-            elif unlikely(resize_u2_30_s3_30_226_r < 0):
+                resize_u2_30_s3_30_227_r = 4294967295
+            elif unlikely(resize_u2_30_s3_30_227_r < 0):
                 status[0] |= FLAG_BAD_INPUT
-                resize_u2_30_s3_30_226_r = 0
-            resize_u2_30_s3_30_226_ret = resize_u2_30_s3_30_226_r
-            adapt_kff_212_ks = resize_u2_30_s3_30_226_ret
-        if unlikely(adapt_kff_212_ks < fpc[FP_KFF_LO]):
+                resize_u2_30_s3_30_227_r = 0
+            resize_u2_30_s3_30_227_ret = resize_u2_30_s3_30_227_r
+            adapt_kff_213_ks = resize_u2_30_s3_30_227_ret
+        if unlikely(adapt_kff_213_ks < fpc[FP_KFF_LO]):
             status[FSC_KFF] += 1
-            adapt_kff_212_ks = fpc[FP_KFF_LO]
-        elif unlikely(adapt_kff_212_ks > fpc[FP_KFF_HI]):
+            adapt_kff_213_ks = fpc[FP_KFF_LO]
+        elif unlikely(adapt_kff_213_ks > fpc[FP_KFF_HI]):
             status[FSC_KFF] += 1
-            adapt_kff_212_ks = fpc[FP_KFF_HI]
-        resize_s3_30_u2_30_227_r = adapt_kff_212_ks
-        if unlikely(resize_s3_30_u2_30_227_r > 8589934591):
+            adapt_kff_213_ks = fpc[FP_KFF_HI]
+        resize_s3_30_u2_30_228_r = adapt_kff_213_ks
+        if unlikely(resize_s3_30_u2_30_228_r > 8589934591):
             status[0] |= FLAG_BAD_INPUT
-            resize_s3_30_u2_30_227_r = 8589934591
-        elif unlikely(resize_s3_30_u2_30_227_r < -8589934592):
+            resize_s3_30_u2_30_228_r = 8589934591
+        elif unlikely(resize_s3_30_u2_30_228_r < -8589934592):
             status[0] |= FLAG_BAD_INPUT
-            resize_s3_30_u2_30_227_r = -8589934592
-        if unlikely(resize_s3_30_u2_30_227_r > 4294967295):
+            resize_s3_30_u2_30_228_r = -8589934592
+        if unlikely(resize_s3_30_u2_30_228_r > 4294967295):
             status[0] |= FLAG_OVERFLOW
-            resize_s3_30_u2_30_227_r = 4294967295
-        elif unlikely(resize_s3_30_u2_30_227_r < 0):
+            resize_s3_30_u2_30_228_r = 4294967295
+        elif unlikely(resize_s3_30_u2_30_228_r < 0):
             status[0] |= FLAG_OVERFLOW
-            resize_s3_30_u2_30_227_r = 0
-        resize_s3_30_u2_30_227_ret = resize_s3_30_u2_30_227_r
-        adapt_kff_212_kffn = resize_s3_30_u2_30_227_ret
-        fint[c, FI_DV2] = adapt_kff_212_dv2
-        fint[c, FI_DVMS] = adapt_kff_212_dvms
-        fint[c, FI_DVMS_F] = adapt_kff_212_dvf
-        fint[c, FI_INV_MS] = adapt_kff_212_inv
-        fint[c, FI_W_AD] = adapt_kff_212_wad
-        fint[c, FI_ED_B] = adapt_kff_212_edb
-        fint[c, FI_INC] = adapt_kff_212_inc
-        fint[c, FI_KFF_NEXT] = adapt_kff_212_kffn
-        fint[c, FI_ADAPT] = 1 if fixed_inner_145_adapt else 0
-        adapt_kff_212_ret = adapt_kff_212_kffn
-        fstate[c, FS_KFF] = adapt_kff_212_ret
-        fstate[c, FS_FDP] = fixed_inner_145_fdp
-        fstate[c, FS_FDR] = fixed_inner_145_fdc
-        fstate[c, FS_DV] = fixed_inner_145_dv
-        fstate[c, FS_XVR] = fixed_inner_145_xvr
-        fixed_inner_145_ret = fixed_inner_145_u
-        u_out[c] = fixed_inner_145_ret
+            resize_s3_30_u2_30_228_r = 0
+        resize_s3_30_u2_30_228_ret = resize_s3_30_u2_30_228_r
+        adapt_kff_213_kffn = resize_s3_30_u2_30_228_ret
+        fint[c, FI_DV2] = adapt_kff_213_dv2
+        fint[c, FI_DVMS] = adapt_kff_213_dvms
+        fint[c, FI_DVMS_F] = adapt_kff_213_dvf
+        fint[c, FI_INV_MS] = adapt_kff_213_inv
+        fint[c, FI_W_AD] = adapt_kff_213_wad
+        fint[c, FI_ED_B] = adapt_kff_213_edb
+        fint[c, FI_INC] = adapt_kff_213_inc
+        fint[c, FI_KFF_NEXT] = adapt_kff_213_kffn
+        fint[c, FI_ADAPT] = 1 if inner_tail_201_adapt else 0
+        adapt_kff_213_ret = adapt_kff_213_kffn
+        fstate[c, FS_KFF] = adapt_kff_213_ret
+        fstate[c, FS_FDP] = fint[c, FI_FD_P]
+        fstate[c, FS_FDR] = fint[c, FI_FD_C]
+        fstate[c, FS_DV] = inner_tail_201_dv
+        fstate[c, FS_XVR] = inner_tail_201_xvr
+        inner_tail_201_ret = inner_tail_201_u
+        u_out[c] = inner_tail_201_ret
     tpos[0] = p + 1 if p + 1 < thist.shape[1] else 0
 
 
@@ -4438,39 +4458,39 @@ def force_diag(fc, ffc, fpc, internals, fint, u_v, diag):
     """Raws -> volts and SI for the recorded diagnostics (force_loop.DIAG_COLUMNS; outside the step).
     fd_n is the demand the inner loop gets (with stage E: the outer law's + the equivalent control)."""
     for c in range(4):
-        tofloat_s4_20_228_r = fint[c, FI_U]
-        tofloat_s4_20_228_ret = float(tofloat_s4_20_228_r) * 9.5367431640625e-07
-        u_v[c] = tofloat_s4_20_228_ret
+        tofloat_s4_20_229_r = fint[c, FI_U]
+        tofloat_s4_20_229_ret = float(tofloat_s4_20_229_r) * 9.5367431640625e-07
+        u_v[c] = tofloat_s4_20_229_ret
         if fpc[FP_EQ_ON] != 0:
-            tofloat_s13_10_229_r = fint[c, FI_EQ_FD]
-            tofloat_s13_10_229_ret = float(tofloat_s13_10_229_r) * 0.0009765625
-            diag[c, FD_FD] = tofloat_s13_10_229_ret
-        else:
-            tofloat_s13_10_230_r = internals[c, I_FD]
+            tofloat_s13_10_230_r = fint[c, FI_EQ_FD]
             tofloat_s13_10_230_ret = float(tofloat_s13_10_230_r) * 0.0009765625
             diag[c, FD_FD] = tofloat_s13_10_230_ret
-        tofloat_s2_22_231_r = internals[c, I_S]
-        tofloat_s2_22_231_ret = float(tofloat_s2_22_231_r) * 2.384185791015625e-07
-        diag[c, FD_S] = tofloat_s2_22_231_ret
-        tofloat_s3_21_232_r = internals[c, I_PHI_B]
-        tofloat_s3_21_232_ret = float(tofloat_s3_21_232_r) * 4.76837158203125e-07
-        diag[c, FD_PHI] = tofloat_s3_21_232_ret
-        tofloat_u1_16_233_r = internals[c, I_XI2]
-        tofloat_u1_16_233_ret = float(tofloat_u1_16_233_r) * 1.52587890625e-05
-        diag[c, FD_XI2] = tofloat_u1_16_233_ret
-        tofloat_s2_14_234_r = fint[c, FI_EF]
-        tofloat_s2_14_234_ret = float(tofloat_s2_14_234_r) * 6.103515625e-05
-        diag[c, FD_E] = tofloat_s2_14_234_ret
+        else:
+            tofloat_s13_10_231_r = internals[c, I_FD]
+            tofloat_s13_10_231_ret = float(tofloat_s13_10_231_r) * 0.0009765625
+            diag[c, FD_FD] = tofloat_s13_10_231_ret
+        tofloat_s2_22_232_r = internals[c, I_S]
+        tofloat_s2_22_232_ret = float(tofloat_s2_22_232_r) * 2.384185791015625e-07
+        diag[c, FD_S] = tofloat_s2_22_232_ret
+        tofloat_s3_21_233_r = internals[c, I_PHI_B]
+        tofloat_s3_21_233_ret = float(tofloat_s3_21_233_r) * 4.76837158203125e-07
+        diag[c, FD_PHI] = tofloat_s3_21_233_ret
+        tofloat_u1_16_234_r = internals[c, I_XI2]
+        tofloat_u1_16_234_ret = float(tofloat_u1_16_234_r) * 1.52587890625e-05
+        diag[c, FD_XI2] = tofloat_u1_16_234_ret
+        tofloat_s2_14_235_r = fint[c, FI_EF]
+        tofloat_s2_14_235_ret = float(tofloat_s2_14_235_r) * 6.103515625e-05
+        diag[c, FD_E] = tofloat_s2_14_235_ret
         diag[c, FD_U] = u_v[c]
-        tofloat_sm6_26_235_r = fint[c, FI_XV_REF]
-        tofloat_sm6_26_235_ret = float(tofloat_sm6_26_235_r) * 1.4901161193847656e-08
-        diag[c, FD_XVREF] = tofloat_sm6_26_235_ret
-        tofloat_s15_9_236_r = fint[c, FI_U_TRIM]
-        tofloat_s15_9_236_ret = float(tofloat_s15_9_236_r) * 0.001953125
-        diag[c, FD_TRIM] = tofloat_s15_9_236_ret
-        tofloat_u2_30_237_r = fint[c, FI_KFF_NEXT]
-        tofloat_u2_30_237_ret = float(tofloat_u2_30_237_r) * 9.313225746154785e-10
-        diag[c, FD_KFF] = tofloat_u2_30_237_ret
+        tofloat_sm6_26_236_r = fint[c, FI_XV_REF]
+        tofloat_sm6_26_236_ret = float(tofloat_sm6_26_236_r) * 1.4901161193847656e-08
+        diag[c, FD_XVREF] = tofloat_sm6_26_236_ret
+        tofloat_s15_9_237_r = fint[c, FI_U_TRIM]
+        tofloat_s15_9_237_ret = float(tofloat_s15_9_237_r) * 0.001953125
+        diag[c, FD_TRIM] = tofloat_s15_9_237_ret
+        tofloat_u2_30_238_r = fint[c, FI_KFF_NEXT]
+        tofloat_u2_30_238_ret = float(tofloat_u2_30_238_r) * 9.313225746154785e-10
+        diag[c, FD_KFF] = tofloat_u2_30_238_ret
         diag[c, FD_SPARE] = 0.0
 
 
