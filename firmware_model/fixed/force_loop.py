@@ -395,7 +395,7 @@ def fixed_force_step(sfull, fc, kc, pc, gauss, seed, state, internals, ffc, fkc,
     The corners run stage group by stage group (the outer laws and stage E, inner_head, the valve
     inversions, inner_tail: each for all four corners) rather than corner by corner, so that the
     long dependent chains of one corner (the valve inversion's square root and reciprocal, the kff
-    adaptation's reciprocal) sit beside the next corner's, within the out-of-order window: 7-8 %
+    adaptation's reciprocal) sit beside the next corner's, within the out-of-order window: 5-8 %
     off the generated 4-corner step (docs/performance.md, "The fixed-point step", thirteenth
     session). The values are fixed_inner's, corner by corner: the corners share no cell (each
     stage reads and writes row c of the state and internals arrays, the ring's row c, the
