@@ -168,6 +168,8 @@ def test_cold_hint_is_the_identity_and_marks_every_recording_branch():
             hinted = (isinstance(node.test, ast.Call) and isinstance(node.test.func, ast.Name)
                       and node.test.func.id == "unlikely")
             records = codegen.writes_status(node.body[0])
+            # and by the text, independently of the generator's own predicate
+            assert records == ast.unparse(node.body[0]).startswith("status["), ast.unparse(node.body[0])
             assert hinted == records, ast.unparse(node).splitlines()[0]
             n_hinted += hinted
             n_plain += not hinted
@@ -191,6 +193,17 @@ def _interleave_src(src):
     ("    for stage_1_i in range(3):\n        x = a[stage_1_i]\n        b[x] = 1\n", "depends on a value computed"),
     ("    for stage_1_i in range(3):\n        if a[stage_1_i] > 0:\n            y = 1\n        b[stage_1_i] = y\n",
      "read before it is assigned"),                                     # assigned on one path only
+    # the review's four (thirteenth session), each accepted before and wrong when interleaved:
+    ("    for stage_1_i in range(2):\n        a[stage_1_i] = 7\n        b[stage_1_i] = a[1]\n",
+     "share an array cell"),                                            # a literal index against a loop index
+    ("    for stage_1_i in range(2):\n        a[0][stage_1_i] = 7\n        b[stage_1_i] = a[0][1 - stage_1_i]\n",
+     "not an array name"),                                              # a subscript of a subscript
+    ("    for stage_1_i in range(2):\n        status[0] += a[stage_1_i]\n        status[0] |= 1\n",
+     "both"),                                                           # += and |= on one cell
+    ("    for stage_1_i in range(2):\n        stage_1_i = stage_1_i + 2\n        b[stage_1_i - 2] = a[stage_1_i]\n",
+     "loop variable"),                                                  # the loop variable reassigned
+    ("    for stage_1_i in range(2):\n        a[c, stage_1_i] = 7\n        b[stage_1_i] = a[K - 3, 1 - stage_1_i]\n",
+     "share an array cell"),                                            # an unknown index part (c) proves nothing
 ])
 def test_interleave_refuses_dependent_iterations(body, why):
     """codegen.check_independent refuses a loop whose iterations depend on each other (a carried
@@ -509,3 +522,14 @@ def test_every_glpair_op_matches_the_generic_pair():
                 name, hist.size, pos, w_a.size)
             flags |= int(st_b[0])
         assert flags & ops.FLAG_BAD_INPUT and flags & ops.FLAG_OVERFLOW, (name, flags)
+
+
+def test_generator_refuses_an_interleaved_loop_it_no_longer_finds(monkeypatch):
+    """A loop listed in INTERLEAVED_LOOPS that the generator does not interleave (renamed, or
+    unrolled because its formats differ) is an error, not a silently slower step."""
+    monkeypatch.setattr(codegen, "INTERLEAVED_LOOPS", codegen.INTERLEAVED_LOOPS + (("fuzzy_basis", "zz"),))
+    with pytest.raises(ConfigError, match="lists fuzzy_basis/zz, which no entry"):
+        codegen.generate()
+    monkeypatch.setattr(codegen, "INTERLEAVED_LOOPS", (("no_such_stage", "i"),))
+    with pytest.raises(ConfigError, match="not a kernel function"):
+        codegen.generate()

@@ -896,18 +896,30 @@ def check_independent(loop: ast.For, env: dict) -> None:
     if n is None:
         _refuse(f"interleave: loop over {var} has no literal range")
     assigned = {x.id for st in loop.body for x in ast.walk(st) if isinstance(x, ast.Name) and isinstance(x.ctx, ast.Store)}
+    if var in assigned:  # the interleave substitutes its value for every load of it
+        _refuse(f"interleave: the loop variable {var} is assigned in its body")
     for x in ast.walk(loop):
+        if isinstance(x, ast.Subscript) and not isinstance(x.value, ast.Name):
+            # a[0][i], q.state[i]: cells the array check below cannot name
+            _refuse(f"interleave: subscript of {ast.unparse(x.value)!r} (not an array name) in the loop over {var}")
         if isinstance(x, ast.Call) and _call_name(x) not in PURE_CALLS:
             _refuse(f"interleave: call of {_call_name(x)} in the loop over {var}")
         if isinstance(x, (ast.While, ast.Return, ast.Break, ast.Continue)):
             _refuse(f"interleave: {type(x).__name__} in the loop over {var}")
     # (2) status
     ok_status = set()
+    status_ops = {}  # cell -> operator: |= and += each commute with themselves, not with each other
     for x in ast.walk(loop):
         if (isinstance(x, ast.AugAssign) and isinstance(x.target, ast.Subscript) and isinstance(x.target.value, ast.Name)
                 and x.target.value.id == "status"):
             if not isinstance(x.op, (ast.BitOr, ast.Add)):
                 _refuse("interleave: status updated by other than |= or +=")
+            try:
+                cell = _eval_index(x.target.slice, env, {})
+            except Exception:
+                _refuse(f"interleave: status index {ast.unparse(x.target.slice)!r} is not a constant")
+            if status_ops.setdefault(cell, type(x.op)) is not type(x.op):
+                _refuse(f"interleave: status[{cell}] updated by both |= and +=")
             ok_status.add(id(x.target.value))
     for x in ast.walk(loop):
         if isinstance(x, ast.Name) and x.id == "status" and id(x) not in ok_status:
@@ -975,13 +987,14 @@ def check_independent(loop: ast.For, env: dict) -> None:
                     key = []
                     for part in parts:
                         used = {y.id for y in ast.walk(part) if isinstance(y, ast.Name)}
-                        if not used & (assigned | {var}):
-                            key.append(ast.unparse(part))
-                        elif used & assigned - set(loopvals):
+                        if used & assigned - set(loopvals):
                             _refuse(f"interleave: index {ast.unparse(part)!r} depends on a value computed in the loop")
-                        else:
-                            key.append(int(eval(compile(ast.Expression(body=part), "<index>", "eval"), dict(env),
-                                                dict(loopvals))))
+                        try:  # loop variables and module constants: a number
+                            key.append(_eval_index(part, env, loopvals))
+                        except Exception:
+                            if used & (set(loopvals) | {var}):
+                                _refuse(f"interleave: index {ast.unparse(part)!r} cannot be evaluated")
+                            key.append(ast.unparse(part))  # the same unknown (an argument) in every iteration
                     out.append((x.value.id, isinstance(x.ctx, ast.Store), tuple(key)))
 
     per = []
@@ -990,10 +1003,32 @@ def check_independent(loop: ast.For, env: dict) -> None:
         cells([st for st in loop.body], {var: v}, acc)
         per.append(acc)
     for v in range(n):
-        w_v = {(a, k) for a, store, k in per[v] if store}
+        w_v = [(a, k) for a, store, k in per[v] if store]
         for u in range(n):
-            if u != v and w_v & {(a, k) for a, _, k in per[u]}:
-                _refuse(f"interleave: iterations {v} and {u} of the loop over {var} share an array cell")
+            if u != v and any(a == b and _may_overlap(k, m) for a, k in w_v for b, _, m in per[u]):
+                _refuse(f"interleave: iterations {v} and {u} of the loop over {var} may share an array cell")
+
+
+def _eval_index(part: ast.expr, env: dict, loopvals: dict) -> int:
+    """An index part as a number: literals, loop variables and module constants only (a constant
+    is an upper-case module global, the kernels' convention; any other name may be a local that
+    shadows a global, so it is not evaluated)."""
+    for y in ast.walk(part):
+        if isinstance(y, ast.Call):
+            raise ValueError("a call in an index")
+        if isinstance(y, ast.Name) and y.id not in loopvals and not (y.id.isupper() and y.id in env):
+            raise ValueError(f"{y.id} is neither a loop variable nor a module constant")
+    value = eval(compile(ast.Expression(body=part), "<index>", "eval"), {"__builtins__": {}, **env}, dict(loopvals))
+    if not isinstance(value, (int, np.integer)) or isinstance(value, bool):
+        raise ValueError(f"index {ast.unparse(part)!r} is not an integer")
+    return int(value)
+
+
+def _may_overlap(k1: tuple, k2: tuple) -> bool:
+    """Whether two index tuples may name a common cell: they are proven apart only where both name
+    a number at the same position and the numbers differ (an unknown part, the same or not, proves
+    nothing; a shorter tuple is a row holding the longer one's cells)."""
+    return not any(isinstance(a, int) and isinstance(b, int) and a != b for a, b in zip(k1, k2))
 
 
 class _Rename2(ast.NodeTransformer):
@@ -1027,9 +1062,11 @@ def _side_by_side(copies):
 
 class _Interleave(ast.NodeTransformer):
     def __init__(self, loops, env):
-        self.pats = [re.compile(rf"^{re.escape(fn)}_\d+_{re.escape(v)}$") for fn, v in loops]
+        self.loops = tuple(loops)
+        self.pats = [re.compile(rf"^{re.escape(fn)}_\d+_{re.escape(v)}$") for fn, v in self.loops]
         self.env = env
         self.done = 0
+        self.found = set()  # the loops (fn, var) met at least once
 
     def _blk(self, stmts):
         out = []
@@ -1046,8 +1083,10 @@ class _Interleave(ast.NodeTransformer):
 
     def visit_For(self, node):
         self.generic_visit(node)
-        if not (isinstance(node.target, ast.Name) and any(p.match(node.target.id) for p in self.pats)):
+        hits = [spec for spec, p in zip(self.loops, self.pats) if isinstance(node.target, ast.Name) and p.match(node.target.id)]
+        if not hits:
             return node
+        self.found.update(hits)
         check_independent(node, self.env)
         var = node.target.id
         names = {x.id for st in node.body for x in ast.walk(st) if isinstance(x, ast.Name) and isinstance(x.ctx, ast.Store)}
@@ -1057,11 +1096,15 @@ class _Interleave(ast.NodeTransformer):
         return _side_by_side(copies)
 
 
-def interleave_loops(fd: ast.FunctionDef, env: dict, loops=INTERLEAVED_LOOPS) -> tuple[ast.FunctionDef, int]:
-    """fd with the INTERLEAVED_LOOPS interleaved (check_independent first); and how many were."""
+def interleave_loops(fd: ast.FunctionDef, env: dict, loops=INTERLEAVED_LOOPS,
+                     found: set | None = None) -> tuple[ast.FunctionDef, int]:
+    """fd with the INTERLEAVED_LOOPS interleaved (check_independent first); and how many were.
+    `found`, if given, gets each listed (function, variable) met."""
     t = _Interleave(loops, env)
     fd.body = t._blk(fd.body)
     ast.fix_missing_locations(fd)
+    if found is not None:
+        found |= t.found
     return fd, t.done
 
 
@@ -1134,10 +1177,16 @@ class Generator:
         return fd
 
     def index_env(self) -> dict:
-        """The kernel modules' globals (the index constants an interleaved loop's cells use)."""
+        """The globals of the modules that define the INTERLEAVED_LOOPS' functions (the index
+        constants their cells use); ConfigError if two of them bind a name differently."""
         env = {}
-        for _, e in self.funcs.values():
-            env.update(e)
+        for fn, _ in INTERLEAVED_LOOPS:
+            if fn not in self.funcs:
+                _refuse(f"interleave: INTERLEAVED_LOOPS names {fn}, which is not a kernel function")
+            for k, v in self.funcs[fn][1].items():
+                if k in env and env[k] is not v:
+                    _refuse(f"interleave: {k} means two things in the interleaved functions' modules")
+                env[k] = v
         return env
 
     def run(self) -> str:
@@ -1153,12 +1202,16 @@ class Generator:
                 templates[n] = ast.parse(src).body[0]
         inl = Inliner(templates)
         self.out = {}
+        found = set()
         for n in ENTRY_FUNCTIONS:
-            fd, _ = interleave_loops(inl.function(spec[n]), self.index_env())
+            fd, _ = interleave_loops(inl.function(spec[n]), self.index_env(), found=found)
             fd = mark_cold_branches(fd)
             fd.decorator_list = [ast.parse(NJIT_STEP).body[0].value]
             ast.fix_missing_locations(fd)
             self.out[n] = ast.unparse(fd)
+        missing = [f"{fn}/{v}" for fn, v in INTERLEAVED_LOOPS if (fn, v) not in found]
+        if missing:  # a listed loop no longer found (renamed, or unrolled): not a silently slower step
+            _refuse(f"interleave: INTERLEAVED_LOOPS lists {', '.join(missing)}, which no entry function holds")
         #: every op written (inlined ones included), for the op-by-op test (without the cold hints:
         #: it runs them as plain Python)
         self.op_sources = dict(self.ops.defs)
