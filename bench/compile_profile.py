@@ -24,7 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bench.perf import child_env, cli_module, load
+from bench.perf import cli_module, run_cli
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -75,20 +75,11 @@ ev.register("numba:compiler_lock", _Lock())
 
 
 def run_profiled(root: Path, args: list[str], events_dir: Path, cache_dir: Path) -> dict:
-    import resource
-    import subprocess
-
-    env = {**child_env(root), "NUMBA_CACHE_DIR": str(cache_dir), "AFSMC_COMPILE_EVENTS_DIR": str(events_dir)}
+    """bench.perf.run_cli with the listener's bootstrap, an empty cache folder and the events folder."""
     code = BOOTSTRAP + f"\nfrom {cli_module(root)} import main\nsys.exit(main())\n"
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    w0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-c", code, *args], cwd=root, env=env, capture_output=True, text=True)
-    wall = time.perf_counter() - w0
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    if proc.returncode != 0:
-        raise RuntimeError(f"afsmc {' '.join(args)} failed: {proc.stderr[-800:]}")
-    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return {"wall_s": round(wall, 3), "cpu_s": round(cpu, 3), "load_1min": load()}
+    r = run_cli(root, args, code=code,
+                env_extra={"NUMBA_CACHE_DIR": str(cache_dir), "AFSMC_COMPILE_EVENTS_DIR": str(events_dir)})
+    return {"wall_s": round(r["wall_s"], 3), "cpu_s": round(r["cpu_s"], 3), "load_1min": r["load_1min"]}
 
 
 def summarise(events_dir: Path, top: int) -> dict:
