@@ -297,13 +297,22 @@ def run_demo(a) -> int:
     kernels loaded meanwhile by a second process (`start_offline_warm_up`). Two at a time (lockstep
     on the in-process bus, `run_demo_jobs`): the offline runs are one more job of the same two
     processes, so no process loads kernels that another one then loads again."""
+    # The firmware sessions run the generic integer step: the same integers as the generated one
+    # (tests/test_fixed_gen.py), ~12 us a sample instead of ~1 us, i.e. ~0.1 s more per 10 s
+    # session, but ~35 s CPU less to compile on an empty numba cache, where the generated
+    # afsmc-eq-fixed step alone was the cold demo's longest compile (docs/performance.md, "A new
+    # user's first demo"). Forked workers inherit the choice; an ECU process keeps its own.
+    from firmware_model.fixed.controller import prefer_generated_step
+
+    prefer_old = prefer_generated_step(False)
     warm = None
-    if _demo_workers(a) < 2:
-        warm = start_offline_warm_up([(name, act, False) for _, name, act in DEMO_OFFLINE]
-                                     + [("passive", "hydraulic", True)])
     try:
+        if _demo_workers(a) < 2:
+            warm = start_offline_warm_up([(name, act, False) for _, name, act in DEMO_OFFLINE]
+                                         + [("passive", "hydraulic", True)])
         return _run_demo(a, warm)
     finally:
+        prefer_generated_step(prefer_old)
         if warm is not None and warm.poll() is None:
             warm.kill()
             warm.wait()
@@ -421,7 +430,8 @@ def run_demo_jobs(cfgs: dict, a, offline: bool = True, warm=None, early=None):
 
 #: The firmwares whose ECU kernels the demo compiles in a job of their own, heaviest first (on an
 #: empty numba cache, thirteenth session: afsmc-eq-fixed's generated step ~60 s CPU, afsmc-fixed's
-#: ~27 s; nothing else the demo compiles takes over 20 s). See `_submit_demo_jobs`.
+#: ~27 s, nothing else over 20 s; since `run_demo` runs the generic steps, ~15 s for
+#: afsmc-eq-fixed's). See `_submit_demo_jobs`.
 DEMO_WARM_ECUS = (DEMO_HIL_FORCE_FIXED, "afsmc-fixed")
 
 

@@ -533,3 +533,18 @@ def test_generator_refuses_an_interleaved_loop_it_no_longer_finds(monkeypatch):
     monkeypatch.setattr(codegen, "INTERLEAVED_LOOPS", (("no_such_stage", "i"),))
     with pytest.raises(ConfigError, match="not a kernel function"):
         codegen.generate()
+
+
+def test_a_process_may_prefer_the_generic_step():
+    """prefer_generated_step(False) makes use_generated=None mean the generic step (what afsmc demo's
+    workers run); an explicit use_generated still wins; the call returns the previous setting."""
+    from firmware_model.fixed.controller import prefer_generated_step
+
+    old = prefer_generated_step(False)
+    try:
+        assert old is None
+        assert not FixedForceController(EQ_GAINS).generated and not FixedController(load_gains(GAINS_DIR / "tuned_afsmc.json")).generated
+        assert FixedForceController(EQ_GAINS, use_generated=True).generated
+    finally:
+        assert prefer_generated_step(old) is False
+    assert FixedForceController(EQ_GAINS).generated

@@ -93,6 +93,15 @@ def test_demo_compares_firmware_float_and_passive(tmp_path, capsys):
     assert "HIL afsmc-eq-fixed vs offline loop with CAN quantisation: bit-identical" in text
     assert "fixed vs float, inner force loop (afsmc-eq-fixed vs afsmc-eq): max |u_fixed - u_float|" in text
     assert demo["runs"]["afsmc-eq-fixed"]["ecu_report"]["act_sensor_rx"]["ok"] == 300
+    # The firmware ran its generic integer step (a 300-sample session does not need the generated
+    # step's speed, and the generic one compiles in a third of the time); bit for bit the same
+    # integers (the lockstep line above compares it with the offline loop, run alike), and this
+    # process is left as it was.
+    from firmware_model.fixed.controller import prefer_generated_step
+
+    assert {demo["runs"][n]["ecu_report"].get("firmware_step") for n in ("afsmc-fixed", "afsmc-eq-fixed")} == {"generic"}
+    assert "firmware_step" not in demo["runs"]["afsmc-eq"]["ecu_report"]
+    assert prefer_generated_step(None) is None  # (the setting left as the demo found it)
     assert demo["runs"]["afsmc-eq"]["ecu_report"]["act_sensor_rx"]["ok"] == 300
     assert "afsmc-eq (HIL)" in demo["table"] and "afsmc-eq (offline)" not in demo["table"]
     assert [(o["controller"], o["actuator"]) for o in demo["offline"].values()] == [

@@ -310,13 +310,32 @@ def fixed_sample(sensors, in_lsb, in_max, sin, fc, kc, pc, gauss, seed, w_int, w
     diag_from_internals(fc, internals, u_v, diag)
 
 
+#: What `use_generated=None` means in this process (`prefer_generated_step`): None or True, the
+#: generated step where the tables allow; False, the generic step.
+_PREFER_GENERATED: bool | None = None
+
+
+def prefer_generated_step(prefer: bool | None) -> bool | None:
+    """Set what a fixed-point controller built with `use_generated=None` runs in this process.
+    The two steps compute the same integers (tests/test_fixed_gen.py); they differ in speed (the
+    generated afsmc-eq-fixed step ~1 us a sample against ~12 us) and in compile time on an empty
+    numba cache (~50 s CPU against ~15 s). A process that runs a few thousand samples, as
+    `afsmc demo`'s workers do, is faster with the generic one. Returns the previous setting."""
+    global _PREFER_GENERATED
+    old, _PREFER_GENERATED = _PREFER_GENERATED, prefer
+    return old
+
+
 def runs_generated_step(own: bool, use_generated: bool | None) -> bool:
     """Whether a fixed-point controller runs fixed/step_gen.py's step: its tables are the ones the
-    step was generated for (`own`, step_gen.matches) and `use_generated` is not False; True asks
-    for it and is refused (ConfigError) when the tables are not its own."""
+    step was generated for (`own`, step_gen.matches) and `use_generated` is not False (None: this
+    process's `prefer_generated_step`); True asks for it and is refused (ConfigError) when the
+    tables are not its own."""
     if use_generated and not own:
         raise ConfigError("use_generated=True: these format tables are not the ones fixed/step_gen.py was "
                           "generated for (regenerate it: python -m firmware_model.fixed.codegen)")
+    if use_generated is None:
+        use_generated = _PREFER_GENERATED
     return own and use_generated is not False
 
 

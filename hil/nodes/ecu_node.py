@@ -516,6 +516,9 @@ class EcuNode:
             "exec_time_us": percentiles_us(exec_s[: min(valid_cycles, n_cap)]),
             "busy_polled": spin,
         }
+        generated = getattr(self.ctrl, "generated", None)
+        if generated is not None:  # a fixed-point firmware: which of its two steps (the same integers) ran
+            report["firmware_step"] = "generated" if generated else "generic"
         if reads_act:
             report["act_sensor_rx"] = e2e_counts(act_rx)
             report["incomplete_cycles"] = incomplete_cycles
