@@ -455,6 +455,7 @@ def _submit_demo_jobs(pool, cfgs: dict, first, offline: bool):
     worker (docs/performance.md, "Thirteenth session"). Returns (offline future or None, {name: session future}, warm-up futures)."""
     names = list(cfgs)
     warm_names = [n for n in DEMO_WARM_ECUS if n in cfgs]
+
     def submit(fn, *args):  # every job through _pool_job (its interrupt handling)
         return pool.submit(_pool_job, fn, *args)
 
