@@ -84,7 +84,8 @@ class SessionConfig:
     ready_timeout_s: float = 120.0  # a fresh ECU process may have to compile its kernels
     log_formats: tuple = LOG_FORMATS
     # The ECU's own log: None = only when it is a separate process. In this process (inline or a
-    # thread) it sees the very frames the plant logs, and writing them twice costs ~0.1 ms of the shared interpreter a sample.
+    # thread) it sees the very frames the plant logs, and writing them twice costs ~0.1 ms of the
+    # shared interpreter a sample.
     ecu_log: bool | None = None
     rt_priority: int | None = None  # SCHED_FIFO priority of both nodes (None: normal scheduling)
     cpus: tuple | None = None  # (plant CPU, ECU CPU): each node pinned to one (None: anywhere)

@@ -89,6 +89,8 @@ def save_figure(fig: Figure, path, dpi: int) -> Path:
     path = Path(path)
     try:
         return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=dpi), what="plot")
+    except ConfigError:
+        raise  # atomic_write's own (a folder in the way), already naming the plot
     except (OSError, ValueError) as exc:
         raise ConfigError(f"cannot write plot '{path}': {exc}") from None
 

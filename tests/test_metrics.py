@@ -183,8 +183,8 @@ def test_run_figure_with_overlays(tmp_path):
     # the way and a format matplotlib does not write are refused by name, and leave no temporary.
     assert plot_run(a, tmp_path / "missing_dir" / "run.png").stat().st_size > 1000
     (tmp_path / "afile").write_text("x")
-    with pytest.raises(ConfigError, match="is a file, not a folder"):
-        plot_run(a, tmp_path / "afile" / "run.png")
+    with pytest.raises(ConfigError, match=r"^plot '[^']*afile/run\.png': '[^']*afile' is a file, not a folder$"):
+        plot_run(a, tmp_path / "afile" / "run.png")  # named once, not wrapped again
     with pytest.raises(ConfigError, match="cannot write plot"):
         plot_run(a, tmp_path / "run.xyz")
     assert sorted(q.name for q in tmp_path.iterdir()) == ["afile", "missing_dir", "run.png"]

@@ -109,6 +109,16 @@ def _fname(code: int) -> str:
     return f"{'s' if s else 'u'}{i}_{f}".replace("-", "m")
 
 
+def visit_statements(visitor: ast.NodeTransformer, stmts: list) -> list:
+    """A statement list through `visitor`, each statement replaced by what its visit returns (a
+    node, or a list of nodes spliced in)."""
+    out = []
+    for st in stmts:
+        r = visitor.visit(st)
+        out += r if isinstance(r, list) else [r]
+    return out
+
+
 def _refuse(what: str):
     raise ConfigError(f"step generator: {what}")
 
@@ -532,11 +542,7 @@ class Specialiser(ast.NodeTransformer):
         return node
 
     def _block(self, stmts):
-        out = []
-        for st in stmts:
-            r = self.visit(st)
-            out += r if isinstance(r, list) else [r]
-        return out
+        return visit_statements(self, stmts)
 
     def const(self, node, what):
         try:
@@ -1069,11 +1075,7 @@ class _Interleave(ast.NodeTransformer):
         self.found = set()  # the loops (fn, var) met at least once
 
     def _blk(self, stmts):
-        out = []
-        for st in stmts:
-            r = self.visit(st)
-            out += r if isinstance(r, list) else [r]
-        return out
+        return visit_statements(self, stmts)
 
     def generic_visit(self, node):
         for field in ("body", "orelse"):
